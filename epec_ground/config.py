@@ -1,0 +1,137 @@
+"""Configuration: pydantic models, YAML in, every default documented here.
+
+Each section belongs to one part of the tool (named in its docstring). A YAML file gives
+only what it changes; unknown keys are an error, so a misspelt threshold is never ignored.
+``config_sha256`` is the digest recorded in every uplink's provenance.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from epec_ground.errors import ConfigError
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class FiducialConfig(_Section):
+    """The MB contact ring (SPEC §1, paper §3.2): two concentric circles on the MB face."""
+
+    inner_radius_m: float = Field(0.0125, gt=0)
+    outer_radius_m: float = Field(0.0200, gt=0)
+    face_radius_m: float = Field(0.0400, gt=0)
+    tool: str = "MB"
+
+
+class DetectorConfig(_Section):
+    """Sub-pixel ring search (paper §3.2, eq. 1-3), ``epec_ground.fiducial``.
+
+    Thresholds here are what ``epec-tune`` writes (paper Table I)."""
+
+    points_per_circle: int = Field(96, ge=8)
+    edge_offset_px: float = Field(1.0, gt=0)
+    search_window_px: int = Field(64, ge=4)
+    subpixel_step_px: float = Field(0.1, gt=0)
+    pyramid_levels: int = Field(2, ge=1)
+    min_score: float = 0.0
+    min_contrast: float = 0.0
+    max_aspect_error: float = Field(0.15, ge=0)
+
+
+class PairingConfig(_Section):
+    """Stereo pairing and target association (SPEC §3), ``epec_ground.downlink``."""
+
+    max_clock_difference_s: float = Field(1.0, ge=0)
+    association_radius_m: float = Field(0.15, gt=0)
+
+
+class ChecksConfig(_Section):
+    """Sanity-check limits (paper §3.2 metrics, §6 vicinity), ``epec_ground.checks``."""
+
+    max_ray_gap_m: float = Field(0.003, gt=0)
+    max_correction_m: float = Field(0.030, gt=0)
+    vicinity_radius_m: float = Field(0.10, gt=0)
+    vicinity_tolerance_m: float = Field(0.004, gt=0)
+    vicinity_min_neighbours: int = Field(3, ge=1)
+    max_joint_step_rad: float = Field(0.35, gt=0)
+    ik_consistency_m: float = Field(1e-4, gt=0)
+
+
+class CorrectionConfig(_Section):
+    """Turning a correction into a command (paper §3, §3.4), ``epec_ground.epec``."""
+
+    use_gravity_sag: bool = True
+    allow_history_fallback: bool = False
+    history_fallback_radius_m: float = Field(0.05, gt=0)
+
+
+class TrendConfig(_Section):
+    """Drift flags in ``epec-trend`` (paper §5.2, Figure 16)."""
+
+    method: Literal["cusum"] = "cusum"
+    region_size_m: float = Field(0.15, gt=0)
+    drift_threshold_m: float = Field(0.003, gt=0)
+    min_records: int = Field(5, ge=2)
+
+
+class EpecConfig(_Section):
+    """The whole configuration."""
+
+    schema_: Literal["epec-config/1"] = Field("epec-config/1", alias="schema")
+    fiducial: FiducialConfig = FiducialConfig()
+    detector: DetectorConfig = DetectorConfig()
+    pairing: PairingConfig = PairingConfig()
+    checks: ChecksConfig = ChecksConfig()
+    correction: CorrectionConfig = CorrectionConfig()
+    trend: TrendConfig = TrendConfig()
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+
+def load_config(path: str | Path | None = None) -> EpecConfig:
+    """Read a YAML configuration (defaults when ``path`` is None).
+
+    Raises ``ConfigError`` naming the file and the first invalid key."""
+    if path is None:
+        return EpecConfig()
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except OSError as exc:
+        raise ConfigError(f"cannot read configuration: {exc.strerror or exc}", path=path) from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"not valid YAML: {str(exc).splitlines()[0]}", path=path) from exc
+    if not isinstance(raw, dict):
+        raise ConfigError("configuration must be a mapping", path=path)
+    try:
+        return EpecConfig.model_validate(raw)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise ConfigError(f"invalid configuration at {where}: {first['msg']}", path=path) from exc
+
+
+def config_to_dict(config: EpecConfig) -> dict:
+    """Canonical mapping of a configuration (what ``save_config`` writes)."""
+    return config.model_dump(mode="json", by_alias=True)
+
+
+def config_sha256(config: EpecConfig) -> str:
+    """SHA-256 of the canonical JSON form of the configuration (uplink provenance)."""
+    blob = json.dumps(config_to_dict(config), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode("utf-8")).hexdigest()
+
+
+def save_config(config: EpecConfig, path: str | Path) -> None:
+    """Write a configuration as YAML, atomically."""
+    from epec_ground.fileio import atomic_write_text
+
+    atomic_write_text(Path(path), yaml.safe_dump(config_to_dict(config), sort_keys=False))
