@@ -63,6 +63,7 @@ class ChecksConfig(_Section):
     vicinity_min_neighbours: int = Field(3, ge=1)
     max_joint_step_rad: float = Field(0.35, gt=0)
     ik_consistency_m: float = Field(1e-4, gt=0)
+    ik_consistency_rad: float = Field(1e-3, gt=0)
 
 
 class CorrectionConfig(_Section):

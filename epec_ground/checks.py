@@ -1,0 +1,240 @@
+"""Sanity checks on a measurement and on the command made from it (paper §3.2, §3.3, §6).
+
+Each check is a small function returning one :class:`Check` that records what was measured
+(``value``) and the limit it was held to (``limit``), so an uplink file and a report can show
+why an observation was accepted or rejected. ``epec-correct`` runs all of them;
+``epec-review`` reruns the command-side ones on an uplink file.
+
+The paper's closing remark (§6) motivates the two correction checks: "checks on the
+correction vector would no doubt need to be implemented to prevent incorrectly detected
+fiducials from commanding a large, incorrect motion. Although a simple magnitude check might
+be sufficient, comparing correction vector determined online to vectors previously calculated
+in the same vicinity would provide a good indication of incorrect corrections."
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from epec_ground.config import ChecksConfig, DetectorConfig
+
+
+@dataclass(frozen=True)
+class Check:
+    """One sanity check: its name, the outcome, the measured value and the limit it met.
+
+    ``value`` and ``limit`` are in SI units (metres, radians) or are unitless scores;
+    either is ``None`` when the check is a yes/no outcome (e.g. IK reachability).
+    """
+
+    name: str
+    passed: bool
+    value: float | None
+    limit: float | None
+    detail: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"name", "passed", "value", "limit"}`` plus ``"detail"`` when it is not empty."""
+        out: dict[str, Any] = {
+            "name": self.name,
+            "passed": bool(self.passed),
+            "value": _finite_or_none(self.value),
+            "limit": _finite_or_none(self.limit),
+        }
+        if self.detail:
+            out["detail"] = self.detail
+        return out
+
+    def reason(self) -> str:
+        """One line saying why the check failed (or passed), for summaries and stderr."""
+        if self.value is None or self.limit is None:
+            text = self.name
+        else:
+            text = f"{self.name} {_fmt(self.value)} (limit {_fmt(self.limit)})"
+        return f"{text}: {self.detail}" if self.detail else text
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.6g}" if math.isfinite(x) else "nan"
+
+
+def _norm(vector: Sequence[float] | np.ndarray) -> float:
+    return float(np.linalg.norm(np.asarray(vector, dtype=float).reshape(3)))
+
+
+def failed(checks: Sequence[Check]) -> list[Check]:
+    """The checks that did not pass, in order."""
+    return [c for c in checks if not c.passed]
+
+
+# --- measurement-side checks (paper §3.2, §3.3) ---------------------------------------------
+
+
+def check_ray_gap(ray_gap_m: float | None, cfg: ChecksConfig) -> Check:
+    """Stereo ray gap (paper §3.3, eq. 4): the distance between the two rays' closest points.
+
+    A large gap means the two eyes detected different things; NaN (no intersection) fails."""
+    value = float("nan") if ray_gap_m is None else float(ray_gap_m)
+    passed = math.isfinite(value) and value <= cfg.max_ray_gap_m
+    detail = "" if math.isfinite(value) else "rays could not be triangulated"
+    return Check("ray_gap", passed, value, cfg.max_ray_gap_m, detail)
+
+
+def check_correction_magnitude(correction_m: Sequence[float] | np.ndarray | None,
+                               cfg: ChecksConfig) -> Check:
+    """|correction| within ``max_correction_m`` (paper §6): a wrong detection must never
+    command a large motion."""
+    value = float("nan") if correction_m is None else _norm(correction_m)
+    passed = math.isfinite(value) and value <= cfg.max_correction_m
+    detail = "" if math.isfinite(value) else "no correction vector"
+    return Check("correction_magnitude", passed, value, cfg.max_correction_m, detail)
+
+
+def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
+                   neighbours: Sequence[Any], cfg: ChecksConfig) -> Check:
+    """Consistency with earlier corrections in the same workspace vicinity (paper §6).
+
+    ``neighbours`` are ``history.CorrectionNeighbour`` records (``correction_m``,
+    ``distance_m``); those farther than ``cfg.vicinity_radius_m`` are ignored. The reference
+    is the component-wise median of the neighbours' corrections, so one bad earlier
+    correction cannot move it; the value is the distance of this correction from that median
+    and the limit is ``cfg.vicinity_tolerance_m``. With fewer than
+    ``cfg.vicinity_min_neighbours`` neighbours there is nothing to compare with and the check
+    passes with detail "no history nearby".
+    """
+    near = [n for n in neighbours if float(n.distance_m) <= cfg.vicinity_radius_m]
+    if len(near) < cfg.vicinity_min_neighbours:
+        detail = "no history nearby" if not near else (
+            f"no history nearby ({len(near)} earlier corrections within "
+            f"{cfg.vicinity_radius_m:g} m, {cfg.vicinity_min_neighbours} needed)")
+        return Check("vicinity", True, None, cfg.vicinity_tolerance_m, detail)
+    if correction_m is None:
+        return Check("vicinity", False, None, cfg.vicinity_tolerance_m, "no correction vector")
+    earlier_m = np.array([np.asarray(n.correction_m, dtype=float).reshape(3) for n in near])
+    median_m = np.median(earlier_m, axis=0)
+    deviation_m = _norm(np.asarray(correction_m, dtype=float) - median_m)
+    passed = math.isfinite(deviation_m) and deviation_m <= cfg.vicinity_tolerance_m
+    detail = (f"median of {len(near)} earlier corrections within {cfg.vicinity_radius_m:g} m: "
+              f"[{median_m[0]:.5f}, {median_m[1]:.5f}, {median_m[2]:.5f}] m")
+    return Check("vicinity", passed, deviation_m, cfg.vicinity_tolerance_m, detail)
+
+
+def check_detection(detection: Any, eye: str, cfg: DetectorConfig) -> list[Check]:
+    """The fiducial detection metrics of one eye (paper §3.2): found, score, ring contrast
+    and aspect ratio against the predicted one.
+
+    ``detection`` is an ``epec_ground.fiducial.Detection``; ``eye`` is ``"left"`` or
+    ``"right"`` and names the checks (``score_left``...). Contrast is compared by magnitude:
+    the ring may be brighter or darker than the face (SPEC §1). The aspect error is the
+    relative difference ``|aspect / predicted_aspect - 1|``.
+    """
+    eye = eye.lower()
+    found = bool(getattr(detection, "found", False))
+    reasons = tuple(getattr(detection, "reasons", ()) or ())
+    checks = [Check(f"detected_{eye}", found, None, None,
+                    "" if found else "; ".join(reasons) or "fiducial not found")]
+    score = _as_float(getattr(detection, "score", None))
+    checks.append(Check(f"score_{eye}", math.isfinite(score) and score >= cfg.min_score,
+                        score, cfg.min_score))
+    contrast = abs(_as_float(getattr(detection, "contrast", None)))
+    checks.append(Check(f"contrast_{eye}",
+                        math.isfinite(contrast) and contrast >= cfg.min_contrast,
+                        contrast, cfg.min_contrast))
+    aspect = _as_float(getattr(detection, "aspect_ratio", None))
+    predicted = _as_float(getattr(detection, "predicted_aspect_ratio", None))
+    if math.isfinite(aspect) and math.isfinite(predicted) and predicted > 0:
+        aspect_error = abs(aspect / predicted - 1.0)
+    else:
+        aspect_error = float("nan")
+    checks.append(Check(f"aspect_{eye}",
+                        math.isfinite(aspect_error) and aspect_error <= cfg.max_aspect_error,
+                        aspect_error, cfg.max_aspect_error))
+    return checks
+
+
+def _as_float(x: Any) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+# --- command-side checks (paper §3.4) --------------------------------------------------------
+
+
+def check_reachability(target_id: str, error: Exception | None) -> Check:
+    """Inverse kinematics found a solution (``error`` is None) or not (its message)."""
+    if error is None:
+        return Check("ik_reachable", True, None, None)
+    reason = getattr(error, "reason", None) or str(error)
+    return Check("ik_reachable", False, None, None, f"target {target_id}: {reason}")
+
+
+def check_joint_limits(arm: Any, joints_rad: Sequence[float] | np.ndarray) -> Check:
+    """Every commanded joint inside the arm's limits.
+
+    The value is the smallest margin to a limit in radians (negative when outside), the
+    limit is 0."""
+    q = np.asarray(joints_rad, dtype=float).reshape(-1)
+    limits = np.asarray(arm.joint_limits_rad, dtype=float).reshape(-1, 2)
+    margins = np.minimum(q - limits[:, 0], limits[:, 1] - q)
+    worst = int(np.argmin(margins))
+    margin = float(margins[worst])
+    passed = bool(np.all(np.isfinite(q))) and margin >= 0.0 and bool(arm.within_limits(q))
+    detail = "" if passed else (
+        f"joint {worst + 1} at {q[worst]:.5f} rad, limits "
+        f"[{limits[worst, 0]:.5f}, {limits[worst, 1]:.5f}] rad")
+    return Check("joint_limits", passed, margin, 0.0, detail)
+
+
+def check_joint_step(joints_cmd_rad: Sequence[float] | np.ndarray,
+                     joints_imaged_rad: Sequence[float] | np.ndarray,
+                     cfg: ChecksConfig) -> Check:
+    """Largest joint motion from the imaged configuration to the command.
+
+    A correction of a few millimetres moves each joint a little; a large step means IK
+    jumped to another branch, which EPEC's locality (paper §4.2.4) does not cover."""
+    step = np.abs(np.asarray(joints_cmd_rad, dtype=float).reshape(-1)
+                  - np.asarray(joints_imaged_rad, dtype=float).reshape(-1))
+    worst = int(np.argmax(step))
+    value = float(step[worst])
+    passed = math.isfinite(value) and value <= cfg.max_joint_step_rad
+    detail = "" if passed else f"joint {worst + 1} moves {value:.4f} rad"
+    return Check("joint_step", passed, value, cfg.max_joint_step_rad, detail)
+
+
+def check_ik_consistency(arm: Any, joints_rad: Sequence[float] | np.ndarray,
+                         position_m: Sequence[float] | np.ndarray,
+                         approach: Sequence[float] | np.ndarray, tool: str,
+                         gravity: Sequence[float] | np.ndarray | None,
+                         cfg: ChecksConfig) -> Check:
+    """Forward kinematics of the commanded joints lands on the commanded position and
+    approach: position within ``cfg.ik_consistency_m``, approach within
+    ``cfg.ik_consistency_rad``. The value is the position difference in metres."""
+    pose = arm.forward(np.asarray(joints_rad, dtype=float), tool=tool,
+                       gravity=None if gravity is None else np.asarray(gravity, dtype=float))
+    position_error_m = _norm(np.asarray(pose.position, dtype=float)
+                             - np.asarray(position_m, dtype=float))
+    a_cmd = np.asarray(approach, dtype=float).reshape(3)
+    a_cmd = a_cmd / np.linalg.norm(a_cmd)
+    a_fk = np.asarray(pose.approach, dtype=float).reshape(3)
+    cos_angle = float(np.clip(np.dot(a_cmd, a_fk) / np.linalg.norm(a_fk), -1.0, 1.0))
+    approach_error_rad = math.acos(cos_angle)
+    passed = (math.isfinite(position_error_m) and position_error_m <= cfg.ik_consistency_m
+              and approach_error_rad <= cfg.ik_consistency_rad)
+    detail = f"approach differs by {approach_error_rad:.2e} rad"
+    if approach_error_rad > cfg.ik_consistency_rad:
+        detail += f" (limit {cfg.ik_consistency_rad:g} rad)"
+    return Check("ik_consistency", passed, position_error_m, cfg.ik_consistency_m, detail)

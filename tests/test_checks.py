@@ -1,0 +1,148 @@
+"""Sanity checks: each records value and limit, and fails where it must (paper §3.2, §6)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from epec_ground.checks import (
+    Check,
+    check_correction_magnitude,
+    check_detection,
+    check_ik_consistency,
+    check_joint_limits,
+    check_joint_step,
+    check_ray_gap,
+    check_reachability,
+    check_vicinity,
+    failed,
+)
+from epec_ground.config import ChecksConfig, DetectorConfig
+from epec_ground.errors import UnreachableError
+
+CFG = ChecksConfig()
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    correction_m: tuple[float, float, float]
+    distance_m: float
+
+
+def test_check_to_dict_has_the_contract_keys_and_detail_only_when_given():
+    assert Check("ray_gap", True, 0.0004, 0.003).to_dict() == {
+        "name": "ray_gap", "passed": True, "value": 0.0004, "limit": 0.003}
+    d = Check("vicinity", True, None, 0.004, "no history nearby").to_dict()
+    assert d["detail"] == "no history nearby" and d["value"] is None
+    assert Check("ray_gap", False, float("nan"), 0.003).to_dict()["value"] is None
+
+
+def test_ray_gap_passes_below_the_limit_and_fails_above_or_nan():
+    assert check_ray_gap(0.0004, CFG).passed
+    c = check_ray_gap(0.01, CFG)
+    assert not c.passed and c.value == 0.01 and c.limit == CFG.max_ray_gap_m
+    assert "ray_gap 0.01 (limit 0.003)" in c.reason()
+    assert not check_ray_gap(float("nan"), CFG).passed
+    assert not check_ray_gap(None, CFG).passed
+
+
+def test_correction_magnitude_blocks_a_large_motion():
+    assert check_correction_magnitude([0.005, -0.004, 0.001], CFG).passed
+    big = check_correction_magnitude([0.02, 0.02, 0.02], CFG)
+    assert not big.passed
+    assert big.value == pytest.approx(math.sqrt(3) * 0.02)
+
+
+def test_vicinity_passes_without_enough_history():
+    c = check_vicinity([0.02, 0, 0], [Neighbour((0.0, 0.0, 0.0), 0.01)], CFG)
+    assert c.passed and c.value is None and "no history nearby" in c.detail
+
+
+def test_vicinity_is_robust_to_one_bad_neighbour_and_catches_an_outlier():
+    good = [Neighbour((0.005 + 1e-4 * k, -0.004, 0.001), 0.02 * k) for k in range(4)]
+    bad = [Neighbour((0.5, 0.5, 0.5), 0.03)]
+    consistent = check_vicinity([0.0052, -0.0041, 0.0011], good + bad, CFG)
+    assert consistent.passed and consistent.value < 1e-3
+    outlier = check_vicinity([0.015, -0.004, 0.001], good + bad, CFG)
+    assert not outlier.passed and outlier.value > CFG.vicinity_tolerance_m
+
+
+def test_vicinity_ignores_neighbours_beyond_the_radius():
+    far = [Neighbour((0.03, 0.0, 0.0), CFG.vicinity_radius_m * 2)] * 5
+    assert check_vicinity([0.0, 0.0, 0.0], far, CFG).passed
+
+
+@dataclass(frozen=True)
+class FakeDetection:
+    found: bool
+    score: float
+    contrast: float
+    aspect_ratio: float
+    predicted_aspect_ratio: float
+    reasons: tuple[str, ...] = ()
+
+
+def test_detection_checks_name_the_eye_and_use_contrast_magnitude():
+    det_cfg = DetectorConfig(min_score=0.5, min_contrast=20.0, max_aspect_error=0.1)
+    checks = check_detection(FakeDetection(True, 0.8, -35.0, 0.62, 0.60), "left", det_cfg)
+    assert [c.name for c in checks] == ["detected_left", "score_left", "contrast_left",
+                                        "aspect_left"]
+    assert not failed(checks)
+    bad = check_detection(FakeDetection(False, 0.2, 5.0, 0.9, 0.6, ("no peak",)), "right",
+                          det_cfg)
+    assert [c.name for c in failed(bad)] == ["detected_right", "score_right",
+                                             "contrast_right", "aspect_right"]
+    assert bad[0].detail == "no peak"
+
+
+def test_reachability_records_the_error_message():
+    assert check_reachability("T1", None).passed
+    c = check_reachability("T1", UnreachableError("position 1.2 m from the shoulder"))
+    assert not c.passed and "T1" in c.detail and "shoulder" in c.detail
+
+
+@dataclass(frozen=True)
+class Pose:
+    position: np.ndarray
+    approach: np.ndarray
+
+
+class PlanarArm:
+    """A stand-in arm: position = the first three joints, approach = +z."""
+
+    joint_limits_rad = np.array([[-1.0, 1.0]] * 5)
+
+    def within_limits(self, q):
+        q = np.asarray(q)
+        return bool(np.all((q >= -1.0) & (q <= 1.0)))
+
+    def forward(self, q, tool="MB", gravity=None):
+        q = np.asarray(q, dtype=float)
+        return Pose(q[:3].copy(), np.array([0.0, 0.0, 1.0]))
+
+
+def test_joint_limits_value_is_the_smallest_margin():
+    arm = PlanarArm()
+    ok = check_joint_limits(arm, [0.5, 0.0, 0.0, 0.0, -0.9])
+    assert ok.passed and ok.value == pytest.approx(0.1)
+    out = check_joint_limits(arm, [0.5, 0.0, 1.2, 0.0, 0.0])
+    assert not out.passed and out.value == pytest.approx(-0.2) and "joint 3" in out.detail
+
+
+def test_joint_step_flags_a_branch_jump():
+    assert check_joint_step([0.1, 0.2, 0.3, 0.4, 0.5], [0.1, 0.21, 0.3, 0.4, 0.5], CFG).passed
+    jump = check_joint_step([0.1, 0.2, 2.3, 0.4, 0.5], [0.1, 0.2, 0.3, 0.4, 0.5], CFG)
+    assert not jump.passed and jump.value == pytest.approx(2.0) and "joint 3" in jump.detail
+
+
+def test_ik_consistency_compares_forward_kinematics_with_the_command():
+    arm = PlanarArm()
+    q = [0.9, 0.1, 0.2, 0.0, 0.0]
+    assert check_ik_consistency(arm, q, [0.9, 0.1, 0.2], [0, 0, 1], "MB", None, CFG).passed
+    off = check_ik_consistency(arm, q, [0.9, 0.1, 0.2005], [0, 0, 1], "MB", None, CFG)
+    assert not off.passed and off.value == pytest.approx(5e-4)
+    tilted = check_ik_consistency(arm, q, [0.9, 0.1, 0.2], [0, 0.1, 1], "MB", None, CFG)
+    assert not tilted.passed and "approach" in tilted.detail
