@@ -1,0 +1,161 @@
+"""Lab products: a PNG or TIFF image (8 or 16 bit) beside a YAML sidecar (SPEC §3).
+
+The sidecar carries the same fields as a PDS3 label under readable keys::
+
+    vehicle: MER1
+    instrument: FRONT_HAZCAM_LEFT     # camera and eye; or camera: FRONT_HAZCAM + eye: LEFT
+    product_id: lab_0001_L            # optional: defaults to the image file's stem
+    sol: 12
+    sclk: 1000.25                     # seconds
+    motion_counter: [1, 0, 3]         # optional (SITE, DRIVE, IDD); pairs need equal values
+    camera_model: {model_type: CAHVOR, c: [...], ...}   # or a path relative to the sidecar
+    joints_rad: [q1, q2, q3, q4, q5]
+    gravity: [gx, gy, gz]             # optional, rover frame
+
+The sidecar is ``<image>.yaml`` (``frame.png.yaml``) or, failing that, the image's stem with
+``.yaml`` (``frame.yaml``). YAML is read with ``safe_load``: tags never execute.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+
+from camera_models import CameraModelError, load_model
+from epec_ground.downlink.product import (
+    MAX_IMAGE_PIXELS,
+    Product,
+    split_instrument,
+    validate_gravity,
+    validate_joints,
+)
+from epec_ground.errors import InputError
+
+LAB_IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
+
+
+class LabSidecar(BaseModel):
+    """The YAML sidecar of a lab product."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    schema_: str | None = None
+    vehicle: str
+    instrument: str | None = None
+    camera: str | None = None
+    eye: str | None = None
+    product_id: str | None = None
+    sol: int
+    sclk: float
+    motion_counter: list[int] = [0, 0, 0]
+    camera_model: dict | str
+    joints_rad: list[float] | None = None
+    gravity: list[float] | None = None
+
+    @field_validator("vehicle")
+    @classmethod
+    def _upper(cls, value: str) -> str:
+        return value.strip().upper()
+
+
+def sidecar_path(image_path: str | Path) -> Path | None:
+    """The sidecar of a lab image, or None when neither naming exists."""
+    image_path = Path(image_path)
+    for candidate in (image_path.with_name(image_path.name + ".yaml"),
+                      image_path.with_suffix(".yaml")):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _read_sidecar(path: Path) -> LabSidecar:
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"cannot read sidecar: {exc.strerror or exc}", path=path) from exc
+    except UnicodeDecodeError as exc:
+        raise InputError("sidecar is not UTF-8 text", path=path) from exc
+    except yaml.YAMLError as exc:
+        raise InputError(f"sidecar is not valid YAML: {str(exc).splitlines()[0]}",
+                         path=path) from exc
+    if not isinstance(raw, dict):
+        raise InputError("sidecar must be a mapping of keys", path=path)
+    if "schema" in raw:
+        raw["schema_"] = raw.pop("schema")
+    try:
+        return LabSidecar.model_validate(raw)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise InputError(f"sidecar field {where}: {first['msg']}", path=path) from exc
+
+
+def _read_image(path: Path) -> np.ndarray:
+    data = np.fromfile(path, dtype=np.uint8) if path.stat().st_size else np.empty(0, np.uint8)
+    if data.size == 0:
+        raise InputError("empty image file", path=path)
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError("not a readable PNG/TIFF image", path=path)
+    if image.ndim != 2:
+        raise InputError(f"image has {image.shape[2]} channels; a single-band image is needed",
+                         path=path)
+    if image.dtype not in (np.uint8, np.uint16):
+        raise InputError(f"image samples are {image.dtype}; 8- or 16-bit integers are needed",
+                         path=path)
+    if image.size > MAX_IMAGE_PIXELS:
+        raise InputError(f"image of {image.shape} exceeds the pixel limit", path=path)
+    image = image.astype(np.uint16)
+    image.setflags(write=False)
+    return image
+
+
+def read_lab(image_path: str | Path) -> Product:
+    """Read a lab product (image + sidecar). Raises InputError naming the file and reason."""
+    image_path = Path(image_path)
+    side = sidecar_path(image_path)
+    if side is None:
+        raise InputError(f"no sidecar ({image_path.name}.yaml) beside the image", path=image_path)
+    meta = _read_sidecar(side)
+    if meta.instrument:
+        camera, eye = split_instrument(meta.instrument, meta.eye, side)
+    else:
+        if not meta.camera or not meta.eye:
+            raise InputError("sidecar needs instrument, or camera and eye", path=side)
+        camera, eye = split_instrument(f"{meta.camera}_{meta.eye}", meta.eye, side)
+    model_source = meta.camera_model
+    if isinstance(model_source, str):
+        model_path = (side.parent / model_source).resolve()
+        if side.parent.resolve() not in model_path.parents:
+            raise InputError(f"camera_model path {model_source!r} leaves the downlink folder",
+                             path=side)
+        model_source = model_path
+    try:
+        model = load_model(model_source)
+    except (CameraModelError, OSError, ValueError, TypeError, KeyError) as exc:
+        raise InputError(f"camera_model is malformed: {exc}", path=side) from exc
+    joints = None if meta.joints_rad is None else validate_joints(meta.joints_rad, side)
+    gravity = None if meta.gravity is None else validate_gravity(meta.gravity, side)
+    if not 0 <= meta.sol < 100000:
+        raise InputError(f"sol {meta.sol} is out of range", path=side)
+    if not np.isfinite(meta.sclk):
+        raise InputError("sclk is not finite", path=side)
+    try:
+        image = _read_image(image_path)
+        digest = hashlib.sha256(image_path.read_bytes() + side.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}", path=image_path) from exc
+    product_id = meta.product_id or image_path.stem
+    if any(c in product_id for c in "/\\\0") or product_id.startswith("."):
+        raise InputError(f"product_id {product_id!r} is not a product identifier", path=side)
+    return Product(
+        path=str(image_path), sha256=digest, product_id=product_id, vehicle=meta.vehicle,
+        instrument=f"{camera}_{eye}", camera=camera, eye=eye, sol=meta.sol,
+        sclk_s=float(meta.sclk), motion_counter=tuple(meta.motion_counter), camera_model=model,
+        joints_rad=joints, gravity=gravity, image_dn=image, kind="lab",
+    )

@@ -1,0 +1,58 @@
+"""Scan one sol's downlink directory: every product read, every problem named (SPEC §3)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES, read_lab
+from epec_ground.downlink.pds3 import is_pds3_path, read_pds3
+from epec_ground.downlink.product import Problem, Product
+from epec_ground.errors import EpecError, InputError
+
+
+def product_paths(directory: str | Path) -> list[Path]:
+    """Image product files of a downlink directory, sorted by name (not recursive).
+
+    Raises InputError when the directory itself cannot be listed.
+    """
+    directory = Path(directory)
+    try:
+        entries = sorted(p for p in directory.iterdir())
+    except OSError as exc:
+        raise InputError(f"cannot list downlink directory: {exc.strerror or exc}",
+                         path=directory) from exc
+    return [p for p in entries
+            if p.is_file() and (is_pds3_path(p) or p.suffix.lower() in LAB_IMAGE_SUFFIXES)]
+
+
+def read_product(path: str | Path) -> Product:
+    """Read one product by its suffix: ``.IMG`` as PDS3, PNG/TIFF as a lab product."""
+    return read_pds3(path) if is_pds3_path(path) else read_lab(path)
+
+
+def scan_downlink(directory: str | Path) -> tuple[list[Product], list[Problem]]:
+    """Read every product in ``directory``; a bad one becomes a Problem and the rest go on.
+
+    Duplicate product ids keep the first file (by name) and name the others.
+    """
+    products: list[Product] = []
+    problems: list[Problem] = []
+    seen: dict[str, str] = {}
+    for path in product_paths(directory):
+        try:
+            product = read_product(path)
+        except EpecError as exc:
+            problems.append(Problem(str(path), exc.reason))
+            continue
+        except MemoryError:
+            problems.append(Problem(str(path), "not enough memory to read the image"))
+            continue
+        if product.product_id in seen:
+            first = Path(seen[product.product_id]).name
+            problems.append(Problem(
+                str(path), f"duplicate product {product.product_id} (already read from {first})"
+            ))
+            continue
+        seen[product.product_id] = str(path)
+        products.append(product)
+    return products, problems

@@ -1,0 +1,124 @@
+"""PDS3 reader and writer: real MER EDRs load exactly; labels that lie are named."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from epec_ground.downlink.pds3 import read_pds3, write_pds3
+from epec_ground.errors import InputError
+
+REAL = {
+    "1F483288473EFFCMUFP1214L0M1.IMG": ("MER1", "FRONT_HAZCAM", 4000, "CAHVORE"),
+    "1F490747543EFFCNY9P1214L0M1.IMG": ("MER1", "FRONT_HAZCAM", 4084, "CAHVORE"),
+    "2n292280938effb100p0703l0m1.img": ("MER2", "NAVCAM", None, "CAHVOR"),
+    "2n295043924fflb1dnp1979l0m1.img": ("MER2", "NAVCAM", None, "CAHV"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(REAL))
+def test_real_mer_products_load(mer_data_dir, name):
+    vehicle, camera, sol, kind = REAL[name]
+    product = read_pds3(mer_data_dir / name)
+    assert (product.vehicle, product.camera, product.eye) == (vehicle, camera, "LEFT")
+    assert product.camera_model.kind == kind
+    assert product.image_dn.shape == (1024, 1024)
+    assert product.image_dn.dtype == np.uint16
+    assert int(product.image_dn.max()) <= 4095
+    assert 0 < float(product.image_dn.mean()) < 4095
+    if sol is not None:
+        assert product.sol == sol
+    assert product.joints_rad is not None and product.joints_rad.shape == (5,)
+    assert len(product.sha256) == 64
+
+
+def test_real_hazcam_telemetry_values(mer_data_dir):
+    product = read_pds3(mer_data_dir / "1F483288473EFFCMUFP1214L0M1.IMG")
+    assert product.product_id == "1F483288473EFFCMUFP1214L0M1"
+    assert product.sclk_s == pytest.approx(483288473.496)
+    assert product.motion_counter == (194, 835, 1, 0, 0)
+    np.testing.assert_array_equal(product.joints_rad,
+                                  [-0.11828, -0.900024, 0.500028, 1.57071, -1.57093])
+    g = np.array([0.0471938, -0.155783, 0.986663])
+    np.testing.assert_allclose(product.gravity, g / np.linalg.norm(g))
+    np.testing.assert_array_equal(product.camera_model.c, [0.609331, -0.041064, -0.233849])
+    assert product.camera_model.linearity == pytest.approx(0.37)
+
+
+def _model(mer_data_dir):
+    return read_pds3(mer_data_dir / "1F483288473EFFCMUFP1214L0M1.IMG").camera_model
+
+
+def _write(tmp_path, mer_data_dir, **overrides):
+    rng = np.random.default_rng(1)
+    image = rng.integers(0, 4096, size=(64, 96), dtype=np.uint16)
+    kwargs = dict(product_id="1F000000001EFFTEST0001L0M1", vehicle="MER1",
+                  instrument_id="FRONT_HAZCAM_LEFT", sol=12, sclk_s=1000.25,
+                  motion_counter=(1, 2, 3, 0, 0), camera_model=_model(mer_data_dir),
+                  joints_rad=[0.1, -0.2, 0.3, -0.4, 0.5], gravity=[0.0, 0.0, 1.0])
+    kwargs.update(overrides)
+    path = write_pds3(tmp_path / "P.IMG", image, **kwargs)
+    return path, image
+
+
+def test_write_read_round_trip(tmp_path, mer_data_dir):
+    path, image = _write(tmp_path, mer_data_dir)
+    product = read_pds3(path)
+    np.testing.assert_array_equal(product.image_dn, image)
+    assert product.sol == 12 and product.sclk_s == 1000.25 and product.eye == "LEFT"
+    np.testing.assert_array_equal(product.joints_rad, [0.1, -0.2, 0.3, -0.4, 0.5])
+    np.testing.assert_array_equal(product.gravity, [0.0, 0.0, 1.0])
+    original = _model(mer_data_dir)
+    for name in ("c", "a", "h", "v", "o", "r", "e"):
+        np.testing.assert_array_equal(getattr(product.camera_model, name), getattr(original, name))
+    assert (path.stat().st_size % (96 * 2)) == 0
+
+
+def _mutate_label(path, old: bytes, new: bytes):
+    data = path.read_bytes()
+    assert old in data
+    path.write_bytes(data.replace(old, new, 1))
+
+
+@pytest.mark.parametrize(
+    "old, new, reason",
+    [
+        (b"= 64\r\n", b"= 640000\r\n", "truncated"),
+        (b"LINE_SAMPLES                  = 96", b"LINE_SAMPLES                  = 99999999",
+         "pixel limit"),
+        (b"MSB_INTEGER", b"IEEE_REAL  ", "SAMPLE_TYPE"),
+        (b"SAMPLE_BITS                   = 16", b"SAMPLE_BITS                   = 12",
+         "SAMPLE_BITS"),
+        (b"GEOMETRIC_CAMERA_MODEL", b"GEOMETRIC_CAMERA_MODEX", "GEOMETRIC_CAMERA_MODEL"),
+        (b"PLANET_DAY_NUMBER", b"PLANET_DAY_NUMBEX", "PLANET_DAY_NUMBER"),
+        (b"(0.1,-0.2,0.3,-0.4,0.5)", b"(0.1,-0.2,0.3,-0.4)    ", "expected 5"),
+        (b"(0.1,-0.2,0.3,-0.4,0.5)", b"(0.1,-0.2,0.3,-0.4,1e9)", "absurd"),
+        (b"PDS_VERSION_ID", b"XDS_VERSION_ID", "not a PDS3"),
+    ],
+)
+def test_lying_labels_are_named(tmp_path, mer_data_dir, old, new, reason):
+    path, _ = _write(tmp_path, mer_data_dir)
+    _mutate_label(path, old, new)
+    with pytest.raises(InputError) as err:
+        read_pds3(path)
+    assert reason in str(err.value)
+    assert str(path) in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_truncated_file_and_empty_file(tmp_path, mer_data_dir):
+    path, _ = _write(tmp_path, mer_data_dir)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) - 10])
+    with pytest.raises(InputError, match="truncated"):
+        read_pds3(path)
+    path.write_bytes(b"")
+    with pytest.raises(InputError, match="empty"):
+        read_pds3(path)
+
+
+def test_non_ascii_label(tmp_path, mer_data_dir):
+    path, _ = _write(tmp_path, mer_data_dir)
+    _mutate_label(path, b"FRONT_HAZCAM_LEFT", "FRONT_HAZCAM_LÉFT".encode("latin1"))
+    with pytest.raises(InputError, match="not ASCII"):
+        read_pds3(path)
