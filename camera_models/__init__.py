@@ -1,0 +1,13 @@
+"""JPL camera models (CAHV, CAHVOR, CAHVORE) in pure numpy, agreeing with JPL's cmod library.
+
+See ``docs/internals.md`` for the contract. Pixels are (x = sample, y = line), 0-based,
+(0, 0) the centre of the top-left pixel; lengths in metres; frames are the caller's (the
+rover frame in EPEC Ground).
+"""
+
+from ._base import CameraModel, CameraModelError
+from .cahv import CAHV
+from .cahvor import CAHVOR
+from .cahvore import CAHVORE
+
+__all__ = ["CAHV", "CAHVOR", "CAHVORE", "CameraModel", "CameraModelError"]
