@@ -1,0 +1,182 @@
+"""Designated targets of a sol, ``targets.yaml`` (SPEC §3), and their association with pairs.
+
+A target is a point designated in a stereo pair (paper §3.1) with the approach the
+instrument must take. A pair belongs to a target when the target lists the pair's product
+ids under ``observations``; otherwise to the target nearest to the pair's kinematic
+fiducial position within ``pairing.association_radius_m``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from epec_ground.errors import InputError
+
+#: Product ids and target ids are plain names: they end up in file names and SQL rows.
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
+
+#: A targets file larger than this is not a list of designated targets.
+MAX_TARGETS_BYTES = 1 << 20
+
+
+def _plain_name(value: str, what: str) -> str:
+    if not isinstance(value, str) or not _NAME_RE.match(value) or ".." in value:
+        raise ValueError(f"{what} must be a plain name (letters, digits, '_', '-', '.'; "
+                         f"no path), got {value!r}")
+    return value
+
+
+class Target(BaseModel):
+    """One designated target: where the tool goes and how it approaches."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    id: str
+    position_m: tuple[float, float, float]
+    approach: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    tool: str = "MB"
+    observations: tuple[str, ...] = ()
+
+    @field_validator("id")
+    @classmethod
+    def _id_is_plain(cls, v: str) -> str:
+        return _plain_name(v, "target id")
+
+    @field_validator("observations", mode="before")
+    @classmethod
+    def _observations_list(cls, v):
+        if v is None:
+            return ()
+        if isinstance(v, str):
+            raise ValueError("observations must be a list of product ids")
+        return v
+
+    @field_validator("observations")
+    @classmethod
+    def _observations_are_product_ids(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        return tuple(_plain_name(s, "observation product id") for s in v)
+
+    @field_validator("position_m")
+    @classmethod
+    def _finite_position(cls, v):
+        if not np.all(np.isfinite(v)):
+            raise ValueError("position_m must be finite")
+        return v
+
+    @field_validator("approach")
+    @classmethod
+    def _unit_approach(cls, v):
+        a = np.asarray(v, dtype=float)
+        norm = float(np.linalg.norm(a))
+        if not np.all(np.isfinite(a)) or not 0.9 < norm < 1.1:
+            raise ValueError(f"approach must be a unit vector, got {list(v)} (norm {norm:.3g})")
+        return tuple(float(x) for x in a / norm)
+
+    @property
+    def position(self) -> np.ndarray:
+        """Designated position (3,) in the rover frame, metres."""
+        return np.asarray(self.position_m, dtype=float)
+
+    @property
+    def approach_vector(self) -> np.ndarray:
+        """Unit tool z-axis (3,) at placement."""
+        return np.asarray(self.approach, dtype=float)
+
+
+class TargetSet(BaseModel):
+    """The whole ``targets.yaml``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    schema_: str = Field("epec-targets/1", alias="schema")
+    vehicle: str
+    targets: tuple[Target, ...] = ()
+
+    @field_validator("schema_")
+    @classmethod
+    def _known_schema(cls, v: str) -> str:
+        if v != "epec-targets/1":
+            raise ValueError(f"unknown schema {v!r} (expected 'epec-targets/1')")
+        return v
+
+    @field_validator("targets", mode="before")
+    @classmethod
+    def _targets_list(cls, v):
+        return () if v is None else v
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> TargetSet:
+        seen: set[str] = set()
+        claimed: dict[str, str] = {}
+        for t in self.targets:
+            if t.id in seen:
+                raise ValueError(f"target id {t.id} appears twice")
+            seen.add(t.id)
+            for pid in t.observations:
+                if pid in claimed and claimed[pid] != t.id:
+                    raise ValueError(f"product {pid} is listed under targets {claimed[pid]} "
+                                     f"and {t.id}")
+                claimed[pid] = t.id
+        return self
+
+    def by_id(self, target_id: str) -> Target:
+        for t in self.targets:
+            if t.id == target_id:
+                return t
+        raise KeyError(target_id)
+
+
+def load_targets(path: str | Path) -> TargetSet:
+    """Read and validate a ``targets.yaml`` (``yaml.safe_load`` only).
+
+    Raises ``InputError`` naming the file and the first problem."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_TARGETS_BYTES:
+            raise InputError(f"targets file is {size} bytes, more than {MAX_TARGETS_BYTES}",
+                             path=path)
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"cannot read targets: {exc.strerror or exc}", path=path) from exc
+    except UnicodeDecodeError as exc:
+        raise InputError("targets file is not UTF-8 text", path=path) from exc
+    except yaml.YAMLError as exc:
+        raise InputError(f"targets file is not valid YAML: {str(exc).splitlines()[0]}",
+                         path=path) from exc
+    if not isinstance(raw, dict):
+        raise InputError("targets file must be a mapping with schema, vehicle, targets",
+                         path=path)
+    try:
+        return TargetSet.model_validate(raw)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
+        msg = first["msg"].removeprefix("Value error, ")
+        raise InputError(f"invalid targets at {where}: {msg}", path=path) from exc
+
+
+def associate(product_ids: Sequence[str], kinematic_position_m: np.ndarray,
+              targets: Sequence[Target], association_radius_m: float) -> str | None:
+    """The id of the target a pair belongs to, or None (SPEC §3).
+
+    A target that lists one of ``product_ids`` under ``observations`` wins. Otherwise the
+    pair goes to the nearest target, within ``association_radius_m``, among the targets
+    that list no observations: a target with an explicit list gets exactly those pairs
+    (ties go to the first in the file)."""
+    for t in targets:
+        if any(pid in t.observations for pid in product_ids):
+            return t.id
+    open_targets = [t for t in targets if not t.observations]
+    if not open_targets:
+        return None
+    positions_m = np.array([t.position_m for t in open_targets], dtype=float)
+    distances_m = np.linalg.norm(positions_m - np.asarray(kinematic_position_m, float), axis=1)
+    nearest = int(np.argmin(distances_m))
+    return open_targets[nearest].id if distances_m[nearest] <= association_radius_m else None
