@@ -9,5 +9,18 @@ from ._base import CameraModel, CameraModelError
 from .cahv import CAHV
 from .cahvor import CAHVOR
 from .cahvore import CAHVORE
+from .io import load_model, model_from_pds_group, model_to_pds_group, save_model
+from .stereo import triangulate
 
-__all__ = ["CAHV", "CAHVOR", "CAHVORE", "CameraModel", "CameraModelError"]
+__all__ = [
+    "CAHV",
+    "CAHVOR",
+    "CAHVORE",
+    "CameraModel",
+    "CameraModelError",
+    "load_model",
+    "model_from_pds_group",
+    "model_to_pds_group",
+    "save_model",
+    "triangulate",
+]
