@@ -34,16 +34,22 @@ class FiducialConfig(_Section):
 class DetectorConfig(_Section):
     """Sub-pixel ring search (paper §3.2, eq. 1-3), ``epec_ground.fiducial``.
 
-    Thresholds here are what ``epec-tune`` writes (paper Table I)."""
+    ``search_window_px`` is the full width w of the shift search (shifts in ±w/2), chosen
+    from the expected arm and camera model error. The ``min_*``/``max_*`` thresholds are
+    what ``epec-tune`` writes (paper Table I); every metric is dimensionless (see
+    ``epec_ground.fiducial.metrics``)."""
 
     points_per_circle: int = Field(96, ge=8)
     edge_offset_px: float = Field(1.0, gt=0)
     search_window_px: int = Field(64, ge=4)
     subpixel_step_px: float = Field(0.1, gt=0)
     pyramid_levels: int = Field(2, ge=1)
+    reproject_iterations: int = Field(1, ge=0)
+    scale_search_fraction: float = Field(0.04, ge=0, lt=0.5)
     min_score: float = 0.0
     min_contrast: float = 0.0
     max_aspect_error: float = Field(0.15, ge=0)
+    min_peak_curvature: float = Field(0.0, ge=0)
 
 
 class PairingConfig(_Section):
@@ -72,6 +78,9 @@ class CorrectionConfig(_Section):
     use_gravity_sag: bool = True
     allow_history_fallback: bool = False
     history_fallback_radius_m: float = Field(0.05, gt=0)
+    #: A later pair images an uplinked command (Table IV verification) when its encoder
+    #: angles match the uplinked joints within this tolerance, joint by joint.
+    verification_joint_tolerance_rad: float = Field(0.005, gt=0)
 
 
 class TrendConfig(_Section):

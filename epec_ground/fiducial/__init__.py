@@ -1,1 +1,11 @@
+"""Sub-pixel detection of the Mössbauer contact ring (paper §3.2, eq. 1-3).
 
+``ring_template`` projects the ring's edges through the camera model (eq. 1-2),
+``detect_ring`` searches the shift maximizing the edge score (eq. 3) coarse-to-fine and
+rejects false matches with the metrics of ``metrics``; ``tune`` finds their thresholds.
+"""
+
+from epec_ground.fiducial.detect import Detection, detect_ring, pose_through_pixel
+from epec_ground.fiducial.template import RingTemplate, ring_template
+
+__all__ = ["Detection", "RingTemplate", "detect_ring", "pose_through_pixel", "ring_template"]

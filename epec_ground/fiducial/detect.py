@@ -1,0 +1,195 @@
+"""``detect_ring``: template, search, re-projection, scale, metrics (paper §3.2).
+
+Large pose errors. A kinematic error of a centimetre moves the ring by several pixels and
+changes its range, so the template drawn at the kinematic pose is slightly off in position
+*and* in size/shape. After the shift search the ring is re-placed in 3-D: its centre is put
+on the camera ray through the detected centre at the same range, the template is
+re-projected there through the camera model (eq. 1-2 again, so the local distortion and
+foreshortening are those of the detected position) and the shift refined again. A 1-D
+search over template scale about the centre (``scale_search_fraction``, a range error of a
+few per cent) is run at the re-projected template, with a parabola through the scores, and
+the shift is refined at the best scale; ``reproject_iterations`` repeats this. Orientation
+is kept from the kinematics (a degree of approach error changes the projected aspect by well
+under the aspect tolerance).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from epec_ground.config import EpecConfig
+from epec_ground.errors import DetectionError
+from epec_ground.fiducial.metrics import (
+    detected_edges_px,
+    normalized_score,
+    peak_curvature,
+    ring_contrast,
+)
+from epec_ground.fiducial.score import edge_sample_points, ring_scores
+from epec_ground.fiducial.search import _crop, search_offset
+from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One eye's ring detection (paper §3.2). Pixels are (x = sample, y = line).
+
+    found : every metric passed its threshold.
+    center_px, predicted_center_px, offset_px : detected, kinematic (eq. 2), difference.
+    score : normalized eq. 3 score (1 = noise, 2 = perfect step), see ``metrics``.
+    contrast : normalized ring contrast; ``contrast_dn`` the same in DN.
+    aspect_ratio, predicted_aspect_ratio : minor/major of detected and predicted edges.
+    peak_curvature : relative curvature of the score peak (1/px²).
+    scale : detected template scale against the prediction (≈ predicted/true range).
+    reasons : one string per failed metric (empty when found).
+    predicted_edges_px, detected_edges_px : (2, K, 2) inner/outer edges, for overlays.
+    """
+
+    found: bool
+    center_px: np.ndarray
+    predicted_center_px: np.ndarray
+    offset_px: np.ndarray
+    score: float
+    contrast: float
+    contrast_dn: float
+    aspect_ratio: float
+    predicted_aspect_ratio: float
+    peak_curvature: float
+    scale: float
+    reasons: tuple[str, ...]
+    predicted_edges_px: np.ndarray
+    detected_edges_px: np.ndarray
+
+    @property
+    def aspect_error(self) -> float:
+        """Relative difference of the detected aspect ratio from the predicted one."""
+        return abs(self.aspect_ratio / self.predicted_aspect_ratio - 1.0)
+
+
+def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray,
+                       range_scale: float = 1.0) -> np.ndarray:
+    """The tool pose moved so that its origin lies on the ray through ``pixel``.
+
+    The origin keeps its distance along the ray (divided by ``range_scale``); the rotation
+    is unchanged."""
+    origins, dirs = camera_model.unproject(np.asarray(pixel, dtype=float)[None])
+    origin = np.asarray(origins, dtype=float)[0]
+    direction = np.asarray(dirs, dtype=float)[0]
+    if not np.all(np.isfinite(direction)):
+        raise DetectionError(f"the camera model cannot unproject pixel {np.round(pixel, 2)}")
+    pose = np.array(rover_T_tool, dtype=float)
+    along = float((pose[:3, 3] - origin) @ direction)
+    pose[:3, 3] = origin + direction * along / range_scale
+    return pose
+
+
+def _check_image(image_dn: np.ndarray) -> np.ndarray:
+    image = np.asarray(image_dn)
+    if image.ndim != 2 or min(image.shape) < 8:
+        raise DetectionError(f"image must be a 2-D array of at least 8x8, got shape {image.shape}")
+    return image
+
+
+def _scale_search(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
+                  fraction: float) -> float:
+    """Best template scale in ``[1 - fraction, 1 + fraction]`` (parabola through 5 scores)."""
+    scales = 1.0 + fraction * np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
+    outer0, inner0 = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
+    roi = _crop(image, outer0, inner0, 2.0 + fraction * 60.0)
+    scores = np.empty(len(scales))
+    for index, scale in enumerate(scales):         # five scales, each vectorized over points
+        outer, inner = edge_sample_points(template.scaled(scale).edge_px, template.inward,
+                                          edge_offset_px)
+        scores[index] = ring_scores(roi.image, outer - roi.origin_px, inner - roi.origin_px,
+                                    np.zeros((1, 2)))[0]
+    best = int(np.argmax(scores))
+    if 0 < best < len(scales) - 1:
+        left, mid, right = scores[best - 1:best + 2]
+        curvature = left - 2 * mid + right
+        delta = 0.5 * (left - right) / curvature if curvature < 0 else 0.0
+        return float(scales[best] + np.clip(delta, -0.5, 0.5) * fraction * 0.5)
+    return float(scales[best])
+
+
+def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
+                config: EpecConfig) -> Detection:
+    """Detect the MB contact ring near its kinematic prediction (paper §3.2).
+
+    Parameters
+    ----------
+    image_dn : (H, W) image, indexed [line, sample].
+    camera_model : the image's ``camera_models`` model.
+    rover_T_tool : (4, 4) kinematic MB tool pose in the rover frame.
+    config : ``EpecConfig``; uses ``fiducial`` and ``detector``.
+
+    Returns
+    -------
+    Detection, with ``found`` False and ``reasons`` naming the failed metrics when the
+    match is rejected.
+
+    Raises
+    ------
+    DetectionError
+        The ring projects behind the camera, faces away from it, or outside the image.
+    """
+    image = _check_image(image_dn)
+    det_cfg, fid_cfg = config.detector, config.fiducial
+    height, width = image.shape
+    predicted = ring_template(camera_model, rover_T_tool, fid_cfg, det_cfg.points_per_circle)
+    cx, cy = predicted.center_px
+    if not (0 <= cx <= width - 1 and 0 <= cy <= height - 1):
+        raise DetectionError(
+            f"the contact ring is predicted at pixel ({cx:.1f}, {cy:.1f}), outside the "
+            f"{width}x{height} image"
+        )
+    search = dict(edge_offset_px=det_cfg.edge_offset_px, pyramid_levels=det_cfg.pyramid_levels,
+                  subpixel_step_px=det_cfg.subpixel_step_px,
+                  window_px=float(det_cfg.search_window_px))
+    result = search_offset(image, predicted, **search)
+    at_window_edge = result.at_window_edge
+    template = predicted
+    centre = predicted.center_px + result.offset_px
+    pose = predicted.rover_T_tool
+    scale = total_scale = 1.0
+    for _ in range(det_cfg.reproject_iterations):
+        pose = pose_through_pixel(camera_model, pose, centre, range_scale=scale)
+        scale = 1.0
+        template = ring_template(camera_model, pose, fid_cfg, det_cfg.points_per_circle)
+        start = centre - template.center_px
+        if det_cfg.scale_search_fraction > 0:
+            scale = _scale_search(image, template.shifted(start), det_cfg.edge_offset_px,
+                                  det_cfg.scale_search_fraction)
+            template = template.scaled(scale)
+        result = search_offset(image, template, start_px=start, **search)
+        centre = template.center_px + result.offset_px
+        total_scale *= scale
+    pose = pose_through_pixel(camera_model, pose, centre, range_scale=scale)
+    placed = template.shifted(result.offset_px)
+
+    score = normalized_score(image, placed, det_cfg.edge_offset_px)
+    contrast = ring_contrast(image, camera_model, pose, fid_cfg)
+    edges = detected_edges_px(image, placed, det_cfg.edge_offset_px)
+    aspect = edge_aspect_ratio(edges)
+    curvature = peak_curvature(result.hessian, result.score)
+    aspect_error = abs(aspect / predicted.aspect_ratio - 1.0)
+
+    reasons = []
+    if score < det_cfg.min_score:
+        reasons.append(f"score {score:.3f} < {det_cfg.min_score:.3f}")
+    if contrast.contrast < det_cfg.min_contrast:
+        reasons.append(f"contrast {contrast.contrast:.3f} < {det_cfg.min_contrast:.3f}")
+    if aspect_error > det_cfg.max_aspect_error:
+        reasons.append(f"aspect error {aspect_error:.3f} > {det_cfg.max_aspect_error:.3f}")
+    if curvature < det_cfg.min_peak_curvature:
+        reasons.append(f"peak curvature {curvature:.3f} < {det_cfg.min_peak_curvature:.3f}")
+    if at_window_edge:
+        reasons.append("best match on the border of the search window")
+    return Detection(
+        found=not reasons, center_px=centre, predicted_center_px=predicted.center_px,
+        offset_px=centre - predicted.center_px, score=score, contrast=contrast.contrast,
+        contrast_dn=contrast.contrast_dn, aspect_ratio=aspect,
+        predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=total_scale,
+        reasons=tuple(reasons), predicted_edges_px=predicted.edge_px, detected_edges_px=edges,
+    )

@@ -1,0 +1,99 @@
+"""Metrics that reject false matches (paper §3.2): score, ring contrast, aspect ratio, peak.
+
+Every metric is dimensionless and invariant to image gain, offset and polarity, so the
+thresholds ``epec-tune`` finds on one set of images transfer to others:
+
+- ``normalized_score``: mean squared edge step of eq. 3 divided by twice the variance of the
+  sampled intensities. 1 for uncorrelated noise, below 1 for smooth texture, 2 for a perfect
+  two-level step on every edge point.
+- ``ring_contrast``: ``min(|ring − face|, |ring − window|)`` of the median intensities of
+  the annulus, the face just outside it and the sensor window inside it, divided by the
+  standard deviation of all those samples (about 1 for a clean ring, near 0 for texture).
+- ``edge_aspect_ratio`` of the detected edge points against the predicted template's.
+- ``peak_curvature``: the sharpest curvature of the score peak relative to its height
+  (1/px²), flat for blank or repetitive regions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from epec_ground.config import FiducialConfig
+from epec_ground.fiducial.score import bilinear, edge_sample_points
+from epec_ground.fiducial.template import RingTemplate, project_circles_px
+
+
+@dataclass(frozen=True)
+class RingContrast:
+    """Median intensities of the three zones (DN) and the normalized contrast."""
+
+    window_dn: float
+    ring_dn: float
+    face_dn: float
+    contrast: float
+    contrast_dn: float
+
+
+def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: float) -> float:
+    """Eq. 3 at the template's position, normalized as described in the module doc."""
+    outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
+    a = bilinear(image, outer[:, 0], outer[:, 1])
+    b = bilinear(image, inner[:, 0], inner[:, 1])
+    spread = np.var(np.concatenate([a, b]))
+    if spread <= 0:
+        return 0.0
+    return float(np.mean((a - b) ** 2) / (2.0 * spread))
+
+
+def ring_contrast(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,
+                  fiducial: FiducialConfig, points_per_circle: int = 48) -> RingContrast:
+    """Annulus against face and window, polarity-free (paper §3.2 "inner/outer ring")."""
+    r_in, r_out, r_face = fiducial.inner_radius_m, fiducial.outer_radius_m, fiducial.face_radius_m
+    fractions = np.array([0.3, 0.5, 0.7])
+    radii = np.concatenate([
+        r_in * fractions,                                   # sensor window
+        r_in + (r_out - r_in) * fractions,                  # polished ring
+        r_out + (r_face - r_out) * fractions * 0.5,         # face just outside the ring
+    ])
+    theta = np.arange(points_per_circle) * (2.0 * np.pi / points_per_circle)
+    pixels = project_circles_px(camera_model, rover_T_tool, radii, theta)   # (9, K, 2)
+    values = bilinear(image, pixels[..., 0], pixels[..., 1]).reshape(3, -1)
+    window_dn, ring_dn, face_dn = np.median(values, axis=1)
+    contrast_dn = float(min(abs(ring_dn - face_dn), abs(ring_dn - window_dn)))
+    spread = float(np.std(values))
+    contrast = contrast_dn / spread if spread > 0 else 0.0
+    return RingContrast(float(window_dn), float(ring_dn), float(face_dn), contrast, contrast_dn)
+
+
+def detected_edges_px(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
+                      reach_px: float = 1.5, step_px: float = 0.25) -> np.ndarray:
+    """Where each edge really is along its normal near the template: (2, K, 2).
+
+    For every edge point the squared step of eq. 3 is sampled along the edge normal within
+    ``±reach_px`` and its maximum refined by a parabola; used for overlays and the aspect
+    ratio metric (never for the centre, which comes from the whole-template fit)."""
+    along = np.arange(-reach_px, reach_px + step_px / 2, step_px)               # (T,)
+    edges = template.edge_px.reshape(-1, 2)
+    normal = template.inward.reshape(-1, 2)
+    centres = edges[None] + along[:, None, None] * normal[None]                 # (T, N, 2)
+    outer = centres - edge_offset_px * normal[None]
+    inner = centres + edge_offset_px * normal[None]
+    steps = (bilinear(image, outer[..., 0], outer[..., 1])
+             - bilinear(image, inner[..., 0], inner[..., 1])) ** 2             # (T, N)
+    best = np.clip(np.argmax(steps, axis=0), 1, len(along) - 2)
+    columns = np.arange(steps.shape[1])
+    left, mid, right = steps[best - 1, columns], steps[best, columns], steps[best + 1, columns]
+    curvature = left - 2 * mid + right
+    delta = np.where(curvature < 0, 0.5 * (left - right) / np.where(curvature < 0, curvature, -1),
+                     0.0)
+    t = along[best] + np.clip(delta, -0.5, 0.5) * step_px
+    return (edges + t[:, None] * normal).reshape(template.edge_px.shape)
+
+
+def peak_curvature(hessian: np.ndarray, score: float) -> float:
+    """The smallest downward curvature of the score peak relative to its height (1/px²)."""
+    if score <= 0:
+        return 0.0
+    return float(max(-np.linalg.eigvalsh(hessian)[-1], 0.0) / score)

@@ -1,0 +1,180 @@
+"""Coarse-to-fine search of the template shift that maximizes eq. 3 (paper §3.2).
+
+1. The image is cropped to the template's bounding box grown by half the window ``w``
+   (only that region is ever converted or filtered) and a Gaussian pyramid is built on it.
+2. At the coarsest level every integer shift in ``[-w/2, w/2]`` (scaled to that level) is
+   scored at once; each finer level re-searches ±2 pixels around twice the previous best.
+3. At full resolution the peak is refined continuously: a 2-D quadratic is fitted to the
+   score on a 5x5 stencil around the current estimate, the estimate moves to its vertex,
+   and the stencil spacing shrinks (0.5 px, 0.2 px, then ``subpixel_step_px`` repeated until
+   the move is below 0.01 px). Sampling in this stage is exact bilinear (no 1/32-px weight
+   quantization), so the estimate is continuous, not a lattice point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from epec_ground.errors import DetectionError
+from epec_ground.fiducial.score import edge_sample_points, ring_scores, ring_scores_grid
+from epec_ground.fiducial.template import RingTemplate
+
+_STENCIL = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+_SY, _SX = np.meshgrid(_STENCIL, _STENCIL, indexing="ij")
+_DESIGN = np.stack([np.ones(25), _SX.ravel(), _SY.ravel(), _SX.ravel() ** 2,
+                    _SX.ravel() * _SY.ravel(), _SY.ravel() ** 2], axis=1)
+_FIT = np.linalg.pinv(_DESIGN)                 # (6, 25): quadratic coefficients from scores
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Best template shift and the shape of the score peak.
+
+    offset_px : (2,) shift of the template (x, y) that maximizes eq. 3.
+    score : eq. 3 at that shift (sum over edge points of squared steps, DN²).
+    hessian : (2, 2) second derivatives of the score at the peak (DN² / px²).
+    at_window_edge : the pixel-level maximum lay on the border of the search window.
+    """
+
+    offset_px: np.ndarray
+    score: float
+    hessian: np.ndarray
+    at_window_edge: bool
+
+
+@dataclass(frozen=True)
+class _Roi:
+    image: np.ndarray            # float64 crop at full resolution
+    origin_px: np.ndarray        # (x, y) of the crop's top-left pixel in the image
+
+
+def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float) -> _Roi:
+    points = np.concatenate([outer, inner])
+    height, width = image.shape
+    lo = np.floor(points.min(axis=0) - reach_px - 2).astype(int)
+    hi = np.ceil(points.max(axis=0) + reach_px + 2).astype(int)
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, [width - 1, height - 1])
+    if np.any(hi - lo < 4):
+        raise DetectionError("the search window around the predicted ring is outside the image")
+    crop = np.asarray(image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1], dtype=np.float64)
+    return _Roi(crop, lo.astype(float))
+
+
+def _shift_limits(points: np.ndarray, shape: tuple[int, int], half_px: float,
+                  centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Integer shift range around ``centre`` that keeps every sample inside the crop."""
+    height, width = shape
+    lo_valid = -points.min(axis=0)
+    hi_valid = np.array([width - 1, height - 1]) - points.max(axis=0)
+    lo = np.ceil(np.maximum(centre - half_px, lo_valid)).astype(int)
+    hi = np.floor(np.minimum(centre + half_px, hi_valid)).astype(int)
+    return lo, hi
+
+
+def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Vertex (in stencil units), Hessian and peak value of a quadratic fitted to 5x5 scores."""
+    c0, cx, cy, cxx, cxy, cyy = _FIT @ scores.ravel()
+    hessian = np.array([[2 * cxx, cxy], [cxy, 2 * cyy]])
+    gradient = np.array([cx, cy])
+    determinant = 4 * cxx * cyy - cxy * cxy
+    if cxx < 0 and determinant > 0:                     # negative definite: a true maximum
+        vertex = np.array([cxy * cy - 2 * cyy * cx, cxy * cx - 2 * cxx * cy]) / determinant
+    else:
+        best = np.unravel_index(np.argmax(scores), scores.shape)
+        vertex = np.array([_STENCIL[best[1]], _STENCIL[best[0]]])
+    vertex = np.clip(vertex, -2.0, 2.0)
+    peak = c0 + gradient @ vertex + 0.5 * vertex @ hessian @ vertex
+    return vertex, hessian, float(peak)
+
+
+def refine_offset(
+    roi_image: np.ndarray, outer: np.ndarray, inner: np.ndarray, start_px: np.ndarray,
+    subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5, 0.2),
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Continuous sub-pixel refinement of the shift (crop coordinates), see module doc.
+
+    Returns the shift, the score there and the score's Hessian (per px²)."""
+    offset = np.asarray(start_px, dtype=float)
+    schedule = [*spacings_px] + [subpixel_step_px] * 3
+    hessian = np.zeros((2, 2))
+    peak = 0.0
+    for index, spacing in enumerate(schedule):
+        shifts = offset + spacing * np.stack([_SX.ravel(), _SY.ravel()], axis=1)
+        scores = ring_scores(roi_image, outer, inner, shifts).reshape(5, 5)
+        vertex, hessian_units, peak = _quadratic_peak(scores)
+        offset = offset + spacing * vertex
+        hessian = hessian_units / spacing**2
+        if index >= len(spacings_px) and np.hypot(*vertex) * spacing < 0.01:
+            break
+    return offset, peak, hessian
+
+
+def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
+                  edge_offset_px: float, pyramid_levels: int, subpixel_step_px: float,
+                  start_px: np.ndarray | None = None) -> SearchResult:
+    """Find the template shift maximizing eq. 3 within ``±window_px/2`` (paper §3.2).
+
+    With ``start_px`` given, only the sub-pixel refinement is run from there (the template
+    was already re-projected at a detection).
+
+    Raises
+    ------
+    DetectionError
+        When no shift of the window keeps the template inside the image.
+    """
+    outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
+    reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
+    roi = _crop(image, outer, inner, reach)
+    outer_roi = outer - roi.origin_px
+    inner_roi = inner - roi.origin_px
+    if start_px is not None:
+        offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, start_px,
+                                              subpixel_step_px, spacings_px=())
+        return SearchResult(offset, peak, hessian, False)
+
+    samples = np.concatenate([outer_roi, inner_roi])
+    lo0, hi0 = _shift_limits(samples, roi.image.shape, window_px / 2.0, np.zeros(2))
+    if np.any(hi0 < lo0):
+        raise DetectionError("the predicted ring is too close to the image border to search")
+
+    pyramid = [roi.image.astype(np.float32)]
+    for _ in range(1, pyramid_levels):
+        if min(pyramid[-1].shape) < 16:
+            break
+        pyramid.append(cv2.pyrDown(pyramid[-1]))
+
+    best = None
+    at_edge = False
+    for level in range(len(pyramid) - 1, -1, -1):
+        factor = 2.0**level
+        level_outer, level_inner = outer_roi / factor, inner_roi / factor
+        if level > 0:
+            # coarse levels sample one level pixel either side of the edge
+            mid = 0.5 * (outer_roi + inner_roi) / factor
+            across = 0.5 * (inner_roi - outer_roi) / edge_offset_px
+            level_outer, level_inner = mid - across, mid + across
+        level_samples = np.concatenate([level_outer, level_inner])
+        if best is None:
+            lo, hi = _shift_limits(level_samples, pyramid[level].shape, window_px / 2.0 / factor,
+                                   np.zeros(2))
+        else:
+            lo, hi = _shift_limits(level_samples, pyramid[level].shape, 2.0, 2.0 * best)
+        lo = np.maximum(lo, np.ceil(lo0 / factor)).astype(int)
+        hi = np.minimum(hi, np.floor(hi0 / factor)).astype(int)
+        if np.any(hi < lo):
+            lo = hi = np.clip(np.round(2.0 * best if best is not None else np.zeros(2)), lo, hi)
+        xs = np.arange(lo[0], hi[0] + 1)
+        ys = np.arange(lo[1], hi[1] + 1)
+        grid = ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys)
+        row, col = np.unravel_index(np.argmax(grid), grid.shape)
+        best = np.array([xs[col], ys[row]], dtype=float)
+        if level == len(pyramid) - 1:
+            at_edge = bool(col in (0, len(xs) - 1) or row in (0, len(ys) - 1))
+
+    offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,
+                                          subpixel_step_px)
+    return SearchResult(offset, peak, hessian, at_edge)

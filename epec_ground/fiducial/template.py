@@ -1,0 +1,177 @@
+"""The directed edge template of the Mössbauer contact ring (paper §3.2, eq. 1-2).
+
+The inner and outer edges of the ring are sampled at angles in [0, 2π) in the x-y plane of
+the tool frame, placed in the rover frame by the kinematic ``rover_T_tool`` and projected
+through the image's own camera model, distortion included (eq. 1). Foreshortening is
+therefore modelled point by point and no ellipse is ever fitted. The predicted centre is the
+projection of the ring centre (eq. 2), not the centre of an ellipse through the edges.
+
+Direction across each edge. Eq. 3 samples the image on either side of each edge point along
+the unit vector towards the centre. We use, instead, the image *edge normal*: perpendicular
+to the projected tangent ``J_pixel · dP/dθ`` (``J_pixel`` from the camera's Jacobian), signed
+to point the same way as the projected inward radial direction. On a foreshortened,
+distorted circle neither the direction to the projected centre nor the projected radial
+direction is perpendicular to the edge (they differ by up to the tilt-induced shear, 20-30°
+at 60° of tilt), so sampling along them shortens the effective step across the edge by the
+cosine of that angle and mixes in tangential texture; the normal gives the full step, which
+is what eq. 3 means to measure, and the best signal-to-noise ratio (the score's Fisher
+information is largest along it). For a fronto-parallel ring all three coincide.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from epec_ground.config import FiducialConfig
+from epec_ground.errors import DetectionError
+
+
+@dataclass(frozen=True)
+class RingTemplate:
+    """A ring template in one image (eq. 1-2).
+
+    Attributes
+    ----------
+    center_px : (2,) projection of the ring centre (eq. 2).
+    edge_px : (2, K, 2) projected inner (index 0) and outer (index 1) edge points (eq. 1).
+    inward : (2, K, 2) unit image edge normals pointing towards the ring centre side.
+    theta_rad : (K,) sampling angles in the tool x-y plane.
+    radii_m : (2,) inner and outer radii.
+    range_m : camera range of the ring centre.
+    aspect_ratio : minor/major axis ratio of the projected edges (second moments).
+    rover_T_tool : (4, 4) the tool pose the template was projected from.
+    """
+
+    center_px: np.ndarray
+    edge_px: np.ndarray
+    inward: np.ndarray
+    theta_rad: np.ndarray
+    radii_m: np.ndarray
+    range_m: float
+    aspect_ratio: float
+    rover_T_tool: np.ndarray
+
+    def shifted(self, offset_px: np.ndarray) -> RingTemplate:
+        """The same template translated in the image by ``offset_px`` (2,)."""
+        offset_px = np.asarray(offset_px, dtype=float)
+        return RingTemplate(
+            self.center_px + offset_px, self.edge_px + offset_px, self.inward, self.theta_rad,
+            self.radii_m, self.range_m, self.aspect_ratio, self.rover_T_tool,
+        )
+
+    def scaled(self, scale: float) -> RingTemplate:
+        """The template scaled about its centre in the image (a small range change)."""
+        edges = self.center_px + scale * (self.edge_px - self.center_px)
+        return RingTemplate(
+            self.center_px, edges, self.inward, self.theta_rad, self.radii_m,
+            self.range_m / scale, self.aspect_ratio, self.rover_T_tool,
+        )
+
+
+def _check_pose(rover_T_tool: np.ndarray) -> np.ndarray:
+    pose = np.asarray(rover_T_tool, dtype=float)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        raise DetectionError(f"rover_T_tool must be a finite 4x4 transform, got shape {pose.shape}")
+    return pose
+
+
+def circle_points_m(rover_T_tool: np.ndarray, radius_m: float | np.ndarray,
+                    theta_rad: np.ndarray) -> np.ndarray:
+    """Rover-frame points of circles of ``radius_m`` in the tool x-y plane (eq. 1).
+
+    ``radius_m`` scalar or (R,); returns (K, 3) or (R, K, 3)."""
+    pose = _check_pose(rover_T_tool)
+    radius = np.asarray(radius_m, dtype=float)[..., None]
+    local = np.stack([radius * np.cos(theta_rad), radius * np.sin(theta_rad),
+                      np.zeros_like(radius * theta_rad)], axis=-1)
+    return local @ pose[:3, :3].T + pose[:3, 3]
+
+
+def project_circles_px(camera_model, rover_T_tool: np.ndarray, radii_m: np.ndarray,
+                       theta_rad: np.ndarray) -> np.ndarray:
+    """Project circles of ``radii_m`` (R,) in the tool plane: (R, K, 2) pixels (NaN behind)."""
+    points = circle_points_m(rover_T_tool, np.asarray(radii_m, dtype=float), theta_rad)
+    pixels, _ = camera_model.project(points.reshape(-1, 3))
+    return np.asarray(pixels, dtype=float).reshape(points.shape[:-1] + (2,))
+
+
+def edge_aspect_ratio(edge_px: np.ndarray) -> float:
+    """Minor/major axis ratio of projected circle edges (2, K, 2), from second moments.
+
+    Each circle is centred on its own mean and scaled by its RMS radius before pooling, so
+    the inner and outer edges weigh the same. Equal for predicted and detected edges when
+    they have the same shape (the aspect-ratio metric of paper §3.2)."""
+    centred = edge_px - edge_px.mean(axis=1, keepdims=True)
+    scale = np.sqrt((centred**2).sum(axis=2).mean(axis=1))[:, None, None]
+    pooled = (centred / np.maximum(scale, 1e-12)).reshape(-1, 2)
+    eig = np.linalg.eigvalsh(pooled.T @ pooled / len(pooled))
+    return float(np.sqrt(max(eig[0], 0.0) / max(eig[1], 1e-24)))
+
+
+def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: FiducialConfig,
+                  points_per_circle: int = 96) -> RingTemplate:
+    """Project the ring's edges and centre into an image (paper eq. 1-2).
+
+    Parameters
+    ----------
+    camera_model : a ``camera_models`` model of the image (CAHV, CAHVOR or CAHVORE).
+    rover_T_tool : (4, 4) kinematic pose of the MB tool frame in the rover frame.
+    fiducial_config : ring radii (``inner_radius_m``, ``outer_radius_m``).
+    points_per_circle : K, samples per circle, evenly spaced in [0, 2π).
+
+    Raises
+    ------
+    DetectionError
+        When the ring is behind the camera or faces away from it.
+    """
+    pose = _check_pose(rover_T_tool)
+    theta = np.arange(points_per_circle) * (2.0 * np.pi / points_per_circle)
+    radii = np.array([fiducial_config.inner_radius_m, fiducial_config.outer_radius_m])
+    rotation = pose[:3, :3]
+    centre_m = pose[:3, 3]
+
+    edge_m = circle_points_m(pose, radii, theta)                      # (2, K, 3)
+    tangent_tool = np.stack([-np.sin(theta), np.cos(theta), np.zeros_like(theta)], -1)
+    inward_tool = -np.stack([np.cos(theta), np.sin(theta), np.zeros_like(theta)], -1)
+    tangent_m = tangent_tool @ rotation.T                             # (K, 3)
+    inward_m = inward_tool @ rotation.T
+
+    points = np.concatenate([centre_m[None], edge_m.reshape(-1, 3)])
+    pixels, range_m, d_pixel_d_point = camera_model.project(points, jacobian=True)
+    pixels = np.asarray(pixels, dtype=float)
+    if not np.all(np.isfinite(pixels)) or not np.all(np.asarray(range_m) > 0):
+        raise DetectionError(
+            "the contact ring is behind the camera (its projection is undefined); "
+            "check rover_T_tool and the camera model"
+        )
+    jac = np.asarray(d_pixel_d_point, dtype=float)[1:].reshape(2, -1, 2, 3)
+    tangent_px = np.einsum("rkij,kj->rki", jac, tangent_m)
+    radial_px = np.einsum("rkij,kj->rki", jac, inward_m)
+    normal = np.stack([-tangent_px[..., 1], tangent_px[..., 0]], axis=-1)
+    normal *= np.sign((normal * radial_px).sum(-1, keepdims=True))
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+
+    view = centre_m - np.asarray(_camera_centre(camera_model, pixels[0]), dtype=float)
+    cos_view = float(-(view @ rotation[:, 2]) / np.linalg.norm(view))
+    if cos_view <= 0.05:
+        raise DetectionError(
+            f"the contact ring faces away from the camera (view angle "
+            f"{np.degrees(np.arccos(np.clip(cos_view, -1, 1))):.0f} deg from its normal)"
+        )
+    edge_px = pixels[1:].reshape(2, -1, 2)
+    return RingTemplate(
+        center_px=pixels[0], edge_px=edge_px, inward=normal, theta_rad=theta, radii_m=radii,
+        range_m=float(np.asarray(range_m)[0]), aspect_ratio=edge_aspect_ratio(edge_px),
+        rover_T_tool=pose,
+    )
+
+
+def _camera_centre(camera_model, pixel: np.ndarray) -> np.ndarray:
+    """The camera's projection centre (the C vector; the ray origin when a model has none)."""
+    centre = getattr(camera_model, "c", None)
+    if centre is not None:
+        return np.asarray(centre, dtype=float)
+    origins, _ = camera_model.unproject(np.asarray(pixel, dtype=float)[None])
+    return np.asarray(origins, dtype=float)[0]
