@@ -1,0 +1,404 @@
+"""Nominal and perturbed models: the error sets of paper Table II (§4.2.1-4.2.2).
+
+The simulation keeps two copies of every model (paper §4.2.1, Figure 7): the *nominal* one,
+which is what the ground software believes, and a *perturbed* one standing in for the real
+hardware. This module holds the standard deviations of paper Table II, draws perturbations
+from them with an explicit ``numpy.random.Generator``, and applies them to arm and camera
+models.
+
+What is perturbed, per member of a set (Gaussian, zero mean, the table's sigma):
+
+- arm: the DH link lengths ``a`` and ``d`` of all five links (10 values, "link length
+  error") and the five joint angle offsets ("joint angle error");
+- one camera of the stereo pair (the right eye by default; the paper perturbs one camera and
+  keeps the other fixed, §4.2.2): its centre moves by a 3-vector ("camera position error",
+  sigma per axis), it turns about its own centre by a rotation vector ("camera rotation
+  error", sigma per axis), its focal lengths ``hs`` and ``vs`` change independently
+  ("focal length error") and so do its image centre ``hc`` and ``vc`` ("pixel centre
+  error").
+
+For a CAHV-family model (CAHV, CAHVOR, CAHVORE) the intrinsic errors are applied to the CAHV
+part: with the unit image axes ``H' = (H - hc A) / hs`` and ``V' = (V - vc A) / vs``,
+
+    H_new = H + dhs H' + dhc A,        V_new = V + dvs V' + dvc A,
+
+so that ``A . H_new = hc + dhc`` and ``|A x H_new| = hs + dhs`` exactly (and likewise for V).
+Because the O, R, E terms do not involve H or V, the perturbed camera projects a point ``p``
+to the pixel the nominal camera gives for the rigidly moved point, followed by the affine
+map ``x' = x + dhs (x - hc) / hs + dhc`` (and the same in y): ``CameraErrors.project``
+uses that identity to project through hundreds of perturbed cameras in one vectorized call;
+the tests check it against ``apply`` on real model objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from epec_ground.errors import InputError
+
+# ---------------------------------------------------------------------------------------------
+# Paper Table II (standard deviations) and Table III (the paper's figures, for comparison)
+# ---------------------------------------------------------------------------------------------
+
+_DEG = np.pi / 180.0
+
+
+@dataclass(frozen=True)
+class ErrorSet:
+    """One row of paper Table II: the standard deviation of each kind of model error.
+
+    A zero sigma means the parameter is not perturbed in this set (an "X" in the table).
+    """
+
+    name: str
+    label: str
+    link_length_sigma_m: float = 0.0
+    joint_angle_sigma_rad: float = 0.0
+    camera_position_sigma_m: float = 0.0
+    camera_rotation_sigma_rad: float = 0.0
+    focal_length_sigma_px: float = 0.0
+    pixel_center_sigma_px: float = 0.0
+
+    @property
+    def has_arm_errors(self) -> bool:
+        return self.link_length_sigma_m > 0 or self.joint_angle_sigma_rad > 0
+
+    @property
+    def has_camera_errors(self) -> bool:
+        return (
+            self.camera_position_sigma_m > 0
+            or self.camera_rotation_sigma_rad > 0
+            or self.focal_length_sigma_px > 0
+            or self.pixel_center_sigma_px > 0
+        )
+
+    def scaled(self, factor: float) -> ErrorSet:
+        """The same set with every sigma multiplied by ``factor`` (0 gives no error)."""
+        return ErrorSet(
+            name=f"{self.name}x{factor:g}",
+            label=f"{self.label} x{factor:g}",
+            link_length_sigma_m=self.link_length_sigma_m * factor,
+            joint_angle_sigma_rad=self.joint_angle_sigma_rad * factor,
+            camera_position_sigma_m=self.camera_position_sigma_m * factor,
+            camera_rotation_sigma_rad=self.camera_rotation_sigma_rad * factor,
+            focal_length_sigma_px=self.focal_length_sigma_px * factor,
+            pixel_center_sigma_px=self.pixel_center_sigma_px * factor,
+        )
+
+
+def _arm_set(name: str, label: str, link_mm: float, joint_deg: float) -> ErrorSet:
+    return ErrorSet(name, label, link_length_sigma_m=link_mm * 1e-3,
+                    joint_angle_sigma_rad=joint_deg * _DEG)
+
+
+def _camera_set(name: str, label: str, rot_deg: float, focal_px: float, centre_px: float,
+                link_mm: float = 0.0, joint_deg: float = 0.0) -> ErrorSet:
+    return ErrorSet(name, label, link_length_sigma_m=link_mm * 1e-3,
+                    joint_angle_sigma_rad=joint_deg * _DEG, camera_position_sigma_m=1.0e-3,
+                    camera_rotation_sigma_rad=rot_deg * _DEG, focal_length_sigma_px=focal_px,
+                    pixel_center_sigma_px=centre_px)
+
+
+#: Paper Table II, in table order. Camera position error is 1.0 mm at all three levels.
+TABLE_II: dict[str, ErrorSet] = {
+    s.name: s
+    for s in (
+        _arm_set("arm1", "Arm 1", 1.0, 0.5),
+        _arm_set("arm2", "Arm 2", 1.0, 1.0),
+        _arm_set("arm3", "Arm 3", 2.5, 1.0),
+        _camera_set("camera1", "Camera 1", 0.05, 1.0, 5.0),
+        _camera_set("camera2", "Camera 2", 0.15, 2.5, 12.5),
+        _camera_set("camera3", "Camera 3", 0.30, 5.0, 25.0),
+        _camera_set("combined1", "Combined 1", 0.05, 1.0, 5.0, link_mm=1.0, joint_deg=0.5),
+        _camera_set("combined2", "Combined 2", 0.15, 2.5, 12.5, link_mm=1.0, joint_deg=1.0),
+        _camera_set("combined3", "Combined 3", 0.30, 5.0, 25.0, link_mm=2.5, joint_deg=1.0),
+    )
+}
+
+#: Paper Table III, "Error magnitudes for EPEC at target", in mm:
+#: (uncorrected mean, uncorrected std, corrected mean, corrected std).
+PAPER_TABLE_III_MM: dict[str, tuple[float, float, float, float]] = {
+    "arm1": (12.2, 0.7, 0.3, 0.01),
+    "arm2": (23.0, 1.2, 0.9, 0.05),
+    "arm3": (25.7, 1.5, 1.2, 0.07),
+    "camera1": (3.3, 2.0, 0.06, 0.07),
+    "camera2": (8.4, 5.4, 0.40, 0.45),
+    "camera3": (15.9, 9.7, 1.50, 1.70),
+    "combined1": (4.9, 1.0, 0.09, 0.04),
+    "combined2": (10.8, 3.2, 0.50, 0.35),
+    "combined3": (19.0, 9.4, 1.90, 1.80),
+}
+
+
+def error_set(name: str) -> ErrorSet:
+    """The Table II set called ``name`` (``arm1`` ... ``combined3``, case-insensitive)."""
+    key = name.strip().lower().replace(" ", "").replace("_", "")
+    if key not in TABLE_II:
+        raise InputError(f"unknown error set {name!r}; choose one of {', '.join(TABLE_II)}")
+    return TABLE_II[key]
+
+
+def set_generator(seed: int, set_name: str) -> np.random.Generator:
+    """The generator for one error set: independent of the order in which sets are run."""
+    index = list(TABLE_II).index(set_name) if set_name in TABLE_II else 99
+    return np.random.default_rng([int(seed), index])
+
+
+# ---------------------------------------------------------------------------------------------
+# Arm errors
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ArmErrors:
+    """DH parameter errors of one arm (shape (5,)) or of a batch of arms (shape (N, 5))."""
+
+    delta_a_m: np.ndarray
+    delta_d_m: np.ndarray
+    delta_theta_offset_rad: np.ndarray
+
+    @property
+    def members(self) -> int:
+        return 1 if self.delta_a_m.ndim == 1 else self.delta_a_m.shape[0]
+
+    def member(self, index: int) -> ArmErrors:
+        if self.delta_a_m.ndim == 1:
+            return self
+        return ArmErrors(self.delta_a_m[index], self.delta_d_m[index],
+                         self.delta_theta_offset_rad[index])
+
+    def apply(self, arm: Any) -> Any:
+        """The perturbed ("hardware") copy of a nominal ``Arm`` (one member only)."""
+        if self.delta_a_m.ndim != 1:
+            raise ValueError("ArmErrors.apply needs one member; use .member(i)")
+        a_m, d_m, theta_offset_rad = _arm_dh(arm)
+        return arm.replace(
+            a_m=a_m + self.delta_a_m,
+            d_m=d_m + self.delta_d_m,
+            theta_offset_rad=theta_offset_rad + self.delta_theta_offset_rad,
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "delta_a_m": np.asarray(self.delta_a_m).tolist(),
+            "delta_d_m": np.asarray(self.delta_d_m).tolist(),
+            "delta_theta_offset_rad": np.asarray(self.delta_theta_offset_rad).tolist(),
+        }
+
+
+def _arm_dh(arm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nominal DH ``a``, ``d`` and joint offsets of an ``Arm`` as (5,) arrays."""
+    return (
+        np.asarray(arm.a_m, dtype=float).copy(),
+        np.asarray(arm.d_m, dtype=float).copy(),
+        np.asarray(arm.theta_offset_rad, dtype=float).copy(),
+    )
+
+
+def draw_arm_errors(error_set: ErrorSet, rng: np.random.Generator,
+                    members: int | None = None) -> ArmErrors:
+    """Draw DH errors from Table II: ``a`` and ``d`` of each link with the link-length sigma,
+    each joint offset with the joint-angle sigma. ``members=None`` draws one arm."""
+    shape = (5,) if members is None else (members, 5)
+    return ArmErrors(
+        delta_a_m=rng.normal(0.0, 1.0, shape) * error_set.link_length_sigma_m,
+        delta_d_m=rng.normal(0.0, 1.0, shape) * error_set.link_length_sigma_m,
+        delta_theta_offset_rad=rng.normal(0.0, 1.0, shape) * error_set.joint_angle_sigma_rad,
+    )
+
+
+def perturb_arm(arm: Any, error_set: ErrorSet, rng: np.random.Generator) -> tuple[Any, ArmErrors]:
+    """A perturbed copy of ``arm`` and the errors drawn for it (paper §4.2.1)."""
+    errors = draw_arm_errors(error_set, rng)
+    return errors.apply(arm), errors
+
+
+# ---------------------------------------------------------------------------------------------
+# Camera errors
+# ---------------------------------------------------------------------------------------------
+
+
+def _model_vector(model: Any, name: str) -> np.ndarray:
+    value = getattr(model, name, None)
+    if value is None:
+        value = model.to_dict()[name]
+    return np.asarray(value, dtype=float)
+
+
+def cahv_intrinsics(model: Any) -> tuple[float, float, float, float]:
+    """``(hs, hc, vs, vc)`` of the CAHV part of a model, in pixels."""
+    a, h, v = (_model_vector(model, k) for k in ("a", "h", "v"))
+    a = a / np.linalg.norm(a)
+    return (float(np.linalg.norm(np.cross(a, h))), float(a @ h),
+            float(np.linalg.norm(np.cross(a, v))), float(a @ v))
+
+
+def image_x_axis(model: Any) -> np.ndarray:
+    """The unit image x axis ``H' = (H - hc A) / hs`` in the rover frame."""
+    a, h = _model_vector(model, "a"), _model_vector(model, "h")
+    a = a / np.linalg.norm(a)
+    h_perp = h - (a @ h) * a
+    return h_perp / np.linalg.norm(h_perp)
+
+
+def perturb_intrinsics(model: Any, d_hs_px: float, d_hc_px: float, d_vs_px: float,
+                       d_vc_px: float) -> Any:
+    """A copy of a CAHV-family model with focal lengths and image centre changed by the given
+    pixels (module docstring: ``H_new = H + dhs H' + dhc A``, same for V)."""
+    a, h, v = (_model_vector(model, k) for k in ("a", "h", "v"))
+    a = a / np.linalg.norm(a)
+    h_perp, v_perp = h - (a @ h) * a, v - (a @ v) * a
+    h_unit, v_unit = h_perp / np.linalg.norm(h_perp), v_perp / np.linalg.norm(v_perp)
+    return model.replace(h=h + d_hs_px * h_unit + d_hc_px * a,
+                         v=v + d_vs_px * v_unit + d_vc_px * a)
+
+
+@dataclass(frozen=True)
+class CameraErrors:
+    """Errors of one camera (vectors (3,), scalars) or of a batch (shapes (N, 3), (N,)).
+
+    ``rotation_vector_rad`` turns the camera about its own centre, ``position_m`` moves the
+    centre; ``d_hs_px`` ... ``d_vc_px`` change the CAHV focal lengths and image centre.
+    """
+
+    rotation_vector_rad: np.ndarray
+    position_m: np.ndarray
+    d_hs_px: np.ndarray
+    d_hc_px: np.ndarray
+    d_vs_px: np.ndarray
+    d_vc_px: np.ndarray
+
+    @property
+    def members(self) -> int:
+        return 1 if self.position_m.ndim == 1 else self.position_m.shape[0]
+
+    def member(self, index: int) -> CameraErrors:
+        if self.position_m.ndim == 1:
+            return self
+        return CameraErrors(*(np.asarray(getattr(self, f))[index] for f in _CAMERA_FIELDS))
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """Rotation matrices, (3, 3) or (N, 3, 3)."""
+        return Rotation.from_rotvec(self.rotation_vector_rad).as_matrix()
+
+    def rigid_motion(self, model: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(R, t)`` for ``model.transformed(R, t)``: turn about the camera centre C, then
+        move it: ``p' = R (p - C) + C + dp``."""
+        centre = _model_vector(model, "c")
+        rotation = self.rotation
+        translation = centre - rotation @ centre + self.position_m
+        return rotation, translation
+
+    def apply(self, model: Any) -> Any:
+        """The perturbed ("hardware") copy of a nominal camera model (one member only)."""
+        if self.position_m.ndim != 1:
+            raise ValueError("CameraErrors.apply needs one member; use .member(i)")
+        rotation, translation = self.rigid_motion(model)
+        moved = model.transformed(rotation, translation)
+        return perturb_intrinsics(moved, float(self.d_hs_px), float(self.d_hc_px),
+                                  float(self.d_vs_px), float(self.d_vc_px))
+
+    def project(self, model: Any, points_m: np.ndarray) -> np.ndarray:
+        """Pixels of ``points_m`` (N, K, 3) seen by the N perturbed copies of ``model``.
+
+        Vectorized equivalent of ``self.member(i).apply(model).project(points_m[i])`` for
+        every member i (module docstring); returns (N, K, 2).
+        """
+        points_m = np.asarray(points_m, dtype=float)
+        n_members, n_points = points_m.shape[0], points_m.shape[1]
+        centre = _model_vector(model, "c")
+        rotation = np.broadcast_to(self.rotation, (n_members, 3, 3))
+        position = np.broadcast_to(self.position_m, (n_members, 3))
+        # the point as the unmoved camera sees it: R^T (p - C - dp) + C
+        local = np.einsum("nji,nkj->nki", rotation, points_m - centre - position[:, None, :])
+        pixels, _ = model.project((local + centre).reshape(-1, 3))
+        pixels = np.asarray(pixels, dtype=float).reshape(n_members, n_points, 2)
+        hs, hc, vs, vc = cahv_intrinsics(model)
+        d_hs, d_hc, d_vs, d_vc = (np.broadcast_to(np.asarray(getattr(self, f), dtype=float),
+                                                  (n_members,))[:, None]
+                                  for f in ("d_hs_px", "d_hc_px", "d_vs_px", "d_vc_px"))
+        x = pixels[..., 0] + d_hs * (pixels[..., 0] - hc) / hs + d_hc
+        y = pixels[..., 1] + d_vs * (pixels[..., 1] - vc) / vs + d_vc
+        return np.stack([x, y], axis=-1)
+
+    def to_dict(self) -> dict:
+        return {f: np.asarray(getattr(self, f)).tolist() for f in _CAMERA_FIELDS}
+
+
+_CAMERA_FIELDS = ("rotation_vector_rad", "position_m", "d_hs_px", "d_hc_px", "d_vs_px",
+                  "d_vc_px")
+
+
+def draw_camera_errors(error_set: ErrorSet, rng: np.random.Generator,
+                       members: int | None = None) -> CameraErrors:
+    """Draw one camera's errors from Table II (``members=None``: one camera)."""
+    vec = (3,) if members is None else (members, 3)
+    scal = () if members is None else (members,)
+    return CameraErrors(
+        rotation_vector_rad=rng.normal(0.0, 1.0, vec) * error_set.camera_rotation_sigma_rad,
+        position_m=rng.normal(0.0, 1.0, vec) * error_set.camera_position_sigma_m,
+        d_hs_px=np.asarray(rng.normal(0.0, 1.0, scal) * error_set.focal_length_sigma_px),
+        d_hc_px=np.asarray(rng.normal(0.0, 1.0, scal) * error_set.pixel_center_sigma_px),
+        d_vs_px=np.asarray(rng.normal(0.0, 1.0, scal) * error_set.focal_length_sigma_px),
+        d_vc_px=np.asarray(rng.normal(0.0, 1.0, scal) * error_set.pixel_center_sigma_px),
+    )
+
+
+@dataclass(frozen=True)
+class StereoPairModels:
+    """A left/right pair of camera models (rover frame)."""
+
+    left: Any
+    right: Any
+
+
+def perturb_stereo(left: Any, right: Any, error_set: ErrorSet, rng: np.random.Generator,
+                   eye: str = "RIGHT") -> tuple[StereoPairModels, CameraErrors]:
+    """The perturbed pair: ``eye`` gets the drawn errors, the other camera stays nominal
+    (paper §4.2.2). Returns the true pair and the errors."""
+    errors = draw_camera_errors(error_set, rng)
+    if eye.upper() == "RIGHT":
+        return StereoPairModels(left, errors.apply(right)), errors
+    if eye.upper() == "LEFT":
+        return StereoPairModels(errors.apply(left), right), errors
+    raise ValueError(f"eye must be LEFT or RIGHT, not {eye!r}")
+
+
+# ---------------------------------------------------------------------------------------------
+# The MER front hazcam pair
+# ---------------------------------------------------------------------------------------------
+
+#: The real Opportunity front hazcam left EDR whose CAHVORE model is the nominal left eye.
+HAZCAM_LEFT_PRODUCT = "1F483288473EFFCMUFP1214L0M1.IMG"
+#: Stereo baseline of the MER hazcams: the right eye sits this far along the image x axis.
+HAZCAM_BASELINE_M = 0.10
+
+
+def default_hazcam_label() -> Path:
+    """Where the real hazcam label is: ``$EPEC_SHARED/data/mer`` or ``../shared/data/mer``."""
+    import os
+
+    root = Path(__file__).resolve().parents[2]
+    shared = Path(os.environ.get("EPEC_SHARED", root.parent / "shared"))
+    return shared / "data" / "mer" / HAZCAM_LEFT_PRODUCT
+
+
+def hazcam_pair(label_path: str | Path | None = None,
+                baseline_m: float = HAZCAM_BASELINE_M) -> StereoPairModels:
+    """The nominal MER front hazcam pair: the left eye from the real CAHVORE label, the right
+    eye the same camera moved ``baseline_m`` along the image x axis (H direction)."""
+    from camera_models import load_model
+
+    path = Path(label_path) if label_path is not None else default_hazcam_label()
+    if not path.is_file():
+        raise InputError("hazcam label not found (set EPEC_SHARED to the shared folder)",
+                         path=path)
+    left = load_model(path)
+    right = left.transformed(np.eye(3), baseline_m * image_x_axis(left))
+    return StereoPairModels(left, right)
