@@ -1,0 +1,254 @@
+"""Mission history (SQLite): idempotency, vicinity queries, migrations, error reporting."""
+
+from __future__ import annotations
+
+import dataclasses
+import sqlite3
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from epec_ground.errors import HistoryError
+from epec_ground.history import (
+    LATEST_VERSION,
+    MIGRATIONS,
+    History,
+    ObservationRecord,
+    UplinkRecord,
+    VerificationRecord,
+)
+
+LOW_M, HIGH_M = np.array([0.5, -0.5, 0.0]), np.array([1.1, 0.5, 0.6])
+
+
+def make_observation(vehicle, sol, index, kinematic_m, correction_m, status="accepted",
+                     target_id=None):
+    kinematic_m = tuple(float(c) for c in kinematic_m)
+    correction = None if correction_m is None else tuple(float(c) for c in correction_m)
+    vision = None if correction is None else tuple(np.subtract(kinematic_m, correction))
+    return ObservationRecord(
+        vehicle=vehicle, sol=sol, sclk_s=1.5e8 + index, left_product_id=f"L{sol:04d}_{index}",
+        right_product_id=f"R{sol:04d}_{index}", target_id=target_id, status=status,
+        reasons=() if status == "accepted" else ("ray_gap 0.01 (limit 0.003)",),
+        joints_rad=(0.1, -0.2, 0.3, -0.4, 0.5), kinematic_position_m=kinematic_m,
+        vision_position_m=vision, correction_m=correction, ray_gap_m=2e-4,
+        left_px=(512.25, 300.5), right_px=(498.0, 301.75), score_left=0.91,
+        score_right=0.88, contrast_left=120.0, contrast_right=-95.5, source_dir="/down/sol")
+
+
+def make_uplink(sol, target_id="T1", digest_char="a", correction_m=(0.002, 0.0, 0.001)):
+    return UplinkRecord(vehicle="MER1", sol=sol, target_id=target_id,
+                        path=f"/out/MER1_sol{sol:04d}_{target_id}.yaml",
+                        digest="sha256:" + digest_char * 64, tool="MB",
+                        joints_rad=(0.1, -0.2, 0.3, -0.4, 0.5), position_m=(0.9, 0.0, 0.2),
+                        approach=(0.0, 0.0, 1.0), designated_position_m=(0.898, 0.0, 0.199),
+                        correction_m=correction_m, source="fresh")
+
+
+def fill(history, rng, vehicles=("MER1", "MER2"), sols=8, per_sol=25):
+    for vehicle in vehicles:
+        for sol in range(sols):
+            kin = rng.uniform(LOW_M, HIGH_M, size=(per_sol, 3))
+            corr = rng.normal(0.0, 0.004, size=(per_sol, 3))
+            status = rng.choice(["accepted", "accepted", "accepted", "rejected"], size=per_sol)
+            history.record_sol(vehicle, sol, [
+                make_observation(vehicle, sol, i, kin[i], corr[i], str(status[i]))
+                for i in range(per_sol)])
+
+
+@pytest.fixture(scope="module")
+def filled(tmp_path_factory):
+    """One R*Tree and one grid-indexed history with the same seeded content."""
+    out = {}
+    for index in ("rtree", "grid"):
+        path = tmp_path_factory.mktemp(index) / "history.sqlite"
+        history = History.open(path, spatial_index=index)
+        fill(history, np.random.default_rng(7))
+        out[index] = history
+    yield out
+    for history in out.values():
+        history.close()
+
+
+def test_observation_round_trip(tmp_path):
+    record = make_observation("MER1", 698, 0, (0.9, -0.1, 0.25), (0.002, -0.001, 0.0005))
+    with History.open(tmp_path / "h.sqlite") as history:
+        history.record_sol("MER1", 698, [record])
+        assert history.observations() == [record]
+        assert history.version == LATEST_VERSION
+
+
+def test_record_sol_is_idempotent_and_replaces(tmp_path):
+    rng = np.random.default_rng(3)
+    kin = rng.uniform(LOW_M, HIGH_M, size=(10, 3))
+    batch = [make_observation("MER1", 5, i, kin[i], (0.001, 0.0, 0.0)) for i in range(10)]
+    with History.open(tmp_path / "h.sqlite") as history:
+        for _ in range(3):
+            history.record_sol("MER1", 5, batch, uplinks=[make_uplink(5)], verifications=[
+                VerificationRecord("MER1", 5, "T1", None, (0.9, 0.0, 0.2), (0.9, 0.0, 0.2005),
+                                   (0.0, 0.0, -0.0005), 0.0005)])
+        assert history.counts() == {"observations": 10, "uplinks": 1, "approvals": 0,
+                                    "verifications": 1}
+        # A rerun that now rejects pair 0 replaces it and drops it from the vicinity index.
+        rejected = make_observation("MER1", 5, 0, kin[0], (0.001, 0.0, 0.0), "rejected")
+        history.record_sol("MER1", 5, [rejected])
+        assert history.counts()["observations"] == 10
+        assert history.observations()[0].status == "rejected"
+        near = history.corrections_near("MER1", kin[0], 1e-9)
+        assert [n.left_product_id for n in near] == []
+
+
+def test_record_sol_is_one_transaction(tmp_path):
+    good = make_observation("MER1", 5, 0, (0.9, 0.0, 0.2), (0.001, 0.0, 0.0))
+    wrong_sol = make_observation("MER1", 6, 1, (0.9, 0.0, 0.2), (0.001, 0.0, 0.0))
+    with History.open(tmp_path / "h.sqlite") as history:
+        with pytest.raises(HistoryError, match="not MER1 sol 5"):
+            history.record_sol("MER1", 5, [good, wrong_sol])
+        with pytest.raises(HistoryError):
+            history.record_sol("MER1", 5, [good],
+                               uplinks=[dataclasses.replace(make_uplink(5), joints_rad=(1.0,))])
+        assert history.counts()["observations"] == 0 and history.counts()["uplinks"] == 0
+
+
+def brute_force(history, vehicle, point, radius, before_sol, exclude):
+    out = []
+    for o in history.observations(vehicle=vehicle):
+        if o.status != "accepted" or o.correction_m is None:
+            continue
+        if before_sol is not None and o.sol >= before_sol:
+            continue
+        if o.left_product_id in exclude or o.right_product_id in exclude:
+            continue
+        d = float(np.linalg.norm(np.subtract(o.kinematic_position_m, point)))
+        if d <= radius:
+            out.append((d, o.left_product_id, o.correction_m))
+    return sorted(out)
+
+
+@settings(max_examples=60, deadline=None)
+@given(point=st.tuples(st.floats(0.4, 1.2), st.floats(-0.6, 0.6), st.floats(-0.1, 0.7)),
+       radius=st.floats(0.0, 0.35), before_sol=st.one_of(st.none(), st.integers(0, 9)),
+       vehicle=st.sampled_from(["MER1", "MER2"]), n_exclude=st.integers(0, 3))
+def test_vicinity_matches_brute_force(filled, point, radius, before_sol, vehicle, n_exclude):
+    exclude = {f"L{s:04d}_{i}" for s, i in zip(range(n_exclude), range(0, 9, 3))}
+    expected = brute_force(filled["rtree"], vehicle, point, radius, before_sol, exclude)
+    for history in filled.values():
+        got = history.corrections_near(vehicle, point, radius, before_sol=before_sol,
+                                       exclude_product_ids=exclude)
+        assert [n.left_product_id for n in got] == [e[1] for e in expected]
+        assert [n.correction_m for n in got] == [e[2] for e in expected]
+        np.testing.assert_allclose([n.distance_m for n in got], [e[0] for e in expected],
+                                   atol=1e-12)
+        limited = history.corrections_near(vehicle, point, radius, before_sol=before_sol,
+                                           exclude_product_ids=exclude, limit=3)
+        assert [n.left_product_id for n in limited] == [e[1] for e in expected[:3]]
+
+
+def test_filters_and_arrays(filled):
+    history = filled["rtree"]
+    observations = history.observations(vehicle="MER2", from_sol=2, to_sol=4)
+    assert {o.sol for o in observations} == {2, 3, 4} and {o.vehicle for o in observations} == {
+        "MER2"}
+    arrays = history.correction_arrays(vehicle="MER2", from_sol=2, to_sol=4)
+    accepted = [o for o in observations if o.status == "accepted"]
+    assert len(arrays) == len(accepted)
+    np.testing.assert_array_equal(arrays.correction_m, [o.correction_m for o in accepted])
+    np.testing.assert_array_equal(arrays.vision_position_m,
+                                  [o.vision_position_m for o in accepted])
+
+
+def test_uplinks_and_approvals(tmp_path):
+    with History.open(tmp_path / "h.sqlite") as history:
+        first, second = make_uplink(10, digest_char="a"), make_uplink(12, digest_char="b")
+        history.record_sol("MER1", 10, [], uplinks=[first])
+        history.record_sol("MER1", 12, [], uplinks=[second])
+        assert history.uplinks_for_target("MER1", "T1") == [first, second]
+        assert history.last_approved("MER1", "T1") is None
+        history.record_approval(first.digest, "ops", "2026-12-12T10:00:00Z", "/a.approval.yaml")
+        history.record_approval(first.digest, "ops", "2026-12-12T10:00:00Z", "/a.approval.yaml")
+        assert history.last_approved("MER1", "T1") == first
+        assert len(history.approvals(first.digest)) == 1
+        history.record_approval(second.digest, "ops", "2026-12-12T11:00:00Z", "/b.approval.yaml")
+        assert history.last_approved("MER1", "T1") == second
+        assert history.last_approved("MER1", "T1", exclude_digest=second.digest) == first
+        assert history.uplink(second.digest) == second
+
+
+def apply_migrations(path, upto):
+    """A database as an older release left it: migrations 1..upto only."""
+    conn = sqlite3.connect(str(path), isolation_level=None)
+    History._migrate(conn, path, "auto", migrations=MIGRATIONS[:upto])
+    return conn
+
+
+def test_migrates_a_version_1_database(tmp_path):
+    path = tmp_path / "v1.sqlite"
+    conn = apply_migrations(path, 1)
+    assert History.schema_version(conn) == 1
+    conn.execute(
+        "INSERT INTO observations (vehicle, sol, left_product_id, right_product_id, status, "
+        "reasons_json, joints_json, kin_x, kin_y, kin_z, vis_x, vis_y, vis_z, corr_x, corr_y, "
+        "corr_z, source_dir, recorded_utc) VALUES ('MER1', 3, 'L', 'R', 'accepted', '[]', "
+        "'[0,0,0,0,0]', 0.9, 0.1, 0.2, 0.898, 0.1, 0.2, 0.002, 0.0, 0.0, '/d', 'then')")
+    conn.close()
+    with History.open(path) as history:
+        assert history.version == LATEST_VERSION == 2
+        near = history.corrections_near("MER1", (0.9, 0.1, 0.21), 0.05)
+        assert [(n.left_product_id, n.correction_m) for n in near] == [("L", (0.002, 0.0, 0.0))]
+    conn = sqlite3.connect(str(path))
+    versions = [r[0] for r in conn.execute("SELECT version FROM schema_version ORDER BY 1")]
+    conn.close()
+    assert versions == [1, 2]
+
+
+def test_creates_from_version_0(tmp_path):
+    path = tmp_path / "empty.sqlite"
+    sqlite3.connect(str(path)).close()
+    with History.open(path) as history:
+        assert history.version == LATEST_VERSION
+    with pytest.raises(HistoryError, match="no such history"):
+        History.open(tmp_path / "absent.sqlite", create=False)
+
+
+def test_newer_schema_is_refused(tmp_path):
+    path = tmp_path / "new.sqlite"
+    History.open(path).close()
+    conn = sqlite3.connect(str(path))
+    conn.execute("INSERT INTO schema_version VALUES (99, 'future', 'later')")
+    conn.commit()
+    conn.close()
+    with pytest.raises(HistoryError, match="schema version 99 is newer") as err:
+        History.open(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_corrupt_and_foreign_files(tmp_path):
+    corrupt = tmp_path / "corrupt.sqlite"
+    corrupt.write_bytes(b"this is not sqlite at all\n" * 100)
+    with pytest.raises(HistoryError, match="corrupt or not an SQLite database") as err:
+        History.open(corrupt)
+    assert str(corrupt) in str(err.value) and "\n" not in str(err.value)
+    foreign = tmp_path / "foreign.sqlite"
+    conn = sqlite3.connect(str(foreign))
+    conn.execute("CREATE TABLE recipes (name TEXT)")
+    conn.commit()
+    conn.close()
+    with pytest.raises(HistoryError, match="not an EPEC history"):
+        History.open(foreign)
+
+
+def test_locked_database_reports_after_timeout(tmp_path):
+    path = tmp_path / "locked.sqlite"
+    History.open(path).close()
+    holder = sqlite3.connect(str(path), isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        with History.open(path, timeout_s=0.05) as history:
+            with pytest.raises(HistoryError, match="locked by another process"):
+                history.record_sol("MER1", 1, [make_observation("MER1", 1, 0, (0.9, 0, 0.2),
+                                                                (0.001, 0, 0))])
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
