@@ -11,9 +11,13 @@ Assumptions (not published with the calibration, chosen here and configurable):
   stowed/raised poses seen in real labels and let both elbow and wrist branches reach the
   workspace in front of the rover.
 * Sag model: link masses 0.35, 0.75, 0.65, 0.25 and 2.0 kg (turret with its four tools),
-  about 4 kg in all; centres of mass at the middle of each link, the turret's on the joint 5
-  axis at the turret centre (frame 5 origin); joint stiffnesses 3000, 2500, 2000, 1000,
-  1000 N m/rad. At full horizontal reach under Mars gravity the MB droops about 3 mm.
+  4 kg in all; centres of mass at the middle of each link, the turret's on the joint 5 axis
+  at the turret centre (frame 5 origin). Joint stiffnesses 1000, 833, 667, 333, 333 N m/rad:
+  a first sizing of 3000, 2500, 2000, 1000, 1000 N m/rad (2.5 mm droop at full reach) scaled
+  by the one factor (1/3) that brings the APXS position computed from the encoder angles of
+  the Opportunity sol-4000 label onto the flight software's own estimate in the same label
+  (``IDD_COORDINATE_SYSTEM`` APXS_FRAME, which includes its sag model). At full horizontal
+  reach under Mars gravity the MB then droops 7.4 mm. See README "Arm kinematics".
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ MER_JOINT_LIMITS_RAD = np.array(
     [[-1.75, 1.75], [-2.0, 1.6], [-2.9, 2.9], [-3.1, 3.1], [-3.4, 3.4]]
 )
 MER_LINK_MASS_KG = np.array([0.35, 0.75, 0.65, 0.25, 2.0])
-MER_JOINT_STIFFNESS_NM_PER_RAD = np.array([3000.0, 2500.0, 2000.0, 1000.0, 1000.0])
+MER_JOINT_STIFFNESS_NM_PER_RAD = np.array([3000.0, 2500.0, 2000.0, 1000.0, 1000.0]) / 3.0
 
 _MER_CALIBRATION = {
     # vehicle: (a_m, d_m, base translation in the rover frame)
