@@ -22,6 +22,23 @@ MAX_ITERATIONS = 20
 CONVERGENCE = 1e-8
 
 
+def radial_fold_limit(r: np.ndarray) -> float:
+    """Where the radial distortion folds over: the smallest t > 0 with
+    d/dt [(1 + R0) t + R1 t^3 + R2 t^5] = 0 (t = tan of the field angle for CAHVOR, chi for
+    CAHVORE); ``inf`` when the image radius grows for every t.
+
+    Beyond it the model maps a larger field angle to a smaller image radius, the same pixel
+    as a nearer angle: there the model has no physical meaning, and cmod's inverse (Newton
+    on this polynomial) cannot reach it ("distortion is too negative").
+    """
+    k1, k3, k5 = 1.0 + r[0], 3.0 * r[1], 5.0 * r[2]  # derivative: k5 s^2 + k3 s + k1, s = t^2
+    if k1 <= 0:
+        return 0.0
+    roots = np.roots([k5, k3, k1]) if k5 != 0 else np.roots([k3, k1]) if k3 != 0 else []
+    positive = [x.real for x in np.atleast_1d(roots) if abs(x.imag) < 1e-12 and x.real > 0]
+    return float(np.sqrt(min(positive))) if positive else float("inf")
+
+
 def distortion_partial(
     lam: np.ndarray, omega: np.ndarray, tau: np.ndarray, mu: np.ndarray, o: np.ndarray,
     r: np.ndarray,
@@ -41,9 +58,11 @@ def distortion_partial(
 
 
 def radial_project(
-    p_c: np.ndarray, a, h, v, o, r, jacobian: bool
+    p_c: np.ndarray, a, h, v, o, r, jacobian: bool, fold_limit: float = np.inf
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """CAHVOR projection of camera-relative vectors (cmod_cahvor_3d_to_2d)."""
+    """CAHVOR projection of camera-relative vectors (cmod_cahvor_3d_to_2d); NaN behind the
+    lens (omega <= 0), behind the image plane, or beyond ``fold_limit`` (in tan of the field
+    angle)."""
     omega = p_c @ o
     lam = p_c - omega[:, None] * o
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -56,7 +75,7 @@ def radial_project(
         with np.errstate(divide="ignore", invalid="ignore"):
             dppdp = distortion_partial(lam, omega, tau, mu, o, r)
         d_pixel = d_pixel_d_pp @ dppdp
-    invalidate(~(omega > 0), pixels, d_pixel)
+    invalidate(~(omega > 0) | ~(tau < fold_limit**2), pixels, d_pixel)
     return pixels, alpha, d_pixel
 
 
@@ -70,11 +89,18 @@ class CAHVOR(CameraModel):
 
     Undefined results
     -----------------
-    ``project``: a point on or behind the image plane (``(P-C).A <= 0``) or behind the lens
-    (``(P-C).O <= 0``) gets NaN pixels and partials (range as computed).
+    ``project``: a point on or behind the image plane (``(P-C).A <= 0``), behind the lens
+    (``(P-C).O <= 0``) or beyond the fold of the distortion polynomial (field angle with
+    ``tan >= fold_limit``, see :func:`radial_fold_limit`) gets NaN pixels and partials
+    (range as computed).
     ``unproject``: where cmod's Newton iteration on the distortion polynomial fails, because
     its derivative is not positive ("distortion is too negative", far outside the image) or
-    it has not converged in 20 steps, the direction and partials are NaN.
+    it has not converged in 20 steps, or where its solution lies beyond the fold, the
+    direction and partials are NaN.
+
+    ``d_direction_d_pixel`` is cmod's: it neglects the renormalisation of the distorted
+    ray, so with strong distortion it differs from the exact derivative by about a percent
+    of its size (MER Navcam); the oracle (cmod, approx = 0) has the same values.
     """
 
     o: np.ndarray
@@ -84,8 +110,14 @@ class CAHVOR(CameraModel):
     VECTOR_NAMES = ("c", "a", "h", "v", "o", "r")
     DIRECTION_NAMES = ("a", "h", "v", "o")
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "fold_limit", radial_fold_limit(self.r))
+
     def _project_kernel(self, points: np.ndarray, jacobian: bool) -> tuple:
-        return radial_project(points - self.c, self.a, self.h, self.v, self.o, self.r, jacobian)
+        return radial_project(
+            points - self.c, self.a, self.h, self.v, self.o, self.r, jacobian, self.fold_limit
+        )
 
     def _unproject_kernel(self, pixels: np.ndarray, jacobian: bool) -> tuple:
         o, r = self.o, self.r
@@ -116,6 +148,9 @@ class CAHVOR(CameraModel):
             u[active] = ua - np.where(bad, 0.0, du)
             active = active[~bad & ~(np.abs(du) < CONVERGENCE)]
         failed[active] = True
+        # u = |undistorted lambda| / |distorted lambda|: beyond the fold no pixel comes back
+        with np.errstate(invalid="ignore"):
+            failed |= ~(u * np.sqrt(tau) < self.fold_limit)
 
         mu = 1.0 - u
         direction = rr - mu[:, None] * lam

@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ._base import EPSILON, CameraModel, CameraModelError, invalidate, rowdot
+from .cahvor import radial_fold_limit
 
 #: cmod_cahvore: at most this many Newton steps (both directions)...
 MAX_NEWTON = 100
@@ -111,11 +112,19 @@ class CAHVORE(CameraModel):
     ``project``: NaN pixels and partials (range as computed, or NaN when there is none)
     where the Newton iteration for the field angle does not converge in 100 steps (or its
     derivative vanishes), where the field angle is beyond the model's reach
-    (``theta |L| >= pi/2``, cmod's "theta out of bounds"), or where the moved point is on
-    or behind the image plane (``rp.A <= 0``).
+    (``theta |L| >= pi/2``, cmod's "theta out of bounds"), beyond the fold of the radial
+    polynomial (``chi >= fold_limit``, see :func:`camera_models.cahvor.radial_fold_limit`;
+    for the MER front hazcam about 105 degrees off axis: points behind the camera fall
+    here), or where the moved point is on or behind the image plane (``rp.A <= 0``).
     ``unproject``: NaN directions, origins and partials where the Newton iteration for chi
-    does not converge in 100 steps or where no field angle gives that chi
-    (``|L chi| > 1`` for L < 0): pixels far outside the calibrated image.
+    does not converge in 100 steps, where its solution lies beyond the fold, or where no
+    field angle gives that chi (``|L chi| > 1`` for L < 0): pixels far outside the
+    calibrated image.
+
+    cmod uses O as given; labels round it to 6 digits, so ``|O|`` differs from 1 by about
+    1e-7 and ``project(unproject(pixel))`` closes only to ~3e-4 px for the MER front hazcam
+    (to 1e-12 px with ``replace(o=o / |o|)``). The directions are unit to the same
+    precision.
     """
 
     o: np.ndarray
@@ -137,6 +146,7 @@ class CAHVORE(CameraModel):
         if not np.isfinite(linearity):
             raise CameraModelError(f"CAHVORE linearity: not finite ({self.linearity!r})")
         object.__setattr__(self, "linearity", linearity)
+        object.__setattr__(self, "fold_limit", radial_fold_limit(self.r))
 
     @classmethod
     def from_model_type(cls, mtype: Any, mparm: Any, **vectors: Any) -> CAHVORE:
@@ -197,6 +207,7 @@ class CAHVORE(CameraModel):
 
         with np.errstate(divide="ignore", invalid="ignore"):
             chi = _chi_of_theta(theta, lin)
+            failed |= ~(chi < self.fold_limit) & ~small
             chi2 = chi * chi
             zetap = lam / chi
             mu = r[0] + r[1] * chi2 + r[2] * chi2 * chi2
@@ -294,6 +305,7 @@ class CAHVORE(CameraModel):
             failed[active[vanished]] = True
             active = active[~vanished & ~(np.abs(dchi) < NEWTON_TOLERANCE)]
         failed[active] = True
+        failed |= ~(chi < self.fold_limit) & ~small
 
         with np.errstate(divide="ignore", invalid="ignore"):
             theta = _theta_of_chi(chi, lin)
