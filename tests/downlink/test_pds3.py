@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from epec_ground.downlink.pds3 import read_pds3, write_pds3
-from epec_ground.errors import InputError
 
 REAL = {
     "1F483288473EFFCMUFP1214L0M1.IMG": ("MER1", "FRONT_HAZCAM", 4000, "CAHVORE"),
@@ -74,51 +73,5 @@ def test_write_read_round_trip(tmp_path, mer_data_dir):
     assert (path.stat().st_size % (96 * 2)) == 0
 
 
-def _mutate_label(path, old: bytes, new: bytes):
-    data = path.read_bytes()
-    assert old in data
-    path.write_bytes(data.replace(old, new, 1))
-
-
-@pytest.mark.parametrize(
-    "old, new, reason",
-    [
-        (b"= 64\r\n", b"= 640000\r\n", "truncated"),
-        (b"LINE_SAMPLES                  = 96", b"LINE_SAMPLES                  = 99999999",
-         "pixel limit"),
-        (b"MSB_INTEGER", b"IEEE_REAL  ", "SAMPLE_TYPE"),
-        (b"SAMPLE_BITS                   = 16", b"SAMPLE_BITS                   = 12",
-         "SAMPLE_BITS"),
-        (b"GEOMETRIC_CAMERA_MODEL", b"GEOMETRIC_CAMERA_MODEX", "GEOMETRIC_CAMERA_MODEL"),
-        (b"PLANET_DAY_NUMBER", b"PLANET_DAY_NUMBEX", "PLANET_DAY_NUMBER"),
-        (b"(0.1,-0.2,0.3,-0.4,0.5)", b"(0.1,-0.2,0.3,-0.4)    ", "expected 5"),
-        (b"(0.1,-0.2,0.3,-0.4,0.5)", b"(0.1,-0.2,0.3,-0.4,1e9)", "absurd"),
-        (b"PDS_VERSION_ID", b"XDS_VERSION_ID", "not a PDS3"),
-    ],
-)
-def test_lying_labels_are_named(tmp_path, mer_data_dir, old, new, reason):
-    path, _ = _write(tmp_path, mer_data_dir)
-    _mutate_label(path, old, new)
-    with pytest.raises(InputError) as err:
-        read_pds3(path)
-    assert reason in str(err.value)
-    assert str(path) in str(err.value)
-    assert "\n" not in str(err.value)
-
-
-def test_truncated_file_and_empty_file(tmp_path, mer_data_dir):
-    path, _ = _write(tmp_path, mer_data_dir)
-    data = path.read_bytes()
-    path.write_bytes(data[: len(data) - 10])
-    with pytest.raises(InputError, match="truncated"):
-        read_pds3(path)
-    path.write_bytes(b"")
-    with pytest.raises(InputError, match="empty"):
-        read_pds3(path)
-
-
-def test_non_ascii_label(tmp_path, mer_data_dir):
-    path, _ = _write(tmp_path, mer_data_dir)
-    _mutate_label(path, b"FRONT_HAZCAM_LEFT", "FRONT_HAZCAM_LÉFT".encode("latin1"))
-    with pytest.raises(InputError, match="not ASCII"):
-        read_pds3(path)
+# Labels that lie (sizes, pointers, sample types, camera models, joints...) are covered case by
+# case by the generated corpus: tests/corpus/make_corpus.py and tests/test_corpus.py.

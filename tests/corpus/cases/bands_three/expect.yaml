@@ -1,0 +1,4 @@
+case: bands_three
+stage: read
+file: BAD_L.IMG
+reason: BANDS

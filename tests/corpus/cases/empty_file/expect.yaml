@@ -1,0 +1,4 @@
+case: empty_file
+stage: read
+file: BAD_L.IMG
+reason: empty

@@ -1,0 +1,4 @@
+case: frame_contradicts_instrument
+stage: read
+file: BAD_L.IMG
+reason: contradicts

@@ -1,0 +1,4 @@
+case: joints_absurd
+stage: read
+file: BAD_L.IMG
+reason: absurd

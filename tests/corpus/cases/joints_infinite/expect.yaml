@@ -1,0 +1,4 @@
+case: joints_infinite
+stage: read
+file: BAD_L.IMG
+reason: not finite

@@ -1,0 +1,4 @@
+case: joints_not_numbers
+stage: read
+file: BAD_L.IMG
+reason: not numbers

@@ -1,0 +1,4 @@
+case: lab_missing_sidecar
+stage: read
+file: LAB_L.png
+reason: no sidecar

@@ -1,0 +1,4 @@
+case: lab_rgb_image
+stage: read
+file: LAB_L.png
+reason: channels

@@ -1,0 +1,4 @@
+case: lab_sidecar_not_mapping
+stage: read
+file: LAB_L.png
+reason: mapping

@@ -1,0 +1,4 @@
+case: lines_exceed_file
+stage: read
+file: BAD_L.IMG
+reason: truncated

@@ -1,0 +1,4 @@
+case: memory_bomb
+stage: read
+file: BAD_L.IMG
+reason: pixel limit

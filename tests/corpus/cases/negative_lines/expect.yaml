@@ -1,0 +1,4 @@
+case: negative_lines
+stage: read
+file: BAD_L.IMG
+reason: not positive

@@ -1,0 +1,4 @@
+case: non_ascii_label
+stage: read
+file: BAD_L.IMG
+reason: not ASCII

@@ -1,0 +1,4 @@
+case: sample_bits_12
+stage: read
+file: BAD_L.IMG
+reason: SAMPLE_BITS

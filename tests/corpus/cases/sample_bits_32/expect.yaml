@@ -1,0 +1,4 @@
+case: sample_bits_32
+stage: read
+file: BAD_L.IMG
+reason: SAMPLE_BITS

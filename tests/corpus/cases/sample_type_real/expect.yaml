@@ -1,0 +1,4 @@
+case: sample_type_real
+stage: read
+file: BAD_L.IMG
+reason: SAMPLE_TYPE

@@ -1,0 +1,4 @@
+case: sol_negative
+stage: read
+file: BAD_L.IMG
+reason: out of range

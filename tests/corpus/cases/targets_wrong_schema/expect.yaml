@@ -1,0 +1,4 @@
+case: targets_wrong_schema
+stage: targets
+file: targets.yaml
+reason: schema

@@ -1,0 +1,3 @@
+schema: epec-targets/99
+vehicle: MER1
+targets: []

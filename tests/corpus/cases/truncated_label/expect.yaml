@@ -1,0 +1,4 @@
+case: truncated_label
+stage: read
+file: BAD_L.IMG
+reason: END statement

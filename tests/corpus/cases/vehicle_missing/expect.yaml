@@ -1,0 +1,4 @@
+case: vehicle_missing
+stage: read
+file: BAD_L.IMG
+reason: INSTRUMENT_HOST_ID
