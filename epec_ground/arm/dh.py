@@ -258,23 +258,17 @@ class Arm:
         ct, st = np.cos(theta), np.sin(theta)
         ca, sa = np.cos(self.alpha_rad), np.sin(self.alpha_rad)
         n = q2.shape[0]
-        links = np.zeros((n, N_JOINTS, 4, 4))
-        links[..., 0, 0] = ct
-        links[..., 0, 1] = -st * ca
-        links[..., 0, 2] = st * sa
-        links[..., 0, 3] = self.a_m * ct
-        links[..., 1, 0] = st
-        links[..., 1, 1] = ct * ca
-        links[..., 1, 2] = -ct * sa
-        links[..., 1, 3] = self.a_m * st
-        links[..., 2, 1] = sa
-        links[..., 2, 2] = ca
-        links[..., 2, 3] = self.d_m
-        links[..., 3, 3] = 1.0
-        frames = np.empty((n, N_JOINTS + 1, 4, 4))
-        frames[:, 0] = self.rover_T_base
-        for i in range(N_JOINTS):
-            frames[:, i + 1] = frames[:, i] @ links[:, i]
+        frames = [np.broadcast_to(self.rover_T_base, (n, 4, 4))]
+        for i in range(N_JOINTS):  # one contiguous (N, 4, 4) block per link: fast matmul
+            link = np.zeros((n, 4, 4))
+            c, s = ct[:, i], st[:, i]
+            link[:, 0, 0], link[:, 0, 1], link[:, 0, 2] = c, -s * ca[i], s * sa[i]
+            link[:, 1, 0], link[:, 1, 1], link[:, 1, 2] = s, c * ca[i], -c * sa[i]
+            link[:, 0, 3], link[:, 1, 3] = self.a_m[i] * c, self.a_m[i] * s
+            link[:, 2, 1], link[:, 2, 2], link[:, 2, 3] = sa[i], ca[i], self.d_m[i]
+            link[:, 3, 3] = 1.0
+            frames.append(frames[-1] @ link)
+        frames = np.stack(frames, axis=1)
         return frames[0] if single else frames
 
     def forward(self, joints_rad, tool: str = "MB", gravity=None) -> Pose:

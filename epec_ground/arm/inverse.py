@@ -39,7 +39,9 @@ NEWTON_MAX_ITERATIONS = 40
 _WRAPS = np.array([-2, -1, 0, 1, 2]) * 2.0 * np.pi
 
 # branch status codes
-_OK, _SHOULDER, _ELBOW, _SINGULAR, _NEWTON, _LIMITS = 0, 1, 2, 3, 4, 5
+_OK, _SHOULDER, _ELBOW, _SINGULAR, _NEWTON, _LIMITS, _PRUNED = 0, 1, 2, 3, 4, 5, 6
+# sag deflections are milliradians; branches farther than this from being chosen skip it
+SAG_MARGIN_RAD = 0.1
 
 
 def _skeleton(arm: Arm):
@@ -259,10 +261,10 @@ def solve_all_branches(arm: Arm, position_m, approach, tool="MB", seed=None, gra
     status 0).
     """
     _, p, z, seed2, grav = _prepare(arm, position_m, approach, seed, gravity)
-    return _solve(arm, p, z, tool, seed2, grav)
+    return _solve(arm, p, z, tool, seed2, grav, prune=False)
 
 
-def _solve(arm, p, z, tool, seed2, grav):
+def _solve(arm, p, z, tool, seed2, grav, prune=True):
     n_poses = p.shape[0]
     q, status = closed_form_branches(arm, p, z, tool)
     flat_q = q.reshape(-1, N_JOINTS)
@@ -274,6 +276,7 @@ def _solve(arm, p, z, tool, seed2, grav):
     geometric = flat_status == _OK
     rep_p = np.repeat(p, N_BRANCHES, axis=0)
     rep_z = np.repeat(z, N_BRANCHES, axis=0)
+    rep_seed = np.repeat(seed2, N_BRANCHES, axis=0)
     if np.any(geometric):
         refined, converged = newton_refine(arm, flat_q[geometric], rep_p[geometric],
                                            rep_z[geometric], tool)
@@ -281,18 +284,46 @@ def _solve(arm, p, z, tool, seed2, grav):
         bad = np.flatnonzero(geometric)[~converged]
         flat_status[bad] = _NEWTON
         geometric = flat_status == _OK
-        if grav is not None and np.any(geometric):
-            rep_g = np.repeat(grav, N_BRANCHES, axis=0)
-            flat_q[geometric] = commanded_for_sagged(arm, flat_q[geometric], rep_g[geometric])
-    rep_seed = np.repeat(seed2, N_BRANCHES, axis=0)
+    retry = np.zeros(n_poses, dtype=bool)
+    if grav is not None and np.any(geometric):
+        rep_g = np.repeat(grav, N_BRANCHES, axis=0)
+        sag_rows = geometric
+        if prune:
+            # compensate only the branches that can still be the nearest once sagged
+            sag_rows = geometric & _contenders(arm, flat_q, rep_seed, geometric)
+            flat_status[geometric & ~sag_rows] = _PRUNED
+        rigid = flat_q[sag_rows]
+        flat_q[sag_rows] = commanded_for_sagged(arm, rigid, rep_g[sag_rows])
+        if prune and rigid.size:
+            shifted = np.zeros(flat_q.shape[0], dtype=bool)
+            shifted[sag_rows] = np.max(np.abs(flat_q[sag_rows] - rigid), axis=1) > SAG_MARGIN_RAD
+            retry = shifted.reshape(n_poses, N_BRANCHES).any(axis=1)
     wrapped, inside = _wrap_into_limits(arm, flat_q, rep_seed)
-    flat_status[geometric & ~inside.all(axis=1)] = _LIMITS
+    flat_status[(flat_status == _OK) & ~inside.all(axis=1)] = _LIMITS
     distance = np.where(flat_status == _OK, np.linalg.norm(wrapped - rep_seed, axis=1), np.inf)
-    return (
-        wrapped.reshape(n_poses, N_BRANCHES, N_JOINTS),
-        flat_status.reshape(n_poses, N_BRANCHES),
-        distance.reshape(n_poses, N_BRANCHES),
-    )
+    wrapped = wrapped.reshape(n_poses, N_BRANCHES, N_JOINTS)
+    flat_status = flat_status.reshape(n_poses, N_BRANCHES)
+    distance = distance.reshape(n_poses, N_BRANCHES)
+    if prune and grav is not None:
+        # a pose whose contenders all failed, or whose sag moved a joint by more than the
+        # margin, is solved again with every branch compensated
+        retry |= ~np.isfinite(distance).any(axis=1) & (flat_status == _PRUNED).any(axis=1)
+        if np.any(retry):
+            again = _solve(arm, p[retry], z[retry], tool, seed2[retry], grav[retry], prune=False)
+            wrapped[retry], flat_status[retry], distance[retry] = again
+    return wrapped, flat_status, distance
+
+
+def _contenders(arm: Arm, q, seed, geometric):
+    """Rows (of N x 8) within the sag margin of the limits and of the pose's nearest branch."""
+    wide = arm.replace(joint_limits_rad=arm.joint_limits_rad + [-SAG_MARGIN_RAD, SAG_MARGIN_RAD])
+    wrapped_wide, inside_wide = _wrap_into_limits(wide, q, seed)
+    _, inside = _wrap_into_limits(arm, q, seed)
+    near_limits = geometric & inside_wide.all(axis=1)
+    dist = np.where(near_limits, np.linalg.norm(wrapped_wide - seed, axis=1), np.inf)
+    strict = np.where(geometric & inside.all(axis=1), dist, np.inf).reshape(-1, N_BRANCHES)
+    best = np.repeat(strict.min(axis=1), N_BRANCHES)
+    return near_limits & (dist <= best + 2.0 * np.sqrt(N_JOINTS) * SAG_MARGIN_RAD)
 
 
 def _fmt(v) -> str:
@@ -377,7 +408,7 @@ def inverse_all(arm: Arm, position_m, approach, tool="MB", seed=None, gravity=No
     if p.shape != (3,):
         raise InputError(f"inverse_all takes one pose: position_m (3,), got {p.shape}")
     _, p2, z2, seed2, grav = _prepare(arm, p, approach, seed, gravity)
-    q, status, distance = _solve(arm, p2, z2, tool, seed2, grav)
+    q, status, distance = _solve(arm, p2, z2, tool, seed2, grav, prune=False)
     order = np.argsort(distance[0])
     order = order[np.isfinite(distance[0, order])]
     if order.size == 0:

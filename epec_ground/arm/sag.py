@@ -59,19 +59,25 @@ def sag_deflection_rad(arm: Arm, joints_rad, gravity) -> np.ndarray:
     return gravity_torques_nm(arm, joints_rad, gravity) / arm.joint_stiffness_nm_per_rad
 
 
-def commanded_for_sagged(arm: Arm, sagged_joints_rad, gravity, tolerance_rad: float = 1e-15,
+def commanded_for_sagged(arm: Arm, sagged_joints_rad, gravity, tolerance_rad: float = 1e-14,
                          max_iterations: int = 50) -> np.ndarray:
     """Commanded angles ``q`` whose sagged angles ``q + deflection(q)`` equal the given ones.
 
     Fixed point ``q <- q_sagged - deflection(q)``; it contracts by ``|d deflection/dq|``
-    (about 1e-3 for MER), so a handful of iterations reach machine precision.
+    (about 1e-2 for MER), so a handful of iterations reach 1e-14 rad. ``gravity`` (3,) or
+    one row per joint set.
     """
     target = _as_joints(sagged_joints_rad)
-    q = target.copy()
+    single = target.ndim == 1
+    target = np.atleast_2d(target)
+    grav = _as_gravity(gravity, (target.shape[0],))
+    q = target - sag_deflection_rad(arm, target, grav)
+    active = np.arange(target.shape[0])
     for _ in range(max_iterations):
-        q_next = target - sag_deflection_rad(arm, q, gravity)
-        step = np.max(np.abs(q_next - q)) if q.size else 0.0
-        q = q_next
-        if step <= tolerance_rad:
+        q_next = target[active] - sag_deflection_rad(arm, q[active], grav[active])
+        moving = np.max(np.abs(q_next - q[active]), axis=1) > tolerance_rad
+        q[active] = q_next
+        active = active[moving]
+        if active.size == 0:
             break
-    return q
+    return q[0] if single else q
