@@ -48,15 +48,15 @@ def as_vector3(name: str, value: Any) -> np.ndarray:
     return vec
 
 
-def as_rows(name: str, values: Any, width: int) -> tuple[np.ndarray, bool]:
-    """``values`` as a C-contiguous float64 (N, width) array, and whether the input was a
-    single (width,) row (so that the caller returns unbatched results)."""
+def as_rows(name: str, values: Any, width: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    """``values`` (..., width) as a C-contiguous float64 (N, width) array, and the leading
+    shape to give the results back in (``()`` for a single (width,) row)."""
     arr = np.asarray(values, dtype=np.float64)
-    if arr.ndim == 1 and arr.shape[0] == width:
-        return arr.reshape(1, width), True
-    if arr.ndim == 2 and arr.shape[1] == width:
-        return np.ascontiguousarray(arr), False
-    raise CameraModelError(f"{name}: expected shape ({width},) or (N, {width}), got {arr.shape}")
+    if arr.ndim == 0 or arr.shape[-1] != width:
+        raise CameraModelError(
+            f"{name}: expected shape ({width},) or (N, {width}), got {arr.shape}"
+        )
+    return np.ascontiguousarray(arr.reshape(-1, width)), arr.shape[:-1]
 
 
 # ----------------------------------------------------------------------------------------
@@ -230,6 +230,7 @@ class CameraModel:
         Parameters
         ----------
         points : (N, 3) or (3,) array_like
+            (any (..., 3) works: results keep the leading shape)
         jacobian : bool
             Also return d(pixel)/d(point).
 
@@ -242,13 +243,14 @@ class CameraModel:
             cmod's range: the distance along A from C of the (distortion-moved) point.
         d_pixel_d_point : (N, 2, 3) or (2, 3), only if ``jacobian``; NaN where pixels are.
         """
-        rows, single = as_rows("points", points, 3)
+        rows, lead = as_rows("points", points, 3)
         out = in_chunks(self._project_kernel, rows.shape[0], (rows,), jacobian=jacobian)
         pixels, range_m, d_pixel = out
-        if single:
-            pixels, range_m = pixels[0], range_m[0]
-            d_pixel = None if d_pixel is None else d_pixel[0]
-        return (pixels, range_m, d_pixel) if jacobian else (pixels, range_m)
+        pixels = pixels.reshape(*lead, 2)
+        range_m = range_m[0] if lead == () else range_m.reshape(lead)  # a numpy scalar for ()
+        if not jacobian:
+            return pixels, range_m
+        return pixels, range_m, d_pixel.reshape(*lead, 2, 3)
 
     def unproject(self, pixels: Any, jacobian: bool = False):
         """Rays through image points (cmod ``2d_to_3d``).
@@ -256,7 +258,7 @@ class CameraModel:
         Parameters
         ----------
         pixels : (N, 2) or (2,) array_like
-            (x = sample, y = line).
+            (x = sample, y = line); any (..., 2) works, results keep the leading shape.
         jacobian : bool
             Also return d(origin)/d(pixel) and d(direction)/d(pixel).
 
@@ -269,16 +271,13 @@ class CameraModel:
             NaN where the pixel has no ray (see the class docstring).
         d_origin_d_pixel, d_direction_d_pixel : (N, 3, 2) or (3, 2), only if ``jacobian``.
         """
-        rows, single = as_rows("pixels", pixels, 2)
+        rows, lead = as_rows("pixels", pixels, 2)
         out = in_chunks(self._unproject_kernel, rows.shape[0], (rows,), jacobian=jacobian)
         origins, directions, d_origin, d_direction = out
-        if single:
-            origins, directions = origins[0], directions[0]
-            if jacobian:
-                d_origin, d_direction = d_origin[0], d_direction[0]
-        if jacobian:
-            return origins, directions, d_origin, d_direction
-        return origins, directions
+        origins, directions = origins.reshape(*lead, 3), directions.reshape(*lead, 3)
+        if not jacobian:
+            return origins, directions
+        return origins, directions, d_origin.reshape(*lead, 3, 2), d_direction.reshape(*lead, 3, 2)
 
 
 def invalidate(mask: np.ndarray, *arrays: np.ndarray | None) -> None:

@@ -92,3 +92,15 @@ def test_single_point_and_pixel_give_unbatched_results(oracle, oracle_models):
         assert origin.shape == (3,) and direction.shape == (3,)
         assert d_o.shape == (3, 2) and d_d.shape == (3, 2)
         np.testing.assert_allclose(direction, urow["direction"], atol=RAY_TOL)
+
+
+def test_leading_dimensions_are_kept(oracle, oracle_models):
+    model = oracle_models["mer1_fhaz_left_cahvore"]
+    rows = _vectors(oracle, "project", "mer1_fhaz_left_cahvore")[:12]
+    points = np.array([r["point"] for r in rows]).reshape(3, 4, 3)
+    pixels, range_m, d_pixel = model.project(points, jacobian=True)
+    assert pixels.shape == (3, 4, 2) and range_m.shape == (3, 4) and d_pixel.shape == (3, 4, 2, 3)
+    np.testing.assert_allclose(pixels.reshape(12, 2), [r["pixel"] for r in rows], atol=1e-6)
+    origins, directions, d_o, d_d = model.unproject(pixels, jacobian=True)
+    assert origins.shape == directions.shape == (3, 4, 3) and d_d.shape == (3, 4, 3, 2)
+    assert isinstance(model.project(points[0, 0])[1], float)

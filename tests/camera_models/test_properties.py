@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from camera_models import triangulate
@@ -79,7 +79,9 @@ def test_stereo_pair_triangulates_the_point(round_trip_models, name, pixel, rang
     point = origin + range_m * direction
     pixel_left, _ = left.project(point)
     pixel_right, _ = right.project(point)
-    assert np.all(np.isfinite(pixel_right))
+    # near corner pixels and short ranges the right eye may see the point beyond its
+    # model's field (NaN, by design): such points are not a stereo observation
+    assume(np.all(np.isfinite(pixel_right)))
     origin_l, dir_l = left.unproject(pixel_left)
     origin_r, dir_r = right.unproject(pixel_right)
     found, gap_m = triangulate(origin_l, dir_l, origin_r, dir_r)
