@@ -75,12 +75,6 @@ def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def outer_apply_left(d: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Row vector d (N,3) times the outer product u w^T: (d.u) w, rows (N,3)."""
-    du = d @ u if u.ndim == 1 else rowdot(d, u)
-    return du[:, None] * w
-
-
 def in_chunks(kernel: Callable[..., tuple], n_rows: int, arrays: tuple, **kwargs) -> tuple:
     """Run ``kernel(*row_blocks, **kwargs)`` over blocks of CHUNK_ROWS rows and concatenate
     each returned array (``None`` outputs stay ``None``)."""

@@ -19,7 +19,7 @@ cmod's model types map to linearity as cmod does (``MODEL_COMPONENT_8`` = MTYPE,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
@@ -135,7 +135,6 @@ class CAHVORE(CameraModel):
     kind = "CAHVORE"
     VECTOR_NAMES = ("c", "a", "h", "v", "o", "r", "e")
     DIRECTION_NAMES = ("a", "h", "v", "o")
-    SCALAR_NAMES: ClassVar[tuple[str, ...]] = ("linearity",)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -211,7 +210,7 @@ class CAHVORE(CameraModel):
             chi2 = chi * chi
             zetap = lam / chi
             mu = r[0] + r[1] * chi2 + r[2] * chi2 * chi2
-            # small field angle: rp = p_c (chi -> theta, zetap -> zeta, mu -> R0 irrelevant)
+            # small field angle (cmod): rp = p_c, i.e. zetap = zeta and no radial scaling
             zetap = np.where(small, zeta, zetap)
             scale_l = np.where(small, 1.0, 1.0 + mu)
             rp = zetap[:, None] * o + scale_l[:, None] * lambda3
