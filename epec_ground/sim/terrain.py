@@ -1,0 +1,182 @@
+"""Procedural Martian ground for the simulated hazcams: a flat plane with a texture defined
+in ground coordinates, so that both eyes (and every render) see the same terrain.
+
+The ground is the plane ``z = ground_z_m`` of the rover frame (+z down; MER hazcams sit
+about 0.52 m above the ground, camera centre z ~ -0.23 m, hence the default 0.29 m). Its
+texture is fractal value noise: octaves of wavelength 0.6 m down to 4 mm, each hashed on an
+integer lattice from the terrain seed and interpolated with a quintic fade. An octave is
+faded out where its wavelength is shorter than ~3 pixel footprints on the ground, so the
+plain one-sample-per-pixel render does not alias and agrees with the supersampled one.
+
+The per-pixel texture of a camera model is cached (keyed by the model's parameters, the
+image shape, the seed and the ground height): it does not change between renders.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Wavelengths (m) and relative amplitudes of the texture octaves.
+OCTAVE_WAVELENGTHS_M = (0.60, 0.25, 0.10, 0.045, 0.020, 0.009, 0.004)
+OCTAVE_AMPLITUDES = (0.45, 0.35, 0.30, 0.25, 0.20, 0.15, 0.10)
+#: An octave is kept fully above FADE_END, dropped below FADE_START footprints per wavelength.
+FADE_START, FADE_END = 2.0, 4.0
+#: Ground beyond this range (m) counts as sky (the horizon of a flat plane).
+MAX_GROUND_RANGE_M = 60.0
+#: Number of cached camera/terrain images kept.
+CACHE_SIZE = 6
+
+
+def _lattice_values(ix: np.ndarray, iy: np.ndarray, seed: int, octave: int) -> np.ndarray:
+    """Pseudo-random values in [-1, 1] at integer lattice points (an integer hash)."""
+    with np.errstate(over="ignore"):
+        h = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+             ^ iy.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+             ^ np.uint64((seed * 1_000_003 + octave * 7919 + 17) & 0xFFFFFFFFFFFF))
+        h ^= h >> np.uint64(29)
+        h *= np.uint64(0xBF58476D1CE4E5B9)
+        h ^= h >> np.uint64(32)
+        h *= np.uint64(0x94D049BB133111EB)
+        h ^= h >> np.uint64(29)
+    return (h >> np.uint64(11)).astype(np.float64) * (2.0 / 2.0**53) - 1.0
+
+
+def _fade(t: np.ndarray) -> np.ndarray:
+    """Quintic smoothstep 6t^5 - 15t^4 + 10t^3 (C2-continuous interpolation)."""
+    return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+
+
+def value_noise(x_m: np.ndarray, y_m: np.ndarray, wavelength_m: float, seed: int,
+                octave: int) -> np.ndarray:
+    """One octave of value noise at ground points (same shape as ``x_m``), in [-1, 1]."""
+    u = x_m / wavelength_m
+    v = y_m / wavelength_m
+    iu = np.floor(u)
+    iv = np.floor(v)
+    fu = _fade(u - iu)
+    fv = _fade(v - iv)
+    iu = iu.astype(np.int64)
+    iv = iv.astype(np.int64)
+    v00 = _lattice_values(iu, iv, seed, octave)
+    v10 = _lattice_values(iu + 1, iv, seed, octave)
+    v01 = _lattice_values(iu, iv + 1, seed, octave)
+    v11 = _lattice_values(iu + 1, iv + 1, seed, octave)
+    top = v00 + fu * (v10 - v00)
+    bottom = v01 + fu * (v11 - v01)
+    return top + fv * (bottom - top)
+
+
+def ground_texture(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray,
+                   seed: int) -> np.ndarray:
+    """Zero-mean texture at ground points, band-limited to the pixel ``footprint_m``.
+
+    Returns values roughly in [-1, 1] (the octave sum normalised by its amplitude sum); the
+    radiance is ``terrain_mean_dn * (1 + terrain_contrast * texture)``.
+    """
+    total = np.zeros(np.shape(x_m), dtype=np.float64)
+    norm = float(np.sum(OCTAVE_AMPLITUDES))
+    for octave, (wavelength, amplitude) in enumerate(
+        zip(OCTAVE_WAVELENGTHS_M, OCTAVE_AMPLITUDES, strict=True)
+    ):
+        keep = np.clip((wavelength / footprint_m - FADE_START) / (FADE_END - FADE_START), 0, 1)
+        if not np.any(keep > 0):
+            continue
+        total += (amplitude / norm) * keep * value_noise(x_m, y_m, wavelength, seed, octave)
+    return np.clip(total, -1.0, 1.0)
+
+
+def intersect_ground(origins: np.ndarray, directions: np.ndarray,
+                     ground_z_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ray parameter and hit points of rays with the plane ``z = ground_z_m``.
+
+    Returns ``(t_m, points_m)``; ``t_m`` is +inf where the ray misses the ground (points
+    upward or meets it beyond MAX_GROUND_RANGE_M), and ``points_m`` NaN there.
+    """
+    dz = directions[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ground_z_m - origins[..., 2]) / dz
+    hit = np.isfinite(t) & (t > 0) & (t < MAX_GROUND_RANGE_M)
+    t = np.where(hit, t, np.inf)
+    points = origins + np.where(hit, t, np.nan)[..., None] * directions
+    return t, points
+
+
+@dataclass(frozen=True, eq=False)
+class TerrainImage:
+    """The ground as one camera sees it, one sample per pixel centre (cached).
+
+    Attributes
+    ----------
+    texture : (H, W) zero-mean texture value (0 where the pixel sees sky).
+    sky : (H, W) bool, the pixel ray misses the ground.
+    range_m : (H, W) distance along the pixel ray to the ground (+inf for sky).
+    footprint_m : (H, W) size of the pixel's footprint on the ground (+inf for sky).
+    """
+
+    texture: np.ndarray
+    sky: np.ndarray
+    range_m: np.ndarray
+    footprint_m: np.ndarray
+
+
+_CACHE: OrderedDict[str, TerrainImage] = OrderedDict()
+
+
+def model_key(camera_model) -> str:
+    """A string that identifies a camera model by its parameters."""
+    return json.dumps(camera_model.to_dict(), sort_keys=True)
+
+
+def pixel_centres(image_shape: tuple[int, int]) -> np.ndarray:
+    """(H*W, 2) pixel centres (x = sample, y = line), line-major."""
+    lines, samples = image_shape
+    yy, xx = np.meshgrid(np.arange(lines, dtype=np.float64),
+                         np.arange(samples, dtype=np.float64), indexing="ij")
+    return np.stack([xx.ravel(), yy.ravel()], axis=1)
+
+
+def footprint_from_points(points_m: np.ndarray) -> np.ndarray:
+    """Footprint of each pixel: the larger of the ground distances to its neighbours along
+    x and y (central differences), from an (H, W, 3) grid of ground points."""
+    d_line = np.linalg.norm(np.gradient(points_m, axis=0), axis=-1)
+    d_sample = np.linalg.norm(np.gradient(points_m, axis=1), axis=-1)
+    footprint = np.fmax(d_line, d_sample)
+    return np.where(np.isfinite(footprint), footprint, np.inf)
+
+
+def terrain_image(camera_model, image_shape: tuple[int, int], terrain_seed: int,
+                  ground_z_m: float) -> TerrainImage:
+    """The ground texture seen through every pixel of ``camera_model`` (cached)."""
+    key = json.dumps([model_key(camera_model), list(image_shape), int(terrain_seed),
+                      float(ground_z_m)])
+    cached = _CACHE.get(key)
+    if cached is not None:
+        _CACHE.move_to_end(key)
+        return cached
+    lines, samples = image_shape
+    origins, directions = camera_model.unproject(pixel_centres(image_shape))
+    t, points = intersect_ground(origins, directions, ground_z_m)
+    t = t.reshape(lines, samples)
+    points = points.reshape(lines, samples, 3)
+    footprint = footprint_from_points(points)
+    sky = ~np.isfinite(t) | ~np.isfinite(footprint)
+    texture = np.zeros((lines, samples), dtype=np.float64)
+    ground = ~sky
+    texture[ground] = ground_texture(points[ground, 0], points[ground, 1], footprint[ground],
+                                     terrain_seed)
+    for arr in (texture, sky, t, footprint):
+        arr.setflags(write=False)
+    image = TerrainImage(texture=texture, sky=sky, range_m=t, footprint_m=footprint)
+    _CACHE[key] = image
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return image
+
+
+def clear_cache() -> None:
+    """Forget every cached terrain image (for benchmarks that time a cold start)."""
+    _CACHE.clear()
