@@ -1,0 +1,284 @@
+"""``report.html``: one static page per sol, for the person who reviews the commands.
+
+What it shows (SPEC §4, paper §5.2): the sol's targets and commands in a Table IV-style
+table (error before correction, correction vector, error after correction when a later sol
+verified an earlier uplink), the products that could not be used, and for every stereo pair
+both eyes with the predicted (kinematic, blue) and detected (green) ring, as in paper
+Figures 13-15, beside every check with its value and limit. Numbers are in millimetres,
+pixels and degrees, for people; the machine files keep metres and radians. Links and
+pictures are relative, the CSS is inline: the folder can be copied or mailed as it is.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from pathlib import Path
+
+import numpy as np
+
+from epec_ground.fileio import atomic_write_text
+
+_CSS = """
+body { font: 15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, sans-serif;
+       color: #1d232b; background: #f6f7f9; margin: 0; }
+main { max-width: 1280px; margin: 0 auto; padding: 20px 28px 48px; }
+h1 { font-size: 26px; margin: 4px 0 2px; }
+h2 { font-size: 20px; margin: 32px 0 10px; border-bottom: 2px solid #d9dde3;
+     padding-bottom: 4px; }
+h3 { font-size: 16px; margin: 0 0 6px; }
+.sub { color: #4a5563; margin: 0 0 14px; }
+.badge { display: inline-block; padding: 2px 10px; border-radius: 12px; font-weight: 600;
+         font-size: 13px; vertical-align: middle; }
+.ok { background: #d6f5dd; color: #11592a; }
+.bad { background: #fde0e0; color: #8a1414; }
+.warn { background: #fff1cc; color: #6b4c00; }
+table { border-collapse: collapse; background: #fff; margin: 6px 0 10px;
+        box-shadow: 0 1px 2px rgba(0,0,0,.06); }
+th, td { padding: 6px 10px; border-bottom: 1px solid #e5e8ec; text-align: left;
+         vertical-align: top; }
+th { background: #eef1f4; font-weight: 600; font-size: 13px; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+tr.fail td { background: #fff5f5; }
+.card { background: #fff; border: 1px solid #dfe3e8; border-radius: 8px; padding: 14px 16px;
+        margin: 16px 0; }
+.card.rejected { border-left: 6px solid #d23a3a; }
+.card.accepted { border-left: 6px solid #2f9e55; }
+.pair { display: flex; gap: 18px; flex-wrap: wrap; align-items: flex-start; }
+.pair img { max-width: 740px; width: 100%; border: 1px solid #ccd2d9;
+            image-rendering: pixelated; }
+.legend { font-size: 13px; color: #4a5563; margin: 4px 0 0; }
+.swatch { display: inline-block; width: 22px; height: 4px; vertical-align: middle;
+          margin: 0 4px 0 10px; }
+ul.problems li { margin: 2px 0; font-family: ui-monospace, Menlo, Consolas, monospace;
+                 font-size: 13px; }
+code { font-family: ui-monospace, Menlo, Consolas, monospace; font-size: 13px; }
+.facts td { border: none; padding: 2px 12px 2px 0; }
+.muted { color: #6b7480; }
+"""
+
+
+def _e(text) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _mm(value_m, digits: int = 2) -> str:
+    if value_m is None:
+        return "—"
+    value = float(value_m)
+    return "—" if not math.isfinite(value) else f"{value * 1000:.{digits}f}"
+
+
+def _vec_mm(vector_m, digits: int = 2) -> str:
+    if vector_m is None:
+        return "—"
+    v = np.asarray(vector_m, dtype=float).reshape(-1)
+    if not np.all(np.isfinite(v)):
+        return "—"
+    return "(" + ", ".join(f"{x * 1000:+.{digits}f}" for x in v) + ")"
+
+
+def _px(vector_px) -> str:
+    if vector_px is None:
+        return "—"
+    v = np.asarray(vector_px, dtype=float).reshape(-1)
+    return "—" if not np.all(np.isfinite(v)) else f"({v[0]:.2f}, {v[1]:.2f})"
+
+
+def _deg(joints_rad) -> str:
+    if joints_rad is None:
+        return "—"
+    return ", ".join(f"{np.degrees(q):.2f}" for q in np.asarray(joints_rad, float).reshape(-1))
+
+
+_CHECK_UNITS = {
+    "ray_gap": ("mm", 1000.0), "correction_magnitude": ("mm", 1000.0),
+    "vicinity": ("mm", 1000.0), "ik_consistency": ("mm", 1000.0),
+    "history_fallback": ("mm", 1000.0), "joint_limits": ("deg", 180.0 / math.pi),
+    "joint_step": ("deg", 180.0 / math.pi),
+}
+
+
+def _check_value(name: str, value) -> str:
+    if value is None:
+        return "—"
+    unit, factor = _CHECK_UNITS.get(name, ("", 1.0))
+    value = float(value)
+    if not math.isfinite(value):
+        return "—"
+    return f"{value * factor:.3f} {unit}".strip()
+
+
+def _checks_table(checks) -> str:
+    rows = []
+    for c in checks:
+        mark = '<span class="badge ok">pass</span>' if c.passed else \
+            '<span class="badge bad">FAIL</span>'
+        rows.append(
+            f'<tr class="{"" if c.passed else "fail"}"><td><code>{_e(c.name)}</code></td>'
+            f'<td class="num">{_e(_check_value(c.name, c.value))}</td>'
+            f'<td class="num">{_e(_check_value(c.name, c.limit))}</td><td>{mark}</td>'
+            f'<td class="muted">{_e(c.detail)}</td></tr>')
+    return ("<table><tr><th>check</th><th>value</th><th>limit</th><th>result</th>"
+            "<th>detail</th></tr>" + "".join(rows) + "</table>")
+
+
+def _observation_by_ids(result, ids):
+    for o in result.observations:
+        if tuple(o.measurement.product_ids) == tuple(ids):
+            return o
+    return None
+
+
+def _targets_section(result) -> str:
+    if not result.targets:
+        return ("<h2>Targets</h2><p>No designated targets: monitoring mode. Every visible "
+                "fiducial was measured and its correction vector recorded (paper §5.2, "
+                "Figure 16).</p>")
+    rows = []
+    for t in result.targets:
+        cmd = t.command
+        before = "—"
+        if cmd is not None and cmd.source == "fresh":
+            o = _observation_by_ids(result, cmd.observations)
+            if o is not None and o.measurement.vision_position_m is not None:
+                before = _mm(np.linalg.norm(o.measurement.vision_position_m
+                                            - t.target.position))
+        if t.uplink_path is not None:
+            rel = Path(t.uplink_path).relative_to(result.out_dir).as_posix()
+            status = (f'<span class="badge ok">uplink</span> <a href="{_e(rel)}">'
+                      f'{_e(Path(rel).name)}</a>')
+        else:
+            status = ('<span class="badge bad">no command</span><br><span class="muted">'
+                      + "<br>".join(_e(r) for r in t.reasons) + "</span>")
+        rows.append(
+            f'<tr class="{"" if t.uplink_path else "fail"}"><td><b>{_e(t.target.id)}</b></td>'
+            f'<td class="num">{_vec_mm(t.target.position_m, 1)}</td>'
+            f'<td>{_e(", ".join(cmd.observations) if cmd else "—")}'
+            f'{"<br><span class=muted>source: " + _e(cmd.source) + "</span>" if cmd else ""}'
+            f'</td><td class="num">{before}</td>'
+            f'<td class="num">{_vec_mm(None if cmd is None else cmd.correction_m)}</td>'
+            f'<td class="num">{_mm(None if cmd is None else np.linalg.norm(cmd.correction_m))}'
+            f'</td><td class="num">{_e(_deg(None if cmd is None else cmd.joints_rad))}</td>'
+            f"<td>{status}</td></tr>")
+    return (
+        "<h2>Targets and commands</h2>"
+        "<p class=sub>As paper Table IV: the error before correction is the distance between "
+        "the designated target and the fiducial as the cameras saw it; the command point is "
+        "the target plus the correction vector (kinematic − vision).</p>"
+        "<table><tr><th>target</th><th>designated position (mm)</th><th>observation</th>"
+        "<th>error before correction (mm)</th><th>correction vector x, y, z (mm)</th>"
+        "<th>|correction| (mm)</th><th>commanded joints (deg)</th><th>command</th></tr>"
+        + "".join(rows) + "</table>")
+
+
+def _verifications_section(result) -> str:
+    if not result.verifications and not any(o.verification_problem for o in result.observations):
+        return ""
+    rows = []
+    for v in result.verifications:
+        rows.append(
+            f"<tr><td><b>{_e(v.target_id)}</b></td><td class=num>{v.uplink_sol}</td>"
+            f"<td>{_e(v.left_product_id)}</td>"
+            f"<td class=num>{_vec_mm(v.correction_m)}</td>"
+            f"<td class=num>{_vec_mm(v.final_error_m)}</td>"
+            f"<td class=num><b>{_mm(v.final_error_norm_m)}</b></td>"
+            f"<td class=num>{v.final_error_left_px:.2f} / {v.final_error_right_px:.2f}</td></tr>")
+    for o in result.observations:
+        if o.verification_problem:
+            rows.append(f'<tr class="fail"><td><b>{_e(o.target_id)}</b></td><td>—</td>'
+                        f"<td>{_e(o.measurement.left_product_id)}</td>"
+                        f'<td colspan="4">{_e(o.verification_problem)}</td></tr>')
+    return (
+        "<h2>Verification of earlier commands</h2>"
+        "<p class=sub>Pairs that image the arm at a command uplinked on an earlier sol: the "
+        "final error is the detected fiducial (vision) minus the designated target, in 3-D "
+        "and in each image (paper §5.2, Table IV).</p>"
+        "<table><tr><th>target</th><th>uplinked on sol</th><th>observation</th>"
+        "<th>correction vector now (mm)</th><th>final error x, y, z (mm)</th>"
+        "<th>error after correction (mm)</th><th>image error L / R (px)</th></tr>"
+        + "".join(rows) + "</table>")
+
+
+def _pair_card(o) -> str:
+    m = o.measurement
+    state = "accepted" if o.accepted else "rejected"
+    badge = ('<span class="badge ok">accepted</span>' if o.accepted
+             else '<span class="badge bad">rejected</span>')
+    picture = ""
+    if o.pair.picture:
+        picture = (f'<div><img src="{_e(o.pair.picture)}" alt="left and right eye crops of '
+                   f'{_e(m.left_product_id)} with the predicted and detected ring">'
+                   '<p class="legend"><span class="swatch" style="background:#1e8cff"></span>'
+                   "predicted ring and centre (kinematics)"
+                   '<span class="swatch" style="background:#28d228"></span>detected ring and '
+                   'centre <span class="swatch" style="background:#e62828"></span>rejected '
+                   "detection</p></div>")
+    facts = [
+        ("target", o.target_id or "—"),
+        ("camera", m.camera), ("sclk", f"{m.sclk_s:.3f} s"),
+        ("joints (deg)", _deg(m.joints_rad)),
+        ("detected centre L / R (px)", f"{_px(m.left_px)} / {_px(m.right_px)}"),
+        ("predicted centre L / R (px)",
+         f"{_px(m.predicted_left_px)} / {_px(m.predicted_right_px)}"),
+        ("kinematic position (mm)", _vec_mm(m.kinematic_position_m, 1)),
+        ("vision position (mm)", _vec_mm(m.vision_position_m, 1)),
+        ("correction vector (mm)", _vec_mm(m.correction_m)),
+        ("ray gap (mm)", _mm(m.ray_gap_m, 3)),
+    ]
+    if o.verification is not None:
+        facts.append(("final error (mm)", f"{_mm(o.verification.final_error_norm_m)} "
+                      f"(command of sol {o.verification.uplink_sol})"))
+    fact_rows = "".join(f"<tr><td class=muted>{_e(k)}</td><td>{_e(v)}</td></tr>"
+                        for k, v in facts)
+    reasons = ""
+    if m.reasons:
+        reasons = ("<p><b>Rejected because:</b> " + "; ".join(_e(r) for r in m.reasons)
+                   + "</p>")
+    return (f'<div class="card {state}"><h3>{_e(m.left_product_id)} / '
+            f"{_e(m.right_product_id)} {badge}</h3>{reasons}"
+            f'<div class="pair">{picture}<div><table class="facts">{fact_rows}</table></div>'
+            f"</div>{_checks_table(m.checks)}</div>")
+
+
+def render_report(result, config) -> str:
+    """The HTML text of a sol's report (see the module docstring)."""
+    accepted = sum(1 for o in result.observations if o.accepted)
+    total = len(result.observations)
+    uplinks = sum(1 for t in result.targets if t.uplink_path)
+    ok = result.exit_code == 0
+    status = ('<span class="badge ok">all accepted</span>' if ok
+              else '<span class="badge warn">needs attention</span>')
+    facts = (f"{total} stereo pair{'s' if total != 1 else ''} measured, {accepted} accepted; "
+             f"{len(result.targets)} target{'s' if len(result.targets) != 1 else ''}, "
+             f"{uplinks} uplink file{'s' if uplinks != 1 else ''}; "
+             f"{len(result.problems)} product problem{'s' if len(result.problems) != 1 else ''}"
+             f"; mode: {result.mode}.")
+    problems = ""
+    if result.problems:
+        problems = ("<h2>Products not used</h2><ul class=problems>"
+                    + "".join(f"<li>{_e(Path(p.path).name)}: {_e(p.reason)}</li>"
+                              for p in result.problems) + "</ul>")
+    limits = config.checks
+    cards = "".join(_pair_card(o) for o in result.observations) or "<p>No stereo pair.</p>"
+    body = (
+        f"<main><h1>EPEC correction — {_e(result.vehicle)} sol {result.sol} {status}</h1>"
+        f"<p class=sub>{_e(facts)} Limits: ray gap {limits.max_ray_gap_m * 1000:g} mm, "
+        f"correction {limits.max_correction_m * 1000:g} mm, vicinity "
+        f"{limits.vicinity_tolerance_m * 1000:g} mm within "
+        f"{limits.vicinity_radius_m * 100:g} cm. Files: <a href=summary.json>summary.json</a>"
+        "</p>"
+        + _targets_section(result) + _verifications_section(result) + problems
+        + "<h2>Stereo pairs</h2>" + cards + "</main>")
+    return (
+        "<!DOCTYPE html>\n<html lang=en><head><meta charset=utf-8>"
+        f"<title>EPEC {_e(result.vehicle)} sol {result.sol}</title>"
+        '<meta name=viewport content="width=device-width, initial-scale=1">'
+        f"<style>{_CSS}</style></head><body>{body}</body></html>\n")
+
+
+def write_report(path: str | Path, result, config) -> Path:
+    """Write ``report.html`` atomically (pictures are already beside it)."""
+    path = Path(path)
+    atomic_write_text(path, render_report(result, config))
+    return path

@@ -1,0 +1,245 @@
+"""``epec-correct`` end to end on small rendered sols (SPEC §3-§4)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from epec_ground.cli.correct import main
+from epec_ground.history import History
+from epec_ground.uplink import read_uplink
+from tests.e2e.synthetic import PairSpec, nearby_targets, write_pair, write_targets
+
+OFFSET_M = (0.004, -0.003, 0.002)
+SPEC_OBSERVATION_KEYS = {"left_product_id", "right_product_id", "target_id", "status",
+                         "reasons", "joints_rad", "fiducial"}
+SPEC_FIDUCIAL_KEYS = {"left_px", "right_px", "predicted_left_px", "predicted_right_px",
+                      "score_left", "score_right", "contrast_left", "contrast_right",
+                      "ray_gap_m", "vision_position_m", "kinematic_position_m", "correction_m"}
+
+
+@pytest.fixture(scope="module")
+def sol_template(tmp_path_factory):
+    """A sol of three pairs, each imaging the arm at one of three targets."""
+    folder = tmp_path_factory.mktemp("template") / "sol0698"
+    folder.mkdir()
+    targets = []
+    for k, (position, approach, joints) in enumerate(nearby_targets(3)):
+        write_pair(folder, PairSpec(tuple(joints), OFFSET_M), index=k)
+        targets.append((f"T{k + 1}", position, approach))
+    write_targets(folder, targets)
+    return folder
+
+
+@pytest.fixture()
+def sol(tmp_path, sol_template):
+    folder = tmp_path / "sol0698"
+    shutil.copytree(sol_template, folder)
+    return folder
+
+
+def run(*args):
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    assert "Traceback" not in result.stderr, result.stderr
+    return result
+
+
+def test_a_good_sol_gives_uplinks_summary_report_and_history(sol, tmp_path):
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    result = run(sol, "--out", out, "--history", history)
+    assert result.exit_code == 0, result.stderr
+    assert "3/3 targets with an uplink" in result.stdout
+    uplinks = sorted((out / "uplink").glob("*.yaml"))
+    assert [p.name for p in uplinks] == [f"MER1_sol0698_T{k}.yaml" for k in (1, 2, 3)]
+    doc = read_uplink(uplinks[0])
+    assert doc.correction.source == "fresh"
+    np.testing.assert_allclose(doc.correction.correction_m, -np.asarray(OFFSET_M), atol=5e-4)
+    np.testing.assert_allclose(np.asarray(doc.command.position_m),
+                               np.asarray(doc.designated_position_m)
+                               + np.asarray(doc.correction.correction_m), atol=1e-12)
+    assert {c.name for c in doc.checks} >= {"ray_gap", "correction_magnitude", "vicinity",
+                                            "ik_reachable", "joint_limits", "joint_step",
+                                            "ik_consistency"}
+    assert [i.path for i in doc.provenance.inputs][-1] == "sol0698/targets.yaml"
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert {"vehicle", "sol", "observations", "targets"} <= set(summary)
+    assert summary["vehicle"] == "MER1" and summary["sol"] == 698
+    obs = summary["observations"]
+    assert len(obs) == 3 and all(o["status"] == "accepted" for o in obs)
+    assert SPEC_OBSERVATION_KEYS <= set(obs[0])
+    assert set(obs[0]["fiducial"]) == SPEC_FIDUCIAL_KEYS
+    assert [t["status"] for t in summary["targets"]] == ["uplink"] * 3
+
+    report = (out / "report.html").read_text()
+    for o in obs:
+        assert f'src="{o["picture"]}"' in report and (out / o["picture"]).is_file()
+    assert "MER1_sol0698_T1.yaml" in report
+
+    with History.open(history) as h:
+        assert len(h.observations("MER1")) == 3
+        assert len(h.uplinks_for_target("MER1", "T2")) == 1
+
+
+def test_a_rerun_is_byte_identical_and_does_not_duplicate_history(sol, tmp_path):
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    assert run(sol, "--out", out, "--history", history).exit_code == 0
+    first = {p.name: p.read_bytes() for p in (out / "uplink").glob("*.yaml")}
+    assert run(sol, "--out", out, "--history", history).exit_code == 0
+    assert {p.name: p.read_bytes() for p in (out / "uplink").glob("*.yaml")} == first
+    with History.open(history) as h:
+        assert len(h.observations("MER1")) == 3
+        assert len(h.uplinks_for_target("MER1", "T1")) == 1
+
+
+def test_a_rejected_observation_writes_no_uplink_and_exits_1(sol, tmp_path):
+    config = tmp_path / "strict.yaml"
+    config.write_text(yaml.safe_dump({"checks": {"max_correction_m": 0.002}}))
+    out = tmp_path / "out"
+    result = run(sol, "--out", out, "--history", tmp_path / "h.sqlite", "--config", config)
+    assert result.exit_code == 1
+    assert not list((out / "uplink").glob("*.yaml")) if (out / "uplink").exists() else True
+    summary = json.loads((out / "summary.json").read_text())
+    assert all(o["status"] == "rejected" for o in summary["observations"])
+    assert all(any("correction_magnitude" in r for r in o["reasons"])
+               for o in summary["observations"])
+    lines = result.stderr.strip().splitlines()
+    assert any("rejected" in line and ".IMG" in line for line in lines)
+    assert any("target T1: no uplink" in line for line in lines)
+
+
+def test_unreadable_and_unpaired_products_are_named_and_the_rest_goes_on(sol, tmp_path):
+    (sol / "1F999999999EFFBADP1214L0M1.IMG").write_bytes(b"not a PDS3 product at all")
+    right = sorted(sol.glob("*R0M1.IMG"))[0]
+    right.unlink()
+    out = tmp_path / "out"
+    result = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
+    assert result.exit_code == 1
+    assert "1F999999999EFFBADP1214L0M1.IMG: " in result.stderr
+    assert "unpaired" in result.stderr
+    assert "target T1: no uplink" in result.stderr
+    assert len(list((out / "uplink").glob("*.yaml"))) == 2
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["problems"]) == 2
+
+
+def test_bad_usage_and_unreadable_input_exit_2_with_one_line(tmp_path, sol):
+    missing = run(tmp_path / "nope", "--history", tmp_path / "h.sqlite")
+    assert missing.exit_code == 2 and "does not exist" in missing.stderr
+    assert len(missing.stderr.strip().splitlines()) == 1
+    (sol / "targets.yaml").write_text("schema: epec-targets/1\nvehicle: MER1\ntargets: 3\n")
+    bad_targets = run(sol, "--out", tmp_path / "o", "--history", tmp_path / "h.sqlite")
+    assert bad_targets.exit_code == 2 and "targets.yaml" in bad_targets.stderr
+    bad_config = tmp_path / "c.yaml"
+    bad_config.write_text("checks: {max_ray_gap_mm: 3}\n")
+    assert run(sol, "--config", bad_config, "--history", tmp_path / "h.sqlite").exit_code == 2
+    assert run("--workers", "0", sol).exit_code == 2
+
+
+def test_monitoring_mode_without_targets_records_every_fiducial(sol, tmp_path):
+    (sol / "targets.yaml").unlink()
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    result = run(sol, "--out", out, "--history", history, "--json")
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["mode"] == "monitoring" and summary["targets"] == []
+    assert len(summary["observations"]) == 3
+    assert not (out / "uplink").exists() or not list((out / "uplink").iterdir())
+    with History.open(history) as h:
+        assert len(h.observations("MER1")) == 3
+
+
+def test_explicit_observations_and_targets_without_observations(sol, tmp_path):
+    doc = yaml.safe_load((sol / "targets.yaml").read_text())
+    lefts = sorted(p.stem for p in sol.glob("*L0M1.IMG"))
+    doc["targets"][0]["observations"] = [lefts[2]]            # T1 claims the third pair
+    doc["targets"].append({"id": "T9", "position_m": [0.5, 0.5, 0.5]})
+    (sol / "targets.yaml").write_text(yaml.safe_dump(doc))
+    out = tmp_path / "out"
+    result = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
+    assert result.exit_code == 1
+    summary = json.loads((out / "summary.json").read_text())
+    by_id = {t["id"]: t for t in summary["targets"]}
+    assert by_id["T1"]["observations"][0] == lefts[2]
+    assert by_id["T3"]["status"] == "no_command"       # its pair went to T1
+    assert by_id["T9"]["reasons"][0] == "no observation of this target in the sol"
+    assert "target T9: no uplink: no observation of this target in the sol" in result.stderr
+
+
+def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
+    out, history = tmp_path / "out698", tmp_path / "h.sqlite"
+    assert run(sol, "--out", out, "--history", history).exit_code == 0
+    t1 = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
+
+    # Sol 701: the arm imaged at T1's uplinked joints (Table IV); T2 has no fresh pair.
+    later = tmp_path / "sol0701"
+    later.mkdir()
+    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
+    original = yaml.safe_load((sol / "targets.yaml").read_text())
+    write_targets(later, [t for t in original["targets"] if t["id"] in ("T1", "T2")])
+    strict = run(later, "--out", tmp_path / "out701", "--history", history)
+    assert strict.exit_code == 1
+    assert "history fallback disabled" in strict.stderr
+
+    config = tmp_path / "fallback.yaml"
+    config.write_text(yaml.safe_dump({"correction": {"allow_history_fallback": True}}))
+    result = run(later, "--out", tmp_path / "out701", "--history", history, "--config", config)
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads((tmp_path / "out701" / "summary.json").read_text())
+    (verification,) = summary["verifications"]
+    assert verification["target_id"] == "T1" and verification["uplink_sol"] == 698
+    assert verification["uplink_digest"] == t1.digest
+    assert verification["final_error_norm_m"] < 5e-4
+    t2 = read_uplink(tmp_path / "out701" / "uplink" / "MER1_sol0701_T2.yaml")
+    assert t2.correction.source == "history"
+    assert "verified: T1" in result.stdout
+    with History.open(history) as h:
+        (stored,) = h.verifications("MER1")
+        assert stored.sol == 701 and stored.final_error_norm_m < 5e-4
+
+
+@pytest.mark.slow
+def test_several_sols_with_workers_match_a_serial_run(sol_template, tmp_path):
+    dirs = [tmp_path / "in" / "sol0698"]
+    shutil.copytree(sol_template, dirs[0])
+    dirs.append(tmp_path / "in" / "sol0699")
+    dirs[1].mkdir()
+    for k, (_, _, joints) in enumerate(nearby_targets(3)):
+        write_pair(dirs[1], PairSpec(tuple(joints), OFFSET_M), index=k, sol=699, seed=5)
+    outputs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"out{workers}"
+        result = run(*dirs, "--out", out, "--history", tmp_path / f"h{workers}.sqlite",
+                     "--workers", workers)
+        assert result.exit_code == 0, result.stderr
+        outputs[workers] = {p.relative_to(out).as_posix(): p.read_bytes()
+                            for p in out.rglob("*.yaml")}
+        summary = {p.relative_to(out).as_posix(): json.loads(p.read_text())
+                   for p in out.rglob("summary.json")}
+        outputs[workers]["summaries"] = json.dumps(summary, sort_keys=True).encode()
+    assert outputs[1] == outputs[2]
+    assert len([k for k in outputs[1] if k.endswith(".yaml")]) == 3  # sol 699: monitoring
+    with History.open(tmp_path / "h2.sqlite") as h:
+        assert sorted({o.sol for o in h.observations("MER1")}) == [698, 699]
+
+
+def test_help_lists_the_options():
+    result = run("--help")
+    assert result.exit_code == 0
+    for option in ("--targets", "--config", "--out", "--history", "--vehicle", "--arm",
+                   "--json", "--workers"):
+        assert option in result.stdout
+
+
+def test_python_api_process_sol(sol, tmp_path):
+    from epec_ground.pipeline import process_sol
+
+    result = process_sol(sol, "MER1", None, tmp_path / "h.sqlite", tmp_path / "out")
+    assert result.exit_code == 0 and len(result.uplink_paths) == 3
+    assert Path(result.summary_path).is_file()
