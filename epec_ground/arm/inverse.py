@@ -42,6 +42,7 @@ _WRAPS = np.array([-2, -1, 0, 1, 2]) * 2.0 * np.pi
 _OK, _SHOULDER, _ELBOW, _SINGULAR, _NEWTON, _LIMITS, _PRUNED = 0, 1, 2, 3, 4, 5, 6
 # sag deflections are milliradians; branches farther than this from being chosen skip it
 SAG_MARGIN_RAD = 0.1
+LIMIT_ROUNDING_RAD = 1e-10  # moves a 1 m lever by 1e-10 m
 
 
 def _skeleton(arm: Arm):
@@ -74,8 +75,11 @@ def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def closed_form_branches(arm: Arm, position_m, approach, tool: str = "MB"):
+def closed_form_branches(arm: Arm, position_m, approach, tool: str = "MB", seed=None):
     """All 8 closed-form branches of the skeleton arm, commanded angles (no wrapping).
+
+    With the approach along the pitch axes (a singular 1-D family of solutions) the joint-5
+    axis is taken from the seed's (N, 5) pose, else horizontal in the arm plane.
 
     Returns ``(q (N, 8, 5), status (N, 8))``; status 0 = solved, 1 = the target's plane
     misses the shoulder, 2 = beyond the elbow's reach, 3 = approach along the pitch axes.
@@ -110,8 +114,14 @@ def closed_form_branches(arm: Arm, position_m, approach, tool: str = "MB"):
     cross = np.cross(n_axis, z[:, None, :])  # (N, 2, 3)
     cross_norm = np.linalg.norm(cross, axis=-1)
     singular = cross_norm < 1e-12
-    # along the pitch axes any z4 in the arm plane serves: take the radial one
+    # along the pitch axes any z4 in the arm plane serves: the seed's, else the radial one
     radial = np.stack([c1, sn1, np.zeros_like(c1)], axis=-1)
+    if seed is not None and np.any(singular):
+        seed_z4 = (arm.link_frames(np.atleast_2d(seed))[:, 4, :3, 2] @ base_rot)[:, None, :]
+        in_plane = seed_z4 - np.sum(seed_z4 * n_axis, axis=-1, keepdims=True) * n_axis
+        in_plane_norm = np.linalg.norm(in_plane, axis=-1, keepdims=True)
+        radial = np.where(in_plane_norm > 1e-6, in_plane / np.maximum(in_plane_norm, 1e-300),
+                          radial)
     z4_unit = np.where(singular[..., None], radial, cross / np.maximum(cross_norm, 1e-300)[
         ..., None])
     sigma = np.array([1.0, -1.0])
@@ -213,10 +223,12 @@ def _wrap_into_limits(arm: Arm, q, seed):
     candidates = q[..., None] + _WRAPS  # (..., 5, W)
     lo = arm.joint_limits_rad[:, 0][:, None]
     hi = arm.joint_limits_rad[:, 1][:, None]
-    inside = (candidates >= lo) & (candidates <= hi)
+    # a solution on a limit may come back a rounding error outside it: take it, clipped
+    inside = (candidates >= lo - LIMIT_ROUNDING_RAD) & (candidates <= hi + LIMIT_ROUNDING_RAD)
     distance = np.where(inside, np.abs(candidates - seed[..., None]), np.inf)
     pick = np.argmin(distance, axis=-1)
     wrapped = np.take_along_axis(candidates, pick[..., None], axis=-1)[..., 0]
+    wrapped = np.clip(wrapped, arm.joint_limits_rad[:, 0], arm.joint_limits_rad[:, 1])
     any_inside = inside.any(axis=-1)
     # outside every limit: keep the principal value (-pi, pi] for the report
     principal = np.mod(q + np.pi, 2 * np.pi) - np.pi
@@ -266,7 +278,7 @@ def solve_all_branches(arm: Arm, position_m, approach, tool="MB", seed=None, gra
 
 def _solve(arm, p, z, tool, seed2, grav, prune=True):
     n_poses = p.shape[0]
-    q, status = closed_form_branches(arm, p, z, tool)
+    q, status = closed_form_branches(arm, p, z, tool, seed=seed2)
     flat_q = q.reshape(-1, N_JOINTS)
     flat_status = status.reshape(-1)
     if not _skeleton_is_exact(arm):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from epec_ground.arm import load_arm
 from epec_ground.arm.inverse import closed_form_branches
@@ -149,3 +151,32 @@ def test_bad_inverse_inputs():
         arm.inverse([0.9, 0.0, 0.2], [0.0, 0.0, 0.0])
     with pytest.raises(InputError, match="seed"):
         arm.inverse([0.9, 0.0, 0.2], [0.0, 0.0, 1.0], seed=[0.0, 1.0])
+
+
+def test_approach_along_the_pitch_axes_follows_the_seed():
+    # tool z parallel to joints 2-4: a one-parameter family of solutions; stay with the seed
+    arm = load_arm("MER1")
+    q_true = np.array([0.2, 0.3, 0.9, 0.4, np.pi - arm.tools["MB"].angle_rad])
+    target = arm.forward(q_true, tool="MB")
+    pitch_axis = arm.link_frames(q_true)[1, :3, 2]
+    assert abs(abs(target.approach @ pitch_axis) - 1.0) < 1e-12
+    q = arm.inverse(target.position, target.approach, tool="MB", seed=q_true)
+    np.testing.assert_allclose(arm.forward(q, tool="MB").position, target.position, atol=1e-9)
+    np.testing.assert_allclose(q, q_true, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    vehicle=st.sampled_from(["MER1", "MER2"]),
+    tool=st.sampled_from(["MI", "RAT", "MB", "APXS", "TURRET"]),
+    fractions=st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5),
+)
+def test_property_forward_then_inverse_reaches_the_pose(vehicle, tool, fractions):
+    arm = load_arm(vehicle)
+    lo, hi = arm.joint_limits_rad.T
+    q_true = lo + np.asarray(fractions) * (hi - lo)
+    target = arm.forward(q_true, tool=tool)
+    for q in arm.inverse_all(target.position, target.approach, tool=tool, seed=q_true):
+        pose = arm.forward(q, tool=tool)
+        assert np.max(np.abs(pose.position - target.position)) <= 1e-9
+        assert np.max(np.abs(pose.approach - target.approach)) <= 1e-9
