@@ -39,7 +39,7 @@ NEWTON_MAX_ITERATIONS = 40
 _WRAPS = np.array([-2, -1, 0, 1, 2]) * 2.0 * np.pi
 
 # branch status codes
-_OK, _SHOULDER, _ELBOW, _SINGULAR, _NEWTON, _LIMITS, _PRUNED = 0, 1, 2, 3, 4, 5, 6
+_OK, _SHOULDER, _ELBOW, _NEWTON, _LIMITS, _PRUNED = 0, 1, 2, 4, 5, 6
 # sag deflections are milliradians; branches farther than this from being chosen skip it
 SAG_MARGIN_RAD = 0.1
 LIMIT_ROUNDING_RAD = 1e-10  # moves a 1 m lever by 1e-10 m
@@ -82,7 +82,7 @@ def closed_form_branches(arm: Arm, position_m, approach, tool: str = "MB", seed=
     axis is taken from the seed's (N, 5) pose, else horizontal in the arm plane.
 
     Returns ``(q (N, 8, 5), status (N, 8))``; status 0 = solved, 1 = the target's plane
-    misses the shoulder, 2 = beyond the elbow's reach, 3 = approach along the pitch axes.
+    misses the shoulder, 2 = beyond the elbow's reach (angles then clipped to the edge).
     Branch index bits: 4 = shoulder, 2 = wrist flip, 1 = elbow.
     """
     s1, s4, s5 = _skeleton(arm)
@@ -284,7 +284,7 @@ def _solve(arm, p, z, tool, seed2, grav, prune=True):
     if not _skeleton_is_exact(arm):
         # the closed form is only a start on a perturbed arm: near the edge of the workspace
         # its clipped branches may still converge on the true arm
-        flat_status[flat_status != _SINGULAR] = _OK
+        flat_status[:] = _OK
     geometric = flat_status == _OK
     rep_p = np.repeat(p, N_BRANCHES, axis=0)
     rep_z = np.repeat(z, N_BRANCHES, axis=0)
