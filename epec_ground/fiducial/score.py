@@ -61,18 +61,71 @@ def ring_scores(image: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
     return np.einsum("sn,sn->s", steps, steps)
 
 
+def sector_count(points_per_circle: int, most: int = 8) -> int:
+    """Number of angular sectors used by ``normalized_scores`` (a divisor of K, <= most)."""
+    return max(d for d in range(1, most + 1) if points_per_circle % d == 0)
+
+
+def normalized_scores(values: np.ndarray, points_per_circle: int,
+                      noise_floor_dn: float) -> np.ndarray:
+    """Eq. 3 normalized by the local spread of the sampled intensities, per shift.
+
+    ``values`` (S, 4K): the samples of ``edge_sample_points`` (outer side then inner side,
+    each inner circle then outer circle, K points per circle) at S shifts. The points are
+    cut into angular sectors; each sector's squared steps are divided by its samples'
+    variance (times their number) plus ``noise_floor_dn²``, pooled over the sectors::
+
+        Σ_p (I(p - δu) - I(p + δu))²  /  Σ_sectors (Σ_sector (I - mean_sector)² + n σ_f²)
+
+    2 for a clean two-level step on every edge point, about 1 for noise, lower for smooth
+    texture. Sectors make it insensitive to illumination that differs around the ring (a
+    shadow line across the face, a glare lobe), and the floor keeps flat noise-only places
+    from scoring like a step. Gain-, offset- and polarity-invariant."""
+    shifts = values.shape[0]
+    sectors = sector_count(points_per_circle)
+    grouped = values.reshape(shifts, 2, 2, sectors, points_per_circle // sectors)
+    steps = grouped[:, 0] - grouped[:, 1]
+    numerator = np.einsum("sabc,sabc->s", steps, steps)
+    centred = grouped - grouped.mean(axis=(1, 2, 4), keepdims=True)
+    spread = np.einsum("sabcd,sabcd->s", centred, centred)
+    return numerator / (spread + values.shape[1] * max(noise_floor_dn, 1e-6) ** 2)
+
+
 def ring_scores_grid(image32: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
-                     shifts_x: np.ndarray, shifts_y: np.ndarray) -> np.ndarray:
+                     shifts_x: np.ndarray, shifts_y: np.ndarray,
+                     noise_floor_dn: float | None = 1.0) -> np.ndarray:
     """Eq. 3 over a whole grid of shifts, sampled by ``cv2.remap`` (fast; 1/32 px weights).
 
     Used for the pixel-step stages of the search, where 1/32-px weight quantization is
-    irrelevant. ``image32`` float32; returns (len(shifts_y), len(shifts_x))."""
+    irrelevant. Unless ``noise_floor_dn`` is None the score is ``normalized_scores``: the
+    pixel-level maximum is then where *all* edge points see a consistent step, not where a
+    few points straddle one very strong unrelated edge (bezel, shadow line, terrain), which
+    dominates the raw sum when the ring's contrast is low or its illumination uneven.
+    ``outer_px``/``inner_px`` (2K, 2) from ``edge_sample_points``; ``image32`` float32;
+    returns (len(shifts_y), len(shifts_x))."""
     sy, sx = np.meshgrid(np.asarray(shifts_y, np.float32), np.asarray(shifts_x, np.float32),
                          indexing="ij")
-    points = np.concatenate([outer_px, inner_px]).astype(np.float32)       # (2N, 2)
+    points = np.concatenate([outer_px, inner_px]).astype(np.float32)       # (4K, 2)
     map_x = sx.reshape(-1, 1) + points[None, :, 0]
     map_y = sy.reshape(-1, 1) + points[None, :, 1]
     values = cv2.remap(image32, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    half = len(outer_px)
-    steps = values[:, :half] - values[:, half:]
-    return np.einsum("sn,sn->s", steps, steps).reshape(sy.shape)
+    if noise_floor_dn is not None:
+        scores = normalized_scores(values, len(outer_px) // 2, noise_floor_dn)
+    else:
+        half = len(outer_px)
+        steps = values[:, :half] - values[:, half:]
+        scores = np.einsum("sn,sn->s", steps, steps)
+    return scores.astype(np.float64).reshape(sy.shape)
+
+
+_NOISE_KERNEL = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]], np.float32)
+
+
+def noise_sigma_dn(image32: np.ndarray) -> float:
+    """Robust estimate of the white-noise sigma of an image (DN).
+
+    The median absolute response to the Laplacian-difference kernel of Immerkær (1996),
+    whose noise gain is 6, scaled to a Gaussian sigma (×1.4826): insensitive to the edges
+    and smooth texture of the scene."""
+    response = cv2.filter2D(image32, cv2.CV_32F, _NOISE_KERNEL)[1:-1, 1:-1]
+    return float(1.4826 * np.median(np.abs(response)) / 6.0)

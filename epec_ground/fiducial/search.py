@@ -19,7 +19,12 @@ import cv2
 import numpy as np
 
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.score import edge_sample_points, ring_scores, ring_scores_grid
+from epec_ground.fiducial.score import (
+    edge_sample_points,
+    noise_sigma_dn,
+    ring_scores,
+    ring_scores_grid,
+)
 from epec_ground.fiducial.template import RingTemplate
 
 _STENCIL = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
@@ -115,7 +120,8 @@ def refine_offset(
 
 def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
                   edge_offset_px: float, pyramid_levels: int, subpixel_step_px: float,
-                  start_px: np.ndarray | None = None) -> SearchResult:
+                  start_px: np.ndarray | None = None,
+                  noise_floor_sigmas: float = 1.5) -> SearchResult:
     """Find the template shift maximizing eq. 3 within ``±window_px/2`` (paper §3.2).
 
     With ``start_px`` given, only the sub-pixel refinement is run from there (the template
@@ -169,7 +175,8 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
             lo = hi = np.clip(np.round(2.0 * best if best is not None else np.zeros(2)), lo, hi)
         xs = np.arange(lo[0], hi[0] + 1)
         ys = np.arange(lo[1], hi[1] + 1)
-        grid = ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys)
+        floor = noise_floor_sigmas * max(noise_sigma_dn(pyramid[level]), 0.5)
+        grid = ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys, floor)
         row, col = np.unravel_index(np.argmax(grid), grid.shape)
         best = np.array([xs[col], ys[row]], dtype=float)
         if level == len(pyramid) - 1:

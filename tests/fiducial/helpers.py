@@ -44,3 +44,22 @@ def perturbed(pose: np.ndarray, sigma_m: float, rng: np.random.Generator) -> np.
     out = pose.copy()
     out[:3, 3] += rng.normal(0.0, sigma_m, 3)
     return out
+
+
+#: Height of the flat ground in the rover frame (+z down) used by the renderer's default.
+GROUND_Z_M = 0.29
+
+
+def random_view(camera, rng: np.random.Generator, *, range_m=(0.5, 1.0), tilt_rad=(0.0, 1.05),
+                margin_px: float = 96.0, clearance_m: float = 0.08,
+                image_shape=(1024, 1024)) -> np.ndarray:
+    """A random tool pose facing ``camera``: range and tilt uniform in the given intervals,
+    the ring centre anywhere in the image at least ``margin_px`` from its border, and the
+    face at least ``clearance_m`` above the ground."""
+    lines, samples = image_shape
+    while True:
+        pixel = rng.uniform([margin_px, margin_px], [samples - margin_px, lines - margin_px])
+        distance = rng.uniform(*range_m)
+        origins, dirs = camera.unproject(pixel[None])
+        if origins[0, 2] + distance * dirs[0, 2] <= GROUND_Z_M - clearance_m:
+            return facing_pose(camera, pixel, distance, rng.uniform(*tilt_rad), rng)
