@@ -131,7 +131,9 @@ def main():
         "the limits; the seed is the true joints plus N(0, 0.05 rad) noise. `epec_ground` "
         "enumerates all 8 closed-form branches, keeps those in limits and returns the one "
         "nearest the seed; `least_squares` only polishes from the seed (no branches, no "
-        "limits). Error = worst distance between the reached and the target MB position.\n\n"
+        "limits). Error = worst distance between the reached and the target MB position. "
+        "Wall-clock rates on a shared 2-core machine vary from run to run; compare the rows "
+        "of one run.\n\n"
         + markdown_table(["vehicle", "solver", "poses", "solutions / s", "worst error m"],
                          inverse_rows)
         + "\n\nSag check against the flight software's own APXS estimate "
