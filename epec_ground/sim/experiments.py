@@ -156,17 +156,22 @@ def inverse_batch(arm, positions_m: np.ndarray, approaches: np.ndarray, seeds_ra
     q = np.broadcast_to(np.asarray(seeds_rad, dtype=float), lead + (5,)).reshape(-1, 5).copy()
     goal = np.concatenate([pos, app], axis=1)
     residual = np.full(len(q), np.inf)
+    active = np.arange(len(q))
     for _ in range(max_iterations):
-        pose = arm.forward(q, tool=tool)
-        error = goal - np.concatenate([pose.position, pose.approach], axis=1)
-        residual = np.max(np.abs(error), axis=1)
-        if np.all(residual < tolerance_m):
+        pose = arm.forward(q[active], tool=tool)
+        error = goal[active] - np.concatenate([pose.position, pose.approach], axis=1)
+        residual[active] = np.max(np.abs(error), axis=1)
+        moving = residual[active] >= tolerance_m
+        active, error = active[moving], error[moving]
+        if len(active) == 0:
             break
-        jac = arm.jacobian(q, tool=tool)
-        step = np.einsum("nij,nj->ni", np.linalg.pinv(jac), error)
+        jac = arm.jacobian(q[active], tool=tool)
+        # Gauss-Newton step from the normal equations (5 x 5, lightly damped)
+        jtj = np.einsum("nki,nkj->nij", jac, jac) + 1e-12 * np.eye(5)
+        step = np.linalg.solve(jtj, np.einsum("nki,nk->ni", jac, error)[..., None])[..., 0]
         # far from the solution, cap each step (the linearization holds only locally)
         norm = np.linalg.norm(step, axis=1, keepdims=True)
-        q = q + step * np.minimum(1.0, max_step_rad / np.maximum(norm, 1e-300))
+        q[active] += step * np.minimum(1.0, max_step_rad / np.maximum(norm, 1e-300))
     converged = (residual < 1e-8) & np.asarray(arm.within_limits(q), dtype=bool)
     q[~converged] = np.nan
     return q.reshape(lead + (5,)), converged.reshape(lead)
@@ -313,36 +318,49 @@ class Workspace:
     approaches: np.ndarray           # (K, 3)
     correction_points_m: np.ndarray  # (3, 3): workspace centre, workspace edge, view centre
     correction_approaches: np.ndarray
-    correction_names: tuple[str, ...] = ("workspace centre", "workspace edge",
-                                         "camera view centre")
+    correction_names: tuple[str, ...] = ("target 1: workspace centre",
+                                         "target 2: workspace edge",
+                                         "target 3: camera view centre")
 
 
-def workspace_grid(models: SimulationModels, spacing_m: float = 0.05) -> Workspace:
-    """Targets on a ``spacing_m`` grid (paper §5.1.2: 5 cm) that are in both hazcam images
-    and reachable with the MB face turned to the cameras; the correction points of Figure 9:
-    target 1 the grid point nearest the centroid (centre of the arm workspace), target 2 the
-    grid point farthest from it (extreme edge), target 3 the grid point nearest the hazcams'
-    mean boresight at the workspace's mean range (centre of the camera field of view)."""
-    xs = np.arange(0.70, 1.25 + 1e-9, spacing_m)
-    ys = np.arange(-0.55, 0.35 + 1e-9, spacing_m)
-    zs = np.arange(-0.10, 0.25 + 1e-9, spacing_m)
-    grid = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+def _grid(x_range, y_range, z_range, spacing_m: float) -> np.ndarray:
+    axes = [np.arange(lo, hi + 1e-9, spacing_m) for lo, hi in (x_range, y_range, z_range)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def arm_workspace_centre(models: SimulationModels, spacing_m: float = 0.10) -> np.ndarray:
+    """Centroid of the points in front of the rover the nominal arm reaches with the MB face
+    turned to the cameras (in view or not): the centre of the arm workspace."""
+    grid = _grid((0.40, 1.40), (-0.90, 0.90), (-0.50, 0.25), spacing_m)
+    keep = reachable(models, grid, facing_cameras(models, grid))
+    return grid[keep].mean(axis=0)
+
+
+def workspace_grid(models: SimulationModels, spacing_m: float = 0.10) -> Workspace:
+    """Targets throughout the workspace and the three correction points of Figure 9.
+
+    Targets: a ``spacing_m`` grid (paper §5.1.2 uses 5 cm) of points in both hazcam images
+    that the nominal arm reaches with the MB face turned to the cameras, above the ground
+    (z = +0.29 m). Correction points (paper §4.2.4), all among the targets: target 1 nearest
+    the centre of the arm workspace (:func:`arm_workspace_centre`), target 2 the farthest
+    from it (the extreme edge), target 3 nearest the hazcams' mean boresight at the targets'
+    mean range (the centre of the camera field of view).
+    """
+    grid = _grid((0.60, 1.30), (-0.80, 0.80), (-0.20, 0.25), spacing_m)
     grid = grid[in_view(models, grid)]
     approaches = facing_cameras(models, grid)
     keep = reachable(models, grid, approaches)
     targets, approaches = grid[keep], approaches[keep]
     if len(targets) < 3:
         raise UnreachableError("fewer than three workspace targets are reachable and in view")
-    centroid = targets.mean(axis=0)
-    centre = int(np.argmin(np.linalg.norm(targets - centroid, axis=1)))
-    edge = int(np.argmax(np.linalg.norm(targets - centroid, axis=1)))
+    arm_centre = arm_workspace_centre(models, max(spacing_m, 0.10))
+    to_centre = np.linalg.norm(targets - arm_centre, axis=1)
     mid = models.cameras_midpoint_m
     axis = np.asarray(models.cameras.left.a) + np.asarray(models.cameras.right.a)
     axis = axis / np.linalg.norm(axis)
-    mean_range = float(np.mean((targets - mid) @ axis))
-    boresight_point = mid + mean_range * axis
-    view = int(np.argmin(np.linalg.norm(targets - boresight_point, axis=1)))
-    picks = [centre, edge, view]
+    boresight_point = mid + float(np.mean((targets - mid) @ axis)) * axis
+    picks = [int(np.argmin(to_centre)), int(np.argmax(to_centre)),
+             int(np.argmin(np.linalg.norm(targets - boresight_point, axis=1)))]
     return Workspace(targets, approaches, targets[picks], approaches[picks])
 
 
@@ -448,7 +466,7 @@ def locality(models: SimulationModels, error_set: ErrorSet, workspace: Workspace
 
 
 def figure_9(models: SimulationModels, seed: int = 0, members: int = 100,
-             sets: Sequence[str] | None = None, spacing_m: float = 0.05,
+             sets: Sequence[str] | None = None, spacing_m: float = 0.10,
              workspace: Workspace | None = None) -> tuple[Workspace, list[LocalityCurve]]:
     """Figure 9 for the given sets (default all nine) over a workspace grid."""
     workspace = workspace_grid(models, spacing_m) if workspace is None else workspace

@@ -1,0 +1,293 @@
+"""``epec-simulate``: the paper's simulation (§4.2, Table III, Figure 9) and a synthetic rover.
+
+Subcommands::
+
+    epec-simulate at-target [--seed N] [--members 100] [--set NAME]... [--omit KIND]... [--json]
+    epec-simulate locality --out DIR [--seed N] [--members 100] [--spacing 0.10] [--set NAME]...
+    epec-simulate sol --out DIR --seed N [--targets K] [--set combined1] [--sol S]
+                  [--vehicle MER1] [--conditions clean|mixed] [--truth FILE]
+    epec-simulate execute UPLINK... --truth FILE --out DIR [--sol S] [--json]
+
+Results go to stdout (a rich table, or JSON with ``--json``); problems go to stderr as one
+line naming the file and the reason. Exit status: 0 done, 2 bad usage or unreadable input.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from camera_models import CameraModelError
+from epec_ground.errors import EpecError
+
+_OMITTABLE = {
+    "link_length": "link_length_sigma_m",
+    "joint_angle": "joint_angle_sigma_rad",
+    "camera_position": "camera_position_sigma_m",
+    "camera_rotation": "camera_rotation_sigma_rad",
+    "focal_length": "focal_length_sigma_px",
+    "pixel_center": "pixel_center_sigma_px",
+}
+_SET_NAMES = ["arm1", "arm2", "arm3", "camera1", "camera2", "camera3", "combined1",
+              "combined2", "combined3"]
+
+
+def _console():
+    from rich.console import Console
+
+    console = Console(no_color=bool(os.environ.get("NO_COLOR")), highlight=False)
+    if not console.is_terminal:  # piped: keep the tables on one line per row
+        console = Console(no_color=bool(os.environ.get("NO_COLOR")), highlight=False,
+                          width=120)
+    return console
+
+
+def _guarded(name: str, run) -> None:
+    """Run ``run()``; turn our errors into one line and exit 2 (never a traceback)."""
+    try:
+        code = run() or 0
+    except (EpecError, CameraModelError) as exc:
+        click.echo(f"epec-simulate {name}: {exc}", err=True)
+        code = 2
+    except KeyboardInterrupt:
+        click.echo(f"epec-simulate {name}: interrupted", err=True)
+        code = 130
+    except Exception as exc:
+        if os.environ.get("EPEC_DEBUG"):
+            raise
+        click.echo(f"epec-simulate {name}: internal error: {type(exc).__name__}: {exc} "
+                   f"(set EPEC_DEBUG=1 for the traceback)", err=True)
+        code = 3
+    sys.exit(code)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def main():
+    """The paper's simulation environment (§4.2) and a synthetic rover."""
+
+
+# ---------------------------------------------------------------------------------------------
+# at-target (Table III)
+# ---------------------------------------------------------------------------------------------
+
+
+def _sets_with_omissions(names, omit):
+    from epec_ground.sim.perturb import TABLE_II
+
+    sets = []
+    for name in names:
+        es = TABLE_II[name]
+        if omit:
+            es = dataclasses.replace(es, **{_OMITTABLE[k]: 0.0 for k in omit})
+        sets.append(es)
+    return sets
+
+
+@main.command("at-target")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the draws.")
+@click.option("--members", type=click.IntRange(min=1), default=100, show_default=True,
+              help="Members per error set (paper: 100).")
+@click.option("--set", "set_names", multiple=True, type=click.Choice(_SET_NAMES),
+              help="Error set(s) of Table II (default: all nine).")
+@click.option("--omit", multiple=True, type=click.Choice(sorted(_OMITTABLE)),
+              help="Leave one kind of error out of every set (ablation).")
+@click.option("--vehicle", default="MER1", show_default=True, help="Flight arm: MER1 or MER2.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON on stdout.")
+def at_target_command(seed, members, set_names, omit, vehicle, as_json):
+    """Paper Table III: EPEC with the correction computed at the target itself."""
+
+    def run():
+        from epec_ground.sim.experiments import AT_TARGET_POSITION_M, at_target, mer_models
+        from epec_ground.sim.perturb import set_generator
+
+        models = mer_models(vehicle)
+        rows = [at_target(models, es, members, set_generator(seed, name))
+                for name, es in zip(set_names or _SET_NAMES,
+                                    _sets_with_omissions(set_names or _SET_NAMES, omit))]
+        if as_json:
+            click.echo(json.dumps([r.to_dict() for r in rows], indent=2))
+            return 0
+        from rich.table import Table
+
+        table = Table(title=f"EPEC at target (paper Table III), target "
+                            f"{list(AT_TARGET_POSITION_M)} m, seed {seed}"
+                            + (f", omitting {', '.join(omit)}" if omit else ""))
+        for header in ("set", "members", "uncorrected mm (mean ± std)", "paper",
+                       "corrected mm (mean ± std)", "paper"):
+            table.add_column(header, justify="left" if header == "set" else "right")
+        for r in rows:
+            paper = r.paper_mm or (float("nan"),) * 4
+            table.add_row(r.label, str(r.members),
+                          f"{r.uncorrected_mean_mm:.2f} ± {r.uncorrected_std_mm:.2f}",
+                          f"{paper[0]:g} ± {paper[1]:g}",
+                          f"{r.corrected_mean_mm:.3f} ± {r.corrected_std_mm:.3f}",
+                          f"{paper[2]:g} ± {paper[3]:g}")
+        _console().print(table)
+        return 0
+
+    _guarded("at-target", run)
+
+
+# ---------------------------------------------------------------------------------------------
+# locality (Figure 9)
+# ---------------------------------------------------------------------------------------------
+
+
+@main.command("locality")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("."),
+              show_default=True, help="Folder for locality.png and locality.csv.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--members", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option("--spacing", "spacing_m", type=click.FloatRange(min=0.02), default=0.10,
+              show_default=True, help="Target grid spacing in metres.")
+@click.option("--set", "set_names", multiple=True, type=click.Choice(_SET_NAMES),
+              help="Error set(s) (default: all nine).")
+@click.option("--vehicle", default="MER1", show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the fits as JSON on stdout.")
+def locality_command(out_dir, seed, members, spacing_m, set_names, vehicle, as_json):
+    """Paper Figure 9: final error against distance from where the correction was computed."""
+
+    def run():
+        from epec_ground.sim.experiments import figure_9, mer_models
+        from epec_ground.sim.figures import write_locality
+
+        models = mer_models(vehicle)
+        workspace, curves = figure_9(models, seed=seed, members=members,
+                                     sets=list(set_names) or None, spacing_m=spacing_m)
+        png, table = write_locality(out_dir, workspace, curves)
+        summary = {
+            "png": str(png), "csv": str(table), "targets": len(workspace.targets_m),
+            "correction_points_m": workspace.correction_points_m.tolist(),
+            "sets": [{"set": c.set, "fit_degree": c.fit_degree,
+                      "fit_coefficients": [float(v) for v in c.fit_coefficients],
+                      "uncorrected_mean_mm": c.uncorrected_mean_m * 1e3,
+                      "error_at_0_1_m_mm": float(c.fitted(0.1)) * 1e3,
+                      "error_at_0_3_m_mm": float(c.fitted(0.3)) * 1e3} for c in curves],
+        }
+        if as_json:
+            click.echo(json.dumps(summary, indent=2))
+            return 0
+        from rich.table import Table
+
+        tab = Table(title=f"EPEC locality (paper Figure 9), {summary['targets']} targets")
+        for header in ("set", "fit", "uncorrected mean mm", "fitted at 0.1 m mm",
+                       "fitted at 0.3 m mm"):
+            tab.add_column(header, justify="right" if header != "set" else "left")
+        for s in summary["sets"]:
+            tab.add_row(s["set"], "linear" if s["fit_degree"] == 1 else "quadratic",
+                        f"{s['uncorrected_mean_mm']:.2f}", f"{s['error_at_0_1_m_mm']:.2f}",
+                        f"{s['error_at_0_3_m_mm']:.2f}")
+        console = _console()
+        console.print(tab)
+        console.print(f"wrote {png} and {table}")
+        return 0
+
+    _guarded("locality", run)
+
+
+# ---------------------------------------------------------------------------------------------
+# sol (synthetic downlink)
+# ---------------------------------------------------------------------------------------------
+
+
+@main.command("sol")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True,
+              help="Downlink folder to write (PDS3 products and targets.yaml).")
+@click.option("--seed", type=int, required=True, help="Seed of the rover (errors, tilt, "
+                                                      "targets, noise).")
+@click.option("--targets", "n_targets", type=click.IntRange(min=0), default=3,
+              show_default=True, help="Designated targets (0: a monitoring sol).")
+@click.option("--set", "set_name", type=click.Choice(_SET_NAMES), default="combined1",
+              show_default=True, help="Table II error set of the rover's hardware.")
+@click.option("--sol", type=click.IntRange(min=0), default=100, show_default=True)
+@click.option("--vehicle", type=click.Choice(["MER1", "MER2"]), default="MER1",
+              show_default=True)
+@click.option("--conditions", default="clean", show_default=True,
+              help="clean, mixed, or a Conditions preset name.")
+@click.option("--truth", "truth_path", type=click.Path(path_type=Path),
+              help="Truth file (default DIR/../truth_<sol>.yaml; never inside DIR).")
+@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
+def sol_command(out_dir, seed, n_targets, set_name, sol, vehicle, conditions, truth_path,
+                as_json):
+    """Render one sol's downlink from a synthetic rover with perturbed arm and cameras."""
+
+    def run():
+        from epec_ground.sim.rover import SyntheticRover
+
+        rover = SyntheticRover(vehicle, set_name, seed, conditions)
+        result = rover.render_sol(out_dir, sol, targets=n_targets, truth_path=truth_path)
+        summary = {
+            "sol": result.sol, "out": str(result.out_dir), "truth": str(result.truth_path),
+            "targets": [t.id for t in result.targets],
+            "pairs": [[o.left_product_id, o.right_product_id] for o in result.observations],
+        }
+        if as_json:
+            click.echo(json.dumps(summary, indent=2))
+        else:
+            click.echo(f"{vehicle} sol {sol}: {len(result.observations)} stereo pairs, "
+                       f"{len(result.targets)} targets -> {result.out_dir}; truth "
+                       f"{result.truth_path}")
+        return 0
+
+    _guarded("sol", run)
+
+
+# ---------------------------------------------------------------------------------------------
+# execute (uplinks on the true arm, verification downlink)
+# ---------------------------------------------------------------------------------------------
+
+
+@main.command("execute")
+@click.argument("uplinks", metavar="UPLINK...", nargs=-1, required=True,
+                type=click.Path(path_type=Path))
+@click.option("--truth", "truth_path", type=click.Path(path_type=Path), required=True,
+              help="The truth file of the sol the uplinks answer.")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True,
+              help="Verification downlink folder to write.")
+@click.option("--sol", type=click.IntRange(min=0), help="Verification sol (default: the "
+                                                         "uplinks' sol + 1).")
+@click.option("--verification-truth", "verification_truth", type=click.Path(path_type=Path),
+              help="Truth of the verification sol (default OUT/../truth_<sol>.yaml).")
+@click.option("--json", "as_json", is_flag=True, help="Print the placements as JSON.")
+def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_json):
+    """Move the TRUE arm to uplinked joints, report the true final placement errors and
+    render the verification downlink (paper Table IV)."""
+
+    def run():
+        from epec_ground.sim.rover import SyntheticRover
+
+        rover = SyntheticRover.from_truth(truth_path)
+        result = rover.execute(uplinks, truth_path, out_dir, sol=sol,
+                               verification_truth_path=verification_truth)
+        rows = [p.to_dict() for p in result.placements]
+        if as_json:
+            click.echo(json.dumps({
+                "placements": rows,
+                "verification": None if result.verification is None else {
+                    "sol": result.verification.sol, "out": str(result.verification.out_dir),
+                    "truth": str(result.verification.truth_path)},
+            }, indent=2))
+            return 0
+        from rich.table import Table
+
+        table = Table(title="True placement error (synthetic rover truth)")
+        for header in ("target", "uncorrected mm", "final mm", "uplink"):
+            table.add_column(header, justify="left" if header in ("target", "uplink")
+                             else "right")
+        for r in rows:
+            table.add_row(r["target_id"], f"{r['uncorrected_error_mm']:.2f}",
+                          f"{r['final_error_mm']:.3f}", Path(r["uplink"]).name)
+        console = _console()
+        console.print(table)
+        if result.verification is not None:
+            console.print(f"verification sol {result.verification.sol} -> "
+                          f"{result.verification.out_dir}; truth "
+                          f"{result.verification.truth_path}")
+        return 0
+
+    _guarded("execute", run)
