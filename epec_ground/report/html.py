@@ -54,7 +54,13 @@ ul.problems li { margin: 2px 0; font-family: ui-monospace, Menlo, Consolas, mono
                  font-size: 13px; }
 code { font-family: ui-monospace, Menlo, Consolas, monospace; font-size: 13px; }
 .facts td { border: none; padding: 2px 12px 2px 0; }
+.scroll { overflow-x: auto; }
+td.ids { white-space: nowrap; font-size: 13px; }
+td.why { max-width: 280px; font-size: 13px; }
+td.joints { max-width: 150px; font-size: 13px; font-variant-numeric: tabular-nums; }
+th { vertical-align: bottom; }
 .muted { color: #6b7480; }
+.small { font-size: 12px; white-space: nowrap; }
 """
 
 
@@ -146,30 +152,33 @@ def _targets_section(result) -> str:
                                             - t.target.position))
         if t.uplink_path is not None:
             rel = Path(t.uplink_path).relative_to(result.out_dir).as_posix()
-            status = (f'<span class="badge ok">uplink</span> <a href="{_e(rel)}">'
+            status = (f'<span class="badge ok">uplink</span><br><a href="{_e(rel)}">'
                       f'{_e(Path(rel).name)}</a>')
         else:
             status = ('<span class="badge bad">no command</span><br><span class="muted">'
                       + "<br>".join(_e(r) for r in t.reasons) + "</span>")
+        source = f"<br><span class=muted>source: {_e(cmd.source)}</span>" if cmd else ""
         rows.append(
-            f'<tr class="{"" if t.uplink_path else "fail"}"><td><b>{_e(t.target.id)}</b></td>'
-            f'<td class="num">{_vec_mm(t.target.position_m, 1)}</td>'
-            f'<td>{_e(", ".join(cmd.observations) if cmd else "—")}'
-            f'{"<br><span class=muted>source: " + _e(cmd.source) + "</span>" if cmd else ""}'
-            f'</td><td class="num">{before}</td>'
+            f'<tr class="{"" if t.uplink_path else "fail"}"><td><b>{_e(t.target.id)}</b>'
+            f'<br><span class="muted small">{_vec_mm(t.target.position_m, 1)}</span></td>'
+            f'<td class="why">{status}</td>'
+            f'<td class="num">{before}</td>'
             f'<td class="num">{_vec_mm(None if cmd is None else cmd.correction_m)}</td>'
             f'<td class="num">{_mm(None if cmd is None else np.linalg.norm(cmd.correction_m))}'
-            f'</td><td class="num">{_e(_deg(None if cmd is None else cmd.joints_rad))}</td>'
-            f"<td>{status}</td></tr>")
+            '</td>'
+            f'<td class="ids">{"<br>".join(_e(i) for i in cmd.observations) if cmd else "—"}'
+            f'{source}</td>'
+            f'<td class="joints">{_e(_deg(None if cmd is None else cmd.joints_rad))}</td></tr>')
     return (
         "<h2>Targets and commands</h2>"
         "<p class=sub>As paper Table IV: the error before correction is the distance between "
         "the designated target and the fiducial as the cameras saw it; the command point is "
         "the target plus the correction vector (kinematic − vision).</p>"
-        "<table><tr><th>target</th><th>designated position (mm)</th><th>observation</th>"
+        "<div class=scroll><table><tr><th>target<br><span class=muted>designated x, y, z "
+        "(mm)</span></th><th>command</th>"
         "<th>error before correction (mm)</th><th>correction vector x, y, z (mm)</th>"
-        "<th>|correction| (mm)</th><th>commanded joints (deg)</th><th>command</th></tr>"
-        + "".join(rows) + "</table>")
+        "<th>|correction| (mm)</th><th>observation</th><th>commanded joints (deg)</th></tr>"
+        + "".join(rows) + "</table></div>")
 
 
 def _verifications_section(result) -> str:

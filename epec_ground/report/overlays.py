@@ -76,14 +76,14 @@ def _panel(image_dn: np.ndarray, det, detected_px, predicted_px, title: str) -> 
                               _SHIFT)
 
     if det is not None:
-        polylines(det.predicted_edges_px, PREDICTED_BGR, 1)
+        polylines(det.predicted_edges_px, PREDICTED_BGR, 2)
     if predicted_px is not None:
         c = to_canvas(predicted_px)
         cv2.circle(canvas, tuple(int(v) for v in c), 6 << _SHIFT, PREDICTED_BGR, 2,
                    cv2.LINE_AA, _SHIFT)
     found = det is not None and bool(det.found)
     if det is not None and detected_px is not None:
-        polylines(det.detected_edges_px, DETECTED_BGR if found else FAILED_BGR, 1)
+        polylines(det.detected_edges_px, DETECTED_BGR if found else FAILED_BGR, 2)
     if detected_px is not None:
         c = to_canvas(detected_px)
         arm_px = 7 << _SHIFT
