@@ -245,16 +245,14 @@ def _migration_1_tables(conn: sqlite3.Connection, spatial_index: str) -> None:
     """)
 
 
-_RTREE_DDL = (
-    "CREATE VIRTUAL TABLE observations_rtree USING rtree("
-    "id, min_x, max_x, min_y, max_y, min_z, max_z, "
-    "+vehicle, +sol, +x, +y, +z, +cx, +cy, +cz, +left_product_id, +right_product_id)")
+_RTREE_DDL = ("CREATE VIRTUAL TABLE observations_rtree USING rtree("
+              "id, min_x, max_x, min_y, max_y, min_z, max_z)")
 
 
 def rtree_available(conn: sqlite3.Connection) -> bool:
-    """Whether this sqlite3 build can create an R*Tree with auxiliary columns."""
+    """Whether this sqlite3 build has the R*Tree module."""
     try:
-        conn.execute("CREATE VIRTUAL TABLE temp._probe_rtree USING rtree(id, a, b, +c)")
+        conn.execute("CREATE VIRTUAL TABLE temp._probe_rtree USING rtree(id, a, b)")
         conn.execute("DROP TABLE temp._probe_rtree")
         return True
     except sqlite3.OperationalError:
@@ -262,31 +260,42 @@ def rtree_available(conn: sqlite3.Connection) -> bool:
 
 
 def _migration_2_spatial_index(conn: sqlite3.Connection, spatial_index: str) -> None:
-    """Grid-cell columns on every observation, and an R*Tree of accepted corrections when
-    the sqlite3 build has it (or ``spatial_index`` asks for one); both filled from the rows
-    already there, and the choice recorded in ``history_meta``."""
-    for axis in ("gx", "gy", "gz"):
-        conn.execute(f"ALTER TABLE observations ADD COLUMN {axis} INTEGER")
-    rows = conn.execute("SELECT id, kin_x, kin_y, kin_z FROM observations").fetchall()
-    conn.executemany("UPDATE observations SET gx = ?, gy = ?, gz = ? WHERE id = ?",
-                     [(*_cell((x, y, z)), i) for i, x, y, z in rows])
-    conn.execute("CREATE INDEX observations_by_cell ON observations (vehicle, gx, gy, gz)")
+    """The 3-D vicinity index, filled from the rows already there.
+
+    Always: a ``cell`` column holding the packed grid cell (:func:`cell_key`) of each
+    accepted correction's kinematic position (NULL for rejected rows) and a covering index
+    ``(vehicle, cell, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z)``, so a vicinity
+    query reads a few short index ranges and never touches the table. With
+    ``spatial_index="rtree"`` (and an sqlite3 build that has the module) an R*Tree of the same
+    points is kept as well and queried instead; the choice is recorded in ``history_meta``.
+    ``docs/benchmarks.md`` (trend section) measures both: the grid index is the faster one.
+    """
+    conn.execute("ALTER TABLE observations ADD COLUMN cell INTEGER")
+    rows = conn.execute("SELECT id, kin_x, kin_y, kin_z FROM observations "
+                        "WHERE status = 'accepted' AND corr_x IS NOT NULL").fetchall()
+    conn.executemany("UPDATE observations SET cell = ? WHERE id = ?",
+                     [(cell_key((x, y, z)), i) for i, x, y, z in rows])
+    conn.execute("CREATE INDEX observations_by_cell ON observations "
+                 "(vehicle, cell, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z)")
+    conn.execute("CREATE INDEX observations_by_right ON observations (right_product_id)")
+    conn.execute("CREATE INDEX observations_by_left ON observations (left_product_id)")
     conn.execute("CREATE TABLE history_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
-    use_rtree = spatial_index == "rtree" or (spatial_index == "auto" and rtree_available(conn))
+    use_rtree = spatial_index == "rtree"
     if use_rtree:
+        if not rtree_available(conn):
+            raise HistoryError("this sqlite3 build has no R*Tree module; "
+                               "open with spatial_index='grid'")
         conn.execute(_RTREE_DDL)
-        conn.execute(
-            "INSERT INTO observations_rtree SELECT id, kin_x, kin_x, kin_y, kin_y, kin_z, kin_z,"
-            " vehicle, sol, kin_x, kin_y, kin_z, corr_x, corr_y, corr_z,"
-            " left_product_id, right_product_id FROM observations"
-            " WHERE status = 'accepted' AND corr_x IS NOT NULL")
+        conn.execute("INSERT INTO observations_rtree SELECT id, kin_x, kin_x, kin_y, kin_y, "
+                     "kin_z, kin_z FROM observations WHERE cell IS NOT NULL")
     conn.execute("INSERT INTO history_meta (key, value) VALUES ('spatial_index', ?)",
                  ("rtree" if use_rtree else "grid",))
 
 
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "observations, uplinks, approvals, verifications", _migration_1_tables),
-    Migration(2, "3-D vicinity index (R*Tree, else grid cells)", _migration_2_spatial_index),
+    Migration(2, "3-D vicinity index (grid cells; optional R*Tree)",
+              _migration_2_spatial_index),
 )
 LATEST_VERSION = MIGRATIONS[-1].version
 _OUR_TABLES = {"schema_version", "observations", "uplinks", "approvals", "verifications",
@@ -330,8 +339,27 @@ def _unjson(text: str | None) -> tuple | None:
     return None if text is None else tuple(json.loads(text))
 
 
-def _cell(position_m: Sequence[float]) -> tuple[int, int, int]:
+_CELL_BITS = 21
+_CELL_OFFSET = 1 << (_CELL_BITS - 1)
+_CELL_MASK = (1 << _CELL_BITS) - 1
+
+
+def grid_cell(position_m: Sequence[float]) -> tuple[int, int, int]:
+    """Integer grid cell ``floor(p / GRID_CELL_M)`` of a position, per axis."""
     return tuple(int(math.floor(c / GRID_CELL_M)) for c in position_m)  # type: ignore[return-value]
+
+
+def pack_cell(gx: int, gy: int, gz: int) -> int:
+    """One 63-bit integer per cell, z fastest: cells of one (x, y) column are contiguous,
+    so a box of cells is one index range per (x, y). Cells are clamped to +-52 km."""
+    def part(g: int) -> int:
+        return min(max(g + _CELL_OFFSET, 0), _CELL_MASK)
+    return (part(gx) << (2 * _CELL_BITS)) | (part(gy) << _CELL_BITS) | part(gz)
+
+
+def cell_key(position_m: Sequence[float]) -> int:
+    """The packed grid cell of a position (the ``cell`` column of ``observations``)."""
+    return pack_cell(*grid_cell(position_m))
 
 
 def _describe(exc: sqlite3.Error, timeout_s: float) -> str:
@@ -364,6 +392,8 @@ _OBS_COLUMNS = (
     " joints_json, kin_x, kin_y, kin_z, vis_x, vis_y, vis_z, corr_x, corr_y, corr_z,"
     " ray_gap_m, left_px_json, right_px_json, score_left, score_right, contrast_left,"
     " contrast_right, source_dir")
+_OBS_COLUMN_NAMES = tuple(c.strip() for c in _OBS_COLUMNS.split(","))
+_N_OBS_COLUMNS = len(_OBS_COLUMN_NAMES)
 _UPLINK_COLUMNS = (
     "vehicle, sol, target_id, path, digest, tool, joints_json, position_json, approach_json,"
     " designated_json, correction_json, source")
@@ -417,16 +447,22 @@ class History:
         self.path = path
         self.timeout_s = timeout_s
         self.spatial_index = spatial_index
+        self._obs_upsert_sql = (
+            f"INSERT INTO observations ({_OBS_COLUMNS}, recorded_utc, cell) "
+            f"VALUES ({', '.join('?' * (_N_OBS_COLUMNS + 2))}) "
+            "ON CONFLICT (vehicle, left_product_id, right_product_id) DO UPDATE SET "
+            + ", ".join(f"{c} = excluded.{c}" for c in (*_OBS_COLUMN_NAMES, "recorded_utc",
+                                                        "cell")))
 
     # -- opening and migrating
 
     @classmethod
     def open(cls, path: str | Path, *, create: bool = True,
-             timeout_s: float = DEFAULT_TIMEOUT_S, spatial_index: str = "auto") -> History:
+             timeout_s: float = DEFAULT_TIMEOUT_S, spatial_index: str = "grid") -> History:
         """Open (and create or migrate) the history at ``path``.
 
         ``create=False`` refuses a missing file instead of creating it; ``spatial_index``
-        ("auto", "rtree" or "grid") only matters when migration 2 runs on this database.
+        ("grid" or "rtree") only matters when migration 2 runs on this database.
         Raises ``HistoryError`` (one line, naming the file) for a corrupt file, a database
         locked past ``timeout_s``, or a schema newer than this software."""
         path = Path(path)
@@ -528,8 +564,9 @@ class History:
         conn = self._conn
         conn.execute("BEGIN IMMEDIATE")
         try:
-            for row, accepted_position in obs_rows:
-                self._upsert_observation(row, accepted_position)
+            conn.executemany(self._obs_upsert_sql, obs_rows)
+            if self.spatial_index == "rtree":
+                self._update_rtree(obs_rows)
             for row in uplink_rows:
                 conn.execute(
                     f"INSERT INTO uplinks ({_UPLINK_COLUMNS}, recorded_utc) "
@@ -559,8 +596,7 @@ class History:
             conn.execute("ROLLBACK")
             raise
 
-    def _observation_row(self, o: ObservationRecord, vehicle: str, sol: int
-                         ) -> tuple[tuple, Vec3 | None]:
+    def _observation_row(self, o: ObservationRecord, vehicle: str, sol: int) -> tuple:
         if o.vehicle != vehicle or int(o.sol) != sol:
             raise HistoryError(f"observation {o.left_product_id}/{o.right_product_id} is for "
                                f"{o.vehicle} sol {o.sol}, not {vehicle} sol {sol}",
@@ -573,6 +609,7 @@ class History:
         corr = _opt_floats(o.correction_m, 3, "correction_m")
         if corr is not None and not all(math.isfinite(c) for c in corr):
             corr = None
+        accepted = o.status == "accepted" and corr is not None
         row = (o.vehicle, sol, _opt_float(o.sclk_s), o.left_product_id, o.right_product_id,
                o.target_id, o.status, json.dumps([str(r) for r in o.reasons]),
                json.dumps(list(_floats(o.joints_rad, len(tuple(o.joints_rad)), "joints_rad"))),
@@ -583,31 +620,21 @@ class History:
                _json(_opt_floats(o.right_px, 2, "right_px")),
                _opt_float(o.score_left), _opt_float(o.score_right),
                _opt_float(o.contrast_left), _opt_float(o.contrast_right), str(o.source_dir),
-               _now_utc(), *_cell(kin))
-        accepted = o.status == "accepted" and corr is not None
-        return row, (kin if accepted else None)
+               _now_utc(), cell_key(kin) if accepted else None)
+        return row
 
-    def _upsert_observation(self, row: tuple, accepted_position: Vec3 | None) -> None:
+    def _update_rtree(self, obs_rows: Sequence[tuple]) -> None:
+        """Keep the optional R*Tree in step with the rows just upserted."""
         conn = self._conn
-        updates = ", ".join(f"{c.strip()} = excluded.{c.strip()}"
-                            for c in (_OBS_COLUMNS + ", recorded_utc, gx, gy, gz").split(","))
-        conn.execute(
-            f"INSERT INTO observations ({_OBS_COLUMNS}, recorded_utc, gx, gy, gz) "
-            f"VALUES ({', '.join('?' * len(row))}) "
-            f"ON CONFLICT (vehicle, left_product_id, right_product_id) DO UPDATE SET {updates}",
-            row)
-        if self.spatial_index != "rtree":
-            return
-        (obs_id,) = conn.execute(
-            "SELECT id FROM observations WHERE vehicle = ? AND left_product_id = ? "
-            "AND right_product_id = ?", (row[0], row[3], row[4])).fetchone()
-        conn.execute("DELETE FROM observations_rtree WHERE id = ?", (obs_id,))
-        if accepted_position is not None:
-            x, y, z = accepted_position
-            conn.execute("INSERT INTO observations_rtree VALUES "
-                         "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                         (obs_id, x, x, y, y, z, z, row[0], row[1], x, y, z,
-                          row[15], row[16], row[17], row[3], row[4]))
+        for row in obs_rows:
+            (obs_id,) = conn.execute(
+                "SELECT id FROM observations WHERE vehicle = ? AND left_product_id = ? "
+                "AND right_product_id = ?", (row[0], row[3], row[4])).fetchone()
+            conn.execute("DELETE FROM observations_rtree WHERE id = ?", (obs_id,))
+            if row[-1] is not None:
+                x, y, z = row[9:12]
+                conn.execute("INSERT INTO observations_rtree VALUES (?, ?, ?, ?, ?, ?, ?)",
+                             (obs_id, x, x, y, y, z, z))
 
     def _uplink_row(self, u: UplinkRecord, vehicle: str) -> tuple:
         if u.vehicle != vehicle:
@@ -661,49 +688,88 @@ class History:
 
         ``before_sol`` keeps only earlier sols; observations naming any product id in
         ``exclude_product_ids`` are left out (an uplink's own pair); ``limit`` keeps the
-        nearest ``limit``."""
-        qx, qy, qz = _floats(position_m, 3, "position_m")
-        r = float(radius_m)
-        params: dict[str, Any] = {"qx": qx, "qy": qy, "qz": qz, "r2": r * r,
-                                  "vehicle": vehicle}
-        extra = ""
-        if before_sol is not None:
-            extra += " AND sol < :before_sol"
-            params["before_sol"] = int(before_sol)
-        exclude = set(exclude_product_ids)
-        tail = " ORDER BY d2"
-        if limit is not None and not exclude:
-            tail += " LIMIT :limit"
-            params["limit"] = int(limit)
-        d2 = "((x - :qx) * (x - :qx) + (y - :qy) * (y - :qy) + (z - :qz) * (z - :qz))"
-        if self.spatial_index == "rtree":
-            params.update(x0=qx - r, x1=qx + r, y0=qy - r, y1=qy + r, z0=qz - r, z1=qz + r)
-            sql = (f"SELECT sol, left_product_id, right_product_id, x, y, z, cx, cy, cz, "
-                   f"{d2} AS d2 FROM observations_rtree "
-                   "WHERE max_x >= :x0 AND min_x <= :x1 AND max_y >= :y0 AND min_y <= :y1 "
-                   "AND max_z >= :z0 AND min_z <= :z1 AND vehicle = :vehicle"
-                   f"{extra} AND d2 <= :r2{tail}")
-        else:
-            (gx0, gy0, gz0), (gx1, gy1, gz1) = (_cell((qx - r, qy - r, qz - r)),
-                                                 _cell((qx + r, qy + r, qz + r)))
-            params.update(gx0=gx0, gx1=gx1, gy0=gy0, gy1=gy1, gz0=gz0, gz1=gz1)
-            grid_d2 = d2.replace("x -", "kin_x -").replace("y -", "kin_y -").replace(
-                "z -", "kin_z -")
-            sql = ("SELECT sol, left_product_id, right_product_id, kin_x, kin_y, kin_z, "
-                   f"corr_x, corr_y, corr_z, {grid_d2} AS d2 FROM observations "
-                   "WHERE vehicle = :vehicle AND gx BETWEEN :gx0 AND :gx1 "
-                   "AND gy BETWEEN :gy0 AND :gy1 AND gz BETWEEN :gz0 AND :gz1 "
-                   f"AND status = 'accepted' AND corr_x IS NOT NULL{extra} AND d2 <= :r2"
-                   f"{tail}")
-        out = []
-        for sol, left, right, x, y, z, cx, cy, cz, dist2 in self._conn.execute(sql, params):
-            if exclude and (left in exclude or right in exclude):
-                continue
-            out.append(CorrectionNeighbour(sol, left, right, (x, y, z), (cx, cy, cz),
-                                           math.sqrt(dist2)))
-            if limit is not None and len(out) >= limit:
+        nearest ``limit``. With a limit the search grows a box from half a grid cell,
+        growing it until ``limit`` neighbours lie inside the sphere inscribed in the box (so
+        they are the true nearest) or the box reaches ``radius_m``."""
+        query_m = _floats(position_m, 3, "position_m")
+        radius_m = float(radius_m)
+        if not math.isfinite(radius_m) or radius_m < 0:
+            raise HistoryError(f"vicinity radius {radius_m!r} must be a finite number >= 0")
+        excluded = self._ids_of(exclude_product_ids)
+        half_m = radius_m if limit is None else min(radius_m, GRID_CELL_M / 2)
+        while True:
+            rows = self._box_query(vehicle, query_m, half_m, before_sol, excluded, limit)
+            if half_m >= radius_m or (limit is not None and len(rows) >= limit):
                 break
-        return out
+            # Grow to where the local density says ``limit`` neighbours should be.
+            growth = 2.0 if not rows else 1.15 * (limit / len(rows)) ** (1.0 / 3.0)
+            half_m = min(min(max(growth, 1.25), 4.0) * half_m, radius_m)
+        names = self._product_ids([r[0] for r in rows])
+        return [CorrectionNeighbour(sol, *names[obs_id], (x, y, z), (cx, cy, cz),
+                                    math.sqrt(d2))
+                for obs_id, x, y, z, sol, cx, cy, cz, d2 in rows]
+
+    def _ids_of(self, product_ids: Iterable[str]) -> tuple[int, ...]:
+        names = sorted(set(product_ids))
+        if not names:
+            return ()
+        marks = ", ".join("?" * len(names))
+        rows = self._conn.execute(
+            f"SELECT id FROM observations WHERE left_product_id IN ({marks}) "
+            f"UNION SELECT id FROM observations WHERE right_product_id IN ({marks})",
+            names + names).fetchall()
+        return tuple(r[0] for r in rows)
+
+    def _product_ids(self, ids: Sequence[int]) -> dict[int, tuple[str, str]]:
+        if not ids:
+            return {}
+        rows = self._conn.execute(
+            "SELECT id, left_product_id, right_product_id FROM observations "
+            f"WHERE id IN ({', '.join('?' * len(ids))})", list(ids)).fetchall()
+        return {r[0]: (r[1], r[2]) for r in rows}
+
+    def _box_query(self, vehicle: str, query_m: Vec3, half_m: float, before_sol: int | None,
+                   excluded: tuple[int, ...], limit: int | None) -> list[tuple]:
+        """Rows ``(id, x, y, z, sol, cx, cy, cz, d2)`` within ``half_m`` of the query point
+        (a sphere inside the box ``query +- half_m``), nearest first, at most ``limit``."""
+        qx, qy, qz = query_m
+        params: dict[str, Any] = {"qx": qx, "qy": qy, "qz": qz, "r2": half_m * half_m,
+                                  "vehicle": vehicle, "limit": -1 if limit is None else limit}
+        where = ""
+        if before_sol is not None:
+            where += " AND sol < :before_sol"
+            params["before_sol"] = int(before_sol)
+        if excluded:
+            where += f" AND id NOT IN ({', '.join(str(int(i)) for i in excluded)})"
+        d2 = ("((kin_x - :qx) * (kin_x - :qx) + (kin_y - :qy) * (kin_y - :qy)"
+              " + (kin_z - :qz) * (kin_z - :qz))")
+        if self.spatial_index == "rtree":
+            params.update(x0=qx - half_m, x1=qx + half_m, y0=qy - half_m, y1=qy + half_m,
+                          z0=qz - half_m, z1=qz + half_m)
+            sql = (f"SELECT o.id, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z, {d2} AS d2"
+                   " FROM observations_rtree r JOIN observations o ON o.id = r.id "
+                   "WHERE r.max_x >= :x0 AND r.min_x <= :x1 AND r.max_y >= :y0 "
+                   "AND r.min_y <= :y1 AND r.max_z >= :z0 AND r.min_z <= :z1 "
+                   f"AND o.vehicle = :vehicle{where.replace(' id ', ' o.id ')} "
+                   "AND d2 <= :r2 ORDER BY d2 LIMIT :limit")
+            return self._conn.execute(sql, params).fetchall()
+        # One index range per (x, y) column of cells, each through the same cached
+        # statement; merging a few short sorted lists in Python is cheaper than preparing
+        # a different UNION per query (and an OR of ranges would scan the whole vehicle).
+        low = grid_cell((qx - half_m, qy - half_m, qz - half_m))
+        high = grid_cell((qx + half_m, qy + half_m, qz + half_m))
+        sql = (f"SELECT id, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z, {d2} AS d2 "
+               "FROM observations WHERE vehicle = :vehicle AND cell BETWEEN :cell0 AND :cell1"
+               f"{where.replace('AND sol <', 'AND +sol <')} AND d2 <= :r2 "
+               "ORDER BY d2 LIMIT :limit")
+        rows: list[tuple] = []
+        for gx in range(low[0], high[0] + 1):
+            for gy in range(low[1], high[1] + 1):
+                params["cell0"] = pack_cell(gx, gy, low[2])
+                params["cell1"] = pack_cell(gx, gy, high[2])
+                rows.extend(self._conn.execute(sql, params))
+        rows.sort(key=lambda row: row[8])
+        return rows if limit is None else rows[:limit]
 
     @_guarded
     def uplinks_for_target(self, vehicle: str, target_id: str) -> list[UplinkRecord]:

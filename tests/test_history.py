@@ -179,7 +179,7 @@ def test_uplinks_and_approvals(tmp_path):
 def apply_migrations(path, upto):
     """A database as an older release left it: migrations 1..upto only."""
     conn = sqlite3.connect(str(path), isolation_level=None)
-    History._migrate(conn, path, "auto", migrations=MIGRATIONS[:upto])
+    History._migrate(conn, path, "grid", migrations=MIGRATIONS[:upto])
     return conn
 
 
