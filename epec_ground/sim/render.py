@@ -449,7 +449,8 @@ def _trace_grid_points(camera_model, scene: _Scene, values: np.ndarray):
     return scene.trace(o, d, np.nan_to_num(values[:, 6]))
 
 
-def _render_box(camera_model, scene: _Scene, box: PixelBox, texture: np.ndarray):
+def _render_box(camera_model, scene: _Scene, box: PixelBox, texture: np.ndarray,
+                adaptive: bool = True):
     """Mean radiance (unit gain) of each pixel of the box.
 
     Pass 1 traces a half-pixel lattice (each pixel's centre, corners and edge midpoints).
@@ -457,7 +458,8 @@ def _render_box(camera_model, scene: _Scene, box: PixelBox, texture: np.ndarray)
     their trapezoid-rule mean; every other pixel, and its neighbours, is supersampled with
     n x n samples (pass 2). Sample rays are bilinear interpolations of the model's rays at
     pixel centres; the ground texture at a sample is interpolated from the per-pixel
-    ``texture`` (H, W), which is band-limited to the pixel footprint (terrain.py)."""
+    ``texture`` (H, W), which is band-limited to the pixel footprint (terrain.py).
+    ``adaptive=False`` supersamples every pixel of the box (the reference)."""
     n = box.samples_per_axis
     width, height = box.x_stop - box.x_start, box.y_stop - box.y_start
     gxs = np.arange(box.x_start - 1, box.x_stop + 1, dtype=np.float64)
@@ -467,6 +469,11 @@ def _render_box(camera_model, scene: _Scene, box: PixelBox, texture: np.ndarray)
     tex_box = np.pad(texture, 1, mode="edge")[box.y_start:box.y_stop + 2,
                                               box.x_start:box.x_stop + 2].reshape(-1, 1)
     grid = np.concatenate([origins, dirs, tex_box], axis=1).reshape(height + 2, width + 2, 7)
+
+    if not adaptive:
+        line_idx, sample_idx = np.nonzero(np.ones((height, width), dtype=bool))
+        return _supersample_pixels(camera_model, scene, grid, line_idx, sample_idx, n,
+                                   np.zeros((height, width)))
 
     # pass 1: the half-pixel lattice, in chunks of lattice rows
     lattice_x = 0.5 + 0.5 * np.arange(2 * width + 1)  # grid coordinate of x_start - 0.5 + k/2
@@ -498,6 +505,12 @@ def _render_box(camera_model, scene: _Scene, box: PixelBox, texture: np.ndarray)
 
     # pass 2: n x n samples in every pixel near an edge
     line_idx, sample_idx = np.nonzero(mixed)
+    return _supersample_pixels(camera_model, scene, grid, line_idx, sample_idx, n, out)
+
+
+def _supersample_pixels(camera_model, scene: _Scene, grid: np.ndarray, line_idx: np.ndarray,
+                        sample_idx: np.ndarray, n: int, out: np.ndarray) -> np.ndarray:
+    """Set ``out[line_idx, sample_idx]`` (box pixels) to the mean of n x n samples each."""
     offsets = (np.arange(n) + 0.5) / n - 0.5
     pixels_per_chunk = max(1, CHUNK_SAMPLES // (n * n))
     for first in range(0, line_idx.size, pixels_per_chunk):
@@ -597,7 +610,8 @@ def _is_visible(camera_model, scene: _Scene, center_px, image_shape) -> bool:
 def render_eye(camera_model, rover_T_tool, fiducial_config: FiducialConfig,
                conditions: Conditions, rng: np.random.Generator,
                image_shape: tuple[int, int] = (1024, 1024), terrain_seed: int = 0, *,
-               scene: SceneDraw | None = None, supersamples: int = SUPERSAMPLES) -> EyeRender:
+               scene: SceneDraw | None = None, supersamples: int = SUPERSAMPLES,
+               adaptive: bool = True) -> EyeRender:
     """Render the hazcam image of the MB instrument at ``rover_T_tool`` through the TRUE
     ``camera_model`` under ``conditions``.
 
@@ -613,6 +627,8 @@ def render_eye(camera_model, rover_T_tool, fiducial_config: FiducialConfig,
     terrain_seed : seed of the procedural ground texture.
     scene : random scene properties to reuse (both eyes of a pair share one).
     supersamples : samples per pixel axis in the box around the instrument.
+    adaptive : supersample only the pixels near a sharp edge (default); False supersamples
+        the whole box (the slower reference the adaptive render is checked against).
     """
     if not isinstance(rng, np.random.Generator):
         raise InputError("render_eye: rng must be a numpy.random.Generator")
@@ -635,7 +651,8 @@ def render_eye(camera_model, rover_T_tool, fiducial_config: FiducialConfig,
     radiance[terrain.sky] = conditions.sky_dn
     box = _box(camera_model, tracer, image_shape, supersamples)
     if not box.empty:
-        radiance[box.slices] = _render_box(camera_model, tracer, box, terrain.texture)
+        radiance[box.slices] = _render_box(camera_model, tracer, box, terrain.texture,
+                                           adaptive)
 
     clean = np.clip(apply_psf(radiance * conditions.exposure_gain, conditions), 0.0, MAX_DN)
     sigma = conditions.noise_sigma_dn(clean)
@@ -666,14 +683,14 @@ def render_eye(camera_model, rover_T_tool, fiducial_config: FiducialConfig,
 def render_pair(left_model, right_model, rover_T_tool, fiducial_config: FiducialConfig,
                 conditions: Conditions, rng: np.random.Generator,
                 image_shape: tuple[int, int] = (1024, 1024), terrain_seed: int = 0, *,
-                supersamples: int = SUPERSAMPLES) -> PairRender:
+                supersamples: int = SUPERSAMPLES, adaptive: bool = True) -> PairRender:
     """Render both eyes of a stereo pair of one scene: same terrain, same pose, same random
     scene (glare, shadow, occluders, dust, tilt); independent sensor noise per eye."""
     if not isinstance(rng, np.random.Generator):
         raise InputError("render_pair: rng must be a numpy.random.Generator")
     scene = draw_scene(conditions, fiducial_config, rng)
     kwargs = dict(image_shape=image_shape, terrain_seed=terrain_seed, scene=scene,
-                  supersamples=supersamples)
+                  supersamples=supersamples, adaptive=adaptive)
     left = render_eye(left_model, rover_T_tool, fiducial_config, conditions, rng, **kwargs)
     right = render_eye(right_model, rover_T_tool, fiducial_config, conditions, rng, **kwargs)
     return PairRender(left=left, right=right, scene=scene)
