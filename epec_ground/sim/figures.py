@@ -19,6 +19,15 @@ _MARKERS = ("o", "s", "^")
 _COLOURS = ("tab:blue", "tab:orange", "tab:red")
 
 
+def _fit_text(curve: LocalityCurve) -> str:
+    """The fitted trend in mm of error against d in metres, e.g. ``1.2 + 10.1 d``."""
+    terms = []
+    for power, coefficient in zip(range(curve.fit_degree, -1, -1), curve.fit_coefficients):
+        value = coefficient * 1e3
+        terms.append(f"{value:.3g}" + ("" if power == 0 else " d" if power == 1 else " d²"))
+    return "e = " + " + ".join(reversed(terms)).replace("+ -", "- ") + " mm"
+
+
 def locality_csv(workspace: Workspace, curves: Sequence[LocalityCurve]) -> str:
     """One row per set, correction point and target: distance, mean final error, fit."""
     buffer = io.StringIO()
@@ -59,11 +68,11 @@ def locality_figure(workspace: Workspace, curves: Sequence[LocalityCurve]) -> by
             for l in range(len(workspace.correction_names)):
                 ax.scatter(curve.distance_m[l], curve.mean_final_error_m[l] * 1e3, s=9,
                            marker=_MARKERS[l % 3], color=colour, alpha=0.45, linewidths=0)
-            coeffs = ", ".join(f"{c:.3g}" for c in curve.fit_coefficients)
             ax.plot(line, curve.fitted(line) * 1e3, color=colour, linewidth=2,
-                    label=f"{curve.label} fit (deg {curve.fit_degree}: {coeffs})")
+                    label=f"{curve.label}: {_fit_text(curve)}")
         for l, name in enumerate(workspace.correction_names):
             ax.scatter([], [], marker=_MARKERS[l % 3], color="black", label=name, s=20)
+        ax.plot([], [], " ", label="fits: e in mm, d in m")
         ax.set_title(title)
         ax.set_xlabel("distance from the correction vector's location (m)")
         ax.set_ylabel("mean final positioning error (mm)")

@@ -1,0 +1,97 @@
+"""``epec-simulate``: JSON shapes, files written, one-line errors with exit 2."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import yaml
+from click.testing import CliRunner
+
+from epec_ground.cli.simulate import main
+from epec_ground.sim.rover import SyntheticRover
+from epec_ground.uplink import build_uplink, write_uplink
+
+
+def _run(args):
+    return CliRunner().invoke(main, args, catch_exceptions=False)
+
+
+def test_at_target_json_has_the_table_iii_keys():
+    result = _run(["at-target", "--members", "6", "--set", "arm1", "--set", "combined2",
+                   "--json", "--seed", "4"])
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.output)
+    assert [r["set"] for r in rows] == ["arm1", "combined2"]
+    assert set(rows[0]) == {"set", "uncorrected_mean_mm", "uncorrected_std_mm",
+                            "corrected_mean_mm", "corrected_std_mm", "members"}
+    assert rows[0]["members"] == 6
+    assert rows[0]["corrected_mean_mm"] < rows[0]["uncorrected_mean_mm"]
+
+
+def test_at_target_table_prints_the_paper_beside_ours():
+    result = _run(["at-target", "--members", "3", "--set", "camera1", "--omit", "pixel_center"])
+    assert result.exit_code == 0, result.output
+    assert "Camera 1" in result.output and "3.3 ± 2" in result.output
+    assert "omitting pixel_center" in result.output
+
+
+def test_locality_writes_png_and_csv(tmp_path):
+    result = _run(["locality", "--out", str(tmp_path), "--members", "3", "--set", "arm2",
+                   "--set", "camera1", "--spacing", "0.15", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert (tmp_path / "locality.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    lines = (tmp_path / "locality.csv").read_text().splitlines()
+    assert lines[0].startswith("set,correction_point,")
+    assert len(lines) == 1 + 2 * 3 * summary["targets"]
+    assert [s["fit_degree"] for s in summary["sets"]] == [1, 2]
+
+
+def test_sol_refuses_a_truth_file_inside_the_downlink(tmp_path):
+    result = _run(["sol", "--out", str(tmp_path / "dl"), "--seed", "1", "--targets", "0",
+                   "--truth", str(tmp_path / "dl" / "truth.yaml")])
+    assert result.exit_code == 2
+    assert "outside the downlink directory" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_sol_and_execute_round_trip(tmp_path):
+    dl = tmp_path / "sol0050"
+    result = _run(["sol", "--out", str(dl), "--seed", "5", "--targets", "1", "--sol", "50",
+                   "--set", "arm1", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert summary["truth"] == str(tmp_path / "truth_50.yaml")
+    assert len(summary["pairs"]) == 1
+    rover = SyntheticRover.from_truth(summary["truth"])
+    truth_targets = yaml.safe_load(open(summary["truth"]))["targets"]
+    t = truth_targets[0]
+    joints = rover.command_joints(t["designated_position_m"], t["approach"])
+    doc = build_uplink(vehicle="MER1", sol=50, target_id="T1", tool="MB", joints_rad=joints,
+                       position_m=t["designated_position_m"], approach=t["approach"],
+                       designated_position_m=t["designated_position_m"],
+                       correction_m=[0, 0, 0], source="fresh", observations=[], checks=[],
+                       software_version="test", config_sha256="0" * 64, inputs=[])
+    uplink = write_uplink(tmp_path / "MER1_sol0050_T1.yaml", doc)
+    out = tmp_path / "sol0051"
+    result = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(out),
+                   "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    placement = data["placements"][0]
+    assert placement["target_id"] == "T1"
+    assert np.isclose(placement["final_error_mm"], placement["uncorrected_error_mm"])
+    assert data["verification"]["sol"] == 51
+    assert (out / "targets.yaml").is_file() and len(list(out.glob("*.IMG"))) == 2
+    table = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(out)])
+    assert "True placement error" in table.output and "T1" in table.output
+
+
+def test_execute_names_a_missing_truth_file(tmp_path):
+    uplink = tmp_path / "u.yaml"
+    uplink.write_text("schema: epec-uplink/1\n")
+    result = _run(["execute", str(uplink), "--truth", str(tmp_path / "nope.yaml"), "--out",
+                   str(tmp_path / "o")])
+    assert result.exit_code == 2
+    assert "nope.yaml" in result.output and "Traceback" not in result.output
