@@ -3,10 +3,12 @@ in ground coordinates, so that both eyes (and every render) see the same terrain
 
 The ground is the plane ``z = ground_z_m`` of the rover frame (+z down; MER hazcams sit
 about 0.52 m above the ground, camera centre z ~ -0.23 m, hence the default 0.29 m). Its
-texture is fractal value noise: octaves of wavelength 0.6 m down to 4 mm, each hashed on an
-integer lattice from the terrain seed and interpolated with a quintic fade. An octave is
-faded out where its wavelength is shorter than ~3 pixel footprints on the ground, so the
-plain one-sample-per-pixel render does not alias and agrees with the supersampled one.
+texture is fractal value noise (octaves of wavelength 0.6 m down to 4 mm, each hashed on an
+integer lattice from the terrain seed and interpolated with a quintic fade) plus three
+size classes of rocks and pebbles (at most one per lattice cell of 16, 5 and 1.8 cm; random
+radius, albedo, and dome shading from the sun). An octave or a pebble is faded out where
+it is smaller than ~3 pixel footprints on the ground, and pebble edges are softened to the
+footprint, so the plain one-sample-per-pixel render does not alias.
 
 The per-pixel texture of a camera model is cached (keyed by the model's parameters, the
 image shape, the seed and the ground height): it does not change between renders.
@@ -25,6 +27,10 @@ OCTAVE_WAVELENGTHS_M = (0.60, 0.25, 0.10, 0.045, 0.020, 0.009, 0.004)
 OCTAVE_AMPLITUDES = (0.45, 0.35, 0.30, 0.25, 0.20, 0.15, 0.10)
 #: An octave is kept fully above FADE_END, dropped below FADE_START footprints per wavelength.
 FADE_START, FADE_END = 2.0, 4.0
+#: Pebble and rock layers: (cell size m, probability a cell holds one, amplitude).
+PEBBLE_LAYERS = ((0.16, 0.30, 0.9), (0.05, 0.35, 0.7), (0.018, 0.40, 0.5))
+#: Horizontal direction towards the sun in the ground plane (rover x, y), for rock shading.
+SUN_HORIZONTAL = np.array([0.45, -0.25]) / np.hypot(0.45, -0.25)
 #: Ground beyond this range (m) counts as sky (the horizon of a flat plane).
 MAX_GROUND_RANGE_M = 60.0
 #: Number of cached camera/terrain images kept.
@@ -70,6 +76,39 @@ def value_noise(x_m: np.ndarray, y_m: np.ndarray, wavelength_m: float, seed: int
     return top + fv * (bottom - top)
 
 
+def _octave_keep(wavelength_m: float | np.ndarray, footprint_m: np.ndarray) -> np.ndarray:
+    """Weight of a feature of size ``wavelength_m`` at the pixel footprint: 1 above
+    FADE_END footprints, 0 below FADE_START, linear between (the anti-aliasing filter)."""
+    return np.clip((wavelength_m / footprint_m - FADE_START) / (FADE_END - FADE_START), 0, 1)
+
+
+def pebbles(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray, seed: int,
+            layer: int) -> np.ndarray:
+    """Rocks and pebbles of one size class: at most one per lattice cell, a disc of random
+    radius and albedo, shaded as a dome lit from SUN_HORIZONTAL, with an edge softened to
+    the pixel footprint; faded out where the pebble is smaller than a few footprints."""
+    cell, probability, _ = PEBBLE_LAYERS[layer]
+    ix = np.floor(x_m / cell).astype(np.int64)
+    iy = np.floor(y_m / cell).astype(np.int64)
+    base = 100 + 10 * layer
+
+    def draw(k: int) -> np.ndarray:
+        return 0.5 * (_lattice_values(ix, iy, seed, base + k) + 1.0)  # uniform [0, 1)
+
+    present = draw(0) < probability
+    radius = cell * (0.12 + 0.25 * draw(1))
+    cx = (ix + 0.5) * cell + (draw(2) - 0.5) * (cell - 2 * radius)
+    cy = (iy + 0.5) * cell + (draw(3) - 0.5) * (cell - 2 * radius)
+    albedo = 2.0 * draw(4) - 1.0
+    dx, dy = x_m - cx, y_m - cy
+    dist = np.hypot(dx, dy)
+    edge = np.maximum(footprint_m, 0.08 * radius)
+    inside = np.clip((radius - dist) / edge + 0.5, 0.0, 1.0)
+    shade = (dx * SUN_HORIZONTAL[0] + dy * SUN_HORIZONTAL[1]) / radius
+    value = inside * (0.6 * albedo + 0.4 * np.clip(shade, -1.0, 1.0))
+    return np.where(present, value * _octave_keep(2 * radius, footprint_m), 0.0)
+
+
 def ground_texture(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray,
                    seed: int) -> np.ndarray:
     """Zero-mean texture at ground points, band-limited to the pixel ``footprint_m``.
@@ -82,10 +121,13 @@ def ground_texture(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray,
     for octave, (wavelength, amplitude) in enumerate(
         zip(OCTAVE_WAVELENGTHS_M, OCTAVE_AMPLITUDES, strict=True)
     ):
-        keep = np.clip((wavelength / footprint_m - FADE_START) / (FADE_END - FADE_START), 0, 1)
+        keep = _octave_keep(wavelength, footprint_m)
         if not np.any(keep > 0):
             continue
         total += (amplitude / norm) * keep * value_noise(x_m, y_m, wavelength, seed, octave)
+    for layer, (cell, _, amplitude) in enumerate(PEBBLE_LAYERS):
+        if np.any(_octave_keep(0.24 * cell, footprint_m) > 0):
+            total += amplitude * pebbles(x_m, y_m, footprint_m, seed, layer)
     return np.clip(total, -1.0, 1.0)
 
 
@@ -113,14 +155,12 @@ class TerrainImage:
     ----------
     texture : (H, W) zero-mean texture value (0 where the pixel sees sky).
     sky : (H, W) bool, the pixel ray misses the ground.
-    range_m : (H, W) distance along the pixel ray to the ground (+inf for sky).
-    footprint_m : (H, W) size of the pixel's footprint on the ground (+inf for sky).
+
+    (Ranges and footprints are not kept: at 1024 x 1024 each would add 8 MB per entry.)
     """
 
     texture: np.ndarray
     sky: np.ndarray
-    range_m: np.ndarray
-    footprint_m: np.ndarray
 
 
 _CACHE: OrderedDict[str, TerrainImage] = OrderedDict()
@@ -168,9 +208,9 @@ def terrain_image(camera_model, image_shape: tuple[int, int], terrain_seed: int,
     ground = ~sky
     texture[ground] = ground_texture(points[ground, 0], points[ground, 1], footprint[ground],
                                      terrain_seed)
-    for arr in (texture, sky, t, footprint):
+    for arr in (texture, sky):
         arr.setflags(write=False)
-    image = TerrainImage(texture=texture, sky=sky, range_m=t, footprint_m=footprint)
+    image = TerrainImage(texture=texture, sky=sky)
     _CACHE[key] = image
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)

@@ -356,3 +356,18 @@ def test_adaptive_supersampling_matches_the_full_reference(crop_model, pose):
         reference = render_eye(crop_model, pose, FIDUCIAL, conditions,
                                np.random.default_rng(4), adaptive=False, **kwargs)
         assert np.abs(adaptive.image_clean - reference.image_clean).max() < 0.5, name
+
+
+@pytest.mark.parametrize("kind", ["CAHV", "CAHVOR"])
+def test_cahv_and_cahvor_models_render_the_ring_at_its_projection(left_model, pose, kind):
+    import camera_models
+
+    vectors = {k: getattr(left_model, k) for k in ("c", "a", "h", "v")}
+    if kind == "CAHVOR":
+        vectors.update(o=left_model.o, r=left_model.r)
+    model = getattr(camera_models, kind)(**vectors)
+    centre, _ = model.project(pose[:3, 3])
+    crop = crop_camera_model(model, np.floor(centre) - 128)
+    eye = render(crop, pose)
+    assert eye.visible
+    assert np.linalg.norm(ring_centroid(eye, crop, 800.0) - eye.ring_center_px) < 0.2
