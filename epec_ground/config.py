@@ -60,14 +60,22 @@ class PairingConfig(_Section):
 
 
 class ChecksConfig(_Section):
-    """Sanity-check limits (paper §3.2 metrics, §6 vicinity), ``epec_ground.checks``."""
+    """Sanity-check limits (paper §3.2 metrics, §6 vicinity), ``epec_ground.checks``.
+
+    ``max_ray_gap_m`` must exceed the systematic ray gap of the stereo calibration (a
+    vertical image-centre error of e pixels gives about 2 mm per pixel at 1 m on the MER
+    hazcams): 3 mm suits a surveyed flight calibration; ``epec-tune`` writes the tuned value
+    (paper Table I), and the simulated combined-1 hardware of Table II needs about 25 mm.
+    ``max_joint_step_rad`` bounds the joint motion from the imaged configuration to the
+    command: a stand-off of a few centimetres along the approach moves a nearly straight
+    elbow by up to about 0.6 rad, a jump to another IK branch by much more."""
 
     max_ray_gap_m: float = Field(0.003, gt=0)
     max_correction_m: float = Field(0.030, gt=0)
     vicinity_radius_m: float = Field(0.10, gt=0)
     vicinity_tolerance_m: float = Field(0.004, gt=0)
     vicinity_min_neighbours: int = Field(3, ge=1)
-    max_joint_step_rad: float = Field(0.35, gt=0)
+    max_joint_step_rad: float = Field(0.8, gt=0)
     ik_consistency_m: float = Field(1e-4, gt=0)
     ik_consistency_rad: float = Field(1e-3, gt=0)
 
