@@ -567,6 +567,26 @@ def apply_psf(image: np.ndarray, conditions: Conditions) -> np.ndarray:
     return out
 
 
+def add_sensor_noise(signal_dn: np.ndarray, conditions: Conditions,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Shot and read noise on the (unclipped) signal, then the 12-bit ADC: rounding and
+    clipping to 0..4095. A pixel driven past 4095 reads exactly 4095, as a saturated MER
+    pixel does.
+
+    Returns ``(image_dn uint16, sigma_dn)``; ``sigma_dn`` is the noise standard deviation
+    ``sqrt(read^2 + shot_scale^2 * signal)``, 0 where the signal saturates."""
+    noisy = signal_dn
+    if conditions.shot_noise_scale > 0:
+        quantum = conditions.shot_noise_scale**2
+        noisy = rng.poisson(signal_dn / quantum) * quantum
+    if conditions.read_noise_dn > 0:
+        noisy = noisy + rng.normal(0.0, conditions.read_noise_dn, size=signal_dn.shape)
+    saturated = signal_dn >= MAX_DN
+    image_dn = np.where(saturated, MAX_DN, np.clip(np.rint(noisy), 0, MAX_DN))
+    sigma = np.where(saturated, 0.0, conditions.noise_sigma_dn(signal_dn))
+    return image_dn.astype(np.uint16), sigma
+
+
 def _ring_hidden_fraction(camera_model, scene: _Scene, image_shape, samples: int = 720):
     """Share of the ring's mid-circle that is not the ring in this image: hidden by a
     nearer object or dust, outside the image, or with the face turned away."""
@@ -654,15 +674,9 @@ def render_eye(camera_model, rover_T_tool, fiducial_config: FiducialConfig,
         radiance[box.slices] = _render_box(camera_model, tracer, box, terrain.texture,
                                            adaptive)
 
-    clean = np.clip(apply_psf(radiance * conditions.exposure_gain, conditions), 0.0, MAX_DN)
-    sigma = conditions.noise_sigma_dn(clean)
-    noisy = clean
-    if conditions.shot_noise_scale > 0:
-        quantum = conditions.shot_noise_scale**2
-        noisy = rng.poisson(clean / quantum) * quantum
-    if conditions.read_noise_dn > 0:
-        noisy = noisy + rng.normal(0.0, conditions.read_noise_dn, size=clean.shape)
-    image_dn = np.clip(np.rint(noisy), 0, MAX_DN).astype(np.uint16)
+    signal = np.maximum(apply_psf(radiance * conditions.exposure_gain, conditions), 0.0)
+    image_dn, sigma = add_sensor_noise(signal, conditions, rng)
+    clean = np.minimum(signal, MAX_DN)
 
     center_px, _ = camera_model.project(pose[:3, 3])
     center_px = np.asarray(center_px, dtype=np.float64)

@@ -236,10 +236,15 @@ def test_blur_spreads_the_ring_edges(crop_model, pose):
 
 
 def test_glare_saturates_part_of_the_ring(crop_model, pose):
-    ring = mid_ring_levels(render(crop_model, pose, "glare"), crop_model)
+    eye = render(crop_model, pose, "glare", read_noise_dn=20.0, shot_noise_scale=1.0)
+    ring = mid_ring_levels(eye, crop_model)
     saturated = ring >= MAX_DN - 0.5
     assert 0.02 < saturated.mean() < 0.5
     assert np.median(ring) < 2100  # the rest of the ring keeps its level
+    # saturated pixels read exactly 4095 despite the noise, and carry no noise sigma
+    full = eye.image_clean >= MAX_DN
+    assert full.sum() > 10
+    assert np.all(eye.image_dn[full] == MAX_DN) and np.all(eye.noise_sigma_dn[full] == 0)
 
 
 def test_shadow_darkens_one_side_by_its_factor(crop_model, pose):
