@@ -44,6 +44,7 @@ class DetectorConfig(_Section):
     search_window_px: int = Field(64, ge=4)
     subpixel_step_px: float = Field(0.1, gt=0)
     pyramid_levels: int = Field(2, ge=1)
+    presmooth_sigma_px: float = Field(0.0, ge=0)
     reproject_iterations: int = Field(1, ge=0)
     scale_search_fraction: float = Field(0.04, ge=0, lt=0.5)
     min_score: float = 0.0
@@ -92,12 +93,23 @@ class CorrectionConfig(_Section):
 
 
 class TrendConfig(_Section):
-    """Drift flags in ``epec-trend`` (paper §5.2, Figure 16)."""
+    """Drift flags in ``epec-trend`` (paper §5.2, Figure 16), ``epec_ground.trend``.
+
+    The workspace is cut into cubes of ``region_size_m`` (by kinematic position). In each
+    region the corrections in sol order are tested with a two-sided CUSUM per rover-frame
+    component: the first ``baseline_records`` set the reference (median) and the noise
+    (MAD x 1.4826, at least ``min_noise_m``); the CUSUM allowance is half of
+    ``drift_threshold_m`` (the smallest sustained change worth a flag) and the decision
+    interval is ``decision_sigmas`` noise units. A region is tested once it has at least
+    ``min_records`` records after its baseline."""
 
     method: Literal["cusum"] = "cusum"
     region_size_m: float = Field(0.15, gt=0)
     drift_threshold_m: float = Field(0.003, gt=0)
+    baseline_records: int = Field(8, ge=3)
     min_records: int = Field(5, ge=2)
+    decision_sigmas: float = Field(5.0, gt=0)
+    min_noise_m: float = Field(0.0005, gt=0)
 
 
 class EpecConfig(_Section):

@@ -659,22 +659,32 @@ class History:
                 *err, float(v.final_error_norm_m), _now_utc())
 
     @_guarded
-    def record_uplink(self, uplink: UplinkRecord) -> None:
-        """Record one uplink on its own (``epec-review`` of a file not yet in the history)."""
-        row = self._uplink_row(uplink, uplink.vehicle)
-        self._conn.execute(
-            f"INSERT INTO uplinks ({_UPLINK_COLUMNS}, recorded_utc) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (digest) DO NOTHING", row)
-
-    @_guarded
     def record_approval(self, digest: str, reviewer: str, approved_utc: str,
-                        approval_path: str | Path) -> None:
-        """Record a reviewer's approval of the uplink with ``digest`` (idempotent)."""
-        self._conn.execute(
-            "INSERT INTO approvals (digest, reviewer, approved_utc, approval_path) "
-            "VALUES (?, ?, ?, ?) ON CONFLICT (digest, reviewer) DO UPDATE SET "
-            "approved_utc = excluded.approved_utc, approval_path = excluded.approval_path",
-            (digest, reviewer, approved_utc, str(approval_path)))
+                        approval_path: str | Path, *, uplink: UplinkRecord | None = None
+                        ) -> None:
+        """Record a reviewer's approval of the uplink with ``digest`` (idempotent on
+        ``(digest, reviewer)``); ``uplink`` is recorded too, in the same transaction, when
+        the history does not hold it yet (a file reviewed against another history)."""
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            if uplink is not None:
+                if uplink.digest != digest:
+                    raise HistoryError(f"uplink {uplink.digest} is not {digest}",
+                                       path=self.path)
+                conn.execute(
+                    f"INSERT INTO uplinks ({_UPLINK_COLUMNS}, recorded_utc) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
+                    "ON CONFLICT (digest) DO NOTHING", self._uplink_row(uplink, uplink.vehicle))
+            conn.execute(
+                "INSERT INTO approvals (digest, reviewer, approved_utc, approval_path) "
+                "VALUES (?, ?, ?, ?) ON CONFLICT (digest, reviewer) DO UPDATE SET "
+                "approved_utc = excluded.approved_utc, approval_path = excluded.approval_path",
+                (digest, reviewer, approved_utc, str(approval_path)))
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
 
     # -- reading
 

@@ -1,0 +1,258 @@
+"""``epec-review UPLINK``: check one uplink file before it goes out (SPEC §5).
+
+    epec-review UPLINK [--against OTHER] [--history PATH] [--config FILE] [--arm ARM]
+                [--approve --reviewer NAME] [--json]
+
+Prints the command, every check with its value and limit, a diff against ``--against`` (or
+the last approved command for the same target), and a verdict: a red
+"WARNING — DO NOT UPLINK" block naming each failed check, or a green "GO" line.
+``--approve --reviewer NAME`` (only when everything passes) writes
+``<uplink>.approval.yaml`` and records the approval in the history.
+
+Exit status: 0 all checks pass (and the approval, when asked, is written); 1 a check fails
+or the approval is refused; 2 bad usage, or a file or history that cannot be read.
+Errors are one line on stderr, never a traceback (``EPEC_DEBUG=1`` shows internal ones).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from epec_ground.errors import EpecError
+
+NAME = "epec-review"
+
+# How each check's value and limit read for a person (SPEC §1: degrees only for people).
+_MM = ("mm", 1e3)
+_DEG = ("deg", 180.0 / math.pi)
+_DISPLAY_UNITS = {"ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM,
+                  "ik_consistency": _MM, "command_point": _MM, "joint_limits": _DEG,
+                  "joint_step": _DEG}
+
+
+def _console():
+    from rich.console import Console
+
+    no_color = bool(os.environ.get("NO_COLOR"))
+    console = Console(no_color=no_color, highlight=False)
+    if not console.is_terminal:
+        console = Console(no_color=no_color, highlight=False, width=110)
+    return console
+
+
+def format_check_value(name: str, value: float | None) -> str:
+    """A check's value in the unit a person reads (mm, deg), or as is."""
+    if value is None:
+        return "—"
+    unit, scale = _DISPLAY_UNITS.get(name, ("", 1.0))
+    if name == "recorded_checks":
+        return f"{int(value)} failed"
+    if not math.isfinite(value):
+        return "nan"
+    return f"{value * scale:.4g} {unit}".strip()
+
+
+def _hazard_lines(result) -> list[str]:
+    lines = []
+    for check in result.failed:
+        text = check.name
+        if check.value is not None:
+            text += f": {format_check_value(check.name, check.value)}"
+            if check.limit is not None:
+                text += f" (limit {format_check_value(check.name, check.limit)})"
+        if check.detail:
+            text += f" — {check.detail}"
+        lines.append(f"✗ {text}")
+    return lines
+
+
+def render(console, result, approval=None, approval_refused: str | None = None) -> None:
+    """The review as people read it: command, checks, diff, verdict."""
+    from rich.panel import Panel
+    from rich.table import Table
+    from rich.text import Text
+
+    doc = result.document
+    title = f"epec-review {result.path.name}"
+    if doc is not None:
+        title += (f" — {doc.vehicle} sol {doc.sol} target {doc.target_id} "
+                  f"(tool {doc.tool}, correction from {doc.correction.source})")
+    console.print(Text(title, style="bold"))
+    if doc is not None:
+        cmd = Table(title="Command", title_justify="left", show_edge=False)
+        cmd.add_column("")
+        for i in range(5):
+            cmd.add_column(f"j{i + 1}", justify="right")
+        cmd.add_row("joints (deg)", *[f"{math.degrees(j):.4f}" for j in doc.command.joints_rad])
+        console.print(cmd)
+        pos = Table(show_edge=False, show_header=True)
+        pos.add_column("")
+        for axis in ("x", "y", "z"):
+            pos.add_column(axis, justify="right")
+        pos.add_row("command (m)", *[f"{v:.5f}" for v in doc.command.position_m])
+        pos.add_row("designated (m)", *[f"{v:.5f}" for v in doc.designated_position_m])
+        pos.add_row("correction (mm)", *[f"{v * 1e3:+.3f}" for v in doc.correction.correction_m])
+        pos.add_row("approach", *[f"{v:+.5f}" for v in doc.command.approach])
+        if doc.command.gravity is not None:
+            pos.add_row("gravity", *[f"{v:+.5f}" for v in doc.command.gravity])
+        console.print(pos)
+
+    checks = Table(title="Checks", title_justify="left", show_edge=False)
+    for column, justify in (("check", "left"), ("", "left"), ("value", "right"),
+                            ("limit", "right"), ("detail", "left")):
+        checks.add_column(column, justify=justify, overflow="fold")
+    for check in result.checks:
+        status = Text("PASS", style="green") if check.passed else Text("FAIL", style="bold red")
+        checks.add_row(check.name, status, format_check_value(check.name, check.value),
+                       format_check_value(check.name, check.limit), check.detail)
+    console.print(checks)
+
+    diff = result.diff
+    if diff is not None:
+        table = Table(title=f"Diff against {diff.baseline}", title_justify="left",
+                      show_edge=False)
+        table.add_column("")
+        table.add_column("before", justify="right")
+        table.add_column("after", justify="right")
+        table.add_column("change", justify="right")
+        for i, (b, a) in enumerate(zip(diff.joints_before_rad, diff.joints_after_rad)):
+            table.add_row(f"j{i + 1} (deg)", f"{math.degrees(b):.4f}", f"{math.degrees(a):.4f}",
+                          f"{math.degrees(a - b):+.4f}")
+        dx, dy, dz = (c * 1e3 for c in diff.position_delta_m)
+        table.add_row("command point (mm)", "", "",
+                      f"[{dx:+.3f}, {dy:+.3f}, {dz:+.3f}] |{diff.position_delta_norm_m * 1e3:.3f}|")
+        table.add_row("approach (deg)", "", "", f"{math.degrees(diff.approach_change_rad):.4f}")
+        cb = ", ".join(f"{c * 1e3:+.3f}" for c in diff.correction_before_m)
+        ca = ", ".join(f"{c * 1e3:+.3f}" for c in diff.correction_after_m)
+        table.add_row("correction (mm)", f"[{cb}]", f"[{ca}]",
+                      f"|Δ| {diff.correction_change_norm_m * 1e3:.3f}")
+        console.print(table)
+        if diff.check_changes is None:
+            console.print("checks of the baseline: not available")
+        elif not diff.check_changes:
+            console.print("checks that changed: none")
+        else:
+            for change in diff.check_changes:
+                before = "—" if change.before_passed is None else (
+                    "pass" if change.before_passed else "FAIL")
+                after = "—" if change.after_passed is None else (
+                    "pass" if change.after_passed else "FAIL")
+                console.print(f"check changed: {change.name}: {before} → {after}")
+    for note in result.notes:
+        console.print(Text(f"note: {note}", style="yellow"))
+
+    if not result.passed:
+        body = Text("\n".join(_hazard_lines(result)) or "the file cannot be trusted")
+        console.print(Panel(body, title="WARNING — DO NOT UPLINK", title_align="left",
+                            border_style="bold red", style="red"))
+    else:
+        digest = result.document.digest
+        console.print(Text(f"GO — all {len(result.checks)} checks passed "
+                           f"(digest {digest[:19]}…)", style="bold green"))
+    if approval is not None:
+        console.print(Text(f"APPROVED by {approval.reviewer} at {approval.approved_utc} → "
+                           f"{approval.path} (recorded in {approval.history_path})",
+                           style="bold green"))
+    if approval_refused:
+        console.print(Text(f"APPROVAL REFUSED: {approval_refused}", style="bold red"))
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("uplink", type=click.Path(path_type=Path))
+@click.option("--against", "against", type=click.Path(path_type=Path),
+              help="Another uplink file to diff against (default: the last approved command "
+                   "for the same target in the history).")
+@click.option("--history", "history_path", type=click.Path(path_type=Path),
+              default=Path("epec-history.sqlite"), show_default=True,
+              help="Mission history database.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path),
+              help="Configuration YAML (check limits).")
+@click.option("--arm", "arm_source", help="Arm model: MER1, MER2 or a YAML file "
+              "(default: the vehicle named in the uplink).")
+@click.option("--approve", is_flag=True, help="Approve the command when every check passes.")
+@click.option("--reviewer", help="Who approves (required with --approve).")
+@click.option("--json", "as_json", is_flag=True, help="Print the review as JSON.")
+def main(uplink, against, history_path, config_path, arm_source, approve, reviewer, as_json):
+    """Check one uplink file before it goes out; optionally approve it."""
+    if approve and not (reviewer and reviewer.strip()):
+        raise click.UsageError("--approve needs --reviewer NAME")
+    if reviewer and not approve:
+        raise click.UsageError("--reviewer is only used with --approve")
+    try:
+        code = _run(uplink, against, history_path, config_path, arm_source, approve, reviewer,
+                    as_json)
+    except EpecError as exc:
+        click.echo(f"{NAME}: {exc}", err=True)
+        code = 2
+    except KeyboardInterrupt:
+        click.echo(f"{NAME}: interrupted", err=True)
+        code = 130
+    except Exception as exc:
+        if os.environ.get("EPEC_DEBUG"):
+            raise
+        click.echo(f"{NAME}: internal error: {type(exc).__name__}: {exc} "
+                   "(set EPEC_DEBUG=1 for the traceback)", err=True)
+        code = 3
+    sys.exit(code)
+
+
+def _run(uplink, against, history_path, config_path, arm_source, approve, reviewer,
+         as_json) -> int:
+    from epec_ground.config import load_config
+    from epec_ground.history import History
+    from epec_ground.review import approve as approve_review
+    from epec_ground.review import review_uplink
+
+    config = load_config(config_path)
+    history = None
+    if history_path.exists() or approve:
+        history = History.open(history_path, create=approve)
+    try:
+        result = review_uplink(uplink, config=config, arm=arm_source, history=history,
+                               against=against)
+        if history is None:
+            result = _with_note(result, f"history {history_path} not found: vicinity not "
+                                        "compared, no last-approved baseline")
+        approval, refused = None, None
+        if approve:
+            if result.passed:
+                approval = approve_review(result, reviewer, history)
+            else:
+                refused = "checks failed: " + ", ".join(c.name for c in result.failed)
+    finally:
+        if history is not None:
+            history.close()
+    if as_json:
+        out = result.to_dict()
+        out["approval"] = None if approval is None else {
+            "path": str(approval.path), "digest": approval.digest,
+            "reviewer": approval.reviewer, "approved_utc": approval.approved_utc,
+            "history": str(approval.history_path)}
+        out["approval_refused"] = refused
+        click.echo(json.dumps(_finite(out), indent=2, allow_nan=False))
+    else:
+        render(_console(), result, approval, refused)
+    return 0 if result.passed and not refused else 1
+
+
+def _with_note(result, note: str):
+    import dataclasses
+
+    return dataclasses.replace(result, notes=(note, *result.notes))
+
+
+def _finite(value):
+    """JSON has no NaN: non-finite numbers become null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value

@@ -1,0 +1,381 @@
+"""Review of one uplink file before it goes out (SPEC §5), under ``epec-review``.
+
+:func:`review_uplink` re-derives everything a person must trust about the command from the
+file itself, the arm model and the mission history, and never from what the file claims:
+
+``digest``
+    The file's bytes hash to its digest (``epec_ground.uplink``): any edited byte fails.
+``recorded_checks``
+    Every check ``epec-correct`` recorded in the file passed.
+``command_point``
+    ``command.position_m`` is ``designated_position_m + correction_m`` (SPEC §1).
+``tool``
+    The tool exists on the vehicle's arm.
+``ik_consistency``
+    Forward kinematics of the uplinked joints (with the gravity sag the file records under
+    ``command.gravity``) lands on ``command.position_m`` and ``approach`` within
+    ``checks.ik_consistency_m`` (0.1 mm) and ``checks.ik_consistency_rad``.
+``joint_limits``
+    Every joint inside the arm's limits.
+``correction_magnitude``
+    ``|correction_m|`` within ``checks.max_correction_m`` (paper §6).
+``vicinity``
+    The correction agrees with earlier corrections in the same workspace vicinity (paper
+    §6), from the history, leaving out the uplink's own observations and later sols.
+
+It also compares the command with a baseline (``--against`` another file, or the last
+approved command for the same target in the history): joint deltas, Cartesian and
+correction changes, and the checks whose outcome changed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from epec_ground.checks import (
+    Check,
+    check_correction_magnitude,
+    check_ik_consistency,
+    check_joint_limits,
+    check_vicinity,
+)
+from epec_ground.config import EpecConfig
+from epec_ground.errors import EpecError, InputError, TamperError
+from epec_ground.history import History, UplinkRecord
+from epec_ground.uplink import (
+    UplinkDocument,
+    approval_path_for,
+    read_uplink,
+    write_approval,
+)
+
+COMMAND_POINT_TOLERANCE_M = 1e-9
+VICINITY_MAX_NEIGHBOURS = 64
+"""The vicinity check uses at most this many nearest earlier corrections (its median is
+robust long before that; the cap keeps the query fast on a long mission)."""
+
+
+@dataclass(frozen=True)
+class CheckChange:
+    """A check whose outcome differs between the baseline and the reviewed command."""
+
+    name: str
+    before_passed: bool | None      # None: the baseline did not run it
+    before_value: float | None
+    after_passed: bool | None       # None: the reviewed command does not carry it
+    after_value: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "before_passed": self.before_passed,
+                "before_value": self.before_value, "after_passed": self.after_passed,
+                "after_value": self.after_value}
+
+
+@dataclass(frozen=True)
+class CommandDiff:
+    """The reviewed command against a baseline command (after minus before)."""
+
+    baseline: str                        # where the baseline came from, for people
+    baseline_path: str | None
+    baseline_digest: str | None
+    baseline_sol: int
+    same_target: bool
+    joints_before_rad: tuple[float, ...]
+    joints_after_rad: tuple[float, ...]
+    position_delta_m: tuple[float, float, float]
+    approach_change_rad: float
+    correction_before_m: tuple[float, float, float]
+    correction_after_m: tuple[float, float, float]
+    check_changes: tuple[CheckChange, ...] | None   # None: baseline checks not available
+
+    @property
+    def joint_delta_rad(self) -> tuple[float, ...]:
+        return tuple(a - b for a, b in zip(self.joints_after_rad, self.joints_before_rad))
+
+    @property
+    def position_delta_norm_m(self) -> float:
+        return float(np.linalg.norm(self.position_delta_m))
+
+    @property
+    def correction_change_m(self) -> tuple[float, float, float]:
+        return tuple(a - b for a, b in zip(self.correction_after_m, self.correction_before_m))
+
+    @property
+    def correction_change_norm_m(self) -> float:
+        return float(np.linalg.norm(self.correction_change_m))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "baseline": self.baseline, "baseline_path": self.baseline_path,
+            "baseline_digest": self.baseline_digest, "baseline_sol": self.baseline_sol,
+            "same_target": self.same_target,
+            "joints_before_rad": list(self.joints_before_rad),
+            "joints_after_rad": list(self.joints_after_rad),
+            "joint_delta_rad": list(self.joint_delta_rad),
+            "position_delta_m": list(self.position_delta_m),
+            "position_delta_norm_m": self.position_delta_norm_m,
+            "approach_change_rad": self.approach_change_rad,
+            "correction_before_m": list(self.correction_before_m),
+            "correction_after_m": list(self.correction_after_m),
+            "correction_change_m": list(self.correction_change_m),
+            "correction_change_norm_m": self.correction_change_norm_m,
+            "check_changes": None if self.check_changes is None
+            else [c.to_dict() for c in self.check_changes],
+        }
+
+
+@dataclass(frozen=True)
+class ReviewResult:
+    """Everything ``epec-review`` shows about one uplink file."""
+
+    path: Path
+    document: UplinkDocument | None      # None when a tampered file cannot even be parsed
+    digest_intact: bool
+    checks: tuple[Check, ...]
+    diff: CommandDiff | None
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def passed(self) -> bool:
+        return self.digest_intact and all(c.passed for c in self.checks)
+
+    @property
+    def failed(self) -> list[Check]:
+        return [c for c in self.checks if not c.passed]
+
+    def to_dict(self) -> dict[str, Any]:
+        doc = self.document
+        return {
+            "uplink": str(self.path),
+            "digest": None if doc is None else doc.digest,
+            "digest_intact": self.digest_intact,
+            "vehicle": None if doc is None else doc.vehicle,
+            "sol": None if doc is None else doc.sol,
+            "target_id": None if doc is None else doc.target_id,
+            "passed": self.passed,
+            "checks": [c.to_dict() for c in self.checks],
+            "failed": [c.name for c in self.failed],
+            "diff": None if self.diff is None else self.diff.to_dict(),
+            "notes": list(self.notes),
+        }
+
+
+# --- the checks ------------------------------------------------------------------------------
+
+
+def _vec(values: Sequence[float]) -> np.ndarray:
+    return np.asarray(values, dtype=float).reshape(-1)
+
+
+def check_recorded(doc: UplinkDocument) -> Check:
+    """Every check recorded in the file passed (``epec-correct`` never writes an uplink
+    from a rejected observation, so a failed one here means the file is not what it says)."""
+    bad = [c for c in doc.checks if not c.passed]
+    detail = "" if not bad else "failed in the file: " + ", ".join(c.name for c in bad)
+    return Check("recorded_checks", not bad, float(len(bad)), 0.0, detail)
+
+
+def check_command_point(doc: UplinkDocument) -> Check:
+    """``position_m == designated_position_m + correction_m`` (SPEC §1), to 1 nm."""
+    expected = _vec(doc.designated_position_m) + _vec(doc.correction.correction_m)
+    error_m = float(np.linalg.norm(_vec(doc.command.position_m) - expected))
+    passed = math.isfinite(error_m) and error_m <= COMMAND_POINT_TOLERANCE_M
+    detail = "" if passed else (
+        "position_m is not designated_position_m + correction_m")
+    return Check("command_point", passed, error_m, COMMAND_POINT_TOLERANCE_M, detail)
+
+
+def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
+                   history: History | None) -> list[Check]:
+    """The checks re-derived from the file, the arm model and the history."""
+    checks = [check_recorded(doc), check_command_point(doc)]
+    if doc.tool not in arm.tool_names:
+        checks.append(Check("tool", False, None, None,
+                            f"arm {arm.name} has no tool {doc.tool!r} "
+                            f"(tools: {', '.join(arm.tool_names)})"))
+    else:
+        checks.append(check_ik_consistency(arm, doc.command.joints_rad, doc.command.position_m,
+                                           doc.command.approach, doc.tool,
+                                           doc.command.gravity, config.checks))
+    checks.append(check_joint_limits(arm, doc.command.joints_rad))
+    checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
+    neighbours = []
+    if history is not None:
+        neighbours = history.corrections_near(
+            doc.vehicle, doc.command.position_m, config.checks.vicinity_radius_m,
+            before_sol=doc.sol + 1, exclude_product_ids=doc.correction.observations,
+            limit=VICINITY_MAX_NEIGHBOURS)
+    vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)
+    if history is None:
+        vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
+                         "no history given")
+    checks.append(vicinity)
+    return checks
+
+
+# --- the diff --------------------------------------------------------------------------------
+
+
+def _angle_between_rad(a: Sequence[float], b: Sequence[float]) -> float:
+    a_unit, b_unit = _vec(a) / np.linalg.norm(a), _vec(b) / np.linalg.norm(b)
+    return float(math.acos(float(np.clip(a_unit @ b_unit, -1.0, 1.0))))
+
+
+def check_changes(before: Sequence[Any], after: Sequence[Any]) -> tuple[CheckChange, ...]:
+    """Checks whose pass/fail outcome differs, or that only one command ran."""
+    before_by = {c.name: c for c in before}
+    after_by = {c.name: c for c in after}
+    out = []
+    for name in list(after_by) + [n for n in before_by if n not in after_by]:
+        b, a = before_by.get(name), after_by.get(name)
+        if b is not None and a is not None and bool(b.passed) == bool(a.passed):
+            continue
+        out.append(CheckChange(name, None if b is None else bool(b.passed),
+                               None if b is None else b.value,
+                               None if a is None else bool(a.passed),
+                               None if a is None else a.value))
+    return tuple(out)
+
+
+def diff_commands(doc: UplinkDocument, baseline: UplinkDocument | UplinkRecord, label: str,
+                  baseline_path: str | None, baseline_checks: Sequence[Any] | None
+                  ) -> CommandDiff:
+    """``doc`` against a baseline command (an uplink file or a history record)."""
+    if isinstance(baseline, UplinkDocument):
+        joints_b, position_b = baseline.command.joints_rad, baseline.command.position_m
+        approach_b, correction_b = baseline.command.approach, baseline.correction.correction_m
+    else:
+        joints_b, position_b = baseline.joints_rad, baseline.position_m
+        approach_b, correction_b = baseline.approach, baseline.correction_m
+    position_delta = _vec(doc.command.position_m) - _vec(position_b)
+    return CommandDiff(
+        baseline=label, baseline_path=baseline_path, baseline_digest=baseline.digest,
+        baseline_sol=int(baseline.sol),
+        same_target=(baseline.vehicle, baseline.target_id) == (doc.vehicle, doc.target_id),
+        joints_before_rad=tuple(float(j) for j in joints_b),
+        joints_after_rad=tuple(float(j) for j in doc.command.joints_rad),
+        position_delta_m=tuple(float(c) for c in position_delta),
+        approach_change_rad=_angle_between_rad(approach_b, doc.command.approach),
+        correction_before_m=tuple(float(c) for c in correction_b),
+        correction_after_m=tuple(float(c) for c in doc.correction.correction_m),
+        check_changes=None if baseline_checks is None
+        else check_changes(baseline_checks, doc.checks))
+
+
+def _history_baseline(doc: UplinkDocument, history: History
+                      ) -> tuple[CommandDiff | None, str | None]:
+    record = history.last_approved(doc.vehicle, doc.target_id, exclude_digest=doc.digest)
+    if record is None:
+        return None, (f"no earlier approved command for {doc.vehicle} {doc.target_id} "
+                      "in the history")
+    label = f"last approved for {doc.target_id} (sol {record.sol})"
+    checks, note = None, None
+    try:
+        earlier = read_uplink(record.path)
+        if earlier.digest == record.digest:
+            checks = earlier.checks
+        else:
+            note = f"{record.path} no longer holds the approved command: checks not compared"
+    except EpecError as exc:
+        note = f"approved file unavailable ({exc.reason}): checks not compared"
+    return diff_commands(doc, record, label, record.path, checks), note
+
+
+# --- the review ------------------------------------------------------------------------------
+
+
+def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: Any = None,
+                  history: History | None = None, against: str | Path | None = None
+                  ) -> ReviewResult:
+    """Review one uplink file (SPEC §5).
+
+    ``arm`` defaults to ``load_arm(<vehicle in the file>)``. A tampered file still gets its
+    other checks when it parses (the person sees what it now says), but never passes.
+    Raises ``InputError`` for a file that cannot be reviewed at all (unreadable, not an
+    uplink, schema errors) and for an unusable ``against`` file."""
+    from epec_ground.arm import load_arm
+
+    path = Path(path)
+    config = config or EpecConfig()
+    notes: list[str] = []
+    try:
+        doc: UplinkDocument | None = read_uplink(path)
+        digest_check = Check("digest", True, None, None,
+                             f"{doc.digest[:19]}… matches the content")
+    except TamperError as exc:
+        digest_check = Check("digest", False, None, None, exc.reason)
+        try:
+            doc = read_uplink(path, verify=False)
+            notes.append("the values shown are what the edited file says now")
+        except InputError:
+            doc = None
+    if doc is None:
+        return ReviewResult(path, None, False, (digest_check,), None, tuple(notes))
+    arm = load_arm(doc.vehicle) if arm is None else load_arm(arm)
+    checks = [digest_check, *command_checks(doc, arm, config, history)]
+    diff = None
+    if against is not None:
+        try:
+            other = read_uplink(against)
+        except EpecError as exc:
+            raise InputError(f"cannot compare against it: {exc.reason}", path=against) from exc
+        diff = diff_commands(doc, other, f"--against {Path(against).name}", str(against),
+                             other.checks)
+    elif history is not None:
+        diff, note = _history_baseline(doc, history)
+        if note:
+            notes.append(note)
+    if diff is not None and not diff.same_target:
+        notes.append("the baseline is for a different vehicle or target")
+    return ReviewResult(path, doc, digest_check.passed, tuple(checks), diff, tuple(notes))
+
+
+@dataclass(frozen=True)
+class Approval:
+    """A written and recorded approval."""
+
+    path: Path
+    digest: str
+    reviewer: str
+    approved_utc: str
+    history_path: Path
+
+
+def utc_now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def approve(result: ReviewResult, reviewer: str, history: History,
+            approved_utc: str | None = None) -> Approval:
+    """Write ``<uplink>.approval.yaml`` and record the approval (and the uplink) in the
+    history. Only for a review that passed: raises ``InputError`` otherwise.
+
+    The file is written first (atomically); when the history cannot record it the file is
+    removed again, so an approval exists in both places or in neither."""
+    reviewer = reviewer.strip()
+    if not reviewer or "\n" in reviewer:
+        raise InputError("reviewer name must be one non-empty line")
+    if not result.passed or result.document is None:
+        failed = ", ".join(c.name for c in result.failed) or "digest"
+        raise InputError(f"approval refused: checks failed ({failed})", path=result.path)
+    doc = result.document
+    approved_utc = approved_utc or utc_now()
+    approval_path = write_approval(result.path, doc, reviewer, approved_utc)
+    try:
+        history.record_approval(doc.digest, reviewer, approved_utc, approval_path,
+                                uplink=UplinkRecord.from_document(doc, result.path.resolve()))
+    except BaseException:
+        approval_path.unlink(missing_ok=True)
+        raise
+    return Approval(approval_path, doc.digest, reviewer, approved_utc, history.path)
+
+
+__all__ = ["Approval", "CheckChange", "CommandDiff", "ReviewResult", "approval_path_for",
+           "approve", "check_changes", "command_checks", "diff_commands", "review_uplink"]
