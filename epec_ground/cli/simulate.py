@@ -267,7 +267,7 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_js
         rows = [p.to_dict() for p in result.placements]
         if as_json:
             click.echo(json.dumps({
-                "placements": rows,
+                "targets": rows,
                 "verification": None if result.verification is None else {
                     "sol": result.verification.sol, "out": str(result.verification.out_dir),
                     "truth": str(result.verification.truth_path)},

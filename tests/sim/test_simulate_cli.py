@@ -79,7 +79,7 @@ def test_sol_and_execute_round_trip(tmp_path):
                    "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
-    placement = data["placements"][0]
+    placement = data["targets"][0]
     assert placement["target_id"] == "T1"
     assert np.isclose(placement["final_error_mm"], placement["uncorrected_error_mm"])
     assert data["verification"]["sol"] == 51
