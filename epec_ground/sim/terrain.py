@@ -37,18 +37,32 @@ MAX_GROUND_RANGE_M = 60.0
 CACHE_SIZE = 6
 
 
-def _lattice_values(ix: np.ndarray, iy: np.ndarray, seed: int, octave: int) -> np.ndarray:
-    """Pseudo-random values in [-1, 1] at integer lattice points (an integer hash)."""
+_K_X = np.uint64(0x9E3779B97F4A7C15)
+_K_Y = np.uint64(0xC2B2AE3D27D4EB4F)
+
+
+def _salt(seed: int, stream: int) -> np.uint64:
+    """A 64-bit constant separating the hash streams of seeds, octaves and attributes."""
+    return np.uint64((int(seed) * 1_000_003 + stream * 7919 + 17) & 0xFFFFFFFFFFFF)
+
+
+def _mix_to_unit(h: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser of a pre-hash, mapped to [-1, 1)."""
     with np.errstate(over="ignore"):
-        h = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
-             ^ iy.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
-             ^ np.uint64((seed * 1_000_003 + octave * 7919 + 17) & 0xFFFFFFFFFFFF))
-        h ^= h >> np.uint64(29)
+        h = h ^ (h >> np.uint64(29))
         h *= np.uint64(0xBF58476D1CE4E5B9)
         h ^= h >> np.uint64(32)
         h *= np.uint64(0x94D049BB133111EB)
         h ^= h >> np.uint64(29)
     return (h >> np.uint64(11)).astype(np.float64) * (2.0 / 2.0**53) - 1.0
+
+
+def _lattice_values(ix: np.ndarray, iy: np.ndarray, seed: int, stream: int) -> np.ndarray:
+    """Pseudo-random values in [-1, 1) at integer lattice points (an integer hash)."""
+    with np.errstate(over="ignore"):
+        hx = ix.astype(np.int64).view(np.uint64) * _K_X
+        hy = iy.astype(np.int64).view(np.uint64) * _K_Y
+    return _mix_to_unit(hx ^ hy ^ _salt(seed, stream))
 
 
 def _fade(t: np.ndarray) -> np.ndarray:
@@ -65,12 +79,16 @@ def value_noise(x_m: np.ndarray, y_m: np.ndarray, wavelength_m: float, seed: int
     iv = np.floor(v)
     fu = _fade(u - iu)
     fv = _fade(v - iv)
-    iu = iu.astype(np.int64)
-    iv = iv.astype(np.int64)
-    v00 = _lattice_values(iu, iv, seed, octave)
-    v10 = _lattice_values(iu + 1, iv, seed, octave)
-    v01 = _lattice_values(iu, iv + 1, seed, octave)
-    v11 = _lattice_values(iu + 1, iv + 1, seed, octave)
+    salt = _salt(seed, octave)
+    with np.errstate(over="ignore"):
+        hx0 = iu.astype(np.int64).view(np.uint64) * _K_X
+        hy0 = iv.astype(np.int64).view(np.uint64) * _K_Y ^ salt
+        hx1 = hx0 + _K_X  # (iu + 1) * K_X, modulo 2^64
+        hy1 = (iv.astype(np.int64).view(np.uint64) * _K_Y + _K_Y) ^ salt
+    v00 = _mix_to_unit(hx0 ^ hy0)
+    v10 = _mix_to_unit(hx1 ^ hy0)
+    v01 = _mix_to_unit(hx0 ^ hy1)
+    v11 = _mix_to_unit(hx1 ^ hy1)
     top = v00 + fu * (v10 - v00)
     bottom = v01 + fu * (v11 - v01)
     return top + fv * (bottom - top)
@@ -90,23 +108,30 @@ def pebbles(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray, seed: int
     cell, probability, _ = PEBBLE_LAYERS[layer]
     ix = np.floor(x_m / cell).astype(np.int64)
     iy = np.floor(y_m / cell).astype(np.int64)
-    base = 100 + 10 * layer
+    with np.errstate(over="ignore"):
+        cell_hash = ix.view(np.uint64) * _K_X ^ iy.view(np.uint64) * _K_Y
 
-    def draw(k: int) -> np.ndarray:
-        return 0.5 * (_lattice_values(ix, iy, seed, base + k) + 1.0)  # uniform [0, 1)
+    def draw(hashes: np.ndarray, attribute: int) -> np.ndarray:  # uniform [0, 1)
+        return 0.5 * (_mix_to_unit(hashes ^ _salt(seed, 100 + 10 * layer + attribute)) + 1.0)
 
-    present = draw(0) < probability
-    radius = cell * (0.12 + 0.25 * draw(1))
-    cx = (ix + 0.5) * cell + (draw(2) - 0.5) * (cell - 2 * radius)
-    cy = (iy + 0.5) * cell + (draw(3) - 0.5) * (cell - 2 * radius)
-    albedo = 2.0 * draw(4) - 1.0
-    dx, dy = x_m - cx, y_m - cy
+    out = np.zeros(np.shape(x_m), dtype=np.float64)
+    present = draw(cell_hash, 0) < probability
+    if not present.any():
+        return out
+    h = cell_hash[present]
+    radius = cell * (0.12 + 0.25 * draw(h, 1))
+    cx = (ix[present] + 0.5) * cell + (draw(h, 2) - 0.5) * (cell - 2 * radius)
+    cy = (iy[present] + 0.5) * cell + (draw(h, 3) - 0.5) * (cell - 2 * radius)
+    albedo = 2.0 * draw(h, 4) - 1.0
+    dx, dy = x_m[present] - cx, y_m[present] - cy
+    foot = footprint_m[present]
     dist = np.hypot(dx, dy)
-    edge = np.maximum(footprint_m, 0.08 * radius)
+    edge = np.maximum(foot, 0.08 * radius)
     inside = np.clip((radius - dist) / edge + 0.5, 0.0, 1.0)
     shade = (dx * SUN_HORIZONTAL[0] + dy * SUN_HORIZONTAL[1]) / radius
     value = inside * (0.6 * albedo + 0.4 * np.clip(shade, -1.0, 1.0))
-    return np.where(present, value * _octave_keep(2 * radius, footprint_m), 0.0)
+    out[present] = value * _octave_keep(2 * radius, foot)
+    return out
 
 
 def ground_texture(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray,
@@ -116,18 +141,22 @@ def ground_texture(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray,
     Returns values roughly in [-1, 1] (the octave sum normalised by its amplitude sum); the
     radiance is ``terrain_mean_dn * (1 + terrain_contrast * texture)``.
     """
+    x_m, y_m, footprint_m = (np.asarray(a, dtype=np.float64) for a in (x_m, y_m, footprint_m))
     total = np.zeros(np.shape(x_m), dtype=np.float64)
     norm = float(np.sum(OCTAVE_AMPLITUDES))
     for octave, (wavelength, amplitude) in enumerate(
         zip(OCTAVE_WAVELENGTHS_M, OCTAVE_AMPLITUDES, strict=True)
     ):
         keep = _octave_keep(wavelength, footprint_m)
-        if not np.any(keep > 0):
-            continue
-        total += (amplitude / norm) * keep * value_noise(x_m, y_m, wavelength, seed, octave)
+        where = keep > 0  # evaluate only where the octave is resolved
+        if where.any():
+            total[where] += (amplitude / norm) * keep[where] * value_noise(
+                x_m[where], y_m[where], wavelength, seed, octave)
     for layer, (cell, _, amplitude) in enumerate(PEBBLE_LAYERS):
-        if np.any(_octave_keep(0.24 * cell, footprint_m) > 0):
-            total += amplitude * pebbles(x_m, y_m, footprint_m, seed, layer)
+        where = _octave_keep(0.24 * cell, footprint_m) > 0  # the smallest pebble of the class
+        if where.any():
+            total[where] += amplitude * pebbles(x_m[where], y_m[where], footprint_m[where],
+                                                seed, layer)
     return np.clip(total, -1.0, 1.0)
 
 
