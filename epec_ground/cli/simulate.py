@@ -14,7 +14,6 @@ line naming the file and the reason. Exit status: 0 done, 2 bad usage or unreada
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import sys
@@ -24,15 +23,8 @@ import click
 
 from camera_models import CameraModelError
 from epec_ground.errors import EpecError
+from epec_ground.sim.perturb import ERROR_KINDS
 
-_OMITTABLE = {
-    "link_length": "link_length_sigma_m",
-    "joint_angle": "joint_angle_sigma_rad",
-    "camera_position": "camera_position_sigma_m",
-    "camera_rotation": "camera_rotation_sigma_rad",
-    "focal_length": "focal_length_sigma_px",
-    "pixel_center": "pixel_center_sigma_px",
-}
 _SET_NAMES = ["arm1", "arm2", "arm3", "camera1", "camera2", "camera3", "combined1",
               "combined2", "combined3"]
 
@@ -77,15 +69,9 @@ def main():
 
 
 def _sets_with_omissions(names, omit):
-    from epec_ground.sim.perturb import TABLE_II
+    from epec_ground.sim.perturb import TABLE_II, without
 
-    sets = []
-    for name in names:
-        es = TABLE_II[name]
-        if omit:
-            es = dataclasses.replace(es, **{_OMITTABLE[k]: 0.0 for k in omit})
-        sets.append(es)
-    return sets
+    return [without(TABLE_II[name], omit) for name in names]
 
 
 @main.command("at-target")
@@ -94,8 +80,8 @@ def _sets_with_omissions(names, omit):
               help="Members per error set (paper: 100).")
 @click.option("--set", "set_names", multiple=True, type=click.Choice(_SET_NAMES),
               help="Error set(s) of Table II (default: all nine).")
-@click.option("--omit", multiple=True, type=click.Choice(sorted(_OMITTABLE)),
-              help="Leave one kind of error out of every set (ablation).")
+@click.option("--omit", multiple=True, type=click.Choice(list(ERROR_KINDS)),
+              help="Leave one kind of error out of every set (ablation; repeatable).")
 @click.option("--vehicle", default="MER1", show_default=True, help="Flight arm: MER1 or MER2.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON on stdout.")
 def at_target_command(seed, members, set_names, omit, vehicle, as_json):
@@ -211,15 +197,17 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, vehicle, as_j
               help="clean, mixed, or a Conditions preset name.")
 @click.option("--truth", "truth_path", type=click.Path(path_type=Path),
               help="Truth file (default DIR/../truth_<sol>.yaml; never inside DIR).")
+@click.option("--omit", multiple=True, type=click.Choice(list(ERROR_KINDS)),
+              help="Leave a kind of error out of the rover's set (repeatable).")
 @click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
 def sol_command(out_dir, seed, n_targets, set_name, sol, vehicle, conditions, truth_path,
-                as_json):
+                omit, as_json):
     """Render one sol's downlink from a synthetic rover with perturbed arm and cameras."""
 
     def run():
         from epec_ground.sim.rover import SyntheticRover
 
-        rover = SyntheticRover(vehicle, set_name, seed, conditions)
+        rover = SyntheticRover(vehicle, set_name, seed, conditions, omit=omit)
         result = rover.render_sol(out_dir, sol, targets=n_targets, truth_path=truth_path)
         summary = {
             "sol": result.sol, "out": str(result.out_dir), "truth": str(result.truth_path),

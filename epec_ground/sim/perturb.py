@@ -135,6 +135,32 @@ PAPER_TABLE_III_MM: dict[str, tuple[float, float, float, float]] = {
 }
 
 
+#: The kinds of error of Table II's columns, by the name ``--omit`` takes, and their sigma.
+ERROR_KINDS: dict[str, str] = {
+    "link_length": "link_length_sigma_m",
+    "joint_angle": "joint_angle_sigma_rad",
+    "camera_position": "camera_position_sigma_m",
+    "camera_rotation": "camera_rotation_sigma_rad",
+    "focal_length": "focal_length_sigma_px",
+    "pixel_center": "pixel_center_sigma_px",
+}
+
+
+def without(es: ErrorSet, kinds) -> ErrorSet:
+    """``es`` with the given kinds of error (keys of :data:`ERROR_KINDS`) set to zero (an
+    ablation: which column of Table II drives a result)."""
+    kinds = tuple(kinds)
+    unknown = [k for k in kinds if k not in ERROR_KINDS]
+    if unknown:
+        raise InputError(f"unknown error kind(s) {', '.join(unknown)}; choose from "
+                         f"{', '.join(ERROR_KINDS)}")
+    if not kinds:
+        return es
+    from dataclasses import replace
+
+    return replace(es, **{ERROR_KINDS[k]: 0.0 for k in kinds})
+
+
 def error_set(name: str) -> ErrorSet:
     """The Table II set called ``name`` (``arm1`` ... ``combined3``, case-insensitive)."""
     key = name.strip().lower().replace(" ", "").replace("_", "")

@@ -48,6 +48,7 @@ from epec_ground.sim.perturb import (
     draw_camera_errors,
     error_set,
     hazcam_pair,
+    without,
 )
 
 TRUTH_SCHEMA = "epec-sim-truth/1"
@@ -255,22 +256,26 @@ class SyntheticRover:
     Parameters
     ----------
     vehicle : ``MER1`` or ``MER2`` (the flight arm calibration of the nominal model).
-    error_set : a Table II set name (``combined1`` ...): the hardware's errors.
+    error_set_name : a Table II set name (``combined1`` ...): the hardware's errors.
     seed : the seed of everything drawn for this rover (errors, tilt, targets, noise).
     conditions : ``clean`` (noise-free images) or ``mixed`` (a preset per pair drawn from
         :data:`MIXED_PRESETS`), or any preset name of :class:`~epec_ground.sim.conditions.
         Conditions`.
     label_path : the real hazcam label the nominal cameras come from (default ../shared).
     perturbed_eye : which camera gets the camera errors (paper §4.2.2: one of the two).
+    omit : kinds of error left out of the set (keys of ``perturb.ERROR_KINDS``), e.g.
+        ``("pixel_center",)`` for a pair whose epipolar alignment passes the ray-gap check.
     """
 
     def __init__(self, vehicle: str = "MER1", error_set_name: str = "combined1", seed: int = 0,
                  conditions: str = "clean", label_path=None, perturbed_eye: str = "RIGHT",
-                 fiducial: FiducialConfig | None = None, *, _errors=None):
+                 fiducial: FiducialConfig | None = None, *, omit: Sequence[str] = (),
+                 _errors=None):
         from epec_ground.arm import load_arm
 
         self.vehicle = vehicle
-        self.error_set = error_set(error_set_name)
+        self.omit = tuple(omit)
+        self.error_set = without(error_set(error_set_name), self.omit)
         self.seed = int(seed)
         self.conditions = conditions
         self.perturbed_eye = perturbed_eye.upper()
@@ -302,6 +307,7 @@ class SyntheticRover:
         return {
             "vehicle": self.vehicle,
             "error_set": self.error_set.name,
+            "omitted_errors": list(self.omit),
             "seed": self.seed,
             "conditions": self.conditions,
             "perturbed_eye": self.perturbed_eye,
@@ -336,7 +342,7 @@ class SyntheticRover:
             )
             rover = cls(rover_part["vehicle"], rover_part["error_set"], rover_part["seed"],
                         rover_part["conditions"], label_path, rover_part["perturbed_eye"],
-                        _errors=errors)
+                        omit=rover_part.get("omitted_errors", ()), _errors=errors)
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"truth file is missing or has a bad rover entry ({exc})",
                              path=truth_path) from exc

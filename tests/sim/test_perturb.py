@@ -145,3 +145,17 @@ def test_perturb_arm_adds_the_drawn_dh_errors():
     q = np.array([0.1, 0.3, 0.9, -0.5, 1.3])
     moved = np.linalg.norm(true_arm.forward(q).position - arm.forward(q).position)
     assert 1e-4 < moved < 0.1
+
+
+def test_without_zeroes_the_named_kinds_only():
+    from epec_ground.sim.perturb import without
+
+    es = without(TABLE_II["combined2"], ["pixel_center", "joint_angle"])
+    assert es.pixel_center_sigma_px == 0 and es.joint_angle_sigma_rad == 0
+    assert es.focal_length_sigma_px == 2.5 and es.link_length_sigma_m == pytest.approx(1e-3)
+    assert without(es, []) is es
+    with pytest.raises(InputError, match="unknown error kind"):
+        without(es, ["lens"])
+    errors = draw_camera_errors(es, np.random.default_rng(0), members=50)
+    assert not np.any(errors.d_hc_px) and not np.any(errors.d_vc_px)
+    assert np.all(errors.d_hs_px != 0)

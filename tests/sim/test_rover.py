@@ -182,3 +182,12 @@ def test_gravity_from_tilt_and_product_ids():
     assert g[0] == pytest.approx(-np.sin(np.radians(10.0)))
     pid = product_id("MER1", 483288473.5, "LEFT", 4000, 0)
     assert len(pid) == 27 and pid.startswith("1F483288473EFF") and pid.endswith("L0M1")
+
+
+def test_omitted_errors_are_recorded_and_restored(tmp_path):
+    rover = SyntheticRover("MER1", "combined1", seed=4, omit=("pixel_center",))
+    assert rover.camera_errors.d_hc_px == 0 and rover.camera_errors.d_vc_px == 0
+    result = rover.render_sol(tmp_path / "dl", 3, targets=0, monitoring_pairs=1)
+    again = SyntheticRover.from_truth(result.truth_path)
+    assert again.omit == ("pixel_center",)
+    assert again.true_cameras.right == rover.true_cameras.right
