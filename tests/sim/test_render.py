@@ -376,3 +376,28 @@ def test_cahv_and_cahvor_models_render_the_ring_at_its_projection(left_model, po
     eye = render(crop, pose)
     assert eye.visible
     assert np.linalg.norm(ring_centroid(eye, crop, 800.0) - eye.ring_center_px) < 0.2
+
+
+def test_scene_draws_do_not_move_when_other_conditions_change():
+    from epec_ground.sim.conditions import draw_scene
+
+    base = draw_scene(Conditions(), FIDUCIAL, np.random.default_rng(9))
+    for name in ("glare", "shadow", "occlusion", "oblique"):
+        other = draw_scene(Conditions.preset(name), FIDUCIAL, np.random.default_rng(9))
+        assert (other.glare_azimuth_rad, other.shadow_normal_rad, other.shadow_offset_m,
+                other.cable_offset_m, other.tilt_axis_rad) == (
+                base.glare_azimuth_rad, base.shadow_normal_rad, base.shadow_offset_m,
+                base.cable_offset_m, base.tilt_axis_rad), name
+
+
+def test_glare_lobe_sits_on_the_same_part_of_the_ring_in_both_eyes(left_model, right_model,
+                                                                    pose):
+    left = crop_camera_model(left_model, (384, 352))
+    pix, _ = right_model.project(pose[:3, 3])
+    right = crop_camera_model(right_model, np.floor(pix) - 128)
+    pair = render_pair(left, right, pose, FIDUCIAL, Conditions.preset("glare"),
+                       np.random.default_rng(11), image_shape=CROP)
+    sat_left = mid_ring_levels(pair.left, left) >= MAX_DN - 0.5
+    sat_right = mid_ring_levels(pair.right, right) >= MAX_DN - 0.5
+    assert sat_left.sum() > 10
+    assert (sat_left & sat_right).sum() / (sat_left | sat_right).sum() > 0.9
