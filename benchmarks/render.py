@@ -10,6 +10,7 @@ docs/benchmarks.md).
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -71,7 +72,9 @@ def main() -> None:
         f"best of {REPEATS} (seconds, whole pair including noise). *Cold*: the first pair "
         "for a camera (per-pixel rays and ground texture computed, then cached). "
         "*Reference*: every pixel of the box around the instrument supersampled. "
-        "*Max diff*: largest |adaptive - reference| of the left clean image (DN).\n\n"
+        "*Max diff*: largest |adaptive - reference| of the left clean image (DN). "
+        f"Load average during the run: {os.getloadavg()[0]:.1f} (the machine is shared, "
+        "so wall-clock figures vary with it).\n\n"
         + markdown_table(["pose", "box (px)", "cold pair (s)", "warm pair, adaptive (s)",
                           "warm pair, reference (s)", "speed-up", "max diff (DN)"], rows)
     )

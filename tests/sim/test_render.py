@@ -401,3 +401,11 @@ def test_glare_lobe_sits_on_the_same_part_of_the_ring_in_both_eyes(left_model, r
     sat_right = mid_ring_levels(pair.right, right) >= MAX_DN - 0.5
     assert sat_left.sum() > 10
     assert (sat_left & sat_right).sum() / (sat_left | sat_right).sum() > 0.9
+
+
+def test_ring_cut_by_the_image_edge_is_not_visible(left_model, pose):
+    crop = crop_camera_model(left_model, (CENTRE_FULL_PX[0] - 4, CENTRE_FULL_PX[1] - 128))
+    eye = render(crop, pose)
+    assert not eye.visible
+    assert 0.3 < eye.ring_hidden_fraction < 0.7  # about half of the ring is off the image
+    assert eye.roi.x_start == 0
