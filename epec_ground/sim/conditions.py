@@ -198,7 +198,7 @@ PRESETS: dict[str, dict] = {
     "low_contrast": {"ring_to_face_ratio": 1.04, "window_to_face_ratio": 0.97},
     "exposure_low": {"exposure_gain": 0.04},
     "exposure_high": {"exposure_gain": 3.0},
-    "oblique": {"tilt_rad": math.radians(60.0) - 1e-9},
+    "oblique": {"tilt_rad": math.radians(60.0)},
     "reversed_polarity": {"ring_to_face_ratio": 0.40, "window_to_face_ratio": 1.3},
     "no_ring": {"ring_present": False},
     "occluded_majority": {"occlusion_fraction": 0.70},

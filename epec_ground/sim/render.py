@@ -13,11 +13,13 @@ CAHVORE ``unproject``) intersected with the scene:
   radius; the cylindrical turret body behind it; and the occluders of
   :class:`~epec_ground.sim.conditions.Conditions` (cable, arm plate, dust spots).
 
-Pixels in the box around the projected instrument are supersampled (8 x 8 samples per
-pixel by default, each an exact ray-plane / ray-cylinder intersection; sample rays are
-bilinearly interpolated from the model's rays at pixel centres, which is exact to ~1e-3 px
-over one pixel). Then the point-spread function (defocus, motion), the exposure gain,
-saturation at 4095 DN, and shot + read noise are applied.
+In the box around the projected instrument, every pixel that a sharp edge crosses (and its
+neighbours) is supersampled with 8 x 8 samples by default, each an exact ray-plane /
+ray-cylinder intersection; the other pixels of the box, where the radiance is smooth, get
+a 3 x 3 trapezoid rule (see ``_render_box``). Sample rays are bilinear interpolations of
+the model's rays at pixel centres (7e-4 px worst error measured on the MER CAHVORE model).
+Then the exposure gain, the point-spread function (defocus, motion), shot and read noise
+and the 12-bit ADC (rounding, saturation at 4095 DN). Defaults: docs/simulation.md.
 """
 
 from __future__ import annotations
