@@ -40,11 +40,11 @@ class DetectorConfig(_Section):
     ``epec_ground.fiducial.metrics``)."""
 
     points_per_circle: int = Field(96, ge=8)
-    edge_offset_px: float = Field(1.0, gt=0)
+    edge_offset_px: float = Field(0.75, gt=0)
     search_window_px: int = Field(64, ge=4)
     subpixel_step_px: float = Field(0.1, gt=0)
     pyramid_levels: int = Field(2, ge=1)
-    presmooth_sigma_px: float = Field(0.0, ge=0)
+    presmooth_sigma_px: float = Field(0.7, ge=0)
     reproject_iterations: int = Field(1, ge=0)
     scale_search_fraction: float = Field(0.04, ge=0, lt=0.5)
     min_score: float = 0.0
@@ -96,18 +96,19 @@ class TrendConfig(_Section):
     """Drift flags in ``epec-trend`` (paper §5.2, Figure 16), ``epec_ground.trend``.
 
     The workspace is cut into cubes of ``region_size_m`` (by kinematic position). In each
-    region the corrections in sol order are tested with a two-sided CUSUM per rover-frame
-    component: the first ``baseline_records`` set the reference (median) and the noise
-    (MAD x 1.4826, at least ``min_noise_m``); the CUSUM allowance is half of
-    ``drift_threshold_m`` (the smallest sustained change worth a flag) and the decision
-    interval is ``decision_sigmas`` noise units. A region is tested once it has at least
-    ``min_records`` records after its baseline."""
+    region the corrections become one sample per sol: the mean residual from a linear model
+    of the correction over the region, fitted on the first ``baseline_sols`` sols that
+    observed it. A two-sided CUSUM per rover-frame component tests the samples after the
+    baseline: noise ``sigma`` from the baseline samples (MAD x 1.4826, at least
+    ``min_noise_m``), allowance ``max(drift_threshold_m / (2 sigma), 1)`` (the smallest
+    sustained change worth a flag is ``drift_threshold_m``), decision interval
+    ``decision_sigmas``. A region is tested once ``min_sols`` sols follow its baseline."""
 
     method: Literal["cusum"] = "cusum"
     region_size_m: float = Field(0.15, gt=0)
     drift_threshold_m: float = Field(0.003, gt=0)
-    baseline_records: int = Field(8, ge=3)
-    min_records: int = Field(5, ge=2)
+    baseline_sols: int = Field(12, ge=3)
+    min_sols: int = Field(5, ge=1)
     decision_sigmas: float = Field(5.0, gt=0)
     min_noise_m: float = Field(0.0005, gt=0)
 

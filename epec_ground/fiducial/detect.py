@@ -5,30 +5,36 @@ changes its range, so the template drawn at the kinematic pose is slightly off i
 *and* in size/shape. After the shift search the ring is re-placed in 3-D: its centre is put
 on the camera ray through the detected centre at the same range, the template is
 re-projected there through the camera model (eq. 1-2 again, so the local distortion and
-foreshortening are those of the detected position) and the shift refined again. A 1-D
-search over template scale about the centre (``scale_search_fraction``, a range error of a
-few per cent) is run at the re-projected template, with a parabola through the scores, and
-the shift is refined at the best scale; ``reproject_iterations`` repeats this. Orientation
-is kept from the kinematics (a degree of approach error changes the projected aspect by well
-under the aspect tolerance).
+foreshortening are those of the detected position) and the shift refined again. Range: a
+1-D search moves the ring along the camera ray through its centre by up to
+``scale_search_fraction`` of its range (five ranges, a parabola through the scores). The
+template at each range is the re-projected one moved by the camera Jacobian times the ray
+(``RingTemplate.moved_along_ray``), i.e. the true perspective change of shape, not an image
+scaling about the centre, which is not what a range change does to a foreshortened,
+distorted ring and biased the centre by 0.02-0.03 px in our measurements. The shift is
+refined at the best range; ``reproject_iterations`` repeats all this. Orientation is kept
+from the kinematics (a degree of approach error changes the projected aspect by well under
+the aspect tolerance).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial.metrics import (
     detected_edges_px,
+    local_noise_sigma_dn,
     normalized_score,
     peak_curvature,
     ring_contrast,
 )
 from epec_ground.fiducial.score import edge_sample_points, ring_scores
-from epec_ground.fiducial.search import _crop, search_offset
+from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, _crop, search_offset
 from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
 
 
@@ -43,6 +49,8 @@ class Detection:
     aspect_ratio, predicted_aspect_ratio : minor/major of detected and predicted edges.
     peak_curvature : relative curvature of the score peak (1/px²).
     scale : detected template scale against the prediction (≈ predicted/true range).
+    at_window_edge : the pixel-level best match lay on the border of the search window
+        (always a rejection: the ring may be outside the window).
     reasons : one string per failed metric (empty when found).
     predicted_edges_px, detected_edges_px : (2, K, 2) inner/outer edges, for overlays.
     """
@@ -58,6 +66,7 @@ class Detection:
     predicted_aspect_ratio: float
     peak_curvature: float
     scale: float
+    at_window_edge: bool
     reasons: tuple[str, ...]
     predicted_edges_px: np.ndarray
     detected_edges_px: np.ndarray
@@ -69,11 +78,11 @@ class Detection:
 
 
 def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray,
-                       range_scale: float = 1.0) -> np.ndarray:
-    """The tool pose moved so that its origin lies on the ray through ``pixel``.
+                       range_delta_m: float = 0.0) -> np.ndarray:
+    """The tool pose moved so that its origin lies on the camera ray through ``pixel``.
 
-    The origin keeps its distance along the ray (divided by ``range_scale``); the rotation
-    is unchanged."""
+    The origin keeps its distance along the ray, plus ``range_delta_m``; the rotation is
+    unchanged."""
     origins, dirs = camera_model.unproject(np.asarray(pixel, dtype=float)[None])
     origin = np.asarray(origins, dtype=float)[0]
     direction = np.asarray(dirs, dtype=float)[0]
@@ -81,8 +90,15 @@ def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray
         raise DetectionError(f"the camera model cannot unproject pixel {np.round(pixel, 2)}")
     pose = np.array(rover_T_tool, dtype=float)
     along = float((pose[:3, 3] - origin) @ direction)
-    pose[:3, 3] = origin + direction * along / range_scale
+    pose[:3, 3] = origin + direction * (along + range_delta_m)
     return pose
+
+
+def _camera_origin(camera_model, pixel: np.ndarray) -> np.ndarray:
+    centre = getattr(camera_model, "c", None)
+    if centre is not None:
+        return np.asarray(centre, dtype=float)
+    return np.asarray(camera_model.unproject(np.asarray(pixel, float)[None])[0], float)[0]
 
 
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
@@ -92,25 +108,29 @@ def _check_image(image_dn: np.ndarray) -> np.ndarray:
     return image
 
 
-def _scale_search(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
-                  fraction: float) -> float:
-    """Best template scale in ``[1 - fraction, 1 + fraction]`` (parabola through 5 scores)."""
-    scales = 1.0 + fraction * np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
+def _range_search(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
+                  fraction: float, presmooth_sigma_px: float) -> float:
+    """Best change of range (m) within ``±fraction`` of the template's range: eq. 3 at
+    five ranges (``RingTemplate.moved_along_ray``), a parabola through the best three."""
+    deltas = fraction * template.range_m * np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
     outer0, inner0 = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
-    roi = _crop(image, outer0, inner0, 2.0 + fraction * 60.0)
-    scores = np.empty(len(scales))
-    for index, scale in enumerate(scales):         # five scales, each vectorized over points
-        outer, inner = edge_sample_points(template.scaled(scale).edge_px, template.inward,
-                                          edge_offset_px)
-        scores[index] = ring_scores(roi.image, outer - roi.origin_px, inner - roi.origin_px,
+    reach = 2.0 + fraction * template.range_m * float(np.abs(template.edge_per_range_px).max())
+    roi = _crop(image, outer0, inner0, reach)
+    smoothed = cv2.GaussianBlur(roi.image, (0, 0), presmooth_sigma_px) \
+        if presmooth_sigma_px > 0 else roi.image
+    scores = np.empty(len(deltas))
+    for index, delta in enumerate(deltas):          # five ranges, each vectorized over points
+        outer, inner = edge_sample_points(template.moved_along_ray(delta).edge_px,
+                                          template.inward, edge_offset_px)
+        scores[index] = ring_scores(smoothed, outer - roi.origin_px, inner - roi.origin_px,
                                     np.zeros((1, 2)))[0]
     best = int(np.argmax(scores))
-    if 0 < best < len(scales) - 1:
+    if 0 < best < len(deltas) - 1:
         left, mid, right = scores[best - 1:best + 2]
         curvature = left - 2 * mid + right
-        delta = 0.5 * (left - right) / curvature if curvature < 0 else 0.0
-        return float(scales[best] + np.clip(delta, -0.5, 0.5) * fraction * 0.5)
-    return float(scales[best])
+        step = 0.5 * (left - right) / curvature if curvature < 0 else 0.0
+        return float(deltas[best] + np.clip(step, -0.5, 0.5) * (deltas[1] - deltas[0]))
+    return float(deltas[best])
 
 
 def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
@@ -146,29 +166,34 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         )
     search = dict(edge_offset_px=det_cfg.edge_offset_px, pyramid_levels=det_cfg.pyramid_levels,
                   subpixel_step_px=det_cfg.subpixel_step_px,
-                  window_px=float(det_cfg.search_window_px))
+                  window_px=float(det_cfg.search_window_px),
+                  presmooth_sigma_px=det_cfg.presmooth_sigma_px)
     result = search_offset(image, predicted, **search)
     at_window_edge = result.at_window_edge
     template = predicted
     centre = predicted.center_px + result.offset_px
     pose = predicted.rover_T_tool
-    scale = total_scale = 1.0
+    range_delta_m = 0.0
     for _ in range(det_cfg.reproject_iterations):
-        pose = pose_through_pixel(camera_model, pose, centre, range_scale=scale)
-        scale = 1.0
+        pose = pose_through_pixel(camera_model, pose, centre, range_delta_m)
         template = ring_template(camera_model, pose, fid_cfg, det_cfg.points_per_circle)
         start = centre - template.center_px
+        range_delta_m = 0.0
         if det_cfg.scale_search_fraction > 0:
-            scale = _scale_search(image, template.shifted(start), det_cfg.edge_offset_px,
-                                  det_cfg.scale_search_fraction)
-            template = template.scaled(scale)
+            range_delta_m = _range_search(image, template.shifted(start),
+                                          det_cfg.edge_offset_px, det_cfg.scale_search_fraction,
+                                          det_cfg.presmooth_sigma_px)
+            template = template.moved_along_ray(range_delta_m)
         result = search_offset(image, template, start_px=start, **search)
         centre = template.center_px + result.offset_px
-        total_scale *= scale
-    pose = pose_through_pixel(camera_model, pose, centre, range_scale=scale)
+    pose = pose_through_pixel(camera_model, pose, centre, range_delta_m)
+    scale = predicted.range_m / float(np.linalg.norm(pose[:3, 3] - _camera_origin(camera_model,
+                                                                                 centre)))
     placed = template.shifted(result.offset_px)
 
-    score = normalized_score(image, placed, det_cfg.edge_offset_px)
+    noise_dn = local_noise_sigma_dn(image, placed)
+    score = normalized_score(image, placed, det_cfg.edge_offset_px,
+                             NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5))
     contrast = ring_contrast(image, camera_model, pose, fid_cfg)
     edges = detected_edges_px(image, placed, det_cfg.edge_offset_px)
     aspect = edge_aspect_ratio(edges)
@@ -190,6 +215,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         found=not reasons, center_px=centre, predicted_center_px=predicted.center_px,
         offset_px=centre - predicted.center_px, score=score, contrast=contrast.contrast,
         contrast_dn=contrast.contrast_dn, aspect_ratio=aspect,
-        predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=total_scale,
+        predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=scale,
+        at_window_edge=at_window_edge,
         reasons=tuple(reasons), predicted_edges_px=predicted.edge_px, detected_edges_px=edges,
     )

@@ -3,9 +3,9 @@
 Every metric is dimensionless and invariant to image gain, offset and polarity, so the
 thresholds ``epec-tune`` finds on one set of images transfer to others:
 
-- ``normalized_score``: mean squared edge step of eq. 3 divided by twice the variance of the
-  sampled intensities. 1 for uncorrelated noise, below 1 for smooth texture, 2 for a perfect
-  two-level step on every edge point.
+- ``normalized_score``: eq. 3 divided by the spread of the sampled intensities per angular
+  sector plus a noise floor (``score.normalized_scores``): 2 for a clean step on every edge
+  point, under 1 for noise or texture.
 - ``ring_contrast``: ``min(|ring − face|, |ring − window|)`` of the median intensities of
   the annulus, the face just outside it and the sensor window inside it, divided by the
   standard deviation of all those samples (about 1 for a clean ring, near 0 for texture).
@@ -21,7 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from epec_ground.config import FiducialConfig
-from epec_ground.fiducial.score import bilinear, edge_sample_points
+from epec_ground.fiducial.score import (
+    bilinear,
+    edge_sample_points,
+    noise_sigma_dn,
+    normalized_scores,
+)
 from epec_ground.fiducial.template import RingTemplate, project_circles_px
 
 
@@ -36,15 +41,25 @@ class RingContrast:
     contrast_dn: float
 
 
-def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: float) -> float:
-    """Eq. 3 at the template's position, normalized as described in the module doc."""
+def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
+                     noise_floor_dn: float) -> float:
+    """Eq. 3 at the template's position, normalized by ``score.normalized_scores``."""
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
-    a = bilinear(image, outer[:, 0], outer[:, 1])
-    b = bilinear(image, inner[:, 0], inner[:, 1])
-    spread = np.var(np.concatenate([a, b]))
-    if spread <= 0:
-        return 0.0
-    return float(np.mean((a - b) ** 2) / (2.0 * spread))
+    points = np.concatenate([outer, inner])
+    values = bilinear(image, points[:, 0], points[:, 1])[None]
+    return float(normalized_scores(values, template.edge_px.shape[1], noise_floor_dn)[0])
+
+
+def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
+                         margin_px: float = 6.0) -> float:
+    """Robust noise sigma (``score.noise_sigma_dn``) of the box around the template."""
+    height, width = image.shape
+    lo = np.maximum(np.floor(template.edge_px.reshape(-1, 2).min(axis=0) - margin_px), 0)
+    hi = np.minimum(np.ceil(template.edge_px.reshape(-1, 2).max(axis=0) + margin_px),
+                    [width - 1, height - 1])
+    lo, hi = lo.astype(int), hi.astype(int)
+    crop = np.asarray(image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1], dtype=np.float32)
+    return noise_sigma_dn(crop) if min(crop.shape) >= 3 else 0.0
 
 
 def ring_contrast(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,

@@ -68,26 +68,33 @@ def sector_count(points_per_circle: int, most: int = 8) -> int:
 
 def normalized_scores(values: np.ndarray, points_per_circle: int,
                       noise_floor_dn: float) -> np.ndarray:
-    """Eq. 3 normalized by the local spread of the sampled intensities, per shift.
+    """Eq. 3 made coherent and normalized by the local spread of the samples, per shift.
 
     ``values`` (S, 4K): the samples of ``edge_sample_points`` (outer side then inner side,
-    each inner circle then outer circle, K points per circle) at S shifts. The points are
-    cut into angular sectors; each sector's squared steps are divided by its samples'
-    variance (times their number) plus ``noise_floor_dn²``, pooled over the sectors::
+    each inner circle then outer circle, K points per circle) at S shifts. With the steps
+    ``d = I(p - δu) - I(p + δu)``::
 
-        Σ_p (I(p - δu) - I(p + δu))²  /  Σ_sectors (Σ_sector (I - mean_sector)² + n σ_f²)
+        Σ_circles (Σ_p d)² / K  /  Σ_sectors (Σ_sector (I - mean_sector)² + n σ_f²)
 
-    2 for a clean two-level step on every edge point, about 1 for noise, lower for smooth
-    texture. Sectors make it insensitive to illumination that differs around the ring (a
-    shadow line across the face, a glare lobe), and the floor keeps flat noise-only places
-    from scoring like a step. Gain-, offset- and polarity-invariant."""
-    shifts = values.shape[0]
+    The numerator is eq. 3 when every step of a circle has the same size and sign (the
+    ring is brighter, or darker, than the face all the way round); steps of alternating
+    sign, as a straight unrelated edge (bezel, shadow line, rock) gives where it crosses a
+    circle, cancel. It is still polarity-free: an inverted image flips every sign. The
+    denominator is the samples' spread in angular sectors (insensitive to illumination
+    that differs around the ring: a shadow line, a glare lobe) plus a noise floor that
+    keeps flat, noise-only places from scoring like a step. 2 for a clean two-level step
+    on every edge point, near 0 for noise or texture; gain- and offset-invariant."""
     sectors = sector_count(points_per_circle)
-    grouped = values.reshape(shifts, 2, 2, sectors, points_per_circle // sectors)
-    steps = grouped[:, 0] - grouped[:, 1]
-    numerator = np.einsum("sabc,sabc->s", steps, steps)
-    centred = grouped - grouped.mean(axis=(1, 2, 4), keepdims=True)
-    spread = np.einsum("sabcd,sabcd->s", centred, centred)
+    per_sector = points_per_circle // sectors
+    half = values.shape[1] // 2
+    steps = values[:, :half] - values[:, half:]
+    per_circle = steps.reshape(-1, 2, points_per_circle).sum(axis=2)
+    numerator = (per_circle * per_circle).sum(axis=1) / points_per_circle
+    # sector of every sample column: (side, circle, sector, point) order of the columns
+    column_sector = np.tile(np.repeat(np.arange(sectors), per_sector), 4)
+    member = (column_sector[:, None] == np.arange(sectors)[None]).astype(values.dtype)
+    sums = values @ member                                         # (S, sectors)
+    spread = np.einsum("sn,sn->s", values, values) - (sums * sums).sum(axis=1) / (4 * per_sector)
     return numerator / (spread + values.shape[1] * max(noise_floor_dn, 1e-6) ** 2)
 
 
@@ -100,7 +107,8 @@ def ring_scores_grid(image32: np.ndarray, outer_px: np.ndarray, inner_px: np.nda
     irrelevant. Unless ``noise_floor_dn`` is None the score is ``normalized_scores``: the
     pixel-level maximum is then where *all* edge points see a consistent step, not where a
     few points straddle one very strong unrelated edge (bezel, shadow line, terrain), which
-    dominates the raw sum when the ring's contrast is low or its illumination uneven.
+    dominates the raw sum of eq. 3 when the ring's contrast is low or its illumination
+    uneven.
     ``outer_px``/``inner_px`` (2K, 2) from ``edge_sample_points``; ``image32`` float32;
     returns (len(shifts_y), len(shifts_x))."""
     sy, sx = np.meshgrid(np.asarray(shifts_y, np.float32), np.asarray(shifts_x, np.float32),

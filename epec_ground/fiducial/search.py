@@ -3,7 +3,9 @@
 1. The image is cropped to the template's bounding box grown by half the window ``w``
    (only that region is ever converted or filtered) and a Gaussian pyramid is built on it.
 2. At the coarsest level every integer shift in ``[-w/2, w/2]`` (scaled to that level) is
-   scored at once; each finer level re-searches ±2 pixels around twice the previous best.
+   scored at once (the normalized score of ``score.normalized_scores``); its best few
+   local maxima are followed down the pyramid, each finer level re-searching ±2 pixels
+   around twice the previous position, and the best at full resolution wins.
 3. At full resolution the peak is refined continuously: a 2-D quadratic is fitted to the
    score on a 5x5 stencil around the current estimate, the estimate moves to its vertex,
    and the stencil spacing shrinks (0.5 px, 0.2 px, then ``subpixel_step_px`` repeated until
@@ -26,6 +28,9 @@ from epec_ground.fiducial.score import (
     ring_scores_grid,
 )
 from epec_ground.fiducial.template import RingTemplate
+
+#: Noise floor of the normalized pixel-level score, in robust noise sigmas.
+NOISE_FLOOR_SIGMAS = 1.5
 
 _STENCIL = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
 _SY, _SX = np.meshgrid(_STENCIL, _STENCIL, indexing="ij")
@@ -102,14 +107,21 @@ def refine_offset(
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Continuous sub-pixel refinement of the shift (crop coordinates), see module doc.
 
-    Returns the shift, the score there and the score's Hessian (per px²)."""
+    The coarse spacings (``spacings_px``) are sampled with ``cv2.remap``, the final ones
+    (``subpixel_step_px``) with exact bilinear interpolation. Returns the shift, the score
+    there and the score's Hessian (per px²)."""
     offset = np.asarray(start_px, dtype=float)
     schedule = [*spacings_px] + [subpixel_step_px] * 3
     hessian = np.zeros((2, 2))
     peak = 0.0
+    roi32 = roi_image.astype(np.float32) if spacings_px else None
     for index, spacing in enumerate(schedule):
-        shifts = offset + spacing * np.stack([_SX.ravel(), _SY.ravel()], axis=1)
-        scores = ring_scores(roi_image, outer, inner, shifts).reshape(5, 5)
+        if index < len(spacings_px):
+            scores = ring_scores_grid(roi32, outer, inner, offset[0] + spacing * _STENCIL,
+                                      offset[1] + spacing * _STENCIL, noise_floor_dn=None)
+        else:
+            shifts = offset + spacing * np.stack([_SX.ravel(), _SY.ravel()], axis=1)
+            scores = ring_scores(roi_image, outer, inner, shifts).reshape(5, 5)
         vertex, hessian_units, peak = _quadratic_peak(scores)
         offset = offset + spacing * vertex
         hessian = hessian_units / spacing**2
@@ -121,11 +133,16 @@ def refine_offset(
 def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
                   edge_offset_px: float, pyramid_levels: int, subpixel_step_px: float,
                   start_px: np.ndarray | None = None,
-                  noise_floor_sigmas: float = 1.5) -> SearchResult:
+                  noise_floor_sigmas: float | None = None,
+                  presmooth_sigma_px: float = 0.0,
+                  coarse_candidates: int = 4) -> SearchResult:
     """Find the template shift maximizing eq. 3 within ``±window_px/2`` (paper §3.2).
 
     With ``start_px`` given, only the sub-pixel refinement is run from there (the template
-    was already re-projected at a detection).
+    was already re-projected at a detection). ``presmooth_sigma_px`` smooths the crop with
+    a Gaussian first: the ring's edges are concentric, so a symmetric blur moves them all
+    alike (a scale change, absorbed by the scale search) and leaves the centre in place,
+    while it averages the noise of many more pixels into every sample.
 
     Raises
     ------
@@ -135,6 +152,8 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
     reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
     roi = _crop(image, outer, inner, reach)
+    if presmooth_sigma_px > 0:
+        roi = _Roi(cv2.GaussianBlur(roi.image, (0, 0), presmooth_sigma_px), roi.origin_px)
     outer_roi = outer - roi.origin_px
     inner_roi = inner - roi.origin_px
     if start_px is not None:
@@ -153,9 +172,10 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
             break
         pyramid.append(cv2.pyrDown(pyramid[-1]))
 
-    best = None
-    at_edge = False
-    for level in range(len(pyramid) - 1, -1, -1):
+    floor_sigmas = noise_floor_sigmas or NOISE_FLOOR_SIGMAS
+
+    def grid_around(level: int, centre: np.ndarray, half: float):
+        """Normalized scores of every integer shift within ±half of ``centre`` (level px)."""
         factor = 2.0**level
         level_outer, level_inner = outer_roi / factor, inner_roi / factor
         if level > 0:
@@ -164,22 +184,36 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
             across = 0.5 * (inner_roi - outer_roi) / edge_offset_px
             level_outer, level_inner = mid - across, mid + across
         level_samples = np.concatenate([level_outer, level_inner])
-        if best is None:
-            lo, hi = _shift_limits(level_samples, pyramid[level].shape, window_px / 2.0 / factor,
-                                   np.zeros(2))
-        else:
-            lo, hi = _shift_limits(level_samples, pyramid[level].shape, 2.0, 2.0 * best)
+        lo, hi = _shift_limits(level_samples, pyramid[level].shape, half, centre)
         lo = np.maximum(lo, np.ceil(lo0 / factor)).astype(int)
         hi = np.minimum(hi, np.floor(hi0 / factor)).astype(int)
         if np.any(hi < lo):
-            lo = hi = np.clip(np.round(2.0 * best if best is not None else np.zeros(2)), lo, hi)
-        xs = np.arange(lo[0], hi[0] + 1)
-        ys = np.arange(lo[1], hi[1] + 1)
-        floor = noise_floor_sigmas * max(noise_sigma_dn(pyramid[level]), 0.5)
-        grid = ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys, floor)
-        row, col = np.unravel_index(np.argmax(grid), grid.shape)
-        best = np.array([xs[col], ys[row]], dtype=float)
-        if level == len(pyramid) - 1:
+            lo = hi = np.clip(np.round(centre), lo, hi).astype(int)
+        xs, ys = np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1)
+        floor = floor_sigmas * max(noise_sigma_dn(pyramid[level]), 0.5)
+        return xs, ys, ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys, floor)
+
+    top = len(pyramid) - 1
+    xs, ys, grid = grid_around(top, np.zeros(2), window_px / 2.0 / 2.0**top)
+    # keep the best few local maxima of the coarsest level: a strong unrelated edge can
+    # outscore the ring there by a hair and lose clearly at full resolution
+    peaks = (grid >= cv2.dilate(grid.astype(np.float32), np.ones((3, 3), np.uint8))) & \
+        (grid > 0)
+    rows, cols = np.nonzero(peaks)
+    order = np.argsort(grid[rows, cols])[::-1][: (coarse_candidates if top > 0 else 1)]
+    if order.size == 0:
+        order = np.array([0])
+        rows, cols = np.unravel_index([np.argmax(grid)], grid.shape)
+    best, best_score, at_edge = None, -np.inf, False
+    for row, col in zip(rows[order], cols[order]):
+        candidate = np.array([xs[col], ys[row]], dtype=float)
+        score = grid[row, col]
+        for level in range(top - 1, -1, -1):
+            fine_x, fine_y, fine = grid_around(level, 2.0 * candidate, 2.0)
+            r, c = np.unravel_index(np.argmax(fine), fine.shape)
+            candidate, score = np.array([fine_x[c], fine_y[r]], dtype=float), fine[r, c]
+        if score > best_score:
+            best, best_score = candidate, score
             at_edge = bool(col in (0, len(xs) - 1) or row in (0, len(ys) - 1))
 
     offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,

@@ -20,7 +20,7 @@ information is largest along it). For a fronto-parallel ring all three coincide.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -39,9 +39,12 @@ class RingTemplate:
     inward : (2, K, 2) unit image edge normals pointing towards the ring centre side.
     theta_rad : (K,) sampling angles in the tool x-y plane.
     radii_m : (2,) inner and outer radii.
-    range_m : camera range of the ring centre.
+    range_m : distance of the ring centre from the camera centre.
     aspect_ratio : minor/major axis ratio of the projected edges (second moments).
     rover_T_tool : (4, 4) the tool pose the template was projected from.
+    edge_per_range_px : (2, K, 2) motion of each edge point per metre that the ring moves
+        away along the camera ray through its centre (the camera Jacobian times the ray);
+        the centre itself does not move.
     """
 
     center_px: np.ndarray
@@ -52,22 +55,19 @@ class RingTemplate:
     range_m: float
     aspect_ratio: float
     rover_T_tool: np.ndarray
+    edge_per_range_px: np.ndarray
 
     def shifted(self, offset_px: np.ndarray) -> RingTemplate:
         """The same template translated in the image by ``offset_px`` (2,)."""
         offset_px = np.asarray(offset_px, dtype=float)
-        return RingTemplate(
-            self.center_px + offset_px, self.edge_px + offset_px, self.inward, self.theta_rad,
-            self.radii_m, self.range_m, self.aspect_ratio, self.rover_T_tool,
-        )
+        return replace(self, center_px=self.center_px + offset_px,
+                       edge_px=self.edge_px + offset_px)
 
-    def scaled(self, scale: float) -> RingTemplate:
-        """The template scaled about its centre in the image (a small range change)."""
-        edges = self.center_px + scale * (self.edge_px - self.center_px)
-        return RingTemplate(
-            self.center_px, edges, self.inward, self.theta_rad, self.radii_m,
-            self.range_m / scale, self.aspect_ratio, self.rover_T_tool,
-        )
+    def moved_along_ray(self, delta_m: float) -> RingTemplate:
+        """The template of the ring moved ``delta_m`` further along the camera ray through
+        its centre (first order in ``delta_m``: exact shape change, not an image scaling)."""
+        return replace(self, edge_px=self.edge_px + delta_m * self.edge_per_range_px,
+                       range_m=self.range_m + delta_m)
 
 
 def _check_pose(rover_T_tool: np.ndarray) -> np.ndarray:
@@ -154,7 +154,8 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
 
     view = centre_m - np.asarray(_camera_centre(camera_model, pixels[0]), dtype=float)
-    cos_view = float(-(view @ rotation[:, 2]) / np.linalg.norm(view))
+    distance_m = float(np.linalg.norm(view))
+    cos_view = float(-(view @ rotation[:, 2]) / distance_m)
     if cos_view <= 0.05:
         raise DetectionError(
             f"the contact ring faces away from the camera (view angle "
@@ -163,8 +164,8 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
     edge_px = pixels[1:].reshape(2, -1, 2)
     return RingTemplate(
         center_px=pixels[0], edge_px=edge_px, inward=normal, theta_rad=theta, radii_m=radii,
-        range_m=float(np.asarray(range_m)[0]), aspect_ratio=edge_aspect_ratio(edge_px),
-        rover_T_tool=pose,
+        range_m=distance_m, aspect_ratio=edge_aspect_ratio(edge_px), rover_T_tool=pose,
+        edge_per_range_px=jac @ (view / distance_m),
     )
 
 
