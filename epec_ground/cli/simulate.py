@@ -5,7 +5,8 @@ Subcommands::
     epec-simulate at-target [--seed N] [--members 100] [--set NAME]... [--omit KIND]... [--json]
     epec-simulate locality --out DIR [--seed N] [--members 100] [--spacing 0.10] [--set NAME]...
     epec-simulate sol --out DIR --seed N [--targets K] [--set combined1] [--sol S]
-                  [--vehicle MER1] [--conditions clean|mixed] [--truth FILE]
+                  [--vehicle MER1] [--conditions clean|mixed] [--truth FILE] [--omit KIND]
+    epec-simulate sol --out DIR --scenario fixtures/scenarios/demo.yaml
     epec-simulate execute UPLINK... --truth FILE --out DIR [--sol S] [--json]
 
 Results go to stdout (a rich table, or JSON with ``--json``); problems go to stderr as one
@@ -45,6 +46,9 @@ def _guarded(name: str, run) -> None:
         code = run() or 0
     except (EpecError, CameraModelError) as exc:
         click.echo(f"epec-simulate {name}: {exc}", err=True)
+        code = 2
+    except click.UsageError as exc:
+        click.echo(f"epec-simulate {name}: {exc.format_message()}", err=True)
         code = 2
     except KeyboardInterrupt:
         click.echo(f"epec-simulate {name}: interrupted", err=True)
@@ -184,40 +188,51 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, vehicle, as_j
 @main.command("sol")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True,
               help="Downlink folder to write (PDS3 products and targets.yaml).")
-@click.option("--seed", type=int, required=True, help="Seed of the rover (errors, tilt, "
-                                                      "targets, noise).")
-@click.option("--targets", "n_targets", type=click.IntRange(min=0), default=3,
-              show_default=True, help="Designated targets (0: a monitoring sol).")
-@click.option("--set", "set_name", type=click.Choice(_SET_NAMES), default="combined1",
-              show_default=True, help="Table II error set of the rover's hardware.")
-@click.option("--sol", type=click.IntRange(min=0), default=100, show_default=True)
-@click.option("--vehicle", type=click.Choice(["MER1", "MER2"]), default="MER1",
-              show_default=True)
-@click.option("--conditions", default="clean", show_default=True,
-              help="clean, mixed, or a Conditions preset name.")
+@click.option("--scenario", "scenario_path", type=click.Path(path_type=Path),
+              help="Scenario YAML (epec-scenario/1, fixtures/scenarios/); options given "
+                   "on the command line override it.")
+@click.option("--seed", type=int, help="Seed of the rover (errors, tilt, targets, noise); "
+                                       "required without --scenario.")
+@click.option("--targets", "n_targets", type=click.IntRange(min=0),
+              help="Designated targets (0: a monitoring sol).  [default: 3]")
+@click.option("--set", "set_name", type=click.Choice(_SET_NAMES),
+              help="Table II error set of the rover's hardware.  [default: combined1]")
+@click.option("--sol", type=click.IntRange(min=0), help="Sol number.  [default: 100]")
+@click.option("--vehicle", type=click.Choice(["MER1", "MER2"]),
+              help="Vehicle and flight arm.  [default: MER1]")
+@click.option("--conditions", help="clean, mixed, or a Conditions preset name.  "
+                                   "[default: clean]")
 @click.option("--truth", "truth_path", type=click.Path(path_type=Path),
               help="Truth file (default DIR/../truth_<sol>.yaml; never inside DIR).")
 @click.option("--omit", multiple=True, type=click.Choice(list(ERROR_KINDS)),
               help="Leave a kind of error out of the rover's set (repeatable).")
 @click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
-def sol_command(out_dir, seed, n_targets, set_name, sol, vehicle, conditions, truth_path,
-                omit, as_json):
+def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle, conditions,
+                truth_path, omit, as_json):
     """Render one sol's downlink from a synthetic rover with perturbed arm and cameras."""
 
     def run():
         from epec_ground.sim.rover import SyntheticRover
+        from epec_ground.sim.scenario import Scenario, load_scenario
 
-        rover = SyntheticRover(vehicle, set_name, seed, conditions, omit=omit)
-        result = rover.render_sol(out_dir, sol, targets=n_targets, truth_path=truth_path)
+        if scenario_path is None and seed is None:
+            raise click.UsageError("give --seed (or a --scenario that sets it)")
+        base = load_scenario(scenario_path) if scenario_path is not None else Scenario()
+        given = {"seed": seed, "targets": n_targets, "error_set": set_name, "sol": sol,
+                 "vehicle": vehicle, "conditions": conditions, "omit": tuple(omit) or None}
+        sc = base.model_copy(update={k: v for k, v in given.items() if v is not None})
+        rover = SyntheticRover(sc.vehicle, sc.error_set, sc.seed, sc.conditions, omit=sc.omit)
+        result = rover.render_sol(out_dir, sc.sol, targets=sc.targets, truth_path=truth_path)
         summary = {
             "sol": result.sol, "out": str(result.out_dir), "truth": str(result.truth_path),
+            "vehicle": sc.vehicle, "error_set": sc.error_set, "seed": sc.seed,
             "targets": [t.id for t in result.targets],
             "pairs": [[o.left_product_id, o.right_product_id] for o in result.observations],
         }
         if as_json:
             click.echo(json.dumps(summary, indent=2))
         else:
-            click.echo(f"{vehicle} sol {sol}: {len(result.observations)} stereo pairs, "
+            click.echo(f"{sc.vehicle} sol {sc.sol}: {len(result.observations)} stereo pairs, "
                        f"{len(result.targets)} targets -> {result.out_dir}; truth "
                        f"{result.truth_path}")
         return 0

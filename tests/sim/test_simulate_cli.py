@@ -95,3 +95,40 @@ def test_execute_names_a_missing_truth_file(tmp_path):
                    str(tmp_path / "o")])
     assert result.exit_code == 2
     assert "nope.yaml" in result.output and "Traceback" not in result.output
+
+
+def test_sol_from_a_scenario_with_a_command_line_override(tmp_path):
+    from pathlib import Path
+
+    scenario = Path(__file__).resolve().parents[2] / "fixtures" / "scenarios" / \
+        "spirit_monitoring.yaml"
+    result = _run(["sol", "--out", str(tmp_path / "dl"), "--scenario", str(scenario),
+                   "--sol", "12", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert (summary["vehicle"], summary["seed"], summary["sol"]) == ("MER2", 5, 12)
+    assert summary["targets"] == [] and len(summary["pairs"]) == 2
+    assert summary["pairs"][0][0].startswith("2F")
+
+
+def test_sol_needs_a_seed_and_names_a_bad_scenario(tmp_path):
+    result = _run(["sol", "--out", str(tmp_path / "dl")])
+    assert result.exit_code == 2 and "--seed" in result.output
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("schema: epec-scenario/1\nseed: 1\nerror_set: arm9\n")
+    result = _run(["sol", "--out", str(tmp_path / "dl"), "--scenario", str(bad)])
+    assert result.exit_code == 2
+    assert "bad.yaml" in result.output and "arm9" in result.output
+
+
+def test_every_committed_scenario_loads():
+    from pathlib import Path
+
+    from epec_ground.sim.scenario import load_scenario
+
+    folder = Path(__file__).resolve().parents[2] / "fixtures" / "scenarios"
+    names = sorted(p.name for p in folder.glob("*.yaml"))
+    assert "demo.yaml" in names
+    for name in names:
+        scenario = load_scenario(folder / name)
+        assert scenario.description
