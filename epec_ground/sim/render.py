@@ -71,8 +71,9 @@ WINDOW, RING, FACE, BEZEL, DUST = range(5)
 
 @dataclass(frozen=True)
 class PixelBox:
-    """The supersampled box: pixels ``[y_start:y_stop, x_start:x_stop]``, each sampled
-    ``samples_per_axis`` x ``samples_per_axis`` times (empty when the tool is not imaged)."""
+    """The supersampled box: pixels ``[y_start:y_stop, x_start:x_stop]``; those near a sharp
+    edge (all of them with ``adaptive=False``) are sampled ``samples_per_axis`` squared
+    times. Empty when the instrument is not imaged."""
 
     x_start: int
     y_start: int
@@ -97,9 +98,10 @@ class EyeRender:
     Attributes
     ----------
     image_dn : (H, W) uint16, 12-bit DN (0..4095): what the rover downlinks.
-    image_clean : (H, W) float64, the same image before noise and quantisation (after PSF,
-        gain and saturation), for the Cramér-Rao bound.
-    noise_sigma_dn : (H, W) float64, standard deviation of the noise added to each pixel.
+    image_clean : (H, W) float64, the same image before noise and quantisation (after gain
+        and PSF, clipped at 4095), for the Cramér-Rao bound.
+    noise_sigma_dn : (H, W) float64, standard deviation of the noise added to each pixel
+        (0 where it saturates).
     ring_center_px : (2,) true ring centre: the tool origin projected by the camera model.
     visible : the ring is in front of the camera, faces it and lies inside the image.
     roi : the supersampled :class:`PixelBox`.
@@ -211,7 +213,7 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class _Scene:
+class _Tracer:
     """Everything the tracer needs, precomputed once per render."""
 
     rotation: np.ndarray  # rover_R_tool
@@ -378,7 +380,7 @@ class _Scene:
 # rendering
 
 
-def _tool_bounds_tool_frame(scene: _Scene, samples: int = 72) -> np.ndarray:
+def _tool_bounds_tool_frame(scene: _Tracer, samples: int = 72) -> np.ndarray:
     """Tool-frame points whose image bounds the image of the whole instrument."""
     reach = scene.body_radius_m
     if scene.draw.arm_extent_rad > 0:
@@ -394,7 +396,7 @@ def _tool_bounds_tool_frame(scene: _Scene, samples: int = 72) -> np.ndarray:
     return np.concatenate([np.column_stack([ring, np.full(samples, h)]) for h in heights])
 
 
-def _box(camera_model, scene: _Scene, image_shape, supersamples: int) -> PixelBox:
+def _box(camera_model, scene: _Tracer, image_shape, supersamples: int) -> PixelBox:
     lines, samples = image_shape
     pts = scene.tool_points_rover(_tool_bounds_tool_frame(scene))
     pixels, _ = camera_model.project(pts)
@@ -440,7 +442,7 @@ def _interpolate_points(grid: np.ndarray, gy: np.ndarray, gx: np.ndarray) -> np.
     return top * (1 - fy) + bottom * fy
 
 
-def _trace_grid_points(camera_model, scene: _Scene, values: np.ndarray):
+def _trace_grid_points(camera_model, scene: _Tracer, values: np.ndarray):
     """Trace rays given as rows of interpolated [origin, direction, texture] (N, 7)."""
     o = values[:, :3]
     d = values[:, 3:6] / np.linalg.norm(values[:, 3:6], axis=1, keepdims=True)
@@ -451,7 +453,7 @@ def _trace_grid_points(camera_model, scene: _Scene, values: np.ndarray):
     return scene.trace(o, d, np.nan_to_num(values[:, 6]))
 
 
-def _render_box(camera_model, scene: _Scene, box: PixelBox, texture: np.ndarray,
+def _render_box(camera_model, scene: _Tracer, box: PixelBox, texture: np.ndarray,
                 adaptive: bool = True):
     """Mean radiance (unit gain) of each pixel of the box.
 
@@ -510,7 +512,7 @@ def _render_box(camera_model, scene: _Scene, box: PixelBox, texture: np.ndarray,
     return _supersample_pixels(camera_model, scene, grid, line_idx, sample_idx, n, out)
 
 
-def _supersample_pixels(camera_model, scene: _Scene, grid: np.ndarray, line_idx: np.ndarray,
+def _supersample_pixels(camera_model, scene: _Tracer, grid: np.ndarray, line_idx: np.ndarray,
                         sample_idx: np.ndarray, n: int, out: np.ndarray) -> np.ndarray:
     """Set ``out[line_idx, sample_idx]`` (box pixels) to the mean of n x n samples each."""
     offsets = (np.arange(n) + 0.5) / n - 0.5
@@ -589,7 +591,7 @@ def add_sensor_noise(signal_dn: np.ndarray, conditions: Conditions,
     return image_dn.astype(np.uint16), sigma
 
 
-def _ring_hidden_fraction(camera_model, scene: _Scene, image_shape, samples: int = 720):
+def _ring_hidden_fraction(camera_model, scene: _Tracer, image_shape, samples: int = 720):
     """Share of the ring's mid-circle that is not the ring in this image: hidden by a
     nearer object or dust, outside the image, or with the face turned away."""
     r_mid = ring_mid_radius_m(scene.fiducial)
@@ -611,7 +613,7 @@ def _ring_hidden_fraction(camera_model, scene: _Scene, image_shape, samples: int
     return float(1.0 - seen.mean())
 
 
-def _is_visible(camera_model, scene: _Scene, center_px, image_shape) -> bool:
+def _is_visible(camera_model, scene: _Tracer, center_px, image_shape) -> bool:
     """In front of the camera, facing it, and the outer circle inside the image."""
     if not np.all(np.isfinite(center_px)):
         return False
@@ -664,7 +666,7 @@ def render_eye(camera_model, rover_T_tool, fiducial_config: FiducialConfig,
     if conditions.tilt_rad > 0:
         pose = tilted_pose(pose, conditions.tilt_rad, (math.cos(scene.tilt_axis_rad),
                                                        math.sin(scene.tilt_axis_rad), 0.0))
-    tracer = _Scene(rotation=pose[:3, :3].copy(), position_m=pose[:3, 3].copy(),
+    tracer = _Tracer(rotation=pose[:3, :3].copy(), position_m=pose[:3, 3].copy(),
                     fiducial=fiducial_config, conditions=conditions, draw=scene,
                     sun_tool=SUN_DIRECTION_ROVER @ pose[:3, :3], terrain_seed=terrain_seed)
 
