@@ -1,0 +1,153 @@
+"""``epec-trend``: the correction vectors over the mission (SPEC §6, paper §5.2).
+
+    epec-trend [--history PATH] [--vehicle V] [--from-sol N] [--to-sol M] [--out DIR]
+               [--config FILE] [--json]
+
+Writes ``trend.png`` (Figure 16 style), ``field.png`` (Figure 11 style) and ``trend.csv``
+into ``--out`` and prints a table per vehicle (sols, records, mean and 95th percentile
+|correction|, verification errors, drift flags) and the drift flags themselves; ``--json``
+prints the same figures for scripts.
+
+Exit status: 0 done (drift flags are information, not failures); 2 bad usage or a history
+that cannot be read. Errors are one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from epec_ground.errors import EpecError
+
+NAME = "epec-trend"
+
+
+def _console():
+    from rich.console import Console
+
+    no_color = bool(os.environ.get("NO_COLOR"))
+    console = Console(no_color=no_color, highlight=False)
+    if not console.is_terminal:
+        console = Console(no_color=no_color, highlight=False, width=120)
+    return console
+
+
+def _mm(value_m: float | None, digits: int = 2) -> str:
+    if value_m is None or not math.isfinite(value_m):
+        return "—"
+    return f"{value_m * 1e3:.{digits}f}"
+
+
+def render(console, result, outputs, filters: str) -> None:
+    from rich.table import Table
+    from rich.text import Text
+
+    console.print(Text(f"epec-trend — {result.records} accepted corrections{filters}",
+                       style="bold"))
+    table = Table(title="Correction vectors per vehicle (mm)", title_justify="left",
+                  show_edge=False)
+    for column in ("vehicle", "sols", "records", "mean |c|", "p95 |c|", "verified",
+                   "mean final error", "p95 final error", "drift flags"):
+        table.add_column(column, justify="left" if column == "vehicle" else "right")
+    for v in result.vehicles:
+        flags = Text(str(v.drift_flags), style="bold red" if v.drift_flags else "green")
+        table.add_row(v.vehicle, f"{v.first_sol}–{v.last_sol} ({v.sols})", str(v.records),
+                      _mm(v.mean_norm_m), _mm(v.p95_norm_m), str(v.verifications),
+                      _mm(v.mean_final_error_m), _mm(v.p95_final_error_m), flags)
+    console.print(table)
+    if result.drift:
+        drift = Table(title=f"Drift flags ({result.method}: a sustained change of the "
+                            "correction in a workspace region)", title_justify="left",
+                      show_edge=False)
+        for column in ("vehicle", "region centre (m)", "axis", "since sol", "alarm sol",
+                       "shift (mm)", "noise (mm)", "CUSUM / limit", "records"):
+            drift.add_column(column, justify="left" if column in ("vehicle", "axis")
+                             else "right")
+        for d in result.drift:
+            centre = ", ".join(f"{c:.3f}" for c in d.region_center_m)
+            drift.add_row(d.vehicle, f"[{centre}]", f"{d.direction}{d.component}",
+                          str(d.change_sol), str(d.alarm_sol), f"{d.shift_m * 1e3:+.2f}",
+                          _mm(d.noise_m), f"{d.statistic:.1f} / {d.threshold:g}",
+                          str(d.records))
+        console.print(drift)
+    else:
+        console.print(Text("no drift flags", style="green"))
+    for name, path in outputs.items():
+        console.print(f"{name.replace('_', '.')}: {path}")
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--history", "history_path", type=click.Path(path_type=Path),
+              default=Path("epec-history.sqlite"), show_default=True,
+              help="Mission history database.")
+@click.option("--vehicle", help="Only this vehicle (e.g. MER1).")
+@click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol.")
+@click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol.")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path),
+              default=Path("epec-trend"), show_default=True,
+              help="Folder for trend.png, field.png and trend.csv.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path),
+              help="Configuration YAML (trend section: drift method and thresholds).")
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json):
+    """The correction vectors over the mission: trend, vector field, drift flags."""
+    if from_sol is not None and to_sol is not None and from_sol > to_sol:
+        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
+    try:
+        code = _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
+    except EpecError as exc:
+        click.echo(f"{NAME}: {exc}", err=True)
+        code = 2
+    except KeyboardInterrupt:
+        click.echo(f"{NAME}: interrupted", err=True)
+        code = 130
+    except Exception as exc:
+        if os.environ.get("EPEC_DEBUG"):
+            raise
+        click.echo(f"{NAME}: internal error: {type(exc).__name__}: {exc} "
+                   "(set EPEC_DEBUG=1 for the traceback)", err=True)
+        code = 3
+    sys.exit(code)
+
+
+def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json) -> int:
+    from epec_ground.config import load_config
+    from epec_ground.history import History
+    from epec_ground.trend import compute_trend, write_outputs
+
+    config = load_config(config_path)
+    with History.open(history_path, create=False) as history:
+        arrays = history.correction_arrays(vehicle, from_sol, to_sol)
+        verifications = history.verifications(vehicle, from_sol, to_sol)
+    result = compute_trend(arrays, verifications, config.trend)
+    outputs = write_outputs(result, arrays, verifications, out_dir)
+    filters = "".join([f" of {vehicle}" if vehicle else "",
+                       f" from sol {from_sol}" if from_sol is not None else "",
+                       f" to sol {to_sol}" if to_sol is not None else "",
+                       f" in {history_path}"])
+    if as_json:
+        out = result.to_dict()
+        out["history"] = str(history_path)
+        out["filters"] = {"vehicle": vehicle, "from_sol": from_sol, "to_sol": to_sol}
+        out["config"] = config.trend.model_dump(mode="json")
+        out["outputs"] = {k: str(v) for k, v in outputs.items()}
+        click.echo(json.dumps(_finite(out), indent=2, allow_nan=False))
+    else:
+        render(_console(), result, outputs, filters)
+    return 0
+
+
+def _finite(value):
+    """JSON has no NaN: non-finite numbers become null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
