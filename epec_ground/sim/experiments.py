@@ -272,7 +272,7 @@ def two_stage(models: SimulationModels, errors: SetErrors, targets_m: np.ndarray
 #: The at-target point of Table III: on the hazcams' mean boresight 0.55 m from the pair
 #: (pixels (532, 504) left and (450, 504) right), 0.57 m from the IDD base, inside the
 #: workspace with the MB face turned toward the cameras (nominal joints about
-#: [0.12, 0.36, 0.92, -0.49, 1.30] rad).
+#: [0.11, 0.34, 0.94, -0.50, 1.30] rad).
 AT_TARGET_POSITION_M = (1.00, 0.00, 0.15)
 
 

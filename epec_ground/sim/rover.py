@@ -31,7 +31,7 @@ had, and renders the verification downlink of the next sol (paper Table IV).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -242,7 +242,6 @@ class ExecuteResult:
 
     placements: tuple[Placement, ...]
     verification: SolResult | None = None
-    extra: dict = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------------------------
