@@ -345,7 +345,8 @@ def _figure_bytes(fig) -> bytes:
     import io
 
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, metadata={"Software": None})
+    fig.savefig(buffer, format="png", dpi=110, metadata={"Software": None},
+                pil_kwargs={"compress_level": 3})
     return buffer.getvalue()
 
 
@@ -373,7 +374,7 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
                          transform=ax_norm.transAxes)
         else:
             ax_norm.plot(arrays.sol[mine], np.linalg.norm(arrays.correction_m[mine], axis=1)
-                         * 1e3, ".", ms=2, color="0.65", alpha=0.5, rasterized=True,
+                         * 1e3, ",", color="0.6", alpha=0.6, rasterized=True,
                          label="each observation")
             sol_axis = np.array([s.sol for s in stats])
             ax_norm.plot(sol_axis, [s.mean_norm_m * 1e3 for s in stats], "-", color="C0",
@@ -404,7 +405,9 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
                 low, high = ax.get_ylim()
                 ax.set_ylim(low, high + 0.3 * (high - low))   # room for the legend
                 ax.legend(loc="upper right", fontsize=8, ncol=5, framealpha=0.9)
-    fig.tight_layout()
+    # Fixed margins: tight_layout would cost more than the drawing itself at 100k records.
+    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.35 / fig.get_figheight(),
+                        bottom=0.55 / fig.get_figheight(), hspace=0.42)
     path = Path(path)
     atomic_write_bytes(path, _figure_bytes(fig))
     plt.close(fig)
@@ -496,7 +499,8 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
             fig.colorbar(quiver, ax=ax, shrink=0.8, label="|correction| (mm)")
     fig.suptitle("Arrows start at the vision position and point to the kinematic position "
                  "(towards the commanded target)", fontsize=9, y=0.995)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.97, top=1 - 0.75 / fig.get_figheight(),
+                        bottom=0.75 / fig.get_figheight(), hspace=0.42, wspace=0.18)
     path = Path(path)
     atomic_write_bytes(path, _figure_bytes(fig))
     plt.close(fig)
