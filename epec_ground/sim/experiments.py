@@ -156,7 +156,7 @@ def inverse_batch(arm, positions_m: np.ndarray, approaches: np.ndarray, seeds_ra
     q = np.broadcast_to(np.asarray(seeds_rad, dtype=float), lead + (5,)).reshape(-1, 5).copy()
     goal = np.concatenate([pos, app], axis=1)
     residual = np.full(len(q), np.inf)
-    active = np.arange(len(q))
+    active = np.flatnonzero(np.all(np.isfinite(goal), axis=1))  # NaN goal: never reached
     for _ in range(max_iterations):
         pose = arm.forward(q[active], tool=tool)
         error = goal[active] - np.concatenate([pose.position, pose.approach], axis=1)
@@ -165,6 +165,11 @@ def inverse_batch(arm, positions_m: np.ndarray, approaches: np.ndarray, seeds_ra
         active, error = active[moving], error[moving]
         if len(active) == 0:
             break
+        if not np.all(np.isfinite(error)):  # diverged to a non-finite pose: give up on it
+            finite = np.all(np.isfinite(error), axis=1)
+            active, error = active[finite], error[finite]
+            if len(active) == 0:
+                break
         jac = arm.jacobian(q[active], tool=tool)
         # Gauss-Newton step from the normal equations (5 x 5, lightly damped)
         jtj = np.einsum("nki,nkj->nij", jac, jac) + 1e-12 * np.eye(5)

@@ -120,3 +120,11 @@ def test_locality_final_error_grows_with_distance_from_the_correction(models):
     assert curve.uncorrected_mean_m > far
     cam = locality(models, TABLE_II["camera1"], workspace, 10, np.random.default_rng(6))
     assert cam.fit_degree == 2
+
+
+def test_inverse_batch_marks_a_nan_goal_unreached(models):
+    target = np.array(AT_TARGET_POSITION_M)
+    seed = models.arm.inverse(target, facing_cameras(models, target)[0])
+    goals = np.array([target, [np.nan, 0.0, 0.0]])
+    q, ok = inverse_batch(models.arm, goals, facing_cameras(models, target), seed[None])
+    assert ok.tolist() == [True, False]
