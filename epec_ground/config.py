@@ -42,7 +42,7 @@ class DetectorConfig(_Section):
     points_per_circle: int = Field(96, ge=8)
     edge_offset_px: float = Field(0.75, gt=0)
     search_window_px: int = Field(64, ge=4)
-    subpixel_step_px: float = Field(0.1, gt=0)
+    subpixel_step_px: float = Field(0.25, gt=0)
     pyramid_levels: int = Field(2, ge=1)
     presmooth_sigma_px: float = Field(0.7, ge=0)
     reproject_iterations: int = Field(1, ge=0)

@@ -94,13 +94,6 @@ def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray
     return pose
 
 
-def _camera_origin(camera_model, pixel: np.ndarray) -> np.ndarray:
-    centre = getattr(camera_model, "c", None)
-    if centre is not None:
-        return np.asarray(centre, dtype=float)
-    return np.asarray(camera_model.unproject(np.asarray(pixel, float)[None])[0], float)[0]
-
-
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
     image = np.asarray(image_dn)
     if image.ndim != 2 or min(image.shape) < 8:
@@ -186,15 +179,13 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
             template = template.moved_along_ray(range_delta_m)
         result = search_offset(image, template, start_px=start, **search)
         centre = template.center_px + result.offset_px
-    pose = pose_through_pixel(camera_model, pose, centre, range_delta_m)
-    scale = predicted.range_m / float(np.linalg.norm(pose[:3, 3] - _camera_origin(camera_model,
-                                                                                 centre)))
+    scale = predicted.range_m / template.range_m
     placed = template.shifted(result.offset_px)
 
     noise_dn = local_noise_sigma_dn(image, placed)
     score = normalized_score(image, placed, det_cfg.edge_offset_px,
                              NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5))
-    contrast = ring_contrast(image, camera_model, pose, fid_cfg)
+    contrast = ring_contrast(image, placed, fid_cfg)
     edges = detected_edges_px(image, placed, det_cfg.edge_offset_px)
     aspect = edge_aspect_ratio(edges)
     curvature = peak_curvature(result.hessian, result.score)

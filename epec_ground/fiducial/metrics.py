@@ -27,7 +27,7 @@ from epec_ground.fiducial.score import (
     noise_sigma_dn,
     normalized_scores,
 )
-from epec_ground.fiducial.template import RingTemplate, project_circles_px
+from epec_ground.fiducial.template import RingTemplate
 
 
 @dataclass(frozen=True)
@@ -62,18 +62,24 @@ def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
     return noise_sigma_dn(crop) if min(crop.shape) >= 3 else 0.0
 
 
-def ring_contrast(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,
-                  fiducial: FiducialConfig, points_per_circle: int = 48) -> RingContrast:
-    """Annulus against face and window, polarity-free (paper §3.2 "inner/outer ring")."""
+def ring_contrast(image: np.ndarray, template: RingTemplate,
+                  fiducial: FiducialConfig) -> RingContrast:
+    """Annulus against face and window, polarity-free (paper §3.2 "inner/outer ring").
+
+    Sampled on circles at 0.3, 0.5, 0.7 of the window radius, across the ring, and
+    15-35 % of the way from the ring to the face's edge, placed along the lines from the
+    template's centre through its inner and outer edge points (exact on the two edges, a
+    sub-pixel approximation of the perspective between them: plenty for medians over
+    zones a few pixels wide, and no further projection through the camera model)."""
     r_in, r_out, r_face = fiducial.inner_radius_m, fiducial.outer_radius_m, fiducial.face_radius_m
-    fractions = np.array([0.3, 0.5, 0.7])
-    radii = np.concatenate([
-        r_in * fractions,                                   # sensor window
-        r_in + (r_out - r_in) * fractions,                  # polished ring
-        r_out + (r_face - r_out) * fractions * 0.5,         # face just outside the ring
-    ])
-    theta = np.arange(points_per_circle) * (2.0 * np.pi / points_per_circle)
-    pixels = project_circles_px(camera_model, rover_T_tool, radii, theta)   # (9, K, 2)
+    fractions = np.array([0.3, 0.5, 0.7])[:, None, None]
+    centre = template.center_px
+    inner, outer = template.edge_px[0], template.edge_px[1]
+    window = centre + fractions * (inner - centre)
+    ring = inner + fractions * (outer - inner)
+    beyond = (r_face - r_out) / (r_out - r_in) * (0.15 + 0.1 * np.arange(3))[:, None, None]
+    face = outer + beyond * (outer - inner)
+    pixels = np.stack([window, ring, face])                          # (3, 3, K, 2)
     values = bilinear(image, pixels[..., 0], pixels[..., 1]).reshape(3, -1)
     window_dn, ring_dn, face_dn = np.median(values, axis=1)
     contrast_dn = float(min(abs(ring_dn - face_dn), abs(ring_dn - window_dn)))

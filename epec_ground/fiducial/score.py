@@ -90,10 +90,8 @@ def normalized_scores(values: np.ndarray, points_per_circle: int,
     steps = values[:, :half] - values[:, half:]
     per_circle = steps.reshape(-1, 2, points_per_circle).sum(axis=2)
     numerator = (per_circle * per_circle).sum(axis=1) / points_per_circle
-    # sector of every sample column: (side, circle, sector, point) order of the columns
-    column_sector = np.tile(np.repeat(np.arange(sectors), per_sector), 4)
-    member = (column_sector[:, None] == np.arange(sectors)[None]).astype(values.dtype)
-    sums = values @ member                                         # (S, sectors)
+    # columns are ordered (side, circle, sector, point)
+    sums = values.reshape(-1, 4, sectors, per_sector).sum(axis=3).sum(axis=1)  # (S, sectors)
     spread = np.einsum("sn,sn->s", values, values) - (sums * sums).sum(axis=1) / (4 * per_sector)
     return numerator / (spread + values.shape[1] * max(noise_floor_dn, 1e-6) ** 2)
 

@@ -6,11 +6,14 @@
    scored at once (the normalized score of ``score.normalized_scores``); its best few
    local maxima are followed down the pyramid, each finer level re-searching ±2 pixels
    around twice the previous position, and the best at full resolution wins.
-3. At full resolution the peak is refined continuously: a 2-D quadratic is fitted to the
-   score on a 5x5 stencil around the current estimate, the estimate moves to its vertex,
-   and the stencil spacing shrinks (0.5 px, 0.2 px, then ``subpixel_step_px`` repeated until
-   the move is below 0.01 px). Sampling in this stage is exact bilinear (no 1/32-px weight
-   quantization), so the estimate is continuous, not a lattice point.
+3. At full resolution the peak of eq. 3 is refined continuously: a 2-D quadratic is fitted
+   to the score on a stencil around the current estimate, the estimate moves to its
+   vertex (5x5 at 0.5 px, then 3x3 at ``subpixel_step_px``, repeated until the move is
+   below 0.01 px). The answer is the vertex, a continuous estimate, not a lattice point;
+   the final stages sample with exact bilinear interpolation (no 1/32-px weight
+   quantization). A stencil spacing of 0.25-0.3 px measured better than 0.1 px: the
+   bilinear score has slope kinks wherever a sample crosses a pixel boundary, and the
+   wider stencil averages over them.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from epec_ground.fiducial.score import (
     noise_sigma_dn,
     ring_scores,
     ring_scores_grid,
+    sector_count,
 )
 from epec_ground.fiducial.template import RingTemplate
 
@@ -37,6 +41,10 @@ _SY, _SX = np.meshgrid(_STENCIL, _STENCIL, indexing="ij")
 _DESIGN = np.stack([np.ones(25), _SX.ravel(), _SY.ravel(), _SX.ravel() ** 2,
                     _SX.ravel() * _SY.ravel(), _SY.ravel() ** 2], axis=1)
 _FIT = np.linalg.pinv(_DESIGN)                 # (6, 25): quadratic coefficients from scores
+_STENCIL3 = np.array([-1.0, 0.0, 1.0])
+_SY3, _SX3 = np.meshgrid(_STENCIL3, _STENCIL3, indexing="ij")
+_FIT3 = np.linalg.pinv(np.stack([np.ones(9), _SX3.ravel(), _SY3.ravel(), _SX3.ravel() ** 2,
+                                 _SX3.ravel() * _SY3.ravel(), _SY3.ravel() ** 2], axis=1))
 
 
 @dataclass(frozen=True)
@@ -86,8 +94,11 @@ def _shift_limits(points: np.ndarray, shape: tuple[int, int], half_px: float,
 
 
 def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Vertex (in stencil units), Hessian and peak value of a quadratic fitted to 5x5 scores."""
-    c0, cx, cy, cxx, cxy, cyy = _FIT @ scores.ravel()
+    """Vertex (in stencil units), Hessian and peak value of a quadratic fitted to 5x5 or
+    3x3 scores."""
+    small = scores.shape[0] == 3
+    stencil = _STENCIL3 if small else _STENCIL
+    c0, cx, cy, cxx, cxy, cyy = (_FIT3 if small else _FIT) @ scores.ravel()
     hessian = np.array([[2 * cxx, cxy], [cxy, 2 * cyy]])
     gradient = np.array([cx, cy])
     determinant = 4 * cxx * cyy - cxy * cxy
@@ -95,15 +106,15 @@ def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         vertex = np.array([cxy * cy - 2 * cyy * cx, cxy * cx - 2 * cxx * cy]) / determinant
     else:
         best = np.unravel_index(np.argmax(scores), scores.shape)
-        vertex = np.array([_STENCIL[best[1]], _STENCIL[best[0]]])
-    vertex = np.clip(vertex, -2.0, 2.0)
+        vertex = np.array([stencil[best[1]], stencil[best[0]]])
+    vertex = np.clip(vertex, stencil[0], stencil[-1])
     peak = c0 + gradient @ vertex + 0.5 * vertex @ hessian @ vertex
     return vertex, hessian, float(peak)
 
 
 def refine_offset(
     roi_image: np.ndarray, outer: np.ndarray, inner: np.ndarray, start_px: np.ndarray,
-    subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5, 0.2),
+    subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5,),
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Continuous sub-pixel refinement of the shift (crop coordinates), see module doc.
 
@@ -120,8 +131,8 @@ def refine_offset(
             scores = ring_scores_grid(roi32, outer, inner, offset[0] + spacing * _STENCIL,
                                       offset[1] + spacing * _STENCIL, noise_floor_dn=None)
         else:
-            shifts = offset + spacing * np.stack([_SX.ravel(), _SY.ravel()], axis=1)
-            scores = ring_scores(roi_image, outer, inner, shifts).reshape(5, 5)
+            shifts = offset + spacing * np.stack([_SX3.ravel(), _SY3.ravel()], axis=1)
+            scores = ring_scores(roi_image, outer, inner, shifts).reshape(3, 3)
         vertex, hessian_units, peak = _quadratic_peak(scores)
         offset = offset + spacing * vertex
         hessian = hessian_units / spacing**2
@@ -173,15 +184,20 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
         pyramid.append(cv2.pyrDown(pyramid[-1]))
 
     floor_sigmas = noise_floor_sigmas or NOISE_FLOOR_SIGMAS
+    floors = [floor_sigmas * max(noise_sigma_dn(level_image), 0.5) for level_image in pyramid]
 
     def grid_around(level: int, centre: np.ndarray, half: float):
         """Normalized scores of every integer shift within ±half of ``centre`` (level px)."""
         factor = 2.0**level
         level_outer, level_inner = outer_roi / factor, inner_roi / factor
         if level > 0:
-            # coarse levels sample one level pixel either side of the edge
-            mid = 0.5 * (outer_roi + inner_roi) / factor
-            across = 0.5 * (inner_roi - outer_roi) / edge_offset_px
+            # coarse levels: one level pixel either side of the edge, and as many points
+            # per circle as the circle has level pixels at most (every 2**level-th point)
+            points = template.edge_px.shape[1]
+            stride = 2**level if (points // 2**level) % sector_count(points) == 0 else 1
+            keep = (np.arange(2 * points) % points) % stride == 0
+            mid = 0.5 * (outer_roi[keep] + inner_roi[keep]) / factor
+            across = 0.5 * (inner_roi[keep] - outer_roi[keep]) / edge_offset_px
             level_outer, level_inner = mid - across, mid + across
         level_samples = np.concatenate([level_outer, level_inner])
         lo, hi = _shift_limits(level_samples, pyramid[level].shape, half, centre)
@@ -190,8 +206,8 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
         if np.any(hi < lo):
             lo = hi = np.clip(np.round(centre), lo, hi).astype(int)
         xs, ys = np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1)
-        floor = floor_sigmas * max(noise_sigma_dn(pyramid[level]), 0.5)
-        return xs, ys, ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys, floor)
+        return xs, ys, ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys,
+                                        floors[level])
 
     top = len(pyramid) - 1
     xs, ys, grid = grid_around(top, np.zeros(2), window_px / 2.0 / 2.0**top)
