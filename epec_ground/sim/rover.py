@@ -277,6 +277,10 @@ class SyntheticRover:
         self.error_set = without(error_set(error_set_name), self.omit)
         self.seed = int(seed)
         self.conditions = conditions
+        if conditions != "mixed":  # fail before anything is drawn or written
+            from epec_ground.sim.conditions import Conditions
+
+            Conditions.preset(conditions)
         self.perturbed_eye = perturbed_eye.upper()
         self.fiducial = fiducial or FiducialConfig()
         self.tool = self.fiducial.tool

@@ -132,3 +132,9 @@ def test_every_committed_scenario_loads():
     for name in names:
         scenario = load_scenario(folder / name)
         assert scenario.description
+
+
+def test_sol_names_an_unknown_conditions_preset(tmp_path):
+    result = _run(["sol", "--out", str(tmp_path / "dl"), "--seed", "1", "--conditions", "fog"])
+    assert result.exit_code == 2 and "fog" in result.output
+    assert not (tmp_path / "dl").exists()
