@@ -159,3 +159,19 @@ def test_without_zeroes_the_named_kinds_only():
     errors = draw_camera_errors(es, np.random.default_rng(0), members=50)
     assert not np.any(errors.d_hc_px) and not np.any(errors.d_vc_px)
     assert np.all(errors.d_hs_px != 0)
+
+
+def test_intrinsic_perturbation_is_exact_for_any_drawn_amounts(pair):
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    amounts = st.floats(-30.0, 30.0, allow_nan=False)
+
+    @settings(max_examples=40, deadline=None)
+    @given(amounts, amounts, amounts, amounts)
+    def check(d_hs, d_hc, d_vs, d_vc):
+        before = np.array(cahv_intrinsics(pair.left))
+        after = np.array(cahv_intrinsics(perturb_intrinsics(pair.left, d_hs, d_hc, d_vs, d_vc)))
+        np.testing.assert_allclose(after - before, [d_hs, d_hc, d_vs, d_vc], atol=1e-8)
+
+    check()
