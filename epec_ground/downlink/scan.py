@@ -22,7 +22,20 @@ def product_paths(directory: str | Path) -> list[Path]:
         raise InputError(f"cannot list downlink directory: {exc.strerror or exc}",
                          path=directory) from exc
     return [p for p in entries
-            if p.is_file() and (is_pds3_path(p) or p.suffix.lower() in LAB_IMAGE_SUFFIXES)]
+            if p.is_file() and _has_product_name(p)]
+
+
+def _has_product_name(path: Path) -> bool:
+    return is_pds3_path(path) or path.suffix.lower() in LAB_IMAGE_SUFFIXES
+
+
+def not_regular_products(directory: str | Path) -> list[Problem]:
+    """Entries named like products that are not regular files (a broken link, a folder, a
+    pipe or a device): named, never opened (a pipe would block the run)."""
+    return [Problem(str(p), "not a regular file (broken link, folder, pipe or device); "
+                            "not read")
+            for p in sorted(Path(directory).iterdir())
+            if _has_product_name(p) and not p.is_file()]
 
 
 def read_product(path: str | Path) -> Product:
@@ -36,9 +49,10 @@ def scan_downlink(directory: str | Path) -> tuple[list[Product], list[Problem]]:
     Duplicate product ids keep the first file (by name) and name the others.
     """
     products: list[Product] = []
-    problems: list[Problem] = []
+    paths = product_paths(directory)
+    problems: list[Problem] = not_regular_products(directory)
     seen: dict[str, str] = {}
-    for path in product_paths(directory):
+    for path in paths:
         try:
             product = read_product(path)
         except EpecError as exc:
