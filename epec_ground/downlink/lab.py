@@ -99,7 +99,14 @@ def _read_image(path: Path) -> np.ndarray:
     data = np.fromfile(path, dtype=np.uint8) if path.stat().st_size else np.empty(0, np.uint8)
     if data.size == 0:
         raise InputError("empty image file", path=path)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    # OpenCV logs decoder complaints straight to stderr; the InputError below is the one
+    # line a person reads, so its own log is silenced while decoding.
+    log_level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    finally:
+        cv2.utils.logging.setLogLevel(log_level)
     if image is None:
         raise InputError("not a readable PNG/TIFF image", path=path)
     if image.ndim != 2:
