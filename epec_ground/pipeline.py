@@ -138,7 +138,8 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     products = [p for p in products if (p.vehicle, int(p.sol)) == (sol_vehicle, sol)]
 
     targets = None
-    if targets_path is None and (downlink / TARGETS_FILE).is_file():
+    # lexists: a targets.yaml that is a broken link or not a file is named, not ignored.
+    if targets_path is None and os.path.lexists(downlink / TARGETS_FILE):
         targets_path = downlink / TARGETS_FILE
     targets_sha = None
     if targets_path is not None:

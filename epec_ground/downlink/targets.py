@@ -137,6 +137,8 @@ def load_targets(path: str | Path) -> TargetSet:
 
     Raises ``InputError`` naming the file and the first problem."""
     path = Path(path)
+    if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
+        raise InputError("targets file is not a regular file", path=path)
     try:
         size = path.stat().st_size
         if size > MAX_TARGETS_BYTES:
