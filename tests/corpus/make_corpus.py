@@ -200,34 +200,34 @@ def _other_file(folder, model):
 
 # ------------------------------------------------------------------ pairs that do not pair
 
-@case("unpaired_left_eye", "pair", "no RIGHT eye")
+@case("unpaired_left_eye", "pair", "unpaired: no FRONT_HAZCAM RIGHT image")
 def _unpaired(folder, model):
     _product(folder / "ONLY_L.IMG", model)
     return "ONLY_L.IMG"
 
 
-@case("eyes_from_different_vehicles", "pair", "no RIGHT eye")
+@case("eyes_from_different_vehicles", "pair", "unpaired: no FRONT_HAZCAM RIGHT image")
 def _vehicles(folder, model):
     _product(folder / "V_L.IMG", model, vehicle="MER1")
     _product(folder / "V_R.IMG", model, eye="RIGHT", vehicle="MER2", sclk=5000.2)
     return "V_L.IMG"
 
 
-@case("eyes_from_different_sols", "pair", "no RIGHT eye")
+@case("eyes_from_different_sols", "pair", "unpaired: no FRONT_HAZCAM RIGHT image")
 def _sols(folder, model):
     _product(folder / "S_L.IMG", model, sol=100)
     _product(folder / "S_R.IMG", model, eye="RIGHT", sol=101, sclk=5000.2)
     return "S_L.IMG"
 
 
-@case("eyes_clocks_apart", "pair", "no RIGHT eye")
+@case("eyes_clocks_apart", "pair", "within 1 s of sclk")
 def _clocks(folder, model):
     _product(folder / "C_L.IMG", model, sclk=5000.0)
     _product(folder / "C_R.IMG", model, eye="RIGHT", sclk=5030.0)
     return "C_L.IMG"
 
 
-@case("eyes_motion_counters_differ", "pair", "no RIGHT eye")
+@case("eyes_motion_counters_differ", "pair", "IDD motion counter")
 def _counters(folder, model):
     _product(folder / "M_L.IMG", model, counter=(1, 2, 3, 0, 0))
     _product(folder / "M_R.IMG", model, eye="RIGHT", sclk=5000.2, counter=(1, 2, 4, 0, 0))

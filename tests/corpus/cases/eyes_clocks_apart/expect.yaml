@@ -1,4 +1,4 @@
 case: eyes_clocks_apart
 stage: pair
 file: C_L.IMG
-reason: no RIGHT eye
+reason: within 1 s of sclk

@@ -1,4 +1,4 @@
 case: eyes_from_different_sols
 stage: pair
 file: S_L.IMG
-reason: no RIGHT eye
+reason: 'unpaired: no FRONT_HAZCAM RIGHT image'

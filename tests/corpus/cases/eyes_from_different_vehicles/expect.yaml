@@ -1,4 +1,4 @@
 case: eyes_from_different_vehicles
 stage: pair
 file: V_L.IMG
-reason: no RIGHT eye
+reason: 'unpaired: no FRONT_HAZCAM RIGHT image'

@@ -1,4 +1,4 @@
 case: eyes_motion_counters_differ
 stage: pair
 file: M_L.IMG
-reason: no RIGHT eye
+reason: IDD motion counter

@@ -1,4 +1,4 @@
 case: unpaired_left_eye
 stage: pair
 file: ONLY_L.IMG
-reason: no RIGHT eye
+reason: 'unpaired: no FRONT_HAZCAM RIGHT image'
