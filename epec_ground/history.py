@@ -757,7 +757,9 @@ class History:
             params.update(x0=qx - half_m, x1=qx + half_m, y0=qy - half_m, y1=qy + half_m,
                           z0=qz - half_m, z1=qz + half_m)
             sql = (f"SELECT o.id, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z, {d2} AS d2"
-                   " FROM observations_rtree r JOIN observations o ON o.id = r.id "
+                   # CROSS JOIN keeps the R*Tree as the outer loop (the planner would
+                   # otherwise scan the vehicle's rows and probe the tree for each).
+                   " FROM observations_rtree r CROSS JOIN observations o ON o.id = r.id "
                    "WHERE r.max_x >= :x0 AND r.min_x <= :x1 AND r.max_y >= :y0 "
                    "AND r.min_y <= :y1 AND r.max_z >= :z0 AND r.min_z <= :z1 "
                    f"AND o.vehicle = :vehicle{where.replace(' id ', ' o.id ')} "
