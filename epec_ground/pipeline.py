@@ -25,6 +25,7 @@ import os
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -363,8 +364,16 @@ def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history
     for target in targets:
         mine = [o for o in observations if o.target_id == target.id]
         ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
-        fresh = [o for o in mine if o.accepted]
+        # A pair listed under a target but imaged farther from it than the association
+        # radius is not local to it (paper §4.2.4): never a command from it.
+        far = [o for o in mine if _imaged_from_m(o, target) > config.pairing.association_radius_m]
+        fresh = [o for o in mine if o.accepted and o not in far]
         command, reasons = None, []
+        reasons += [f"observation {o.measurement.left_product_id}/"
+                    f"{o.measurement.right_product_id} listed under it was imaged "
+                    f"{_imaged_from_m(o, target):.3f} m away (more than "
+                    f"pairing.association_radius_m {config.pairing.association_radius_m:g} m)"
+                    for o in far]
         seed_obs = None
         if fresh:
             best = min(fresh, key=lambda o: (
@@ -378,10 +387,11 @@ def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history
         else:
             if not mine:
                 reasons.append("no observation of this target in the sol")
-            else:
+            elif len(far) < len(mine):
                 reasons.append("no accepted observation ("
                                + "; ".join(f"{o.measurement.left_product_id}: "
-                                           f"{', '.join(o.measurement.reasons)}" for o in mine)
+                                           f"{', '.join(o.measurement.reasons)}" for o in mine
+                                           if o not in far)
                                + ")")
             if config.correction.allow_history_fallback and history is not None:
                 command = _history_command(history, target, mine, arm, config, sm)
@@ -445,6 +455,11 @@ def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history
     if history is not None:
         _record(history, result, sm, uplink_records)
     return result
+
+
+def _imaged_from_m(o: Observation, target: Target) -> float:
+    """Distance from the kinematic fiducial position of an observation to a target."""
+    return float(np.linalg.norm(o.measurement.kinematic_position_m - target.position))
 
 
 def _history_command(history, target: Target, mine: list[Observation], arm, config, sm):
@@ -686,7 +701,12 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
                                  mp_context=context) as pool:
             futures = [pool.submit(_measure_job, job, arm_source, config_dict) for job in jobs]
             for index, future in enumerate(futures):
-                measured[index] = future.result()
+                try:
+                    measured[index] = future.result()
+                except BrokenProcessPool as exc:
+                    measured[index] = SolFailure(jobs[index].downlink_dir,
+                                                 f"{jobs[index].downlink_dir}: worker process "
+                                                 f"died ({exc})")
                 if on_measured:
                     on_measured(jobs[index], measured[index])
 
