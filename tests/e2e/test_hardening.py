@@ -1,0 +1,444 @@
+"""SPEC §4 hardening of ``epec-correct``, tested as an attacker would (issue 8).
+
+Every malformed-input case of ``tests/corpus/cases/`` is dropped into a downlink folder
+beside one good rendered stereo pair and its ``targets.yaml`` (a targets-stage case replaces
+the targets file), and the whole command is run. The run must name the bad file and the
+reason in one line on stderr, exit 1 (something rejected, the rest written) or 2 (input that
+cannot be read at all: an invalid targets file), never print a traceback, still process the
+good pair, and leave no partial file. Then the places a tool usually breaks: downlink paths
+that are not directories, products that are not regular files, a corrupt or locked history,
+an output folder that cannot be created, observations listed under the wrong target, and
+YAML object tags that would run code.
+
+The helpers at the top (one rendered synthetic mission of three sols, copied per test) are
+shared with ``test_crash_safety.py``, ``test_concurrency.py`` and ``tests/test_tampering.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from epec_ground.uplink import read_uplink
+
+ROOT = Path(__file__).resolve().parents[2]
+CASES_DIR = ROOT / "tests" / "corpus" / "cases"
+CASES = sorted(p.name for p in CASES_DIR.iterdir() if (p / "expect.yaml").is_file())
+BIN = Path(sys.executable).parent
+EPEC_CORRECT = BIN / "epec-correct"
+EPEC_REVIEW = BIN / "epec-review"
+
+VEHICLE = "MER1"
+ROVER_SEED = 5
+#: sol -> designated targets rendered (one stereo pair each). The corpus products are
+#: MER1 sol 100, so the good pair they are mixed with is sol 100 too.
+SOL_TARGETS = {100: 2, 101: 1, 102: 1}
+MARKER = "corpus-pwned"     # what the corpus' YAML object tags would `touch`
+
+
+# --- one rendered mission, shared by every hardening test ------------------------------------
+
+
+@dataclass(frozen=True)
+class RenderedMission:
+    """Pristine downlinks of ``SOL_TARGETS`` (never modified: tests copy them)."""
+
+    root: Path
+
+    def downlink(self, sol: int) -> Path:
+        return self.root / "downlink" / f"sol{sol:04d}"
+
+    def targets(self, sol: int) -> dict:
+        return yaml.safe_load((self.downlink(sol) / "targets.yaml").read_text())
+
+    def copy(self, sol: int, dest: Path, *, target_ids: tuple[str, ...] | None = None) -> Path:
+        """Copy sol ``sol``'s downlink to ``dest``; with ``target_ids`` only those targets
+        and the pairs listed under them."""
+        src = self.downlink(sol)
+        dest.mkdir(parents=True, exist_ok=True)
+        targets = self.targets(sol)
+        if target_ids is not None:
+            targets["targets"] = [t for t in targets["targets"] if t["id"] in target_ids]
+            keep = {pid for t in targets["targets"] for pid in t["observations"]}
+            products = [p for p in src.glob("*.IMG") if p.stem in keep]
+        else:
+            products = list(src.glob("*.IMG"))
+        for product in products:
+            shutil.copy2(product, dest / product.name)
+        (dest / "targets.yaml").write_text(yaml.safe_dump(targets, sort_keys=False))
+        return dest
+
+
+def render_mission(base: Path) -> RenderedMission:
+    """Render the mission once per session (a marker file says it is complete), so every
+    test module that asks for it shares the same images."""
+    from epec_ground.sim.rover import SyntheticRover
+
+    root = base / "epec-hardening-mission"
+    done = root / "complete"
+    if not done.exists():
+        if root.exists():
+            shutil.rmtree(root)
+        rover = SyntheticRover(VEHICLE, "combined1", seed=ROVER_SEED)
+        for sol, count in SOL_TARGETS.items():
+            rover.render_sol(root / "downlink" / f"sol{sol:04d}", sol, targets=count,
+                             truth_path=root / "truth" / f"truth_{sol}.yaml")
+        done.write_text("ok\n")
+    return RenderedMission(root)
+
+
+@pytest.fixture(scope="session")
+def mission(tmp_path_factory) -> RenderedMission:
+    return render_mission(tmp_path_factory.getbasetemp())
+
+
+# --- running the command ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Run:
+    code: int
+    stdout: str
+    stderr: str
+
+
+def correct_in_process(*args) -> Run:
+    """``epec-correct`` through click's runner, letting any exception escape (a traceback
+    would fail the test instead of being turned into an exit code by the runner)."""
+    from epec_ground.cli.correct import main
+
+    result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+    return Run(result.exit_code, result.stdout, result.stderr)
+
+
+def correct_subprocess(*args, cwd: Path, timeout_s: float = 120.0) -> Run:
+    """The installed console script in a real process (what an operator runs)."""
+    proc = subprocess.run([str(EPEC_CORRECT), *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout_s, env=quiet_env())
+    return Run(proc.returncode, proc.stdout, proc.stderr)
+
+
+def quiet_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "EPEC_DEBUG"}
+    env["NO_COLOR"] = "1"
+    return env
+
+
+def assert_no_traceback(run: Run) -> None:
+    for stream in (run.stderr, run.stdout):
+        assert "Traceback" not in stream, stream
+        assert "internal error" not in stream, stream
+
+
+def error_lines(run: Run) -> list[str]:
+    return [line for line in run.stderr.splitlines() if line.strip()]
+
+
+def assert_named(run: Run, file_name: str, reason: str) -> str:
+    """One stderr line names the file and gives the reason; returns that line."""
+    for line in error_lines(run):
+        if file_name in line and reason in line:
+            return line
+    raise AssertionError(f"no stderr line names {file_name!r} with {reason!r}:\n{run.stderr}")
+
+
+def assert_outputs_whole(out_dir: Path) -> dict[str, int]:
+    """No temporary file left; every file present parses (uplinks verify their digest,
+    pictures are complete PNGs, the report is closed). Returns the count per kind."""
+    counts = {"uplink": 0, "json": 0, "yaml": 0, "png": 0, "html": 0}
+    if not out_dir.exists():
+        return counts
+    for path in sorted(p for p in out_dir.rglob("*") if p.is_file()):
+        assert not path.name.endswith(".tmp"), f"temporary file left: {path}"
+        if path.parent.name == "uplink" and path.suffix == ".yaml":
+            read_uplink(path)           # digest and canonical form
+            counts["uplink"] += 1
+        elif path.suffix == ".yaml":
+            yaml.safe_load(path.read_text())
+            counts["yaml"] += 1
+        elif path.suffix == ".json":
+            json.loads(path.read_text())
+            counts["json"] += 1
+        elif path.suffix == ".png":
+            data = path.read_bytes()
+            assert data.startswith(b"\x89PNG\r\n\x1a\n") and data.endswith(
+                b"IEND\xaeB`\x82"), f"partial picture: {path}"
+            counts["png"] += 1
+        elif path.suffix == ".html":
+            assert path.read_text().rstrip().endswith("</html>"), f"partial report: {path}"
+            counts["html"] += 1
+    return counts
+
+
+_VOLATILE_COLUMNS = {"id", "recorded_utc"}
+
+
+def history_rows(path: Path, *, relative_paths: bool = True) -> dict[str, list[tuple]]:
+    """Every row of the history's tables, without row ids and recording times (and with
+    uplink paths reduced to the file name when ``relative_paths``), sorted."""
+    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        rows = {}
+        for table in ("observations", "uplinks", "approvals", "verifications"):
+            cursor = conn.execute(f"SELECT * FROM {table}")
+            names = [d[0] for d in cursor.description]
+            keep = [i for i, n in enumerate(names) if n not in _VOLATILE_COLUMNS]
+            out = []
+            for row in cursor.fetchall():
+                values = {names[i]: row[i] for i in keep}
+                if relative_paths and table == "uplinks":
+                    values["path"] = Path(values["path"]).name
+                out.append(tuple(sorted(values.items())))
+            rows[table] = sorted(out)
+        return rows
+    finally:
+        conn.close()
+
+
+def sols_in_history(path: Path) -> dict[int, int]:
+    """Observation rows per sol."""
+    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        return dict(conn.execute("SELECT sol, count(*) FROM observations GROUP BY sol"))
+    finally:
+        conn.close()
+
+
+# --- the corpus, case by case, at batch level ------------------------------------------------
+
+
+GOOD_TARGET = "T1"
+
+
+def _case_downlink(mission: RenderedMission, name: str, dest: Path) -> tuple[Path, dict]:
+    expect = yaml.safe_load((CASES_DIR / name / "expect.yaml").read_text())
+    downlink = mission.copy(100, dest, target_ids=(GOOD_TARGET,))
+    for item in (CASES_DIR / name).iterdir():
+        if item.name != "expect.yaml":
+            shutil.copy2(item, downlink / item.name)   # a targets case replaces targets.yaml
+    return downlink, expect
+
+
+def _check_case_run(run: Run, expect: dict, downlink: Path, out: Path, history: Path,
+                    cwd: Path) -> None:
+    assert_no_traceback(run)
+    line = assert_named(run, expect["file"], expect["reason"])
+    assert str(downlink / expect["file"]) in line or expect["file"] == "targets.yaml", line
+    assert not (cwd / MARKER).exists() and not (downlink / MARKER).exists()
+    counts = assert_outputs_whole(out)
+    if expect["stage"] == "targets":
+        # An unreadable targets file is input that cannot be read at all (exit 2): the sol's
+        # designated targets are unknown, so nothing is measured, written or recorded.
+        assert run.code == 2, run.stderr
+        assert not out.exists() or not any(out.iterdir())
+        assert not history.exists() or sols_in_history(history) == {}
+        return
+    # Something was rejected, the good pair still went through: exit 1, its uplink written.
+    assert run.code == 1, run.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert [p for p in summary["problems"] if Path(p["path"]).name == expect["file"]]
+    good = [o for o in summary["observations"] if o["target_id"] == GOOD_TARGET]
+    assert [o["status"] for o in good] == ["accepted"], good
+    assert [t["status"] for t in summary["targets"]] == ["uplink"]
+    assert counts["uplink"] == 1 and counts["html"] == 1
+    uplink = read_uplink(out / summary["targets"][0]["uplink"])
+    assert uplink.target_id == GOOD_TARGET
+    assert sols_in_history(history) == {100: len(summary["observations"])}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", CASES)
+def test_corpus_case_in_a_batch(name, mission, tmp_path, monkeypatch):
+    downlink, expect = _case_downlink(mission, name, tmp_path / "downlink")
+    monkeypatch.chdir(tmp_path)
+    out, history = tmp_path / "out", tmp_path / "history.sqlite"
+    run = correct_in_process(downlink, "--out", out, "--history", history)
+    _check_case_run(run, expect, downlink, out, history, tmp_path)
+
+
+#: Cases run through the installed console script in real processes: stderr must be the
+#: one-line messages alone (no traceback, no library noise).
+SUBPROCESS_CASES = ("random_bytes", "memory_bomb", "pvl_syntax_error", "lab_corrupt_png",
+                    "lab_sidecar_python_tag", "pair_without_idd_state", "targets_python_tag")
+
+
+def test_corpus_cases_through_the_console_script(mission, tmp_path):
+    procs = {}
+    for name in SUBPROCESS_CASES:
+        work = tmp_path / name
+        downlink, expect = _case_downlink(mission, name, work / "downlink")
+        args = [str(EPEC_CORRECT), str(downlink), "--out", str(work / "out"),
+                "--history", str(work / "history.sqlite")]
+        procs[name] = (subprocess.Popen(args, cwd=work, stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True, env=quiet_env()),
+                       expect, downlink, work)
+    for name, (proc, expect, downlink, work) in procs.items():
+        stdout, stderr = proc.communicate(timeout=180)
+        run = Run(proc.returncode, stdout, stderr)
+        _check_case_run(run, expect, downlink, work / "out", work / "history.sqlite", work)
+        for line in error_lines(run):     # every stderr line is a "<path>: <reason>" line
+            assert line.startswith((str(downlink), "epec-correct: ")), (name, line)
+
+
+# --- paths that are not what they claim ------------------------------------------------------
+
+
+def test_downlink_paths_that_are_not_directories(mission, tmp_path):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("not a directory\n")
+    broken = tmp_path / "broken-link"
+    broken.symlink_to(tmp_path / "nowhere")
+    missing = tmp_path / "no" / "such" / "dir"
+    for path in (a_file, broken, missing):
+        out = tmp_path / f"out-{path.name}"
+        run = correct_in_process(path, "--out", out, "--history", tmp_path / "h.sqlite")
+        assert run.code == 2, run.stderr
+        assert_no_traceback(run)
+        lines = error_lines(run)
+        assert len(lines) == 1 and str(path) in lines[0] and "directory" in lines[0], lines
+        assert not out.exists()
+
+
+def test_products_that_are_not_regular_files_are_named(mission, tmp_path):
+    """A broken link, a folder and a named pipe with product names: each named in one line
+    (a pipe is never opened: reading it would hang the run), the good pairs processed."""
+    downlink = mission.copy(100, tmp_path / "downlink")
+    (downlink / "1F000000001EFFLINKP1100L0M1.IMG").symlink_to(tmp_path / "gone.IMG")
+    (downlink / "1F000000002EFFDIRSP1100L0M1.IMG").mkdir()
+    os.mkfifo(downlink / "1F000000003EFFFIFOP1100L0M1.IMG")
+    (downlink / "LAB_L.png").symlink_to("/dev/zero")
+    run = correct_in_process(downlink, "--out", tmp_path / "out",
+                             "--history", tmp_path / "h.sqlite")
+    assert_no_traceback(run)
+    assert run.code == 1, run.stderr
+    for name in ("1F000000001EFFLINKP1100L0M1.IMG", "1F000000002EFFDIRSP1100L0M1.IMG",
+                 "1F000000003EFFFIFOP1100L0M1.IMG", "LAB_L.png"):
+        assert_named(run, name, "not a regular file")
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [t["status"] for t in summary["targets"]] == ["uplink", "uplink"]
+
+
+def test_output_folder_that_cannot_be_created(mission, tmp_path):
+    downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x\n")
+    history = tmp_path / "h.sqlite"
+    run = correct_in_process(downlink, "--out", blocker / "out", "--history", history)
+    assert run.code == 2, run.stderr
+    assert_no_traceback(run)
+    assert_named(run, str(blocker / "out"), "cannot write")
+    assert sols_in_history(history) == {}      # nothing recorded for outputs not written
+    assert blocker.read_text() == "x\n"
+
+
+# --- the history database --------------------------------------------------------------------
+
+
+def test_corrupt_history_is_refused_and_left_alone(mission, tmp_path):
+    downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
+    history = tmp_path / "h.sqlite"
+    junk = __import__("numpy").random.default_rng(8).bytes(8192)
+    history.write_bytes(junk)
+    run = correct_in_process(downlink, "--out", tmp_path / "out", "--history", history)
+    assert run.code == 2, run.stderr
+    assert_no_traceback(run)
+    assert_named(run, str(history), "not an SQLite database")
+    assert history.read_bytes() == junk        # never "repaired" by overwriting
+    assert not (tmp_path / "out" / "uplink").exists()
+
+
+def test_locked_history_fails_cleanly_then_a_rerun_records_once(mission, tmp_path):
+    downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
+    history = tmp_path / "h.sqlite"
+    first = correct_in_process(mission.copy(101, tmp_path / "sol101"), "--out",
+                               tmp_path / "out101", "--history", history)
+    assert first.code == 0, first.stderr
+    before = history_rows(history)
+
+    holder = sqlite3.connect(history, isolation_level=None, check_same_thread=False)
+    holder.execute("BEGIN EXCLUSIVE")
+    release = threading.Timer(30.0, holder.rollback)   # never leave the lock behind
+    release.start()
+    try:
+        run = correct_in_process(downlink, "--out", tmp_path / "out", "--history", history)
+    finally:
+        release.cancel()
+        holder.rollback()
+        holder.close()
+    assert run.code == 2, run.stderr
+    assert_no_traceback(run)
+    assert_named(run, str(history), "locked")
+    assert history_rows(history) == before
+    assert_outputs_whole(tmp_path / "out")
+
+    rerun = correct_in_process(downlink, "--out", tmp_path / "out", "--history", history)
+    assert rerun.code == 0, rerun.stderr
+    assert sols_in_history(history) == {100: 1, 101: 1}
+
+
+# --- targets that lie ------------------------------------------------------------------------
+
+
+def test_observations_listed_under_the_wrong_target(mission, tmp_path):
+    """T1's pair listed under T2 and T2's under T1: no command is built from a pair imaged
+    far from the target it is listed under."""
+    downlink = mission.copy(100, tmp_path / "downlink")
+    targets = mission.targets(100)
+    first, second = targets["targets"]
+    first["observations"], second["observations"] = second["observations"], \
+        first["observations"]
+    (downlink / "targets.yaml").write_text(yaml.safe_dump(targets, sort_keys=False))
+    out = tmp_path / "out"
+    run = correct_in_process(downlink, "--out", out, "--history", tmp_path / "h.sqlite")
+    assert_no_traceback(run)
+    assert run.code == 1, run.stderr
+    assert not (out / "uplink").exists() or not any((out / "uplink").iterdir())
+    for target_id in ("T1", "T2"):
+        assert_named(run, f"target {target_id}", "no uplink")
+    assert_outputs_whole(out)
+
+
+def test_yaml_object_tags_never_execute(mission, tmp_path):
+    downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
+    marker = tmp_path / MARKER
+    (downlink / "targets.yaml").write_text(
+        "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
+        f"  - !!python/object/apply:os.system ['touch {marker}']\n"
+        f"  - !!python/object/new:subprocess.Popen [['touch', '{marker}']]\n")
+    config = tmp_path / "config.yaml"
+    config.write_text(f"!!python/object/apply:os.system ['touch {marker}']\n")
+    for extra in ((), ("--config", config)):
+        run = correct_subprocess(downlink, "--out", tmp_path / "out", "--history",
+                                 tmp_path / "h.sqlite", *extra, cwd=tmp_path)
+        assert run.code == 2, run.stderr
+        assert_no_traceback(run)
+        assert len(error_lines(run)) == 1, run.stderr
+        assert not marker.exists()
+
+
+@pytest.mark.parametrize("kind", ["broken_link", "folder", "pipe"])
+def test_targets_file_that_is_not_a_file_is_named_not_ignored(kind, mission, tmp_path):
+    """A ``targets.yaml`` that cannot be read must stop the sol (exit 2), never turn it
+    silently into a monitoring sol; a pipe is never opened (it would hang the run)."""
+    downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
+    targets = downlink / "targets.yaml"
+    targets.unlink()
+    {"broken_link": lambda: targets.symlink_to(tmp_path / "gone.yaml"),
+     "folder": targets.mkdir, "pipe": lambda: os.mkfifo(targets)}[kind]()
+    out = tmp_path / "out"
+    run = correct_in_process(downlink, "--out", out, "--history", tmp_path / "h.sqlite")
+    assert run.code == 2, run.stderr
+    assert_no_traceback(run)
+    assert_named(run, str(targets), "targets")
+    assert not out.exists()
