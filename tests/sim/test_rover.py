@@ -191,3 +191,19 @@ def test_omitted_errors_are_recorded_and_restored(tmp_path):
     again = SyntheticRover.from_truth(result.truth_path)
     assert again.omit == ("pixel_center",)
     assert again.true_cameras.right == rover.true_cameras.right
+
+
+def test_a_rover_without_errors_is_its_own_model(tmp_path):
+    from epec_ground.sim.perturb import ERROR_KINDS
+
+    rover = SyntheticRover("MER1", "combined3", seed=9, omit=tuple(ERROR_KINDS))
+    result = rover.render_sol(tmp_path / "dl", 1, targets=1)
+    obs, target = result.observations[0], result.targets[0]
+    # sag compensated with the same model, no DH or camera error: nothing to correct
+    assert np.linalg.norm(obs.true_correction_m) < 1e-9
+    np.testing.assert_allclose(target.designated_position_m, target.true_position_m, atol=1e-9)
+    joints = rover.command_joints(target.designated_position_m, target.approach)
+    path = _uplink(tmp_path / "u.yaml", rover, target, joints, sol=1)
+    placement = rover.execute([path], result.truth_path).placements[0]
+    # (the uplink file rounds the joints: nanometres)
+    assert placement.final_error_m < 1e-7 and placement.uncorrected_error_m < 1e-7
