@@ -16,8 +16,9 @@ CAHVORE ``unproject``) intersected with the scene:
 In the box around the projected instrument, every pixel that a sharp edge crosses (and its
 neighbours) is supersampled with 8 x 8 samples by default, each an exact ray-plane /
 ray-cylinder intersection; the other pixels of the box, where the radiance is smooth, get
-a 3 x 3 trapezoid rule (see ``_render_box``). Sample rays are bilinear interpolations of
-the model's rays at pixel centres (7e-4 px worst error measured on the MER CAHVORE model).
+a 3 x 3 trapezoid (ground) or Simpson (instrument) rule (see ``_render_box``). Sample rays
+are bilinear interpolations of the model's rays at pixel centres (7e-4 px worst error
+measured on the MER CAHVORE model).
 Then the exposure gain, the point-spread function (defocus, motion), shot and read noise
 and the 12-bit ADC (rounding, saturation at 4095 DN). Defaults: docs/simulation.md.
 """
@@ -261,6 +262,30 @@ class _Tracer:
     def _lit(self, base_dn: float, normals: np.ndarray) -> np.ndarray:
         return base_dn * (0.35 + 0.65 * np.clip(normals @ self.sun_tool, 0.0, None))
 
+    def _body_side(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ray parameter (inf: miss) and radiance of tool-frame rays on the body's side,
+        the cylinder x^2 + y^2 = body_r^2, -BODY_LENGTH_M <= z <= 0."""
+        body_r = self.body_radius_m
+        ox, oy, oz = o[:, 0], o[:, 1], o[:, 2]
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        a = dx * dx + dy * dy
+        b = 2 * (ox * dx + oy * dy)
+        c = ox * ox + oy * oy - body_r * body_r
+        disc = b * b - 4 * a * c
+        root = np.sqrt(np.where(disc > 0, disc, np.nan))
+        best = np.full(o.shape[0], np.inf)
+        for t_side in ((-b - root) / (2 * a), (-b + root) / (2 * a)):
+            z = oz + t_side * dz
+            good = (t_side > 0) & (z <= 0) & (z >= -BODY_LENGTH_M) & (t_side < best)
+            best = np.where(good, t_side, best)
+        radiance = np.zeros(o.shape[0])
+        side = np.isfinite(best)
+        if side.any():
+            nrm = np.stack([ox[side] + best[side] * dx[side], oy[side] + best[side] * dy[side],
+                            np.zeros(side.sum())], axis=1) / body_r
+            radiance[side] = self._lit(self.conditions.body_dn, nrm)
+        return best, radiance
+
     def trace(self, origins: np.ndarray, directions: np.ndarray, ground_texture: np.ndarray):
         """Nearest hit of rover-frame rays (N, 3) with the scene; ``ground_texture`` (N,) is
         the terrain texture value where each ray meets the ground.
@@ -303,31 +328,20 @@ class _Tracer:
                 material[ok] = mat
                 shaded[ok] = shade
 
-            # body side: x^2 + y^2 = body_r^2, -L <= z <= 0
-            a = dx * dx + dy * dy
-            b = 2 * (ox * dx + oy * dy)
-            c = ox * ox + oy * oy - body_r * body_r
-            disc = b * b - 4 * a * c
-            root = np.sqrt(np.where(disc > 0, disc, np.nan))
-            best = inf.copy()
-            for t_side in ((-b - root) / (2 * a), (-b + root) / (2 * a)):
-                z = oz + t_side * dz
-                good = (t_side > 0) & (z <= 0) & (z >= -BODY_LENGTH_M) & (t_side < best)
-                best = np.where(good, t_side, best)
-            hits[BODY_SIDE] = best
-            side = np.isfinite(best)
-            if side.any():
-                nrm = np.stack([ox[side] + best[side] * dx[side],
-                                oy[side] + best[side] * dy[side], np.zeros(side.sum())],
-                               axis=1) / body_r
-                radiances[BODY_SIDE, side] = self._lit(cond.body_dn, nrm)
-
-            # body back cap z = -L
-            t = (-BODY_LENGTH_M - oz) / dz
-            px, py = ox + t * dx, oy + t * dy
-            ok = (t > 0) & (px * px + py * py < body_r * body_r)
-            hits[BODY_BACK] = np.where(ok, t, inf)
+            # the body lies behind the face plane: a ray that meets the face disc from the
+            # front cannot reach it first, so only the other rays are traced against it
+            hits[BODY_SIDE] = inf
+            hits[BODY_BACK] = inf
             radiances[BODY_BACK] = 0.5 * cond.body_dn
+            rest = np.flatnonzero(~(ok & (oz > 0)))
+            if rest.size:
+                hits[BODY_SIDE, rest], radiances[BODY_SIDE, rest] = self._body_side(
+                    o[rest], d[rest])
+                # back cap z = -L
+                t = (-BODY_LENGTH_M - oz[rest]) / dz[rest]
+                px, py = ox[rest] + t * dx[rest], oy[rest] + t * dy[rest]
+                back = (t > 0) & (px * px + py * py < body_r * body_r)
+                hits[BODY_BACK, rest] = np.where(back, t, np.inf)
 
             # cable: a cylinder lying over the face
             hits[CABLE] = inf
@@ -459,10 +473,11 @@ def _render_box(camera_model, scene: _Tracer, box: PixelBox, texture: np.ndarray
 
     Pass 1 traces a half-pixel lattice (each pixel's centre, corners and edge midpoints).
     A pixel whose nine points all lie on one surface class (no sharp edge crosses it) gets
-    their trapezoid-rule mean; every other pixel, and its neighbours, is supersampled with
-    n x n samples (pass 2). Sample rays are bilinear interpolations of the model's rays at
-    pixel centres; the ground texture at a sample is interpolated from the per-pixel
-    ``texture`` (H, W), which is band-limited to the pixel footprint (terrain.py).
+    their trapezoid (ground) or Simpson (instrument) mean; every other pixel, and its four
+    edge neighbours, is supersampled with n x n samples (pass 2). Sample rays are bilinear
+    interpolations of the model's rays at pixel centres; the ground texture at a sample is
+    interpolated from the per-pixel ``texture`` (H, W), which is band-limited to the pixel
+    footprint (terrain.py).
     ``adaptive=False`` supersamples every pixel of the box (the reference)."""
     n = box.samples_per_axis
     width, height = box.x_stop - box.x_start, box.y_stop - box.y_start
@@ -492,20 +507,28 @@ def _render_box(camera_model, scene: _Tracer, box: PixelBox, texture: np.ndarray
         radiance_1[first:first + rows.size] = rad.reshape(rows.size, -1)
         class_1[first:first + rows.size] = cls.reshape(rows.size, -1)
 
-    weights = np.array([0.25, 0.5, 0.25])
-    out = np.zeros((height, width))
+    # the ground texture is bilinear between pixel centres (kinked at the centre lines): the
+    # trapezoid rule integrates it exactly; the instrument's smooth shading (glare lobe,
+    # body, cable) is integrated to fourth order by Simpson's rule on the same points
+    trapezoid = np.array([0.25, 0.5, 0.25])
+    simpson = np.array([1.0, 4.0, 1.0]) / 6.0
+    mean_trapezoid = np.zeros((height, width))
+    mean_simpson = np.zeros((height, width))
     uniform = np.ones((height, width), dtype=bool)
     centre_class = class_1[1::2, 1::2]
     for dy in range(3):
         for dx in range(3):
             rad = radiance_1[dy:dy + 2 * height:2, dx:dx + 2 * width:2]
-            out += weights[dy] * weights[dx] * rad
+            mean_trapezoid += trapezoid[dy] * trapezoid[dx] * rad
+            mean_simpson += simpson[dy] * simpson[dx] * rad
             uniform &= class_1[dy:dy + 2 * height:2, dx:dx + 2 * width:2] == centre_class
+    out = np.where(centre_class // 16 == GROUND, mean_trapezoid, mean_simpson)
+    # an edge that bulges into a pixel between two of its border points also crosses the
+    # pixel that shares that border: supersample the edge-sharing neighbours too
     padded = np.pad(~uniform, 1)
-    mixed = np.zeros_like(uniform)
-    for dy in range(3):
-        for dx in range(3):
-            mixed |= padded[dy:dy + height, dx:dx + width]
+    mixed = ~uniform
+    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
+        mixed |= padded[dy:dy + height, dx:dx + width]
 
     # pass 2: n x n samples in every pixel near an edge
     line_idx, sample_idx = np.nonzero(mixed)

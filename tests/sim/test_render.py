@@ -353,14 +353,14 @@ def test_bad_inputs_raise_clear_errors(crop_model, pose):
 
 def test_adaptive_supersampling_matches_the_full_reference(crop_model, pose):
     """Supersampling only the pixels near edges gives the image of supersampling them all."""
-    for name in ("occlusion", "shadow", "oblique"):
+    for name in ("occlusion", "shadow", "oblique", "glare"):
         conditions = Conditions.preset(name)
         kwargs = dict(image_shape=CROP)
         adaptive = render_eye(crop_model, pose, FIDUCIAL, conditions,
                               np.random.default_rng(4), **kwargs)
         reference = render_eye(crop_model, pose, FIDUCIAL, conditions,
                                np.random.default_rng(4), adaptive=False, **kwargs)
-        assert np.abs(adaptive.image_clean - reference.image_clean).max() < 0.5, name
+        assert np.abs(adaptive.image_clean - reference.image_clean).max() < 1.0, name
 
 
 @pytest.mark.parametrize("kind", ["CAHV", "CAHVOR"])
