@@ -210,7 +210,7 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
     if history is not None:
         neighbours = history.corrections_near(
             doc.vehicle, doc.command.position_m, config.checks.vicinity_radius_m,
-            before_sol=doc.sol + 1, exclude_product_ids=doc.correction.observations,
+            before_sol=doc.sol, exclude_product_ids=doc.correction.observations,
             limit=VICINITY_MAX_NEIGHBOURS)
     vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)
     if history is None:
