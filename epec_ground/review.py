@@ -320,6 +320,9 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
         return ReviewResult(path, None, False, (digest_check,), None, tuple(notes))
     arm = load_arm(doc.vehicle) if arm is None else load_arm(arm)
     checks = [digest_check, *command_checks(doc, arm, config, history)]
+    if history is not None and digest_check.passed:
+        for earlier in history.approvals(doc.digest):
+            notes.append(f"already approved by {earlier.reviewer} at {earlier.approved_utc}")
     diff = None
     if against is not None:
         try:

@@ -150,6 +150,8 @@ def test_approve_then_diff_against_last_approved(tmp_path):
     assert approval.approved_utc.endswith("Z")
     with History.open(history) as h:
         assert h.last_approved("MER1", "T1").digest == approval.uplink_digest
+    again = run(first, "--history", history)
+    assert again.exit_code == 0 and "already approved by A. Reviewer" in again.output
 
     second = make_uplink(tmp_path / "MER1_sol0700_T1.yaml", sol=700,
                          correction_m=(0.0031, -0.0012, 0.0024), observations=("L700", "R700"))
