@@ -137,9 +137,11 @@ def at_target_command(seed, members, set_names, omit, vehicle, as_json):
               show_default=True, help="Target grid spacing in metres.")
 @click.option("--set", "set_names", multiple=True, type=click.Choice(_SET_NAMES),
               help="Error set(s) (default: all nine).")
+@click.option("--omit", multiple=True, type=click.Choice(list(ERROR_KINDS)),
+              help="Leave one kind of error out of every set (ablation; repeatable).")
 @click.option("--vehicle", default="MER1", show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the fits as JSON on stdout.")
-def locality_command(out_dir, seed, members, spacing_m, set_names, vehicle, as_json):
+def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle, as_json):
     """Paper Figure 9: final error against distance from where the correction was computed."""
 
     def run():
@@ -148,7 +150,8 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, vehicle, as_j
 
         models = mer_models(vehicle)
         workspace, curves = figure_9(models, seed=seed, members=members,
-                                     sets=list(set_names) or None, spacing_m=spacing_m)
+                                     sets=list(set_names) or None, spacing_m=spacing_m,
+                                     omit=omit)
         png, table = write_locality(out_dir, workspace, curves)
         summary = {
             "png": str(png), "csv": str(table), "targets": len(workspace.targets_m),

@@ -448,34 +448,52 @@ class LocalityCurve:
     mean_final_error_m: np.ndarray  # (L, K)
     uncorrected_mean_m: float
     fit_degree: int
-    fit_coefficients: np.ndarray  # highest power first (numpy.polyfit)
+    fit_coefficients: np.ndarray  # highest power first (numpy.polyfit), metres
+    fit_max_distance_m: float     # the fit uses the points this close or closer
 
     def fitted(self, distance_m: np.ndarray) -> np.ndarray:
         return np.polyval(self.fit_coefficients, distance_m)
 
 
+#: Distances the Figure 9 trends are fitted over: the paper's plots span 0.1-0.4 m. Farther
+#: out (the opposite side of the workspace) the mean error grows more slowly than the
+#: quadratic, which would bend a fit over everything.
+FIT_MAX_DISTANCE_M = 0.40
+
+
 def locality(models: SimulationModels, error_set: ErrorSet, workspace: Workspace, members: int,
-             rng: np.random.Generator) -> LocalityCurve:
+             rng: np.random.Generator, fit_max_distance_m: float = FIT_MAX_DISTANCE_M
+             ) -> LocalityCurve:
     """Paper Figure 9 for one set (§4.2.4): the correction computed at each of the three
-    correction points, applied to every workspace target."""
+    correction points, applied to every workspace target; the trend (linear for arm-only
+    sets, quadratic otherwise) is fitted to the points within ``fit_max_distance_m``."""
     errors = draw_set_errors(error_set, members, rng)
     result = two_stage(models, errors, workspace.targets_m, workspace.approaches,
                        workspace.correction_points_m, workspace.correction_approaches)
     with np.errstate(invalid="ignore"):
         mean_final = np.nanmean(result.final_error_m, axis=0)  # (L, K)
     degree = 1 if not error_set.has_camera_errors else 2
-    finite = np.isfinite(mean_final)
-    coefficients = np.polyfit(result.distance_m[finite], mean_final[finite], degree)
+    used = np.isfinite(mean_final) & (result.distance_m <= fit_max_distance_m)
+    if np.count_nonzero(used) <= degree:
+        raise UnreachableError(f"set {error_set.name}: too few targets within "
+                               f"{fit_max_distance_m} m of the correction points to fit")
+    coefficients = np.polyfit(result.distance_m[used], mean_final[used], degree)
     return LocalityCurve(error_set.name, error_set.label, result.distance_m, mean_final,
-                         float(np.nanmean(result.uncorrected_error_m)), degree, coefficients)
+                         float(np.nanmean(result.uncorrected_error_m)), degree, coefficients,
+                         float(fit_max_distance_m))
 
 
 def figure_9(models: SimulationModels, seed: int = 0, members: int = 100,
              sets: Sequence[str] | None = None, spacing_m: float = 0.10,
-             workspace: Workspace | None = None) -> tuple[Workspace, list[LocalityCurve]]:
-    """Figure 9 for the given sets (default all nine) over a workspace grid."""
+             workspace: Workspace | None = None, omit: Sequence[str] = ()
+             ) -> tuple[Workspace, list[LocalityCurve]]:
+    """Figure 9 for the given sets (default all nine) over a workspace grid; ``omit`` leaves
+    kinds of error out of every set (:func:`epec_ground.sim.perturb.without`)."""
+    from epec_ground.sim.perturb import without
+
     workspace = workspace_grid(models, spacing_m) if workspace is None else workspace
     names = list(TABLE_II) if sets is None else [TABLE_II[s].name for s in sets]
-    curves = [locality(models, TABLE_II[name], workspace, members, set_generator(seed, name))
+    curves = [locality(models, without(TABLE_II[name], omit), workspace, members,
+                       set_generator(seed, name))
               for name in names]
     return workspace, curves

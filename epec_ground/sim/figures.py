@@ -35,7 +35,7 @@ def locality_csv(workspace: Workspace, curves: Sequence[LocalityCurve]) -> str:
     writer.writerow(["set", "correction_point", "correction_x_m", "correction_y_m",
                      "correction_z_m", "target_index", "target_x_m", "target_y_m",
                      "target_z_m", "distance_m", "mean_final_error_m", "fitted_error_m",
-                     "fit_degree", "uncorrected_mean_m"])
+                     "fit_degree", "in_fit", "uncorrected_mean_m"])
     for curve in curves:
         for l, point in enumerate(workspace.correction_points_m):
             for k, target in enumerate(workspace.targets_m):
@@ -44,6 +44,7 @@ def locality_csv(workspace: Workspace, curves: Sequence[LocalityCurve]) -> str:
                                  *(f"{v:.4f}" for v in target), f"{d:.6f}",
                                  f"{curve.mean_final_error_m[l, k]:.9f}",
                                  f"{float(curve.fitted(d)):.9f}", curve.fit_degree,
+                                 int(d <= curve.fit_max_distance_m),
                                  f"{curve.uncorrected_mean_m:.9f}"])
     return buffer.getvalue()
 
@@ -59,7 +60,8 @@ def locality_figure(workspace: Workspace, curves: Sequence[LocalityCurve]) -> by
 
     fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), constrained_layout=True)
     max_distance = float(max(np.nanmax(c.distance_m) for c in curves)) if curves else 0.5
-    line = np.linspace(0.0, max_distance, 100)
+    fit_range = max((c.fit_max_distance_m for c in curves), default=0.4)
+    line = np.linspace(0.0, min(fit_range, max_distance), 100)
     for ax, (group, title) in zip(axes, _GROUPS):
         in_group = [c for c in curves if c.set.startswith(group)]
         for curve in in_group:
@@ -72,6 +74,8 @@ def locality_figure(workspace: Workspace, curves: Sequence[LocalityCurve]) -> by
                     label=f"{curve.label}: {_fit_text(curve)}")
         for l, name in enumerate(workspace.correction_names):
             ax.scatter([], [], marker=_MARKERS[l % 3], color="black", label=name, s=20)
+        ax.axvline(fit_range, color="gray", linestyle=":", linewidth=1,
+                   label=f"fitted over d <= {fit_range:g} m (paper's range)")
         ax.plot([], [], " ", label="fits: e in mm, d in m")
         ax.set_title(title)
         ax.set_xlabel("distance from the correction vector's location (m)")
