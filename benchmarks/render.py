@@ -41,10 +41,10 @@ def _models():
 def _timed_pair(left, right, pose, conditions, adaptive, cold=False):
     if cold:
         terrain.clear_cache()
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     pair = render_pair(left, right, pose, FiducialConfig(), conditions,
                        np.random.default_rng(0), adaptive=adaptive)
-    return pair, time.perf_counter() - start
+    return pair, time.perf_counter() - start, time.process_time() - start_cpu
 
 
 def main() -> None:
@@ -57,26 +57,30 @@ def main() -> None:
     ]:
         pose = face_on_pose(left, pixel, range_m)
         conditions = Conditions.preset(name)
-        _, cold_s = _timed_pair(left, right, pose, conditions, True, cold=True)
+        _, cold_s, _ = _timed_pair(left, right, pose, conditions, True, cold=True)
         warm = [_timed_pair(left, right, pose, conditions, True) for _ in range(REPEATS)]
         ref = [_timed_pair(left, right, pose, conditions, False) for _ in range(REPEATS)]
-        adaptive_pair, adaptive_s = warm[0][0], min(t for _, t in warm)
-        reference_pair, reference_s = ref[0][0], min(t for _, t in ref)
+        adaptive_pair, adaptive_s = warm[0][0], min(t for _, t, _ in warm)
+        adaptive_cpu = min(c for _, _, c in warm)
+        reference_pair, reference_s = ref[0][0], min(t for _, t, _ in ref)
+        reference_cpu = min(c for _, _, c in ref)
         box = adaptive_pair.left.roi
         diff = np.abs(adaptive_pair.left.image_clean - reference_pair.left.image_clean).max()
         rows.append([label, f"{box.x_stop - box.x_start}x{box.y_stop - box.y_start}",
-                     f"{cold_s:.2f}", f"{adaptive_s:.2f}", f"{reference_s:.2f}",
-                     f"{reference_s / adaptive_s:.1f}x", f"{diff:.2f}"])
+                     f"{cold_s:.2f}", f"{adaptive_s:.2f} ({adaptive_cpu:.2f})",
+                     f"{reference_s:.2f} ({reference_cpu:.2f})",
+                     f"{reference_cpu / adaptive_cpu:.1f}x", f"{diff:.2f}"])
     body = (
         "One stereo pair, 1024 x 1024 per eye, 8 x 8 samples per pixel near edges, "
-        f"best of {REPEATS} (seconds, whole pair including noise). *Cold*: the first pair "
+        f"best of {REPEATS}: wall-clock seconds for the whole pair including noise, CPU "
+        "seconds of all threads in parentheses. *Cold*: the first pair "
         "for a camera (per-pixel rays and ground texture computed, then cached). "
         "*Reference*: every pixel of the box around the instrument supersampled. "
         "*Max diff*: largest |adaptive - reference| of the left clean image (DN). "
         f"Load average during the run: {os.getloadavg()[0]:.1f} (the machine is shared, "
         "so wall-clock figures vary with it).\n\n"
         + markdown_table(["pose", "box (px)", "cold pair (s)", "warm pair, adaptive (s)",
-                          "warm pair, reference (s)", "speed-up", "max diff (DN)"], rows)
+                          "warm pair, reference (s)", "CPU speed-up", "max diff (DN)"], rows)
     )
     print(body)
     write_section("render", "Hazcam renderer (epec_ground.sim.render)",
