@@ -174,8 +174,9 @@ _NOMINAL_EDGE_SIGNAL_DN = 0.5 * (800.0 * 2.5 + 800.0)
 
 
 def _noise_for_snr(snr: float, read_share: float) -> dict[str, float]:
-    """Read and shot noise giving ``snr`` at the nominal ring edge, with ``read_share`` of
-    the sigma (in quadrature-free terms: read sigma = share * total sigma) from read noise."""
+    """Read and shot noise giving ``snr`` at the nominal ring edge: the total sigma is
+    step / snr, the read-noise sigma ``read_share`` times it, shot noise the rest (in
+    quadrature)."""
     sigma = _NOMINAL_STEP_DN / snr
     read = read_share * sigma
     shot = math.sqrt((sigma**2 - read**2) / _NOMINAL_EDGE_SIGNAL_DN)
