@@ -16,6 +16,7 @@ Run: ``.venv/bin/python benchmarks/trend.py [--records 100000] [--queries 1000]`
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -169,13 +170,22 @@ def main() -> None:
             trend_times.append(time.perf_counter() - t0)
             assert result.exit_code == 0, result.output
         import json
+        import subprocess
 
+        command = [str(Path(sys.executable).with_name("epec-trend")), "--history",
+                   str(grid_db), "--out", str(out)]
+        process_times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            subprocess.run(command, check=True, capture_output=True)
+            process_times.append(time.perf_counter() - t0)
         report = json.loads(result.output)
         flags = report["drift"]
         drift_hit = [f for f in flags if f["vehicle"] == DRIFT_VEHICLE and f["component"] == "z"
                      and f["direction"] == "+"]
         print(f"build {build_s:.1f} s (rtree {build_rtree_s:.1f} s); epec-trend "
-              f"{min(trend_times):.2f} s; drift flags {len(flags)} "
+              f"{min(trend_times):.2f} s in-process, {min(process_times):.2f} s as a "
+              f"process; drift flags {len(flags)} "
               f"({len(drift_hit)} on the injected +z step)")
 
     body = (
@@ -186,10 +196,16 @@ def main() -> None:
         "(`checks.vicinity_radius_m`). Times are per query.\n\n"
         + markdown_table(["vicinity query (MER1 half of the history)", "queries",
                           "median (ms)", "p95 (ms)", "neighbours returned"], rows)
-        + "\n\nThe grid-cell covering index beats SQLite's R*Tree here: an R*Tree visit costs "
-        "more per candidate than a covering B-tree range, and a few (x, y) columns of cells "
-        "bound the candidates as tightly. The R*Tree stays available "
-        "(`History.open(path, spatial_index=\"rtree\")`) for comparison.\n\n"
+        + "\n\nThe baselines ran the first 50 of the query points (hence their different "
+        "neighbour mean). With a limit (the review's vicinity check) the grid-cell covering "
+        "index is the fastest: its box grows from half a cell, and a covering B-tree range "
+        "costs less per candidate than an R*Tree visit; asked for every neighbour within "
+        "the radius, both indexes spend their time building the ~700 Python records, and "
+        "numpy over rows already in memory is quicker once those rows are loaded "
+        f"({load_s:.2f} s). The R*Tree stays available "
+        "(`History.open(path, spatial_index=\"rtree\")`) for comparison. "
+        f"Load average during the run: {os.getloadavg()[0]:.1f} on 2 cores shared with "
+        "other work, so p95 figures include scheduling stalls.\n\n"
         + markdown_table(["step", "seconds"], [
             ["build the history (record_sol per vehicle and sol, grid index)",
              f"{build_s:.1f}"],
@@ -197,6 +213,8 @@ def main() -> None:
             ["read all accepted corrections as arrays", f"{load_s:.2f}"],
             ["`epec-trend --json` end to end (best of 3): read, statistics, CUSUM, "
              "trend.png, field.png, trend.csv", f"{min(trend_times):.2f}"],
+            ["`epec-trend` as a new process (interpreter start and imports included, "
+             "table output, best of 3)", f"{min(process_times):.2f}"],
         ])
         + f"\n\nDrift flags raised: {len(flags)}; on the injected +{DRIFT_STEP_M * 1e3:.0f} mm "
         f"z step of {DRIFT_VEHICLE} from sol {DRIFT_FROM_SOL}: {len(drift_hit)} region(s)"
