@@ -132,18 +132,33 @@ def speedup(dirs: list[Path], work: Path) -> dict[int, float]:
     from epec_ground.history import History
     from epec_ground.pipeline import SolJob, process_sols
 
-    seconds, files = {}, {}
+    seconds, files, measured_at = {}, {}, {}
     for workers in (1, 2):
         out = work / f"workers{workers}"
         jobs = [SolJob(str(d), out_base=str(out)) for d in dirs]
         with History.open(work / f"workers{workers}.sqlite") as history:
             t0 = time.perf_counter()
-            process_sols(jobs, "MER1", EpecConfig(), history, workers=workers)
+
+            def on_measured(job, item, workers=workers, t0=t0):
+                measured_at[workers] = time.perf_counter() - t0
+
+            process_sols(jobs, "MER1", EpecConfig(), history, workers=workers,
+                         on_measured=on_measured)
             seconds[workers] = time.perf_counter() - t0
         files[workers] = {p.relative_to(out).as_posix(): p.read_bytes()
                           for p in out.rglob("*.yaml")}
+    # Amdahl: stage 1 (read, detect, pictures) runs in the workers, stage 2 in the parent.
+    seconds["stage1_serial"] = measured_at[1]
+    seconds["stage2_serial"] = seconds[1] - measured_at[1]
     if files[1] != files[2]:
-        raise SystemExit("--workers 2 wrote different uplink files than the serial run")
+        import difflib
+
+        name = next(k for k in sorted(set(files[1]) | set(files[2]))
+                    if files[1].get(k) != files[2].get(k))
+        diff = difflib.unified_diff(files[1].get(name, b"").decode().splitlines(),
+                                    files[2].get(name, b"").decode().splitlines(), lineterm="")
+        raise SystemExit(f"--workers 2 wrote different uplink files than the serial run: "
+                         f"{name}\n" + "\n".join(list(diff)[:30]))
     return seconds
 
 
@@ -151,7 +166,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=20)
     parser.add_argument("--sols", type=int, default=4)
-    parser.add_argument("--pairs-per-sol", type=int, default=5)
+    parser.add_argument("--pairs-per-sol", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--no-write", action="store_true", help="print, do not update docs")
     args = parser.parse_args(argv)
@@ -177,8 +192,11 @@ def main(argv=None) -> int:
     rows.append(["**end to end (`process_sol`)**", f"**{total:.2f}**",
                  f"**{1000 * total / args.pairs:.0f}**"])
     n_pairs = args.sols * args.pairs_per_sol
-    speed_rows = [[f"{w} ({'serial baseline' if w == 1 else 'processes'})", f"{s:.2f}",
-                   f"{workers[1] / s:.2f}x"] for w, s in workers.items()]
+    speed_rows = [[f"{w} ({'serial baseline' if w == 1 else 'processes'})", f"{workers[w]:.2f}",
+                   f"{workers[1] / workers[w]:.2f}x"] for w in (1, 2)]
+    stage1, stage2 = workers["stage1_serial"], workers["stage2_serial"]
+    bound = workers[1] / (stage1 / 2 + stage2)
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     body = (
         f"One synthetic Opportunity sol of {args.pairs} stereo pairs (1024x1024 front hazcam "
         f"EDRs from `SyntheticRover`, combined-1 errors, {args.pairs} targets), best of "
@@ -188,9 +206,13 @@ def main(argv=None) -> int:
         + f"\n\nMission reprocessing: {args.sols} sols of {args.pairs_per_sol} pairs "
         f"({n_pairs} pairs) through `process_sols`, measuring in worker processes (spawn) "
         "and writing each sol's history transaction in sol order in the parent. The uplink "
-        "files of both runs are byte-identical (checked). The machine is shared, so the "
-        "figures move by 10-20 % from run to run.\n\n"
-        + markdown_table(["--workers", "seconds", "speed-up"], speed_rows))
+        "files of both runs are byte-identical (checked).\n\n"
+        + markdown_table(["--workers", "seconds", "speed-up"], speed_rows)
+        + f"\n\nIn the serial run the worker stage took {stage1:.2f} s and the parent stage "
+        f"{stage2:.2f} s, so two free cores would give at most {bound:.2f}x (Amdahl). The "
+        f"machine is shared with other jobs (load average {load} on {os.cpu_count()} "
+        "cores while this ran): with no idle core, a second process cannot run faster, and "
+        "the wall-clock speed-up measured here is a lower bound.")
     print(body)
     if not args.no_write:
         write_section("pipeline", "Pipeline: epec-correct end to end",
