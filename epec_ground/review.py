@@ -31,6 +31,7 @@ correction changes, and the checks whose outcome changed.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -182,6 +183,21 @@ def check_recorded(doc: UplinkDocument) -> Check:
     return Check("recorded_checks", not bad, float(len(bad)), 0.0, detail)
 
 
+_UPLINK_NAME_RE = re.compile(r"[A-Za-z0-9.\-]+_sol\d+_[A-Za-z0-9_.\-]+\.yaml")
+
+
+def check_file_name(path: Path, doc: UplinkDocument) -> Check | None:
+    """A failed ``file_name`` check when the file is named as the uplink of another command
+    (``MER1_sol0100_T2.yaml`` holding T1's: a copy or rename that makes a person send the
+    wrong command); None when the name is its own or not an uplink name at all."""
+    expected = f"{doc.vehicle}_sol{int(doc.sol):04d}_{doc.target_id}.yaml"
+    if path.name == expected or not _UPLINK_NAME_RE.fullmatch(path.name):
+        return None
+    return Check("file_name", False, None, None,
+                 f"named {path.name} but holds the command of {expected} (vehicle "
+                 f"{doc.vehicle}, sol {doc.sol}, target {doc.target_id})")
+
+
 def check_command_point(doc: UplinkDocument) -> Check:
     """``position_m == designated_position_m + correction_m`` (SPEC §1), to 1 nm."""
     expected = _vec(doc.designated_position_m) + _vec(doc.correction.correction_m)
@@ -320,6 +336,9 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
         return ReviewResult(path, None, False, (digest_check,), None, tuple(notes))
     arm = load_arm(doc.vehicle) if arm is None else load_arm(arm)
     checks = [digest_check, *command_checks(doc, arm, config, history)]
+    misnamed = check_file_name(path, doc)
+    if misnamed is not None:
+        checks.append(misnamed)
     if history is not None and digest_check.passed:
         for earlier in history.approvals(doc.digest):
             notes.append(f"already approved by {earlier.reviewer} at {earlier.approved_utc}")
