@@ -187,7 +187,7 @@ _VOLATILE_COLUMNS = {"id", "recorded_utc"}
 def history_rows(path: Path, *, relative_paths: bool = True) -> dict[str, list[tuple]]:
     """Every row of the history's tables, without row ids and recording times (and with
     uplink paths reduced to the file name when ``relative_paths``), sorted."""
-    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    conn = sqlite3.connect(path)
     try:
         rows = {}
         for table in ("observations", "uplinks", "approvals", "verifications"):
@@ -208,7 +208,7 @@ def history_rows(path: Path, *, relative_paths: bool = True) -> dict[str, list[t
 
 def sols_in_history(path: Path) -> dict[int, int]:
     """Observation rows per sol."""
-    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    conn = sqlite3.connect(path)
     try:
         return dict(conn.execute("SELECT sol, count(*) FROM observations GROUP BY sol"))
     finally:
