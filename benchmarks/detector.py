@@ -13,11 +13,12 @@ rotation), so the search does real work. Every detector searches the same window
 
 Reported per condition: success rate (centre within 1 px of truth), RMS and 95th
 percentile of the centre error of EPEC's detector and of three OpenCV baselines (see
-``detector_baselines``); the Cramér-Rao lower bound of the centre (Fisher information
-``Σ ∇I ∇Iᵀ / σ²`` of the noise-free render inside the ring's neighbourhood, σ² the
-render's per-pixel noise variance plus 1/12 DN² of quantization, CRB = sqrt(trace(F⁻¹)))
-and the ratio of EPEC's RMS to its RMS over the images; median time per eye of EPEC's
-detector and of the NCC baseline including the rendering of its template.
+``detector_baselines``); the Cramér-Rao lower bound of the centre, sqrt(trace(F⁻¹)) with
+the Fisher information ``F = Σ ∂μ/∂c ∂μ/∂cᵀ / σ²`` from noise-free renders of the same
+scene with the ring centre moved ±0.2 px, over the ring's neighbourhood (σ² the render's
+per-pixel noise variance plus 1/12 DN² of quantization), and the ratio of EPEC's RMS to
+it; median time per eye of EPEC's detector and of the NCC baseline including the
+rendering of its template.
 
 False positives: negatives of four kinds (ring absent from the face, ring more than half
 occluded, arm far from its predicted pose so the ring is outside the window, arm out of
@@ -43,75 +44,64 @@ from _report import markdown_table, write_section  # noqa: E402
 from detector_baselines import ellipse_fit_centre, hough_centre, ncc_centre  # noqa: E402
 
 from camera_models import load_model  # noqa: E402
+from epec_ground.cli.tune import (  # noqa: E402
+    SYNTHETIC_NEGATIVES,
+    kinematic_error,
+    negative_scene,
+    random_true_pose,
+    render_scene,
+    thresholds_off,
+)
 from epec_ground.config import EpecConfig  # noqa: E402
 from epec_ground.fiducial import detect_ring, pose_through_pixel  # noqa: E402
 from epec_ground.fiducial.template import project_circles_px  # noqa: E402
 from epec_ground.fiducial.tune import LabelledSet, passes, tune_thresholds  # noqa: E402
 from epec_ground.sim.conditions import Conditions  # noqa: E402
-from epec_ground.sim.render import (  # noqa: E402
-    axis_angle_matrix,
-    crop_camera_model,
-    face_on_pose,
-    render_eye,
-    tilted_pose,
-)
+from epec_ground.sim.render import crop_camera_model, render_eye  # noqa: E402
+
+NEGATIVES = SYNTHETIC_NEGATIVES
 
 REPO = Path(__file__).resolve().parents[1]
 PRODUCT = REPO.parent / "shared" / "data" / "mer" / "1F483288473EFFCMUFP1214L0M1.IMG"
 CONDITIONS = ("clean", "noise", "heavy_noise", "blur", "glare", "shadow", "occlusion",
               "low_contrast", "exposure_low", "exposure_high", "oblique")
-NEGATIVES = ("no_ring", "occluded_majority", "far_from_prediction", "out_of_view")
+NOISE_DOMINATED = ("noise", "heavy_noise", "low_contrast", "exposure_low")
 TARGET_RMS_PX = {"glare": 0.1, "shadow": 0.1, "occlusion": 0.1}
-IMAGE_SHAPE = (1024, 1024)
-CROP = 160
-GROUND_Z_M = 0.29
-POSITION_ERROR_M = 0.006
-ROTATION_ERROR_RAD = np.radians(0.5)
 CORRECT_PX = 1.0
+CRB_STEP_PX = 0.2
 BASELINES = {"fitEllipse": ellipse_fit_centre, "NCC": ncc_centre, "HoughCircles": hough_centre}
 
 
-def random_true_pose(camera, rng: np.random.Generator, tilt_max_rad: float) -> np.ndarray:
-    """A face 0.5-1.0 m away along a random in-image ray, above the ground, tilted."""
-    while True:
-        pixel = rng.uniform(110, 1024 - 110, 2)
-        distance = rng.uniform(0.5, 1.0)
-        pose = face_on_pose(camera, pixel, distance, roll_rad=rng.uniform(-np.pi, np.pi))
-        if pose[2, 3] <= GROUND_Z_M - 0.08:
-            axis = rng.uniform(-np.pi, np.pi)
-            return tilted_pose(pose, rng.uniform(0, tilt_max_rad),
-                               (np.cos(axis), np.sin(axis), 0.0))
+def cramer_rao_px(camera, eye, origin) -> float:
+    """sqrt(trace(F^-1)) of the 2-D ring centre for one rendered image.
 
-
-def kinematic_error(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """The pose as the arm's kinematics would predict it: ~1 cm and 0.5 deg off."""
-    out = pose.copy()
-    out[:3, 3] += rng.normal(0.0, POSITION_ERROR_M, 3)
-    out[:3, :3] = axis_angle_matrix(rng.normal(size=3), rng.normal(0, ROTATION_ERROR_RAD)) \
-        @ pose[:3, :3]
-    return out
-
-
-def render_full(camera, pose, conditions, rng, crop_centre_px):
-    """Render a CROP x CROP box around ``crop_centre_px`` and paste it in a full frame."""
-    origin = np.clip(np.floor(crop_centre_px) - CROP // 2, 0, IMAGE_SHAPE[0] - CROP)
-    eye = render_eye(crop_camera_model(camera, origin), pose, CONFIG.fiducial, conditions, rng,
-                     image_shape=(CROP, CROP))
-    frame = np.zeros(IMAGE_SHAPE, dtype=np.uint16)
-    x0, y0 = origin.astype(int)
-    frame[y0:y0 + CROP, x0:x0 + CROP] = eye.image_dn
-    return frame, eye, origin
-
-
-def cramer_rao_px(camera_crop, eye) -> float:
-    """sqrt(trace(F^-1)) of the 2-D centre from the noise-free render (module doc)."""
-    gy, gx = np.gradient(eye.image_clean)
+    ``F = Σ ∂μ/∂c ∂μ/∂cᵀ / σ²`` with ``∂μ/∂c`` the derivative of the noise-free render with
+    respect to the image position of the ring centre, by central differences of noise-free
+    renders of the same scene with the tool moved so that its centre moves ±CRB_STEP_PX in
+    x and in y, summed over the ring's neighbourhood (inside the circle half-way between the
+    ring and the face's edge: the information the ring carries, which is what the detector
+    uses), and σ² the render's per-pixel noise variance plus 1/12 DN² of quantization."""
+    crop_camera = crop_camera_model(camera, origin)
+    noise_free = eye.conditions.replace(read_noise_dn=0.0, shot_noise_scale=0.0, tilt_rad=0.0)
+    derivatives = []
+    for axis in (np.array([1.0, 0.0]), np.array([0.0, 1.0])):
+        images = []
+        for sign in (1.0, -1.0):
+            pose = pose_through_pixel(crop_camera, eye.rover_T_tool,
+                                      eye.ring_center_px + sign * CRB_STEP_PX * axis)
+            images.append(render_eye(crop_camera, pose, CONFIG.fiducial, noise_free,
+                                     np.random.default_rng(0), image_shape=eye.image_dn.shape,
+                                     scene=eye.scene).image_clean)
+        derivatives.append((images[0] - images[1]) / (2 * CRB_STEP_PX))
+    # the ring's information only: pixels within half-way from the ring to the face's edge
+    # (the face's outer edge and the bezel also move with the tool, but are not the ring)
     radius = 0.5 * (CONFIG.fiducial.outer_radius_m + CONFIG.fiducial.face_radius_m)
     theta = np.linspace(0, 2 * np.pi, 180, endpoint=False)
-    polygon = project_circles_px(camera_crop, eye.rover_T_tool, np.array([radius]), theta)[0]
-    mask = np.zeros(eye.image_clean.shape, np.uint8)
+    polygon = project_circles_px(crop_camera, eye.rover_T_tool, np.array([radius]), theta)[0]
+    mask = np.zeros(eye.image_dn.shape, np.uint8)
     cv2.fillPoly(mask, [np.round(polygon * 16).astype(np.int32)], 1, shift=4)
     weight = mask / (np.asarray(eye.noise_sigma_dn) ** 2 + 1.0 / 12.0)
+    gx, gy = derivatives
     fisher = np.array([[np.sum(weight * gx * gx), np.sum(weight * gx * gy)],
                        [np.sum(weight * gx * gy), np.sum(weight * gy * gy)]])
     return float(np.sqrt(np.trace(np.linalg.inv(fisher))))
@@ -122,7 +112,7 @@ def metric_row(det) -> dict:
             "peak_curvature": det.peak_curvature}
 
 
-def run_positives(camera, per_condition: int, rng) -> list[dict]:
+def run_positives(camera, per_condition: int, crb_per_condition: int, rng) -> list[dict]:
     rows = []
     for name in CONDITIONS:
         conditions = Conditions.preset(name)
@@ -130,24 +120,28 @@ def run_positives(camera, per_condition: int, rng) -> list[dict]:
             tilt_max = 0.0 if name == "oblique" else np.radians(60)
             true_pose = random_true_pose(camera, rng, tilt_max)
             centre_guess, _ = camera.project(true_pose[:3, 3])
-            frame, eye, origin = render_full(camera, true_pose, conditions, rng, centre_guess)
+            frame, eye, origin = render_scene(camera, true_pose, conditions, CONFIG.fiducial,
+                                              rng, centre_guess)
             truth = eye.ring_center_px + origin
             predicted = kinematic_error(eye.rover_T_tool, rng)
             row = {"kind": name, "index": index, "positive": True}
-            start = time.perf_counter()
+            wall, cpu = time.perf_counter(), time.process_time()
             det = detect_ring(frame, camera, predicted, CONFIG)
-            row["time_epec_s"] = time.perf_counter() - start
+            row["cpu_epec_s"] = time.process_time() - cpu
+            row["wall_epec_s"] = time.perf_counter() - wall
             row["error_epec"] = float(np.linalg.norm(det.center_px - truth))
             row["edge"] = det.at_window_edge
             row.update(metric_row(det))
             for label, method in BASELINES.items():
-                start = time.perf_counter()
+                wall, cpu = time.perf_counter(), time.process_time()
                 found = method(frame, camera, predicted, CONFIG.fiducial,
                                CONFIG.detector.search_window_px)
-                row[f"time_{label}_s"] = time.perf_counter() - start
+                row[f"cpu_{label}_s"] = time.process_time() - cpu
+                row[f"wall_{label}_s"] = time.perf_counter() - wall
                 row[f"error_{label}"] = np.inf if found is None else \
                     float(np.linalg.norm(found - truth))
-            row["crb_px"] = cramer_rao_px(crop_camera_model(camera, origin), eye)
+            row["crb_px"] = cramer_rao_px(camera, eye, origin) if index < crb_per_condition \
+                else np.nan
             row["offset_px"] = float(np.linalg.norm(truth - det.predicted_center_px))
             rows.append(row)
         print(f"  {name}: done", file=sys.stderr, flush=True)
@@ -159,26 +153,10 @@ def run_negatives(camera, count: int, rng) -> list[dict]:
     per_kind = int(np.ceil(count / len(NEGATIVES)))
     for kind in NEGATIVES:
         for index in range(per_kind):
-            true_pose = random_true_pose(camera, rng, np.radians(60))
-            centre, _ = camera.project(true_pose[:3, 3])
-            conditions = Conditions.preset("nominal")
-            if kind in ("no_ring", "occluded_majority"):
-                conditions = Conditions.preset(kind)
-                predicted_pose = kinematic_error(true_pose, rng)
-            else:
-                # the prediction is D px away: beyond the window for "far", elsewhere for
-                # "out_of_view" where the true tool is moved out of the rendered box
-                angle = rng.uniform(-np.pi, np.pi)
-                distance_px = rng.uniform(60, 90) if kind == "far_from_prediction" else 0.0
-                target = np.clip(centre + distance_px * np.array([np.cos(angle),
-                                                                  np.sin(angle)]), 110, 914)
-                predicted_pose = kinematic_error(pose_through_pixel(camera, true_pose, target),
-                                                 rng)
-                if kind == "out_of_view":
-                    true_pose = true_pose.copy()
-                    true_pose[:3, 3] += 0.4 * true_pose[:3, 0]
+            true_pose, predicted_pose, conditions = negative_scene(camera, kind, rng)
             predicted_centre, _ = camera.project(predicted_pose[:3, 3])
-            frame, eye, _ = render_full(camera, true_pose, conditions, rng, predicted_centre)
+            frame, _, _ = render_scene(camera, true_pose, conditions, CONFIG.fiducial, rng,
+                                       predicted_centre)
             det = detect_ring(frame, camera, predicted_pose, CONFIG)
             row = {"kind": kind, "index": index, "positive": False, "edge": det.at_window_edge}
             row.update(metric_row(det))
@@ -200,23 +178,28 @@ def stats(errors: np.ndarray) -> tuple[str, str, str]:
     return f"{100 * ok.mean():.1f}", rms, (f"{p95:.3f}" if np.isfinite(p95) else "none")
 
 
-def report(positives: list[dict], negatives: list[dict], command: str) -> str:
+def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
     header = ["condition", "n", "EPEC ok %", "EPEC RMS px", "EPEC p95 px"]
     for label in BASELINES:
         header += [f"{label} ok %", f"{label} RMS px", f"{label} p95 px"]
-    header += ["CRB px", "RMS/CRB", "EPEC ms", "NCC ms"]
+    header += ["CRB px", "RMS/CRB", "EPEC ms cpu (wall)", "NCC ms cpu (wall)"]
     table = []
     for name in CONDITIONS:
         rows = [r for r in positives if r["kind"] == name]
         line = [name, len(rows), *stats(np.array([r["error_epec"] for r in rows]))]
         for label in BASELINES:
             line += list(stats(np.array([r[f"error_{label}"] for r in rows])))
-        crb = np.sqrt(np.mean([r["crb_px"] ** 2 for r in rows]))
+        crb = np.sqrt(np.nanmean([r["crb_px"] ** 2 for r in rows]))
         ours = np.array([r["error_epec"] for r in rows])
         rms = np.sqrt(np.mean(ours[ours < CORRECT_PX] ** 2))
-        line += [f"{crb:.4f}", f"{rms / crb:.1f}",
-                 f"{1e3 * np.median([r['time_epec_s'] for r in rows]):.1f}",
-                 f"{1e3 * np.median([r['time_NCC_s'] for r in rows]):.1f}"]
+        ratio = f"{rms / crb:.1f}" if name in NOISE_DOMINATED else f"({rms / crb:.0f})"
+
+        def ms(key, rows=rows):
+            return 1e3 * np.median([r[key] for r in rows])
+
+        line += [f"{crb:.4f}", ratio,
+                 f"{ms('cpu_epec_s'):.1f} ({ms('wall_epec_s'):.1f})",
+                 f"{ms('cpu_NCC_s'):.1f} ({ms('wall_NCC_s'):.1f})"]
         table.append(line)
 
     everything = positives + negatives
@@ -247,8 +230,12 @@ def report(positives: list[dict], negatives: list[dict], command: str) -> str:
 {np.median(offsets):.1f} px, 95th percentile {np.percentile(offsets, 95):.1f} px of image
 offset. "ok %": centre within {CORRECT_PX:g} px of truth; RMS over those, p95 over all
 (`none`: the method returned nothing on more than 5 % of the images). Times are medians per
-eye on a 1024 x 1024 frame with a 64 px window (shared, loaded 2-core machine: compare
-the columns, not the absolute values).
+eye on a 1024 x 1024 frame with a 64 px window, CPU time of the process and (wall time):
+a shared 2-core machine with other jobs running, so compare the columns rather than the
+absolute values. NCC's time includes the rendering of its template at the predicted pose.
+CRB: RMS over the first {crb_n} images of each condition of the per-image bound
+sqrt(trace(F^-1)); RMS/CRB in parentheses where noise does not dominate (quantization
+only: the bound is not a useful reference there).
 
 {markdown_table(header, table)}
 
@@ -267,28 +254,25 @@ of the window is always rejected. On the odd-numbered scenes: false positives
 """
 
 
-CONFIG = EpecConfig()
+CONFIG = thresholds_off(EpecConfig())
 
 
 def main() -> None:
-    global CONFIG
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--per-condition", type=int, default=200)
+    parser.add_argument("--crb-per-condition", type=int, default=25)
     parser.add_argument("--negatives", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=2007)
     parser.add_argument("--no-write", action="store_true", help="print, do not write docs")
     args = parser.parse_args()
-    # thresholds off: the raw metrics are collected, then tuned here
-    CONFIG = EpecConfig.model_validate({"detector": {"min_score": 0, "min_contrast": 0,
-                                                     "max_aspect_error": 1e6,
-                                                     "min_peak_curvature": 0}})
     camera = load_model(PRODUCT)
     rng = np.random.default_rng(args.seed)
-    positives = run_positives(camera, args.per_condition, rng)
+    positives = run_positives(camera, args.per_condition, args.crb_per_condition, rng)
     negatives = run_negatives(camera, args.negatives, rng)
     command = (f".venv/bin/python benchmarks/detector.py --per-condition {args.per_condition} "
-               f"--negatives {args.negatives} --seed {args.seed}")
-    body = report(positives, negatives, command)
+               f"--crb-per-condition {args.crb_per_condition} --negatives {args.negatives} "
+               f"--seed {args.seed}")
+    body = report(positives, negatives, min(args.crb_per_condition, args.per_condition))
     print(body)
     if not args.no_write:
         write_section("detector", "Ring detector (paper §3.2)", command, body)

@@ -44,11 +44,12 @@ class DetectorConfig(_Section):
     search_window_px: int = Field(64, ge=4)
     subpixel_step_px: float = Field(0.25, gt=0)
     pyramid_levels: int = Field(2, ge=1)
+    coarse_points_per_circle: int = Field(16, ge=8)
     presmooth_sigma_px: float = Field(0.7, ge=0)
     reproject_iterations: int = Field(1, ge=0)
     scale_search_fraction: float = Field(0.04, ge=0, lt=0.5)
-    min_score: float = 0.0
-    min_contrast: float = 0.0
+    min_score: float = 0.45
+    min_contrast: float = 0.25
     max_aspect_error: float = Field(0.15, ge=0)
     min_peak_curvature: float = Field(0.0, ge=0)
 

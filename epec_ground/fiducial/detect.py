@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from epec_ground.config import EpecConfig
@@ -33,8 +32,8 @@ from epec_ground.fiducial.metrics import (
     peak_curvature,
     ring_contrast,
 )
-from epec_ground.fiducial.score import edge_sample_points, ring_scores
-from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, _crop, search_offset
+from epec_ground.fiducial.score import bilinear, edge_sample_points
+from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, Roi, search_offset
 from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
 
 
@@ -101,22 +100,19 @@ def _check_image(image_dn: np.ndarray) -> np.ndarray:
     return image
 
 
-def _range_search(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
-                  fraction: float, presmooth_sigma_px: float) -> float:
+def _range_search(roi: Roi, template: RingTemplate, edge_offset_px: float,
+                  fraction: float) -> float:
     """Best change of range (m) within ``±fraction`` of the template's range: eq. 3 at
-    five ranges (``RingTemplate.moved_along_ray``), a parabola through the best three."""
+    five ranges (``RingTemplate.moved_along_ray``), a parabola through the best three.
+    ``roi`` is the (smoothed) crop of the search."""
     deltas = fraction * template.range_m * np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
-    outer0, inner0 = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
-    reach = 2.0 + fraction * template.range_m * float(np.abs(template.edge_per_range_px).max())
-    roi = _crop(image, outer0, inner0, reach)
-    smoothed = cv2.GaussianBlur(roi.image, (0, 0), presmooth_sigma_px) \
-        if presmooth_sigma_px > 0 else roi.image
-    scores = np.empty(len(deltas))
-    for index, delta in enumerate(deltas):          # five ranges, each vectorized over points
-        outer, inner = edge_sample_points(template.moved_along_ray(delta).edge_px,
-                                          template.inward, edge_offset_px)
-        scores[index] = ring_scores(smoothed, outer - roi.origin_px, inner - roi.origin_px,
-                                    np.zeros((1, 2)))[0]
+    moved = [template.moved_along_ray(delta) for delta in deltas]
+    samples = [edge_sample_points(m.edge_px, m.inward, edge_offset_px) for m in moved]
+    outer = np.stack([o for o, _ in samples]) - roi.origin_px        # (5, 2K, 2)
+    inner = np.stack([i for _, i in samples]) - roi.origin_px
+    steps = bilinear(roi.image, outer[..., 0], outer[..., 1]) - \
+        bilinear(roi.image, inner[..., 0], inner[..., 1])
+    scores = np.einsum("sn,sn->s", steps, steps)
     best = int(np.argmax(scores))
     if 0 < best < len(deltas) - 1:
         left, mid, right = scores[best - 1:best + 2]
@@ -160,7 +156,8 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     search = dict(edge_offset_px=det_cfg.edge_offset_px, pyramid_levels=det_cfg.pyramid_levels,
                   subpixel_step_px=det_cfg.subpixel_step_px,
                   window_px=float(det_cfg.search_window_px),
-                  presmooth_sigma_px=det_cfg.presmooth_sigma_px)
+                  presmooth_sigma_px=det_cfg.presmooth_sigma_px,
+                  coarse_points_per_circle=det_cfg.coarse_points_per_circle)
     result = search_offset(image, predicted, **search)
     at_window_edge = result.at_window_edge
     template = predicted
@@ -173,11 +170,10 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         start = centre - template.center_px
         range_delta_m = 0.0
         if det_cfg.scale_search_fraction > 0:
-            range_delta_m = _range_search(image, template.shifted(start),
-                                          det_cfg.edge_offset_px, det_cfg.scale_search_fraction,
-                                          det_cfg.presmooth_sigma_px)
+            range_delta_m = _range_search(result.roi, template.shifted(start),
+                                          det_cfg.edge_offset_px, det_cfg.scale_search_fraction)
             template = template.moved_along_ray(range_delta_m)
-        result = search_offset(image, template, start_px=start, **search)
+        result = search_offset(image, template, start_px=start, roi=result.roi, **search)
         centre = template.center_px + result.offset_px
     scale = predicted.range_m / template.range_m
     placed = template.shifted(result.offset_px)

@@ -26,6 +26,7 @@ from epec_ground.fiducial.score import (
     edge_sample_points,
     noise_sigma_dn,
     normalized_scores,
+    sector_major,
 )
 from epec_ground.fiducial.template import RingTemplate
 
@@ -45,7 +46,8 @@ def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: 
                      noise_floor_dn: float) -> float:
     """Eq. 3 at the template's position, normalized by ``score.normalized_scores``."""
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
-    points = np.concatenate([outer, inner])
+    count = template.edge_px.shape[1]
+    points = np.concatenate([sector_major(outer, count), sector_major(inner, count)])
     values = bilinear(image, points[:, 0], points[:, 1])[None]
     return float(normalized_scores(values, template.edge_px.shape[1], noise_floor_dn)[0])
 

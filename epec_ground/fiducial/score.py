@@ -66,12 +66,23 @@ def sector_count(points_per_circle: int, most: int = 8) -> int:
     return max(d for d in range(1, most + 1) if points_per_circle % d == 0)
 
 
+def sector_major(points_px: np.ndarray, points_per_circle: int) -> np.ndarray:
+    """Reorder (2K, 2) edge samples (inner circle then outer, in angle order) so that the
+    sector index varies fastest within each circle, the layout ``normalized_scores`` reads."""
+    sectors = sector_count(points_per_circle)
+    per_sector = points_per_circle // sectors
+    grouped = points_px.reshape(2, sectors, per_sector, 2)
+    return grouped.transpose(0, 2, 1, 3).reshape(-1, 2)
+
+
 def normalized_scores(values: np.ndarray, points_per_circle: int,
                       noise_floor_dn: float) -> np.ndarray:
     """Eq. 3 made coherent and normalized by the local spread of the samples, per shift.
 
-    ``values`` (S, 4K): the samples of ``edge_sample_points`` (outer side then inner side,
-    each inner circle then outer circle, K points per circle) at S shifts. With the steps
+    ``values`` (S, 4K): the samples of ``edge_sample_points`` at S shifts, outer side then
+    inner side, each inner circle then outer circle, each circle's K points in
+    ``sector_major`` order (so that every reduction below runs over contiguous blocks).
+    With the steps
     ``d = I(p - δu) - I(p + δu)``::
 
         Σ_circles (Σ_p d)² / K  /  Σ_sectors (Σ_sector (I - mean_sector)² + n σ_f²)
@@ -90,8 +101,8 @@ def normalized_scores(values: np.ndarray, points_per_circle: int,
     steps = values[:, :half] - values[:, half:]
     per_circle = steps.reshape(-1, 2, points_per_circle).sum(axis=2)
     numerator = (per_circle * per_circle).sum(axis=1) / points_per_circle
-    # columns are ordered (side, circle, sector, point)
-    sums = values.reshape(-1, 4, sectors, per_sector).sum(axis=3).sum(axis=1)  # (S, sectors)
+    # columns are ordered (side, circle, point in sector, sector)
+    sums = values.reshape(-1, 4 * per_sector, sectors).sum(axis=1)           # (S, sectors)
     spread = np.einsum("sn,sn->s", values, values) - (sums * sums).sum(axis=1) / (4 * per_sector)
     return numerator / (spread + values.shape[1] * max(noise_floor_dn, 1e-6) ** 2)
 
@@ -111,12 +122,16 @@ def ring_scores_grid(image32: np.ndarray, outer_px: np.ndarray, inner_px: np.nda
     returns (len(shifts_y), len(shifts_x))."""
     sy, sx = np.meshgrid(np.asarray(shifts_y, np.float32), np.asarray(shifts_x, np.float32),
                          indexing="ij")
+    points_per_circle = len(outer_px) // 2
+    if noise_floor_dn is not None:
+        outer_px = sector_major(outer_px, points_per_circle)
+        inner_px = sector_major(inner_px, points_per_circle)
     points = np.concatenate([outer_px, inner_px]).astype(np.float32)       # (4K, 2)
     map_x = sx.reshape(-1, 1) + points[None, :, 0]
     map_y = sy.reshape(-1, 1) + points[None, :, 1]
     values = cv2.remap(image32, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     if noise_floor_dn is not None:
-        scores = normalized_scores(values, len(outer_px) // 2, noise_floor_dn)
+        scores = normalized_scores(values, points_per_circle, noise_floor_dn)
     else:
         half = len(outer_px)
         steps = values[:, :half] - values[:, half:]

@@ -29,12 +29,13 @@ from epec_ground.fiducial.score import (
     noise_sigma_dn,
     ring_scores,
     ring_scores_grid,
-    sector_count,
 )
 from epec_ground.fiducial.template import RingTemplate
 
 #: Noise floor of the normalized pixel-level score, in robust noise sigmas.
 NOISE_FLOOR_SIGMAS = 1.5
+#: Coarse-level maxima followed to full resolution: those within this fraction of the best.
+CANDIDATE_FRACTION = 0.8
 
 _STENCIL = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
 _SY, _SX = np.meshgrid(_STENCIL, _STENCIL, indexing="ij")
@@ -55,21 +56,27 @@ class SearchResult:
     score : eq. 3 at that shift (sum over edge points of squared steps, DN²).
     hessian : (2, 2) second derivatives of the score at the peak (DN² / px²).
     at_window_edge : the pixel-level maximum lay on the border of the search window.
+    roi : the crop searched, reusable by later refinements of the same detection.
     """
 
     offset_px: np.ndarray
     score: float
     hessian: np.ndarray
     at_window_edge: bool
+    roi: Roi
 
 
 @dataclass(frozen=True)
-class _Roi:
-    image: np.ndarray            # float64 crop at full resolution
-    origin_px: np.ndarray        # (x, y) of the crop's top-left pixel in the image
+class Roi:
+    """The (pre-smoothed) crop of the image that a search reads.
+
+    image : float64 crop at full resolution; origin_px : its top-left pixel (x, y)."""
+
+    image: np.ndarray
+    origin_px: np.ndarray
 
 
-def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float) -> _Roi:
+def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float) -> Roi:
     points = np.concatenate([outer, inner])
     height, width = image.shape
     lo = np.floor(points.min(axis=0) - reach_px - 2).astype(int)
@@ -79,7 +86,7 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     if np.any(hi - lo < 4):
         raise DetectionError("the search window around the predicted ring is outside the image")
     crop = np.asarray(image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1], dtype=np.float64)
-    return _Roi(crop, lo.astype(float))
+    return Roi(crop, lo.astype(float))
 
 
 def _shift_limits(points: np.ndarray, shape: tuple[int, int], half_px: float,
@@ -114,15 +121,16 @@ def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 
 def refine_offset(
     roi_image: np.ndarray, outer: np.ndarray, inner: np.ndarray, start_px: np.ndarray,
-    subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5,),
+    subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5,), polish: bool = True,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Continuous sub-pixel refinement of the shift (crop coordinates), see module doc.
 
     The coarse spacings (``spacings_px``) are sampled with ``cv2.remap``, the final ones
     (``subpixel_step_px``) with exact bilinear interpolation. Returns the shift, the score
-    there and the score's Hessian (per px²)."""
+    there and the score's Hessian (per px²). Without ``polish`` only the coarse spacings
+    are run (the caller refines again after re-projecting the template)."""
     offset = np.asarray(start_px, dtype=float)
-    schedule = [*spacings_px] + [subpixel_step_px] * 3
+    schedule = [*spacings_px] + ([subpixel_step_px] * 4 if polish else [])
     hessian = np.zeros((2, 2))
     peak = 0.0
     roi32 = roi_image.astype(np.float32) if spacings_px else None
@@ -146,14 +154,18 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
                   start_px: np.ndarray | None = None,
                   noise_floor_sigmas: float | None = None,
                   presmooth_sigma_px: float = 0.0,
-                  coarse_candidates: int = 4) -> SearchResult:
+                  coarse_candidates: int = 4,
+                  coarse_points_per_circle: int = 48, polish: bool = True,
+                  roi: Roi | None = None) -> SearchResult:
     """Find the template shift maximizing eq. 3 within ``±window_px/2`` (paper §3.2).
 
     With ``start_px`` given, only the sub-pixel refinement is run from there (the template
-    was already re-projected at a detection). ``presmooth_sigma_px`` smooths the crop with
-    a Gaussian first: the ring's edges are concentric, so a symmetric blur moves them all
-    alike (a scale change, absorbed by the scale search) and leaves the centre in place,
-    while it averages the noise of many more pixels into every sample.
+    was already re-projected at a detection); without ``polish`` the full search stops
+    after the 0.5 px stage (a re-projection and refinement follow); ``roi`` reuses the
+    (already smoothed) crop of an earlier search of the same image. ``presmooth_sigma_px``
+    smooths the crop with a Gaussian first: the ring's edges are concentric, so a symmetric
+    blur moves them all alike (a range change, absorbed by the range search) and leaves the
+    centre in place, while it averages the noise of many more pixels into every sample.
 
     Raises
     ------
@@ -161,16 +173,17 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
         When no shift of the window keeps the template inside the image.
     """
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
-    reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
-    roi = _crop(image, outer, inner, reach)
-    if presmooth_sigma_px > 0:
-        roi = _Roi(cv2.GaussianBlur(roi.image, (0, 0), presmooth_sigma_px), roi.origin_px)
+    if roi is None:
+        reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
+        roi = _crop(image, outer, inner, reach)
+        if presmooth_sigma_px > 0:
+            roi = Roi(cv2.GaussianBlur(roi.image, (0, 0), presmooth_sigma_px), roi.origin_px)
     outer_roi = outer - roi.origin_px
     inner_roi = inner - roi.origin_px
     if start_px is not None:
         offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, start_px,
                                               subpixel_step_px, spacings_px=())
-        return SearchResult(offset, peak, hessian, False)
+        return SearchResult(offset, peak, hessian, False, roi)
 
     samples = np.concatenate([outer_roi, inner_roi])
     lo0, hi0 = _shift_limits(samples, roi.image.shape, window_px / 2.0, np.zeros(2))
@@ -191,10 +204,12 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
         factor = 2.0**level
         level_outer, level_inner = outer_roi / factor, inner_roi / factor
         if level > 0:
-            # coarse levels: one level pixel either side of the edge, and as many points
-            # per circle as the circle has level pixels at most (every 2**level-th point)
+            # coarse levels: one level pixel either side of the edge, and only about
+            # ``coarse_points_per_circle`` points per circle (a divisor of K)
             points = template.edge_px.shape[1]
-            stride = 2**level if (points // 2**level) % sector_count(points) == 0 else 1
+            stride = max(points // max(coarse_points_per_circle, 1), 1)
+            while points % stride:
+                stride -= 1
             keep = (np.arange(2 * points) % points) % stride == 0
             mid = 0.5 * (outer_roi[keep] + inner_roi[keep]) / factor
             across = 0.5 * (inner_roi[keep] - outer_roi[keep]) / edge_offset_px
@@ -217,6 +232,9 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
         (grid > 0)
     rows, cols = np.nonzero(peaks)
     order = np.argsort(grid[rows, cols])[::-1][: (coarse_candidates if top > 0 else 1)]
+    order = order[grid[rows[order], cols[order]] >= CANDIDATE_FRACTION * grid[rows[order[0]],
+                                                                             cols[order[0]]]] \
+        if order.size else order
     if order.size == 0:
         order = np.array([0])
         rows, cols = np.unravel_index([np.argmax(grid)], grid.shape)
@@ -233,5 +251,5 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
             at_edge = bool(col in (0, len(xs) - 1) or row in (0, len(ys) - 1))
 
     offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,
-                                          subpixel_step_px)
-    return SearchResult(offset, peak, hessian, at_edge)
+                                          subpixel_step_px, polish=polish)
+    return SearchResult(offset, peak, hessian, at_edge, roi)

@@ -159,8 +159,34 @@ def tune_thresholds(labelled: LabelledSet, max_false_positive_rate: float = 0.01
     chosen = index[:, flat]
     thresholds = {n: (None if chosen[i] == 0 else float(cands[n][chosen[i]]))
                   for i, n in enumerate(names)}
-    return TuneResult(thresholds, int(true_pos[best]), int(false_pos[best]),
+    thresholds = _refine_exactly(labelled, thresholds, limit)
+    ok = passes(labelled, thresholds)
+    return TuneResult(thresholds, int(np.count_nonzero(ok & labelled.correct)),
+                      int(np.count_nonzero(ok & ~labelled.correct)),
                       labelled.positives, labelled.negatives)
+
+
+def _refine_exactly(labelled: LabelledSet, thresholds: dict[str, float | None],
+                    limit: float, rounds: int = 2) -> dict[str, float | None]:
+    """Coordinate refinement of the grid optimum over *every* distinct value of each
+    metric in use (the grid may have skipped the exact best), keeping the same order of
+    preference: more true positives, then fewer false positives, then looser."""
+    thresholds = dict(thresholds)
+    for _ in range(rounds):
+        for name, current in thresholds.items():
+            if current is None:
+                continue
+            others = passes(labelled, {k: v for k, v in thresholds.items() if k != name})
+            direction = METRICS[name][0]
+            cands = _candidates(labelled.metrics[name], direction, labelled.correct.size + 3)
+            table = _pass_table(labelled.metrics[name], direction, cands[1:]) & others[None]
+            true_pos = (table & labelled.correct[None]).sum(axis=1)
+            false_pos = (table & ~labelled.correct[None]).sum(axis=1)
+            feasible = (false_pos < limit) | (false_pos == 0)
+            rank = np.arange(len(cands) - 1)                 # 0 = loosest
+            key = np.where(feasible, true_pos, -1) * 1e12 - false_pos * 1e6 - rank
+            thresholds[name] = float(cands[1:][np.argmax(key)])
+    return thresholds
 
 
 def apply_thresholds(config: EpecConfig, thresholds: dict[str, float | None]) -> EpecConfig:

@@ -5,12 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial import detect_ring, ring_template
-from tests.fiducial.helpers import HAZCAM_LEFT, facing_pose
-
-CONFIG = EpecConfig()
+from tests.fiducial.helpers import CONFIG, HAZCAM_LEFT, facing_pose
 
 
 def test_template_centre_is_the_projected_ring_centre_not_the_ellipse_centre():

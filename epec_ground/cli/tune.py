@@ -1,0 +1,237 @@
+"""``epec-tune``: detection thresholds from a labelled set (paper §3.2, Table I).
+
+Either a hand-tagged file of detections (CSV or YAML: a ``correct`` column plus any of
+``score``, ``contrast``, ``aspect_error`` or ``aspect_ratio`` + ``predicted_aspect_ratio``,
+``peak_curvature``, ``ray_gap_m``), or ``--synthetic N``: N rendered scenes per imaging
+condition and per kind of negative, detected with the thresholds off and labelled against
+the renderer's truth (correct = centre within 1 px). An exhaustive search then finds the
+thresholds that keep the most correct detections with false positives under
+``--max-false-positive-rate``, and writes them into a configuration YAML.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from epec_ground.config import EpecConfig, load_config, save_config
+from epec_ground.errors import EpecError, InputError
+from epec_ground.fiducial import detect_ring, pose_through_pixel
+from epec_ground.fiducial.tune import (
+    LabelledSet,
+    apply_thresholds,
+    labelled_from_rows,
+    load_labelled,
+    tune_thresholds,
+)
+
+#: Imaging conditions of the synthetic positives, and the kinds of synthetic negatives.
+SYNTHETIC_CONDITIONS = ("nominal", "heavy_noise", "blur", "glare", "shadow", "occlusion",
+                        "low_contrast", "exposure_low", "exposure_high", "oblique",
+                        "reversed_polarity")
+SYNTHETIC_NEGATIVES = ("no_ring", "occluded_majority", "far_from_prediction", "out_of_view")
+#: A synthetic detection is correct when its centre is within this of the truth.
+CORRECT_PX = 1.0
+#: Side of the rendered crop around the ring (the camera model is shifted to match).
+CROP_PX = 160
+#: Ground height of the renderer's default scene (rover frame, +z down).
+GROUND_Z_M = 0.29
+#: Kinematic error of a predicted pose: per-axis position sigma and rotation sigma.
+POSITION_ERROR_M = 0.006
+ROTATION_ERROR_RAD = np.radians(0.5)
+
+
+def random_true_pose(camera, rng: np.random.Generator, tilt_max_rad: float,
+                     image_shape=(1024, 1024), margin_px: float = 110.0) -> np.ndarray:
+    """A tool pose with the MB face 0.5-1.0 m along a random ray of the image, at least
+    8 cm above the ground, facing the camera within ``tilt_max_rad``."""
+    from epec_ground.sim.render import face_on_pose, tilted_pose
+
+    lines, samples = image_shape
+    for _ in range(1000):
+        pixel = rng.uniform([margin_px, margin_px], [samples - margin_px, lines - margin_px])
+        pose = face_on_pose(camera, pixel, rng.uniform(0.5, 1.0),
+                            roll_rad=rng.uniform(-np.pi, np.pi))
+        if pose[2, 3] <= GROUND_Z_M - 0.08:
+            axis = rng.uniform(-np.pi, np.pi)
+            return tilted_pose(pose, rng.uniform(0.0, tilt_max_rad),
+                               (np.cos(axis), np.sin(axis), 0.0))
+    raise InputError("the camera sees no ground-clear place 0.5-1.0 m away for the arm")
+
+
+def kinematic_error(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``pose`` as the arm kinematics would predict it: ~1 cm and ~0.5 degree off."""
+    from epec_ground.sim.render import axis_angle_matrix
+
+    out = pose.copy()
+    out[:3, 3] += rng.normal(0.0, POSITION_ERROR_M, 3)
+    out[:3, :3] = axis_angle_matrix(rng.normal(size=3), rng.normal(0.0, ROTATION_ERROR_RAD)) \
+        @ pose[:3, :3]
+    return out
+
+
+def render_scene(camera, pose, conditions, fiducial, rng, crop_centre_px,
+                 image_shape=(1024, 1024)):
+    """Render a ``CROP_PX`` box around ``crop_centre_px`` into a full, otherwise black frame.
+
+    Returns (frame uint16, EyeRender of the crop, crop origin (x, y))."""
+    from epec_ground.sim.render import crop_camera_model, render_eye
+
+    top = np.array([image_shape[1], image_shape[0]]) - CROP_PX
+    origin = np.clip(np.floor(crop_centre_px) - CROP_PX // 2, 0, top)
+    eye = render_eye(crop_camera_model(camera, origin), pose, fiducial, conditions, rng,
+                     image_shape=(CROP_PX, CROP_PX))
+    frame = np.zeros(image_shape, dtype=np.uint16)
+    x0, y0 = origin.astype(int)
+    frame[y0:y0 + CROP_PX, x0:x0 + CROP_PX] = eye.image_dn
+    return frame, eye, origin
+
+
+def negative_scene(camera, kind: str, rng: np.random.Generator):
+    """True pose, predicted pose and conditions of one synthetic negative of ``kind``."""
+    from epec_ground.sim.conditions import Conditions
+
+    true_pose = random_true_pose(camera, rng, np.radians(60))
+    if kind in ("no_ring", "occluded_majority"):
+        return true_pose, kinematic_error(true_pose, rng), Conditions.preset(kind)
+    centre, _ = camera.project(true_pose[:3, 3])
+    angle = rng.uniform(-np.pi, np.pi)
+    distance_px = rng.uniform(60.0, 90.0) if kind == "far_from_prediction" else 0.0
+    target = np.clip(centre + distance_px * np.array([np.cos(angle), np.sin(angle)]),
+                     110, 914)
+    predicted = kinematic_error(pose_through_pixel(camera, true_pose, target), rng)
+    if kind == "out_of_view":
+        true_pose = true_pose.copy()
+        true_pose[:3, 3] += 0.4 * true_pose[:3, 0]
+    return true_pose, predicted, Conditions.preset("nominal")
+
+
+def thresholds_off(config: EpecConfig) -> EpecConfig:
+    """``config`` with every detection threshold disabled (to collect raw metrics)."""
+    detector = config.detector.model_copy(update={"min_score": 0.0, "min_contrast": 0.0,
+                                                  "max_aspect_error": 1.0e6,
+                                                  "min_peak_curvature": 0.0})
+    return config.model_copy(update={"detector": detector})
+
+
+def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Generator,
+                   progress=None) -> list[dict]:
+    """Detections on rendered scenes, labelled against the truth (see module doc)."""
+    from epec_ground.sim.conditions import Conditions
+
+    raw = thresholds_off(config)
+    rows = []
+    jobs = [("positive", c) for c in SYNTHETIC_CONDITIONS] + \
+        [("negative", k) for k in SYNTHETIC_NEGATIVES]
+    for sign, kind in jobs:
+        for _ in range(per_kind):
+            if sign == "positive":
+                tilt = 0.0 if kind == "oblique" else np.radians(60)
+                true_pose = random_true_pose(camera, rng, tilt)
+                conditions = Conditions.preset(kind)
+                crop_centre, _ = camera.project(true_pose[:3, 3])
+            else:
+                true_pose, predicted, conditions = negative_scene(camera, kind, rng)
+                crop_centre, _ = camera.project(predicted[:3, 3])
+            frame, eye, origin = render_scene(camera, true_pose, conditions, config.fiducial,
+                                              rng, crop_centre)
+            if sign == "positive":
+                predicted = kinematic_error(eye.rover_T_tool, rng)
+            det = detect_ring(frame, camera, predicted, raw)
+            error = float(np.linalg.norm(det.center_px - (eye.ring_center_px + origin)))
+            if det.at_window_edge:
+                continue                          # always rejected, whatever the thresholds
+            rows.append({"kind": kind, "correct": sign == "positive" and error < CORRECT_PX,
+                         "score": det.score, "contrast": det.contrast,
+                         "aspect_error": det.aspect_error,
+                         "peak_curvature": det.peak_curvature})
+        if progress is not None:
+            progress(kind)
+    return rows
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("labels", required=False, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--synthetic", "per_kind", type=click.IntRange(min=1), default=None,
+              help="Render N scenes per condition and per negative kind instead of LABELS.")
+@click.option("--camera-model", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Camera of the synthetic scenes (PDS3 product, JPL model file, YAML/JSON).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of --synthetic.")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Base configuration (defaults when omitted).")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              required=True, help="Configuration YAML to write with the tuned thresholds.")
+@click.option("--max-false-positive-rate", type=click.FloatRange(0, 1), default=0.01,
+              show_default=True)
+@click.option("--save-labels", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write the synthetic labelled set as CSV.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def main(labels, per_kind, camera_model, seed, config_path, out_path, max_false_positive_rate,
+         save_labels, as_json):
+    """Tune the ring-detection thresholds on LABELS (CSV/YAML) or on --synthetic scenes."""
+    try:
+        config = load_config(config_path)
+        if (labels is None) == (per_kind is None):
+            raise click.UsageError("give either LABELS or --synthetic N")
+        if per_kind is not None:
+            if camera_model is None:
+                raise click.UsageError("--synthetic needs --camera-model")
+            from camera_models import CameraModelError, load_model
+
+            try:
+                camera = load_model(camera_model)
+            except CameraModelError as exc:
+                raise InputError(str(exc), path=camera_model) from exc
+            rows = synthetic_rows(camera, per_kind, config, np.random.default_rng(seed),
+                                  progress=lambda k: click.echo(f"rendered {k}", err=True))
+            if save_labels is not None:
+                _write_csv(rows, save_labels)
+            labelled = labelled_from_rows(rows, "synthetic set")
+        else:
+            labelled = load_labelled(labels)
+        result = tune_thresholds(labelled, max_false_positive_rate)
+        save_config(apply_thresholds(config, result.thresholds), out_path)
+    except EpecError as exc:
+        click.echo(f"epec-tune: {exc}", err=True)
+        sys.exit(2)
+    _print(result, labelled, out_path, as_json)
+    sys.exit(0 if result.true_positives > 0 else 1)
+
+
+def _write_csv(rows: list[dict], path: Path) -> None:
+    from epec_ground.fileio import atomic_write_text
+
+    header = ["kind", "correct", "score", "contrast", "aspect_error", "peak_curvature"]
+    lines = [",".join(header)] + [",".join(str(r[h]) for h in header) for r in rows]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def _print(result, labelled: LabelledSet, out_path: Path, as_json: bool) -> None:
+    summary = {
+        "thresholds": result.thresholds, "true_positives": result.true_positives,
+        "false_positives": result.false_positives, "positives": result.positives,
+        "negatives": result.negatives, "detection_rate": result.detection_rate,
+        "false_positive_rate": result.false_positive_rate, "config": str(out_path),
+    }
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"Thresholds ({labelled.positives} correct, "
+                        f"{labelled.negatives} incorrect detections)")
+    table.add_column("metric")
+    table.add_column("threshold", justify="right")
+    for name, value in result.thresholds.items():
+        table.add_row(name, "off" if value is None else f"{value:.4g}")
+    console = Console()
+    console.print(table)
+    console.print(f"kept {result.true_positives}/{result.positives} correct "
+                  f"({100 * result.detection_rate:.1f} %), let through "
+                  f"{result.false_positives}/{result.negatives} incorrect "
+                  f"({100 * result.false_positive_rate:.2f} %); wrote {out_path}")

@@ -1,0 +1,59 @@
+"""detect_ring on rendered hazcam images (paper §3.2): accuracy, polarity, rejection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from epec_ground.cli.tune import negative_scene, render_scene
+from epec_ground.fiducial import detect_ring
+from tests.fiducial.helpers import CONFIG, HAZCAM_LEFT, rendered_scene
+
+
+@pytest.fixture(scope="module")
+def noisy_scenes():
+    return [rendered_scene("noise", seed) for seed in range(4)]
+
+
+def test_centre_within_a_few_hundredths_of_a_pixel_despite_a_centimetre_of_arm_error(
+        noisy_scenes):
+    errors, offsets = [], []
+    for frame, truth, predicted in noisy_scenes:
+        det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+        assert det.found, det.reasons
+        errors.append(np.linalg.norm(det.center_px - truth))
+        offsets.append(np.linalg.norm(truth - det.predicted_center_px))
+        np.testing.assert_allclose(det.offset_px, det.center_px - det.predicted_center_px)
+        assert det.predicted_edges_px.shape == det.detected_edges_px.shape == (2, 96, 2)
+    assert max(offsets) > 2.0                  # the search had real work to do
+    assert max(errors) < 0.15
+    assert np.sqrt(np.mean(np.square(errors))) < 0.08
+
+
+def test_inverted_image_gives_the_same_centre(noisy_scenes):
+    frame, truth, predicted = noisy_scenes[0]
+    det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+    inverted = detect_ring(4095 - frame, HAZCAM_LEFT, predicted, CONFIG)
+    np.testing.assert_allclose(inverted.center_px, det.center_px, atol=1e-6)
+    assert inverted.score == pytest.approx(det.score, rel=1e-6)
+    assert inverted.contrast == pytest.approx(det.contrast, rel=1e-6)
+
+
+@pytest.mark.parametrize("preset", ["reversed_polarity", "oblique", "shadow"])
+def test_hard_conditions_still_locate_the_ring(preset):
+    frame, truth, predicted = rendered_scene(preset, 11, tilt_max_rad=0.0)
+    det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+    assert det.found, det.reasons
+    assert np.linalg.norm(det.center_px - truth) < 0.25
+
+
+@pytest.mark.parametrize("kind", ["no_ring", "out_of_view", "far_from_prediction"])
+def test_images_without_the_ring_in_the_window_are_rejected(kind):
+    rng = np.random.default_rng(21)
+    true_pose, predicted, conditions = negative_scene(HAZCAM_LEFT, kind, rng)
+    crop_centre, _ = HAZCAM_LEFT.project(predicted[:3, 3])
+    frame, _, _ = render_scene(HAZCAM_LEFT, true_pose, conditions, CONFIG.fiducial, rng,
+                               crop_centre)
+    det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+    assert not det.found
+    assert det.reasons and all(isinstance(r, str) for r in det.reasons)
