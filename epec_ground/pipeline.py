@@ -88,6 +88,14 @@ class SolMeasurements:
     product_count: int
 
 
+class UnreadableSolError(InputError):
+    """A downlink directory with no usable product; ``problems`` names each bad file."""
+
+    def __init__(self, message: str, *, path=None, problems=()):
+        super().__init__(message, path=path)
+        self.problems = list(problems)
+
+
 def default_out_dir(vehicle: str, sol: int, base: str | Path = "epec-out") -> Path:
     """``./epec-out/<vehicle>/sol<NNNN>/`` (SPEC §4)."""
     return Path(base) / vehicle / f"sol{int(sol):04d}"
@@ -129,22 +137,24 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
         problems += [Problem(p.path, f"product of {p.vehicle}, not {vehicle} (--vehicle)")
                      for p in products if p.vehicle != vehicle]
         products = keep
+    targets = None
+    # lexists: a targets.yaml that is a broken link or not a file is named, not ignored.
+    if targets_path is None and os.path.lexists(downlink / TARGETS_FILE):
+        targets_path = downlink / TARGETS_FILE
+    if targets_path is not None:
+        targets = load_targets(targets_path)
     if not products:
-        raise InputError("no readable image product in the downlink directory"
-                         + (f" ({len(problems)} unreadable)" if problems else ""), path=downlink)
+        raise UnreadableSolError("no readable image product in the downlink directory"
+                                 + (f" ({len(problems)} unreadable)" if problems else ""),
+                                 path=downlink, problems=problems)
     sol_vehicle, sol = _dominant_vehicle_sol(products)
     foreign = [p for p in products if (p.vehicle, int(p.sol)) != (sol_vehicle, sol)]
     problems += [Problem(p.path, f"product of {p.vehicle} sol {p.sol} in the directory of "
                          f"{sol_vehicle} sol {sol}; not used") for p in foreign]
     products = [p for p in products if (p.vehicle, int(p.sol)) == (sol_vehicle, sol)]
 
-    targets = None
-    # lexists: a targets.yaml that is a broken link or not a file is named, not ignored.
-    if targets_path is None and os.path.lexists(downlink / TARGETS_FILE):
-        targets_path = downlink / TARGETS_FILE
     targets_sha = None
-    if targets_path is not None:
-        targets = load_targets(targets_path)
+    if targets is not None:
         targets_sha = sha256_file(targets_path)
         if targets.vehicle != sol_vehicle:
             raise InputError(f"targets are for {targets.vehicle} but the products are "
@@ -159,10 +169,12 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     for pair in pairs:
         try:
             m = measure(pair, arm, config)
-        except (EpecError, CameraModelError) as exc:
-            reason = exc.reason if isinstance(exc, EpecError) else str(exc)
+        except EpecError as exc:       # the reason names the pair
+            problems.append(Problem(pair.left.path, exc.reason))
+            continue
+        except CameraModelError as exc:
             problems.append(Problem(pair.left.path, f"pair with {Path(pair.right.path).name}: "
-                                    f"{reason}"))
+                                    f"{exc}"))
             continue
         picture = None
         if pictures:
@@ -672,6 +684,8 @@ def _measure_job(job: SolJob, arm_source, config_dict: dict) -> SolMeasurements 
         return measure_sol(job.downlink_dir, arm_source, config, out_dir=job.out_dir,
                            out_base=job.out_base, targets_path=job.targets_path,
                            vehicle=job.vehicle)
+    except UnreadableSolError as exc:
+        return SolFailure(job.downlink_dir, str(exc), problems=list(exc.problems))
     except (EpecError, CameraModelError) as exc:
         return SolFailure(job.downlink_dir, str(exc))
 

@@ -134,6 +134,8 @@ def _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicl
         def finished(item):
             progress.advance(finishing)
             if isinstance(item, SolFailure):
+                for problem in item.problems:
+                    emit(str(problem))
                 emit(f"epec-correct: {item.message}")
                 return
             for line in item.messages():

@@ -243,3 +243,17 @@ def test_python_api_process_sol(sol, tmp_path):
     result = process_sol(sol, "MER1", None, tmp_path / "h.sqlite", tmp_path / "out")
     assert result.exit_code == 0 and len(result.uplink_paths) == 3
     assert Path(result.summary_path).is_file()
+
+
+def test_a_directory_of_unreadable_products_names_each_and_exits_2(tmp_path):
+    folder = tmp_path / "sol0001"
+    folder.mkdir()
+    (folder / "A_L.IMG").write_bytes(b"PDS_VERSION_ID = PDS3\nRECORD_BYTES = 2048\n")
+    (folder / "B_R.IMG").write_bytes(b"\x00\x01 not a label")
+    result = run(folder, "--out", tmp_path / "out", "--history", tmp_path / "h.sqlite")
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 3
+    assert lines[0].startswith(str(folder / "A_L.IMG") + ": ")
+    assert lines[1].startswith(str(folder / "B_R.IMG") + ": ")
+    assert "no readable image product" in lines[2]
