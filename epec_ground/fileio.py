@@ -3,6 +3,7 @@ temporary file in the same folder, then ``os.replace``)."""
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import os
 import tempfile
@@ -35,6 +36,17 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         except OSError:
             pass
         raise OutputError(f"cannot write: {exc.strerror or exc}", path=path) from exc
+    _remove_stale_temporaries(path)
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Delete the temporary files an earlier, killed write of ``path`` left beside it (a
+    process killed between ``mkstemp`` and ``os.replace`` cannot clean up after itself)."""
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        try:
+            stale.unlink()
+        except OSError:
+            pass
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
