@@ -153,14 +153,22 @@ def assert_named(run: Run, file_name: str, reason: str) -> str:
     raise AssertionError(f"no stderr line names {file_name!r} with {reason!r}:\n{run.stderr}")
 
 
-def assert_outputs_whole(out_dir: Path) -> dict[str, int]:
+def assert_outputs_whole(out_dir: Path, *, killed: bool = False) -> dict[str, int]:
     """No temporary file left; every file present parses (uplinks verify their digest,
-    pictures are complete PNGs, the report is closed). Returns the count per kind."""
-    counts = {"uplink": 0, "json": 0, "yaml": 0, "png": 0, "html": 0}
+    pictures are complete PNGs, the report is closed). Returns the count per kind.
+
+    ``killed``: the writer was SIGKILLed, so the hidden temporary of the write it was in
+    may remain (``.<name>.<random>.tmp``, never matching an output's name; the next write
+    of that file removes it)."""
+    counts = {"uplink": 0, "json": 0, "yaml": 0, "png": 0, "html": 0, "temporary": 0}
     if not out_dir.exists():
         return counts
     for path in sorted(p for p in out_dir.rglob("*") if p.is_file()):
-        assert not path.name.endswith(".tmp"), f"temporary file left: {path}"
+        if path.name.endswith(".tmp"):
+            assert killed, f"temporary file left: {path}"
+            assert path.name.startswith("."), path
+            counts["temporary"] += 1
+            continue
         if path.parent.name == "uplink" and path.suffix == ".yaml":
             read_uplink(path)           # digest and canonical form
             counts["uplink"] += 1

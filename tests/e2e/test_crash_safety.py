@@ -1,0 +1,138 @@
+"""``epec-correct`` killed with SIGKILL at random moments (SPEC §4, DESIGN: atomic writes, one
+history transaction per sol; issue 8).
+
+The history already holds sol 100; sol 101 is corrected in a real process that is killed
+after a seeded random delay. The delays are spread over the duration of an unkilled
+reference run measured first in the same session: half of them anywhere from start-up to
+the end, half from the moment its first output appeared to the end (where the writes and
+the history transaction are). After every kill:
+
+- the history passes ``PRAGMA integrity_check`` and holds the whole of sol 101 or none of it
+  (sol 100 untouched);
+- every output file present parses (uplinks verify their digest, pictures and report are
+  complete) and no temporary file is left behind;
+- a rerun exits 0, writes uplink files byte-identical to the unkilled reference run,
+  leaves exactly the reference's history rows (no duplicates) and removes the hidden
+  temporary file a kill in the middle of a write leaves behind.
+"""
+
+from __future__ import annotations
+
+import signal
+import sqlite3
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from tests.e2e.test_hardening import (
+    EPEC_CORRECT,
+    assert_outputs_whole,
+    correct_in_process,
+    history_rows,
+    quiet_env,
+    render_mission,
+    sols_in_history,
+)
+
+KILLS = 24
+KILL_SEED = 8
+
+
+def _integrity(path) -> str:
+    conn = sqlite3.connect(path)
+    try:
+        return conn.execute("PRAGMA integrity_check").fetchone()[0]
+    finally:
+        conn.close()
+
+
+def _uplink_bytes(out_dir) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((out_dir / "uplink").glob("*.yaml"))}
+
+
+@pytest.mark.slow
+def test_sigkill_at_random_moments_never_corrupts_or_duplicates(tmp_path_factory):
+    mission = render_mission(tmp_path_factory.getbasetemp())
+    work = tmp_path_factory.mktemp("crash")
+    downlink = mission.copy(101, work / "downlink")
+    seeded = work / "seeded.sqlite"          # the history after sol 100
+    first = correct_in_process(mission.copy(100, work / "sol100"), "--out", work / "out100",
+                               "--history", seeded)
+    assert first.code == 0, first.stderr
+    assert sols_in_history(seeded) == {100: 2}
+    seeded_rows = history_rows(seeded)
+
+    def fresh_history(name):
+        """A copy of the sol-100 history (SQLite's backup API: WAL content included)."""
+        path = work / f"{name}.sqlite"
+        source, target = sqlite3.connect(seeded), sqlite3.connect(path)
+        try:
+            source.backup(target)
+        finally:
+            source.close()
+            target.close()
+        return path
+
+    # The unkilled reference: its duration, and when its first output appeared, set the
+    # spread of the kill delays.
+    reference_history = fresh_history("reference")
+    start = time.monotonic()
+    reference = subprocess.Popen([str(EPEC_CORRECT), str(downlink), "--out", str(work / "ref"),
+                                  "--history", str(reference_history)], cwd=work,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                 env=quiet_env())
+    first_output_s = None
+    while reference.poll() is None:
+        if first_output_s is None and (work / "ref").exists():
+            first_output_s = time.monotonic() - start
+        time.sleep(0.002)
+    duration_s = time.monotonic() - start
+    assert reference.returncode == 0, reference.stderr.read()
+    first_output_s = duration_s if first_output_s is None else first_output_s
+    reference_uplinks = _uplink_bytes(work / "ref")
+    assert len(reference_uplinks) == 1
+    reference_rows = history_rows(reference_history)
+    assert sols_in_history(reference_history) == {100: 2, 101: 1}
+
+    # Half the kills anywhere in the run (start-up, reading, measuring), half from the first
+    # output on (pictures, uplinks, summary, report, the history transaction).
+    rng = np.random.default_rng(KILL_SEED)
+    delays_s = np.sort(np.concatenate([
+        rng.uniform(0.0, duration_s, size=KILLS // 2),
+        rng.uniform(first_output_s, 1.02 * duration_s, size=KILLS - KILLS // 2)]))
+    outcomes = {"none": 0, "whole": 0}
+    temporaries = 0
+    for kill, delay_s in enumerate(delays_s):
+        history = fresh_history(f"kill{kill:02d}")
+        out = work / f"out{kill:02d}"
+        proc = subprocess.Popen([str(EPEC_CORRECT), str(downlink), "--out", str(out),
+                                 "--history", str(history)], cwd=work,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                env=quiet_env())
+        time.sleep(float(delay_s))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+
+        assert _integrity(history) == "ok", kill
+        sols = sols_in_history(history)
+        assert sols in ({100: 2}, {100: 2, 101: 1}), (kill, sols)
+        if sols == {100: 2}:
+            outcomes["none"] += 1
+            assert history_rows(history) == seeded_rows, kill
+        else:
+            outcomes["whole"] += 1
+            assert history_rows(history) == reference_rows, kill
+        temporaries += assert_outputs_whole(out, killed=True)["temporary"]
+
+        rerun = correct_in_process(downlink, "--out", out, "--history", history)
+        assert rerun.code == 0, (kill, rerun.stderr)
+        assert _uplink_bytes(out) == reference_uplinks, kill
+        assert history_rows(history) == reference_rows, kill
+        assert _integrity(history) == "ok", kill
+        assert assert_outputs_whole(out)["temporary"] == 0, kill   # debris cleaned up
+    assert sum(outcomes.values()) == KILLS
+    print(f"{KILLS} kills over {duration_s:.2f} s (first output at {first_output_s:.2f} s): "
+          f"sol absent {outcomes['none']}, whole "
+          f"{outcomes['whole']}; hidden temporaries left by a kill {temporaries}")
