@@ -32,6 +32,7 @@ Run: ``.venv/bin/python benchmarks/detector.py [--per-condition 200] [--negative
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -174,7 +175,8 @@ def labelled(rows: list[dict]) -> LabelledSet:
 def stats(errors: np.ndarray) -> tuple[str, str, str]:
     ok = errors < CORRECT_PX
     rms = f"{np.sqrt(np.mean(errors[ok] ** 2)):.3f}" if np.any(ok) else "-"
-    p95 = np.percentile(errors, 95)
+    with np.errstate(invalid="ignore"):
+        p95 = np.percentile(errors, 95)
     return f"{100 * ok.mean():.1f}", rms, (f"{p95:.3f}" if np.isfinite(p95) else "none")
 
 
@@ -264,11 +266,20 @@ def main() -> None:
     parser.add_argument("--negatives", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=2007)
     parser.add_argument("--no-write", action="store_true", help="print, do not write docs")
+    parser.add_argument("--rows", type=Path, help="JSON file of per-image results: written "
+                        "after a run; with --report-only, read instead of rendering")
+    parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
-    camera = load_model(PRODUCT)
-    rng = np.random.default_rng(args.seed)
-    positives = run_positives(camera, args.per_condition, args.crb_per_condition, rng)
-    negatives = run_negatives(camera, args.negatives, rng)
+    if args.report_only:
+        positives, negatives = json.loads(args.rows.read_text(encoding="utf-8"))
+    else:
+        camera = load_model(PRODUCT)
+        rng = np.random.default_rng(args.seed)
+        positives = run_positives(camera, args.per_condition, args.crb_per_condition, rng)
+        negatives = run_negatives(camera, args.negatives, rng)
+        if args.rows is not None:
+            args.rows.write_text(json.dumps([positives, negatives], default=float),
+                                 encoding="utf-8")
     command = (f".venv/bin/python benchmarks/detector.py --per-condition {args.per_condition} "
                f"--crb-per-condition {args.crb_per_condition} --negatives {args.negatives} "
                f"--seed {args.seed}")

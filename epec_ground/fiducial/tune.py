@@ -4,7 +4,8 @@ From a set of detections labelled correct or incorrect, an exhaustive search ove
 thresholds of every metric present (each may also be switched off) finds the combination
 that keeps the most correct detections while letting through fewer than 1 % of the
 incorrect ones. Ties go to fewer false positives, then to fewer metrics in use (the paper
-found ray gap and contrast alone best), then to the loosest thresholds.
+found ray gap and contrast alone best); a threshold in use is then placed in the middle of
+the interval of values that count the same (the widest margin to both classes).
 
 The search is exhaustive over a candidate grid per metric: the midpoints between
 consecutive distinct observed values (all of them when there are few, evenly spaced
@@ -169,8 +170,9 @@ def tune_thresholds(labelled: LabelledSet, max_false_positive_rate: float = 0.01
 def _refine_exactly(labelled: LabelledSet, thresholds: dict[str, float | None],
                     limit: float, rounds: int = 2) -> dict[str, float | None]:
     """Coordinate refinement of the grid optimum over *every* distinct value of each
-    metric in use (the grid may have skipped the exact best), keeping the same order of
-    preference: more true positives, then fewer false positives, then looser."""
+    metric in use (the grid may have skipped the exact best): more true positives, then
+    fewer false positives; among equally good thresholds the middle of their interval, the
+    widest margin on either side."""
     thresholds = dict(thresholds)
     for _ in range(rounds):
         for name, current in thresholds.items():
@@ -183,9 +185,10 @@ def _refine_exactly(labelled: LabelledSet, thresholds: dict[str, float | None],
             true_pos = (table & labelled.correct[None]).sum(axis=1)
             false_pos = (table & ~labelled.correct[None]).sum(axis=1)
             feasible = (false_pos < limit) | (false_pos == 0)
-            rank = np.arange(len(cands) - 1)                 # 0 = loosest
-            key = np.where(feasible, true_pos, -1) * 1e12 - false_pos * 1e6 - rank
-            thresholds[name] = float(cands[1:][np.argmax(key)])
+            key = np.where(feasible, true_pos, -1) * 1e12 - false_pos * 1e6
+            tied = cands[1:][key == key.max()]
+            # the middle of the tied interval: the widest margin to both classes
+            thresholds[name] = float(0.5 * (tied.min() + tied.max()))
     return thresholds
 
 
