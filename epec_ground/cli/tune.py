@@ -4,9 +4,11 @@ Either a hand-tagged file of detections (CSV or YAML: a ``correct`` column plus 
 ``score``, ``contrast``, ``aspect_error`` or ``aspect_ratio`` + ``predicted_aspect_ratio``,
 ``peak_curvature``, ``ray_gap_m``), or ``--synthetic N``: N rendered scenes per imaging
 condition and per kind of negative, detected with the thresholds off and labelled against
-the renderer's truth (correct = centre within 1 px). An exhaustive search then finds the
-thresholds that keep the most correct detections with false positives under
-``--max-false-positive-rate``, and writes them into a configuration YAML.
+the renderer's truth (correct = centre within 1 px); with ``--right-camera-model`` the
+scenes are stereo pairs and the ray gap of the two detections joins the search. An
+exhaustive search then finds the thresholds that keep the most correct detections with
+false positives under ``--max-false-positive-rate``, and writes them into a configuration
+YAML.
 """
 
 from __future__ import annotations
@@ -75,8 +77,9 @@ def kinematic_error(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def render_scene(camera, pose, conditions, fiducial, rng, crop_centre_px,
-                 image_shape=(1024, 1024)):
-    """Render a ``CROP_PX`` box around ``crop_centre_px`` into a full, otherwise black frame.
+                 image_shape=(1024, 1024), scene=None):
+    """Render a ``CROP_PX`` box around ``crop_centre_px`` into a full, otherwise black frame
+    (``scene``: the random scene draw to reuse, as both eyes of a stereo pair do).
 
     Returns (frame uint16, EyeRender of the crop, crop origin (x, y))."""
     from epec_ground.sim.render import crop_camera_model, render_eye
@@ -84,7 +87,7 @@ def render_scene(camera, pose, conditions, fiducial, rng, crop_centre_px,
     top = np.array([image_shape[1], image_shape[0]]) - CROP_PX
     origin = np.clip(np.floor(crop_centre_px) - CROP_PX // 2, 0, top)
     eye = render_eye(crop_camera_model(camera, origin), pose, fiducial, conditions, rng,
-                     image_shape=(CROP_PX, CROP_PX))
+                     image_shape=(CROP_PX, CROP_PX), scene=scene)
     frame = np.zeros(image_shape, dtype=np.uint16)
     x0, y0 = origin.astype(int)
     frame[y0:y0 + CROP_PX, x0:x0 + CROP_PX] = eye.image_dn
@@ -119,11 +122,17 @@ def thresholds_off(config: EpecConfig) -> EpecConfig:
 
 
 def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Generator,
-                   progress=None) -> list[dict]:
-    """Detections on rendered scenes, labelled against the truth (see module doc)."""
-    from epec_ground.sim.conditions import Conditions
+                   progress=None, right_camera=None) -> list[dict]:
+    """Detections on rendered scenes, labelled against the truth (see module doc).
+
+    With ``right_camera`` every scene is a stereo pair (one scene draw, both eyes): a row
+    is the pair, correct when both centres are within ``CORRECT_PX``, with the worse of
+    the two eyes' metrics and the ray gap of the two detected centres (paper §3.3)."""
+    from camera_models import triangulate
+    from epec_ground.sim.conditions import Conditions, draw_scene
 
     raw = thresholds_off(config)
+    cameras = [camera] if right_camera is None else [camera, right_camera]
     rows = []
     jobs = [("positive", c) for c in SYNTHETIC_CONDITIONS] + \
         [("negative", k) for k in SYNTHETIC_NEGATIVES]
@@ -133,22 +142,42 @@ def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Gen
                 tilt = 0.0 if kind == "oblique" else np.radians(60)
                 true_pose = random_true_pose(camera, rng, tilt)
                 conditions = Conditions.preset(kind)
-                crop_centre, _ = camera.project(true_pose[:3, 3])
+                predicted = None
             else:
                 true_pose, predicted, conditions = negative_scene(camera, kind, rng)
-                crop_centre, _ = camera.project(predicted[:3, 3])
-            frame, eye, origin = render_scene(camera, true_pose, conditions, config.fiducial,
-                                              rng, crop_centre)
-            if sign == "positive":
-                predicted = kinematic_error(eye.rover_T_tool, rng)
-            det = detect_ring(frame, camera, predicted, raw)
-            error = float(np.linalg.norm(det.center_px - (eye.ring_center_px + origin)))
-            if det.at_window_edge:
+            scene = draw_scene(conditions, config.fiducial, rng)
+            eyes = []
+            for eye_camera in cameras:
+                anchor = true_pose if predicted is None else predicted
+                crop_centre, _ = eye_camera.project(anchor[:3, 3])
+                if not np.all(np.isfinite(crop_centre)):
+                    break
+                eyes.append((eye_camera, *render_scene(eye_camera, true_pose, conditions,
+                                                       config.fiducial, rng, crop_centre,
+                                                       scene=scene)))
+            if len(eyes) < len(cameras):
+                continue
+            if predicted is None:
+                predicted = kinematic_error(eyes[0][2].rover_T_tool, rng)
+            try:
+                detections = [detect_ring(frame, eye_camera, predicted, raw)
+                              for eye_camera, frame, _, _ in eyes]
+            except EpecError:
+                continue                          # the predicted ring left one image
+            if any(d.at_window_edge for d in detections):
                 continue                          # always rejected, whatever the thresholds
-            rows.append({"kind": kind, "correct": sign == "positive" and error < CORRECT_PX,
-                         "score": det.score, "contrast": det.contrast,
-                         "aspect_error": det.aspect_error,
-                         "peak_curvature": det.peak_curvature})
+            errors = [float(np.linalg.norm(d.center_px - (eye.ring_center_px + origin)))
+                      for d, (_, _, eye, origin) in zip(detections, eyes)]
+            row = {"kind": kind, "correct": sign == "positive" and max(errors) < CORRECT_PX,
+                   "score": min(d.score for d in detections),
+                   "contrast": min(d.contrast for d in detections),
+                   "aspect_error": max(d.aspect_error for d in detections),
+                   "peak_curvature": min(d.peak_curvature for d in detections)}
+            if right_camera is not None:
+                rays = [c.unproject(d.center_px[None]) for c, d in zip(cameras, detections)]
+                _, gap = triangulate(rays[0][0], rays[0][1], rays[1][0], rays[1][1])
+                row["ray_gap_m"] = float(np.asarray(gap).reshape(-1)[0])
+            rows.append(row)
         if progress is not None:
             progress(kind)
     return rows
@@ -160,6 +189,9 @@ def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Gen
               help="Render N scenes per condition and per negative kind instead of LABELS.")
 @click.option("--camera-model", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Camera of the synthetic scenes (PDS3 product, JPL model file, YAML/JSON).")
+@click.option("--right-camera-model",
+              type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Right eye: synthetic stereo pairs, adding the ray gap to the search.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of --synthetic.")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Base configuration (defaults when omitted).")
@@ -170,8 +202,8 @@ def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Gen
 @click.option("--save-labels", type=click.Path(dir_okay=False, path_type=Path),
               help="Also write the synthetic labelled set as CSV.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def main(labels, per_kind, camera_model, seed, config_path, out_path, max_false_positive_rate,
-         save_labels, as_json):
+def main(labels, per_kind, camera_model, right_camera_model, seed, config_path, out_path,
+         max_false_positive_rate, save_labels, as_json):
     """Tune the ring-detection thresholds on LABELS (CSV/YAML) or on --synthetic scenes."""
     try:
         config = load_config(config_path)
@@ -182,12 +214,15 @@ def main(labels, per_kind, camera_model, seed, config_path, out_path, max_false_
                 raise click.UsageError("--synthetic needs --camera-model")
             from camera_models import CameraModelError, load_model
 
-            try:
-                camera = load_model(camera_model)
-            except CameraModelError as exc:
-                raise InputError(str(exc), path=camera_model) from exc
-            rows = synthetic_rows(camera, per_kind, config, np.random.default_rng(seed),
-                                  progress=lambda k: click.echo(f"rendered {k}", err=True))
+            models = []
+            for path in [camera_model] + ([right_camera_model] if right_camera_model else []):
+                try:
+                    models.append(load_model(path))
+                except CameraModelError as exc:
+                    raise InputError(str(exc), path=path) from exc
+            rows = synthetic_rows(models[0], per_kind, config, np.random.default_rng(seed),
+                                  progress=lambda k: click.echo(f"rendered {k}", err=True),
+                                  right_camera=models[1] if len(models) > 1 else None)
             if save_labels is not None:
                 _write_csv(rows, save_labels)
             labelled = labelled_from_rows(rows, "synthetic set")
@@ -206,6 +241,8 @@ def _write_csv(rows: list[dict], path: Path) -> None:
     from epec_ground.fileio import atomic_write_text
 
     header = ["kind", "correct", "score", "contrast", "aspect_error", "peak_curvature"]
+    if rows and "ray_gap_m" in rows[0]:
+        header.append("ray_gap_m")
     lines = [",".join(header)] + [",".join(str(r[h]) for h in header) for r in rows]
     atomic_write_text(path, "\n".join(lines) + "\n")
 
