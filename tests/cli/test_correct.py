@@ -257,3 +257,15 @@ def test_a_directory_of_unreadable_products_names_each_and_exits_2(tmp_path):
     assert lines[0].startswith(str(folder / "A_L.IMG") + ": ")
     assert lines[1].startswith(str(folder / "B_R.IMG") + ": ")
     assert "no readable image product" in lines[2]
+
+
+def test_vehicle_and_arm_options(sol, tmp_path):
+    other = run(sol, "--vehicle", "MER2", "--history", tmp_path / "h.sqlite",
+                "--out", tmp_path / "o")
+    assert other.exit_code == 2
+    assert "product of MER1, not MER2 (--vehicle)" in other.stderr
+    bad_arm = tmp_path / "arm.yaml"
+    bad_arm.write_text("schema: epec-arm/1\nname: broken\n")
+    broken = run(sol, "--arm", bad_arm, "--history", tmp_path / "h.sqlite")
+    assert broken.exit_code == 2 and "arm.yaml" in broken.stderr
+    assert len(broken.stderr.strip().splitlines()) == 1
