@@ -406,7 +406,8 @@ def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history
                                            if o not in far)
                                + ")")
             if config.correction.allow_history_fallback and history is not None:
-                command = _history_command(history, target, mine, arm, config, sm)
+                command = _history_command(history, target, mine, arm, config, sm,
+                                            sol_gravity=_sol_gravity(observations))
                 if command is None:
                     reasons.append(f"no earlier correction within "
                                    f"{config.correction.history_fallback_radius_m:g} m")
@@ -432,19 +433,18 @@ def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history
             uplink_path = str(path)
         outcomes.append(TargetOutcome(target, command, uplink_path, None, ids, tuple(reasons)))
 
-    # Outputs: uplink files (all checks passed), then summary, report, history.
+    # Outputs: the history transaction first, then the uplink files (all checks passed),
+    # summary and report. A history that cannot be written (locked past its timeout) stops
+    # the sol before any new file exists: no uplink is ever on disk without its record.
     uplink_records = []
-    written: list[Path] = []
+    written: list[Path] = [path for path, _doc in docs]
     digests: dict[str, str] = {}
     from epec_ground.history import UplinkRecord
     from epec_ground.uplink import compute_digest
     for path, doc in docs:
-        write_uplink(path, doc)
-        written.append(path)
         digest = compute_digest(doc)
         digests[str(path)] = digest
         uplink_records.append(UplinkRecord.from_document({**doc, "digest": digest}, path))
-    _remove_stale_uplinks(out / "uplink", sm.vehicle, sm.sol, written)
     outcomes = [TargetOutcome(t.target, t.command, t.uplink_path,
                               digests.get(t.uplink_path or ""), t.observations, t.reasons)
                 for t in outcomes]
@@ -459,13 +459,16 @@ def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history
         mode=mode)
     summary = build_summary(result, sm)
     result = dataclasses.replace(result, summary=summary)
+    if history is not None:
+        _record(history, result, sm, uplink_records)
+    for path, doc in docs:
+        write_uplink(path, doc)
+    _remove_stale_uplinks(out / "uplink", sm.vehicle, sm.sol, written)
     atomic_write_text(result.summary_path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
     if report:
         from epec_ground.report.html import write_report
 
         write_report(result.report_path, result, config)
-    if history is not None:
-        _record(history, result, sm, uplink_records)
     return result
 
 
@@ -474,9 +477,17 @@ def _imaged_from_m(o: Observation, target: Target) -> float:
     return float(np.linalg.norm(o.measurement.kinematic_position_m - target.position))
 
 
-def _history_command(history, target: Target, mine: list[Observation], arm, config, sm):
+def _sol_gravity(observations: Sequence[Observation]) -> np.ndarray | None:
+    """The sol's gravity vector (the rover does not move while the arm works)."""
+    return next((o.measurement.gravity for o in observations
+                 if o.measurement.gravity is not None), None)
+
+
+def _history_command(history, target: Target, mine: list[Observation], arm, config, sm, *,
+                     sol_gravity=None):
     """A command from the nearest earlier correction (paper §3: "a previously calculated
-    correction vector can be used locally"), or None when there is none nearby."""
+    correction vector can be used locally"), or None when there is none nearby. Seeded by
+    the target's own (rejected) pair when there is one; the sag uses the sol's gravity."""
     near = history.corrections_near(sm.vehicle, tuple(target.position),
                                     config.correction.history_fallback_radius_m,
                                     before_sol=sm.sol)
@@ -484,7 +495,7 @@ def _history_command(history, target: Target, mine: list[Observation], arm, conf
         return None
     n = near[0]
     seed = mine[0].measurement.joints_rad if mine else None
-    gravity = mine[0].measurement.gravity if mine else None
+    gravity = mine[0].measurement.gravity if mine else sol_gravity
     used = Check("history_fallback", True, float(n.distance_m),
                  config.correction.history_fallback_radius_m,
                  f"correction of sol {n.sol} ({n.left_product_id}/{n.right_product_id})")
