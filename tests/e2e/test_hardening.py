@@ -388,7 +388,9 @@ def test_locked_history_fails_cleanly_then_a_rerun_records_once(mission, tmp_pat
     assert_no_traceback(run)
     assert_named(run, str(history), "locked")
     assert history_rows(history) == before
-    assert_outputs_whole(tmp_path / "out")
+    # The history transaction comes before the files: no uplink exists unrecorded.
+    assert assert_outputs_whole(tmp_path / "out")["uplink"] == 0
+    assert not (tmp_path / "out" / "summary.json").exists()
 
     rerun = correct_in_process(downlink, "--out", tmp_path / "out", "--history", history)
     assert rerun.code == 0, rerun.stderr
