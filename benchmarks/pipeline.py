@@ -128,16 +128,22 @@ def end_to_end(downlink: Path, work: Path, repeats: int) -> float:
 
 
 def speedup(dirs: list[Path], work: Path) -> dict[int, float]:
+    import resource
+
     from epec_ground.config import EpecConfig
     from epec_ground.history import History
     from epec_ground.pipeline import SolJob, process_sols
+
+    def children_cpu_s():
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return usage.ru_utime + usage.ru_stime
 
     seconds, files, measured_at = {}, {}, {}
     for workers in (1, 2):
         out = work / f"workers{workers}"
         jobs = [SolJob(str(d), out_base=str(out)) for d in dirs]
         with History.open(work / f"workers{workers}.sqlite") as history:
-            t0 = time.perf_counter()
+            t0, cpu0, child0 = time.perf_counter(), time.process_time(), children_cpu_s()
 
             def on_measured(job, item, workers=workers, t0=t0):
                 measured_at[workers] = time.perf_counter() - t0
@@ -145,6 +151,8 @@ def speedup(dirs: list[Path], work: Path) -> dict[int, float]:
             process_sols(jobs, "MER1", EpecConfig(), history, workers=workers,
                          on_measured=on_measured)
             seconds[workers] = time.perf_counter() - t0
+            seconds[f"cpu_parent_{workers}"] = time.process_time() - cpu0
+            seconds[f"cpu_workers_{workers}"] = children_cpu_s() - child0
         files[workers] = {p.relative_to(out).as_posix(): p.read_bytes()
                           for p in out.rglob("*.yaml")}
     # Amdahl: stage 1 (read, detect, pictures) runs in the workers, stage 2 in the parent.
@@ -165,7 +173,7 @@ def speedup(dirs: list[Path], work: Path) -> dict[int, float]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=20)
-    parser.add_argument("--sols", type=int, default=4)
+    parser.add_argument("--sols", type=int, default=6)
     parser.add_argument("--pairs-per-sol", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--no-write", action="store_true", help="print, do not update docs")
@@ -193,6 +201,7 @@ def main(argv=None) -> int:
                  f"**{1000 * total / args.pairs:.0f}**"])
     n_pairs = args.sols * args.pairs_per_sol
     speed_rows = [[f"{w} ({'serial baseline' if w == 1 else 'processes'})", f"{workers[w]:.2f}",
+                   f"{workers[f'cpu_parent_{w}']:.2f}", f"{workers[f'cpu_workers_{w}']:.2f}",
                    f"{workers[1] / workers[w]:.2f}x"] for w in (1, 2)]
     stage1, stage2 = workers["stage1_serial"], workers["stage2_serial"]
     bound = workers[1] / (stage1 / 2 + stage2)
@@ -207,12 +216,14 @@ def main(argv=None) -> int:
         f"({n_pairs} pairs) through `process_sols`, measuring in worker processes (spawn) "
         "and writing each sol's history transaction in sol order in the parent. The uplink "
         "files of both runs are byte-identical (checked).\n\n"
-        + markdown_table(["--workers", "seconds", "speed-up"], speed_rows)
+        + markdown_table(["--workers", "wall s", "parent CPU s", "worker CPU s",
+                          "speed-up (wall)"], speed_rows)
         + f"\n\nIn the serial run the worker stage took {stage1:.2f} s and the parent stage "
         f"{stage2:.2f} s, so two free cores would give at most {bound:.2f}x (Amdahl). The "
         f"machine is shared with other jobs (load average {load} on {os.cpu_count()} "
-        "cores while this ran): with no idle core, a second process cannot run faster, and "
-        "the wall-clock speed-up measured here is a lower bound.")
+        "cores while this ran): with no idle core a second process cannot run faster, so the "
+        "wall-clock speed-up here is a lower bound; the CPU columns show the work itself "
+        "(each spawned worker also pays about a second of imports).")
     print(body)
     if not args.no_write:
         write_section("pipeline", "Pipeline: epec-correct end to end",
