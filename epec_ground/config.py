@@ -135,10 +135,14 @@ def load_config(path: str | Path | None = None) -> EpecConfig:
     if path is None:
         return EpecConfig()
     path = Path(path)
+    if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
+        raise ConfigError("configuration is not a regular file", path=path)
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
     except OSError as exc:
         raise ConfigError(f"cannot read configuration: {exc.strerror or exc}", path=path) from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError("configuration is not UTF-8 text", path=path) from exc
     except yaml.YAMLError as exc:
         raise ConfigError(f"not valid YAML: {str(exc).splitlines()[0]}", path=path) from exc
     if not isinstance(raw, dict):
