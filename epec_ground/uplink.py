@@ -391,6 +391,8 @@ def uplink_filename(vehicle: str, sol: int, target_id: str) -> str:
 
 
 def _read_bytes(path: Path) -> bytes:
+    if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
+        raise InputError("not a regular file", path=path)
     try:
         size = path.stat().st_size
         if size > MAX_FILE_BYTES:
