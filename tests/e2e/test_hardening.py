@@ -26,6 +26,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
@@ -353,15 +354,28 @@ def test_output_folder_that_cannot_be_created(mission, tmp_path):
 # --- the history database --------------------------------------------------------------------
 
 
-def test_corrupt_history_is_refused_and_left_alone(mission, tmp_path):
+@pytest.mark.parametrize("damage", ["random_bytes", "truncated", "pages_overwritten"])
+def test_corrupt_history_is_refused_and_left_alone(damage, mission, tmp_path):
     downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
     history = tmp_path / "h.sqlite"
-    junk = __import__("numpy").random.default_rng(8).bytes(8192)
+    rng = np.random.default_rng(8)
+    if damage == "random_bytes":
+        junk = rng.bytes(8192)
+    else:                                      # a real history of sol 101, then damaged
+        assert correct_in_process(mission.copy(101, tmp_path / "sol101"), "--out",
+                                  tmp_path / "out101", "--history", history).code == 0
+        sqlite3.connect(history).execute("VACUUM").connection.close()   # one file, no WAL
+        good = history.read_bytes()
+        if damage == "truncated":
+            junk = good[: len(good) // 2 + 100]
+        else:                                  # every page after the first overwritten
+            junk = good[:4096] + rng.bytes(len(good) - 4096)
     history.write_bytes(junk)
     run = correct_in_process(downlink, "--out", tmp_path / "out", "--history", history)
     assert run.code == 2, run.stderr
     assert_no_traceback(run)
-    assert_named(run, str(history), "not an SQLite database")
+    line = assert_named(run, str(history), "")
+    assert "corrupt" in line or "not an SQLite database" in line or "malformed" in line, line
     assert history.read_bytes() == junk        # never "repaired" by overwriting
     assert not (tmp_path / "out" / "uplink").exists()
 
@@ -452,3 +466,37 @@ def test_targets_file_that_is_not_a_file_is_named_not_ignored(kind, mission, tmp
     assert_no_traceback(run)
     assert_named(run, str(targets), "targets")
     assert not out.exists()
+
+
+def test_pipes_and_devices_given_as_files_never_hang(mission, tmp_path):
+    """``--config``, ``--targets`` and ``epec-review UPLINK`` naming a pipe or a device are
+    refused in one line (exit 2) without being opened: reading one would block forever."""
+    downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
+    fifo = tmp_path / "fifo.yaml"
+    os.mkfifo(fifo)
+    commands = {
+        "config-fifo": [EPEC_CORRECT, downlink, "--config", fifo],
+        "config-device": [EPEC_CORRECT, downlink, "--config", "/dev/zero"],
+        "targets-fifo": [EPEC_CORRECT, downlink, "--targets", fifo],
+        "review-fifo": [EPEC_REVIEW, fifo],
+        "review-device": [EPEC_REVIEW, "/dev/zero"],
+    }
+    procs = {}
+    for name, argv in commands.items():
+        argv = [*map(str, argv), "--history", str(tmp_path / f"{name}.sqlite")]
+        if argv[0] == str(EPEC_CORRECT):
+            argv += ["--out", str(tmp_path / f"out-{name}")]
+        procs[name] = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE,
+                                       stderr=subprocess.PIPE, text=True, env=quiet_env())
+    for name, proc in procs.items():
+        try:
+            stdout, stderr = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            pytest.fail(f"{name}: blocked on a pipe or device")
+        run = Run(proc.returncode, stdout, stderr)
+        assert_no_traceback(run)
+        assert run.code == 2, (name, run.stderr)
+        assert len(error_lines(run)) == 1 and "not a regular file" in run.stderr, (name, stderr)
+        assert not (tmp_path / f"out-{name}" / "uplink").exists(), name
