@@ -129,7 +129,9 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
 
     downlink = Path(downlink_dir)
     if not downlink.is_dir():
-        raise InputError("downlink directory does not exist", path=downlink)
+        what = ("is a broken link" if downlink.is_symlink() and not downlink.exists()
+                else "is not a directory" if downlink.exists() else "does not exist")
+        raise InputError(f"downlink directory {what}", path=downlink)
     products, problems = scan_downlink(downlink)
     problems = list(problems)
     if vehicle is not None:
