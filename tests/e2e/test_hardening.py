@@ -309,13 +309,14 @@ def test_downlink_paths_that_are_not_directories(mission, tmp_path):
     broken = tmp_path / "broken-link"
     broken.symlink_to(tmp_path / "nowhere")
     missing = tmp_path / "no" / "such" / "dir"
-    for path in (a_file, broken, missing):
+    for path, reason in ((a_file, "is not a directory"), (broken, "is a broken link"),
+                         (missing, "does not exist")):
         out = tmp_path / f"out-{path.name}"
         run = correct_in_process(path, "--out", out, "--history", tmp_path / "h.sqlite")
         assert run.code == 2, run.stderr
         assert_no_traceback(run)
         lines = error_lines(run)
-        assert len(lines) == 1 and str(path) in lines[0] and "directory" in lines[0], lines
+        assert len(lines) == 1 and str(path) in lines[0] and reason in lines[0], lines
         assert not out.exists()
 
 
