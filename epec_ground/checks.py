@@ -52,7 +52,8 @@ class Check:
 
     def reason(self) -> str:
         """One line saying why the check failed (or passed), for summaries and stderr."""
-        if self.value is None or self.limit is None:
+        if (self.value is None or self.limit is None or not math.isfinite(self.value)
+                or not math.isfinite(self.limit)):
             text = self.name
         else:
             text = f"{self.name} {_fmt(self.value)} (limit {_fmt(self.limit)})"

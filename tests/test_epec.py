@@ -141,3 +141,20 @@ def test_verify_gives_the_final_error(offset_pair):
     np.testing.assert_allclose(v.final_error_m, m.vision_position_m - designated, atol=1e-15)
     assert v.final_error_norm_m == pytest.approx(0.001, abs=5e-4)
     assert v.final_error_left_px > 0.1 and v.uplink_sol == 695
+
+
+def test_a_real_opportunity_image_with_the_arm_out_of_view_is_rejected(mer_data_dir):
+    """1F483288473...: the arm is raised out of view; the label's joints put the MB face
+    away from the hazcam. The pair (the left eye twice) is rejected, not an exception."""
+    from epec_ground.arm import load_arm
+    from epec_ground.downlink.pairing import StereoPair
+
+    product = read_pds3(mer_data_dir / "1F483288473EFFCMUFP1214L0M1.IMG")
+    assert product.gravity is not None
+    m = measure(StereoPair(product, product), load_arm("MER1"), CFG)
+    assert not m.accepted and m.correction_m is None
+    assert m.reasons[0].startswith("detected_left: ")
+    assert "ray_gap: fiducial not found in both eyes" in m.reasons
+    np.testing.assert_allclose(
+        m.kinematic_position_m,
+        load_arm("MER1").forward(product.joints_rad, tool="MB", gravity=product.gravity).position)
