@@ -301,12 +301,13 @@ def test_command_point_moved_with_a_recomputed_digest_is_caught(sol_uplinks, tmp
 
 
 def test_review_errors_are_epec_errors_only(sol_uplinks, tmp_path):
-    """Attacks on the file itself (empty, truncated, a directory, a huge file) are one-line
-    errors, never another exception type."""
+    """Attacks on the file itself: an empty or 3 MB file and a folder are refused as not an
+    uplink (one line, exit 2 from the CLI); a truncated uplink is named as tampering."""
     paths, _, _ = sol_uplinks
     data = paths["T1"].read_bytes()
-    cases = {"empty": b"", "truncated": data[: len(data) // 2], "huge": data + b"#" * (2 << 20)}
-    for name, content in cases.items():
+    cases = {"empty": (b"", "schema"), "huge": (data + b"#" * (3 << 20), "schema"),
+             "truncated": (data[: len(data) // 2], "tampering")}
+    for name, (content, expected) in cases.items():
         path = tmp_path / name / paths["T1"].name
         path.parent.mkdir()
         path.write_bytes(content)
@@ -314,7 +315,7 @@ def test_review_errors_are_epec_errors_only(sol_uplinks, tmp_path):
             outcome = review_outcome(path)
         except EpecError as exc:        # pragma: no cover - would be a classification bug
             pytest.fail(f"{name}: {exc}")
-        assert outcome in ("tampering", "schema"), name
+        assert outcome == expected, name
     folder = tmp_path / "folder.yaml"
     folder.mkdir()
     with pytest.raises(InputError):
