@@ -102,10 +102,16 @@ def negative_scene(camera, kind: str, rng: np.random.Generator):
     if kind in ("no_ring", "occluded_majority"):
         return true_pose, kinematic_error(true_pose, rng), Conditions.preset(kind)
     centre, _ = camera.project(true_pose[:3, 3])
-    angle = rng.uniform(-np.pi, np.pi)
-    distance_px = rng.uniform(60.0, 90.0) if kind == "far_from_prediction" else 0.0
-    target = np.clip(centre + distance_px * np.array([np.cos(angle), np.sin(angle)]),
-                     110, 914)
+    target = centre
+    if kind == "far_from_prediction":
+        # the ring entirely out of the search's reach: beyond half the window plus the
+        # ring's diameter (at most ~40 px at 0.5 m) from the prediction
+        for _ in range(1000):
+            angle = rng.uniform(-np.pi, np.pi)
+            target = centre + rng.uniform(80.0, 120.0) * np.array([np.cos(angle),
+                                                                    np.sin(angle)])
+            if np.all((target >= 110) & (target <= 914)):
+                break
     predicted = kinematic_error(pose_through_pixel(camera, true_pose, target), rng)
     if kind == "out_of_view":
         true_pose = true_pose.copy()

@@ -93,6 +93,19 @@ def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray
     return pose
 
 
+def _pose_at_pixel(template: RingTemplate, rover_T_tool: np.ndarray, pixel: np.ndarray,
+                   range_delta_m: float) -> np.ndarray:
+    """The pose moved so that its centre projects (to first order) at ``pixel``, plus
+    ``range_delta_m`` along the camera ray: the smallest move that shifts the centre's
+    image by ``pixel - template.center_px`` (pseudo-inverse of the centre's Jacobian, a
+    move across the line of sight; no unprojection through the camera model)."""
+    jac = template.center_jacobian
+    move = jac.T @ np.linalg.solve(jac @ jac.T, np.asarray(pixel, float) - template.center_px)
+    pose = np.array(rover_T_tool, dtype=float)
+    pose[:3, 3] += move + range_delta_m * template.view_direction
+    return pose
+
+
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
     image = np.asarray(image_dn)
     if image.ndim != 2 or min(image.shape) < 8:
@@ -165,7 +178,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     pose = predicted.rover_T_tool
     range_delta_m = 0.0
     for _ in range(det_cfg.reproject_iterations):
-        pose = pose_through_pixel(camera_model, pose, centre, range_delta_m)
+        pose = _pose_at_pixel(template, pose, centre, range_delta_m)
         template = ring_template(camera_model, pose, fid_cfg, det_cfg.points_per_circle)
         start = centre - template.center_px
         range_delta_m = 0.0

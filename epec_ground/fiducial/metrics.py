@@ -91,7 +91,7 @@ def ring_contrast(image: np.ndarray, template: RingTemplate,
 
 
 def detected_edges_px(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
-                      reach_px: float = 1.5, step_px: float = 0.25) -> np.ndarray:
+                      reach_px: float = 1.0, step_px: float = 0.25) -> np.ndarray:
     """Where each edge really is along its normal near the template: (2, K, 2).
 
     For every edge point the squared step of eq. 3 is sampled along the edge normal within

@@ -146,7 +146,10 @@ def noise_sigma_dn(image32: np.ndarray) -> float:
     """Robust estimate of the white-noise sigma of an image (DN).
 
     The median absolute response to the Laplacian-difference kernel of Immerkær (1996),
-    whose noise gain is 6, scaled to a Gaussian sigma (×1.4826): insensitive to the edges
-    and smooth texture of the scene."""
-    response = cv2.filter2D(image32, cv2.CV_32F, _NOISE_KERNEL)[1:-1, 1:-1]
-    return float(1.4826 * np.median(np.abs(response)) / 6.0)
+    whose noise gain is 6, scaled to a Gaussian sigma (×1.4826), on every other line and
+    sample: insensitive to the edges and smooth texture of the scene."""
+    response = np.abs(cv2.filter2D(image32, cv2.CV_32F, _NOISE_KERNEL)[1:-1:2, 1:-1:2])
+    if response.size == 0:
+        return 0.0
+    middle = response.size // 2
+    return float(1.4826 * np.partition(response.ravel(), middle)[middle] / 6.0)

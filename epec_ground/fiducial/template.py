@@ -21,6 +21,7 @@ information is largest along it). For a fronto-parallel ring all three coincide.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -45,6 +46,8 @@ class RingTemplate:
     edge_per_range_px : (2, K, 2) motion of each edge point per metre that the ring moves
         away along the camera ray through its centre (the camera Jacobian times the ray);
         the centre itself does not move.
+    center_jacobian : (2, 3) d center_px / d (ring centre, rover frame).
+    view_direction : (3,) unit vector from the camera centre to the ring centre.
     """
 
     center_px: np.ndarray
@@ -56,6 +59,8 @@ class RingTemplate:
     aspect_ratio: float
     rover_T_tool: np.ndarray
     edge_per_range_px: np.ndarray
+    center_jacobian: np.ndarray
+    view_direction: np.ndarray
 
     def shifted(self, offset_px: np.ndarray) -> RingTemplate:
         """The same template translated in the image by ``offset_px`` (2,)."""
@@ -106,8 +111,10 @@ def edge_aspect_ratio(edge_px: np.ndarray) -> float:
     centred = edge_px - edge_px.mean(axis=1, keepdims=True)
     scale = np.sqrt((centred**2).sum(axis=2).mean(axis=1))[:, None, None]
     pooled = (centred / np.maximum(scale, 1e-12)).reshape(-1, 2)
-    eig = np.linalg.eigvalsh(pooled.T @ pooled / len(pooled))
-    return float(np.sqrt(max(eig[0], 0.0) / max(eig[1], 1e-24)))
+    (a, b), (_, c) = pooled.T @ pooled / len(pooled)
+    half_gap = np.hypot(0.5 * (a - c), b)
+    major, minor = 0.5 * (a + c) + half_gap, 0.5 * (a + c) - half_gap
+    return float(np.sqrt(max(minor, 0.0) / max(major, 1e-24)))
 
 
 def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: FiducialConfig,
@@ -127,17 +134,14 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
         When the ring is behind the camera or faces away from it.
     """
     pose = _check_pose(rover_T_tool)
-    theta = np.arange(points_per_circle) * (2.0 * np.pi / points_per_circle)
+    theta, cos_sin = _unit_circle(points_per_circle)
     radii = np.array([fiducial_config.inner_radius_m, fiducial_config.outer_radius_m])
     rotation = pose[:3, :3]
     centre_m = pose[:3, 3]
 
-    edge_m = circle_points_m(pose, radii, theta)                      # (2, K, 3)
-    tangent_tool = np.stack([-np.sin(theta), np.cos(theta), np.zeros_like(theta)], -1)
-    inward_tool = -np.stack([np.cos(theta), np.sin(theta), np.zeros_like(theta)], -1)
-    tangent_m = tangent_tool @ rotation.T                             # (K, 3)
-    inward_m = inward_tool @ rotation.T
-
+    radial_m = cos_sin @ rotation[:, :2].T                            # (K, 3) outward, rover
+    tangent_m = cos_sin[:, ::-1] * np.array([-1.0, 1.0]) @ rotation[:, :2].T
+    edge_m = centre_m + radii[:, None, None] * radial_m                # (2, K, 3)
     points = np.concatenate([centre_m[None], edge_m.reshape(-1, 3)])
     pixels, range_m, d_pixel_d_point = camera_model.project(points, jacobian=True)
     pixels = np.asarray(pixels, dtype=float)
@@ -146,15 +150,16 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
             "the contact ring is behind the camera (its projection is undefined); "
             "check rover_T_tool and the camera model"
         )
-    jac = np.asarray(d_pixel_d_point, dtype=float)[1:].reshape(2, -1, 2, 3)
+    d_pixel_d_point = np.asarray(d_pixel_d_point, dtype=float)
+    jac = d_pixel_d_point[1:].reshape(2, -1, 2, 3)
     tangent_px = np.einsum("rkij,kj->rki", jac, tangent_m)
-    radial_px = np.einsum("rkij,kj->rki", jac, inward_m)
+    inward_px = -np.einsum("rkij,kj->rki", jac, radial_m)
     normal = np.stack([-tangent_px[..., 1], tangent_px[..., 0]], axis=-1)
-    normal *= np.sign((normal * radial_px).sum(-1, keepdims=True))
+    normal *= np.sign((normal * inward_px).sum(-1, keepdims=True))
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
 
-    view = centre_m - np.asarray(_camera_centre(camera_model, pixels[0]), dtype=float)
-    distance_m = float(np.linalg.norm(view))
+    view = centre_m - _camera_centre(camera_model, pixels[0])
+    distance_m = float(np.sqrt(view @ view))
     cos_view = float(-(view @ rotation[:, 2]) / distance_m)
     if cos_view <= 0.05:
         raise DetectionError(
@@ -165,14 +170,25 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
     return RingTemplate(
         center_px=pixels[0], edge_px=edge_px, inward=normal, theta_rad=theta, radii_m=radii,
         range_m=distance_m, aspect_ratio=edge_aspect_ratio(edge_px), rover_T_tool=pose,
-        edge_per_range_px=jac @ (view / distance_m),
+        edge_per_range_px=jac @ (view / distance_m), center_jacobian=d_pixel_d_point[0],
+        view_direction=view / distance_m,
     )
+
+
+@lru_cache(maxsize=8)
+def _unit_circle(points_per_circle: int) -> tuple[np.ndarray, np.ndarray]:
+    """Angles (K,) in [0, 2π) and their (cos, sin) (K, 2), read-only."""
+    theta = np.arange(points_per_circle) * (2.0 * np.pi / points_per_circle)
+    cos_sin = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    theta.flags.writeable = False
+    cos_sin.flags.writeable = False
+    return theta, cos_sin
 
 
 def _camera_centre(camera_model, pixel: np.ndarray) -> np.ndarray:
     """The camera's projection centre (the C vector; the ray origin when a model has none)."""
     centre = getattr(camera_model, "c", None)
     if centre is not None:
-        return np.asarray(centre, dtype=float)
+        return np.asarray(centre, dtype=float).reshape(3)
     origins, _ = camera_model.unproject(np.asarray(pixel, dtype=float)[None])
     return np.asarray(origins, dtype=float)[0]

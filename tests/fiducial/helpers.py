@@ -30,10 +30,12 @@ def facing_pose(camera, pixel_px, range_m: float, tilt_rad: float,
 def rendered_scene(preset: str, seed: int, tilt_max_rad: float = np.radians(60)):
     """A rendered full frame with the ring, its true centre and a predicted pose ~1 cm off.
 
-    Returns (frame uint16 (1024, 1024), true centre (2,), predicted rover_T_tool)."""
+    Returns (frame uint16 (1024, 1024), true centre (2,), predicted rover_T_tool, true
+    rover_T_tool)."""
     rng = np.random.default_rng(seed)
     true_pose = random_true_pose(HAZCAM_LEFT, rng, tilt_max_rad)
     centre, _ = HAZCAM_LEFT.project(true_pose[:3, 3])
     frame, eye, origin = render_scene(HAZCAM_LEFT, true_pose, Conditions.preset(preset),
                                       CONFIG.fiducial, rng, centre)
-    return frame, eye.ring_center_px + origin, kinematic_error(eye.rover_T_tool, rng)
+    return (frame, eye.ring_center_px + origin, kinematic_error(eye.rover_T_tool, rng),
+            eye.rover_T_tool)

@@ -18,7 +18,7 @@ def noisy_scenes():
 def test_centre_within_a_few_hundredths_of_a_pixel_despite_a_centimetre_of_arm_error(
         noisy_scenes):
     errors, offsets = [], []
-    for frame, truth, predicted in noisy_scenes:
+    for frame, truth, predicted, _ in noisy_scenes:
         det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
         assert det.found, det.reasons
         errors.append(np.linalg.norm(det.center_px - truth))
@@ -31,7 +31,7 @@ def test_centre_within_a_few_hundredths_of_a_pixel_despite_a_centimetre_of_arm_e
 
 
 def test_inverted_image_gives_the_same_centre(noisy_scenes):
-    frame, truth, predicted = noisy_scenes[0]
+    frame, truth, predicted, _ = noisy_scenes[0]
     det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
     inverted = detect_ring(4095 - frame, HAZCAM_LEFT, predicted, CONFIG)
     np.testing.assert_allclose(inverted.center_px, det.center_px, atol=1e-6)
@@ -41,7 +41,7 @@ def test_inverted_image_gives_the_same_centre(noisy_scenes):
 
 @pytest.mark.parametrize("preset", ["reversed_polarity", "oblique", "shadow"])
 def test_hard_conditions_still_locate_the_ring(preset):
-    frame, truth, predicted = rendered_scene(preset, 11, tilt_max_rad=0.0)
+    frame, truth, predicted, _ = rendered_scene(preset, 11, tilt_max_rad=0.0)
     det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
     assert det.found, det.reasons
     assert np.linalg.norm(det.center_px - truth) < 0.25
@@ -57,3 +57,18 @@ def test_images_without_the_ring_in_the_window_are_rejected(kind):
     det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
     assert not det.found
     assert det.reasons and all(isinstance(r, str) for r in det.reasons)
+
+
+def test_range_search_recovers_a_range_error_along_the_line_of_sight():
+    frame, truth, predicted, true_pose = rendered_scene("noise", 5, tilt_max_rad=0.3)
+    ray = predicted[:3, 3] - HAZCAM_LEFT.c
+    farther = predicted.copy()
+    farther[:3, 3] += 0.03 * ray
+    expected = np.linalg.norm(farther[:3, 3] - HAZCAM_LEFT.c) / np.linalg.norm(
+        true_pose[:3, 3] - HAZCAM_LEFT.c)
+    config = CONFIG.model_copy(update={"detector": CONFIG.detector.model_copy(
+        update={"scale_search_fraction": 0.06})})
+    det = detect_ring(frame, HAZCAM_LEFT, farther, config)
+    assert det.found, det.reasons
+    assert det.scale == pytest.approx(expected, abs=0.006)
+    assert np.linalg.norm(det.center_px - truth) < 0.1
