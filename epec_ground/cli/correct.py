@@ -37,8 +37,11 @@ def _result_line(result) -> str:
         errors_mm = ", ".join(f"{v.target_id} {v.final_error_norm_m * 1000:.2f} mm"
                               for v in result.verifications)
         verified = f"; verified: {errors_mm}"
-    problems = f", {len(result.problems)} product problems" if result.problems else ""
-    return (f"{result.vehicle} sol {result.sol}: {pairs} pairs, {accepted} accepted{problems}; "
+    n_problems = len(result.problems)
+    problems = (f", {n_problems} product problem{'' if n_problems == 1 else 's'}"
+                if n_problems else "")
+    return (f"{result.vehicle} sol {result.sol}: {pairs} pair{'' if pairs == 1 else 's'}, "
+            f"{accepted} accepted{problems}; "
             f"{targets}{verified} -> {result.out_dir} (exit {result.exit_code})")
 
 

@@ -99,12 +99,25 @@ def _panel(image_dn: np.ndarray, det, detected_px, predicted_px, title: str) -> 
     return np.vstack([bar, canvas])
 
 
+def _shown_centre(det, accepted_px):
+    """The detected centre to draw: the accepted one, else a rejected detection's best match
+    (drawn in red, as the failed detection of paper Figure 15)."""
+    if accepted_px is not None:
+        return accepted_px
+    if det is None or det.center_px is None:
+        return None
+    centre = np.asarray(det.center_px, dtype=float).reshape(2)
+    return centre if np.all(np.isfinite(centre)) else None
+
+
 def pair_overlay(left_dn: np.ndarray, right_dn: np.ndarray, measurement) -> np.ndarray:
     """The BGR picture of one pair: left eye panel beside right eye panel."""
     m = measurement
-    left = _panel(np.asarray(left_dn), m.detection_left, m.left_px, m.predicted_left_px,
+    left = _panel(np.asarray(left_dn), m.detection_left,
+                  _shown_centre(m.detection_left, m.left_px), m.predicted_left_px,
                   f"LEFT  {m.left_product_id}")
-    right = _panel(np.asarray(right_dn), m.detection_right, m.right_px, m.predicted_right_px,
+    right = _panel(np.asarray(right_dn), m.detection_right,
+                   _shown_centre(m.detection_right, m.right_px), m.predicted_right_px,
                    f"RIGHT  {m.right_product_id}")
     height = max(left.shape[0], right.shape[0])
 
