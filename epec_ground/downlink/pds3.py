@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -49,6 +50,20 @@ _BYTE_ORDER = {
     "VAX_INTEGER": "<",
     "VAX_UNSIGNED_INTEGER": "<",
 }
+
+
+_DATE_LIKE = re.compile(r"\d[-:]\d")
+
+
+class _LabelDecoder(pvl.decoder.OmniDecoder):
+    """pvl's decoder, minus the cost of trying a dozen ``strptime`` formats on every value
+    that cannot be a date (half of the parse time of a MER EDR label): a value is tried as
+    a date only when it has a digit-dash-digit or digit-colon-digit in it."""
+
+    def decode_datetime(self, value: str):
+        if not _DATE_LIKE.search(value):
+            raise ValueError(f"{value!r} is not a date or time")
+        return super().decode_datetime(value)
 
 
 def _label_end(head: bytes) -> int:
@@ -105,7 +120,7 @@ def parse_label(data: bytes, path: str | Path) -> pvl.PVLModule:
             path=path,
         ) from exc
     try:
-        return pvl.loads(text)
+        return pvl.loads(text, decoder=_LabelDecoder(grammar=pvl.grammar.OmniGrammar()))
     except Exception as exc:  # pvl raises several exception types for malformed text
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"PDS3 label cannot be parsed: {first[:160]}", path=path) from exc

@@ -75,3 +75,14 @@ def test_write_read_round_trip(tmp_path, mer_data_dir):
 
 # Labels that lie (sizes, pointers, sample types, camera models, joints...) are covered case by
 # case by the generated corpus: tests/corpus/make_corpus.py and tests/test_corpus.py.
+
+
+@pytest.mark.parametrize("name", sorted(REAL))
+def test_fast_label_decoder_gives_pvls_own_result(mer_data_dir, name):
+    import pvl
+
+    from epec_ground.downlink.pds3 import parse_label
+
+    data = (mer_data_dir / name).read_bytes()
+    end = data.index(b"\r\nEND\r\n") + 7
+    assert parse_label(data, name) == pvl.loads(data[:end].decode("ascii"))
