@@ -111,7 +111,8 @@ def main() -> None:
 
     from epec_ground.cli.trend import main as trend_main
     from epec_ground.config import ChecksConfig
-    from epec_ground.review import VICINITY_MAX_NEIGHBOURS
+
+    VICINITY_MAX_NEIGHBOURS = ChecksConfig().vicinity_max_neighbours
 
     radius_m = ChecksConfig().vicinity_radius_m
     with tempfile.TemporaryDirectory() as tmp:

@@ -103,6 +103,20 @@ def check_correction_magnitude(correction_m: Sequence[float] | np.ndarray | None
     return Check("correction_magnitude", passed, value, cfg.max_correction_m, detail)
 
 
+def earlier_corrections_near(history: Any, vehicle: str, position_m: Sequence[float], *,
+                             before_sol: int, exclude_product_ids: Sequence[str],
+                             cfg: ChecksConfig) -> list[Any]:
+    """The accepted corrections of earlier sols within ``cfg.vicinity_radius_m`` of a
+    workspace point, nearest first, at most ``cfg.vicinity_max_neighbours`` of them (what
+    ``check_vicinity`` compares with); none without a history."""
+    if history is None:
+        return []
+    return history.corrections_near(
+        vehicle, tuple(float(v) for v in position_m), cfg.vicinity_radius_m,
+        before_sol=before_sol, exclude_product_ids=tuple(exclude_product_ids),
+        limit=cfg.vicinity_max_neighbours)
+
+
 def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
                    neighbours: Sequence[Any], cfg: ChecksConfig) -> Check:
     """Consistency with earlier corrections in the same workspace vicinity (paper §6).

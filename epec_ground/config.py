@@ -77,6 +77,7 @@ class ChecksConfig(_Section):
     vicinity_radius_m: float = Field(0.10, gt=0)
     vicinity_tolerance_m: float = Field(0.004, gt=0)
     vicinity_min_neighbours: int = Field(3, ge=1)
+    vicinity_max_neighbours: int = Field(64, ge=1)
     max_joint_step_rad: float = Field(0.8, gt=0)
     ik_consistency_m: float = Field(1e-4, gt=0)
     ik_consistency_rad: float = Field(1e-3, gt=0)

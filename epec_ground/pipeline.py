@@ -34,7 +34,7 @@ import numpy as np
 
 import epec_ground
 from camera_models import CameraModelError
-from epec_ground.checks import Check, check_vicinity
+from epec_ground.checks import Check, check_vicinity, earlier_corrections_near
 from epec_ground.config import EpecConfig, config_sha256, config_to_dict
 from epec_ground.downlink.pairing import StereoPair, pair_products
 from epec_ground.downlink.product import Problem
@@ -303,11 +303,9 @@ def _input_path(downlink_dir: str, path: str) -> str:
 
 
 def _vicinity(history, m: Measurement, config: EpecConfig) -> Check:
-    neighbours = []
-    if history is not None:
-        neighbours = history.corrections_near(
-            m.vehicle, tuple(m.kinematic_position_m), config.checks.vicinity_radius_m,
-            before_sol=m.sol, exclude_product_ids=m.product_ids)
+    neighbours = earlier_corrections_near(
+        history, m.vehicle, m.kinematic_position_m, before_sol=m.sol,
+        exclude_product_ids=m.product_ids, cfg=config.checks)
     return check_vicinity(m.correction_m, neighbours, config.checks)
 
 
@@ -526,7 +524,7 @@ def _remove_stale_uplinks(folder: Path, vehicle: str, sol: int, keep: Iterable[P
         return
     keep_names = {Path(p).name for p in keep}
     for old in folder.glob(f"{vehicle}_sol{int(sol):04d}_*.yaml"):
-        if old.name not in keep_names:
+        if old.name not in keep_names and not old.name.endswith(".approval.yaml"):
             try:
                 old.unlink()
             except OSError:

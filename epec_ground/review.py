@@ -46,6 +46,7 @@ from epec_ground.checks import (
     check_ik_consistency,
     check_joint_limits,
     check_vicinity,
+    earlier_corrections_near,
 )
 from epec_ground.config import EpecConfig
 from epec_ground.errors import EpecError, InputError, TamperError
@@ -58,9 +59,6 @@ from epec_ground.uplink import (
 )
 
 COMMAND_POINT_TOLERANCE_M = 1e-9
-VICINITY_MAX_NEIGHBOURS = 64
-"""The vicinity check uses at most this many nearest earlier corrections (its median is
-robust long before that; the cap keeps the query fast on a long mission)."""
 
 
 @dataclass(frozen=True)
@@ -222,12 +220,9 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                                            doc.command.gravity, config.checks))
     checks.append(check_joint_limits(arm, doc.command.joints_rad))
     checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
-    neighbours = []
-    if history is not None:
-        neighbours = history.corrections_near(
-            doc.vehicle, doc.command.position_m, config.checks.vicinity_radius_m,
-            before_sol=doc.sol, exclude_product_ids=doc.correction.observations,
-            limit=VICINITY_MAX_NEIGHBOURS)
+    neighbours = earlier_corrections_near(
+        history, doc.vehicle, doc.command.position_m, before_sol=doc.sol,
+        exclude_product_ids=doc.correction.observations, cfg=config.checks)
     vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)
     if history is None:
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,

@@ -269,3 +269,20 @@ def test_vehicle_and_arm_options(sol, tmp_path):
     broken = run(sol, "--arm", bad_arm, "--history", tmp_path / "h.sqlite")
     assert broken.exit_code == 2 and "arm.yaml" in broken.stderr
     assert len(broken.stderr.strip().splitlines()) == 1
+
+
+def test_a_rerun_keeps_the_approvals_of_the_uplinks_it_rewrites(sol, tmp_path):
+    from epec_ground.cli.review import main as review_main
+
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    assert run(sol, "--out", out, "--history", history).exit_code == 0
+    uplink = out / "uplink" / "MER1_sol0698_T1.yaml"
+    approved = CliRunner().invoke(review_main, [str(uplink), "--history", str(history),
+                                                "--approve", "--reviewer", "tester"])
+    assert approved.exit_code == 0, approved.output
+    approvals = sorted((out / "uplink").glob("*.approval.yaml"))
+    assert len(approvals) == 1
+    before = uplink.read_bytes()
+    assert run(sol, "--out", out, "--history", history).exit_code == 0
+    assert uplink.read_bytes() == before
+    assert sorted((out / "uplink").glob("*.approval.yaml")) == approvals
