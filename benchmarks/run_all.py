@@ -1,0 +1,33 @@
+"""Regenerate every section of docs/benchmarks.md, one benchmark script after another
+(`make bench`). Each script measures EPEC Ground beside its baseline in the same run; run
+this on a quiet machine, since the figures are wall-clock measurements."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SCRIPTS = ["camera_models.py", "arm.py", "render.py", "sim_at_target.py", "detector.py",
+           "pipeline.py", "trend.py"]
+
+
+def main() -> int:
+    failed = []
+    for name in SCRIPTS:
+        start = time.perf_counter()
+        print(f"== benchmarks/{name}", flush=True)
+        code = subprocess.call([sys.executable, str(HERE / name)], cwd=HERE.parent)
+        print(f"== benchmarks/{name}: exit {code} after {time.perf_counter() - start:.0f} s",
+              flush=True)
+        if code:
+            failed.append(name)
+    if failed:
+        print("failed: " + ", ".join(failed), file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
