@@ -47,7 +47,7 @@ class DetectorConfig(_Section):
     coarse_points_per_circle: int = Field(16, ge=8)
     presmooth_sigma_px: float = Field(0.7, ge=0)
     reproject_iterations: int = Field(1, ge=0)
-    scale_search_fraction: float = Field(0.0, ge=0, lt=0.5)
+    scale_search_fraction: float = Field(0.04, ge=0, lt=0.5)
     min_score: float = 0.45
     min_contrast: float = 0.25
     max_aspect_error: float = Field(0.15, ge=0)

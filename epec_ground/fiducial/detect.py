@@ -1,20 +1,27 @@
-"""``detect_ring``: template, search, re-projection, scale, metrics (paper §3.2).
+"""``detect_ring``: template, search, re-projection, range, metrics (paper §3.2).
 
 Large pose errors. A kinematic error of a centimetre moves the ring by several pixels and
 changes its range, so the template drawn at the kinematic pose is slightly off in position
-*and* in size/shape. After the shift search the ring is re-placed in 3-D: its centre is put
-on the camera ray through the detected centre at the same range, the template is
-re-projected there through the camera model (eq. 1-2 again, so the local distortion and
-foreshortening are those of the detected position) and the shift refined again. Range: a
-1-D search moves the ring along the camera ray through its centre by up to
-``scale_search_fraction`` of its range (five ranges, a parabola through the scores). The
-template at each range is the re-projected one moved by the camera Jacobian times the ray
-(``RingTemplate.moved_along_ray``), i.e. the true perspective change of shape, not an image
-scaling about the centre, which is not what a range change does to a foreshortened,
-distorted ring and biased the centre by 0.02-0.03 px in our measurements. The shift is
-refined at the best range; ``reproject_iterations`` repeats all this. Orientation is kept
-from the kinematics (a degree of approach error changes the projected aspect by well under
-the aspect tolerance).
+*and* in size/shape. After the shift search the ring is re-placed in 3-D: its centre is
+moved across the line of sight by the smallest step that brings its image onto the detected
+centre (pseudo-inverse of the centre's camera Jacobian), the template is re-projected there
+through the camera model (eq. 1-2 again, so the local distortion and foreshortening are
+those of the detected position) and the shift refined again; ``reproject_iterations``
+repeats this.
+
+Range (``scale_search_fraction``, 4 % by default): a 1-D search moves the ring along the
+camera ray through its centre by up to that fraction of its range (five ranges, a parabola
+through the scores). The template at each range is the re-projected one moved by the
+camera Jacobian times the ray (``RingTemplate.moved_along_ray``): the true perspective
+change of shape, not an image scaling about the centre, which is not what a range change
+does to a foreshortened, distorted ring (it biased the centre by 0.02-0.03 px when we tried
+it). A range error of a few per cent moves both edges radially by a few tenths of a pixel
+all round: harmless while every edge point weighs the same (clean: 0.0078 px RMS without
+the search, 0.0082 px with it), but when the weights are uneven round the ring (a glare
+lobe, a shadowed half, an occluded sector) the centre slides towards the heavy side to make
+up for the wrong radius: 0.077 -> 0.047 px under glare, 0.074 -> 0.032 px under occlusion
+with the search. Orientation is kept from the kinematics (a degree of approach error
+changes the projected aspect by well under the aspect tolerance).
 """
 
 from __future__ import annotations
