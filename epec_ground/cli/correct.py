@@ -10,14 +10,12 @@ rest is written); 2 bad usage or input that cannot be read at all.
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
 import click
 
-from camera_models import CameraModelError
-from epec_ground.errors import EpecError
+from epec_ground.cli._common import run_guarded
 
 DEFAULT_HISTORY = "epec-history.sqlite"
 
@@ -70,22 +68,9 @@ def main(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicl
     """Detect the arm's fiducial in each stereo pair of a sol, compute the correction vectors,
     check them, and write the uplink command files, summary.json, report.html and the
     mission history (EPEC, paper §3, Figure 2)."""
-    try:
-        code = _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicle,
-                    arm_path, as_json, workers)
-    except (EpecError, CameraModelError) as exc:
-        _err(f"epec-correct: {exc}")
-        code = 2
-    except KeyboardInterrupt:
-        _err("epec-correct: interrupted")
-        code = 130
-    except Exception as exc:  # never a traceback for an operator (SPEC §4)
-        if os.environ.get("EPEC_DEBUG"):
-            raise
-        _err(f"epec-correct: internal error: {type(exc).__name__}: {exc} "
-             "(set EPEC_DEBUG=1 to see the traceback)")
-        code = 2
-    sys.exit(code)
+    run_guarded("epec-correct", lambda: _run(downlink_dirs, targets_path, config_path,
+                                             out_dir, history_path, vehicle, arm_path,
+                                             as_json, workers))
 
 
 def _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicle, arm_path,

@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import sys
 from pathlib import Path
 
 import click
 
-from epec_ground.errors import EpecError
+from epec_ground.cli._common import make_console, run_guarded
 
 NAME = "epec-review"
 
@@ -34,16 +32,6 @@ _DEG = ("deg", 180.0 / math.pi)
 _DISPLAY_UNITS = {"ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM,
                   "ik_consistency": _MM, "command_point": _MM, "joint_limits": _DEG,
                   "joint_step": _DEG}
-
-
-def _console():
-    from rich.console import Console
-
-    no_color = bool(os.environ.get("NO_COLOR"))
-    console = Console(no_color=no_color, highlight=False)
-    if not console.is_terminal:
-        console = Console(no_color=no_color, highlight=False, width=110)
-    return console
 
 
 def format_check_value(name: str, value: float | None) -> str:
@@ -184,22 +172,8 @@ def main(uplink, against, history_path, config_path, arm_source, approve, review
         raise click.UsageError("--approve needs --reviewer NAME")
     if reviewer and not approve:
         raise click.UsageError("--reviewer is only used with --approve")
-    try:
-        code = _run(uplink, against, history_path, config_path, arm_source, approve, reviewer,
-                    as_json)
-    except EpecError as exc:
-        click.echo(f"{NAME}: {exc}", err=True)
-        code = 2
-    except KeyboardInterrupt:
-        click.echo(f"{NAME}: interrupted", err=True)
-        code = 130
-    except Exception as exc:
-        if os.environ.get("EPEC_DEBUG"):
-            raise
-        click.echo(f"{NAME}: internal error: {type(exc).__name__}: {exc} "
-                   "(set EPEC_DEBUG=1 for the traceback)", err=True)
-        code = 3
-    sys.exit(code)
+    run_guarded(NAME, lambda: _run(uplink, against, history_path, config_path, arm_source,
+                                   approve, reviewer, as_json))
 
 
 def _run(uplink, against, history_path, config_path, arm_source, approve, reviewer,
@@ -237,7 +211,7 @@ def _run(uplink, against, history_path, config_path, arm_source, approve, review
         out["approval_refused"] = refused
         click.echo(json.dumps(_finite(out), indent=2, allow_nan=False))
     else:
-        render(_console(), result, approval, refused)
+        render(make_console(), result, approval, refused)
     return 0 if result.passed and not refused else 1
 
 

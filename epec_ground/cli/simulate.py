@@ -16,50 +16,15 @@ line naming the file and the reason. Exit status: 0 done, 2 bad usage or unreada
 from __future__ import annotations
 
 import json
-import os
-import sys
 from pathlib import Path
 
 import click
 
-from camera_models import CameraModelError
-from epec_ground.errors import EpecError
+from epec_ground.cli._common import make_console, run_guarded
 from epec_ground.sim.perturb import ERROR_KINDS
 
 _SET_NAMES = ["arm1", "arm2", "arm3", "camera1", "camera2", "camera3", "combined1",
               "combined2", "combined3"]
-
-
-def _console():
-    from rich.console import Console
-
-    console = Console(no_color=bool(os.environ.get("NO_COLOR")), highlight=False)
-    if not console.is_terminal:  # piped: keep the tables on one line per row
-        console = Console(no_color=bool(os.environ.get("NO_COLOR")), highlight=False,
-                          width=120)
-    return console
-
-
-def _guarded(name: str, run) -> None:
-    """Run ``run()``; turn our errors into one line and exit 2 (never a traceback)."""
-    try:
-        code = run() or 0
-    except (EpecError, CameraModelError) as exc:
-        click.echo(f"epec-simulate {name}: {exc}", err=True)
-        code = 2
-    except click.UsageError as exc:
-        click.echo(f"epec-simulate {name}: {exc.format_message()}", err=True)
-        code = 2
-    except KeyboardInterrupt:
-        click.echo(f"epec-simulate {name}: interrupted", err=True)
-        code = 130
-    except Exception as exc:
-        if os.environ.get("EPEC_DEBUG"):
-            raise
-        click.echo(f"epec-simulate {name}: internal error: {type(exc).__name__}: {exc} "
-                   f"(set EPEC_DEBUG=1 for the traceback)", err=True)
-        code = 3
-    sys.exit(code)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -117,10 +82,10 @@ def at_target_command(seed, members, set_names, omit, vehicle, as_json):
                           f"{paper[0]:g} ± {paper[1]:g}",
                           f"{r.corrected_mean_mm:.3f} ± {r.corrected_std_mm:.3f}",
                           f"{paper[2]:g} ± {paper[3]:g}")
-        _console().print(table)
+        make_console().print(table)
         return 0
 
-    _guarded("at-target", run)
+    run_guarded("epec-simulate at-target", run)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -175,12 +140,12 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
             tab.add_row(s["set"], "linear" if s["fit_degree"] == 1 else "quadratic",
                         f"{s['uncorrected_mean_mm']:.2f}", f"{s['error_at_0_1_m_mm']:.2f}",
                         f"{s['error_at_0_3_m_mm']:.2f}")
-        console = _console()
+        console = make_console()
         console.print(tab)
         console.print(f"wrote {png} and {table}")
         return 0
 
-    _guarded("locality", run)
+    run_guarded("epec-simulate locality", run)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -240,7 +205,7 @@ def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle,
                        f"{result.truth_path}")
         return 0
 
-    _guarded("sol", run)
+    run_guarded("epec-simulate sol", run)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -288,7 +253,7 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_js
         for r in rows:
             table.add_row(r["target_id"], f"{r['uncorrected_error_mm']:.2f}",
                           f"{r['final_error_mm']:.3f}", Path(r["uplink"]).name)
-        console = _console()
+        console = make_console()
         console.print(table)
         if result.verification is not None:
             console.print(f"verification sol {result.verification.sol} -> "
@@ -296,4 +261,4 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_js
                           f"{result.verification.truth_path}")
         return 0
 
-    _guarded("execute", run)
+    run_guarded("epec-simulate execute", run)

@@ -16,25 +16,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import sys
 from pathlib import Path
 
 import click
 
-from epec_ground.errors import EpecError
+from epec_ground.cli._common import make_console, run_guarded
 
 NAME = "epec-trend"
-
-
-def _console():
-    from rich.console import Console
-
-    no_color = bool(os.environ.get("NO_COLOR"))
-    console = Console(no_color=no_color, highlight=False)
-    if not console.is_terminal:
-        console = Console(no_color=no_color, highlight=False, width=120)
-    return console
 
 
 def _mm(value_m: float | None, digits: int = 2) -> str:
@@ -98,21 +86,8 @@ def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
     """The correction vectors over the mission: trend, vector field, drift flags."""
     if from_sol is not None and to_sol is not None and from_sol > to_sol:
         raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
-    try:
-        code = _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
-    except EpecError as exc:
-        click.echo(f"{NAME}: {exc}", err=True)
-        code = 2
-    except KeyboardInterrupt:
-        click.echo(f"{NAME}: interrupted", err=True)
-        code = 130
-    except Exception as exc:
-        if os.environ.get("EPEC_DEBUG"):
-            raise
-        click.echo(f"{NAME}: internal error: {type(exc).__name__}: {exc} "
-                   "(set EPEC_DEBUG=1 for the traceback)", err=True)
-        code = 3
-    sys.exit(code)
+    run_guarded(NAME, lambda: _run(history_path, vehicle, from_sol, to_sol, out_dir,
+                                   config_path, as_json))
 
 
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json) -> int:
@@ -138,7 +113,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
         out["outputs"] = {k: str(v) for k, v in outputs.items()}
         click.echo(json.dumps(_finite(out), indent=2, allow_nan=False))
     else:
-        render(_console(), result, outputs, filters)
+        render(make_console(), result, outputs, filters)
     return 0
 
 

@@ -1,0 +1,61 @@
+"""What every ``epec-*`` command shares: the console it prints to and the one place where an
+error becomes one line on stderr and an exit status (SPEC §4, §5).
+
+Exit statuses: whatever ``run()`` returns (0 or 1 by the command's own rules); 2 for bad
+usage, for input that cannot be read (``EpecError``, ``CameraModelError``) and for an
+internal error (SPEC knows only 0, 1 and 2; ``EPEC_DEBUG=1`` re-raises it to show the
+traceback); 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from typing import NoReturn
+
+import click
+
+from camera_models import CameraModelError
+from epec_ground.errors import EpecError
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+#: Width of the tables when stdout is not a terminal (piped, captured): one line per row.
+PIPED_WIDTH_CHARS = 120
+
+
+def make_console():
+    """A rich console on stdout: no colour when ``NO_COLOR`` is set, no highlighting, and a
+    fixed width when stdout is not a terminal."""
+    from rich.console import Console
+
+    no_color = bool(os.environ.get("NO_COLOR"))
+    console = Console(no_color=no_color, highlight=False)
+    if not console.is_terminal:
+        console = Console(no_color=no_color, highlight=False, width=PIPED_WIDTH_CHARS)
+    return console
+
+
+def run_guarded(name: str, run: Callable[[], int | None]) -> NoReturn:
+    """Run ``run()`` and exit with its status; every error is one stderr line
+    ``"<name>: <reason>"``, never a traceback."""
+    try:
+        code = run() or 0
+    except (EpecError, CameraModelError) as exc:
+        click.echo(f"{name}: {exc}", err=True)
+        code = EXIT_BAD_INPUT
+    except click.UsageError as exc:
+        click.echo(f"{name}: {exc.format_message()}", err=True)
+        code = EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        click.echo(f"{name}: interrupted", err=True)
+        code = EXIT_INTERRUPTED
+    except Exception as exc:  # never a traceback for an operator (SPEC §4)
+        if os.environ.get("EPEC_DEBUG"):
+            raise
+        click.echo(f"{name}: internal error: {type(exc).__name__}: {exc} "
+                   "(set EPEC_DEBUG=1 for the traceback)", err=True)
+        code = EXIT_BAD_INPUT
+    sys.exit(code)

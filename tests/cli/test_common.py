@@ -1,0 +1,68 @@
+"""The shared error guard of every ``epec-*`` command: one stderr line, SPEC exit codes."""
+
+from __future__ import annotations
+
+import pytest
+from click.testing import CliRunner
+
+from camera_models import CameraModelError
+from epec_ground.cli import correct, review, simulate, trend
+from epec_ground.cli._common import run_guarded
+from epec_ground.errors import InputError
+
+
+def _boom():
+    raise ZeroDivisionError("float division by zero")
+
+
+@pytest.mark.parametrize(("exc", "code"), [
+    (InputError("bad header", path="a.IMG"), 2),
+    (CameraModelError("bad model"), 2),
+    (KeyboardInterrupt(), 130),
+])
+def test_errors_become_one_line_and_an_exit_code(exc, code, capsys):
+    def run():
+        raise exc
+
+    with pytest.raises(SystemExit) as stop:
+        run_guarded("epec-x", run)
+    assert stop.value.code == code
+    err = capsys.readouterr().err
+    assert err.startswith("epec-x: ") and err.count("\n") == 1
+
+
+def test_run_status_is_the_exit_status():
+    for status in (0, 1, None):
+        with pytest.raises(SystemExit) as stop:
+            run_guarded("epec-x", lambda s=status: s)
+        assert stop.value.code == (status or 0)
+
+
+@pytest.mark.parametrize(("module", "args", "name"), [
+    (correct, ["somewhere"], "epec-correct"),
+    (review, ["some.yaml"], "epec-review"),
+    (trend, ["--history", "h.sqlite"], "epec-trend"),
+])
+def test_an_internal_error_is_exit_2_in_every_command(module, args, name, monkeypatch):
+    """SPEC §4/§5 know exit 0, 1 and 2 only: an internal error was 3 in three commands."""
+    monkeypatch.delenv("EPEC_DEBUG", raising=False)
+    monkeypatch.setattr(module, "_run", lambda *a, **k: _boom())
+    result = CliRunner().invoke(module.main, args)
+    assert result.exit_code == 2
+    assert f"{name}: internal error: ZeroDivisionError" in result.output
+    assert "Traceback" not in result.output
+
+
+def test_an_internal_error_in_epec_simulate_is_exit_2(monkeypatch, tmp_path):
+    monkeypatch.delenv("EPEC_DEBUG", raising=False)
+    import epec_ground.sim.rover as rover
+
+    monkeypatch.setattr(rover.SyntheticRover, "from_truth",
+                        staticmethod(lambda *a, **k: _boom()))
+    uplink = tmp_path / "u.yaml"
+    uplink.write_text("x: 1\n")
+    result = CliRunner().invoke(simulate.main, ["execute", str(uplink), "--truth",
+                                                str(tmp_path / "t.yaml"), "--out",
+                                                str(tmp_path / "out")])
+    assert result.exit_code == 2, result.output
+    assert "epec-simulate execute: " in result.output and "Traceback" not in result.output
