@@ -135,25 +135,17 @@ def load_config(path: str | Path | None = None) -> EpecConfig:
     Raises ``ConfigError`` naming the file and the first invalid key."""
     if path is None:
         return EpecConfig()
+    from epec_ground.yamlio import first_validation_problem, read_yaml_file
+
     path = Path(path)
-    if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
-        raise ConfigError("configuration is not a regular file", path=path)
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except OSError as exc:
-        raise ConfigError(f"cannot read configuration: {exc.strerror or exc}", path=path) from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError("configuration is not UTF-8 text", path=path) from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"not valid YAML: {str(exc).splitlines()[0]}", path=path) from exc
+    raw = read_yaml_file(path, what="configuration", error=ConfigError) or {}
     if not isinstance(raw, dict):
         raise ConfigError("configuration must be a mapping", path=path)
     try:
         return EpecConfig.model_validate(raw)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise ConfigError(f"invalid configuration at {where}: {first['msg']}", path=path) from exc
+        where, msg = first_validation_problem(exc)
+        raise ConfigError(f"invalid configuration at {where}: {msg}", path=path) from exc
 
 
 def config_to_dict(config: EpecConfig) -> dict:

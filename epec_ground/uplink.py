@@ -59,6 +59,7 @@ from pydantic import (
 
 from epec_ground.errors import InputError, TamperError
 from epec_ground.fileio import atomic_write_bytes
+from epec_ground.yamlio import first_validation_problem, yaml_error_tail
 
 UPLINK_SCHEMA = "epec-uplink/1"
 APPROVAL_SCHEMA = "epec-approval/1"
@@ -201,9 +202,8 @@ def _validate(doc: Mapping[str, Any] | UplinkDocument, *, where: str | Path | No
     try:
         return UplinkDocument.model_validate(_plain(doc))
     except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"]) or "document"
-        raise InputError(f"schema error at {loc}: {first['msg']}", path=where) from exc
+        loc, msg = first_validation_problem(exc, top_level="document")
+        raise InputError(f"schema error at {loc}: {msg}", path=where) from exc
 
 
 def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> dict[str, Any]:
@@ -441,10 +441,7 @@ def parse_yaml(data: bytes, path: str | Path | None) -> Any:
         raise InputError(f"schema error: YAML tag refused ({tag.strip()}); "
                          "only plain YAML values are accepted", path=path) from exc
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise InputError(f"not valid YAML{where}: {problem}", path=path) from exc
+        raise InputError(f"not valid YAML{yaml_error_tail(exc)}", path=path) from exc
 
 
 def read_uplink(path: str | Path, verify: bool = True) -> UplinkDocument:
@@ -538,9 +535,8 @@ def read_approval(path: str | Path) -> ApprovalDocument:
     try:
         model = ApprovalDocument.model_validate(raw)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"]) or "document"
-        raise InputError(f"schema error at {loc}: {first['msg']}", path=path) from exc
+        loc, msg = first_validation_problem(exc, top_level="document")
+        raise InputError(f"schema error at {loc}: {msg}", path=path) from exc
     if model.digest != digest:
         raise TamperError("digest mismatch: file was edited", path=path)
     return model

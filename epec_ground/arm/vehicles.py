@@ -32,6 +32,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from epec_ground.arm.dh import MARS_GRAVITY_MPS2, N_JOINTS, Arm, Tool
 from epec_ground.errors import ConfigError
+from epec_ground.yamlio import first_validation_problem
 
 HALF_PI = np.pi / 2.0
 
@@ -169,9 +170,8 @@ def arm_from_mapping(data: Mapping, source: str = "<mapping>") -> Arm:
     try:
         spec = _ArmFile.model_validate(dict(data))
     except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise ConfigError(f"arm file: {where}: {first['msg']}", path=source) from None
+        where, msg = first_validation_problem(err)
+        raise ConfigError(f"arm file: {where}: {msg}", path=source) from None
     if spec.schema_ != "epec-arm/1":
         raise ConfigError(f"arm file: schema must be 'epec-arm/1', got {spec.schema_!r}",
                           path=source)

@@ -23,7 +23,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from camera_models import CameraModelError, load_model
@@ -35,6 +34,7 @@ from epec_ground.downlink.product import (
     validate_joints,
 )
 from epec_ground.errors import InputError
+from epec_ground.yamlio import first_validation_problem, read_yaml_file
 
 LAB_IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
 
@@ -74,15 +74,7 @@ def sidecar_path(image_path: str | Path) -> Path | None:
 
 
 def _read_sidecar(path: Path) -> LabSidecar:
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"cannot read sidecar: {exc.strerror or exc}", path=path) from exc
-    except UnicodeDecodeError as exc:
-        raise InputError("sidecar is not UTF-8 text", path=path) from exc
-    except yaml.YAMLError as exc:
-        raise InputError(f"sidecar is not valid YAML: {str(exc).splitlines()[0]}",
-                         path=path) from exc
+    raw = read_yaml_file(path, what="sidecar")
     if not isinstance(raw, dict):
         raise InputError("sidecar must be a mapping of keys", path=path)
     if "schema" in raw:
@@ -90,9 +82,8 @@ def _read_sidecar(path: Path) -> LabSidecar:
     try:
         return LabSidecar.model_validate(raw)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise InputError(f"sidecar field {where}: {first['msg']}", path=path) from exc
+        where, msg = first_validation_problem(exc)
+        raise InputError(f"sidecar field {where}: {msg}", path=path) from exc
 
 
 def _read_image(path: Path) -> np.ndarray:

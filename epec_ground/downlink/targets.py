@@ -13,10 +13,10 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from epec_ground.errors import InputError
+from epec_ground.yamlio import first_validation_problem, read_yaml_file
 
 #: Product ids and target ids are plain names: they end up in file names and SQL rows.
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
@@ -137,30 +137,14 @@ def load_targets(path: str | Path) -> TargetSet:
 
     Raises ``InputError`` naming the file and the first problem."""
     path = Path(path)
-    if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
-        raise InputError("targets file is not a regular file", path=path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_TARGETS_BYTES:
-            raise InputError(f"targets file is {size} bytes, more than {MAX_TARGETS_BYTES}",
-                             path=path)
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"cannot read targets: {exc.strerror or exc}", path=path) from exc
-    except UnicodeDecodeError as exc:
-        raise InputError("targets file is not UTF-8 text", path=path) from exc
-    except yaml.YAMLError as exc:
-        raise InputError(f"targets file is not valid YAML: {str(exc).splitlines()[0]}",
-                         path=path) from exc
+    raw = read_yaml_file(path, what="targets file", max_bytes=MAX_TARGETS_BYTES)
     if not isinstance(raw, dict):
         raise InputError("targets file must be a mapping with schema, vehicle, targets",
                          path=path)
     try:
         return TargetSet.model_validate(raw)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
-        msg = first["msg"].removeprefix("Value error, ")
+        where, msg = first_validation_problem(exc)
         raise InputError(f"invalid targets at {where}: {msg}", path=path) from exc
 
 

@@ -50,6 +50,7 @@ from epec_ground.sim.perturb import (
     hazcam_pair,
     without,
 )
+from epec_ground.yamlio import read_yaml_file
 
 TRUTH_SCHEMA = "epec-sim-truth/1"
 #: Rover roll and pitch sigma (a plausible parking tilt; real labels show 5-10 degrees).
@@ -615,13 +616,7 @@ def _check_truth_outside(out_dir: Path, truth_path: Path) -> None:
 def load_truth(path: str | Path) -> dict:
     """Read a truth file written by the synthetic rover; InputError naming the file."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"cannot read truth file: {exc.strerror or exc}", path=path) from exc
-    except yaml.YAMLError as exc:
-        raise InputError(f"truth file is not valid YAML: {str(exc).splitlines()[0]}",
-                         path=path) from exc
+    data = read_yaml_file(path, what="truth file")
     if not isinstance(data, dict) or data.get("schema") != TRUTH_SCHEMA:
         raise InputError(f"not a synthetic-rover truth file (schema {TRUTH_SCHEMA} expected)",
                          path=path)

@@ -7,11 +7,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from epec_ground.errors import InputError
 from epec_ground.sim.perturb import ERROR_KINDS, TABLE_II
+from epec_ground.yamlio import first_validation_problem, read_yaml_file
 
 
 class Scenario(BaseModel):
@@ -34,21 +34,14 @@ class Scenario(BaseModel):
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario YAML; ``InputError`` naming the file and the first bad key."""
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"cannot read scenario: {exc.strerror or exc}", path=path) from exc
-    except yaml.YAMLError as exc:
-        raise InputError(f"scenario is not valid YAML: {str(exc).splitlines()[0]}",
-                         path=path) from exc
+    raw = read_yaml_file(path, what="scenario")
     if not isinstance(raw, dict):
         raise InputError("scenario must be a mapping (schema epec-scenario/1)", path=path)
     try:
         scenario = Scenario.model_validate(raw)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "scenario"
-        raise InputError(f"invalid scenario at {where}: {first['msg']}", path=path) from exc
+        where, msg = first_validation_problem(exc, top_level="scenario")
+        raise InputError(f"invalid scenario at {where}: {msg}", path=path) from exc
     if scenario.error_set not in TABLE_II:
         raise InputError(f"invalid scenario at error_set: unknown set {scenario.error_set!r} "
                          f"(one of {', '.join(TABLE_II)})", path=path)

@@ -1,0 +1,52 @@
+"""The shared YAML reader: every bad file is one ``EpecError`` naming it, never a hang."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from epec_ground.config import load_config
+from epec_ground.errors import ConfigError, InputError
+from epec_ground.sim.rover import load_truth
+from epec_ground.sim.scenario import load_scenario
+from epec_ground.yamlio import read_yaml_file
+
+LOADERS = [(load_truth, InputError, "truth file"), (load_scenario, InputError, "scenario"),
+           (load_config, ConfigError, "configuration")]
+
+
+@pytest.mark.parametrize(("load", "error", "what"), LOADERS)
+def test_non_utf8_bytes_are_a_one_line_error(tmp_path, load, error, what):
+    """A truth file or scenario that is not UTF-8 was an internal error (UnicodeDecodeError)."""
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(b"\xff\xfe schema: 1\n")
+    with pytest.raises(error, match=f"{what} is not UTF-8 text") as info:
+        load(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(("load", "error", "what"), LOADERS)
+def test_a_fifo_or_folder_is_refused_unopened(tmp_path, load, error, what):
+    """``--truth`` naming a FIFO hung ``epec-simulate execute`` (read_text never returned)."""
+    fifo = tmp_path / "pipe.yaml"
+    os.mkfifo(fifo)
+    for path in (fifo, tmp_path):
+        with pytest.raises(error, match=f"{what} is not a regular file"):
+            load(path)
+
+
+def test_yaml_syntax_errors_give_the_line(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("checks:\n  max_ray_gap_m: [1\n")
+    with pytest.raises(ConfigError, match=r"configuration is not valid YAML at line 3: "):
+        load_config(path)
+
+
+def test_size_limit_and_missing_file(tmp_path):
+    path = tmp_path / "big.yaml"
+    path.write_text("a: 1\n" * 100)
+    with pytest.raises(InputError, match="500 bytes, more than 100"):
+        read_yaml_file(path, what="targets file", max_bytes=100)
+    with pytest.raises(InputError, match="cannot read targets file: No such file"):
+        read_yaml_file(tmp_path / "absent.yaml", what="targets file")
