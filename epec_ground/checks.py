@@ -51,12 +51,14 @@ class Check:
         return out
 
     def reason(self) -> str:
-        """One line saying why the check failed (or passed), for summaries and stderr."""
+        """One line saying why the check failed (or passed), for summaries and stderr, in
+        the units a person reads (``"correction_magnitude 32.72 mm (limit 30 mm)"``)."""
         if (self.value is None or self.limit is None or not math.isfinite(self.value)
                 or not math.isfinite(self.limit)):
             text = self.name
         else:
-            text = f"{self.name} {_fmt(self.value)} (limit {_fmt(self.limit)})"
+            text = (f"{self.name} {format_check_quantity(self.name, self.value)} "
+                    f"(limit {format_check_quantity(self.name, self.limit)})")
         return f"{text}: {self.detail}" if self.detail else text
 
 
@@ -67,8 +69,37 @@ def _finite_or_none(x: float | None) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _fmt(x: float) -> str:
-    return f"{x:.6g}" if math.isfinite(x) else "nan"
+# --- how a check reads for a person (SPEC §1: mm and degrees only in what people read) -----
+
+_MM = ("mm", 1e3)
+_DEG = ("deg", 180.0 / math.pi)
+#: Display unit and scale from SI of each check's value and limit; the others are unitless.
+DISPLAY_UNITS: dict[str, tuple[str, float]] = {
+    "ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM, "ik_consistency": _MM,
+    "command_point": _MM, "history_fallback": _MM, "joint_limits": _DEG, "joint_step": _DEG,
+}
+#: Checks that pass when the value is at least the limit (all others: at most the limit).
+_AT_LEAST_PREFIXES = ("score_", "contrast_", "joint_limits")
+
+
+def format_check_quantity(name: str, value: float | None) -> str:
+    """A check's value or limit in the unit a person reads (``"24.11 mm"``, ``"1.887"``);
+    ``"—"`` when there is none or it is not finite."""
+    if value is None or not math.isfinite(float(value)):
+        return "—"
+    if name == "recorded_checks":
+        return f"{int(value)} failed"
+    unit, scale = DISPLAY_UNITS.get(name, ("", 1.0))
+    return f"{float(value) * scale:.4g} {unit}".strip()
+
+
+def format_check_limit(name: str, limit: float | None) -> str:
+    """A check's limit with the side it holds from (``"≤ 3 mm"``, ``"≥ 0 deg"``), so a
+    margin check does not read as a value above its limit."""
+    text = format_check_quantity(name, limit)
+    if text == "—" or name == "recorded_checks":
+        return text
+    return ("≥ " if name.startswith(_AT_LEAST_PREFIXES) else "≤ ") + text
 
 
 def _norm(vector: Sequence[float] | np.ndarray) -> float:
@@ -201,14 +232,14 @@ def check_joint_limits(arm: Any, joints_rad: Sequence[float] | np.ndarray) -> Ch
     """Every commanded joint inside the arm's limits.
 
     The value is the smallest margin to a limit in radians (negative when outside), the
-    limit is 0."""
+    limit is 0 (the value must be at least the limit); the detail names the joint."""
     q = np.asarray(joints_rad, dtype=float).reshape(-1)
     limits = np.asarray(arm.joint_limits_rad, dtype=float).reshape(-1, 2)
     margins = np.minimum(q - limits[:, 0], limits[:, 1] - q)
     worst = int(np.argmin(margins))
     margin = float(margins[worst])
     passed = bool(np.all(np.isfinite(q))) and margin >= 0.0 and bool(arm.within_limits(q))
-    detail = "" if passed else (
+    detail = f"margin of joint {worst + 1}, the nearest to a limit" if passed else (
         f"joint {worst + 1} at {q[worst]:.5f} rad, limits "
         f"[{limits[worst, 0]:.5f}, {limits[worst, 1]:.5f}] rad")
     return Check("joint_limits", passed, margin, 0.0, detail)

@@ -44,7 +44,9 @@ def test_ray_gap_passes_below_the_limit_and_fails_above_or_nan():
     assert check_ray_gap(0.0004, CFG).passed
     c = check_ray_gap(0.01, CFG)
     assert not c.passed and c.value == 0.01 and c.limit == CFG.max_ray_gap_m
-    assert "ray_gap 0.01 (limit 0.003)" in c.reason()
+    # in the units a person reads: the reason line was "ray_gap 0.01 (limit 0.003)", metres
+    # without a unit, beside a report and a review table in millimetres
+    assert "ray_gap 10 mm (limit 3 mm)" in c.reason()
     assert not check_ray_gap(float("nan"), CFG).passed
     assert not check_ray_gap(None, CFG).passed
 
@@ -127,7 +129,7 @@ class PlanarArm:
 def test_joint_limits_value_is_the_smallest_margin():
     arm = PlanarArm()
     ok = check_joint_limits(arm, [0.5, 0.0, 0.0, 0.0, -0.9])
-    assert ok.passed and ok.value == pytest.approx(0.1)
+    assert ok.passed and ok.value == pytest.approx(0.1) and "joint 5" in ok.detail
     out = check_joint_limits(arm, [0.5, 0.0, 1.2, 0.0, 0.0])
     assert not out.passed and out.value == pytest.approx(-0.2) and "joint 3" in out.detail
 
@@ -146,3 +148,22 @@ def test_ik_consistency_compares_forward_kinematics_with_the_command():
     assert not off.passed and off.value == pytest.approx(5e-4)
     tilted = check_ik_consistency(arm, q, [0.9, 0.1, 0.2], [0, 0.1, 1], "MB", None, CFG)
     assert not tilted.passed and "approach" in tilted.detail
+
+
+def test_values_and_limits_read_in_mm_and_deg_with_the_side_of_the_limit():
+    """``joint_limits`` printed "73.8 deg | 0 deg", a value above its limit that passed: the
+    limit now says which side it holds from, and every table uses one formatter."""
+    from epec_ground.checks import format_check_limit, format_check_quantity
+
+    margin = Check("joint_limits", True, math.radians(73.79), 0.0)
+    assert format_check_quantity(margin.name, margin.value) == "73.79 deg"
+    assert format_check_limit(margin.name, margin.limit) == "≥ 0 deg"
+    assert format_check_limit("ray_gap", 0.003) == "≤ 3 mm"
+    assert format_check_limit("score_left", 0.45) == "≥ 0.45"
+    assert format_check_quantity("aspect_left", 0.0012) == "0.0012"
+    assert format_check_quantity("recorded_checks", 2.0) == "2 failed"
+    assert format_check_limit("recorded_checks", 0.0) == "0 failed"
+    assert format_check_quantity("ray_gap", float("nan")) == "—"
+    assert format_check_limit("digest", None) == "—"
+    big = check_correction_magnitude([0.02, 0.02, 0.02], CFG)
+    assert big.reason() == "correction_magnitude 34.64 mm (limit 30 mm)"

@@ -22,38 +22,19 @@ from pathlib import Path
 
 import click
 
+from epec_ground.checks import format_check_limit, format_check_quantity
 from epec_ground.cli._common import make_console, run_guarded
 
 NAME = "epec-review"
-
-# How each check's value and limit read for a person (SPEC §1: degrees only for people).
-_MM = ("mm", 1e3)
-_DEG = ("deg", 180.0 / math.pi)
-_DISPLAY_UNITS = {"ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM,
-                  "ik_consistency": _MM, "command_point": _MM, "joint_limits": _DEG,
-                  "joint_step": _DEG}
-
-
-def format_check_value(name: str, value: float | None) -> str:
-    """A check's value in the unit a person reads (mm, deg), or as is."""
-    if value is None:
-        return "—"
-    unit, scale = _DISPLAY_UNITS.get(name, ("", 1.0))
-    if name == "recorded_checks":
-        return f"{int(value)} failed"
-    if not math.isfinite(value):
-        return "nan"
-    return f"{value * scale:.4g} {unit}".strip()
-
 
 def _hazard_lines(result) -> list[str]:
     lines = []
     for check in result.failed:
         text = check.name
         if check.value is not None:
-            text += f": {format_check_value(check.name, check.value)}"
+            text += f": {format_check_quantity(check.name, check.value)}"
             if check.limit is not None:
-                text += f" (limit {format_check_value(check.name, check.limit)})"
+                text += f" (limit {format_check_quantity(check.name, check.limit)})"
         if check.detail:
             text += f" — {check.detail}"
         lines.append(f"✗ {text}")
@@ -97,8 +78,8 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
         checks.add_column(column, justify=justify, overflow="fold")
     for check in result.checks:
         status = Text("PASS", style="green") if check.passed else Text("FAIL", style="bold red")
-        checks.add_row(check.name, status, format_check_value(check.name, check.value),
-                       format_check_value(check.name, check.limit), check.detail)
+        checks.add_row(check.name, status, format_check_quantity(check.name, check.value),
+                       format_check_limit(check.name, check.limit), check.detail)
     console.print(checks)
 
     diff = result.diff

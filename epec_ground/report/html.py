@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from epec_ground.checks import format_check_limit, format_check_quantity
 from epec_ground.fileio import atomic_write_text
 
 _CSS = """
@@ -97,24 +98,6 @@ def _deg(joints_rad) -> str:
     return ", ".join(f"{np.degrees(q):.2f}" for q in np.asarray(joints_rad, float).reshape(-1))
 
 
-_CHECK_UNITS = {
-    "ray_gap": ("mm", 1000.0), "correction_magnitude": ("mm", 1000.0),
-    "vicinity": ("mm", 1000.0), "ik_consistency": ("mm", 1000.0),
-    "history_fallback": ("mm", 1000.0), "joint_limits": ("deg", 180.0 / math.pi),
-    "joint_step": ("deg", 180.0 / math.pi),
-}
-
-
-def _check_value(name: str, value) -> str:
-    if value is None:
-        return "—"
-    unit, factor = _CHECK_UNITS.get(name, ("", 1.0))
-    value = float(value)
-    if not math.isfinite(value):
-        return "—"
-    return f"{value * factor:.3f} {unit}".strip()
-
-
 def _checks_table(checks) -> str:
     rows = []
     for c in checks:
@@ -122,8 +105,8 @@ def _checks_table(checks) -> str:
             '<span class="badge bad">FAIL</span>'
         rows.append(
             f'<tr class="{"" if c.passed else "fail"}"><td><code>{_e(c.name)}</code></td>'
-            f'<td class="num">{_e(_check_value(c.name, c.value))}</td>'
-            f'<td class="num">{_e(_check_value(c.name, c.limit))}</td><td>{mark}</td>'
+            f'<td class="num">{_e(format_check_quantity(c.name, c.value))}</td>'
+            f'<td class="num">{_e(format_check_limit(c.name, c.limit))}</td><td>{mark}</td>'
             f'<td class="muted">{_e(c.detail)}</td></tr>')
     return ("<table><tr><th>check</th><th>value</th><th>limit</th><th>result</th>"
             "<th>detail</th></tr>" + "".join(rows) + "</table>")
