@@ -359,6 +359,7 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     vehicles = [v.vehicle for v in result.vehicles] or ["(none)"]
     fig, axes = plt.subplots(2 * len(vehicles), 1, figsize=(11, 3.1 * 2 * len(vehicles)),
@@ -374,7 +375,7 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
                          transform=ax_norm.transAxes)
         else:
             ax_norm.plot(arrays.sol[mine], np.linalg.norm(arrays.correction_m[mine], axis=1)
-                         * 1e3, ",", color="0.6", alpha=0.6, rasterized=True,
+                         * 1e3, ".", ms=2.5, color="0.55", alpha=0.6, rasterized=True,
                          label="each observation")
             sol_axis = np.array([s.sol for s in stats])
             ax_norm.plot(sol_axis, [s.mean_norm_m * 1e3 for s in stats], "-", color="C0",
@@ -401,6 +402,7 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
                           "(+x forward, +y right, +z down)", fontsize=10)
         for ax in (ax_norm, ax_comp):
             ax.grid(True, alpha=0.3)
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))   # sols, not 698.5
             if ax.get_legend_handles_labels()[0]:
                 low, high = ax.get_ylim()
                 ax.set_ylim(low, high + 0.3 * (high - low))   # room for the legend
@@ -486,6 +488,11 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
                                scale_units="xy", scale=1.0, cmap="viridis", width=0.0045,
                                headwidth=3.5, headlength=4.0)
             quiver.set_clim(0.0, colour_top_mm)   # one colour scale for every panel
+            # quiver leaves the arrow heads out of the data limits: add them, so no arrow
+            # is cut at the edge of the panel
+            heads = anchors[:, [i, j]] + vectors[:, [i, j]] * magnify
+            ax.update_datalim(np.concatenate([anchors[:, [i, j]], heads]))
+            ax.autoscale_view()
             ax.quiverkey(quiver, 0.70, -0.13, key_mm * 1e-3 * magnify,
                          f"{key_mm:g} mm (arrows ×{magnify:g})", labelpos="E",
                          coordinates="axes", fontproperties={"size": 8})

@@ -158,3 +158,38 @@ def test_empty_history_still_draws(tmp_path):
     assert result.records == 0 and result.vehicles == () and result.drift == ()
     assert plot_trend(result, empty, [], tmp_path / "t.png").read_bytes()[:8] == PNG_MAGIC
     assert plot_field(empty, [], tmp_path / "f.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_field_arrows_and_sol_ticks_stay_inside_their_panels(tmp_path, monkeypatch):
+    """field.png cut the arrows pointing out of the cloud of anchors (quiver leaves the heads
+    out of the data limits); trend.png labelled sols 698.5, 699.0..."""
+    import epec_ground.trend as trend
+
+    drawn = []
+    original = trend._figure_bytes
+
+    def capture(fig):
+        data = original(fig)   # draws the figure: aspect and margins are applied
+        drawn.append([(ax.get_xlim(), ax.get_ylim(), ax.get_xticks(),
+                       [np.asarray(c.U) for c in ax.collections if hasattr(c, "U")])
+                      for ax in fig.axes])
+        return data
+
+    monkeypatch.setattr(trend, "_figure_bytes", capture)
+    anchors_m = np.array([[0.86, 0.09, 0.10], [0.99, -0.19, 0.02], [1.01, 0.08, 0.04]])
+    corrections_m = np.array([[0.015, 0.007, 0.018], [0.022, -0.009, 0.014],
+                              [0.023, -0.003, 0.014]])
+    arrays = CorrectionArrays(np.array(["MER1"] * 3), np.array([698, 698, 701]),
+                              anchors_m + corrections_m, anchors_m, corrections_m)
+    plot_field(arrays, ["MER1"], tmp_path / "field.png")
+    panels = drawn[-1][:2]             # the two quiver axes (then come the colour bars)
+    for (i, j), (xlim, ylim, _ticks, quivers) in zip(((0, 1), (0, 2)), panels):
+        magnify = float(quivers[0][0] / corrections_m[0, i])   # the stated arrow factor
+        assert magnify >= 1.0
+        lo_y, hi_y = sorted(ylim)
+        for head in anchors_m + magnify * corrections_m:
+            assert xlim[0] <= head[i] <= xlim[1] and lo_y <= head[j] <= hi_y
+    result = compute_trend(arrays, [], TrendConfig())
+    plot_trend(result, arrays, [], tmp_path / "trend.png")
+    ticks = np.concatenate([t for _x, _y, t, _q in drawn[-1]])
+    assert np.all(ticks == np.round(ticks))
