@@ -37,7 +37,9 @@ class DetectorConfig(_Section):
     ``search_window_px`` is the full width w of the shift search (shifts in ±w/2), chosen
     from the expected arm and camera model error. The ``min_*``/``max_*`` thresholds are
     what ``epec-tune`` writes (paper Table I); every metric is dimensionless (see
-    ``epec_ground.fiducial.metrics``)."""
+    ``epec_ground.fiducial.metrics``). ``min_score`` and ``min_contrast`` are the values
+    tuned on the 3,200 rendered images of ``benchmarks/detector.py`` (docs/benchmarks.md);
+    ``max_aspect_error`` is a sanity limit no correct detection there came near (0.06)."""
 
     points_per_circle: int = Field(96, ge=8)
     edge_offset_px: float = Field(0.75, gt=0)
@@ -48,8 +50,8 @@ class DetectorConfig(_Section):
     presmooth_sigma_px: float = Field(0.7, ge=0)
     reproject_iterations: int = Field(1, ge=0)
     scale_search_fraction: float = Field(0.04, ge=0, lt=0.5)
-    min_score: float = 0.45
-    min_contrast: float = 0.25
+    min_score: float = 0.77
+    min_contrast: float = 0.29
     max_aspect_error: float = Field(0.15, ge=0)
     min_peak_curvature: float = Field(0.0, ge=0)
 
