@@ -204,27 +204,34 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
                  f"{ms('cpu_NCC_s'):.1f} ({ms('wall_NCC_s'):.1f})"]
         table.append(line)
 
+    # two-fold cross-validation: thresholds tuned on the even-numbered scenes judge the
+    # odd-numbered ones and vice versa, so every image is judged by thresholds that never
+    # saw it; the thresholds on everything are the configuration defaults
     everything = positives + negatives
-    train = [r for r in everything if r["index"] % 2 == 0 and not r["edge"]]
-    tuned = tune_thresholds(labelled(train))
+    folds = [[r for r in everything if r["index"] % 2 == parity] for parity in (0, 1)]
+    tuned_on = [tune_thresholds(labelled([r for r in fold if not r["edge"]])) for fold in folds]
+    overall = tune_thresholds(labelled([r for r in everything if not r["edge"]]))
 
-    def accepted(rows):
-        ok = passes(labelled(rows), tuned.thresholds)
-        return ok & ~np.array([r["edge"] for r in rows])
+    def accepted(rows, thresholds):
+        return passes(labelled(rows), thresholds) & ~np.array([r["edge"] for r in rows],
+                                                               dtype=bool)
 
-    test_pos = [r for r in positives if r["index"] % 2 == 1]
-    test_neg = [r for r in negatives if r["index"] % 2 == 1]
-    pos_ok = accepted(test_pos)
-    pos_correct = np.array([r["error_epec"] < CORRECT_PX for r in test_pos])
-    neg_ok = accepted(test_neg)
-    fp_rows = [[kind, sum(r["kind"] == kind for r in test_neg),
-                int(sum(a for a, r in zip(neg_ok, test_neg) if r["kind"] == kind))]
+    judged = {id(r): bool(ok) for parity in (0, 1) for r, ok in zip(
+        folds[1 - parity], accepted(folds[1 - parity], tuned_on[parity].thresholds))}
+    neg_ok = np.array([judged[id(r)] for r in negatives])
+    pos_ok = np.array([judged[id(r)] for r in positives])
+    pos_correct = np.array([r["error_epec"] < CORRECT_PX for r in positives])
+    fp_rows = [[kind, sum(r["kind"] == kind for r in negatives),
+                int(sum(a for a, r in zip(neg_ok, negatives) if r["kind"] == kind))]
                for kind in NEGATIVES]
-    kinds = np.array([r["kind"] for r in test_pos])
+    kinds = np.array([r["kind"] for r in positives])
     det_rows = [[name, f"{100 * np.mean((pos_ok & pos_correct)[kinds == name]):.1f}"]
                 for name in CONDITIONS]
-    thresholds = ", ".join(f"`{k}` {'off' if v is None else f'{v:.4g}'}"
-                           for k, v in tuned.thresholds.items())
+
+    def listed(result):
+        return ", ".join(f"`{k}` {'off' if v is None else f'{v:.4g}'}"
+                         for k, v in result.thresholds.items())
+
     offsets = np.array([r["offset_px"] for r in positives])
     return f"""
 {len(positives)} positive images ({len(positives) // len(CONDITIONS)} per condition) and
@@ -241,18 +248,21 @@ only: the bound is not a useful reference there).
 
 {markdown_table(header, table)}
 
-Thresholds tuned on the even-numbered scenes ({tuned.positives} correct, {tuned.negatives}
-incorrect detections; train detection rate {100 * tuned.detection_rate:.1f} %, false
-positives {100 * tuned.false_positive_rate:.2f} %): {thresholds}; a best match on the border
-of the window is always rejected. On the odd-numbered scenes: false positives
-{int(neg_ok.sum())} of {len(test_neg)} negatives
-({100 * neg_ok.mean():.2f} %), wrong centres (> {CORRECT_PX:g} px) accepted
-{int((pos_ok & ~pos_correct).sum())} of {int((~pos_correct).sum())}, correct detections
-{100 * np.mean(pos_ok & pos_correct):.1f} % of the positives.
+False positives (paper §3.2, Table I): thresholds found by `epec_ground.fiducial.tune`
+(exhaustive search, false positives under 1 %) on the even-numbered scenes were applied to
+the odd-numbered ones and vice versa (two-fold cross-validation), so every image below was
+judged by thresholds tuned without it ({listed(tuned_on[0])} / {listed(tuned_on[1])}); a
+best match on the border of the window is always rejected. Negatives accepted:
+{int(neg_ok.sum())} of {len(negatives)} ({100 * neg_ok.mean():.2f} %); wrong centres
+(> {CORRECT_PX:g} px) accepted: {int((pos_ok & ~pos_correct).sum())} of
+{int((~pos_correct).sum())}; correct detections kept: {100 * np.mean(pos_ok & pos_correct):.2f} %
+of the {len(positives)} positives. Tuned on all of them ({overall.positives} correct,
+{overall.negatives} incorrect detections: {overall.true_positives} kept,
+{overall.false_positives} let through): {listed(overall)}, the configuration defaults.
 
-{markdown_table(["negative kind", "n (test)", "accepted"], fp_rows)}
+{markdown_table(["negative kind", "n", "accepted"], fp_rows)}
 
-{markdown_table(["condition", "detection rate % (test)"], det_rows)}
+{markdown_table(["condition", "correct detections kept %"], det_rows)}
 """
 
 
