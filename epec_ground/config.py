@@ -146,7 +146,7 @@ def load_config(path: str | Path | None = None) -> EpecConfig:
     try:
         return EpecConfig.model_validate(raw)
     except ValidationError as exc:
-        where, msg = first_validation_problem(exc)
+        where, msg = first_validation_problem(exc, model=EpecConfig)
         raise ConfigError(f"invalid configuration at {where}: {msg}", path=path) from exc
 
 

@@ -9,11 +9,13 @@ Every failure is one ``EpecError`` naming the file and the reason, never a trace
 
 from __future__ import annotations
 
+import difflib
+import typing
 from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from epec_ground.errors import EpecError, InputError
 
@@ -51,10 +53,47 @@ def read_yaml_file(path: str | Path, *, what: str, error: type[EpecError] = Inpu
         raise error(f"{what} is not valid YAML{yaml_error_tail(exc)}", path=path) from exc
 
 
-def first_validation_problem(exc: ValidationError, top_level: str = "(top level)"
-                             ) -> tuple[str, str]:
+def first_validation_problem(exc: ValidationError, top_level: str = "(top level)",
+                             model: type[BaseModel] | None = None) -> tuple[str, str]:
     """Where (dotted key path, ``top_level`` for the document itself) and what the first
-    error of a pydantic ``ValidationError`` is, without pydantic's "Value error, " prefix."""
-    first = exc.errors()[0]
+    error of a pydantic ``ValidationError`` is, without pydantic's "Value error, " prefix.
+
+    An unknown key (a typo: ``max_ray_gap`` for ``max_ray_gap_m``) comes first and reads
+    "unknown key", with the nearest key of ``model`` at that place when there is a close
+    one."""
+    errors = exc.errors()
+    # A misspelt key is also a missing one: name the misspelling, it is what to fix.
+    first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     where = ".".join(str(p) for p in first["loc"]) or top_level
-    return where, first["msg"].removeprefix("Value error, ")
+    if first["type"] != "extra_forbidden":
+        return where, first["msg"].removeprefix("Value error, ")
+    message = "unknown key"
+    known = _keys_at(model, first["loc"][:-1]) if model is not None else []
+    close = difflib.get_close_matches(str(first["loc"][-1]), known, n=1, cutoff=0.6)
+    return where, message + (f" (did you mean {close[0]!r}?)" if close else "")
+
+
+def _keys_at(model: type[BaseModel], loc: tuple) -> list[str]:
+    """The keys a document of ``model`` accepts at the mapping reached through ``loc``
+    (list indices are stepped over); empty when ``loc`` leaves the nested models."""
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        field = model.model_fields.get(str(part)) or next(
+            (f for f in model.model_fields.values() if f.alias == part), None)
+        nested = _model_in(field.annotation) if field is not None else None
+        if nested is None:
+            return []
+        model = nested
+    return [f.alias or name for name, f in model.model_fields.items()]
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    """The pydantic model an annotation holds (itself, or inside list/tuple/Optional)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None

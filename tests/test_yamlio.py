@@ -50,3 +50,31 @@ def test_size_limit_and_missing_file(tmp_path):
         read_yaml_file(path, what="targets file", max_bytes=100)
     with pytest.raises(InputError, match="cannot read targets file: No such file"):
         read_yaml_file(tmp_path / "absent.yaml", what="targets file")
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("checks:\n  max_ray_gap: 0.025\n",
+     "invalid configuration at checks.max_ray_gap: unknown key (did you mean 'max_ray_gap_m'?)"),
+    ("check:\n  max_ray_gap_m: 0.025\n",
+     "invalid configuration at check: unknown key (did you mean 'checks'?)"),
+    ("checks:\n  zzz: 1\n", "invalid configuration at checks.zzz: unknown key"),
+])
+def test_a_misspelt_config_key_names_the_nearest_real_one(tmp_path, text, expected):
+    """A typo read "Extra inputs are not permitted", pydantic's words, with no hint."""
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert str(info.value).endswith(expected)
+
+
+def test_a_misspelt_target_key_is_named_before_the_missing_one(tmp_path):
+    """``position:`` for ``position_m:`` said "position_m: Field required" only."""
+    from epec_ground.downlink.targets import load_targets
+
+    path = tmp_path / "targets.yaml"
+    path.write_text("schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
+                    "  - id: T1\n    position: [0.9, 0.0, 0.1]\n")
+    with pytest.raises(InputError, match=r"at targets\.0\.position: unknown key "
+                                         r"\(did you mean 'position_m'\?\)"):
+        load_targets(path)

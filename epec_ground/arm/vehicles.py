@@ -170,7 +170,7 @@ def arm_from_mapping(data: Mapping, source: str = "<mapping>") -> Arm:
     try:
         spec = _ArmFile.model_validate(dict(data))
     except ValidationError as err:
-        where, msg = first_validation_problem(err)
+        where, msg = first_validation_problem(err, model=_ArmFile)
         raise ConfigError(f"arm file: {where}: {msg}", path=source) from None
     if spec.schema_ != "epec-arm/1":
         raise ConfigError(f"arm file: schema must be 'epec-arm/1', got {spec.schema_!r}",

@@ -82,7 +82,7 @@ def _read_sidecar(path: Path) -> LabSidecar:
     try:
         return LabSidecar.model_validate(raw)
     except ValidationError as exc:
-        where, msg = first_validation_problem(exc)
+        where, msg = first_validation_problem(exc, model=LabSidecar)
         raise InputError(f"sidecar field {where}: {msg}", path=path) from exc
 
 

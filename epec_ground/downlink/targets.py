@@ -144,7 +144,7 @@ def load_targets(path: str | Path) -> TargetSet:
     try:
         return TargetSet.model_validate(raw)
     except ValidationError as exc:
-        where, msg = first_validation_problem(exc)
+        where, msg = first_validation_problem(exc, model=TargetSet)
         raise InputError(f"invalid targets at {where}: {msg}", path=path) from exc
 
 

@@ -40,7 +40,7 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         scenario = Scenario.model_validate(raw)
     except ValidationError as exc:
-        where, msg = first_validation_problem(exc, top_level="scenario")
+        where, msg = first_validation_problem(exc, top_level="scenario", model=Scenario)
         raise InputError(f"invalid scenario at {where}: {msg}", path=path) from exc
     if scenario.error_set not in TABLE_II:
         raise InputError(f"invalid scenario at error_set: unknown set {scenario.error_set!r} "

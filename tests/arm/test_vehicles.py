@@ -56,7 +56,7 @@ def test_arm_from_mapping_equals_file():
         (lambda d: d["dh"].update(d_m=[0.0, 0.0]), r"dh\.d_m"),
         (lambda d: d["dh"].update(alpha_rad=["tau/4", 0, 0, 0, 0]), "use a number or a form"),
         (lambda d: d.update(joint_limits_rad=[[1, -1]] * 5), "lower < upper"),
-        (lambda d: d.update(colour="red"), "colour: Extra inputs are not permitted"),
+        (lambda d: d.update(colour="red"), "colour: unknown key"),
     ],
 )
 def test_bad_arm_files_name_the_file_and_the_reason(tmp_path, edit, message):
