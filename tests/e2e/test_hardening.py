@@ -501,3 +501,20 @@ def test_pipes_and_devices_given_as_files_never_hang(mission, tmp_path):
         assert run.code == 2, (name, run.stderr)
         assert len(error_lines(run)) == 1 and "not a regular file" in run.stderr, (name, stderr)
         assert not (tmp_path / f"out-{name}" / "uplink").exists(), name
+
+
+@pytest.mark.parametrize("kind", ["a_folder", "under_a_file"])
+def test_history_path_that_cannot_be_a_database(kind, mission, tmp_path):
+    downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
+    if kind == "a_folder":
+        history = tmp_path / "history.sqlite"
+        history.mkdir()
+    else:
+        (tmp_path / "a-file").write_text("x\n")
+        history = tmp_path / "a-file" / "history.sqlite"
+    run = correct_in_process(downlink, "--out", tmp_path / "out", "--history", history)
+    assert run.code == 2, run.stderr
+    assert_no_traceback(run)
+    assert len(error_lines(run)) == 1
+    assert_named(run, str(history), "")
+    assert not (tmp_path / "out" / "uplink").exists()
