@@ -9,10 +9,12 @@ traceback); 130 when interrupted.
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import sys
 from collections.abc import Callable
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import click
 
@@ -59,3 +61,19 @@ def run_guarded(name: str, run: Callable[[], int | None]) -> NoReturn:
                    "(set EPEC_DEBUG=1 for the traceback)", err=True)
         code = EXIT_BAD_INPUT
     sys.exit(code)
+
+
+def to_json(value: Any) -> str:
+    """What ``--json`` prints: indented JSON in which a non-finite number is ``null`` (JSON
+    has no NaN; ``jq`` and strict parsers refuse it)."""
+    return json.dumps(_finite(value), indent=2, allow_nan=False)
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value

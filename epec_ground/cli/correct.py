@@ -9,13 +9,12 @@ rest is written); 2 bad usage or input that cannot be read at all.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import run_guarded
+from epec_ground.cli._common import run_guarded, to_json
 
 DEFAULT_HISTORY = "epec-history.sqlite"
 
@@ -135,7 +134,7 @@ def _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicl
     done = [r for r in results if not isinstance(r, SolFailure)]
     if as_json:
         payload = done[0].summary if (single and done) else [r.summary for r in done]
-        click.echo(json.dumps(payload, indent=2, allow_nan=False))
+        click.echo(to_json(payload))
     else:
         for r in done:
             click.echo(_result_line(r))

@@ -16,14 +16,13 @@ Errors are one line on stderr, never a traceback (``EPEC_DEBUG=1`` shows interna
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import click
 
 from epec_ground.checks import format_check_limit, format_check_quantity
-from epec_ground.cli._common import make_console, run_guarded
+from epec_ground.cli._common import make_console, run_guarded, to_json
 
 NAME = "epec-review"
 
@@ -190,7 +189,7 @@ def _run(uplink, against, history_path, config_path, arm_source, approve, review
             "reviewer": approval.reviewer, "approved_utc": approval.approved_utc,
             "history": str(approval.history_path)}
         out["approval_refused"] = refused
-        click.echo(json.dumps(_finite(out), indent=2, allow_nan=False))
+        click.echo(to_json(out))
     else:
         render(make_console(), result, approval, refused)
     return 0 if result.passed and not refused else 1
@@ -200,14 +199,3 @@ def _with_note(result, note: str):
     import dataclasses
 
     return dataclasses.replace(result, notes=(note, *result.notes))
-
-
-def _finite(value):
-    """JSON has no NaN: non-finite numbers become null."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value

@@ -15,12 +15,11 @@ line naming the file and the reason. Exit status: 0 done, 2 bad usage or unreada
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded
+from epec_ground.cli._common import make_console, run_guarded, to_json
 from epec_ground.sim.perturb import ERROR_KINDS
 
 _SET_NAMES = ["arm1", "arm2", "arm3", "camera1", "camera2", "camera3", "combined1",
@@ -65,7 +64,7 @@ def at_target_command(seed, members, set_names, omit, vehicle, as_json):
                 for name, es in zip(set_names or _SET_NAMES,
                                     _sets_with_omissions(set_names or _SET_NAMES, omit))]
         if as_json:
-            click.echo(json.dumps([r.to_dict() for r in rows], indent=2))
+            click.echo(to_json([r.to_dict() for r in rows]))
             return 0
         from rich.table import Table
 
@@ -128,7 +127,7 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
                       "error_at_0_3_m_mm": float(c.fitted(0.3)) * 1e3} for c in curves],
         }
         if as_json:
-            click.echo(json.dumps(summary, indent=2))
+            click.echo(to_json(summary))
             return 0
         from rich.table import Table
 
@@ -198,7 +197,7 @@ def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle,
             "pairs": [[o.left_product_id, o.right_product_id] for o in result.observations],
         }
         if as_json:
-            click.echo(json.dumps(summary, indent=2))
+            click.echo(to_json(summary))
         else:
             click.echo(f"{sc.vehicle} sol {sc.sol}: {len(result.observations)} stereo pairs, "
                        f"{len(result.targets)} targets -> {result.out_dir}; truth "
@@ -237,12 +236,12 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_js
                                verification_truth_path=verification_truth)
         rows = [p.to_dict() for p in result.placements]
         if as_json:
-            click.echo(json.dumps({
+            click.echo(to_json({
                 "targets": rows,
                 "verification": None if result.verification is None else {
                     "sol": result.verification.sol, "out": str(result.verification.out_dir),
                     "truth": str(result.verification.truth_path)},
-            }, indent=2))
+            }))
             return 0
         from rich.table import Table
 

@@ -14,13 +14,12 @@ that cannot be read. Errors are one line on stderr, never a traceback.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded
+from epec_ground.cli._common import make_console, run_guarded, to_json
 
 NAME = "epec-trend"
 
@@ -111,18 +110,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
         out["filters"] = {"vehicle": vehicle, "from_sol": from_sol, "to_sol": to_sol}
         out["config"] = config.trend.model_dump(mode="json")
         out["outputs"] = {k: str(v) for k, v in outputs.items()}
-        click.echo(json.dumps(_finite(out), indent=2, allow_nan=False))
+        click.echo(to_json(out))
     else:
         render(make_console(), result, outputs, filters)
     return 0
-
-
-def _finite(value):
-    """JSON has no NaN: non-finite numbers become null."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value

@@ -66,3 +66,12 @@ def test_an_internal_error_in_epec_simulate_is_exit_2(monkeypatch, tmp_path):
                                                 str(tmp_path / "out")])
     assert result.exit_code == 2, result.output
     assert "epec-simulate execute: " in result.output and "Traceback" not in result.output
+
+
+def test_json_output_has_no_nan():
+    import json
+
+    from epec_ground.cli._common import to_json
+
+    text = to_json({"a": float("nan"), "b": [1.0, float("inf")], "c": (2, "x")})
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": [2, "x"]}
