@@ -5,10 +5,12 @@ thresholds ``epec-tune`` finds on one set of images transfer to others:
 
 - ``normalized_score``: eq. 3 divided by the spread of the sampled intensities per angular
   sector plus a noise floor (``score.normalized_scores``): 2 for a clean step on every edge
-  point, under 1 for noise or texture.
+  point, under 1 for noise or texture; a face without its ring still scores about 1.2 from
+  the sensor window's edge alone, which the contrast tells apart.
 - ``ring_contrast``: ``min(|ring − face|, |ring − window|)`` of the median intensities of
   the annulus, the face just outside it and the sensor window inside it, divided by the
-  standard deviation of all those samples (about 1 for a clean ring, near 0 for texture).
+  standard deviation of all those samples (1.2-1.9 for rendered rings, near 0 for a face
+  without its ring or for texture).
 - ``edge_aspect_ratio`` of the detected edge points against the predicted template's.
 - ``peak_curvature``: the sharpest curvature of the score peak relative to its height
   (1/px²), flat for blank or repetitive regions.
