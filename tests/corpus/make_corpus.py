@@ -356,6 +356,48 @@ def _t_junk(folder, model):
     return _targets(folder, "schema: [unclosed\n  : : :\n")
 
 
+_T1 = "{id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1], tool: MB}"
+
+
+@case("targets_duplicate_ids", "targets", "appears twice")
+def _t_duplicate(folder, model):
+    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
+                            f"  - {_T1}\n  - {_T1}\n")
+
+
+@case("targets_id_path_traversal", "targets", "plain name")
+def _t_id_traversal(folder, model):
+    """A target id becomes part of the uplink file name: it must not be a path."""
+    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
+                            "  - {id: ../../uplink/evil, position_m: [0.9, 0.0, 0.2],"
+                            " approach: [0, 0, 1], tool: MB}\n")
+
+
+@case("targets_approach_not_unit", "targets", "unit vector")
+def _t_not_unit(folder, model):
+    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
+                            "  - {id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 2],"
+                            " tool: MB}\n")
+
+
+@case("targets_alias_bomb", "targets", "observations")
+def _t_alias_bomb(folder, model):
+    """YAML aliases nested nine deep (9**9 leaves if expanded): refused without expanding."""
+    lines = ["schema: epec-targets/1", "vehicle: MER1", "targets:",
+             "  - {id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1], tool: MB,",
+             "     observations: &o0 [A, A, A, A, A, A, A, A, A]}"]
+    for i in range(1, 10):
+        lines.append(f"  - {{id: T{i + 1}, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1],"
+                     " tool: MB,")
+        lines.append(f"     observations: &o{i} [" + ", ".join([f"*o{i - 1}"] * 9) + "]}")
+    return _targets(folder, "\n".join(lines) + "\n")
+
+
+@case("targets_other_vehicle", "targets", "targets are for MER2")
+def _t_vehicle(folder, model):
+    return _targets(folder, f"schema: epec-targets/1\nvehicle: MER2\ntargets:\n  - {_T1}\n")
+
+
 def generate(out: Path) -> list[dict]:
     """Write every case under ``out`` and return the manifest."""
     model = read_pds3(HAZCAM_EDR).camera_model

@@ -1,0 +1,4 @@
+case: targets_alias_bomb
+stage: targets
+file: targets.yaml
+reason: observations

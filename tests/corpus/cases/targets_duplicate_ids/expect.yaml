@@ -1,0 +1,4 @@
+case: targets_duplicate_ids
+stage: targets
+file: targets.yaml
+reason: appears twice

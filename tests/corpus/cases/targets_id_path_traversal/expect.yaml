@@ -1,0 +1,4 @@
+case: targets_id_path_traversal
+stage: targets
+file: targets.yaml
+reason: plain name

@@ -1,0 +1,4 @@
+schema: epec-targets/1
+vehicle: MER1
+targets:
+  - {id: ../../uplink/evil, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1], tool: MB}
