@@ -196,7 +196,7 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
             break
         pyramid.append(cv2.pyrDown(pyramid[-1]))
 
-    floor_sigmas = noise_floor_sigmas or NOISE_FLOOR_SIGMAS
+    floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
     floors = [floor_sigmas * max(noise_sigma_dn(level_image), 0.5) for level_image in pyramid]
 
     def grid_around(level: int, centre: np.ndarray, half: float):
@@ -231,13 +231,11 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     peaks = (grid >= cv2.dilate(grid.astype(np.float32), np.ones((3, 3), np.uint8))) & \
         (grid > 0)
     rows, cols = np.nonzero(peaks)
-    order = np.argsort(grid[rows, cols])[::-1][: (coarse_candidates if top > 0 else 1)]
-    order = order[grid[rows[order], cols[order]] >= CANDIDATE_FRACTION * grid[rows[order[0]],
-                                                                             cols[order[0]]]] \
-        if order.size else order
-    if order.size == 0:
-        order = np.array([0])
-        rows, cols = np.unravel_index([np.argmax(grid)], grid.shape)
+    if rows.size == 0:                                   # a flat grid: take its maximum
+        rows, cols = (np.atleast_1d(i) for i in np.unravel_index(np.argmax(grid), grid.shape))
+    heights = grid[rows, cols]
+    order = np.argsort(heights)[::-1][: (coarse_candidates if top > 0 else 1)]
+    order = order[heights[order] >= CANDIDATE_FRACTION * heights[order[0]]]
     best, best_score, at_edge = None, -np.inf, False
     for row, col in zip(rows[order], cols[order]):
         candidate = np.array([xs[col], ys[row]], dtype=float)
