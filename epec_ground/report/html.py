@@ -19,6 +19,7 @@ import numpy as np
 
 from epec_ground.checks import format_check_limit, format_check_quantity
 from epec_ground.fileio import atomic_write_text
+from epec_ground.report.overlays import shows_rejected_detection
 
 _CSS = """
 body { font: 15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, sans-serif;
@@ -204,8 +205,10 @@ def _pair_card(o) -> str:
                    '<p class="legend"><span class="swatch" style="background:#1e8cff"></span>'
                    "predicted ring and centre (kinematics)"
                    '<span class="swatch" style="background:#28d228"></span>detected ring and '
-                   'centre <span class="swatch" style="background:#e62828"></span>rejected '
-                   "detection</p></div>")
+                   "centre"
+                   + ('<span class="swatch" style="background:#e62828"></span>rejected '
+                      "detection" if shows_rejected_detection(m) else "")
+                   + "</p></div>")
     facts = [
         ("target", o.target_id or "—"),
         ("camera", m.camera), ("sclk", f"{m.sclk_s:.3f} s"),

@@ -110,6 +110,15 @@ def _shown_centre(det, accepted_px):
     return centre if np.all(np.isfinite(centre)) else None
 
 
+def shows_rejected_detection(measurement) -> bool:
+    """True when :func:`pair_overlay` draws a rejected detection (red) in either eye, so the
+    report's legend names red only where it appears."""
+    m = measurement
+    return any(det is not None and not bool(det.found) and _shown_centre(det, px) is not None
+               for det, px in ((m.detection_left, m.left_px),
+                               (m.detection_right, m.right_px)))
+
+
 def pair_overlay(left_dn: np.ndarray, right_dn: np.ndarray, measurement) -> np.ndarray:
     """The BGR picture of one pair: left eye panel beside right eye panel."""
     m = measurement
