@@ -258,7 +258,8 @@ best match on the border of the window is always rejected. Negatives accepted:
 {int((~pos_correct).sum())}; correct detections kept: {100 * np.mean(pos_ok & pos_correct):.2f} %
 of the {len(positives)} positives. Tuned on all of them ({overall.positives} correct,
 {overall.negatives} incorrect detections: {overall.true_positives} kept,
-{overall.false_positives} let through): {listed(overall)}, the configuration defaults.
+{overall.false_positives} let through): {listed(overall)}; rounded (0.77, 0.29), these
+are the configuration defaults.
 
 {markdown_table(["negative kind", "n", "accepted"], fp_rows)}
 
