@@ -48,7 +48,7 @@ from epec_ground.checks import (
     check_vicinity,
     earlier_corrections_near,
 )
-from epec_ground.config import EpecConfig
+from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.errors import EpecError, InputError, TamperError
 from epec_ground.history import History, UplinkRecord
 from epec_ground.uplink import (
@@ -330,6 +330,11 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
     if doc is None:
         return ReviewResult(path, None, False, (digest_check,), None, tuple(notes))
     arm = load_arm(doc.vehicle) if arm is None else load_arm(arm)
+    made_with = doc.provenance.config_sha256
+    if made_with != config_sha256(config):
+        notes.append(f"the uplink was made with another configuration (config_sha256 "
+                     f"{made_with[:12]}…, this review {config_sha256(config)[:12]}…): its "
+                     "limits may differ from the ones checked here (--config)")
     checks = [digest_check, *command_checks(doc, arm, config, history)]
     misnamed = check_file_name(path, doc)
     if misnamed is not None:

@@ -210,3 +210,17 @@ def test_python_tag_is_a_schema_error(tmp_path, uplink):
                      .encode())
     result = run(path)
     assert result.exit_code == 2 and "YAML tag refused" in result.output
+
+
+def test_a_review_under_another_configuration_says_so(tmp_path, monkeypatch):
+    """A review without the --config epec-correct used checked other limits, unwarned."""
+    import epec_ground.review as review
+    from epec_ground.config import EpecConfig, config_sha256
+
+    uplink = make_uplink(tmp_path / "MER1_sol0698_T1.yaml")   # made with config "c" * 64
+    result = run(uplink, "--history", tmp_path / "none.sqlite")
+    assert result.exit_code == 0 and "made with another configuration" in result.output
+    assert "cccccccccccc…" in result.output
+    assert config_sha256(EpecConfig())[:12] in result.output
+    monkeypatch.setattr(review, "config_sha256", lambda config: "c" * 64)
+    assert not any("another configuration" in n for n in review.review_uplink(uplink).notes)
