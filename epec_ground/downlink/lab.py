@@ -86,10 +86,41 @@ def _read_sidecar(path: Path) -> LabSidecar:
         raise InputError(f"sidecar field {where}: {msg}", path=path) from exc
 
 
+def declared_image_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) that a PNG or TIFF header declares, read before any decoding so a
+    small file that inflates to a huge image (a decompression bomb) is refused up front;
+    None when the header is not one of these or is too short to say."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) >= 24:
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:4] in (b"II*\x00", b"MM\x00*") and len(data) >= 8:
+        order = "little" if data[:2] == b"II" else "big"
+        ifd = int.from_bytes(data[4:8], order)
+        if ifd + 2 > len(data):
+            return None
+        count = int.from_bytes(data[ifd:ifd + 2], order)
+        size = {}
+        for k in range(count):
+            entry = data[ifd + 2 + 12 * k: ifd + 14 + 12 * k]
+            if len(entry) < 12:
+                break
+            tag = int.from_bytes(entry[0:2], order)
+            kind = int.from_bytes(entry[2:4], order)
+            if tag in (256, 257):  # ImageWidth, ImageLength: SHORT (3) or LONG (4)
+                width = 2 if kind == 3 else 4
+                size[tag] = int.from_bytes(entry[8:8 + width], order)
+        if 256 in size and 257 in size:
+            return size[256], size[257]
+    return None
+
+
 def _read_image(path: Path) -> np.ndarray:
     data = np.fromfile(path, dtype=np.uint8) if path.stat().st_size else np.empty(0, np.uint8)
     if data.size == 0:
         raise InputError("empty image file", path=path)
+    declared = declared_image_size(data[:4096].tobytes())
+    if declared is not None and declared[0] * declared[1] > MAX_IMAGE_PIXELS:
+        raise InputError(f"image header declares {declared[0]} x {declared[1]} pixels, more "
+                         f"than the {MAX_IMAGE_PIXELS} pixel limit", path=path)
     # OpenCV logs decoder complaints straight to stderr; the InputError below is the one
     # line a person reads, so its own log is silenced while decoding.
     log_level = cv2.utils.logging.getLogLevel()

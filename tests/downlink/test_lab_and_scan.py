@@ -98,3 +98,26 @@ def test_scan_goes_on_past_bad_products(tmp_path, hazcam_model):
 def test_scan_of_missing_directory(tmp_path):
     with pytest.raises(InputError, match="cannot list"):
         scan_downlink(tmp_path / "nope")
+
+
+@pytest.mark.parametrize("suffix", [".png", ".tif"])
+def test_a_decompression_bomb_is_refused_from_its_header(tmp_path, hazcam_model, suffix):
+    from epec_ground.downlink.lab import declared_image_size
+
+    path, image = _lab(tmp_path, hazcam_model, name=f"bomb_L{suffix}")
+    data = bytearray(path.read_bytes())
+    assert declared_image_size(bytes(data)) == (image.shape[1], image.shape[0])
+    if suffix == ".png":
+        data[16:24] = (60000).to_bytes(4, "big") + (60000).to_bytes(4, "big")
+    else:
+        order = "little" if data[:2] == b"II" else "big"
+        ifd = int.from_bytes(data[4:8], order)
+        for k in range(int.from_bytes(data[ifd:ifd + 2], order)):
+            at = ifd + 2 + 12 * k
+            if int.from_bytes(data[at:at + 2], order) in (256, 257):
+                kind = int.from_bytes(data[at + 2:at + 4], order)
+                data[at + 8:at + 8 + (2 if kind == 3 else 4)] = (60000).to_bytes(
+                    2 if kind == 3 else 4, order)
+    path.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="pixel limit"):
+        read_lab(path)
