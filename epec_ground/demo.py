@@ -21,6 +21,27 @@ import sys
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
+#: What a demo folder holds; only such a folder is emptied before a new run.
+DEMO_ENTRIES = frozenset({"downlink", "truth", "epec-out", "trend", "epec-history.sqlite",
+                          "epec-history.sqlite-wal", "epec-history.sqlite-shm"})
+
+
+def _clear_workdir(work: Path) -> None:
+    """Empty ``work`` for a new run when it holds only what an earlier demo wrote; refuse
+    (exit 2) a file or a folder with anything else: ``--workdir ~`` must never be wiped."""
+    if work.exists() and not work.is_dir():
+        print(f"demo: {work}: exists and is not a folder; choose another --workdir",
+              file=sys.stderr)
+        raise SystemExit(2)
+    if work.is_dir():
+        foreign = sorted(p.name for p in work.iterdir() if p.name not in DEMO_ENTRIES)
+        if foreign:
+            print(f"demo: {work}: not an earlier demo folder (it holds {', '.join(foreign[:3])}"
+                  f"{', ...' if len(foreign) > 3 else ''}); choose another --workdir",
+                  file=sys.stderr)
+            raise SystemExit(2)
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
 
 
 def _run(step: str, args: list[str], *, ok_codes=(0,), echo=True) -> subprocess.CompletedProcess:
@@ -48,9 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     work = args.workdir
-    if work.exists():
-        shutil.rmtree(work)
-    work.mkdir(parents=True)
+    _clear_workdir(work)
     sol, verify_sol = args.sol, args.sol + 3
     downlink = work / "downlink" / f"sol{sol:04d}"
     verify_downlink = work / "downlink" / f"sol{verify_sol:04d}"
