@@ -29,14 +29,16 @@ PIPED_WIDTH_CHARS = 120
 
 
 def make_console():
-    """A rich console on stdout: no colour when ``NO_COLOR`` is set, no highlighting, and a
-    fixed width when stdout is not a terminal."""
+    """A rich console on stdout: no colour when ``NO_COLOR`` is set, no highlighting, and,
+    when stdout is not a terminal, tables at a fixed width and lines of text never broken
+    (a path in "APPROVED ... → PATH" stays on its line for ``grep``)."""
     from rich.console import Console
 
     no_color = bool(os.environ.get("NO_COLOR"))
     console = Console(no_color=no_color, highlight=False)
     if not console.is_terminal:
-        console = Console(no_color=no_color, highlight=False, width=PIPED_WIDTH_CHARS)
+        console = Console(no_color=no_color, highlight=False, width=PIPED_WIDTH_CHARS,
+                          soft_wrap=True)
     return console
 
 
