@@ -75,3 +75,12 @@ def test_json_output_has_no_nan():
 
     text = to_json({"a": float("nan"), "b": [1.0, float("inf")], "c": (2, "x")})
     assert json.loads(text) == {"a": None, "b": [1.0, None], "c": [2, "x"]}
+
+
+def test_piped_text_lines_are_not_broken(capsys):
+    from epec_ground.cli._common import PIPED_WIDTH_CHARS, make_console
+
+    line = "APPROVED by someone → " + "/very/long/path" * 20 + ".approval.yaml"
+    assert len(line) > PIPED_WIDTH_CHARS
+    make_console().print(line)
+    assert capsys.readouterr().out == line + "\n"
