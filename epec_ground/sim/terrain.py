@@ -57,14 +57,6 @@ def _mix_to_unit(h: np.ndarray) -> np.ndarray:
     return (h >> np.uint64(11)).astype(np.float64) * (2.0 / 2.0**53) - 1.0
 
 
-def _lattice_values(ix: np.ndarray, iy: np.ndarray, seed: int, stream: int) -> np.ndarray:
-    """Pseudo-random values in [-1, 1) at integer lattice points (an integer hash)."""
-    with np.errstate(over="ignore"):
-        hx = ix.astype(np.int64).view(np.uint64) * _K_X
-        hy = iy.astype(np.int64).view(np.uint64) * _K_Y
-    return _mix_to_unit(hx ^ hy ^ _salt(seed, stream))
-
-
 def _fade(t: np.ndarray) -> np.ndarray:
     """Quintic smoothstep 6t^5 - 15t^4 + 10t^3 (C2-continuous interpolation)."""
     return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
