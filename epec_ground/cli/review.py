@@ -27,17 +27,8 @@ from epec_ground.cli._common import make_console, run_guarded, to_json
 NAME = "epec-review"
 
 def _hazard_lines(result) -> list[str]:
-    lines = []
-    for check in result.failed:
-        text = check.name
-        if check.value is not None:
-            text += f": {format_check_quantity(check.name, check.value)}"
-            if check.limit is not None:
-                text += f" (limit {format_check_quantity(check.name, check.limit)})"
-        if check.detail:
-            text += f" — {check.detail}"
-        lines.append(f"✗ {text}")
-    return lines
+    """One line per failed check, as in every reason line (``Check.reason``)."""
+    return [f"✗ {check.reason()}" for check in result.failed]
 
 
 def render(console, result, approval=None, approval_refused: str | None = None) -> None:
