@@ -42,6 +42,12 @@ def make_console():
     return console
 
 
+def vehicle_name(_ctx: Any, _param: Any, value: str | None) -> str | None:
+    """Click callback of ``--vehicle``: the name as products spell it (``mer1`` -> ``MER1``);
+    products' INSTRUMENT_HOST_ID is read upper-cased, so ``mer1`` matched nothing."""
+    return None if value is None else value.strip().upper()
+
+
 def run_guarded(name: str, run: Callable[[], int | None]) -> NoReturn:
     """Run ``run()`` and exit with its status; every error is one stderr line
     ``"<name>: <reason>"``, never a traceback."""

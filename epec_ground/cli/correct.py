@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import run_guarded, to_json
+from epec_ground.cli._common import run_guarded, to_json, vehicle_name
 
 DEFAULT_HISTORY = "epec-history.sqlite"
 
@@ -55,8 +55,8 @@ def _result_line(result) -> str:
 @click.option("--history", "history_path", type=click.Path(path_type=Path),
               default=DEFAULT_HISTORY, show_default=True,
               help="Mission history database (SQLite), updated once per sol.")
-@click.option("--vehicle", help="Use only this vehicle's products (MER1, MER2) and its "
-                                "flight arm.")
+@click.option("--vehicle", callback=vehicle_name,
+              help="Use only this vehicle's products (MER1, MER2) and its flight arm.")
 @click.option("--arm", "arm_path", type=click.Path(path_type=Path),
               help="Arm model YAML (epec-arm/1) instead of the vehicle's flight calibration.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary JSON on stdout.")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded, to_json
+from epec_ground.cli._common import make_console, run_guarded, to_json, vehicle_name
 
 NAME = "epec-trend"
 
@@ -72,7 +72,7 @@ def render(console, result, outputs, filters: str) -> None:
 @click.option("--history", "history_path", type=click.Path(path_type=Path),
               default=Path("epec-history.sqlite"), show_default=True,
               help="Mission history database.")
-@click.option("--vehicle", help="Only this vehicle (e.g. MER1).")
+@click.option("--vehicle", callback=vehicle_name, help="Only this vehicle (e.g. MER1).")
 @click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol.")
 @click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol.")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path),

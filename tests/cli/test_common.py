@@ -84,3 +84,14 @@ def test_piped_text_lines_are_not_broken(capsys):
     assert len(line) > PIPED_WIDTH_CHARS
     make_console().print(line)
     assert capsys.readouterr().out == line + "\n"
+
+
+def test_vehicle_option_is_spelt_as_the_products_spell_it(tmp_path):
+    """``epec-trend --vehicle mer1`` found 0 records in a MER1 history, exit 0."""
+    from epec_ground.cli._common import vehicle_name
+
+    assert vehicle_name(None, None, " mer1 ") == "MER1"
+    assert vehicle_name(None, None, None) is None
+    for command in (correct.main, trend.main):
+        option = next(p for p in command.params if p.name == "vehicle")
+        assert option.callback is vehicle_name
