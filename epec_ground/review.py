@@ -206,6 +206,18 @@ def check_command_point(doc: UplinkDocument) -> Check:
     return Check("command_point", passed, error_m, COMMAND_POINT_TOLERANCE_M, detail)
 
 
+def vicinity_point_m(doc: UplinkDocument, history: History | None) -> tuple[float, ...]:
+    """Where the vicinity of a correction is judged: the kinematic fiducial position of the
+    observation it was measured from (what ``epec-correct`` compared, paper §6), looked up in
+    the history; the command point when the history does not hold that observation."""
+    observations = tuple(doc.correction.observations)
+    if history is not None and doc.correction.source == "fresh" and len(observations) == 2:
+        for record in history.observations(doc.vehicle, from_sol=doc.sol, to_sol=doc.sol):
+            if (record.left_product_id, record.right_product_id) == observations:
+                return tuple(record.kinematic_position_m)
+    return tuple(doc.command.position_m)
+
+
 def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                    history: History | None) -> list[Check]:
     """The checks re-derived from the file, the arm model and the history."""
@@ -221,7 +233,7 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
     checks.append(check_joint_limits(arm, doc.command.joints_rad))
     checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
     neighbours = earlier_corrections_near(
-        history, doc.vehicle, doc.command.position_m, before_sol=doc.sol,
+        history, doc.vehicle, vicinity_point_m(doc, history), before_sol=doc.sol,
         exclude_product_ids=doc.correction.observations, cfg=config.checks)
     vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)
     if history is None:

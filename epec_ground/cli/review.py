@@ -156,14 +156,13 @@ def _run(uplink, against, history_path, config_path, arm_source, approve, review
 
     config = load_config(config_path)
     history = None
-    if history_path.exists() or approve:
-        history = History.open(history_path, create=approve)
+    if history_path.exists():
+        history = History.open(history_path, create=False)
     try:
         result = review_uplink(uplink, config=config, arm=arm_source, history=history,
                                against=against)
         if history is None:
-            result = _with_note(result, f"history {history_path} not found: vicinity not "
-                                        "compared, no last-approved baseline")
+            result = _without_history(result, history_path)
         approval, refused = None, None
         if approve:
             if result.passed:
@@ -184,6 +183,23 @@ def _run(uplink, against, history_path, config_path, arm_source, approve, review
     else:
         render(make_console(), result, approval, refused)
     return 0 if result.passed and not refused else 1
+
+
+def _without_history(result, history_path: Path):
+    """A command is not GO on the strength of a check that could not run: without the
+    mission history the vicinity check (paper §6) fails, and the note says why."""
+    import dataclasses
+
+    from epec_ground.checks import Check
+
+    checks = tuple(
+        Check(c.name, False, None, c.limit, f"history {history_path} not found: earlier "
+                                             "corrections not compared")
+        if c.name == "vicinity" else c for c in result.checks)
+    result = dataclasses.replace(result, checks=checks)
+    return _with_note(result, f"history {history_path} not found: no vicinity comparison and "
+                              "no last-approved baseline (epec-correct writes the history; "
+                              "pass --history)")
 
 
 def _with_note(result, note: str):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -61,11 +62,27 @@ def uplink(tmp_path):
     return make_uplink(tmp_path / "MER1_sol0698_T1.yaml")
 
 
+def empty_history(path):
+    """A mission history with nothing in it yet (the first sol of a mission)."""
+    History.open(path).close()
+    return path
+
+
 def test_consistent_uplink_is_go(uplink, tmp_path):
-    result = run(uplink, "--history", tmp_path / "none.sqlite")
+    result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
     assert result.exit_code == 0, result.output
     assert "GO — all 7 checks passed" in result.output
     assert "DO NOT UPLINK" not in result.output
+
+
+def test_no_history_is_not_go(uplink, tmp_path):
+    """A command is never GO on a vicinity check that could not run; nothing is created."""
+    missing = tmp_path / "typo.sqlite"
+    result = run(uplink, "--history", missing, "--approve", "--reviewer", "A. Reviewer")
+    assert result.exit_code == 1
+    assert "DO NOT UPLINK" in result.output and "vicinity" in result.output
+    assert "not found" in result.output and "APPROVAL REFUSED" in result.output
+    assert not missing.exists() and not approval_path_for(uplink).exists()
 
 
 def test_edited_byte_is_do_not_uplink(uplink, tmp_path):
@@ -139,7 +156,7 @@ def test_vicinity_against_history_excludes_own_observations(tmp_path):
 
 
 def test_approve_then_diff_against_last_approved(tmp_path):
-    history = tmp_path / "h.sqlite"
+    history = empty_history(tmp_path / "h.sqlite")
     first = make_uplink(tmp_path / "MER1_sol0698_T1.yaml")
     result = run(first, "--history", history, "--approve", "--reviewer", "A. Reviewer")
     assert result.exit_code == 0, result.output
@@ -218,9 +235,25 @@ def test_a_review_under_another_configuration_says_so(tmp_path, monkeypatch):
     from epec_ground.config import EpecConfig, config_sha256
 
     uplink = make_uplink(tmp_path / "MER1_sol0698_T1.yaml")   # made with config "c" * 64
-    result = run(uplink, "--history", tmp_path / "none.sqlite")
+    result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
     assert result.exit_code == 0 and "made with another configuration" in result.output
     assert "cccccccccccc…" in result.output
     assert config_sha256(EpecConfig())[:12] in result.output
     monkeypatch.setattr(review, "config_sha256", lambda config: "c" * 64)
     assert not any("another configuration" in n for n in review.review_uplink(uplink).notes)
+
+
+def test_vicinity_is_judged_where_epec_correct_judged_it(tmp_path):
+    """The uplink's own observation (from the history) gives the point, not the command."""
+    from epec_ground.review import vicinity_point_m
+    from epec_ground.uplink import read_uplink
+
+    doc = read_uplink(make_uplink(tmp_path / "u.yaml"))
+    imaged_m = (0.91, -0.05, 0.12)
+    history = tmp_path / "h.sqlite"
+    with History.open(history) as h:
+        assert vicinity_point_m(doc, h) == tuple(doc.command.position_m)   # not recorded yet
+        own = neighbour(698, 0, imaged_m, (0.002, 0.0, 0.0), left="L698")
+        h.record_sol("MER1", 698, [dataclasses.replace(own, right_product_id="R698")])
+        assert vicinity_point_m(doc, h) == imaged_m
+    assert vicinity_point_m(doc, None) == tuple(doc.command.position_m)
