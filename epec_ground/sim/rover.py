@@ -517,6 +517,7 @@ class SyntheticRover:
         _check_truth_outside(out_dir, truth_path)
         if targets < 0:
             raise InputError(f"--targets must be >= 0, got {targets}")
+        _check_empty_downlink_dir(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         rng = np.random.default_rng([self.seed, 1, int(sol)])
         sim_targets = self.draw_targets(targets, rng)
@@ -582,6 +583,7 @@ class SyntheticRover:
                              targets: dict, truth_path: str | Path | None) -> SolResult:
         truth_path = default_truth_path(out_dir, sol) if truth_path is None else Path(truth_path)
         _check_truth_outside(out_dir, truth_path)
+        _check_empty_downlink_dir(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         rng = np.random.default_rng([self.seed, 2, int(sol)])
         sim_targets, observations = [], []
@@ -603,6 +605,19 @@ def default_truth_path(out_dir: str | Path, sol: int) -> Path:
     """``DIR/../truth_<sol>.yaml``: beside the downlink directory, never inside it."""
     out_dir = Path(out_dir).resolve()
     return out_dir.parent / f"truth_{int(sol)}.yaml"
+
+
+def _check_empty_downlink_dir(out_dir: Path) -> None:
+    """The rover writes a downlink only into a folder that holds none yet, so products of an
+    earlier (larger) run are never mixed into the new sol."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return
+    held = [p.name for p in out_dir.iterdir()
+            if p.suffix.lower() == ".img" or p.name == "targets.yaml"]
+    if held:
+        raise InputError(f"already holds a downlink ({len(held)} files such as {held[0]}); "
+                         "choose an empty folder", path=out_dir)
 
 
 def _check_truth_outside(out_dir: Path, truth_path: Path) -> None:

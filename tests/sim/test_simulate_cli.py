@@ -84,7 +84,10 @@ def test_sol_and_execute_round_trip(tmp_path):
     assert np.isclose(placement["final_error_mm"], placement["uncorrected_error_mm"])
     assert data["verification"]["sol"] == 51
     assert (out / "targets.yaml").is_file() and len(list(out.glob("*.IMG"))) == 2
-    table = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(out)])
+    again = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(out)])
+    assert again.exit_code == 2 and "already holds a downlink" in again.output
+    other = tmp_path / "sol0051b"
+    table = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(other)])
     assert "True placement error" in table.output and "T1" in table.output
 
 
