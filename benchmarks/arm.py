@@ -17,6 +17,8 @@ import pvl
 from scipy.optimize import least_squares
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# The repository root first: benchmarks/camera_models.py must not shadow the package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import markdown_table, write_section  # noqa: E402
 
 from epec_ground.arm import load_arm  # noqa: E402

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# The repository root first: benchmarks/camera_models.py must not shadow the package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import markdown_table, write_section  # noqa: E402
 
 from epec_ground.history import History, ObservationRecord, VerificationRecord  # noqa: E402
