@@ -319,65 +319,41 @@ def _targets(folder: Path, text: str) -> str:
     return "targets.yaml"
 
 
-@case("targets_python_tag", "targets", "targets")
-def _t_tag(folder, model):
-    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
-                            "  - !!python/object/apply:os.system ['touch corpus-pwned']\n")
-
-
-@case("targets_observation_path_traversal", "targets", "observations")
-def _t_traversal(folder, model):
-    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
-                            "  - {id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1],\n"
-                            "     tool: MB, observations: ['../../etc/passwd']}\n")
-
-
-@case("targets_observation_absolute_path", "targets", "observations")
-def _t_absolute(folder, model):
-    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
-                            "  - {id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1],\n"
-                            "     tool: MB, observations: ['/etc/passwd']}\n")
-
-
-@case("targets_wrong_schema", "targets", "schema")
-def _t_schema(folder, model):
-    return _targets(folder, "schema: epec-targets/99\nvehicle: MER1\ntargets: []\n")
-
-
-@case("targets_nan_position", "targets", "position_m")
-def _t_nan(folder, model):
-    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
-                            "  - {id: T1, position_m: [.nan, 0.0, 0.2], approach: [0, 0, 1],"
-                            " tool: MB}\n")
-
-
-@case("targets_not_yaml", "targets", "YAML")
-def _t_junk(folder, model):
-    return _targets(folder, "schema: [unclosed\n  : : :\n")
-
-
+_HEAD = "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
 _T1 = "{id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1], tool: MB}"
 
+_TARGETS_FILES = [
+    # (case, fragment of the reason, the whole targets.yaml)
+    ("targets_python_tag", "targets",
+     _HEAD + "  - !!python/object/apply:os.system ['touch corpus-pwned']\n"),
+    ("targets_observation_path_traversal", "observations",
+     _HEAD + "  - {id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1],\n"
+             "     tool: MB, observations: ['../../etc/passwd']}\n"),
+    ("targets_observation_absolute_path", "observations",
+     _HEAD + "  - {id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1],\n"
+             "     tool: MB, observations: ['/etc/passwd']}\n"),
+    ("targets_wrong_schema", "schema", "schema: epec-targets/99\nvehicle: MER1\ntargets: []\n"),
+    ("targets_nan_position", "position_m",
+     _HEAD + "  - {id: T1, position_m: [.nan, 0.0, 0.2], approach: [0, 0, 1], tool: MB}\n"),
+    ("targets_not_yaml", "YAML", "schema: [unclosed\n  : : :\n"),
+    ("targets_duplicate_ids", "appears twice", _HEAD + f"  - {_T1}\n  - {_T1}\n"),
+    # A target id becomes part of the uplink file name: it must not be a path.
+    ("targets_id_path_traversal", "plain name",
+     _HEAD + "  - {id: ../../uplink/evil, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 1],"
+             " tool: MB}\n"),
+    ("targets_approach_not_unit", "unit vector",
+     _HEAD + "  - {id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 2], tool: MB}\n"),
+]
 
-@case("targets_duplicate_ids", "targets", "appears twice")
-def _t_duplicate(folder, model):
-    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
-                            f"  - {_T1}\n  - {_T1}\n")
+
+def _targets_case(name: str, reason: str, text: str) -> None:
+    @case(name, "targets", reason)
+    def build(folder, model):
+        return _targets(folder, text)
 
 
-@case("targets_id_path_traversal", "targets", "plain name")
-def _t_id_traversal(folder, model):
-    """A target id becomes part of the uplink file name: it must not be a path."""
-    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
-                            "  - {id: ../../uplink/evil, position_m: [0.9, 0.0, 0.2],"
-                            " approach: [0, 0, 1], tool: MB}\n")
-
-
-@case("targets_approach_not_unit", "targets", "unit vector")
-def _t_not_unit(folder, model):
-    return _targets(folder, "schema: epec-targets/1\nvehicle: MER1\ntargets:\n"
-                            "  - {id: T1, position_m: [0.9, 0.0, 0.2], approach: [0, 0, 2],"
-                            " tool: MB}\n")
+for _name, _reason, _text in _TARGETS_FILES:
+    _targets_case(_name, _reason, _text)
 
 
 @case("targets_alias_bomb", "targets", "observations")
