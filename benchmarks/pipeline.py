@@ -155,7 +155,8 @@ def speedup(dirs: list[Path], work: Path) -> dict[int, float]:
             seconds[f"cpu_workers_{workers}"] = children_cpu_s() - child0
         files[workers] = {p.relative_to(out).as_posix(): p.read_bytes()
                           for p in out.rglob("*.yaml")}
-    # Amdahl: stage 1 (read, detect, pictures) runs in the workers, stage 2 in the parent.
+    # Stage 1 (read, detect, pictures) runs in the workers; stage 2 (history, checks, files)
+    # in the parent, overlapping stage 1 since each sol is finished as soon as it arrives.
     seconds["stage1_serial"] = measured_at[1]
     seconds["stage2_serial"] = seconds[1] - measured_at[1]
     if files[1] != files[2]:
@@ -204,7 +205,9 @@ def main(argv=None) -> int:
                    f"{workers[f'cpu_parent_{w}']:.2f}", f"{workers[f'cpu_workers_{w}']:.2f}",
                    f"{workers[1] / workers[w]:.2f}x"] for w in (1, 2)]
     stage1, stage2 = workers["stage1_serial"], workers["stage2_serial"]
-    bound = workers[1] / (stage1 / 2 + stage2)
+    # Two cores run the whole work at best in half its time, and the last sol is finished
+    # only after it is measured.
+    bound = workers[1] / max((stage1 + stage2) / 2, stage1 / 2 + stage2 / args.sols)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     body = (
         f"One synthetic Opportunity sol of {args.pairs} stereo pairs (1024x1024 front hazcam "
@@ -214,13 +217,16 @@ def main(argv=None) -> int:
         + markdown_table(["stage", "seconds", "ms per pair"], rows)
         + f"\n\nMission reprocessing: {args.sols} sols of {args.pairs_per_sol} pairs "
         f"({n_pairs} pairs) through `process_sols`, measuring in worker processes (spawn) "
-        "and writing each sol's history transaction in sol order in the parent. The uplink "
-        "files of both runs are byte-identical (checked).\n\n"
+        "while the parent finishes each sol (history transaction, checks, files) as soon as "
+        "it is measured, in sol order. The uplink files of both runs are byte-identical "
+        "(checked).\n\n"
         + markdown_table(["--workers", "wall s", "parent CPU s", "worker CPU s",
                           "speed-up (wall)"], speed_rows)
-        + f"\n\nIn the serial run the worker stage took {stage1:.2f} s and the parent stage "
-        f"{stage2:.2f} s, so two free cores would give at most {bound:.2f}x (Amdahl). The "
-        f"machine is shared with other jobs (load average {load} on {os.cpu_count()} "
+        + f"\n\nIn the serial run the measuring stage took {stage1:.2f} s and the parent's "
+        f"stage {stage2:.2f} s; with the parent's stage overlapping the workers, two free "
+        f"cores bound the speed-up by {bound:.2f}x (all the work over two cores, and the last "
+        "sol finished after it is measured). The machine is shared with other jobs (load "
+        f"average {load} on {os.cpu_count()} "
         "cores while this ran): with no idle core a second process cannot run faster, so the "
         "wall-clock speed-up here is a lower bound; the CPU columns show the work itself "
         "(each spawned worker also pays about a second of imports).")

@@ -701,54 +701,79 @@ def _measure_job(job: SolJob, arm_source, config_dict: dict) -> SolMeasurements 
         return SolFailure(job.downlink_dir, str(exc))
 
 
+def _sol_order_key(item: Any, job: SolJob) -> tuple:
+    """The order a serial run finishes sols in: (vehicle, sol, folder); failures last."""
+    if isinstance(item, SolMeasurements):
+        return (0, item.vehicle, item.sol, item.downlink_dir)
+    return (1, "", 0, job.downlink_dir)
+
+
 def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history=None, *,
                  workers: int = 1, report: bool = True,
                  on_measured: Callable[[SolJob, Any], None] | None = None,
                  on_finished: Callable[[Any], None] | None = None) -> list:
     """Process several downlink directories (mission-history reprocessing).
 
-    Stage 1 runs in ``workers`` processes (spawn-safe); stage 2 runs here, in (vehicle, sol)
-    order, so the history is written one sol transaction at a time exactly as in a serial
-    run. ``arm_source`` must be picklable for ``workers > 1`` (None, a vehicle name or a
-    YAML path). Returns one ``SolResult`` or ``SolFailure`` per job, in job order."""
+    Stage 1 (``measure_sol``) runs in ``workers`` processes (spawn-safe); stage 2
+    (``finish_sol``) runs here and writes the history one sol transaction at a time. A
+    serial run finishes the sols in (vehicle, sol) order, so that each sol's history checks
+    see every earlier sol. With workers, stage 2 overlaps stage 1: each sol is finished as
+    soon as it is measured, and when a sol arrives that sorts before sols already finished,
+    those are finished again after it, in order (``finish_sol`` is idempotent: the history
+    rows are replaced and the files rewritten). Every sol's last finish therefore saw exactly
+    the sols before it, as in the serial run, and the outputs are byte-identical to it; in
+    the usual case (folders given in sol order) nothing is finished twice. ``on_finished`` is
+    called once per sol, in the serial order, after all are done. ``arm_source`` must be
+    picklable for ``workers > 1`` (None, a vehicle name or a YAML path). Returns one
+    ``SolResult`` or ``SolFailure`` per job, in job order."""
     config_dict = config_to_dict(config)
     measured: list[Any] = [None] * len(jobs)
+    results: list[Any] = [None] * len(jobs)
+
+    def finish(index: int) -> None:
+        item = measured[index]
+        if isinstance(item, SolFailure):
+            results[index] = item
+            return
+        try:
+            results[index] = finish_sol(item, arm_source, config, history, report=report)
+        except (EpecError, CameraModelError) as exc:
+            results[index] = SolFailure(jobs[index].downlink_dir, str(exc))
+
     if workers <= 1 or len(jobs) <= 1:
         for index, job in enumerate(jobs):
             measured[index] = _measure_job(job, arm_source, config_dict)
             if on_measured:
                 on_measured(job, measured[index])
-    else:
-        import multiprocessing
+        for index in sorted(range(len(jobs)), key=lambda i: _sol_order_key(measured[i], jobs[i])):
+            finish(index)
+            if on_finished:
+                on_finished(results[index])
+        return results
 
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                                 mp_context=context) as pool:
-            futures = [pool.submit(_measure_job, job, arm_source, config_dict) for job in jobs]
-            for index, future in enumerate(futures):
-                try:
-                    measured[index] = future.result()
-                except BrokenProcessPool as exc:
-                    measured[index] = SolFailure(jobs[index].downlink_dir,
-                                                 f"{jobs[index].downlink_dir}: worker process "
-                                                 f"died ({exc})")
-                if on_measured:
-                    on_measured(jobs[index], measured[index])
+    import multiprocessing
 
-    results: list[Any] = [None] * len(jobs)
-    order = sorted(range(len(jobs)), key=lambda i: (
-        (0, measured[i].vehicle, measured[i].sol, measured[i].downlink_dir)
-        if isinstance(measured[i], SolMeasurements) else (1, "", 0, jobs[i].downlink_dir)))
-    for index in order:
-        item = measured[index]
-        if isinstance(item, SolFailure):
-            results[index] = item
-        else:
+    context = multiprocessing.get_context("spawn")
+    finished: dict[int, tuple] = {}          # job index -> its serial-order key
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+        futures = [pool.submit(_measure_job, job, arm_source, config_dict) for job in jobs]
+        for index, future in enumerate(futures):
             try:
-                results[index] = finish_sol(item, arm_source, config, history, report=report)
-            except (EpecError, CameraModelError) as exc:
-                results[index] = SolFailure(jobs[index].downlink_dir, str(exc))
-        if on_finished:
+                measured[index] = future.result()
+            except BrokenProcessPool as exc:
+                measured[index] = SolFailure(jobs[index].downlink_dir,
+                                             f"{jobs[index].downlink_dir}: worker process "
+                                             f"died ({exc})")
+            if on_measured:
+                on_measured(jobs[index], measured[index])
+            key = _sol_order_key(measured[index], jobs[index])
+            later = sorted((k, i) for i, k in finished.items() if k > key)
+            finish(index)
+            finished[index] = key
+            for _, i in later:
+                finish(i)
+    if on_finished:
+        for index in sorted(range(len(jobs)), key=lambda i: _sol_order_key(measured[i], jobs[i])):
             on_finished(results[index])
     return results
 

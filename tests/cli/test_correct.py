@@ -205,7 +205,10 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
 
 
 @pytest.mark.slow
-def test_several_sols_with_workers_match_a_serial_run(sol_template, tmp_path):
+@pytest.mark.parametrize("given_order", ["sol order", "reversed"])
+def test_several_sols_with_workers_match_a_serial_run(sol_template, tmp_path, given_order):
+    """Workers finish each sol as it is measured; a sol that arrives before an earlier one
+    is finished again after it, so the outputs equal a serial run's either way."""
     dirs = [tmp_path / "in" / "sol0698"]
     shutil.copytree(sol_template, dirs[0])
     dirs.append(tmp_path / "in" / "sol0699")
@@ -215,7 +218,8 @@ def test_several_sols_with_workers_match_a_serial_run(sol_template, tmp_path):
     outputs = {}
     for workers in (1, 2):
         out = tmp_path / f"out{workers}"
-        result = run(*dirs, "--out", out, "--history", tmp_path / f"h{workers}.sqlite",
+        given = dirs if (workers == 1 or given_order == "sol order") else dirs[::-1]
+        result = run(*given, "--out", out, "--history", tmp_path / f"h{workers}.sqlite",
                      "--workers", workers)
         assert result.exit_code == 0, result.stderr
         outputs[workers] = {p.relative_to(out).as_posix(): p.read_bytes()
