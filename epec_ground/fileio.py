@@ -16,7 +16,8 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that readers see the old file or the whole new one.
 
     The bytes go to a temporary file in the same folder, are flushed and fsynced, then
-    renamed over ``path``. Raises ``OutputError`` naming the path when it cannot be written.
+    renamed over ``path``, and the folder is fsynced so the rename itself survives a power
+    loss. Raises ``OutputError`` naming the path when it cannot be written.
     """
     path = Path(path)
     try:
@@ -30,6 +31,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        _fsync_directory(path.parent)
     except OSError as exc:
         try:
             os.unlink(tmp)
@@ -37,6 +39,21 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
             pass
         raise OutputError(f"cannot write: {exc.strerror or exc}", path=path) from exc
     _remove_stale_temporaries(path)
+
+
+def _fsync_directory(folder: Path) -> None:
+    """Flush a folder's entries (a rename is durable only once its directory is); a no-op
+    where directories cannot be opened (Windows)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _remove_stale_temporaries(path: Path) -> None:
