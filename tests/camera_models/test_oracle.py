@@ -33,16 +33,17 @@ def test_oracle_covers_all_three_kinds_and_linearity_types(oracle, oracle_models
     assert len(oracle["project"]) == 500 and len(oracle["unproject"]) == 500
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "mer2_navcam_left_cahv",
-        "mer2_navcam_left_cahvor",
-        "mer1_fhaz_left_cahvore",
-        "mer1_fhaz_left_cahvore_t1",
-        "mer1_fhaz_left_cahvore_t2",
-    ],
-)
+#: Every camera model of the oracle file (its "models" keys).
+ORACLE_MODELS = [
+    "mer2_navcam_left_cahv",
+    "mer2_navcam_left_cahvor",
+    "mer1_fhaz_left_cahvore",
+    "mer1_fhaz_left_cahvore_t1",
+    "mer1_fhaz_left_cahvore_t2",
+]
+
+
+@pytest.mark.parametrize("name", ORACLE_MODELS)
 def test_project_matches_cmod(oracle, oracle_models, name):
     model = oracle_models[name]
     rows = _vectors(oracle, "project", name)
@@ -57,16 +58,7 @@ def test_project_matches_cmod(oracle, oracle_models, name):
     np.testing.assert_array_equal(range_only, range_m)
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "mer2_navcam_left_cahv",
-        "mer2_navcam_left_cahvor",
-        "mer1_fhaz_left_cahvore",
-        "mer1_fhaz_left_cahvore_t1",
-        "mer1_fhaz_left_cahvore_t2",
-    ],
-)
+@pytest.mark.parametrize("name", ORACLE_MODELS)
 def test_unproject_matches_cmod(oracle, oracle_models, name):
     model = oracle_models[name]
     rows = _vectors(oracle, "unproject", name)
