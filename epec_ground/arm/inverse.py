@@ -43,6 +43,9 @@ _OK, _SHOULDER, _ELBOW, _NEWTON, _LIMITS, _PRUNED = 0, 1, 2, 4, 5, 6
 # sag deflections are milliradians; branches farther than this from being chosen skip it
 SAG_MARGIN_RAD = 0.1
 LIMIT_ROUNDING_RAD = 1e-10  # moves a 1 m lever by 1e-10 m
+# |cos q3| may come out a rounding error above 1 at full stretch (q3 = 0, inside the limits);
+# 1e-9 in cos q3 is ~2e-10 m of reach: a target farther out than that is still unreachable
+ELBOW_ROUNDING = 1e-9
 
 
 def _skeleton(arm: Arm):
@@ -132,7 +135,7 @@ def closed_form_branches(arm: Arm, position_m, approach, tool: str = "MB", seed=
     u = np.einsum("nsji,nswj->nswi", rot1, o4 - o1[:, :, None, :])  # R1^T (o4 - o1)
     reach_sq = u[..., 0] ** 2 + u[..., 1] ** 2
     cos3 = (reach_sq - a2**2 - a3**2) / (2.0 * a2 * a3)
-    elbow_bad = np.abs(cos3) > 1.0
+    elbow_bad = np.abs(cos3) > 1.0 + ELBOW_ROUNDING
     status[elbow_bad] = np.where(status[elbow_bad] == _OK, _ELBOW, status[elbow_bad])
     theta3_abs = np.arccos(np.clip(cos3, -1.0, 1.0))
     elbow = np.array([1.0, -1.0])

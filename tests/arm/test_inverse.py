@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from epec_ground.arm import load_arm
@@ -166,6 +166,8 @@ def test_approach_along_the_pitch_axes_follows_the_seed():
 
 
 @settings(max_examples=60, deadline=None)
+# found by a random run (--hypothesis-seed=8): q3 = 0, the elbow fully stretched
+@example(vehicle="MER1", tool="MI", fractions=[0.0, 0.5, 0.5, 0.0, 0.0])
 @given(
     vehicle=st.sampled_from(["MER1", "MER2"]),
     tool=st.sampled_from(["MI", "RAT", "MB", "APXS", "TURRET"]),
@@ -180,3 +182,36 @@ def test_property_forward_then_inverse_reaches_the_pose(vehicle, tool, fractions
         pose = arm.forward(q, tool=tool)
         assert np.max(np.abs(pose.position - target.position)) <= 1e-9
         assert np.max(np.abs(pose.approach - target.approach)) <= 1e-9
+
+
+@pytest.mark.parametrize("vehicle", ["MER1", "MER2"])
+@pytest.mark.parametrize("tool", ["MB", "MI", "APXS"])
+def test_stretched_elbow_family_is_reachable(vehicle, tool):
+    # q3 = 0 (inside the limits): |cos q3| rounds to just above 1; 200 random such poses
+    arm = load_arm(vehicle)
+    rng = np.random.default_rng(17)
+    q_true = _random_joints(arm, 200, rng)
+    q_true[:, 2] = 0.0
+    target = arm.forward(q_true, tool=tool)
+    q = arm.inverse(target.position, target.approach, tool=tool, seed=q_true)
+    reached = arm.forward(q, tool=tool)
+    assert np.max(np.linalg.norm(reached.position - target.position, axis=1)) <= 1e-9
+    assert np.max(np.abs(reached.approach - target.approach)) <= 1e-9
+
+
+def test_just_beyond_full_stretch_is_not_reached_by_the_stretched_branch():
+    # 0.1 mm farther out along the stretched upper arm (shoulder -> wrist, in the arm's
+    # plane): that elbow branch cannot reach it (the rounding tolerance does not stretch the
+    # arm); only the other wrist branches, bent at the elbow, do, and they land exactly
+    arm = load_arm("MER1")
+    q = np.array([0.3, 0.2, 0.0, -0.4, 0.5])
+    pose = arm.forward(q, tool="MB")
+    frames = arm.link_frames(q)
+    outward = frames[3, :3, 3] - frames[1, :3, 3]
+    outward /= np.linalg.norm(outward)
+    target = pose.position + 1e-4 * outward
+    solutions = arm.inverse_all(target, pose.approach, tool="MB", seed=q)
+    assert len(solutions) > 0
+    for sol in solutions:
+        assert abs(sol[2]) > 0.1
+        assert np.linalg.norm(arm.forward(sol, tool="MB").position - target) <= 1e-9
