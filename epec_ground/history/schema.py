@@ -1,0 +1,211 @@
+"""The history's schema: numbered migrations, applied in order (one transaction each).
+
+:data:`MIGRATIONS` is the numbered list; opening a database applies the missing ones in
+order, each in its own transaction together with its ``schema_version`` row, so a database
+of any older version is brought up to date and a newer one is refused (``HistoryError``:
+upgrade the software). Applied migrations never change: a new column is a new migration.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+from epec_ground.errors import HistoryError
+from epec_ground.history.vicinity import cell_key
+
+
+def now_utc() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+@dataclass(frozen=True)
+class Migration:
+    """One numbered schema step; ``apply(conn, spatial_index)`` runs inside the
+    transaction that also records the new version, so a step is applied whole or not at all.
+    """
+
+    version: int
+    description: str
+    apply: Callable[[sqlite3.Connection, str], None]
+
+
+def _execute_script(conn: sqlite3.Connection, script: str) -> None:
+    """Run ``;``-separated DDL statement by statement (``executescript`` would COMMIT the
+    migration's transaction half-way)."""
+    for statement in script.split(";"):
+        if statement.strip():
+            conn.execute(statement)
+
+
+def _migration_1_tables(conn: sqlite3.Connection, spatial_index: str) -> None:
+    """The four tables and their uniqueness rules (``spatial_index`` is not used here)."""
+    _execute_script(conn, """
+        CREATE TABLE observations (
+            id INTEGER PRIMARY KEY,
+            vehicle TEXT NOT NULL,
+            sol INTEGER NOT NULL,
+            sclk_s REAL,
+            left_product_id TEXT NOT NULL,
+            right_product_id TEXT NOT NULL,
+            target_id TEXT,
+            status TEXT NOT NULL CHECK (status IN ('accepted', 'rejected')),
+            reasons_json TEXT NOT NULL,
+            joints_json TEXT NOT NULL,
+            kin_x REAL NOT NULL, kin_y REAL NOT NULL, kin_z REAL NOT NULL,
+            vis_x REAL, vis_y REAL, vis_z REAL,
+            corr_x REAL, corr_y REAL, corr_z REAL,
+            ray_gap_m REAL,
+            left_px_json TEXT, right_px_json TEXT,
+            score_left REAL, score_right REAL, contrast_left REAL, contrast_right REAL,
+            source_dir TEXT NOT NULL,
+            recorded_utc TEXT NOT NULL,
+            UNIQUE (vehicle, left_product_id, right_product_id)
+        );
+        CREATE INDEX observations_by_sol ON observations (vehicle, sol);
+        CREATE TABLE uplinks (
+            id INTEGER PRIMARY KEY,
+            digest TEXT NOT NULL UNIQUE,
+            vehicle TEXT NOT NULL,
+            sol INTEGER NOT NULL,
+            target_id TEXT NOT NULL,
+            path TEXT NOT NULL,
+            tool TEXT NOT NULL,
+            joints_json TEXT NOT NULL,
+            position_json TEXT NOT NULL,
+            approach_json TEXT NOT NULL,
+            designated_json TEXT NOT NULL,
+            correction_json TEXT NOT NULL,
+            source TEXT NOT NULL,
+            recorded_utc TEXT NOT NULL
+        );
+        CREATE INDEX uplinks_by_target ON uplinks (vehicle, target_id, sol);
+        CREATE TABLE approvals (
+            id INTEGER PRIMARY KEY,
+            digest TEXT NOT NULL,
+            reviewer TEXT NOT NULL,
+            approved_utc TEXT NOT NULL,
+            approval_path TEXT NOT NULL,
+            UNIQUE (digest, reviewer)
+        );
+        CREATE TABLE verifications (
+            id INTEGER PRIMARY KEY,
+            vehicle TEXT NOT NULL,
+            sol INTEGER NOT NULL,
+            target_id TEXT NOT NULL,
+            uplink_digest TEXT,
+            designated_json TEXT NOT NULL,
+            vision_json TEXT NOT NULL,
+            err_x REAL NOT NULL, err_y REAL NOT NULL, err_z REAL NOT NULL,
+            error_norm_m REAL NOT NULL,
+            recorded_utc TEXT NOT NULL,
+            UNIQUE (vehicle, sol, target_id)
+        );
+        CREATE INDEX verifications_by_sol ON verifications (vehicle, sol);
+    """)
+
+
+_RTREE_DDL = ("CREATE VIRTUAL TABLE observations_rtree USING rtree("
+              "id, min_x, max_x, min_y, max_y, min_z, max_z)")
+
+
+def rtree_available(conn: sqlite3.Connection) -> bool:
+    """Whether this sqlite3 build has the R*Tree module."""
+    try:
+        conn.execute("CREATE VIRTUAL TABLE temp._probe_rtree USING rtree(id, a, b)")
+        conn.execute("DROP TABLE temp._probe_rtree")
+        return True
+    except sqlite3.OperationalError:
+        return False
+
+
+def _migration_2_spatial_index(conn: sqlite3.Connection, spatial_index: str) -> None:
+    """The 3-D vicinity index, filled from the rows already there.
+
+    Always: a ``cell`` column holding the packed grid cell (:func:`cell_key`) of each
+    accepted correction's kinematic position (NULL for rejected rows) and a covering index
+    ``(vehicle, cell, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z)``, so a vicinity
+    query reads a few short index ranges and never touches the table. With
+    ``spatial_index="rtree"`` (and an sqlite3 build that has the module) an R*Tree of the same
+    points is kept as well and queried instead; the choice is recorded in ``history_meta``.
+    ``docs/benchmarks.md`` (trend section) measures both: the grid index is the faster one.
+    """
+    conn.execute("ALTER TABLE observations ADD COLUMN cell INTEGER")
+    rows = conn.execute("SELECT id, kin_x, kin_y, kin_z FROM observations "
+                        "WHERE status = 'accepted' AND corr_x IS NOT NULL").fetchall()
+    conn.executemany("UPDATE observations SET cell = ? WHERE id = ?",
+                     [(cell_key((x, y, z)), i) for i, x, y, z in rows])
+    conn.execute("CREATE INDEX observations_by_cell ON observations "
+                 "(vehicle, cell, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z)")
+    conn.execute("CREATE INDEX observations_by_right ON observations (right_product_id)")
+    conn.execute("CREATE INDEX observations_by_left ON observations (left_product_id)")
+    conn.execute("CREATE TABLE history_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+    use_rtree = spatial_index == "rtree"
+    if use_rtree:
+        if not rtree_available(conn):
+            raise HistoryError("this sqlite3 build has no R*Tree module; "
+                               "open with spatial_index='grid'")
+        conn.execute(_RTREE_DDL)
+        conn.execute("INSERT INTO observations_rtree SELECT id, kin_x, kin_x, kin_y, kin_y, "
+                     "kin_z, kin_z FROM observations WHERE cell IS NOT NULL")
+    conn.execute("INSERT INTO history_meta (key, value) VALUES ('spatial_index', ?)",
+                 ("rtree" if use_rtree else "grid",))
+
+
+MIGRATIONS: tuple[Migration, ...] = (
+    Migration(1, "observations, uplinks, approvals, verifications", _migration_1_tables),
+    Migration(2, "3-D vicinity index (grid cells; optional R*Tree)",
+              _migration_2_spatial_index),
+)
+LATEST_VERSION = MIGRATIONS[-1].version
+_OUR_TABLES = {"schema_version", "observations", "uplinks", "approvals", "verifications",
+               "history_meta", "observations_rtree", "observations_rtree_node",
+               "observations_rtree_parent", "observations_rtree_rowid"}
+
+
+def schema_version(conn: sqlite3.Connection) -> int:
+    """The highest applied migration (0 for a new, empty database)."""
+    has_table = conn.execute(
+        "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
+    ).fetchone()
+    if not has_table:
+        return 0
+    row = conn.execute("SELECT max(version) FROM schema_version").fetchone()
+    return int(row[0] or 0)
+
+
+def migrate(conn: sqlite3.Connection, path: Path, spatial_index: str,
+            migrations: Sequence[Migration] = MIGRATIONS) -> None:
+    """Apply the migrations this database lacks (refuse a newer or a foreign database)."""
+    version = schema_version(conn)
+    latest = migrations[-1].version
+    if version > latest:
+        raise HistoryError(f"schema version {version} is newer than this software knows "
+                           f"({latest}); upgrade epec-ground", path=path)
+    if version == latest:
+        return
+    conn.execute("BEGIN IMMEDIATE")
+    try:
+        version = schema_version(conn)   # another process may have migrated meanwhile
+        if version == 0:
+            foreign = {r[0] for r in conn.execute(
+                "SELECT name FROM sqlite_master WHERE type IN ('table', 'view')")}
+            foreign -= _OUR_TABLES
+            if foreign:
+                raise HistoryError("an SQLite database but not an EPEC history (tables: "
+                                   f"{', '.join(sorted(foreign))})", path=path)
+            conn.execute("CREATE TABLE schema_version (version INTEGER PRIMARY KEY, "
+                         "description TEXT NOT NULL, applied_utc TEXT NOT NULL)")
+        for migration in migrations:
+            if migration.version <= version:
+                continue
+            migration.apply(conn, spatial_index)
+            conn.execute("INSERT INTO schema_version VALUES (?, ?, ?)",
+                         (migration.version, migration.description, now_utc()))
+        conn.execute("COMMIT")
+    except BaseException:
+        conn.execute("ROLLBACK")
+        raise

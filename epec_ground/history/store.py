@@ -1,0 +1,416 @@
+"""The :class:`History` database: open (and migrate), record a sol, answer queries.
+
+Storage rules
+-------------
+- WAL journal, ``busy_timeout``: readers never block the writer; a second writer waits up to
+  the timeout, then gets a ``HistoryError`` saying the database is locked.
+- Idempotent: observations are unique on ``(vehicle, left_product_id, right_product_id)``,
+  uplinks on ``digest``, verifications on ``(vehicle, sol, target_id)``, approvals on
+  ``(digest, reviewer)``; a rerun replaces (upsert), never duplicates.
+- Rows are written and read by column name, from the record types' own column declarations
+  (``records.py``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sqlite3
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from epec_ground.errors import HistoryError
+from epec_ground.history import schema, vicinity
+from epec_ground.history.records import (
+    ApprovalRecord,
+    CorrectionArrays,
+    CorrectionNeighbour,
+    ObservationRecord,
+    UplinkRecord,
+    VerificationRecord,
+    column_names,
+    from_row,
+    to_row,
+)
+from epec_ground.history.schema import MIGRATIONS, Migration, now_utc
+from epec_ground.plain import plain
+
+DEFAULT_TIMEOUT_S = 5.0
+
+
+def _describe(exc: sqlite3.Error, timeout_s: float) -> str:
+    text = str(exc)
+    lowered = text.lower()
+    if "locked" in lowered or "busy" in lowered:
+        return f"database is locked by another process (waited {timeout_s:g} s)"
+    if "not a database" in lowered or "malformed" in lowered or "corrupt" in lowered:
+        return f"corrupt or not an SQLite database ({text})"
+    if "no such module" in lowered:
+        return f"this sqlite3 build cannot read the database ({text})"
+    return f"sqlite error: {text}"
+
+
+def _guarded(method: Callable) -> Callable:
+    """Turn any sqlite3 error inside a History method into a one-line HistoryError."""
+
+    @functools.wraps(method)
+    def wrapper(self: History, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return method(self, *args, **kwargs)
+        except sqlite3.Error as exc:
+            raise HistoryError(_describe(exc, self.timeout_s), path=self.path) from exc
+
+    return wrapper
+
+
+def _upsert_sql(table: str, columns: Sequence[str], key: Sequence[str], *,
+                replace: bool = True) -> str:
+    """``INSERT ... ON CONFLICT (key)`` with named parameters: every other column is
+    replaced (a rerun), or the existing row is kept (``replace=False``)."""
+    action = ("DO UPDATE SET " + ", ".join(f"{c} = excluded.{c}" for c in columns
+                                            if c not in key)) if replace else "DO NOTHING"
+    return (f"INSERT INTO {table} ({', '.join(columns)}) "
+            f"VALUES ({', '.join(':' + c for c in columns)}) "
+            f"ON CONFLICT ({', '.join(key)}) {action}")
+
+
+def _select(record_type: type, table: str, alias: str = "") -> str:
+    prefix = f"{alias}." if alias else ""
+    return (f"SELECT {', '.join(prefix + c for c in column_names(record_type))} "
+            f"FROM {table}{' ' + alias if alias else ''}")
+
+
+_OBS_UPSERT = _upsert_sql(
+    "observations", (*column_names(ObservationRecord), "recorded_utc", "cell"),
+    ("vehicle", "left_product_id", "right_product_id"))
+_UPLINK_UPSERT = _upsert_sql("uplinks", (*column_names(UplinkRecord), "recorded_utc"),
+                             ("digest",))
+_UPLINK_INSERT_NEW = _upsert_sql("uplinks", (*column_names(UplinkRecord), "recorded_utc"),
+                                 ("digest",), replace=False)
+_VERIFICATION_UPSERT = _upsert_sql(
+    "verifications", (*column_names(VerificationRecord), "recorded_utc"),
+    ("vehicle", "sol", "target_id"))
+_APPROVAL_UPSERT = _upsert_sql("approvals", column_names(ApprovalRecord),
+                               ("digest", "reviewer"))
+
+
+def _sol_filter(vehicle: str | None, from_sol: int | None,
+                to_sol: int | None, *, extra: Sequence[str] = ()) -> tuple[str, list[Any]]:
+    clauses, params = [], []
+    if vehicle is not None:
+        clauses.append("vehicle = ?")
+        params.append(vehicle)
+    if from_sol is not None:
+        clauses.append("sol >= ?")
+        params.append(int(from_sol))
+    if to_sol is not None:
+        clauses.append("sol <= ?")
+        params.append(int(to_sol))
+    clauses += extra
+    return (" WHERE " + " AND ".join(clauses)) if clauses else "", params
+
+
+class History:
+    """The mission history database. Open with :meth:`open` (a context manager)."""
+
+    def __init__(self, conn: sqlite3.Connection, path: Path, timeout_s: float,
+                 spatial_index: str):
+        self._conn = conn
+        self.path = path
+        self.timeout_s = timeout_s
+        self.spatial_index = spatial_index
+
+    # -- opening and migrating
+
+    @classmethod
+    def open(cls, path: str | Path, *, create: bool = True,
+             timeout_s: float = DEFAULT_TIMEOUT_S, spatial_index: str = "grid") -> History:
+        """Open (and create or migrate) the history at ``path``.
+
+        ``create=False`` refuses a missing file instead of creating it; ``spatial_index``
+        ("grid" or "rtree") only matters when migration 2 runs on this database.
+        Raises ``HistoryError`` (one line, naming the file) for a corrupt file, a database
+        locked past ``timeout_s``, or a schema newer than this software."""
+        path = Path(path)
+        if not create and not path.exists():
+            raise HistoryError("no such history database", path=path)
+        if path.exists() and path.is_dir():
+            raise HistoryError("is a directory, not a history database", path=path)
+        try:
+            conn = sqlite3.connect(str(path), timeout=timeout_s, isolation_level=None)
+        except sqlite3.Error as exc:
+            raise HistoryError(_describe(exc, timeout_s), path=path) from exc
+        try:
+            conn.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
+            conn.execute("PRAGMA journal_mode = WAL")
+            conn.execute("PRAGMA synchronous = NORMAL")
+            cls._migrate(conn, path, spatial_index)
+            row = conn.execute(
+                "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
+        except sqlite3.Error as exc:
+            conn.close()
+            raise HistoryError(_describe(exc, timeout_s), path=path) from exc
+        except HistoryError:
+            conn.close()
+            raise
+        return cls(conn, path, timeout_s, row[0])
+
+    @staticmethod
+    def schema_version(conn: sqlite3.Connection) -> int:
+        """The highest applied migration (0 for a new, empty database)."""
+        return schema.schema_version(conn)
+
+    @classmethod
+    def _migrate(cls, conn: sqlite3.Connection, path: Path, spatial_index: str,
+                 migrations: Sequence[Migration] = MIGRATIONS) -> None:
+        schema.migrate(conn, path, spatial_index, migrations)
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> History:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    @_guarded
+    def version(self) -> int:
+        return self.schema_version(self._conn)
+
+    def _rows(self, sql: str, params: Sequence[Any] | Mapping[str, Any] = ()) -> list:
+        cursor = self._conn.execute(sql, params)
+        cursor.row_factory = sqlite3.Row
+        return cursor.fetchall()
+
+    # -- writing
+
+    @_guarded
+    def record_sol(self, vehicle: str, sol: int, observations: Iterable[ObservationRecord],
+                   uplinks: Iterable[UplinkRecord] = (),
+                   verifications: Iterable[VerificationRecord] = ()) -> None:
+        """Record one sol's observations, uplinks and verifications in ONE transaction.
+
+        A rerun replaces the rows it wrote before (same product ids, digests, or
+        vehicle/sol/target), never duplicates them. Raises ``HistoryError`` when a record
+        belongs to another vehicle or sol."""
+        obs_rows = [self._observation_row(o, vehicle, int(sol)) for o in observations]
+        uplink_rows = [self._uplink_row(u, vehicle) for u in uplinks]
+        verification_rows = [self._verification_row(v, vehicle) for v in verifications]
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.executemany(_OBS_UPSERT, obs_rows)
+            if self.spatial_index == "rtree":
+                self._update_rtree(obs_rows)
+            conn.executemany(_UPLINK_UPSERT, uplink_rows)
+            conn.executemany(_VERIFICATION_UPSERT, verification_rows)
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+
+    def _observation_row(self, o: ObservationRecord, vehicle: str, sol: int) -> dict:
+        if o.vehicle != vehicle or int(o.sol) != sol:
+            raise HistoryError(f"observation {o.left_product_id}/{o.right_product_id} is for "
+                               f"{o.vehicle} sol {o.sol}, not {vehicle} sol {sol}",
+                               path=self.path)
+        if o.status not in ("accepted", "rejected"):
+            raise HistoryError(f"observation status {o.status!r} is not accepted/rejected",
+                               path=self.path)
+        row = to_row(o)
+        accepted = o.status == "accepted" and row["corr_x"] is not None
+        kin = (row["kin_x"], row["kin_y"], row["kin_z"])
+        return {**row, "recorded_utc": now_utc(),
+                "cell": vicinity.cell_key(kin) if accepted else None}
+
+    def _update_rtree(self, obs_rows: Sequence[dict]) -> None:
+        """Keep the optional R*Tree in step with the rows just upserted."""
+        conn = self._conn
+        for row in obs_rows:
+            (obs_id,) = conn.execute(
+                "SELECT id FROM observations WHERE vehicle = :vehicle AND "
+                "left_product_id = :left_product_id AND right_product_id = :right_product_id",
+                row).fetchone()
+            conn.execute("DELETE FROM observations_rtree WHERE id = ?", (obs_id,))
+            if row["cell"] is not None:
+                x, y, z = row["kin_x"], row["kin_y"], row["kin_z"]
+                conn.execute("INSERT INTO observations_rtree VALUES (?, ?, ?, ?, ?, ?, ?)",
+                             (obs_id, x, x, y, y, z, z))
+
+    def _uplink_row(self, u: UplinkRecord, vehicle: str) -> dict:
+        if u.vehicle != vehicle:
+            raise HistoryError(f"uplink {u.digest} is for {u.vehicle}, not {vehicle}",
+                               path=self.path)
+        return {**to_row(u), "recorded_utc": now_utc()}
+
+    def _verification_row(self, v: VerificationRecord, vehicle: str) -> dict:
+        if v.vehicle != vehicle:
+            raise HistoryError(f"verification of {v.target_id} is for {v.vehicle}, "
+                               f"not {vehicle}", path=self.path)
+        return {**to_row(v), "recorded_utc": now_utc()}
+
+    @_guarded
+    def record_approval(self, digest: str, reviewer: str, approved_utc: str,
+                        approval_path: str | Path, *, uplink: UplinkRecord | None = None
+                        ) -> None:
+        """Record a reviewer's approval of the uplink with ``digest`` (idempotent on
+        ``(digest, reviewer)``); ``uplink`` is recorded too, in the same transaction, when
+        the history does not hold it yet (a file reviewed against another history)."""
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            if uplink is not None:
+                if uplink.digest != digest:
+                    raise HistoryError(f"uplink {uplink.digest} is not {digest}",
+                                       path=self.path)
+                conn.execute(_UPLINK_INSERT_NEW, self._uplink_row(uplink, uplink.vehicle))
+            conn.execute(_APPROVAL_UPSERT, to_row(ApprovalRecord(
+                digest, reviewer, approved_utc, str(approval_path))))
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+
+    # -- reading
+
+    @_guarded
+    def corrections_near(self, vehicle: str, position_m: Sequence[float], radius_m: float, *,
+                         before_sol: int | None = None,
+                         exclude_product_ids: Iterable[str] = (),
+                         limit: int | None = None) -> list[CorrectionNeighbour]:
+        """Accepted corrections of ``vehicle`` whose kinematic position lies within
+        ``radius_m`` of ``position_m``, nearest first (paper §6, vicinity check).
+
+        ``before_sol`` keeps only earlier sols; observations naming any product id in
+        ``exclude_product_ids`` are left out (an uplink's own pair); ``limit`` keeps the
+        nearest ``limit`` (:func:`vicinity.nearest`)."""
+        query_m = tuple(plain(position_m, 3, what="position_m", error=HistoryError))
+        radius_m = float(radius_m)
+        if not math.isfinite(radius_m) or radius_m < 0:
+            raise HistoryError(f"vicinity radius {radius_m!r} must be a finite number >= 0")
+        rows = vicinity.nearest(self._conn, self.spatial_index, vehicle, query_m, radius_m,
+                                before_sol, self._ids_of(exclude_product_ids), limit)
+        names = self._product_ids([r[0] for r in rows])
+        return [CorrectionNeighbour(sol, *names[obs_id], (x, y, z), (cx, cy, cz),
+                                    math.sqrt(d2))
+                for obs_id, x, y, z, sol, cx, cy, cz, d2 in rows]
+
+    def _ids_of(self, product_ids: Iterable[str]) -> tuple[int, ...]:
+        names = sorted(set(product_ids))
+        if not names:
+            return ()
+        marks = ", ".join("?" * len(names))
+        rows = self._conn.execute(
+            f"SELECT id FROM observations WHERE left_product_id IN ({marks}) "
+            f"UNION SELECT id FROM observations WHERE right_product_id IN ({marks})",
+            names + names).fetchall()
+        return tuple(r[0] for r in rows)
+
+    def _product_ids(self, ids: Sequence[int]) -> dict[int, tuple[str, str]]:
+        if not ids:
+            return {}
+        rows = self._conn.execute(
+            "SELECT id, left_product_id, right_product_id FROM observations "
+            f"WHERE id IN ({', '.join('?' * len(ids))})", list(ids)).fetchall()
+        return {r[0]: (r[1], r[2]) for r in rows}
+
+    @_guarded
+    def uplinks_for_target(self, vehicle: str, target_id: str) -> list[UplinkRecord]:
+        """Every recorded uplink for the target, oldest first."""
+        return self.uplinks_for_targets(vehicle, (target_id,))
+
+    @_guarded
+    def uplinks_for_targets(self, vehicle: str, target_ids: Iterable[str], *,
+                            before_sol: int | None = None) -> list[UplinkRecord]:
+        """Every recorded uplink for any of the targets (of sols before ``before_sol``),
+        oldest first: one query for a whole sol's verification candidates."""
+        ids = sorted(set(target_ids))
+        if not ids:
+            return []
+        sql = (_select(UplinkRecord, "uplinks") + " WHERE vehicle = ? AND target_id IN "
+               f"({', '.join('?' * len(ids))})" + ("" if before_sol is None else " AND sol < ?")
+               + " ORDER BY sol, id")
+        params = [vehicle, *ids] + ([] if before_sol is None else [int(before_sol)])
+        return [from_row(UplinkRecord, r) for r in self._rows(sql, params)]
+
+    @_guarded
+    def uplink(self, digest: str) -> UplinkRecord | None:
+        """The uplink recorded with ``digest``, if any."""
+        rows = self._rows(_select(UplinkRecord, "uplinks") + " WHERE digest = ?", (digest,))
+        return from_row(UplinkRecord, rows[0]) if rows else None
+
+    @_guarded
+    def last_approved(self, vehicle: str, target_id: str, *,
+                      exclude_digest: str | None = None) -> UplinkRecord | None:
+        """The most recently approved uplink for the target (``exclude_digest`` left out:
+        a review compares a command with the one approved before it)."""
+        rows = self._rows(
+            _select(UplinkRecord, "uplinks", "u") + " JOIN approvals a ON a.digest = u.digest "
+            "WHERE u.vehicle = ? AND u.target_id = ? AND u.digest IS NOT ? "
+            "ORDER BY a.approved_utc DESC, a.id DESC LIMIT 1",
+            (vehicle, target_id, exclude_digest))
+        return from_row(UplinkRecord, rows[0]) if rows else None
+
+    @_guarded
+    def approvals(self, digest: str) -> list[ApprovalRecord]:
+        """The approvals recorded for one uplink digest, oldest first."""
+        rows = self._rows(_select(ApprovalRecord, "approvals")
+                          + " WHERE digest = ? ORDER BY approved_utc, id", (digest,))
+        return [from_row(ApprovalRecord, r) for r in rows]
+
+    @_guarded
+    def observations(self, vehicle: str | None = None, from_sol: int | None = None,
+                     to_sol: int | None = None) -> list[ObservationRecord]:
+        """Observations (accepted and rejected), by vehicle, sol, then id."""
+        where, params = _sol_filter(vehicle, from_sol, to_sol)
+        rows = self._rows(_select(ObservationRecord, "observations") + where
+                          + " ORDER BY vehicle, sol, id", params)
+        return [from_row(ObservationRecord, r) for r in rows]
+
+    @_guarded
+    def target_ids(self, vehicle: str, *, before_sol: int) -> set[str]:
+        """The target ids observations of sols before ``before_sol`` were associated with."""
+        rows = self._conn.execute(
+            "SELECT DISTINCT target_id FROM observations WHERE vehicle = ? AND sol < ? "
+            "AND target_id IS NOT NULL", (vehicle, int(before_sol))).fetchall()
+        return {r[0] for r in rows if r[0]}
+
+    @_guarded
+    def correction_arrays(self, vehicle: str | None = None, from_sol: int | None = None,
+                          to_sol: int | None = None) -> CorrectionArrays:
+        """Accepted corrections with a vision position, as arrays, ordered by vehicle and sol.
+        """
+        where, params = _sol_filter(vehicle, from_sol, to_sol, extra=(
+            "status = 'accepted' AND corr_x IS NOT NULL AND vis_x IS NOT NULL",))
+        rows = self._conn.execute(
+            "SELECT vehicle, sol, kin_x, kin_y, kin_z, vis_x, vis_y, vis_z, "
+            f"corr_x, corr_y, corr_z FROM observations{where} ORDER BY vehicle, sol, id",
+            params).fetchall()
+        if not rows:
+            empty3 = np.zeros((0, 3))
+            return CorrectionArrays(np.array([], dtype=str), np.zeros(0, dtype=int),
+                                    empty3, empty3.copy(), empty3.copy())
+        vehicles = np.array([r[0] for r in rows], dtype=str)
+        numbers = np.array([r[1:] for r in rows], dtype=float)
+        return CorrectionArrays(vehicles, numbers[:, 0].astype(int), numbers[:, 1:4],
+                                numbers[:, 4:7], numbers[:, 7:10])
+
+    @_guarded
+    def verifications(self, vehicle: str | None = None, from_sol: int | None = None,
+                      to_sol: int | None = None) -> list[VerificationRecord]:
+        """Verifications (final errors at the commanded targets), by vehicle and sol."""
+        where, params = _sol_filter(vehicle, from_sol, to_sol)
+        rows = self._rows(_select(VerificationRecord, "verifications") + where
+                          + " ORDER BY vehicle, sol, id", params)
+        return [from_row(VerificationRecord, r) for r in rows]
+
+    @_guarded
+    def counts(self) -> Mapping[str, int]:
+        """Row counts per table (for status lines and tests)."""
+        return {t: self._conn.execute(f"SELECT count(*) FROM {t}").fetchone()[0]
+                for t in ("observations", "uplinks", "approvals", "verifications")}

@@ -1,0 +1,110 @@
+"""The 3-D vicinity index of accepted corrections (paper §6): grid cells, or an R*Tree.
+
+Accepted corrections are indexed by their kinematic position: always through the integer
+``cell`` column (:func:`cell_key`) and a covering B-tree index, and, when the history was
+created with ``spatial_index="rtree"``, in an SQLite R*Tree as well (``schema.py``,
+migration 2). :func:`nearest` answers "the accepted corrections within r of p".
+"""
+
+from __future__ import annotations
+
+import math
+import sqlite3
+from collections.abc import Sequence
+from typing import Any
+
+GRID_CELL_M = 0.05
+
+_CELL_BITS = 21
+_CELL_OFFSET = 1 << (_CELL_BITS - 1)
+_CELL_MASK = (1 << _CELL_BITS) - 1
+
+
+def grid_cell(position_m: Sequence[float]) -> tuple[int, int, int]:
+    """Integer grid cell ``floor(p / GRID_CELL_M)`` of a position, per axis."""
+    return tuple(int(math.floor(c / GRID_CELL_M)) for c in position_m)  # type: ignore[return-value]
+
+
+def pack_cell(gx: int, gy: int, gz: int) -> int:
+    """One 63-bit integer per cell, z fastest: cells of one (x, y) column are contiguous,
+    so a box of cells is one index range per (x, y). Cells are clamped to +-52 km."""
+    def part(g: int) -> int:
+        return min(max(g + _CELL_OFFSET, 0), _CELL_MASK)
+    return (part(gx) << (2 * _CELL_BITS)) | (part(gy) << _CELL_BITS) | part(gz)
+
+
+def cell_key(position_m: Sequence[float]) -> int:
+    """The packed grid cell of a position (the ``cell`` column of ``observations``)."""
+    return pack_cell(*grid_cell(position_m))
+
+
+_D2 = ("((kin_x - :qx) * (kin_x - :qx) + (kin_y - :qy) * (kin_y - :qy)"
+       " + (kin_z - :qz) * (kin_z - :qz))")
+
+# CROSS JOIN keeps the R*Tree as the outer loop (the planner would otherwise scan the
+# vehicle's rows and probe the tree for each).
+_RTREE_SQL = (f"SELECT o.id, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z, {_D2} AS d2"
+              " FROM observations_rtree r CROSS JOIN observations o ON o.id = r.id "
+              "WHERE r.max_x >= :x0 AND r.min_x <= :x1 AND r.max_y >= :y0 "
+              "AND r.min_y <= :y1 AND r.max_z >= :z0 AND r.min_z <= :z1 "
+              "AND o.vehicle = :vehicle{filters} AND d2 <= :r2 ORDER BY d2 LIMIT :limit")
+# ``+sol``: the sol bound must not tempt the planner away from the cell index.
+_GRID_SQL = (f"SELECT id, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z, {_D2} AS d2 "
+             "FROM observations WHERE vehicle = :vehicle AND cell BETWEEN :cell0 AND :cell1"
+             "{filters} AND d2 <= :r2 ORDER BY d2 LIMIT :limit")
+
+
+def _filters(id_column: str, sol_column: str, before_sol: int | None,
+             excluded: Sequence[int]) -> str:
+    text = "" if before_sol is None else f" AND {sol_column} < :before_sol"
+    if excluded:
+        text += f" AND {id_column} NOT IN ({', '.join(str(int(i)) for i in excluded)})"
+    return text
+
+
+def box_query(conn: sqlite3.Connection, spatial_index: str, vehicle: str,
+              query_m: Sequence[float], half_m: float, before_sol: int | None,
+              excluded: Sequence[int], limit: int | None) -> list[tuple]:
+    """Rows ``(id, x, y, z, sol, cx, cy, cz, d2)`` within ``half_m`` of the query point
+    (a sphere inside the box ``query +- half_m``), nearest first, at most ``limit``."""
+    qx, qy, qz = query_m
+    params: dict[str, Any] = {"qx": qx, "qy": qy, "qz": qz, "r2": half_m * half_m,
+                              "vehicle": vehicle, "limit": -1 if limit is None else limit}
+    if before_sol is not None:
+        params["before_sol"] = int(before_sol)
+    if spatial_index == "rtree":
+        params.update(x0=qx - half_m, x1=qx + half_m, y0=qy - half_m, y1=qy + half_m,
+                      z0=qz - half_m, z1=qz + half_m)
+        sql = _RTREE_SQL.format(filters=_filters("o.id", "sol", before_sol, excluded))
+        return conn.execute(sql, params).fetchall()
+    # One index range per (x, y) column of cells, each through the same cached
+    # statement; merging a few short sorted lists in Python is cheaper than preparing
+    # a different UNION per query (and an OR of ranges would scan the whole vehicle).
+    low = grid_cell((qx - half_m, qy - half_m, qz - half_m))
+    high = grid_cell((qx + half_m, qy + half_m, qz + half_m))
+    sql = _GRID_SQL.format(filters=_filters("id", "+sol", before_sol, excluded))
+    rows: list[tuple] = []
+    for gx in range(low[0], high[0] + 1):
+        for gy in range(low[1], high[1] + 1):
+            params["cell0"] = pack_cell(gx, gy, low[2])
+            params["cell1"] = pack_cell(gx, gy, high[2])
+            rows.extend(conn.execute(sql, params))
+    rows.sort(key=lambda row: row[8])
+    return rows if limit is None else rows[:limit]
+
+
+def nearest(conn: sqlite3.Connection, spatial_index: str, vehicle: str,
+            query_m: Sequence[float], radius_m: float, before_sol: int | None,
+            excluded: Sequence[int], limit: int | None) -> list[tuple]:
+    """:func:`box_query` rows within ``radius_m``, nearest first. With a limit the box grows
+    from half a grid cell until ``limit`` neighbours lie inside the sphere inscribed in the
+    box (so they are the true nearest) or the box reaches ``radius_m``."""
+    half_m = radius_m if limit is None else min(radius_m, GRID_CELL_M / 2)
+    while True:
+        rows = box_query(conn, spatial_index, vehicle, query_m, half_m, before_sol, excluded,
+                         limit)
+        if half_m >= radius_m or (limit is not None and len(rows) >= limit):
+            return rows
+        # Grow to where the local density says ``limit`` neighbours should be.
+        growth = 2.0 if not rows else 1.15 * (limit / len(rows)) ** (1.0 / 3.0)
+        half_m = min(min(max(growth, 1.25), 4.0) * half_m, radius_m)
