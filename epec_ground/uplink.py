@@ -366,11 +366,17 @@ def compute_digest(doc: Mapping[str, Any] | UplinkDocument) -> str:
     return DIGEST_PREFIX + hashlib.sha256(canonical_bytes(doc)).hexdigest()
 
 
-def uplink_bytes(doc: Mapping[str, Any] | UplinkDocument) -> bytes:
-    """The whole file: canonical content, then the digest trailer line."""
+def encode_uplink(doc: Mapping[str, Any] | UplinkDocument) -> tuple[bytes, str]:
+    """The whole file (canonical content, then the digest trailer line) and its digest,
+    from one validation and one hash."""
     content = canonical_bytes(doc)
     digest = DIGEST_PREFIX + hashlib.sha256(content).hexdigest()
-    return content + f'digest: "{digest}"\n'.encode("ascii")
+    return content + f'digest: "{digest}"\n'.encode("ascii"), digest
+
+
+def uplink_bytes(doc: Mapping[str, Any] | UplinkDocument) -> bytes:
+    """The whole file: canonical content, then the digest trailer line."""
+    return encode_uplink(doc)[0]
 
 
 def write_uplink(path: str | Path, doc: Mapping[str, Any] | UplinkDocument) -> Path:

@@ -14,12 +14,17 @@ from __future__ import annotations
 import html
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from epec_ground.checks import format_check_limit, format_check_quantity
 from epec_ground.fileio import atomic_write_text
 from epec_ground.report.overlays import shows_rejected_detection
+
+if TYPE_CHECKING:   # the pipeline imports this module to write its report
+    from epec_ground.config import EpecConfig
+    from epec_ground.pipeline.results import Observation, SolResult
 
 _CSS = """
 body { font: 15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, sans-serif;
@@ -113,14 +118,14 @@ def _checks_table(checks) -> str:
             "<th>detail</th></tr>" + "".join(rows) + "</table>")
 
 
-def _observation_by_ids(result, ids):
+def _observation_by_ids(result: SolResult, ids) -> Observation | None:
     for o in result.observations:
         if tuple(o.measurement.product_ids) == tuple(ids):
             return o
     return None
 
 
-def _targets_section(result) -> str:
+def _targets_section(result: SolResult) -> str:
     if not result.targets:
         return ("<h2>Targets</h2><p>No designated targets: monitoring mode. Every visible "
                 "fiducial was measured and its correction vector recorded (paper §5.2, "
@@ -165,7 +170,7 @@ def _targets_section(result) -> str:
         + "".join(rows) + "</table></div>")
 
 
-def _verifications_section(result) -> str:
+def _verifications_section(result: SolResult) -> str:
     if not result.verifications and not any(o.verification_problem for o in result.observations):
         return ""
     rows = []
@@ -193,7 +198,7 @@ def _verifications_section(result) -> str:
         + "".join(rows) + "</table>")
 
 
-def _pair_card(o) -> str:
+def _pair_card(o: Observation) -> str:
     m = o.measurement
     state = "accepted" if o.accepted else "rejected"
     badge = ('<span class="badge ok">accepted</span>' if o.accepted
@@ -236,7 +241,7 @@ def _pair_card(o) -> str:
             f"</div>{_checks_table(m.checks)}</div>")
 
 
-def render_report(result, config) -> str:
+def render_report(result: SolResult, config: EpecConfig) -> str:
     """The HTML text of a sol's report (see the module docstring)."""
     accepted = sum(1 for o in result.observations if o.accepted)
     total = len(result.observations)
@@ -272,7 +277,7 @@ def render_report(result, config) -> str:
         f"<style>{_CSS}</style></head><body>{body}</body></html>\n")
 
 
-def write_report(path: str | Path, result, config) -> Path:
+def write_report(path: str | Path, result: SolResult, config: EpecConfig) -> Path:
     """Write ``report.html`` atomically (pictures are already beside it)."""
     path = Path(path)
     atomic_write_text(path, render_report(result, config))

@@ -1,0 +1,167 @@
+"""Several sols: the jobs, the process pool, and the two stages of one sol.
+
+Stage 1 (:func:`~epec_ground.pipeline.measure.measure_sol`) needs no history and runs in
+worker processes; stage 2 (:func:`finish_sol`: gather the sol context, decide, emit) runs in
+the parent, one sol after another in (vehicle, sol) order. Every history query of a sol
+looks only at earlier sols (``before_sol``), so a rerun on the same inputs sees the same
+history and writes byte-identical uplink files.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from camera_models import CameraModelError
+from epec_ground.config import EpecConfig, config_to_dict
+from epec_ground.errors import EpecError
+from epec_ground.history import History
+from epec_ground.pipeline.decide import decide, gather_context
+from epec_ground.pipeline.emit import emit
+from epec_ground.pipeline.measure import UnreadableSolError, measure_sol, resolve_arm
+from epec_ground.pipeline.results import SolMeasurements, SolResult
+
+
+def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig,
+               history: History | None = None, *, report: bool = True) -> SolResult:
+    """Stage 2: history checks, association, commands, verification and every output.
+
+    ``history`` is an open ``History`` (or None for no history: no vicinity test, no
+    verification, no history fallback, nothing recorded)."""
+    context = gather_context(history, sm, config)
+    decision = decide(sm, context, resolve_arm(arm_source, sm.vehicle), config)
+    return emit(sm, decision, config, history, report=report)
+
+
+@dataclass(frozen=True)
+class SolJob:
+    """One downlink directory to process (picklable: sent to a worker process)."""
+
+    downlink_dir: str
+    out_dir: str | None = None
+    targets_path: str | None = None
+    vehicle: str | None = None
+    out_base: str = "epec-out"
+
+
+@dataclass
+class SolFailure:
+    """A downlink directory that could not be read at all (exit status 2)."""
+
+    downlink_dir: str
+    message: str
+    exit_code: int = 2
+    problems: list = field(default_factory=list)
+
+
+def _measure_job(job: SolJob, arm_source, config_dict: dict) -> SolMeasurements | SolFailure:
+    """Worker entry point (top level, so it is importable under ``spawn``)."""
+    config = EpecConfig.model_validate(config_dict)
+    try:
+        return measure_sol(job.downlink_dir, arm_source, config, out_dir=job.out_dir,
+                           out_base=job.out_base, targets_path=job.targets_path,
+                           vehicle=job.vehicle)
+    except UnreadableSolError as exc:
+        return SolFailure(job.downlink_dir, str(exc), problems=list(exc.problems))
+    except (EpecError, CameraModelError) as exc:
+        return SolFailure(job.downlink_dir, str(exc))
+
+
+def _sol_order_key(item: Any, job: SolJob) -> tuple:
+    """The order a serial run finishes sols in: (vehicle, sol, folder); failures last."""
+    if isinstance(item, SolMeasurements):
+        return (0, item.vehicle, item.sol, item.downlink_dir)
+    return (1, "", 0, job.downlink_dir)
+
+
+def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history=None, *,
+                 workers: int = 1, report: bool = True,
+                 on_measured: Callable[[SolJob, Any], None] | None = None,
+                 on_finished: Callable[[Any], None] | None = None) -> list:
+    """Process several downlink directories (mission-history reprocessing).
+
+    Stage 1 (``measure_sol``) runs in ``workers`` processes (spawn-safe); stage 2
+    (``finish_sol``) runs here and writes the history one sol transaction at a time. A
+    serial run finishes the sols in (vehicle, sol) order, so that each sol's history checks
+    see every earlier sol. With workers, stage 2 overlaps stage 1: each sol is finished as
+    soon as it is measured, and when a sol arrives that sorts before sols already finished,
+    those are finished again after it, in order (``finish_sol`` is idempotent: the history
+    rows are replaced and the files rewritten). Every sol's last finish therefore saw exactly
+    the sols before it, as in the serial run, and the outputs are byte-identical to it; in
+    the usual case (folders given in sol order) nothing is finished twice. ``on_finished`` is
+    called once per sol, in the serial order, after all are done. ``arm_source`` must be
+    picklable for ``workers > 1`` (None, a vehicle name or a YAML path). Returns one
+    ``SolResult`` or ``SolFailure`` per job, in job order."""
+    config_dict = config_to_dict(config)
+    measured: list[Any] = [None] * len(jobs)
+    results: list[Any] = [None] * len(jobs)
+
+    def finish(index: int) -> None:
+        item = measured[index]
+        if isinstance(item, SolFailure):
+            results[index] = item
+            return
+        try:
+            results[index] = finish_sol(item, arm_source, config, history, report=report)
+        except (EpecError, CameraModelError) as exc:
+            results[index] = SolFailure(jobs[index].downlink_dir, str(exc))
+
+    if workers <= 1 or len(jobs) <= 1:
+        for index, job in enumerate(jobs):
+            measured[index] = _measure_job(job, arm_source, config_dict)
+            if on_measured:
+                on_measured(job, measured[index])
+        for index in sorted(range(len(jobs)), key=lambda i: _sol_order_key(measured[i], jobs[i])):
+            finish(index)
+            if on_finished:
+                on_finished(results[index])
+        return results
+
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    finished: dict[int, tuple] = {}          # job index -> its serial-order key
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+        futures = [pool.submit(_measure_job, job, arm_source, config_dict) for job in jobs]
+        for index, future in enumerate(futures):
+            try:
+                measured[index] = future.result()
+            except BrokenProcessPool as exc:
+                measured[index] = SolFailure(jobs[index].downlink_dir,
+                                             f"{jobs[index].downlink_dir}: worker process "
+                                             f"died ({exc})")
+            if on_measured:
+                on_measured(jobs[index], measured[index])
+            key = _sol_order_key(measured[index], jobs[index])
+            later = sorted((k, i) for i, k in finished.items() if k > key)
+            finish(index)
+            finished[index] = key
+            for _, i in later:
+                finish(i)
+    if on_finished:
+        for index in sorted(range(len(jobs)), key=lambda i: _sol_order_key(measured[i], jobs[i])):
+            on_finished(results[index])
+    return results
+
+
+def process_sol(downlink_dir: str | Path, arm=None, config: EpecConfig | None = None,
+                history=None, out_dir: str | Path | None = None, *,
+                targets_path: str | Path | None = None, vehicle: str | None = None,
+                report: bool = True) -> SolResult:
+    """One sol end to end, from Python (what ``epec-correct DIR`` does).
+
+    ``arm`` is an ``Arm``, a name/path for ``load_arm``, or None (the products' vehicle);
+    ``history`` an open ``History``, a path to one, or None. Raises ``InputError`` when the
+    directory cannot be read at all."""
+    config = config or EpecConfig()
+    sm = measure_sol(downlink_dir, arm, config, out_dir=out_dir, targets_path=targets_path,
+                     vehicle=vehicle)
+    if isinstance(history, str | os.PathLike):
+        with History.open(history) as h:
+            return finish_sol(sm, arm, config, h, report=report)
+    return finish_sol(sm, arm, config, history, report=report)

@@ -1,0 +1,195 @@
+"""Stage 2a of a sol: the decisions, from the measurements and a sol context (no I/O).
+
+:func:`gather_context` reads the history ONCE at the start of the sol (earlier sols only:
+vicinity neighbours of every pair, the earlier uplinks of every candidate target, the
+nearest earlier corrections of every target for the history fallback); :func:`decide` then
+gives every pair its checks, target and verification (paper §6, Table IV) and every target
+its command (paper §3.4), without touching the history or the disk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from epec_ground.checks import Check, check_vicinity, earlier_corrections_near
+from epec_ground.config import EpecConfig
+from epec_ground.downlink.targets import Target, associate
+from epec_ground.epec import Command, correct, joints_match, verify
+from epec_ground.history import CorrectionNeighbour, History, UplinkRecord
+from epec_ground.pipeline.results import Observation, PairResult, SolMeasurements
+
+_TRUSTED_FOR_VERIFICATION = ("detected_left", "detected_right", "ray_gap")
+
+
+@dataclass(frozen=True)
+class SolContext:
+    """What the history says about one sol, read before any decision (earlier sols only).
+
+    ``history`` is False without a history; ``neighbours[i]`` are the vicinity neighbours
+    of pair ``i``; ``uplinks`` the earlier uplinks of the candidate targets (the sol's and
+    those of earlier observations); ``fallback[j]`` the earlier corrections within
+    ``correction.history_fallback_radius_m`` of target ``j`` (None: no fallback allowed)."""
+
+    history: bool
+    neighbours: tuple[tuple[CorrectionNeighbour, ...], ...]
+    uplinks: tuple[UplinkRecord, ...]
+    fallback: tuple[tuple[CorrectionNeighbour, ...], ...] | None
+
+
+@dataclass(frozen=True, eq=False)
+class TargetDecision:
+    """What to do for one target: the command (None: none), the observation that seeded
+    it (its products are the uplink's inputs), its pairs' product ids and the reasons."""
+
+    target: Target
+    command: Command | None
+    seed: Observation | None
+    observations: tuple[str, ...]
+    reasons: tuple[str, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class SolDecision:
+    observations: tuple[Observation, ...]
+    targets: tuple[TargetDecision, ...]
+
+
+def _targets(sm: SolMeasurements) -> tuple[Target, ...]:
+    return tuple(sm.targets.targets) if sm.targets else ()
+
+
+def gather_context(history: History | None, sm: SolMeasurements,
+                   config: EpecConfig) -> SolContext:
+    """Every history read of the sol, in one place (before anything of the sol is written)."""
+    neighbours = tuple(tuple(earlier_corrections_near(
+        history, pr.measurement.vehicle, pr.measurement.kinematic_position_m,
+        before_sol=pr.measurement.sol, exclude_product_ids=pr.measurement.product_ids,
+        cfg=config.checks)) for pr in sm.pairs)
+    if history is None:
+        return SolContext(False, neighbours, (), None)
+    candidate_ids = {t.id for t in _targets(sm)} | history.target_ids(sm.vehicle,
+                                                                        before_sol=sm.sol)
+    uplinks = tuple(history.uplinks_for_targets(sm.vehicle, candidate_ids, before_sol=sm.sol))
+    fallback = None
+    if config.correction.allow_history_fallback:
+        fallback = tuple(tuple(history.corrections_near(
+            sm.vehicle, tuple(t.position), config.correction.history_fallback_radius_m,
+            before_sol=sm.sol)) for t in _targets(sm))
+    return SolContext(True, neighbours, uplinks, fallback)
+
+
+def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig):
+    """The earlier uplink whose joints the arm was imaged at (latest sol first)."""
+    tol = config.correction.verification_joint_tolerance_rad
+    found = [(-int(u.sol), float(np.max(np.abs(np.asarray(u.joints_rad) - m.joints_rad))),
+              u.target_id, u.digest, u)
+             for u in uplinks if joints_match(u.joints_rad, m.joints_rad, tol)]
+    return min(found, key=lambda row: row[:4])[-1] if found else None
+
+
+def _observation(pr: PairResult, neighbours, context: SolContext, targets, config):
+    """One pair's final status: the vicinity check, its target and its verification."""
+    m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, neighbours,
+                                                  config.checks))
+    target_id = associate(m.product_ids, m.kinematic_position_m, targets,
+                          config.pairing.association_radius_m)
+    verification = problem = None
+    uplink = _earlier_uplink(m, context.uplinks, config)
+    if uplink is not None:
+        trusted = all(c.passed for c in m.checks if c.name in _TRUSTED_FOR_VERIFICATION)
+        if trusted and m.vision_position_m is not None:
+            verification = verify(m, uplink, pr.left_model, pr.right_model)
+        else:
+            problem = (f"verification of target {uplink.target_id} (uplinked on sol "
+                       f"{uplink.sol}) not possible: fiducial not reliably detected")
+        if target_id is None:
+            target_id = uplink.target_id
+    return Observation(pr, m, target_id, verification, problem)
+
+
+def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) -> SolDecision:
+    """Every pair's observation, then every target's command (no side effects)."""
+    targets = _targets(sm)
+    observations = tuple(_observation(pr, near, context, targets, config)
+                         for pr, near in zip(sm.pairs, context.neighbours, strict=True))
+    gravity = next((o.measurement.gravity for o in observations
+                    if o.measurement.gravity is not None), None)
+    fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
+    return SolDecision(observations, tuple(
+        decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity)
+        for t, near in zip(targets, fallback, strict=True)))
+
+
+def _imaged_from_m(o: Observation, target: Target) -> float:
+    """Distance from the kinematic fiducial position of an observation to a target."""
+    return float(np.linalg.norm(o.measurement.kinematic_position_m - target.position))
+
+
+def decide_target(target: Target, observations: Sequence[Observation],
+                  fallback: Sequence[CorrectionNeighbour] | None, has_history: bool, arm,
+                  config: EpecConfig, *, sol_gravity=None) -> TargetDecision:
+    """The command for one target: from its nearest accepted observation of the sol, else
+    from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
+    correction vector can be used locally"; None: no fallback), else none, with reasons."""
+    radius_m = config.pairing.association_radius_m
+    mine = [o for o in observations if o.target_id == target.id]
+    ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
+    # A pair listed under a target but imaged farther from it than the association
+    # radius is not local to it (paper §4.2.4): never a command from it.
+    far = [o for o in mine if _imaged_from_m(o, target) > radius_m]
+    fresh = [o for o in mine if o.accepted and o not in far]
+    reasons = [f"observation {o.measurement.left_product_id}/"
+               f"{o.measurement.right_product_id} listed under it was imaged "
+               f"{_imaged_from_m(o, target):.3f} m away (more than "
+               f"pairing.association_radius_m {radius_m:g} m)" for o in far]
+    command = seed = None
+    if fresh:
+        seed = min(fresh, key=lambda o: (
+            float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),
+            -o.measurement.sclk_s))
+        m = seed.measurement
+        command = correct(target, m.correction_m, arm, config, seed_joints=m.joints_rad,
+                          gravity=m.gravity, source="fresh", observations=m.product_ids,
+                          extra_checks=m.checks)
+    else:
+        if not mine:
+            reasons.append("no observation of this target in the sol")
+        elif len(far) < len(mine):
+            reasons.append("no accepted observation ("
+                           + "; ".join(f"{o.measurement.left_product_id}: "
+                                       f"{', '.join(o.measurement.reasons)}" for o in mine
+                                       if o not in far)
+                           + ")")
+        if fallback is not None:
+            command = _history_command(target, fallback, mine, arm, config,
+                                       sol_gravity=sol_gravity)
+            if command is None:
+                reasons.append(f"no earlier correction within "
+                               f"{config.correction.history_fallback_radius_m:g} m")
+        else:
+            reasons.append("history fallback disabled (correction.allow_history_fallback)"
+                           if has_history else "no history")
+    if command is not None and not command.accepted:
+        reasons.extend(command.reasons)
+    return TargetDecision(target, command, seed, ids, tuple(reasons))
+
+
+def _history_command(target: Target, near: Sequence[CorrectionNeighbour],
+                     mine: list[Observation], arm, config: EpecConfig, *, sol_gravity=None):
+    """A command from the nearest earlier correction, or None when there is none nearby.
+    Seeded by the target's own (rejected) pair when there is one; the sag uses the sol's
+    gravity (the rover does not move while the arm works)."""
+    if not near:
+        return None
+    n = near[0]
+    seed = mine[0].measurement.joints_rad if mine else None
+    gravity = mine[0].measurement.gravity if mine else sol_gravity
+    used = Check("history_fallback", True, float(n.distance_m),
+                 config.correction.history_fallback_radius_m,
+                 f"correction of sol {n.sol} ({n.left_product_id}/{n.right_product_id})")
+    return correct(target, n.correction_m, arm, config, seed_joints=seed, gravity=gravity,
+                   source="history", observations=(n.left_product_id, n.right_product_id),
+                   extra_checks=(used,))

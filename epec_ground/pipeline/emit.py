@@ -1,0 +1,218 @@
+"""Stage 2b of a sol: the outputs of the decisions (SPEC §4).
+
+Each uplink is encoded once (its bytes and digest together); the sol's history transaction
+comes first, then the uplink files (all checks passed), ``summary.json`` and
+``report.html``. A history that cannot be written (locked past its timeout) stops the sol
+before any new file exists: no uplink is ever on disk without its record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Iterable
+from pathlib import Path
+
+import epec_ground
+from epec_ground.config import EpecConfig, config_sha256
+from epec_ground.epec import Verification
+from epec_ground.fileio import atomic_write_bytes, atomic_write_text
+from epec_ground.history import History, UplinkRecord
+from epec_ground.pipeline.decide import SolDecision, TargetDecision
+from epec_ground.pipeline.results import (
+    Observation,
+    SolMeasurements,
+    SolResult,
+    TargetOutcome,
+    detection_value,
+    verification_record,
+)
+from epec_ground.plain import plain
+from epec_ground.uplink import build_uplink, encode_uplink, uplink_filename
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Uplink:
+    """One uplink file to write: its path, its bytes and its history record."""
+
+    path: Path
+    data: bytes
+    record: UplinkRecord
+
+
+def input_path(downlink_dir: str, path: str) -> str:
+    """A product path as recorded in provenance: ``<downlink dir name>/<file>``, the same
+    wherever the downlink was copied to."""
+    p, d = Path(path), Path(downlink_dir)
+    try:
+        rel = p.resolve().relative_to(d.resolve())
+    except ValueError:
+        return p.name
+    return f"{d.resolve().name}/{rel.as_posix()}"
+
+
+def _inputs(sm: SolMeasurements, obs: Observation | None) -> list[dict[str, str]]:
+    inputs = []
+    if obs is not None:
+        pr = obs.pair
+        inputs += [{"path": input_path(sm.downlink_dir, pr.left_path), "sha256": pr.left_sha256},
+                   {"path": input_path(sm.downlink_dir, pr.right_path),
+                    "sha256": pr.right_sha256}]
+    if sm.targets_path is not None and sm.targets_sha256 is not None:
+        inputs.append({"path": input_path(sm.downlink_dir, sm.targets_path),
+                       "sha256": sm.targets_sha256})
+    return inputs
+
+
+def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path) -> _Uplink | None:
+    """The uplink file of an accepted command, encoded (bytes and digest) once."""
+    command = d.command
+    if command is None or not command.accepted:
+        return None
+    doc = build_uplink(
+        vehicle=sm.vehicle, sol=sm.sol, target_id=d.target.id, tool=command.tool,
+        joints_rad=plain(command.joints_rad), position_m=plain(command.position_m),
+        approach=plain(command.approach),
+        designated_position_m=plain(command.designated_position_m),
+        correction_m=plain(command.correction_m), source=command.source,
+        observations=command.observations, checks=[c.to_dict() for c in command.checks],
+        software_version=epec_ground.__version__, config_sha256=cfg_sha,
+        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity))
+    path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
+    data, digest = encode_uplink(doc)
+    return _Uplink(path, data, UplinkRecord.from_document({**doc, "digest": digest}, path))
+
+
+def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
+         history: History | None, *, report: bool = True) -> SolResult:
+    """Record the sol in the history, then write its uplinks, summary and report."""
+    out = Path(sm.out_dir)
+    cfg_sha = config_sha256(config)
+    uplinks = [_uplink(sm, d, cfg_sha, out) for d in decision.targets]
+    outcomes = tuple(
+        TargetOutcome(d.target, d.command, None if u is None else str(u.path),
+                      None if u is None else u.record.digest, d.observations, d.reasons)
+        for d, u in zip(decision.targets, uplinks, strict=True))
+    files = [u for u in uplinks if u is not None]
+    observations = decision.observations
+    result = SolResult(
+        vehicle=sm.vehicle, sol=sm.sol, out_dir=out, observations=observations,
+        targets=outcomes, problems=sm.problems,
+        verifications=tuple(o.verification for o in observations if o.verification is not None),
+        summary={}, summary_path=out / "summary.json",
+        report_path=(out / "report.html") if report else None,
+        uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring")
+    result = dataclasses.replace(result, summary=build_summary(result, sm))
+    if history is not None:
+        source_dir = str(Path(sm.downlink_dir).resolve())
+        history.record_sol(result.vehicle, result.sol,
+                           [o.record(source_dir) for o in observations],
+                           [u.record for u in files],
+                           [verification_record(v) for v in result.verifications])
+    for u in files:
+        atomic_write_bytes(u.path, u.data)
+    _remove_stale_uplinks(out / "uplink", sm.vehicle, sm.sol, result.uplink_paths)
+    atomic_write_text(result.summary_path,
+                      json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
+    if report:
+        from epec_ground.report.html import write_report
+
+        write_report(result.report_path, result, config)
+    return result
+
+
+def _remove_stale_uplinks(folder: Path, vehicle: str, sol: int, keep: Iterable[Path]) -> None:
+    """Delete this sol's uplink files left by an earlier run that this run did not write
+    (a target now rejected must not keep an old command beside the new report)."""
+    if not folder.is_dir():
+        return
+    keep_names = {Path(p).name for p in keep}
+    for old in folder.glob(f"{vehicle}_sol{int(sol):04d}_*.yaml"):
+        if old.name not in keep_names and not old.name.endswith(".approval.yaml"):
+            try:
+                old.unlink()
+            except OSError:
+                pass
+
+
+def _vec(values) -> list[float | None] | None:
+    return plain(values, nonfinite_none=True)
+
+
+def observation_summary(o: Observation) -> dict:
+    """One observation as SPEC §4's ``summary.json`` has it (plus ``checks`` and ``sclk_s``)."""
+    m = o.measurement
+    return {
+        "left_product_id": m.left_product_id,
+        "right_product_id": m.right_product_id,
+        "target_id": o.target_id,
+        "status": o.status,
+        "reasons": list(m.reasons),
+        "joints_rad": _vec(m.joints_rad),
+        "fiducial": {
+            "left_px": _vec(m.left_px),
+            "right_px": _vec(m.right_px),
+            "predicted_left_px": _vec(m.predicted_left_px),
+            "predicted_right_px": _vec(m.predicted_right_px),
+            "score_left": plain(detection_value(m.detection_left, "score")),
+            "score_right": plain(detection_value(m.detection_right, "score")),
+            "contrast_left": plain(detection_value(m.detection_left, "contrast")),
+            "contrast_right": plain(detection_value(m.detection_right, "contrast")),
+            "ray_gap_m": plain(m.ray_gap_m),
+            "vision_position_m": _vec(m.vision_position_m),
+            "kinematic_position_m": _vec(m.kinematic_position_m),
+            "correction_m": _vec(m.correction_m),
+        },
+        "sclk_s": float(m.sclk_s),
+        "camera": m.camera,
+        "checks": [c.to_dict() for c in m.checks],
+        "picture": o.pair.picture,
+    }
+
+
+def verification_summary(v: Verification) -> dict:
+    return {
+        "target_id": v.target_id, "uplink_sol": v.uplink_sol, "uplink_digest": v.uplink_digest,
+        "left_product_id": v.left_product_id, "right_product_id": v.right_product_id,
+        "designated_position_m": _vec(v.designated_position_m),
+        "vision_position_m": _vec(v.vision_position_m),
+        "final_error_m": _vec(v.final_error_m),
+        "final_error_norm_m": plain(v.final_error_norm_m),
+        "final_error_left_px": plain(v.final_error_left_px),
+        "final_error_right_px": plain(v.final_error_right_px),
+    }
+
+
+def build_summary(result: SolResult, sm: SolMeasurements) -> dict:
+    """``summary.json`` (SPEC §4): ``vehicle``, ``sol``, ``observations``, ``targets``, and
+    the extras ``mode``, ``problems``, ``verifications``, ``exit_status``."""
+    targets = []
+    for t in result.targets:
+        cmd = t.command
+        targets.append({
+            "id": t.target.id,
+            "position_m": list(t.target.position_m),
+            "approach": list(t.target.approach),
+            "tool": t.target.tool,
+            "status": t.status,
+            "uplink": None if t.uplink_path is None
+            else Path(t.uplink_path).relative_to(result.out_dir).as_posix(),
+            "digest": t.digest,
+            "source": None if cmd is None else cmd.source,
+            "correction_m": None if cmd is None else _vec(cmd.correction_m),
+            "command_position_m": None if cmd is None else _vec(cmd.position_m),
+            "joints_rad": None if cmd is None else _vec(cmd.joints_rad),
+            "observations": list(t.observations),
+            "reasons": list(t.reasons),
+        })
+    return {
+        "vehicle": result.vehicle,
+        "sol": result.sol,
+        "observations": [observation_summary(o) for o in result.observations],
+        "targets": targets,
+        "mode": result.mode,
+        "downlink_dir": Path(sm.downlink_dir).name,
+        "problems": [{"path": p.path, "reason": p.reason} for p in result.problems],
+        "verifications": [verification_summary(v) for v in result.verifications],
+        "exit_status": result.exit_code,
+    }

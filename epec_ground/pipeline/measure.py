@@ -1,0 +1,144 @@
+"""Stage 1 of a sol: read, pair and measure the downlink (no history; paper §3, Figure 2).
+
+:func:`measure_sol` runs in worker processes (``--workers N``) and returns a picklable
+:class:`SolMeasurements`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from camera_models import CameraModelError
+from epec_ground.arm import load_arm
+from epec_ground.config import EpecConfig
+from epec_ground.downlink.pairing import StereoPair, pair_products
+from epec_ground.downlink.product import Problem
+from epec_ground.downlink.scan import scan_downlink
+from epec_ground.downlink.targets import load_targets
+from epec_ground.epec import Measurement, measure
+from epec_ground.errors import EpecError, InputError
+from epec_ground.fileio import sha256_file
+from epec_ground.pipeline.results import PairResult, SolMeasurements
+from epec_ground.report.overlays import write_pair_overlay
+
+TARGETS_FILE = "targets.yaml"
+
+
+class UnreadableSolError(InputError):
+    """A downlink directory with no usable product; ``problems`` names each bad file."""
+
+    def __init__(self, message: str, *, path=None, problems=()):
+        super().__init__(message, path=path)
+        self.problems = list(problems)
+
+
+def default_out_dir(vehicle: str, sol: int, base: str | Path = "epec-out") -> Path:
+    """``./epec-out/<vehicle>/sol<NNNN>/`` (SPEC §4)."""
+    return Path(base) / vehicle / f"sol{int(sol):04d}"
+
+
+def _dominant_vehicle_sol(products) -> tuple[str, int]:
+    counts = Counter((p.vehicle, int(p.sol)) for p in products)
+    return min(counts, key=lambda key: (-counts[key], key))
+
+
+def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *,
+                out_dir: str | Path | None = None, out_base: str | Path = "epec-out",
+                targets_path: str | Path | None = None, vehicle: str | None = None,
+                pictures: bool = True) -> SolMeasurements:
+    """Stage 1: read, pair and measure one sol's downlink (no history needed).
+
+    Parameters
+    ----------
+    downlink_dir : directory of PDS3 / lab products (and usually ``targets.yaml``).
+    arm_source : an ``Arm``, or what ``load_arm`` takes (``"MER1"``, a YAML path), or None
+        for the flight arm of the products' vehicle.
+    config : the whole configuration.
+    out_dir : where the report pictures go (default ``out_base/<vehicle>/sol<NNNN>``).
+    targets_path : ``--targets FILE`` (default ``downlink_dir/targets.yaml`` when present).
+    vehicle : only this vehicle's products are used (``--vehicle``); the others are named.
+
+    Raises ``InputError`` when the directory cannot be read at all (missing, no readable
+    product, unreadable targets file, targets for another vehicle).
+    """
+    downlink = Path(downlink_dir)
+    if not downlink.is_dir():
+        what = ("is a broken link" if downlink.is_symlink() and not downlink.exists()
+                else "is not a directory" if downlink.exists() else "does not exist")
+        raise InputError(f"downlink directory {what}", path=downlink)
+    products, problems = scan_downlink(downlink)
+    problems = list(problems)
+    if vehicle is not None:
+        keep = [p for p in products if p.vehicle == vehicle]
+        problems += [Problem(p.path, f"product of {p.vehicle}, not {vehicle} (--vehicle)")
+                     for p in products if p.vehicle != vehicle]
+        products = keep
+    targets = None
+    # lexists: a targets.yaml that is a broken link or not a file is named, not ignored.
+    if targets_path is None and os.path.lexists(downlink / TARGETS_FILE):
+        targets_path = downlink / TARGETS_FILE
+    if targets_path is not None:
+        targets = load_targets(targets_path)
+    if not products:
+        raise UnreadableSolError("no readable image product in the downlink directory"
+                                 + (f" ({len(problems)} unreadable)" if problems else ""),
+                                 path=downlink, problems=problems)
+    sol_vehicle, sol = _dominant_vehicle_sol(products)
+    foreign = [p for p in products if (p.vehicle, int(p.sol)) != (sol_vehicle, sol)]
+    problems += [Problem(p.path, f"product of {p.vehicle} sol {p.sol} in the directory of "
+                         f"{sol_vehicle} sol {sol}; not used") for p in foreign]
+    products = [p for p in products if (p.vehicle, int(p.sol)) == (sol_vehicle, sol)]
+
+    targets_sha = None
+    if targets is not None:
+        targets_sha = sha256_file(targets_path)
+        if targets.vehicle != sol_vehicle:
+            raise InputError(f"targets are for {targets.vehicle} but the products are "
+                             f"{sol_vehicle}'s", path=targets_path)
+
+    arm = resolve_arm(arm_source, sol_vehicle)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
+    pairs, pairing_problems = pair_products(products, config.pairing)
+    problems += pairing_problems
+
+    results: list[PairResult] = []
+    for pair in pairs:
+        try:
+            m = measure(pair, arm, config)
+        except EpecError as exc:       # the reason names the pair
+            problems.append(Problem(pair.left.path, exc.reason))
+            continue
+        except CameraModelError as exc:
+            problems.append(Problem(pair.left.path, f"pair with {Path(pair.right.path).name}: "
+                                    f"{exc}"))
+            continue
+        picture = None
+        if pictures:
+            picture = _draw_picture(pair, m, out)
+        results.append(PairResult(m, pair.left.path, pair.right.path, pair.left.sha256,
+                                  pair.right.sha256, pair.left.camera_model,
+                                  pair.right.camera_model, picture))
+    return SolMeasurements(
+        downlink_dir=str(downlink), vehicle=sol_vehicle, sol=sol, pairs=tuple(results),
+        problems=tuple(sorted(problems, key=lambda q: (q.path, q.reason))), targets=targets,
+        targets_path=None if targets_path is None else str(targets_path),
+        targets_sha256=targets_sha, out_dir=str(out), product_count=len(products))
+
+
+def resolve_arm(arm_source: Any, vehicle: str):
+    """An ``Arm``: the one given, the one ``load_arm`` reads (a name or YAML path), or the
+    flight arm of ``vehicle`` (None)."""
+    if arm_source is None:
+        return load_arm(vehicle)
+    if isinstance(arm_source, str | Path):
+        return load_arm(arm_source)
+    return arm_source
+
+
+def _draw_picture(pair: StereoPair, m: Measurement, out: Path) -> str | None:
+    name = f"pictures/{m.left_product_id}_{m.right_product_id}.png"
+    write_pair_overlay(out / name, pair.left.image_dn, pair.right.image_dn, m)
+    return name
