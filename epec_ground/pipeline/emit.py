@@ -28,6 +28,7 @@ from epec_ground.pipeline.results import (
     verification_record,
 )
 from epec_ground.plain import plain
+from epec_ground.report.html import write_report
 from epec_ground.uplink import build_uplink, encode_uplink, uplink_filename
 
 
@@ -115,8 +116,6 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     atomic_write_text(result.summary_path,
                       json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
     if report:
-        from epec_ground.report.html import write_report
-
         write_report(result.report_path, result, config)
     return result
 
