@@ -367,10 +367,14 @@ class History:
     def observations(self, vehicle: str | None = None, from_sol: int | None = None,
                      to_sol: int | None = None) -> list[ObservationRecord]:
         """Observations (accepted and rejected), by vehicle, sol, then id."""
+        return self._by_sol(ObservationRecord, "observations", vehicle, from_sol, to_sol)
+
+    def _by_sol(self, record_type: type, table: str, vehicle: str | None,
+                from_sol: int | None, to_sol: int | None) -> list:
         where, params = _sol_filter(vehicle, from_sol, to_sol)
-        rows = self._rows(_select(ObservationRecord, "observations") + where
-                          + " ORDER BY vehicle, sol, id", params)
-        return [from_row(ObservationRecord, r) for r in rows]
+        rows = self._rows(_select(record_type, table) + where + " ORDER BY vehicle, sol, id",
+                          params)
+        return [from_row(record_type, r) for r in rows]
 
     @_guarded
     def target_ids(self, vehicle: str, *, before_sol: int) -> set[str]:
@@ -404,10 +408,7 @@ class History:
     def verifications(self, vehicle: str | None = None, from_sol: int | None = None,
                       to_sol: int | None = None) -> list[VerificationRecord]:
         """Verifications (final errors at the commanded targets), by vehicle and sol."""
-        where, params = _sol_filter(vehicle, from_sol, to_sol)
-        rows = self._rows(_select(VerificationRecord, "verifications") + where
-                          + " ORDER BY vehicle, sol, id", params)
-        return [from_row(VerificationRecord, r) for r in rows]
+        return self._by_sol(VerificationRecord, "verifications", vehicle, from_sol, to_sol)
 
     @_guarded
     def counts(self) -> Mapping[str, int]:
