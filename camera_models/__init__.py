@@ -5,7 +5,7 @@ See ``docs/internals.md`` for the contract. Pixels are (x = sample, y = line), 0
 rover frame in EPEC Ground).
 """
 
-from ._base import CameraModel, CameraModelError
+from ._base import CameraModel, CameraModelError, crop_camera_model
 from .cahv import CAHV
 from .cahvor import CAHVOR
 from .cahvore import CAHVORE
@@ -18,6 +18,7 @@ __all__ = [
     "CAHVORE",
     "CameraModel",
     "CameraModelError",
+    "crop_camera_model",
     "load_model",
     "model_from_pds_group",
     "model_to_pds_group",

@@ -274,6 +274,15 @@ class CameraModel:
         return origins, directions, d_origin.reshape(*lead, 3, 2), d_direction.reshape(*lead, 3, 2)
 
 
+def crop_camera_model(camera_model, origin_px):
+    """The camera model of a sub-window whose pixel (0, 0) is ``origin_px`` of the full
+    image: ``H' = H - x0 A``, ``V' = V - y0 A`` (exact for CAHV, CAHVOR and CAHVORE, whose
+    distortion acts on rays, before H and V)."""
+    x0, y0 = (float(v) for v in origin_px)
+    return camera_model.replace(h=camera_model.h - x0 * camera_model.a,
+                                v=camera_model.v - y0 * camera_model.a)
+
+
 def invalidate(mask: np.ndarray, *arrays: np.ndarray | None) -> None:
     """Set rows of each array to NaN where ``mask`` is True (in place)."""
     if not mask.any():

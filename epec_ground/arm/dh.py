@@ -23,6 +23,7 @@ from types import MappingProxyType
 import numpy as np
 
 from epec_ground.errors import ConfigError, InputError
+from epec_ground.transforms import rotation_from_vector
 
 N_JOINTS = 5
 MARS_GRAVITY_MPS2 = 3.71
@@ -339,14 +340,3 @@ def _as_joints(joints_rad) -> np.ndarray:
     if not np.all(np.isfinite(q)):
         raise InputError("joint angles contain non-finite values")
     return q
-
-
-def rotation_from_vector(rotation_vector_rad) -> np.ndarray:
-    """Rotation matrix of a rotation vector (axis * angle, radians), Rodrigues' formula."""
-    v = np.asarray(rotation_vector_rad, dtype=float)
-    angle = float(np.linalg.norm(v))
-    if angle < 1e-300:
-        return np.eye(3)
-    k = v / angle
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)

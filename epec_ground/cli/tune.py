@@ -30,6 +30,7 @@ from epec_ground.fiducial.tune import (
     load_labelled,
     tune_thresholds,
 )
+from epec_ground.transforms import axis_angle_matrix
 
 #: Imaging conditions of the synthetic positives, and the kinds of synthetic negatives.
 SYNTHETIC_CONDITIONS = ("nominal", "heavy_noise", "blur", "glare", "shadow", "occlusion",
@@ -67,8 +68,6 @@ def random_true_pose(camera, rng: np.random.Generator, tilt_max_rad: float,
 
 def kinematic_error(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """``pose`` as the arm kinematics would predict it: ~1 cm and ~0.5 degree off."""
-    from epec_ground.sim.render import axis_angle_matrix
-
     out = pose.copy()
     out[:3, 3] += rng.normal(0.0, POSITION_ERROR_M, 3)
     out[:3, :3] = axis_angle_matrix(rng.normal(size=3), rng.normal(0.0, ROTATION_ERROR_RAD)) \

@@ -27,6 +27,7 @@ import numpy as np
 
 from epec_ground.config import FiducialConfig
 from epec_ground.errors import DetectionError
+from epec_ground.transforms import check_transform
 
 
 @dataclass(frozen=True)
@@ -75,19 +76,12 @@ class RingTemplate:
                        range_m=self.range_m + delta_m)
 
 
-def _check_pose(rover_T_tool: np.ndarray) -> np.ndarray:
-    pose = np.asarray(rover_T_tool, dtype=float)
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-        raise DetectionError(f"rover_T_tool must be a finite 4x4 transform, got shape {pose.shape}")
-    return pose
-
-
 def circle_points_m(rover_T_tool: np.ndarray, radius_m: float | np.ndarray,
                     theta_rad: np.ndarray) -> np.ndarray:
     """Rover-frame points of circles of ``radius_m`` in the tool x-y plane (eq. 1).
 
     ``radius_m`` scalar or (R,); returns (K, 3) or (R, K, 3)."""
-    pose = _check_pose(rover_T_tool)
+    pose = check_transform(rover_T_tool, error=DetectionError)
     radius = np.asarray(radius_m, dtype=float)[..., None]
     local = np.stack([radius * np.cos(theta_rad), radius * np.sin(theta_rad),
                       np.zeros_like(radius * theta_rad)], axis=-1)
@@ -133,7 +127,7 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
     DetectionError
         When the ring is behind the camera or faces away from it.
     """
-    pose = _check_pose(rover_T_tool)
+    pose = check_transform(rover_T_tool, error=DetectionError)
     theta, cos_sin = _unit_circle(points_per_circle)
     radii = np.array([fiducial_config.inner_radius_m, fiducial_config.outer_radius_m])
     rotation = pose[:3, :3]

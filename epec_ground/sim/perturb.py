@@ -37,9 +37,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from epec_ground.errors import InputError
+from epec_ground.transforms import rotation_from_vector
 
 # ---------------------------------------------------------------------------------------------
 # Paper Table II (standard deviations) and Table III (the paper's figures, for comparison)
@@ -311,7 +311,7 @@ class CameraErrors:
     @property
     def rotation(self) -> np.ndarray:
         """Rotation matrices, (3, 3) or (N, 3, 3)."""
-        return Rotation.from_rotvec(self.rotation_vector_rad).as_matrix()
+        return rotation_from_vector(self.rotation_vector_rad)
 
     def rigid_motion(self, model: Any) -> tuple[np.ndarray, np.ndarray]:
         """``(R, t)`` for ``model.transformed(R, t)``: turn about the camera centre C, then

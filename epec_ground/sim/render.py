@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from camera_models import crop_camera_model  # noqa: F401  (sim users import it here)
 from epec_ground.config import FiducialConfig
 from epec_ground.errors import InputError
 from epec_ground.sim.conditions import (
@@ -43,6 +44,7 @@ from epec_ground.sim.conditions import (
     ring_mid_radius_m,
 )
 from epec_ground.sim.terrain import intersect_ground, terrain_image
+from epec_ground.transforms import axis_angle_matrix, check_transform
 
 #: Radial width of the dark bezel between the face edge and the turret body edge.
 BEZEL_WIDTH_M = 0.008
@@ -137,24 +139,6 @@ class PairRender:
 # poses
 
 
-def _check_pose(rover_T_tool) -> np.ndarray:
-    pose = np.asarray(rover_T_tool, dtype=np.float64)
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-        raise InputError(f"rover_T_tool: expected a finite (4, 4) transform, got {pose.shape}")
-    rot = pose[:3, :3]
-    if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
-        raise InputError("rover_T_tool: rotation part is not a proper rotation")
-    return pose
-
-
-def axis_angle_matrix(axis, angle_rad: float) -> np.ndarray:
-    """Rotation matrix of ``angle_rad`` about the unit ``axis`` (Rodrigues)."""
-    k = np.asarray(axis, dtype=np.float64)
-    k = k / np.linalg.norm(k)
-    skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle_rad) * skew + (1 - math.cos(angle_rad)) * skew @ skew
-
-
 def tilted_pose(rover_T_tool, tilt_rad: float, axis="x") -> np.ndarray:
     """The tool turned by ``tilt_rad`` about an axis through its origin.
 
@@ -162,7 +146,7 @@ def tilted_pose(rover_T_tool, tilt_rad: float, axis="x") -> np.ndarray:
     centre) stays where it is; applied to a pose facing a camera, the view becomes oblique
     by ``tilt_rad`` (the ring's image is foreshortened by ``cos(tilt_rad)``).
     """
-    pose = _check_pose(rover_T_tool)
+    pose = check_transform(rover_T_tool)
     axis_vec = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0)}.get(axis, axis) \
         if isinstance(axis, str) else axis
     if isinstance(axis_vec, str):
@@ -189,15 +173,6 @@ def face_on_pose(camera_model, pixel_px, distance_m: float, roll_rad: float = 0.
     pose[:3, :3] = rot
     pose[:3, 3] = origin + distance_m * direction
     return pose
-
-
-def crop_camera_model(camera_model, origin_px):
-    """The camera model of a sub-window whose pixel (0, 0) is ``origin_px`` of the full
-    image: ``H' = H - x0 A``, ``V' = V - y0 A`` (exact for CAHV, CAHVOR and CAHVORE, whose
-    distortion acts on rays, before H and V)."""
-    x0, y0 = (float(v) for v in origin_px)
-    return camera_model.replace(h=camera_model.h - x0 * camera_model.a,
-                                v=camera_model.v - y0 * camera_model.a)
 
 
 # ----------------------------------------------------------------------------------------
@@ -683,7 +658,7 @@ def render_eye(camera_model, rover_T_tool, fiducial_config: FiducialConfig,
         raise InputError(f"render_eye: image_shape must be (lines, samples) >= 2, "
                          f"got {image_shape}")
     image_shape = (int(image_shape[0]), int(image_shape[1]))
-    pose = _check_pose(rover_T_tool)
+    pose = check_transform(rover_T_tool)
     if scene is None:
         scene = draw_scene(conditions, fiducial_config, rng)
     if conditions.tilt_rad > 0:
