@@ -17,7 +17,9 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 
     The bytes go to a temporary file in the same folder, are flushed and fsynced, then
     renamed over ``path``, and the folder is fsynced so the rename itself survives a power
-    loss. Raises ``OutputError`` naming the path when it cannot be written.
+    loss. The file gets the mode a plain ``open`` would give it (0666 less the umask:
+    teammates can read reports and uplinks), not ``mkstemp``'s private 0600. Raises
+    ``OutputError`` naming the path when it cannot be written.
     """
     path = Path(path)
     try:
@@ -27,6 +29,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         raise OutputError(f"cannot write: {exc.strerror or exc}", path=path) from exc
     try:
         with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), 0o666 & ~current_umask())
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
@@ -39,6 +42,21 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
             pass
         raise OutputError(f"cannot write: {exc.strerror or exc}", path=path) from exc
     _remove_stale_temporaries(path)
+
+
+def current_umask() -> int:
+    """The process umask, read without changing it where Linux shows it
+    (``/proc/self/status``); elsewhere set and restored at once."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _fsync_directory(folder: Path) -> None:

@@ -1,0 +1,44 @@
+"""``epec_ground.fileio``: atomic writes that honour the umask (issue 12 item 9)."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import pytest
+
+from epec_ground.fileio import atomic_write_bytes, atomic_write_text, current_umask
+
+
+@pytest.fixture()
+def umask():
+    """Set the process umask for one test, restoring it afterwards."""
+    saved = os.umask(0o022)
+    os.umask(saved)
+
+    def set_mask(mask: int) -> None:
+        os.umask(mask)
+
+    yield set_mask
+    os.umask(saved)
+
+
+@pytest.mark.parametrize(("mask", "mode"), [(0o022, 0o644), (0o027, 0o640), (0o002, 0o664),
+                                            (0o077, 0o600)])
+def test_written_files_get_the_mode_the_umask_allows(tmp_path, umask, mask, mode):
+    """Reports and uplinks were 0600 under umask 022: teammates could not read them."""
+    umask(mask)
+    assert current_umask() == mask
+    path = tmp_path / "report" / "summary.json"
+    atomic_write_text(path, "{}\n")
+    assert stat.S_IMODE(path.stat().st_mode) == mode
+    atomic_write_bytes(path, b"[]\n")                 # a rewrite too
+    assert stat.S_IMODE(path.stat().st_mode) == mode
+    assert path.read_bytes() == b"[]\n"
+    assert [p.name for p in path.parent.iterdir()] == ["summary.json"]   # no temporaries
+
+
+def test_reading_the_umask_leaves_it_unchanged(umask):
+    umask(0o037)
+    assert current_umask() == 0o037
+    assert current_umask() == 0o037
