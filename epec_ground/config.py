@@ -2,20 +2,71 @@
 
 Each section belongs to one part of the tool (named in its docstring). A YAML file gives
 only what it changes; unknown keys are an error, so a misspelt threshold is never ignored.
-``config_sha256`` is the digest recorded in every uplink's provenance.
+Every length and angle is bounded to a physical range (``Length``, ``Angle``, ``Pixels``):
+``max_correction_m: 30`` (meant as mm) is refused with "did you mean millimetres?", an angle
+given in degrees with "did you mean degrees?". ``config_sha256`` is the digest recorded in
+every uplink's provenance.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from epec_ground.errors import ConfigError
+
+
+def _range_text(low: float, high: float, unit: str) -> str:
+    return f"{low:g} {unit} to {high:g} {unit}"
+
+
+def _bounded(low: float, high: float, unit: str, hint):
+    """``AfterValidator`` refusing a value outside ``[low, high]`` (``unit`` for the
+    message); ``hint(value)`` says what the value probably meant, or None."""
+
+    def check(value: float) -> float:
+        if not (math.isfinite(value) and low <= value <= high):
+            hinted = hint(value) if math.isfinite(value) else None
+            raise ValueError(f"{value:g} {unit} is outside the physical range "
+                             f"{_range_text(low, high, unit)}" + (f"; {hinted}" if hinted else ""))
+        return value
+
+    return AfterValidator(check)
+
+
+def Length(low_m: float, high_m: float) -> Any:  # noqa: N802 (a type)
+    """A length in metres within ``[low_m, high_m]``; a value 1000x too large (millimetres
+    written as metres) is named as such."""
+
+    def hint(value: float) -> str | None:
+        if low_m <= value / 1000.0 <= high_m:
+            return f"did you mean millimetres ({value:g} mm = {value / 1000.0:g} m)?"
+        return None
+
+    return Annotated[float, _bounded(low_m, high_m, "m", hint)]
+
+
+def Angle(low_rad: float, high_rad: float) -> Any:  # noqa: N802 (a type)
+    """An angle in radians within ``[low_rad, high_rad]``; a value that fits once read as
+    degrees is named as such."""
+
+    def hint(value: float) -> str | None:
+        if low_rad <= math.radians(value) <= high_rad:
+            return f"did you mean degrees ({value:g} deg = {math.radians(value):.6g} rad)?"
+        return None
+
+    return Annotated[float, _bounded(low_rad, high_rad, "rad", hint)]
+
+
+def Pixels(low_px: float, high_px: float, kind: type = float) -> Any:  # noqa: N802 (a type)
+    """A length in pixels within ``[low_px, high_px]``."""
+    return Annotated[kind, _bounded(low_px, high_px, "px", lambda _value: None)]
 
 
 class _Section(BaseModel):
@@ -25,10 +76,18 @@ class _Section(BaseModel):
 class FiducialConfig(_Section):
     """The MB contact ring (SPEC §1, paper §3.2): two concentric circles on the MB face."""
 
-    inner_radius_m: float = Field(0.0125, gt=0)
-    outer_radius_m: float = Field(0.0200, gt=0)
-    face_radius_m: float = Field(0.0400, gt=0)
+    inner_radius_m: Length(0.001, 0.2) = 0.0125
+    outer_radius_m: Length(0.001, 0.2) = 0.0200
+    face_radius_m: Length(0.002, 0.3) = 0.0400
     tool: str = "MB"
+
+    @model_validator(mode="after")
+    def _nested(self) -> FiducialConfig:
+        if not self.inner_radius_m < self.outer_radius_m <= self.face_radius_m:
+            raise ValueError(f"the ring must satisfy inner_radius_m < outer_radius_m <= "
+                             f"face_radius_m (given {self.inner_radius_m:g}, "
+                             f"{self.outer_radius_m:g}, {self.face_radius_m:g} m)")
+        return self
 
 
 class DetectorConfig(_Section):
@@ -42,12 +101,12 @@ class DetectorConfig(_Section):
     ``max_aspect_error`` is a sanity limit no correct detection there came near (0.06)."""
 
     points_per_circle: int = Field(96, ge=8)
-    edge_offset_px: float = Field(0.75, gt=0)
-    search_window_px: int = Field(64, ge=4)
-    subpixel_step_px: float = Field(0.25, gt=0)
+    edge_offset_px: Pixels(0.05, 20.0) = 0.75
+    search_window_px: Pixels(4, 4096, int) = 64
+    subpixel_step_px: Pixels(0.001, 8.0) = 0.25
     pyramid_levels: int = Field(2, ge=1)
     coarse_points_per_circle: int = Field(16, ge=8)
-    presmooth_sigma_px: float = Field(0.7, ge=0)
+    presmooth_sigma_px: Pixels(0.0, 20.0) = 0.7
     reproject_iterations: int = Field(1, ge=0)
     scale_search_fraction: float = Field(0.04, ge=0, lt=0.5)
     min_score: float = 0.77
@@ -60,7 +119,7 @@ class PairingConfig(_Section):
     """Stereo pairing and target association (SPEC §3), ``epec_ground.downlink``."""
 
     max_clock_difference_s: float = Field(1.0, ge=0)
-    association_radius_m: float = Field(0.15, gt=0)
+    association_radius_m: Length(0.005, 1.0) = 0.15
 
 
 class ChecksConfig(_Section):
@@ -74,15 +133,15 @@ class ChecksConfig(_Section):
     command: a stand-off of a few centimetres along the approach moves a nearly straight
     elbow by up to about 0.6 rad, a jump to another IK branch by much more."""
 
-    max_ray_gap_m: float = Field(0.003, gt=0)
-    max_correction_m: float = Field(0.030, gt=0)
-    vicinity_radius_m: float = Field(0.10, gt=0)
-    vicinity_tolerance_m: float = Field(0.004, gt=0)
+    max_ray_gap_m: Length(1e-5, 0.2) = 0.003
+    max_correction_m: Length(1e-4, 0.5) = 0.030
+    vicinity_radius_m: Length(0.005, 2.0) = 0.10
+    vicinity_tolerance_m: Length(1e-5, 0.1) = 0.004
     vicinity_min_neighbours: int = Field(3, ge=1)
     vicinity_max_neighbours: int = Field(64, ge=1)
-    max_joint_step_rad: float = Field(0.8, gt=0)
-    ik_consistency_m: float = Field(1e-4, gt=0)
-    ik_consistency_rad: float = Field(1e-3, gt=0)
+    max_joint_step_rad: Angle(1e-3, 2 * math.pi) = 0.8
+    ik_consistency_m: Length(1e-9, 0.01) = 1e-4
+    ik_consistency_rad: Angle(1e-9, 0.1) = 1e-3
 
 
 class CorrectionConfig(_Section):
@@ -90,10 +149,10 @@ class CorrectionConfig(_Section):
 
     use_gravity_sag: bool = True
     allow_history_fallback: bool = False
-    history_fallback_radius_m: float = Field(0.05, gt=0)
+    history_fallback_radius_m: Length(0.001, 1.0) = 0.05
     #: A later pair images an uplinked command (Table IV verification) when its encoder
     #: angles match the uplinked joints within this tolerance, joint by joint.
-    verification_joint_tolerance_rad: float = Field(0.005, gt=0)
+    verification_joint_tolerance_rad: Angle(1e-6, 0.1) = 0.005
 
 
 class TrendConfig(_Section):
@@ -109,12 +168,12 @@ class TrendConfig(_Section):
     ``decision_sigmas``. A region is tested once ``min_sols`` sols follow its baseline."""
 
     method: Literal["cusum"] = "cusum"
-    region_size_m: float = Field(0.15, gt=0)
-    drift_threshold_m: float = Field(0.003, gt=0)
+    region_size_m: Length(0.01, 2.0) = 0.15
+    drift_threshold_m: Length(1e-5, 0.1) = 0.003
     baseline_sols: int = Field(12, ge=3)
     min_sols: int = Field(5, ge=1)
     decision_sigmas: float = Field(5.0, gt=0)
-    min_noise_m: float = Field(0.0005, gt=0)
+    min_noise_m: Length(1e-7, 0.01) = 0.0005
 
 
 class EpecConfig(_Section):

@@ -1,7 +1,8 @@
 """``make demo``: the whole EPEC loop on the embedded synthetic rover, as an operator runs it.
 
 1. ``epec-simulate sol``      the rover downlinks a sol: stereo pairs of the arm near each target
-2. ``epec-correct``           detect the ring, triangulate, check, write uplink files + report
+2. ``epec-correct --new-history``  the mission's first sol: detect the ring, triangulate,
+                              check, write uplink files + report, start the history
 3. ``epec-review --approve``  a person's review of every uplink file before it goes out
 4. ``epec-simulate execute``  the rover executes the approved commands; the next sol's downlink
 5. ``epec-correct``           the verification sol: the final error as the cameras see it
@@ -21,6 +22,9 @@ import sys
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
+#: Two people per command (SPEC §4-§5): who prepares the uplinks, and who approves them.
+OPERATOR = "demo-operator"
+REVIEWER = "demo-reviewer"
 #: What a demo folder holds; only such a folder is emptied before a new run.
 DEMO_ENTRIES = frozenset({"downlink", "truth", "epec-out", "trend", "epec-history.sqlite",
                           "epec-history.sqlite-wal", "epec-history.sqlite-shm"})
@@ -82,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     _run("render sol", ["epec-simulate", "sol", "--out", str(downlink), "--truth", str(truth),
                         "--seed", str(args.seed), "--targets", str(args.targets),
                         "--sol", str(sol), "--set", "combined1"])
-    _run("correct", ["epec-correct", str(downlink), "--out", str(out), "--history", str(history)],
-         ok_codes=(0, 1))
+    _run("correct", ["epec-correct", str(downlink), "--out", str(out), "--history", str(history),
+                     "--new-history", "--operator", OPERATOR], ok_codes=(0, 1))
     uplinks = sorted(p for p in (out / "uplink").glob("*.yaml")
                      if not p.name.endswith(".approval.yaml"))
     if not uplinks:
@@ -92,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     approved = []
     for uplink in uplinks:
         result = _run("review", ["epec-review", str(uplink), "--history", str(history),
-                                 "--approve", "--reviewer", "demo-operator"], ok_codes=(0, 1))
+                                 "--approve", "--reviewer", REVIEWER], ok_codes=(0, 1))
         if result.returncode == 0:
             approved.append(uplink)
     if not approved:
@@ -103,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                                str(verify_sol), "--json"], echo=False)
     print(f"executed {len(approved)} approved uplinks; verification downlink {verify_downlink}")
     _run("verify", ["epec-correct", str(verify_downlink), "--out", str(verify_out),
-                    "--history", str(history)], ok_codes=(0, 1))
+                    "--history", str(history), "--operator", OPERATOR], ok_codes=(0, 1))
     _run("trend", ["epec-trend", "--history", str(history), "--out", str(work / "trend")])
 
     _print_before_after(json.loads(execute.stdout), verify_out / "summary.json")

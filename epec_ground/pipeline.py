@@ -109,7 +109,7 @@ def _dominant_vehicle_sol(products) -> tuple[str, int]:
 def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *,
                 out_dir: str | Path | None = None, out_base: str | Path = "epec-out",
                 targets_path: str | Path | None = None, vehicle: str | None = None,
-                pictures: bool = True) -> SolMeasurements:
+                pictures: bool = True, monitor: bool = False) -> SolMeasurements:
     """Stage 1: read, pair and measure one sol's downlink (no history needed).
 
     Parameters
@@ -121,9 +121,11 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     out_dir : where the report pictures go (default ``out_base/<vehicle>/sol<NNNN>``).
     targets_path : ``--targets FILE`` (default ``downlink_dir/targets.yaml`` when present).
     vehicle : only this vehicle's products are used (``--vehicle``); the others are named.
+    monitor : measure only (``--monitor``, paper §5.2): no targets are read, no command made.
 
     Raises ``InputError`` when the directory cannot be read at all (missing, no readable
-    product, unreadable targets file, targets for another vehicle).
+    product, no targets file without ``monitor``, unreadable targets file, targets for
+    another vehicle).
     """
     from epec_ground.arm import load_arm
 
@@ -140,9 +142,7 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
                      for p in products if p.vehicle != vehicle]
         products = keep
     targets = None
-    # lexists: a targets.yaml that is a broken link or not a file is named, not ignored.
-    if targets_path is None and os.path.lexists(downlink / TARGETS_FILE):
-        targets_path = downlink / TARGETS_FILE
+    targets_path = targets_file(downlink, targets_path, monitor)
     if targets_path is not None:
         targets = load_targets(targets_path)
     if not products:
@@ -189,6 +189,27 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
         problems=tuple(sorted(problems, key=lambda q: (q.path, q.reason))), targets=targets,
         targets_path=None if targets_path is None else str(targets_path),
         targets_sha256=targets_sha, out_dir=str(out), product_count=len(products))
+
+
+def targets_file(downlink_dir: str | Path, targets_path: str | Path | None,
+                 monitor: bool) -> Path | None:
+    """The targets file of a sol (SPEC §4): ``targets_path`` (``--targets``), else
+    ``DOWNLINK_DIR/targets.yaml``; None when ``monitor`` (measure only). Raises
+    ``InputError`` naming the missing ``targets.yaml`` (a sol is never silently only
+    monitored), or for ``--targets`` given with ``monitor``."""
+    if monitor:
+        if targets_path is not None:
+            raise InputError("--targets and --monitor contradict each other (monitoring "
+                             "makes no command)", path=targets_path)
+        return None
+    if targets_path is not None:
+        return Path(targets_path)
+    # lexists: a targets.yaml that is a broken link or not a file is named, not ignored.
+    default = Path(downlink_dir) / TARGETS_FILE
+    if not os.path.lexists(default):
+        raise InputError("no targets file: give --targets FILE, or --monitor to measure the "
+                         "sol only (no commands)", path=default)
+    return default
 
 
 def _resolve_arm(arm_source, vehicle: str, load_arm):
@@ -338,11 +359,12 @@ _TRUSTED_FOR_VERIFICATION = ("detected_left", "detected_right", "ray_gap")
 
 
 def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history=None, *,
-               report: bool = True) -> SolResult:
+               report: bool = True, prepared_by: str | None = None) -> SolResult:
     """Stage 2: history checks, association, commands, verification and every output.
 
     ``history`` is an open ``epec_ground.history.History`` (or None for no history: no
-    vicinity test, no verification, no history fallback, nothing recorded)."""
+    vicinity test, no verification, no history fallback, nothing recorded);
+    ``prepared_by`` is recorded in each uplink (default: the login name)."""
     from epec_ground.arm import load_arm
     from epec_ground.uplink import build_uplink, uplink_filename, write_uplink
 
@@ -427,7 +449,8 @@ def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history
                 correction_m=_floats(command.correction_m), source=command.source,
                 observations=command.observations, checks=[c.to_dict() for c in command.checks],
                 software_version=software_version, config_sha256=cfg_sha, inputs=inputs,
-                gravity=None if command.gravity is None else _floats(command.gravity))
+                gravity=None if command.gravity is None else _floats(command.gravity),
+                prepared_by=prepared_by)
             path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, target.id)
             docs.append((path, doc))
             uplink_path = str(path)
@@ -676,6 +699,7 @@ class SolJob:
     targets_path: str | None = None
     vehicle: str | None = None
     out_base: str = "epec-out"
+    monitor: bool = False
 
 
 @dataclass
@@ -694,7 +718,7 @@ def _measure_job(job: SolJob, arm_source, config_dict: dict) -> SolMeasurements 
     try:
         return measure_sol(job.downlink_dir, arm_source, config, out_dir=job.out_dir,
                            out_base=job.out_base, targets_path=job.targets_path,
-                           vehicle=job.vehicle)
+                           vehicle=job.vehicle, monitor=job.monitor)
     except UnreadableSolError as exc:
         return SolFailure(job.downlink_dir, str(exc), problems=list(exc.problems))
     except (EpecError, CameraModelError) as exc:
@@ -711,7 +735,8 @@ def _sol_order_key(item: Any, job: SolJob) -> tuple:
 def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history=None, *,
                  workers: int = 1, report: bool = True,
                  on_measured: Callable[[SolJob, Any], None] | None = None,
-                 on_finished: Callable[[Any], None] | None = None) -> list:
+                 on_finished: Callable[[Any], None] | None = None,
+                 prepared_by: str | None = None) -> list:
     """Process several downlink directories (mission-history reprocessing).
 
     Stage 1 (``measure_sol``) runs in ``workers`` processes (spawn-safe); stage 2
@@ -736,7 +761,8 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
             results[index] = item
             return
         try:
-            results[index] = finish_sol(item, arm_source, config, history, report=report)
+            results[index] = finish_sol(item, arm_source, config, history, report=report,
+                                        prepared_by=prepared_by)
         except (EpecError, CameraModelError) as exc:
             results[index] = SolFailure(jobs[index].downlink_dir, str(exc))
 
@@ -781,7 +807,8 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
 def process_sol(downlink_dir: str | Path, arm=None, config: EpecConfig | None = None,
                 history=None, out_dir: str | Path | None = None, *,
                 targets_path: str | Path | None = None, vehicle: str | None = None,
-                report: bool = True) -> SolResult:
+                report: bool = True, monitor: bool = False,
+                prepared_by: str | None = None) -> SolResult:
     """One sol end to end, from Python (what ``epec-correct DIR`` does).
 
     ``arm`` is an ``Arm``, a name/path for ``load_arm``, or None (the products' vehicle);
@@ -789,10 +816,10 @@ def process_sol(downlink_dir: str | Path, arm=None, config: EpecConfig | None = 
     directory cannot be read at all."""
     config = config or EpecConfig()
     sm = measure_sol(downlink_dir, arm, config, out_dir=out_dir, targets_path=targets_path,
-                     vehicle=vehicle)
+                     vehicle=vehicle, monitor=monitor)
     if isinstance(history, str | os.PathLike):
         from epec_ground.history import History
 
         with History.open(history) as h:
-            return finish_sol(sm, arm, config, h, report=report)
-    return finish_sol(sm, arm, config, history, report=report)
+            return finish_sol(sm, arm, config, h, report=report, prepared_by=prepared_by)
+    return finish_sol(sm, arm, config, history, report=report, prepared_by=prepared_by)

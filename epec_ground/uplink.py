@@ -166,6 +166,9 @@ class UplinkDocument(BaseModel):
     correction: UplinkCorrection
     checks: tuple[UplinkCheck, ...]
     provenance: Provenance
+    #: Who prepared the command (``epec-correct --operator``, SPEC §4); None only in files
+    #: written before it was recorded. Its approval needs another person (SPEC §5).
+    prepared_by: str | None = Field(None, min_length=1, pattern=r"^[^\n]+$")
     digest: str | None = Field(None, pattern=r"^sha256:[0-9a-f]{64}$")
 
     def to_dict(self) -> dict[str, Any]:
@@ -240,6 +243,8 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
                        for i in raw["provenance"]["inputs"]],
         },
     }
+    if raw["prepared_by"] is not None:
+        out["prepared_by"] = raw["prepared_by"]
     if with_digest and raw["digest"] is not None:
         out["digest"] = raw["digest"]
     return out
@@ -330,12 +335,14 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                  correction_m: Sequence[float], source: str, observations: Iterable[str],
                  checks: Iterable[Any], software_version: str, config_sha256: str,
                  inputs: Iterable[Mapping[str, str]],
-                 gravity: Sequence[float] | None = None) -> dict[str, Any]:
+                 gravity: Sequence[float] | None = None,
+                 prepared_by: str | None = None) -> dict[str, Any]:
     """The SPEC §4 document without ``digest``, validated and in canonical key order.
 
     ``checks`` are ``epec_ground.checks.Check`` objects or their dicts; ``inputs`` are
     ``{"path", "sha256"}`` mappings; ``gravity`` (unit vector, rover frame) is given when
-    the joints were solved with gravity sag, so that review re-derives the same pose.
+    the joints were solved with gravity sag, so that review re-derives the same pose;
+    ``prepared_by`` (default: the login name) is who prepared the command.
     Raises ``InputError`` when a value does not fit the schema."""
     doc = {
         "schema": UPLINK_SCHEMA,
@@ -351,8 +358,23 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
         "checks": list(checks),
         "provenance": {"software_version": software_version, "config_sha256": config_sha256,
                        "inputs": list(inputs)},
+        "prepared_by": login_name() if prepared_by is None else prepared_by,
     }
     return _canonical_mapping(_validate(doc), with_digest=False)
+
+
+def login_name() -> str:
+    """The login name of the person running the tool (the default ``--operator``).
+    Raises ``InputError`` when the system cannot tell it."""
+    import getpass
+
+    try:
+        name = getpass.getuser().strip()
+    except (OSError, KeyError, ImportError) as exc:
+        raise InputError("cannot tell the login name: give --operator NAME") from exc
+    if not name:
+        raise InputError("cannot tell the login name: give --operator NAME")
+    return name
 
 
 def canonical_bytes(doc: Mapping[str, Any] | UplinkDocument) -> bytes:

@@ -43,6 +43,7 @@ def sample_doc(**overrides):
                  "limit": 0.03}],
         software_version="0.1.0", config_sha256="ab" * 32,
         inputs=[{"path": "sol0698/1F483288473EFFCMUFP1214L0M1.IMG", "sha256": "0" * 64}],
+        prepared_by="alice",
     )
     fields.update(overrides)
     return build_uplink(**fields)
@@ -68,7 +69,7 @@ def test_file_layout_follows_spec(uplink_file):
     top_keys = [line.split(":")[0] for line in lines if line and not line.startswith(" ")]
     assert top_keys == ["schema", "vehicle", "sol", "target_id", "tool", "command",
                         "designated_position_m", "correction", "checks", "provenance",
-                        "digest"]
+                        "prepared_by", "digest"]
     assert "  - {name: ray_gap, passed: true, value: 0.0004, limit: 0.003}" in lines
     assert lines[-2].startswith('digest: "sha256:') and lines[-1] == ""
     parsed = yaml.safe_load(text)
@@ -221,3 +222,23 @@ def test_approval_file_round_trip_and_tamper(uplink_file):
     path.write_bytes(path.read_bytes().replace(b"A. Reviewer", b"B. Reviewer"))
     with pytest.raises(TamperError):
         read_approval(path)
+
+
+def test_prepared_by_is_recorded_and_defaults_to_the_login_name(tmp_path, monkeypatch):
+    """Two people per command (SPEC §4-§5): the file says who prepared it."""
+    doc = read_uplink(write_uplink(tmp_path / "a.yaml", sample_doc()))
+    assert doc.prepared_by == "alice"
+    monkeypatch.setenv("LOGNAME", "bob")
+    monkeypatch.setenv("USER", "bob")
+    assert sample_doc(prepared_by=None)["prepared_by"] == "bob"
+    with pytest.raises(InputError, match="prepared_by"):
+        sample_doc(prepared_by="two\nlines")
+
+
+def test_a_file_from_before_prepared_by_still_reads(tmp_path):
+    """Older uplinks have no prepared_by: they read (and verify) as they are."""
+    old = dict(sample_doc())
+    del old["prepared_by"]
+    doc = read_uplink(write_uplink(tmp_path / "old.yaml", old))
+    assert doc.prepared_by is None
+    assert b"prepared_by" not in (tmp_path / "old.yaml").read_bytes()

@@ -24,6 +24,10 @@ from epec_ground.errors import EpecError
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
+#: The mission history every command reads by default, and the variable that names it.
+DEFAULT_HISTORY = "epec-history.sqlite"
+HISTORY_ENV = "EPEC_HISTORY"
+
 #: Width of the tables when stdout is not a terminal (piped, captured): one line per row.
 PIPED_WIDTH_CHARS = 120
 
@@ -48,26 +52,44 @@ def vehicle_name(_ctx: Any, _param: Any, value: str | None) -> str | None:
     return None if value is None else value.strip().upper()
 
 
-def run_guarded(name: str, run: Callable[[], int | None]) -> NoReturn:
+def operator_name(_ctx: Any, _param: Any, value: str | None) -> str:
+    """Click callback of ``--operator``: the name given, else the login name (SPEC §4:
+    recorded as ``prepared_by``)."""
+    from epec_ground.uplink import login_name
+
+    if value is None:
+        return login_name()
+    value = value.strip()
+    if not value or "\n" in value:
+        raise click.BadParameter("must be one non-empty line")
+    return value
+
+
+def run_guarded(name: str, run: Callable[[], int | None],
+                json_error: Callable[[str], Any] | None = None) -> NoReturn:
     """Run ``run()`` and exit with its status; every error is one stderr line
-    ``"<name>: <reason>"``, never a traceback."""
+    ``"<name>: <reason>"``, never a traceback. With ``json_error`` (``--json``), the error
+    is also printed on stdout as ``to_json(json_error(reason))`` (``{"error": ...}``), so a
+    script reading stdout always gets JSON."""
+    message = None
     try:
         code = run() or 0
     except (EpecError, CameraModelError) as exc:
-        click.echo(f"{name}: {exc}", err=True)
-        code = EXIT_BAD_INPUT
+        message, code = str(exc), EXIT_BAD_INPUT
     except click.UsageError as exc:
-        click.echo(f"{name}: {exc.format_message()}", err=True)
-        code = EXIT_BAD_INPUT
+        message, code = exc.format_message(), EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        click.echo(f"{name}: interrupted", err=True)
-        code = EXIT_INTERRUPTED
+        message, code = "interrupted", EXIT_INTERRUPTED
     except Exception as exc:  # never a traceback for an operator (SPEC §4)
         if os.environ.get("EPEC_DEBUG"):
             raise
-        click.echo(f"{name}: internal error: {type(exc).__name__}: {exc} "
-                   "(set EPEC_DEBUG=1 for the traceback)", err=True)
+        message = (f"internal error: {type(exc).__name__}: {exc} "
+                   "(set EPEC_DEBUG=1 for the traceback)")
         code = EXIT_BAD_INPUT
+    if message is not None:
+        click.echo(f"{name}: {message}", err=True)
+        if json_error is not None:
+            click.echo(to_json(json_error(f"{name}: {message}")))
     sys.exit(code)
 
 

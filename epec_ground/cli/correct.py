@@ -4,19 +4,31 @@ Results go to stdout (one line per sol, or the summary with ``--json``); progres
 bar, only when stderr is a terminal; ``NO_COLOR`` respected) and every problem (one line:
 the file and the reason) go to stderr. Exit status (SPEC §4): 0 every observation accepted
 and every target has an uplink file; 1 something rejected or left without a command (the
-rest is written); 2 bad usage or input that cannot be read at all.
+rest is written), or, of several downlink directories, one that could not be read; 2 bad
+usage or input that cannot be read at all.
+
+The mission history (``--history``, or ``EPEC_HISTORY``) must exist unless
+``--new-history`` starts a mission; it is opened only when the first sol is recorded, so a
+run that exits 2 never creates or changes it. Each sol needs its ``targets.yaml`` (or
+``--targets``) unless ``--monitor`` says it is measured only.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import run_guarded, to_json, vehicle_name
-
-DEFAULT_HISTORY = "epec-history.sqlite"
+from epec_ground.cli._common import (
+    DEFAULT_HISTORY,
+    HISTORY_ENV,
+    operator_name,
+    run_guarded,
+    to_json,
+    vehicle_name,
+)
 
 
 def _err(line: str) -> None:
@@ -46,15 +58,27 @@ def _result_line(result) -> str:
 @click.argument("downlink_dirs", metavar="DOWNLINK_DIR...", nargs=-1, required=True,
                 type=click.Path(path_type=Path))
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path),
-              help="Designated targets (default: DOWNLINK_DIR/targets.yaml when present).")
+              help="Designated targets (default: DOWNLINK_DIR/targets.yaml, which must "
+                   "exist unless --monitor).")
+@click.option("--monitor", is_flag=True,
+              help="Measure only (monitoring, paper §5.2): record observations and "
+                   "verifications, read no targets, write no uplink.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help="Configuration YAML (epec-config/1); defaults otherwise.")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path),
               help="Output folder (default ./epec-out/<vehicle>/sol<NNNN>/; with several "
                    "downlink directories, OUT/<vehicle>/sol<NNNN>/).")
 @click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=DEFAULT_HISTORY, show_default=True,
-              help="Mission history database (SQLite), updated once per sol.")
+              default=DEFAULT_HISTORY, show_default=True, envvar=HISTORY_ENV,
+              show_envvar=True,
+              help="Mission history database (SQLite), updated once per sol; it must exist "
+                   "unless --new-history.")
+@click.option("--new-history", "new_history", is_flag=True,
+              help="Create the history when it does not exist (the first sol of a mission; "
+                   "harmless when it exists).")
+@click.option("--operator", callback=operator_name, metavar="NAME",
+              help="Who prepares the commands, recorded as prepared_by in each uplink "
+                   "(default: the login name).")
 @click.option("--vehicle", callback=vehicle_name,
               help="Use only this vehicle's products (MER1, MER2) and its flight arm.")
 @click.option("--arm", "arm_path", type=click.Path(path_type=Path),
@@ -62,26 +86,39 @@ def _result_line(result) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary JSON on stdout.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes measuring sols in parallel (mission reprocessing).")
-def main(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicle, arm_path,
-         as_json, workers):
+def main(downlink_dirs, targets_path, monitor, config_path, out_dir, history_path, new_history,
+         operator, vehicle, arm_path, as_json, workers):
     """Detect the arm's fiducial in each stereo pair of a sol, compute the correction vectors,
     check them, and write the uplink command files, summary.json, report.html and the
     mission history (EPEC, paper §3, Figure 2)."""
-    run_guarded("epec-correct", lambda: _run(downlink_dirs, targets_path, config_path,
-                                             out_dir, history_path, vehicle, arm_path,
-                                             as_json, workers))
+    run_guarded("epec-correct", lambda: _run(downlink_dirs, targets_path, monitor, config_path,
+                                             out_dir, history_path, new_history, operator,
+                                             vehicle, arm_path, as_json, workers),
+                json_error=(lambda message: [{"error": message}]) if as_json else None)
 
 
-def _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicle, arm_path,
-         as_json, workers) -> int:
+def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_path, new_history,
+         operator, vehicle, arm_path, as_json, workers) -> int:
     from epec_ground.config import load_config
-    from epec_ground.errors import InputError
-    from epec_ground.history import History
-    from epec_ground.pipeline import SolFailure, SolJob, process_sols
+    from epec_ground.errors import HistoryError, InputError
+    from epec_ground.pipeline import SolFailure, SolJob, process_sols, targets_file
 
     config = load_config(config_path)
     if targets_path is not None and len(downlink_dirs) > 1:
         raise InputError("--targets names the targets of one sol; give one DOWNLINK_DIR")
+    for downlink in downlink_dirs:          # bad usage: stop before any work
+        if Path(downlink).is_dir():
+            targets_file(downlink, targets_path, monitor)
+    history_existed = os.path.lexists(history_path)
+    if Path(history_path).is_dir():
+        raise HistoryError("is a directory, not a history database", path=history_path)
+    if not history_existed and not new_history:
+        raise HistoryError("no such history database (the first sol of a mission needs "
+                           f"--new-history; {HISTORY_ENV} or --history names the mission's "
+                           "history)", path=history_path)
+    if not history_existed and not Path(history_path).parent.is_dir():
+        raise HistoryError(f"cannot create it: {Path(history_path).parent} is not a folder",
+                           path=history_path)
     if vehicle is not None and vehicle not in ("MER1", "MER2") and arm_path is None:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
     arm_source = str(arm_path) if arm_path is not None else vehicle
@@ -93,7 +130,7 @@ def _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicl
     jobs = [SolJob(downlink_dir=str(d),
                    out_dir=str(out_dir) if (single and out_dir is not None) else None,
                    targets_path=None if targets_path is None else str(targets_path),
-                   vehicle=vehicle,
+                   vehicle=vehicle, monitor=monitor,
                    out_base=str(out_dir) if (out_dir is not None and not single) else "epec-out")
             for d in downlink_dirs]
 
@@ -105,7 +142,8 @@ def _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicl
                         MofNCompleteColumn(), console=console, transient=True,
                         disable=not sys.stderr.isatty())
     results = []
-    with History.open(history_path) as history, progress:
+    history = HistoryOnFirstUse(history_path)
+    with history, progress:
         measuring = progress.add_task("measuring sols", total=len(jobs))
         finishing = progress.add_task("writing sols", total=len(jobs))
 
@@ -129,13 +167,58 @@ def _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicl
                 emit(line)
 
         results = process_sols(jobs, arm_source, config, history, workers=workers,
-                               on_measured=measured, on_finished=finished)
+                               on_measured=measured, on_finished=finished,
+                               prepared_by=operator)
 
     done = [r for r in results if not isinstance(r, SolFailure)]
-    if as_json:
-        payload = done[0].summary if (single and done) else [r.summary for r in done]
-        click.echo(to_json(payload))
+    if not done and not history_existed:
+        history.remove_if_created()
+    if as_json:   # one shape: a list with one item per downlink directory
+        click.echo(to_json([r.summary if not isinstance(r, SolFailure)
+                            else {"downlink_dir": r.downlink_dir, "error": r.message}
+                            for r in results]))
     else:
         for r in done:
             click.echo(_result_line(r))
-    return max((r.exit_code for r in results), default=2)
+    if not done:
+        return 2
+    # of several sols, one that could not be read is "left without a command" (exit 1):
+    # exit 2 would say that the run changed nothing, and the others are in the history
+    return max(min(r.exit_code, 1) if isinstance(r, SolFailure) else r.exit_code
+               for r in results)
+
+
+class HistoryOnFirstUse:
+    """The mission history, opened (and created or migrated) at the first call on it, that
+    is when the first sol is finished: a run that stops before (exit 2) leaves no trace."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._history = None
+
+    def __getattr__(self, name: str):
+        if self._history is None:
+            from epec_ground.history import History
+
+            self._history = History.open(self.path, create=True)
+        return getattr(self._history, name)
+
+    def remove_if_created(self) -> None:
+        """Remove the history this run created when nothing was recorded in it."""
+        self.close()
+        for suffix in ("", "-wal", "-shm", "-journal"):
+            try:
+                Path(f"{self.path}{suffix}").unlink(missing_ok=True)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        if self._history is not None:
+            self._history.close()
+            self._history = None
+
+    def __enter__(self) -> HistoryOnFirstUse:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

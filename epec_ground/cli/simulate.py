@@ -223,15 +223,23 @@ def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle,
                                                          "uplinks' sol + 1).")
 @click.option("--verification-truth", "verification_truth", type=click.Path(path_type=Path),
               help="Truth of the verification sol (default OUT/../truth_<sol>.yaml).")
+@click.option("--unapproved", is_flag=True,
+              help="Execute uplinks that no one approved (tests only; an uplink goes out "
+                   "only after epec-review --approve).")
 @click.option("--json", "as_json", is_flag=True, help="Print the placements as JSON.")
-def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_json):
+def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, unapproved, as_json):
     """Move the TRUE arm to uplinked joints, report the true final placement errors and
-    render the verification downlink (paper Table IV)."""
+    render the verification downlink (paper Table IV). Each uplink must be approved
+    (``epec-review --approve``) unless --unapproved, and answer the truth file (vehicle,
+    sol, target)."""
 
     def run():
         from epec_ground.sim.rover import SyntheticRover
 
         rover = SyntheticRover.from_truth(truth_path)
+        if not unapproved:
+            for uplink in uplinks:
+                _require_approval(uplink)
         result = rover.execute(uplinks, truth_path, out_dir, sol=sol,
                                verification_truth_path=verification_truth)
         rows = [p.to_dict() for p in result.placements]
@@ -261,3 +269,23 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_js
         return 0
 
     run_guarded("epec-simulate execute", run)
+
+
+def _require_approval(uplink: Path) -> None:
+    """Refuse (``InputError`` naming the file) an uplink without an intact approval of its
+    own digest beside it: the rover executes only approved commands (SPEC §5)."""
+    from epec_ground.errors import EpecError, InputError
+    from epec_ground.uplink import approval_path_for, read_approval, read_uplink
+
+    doc = read_uplink(uplink)
+    approval_path = approval_path_for(uplink)
+    if not approval_path.exists():
+        raise InputError(f"not approved (no {approval_path.name}): run epec-review --approve "
+                         "first, or give --unapproved", path=uplink)
+    try:
+        approval = read_approval(approval_path)
+    except EpecError as exc:
+        raise InputError(f"approval unusable ({exc.reason}): not executed", path=uplink) from exc
+    if approval.uplink_digest != doc.digest:
+        raise InputError(f"{approval_path.name} approves another version of the file (digest "
+                         f"{approval.uplink_digest[:19]}…): not executed", path=uplink)

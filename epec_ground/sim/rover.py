@@ -560,6 +560,7 @@ class SyntheticRover:
                 raise InputError(f"target {doc.target_id!r} is not in the truth file "
                                  f"{truth_path}", path=path)
             target = targets[doc.target_id]
+            _check_uplink_matches_truth(path, doc, truth, target, truth_path)
             joints = np.asarray(doc.command.joints_rad, float)
             true_target = np.asarray(target["true_position_m"], float)
             reached = self.true_pose(joints)[:3, 3]
@@ -599,6 +600,24 @@ class SyntheticRover:
                           {"placements": [p.to_dict() for p in placements]})
         return SolResult(sol, out_dir, truth_path, targets_path, tuple(sim_targets),
                          tuple(observations))
+
+
+#: An uplink answers a truth file's target when its designated point is the target's own.
+DESIGNATED_MATCH_M = 1e-9
+
+
+def _check_uplink_matches_truth(path, doc, truth: dict, target: dict, truth_path) -> None:
+    """Refuse an uplink of another sol, or of another place that merely shares the target
+    id (a sol-100 T1 executed against sol 698's truth moved the arm 19 cm off)."""
+    truth_sol = truth.get("sol")
+    if truth_sol is not None and int(doc.sol) != int(truth_sol):
+        raise InputError(f"uplink is for sol {doc.sol}, the truth file {truth_path} is sol "
+                         f"{truth_sol}'s", path=path)
+    offset_m = float(np.linalg.norm(np.asarray(doc.designated_position_m, float)
+                                    - np.asarray(target["designated_position_m"], float)))
+    if not offset_m <= DESIGNATED_MATCH_M:
+        raise InputError(f"uplink's designated point for {doc.target_id} is {offset_m * 1e3:.1f}"
+                         f" mm from that target in the truth file {truth_path}", path=path)
 
 
 def default_truth_path(out_dir: str | Path, sol: int) -> Path:

@@ -63,7 +63,7 @@ def test_an_internal_error_in_epec_simulate_is_exit_2(monkeypatch, tmp_path):
     uplink.write_text("x: 1\n")
     result = CliRunner().invoke(simulate.main, ["execute", str(uplink), "--truth",
                                                 str(tmp_path / "t.yaml"), "--out",
-                                                str(tmp_path / "out")])
+                                                str(tmp_path / "out"), "--unapproved"])
     assert result.exit_code == 2, result.output
     assert "epec-simulate execute: " in result.output and "Traceback" not in result.output
 

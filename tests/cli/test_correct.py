@@ -45,7 +45,9 @@ def sol(tmp_path, sol_template):
 
 
 def run(*args):
-    result = CliRunner().invoke(main, [str(a) for a in args])
+    """``epec-correct ARGS --new-history`` (each test starts its own mission; the runs
+    without ``--new-history`` are in ``test_history_and_targets_rules``)."""
+    result = CliRunner().invoke(main, [str(a) for a in args] + ["--new-history"])
     assert "Traceback" not in result.stderr, result.stderr
     return result
 
@@ -145,9 +147,9 @@ def test_bad_usage_and_unreadable_input_exit_2_with_one_line(tmp_path, sol):
 def test_monitoring_mode_without_targets_records_every_fiducial(sol, tmp_path):
     (sol / "targets.yaml").unlink()
     out, history = tmp_path / "out", tmp_path / "h.sqlite"
-    result = run(sol, "--out", out, "--history", history, "--json")
+    result = run(sol, "--out", out, "--history", history, "--json", "--monitor")
     assert result.exit_code == 0, result.stderr
-    summary = json.loads(result.stdout)
+    (summary,) = json.loads(result.stdout)
     assert summary["mode"] == "monitoring" and summary["targets"] == []
     assert len(summary["observations"]) == 3
     assert not (out / "uplink").exists() or not list((out / "uplink").iterdir())
@@ -215,6 +217,7 @@ def test_several_sols_with_workers_match_a_serial_run(sol_template, tmp_path, gi
     dirs[1].mkdir()
     for k, (_, _, joints) in enumerate(nearby_targets(3)):
         write_pair(dirs[1], PairSpec(tuple(joints), OFFSET_M), index=k, sol=699, seed=5)
+    write_targets(dirs[1], [])          # sol 699: monitoring (a targets file with no targets)
     outputs = {}
     for workers in (1, 2):
         out = tmp_path / f"out{workers}"
@@ -254,7 +257,8 @@ def test_a_directory_of_unreadable_products_names_each_and_exits_2(tmp_path):
     folder.mkdir()
     (folder / "A_L.IMG").write_bytes(b"PDS_VERSION_ID = PDS3\nRECORD_BYTES = 2048\n")
     (folder / "B_R.IMG").write_bytes(b"\x00\x01 not a label")
-    result = run(folder, "--out", tmp_path / "out", "--history", tmp_path / "h.sqlite")
+    result = run(folder, "--out", tmp_path / "out", "--history", tmp_path / "h.sqlite",
+                 "--monitor")
     assert result.exit_code == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 3
@@ -290,3 +294,116 @@ def test_a_rerun_keeps_the_approvals_of_the_uplinks_it_rewrites(sol, tmp_path):
     assert run(sol, "--out", out, "--history", history).exit_code == 0
     assert uplink.read_bytes() == before
     assert sorted((out / "uplink").glob("*.approval.yaml")) == approvals
+
+
+def run_plain(*args):
+    """``epec-correct ARGS`` exactly as given (no ``--new-history`` added)."""
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    assert "Traceback" not in result.stderr, result.stderr
+    return result
+
+
+def test_a_run_that_exits_2_creates_no_history(tmp_path, monkeypatch):
+    """``epec-correct /nonexistent`` exited 2 but created ./epec-history.sqlite, and review
+    in that folder then said GO."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("EPEC_HISTORY", raising=False)
+    for given in ([tmp_path / "nonexistent"], [tmp_path / "nonexistent", "--new-history"]):
+        result = run_plain(*given)
+        assert result.exit_code == 2
+        assert not (tmp_path / "epec-history.sqlite").exists(), given
+
+
+def test_an_unreadable_sol_leaves_an_existing_history_unchanged(sol, tmp_path):
+    history = tmp_path / "h.sqlite"
+    assert run(sol, "--out", tmp_path / "out", "--history", history).exit_code == 0
+    before = history.read_bytes() if history.exists() else None
+    with History.open(history) as h:
+        counts = dict(h.counts())
+    broken = tmp_path / "sol0699"
+    broken.mkdir()
+    (broken / "A_L.IMG").write_bytes(b"not a product")
+    write_targets(broken, [])
+    assert run_plain(broken, "--history", history, "--out", tmp_path / "o2").exit_code == 2
+    with History.open(history) as h:
+        assert dict(h.counts()) == counts
+    assert before is not None
+
+
+def test_a_new_history_needs_new_history(sol, tmp_path):
+    history = tmp_path / "mission.sqlite"
+    refused = run_plain(sol, "--out", tmp_path / "out", "--history", history)
+    assert refused.exit_code == 2
+    assert refused.stderr.count("\n") == 1
+    assert str(history) in refused.stderr and "--new-history" in refused.stderr
+    assert not history.exists() and not (tmp_path / "out").exists()
+    assert run_plain(sol, "--out", tmp_path / "out", "--history", history,
+                     "--new-history").exit_code == 0
+    assert history.is_file()
+    again = run_plain(sol, "--out", tmp_path / "out", "--history", history)   # exists now
+    assert again.exit_code == 0, again.stderr
+
+
+def test_epec_history_names_the_missions_history(sol, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    mission = tmp_path / "mission" / "history.sqlite"
+    mission.parent.mkdir()
+    monkeypatch.setenv("EPEC_HISTORY", str(mission))
+    assert run_plain(sol, "--out", tmp_path / "out", "--new-history").exit_code == 0
+    assert mission.is_file() and not (tmp_path / "epec-history.sqlite").exists()
+    assert "EPEC_HISTORY" in run_plain("--help").stdout
+
+
+def test_no_targets_file_is_exit_2_unless_monitor(sol, tmp_path):
+    """No targets file meant monitoring, silently, exit 0."""
+    (sol / "targets.yaml").unlink()
+    history = tmp_path / "h.sqlite"
+    refused = run(sol, "--out", tmp_path / "out", "--history", history)
+    assert refused.exit_code == 2
+    assert refused.stderr.strip() == (f"epec-correct: {sol / 'targets.yaml'}: no targets file: "
+                                      "give --targets FILE, or --monitor to measure the sol "
+                                      "only (no commands)")
+    assert not history.exists() and not (tmp_path / "out").exists()
+    monitored = run(sol, "--out", tmp_path / "out", "--history", history, "--monitor")
+    assert monitored.exit_code == 0, monitored.stderr
+    assert "monitoring" in monitored.stdout
+    assert not list((tmp_path / "out" / "uplink").glob("*.yaml"))
+    with History.open(history) as h:
+        assert len(h.observations("MER1")) == 3
+
+
+def test_monitor_reads_no_targets_and_refuses_targets(sol, tmp_path):
+    history = tmp_path / "h.sqlite"
+    monitored = run(sol, "--out", tmp_path / "out", "--history", history, "--monitor")
+    assert monitored.exit_code == 0 and "monitoring" in monitored.stdout
+    assert not list((tmp_path / "out" / "uplink").glob("*.yaml"))
+    both = run(sol, "--targets", sol / "targets.yaml", "--monitor", "--history", history)
+    assert both.exit_code == 2 and "--monitor" in both.stderr
+
+
+def test_operator_is_recorded_as_prepared_by(sol, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    assert run(sol, "--out", out, "--history", tmp_path / "h.sqlite",
+               "--operator", "alice").exit_code == 0
+    docs = [read_uplink(p) for p in sorted((out / "uplink").glob("*.yaml"))]
+    assert len(docs) == 3 and {d.prepared_by for d in docs} == {"alice"}
+    monkeypatch.setenv("LOGNAME", "carol")
+    monkeypatch.setenv("USER", "carol")
+    assert run(sol, "--out", out, "--history", tmp_path / "h.sqlite").exit_code == 0
+    assert read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml").prepared_by == "carol"
+
+
+def test_json_is_always_a_list_of_sols(sol, tmp_path):
+    one = run(sol, "--out", tmp_path / "out", "--history", tmp_path / "h.sqlite", "--json")
+    assert one.exit_code == 0
+    payload = json.loads(one.stdout)
+    assert isinstance(payload, list) and len(payload) == 1 and payload[0]["sol"] == 698
+    missing = run(tmp_path / "nope", "--history", tmp_path / "h.sqlite", "--json")
+    assert missing.exit_code == 2
+    (error,) = json.loads(missing.stdout)
+    assert "does not exist" in error["error"]
+    bad_config = tmp_path / "bad.yaml"
+    bad_config.write_text("checks: {max_correction_m: 30}\n")
+    usage = run(sol, "--config", bad_config, "--history", tmp_path / "h.sqlite", "--json")
+    assert usage.exit_code == 2
+    assert "did you mean millimetres" in json.loads(usage.stdout)[0]["error"]

@@ -50,7 +50,7 @@ class MissionLoop:
 
 
 def _correct(*args) -> tuple[int, str]:
-    result = CliRunner().invoke(main, [str(a) for a in args])
+    result = CliRunner().invoke(main, [str(a) for a in args] + ["--new-history"])
     assert "Traceback" not in result.stderr, result.stderr
     return result.exit_code, result.stderr
 

@@ -67,7 +67,7 @@ def test_two_processes_on_one_history_lose_no_record(tmp_path_factory):
             out = work / f"round{round_index}" / f"sol{sol}"
             procs[sol] = (out, subprocess.Popen(
                 [str(EPEC_CORRECT), str(downlinks[sol]), "--out", str(out),
-                 "--history", str(history)], cwd=work, stdout=subprocess.PIPE,
+                 "--history", str(history), "--new-history"], cwd=work, stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE, text=True, env=quiet_env()))
         written = set()
         for sol, (out, proc) in procs.items():
@@ -95,7 +95,8 @@ def test_workers_give_the_serial_results(tmp_path_factory):
     assert serial.code == 0, serial.stderr
     proc = subprocess.run([str(EPEC_CORRECT), *map(str, downlinks), "--workers", "2",
                            "--out", str(work / "parallel"), "--history",
-                           str(work / "parallel.sqlite")], cwd=work, capture_output=True,
+                           str(work / "parallel.sqlite"), "--new-history"], cwd=work,
+                          capture_output=True,
                           text=True, env=quiet_env(), timeout=300)
     parallel = Run(proc.returncode, proc.stdout, proc.stderr)
     assert_no_traceback(parallel)

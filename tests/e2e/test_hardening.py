@@ -119,14 +119,15 @@ def correct_in_process(*args) -> Run:
     would fail the test instead of being turned into an exit code by the runner)."""
     from epec_ground.cli.correct import main
 
-    result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+    result = CliRunner().invoke(main, [str(a) for a in args] + ["--new-history"],
+                                catch_exceptions=False)
     return Run(result.exit_code, result.stdout, result.stderr)
 
 
 def correct_subprocess(*args, cwd: Path, timeout_s: float = 120.0) -> Run:
     """The installed console script in a real process (what an operator runs)."""
-    proc = subprocess.run([str(EPEC_CORRECT), *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout_s, env=quiet_env())
+    proc = subprocess.run([str(EPEC_CORRECT), *map(str, args), "--new-history"], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout_s, env=quiet_env())
     return Run(proc.returncode, proc.stdout, proc.stderr)
 
 
@@ -288,7 +289,7 @@ def test_corpus_cases_through_the_console_script(mission, tmp_path):
         work = tmp_path / name
         downlink, expect = _case_downlink(mission, name, work / "downlink")
         args = [str(EPEC_CORRECT), str(downlink), "--out", str(work / "out"),
-                "--history", str(work / "history.sqlite")]
+                "--history", str(work / "history.sqlite"), "--new-history"]
         procs[name] = (subprocess.Popen(args, cwd=work, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, text=True, env=quiet_env()),
                        expect, downlink, work)
@@ -348,7 +349,7 @@ def test_output_folder_that_cannot_be_created(mission, tmp_path):
     assert run.code == 2, run.stderr
     assert_no_traceback(run)
     assert_named(run, str(blocker / "out"), "cannot write")
-    assert sols_in_history(history) == {}      # nothing recorded for outputs not written
+    assert not history.exists()        # a run that exits 2 creates no history (SPEC §4)
     assert blocker.read_text() == "x\n"
 
 
@@ -486,7 +487,7 @@ def test_pipes_and_devices_given_as_files_never_hang(mission, tmp_path):
     for name, argv in commands.items():
         argv = [*map(str, argv), "--history", str(tmp_path / f"{name}.sqlite")]
         if argv[0] == str(EPEC_CORRECT):
-            argv += ["--out", str(tmp_path / f"out-{name}")]
+            argv += ["--out", str(tmp_path / f"out-{name}"), "--new-history"]
         procs[name] = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE,
                                        stderr=subprocess.PIPE, text=True, env=quiet_env())
     for name, proc in procs.items():

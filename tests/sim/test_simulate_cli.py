@@ -76,7 +76,7 @@ def test_sol_and_execute_round_trip(tmp_path):
     uplink = write_uplink(tmp_path / "MER1_sol0050_T1.yaml", doc)
     out = tmp_path / "sol0051"
     result = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(out),
-                   "--json"])
+                   "--json", "--unapproved"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
     placement = data["targets"][0]
@@ -84,10 +84,12 @@ def test_sol_and_execute_round_trip(tmp_path):
     assert np.isclose(placement["final_error_mm"], placement["uncorrected_error_mm"])
     assert data["verification"]["sol"] == 51
     assert (out / "targets.yaml").is_file() and len(list(out.glob("*.IMG"))) == 2
-    again = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(out)])
+    again = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(out),
+                  "--unapproved"])
     assert again.exit_code == 2 and "already holds a downlink" in again.output
     other = tmp_path / "sol0051b"
-    table = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(other)])
+    table = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(other),
+                  "--unapproved"])
     assert "True placement error" in table.output and "T1" in table.output
 
 
@@ -141,3 +143,63 @@ def test_sol_names_an_unknown_conditions_preset(tmp_path):
     result = _run(["sol", "--out", str(tmp_path / "dl"), "--seed", "1", "--conditions", "fog"])
     assert result.exit_code == 2 and "fog" in result.output
     assert not (tmp_path / "dl").exists()
+
+
+def _sol_and_uplink(tmp_path, sol=50, designated_offset_m=0.0):
+    dl = tmp_path / f"sol{sol:04d}"
+    result = _run(["sol", "--out", str(dl), "--seed", "5", "--targets", "1", "--sol", str(sol),
+                   "--set", "arm1", "--json"])
+    assert result.exit_code == 0, result.output
+    truth = json.loads(result.output)["truth"]
+    rover = SyntheticRover.from_truth(truth)
+    t = yaml.safe_load(open(truth))["targets"][0]
+    designated = [t["designated_position_m"][0] - designated_offset_m,
+                  *t["designated_position_m"][1:]]
+    joints = rover.command_joints(designated, t["approach"])
+    doc = build_uplink(vehicle="MER1", sol=sol, target_id="T1", tool="MB", joints_rad=joints,
+                       position_m=designated, approach=t["approach"],
+                       designated_position_m=designated,
+                       correction_m=[0, 0, 0], source="fresh", observations=[], checks=[],
+                       software_version="test", config_sha256="0" * 64, inputs=[],
+                       prepared_by="alice")
+    return write_uplink(tmp_path / f"MER1_sol{sol:04d}_T1.yaml", doc), truth
+
+
+def test_execute_refuses_an_unapproved_uplink(tmp_path):
+    from epec_ground.uplink import read_uplink, write_approval
+
+    uplink, truth = _sol_and_uplink(tmp_path)
+    refused = _run(["execute", str(uplink), "--truth", truth, "--out", str(tmp_path / "v")])
+    assert refused.exit_code == 2
+    assert refused.output.strip() == (f"epec-simulate execute: {uplink}: not approved (no "
+                                      f"{uplink.name}.approval.yaml): run epec-review "
+                                      "--approve first, or give --unapproved")
+    assert not (tmp_path / "v").exists()
+    write_approval(uplink, read_uplink(uplink), "bob", "2026-12-15T19:00:00Z")
+    approved = _run(["execute", str(uplink), "--truth", truth, "--out", str(tmp_path / "v")])
+    assert approved.exit_code == 0, approved.output
+
+
+def test_execute_refuses_an_approval_of_another_version(tmp_path):
+    from epec_ground.uplink import read_uplink, write_approval
+
+    uplink, truth = _sol_and_uplink(tmp_path)
+    other, _ = _sol_and_uplink(tmp_path / "other", designated_offset_m=0.001)
+    write_approval(uplink, read_uplink(other), "bob", "2026-12-15T19:00:00Z")
+    refused = _run(["execute", str(uplink), "--truth", truth, "--out", str(tmp_path / "v")])
+    assert refused.exit_code == 2 and "approves another version" in refused.output
+
+
+def test_execute_refuses_an_uplink_of_another_sol_or_place(tmp_path):
+    """A sol-100 T1 executed against sol 698's truth: another place sharing the id."""
+    uplink, truth = _sol_and_uplink(tmp_path, sol=50)
+    later, later_truth = _sol_and_uplink(tmp_path / "later", sol=60)
+    wrong_sol = _run(["execute", str(uplink), "--truth", later_truth, "--out",
+                      str(tmp_path / "v1"), "--unapproved"])
+    assert wrong_sol.exit_code == 2
+    assert f"uplink is for sol 50, the truth file {later_truth} is sol 60's" in wrong_sol.output
+    moved, _ = _sol_and_uplink(tmp_path / "moved", sol=50, designated_offset_m=0.19)
+    wrong_place = _run(["execute", str(moved), "--truth", truth, "--out", str(tmp_path / "v2"),
+                        "--unapproved"])
+    assert wrong_place.exit_code == 2
+    assert "designated point for T1 is 190.0 mm from that target" in wrong_place.output
