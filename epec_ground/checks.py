@@ -78,6 +78,18 @@ DISPLAY_UNITS: dict[str, tuple[str, float]] = {
     "ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM, "ik_consistency": _MM,
     "command_point": _MM, "history_fallback": _MM, "joint_limits": _DEG, "joint_step": _DEG,
 }
+_SI_OF_DISPLAY = {"mm": "m", "deg": "rad"}
+
+
+def check_unit(name: str) -> str:
+    """The SI unit of a check's ``value`` and ``limit`` in machine files (``"m"``,
+    ``"rad"``; ``"count"`` for ``recorded_checks``; ``"1"`` for a dimensionless metric)."""
+    if name == "recorded_checks":
+        return "count"
+    display = DISPLAY_UNITS.get(name)
+    return "1" if display is None else _SI_OF_DISPLAY[display[0]]
+
+
 #: Checks that pass when the value is at least the limit (all others: at most the limit).
 _AT_LEAST_PREFIXES = ("score_", "contrast_", "joint_limits")
 

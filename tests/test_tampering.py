@@ -190,7 +190,7 @@ def test_single_byte_edits_through_the_console_script(sol_uplinks, tmp_path):
         run = Run(proc.returncode, stdout, stderr)
         assert_no_traceback(run)
         assert run.code == 1, (kind, run.stderr)
-        review = json.loads(stdout)
+        (review,) = json.loads(stdout)
         assert review["digest_intact"] is False and "digest" in review["failed"], kind
 
 

@@ -46,6 +46,29 @@ def make_console():
     return console
 
 
+HELP_SETTINGS = {"help_option_names": ["-h", "--help"]}
+
+
+def exit_status_help(*lines: str) -> str:
+    """The "Exit status" paragraph that ends every command's ``--help`` (kept as written)."""
+    return "\b\nExit status:\n" + "\n".join(f"  {line}" for line in lines)
+
+
+def command(name: str, exit_statuses: str, *, group: Any = None, **kwargs: Any):
+    """``click.command`` (or ``group.command``) with ``-h``/``--help``, ``--version`` and the
+    exit statuses at the end of ``--help``; ``name`` is the command as typed."""
+    from epec_ground import __version__
+
+    def decorate(function: Callable) -> click.Command:
+        function = click.version_option(__version__, "--version", prog_name=name,
+                                        message="%(prog)s %(version)s")(function)
+        factory = click.command if group is None else group.command
+        return factory(kwargs.pop("cmd_name", None), context_settings=HELP_SETTINGS,
+                       epilog=exit_statuses, **kwargs)(function)
+
+    return decorate
+
+
 def vehicle_name(_ctx: Any, _param: Any, value: str | None) -> str | None:
     """Click callback of ``--vehicle``: the name as products spell it (``mer1`` -> ``MER1``);
     products' INSTRUMENT_HOST_ID is read upper-cased, so ``mer1`` matched nothing."""

@@ -24,6 +24,8 @@ import click
 from epec_ground.cli._common import (
     DEFAULT_HISTORY,
     HISTORY_ENV,
+    command,
+    exit_status_help,
     operator_name,
     run_guarded,
     to_json,
@@ -54,7 +56,14 @@ def _result_line(result) -> str:
             f"{targets}{verified} -> {result.out_dir} (exit {result.exit_code})")
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+EXIT_STATUSES = exit_status_help(
+    "0  every observation accepted and every target has an uplink file",
+    "1  something rejected or left without a command (the rest is written); of several",
+    "   downlink directories, one that cannot be read",
+    "2  bad usage, or input that cannot be read at all (nothing written, history unchanged)")
+
+
+@command("epec-correct", EXIT_STATUSES)
 @click.argument("downlink_dirs", metavar="DOWNLINK_DIR...", nargs=-1, required=True,
                 type=click.Path(path_type=Path))
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path),

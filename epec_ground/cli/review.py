@@ -1,6 +1,6 @@
 """``epec-review UPLINK``: check one uplink file before it goes out (SPEC §5).
 
-    epec-review UPLINK [--against OTHER] [--history PATH] [--config FILE] [--arm ARM]
+    epec-review UPLINK... [--against OTHER] [--history PATH] [--config FILE] [--arm ARM]
                 [--approve --reviewer NAME] [--json]
 
 Prints the command, every check with its value and limit, a diff against ``--against`` (or
@@ -10,7 +10,8 @@ the last approved command for the same target), and a verdict: a red
 ``<uplink>.approval.yaml`` and records the approval in the history.
 
 Exit status: 0 all checks pass (and the approval, when asked, is written); 1 a check fails
-or the approval is refused; 2 bad usage, or a file or history that cannot be read.
+or the approval is refused; 2 bad usage, or a file or history that cannot be read; of several
+UPLINK files, the worst of them (each is reviewed; ``--json`` prints a list, one item each).
 Errors are one line on stderr, never a traceback (``EPEC_DEBUG=1`` shows internal ones).
 """
 
@@ -21,8 +22,16 @@ from pathlib import Path
 
 import click
 
-from epec_ground.checks import format_check_limit, format_check_quantity
-from epec_ground.cli._common import make_console, run_guarded, to_json
+from epec_ground.checks import check_unit, format_check_limit, format_check_quantity
+from epec_ground.cli._common import (
+    DEFAULT_HISTORY,
+    HISTORY_ENV,
+    command,
+    exit_status_help,
+    make_console,
+    run_guarded,
+    to_json,
+)
 
 NAME = "epec-review"
 
@@ -122,67 +131,101 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
         console.print(Text(f"APPROVAL REFUSED: {approval_refused}", style="bold red"))
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
-@click.argument("uplink", type=click.Path(path_type=Path))
+EXIT_STATUSES = exit_status_help(
+    "0  every check of every UPLINK passed (and each approval asked for is written)",
+    "1  a check failed or an approval was refused",
+    "2  bad usage, or a file or history that cannot be read",
+    "(several UPLINK files: the worst of them)")
+
+
+@command(NAME, EXIT_STATUSES)
+@click.argument("uplinks", metavar="UPLINK...", nargs=-1, required=True,
+                type=click.Path(path_type=Path))
 @click.option("--against", "against", type=click.Path(path_type=Path),
               help="Another uplink file to diff against (default: the last approved command "
                    "for the same target in the history).")
 @click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path("epec-history.sqlite"), show_default=True,
-              help="Mission history database.")
+              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
+              show_envvar=True, help="Mission history database.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help="Configuration YAML (check limits).")
 @click.option("--arm", "arm_source", help="Arm model: MER1, MER2 or a YAML file "
               "(default: the vehicle named in the uplink).")
-@click.option("--approve", is_flag=True, help="Approve the command when every check passes.")
+@click.option("--approve", is_flag=True, help="Approve each command whose checks all pass.")
 @click.option("--reviewer", help="Who approves (required with --approve).")
-@click.option("--json", "as_json", is_flag=True, help="Print the review as JSON.")
-def main(uplink, against, history_path, config_path, arm_source, approve, reviewer, as_json):
-    """Check one uplink file before it goes out; optionally approve it."""
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the reviews as JSON: a list, one item per UPLINK.")
+def main(uplinks, against, history_path, config_path, arm_source, approve, reviewer, as_json):
+    """Check uplink files before they go out; optionally approve them."""
+    run_guarded(NAME, lambda: _run(uplinks, against, history_path, config_path, arm_source,
+                                   approve, reviewer, as_json),
+                json_error=(lambda message: [{"error": message}]) if as_json else None)
+
+
+def _run(uplinks, against, history_path, config_path, arm_source, approve, reviewer,
+         as_json) -> int:
+    from epec_ground.config import load_config
+    from epec_ground.errors import EpecError
+    from epec_ground.history import History
+
     if approve and not (reviewer and reviewer.strip()):
         raise click.UsageError("--approve needs --reviewer NAME")
     if reviewer and not approve:
         raise click.UsageError("--reviewer is only used with --approve")
-    run_guarded(NAME, lambda: _run(uplink, against, history_path, config_path, arm_source,
-                                   approve, reviewer, as_json))
-
-
-def _run(uplink, against, history_path, config_path, arm_source, approve, reviewer,
-         as_json) -> int:
-    from epec_ground.config import load_config
-    from epec_ground.history import History
-    from epec_ground.review import approve as approve_review
-    from epec_ground.review import review_uplink
-
     config = load_config(config_path)
     history = None
     if history_path.exists():
         history = History.open(history_path, create=False)
+    console = None if as_json else make_console()
+    outputs, codes = [], []
     try:
-        result = review_uplink(uplink, config=config, arm=arm_source, history=history,
-                               against=against)
-        if history is None:
-            result = _without_history(result, history_path)
-        approval, refused = None, None
-        if approve:
-            if result.passed:
-                approval = approve_review(result, reviewer, history)
-            else:
-                refused = "checks failed: " + ", ".join(c.name for c in result.failed)
+        for uplink in uplinks:
+            try:
+                out, code = _review_one(uplink, against, history, history_path, config,
+                                        arm_source, approve, reviewer, console)
+            except EpecError as exc:
+                if len(uplinks) == 1:
+                    raise
+                click.echo(f"{NAME}: {exc}", err=True)
+                out, code = {"uplink": str(uplink), "error": f"{NAME}: {exc}"}, 2
+            outputs.append(out)
+            codes.append(code)
     finally:
         if history is not None:
             history.close()
     if as_json:
-        out = result.to_dict()
-        out["approval"] = None if approval is None else {
-            "path": str(approval.path), "digest": approval.digest,
-            "reviewer": approval.reviewer, "approved_utc": approval.approved_utc,
-            "history": str(approval.history_path)}
-        out["approval_refused"] = refused
-        click.echo(to_json(out))
-    else:
-        render(make_console(), result, approval, refused)
-    return 0 if result.passed and not refused else 1
+        click.echo(to_json(outputs))
+    return max(codes)
+
+
+def _review_one(uplink, against, history, history_path, config, arm_source, approve, reviewer,
+                console) -> tuple[dict, int]:
+    """Review (and approve) one file: its JSON item and exit status; ``console`` None for
+    ``--json``."""
+    from epec_ground.review import approve as approve_review
+    from epec_ground.review import review_uplink
+
+    result = review_uplink(uplink, config=config, arm=arm_source, history=history,
+                           against=against)
+    if history is None:
+        result = _without_history(result, history_path)
+    approval, refused = None, None
+    if approve:
+        if result.passed:
+            approval = approve_review(result, reviewer, history)
+        else:
+            refused = "checks failed: " + ", ".join(c.name for c in result.failed)
+    out = result.to_dict()
+    for check in out["checks"]:        # the unit of each value and limit (SPEC §1)
+        check["unit"] = check_unit(check["name"])
+    out["approval"] = None if approval is None else {
+        "path": str(approval.path), "digest": approval.digest,
+        "reviewer": approval.reviewer, "approved_utc": approval.approved_utc,
+        "history": str(approval.history_path)}
+    out["approval_refused"] = refused
+    if console is not None:
+        render(console, result, approval, refused)
+    return out, 0 if result.passed and not refused else 1
 
 
 def _without_history(result, history_path: Path):

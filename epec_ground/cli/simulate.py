@@ -19,14 +19,27 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded, to_json
+from epec_ground import __version__
+from epec_ground.cli._common import (
+    HELP_SETTINGS,
+    command,
+    exit_status_help,
+    make_console,
+    run_guarded,
+    to_json,
+)
 from epec_ground.sim.perturb import ERROR_KINDS
 
 _SET_NAMES = ["arm1", "arm2", "arm3", "camera1", "camera2", "camera3", "combined1",
               "combined2", "combined3"]
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+EXIT_STATUSES = exit_status_help("0  done", "2  bad usage or input that cannot be read")
+
+
+@click.group(context_settings=HELP_SETTINGS, epilog=EXIT_STATUSES)
+@click.version_option(__version__, "--version", prog_name="epec-simulate",
+                      message="%(prog)s %(version)s")
 def main():
     """The paper's simulation environment (§4.2) and a synthetic rover."""
 
@@ -42,7 +55,7 @@ def _sets_with_omissions(names, omit):
     return [without(TABLE_II[name], omit) for name in names]
 
 
-@main.command("at-target")
+@command("epec-simulate at-target", EXIT_STATUSES, group=main, cmd_name="at-target")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the draws.")
 @click.option("--members", type=click.IntRange(min=1), default=100, show_default=True,
               help="Members per error set (paper: 100).")
@@ -84,7 +97,8 @@ def at_target_command(seed, members, set_names, omit, vehicle, as_json):
         make_console().print(table)
         return 0
 
-    run_guarded("epec-simulate at-target", run)
+    run_guarded("epec-simulate at-target", run,
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -92,7 +106,7 @@ def at_target_command(seed, members, set_names, omit, vehicle, as_json):
 # ---------------------------------------------------------------------------------------------
 
 
-@main.command("locality")
+@command("epec-simulate locality", EXIT_STATUSES, group=main, cmd_name="locality")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("."),
               show_default=True, help="Folder for locality.png and locality.csv.")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -144,7 +158,8 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
         console.print(f"wrote {png} and {table}")
         return 0
 
-    run_guarded("epec-simulate locality", run)
+    run_guarded("epec-simulate locality", run,
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -152,7 +167,7 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
 # ---------------------------------------------------------------------------------------------
 
 
-@main.command("sol")
+@command("epec-simulate sol", EXIT_STATUSES, group=main, cmd_name="sol")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True,
               help="Downlink folder to write (PDS3 products and targets.yaml).")
 @click.option("--scenario", "scenario_path", type=click.Path(path_type=Path),
@@ -204,7 +219,8 @@ def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle,
                        f"{result.truth_path}")
         return 0
 
-    run_guarded("epec-simulate sol", run)
+    run_guarded("epec-simulate sol", run,
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -212,7 +228,7 @@ def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle,
 # ---------------------------------------------------------------------------------------------
 
 
-@main.command("execute")
+@command("epec-simulate execute", EXIT_STATUSES, group=main, cmd_name="execute")
 @click.argument("uplinks", metavar="UPLINK...", nargs=-1, required=True,
                 type=click.Path(path_type=Path))
 @click.option("--truth", "truth_path", type=click.Path(path_type=Path), required=True,
@@ -268,7 +284,8 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, unapp
                           f"{result.verification.truth_path}")
         return 0
 
-    run_guarded("epec-simulate execute", run)
+    run_guarded("epec-simulate execute", run,
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 def _require_approval(uplink: Path) -> None:

@@ -19,7 +19,16 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded, to_json, vehicle_name
+from epec_ground.cli._common import (
+    DEFAULT_HISTORY,
+    HISTORY_ENV,
+    command,
+    exit_status_help,
+    make_console,
+    run_guarded,
+    to_json,
+    vehicle_name,
+)
 
 NAME = "epec-trend"
 
@@ -68,10 +77,15 @@ def render(console, result, outputs, filters: str) -> None:
         console.print(f"{name.replace('_', '.')}: {path}")
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+EXIT_STATUSES = exit_status_help(
+    "0  done (drift flags are information, not failures)",
+    "2  bad usage, or a history that cannot be read")
+
+
+@command(NAME, EXIT_STATUSES)
 @click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path("epec-history.sqlite"), show_default=True,
-              help="Mission history database.")
+              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
+              show_envvar=True, help="Mission history database.")
 @click.option("--vehicle", callback=vehicle_name, help="Only this vehicle (e.g. MER1).")
 @click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol.")
 @click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol.")
@@ -83,10 +97,9 @@ def render(console, result, outputs, filters: str) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json):
     """The correction vectors over the mission: trend, vector field, drift flags."""
-    if from_sol is not None and to_sol is not None and from_sol > to_sol:
-        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     run_guarded(NAME, lambda: _run(history_path, vehicle, from_sol, to_sol, out_dir,
-                                   config_path, as_json))
+                                   config_path, as_json),
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json) -> int:
@@ -94,6 +107,8 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
     from epec_ground.history import History
     from epec_ground.trend import compute_trend, write_outputs
 
+    if from_sol is not None and to_sol is not None and from_sol > to_sol:
+        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     config = load_config(config_path)
     with History.open(history_path, create=False) as history:
         arrays = history.correction_arrays(vehicle, from_sol, to_sol)

@@ -14,12 +14,12 @@ YAML.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import click
 import numpy as np
 
+from epec_ground.cli._common import command, exit_status_help, run_guarded
 from epec_ground.config import EpecConfig, load_config, save_config
 from epec_ground.errors import EpecError, InputError
 from epec_ground.fiducial import detect_ring, pose_through_pixel
@@ -189,7 +189,13 @@ def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Gen
     return rows
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+EXIT_STATUSES = exit_status_help(
+    "0  thresholds written",
+    "1  written, but no correct detection passes them",
+    "2  bad usage or input that cannot be read")
+
+
+@command("epec-tune", EXIT_STATUSES)
 @click.argument("labels", required=False, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--synthetic", "per_kind", type=click.IntRange(min=1), default=None,
               help="Render N scenes per condition and per negative kind instead of LABELS.")
@@ -211,36 +217,40 @@ def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Gen
 def main(labels, per_kind, camera_model, right_camera_model, seed, config_path, out_path,
          max_false_positive_rate, save_labels, as_json):
     """Tune the ring-detection thresholds on LABELS (CSV/YAML) or on --synthetic scenes."""
-    try:
-        config = load_config(config_path)
-        if (labels is None) == (per_kind is None):
-            raise click.UsageError("give either LABELS or --synthetic N")
-        if per_kind is not None:
-            if camera_model is None:
-                raise click.UsageError("--synthetic needs --camera-model")
-            from camera_models import CameraModelError, load_model
+    run_guarded("epec-tune", lambda: _run(labels, per_kind, camera_model, right_camera_model,
+                                          seed, config_path, out_path, max_false_positive_rate,
+                                          save_labels, as_json),
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
-            models = []
-            for path in [camera_model] + ([right_camera_model] if right_camera_model else []):
-                try:
-                    models.append(load_model(path))
-                except CameraModelError as exc:
-                    raise InputError(str(exc), path=path) from exc
-            rows = synthetic_rows(models[0], per_kind, config, np.random.default_rng(seed),
-                                  progress=lambda k: click.echo(f"rendered {k}", err=True),
-                                  right_camera=models[1] if len(models) > 1 else None)
-            if save_labels is not None:
-                _write_csv(rows, save_labels)
-            labelled = labelled_from_rows(rows, "synthetic set")
-        else:
-            labelled = load_labelled(labels)
-        result = tune_thresholds(labelled, max_false_positive_rate)
-        save_config(apply_thresholds(config, result.thresholds), out_path)
-    except EpecError as exc:
-        click.echo(f"epec-tune: {exc}", err=True)
-        sys.exit(2)
+
+def _run(labels, per_kind, camera_model, right_camera_model, seed, config_path, out_path,
+         max_false_positive_rate, save_labels, as_json) -> int:
+    config = load_config(config_path)
+    if (labels is None) == (per_kind is None):
+        raise click.UsageError("give either LABELS or --synthetic N")
+    if per_kind is not None:
+        if camera_model is None:
+            raise click.UsageError("--synthetic needs --camera-model")
+        from camera_models import CameraModelError, load_model
+
+        models = []
+        for path in [camera_model] + ([right_camera_model] if right_camera_model else []):
+            try:
+                models.append(load_model(path))
+            except CameraModelError as exc:
+                raise InputError(str(exc), path=path) from exc
+        rows = synthetic_rows(models[0], per_kind, config, np.random.default_rng(seed),
+                              progress=lambda k: click.echo(f"rendered {k}", err=True),
+                              right_camera=models[1] if len(models) > 1 else None)
+        if save_labels is not None:
+            _write_csv(rows, save_labels)
+        labelled = labelled_from_rows(rows, "synthetic set")
+    else:
+        labelled = load_labelled(labels)
+    result = tune_thresholds(labelled, max_false_positive_rate)
+    save_config(apply_thresholds(config, result.thresholds), out_path)
     _print(result, labelled, out_path, as_json)
-    sys.exit(0 if result.true_positives > 0 else 1)
+    return 0 if result.true_positives > 0 else 1
 
 
 def _write_csv(rows: list[dict], path: Path) -> None:

@@ -91,7 +91,7 @@ def test_edited_byte_is_do_not_uplink(uplink, tmp_path):
     uplink.write_bytes(data[:i] + b"1" + data[i + 1:])
     result = run(uplink, "--json", "--history", tmp_path / "none.sqlite")
     assert result.exit_code == 1
-    out = json.loads(result.output)
+    (out,) = json.loads(result.output)
     assert out["digest_intact"] is False and "digest" in out["failed"]
     text = run(uplink, "--history", tmp_path / "none.sqlite").output
     assert "WARNING — DO NOT UPLINK" in text and "file was edited" in text
@@ -119,7 +119,7 @@ def test_joint_outside_limits_fails(tmp_path):
     joints[0] = 2.0   # MER1 joint 1 limits are +-1.75 rad
     result = run(make_uplink(tmp_path / "u.yaml", joints_rad=joints), "--json", "--history",
                  tmp_path / "none.sqlite")
-    out = json.loads(result.output)
+    (out,) = json.loads(result.output)
     assert result.exit_code == 1 and "joint_limits" in out["failed"]
 
 
@@ -149,7 +149,7 @@ def test_vicinity_against_history_excludes_own_observations(tmp_path):
                                              left="L698")])
         h.record_sol("MER1", 900, [neighbour(900, i, position, (0.0021, -0.0012, 0.0034))
                                    for i in range(10)])
-    out = json.loads(run(path, "--json", "--history", history).output)
+    (out,) = json.loads(run(path, "--json", "--history", history).output)
     vicinity = next(c for c in out["checks"] if c["name"] == "vicinity")
     assert vicinity["passed"] is False and vicinity["value"] > 0.009
     assert "median of 4 earlier corrections" in vicinity["detail"]
@@ -172,7 +172,7 @@ def test_approve_then_diff_against_last_approved(tmp_path):
 
     second = make_uplink(tmp_path / "MER1_sol0700_T1.yaml", sol=700,
                          correction_m=(0.0031, -0.0012, 0.0024), observations=("L700", "R700"))
-    out = json.loads(run(second, "--json", "--history", history).output)
+    (out,) = json.loads(run(second, "--json", "--history", history).output)
     diff = out["diff"]
     assert diff["baseline_sol"] == 698 and diff["baseline_digest"] == approval.uplink_digest
     np.testing.assert_allclose(diff["correction_change_m"], [0.001, 0.0, -0.001], atol=1e-12)
@@ -188,7 +188,7 @@ def test_diff_against_other_file_in_degrees_and_mm(tmp_path):
     base = make_uplink(tmp_path / "base.yaml", recorded=(Check("ray_gap", True, 4e-4, 3e-3),
                                                         Check("vicinity", False, 0.01, 0.004)))
     new = make_uplink(tmp_path / "new.yaml", correction_m=(0.0021, 0.0008, 0.0034))
-    out = json.loads(run(new, "--against", base, "--json", "--history",
+    (out,) = json.loads(run(new, "--against", base, "--json", "--history",
                          tmp_path / "none.sqlite").output)
     diff = out["diff"]
     np.testing.assert_allclose(diff["position_delta_m"], [0.0, 0.002, 0.0], atol=1e-12)
