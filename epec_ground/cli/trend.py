@@ -40,6 +40,8 @@ def _mm(value_m: float | None, digits: int = 2) -> str:
 
 
 def render(console, result, outputs, filters: str) -> None:
+    """The tables as people read them, each row on one line of an 80-column terminal
+    (two-line headers, lengths in mm)."""
     from rich.table import Table
     from rich.text import Text
 
@@ -47,26 +49,29 @@ def render(console, result, outputs, filters: str) -> None:
                        style="bold"))
     table = Table(title="Correction vectors per vehicle (mm)", title_justify="left",
                   show_edge=False)
-    for column in ("vehicle", "sols", "records", "mean |c|", "p95 |c|", "verified",
-                   "mean final error", "p95 final error", "drift flags"):
-        table.add_column(column, justify="left" if column == "vehicle" else "right")
+    for column in ("vehicle", "sols", "records", "mean\n|c|", "p95\n|c|", "veri-\nfied",
+                   "final\nmean", "final\np95", "drift\nflags"):
+        table.add_column(column, justify="left" if column == "vehicle" else "right",
+                         no_wrap=True)
     for v in result.vehicles:
         flags = Text(str(v.drift_flags), style="bold red" if v.drift_flags else "green")
         table.add_row(v.vehicle, f"{v.first_sol}–{v.last_sol} ({v.sols})", str(v.records),
                       _mm(v.mean_norm_m), _mm(v.p95_norm_m), str(v.verifications),
                       _mm(v.mean_final_error_m), _mm(v.p95_final_error_m), flags)
     console.print(table)
+    console.print("|c|: correction magnitude; final: verified final placement error")
     if result.drift:
         drift = Table(title=f"Drift flags ({result.method}: a sustained change of the "
                             "correction in a workspace region)", title_justify="left",
                       show_edge=False)
-        for column in ("vehicle", "region centre (m)", "axis", "since sol", "alarm sol",
-                       "shift (mm)", "noise (mm)", "CUSUM / limit", "records"):
+        for column in ("vehicle", "region centre\nx y z (m)", "axis", "since\nsol",
+                       "alarm\nsol", "shift\n(mm)", "noise\n(mm)", "CUSUM\n/ limit",
+                       "records"):
             drift.add_column(column, justify="left" if column in ("vehicle", "axis")
-                             else "right")
+                             else "right", no_wrap=True)
         for d in result.drift:
-            centre = ", ".join(f"{c:.3f}" for c in d.region_center_m)
-            drift.add_row(d.vehicle, f"[{centre}]", f"{d.direction}{d.component}",
+            centre = " ".join(f"{c:.2f}" for c in d.region_center_m)
+            drift.add_row(d.vehicle, centre, f"{d.direction}{d.component}",
                           str(d.change_sol), str(d.alarm_sol), f"{d.shift_m * 1e3:+.2f}",
                           _mm(d.noise_m), f"{d.statistic:.1f} / {d.threshold:g}",
                           str(d.records))

@@ -98,3 +98,32 @@ def test_bad_usage_and_unreadable_history(history_path, tmp_path):
     corrupt.write_bytes(b"\x00garbage" * 300)
     result = run("--history", corrupt, "--out", tmp_path)
     assert result.exit_code == 2 and result.output.count("\n") == 1
+
+
+def test_the_terminal_table_is_readable_at_80_columns(history_path, tmp_path):
+    """At 80 columns each row was folded over several lines."""
+    import io
+
+    from rich.console import Console
+
+    from epec_ground.cli.trend import render
+    from epec_ground.config import TrendConfig
+    from epec_ground.trend import compute_trend
+
+    with History.open(history_path) as history:
+        arrays = history.correction_arrays()
+        verifications = history.verifications()
+    result = compute_trend(arrays, verifications, TrendConfig())
+    assert result.drift
+    buffer = io.StringIO()
+    render(Console(file=buffer, width=80, no_color=True), result,
+           {"trend_png": tmp_path / "trend.png"}, "")
+    lines = buffer.getvalue().splitlines()
+    assert max(len(line) for line in lines) <= 80
+    for vehicle in result.vehicles:     # one line per vehicle, all of its figures on it
+        (row,) = [line for line in lines if line.lstrip().startswith(vehicle.vehicle)
+                  and f"({vehicle.sols})" in line]
+        assert f"{vehicle.first_sol}–{vehicle.last_sol}" in row
+    for flag in result.drift:           # one line per drift flag, the CUSUM on it
+        assert any(f"{flag.statistic:.1f} / {flag.threshold:g}" in line
+                   and line.lstrip().startswith(flag.vehicle) for line in lines)
