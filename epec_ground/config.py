@@ -120,6 +120,10 @@ class PairingConfig(_Section):
 
     max_clock_difference_s: float = Field(1.0, ge=0)
     association_radius_m: Length(0.005, 1.0) = 0.15
+    #: Pairs and targets are associated one to one (least total kinematic distance); when
+    #: another assignment is at most this much longer the association is ambiguous, and
+    #: neither target is commanded from it unless targets.yaml lists its observations.
+    association_margin_m: Length(0.0, 0.1) = 0.005
 
 
 class ChecksConfig(_Section):
@@ -155,6 +159,14 @@ class CorrectionConfig(_Section):
     verification_joint_tolerance_rad: Angle(1e-6, 0.1) = 0.005
 
 
+class VerificationConfig(_Section):
+    """Verification sols (paper Table IV), ``epec_ground.pipeline``: a pair imaged at an
+    uplinked command measures its final error; a new (re-correction) uplink for that
+    target is written only when the final error exceeds ``recorrect_threshold_m``."""
+
+    recorrect_threshold_m: Length(1e-5, 0.1) = 0.002
+
+
 class TrendConfig(_Section):
     """Drift flags in ``epec-trend`` (paper §5.2, Figure 16), ``epec_ground.trend``.
 
@@ -185,6 +197,7 @@ class EpecConfig(_Section):
     pairing: PairingConfig = PairingConfig()
     checks: ChecksConfig = ChecksConfig()
     correction: CorrectionConfig = CorrectionConfig()
+    verification: VerificationConfig = VerificationConfig()
     trend: TrendConfig = TrendConfig()
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)

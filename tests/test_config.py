@@ -38,6 +38,7 @@ def test_an_angle_written_in_degrees_is_named(tmp_path):
 # every metre and radian setting, with a value far outside any physical range
 _LENGTHS = [("fiducial", "inner_radius_m"), ("fiducial", "outer_radius_m"),
             ("fiducial", "face_radius_m"), ("pairing", "association_radius_m"),
+            ("pairing", "association_margin_m"), ("verification", "recorrect_threshold_m"),
             ("checks", "max_ray_gap_m"), ("checks", "max_correction_m"),
             ("checks", "vicinity_radius_m"), ("checks", "vicinity_tolerance_m"),
             ("checks", "ik_consistency_m"), ("correction", "history_fallback_radius_m"),
@@ -55,7 +56,8 @@ def test_every_length_and_angle_setting_is_bounded():
             for key in values if key.endswith(("_m", "_rad"))}
     assert keys == set(_LENGTHS) | set(_ANGLES)
     for section, key in _LENGTHS + _ANGLES:
-        for bad in (1000.0 if key.endswith("_m") else 100.0, -1e-3, 0.0):
+        zero = () if key == "association_margin_m" else (0.0,)   # a margin of 0 is valid
+        for bad in (1000.0 if key.endswith("_m") else 100.0, -1e-3, *zero):
             with pytest.raises(ValueError, match="outside the physical range"):
                 EpecConfig.model_validate({section: {key: bad}})
 

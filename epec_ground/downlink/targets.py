@@ -2,14 +2,17 @@
 
 A target is a point designated in a stereo pair (paper §3.1) with the approach the
 instrument must take. A pair belongs to a target when the target lists the pair's product
-ids under ``observations``; otherwise to the target nearest to the pair's kinematic
-fiducial position within ``pairing.association_radius_m``.
+ids under ``observations``; otherwise pairs and the targets that list none are associated
+one to one (:func:`associate_pairs`: the assignment of least total kinematic distance,
+each within ``pairing.association_radius_m``), and an association the distances cannot
+decide (another assignment within ``pairing.association_margin_m``) is named ambiguous.
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -166,3 +169,86 @@ def associate(product_ids: Sequence[str], kinematic_position_m: np.ndarray,
     distances_m = np.linalg.norm(positions_m - np.asarray(kinematic_position_m, float), axis=1)
     nearest = int(np.argmin(distances_m))
     return open_targets[nearest].id if distances_m[nearest] <= association_radius_m else None
+
+
+@dataclass(frozen=True)
+class Association:
+    """Pairs associated with targets (:func:`associate_pairs`).
+
+    ``target_ids[i]`` is the target of pair i, or None. ``ambiguous`` maps each target whose
+    association the kinematic distances cannot decide to the reason (naming the pair and
+    the other target): neither side of an ambiguity gets a command from it."""
+
+    target_ids: tuple[str | None, ...]
+    ambiguous: dict[str, str]
+
+
+def associate_pairs(pairs: Sequence[tuple[Sequence[str], np.ndarray]],
+                    targets: Sequence[Target], association_radius_m: float,
+                    association_margin_m: float) -> Association:
+    """Associate pairs ``(product_ids, kinematic_position_m)`` with targets (SPEC §3).
+
+    A target that lists a pair's product id under ``observations`` gets it, always, and
+    gets no other pair. The remaining pairs and the targets without ``observations`` are
+    assigned one to one (``scipy.optimize.linear_sum_assignment``) minimising the sum of
+    kinematic distances (pair's kinematic fiducial position to the designated point), each
+    within ``association_radius_m``; a pair left over (more pairs than targets nearby) has
+    no target. For each assigned pair the best assignment without that edge is found too:
+    when it costs at most ``association_margin_m`` more, the distances cannot tell the two
+    apart, and every target whose pair differs between them is ``ambiguous``."""
+    from scipy.optimize import linear_sum_assignment
+
+    ids: list[str | None] = [None] * len(pairs)
+    free: list[int] = []
+    for i, (product_ids, _position) in enumerate(pairs):
+        listed = next((t.id for t in targets if any(p in t.observations for p in product_ids)),
+                      None)
+        if listed is not None:
+            ids[i] = listed
+        else:
+            free.append(i)
+    open_targets = [t for t in targets if not t.observations]
+    if not free or not open_targets:
+        return Association(tuple(ids), {})
+    positions_m = np.array([t.position_m for t in open_targets], dtype=float)
+    kinematic_m = np.array([np.asarray(pairs[i][1], float).reshape(3) for i in free])
+    distance_m = np.linalg.norm(kinematic_m[:, None, :] - positions_m[None, :, :], axis=2)
+    n_pairs, n_targets = distance_m.shape
+    # Columns: the targets, then one "no target" column per pair costing the radius (so a
+    # target within the radius is always preferred); beyond the radius is forbidden.
+    forbidden = n_pairs * association_radius_m * 10.0 + 1.0
+    cost = np.full((n_pairs, n_targets + n_pairs), forbidden)
+    cost[:, :n_targets] = np.where(distance_m <= association_radius_m, distance_m, forbidden)
+    cost[np.arange(n_pairs), n_targets + np.arange(n_pairs)] = association_radius_m
+
+    def solve(matrix: np.ndarray) -> tuple[float, dict[int, int]]:
+        rows, cols = linear_sum_assignment(matrix)
+        chosen = {int(r): int(c) for r, c in zip(rows, cols) if c < n_targets}
+        return float(matrix[rows, cols].sum()), chosen
+
+    best_cost, best = solve(cost)
+    ambiguous: dict[str, str] = {}
+    for row, col in best.items():
+        without = cost.copy()
+        without[row, col] = forbidden
+        other_cost, other = solve(without)
+        alternative = other.get(row)
+        # only another target for this pair is a doubt about what it imaged (a second pair
+        # of the same target is not)
+        if alternative is None or other_cost - best_cost > association_margin_m:
+            continue
+        swapped = {open_targets[c].id for r, c in best.items() if other.get(r) != c}
+        swapped |= {open_targets[c].id for r, c in other.items() if best.get(r) != c}
+        pid = pairs[free[row]][0][0] if pairs[free[row]][0] else f"pair {free[row]}"
+        reason = (f"ambiguous association: pair {pid} is {distance_m[row, col] * 1e3:.1f} mm "
+                  f"from target {open_targets[col].id} and could as well be target "
+                  f"{open_targets[alternative].id}'s "
+                  f"({distance_m[row, alternative] * 1e3:.1f} mm) "
+                  f"(assignments within pairing.association_margin_m "
+                  f"{association_margin_m * 1e3:g} mm of each other); list the pairs under "
+                  "observations in targets.yaml")
+        for target_id in sorted(swapped):
+            ambiguous.setdefault(target_id, reason)
+    for row, col in best.items():
+        ids[free[row]] = open_targets[col].id
+    return Association(tuple(ids), ambiguous)

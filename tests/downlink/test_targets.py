@@ -74,3 +74,68 @@ def test_association_explicit_first_then_nearest_open_target(tmp_path):
     assert associate(("X", "Y"), np.array([0.95, -0.02, 0.18]), targets, 0.15) is None
     assert associate(("X", "Y"), np.array([0.0, 0.0, 0.0]), targets, 0.15) is None
     assert associate(("X", "Y"), near_t3, (), 0.15) is None
+
+
+def _row(*xs_m, listed=None):
+    """Targets along x at ``xs_m`` (the last ones may list observations)."""
+    from epec_ground.downlink.targets import Target
+
+    listed = listed or {}
+    return [Target(id=f"T{k + 1}", position_m=(0.9 + x, 0.0, 0.2),
+                   observations=listed.get(f"T{k + 1}", ())) for k, x in enumerate(xs_m)]
+
+
+def _pair(name, x_m):
+    return ((f"{name}L", f"{name}R"), np.array([0.9 + x_m, 0.0, 0.2]))
+
+
+def test_association_is_one_to_one():
+    """Nearest-target association gave T2 both pairs and T1 none (issue 12 item 5)."""
+    from epec_ground.downlink.targets import associate_pairs
+
+    targets = _row(0.0, 0.03)
+    pairs = [_pair("A", 0.017), _pair("B", 0.035)]   # A is nearer T2 (13 mm) than T1 (17 mm)
+    assert [associate(p, k, targets, 0.15) for p, k in pairs] == ["T2", "T2"]   # the old way
+    result = associate_pairs(pairs, targets, 0.15, 0.005)
+    assert result.target_ids == ("T1", "T2") and result.ambiguous == {}
+
+
+def test_eight_targets_from_a_stand_off_each_get_their_pair():
+    from epec_ground.downlink.targets import associate_pairs
+
+    rng = np.random.default_rng(3)
+    xs = np.arange(8) * 0.03
+    targets = _row(*xs)
+    # imaged 3 cm behind each target (the stand-off) with ~1 cm of kinematic error in x
+    pairs = [((f"P{k}L", f"P{k}R"), np.array([0.9 + x + rng.uniform(-0.012, 0.012), 0.0,
+                                              0.2 - 0.03])) for k, x in enumerate(xs)]
+    result = associate_pairs(pairs, targets, 0.15, 0.001)
+    assert result.target_ids == tuple(t.id for t in targets)
+
+
+def test_an_ambiguous_association_names_both_targets():
+    from epec_ground.downlink.targets import associate_pairs
+
+    targets = _row(0.0, 0.03)
+    result = associate_pairs([_pair("A", 0.014)], targets, 0.15, 0.005)   # 14 mm vs 16 mm
+    assert set(result.ambiguous) == {"T1", "T2"}
+    reason = result.ambiguous["T1"]
+    assert reason.startswith("ambiguous association: pair AL is 14.0 mm from target T1 and "
+                             "could as well be target T2's (16.0 mm)")
+    assert "observations in targets.yaml" in reason
+    # beyond the margin it is decided
+    assert associate_pairs([_pair("A", 0.005)], targets, 0.15, 0.005).ambiguous == {}
+    # two pairs of one target are no doubt about which target they imaged
+    two = associate_pairs([_pair("A", 0.001), _pair("B", 0.002)], _row(0.0), 0.15, 0.005)
+    assert two.target_ids == ("T1", None) and two.ambiguous == {}
+
+
+def test_explicit_observations_always_win():
+    from epec_ground.downlink.targets import associate_pairs
+
+    targets = _row(0.0, 0.03, listed={"T2": ("AL",)})
+    pairs = [_pair("A", 0.0), _pair("B", 0.029)]      # A sits on T1 but T2 lists it
+    result = associate_pairs(pairs, targets, 0.15, 0.005)
+    assert result.target_ids == ("T2", "T1") and result.ambiguous == {}
+    far = associate_pairs([_pair("C", 0.5)], targets, 0.15, 0.005)
+    assert far.target_ids == (None,)
