@@ -84,7 +84,7 @@ class DriftFlag:
                 "records": self.records, "baseline_m": self.baseline_m,
                 "noise_m": self.noise_m, "change_sol": self.change_sol,
                 "alarm_sol": self.alarm_sol, "shift_m": self.shift_m,
-                "statistic": self.statistic, "threshold": self.threshold}
+                "statistic_sigmas": self.statistic, "threshold_sigmas": self.threshold}
 
 
 @dataclass(frozen=True)
@@ -350,11 +350,21 @@ def _figure_bytes(fig) -> bytes:
     return buffer.getvalue()
 
 
+def gap_broken(sols: Sequence[int], values: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """``sols`` and ``values`` with a NaN between two sols that are not consecutive, so a
+    plotted line stops at a sol without data instead of drawing across it."""
+    sols = np.asarray(sols, dtype=float)
+    values = np.asarray(values, dtype=float)
+    gaps = np.flatnonzero(np.diff(sols) > 1) + 1
+    return np.insert(sols, gaps, np.nan), np.insert(values, gaps, np.nan)
+
+
 def plot_trend(result: TrendResult, arrays: CorrectionArrays,
                verifications: Sequence[VerificationRecord], path: str | Path) -> Path:
     """``trend.png`` (paper Figure 16): per vehicle, |correction| of every record with the
     per-sol mean and 95th percentile and the verification errors, above the per-sol mean
-    x/y/z components; drift alarms as vertical lines."""
+    x/y/z components; drift alarms as vertical lines. The per-sol lines are broken at sols
+    without data (``gap_broken``), with a marker on each sol that has some."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -377,13 +387,14 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
             ax_norm.plot(arrays.sol[mine], np.linalg.norm(arrays.correction_m[mine], axis=1)
                          * 1e3, ".", ms=2.5, color="0.55", alpha=0.6, rasterized=True,
                          label="each observation")
-            sol_axis = np.array([s.sol for s in stats])
-            ax_norm.plot(sol_axis, [s.mean_norm_m * 1e3 for s in stats], "-", color="C0",
-                         lw=1.4, label="mean per sol")
-            ax_norm.plot(sol_axis, [s.p95_norm_m * 1e3 for s in stats], "--", color="C1",
-                         lw=1.0, label="95th percentile per sol")
+            sol_axis = [s.sol for s in stats]
+            ax_norm.plot(*gap_broken(sol_axis, [s.mean_norm_m * 1e3 for s in stats]), "-",
+                         marker=".", ms=3, color="C0", lw=1.4, label="mean per sol")
+            ax_norm.plot(*gap_broken(sol_axis, [s.p95_norm_m * 1e3 for s in stats]), "--",
+                         color="C1", lw=1.0, label="95th percentile per sol")
             for axis, color in zip(range(3), ("C3", "C2", "C4")):
-                ax_comp.plot(sol_axis, [s.mean_correction_m[axis] * 1e3 for s in stats], "-",
+                ax_comp.plot(*gap_broken(sol_axis, [s.mean_correction_m[axis] * 1e3
+                                                    for s in stats]), "-", marker=".", ms=3,
                              color=color, lw=1.2, label=f"{AXES[axis]} (mean per sol)")
             ax_comp.axhline(0.0, color="0.3", lw=0.6)
         errs = [v for v in verifications if v.vehicle == vehicle]
@@ -417,21 +428,24 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
 
 
 def field_vectors(arrays: CorrectionArrays, vehicle: str, plane: tuple[int, int],
-                  max_arrows: int = FIELD_MAX_ARROWS) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Anchors (vision positions, (N, 3)) and vectors (corrections, (N, 3)) of one vehicle's
-    field as seen in ``plane`` (two axis indices). Above ``max_arrows`` records, the mean
-    per ``FIELD_CELL_M`` square of the plane instead (third value True), so each view shows
-    one arrow per cell rather than a stack of them."""
+                  max_arrows: int = FIELD_MAX_ARROWS
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Anchors (vision positions, (N, 3)), vectors (corrections, (N, 3)) and sols (N,) of
+    one vehicle's field as seen in ``plane`` (two axis indices). Above ``max_arrows``
+    records, the mean per ``FIELD_CELL_M`` square of the plane instead (mean sol; fourth
+    value True), so each view shows one arrow per cell rather than a stack of them."""
     mine = arrays.vehicle == vehicle
     anchors, vectors = arrays.vision_position_m[mine], arrays.correction_m[mine]
+    sols = arrays.sol[mine].astype(float)
     if anchors.shape[0] <= max_arrows:
-        return anchors, vectors, False
+        return anchors, vectors, sols, False
     cells = np.floor(anchors[:, list(plane)] / FIELD_CELL_M).astype(np.int64)
     _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
     mean_anchor = np.stack([np.bincount(inverse, anchors[:, i]) for i in range(3)], 1)
     mean_vector = np.stack([np.bincount(inverse, vectors[:, i]) for i in range(3)], 1)
-    return mean_anchor / counts[:, None], mean_vector / counts[:, None], True
+    mean_sol = np.bincount(inverse, sols) / counts
+    return mean_anchor / counts[:, None], mean_vector / counts[:, None], mean_sol, True
 
 
 def _nice(value: float) -> float:
@@ -447,11 +461,13 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
     """``field.png`` (paper Figure 11): the correction vectors over the workspace, anchored
     at the vision position and pointing to the kinematic one (towards the commanded target),
     in a top view (x-y) and a side view (x-z, +z down drawn downwards); arrows magnified by
-    a stated factor, coloured by |correction|, with a scale key."""
+    a stated factor, coloured by sol (one colour scale for every panel: a change of the
+    field over the mission shows as a change of colour), with a scale key."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     vehicles = list(vehicles) or ["(none)"]
     fig, axes = plt.subplots(len(vehicles), 2, figsize=(12, 5.2 * len(vehicles)),
@@ -460,15 +476,17 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
     typical_m = (float(np.percentile(np.linalg.norm(arrays.correction_m, axis=1), 90))
                  if len(arrays) else 1e-3) or 1e-3
     key_mm = _nice(typical_m * 1e3)
-    colour_top_mm = (float(np.percentile(np.linalg.norm(arrays.correction_m, axis=1), 99))
-                     * 1e3 if len(arrays) else 1.0)
+    sol_range = ((float(np.min(arrays.sol)), float(np.max(arrays.sol))) if len(arrays)
+                 else (0.0, 1.0))
+    if sol_range[0] == sol_range[1]:
+        sol_range = (sol_range[0] - 0.5, sol_range[1] + 0.5)
     magnify: float | None = None     # set by the first panel with arrows
     for row, vehicle in enumerate(vehicles):
         n_records = int(np.sum(arrays.vehicle == vehicle))
         for col, (i, j, name) in enumerate(((0, 1, "top view (x–y)"),
                                             (0, 2, "side view (x–z)"))):
             ax = axes[row, col]
-            anchors, vectors, aggregated = field_vectors(arrays, vehicle, (i, j))
+            anchors, vectors, sols, aggregated = field_vectors(arrays, vehicle, (i, j))
             label = f"{vehicle}: correction vector field, {name}"
             label += (f"\nmean per {FIELD_CELL_M * 100:.0f} cm square of {n_records} records"
                       if aggregated else f"\n{n_records} records")
@@ -482,12 +500,11 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
                 spacing_m = (FIELD_CELL_M if aggregated
                              else extent / math.sqrt(anchors.shape[0]))
                 magnify = _nice(0.9 * spacing_m / typical_m)
-            norms_mm = np.linalg.norm(vectors, axis=1) * 1e3
             quiver = ax.quiver(anchors[:, i], anchors[:, j], vectors[:, i] * magnify,
-                               vectors[:, j] * magnify, norms_mm, angles="xy",
+                               vectors[:, j] * magnify, sols, angles="xy",
                                scale_units="xy", scale=1.0, cmap="viridis", width=0.0045,
                                headwidth=3.5, headlength=4.0)
-            quiver.set_clim(0.0, colour_top_mm)   # one colour scale for every panel
+            quiver.set_clim(*sol_range)   # one colour scale for every panel
             # quiver leaves the arrow heads out of the data limits: add them, so no arrow
             # is cut at the edge of the panel
             heads = anchors[:, [i, j]] + vectors[:, [i, j]] * magnify
@@ -503,7 +520,8 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
             ax.set_aspect("equal", adjustable="datalim")
             ax.margins(0.08)
             ax.grid(True, alpha=0.3)
-            fig.colorbar(quiver, ax=ax, shrink=0.8, label="|correction| (mm)")
+            fig.colorbar(quiver, ax=ax, shrink=0.8, ticks=MaxNLocator(integer=True),
+                         label="mean sol of the square" if aggregated else "sol")
     fig.suptitle("Arrows start at the vision position and point to the kinematic position "
                  "(towards the commanded target)", fontsize=9, y=0.995)
     fig.subplots_adjust(left=0.07, right=0.97, top=1 - 0.75 / fig.get_figheight(),

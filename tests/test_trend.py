@@ -193,3 +193,59 @@ def test_field_arrows_and_sol_ticks_stay_inside_their_panels(tmp_path, monkeypat
     plot_trend(result, arrays, [], tmp_path / "trend.png")
     ticks = np.concatenate([t for _x, _y, t, _q in drawn[-1]])
     assert np.all(ticks == np.round(ticks))
+
+
+def _capture_figures(monkeypatch):
+    import epec_ground.trend as trend
+
+    figures = []
+    original = trend._figure_bytes
+
+    def capture(fig):
+        figures.append(fig)
+        return original(fig)
+
+    monkeypatch.setattr(trend, "_figure_bytes", capture)
+    return figures
+
+
+def test_no_line_is_drawn_across_sols_without_data(tmp_path, monkeypatch):
+    """trend.png joined sol 100 to sol 698 with a straight line as if measured between."""
+    from epec_ground.trend import gap_broken
+
+    x, y = gap_broken([100, 101, 698, 699, 701], [1.0, 2.0, 3.0, 4.0, 5.0])
+    assert np.array_equal(np.isnan(x), [False, False, True, False, False, True, False])
+    assert np.array_equal(x[~np.isnan(x)], [100, 101, 698, 699, 701])
+    figures = _capture_figures(monkeypatch)
+    sols = np.repeat([100, 101, 698, 699], 3)
+    rng = np.random.default_rng(1)
+    corrections = rng.normal(0.005, 0.001, (sols.size, 3))
+    arrays = CorrectionArrays(np.array(["MER1"] * sols.size), sols,
+                              np.zeros((sols.size, 3)) + 0.9, np.zeros((sols.size, 3)) + 0.9,
+                              corrections)
+    plot_trend(compute_trend(arrays, [], TrendConfig()), arrays, [], tmp_path / "trend.png")
+    lines = [line for ax in figures[-1].axes for line in ax.get_lines()
+             if line.get_linestyle() in ("-", "--") and len(line.get_xdata()) > 2]
+    assert len(lines) == 5      # mean, p95, x, y, z
+    for line in lines:
+        xs = np.asarray(line.get_xdata(), dtype=float)
+        between = np.flatnonzero((xs > 101) & (xs < 698))
+        assert between.size == 0
+        nan_at = np.flatnonzero(np.isnan(xs))
+        assert nan_at.size == 1 and xs[nan_at[0] - 1] == 101 and xs[nan_at[0] + 1] == 698
+
+
+def test_the_field_is_coloured_by_sol(tmp_path, monkeypatch):
+    figures = _capture_figures(monkeypatch)
+    anchors_m = np.array([[0.86, 0.09, 0.10], [0.99, -0.19, 0.02], [1.01, 0.08, 0.04]])
+    corrections_m = np.full((3, 3), 0.01)
+    arrays = CorrectionArrays(np.array(["MER1"] * 3), np.array([100, 400, 701]),
+                              anchors_m + corrections_m, anchors_m, corrections_m)
+    plot_field(arrays, ["MER1"], tmp_path / "field.png")
+    quivers = [c for ax in figures[-1].axes for c in ax.collections if hasattr(c, "U")]
+    assert len(quivers) == 2
+    for quiver in quivers:
+        assert np.array_equal(quiver.get_array(), [100, 400, 701])
+        assert quiver.get_clim() == (100, 701)
+    labels = {ax.get_ylabel() for ax in figures[-1].axes}
+    assert "sol" in labels

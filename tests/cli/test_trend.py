@@ -78,6 +78,8 @@ def test_json_figures_and_drift(history_path, tmp_path):
     assert flags and all(d["component"] == "z" and d["direction"] == "+" for d in flags)
     assert 25 <= min(d["change_sol"] for d in flags) <= 30
     assert flags[0]["shift_m"] == pytest.approx(0.005, abs=0.001)
+    # units in keys: the CUSUM and its decision interval are in noise sigmas
+    assert flags[0]["statistic_sigmas"] > flags[0]["threshold_sigmas"] > 0
     assert out["config"]["method"] == "cusum"
 
 
