@@ -3,7 +3,28 @@ into an exit code (DESIGN.md, conventions)."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+#: A path longer than this is shown with its middle elided ("a/b/.../y/z"): one line stays
+#: readable when a path is absurdly long (over the system's 4096-byte limit, say).
+MAX_SHOWN_PATH_CHARS = 240
+
+
+def display_path(path: str | Path) -> str:
+    """A path as one line of a message can show it: control characters (DEL, newline...)
+    and bytes that are not text in this locale (``surrogateescape``) escaped, and an overlong
+    path shortened in the middle with its length in bytes."""
+    text = str(path)
+    if not text.isprintable():
+        text = "".join(c if c.isprintable() else
+                       (f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF
+                        else c.encode("unicode_escape").decode("ascii")) for c in text)
+    if len(text) > MAX_SHOWN_PATH_CHARS:
+        size = len(os.fsencode(str(path))) if isinstance(path, str | Path) else len(text)
+        half = MAX_SHOWN_PATH_CHARS // 2
+        text = f"{text[:half]}...{text[-half:]} ({size} bytes)"
+    return text
 
 
 class EpecError(Exception):
@@ -15,7 +36,7 @@ class EpecError(Exception):
     def __init__(self, message: str, *, path: str | Path | None = None):
         self.path = str(path) if path is not None else None
         self.reason = message
-        super().__init__(f"{self.path}: {message}" if self.path else message)
+        super().__init__(f"{display_path(self.path)}: {message}" if self.path else message)
 
 
 class InputError(EpecError):

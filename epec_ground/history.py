@@ -26,7 +26,10 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 import sqlite3
+import time
+import urllib.parse
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -36,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from epec_ground.errors import HistoryError
+from epec_ground.fileio import path_text, regular_file_stat
 
 DEFAULT_TIMEOUT_S = 5.0
 GRID_CELL_M = 0.05
@@ -96,7 +100,7 @@ class UplinkRecord:
         if not d.get("digest"):
             raise HistoryError(f"uplink {path} has no digest to record it by")
         return cls(vehicle=d["vehicle"], sol=int(d["sol"]), target_id=d["target_id"],
-                   path=str(path), digest=d["digest"], tool=d["tool"],
+                   path=path_text(path), digest=d["digest"], tool=d["tool"],
                    joints_rad=_floats(d["command"]["joints_rad"], 5, "joints_rad"),
                    position_m=_floats(d["command"]["position_m"], 3, "position_m"),
                    approach=_floats(d["command"]["approach"], 3, "approach"),
@@ -362,11 +366,41 @@ def cell_key(position_m: Sequence[float]) -> int:
     return pack_cell(*grid_cell(position_m))
 
 
-def _describe(exc: sqlite3.Error, timeout_s: float) -> str:
+def _rollback(conn: sqlite3.Connection) -> None:
+    """Roll back the open transaction, if SQLite has not already (it does by itself on a
+    full disk; a second ROLLBACK would then hide the real error behind "no transaction")."""
+    if conn.in_transaction:
+        conn.execute("ROLLBACK")
+
+
+def _retry_while_busy(action: Callable[[], Any], timeout_s: float) -> Any:
+    """``action()``, retried while SQLite says the database is busy or locked, for up to
+    ``timeout_s`` in all. Some steps (``PRAGMA journal_mode = WAL`` while another process
+    creates the same database) fail at once without calling SQLite's busy handler."""
+    deadline = time.monotonic() + timeout_s
+    delay_s = 0.002
+    while True:
+        try:
+            return action()
+        except sqlite3.OperationalError as exc:
+            lowered = str(exc).lower()
+            if ("locked" not in lowered and "busy" not in lowered) \
+                    or time.monotonic() + delay_s > deadline:
+                raise
+        time.sleep(delay_s)
+        delay_s = min(2 * delay_s, 0.05)
+
+
+def _describe(exc: sqlite3.Error, timeout_s: float, step: str | None = None) -> str:
     text = str(exc)
     lowered = text.lower()
+    at = f" while {step}" if step else ""
     if "locked" in lowered or "busy" in lowered:
-        return f"database is locked by another process (waited {timeout_s:g} s)"
+        return f"database is locked by another process{at} (waited {timeout_s:g} s)"
+    if "disk is full" in lowered or "disk full" in lowered:
+        return f"no space left on the device{at} (the history was not changed)"
+    if "readonly" in lowered or "read-only" in lowered or "unable to open" in lowered:
+        return f"cannot write the history{at}: {text}"
     if "not a database" in lowered or "malformed" in lowered or "corrupt" in lowered:
         return f"corrupt or not an SQLite database ({text})"
     if "no such module" in lowered:
@@ -457,35 +491,93 @@ class History:
     # -- opening and migrating
 
     @classmethod
-    def open(cls, path: str | Path, *, create: bool = True,
+    def open(cls, path: str | Path, *, create: bool = True, read_only: bool = False,
              timeout_s: float = DEFAULT_TIMEOUT_S, spatial_index: str = "grid") -> History:
         """Open (and create or migrate) the history at ``path``.
 
-        ``create=False`` refuses a missing file instead of creating it; ``spatial_index``
-        ("grid" or "rtree") only matters when migration 2 runs on this database.
-        Raises ``HistoryError`` (one line, naming the file) for a corrupt file, a database
-        locked past ``timeout_s``, or a schema newer than this software."""
+        ``create=False`` refuses a missing file instead of creating it; ``read_only=True``
+        (``epec-review`` without ``--approve``, ``epec-trend``) opens an existing history
+        with SQLite's ``mode=ro`` and never writes, so a history in a read-only folder can be
+        read; ``spatial_index`` ("grid" or "rtree") only matters when migration 2 runs.
+        Raises ``HistoryError`` (one line, naming the file and the step that failed) for a
+        corrupt file, a database locked past ``timeout_s``, or a schema newer than this
+        software."""
         path = Path(path)
-        if not create and not path.exists():
+        if (not create or read_only) and not path.exists():
             raise HistoryError("no such history database", path=path)
         if path.exists() and path.is_dir():
             raise HistoryError("is a directory, not a history database", path=path)
+        if path.exists():
+            regular_file_stat(path, what="history database", error=HistoryError)
+        if read_only:
+            return cls._open_read_only(path, timeout_s)
+        step = "opening the database"
         try:
             conn = sqlite3.connect(str(path), timeout=timeout_s, isolation_level=None)
         except sqlite3.Error as exc:
-            raise HistoryError(_describe(exc, timeout_s), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
         try:
             conn.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
-            conn.execute("PRAGMA journal_mode = WAL")
+            step = "switching to the WAL journal"
+            _retry_while_busy(lambda: conn.execute("PRAGMA journal_mode = WAL").fetchone(),
+                              timeout_s)
+            step = "setting synchronous = NORMAL"
             conn.execute("PRAGMA synchronous = NORMAL")
+            step = "checking the schema version"
             cls._migrate(conn, path, spatial_index)
+            step = "reading the spatial index setting"
             row = conn.execute(
                 "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
         except sqlite3.Error as exc:
             conn.close()
-            raise HistoryError(_describe(exc, timeout_s), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
         except HistoryError:
             conn.close()
+            raise
+        return cls(conn, path, timeout_s, row[0])
+
+    @classmethod
+    def _open_read_only(cls, path: Path, timeout_s: float) -> History:
+        """``mode=ro``; in a folder where SQLite cannot create the ``-shm`` index that WAL
+        readers share, and with no ``-wal`` file holding unmerged transactions, the file is
+        read as ``immutable`` (no writer can be using it: it could not make its -shm either)."""
+        uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
+        wal = Path(f"{path}-wal")
+        step = "opening the database read-only"
+        conn = None
+        try:
+            try:
+                conn = sqlite3.connect(uri, uri=True, timeout=timeout_s, isolation_level=None)
+                conn.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
+                version = cls.schema_version(conn)
+            except sqlite3.OperationalError:
+                if conn is not None:
+                    conn.close()
+                    conn = None
+                if os.access(path.parent, os.W_OK) or (wal.exists() and wal.stat().st_size):
+                    raise
+                step = "opening the database read-only (immutable: read-only folder)"
+                conn = sqlite3.connect(uri + "&immutable=1", uri=True, timeout=timeout_s,
+                                       isolation_level=None)
+                version = cls.schema_version(conn)
+            latest = MIGRATIONS[-1].version
+            if version != latest:
+                newer = version > latest
+                raise HistoryError(
+                    f"schema version {version} is {'newer' if newer else 'older'} than this "
+                    f"software knows ({latest}); "
+                    + ("upgrade epec-ground" if newer else "run epec-correct on it once to "
+                       "migrate it (it is opened read-only here)"), path=path)
+            step = "reading the spatial index setting"
+            row = conn.execute(
+                "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
+        except sqlite3.Error as exc:
+            if conn is not None:
+                conn.close()
+            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
+        except HistoryError:
+            if conn is not None:
+                conn.close()
             raise
         return cls(conn, path, timeout_s, row[0])
 
@@ -530,7 +622,7 @@ class History:
                              (migration.version, migration.description, _now_utc()))
             conn.execute("COMMIT")
         except BaseException:
-            conn.execute("ROLLBACK")
+            _rollback(conn)
             raise
 
     def close(self) -> None:
@@ -593,7 +685,7 @@ class History:
                     row)
             conn.execute("COMMIT")
         except BaseException:
-            conn.execute("ROLLBACK")
+            _rollback(conn)
             raise
 
     def _observation_row(self, o: ObservationRecord, vehicle: str, sol: int) -> tuple:
@@ -683,7 +775,7 @@ class History:
                 (digest, reviewer, approved_utc, str(approval_path)))
             conn.execute("COMMIT")
         except BaseException:
-            conn.execute("ROLLBACK")
+            _rollback(conn)
             raise
 
     # -- reading

@@ -50,7 +50,17 @@ from epec_ground.epec import (
     verify,
 )
 from epec_ground.errors import EpecError, InputError
-from epec_ground.fileio import atomic_write_text, sha256_file
+from epec_ground.fileio import (
+    atomic_write_text,
+    folder_lock,
+    name_as_text,
+    path_text,
+    read_manifest,
+    refuse_symlinked_folders,
+    remove_own_files,
+    sha256_file,
+    write_manifest,
+)
 
 TARGETS_FILE = "targets.yaml"
 
@@ -96,6 +106,10 @@ class UnreadableSolError(InputError):
         self.problems = list(problems)
 
 
+#: The folders a sol's outputs go to under its output folder (never symbolic links).
+OUTPUT_SUBFOLDERS = ("uplink", "pictures")
+
+
 def default_out_dir(vehicle: str, sol: int, base: str | Path = "epec-out") -> Path:
     """``./epec-out/<vehicle>/sol<NNNN>/`` (SPEC §4)."""
     return Path(base) / vehicle / f"sol{int(sol):04d}"
@@ -132,6 +146,11 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
         what = ("is a broken link" if downlink.is_symlink() and not downlink.exists()
                 else "is not a directory" if downlink.exists() else "does not exist")
         raise InputError(f"downlink directory {what}", path=downlink)
+    for named, what in ((downlink, "downlink directory"), (targets_path, "targets file")):
+        if named is not None and name_as_text(Path(named).resolve().name) is None:
+            raise InputError(f"{what} name is not printable UTF-8 text (a control character "
+                             "or a byte that is not UTF-8); an uplink could not record it: "
+                             "rename it", path=named)
     products, problems = scan_downlink(downlink)
     problems = list(problems)
     if vehicle is not None:
@@ -164,6 +183,7 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
 
     arm = _resolve_arm(arm_source, sol_vehicle, load_arm)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
+    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
     pairs, pairing_problems = pair_products(products, config.pairing)
     problems += pairing_problems
 
@@ -298,8 +318,8 @@ def _input_path(downlink_dir: str, path: str) -> str:
     try:
         rel = p.resolve().relative_to(d.resolve())
     except ValueError:
-        return p.name
-    return f"{d.resolve().name}/{rel.as_posix()}"
+        return name_as_text(p.name) or p.name
+    return f"{name_as_text(d.resolve().name)}/{name_as_text(rel.as_posix()) or rel.as_posix()}"
 
 
 def _vicinity(history, m: Measurement, config: EpecConfig) -> Check:
@@ -459,16 +479,19 @@ def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig, history
         mode=mode)
     summary = build_summary(result, sm)
     result = dataclasses.replace(result, summary=summary)
-    if history is not None:
-        _record(history, result, sm, uplink_records)
-    for path, doc in docs:
-        write_uplink(path, doc)
-    _remove_stale_uplinks(out / "uplink", sm.vehicle, sm.sol, written)
-    atomic_write_text(result.summary_path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    if report:
-        from epec_ground.report.html import write_report
+    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
+    with folder_lock(out):        # one run at a time finishes a sol in this folder
+        if history is not None:
+            _record(history, result, sm, uplink_records)
+        for path, doc in docs:
+            write_uplink(path, doc)
+        _remove_stale_uplinks(out, sm.vehicle, sm.sol, written)
+        atomic_write_text(result.summary_path,
+                          json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        if report:
+            from epec_ground.report.html import write_report
 
-        write_report(result.report_path, result, config)
+            write_report(result.report_path, result, config)
     return result
 
 
@@ -517,18 +540,22 @@ def _inputs(sm: SolMeasurements, obs: Observation | None) -> list[dict[str, str]
     return inputs
 
 
-def _remove_stale_uplinks(folder: Path, vehicle: str, sol: int, keep: Iterable[Path]) -> None:
-    """Delete this sol's uplink files left by an earlier run that this run did not write
-    (a target now rejected must not keep an old command beside the new report)."""
-    if not folder.is_dir():
-        return
-    keep_names = {Path(p).name for p in keep}
-    for old in folder.glob(f"{vehicle}_sol{int(sol):04d}_*.yaml"):
-        if old.name not in keep_names and not old.name.endswith(".approval.yaml"):
-            try:
-                old.unlink()
-            except OSError:
-                pass
+def _remove_stale_uplinks(out: Path, vehicle: str, sol: int, keep: Iterable[Path]) -> None:
+    """Delete this sol's uplink files an earlier run wrote that this run did not (a target
+    now rejected must not keep an old command beside the new report), and record the ones
+    written now in the folder's manifest. Only files the manifest lists, still holding the
+    bytes the tool wrote, are deleted: a file someone else put in ``uplink/`` stays."""
+    keep_names = {f"uplink/{Path(p).name}" for p in keep}
+    manifest = read_manifest(out)
+    prefix = f"uplink/{vehicle}_sol{int(sol):04d}_"
+    stale = [name for name in manifest if name.startswith(prefix) and name not in keep_names
+             and not name.endswith(".approval.yaml")]
+    removed = set(remove_own_files(out, stale))
+    files = {name: digest for name, digest in manifest.items()
+             if name not in removed and (out / name).is_file()}
+    files.update({name: sha256_file(out / name) for name in keep_names})
+    if files != manifest:
+        write_manifest(out, files)
 
 
 def _floats(values) -> list[float] | None:
@@ -655,7 +682,7 @@ def _record(history, result: SolResult, sm: SolMeasurements, uplinks: list) -> N
             score_right=_det_value(m.detection_right, "score"),
             contrast_left=_det_value(m.detection_left, "contrast"),
             contrast_right=_det_value(m.detection_right, "contrast"),
-            source_dir=str(Path(sm.downlink_dir).resolve())))
+            source_dir=path_text(Path(sm.downlink_dir).resolve())))
     verifications = [VerificationRecord(
         vehicle=v.vehicle, sol=v.sol, target_id=v.target_id, uplink_digest=v.uplink_digest,
         designated_position_m=vec(v.designated_position_m),

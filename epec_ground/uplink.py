@@ -58,7 +58,7 @@ from pydantic import (
 )
 
 from epec_ground.errors import InputError, TamperError
-from epec_ground.fileio import atomic_write_bytes
+from epec_ground.fileio import atomic_write_bytes, read_bounded
 from epec_ground.yamlio import first_validation_problem, yaml_error_tail
 
 UPLINK_SCHEMA = "epec-uplink/1"
@@ -315,7 +315,11 @@ def _content_bytes(model: UplinkDocument) -> bytes:
     mapping = _canonical_mapping(model, with_digest=False)
     text = emit_yaml(mapping)
     # The emitter checks itself: YAML must read back exactly the values it wrote.
-    if yaml.safe_load(text) != mapping:
+    try:
+        same = yaml.safe_load(text) == mapping
+    except yaml.YAMLError:
+        same = False
+    if not same:
         raise InputError("uplink content cannot be written losslessly as YAML "
                          "(a string with characters YAML does not allow?)")
     return text.encode("utf-8")
@@ -391,15 +395,10 @@ def uplink_filename(vehicle: str, sol: int, target_id: str) -> str:
 
 
 def _read_bytes(path: Path) -> bytes:
-    if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
-        raise InputError("not a regular file", path=path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise InputError(f"too large for an uplink file ({size} bytes)", path=path)
-        return path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from exc
+    """The file's bytes through ``fileio.read_bounded`` (a pipe, device or kernel file is
+    refused unopened)."""
+    return read_bounded(path, max_bytes=MAX_FILE_BYTES,
+                        too_large="too large for an uplink file ({size} bytes)")
 
 
 def split_trailer(data: bytes, path: str | Path | None = None,

@@ -2,8 +2,9 @@
 truth files) and turning a pydantic ``ValidationError`` into one line.
 
 Every failure is one ``EpecError`` naming the file and the reason, never a traceback
-(DESIGN.md): a folder, pipe or device is refused without being opened (reading a FIFO or
-``/dev/zero`` would hang), then unreadable files, non-UTF-8 bytes and YAML syntax errors
+(DESIGN.md): a folder, pipe, device or kernel file is refused without being opened (reading
+a FIFO, ``/dev/zero`` or ``/proc/kmsg`` would hang; ``fileio.read_bounded``), then unreadable
+files, non-UTF-8 bytes and YAML syntax errors
 (with the line). Only ``yaml.safe_load`` is used: a Python object tag never executes.
 """
 
@@ -18,6 +19,10 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from epec_ground.errors import EpecError, InputError
+from epec_ground.fileio import read_bounded
+
+#: A YAML input larger than this is refused unread when its reader names no smaller bound.
+MAX_YAML_BYTES = 16 * 1024 * 1024
 
 
 def yaml_error_tail(exc: yaml.YAMLError) -> str:
@@ -35,16 +40,10 @@ def read_yaml_file(path: str | Path, *, what: str, error: type[EpecError] = Inpu
     ``what`` names the file in messages ("targets file", "configuration"); ``error`` is the
     ``EpecError`` class raised; a file larger than ``max_bytes`` is refused unread."""
     path = Path(path)
-    if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
-        raise error(f"{what} is not a regular file", path=path)
+    data = read_bounded(path, what=what, error=error,
+                        max_bytes=MAX_YAML_BYTES if max_bytes is None else max_bytes)
     try:
-        if max_bytes is not None:
-            size_bytes = path.stat().st_size
-            if size_bytes > max_bytes:
-                raise error(f"{what} is {size_bytes} bytes, more than {max_bytes}", path=path)
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise error(f"cannot read {what}: {exc.strerror or exc}", path=path) from exc
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise error(f"{what} is not UTF-8 text", path=path) from exc
     try:

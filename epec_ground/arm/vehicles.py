@@ -32,7 +32,8 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from epec_ground.arm.dh import MARS_GRAVITY_MPS2, N_JOINTS, Arm, Tool
 from epec_ground.errors import ConfigError
-from epec_ground.yamlio import first_validation_problem
+from epec_ground.fileio import read_bounded
+from epec_ground.yamlio import MAX_YAML_BYTES, first_validation_problem
 
 HALF_PI = np.pi / 2.0
 
@@ -212,9 +213,10 @@ def load_arm(source) -> Arm:
         raise ConfigError(
             f"unknown arm {text!r}: not a vehicle (MER1, MER2) and no such YAML file", path=path
         )
+    raw = read_bounded(path, max_bytes=MAX_YAML_BYTES, what="arm file", error=ConfigError)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        data = yaml.safe_load(raw.decode("utf-8"))
+    except (UnicodeDecodeError, yaml.YAMLError) as err:
         reason = str(err).splitlines()[0]
         raise ConfigError(f"arm file cannot be read: {reason}", path=path) from None
     if not isinstance(data, Mapping):

@@ -9,17 +9,21 @@ traceback); 130 when interrupted.
 
 from __future__ import annotations
 
+import atexit
 import json
 import math
 import os
+import shutil
 import sys
+import tempfile
 from collections.abc import Callable
 from typing import Any, NoReturn
 
 import click
 
 from camera_models import CameraModelError
-from epec_ground.errors import EpecError
+from epec_ground.errors import EpecError, display_path
+from epec_ground.fileio import os_reason
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -42,19 +46,73 @@ def make_console():
     return console
 
 
+def use_writable_matplotlib_config() -> None:
+    """Point ``MPLCONFIGDIR`` at a fresh temporary folder when matplotlib's own config or
+    cache folder would not be writable (read-only or missing HOME): matplotlib would print
+    warnings on every run."""
+    if os.environ.get("MPLCONFIGDIR"):
+        return
+    home = os.path.expanduser("~")
+    folders = [os.path.join(os.environ.get(var) or os.path.join(home, default), "matplotlib")
+               for var, default in (("XDG_CONFIG_HOME", ".config"), ("XDG_CACHE_HOME", ".cache"))]
+    if all(_writable_folder(folder) for folder in folders):
+        return
+    temporary = tempfile.mkdtemp(prefix="epec-matplotlib-")
+    atexit.register(shutil.rmtree, temporary, ignore_errors=True)
+    os.environ["MPLCONFIGDIR"] = temporary
+
+
+def _writable_folder(folder: str) -> bool:
+    """Whether ``folder`` exists (or can be made) and a file can be created in it."""
+    try:
+        os.makedirs(folder, exist_ok=True)
+        probe_fd, probe = tempfile.mkstemp(dir=folder, prefix=".epec-probe-")
+        os.close(probe_fd)
+        os.unlink(probe)
+    except OSError:
+        return False
+    return True
+
+
 def vehicle_name(_ctx: Any, _param: Any, value: str | None) -> str | None:
     """Click callback of ``--vehicle``: the name as products spell it (``mer1`` -> ``MER1``);
     products' INSTRUMENT_HOST_ID is read upper-cased, so ``mer1`` matched nothing."""
     return None if value is None else value.strip().upper()
 
 
+def os_error_line(exc: OSError) -> str:
+    """One line for an ``OSError`` no reader turned into an ``EpecError``: the file (escaped,
+    an overlong one shortened) and the reason; a path over the system's limit and a full
+    disk say so in words."""
+    reason = os_reason(exc)
+    return f"{display_path(exc.filename)}: {reason}" if exc.filename else reason
+
+
+def tolerant_streams() -> None:
+    """Make stdout and stderr print any text (``backslashreplace``): under ``LC_ALL=C`` with
+    ``PYTHONUTF8=0`` they are ASCII, and a path with "é" or a "→" must not end the run."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            if (stream.encoding or "").lower().replace("-", "") != "utf8":
+                stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError, OSError):
+            pass
+
+
 def run_guarded(name: str, run: Callable[[], int | None]) -> NoReturn:
     """Run ``run()`` and exit with its status; every error is one stderr line
     ``"<name>: <reason>"``, never a traceback."""
+    tolerant_streams()
+    use_writable_matplotlib_config()
     try:
         code = run() or 0
     except (EpecError, CameraModelError) as exc:
         click.echo(f"{name}: {exc}", err=True)
+        code = EXIT_BAD_INPUT
+    except OSError as exc:
+        if os.environ.get("EPEC_DEBUG"):
+            raise
+        click.echo(f"{name}: {os_error_line(exc)}", err=True)
         code = EXIT_BAD_INPUT
     except click.UsageError as exc:
         click.echo(f"{name}: {exc.format_message()}", err=True)

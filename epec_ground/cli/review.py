@@ -157,7 +157,7 @@ def _run(uplink, against, history_path, config_path, arm_source, approve, review
     config = load_config(config_path)
     history = None
     if history_path.exists():
-        history = History.open(history_path, create=False)
+        history = History.open(history_path, create=False, read_only=not approve)
     try:
         result = review_uplink(uplink, config=config, arm=arm_source, history=history,
                                against=against)

@@ -95,7 +95,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
     from epec_ground.trend import compute_trend, write_outputs
 
     config = load_config(config_path)
-    with History.open(history_path, create=False) as history:
+    with History.open(history_path, create=False, read_only=True) as history:
         arrays = history.correction_arrays(vehicle, from_sol, to_sol)
         verifications = history.verifications(vehicle, from_sol, to_sol)
     result = compute_trend(arrays, verifications, config.trend)

@@ -34,7 +34,12 @@ from epec_ground.downlink.product import (
     validate_joints,
 )
 from epec_ground.errors import InputError
-from epec_ground.yamlio import first_validation_problem, read_yaml_file
+from epec_ground.fileio import read_bounded
+from epec_ground.yamlio import MAX_YAML_BYTES, first_validation_problem, read_yaml_file
+
+#: A lab image file larger than this is refused unread (an uncompressed 16-bit TIFF at the
+#: pixel limit, plus room for its header).
+MAX_LAB_IMAGE_BYTES = 2 * MAX_IMAGE_PIXELS + (1 << 20)
 
 LAB_IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
 
@@ -113,8 +118,9 @@ def declared_image_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
-def _read_image(path: Path) -> np.ndarray:
-    data = np.fromfile(path, dtype=np.uint8) if path.stat().st_size else np.empty(0, np.uint8)
+def _read_image(path: Path, raw: bytes) -> np.ndarray:
+    """Decode the image bytes ``raw`` read from ``path`` (PNG or TIFF, one band)."""
+    data = np.frombuffer(raw, dtype=np.uint8)
     if data.size == 0:
         raise InputError("empty image file", path=path)
     declared = declared_image_size(data[:4096].tobytes())
@@ -174,13 +180,12 @@ def read_lab(image_path: str | Path) -> Product:
         raise InputError(f"sol {meta.sol} is out of range", path=side)
     if not np.isfinite(meta.sclk):
         raise InputError("sclk is not finite", path=side)
-    try:
-        image = _read_image(image_path)
-        digest = hashlib.sha256(image_path.read_bytes() + side.read_bytes()).hexdigest()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path=image_path) from exc
+    raw = read_bounded(image_path, max_bytes=MAX_LAB_IMAGE_BYTES)
+    image = _read_image(image_path, raw)
+    digest = hashlib.sha256(raw + read_bounded(side, max_bytes=MAX_YAML_BYTES)).hexdigest()
     product_id = meta.product_id or image_path.stem
-    if any(c in product_id for c in "/\\\0") or product_id.startswith("."):
+    if (any(c in product_id for c in "/\\\0") or product_id.startswith(".")
+            or not product_id.isprintable()):
         raise InputError(f"product_id {product_id!r} is not a product identifier", path=side)
     return Product(
         path=str(image_path), sha256=digest, product_id=product_id, vehicle=meta.vehicle,

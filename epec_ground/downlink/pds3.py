@@ -29,7 +29,7 @@ from epec_ground.downlink.product import (
     validate_joints,
 )
 from epec_ground.errors import InputError
-from epec_ground.fileio import atomic_write_bytes
+from epec_ground.fileio import atomic_write_bytes, read_bounded
 
 #: Attached labels larger than this are not labels (the real MER EDR labels are ~24 KiB).
 MAX_LABEL_BYTES = 1 << 20
@@ -84,14 +84,8 @@ MAX_PRODUCT_BYTES = 2 * MAX_IMAGE_PIXELS * 2 + MAX_LABEL_BYTES
 def read_product_bytes(path: str | Path) -> bytes:
     """The whole content of a product file, refusing empty and absurdly large files."""
     path = Path(path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_PRODUCT_BYTES:
-            raise InputError(f"file is {size} bytes, larger than any image product EPEC reads",
-                             path=path)
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from exc
+    data = read_bounded(path, max_bytes=MAX_PRODUCT_BYTES,
+                        too_large="file is {size} bytes, larger than any image product EPEC reads")
     if not data:
         raise InputError("empty file", path=path)
     return data

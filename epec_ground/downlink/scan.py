@@ -8,6 +8,7 @@ from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES, read_lab
 from epec_ground.downlink.pds3 import is_pds3_path, read_pds3
 from epec_ground.downlink.product import Problem, Product
 from epec_ground.errors import EpecError, InputError
+from epec_ground.fileio import name_as_text
 
 
 def product_paths(directory: str | Path) -> list[Path]:
@@ -39,7 +40,11 @@ def not_regular_products(directory: str | Path) -> list[Problem]:
 
 
 def read_product(path: str | Path) -> Product:
-    """Read one product by its suffix: ``.IMG`` as PDS3, PNG/TIFF as a lab product."""
+    """Read one product by its suffix: ``.IMG`` as PDS3, PNG/TIFF as a lab product. A file
+    name that is not printable UTF-8 is refused (no uplink could record it)."""
+    if name_as_text(Path(path).name) is None:
+        raise InputError("file name is not printable UTF-8 text (a control character or a "
+                         "byte that is not UTF-8); rename it", path=path)
     return read_pds3(path) if is_pds3_path(path) else read_lab(path)
 
 

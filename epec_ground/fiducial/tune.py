@@ -28,6 +28,8 @@ import yaml
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import InputError
+from epec_ground.fileio import read_bounded
+from epec_ground.yamlio import MAX_YAML_BYTES
 
 #: metric name -> (direction, config section, config field). "min": value >= threshold.
 METRICS: dict[str, tuple[str, str, str]] = {
@@ -265,10 +267,11 @@ def load_labelled(path: str | Path) -> LabelledSet:
     """Read a hand-tagged set: CSV with a header, or YAML (a list of mappings, or a mapping
     with a ``detections`` list). Columns: ``correct`` plus any of the metric names."""
     path = Path(path)
+    raw = read_bounded(path, max_bytes=MAX_YAML_BYTES, what="labelled set")
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read labelled set: {exc.strerror or exc}", path=path) from exc
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError("labelled set is not UTF-8 text", path=path) from exc
     if path.suffix.lower() == ".csv":
         rows = list(csv.DictReader(text.splitlines()))
     elif path.suffix.lower() in (".yaml", ".yml"):
