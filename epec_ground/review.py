@@ -50,10 +50,13 @@ from epec_ground.checks import (
 )
 from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.errors import EpecError, InputError, TamperError
+from epec_ground.fileio import atomic_write_bytes, read_bounded
 from epec_ground.history import History, UplinkRecord
+from epec_ground.issued import issued_checks, recorded_observation
 from epec_ground.uplink import (
     UplinkDocument,
     approval_path_for,
+    read_approval,
     read_uplink,
     write_approval,
 )
@@ -232,9 +235,16 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                                            doc.command.gravity, config.checks))
     checks.append(check_joint_limits(arm, doc.command.joints_rad))
     checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
+    checks.extend(issued_checks(doc, history, arm, config))
+    # Only the recorded observation the correction came from is left out, at the sol the
+    # history records: the file cannot switch its own vicinity check off (issue 13).
+    record = history.uplink(doc.digest) if history is not None else None
+    observation = recorded_observation(doc, history)
     neighbours = earlier_corrections_near(
-        history, doc.vehicle, vicinity_point_m(doc, history), before_sol=doc.sol,
-        exclude_product_ids=doc.correction.observations, cfg=config.checks)
+        history, doc.vehicle, vicinity_point_m(doc, history),
+        before_sol=doc.sol if record is None else record.sol,
+        exclude_product_ids=() if observation is None else (
+            observation.left_product_id, observation.right_product_id), cfg=config.checks)
     vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)
     if history is None:
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
@@ -351,6 +361,9 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
     misnamed = check_file_name(path, doc)
     if misnamed is not None:
         checks.append(misnamed)
+    stale = stale_approval_note(path, doc) if digest_check.passed else None
+    if stale:
+        notes.append(stale)
     if history is not None and digest_check.passed:
         for earlier in history.approvals(doc.digest):
             notes.append(f"already approved by {earlier.reviewer} at {earlier.approved_utc}")
@@ -369,6 +382,31 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
     if diff is not None and not diff.same_target:
         notes.append("the baseline is for a different vehicle or target")
     return ReviewResult(path, doc, digest_check.passed, tuple(checks), diff, tuple(notes))
+
+
+def _valid_approval_bytes(path: Path) -> bytes | None:
+    """The bytes of the approval file at ``path`` when it is a whole, valid approval."""
+    try:
+        read_approval(path)
+        return read_bounded(path, max_bytes=1 << 20)
+    except EpecError:
+        return None
+
+
+def stale_approval_note(path: Path, doc: UplinkDocument) -> str | None:
+    """A note when the approval beside the uplink approves other bytes than the uplink now
+    holds (the uplink was rewritten after its approval)."""
+    approval = approval_path_for(path)
+    if not approval.exists():
+        return None
+    try:
+        approved = read_approval(approval)
+    except EpecError as exc:
+        return f"approval {approval.name} is not valid ({exc.reason})"
+    if approved.uplink_digest != doc.digest:
+        return (f"approval {approval.name} is STALE: it approved {approved.uplink_digest[:19]}…"
+                f", the uplink is now {doc.digest[:19]}… (rewritten after approval)")
+    return None
 
 
 @dataclass(frozen=True)
@@ -401,12 +439,17 @@ def approve(result: ReviewResult, reviewer: str, history: History,
         raise InputError(f"approval refused: checks failed ({failed})", path=result.path)
     doc = result.document
     approved_utc = approved_utc or utc_now()
+    previous = _valid_approval_bytes(approval_path_for(result.path))
     approval_path = write_approval(result.path, doc, reviewer, approved_utc)
     try:
-        history.record_approval(doc.digest, reviewer, approved_utc, approval_path,
-                                uplink=UplinkRecord.from_document(doc, result.path.resolve()))
+        # Approval never inserts an uplink: only one epec-correct recorded can pass review.
+        history.record_approval(doc.digest, reviewer, approved_utc, approval_path)
     except BaseException:
-        approval_path.unlink(missing_ok=True)
+        # A failed approval never costs the valid one it was replacing (issue 13).
+        if previous is None:
+            approval_path.unlink(missing_ok=True)
+        else:
+            atomic_write_bytes(approval_path, previous)
         raise
     return Approval(approval_path, doc.digest, reviewer, approved_utc, history.path)
 

@@ -61,6 +61,17 @@ def sol_uplinks(tmp_path_factory):
     return paths, history, out
 
 
+def copy_history(source: Path, dest: Path) -> Path:
+    """A copy of a history (SQLite's backup: safe with WAL) that a test may write."""
+    import sqlite3
+
+    src, dst = sqlite3.connect(source), sqlite3.connect(dest)
+    src.backup(dst)
+    src.close()
+    dst.close()
+    return dest
+
+
 _KEY_RE = re.compile(rb"[A-Za-z_][A-Za-z0-9_]*(?=: )")
 
 
@@ -148,8 +159,9 @@ def test_kinds_cover_the_whole_file(sol_uplinks):
 
 @pytest.mark.slow
 def test_every_single_byte_edit_of_an_uplink_is_caught(sol_uplinks, tmp_path):
-    paths, _, _ = sol_uplinks
-    assert review_uplink(paths["T1"]).passed      # the unedited file passes
+    paths, history_path, _ = sol_uplinks
+    with History.open(history_path, read_only=True) as history:
+        assert review_uplink(paths["T1"], history=history).passed   # the unedited file passes
     rng = np.random.default_rng(MUTATION_SEED)
     outcomes: Counter = Counter()
     escaped = []
@@ -211,8 +223,8 @@ def test_every_single_byte_edit_of_an_approval_is_caught(sol_uplinks, tmp_path):
     paths, history_path, _ = sol_uplinks
     uplink = tmp_path / paths["T1"].name
     shutil.copy2(paths["T1"], uplink)
-    with History.open(tmp_path / "history.sqlite") as history:
-        approval = approve(review_uplink(uplink), "A. Reviewer", history,
+    with History.open(copy_history(history_path, tmp_path / "history.sqlite")) as history:
+        approval = approve(review_uplink(uplink, history=history), "A. Reviewer", history,
                            approved_utc="2026-12-12T12:00:00Z")
         recorded = history.approvals(approval.digest)
     assert [(a.reviewer, a.approved_utc) for a in recorded] == [("A. Reviewer",
@@ -236,12 +248,13 @@ def test_an_approval_forged_with_a_fresh_digest_disagrees_with_the_history(sol_u
     """The approval file's digest only proves it is whole; who approved what is the
     history's record. A forged approval (another reviewer, or T1's approval copied beside
     T2's uplink) reads cleanly but is not in the history for that uplink's digest."""
-    paths, _, _ = sol_uplinks
+    paths, history_path, _ = sol_uplinks
     t1, t2 = (tmp_path / paths[t].name for t in ("T1", "T2"))
     shutil.copy2(paths["T1"], t1)
     shutil.copy2(paths["T2"], t2)
-    with History.open(tmp_path / "history.sqlite") as history:
-        approve(review_uplink(t1), "A. Reviewer", history, approved_utc="2026-12-12T12:00:00Z")
+    with History.open(copy_history(history_path, tmp_path / "history.sqlite")) as history:
+        approve(review_uplink(t1, history=history), "A. Reviewer", history,
+                approved_utc="2026-12-12T12:00:00Z")
         forged = t1.with_name(t1.name + ".approval.yaml")
         forged.write_bytes(approval_bytes(uplink_path=t1, uplink=read_uplink(t1),
                                           reviewer="Mallory", approved_utc="2026-12-12T13:00:00Z"))
@@ -259,10 +272,11 @@ def test_an_approval_forged_with_a_fresh_digest_disagrees_with_the_history(sol_u
 
 
 def test_an_uplink_renamed_to_another_targets_file_is_caught(sol_uplinks, tmp_path):
-    paths, _, _ = sol_uplinks
+    paths, history_path, _ = sol_uplinks
     renamed = tmp_path / uplink_filename("MER1", 100, "T2")
     shutil.copy2(paths["T1"], renamed)
-    result = review_uplink(renamed)
+    with History.open(history_path, read_only=True) as history:
+        result = review_uplink(renamed, history=history)
     assert not result.passed
     failed = {c.name: c for c in result.failed}
     assert set(failed) == {"file_name"}, failed

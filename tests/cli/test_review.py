@@ -51,6 +51,26 @@ def make_uplink(path, *, correction_m=(0.0021, -0.0012, 0.0034), sol=698, target
     return write_uplink(path, doc)
 
 
+@pytest.fixture()
+def file_checks_only(monkeypatch):
+    """Review hand-made uplinks on the checks that read the file, the arm and the history's
+    corrections, leaving out the re-derivation from what epec-correct recorded (it needs a
+    real downlink: ``tests/test_issued.py`` tests it; here a hand-made file fails it)."""
+    import epec_ground.review as review
+
+    monkeypatch.setattr(review, "issued_checks", lambda *args: [])
+
+
+def issue(history_path, uplink_path):
+    """Record a hand-made uplink in the history as epec-correct would have."""
+    from epec_ground.history import UplinkRecord
+
+    doc = read_uplink(uplink_path)
+    with History.open(history_path) as h:
+        h.record_sol(doc.vehicle, doc.sol, [], [UplinkRecord.from_document(doc, uplink_path)])
+    return uplink_path
+
+
 def run(*args):
     result = CliRunner().invoke(main, [str(a) for a in args])
     assert "Traceback" not in result.output
@@ -68,11 +88,20 @@ def empty_history(path):
     return path
 
 
-def test_consistent_uplink_is_go(uplink, tmp_path):
+def test_consistent_uplink_is_go(uplink, tmp_path, file_checks_only):
     result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
     assert result.exit_code == 0, result.output
     assert "GO — all 7 checks passed" in result.output
     assert "DO NOT UPLINK" not in result.output
+
+
+def test_a_consistent_hand_made_uplink_is_not_go(uplink, tmp_path):
+    """Every check that reads only the file passes, but nothing in the history says
+    epec-correct issued it: DO NOT UPLINK (issue 13)."""
+    result = json.loads(run(uplink, "--json", "--history",
+                            empty_history(tmp_path / "h.sqlite")).output)
+    failed = {c["name"] for c in result["checks"] if not c["passed"]}
+    assert failed == {"issued", "observation", "designated_point", "gravity", "joint_branch"}
 
 
 def test_no_history_is_not_go(uplink, tmp_path):
@@ -155,9 +184,9 @@ def test_vicinity_against_history_excludes_own_observations(tmp_path):
     assert "median of 4 earlier corrections" in vicinity["detail"]
 
 
-def test_approve_then_diff_against_last_approved(tmp_path):
+def test_approve_then_diff_against_last_approved(tmp_path, file_checks_only):
     history = empty_history(tmp_path / "h.sqlite")
-    first = make_uplink(tmp_path / "MER1_sol0698_T1.yaml")
+    first = issue(history, make_uplink(tmp_path / "MER1_sol0698_T1.yaml"))
     result = run(first, "--history", history, "--approve", "--reviewer", "A. Reviewer")
     assert result.exit_code == 0, result.output
     assert "APPROVED by A. Reviewer" in result.output
@@ -229,7 +258,8 @@ def test_python_tag_is_a_schema_error(tmp_path, uplink):
     assert result.exit_code == 2 and "YAML tag refused" in result.output
 
 
-def test_a_review_under_another_configuration_says_so(tmp_path, monkeypatch):
+def test_a_review_under_another_configuration_says_so(tmp_path, monkeypatch,
+                                                       file_checks_only):
     """A review without the --config epec-correct used checked other limits, unwarned."""
     import epec_ground.review as review
     from epec_ground.config import EpecConfig, config_sha256

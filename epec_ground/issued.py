@@ -1,0 +1,238 @@
+"""Review re-derives an uplink from what ``epec-correct`` recorded, never from the file alone
+(issue 13): a file rewritten with the tool's own writer has a valid digest, so the digest
+proves only that the bytes are whole, not that the command is the one computed.
+
+``issued``
+    The history records this digest as an uplink ``epec-correct`` wrote, for the file's
+    vehicle, sol and target, with the same command, designated point and correction.
+``observation``
+    The correction is the one of the recorded observation it names (the stereo pair of that
+    sol, accepted, both detections present, ray gap within ``checks.max_ray_gap_m``,
+    |correction| within ``checks.max_correction_m``), to 1 nm.
+``designated_point``
+    The designated point and approach are the target's in the targets file whose SHA-256 the
+    uplink's provenance records, read again from the recorded downlink folder.
+``gravity``
+    ``command.gravity`` is the GRAVITY vector of the recorded products' labels (read again,
+    their SHA-256 checked) when sag compensation is on, and absent when it is off.
+``joint_branch``
+    The joints are the inverse-kinematics branch nearest the joints the arm was imaged at
+    (the seed ``epec-correct`` used, paper §3.1), not another branch reaching the same pose.
+
+Each is a ``checks.Check``; a check that cannot run (no history, the downlink gone) fails:
+a command is never GO on what could not be re-derived.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from epec_ground.checks import Check
+from epec_ground.config import EpecConfig
+from epec_ground.errors import EpecError
+
+#: Recorded and re-derived values agree to this (they are the same doubles when honest).
+SAME_M = 1e-9
+SAME_RAD = 1e-6
+
+
+def _gap(a: Sequence[float] | None, b: Sequence[float] | None) -> float:
+    if a is None or b is None:
+        return 0.0 if a is None and b is None else float("inf")
+    return float(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))))
+
+
+def recorded_uplink(doc: Any, history: Any) -> tuple[Any, Check]:
+    """The history's record of ``doc`` (or None) and the ``issued`` check."""
+    if history is None:
+        return None, Check("issued", False, None, None,
+                           "no history: cannot confirm epec-correct issued this command")
+    record = history.uplink(doc.digest)
+    if record is None:
+        return None, Check("issued", False, None, None,
+                           f"digest {doc.digest[:19]}… is not an uplink epec-correct recorded "
+                           "in the history: written or rewritten by something else")
+    wrong = [name for name, mine, theirs in (
+        ("vehicle", doc.vehicle, record.vehicle), ("sol", int(doc.sol), int(record.sol)),
+        ("target", doc.target_id, record.target_id), ("tool", doc.tool, record.tool),
+        ("source", doc.correction.source, record.source)) if mine != theirs]
+    wrong += [name for name, mine, theirs in (
+        ("joints", doc.command.joints_rad, record.joints_rad),
+        ("command point", doc.command.position_m, record.position_m),
+        ("approach", doc.command.approach, record.approach),
+        ("designated point", doc.designated_position_m, record.designated_position_m),
+        ("correction", doc.correction.correction_m, record.correction_m))
+        if _gap(mine, theirs) > 0.0]
+    if wrong:
+        return record, Check("issued", False, None, None,
+                             "the history records this digest with another "
+                             + ", ".join(wrong))
+    return record, Check("issued", True, None, None,
+                         f"recorded by epec-correct for {record.vehicle} sol {record.sol} "
+                         f"{record.target_id}")
+
+
+def recorded_observation(doc: Any, history: Any) -> Any:
+    """The history's observation the uplink's correction was measured from, or None."""
+    ids = tuple(doc.correction.observations)
+    if history is None or doc.correction.source != "fresh" or len(ids) != 2:
+        return None
+    for record in history.observations(doc.vehicle, from_sol=doc.sol, to_sol=doc.sol):
+        if (record.left_product_id, record.right_product_id) == ids:
+            return record
+    return None
+
+
+def check_observation(doc: Any, observation: Any, config: EpecConfig) -> Check:
+    """The correction against the recorded observation (ray gap, detections, magnitude)."""
+    if doc.correction.source != "fresh":
+        return Check("observation", True, None, None,
+                     f"correction from the {doc.correction.source}, not one observation")
+    if observation is None:
+        return Check("observation", False, None, None,
+                     "the observation it names ("
+                     + "/".join(doc.correction.observations)
+                     + f") is not recorded for {doc.vehicle} sol {doc.sol}")
+    cfg = config.checks
+    problems = []
+    if observation.status != "accepted":
+        problems.append(f"recorded as {observation.status}")
+    if observation.left_px is None or observation.right_px is None:
+        problems.append("a detection is missing")
+    gap = observation.ray_gap_m
+    if gap is None or not gap <= cfg.max_ray_gap_m:
+        problems.append(f"ray gap {gap} m over {cfg.max_ray_gap_m:g} m")
+    correction = observation.correction_m
+    if correction is None:
+        problems.append("no correction recorded")
+    else:
+        if float(np.linalg.norm(correction)) > cfg.max_correction_m:
+            problems.append(f"|correction| over {cfg.max_correction_m:g} m")
+        off = _gap(correction, doc.correction.correction_m)
+        if off > SAME_M:
+            problems.append(f"the file's correction is {off * 1000:.3f} mm off the recorded one")
+    return Check("observation", not problems, gap, cfg.max_ray_gap_m,
+                 "; ".join(problems) or "correction, ray gap and detections as recorded")
+
+
+def _input_file(doc: Any, observation: Any, predicate) -> list[tuple[Path, str]]:
+    """(path on disk, recorded sha256) of the provenance inputs ``predicate`` selects, found
+    again in the recorded downlink folder."""
+    if observation is None:
+        return []
+    # The history holds text; under LC_ALL=C the file system wants Python's escaped bytes.
+    folder = Path(os.fsdecode(observation.source_dir.encode("utf-8")))
+    found = []
+    for item in doc.provenance.inputs:
+        if predicate(item.path):
+            found.append((folder / Path(item.path).name, item.sha256))
+    return found
+
+
+def _same_file(path: Path, sha256: str) -> bool:
+    from epec_ground.fileio import sha256_file
+
+    try:
+        return path.is_file() and sha256_file(path) == sha256
+    except EpecError:
+        return False
+
+
+def check_designated_point(doc: Any, observation: Any) -> Check:
+    """The designated point and approach against the recorded targets file."""
+    from epec_ground.downlink.targets import load_targets
+
+    targets = _input_file(doc, observation, lambda p: not p.upper().endswith(".IMG")
+                          and p.lower().endswith((".yaml", ".yml")))
+    if not targets:
+        return Check("designated_point", False, None, None,
+                     "no recorded targets file to re-derive the designated point from")
+    path, sha = targets[0]
+    if not _same_file(path, sha):
+        return Check("designated_point", False, None, None,
+                     f"targets file {path} is gone or no longer the one recorded (sha256)")
+    try:
+        target = next((t for t in load_targets(path).targets if t.id == doc.target_id), None)
+    except EpecError as exc:
+        return Check("designated_point", False, None, None, exc.reason)
+    if target is None:
+        return Check("designated_point", False, None, None,
+                     f"the recorded targets file has no target {doc.target_id}")
+    off = _gap(target.position_m, doc.designated_position_m)
+    turned = _gap(np.asarray(target.approach) / np.linalg.norm(target.approach),
+                  doc.command.approach)
+    passed = off <= SAME_M and turned <= 1e-9 and target.tool == doc.tool
+    return Check("designated_point", passed, off, SAME_M,
+                 "as in the recorded targets file" if passed else
+                 f"the file's target is {off * 1000:.1f} mm from the recorded one"
+                 + (", approach or tool differs" if off <= SAME_M else ""))
+
+
+def check_gravity(doc: Any, observation: Any, config: EpecConfig) -> Check:
+    """``command.gravity`` against the recorded products' GRAVITY labels."""
+    from epec_ground.downlink.scan import read_product
+
+    products = _input_file(doc, observation, lambda p: p.upper().endswith(".IMG")
+                           or p.lower().endswith((".png", ".tif", ".tiff")))
+    if doc.correction.source != "fresh":
+        return Check("gravity", True, None, None, "not from one observation")
+    if not products:
+        return Check("gravity", False, None, None,
+                     "no recorded products to re-derive the gravity sag from")
+    path, sha = products[0]
+    if not _same_file(path, sha):
+        return Check("gravity", False, None, None,
+                     f"product {path} is gone or no longer the one recorded (sha256)")
+    try:
+        labelled = read_product(path).gravity
+    except EpecError as exc:
+        return Check("gravity", False, None, None, exc.reason)
+    expected = (None if labelled is None or not config.correction.use_gravity_sag
+                else tuple(float(g) for g in labelled))
+    off = _gap(expected, doc.command.gravity)
+    passed = off <= SAME_M
+    return Check("gravity", passed, None, None,
+                 "as the products' labels say" if passed else
+                 ("gravity sag dropped from the command" if doc.command.gravity is None else
+                  "command.gravity is not the products' GRAVITY label"))
+
+
+def check_joint_branch(doc: Any, observation: Any, arm: Any) -> Check:
+    """The joints are the IK branch nearest the imaged joints."""
+    from epec_ground.errors import UnreachableError
+
+    if doc.correction.source != "fresh":
+        return Check("joint_branch", True, None, None, "not from one observation")
+    if observation is None or doc.tool not in arm.tool_names:
+        return Check("joint_branch", False, None, None,
+                     "no recorded imaged joints to re-derive the branch from")
+    imaged = np.asarray(observation.joints_rad, float)
+    try:
+        branches = arm.inverse_all(doc.command.position_m, doc.command.approach,
+                                   tool=doc.tool, seed=imaged, gravity=doc.command.gravity)
+    except UnreachableError as exc:
+        return Check("joint_branch", False, None, None, exc.reason)
+    joints = np.asarray(doc.command.joints_rad, float)
+    step_rad = float(np.max(np.abs(joints - imaged)))
+    if len(branches) == 0:
+        return Check("joint_branch", False, step_rad, None, "no branch reaches the command")
+    off = float(np.max(np.abs(branches[0] - joints)))
+    passed = off <= SAME_RAD
+    return Check("joint_branch", passed, step_rad, None,
+                 "the branch nearest the imaged joints" if passed else
+                 f"another IK branch than the one nearest the imaged joints (off by "
+                 f"{np.degrees(off):.1f}°)")
+
+
+def issued_checks(doc: Any, history: Any, arm: Any, config: EpecConfig) -> list[Check]:
+    """Every re-derivation above, in order."""
+    _record, issued = recorded_uplink(doc, history)
+    observation = recorded_observation(doc, history)
+    return [issued, check_observation(doc, observation, config),
+            check_designated_point(doc, observation), check_gravity(doc, observation, config),
+            check_joint_branch(doc, observation, arm)]
