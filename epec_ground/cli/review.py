@@ -175,7 +175,7 @@ def _run(uplinks, against, history_path, config_path, arm_source, approve, revie
     config = load_config(config_path)
     history = None
     if history_path.exists():
-        history = History.open(history_path, create=False)
+        history = History.open(history_path, create=False, read_only=not approve)
     console = None if as_json else make_console()
     outputs, codes = [], []
     try:

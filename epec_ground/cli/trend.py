@@ -115,7 +115,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
     if from_sol is not None and to_sol is not None and from_sol > to_sol:
         raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     config = load_config(config_path)
-    with History.open(history_path, create=False) as history:
+    with History.open(history_path, create=False, read_only=True) as history:
         arrays = history.correction_arrays(vehicle, from_sol, to_sol)
         verifications = history.verifications(vehicle, from_sol, to_sol)
     result = compute_trend(arrays, verifications, config.trend)

@@ -207,5 +207,12 @@ def migrate(conn: sqlite3.Connection, path: Path, spatial_index: str,
                          (migration.version, migration.description, now_utc()))
         conn.execute("COMMIT")
     except BaseException:
-        conn.execute("ROLLBACK")
+        rollback(conn)
         raise
+
+
+def rollback(conn: sqlite3.Connection) -> None:
+    """Roll back the open transaction, if SQLite has not already (it does by itself on a
+    full disk; a second ROLLBACK would then hide the real error behind "no transaction")."""
+    if conn.in_transaction:
+        conn.execute("ROLLBACK")

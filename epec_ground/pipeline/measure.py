@@ -20,11 +20,13 @@ from epec_ground.downlink.scan import scan_downlink
 from epec_ground.downlink.targets import load_targets
 from epec_ground.epec import Measurement, measure
 from epec_ground.errors import EpecError, InputError
-from epec_ground.fileio import sha256_file
+from epec_ground.fileio import name_as_text, refuse_symlinked_folders, sha256_file
 from epec_ground.pipeline.results import PairResult, SolMeasurements
 from epec_ground.report.overlays import write_pair_overlay
 
 TARGETS_FILE = "targets.yaml"
+#: The folders a sol's outputs go to under its output folder (never symbolic links).
+OUTPUT_SUBFOLDERS = ("uplink", "pictures")
 
 
 class UnreadableSolError(InputError):
@@ -64,13 +66,19 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
 
     Raises ``InputError`` when the directory cannot be read at all (missing, no readable
     product, no targets file without ``monitor``, unreadable targets file, targets for
-    another vehicle).
+    another vehicle, a folder or targets name that is not printable UTF-8 text).
     """
     downlink = Path(downlink_dir)
     if not downlink.is_dir():
         what = ("is a broken link" if downlink.is_symlink() and not downlink.exists()
                 else "is not a directory" if downlink.exists() else "does not exist")
         raise InputError(f"downlink directory {what}", path=downlink)
+    targets_path = targets_file(downlink, targets_path, monitor)
+    for named, kind in ((downlink, "downlink directory"), (targets_path, "targets file")):
+        if named is not None and name_as_text(Path(named).resolve().name) is None:
+            raise InputError(f"{kind} name is not printable UTF-8 text (a control character "
+                             "or a byte that is not UTF-8); an uplink could not record it: "
+                             "rename it", path=named)
     products, problems = scan_downlink(downlink)
     problems = list(problems)
     if vehicle is not None:
@@ -79,7 +87,6 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
                      for p in products if p.vehicle != vehicle]
         products = keep
     targets = None
-    targets_path = targets_file(downlink, targets_path, monitor)
     if targets_path is not None:
         targets = load_targets(targets_path)
     if not products:
@@ -101,6 +108,7 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
 
     arm = resolve_arm(arm_source, sol_vehicle)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
+    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
     pairs, pairing_problems = pair_products(products, config.pairing)
     problems += pairing_problems
 
