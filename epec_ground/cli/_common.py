@@ -9,20 +9,28 @@ traceback); 130 when interrupted.
 
 from __future__ import annotations
 
+import atexit
 import json
 import math
 import os
+import shutil
 import sys
+import tempfile
 from collections.abc import Callable
 from typing import Any, NoReturn
 
 import click
 
 from camera_models import CameraModelError
-from epec_ground.errors import EpecError
+from epec_ground.errors import EpecError, display_path
+from epec_ground.fileio import os_reason
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+
+#: The mission history every command reads by default, and the variable that names it.
+DEFAULT_HISTORY = "epec-history.sqlite"
+HISTORY_ENV = "EPEC_HISTORY"
 
 #: Width of the tables when stdout is not a terminal (piped, captured): one line per row.
 PIPED_WIDTH_CHARS = 120
@@ -42,32 +50,126 @@ def make_console():
     return console
 
 
+HELP_SETTINGS = {"help_option_names": ["-h", "--help"]}
+
+
+def exit_status_help(*lines: str) -> str:
+    """The "Exit status" paragraph that ends every command's ``--help`` (kept as written)."""
+    return "\b\nExit status:\n" + "\n".join(f"  {line}" for line in lines)
+
+
+def command(name: str, exit_statuses: str, *, group: Any = None, **kwargs: Any):
+    """``click.command`` (or ``group.command``) with ``-h``/``--help``, ``--version`` and the
+    exit statuses at the end of ``--help``; ``name`` is the command as typed."""
+    from epec_ground import __version__
+
+    def decorate(function: Callable) -> click.Command:
+        function = click.version_option(__version__, "--version", prog_name=name,
+                                        message="%(prog)s %(version)s")(function)
+        factory = click.command if group is None else group.command
+        return factory(kwargs.pop("cmd_name", None), context_settings=HELP_SETTINGS,
+                       epilog=exit_statuses, **kwargs)(function)
+
+    return decorate
+
+
+def use_writable_matplotlib_config() -> None:
+    """Point ``MPLCONFIGDIR`` at a fresh temporary folder when matplotlib's own config or
+    cache folder would not be writable (read-only or missing HOME): matplotlib would print
+    warnings on every run."""
+    if os.environ.get("MPLCONFIGDIR"):
+        return
+    home = os.path.expanduser("~")
+    folders = [os.path.join(os.environ.get(var) or os.path.join(home, default), "matplotlib")
+               for var, default in (("XDG_CONFIG_HOME", ".config"), ("XDG_CACHE_HOME", ".cache"))]
+    if all(_writable_folder(folder) for folder in folders):
+        return
+    temporary = tempfile.mkdtemp(prefix="epec-matplotlib-")
+    atexit.register(shutil.rmtree, temporary, ignore_errors=True)
+    os.environ["MPLCONFIGDIR"] = temporary
+
+
+def _writable_folder(folder: str) -> bool:
+    """Whether ``folder`` exists (or can be made) and a file can be created in it."""
+    try:
+        os.makedirs(folder, exist_ok=True)
+        probe_fd, probe = tempfile.mkstemp(dir=folder, prefix=".epec-probe-")
+        os.close(probe_fd)
+        os.unlink(probe)
+    except OSError:
+        return False
+    return True
+
+
 def vehicle_name(_ctx: Any, _param: Any, value: str | None) -> str | None:
     """Click callback of ``--vehicle``: the name as products spell it (``mer1`` -> ``MER1``);
     products' INSTRUMENT_HOST_ID is read upper-cased, so ``mer1`` matched nothing."""
     return None if value is None else value.strip().upper()
 
 
-def run_guarded(name: str, run: Callable[[], int | None]) -> NoReturn:
+def os_error_line(exc: OSError) -> str:
+    """One line for an ``OSError`` no reader turned into an ``EpecError``: the file (escaped,
+    an overlong one shortened) and the reason; a path over the system's limit and a full
+    disk say so in words."""
+    reason = os_reason(exc)
+    return f"{display_path(exc.filename)}: {reason}" if exc.filename else reason
+
+
+def tolerant_streams() -> None:
+    """Make stdout and stderr print any text (``backslashreplace``): under ``LC_ALL=C`` with
+    ``PYTHONUTF8=0`` they are ASCII, and a path with "é" or a "→" must not end the run."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            if (stream.encoding or "").lower().replace("-", "") != "utf8":
+                stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError, OSError):
+            pass
+
+
+def operator_name(_ctx: Any, _param: Any, value: str | None) -> str:
+    """Click callback of ``--operator``: the name given, else the login name (SPEC §4:
+    recorded as ``prepared_by``)."""
+    from epec_ground.uplink import login_name
+
+    if value is None:
+        return login_name()
+    value = value.strip()
+    if not value or "\n" in value:
+        raise click.BadParameter("must be one non-empty line")
+    return value
+
+
+def run_guarded(name: str, run: Callable[[], int | None],
+                json_error: Callable[[str], Any] | None = None) -> NoReturn:
     """Run ``run()`` and exit with its status; every error is one stderr line
-    ``"<name>: <reason>"``, never a traceback."""
+    ``"<name>: <reason>"``, never a traceback. With ``json_error`` (``--json``), the error
+    is also printed on stdout as ``to_json(json_error(reason))`` (``{"error": ...}``), so a
+    script reading stdout always gets JSON."""
+    message = None
+    tolerant_streams()
+    use_writable_matplotlib_config()
     try:
         code = run() or 0
     except (EpecError, CameraModelError) as exc:
-        click.echo(f"{name}: {exc}", err=True)
-        code = EXIT_BAD_INPUT
+        message, code = str(exc), EXIT_BAD_INPUT
+    except OSError as exc:
+        if os.environ.get("EPEC_DEBUG"):
+            raise
+        message, code = os_error_line(exc), EXIT_BAD_INPUT
     except click.UsageError as exc:
-        click.echo(f"{name}: {exc.format_message()}", err=True)
-        code = EXIT_BAD_INPUT
+        message, code = exc.format_message(), EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        click.echo(f"{name}: interrupted", err=True)
-        code = EXIT_INTERRUPTED
+        message, code = "interrupted", EXIT_INTERRUPTED
     except Exception as exc:  # never a traceback for an operator (SPEC §4)
         if os.environ.get("EPEC_DEBUG"):
             raise
-        click.echo(f"{name}: internal error: {type(exc).__name__}: {exc} "
-                   "(set EPEC_DEBUG=1 for the traceback)", err=True)
+        message = (f"internal error: {type(exc).__name__}: {exc} "
+                   "(set EPEC_DEBUG=1 for the traceback)")
         code = EXIT_BAD_INPUT
+    if message is not None:
+        click.echo(f"{name}: {message}", err=True)
+        if json_error is not None:
+            click.echo(to_json(json_error(f"{name}: {message}")))
     sys.exit(code)
 
 

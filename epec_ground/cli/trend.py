@@ -19,7 +19,16 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded, to_json, vehicle_name
+from epec_ground.cli._common import (
+    DEFAULT_HISTORY,
+    HISTORY_ENV,
+    command,
+    exit_status_help,
+    make_console,
+    run_guarded,
+    to_json,
+    vehicle_name,
+)
 
 NAME = "epec-trend"
 
@@ -31,6 +40,8 @@ def _mm(value_m: float | None, digits: int = 2) -> str:
 
 
 def render(console, result, outputs, filters: str) -> None:
+    """The tables as people read them, each row on one line of an 80-column terminal
+    (two-line headers, lengths in mm)."""
     from rich.table import Table
     from rich.text import Text
 
@@ -38,26 +49,29 @@ def render(console, result, outputs, filters: str) -> None:
                        style="bold"))
     table = Table(title="Correction vectors per vehicle (mm)", title_justify="left",
                   show_edge=False)
-    for column in ("vehicle", "sols", "records", "mean |c|", "p95 |c|", "verified",
-                   "mean final error", "p95 final error", "drift flags"):
-        table.add_column(column, justify="left" if column == "vehicle" else "right")
+    for column in ("vehicle", "sols", "records", "mean\n|c|", "p95\n|c|", "veri-\nfied",
+                   "final\nmean", "final\np95", "drift\nflags"):
+        table.add_column(column, justify="left" if column == "vehicle" else "right",
+                         no_wrap=True)
     for v in result.vehicles:
         flags = Text(str(v.drift_flags), style="bold red" if v.drift_flags else "green")
         table.add_row(v.vehicle, f"{v.first_sol}–{v.last_sol} ({v.sols})", str(v.records),
                       _mm(v.mean_norm_m), _mm(v.p95_norm_m), str(v.verifications),
                       _mm(v.mean_final_error_m), _mm(v.p95_final_error_m), flags)
     console.print(table)
+    console.print("|c|: correction magnitude; final: verified final placement error")
     if result.drift:
         drift = Table(title=f"Drift flags ({result.method}: a sustained change of the "
                             "correction in a workspace region)", title_justify="left",
                       show_edge=False)
-        for column in ("vehicle", "region centre (m)", "axis", "since sol", "alarm sol",
-                       "shift (mm)", "noise (mm)", "CUSUM / limit", "records"):
+        for column in ("vehicle", "region centre\nx y z (m)", "axis", "since\nsol",
+                       "alarm\nsol", "shift\n(mm)", "noise\n(mm)", "CUSUM\n/ limit",
+                       "records"):
             drift.add_column(column, justify="left" if column in ("vehicle", "axis")
-                             else "right")
+                             else "right", no_wrap=True)
         for d in result.drift:
-            centre = ", ".join(f"{c:.3f}" for c in d.region_center_m)
-            drift.add_row(d.vehicle, f"[{centre}]", f"{d.direction}{d.component}",
+            centre = " ".join(f"{c:.2f}" for c in d.region_center_m)
+            drift.add_row(d.vehicle, centre, f"{d.direction}{d.component}",
                           str(d.change_sol), str(d.alarm_sol), f"{d.shift_m * 1e3:+.2f}",
                           _mm(d.noise_m), f"{d.statistic:.1f} / {d.threshold:g}",
                           str(d.records))
@@ -68,10 +82,15 @@ def render(console, result, outputs, filters: str) -> None:
         console.print(f"{name.replace('_', '.')}: {path}")
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+EXIT_STATUSES = exit_status_help(
+    "0  done (drift flags are information, not failures)",
+    "2  bad usage, or a history that cannot be read")
+
+
+@command(NAME, EXIT_STATUSES)
 @click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path("epec-history.sqlite"), show_default=True,
-              help="Mission history database.")
+              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
+              show_envvar=True, help="Mission history database.")
 @click.option("--vehicle", callback=vehicle_name, help="Only this vehicle (e.g. MER1).")
 @click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol.")
 @click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol.")
@@ -83,10 +102,9 @@ def render(console, result, outputs, filters: str) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json):
     """The correction vectors over the mission: trend, vector field, drift flags."""
-    if from_sol is not None and to_sol is not None and from_sol > to_sol:
-        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     run_guarded(NAME, lambda: _run(history_path, vehicle, from_sol, to_sol, out_dir,
-                                   config_path, as_json))
+                                   config_path, as_json),
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json) -> int:
@@ -94,8 +112,10 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
     from epec_ground.history import History
     from epec_ground.trend import compute_trend, write_outputs
 
+    if from_sol is not None and to_sol is not None and from_sol > to_sol:
+        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     config = load_config(config_path)
-    with History.open(history_path, create=False) as history:
+    with History.open(history_path, create=False, read_only=True) as history:
         arrays = history.correction_arrays(vehicle, from_sol, to_sol)
         verifications = history.verifications(vehicle, from_sol, to_sol)
     result = compute_trend(arrays, verifications, config.trend)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from epec_ground.errors import HistoryError
+from epec_ground.fileio import path_text
 from epec_ground.plain import plain
 
 Vec3 = tuple[float, float, float]
@@ -167,7 +168,7 @@ class UplinkRecord:
             return tuple(plain(value, n, what=what, error=HistoryError))
 
         return cls(vehicle=d["vehicle"], sol=int(d["sol"]), target_id=d["target_id"],
-                   path=str(path), digest=d["digest"], tool=d["tool"],
+                   path=path_text(path), digest=d["digest"], tool=d["tool"],
                    joints_rad=vec(d["command"]["joints_rad"], 5, "joints_rad"),
                    position_m=vec(d["command"]["position_m"], 3, "position_m"),
                    approach=vec(d["command"]["approach"], 3, "approach"),

@@ -28,14 +28,16 @@ from epec_ground.pipeline.results import SolMeasurements, SolResult
 
 
 def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig,
-               history: History | None = None, *, report: bool = True) -> SolResult:
+               history: History | None = None, *, report: bool = True,
+               prepared_by: str | None = None) -> SolResult:
     """Stage 2: history checks, association, commands, verification and every output.
 
     ``history`` is an open ``History`` (or None for no history: no vicinity test, no
-    verification, no history fallback, nothing recorded)."""
+    verification, no history fallback, nothing recorded); ``prepared_by`` is recorded in
+    each uplink (default: the login name)."""
     context = gather_context(history, sm, config)
     decision = decide(sm, context, resolve_arm(arm_source, sm.vehicle), config)
-    return emit(sm, decision, config, history, report=report)
+    return emit(sm, decision, config, history, report=report, prepared_by=prepared_by)
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,7 @@ class SolJob:
     targets_path: str | None = None
     vehicle: str | None = None
     out_base: str = "epec-out"
+    monitor: bool = False
 
 
 @dataclass
@@ -65,7 +68,7 @@ def _measure_job(job: SolJob, arm_source, config_dict: dict) -> SolMeasurements 
     try:
         return measure_sol(job.downlink_dir, arm_source, config, out_dir=job.out_dir,
                            out_base=job.out_base, targets_path=job.targets_path,
-                           vehicle=job.vehicle)
+                           vehicle=job.vehicle, monitor=job.monitor)
     except UnreadableSolError as exc:
         return SolFailure(job.downlink_dir, str(exc), problems=list(exc.problems))
     except (EpecError, CameraModelError) as exc:
@@ -82,7 +85,8 @@ def _sol_order_key(item: Any, job: SolJob) -> tuple:
 def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history=None, *,
                  workers: int = 1, report: bool = True,
                  on_measured: Callable[[SolJob, Any], None] | None = None,
-                 on_finished: Callable[[Any], None] | None = None) -> list:
+                 on_finished: Callable[[Any], None] | None = None,
+                 prepared_by: str | None = None) -> list:
     """Process several downlink directories (mission-history reprocessing).
 
     Stage 1 (``measure_sol``) runs in ``workers`` processes (spawn-safe); stage 2
@@ -107,7 +111,8 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
             results[index] = item
             return
         try:
-            results[index] = finish_sol(item, arm_source, config, history, report=report)
+            results[index] = finish_sol(item, arm_source, config, history, report=report,
+                                        prepared_by=prepared_by)
         except (EpecError, CameraModelError) as exc:
             results[index] = SolFailure(jobs[index].downlink_dir, str(exc))
 
@@ -152,7 +157,8 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
 def process_sol(downlink_dir: str | Path, arm=None, config: EpecConfig | None = None,
                 history=None, out_dir: str | Path | None = None, *,
                 targets_path: str | Path | None = None, vehicle: str | None = None,
-                report: bool = True) -> SolResult:
+                report: bool = True, monitor: bool = False,
+                prepared_by: str | None = None) -> SolResult:
     """One sol end to end, from Python (what ``epec-correct DIR`` does).
 
     ``arm`` is an ``Arm``, a name/path for ``load_arm``, or None (the products' vehicle);
@@ -160,8 +166,8 @@ def process_sol(downlink_dir: str | Path, arm=None, config: EpecConfig | None = 
     directory cannot be read at all."""
     config = config or EpecConfig()
     sm = measure_sol(downlink_dir, arm, config, out_dir=out_dir, targets_path=targets_path,
-                     vehicle=vehicle)
+                     vehicle=vehicle, monitor=monitor)
     if isinstance(history, str | os.PathLike):
         with History.open(history) as h:
-            return finish_sol(sm, arm, config, h, report=report)
-    return finish_sol(sm, arm, config, history, report=report)
+            return finish_sol(sm, arm, config, h, report=report, prepared_by=prepared_by)
+    return finish_sol(sm, arm, config, history, report=report, prepared_by=prepared_by)

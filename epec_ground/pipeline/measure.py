@@ -20,11 +20,13 @@ from epec_ground.downlink.scan import scan_downlink
 from epec_ground.downlink.targets import load_targets
 from epec_ground.epec import Measurement, measure
 from epec_ground.errors import EpecError, InputError
-from epec_ground.fileio import sha256_file
+from epec_ground.fileio import name_as_text, refuse_symlinked_folders, sha256_file
 from epec_ground.pipeline.results import PairResult, SolMeasurements
 from epec_ground.report.overlays import write_pair_overlay
 
 TARGETS_FILE = "targets.yaml"
+#: The folders a sol's outputs go to under its output folder (never symbolic links).
+OUTPUT_SUBFOLDERS = ("uplink", "pictures")
 
 
 class UnreadableSolError(InputError):
@@ -48,7 +50,7 @@ def _dominant_vehicle_sol(products) -> tuple[str, int]:
 def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *,
                 out_dir: str | Path | None = None, out_base: str | Path = "epec-out",
                 targets_path: str | Path | None = None, vehicle: str | None = None,
-                pictures: bool = True) -> SolMeasurements:
+                pictures: bool = True, monitor: bool = False) -> SolMeasurements:
     """Stage 1: read, pair and measure one sol's downlink (no history needed).
 
     Parameters
@@ -60,15 +62,23 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     out_dir : where the report pictures go (default ``out_base/<vehicle>/sol<NNNN>``).
     targets_path : ``--targets FILE`` (default ``downlink_dir/targets.yaml`` when present).
     vehicle : only this vehicle's products are used (``--vehicle``); the others are named.
+    monitor : measure only (``--monitor``, paper §5.2): no targets are read, no command made.
 
     Raises ``InputError`` when the directory cannot be read at all (missing, no readable
-    product, unreadable targets file, targets for another vehicle).
+    product, no targets file without ``monitor``, unreadable targets file, targets for
+    another vehicle, a folder or targets name that is not printable UTF-8 text).
     """
     downlink = Path(downlink_dir)
     if not downlink.is_dir():
         what = ("is a broken link" if downlink.is_symlink() and not downlink.exists()
                 else "is not a directory" if downlink.exists() else "does not exist")
         raise InputError(f"downlink directory {what}", path=downlink)
+    targets_path = targets_file(downlink, targets_path, monitor)
+    for named, kind in ((downlink, "downlink directory"), (targets_path, "targets file")):
+        if named is not None and name_as_text(Path(named).resolve().name) is None:
+            raise InputError(f"{kind} name is not printable UTF-8 text (a control character "
+                             "or a byte that is not UTF-8); an uplink could not record it: "
+                             "rename it", path=named)
     products, problems = scan_downlink(downlink)
     problems = list(problems)
     if vehicle is not None:
@@ -77,9 +87,6 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
                      for p in products if p.vehicle != vehicle]
         products = keep
     targets = None
-    # lexists: a targets.yaml that is a broken link or not a file is named, not ignored.
-    if targets_path is None and os.path.lexists(downlink / TARGETS_FILE):
-        targets_path = downlink / TARGETS_FILE
     if targets_path is not None:
         targets = load_targets(targets_path)
     if not products:
@@ -101,6 +108,7 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
 
     arm = resolve_arm(arm_source, sol_vehicle)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
+    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
     pairs, pairing_problems = pair_products(products, config.pairing)
     problems += pairing_problems
 
@@ -126,6 +134,27 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
         problems=tuple(sorted(problems, key=lambda q: (q.path, q.reason))), targets=targets,
         targets_path=None if targets_path is None else str(targets_path),
         targets_sha256=targets_sha, out_dir=str(out), product_count=len(products))
+
+
+def targets_file(downlink_dir: str | Path, targets_path: str | Path | None,
+                 monitor: bool) -> Path | None:
+    """The targets file of a sol (SPEC §4): ``targets_path`` (``--targets``), else
+    ``DOWNLINK_DIR/targets.yaml``; None when ``monitor`` (measure only). Raises
+    ``InputError`` naming the missing ``targets.yaml`` (a sol is never silently only
+    monitored), or for ``--targets`` given with ``monitor``."""
+    if monitor:
+        if targets_path is not None:
+            raise InputError("--targets and --monitor contradict each other (monitoring "
+                             "makes no command)", path=targets_path)
+        return None
+    if targets_path is not None:
+        return Path(targets_path)
+    # lexists: a targets.yaml that is a broken link or not a file is named, not ignored.
+    default = Path(downlink_dir) / TARGETS_FILE
+    if not os.path.lexists(default):
+        raise InputError("no targets file: give --targets FILE, or --monitor to measure the "
+                         "sol only (no commands)", path=default)
+    return default
 
 
 def resolve_arm(arm_source: Any, vehicle: str):

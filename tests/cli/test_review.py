@@ -51,6 +51,26 @@ def make_uplink(path, *, correction_m=(0.0021, -0.0012, 0.0034), sol=698, target
     return write_uplink(path, doc)
 
 
+@pytest.fixture()
+def file_checks_only(monkeypatch):
+    """Review hand-made uplinks on the checks that read the file, the arm and the history's
+    corrections, leaving out the re-derivation from what epec-correct recorded (it needs a
+    real downlink: ``tests/test_issued.py`` tests it; here a hand-made file fails it)."""
+    import epec_ground.review as review
+
+    monkeypatch.setattr(review, "issued_checks", lambda *args: [])
+
+
+def issue(history_path, uplink_path):
+    """Record a hand-made uplink in the history as epec-correct would have."""
+    from epec_ground.history import UplinkRecord
+
+    doc = read_uplink(uplink_path)
+    with History.open(history_path) as h:
+        h.record_sol(doc.vehicle, doc.sol, [], [UplinkRecord.from_document(doc, uplink_path)])
+    return uplink_path
+
+
 def run(*args):
     result = CliRunner().invoke(main, [str(a) for a in args])
     assert "Traceback" not in result.output
@@ -68,11 +88,20 @@ def empty_history(path):
     return path
 
 
-def test_consistent_uplink_is_go(uplink, tmp_path):
+def test_consistent_uplink_is_go(uplink, tmp_path, file_checks_only):
     result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
     assert result.exit_code == 0, result.output
     assert "GO — all 7 checks passed" in result.output
     assert "DO NOT UPLINK" not in result.output
+
+
+def test_a_consistent_hand_made_uplink_is_not_go(uplink, tmp_path):
+    """Every check that reads only the file passes, but nothing in the history says
+    epec-correct issued it: DO NOT UPLINK (issue 13)."""
+    (result,) = json.loads(run(uplink, "--json", "--history",
+                            empty_history(tmp_path / "h.sqlite")).output)
+    failed = {c["name"] for c in result["checks"] if not c["passed"]}
+    assert failed == {"issued", "observation", "designated_point", "gravity", "joint_branch"}
 
 
 def test_no_history_is_not_go(uplink, tmp_path):
@@ -91,7 +120,7 @@ def test_edited_byte_is_do_not_uplink(uplink, tmp_path):
     uplink.write_bytes(data[:i] + b"1" + data[i + 1:])
     result = run(uplink, "--json", "--history", tmp_path / "none.sqlite")
     assert result.exit_code == 1
-    out = json.loads(result.output)
+    (out,) = json.loads(result.output)
     assert out["digest_intact"] is False and "digest" in out["failed"]
     text = run(uplink, "--history", tmp_path / "none.sqlite").output
     assert "WARNING — DO NOT UPLINK" in text and "file was edited" in text
@@ -119,7 +148,7 @@ def test_joint_outside_limits_fails(tmp_path):
     joints[0] = 2.0   # MER1 joint 1 limits are +-1.75 rad
     result = run(make_uplink(tmp_path / "u.yaml", joints_rad=joints), "--json", "--history",
                  tmp_path / "none.sqlite")
-    out = json.loads(result.output)
+    (out,) = json.loads(result.output)
     assert result.exit_code == 1 and "joint_limits" in out["failed"]
 
 
@@ -149,15 +178,15 @@ def test_vicinity_against_history_excludes_own_observations(tmp_path):
                                              left="L698")])
         h.record_sol("MER1", 900, [neighbour(900, i, position, (0.0021, -0.0012, 0.0034))
                                    for i in range(10)])
-    out = json.loads(run(path, "--json", "--history", history).output)
+    (out,) = json.loads(run(path, "--json", "--history", history).output)
     vicinity = next(c for c in out["checks"] if c["name"] == "vicinity")
     assert vicinity["passed"] is False and vicinity["value"] > 0.009
     assert "median of 4 earlier corrections" in vicinity["detail"]
 
 
-def test_approve_then_diff_against_last_approved(tmp_path):
+def test_approve_then_diff_against_last_approved(tmp_path, file_checks_only):
     history = empty_history(tmp_path / "h.sqlite")
-    first = make_uplink(tmp_path / "MER1_sol0698_T1.yaml")
+    first = issue(history, make_uplink(tmp_path / "MER1_sol0698_T1.yaml"))
     result = run(first, "--history", history, "--approve", "--reviewer", "A. Reviewer")
     assert result.exit_code == 0, result.output
     assert "APPROVED by A. Reviewer" in result.output
@@ -172,7 +201,7 @@ def test_approve_then_diff_against_last_approved(tmp_path):
 
     second = make_uplink(tmp_path / "MER1_sol0700_T1.yaml", sol=700,
                          correction_m=(0.0031, -0.0012, 0.0024), observations=("L700", "R700"))
-    out = json.loads(run(second, "--json", "--history", history).output)
+    (out,) = json.loads(run(second, "--json", "--history", history).output)
     diff = out["diff"]
     assert diff["baseline_sol"] == 698 and diff["baseline_digest"] == approval.uplink_digest
     np.testing.assert_allclose(diff["correction_change_m"], [0.001, 0.0, -0.001], atol=1e-12)
@@ -188,7 +217,7 @@ def test_diff_against_other_file_in_degrees_and_mm(tmp_path):
     base = make_uplink(tmp_path / "base.yaml", recorded=(Check("ray_gap", True, 4e-4, 3e-3),
                                                         Check("vicinity", False, 0.01, 0.004)))
     new = make_uplink(tmp_path / "new.yaml", correction_m=(0.0021, 0.0008, 0.0034))
-    out = json.loads(run(new, "--against", base, "--json", "--history",
+    (out,) = json.loads(run(new, "--against", base, "--json", "--history",
                          tmp_path / "none.sqlite").output)
     diff = out["diff"]
     np.testing.assert_allclose(diff["position_delta_m"], [0.0, 0.002, 0.0], atol=1e-12)
@@ -229,7 +258,8 @@ def test_python_tag_is_a_schema_error(tmp_path, uplink):
     assert result.exit_code == 2 and "YAML tag refused" in result.output
 
 
-def test_a_review_under_another_configuration_says_so(tmp_path, monkeypatch):
+def test_a_review_under_another_configuration_says_so(tmp_path, monkeypatch,
+                                                       file_checks_only):
     """A review without the --config epec-correct used checked other limits, unwarned."""
     import epec_ground.review as review
     from epec_ground.config import EpecConfig, config_sha256
