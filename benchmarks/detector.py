@@ -45,7 +45,13 @@ from _report import markdown_table, write_section  # noqa: E402
 from detector_baselines import ellipse_fit_centre, hough_centre, ncc_centre  # noqa: E402
 
 from camera_models import crop_camera_model, load_model  # noqa: E402
-from epec_ground.cli.tune import (  # noqa: E402
+from epec_ground.config import EpecConfig  # noqa: E402
+from epec_ground.fiducial import detect_ring, pose_through_pixel  # noqa: E402
+from epec_ground.fiducial.template import project_circles_px  # noqa: E402
+from epec_ground.fiducial.tune import LabelledSet, passes, tune_thresholds  # noqa: E402
+from epec_ground.sim.conditions import Conditions  # noqa: E402
+from epec_ground.sim.render import render_eye  # noqa: E402
+from epec_ground.sim.scenes import (  # noqa: E402
     SYNTHETIC_NEGATIVES,
     kinematic_error,
     negative_scene,
@@ -53,12 +59,6 @@ from epec_ground.cli.tune import (  # noqa: E402
     render_scene,
     thresholds_off,
 )
-from epec_ground.config import EpecConfig  # noqa: E402
-from epec_ground.fiducial import detect_ring, pose_through_pixel  # noqa: E402
-from epec_ground.fiducial.template import project_circles_px  # noqa: E402
-from epec_ground.fiducial.tune import LabelledSet, passes, tune_thresholds  # noqa: E402
-from epec_ground.sim.conditions import Conditions  # noqa: E402
-from epec_ground.sim.render import render_eye  # noqa: E402
 
 NEGATIVES = SYNTHETIC_NEGATIVES
 

@@ -31,3 +31,17 @@ def plain(value: Any, n: int | None = None, *, what: str = "value",
     if nonfinite_none:
         return [v if math.isfinite(v) else None for v in out]
     return out
+
+
+def plain_tree(value: Any) -> Any:
+    """A nested document (dicts, lists, tuples, numpy arrays and scalars) as plain Python
+    for YAML: arrays become (nested) lists, numpy scalars Python numbers, the rest as is."""
+    if isinstance(value, dict):
+        return {k: plain_tree(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain_tree(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return plain_tree(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

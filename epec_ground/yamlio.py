@@ -96,3 +96,17 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
         if found is not None:
             return found
     return None
+
+
+M = typing.TypeVar("M", bound=BaseModel)
+
+
+def validate_model(model: type[M], data: Any, *, what: str, path: str | Path,
+                   top_level: str = "(top level)", error: type[EpecError] = InputError) -> M:
+    """``model.model_validate(data)``, or one ``error`` line naming the file and the first
+    problem: ``<path>: invalid <what> at <where>: <reason>``."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        where, msg = first_validation_problem(exc, top_level=top_level, model=model)
+        raise error(f"invalid {what} at {where}: {msg}", path=path) from exc

@@ -16,10 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from epec_ground.errors import InputError
-from epec_ground.yamlio import first_validation_problem, read_yaml_file
+from epec_ground.fileio import atomic_write_text
+from epec_ground.yamlio import read_yaml_file, validate_model
 
 #: Product ids and target ids are plain names: they end up in file names and SQL rows.
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
@@ -144,11 +146,23 @@ def load_targets(path: str | Path) -> TargetSet:
     if not isinstance(raw, dict):
         raise InputError("targets file must be a mapping with schema, vehicle, targets",
                          path=path)
-    try:
-        return TargetSet.model_validate(raw)
-    except ValidationError as exc:
-        where, msg = first_validation_problem(exc, model=TargetSet)
-        raise InputError(f"invalid targets at {where}: {msg}", path=path) from exc
+    return validate_model(TargetSet, raw, what="targets", path=path)
+
+
+def targets_yaml(target_set: TargetSet) -> str:
+    """The text of a ``targets.yaml`` (SPEC §3), laid out as every writer writes it."""
+    doc = target_set.model_dump(by_alias=True, mode="json")
+    return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+
+
+def write_targets(path: str | Path, target_set: TargetSet) -> Path:
+    """Write ``target_set`` as a targets file (atomically), after checking that the text
+    reads back as a valid :class:`TargetSet` (``InputError`` naming the file otherwise)."""
+    path = Path(path)
+    text = targets_yaml(target_set)
+    validate_model(TargetSet, yaml.safe_load(text), what="targets (not written)", path=path)
+    atomic_write_text(path, text)
+    return path
 
 
 def associate(product_ids: Sequence[str], kinematic_position_m: np.ndarray,

@@ -36,39 +36,18 @@ from epec_ground.sim.perturb import (
     ArmErrors,
     CameraErrors,
     ErrorSet,
-    StereoPairModels,
     draw_arm_errors,
     draw_camera_errors,
-    hazcam_pair,
     set_generator,
 )
-
-#: Image size of the MER hazcams, (lines, samples).
-HAZCAM_IMAGE_SHAPE = (1024, 1024)
-
-
-@dataclass(frozen=True)
-class SimulationModels:
-    """The nominal models of the simulation: arm, stereo pair, tool and the perturbed eye."""
-
-    arm: object
-    cameras: StereoPairModels
-    tool: str = "MB"
-    perturbed_eye: str = "RIGHT"
-    image_shape: tuple[int, int] = HAZCAM_IMAGE_SHAPE
-
-    @property
-    def cameras_midpoint_m(self) -> np.ndarray:
-        """Midway between the two camera centres, rover frame."""
-        return 0.5 * (np.asarray(self.cameras.left.c) + np.asarray(self.cameras.right.c))
-
-
-def mer_models(vehicle: str = "MER1", label_path=None) -> SimulationModels:
-    """The MER configuration of the simulation: the flight arm of ``vehicle`` and the front
-    hazcam pair of :func:`epec_ground.sim.perturb.hazcam_pair`."""
-    from epec_ground.arm import load_arm
-
-    return SimulationModels(arm=load_arm(vehicle), cameras=hazcam_pair(label_path))
+from epec_ground.sim.world import (  # noqa: F401  (mer_models, HAZCAM_IMAGE_SHAPE: re-exported)
+    HAZCAM_IMAGE_SHAPE,
+    SimulationModels,
+    facing_cameras,
+    in_view,
+    mer_models,
+    perceive,
+)
 
 
 @dataclass(frozen=True)
@@ -95,32 +74,6 @@ def draw_set_errors(error_set: ErrorSet, members: int, rng: np.random.Generator)
 # ---------------------------------------------------------------------------------------------
 # The blocks of Figure 7, vectorized over members (axis 0) and targets (axis 1)
 # ---------------------------------------------------------------------------------------------
-
-
-def perceive(models: SimulationModels, camera: CameraErrors, points_m: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """Perceived positions of true points: project through the true (perturbed) cameras,
-    unproject through the nominal ones, triangulate (paper eq. 4).
-
-    ``points_m`` (N, K, 3) for N members; returns positions (N, K, 3) and ray gaps (N, K).
-    """
-    from camera_models import triangulate
-
-    points_m = np.asarray(points_m, dtype=float)
-    n_members, n_points = points_m.shape[:2]
-    flat = points_m.reshape(-1, 3)
-    left, right = models.cameras.left, models.cameras.right
-    if models.perturbed_eye.upper() == "RIGHT":
-        left_px = np.asarray(left.project(flat)[0], dtype=float)
-        right_px = camera.project(right, points_m).reshape(-1, 2)
-    else:
-        left_px = camera.project(left, points_m).reshape(-1, 2)
-        right_px = np.asarray(right.project(flat)[0], dtype=float)
-    origin_l, dir_l = left.unproject(left_px)
-    origin_r, dir_r = right.unproject(right_px)
-    position, gap = triangulate(origin_l, dir_l, origin_r, dir_r)
-    return (np.asarray(position).reshape(n_members, n_points, 3),
-            np.asarray(gap).reshape(n_members, n_points))
 
 
 def true_forward(models: SimulationModels, arm_errors: ArmErrors, joints_rad: np.ndarray,
@@ -279,27 +232,6 @@ def two_stage(models: SimulationModels, errors: SetErrors, targets_m: np.ndarray
 #: workspace with the MB face turned toward the cameras (nominal joints about
 #: [0.11, 0.34, 0.94, -0.50, 1.30] rad).
 AT_TARGET_POSITION_M = (1.00, 0.00, 0.15)
-
-
-def facing_cameras(models: SimulationModels, positions_m: np.ndarray) -> np.ndarray:
-    """Unit approach (tool z = MB face normal) from each position toward the cameras."""
-    toward = models.cameras_midpoint_m - np.atleast_2d(positions_m)
-    return toward / np.linalg.norm(toward, axis=-1, keepdims=True)
-
-
-def in_view(models: SimulationModels, positions_m: np.ndarray, margin_px: float = 64.0
-            ) -> np.ndarray:
-    """True where a point projects inside both nominal images, ``margin_px`` from the edge."""
-    positions_m = np.atleast_2d(np.asarray(positions_m, dtype=float))
-    lines, samples = models.image_shape
-    ok = np.ones(len(positions_m), dtype=bool)
-    for camera in (models.cameras.left, models.cameras.right):
-        px = np.asarray(camera.project(positions_m)[0], dtype=float)
-        ok &= np.all(np.isfinite(px), axis=1)
-        with np.errstate(invalid="ignore"):
-            ok &= (px[:, 0] >= margin_px) & (px[:, 0] <= samples - 1 - margin_px)
-            ok &= (px[:, 1] >= margin_px) & (px[:, 1] <= lines - 1 - margin_px)
-    return ok
 
 
 def reachable(models: SimulationModels, positions_m: np.ndarray, approaches: np.ndarray

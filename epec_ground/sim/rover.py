@@ -35,11 +35,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from epec_ground.config import FiducialConfig
+from epec_ground.downlink.targets import Target, TargetSet, write_targets
 from epec_ground.errors import InputError, UnreachableError
-from epec_ground.fileio import atomic_write_text
+from epec_ground.plain import plain_tree
 from epec_ground.sim.perturb import (
     ArmErrors,
     CameraErrors,
@@ -50,9 +50,15 @@ from epec_ground.sim.perturb import (
     hazcam_pair,
     without,
 )
-from epec_ground.yamlio import read_yaml_file
+from epec_ground.sim.truth import TRUTH_SCHEMA, SimTruth, TargetTruth, load_truth, write_truth
+from epec_ground.sim.world import (
+    HAZCAM_IMAGE_SHAPE,
+    SimulationModels,
+    designate,
+    facing_cameras,
+    in_view,
+)
 
-TRUTH_SCHEMA = "epec-sim-truth/1"
 #: Rover roll and pitch sigma (a plausible parking tilt; real labels show 5-10 degrees).
 TILT_SIGMA_RAD = np.radians(4.0)
 #: Pre-placement stand-off behind the target along the approach.
@@ -63,7 +69,7 @@ TARGET_BOX_M = ((0.86, 1.10), (-0.22, 0.22), (0.02, 0.20))
 #: Kept this far from the image edges (pixels) so the whole ring is in both images.
 EDGE_MARGIN_PX = 96.0
 #: Image size of the MER hazcams (lines, samples).
-IMAGE_SHAPE = (1024, 1024)
+IMAGE_SHAPE = HAZCAM_IMAGE_SHAPE
 #: Condition presets of ``conditions="mixed"`` (all of them leave the ring detectable).
 MIXED_PRESETS = ("nominal", "noise", "blur", "shadow", "glare", "occlusion",
                  "reversed_polarity", "exposure_high")
@@ -118,23 +124,6 @@ def product_id(vehicle: str, sclk: float, eye: str, sol: int, index: int) -> str
             f"{eye[0].upper()}0M1")
 
 
-def _plain(value):
-    """numpy -> plain Python for YAML."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
-def _dump_yaml(data: dict) -> str:
-    return yaml.safe_dump(_plain(data), sort_keys=False, default_flow_style=None, width=100)
-
-
 # ---------------------------------------------------------------------------------------------
 # results
 # ---------------------------------------------------------------------------------------------
@@ -152,7 +141,7 @@ class SimTarget:
 
 
 @dataclass(frozen=True)
-class Observation:
+class SimObservation:
     """One stereo pair the rover took, with its truth."""
 
     target_id: str | None
@@ -199,7 +188,7 @@ class Observation:
 
 
 @dataclass(frozen=True)
-class SolResult:
+class SimSol:
     """What :meth:`SyntheticRover.render_sol` wrote."""
 
     sol: int
@@ -207,7 +196,7 @@ class SolResult:
     truth_path: Path
     targets_path: Path
     targets: tuple[SimTarget, ...]
-    observations: tuple[Observation, ...]
+    observations: tuple[SimObservation, ...]
 
 
 @dataclass(frozen=True)
@@ -231,9 +220,9 @@ class Placement:
             "uncorrected_error_mm": self.uncorrected_error_m * 1e3,
             "final_error_m": self.final_error_m,
             "uncorrected_error_m": self.uncorrected_error_m,
-            "true_position_m": _plain(self.true_position_m),
-            "true_target_m": _plain(self.true_target_m),
-            "joints_rad": _plain(self.joints_rad),
+            "true_position_m": plain_tree(self.true_position_m),
+            "true_target_m": plain_tree(self.true_target_m),
+            "joints_rad": plain_tree(self.joints_rad),
         }
 
 
@@ -242,7 +231,7 @@ class ExecuteResult:
     """What :meth:`SyntheticRover.execute` did: placements and the verification sol."""
 
     placements: tuple[Placement, ...]
-    verification: SolResult | None = None
+    verification: SimSol | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -287,6 +276,8 @@ class SyntheticRover:
         self.tool = self.fiducial.tool
         self.nominal_arm = load_arm(vehicle)
         self.nominal_cameras = hazcam_pair(label_path)
+        self.world = SimulationModels(self.nominal_arm, self.nominal_cameras, self.tool,
+                                      self.perturbed_eye, IMAGE_SHAPE)
         if _errors is None:
             rng = np.random.default_rng([self.seed, 0])
             arm_errors = draw_arm_errors(self.error_set, rng)
@@ -331,26 +322,25 @@ class SyntheticRover:
     @classmethod
     def from_truth(cls, truth_path: str | Path, label_path=None) -> SyntheticRover:
         """The rover a truth file describes (its recorded errors, not a fresh draw)."""
-        truth = load_truth(truth_path)
-        rover_part = truth["rover"]
+        rover_part = load_truth(truth_path).rover
         try:
-            arm = rover_part["arm_errors"]
-            cam = rover_part["camera_errors"]
+            arm = rover_part.arm_errors
+            cam = rover_part.camera_errors
             errors = (
                 ArmErrors(np.asarray(arm["delta_a_m"], float), np.asarray(arm["delta_d_m"], float),
                           np.asarray(arm["delta_theta_offset_rad"], float)),
                 CameraErrors(*(np.asarray(cam[k], float) for k in (
                     "rotation_vector_rad", "position_m", "d_hs_px", "d_hc_px", "d_vs_px",
                     "d_vc_px"))),
-                (float(rover_part["tilt_rad"]["roll"]), float(rover_part["tilt_rad"]["pitch"])),
+                (rover_part.tilt_rad.roll, rover_part.tilt_rad.pitch),
             )
-            rover = cls(rover_part["vehicle"], rover_part["error_set"], rover_part["seed"],
-                        rover_part["conditions"], label_path, rover_part["perturbed_eye"],
-                        omit=rover_part.get("omitted_errors", ()), _errors=errors)
+            rover = cls(rover_part.vehicle, rover_part.error_set, rover_part.seed,
+                        rover_part.conditions, label_path, rover_part.perturbed_eye,
+                        omit=rover_part.omitted_errors, _errors=errors)
+            recorded = np.asarray(rover_part.true_cameras[rover.perturbed_eye.lower()]["c"])
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"truth file is missing or has a bad rover entry ({exc})",
                              path=truth_path) from exc
-        recorded = np.asarray(rover_part["true_cameras"][rover.perturbed_eye.lower()]["c"])
         rebuilt = np.asarray(getattr(rover.true_cameras, rover.perturbed_eye.lower()).c)
         if not np.allclose(recorded, rebuilt, atol=1e-12):
             raise InputError("truth file's perturbed camera does not match its recorded errors "
@@ -368,32 +358,10 @@ class SyntheticRover:
 
     def designate(self, true_positions_m: np.ndarray) -> np.ndarray:
         """What the nominal stereo pair triangulates from the true cameras' pixels (K, 3)."""
-        from camera_models import triangulate
-
-        pts = np.atleast_2d(true_positions_m)
-        left_px, _ = self.true_cameras.left.project(pts)
-        right_px, _ = self.true_cameras.right.project(pts)
-        ol, dl = self.nominal_cameras.left.unproject(left_px)
-        orr, dr = self.nominal_cameras.right.unproject(right_px)
-        points, _ = triangulate(ol, dl, orr, dr)
-        return np.asarray(points)
-
-    def facing_cameras(self, positions_m: np.ndarray) -> np.ndarray:
-        mid = 0.5 * (np.asarray(self.nominal_cameras.left.c)
-                     + np.asarray(self.nominal_cameras.right.c))
-        toward = mid - np.atleast_2d(positions_m)
-        return toward / np.linalg.norm(toward, axis=-1, keepdims=True)
+        return designate(self.world, self.true_cameras, true_positions_m)
 
     def _in_view(self, cameras: StereoPairModels, points_m: np.ndarray) -> bool:
-        for model in (cameras.left, cameras.right):
-            px, _ = model.project(np.atleast_2d(points_m))
-            px = np.asarray(px)
-            if not np.all(np.isfinite(px)):
-                return False
-            lo, hi = EDGE_MARGIN_PX, IMAGE_SHAPE[1] - 1 - EDGE_MARGIN_PX
-            if np.any(px < lo) or np.any(px > hi):
-                return False
-        return True
+        return bool(np.all(in_view(self.world, points_m, EDGE_MARGIN_PX, cameras=cameras)))
 
     def command_joints(self, position_m, approach, seed_rad=None) -> np.ndarray:
         """Nominal inverse kinematics with gravity compensation (what the rover would run)."""
@@ -419,7 +387,7 @@ class SyntheticRover:
             true_p = rng.uniform(box[:, 0], box[:, 1])
             if any(np.linalg.norm(true_p - t.true_position_m) < 0.08 for t in targets):
                 continue
-            approach = self.facing_cameras(true_p)[0]
+            approach = facing_cameras(self.world, true_p)[0]
             standoff = true_p - STANDOFF_M * approach
             if not (self._in_view(self.true_cameras, np.stack([true_p, standoff]))
                     and self._in_view(self.nominal_cameras, np.stack([true_p, standoff]))):
@@ -439,7 +407,7 @@ class SyntheticRover:
 
     # ------------------------------------------------------------------ imaging
     def _image_pair(self, out_dir: Path, sol: int, index: int, joints_rad: np.ndarray,
-                    target_id: str | None, rng: np.random.Generator) -> Observation:
+                    target_id: str | None, rng: np.random.Generator) -> SimObservation:
         """Render and write one stereo pair at the given encoder angles."""
         from epec_ground.downlink.pds3 import write_pds3
         from epec_ground.sim.render import render_pair
@@ -468,44 +436,40 @@ class SyntheticRover:
             ids[eye], paths[eye] = pid, path
         kinematic = self.nominal_arm.forward(joints_rad, tool=self.tool,
                                              gravity=self.gravity).position
-        return Observation(target_id, ids["LEFT"], ids["RIGHT"], clock, counter,
+        return SimObservation(target_id, ids["LEFT"], ids["RIGHT"], clock, counter,
                            np.asarray(joints_rad, float), pose, kinematic,
                            render.left.ring_center_px, render.right.ring_center_px,
                            bool(render.left.visible and render.right.visible), conditions.name,
                            paths["LEFT"], paths["RIGHT"])
 
     def _write_targets(self, out_dir: Path, targets: Sequence[SimTarget],
-                       observations: Sequence[Observation]) -> Path:
-        by_target = {o.target_id: [o.left_product_id, o.right_product_id]
+                       observations: Sequence[SimObservation]) -> Path:
+        """``targets.yaml`` through :mod:`epec_ground.downlink.targets`, with the designated
+        values exactly as drawn (not re-normalized: the file is what the operator sent)."""
+        by_target = {o.target_id: (o.left_product_id, o.right_product_id)
                      for o in observations if o.target_id}
-        doc = {"schema": "epec-targets/1", "vehicle": self.vehicle, "targets": [
-            {"id": t.id, "position_m": t.designated_position_m, "approach": t.approach,
-             "tool": t.tool, "observations": by_target.get(t.id, [])}
-            for t in targets]}
-        path = out_dir / "targets.yaml"
-        atomic_write_text(path, _dump_yaml(doc))
-        return path
+        designated = TargetSet.model_construct(vehicle=self.vehicle, targets=tuple(
+            Target.model_construct(id=t.id, position_m=tuple(plain_tree(t.designated_position_m)),
+                                   approach=tuple(plain_tree(t.approach)), tool=t.tool,
+                                   observations=by_target.get(t.id, ()))
+            for t in targets))
+        return write_targets(out_dir / "targets.yaml", designated)
 
     def _write_truth(self, truth_path: Path, sol: int, kind: str,
-                     targets: Sequence[SimTarget], observations: Sequence[Observation],
-                     extra: dict | None = None) -> None:
-        doc = {
-            "schema": TRUTH_SCHEMA,
-            "kind": kind,
-            "sol": sol,
-            "rover": self.models_truth(),
-            "targets": [{"id": t.id, "tool": t.tool, "true_position_m": t.true_position_m,
-                         "designated_position_m": t.designated_position_m,
-                         "approach": t.approach} for t in targets],
-            "observations": [o.to_dict() for o in observations],
-        }
-        doc.update(extra or {})
-        atomic_write_text(truth_path, _dump_yaml(doc))
+                     targets: Sequence[SimTarget], observations: Sequence[SimObservation],
+                     placements: Sequence[Placement] | None = None) -> None:
+        write_truth(
+            truth_path, schema=TRUTH_SCHEMA, kind=kind, sol=sol, rover=self.models_truth(),
+            targets=[{"id": t.id, "tool": t.tool, "true_position_m": t.true_position_m,
+                      "designated_position_m": t.designated_position_m,
+                      "approach": t.approach} for t in targets],
+            observations=[o.to_dict() for o in observations],
+            placements=None if placements is None else [p.to_dict() for p in placements])
 
     # ------------------------------------------------------------------ public API
     def render_sol(self, out_dir: str | Path, sol: int, targets: int = 3,
                    truth_path: str | Path | None = None, monitoring_pairs: int = 0
-                   ) -> SolResult:
+                   ) -> SimSol:
         """Write one sol's downlink into ``out_dir`` and its truth outside it.
 
         ``targets`` designated targets, each imaged once from its stand-off pose; with
@@ -533,8 +497,8 @@ class SyntheticRover:
                 observations.append(self._image_pair(out_dir, sol, index, joints, None, rng))
         targets_path = self._write_targets(out_dir, sim_targets, observations)
         self._write_truth(truth_path, sol, "sol", sim_targets, observations)
-        return SolResult(sol, out_dir, truth_path, targets_path, tuple(sim_targets),
-                         tuple(observations))
+        return SimSol(sol, out_dir, truth_path, targets_path, tuple(sim_targets),
+                      tuple(observations))
 
     def execute(self, uplink_paths: Sequence[str | Path], truth_path: str | Path,
                 out_dir: str | Path | None = None, sol: int | None = None,
@@ -549,7 +513,7 @@ class SyntheticRover:
         from epec_ground.uplink import read_uplink
 
         truth = load_truth(truth_path)
-        targets = {t["id"]: t for t in truth.get("targets", [])}
+        targets = {t.id: t for t in truth.targets}
         placements, sols = [], set()
         for path in uplink_paths:
             doc = read_uplink(path)
@@ -562,10 +526,10 @@ class SyntheticRover:
             target = targets[doc.target_id]
             _check_uplink_matches_truth(path, doc, truth, target, truth_path)
             joints = np.asarray(doc.command.joints_rad, float)
-            true_target = np.asarray(target["true_position_m"], float)
+            true_target = np.asarray(target.true_position_m, float)
             reached = self.true_pose(joints)[:3, 3]
-            uncorrected_joints = self.command_joints(target["designated_position_m"],
-                                                     target["approach"], seed_rad=joints)
+            uncorrected_joints = self.command_joints(target.designated_position_m,
+                                                     target.approach, seed_rad=joints)
             uncorrected = self.true_pose(uncorrected_joints)[:3, 3]
             placements.append(Placement(
                 doc.target_id, Path(path), joints, reached, true_target,
@@ -581,7 +545,8 @@ class SyntheticRover:
         return ExecuteResult(tuple(placements), verification)
 
     def _render_verification(self, out_dir: Path, sol: int, placements: Sequence[Placement],
-                             targets: dict, truth_path: str | Path | None) -> SolResult:
+                             targets: dict[str, TargetTruth], truth_path: str | Path | None
+                             ) -> SimSol:
         truth_path = default_truth_path(out_dir, sol) if truth_path is None else Path(truth_path)
         _check_truth_outside(out_dir, truth_path)
         _check_empty_downlink_dir(out_dir)
@@ -590,31 +555,31 @@ class SyntheticRover:
         sim_targets, observations = [], []
         for index, placement in enumerate(placements):
             t = targets[placement.target_id]
-            sim_targets.append(SimTarget(t["id"], np.asarray(t["true_position_m"], float),
-                                         np.asarray(t["designated_position_m"], float),
-                                         np.asarray(t["approach"], float), t.get("tool", "MB")))
+            sim_targets.append(SimTarget(t.id, np.asarray(t.true_position_m, float),
+                                         np.asarray(t.designated_position_m, float),
+                                         np.asarray(t.approach, float), t.tool))
             observations.append(self._image_pair(out_dir, sol, index, placement.joints_rad,
                                                  placement.target_id, rng))
         targets_path = self._write_targets(out_dir, sim_targets, observations)
         self._write_truth(truth_path, sol, "verification", sim_targets, observations,
-                          {"placements": [p.to_dict() for p in placements]})
-        return SolResult(sol, out_dir, truth_path, targets_path, tuple(sim_targets),
-                         tuple(observations))
+                          placements)
+        return SimSol(sol, out_dir, truth_path, targets_path, tuple(sim_targets),
+                      tuple(observations))
 
 
 #: An uplink answers a truth file's target when its designated point is the target's own.
 DESIGNATED_MATCH_M = 1e-9
 
 
-def _check_uplink_matches_truth(path, doc, truth: dict, target: dict, truth_path) -> None:
+def _check_uplink_matches_truth(path, doc, truth: SimTruth, target: TargetTruth,
+                                truth_path) -> None:
     """Refuse an uplink of another sol, or of another place that merely shares the target
     id (a sol-100 T1 executed against sol 698's truth moved the arm 19 cm off)."""
-    truth_sol = truth.get("sol")
-    if truth_sol is not None and int(doc.sol) != int(truth_sol):
+    if int(doc.sol) != truth.sol:
         raise InputError(f"uplink is for sol {doc.sol}, the truth file {truth_path} is sol "
-                         f"{truth_sol}'s", path=path)
+                         f"{truth.sol}'s", path=path)
     offset_m = float(np.linalg.norm(np.asarray(doc.designated_position_m, float)
-                                    - np.asarray(target["designated_position_m"], float)))
+                                    - np.asarray(target.designated_position_m, float)))
     if not offset_m <= DESIGNATED_MATCH_M:
         raise InputError(f"uplink's designated point for {doc.target_id} is {offset_m * 1e3:.1f}"
                          f" mm from that target in the truth file {truth_path}", path=path)
@@ -647,16 +612,6 @@ def _check_truth_outside(out_dir: Path, truth_path: Path) -> None:
                          "tool must never read it)", path=truth_path)
 
 
-def load_truth(path: str | Path) -> dict:
-    """Read a truth file written by the synthetic rover; InputError naming the file."""
-    path = Path(path)
-    data = read_yaml_file(path, what="truth file")
-    if not isinstance(data, dict) or data.get("schema") != TRUTH_SCHEMA:
-        raise InputError(f"not a synthetic-rover truth file (schema {TRUTH_SCHEMA} expected)",
-                         path=path)
-    return data
-
-
-__all__ = ["ExecuteResult", "Observation", "Placement", "SimTarget", "SolResult",
+__all__ = ["ExecuteResult", "Placement", "SimObservation", "SimSol", "SimTarget",
            "SyntheticRover", "default_truth_path", "gravity_from_tilt", "load_truth",
            "product_id", "sclk_s"]

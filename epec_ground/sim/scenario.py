@@ -7,11 +7,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from epec_ground.errors import InputError
 from epec_ground.sim.perturb import ERROR_KINDS, TABLE_II
-from epec_ground.yamlio import first_validation_problem, read_yaml_file
+from epec_ground.yamlio import read_yaml_file, validate_model
 
 
 class Scenario(BaseModel):
@@ -37,11 +37,7 @@ def load_scenario(path: str | Path) -> Scenario:
     raw = read_yaml_file(path, what="scenario")
     if not isinstance(raw, dict):
         raise InputError("scenario must be a mapping (schema epec-scenario/1)", path=path)
-    try:
-        scenario = Scenario.model_validate(raw)
-    except ValidationError as exc:
-        where, msg = first_validation_problem(exc, top_level="scenario", model=Scenario)
-        raise InputError(f"invalid scenario at {where}: {msg}", path=path) from exc
+    scenario = validate_model(Scenario, raw, what="scenario", path=path, top_level="scenario")
     if scenario.error_set not in TABLE_II:
         raise InputError(f"invalid scenario at error_set: unknown set {scenario.error_set!r} "
                          f"(one of {', '.join(TABLE_II)})", path=path)

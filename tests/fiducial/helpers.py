@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 
 from camera_models import load_model
-from epec_ground.cli.tune import kinematic_error, random_true_pose, render_scene
 from epec_ground.config import EpecConfig
 from epec_ground.sim.conditions import Conditions
 from epec_ground.sim.render import face_on_pose, tilted_pose
+from epec_ground.sim.scenes import kinematic_error, random_true_pose, render_scene
 from tests.conftest import MER_DATA
 
 #: CAHVORE model of the left front hazcam (GEOMETRIC_CAMERA_MODEL of the product).

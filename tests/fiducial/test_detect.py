@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from epec_ground.cli.tune import negative_scene, render_scene
 from epec_ground.fiducial import detect_ring
+from epec_ground.sim.scenes import negative_scene, render_scene
 from tests.fiducial.helpers import CONFIG, HAZCAM_LEFT, rendered_scene
 
 

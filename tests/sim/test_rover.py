@@ -84,20 +84,20 @@ def test_targets_yaml_lists_the_designated_targets_and_their_pairs(rover, sol_ru
 
 def test_truth_records_poses_ring_centres_and_the_perturbed_models(rover, sol_run):
     truth = load_truth(sol_run.truth_path)
-    assert truth["rover"]["seed"] == 7 and truth["rover"]["error_set"] == "combined1"
-    for record, obs, sim in zip(truth["observations"], sol_run.observations, sol_run.targets):
-        pose = np.asarray(record["true_rover_T_tool"])
+    assert truth.rover.seed == 7 and truth.rover.error_set == "combined1"
+    for record, obs, sim in zip(truth.observations, sol_run.observations, sol_run.targets):
+        pose = np.asarray(record.true_rover_T_tool)
         np.testing.assert_allclose(pose, rover.true_pose(obs.joints_rad), atol=1e-15)
         for eye in ("left", "right"):
             model = getattr(rover.true_cameras, eye)
-            np.testing.assert_allclose(record[f"true_ring_center_{eye}_px"],
+            np.testing.assert_allclose(getattr(record, f"true_ring_center_{eye}_px"),
                                        model.project(pose[:3, 3])[0], atol=1e-9)
         # the arm was commanded to the stand-off pose behind the designated target
-        kinematic = np.asarray(record["kinematic_position_m"])
+        kinematic = np.asarray(record.kinematic_position_m)
         np.testing.assert_allclose(
             kinematic, sim.designated_position_m - STANDOFF_M * sim.approach, atol=1e-6)
-        assert np.linalg.norm(np.asarray(record["true_correction_m"])) > 1e-3
-        assert record["visible"]
+        assert np.linalg.norm(np.asarray(record.true_correction_m)) > 1e-3
+        assert record.visible
     again = SyntheticRover.from_truth(sol_run.truth_path)
     assert again.true_cameras.right == rover.true_cameras.right
     np.testing.assert_array_equal(again.true_arm.a_m, rover.true_arm.a_m)
