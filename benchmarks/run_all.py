@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SCRIPTS = ["camera_models.py", "arm.py", "render.py", "sim_at_target.py", "detector.py",
-           "pipeline.py", "trend.py"]
+SCRIPTS = ["bench_camera_models.py", "bench_arm.py", "bench_render.py",
+           "bench_sim_at_target.py", "bench_detector.py", "bench_pipeline.py", "bench_trend.py"]
 
 
 def main() -> int:

@@ -97,7 +97,7 @@ class DetectorConfig(_Section):
     from the expected arm and camera model error. The ``min_*``/``max_*`` thresholds are
     what ``epec-tune`` writes (paper Table I); every metric is dimensionless (see
     ``epec_ground.fiducial.metrics``). ``min_score`` and ``min_contrast`` are the values
-    tuned on the 3,200 rendered images of ``benchmarks/detector.py`` (docs/benchmarks.md);
+    tuned on the 3,200 rendered images of ``benchmarks/bench_detector.py`` (docs/benchmarks.md);
     ``max_aspect_error`` is a sanity limit no correct detection there came near (0.06)."""
 
     points_per_circle: int = Field(96, ge=8)

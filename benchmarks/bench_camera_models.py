@@ -4,7 +4,7 @@ algorithms written with ``math`` on tuples), run on a subsample in the same proc
 extrapolated. The loop's results are checked against the vectorized ones, so both sides
 compute the same thing. Writes the section "camera_models" of docs/benchmarks.md.
 
-Run: ``.venv/bin/python benchmarks/camera_models.py [--n 1000000] [--loop-n 3000]``
+Run: ``.venv/bin/python benchmarks/bench_camera_models.py [--n 1000000] [--loop-n 3000]``
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import importlib.util  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -24,13 +23,10 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-# this file's name is the package's: keep its folder off the import path, the repo on it
 HERE = Path(__file__).resolve().parent
-sys.path[:] = [str(HERE.parent)] + [p for p in sys.path if Path(p or ".").resolve() != HERE]
-_spec = importlib.util.spec_from_file_location("_report", HERE / "_report.py")
-_report = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_report)
-markdown_table, write_section = _report.markdown_table, _report.write_section
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+from _report import markdown_table, write_section  # noqa: E402
 
 from camera_models import load_model  # noqa: E402
 
@@ -251,7 +247,7 @@ def main() -> None:
     if not args.no_write:
         write_section(
             "camera_models", "camera_models: projection and unprojection throughput",
-            ".venv/bin/python benchmarks/camera_models.py", body,
+            ".venv/bin/python benchmarks/bench_camera_models.py", body,
         )
 
 

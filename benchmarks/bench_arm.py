@@ -2,7 +2,7 @@
 beside scipy.optimize.least_squares on the same poses from a nearby seed, in the same run;
 plus the sag check against the flight software's estimate in real Opportunity labels.
 
-Run: ``.venv/bin/python benchmarks/arm.py`` (writes the "arm" section of docs/benchmarks.md).
+Run: ``.venv/bin/python benchmarks/bench_arm.py`` (writes the "arm" section of docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import pvl
 from scipy.optimize import least_squares
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-# The repository root first: benchmarks/camera_models.py must not shadow the package.
+# The repository root first (no script here is named like a package module: bench_*.py).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import markdown_table, write_section  # noqa: E402
 
@@ -144,7 +144,7 @@ def main():
         + markdown_table(["product", "sol", "rigid error mm", "with sag error mm",
                           "modelled sag mm"], label_rows)
     )
-    write_section("arm", "Arm inverse kinematics (IDD)", ".venv/bin/python benchmarks/arm.py",
+    write_section("arm", "Arm inverse kinematics (IDD)", ".venv/bin/python benchmarks/bench_arm.py",
                   body)
     print(body)
 

@@ -4,7 +4,7 @@ computed) and warm (cached), with the adaptive supersampling beside the referenc
 supersamples every pixel of the box around the instrument, in the same run; plus the
 difference between the two images.
 
-Run: ``.venv/bin/python benchmarks/render.py`` (writes the "render" section of
+Run: ``.venv/bin/python benchmarks/bench_render.py`` (writes the "render" section of
 docs/benchmarks.md).
 """
 
@@ -84,7 +84,7 @@ def main() -> None:
     )
     print(body)
     write_section("render", "Hazcam renderer (epec_ground.sim.render)",
-                  ".venv/bin/python benchmarks/render.py", body)
+                  ".venv/bin/python benchmarks/bench_render.py", body)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 straightforward baseline (a Python loop over members with perturbed model objects and the
 arm's own inverse kinematics), in the same run; both must give the same errors.
 
-Run: ``.venv/bin/python benchmarks/sim_at_target.py`` (writes the ``sim-at-target`` section of
+Run: ``.venv/bin/python benchmarks/bench_sim_at_target.py`` (writes the ``sim-at-target`` section of
 docs/benchmarks.md).
 """
 
@@ -97,7 +97,7 @@ def main() -> None:
         f"out of both). Figures (seed 0):\n\n{results}\n"
     )
     write_section("sim-at-target", "Simulation: Table III at target (epec-simulate at-target)",
-                  ".venv/bin/python benchmarks/sim_at_target.py", body)
+                  ".venv/bin/python benchmarks/bench_sim_at_target.py", body)
     print(body)
 
 

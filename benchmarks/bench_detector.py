@@ -26,7 +26,7 @@ the picture so the window holds only ground). The thresholds are tuned with
 ``epec_ground.fiducial.tune`` on the even-numbered scenes of every kind and condition and
 evaluated on the odd-numbered ones.
 
-Run: ``.venv/bin/python benchmarks/detector.py [--per-condition 200] [--negatives 1000]``
+Run: ``.venv/bin/python benchmarks/bench_detector.py [--per-condition 200] [--negatives 1000]``
 """
 
 from __future__ import annotations
@@ -291,7 +291,8 @@ def main() -> None:
         if args.rows is not None:
             args.rows.write_text(json.dumps([positives, negatives], default=float),
                                  encoding="utf-8")
-    command = (f".venv/bin/python benchmarks/detector.py --per-condition {args.per_condition} "
+    command = (f".venv/bin/python benchmarks/bench_detector.py "
+               f"--per-condition {args.per_condition} "
                f"--crb-per-condition {args.crb_per_condition} --negatives {args.negatives} "
                f"--seed {args.seed}")
     body = report(positives, negatives, min(args.crb_per_condition, args.per_condition))

@@ -10,7 +10,7 @@ drift), then measures, side by side in the same run:
   row loaded into memory;
 - ``epec-trend`` end to end (read, statistics, CUSUM drift flags, two PNGs, CSV).
 
-Run: ``.venv/bin/python benchmarks/trend.py [--records 100000] [--queries 1000]``
+Run: ``.venv/bin/python benchmarks/bench_trend.py [--records 100000] [--queries 1000]``
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-# The repository root first: benchmarks/camera_models.py must not shadow the package.
+# The repository root first (no script here is named like a package module: bench_*.py).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import markdown_table, write_section  # noqa: E402
 
@@ -226,7 +226,7 @@ def main() -> None:
     )
     if not args.no_write:
         write_section("trend", "History vicinity queries and epec-trend",
-                      ".venv/bin/python benchmarks/trend.py", body)
+                      ".venv/bin/python benchmarks/bench_trend.py", body)
 
 
 if __name__ == "__main__":

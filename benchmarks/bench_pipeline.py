@@ -2,7 +2,7 @@
 ``--workers`` speed-up of mission reprocessing (several sols), into docs/benchmarks.md
 section "pipeline".
 
-Run: ``.venv/bin/python benchmarks/pipeline.py`` (about two minutes, most of it rendering
+Run: ``.venv/bin/python benchmarks/bench_pipeline.py`` (about two minutes, most of it rendering
 the synthetic sols with ``epec_ground.sim.rover.SyntheticRover``).
 
 Stages, each timed on the same sol:
@@ -233,7 +233,7 @@ def main(argv=None) -> int:
     print(body)
     if not args.no_write:
         write_section("pipeline", "Pipeline: epec-correct end to end",
-                      ".venv/bin/python benchmarks/pipeline.py", body)
+                      ".venv/bin/python benchmarks/bench_pipeline.py", body)
     return 0
 
 
