@@ -30,10 +30,12 @@ class Check:
 
     ``value`` and ``limit`` are in SI units (metres, radians) or are unitless scores;
     either is ``None`` when the check is a yes/no outcome (e.g. IK reachability).
+    ``passed`` is None when the check could not be judged (``n/a``, e.g. too few earlier
+    corrections nearby): never a pass, and not a failure either.
     """
 
     name: str
-    passed: bool
+    passed: bool | None
     value: float | None
     limit: float | None
     detail: str = ""
@@ -42,7 +44,7 @@ class Check:
         """``{"name", "passed", "value", "limit"}`` plus ``"detail"`` when it is not empty."""
         out: dict[str, Any] = {
             "name": self.name,
-            "passed": bool(self.passed),
+            "passed": None if self.passed is None else bool(self.passed),
             "value": _finite_or_none(self.value),
             "limit": _finite_or_none(self.limit),
         }
@@ -161,7 +163,8 @@ def earlier_corrections_near(history: Any, vehicle: str, position_m: Sequence[fl
 
 
 def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
-                   neighbours: Sequence[Any], cfg: ChecksConfig) -> Check:
+                   neighbours: Sequence[Any], cfg: ChecksConfig, *,
+                   too_few_is_na: bool = False) -> Check:
     """Consistency with earlier corrections in the same workspace vicinity (paper §6).
 
     ``neighbours`` are ``history.CorrectionNeighbour`` records (``correction_m``,
@@ -170,9 +173,16 @@ def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
     correction cannot move it; the value is the distance of this correction from that median
     and the limit is ``cfg.vicinity_tolerance_m``. With fewer than
     ``cfg.vicinity_min_neighbours`` neighbours there is nothing to compare with and the check
-    passes with detail "no history nearby".
+    passes with detail "no history nearby" (``epec-correct``), or, with ``too_few_is_na``
+    (``epec-review``, SPEC §5), is ``n/a`` (``passed`` None) with that reason.
     """
     near = [n for n in neighbours if float(n.distance_m) <= cfg.vicinity_radius_m]
+    if len(near) < cfg.vicinity_min_neighbours and too_few_is_na:
+        first = "; the first sol here" if not near else ""
+        return Check("vicinity", None, None, cfg.vicinity_tolerance_m,
+                     f"n/a: too few neighbours ({len(near)} earlier correction"
+                     f"{'' if len(near) == 1 else 's'} within {cfg.vicinity_radius_m:g} m, "
+                     f"{cfg.vicinity_min_neighbours} needed{first}): not compared")
     if len(near) < cfg.vicinity_min_neighbours:
         detail = "no history nearby" if not near else (
             f"no history nearby ({len(near)} earlier corrections within "

@@ -31,6 +31,7 @@ correction changes, and the checks whose outcome changed.
 from __future__ import annotations
 
 import math
+import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -91,6 +92,7 @@ class CommandDiff:
     same_target: bool
     joints_before_rad: tuple[float, ...]
     joints_after_rad: tuple[float, ...]
+    designated_delta_m: tuple[float, float, float]   # designated point, after minus before
     position_delta_m: tuple[float, float, float]
     approach_change_rad: float
     correction_before_m: tuple[float, float, float]
@@ -121,6 +123,8 @@ class CommandDiff:
             "joints_before_rad": list(self.joints_before_rad),
             "joints_after_rad": list(self.joints_after_rad),
             "joint_delta_rad": list(self.joint_delta_rad),
+            "designated_delta_m": list(self.designated_delta_m),
+            "designated_delta_norm_m": float(np.linalg.norm(self.designated_delta_m)),
             "position_delta_m": list(self.position_delta_m),
             "position_delta_norm_m": self.position_delta_norm_m,
             "approach_change_rad": self.approach_change_rad,
@@ -146,11 +150,17 @@ class ReviewResult:
 
     @property
     def passed(self) -> bool:
-        return self.digest_intact and all(c.passed for c in self.checks)
+        """Every check passed or could not be judged (``n/a`` is never a pass, and does not
+        by itself stop a GO: SPEC §5)."""
+        return self.digest_intact and all(c.passed is not False for c in self.checks)
 
     @property
     def failed(self) -> list[Check]:
-        return [c for c in self.checks if not c.passed]
+        return [c for c in self.checks if c.passed is False]
+
+    @property
+    def not_applicable(self) -> list[Check]:
+        return [c for c in self.checks if c.passed is None]
 
     def to_dict(self) -> dict[str, Any]:
         doc = self.document
@@ -245,7 +255,8 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
         before_sol=doc.sol if record is None else record.sol,
         exclude_product_ids=() if observation is None else (
             observation.left_product_id, observation.right_product_id), cfg=config.checks)
-    vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)
+    vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks,
+                              too_few_is_na=history is not None)
     if history is None:
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
                          "no history given")
@@ -288,12 +299,14 @@ def diff_commands(doc: UplinkDocument, baseline: UplinkDocument | UplinkRecord, 
         joints_b, position_b = baseline.joints_rad, baseline.position_m
         approach_b, correction_b = baseline.approach, baseline.correction_m
     position_delta = _vec(doc.command.position_m) - _vec(position_b)
+    designated_delta = _vec(doc.designated_position_m) - _vec(baseline.designated_position_m)
     return CommandDiff(
         baseline=label, baseline_path=baseline_path, baseline_digest=baseline.digest,
         baseline_sol=int(baseline.sol),
         same_target=(baseline.vehicle, baseline.target_id) == (doc.vehicle, doc.target_id),
         joints_before_rad=tuple(float(j) for j in joints_b),
         joints_after_rad=tuple(float(j) for j in doc.command.joints_rad),
+        designated_delta_m=tuple(float(c) for c in designated_delta),
         position_delta_m=tuple(float(c) for c in position_delta),
         approach_change_rad=_angle_between_rad(approach_b, doc.command.approach),
         correction_before_m=tuple(float(c) for c in correction_b),
@@ -302,23 +315,49 @@ def diff_commands(doc: UplinkDocument, baseline: UplinkDocument | UplinkRecord, 
         else check_changes(baseline_checks, doc.checks))
 
 
-def _history_baseline(doc: UplinkDocument, history: History
+def _history_baseline(doc: UplinkDocument, history: History, radius_m: float
                       ) -> tuple[CommandDiff | None, str | None]:
-    record = history.last_approved(doc.vehicle, doc.target_id, exclude_digest=doc.digest)
-    if record is None:
-        return None, (f"no earlier approved command for {doc.vehicle} {doc.target_id} "
-                      "in the history")
-    label = f"last approved for {doc.target_id} (sol {record.sol})"
-    checks, note = None, None
-    try:
-        earlier = read_uplink(record.path)
+    """The default baseline (SPEC §5): the latest approved command of an earlier sol whose
+    designated point is within ``radius_m`` (the vicinity radius) of this one's, never a
+    later sol and never another place that merely shares the target id."""
+    here = _vec(doc.designated_position_m)
+    near = [r for r in history.approved_before(doc.vehicle, before_sol=doc.sol)
+            if r.digest != doc.digest
+            and float(np.linalg.norm(_vec(r.designated_position_m) - here)) <= radius_m]
+    if not near:
+        return None, (f"no baseline: no approved command of an earlier sol designated within "
+                      f"{radius_m:g} m (checks.vicinity_radius_m) of this one")
+    record = near[0]
+    label = f"latest earlier approved near this point: {record.target_id} of sol {record.sol}"
+    earlier, note = _approved_file(record, history)
+    return diff_commands(doc, record, label, None if earlier is None else str(earlier[0]),
+                         None if earlier is None else earlier[1].checks), note
+
+
+def _approved_file(record: UplinkRecord, history: History
+                   ) -> tuple[tuple[Path, UplinkDocument] | None, str | None]:
+    """The uplink file of an approved history record, found by its digest: at the path
+    recorded (absolute), beside the history for an older relative one, or beside each
+    approval file recorded for that digest; the note when none holds it."""
+    candidates = [Path(record.path)]
+    if not candidates[0].is_absolute():
+        candidates.append(Path(history.path).parent / record.path)
+    for approval in history.approvals(record.digest):
+        candidates.append(Path(approval.approval_path).with_name(Path(record.path).name))
+        try:
+            candidates.append(Path(approval.approval_path).with_name(
+                read_approval(approval.approval_path).uplink))
+        except EpecError:
+            pass
+    for candidate in candidates:
+        try:
+            earlier = read_uplink(candidate)
+        except EpecError:
+            continue
         if earlier.digest == record.digest:
-            checks = earlier.checks
-        else:
-            note = f"{record.path} no longer holds the approved command: checks not compared"
-    except EpecError as exc:
-        note = f"approved file unavailable ({exc.reason}): checks not compared"
-    return diff_commands(doc, record, label, record.path, checks), note
+            return (candidate, earlier), None
+    return None, (f"approved file {record.path} not found (no file holds digest "
+                  f"{record.digest[:19]}…): checks not compared")
 
 
 # --- the review ------------------------------------------------------------------------------
@@ -376,7 +415,7 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
         diff = diff_commands(doc, other, f"--against {Path(against).name}", str(against),
                              other.checks)
     elif history is not None:
-        diff, note = _history_baseline(doc, history)
+        diff, note = _history_baseline(doc, history, config.checks.vicinity_radius_m)
         if note:
             notes.append(note)
     if diff is not None and not diff.same_target:
@@ -424,26 +463,44 @@ def utc_now() -> str:
     return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
+def approval_refusal(result: ReviewResult, reviewer: str) -> str | None:
+    """Why ``reviewer`` may not approve the reviewed uplink, or None: a check failed, or
+    the reviewer is the person who prepared it (``prepared_by``; two people for every
+    command, SPEC §5), or the file does not say who prepared it."""
+    if not result.passed or result.document is None:
+        return "checks failed: " + (", ".join(c.name for c in result.failed) or "digest")
+    prepared_by = result.document.prepared_by
+    if prepared_by is None:
+        return ("the uplink does not say who prepared it (no prepared_by): two people per "
+                "command cannot be checked")
+    if prepared_by.strip().casefold() == reviewer.strip().casefold():
+        return (f"{reviewer.strip()} prepared this command (prepared_by); another person "
+                "must approve it (two people per command)")
+    return None
+
+
 def approve(result: ReviewResult, reviewer: str, history: History,
             approved_utc: str | None = None) -> Approval:
     """Write ``<uplink>.approval.yaml`` and record the approval (and the uplink) in the
-    history. Only for a review that passed: raises ``InputError`` otherwise.
+    history. Only for a review that passed, by another person than the one who prepared
+    the command: raises ``InputError`` otherwise (:func:`approval_refusal`).
 
     The file is written first (atomically); when the history cannot record it the file is
     removed again, so an approval exists in both places or in neither."""
     reviewer = reviewer.strip()
     if not reviewer or "\n" in reviewer:
         raise InputError("reviewer name must be one non-empty line")
-    if not result.passed or result.document is None:
-        failed = ", ".join(c.name for c in result.failed) or "digest"
-        raise InputError(f"approval refused: checks failed ({failed})", path=result.path)
+    refusal = approval_refusal(result, reviewer)
+    if refusal is not None:
+        raise InputError(f"approval refused: {refusal}", path=result.path)
     doc = result.document
     approved_utc = approved_utc or utc_now()
     previous = _valid_approval_bytes(approval_path_for(result.path))
     approval_path = write_approval(result.path, doc, reviewer, approved_utc)
     try:
         # Approval never inserts an uplink: only one epec-correct recorded can pass review.
-        history.record_approval(doc.digest, reviewer, approved_utc, approval_path)
+        history.record_approval(doc.digest, reviewer, approved_utc,
+                                os.path.abspath(approval_path))
     except BaseException:
         # A failed approval never costs the valid one it was replacing (issue 13).
         if previous is None:
@@ -455,4 +512,5 @@ def approve(result: ReviewResult, reviewer: str, history: History,
 
 
 __all__ = ["Approval", "CheckChange", "CommandDiff", "ReviewResult", "approval_path_for",
-           "approve", "check_changes", "command_checks", "diff_commands", "review_uplink"]
+           "approval_refusal", "approve", "check_changes", "command_checks", "diff_commands",
+           "review_uplink"]

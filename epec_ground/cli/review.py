@@ -76,7 +76,9 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
                             ("limit", "right"), ("detail", "left")):
         checks.add_column(column, justify=justify, overflow="fold")
     for check in result.checks:
-        status = Text("PASS", style="green") if check.passed else Text("FAIL", style="bold red")
+        status = (Text("n/a", style="yellow") if check.passed is None
+                  else Text("PASS", style="green") if check.passed
+                  else Text("FAIL", style="bold red"))
         checks.add_row(check.name, status, format_check_quantity(check.name, check.value),
                        format_check_limit(check.name, check.limit), check.detail)
     console.print(checks)
@@ -92,6 +94,10 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
         for i, (b, a) in enumerate(zip(diff.joints_before_rad, diff.joints_after_rad)):
             table.add_row(f"j{i + 1} (deg)", f"{math.degrees(b):.4f}", f"{math.degrees(a):.4f}",
                           f"{math.degrees(a - b):+.4f}")
+        gx, gy, gz = (c * 1e3 for c in diff.designated_delta_m)
+        table.add_row("designated point (mm)", "", "",
+                      f"[{gx:+.3f}, {gy:+.3f}, {gz:+.3f}] "
+                      f"|{math.hypot(gx, gy, gz):.3f}|")
         dx, dy, dz = (c * 1e3 for c in diff.position_delta_m)
         table.add_row("command point (mm)", "", "",
                       f"[{dx:+.3f}, {dy:+.3f}, {dz:+.3f}] |{diff.position_delta_norm_m * 1e3:.3f}|")
@@ -121,8 +127,11 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
                             border_style="bold red", style="red"))
     else:
         digest = result.document.digest
-        console.print(Text(f"GO — all {len(result.checks)} checks passed "
-                           f"(digest {digest[:19]}…)", style="bold green"))
+        na = result.not_applicable
+        passed = len(result.checks) - len(na)
+        counted = (f"all {passed} checks passed" if not na else
+                   f"{passed} checks passed, {len(na)} n/a ({', '.join(c.name for c in na)})")
+        console.print(Text(f"GO — {counted} (digest {digest[:19]}…)", style="bold green"))
     if approval is not None:
         console.print(Text(f"APPROVED by {approval.reviewer} at {approval.approved_utc} → "
                            f"{approval.path} (recorded in {approval.history_path})",
@@ -202,8 +211,8 @@ def _review_one(uplink, against, history, history_path, config, arm_source, appr
                 console) -> tuple[dict, int]:
     """Review (and approve) one file: its JSON item and exit status; ``console`` None for
     ``--json``."""
+    from epec_ground.review import approval_refusal, review_uplink
     from epec_ground.review import approve as approve_review
-    from epec_ground.review import review_uplink
 
     result = review_uplink(uplink, config=config, arm=arm_source, history=history,
                            against=against)
@@ -211,10 +220,9 @@ def _review_one(uplink, against, history, history_path, config, arm_source, appr
         result = _without_history(result, history_path)
     approval, refused = None, None
     if approve:
-        if result.passed:
+        refused = approval_refusal(result, reviewer)
+        if refused is None:
             approval = approve_review(result, reviewer, history)
-        else:
-            refused = "checks failed: " + ", ".join(c.name for c in result.failed)
     out = result.to_dict()
     for check in out["checks"]:        # the unit of each value and limit (SPEC §1)
         check["unit"] = check_unit(check["name"])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sqlite3
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -168,7 +169,7 @@ class UplinkRecord:
             return tuple(plain(value, n, what=what, error=HistoryError))
 
         return cls(vehicle=d["vehicle"], sol=int(d["sol"]), target_id=d["target_id"],
-                   path=path_text(path), digest=d["digest"], tool=d["tool"],
+                   path=path_text(os.path.abspath(path)), digest=d["digest"], tool=d["tool"],
                    joints_rad=vec(d["command"]["joints_rad"], 5, "joints_rad"),
                    position_m=vec(d["command"]["position_m"], 3, "position_m"),
                    approach=vec(d["command"]["approach"], 3, "approach"),

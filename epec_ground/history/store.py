@@ -442,6 +442,17 @@ class History:
         return from_row(UplinkRecord, rows[0]) if rows else None
 
     @_guarded
+    def approved_before(self, vehicle: str, *, before_sol: int) -> list[UplinkRecord]:
+        """The approved uplinks of sols before ``before_sol``, latest sol first (then the
+        latest approval): the candidates for a review's baseline (SPEC §5)."""
+        rows = self._rows(
+            _select(UplinkRecord, "uplinks", "u") + " JOIN (SELECT digest, max(id) AS last "
+            "FROM approvals GROUP BY digest) a ON a.digest = u.digest "
+            "WHERE u.vehicle = ? AND u.sol < ? ORDER BY u.sol DESC, a.last DESC",
+            (vehicle, int(before_sol)))
+        return [from_row(UplinkRecord, r) for r in rows]
+
+    @_guarded
     def approvals(self, digest: str) -> list[ApprovalRecord]:
         """The approvals recorded for one uplink digest, oldest first."""
         rows = self._rows(_select(ApprovalRecord, "approvals")

@@ -32,12 +32,13 @@ RAY_GAP_OK = Check("ray_gap", True, 4e-4, 3e-3)
 
 def make_uplink(path, *, correction_m=(0.0021, -0.0012, 0.0034), sol=698, target_id="T1",
                 joints_offset_rad=(0.0,) * 5, joints_rad=None, observations=("L698", "R698"),
-                recorded=(RAY_GAP_OK,)):
+                recorded=(RAY_GAP_OK,), designated_offset_m=(0.0, 0.0, 0.0), prepared_by=None):
     """A self-consistent uplink: joints from the arm's own IK with gravity sag, command point
     = designated + correction; ``joints_offset_rad`` breaks the consistency on purpose."""
     pose = ARM.forward(JOINTS_IMAGED_RAD, tool="MB", gravity=GRAVITY)
     correction = np.asarray(correction_m, dtype=float)
-    designated = pose.position - np.array([0.0021, -0.0012, 0.0034])
+    designated = (pose.position - np.array([0.0021, -0.0012, 0.0034])
+                  + np.asarray(designated_offset_m, dtype=float))
     position = designated + correction
     if joints_rad is None:
         joints_rad = ARM.inverse(position, pose.approach, tool="MB", seed=JOINTS_IMAGED_RAD,
@@ -47,7 +48,8 @@ def make_uplink(path, *, correction_m=(0.0021, -0.0012, 0.0034), sol=698, target
         position_m=position, approach=pose.approach, designated_position_m=designated,
         correction_m=correction, source="fresh", observations=list(observations),
         checks=list(recorded), software_version="0.1.0", config_sha256="c" * 64,
-        inputs=[{"path": "sol0698/L698.IMG", "sha256": "d" * 64}], gravity=GRAVITY)
+        inputs=[{"path": "sol0698/L698.IMG", "sha256": "d" * 64}], gravity=GRAVITY,
+        prepared_by=prepared_by)
     return write_uplink(path, doc)
 
 
@@ -91,7 +93,8 @@ def empty_history(path):
 def test_consistent_uplink_is_go(uplink, tmp_path, file_checks_only):
     result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
     assert result.exit_code == 0, result.output
-    assert "GO — all 7 checks passed" in result.output
+    # the first sol of a mission: the vicinity check is n/a, never a pass (SPEC §5)
+    assert "GO — 6 checks passed, 1 n/a (vicinity)" in result.output
     assert "DO NOT UPLINK" not in result.output
 
 
@@ -100,8 +103,9 @@ def test_a_consistent_hand_made_uplink_is_not_go(uplink, tmp_path):
     epec-correct issued it: DO NOT UPLINK (issue 13)."""
     (result,) = json.loads(run(uplink, "--json", "--history",
                             empty_history(tmp_path / "h.sqlite")).output)
-    failed = {c["name"] for c in result["checks"] if not c["passed"]}
+    failed = {c["name"] for c in result["checks"] if c["passed"] is False}
     assert failed == {"issued", "observation", "designated_point", "gravity", "joint_branch"}
+    assert {c["name"] for c in result["checks"] if c["passed"] is None} == {"vicinity"}
 
 
 def test_no_history_is_not_go(uplink, tmp_path):
@@ -209,7 +213,8 @@ def test_approve_then_diff_against_last_approved(tmp_path, file_checks_only):
     assert diff["check_changes"] == []
     assert any(abs(d) > 1e-5 for d in diff["joint_delta_rad"])
     table = run(second, "--history", history).output
-    assert "Diff against last approved for T1 (sol 698)" in table
+    assert "Diff against latest earlier approved near this point: T1 of sol 698" in table
+    assert diff["designated_delta_norm_m"] == 0.0
     assert "|Δ| 1.414" in table
 
 
@@ -287,3 +292,97 @@ def test_vicinity_is_judged_where_epec_correct_judged_it(tmp_path):
         h.record_sol("MER1", 698, [dataclasses.replace(own, right_product_id="R698")])
         assert vicinity_point_m(doc, h) == imaged_m
     assert vicinity_point_m(doc, None) == tuple(doc.command.position_m)
+
+
+def _approved(history, path, **kwargs):
+    """A hand-made uplink, recorded as issued and approved by another person."""
+    issue(history, make_uplink(path, **kwargs))
+    result = run(path, "--history", history, "--approve", "--reviewer", "B. Approver")
+    assert result.exit_code == 0, result.output
+    return read_uplink(path)
+
+
+def test_the_baseline_is_the_latest_earlier_sol_near_the_same_point(tmp_path, file_checks_only):
+    """Reviewing a sol-100 T1 diffed it against sol 698's T1 (another place 19 cm away, a
+    later sol) and said "checks that changed: none" (issue 12 item 2)."""
+    history = empty_history(tmp_path / "h.sqlite")
+    elsewhere = (0.0, -0.19, 0.0)
+    at_100 = _approved(history, tmp_path / "MER1_sol0100_T1.yaml", sol=100,
+                       observations=("L100", "R100"))
+    _approved(history, tmp_path / "MER1_sol0698_T1.yaml", sol=698, observations=("L698", "R698"),
+              designated_offset_m=elsewhere)
+    near_100 = _approved(history, tmp_path / "MER1_sol0300_T4.yaml", sol=300, target_id="T4",
+                         observations=("L300", "R300"), designated_offset_m=(0.004, 0, 0))
+    # a new sol-99 T1 at the sol-100 place: no earlier sol near it -> no baseline
+    early = make_uplink(tmp_path / "MER1_sol0099_T1.yaml", sol=99, observations=("L99", "R99"))
+    (out,) = json.loads(run(early, "--json", "--history", history).output)
+    assert out["diff"] is None
+    assert any(n.startswith("no baseline: no approved command of an earlier sol designated "
+                            "within 0.1 m") for n in out["notes"])
+    assert "no baseline" in run(early, "--history", history).output
+    # a sol-700 T1 at the sol-100 place: the sol-300 command 4 mm away (another target id)
+    # is the latest earlier one there; sol 698's T1 is 19 cm away
+    here = make_uplink(tmp_path / "MER1_sol0700_T1.yaml", sol=700, observations=("L7", "R7"))
+    (out,) = json.loads(run(here, "--json", "--history", history).output)
+    assert out["diff"]["baseline_digest"] == near_100.digest
+    np.testing.assert_allclose(out["diff"]["designated_delta_m"], [-0.004, 0.0, 0.0],
+                               atol=1e-12)
+    table = run(here, "--history", history).output
+    assert "designated point (mm)" in table and "[-4.000, +0.000, +0.000]" in table
+    assert near_100.digest != at_100.digest
+
+
+def test_approvals_are_found_by_digest_from_another_folder(tmp_path, monkeypatch,
+                                                           file_checks_only):
+    """Reviewing from another folder printed "approved file unavailable" (item 3)."""
+    work = tmp_path / "ops"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    history = empty_history(tmp_path / "h.sqlite")
+    first = make_uplink(work / "MER1_sol0698_T1.yaml")
+    issue(history, first)
+    relative = first.relative_to(work)
+    assert run(relative, "--history", history, "--approve", "--reviewer", "B. Approver"
+               ).exit_code == 0
+    with History.open(history) as h:
+        (approval,) = h.approvals(read_uplink(first).digest)
+        assert approval.approval_path == str(work / f"{relative}.approval.yaml")
+        assert h.uplink(read_uplink(first).digest).path == str(first)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    second = make_uplink(tmp_path / "MER1_sol0700_T1.yaml", sol=700, observations=("L7", "R7"))
+    (out,) = json.loads(run(second, "--json", "--history", history).output)
+    assert out["diff"]["check_changes"] == []
+    assert not any("not found" in n or "unavailable" in n for n in out["notes"])
+
+
+def test_the_person_who_prepared_a_command_cannot_approve_it(tmp_path, file_checks_only):
+    """Two people per command (item 6): prepared_by may not be the reviewer."""
+    history = empty_history(tmp_path / "h.sqlite")
+    path = issue(history, make_uplink(tmp_path / "MER1_sol0698_T1.yaml", prepared_by="alice"))
+    refused = run(path, "--history", history, "--approve", "--reviewer", " Alice ")
+    assert refused.exit_code == 1
+    assert ("APPROVAL REFUSED: Alice prepared this command (prepared_by); another person must "
+            "approve it") in refused.output
+    assert not approval_path_for(path).exists()
+    approved = run(path, "--history", history, "--approve", "--reviewer", "bob")
+    assert approved.exit_code == 0, approved.output
+    approval = read_approval(approval_path_for(path))
+    assert (approval.reviewer, approval.uplink_digest) == ("bob", read_uplink(path).digest)
+    assert approval.approved_utc.endswith("Z")
+
+
+def test_too_few_neighbours_is_na_never_a_pass(tmp_path, file_checks_only):
+    """The first sol of a mission: vicinity n/a (JSON passed null), and still GO."""
+    history = empty_history(tmp_path / "h.sqlite")
+    path = issue(history, make_uplink(tmp_path / "MER1_sol0698_T1.yaml"))
+    result = run(path, "--history", history, "--json")
+    assert result.exit_code == 0
+    (out,) = json.loads(result.output)
+    (vicinity,) = [c for c in out["checks"] if c["name"] == "vicinity"]
+    assert vicinity["passed"] is None and out["passed"] is True
+    assert vicinity["detail"].startswith("n/a: too few neighbours (0 earlier corrections")
+    assert "first sol" in vicinity["detail"] and "vicinity" not in out["failed"]
+    table = run(path, "--history", history).output
+    assert "n/a" in table and "PASS" in table
