@@ -151,26 +151,6 @@ def load_targets(path: str | Path) -> TargetSet:
         raise InputError(f"invalid targets at {where}: {msg}", path=path) from exc
 
 
-def associate(product_ids: Sequence[str], kinematic_position_m: np.ndarray,
-              targets: Sequence[Target], association_radius_m: float) -> str | None:
-    """The id of the target a pair belongs to, or None (SPEC §3).
-
-    A target that lists one of ``product_ids`` under ``observations`` wins. Otherwise the
-    pair goes to the nearest target, within ``association_radius_m``, among the targets
-    that list no observations: a target with an explicit list gets exactly those pairs
-    (ties go to the first in the file)."""
-    for t in targets:
-        if any(pid in t.observations for pid in product_ids):
-            return t.id
-    open_targets = [t for t in targets if not t.observations]
-    if not open_targets:
-        return None
-    positions_m = np.array([t.position_m for t in open_targets], dtype=float)
-    distances_m = np.linalg.norm(positions_m - np.asarray(kinematic_position_m, float), axis=1)
-    nearest = int(np.argmin(distances_m))
-    return open_targets[nearest].id if distances_m[nearest] <= association_radius_m else None
-
-
 @dataclass(frozen=True)
 class Association:
     """Pairs associated with targets (:func:`associate_pairs`).

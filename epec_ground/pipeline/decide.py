@@ -16,7 +16,7 @@ import numpy as np
 
 from epec_ground.checks import Check, check_vicinity, earlier_corrections_near
 from epec_ground.config import EpecConfig
-from epec_ground.downlink.targets import Target, associate
+from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
 from epec_ground.history import CorrectionNeighbour, History, UplinkRecord
 from epec_ground.pipeline.results import Observation, PairResult, SolMeasurements
@@ -90,12 +90,11 @@ def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig):
     return min(found, key=lambda row: row[:4])[-1] if found else None
 
 
-def _observation(pr: PairResult, neighbours, context: SolContext, targets, config):
+def _observation(pr: PairResult, neighbours, context: SolContext, target_id: str | None,
+                 config):
     """One pair's final status: the vicinity check, its target and its verification."""
     m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, neighbours,
                                                   config.checks))
-    target_id = associate(m.product_ids, m.kinematic_position_m, targets,
-                          config.pairing.association_radius_m)
     verification = problem = None
     uplink = _earlier_uplink(m, context.uplinks, config)
     if uplink is not None:
@@ -113,13 +112,18 @@ def _observation(pr: PairResult, neighbours, context: SolContext, targets, confi
 def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) -> SolDecision:
     """Every pair's observation, then every target's command (no side effects)."""
     targets = _targets(sm)
-    observations = tuple(_observation(pr, near, context, targets, config)
-                         for pr, near in zip(sm.pairs, context.neighbours, strict=True))
+    association = associate_pairs(
+        [(pr.measurement.product_ids, pr.measurement.kinematic_position_m) for pr in sm.pairs],
+        targets, config.pairing.association_radius_m, config.pairing.association_margin_m)
+    observations = tuple(_observation(pr, near, context, target_id, config)
+                         for pr, near, target_id in zip(sm.pairs, context.neighbours,
+                                                        association.target_ids, strict=True))
     gravity = next((o.measurement.gravity for o in observations
                     if o.measurement.gravity is not None), None)
     fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
     return SolDecision(observations, tuple(
-        decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity)
+        decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
+                      association=association)
         for t, near in zip(targets, fallback, strict=True)))
 
 
@@ -130,13 +134,17 @@ def _imaged_from_m(o: Observation, target: Target) -> float:
 
 def decide_target(target: Target, observations: Sequence[Observation],
                   fallback: Sequence[CorrectionNeighbour] | None, has_history: bool, arm,
-                  config: EpecConfig, *, sol_gravity=None) -> TargetDecision:
+                  config: EpecConfig, *, sol_gravity=None,
+                  association: Association | None = None) -> TargetDecision:
     """The command for one target: from its nearest accepted observation of the sol, else
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
-    correction vector can be used locally"; None: no fallback), else none, with reasons."""
+    correction vector can be used locally"; None: no fallback), else none, with reasons.
+    A target whose association is ambiguous (``association.ambiguous``) gets none."""
     radius_m = config.pairing.association_radius_m
     mine = [o for o in observations if o.target_id == target.id]
     ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
+    if association is not None and target.id in association.ambiguous:
+        return TargetDecision(target, None, None, ids, (association.ambiguous[target.id],))
     # A pair listed under a target but imaged farther from it than the association
     # radius is not local to it (paper §4.2.4): never a command from it.
     far = [o for o in mine if _imaged_from_m(o, target) > radius_m]

@@ -407,3 +407,44 @@ def test_json_is_always_a_list_of_sols(sol, tmp_path):
     usage = run(sol, "--config", bad_config, "--history", tmp_path / "h.sqlite", "--json")
     assert usage.exit_code == 2
     assert "did you mean millimetres" in json.loads(usage.stdout)[0]["error"]
+
+
+def test_each_target_gets_its_own_pair_one_to_one(sol, tmp_path):
+    """Nearest-target association gave T2 both T1's pair and its own, leaving T1 without a
+    command (issue 12 item 5): pairs and targets are associated one to one."""
+    (p1, a1, _), (p2, a2, _), (p3, a3, _) = nearby_targets(3)
+    u = (p2 - p1) / np.linalg.norm(p2 - p1)
+    # T1's pair is imaged 17 mm from T1 but only 13 mm from T2 (whose own pair is 17 mm off)
+    write_targets(sol, [("T1", p1 - 0.017 * u, a1), ("T2", p1 + 0.013 * u, a2),
+                        ("T3", p3, a3)])
+    out = tmp_path / "out"
+    result = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert [len(t["observations"]) for t in summary["targets"]] == [2, 2, 2]
+    assert {o["target_id"] for o in summary["observations"]} == {"T1", "T2", "T3"}
+
+
+def test_an_ambiguous_association_commands_neither_target(sol, tmp_path):
+    (p1, a1, _), (p2, a2, _), (p3, a3, _) = nearby_targets(3)
+    u = (p2 - p1) / np.linalg.norm(p2 - p1)
+    # T1's pair is 14 mm from T1 and 16 mm from T9: the distances cannot tell
+    write_targets(sol, [("T1", p1 - 0.014 * u, a1), ("T9", p1 + 0.016 * u, a1),
+                        ("T2", p2, a2), ("T3", p3, a3)])
+    out = tmp_path / "out"
+    result = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
+    assert result.exit_code == 1
+    by_id = {t["id"]: t for t in json.loads((out / "summary.json").read_text())["targets"]}
+    for tid in ("T1", "T9"):
+        assert by_id[tid]["uplink"] is None
+        assert by_id[tid]["reasons"][0].startswith("ambiguous association: pair ")
+    assert "target T1: no uplink: ambiguous association" in result.stderr
+    assert by_id["T2"]["uplink"] and by_id["T3"]["uplink"]
+    # listing the observations decides it
+    doc = yaml.safe_load((sol / "targets.yaml").read_text())
+    lefts = sorted(p.stem for p in sol.glob("*L0M1.IMG"))
+    doc["targets"][0]["observations"] = [lefts[0]]
+    (sol / "targets.yaml").write_text(yaml.safe_dump(doc))
+    listed = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
+    by_id = {t["id"]: t for t in json.loads((out / "summary.json").read_text())["targets"]}
+    assert by_id["T1"]["uplink"] is not None, listed.stderr

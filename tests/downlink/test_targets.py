@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from epec_ground.downlink.targets import associate, load_targets
+from epec_ground.downlink.targets import load_targets
 from epec_ground.errors import InputError
 
 GOOD = {
@@ -66,14 +66,20 @@ def test_yaml_tags_and_non_mappings_are_refused(tmp_path):
 
 
 def test_association_explicit_first_then_nearest_open_target(tmp_path):
+    from epec_ground.downlink.targets import associate_pairs
+
     targets = load_targets(write(tmp_path, GOOD)).targets
     near_t3 = np.array([0.86, 0.31, 0.20])
-    assert associate(("1F0001L0M1", "1F0001R0M1"), near_t3, targets, 0.15) == "T1"
-    assert associate(("X", "Y"), near_t3, targets, 0.15) == "T3"
+
+    def one(ids, position):
+        return associate_pairs([(ids, position)], targets, 0.15, 0.005).target_ids[0]
+
+    assert one(("1F0001L0M1", "1F0001R0M1"), near_t3) == "T1"
+    assert one(("X", "Y"), near_t3) == "T3"
     # T1 lists its observations: a pair right at T1 but not listed is not T1's.
-    assert associate(("X", "Y"), np.array([0.95, -0.02, 0.18]), targets, 0.15) is None
-    assert associate(("X", "Y"), np.array([0.0, 0.0, 0.0]), targets, 0.15) is None
-    assert associate(("X", "Y"), near_t3, (), 0.15) is None
+    assert one(("X", "Y"), np.array([0.95, -0.02, 0.18])) is None
+    assert one(("X", "Y"), np.array([0.0, 0.0, 0.0])) is None
+    assert associate_pairs([(("X", "Y"), near_t3)], (), 0.15, 0.005).target_ids == (None,)
 
 
 def _row(*xs_m, listed=None):
@@ -95,7 +101,6 @@ def test_association_is_one_to_one():
 
     targets = _row(0.0, 0.03)
     pairs = [_pair("A", 0.017), _pair("B", 0.035)]   # A is nearer T2 (13 mm) than T1 (17 mm)
-    assert [associate(p, k, targets, 0.15) for p, k in pairs] == ["T2", "T2"]   # the old way
     result = associate_pairs(pairs, targets, 0.15, 0.005)
     assert result.target_ids == ("T1", "T2") and result.ambiguous == {}
 
