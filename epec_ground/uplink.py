@@ -121,12 +121,23 @@ class UplinkCommand(_Strict):
         return None if v is None else _unit(v, "gravity")
 
 
+class Recorrection(_Strict):
+    """What a re-correction answers: the earlier uplink its verification pair imaged, and
+    the final error measured there (above ``verification.recorrect_threshold_m``)."""
+
+    of_sol: StrictInt = Field(ge=0)
+    of_uplink_digest: str | None = Field(None, pattern=r"^sha256:[0-9a-f]{64}$")
+    final_error_m: Real
+
+
 class UplinkCorrection(_Strict):
-    """The correction vector used (SPEC §1: kinematic − vision) and where it came from."""
+    """The correction vector used (SPEC §1: kinematic − vision) and where it came from;
+    ``recorrection`` labels a re-correction of an executed command (paper Table IV)."""
 
     correction_m: Vector3
     source: Literal["fresh", "history", "table"]
     observations: tuple[str, ...] = ()
+    recorrection: Recorrection | None = None
 
 
 class UplinkCheck(_Strict):
@@ -243,6 +254,10 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
                        for i in raw["provenance"]["inputs"]],
         },
     }
+    if raw["correction"]["recorrection"] is not None:
+        again = raw["correction"]["recorrection"]
+        out["correction"]["recorrection"] = {k: again[k] for k in (
+            "of_sol", "of_uplink_digest", "final_error_m") if again[k] is not None}
     if raw["prepared_by"] is not None:
         out["prepared_by"] = raw["prepared_by"]
     if with_digest and raw["digest"] is not None:
@@ -340,13 +355,16 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                  checks: Iterable[Any], software_version: str, config_sha256: str,
                  inputs: Iterable[Mapping[str, str]],
                  gravity: Sequence[float] | None = None,
-                 prepared_by: str | None = None) -> dict[str, Any]:
+                 prepared_by: str | None = None,
+                 recorrection: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The SPEC §4 document without ``digest``, validated and in canonical key order.
 
     ``checks`` are ``epec_ground.checks.Check`` objects or their dicts; ``inputs`` are
     ``{"path", "sha256"}`` mappings; ``gravity`` (unit vector, rover frame) is given when
     the joints were solved with gravity sag, so that review re-derives the same pose;
-    ``prepared_by`` (default: the login name) is who prepared the command.
+    ``prepared_by`` (default: the login name) is who prepared the command;
+    ``recorrection`` (``of_sol``, ``of_uplink_digest``, ``final_error_m``) labels a
+    re-correction of an executed command.
     Raises ``InputError`` when a value does not fit the schema."""
     doc = {
         "schema": UPLINK_SCHEMA,
@@ -358,7 +376,7 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                     "gravity": gravity},
         "designated_position_m": designated_position_m,
         "correction": {"correction_m": correction_m, "source": source,
-                       "observations": list(observations)},
+                       "observations": list(observations), "recorrection": recorrection},
         "checks": list(checks),
         "provenance": {"software_version": software_version, "config_sha256": config_sha256,
                        "inputs": list(inputs)},

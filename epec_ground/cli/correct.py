@@ -38,22 +38,33 @@ def _err(line: str) -> None:
 
 
 def _result_line(result) -> str:
+    """One line per sol; a verification sol leads with the final errors it measured (paper
+    Table IV), then says what was (re-)commanded."""
     pairs = len(result.observations)
     accepted = sum(1 for o in result.observations if o.accepted)
     with_uplink = sum(1 for t in result.targets if t.uplink_path)
-    targets = (f"{with_uplink}/{len(result.targets)} targets with an uplink"
-               if result.targets else "monitoring (no targets)")
-    verified = ""
+    recorrections = sum(1 for t in result.targets if t.recorrection and t.uplink_path)
+    verified_ok = sum(1 for t in result.targets if t.verified)
+    if not result.targets:
+        targets = "monitoring (no targets)"
+    elif result.verifications:
+        targets = (f"{verified_ok} within the re-correction threshold, {recorrections} "
+                   f"re-correction uplink{'' if recorrections == 1 else 's'}")
+        fresh = with_uplink - recorrections
+        if fresh:
+            targets += f", {fresh} other uplink{'' if fresh == 1 else 's'}"
+    else:
+        targets = f"{with_uplink}/{len(result.targets)} targets with an uplink"
+    head = f"{result.vehicle} sol {result.sol}: "
     if result.verifications:
         errors_mm = ", ".join(f"{v.target_id} {v.final_error_norm_m * 1000:.2f} mm"
                               for v in result.verifications)
-        verified = f"; verified: {errors_mm}"
+        head += f"final error {errors_mm}; "
     n_problems = len(result.problems)
     problems = (f", {n_problems} product problem{'' if n_problems == 1 else 's'}"
                 if n_problems else "")
-    return (f"{result.vehicle} sol {result.sol}: {pairs} pair{'' if pairs == 1 else 's'}, "
-            f"{accepted} accepted{problems}; "
-            f"{targets}{verified} -> {result.out_dir} (exit {result.exit_code})")
+    return (f"{head}{pairs} pair{'' if pairs == 1 else 's'}, {accepted} accepted{problems}; "
+            f"{targets} -> {result.out_dir} (exit {result.exit_code})")
 
 
 EXIT_STATUSES = exit_status_help(

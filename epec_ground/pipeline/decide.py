@@ -49,6 +49,10 @@ class TargetDecision:
     seed: Observation | None
     observations: tuple[str, ...]
     reasons: tuple[str, ...]
+    #: A verification pair imaged the executed command: its final error (Table IV), and
+    #: whether the command is a re-correction (final error above the threshold).
+    verified_final_error_m: float | None = None
+    recorrection: dict | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,6 +153,10 @@ def decide_target(target: Target, observations: Sequence[Observation],
     # radius is not local to it (paper §4.2.4): never a command from it.
     far = [o for o in mine if _imaged_from_m(o, target) > radius_m]
     fresh = [o for o in mine if o.accepted and o not in far]
+    verifying = [o for o in fresh if o.verification is not None
+                 and o.verification.target_id == target.id]
+    if verifying:     # the arm was imaged at the executed command: a verification sol
+        return _verified_target(target, verifying, ids, arm, config)
     reasons = [f"observation {o.measurement.left_product_id}/"
                f"{o.measurement.right_product_id} listed under it was imaged "
                f"{_imaged_from_m(o, target):.3f} m away (more than "
@@ -183,6 +191,36 @@ def decide_target(target: Target, observations: Sequence[Observation],
     if command is not None and not command.accepted:
         reasons.extend(command.reasons)
     return TargetDecision(target, command, seed, ids, tuple(reasons))
+
+
+def _verified_target(target: Target, verifying: Sequence[Observation], ids: tuple[str, ...],
+                     arm, config: EpecConfig) -> TargetDecision:
+    """A target whose executed command a pair imaged (paper Table IV): the decision leads
+    with the final error; a new (re-correction) command, from the correction measured at
+    the target, only when that error exceeds ``verification.recorrect_threshold_m``."""
+    seed = max(verifying, key=lambda o: o.measurement.sclk_s)       # the latest look
+    v = seed.verification
+    threshold_m = config.verification.recorrect_threshold_m
+    final_m = float(v.final_error_norm_m)
+    if final_m <= threshold_m:
+        return TargetDecision(target, None, seed, ids, (
+            f"verified: final error {final_m * 1e3:.2f} mm (command of sol {v.uplink_sol}) "
+            f"within verification.recorrect_threshold_m {threshold_m * 1e3:g} mm: no "
+            "re-correction",), verified_final_error_m=final_m)
+    m = seed.measurement
+    command = correct(target, m.correction_m, arm, config, seed_joints=m.joints_rad,
+                      gravity=m.gravity, source="fresh", observations=m.product_ids,
+                      extra_checks=m.checks)
+    reasons = [f"re-correction: final error {final_m * 1e3:.2f} mm (command of sol "
+               f"{v.uplink_sol}) above verification.recorrect_threshold_m "
+               f"{threshold_m * 1e3:g} mm"]
+    if not command.accepted:
+        reasons.extend(command.reasons)
+    return TargetDecision(target, command, seed, ids, tuple(reasons),
+                          verified_final_error_m=final_m,
+                          recorrection={"of_sol": int(v.uplink_sol),
+                                        "of_uplink_digest": v.uplink_digest,
+                                        "final_error_m": final_m})
 
 
 def _history_command(target: Target, near: Sequence[CorrectionNeighbour],

@@ -91,7 +91,8 @@ def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path,
         correction_m=plain(command.correction_m), source=command.source,
         observations=command.observations, checks=[c.to_dict() for c in command.checks],
         software_version=epec_ground.__version__, config_sha256=cfg_sha,
-        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity), prepared_by=prepared_by)
+        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity), prepared_by=prepared_by,
+        recorrection=d.recorrection)
     path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
     data, digest = encode_uplink(doc)
     return _Uplink(path, data, UplinkRecord.from_document({**doc, "digest": digest}, path))
@@ -108,7 +109,8 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     uplinks = [_uplink(sm, d, cfg_sha, out, prepared_by) for d in decision.targets]
     outcomes = tuple(
         TargetOutcome(d.target, d.command, None if u is None else str(u.path),
-                      None if u is None else u.record.digest, d.observations, d.reasons)
+                      None if u is None else u.record.digest, d.observations, d.reasons,
+                      d.verified_final_error_m, d.recorrection is not None)
         for d, u in zip(decision.targets, uplinks, strict=True))
     files = [u for u in uplinks if u is not None]
     observations = decision.observations
@@ -225,6 +227,8 @@ def build_summary(result: SolResult, sm: SolMeasurements) -> dict:
             "joints_rad": None if cmd is None else _vec(cmd.joints_rad),
             "observations": list(t.observations),
             "reasons": list(t.reasons),
+            "verified_final_error_m": t.verified_final_error_m,
+            "recorrection": t.recorrection,
         })
     return {
         "vehicle": result.vehicle,

@@ -97,13 +97,25 @@ class TargetOutcome:
     digest: str | None
     observations: tuple[str, ...]      # product ids of the pairs associated with it
     reasons: tuple[str, ...]
+    #: The final error a verification pair measured at the executed command (paper Table
+    #: IV), and whether the uplink is a re-correction (that error above the threshold).
+    verified_final_error_m: float | None = None
+    recorrection: bool = False
+
+    @property
+    def verified(self) -> bool:
+        """Verified within ``verification.recorrect_threshold_m``: nothing more to command."""
+        return (self.verified_final_error_m is not None and not self.recorrection
+                and self.command is None)
 
     @property
     def status(self) -> str:
         if self.uplink_path is not None:
-            return "uplink"
+            return "recorrection" if self.recorrection else "uplink"
         if self.command is not None:
             return "rejected"
+        if self.verified:
+            return "verified"
         return "no_command"
 
 
@@ -128,7 +140,7 @@ class SolResult:
     def exit_code(self) -> int:
         """0 when every observation was accepted and every target got an uplink (SPEC §4)."""
         ok = (not self.problems and all(o.accepted for o in self.observations)
-              and all(t.uplink_path is not None for t in self.targets))
+              and all(t.uplink_path is not None or t.verified for t in self.targets))
         return 0 if ok else 1
 
     def messages(self) -> list[str]:
@@ -143,7 +155,10 @@ class SolResult:
             if o.verification_problem:
                 lines.append(f"{o.pair.left_path}: {o.verification_problem}")
         for t in self.targets:
-            if t.uplink_path is None:
+            if t.uplink_path is None and not t.verified:
                 lines.append(f"{self.vehicle} sol {self.sol} target {t.target.id}: no uplink: "
                              f"{'; '.join(t.reasons)}")
+            elif t.recorrection:
+                lines.append(f"{self.vehicle} sol {self.sol} target {t.target.id}: "
+                             f"{t.reasons[0]}: re-correction uplink {t.uplink_path}")
         return lines

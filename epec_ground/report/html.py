@@ -139,16 +139,24 @@ def _targets_section(result: SolResult) -> str:
             if o is not None and o.measurement.vision_position_m is not None:
                 before = _mm(np.linalg.norm(o.measurement.vision_position_m
                                             - t.target.position))
-        if t.uplink_path is not None:
+        if t.verified:
+            status = (f'<span class="badge ok">verified {_mm(t.verified_final_error_m)} mm'
+                      '</span><br><span class="muted">' + "<br>".join(_e(r) for r in t.reasons)
+                      + "</span>")
+        elif t.uplink_path is not None:
             rel = Path(t.uplink_path).relative_to(result.out_dir).as_posix()
-            status = (f'<span class="badge ok">uplink</span><br><a href="{_e(rel)}">'
-                      f'{_e(Path(rel).name)}</a>')
+            kind = ('<span class="badge warn">re-correction</span>' if t.recorrection
+                    else '<span class="badge ok">uplink</span>')
+            status = (f'{kind}<br><a href="{_e(rel)}">{_e(Path(rel).name)}</a>'
+                      + (f'<br><span class="muted">{_e(t.reasons[0])}</span>'
+                         if t.recorrection else ""))
         else:
             status = ('<span class="badge bad">no command</span><br><span class="muted">'
                       + "<br>".join(_e(r) for r in t.reasons) + "</span>")
         source = f"<br><span class=muted>source: {_e(cmd.source)}</span>" if cmd else ""
         rows.append(
-            f'<tr class="{"" if t.uplink_path else "fail"}"><td><b>{_e(t.target.id)}</b>'
+            f'<tr class="{"" if (t.uplink_path or t.verified) else "fail"}"><td>'
+            f'<b>{_e(t.target.id)}</b>'
             f'<br><span class="muted small">{_vec_mm(t.target.position_m, 1)}</span></td>'
             f'<td class="why">{status}</td>'
             f'<td class="num">{before}</td>'
@@ -226,9 +234,9 @@ def _pair_card(o: Observation) -> str:
         ("correction vector (mm)", _vec_mm(m.correction_m)),
         ("ray gap (mm)", _mm(m.ray_gap_m, 3)),
     ]
-    if o.verification is not None:
-        facts.append(("final error (mm)", f"{_mm(o.verification.final_error_norm_m)} "
-                      f"(command of sol {o.verification.uplink_sol})"))
+    if o.verification is not None:     # first: what a verification pair is for
+        facts.insert(0, ("final error (mm)", f"{_mm(o.verification.final_error_norm_m)} "
+                         f"(command of sol {o.verification.uplink_sol})"))
     fact_rows = "".join(f"<tr><td class=muted>{_e(k)}</td><td>{_e(v)}</td></tr>"
                         for k, v in facts)
     reasons = ""
@@ -268,7 +276,8 @@ def render_report(result: SolResult, config: EpecConfig) -> str:
         f"{limits.vicinity_tolerance_m * 1000:g} mm within "
         f"{limits.vicinity_radius_m * 100:g} cm. Files: <a href=summary.json>summary.json</a>"
         "</p>"
-        + _targets_section(result) + _verifications_section(result) + problems
+        # a verification sol leads with the final errors it measured (paper Table IV)
+        + _verifications_section(result) + _targets_section(result) + problems
         + "<h2>Stereo pairs</h2>" + cards + "</main>")
     return (
         "<!DOCTYPE html>\n<html lang=en><head><meta charset=utf-8>"

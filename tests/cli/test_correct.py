@@ -200,7 +200,10 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
     assert verification["final_error_norm_m"] < 5e-4
     t2 = read_uplink(tmp_path / "out701" / "uplink" / "MER1_sol0701_T2.yaml")
     assert t2.correction.source == "history"
-    assert "verified: T1" in result.stdout
+    assert f"MER1 sol 701: final error T1 {verification['final_error_norm_m'] * 1e3:.2f} mm; " \
+        in result.stdout
+    by_id = {t["id"]: t for t in summary["targets"]}
+    assert by_id["T1"]["status"] == "verified" and by_id["T1"]["uplink"] is None
     with History.open(history) as h:
         (stored,) = h.verifications("MER1")
         assert stored.sol == 701 and stored.final_error_norm_m < 5e-4
@@ -448,3 +451,37 @@ def test_an_ambiguous_association_commands_neither_target(sol, tmp_path):
     listed = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
     by_id = {t["id"]: t for t in json.loads((out / "summary.json").read_text())["targets"]}
     assert by_id["T1"]["uplink"] is not None, listed.stderr
+
+
+def test_a_verification_sol_recorrects_only_above_the_threshold(sol, tmp_path):
+    """Sol 701 wrote new uplinks with 23.5 mm corrections beside a 0.64 mm final error
+    (issue 12 item 7): it leads with the final error and re-corrects only above
+    verification.recorrect_threshold_m, labelled as a re-correction."""
+    out, history = tmp_path / "out698", tmp_path / "h.sqlite"
+    assert run(sol, "--out", out, "--history", history).exit_code == 0
+    t1 = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
+    later = tmp_path / "sol0701"
+    later.mkdir()
+    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
+    original = yaml.safe_load((sol / "targets.yaml").read_text())
+    write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
+    within = run(later, "--out", tmp_path / "out701", "--history", history)
+    assert within.exit_code == 0, within.stderr
+    assert within.stdout.startswith("MER1 sol 701: final error T1 ")
+    assert "1 within the re-correction threshold, 0 re-correction uplinks" in within.stdout
+    assert not list((tmp_path / "out701" / "uplink").glob("*.yaml"))
+    report = (tmp_path / "out701" / "report.html").read_text()
+    assert report.index("Verification of earlier commands") < report.index("Targets and")
+
+    strict = tmp_path / "strict.yaml"      # a threshold below the measured final error
+    strict.write_text(yaml.safe_dump({"verification": {"recorrect_threshold_m": 1e-5}}))
+    again = run(later, "--out", tmp_path / "out701b", "--history", history, "--config", strict)
+    assert again.exit_code == 0, again.stderr
+    assert "0 within the re-correction threshold, 1 re-correction uplink" in again.stdout
+    assert "target T1: re-correction: final error" in again.stderr
+    doc = read_uplink(tmp_path / "out701b" / "uplink" / "MER1_sol0701_T1.yaml")
+    assert doc.correction.recorrection.of_sol == 698
+    assert doc.correction.recorrection.of_uplink_digest == t1.digest
+    assert doc.correction.recorrection.final_error_m > 1e-5
+    summary = json.loads((tmp_path / "out701b" / "summary.json").read_text())
+    assert summary["targets"][0]["status"] == "recorrection"

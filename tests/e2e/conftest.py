@@ -29,7 +29,10 @@ TARGETS = 20
 SEED = 11
 #: The simulated hardware's stereo calibration is off by several pixels (Table II camera
 #: errors), which opens the ray gap to about a centimetre: the limit a tuning would set.
-SIM_CONFIG = {"schema": "epec-config/1", "checks": {"max_ray_gap_m": 0.025}}
+#: Sol 699 re-corrects every target however small its final error, to measure the
+#: correction computed at the target itself (paper Table III).
+SIM_CONFIG = {"schema": "epec-config/1", "checks": {"max_ray_gap_m": 0.025},
+              "verification": {"recorrect_threshold_m": 1e-5}}
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,10 @@ def errors_mm(execute_result, attribute="final_error_m"):
 
 def test_every_target_gets_an_uplink_in_both_sols(mission_loop):
     assert mission_loop.exit_698 == 0 and mission_loop.exit_699 == 0, mission_loop.stderr_699
-    for summary in (mission_loop.summary_698, mission_loop.summary_699):
+    for summary, status in ((mission_loop.summary_698, "uplink"),
+                            (mission_loop.summary_699, "recorrection")):
         assert len(summary["targets"]) == TARGETS
-        assert all(t["status"] == "uplink" and t["source"] == "fresh"
+        assert all(t["status"] == status and t["source"] == "fresh"
                    for t in summary["targets"])
     assert len(mission_loop.second.placements) == TARGETS
 
