@@ -68,7 +68,8 @@ def _result_line(result) -> str:
 
 
 EXIT_STATUSES = exit_status_help(
-    "0  every observation accepted and every target has an uplink file",
+    "0  every observation accepted and every target has an uplink file (or was verified",
+    "   within verification.recorrect_threshold_m)",
     "1  something rejected or left without a command (the rest is written); of several",
     "   downlink directories, one that cannot be read",
     "2  bad usage, or input that cannot be read at all (nothing written, history unchanged)")
