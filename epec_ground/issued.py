@@ -229,6 +229,21 @@ def check_joint_branch(doc: Any, observation: Any, arm: Any) -> Check:
                  f"{np.degrees(off):.1f}°)")
 
 
+def check_history_chain(doc: Any, history: Any, neighbours: Sequence[Any]) -> Check:
+    """The hash chain (``history/chain.py``) for what this review relies on: the uplink's
+    own sol and the sols of the earlier corrections the vicinity check compared."""
+    if history is None:
+        return Check("history_chain", False, None, None, "no history to verify")
+    sols = {(doc.vehicle, int(doc.sol))} | {(doc.vehicle, int(n.sol)) for n in neighbours}
+    problems, summary = history.verify_chain(sols)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        return Check("history_chain", False, float(len(problems)), 0.0, problems[0] + more)
+    signed = ", HMAC verified" if summary["signed"] else ""
+    return Check("history_chain", True, 0.0, 0.0,
+                 f"{len(sols)} sol(s) as recorded, {summary['entries']} links{signed}")
+
+
 def issued_checks(doc: Any, history: Any, arm: Any, config: EpecConfig) -> list[Check]:
     """Every re-derivation above, in order."""
     _record, issued = recorded_uplink(doc, history)

@@ -52,7 +52,7 @@ from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.errors import EpecError, InputError, TamperError
 from epec_ground.fileio import atomic_write_bytes, read_bounded
 from epec_ground.history import History, UplinkRecord
-from epec_ground.issued import issued_checks, recorded_observation
+from epec_ground.issued import check_history_chain, issued_checks, recorded_observation
 from epec_ground.uplink import (
     UplinkDocument,
     approval_path_for,
@@ -250,6 +250,7 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
                          "no history given")
     checks.append(vicinity)
+    checks.append(check_history_chain(doc, history, neighbours))
     return checks
 
 

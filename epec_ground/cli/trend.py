@@ -98,6 +98,10 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
     with History.open(history_path, create=False, read_only=True) as history:
         arrays = history.correction_arrays(vehicle, from_sol, to_sol)
         verifications = history.verifications(vehicle, from_sol, to_sol)
+        # Every sol the trend draws must pass the hash chain (issue 13).
+        history.require_intact({(str(v), int(s)) for v, s in zip(arrays.vehicle, arrays.sol,
+                                                                  strict=True)}
+                               | {(v.vehicle, int(v.sol)) for v in verifications})
     result = compute_trend(arrays, verifications, config.trend)
     outputs = write_outputs(result, arrays, verifications, out_dir)
     filters = "".join([f" of {vehicle}" if vehicle else "",

@@ -155,14 +155,24 @@ def _migration_2_spatial_index(conn: sqlite3.Connection, spatial_index: str) -> 
                  ("rtree" if use_rtree else "grid",))
 
 
+def _migration_3_hash_chain(conn: sqlite3.Connection, spatial_index: str) -> None:
+    """The hash chain (``history/chain.py``): the ``sol_chain`` table, and one entry for
+    every sol already recorded, so a history from before it is covered from now on."""
+    from epec_ground.history import chain
+
+    chain.adopt_existing(conn, now_utc())
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "observations, uplinks, approvals, verifications", _migration_1_tables),
     Migration(2, "3-D vicinity index (grid cells; optional R*Tree)",
               _migration_2_spatial_index),
+    Migration(3, "hash chain over each sol's rows (tamper evidence, optional HMAC)",
+              _migration_3_hash_chain),
 )
 LATEST_VERSION = MIGRATIONS[-1].version
 _OUR_TABLES = {"schema_version", "observations", "uplinks", "approvals", "verifications",
-               "history_meta", "observations_rtree", "observations_rtree_node",
+               "history_meta", "sol_chain", "observations_rtree", "observations_rtree_node",
                "observations_rtree_parent", "observations_rtree_rowid"}
 
 

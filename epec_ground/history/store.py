@@ -27,7 +27,7 @@ import numpy as np
 
 from epec_ground.errors import HistoryError
 from epec_ground.fileio import regular_file_stat
-from epec_ground.history import schema, vicinity
+from epec_ground.history import chain, schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
     CorrectionArrays,
@@ -149,6 +149,8 @@ class History:
         self.path = path
         self.timeout_s = timeout_s
         self.spatial_index = spatial_index
+        #: The HMAC key of the hash chain (``EPEC_KEY_FILE``), or None.
+        self.key = chain.load_key()
 
     # -- opening and migrating
 
@@ -294,6 +296,7 @@ class History:
                 self._update_rtree(obs_rows)
             conn.executemany(_UPLINK_UPSERT, uplink_rows)
             conn.executemany(_VERIFICATION_UPSERT, verification_rows)
+            chain.append(conn, vehicle, int(sol), self.key, now_utc())
             conn.execute("COMMIT")
         except BaseException:
             schema.rollback(conn)
@@ -356,10 +359,33 @@ class History:
                 conn.execute(_UPLINK_INSERT_NEW, self._uplink_row(uplink, uplink.vehicle))
             conn.execute(_APPROVAL_UPSERT, to_row(ApprovalRecord(
                 digest, reviewer, approved_utc, str(approval_path))))
+            owner = conn.execute("SELECT vehicle, sol FROM uplinks WHERE digest = ?",
+                                 (digest,)).fetchone()
+            if owner is None:
+                raise HistoryError(f"no recorded uplink {digest} to approve", path=self.path)
+            chain.append(conn, owner[0], int(owner[1]), self.key, now_utc())
             conn.execute("COMMIT")
         except BaseException:
             schema.rollback(conn)
             raise
+
+    # -- tamper evidence
+
+    @_guarded
+    def verify_chain(self, sols: Iterable[tuple[str, int]] | None = None
+                     ) -> tuple[list[str], dict]:
+        """``chain.verify``: problems (empty when intact) and a summary; the rows of
+        ``sols`` (every sol when None) are recomputed, every link and HMAC checked."""
+        return chain.verify(self._conn, self.key, sols)
+
+    def require_intact(self, sols: Iterable[tuple[str, int]] | None = None) -> None:
+        """Raise ``HistoryError`` naming the first problem when the chain does not verify
+        for ``sols`` (what a command is about to rely on)."""
+        problems, _summary = self.verify_chain(sols)
+        if problems:
+            more = f" (and {len(problems) - 1} more; run epec-history verify)" \
+                if len(problems) > 1 else ""
+            raise HistoryError(f"fails its hash chain: {problems[0]}{more}", path=self.path)
 
     # -- reading
 

@@ -78,6 +78,10 @@ def gather_context(history: History | None, sm: SolMeasurements,
         fallback = tuple(tuple(history.corrections_near(
             sm.vehicle, tuple(t.position), config.correction.history_fallback_radius_m,
             before_sol=sm.sol)) for t in _targets(sm))
+    # The hash chain, for every earlier sol a decision of this sol relies on (issue 13).
+    relied = {(sm.vehicle, n.sol) for group in (*neighbours, *(fallback or ())) for n in group}
+    relied |= {(u.vehicle, u.sol) for u in uplinks}
+    history.require_intact(relied)
     return SolContext(True, neighbours, uplinks, fallback)
 
 

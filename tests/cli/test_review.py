@@ -91,7 +91,7 @@ def empty_history(path):
 def test_consistent_uplink_is_go(uplink, tmp_path, file_checks_only):
     result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
     assert result.exit_code == 0, result.output
-    assert "GO — all 7 checks passed" in result.output
+    assert "GO — all 8 checks passed" in result.output
     assert "DO NOT UPLINK" not in result.output
 
 

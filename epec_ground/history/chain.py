@@ -1,0 +1,202 @@
+"""The history's hash chain: tamper evidence for every row (issue 13, migration 3).
+
+Every transaction that writes a sol (``record_sol``, ``record_approval``) appends one entry
+to ``sol_chain`` in the same transaction: the SHA-256 of all the rows that belong to that
+sol now (``rows_sha256``), the previous entry's hash, and their hash (``chain_sha256``). A
+row belongs to a sol when its table has ``vehicle`` and ``sol`` columns (observations,
+uplinks, verifications, and whatever table a later migration adds with those columns), or,
+for a table with a ``digest`` column and no sol (approvals), when its digest is one of the
+sol's uplinks. Every column of such a row is hashed, so a column another migration adds is
+covered without a change here. With a key file (``EPEC_KEY_FILE``), each entry also
+carries ``HMAC-SHA256(key, chain_sha256)``: without the key, nobody can write an entry the
+verification accepts, so no uplink, approval or correction can be inserted, edited or
+deleted unnoticed.
+
+:func:`verify` walks the chain (each link, each HMAC) and recomputes the rows of the sols
+asked for (all of them by default): a stored correction shifted by 10 mm, a deleted sol or
+an inserted approvals row is named. What it cannot see: the newest entries deleted
+together with their rows (keep the head hash ``epec-history verify`` prints elsewhere).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import os
+import sqlite3
+from collections.abc import Iterable
+from pathlib import Path
+
+from epec_ground.errors import HistoryError
+
+CHAIN_TABLE = "sol_chain"
+GENESIS = "0" * 64
+KEY_FILE_ENV = "EPEC_KEY_FILE"
+MAX_KEY_BYTES = 4096
+#: Tables that are the database's own bookkeeping, not records of a sol.
+_NOT_RECORDS = {CHAIN_TABLE, "schema_version", "history_meta"}
+
+
+def load_key() -> bytes | None:
+    """The HMAC key from the file ``EPEC_KEY_FILE`` names (None when unset)."""
+    from epec_ground.fileio import read_bounded
+
+    name = os.environ.get(KEY_FILE_ENV)
+    if not name:
+        return None
+    key = read_bounded(Path(name), max_bytes=MAX_KEY_BYTES, what="key file",
+                       error=HistoryError).strip()
+    if len(key) < 16:
+        raise HistoryError("key file holds fewer than 16 bytes; use a long random key",
+                           path=name)
+    return key
+
+
+def create_table(conn: sqlite3.Connection) -> None:
+    conn.execute(f"CREATE TABLE {CHAIN_TABLE} (seq INTEGER PRIMARY KEY, vehicle TEXT NOT NULL,"
+                 " sol INTEGER NOT NULL, rows_sha256 TEXT NOT NULL, previous_sha256 TEXT NOT "
+                 "NULL, chain_sha256 TEXT NOT NULL, hmac TEXT, recorded_utc TEXT NOT NULL)")
+    conn.execute(f"CREATE INDEX {CHAIN_TABLE}_by_sol ON {CHAIN_TABLE} (vehicle, sol, seq)")
+
+
+def _tables(conn: sqlite3.Connection) -> tuple[list[tuple[str, list[str]]],
+                                                list[tuple[str, list[str]]]]:
+    """(tables with vehicle and sol columns, tables with a digest column and no sol)."""
+    by_sol, by_digest = [], []
+    for (name,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
+                                "ORDER BY name"):
+        if name in _NOT_RECORDS or name.startswith(("sqlite_", "observations_rtree")):
+            continue
+        columns = [row[1] for row in conn.execute(f'PRAGMA table_info("{name}")')]
+        if "vehicle" in columns and "sol" in columns:
+            by_sol.append((name, columns))
+        elif "digest" in columns:
+            by_digest.append((name, columns))
+    return by_sol, by_digest
+
+
+def _canonical(value) -> object:
+    if isinstance(value, float):
+        return ["f", value.hex()]
+    if isinstance(value, bytes):
+        return ["b", value.hex()]
+    return value
+
+
+def _row_text(columns: list[str], row: tuple) -> str:
+    """One row as hashed: its non-NULL columns by name (so a column a migration adds, NULL
+    in the rows already there, leaves their hash as it was)."""
+    return json.dumps(sorted([c, _canonical(v)] for c, v in zip(columns, row, strict=True)
+                             if v is not None))
+
+
+def rows_sha256(conn: sqlite3.Connection, vehicle: str, sol: int, tables=None) -> str:
+    """SHA-256 of every column of every row that belongs to ``vehicle`` sol ``sol``."""
+    by_sol, by_digest = tables or _tables(conn)
+    digest = hashlib.sha256()
+    queries = [(name, columns, 'WHERE vehicle = ? AND sol = ?') for name, columns in by_sol]
+    queries += [(name, columns, "WHERE digest IN (SELECT digest FROM uplinks WHERE vehicle = ?"
+                 " AND sol = ?)") for name, columns in by_digest]
+    for name, columns, where in queries:
+        quoted = ", ".join(f'"{c}"' for c in columns)
+        rows = sorted(_row_text(columns, row) for row in conn.execute(
+            f'SELECT {quoted} FROM "{name}" {where}', (vehicle, sol)))
+        if rows:
+            digest.update(json.dumps([name, rows]).encode("utf-8"))
+    return digest.hexdigest()
+
+
+def _link(previous: str, vehicle: str, sol: int, rows: str) -> str:
+    return hashlib.sha256(f"{previous}\n{vehicle}\n{int(sol)}\n{rows}".encode()).hexdigest()
+
+
+def _mac(key: bytes, chain: str) -> str:
+    return hmac.new(key, chain.encode("ascii"), hashlib.sha256).hexdigest()
+
+
+def append(conn: sqlite3.Connection, vehicle: str, sol: int, key: bytes | None,
+           recorded_utc: str) -> str:
+    """Append the entry of ``vehicle`` sol ``sol`` (inside the caller's transaction)."""
+    row = conn.execute(f"SELECT chain_sha256 FROM {CHAIN_TABLE} ORDER BY seq DESC "
+                       "LIMIT 1").fetchone()
+    previous = row[0] if row else GENESIS
+    rows = rows_sha256(conn, vehicle, sol)
+    chain = _link(previous, vehicle, sol, rows)
+    conn.execute(f"INSERT INTO {CHAIN_TABLE} (vehicle, sol, rows_sha256, previous_sha256, "
+                 "chain_sha256, hmac, recorded_utc) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                 (vehicle, int(sol), rows, previous, chain,
+                  None if key is None else _mac(key, chain), recorded_utc))
+    return chain
+
+
+def adopt_existing(conn: sqlite3.Connection, recorded_utc: str) -> None:
+    """Migration 3: the table, and one entry per sol already recorded."""
+    create_table(conn)
+    rechain(conn, recorded_utc)
+
+
+def rechain(conn: sqlite3.Connection, recorded_utc: str) -> None:
+    """Append an entry for every sol recorded, in (vehicle, sol) order, signed when the key
+    is configured. A later migration that fills values into existing rows (a NULL column
+    added is harmless) must call this in its transaction, or those sols stop verifying."""
+    key = load_key()
+    sols = set()
+    for name, _columns in _tables(conn)[0]:
+        sols |= set(conn.execute(f'SELECT DISTINCT vehicle, sol FROM "{name}"').fetchall())
+    for vehicle, sol in sorted(sols):
+        append(conn, vehicle, sol, key, recorded_utc)
+
+
+def verify(conn: sqlite3.Connection, key: bytes | None,
+           sols: Iterable[tuple[str, int]] | None = None) -> tuple[list[str], dict]:
+    """Problems found (empty: intact) and a summary (entries, sols checked, head hash).
+
+    Every link and, with ``key``, every HMAC is checked; the rows are recomputed for
+    ``sols`` (every sol with rows or entries when None)."""
+    problems: list[str] = []
+    previous = GENESIS
+    latest: dict[tuple[str, int], str] = {}
+    entries = conn.execute(f"SELECT seq, vehicle, sol, rows_sha256, previous_sha256, "
+                           f"chain_sha256, hmac FROM {CHAIN_TABLE} ORDER BY seq").fetchall()
+    for seq, vehicle, sol, rows, prev, chain, mac in entries:
+        where = f"chain entry {seq} ({vehicle} sol {sol})"
+        if prev != previous:
+            problems.append(f"{where}: does not follow the entry before it (entries deleted, "
+                            "inserted or edited)")
+        if _link(prev, vehicle, sol, rows) != chain:
+            problems.append(f"{where}: its hash does not match its content (edited)")
+        if key is not None and (mac is None or not hmac.compare_digest(mac, _mac(key, chain))):
+            problems.append(f"{where}: " + ("not signed with the key" if mac is None else
+                                            "HMAC does not match the key (forged)"))
+        previous = chain
+        latest[(vehicle, int(sol))] = rows
+    tables = _tables(conn)
+    if sols is None:
+        wanted = set(latest)
+        for name, _columns in tables[0]:
+            wanted |= {(v, int(s)) for v, s in conn.execute(
+                f'SELECT DISTINCT vehicle, sol FROM "{name}"')}
+        for name, _columns in tables[1]:
+            orphans = conn.execute(f'SELECT count(*) FROM "{name}" WHERE digest NOT IN '
+                                   "(SELECT digest FROM uplinks)").fetchone()[0]
+            if orphans:
+                problems.append(f"{orphans} {name} row(s) for no recorded uplink (inserted)")
+    else:
+        wanted = {(v, int(s)) for v, s in sols}
+    for vehicle, sol in sorted(wanted):
+        recorded = latest.get((vehicle, sol))
+        now = rows_sha256(conn, vehicle, sol, tables)
+        if recorded is None:
+            if now != EMPTY_ROWS_SHA256:
+                problems.append(f"{vehicle} sol {sol}: rows not in the chain (written outside "
+                                "epec)")
+        elif recorded != now:
+            problems.append(f"{vehicle} sol {sol}: rows changed, deleted or inserted since "
+                            "they were recorded")
+    return problems, {"entries": len(entries), "sols_checked": len(wanted), "head": previous,
+                      "signed": key is not None}
+
+
+#: The rows digest of a sol that has no rows.
+EMPTY_ROWS_SHA256 = hashlib.sha256().hexdigest()

@@ -1,0 +1,150 @@
+"""The history is tamper-evident (issue 13): a hash chain over each sol's rows, with an HMAC
+when a key file is configured.
+
+Before issue 13, shifting a stored correction by 10 mm, deleting earlier sols or inserting
+an approvals row went unnoticed (``PRAGMA integrity_check`` stayed "ok") and flipped review
+outcomes. Each edit here is made with plain SQL, as a person with the file would.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+
+import pytest
+from click.testing import CliRunner
+
+from epec_ground.cli.history import main as history_main
+from epec_ground.errors import HistoryError
+from epec_ground.history import MIGRATIONS, History
+from epec_ground.history import chain as chain_module
+from tests.test_history import apply_migrations, make_observation, make_uplink
+
+SOLS = (10, 11, 12)
+
+
+def filled_history(path):
+    with History.open(path) as history:
+        for sol in SOLS:
+            history.record_sol("MER1", sol, [
+                make_observation("MER1", sol, i, (0.9 + 0.01 * i, 0.1, 0.2), (0.002, 0.0, 0.001))
+                for i in range(3)], [make_uplink(sol, digest_char="abc"[sol - 10])])
+    return path
+
+
+def verify(path) -> tuple[int, dict]:
+    result = CliRunner().invoke(history_main, ["verify", "--history", str(path), "--json"])
+    return result.exit_code, json.loads(result.stdout)
+
+
+def edit(path, *statements):
+    conn = sqlite3.connect(path)
+    for statement in statements:
+        conn.execute(statement)
+    conn.commit()
+    conn.close()
+
+
+def test_an_untouched_history_verifies(tmp_path):
+    code, out = verify(filled_history(tmp_path / "h.sqlite"))
+    assert code == 0 and out["intact"] and out["problems"] == []
+    assert out["entries"] == len(SOLS) and out["sols_checked"] == len(SOLS)
+    conn = sqlite3.connect(tmp_path / "h.sqlite")
+    assert conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+
+
+@pytest.mark.parametrize("attack, named", [
+    ("UPDATE observations SET corr_x = corr_x + 0.010 WHERE sol = 10 AND left_product_id = "
+     "'L0010_0'", "MER1 sol 10: rows changed"),
+    ("DELETE FROM observations WHERE sol = 11", "MER1 sol 11: rows changed"),
+    ("INSERT INTO approvals (digest, reviewer, approved_utc, approval_path) SELECT digest, "
+     "'Mallory', '2026-12-12T00:00:00Z', '/x' FROM uplinks WHERE sol = 12",
+     "MER1 sol 12: rows changed"),
+    ("INSERT INTO approvals (digest, reviewer, approved_utc, approval_path) VALUES "
+     "('sha256:' || hex(randomblob(32)), 'Mallory', 'now', '/x')", "for no recorded uplink"),
+])
+def test_each_edit_is_named(tmp_path, attack, named):
+    path = filled_history(tmp_path / "h.sqlite")
+    edit(path, attack)
+    code, out = verify(path)
+    assert code == 1 and not out["intact"]
+    assert any(named in p for p in out["problems"]), out["problems"]
+
+
+def test_deleting_an_earlier_sol_with_its_chain_entry_breaks_the_links(tmp_path):
+    path = filled_history(tmp_path / "h.sqlite")
+    edit(path, "DELETE FROM observations WHERE sol = 10", "DELETE FROM uplinks WHERE sol = 10",
+         "DELETE FROM sol_chain WHERE sol = 10")
+    code, out = verify(path)
+    assert code == 1
+    assert any("does not follow the entry before it" in p for p in out["problems"])
+
+
+def test_a_column_another_migration_adds_is_covered(tmp_path):
+    """Every column of a sol's rows is hashed, known or not."""
+    path = filled_history(tmp_path / "h.sqlite")
+    edit(path, "ALTER TABLE observations ADD COLUMN sigma_px REAL")
+    with History.open(path) as history:
+        history.record_sol("MER1", 13, [make_observation("MER1", 13, 0, (0.9, 0.1, 0.2),
+                                                         (0.002, 0.0, 0.0))])
+    assert verify(path)[0] == 0
+    edit(path, "UPDATE observations SET sigma_px = 0.3 WHERE sol = 13")
+    code, out = verify(path)
+    assert code == 1 and any("MER1 sol 13" in p for p in out["problems"])
+
+
+def test_a_recomputed_chain_is_caught_by_the_hmac(tmp_path, monkeypatch):
+    """With EPEC_KEY_FILE, every entry carries an HMAC: an edit followed by a chain
+    recomputed with the tool's own code (no key) is caught; so is the wrong key."""
+    key = tmp_path / "key"
+    key.write_bytes(b"0123456789abcdef-mission-key")
+    monkeypatch.setenv("EPEC_KEY_FILE", str(key))
+    path = filled_history(tmp_path / "h.sqlite")
+    code, out = verify(path)
+    assert code == 0 and out["signed"]
+    edit(path, "UPDATE observations SET corr_x = corr_x + 0.010 WHERE sol = 10")
+    conn = sqlite3.connect(path, isolation_level=None)
+    conn.execute("DELETE FROM sol_chain")
+    for sol in SOLS:                             # the attacker re-chains, without the key
+        chain_module.append(conn, "MER1", sol, None, "now")
+    conn.close()
+    monkeypatch.delenv("EPEC_KEY_FILE")
+    assert verify(path)[0] == 0                  # without the key: self-consistent ...
+    monkeypatch.setenv("EPEC_KEY_FILE", str(key))
+    code, out = verify(path)                     # ... with it: every entry unsigned
+    assert code == 1 and sum("not signed" in p for p in out["problems"]) == len(SOLS)
+    other = tmp_path / "other-key"
+    other.write_bytes(b"another-key-of-16-bytes-or-more")
+    path2 = filled_history(tmp_path / "h2.sqlite")
+    monkeypatch.setenv("EPEC_KEY_FILE", str(other))
+    code, out = verify(path2)
+    assert code == 1 and any("HMAC does not match" in p for p in out["problems"])
+
+
+def test_commands_refuse_a_history_that_fails_for_what_they_rely_on(tmp_path):
+    path = filled_history(tmp_path / "h.sqlite")
+    edit(path, "UPDATE observations SET corr_z = corr_z + 0.010 WHERE sol = 11")
+    with History.open(path) as history:
+        history.require_intact([("MER1", 10), ("MER1", 12)])      # not relied on: fine
+        with pytest.raises(HistoryError, match="fails its hash chain: MER1 sol 11"):
+            history.require_intact([("MER1", 11)])
+
+
+def test_migration_3_adopts_the_sols_already_recorded(tmp_path):
+    path = tmp_path / "v2.sqlite"
+    conn = apply_migrations(path, 2)
+    conn.close()
+    with History.open(path) as history:                          # still version 3 now
+        history.record_sol("MER1", 5, [make_observation("MER1", 5, 0, (0.9, 0.1, 0.2),
+                                                        (0.002, 0.0, 0.0))])
+    path_v2 = tmp_path / "v2b.sqlite"
+    conn = apply_migrations(path_v2, 2)
+    conn.execute(
+        "INSERT INTO observations (vehicle, sol, left_product_id, right_product_id, status, "
+        "reasons_json, joints_json, kin_x, kin_y, kin_z, source_dir, recorded_utc) VALUES "
+        "('MER1', 3, 'L', 'R', 'rejected', '[]', '[0,0,0,0,0]', 0.9, 0.1, 0.2, '/d', 'then')")
+    conn.close()
+    assert MIGRATIONS[2].version == 3
+    with History.open(path_v2) as history:
+        problems, summary = history.verify_chain()
+    assert problems == [] and summary["entries"] == 1
