@@ -72,9 +72,24 @@ def recorded_uplink(doc: Any, history: Any) -> tuple[Any, Check]:
         return record, Check("issued", False, None, None,
                              "the history records this digest with another "
                              + ", ".join(wrong))
+    if history.uplink_state(doc.digest) == "pending" and not _whole_at(record.path, doc.digest):
+        return record, Check("issued", False, None, None,
+                             "the history records it as pending: epec-correct did not finish "
+                             "writing it (rerun epec-correct on the sol)")
     return record, Check("issued", True, None, None,
                          f"recorded by epec-correct for {record.vehicle} sol {record.sol} "
                          f"{record.target_id}")
+
+
+def _whole_at(path_text: str, digest: str) -> bool:
+    """Whether the recorded path holds the uplink with ``digest`` (a pending record whose
+    file is whole is as good as written: the next write reconciles it)."""
+    from epec_ground.uplink import read_uplink
+
+    try:
+        return read_uplink(os.fsdecode(path_text.encode("utf-8"))).digest == digest
+    except EpecError:
+        return False
 
 
 def recorded_observation(doc: Any, history: Any) -> Any:

@@ -158,6 +158,8 @@ def _run(uplink, against, history_path, config_path, arm_source, approve, review
     history = None
     if history_path.exists():
         history = History.open(history_path, create=False, read_only=not approve)
+        if approve:                     # settle uplinks an interrupted run left pending
+            history.reconcile_pending()
     try:
         result = review_uplink(uplink, config=config, arm=arm_source, history=history,
                                against=against)

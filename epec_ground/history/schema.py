@@ -157,9 +157,13 @@ def _migration_2_spatial_index(conn: sqlite3.Connection, spatial_index: str) -> 
 
 def _migration_3_hash_chain(conn: sqlite3.Connection, spatial_index: str) -> None:
     """The hash chain (``history/chain.py``): the ``sol_chain`` table, and one entry for
-    every sol already recorded, so a history from before it is covered from now on."""
+    every sol already recorded, so a history from before it is covered from now on; and
+    ``uplinks.state``: 'pending' from the sol's transaction until its file is written,
+    then 'written' (a row never claims a file that does not exist)."""
     from epec_ground.history import chain
 
+    conn.execute("ALTER TABLE uplinks ADD COLUMN state TEXT NOT NULL DEFAULT 'written' "
+                 "CHECK (state IN ('pending', 'written'))")
     chain.adopt_existing(conn, now_utc())
 
 
@@ -167,7 +171,8 @@ MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "observations, uplinks, approvals, verifications", _migration_1_tables),
     Migration(2, "3-D vicinity index (grid cells; optional R*Tree)",
               _migration_2_spatial_index),
-    Migration(3, "hash chain over each sol's rows (tamper evidence, optional HMAC)",
+    Migration(3, "hash chain over each sol's rows (tamper evidence, optional HMAC); "
+                 "uplinks.state pending/written",
               _migration_3_hash_chain),
 )
 LATEST_VERSION = MIGRATIONS[-1].version

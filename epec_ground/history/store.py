@@ -279,12 +279,14 @@ class History:
     @_guarded
     def record_sol(self, vehicle: str, sol: int, observations: Iterable[ObservationRecord],
                    uplinks: Iterable[UplinkRecord] = (),
-                   verifications: Iterable[VerificationRecord] = ()) -> None:
+                   verifications: Iterable[VerificationRecord] = (), *,
+                   pending: bool = False) -> None:
         """Record one sol's observations, uplinks and verifications in ONE transaction.
 
         A rerun replaces the rows it wrote before (same product ids, digests, or
-        vehicle/sol/target), never duplicates them. Raises ``HistoryError`` when a record
-        belongs to another vehicle or sol."""
+        vehicle/sol/target), never duplicates them. With ``pending`` the uplinks are
+        recorded as not yet written (``mark_written`` once their files exist). Raises
+        ``HistoryError`` when a record belongs to another vehicle or sol."""
         obs_rows = [self._observation_row(o, vehicle, int(sol)) for o in observations]
         uplink_rows = [self._uplink_row(u, vehicle) for u in uplinks]
         verification_rows = [self._verification_row(v, vehicle) for v in verifications]
@@ -295,6 +297,9 @@ class History:
             if self.spatial_index == "rtree":
                 self._update_rtree(obs_rows)
             conn.executemany(_UPLINK_UPSERT, uplink_rows)
+            conn.executemany("UPDATE uplinks SET state = ? WHERE digest = ?",
+                             [("pending" if pending else "written", row["digest"])
+                              for row in uplink_rows])
             conn.executemany(_VERIFICATION_UPSERT, verification_rows)
             chain.append(conn, vehicle, int(sol), self.key, now_utc())
             conn.execute("COMMIT")
@@ -368,6 +373,70 @@ class History:
         except BaseException:
             schema.rollback(conn)
             raise
+
+    @_guarded
+    def mark_written(self, vehicle: str, sol: int, digests: Iterable[str]) -> None:
+        """The files of these pending uplinks now exist: 'written', in one transaction."""
+        digests = list(digests)
+        if not digests:
+            return
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.executemany("UPDATE uplinks SET state = 'written' WHERE digest = ?",
+                             [(d,) for d in digests])
+            chain.append(conn, vehicle, int(sol), self.key, now_utc())
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
+
+    @_guarded
+    def reconcile_pending(self, vehicle: str | None = None) -> dict[str, str]:
+        """Settle the uplinks an interrupted run left 'pending' (a full disk, a read-only
+        ``uplink/``, a kill between the transaction and the files): 'written' when the file
+        is on disk with that digest, else the row is removed (the command was never
+        issued). Returns ``{digest: "written" | "removed"}``."""
+        from epec_ground.errors import EpecError
+        from epec_ground.uplink import read_uplink
+
+        where, params = ("WHERE state = 'pending'", []) if vehicle is None else (
+            "WHERE state = 'pending' AND vehicle = ?", [vehicle])
+        pending = self._conn.execute(f"SELECT digest, vehicle, sol, path FROM uplinks {where}",
+                                     params).fetchall()
+        if not pending:
+            return {}
+        outcome: dict[str, str] = {}
+        for digest, _vehicle, _sol, path in pending:
+            try:
+                whole = read_uplink(os.fsdecode(path.encode("utf-8"))).digest == digest
+            except EpecError:
+                whole = False
+            outcome[digest] = "written" if whole else "removed"
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            for digest, _vehicle, _sol, _path in pending:
+                if outcome[digest] == "written":
+                    conn.execute("UPDATE uplinks SET state = 'written' WHERE digest = ? AND "
+                                 "state = 'pending'", (digest,))
+                else:
+                    conn.execute("DELETE FROM uplinks WHERE digest = ? AND state = 'pending'",
+                                 (digest,))
+            for sol_vehicle, sol in sorted({(v, int(s)) for _d, v, s, _p in pending}):
+                chain.append(conn, sol_vehicle, sol, self.key, now_utc())
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
+        return outcome
+
+    @_guarded
+    def uplink_state(self, digest: str) -> str | None:
+        """'pending' or 'written' for a recorded uplink, None when not recorded."""
+        row = self._conn.execute("SELECT state FROM uplinks WHERE digest = ?",
+                                 (digest,)).fetchone()
+        return None if row is None else row[0]
 
     # -- tamper evidence
 

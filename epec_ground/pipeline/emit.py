@@ -123,13 +123,19 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
     with folder_lock(out):
         if history is not None:
+            # Uplinks are recorded 'pending' with the sol, and 'written' once their files
+            # exist: a row never claims a file a full disk kept from being written.
+            history.reconcile_pending(result.vehicle)
             source_dir = path_text(Path(sm.downlink_dir).resolve())
             history.record_sol(result.vehicle, result.sol,
                                [o.record(source_dir) for o in observations],
                                [u.record for u in files],
-                               [verification_record(v) for v in result.verifications])
+                               [verification_record(v) for v in result.verifications],
+                               pending=True)
         for u in files:
             atomic_write_bytes(u.path, u.data)
+        if history is not None:
+            history.mark_written(result.vehicle, result.sol, [u.record.digest for u in files])
         _remove_stale_uplinks(out, sm.vehicle, sm.sol, result.uplink_paths)
         atomic_write_text(result.summary_path,
                           json.dumps(result.summary, indent=2, allow_nan=False) + "\n")

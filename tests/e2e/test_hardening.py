@@ -194,16 +194,19 @@ def assert_outputs_whole(out_dir: Path, *, killed: bool = False) -> dict[str, in
 _VOLATILE_COLUMNS = {"id", "recorded_utc"}
 
 
-def history_rows(path: Path, *, relative_paths: bool = True) -> dict[str, list[tuple]]:
+def history_rows(path: Path, *, relative_paths: bool = True,
+                 ignore: tuple[str, ...] = ()) -> dict[str, list[tuple]]:
     """Every row of the history's tables, without row ids and recording times (and with
-    uplink paths reduced to the file name when ``relative_paths``), sorted."""
+    uplink paths reduced to the file name when ``relative_paths``, and without the
+    ``ignore`` columns), sorted."""
     conn = sqlite3.connect(path)
     try:
         rows = {}
         for table in ("observations", "uplinks", "approvals", "verifications"):
             cursor = conn.execute(f"SELECT * FROM {table}")
             names = [d[0] for d in cursor.description]
-            keep = [i for i, n in enumerate(names) if n not in _VOLATILE_COLUMNS]
+            keep = [i for i, n in enumerate(names)
+                    if n not in _VOLATILE_COLUMNS and n not in ignore]
             out = []
             for row in cursor.fetchall():
                 values = {names[i]: row[i] for i in keep}

@@ -12,6 +12,7 @@ waited 5 s, and a history in a read-only folder could not be read.
 from __future__ import annotations
 
 import errno
+import importlib
 import json
 import os
 import shutil
@@ -24,7 +25,7 @@ from pathlib import Path
 import pytest
 
 from epec_ground import fileio
-from epec_ground.errors import HistoryError, InputError
+from epec_ground.errors import HistoryError, InputError, OutputError
 from epec_ground.history import History
 from epec_ground.uplink import read_uplink
 from tests.e2e.test_hardening import (
@@ -435,3 +436,55 @@ def test_a_history_in_a_read_only_folder_is_read(mission, tmp_path):
         assert sorted(p.name for p in folder.iterdir()) == ["h.sqlite"]
     finally:
         folder.chmod(0o755)
+
+
+# --- a history row never claims a file that does not exist -----------------------------------
+
+
+def _uplink_states(history: Path) -> dict[tuple[int, str], str]:
+    conn = sqlite3.connect(history)
+    try:
+        return {(sol, t): state for sol, t, state in
+                conn.execute("SELECT sol, target_id, state FROM uplinks")}
+    finally:
+        conn.close()
+
+
+def test_uplinks_not_written_are_pending_then_reconciled(mission, tmp_path, monkeypatch):
+    """A full disk while writing the uplink files: the sol's uplinks are in the history as
+    'pending', never as written; the next run writes them and marks them 'written'; a
+    pending uplink whose file never appeared is removed by the next run."""
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    downlinks = {sol: mission.copy(sol, tmp_path / f"sol{sol:04d}") for sol in (100, 101, 102)}
+    assert correct_in_process(downlinks[101], "--out", out / "101", "--history",
+                              history).code == 0
+    emit = importlib.import_module("epec_ground.pipeline.emit")
+    real_write = fileio.atomic_write_bytes
+
+    def full_disk_for_uplinks(path, data):
+        if Path(path).parent.name == "uplink":
+            raise OutputError(fileio.write_failure(OSError(errno.ENOSPC, "full")), path=path)
+        real_write(path, data)
+
+    monkeypatch.setattr(emit, "atomic_write_bytes", full_disk_for_uplinks)
+    result = correct_in_process(downlinks[100], "--out", out / "100", "--history", history)
+    assert result.code == 2 and "no space left on the device" in result.stderr
+    assert not list((out / "100").rglob("MER1_sol0100_*.yaml"))
+    assert _uplink_states(history) == {(101, "T1"): "written", (100, "T1"): "pending",
+                                       (100, "T2"): "pending"}
+    monkeypatch.undo()
+    assert correct_in_process(downlinks[100], "--out", out / "100", "--history",
+                              history).code == 0
+    assert set(_uplink_states(history).values()) == {"written"}
+
+    monkeypatch.setattr(emit, "atomic_write_bytes", full_disk_for_uplinks)
+    assert correct_in_process(downlinks[102], "--out", out / "102", "--history",
+                              history).code == 2
+    assert _uplink_states(history)[(102, "T1")] == "pending"
+    monkeypatch.undo()
+    assert correct_in_process(downlinks[101], "--out", out / "101", "--history",
+                              history).code == 0
+    states = _uplink_states(history)
+    assert (102, "T1") not in states and set(states.values()) == {"written"}, states
+    with History.open(history, read_only=True) as h:
+        assert h.verify_chain()[0] == []
