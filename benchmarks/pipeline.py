@@ -171,6 +171,134 @@ def speedup(dirs: list[Path], work: Path) -> dict[int, float]:
     return seconds
 
 
+# --- scale (issue 13): peak memory and a large history, each case in a fresh process -------
+
+_SCALE_CHILD = """
+import json, resource, sys, time
+from epec_ground.config import EpecConfig
+from epec_ground.history import History
+from epec_ground.pipeline import process_sol
+downlink, out, history = sys.argv[1:4]
+# The simulated stereo calibration opens the ray gap to about a centimetre (tests/e2e).
+config = EpecConfig.model_validate({"checks": {"max_ray_gap_m": 0.025}})
+with History.open(history) as h:
+    t0 = time.perf_counter()
+    result = process_sol(downlink, config=config, history=h, out_dir=out, report=False)
+    seconds = time.perf_counter() - t0
+print(json.dumps({"seconds": seconds, "maxrss_kib": resource.getrusage(
+    resource.RUSAGE_SELF).ru_maxrss, "uplinks": len(result.uplink_paths),
+    "accepted": sum(o.accepted for o in result.observations)}))
+"""
+
+
+#: Linux keeps a process's peak RSS across fork and exec (the forking parent's peak, here
+#: hundreds of MB of rendered images, would be the child's floor): a small launcher starts
+#: the measured process, whose own ``ru_maxrss`` is then its own peak.
+_LAUNCHER = ("import subprocess, sys\n"
+             "p = subprocess.run(sys.argv[1:], capture_output=True, text=True)\n"
+             "sys.stdout.write(p.stdout); sys.stderr.write(p.stderr); sys.exit(p.returncode)\n")
+
+
+def _scale_run(downlink: Path, out: Path, history: Path) -> dict:
+    import json
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "-c", _LAUNCHER, sys.executable, "-c", _SCALE_CHILD,
+                           str(downlink), str(out), str(history)],
+                          capture_output=True, text=True, check=True,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve()
+                                                                .parents[1])})
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def big_history(path: Path, records: int, sol_count: int, target_ids: int) -> float:
+    """A history of ``records`` accepted corrections over ``sol_count`` earlier sols (and
+    one uplink per target id T1..T``target_ids`` per sol, as a long mission reusing target
+    ids): the seconds it took to record."""
+    from epec_ground.history import History, ObservationRecord, UplinkRecord
+
+    rng = np.random.default_rng(13)
+    per_sol = records // sol_count
+    t0 = time.perf_counter()
+    with History.open(path) as history:
+        for k in range(sol_count):
+            sol = 100 + k                 # earlier than the benchmark sols (700 + pairs)
+            kin = rng.uniform((0.6, -0.5, -0.1), (1.2, 0.4, 0.5), size=(per_sol, 3))
+            corr = rng.normal(0.0, 0.003, size=(per_sol, 3))
+            obs = [ObservationRecord(
+                vehicle="MER1", sol=sol, sclk_s=1.3e8 + sol * 1e4 + i,
+                left_product_id=f"L{sol}_{i}", right_product_id=f"R{sol}_{i}", target_id=None,
+                status="accepted", reasons=(), joints_rad=(0.1, -0.5, 1.5, -0.5, 0.2),
+                kinematic_position_m=tuple(kin[i]), vision_position_m=tuple(kin[i] - corr[i]),
+                correction_m=tuple(corr[i]), ray_gap_m=5e-4, left_px=(500.0, 500.0),
+                right_px=(480.0, 500.0), score_left=0.9, score_right=0.9, contrast_left=100.0,
+                contrast_right=100.0, source_dir="/bench") for i in range(per_sol)]
+            uplinks = [UplinkRecord(
+                vehicle="MER1", sol=sol, target_id=f"T{t + 1}", path=f"/bench/{sol}_{t}.yaml",
+                digest=f"sha256:{sol:032x}{t:032x}", tool="MB",
+                joints_rad=tuple(rng.uniform(-1, 1, 5)), position_m=(0.9, 0.0, 0.2),
+                approach=(0.0, 0.0, 1.0), designated_position_m=(0.9, 0.0, 0.2),
+                correction_m=(0.0, 0.0, 0.0), source="fresh") for t in range(target_ids)]
+            history.record_sol("MER1", sol, obs, uplinks)
+    return time.perf_counter() - t0
+
+
+def scale(args) -> int:
+    """Peak memory (``ru_maxrss``) of one sol against its number of pairs, and the same sol
+    against an empty and a 1e5-record history, into the "pipeline-scale" section."""
+    from epec_ground.sim.rover import SyntheticRover
+
+    work = Path(tempfile.mkdtemp(prefix="epec-bench-scale-"))
+    try:
+        rover = SyntheticRover("MER1", "combined1", seed=5)
+        t0 = time.perf_counter()
+        sols = {n: _render(rover, work / f"pairs{n}", 700 + n, n) for n in args.scale_pairs}
+        render_s = time.perf_counter() - t0
+        largest = max(args.scale_pairs)
+        memory = {}
+        for n, downlink in sols.items():
+            memory[n] = _scale_run(downlink, work / f"out{n}", work / f"empty{n}.sqlite")
+        t0 = time.perf_counter()
+        big_history(work / "big.sqlite", args.history_records, args.history_sols,
+                    args.history_targets)
+        build_s = time.perf_counter() - t0
+        timing = {"empty": [], "big": []}
+        for rep in range(args.repeats):        # alternated, so the load drifts into both
+            for case in ("empty", "big"):
+                history = work / f"{case}-{rep}.sqlite"
+                if case == "big":
+                    shutil.copy(work / "big.sqlite", history)
+                timing[case].append(_scale_run(sols[largest], work / f"t-{case}-{rep}",
+                                               history)["seconds"])
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    mem_rows = [[str(n), f"{m['maxrss_kib'] / 1024:.0f}", f"{m['seconds']:.1f}",
+                 str(m["accepted"]), str(m["uplinks"])] for n, m in sorted(memory.items())]
+    empty_s, big_s = min(timing["empty"]), min(timing["big"])
+    ratio = big_s / empty_s
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    body = (
+        f"Each case runs `process_sol` (no report) in a fresh process, so `ru_maxrss` is the "
+        f"peak of that sol alone (imports included). The products are read as labels first "
+        f"and each pair's images only while it is measured (`scan_downlink(images=False)`, "
+        f"`with_image`). Rendering took {render_s:.0f} s (not part of the tool).\n\n"
+        + markdown_table(["pairs", "peak RSS MB", "seconds", "accepted", "uplinks"], mem_rows)
+        + f"\n\nGoal: under 300 MB for 200 pairs (before: 4.3 MB per pair, 891 MB).\n\n"
+        f"The {largest}-pair sol against an empty history and against one of "
+        f"{args.history_records:,} accepted corrections over {args.history_sols} earlier sols "
+        f"with uplinks for T1..T{args.history_targets} every sol (built in {build_s:.0f} s), "
+        f"alternated, best of {args.repeats}: empty {empty_s:.2f} s, large {big_s:.2f} s, "
+        f"ratio **{ratio:.2f}x** (goal: within 1.2x; the sol's history reads are one query "
+        f"per pair for its vicinity, one for all earlier uplinks of its candidate targets, "
+        f"and the hash chain of the sols relied on). Load average {load} on "
+        f"{os.cpu_count()} cores.")
+    print(body)
+    if args.write:
+        write_section("pipeline-scale", "Pipeline at scale: memory and a large history",
+                      ".venv/bin/python benchmarks/pipeline.py --scale --write", body)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=20)
@@ -178,7 +306,17 @@ def main(argv=None) -> int:
     parser.add_argument("--pairs-per-sol", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--no-write", action="store_true", help="print, do not update docs")
+    parser.add_argument("--scale", action="store_true",
+                        help="only the scale section: peak memory per pair count, and a "
+                             "large history (written to docs only with --write)")
+    parser.add_argument("--write", action="store_true", help="--scale: update docs")
+    parser.add_argument("--scale-pairs", type=int, nargs="+", default=[20, 200])
+    parser.add_argument("--history-records", type=int, default=100_000)
+    parser.add_argument("--history-sols", type=int, default=500)
+    parser.add_argument("--history-targets", type=int, default=40)
     args = parser.parse_args(argv)
+    if args.scale:
+        return scale(args)
 
     from epec_ground.sim.rover import SyntheticRover
 

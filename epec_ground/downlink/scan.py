@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES, read_lab
@@ -48,10 +49,14 @@ def read_product(path: str | Path) -> Product:
     return read_pds3(path) if is_pds3_path(path) else read_lab(path)
 
 
-def scan_downlink(directory: str | Path) -> tuple[list[Product], list[Problem]]:
+def scan_downlink(directory: str | Path, *, images: bool = True
+                  ) -> tuple[list[Product], list[Problem]]:
     """Read every product in ``directory``; a bad one becomes a Problem and the rest go on.
 
-    Duplicate product ids keep the first file (by name) and name the others.
+    Duplicate product ids keep the first file (by name) and name the others. With
+    ``images=False`` each product's pixels are dropped once it is read (``image_dn`` None):
+    a sol of any size is then held as labels only, and ``with_image`` reads each image again
+    when its pair is measured (peak memory does not grow with the number of pairs).
     """
     products: list[Product] = []
     paths = product_paths(directory)
@@ -73,5 +78,17 @@ def scan_downlink(directory: str | Path) -> tuple[list[Product], list[Problem]]:
             ))
             continue
         seen[product.product_id] = str(path)
-        products.append(product)
+        products.append(product if images else dataclasses.replace(product, image_dn=None))
     return products, problems
+
+
+def with_image(product: Product) -> Product:
+    """The product with its pixels read again from its file, which must still hold the
+    bytes first read (SHA-256): raises ``InputError`` naming it otherwise."""
+    if product.image_dn is not None:
+        return product
+    again = read_product(product.path)
+    if again.sha256 != product.sha256:
+        raise InputError("changed while the sol was being processed (SHA-256 differs from "
+                         "the first read)", path=product.path)
+    return again

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections import Counter
 from pathlib import Path
@@ -16,7 +17,7 @@ from epec_ground.arm import load_arm
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.pairing import StereoPair, pair_products
 from epec_ground.downlink.product import Problem
-from epec_ground.downlink.scan import scan_downlink
+from epec_ground.downlink.scan import scan_downlink, with_image
 from epec_ground.downlink.targets import load_targets
 from epec_ground.epec import Measurement, measure
 from epec_ground.errors import EpecError, InputError
@@ -79,7 +80,8 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
             raise InputError(f"{kind} name is not printable UTF-8 text (a control character "
                              "or a byte that is not UTF-8); an uplink could not record it: "
                              "rename it", path=named)
-    products, problems = scan_downlink(downlink)
+    # Labels only: each pair's images are read when it is measured, then released.
+    products, problems = scan_downlink(downlink, images=False)
     problems = list(problems)
     if vehicle is not None:
         keep = [p for p in products if p.vehicle == vehicle]
@@ -115,6 +117,8 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     results: list[PairResult] = []
     for pair in pairs:
         try:
+            pair = dataclasses.replace(pair, left=with_image(pair.left),
+                                       right=with_image(pair.right))
             m = measure(pair, arm, config)
         except EpecError as exc:       # the reason names the pair
             problems.append(Problem(pair.left.path, exc.reason))
