@@ -199,6 +199,36 @@ _LAUNCHER = ("import subprocess, sys\n"
              "sys.stdout.write(p.stdout); sys.stderr.write(p.stderr); sys.exit(p.returncode)\n")
 
 
+def _render_pairs(rover, folder: Path, sol: int, pairs: int, targets: int = 20) -> Path:
+    """A sol of ``pairs`` stereo pairs: ``targets`` designated targets (the hazcam view
+    holds about 30 at 8 cm apart), each imaged ``pairs / targets`` times from stand-off
+    poses jittered by up to 2 cm (every pair its own clock, product ids and images)."""
+    from epec_ground.sim.rover import STANDOFF_M
+
+    downlink = folder / f"sol{sol:04d}"
+    downlink.mkdir(parents=True)
+    rng = np.random.default_rng([rover.seed, 7, sol])
+    sim_targets = rover.draw_targets(min(targets, pairs), rng)
+    observations = []
+    for index in range(pairs):
+        target = sim_targets[index % len(sim_targets)]
+        standoff = (target.designated_position_m - STANDOFF_M * target.approach
+                    + rng.uniform(-0.02, 0.02, 3))
+        joints = rover.command_joints(standoff, target.approach)
+        observations.append(rover._image_pair(downlink, sol, index, joints, target.id, rng))
+    by_target: dict[str, list[str]] = {}
+    for o in observations:
+        by_target.setdefault(o.target_id, []).extend([o.left_product_id, o.right_product_id])
+    import yaml
+
+    (downlink / "targets.yaml").write_text(yaml.safe_dump({
+        "schema": "epec-targets/1", "vehicle": rover.vehicle, "targets": [
+            {"id": t.id, "position_m": [float(v) for v in t.designated_position_m],
+             "approach": [float(v) for v in t.approach], "tool": t.tool,
+             "observations": by_target[t.id]} for t in sim_targets]}, sort_keys=False))
+    return downlink
+
+
 def _scale_run(downlink: Path, out: Path, history: Path) -> dict:
     import json
     import subprocess
@@ -252,7 +282,8 @@ def scale(args) -> int:
     try:
         rover = SyntheticRover("MER1", "combined1", seed=5)
         t0 = time.perf_counter()
-        sols = {n: _render(rover, work / f"pairs{n}", 700 + n, n) for n in args.scale_pairs}
+        sols = {n: _render_pairs(rover, work / f"pairs{n}", 700 + n, n)
+                for n in args.scale_pairs}
         render_s = time.perf_counter() - t0
         largest = max(args.scale_pairs)
         memory = {}
@@ -278,6 +309,8 @@ def scale(args) -> int:
     ratio = big_s / empty_s
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     body = (
+        f"Sols of 20 designated targets, each imaged several times from jittered stand-off "
+        f"poses (the hazcam view holds about 30 targets 8 cm apart). "
         f"Each case runs `process_sol` (no report) in a fresh process, so `ru_maxrss` is the "
         f"peak of that sol alone (imports included). The products are read as labels first "
         f"and each pair's images only while it is measured (`scan_downlink(images=False)`, "
