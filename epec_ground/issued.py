@@ -72,9 +72,24 @@ def recorded_uplink(doc: Any, history: Any) -> tuple[Any, Check]:
         return record, Check("issued", False, None, None,
                              "the history records this digest with another "
                              + ", ".join(wrong))
+    if history.uplink_state(doc.digest) == "pending" and not _whole_at(record.path, doc.digest):
+        return record, Check("issued", False, None, None,
+                             "the history records it as pending: epec-correct did not finish "
+                             "writing it (rerun epec-correct on the sol)")
     return record, Check("issued", True, None, None,
                          f"recorded by epec-correct for {record.vehicle} sol {record.sol} "
                          f"{record.target_id}")
+
+
+def _whole_at(path_text: str, digest: str) -> bool:
+    """Whether the recorded path holds the uplink with ``digest`` (a pending record whose
+    file is whole is as good as written: the next write reconciles it)."""
+    from epec_ground.uplink import read_uplink
+
+    try:
+        return read_uplink(os.fsdecode(path_text.encode("utf-8"))).digest == digest
+    except EpecError:
+        return False
 
 
 def recorded_observation(doc: Any, history: Any) -> Any:
@@ -227,6 +242,21 @@ def check_joint_branch(doc: Any, observation: Any, arm: Any) -> Check:
                  "the branch nearest the imaged joints" if passed else
                  f"another IK branch than the one nearest the imaged joints (off by "
                  f"{np.degrees(off):.1f}°)")
+
+
+def check_history_chain(doc: Any, history: Any, neighbours: Sequence[Any]) -> Check:
+    """The hash chain (``history/chain.py``) for what this review relies on: the uplink's
+    own sol and the sols of the earlier corrections the vicinity check compared."""
+    if history is None:
+        return Check("history_chain", False, None, None, "no history to verify")
+    sols = {(doc.vehicle, int(doc.sol))} | {(doc.vehicle, int(n.sol)) for n in neighbours}
+    problems, summary = history.verify_chain(sols)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        return Check("history_chain", False, float(len(problems)), 0.0, problems[0] + more)
+    signed = ", HMAC verified" if summary["signed"] else ""
+    return Check("history_chain", True, 0.0, 0.0,
+                 f"{len(sols)} sol(s) as recorded, {summary['entries']} links{signed}")
 
 
 def issued_checks(doc: Any, history: Any, arm: Any, config: EpecConfig) -> list[Check]:

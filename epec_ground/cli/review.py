@@ -185,6 +185,8 @@ def _run(uplinks, against, history_path, config_path, arm_source, approve, revie
     history = None
     if history_path.exists():
         history = History.open(history_path, create=False, read_only=not approve)
+        if approve:                     # settle uplinks an interrupted run left pending
+            history.reconcile_pending()
     console = None if as_json else make_console()
     outputs, codes = [], []
     try:

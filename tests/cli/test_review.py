@@ -94,7 +94,7 @@ def test_consistent_uplink_is_go(uplink, tmp_path, file_checks_only):
     result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
     assert result.exit_code == 0, result.output
     # the first sol of a mission: the vicinity check is n/a, never a pass (SPEC §5)
-    assert "GO — 6 checks passed, 1 n/a (vicinity)" in result.output
+    assert "GO — 7 checks passed, 1 n/a (vicinity)" in result.output
     assert "DO NOT UPLINK" not in result.output
 
 
