@@ -14,24 +14,38 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded, to_json
+from epec_ground import __version__
+from epec_ground.cli._common import (
+    DEFAULT_HISTORY,
+    HELP_SETTINGS,
+    HISTORY_ENV,
+    command,
+    exit_status_help,
+    make_console,
+    run_guarded,
+    to_json,
+)
 
 NAME = "epec-history"
+EXIT_STATUSES = exit_status_help("0  intact", "1  a problem found (each named on stdout)",
+                                 "2  bad usage or a history that cannot be read")
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(context_settings=HELP_SETTINGS, epilog=EXIT_STATUSES)
+@click.version_option(__version__, "--version", prog_name=NAME, message="%(prog)s %(version)s")
 def main():
     """The mission history database."""
 
 
-@main.command()
+@command(f"{NAME} verify", EXIT_STATUSES, group=main, cmd_name="verify")
 @click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path("epec-history.sqlite"), show_default=True,
-              help="Mission history database.")
+              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
+              show_envvar=True, help="Mission history database.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def verify(history_path, as_json):
     """Verify the history's hash chain and every sol's rows."""
-    run_guarded(NAME, lambda: _verify(history_path, as_json))
+    run_guarded(NAME, lambda: _verify(history_path, as_json),
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 def _verify(history_path: Path, as_json: bool) -> int:

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 import epec_ground
-from epec_ground.cli import correct, review, simulate, trend, tune
+from epec_ground.cli import correct, history, review, simulate, trend, tune
 
 COMMANDS = [
     (correct.main, [], "epec-correct"),
@@ -21,6 +21,8 @@ COMMANDS = [
     (simulate.main, ["locality"], "epec-simulate locality"),
     (simulate.main, ["sol"], "epec-simulate sol"),
     (simulate.main, ["execute"], "epec-simulate execute"),
+    (history.main, [], "epec-history"),
+    (history.main, ["verify"], "epec-history verify"),
 ]
 
 
@@ -48,6 +50,7 @@ def test_json_errors_are_printed_on_stdout(tmp_path):
          "does not exist"),
         (review.main, [str(tmp_path / "nope.yaml"), "--json"], "nope.yaml"),
         (trend.main, ["--history", str(missing), "--json"], "no such history"),
+        (history.main, ["verify", "--history", str(missing), "--json"], "nope.sqlite"),
         (trend.main, ["--history", str(missing), "--from-sol", "9", "--to-sol", "3", "--json"],
          "--from-sol 9 is after --to-sol 3"),
         (tune.main, [str(tmp_path / "nope.csv"), "--out", str(tmp_path / "c.yaml"), "--json"],
