@@ -16,7 +16,7 @@ import numpy as np
 
 from epec_ground.checks import Check, check_vicinity, earlier_corrections_near
 from epec_ground.config import EpecConfig
-from epec_ground.downlink.targets import Target, associate
+from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
 from epec_ground.history import CorrectionNeighbour, History, UplinkRecord
 from epec_ground.pipeline.results import Observation, PairResult, SolMeasurements
@@ -49,6 +49,10 @@ class TargetDecision:
     seed: Observation | None
     observations: tuple[str, ...]
     reasons: tuple[str, ...]
+    #: A verification pair imaged the executed command: its final error (Table IV), and
+    #: whether the command is a re-correction (final error above the threshold).
+    verified_final_error_m: float | None = None
+    recorrection: dict | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,6 +82,10 @@ def gather_context(history: History | None, sm: SolMeasurements,
         fallback = tuple(tuple(history.corrections_near(
             sm.vehicle, tuple(t.position), config.correction.history_fallback_radius_m,
             before_sol=sm.sol)) for t in _targets(sm))
+    # The hash chain, for every earlier sol a decision of this sol relies on (issue 13).
+    relied = {(sm.vehicle, n.sol) for group in (*neighbours, *(fallback or ())) for n in group}
+    relied |= {(u.vehicle, u.sol) for u in uplinks}
+    history.require_intact(relied)
     return SolContext(True, neighbours, uplinks, fallback)
 
 
@@ -90,12 +98,11 @@ def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig):
     return min(found, key=lambda row: row[:4])[-1] if found else None
 
 
-def _observation(pr: PairResult, neighbours, context: SolContext, targets, config):
+def _observation(pr: PairResult, neighbours, context: SolContext, target_id: str | None,
+                 config):
     """One pair's final status: the vicinity check, its target and its verification."""
     m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, neighbours,
                                                   config.checks))
-    target_id = associate(m.product_ids, m.kinematic_position_m, targets,
-                          config.pairing.association_radius_m)
     verification = problem = None
     uplink = _earlier_uplink(m, context.uplinks, config)
     if uplink is not None:
@@ -113,13 +120,18 @@ def _observation(pr: PairResult, neighbours, context: SolContext, targets, confi
 def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) -> SolDecision:
     """Every pair's observation, then every target's command (no side effects)."""
     targets = _targets(sm)
-    observations = tuple(_observation(pr, near, context, targets, config)
-                         for pr, near in zip(sm.pairs, context.neighbours, strict=True))
+    association = associate_pairs(
+        [(pr.measurement.product_ids, pr.measurement.kinematic_position_m) for pr in sm.pairs],
+        targets, config.pairing.association_radius_m, config.pairing.association_margin_m)
+    observations = tuple(_observation(pr, near, context, target_id, config)
+                         for pr, near, target_id in zip(sm.pairs, context.neighbours,
+                                                        association.target_ids, strict=True))
     gravity = next((o.measurement.gravity for o in observations
                     if o.measurement.gravity is not None), None)
     fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
     return SolDecision(observations, tuple(
-        decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity)
+        decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
+                      association=association)
         for t, near in zip(targets, fallback, strict=True)))
 
 
@@ -130,17 +142,25 @@ def _imaged_from_m(o: Observation, target: Target) -> float:
 
 def decide_target(target: Target, observations: Sequence[Observation],
                   fallback: Sequence[CorrectionNeighbour] | None, has_history: bool, arm,
-                  config: EpecConfig, *, sol_gravity=None) -> TargetDecision:
+                  config: EpecConfig, *, sol_gravity=None,
+                  association: Association | None = None) -> TargetDecision:
     """The command for one target: from its nearest accepted observation of the sol, else
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
-    correction vector can be used locally"; None: no fallback), else none, with reasons."""
+    correction vector can be used locally"; None: no fallback), else none, with reasons.
+    A target whose association is ambiguous (``association.ambiguous``) gets none."""
     radius_m = config.pairing.association_radius_m
     mine = [o for o in observations if o.target_id == target.id]
     ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
+    if association is not None and target.id in association.ambiguous:
+        return TargetDecision(target, None, None, ids, (association.ambiguous[target.id],))
     # A pair listed under a target but imaged farther from it than the association
     # radius is not local to it (paper §4.2.4): never a command from it.
     far = [o for o in mine if _imaged_from_m(o, target) > radius_m]
     fresh = [o for o in mine if o.accepted and o not in far]
+    verifying = [o for o in fresh if o.verification is not None
+                 and o.verification.target_id == target.id]
+    if verifying:     # the arm was imaged at the executed command: a verification sol
+        return _verified_target(target, verifying, ids, arm, config)
     reasons = [f"observation {o.measurement.left_product_id}/"
                f"{o.measurement.right_product_id} listed under it was imaged "
                f"{_imaged_from_m(o, target):.3f} m away (more than "
@@ -175,6 +195,36 @@ def decide_target(target: Target, observations: Sequence[Observation],
     if command is not None and not command.accepted:
         reasons.extend(command.reasons)
     return TargetDecision(target, command, seed, ids, tuple(reasons))
+
+
+def _verified_target(target: Target, verifying: Sequence[Observation], ids: tuple[str, ...],
+                     arm, config: EpecConfig) -> TargetDecision:
+    """A target whose executed command a pair imaged (paper Table IV): the decision leads
+    with the final error; a new (re-correction) command, from the correction measured at
+    the target, only when that error exceeds ``verification.recorrect_threshold_m``."""
+    seed = max(verifying, key=lambda o: o.measurement.sclk_s)       # the latest look
+    v = seed.verification
+    threshold_m = config.verification.recorrect_threshold_m
+    final_m = float(v.final_error_norm_m)
+    if final_m <= threshold_m:
+        return TargetDecision(target, None, seed, ids, (
+            f"verified: final error {final_m * 1e3:.2f} mm (command of sol {v.uplink_sol}) "
+            f"within verification.recorrect_threshold_m {threshold_m * 1e3:g} mm: no "
+            "re-correction",), verified_final_error_m=final_m)
+    m = seed.measurement
+    command = correct(target, m.correction_m, arm, config, seed_joints=m.joints_rad,
+                      gravity=m.gravity, source="fresh", observations=m.product_ids,
+                      extra_checks=m.checks)
+    reasons = [f"re-correction: final error {final_m * 1e3:.2f} mm (command of sol "
+               f"{v.uplink_sol}) above verification.recorrect_threshold_m "
+               f"{threshold_m * 1e3:g} mm"]
+    if not command.accepted:
+        reasons.extend(command.reasons)
+    return TargetDecision(target, command, seed, ids, tuple(reasons),
+                          verified_final_error_m=final_m,
+                          recorrection={"of_sol": int(v.uplink_sol),
+                                        "of_uplink_digest": v.uplink_digest,
+                                        "final_error_m": final_m})
 
 
 def _history_command(target: Target, near: Sequence[CorrectionNeighbour],

@@ -91,7 +91,8 @@ def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path,
         correction_m=plain(command.correction_m), source=command.source,
         observations=command.observations, checks=[c.to_dict() for c in command.checks],
         software_version=epec_ground.__version__, config_sha256=cfg_sha,
-        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity), prepared_by=prepared_by)
+        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity), prepared_by=prepared_by,
+        recorrection=d.recorrection)
     path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
     data, digest = encode_uplink(doc)
     return _Uplink(path, data, UplinkRecord.from_document({**doc, "digest": digest}, path))
@@ -108,7 +109,8 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     uplinks = [_uplink(sm, d, cfg_sha, out, prepared_by) for d in decision.targets]
     outcomes = tuple(
         TargetOutcome(d.target, d.command, None if u is None else str(u.path),
-                      None if u is None else u.record.digest, d.observations, d.reasons)
+                      None if u is None else u.record.digest, d.observations, d.reasons,
+                      d.verified_final_error_m, d.recorrection is not None)
         for d, u in zip(decision.targets, uplinks, strict=True))
     files = [u for u in uplinks if u is not None]
     observations = decision.observations
@@ -123,13 +125,19 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
     with folder_lock(out):
         if history is not None:
+            # Uplinks are recorded 'pending' with the sol, and 'written' once their files
+            # exist: a row never claims a file a full disk kept from being written.
+            history.reconcile_pending(result.vehicle)
             source_dir = path_text(Path(sm.downlink_dir).resolve())
             history.record_sol(result.vehicle, result.sol,
                                [o.record(source_dir) for o in observations],
                                [u.record for u in files],
-                               [verification_record(v) for v in result.verifications])
+                               [verification_record(v) for v in result.verifications],
+                               pending=True)
         for u in files:
             atomic_write_bytes(u.path, u.data)
+        if history is not None:
+            history.mark_written(result.vehicle, result.sol, [u.record.digest for u in files])
         _remove_stale_uplinks(out, sm.vehicle, sm.sol, result.uplink_paths)
         atomic_write_text(result.summary_path,
                           json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
@@ -225,6 +233,8 @@ def build_summary(result: SolResult, sm: SolMeasurements) -> dict:
             "joints_rad": None if cmd is None else _vec(cmd.joints_rad),
             "observations": list(t.observations),
             "reasons": list(t.reasons),
+            "verified_final_error_m": t.verified_final_error_m,
+            "recorrection": t.recorrection,
         })
     return {
         "vehicle": result.vehicle,

@@ -200,7 +200,10 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
     assert verification["final_error_norm_m"] < 5e-4
     t2 = read_uplink(tmp_path / "out701" / "uplink" / "MER1_sol0701_T2.yaml")
     assert t2.correction.source == "history"
-    assert "verified: T1" in result.stdout
+    assert f"MER1 sol 701: final error T1 {verification['final_error_norm_m'] * 1e3:.2f} mm; " \
+        in result.stdout
+    by_id = {t["id"]: t for t in summary["targets"]}
+    assert by_id["T1"]["status"] == "verified" and by_id["T1"]["uplink"] is None
     with History.open(history) as h:
         (stored,) = h.verifications("MER1")
         assert stored.sol == 701 and stored.final_error_norm_m < 5e-4
@@ -407,3 +410,78 @@ def test_json_is_always_a_list_of_sols(sol, tmp_path):
     usage = run(sol, "--config", bad_config, "--history", tmp_path / "h.sqlite", "--json")
     assert usage.exit_code == 2
     assert "did you mean millimetres" in json.loads(usage.stdout)[0]["error"]
+
+
+def test_each_target_gets_its_own_pair_one_to_one(sol, tmp_path):
+    """Nearest-target association gave T2 both T1's pair and its own, leaving T1 without a
+    command (issue 12 item 5): pairs and targets are associated one to one."""
+    (p1, a1, _), (p2, a2, _), (p3, a3, _) = nearby_targets(3)
+    u = (p2 - p1) / np.linalg.norm(p2 - p1)
+    # T1's pair is imaged 17 mm from T1 but only 13 mm from T2 (whose own pair is 17 mm off)
+    write_targets(sol, [("T1", p1 - 0.017 * u, a1), ("T2", p1 + 0.013 * u, a2),
+                        ("T3", p3, a3)])
+    out = tmp_path / "out"
+    result = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert [len(t["observations"]) for t in summary["targets"]] == [2, 2, 2]
+    assert {o["target_id"] for o in summary["observations"]} == {"T1", "T2", "T3"}
+
+
+def test_an_ambiguous_association_commands_neither_target(sol, tmp_path):
+    (p1, a1, _), (p2, a2, _), (p3, a3, _) = nearby_targets(3)
+    u = (p2 - p1) / np.linalg.norm(p2 - p1)
+    # T1's pair is 14 mm from T1 and 16 mm from T9: the distances cannot tell
+    write_targets(sol, [("T1", p1 - 0.014 * u, a1), ("T9", p1 + 0.016 * u, a1),
+                        ("T2", p2, a2), ("T3", p3, a3)])
+    out = tmp_path / "out"
+    result = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
+    assert result.exit_code == 1
+    by_id = {t["id"]: t for t in json.loads((out / "summary.json").read_text())["targets"]}
+    for tid in ("T1", "T9"):
+        assert by_id[tid]["uplink"] is None
+        assert by_id[tid]["reasons"][0].startswith("ambiguous association: pair ")
+    assert "target T1: no uplink: ambiguous association" in result.stderr
+    assert by_id["T2"]["uplink"] and by_id["T3"]["uplink"]
+    # listing the observations decides it
+    doc = yaml.safe_load((sol / "targets.yaml").read_text())
+    lefts = sorted(p.stem for p in sol.glob("*L0M1.IMG"))
+    doc["targets"][0]["observations"] = [lefts[0]]
+    (sol / "targets.yaml").write_text(yaml.safe_dump(doc))
+    listed = run(sol, "--out", out, "--history", tmp_path / "h.sqlite")
+    by_id = {t["id"]: t for t in json.loads((out / "summary.json").read_text())["targets"]}
+    assert by_id["T1"]["uplink"] is not None, listed.stderr
+
+
+def test_a_verification_sol_recorrects_only_above_the_threshold(sol, tmp_path):
+    """Sol 701 wrote new uplinks with 23.5 mm corrections beside a 0.64 mm final error
+    (issue 12 item 7): it leads with the final error and re-corrects only above
+    verification.recorrect_threshold_m, labelled as a re-correction."""
+    out, history = tmp_path / "out698", tmp_path / "h.sqlite"
+    assert run(sol, "--out", out, "--history", history).exit_code == 0
+    t1 = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
+    later = tmp_path / "sol0701"
+    later.mkdir()
+    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
+    original = yaml.safe_load((sol / "targets.yaml").read_text())
+    write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
+    within = run(later, "--out", tmp_path / "out701", "--history", history)
+    assert within.exit_code == 0, within.stderr
+    assert within.stdout.startswith("MER1 sol 701: final error T1 ")
+    assert "1 within the re-correction threshold, 0 re-correction uplinks" in within.stdout
+    assert not list((tmp_path / "out701" / "uplink").glob("*.yaml"))
+    report = (tmp_path / "out701" / "report.html").read_text()
+    assert report.index("Verification of earlier commands") < report.index("Targets and")
+
+    strict = tmp_path / "strict.yaml"      # a threshold below the measured final error
+    strict.write_text(yaml.safe_dump({"verification": {"recorrect_threshold_m": 1e-5}}))
+    again = run(later, "--out", tmp_path / "out701b", "--history", history, "--config", strict)
+    assert again.exit_code == 0, again.stderr
+    assert "0 within the re-correction threshold, 1 re-correction uplink" in again.stdout
+    assert "target T1: re-correction: final error" in again.stderr
+    doc = read_uplink(tmp_path / "out701b" / "uplink" / "MER1_sol0701_T1.yaml")
+    assert doc.correction.recorrection.of_sol == 698
+    assert doc.correction.recorrection.of_uplink_digest == t1.digest
+    assert doc.correction.recorrection.final_error_m > 1e-5
+    summary = json.loads((tmp_path / "out701b" / "summary.json").read_text())
+    assert summary["targets"][0]["status"] == "recorrection"
