@@ -328,7 +328,7 @@ def scale(args) -> int:
     print(body)
     if args.write:
         write_section("pipeline-scale", "Pipeline at scale: memory and a large history",
-                      ".venv/bin/python benchmarks/pipeline.py --scale --write", body)
+                      ".venv/bin/python benchmarks/bench_pipeline.py --scale --write", body)
     return 0
 
 
