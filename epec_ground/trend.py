@@ -9,8 +9,8 @@ history's accepted corrections into:
 - drift flags: a sustained change of the correction within one workspace region, found by
   a two-sided CUSUM per rover-frame component (:func:`detect_drift`, ``TrendConfig``);
 - ``trend.png`` (Figure 16 style), ``field.png`` (Figure 11 style: vectors anchored at the
-  vision position, pointing to the kinematic one, i.e. towards the commanded target) and
-  ``trend.csv``.
+  vision position, pointing to the kinematic one, i.e. towards the commanded target), both
+  drawn by :mod:`epec_ground.report.plots`, and ``trend.csv``.
 
 Everything is vectorized over records; the only Python loops run over sols, regions and
 vehicles, never over records.
@@ -27,14 +27,12 @@ from typing import Any
 import numpy as np
 
 from epec_ground.config import TrendConfig
-from epec_ground.fileio import atomic_write_bytes, atomic_write_text
+from epec_ground.fileio import atomic_write_text
 from epec_ground.history import CorrectionArrays, VerificationRecord
+from epec_ground.report.plots import AXES, plot_field, plot_trend
 
-AXES = ("x", "y", "z")
 MAD_TO_SIGMA = 1.4826
 MIN_ALLOWANCE_SIGMAS = 1.0
-FIELD_MAX_ARROWS = 1500
-FIELD_CELL_M = 0.05
 
 
 # --- results ---------------------------------------------------------------------------------
@@ -339,197 +337,6 @@ def trend_csv(result: TrendResult) -> str:
             str(s.verifications), _csv_number(s.mean_final_error_m),
             str(alarms.get((s.vehicle, s.sol), 0))]))
     return "\n".join(lines) + "\n"
-
-
-def _figure_bytes(fig) -> bytes:
-    import io
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, metadata={"Software": None},
-                pil_kwargs={"compress_level": 3})
-    return buffer.getvalue()
-
-
-def gap_broken(sols: Sequence[int], values: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-    """``sols`` and ``values`` with a NaN between two sols that are not consecutive, so a
-    plotted line stops at a sol without data instead of drawing across it."""
-    sols = np.asarray(sols, dtype=float)
-    values = np.asarray(values, dtype=float)
-    gaps = np.flatnonzero(np.diff(sols) > 1) + 1
-    return np.insert(sols, gaps, np.nan), np.insert(values, gaps, np.nan)
-
-
-def plot_trend(result: TrendResult, arrays: CorrectionArrays,
-               verifications: Sequence[VerificationRecord], path: str | Path) -> Path:
-    """``trend.png`` (paper Figure 16): per vehicle, |correction| of every record with the
-    per-sol mean and 95th percentile and the verification errors, above the per-sol mean
-    x/y/z components; drift alarms as vertical lines. The per-sol lines are broken at sols
-    without data (``gap_broken``), with a marker on each sol that has some."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
-
-    vehicles = [v.vehicle for v in result.vehicles] or ["(none)"]
-    fig, axes = plt.subplots(2 * len(vehicles), 1, figsize=(11, 3.1 * 2 * len(vehicles)),
-                             squeeze=False, sharex=False)
-    for row, vehicle in enumerate(vehicles):
-        ax_norm, ax_comp = axes[2 * row, 0], axes[2 * row + 1, 0]
-        mine = arrays.vehicle == vehicle
-        stats = [s for s in result.per_sol if s.vehicle == vehicle and s.records]
-        ax_norm.set_title(f"{vehicle}: correction vector per sol "
-                          "(kinematic − vision fiducial position)", fontsize=11)
-        if not stats:
-            ax_norm.text(0.5, 0.5, "no accepted corrections", ha="center", va="center",
-                         transform=ax_norm.transAxes)
-        else:
-            ax_norm.plot(arrays.sol[mine], np.linalg.norm(arrays.correction_m[mine], axis=1)
-                         * 1e3, ".", ms=2.5, color="0.55", alpha=0.6, rasterized=True,
-                         label="each observation")
-            sol_axis = [s.sol for s in stats]
-            ax_norm.plot(*gap_broken(sol_axis, [s.mean_norm_m * 1e3 for s in stats]), "-",
-                         marker=".", ms=3, color="C0", lw=1.4, label="mean per sol")
-            ax_norm.plot(*gap_broken(sol_axis, [s.p95_norm_m * 1e3 for s in stats]), "--",
-                         color="C1", lw=1.0, label="95th percentile per sol")
-            for axis, color in zip(range(3), ("C3", "C2", "C4")):
-                ax_comp.plot(*gap_broken(sol_axis, [s.mean_correction_m[axis] * 1e3
-                                                    for s in stats]), "-", marker=".", ms=3,
-                             color=color, lw=1.2, label=f"{AXES[axis]} (mean per sol)")
-            ax_comp.axhline(0.0, color="0.3", lw=0.6)
-        errs = [v for v in verifications if v.vehicle == vehicle]
-        if errs:
-            ax_norm.plot([v.sol for v in errs], [v.final_error_norm_m * 1e3 for v in errs],
-                         "x", color="C3", ms=6, mew=1.5, label="verified final error")
-        alarms = sorted({d.alarm_sol for d in result.drift if d.vehicle == vehicle})
-        for i, sol in enumerate(alarms):
-            for ax in (ax_norm, ax_comp):
-                ax.axvline(sol, color="red", ls=":", lw=1.0,
-                           label="drift flag" if (i == 0 and ax is ax_comp) else None)
-        ax_norm.set_ylabel("|correction| (mm)")
-        ax_comp.set_ylabel("component (mm)")
-        ax_comp.set_xlabel("sol")
-        ax_comp.set_title(f"{vehicle}: mean correction components, rover frame "
-                          "(+x forward, +y right, +z down)", fontsize=10)
-        for ax in (ax_norm, ax_comp):
-            ax.grid(True, alpha=0.3)
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))   # sols, not 698.5
-            if ax.get_legend_handles_labels()[0]:
-                low, high = ax.get_ylim()
-                ax.set_ylim(low, high + 0.3 * (high - low))   # room for the legend
-                ax.legend(loc="upper right", fontsize=8, ncol=5, framealpha=0.9)
-    # Fixed margins: tight_layout would cost more than the drawing itself at 100k records.
-    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.35 / fig.get_figheight(),
-                        bottom=0.55 / fig.get_figheight(), hspace=0.42)
-    path = Path(path)
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
-    return path
-
-
-def field_vectors(arrays: CorrectionArrays, vehicle: str, plane: tuple[int, int],
-                  max_arrows: int = FIELD_MAX_ARROWS
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Anchors (vision positions, (N, 3)), vectors (corrections, (N, 3)) and sols (N,) of
-    one vehicle's field as seen in ``plane`` (two axis indices). Above ``max_arrows``
-    records, the mean per ``FIELD_CELL_M`` square of the plane instead (mean sol; fourth
-    value True), so each view shows one arrow per cell rather than a stack of them."""
-    mine = arrays.vehicle == vehicle
-    anchors, vectors = arrays.vision_position_m[mine], arrays.correction_m[mine]
-    sols = arrays.sol[mine].astype(float)
-    if anchors.shape[0] <= max_arrows:
-        return anchors, vectors, sols, False
-    cells = np.floor(anchors[:, list(plane)] / FIELD_CELL_M).astype(np.int64)
-    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    mean_anchor = np.stack([np.bincount(inverse, anchors[:, i]) for i in range(3)], 1)
-    mean_vector = np.stack([np.bincount(inverse, vectors[:, i]) for i in range(3)], 1)
-    mean_sol = np.bincount(inverse, sols) / counts
-    return mean_anchor / counts[:, None], mean_vector / counts[:, None], mean_sol, True
-
-
-def _nice(value: float) -> float:
-    """The number of the form 1, 2 or 5 x 10^k nearest to ``value`` (in ratio)."""
-    if value <= 0 or not math.isfinite(value):
-        return 1.0
-    exponent = math.floor(math.log10(value))
-    candidates = [m * 10.0 ** e for e in (exponent, exponent + 1) for m in (1.0, 2.0, 5.0)]
-    return min(candidates, key=lambda c: abs(math.log(c / value)))
-
-
-def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Path) -> Path:
-    """``field.png`` (paper Figure 11): the correction vectors over the workspace, anchored
-    at the vision position and pointing to the kinematic one (towards the commanded target),
-    in a top view (x-y) and a side view (x-z, +z down drawn downwards); arrows magnified by
-    a stated factor, coloured by sol (one colour scale for every panel: a change of the
-    field over the mission shows as a change of colour), with a scale key."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
-
-    vehicles = list(vehicles) or ["(none)"]
-    fig, axes = plt.subplots(len(vehicles), 2, figsize=(12, 5.2 * len(vehicles)),
-                             squeeze=False)
-    # One magnification for every panel, so arrows compare across views and vehicles.
-    typical_m = (float(np.percentile(np.linalg.norm(arrays.correction_m, axis=1), 90))
-                 if len(arrays) else 1e-3) or 1e-3
-    key_mm = _nice(typical_m * 1e3)
-    sol_range = ((float(np.min(arrays.sol)), float(np.max(arrays.sol))) if len(arrays)
-                 else (0.0, 1.0))
-    if sol_range[0] == sol_range[1]:
-        sol_range = (sol_range[0] - 0.5, sol_range[1] + 0.5)
-    magnify: float | None = None     # set by the first panel with arrows
-    for row, vehicle in enumerate(vehicles):
-        n_records = int(np.sum(arrays.vehicle == vehicle))
-        for col, (i, j, name) in enumerate(((0, 1, "top view (x–y)"),
-                                            (0, 2, "side view (x–z)"))):
-            ax = axes[row, col]
-            anchors, vectors, sols, aggregated = field_vectors(arrays, vehicle, (i, j))
-            label = f"{vehicle}: correction vector field, {name}"
-            label += (f"\nmean per {FIELD_CELL_M * 100:.0f} cm square of {n_records} records"
-                      if aggregated else f"\n{n_records} records")
-            ax.set_title(label, fontsize=10)
-            if anchors.shape[0] == 0:
-                ax.text(0.5, 0.5, "no accepted corrections", ha="center", va="center",
-                        transform=ax.transAxes)
-                continue
-            extent = max(float(np.ptp(anchors[:, i])), float(np.ptp(anchors[:, j])), 0.05)
-            if magnify is None:
-                spacing_m = (FIELD_CELL_M if aggregated
-                             else extent / math.sqrt(anchors.shape[0]))
-                magnify = _nice(0.9 * spacing_m / typical_m)
-            quiver = ax.quiver(anchors[:, i], anchors[:, j], vectors[:, i] * magnify,
-                               vectors[:, j] * magnify, sols, angles="xy",
-                               scale_units="xy", scale=1.0, cmap="viridis", width=0.0045,
-                               headwidth=3.5, headlength=4.0)
-            quiver.set_clim(*sol_range)   # one colour scale for every panel
-            # quiver leaves the arrow heads out of the data limits: add them, so no arrow
-            # is cut at the edge of the panel
-            heads = anchors[:, [i, j]] + vectors[:, [i, j]] * magnify
-            ax.update_datalim(np.concatenate([anchors[:, [i, j]], heads]))
-            ax.autoscale_view()
-            ax.quiverkey(quiver, 0.70, -0.13, key_mm * 1e-3 * magnify,
-                         f"{key_mm:g} mm (arrows ×{magnify:g})", labelpos="E",
-                         coordinates="axes", fontproperties={"size": 8})
-            ax.set_xlabel("x forward (m)", loc="left")
-            ax.set_ylabel("y right (m)" if j == 1 else "z down (m)")
-            if j == 2:
-                ax.invert_yaxis()
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.margins(0.08)
-            ax.grid(True, alpha=0.3)
-            fig.colorbar(quiver, ax=ax, shrink=0.8, ticks=MaxNLocator(integer=True),
-                         label="mean sol of the square" if aggregated else "sol")
-    fig.suptitle("Arrows start at the vision position and point to the kinematic position "
-                 "(towards the commanded target)", fontsize=9, y=0.995)
-    fig.subplots_adjust(left=0.07, right=0.97, top=1 - 0.75 / fig.get_figheight(),
-                        bottom=0.75 / fig.get_figheight(), hspace=0.42, wspace=0.18)
-    path = Path(path)
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
-    return path
 
 
 def write_outputs(result: TrendResult, arrays: CorrectionArrays,

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from epec_ground.config import TrendConfig
 from epec_ground.history import CorrectionArrays, VerificationRecord
+from epec_ground.report.plots import plot_field, plot_trend
 from epec_ground.trend import (
     CSV_COLUMNS,
     compute_trend,
@@ -16,8 +17,6 @@ from epec_ground.trend import (
     grouped_percentile,
     page_cusum,
     per_sol_stats,
-    plot_field,
-    plot_trend,
     trend_csv,
 )
 
@@ -163,10 +162,10 @@ def test_empty_history_still_draws(tmp_path):
 def test_field_arrows_and_sol_ticks_stay_inside_their_panels(tmp_path, monkeypatch):
     """field.png cut the arrows pointing out of the cloud of anchors (quiver leaves the heads
     out of the data limits); trend.png labelled sols 698.5, 699.0..."""
-    import epec_ground.trend as trend
+    import epec_ground.report.plots as plots
 
     drawn = []
-    original = trend._figure_bytes
+    original = plots._figure_bytes
 
     def capture(fig):
         data = original(fig)   # draws the figure: aspect and margins are applied
@@ -175,7 +174,7 @@ def test_field_arrows_and_sol_ticks_stay_inside_their_panels(tmp_path, monkeypat
                       for ax in fig.axes])
         return data
 
-    monkeypatch.setattr(trend, "_figure_bytes", capture)
+    monkeypatch.setattr(plots, "_figure_bytes", capture)
     anchors_m = np.array([[0.86, 0.09, 0.10], [0.99, -0.19, 0.02], [1.01, 0.08, 0.04]])
     corrections_m = np.array([[0.015, 0.007, 0.018], [0.022, -0.009, 0.014],
                               [0.023, -0.003, 0.014]])
@@ -196,22 +195,22 @@ def test_field_arrows_and_sol_ticks_stay_inside_their_panels(tmp_path, monkeypat
 
 
 def _capture_figures(monkeypatch):
-    import epec_ground.trend as trend
+    import epec_ground.report.plots as plots
 
     figures = []
-    original = trend._figure_bytes
+    original = plots._figure_bytes
 
     def capture(fig):
         figures.append(fig)
         return original(fig)
 
-    monkeypatch.setattr(trend, "_figure_bytes", capture)
+    monkeypatch.setattr(plots, "_figure_bytes", capture)
     return figures
 
 
 def test_no_line_is_drawn_across_sols_without_data(tmp_path, monkeypatch):
     """trend.png joined sol 100 to sol 698 with a straight line as if measured between."""
-    from epec_ground.trend import gap_broken
+    from epec_ground.report.plots import gap_broken
 
     x, y = gap_broken([100, 101, 698, 699, 701], [1.0, 2.0, 3.0, 4.0, 5.0])
     assert np.array_equal(np.isnan(x), [False, False, True, False, False, True, False])
