@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-random lint bench clean
+.PHONY: demo test test-random lint bench mutants clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,9 +28,14 @@ lint: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python -m epec_ground.demo --workdir demo-out
 
-## make bench: regenerate docs/benchmarks.md
+## make bench: regenerate docs/benchmarks.md (each script alone only prints, unless --write)
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/python benchmarks/run_all.py --write
+
+## make mutants: hand-written mutants of the checks and the command arithmetic against the
+## tests that should kill them (not part of make test; writes its docs/benchmarks.md section)
+mutants: $(STAMP)
+	$(BIN)/python benchmarks/mutants.py --write
 
 clean:
 	rm -rf demo-out epec-out .pytest_cache

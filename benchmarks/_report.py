@@ -1,16 +1,37 @@
 """Write one benchmark's section into docs/benchmarks.md, between its own markers, so that
-each script regenerates its table without touching the others."""
+each script regenerates its table without touching the others.
+
+A benchmark writes the file only when ``--write`` is on its command line (``make bench``
+passes it through ``benchmarks/run_all.py``); without it the section is printed and the
+checkout's docs stay as they are. The flag is taken off ``sys.argv`` when this module is
+imported, so a script's own argument parser never sees it."""
 
 from __future__ import annotations
 
+import os
 import platform
 import re
+import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+WRITE_FLAG = "--write"
+#: Set (to "1") once a script of this process was given ``--write``: the module may be
+#: imported under two names (``_report`` and ``benchmarks._report``).
+_WRITE_ENV = "EPEC_BENCH_WRITE"
+
+
+def _take_write_flag() -> bool:
+    if WRITE_FLAG in sys.argv[1:]:
+        sys.argv[1:] = [a for a in sys.argv[1:] if a != WRITE_FLAG]
+        os.environ[_WRITE_ENV] = "1"
+    return os.environ.get(_WRITE_ENV) == "1"
+
+
+WRITE = _take_write_flag()
 
 
 def machine_line() -> str:
@@ -25,7 +46,11 @@ def machine_line() -> str:
 
 
 def write_section(name: str, title: str, command: str, body_markdown: str) -> None:
-    """Replace (or append) the section ``name`` of docs/benchmarks.md."""
+    """Replace (or append) the section ``name`` of docs/benchmarks.md, under ``--write``
+    only (otherwise say that nothing was written)."""
+    if not WRITE:
+        print(f"(section {name!r} of {DOC} not written: pass {WRITE_FLAG} or run make bench)")
+        return
     begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
     section = (
         f"{begin}\n## {title}\n\nRegenerate: `{command}`  \nMeasured on: {machine_line()}\n\n"

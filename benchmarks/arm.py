@@ -1,19 +1,18 @@
 """Arm inverse kinematics: this solver (closed form over every branch + refinement, vectorized)
 beside scipy.optimize.least_squares on the same poses from a nearby seed, in the same run;
-plus the sag check against the flight software's estimate in real Opportunity labels.
+plus the sag check against the flight software's estimate in every real MER label.
 
-Run: ``.venv/bin/python benchmarks/arm.py`` (writes the "arm" section of docs/benchmarks.md).
+Run: ``.venv/bin/python benchmarks/arm.py [--write]`` (``--write``: the "arm" section of
+docs/benchmarks.md).
 """
 
 from __future__ import annotations
 
-import re
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import pvl
 from scipy.optimize import least_squares
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -22,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import markdown_table, write_section  # noqa: E402
 
 from epec_ground.arm import load_arm  # noqa: E402
+from tests.arm.mer_labels import STIFFNESS_FIT_LABEL, compare_sag, mer_labels  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 N_BATCH = 20_000  # poses per vehicle for the vectorized solver
@@ -96,31 +96,18 @@ def bench_inverse(rng):
     return _bench_vehicle("MER1", rng) + _bench_vehicle("MER2", rng)
 
 
-def _label_state(path):
-    head = path.read_bytes()[:4096].decode("latin-1")
-    record_bytes = int(re.search(r"RECORD_BYTES\s*=\s*(\d+)", head).group(1))
-    label_records = int(re.search(r"LABEL_RECORDS\s*=\s*(\d+)", head).group(1))
-    with path.open("rb") as stream:
-        text = stream.read(record_bytes * label_records).decode("latin-1")
-    label = pvl.loads(text, decoder=pvl.decoder.OmniDecoder(
-        quantity_cls=pvl.collections.Quantity))
-    state, frame = label["IDD_ARTICULATION_STATE"], label["IDD_COORDINATE_SYSTEM"]
-    angles = np.array([float(getattr(v, "value", v)) for v in state["ARTICULATION_DEVICE_ANGLE"]])
-    return (int(label["PLANET_DAY_NUMBER"]), angles[:5],
-            np.array(state["ARTICULATION_DEV_VECTOR"], dtype=float),
-            np.array(frame["ORIGIN_OFFSET_VECTOR"], dtype=float))
-
-
 def bench_labels():
-    arm = load_arm("MER1")
+    """The sag model against every label in ../shared/data/mer/ (both rovers)."""
     rows = []
-    for path in sorted((SHARED / "data" / "mer").glob("1F*.IMG")):
-        sol, joints, gravity, flight = _label_state(path)
-        rigid = arm.forward(joints, "APXS").position
-        sagged = arm.forward(joints, "APXS", gravity=gravity).position
-        rows.append([path.name, sol, f"{np.linalg.norm(rigid - flight) * 1e3:.2f}",
-                     f"{np.linalg.norm(sagged - flight) * 1e3:.2f}",
-                     f"{np.linalg.norm(sagged - rigid) * 1e3:.2f}"])
+    for path in mer_labels(SHARED / "data" / "mer"):
+        check = compare_sag(path)
+        state = check.state
+        role = ("fitted the stiffness" if path.name == STIFFNESS_FIT_LABEL
+                else "out of sample")
+        rows.append([path.name, state.vehicle, state.instrument, state.sol, role,
+                     f"{check.rigid_error_m * 1e3:.2f}", f"{check.sagged_error_m * 1e3:.2f}",
+                     f"{check.modelled_sag_m * 1e3:.2f}", f"{check.cosine:.4f}",
+                     f"{check.best_scale:.2f}"])
     return rows
 
 
@@ -139,13 +126,21 @@ def main():
         + markdown_table(["vehicle", "solver", "poses", "solutions / s", "worst error m"],
                          inverse_rows)
         + "\n\nSag check against the flight software's own APXS estimate "
-        "(`IDD_COORDINATE_SYSTEM` ORIGIN_OFFSET_VECTOR) from the label's encoder angles and "
-        "gravity vector, Opportunity front hazcam EDRs:\n\n"
-        + markdown_table(["product", "sol", "rigid error mm", "with sag error mm",
-                          "modelled sag mm"], label_rows)
+        "(`IDD_COORDINATE_SYSTEM` ORIGIN_OFFSET_VECTOR, which includes its deflection "
+        "compensation) from each label's encoder angles and gravity vector, every EDR in "
+        "`../shared/data/mer/` with the flight arm of its vehicle. One compliance scale "
+        "(1/3 of the first sizing, `epec_ground/arm/vehicles.py`) was fitted on the sol-4000 "
+        "Opportunity label; the others are out of sample. cos = cosine between the modelled "
+        "sag and the flight-minus-rigid difference; best scale = the compliance factor that "
+        "label alone would want. Spirit's two navcam labels show the same stowed pose "
+        "(one independent check): the direction holds, the size is half the flight "
+        "software's.\n\n"
+        + markdown_table(["product", "vehicle", "camera", "sol", "role", "rigid error mm",
+                          "with sag error mm", "modelled sag mm", "cos", "best scale"],
+                         label_rows)
     )
-    write_section("arm", "Arm inverse kinematics (IDD)", ".venv/bin/python benchmarks/arm.py",
-                  body)
+    write_section("arm", "Arm inverse kinematics (IDD)",
+                  ".venv/bin/python benchmarks/arm.py --write", body)
     print(body)
 
 

@@ -1,6 +1,7 @@
 """Regenerate every section of docs/benchmarks.md, one benchmark script after another
 (`make bench`). Each script measures EPEC Ground beside its baseline in the same run; run
-this on a quiet machine, since the figures are wall-clock measurements."""
+this on a quiet machine, since the figures are wall-clock measurements. Arguments (``--write``
+under ``make bench``) are passed on to every script."""
 
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ def main() -> int:
     for name in SCRIPTS:
         start = time.perf_counter()
         print(f"== benchmarks/{name}", flush=True)
-        code = subprocess.call([sys.executable, str(HERE / name)], cwd=HERE.parent)
+        code = subprocess.call([sys.executable, str(HERE / name), *sys.argv[1:]],
+                               cwd=HERE.parent)
         print(f"== benchmarks/{name}: exit {code} after {time.perf_counter() - start:.0f} s",
               flush=True)
         if code:

@@ -43,9 +43,10 @@ def test_measure_recovers_the_correction_vector(offset_pair):
     m = measure(pair, models().arm, CFG)
     assert m.accepted, m.reasons
     # correction = kinematic - vision = -(offset) (SPEC §1)
-    np.testing.assert_allclose(m.correction_m, -np.asarray(OFFSET_M), atol=5e-4)
-    np.testing.assert_allclose(m.vision_position_m, truth, atol=5e-4)
-    assert m.ray_gap_m < 1e-3
+    # seeded run: 0.124 / 0.005 / 0.117 mm off per component, ray gap 2.3 um
+    np.testing.assert_allclose(m.correction_m, -np.asarray(OFFSET_M), atol=3e-4)
+    np.testing.assert_allclose(m.vision_position_m, truth, atol=3e-4)
+    assert m.ray_gap_m < 6e-6
     names = [c.name for c in m.checks]
     for name in ("detected_left", "score_left", "contrast_right", "aspect_right", "ray_gap",
                  "correction_magnitude"):
@@ -120,7 +121,7 @@ def test_correct_commands_target_plus_correction(offset_pair, at_target):
     assert names.count("correction_magnitude") == 1
     # executing the command on the "hardware" (model + offset) lands on the target
     reached = arm.forward(cmd.joints_rad, tool="MB").position + np.asarray(OFFSET_M)
-    assert np.linalg.norm(reached - truth) < 5e-4
+    assert np.linalg.norm(reached - truth) < 4e-4        # seeded run: 0.170 mm
 
 
 def test_correct_reports_an_unreachable_target(at_target):
@@ -139,7 +140,7 @@ def test_verify_gives_the_final_error(offset_pair):
                              designated_position_m=tuple(designated))
     v = verify(m, uplink, pair.left.camera_model, pair.right.camera_model)
     np.testing.assert_allclose(v.final_error_m, m.vision_position_m - designated, atol=1e-15)
-    assert v.final_error_norm_m == pytest.approx(0.001, abs=5e-4)
+    assert v.final_error_norm_m == pytest.approx(0.001, abs=3e-4)   # seeded run: 0.884 mm
     assert v.final_error_left_px > 0.1 and v.uplink_sol == 695
 
 

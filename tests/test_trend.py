@@ -12,6 +12,7 @@ from epec_ground.history import CorrectionArrays, VerificationRecord
 from epec_ground.trend import (
     CSV_COLUMNS,
     compute_trend,
+    cusum_region,
     detect_drift,
     grouped_percentile,
     page_cusum,
@@ -135,6 +136,38 @@ def test_drift_config_is_honoured():
     # A shift threshold far above the step and a large decision interval: no flag.
     assert detect_drift(arrays, TrendConfig(drift_threshold_m=0.02,
                                             decision_sigmas=50.0)) == []
+
+
+def one_region(rng, step_m=0.0, sols=60, step_sol=30, noise_m=0.001):
+    """One region, one correction a sol at its centre, 1 mm noise per component, and a
+    +z step of ``step_m`` from ``step_sol`` on."""
+    corrections_m = rng.normal(0.0, noise_m, (sols, 3))
+    corrections_m[step_sol:, 2] += step_m
+    return np.arange(sols), np.zeros((sols, 3)), corrections_m
+
+
+def test_drift_sensitivity_at_the_defaults():
+    """Detection delay and false alarms of the CUSUM at the defaults (3 mm threshold,
+    decision interval 5 sigma), over 300 seeded regions each. Measured: a 4-sigma step is
+    flagged 1 sol after it starts (median; mean 1.48, at most 4, never before it); 11 false
+    alarms in 300 x 100 noise-only sols x 3 components x 2 directions (one per ~16,000
+    samples). A decision interval twice as large gives a median delay of 3 sols and no false
+    alarm, half as large 198 false alarms: both fail here."""
+    config = TrendConfig()
+    rng = np.random.default_rng(7)
+    delays = []
+    for _ in range(300):
+        flags = cusum_region(*one_region(rng, step_m=0.004), np.zeros(3), config)
+        (flag,) = [f for f in flags if (f["component"], f["direction"]) == ("z", "+")]
+        delays.append(flag["alarm_sol"] - 30)
+    delays = np.array(delays)
+    assert np.median(delays) == 1
+    assert 1.2 <= delays.mean() <= 1.8
+    assert delays.min() >= 0 and delays.max() <= 5
+    rng = np.random.default_rng(8)
+    false_alarms = sum(len(cusum_region(*one_region(rng, sols=112), np.zeros(3), config))
+                       for _ in range(300))
+    assert 4 <= false_alarms <= 25
 
 
 def test_csv_and_pictures(tmp_path):

@@ -9,7 +9,8 @@ import pytest
 from epec_ground.arm import load_arm
 from epec_ground.arm.sag import gravity_torques_nm, sag_deflection_rad
 from epec_ground.errors import InputError
-from tests.arm.mer_labels import read_idd_state
+from tests.arm.mer_labels import STIFFNESS_FIT_LABEL, compare_sag, mer_labels
+from tests.conftest import MER_DATA
 
 LEVEL = np.array([0.0, 0.0, 1.0])  # +z down in the rover frame
 
@@ -99,29 +100,57 @@ def test_gravity_must_be_a_unit_vector():
         arm.forward(np.zeros(5), gravity=[0.0, 1.0])
 
 
-LABELS = ["1F483288473EFFCMUFP1214L0M1.IMG", "1F490747543EFFCNY9P1214L0M1.IMG"]
+#: Every label in ../shared/data/mer/ (the flight software's APXS frame origin includes its
+#: own deflection compensation): vehicle, sol, and the bound on the sagged error. Measured:
+#: rigid / sagged error 7.99 / 0.55 mm (sol 4000, where the compliance scale was fitted),
+#: 8.45 / 0.62 mm (sol 4084), Spirit's stowed arm 3.54 / 1.68 and 3.47 / 1.64 mm.
+EXPECTED = {
+    "1F483288473EFFCMUFP1214L0M1.IMG": ("MER1", 4000, 0.001),
+    "1F490747543EFFCNY9P1214L0M1.IMG": ("MER1", 4084, 0.001),
+    "2n292280938effb100p0703l0m1.img": ("MER2", 1869, 0.002),
+    "2n295043924fflb1dnp1979l0m1.img": ("MER2", 1900, 0.002),
+}
+LABELS = [p.name for p in mer_labels(MER_DATA)] if MER_DATA.is_dir() else []
+
+
+def test_every_label_is_checked(mer_data_dir):
+    assert {p.name for p in mer_labels(mer_data_dir)} == set(EXPECTED)
+    assert STIFFNESS_FIT_LABEL in EXPECTED
 
 
 @pytest.mark.parametrize("product", LABELS)
 def test_sagged_apxs_matches_the_flight_estimate_in_real_labels(mer_data_dir, product):
-    """Opportunity sols 4000 and 4084: IDD encoder angles and gravity vs the flight software's
-    APXS frame origin (which includes its own sag model).
+    """IDD encoder angles and gravity against the flight software's APXS frame origin
+    (which includes its own sag model), on both rovers.
 
-    Rigid kinematics miss that estimate by 8.0 and 8.5 mm, almost entirely along the sag
-    direction (cosine 0.997); with the sag model (one compliance scale fitted on sol 4000)
-    they agree to 0.55 and 0.62 mm. The tolerance, 1 mm, is that residual (the shape error
-    of a joint-compliance model against the flight one, far above the labels' 1e-5 m
-    rounding) with margin, and an eighth of the sag it accounts for.
+    Opportunity (sols 4000 and 4084, arm deployed): rigid kinematics miss that estimate by
+    8.0 and 8.5 mm, almost entirely along the sag direction (cosine 0.998); with the sag
+    model (one compliance scale fitted on sol 4000: sol 4084 is out of sample) they agree
+    to 0.55 and 0.62 mm. The tolerance, 1 mm, is that residual (the shape error of a
+    joint-compliance model against the flight one, far above the labels' 1e-5 m rounding)
+    with margin, and an eighth of the sag it accounts for.
+
+    Spirit (sols 1869 and 1900, navcam labels, the arm stowed: the same joints twice, so
+    one pose): the rigid arm misses by 3.5 mm, the modelled sag points the right way
+    (cosine 0.998) but is about half of what the flight software applies (this label alone
+    would want 1.89x the compliance): 1.7 mm left, bound 2 mm. Out of sample too.
     """
-    state = read_idd_state(mer_data_dir / product)
-    assert state.frame_name == "APXS_FRAME"
-    arm = load_arm("MER1")
-    rigid = arm.forward(state.encoder_joints_rad, "APXS").position
-    sagged = arm.forward(state.encoder_joints_rad, "APXS", gravity=state.gravity).position
-    rigid_error = np.linalg.norm(rigid - state.frame_origin_m)
-    sagged_error = np.linalg.norm(sagged - state.frame_origin_m)
-    assert 0.006 < rigid_error < 0.010
-    assert sagged_error < 0.001
+    vehicle, sol, bound_m = EXPECTED[product]
+    check = compare_sag(mer_data_dir / product)
+    assert (check.state.vehicle, check.state.sol) == (vehicle, sol)
+    assert check.state.frame_name == "APXS_FRAME"
+    assert 0.003 < check.rigid_error_m < 0.010
+    assert check.sagged_error_m < bound_m
+    assert check.sagged_error_m < 0.5 * check.rigid_error_m
     # the sag moves the tool towards the flight estimate, not just anywhere
-    towards = (sagged - rigid) @ (state.frame_origin_m - rigid)
-    assert towards / (np.linalg.norm(sagged - rigid) * rigid_error) > 0.99
+    assert check.cosine > 0.99
+
+
+def test_the_compliance_scale_was_fitted_on_sol_4000(mer_data_dir):
+    """On the label it was fitted to, the one compliance scale is (to 1 %) the best one; on
+    the out-of-sample Opportunity label within 5 %; Spirit's stowed arm wants 1.9x."""
+    scales = {p: compare_sag(mer_data_dir / p).best_scale for p in EXPECTED}
+    assert scales[STIFFNESS_FIT_LABEL] == pytest.approx(1.0, abs=0.01)
+    assert scales["1F490747543EFFCNY9P1214L0M1.IMG"] == pytest.approx(1.0, abs=0.05)
+    for spirit in ("2n292280938effb100p0703l0m1.img", "2n295043924fflb1dnp1979l0m1.img"):
+        assert 1.7 < scales[spirit] < 2.1

@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 
 from epec_ground.config import EpecConfig
-from epec_ground.downlink.pds3 import write_pds3
+from epec_ground.downlink.pds3 import read_pds3, write_pds3
 from epec_ground.sim.conditions import Conditions
 from epec_ground.sim.experiments import AT_TARGET_POSITION_M, facing_cameras, mer_models
 from epec_ground.sim.render import crop_camera_model, render_pair
@@ -56,6 +56,47 @@ class PairSpec:
     right_id: str | None = None
 
 
+def sclk_for(index: int, sol: int = 698) -> float:
+    """The spacecraft clock of the ``index``-th pair of a sol (10 minutes apart)."""
+    return 150_000_000.0 + 600.0 * index + 86400.0 * (sol - 698)
+
+
+def product_id_for(sclk_s: float, index: int, eye_letter: str) -> str:
+    """A MER-style EDR product id (``1F<sclk>EFF<index>P1214L0M1``)."""
+    return f"1F{int(sclk_s):09d}EFF{index:02d}P1214{eye_letter}0M1"
+
+
+def rewrite_product(path: Path, dest: Path | None = None, *, image=None, camera_model=None,
+                    joints_rad=None, sol: int | None = None, index: int | None = None) -> Path:
+    """Write the product at ``path`` again (to the folder ``dest``, default in place) with
+    its pixels (``image``: float image -> image) or its camera model (``camera_model``:
+    model -> model) changed, or its label moved to another ``sol``/pair ``index`` (new
+    clock, product id and IDD motion counter) or to other ``joints_rad``."""
+    product = read_pds3(path)
+    pixels = product.image_dn
+    if image is not None:
+        pixels = np.clip(np.round(image(pixels.astype(float))), 0, 4095).astype(pixels.dtype)
+    sclk, pid = product.sclk_s, product.product_id
+    counter = product.motion_counter
+    if sol is not None or index is not None:
+        sol = product.sol if sol is None else sol
+        index = int(counter[2]) - 40 if index is None else index
+        sclk = sclk_for(index, sol)
+        pid = product_id_for(sclk, index, product.eye[0])
+        counter = (12, 0, 40 + index, 0, 0)
+    out = (path.parent if dest is None else dest) / f"{pid}.IMG"
+    write_pds3(out, pixels, product_id=pid, vehicle=product.vehicle,
+               instrument_id=f"{product.camera}_{product.eye}",
+               sol=product.sol if sol is None else sol, sclk_s=sclk, motion_counter=counter,
+               camera_model=product.camera_model if camera_model is None
+               else camera_model(product.camera_model),
+               joints_rad=list(product.joints_rad if joints_rad is None else joints_rad),
+               gravity=product.gravity)
+    if out != path and dest is None:
+        path.unlink()
+    return out
+
+
 def write_pair(folder: Path, spec: PairSpec, *, index: int, sol: int = 698,
                vehicle: str = "MER1", seed: int = 0, config: EpecConfig | None = None):
     """Render and write one pair; returns (left path, right path, true fiducial position)."""
@@ -74,12 +115,12 @@ def write_pair(folder: Path, spec: PairSpec, *, index: int, sol: int = 698,
                            Conditions.preset(spec.conditions),
                            np.random.default_rng(seed + 1000 * index),
                            image_shape=(CROP_PX, CROP_PX), supersamples=SUPERSAMPLES)
-    sclk = 150_000_000.0 + 600.0 * index + 86400.0 * (sol - 698)
+    sclk = sclk_for(index, sol)
     paths = []
     for eye, model, image, eye_letter in (("LEFT", eyes[0], rendered.left.image_dn, "L"),
                                           ("RIGHT", eyes[1], rendered.right.image_dn, "R")):
         pid = (spec.left_id if eye == "LEFT" else spec.right_id) or \
-            f"1F{int(sclk):09d}EFF{index:02d}P1214{eye_letter}0M1"
+            product_id_for(sclk, index, eye_letter)
         path = folder / f"{pid}.IMG"
         write_pds3(path, image, product_id=pid, vehicle=vehicle,
                    instrument_id=f"FRONT_HAZCAM_{eye}", sol=sol, sclk_s=sclk,

@@ -36,7 +36,7 @@ def test_correction_at_the_target_places_the_instrument_within_a_millimetre(miss
     uncorrected_mm = errors_mm(mission_loop.second, "uncorrected_error_m")
     assert len(final_mm) >= 20
     assert uncorrected_mm.mean() >= 4.5          # Table III combined-1: 4.9 mm uncorrected
-    assert final_mm.mean() <= 1.0                # and 0.09 mm corrected
+    assert final_mm.mean() <= 0.08               # and 0.09 mm corrected; seeded run: 0.029 mm
     assert final_mm.mean() <= uncorrected_mm.mean() / 10
 
 
