@@ -47,6 +47,7 @@ from epec_ground.uplink import write_uplink
 from tests.e2e.synthetic import (
     PairSpec,
     at_target_pose,
+    models,
     rewrite_product,
     write_pair,
     write_targets,
@@ -167,6 +168,8 @@ def test_each_eyes_detection_metric_is_enforced(degraded, metric, field, tmp_pat
     checks = checks_of(assert_refused(result, out, f"{metric}_{eye}"))
     assert checks[f"{metric}_{eye}"]["passed"] is False
     assert checks[f"{metric}_{other}"]["passed"] is True
+    # the detector's own verdict agrees: no ring found in that eye, found in the other
+    assert checks[f"detected_{eye}"]["passed"] is False
     assert checks[f"detected_{other}"]["passed"] is True
 
 
@@ -182,6 +185,35 @@ def test_a_ring_not_found_in_one_eye_is_enforced(good, eye, tmp_path):
     assert checks[f"detected_{eye}"]["passed"] is False
     assert checks[f"detected_{other}"]["passed"] is True
     assert checks["ray_gap"]["passed"] is False            # nothing to triangulate
+
+
+def test_one_rejected_observation_makes_the_sol_exit_1(good, tmp_path):
+    """SPEC §4: exit 0 only when every observation is accepted, even when every target got
+    its uplink from another pair."""
+    sol = copy_sol(good, tmp_path)
+    for path in sorted(good["sol"].glob("*.IMG")):
+        flat = (lambda im: np.full_like(im, np.median(im))) if "L0M1" in path.name else None
+        rewrite_product(path, sol, index=1, image=flat)
+    out = tmp_path / "out"
+    result = run_correct(sol, "--out", out, "--history", new_history(tmp_path / "h.sqlite"))
+    assert result.exit_code == 1 and "detected_left" in result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert [o["status"] for o in summary["observations"]] == ["accepted", "rejected"]
+    assert [t["status"] for t in summary["targets"]] == ["uplink"]
+
+
+def test_a_ring_on_the_border_of_the_search_window_is_refused(good, tmp_path):
+    """The good ring (score 1.91, 2.7 px from its prediction) searched within +-3 px: the
+    best match lies on the window's border, so the ring may be outside it (paper §3.2)."""
+    config = write_config(tmp_path / "c.yaml", "detector", search_window_px=6)
+    out = tmp_path / "out"
+    result = run_correct(good["sol"], "--out", out, "--history",
+                         new_history(tmp_path / "h.sqlite"), "--config", config)
+    checks = checks_of(assert_refused(result, out, "detected_left"))
+    for eye in ("left", "right"):
+        assert checks[f"detected_{eye}"]["passed"] is False
+        assert "border of the search window" in checks[f"detected_{eye}"]["detail"]
+        assert checks[f"score_{eye}"]["passed"] is True
 
 
 def test_a_camera_model_moved_in_its_label_fails_the_ray_gap(good, tmp_path):
@@ -207,6 +239,29 @@ def test_a_correction_above_its_limit_is_enforced(good, tmp_path):
     assert [name for name, c in checks.items() if not c["passed"]] == ["correction_magnitude"]
     assert checks["correction_magnitude"]["value"] == pytest.approx(
         np.linalg.norm(OFFSET_M), abs=5e-4)
+
+
+def test_a_correction_from_history_is_held_to_the_magnitude_limit(good, tmp_path):
+    """Sol 701's pair is rejected (flat left image); the history fallback offers sol 698's
+    5.5 mm correction for T1, which a 5 mm limit must refuse as it would a fresh one."""
+    history = new_history(tmp_path / "h.sqlite")
+    assert run_correct(good["sol"], "--out", tmp_path / "out698", "--history",
+                       history).exit_code == 0
+    later = tmp_path / "sol0701"
+    later.mkdir()
+    for path in sorted(good["sol"].glob("*.IMG")):
+        flat = (lambda im: np.full_like(im, np.median(im))) if "L0M1" in path.name else None
+        rewrite_product(path, later, sol=701, index=0, image=flat)
+    write_targets(later, [("T1", good["position"], good["approach"])])
+    config = tmp_path / "c.yaml"
+    config.write_text(yaml.safe_dump({"correction": {"allow_history_fallback": True},
+                                      "checks": {"max_correction_m": 0.005}}))
+    out = tmp_path / "out"
+    result = run_correct(later, "--out", out, "--history", history, "--config", config)
+    summary = assert_refused(result, out, "correction_magnitude")
+    (target,) = summary["targets"]
+    assert target["source"] == "history"
+    assert any(r.startswith("correction_magnitude") for r in target["reasons"])
 
 
 def earlier_sol(good, tmp_path: Path, history: Path) -> None:
@@ -300,6 +355,68 @@ def test_an_inconsistent_inverse_kinematics_is_enforced(good, tmp_path, monkeypa
     assert len(summary["targets"][0]["reasons"]) == 1
 
 
+def test_the_command_carries_the_gravity_sag_of_its_pair(tmp_path):
+    """A pair whose labels carry gravity (the rover on a 12-degree slope): the kinematic
+    prediction and the command both use the sag model (paper §1), and the uplink says so."""
+    sol = tmp_path / "sol0698"
+    sol.mkdir()
+    position = np.asarray(AT_TARGET_POSITION_M, dtype=float)
+    joints, approach = at_target_pose(position)
+    gravity = np.array([0.2, 0.0, 0.98]) / np.linalg.norm([0.2, 0.0, 0.98])
+    write_pair(sol, PairSpec(tuple(joints), OFFSET_M, gravity=tuple(gravity)), index=0)
+    write_targets(sol, [("T1", position, approach)])
+    out = tmp_path / "out"
+    result = run_correct(sol, "--out", out, "--history", new_history(tmp_path / "h.sqlite"))
+    assert result.exit_code == 0, result.stderr
+    doc = yaml.safe_load((out / "uplink" / UPLINK).read_text())
+    np.testing.assert_allclose(doc["command"]["gravity"], gravity, atol=1e-6)
+    np.testing.assert_allclose(doc["correction"]["correction_m"], -np.asarray(OFFSET_M),
+                               atol=3e-4)
+    arm = models().arm
+    command = np.asarray(doc["command"]["joints_rad"])
+    sagged = arm.forward(command, tool="MB", gravity=np.asarray(doc["command"]["gravity"]))
+    np.testing.assert_allclose(sagged.position, doc["command"]["position_m"], atol=1e-9)
+    rigid = arm.forward(command, tool="MB").position
+    assert np.linalg.norm(rigid - sagged.position) > 1e-3    # the sag is millimetres here
+
+
+def test_the_command_stays_on_the_imaged_branch(tmp_path):
+    """The arm imaged on its second IK branch (elbow the other way, the same MB pose): the
+    command's inverse kinematics is seeded by the imaged joints, so it stays on that branch
+    and the joint step stays small (paper §4.2.4: the correction holds only locally)."""
+    sol = tmp_path / "sol0698"
+    sol.mkdir()
+    position = np.asarray(AT_TARGET_POSITION_M, dtype=float)
+    _, approach = at_target_pose(position)
+    branches = models().arm.inverse_all(position, approach, tool="MB")
+    other = branches[1]
+    assert np.max(np.abs(other - branches[0])) > 1.0
+    write_pair(sol, PairSpec(tuple(other), OFFSET_M), index=0)
+    write_targets(sol, [("T1", position, approach)])
+    out = tmp_path / "out"
+    result = run_correct(sol, "--out", out, "--history", new_history(tmp_path / "h.sqlite"))
+    assert result.exit_code == 0, result.stderr
+    doc = yaml.safe_load((out / "uplink" / UPLINK).read_text())
+    assert np.max(np.abs(np.asarray(doc["command"]["joints_rad"]) - other)) < 0.05
+
+
+def test_the_nearest_observation_commands_its_target(good, tmp_path):
+    """Two accepted pairs of T1, one imaged at it, one 5 cm away (another hardware offset):
+    the correction measured nearest the target commands it (paper §4.2.4, Figure 9)."""
+    sol = copy_sol(good, tmp_path)
+    joints, _ = at_target_pose(good["position"] + [0.0, 0.05, 0.0])
+    write_pair(sol, PairSpec(tuple(joints), (0.001, 0.002, -0.003)), index=1)
+    out = tmp_path / "out"
+    result = run_correct(sol, "--out", out, "--history", new_history(tmp_path / "h.sqlite"))
+    assert result.exit_code == 0, result.stderr
+    doc = yaml.safe_load((out / "uplink" / UPLINK).read_text())
+    (nearest, _other) = json.loads((out / "summary.json").read_text())["observations"]
+    assert doc["correction"]["observations"] == [nearest["left_product_id"],
+                                                 nearest["right_product_id"]]
+    np.testing.assert_allclose(doc["correction"]["correction_m"], -np.asarray(OFFSET_M),
+                               atol=3e-4)
+
+
 # --- epec-review (SPEC §5) -------------------------------------------------------------------
 
 
@@ -358,6 +475,22 @@ def test_review_enforces_ik_consistency(reviewed):
     assert "ik_consistency" in out["failed"] and "joint_limits" not in out["failed"]
 
 
+def test_review_enforces_ik_consistency_of_the_approach(reviewed):
+    """The approach turned by 2 mrad, the position kept: only the approach disagrees."""
+    uplink, history = reviewed
+
+    def turn_approach(doc):
+        approach = np.asarray(doc["command"]["approach"], dtype=float)
+        side = np.cross(approach, [0.0, 0.0, 1.0])
+        turned = approach + 2e-3 * side / np.linalg.norm(side)
+        doc["command"]["approach"] = [float(c) for c in turned / np.linalg.norm(turned)]
+
+    out = review_failed(edited(uplink, turn_approach), history)
+    assert "ik_consistency" in out["failed"] and "command_point" not in out["failed"]
+    check = next(c for c in out["checks"] if c["name"] == "ik_consistency")
+    assert check["value"] < 1e-9 and "approach differs by 2.00e-03 rad" in check["detail"]
+
+
 def test_review_enforces_joint_limits(reviewed):
     """Joint 1 one turn away: the same pose, outside the limits."""
     uplink, history = reviewed
@@ -367,6 +500,19 @@ def test_review_enforces_joint_limits(reviewed):
 
     out = review_failed(edited(uplink, turn), history)
     assert "joint_limits" in out["failed"] and "ik_consistency" not in out["failed"]
+
+
+def test_review_enforces_the_recorded_checks(reviewed):
+    """A check recorded as failed (epec-correct never writes such a file), digest made
+    again: the file is not what it says."""
+    uplink, history = reviewed
+
+    def fail_ray_gap(doc):
+        (ray_gap,) = [c for c in doc["checks"] if c["name"] == "ray_gap"]
+        ray_gap["passed"] = False
+
+    out = review_failed(edited(uplink, fail_ray_gap), history)
+    assert "recorded_checks" in out["failed"] and "digest" not in out["failed"]
 
 
 def test_review_enforces_the_correction_magnitude(reviewed, tmp_path):

@@ -1,0 +1,327 @@
+"""Hand-written mutants of the checks and the command arithmetic (``make mutants``): each
+mutant is one deliberate bug, a (file, old snippet, new snippet) applied to a copy of the
+tree; the tests that should catch it run on that copy; the mutant is killed when they fail.
+Not part of ``make test``: it runs the relevant tests once per mutant (~15-40 min).
+
+The goal (issue 17): no surviving mutant among the checks and the command arithmetic
+(``area`` "checks" and "command"). A survivor is a bug the suite would let through: write
+the test that kills it, or say here why it is equivalent (it cannot change any outcome).
+
+Files are named by key in ``FILES`` (one place to update when a module moves); tests by key
+in ``TESTS``.
+
+Run: ``.venv/bin/python benchmarks/mutants.py [--only ID ...] [--list] [--write]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import markdown_table, write_section  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("EPEC_SHARED", REPO.parent / "shared")).resolve()
+
+#: Where each mutated module lives (update here when a module moves).
+FILES = {
+    "epec": "epec_ground/epec.py",
+    "checks": "epec_ground/checks.py",
+    "pipeline": "epec_ground/pipeline.py",
+    "review": "epec_ground/review.py",
+    "cli_review": "epec_ground/cli/review.py",
+    "uplink": "epec_ground/uplink.py",
+    "detect": "epec_ground/fiducial/detect.py",
+    "search": "epec_ground/fiducial/search.py",
+    "trend": "epec_ground/trend.py",
+}
+
+ENFORCEMENT = "tests/e2e/test_enforcement.py"
+#: The tests run against a mutant of each file.
+TESTS = {
+    "epec": ("tests/test_epec.py", ENFORCEMENT, "tests/cli/test_correct.py"),
+    "checks": ("tests/test_checks.py", ENFORCEMENT, "tests/test_epec.py",
+               "tests/cli/test_correct.py"),
+    "pipeline": (ENFORCEMENT, "tests/cli/test_correct.py", "tests/e2e/test_hardening.py"),
+    "review": ("tests/cli/test_review.py", ENFORCEMENT),
+    "cli_review": ("tests/cli/test_review.py", ENFORCEMENT),
+    "uplink": ("tests/test_uplink.py", "tests/test_tampering.py", "tests/cli/test_review.py"),
+    "detect": ("tests/fiducial", "tests/test_epec.py", ENFORCEMENT),
+    "search": ("tests/fiducial", "tests/test_epec.py"),
+    "trend": ("tests/test_trend.py",),
+}
+
+
+@dataclass(frozen=True)
+class Mutant:
+    id: str
+    file: str       # key of FILES
+    area: str       # "checks", "command" (the arithmetic of a command), "detector", "trend"
+    what: str
+    old: str
+    new: str
+
+
+M = Mutant
+MUTANTS = [
+    # --- measurement and command (epec.py) ----------------------------------------------
+    M("E1", "epec", "checks", "measure judges the ray gap on 0.0",
+      "check_ray_gap(ray_gap_m if vision_m", "check_ray_gap(0.0 if vision_m"),
+    M("E2", "epec", "command", "correction = vision - kinematic (sign)",
+      "_frozen(np.asarray(pose.position, dtype=float) - point)",
+      "_frozen(point - np.asarray(pose.position, dtype=float))"),
+    M("E3", "epec", "command", "command point = designated - correction",
+      "position = _frozen(designated + correction)", "position = _frozen(designated - correction)"),
+    M("E4", "epec", "command", "IK not seeded by the imaged joints",
+      "tool=tool, seed=seed, gravity=sag)", "tool=tool, seed=None, gravity=sag)"),
+    M("E5", "epec", "command", "command ignores gravity sag",
+      "    if config.correction.use_gravity_sag and gravity is not None:\n        sag = _frozen",
+      "    if False:\n        sag = _frozen"),
+    M("E6", "epec", "checks", "joint step never checked",
+      "        if seed is not None:\n            checks.append(check_joint_step",
+      "        if seed is None:\n            checks.append(check_joint_step"),
+    M("E7", "epec", "checks", "magnitude not checked on a command from history",
+      'if not any(c.name == "correction_magnitude" for c in checks):', "if False:"),
+    M("E8", "epec", "checks", "IK consistency against the designated point",
+      "check_ik_consistency(arm, joints, position, approach",
+      "check_ik_consistency(arm, joints, designated, approach"),
+    M("E9", "epec", "command", "kinematic prediction without sag",
+      "    sag = gravity if (config.correction.use_gravity_sag and gravity is not None) else None",
+      "    sag = None"),
+    M("E10", "epec", "command", "final error sign (verification)",
+      "error_m = _frozen(measurement.vision_position_m - designated)",
+      "error_m = _frozen(designated - measurement.vision_position_m)"),
+    M("E11", "epec", "command", "right ray through the left camera model",
+      "o_r, d_r = pair.right.camera_model.unproject(right_px)",
+      "o_r, d_r = pair.left.camera_model.unproject(right_px)"),
+    # --- the checks (checks.py) ---------------------------------------------------------
+    M("C1", "checks", "checks", "ray gap limit x10",
+      "value <= cfg.max_ray_gap_m", "value <= 10 * cfg.max_ray_gap_m"),
+    M("C2", "checks", "checks", "ray gap: NaN (no triangulation) passes",
+      "passed = math.isfinite(value) and value <= cfg.max_ray_gap_m",
+      "passed = not value > cfg.max_ray_gap_m"),
+    M("C3", "checks", "checks", "correction magnitude limit x2",
+      "value <= cfg.max_correction_m", "value <= 2 * cfg.max_correction_m"),
+    M("C4", "checks", "checks", "vicinity needs one neighbour more",
+      "if len(near) < cfg.vicinity_min_neighbours:",
+      "if len(near) <= cfg.vicinity_min_neighbours:"),
+    M("C5", "checks", "checks", "vicinity radius ignored",
+      "near = [n for n in neighbours if float(n.distance_m) <= cfg.vicinity_radius_m]",
+      "near = list(neighbours)"),
+    M("C6", "checks", "checks", "vicinity reference: mean instead of median",
+      "median_m = np.median(earlier_m, axis=0)", "median_m = np.mean(earlier_m, axis=0)"),
+    M("C7", "checks", "checks", "vicinity tolerance x3",
+      "deviation_m <= cfg.vicinity_tolerance_m", "deviation_m <= 3 * cfg.vicinity_tolerance_m"),
+    M("C8", "checks", "checks", "score threshold ignored",
+      "math.isfinite(score) and score >= cfg.min_score,", "math.isfinite(score),"),
+    M("C9", "checks", "checks", "contrast threshold ignored",
+      "math.isfinite(contrast) and contrast >= cfg.min_contrast,", "math.isfinite(contrast),"),
+    M("C10", "checks", "checks", "aspect threshold ignored",
+      "math.isfinite(aspect_error) and aspect_error <= cfg.max_aspect_error,",
+      "math.isfinite(aspect_error),"),
+    M("C11", "checks", "checks", "both eyes' score named score_left",
+      'checks.append(Check(f"score_{eye}",', 'checks.append(Check("score_left",'),
+    M("C12", "checks", "checks", "detected always passes",
+      'checks = [Check(f"detected_{eye}", found,', 'checks = [Check(f"detected_{eye}", True,'),
+    M("C13", "checks", "checks", "joint limits: only finiteness",
+      "passed = bool(np.all(np.isfinite(q))) and margin >= 0.0 and bool(arm.within_limits(q))",
+      "passed = bool(np.all(np.isfinite(q)))"),
+    M("C14", "checks", "checks", "joint step: smallest joint motion",
+      "worst = int(np.argmax(step))", "worst = int(np.argmin(step))"),
+    M("C15", "checks", "checks", "joint step limit x10",
+      "value <= cfg.max_joint_step_rad", "value <= 10 * cfg.max_joint_step_rad"),
+    M("C16", "checks", "checks", "IK consistency position limit x100",
+      "position_error_m <= cfg.ik_consistency_m", "position_error_m <= 100 * cfg.ik_consistency_m"),
+    M("C17", "checks", "checks", "IK consistency ignores the approach",
+      "              and approach_error_rad <= cfg.ik_consistency_rad)", "              )"),
+    M("C18", "checks", "checks", "unreachable passes",
+      'return Check("ik_reachable", False,', 'return Check("ik_reachable", True,'),
+    M("C19", "checks", "checks", "vicinity compares with the same sol too",
+      "before_sol=before_sol, exclude", "before_sol=before_sol + 1, exclude"),
+    # --- the pipeline -------------------------------------------------------------------
+    M("P1", "pipeline", "checks", "epec-correct passes no history neighbours to vicinity",
+      "return check_vicinity(m.correction_m, neighbours, config.checks)",
+      "return check_vicinity(m.correction_m, [], config.checks)"),
+    M("P2", "pipeline", "checks", "vicinity never added to the observation",
+      "m = pr.measurement.with_checks(_vicinity(history, pr.measurement, config))",
+      "m = pr.measurement"),
+    M("P3", "pipeline", "checks", "uplink written from a rejected command",
+      "        if command is not None and command.accepted:\n            inputs",
+      "        if command is not None:\n            inputs"),
+    M("P4", "pipeline", "checks", "a rejected observation counts as fresh",
+      "fresh = [o for o in mine if o.accepted and o not in far]",
+      "fresh = [o for o in mine if o not in far]"),
+    M("P5", "pipeline", "checks", "a pair imaged far from its target commands it",
+      "far = [o for o in mine if _imaged_from_m(o, target) > config.pairing.association_radius_m]",
+      "far = []"),
+    M("P6", "pipeline", "checks", "exit 0 with a rejected observation",
+      "ok = (not self.problems and all(o.accepted for o in self.observations)",
+      "ok = (not self.problems"),
+    M("P7", "pipeline", "command", "fresh command not seeded by the imaged joints",
+      "correct(target, m.correction_m, arm, config, seed_joints=m.joints_rad,",
+      "correct(target, m.correction_m, arm, config, seed_joints=None,"),
+    M("P8", "pipeline", "command", "fresh command without the pair's gravity",
+      "gravity=m.gravity, source=\"fresh\"", "gravity=None, source=\"fresh\""),
+    M("P9", "pipeline", "command", "the farthest observation commands the target",
+      "float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),\n"
+      "                -o.measurement.sclk_s))",
+      "-float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),\n"
+      "                -o.measurement.sclk_s))"),
+    # --- epec-review --------------------------------------------------------------------
+    M("R1", "review", "checks", "command point tolerance x1e4",
+      "error_m <= COMMAND_POINT_TOLERANCE_M", "error_m <= 1e4 * COMMAND_POINT_TOLERANCE_M"),
+    M("R2", "review", "checks", "command point compared with itself",
+      "expected = _vec(doc.designated_position_m) + _vec(doc.correction.correction_m)",
+      "expected = _vec(doc.command.position_m)"),
+    M("R3", "review", "checks", "review IK consistency against the designated point",
+      "check_ik_consistency(arm, doc.command.joints_rad, doc.command.position_m,",
+      "check_ik_consistency(arm, doc.command.joints_rad, doc.designated_position_m,"),
+    M("R4", "review", "checks", "review IK consistency without sag",
+      "doc.command.gravity, config.checks))", "None, config.checks))"),
+    M("R5", "review", "checks", "review drops the joint limits",
+      "    checks.append(check_joint_limits(arm, doc.command.joints_rad))", "    pass"),
+    M("R6", "review", "checks", "review drops the correction magnitude",
+      "    checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))",
+      "    pass"),
+    M("R7", "review", "checks", "review passes no neighbours to vicinity",
+      "vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)",
+      "vicinity = check_vicinity(doc.correction.correction_m, [], config.checks)"),
+    M("R8", "review", "checks", "an edited file passes the digest",
+      'digest_check = Check("digest", False, None, None, exc.reason)',
+      'digest_check = Check("digest", True, None, None, exc.reason)'),
+    M("R9", "review", "checks", "failed recorded checks ignored",
+      "bad = [c for c in doc.checks if not c.passed]", "bad = []"),
+    M("R10", "review", "checks", "vicinity judged at the command point",
+      "                return tuple(record.kinematic_position_m)",
+      "                return tuple(doc.command.position_m)"),
+    M("R11", "cli_review", "checks", "no history: vicinity passes",
+      'Check(c.name, False, None, c.limit, f"history {history_path} not found',
+      'Check(c.name, True, None, c.limit, f"history {history_path} not found'),
+    # --- uplink files -------------------------------------------------------------------
+    M("U1", "uplink", "checks", "digest mismatch not raised",
+      "    if actual != recorded:\n        raise TamperError",
+      "    if False:\n        raise TamperError"),
+    M("U2", "uplink", "checks", "non-canonical file accepted",
+      "        if _content_bytes(model) != content:", "        if False:"),
+    # --- the detector -------------------------------------------------------------------
+    M("F1", "detect", "detector", "best match on the window border accepted",
+      "    if at_window_edge:\n        reasons.append", "    if False:\n        reasons.append"),
+    M("F2", "detect", "detector", "detector ignores its score threshold",
+      "    if score < det_cfg.min_score:", "    if score < 0:"),
+    M("F3", "detect", "detector", "range search parabola sign",
+      "step = 0.5 * (left - right) / curvature", "step = -0.5 * (left - right) / curvature"),
+    M("F4", "detect", "detector", "no re-projection at the detected position",
+      "    for _ in range(det_cfg.reproject_iterations):", "    for _ in range(0):"),
+    M("F5", "search", "detector", "sub-pixel vertex sign",
+      "cxy * cx - 2 * cxx * cy]) / determinant", "cxy * cx - 2 * cxx * cy]) / -determinant"),
+    # --- drift ----------------------------------------------------------------------------
+    M("T1", "trend", "trend", "CUSUM decision interval doubled",
+      "    h = config.decision_sigmas", "    h = 2 * config.decision_sigmas"),
+    M("T2", "trend", "trend", "CUSUM allowance halved",
+      "config.drift_threshold_m / (2.0 * sigma)", "config.drift_threshold_m / (4.0 * sigma)"),
+]
+
+IGNORE = shutil.ignore_patterns(".venv", ".git", "__pycache__", ".pytest_cache", "demo-out",
+                                "epec-out", "*.egg-info", ".ruff_cache")
+
+
+def _pytest(tree: Path, tests, timeout_s: float) -> tuple[int, float]:
+    env = dict(os.environ, PYTHONPATH=str(tree), EPEC_SHARED=str(SHARED),
+               PYTHONDONTWRITEBYTECODE="1")
+    start = time.perf_counter()
+    try:
+        code = subprocess.call(
+            [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
+            cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        code = -1                       # a mutant that hangs the tests is caught too
+    return code, time.perf_counter() - start
+
+
+def _check_table(mutants) -> None:
+    """Every old snippet occurs exactly once in its file (else the table is stale)."""
+    stale = []
+    for m in mutants:
+        count = (REPO / FILES[m.file]).read_text(encoding="utf-8").count(m.old)
+        if count != 1:
+            stale.append(f"{m.id}: {FILES[m.file]} holds the old snippet {count} times")
+    if stale:
+        raise SystemExit("stale mutant table:\n  " + "\n  ".join(stale))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", metavar="ID", help="run only these mutants")
+    parser.add_argument("--list", action="store_true", help="list the mutants and stop")
+    parser.add_argument("--timeout", type=float, default=900.0, help="seconds per mutant")
+    args = parser.parse_args()
+    mutants = [m for m in MUTANTS if not args.only or m.id in args.only]
+    _check_table(mutants)
+    if args.list:
+        for m in mutants:
+            print(f"{m.id:4} {FILES[m.file]:34} {m.area:8} {m.what}")
+        return 0
+
+    with tempfile.TemporaryDirectory(prefix="epec-mutants-") as tmp:
+        tree = Path(tmp) / "tree"
+        shutil.copytree(REPO, tree, ignore=IGNORE)
+        probe = subprocess.run(
+            [sys.executable, "-c", "import epec_ground; print(epec_ground.__file__)"],
+            cwd=tree, env=dict(os.environ, PYTHONPATH=str(tree)), capture_output=True,
+            text=True, check=True).stdout.strip()
+        if not probe.startswith(str(tree)):
+            raise SystemExit(f"the copy does not import its own epec_ground ({probe})")
+        needed = sorted({t for m in mutants for t in TESTS[m.file]})
+        code, seconds = _pytest(tree, needed, args.timeout * 4)
+        if code != 0:
+            raise SystemExit(f"the unmutated tree fails its tests (exit {code}): {needed}")
+        print(f"baseline: {len(needed)} test files pass ({seconds:.0f} s)", flush=True)
+
+        rows, survivors = [], []
+        for m in mutants:
+            path = tree / FILES[m.file]
+            original = path.read_text(encoding="utf-8")
+            path.write_text(original.replace(m.old, m.new, 1), encoding="utf-8")
+            try:
+                code, seconds = _pytest(tree, TESTS[m.file], args.timeout)
+            finally:
+                path.write_text(original, encoding="utf-8")
+            killed = code != 0
+            if not killed:
+                survivors.append(m)
+            outcome = "killed" if killed else "SURVIVED"
+            print(f"{m.id:4} {outcome:8} {seconds:5.0f} s  {FILES[m.file]}: {m.what}", flush=True)
+            rows.append([m.id, f"`{FILES[m.file]}`", m.area, m.what, outcome])
+
+    killed = len(rows) - len(survivors)
+    goal = [m for m in survivors if m.area in ("checks", "command")]
+    summary = (f"Score: {killed}/{len(rows)} mutants killed"
+               + (f"; survivors: {', '.join(m.id for m in survivors)}" if survivors else "")
+               + (f"; {len(goal)} in the checks or the command arithmetic" if goal else
+                  "; none in the checks or the command arithmetic"))
+    print(summary)
+    if not args.only:
+        body = (
+            "Hand-written mutants (one deliberate bug each: `benchmarks/mutants.py` lists the "
+            "file, the old and the new snippet) applied one at a time to a copy of the tree; "
+            "the tests of that file (`TESTS` in the script) run against it; killed = they "
+            "fail. Goal: no survivor among the checks and the command arithmetic.\n\n"
+            + markdown_table(["id", "file", "area", "mutant", "outcome"], rows)
+            + f"\n\n{summary}."
+        )
+        write_section("mutants", "Mutation testing (make mutants)",
+                      "make mutants", body)
+    return 0 if not goal else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
