@@ -8,7 +8,8 @@ The goal (issue 17): no surviving mutant among the checks and the command arithm
 the test that kills it, or say here why it is equivalent (it cannot change any outcome).
 
 Files are named by key in ``FILES`` (one place to update when a module moves); tests by key
-in ``TESTS``.
+in ``TESTS``. The script refuses to run when an old snippet is no longer in its file exactly
+once (the table is stale: update the snippet).
 
 Run: ``.venv/bin/python benchmarks/mutants.py [--only ID ...] [--list] [--write]``
 """
@@ -35,7 +36,9 @@ SHARED = Path(os.environ.get("EPEC_SHARED", REPO.parent / "shared")).resolve()
 FILES = {
     "epec": "epec_ground/epec.py",
     "checks": "epec_ground/checks.py",
-    "pipeline": "epec_ground/pipeline.py",
+    "decide": "epec_ground/pipeline/decide.py",
+    "emit": "epec_ground/pipeline/emit.py",
+    "results": "epec_ground/pipeline/results.py",
     "review": "epec_ground/review.py",
     "cli_review": "epec_ground/cli/review.py",
     "uplink": "epec_ground/uplink.py",
@@ -50,7 +53,9 @@ TESTS = {
     "epec": ("tests/test_epec.py", ENFORCEMENT, "tests/cli/test_correct.py"),
     "checks": ("tests/test_checks.py", ENFORCEMENT, "tests/test_epec.py",
                "tests/cli/test_correct.py"),
-    "pipeline": (ENFORCEMENT, "tests/cli/test_correct.py", "tests/e2e/test_hardening.py"),
+    "decide": (ENFORCEMENT, "tests/cli/test_correct.py", "tests/e2e/test_hardening.py"),
+    "emit": (ENFORCEMENT, "tests/cli/test_correct.py", "tests/e2e/test_hardening.py"),
+    "results": (ENFORCEMENT, "tests/cli/test_correct.py", "tests/e2e/test_hardening.py"),
     "review": ("tests/cli/test_review.py", ENFORCEMENT),
     "cli_review": ("tests/cli/test_review.py", ENFORCEMENT),
     "uplink": ("tests/test_uplink.py", "tests/test_tampering.py", "tests/cli/test_review.py"),
@@ -147,34 +152,36 @@ MUTANTS = [
     M("C19", "checks", "checks", "vicinity compares with the same sol too",
       "before_sol=before_sol, exclude", "before_sol=before_sol + 1, exclude"),
     # --- the pipeline -------------------------------------------------------------------
-    M("P1", "pipeline", "checks", "epec-correct passes no history neighbours to vicinity",
-      "return check_vicinity(m.correction_m, neighbours, config.checks)",
-      "return check_vicinity(m.correction_m, [], config.checks)"),
-    M("P2", "pipeline", "checks", "vicinity never added to the observation",
-      "m = pr.measurement.with_checks(_vicinity(history, pr.measurement, config))",
-      "m = pr.measurement"),
-    M("P3", "pipeline", "checks", "uplink written from a rejected command",
-      "        if command is not None and command.accepted:\n            inputs",
-      "        if command is not None:\n            inputs"),
-    M("P4", "pipeline", "checks", "a rejected observation counts as fresh",
+    M("P1", "decide", "checks", "epec-correct passes no history neighbours to vicinity",
+      "m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, neighbours,",
+      "m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, [],"),
+    M("P2", "decide", "checks", "vicinity never added to the observation",
+      "    m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, neighbours,\n"
+      "                                                  config.checks))",
+      "    m = pr.measurement"),
+    M("P3", "emit", "checks", "uplink written from a rejected command",
+      "    if command is None or not command.accepted:\n        return None",
+      "    if command is None:\n        return None"),
+    M("P4", "decide", "checks", "a rejected observation counts as fresh",
       "fresh = [o for o in mine if o.accepted and o not in far]",
       "fresh = [o for o in mine if o not in far]"),
-    M("P5", "pipeline", "checks", "a pair imaged far from its target commands it",
-      "far = [o for o in mine if _imaged_from_m(o, target) > config.pairing.association_radius_m]",
-      "far = []"),
-    M("P6", "pipeline", "checks", "exit 0 with a rejected observation",
+    M("P5", "decide", "checks", "a pair imaged far from its target commands it",
+      "far = [o for o in mine if _imaged_from_m(o, target) > radius_m]", "far = []"),
+    M("P6", "results", "checks", "exit 0 with a rejected observation",
       "ok = (not self.problems and all(o.accepted for o in self.observations)",
       "ok = (not self.problems"),
-    M("P7", "pipeline", "command", "fresh command not seeded by the imaged joints",
+    M("P7", "decide", "command", "fresh command not seeded by the imaged joints",
       "correct(target, m.correction_m, arm, config, seed_joints=m.joints_rad,",
       "correct(target, m.correction_m, arm, config, seed_joints=None,"),
-    M("P8", "pipeline", "command", "fresh command without the pair's gravity",
+    M("P8", "decide", "command", "fresh command without the pair's gravity",
       "gravity=m.gravity, source=\"fresh\"", "gravity=None, source=\"fresh\""),
-    M("P9", "pipeline", "command", "the farthest observation commands the target",
+    M("P9", "decide", "command", "the farthest observation commands the target",
       "float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),\n"
-      "                -o.measurement.sclk_s))",
+      "            -o.measurement.sclk_s))",
       "-float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),\n"
-      "                -o.measurement.sclk_s))"),
+      "            -o.measurement.sclk_s))"),
+    M("P10", "decide", "checks", "vicinity neighbours from the same sol too",
+      "before_sol=pr.measurement.sol, exclude", "before_sol=pr.measurement.sol + 1, exclude"),
     # --- epec-review --------------------------------------------------------------------
     M("R1", "review", "checks", "command point tolerance x1e4",
       "error_m <= COMMAND_POINT_TOLERANCE_M", "error_m <= 1e4 * COMMAND_POINT_TOLERANCE_M"),
