@@ -236,6 +236,21 @@ MUTANTS = [
       "config.drift_threshold_m / (2.0 * sigma)", "config.drift_threshold_m / (4.0 * sigma)"),
 ]
 
+#: The survivors of the first run (2026-12-15, 49/59 killed) and the test written to kill
+#: each (all in tests/e2e/test_enforcement.py).
+FIRST_SURVIVORS = {
+    "E4": "test_the_command_stays_on_the_imaged_branch",
+    "E5": "test_the_command_carries_the_gravity_sag_of_its_pair",
+    "E7": "test_a_correction_from_history_is_held_to_the_magnitude_limit",
+    "C19": "tests/cli/test_correct.py (rerun byte-identical) added to the checks' tests",
+    "P6": "test_one_rejected_observation_makes_the_sol_exit_1",
+    "P8": "test_the_command_carries_the_gravity_sag_of_its_pair",
+    "P9": "test_the_nearest_observation_commands_its_target",
+    "R9": "test_review_enforces_the_recorded_checks",
+    "F1": "test_a_ring_on_the_border_of_the_search_window_is_refused",
+    "F2": "test_each_eyes_detection_metric_is_enforced (the detector's verdict)",
+}
+
 IGNORE = shutil.ignore_patterns(".venv", ".git", "__pycache__", ".pytest_cache", "demo-out",
                                 "epec-out", "*.egg-info", ".ruff_cache")
 
@@ -323,7 +338,9 @@ def main() -> int:
             "the tests of that file (`TESTS` in the script) run against it; killed = they "
             "fail. Goal: no survivor among the checks and the command arithmetic.\n\n"
             + markdown_table(["id", "file", "area", "mutant", "outcome"], rows)
-            + f"\n\n{summary}."
+            + f"\n\n{summary}.\n\nThe first run left {len(FIRST_SURVIVORS)} survivors; the "
+            "test that now kills each: "
+            + "; ".join(f"{k}: {v}" for k, v in FIRST_SURVIVORS.items()) + "."
         )
         write_section("mutants", "Mutation testing (make mutants)",
                       "make mutants", body)
