@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import json
 import os
 import sqlite3
 from collections.abc import Iterable
@@ -76,19 +75,18 @@ def _tables(conn: sqlite3.Connection) -> tuple[list[tuple[str, list[str]]],
     return by_sol, by_digest
 
 
-def _canonical(value) -> object:
-    if isinstance(value, float):
-        return ["f", value.hex()]
-    if isinstance(value, bytes):
-        return ["b", value.hex()]
-    return value
-
-
-def _row_text(columns: list[str], row: tuple) -> str:
-    """One row as hashed: its non-NULL columns by name (so a column a migration adds, NULL
-    in the rows already there, leaves their hash as it was)."""
-    return json.dumps(sorted([c, _canonical(v)] for c, v in zip(columns, row, strict=True)
-                             if v is not None))
+def _row_text_sql(columns: list[str]) -> str:
+    """An SQL expression giving one row as hashed, computed by SQLite: its non-NULL columns
+    as ``name=value;`` in column order (a column a migration adds, NULL in the rows already
+    there, leaves their hash as it was); a real as ``r`` and 17 significant digits (exact:
+    it reads back as the same double), a blob as ``b`` and hex, text and integers quoted."""
+    parts = []
+    for c in columns:
+        q = f'"{c}"'
+        parts.append(f"(CASE WHEN {q} IS NULL THEN '' WHEN typeof({q}) = 'real' THEN "
+                     f"'{c}=r' || printf('%!.17g', {q}) || ';' WHEN typeof({q}) = 'blob' "
+                     f"THEN '{c}=b' || hex({q}) || ';' ELSE '{c}=' || quote({q}) || ';' END)")
+    return " || ".join(parts)
 
 
 def rows_sha256(conn: sqlite3.Connection, vehicle: str, sol: int, tables=None) -> str:
@@ -99,11 +97,13 @@ def rows_sha256(conn: sqlite3.Connection, vehicle: str, sol: int, tables=None) -
     queries += [(name, columns, "WHERE digest IN (SELECT digest FROM uplinks WHERE vehicle = ?"
                  " AND sol = ?)") for name, columns in by_digest]
     for name, columns, where in queries:
-        quoted = ", ".join(f'"{c}"' for c in columns)
-        rows = sorted(_row_text(columns, row) for row in conn.execute(
-            f'SELECT {quoted} FROM "{name}" {where}', (vehicle, sol)))
+        rows = sorted(row[0] for row in conn.execute(
+            f'SELECT {_row_text_sql(columns)} FROM "{name}" {where}', (vehicle, sol)))
         if rows:
-            digest.update(json.dumps([name, rows]).encode("utf-8"))
+            digest.update(f"{name}\n{len(rows)}\n".encode())
+            for row in rows:                 # length-prefixed: no row can pose as two
+                data = row.encode("utf-8", "surrogatepass")
+                digest.update(f"{len(data)}:".encode() + data)
     return digest.hexdigest()
 
 
