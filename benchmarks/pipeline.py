@@ -203,6 +203,7 @@ def _render_pairs(rover, folder: Path, sol: int, pairs: int, targets: int = 20) 
     """A sol of ``pairs`` stereo pairs: ``targets`` designated targets (the hazcam view
     holds about 30 at 8 cm apart), each imaged ``pairs / targets`` times from stand-off
     poses jittered by up to 2 cm (every pair its own clock, product ids and images)."""
+    from epec_ground.errors import UnreachableError
     from epec_ground.sim.rover import STANDOFF_M
 
     downlink = folder / f"sol{sol:04d}"
@@ -212,9 +213,14 @@ def _render_pairs(rover, folder: Path, sol: int, pairs: int, targets: int = 20) 
     observations = []
     for index in range(pairs):
         target = sim_targets[index % len(sim_targets)]
-        standoff = (target.designated_position_m - STANDOFF_M * target.approach
-                    + rng.uniform(-0.02, 0.02, 3))
-        joints = rover.command_joints(standoff, target.approach)
+        nominal = target.designated_position_m - STANDOFF_M * target.approach
+        for jitter_m in (0.02, 0.01, 0.005, 0.0):         # the nominal stand-off is reachable
+            try:
+                joints = rover.command_joints(nominal + rng.uniform(-jitter_m, jitter_m, 3),
+                                              target.approach)
+                break
+            except UnreachableError:
+                continue
         observations.append(rover._image_pair(downlink, sol, index, joints, target.id, rng))
     by_target: dict[str, list[str]] = {}
     for o in observations:

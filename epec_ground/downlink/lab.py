@@ -34,7 +34,7 @@ from epec_ground.downlink.product import (
     validate_joints,
 )
 from epec_ground.errors import InputError
-from epec_ground.fileio import read_bounded
+from epec_ground.fileio import read_bounded, regular_file_stat
 from epec_ground.yamlio import MAX_YAML_BYTES, first_validation_problem, read_yaml_file
 
 #: A lab image file larger than this is refused unread (an uncompressed 16-bit TIFF at the
@@ -169,6 +169,9 @@ def read_lab(image_path: str | Path) -> Product:
         if side.parent.resolve() not in model_path.parents:
             raise InputError(f"camera_model path {model_source!r} leaves the downlink folder",
                              path=side)
+        # camera_models opens the file itself: its type is checked here first (a pipe
+        # named as the model would block the read).
+        regular_file_stat(model_path, what="camera model file")
         model_source = model_path
     try:
         model = load_model(model_source)

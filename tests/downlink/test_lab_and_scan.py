@@ -121,3 +121,14 @@ def test_a_decompression_bomb_is_refused_from_its_header(tmp_path, hazcam_model,
     path.write_bytes(bytes(data))
     with pytest.raises(InputError, match="pixel limit"):
         read_lab(path)
+
+
+def test_a_camera_model_file_that_is_a_pipe_is_refused_unread(tmp_path, hazcam_model):
+    """A sidecar naming a named pipe in the downlink folder as its camera model: refused
+    before camera_models opens it (the read would block forever; issue 13)."""
+    import os
+
+    os.mkfifo(tmp_path / "model.cahvore")
+    path, _ = _lab(tmp_path, hazcam_model, camera_model="model.cahvore")
+    with pytest.raises(InputError, match="camera model file is not a regular file"):
+        read_lab(path)
