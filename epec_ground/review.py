@@ -441,6 +441,12 @@ def approve(result: ReviewResult, reviewer: str, history: History,
     doc = result.document
     approved_utc = approved_utc or utc_now()
     previous = _valid_approval_bytes(approval_path_for(result.path))
+    if previous is not None:                    # only a newer valid approval replaces one
+        earlier = read_approval(approval_path_for(result.path))
+        if earlier.uplink_digest == doc.digest and earlier.approved_utc > approved_utc:
+            raise InputError(f"approval refused: {earlier.reviewer}'s approval of "
+                             f"{earlier.approved_utc} is newer than {approved_utc}",
+                             path=approval_path_for(result.path))
     approval_path = write_approval(result.path, doc, reviewer, approved_utc)
     try:
         # Approval never inserts an uplink: only one epec-correct recorded can pass review.

@@ -197,3 +197,18 @@ def test_an_uplink_rewritten_after_approval_shows_its_approval_stale(corrected, 
         result = review_uplink(uplink, history=history)
     assert any("STALE" in note for note in result.notes), result.notes
     assert not result.passed
+
+
+def test_an_approval_is_only_replaced_by_a_newer_one(corrected, tmp_path):
+    paths, history_path = corrected
+    uplink = tmp_path / paths["T1"].name
+    uplink.write_bytes(paths["T1"].read_bytes())
+    with History.open(copy_history(history_path, tmp_path / "history.sqlite")) as history:
+        result = review_uplink(uplink, history=history)
+        approve(result, "A. First", history, approved_utc="2026-12-12T12:00:00Z")
+        first = approval_path_for(uplink).read_bytes()
+        with pytest.raises(InputError, match="is newer than"):
+            approve(result, "B. Older", history, approved_utc="2026-12-12T11:00:00Z")
+        assert approval_path_for(uplink).read_bytes() == first
+        approve(result, "C. Newer", history, approved_utc="2026-12-12T13:00:00Z")
+    assert approval_path_for(uplink).read_bytes() != first
