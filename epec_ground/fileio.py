@@ -217,7 +217,8 @@ def _fsync_directory(folder: Path) -> None:
         os.close(fd)
 
 
-def _process_alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs on this host (True when it cannot be told)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -236,7 +237,7 @@ def _remove_stale_temporaries(path: Path) -> None:
     for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
         pid_text = stale.name[len(path.name) + 2:].split(".", 1)[0]
         if pid_text.isdigit() and (int(pid_text) == os.getpid()
-                                   or _process_alive(int(pid_text))):
+                                   or process_alive(int(pid_text))):
             continue
         try:
             stale.unlink()

@@ -164,6 +164,7 @@ def _migration_3_hash_chain(conn: sqlite3.Connection, spatial_index: str) -> Non
 
     conn.execute("ALTER TABLE uplinks ADD COLUMN state TEXT NOT NULL DEFAULT 'written' "
                  "CHECK (state IN ('pending', 'written'))")
+    conn.execute("ALTER TABLE uplinks ADD COLUMN writer TEXT")    # host:pid while pending
     # A sol's rows are read by (vehicle, sol) to hash them; uplinks had no such index.
     conn.execute("CREATE INDEX uplinks_by_sol ON uplinks (vehicle, sol)")
     chain.adopt_existing(conn, now_utc())

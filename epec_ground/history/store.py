@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import socket
 import sqlite3
 import time
 import urllib.parse
@@ -297,8 +298,9 @@ class History:
             if self.spatial_index == "rtree":
                 self._update_rtree(obs_rows)
             conn.executemany(_UPLINK_UPSERT, uplink_rows)
-            conn.executemany("UPDATE uplinks SET state = ? WHERE digest = ?",
-                             [("pending" if pending else "written", row["digest"])
+            writer = f"{socket.gethostname()}:{os.getpid()}" if pending else None
+            conn.executemany("UPDATE uplinks SET state = ?, writer = ? WHERE digest = ?",
+                             [("pending" if pending else "written", writer, row["digest"])
                               for row in uplink_rows])
             conn.executemany(_VERIFICATION_UPSERT, verification_rows)
             chain.append(conn, vehicle, int(sol), self.key, now_utc())
@@ -383,8 +385,8 @@ class History:
         conn = self._conn
         conn.execute("BEGIN IMMEDIATE")
         try:
-            conn.executemany("UPDATE uplinks SET state = 'written' WHERE digest = ?",
-                             [(d,) for d in digests])
+            conn.executemany("UPDATE uplinks SET state = 'written', writer = NULL "
+                             "WHERE digest = ?", [(d,) for d in digests])
             chain.append(conn, vehicle, int(sol), self.key, now_utc())
             conn.execute("COMMIT")
         except BaseException:
@@ -395,31 +397,42 @@ class History:
     def reconcile_pending(self, vehicle: str | None = None) -> dict[str, str]:
         """Settle the uplinks an interrupted run left 'pending' (a full disk, a read-only
         ``uplink/``, a kill between the transaction and the files): 'written' when the file
-        is on disk with that digest, else the row is removed (the command was never
-        issued). Returns ``{digest: "written" | "removed"}``."""
+        is on disk with that digest; removed (the command was never issued) when not and
+        the run that recorded it no longer runs on this host; left pending while that run
+        may still be writing it (another process, another host). Returns ``{digest:
+        "written" | "removed"}`` for the rows settled."""
         from epec_ground.errors import EpecError
+        from epec_ground.fileio import process_alive
         from epec_ground.uplink import read_uplink
 
         where, params = ("WHERE state = 'pending'", []) if vehicle is None else (
             "WHERE state = 'pending' AND vehicle = ?", [vehicle])
-        pending = self._conn.execute(f"SELECT digest, vehicle, sol, path FROM uplinks {where}",
-                                     params).fetchall()
-        if not pending:
-            return {}
+        rows = self._conn.execute(
+            f"SELECT digest, vehicle, sol, path, writer FROM uplinks {where}", params).fetchall()
         outcome: dict[str, str] = {}
-        for digest, _vehicle, _sol, path in pending:
+        pending = []
+        for digest, row_vehicle, sol, path, writer in rows:
             try:
                 whole = read_uplink(os.fsdecode(path.encode("utf-8"))).digest == digest
             except EpecError:
                 whole = False
-            outcome[digest] = "written" if whole else "removed"
+            host, _, pid = (writer or "").rpartition(":")
+            # This process's own pending rows are from an earlier sol that failed (a sol's
+            # emit marks its rows written before it returns).
+            gone = host == socket.gethostname() and pid.isdigit() and (
+                int(pid) == os.getpid() or not process_alive(int(pid)))
+            if whole or gone:
+                outcome[digest] = "written" if whole else "removed"
+                pending.append((digest, row_vehicle, sol, path))
+        if not pending:
+            return {}
         conn = self._conn
         conn.execute("BEGIN IMMEDIATE")
         try:
             for digest, _vehicle, _sol, _path in pending:
                 if outcome[digest] == "written":
-                    conn.execute("UPDATE uplinks SET state = 'written' WHERE digest = ? AND "
-                                 "state = 'pending'", (digest,))
+                    conn.execute("UPDATE uplinks SET state = 'written', writer = NULL WHERE "
+                                 "digest = ? AND state = 'pending'", (digest,))
                 else:
                     conn.execute("DELETE FROM uplinks WHERE digest = ? AND state = 'pending'",
                                  (digest,))

@@ -488,3 +488,30 @@ def test_uplinks_not_written_are_pending_then_reconciled(mission, tmp_path, monk
     assert (102, "T1") not in states and set(states.values()) == {"written"}, states
     with History.open(history, read_only=True) as h:
         assert h.verify_chain()[0] == []
+
+
+def test_a_pending_uplink_of_a_running_process_is_left_alone(tmp_path):
+    """Two runs on one history: the second's reconciliation never removes the first's
+    pending uplink while the first still runs (it is writing the file); once that process is
+    gone, the row is removed."""
+    import socket
+
+    from tests.test_history import make_uplink
+
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        with History.open(tmp_path / "h.sqlite") as history:
+            history.record_sol("MER1", 5, [], [make_uplink(5)], pending=True)
+            history._conn.execute("UPDATE uplinks SET writer = ?",
+                                  (f"{socket.gethostname()}:{sleeper.pid}",))
+            assert history.reconcile_pending() == {}
+            assert _uplink_states(tmp_path / "h.sqlite") == {(5, "T1"): "pending"}
+            sleeper.kill()
+            sleeper.wait()
+            assert list(history.reconcile_pending().values()) == ["removed"]
+            assert _uplink_states(tmp_path / "h.sqlite") == {}
+            assert history.verify_chain()[0] == []
+    finally:
+        if sleeper.poll() is None:
+            sleeper.kill()
+            sleeper.wait()
