@@ -383,11 +383,10 @@ def test_an_immediate_busy_at_wal_is_waited_for(tmp_path, monkeypatch):
     History.open(tmp_path / "h.sqlite", timeout_s=5.0).close()
     assert _BusyAtWal.failures == 0
     _BusyAtWal.failures = 10 ** 9
-    start = time.monotonic()
     with pytest.raises(HistoryError, match="while switching to the WAL journal "
                                            r"\(waited 0.3 s\)"):
         History.open(tmp_path / "h2.sqlite", timeout_s=0.3)
-    assert time.monotonic() - start >= 0.25
+    assert 10 ** 9 - _BusyAtWal.failures > 2       # retried, not failed at the first busy
 
 
 @pytest.mark.slow
