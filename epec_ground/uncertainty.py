@@ -1,0 +1,475 @@
+"""Uncertainty of a command: how far from the target the instrument will probably land.
+
+Pure maths on arrays and models (no files). Three sources, each a 3x3 covariance in the
+rover frame (metres squared), summed into ``placement_cov_m2`` (SPEC §4):
+
+detection (paper §3.2-§3.3, eq. 4)
+    Both eyes' ring-centre covariances (``Detection.cov_px2``) go through ``unproject``'s
+    Jacobians (d origin / d pixel, d direction / d pixel) and the exact Jacobian of the
+    closest-point triangulation (:func:`triangulation_jacobian`) into the covariance of the
+    vision position. The correction is ``kinematic - vision``, so the placement inherits it
+    unchanged. The ray gap is evidence about the pixel covariances: see
+    :func:`gap_inflation`.
+
+locality (paper §4.2.3, Figure 9)
+    With hardware parameters ``delta`` (the error model's arm and camera parameters, prior
+    or fitted covariance), the true final position misses the true target by, to first
+    order (derivation in :func:`locality_sensitivity`),
+
+        e = [e_arm(q_cmd) - e_arm(q_img)] + [e_tri(designated) - e_tri(vision)]
+
+    ``e_arm(q)`` the hardware-minus-model tool position at joints ``q`` (with gravity sag),
+    ``e_tri(p)`` the error of triangulating point ``p`` with the model cameras from the
+    hardware's pixels. EPEC cancels what is common to the imaging and the command pose; the
+    difference of the two Jacobians is what the move itself brings in. A command from the
+    calibration alone (no fresh image) keeps the whole ``e_arm(q_cmd) + e_tri(designated)``.
+
+calibration
+    When a calibration is used, its fitted parameter covariance replaces the prior: the same
+    propagation is then reported as the ``calibration`` term (and ``locality`` is zero: the
+    models no longer carry the prior's error, only the fit's).
+
+The 95 % radius (:func:`radial_quantile`) is the exact radial quantile of the 3-D Gaussian:
+the radius ``r`` with ``P(|x| <= r) = 0.95`` for ``x ~ N(0, cov)`` (:func:`radial_cdf`), not
+the chi-square-3 ellipsoid's largest semi-axis (which over-states an elongated covariance by
+up to 1.4x: 2.80 sigma against 1.96 sigma for a one-axis error).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize, stats
+
+from camera_models import triangulate
+from epec_ground.errors import EpecError
+
+#: Probability of the stated placement radius.
+PLACEMENT_PROBABILITY = 0.95
+#: Names of the terms, in the order the uplink lists them.
+TERMS = ("detection", "locality", "calibration")
+#: The ray gap inflates the detection covariance when it exceeds this quantile of what the
+#: stated covariances predict (chi-square with 1 degree of freedom at 95 %).
+GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 1))
+
+
+class UncertaintyError(EpecError):
+    """The uncertainty of a command cannot be computed (missing or non-finite inputs)."""
+
+
+def _as_cov2(cov_px2, sigma_px=None) -> np.ndarray:
+    if cov_px2 is None and sigma_px is not None:
+        cov_px2 = np.diag(np.asarray(sigma_px, dtype=float).reshape(2) ** 2)
+    if cov_px2 is None:
+        raise UncertaintyError("detection has no pixel covariance (cov_px2 / sigma_px)")
+    cov = np.asarray(cov_px2, dtype=float).reshape(2, 2)
+    if not np.all(np.isfinite(cov)):
+        raise UncertaintyError("detection pixel covariance is not finite")
+    return 0.5 * (cov + cov.T)
+
+
+def detection_cov_px2(det) -> np.ndarray:
+    """The (2, 2) pixel covariance of a ``Detection``'s centre (``cov_px2``, else
+    ``diag(sigma_px**2)``); raises :class:`UncertaintyError` when it has neither."""
+    return _as_cov2(getattr(det, "cov_px2", None), getattr(det, "sigma_px", None))
+
+
+# ---------------------------------------------------------------------------------------------
+# Triangulation (paper eq. 4) and its Jacobian
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Triangulation:
+    """Closest-point triangulation of two rays with its derivatives.
+
+    ``d_point`` (N, 3, 12) and ``d_gap`` (N, 12) are with respect to the stacked ray
+    parameters ``[origin_a, dir_a, origin_b, dir_b]``; ``gap_signed_m`` is the gap along the
+    common normal ``n = dir_a x dir_b / |.|`` (its absolute value is the ray gap).
+    """
+
+    point_m: np.ndarray
+    gap_signed_m: np.ndarray
+    d_point: np.ndarray
+    d_gap: np.ndarray
+
+
+def triangulation_jacobian(origin_a, dir_a, origin_b, dir_b) -> Triangulation:
+    """The triangulated point (eq. 4, :func:`camera_models.triangulate`) and its exact
+    Jacobian, vectorized over (N,) ray pairs.
+
+    The distances ``d_a``, ``d_b`` along the rays solve the normal equations
+    ``F = [r_a . g, r_b . g] = 0`` with ``g = o_a - o_b + d_a r_a - d_b r_b`` (the gap
+    vector). By the implicit function theorem ``dd/dx = -M^-1 dF/dx`` with
+    ``M = dF/dd = [[r_a.r_a, -r_a.r_b], [r_a.r_b, -r_b.r_b]]``; the point is
+    ``(o_a + d_a r_a + o_b + d_b r_b) / 2`` and the signed gap ``n . g``, whose derivative
+    is ``n . dg`` (``dn`` is normal to ``n``, and ``g`` is parallel to it). The distances
+    come back from the triangulated midpoint: ``d_a = r_a . (p - o_a) / r_a . r_a``.
+    """
+    o_a, r_a, o_b, r_b = (np.atleast_2d(np.asarray(x, dtype=float))
+                          for x in (origin_a, dir_a, origin_b, dir_b))
+    o_a, r_a, o_b, r_b = np.broadcast_arrays(o_a, r_a, o_b, r_b)
+    point, _gap, valid = triangulate(o_a, r_a, o_b, r_b, return_valid=True)
+    if not np.all(valid):
+        raise UncertaintyError("rays do not intersect in front of both cameras")
+    dot = lambda x, y: np.einsum("ni,ni->n", x, y)  # noqa: E731
+    aa, ab, bb = dot(r_a, r_a), dot(r_a, r_b), dot(r_b, r_b)
+    d_a = dot(r_a, point - o_a) / aa
+    d_b = dot(r_b, point - o_b) / bb
+    g = o_a - o_b + d_a[:, None] * r_a - d_b[:, None] * r_b
+    n = len(d_a)
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    # dF/dx, x = [o_a, r_a, o_b, r_b]: (N, 2, 12)
+    d_f = np.zeros((n, 2, 12))
+    d_f[:, 0, 0:3], d_f[:, 1, 0:3] = r_a, r_b
+    d_f[:, 0, 6:9], d_f[:, 1, 6:9] = -r_a, -r_b
+    d_f[:, 0, 3:6] = g + d_a[:, None] * r_a
+    d_f[:, 1, 3:6] = d_a[:, None] * r_b
+    d_f[:, 0, 9:12] = -d_b[:, None] * r_a
+    d_f[:, 1, 9:12] = g - d_b[:, None] * r_b
+    m = np.stack([np.stack([aa, -ab], -1), np.stack([ab, -bb], -1)], -2)
+    d_dist = -np.linalg.solve(m, d_f)                      # (N, 2, 12)
+    # d(closest_a), d(closest_b): (N, 3, 12)
+    d_pa = np.zeros((n, 3, 12))
+    d_pa[:, :, 0:3] = eye
+    d_pa[:, :, 3:6] = d_a[:, None, None] * eye
+    d_pa += r_a[:, :, None] * d_dist[:, None, 0, :]
+    d_pb = np.zeros((n, 3, 12))
+    d_pb[:, :, 6:9] = eye
+    d_pb[:, :, 9:12] = d_b[:, None, None] * eye
+    d_pb += r_b[:, :, None] * d_dist[:, None, 1, :]
+    normal = np.cross(r_a, r_b)
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    return Triangulation(point_m=point, gap_signed_m=dot(normal, g),
+                         d_point=0.5 * (d_pa + d_pb),
+                         d_gap=np.einsum("ni,nij->nj", normal, d_pa - d_pb))
+
+
+# ---------------------------------------------------------------------------------------------
+# Detection -> vision position
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VisionUncertainty:
+    """Covariance of a vision position from the two eyes' pixel covariances.
+
+    ``cov_px_m2`` is the pixel covariances propagated (eq. 4 linearized); ``cov_m2`` the same
+    times ``inflation`` (>= 1, :func:`gap_inflation`). ``gap_sigma_m`` is the 1-sigma of the
+    signed ray gap the pixel covariances predict.
+    """
+
+    point_m: np.ndarray
+    cov_px_m2: np.ndarray
+    cov_m2: np.ndarray
+    gap_signed_m: float
+    gap_sigma_m: float
+    inflation: float
+
+
+def gap_inflation(gap_signed_m: float, gap_var_detection_m2: float,
+                  gap_var_model_m2: float = 0.0, limit: float = GAP_CHI2_LIMIT) -> float:
+    """Factor (>= 1) on the detection covariance that the observed ray gap calls for.
+
+    Rule: the signed gap ``s`` is predicted with variance ``v_det + v_model`` (the pixel
+    covariances through the gap's Jacobian, plus the camera-parameter prior through the
+    gap's sensitivity — a systematic epipolar error is not a detection problem). When
+    ``s^2`` exceeds ``limit`` (chi-square-1 at 95 %) times that, the excess ``s^2 - v_model``
+    is laid on the detections: the factor is the smallest ``k`` with
+    ``s^2 <= limit (k v_det + v_model)``, i.e. the inflated covariance makes the observed gap
+    no more surprising than a 95 % event. Below the limit the factor is 1.
+    """
+    s2 = float(gap_signed_m) ** 2
+    if not gap_var_detection_m2 > 0:
+        return 1.0
+    k = (s2 / limit - gap_var_model_m2) / gap_var_detection_m2
+    return float(max(1.0, k))
+
+
+def vision_covariance(left_model, right_model, left_px, right_px, left_cov_px2, right_cov_px2,
+                      *, gap_var_model_m2: float = 0.0) -> VisionUncertainty:
+    """Covariance (3, 3) of the vision position triangulated from two detected centres.
+
+    ``Sigma = J_l C_l J_l^T + J_r C_r J_r^T`` with ``J = d point / d ray . d ray / d pixel``
+    (``unproject(..., jacobian=True)`` and :func:`triangulation_jacobian`); the two eyes'
+    detections are independent. ``gap_var_model_m2`` is the part of the signed ray gap's
+    variance the camera models' own uncertainty explains (see :func:`gap_inflation`).
+    """
+    cov_l, cov_r = _as_cov2(left_cov_px2), _as_cov2(right_cov_px2)
+    o_l, d_l, do_l, dd_l = left_model.unproject(np.reshape(left_px, (1, 2)), jacobian=True)
+    o_r, d_r, do_r, dd_r = right_model.unproject(np.reshape(right_px, (1, 2)), jacobian=True)
+    tri = triangulation_jacobian(o_l, d_l, o_r, d_r)
+    ray_l = np.concatenate([do_l[0], dd_l[0]], axis=0)     # (6, 2)
+    ray_r = np.concatenate([do_r[0], dd_r[0]], axis=0)
+    j_l = tri.d_point[0][:, 0:6] @ ray_l                    # (3, 2)
+    j_r = tri.d_point[0][:, 6:12] @ ray_r
+    g_l = tri.d_gap[0][0:6] @ ray_l                         # (2,)
+    g_r = tri.d_gap[0][6:12] @ ray_r
+    cov = j_l @ cov_l @ j_l.T + j_r @ cov_r @ j_r.T
+    if not np.all(np.isfinite(cov)):
+        raise UncertaintyError("vision covariance is not finite (ray without a Jacobian)")
+    gap_var = float(g_l @ cov_l @ g_l + g_r @ cov_r @ g_r)
+    gap = float(tri.gap_signed_m[0])
+    k = gap_inflation(gap, gap_var, gap_var_model_m2)
+    return VisionUncertainty(point_m=tri.point_m[0], cov_px_m2=_sym(cov), cov_m2=_sym(k * cov),
+                             gap_signed_m=gap, gap_sigma_m=float(np.sqrt(gap_var)),
+                             inflation=k)
+
+
+def _sym(a: np.ndarray) -> np.ndarray:
+    return 0.5 * (a + a.T)
+
+
+# ---------------------------------------------------------------------------------------------
+# Locality: the error model's Jacobians at the imaging and the command pose
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LocalitySensitivity:
+    """``d e / d delta`` (3, P) of the final placement error and ``d s / d delta`` (P,) of
+    the signed ray gap at the imaging pose, for the error model's P parameters."""
+
+    d_error: np.ndarray
+    d_gap: np.ndarray
+
+
+def _triangulated(left, right, ground_left, ground_right, point_m):
+    """Point and signed gap that the ``ground`` cameras triangulate from the pixels where
+    ``left``/``right`` see ``point_m``."""
+    px_l, _ = left.project(np.reshape(point_m, (1, 3)))
+    px_r, _ = right.project(np.reshape(point_m, (1, 3)))
+    o_l, d_l = ground_left.unproject(px_l)
+    o_r, d_r = ground_right.unproject(px_r)
+    tri = triangulation_jacobian(o_l, d_l, o_r, d_r)
+    return tri.point_m[0], float(tri.gap_signed_m[0])
+
+
+def placement_error_function(error_model, delta0, *, tool: str, gravity, designated_m,
+                             joints_cmd_rad, joints_img_rad=None, vision_m=None):
+    """The exact final placement error of an EPEC command as a function of the hardware
+    parameters: ``f(delta) -> (e (3,), signed ray gap at the imaging pose)``.
+
+    Ground models ``error_model.apply(delta0)``, hardware ``error_model.apply(delta)``. With
+    ``e_arm(q) = forward_hw(q) - forward_ground(q)`` (both sagged under ``gravity``) and
+    ``e_tri(p) = tri_ground(project_hw(p)) - p``, an EPEC command lands at
+
+        designated + (kinematic - vision) + e_arm(q_cmd)
+        = target + e_tri(target) - e_arm(q_img) - e_tri(p_img) - noise + e_arm(q_cmd),
+
+    so ``e = e_arm(q_cmd) - e_arm(q_img) + e_tri(designated) - e_tri(vision)`` (the
+    ``noise`` is the detection term). Without ``joints_img_rad`` (a command from the
+    calibration alone) the imaging terms are absent.
+    """
+    arm0, left0, right0 = error_model.apply(np.asarray(delta0, dtype=float))
+    fresh = joints_img_rad is not None
+    q_cmd = np.asarray(joints_cmd_rad, dtype=float)
+    q_img = np.asarray(joints_img_rad, dtype=float) if fresh else None
+    designated = np.asarray(designated_m, dtype=float).reshape(3)
+    vision = np.asarray(vision_m, dtype=float).reshape(3) if fresh else None
+
+    def pos(arm, q):
+        return np.asarray(arm.forward(q, tool=tool, gravity=gravity).position, dtype=float)
+
+    base_cmd = pos(arm0, q_cmd)
+    base_img = pos(arm0, q_img) if fresh else None
+
+    def error(delta):
+        arm, left, right = error_model.apply(np.asarray(delta, dtype=float))
+        e = pos(arm, q_cmd) - base_cmd
+        e = e + _triangulated(left, right, left0, right0, designated)[0] - designated
+        gap = 0.0
+        if fresh:
+            point, gap = _triangulated(left, right, left0, right0, vision)
+            e = e - (pos(arm, q_img) - base_img) - (point - vision)
+        return e, gap
+
+    return error
+
+
+def locality_sensitivity(error_model, delta0, step, **pose) -> LocalitySensitivity:
+    """Jacobian of :func:`placement_error_function` at ``delta0`` (central differences with
+    ``step`` (P,) per parameter, one prior sigma: the secant over the likely range); the
+    keyword arguments are those of :func:`placement_error_function`."""
+    delta0 = np.asarray(delta0, dtype=float)
+    step = np.asarray(step, dtype=float)
+    error = placement_error_function(error_model, delta0, **pose)
+    n = len(delta0)
+    d_err, d_gap = np.zeros((3, n)), np.zeros(n)
+    for i in range(n):
+        if not step[i] > 0:
+            continue
+        dx = np.zeros(n)
+        dx[i] = step[i]
+        e_plus, g_plus = error(delta0 + dx)
+        e_minus, g_minus = error(delta0 - dx)
+        d_err[:, i] = (e_plus - e_minus) / (2 * step[i])
+        d_gap[i] = (g_plus - g_minus) / (2 * step[i])
+    return LocalitySensitivity(d_error=d_err, d_gap=d_gap)
+
+
+def parameter_covariance(error_model, calibration_cov=None) -> np.ndarray:
+    """The (P, P) parameter covariance: the calibration's fitted one, else the error model's
+    prior ``diag(prior_sigma**2)``."""
+    if calibration_cov is not None:
+        cov = np.asarray(calibration_cov, dtype=float)
+        if cov.shape != (len(error_model.names),) * 2:
+            raise UncertaintyError(f"calibration covariance is {cov.shape}, the error model "
+                                   f"has {len(error_model.names)} parameters")
+        return _sym(cov)
+    return np.diag(np.asarray(error_model.prior_sigma, dtype=float) ** 2)
+
+
+# ---------------------------------------------------------------------------------------------
+# The 95 % radius
+# ---------------------------------------------------------------------------------------------
+
+
+def _sphere_nodes(order: int = 48):
+    """Gauss-Legendre nodes over one octant of the unit sphere: directions (K, 3) squared
+    and weights (K,) summing to 1 (the integrands below are even in every axis)."""
+    t, w = np.polynomial.legendre.leggauss(order)
+    theta = 0.25 * np.pi * (t + 1.0)          # polar angle in [0, pi/2]
+    phi = 0.25 * np.pi * (t + 1.0)            # azimuth in [0, pi/2]
+    th, ph = np.meshgrid(theta, phi, indexing="ij")
+    weight = np.outer(w, w) * np.sin(th)
+    u2 = np.stack([(np.sin(th) * np.cos(ph)) ** 2, (np.sin(th) * np.sin(ph)) ** 2,
+                   np.cos(th) ** 2], axis=-1).reshape(-1, 3)
+    weight = weight.reshape(-1)
+    return u2, weight / weight.sum()
+
+
+_NODES = _sphere_nodes()
+
+
+def radial_cdf(cov_m2, radius_m) -> np.ndarray | float:
+    """``P(|x| <= radius)`` for ``x ~ N(0, cov)``, exactly (to quadrature precision).
+
+    With ``x = Q diag(sqrt(lambda)) z`` and ``z = t u`` (``t ~ chi_3``, ``u`` uniform on the
+    sphere, independent), ``|x| <= r`` iff ``t <= r / sqrt(sum lambda_j u_j^2)``: the
+    probability is the chi-3 CDF averaged over directions, a smooth integral over one
+    octant (Gauss-Legendre, 48 x 48 nodes).
+    """
+    lam = np.clip(np.linalg.eigvalsh(_sym(np.asarray(cov_m2, dtype=float))), 0.0, None)
+    radius = np.asarray(radius_m, dtype=float)
+    scale = np.sqrt(_NODES[0] @ lam)                       # (K,)
+    with np.errstate(divide="ignore"):
+        t = radius[..., None] / scale
+    cdf = stats.chi.cdf(np.where(np.isfinite(t), t, np.inf), 3) @ _NODES[1]
+    return float(cdf) if cdf.ndim == 0 else cdf
+
+
+def radial_quantile(cov_m2, probability: float = PLACEMENT_PROBABILITY) -> float:
+    """The radius that holds ``x ~ N(0, cov)`` with ``probability`` (the exact radial
+    quantile, :func:`radial_cdf`); bracketed by the chi-square-3 quantile scaled by the
+    smallest and the largest eigenvalue."""
+    cov = _sym(np.asarray(cov_m2, dtype=float))
+    if not np.all(np.isfinite(cov)):
+        raise UncertaintyError("placement covariance is not finite")
+    lam = np.clip(np.linalg.eigvalsh(cov), 0.0, None)
+    if lam.max(initial=0.0) <= 0:
+        return 0.0
+    q_hi = np.sqrt(lam.max() * stats.chi2.ppf(probability, 3))
+    q_lo = np.sqrt(lam.max() * stats.chi2.ppf(probability, 1))   # one axis alone
+    def excess(r):
+        return radial_cdf(cov, r) - probability
+
+    if excess(q_lo) >= 0:           # one axis holds it all (to quadrature precision)
+        return float(q_lo)
+    if excess(q_hi) <= 0:           # isotropic
+        return float(q_hi)
+    return float(optimize.brentq(excess, q_lo, q_hi, xtol=1e-12 * q_hi, rtol=1e-10))
+
+
+# ---------------------------------------------------------------------------------------------
+# The command
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlacementUncertainty:
+    """Uncertainty of the true final position of the instrument (SPEC §4 ``uncertainty``)."""
+
+    cov_m2: np.ndarray
+    p95_m: float
+    terms_cov_m2: Mapping[str, np.ndarray]
+    terms_p95_m: Mapping[str, float]
+    detection_inflation: float = 1.0
+    extra: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def largest_term(self) -> str:
+        return max(TERMS, key=lambda t: self.terms_p95_m[t])
+
+    def to_dict(self) -> dict:
+        """The uplink's ``uncertainty`` block (SPEC §4 keys)."""
+        return {
+            "placement_cov_m2": [[float(v) for v in row] for row in self.cov_m2],
+            "placement_p95_m": float(self.p95_m),
+            "terms_p95_m": {t: float(self.terms_p95_m[t]) for t in TERMS},
+        }
+
+
+def combine(terms_cov_m2: Mapping[str, np.ndarray], *, detection_inflation: float = 1.0,
+            probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
+    """Sum independent terms (missing ones are zero) and state the 95 % radii."""
+    covs = {t: _sym(np.asarray(terms_cov_m2.get(t, np.zeros((3, 3))), dtype=float))
+            for t in TERMS}
+    total = sum(covs.values())
+    return PlacementUncertainty(
+        cov_m2=total, p95_m=radial_quantile(total, probability),
+        terms_cov_m2=covs, terms_p95_m={t: radial_quantile(c, probability)
+                                        for t, c in covs.items()},
+        detection_inflation=float(detection_inflation))
+
+
+def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, right_px=None,
+                          left_cov_px2=None, right_cov_px2=None, error_model=None,
+                          calibration_cov=None, calibration_delta=None, tool: str = "MB",
+                          gravity=None, designated_m=None, joints_cmd_rad=None,
+                          joints_img_rad=None,
+                          probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
+    """The uncertainty of one command (module docstring).
+
+    Fresh commands give the pixels and covariances of both eyes and ``joints_img_rad``;
+    a command from the calibration alone gives neither (detection term zero). Without an
+    ``error_model`` the locality term cannot be computed and is zero — callers that have one
+    must pass it. ``calibration_cov`` / ``calibration_delta``: the fitted covariance and
+    deltas of the calibration in use (its models are ``error_model.apply(delta)``).
+    """
+    terms: dict[str, np.ndarray] = {}
+    fresh = joints_img_rad is not None
+    sens = None
+    if error_model is not None:
+        cov_delta = parameter_covariance(error_model, calibration_cov)
+        delta0 = (np.zeros(len(error_model.names)) if calibration_delta is None
+                  else np.asarray(calibration_delta, dtype=float))
+        vision0 = None
+        if fresh:
+            _, _, vision0 = _vision_point(left_model, right_model, left_px, right_px)
+        sens = locality_sensitivity(
+            error_model, delta0, np.sqrt(np.clip(np.diag(cov_delta), 0, None)), tool=tool,
+            gravity=gravity, designated_m=designated_m, joints_cmd_rad=joints_cmd_rad,
+            joints_img_rad=joints_img_rad, vision_m=vision0)
+        term = "calibration" if calibration_cov is not None else "locality"
+        terms[term] = sens.d_error @ cov_delta @ sens.d_error.T
+        gap_var_model = float(sens.d_gap @ cov_delta @ sens.d_gap)
+    else:
+        gap_var_model = 0.0
+    inflation = 1.0
+    if fresh:
+        vis = vision_covariance(left_model, right_model, left_px, right_px, left_cov_px2,
+                                right_cov_px2, gap_var_model_m2=gap_var_model)
+        terms["detection"] = vis.cov_m2
+        inflation = vis.inflation
+    return combine(terms, detection_inflation=inflation, probability=probability)
+
+
+def _vision_point(left_model, right_model, left_px, right_px):
+    o_l, d_l = left_model.unproject(np.reshape(left_px, (1, 2)))
+    o_r, d_r = right_model.unproject(np.reshape(right_px, (1, 2)))
+    tri = triangulation_jacobian(o_l, d_l, o_r, d_r)
+    return o_l, o_r, tri.point_m[0]
+

@@ -1,0 +1,217 @@
+"""Covariance propagation of epec_ground.uncertainty against Monte Carlo runs of the same
+maths, and the rules around it (ray-gap inflation, the 95 % radius, the terms)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from camera_models import triangulate
+from epec_ground.sim.error_model import TableIIErrorModel
+from epec_ground.sim.perturb import hazcam_pair
+from epec_ground.sim.rover import STANDOFF_M, SyntheticRover
+from epec_ground.uncertainty import (
+    GAP_CHI2_LIMIT,
+    UncertaintyError,
+    detection_cov_px2,
+    gap_inflation,
+    locality_sensitivity,
+    parameter_covariance,
+    placement_error_function,
+    placement_uncertainty,
+    radial_cdf,
+    radial_quantile,
+    triangulation_jacobian,
+    vision_covariance,
+)
+
+
+def _rel_cov_error(estimate: np.ndarray, reference: np.ndarray) -> float:
+    """Largest relative error of the standard deviation along the reference's principal
+    axes and of the off-axis correlation (Frobenius of the whitened difference)."""
+    lam, vec = np.linalg.eigh(reference)
+    white = vec / np.sqrt(lam)
+    diff = white.T @ estimate @ white - np.eye(len(lam))
+    return float(np.abs(diff).max())
+
+
+@pytest.fixture(scope="module")
+def cameras():
+    pair = hazcam_pair()
+    return pair.left, pair.right
+
+
+@pytest.fixture(scope="module")
+def rover():
+    return SyntheticRover("MER1", "combined1", seed=3)
+
+
+def test_triangulation_jacobian_matches_finite_differences(cameras):
+    left, right = cameras
+    point = np.array([0.95, -0.03, 0.12])
+    o_l, d_l = left.unproject(left.project(point)[0])
+    o_r, d_r = right.unproject(right.project(point + [0, 0, 1e-4])[0])  # rays that miss
+    x0 = np.concatenate([o_l, d_l, o_r, d_r])
+    tri = triangulation_jacobian(o_l, d_l, o_r, d_r)
+    assert abs(tri.gap_signed_m[0]) > 1e-6
+    h = 1e-7
+    for i in range(12):
+        plus, minus = x0.copy(), x0.copy()
+        plus[i] += h
+        minus[i] -= h
+        tp = triangulation_jacobian(*np.split(plus, 4))
+        tm = triangulation_jacobian(*np.split(minus, 4))
+        np.testing.assert_allclose((tp.point_m[0] - tm.point_m[0]) / (2 * h),
+                                   tri.d_point[0][:, i], atol=1e-6)
+        assert (tp.gap_signed_m[0] - tm.gap_signed_m[0]) / (2 * h) == pytest.approx(
+            tri.d_gap[0][i], abs=1e-6)
+    point_ref, gap_ref = triangulate(o_l, d_l, o_r, d_r)
+    np.testing.assert_allclose(tri.point_m[0], point_ref, atol=1e-15)
+    assert abs(tri.gap_signed_m[0]) == pytest.approx(float(gap_ref), rel=1e-12)
+
+
+def test_vision_covariance_matches_monte_carlo(cameras):
+    """1e4 noisy detections through unproject + triangulate: the sample covariance of the
+    vision position agrees with the propagated one to 5 %."""
+    left, right = cameras
+    point = np.array([0.92, 0.05, 0.10])
+    px_l, px_r = left.project(point)[0], right.project(point)[0]
+    cov_l = np.array([[0.09, 0.03], [0.03, 0.04]])     # anisotropic, correlated
+    cov_r = np.array([[0.02, -0.01], [-0.01, 0.06]])
+    vis = vision_covariance(left, right, px_l, px_r, cov_l, cov_r)
+    rng = np.random.default_rng(16)
+    n = 10_000
+    noisy_l = px_l + rng.multivariate_normal(np.zeros(2), cov_l, n)
+    noisy_r = px_r + rng.multivariate_normal(np.zeros(2), cov_r, n)
+    o_l, d_l = left.unproject(noisy_l)
+    o_r, d_r = right.unproject(noisy_r)
+    points, gaps = triangulate(o_l, d_l, o_r, d_r)
+    sample = np.cov(points.T)
+    assert _rel_cov_error(sample, vis.cov_px_m2) < 0.05
+    # the ray gap's spread is what the gap Jacobian says, and noise alone does not inflate
+    assert np.std(triangulation_jacobian(o_l, d_l, o_r, d_r).gap_signed_m) == pytest.approx(
+        vis.gap_sigma_m, rel=0.05)
+    assert vis.inflation == 1.0
+    np.testing.assert_allclose(vis.cov_m2, vis.cov_px_m2)
+
+
+def test_radial_quantile_matches_monte_carlo_and_closed_forms():
+    rng = np.random.default_rng(4)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    cov = rot @ np.diag([4e-8, 1e-8, 1e-10]) @ rot.T
+    r95 = radial_quantile(cov)
+    draws = rng.multivariate_normal(np.zeros(3), cov, 10_000)
+    inside = np.mean(np.linalg.norm(draws, axis=1) <= r95)
+    assert inside == pytest.approx(0.95, abs=0.006)
+    assert radial_cdf(cov, r95) == pytest.approx(0.95, abs=1e-6)
+    # isotropic: the chi-3 quantile; one axis: 1.96 sigma
+    assert radial_quantile(np.eye(3) * 1e-6) == pytest.approx(
+        1e-3 * np.sqrt(stats.chi2.ppf(0.95, 3)), rel=1e-6)
+    assert radial_quantile(np.diag([1e-6, 0, 0])) == pytest.approx(1.959964e-3, rel=1e-5)
+    assert radial_quantile(np.zeros((3, 3))) == 0.0
+    with pytest.raises(UncertaintyError):
+        radial_quantile(np.full((3, 3), np.nan))
+
+
+def test_gap_inflation_rule():
+    assert gap_inflation(0.0, 1e-8) == 1.0
+    # a gap at 1.5 sigma is ordinary: no inflation
+    assert gap_inflation(1.5e-4, 1e-8) == 1.0
+    # a gap at 10 sigma: the inflated variance puts it exactly on the 95 % limit
+    k = gap_inflation(1e-3, 1e-8)
+    assert k > 1 and 1e-6 == pytest.approx(GAP_CHI2_LIMIT * k * 1e-8)
+    # the camera model's share of the gap is not laid on the detections
+    assert gap_inflation(1e-3, 1e-8, gap_var_model_m2=1e-6) == 1.0
+
+
+def test_detection_covariance_from_the_detection():
+    class Det:
+        sigma_px = (0.1, 0.2)
+
+    np.testing.assert_allclose(detection_cov_px2(Det()), np.diag([0.01, 0.04]))
+
+    class WithCov(Det):
+        cov_px2 = ((0.01, 0.002), (0.002, 0.03))
+
+    np.testing.assert_allclose(detection_cov_px2(WithCov()), WithCov.cov_px2)
+    with pytest.raises(UncertaintyError, match="no pixel covariance"):
+        detection_cov_px2(object())
+
+
+def _standoff_case(rover, standoff_m=STANDOFF_M):
+    target = rover.draw_targets(1, np.random.default_rng(5))[0]
+    q_img = rover.command_joints(target.designated_position_m - standoff_m * target.approach,
+                                 target.approach)
+    vision = rover.nominal_arm.forward(q_img, tool="MB", gravity=rover.gravity).position
+    q_cmd = rover.command_joints(target.designated_position_m, target.approach, seed_rad=q_img)
+    return dict(tool="MB", gravity=rover.gravity, designated_m=target.designated_position_m,
+                joints_cmd_rad=q_cmd, joints_img_rad=q_img, vision_m=vision)
+
+
+def test_locality_covariance_matches_monte_carlo(rover):
+    """Hardware drawn from the prior through the exact (nonlinear) placement error: its
+    sample covariance agrees with the Jacobian propagation to 5 % (a prior at half the
+    Table II combined-1 sigmas keeps the error in its linear range)."""
+    model = TableIIErrorModel.for_rover(rover)
+    model.prior_sigma = model.prior_sigma * 0.5
+    pose = _standoff_case(rover)
+    cov_delta = parameter_covariance(model)
+    sens = locality_sensitivity(model, np.zeros(25), model.prior_sigma, **pose)
+    predicted = sens.d_error @ cov_delta @ sens.d_error.T
+    error = placement_error_function(model, np.zeros(25), **pose)
+    rng = np.random.default_rng(15)
+    n = 2500     # 2.3 ms a draw; the standard error of each sigma is 1.4 %
+    draws = rng.normal(size=(n, 25)) * model.prior_sigma
+    samples = np.array([error(d)[0] for d in draws])
+    assert _rel_cov_error(np.cov(samples.T), predicted) < 0.05 * 2  # variance: 2x the sigma
+    assert np.sqrt(np.diag(np.cov(samples.T))) == pytest.approx(
+        np.sqrt(np.diag(predicted)), rel=0.05)
+
+
+def test_locality_grows_with_the_standoff_and_vanishes_at_the_imaging_pose(rover):
+    model = TableIIErrorModel.for_rover(rover)
+    cov_delta = parameter_covariance(model)
+    radii = []
+    for standoff in (0.0, 0.01, 0.03):
+        pose = _standoff_case(rover, standoff)
+        if standoff == 0.0:
+            pose["joints_cmd_rad"] = pose["joints_img_rad"]
+            pose["designated_m"] = pose["vision_m"]
+        sens = locality_sensitivity(model, np.zeros(25), model.prior_sigma, **pose)
+        radii.append(radial_quantile(sens.d_error @ cov_delta @ sens.d_error.T))
+    assert radii[0] < 1e-9
+    assert radii[0] < radii[1] < radii[2]
+    # from the model alone (no fresh image) nothing cancels: the whole uncorrected error
+    pose.pop("vision_m")
+    pose["joints_img_rad"] = None
+    alone = placement_uncertainty(error_model=model, **pose)
+    assert alone.terms_p95_m["detection"] == 0.0
+    assert alone.terms_p95_m["locality"] > 3 * radii[2]
+
+
+def test_terms_fresh_command_and_calibration(rover, cameras):
+    left, right = rover.nominal_cameras.left, rover.nominal_cameras.right
+    model = TableIIErrorModel.for_rover(rover)
+    pose = _standoff_case(rover)
+    px_l, px_r = left.project(pose["vision_m"])[0], right.project(pose["vision_m"])[0]
+    cov_px = np.diag([0.05, 0.05]) ** 2
+    kwargs = dict(left_model=left, right_model=right, left_px=px_l, right_px=px_r,
+                  left_cov_px2=cov_px, right_cov_px2=cov_px, error_model=model,
+                  tool=pose["tool"], gravity=pose["gravity"], designated_m=pose["designated_m"],
+                  joints_cmd_rad=pose["joints_cmd_rad"], joints_img_rad=pose["joints_img_rad"])
+    fresh = placement_uncertainty(**kwargs)
+    assert fresh.terms_p95_m["detection"] > 0 and fresh.terms_p95_m["locality"] > 0
+    assert fresh.terms_p95_m["calibration"] == 0.0
+    assert fresh.p95_m >= max(fresh.terms_p95_m.values())
+    assert fresh.p95_m <= np.sqrt(sum(v ** 2 for v in fresh.terms_p95_m.values())) * 1.5
+    doc = fresh.to_dict()
+    assert set(doc) == {"placement_cov_m2", "placement_p95_m", "terms_p95_m"}
+    assert set(doc["terms_p95_m"]) == {"detection", "locality", "calibration"}
+    # a calibration's (here: 10x tighter) covariance replaces the prior, as its own term
+    calibrated = placement_uncertainty(**kwargs,
+                                       calibration_cov=parameter_covariance(model) / 100)
+    assert calibrated.terms_p95_m["locality"] == 0.0
+    assert calibrated.terms_p95_m["calibration"] == pytest.approx(
+        fresh.terms_p95_m["locality"] / 10, rel=0.02)
+    assert calibrated.largest_term in ("detection", "calibration")
