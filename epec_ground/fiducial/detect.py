@@ -41,6 +41,7 @@ from epec_ground.fiducial.metrics import (
 )
 from epec_ground.fiducial.score import bilinear, edge_sample_points
 from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, Roi, search_offset
+from epec_ground.fiducial.sigma import centre_covariance
 from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
 
 
@@ -59,6 +60,10 @@ class Detection:
         (always a rejection: the ring may be outside the window).
     reasons : one string per failed metric (empty when found).
     predicted_edges_px, detected_edges_px : (2, K, 2) inner/outer edges, for overlays.
+    cov_px2 : (2, 2) covariance of ``center_px`` (px², ``sigma.centre_covariance``: score
+        peak curvature and the image's own noise and misfit); sigma_px (2,) its per-axis
+        1-sigma (x = sample, y = line). Finite whenever ``found``.
+    noise_dn : robust sensor-noise sigma of the image around the ring (DN).
     """
 
     found: bool
@@ -76,6 +81,13 @@ class Detection:
     reasons: tuple[str, ...]
     predicted_edges_px: np.ndarray
     detected_edges_px: np.ndarray
+    cov_px2: np.ndarray
+    noise_dn: float
+
+    @property
+    def sigma_px(self) -> np.ndarray:
+        """(2,) 1-sigma of ``center_px`` per axis (x = sample, y = line), px."""
+        return np.sqrt(np.diag(self.cov_px2))
 
     @property
     def aspect_error(self) -> float:
@@ -205,6 +217,10 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     edges = detected_edges_px(image, placed, det_cfg.edge_offset_px)
     aspect = edge_aspect_ratio(edges)
     curvature = peak_curvature(result.hessian, result.score)
+    outer, inner = edge_sample_points(placed.edge_px, placed.inward, det_cfg.edge_offset_px)
+    cov = centre_covariance(result.roi.image, outer - result.roi.origin_px,
+                            inner - result.roi.origin_px, result.hessian, noise_dn,
+                            det_cfg.presmooth_sigma_px)
     aspect_error = abs(aspect / predicted.aspect_ratio - 1.0)
 
     reasons = []
@@ -218,6 +234,8 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         reasons.append(f"peak curvature {curvature:.3f} < {det_cfg.min_peak_curvature:.3f}")
     if at_window_edge:
         reasons.append("best match on the border of the search window")
+    if not np.all(np.isfinite(cov)):
+        reasons.append("the score has no peak (its curvature is not negative definite)")
     return Detection(
         found=not reasons, center_px=centre, predicted_center_px=predicted.center_px,
         offset_px=centre - predicted.center_px, score=score, contrast=contrast.contrast,
@@ -225,4 +243,5 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=scale,
         at_window_edge=at_window_edge,
         reasons=tuple(reasons), predicted_edges_px=predicted.edge_px, detected_edges_px=edges,
+        cov_px2=cov, noise_dn=noise_dn,
     )

@@ -195,6 +195,7 @@ PRESETS: dict[str, dict] = {
     "motion_blur": {"motion_blur_length_px": 7.0, "motion_blur_angle_rad": math.radians(-20.0)},
     "glare": {"glare_peak_dn": 12000.0, "glare_width_rad": 0.30},
     "shadow": {"shadow_factor": 0.30},
+    "hard_shadow": {"shadow_factor": 0.12, "shadow_penumbra_m": 0.0},
     "occlusion": {"occlusion_fraction": 0.30, "cable_radius_m": 0.0015, "dust_spot_count": 3},
     "low_contrast": {"ring_to_face_ratio": 1.04, "window_to_face_ratio": 0.97},
     "exposure_low": {"exposure_gain": 0.04},
