@@ -117,6 +117,57 @@ class TrendConfig(_Section):
     min_noise_m: float = Field(0.0005, gt=0)
 
 
+_DEG = 0.017453292519943295
+
+
+class CalibrationConfig(_Section):
+    """In-situ calibration (SPEC §8), ``epec_ground.calibration``.
+
+    Priors (1-sigma per parameter family) default to the nominal calibration's stated
+    accuracy, the surveyed arm and cameras of paper §4.2.1 (Table II "Combined 1": 1 mm
+    links and camera positions, 0.5 deg joint offsets, 0.05 deg camera rotation, 1 px focal
+    length, 5 px image centre); link twists 0.1 deg, base pose as the camera pose, the sag
+    compliance 20 % (``sag_model``: one ``scale`` for all joints or ``per_joint``).
+    ``gauge`` names what is held fixed against the unobservable rigid motion of arm and
+    cameras together (``epec_ground.calibration.model``). The fit weights each detection by
+    its sigma (``default_sigma_px`` when none was recorded), with a robust ``loss`` whose
+    scale ``loss_scale_sigmas`` is in detection sigmas. A direction whose singular value
+    (data only, in prior units) is below ``min_singular_value`` is not excited by the data
+    and stays at its prior; a parameter whose fitted sigma exceeds ``undetermined_ratio`` of
+    its prior is listed as undetermined. ``usable`` needs at least ``min_observations``
+    accepted observations over ``min_sols`` sols, each of the five joints moved over at least
+    ``min_joint_spread_rad``, a condition number (excited directions) up to
+    ``max_condition_number``, and held-out (leave-one-sol-out) errors below the nominal
+    models', below ``max_heldout_rms_px`` and ``max_heldout_error_m``. ``path``: the
+    calibration file ``epec-correct`` uses when ``--calibration`` is not given."""
+
+    path: str | None = None
+    joint_offset_sigma_rad: float = Field(0.5 * _DEG, gt=0, le=0.1)
+    link_length_sigma_m: float = Field(0.001, gt=0, le=0.05)
+    link_twist_sigma_rad: float = Field(0.1 * _DEG, gt=0, le=0.1)
+    base_position_sigma_m: float = Field(0.001, gt=0, le=0.05)
+    base_rotation_sigma_rad: float = Field(0.05 * _DEG, gt=0, le=0.1)
+    sag_model: Literal["scale", "per_joint"] = "scale"
+    sag_compliance_sigma: float = Field(0.2, gt=0, le=1.0)
+    camera_position_sigma_m: float = Field(0.001, gt=0, le=0.05)
+    camera_rotation_sigma_rad: float = Field(0.05 * _DEG, gt=0, le=0.1)
+    focal_length_sigma_px: float = Field(1.0, gt=0, le=100.0)
+    image_center_sigma_px: float = Field(5.0, gt=0, le=200.0)
+    gauge: Literal["left_camera", "arm_base"] = "left_camera"
+    loss: Literal["soft_l1", "huber", "linear"] = "soft_l1"
+    loss_scale_sigmas: float = Field(3.0, gt=0, le=100.0)
+    default_sigma_px: float = Field(0.3, gt=0, le=10.0)
+    max_iterations: int = Field(50, ge=1, le=1000)
+    min_observations: int = Field(16, ge=4)
+    min_sols: int = Field(3, ge=2)
+    min_joint_spread_rad: float = Field(0.05, ge=0, le=3.0)
+    max_condition_number: float = Field(1e4, gt=1)
+    min_singular_value: float = Field(1.0, gt=0)
+    undetermined_ratio: float = Field(0.7, gt=0, le=1.0)
+    max_heldout_rms_px: float = Field(1.0, gt=0)
+    max_heldout_error_m: float = Field(0.002, gt=0)
+
+
 class EpecConfig(_Section):
     """The whole configuration."""
 
@@ -127,6 +178,7 @@ class EpecConfig(_Section):
     checks: ChecksConfig = ChecksConfig()
     correction: CorrectionConfig = CorrectionConfig()
     trend: TrendConfig = TrendConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 

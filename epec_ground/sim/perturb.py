@@ -17,17 +17,8 @@ What is perturbed, per member of a set (Gaussian, zero mean, the table's sigma):
   ("focal length error") and so do its image centre ``hc`` and ``vc`` ("pixel centre
   error").
 
-For a CAHV-family model (CAHV, CAHVOR, CAHVORE) the intrinsic errors are applied to the CAHV
-part: with the unit image axes ``H' = (H - hc A) / hs`` and ``V' = (V - vc A) / vs``,
-
-    H_new = H + dhs H' + dhc A,        V_new = V + dvs V' + dvc A,
-
-so that ``A . H_new = hc + dhc`` and ``|A x H_new| = hs + dhs`` exactly (and likewise for V).
-Because the O, R, E terms do not involve H or V, the perturbed camera projects a point ``p``
-to the pixel the nominal camera gives for the rigidly moved point, followed by the affine
-map ``x' = x + dhs (x - hc) / hs + dhc`` (and the same in y): ``CameraErrors.project``
-uses that identity to project through hundreds of perturbed cameras in one vectorized call;
-the tests check it against ``apply`` on real model objects.
+How the camera errors change a CAHV-family model (exactly, and through one vectorized
+projection) is :mod:`epec_ground.calibration.camera`, shared with the in-situ calibration.
 """
 
 from __future__ import annotations
@@ -37,8 +28,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from epec_ground.calibration.camera import (  # noqa: F401  (re-exported for sim users)
+    CameraErrors,
+    cahv_intrinsics,
+    image_x_axis,
+    perturb_intrinsics,
+)
 from epec_ground.errors import InputError
 
 # ---------------------------------------------------------------------------------------------
@@ -249,116 +245,7 @@ def perturb_arm(arm: Any, error_set: ErrorSet, rng: np.random.Generator) -> tupl
 # ---------------------------------------------------------------------------------------------
 
 
-def _model_vector(model: Any, name: str) -> np.ndarray:
-    value = getattr(model, name, None)
-    if value is None:
-        value = model.to_dict()[name]
-    return np.asarray(value, dtype=float)
-
-
-def cahv_intrinsics(model: Any) -> tuple[float, float, float, float]:
-    """``(hs, hc, vs, vc)`` of the CAHV part of a model, in pixels."""
-    a, h, v = (_model_vector(model, k) for k in ("a", "h", "v"))
-    a = a / np.linalg.norm(a)
-    return (float(np.linalg.norm(np.cross(a, h))), float(a @ h),
-            float(np.linalg.norm(np.cross(a, v))), float(a @ v))
-
-
-def image_x_axis(model: Any) -> np.ndarray:
-    """The unit image x axis ``H' = (H - hc A) / hs`` in the rover frame."""
-    a, h = _model_vector(model, "a"), _model_vector(model, "h")
-    a = a / np.linalg.norm(a)
-    h_perp = h - (a @ h) * a
-    return h_perp / np.linalg.norm(h_perp)
-
-
-def perturb_intrinsics(model: Any, d_hs_px: float, d_hc_px: float, d_vs_px: float,
-                       d_vc_px: float) -> Any:
-    """A copy of a CAHV-family model with focal lengths and image centre changed by the given
-    pixels (module docstring: ``H_new = H + dhs H' + dhc A``, same for V)."""
-    a, h, v = (_model_vector(model, k) for k in ("a", "h", "v"))
-    a = a / np.linalg.norm(a)
-    h_perp, v_perp = h - (a @ h) * a, v - (a @ v) * a
-    h_unit, v_unit = h_perp / np.linalg.norm(h_perp), v_perp / np.linalg.norm(v_perp)
-    return model.replace(h=h + d_hs_px * h_unit + d_hc_px * a,
-                         v=v + d_vs_px * v_unit + d_vc_px * a)
-
-
-@dataclass(frozen=True)
-class CameraErrors:
-    """Errors of one camera (vectors (3,), scalars) or of a batch (shapes (N, 3), (N,)).
-
-    ``rotation_vector_rad`` turns the camera about its own centre, ``position_m`` moves the
-    centre; ``d_hs_px`` ... ``d_vc_px`` change the CAHV focal lengths and image centre.
-    """
-
-    rotation_vector_rad: np.ndarray
-    position_m: np.ndarray
-    d_hs_px: np.ndarray
-    d_hc_px: np.ndarray
-    d_vs_px: np.ndarray
-    d_vc_px: np.ndarray
-
-    @property
-    def members(self) -> int:
-        return 1 if self.position_m.ndim == 1 else self.position_m.shape[0]
-
-    def member(self, index: int) -> CameraErrors:
-        if self.position_m.ndim == 1:
-            return self
-        return CameraErrors(*(np.asarray(getattr(self, f))[index] for f in _CAMERA_FIELDS))
-
-    @property
-    def rotation(self) -> np.ndarray:
-        """Rotation matrices, (3, 3) or (N, 3, 3)."""
-        return Rotation.from_rotvec(self.rotation_vector_rad).as_matrix()
-
-    def rigid_motion(self, model: Any) -> tuple[np.ndarray, np.ndarray]:
-        """``(R, t)`` for ``model.transformed(R, t)``: turn about the camera centre C, then
-        move it: ``p' = R (p - C) + C + dp``."""
-        centre = _model_vector(model, "c")
-        rotation = self.rotation
-        translation = centre - rotation @ centre + self.position_m
-        return rotation, translation
-
-    def apply(self, model: Any) -> Any:
-        """The perturbed ("hardware") copy of a nominal camera model (one member only)."""
-        if self.position_m.ndim != 1:
-            raise ValueError("CameraErrors.apply needs one member; use .member(i)")
-        rotation, translation = self.rigid_motion(model)
-        moved = model.transformed(rotation, translation)
-        return perturb_intrinsics(moved, float(self.d_hs_px), float(self.d_hc_px),
-                                  float(self.d_vs_px), float(self.d_vc_px))
-
-    def project(self, model: Any, points_m: np.ndarray) -> np.ndarray:
-        """Pixels of ``points_m`` (N, K, 3) seen by the N perturbed copies of ``model``.
-
-        Vectorized equivalent of ``self.member(i).apply(model).project(points_m[i])`` for
-        every member i (module docstring); returns (N, K, 2).
-        """
-        points_m = np.asarray(points_m, dtype=float)
-        n_members, n_points = points_m.shape[0], points_m.shape[1]
-        centre = _model_vector(model, "c")
-        rotation = np.broadcast_to(self.rotation, (n_members, 3, 3))
-        position = np.broadcast_to(self.position_m, (n_members, 3))
-        # the point as the unmoved camera sees it: R^T (p - C - dp) + C
-        local = np.einsum("nji,nkj->nki", rotation, points_m - centre - position[:, None, :])
-        pixels, _ = model.project((local + centre).reshape(-1, 3))
-        pixels = np.asarray(pixels, dtype=float).reshape(n_members, n_points, 2)
-        hs, hc, vs, vc = cahv_intrinsics(model)
-        d_hs, d_hc, d_vs, d_vc = (np.broadcast_to(np.asarray(getattr(self, f), dtype=float),
-                                                  (n_members,))[:, None]
-                                  for f in ("d_hs_px", "d_hc_px", "d_vs_px", "d_vc_px"))
-        x = pixels[..., 0] + d_hs * (pixels[..., 0] - hc) / hs + d_hc
-        y = pixels[..., 1] + d_vs * (pixels[..., 1] - vc) / vs + d_vc
-        return np.stack([x, y], axis=-1)
-
-    def to_dict(self) -> dict:
-        return {f: np.asarray(getattr(self, f)).tolist() for f in _CAMERA_FIELDS}
-
-
-_CAMERA_FIELDS = ("rotation_vector_rad", "position_m", "d_hs_px", "d_hc_px", "d_vs_px",
-                  "d_vc_px")
+# the camera-change maths lives in epec_ground.calibration.camera (shared with the fit)
 
 
 def draw_camera_errors(error_set: ErrorSet, rng: np.random.Generator,
