@@ -312,14 +312,19 @@ def locality_sensitivity(error_model, delta0, step, **pose) -> LocalitySensitivi
 
 def parameter_covariance(error_model, calibration_cov=None) -> np.ndarray:
     """The (P, P) parameter covariance: the calibration's fitted one, else the error model's
-    prior ``diag(prior_sigma**2)``."""
+    prior ``diag(prior_sigma**2)`` over its free parameters (the gauge-held ones are the
+    rigid motion of arm and cameras together, which moves the designated target with the
+    arm and so does not change the placement)."""
+    size = len(error_model.names)
     if calibration_cov is not None:
         cov = np.asarray(calibration_cov, dtype=float)
-        if cov.shape != (len(error_model.names),) * 2:
+        if cov.shape != (size, size):
             raise UncertaintyError(f"calibration covariance is {cov.shape}, the error model "
-                                   f"has {len(error_model.names)} parameters")
+                                   f"has {size} parameters")
         return _sym(cov)
-    return np.diag(np.asarray(error_model.prior_sigma, dtype=float) ** 2)
+    sigma = np.asarray(error_model.prior_sigma, dtype=float).reshape(size)
+    free = np.asarray(getattr(error_model, "free", np.ones(size, bool)), dtype=bool)
+    return np.diag(np.where(free, sigma, 0.0) ** 2)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -427,7 +432,8 @@ def combine(terms_cov_m2: Mapping[str, np.ndarray], *, detection_inflation: floa
 
 def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, right_px=None,
                           left_cov_px2=None, right_cov_px2=None, error_model=None,
-                          calibration_cov=None, calibration_delta=None, tool: str = "MB",
+                          prior_cov=None, calibration_cov=None, calibration_delta=None,
+                          tool: str = "MB",
                           gravity=None, designated_m=None, joints_cmd_rad=None,
                           joints_img_rad=None,
                           probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
@@ -436,14 +442,18 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
     Fresh commands give the pixels and covariances of both eyes and ``joints_img_rad``;
     a command from the calibration alone gives neither (detection term zero). Without an
     ``error_model`` the locality term cannot be computed and is zero — callers that have one
-    must pass it. ``calibration_cov`` / ``calibration_delta``: the fitted covariance and
-    deltas of the calibration in use (its models are ``error_model.apply(delta)``).
+    must pass it. ``prior_cov`` (P, P) replaces the error model's own prior (e.g. the
+    synthetic rover's exact one); ``calibration_cov`` / ``calibration_delta``: the fitted
+    covariance and deltas of the calibration in use (its models are
+    ``error_model.apply(delta)``), reported as the ``calibration`` term.
     """
     terms: dict[str, np.ndarray] = {}
     fresh = joints_img_rad is not None
     sens = None
     if error_model is not None:
         cov_delta = parameter_covariance(error_model, calibration_cov)
+        if prior_cov is not None and calibration_cov is None:
+            cov_delta = parameter_covariance(error_model, prior_cov)
         delta0 = (np.zeros(len(error_model.names)) if calibration_delta is None
                   else np.asarray(calibration_delta, dtype=float))
         vision0 = None

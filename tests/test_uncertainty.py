@@ -8,8 +8,9 @@ import pytest
 from scipy import stats
 
 from camera_models import triangulate
-from epec_ground.sim.error_model import TableIIErrorModel
+from epec_ground.calibration.model import ErrorModel
 from epec_ground.sim.perturb import hazcam_pair
+from epec_ground.sim.priors import rover_prior_cov
 from epec_ground.sim.rover import STANDOFF_M, SyntheticRover
 from epec_ground.uncertainty import (
     GAP_CHI2_LIMIT,
@@ -45,6 +46,13 @@ def cameras():
 @pytest.fixture(scope="module")
 def rover():
     return SyntheticRover("MER1", "combined1", seed=3)
+
+
+def _model(rover):
+    """The calibration error model on the rover's nominal models, and the rover's prior."""
+    model = ErrorModel(rover.nominal_arm, rover.nominal_cameras.left,
+                       rover.nominal_cameras.right)
+    return model, rover_prior_cov(model, rover.error_set, rover.perturbed_eye)
 
 
 def test_triangulation_jacobian_matches_finite_differences(cameras):
@@ -153,16 +161,16 @@ def test_locality_covariance_matches_monte_carlo(rover):
     """Hardware drawn from the prior through the exact (nonlinear) placement error: its
     sample covariance agrees with the Jacobian propagation to 5 % (a prior at half the
     Table II combined-1 sigmas keeps the error in its linear range)."""
-    model = TableIIErrorModel.for_rover(rover)
-    model.prior_sigma = model.prior_sigma * 0.5
+    model, prior = _model(rover)
+    cov_delta = prior * 0.25
+    sigma = np.sqrt(np.diag(cov_delta))
     pose = _standoff_case(rover)
-    cov_delta = parameter_covariance(model)
-    sens = locality_sensitivity(model, np.zeros(25), model.prior_sigma, **pose)
+    sens = locality_sensitivity(model, model.zeros(), sigma, **pose)
     predicted = sens.d_error @ cov_delta @ sens.d_error.T
-    error = placement_error_function(model, np.zeros(25), **pose)
+    error = placement_error_function(model, model.zeros(), **pose)
     rng = np.random.default_rng(15)
     n = 2500     # 2.3 ms a draw; the standard error of each sigma is 1.4 %
-    draws = rng.normal(size=(n, 25)) * model.prior_sigma
+    draws = rng.normal(size=(n, model.size)) * sigma
     samples = np.array([error(d)[0] for d in draws])
     assert _rel_cov_error(np.cov(samples.T), predicted) < 0.05 * 2  # variance: 2x the sigma
     assert np.sqrt(np.diag(np.cov(samples.T))) == pytest.approx(
@@ -170,34 +178,33 @@ def test_locality_covariance_matches_monte_carlo(rover):
 
 
 def test_locality_grows_with_the_standoff_and_vanishes_at_the_imaging_pose(rover):
-    model = TableIIErrorModel.for_rover(rover)
-    cov_delta = parameter_covariance(model)
+    model, cov_delta = _model(rover)
     radii = []
     for standoff in (0.0, 0.01, 0.03):
         pose = _standoff_case(rover, standoff)
         if standoff == 0.0:
             pose["joints_cmd_rad"] = pose["joints_img_rad"]
             pose["designated_m"] = pose["vision_m"]
-        sens = locality_sensitivity(model, np.zeros(25), model.prior_sigma, **pose)
+        sens = locality_sensitivity(model, model.zeros(), np.sqrt(np.diag(cov_delta)), **pose)
         radii.append(radial_quantile(sens.d_error @ cov_delta @ sens.d_error.T))
     assert radii[0] < 1e-9
     assert radii[0] < radii[1] < radii[2]
     # from the model alone (no fresh image) nothing cancels: the whole uncorrected error
     pose.pop("vision_m")
     pose["joints_img_rad"] = None
-    alone = placement_uncertainty(error_model=model, **pose)
+    alone = placement_uncertainty(error_model=model, prior_cov=cov_delta, **pose)
     assert alone.terms_p95_m["detection"] == 0.0
     assert alone.terms_p95_m["locality"] > 3 * radii[2]
 
 
 def test_terms_fresh_command_and_calibration(rover, cameras):
     left, right = rover.nominal_cameras.left, rover.nominal_cameras.right
-    model = TableIIErrorModel.for_rover(rover)
+    model, prior = _model(rover)
     pose = _standoff_case(rover)
     px_l, px_r = left.project(pose["vision_m"])[0], right.project(pose["vision_m"])[0]
     cov_px = np.diag([0.05, 0.05]) ** 2
     kwargs = dict(left_model=left, right_model=right, left_px=px_l, right_px=px_r,
-                  left_cov_px2=cov_px, right_cov_px2=cov_px, error_model=model,
+                  left_cov_px2=cov_px, right_cov_px2=cov_px, error_model=model, prior_cov=prior,
                   tool=pose["tool"], gravity=pose["gravity"], designated_m=pose["designated_m"],
                   joints_cmd_rad=pose["joints_cmd_rad"], joints_img_rad=pose["joints_img_rad"])
     fresh = placement_uncertainty(**kwargs)
@@ -210,8 +217,13 @@ def test_terms_fresh_command_and_calibration(rover, cameras):
     assert set(doc["terms_p95_m"]) == {"detection", "locality", "calibration"}
     # a calibration's (here: 10x tighter) covariance replaces the prior, as its own term
     calibrated = placement_uncertainty(**kwargs,
-                                       calibration_cov=parameter_covariance(model) / 100)
+                                       calibration_cov=prior / 100)
     assert calibrated.terms_p95_m["locality"] == 0.0
     assert calibrated.terms_p95_m["calibration"] == pytest.approx(
         fresh.terms_p95_m["locality"] / 10, rel=0.02)
     assert calibrated.largest_term in ("detection", "calibration")
+    # the configuration's prior (every free parameter of both eyes and the arm) is wider
+    # than the rover's (one eye, no twist, base or sag errors)
+    default = placement_uncertainty(**{**kwargs, "prior_cov": None})
+    assert default.terms_p95_m["locality"] > fresh.terms_p95_m["locality"]
+    np.testing.assert_allclose(np.diag(parameter_covariance(model))[~model.free], 0.0)
