@@ -77,6 +77,7 @@ _DEG = ("deg", 180.0 / math.pi)
 DISPLAY_UNITS: dict[str, tuple[str, float]] = {
     "ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM, "ik_consistency": _MM,
     "command_point": _MM, "history_fallback": _MM, "joint_limits": _DEG, "joint_step": _DEG,
+    "placement_uncertainty": _MM,
 }
 #: Checks that pass when the value is at least the limit (all others: at most the limit).
 _AT_LEAST_PREFIXES = ("score_", "contrast_", "joint_limits")
@@ -132,6 +133,19 @@ def check_correction_magnitude(correction_m: Sequence[float] | np.ndarray | None
     passed = math.isfinite(value) and value <= cfg.max_correction_m
     detail = "" if math.isfinite(value) else "no correction vector"
     return Check("correction_magnitude", passed, value, cfg.max_correction_m, detail)
+
+
+def check_placement_uncertainty(p95_m: float | None, cfg: ChecksConfig,
+                                largest_term: str = "") -> Check:
+    """The stated 95 % radius of the true final position (``epec_ground.uncertainty``)
+    within ``max_placement_p95_m``; a radius that could not be stated fails."""
+    value = float("nan") if p95_m is None else float(p95_m)
+    passed = math.isfinite(value) and value <= cfg.max_placement_p95_m
+    if not math.isfinite(value):
+        detail = "uncertainty could not be stated"
+    else:
+        detail = f"largest term: {largest_term}" if largest_term and not passed else ""
+    return Check("placement_uncertainty", passed, value, cfg.max_placement_p95_m, detail)
 
 
 def earlier_corrections_near(history: Any, vehicle: str, position_m: Sequence[float], *,

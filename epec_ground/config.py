@@ -72,7 +72,9 @@ class ChecksConfig(_Section):
     (paper Table I), and the simulated combined-1 hardware of Table II needs about 25 mm.
     ``max_joint_step_rad`` bounds the joint motion from the imaged configuration to the
     command: a stand-off of a few centimetres along the approach moves a nearly straight
-    elbow by up to about 0.6 rad, a jump to another IK branch by much more."""
+    elbow by up to about 0.6 rad, a jump to another IK branch by much more.
+    ``max_placement_p95_m`` bounds the stated 95 % radius of the true final position
+    (``epec_ground.uncertainty``): a command more uncertain than that is not uplinked."""
 
     max_ray_gap_m: float = Field(0.003, gt=0)
     max_correction_m: float = Field(0.030, gt=0)
@@ -83,6 +85,7 @@ class ChecksConfig(_Section):
     max_joint_step_rad: float = Field(0.8, gt=0)
     ik_consistency_m: float = Field(1e-4, gt=0)
     ik_consistency_rad: float = Field(1e-3, gt=0)
+    max_placement_p95_m: float = Field(0.001, gt=0)
 
 
 class CorrectionConfig(_Section):

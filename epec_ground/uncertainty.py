@@ -483,3 +483,50 @@ def _vision_point(left_model, right_model, left_px, right_px):
     tri = triangulation_jacobian(o_l, d_l, o_r, d_r)
     return o_l, o_r, tri.point_m[0]
 
+
+
+def command_uncertainty(command, *, arm, left_model, right_model, measurement=None,
+                        priors=None, parameter_cov=None, calibrated: bool = False,
+                        probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
+    """The uncertainty of an ``epec.Command`` (SPEC §4 ``uncertainty``).
+
+    ``arm``, ``left_model``, ``right_model``: the models the command was computed with (the
+    nominal ones, or a calibration's); the error model
+    (:class:`epec_ground.calibration.model.ErrorModel`) is built on them with ``priors``
+    (the ``calibration:`` configuration section). ``parameter_cov``: the parameter
+    covariance to use instead of the priors — a calibration's fitted one (then
+    ``calibrated=True`` and it is reported as the ``calibration`` term).
+
+    A ``fresh`` command gives its ``measurement`` (pixels, detections' covariances, imaged
+    joints): detection + locality. Any other source (``history``, ``calibration``) has no
+    imaging pose of its own in the models' reach, and is stated as a command from the
+    models alone: nothing cancels, the whole model error at the command pose counts.
+    Raises :class:`UncertaintyError` when the command has no joints or a detection has no
+    covariance.
+    """
+    from epec_ground.calibration.model import ErrorModel
+
+    if command.joints_rad is None:
+        raise UncertaintyError(f"target {command.target_id}: no joints, no uncertainty")
+    model = ErrorModel(arm, left_model, right_model, priors, tool=command.tool)
+    fresh = command.source == "fresh" and measurement is not None
+    gravity = command.gravity
+    if gravity is None and measurement is not None:
+        gravity = measurement.gravity
+    kwargs = dict(error_model=model, tool=command.tool, gravity=gravity,
+                  designated_m=command.designated_position_m,
+                  joints_cmd_rad=command.joints_rad, probability=probability)
+    if calibrated:
+        kwargs["calibration_cov"] = parameter_cov
+    else:
+        kwargs["prior_cov"] = parameter_cov
+    if fresh:
+        if measurement.left_px is None or measurement.right_px is None:
+            raise UncertaintyError(f"target {command.target_id}: measurement has no "
+                                   "detected centres")
+        kwargs.update(left_model=left_model, right_model=right_model,
+                      left_px=measurement.left_px, right_px=measurement.right_px,
+                      left_cov_px2=detection_cov_px2(measurement.detection_left),
+                      right_cov_px2=detection_cov_px2(measurement.detection_right),
+                      joints_img_rad=measurement.joints_rad)
+    return placement_uncertainty(**kwargs)

@@ -227,3 +227,19 @@ def test_terms_fresh_command_and_calibration(rover, cameras):
     default = placement_uncertainty(**{**kwargs, "prior_cov": None})
     assert default.terms_p95_m["locality"] > fresh.terms_p95_m["locality"]
     np.testing.assert_allclose(np.diag(parameter_covariance(model))[~model.free], 0.0)
+
+
+def test_placement_uncertainty_check_fails_a_command_above_the_limit():
+    from epec_ground.checks import check_placement_uncertainty
+    from epec_ground.config import ChecksConfig
+
+    cfg = ChecksConfig()
+    assert cfg.max_placement_p95_m == 0.001
+    ok = check_placement_uncertainty(0.0008, cfg, "locality")
+    assert ok.passed and ok.value == 0.0008 and ok.limit == 0.001
+    too = check_placement_uncertainty(0.0012, cfg, "locality")
+    assert not too.passed
+    assert too.reason() == ("placement_uncertainty 1.2 mm (limit 1 mm): largest term: "
+                            "locality")
+    assert not check_placement_uncertainty(None, cfg).passed
+    assert not check_placement_uncertainty(float("nan"), cfg).passed
