@@ -129,6 +129,23 @@ class UplinkCorrection(_Strict):
     observations: tuple[str, ...] = ()
 
 
+class UplinkTerms(_Strict):
+    """The 95 % radius of each source of uncertainty alone (``epec_ground.uncertainty``)."""
+
+    detection: Real = Field(ge=0)
+    locality: Real = Field(ge=0)
+    calibration: Real = Field(ge=0)
+
+
+class UplinkUncertainty(_Strict):
+    """Uncertainty of the instrument's true final position (SPEC §4): the 3x3 covariance in
+    the rover frame, the radius holding it with 95 % probability and each term's radius."""
+
+    placement_cov_m2: tuple[Vector3, Vector3, Vector3]
+    placement_p95_m: Real = Field(ge=0)
+    terms_p95_m: UplinkTerms
+
+
 class UplinkCheck(_Strict):
     """One check as recorded in the file (``epec_ground.checks.Check.to_dict``)."""
 
@@ -164,6 +181,7 @@ class UplinkDocument(BaseModel):
     command: UplinkCommand
     designated_position_m: Vector3
     correction: UplinkCorrection
+    uncertainty: UplinkUncertainty | None = None
     checks: tuple[UplinkCheck, ...]
     provenance: Provenance
     digest: str | None = Field(None, pattern=r"^sha256:[0-9a-f]{64}$")
@@ -232,6 +250,11 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
             "source": raw["correction"]["source"],
             "observations": list(raw["correction"]["observations"]),
         },
+        **({} if raw["uncertainty"] is None else {"uncertainty": {
+            "placement_cov_m2": [list(row) for row in raw["uncertainty"]["placement_cov_m2"]],
+            "placement_p95_m": raw["uncertainty"]["placement_p95_m"],
+            "terms_p95_m": dict(raw["uncertainty"]["terms_p95_m"]),
+        }}),
         "checks": checks,
         "provenance": {
             "software_version": raw["provenance"]["software_version"],
@@ -330,12 +353,14 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                  correction_m: Sequence[float], source: str, observations: Iterable[str],
                  checks: Iterable[Any], software_version: str, config_sha256: str,
                  inputs: Iterable[Mapping[str, str]],
-                 gravity: Sequence[float] | None = None) -> dict[str, Any]:
+                 gravity: Sequence[float] | None = None,
+                 uncertainty: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The SPEC §4 document without ``digest``, validated and in canonical key order.
 
     ``checks`` are ``epec_ground.checks.Check`` objects or their dicts; ``inputs`` are
     ``{"path", "sha256"}`` mappings; ``gravity`` (unit vector, rover frame) is given when
-    the joints were solved with gravity sag, so that review re-derives the same pose.
+    the joints were solved with gravity sag, so that review re-derives the same pose;
+    ``uncertainty`` the SPEC §4 block (``PlacementUncertainty.to_dict()``).
     Raises ``InputError`` when a value does not fit the schema."""
     doc = {
         "schema": UPLINK_SCHEMA,
@@ -348,6 +373,7 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
         "designated_position_m": designated_position_m,
         "correction": {"correction_m": correction_m, "source": source,
                        "observations": list(observations)},
+        "uncertainty": uncertainty,
         "checks": list(checks),
         "provenance": {"software_version": software_version, "config_sha256": config_sha256,
                        "inputs": list(inputs)},

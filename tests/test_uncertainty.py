@@ -243,3 +243,25 @@ def test_placement_uncertainty_check_fails_a_command_above_the_limit():
                             "locality")
     assert not check_placement_uncertainty(None, cfg).passed
     assert not check_placement_uncertainty(float("nan"), cfg).passed
+
+
+def test_uncertainty_block_survives_the_digest(tmp_path):
+    """The uplink's uncertainty block is written in SPEC §4 order, read back exactly, and
+    covered by the digest (an edited radius is caught)."""
+    from epec_ground.errors import TamperError
+    from epec_ground.uncertainty import combine
+    from epec_ground.uplink import read_uplink, write_uplink
+    from tests.test_uplink import sample_doc
+
+    u = combine({"detection": np.diag([1e-8, 2e-8, 4e-8]),
+                 "locality": np.full((3, 3), 1e-8) + np.eye(3) * 1e-8})
+    path = write_uplink(tmp_path / "MER1_sol0698_T1.yaml", sample_doc(uncertainty=u.to_dict()))
+    text = path.read_text()
+    assert text.index("correction:") < text.index("uncertainty:") < text.index("checks:")
+    back = read_uplink(path).to_dict()["uncertainty"]
+    assert back == u.to_dict()
+    assert back["terms_p95_m"]["calibration"] == 0.0
+    radius = repr(u.p95_m)
+    path.write_text(text.replace(f"placement_p95_m: {radius}", "placement_p95_m: 0.0001"))
+    with pytest.raises(TamperError):
+        read_uplink(path)

@@ -1,0 +1,250 @@
+"""Is the stated uncertainty of a command honest? Coverage and sharpness of the 95 % radius
+on the synthetic rover (``epec_ground.uncertainty``). Writes the section "uncertainty" of
+docs/benchmarks.md (only with ``--write``) and docs/uncertainty_reliability.png.
+
+For every hardware seed, a ``SyntheticRover`` (MER1, Table II error set, one hardware per
+seed) renders sol 698 with ``--targets`` targets, each imaged from the 3 cm stand-off;
+``epec-correct`` (``process_sol``) writes the uplinks with their ``uncertainty`` block; the
+rover executes them (the true final error of a correction measured 3 cm away) and renders
+sol 699 with the arm at each command; ``epec-correct`` on sol 699 corrects again *at the
+target*; the rover executes those. For each command: the true final error |reached - true
+target| against the stated radius.
+
+Two statements per command, side by side:
+
+- ``configured prior``: what the uplink states, with the configuration's calibration priors
+  (``calibration:``, Table II "Combined 1" families for both eyes, link twists, base pose
+  and sag) — wider than this rover's hardware, which perturbs one eye and no twist, base or
+  sag (paper §4.2.2);
+- ``rover prior``: the same propagation with the rover's exact prior
+  (``epec_ground.sim.priors.rover_prior_cov``), from the uplink and ``summary.json``
+  (detected centres, their sigmas, imaged joints).
+
+Coverage: fraction of commands whose true error is inside the stated 95 % radius (target
+90-99 %). Sharpness: median radius / median true error (target <= 3), and the median of the
+per-command ratio. Reliability: for stated probabilities p, the fraction of commands whose
+true error is inside the radius of probability p.
+
+Run: ``.venv/bin/python benchmarks/uncertainty.py [--seeds 12] [--targets 4] [--write]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from _report import markdown_table, write_section  # noqa: E402
+
+from epec_ground.calibration.model import ErrorModel  # noqa: E402
+from epec_ground.config import EpecConfig  # noqa: E402
+from epec_ground.errors import UnreachableError  # noqa: E402
+from epec_ground.history import History  # noqa: E402
+from epec_ground.pipeline import process_sol  # noqa: E402
+from epec_ground.sim.priors import rover_prior_cov  # noqa: E402
+from epec_ground.sim.rover import SyntheticRover  # noqa: E402
+from epec_ground.uncertainty import placement_uncertainty, radial_quantile  # noqa: E402
+from epec_ground.uplink import read_uplink  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PLOT = ROOT / "docs" / "uncertainty_reliability.png"
+#: The simulated combined-1 stereo pair opens the ray gap to about a centimetre (the e2e
+#: tests' limit); no placement limit, so that every command's statement is measured.
+CONFIG = {"schema": "epec-config/1",
+          "checks": {"max_ray_gap_m": 0.025, "max_placement_p95_m": 1.0}}
+PROBABILITIES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
+STAGES = ("stand-off", "at target")
+PRIORS = ("configured prior", "rover prior")
+
+
+@dataclass(frozen=True)
+class Row:
+    seed: int
+    stage: str
+    target_id: str
+    error_m: float
+    cov: dict            # prior -> (3, 3)
+    p95_m: dict          # prior -> float
+    largest: dict        # prior -> term name
+
+
+def _rover_statement(rover, model, prior, doc, observation) -> tuple[np.ndarray, float, str]:
+    """The statement with the rover's exact prior, from the uplink and its observation."""
+    cmd = doc.command
+    u = placement_uncertainty(
+        left_model=rover.nominal_cameras.left, right_model=rover.nominal_cameras.right,
+        left_px=observation["fiducial"]["left_px"], right_px=observation["fiducial"]["right_px"],
+        left_cov_px2=np.diag(np.square(observation["fiducial"]["left_sigma_px"])),
+        right_cov_px2=np.diag(np.square(observation["fiducial"]["right_sigma_px"])),
+        error_model=model, prior_cov=prior, tool=doc.tool, gravity=cmd.gravity,
+        designated_m=doc.designated_position_m, joints_cmd_rad=cmd.joints_rad,
+        joints_img_rad=observation["joints_rad"])
+    return u.cov_m2, u.p95_m, u.largest_term
+
+
+def _rows(seed, stage, rover, result, executed) -> list[Row]:
+    model = ErrorModel(rover.nominal_arm, rover.nominal_cameras.left,
+                       rover.nominal_cameras.right)
+    prior = rover_prior_cov(model, rover.error_set, rover.perturbed_eye)
+    by_left = {o["left_product_id"]: o for o in result.summary["observations"]}
+    rows = []
+    for placement in executed.placements:
+        doc = read_uplink(placement.uplink_path)
+        stated = doc.to_dict()["uncertainty"]
+        terms = stated["terms_p95_m"]
+        observation = by_left[doc.correction.observations[0]]
+        cov_r, p95_r, largest_r = _rover_statement(rover, model, prior, doc, observation)
+        rows.append(Row(seed, stage, doc.target_id, placement.final_error_m,
+                        {PRIORS[0]: np.asarray(stated["placement_cov_m2"]), PRIORS[1]: cov_r},
+                        {PRIORS[0]: stated["placement_p95_m"], PRIORS[1]: p95_r},
+                        {PRIORS[0]: max(terms, key=terms.get), PRIORS[1]: largest_r}))
+    return rows
+
+
+def run_seed(seed: int, args, config: EpecConfig, work: Path) -> list[Row]:
+    rover = SyntheticRover("MER1", args.set, seed=seed, conditions=args.conditions)
+    base = work / f"seed{seed}"
+    dl698, dl699 = base / "downlink" / "sol0698", base / "downlink" / "sol0699"
+    try:
+        rover.render_sol(dl698, 698, targets=args.targets, truth_path=base / "truth_698.yaml")
+    except UnreachableError:
+        return []
+    rows: list[Row] = []
+    with History.open(base / "history.sqlite", create=True) as history:
+        first = process_sol(dl698, config=config, history=history, out_dir=base / "out698",
+                            report=False)
+        if not first.uplink_paths:
+            return rows
+        executed = rover.execute(sorted(first.uplink_paths), base / "truth_698.yaml",
+                                 out_dir=dl699, sol=699,
+                                 verification_truth_path=base / "truth_699.yaml")
+        rows += _rows(seed, STAGES[0], rover, first, executed)
+        second = process_sol(dl699, config=config, history=history, out_dir=base / "out699",
+                             report=False)
+        if second.uplink_paths:
+            rows += _rows(seed, STAGES[1], rover,
+                          second, rover.execute(sorted(second.uplink_paths),
+                                                base / "truth_699.yaml"))
+    return rows
+
+
+def summarize(rows: list[Row], stage: str, prior: str) -> dict:
+    sel = [r for r in rows if r.stage == stage]
+    err = np.array([r.error_m for r in sel])
+    p95 = np.array([r.p95_m[prior] for r in sel])
+    if not len(sel):
+        return {"n": 0}
+    largest = [r.largest[prior] for r in sel]
+    return {
+        "n": len(sel),
+        "coverage": float(np.mean(err <= p95)),
+        "sharpness": float(np.median(p95) / np.median(err)),
+        "per_command_ratio": float(np.median(p95 / err)),
+        "median_p95_mm": float(np.median(p95) * 1e3),
+        "median_error_mm": float(np.median(err) * 1e3),
+        "max_error_mm": float(err.max() * 1e3),
+        "largest_term": max(set(largest), key=largest.count),
+        "reliability": [float(np.mean(err <= np.array([radial_quantile(r.cov[prior], p)
+                                                         for r in sel])))
+                        for p in PROBABILITIES],
+    }
+
+
+def plot(stats: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 5.0), dpi=110)
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="honest")
+    styles = {(STAGES[0], PRIORS[0]): ("C0", "o", "-"), (STAGES[0], PRIORS[1]): ("C0", "s", ":"),
+              (STAGES[1], PRIORS[0]): ("C1", "o", "-"), (STAGES[1], PRIORS[1]): ("C1", "s", ":")}
+    for (stage, prior), s in stats.items():
+        if not s.get("n"):
+            continue
+        color, marker, ls = styles[(stage, prior)]
+        ax.plot(PROBABILITIES, s["reliability"], color=color, marker=marker, ls=ls, ms=4,
+                label=f"{stage}, {prior} (n={s['n']})")
+    ax.set_xlabel("stated probability p of the radius")
+    ax.set_ylabel("observed fraction of true errors inside it")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title("Reliability of the placement uncertainty", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", type=int, default=12)
+    parser.add_argument("--first-seed", type=int, default=100)
+    parser.add_argument("--targets", type=int, default=4)
+    parser.add_argument("--set", default="combined1")
+    parser.add_argument("--conditions", default="mixed")
+    parser.add_argument("--write", action="store_true",
+                        help="rewrite the uncertainty section of docs/benchmarks.md")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    config = EpecConfig.model_validate(CONFIG)
+    rows: list[Row] = []
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="epec-uncertainty-") as tmp:
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            rows += run_seed(seed, args, config, Path(tmp))
+            print(f"seed {seed}: {len(rows)} commands so far", file=sys.stderr, flush=True)
+    elapsed = time.perf_counter() - start
+    stats = {(stage, prior): summarize(rows, stage, prior) for stage in STAGES
+             for prior in PRIORS}
+    if args.json:
+        print(json.dumps({f"{k[0]} / {k[1]}": v for k, v in stats.items()}, indent=1))
+    table = []
+    for (stage, prior), s in stats.items():
+        if not s.get("n"):
+            table.append([stage, prior, 0] + ["—"] * 7)
+            continue
+        table.append([stage, prior, s["n"], f"{s['coverage']:.1%}", f"{s['sharpness']:.2f}",
+                      f"{s['per_command_ratio']:.2f}", f"{s['median_p95_mm']:.2f}",
+                      f"{s['median_error_mm']:.2f}", f"{s['max_error_mm']:.2f}",
+                      s["largest_term"]])
+    header = ["commands from", "statement", "n", "coverage (95 % radius)",
+              "sharpness (median radius / median error)", "median per-command radius/error",
+              "median radius mm", "median true error mm", "max true error mm",
+              "largest term (most often)"]
+    text = markdown_table(header, table)
+    print(text)
+    if args.write:
+        plot(stats, PLOT)
+        body = (
+            f"`SyntheticRover` MER1, Table II `{args.set}` hardware, seeds "
+            f"{args.first_seed}-{args.first_seed + args.seeds - 1} (one hardware each), "
+            f"{args.targets} targets a sol, `{args.conditions}` conditions; `epec-correct` "
+            "from the 3 cm stand-off (sol 698), then again at the target from the "
+            "verification pair (sol 699); the rover executes each uplink and reports the true "
+            "final error. \"configured prior\" is what the uplink states (default "
+            "`calibration:` priors, wider than this hardware); \"rover prior\" the same "
+            "propagation with the rover's exact prior. "
+            f"{len(rows)} commands in {elapsed:.0f} s.\n\n"
+            + text + "\n\n"
+            "Reliability (stated probability → observed fraction inside): "
+            "![reliability](uncertainty_reliability.png)\n\n"
+            "With a calibration: not measured here (`epec-correct --calibration` was not "
+            "merged when this section was written)."
+        )
+        write_section("uncertainty", "Placement uncertainty: coverage and sharpness",
+                      "python benchmarks/uncertainty.py --write", body)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
