@@ -120,10 +120,18 @@ class Command:
     source: str
     observations: tuple[str, ...]
     checks: tuple[Check, ...]
+    #: ``epec_ground.uncertainty.PlacementUncertainty`` once stated (the pipeline adds it
+    #: with its ``placement_uncertainty`` check, :meth:`with_uncertainty`).
+    uncertainty: object | None = None
 
     @property
     def accepted(self) -> bool:
         return self.joints_rad is not None and all(c.passed for c in self.checks)
+
+    def with_uncertainty(self, uncertainty, check: Check) -> Command:
+        """A copy that states its uncertainty, with the check on it appended."""
+        return dataclasses.replace(self, uncertainty=uncertainty,
+                                   checks=self.checks + (check,))
 
     @property
     def reasons(self) -> tuple[str, ...]:

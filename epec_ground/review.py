@@ -22,6 +22,11 @@ file itself, the arm model and the mission history, and never from what the file
 ``vicinity``
     The correction agrees with earlier corrections in the same workspace vicinity (paper
     §6), from the history, leaving out the uplink's own observations and later sols.
+``placement_uncertainty``
+    The stated 95 % radius re-derived (:func:`rederive_uncertainty`): the ring detected
+    again in the observation's own products (found through the history, their sha256 as in
+    the file), propagated with this configuration's priors; it must match the file and be
+    within ``checks.max_placement_p95_m``.
 
 It also compares the command with a baseline (``--against`` another file, or the last
 approved command for the same target in the history): joint deltas, Cartesian and
@@ -240,7 +245,81 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
                          "no history given")
     checks.append(vicinity)
+    if doc.uncertainty is not None:
+        checks.append(rederive_uncertainty(doc, arm, config, history))
     return checks
+
+
+def _observation_products(doc: UplinkDocument, history: History | None):
+    """The uplink's observation re-read from its products (the history's ``source_dir``,
+    the file names and sha256 of ``provenance.inputs``): a ``StereoPair``, or a reason."""
+    from epec_ground.downlink.pairing import StereoPair
+    from epec_ground.downlink.scan import read_product
+
+    observations = tuple(doc.correction.observations)
+    if history is None:
+        return None, "no history given to find the observation's products"
+    record = next((r for r in history.observations(doc.vehicle, from_sol=doc.sol,
+                                                    to_sol=doc.sol)
+                   if (r.left_product_id, r.right_product_id) == observations), None)
+    if record is None:
+        return None, "the history does not hold the uplink's observation"
+    products = []
+    for item in doc.provenance.inputs[:2]:
+        path = Path(record.source_dir) / Path(item.path).name
+        try:
+            product = read_product(path)
+        except EpecError as exc:
+            return None, f"product {path} unreadable ({exc.reason})"
+        if product.sha256 != item.sha256:
+            return None, f"product {path} is not the one the uplink was made from (sha256)"
+        products.append(product)
+    if len(products) != 2:
+        return None, "the uplink names no stereo pair among its inputs"
+    left, right = sorted(products, key=lambda p: p.eye != "LEFT")
+    return StereoPair(left, right), ""
+
+
+def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
+                         history: History | None) -> Check:
+    """The ``placement_uncertainty`` check re-derived from the observation's products
+    (``epec_ground.uncertainty.command_uncertainty``, with this configuration's priors):
+    fails when it cannot be re-derived, differs from what the file states, or exceeds
+    ``checks.max_placement_p95_m``. Only fresh commands carry an observation of their own."""
+    from types import SimpleNamespace
+
+    from camera_models import CameraModelError
+    from epec_ground.checks import check_placement_uncertainty
+    from epec_ground.epec import measure
+    from epec_ground.uncertainty import command_uncertainty
+
+    stated = float(doc.uncertainty.placement_p95_m)
+    limit = config.checks.max_placement_p95_m
+    if doc.correction.source != "fresh":
+        return Check("placement_uncertainty", False, stated, limit,
+                     f"a {doc.correction.source} command cannot be re-derived here")
+    pair, reason = _observation_products(doc, history)
+    if pair is None:
+        return Check("placement_uncertainty", False, stated, limit,
+                     f"not re-derived: {reason}")
+    command = SimpleNamespace(
+        target_id=doc.target_id, tool=doc.tool, source=doc.correction.source,
+        joints_rad=np.asarray(doc.command.joints_rad, dtype=float),
+        designated_position_m=np.asarray(doc.designated_position_m, dtype=float),
+        gravity=None if doc.command.gravity is None else np.asarray(doc.command.gravity))
+    try:
+        u = command_uncertainty(command, arm=arm, left_model=pair.left.camera_model,
+                                right_model=pair.right.camera_model,
+                                measurement=measure(pair, arm, config),
+                                priors=config.calibration)
+    except (EpecError, CameraModelError) as exc:
+        return Check("placement_uncertainty", False, stated, limit, f"not re-derived: {exc}")
+    check = check_placement_uncertainty(u.p95_m, config.checks, u.largest_term)
+    if not math.isclose(u.p95_m, stated, rel_tol=1e-6, abs_tol=1e-9):
+        return Check(check.name, False, u.p95_m, limit,
+                     f"re-derived {u.p95_m * 1e3:.4g} mm, the file states {stated * 1e3:.4g} mm")
+    detail = check.detail or f"largest term: {u.largest_term}"
+    return Check(check.name, check.passed, check.value, check.limit, detail)
 
 
 # --- the diff --------------------------------------------------------------------------------

@@ -530,3 +530,30 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
                       right_cov_px2=detection_cov_px2(measurement.detection_right),
                       joints_img_rad=measurement.joints_rad)
     return placement_uncertainty(**kwargs)
+
+
+def state_uncertainty(command, *, arm, config, left_model=None, right_model=None,
+                      measurement=None):
+    """``command`` with its uncertainty stated and the ``placement_uncertainty`` check
+    (limit ``checks.max_placement_p95_m``) appended; a statement that cannot be made is a
+    failed check (no uplink without one). A command without joints is returned unchanged
+    (it failed already)."""
+    from epec_ground.checks import Check, check_placement_uncertainty
+
+    if command.joints_rad is None:
+        return command
+    limit = config.checks.max_placement_p95_m
+    if left_model is None or right_model is None:
+        return command.with_uncertainty(None, Check(
+            "placement_uncertainty", False, None, limit,
+            "uncertainty could not be stated: no stereo pair of the sol for the camera models"))
+    try:
+        u = command_uncertainty(command, arm=arm, left_model=left_model,
+                                right_model=right_model, measurement=measurement,
+                                priors=config.calibration)
+    except EpecError as exc:
+        return command.with_uncertainty(None, Check(
+            "placement_uncertainty", False, None, limit,
+            f"uncertainty could not be stated: {exc.reason}"))
+    return command.with_uncertainty(
+        u, check_placement_uncertainty(u.p95_m, config.checks, u.largest_term))
