@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -186,10 +187,17 @@ class EpecConfig(_Section):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
 
+#: Environment variable naming the configuration used when none is given.
+CONFIG_ENV = "EPEC_CONFIG"
+
+
 def load_config(path: str | Path | None = None) -> EpecConfig:
-    """Read a YAML configuration (defaults when ``path`` is None).
+    """Read a YAML configuration; when ``path`` is None, the file named by ``EPEC_CONFIG``
+    (the site's configuration), else the defaults.
 
     Raises ``ConfigError`` naming the file and the first invalid key."""
+    if path is None:
+        path = os.environ.get(CONFIG_ENV) or None
     if path is None:
         return EpecConfig()
     from epec_ground.yamlio import first_validation_problem, read_yaml_file

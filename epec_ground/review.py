@@ -53,7 +53,7 @@ from epec_ground.checks import (
     check_vicinity,
     earlier_corrections_near,
 )
-from epec_ground.config import EpecConfig, config_sha256
+from epec_ground.config import EpecConfig, config_sha256, load_config
 from epec_ground.errors import EpecError, InputError, TamperError
 from epec_ground.history import History, UplinkRecord
 from epec_ground.uplink import (
@@ -298,6 +298,16 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
     if doc.correction.source != "fresh":
         return Check("placement_uncertainty", False, stated, limit,
                      f"a {doc.correction.source} command cannot be re-derived here")
+    if history is None:     # nothing to re-derive from: the file's covariance must agree
+        from epec_ground.uncertainty import radial_quantile
+
+        radius = radial_quantile(doc.uncertainty.placement_cov_m2)
+        agrees = math.isclose(radius, stated, rel_tol=1e-6, abs_tol=1e-9)
+        check = check_placement_uncertainty(radius, config.checks)
+        return Check(check.name, check.passed and agrees, radius, limit,
+                     "from the file's covariance (no history given to re-derive it)" if agrees
+                     else f"the file states {stated * 1e3:.4g} mm, its covariance gives "
+                          f"{radius * 1e3:.4g} mm")
     pair, reason = _observation_products(doc, history)
     if pair is None:
         return Check("placement_uncertainty", False, stated, limit,
@@ -405,7 +415,7 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
     from epec_ground.arm import load_arm
 
     path = Path(path)
-    config = config or EpecConfig()
+    config = config or load_config(None)
     notes: list[str] = []
     try:
         doc: UplinkDocument | None = read_uplink(path)

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import optimize, stats
 
-from camera_models import triangulate
+from camera_models import CameraModelError, triangulate
 from epec_ground.errors import EpecError
 
 #: Probability of the stated placement radius.
@@ -435,12 +435,14 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
                           prior_cov=None, calibration_cov=None, calibration_delta=None,
                           tool: str = "MB",
                           gravity=None, designated_m=None, joints_cmd_rad=None,
-                          joints_img_rad=None,
+                          joints_img_rad=None, vision_m=None,
                           probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
     """The uncertainty of one command (module docstring).
 
     Fresh commands give the pixels and covariances of both eyes and ``joints_img_rad``;
-    a command from the calibration alone gives neither (detection term zero). Without an
+    a command from the calibration alone gives neither (detection term zero). A correction
+    measured elsewhere without its pixels (``history``) gives ``joints_img_rad`` and
+    ``vision_m`` (its detection term is not recorded and left out). Without an
     ``error_model`` the locality term cannot be computed and is zero — callers that have one
     must pass it. ``prior_cov`` (P, P) replaces the error model's own prior (e.g. the
     synthetic rover's exact one); ``calibration_cov`` / ``calibration_delta``: the fitted
@@ -448,15 +450,14 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
     ``error_model.apply(delta)``), reported as the ``calibration`` term.
     """
     terms: dict[str, np.ndarray] = {}
-    fresh = joints_img_rad is not None
-    sens = None
+    fresh = joints_img_rad is not None and left_px is not None and right_px is not None
     if error_model is not None:
         cov_delta = parameter_covariance(error_model, calibration_cov)
         if prior_cov is not None and calibration_cov is None:
             cov_delta = parameter_covariance(error_model, prior_cov)
         delta0 = (np.zeros(len(error_model.names)) if calibration_delta is None
                   else np.asarray(calibration_delta, dtype=float))
-        vision0 = None
+        vision0 = vision_m
         if fresh:
             _, _, vision0 = _vision_point(left_model, right_model, left_px, right_px)
         sens = locality_sensitivity(
@@ -484,9 +485,8 @@ def _vision_point(left_model, right_model, left_px, right_px):
     return o_l, o_r, tri.point_m[0]
 
 
-
 def command_uncertainty(command, *, arm, left_model, right_model, measurement=None,
-                        priors=None, parameter_cov=None, calibrated: bool = False,
+                        imaged_at=None, priors=None, parameter_cov=None, calibrated: bool = False,
                         probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
     """The uncertainty of an ``epec.Command`` (SPEC §4 ``uncertainty``).
 
@@ -498,9 +498,11 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
     ``calibrated=True`` and it is reported as the ``calibration`` term).
 
     A ``fresh`` command gives its ``measurement`` (pixels, detections' covariances, imaged
-    joints): detection + locality. Any other source (``history``, ``calibration``) has no
-    imaging pose of its own in the models' reach, and is stated as a command from the
-    models alone: nothing cancels, the whole model error at the command pose counts.
+    joints): detection + locality. A ``history`` command gives ``imaged_at``, the earlier
+    correction's ``(kinematic_position_m, correction_m)``: locality from that point (its
+    joints re-solved with the command's approach, seeded by the command's joints). Without
+    either (``calibration``), the command is stated from the models alone: nothing cancels,
+    the whole model error at the command pose counts.
     Raises :class:`UncertaintyError` when the command has no joints or a detection has no
     covariance.
     """
@@ -529,11 +531,18 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
                       left_cov_px2=detection_cov_px2(measurement.detection_left),
                       right_cov_px2=detection_cov_px2(measurement.detection_right),
                       joints_img_rad=measurement.joints_rad)
+    elif imaged_at is not None:
+        kinematic, correction = (np.asarray(v, dtype=float).reshape(3) for v in imaged_at)
+        approach = arm.forward(command.joints_rad, tool=command.tool,
+                               gravity=gravity).approach
+        kwargs.update(vision_m=kinematic - correction,
+                      joints_img_rad=arm.inverse(kinematic, approach, tool=command.tool,
+                                                 seed=command.joints_rad, gravity=gravity))
     return placement_uncertainty(**kwargs)
 
 
 def state_uncertainty(command, *, arm, config, left_model=None, right_model=None,
-                      measurement=None):
+                      measurement=None, imaged_at=None):
     """``command`` with its uncertainty stated and the ``placement_uncertainty`` check
     (limit ``checks.max_placement_p95_m``) appended; a statement that cannot be made is a
     failed check (no uplink without one). A command without joints is returned unchanged
@@ -550,10 +559,11 @@ def state_uncertainty(command, *, arm, config, left_model=None, right_model=None
     try:
         u = command_uncertainty(command, arm=arm, left_model=left_model,
                                 right_model=right_model, measurement=measurement,
-                                priors=config.calibration)
-    except EpecError as exc:
+                                imaged_at=imaged_at, priors=config.calibration)
+    except (EpecError, CameraModelError) as exc:
+        reason = getattr(exc, "reason", str(exc))
         return command.with_uncertainty(None, Check(
             "placement_uncertainty", False, None, limit,
-            f"uncertainty could not be stated: {exc.reason}"))
+            f"uncertainty could not be stated: {reason}"))
     return command.with_uncertainty(
         u, check_placement_uncertainty(u.p95_m, config.checks, u.largest_term))

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from camera_models import CameraModelError
-from epec_ground.config import EpecConfig, config_to_dict
+from epec_ground.config import EpecConfig, config_to_dict, load_config
 from epec_ground.errors import EpecError
 from epec_ground.history import History
 from epec_ground.pipeline.decide import decide, gather_context
@@ -158,7 +158,7 @@ def process_sol(downlink_dir: str | Path, arm=None, config: EpecConfig | None = 
     ``arm`` is an ``Arm``, a name/path for ``load_arm``, or None (the products' vehicle);
     ``history`` an open ``History``, a path to one, or None. Raises ``InputError`` when the
     directory cannot be read at all."""
-    config = config or EpecConfig()
+    config = config or load_config(None)
     sm = measure_sol(downlink_dir, arm, config, out_dir=out_dir, targets_path=targets_path,
                      vehicle=vehicle)
     if isinstance(history, str | os.PathLike):

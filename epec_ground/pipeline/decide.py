@@ -20,6 +20,7 @@ from epec_ground.downlink.targets import Target, associate
 from epec_ground.epec import Command, correct, joints_match, verify
 from epec_ground.history import CorrectionNeighbour, History, UplinkRecord
 from epec_ground.pipeline.results import Observation, PairResult, SolMeasurements
+from epec_ground.uncertainty import state_uncertainty
 
 _TRUSTED_FOR_VERIFICATION = ("detected_left", "detected_right", "ray_gap")
 
@@ -154,6 +155,9 @@ def decide_target(target: Target, observations: Sequence[Observation],
         command = correct(target, m.correction_m, arm, config, seed_joints=m.joints_rad,
                           gravity=m.gravity, source="fresh", observations=m.product_ids,
                           extra_checks=m.checks)
+        command = state_uncertainty(command, arm=arm, config=config,
+                                    left_model=seed.pair.left_model,
+                                    right_model=seed.pair.right_model, measurement=m)
     else:
         if not mine:
             reasons.append("no observation of this target in the sol")
@@ -166,6 +170,13 @@ def decide_target(target: Target, observations: Sequence[Observation],
         if fallback is not None:
             command = _history_command(target, fallback, mine, arm, config,
                                        sol_gravity=sol_gravity)
+            if command is not None:   # locality from where the earlier one was measured
+                pair = (mine or observations or [None])[0]
+                command = state_uncertainty(
+                    command, arm=arm, config=config,
+                    left_model=None if pair is None else pair.pair.left_model,
+                    right_model=None if pair is None else pair.pair.right_model,
+                    imaged_at=(fallback[0].kinematic_position_m, fallback[0].correction_m))
             if command is None:
                 reasons.append(f"no earlier correction within "
                                f"{config.correction.history_fallback_radius_m:g} m")

@@ -78,7 +78,8 @@ def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path) -> 
         correction_m=plain(command.correction_m), source=command.source,
         observations=command.observations, checks=[c.to_dict() for c in command.checks],
         software_version=epec_ground.__version__, config_sha256=cfg_sha,
-        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity))
+        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity),
+        uncertainty=None if command.uncertainty is None else command.uncertainty.to_dict())
     path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
     data, digest = encode_uplink(doc)
     return _Uplink(path, data, UplinkRecord.from_document({**doc, "digest": digest}, path))
@@ -161,6 +162,8 @@ def observation_summary(o: Observation) -> dict:
             "vision_position_m": _vec(m.vision_position_m),
             "kinematic_position_m": _vec(m.kinematic_position_m),
             "correction_m": _vec(m.correction_m),
+            "left_sigma_px": _vec(detection_value(m.detection_left, "sigma_px")),
+            "right_sigma_px": _vec(detection_value(m.detection_right, "sigma_px")),
         },
         "sclk_s": float(m.sclk_s),
         "camera": m.camera,
@@ -201,6 +204,8 @@ def build_summary(result: SolResult, sm: SolMeasurements) -> dict:
             "correction_m": None if cmd is None else _vec(cmd.correction_m),
             "command_position_m": None if cmd is None else _vec(cmd.position_m),
             "joints_rad": None if cmd is None else _vec(cmd.joints_rad),
+            "placement_p95_m": None if cmd is None or cmd.uncertainty is None
+            else cmd.uncertainty.p95_m,
             "observations": list(t.observations),
             "reasons": list(t.reasons),
         })

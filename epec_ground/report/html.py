@@ -155,6 +155,7 @@ def _targets_section(result: SolResult) -> str:
             f'<td class="num">{_vec_mm(None if cmd is None else cmd.correction_m)}</td>'
             f'<td class="num">{_mm(None if cmd is None else np.linalg.norm(cmd.correction_m))}'
             '</td>'
+            f'<td class="num">{_uncertainty_cell(cmd)}</td>'
             f'<td class="ids">{"<br>".join(_e(i) for i in cmd.observations) if cmd else "—"}'
             f'{source}</td>'
             f'<td class="joints">{_e(_deg(None if cmd is None else cmd.joints_rad))}</td></tr>')
@@ -166,8 +167,19 @@ def _targets_section(result: SolResult) -> str:
         "<div class=scroll><table><tr><th>target<br><span class=muted>designated x, y, z "
         "(mm)</span></th><th>command</th>"
         "<th>error before correction (mm)</th><th>correction vector x, y, z (mm)</th>"
-        "<th>|correction| (mm)</th><th>observation</th><th>commanded joints (deg)</th></tr>"
+        "<th>|correction| (mm)</th><th>95 % radius (mm)<br><span class=muted>largest "
+        "term</span></th><th>observation</th><th>commanded joints (deg)</th></tr>"
         + "".join(rows) + "</table></div>")
+
+
+def _uncertainty_cell(cmd) -> str:
+    """The stated 95 % radius of the true final position and its largest term."""
+    u = None if cmd is None else cmd.uncertainty
+    if u is None:
+        return "—"
+    term = u.largest_term
+    return (f"{_mm(u.p95_m)}<br><span class=muted>{_e(term)} "
+            f"{_mm(u.terms_p95_m[term])}</span>")
 
 
 def _verifications_section(result: SolResult) -> str:

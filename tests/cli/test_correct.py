@@ -21,7 +21,8 @@ SPEC_OBSERVATION_KEYS = {"left_product_id", "right_product_id", "target_id", "st
                          "reasons", "joints_rad", "fiducial"}
 SPEC_FIDUCIAL_KEYS = {"left_px", "right_px", "predicted_left_px", "predicted_right_px",
                       "score_left", "score_right", "contrast_left", "contrast_right",
-                      "ray_gap_m", "vision_position_m", "kinematic_position_m", "correction_m"}
+                      "ray_gap_m", "vision_position_m", "kinematic_position_m", "correction_m",
+                      "left_sigma_px", "right_sigma_px"}
 
 
 @pytest.fixture(scope="module")
@@ -188,7 +189,8 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
     assert "history fallback disabled" in strict.stderr
 
     config = tmp_path / "fallback.yaml"
-    config.write_text(yaml.safe_dump({"correction": {"allow_history_fallback": True}}))
+    config.write_text(yaml.safe_dump({"correction": {"allow_history_fallback": True},
+                                      "checks": {"max_placement_p95_m": 0.05}}))
     result = run(later, "--out", tmp_path / "out701", "--history", history, "--config", config)
     assert result.exit_code == 0, result.stderr
     summary = json.loads((tmp_path / "out701" / "summary.json").read_text())

@@ -234,6 +234,7 @@ def test_a_review_under_another_configuration_says_so(tmp_path, monkeypatch):
     import epec_ground.review as review
     from epec_ground.config import EpecConfig, config_sha256
 
+    monkeypatch.delenv("EPEC_CONFIG", raising=False)       # the defaults, no --config
     uplink = make_uplink(tmp_path / "MER1_sol0698_T1.yaml")   # made with config "c" * 64
     result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
     assert result.exit_code == 0 and "made with another configuration" in result.output

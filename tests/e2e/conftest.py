@@ -29,7 +29,10 @@ TARGETS = 20
 SEED = 11
 #: The simulated hardware's stereo calibration is off by several pixels (Table II camera
 #: errors), which opens the ray gap to about a centimetre: the limit a tuning would set.
-SIM_CONFIG = {"schema": "epec-config/1", "checks": {"max_ray_gap_m": 0.025}}
+#: Its image-centre errors (5 px) make a correction measured 3 cm away honestly uncertain
+#: by a few mm (epec_ground.uncertainty): the placement limit is raised to match.
+SIM_CONFIG = {"schema": "epec-config/1",
+              "checks": {"max_ray_gap_m": 0.025, "max_placement_p95_m": 0.03}}
 
 
 @dataclass(frozen=True)
