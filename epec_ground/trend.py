@@ -514,14 +514,102 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
     return path
 
 
+@dataclass(frozen=True)
+class StatedPlacement:
+    """A verified command beside the uncertainty its uplink stated (``epec_ground.
+    uncertainty``): the 95 % radius and the final error the verification pair measured."""
+
+    vehicle: str
+    sol: int                 # the verification's sol
+    uplink_sol: int
+    target_id: str
+    stated_p95_m: float
+    final_error_m: float
+
+    def to_dict(self) -> dict:
+        return {"vehicle": self.vehicle, "sol": self.sol, "uplink_sol": self.uplink_sol,
+                "target_id": self.target_id, "stated_p95_m": self.stated_p95_m,
+                "final_error_m": self.final_error_m}
+
+
+def stated_placements(verifications: Sequence[VerificationRecord], history
+                      ) -> list[StatedPlacement]:
+    """Each verification with the 95 % radius its uplink stated (the uplink found by its
+    digest in the history, read and verified); uplinks that cannot be read or state no
+    uncertainty are left out."""
+    from epec_ground.errors import EpecError
+    from epec_ground.uplink import read_uplink
+
+    out = []
+    for v in verifications:
+        record = history.uplink(v.uplink_digest) if v.uplink_digest else None
+        if record is None:
+            continue
+        try:
+            doc = read_uplink(record.path)
+        except EpecError:
+            continue
+        if doc.uncertainty is None or doc.digest != v.uplink_digest:
+            continue
+        out.append(StatedPlacement(v.vehicle, int(v.sol), int(record.sol), v.target_id,
+                                   float(doc.uncertainty.placement_p95_m),
+                                   float(v.final_error_norm_m)))
+    return out
+
+
+def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Path:
+    """``uncertainty.png``: per vehicle and sol, the 95 % radius each verified command
+    stated beside the final error its verification measured, and the fraction inside."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    vehicles = sorted({s.vehicle for s in stated}) or ["(none)"]
+    fig, axes = plt.subplots(len(vehicles), 1, figsize=(11, 3.4 * len(vehicles)),
+                             squeeze=False)
+    for ax, vehicle in zip(axes[:, 0], vehicles):
+        mine = [s for s in stated if s.vehicle == vehicle]
+        if not mine:
+            ax.text(0.5, 0.5, "no verified command with a stated uncertainty", ha="center",
+                    va="center", transform=ax.transAxes)
+        else:
+            sols = np.array([s.sol for s in mine], dtype=float)
+            radius = np.array([s.stated_p95_m for s in mine]) * 1e3
+            error = np.array([s.final_error_m for s in mine]) * 1e3
+            ax.plot(sols - 0.12, radius, "v", color="C0", ms=6, label="stated 95 % radius")
+            ax.plot(sols + 0.12, error, "x", color="C3", ms=6, mew=1.5,
+                    label="verified final error")
+            for x, r, e in zip(sols, radius, error):
+                ax.plot([x - 0.12, x + 0.12], [r, e], color="0.75", lw=0.8)
+            inside = float(np.mean(error <= radius))
+            ax.set_title(f"{vehicle}: stated 95 % radius against the verified final error "
+                         f"({inside:.0%} of {len(mine)} inside)", fontsize=11)
+            ax.set_yscale("log")
+            ax.legend(loc="upper right", fontsize=8)
+        ax.set_xlabel("sol of the verification")
+        ax.set_ylabel("mm")
+        ax.grid(True, alpha=0.3, which="both")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.4 / fig.get_figheight(),
+                        bottom=0.55 / fig.get_figheight(), hspace=0.45)
+    path = Path(path)
+    atomic_write_bytes(path, _figure_bytes(fig))
+    plt.close(fig)
+    return path
+
+
 def write_outputs(result: TrendResult, arrays: CorrectionArrays,
-                  verifications: Sequence[VerificationRecord], out_dir: str | Path
-                  ) -> dict[str, Path]:
-    """``trend.png``, ``field.png`` and ``trend.csv`` into ``out_dir`` (atomic writes)."""
+                  verifications: Sequence[VerificationRecord], out_dir: str | Path,
+                  stated: Sequence[StatedPlacement] = ()) -> dict[str, Path]:
+    """``trend.png``, ``field.png``, ``uncertainty.png`` and ``trend.csv`` into ``out_dir``
+    (atomic writes)."""
     out_dir = Path(out_dir)
     csv_path = out_dir / "trend.csv"
     atomic_write_text(csv_path, trend_csv(result))
     vehicles = [v.vehicle for v in result.vehicles]
     return {"trend_png": plot_trend(result, arrays, verifications, out_dir / "trend.png"),
             "field_png": plot_field(arrays, vehicles, out_dir / "field.png"),
+            "uncertainty_png": plot_uncertainty(stated, out_dir / "uncertainty.png"),
             "trend_csv": csv_path}

@@ -92,14 +92,15 @@ def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json) -> int:
     from epec_ground.config import load_config
     from epec_ground.history import History
-    from epec_ground.trend import compute_trend, write_outputs
+    from epec_ground.trend import compute_trend, stated_placements, write_outputs
 
     config = load_config(config_path)
     with History.open(history_path, create=False) as history:
         arrays = history.correction_arrays(vehicle, from_sol, to_sol)
         verifications = history.verifications(vehicle, from_sol, to_sol)
+        stated = stated_placements(verifications, history)
     result = compute_trend(arrays, verifications, config.trend)
-    outputs = write_outputs(result, arrays, verifications, out_dir)
+    outputs = write_outputs(result, arrays, verifications, out_dir, stated)
     filters = "".join([f" of {vehicle}" if vehicle else "",
                        f" from sol {from_sol}" if from_sol is not None else "",
                        f" to sol {to_sol}" if to_sol is not None else "",
@@ -110,6 +111,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
         out["filters"] = {"vehicle": vehicle, "from_sol": from_sol, "to_sol": to_sol}
         out["config"] = config.trend.model_dump(mode="json")
         out["outputs"] = {k: str(v) for k, v in outputs.items()}
+        out["placement_uncertainty"] = [s.to_dict() for s in stated]
         click.echo(to_json(out))
     else:
         render(make_console(), result, outputs, filters)
