@@ -9,39 +9,31 @@ through the camera model (eq. 1-2 again, so the local distortion and foreshorten
 those of the detected position) and the shift refined again; ``reproject_iterations``
 repeats this.
 
-Range (``scale_search_fraction``, 4 % by default): a 1-D search moves the ring along the
-camera ray through its centre by up to that fraction of its range (five ranges, a parabola
-through the scores). The template at each range is the re-projected one moved by the
-camera Jacobian times the ray (``RingTemplate.moved_along_ray``): the true perspective
-change of shape, not an image scaling about the centre, which is not what a range change
-does to a foreshortened, distorted ring (it biased the centre by 0.02-0.03 px when we tried
-it). A range error of a few per cent moves both edges radially by a few tenths of a pixel
-all round: harmless while every edge point weighs the same (clean: 0.0078 px RMS without
-the search, 0.0082 px with it), but when the weights are uneven round the ring (a glare
-lobe, a shadowed half, an occluded sector) the centre slides towards the heavy side to make
-up for the wrong radius: 0.077 -> 0.047 px under glare, 0.074 -> 0.032 px under occlusion
-with the search. Orientation is kept from the kinematics (a degree of approach error
-changes the projected aspect by well under the aspect tolerance).
+Sub-pixel stage (``edges.fit_edges``): every edge point is located along its normal and
+one robust weighted fit gives the shift, the range along the camera ray and the aspect
+together, so an uneven illumination (shadow, glare) weighs points but does not pull the
+centre. A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
+range is a rejection: a ring-sized pebble rarely matches at the kinematic size.
+Orientation is kept from the kinematics (a degree of approach error changes the projected
+aspect by well under the aspect tolerance, and the fit's stretch absorbs it).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
+from epec_ground.fiducial.edges import fit_edges
 from epec_ground.fiducial.metrics import (
-    detected_edges_px,
     local_noise_sigma_dn,
     normalized_score,
     peak_curvature,
     ring_contrast,
 )
-from epec_ground.fiducial.score import bilinear, edge_sample_points
-from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, Roi, search_offset
-from epec_ground.fiducial.sigma import centre_covariance
+from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, search_offset
 from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
 
 
@@ -132,28 +124,6 @@ def _check_image(image_dn: np.ndarray) -> np.ndarray:
     return image
 
 
-def _range_search(roi: Roi, template: RingTemplate, edge_offset_px: float,
-                  fraction: float) -> float:
-    """Best change of range (m) within ``±fraction`` of the template's range: eq. 3 at
-    five ranges (``RingTemplate.moved_along_ray``), a parabola through the best three.
-    ``roi`` is the (smoothed) crop of the search."""
-    deltas = fraction * template.range_m * np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
-    moved = [template.moved_along_ray(delta) for delta in deltas]
-    samples = [edge_sample_points(m.edge_px, m.inward, edge_offset_px) for m in moved]
-    outer = np.stack([o for o, _ in samples]) - roi.origin_px        # (5, 2K, 2)
-    inner = np.stack([i for _, i in samples]) - roi.origin_px
-    steps = bilinear(roi.image, outer[..., 0], outer[..., 1]) - \
-        bilinear(roi.image, inner[..., 0], inner[..., 1])
-    scores = np.einsum("sn,sn->s", steps, steps)
-    best = int(np.argmax(scores))
-    if 0 < best < len(deltas) - 1:
-        left, mid, right = scores[best - 1:best + 2]
-        curvature = left - 2 * mid + right
-        step = 0.5 * (left - right) / curvature if curvature < 0 else 0.0
-        return float(deltas[best] + np.clip(step, -0.5, 0.5) * (deltas[1] - deltas[0]))
-    return float(deltas[best])
-
-
 def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                 config: EpecConfig) -> Detection:
     """Detect the MB contact ring near its kinematic prediction (paper §3.2).
@@ -190,38 +160,33 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                   window_px=float(det_cfg.search_window_px),
                   presmooth_sigma_px=det_cfg.presmooth_sigma_px,
                   coarse_points_per_circle=det_cfg.coarse_points_per_circle)
-    result = search_offset(image, predicted, **search)
+    result = search_offset(image, predicted, polish=False, **search)
     at_window_edge = result.at_window_edge
-    template = predicted
+    roi = result.roi
     centre = predicted.center_px + result.offset_px
-    pose = predicted.rover_T_tool
-    range_delta_m = 0.0
+    template = predicted
     for _ in range(det_cfg.reproject_iterations):
-        pose = _pose_at_pixel(template, pose, centre, range_delta_m)
+        pose = _pose_at_pixel(template, template.rover_T_tool, centre, 0.0)
         template = ring_template(camera_model, pose, fid_cfg, det_cfg.points_per_circle)
-        start = centre - template.center_px
-        range_delta_m = 0.0
-        if det_cfg.scale_search_fraction > 0:
-            range_delta_m = _range_search(result.roi, template.shifted(start),
-                                          det_cfg.edge_offset_px, det_cfg.scale_search_fraction)
-            template = template.moved_along_ray(range_delta_m)
-        result = search_offset(image, template, start_px=start, roi=result.roi, **search)
-        centre = template.center_px + result.offset_px
-    scale = predicted.range_m / template.range_m
-    placed = template.shifted(result.offset_px)
-
-    noise_dn = local_noise_sigma_dn(image, placed)
+    start = centre - template.center_px
+    noise_dn = local_noise_sigma_dn(image, template.shifted(start))
+    fit = fit_edges(roi.image, template.edge_px + start - roi.origin_px, template.inward,
+                    template.edge_per_range_px, template.center_px + start - roi.origin_px,
+                    edge_offset_px=det_cfg.edge_offset_px, noise_dn=noise_dn,
+                    presmooth_sigma_px=det_cfg.presmooth_sigma_px)
+    centre = template.center_px + start + fit.shift_px
+    placed = replace(template.moved_along_ray(fit.range_delta_m), center_px=centre,
+                     edge_px=fit.edge_px + roi.origin_px)
+    scale = predicted.range_m / placed.range_m
+    range_error = abs(placed.range_m / predicted.range_m - 1.0)
     score = normalized_score(image, placed, det_cfg.edge_offset_px,
                              NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5))
     contrast = ring_contrast(image, placed, fid_cfg)
-    edges = detected_edges_px(image, placed, det_cfg.edge_offset_px)
+    edges = placed.edge_px
     aspect = edge_aspect_ratio(edges)
     curvature = peak_curvature(result.hessian, result.score)
-    outer, inner = edge_sample_points(placed.edge_px, placed.inward, det_cfg.edge_offset_px)
-    cov = centre_covariance(result.roi.image, outer - result.roi.origin_px,
-                            inner - result.roi.origin_px, result.hessian, noise_dn,
-                            det_cfg.presmooth_sigma_px)
     aspect_error = abs(aspect / predicted.aspect_ratio - 1.0)
+    cov = fit.cov_px2
 
     reasons = []
     if score < det_cfg.min_score:
@@ -234,6 +199,9 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         reasons.append(f"peak curvature {curvature:.3f} < {det_cfg.min_peak_curvature:.3f}")
     if at_window_edge:
         reasons.append("best match on the border of the search window")
+    if det_cfg.scale_search_fraction > 0 and range_error > det_cfg.scale_search_fraction:
+        reasons.append(f"range {100 * range_error:.1f} % from the kinematic range (more than "
+                       f"{100 * det_cfg.scale_search_fraction:.1f} %)")
     if not np.all(np.isfinite(cov)):
         reasons.append("the score has no peak (its curvature is not negative definite)")
     return Detection(

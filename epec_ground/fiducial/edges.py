@@ -1,0 +1,290 @@
+"""Sub-pixel stage of the ring search: every edge point located on its own, one robust fit.
+
+Eq. 3 is a sum over edge points of squared steps. Its maximizer is where every point's
+step is largest, weighted by the square of the step: a shadowed half of the ring weighs
+~0.1 of the lit half, and then any small misfit of the template's size or aspect (a range
+error, a degree of kinematic tilt) no longer cancels round the ring and slides the centre
+towards the lit side (0.05-0.08 px under a shadow). Here instead:
+
+1. For each of the 2K edge points the step ``f(t) = I(p + (t-δ)u) - I(p + (t+δ)u)`` is
+   sampled on a 5-point stencil ``t ∈ {-1, -0.5, 0, 0.5, 1}`` px along its normal ``u``
+   (eight bilinear samples per point), signed by its circle's polarity (the median sign:
+   nothing depends on the ring being brighter), and the edge's offset ``t_i`` is the vertex
+   of the parabola through the largest sample and its neighbours. ``t_i`` does not
+   depend on the illumination's gain at the point: the local illumination model is a
+   gain per point, which cancels in ``t_i`` and enters only its weight.
+2. The offsets are fitted by weighted least squares with five parameters: the image shift
+   of the ring (2), a move along the camera ray (the perspective change of size,
+   ``RingTemplate.edge_per_range_px``) and two zero-trace stretches about the centre (a
+   change of aspect and of its direction: a degree of approach error, the tilt's
+   foreshortening). The weight of a point is the inverse variance of its ``t_i`` under
+   white noise, ``∝ C²`` with ``C`` the parabola's second difference (the local contrast
+   squared: the illumination gain per point). Shape misfits therefore no longer pull the
+   centre, whatever the weights. Points whose residual is an outlier (where a shadow
+   line, a cable or a glare boundary crosses the edge) are down-weighted by Tukey's
+   biweight (iteratively re-weighted).
+3. The template is moved by the fit and the points re-sampled, until the shift is below
+   0.001 px (2-4 rounds).
+
+The covariance of the centre (``_covariance``) is the larger of two estimates from the
+image itself, plus a floor (``FLOOR_PX``, what the detector achieves on noise-free
+renders): white noise of the crop's robust sigma propagated through each point's parabola
+vertex and the fit (whose normal matrix ``AᵀWA`` is the curvature of the fit's cost, the
+score surface), and a delete-a-group jackknife of the fit, a group being two opposite
+sectors of the ring: a local misfit (a shadow line, a glare lobe, a cable) moves the centre
+when its group is left out, while a misfit symmetric about the centre (a blur's smear),
+which does not pull the centre, leaves with its opposite half. The two gains are
+calibrated on rendered scenes of every preset (benchmarks/detector.py, "sigma z").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from epec_ground.fiducial.score import bilinear
+
+#: Stencil of the step profile along each edge normal (px) and its spacing.
+STENCIL_PX = np.arange(-2.0, 2.01, 0.5)
+_H = 0.5
+#: Samples either side of the largest used in the least-squares parabola.
+FIT_HALF = 2
+_FIT_OFFSETS = np.arange(-FIT_HALF, FIT_HALF + 1)
+_FIT_MATRIX = np.linalg.pinv(np.stack([np.ones(_FIT_OFFSETS.size), _FIT_OFFSETS,
+                                       _FIT_OFFSETS.astype(float) ** 2], axis=1))
+#: Tukey biweight constant, in robust sigmas of the normalized residuals.
+TUKEY_C = 4.685
+#: Higher harmonics of the edges' normal displacement fitted as nuisance shape (a blur's
+#: smear, the template's small shape errors), so that they neither pull the centre nor
+#: count as its uncertainty.
+HARMONICS: tuple[int, ...] = ()
+#: Sectors of the delete-a-sector jackknife of the covariance.
+JACKKNIFE_SECTORS = 16
+#: Calibration of the two estimates of the covariance (rendered scenes of every preset,
+#: benchmarks/detector.py "sigma z"): the arcs' scatter and the white-noise propagation
+#: (which ignores the correlation of neighbouring points sharing pixels).
+SCATTER_GAIN = 2.5
+NOISE_GAIN = 4.5
+#: Per-axis floor (px) added in quadrature: model/interpolation error on clean renders.
+FLOOR_PX = 0.003
+#: Stop when the shift of a round is below this (px), after at most MAX_ROUNDS.
+TOLERANCE_PX = 0.001
+MAX_ROUNDS = 6
+
+
+@dataclass(frozen=True)
+class EdgeFit:
+    """Result of ``fit_edges``.
+
+    shift_px : (2,) total image shift of the template's centre.
+    range_delta_m : total move along the camera ray.
+    stretch : (2,) zero-trace stretch parameters (dimensionless).
+    edge_px : (2, K, 2) the fitted edge positions (the moved template).
+    offsets_px : (2K,) each point's measured edge offset from the fitted edge (residual).
+    weights : (2K,) final weights (0 for points without a peak or rejected as outliers).
+    support : (2,) fraction of each circle's points with a clear edge of the circle's
+        polarity within the stencil and a residual inside the biweight.
+    polarity : (2,) sign of each circle's step (+1 brighter outside).
+    step_dn : (2,) median step amplitude of each circle's supported points (DN of the crop).
+    cov_px2 : (2, 2) covariance of the centre.
+    rounds : rounds of sampling run.
+    """
+
+    shift_px: np.ndarray
+    range_delta_m: float
+    stretch: np.ndarray
+    edge_px: np.ndarray
+    offsets_px: np.ndarray
+    weights: np.ndarray
+    support: np.ndarray
+    polarity: np.ndarray
+    step_dn: np.ndarray
+    cov_px2: np.ndarray
+    rounds: int
+    peak_dn: np.ndarray
+
+
+def _profiles(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
+              edge_offset_px: float) -> np.ndarray:
+    """Steps at the stencil offsets: (2K, 5). Eight distinct samples per point."""
+    positions = np.unique(np.concatenate([STENCIL_PX - edge_offset_px,
+                                          STENCIL_PX + edge_offset_px]))
+    points = edge_px[:, None, :] + positions[None, :, None] * normal[:, None, :]
+    values = bilinear(image, points[..., 0], points[..., 1])            # (2K, P)
+    lo = np.searchsorted(positions, STENCIL_PX - edge_offset_px)
+    hi = np.searchsorted(positions, STENCIL_PX + edge_offset_px)
+    return values[:, lo] - values[:, hi], values[:, 0], values[:, -1]
+
+
+def _peaks(profiles: np.ndarray, points_per_circle: int):
+    """Per point: vertex offset t (px), curvature C (<0, per stencil step²), peak value,
+    valid; and each circle's polarity. The parabola is fitted by least squares to the
+    ``2 * FIT_HALF + 1`` samples around the largest (the wider, the less noise on a
+    blurred edge)."""
+    count = profiles.shape[0]
+    centre = profiles[:, len(STENCIL_PX) // 2].reshape(2, points_per_circle)
+    polarity = np.where(np.median(centre, axis=1) >= 0, 1.0, -1.0)
+    signed = profiles * np.repeat(polarity, points_per_circle)[:, None]
+    best = np.argmax(signed, axis=1)
+    valid = (best >= FIT_HALF) & (best < len(STENCIL_PX) - FIT_HALF)
+    index = np.clip(best, FIT_HALF, len(STENCIL_PX) - 1 - FIT_HALF)
+    rows = np.arange(count)[:, None]
+    window = signed[rows, index[:, None] + _FIT_OFFSETS[None]]          # (N, 2F+1)
+    c0, c1, c2 = _FIT_MATRIX @ window.T                                  # y = c0 + c1 u + c2 u²
+    curvature = 2.0 * c2
+    valid &= (curvature < 0) & (c0 > 0)
+    safe = np.where(valid, curvature, -1.0)
+    vertex = np.clip(-c1 / safe, -1.0, 1.0)
+    offset = STENCIL_PX[index] + vertex * _H
+    peak = c0 + c1 * vertex + c2 * vertex * vertex
+    return offset, np.where(valid, curvature, 0.0), peak, valid, polarity
+
+
+@lru_cache(maxsize=8)
+def _offset_noise_gain(edge_offset_px: float, presmooth_sigma_px: float) -> float:
+    """Var(c1) / σ² of the parabola's slope coefficient ``c1`` (``_FIT_MATRIX`` row 1 over
+    the steps at the ``2 * FIT_HALF + 1`` stencil offsets round a centred edge) on white
+    noise of unit variance, pre-smoothed by ``presmooth_sigma_px`` and sampled bilinearly;
+    averaged over edge directions and sub-pixel phases."""
+    import cv2
+
+    size = 48
+    impulse = np.zeros((size, size))
+    impulse[size // 2, size // 2] = 1.0
+    kernel = cv2.GaussianBlur(impulse, (0, 0), presmooth_sigma_px) if presmooth_sigma_px > 0 \
+        else impulse
+    offsets = _FIT_OFFSETS * _H
+    positions = np.concatenate([offsets - edge_offset_px, offsets + edge_offset_px])
+    coefficients = np.concatenate([_FIT_MATRIX[1], -_FIT_MATRIX[1]])
+    xs, ys = np.meshgrid(np.arange(size, dtype=float) - size / 2,
+                         np.arange(size, dtype=float) - size / 2)
+    total, n = 0.0, 0
+    for angle in np.linspace(0, np.pi / 2, 4, endpoint=False):
+        direction = np.array([np.cos(angle), np.sin(angle)])
+        for phase in (0.0, 0.3, 0.5):
+            # the functional's weights on the raw pixels (the Gaussian is symmetric)
+            base = np.array([size / 2 + phase, size / 2 + 0.7 * phase])
+            response = np.zeros(xs.size)
+            for position, coefficient in zip(positions, coefficients):
+                point = base + position * direction
+                response += coefficient * bilinear(kernel, point[0] - xs.ravel(),
+                                                   point[1] - ys.ravel())
+            total += float(response @ response)
+            n += 1
+    return total / n
+
+
+def _solve(design: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    normal = design.T @ (design * weights[:, None])
+    return np.linalg.lstsq(normal, design.T @ (weights * target), rcond=None)[0]
+
+
+def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
+              edge_per_range_px: np.ndarray, center_px: np.ndarray, *, edge_offset_px: float,
+              noise_dn: float, presmooth_sigma_px: float) -> EdgeFit:
+    """Fit the template's edges (2, K, 2) to ``image`` (see module doc).
+
+    ``image`` the (pre-smoothed) crop, every position in its coordinates; ``normal`` (2, K, 2)
+    unit edge normals towards the centre; ``edge_per_range_px`` (2, K, 2) edge motion per
+    metre along the ray; ``center_px`` (2,) the ring centre's projection; ``noise_dn`` the
+    robust noise sigma of the raw image around the ring."""
+    points_per_circle = edge_px.shape[1]
+    edges = np.asarray(edge_px, float).reshape(-1, 2).copy()
+    normals = np.asarray(normal, float).reshape(-1, 2)
+    per_range = np.asarray(edge_per_range_px, float).reshape(-1, 2)
+    centre = np.asarray(center_px, float)
+    shift, range_delta, stretch = np.zeros(2), 0.0, np.zeros(2)
+    weights = np.zeros(len(edges))
+    residual = np.zeros(len(edges))
+    design = np.zeros((len(edges), 5 + 2 * len(HARMONICS)))
+    angle = np.tile(np.arange(points_per_circle) * (2 * np.pi / points_per_circle), 2)
+    for column, harmonic in enumerate(HARMONICS):
+        design[:, 5 + 2 * column] = np.cos(harmonic * angle)
+        design[:, 6 + 2 * column] = np.sin(harmonic * angle)
+    rounds = 0
+    while rounds < MAX_ROUNDS:
+        rounds += 1
+        relative = edges - (centre + shift)
+        design[:, 0] = normals[:, 0]
+        design[:, 1] = normals[:, 1]
+        design[:, 2] = (per_range * normals).sum(axis=1) * 1e-3   # per mm along the ray
+        design[:, 3] = relative[:, 0] * normals[:, 0] - relative[:, 1] * normals[:, 1]
+        design[:, 4] = relative[:, 1] * normals[:, 0] + relative[:, 0] * normals[:, 1]
+        profiles, outside, inside = _profiles(image, edges, normals, edge_offset_px)
+        offset, curvature, peak, valid, polarity = _peaks(profiles, points_per_circle)
+        base = np.where(valid, curvature * curvature, 0.0)
+        if base.sum() <= 0 or valid.sum() < 12:
+            break
+        robust = base.copy()
+        for _ in range(3):                       # iteratively re-weighted (Tukey)
+            params = _solve(design, offset, robust)
+            residual = offset - design @ params
+            normalized = residual * np.sqrt(base / np.mean(base[valid]))
+            scale = 1.4826 * np.median(np.abs(normalized[valid])) + 1e-6
+            u = normalized / (TUKEY_C * scale)
+            robust = base * np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        weights = robust
+        move = params[0] * np.eye(2)[0] + params[1] * np.eye(2)[1]
+        stretch_matrix = np.array([[params[3], params[4]], [params[4], -params[3]]])
+        edges = edges + move + params[2] * 1e-3 * per_range + relative @ stretch_matrix.T + \
+            (design[:, 5:] @ params[5:])[:, None] * normals
+        shift = shift + move
+        range_delta += params[2] * 1e-3
+        stretch = stretch + params[3:5]
+        if np.hypot(*move) < TOLERANCE_PX:
+            break
+
+    cov = _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
+                      presmooth_sigma_px)
+    inlier = weights > 0
+    support = inlier.reshape(2, -1).mean(axis=1)
+    amplitude = np.where(inlier, peak, np.nan).reshape(2, -1)
+    with np.errstate(all="ignore"):
+        step = np.nan_to_num(np.nanmedian(amplitude, axis=1)) if inlier.any() else np.zeros(2)
+    return EdgeFit(shift_px=shift, range_delta_m=range_delta, stretch=stretch,
+                   edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
+                   support=support, polarity=polarity, step_dn=step, cov_px2=cov,
+                   rounds=rounds, peak_dn=peak)
+
+
+def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
+                presmooth_sigma_px) -> np.ndarray:
+    """Covariance of the shift (see module doc), px²."""
+    if weights.sum() <= 0:
+        return np.full((2, 2), np.inf)
+    hessian = design.T @ (design * weights[:, None])
+    try:
+        inverse = np.linalg.inv(hessian)
+    except np.linalg.LinAlgError:
+        return np.full((2, 2), np.inf)
+    # delete-a-group jackknife, a group being two opposite sectors of the ring (both
+    # circles): a local misfit (a shadow line, a glare lobe, a cable) moves the centre
+    # when its group is left out; a misfit symmetric about the centre (a blur's smear),
+    # which does not pull the centre, leaves with its opposite half and does not count
+    points = len(residual) // 2
+    sectors = JACKKNIFE_SECTORS if points % JACKKNIFE_SECTORS == 0 else 2
+    half = sectors // 2
+    group = np.tile((np.arange(points) * sectors // points) % half, 2)
+    scores = design * (weights * residual)[:, None]
+    group_scores = np.zeros((half, design.shape[1]))
+    np.add.at(group_scores, group, scores)
+    group_hessians = np.zeros((half, design.shape[1], design.shape[1]))
+    np.add.at(group_hessians, group, design[:, :, None] * (design * weights[:, None])[:, None, :])
+    shifts = []
+    for g in range(half):
+        try:
+            shifts.append(-np.linalg.solve(hessian - group_hessians[g], group_scores[g])[:2])
+        except np.linalg.LinAlgError:
+            return np.full((2, 2), np.inf)
+    centred = np.array(shifts) - np.mean(shifts, axis=0)
+    jackknife = SCATTER_GAIN * (half - 1) / half * centred.T @ centred
+    # white noise alone: t = -h c1 / C, Var(t_i) = h² Var(c1) / C²
+    gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var_t = np.where(weights > 0, _H**2 * gain * noise_dn**2 / curvature**2, 0.0)
+    scores_noise = design * (weights * np.sqrt(var_t))[:, None]
+    noise = (inverse @ (scores_noise.T @ scores_noise) @ inverse)[:2, :2] * NOISE_GAIN
+    cov = jackknife if np.trace(jackknife) >= np.trace(noise) else noise
+    return 0.5 * (cov + cov.T) + FLOOR_PX**2 * np.eye(2)
