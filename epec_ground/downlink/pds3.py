@@ -104,6 +104,10 @@ def parse_label(data: bytes, path: str | Path) -> pvl.PVLModule:
     END statement, binary or non-ASCII bytes in the label, or text pvl rejects.
     """
     head = data[:MAX_LABEL_BYTES]
+    if head.lstrip().startswith(b"ODL_VERSION_ID"):
+        raise InputError("unsupported label dialect: the label starts with ODL_VERSION_ID "
+                         "(an ODL/PDS2-style label, as on MSL and newer MER volumes), "
+                         "not PDS_VERSION_ID (PDS3)", path=path)
     if not head.lstrip().startswith(b"PDS_VERSION_ID"):
         raise InputError("not a PDS3 product (no PDS_VERSION_ID at the start)", path=path)
     end = _label_end(head)

@@ -86,3 +86,21 @@ def test_fast_label_decoder_gives_pvls_own_result(mer_data_dir, name):
     data = (mer_data_dir / name).read_bytes()
     end = data.index(b"\r\nEND\r\n") + 7
     assert parse_label(data, name) == pvl.loads(data[:end].decode("ascii"))
+
+
+def test_odl_version_label_is_named_an_unsupported_dialect(tmp_path, mer_data_dir):
+    from epec_ground.errors import InputError
+
+    real = (mer_data_dir / "1F483288473EFFCMUFP1214L0M1.IMG").read_bytes()
+    odl = tmp_path / "1F483288473EFFCMUFP1214L0M1.IMG"
+    odl.write_bytes(real.replace(b"PDS_VERSION_ID", b"ODL_VERSION_ID", 1))
+    with pytest.raises(InputError) as caught:
+        read_pds3(odl)
+    message = str(caught.value)
+    assert "unsupported label dialect" in message and "ODL_VERSION_ID" in message
+    assert "not a PDS3 product" not in message
+    assert str(odl) in message or odl.name in message
+    garbage = tmp_path / "junk.IMG"
+    garbage.write_bytes(b"hello world")
+    with pytest.raises(InputError, match="not a PDS3 product"):
+        read_pds3(garbage)
