@@ -42,7 +42,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import markdown_table, write_section  # noqa: E402
-from detector_baselines import ellipse_fit_centre, hough_centre, ncc_centre  # noqa: E402
+from detector_baselines import (  # noqa: E402
+    ellipse_fit_centre,
+    match_template_alone,
+    ncc_centre,
+)
 
 from camera_models import load_model  # noqa: E402
 from epec_ground.cli.tune import (  # noqa: E402
@@ -54,9 +58,16 @@ from epec_ground.cli.tune import (  # noqa: E402
     thresholds_off,
 )
 from epec_ground.config import EpecConfig  # noqa: E402
+from epec_ground.downlink.pds3 import read_pds3  # noqa: E402
+from epec_ground.errors import DetectionError  # noqa: E402
 from epec_ground.fiducial import detect_ring, pose_through_pixel  # noqa: E402
 from epec_ground.fiducial.template import project_circles_px  # noqa: E402
-from epec_ground.fiducial.tune import LabelledSet, passes, tune_thresholds  # noqa: E402
+from epec_ground.fiducial.tune import (  # noqa: E402
+    LabelledSet,
+    passes,
+    terrain_grid_poses,
+    tune_thresholds,
+)
 from epec_ground.sim.conditions import Conditions  # noqa: E402
 from epec_ground.sim.render import crop_camera_model, render_eye  # noqa: E402
 
@@ -64,13 +75,16 @@ NEGATIVES = SYNTHETIC_NEGATIVES
 
 REPO = Path(__file__).resolve().parents[1]
 PRODUCT = REPO.parent / "shared" / "data" / "mer" / "1F483288473EFFCMUFP1214L0M1.IMG"
-CONDITIONS = ("clean", "noise", "heavy_noise", "blur", "glare", "shadow", "occlusion",
-              "low_contrast", "exposure_low", "exposure_high", "oblique")
+CONDITIONS = ("clean", "noise", "heavy_noise", "blur", "glare", "shadow", "hard_shadow",
+              "occlusion", "low_contrast", "exposure_low", "exposure_high", "oblique")
+FHAZ = ("1F483288473EFFCMUFP1214L0M1.IMG", "1F490747543EFFCNY9P1214L0M1.IMG")
 NOISE_DOMINATED = ("noise", "heavy_noise", "low_contrast", "exposure_low")
 TARGET_RMS_PX = {"glare": 0.1, "shadow": 0.1, "occlusion": 0.1}
 CORRECT_PX = 1.0
 CRB_STEP_PX = 0.2
-BASELINES = {"fitEllipse": ellipse_fit_centre, "NCC": ncc_centre, "HoughCircles": hough_centre}
+# HoughCircles was dropped (issue 17): one untuned parameter set found 9-55 % of clean
+# rings, which says nothing about the method; fitEllipse and NCC stand for the classics.
+BASELINES = {"fitEllipse": ellipse_fit_centre, "NCC": ncc_centre}
 
 
 def cramer_rao_px(camera, eye, origin) -> float:
@@ -131,6 +145,14 @@ def run_positives(camera, per_condition: int, crb_per_condition: int, rng) -> li
             row["cpu_epec_s"] = time.process_time() - cpu
             row["wall_epec_s"] = time.perf_counter() - wall
             row["error_epec"] = float(np.linalg.norm(det.center_px - truth))
+            row["dx_epec"], row["dy_epec"] = (float(v) for v in det.center_px - truth)
+            row["zx"], row["zy"] = (float(v) for v in (det.center_px - truth) / det.sigma_px)
+            args = (frame, camera, predicted, CONFIG.fiducial, CONFIG.detector.search_window_px)
+            match_template_alone(*args)                  # renders and caches the template
+            wall, cpu = time.perf_counter(), time.process_time()
+            match_template_alone(*args)
+            row["cpu_matchTemplate_s"] = time.process_time() - cpu
+            row["wall_matchTemplate_s"] = time.perf_counter() - wall
             row["edge"] = det.at_window_edge
             row.update(metric_row(det))
             for label, method in BASELINES.items():
@@ -166,6 +188,88 @@ def run_negatives(camera, count: int, rng) -> list[dict]:
     return rows
 
 
+def run_terrain_grid(spacing_px: float) -> list[dict]:
+    """Ring predictions on a grid over the real FHAZ frames (no ring there): every
+    ``spacing_px``, at 0.6 and 0.9 m, face-on and tilted 34 degrees (issue 14)."""
+    rows = []
+    for name in FHAZ:
+        product = read_pds3(PRODUCT.parent / name)
+        for pose in terrain_grid_poses(product.camera_model, product.image_dn.shape,
+                                       spacing_px, seed=1):
+            try:
+                det = detect_ring(product.image_dn, product.camera_model, pose, EpecConfig())
+            except DetectionError:
+                continue
+            rows.append({"product": name, "found": bool(det.found), "score": det.score,
+                         "contrast": det.contrast})
+        print(f"  terrain grid {name}: done", file=sys.stderr, flush=True)
+    return rows
+
+
+def run_composites(camera, per_frame: int, rng) -> list[dict]:
+    """The rendered instrument pasted into the real FHAZ frames: only the pixels of the
+    turret (inside the face's edge plus the bezel, from the true pose), scaled so that the
+    render's terrain level matches the real terrain's median around the paste (issue 14).
+    The render's own terrain outside the turret is not pasted."""
+    rows = []
+    for name in FHAZ:
+        product = read_pds3(PRODUCT.parent / name)
+        real = product.image_dn.astype(np.float64)
+        for _ in range(per_frame):
+            true_pose = random_true_pose(product.camera_model, rng, np.radians(60))
+            centre_guess, _ = product.camera_model.project(true_pose[:3, 3])
+            conditions = Conditions.preset("noise")
+            frame, eye, origin = render_scene(product.camera_model, true_pose, conditions,
+                                              CONFIG.fiducial, rng, centre_guess)
+            crop_camera = crop_camera_model(product.camera_model, origin)
+            theta = np.linspace(0, 2 * np.pi, 180, endpoint=False)
+            outline = project_circles_px(crop_camera, eye.rover_T_tool,
+                                         np.array([CONFIG.fiducial.face_radius_m + 0.004]),
+                                         theta)[0]
+            mask = np.zeros(eye.image_dn.shape, np.uint8)
+            cv2.fillPoly(mask, [np.round(outline * 16).astype(np.int32)], 1, shift=4)
+            x0, y0 = origin.astype(int)
+            size = eye.image_dn.shape[0]
+            patch = real[y0:y0 + size, x0:x0 + size]
+            gain = np.median(patch[mask == 0]) / conditions.terrain_mean_dn
+            composite = real.copy()
+            composite[y0:y0 + size, x0:x0 + size] = np.where(
+                mask > 0, eye.image_dn.astype(np.float64) * gain, patch)
+            composite = np.clip(np.round(composite), 0, 4095).astype(np.uint16)
+            truth = eye.ring_center_px + origin
+            predicted = kinematic_error(eye.rover_T_tool, rng)
+            det = detect_ring(composite, product.camera_model, predicted, EpecConfig())
+            error = det.center_px - truth
+            rows.append({"product": name, "found": bool(det.found),
+                         "error": float(np.hypot(*error)),
+                         "z": [float(v) for v in error / det.sigma_px]})
+        print(f"  composites {name}: done", file=sys.stderr, flush=True)
+    return rows
+
+
+def terrain_report(grid: list[dict], composites: list[dict], spacing_px: float) -> str:
+    accepted = sum(r["found"] for r in grid)
+    scores = np.array([r["score"] for r in grid])
+    found = np.array([r["found"] for r in composites])
+    errors = np.array([r["error"] for r in composites])
+    ok = found & (errors < CORRECT_PX)
+    z = np.array([r["z"] for r, g in zip(composites, ok) if g]).reshape(-1, 2)
+    rms = np.sqrt(np.mean(errors[ok] ** 2)) if ok.any() else float("nan")
+    return f"""
+Real terrain (the Opportunity FHAZ frames {', '.join(FHAZ)}, arm out of view): ring
+predictions every {spacing_px:g} px over each frame, at 0.6 and 0.9 m, face-on and tilted
+34 degrees, default configuration: **{accepted} accepted of {len(grid)}** (score median
+{np.median(scores):.3f}, 99th percentile {np.percentile(scores, 99):.3f}, max
+{scores.max():.3f}; threshold 0.77).
+
+Composite (the rendered turret, `noise` preset, pasted into the real frames at random
+places, its brightness scaled to the real terrain's median around it; only the turret's
+pixels are pasted): {len(composites)} images, found and within {CORRECT_PX:g} px:
+{100 * ok.mean():.1f} %, RMS {rms:.4f} px, sigma z RMS
+{np.sqrt(np.mean(z ** 2)) if z.size else float('nan'):.2f}.
+"""
+
+
 def labelled(rows: list[dict]) -> LabelledSet:
     correct = np.array([r["positive"] and r["error_epec"] < CORRECT_PX for r in rows])
     names = ("score", "contrast", "aspect_error", "peak_curvature")
@@ -184,7 +288,8 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
     header = ["condition", "n", "EPEC ok %", "EPEC RMS px", "EPEC p95 px"]
     for label in BASELINES:
         header += [f"{label} ok %", f"{label} RMS px", f"{label} p95 px"]
-    header += ["CRB px", "RMS/CRB", "EPEC ms cpu (wall)", "NCC ms cpu (wall)"]
+    header += ["CRB px", "RMS/CRB", "bias px", "sigma z RMS", "EPEC ms cpu (wall)",
+               "matchTemplate alone ms cpu (wall)", "NCC ms cpu (wall)"]
     table = []
     for name in CONDITIONS:
         rows = [r for r in positives if r["kind"] == name]
@@ -199,8 +304,13 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
         def ms(key, rows=rows):
             return 1e3 * np.median([r[key] for r in rows])
 
-        line += [f"{crb:.4f}", ratio,
-                 f"{ms('cpu_epec_s'):.1f} ({ms('wall_epec_s'):.1f})",
+        ok = ours < CORRECT_PX
+        bias = np.hypot(np.mean([r["dx_epec"] for r, g in zip(rows, ok) if g]),
+                        np.mean([r["dy_epec"] for r, g in zip(rows, ok) if g]))
+        z = np.array([[r["zx"], r["zy"]] for r, g in zip(rows, ok) if g])
+        line += [f"{crb:.4f}", ratio, f"{bias:.4f}", f"{np.sqrt(np.mean(z ** 2)):.2f}",
+                 f"{ms('cpu_epec_s'):.2f} ({ms('wall_epec_s'):.2f})",
+                 f"{ms('cpu_matchTemplate_s'):.2f} ({ms('wall_matchTemplate_s'):.2f})",
                  f"{ms('cpu_NCC_s'):.1f} ({ms('wall_NCC_s'):.1f})"]
         table.append(line)
 
@@ -275,28 +385,36 @@ def main() -> None:
     parser.add_argument("--per-condition", type=int, default=200)
     parser.add_argument("--crb-per-condition", type=int, default=25)
     parser.add_argument("--negatives", type=int, default=1000)
+    parser.add_argument("--terrain-spacing", type=float, default=20.0,
+                        help="grid spacing (px) of the real-terrain false-accept test")
+    parser.add_argument("--composites", type=int, default=50, help="per real frame")
     parser.add_argument("--seed", type=int, default=2007)
-    parser.add_argument("--no-write", action="store_true", help="print, do not write docs")
+    parser.add_argument("--write", action="store_true",
+                        help="write the section of docs/benchmarks.md (otherwise print only)")
     parser.add_argument("--rows", type=Path, help="JSON file of per-image results: written "
                         "after a run; with --report-only, read instead of rendering")
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     if args.report_only:
-        positives, negatives = json.loads(args.rows.read_text(encoding="utf-8"))
+        positives, negatives, grid, composites = json.loads(args.rows.read_text(encoding="utf-8"))
     else:
         camera = load_model(PRODUCT)
         rng = np.random.default_rng(args.seed)
         positives = run_positives(camera, args.per_condition, args.crb_per_condition, rng)
         negatives = run_negatives(camera, args.negatives, rng)
+        grid = run_terrain_grid(args.terrain_spacing)
+        composites = run_composites(camera, args.composites, rng)
         if args.rows is not None:
-            args.rows.write_text(json.dumps([positives, negatives], default=float),
-                                 encoding="utf-8")
+            args.rows.write_text(json.dumps([positives, negatives, grid, composites],
+                                            default=float), encoding="utf-8")
     command = (f".venv/bin/python benchmarks/detector.py --per-condition {args.per_condition} "
                f"--crb-per-condition {args.crb_per_condition} --negatives {args.negatives} "
-               f"--seed {args.seed}")
-    body = report(positives, negatives, min(args.crb_per_condition, args.per_condition))
+               f"--terrain-spacing {args.terrain_spacing:g} --composites {args.composites} "
+               f"--seed {args.seed} --write")
+    body = report(positives, negatives, min(args.crb_per_condition, args.per_condition)) + \
+        terrain_report(grid, composites, args.terrain_spacing)
     print(body)
-    if not args.no_write:
+    if args.write:
         write_section("detector", "Ring detector (paper §3.2)", command, body)
 
 

@@ -13,8 +13,8 @@ full-image pixels, or None when it finds nothing.
   window through the camera model, counted in the baseline's time) over the window, with
   parabolic sub-pixel refinement of the peak (paper §3.2 "standard intensity patch
   template correlation").
-- ``hough_centre``: ``cv2.HoughCircles`` (HOUGH_GRADIENT_ALT) with radii around the
-  predicted ones, the circle nearest the prediction.
+- ``match_template_alone``: only the ``cv2.matchTemplate`` call of ``ncc_centre``, on the
+  same ±w/2 window with a template rendered beforehand (not timed): the speed reference.
 """
 
 from __future__ import annotations
@@ -123,25 +123,20 @@ def ncc_centre(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     return centre + (match_origin - template_origin)
 
 
-def hough_centre(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,
-                 fiducial: FiducialConfig, window_px: int) -> np.ndarray | None:
-    """``cv2.HoughCircles`` (HOUGH_GRADIENT_ALT) around the predicted radii: the strongest
-    circle near each predicted radius inside the window, the centre their mean."""
-    centre, radii = predicted_geometry(camera_model, rover_T_tool, fiducial)
-    patch, origin = _window(image, centre, int(window_px // 2 + radii[1] + 4))
-    gray = cv2.GaussianBlur(_to_uint8(patch), (3, 3), 0.8)
-    circles = cv2.HoughCircles(gray, cv2.HOUGH_GRADIENT_ALT, dp=1.0, minDist=2.0,
-                               param1=60, param2=0.6,
-                               minRadius=max(int(0.7 * radii[0]), 2),
-                               maxRadius=int(np.ceil(1.3 * radii[1])))
-    if circles is None:
-        return None
-    found = circles.reshape(-1, 3)                     # strongest first
-    centres = found[:, :2] + origin
-    inside = np.all(np.abs(centres - centre) <= window_px / 2, axis=1)
-    picked = []
-    for which in (0, 1):
-        fits = inside & (np.abs(found[:, 2] / radii[which] - 1.0) < 0.25)
-        if np.any(fits):
-            picked.append(centres[np.argmax(fits)])
-    return np.mean(picked, axis=0) if picked else None
+_TEMPLATES: dict = {}
+
+
+def match_template_alone(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,
+                         fiducial: FiducialConfig, window_px: int) -> np.ndarray:
+    """``cv2.matchTemplate`` (TM_CCOEFF_NORMED) over the window: the call alone. The
+    template is rendered before the timed call (cached per pose) and the window cut out."""
+    key = id(rover_T_tool)
+    if key not in _TEMPLATES:
+        centre, radii = predicted_geometry(camera_model, rover_T_tool, fiducial)
+        half = int(np.ceil(radii[1] + 3))
+        template, _ = render_ring_template(camera_model, rover_T_tool, fiducial, half)
+        patch, _ = _window(image, centre, half + window_px // 2)
+        _TEMPLATES.clear()
+        _TEMPLATES[key] = (patch.astype(np.float32), template)
+    patch, template = _TEMPLATES[key]
+    return cv2.matchTemplate(patch, template, cv2.TM_CCOEFF_NORMED)
