@@ -35,7 +35,7 @@ from epec_ground.checks import (
 )
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError, InputError, UnreachableError
-from epec_ground.fiducial import Detection, detect_ring
+from epec_ground.fiducial import Detection, detect_ring, predicted_center_px
 
 
 def _frozen(array, shape=None) -> np.ndarray | None:
@@ -230,10 +230,12 @@ def measure(pair, arm, config: EpecConfig) -> Measurement:
         magnitude = dataclasses.replace(magnitude, detail="no vision position")
     checks.append(magnitude)
 
-    def predicted(det):
-        if det is None or det.predicted_center_px is None:
-            return None
-        return _frozen(det.predicted_center_px, (2,))
+    def predicted(det, product):
+        """The kinematic prediction of the centre whenever it exists (SPEC §4): also when
+        the ring faces away or lies outside the image and nothing was searched."""
+        centre = det.predicted_center_px if det is not None else \
+            predicted_center_px(product.camera_model, rover_T_tool)
+        return None if centre is None else _frozen(centre, (2,))
 
     return Measurement(
         vehicle=pair.vehicle, sol=pair.sol, sclk_s=pair.sclk_s, camera=pair.camera,
@@ -243,7 +245,8 @@ def measure(pair, arm, config: EpecConfig) -> Measurement:
         rover_T_tool=_frozen(rover_T_tool), kinematic_position_m=_frozen(pose.position, (3,)),
         kinematic_approach=_frozen(pose.approach, (3,)),
         detection_left=det_left, detection_right=det_right, left_px=left_px, right_px=right_px,
-        predicted_left_px=predicted(det_left), predicted_right_px=predicted(det_right),
+        predicted_left_px=predicted(det_left, pair.left),
+        predicted_right_px=predicted(det_right, pair.right),
         vision_position_m=vision_m, ray_gap_m=ray_gap_m, correction_m=correction_m,
         checks=tuple(checks))
 

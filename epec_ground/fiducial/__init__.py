@@ -6,6 +6,7 @@ rejects false matches with the metrics of ``metrics``; ``tune`` finds their thre
 """
 
 from epec_ground.fiducial.detect import Detection, detect_ring, pose_through_pixel
-from epec_ground.fiducial.template import RingTemplate, ring_template
+from epec_ground.fiducial.template import RingTemplate, predicted_center_px, ring_template
 
-__all__ = ["Detection", "RingTemplate", "detect_ring", "pose_through_pixel", "ring_template"]
+__all__ = ["Detection", "RingTemplate", "detect_ring", "pose_through_pixel",
+           "predicted_center_px", "ring_template"]

@@ -192,3 +192,17 @@ def _camera_centre(camera_model, pixel: np.ndarray) -> np.ndarray:
         return np.asarray(centre, dtype=float).reshape(3)
     origins, _ = camera_model.unproject(np.asarray(pixel, dtype=float)[None])
     return np.asarray(origins, dtype=float)[0]
+
+
+def predicted_center_px(camera_model, rover_T_tool: np.ndarray) -> np.ndarray | None:
+    """The projection of the ring centre (eq. 2) whenever it exists: also when the ring
+    faces away from the camera or lies outside the image (None behind the camera)."""
+    pose = _check_pose(rover_T_tool)
+    try:
+        pixels, range_m = camera_model.project(pose[:3, 3][None])
+    except Exception:          # noqa: BLE001 - a model that cannot project gives no prediction
+        return None
+    pixel = np.asarray(pixels, dtype=float).reshape(-1)[:2]
+    if not (np.all(np.isfinite(pixel)) and float(np.asarray(range_m).reshape(-1)[0]) > 0):
+        return None
+    return pixel

@@ -138,6 +138,13 @@ def _vec(values) -> list[float | None] | None:
     return plain(values, nonfinite_none=True)
 
 
+def _sigma(detection, centre_px) -> list[float | None] | None:
+    """The 1-sigma (x, y) of a detected centre (SPEC §4), None without one."""
+    if centre_px is None or detection is None:
+        return None
+    return _vec(detection_value(detection, "sigma_px"))
+
+
 def observation_summary(o: Observation) -> dict:
     """One observation as SPEC §4's ``summary.json`` has it (plus ``checks`` and ``sclk_s``)."""
     m = o.measurement
@@ -157,6 +164,8 @@ def observation_summary(o: Observation) -> dict:
             "score_right": plain(detection_value(m.detection_right, "score")),
             "contrast_left": plain(detection_value(m.detection_left, "contrast")),
             "contrast_right": plain(detection_value(m.detection_right, "contrast")),
+            "left_sigma_px": _sigma(m.detection_left, m.left_px),
+            "right_sigma_px": _sigma(m.detection_right, m.right_px),
             "ray_gap_m": plain(m.ray_gap_m),
             "vision_position_m": _vec(m.vision_position_m),
             "kinematic_position_m": _vec(m.kinematic_position_m),

@@ -42,12 +42,19 @@ def _ring_radius_px(det, centre_px: np.ndarray) -> float:
     return float(np.max(np.linalg.norm(outer - centre_px, axis=1))) if len(outer) else 20.0
 
 
-def _panel(image_dn: np.ndarray, det, detected_px, predicted_px, title: str) -> np.ndarray:
-    """One eye: the crop, enlarged, with both rings and a title bar."""
+def _panel(image_dn: np.ndarray, det, detected_px, predicted_px, title: str,
+           note: str | None = None) -> np.ndarray:
+    """One eye: the crop, enlarged, with both rings and a title bar; ``note`` (why nothing
+    was searched) is written under the title. The crop is centred on the detection, else
+    on the prediction clipped to the image (a prediction outside it is still where the
+    ring was expected), else on the image centre (no prediction at all, said in the note)."""
     height, width = image_dn.shape
     centre = detected_px if detected_px is not None else predicted_px
     if centre is None or not np.all(np.isfinite(centre)):
         centre = np.array([width / 2.0, height / 2.0])
+        if det is None and note is not None:
+            note = f"{note} (no prediction: image centre shown)"
+    centre = np.clip(np.asarray(centre, dtype=float), [0.0, 0.0], [width - 1.0, height - 1.0])
     half = int(np.clip(np.ceil(1.6 * _ring_radius_px(det, np.asarray(centre))), 16, 200))
     cx, cy = (int(round(float(v))) for v in centre)
     x0, y0 = cx - half, cy - half
@@ -93,10 +100,34 @@ def _panel(image_dn: np.ndarray, det, detected_px, predicted_px, title: str) -> 
             p1 = (int(c[0] + dx * arm_px), int(c[1] + dy * arm_px))
             cv2.line(canvas, p0, p1, colour, 2, cv2.LINE_AA, _SHIFT)
 
-    bar = np.full((28, canvas.shape[1], 3), 245, np.uint8)
+    bar = np.full((28 if note is None else 48, canvas.shape[1], 3), 245, np.uint8)
     cv2.putText(bar, title, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (30, 30, 30), 1,
                 cv2.LINE_AA)
+    if note is not None:
+        cv2.putText(bar, _fit_text(f"not searched: {note}", canvas.shape[1] - 12, 0.4),
+                    (6, 39), cv2.FONT_HERSHEY_SIMPLEX, 0.4, FAILED_BGR, 1, cv2.LINE_AA)
     return np.vstack([bar, canvas])
+
+
+def _fit_text(text: str, width_px: int, font_scale: float) -> str:
+    """``text`` shortened with an ellipsis to fit ``width_px`` in the title bar's font."""
+    while len(text) > 4:
+        (w, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
+        if w <= width_px:
+            break
+        text = text[:-4].rstrip() + "..."
+    return text
+
+
+def _not_searched(measurement, eye: str) -> str | None:
+    """Why the ring was not searched for in ``eye`` (its failed ``detected_<eye>`` check
+    without a detection), or None."""
+    if getattr(measurement, f"detection_{eye}") is not None:
+        return None
+    for check in measurement.checks:
+        if check.name == f"detected_{eye}" and not check.passed:
+            return check.detail or "the ring could not be searched for"
+    return None
 
 
 def _shown_centre(det, accepted_px):
@@ -124,10 +155,10 @@ def pair_overlay(left_dn: np.ndarray, right_dn: np.ndarray, measurement) -> np.n
     m = measurement
     left = _panel(np.asarray(left_dn), m.detection_left,
                   _shown_centre(m.detection_left, m.left_px), m.predicted_left_px,
-                  f"LEFT  {m.left_product_id}")
+                  f"LEFT  {m.left_product_id}", _not_searched(m, "left"))
     right = _panel(np.asarray(right_dn), m.detection_right,
                    _shown_centre(m.detection_right, m.right_px), m.predicted_right_px,
-                   f"RIGHT  {m.right_product_id}")
+                   f"RIGHT  {m.right_product_id}", _not_searched(m, "right"))
     height = max(left.shape[0], right.shape[0])
 
     def pad(panel):

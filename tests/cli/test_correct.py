@@ -21,7 +21,8 @@ SPEC_OBSERVATION_KEYS = {"left_product_id", "right_product_id", "target_id", "st
                          "reasons", "joints_rad", "fiducial"}
 SPEC_FIDUCIAL_KEYS = {"left_px", "right_px", "predicted_left_px", "predicted_right_px",
                       "score_left", "score_right", "contrast_left", "contrast_right",
-                      "ray_gap_m", "vision_position_m", "kinematic_position_m", "correction_m"}
+                      "ray_gap_m", "vision_position_m", "kinematic_position_m", "correction_m",
+                      "left_sigma_px", "right_sigma_px"}
 
 
 @pytest.fixture(scope="module")
