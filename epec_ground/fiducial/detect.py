@@ -4,10 +4,14 @@ Large pose errors. A kinematic error of a centimetre moves the ring by several p
 changes its range, so the template drawn at the kinematic pose is slightly off in position
 *and* in size/shape. After the shift search the ring is re-placed in 3-D: its centre is
 moved across the line of sight by the smallest step that brings its image onto the detected
-centre (pseudo-inverse of the centre's camera Jacobian), the template is re-projected there
-through the camera model (eq. 1-2 again, so the local distortion and foreshortening are
-those of the detected position) and the shift refined again; ``reproject_iterations``
-repeats this.
+centre (pseudo-inverse of the centre's camera Jacobian), and the template follows through
+its points' camera Jacobians (``RingTemplate.translated``: the local distortion and
+foreshortening of the detected position, to first order, without projecting again);
+``reproject_iterations`` repeats this.
+
+A pixel-level match whose normalized score is below ``EARLY_REJECT`` of ``min_score`` is
+rejected without the sub-pixel stage (on real terrain nearly every try): its score could
+not rise to the threshold by moving less than a pixel.
 
 Sub-pixel stage (``edges.fit_edges``): every edge point is located along its normal and
 one robust weighted fit gives the shift, the range along the camera ray and the aspect
@@ -104,17 +108,16 @@ def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray
     return pose
 
 
-def _pose_at_pixel(template: RingTemplate, rover_T_tool: np.ndarray, pixel: np.ndarray,
-                   range_delta_m: float) -> np.ndarray:
-    """The pose moved so that its centre projects (to first order) at ``pixel``, plus
-    ``range_delta_m`` along the camera ray: the smallest move that shifts the centre's
-    image by ``pixel - template.center_px`` (pseudo-inverse of the centre's Jacobian, a
-    move across the line of sight; no unprojection through the camera model)."""
+#: A pixel-level match scoring below this fraction of ``min_score`` is not refined.
+EARLY_REJECT = 0.75
+
+
+def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
+    """The smallest move (m, rover frame) that shifts the centre's image to ``pixel`` to
+    first order: the pseudo-inverse of the centre's camera Jacobian, across the line of
+    sight."""
     jac = template.center_jacobian
-    move = jac.T @ np.linalg.solve(jac @ jac.T, np.asarray(pixel, float) - template.center_px)
-    pose = np.array(rover_T_tool, dtype=float)
-    pose[:3, 3] += move + range_delta_m * template.view_direction
-    return pose
+    return jac.T @ np.linalg.solve(jac @ jac.T, np.asarray(pixel, float) - template.center_px)
 
 
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
@@ -166,27 +169,33 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     centre = predicted.center_px + result.offset_px
     template = predicted
     for _ in range(det_cfg.reproject_iterations):
-        pose = _pose_at_pixel(template, template.rover_T_tool, centre, 0.0)
-        template = ring_template(camera_model, pose, fid_cfg, det_cfg.points_per_circle)
+        # the ring moved across the line of sight onto the detected centre: the template
+        # follows to first order through its points' camera Jacobians
+        template = template.translated(_move_to_pixel(template, centre))
     start = centre - template.center_px
     noise_dn = local_noise_sigma_dn(image, template.shifted(start))
-    fit = fit_edges(roi.image, template.edge_px + start - roi.origin_px, template.inward,
-                    template.edge_per_range_px, template.center_px + start - roi.origin_px,
-                    edge_offset_px=det_cfg.edge_offset_px, noise_dn=noise_dn,
-                    presmooth_sigma_px=det_cfg.presmooth_sigma_px)
-    centre = template.center_px + start + fit.shift_px
-    placed = replace(template.moved_along_ray(fit.range_delta_m), center_px=centre,
-                     edge_px=fit.edge_px + roi.origin_px)
+    noise_floor_dn = NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5)
+    placed = template.shifted(start)
+    score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
+    range_error, cov = 0.0, np.full((2, 2), np.inf)
+    refined = score >= EARLY_REJECT * det_cfg.min_score
+    if refined:
+        fit = fit_edges(roi.image, template.edge_px + start - roi.origin_px, template.inward,
+                        template.edge_per_range_px, template.center_px + start - roi.origin_px,
+                        edge_offset_px=det_cfg.edge_offset_px, noise_dn=noise_dn,
+                        presmooth_sigma_px=det_cfg.presmooth_sigma_px)
+        centre = template.center_px + start + fit.shift_px
+        placed = replace(template.moved_along_ray(fit.range_delta_m), center_px=centre,
+                         edge_px=fit.edge_px + roi.origin_px)
+        range_error = abs(placed.range_m / predicted.range_m - 1.0)
+        score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
+        cov = fit.cov_px2
     scale = predicted.range_m / placed.range_m
-    range_error = abs(placed.range_m / predicted.range_m - 1.0)
-    score = normalized_score(image, placed, det_cfg.edge_offset_px,
-                             NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5))
     contrast = ring_contrast(image, placed, fid_cfg)
     edges = placed.edge_px
     aspect = edge_aspect_ratio(edges)
     curvature = peak_curvature(result.hessian, result.score)
     aspect_error = abs(aspect / predicted.aspect_ratio - 1.0)
-    cov = fit.cov_px2
 
     reasons = []
     if score < det_cfg.min_score:
@@ -202,7 +211,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     if det_cfg.scale_search_fraction > 0 and range_error > det_cfg.scale_search_fraction:
         reasons.append(f"range {100 * range_error:.1f} % from the kinematic range (more than "
                        f"{100 * det_cfg.scale_search_fraction:.1f} %)")
-    if not np.all(np.isfinite(cov)):
+    if refined and not np.all(np.isfinite(cov)):
         reasons.append("the score has no peak (its curvature is not negative definite)")
     return Detection(
         found=not reasons, center_px=centre, predicted_center_px=predicted.center_px,

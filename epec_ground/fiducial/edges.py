@@ -7,10 +7,10 @@ error, a degree of kinematic tilt) no longer cancels round the ring and slides t
 towards the lit side (0.05-0.08 px under a shadow). Here instead:
 
 1. For each of the 2K edge points the step ``f(t) = I(p + (t-δ)u) - I(p + (t+δ)u)`` is
-   sampled on a 5-point stencil ``t ∈ {-1, -0.5, 0, 0.5, 1}`` px along its normal ``u``
-   (eight bilinear samples per point), signed by its circle's polarity (the median sign:
+   sampled on a 9-point stencil ``t ∈ {-2, -1.5, ..., 2}`` px along its normal ``u``
+   (twelve bilinear samples per point), signed by its circle's polarity (the median sign:
    nothing depends on the ring being brighter), and the edge's offset ``t_i`` is the vertex
-   of the parabola through the largest sample and its neighbours. ``t_i`` does not
+   of the parabola fitted to the largest sample and two neighbours either side. ``t_i`` does not
    depend on the illumination's gain at the point: the local illumination model is a
    gain per point, which cancels in ``t_i`` and enters only its weight.
 2. The offsets are fitted by weighted least squares with five parameters: the image shift
@@ -42,6 +42,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 from epec_ground.fiducial.score import bilinear
@@ -70,8 +71,8 @@ NOISE_GAIN = 4.5
 #: Per-axis floor (px) added in quadrature: model/interpolation error on clean renders.
 FLOOR_PX = 0.003
 #: Stop when the shift of a round is below this (px), after at most MAX_ROUNDS.
-TOLERANCE_PX = 0.001
-MAX_ROUNDS = 6
+TOLERANCE_PX = 0.005
+MAX_ROUNDS = 4
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,11 @@ def _profiles(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
     positions = np.unique(np.concatenate([STENCIL_PX - edge_offset_px,
                                           STENCIL_PX + edge_offset_px]))
     points = edge_px[:, None, :] + positions[None, :, None] * normal[:, None, :]
-    values = bilinear(image, points[..., 0], points[..., 1])            # (2K, P)
+    # cv2.remap: bilinear with 1/32-px weights, random round the ring (measured: the same
+    # accuracy as exact bilinear sampling, a fraction of its time)
+    points = points.astype(np.float32)
+    values = cv2.remap(image, points[..., 0], points[..., 1], cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE).astype(np.float64)   # (2K, P)
     lo = np.searchsorted(positions, STENCIL_PX - edge_offset_px)
     hi = np.searchsorted(positions, STENCIL_PX + edge_offset_px)
     return values[:, lo] - values[:, hi], values[:, 0], values[:, -1]
@@ -148,8 +153,6 @@ def _offset_noise_gain(edge_offset_px: float, presmooth_sigma_px: float) -> floa
     the steps at the ``2 * FIT_HALF + 1`` stencil offsets round a centred edge) on white
     noise of unit variance, pre-smoothed by ``presmooth_sigma_px`` and sampled bilinearly;
     averaged over edge directions and sub-pixel phases."""
-    import cv2
-
     size = 48
     impulse = np.zeros((size, size))
     impulse[size // 2, size // 2] = 1.0
@@ -177,8 +180,12 @@ def _offset_noise_gain(edge_offset_px: float, presmooth_sigma_px: float) -> floa
 
 
 def _solve(design: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    normal = design.T @ (design * weights[:, None])
-    return np.linalg.lstsq(normal, design.T @ (weights * target), rcond=None)[0]
+    weighted = design.T * weights
+    normal = weighted @ design
+    try:
+        return np.linalg.solve(normal, weighted @ target)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(normal, weighted @ target, rcond=None)[0]
 
 
 def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
@@ -218,7 +225,7 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
         if base.sum() <= 0 or valid.sum() < 12:
             break
         robust = base.copy()
-        for _ in range(3):                       # iteratively re-weighted (Tukey)
+        for _ in range(2):                       # iteratively re-weighted (Tukey)
             params = _solve(design, offset, robust)
             residual = offset - design @ params
             normalized = residual * np.sqrt(base / np.mean(base[valid]))
@@ -240,9 +247,8 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
                       presmooth_sigma_px)
     inlier = weights > 0
     support = inlier.reshape(2, -1).mean(axis=1)
-    amplitude = np.where(inlier, peak, np.nan).reshape(2, -1)
-    with np.errstate(all="ignore"):
-        step = np.nan_to_num(np.nanmedian(amplitude, axis=1)) if inlier.any() else np.zeros(2)
+    step = np.array([float(np.median(p[i])) if i.any() else 0.0
+                     for p, i in zip(peak.reshape(2, -1), inlier.reshape(2, -1))])
     return EdgeFit(shift_px=shift, range_delta_m=range_delta, stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,
@@ -266,19 +272,17 @@ def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
     points = len(residual) // 2
     sectors = JACKKNIFE_SECTORS if points % JACKKNIFE_SECTORS == 0 else 2
     half = sectors // 2
-    group = np.tile((np.arange(points) * sectors // points) % half, 2)
-    scores = design * (weights * residual)[:, None]
-    group_scores = np.zeros((half, design.shape[1]))
-    np.add.at(group_scores, group, scores)
-    group_hessians = np.zeros((half, design.shape[1], design.shape[1]))
-    np.add.at(group_hessians, group, design[:, :, None] * (design * weights[:, None])[:, None, :])
-    shifts = []
-    for g in range(half):
-        try:
-            shifts.append(-np.linalg.solve(hessian - group_hessians[g], group_scores[g])[:2])
-        except np.linalg.LinAlgError:
-            return np.full((2, 2), np.inf)
-    centred = np.array(shifts) - np.mean(shifts, axis=0)
+    columns = design.shape[1]
+    # (circle, opposite side, group, point in sector, column): sectors are contiguous
+    layout = (2, 2, half, points // sectors, columns)
+    scores = (design * (weights * residual)[:, None]).reshape(layout).sum(axis=(0, 1, 3))
+    weighted = (design * weights[:, None]).reshape(layout)
+    hessians = np.einsum("abgpi,abgpj->gij", design.reshape(layout), weighted)
+    try:
+        shifts = -np.linalg.solve(hessian[None] - hessians, scores[..., None])[:, :2, 0]
+    except np.linalg.LinAlgError:
+        return np.full((2, 2), np.inf)
+    centred = shifts - shifts.mean(axis=0)
     jackknife = SCATTER_GAIN * (half - 1) / half * centred.T @ centred
     # white noise alone: t = -h c1 / C, Var(t_i) = h² Var(c1) / C²
     gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))

@@ -48,6 +48,7 @@ class RingTemplate:
         the centre itself does not move.
     center_jacobian : (2, 3) d center_px / d (ring centre, rover frame).
     view_direction : (3,) unit vector from the camera centre to the ring centre.
+    edge_jacobian : (2, K, 2, 3) d edge_px / d (edge point, rover frame).
     """
 
     center_px: np.ndarray
@@ -61,12 +62,24 @@ class RingTemplate:
     edge_per_range_px: np.ndarray
     center_jacobian: np.ndarray
     view_direction: np.ndarray
+    edge_jacobian: np.ndarray
 
     def shifted(self, offset_px: np.ndarray) -> RingTemplate:
         """The same template translated in the image by ``offset_px`` (2,)."""
         offset_px = np.asarray(offset_px, dtype=float)
         return replace(self, center_px=self.center_px + offset_px,
                        edge_px=self.edge_px + offset_px)
+
+    def translated(self, move_m: np.ndarray) -> RingTemplate:
+        """The template of the ring translated by ``move_m`` (3,) in the rover frame, to
+        first order through the camera Jacobians of its points (no new projection: the
+        local distortion and foreshortening move with it; second-order error ~(move /
+        range)² of the ring's size, under 0.005 px for a centimetre at 0.5 m)."""
+        move = np.asarray(move_m, dtype=float)
+        pose = self.rover_T_tool.copy()
+        pose[:3, 3] += move
+        return replace(self, center_px=self.center_px + self.center_jacobian @ move,
+                       edge_px=self.edge_px + self.edge_jacobian @ move, rover_T_tool=pose)
 
     def moved_along_ray(self, delta_m: float) -> RingTemplate:
         """The template of the ring moved ``delta_m`` further along the camera ray through
@@ -171,7 +184,7 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
         center_px=pixels[0], edge_px=edge_px, inward=normal, theta_rad=theta, radii_m=radii,
         range_m=distance_m, aspect_ratio=edge_aspect_ratio(edge_px), rover_T_tool=pose,
         edge_per_range_px=jac @ (view / distance_m), center_jacobian=d_pixel_d_point[0],
-        view_direction=view / distance_m,
+        view_direction=view / distance_m, edge_jacobian=jac,
     )
 
 
