@@ -171,8 +171,6 @@ def observation_summary(o: Observation) -> dict:
             "vision_position_m": _vec(m.vision_position_m),
             "kinematic_position_m": _vec(m.kinematic_position_m),
             "correction_m": _vec(m.correction_m),
-            "left_sigma_px": _vec(detection_value(m.detection_left, "sigma_px")),
-            "right_sigma_px": _vec(detection_value(m.detection_right, "sigma_px")),
         },
         "sclk_s": float(m.sclk_s),
         "camera": m.camera,
