@@ -47,7 +47,7 @@ EYES = ("left", "right")
 #: Smallest compliance factor ``1 + s`` the model accepts (a negative compliance is not a
 #: physical arm; the priors keep ``s`` near 0 anyway).
 MIN_COMPLIANCE_FACTOR = 1e-3
-#: Step (fraction of the prior sigma) of the central differences of the sag deflection.
+#: Step (fraction of the prior sigma) of the forward differences of the sag deflection.
 SAG_STEP_FRACTION = 0.1
 
 
@@ -206,14 +206,17 @@ class ErrorModel:
         g = np.asarray(gravity, dtype=float)
         if g.shape not in ((3,), (n, 3)):
             raise InputError(f"gravity must be (3,) or ({n}, 3), got {g.shape}")
-        return np.broadcast_to(g, (n, 3))
+        g = np.broadcast_to(g, (n, 3))
+        return g if np.all(np.isfinite(g)) else np.where(np.isnan(g).any(axis=1)[:, None],
+                                                         np.nan, g)
 
     def _ring(self, arm: Arm, joints: np.ndarray, gravity: np.ndarray | None):
         """Frames at the sagged angles, the ring centre (N, 3) and the deflection."""
-        if gravity is None:
-            deflection = np.zeros_like(joints)
-        else:
-            deflection = arm.sag_deflection_rad(joints, gravity)
+        deflection = np.zeros_like(joints)
+        if gravity is not None:
+            known = np.all(np.isfinite(gravity), axis=1)
+            if np.any(known):
+                deflection[known] = arm.sag_deflection_rad(joints[known], gravity[known])
         frames = arm.link_frames(joints + deflection)  # (N, 6, 4, 4)
         tool_T = frames[:, N_JOINTS] @ self._frame5_T_tool
         return frames, tool_T[:, :3, 3], deflection
@@ -225,10 +228,39 @@ class ErrorModel:
         return self._ring(arm, joints, self._gravity(gravity, joints.shape[0]))[1]
 
     def ring_pixels(self, delta, joints_rad, gravity=None) -> np.ndarray:
-        """Pixels of the ring centre in (left, right): (N, 2, 2), NaN where not imaged."""
+        """Pixels of the ring centre in (left, right): (N, 2, 2), NaN where not imaged.
+
+        ``gravity``: None (rigid arm), a unit vector (3,) or one per row (N, 3); a NaN row is
+        an observation whose gravity is unknown (no sag for it)."""
         return self.ring_pixels_jacobian(delta, joints_rad, gravity, jacobian=False)[0]
 
-    def ring_pixels_jacobian(self, delta, joints_rad, gravity=None, jacobian: bool = True):
+    def _deflection_jacobian(self, arm: Arm, delta, joints, gravity, deflection):
+        lay = self._layout
+        d_deflection = np.zeros((joints.shape[0], N_JOINTS, self.size))
+        geometry = np.r_[lay.theta.start:lay.base_rotation.stop]
+        for k in geometry[self.free[geometry]]:
+            step = np.zeros(self.size)
+            step[k] = SAG_STEP_FRACTION * self.prior_sigma[k]
+            plus = self._ring(self.apply_arm(delta + step), joints, gravity)[2]
+            d_deflection[:, :, k] = (plus - deflection) / step[k]
+        return d_deflection
+
+    def deflection_jacobian(self, delta, joints_rad, gravity) -> np.ndarray | None:
+        """d sag deflection / d delta (N, 5, P) by forward differences of the sag model
+        (None without gravity). :meth:`ring_pixels_jacobian` computes it when not given;
+        a fit passes the one of its starting point (it changes by a few mrad times the
+        delta, far below what moves a Gauss-Newton step)."""
+        delta = self._check(delta)
+        joints = np.atleast_2d(_as_joints(joints_rad))
+        gravity = self._gravity(gravity, joints.shape[0])
+        if gravity is None:
+            return None
+        arm = self.apply_arm(delta)
+        deflection = self._ring(arm, joints, gravity)[2]
+        return self._deflection_jacobian(arm, delta, joints, gravity, deflection)
+
+    def ring_pixels_jacobian(self, delta, joints_rad, gravity=None, jacobian: bool = True,
+                             d_deflection: np.ndarray | None = None):
         """Pixels (N, 2, 2) and their Jacobian d pixel / d delta (N, 2, 2, P) (None when
         ``jacobian`` is False).
 
@@ -273,15 +305,10 @@ class ErrorModel:
         d_ring[:, :, lay.base_position] = base_rot
         j_left, _ = so3_jacobians(base_rot @ delta[lay.base_rotation])
         d_ring[:, :, lay.base_rotation] = -skew(ring - frames[:, 0, :3, 3]) @ (j_left @ base_rot)
-        if gravity is not None:  # the deflection moves with the geometry: central differences
-            d_deflection = np.zeros((n, N_JOINTS, self.size))
-            geometry = np.r_[lay.theta.start:lay.base_rotation.stop]
-            for k in geometry[self.free[geometry]]:
-                step = np.zeros(self.size)
-                step[k] = SAG_STEP_FRACTION * self.prior_sigma[k]
-                plus = self.apply_arm(delta + step).sag_deflection_rad(joints, gravity)
-                minus = self.apply_arm(delta - step).sag_deflection_rad(joints, gravity)
-                d_deflection[:, :, k] = (plus - minus) / (2.0 * step[k])
+        if gravity is not None:  # the deflection moves with the geometry
+            if d_deflection is None:
+                d_deflection = self._deflection_jacobian(arm, delta, joints, gravity,
+                                                         deflection)
             d_ring += np.einsum("njc,njp->ncp", joint_cols, d_deflection)
         per_joint = joint_cols * (deflection / self._compliance_factor(delta))[:, :, None]
         if lay.sag.stop - lay.sag.start == 1:

@@ -1,0 +1,42 @@
+"""Geometry-level histories for the calibration tests: joints and gravity of a synthetic
+rover's stand-off poses, pixels from a chosen truth (no rendering)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from epec_ground.calibration.fit import CalibrationData
+from epec_ground.calibration.model import ErrorModel
+from epec_ground.config import CalibrationConfig
+from epec_ground.sim.rover import STANDOFF_M, TILT_SIGMA_RAD, SyntheticRover, gravity_from_tilt
+
+
+def poses(rover: SyntheticRover, sols, per_sol: int):
+    """(sols (N,), joints (N, 5), gravity (N, 3)) of ``per_sol`` stand-off poses a sol, the
+    rover parked with a fresh tilt each sol."""
+    sol_col, joints, gravity = [], [], []
+    for sol in sols:
+        rng = np.random.default_rng([rover.seed, 1, sol])
+        g = gravity_from_tilt(*rng.normal(0.0, TILT_SIGMA_RAD, 2))
+        for t in rover.draw_targets(per_sol, rng):
+            standoff = t.designated_position_m - STANDOFF_M * t.approach
+            joints.append(rover.nominal_arm.inverse(standoff, t.approach, tool="MB",
+                                                    gravity=g))
+            gravity.append(g)
+            sol_col.append(sol)
+    return np.array(sol_col), np.array(joints), np.array(gravity)
+
+
+def error_model(rover: SyntheticRover, config: CalibrationConfig | None = None) -> ErrorModel:
+    return ErrorModel(rover.nominal_arm, rover.nominal_cameras.left,
+                      rover.nominal_cameras.right, config or CalibrationConfig())
+
+
+def data_from(em: ErrorModel, truth_delta, sols, joints, gravity, sigma_px: float,
+              noise_px: float = 0.0, seed: int = 0) -> CalibrationData:
+    """Pixels of the ring through the truth ``truth_delta`` of ``em``, plus noise."""
+    px = em.ring_pixels(truth_delta, joints, gravity)
+    px = px + np.random.default_rng(seed).normal(0.0, noise_px, px.shape) * (noise_px > 0)
+    n = len(sols)
+    return CalibrationData("MER1", sols, joints, gravity, px, np.full((n, 2, 2), sigma_px),
+                           tuple((f"L{i}", f"R{i}") for i in range(n)))
