@@ -129,17 +129,22 @@ class CalibrationConfig(_Section):
     length, 5 px image centre); link twists 0.1 deg, base pose as the camera pose, the sag
     compliance 20 % (``sag_model``: one ``scale`` for all joints or ``per_joint``).
     ``gauge`` names what is held fixed against the unobservable rigid motion of arm and
-    cameras together (``epec_ground.calibration.model``). The fit weights each detection by
-    its sigma (``default_sigma_px`` when none was recorded), with a robust ``loss`` whose
-    scale ``loss_scale_sigmas`` is in detection sigmas. A direction whose singular value
-    (data only, in prior units) is below ``min_singular_value`` is not excited by the data
-    and stays at its prior; a parameter whose fitted sigma exceeds ``undetermined_ratio`` of
-    its prior is listed as undetermined. ``usable`` needs at least ``min_observations``
-    accepted observations over ``min_sols`` sols, each of the five joints moved over at least
-    ``min_joint_spread_rad``, a condition number (excited directions) up to
-    ``max_condition_number``, and held-out (leave-one-sol-out) errors below the nominal
-    models', below ``max_heldout_rms_px`` and ``max_heldout_error_m``. ``path``: the
-    calibration file ``epec-correct`` uses when ``--calibration`` is not given."""
+    cameras together (``epec_ground.calibration.model``).
+
+    The fit weights each detection by its sigma (``default_sigma_px`` when none was
+    recorded), with a robust ``loss`` whose scale ``loss_scale_sigmas`` is in detection
+    sigmas (``cauchy``, redescending, refines the ``soft_l1`` solution: a wrong match
+    2-10 px off then pulls almost nothing). A direction whose singular value (data only,
+    in prior units) is below ``min_singular_value`` is not excited by the data and stays at
+    its prior; a parameter whose fitted sigma exceeds ``undetermined_ratio`` of its prior
+    is listed as undetermined.
+
+    ``usable`` needs at least ``min_observations`` accepted observations over ``min_sols``
+    sols, each of the five joints moved over at least ``min_joint_spread_rad``, a condition
+    number (excited directions) up to ``max_condition_number``, and held-out
+    (leave-one-sol-out) errors below the nominal models', below ``max_heldout_rms_px`` and
+    ``max_heldout_error_m``. ``path``: the calibration file ``epec-correct`` uses when
+    ``--calibration`` is not given."""
 
     path: str | None = None
     joint_offset_sigma_rad: float = Field(0.5 * _DEG, gt=0, le=0.1)
@@ -154,7 +159,7 @@ class CalibrationConfig(_Section):
     focal_length_sigma_px: float = Field(1.0, gt=0, le=100.0)
     image_center_sigma_px: float = Field(5.0, gt=0, le=200.0)
     gauge: Literal["left_camera", "arm_base"] = "left_camera"
-    loss: Literal["soft_l1", "huber", "linear"] = "soft_l1"
+    loss: Literal["cauchy", "soft_l1", "huber", "linear"] = "cauchy"
     loss_scale_sigmas: float = Field(3.0, gt=0, le=100.0)
     default_sigma_px: float = Field(0.3, gt=0, le=10.0)
     max_iterations: int = Field(50, ge=1, le=1000)

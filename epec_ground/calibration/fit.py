@@ -9,8 +9,9 @@ tool origin) at known encoder angles and gravity. The residual of eye ``e`` is
 through :class:`~epec_ground.calibration.model.ErrorModel`, plus one prior row
 ``delta_j / prior_sigma_j`` per free parameter (the nominal calibration's accuracy as a
 regularization). ``scipy.optimize.least_squares`` minimizes the sum of a robust loss
-(``soft_l1`` or ``huber``, scale in detection sigmas) of the data rows and the plain squares
-of the prior rows, with the analytic Jacobian of the model (all observations at once).
+(``soft_l1``, ``huber``, or the redescending ``cauchy`` started from the ``soft_l1``
+solution; scale in detection sigmas) of the data rows and the plain squares of the prior
+rows, with the analytic Jacobian of the model (all observations at once).
 
 Identifiability. The data-only Jacobian, rows in detection sigmas and columns in prior
 sigmas, has singular values ``s_i``: a direction with ``s_i`` below
@@ -113,6 +114,7 @@ class FitResult:
 
     delta: np.ndarray                    # (P,)
     covariance: np.ndarray               # (P, P), zero rows/cols for held parameters
+    determined_covariance: np.ndarray    # (P, P), the excited directions' part only
     identifiability: Identifiability
     rms_px: float                        # unweighted pixel residual, both eyes and axes
     nominal_rms_px: float
@@ -143,6 +145,11 @@ def _loss(kind: str, n_data: int):
             out[0, :n_data] = 2.0 * (np.sqrt(t) - 1.0)
             out[1, :n_data] = t ** -0.5
             out[2, :n_data] = -0.5 * t ** -1.5
+        elif kind == "cauchy":
+            t = 1.0 + zd
+            out[0, :n_data] = np.log1p(zd)
+            out[1, :n_data] = 1.0 / t
+            out[2, :n_data] = -1.0 / t ** 2
         else:  # huber
             big = zd > 1.0
             out[0, :n_data] = np.where(big, 2.0 * np.sqrt(zd) - 1.0, zd)
@@ -159,6 +166,8 @@ def _weights(kind: str, z: np.ndarray) -> np.ndarray:
         return (1.0 + z) ** -0.5
     if kind == "huber":
         return np.where(z > 1.0, np.maximum(z, 1e-300) ** -0.5, 1.0)
+    if kind == "cauchy":
+        return 1.0 / (1.0 + z)
     return np.ones_like(z)
 
 
@@ -229,7 +238,6 @@ def fit(em: ErrorModel, data: CalibrationData, config: CalibrationConfig | None 
                          "observation's ring centre (NaN prediction)")
     sv, v, excited = _svd_basis(j0, config)
     basis = v[:, :excited] if not generic else np.eye(prob.free.size)
-    loss = _loss(config.loss, prob.n_data)
     f_scale = config.loss_scale_sigmas
 
     def fun(y):
@@ -245,12 +253,18 @@ def fit(em: ErrorModel, data: CalibrationData, config: CalibrationConfig | None 
     if basis.shape[1] == 0:
         y, nfev, cost, ok, msg = y0, 0, float(0.5 * r0 @ r0), True, "nothing excited"
     else:
-        sol = least_squares(fun, y0, jac="2-point" if generic else jac, loss=loss,
-                            f_scale=f_scale, method="trf", x_scale=1.0,
-                            max_nfev=config.max_iterations * (10 if generic else 1),
-                            xtol=1e-12, ftol=1e-12, gtol=1e-12)
-        y, nfev, cost, ok, msg = sol.x, int(sol.nfev), float(sol.cost), bool(sol.success), \
-            str(sol.message)
+        # a redescending loss (cauchy) starts from the convex soft_l1 solution: from the
+        # nominal models every residual may look like an outlier
+        stages = ["soft_l1", "cauchy"] if config.loss == "cauchy" else [config.loss]
+        y, nfev = y0, 0
+        for kind in stages:
+            sol = least_squares(fun, y, jac="2-point" if generic else jac,
+                                loss=_loss(kind, prob.n_data), f_scale=f_scale,
+                                method="trf", x_scale=1.0,
+                                max_nfev=config.max_iterations * (10 if generic else 1),
+                                xtol=1e-12, ftol=1e-12, gtol=1e-12)
+            y, nfev = sol.x, nfev + int(sol.nfev)
+        cost, ok, msg = float(sol.cost), bool(sol.success), str(sol.message)
     x = basis @ y
     r, j = prob.data_residuals(x, True)
     z = (r / f_scale) ** 2
@@ -266,6 +280,9 @@ def fit(em: ErrorModel, data: CalibrationData, config: CalibrationConfig | None 
     cov_x = basis @ cov_y @ basis.T + rest
     cov = np.zeros((em.size, em.size))
     cov[np.ix_(prob.free, prob.free)] = cov_x * np.outer(prob.scale, prob.scale)
+    determined = np.zeros((em.size, em.size))
+    determined[np.ix_(prob.free, prob.free)] = (basis @ cov_y @ basis.T
+                                                * np.outer(prob.scale, prob.scale))
     ratio = np.sqrt(np.clip(np.diag(cov_x), 0, None))
     undetermined = tuple(n for n, rr in zip(free_names, ratio) if rr > config.undetermined_ratio)
     excited_sv = sv[:excited]
@@ -276,7 +293,8 @@ def fit(em: ErrorModel, data: CalibrationData, config: CalibrationConfig | None 
     residual_px = em.ring_pixels(delta, data.joints_rad, data.gravity) - data.pixels_px
     nominal_px = r0.reshape(-1, 2, 2) / prob.inv_sigma
     return FitResult(
-        delta=delta, covariance=cov, identifiability=ident,
+        delta=delta, covariance=cov, determined_covariance=determined,
+        identifiability=ident,
         rms_px=float(np.sqrt(np.mean(residual_px ** 2))),
         nominal_rms_px=float(np.sqrt(np.mean(nominal_px ** 2))),
         inlier_fraction=float(np.mean(z <= 1.0)), iterations=nfev, cost=cost, success=ok,

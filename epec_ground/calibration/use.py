@@ -1,0 +1,204 @@
+"""Using a calibration for a command (issue 15 item 5; SPEC §4 ``--calibration``).
+
+The calibrated arm and cameras replace the nominal ones, and the designated target is
+carried into the calibrated geometry through its stereo pixels: the operator designated it
+in the downlinked pair, i.e. at the pixels where the nominal models of the sol's products
+put ``position_m``; the calibrated cameras triangulate the same pixels
+(:meth:`Calibrated.carry_target`).
+
+A fresh observation gives the correction ``c = kinematic - vision`` through the calibrated
+models (SPEC §1). The calibration predicts ``c = 0`` with covariance ``P`` (its fitted
+parameter covariance, determined directions only, pushed through ``c``); the measurement
+has covariance ``R`` (the detections' sigmas pushed through the triangulation, paper eq. 4).
+The command uses their combination (a Kalman update of the prediction by the
+measurement)::
+
+    c_used = P (P + R)^-1 c,        cov = P - P (P + R)^-1 P
+
+so a noisy image cannot override a good model, nor a stale model a sharp image. The
+squared Mahalanobis distance ``c^T (P + R)^-1 c`` tests that they agree (the
+``calibration_consistency`` check: beyond its chi-square limit the hardware has changed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from epec_ground.calibration.fit import FitResult, vision_positions
+from epec_ground.calibration.model import ErrorModel
+from epec_ground.errors import InputError
+
+#: Step (fraction of each parameter's sigma) of the finite differences of ``c``.
+COV_STEP_FRACTION = 1e-3
+#: Probability of a consistent pair failing the consistency check (its chi-square limit).
+CONSISTENCY_FALSE_ALARM = 1e-3
+#: Newton iterations and finite-difference step of :meth:`Calibrated.designation_pixels`.
+DESIGNATION_ITERATIONS = 8
+DESIGNATION_STEP_PX = 1e-4
+
+
+@dataclass(frozen=True)
+class Fused:
+    """A fresh correction combined with the calibrated prediction (module docstring)."""
+
+    measured_m: np.ndarray      # c through the calibrated models (3,)
+    used_m: np.ndarray          # P (P + R)^-1 c (3,)
+    covariance_m2: np.ndarray   # of used_m (3, 3)
+    prediction_cov_m2: np.ndarray   # P
+    measurement_cov_m2: np.ndarray  # R
+    mahalanobis2: float         # c^T (P + R)^-1 c
+    limit2: float               # chi-square(3) quantile at 1 - CONSISTENCY_FALSE_ALARM
+
+    @property
+    def consistent(self) -> bool:
+        return self.mahalanobis2 <= self.limit2
+
+    @property
+    def expected_m(self) -> float:
+        """The size of disagreement the limit allows along ``c`` (metres)."""
+        norm = float(np.linalg.norm(self.measured_m))
+        if norm == 0.0:
+            return float(np.sqrt(self.limit2 * np.trace(self.prediction_cov_m2
+                                                        + self.measurement_cov_m2) / 3.0))
+        u = self.measured_m / norm
+        sigma = float(np.sqrt(u @ (self.prediction_cov_m2 + self.measurement_cov_m2) @ u))
+        return float(np.sqrt(self.limit2)) * sigma
+
+
+class Calibrated:
+    """The calibrated models of one calibration, and what a command needs from them.
+
+    ``covariance`` is the fitted parameter covariance of the directions the data
+    determined (P x P): the directions held at their prior move arm and cameras together
+    and leave a command unchanged, so they do not enter ``P``.
+    """
+
+    def __init__(self, em: ErrorModel, delta: np.ndarray, covariance: np.ndarray):
+        self.em = em
+        self.delta = np.asarray(delta, dtype=float)
+        self.covariance = np.asarray(covariance, dtype=float)
+        self.arm, self.left, self.right = em.apply(self.delta)
+
+    @classmethod
+    def from_fit(cls, em: ErrorModel, result: FitResult) -> Calibrated:
+        return cls(em, result.delta, result.determined_covariance)
+
+    # ------------------------------------------------------------------ geometry
+    def designation_pixels(self, position_m, nominal_left: Any = None,
+                           nominal_right: Any = None) -> np.ndarray:
+        """The stereo pixels (2, 2) a designated point came from.
+
+        The point is the midpoint of the nominal rays of two matched pixels (paper eq. 4),
+        and those rays need not meet (a nominal image-centre error opens a ray gap): its
+        plain reprojection splits the gap between the eyes. The matched pixels are the ones
+        whose nominal triangulation is ``position_m`` (3 equations) and whose rays through
+        the calibrated cameras meet (1 equation: the signed gap is 0), solved by Newton's
+        method from the reprojection."""
+        left = nominal_left if nominal_left is not None else self.em.cameras["left"]
+        right = nominal_right if nominal_right is not None else self.em.cameras["right"]
+        p = np.asarray(position_m, dtype=float)
+        x = np.concatenate([left.project(p)[0], right.project(p)[0]])
+
+        def residual(xs):  # (K, 4) pixel sets -> (K, 4)
+            px = xs.reshape(-1, 2, 2)
+            mid = vision_positions(left, right, px)
+            ol, dl = self.left.unproject(px[:, 0])
+            orr, dr = self.right.unproject(px[:, 1])
+            normal = np.cross(dl, dr)
+            normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+            gap = np.einsum("ki,ki->k", orr - ol, normal)
+            return np.column_stack([mid - p, gap])
+
+        for _ in range(DESIGNATION_ITERATIONS):
+            steps = np.eye(4) * DESIGNATION_STEP_PX
+            values = residual(np.vstack([x, x + steps]))
+            r0 = values[0]
+            jac = ((values[1:] - r0) / DESIGNATION_STEP_PX).T
+            dx = np.linalg.solve(jac, -r0)
+            x = x + dx
+            if not np.all(np.isfinite(x)):
+                raise InputError("the designated target's pixels cannot be recovered (its "
+                                 "rays do not meet through the calibrated cameras)")
+            if np.max(np.abs(dx)) < 1e-9:
+                break
+        return x.reshape(2, 2)
+
+    def carry_target(self, position_m, nominal_left: Any = None, nominal_right: Any = None,
+                     pixels_px=None) -> np.ndarray:
+        """The designated point in the calibrated geometry, (3,) metres: the calibrated
+        triangulation of ``pixels_px`` (2, 2) left/right when the target was designated by
+        pixels, else of :meth:`designation_pixels` (through the nominal models of the sol's
+        products)."""
+        if pixels_px is None:
+            pixels_px = self.designation_pixels(position_m, nominal_left, nominal_right)
+        pixels_px = np.asarray(pixels_px, dtype=float).reshape(1, 2, 2)
+        point = vision_positions(self.left, self.right, pixels_px)[0]
+        if not np.all(np.isfinite(point)):
+            raise InputError("the designated target does not triangulate through the "
+                             "calibrated cameras (outside an image, or rays that do not meet)")
+        return point
+
+    def kinematic_m(self, joints_rad, gravity=None, delta=None) -> np.ndarray:
+        """Ring centre through the calibrated arm (sag with ``gravity``): (3,)."""
+        delta = self.delta if delta is None else delta
+        return self.em.ring_positions(delta, np.atleast_2d(joints_rad), gravity)[0]
+
+    def correction_m(self, joints_rad, gravity, pixels_px, delta=None) -> np.ndarray:
+        """``kinematic - vision`` through the calibrated models (SPEC §1): (3,)."""
+        delta = self.delta if delta is None else delta
+        if delta is self.delta:
+            left, right = self.left, self.right
+        else:
+            _arm, left, right = self.em.apply(delta)
+        vision = vision_positions(left, right, np.asarray(pixels_px, float).reshape(1, 2, 2))
+        return self.kinematic_m(joints_rad, gravity, delta) - vision[0]
+
+    def predicted_pixels(self, joints_rad, gravity=None) -> np.ndarray:
+        """The ring centre's pixels through the calibrated models: (2, 2) left/right."""
+        return self.em.ring_pixels(self.delta, np.atleast_2d(joints_rad), gravity)[0]
+
+    # ------------------------------------------------------------------ uncertainty
+    def prediction_cov_m2(self, joints_rad, gravity, pixels_px) -> np.ndarray:
+        """``P``: the parameter covariance through ``c`` (central differences, free and
+        determined parameters only), (3, 3)."""
+        free = np.flatnonzero(np.diag(self.covariance) > 0)
+        jac = np.zeros((3, free.size))
+        for col, k in enumerate(free):
+            h = COV_STEP_FRACTION * self.em.prior_sigma[k]
+            plus, minus = self.delta.copy(), self.delta.copy()
+            plus[k] += h
+            minus[k] -= h
+            jac[:, col] = (self.correction_m(joints_rad, gravity, pixels_px, plus)
+                           - self.correction_m(joints_rad, gravity, pixels_px, minus)) / (2 * h)
+        return jac @ self.covariance[np.ix_(free, free)] @ jac.T
+
+    def measurement_cov_m2(self, pixels_px, sigma_px) -> np.ndarray:
+        """``R``: the detections' (2, 2) sigmas (per eye and axis) through the calibrated
+        triangulation (central differences), (3, 3)."""
+        pixels_px = np.asarray(pixels_px, dtype=float).reshape(2, 2)
+        sigma = np.asarray(sigma_px, dtype=float).reshape(4)
+        steps = np.eye(4).reshape(4, 2, 2) * 1e-3
+        batch = np.concatenate([pixels_px + steps, pixels_px - steps])
+        points = vision_positions(self.left, self.right, batch)
+        jac = ((points[:4] - points[4:]) / 2e-3).T  # (3, 4)
+        return (jac * sigma**2) @ jac.T
+
+    def fuse(self, joints_rad, gravity, pixels_px, sigma_px) -> Fused:
+        """The fresh correction combined with the calibrated prediction (module docstring)."""
+        c = self.correction_m(joints_rad, gravity, pixels_px)
+        p = self.prediction_cov_m2(joints_rad, gravity, pixels_px)
+        r = self.measurement_cov_m2(pixels_px, sigma_px)
+        total = p + r + np.eye(3) * 1e-18
+        gain = p @ np.linalg.inv(total)
+        used = gain @ c
+        cov = p - gain @ p
+        cov = 0.5 * (cov + cov.T)
+        m2 = float(c @ np.linalg.solve(total, c))
+        return Fused(c, used, cov, p, r, m2, float(chi2.ppf(1 - CONSISTENCY_FALSE_ALARM, 3)))
+
+
+__all__ = ["CONSISTENCY_FALSE_ALARM", "Calibrated", "Fused"]
