@@ -390,13 +390,13 @@ def uplink_filename(vehicle: str, sol: int, target_id: str) -> str:
     return f"{vehicle}_sol{int(sol):04d}_{target_id}.yaml"
 
 
-def _read_bytes(path: Path) -> bytes:
+def _read_bytes(path: Path, limit: int = MAX_FILE_BYTES, what: str = "an uplink file") -> bytes:
     if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
         raise InputError("not a regular file", path=path)
     try:
         size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise InputError(f"too large for an uplink file ({size} bytes)", path=path)
+        if size > limit:
+            raise InputError(f"too large for {what} ({size} bytes)", path=path)
         return path.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from exc
@@ -508,11 +508,7 @@ def approval_bytes(*, uplink_path: str | Path, uplink: UplinkDocument, reviewer:
         "uplink_digest": uplink.digest, "vehicle": uplink.vehicle, "sol": uplink.sol,
         "target_id": uplink.target_id, "reviewer": reviewer, "approved_utc": approved_utc})
     mapping = model.model_dump(mode="python", exclude={"digest"})
-    text = emit_yaml(mapping)
-    if yaml.safe_load(text) != mapping:
-        raise InputError(f"reviewer name {reviewer!r} cannot be written losslessly as YAML")
-    content = text.encode("utf-8")
-    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
+    return digested_bytes(mapping, what=f"reviewer name {reviewer!r}")
 
 
 def write_approval(uplink_path: str | Path, uplink: UplinkDocument, reviewer: str,
@@ -540,3 +536,31 @@ def read_approval(path: str | Path) -> ApprovalDocument:
     if model.digest != digest:
         raise TamperError("digest mismatch: file was edited", path=path)
     return model
+
+
+# --- other digested files (approvals, calibrations): one emitter, one trailer ---------------
+
+
+def digested_bytes(mapping: Mapping[str, Any], what: str = "content") -> bytes:
+    """A plain mapping's canonical bytes (:func:`emit_yaml`, checked to read back exactly)
+    followed by its ``digest: "sha256:<hex>"`` trailer line, as in uplink files."""
+    text = emit_yaml(mapping)
+    if yaml.safe_load(text) != mapping:
+        raise InputError(f"{what} cannot be written losslessly as YAML")
+    content = text.encode("utf-8")
+    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
+
+
+def read_digested(path: str | Path, schema: str, limit: int = MAX_FILE_BYTES
+                  ) -> tuple[dict[str, Any], bytes, str]:
+    """``(mapping, content_bytes, digest)`` of a digested ``schema`` file: the digest checked
+    on the raw bytes before parsing (``TamperError`` on any edit), then safe YAML; raises
+    ``InputError`` when it is not such a file."""
+    path = Path(path)
+    data = _read_bytes(path, limit, f"an {schema} file")
+    content, digest = split_trailer(data, path, schema=schema)
+    raw = parse_yaml(data, path)
+    if not isinstance(raw, dict) or raw.get("schema") != schema:
+        raise InputError(f"not an {schema} file", path=path)
+    raw.pop("digest", None)
+    return raw, content, digest

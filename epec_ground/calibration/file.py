@@ -1,0 +1,305 @@
+"""The ``epec-calibration/1`` file (SPEC §8): what a calibration is, digest-protected.
+
+Written with the uplinks' canonical emitter and digest trailer
+(:func:`epec_ground.uplink.digested_bytes`): any edited byte is a ``TamperError``, and a
+file that is not its own canonical re-serialization is refused. It records the nominal
+models it started from with their digests (a calibration applies only to those models:
+:meth:`CalibrationFile.error_model` refuses others), the priors and gauge, every
+parameter's delta, 1-sigma and prior, the covariance of the free parameters (whole, and the
+part the data determined), the undetermined parameters and weak directions, the fit and
+held-out residuals in px and mm, the condition number, the sols and observations,
+``usable`` with its reasons, and provenance.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
+
+from epec_ground.calibration.fit import CalibrationData, FitResult, HeldOut
+from epec_ground.calibration.model import ErrorModel
+from epec_ground.config import CalibrationConfig
+from epec_ground.errors import InputError
+from epec_ground.fileio import atomic_write_bytes
+from epec_ground.uplink import digested_bytes, emit_yaml, read_digested
+from epec_ground.yamlio import first_validation_problem
+
+CALIBRATION_SCHEMA = "epec-calibration/1"
+#: A calibration file holds a covariance: larger than an uplink, still bounded.
+MAX_CALIBRATION_BYTES = 8 << 20
+#: Configuration keys of the ``calibration:`` section that define the error model.
+MODEL_KEYS = ("joint_offset_sigma_rad", "link_length_sigma_m", "link_twist_sigma_rad",
+              "base_position_sigma_m", "base_rotation_sigma_rad", "sag_model",
+              "sag_compliance_sigma", "camera_position_sigma_m", "camera_rotation_sigma_rad",
+              "focal_length_sigma_px", "image_center_sigma_px", "gauge")
+
+
+def _sha256_json(value: Any) -> str:
+    blob = json.dumps(value, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode("utf-8")).hexdigest()
+
+
+def camera_sha256(model: Any) -> str:
+    """SHA-256 of a camera model's canonical JSON (``to_dict``)."""
+    return _sha256_json(model.to_dict())
+
+
+def arm_sha256(arm: Any) -> str:
+    """SHA-256 of an arm's geometry, limits, tools and sag model (infinite stiffness as
+    the string ``inf``)."""
+    def plain(values):
+        return [v if np.isfinite(v) else "inf" for v in np.asarray(values, float).ravel()]
+
+    return _sha256_json({
+        "vehicle": arm.vehicle, "a_m": plain(arm.a_m), "d_m": plain(arm.d_m),
+        "alpha_rad": plain(arm.alpha_rad), "theta_offset_rad": plain(arm.theta_offset_rad),
+        "rover_T_base": plain(arm.rover_T_base), "joint_limits_rad": plain(arm.joint_limits_rad),
+        "tools": {k: [t.length_m, t.angle_rad] for k, t in arm.tools.items()},
+        "link_mass_kg": plain(arm.link_mass_kg), "link_com_m": plain(arm.link_com_m),
+        "joint_stiffness_nm_per_rad": plain(arm.joint_stiffness_nm_per_rad),
+        "gravity_mps2": float(arm.gravity_mps2)})
+
+
+def calibration_filename(vehicle: str, last_sol: int) -> str:
+    """``MER1_calibration_sol0705.yaml`` (SPEC §8: NNNN the latest sol used)."""
+    return f"{vehicle}_calibration_sol{int(last_sol):04d}.yaml"
+
+
+def _finite_or_none(value) -> float | None:
+    return float(value) if value is not None and np.isfinite(value) else None
+
+
+def build_calibration(*, em: ErrorModel, data: CalibrationData, result: FitResult,
+                      heldout: HeldOut | None, reasons: list[str], config_sha256: str,
+                      software_version: str, inputs: list[dict], fit_error_m: float,
+                      nominal_error_m: float) -> dict[str, Any]:
+    """The file's mapping (without digest), plain values in the file's key order."""
+    free = [k for k in range(em.size) if em.free[k]]
+    names = [em.names[k] for k in free]
+    sigma = result.sigma
+    undetermined = set(result.identifiability.undetermined)
+    sols = data.sol_list
+    nominal = {
+        "arm": {"name": em.arm.name, "vehicle": em.arm.vehicle, "sha256": arm_sha256(em.arm)},
+        **{eye: {"sha256": camera_sha256(em.cameras[eye]), "model": em.cameras[eye].to_dict()}
+           for eye in ("left", "right")},
+    }
+    identity = _sha256_json({"vehicle": data.vehicle, "nominal": nominal,
+                             "observations": [list(p) for p in data.product_ids],
+                             "config_sha256": config_sha256})
+    ident = result.identifiability
+    held = {
+        "heldout_rms_px": None, "heldout_nominal_rms_px": None, "heldout_error_m": None,
+        "heldout_nominal_error_m": None, "folds": [], "per_sol": [],
+    }
+    if heldout is not None:
+        held = {
+            "heldout_rms_px": heldout.rms_px, "heldout_nominal_rms_px": heldout.nominal_rms_px,
+            "heldout_error_m": _finite_or_none(heldout.error_m),
+            "heldout_nominal_error_m": _finite_or_none(heldout.nominal_error_m),
+            "folds": [list(f) for f in heldout.folds],
+            "per_sol": [{k: (_finite_or_none(v) if isinstance(v, float) else v)
+                         for k, v in row.items()} for row in heldout.per_sol],
+        }
+    cov = result.covariance[np.ix_(free, free)]
+    det = result.determined_covariance[np.ix_(free, free)]
+    return {
+        "schema": CALIBRATION_SCHEMA,
+        "id": f"{data.vehicle}_calibration_sol{sols[-1]:04d}_{identity[:12]}",
+        "vehicle": data.vehicle,
+        "tool": em.tool,
+        "sols": sols,
+        "observations": len(data),
+        "usable": not reasons,
+        "reasons": list(reasons),
+        "nominal": nominal,
+        "priors": {k: getattr(em.priors, k) for k in MODEL_KEYS},
+        "parameters": [
+            {"name": em.names[k], "delta": float(result.delta[k]), "sigma": float(sigma[k]),
+             "prior_sigma": float(em.prior_sigma[k]), "free": bool(em.free[k]),
+             "determined": bool(em.free[k] and em.names[k] not in undetermined)}
+            for k in range(em.size)],
+        "identifiability": {
+            "condition_number": _finite_or_none(ident.condition_number),
+            "excited_directions": int(ident.excited),
+            "free_parameters": len(free),
+            "singular_values": [float(v) for v in ident.singular_values],
+            "undetermined": list(ident.undetermined),
+            "weak_directions": [
+                {"singular_value": w["singular_value"],
+                 "parameters": [{"name": k, "weight": v} for k, v in w["parameters"].items()]}
+                for w in ident.weak_directions],
+        },
+        "residuals": {
+            "fit_rms_px": result.rms_px, "nominal_rms_px": result.nominal_rms_px,
+            "fit_error_m": _finite_or_none(fit_error_m),
+            "nominal_error_m": _finite_or_none(nominal_error_m),
+            **held,
+        },
+        "fit": {"iterations": result.iterations, "converged": result.success,
+                "inlier_fraction": result.inlier_fraction},
+        "covariance": [{"name": n, "row": [float(v) for v in row]} for n, row in zip(names, cov)],
+        "determined_covariance": [{"name": n, "row": [float(v) for v in row]}
+                                  for n, row in zip(names, det)],
+        "provenance": {"software_version": software_version, "config_sha256": config_sha256,
+                       "inputs": list(inputs)},
+    }
+
+
+def write_calibration(path: str | Path, mapping: dict[str, Any]) -> tuple[Path, str]:
+    """Write the file atomically with its digest trailer; return (path, digest)."""
+    data = digested_bytes(mapping, what="calibration content")
+    path = Path(path)
+    atomic_write_bytes(path, data)
+    digest = data.rsplit(b'digest: "', 1)[1].split(b'"')[0].decode("ascii")
+    return path, digest
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class _Parameter(_Strict):
+    name: str
+    delta: float
+    sigma: float = Field(ge=0)
+    prior_sigma: float = Field(gt=0)
+    free: bool
+    determined: bool
+
+
+class _Row(_Strict):
+    name: str
+    row: tuple[float, ...]
+
+
+class _NominalCamera(_Strict):
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    model: dict[str, Any]
+
+
+class _NominalArm(_Strict):
+    name: str
+    vehicle: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+class _Nominal(_Strict):
+    arm: _NominalArm
+    left: _NominalCamera
+    right: _NominalCamera
+
+
+class CalibrationFile(BaseModel):
+    """A read ``epec-calibration/1`` file (validated); ``path`` and ``sha256`` of the file."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    id: str
+    vehicle: str
+    tool: str
+    sols: tuple[StrictInt, ...]
+    observations: StrictInt
+    usable: bool
+    reasons: tuple[str, ...]
+    nominal: _Nominal
+    priors: dict[str, Any]
+    parameters: tuple[_Parameter, ...]
+    identifiability: dict[str, Any]
+    residuals: dict[str, Any]
+    covariance: tuple[_Row, ...]
+    determined_covariance: tuple[_Row, ...]
+    provenance: dict[str, Any]
+    path: str = ""
+    sha256: str = ""
+    digest: str = ""
+
+    def _matrix(self, rows, em: ErrorModel) -> np.ndarray:
+        free = [em.index(r.name) for r in rows]
+        matrix = np.array([r.row for r in rows], dtype=float).reshape(len(free), len(free))
+        out = np.zeros((em.size, em.size))
+        out[np.ix_(free, free)] = matrix
+        return out
+
+    def error_model(self, arm: Any, left: Any, right: Any) -> ErrorModel:
+        """The error model on the given nominal models, which must be the file's own
+        (InputError naming the one that differs)."""
+        where = self.path or None
+        if arm.vehicle != self.vehicle:
+            raise InputError(f"calibration is for {self.vehicle}, the arm is {arm.vehicle}",
+                             path=where)
+        if arm_sha256(arm) != self.nominal.arm.sha256:
+            raise InputError(f"calibration was made for another nominal arm model "
+                             f"({self.nominal.arm.name})", path=where)
+        for eye, model in (("left", left), ("right", right)):
+            if camera_sha256(model) != getattr(self.nominal, eye).sha256:
+                raise InputError(f"calibration was made for another nominal {eye} camera "
+                                 "model than the sol's products carry", path=where)
+        try:
+            priors = CalibrationConfig(**self.priors)
+        except ValidationError as exc:
+            raise InputError(f"calibration priors invalid: {exc.errors()[0]['msg']}",
+                             path=where) from exc
+        em = ErrorModel(arm, left, right, priors, tool=self.tool)
+        if tuple(p.name for p in self.parameters) != em.names or tuple(
+                p.free for p in self.parameters) != tuple(bool(f) for f in em.free):
+            raise InputError("calibration parameters do not match this software's error "
+                             "model", path=where)
+        return em
+
+    def delta(self, em: ErrorModel) -> np.ndarray:
+        return em.from_dict({p.name: p.delta for p in self.parameters if p.free})
+
+    def calibrated(self, arm: Any, left: Any, right: Any):
+        """The :class:`~epec_ground.calibration.use.Calibrated` models of this file."""
+        from epec_ground.calibration.use import Calibrated
+
+        em = self.error_model(arm, left, right)
+        return Calibrated(em, self.delta(em), self._matrix(self.determined_covariance, em))
+
+    def nominal_cameras(self):
+        """The nominal (left, right) camera models the file records."""
+        from camera_models.io import model_from_mapping
+
+        return (model_from_mapping(self.nominal.left.model, "calibration nominal left"),
+                model_from_mapping(self.nominal.right.model, "calibration nominal right"))
+
+    def reference(self) -> dict[str, str]:
+        """``{id, path, sha256}`` for an uplink's ``calibration:`` entry (SPEC §4)."""
+        return {"id": self.id, "path": self.path, "sha256": self.sha256}
+
+
+def read_calibration(path: str | Path, vehicle: str | None = None) -> CalibrationFile:
+    """Read and verify a calibration file: digest first (``TamperError`` on any edit),
+    canonical form, schema; ``vehicle`` given: InputError when the file is another's."""
+    path = Path(path)
+    raw, content, digest = read_digested(path, CALIBRATION_SCHEMA, MAX_CALIBRATION_BYTES)
+    if emit_yaml({"schema": raw.get("schema"), **{k: v for k, v in raw.items()
+                                                  if k != "schema"}}).encode() != content:
+        raise InputError("not in canonical form (not written by epec-calibrate?)", path=path)
+    body = {k: v for k, v in raw.items() if k != "schema"}
+    try:
+        whole = content + f'digest: "{digest}"\n'.encode("ascii")  # the file's bytes
+        doc = CalibrationFile.model_validate({**body, "path": str(path),
+                                              "sha256": hashlib.sha256(whole).hexdigest(),
+                                              "digest": digest})
+    except ValidationError as exc:
+        loc, msg = first_validation_problem(exc, top_level="document")
+        raise InputError(f"schema error at {loc}: {msg}", path=path) from exc
+    if vehicle is not None and doc.vehicle != vehicle:
+        raise InputError(f"calibration is for {doc.vehicle}, not {vehicle}", path=path)
+    return doc
+
+
+__all__ = ["CALIBRATION_SCHEMA", "CalibrationFile", "arm_sha256", "build_calibration",
+           "calibration_filename", "camera_sha256", "read_calibration", "write_calibration"]

@@ -1,0 +1,95 @@
+"""One calibration end to end (``epec-calibrate``, SPEC §8): fit, identifiability,
+leave-one-sol-out validation, usability, the ``epec-calibration/1`` file and its page."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from epec_ground.calibration.file import (
+    build_calibration,
+    calibration_filename,
+    write_calibration,
+)
+from epec_ground.calibration.fit import (
+    CalibrationData,
+    FitResult,
+    HeldOut,
+    fit,
+    leave_one_sol_out,
+    position_errors_m,
+    usability,
+)
+from epec_ground.calibration.model import ErrorModel
+from epec_ground.config import EpecConfig, config_sha256
+from epec_ground.errors import InputError
+
+
+@dataclass(frozen=True)
+class CalibrationOutcome:
+    """What a calibration wrote and found."""
+
+    path: Path
+    report_path: Path
+    digest: str
+    document: dict
+    result: FitResult
+    heldout: HeldOut | None
+    reasons: tuple[str, ...]
+
+    @property
+    def usable(self) -> bool:
+        return not self.reasons
+
+    def summary(self) -> dict[str, Any]:
+        """The ``--json`` keys of SPEC §8, exactly."""
+        res = self.document["residuals"]
+        return {
+            "calibration_path": str(self.path),
+            "observations": self.document["observations"],
+            "sols": list(self.document["sols"]),
+            "fit_rms_px": res["fit_rms_px"],
+            "heldout_rms_px": res["heldout_rms_px"],
+            "heldout_error_mm": (None if res["heldout_error_m"] is None
+                                 else res["heldout_error_m"] * 1e3),
+            "condition_number": self.document["identifiability"]["condition_number"],
+            "usable": self.usable,
+        }
+
+
+def calibrate(data: CalibrationData, arm: Any, left: Any, right: Any, config: EpecConfig,
+              out_dir: str | Path, *, inputs: list[dict] | None = None,
+              software_version: str | None = None) -> CalibrationOutcome:
+    """Fit ``data`` (one vehicle, one nominal camera pair), validate, write
+    ``<out>/<vehicle>_calibration_sol<NNNN>.yaml`` and ``<out>/calibration.html``."""
+    import epec_ground
+
+    if len(data) == 0:
+        raise InputError(f"no accepted observations with both detected centres for "
+                         f"{data.vehicle} in the history")
+    cal = config.calibration
+    em = ErrorModel(arm, left, right, cal, tool=config.fiducial.tool)
+    result = fit(em, data, cal)
+    heldout = leave_one_sol_out(em, data, result, cal) if len(data.sol_list) >= 2 else None
+    reasons = usability(data, result, heldout, cal)
+    doc = build_calibration(
+        em=em, data=data, result=result, heldout=heldout, reasons=reasons,
+        config_sha256=config_sha256(config),
+        software_version=software_version or epec_ground.__version__,
+        inputs=list(inputs or []),
+        fit_error_m=float(np.nanmean(position_errors_m(em, result.delta, data))),
+        nominal_error_m=float(np.nanmean(position_errors_m(em, em.zeros(), data))))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = calibration_filename(data.vehicle, data.sol_list[-1])
+    path, digest = write_calibration(out_dir / name, doc)
+    from epec_ground.report.calibration import write_calibration_report
+
+    page = write_calibration_report(out_dir, doc, name, Path(name).stem)
+    return CalibrationOutcome(path, page, digest, doc, result, heldout, tuple(reasons))
+
+
+__all__ = ["CalibrationOutcome", "calibrate"]
