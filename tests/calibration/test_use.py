@@ -1,0 +1,70 @@
+"""Using a calibration: designated pixels, calibrated correction, fusion, consistency."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from epec_ground.calibration.fit import fit
+from epec_ground.calibration.use import Calibrated
+from epec_ground.sim.rover import SyntheticRover
+
+from .helpers import data_from, error_model, poses
+
+
+@pytest.fixture(scope="module")
+def setup():
+    rover = SyntheticRover("MER1", "combined1", seed=5)
+    em = error_model(rover)
+    sols, joints, gravity = poses(rover, range(300, 305), 8)
+    truth = np.random.default_rng(8).normal(size=em.size) * em.prior_sigma * em.free
+    data = data_from(em, truth, sols, joints, gravity, 0.05, noise_px=0.05)
+    cal = Calibrated.from_fit(em, fit(em, data))
+    true_cal = Calibrated(em, truth, np.zeros((em.size, em.size)))
+    return rover, em, truth, cal, true_cal, (joints, gravity)
+
+
+def test_designation_pixels_undo_the_nominal_ray_gap(setup):
+    """The designated point is the nominal midpoint of the true pixels; with the true
+    models as the 'calibration' the matched pixels come back exactly."""
+    rover, em, _truth, _cal, true_cal, _ = setup
+    point = np.array([0.95, 0.05, 0.12])
+    true_px = np.stack([true_cal.left.project(point)[0], true_cal.right.project(point)[0]])
+    from epec_ground.calibration.fit import vision_positions
+
+    designated = vision_positions(em.cameras["left"], em.cameras["right"], true_px[None])[0]
+    plain = np.stack([em.cameras["left"].project(designated)[0],
+                      em.cameras["right"].project(designated)[0]])
+    assert np.max(np.abs(plain - true_px)) > 0.5  # the plain reprojection splits the gap
+    np.testing.assert_allclose(true_cal.designation_pixels(designated), true_px, atol=1e-6)
+    np.testing.assert_allclose(true_cal.carry_target(designated), point, atol=1e-9)
+    np.testing.assert_allclose(true_cal.carry_target(None, pixels_px=true_px), point, atol=1e-9)
+
+
+def test_fusion_weighs_prediction_and_measurement(setup):
+    _rover, em, truth, cal, true_cal, (joints, gravity) = setup
+    q, g = joints[0], gravity[0]
+    px = true_cal.predicted_pixels(q, g)  # what the hardware shows
+    sharp = cal.fuse(q, g, px, np.full((2, 2), 1e-4))
+    noisy = cal.fuse(q, g, px, np.full((2, 2), 5.0))
+    assert sharp.consistent and noisy.consistent
+    # a sharp image wins over the model, a noisy one hardly moves it
+    np.testing.assert_allclose(sharp.used_m, sharp.measured_m, atol=2e-5)
+    assert np.linalg.norm(noisy.used_m) < 0.2 * np.linalg.norm(noisy.measured_m)
+    assert np.trace(noisy.covariance_m2) < np.trace(noisy.prediction_cov_m2)
+    # the measurement covariance is the detection noise through triangulation: range-heavy
+    eig = np.linalg.eigvalsh(noisy.measurement_cov_m2)
+    assert eig[-1] > 20 * eig[0] > 0
+
+
+def test_consistency_flags_changed_hardware(setup):
+    _rover, em, truth, cal, true_cal, (joints, gravity) = setup
+    q, g = joints[3], gravity[3]
+    changed = truth.copy()
+    changed[em.index("arm.theta_offset_rad[1]")] += np.radians(0.3)  # a bumped shoulder
+    px = Calibrated(em, changed, np.zeros((em.size, em.size))).predicted_pixels(q, g)
+    fused = cal.fuse(q, g, px, np.full((2, 2), 0.05))
+    assert not fused.consistent
+    assert fused.mahalanobis2 > fused.limit2 and np.linalg.norm(fused.measured_m) > 1e-3
+    good = cal.fuse(q, g, true_cal.predicted_pixels(q, g), np.full((2, 2), 0.05))
+    assert good.consistent and good.expected_m > 0
