@@ -14,13 +14,13 @@ held-out residuals in px and mm, the condition number, the sols and observations
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
 
+from epec_ground.calibration.digests import arm_sha256, camera_sha256, sha256_json
 from epec_ground.calibration.fit import CalibrationData, FitResult, HeldOut
 from epec_ground.calibration.model import ErrorModel
 from epec_ground.config import CalibrationConfig
@@ -37,32 +37,6 @@ MODEL_KEYS = ("joint_offset_sigma_rad", "link_length_sigma_m", "link_twist_sigma
               "base_position_sigma_m", "base_rotation_sigma_rad", "sag_model",
               "sag_compliance_sigma", "camera_position_sigma_m", "camera_rotation_sigma_rad",
               "focal_length_sigma_px", "image_center_sigma_px", "gauge")
-
-
-def _sha256_json(value: Any) -> str:
-    blob = json.dumps(value, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode("utf-8")).hexdigest()
-
-
-def camera_sha256(model: Any) -> str:
-    """SHA-256 of a camera model's canonical JSON (``to_dict``)."""
-    return _sha256_json(model.to_dict())
-
-
-def arm_sha256(arm: Any) -> str:
-    """SHA-256 of an arm's geometry, limits, tools and sag model (infinite stiffness as
-    the string ``inf``)."""
-    def plain(values):
-        return [v if np.isfinite(v) else "inf" for v in np.asarray(values, float).ravel()]
-
-    return _sha256_json({
-        "vehicle": arm.vehicle, "a_m": plain(arm.a_m), "d_m": plain(arm.d_m),
-        "alpha_rad": plain(arm.alpha_rad), "theta_offset_rad": plain(arm.theta_offset_rad),
-        "rover_T_base": plain(arm.rover_T_base), "joint_limits_rad": plain(arm.joint_limits_rad),
-        "tools": {k: [t.length_m, t.angle_rad] for k, t in arm.tools.items()},
-        "link_mass_kg": plain(arm.link_mass_kg), "link_com_m": plain(arm.link_com_m),
-        "joint_stiffness_nm_per_rad": plain(arm.joint_stiffness_nm_per_rad),
-        "gravity_mps2": float(arm.gravity_mps2)})
 
 
 def calibration_filename(vehicle: str, last_sol: int) -> str:
@@ -89,7 +63,7 @@ def build_calibration(*, em: ErrorModel, data: CalibrationData, result: FitResul
         **{eye: {"sha256": camera_sha256(em.cameras[eye]), "model": em.cameras[eye].to_dict()}
            for eye in ("left", "right")},
     }
-    identity = _sha256_json({"vehicle": data.vehicle, "nominal": nominal,
+    identity = sha256_json({"vehicle": data.vehicle, "nominal": nominal,
                              "observations": [list(p) for p in data.product_ids],
                              "config_sha256": config_sha256})
     ident = result.identifiability

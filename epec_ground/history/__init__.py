@@ -25,6 +25,7 @@ The package: ``records`` (the record types, each declaring its columns), ``schem
 
 from epec_ground.history.records import (
     ApprovalRecord,
+    CalibrationRecord,
     CorrectionArrays,
     CorrectionNeighbour,
     ObservationRecord,
@@ -38,6 +39,7 @@ from epec_ground.history.vicinity import GRID_CELL_M, cell_key, grid_cell, pack_
 
 __all__ = [
     "DEFAULT_TIMEOUT_S", "GRID_CELL_M", "LATEST_VERSION", "MIGRATIONS", "ApprovalRecord",
+    "CalibrationRecord",
     "CorrectionArrays", "CorrectionNeighbour", "History", "Migration", "ObservationRecord",
     "UplinkRecord", "Vec3", "VerificationRecord", "cell_key", "grid_cell", "pack_cell",
     "rtree_available",

@@ -44,9 +44,10 @@ class Column:
 
 
 def column(kind: str, name: str, n: int | None = None, *, optional: bool = False,
-           finite: bool = False) -> Any:
-    """A record field stored in the column ``name`` (see the kinds above)."""
-    return field(metadata={"column": Column(kind, name, n, optional, finite)})
+           finite: bool = False, default: Any = dataclasses.MISSING) -> Any:
+    """A record field stored in the column ``name`` (see the kinds above); ``default``
+    for a field a later migration added (rows and callers from before it)."""
+    return field(default=default, metadata={"column": Column(kind, name, n, optional, finite)})
 
 
 def _columns(record_type: type) -> list[tuple[str, Column]]:
@@ -137,6 +138,14 @@ class ObservationRecord:
     contrast_left: float | None = column("real", "contrast_left")
     contrast_right: float | None = column("real", "contrast_right")
     source_dir: str = column("text", "source_dir")
+    # migration 5 (in-situ calibration): what a fit needs besides joints and pixels
+    gravity: Vec3 | None = column("json", "gravity_json", 3, optional=True, default=None)
+    left_sigma_px: tuple[float, float] | None = column(
+        "json", "left_sigma_px_json", 2, optional=True, default=None)
+    right_sigma_px: tuple[float, float] | None = column(
+        "json", "right_sigma_px_json", 2, optional=True, default=None)
+    left_camera_sha256: str | None = column("text", "left_camera_sha256", default=None)
+    right_camera_sha256: str | None = column("text", "right_camera_sha256", default=None)
 
 
 @dataclass(frozen=True)
@@ -189,6 +198,24 @@ class VerificationRecord:
     vision_position_m: Vec3 = column("json", "vision_json", 3)
     final_error_m: Vec3 = column("xyz", "err", 3)
     final_error_norm_m: float = column("float", "error_norm_m")
+
+
+@dataclass(frozen=True)
+class CalibrationRecord:
+    """An ``epec-calibration/1`` file written by ``epec-calibrate`` (migration 5)."""
+
+    calibration_id: str = column("text", "calibration_id")
+    vehicle: str = column("text", "vehicle")
+    first_sol: int = column("int", "first_sol")
+    last_sol: int = column("int", "last_sol")
+    observations: int = column("int", "observations")
+    usable: int = column("int", "usable")
+    path: str = column("text", "path")
+    sha256: str = column("text", "sha256")
+    fit_rms_px: float | None = column("real", "fit_rms_px")
+    heldout_rms_px: float | None = column("real", "heldout_rms_px")
+    heldout_error_m: float | None = column("real", "heldout_error_m")
+    condition_number: float | None = column("real", "condition_number")
 
 
 @dataclass(frozen=True)

@@ -155,15 +155,50 @@ def _migration_2_spatial_index(conn: sqlite3.Connection, spatial_index: str) -> 
                  ("rtree" if use_rtree else "grid",))
 
 
+def _migration_5_calibration(conn: sqlite3.Connection, spatial_index: str) -> None:
+    """In-situ calibration (SPEC §8): per observation the gravity vector, each eye's
+    detection sigma and the digests of the nominal camera models of its products; the
+    models themselves once each (``camera_models``); the calibrations written."""
+    _execute_script(conn, """
+        ALTER TABLE observations ADD COLUMN gravity_json TEXT;
+        ALTER TABLE observations ADD COLUMN left_sigma_px_json TEXT;
+        ALTER TABLE observations ADD COLUMN right_sigma_px_json TEXT;
+        ALTER TABLE observations ADD COLUMN left_camera_sha256 TEXT;
+        ALTER TABLE observations ADD COLUMN right_camera_sha256 TEXT;
+        CREATE TABLE camera_models (
+            sha256 TEXT PRIMARY KEY,
+            model_json TEXT NOT NULL
+        );
+        CREATE TABLE calibrations (
+            id INTEGER PRIMARY KEY,
+            calibration_id TEXT NOT NULL,
+            vehicle TEXT NOT NULL,
+            first_sol INTEGER NOT NULL,
+            last_sol INTEGER NOT NULL,
+            observations INTEGER NOT NULL,
+            usable INTEGER NOT NULL,
+            path TEXT NOT NULL,
+            sha256 TEXT NOT NULL UNIQUE,
+            fit_rms_px REAL, heldout_rms_px REAL, heldout_error_m REAL,
+            condition_number REAL,
+            recorded_utc TEXT NOT NULL
+        );
+        CREATE INDEX calibrations_by_vehicle ON calibrations (vehicle, last_sol)
+    """)
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "observations, uplinks, approvals, verifications", _migration_1_tables),
     Migration(2, "3-D vicinity index (grid cells; optional R*Tree)",
               _migration_2_spatial_index),
+    Migration(5, "in-situ calibration: gravity, detection sigmas and camera models per "
+                 "observation; calibrations", _migration_5_calibration),
 )
 LATEST_VERSION = MIGRATIONS[-1].version
 _OUR_TABLES = {"schema_version", "observations", "uplinks", "approvals", "verifications",
                "history_meta", "observations_rtree", "observations_rtree_node",
-               "observations_rtree_parent", "observations_rtree_rowid"}
+               "observations_rtree_parent", "observations_rtree_rowid",
+               "camera_models", "calibrations"}
 
 
 def schema_version(conn: sqlite3.Connection) -> int:

@@ -14,6 +14,7 @@ Storage rules
 from __future__ import annotations
 
 import functools
+import json
 import math
 import sqlite3
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -26,6 +27,7 @@ from epec_ground.errors import HistoryError
 from epec_ground.history import schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
+    CalibrationRecord,
     CorrectionArrays,
     CorrectionNeighbour,
     ObservationRecord,
@@ -95,6 +97,10 @@ _VERIFICATION_UPSERT = _upsert_sql(
     ("vehicle", "sol", "target_id"))
 _APPROVAL_UPSERT = _upsert_sql("approvals", column_names(ApprovalRecord),
                                ("digest", "reviewer"))
+_CAMERA_INSERT = _upsert_sql("camera_models", ("sha256", "model_json"), ("sha256",),
+                             replace=False)
+_CALIBRATION_UPSERT = _upsert_sql(
+    "calibrations", (*column_names(CalibrationRecord), "recorded_utc"), ("sha256",))
 
 
 def _sol_filter(vehicle: str | None, from_sol: int | None,
@@ -192,12 +198,16 @@ class History:
     @_guarded
     def record_sol(self, vehicle: str, sol: int, observations: Iterable[ObservationRecord],
                    uplinks: Iterable[UplinkRecord] = (),
-                   verifications: Iterable[VerificationRecord] = ()) -> None:
+                   verifications: Iterable[VerificationRecord] = (),
+                   camera_models: Mapping[str, Mapping[str, Any]] | None = None) -> None:
         """Record one sol's observations, uplinks and verifications in ONE transaction.
 
         A rerun replaces the rows it wrote before (same product ids, digests, or
         vehicle/sol/target), never duplicates them. Raises ``HistoryError`` when a record
-        belongs to another vehicle or sol."""
+        belongs to another vehicle or sol. ``camera_models`` (sha256 -> model mapping) are
+        the nominal models the observations' ``*_camera_sha256`` name, kept once each."""
+        camera_rows = [{"sha256": k, "model_json": json.dumps(dict(v), sort_keys=True)}
+                       for k, v in (camera_models or {}).items()]
         obs_rows = [self._observation_row(o, vehicle, int(sol)) for o in observations]
         uplink_rows = [self._uplink_row(u, vehicle) for u in uplinks]
         verification_rows = [self._verification_row(v, vehicle) for v in verifications]
@@ -209,6 +219,7 @@ class History:
                 self._update_rtree(obs_rows)
             conn.executemany(_UPLINK_UPSERT, uplink_rows)
             conn.executemany(_VERIFICATION_UPSERT, verification_rows)
+            conn.executemany(_CAMERA_INSERT, camera_rows)
             conn.execute("COMMIT")
         except BaseException:
             conn.execute("ROLLBACK")
@@ -409,6 +420,34 @@ class History:
                       to_sol: int | None = None) -> list[VerificationRecord]:
         """Verifications (final errors at the commanded targets), by vehicle and sol."""
         return self._by_sol(VerificationRecord, "verifications", vehicle, from_sol, to_sol)
+
+    @_guarded
+    def camera_model(self, sha256: str) -> dict[str, Any] | None:
+        """The camera model mapping recorded under ``sha256`` (None when unknown)."""
+        row = self._conn.execute("SELECT model_json FROM camera_models WHERE sha256 = ?",
+                                 (sha256,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    @_guarded
+    def record_calibration(self, record: CalibrationRecord) -> None:
+        """Record a calibration file (a rerun that wrote the same bytes replaces its row)."""
+        row = {**to_row(record), "recorded_utc": now_utc()}
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.execute(_CALIBRATION_UPSERT, row)
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+
+    @_guarded
+    def calibrations(self, vehicle: str | None = None) -> list[CalibrationRecord]:
+        """Recorded calibrations, by vehicle and latest sol."""
+        where, params = _sol_filter(vehicle, None, None)
+        rows = self._rows(_select(CalibrationRecord, "calibrations") + where
+                          + " ORDER BY vehicle, last_sol, id", params)
+        return [from_row(CalibrationRecord, r) for r in rows]
 
     @_guarded
     def counts(self) -> Mapping[str, int]:

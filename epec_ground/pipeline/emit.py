@@ -109,7 +109,8 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
         history.record_sol(result.vehicle, result.sol,
                            [o.record(source_dir) for o in observations],
                            [u.record for u in files],
-                           [verification_record(v) for v in result.verifications])
+                           [verification_record(v) for v in result.verifications],
+                           {k: v for o in observations for k, v in o.camera_models().items()})
     for u in files:
         atomic_write_bytes(u.path, u.data)
     _remove_stale_uplinks(out / "uplink", sm.vehicle, sm.sol, result.uplink_paths)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from epec_ground.calibration.digests import camera_sha256
 from epec_ground.downlink.product import Problem
 from epec_ground.downlink.targets import Target, TargetSet
 from epec_ground.epec import Command, Measurement, Verification
@@ -79,7 +80,16 @@ class Observation:
             score_right=detection_value(m.detection_right, "score"),
             contrast_left=detection_value(m.detection_left, "contrast"),
             contrast_right=detection_value(m.detection_right, "contrast"),
+            left_sigma_px=detection_value(m.detection_left, "sigma_px"),
+            right_sigma_px=detection_value(m.detection_right, "sigma_px"),
+            left_camera_sha256=camera_sha256(self.pair.left_model),
+            right_camera_sha256=camera_sha256(self.pair.right_model),
             source_dir=source_dir)
+
+    def camera_models(self) -> dict[str, dict]:
+        """The pair's nominal camera models by digest (kept in the history once each)."""
+        return {camera_sha256(m): m.to_dict()
+                for m in (self.pair.left_model, self.pair.right_model)}
 
 
 def verification_record(v: Verification) -> VerificationRecord:

@@ -40,3 +40,37 @@ def data_from(em: ErrorModel, truth_delta, sols, joints, gravity, sigma_px: floa
     n = len(sols)
     return CalibrationData("MER1", sols, joints, gravity, px, np.full((n, 2, 2), sigma_px),
                            tuple((f"L{i}", f"R{i}") for i in range(n)))
+
+
+def write_history(path, em: ErrorModel, data: CalibrationData, *, cameras=None,
+                  rejected_every: int = 0):
+    """A history holding ``data`` as accepted observations (their nominal cameras recorded
+    by digest), as epec-correct would have left it."""
+    from epec_ground.calibration.digests import camera_sha256
+    from epec_ground.history import History, ObservationRecord
+
+    left, right = cameras or (em.cameras["left"], em.cameras["right"])
+    shas = (camera_sha256(left), camera_sha256(right))
+    kin = em.ring_positions(em.zeros(), data.joints_rad, data.gravity)
+    with History.open(path) as history:
+        for sol in data.sol_list:
+            rows = []
+            for i in np.flatnonzero(data.sols == sol):
+                status = "rejected" if rejected_every and i % rejected_every == 0 else \
+                    "accepted"
+                rows.append(ObservationRecord(
+                    vehicle=data.vehicle, sol=int(sol), sclk_s=None,
+                    left_product_id=f"{data.vehicle}_{i}L", right_product_id=f"{data.vehicle}_{i}R",
+                    target_id=None, status=status, reasons=(),
+                    joints_rad=tuple(data.joints_rad[i]), kinematic_position_m=tuple(kin[i]),
+                    vision_position_m=tuple(kin[i]), correction_m=(0.0, 0.0, 0.0),
+                    ray_gap_m=0.0, left_px=tuple(data.pixels_px[i, 0]),
+                    right_px=tuple(data.pixels_px[i, 1]), score_left=None, score_right=None,
+                    contrast_left=None, contrast_right=None, source_dir="/d",
+                    gravity=tuple(data.gravity[i]), left_sigma_px=tuple(data.sigma_px[i, 0]),
+                    right_sigma_px=tuple(data.sigma_px[i, 1]), left_camera_sha256=shas[0],
+                    right_camera_sha256=shas[1]))
+            history.record_sol(data.vehicle, int(sol), rows,
+                               camera_models={shas[0]: left.to_dict(),
+                                              shas[1]: right.to_dict()})
+    return path

@@ -1,0 +1,91 @@
+"""The fit's input from the mission history: every accepted observation with both detected
+centres, as arrays (:class:`~epec_ground.calibration.fit.CalibrationData`), and the
+nominal camera pair they were measured with (SPEC §8)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from epec_ground.calibration.fit import CalibrationData
+from epec_ground.errors import InputError
+
+
+@dataclass(frozen=True)
+class HistoryData:
+    """What :func:`calibration_data` found: the data, the nominal cameras, and notes on
+    what was left out (one line each)."""
+
+    data: CalibrationData
+    left_model: Any
+    right_model: Any
+    notes: tuple[str, ...]
+
+
+def calibration_data(history, vehicle: str, from_sol: int | None = None,
+                     to_sol: int | None = None) -> HistoryData:
+    """Accepted observations of ``vehicle`` (sols ``from_sol``..``to_sol``) whose products
+    carried the most common nominal camera pair; the others are named in ``notes``.
+
+    Raises ``InputError`` when no observation can be used."""
+    from camera_models.io import model_from_mapping
+
+    records = [o for o in history.observations(vehicle, from_sol, to_sol)
+               if o.status == "accepted" and o.left_px is not None and o.right_px is not None]
+    notes = []
+    untracked = [o for o in records if not (o.left_camera_sha256 and o.right_camera_sha256)]
+    if untracked:
+        notes.append(f"{len(untracked)} accepted observations recorded before this software "
+                     "kept their camera models (migration 5) were left out")
+    records = [o for o in records if o.left_camera_sha256 and o.right_camera_sha256]
+    where = f"{vehicle}" + (f" from sol {from_sol}" if from_sol is not None else "") + (
+        f" to sol {to_sol}" if to_sol is not None else "")
+    if not records:
+        raise InputError(f"no accepted observation with both detected centres and recorded "
+                         f"camera models for {where} in the history", path=history.path)
+    pairs = Counter((o.left_camera_sha256, o.right_camera_sha256) for o in records)
+    (left_sha, right_sha), count = pairs.most_common(1)[0]
+    if len(pairs) > 1:
+        notes.append(f"{len(records) - count} observations made with other nominal camera "
+                     f"models were left out ({len(pairs) - 1} other pairs)")
+    records = [o for o in records
+               if (o.left_camera_sha256, o.right_camera_sha256) == (left_sha, right_sha)]
+    models = []
+    for sha in (left_sha, right_sha):
+        mapping = history.camera_model(sha)
+        if mapping is None:
+            raise InputError(f"camera model {sha[:12]} named by an observation is not in the "
+                             "history", path=history.path)
+        models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+
+    def pair(values, width):
+        return np.array([np.nan] * width if values is None else values, dtype=float)
+
+    data = CalibrationData(
+        vehicle=vehicle,
+        sols=np.array([o.sol for o in records], dtype=int),
+        joints_rad=np.array([o.joints_rad for o in records], dtype=float),
+        gravity=np.array([pair(o.gravity, 3) for o in records]),
+        pixels_px=np.array([[o.left_px, o.right_px] for o in records], dtype=float),
+        sigma_px=np.array([[pair(o.left_sigma_px, 2), pair(o.right_sigma_px, 2)]
+                           for o in records]),
+        product_ids=tuple((o.left_product_id, o.right_product_id) for o in records))
+    return HistoryData(data, models[0], models[1], tuple(notes))
+
+
+def data_sha256(data: CalibrationData) -> str:
+    """SHA-256 of the observations a calibration used (the history file itself changes
+    with every record, so the provenance names what was read from it)."""
+    from epec_ground.calibration.digests import sha256_json
+    from epec_ground.plain import plain
+
+    return sha256_json({"vehicle": data.vehicle, "sols": data.sols.tolist(),
+                        "product_ids": [list(p) for p in data.product_ids],
+                        **{k: plain(getattr(data, k), nonfinite_none=True) for k in
+                           ("joints_rad", "gravity", "pixels_px", "sigma_px")}})
+
+
+__all__ = ["HistoryData", "calibration_data", "data_sha256"]

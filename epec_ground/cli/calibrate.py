@@ -1,0 +1,119 @@
+"""``epec-calibrate``: in-situ calibration of the arm and the stereo cameras (SPEC §8).
+
+    epec-calibrate --history PATH --vehicle V [--from-sol N] [--to-sol M] --out DIR
+                   [--config FILE] [--arm FILE] [--json]
+
+Fits the arm's and the cameras' geometry to every accepted ring detection of the history,
+validates it sol by sol (leave-one-sol-out), writes ``DIR/<V>_calibration_sol<NNNN>.yaml``
+(``epec-calibration/1``) and ``DIR/calibration.html``, and records it in the history.
+
+Exit status: 0 usable; 1 written but not usable (the reasons are printed); 2 bad usage, a
+missing or unreadable history, or no usable observation at all.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from epec_ground.cli._common import make_console, run_guarded, to_json, vehicle_name
+
+NAME = "epec-calibrate"
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--history", "history_path", type=click.Path(path_type=Path),
+              default=Path("epec-history.sqlite"), show_default=True,
+              help="Mission history database (never created here).")
+@click.option("--vehicle", callback=vehicle_name, required=True, help="MER1 or MER2.")
+@click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol used.")
+@click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol used.")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True,
+              help="Folder for the calibration file and calibration.html.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path),
+              help="Configuration YAML (calibration section: priors, gauge, thresholds).")
+@click.option("--arm", "arm_path", type=click.Path(path_type=Path),
+              help="Arm model YAML (epec-arm/1) instead of the vehicle's flight calibration.")
+@click.option("--json", "as_json", is_flag=True, help="Print the SPEC §8 summary as JSON.")
+def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path, as_json):
+    """Fit the arm and stereo cameras to the history's ring detections."""
+    if from_sol is not None and to_sol is not None and from_sol > to_sol:
+        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
+    run_guarded(NAME, lambda: _run(history_path, vehicle, from_sol, to_sol, out_dir,
+                                   config_path, arm_path, as_json))
+
+
+def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path,
+         as_json) -> int:
+    from epec_ground.arm import load_arm
+    from epec_ground.calibration.history_data import calibration_data, data_sha256
+    from epec_ground.calibration.run import calibrate
+    from epec_ground.config import load_config
+    from epec_ground.errors import InputError
+    from epec_ground.fileio import sha256_file
+    from epec_ground.history import CalibrationRecord, History
+
+    config = load_config(config_path)
+    if arm_path is None and vehicle not in ("MER1", "MER2"):
+        raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
+    arm = load_arm(str(arm_path) if arm_path is not None else vehicle)
+    if arm.vehicle != vehicle:
+        raise InputError(f"--arm is for {arm.vehicle}, not {vehicle}", path=arm_path)
+    with History.open(history_path, create=False) as history:
+        found = calibration_data(history, vehicle, from_sol, to_sol)
+        outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
+                            out_dir, inputs=[{"path": str(history_path),
+                                              "sha256": data_sha256(found.data)}])
+        doc = outcome.document
+        res = doc["residuals"]
+        history.record_calibration(CalibrationRecord(
+            calibration_id=doc["id"], vehicle=vehicle, first_sol=doc["sols"][0],
+            last_sol=doc["sols"][-1], observations=doc["observations"],
+            usable=int(outcome.usable), path=str(outcome.path.resolve()),
+            sha256=sha256_file(outcome.path), fit_rms_px=res["fit_rms_px"],
+            heldout_rms_px=res["heldout_rms_px"], heldout_error_m=res["heldout_error_m"],
+            condition_number=doc["identifiability"]["condition_number"]))
+    if as_json:
+        click.echo(to_json(outcome.summary()))
+    else:
+        _render(make_console(), outcome, found.notes)
+    return 0 if outcome.usable else 1
+
+
+def _render(console, outcome, notes) -> None:
+    from rich.table import Table
+    from rich.text import Text
+
+    doc = outcome.document
+    res, ident = doc["residuals"], doc["identifiability"]
+
+    def num(value, scale=1.0, digits=3):
+        return "—" if value is None else f"{value * scale:.{digits}f}"
+
+    console.print(Text(f"epec-calibrate — {doc['vehicle']}: {doc['observations']} "
+                       f"observations over {len(doc['sols'])} sols "
+                       f"({doc['sols'][0]}–{doc['sols'][-1]})", style="bold"))
+    for note in notes:
+        console.print(Text(f"note: {note}", style="yellow"))
+    table = Table(title="Residuals", title_justify="left", show_edge=False)
+    for column in ("", "nominal", "calibrated fit", "nominal held out", "calibrated held out"):
+        table.add_column(column, justify="left" if not column else "right")
+    table.add_row("ring centre RMS (px)", num(res["nominal_rms_px"]), num(res["fit_rms_px"]),
+                  num(res["heldout_nominal_rms_px"]), num(res["heldout_rms_px"]))
+    table.add_row("|kinematic − vision| (mm)", num(res["nominal_error_m"], 1e3, 2),
+                  num(res["fit_error_m"], 1e3, 2), num(res["heldout_nominal_error_m"], 1e3, 2),
+                  num(res["heldout_error_m"], 1e3, 2))
+    console.print(table)
+    console.print(f"condition number {num(ident['condition_number'], 1, 1)}; "
+                  f"{ident['excited_directions']} of {ident['free_parameters']} parameter "
+                  f"directions determined; not determined (held at prior): "
+                  f"{', '.join(ident['undetermined']) or 'none'}")
+    if outcome.usable:
+        console.print(Text("USABLE", style="bold green"))
+    else:
+        console.print(Text("NOT USABLE", style="bold red"))
+        for reason in outcome.reasons:
+            console.print(f"  {reason}")
+    console.print(f"calibration: {outcome.path}")
+    console.print(f"report: {outcome.report_path}")

@@ -1,0 +1,82 @@
+"""``epec-calibrate``: the history in, the file, page, history record and exit codes out."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from epec_ground.calibration.file import read_calibration
+from epec_ground.cli.calibrate import main
+from epec_ground.history import History
+from epec_ground.sim.rover import SyntheticRover
+
+from .helpers import data_from, error_model, poses, write_history
+
+
+@pytest.fixture(scope="module")
+def histories(tmp_path_factory):
+    rover = SyntheticRover("MER1", "combined1", seed=6)
+    em = error_model(rover)
+    sols, joints, gravity = poses(rover, range(400, 405), 8)
+    truth = np.random.default_rng(12).normal(size=em.size) * em.prior_sigma * em.free
+    root = tmp_path_factory.mktemp("histories")
+    good = data_from(em, truth, sols, joints, gravity, 0.05, noise_px=0.05, seed=2)
+    # the hardware is the nominal models: no calibration can beat them held out
+    exact = data_from(em, em.zeros(), sols, joints, gravity, 0.05, noise_px=0.05, seed=2)
+    return (write_history(root / "good.sqlite", em, good, rejected_every=7),
+            write_history(root / "exact.sqlite", em, exact))
+
+
+def run(*args):
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    assert "Traceback" not in result.output
+    return result
+
+
+def test_usable_calibration_json_file_and_history(histories, tmp_path):
+    good, _exact = histories
+    result = run("--history", good, "--vehicle", "mer1", "--out", tmp_path, "--json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert list(summary) == ["calibration_path", "observations", "sols", "fit_rms_px",
+                             "heldout_rms_px", "heldout_error_mm", "condition_number",
+                             "usable"]
+    assert summary["usable"] is True
+    assert summary["observations"] == 40 - len(range(0, 40, 7))   # rejected ones left out
+    assert summary["sols"] == [400, 401, 402, 403, 404]
+    assert summary["calibration_path"].endswith("MER1_calibration_sol0404.yaml")
+    doc = read_calibration(summary["calibration_path"], vehicle="MER1")
+    assert (tmp_path / "calibration.html").is_file()
+    with History.open(good, create=False) as history:
+        (recorded,) = history.calibrations("MER1")
+    assert recorded.calibration_id == doc.id and recorded.usable == 1
+    assert recorded.sha256 == doc.sha256
+    # a rerun writes the same bytes and does not duplicate the record
+    again = run("--history", good, "--vehicle", "MER1", "--out", tmp_path, "--json")
+    assert again.exit_code == 0
+    with History.open(good, create=False) as history:
+        assert len(history.calibrations("MER1")) == 1
+
+
+def test_not_usable_is_exit_1_with_reasons(histories, tmp_path):
+    _good, exact = histories
+    result = run("--history", exact, "--vehicle", "MER1", "--out", tmp_path)
+    assert result.exit_code == 1, result.output
+    assert "NOT USABLE" in result.output and "not better than the nominal models" in result.output
+    assert read_calibration(tmp_path / "MER1_calibration_sol0404.yaml").usable is False
+
+
+def test_bad_usage_is_exit_2(histories, tmp_path):
+    good, _exact = histories
+    missing = run("--history", tmp_path / "none.sqlite", "--vehicle", "MER1", "--out", tmp_path)
+    assert missing.exit_code == 2 and "no such history" in missing.output
+    assert not (tmp_path / "none.sqlite").exists()
+    nothing = run("--history", good, "--vehicle", "MER2", "--out", tmp_path)
+    assert nothing.exit_code == 2 and "no accepted observation" in nothing.output
+    window = run("--history", good, "--vehicle", "MER1", "--out", tmp_path,
+                 "--from-sol", "9", "--to-sol", "3")
+    assert window.exit_code == 2
+    assert run("--history", good, "--out", tmp_path).exit_code == 2   # --vehicle required
