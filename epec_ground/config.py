@@ -90,6 +90,9 @@ class CorrectionConfig(_Section):
 
     use_gravity_sag: bool = True
     allow_history_fallback: bool = False
+    #: With a calibration (``calibration.path`` / ``--calibration``): a target without an
+    #: accepted observation is commanded from the calibrated models alone.
+    allow_calibration_fallback: bool = False
     history_fallback_radius_m: float = Field(0.05, gt=0)
     #: A later pair images an uplinked command (Table IV verification) when its encoder
     #: angles match the uplinked joints within this tolerance, joint by joint.
@@ -144,9 +147,12 @@ class CalibrationConfig(_Section):
     number (excited directions) up to ``max_condition_number``, and held-out
     (leave-one-sol-out) errors below the nominal models', below ``max_heldout_rms_px`` and
     ``max_heldout_error_m``. ``path``: the calibration file ``epec-correct`` uses when
-    ``--calibration`` is not given."""
+    ``--calibration`` is not given; with one, the ring is searched for in a window of
+    ``search_window_px`` around the calibrated prediction (``detector.search_window_px``
+    when that is smaller)."""
 
     path: str | None = None
+    search_window_px: int = Field(24, ge=4)
     joint_offset_sigma_rad: float = Field(0.5 * _DEG, gt=0, le=0.1)
     link_length_sigma_m: float = Field(0.001, gt=0, le=0.05)
     link_twist_sigma_rad: float = Field(0.1 * _DEG, gt=0, le=0.1)

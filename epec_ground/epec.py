@@ -163,11 +163,13 @@ def kinematic_pose(arm, joints_rad: np.ndarray, gravity: np.ndarray | None, conf
                        gravity=sag), sag
 
 
-def _detect(product, rover_T_tool, config: EpecConfig, eye: str):
-    """``detect_ring`` in one eye; a ring that cannot be searched for becomes a failed
-    check instead of an exception (it is a rejected observation, not a bad file)."""
+def _detect(product, rover_T_tool, config: EpecConfig, eye: str, model=None):
+    """``detect_ring`` in one eye (through ``model``, default the product's); a ring that
+    cannot be searched for becomes a failed check instead of an exception (it is a
+    rejected observation, not a bad file)."""
     try:
-        det = detect_ring(product.image_dn, product.camera_model, rover_T_tool, config)
+        det = detect_ring(product.image_dn, model if model is not None else
+                          product.camera_model, rover_T_tool, config)
     except DetectionError as exc:
         return None, [Check(f"detected_{eye}", False, None, None, exc.reason)]
     except CameraModelError as exc:
@@ -183,7 +185,7 @@ def _centre(det: Detection | None) -> np.ndarray | None:
     return _frozen(c) if np.all(np.isfinite(c)) else None
 
 
-def measure(pair, arm, config: EpecConfig) -> Measurement:
+def measure(pair, arm, config: EpecConfig, calibrated=None) -> Measurement:
     """Measure the fiducial in one stereo pair (paper §3.2-§3.3, SPEC §1).
 
     Parameters
@@ -195,7 +197,9 @@ def measure(pair, arm, config: EpecConfig) -> Measurement:
     Returns a :class:`Measurement` with the detection checks of both eyes, the ray gap check
     and the correction magnitude check. A ring that is not found is a rejected measurement,
     not an exception. Raises ``InputError`` when the labels carry no IDD joint angles (the
-    pair is not an arm observation).
+    pair is not an arm observation). ``calibrated`` (``calibration.use.Calibrated``): the
+    ring is searched for where the calibrated arm and cameras predict it; the measurement
+    itself (kinematic, vision, correction) stays in the nominal models.
     """
     joints = pair.joints_rad
     if joints is None:
@@ -205,8 +209,13 @@ def measure(pair, arm, config: EpecConfig) -> Measurement:
     pose, sag = kinematic_pose(arm, joints, pair.gravity, config)
     rover_T_tool = np.asarray(pose.rover_T_tool, dtype=float)
 
-    det_left, checks_left = _detect(pair.left, rover_T_tool, config, "left")
-    det_right, checks_right = _detect(pair.right, rover_T_tool, config, "right")
+    search_T, left_model, right_model = rover_T_tool, None, None
+    if calibrated is not None:
+        search_T = np.asarray(kinematic_pose(calibrated.arm, joints, pair.gravity,
+                                             config)[0].rover_T_tool, dtype=float)
+        left_model, right_model = calibrated.left, calibrated.right
+    det_left, checks_left = _detect(pair.left, search_T, config, "left", left_model)
+    det_right, checks_right = _detect(pair.right, search_T, config, "right", right_model)
     checks: list[Check] = checks_left + checks_right
 
     left_px, right_px = _centre(det_left), _centre(det_right)

@@ -125,8 +125,16 @@ class UplinkCorrection(_Strict):
     """The correction vector used (SPEC §1: kinematic − vision) and where it came from."""
 
     correction_m: Vector3
-    source: Literal["fresh", "history", "table"]
+    source: Literal["fresh", "history", "table", "calibration"]
     observations: tuple[str, ...] = ()
+
+
+class UplinkCalibration(_Strict):
+    """The ``epec-calibration/1`` file a command was made with (SPEC §4, §8)."""
+
+    id: str = Field(min_length=1)
+    path: str = Field(min_length=1)
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
 
 
 class UplinkCheck(_Strict):
@@ -164,6 +172,7 @@ class UplinkDocument(BaseModel):
     command: UplinkCommand
     designated_position_m: Vector3
     correction: UplinkCorrection
+    calibration: UplinkCalibration | None = None
     checks: tuple[UplinkCheck, ...]
     provenance: Provenance
     digest: str | None = Field(None, pattern=r"^sha256:[0-9a-f]{64}$")
@@ -232,6 +241,7 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
             "source": raw["correction"]["source"],
             "observations": list(raw["correction"]["observations"]),
         },
+        **({} if raw["calibration"] is None else {"calibration": dict(raw["calibration"])}),
         "checks": checks,
         "provenance": {
             "software_version": raw["provenance"]["software_version"],
@@ -330,7 +340,8 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                  correction_m: Sequence[float], source: str, observations: Iterable[str],
                  checks: Iterable[Any], software_version: str, config_sha256: str,
                  inputs: Iterable[Mapping[str, str]],
-                 gravity: Sequence[float] | None = None) -> dict[str, Any]:
+                 gravity: Sequence[float] | None = None,
+                 calibration: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The SPEC §4 document without ``digest``, validated and in canonical key order.
 
     ``checks`` are ``epec_ground.checks.Check`` objects or their dicts; ``inputs`` are
@@ -348,6 +359,7 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
         "designated_position_m": designated_position_m,
         "correction": {"correction_m": correction_m, "source": source,
                        "observations": list(observations)},
+        "calibration": None if calibration is None else dict(calibration),
         "checks": list(checks),
         "provenance": {"software_version": software_version, "config_sha256": config_sha256,
                        "inputs": list(inputs)},

@@ -59,27 +59,35 @@ def _result_line(result) -> str:
               help="Use only this vehicle's products (MER1, MER2) and its flight arm.")
 @click.option("--arm", "arm_path", type=click.Path(path_type=Path),
               help="Arm model YAML (epec-arm/1) instead of the vehicle's flight calibration.")
+@click.option("--calibration", "calibration_path", type=click.Path(path_type=Path),
+              help="An epec-calibration/1 file (epec-calibrate): calibrated arm and cameras "
+                   "for prediction, triangulation and the command (else calibration.path).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary JSON on stdout.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Processes measuring sols in parallel (mission reprocessing).")
 def main(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicle, arm_path,
-         as_json, workers):
+         calibration_path, as_json, workers):
     """Detect the arm's fiducial in each stereo pair of a sol, compute the correction vectors,
     check them, and write the uplink command files, summary.json, report.html and the
     mission history (EPEC, paper §3, Figure 2)."""
     run_guarded("epec-correct", lambda: _run(downlink_dirs, targets_path, config_path,
                                              out_dir, history_path, vehicle, arm_path,
-                                             as_json, workers))
+                                             as_json, workers, calibration_path))
 
 
 def _run(downlink_dirs, targets_path, config_path, out_dir, history_path, vehicle, arm_path,
-         as_json, workers) -> int:
+         as_json, workers, calibration_path=None) -> int:
+    from epec_ground.calibration.command import calibration_file
     from epec_ground.config import load_config
     from epec_ground.errors import InputError
     from epec_ground.history import History
     from epec_ground.pipeline import SolFailure, SolJob, process_sols
 
     config = load_config(config_path)
+    if calibration_path is not None:
+        config = config.model_copy(update={"calibration": config.calibration.model_copy(
+            update={"path": str(Path(calibration_path).resolve())})})
+    calibration_file(config, vehicle)  # unreadable, edited or another vehicle's: exit 2
     if targets_path is not None and len(downlink_dirs) > 1:
         raise InputError("--targets names the targets of one sol; give one DOWNLINK_DIR")
     if vehicle is not None and vehicle not in ("MER1", "MER2") and arm_path is None:

@@ -160,6 +160,9 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
                    "on the command line override it.")
 @click.option("--seed", type=int, help="Seed of the rover (errors, tilt, targets, noise); "
                                        "required without --scenario.")
+@click.option("--hardware-seed", "hardware_seed", type=int,
+              help="Seed of the hardware alone (arm and camera errors): the same rover over "
+                   "many sols, parked with a fresh tilt each sol (default: --seed).")
 @click.option("--targets", "n_targets", type=click.IntRange(min=0),
               help="Designated targets (0: a monitoring sol).  [default: 3]")
 @click.option("--set", "set_name", type=click.Choice(_SET_NAMES),
@@ -174,25 +177,28 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
 @click.option("--omit", multiple=True, type=click.Choice(list(ERROR_KINDS)),
               help="Leave a kind of error out of the rover's set (repeatable).")
 @click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
-def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle, conditions,
-                truth_path, omit, as_json):
+def sol_command(out_dir, scenario_path, seed, hardware_seed, n_targets, set_name, sol, vehicle,
+                conditions, truth_path, omit, as_json):
     """Render one sol's downlink from a synthetic rover with perturbed arm and cameras."""
 
     def run():
         from epec_ground.sim.rover import SyntheticRover
         from epec_ground.sim.scenario import Scenario, load_scenario
 
-        if scenario_path is None and seed is None:
+        rover_seed = hardware_seed if seed is None else seed
+        if scenario_path is None and rover_seed is None:
             raise click.UsageError("give --seed (or a --scenario that sets it)")
         base = load_scenario(scenario_path) if scenario_path is not None else Scenario()
-        given = {"seed": seed, "targets": n_targets, "error_set": set_name, "sol": sol,
+        given = {"seed": rover_seed, "targets": n_targets, "error_set": set_name, "sol": sol,
                  "vehicle": vehicle, "conditions": conditions, "omit": tuple(omit) or None}
         sc = base.model_copy(update={k: v for k, v in given.items() if v is not None})
-        rover = SyntheticRover(sc.vehicle, sc.error_set, sc.seed, sc.conditions, omit=sc.omit)
+        rover = SyntheticRover(sc.vehicle, sc.error_set, sc.seed, sc.conditions, omit=sc.omit,
+                               hardware_seed=hardware_seed)
         result = rover.render_sol(out_dir, sc.sol, targets=sc.targets, truth_path=truth_path)
         summary = {
             "sol": result.sol, "out": str(result.out_dir), "truth": str(result.truth_path),
             "vehicle": sc.vehicle, "error_set": sc.error_set, "seed": sc.seed,
+            "hardware_seed": hardware_seed,
             "targets": [t.id for t in result.targets],
             "pairs": [[o.left_product_id, o.right_product_id] for o in result.observations],
         }

@@ -14,6 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from epec_ground.calibration.command import (
+    calibration_file,
+    fallback_command_correction,
+    fresh_command_correction,
+)
 from epec_ground.checks import Check, check_vicinity, earlier_corrections_near
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.targets import Target, associate
@@ -118,8 +123,10 @@ def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) ->
     gravity = next((o.measurement.gravity for o in observations
                     if o.measurement.gravity is not None), None)
     fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
+    calibration = calibration_file(config, sm.vehicle)
     return SolDecision(observations, tuple(
-        decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity)
+        decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
+                      calibration=calibration)
         for t, near in zip(targets, fallback, strict=True)))
 
 
@@ -130,10 +137,13 @@ def _imaged_from_m(o: Observation, target: Target) -> float:
 
 def decide_target(target: Target, observations: Sequence[Observation],
                   fallback: Sequence[CorrectionNeighbour] | None, has_history: bool, arm,
-                  config: EpecConfig, *, sol_gravity=None) -> TargetDecision:
+                  config: EpecConfig, *, sol_gravity=None, calibration=None) -> TargetDecision:
     """The command for one target: from its nearest accepted observation of the sol, else
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
-    correction vector can be used locally"; None: no fallback), else none, with reasons."""
+    correction vector can be used locally"; None: no fallback), else none, with reasons.
+    With a ``calibration`` (``epec_ground.calibration.command``) the fresh correction goes
+    through the calibrated models, and ``correction.allow_calibration_fallback`` commands a
+    target without a fresh observation from the calibration alone."""
     radius_m = config.pairing.association_radius_m
     mine = [o for o in observations if o.target_id == target.id]
     ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
@@ -151,9 +161,15 @@ def decide_target(target: Target, observations: Sequence[Observation],
             float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),
             -o.measurement.sclk_s))
         m = seed.measurement
-        command = correct(target, m.correction_m, arm, config, seed_joints=m.joints_rad,
+        correction, checks = m.correction_m, tuple(m.checks)
+        if calibration is not None:
+            calibrated, more = fresh_command_correction(calibration, target, seed.pair, arm,
+                                                        config)
+            correction = correction if calibrated is None else calibrated
+            checks += tuple(more)
+        command = correct(target, correction, arm, config, seed_joints=m.joints_rad,
                           gravity=m.gravity, source="fresh", observations=m.product_ids,
-                          extra_checks=m.checks)
+                          extra_checks=checks)
     else:
         if not mine:
             reasons.append("no observation of this target in the sol")
@@ -163,7 +179,10 @@ def decide_target(target: Target, observations: Sequence[Observation],
                                        f"{', '.join(o.measurement.reasons)}" for o in mine
                                        if o not in far)
                            + ")")
-        if fallback is not None:
+        if calibration is not None and config.correction.allow_calibration_fallback:
+            command = _calibration_command(target, calibration, mine, arm, config,
+                                           sol_gravity=sol_gravity)
+        elif fallback is not None:
             command = _history_command(target, fallback, mine, arm, config,
                                        sol_gravity=sol_gravity)
             if command is None:
@@ -193,3 +212,17 @@ def _history_command(target: Target, near: Sequence[CorrectionNeighbour],
     return correct(target, n.correction_m, arm, config, seed_joints=seed, gravity=gravity,
                    source="history", observations=(n.left_product_id, n.right_product_id),
                    extra_checks=(used,))
+
+
+def _calibration_command(target: Target, calibration, mine: list[Observation], arm,
+                         config: EpecConfig, *, sol_gravity=None) -> Command:
+    """A command from the calibration alone (``source: calibration``), seeded and sagged as
+    :func:`_history_command`."""
+    seed = mine[0].measurement.joints_rad if mine else None
+    gravity = mine[0].measurement.gravity if mine else sol_gravity
+    correction, checks = fallback_command_correction(calibration, target, arm, config,
+                                                     seed=seed, gravity=gravity)
+    if correction is None:
+        correction = np.zeros(3)
+    return correct(target, correction, arm, config, seed_joints=seed, gravity=gravity,
+                   source="calibration", observations=(), extra_checks=tuple(checks))

@@ -14,6 +14,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import epec_ground
+from epec_ground.calibration.command import calibration_reference
 from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.epec import Verification
 from epec_ground.fileio import atomic_write_bytes, atomic_write_text
@@ -65,7 +66,8 @@ def _inputs(sm: SolMeasurements, obs: Observation | None) -> list[dict[str, str]
     return inputs
 
 
-def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path) -> _Uplink | None:
+def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path,
+            config: EpecConfig) -> _Uplink | None:
     """The uplink file of an accepted command, encoded (bytes and digest) once."""
     command = d.command
     if command is None or not command.accepted:
@@ -78,7 +80,8 @@ def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path) -> 
         correction_m=plain(command.correction_m), source=command.source,
         observations=command.observations, checks=[c.to_dict() for c in command.checks],
         software_version=epec_ground.__version__, config_sha256=cfg_sha,
-        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity))
+        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity),
+        calibration=calibration_reference(config, sm.vehicle))
     path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
     data, digest = encode_uplink(doc)
     return _Uplink(path, data, UplinkRecord.from_document({**doc, "digest": digest}, path))
@@ -89,7 +92,7 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     """Record the sol in the history, then write its uplinks, summary and report."""
     out = Path(sm.out_dir)
     cfg_sha = config_sha256(config)
-    uplinks = [_uplink(sm, d, cfg_sha, out) for d in decision.targets]
+    uplinks = [_uplink(sm, d, cfg_sha, out, config) for d in decision.targets]
     outcomes = tuple(
         TargetOutcome(d.target, d.command, None if u is None else str(u.path),
                       None if u is None else u.record.digest, d.observations, d.reasons)

@@ -13,6 +13,7 @@ from typing import Any
 
 from camera_models import CameraModelError
 from epec_ground.arm import load_arm
+from epec_ground.calibration.command import calibration_file, measure_calibrated
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.pairing import StereoPair, pair_products
 from epec_ground.downlink.product import Problem
@@ -100,6 +101,7 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
                              f"{sol_vehicle}'s", path=targets_path)
 
     arm = resolve_arm(arm_source, sol_vehicle)
+    calibration = calibration_file(config, sol_vehicle)   # wrong vehicle: the sol fails
     out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
     pairs, pairing_problems = pair_products(products, config.pairing)
     problems += pairing_problems
@@ -107,7 +109,10 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     results: list[PairResult] = []
     for pair in pairs:
         try:
-            m = measure(pair, arm, config)
+            if calibration is None:
+                m = measure(pair, arm, config)
+            else:
+                m = measure_calibrated(calibration, pair, arm, config)
         except EpecError as exc:       # the reason names the pair
             problems.append(Problem(pair.left.path, exc.reason))
             continue

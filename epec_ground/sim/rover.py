@@ -265,12 +265,15 @@ class SyntheticRover:
     perturbed_eye : which camera gets the camera errors (paper §4.2.2: one of the two).
     omit : kinds of error left out of the set (keys of ``perturb.ERROR_KINDS``), e.g.
         ``("pixel_center",)`` for a pair whose epipolar alignment passes the ray-gap check.
+    hardware_seed : when given, the hardware's errors come from it (not from ``seed``) and
+        the rover parks with a fresh tilt every sol (drawn from it and the sol): one
+        hardware over many sols, as the in-situ calibration needs (``--hardware-seed``).
     """
 
     def __init__(self, vehicle: str = "MER1", error_set_name: str = "combined1", seed: int = 0,
                  conditions: str = "clean", label_path=None, perturbed_eye: str = "RIGHT",
                  fiducial: FiducialConfig | None = None, *, omit: Sequence[str] = (),
-                 _errors=None):
+                 hardware_seed: int | None = None, _errors=None):
         from epec_ground.arm import load_arm
 
         self.vehicle = vehicle
@@ -287,8 +290,10 @@ class SyntheticRover:
         self.tool = self.fiducial.tool
         self.nominal_arm = load_arm(vehicle)
         self.nominal_cameras = hazcam_pair(label_path)
+        self.hardware_seed = None if hardware_seed is None else int(hardware_seed)
         if _errors is None:
-            rng = np.random.default_rng([self.seed, 0])
+            rng = np.random.default_rng([self.seed if hardware_seed is None
+                                         else self.hardware_seed, 0])
             arm_errors = draw_arm_errors(self.error_set, rng)
             camera_errors = draw_camera_errors(self.error_set, rng)
             roll, pitch = rng.normal(0.0, TILT_SIGMA_RAD, 2)
@@ -313,6 +318,7 @@ class SyntheticRover:
             "error_set": self.error_set.name,
             "omitted_errors": list(self.omit),
             "seed": self.seed,
+            "hardware_seed": self.hardware_seed,
             "conditions": self.conditions,
             "perturbed_eye": self.perturbed_eye,
             "tilt_rad": {"roll": self.tilt_rad[0], "pitch": self.tilt_rad[1]},
@@ -346,7 +352,8 @@ class SyntheticRover:
             )
             rover = cls(rover_part["vehicle"], rover_part["error_set"], rover_part["seed"],
                         rover_part["conditions"], label_path, rover_part["perturbed_eye"],
-                        omit=rover_part.get("omitted_errors", ()), _errors=errors)
+                        omit=rover_part.get("omitted_errors", ()),
+                        hardware_seed=rover_part.get("hardware_seed"), _errors=errors)
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"truth file is missing or has a bad rover entry ({exc})",
                              path=truth_path) from exc
@@ -519,6 +526,11 @@ class SyntheticRover:
             raise InputError(f"--targets must be >= 0, got {targets}")
         _check_empty_downlink_dir(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
+        if self.hardware_seed is not None:   # the rover drove: this sol's parking tilt
+            roll, pitch = np.random.default_rng([self.hardware_seed, 3, int(sol)]).normal(
+                0.0, TILT_SIGMA_RAD, 2)
+            self.tilt_rad = (float(roll), float(pitch))
+            self.gravity = gravity_from_tilt(float(roll), float(pitch))
         rng = np.random.default_rng([self.seed, 1, int(sol)])
         sim_targets = self.draw_targets(targets, rng)
         observations = []
