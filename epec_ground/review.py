@@ -318,10 +318,22 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
         designated_position_m=np.asarray(doc.designated_position_m, dtype=float),
         gravity=None if doc.command.gravity is None else np.asarray(doc.command.gravity))
     try:
+        calibrated, measurement = None, None
+        if doc.calibration is not None:     # the file it names, as epec-correct used it
+            from epec_ground.calibration.command import calibrated_models, measure_calibrated
+            from epec_ground.calibration.file import read_calibration
+
+            cal_file = read_calibration(doc.calibration.path, doc.vehicle)
+            if cal_file.sha256 != doc.calibration.sha256:
+                raise InputError("the calibration file is not the one the uplink names",
+                                 path=doc.calibration.path)
+            calibrated = calibrated_models(cal_file, arm, pair.left.camera_model,
+                                           pair.right.camera_model)
+            measurement = measure_calibrated(cal_file, pair, arm, config)
         u = command_uncertainty(command, arm=arm, left_model=pair.left.camera_model,
                                 right_model=pair.right.camera_model,
-                                measurement=measure(pair, arm, config),
-                                priors=config.calibration)
+                                measurement=measurement or measure(pair, arm, config),
+                                priors=config.calibration, calibrated=calibrated)
     except (EpecError, CameraModelError) as exc:
         return Check("placement_uncertainty", False, stated, limit, f"not re-derived: {exc}")
     check = check_placement_uncertainty(u.p95_m, config.checks, u.largest_term)

@@ -486,16 +486,18 @@ def _vision_point(left_model, right_model, left_px, right_px):
 
 
 def command_uncertainty(command, *, arm, left_model, right_model, measurement=None,
-                        imaged_at=None, priors=None, parameter_cov=None, calibrated: bool = False,
+                        imaged_at=None, priors=None, parameter_cov=None, calibrated=None,
                         probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
     """The uncertainty of an ``epec.Command`` (SPEC §4 ``uncertainty``).
 
-    ``arm``, ``left_model``, ``right_model``: the models the command was computed with (the
-    nominal ones, or a calibration's); the error model
-    (:class:`epec_ground.calibration.model.ErrorModel`) is built on them with ``priors``
-    (the ``calibration:`` configuration section). ``parameter_cov``: the parameter
-    covariance to use instead of the priors — a calibration's fitted one (then
-    ``calibrated=True`` and it is reported as the ``calibration`` term).
+    ``arm``, ``left_model``, ``right_model``: the nominal models the command was computed
+    with; the error model (:class:`epec_ground.calibration.model.ErrorModel`) is built on
+    them with ``priors`` (the ``calibration:`` configuration section); ``parameter_cov``
+    replaces the priors' covariance. ``calibrated``: the calibration in use
+    (``calibration.use.Calibrated``: its error model, fitted deltas and covariance): the
+    ground models are then the calibrated ones and the fitted covariance is propagated as
+    the ``calibration`` term (the fused estimate of ``epec-correct --calibration`` is at
+    least as good as the EPEC difference stated here).
 
     A ``fresh`` command gives its ``measurement`` (pixels, detections' covariances, imaged
     joints): detection + locality. A ``history`` command gives ``imaged_at``, the earlier
@@ -510,7 +512,11 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
 
     if command.joints_rad is None:
         raise UncertaintyError(f"target {command.target_id}: no joints, no uncertainty")
-    model = ErrorModel(arm, left_model, right_model, priors, tool=command.tool)
+    if calibrated is not None:
+        model = calibrated.em
+        _, left_model, right_model = model.apply(calibrated.delta)
+    else:
+        model = ErrorModel(arm, left_model, right_model, priors, tool=command.tool)
     fresh = command.source == "fresh" and measurement is not None
     gravity = command.gravity
     if gravity is None and measurement is not None:
@@ -518,8 +524,9 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
     kwargs = dict(error_model=model, tool=command.tool, gravity=gravity,
                   designated_m=command.designated_position_m,
                   joints_cmd_rad=command.joints_rad, probability=probability)
-    if calibrated:
-        kwargs["calibration_cov"] = parameter_cov
+    if calibrated is not None:
+        kwargs.update(calibration_cov=calibrated.covariance,
+                      calibration_delta=calibrated.delta)
     else:
         kwargs["prior_cov"] = parameter_cov
     if fresh:
@@ -542,7 +549,7 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
 
 
 def state_uncertainty(command, *, arm, config, left_model=None, right_model=None,
-                      measurement=None, imaged_at=None):
+                      measurement=None, imaged_at=None, calibrated=None):
     """``command`` with its uncertainty stated and the ``placement_uncertainty`` check
     (limit ``checks.max_placement_p95_m``) appended; a statement that cannot be made is a
     failed check (no uplink without one). A command without joints is returned unchanged
@@ -552,14 +559,15 @@ def state_uncertainty(command, *, arm, config, left_model=None, right_model=None
     if command.joints_rad is None:
         return command
     limit = config.checks.max_placement_p95_m
-    if left_model is None or right_model is None:
+    if calibrated is None and (left_model is None or right_model is None):
         return command.with_uncertainty(None, Check(
             "placement_uncertainty", False, None, limit,
             "uncertainty could not be stated: no stereo pair of the sol for the camera models"))
     try:
         u = command_uncertainty(command, arm=arm, left_model=left_model,
                                 right_model=right_model, measurement=measurement,
-                                imaged_at=imaged_at, priors=config.calibration)
+                                imaged_at=imaged_at, priors=config.calibration,
+                                calibrated=calibrated)
     except (EpecError, CameraModelError) as exc:
         reason = getattr(exc, "reason", str(exc))
         return command.with_uncertainty(None, Check(

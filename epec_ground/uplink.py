@@ -125,8 +125,16 @@ class UplinkCorrection(_Strict):
     """The correction vector used (SPEC §1: kinematic − vision) and where it came from."""
 
     correction_m: Vector3
-    source: Literal["fresh", "history", "table"]
+    source: Literal["fresh", "history", "table", "calibration"]
     observations: tuple[str, ...] = ()
+
+
+class UplinkCalibration(_Strict):
+    """The ``epec-calibration/1`` file a command was made with (SPEC §4, §8)."""
+
+    id: str = Field(min_length=1)
+    path: str = Field(min_length=1)
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
 
 
 class UplinkTerms(_Strict):
@@ -182,6 +190,7 @@ class UplinkDocument(BaseModel):
     designated_position_m: Vector3
     correction: UplinkCorrection
     uncertainty: UplinkUncertainty | None = None
+    calibration: UplinkCalibration | None = None
     checks: tuple[UplinkCheck, ...]
     provenance: Provenance
     digest: str | None = Field(None, pattern=r"^sha256:[0-9a-f]{64}$")
@@ -255,6 +264,7 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
             "placement_p95_m": raw["uncertainty"]["placement_p95_m"],
             "terms_p95_m": dict(raw["uncertainty"]["terms_p95_m"]),
         }}),
+        **({} if raw["calibration"] is None else {"calibration": dict(raw["calibration"])}),
         "checks": checks,
         "provenance": {
             "software_version": raw["provenance"]["software_version"],
@@ -354,6 +364,7 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                  checks: Iterable[Any], software_version: str, config_sha256: str,
                  inputs: Iterable[Mapping[str, str]],
                  gravity: Sequence[float] | None = None,
+                 calibration: Mapping[str, str] | None = None,
                  uncertainty: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The SPEC §4 document without ``digest``, validated and in canonical key order.
 
@@ -374,6 +385,7 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
         "correction": {"correction_m": correction_m, "source": source,
                        "observations": list(observations)},
         "uncertainty": uncertainty,
+        "calibration": None if calibration is None else dict(calibration),
         "checks": list(checks),
         "provenance": {"software_version": software_version, "config_sha256": config_sha256,
                        "inputs": list(inputs)},
@@ -422,13 +434,13 @@ def uplink_filename(vehicle: str, sol: int, target_id: str) -> str:
     return f"{vehicle}_sol{int(sol):04d}_{target_id}.yaml"
 
 
-def _read_bytes(path: Path) -> bytes:
+def _read_bytes(path: Path, limit: int = MAX_FILE_BYTES, what: str = "an uplink file") -> bytes:
     if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
         raise InputError("not a regular file", path=path)
     try:
         size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise InputError(f"too large for an uplink file ({size} bytes)", path=path)
+        if size > limit:
+            raise InputError(f"too large for {what} ({size} bytes)", path=path)
         return path.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from exc
@@ -540,11 +552,7 @@ def approval_bytes(*, uplink_path: str | Path, uplink: UplinkDocument, reviewer:
         "uplink_digest": uplink.digest, "vehicle": uplink.vehicle, "sol": uplink.sol,
         "target_id": uplink.target_id, "reviewer": reviewer, "approved_utc": approved_utc})
     mapping = model.model_dump(mode="python", exclude={"digest"})
-    text = emit_yaml(mapping)
-    if yaml.safe_load(text) != mapping:
-        raise InputError(f"reviewer name {reviewer!r} cannot be written losslessly as YAML")
-    content = text.encode("utf-8")
-    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
+    return digested_bytes(mapping, what=f"reviewer name {reviewer!r}")
 
 
 def write_approval(uplink_path: str | Path, uplink: UplinkDocument, reviewer: str,
@@ -572,3 +580,31 @@ def read_approval(path: str | Path) -> ApprovalDocument:
     if model.digest != digest:
         raise TamperError("digest mismatch: file was edited", path=path)
     return model
+
+
+# --- other digested files (approvals, calibrations): one emitter, one trailer ---------------
+
+
+def digested_bytes(mapping: Mapping[str, Any], what: str = "content") -> bytes:
+    """A plain mapping's canonical bytes (:func:`emit_yaml`, checked to read back exactly)
+    followed by its ``digest: "sha256:<hex>"`` trailer line, as in uplink files."""
+    text = emit_yaml(mapping)
+    if yaml.safe_load(text) != mapping:
+        raise InputError(f"{what} cannot be written losslessly as YAML")
+    content = text.encode("utf-8")
+    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
+
+
+def read_digested(path: str | Path, schema: str, limit: int = MAX_FILE_BYTES
+                  ) -> tuple[dict[str, Any], bytes, str]:
+    """``(mapping, content_bytes, digest)`` of a digested ``schema`` file: the digest checked
+    on the raw bytes before parsing (``TamperError`` on any edit), then safe YAML; raises
+    ``InputError`` when it is not such a file."""
+    path = Path(path)
+    data = _read_bytes(path, limit, f"an {schema} file")
+    content, digest = split_trailer(data, path, schema=schema)
+    raw = parse_yaml(data, path)
+    if not isinstance(raw, dict) or raw.get("schema") != schema:
+        raise InputError(f"not an {schema} file", path=path)
+    raw.pop("digest", None)
+    return raw, content, digest

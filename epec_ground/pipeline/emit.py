@@ -14,6 +14,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import epec_ground
+from epec_ground.calibration.command import calibration_reference
 from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.epec import Verification
 from epec_ground.fileio import atomic_write_bytes, atomic_write_text
@@ -65,7 +66,8 @@ def _inputs(sm: SolMeasurements, obs: Observation | None) -> list[dict[str, str]
     return inputs
 
 
-def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path) -> _Uplink | None:
+def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path,
+            config: EpecConfig) -> _Uplink | None:
     """The uplink file of an accepted command, encoded (bytes and digest) once."""
     command = d.command
     if command is None or not command.accepted:
@@ -79,6 +81,7 @@ def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path) -> 
         observations=command.observations, checks=[c.to_dict() for c in command.checks],
         software_version=epec_ground.__version__, config_sha256=cfg_sha,
         inputs=_inputs(sm, d.seed), gravity=plain(command.gravity),
+        calibration=calibration_reference(config, sm.vehicle),
         uncertainty=None if command.uncertainty is None else command.uncertainty.to_dict())
     path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
     data, digest = encode_uplink(doc)
@@ -90,7 +93,7 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     """Record the sol in the history, then write its uplinks, summary and report."""
     out = Path(sm.out_dir)
     cfg_sha = config_sha256(config)
-    uplinks = [_uplink(sm, d, cfg_sha, out) for d in decision.targets]
+    uplinks = [_uplink(sm, d, cfg_sha, out, config) for d in decision.targets]
     outcomes = tuple(
         TargetOutcome(d.target, d.command, None if u is None else str(u.path),
                       None if u is None else u.record.digest, d.observations, d.reasons)
@@ -110,7 +113,8 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
         history.record_sol(result.vehicle, result.sol,
                            [o.record(source_dir) for o in observations],
                            [u.record for u in files],
-                           [verification_record(v) for v in result.verifications])
+                           [verification_record(v) for v in result.verifications],
+                           {k: v for o in observations for k, v in o.camera_models().items()})
     for u in files:
         atomic_write_bytes(u.path, u.data)
     _remove_stale_uplinks(out / "uplink", sm.vehicle, sm.sol, result.uplink_paths)
