@@ -20,6 +20,15 @@ Two statements per command, side by side:
   (``epec_ground.sim.priors.rover_prior_cov``), from the uplink and ``summary.json``
   (detected centres, their sigmas, imaged joints).
 
+With a calibration (geometry level, no rendering, as ``benchmarks/calibration.py``: its
+hardware, five sols of history with 0.05 px detections, ``epec_ground.calibration.fit``):
+a new sol of targets imaged from the stand-off, commanded as calibrated single-shot EPEC
+(the EPEC difference through the calibrated models: what the statement models), as
+``epec-correct --calibration`` does (fused with the calibrated prediction), and from the
+calibration alone; each stated with the calibration's fitted covariance. Beside them the
+same hardware without a calibration (single-shot EPEC, rover prior), many more seeds than
+the rendered runs.
+
 Coverage: fraction of commands whose true error is inside the stated 95 % radius (target
 90-99 %). Sharpness: median radius / median true error (target <= 3), and the median of the
 per-command ratio. Reliability: for stated probabilities p, the fraction of commands whose
@@ -40,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import markdown_table, write_section  # noqa: E402
 
@@ -61,6 +71,8 @@ CONFIG = {"schema": "epec-config/1",
           "checks": {"max_ray_gap_m": 0.025, "max_placement_p95_m": 1.0}}
 PROBABILITIES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 STAGES = ("stand-off", "at target")
+GEOMETRY = ("single-shot, no calibration", "calibrated EPEC", "calibrated EPEC, fused",
+            "calibration alone")
 PRIORS = ("configured prior", "rover prior")
 
 
@@ -135,6 +147,64 @@ def run_seed(seed: int, args, config: EpecConfig, work: Path) -> list[Row]:
     return rows
 
 
+def geometry_seed(seed: int) -> list[Row]:
+    """Calibrated commands and their statements for one hardware (module docstring)."""
+    import calibration as cb  # benchmarks/calibration.py: its hardware and history
+
+    from epec_ground.calibration.fit import fit
+    from epec_ground.calibration.use import Calibrated
+    from epec_ground.config import CalibrationConfig
+
+    hw = cb.hardware("combined1", seed)
+    config = CalibrationConfig()
+    rover = hw.rover
+    nl, nr = rover.nominal_cameras.left, rover.nominal_cameras.right
+    nominal = ErrorModel(rover.nominal_arm, nl, nr, config)
+    prior = rover_prior_cov(nominal, rover.error_set, rover.perturbed_eye)
+    result = fit(nominal, cb.history(hw, range(1, cb.HISTORY_SOLS + 1)), config)
+    cal = Calibrated.from_fit(nominal, result)
+    gravity, targets, rng = cb.sol_targets(hw, cb.HISTORY_SOLS + 1)
+    cov_px = np.eye(2) * cb.NOISE_PX ** 2
+    rows = []
+
+    def row(kind, q, target, u):
+        error = float(np.linalg.norm(hw.true_arm.forward(q, "MB", gravity=gravity).position
+                                     - target.true_position_m))
+        rows.append(Row(seed, kind, target.id, error, {PRIORS[1]: u.cov_m2},
+                        {PRIORS[1]: u.p95_m}, {PRIORS[1]: u.largest_term}))
+
+    for t, q_img in targets:
+        px = cb.observe(hw, q_img, gravity, rng)
+        common = dict(left_px=px[0], right_px=px[1], left_cov_px2=cov_px, right_cov_px2=cov_px,
+                      tool="MB", gravity=gravity, joints_img_rad=q_img)
+        try:
+            kinematic = rover.nominal_arm.forward(q_img, "MB", gravity=gravity).position
+            q = rover.nominal_arm.inverse(
+                t.designated_position_m + kinematic - cb.vision(nl, nr, px), t.approach,
+                seed=q_img, gravity=gravity)
+            row(GEOMETRY[0], q, t, placement_uncertainty(
+                left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
+                designated_m=t.designated_position_m, joints_cmd_rad=q, **common))
+            carried = cal.carry_target(t.designated_position_m, nl, nr)
+            fused = cal.fuse(q_img, gravity, px, np.full((2, 2), cb.NOISE_PX))
+            calibrated = dict(left_model=cal.left, right_model=cal.right, error_model=cal.em,
+                              calibration_cov=cal.covariance, calibration_delta=cal.delta,
+                              designated_m=carried)
+            for kind, used, is_fused in ((GEOMETRY[1], fused.measured_m, False),
+                                         (GEOMETRY[2], fused.used_m, True)):
+                q = cal.arm.inverse(carried + used, t.approach, seed=q_img, gravity=gravity)
+                row(kind, q, t, placement_uncertainty(joints_cmd_rad=q, fused=is_fused,
+                                                      **calibrated, **common))
+            q = cal.arm.inverse(carried, t.approach, seed=q_img, gravity=gravity)
+            row(GEOMETRY[3], q, t, placement_uncertainty(
+                error_model=cal.em, calibration_cov=cal.covariance,
+                calibration_delta=cal.delta, designated_m=carried, joints_cmd_rad=q,
+                tool="MB", gravity=gravity))
+        except UnreachableError:
+            continue
+    return rows
+
+
 def summarize(rows: list[Row], stage: str, prior: str) -> dict:
     sel = [r for r in rows if r.stage == stage]
     err = np.array([r.error_m for r in sel])
@@ -157,7 +227,7 @@ def summarize(rows: list[Row], stage: str, prior: str) -> dict:
     }
 
 
-def plot(stats: dict, path: Path) -> None:
+def plot(stats: dict, geo_stats: dict, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -173,6 +243,11 @@ def plot(stats: dict, path: Path) -> None:
         color, marker, ls = styles[(stage, prior)]
         ax.plot(PROBABILITIES, s["reliability"], color=color, marker=marker, ls=ls, ms=4,
                 label=f"{stage}, {prior} (n={s['n']})")
+    for kind, color in zip(GEOMETRY, ("C2", "C4", "C5", "C6")):
+        s = geo_stats.get(kind, {})
+        if s.get("n"):
+            ax.plot(PROBABILITIES, s["reliability"], color=color, marker="^", ls="-.", ms=4,
+                    label=f"geometry: {kind} (n={s['n']})")
     ax.set_xlabel("stated probability p of the radius")
     ax.set_ylabel("observed fraction of true errors inside it")
     ax.set_xlim(0, 1)
@@ -192,6 +267,8 @@ def main() -> int:
     parser.add_argument("--targets", type=int, default=4)
     parser.add_argument("--set", default="combined1")
     parser.add_argument("--conditions", default="mixed")
+    parser.add_argument("--geometry-seeds", type=int, default=12,
+                        help="hardware seeds of the calibrated (geometry-level) comparison")
     parser.add_argument("--write", action="store_true",
                         help="rewrite the uncertainty section of docs/benchmarks.md")
     parser.add_argument("--json", action="store_true")
@@ -204,10 +281,17 @@ def main() -> int:
             rows += run_seed(seed, args, config, Path(tmp))
             print(f"seed {seed}: {len(rows)} commands so far", file=sys.stderr, flush=True)
     elapsed = time.perf_counter() - start
+    geo_rows: list[Row] = []
+    for seed in range(args.first_seed, args.first_seed + args.geometry_seeds):
+        geo_rows += geometry_seed(seed)
+        print(f"geometry seed {seed}: {len(geo_rows)} commands so far", file=sys.stderr,
+              flush=True)
     stats = {(stage, prior): summarize(rows, stage, prior) for stage in STAGES
              for prior in PRIORS}
+    geo_stats = {kind: summarize(geo_rows, kind, PRIORS[1]) for kind in GEOMETRY}
     if args.json:
-        print(json.dumps({f"{k[0]} / {k[1]}": v for k, v in stats.items()}, indent=1))
+        print(json.dumps({**{f"{k[0]} / {k[1]}": v for k, v in stats.items()},
+                          **{k: v for k, v in geo_stats.items()}}, indent=1))
     table = []
     for (stage, prior), s in stats.items():
         if not s.get("n"):
@@ -223,8 +307,15 @@ def main() -> int:
               "largest term (most often)"]
     text = markdown_table(header, table)
     print(text)
+    geo_table = [[kind, PRIORS[1] if kind == GEOMETRY[0] else "fitted covariance", s["n"],
+                  f"{s['coverage']:.1%}", f"{s['sharpness']:.2f}",
+                  f"{s['per_command_ratio']:.2f}", f"{s['median_p95_mm']:.2f}",
+                  f"{s['median_error_mm']:.2f}", f"{s['max_error_mm']:.2f}", s["largest_term"]]
+                 for kind, s in geo_stats.items() if s.get("n")]
+    geo_text = markdown_table(["commands", "statement"] + header[2:], geo_table)
+    print(geo_text)
     if args.write:
-        plot(stats, PLOT)
+        plot(stats, geo_stats, PLOT)
         body = (
             f"`SyntheticRover` MER1, Table II `{args.set}` hardware, seeds "
             f"{args.first_seed}-{args.first_seed + args.seeds - 1} (one hardware each), "
@@ -236,10 +327,13 @@ def main() -> int:
             "propagation with the rover's exact prior. "
             f"{len(rows)} commands in {elapsed:.0f} s.\n\n"
             + text + "\n\n"
+            "With a calibration, at the geometry level (`benchmarks/calibration.py`'s "
+            f"hardware and history, seeds {args.first_seed}-"
+            f"{args.first_seed + args.geometry_seeds - 1}, 0.05 px detections, from the 3 cm "
+            "stand-off), beside single-shot EPEC on the same hardware:\n\n"
+            + geo_text + "\n\n"
             "Reliability (stated probability → observed fraction inside): "
-            "![reliability](uncertainty_reliability.png)\n\n"
-            "With a calibration: not measured here (`epec-correct --calibration` was not "
-            "merged when this section was written)."
+            "![reliability](uncertainty_reliability.png)"
         )
         write_section("uncertainty", "Placement uncertainty: coverage and sharpness",
                       "python benchmarks/uncertainty.py --write", body)

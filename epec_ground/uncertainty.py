@@ -435,7 +435,7 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
                           prior_cov=None, calibration_cov=None, calibration_delta=None,
                           tool: str = "MB",
                           gravity=None, designated_m=None, joints_cmd_rad=None,
-                          joints_img_rad=None, vision_m=None,
+                          joints_img_rad=None, vision_m=None, fused: bool = False,
                           probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
     """The uncertainty of one command (module docstring).
 
@@ -447,7 +447,9 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
     must pass it. ``prior_cov`` (P, P) replaces the error model's own prior (e.g. the
     synthetic rover's exact one); ``calibration_cov`` / ``calibration_delta``: the fitted
     covariance and deltas of the calibration in use (its models are
-    ``error_model.apply(delta)``), reported as the ``calibration`` term.
+    ``error_model.apply(delta)``), reported as the ``calibration`` term. ``fused``: the
+    command's correction is the fresh one fused with the calibration's prediction
+    (:func:`_fused_terms`).
     """
     terms: dict[str, np.ndarray] = {}
     fresh = joints_img_rad is not None and left_px is not None and right_px is not None
@@ -475,7 +477,27 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
                                 right_cov_px2, gap_var_model_m2=gap_var_model)
         terms["detection"] = vis.cov_m2
         inflation = vis.inflation
+        if fused and error_model is not None:
+            terms.update(_fused_terms(error_model, delta0, cov_delta, sens, vis.cov_m2,
+                                      tool=tool, gravity=gravity, designated_m=designated_m,
+                                      joints_cmd_rad=joints_cmd_rad))
     return combine(terms, detection_inflation=inflation, probability=probability)
+
+
+def _fused_terms(error_model, delta0, cov_delta, sens_epec, vision_cov, **pose) -> dict:
+    """Terms of a command whose correction is the fresh one combined with the calibrated
+    prediction (``calibration.use.Calibrated.fuse``): ``used = K c`` with
+    ``K = P (P + R)^-1``, ``P = J_img S J_img^T`` the prediction's and ``R`` the vision
+    covariance. With ``J_alone`` the error of the command from the calibration alone and
+    ``J_img = J_alone - J_epec`` the error the fresh correction measures, the final error is
+    ``(J_alone - K J_img) delta - K noise``."""
+    alone = locality_sensitivity(error_model, delta0,
+                                 np.sqrt(np.clip(np.diag(cov_delta), 0, None)), **pose)
+    j_img = alone.d_error - sens_epec.d_error
+    p = j_img @ cov_delta @ j_img.T
+    gain = p @ np.linalg.inv(p + vision_cov + np.eye(3) * 1e-18)
+    g = alone.d_error - gain @ j_img
+    return {"calibration": g @ cov_delta @ g.T, "detection": gain @ vision_cov @ gain.T}
 
 
 def _vision_point(left_model, right_model, left_px, right_px):
@@ -496,8 +518,8 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
     replaces the priors' covariance. ``calibrated``: the calibration in use
     (``calibration.use.Calibrated``: its error model, fitted deltas and covariance): the
     ground models are then the calibrated ones and the fitted covariance is propagated as
-    the ``calibration`` term (the fused estimate of ``epec-correct --calibration`` is at
-    least as good as the EPEC difference stated here).
+    the ``calibration`` term, for the fused correction ``epec-correct --calibration``
+    commands.
 
     A ``fresh`` command gives its ``measurement`` (pixels, detections' covariances, imaged
     joints): detection + locality. A ``history`` command gives ``imaged_at``, the earlier
@@ -526,7 +548,7 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
                   joints_cmd_rad=command.joints_rad, probability=probability)
     if calibrated is not None:
         kwargs.update(calibration_cov=calibrated.covariance,
-                      calibration_delta=calibrated.delta)
+                      calibration_delta=calibrated.delta, fused=True)
     else:
         kwargs["prior_cov"] = parameter_cov
     if fresh:
