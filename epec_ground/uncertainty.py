@@ -289,12 +289,114 @@ def placement_error_function(error_model, delta0, *, tool: str, gravity, designa
     return error
 
 
-def locality_sensitivity(error_model, delta0, step, **pose) -> LocalitySensitivity:
-    """Jacobian of :func:`placement_error_function` at ``delta0`` (central differences with
-    ``step`` (P,) per parameter, one prior sigma: the secant over the likely range); the
-    keyword arguments are those of :func:`placement_error_function`."""
+def _camera_columns(error_model, delta0, eye: str) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray] | None:
+    """Indices of one eye's position (3), rotation (3) and intrinsics (dhs, dhc, dvs, dvc)
+    in the error model, or None when it has no such parameters (another model)."""
+    try:
+        pos = [error_model.index(f"{eye}.position_m[{i}]") for i in range(3)]
+        rot = [error_model.index(f"{eye}.rotation_rad[{i}]") for i in range(3)]
+        intr = [error_model.index(f"{eye}.{k}") for k in ("d_hs_px", "d_hc_px", "d_vs_px",
+                                                          "d_vc_px")]
+    except (AttributeError, EpecError):
+        return None
+    return np.array(pos), np.array(rot), np.array(intr)
+
+
+def _triangulation_columns(error_model, delta0, ground, points_m):
+    """d (point, signed gap) / d delta of triangulating fixed ``points_m`` with the ground
+    cameras from the pixels of the cameras at ``delta`` (exact camera Jacobians,
+    ``calibration.camera.project_changed``, chained through :func:`triangulation_jacobian`
+    and ``unproject``'s Jacobians). Returns [(d_point (3, P), d_gap (P,)) per point] or None
+    when the error model has no per-eye camera parameters."""
+    from epec_ground.calibration.camera import project_changed
+
+    columns = {eye: _camera_columns(error_model, delta0, eye) for eye in ("left", "right")}
+    if any(c is None for c in columns.values()) or not hasattr(error_model, "camera_errors"):
+        return None
+    size = len(error_model.names)
+    out = []
+    for point in points_m:
+        d_px, px = {}, {}
+        for eye in ("left", "right"):
+            errs = error_model.camera_errors(delta0, eye)
+            proj = project_changed(error_model.cameras[eye], errs.rotation_vector_rad,
+                                   errs.position_m, errs.intrinsics_px(),
+                                   np.reshape(point, (1, 1, 3)), jacobian=True)
+            pos, rot, intr = columns[eye]
+            jac = np.zeros((2, size))
+            jac[:, pos] = -proj.d_point[0, 0]
+            jac[:, rot] = proj.d_rotation[0, 0]
+            jac[:, intr] = proj.d_intrinsics[0, 0]
+            d_px[eye], px[eye] = jac, proj.pixels[0, 0]
+        o_l, d_l, do_l, dd_l = ground[0].unproject(px["left"][None], jacobian=True)
+        o_r, d_r, do_r, dd_r = ground[1].unproject(px["right"][None], jacobian=True)
+        tri = triangulation_jacobian(o_l, d_l, o_r, d_r)
+        ray_l = np.concatenate([do_l[0], dd_l[0]], axis=0)
+        ray_r = np.concatenate([do_r[0], dd_r[0]], axis=0)
+        d_point = (tri.d_point[0][:, :6] @ ray_l @ d_px["left"]
+                   + tri.d_point[0][:, 6:] @ ray_r @ d_px["right"])
+        d_gap = (tri.d_gap[0][:6] @ ray_l @ d_px["left"]
+                 + tri.d_gap[0][6:] @ ray_r @ d_px["right"])
+        out.append((d_point, d_gap))
+    return out
+
+
+def _analytic_sensitivity(error_model, delta0, step, *, tool, gravity, designated_m,
+                          joints_cmd_rad, joints_img_rad=None, vision_m=None):
+    """:func:`locality_sensitivity` with exact camera columns and central differences of
+    the forward kinematics only for the arm's parameters (``arm.*``, ``apply_arm``)."""
+    names = error_model.names
+    fresh = joints_img_rad is not None
+    _, left0, right0 = error_model.apply(delta0)
+    points = [np.asarray(designated_m, dtype=float).reshape(3)]
+    if fresh:
+        points.append(np.asarray(vision_m, dtype=float).reshape(3))
+    tri = _triangulation_columns(error_model, delta0, (left0, right0), points)
+    if tri is None:
+        return None
+    d_err = tri[0][0].copy()
+    d_gap = np.zeros(len(names))
+    if fresh:
+        d_err -= tri[1][0]
+        d_gap = tri[1][1]
+    q_cmd = np.asarray(joints_cmd_rad, dtype=float)
+    q_img = np.asarray(joints_img_rad, dtype=float) if fresh else None
+
+    def arm_error(delta):
+        arm = error_model.apply_arm(delta)
+        e = np.asarray(arm.forward(q_cmd, tool=tool, gravity=gravity).position, dtype=float)
+        if fresh:
+            e = e - np.asarray(arm.forward(q_img, tool=tool, gravity=gravity).position)
+        return e
+
+    for i, name in enumerate(names):
+        if not (name.startswith("arm.") and step[i] > 0):
+            continue
+        dx = np.zeros(len(names))
+        dx[i] = step[i]
+        d_err[:, i] += (arm_error(delta0 + dx) - arm_error(delta0 - dx)) / (2 * step[i])
+    held = np.asarray(step) <= 0
+    d_err[:, held], d_gap[held] = 0.0, 0.0
+    return LocalitySensitivity(d_error=d_err, d_gap=d_gap)
+
+
+def locality_sensitivity(error_model, delta0, step, *, differences: bool = False,
+                         **pose) -> LocalitySensitivity:
+    """Jacobian of :func:`placement_error_function` at ``delta0``; the keyword arguments
+    are those of :func:`placement_error_function`.
+
+    For the calibration error model: exact camera columns (the triangulation of the fixed
+    designated and vision points through the changed cameras) and central differences of
+    the forward kinematics for the arm's parameters (step ``step`` (P,), one sigma: the
+    secant over the likely range). ``differences=True``, or a model without per-eye camera
+    parameters: central differences of the whole error for every parameter."""
     delta0 = np.asarray(delta0, dtype=float)
     step = np.asarray(step, dtype=float)
+    if not differences and hasattr(error_model, "apply_arm"):
+        fast = _analytic_sensitivity(error_model, delta0, step, **pose)
+        if fast is not None:
+            return fast
     error = placement_error_function(error_model, delta0, **pose)
     n = len(delta0)
     d_err, d_gap = np.zeros((3, n)), np.zeros(n)

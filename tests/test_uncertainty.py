@@ -265,3 +265,59 @@ def test_uncertainty_block_survives_the_digest(tmp_path):
     path.write_text(text.replace(f"placement_p95_m: {radius}", "placement_p95_m: 0.0001"))
     with pytest.raises(TamperError):
         read_uplink(path)
+
+
+def test_fused_statement_matches_monte_carlo(rover):
+    """A calibrated command fuses the fresh correction with the calibration's prediction
+    (``used = K c``): hardware drawn from the (here: a quarter of the rover's) covariance
+    and detection noise through the exact errors of both commands agree with the fused
+    terms to 5 %."""
+    from epec_ground.uncertainty import _fused_terms, combine
+
+    model, prior = _model(rover)
+    cov_delta = prior * 0.0625
+    sigma = np.sqrt(np.diag(cov_delta))
+    pose = _standoff_case(rover)
+    alone_pose = {k: v for k, v in pose.items() if k not in ("joints_img_rad", "vision_m")}
+    vision_cov = np.diag([4e-8, 1e-8, 9e-8])
+    epec = locality_sensitivity(model, model.zeros(), sigma, **pose)
+    terms = _fused_terms(model, model.zeros(), cov_delta, epec, vision_cov, **alone_pose)
+    predicted = combine(terms).cov_m2
+    alone = locality_sensitivity(model, model.zeros(), sigma, **alone_pose)
+    j_img = alone.d_error - epec.d_error
+    p = j_img @ cov_delta @ j_img.T
+    gain = p @ np.linalg.inv(p + vision_cov)
+    f_epec = placement_error_function(model, model.zeros(), **pose)
+    f_alone = placement_error_function(model, model.zeros(), **alone_pose)
+    rng = np.random.default_rng(17)
+    n = 1500
+    samples = []
+    for d, noise in zip(rng.normal(size=(n, model.size)) * sigma,
+                        rng.multivariate_normal(np.zeros(3), vision_cov, n)):
+        e_alone, e_epec = f_alone(d)[0], f_epec(d)[0]
+        samples.append(e_alone - gain @ (e_alone - e_epec + noise))
+    sample_cov = np.cov(np.array(samples).T)
+    assert np.sqrt(np.diag(sample_cov)) == pytest.approx(np.sqrt(np.diag(predicted)),
+                                                         rel=0.05)
+    # fusing is never worse than either the fresh EPEC difference or the model alone
+    fresh = combine({"calibration": epec.d_error @ cov_delta @ epec.d_error.T,
+                     "detection": vision_cov})
+    assert combine(terms).p95_m <= fresh.p95_m + 1e-12
+    assert combine(terms).p95_m <= radial_quantile(
+        alone.d_error @ cov_delta @ alone.d_error.T) + 1e-12
+
+
+def test_exact_camera_columns_agree_with_differences_of_the_whole_error(rover):
+    model, prior = _model(rover)
+    sigma = np.sqrt(np.diag(prior))
+    sigma[[model.index("arm.alpha_rad[1]"), model.index("arm.sag_scale")]] = [1e-3, 0.2]
+    for pose in (_standoff_case(rover), {**_standoff_case(rover), "joints_img_rad": None,
+                                         "vision_m": None}):
+        fast = locality_sensitivity(model, model.zeros(), sigma, **pose)
+        slow = locality_sensitivity(model, model.zeros(), sigma, differences=True, **pose)
+        scale = np.abs(slow.d_error * sigma).max()
+        np.testing.assert_allclose(fast.d_error * sigma, slow.d_error * sigma,
+                                   atol=0.01 * scale)
+        gap_scale = np.abs(slow.d_gap * sigma).max() + 1e-12
+        np.testing.assert_allclose(fast.d_gap * sigma, slow.d_gap * sigma,
+                                   atol=0.01 * gap_scale)
