@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -135,7 +136,9 @@ class ChecksConfig(_Section):
     (paper Table I), and the simulated combined-1 hardware of Table II needs about 25 mm.
     ``max_joint_step_rad`` bounds the joint motion from the imaged configuration to the
     command: a stand-off of a few centimetres along the approach moves a nearly straight
-    elbow by up to about 0.6 rad, a jump to another IK branch by much more."""
+    elbow by up to about 0.6 rad, a jump to another IK branch by much more.
+    ``max_placement_p95_m`` bounds the stated 95 % radius of the true final position
+    (``epec_ground.uncertainty``): a command more uncertain than that is not uplinked."""
 
     max_ray_gap_m: Length(1e-5, 0.2) = 0.003
     max_correction_m: Length(1e-4, 0.5) = 0.030
@@ -146,6 +149,7 @@ class ChecksConfig(_Section):
     max_joint_step_rad: Angle(1e-3, 2 * math.pi) = 0.8
     ik_consistency_m: Length(1e-9, 0.01) = 1e-4
     ik_consistency_rad: Angle(1e-9, 0.1) = 1e-3
+    max_placement_p95_m: Length(1e-6, 1.0) = 0.001
 
 
 class CorrectionConfig(_Section):
@@ -153,6 +157,9 @@ class CorrectionConfig(_Section):
 
     use_gravity_sag: bool = True
     allow_history_fallback: bool = False
+    #: With a calibration (``calibration.path`` / ``--calibration``): a target without an
+    #: accepted observation is commanded from the calibrated models alone.
+    allow_calibration_fallback: bool = False
     history_fallback_radius_m: Length(0.001, 1.0) = 0.05
     #: A later pair images an uplinked command (Table IV verification) when its encoder
     #: angles match the uplinked joints within this tolerance, joint by joint.
@@ -188,6 +195,65 @@ class TrendConfig(_Section):
     min_noise_m: Length(1e-7, 0.01) = 0.0005
 
 
+_DEG = 0.017453292519943295
+
+
+class CalibrationConfig(_Section):
+    """In-situ calibration (SPEC §8), ``epec_ground.calibration``.
+
+    Priors (1-sigma per parameter family) default to the nominal calibration's stated
+    accuracy, the surveyed arm and cameras of paper §4.2.1 (Table II "Combined 1": 1 mm
+    links and camera positions, 0.5 deg joint offsets, 0.05 deg camera rotation, 1 px focal
+    length, 5 px image centre); link twists 0.1 deg, base pose as the camera pose, the sag
+    compliance 20 % (``sag_model``: one ``scale`` for all joints or ``per_joint``).
+    ``gauge`` names what is held fixed against the unobservable rigid motion of arm and
+    cameras together (``epec_ground.calibration.model``).
+
+    The fit weights each detection by its sigma (``default_sigma_px`` when none was
+    recorded), with a robust ``loss`` whose scale ``loss_scale_sigmas`` is in detection
+    sigmas (``cauchy``, redescending, refines the ``soft_l1`` solution: a wrong match
+    2-10 px off then pulls almost nothing). A direction whose singular value (data only,
+    in prior units) is below ``min_singular_value`` is not excited by the data and stays at
+    its prior; a parameter whose fitted sigma exceeds ``undetermined_ratio`` of its prior
+    is listed as undetermined.
+
+    ``usable`` needs at least ``min_observations`` accepted observations over ``min_sols``
+    sols, each of the five joints moved over at least ``min_joint_spread_rad``, a condition
+    number (excited directions) up to ``max_condition_number``, and held-out
+    (leave-one-sol-out) errors below the nominal models', below ``max_heldout_rms_px`` and
+    ``max_heldout_error_m``. ``path``: the calibration file ``epec-correct`` uses when
+    ``--calibration`` is not given; with one, the ring is searched for in a window of
+    ``search_window_px`` around the calibrated prediction (``detector.search_window_px``
+    when that is smaller)."""
+
+    path: str | None = None
+    search_window_px: Pixels(4, 4096, int) = 24
+    joint_offset_sigma_rad: Angle(1e-7, 0.1) = 0.5 * _DEG
+    link_length_sigma_m: Length(1e-7, 0.05) = 0.001
+    link_twist_sigma_rad: Angle(1e-7, 0.1) = 0.1 * _DEG
+    base_position_sigma_m: Length(1e-7, 0.05) = 0.001
+    base_rotation_sigma_rad: Angle(1e-7, 0.1) = 0.05 * _DEG
+    sag_model: Literal["scale", "per_joint"] = "scale"
+    sag_compliance_sigma: float = Field(0.2, gt=0, le=1.0)
+    camera_position_sigma_m: Length(1e-7, 0.05) = 0.001
+    camera_rotation_sigma_rad: Angle(1e-7, 0.1) = 0.05 * _DEG
+    focal_length_sigma_px: Pixels(1e-4, 100.0) = 1.0
+    image_center_sigma_px: Pixels(1e-4, 200.0) = 5.0
+    gauge: Literal["left_camera", "arm_base"] = "left_camera"
+    loss: Literal["cauchy", "soft_l1", "huber", "linear"] = "cauchy"
+    loss_scale_sigmas: float = Field(3.0, gt=0, le=100.0)
+    default_sigma_px: Pixels(1e-4, 10.0) = 0.3
+    max_iterations: int = Field(50, ge=1, le=1000)
+    min_observations: int = Field(16, ge=4)
+    min_sols: int = Field(3, ge=2)
+    min_joint_spread_rad: Angle(0.0, 3.0) = 0.05
+    max_condition_number: float = Field(1e4, gt=1)
+    min_singular_value: float = Field(1.0, gt=0)
+    undetermined_ratio: float = Field(0.7, gt=0, le=1.0)
+    max_heldout_rms_px: Pixels(1e-4, 100.0) = 1.0
+    max_heldout_error_m: Length(1e-6, 0.5) = 0.002
+
+
 class EpecConfig(_Section):
     """The whole configuration."""
 
@@ -199,14 +265,22 @@ class EpecConfig(_Section):
     correction: CorrectionConfig = CorrectionConfig()
     verification: VerificationConfig = VerificationConfig()
     trend: TrendConfig = TrendConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
 
+#: Environment variable naming the configuration used when none is given.
+CONFIG_ENV = "EPEC_CONFIG"
+
+
 def load_config(path: str | Path | None = None) -> EpecConfig:
-    """Read a YAML configuration (defaults when ``path`` is None).
+    """Read a YAML configuration; when ``path`` is None, the file named by ``EPEC_CONFIG``
+    (the site's configuration), else the defaults.
 
     Raises ``ConfigError`` naming the file and the first invalid key."""
+    if path is None:
+        path = os.environ.get(CONFIG_ENV) or None
     if path is None:
         return EpecConfig()
     from epec_ground.yamlio import first_validation_problem, read_yaml_file

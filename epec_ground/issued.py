@@ -135,7 +135,7 @@ def check_observation(doc: Any, observation: Any, config: EpecConfig) -> Check:
                  "; ".join(problems) or "correction, ray gap and detections as recorded")
 
 
-def _input_file(doc: Any, observation: Any, predicate) -> list[tuple[Path, str]]:
+def provenance_files(doc: Any, observation: Any, predicate) -> list[tuple[Path, str]]:
     """(path on disk, recorded sha256) of the provenance inputs ``predicate`` selects, found
     again in the recorded downlink folder."""
     if observation is None:
@@ -162,7 +162,7 @@ def check_designated_point(doc: Any, observation: Any) -> Check:
     """The designated point and approach against the recorded targets file."""
     from epec_ground.downlink.targets import load_targets
 
-    targets = _input_file(doc, observation, lambda p: not p.upper().endswith(".IMG")
+    targets = provenance_files(doc, observation, lambda p: not p.upper().endswith(".IMG")
                           and p.lower().endswith((".yaml", ".yml")))
     if not targets:
         return Check("designated_point", False, None, None,
@@ -192,7 +192,7 @@ def check_gravity(doc: Any, observation: Any, config: EpecConfig) -> Check:
     """``command.gravity`` against the recorded products' GRAVITY labels."""
     from epec_ground.downlink.scan import read_product
 
-    products = _input_file(doc, observation, lambda p: p.upper().endswith(".IMG")
+    products = provenance_files(doc, observation, lambda p: p.upper().endswith(".IMG")
                            or p.lower().endswith((".png", ".tif", ".tiff")))
     if doc.correction.source != "fresh":
         return Check("gravity", True, None, None, "not from one observation")

@@ -10,7 +10,9 @@ history's accepted corrections into:
   a two-sided CUSUM per rover-frame component (:func:`detect_drift`, ``TrendConfig``);
 - ``trend.png`` (Figure 16 style), ``field.png`` (Figure 11 style: vectors anchored at the
   vision position, pointing to the kinematic one, i.e. towards the commanded target), both
-  drawn by :mod:`epec_ground.report.plots`, and ``trend.csv``.
+  drawn by :mod:`epec_ground.report.plots`, and ``trend.csv``;
+- ``uncertainty.png``: the 95 % radius each verified uplink stated beside its measured
+  final error (:func:`stated_placements`, ``epec_ground.uncertainty``).
 
 Everything is vectorized over records; the only Python loops run over sols, regions and
 vehicles, never over records.
@@ -29,7 +31,7 @@ import numpy as np
 from epec_ground.config import TrendConfig
 from epec_ground.fileio import atomic_write_text
 from epec_ground.history import CorrectionArrays, VerificationRecord
-from epec_ground.report.plots import AXES, plot_field, plot_trend
+from epec_ground.report.plots import AXES, plot_field, plot_trend, plot_uncertainty
 
 MAD_TO_SIGMA = 1.4826
 MIN_ALLOWANCE_SIGMAS = 1.0
@@ -339,14 +341,59 @@ def trend_csv(result: TrendResult) -> str:
     return "\n".join(lines) + "\n"
 
 
+@dataclass(frozen=True)
+class StatedPlacement:
+    """A verified command beside the uncertainty its uplink stated (``epec_ground.
+    uncertainty``): the 95 % radius and the final error the verification pair measured."""
+
+    vehicle: str
+    sol: int                 # the verification's sol
+    uplink_sol: int
+    target_id: str
+    stated_p95_m: float
+    final_error_m: float
+
+    def to_dict(self) -> dict:
+        return {"vehicle": self.vehicle, "sol": self.sol, "uplink_sol": self.uplink_sol,
+                "target_id": self.target_id, "stated_p95_m": self.stated_p95_m,
+                "final_error_m": self.final_error_m}
+
+
+def stated_placements(verifications: Sequence[VerificationRecord], history
+                      ) -> list[StatedPlacement]:
+    """Each verification with the 95 % radius its uplink stated (the uplink found by its
+    digest in the history, read and verified); uplinks that cannot be read or state no
+    uncertainty are left out."""
+    from epec_ground.errors import EpecError
+    from epec_ground.uplink import read_uplink
+
+    out = []
+    for v in verifications:
+        record = history.uplink(v.uplink_digest) if v.uplink_digest else None
+        if record is None:
+            continue
+        try:
+            doc = read_uplink(record.path)
+        except EpecError:
+            continue
+        if doc.uncertainty is None or doc.digest != v.uplink_digest:
+            continue
+        out.append(StatedPlacement(v.vehicle, int(v.sol), int(record.sol), v.target_id,
+                                   float(doc.uncertainty.placement_p95_m),
+                                   float(v.final_error_norm_m)))
+    return out
+
+
 def write_outputs(result: TrendResult, arrays: CorrectionArrays,
-                  verifications: Sequence[VerificationRecord], out_dir: str | Path
-                  ) -> dict[str, Path]:
-    """``trend.png``, ``field.png`` and ``trend.csv`` into ``out_dir`` (atomic writes)."""
+                  verifications: Sequence[VerificationRecord], out_dir: str | Path,
+                  stated: Sequence[StatedPlacement] = ()) -> dict[str, Path]:
+    """``trend.png``, ``field.png``, ``uncertainty.png`` and ``trend.csv`` into ``out_dir``
+    (atomic writes)."""
     out_dir = Path(out_dir)
     csv_path = out_dir / "trend.csv"
     atomic_write_text(csv_path, trend_csv(result))
     vehicles = [v.vehicle for v in result.vehicles]
     return {"trend_png": plot_trend(result, arrays, verifications, out_dir / "trend.png"),
             "field_png": plot_field(arrays, vehicles, out_dir / "field.png"),
+            "uncertainty_png": plot_uncertainty(stated, out_dir / "uncertainty.png"),
             "trend_csv": csv_path}

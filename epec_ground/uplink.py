@@ -135,9 +135,34 @@ class UplinkCorrection(_Strict):
     ``recorrection`` labels a re-correction of an executed command (paper Table IV)."""
 
     correction_m: Vector3
-    source: Literal["fresh", "history", "table"]
+    source: Literal["fresh", "history", "table", "calibration"]
     observations: tuple[str, ...] = ()
     recorrection: Recorrection | None = None
+
+
+class UplinkCalibration(_Strict):
+    """The ``epec-calibration/1`` file a command was made with (SPEC §4, §8)."""
+
+    id: str = Field(min_length=1)
+    path: str = Field(min_length=1)
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+class UplinkTerms(_Strict):
+    """The 95 % radius of each source of uncertainty alone (``epec_ground.uncertainty``)."""
+
+    detection: Real = Field(ge=0)
+    locality: Real = Field(ge=0)
+    calibration: Real = Field(ge=0)
+
+
+class UplinkUncertainty(_Strict):
+    """Uncertainty of the instrument's true final position (SPEC §4): the 3x3 covariance in
+    the rover frame, the radius holding it with 95 % probability and each term's radius."""
+
+    placement_cov_m2: tuple[Vector3, Vector3, Vector3]
+    placement_p95_m: Real = Field(ge=0)
+    terms_p95_m: UplinkTerms
 
 
 class UplinkCheck(_Strict):
@@ -175,6 +200,8 @@ class UplinkDocument(BaseModel):
     command: UplinkCommand
     designated_position_m: Vector3
     correction: UplinkCorrection
+    uncertainty: UplinkUncertainty | None = None
+    calibration: UplinkCalibration | None = None
     checks: tuple[UplinkCheck, ...]
     provenance: Provenance
     #: Who prepared the command (``epec-correct --operator``, SPEC §4); None only in files
@@ -246,6 +273,12 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
             "source": raw["correction"]["source"],
             "observations": list(raw["correction"]["observations"]),
         },
+        **({} if raw["uncertainty"] is None else {"uncertainty": {
+            "placement_cov_m2": [list(row) for row in raw["uncertainty"]["placement_cov_m2"]],
+            "placement_p95_m": raw["uncertainty"]["placement_p95_m"],
+            "terms_p95_m": dict(raw["uncertainty"]["terms_p95_m"]),
+        }}),
+        **({} if raw["calibration"] is None else {"calibration": dict(raw["calibration"])}),
         "checks": checks,
         "provenance": {
             "software_version": raw["provenance"]["software_version"],
@@ -356,7 +389,9 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                  inputs: Iterable[Mapping[str, str]],
                  gravity: Sequence[float] | None = None,
                  prepared_by: str | None = None,
-                 recorrection: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                 recorrection: Mapping[str, Any] | None = None,
+                 calibration: Mapping[str, str] | None = None,
+                 uncertainty: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The SPEC §4 document without ``digest``, validated and in canonical key order.
 
     ``checks`` are ``epec_ground.checks.Check`` objects or their dicts; ``inputs`` are
@@ -364,7 +399,9 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
     the joints were solved with gravity sag, so that review re-derives the same pose;
     ``prepared_by`` (default: the login name) is who prepared the command;
     ``recorrection`` (``of_sol``, ``of_uplink_digest``, ``final_error_m``) labels a
-    re-correction of an executed command.
+    re-correction of an executed command; ``calibration`` (``id``, ``path``, ``sha256``)
+    names the calibration file used; ``uncertainty`` the SPEC §4 block
+    (``PlacementUncertainty.to_dict()``).
     Raises ``InputError`` when a value does not fit the schema."""
     doc = {
         "schema": UPLINK_SCHEMA,
@@ -377,6 +414,8 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
         "designated_position_m": designated_position_m,
         "correction": {"correction_m": correction_m, "source": source,
                        "observations": list(observations), "recorrection": recorrection},
+        "uncertainty": uncertainty,
+        "calibration": None if calibration is None else dict(calibration),
         "checks": list(checks),
         "provenance": {"software_version": software_version, "config_sha256": config_sha256,
                        "inputs": list(inputs)},
@@ -440,11 +479,10 @@ def uplink_filename(vehicle: str, sol: int, target_id: str) -> str:
     return f"{vehicle}_sol{int(sol):04d}_{target_id}.yaml"
 
 
-def _read_bytes(path: Path) -> bytes:
+def _read_bytes(path: Path, limit: int = MAX_FILE_BYTES, what: str = "an uplink file") -> bytes:
     """The file's bytes through ``fileio.read_bounded`` (a pipe, device or kernel file is
     refused unopened)."""
-    return read_bounded(path, max_bytes=MAX_FILE_BYTES,
-                        too_large="too large for an uplink file ({size} bytes)")
+    return read_bounded(path, max_bytes=limit, too_large=f"too large for {what} ({{size}} bytes)")
 
 
 def split_trailer(data: bytes, path: str | Path | None = None,
@@ -553,11 +591,7 @@ def approval_bytes(*, uplink_path: str | Path, uplink: UplinkDocument, reviewer:
         "uplink_digest": uplink.digest, "vehicle": uplink.vehicle, "sol": uplink.sol,
         "target_id": uplink.target_id, "reviewer": reviewer, "approved_utc": approved_utc})
     mapping = model.model_dump(mode="python", exclude={"digest"})
-    text = emit_yaml(mapping)
-    if yaml.safe_load(text) != mapping:
-        raise InputError(f"reviewer name {reviewer!r} cannot be written losslessly as YAML")
-    content = text.encode("utf-8")
-    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
+    return digested_bytes(mapping, what=f"reviewer name {reviewer!r}")
 
 
 def write_approval(uplink_path: str | Path, uplink: UplinkDocument, reviewer: str,
@@ -585,3 +619,31 @@ def read_approval(path: str | Path) -> ApprovalDocument:
     if model.digest != digest:
         raise TamperError("digest mismatch: file was edited", path=path)
     return model
+
+
+# --- other digested files (approvals, calibrations): one emitter, one trailer ---------------
+
+
+def digested_bytes(mapping: Mapping[str, Any], what: str = "content") -> bytes:
+    """A plain mapping's canonical bytes (:func:`emit_yaml`, checked to read back exactly)
+    followed by its ``digest: "sha256:<hex>"`` trailer line, as in uplink files."""
+    text = emit_yaml(mapping)
+    if yaml.safe_load(text) != mapping:
+        raise InputError(f"{what} cannot be written losslessly as YAML")
+    content = text.encode("utf-8")
+    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
+
+
+def read_digested(path: str | Path, schema: str, limit: int = MAX_FILE_BYTES
+                  ) -> tuple[dict[str, Any], bytes, str]:
+    """``(mapping, content_bytes, digest)`` of a digested ``schema`` file: the digest checked
+    on the raw bytes before parsing (``TamperError`` on any edit), then safe YAML; raises
+    ``InputError`` when it is not such a file."""
+    path = Path(path)
+    data = _read_bytes(path, limit, f"an {schema} file")
+    content, digest = split_trailer(data, path, schema=schema)
+    raw = parse_yaml(data, path)
+    if not isinstance(raw, dict) or raw.get("schema") != schema:
+        raise InputError(f"not an {schema} file", path=path)
+    raw.pop("digest", None)
+    return raw, content, digest

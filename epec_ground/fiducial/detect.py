@@ -4,43 +4,40 @@ Large pose errors. A kinematic error of a centimetre moves the ring by several p
 changes its range, so the template drawn at the kinematic pose is slightly off in position
 *and* in size/shape. After the shift search the ring is re-placed in 3-D: its centre is
 moved across the line of sight by the smallest step that brings its image onto the detected
-centre (pseudo-inverse of the centre's camera Jacobian), the template is re-projected there
-through the camera model (eq. 1-2 again, so the local distortion and foreshortening are
-those of the detected position) and the shift refined again; ``reproject_iterations``
-repeats this.
+centre (pseudo-inverse of the centre's camera Jacobian), and the template follows through
+its points' camera Jacobians (``RingTemplate.translated``: the local distortion and
+foreshortening of the detected position, to first order, without projecting again);
+``reproject_iterations`` repeats this.
 
-Range (``scale_search_fraction``, 4 % by default): a 1-D search moves the ring along the
-camera ray through its centre by up to that fraction of its range (five ranges, a parabola
-through the scores). The template at each range is the re-projected one moved by the
-camera Jacobian times the ray (``RingTemplate.moved_along_ray``): the true perspective
-change of shape, not an image scaling about the centre, which is not what a range change
-does to a foreshortened, distorted ring (it biased the centre by 0.02-0.03 px when we tried
-it). A range error of a few per cent moves both edges radially by a few tenths of a pixel
-all round: harmless while every edge point weighs the same (clean: 0.0078 px RMS without
-the search, 0.0082 px with it), but when the weights are uneven round the ring (a glare
-lobe, a shadowed half, an occluded sector) the centre slides towards the heavy side to make
-up for the wrong radius: 0.077 -> 0.047 px under glare, 0.074 -> 0.032 px under occlusion
-with the search. Orientation is kept from the kinematics (a degree of approach error
-changes the projected aspect by well under the aspect tolerance).
+A pixel-level match whose normalized score is below ``EARLY_REJECT`` of ``min_score`` is
+rejected without the sub-pixel stage (on real terrain nearly every try): its score could
+not rise to the threshold by moving less than a pixel.
+
+Sub-pixel stage (``edges.fit_edges``): every edge point is located along its normal and
+one robust weighted fit gives the shift, the range along the camera ray and the aspect
+together, so an uneven illumination (shadow, glare) weighs points but does not pull the
+centre. A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
+range is a rejection: a ring-sized pebble rarely matches at the kinematic size.
+Orientation is kept from the kinematics (a degree of approach error changes the projected
+aspect by well under the aspect tolerance, and the fit's stretch absorbs it).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
+from epec_ground.fiducial.edges import fit_edges
 from epec_ground.fiducial.metrics import (
-    detected_edges_px,
     local_noise_sigma_dn,
     normalized_score,
     peak_curvature,
     ring_contrast,
 )
-from epec_ground.fiducial.score import bilinear, edge_sample_points
-from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, Roi, search_offset
+from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, search_offset
 from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
 
 
@@ -59,6 +56,10 @@ class Detection:
         (always a rejection: the ring may be outside the window).
     reasons : one string per failed metric (empty when found).
     predicted_edges_px, detected_edges_px : (2, K, 2) inner/outer edges, for overlays.
+    cov_px2 : (2, 2) covariance of ``center_px`` (px², ``sigma.centre_covariance``: score
+        peak curvature and the image's own noise and misfit); sigma_px (2,) its per-axis
+        1-sigma (x = sample, y = line). Finite whenever ``found``.
+    noise_dn : robust sensor-noise sigma of the image around the ring (DN).
     """
 
     found: bool
@@ -76,6 +77,13 @@ class Detection:
     reasons: tuple[str, ...]
     predicted_edges_px: np.ndarray
     detected_edges_px: np.ndarray
+    cov_px2: np.ndarray
+    noise_dn: float
+
+    @property
+    def sigma_px(self) -> np.ndarray:
+        """(2,) 1-sigma of ``center_px`` per axis (x = sample, y = line), px."""
+        return np.sqrt(np.diag(self.cov_px2))
 
     @property
     def aspect_error(self) -> float:
@@ -100,17 +108,16 @@ def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray
     return pose
 
 
-def _pose_at_pixel(template: RingTemplate, rover_T_tool: np.ndarray, pixel: np.ndarray,
-                   range_delta_m: float) -> np.ndarray:
-    """The pose moved so that its centre projects (to first order) at ``pixel``, plus
-    ``range_delta_m`` along the camera ray: the smallest move that shifts the centre's
-    image by ``pixel - template.center_px`` (pseudo-inverse of the centre's Jacobian, a
-    move across the line of sight; no unprojection through the camera model)."""
+#: A pixel-level match scoring below this fraction of ``min_score`` is not refined.
+EARLY_REJECT = 0.75
+
+
+def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
+    """The smallest move (m, rover frame) that shifts the centre's image to ``pixel`` to
+    first order: the pseudo-inverse of the centre's camera Jacobian, across the line of
+    sight."""
     jac = template.center_jacobian
-    move = jac.T @ np.linalg.solve(jac @ jac.T, np.asarray(pixel, float) - template.center_px)
-    pose = np.array(rover_T_tool, dtype=float)
-    pose[:3, 3] += move + range_delta_m * template.view_direction
-    return pose
+    return jac.T @ np.linalg.solve(jac @ jac.T, np.asarray(pixel, float) - template.center_px)
 
 
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
@@ -118,28 +125,6 @@ def _check_image(image_dn: np.ndarray) -> np.ndarray:
     if image.ndim != 2 or min(image.shape) < 8:
         raise DetectionError(f"image must be a 2-D array of at least 8x8, got shape {image.shape}")
     return image
-
-
-def _range_search(roi: Roi, template: RingTemplate, edge_offset_px: float,
-                  fraction: float) -> float:
-    """Best change of range (m) within ``±fraction`` of the template's range: eq. 3 at
-    five ranges (``RingTemplate.moved_along_ray``), a parabola through the best three.
-    ``roi`` is the (smoothed) crop of the search."""
-    deltas = fraction * template.range_m * np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
-    moved = [template.moved_along_ray(delta) for delta in deltas]
-    samples = [edge_sample_points(m.edge_px, m.inward, edge_offset_px) for m in moved]
-    outer = np.stack([o for o, _ in samples]) - roi.origin_px        # (5, 2K, 2)
-    inner = np.stack([i for _, i in samples]) - roi.origin_px
-    steps = bilinear(roi.image, outer[..., 0], outer[..., 1]) - \
-        bilinear(roi.image, inner[..., 0], inner[..., 1])
-    scores = np.einsum("sn,sn->s", steps, steps)
-    best = int(np.argmax(scores))
-    if 0 < best < len(deltas) - 1:
-        left, mid, right = scores[best - 1:best + 2]
-        curvature = left - 2 * mid + right
-        step = 0.5 * (left - right) / curvature if curvature < 0 else 0.0
-        return float(deltas[best] + np.clip(step, -0.5, 0.5) * (deltas[1] - deltas[0]))
-    return float(deltas[best])
 
 
 def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
@@ -178,31 +163,36 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                   window_px=float(det_cfg.search_window_px),
                   presmooth_sigma_px=det_cfg.presmooth_sigma_px,
                   coarse_points_per_circle=det_cfg.coarse_points_per_circle)
-    result = search_offset(image, predicted, **search)
+    result = search_offset(image, predicted, polish=False, **search)
     at_window_edge = result.at_window_edge
-    template = predicted
+    roi = result.roi
     centre = predicted.center_px + result.offset_px
-    pose = predicted.rover_T_tool
-    range_delta_m = 0.0
+    template = predicted
     for _ in range(det_cfg.reproject_iterations):
-        pose = _pose_at_pixel(template, pose, centre, range_delta_m)
-        template = ring_template(camera_model, pose, fid_cfg, det_cfg.points_per_circle)
-        start = centre - template.center_px
-        range_delta_m = 0.0
-        if det_cfg.scale_search_fraction > 0:
-            range_delta_m = _range_search(result.roi, template.shifted(start),
-                                          det_cfg.edge_offset_px, det_cfg.scale_search_fraction)
-            template = template.moved_along_ray(range_delta_m)
-        result = search_offset(image, template, start_px=start, roi=result.roi, **search)
-        centre = template.center_px + result.offset_px
-    scale = predicted.range_m / template.range_m
-    placed = template.shifted(result.offset_px)
-
-    noise_dn = local_noise_sigma_dn(image, placed)
-    score = normalized_score(image, placed, det_cfg.edge_offset_px,
-                             NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5))
+        # the ring moved across the line of sight onto the detected centre: the template
+        # follows to first order through its points' camera Jacobians
+        template = template.translated(_move_to_pixel(template, centre))
+    start = centre - template.center_px
+    noise_dn = local_noise_sigma_dn(image, template.shifted(start))
+    noise_floor_dn = NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5)
+    placed = template.shifted(start)
+    score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
+    range_error, cov = 0.0, np.full((2, 2), np.inf)
+    refined = score >= EARLY_REJECT * det_cfg.min_score
+    if refined:
+        fit = fit_edges(roi.image, template.edge_px + start - roi.origin_px, template.inward,
+                        template.edge_per_range_px, template.center_px + start - roi.origin_px,
+                        edge_offset_px=det_cfg.edge_offset_px, noise_dn=noise_dn,
+                        presmooth_sigma_px=det_cfg.presmooth_sigma_px)
+        centre = template.center_px + start + fit.shift_px
+        placed = replace(template.moved_along_ray(fit.range_delta_m), center_px=centre,
+                         edge_px=fit.edge_px + roi.origin_px)
+        range_error = abs(placed.range_m / predicted.range_m - 1.0)
+        score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
+        cov = fit.cov_px2
+    scale = predicted.range_m / placed.range_m
     contrast = ring_contrast(image, placed, fid_cfg)
-    edges = detected_edges_px(image, placed, det_cfg.edge_offset_px)
+    edges = placed.edge_px
     aspect = edge_aspect_ratio(edges)
     curvature = peak_curvature(result.hessian, result.score)
     aspect_error = abs(aspect / predicted.aspect_ratio - 1.0)
@@ -218,6 +208,11 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         reasons.append(f"peak curvature {curvature:.3f} < {det_cfg.min_peak_curvature:.3f}")
     if at_window_edge:
         reasons.append("best match on the border of the search window")
+    if det_cfg.scale_search_fraction > 0 and range_error > det_cfg.scale_search_fraction:
+        reasons.append(f"range {100 * range_error:.1f} % from the kinematic range (more than "
+                       f"{100 * det_cfg.scale_search_fraction:.1f} %)")
+    if refined and not np.all(np.isfinite(cov)):
+        reasons.append("the score has no peak (its curvature is not negative definite)")
     return Detection(
         found=not reasons, center_px=centre, predicted_center_px=predicted.center_px,
         offset_px=centre - predicted.center_px, score=score, contrast=contrast.contrast,
@@ -225,4 +220,5 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=scale,
         at_window_edge=at_window_edge,
         reasons=tuple(reasons), predicted_edges_px=predicted.edge_px, detected_edges_px=edges,
+        cov_px2=cov, noise_dn=noise_dn,
     )

@@ -6,7 +6,11 @@ sol now (``rows_sha256``), the previous entry's hash, and their hash (``chain_sh
 row belongs to a sol when its table has ``vehicle`` and ``sol`` columns (observations,
 uplinks, verifications, and whatever table a later migration adds with those columns), or,
 for a table with a ``digest`` column and no sol (approvals), when its digest is one of the
-sol's uplinks. Every column of such a row is hashed, so a column another migration adds is
+sol's uplinks. A record spanning sols with ``vehicle`` and ``last_sol`` (calibrations,
+migration 5) belongs to its last sol; a content-addressed table (``camera_models``,
+migration 5: the nominal cameras an observation names by ``*_camera_sha256``) belongs to
+every sol whose observations name its rows (:data:`REFERENCED`). Every column of such a
+row is hashed, so a column another migration adds is
 covered without a change here. With a key file (``EPEC_KEY_FILE``), each entry also
 carries ``HMAC-SHA256(key, chain_sha256)``: without the key, nobody can write an entry the
 verification accepts, so no uplink, approval or correction can be inserted, edited or
@@ -35,6 +39,12 @@ KEY_FILE_ENV = "EPEC_KEY_FILE"
 MAX_KEY_BYTES = 4096
 #: Tables that are the database's own bookkeeping, not records of a sol.
 _NOT_RECORDS = {CHAIN_TABLE, "schema_version", "history_meta"}
+#: The column naming a record's sol, first found wins: a record spanning sols belongs to
+#: its last one (a calibration is recorded after the last sol it fits).
+_SOL_COLUMNS = ("sol", "last_sol")
+#: Content-addressed tables: key column, and the columns of ``observations`` naming a row;
+#: such a row belongs to every sol whose observations name it.
+REFERENCED = {"camera_models": ("sha256", ("left_camera_sha256", "right_camera_sha256"))}
 
 
 def load_key() -> bytes | None:
@@ -59,20 +69,34 @@ def create_table(conn: sqlite3.Connection) -> None:
     conn.execute(f"CREATE INDEX {CHAIN_TABLE}_by_sol ON {CHAIN_TABLE} (vehicle, sol, seq)")
 
 
-def _tables(conn: sqlite3.Connection) -> tuple[list[tuple[str, list[str]]],
+def _tables(conn: sqlite3.Connection) -> tuple[list[tuple[str, list[str], str]],
+                                                list[tuple[str, list[str]]],
                                                 list[tuple[str, list[str]]]]:
-    """(tables with vehicle and sol columns, tables with a digest column and no sol)."""
-    by_sol, by_digest = [], []
+    """(tables with vehicle and a sol column, and that column; tables with a digest column
+    and no sol; the content-addressed tables of :data:`REFERENCED` present)."""
+    by_sol, by_digest, referenced = [], [], []
     for (name,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
                                 "ORDER BY name"):
         if name in _NOT_RECORDS or name.startswith(("sqlite_", "observations_rtree")):
             continue
         columns = [row[1] for row in conn.execute(f'PRAGMA table_info("{name}")')]
-        if "vehicle" in columns and "sol" in columns:
-            by_sol.append((name, columns))
+        sol_column = next((c for c in _SOL_COLUMNS if c in columns), None)
+        if name in REFERENCED:
+            referenced.append((name, columns))
+        elif "vehicle" in columns and sol_column is not None:
+            by_sol.append((name, columns, sol_column))
         elif "digest" in columns:
             by_digest.append((name, columns))
-    return by_sol, by_digest
+    return by_sol, by_digest, referenced
+
+
+def _recorded_sols(conn: sqlite3.Connection, by_sol) -> set[tuple[str, int]]:
+    """Every (vehicle, sol) some row belongs to."""
+    sols: set[tuple[str, int]] = set()
+    for name, _columns, sol_column in by_sol:
+        sols |= {(v, int(s)) for v, s in conn.execute(
+            f'SELECT DISTINCT vehicle, "{sol_column}" FROM "{name}"')}
+    return sols
 
 
 def _row_text_sql(columns: list[str]) -> str:
@@ -91,14 +115,21 @@ def _row_text_sql(columns: list[str]) -> str:
 
 def rows_sha256(conn: sqlite3.Connection, vehicle: str, sol: int, tables=None) -> str:
     """SHA-256 of every column of every row that belongs to ``vehicle`` sol ``sol``."""
-    by_sol, by_digest = tables or _tables(conn)
+    by_sol, by_digest, referenced = tables or _tables(conn)
     digest = hashlib.sha256()
-    queries = [(name, columns, 'WHERE vehicle = ? AND sol = ?') for name, columns in by_sol]
+    queries = [(name, columns, f'WHERE vehicle = ? AND "{sol_column}" = ?', (vehicle, sol))
+               for name, columns, sol_column in by_sol]
     queries += [(name, columns, "WHERE digest IN (SELECT digest FROM uplinks WHERE vehicle = ?"
-                 " AND sol = ?)") for name, columns in by_digest]
-    for name, columns, where in queries:
+                 " AND sol = ?)", (vehicle, sol)) for name, columns in by_digest]
+    for name, columns in referenced:
+        key, naming = REFERENCED[name]
+        named = " UNION ".join(f'SELECT "{c}" FROM observations WHERE vehicle = ? AND sol = ?'
+                               for c in naming)
+        queries.append((name, columns, f'WHERE "{key}" IN ({named})',
+                        (vehicle, sol) * len(naming)))
+    for name, columns, where, params in queries:
         rows = sorted(row[0] for row in conn.execute(
-            f'SELECT {_row_text_sql(columns)} FROM "{name}" {where}', (vehicle, sol)))
+            f'SELECT {_row_text_sql(columns)} FROM "{name}" {where}', params))
         if rows:
             digest.update(f"{name}\n{len(rows)}\n".encode())
             for row in rows:                 # length-prefixed: no row can pose as two
@@ -141,10 +172,7 @@ def rechain(conn: sqlite3.Connection, recorded_utc: str) -> None:
     is configured. A later migration that fills values into existing rows (a NULL column
     added is harmless) must call this in its transaction, or those sols stop verifying."""
     key = load_key()
-    sols = set()
-    for name, _columns in _tables(conn)[0]:
-        sols |= set(conn.execute(f'SELECT DISTINCT vehicle, sol FROM "{name}"').fetchall())
-    for vehicle, sol in sorted(sols):
+    for vehicle, sol in sorted(_recorded_sols(conn, _tables(conn)[0])):
         append(conn, vehicle, sol, key, recorded_utc)
 
 
@@ -173,10 +201,7 @@ def verify(conn: sqlite3.Connection, key: bytes | None,
         latest[(vehicle, int(sol))] = rows
     tables = _tables(conn)
     if sols is None:
-        wanted = set(latest)
-        for name, _columns in tables[0]:
-            wanted |= {(v, int(s)) for v, s in conn.execute(
-                f'SELECT DISTINCT vehicle, sol FROM "{name}"')}
+        wanted = set(latest) | _recorded_sols(conn, tables[0])
         for name, _columns in tables[1]:
             orphans = conn.execute(f'SELECT count(*) FROM "{name}" WHERE digest NOT IN '
                                    "(SELECT digest FROM uplinks)").fetchone()[0]

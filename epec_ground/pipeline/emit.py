@@ -14,6 +14,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import epec_ground
+from epec_ground.calibration.command import calibration_reference
 from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.epec import Verification
 from epec_ground.fileio import (
@@ -78,7 +79,7 @@ def _inputs(sm: SolMeasurements, obs: Observation | None) -> list[dict[str, str]
 
 
 def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path,
-            prepared_by: str | None = None) -> _Uplink | None:
+            config: EpecConfig, prepared_by: str | None = None) -> _Uplink | None:
     """The uplink file of an accepted command, encoded (bytes and digest) once."""
     command = d.command
     if command is None or not command.accepted:
@@ -92,7 +93,8 @@ def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path,
         observations=command.observations, checks=[c.to_dict() for c in command.checks],
         software_version=epec_ground.__version__, config_sha256=cfg_sha,
         inputs=_inputs(sm, d.seed), gravity=plain(command.gravity), prepared_by=prepared_by,
-        recorrection=d.recorrection)
+        recorrection=d.recorrection, calibration=calibration_reference(config, sm.vehicle),
+        uncertainty=None if command.uncertainty is None else command.uncertainty.to_dict())
     path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
     data, digest = encode_uplink(doc)
     return _Uplink(path, data, UplinkRecord.from_document({**doc, "digest": digest}, path))
@@ -106,7 +108,7 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     folder); never through a symbolic link."""
     out = Path(sm.out_dir)
     cfg_sha = config_sha256(config)
-    uplinks = [_uplink(sm, d, cfg_sha, out, prepared_by) for d in decision.targets]
+    uplinks = [_uplink(sm, d, cfg_sha, out, config, prepared_by) for d in decision.targets]
     outcomes = tuple(
         TargetOutcome(d.target, d.command, None if u is None else str(u.path),
                       None if u is None else u.record.digest, d.observations, d.reasons,
@@ -133,6 +135,8 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
                                [o.record(source_dir) for o in observations],
                                [u.record for u in files],
                                [verification_record(v) for v in result.verifications],
+                               {k: v for o in observations
+                                for k, v in o.camera_models().items()},
                                pending=True)
         for u in files:
             atomic_write_bytes(u.path, u.data)
@@ -168,6 +172,13 @@ def _vec(values) -> list[float | None] | None:
     return plain(values, nonfinite_none=True)
 
 
+def _sigma(detection, centre_px) -> list[float | None] | None:
+    """The 1-sigma (x, y) of a detected centre (SPEC §4), None without one."""
+    if centre_px is None or detection is None:
+        return None
+    return _vec(detection_value(detection, "sigma_px"))
+
+
 def observation_summary(o: Observation) -> dict:
     """One observation as SPEC §4's ``summary.json`` has it (plus ``checks`` and ``sclk_s``)."""
     m = o.measurement
@@ -187,6 +198,8 @@ def observation_summary(o: Observation) -> dict:
             "score_right": plain(detection_value(m.detection_right, "score")),
             "contrast_left": plain(detection_value(m.detection_left, "contrast")),
             "contrast_right": plain(detection_value(m.detection_right, "contrast")),
+            "left_sigma_px": _sigma(m.detection_left, m.left_px),
+            "right_sigma_px": _sigma(m.detection_right, m.right_px),
             "ray_gap_m": plain(m.ray_gap_m),
             "vision_position_m": _vec(m.vision_position_m),
             "kinematic_position_m": _vec(m.kinematic_position_m),
@@ -231,6 +244,8 @@ def build_summary(result: SolResult, sm: SolMeasurements) -> dict:
             "correction_m": None if cmd is None else _vec(cmd.correction_m),
             "command_position_m": None if cmd is None else _vec(cmd.position_m),
             "joints_rad": None if cmd is None else _vec(cmd.joints_rad),
+            "placement_p95_m": None if cmd is None or cmd.uncertainty is None
+            else cmd.uncertainty.p95_m,
             "observations": list(t.observations),
             "reasons": list(t.reasons),
             "verified_final_error_m": t.verified_final_error_m,

@@ -1,6 +1,7 @@
 """The mission-trend pictures (paper §5.2): ``trend.png`` (Figure 16 style: the correction
 per sol and its components, verification errors, drift flags) and ``field.png`` (Figure 11
-style: the correction vectors over the workspace, coloured by sol).
+style: the correction vectors over the workspace, coloured by sol) and ``uncertainty.png``
+(the stated 95 % radius of each verified uplink against its measured final error).
 
 :mod:`epec_ground.trend` computes what is drawn (``TrendResult``) and writes the outputs;
 this module only draws. matplotlib is imported inside the functions (heavy, and the ``Agg``
@@ -20,7 +21,7 @@ from epec_ground.fileio import atomic_write_bytes
 from epec_ground.history import CorrectionArrays, VerificationRecord
 
 if TYPE_CHECKING:
-    from epec_ground.trend import TrendResult
+    from epec_ground.trend import StatedPlacement, TrendResult
 
 #: Component names of the rover frame, in the legends.
 AXES = ("x", "y", "z")
@@ -221,4 +222,47 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
     return path
 
 
-__all__ = ["field_vectors", "gap_broken", "plot_field", "plot_trend"]
+def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Path:
+    """``uncertainty.png``: per vehicle and sol, the 95 % radius each verified command
+    stated beside the final error its verification measured, and the fraction inside."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    vehicles = sorted({s.vehicle for s in stated}) or ["(none)"]
+    fig, axes = plt.subplots(len(vehicles), 1, figsize=(11, 3.4 * len(vehicles)),
+                             squeeze=False)
+    for ax, vehicle in zip(axes[:, 0], vehicles):
+        mine = [s for s in stated if s.vehicle == vehicle]
+        if not mine:
+            ax.text(0.5, 0.5, "no verified command with a stated uncertainty", ha="center",
+                    va="center", transform=ax.transAxes)
+        else:
+            sols = np.array([s.sol for s in mine], dtype=float)
+            radius = np.array([s.stated_p95_m for s in mine]) * 1e3
+            error = np.array([s.final_error_m for s in mine]) * 1e3
+            ax.plot(sols - 0.12, radius, "v", color="C0", ms=6, label="stated 95 % radius")
+            ax.plot(sols + 0.12, error, "x", color="C3", ms=6, mew=1.5,
+                    label="verified final error")
+            for x, r, e in zip(sols, radius, error):
+                ax.plot([x - 0.12, x + 0.12], [r, e], color="0.75", lw=0.8)
+            inside = float(np.mean(error <= radius))
+            ax.set_title(f"{vehicle}: stated 95 % radius against the verified final error "
+                         f"({inside:.0%} of {len(mine)} inside)", fontsize=11)
+            ax.set_yscale("log")
+            ax.legend(loc="upper right", fontsize=8)
+        ax.set_xlabel("sol of the verification")
+        ax.set_ylabel("mm")
+        ax.grid(True, alpha=0.3, which="both")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.4 / fig.get_figheight(),
+                        bottom=0.55 / fig.get_figheight(), hspace=0.45)
+    path = Path(path)
+    atomic_write_bytes(path, _figure_bytes(fig))
+    plt.close(fig)
+    return path
+
+
+__all__ = ["field_vectors", "gap_broken", "plot_field", "plot_trend", "plot_uncertainty"]

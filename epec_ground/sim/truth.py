@@ -41,6 +41,8 @@ class RoverTruth(_Record):
     error_set: str
     omitted_errors: list[str] = []
     seed: int
+    #: the seed of the hardware draw when it differs from ``seed`` (``--hardware-seed``)
+    hardware_seed: int | None = None
     conditions: str
     perturbed_eye: str
     tilt_rad: TiltTruth
