@@ -77,7 +77,7 @@ _DEG = ("deg", 180.0 / math.pi)
 DISPLAY_UNITS: dict[str, tuple[str, float]] = {
     "ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM, "ik_consistency": _MM,
     "command_point": _MM, "history_fallback": _MM, "joint_limits": _DEG, "joint_step": _DEG,
-    "calibration_consistency": _MM,
+    "calibration_consistency": _MM, "calibration": _MM,
 }
 #: Checks that pass when the value is at least the limit (all others: at most the limit).
 _AT_LEAST_PREFIXES = ("score_", "contrast_", "joint_limits")

@@ -231,7 +231,8 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                                            doc.command.approach, doc.tool,
                                            doc.command.gravity, config.checks))
     checks.append(check_joint_limits(arm, doc.command.joints_rad))
-    checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
+    if doc.calibration is None:   # else the calibrated correction's (check_calibration)
+        checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
     neighbours = earlier_corrections_near(
         history, doc.vehicle, vicinity_point_m(doc, history), before_sol=doc.sol,
         exclude_product_ids=doc.correction.observations, cfg=config.checks)
@@ -240,6 +241,10 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
                          "no history given")
     checks.append(vicinity)
+    if doc.calibration is not None:
+        from epec_ground.calibration.command import check_calibration
+
+        checks.extend(check_calibration(doc, arm, config, history))
     return checks
 
 

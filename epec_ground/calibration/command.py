@@ -16,6 +16,7 @@ hardware changed), and the calibrated inverse kinematics give the joints.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,7 @@ import numpy as np
 
 from epec_ground.calibration.digests import arm_sha256, camera_sha256
 from epec_ground.calibration.file import CalibrationFile, read_calibration
-from epec_ground.checks import Check
+from epec_ground.checks import Check, check_correction_magnitude
 from epec_ground.config import EpecConfig
 from epec_ground.errors import EpecError, InputError, UnreachableError
 
@@ -86,7 +87,27 @@ def measure_calibrated(doc: CalibrationFile, pair, arm, config: EpecConfig):
     window = min(config.detector.search_window_px, config.calibration.search_window_px)
     detect_config = config.model_copy(update={"detector": config.detector.model_copy(
         update={"search_window_px": window})})
-    return measure(pair, arm, detect_config, calibrated=cal)
+    m = measure(pair, arm, detect_config, calibrated=cal)
+    return dataclasses.replace(m, checks=tuple(
+        calibrated_magnitude(cal, m, config) if c.name == "correction_magnitude" else c
+        for c in m.checks))
+
+
+def calibrated_magnitude(cal, m, config: EpecConfig) -> Check:
+    """``correction_magnitude`` of the correction through the calibrated models (what is
+    left of the model error: the nominal correction of a calibrated hardware may well be
+    above ``checks.max_correction_m``, its calibrated one must not)."""
+    nominal = m.correction_m
+    correction = None
+    if m.left_px is not None and m.right_px is not None:
+        c = cal.correction_m(m.joints_rad, _sag(config, m.gravity),
+                             np.array([m.left_px, m.right_px], dtype=float))
+        correction = c if np.all(np.isfinite(c)) else None
+    check = check_correction_magnitude(correction, config.checks)
+    nominal_text = ("" if nominal is None else
+                    f"; nominal {np.linalg.norm(nominal) * 1e3:.2f} mm")
+    return dataclasses.replace(check, detail=(check.detail + "; " if check.detail else "")
+                               + f"through calibration {cal_id(cal)}{nominal_text}")
 
 
 def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_arm,
@@ -190,6 +211,86 @@ def cal_id(cal) -> str:
     return getattr(cal, "calibration_id", "") or "?"
 
 
-__all__ = ["calibrated_correction", "calibrated_models", "calibration_file",
+def _rederived_correction(doc_uplink, calibration: CalibrationFile, arm, config: EpecConfig,
+                          history) -> np.ndarray:
+    """The correction ``epec-correct`` computed for an uplink, computed again from the
+    calibration file and (for a fresh one) the observation the history recorded."""
+    from types import SimpleNamespace
+
+    from camera_models.io import model_from_mapping
+
+    target = SimpleNamespace(id=doc_uplink.target_id, position_m=doc_uplink.designated_position_m,
+                             approach=doc_uplink.command.approach, tool=doc_uplink.tool)
+    gravity = doc_uplink.command.gravity
+    if doc_uplink.correction.source == "calibration":
+        correction, checks = fallback_command_correction(
+            calibration, target, arm, config, seed=np.asarray(doc_uplink.command.joints_rad),
+            gravity=gravity)
+    else:
+        ids = tuple(doc_uplink.correction.observations)
+        record = None
+        if history is not None and len(ids) == 2:
+            record = next((o for o in history.observations(doc_uplink.vehicle, doc_uplink.sol,
+                                                           doc_uplink.sol)
+                           if (o.left_product_id, o.right_product_id) == ids), None)
+        if record is None or record.left_px is None or not record.left_camera_sha256:
+            raise InputError("the observation it was measured from is not in the history")
+        models = []
+        for sha in (record.left_camera_sha256, record.right_camera_sha256):
+            mapping = history.camera_model(sha)
+            if mapping is None:
+                raise InputError(f"camera model {sha[:12]} is not in the history")
+            models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+        cal = calibrated_models(calibration, arm, *models)
+        m = SimpleNamespace(left_px=record.left_px, right_px=record.right_px,
+                            joints_rad=np.asarray(record.joints_rad, dtype=float),
+                            gravity=None if record.gravity is None else np.asarray(record.gravity))
+        sigma = None
+        if record.left_sigma_px is not None and record.right_sigma_px is not None:
+            sigma = np.array([record.left_sigma_px, record.right_sigma_px], dtype=float)
+        correction, checks = calibrated_correction(cal, target, m, arm, config, *models, sigma)
+    if correction is None:
+        raise InputError("; ".join(c.detail for c in checks if not c.passed))
+    consistency = next((c for c in checks if c.name == "calibration_consistency"), None)
+    return correction, None if consistency is None else consistency.value
+
+
+def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Check]:
+    """Review of an uplink made with a calibration (SPEC §5): the file it names must exist
+    with the recorded sha256 (missing or edited: DO NOT UPLINK), and the correction must
+    come out again from it (within ``checks.ik_consistency_m``). Also the
+    ``correction_magnitude`` of the calibrated correction (the review's own one would judge
+    the nominal-frame correction, which carries the whole nominal model error)."""
+    from epec_ground.fileio import sha256_file
+
+    ref = doc_uplink.calibration
+    limit = config.checks.ik_consistency_m
+    path = Path(ref.path)
+    if not path.is_file():
+        return [Check("calibration", False, None, limit, f"calibration file {path} is missing")]
+    if sha256_file(path) != ref.sha256:
+        return [Check("calibration", False, None, limit,
+                      f"calibration file {path} is not the one the command was made with "
+                      "(sha256 differs: edited or replaced)")]
+    try:
+        calibration = read_calibration(path, vehicle=doc_uplink.vehicle)
+        if calibration.id != ref.id:
+            return [Check("calibration", False, None, limit,
+                          f"calibration {calibration.id} is not {ref.id}")]
+        again, calibrated_norm = _rederived_correction(doc_uplink, calibration, arm, config,
+                                                       history)
+    except EpecError as exc:
+        return [Check("calibration", False, None, limit, f"cannot re-derive: {exc.reason}")]
+    error_m = float(np.linalg.norm(again - np.asarray(doc_uplink.correction.correction_m)))
+    checks = [Check("calibration", error_m <= limit, error_m, limit,
+                    f"re-derived with calibration {ref.id}")]
+    if calibrated_norm is not None:
+        magnitude = check_correction_magnitude(np.array([calibrated_norm, 0.0, 0.0]),
+                                               config.checks)
+        checks.append(dataclasses.replace(magnitude, detail=f"through calibration {ref.id}"))
+    return checks
+
+
+__all__ = ["calibrated_correction", "check_calibration", "calibrated_models", "calibration_file",
            "calibration_only_correction", "calibration_reference",
            "fallback_command_correction", "fresh_command_correction", "measure_calibrated"]

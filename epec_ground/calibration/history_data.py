@@ -1,6 +1,7 @@
-"""The fit's input from the mission history: every accepted observation with both detected
-centres, as arrays (:class:`~epec_ground.calibration.fit.CalibrationData`), and the
-nominal camera pair they were measured with (SPEC §8)."""
+"""The fit's input from the mission history: every accepted ring detection in both eyes
+(observations rejected only by the model-side checks included), as arrays
+(:class:`~epec_ground.calibration.fit.CalibrationData`), and the nominal camera pair they
+were measured with (SPEC §8)."""
 
 from __future__ import annotations
 
@@ -25,16 +26,31 @@ class HistoryData:
     notes: tuple[str, ...]
 
 
+#: Checks that judge the MODELS, not the detection: an observation rejected only by them is
+#: still a good ring detection, and exactly what a calibration learns from (a large
+#: correction is the nominal models' error).
+MODEL_SIDE_CHECKS = ("correction_magnitude", "vicinity")
+
+
+def usable_detection(record) -> bool:
+    """Accepted, or rejected only by :data:`MODEL_SIDE_CHECKS`."""
+    if record.status == "accepted":
+        return True
+    return bool(record.reasons) and all(r.split(" ", 1)[0] in MODEL_SIDE_CHECKS
+                                        for r in record.reasons)
+
+
 def calibration_data(history, vehicle: str, from_sol: int | None = None,
                      to_sol: int | None = None) -> HistoryData:
-    """Accepted observations of ``vehicle`` (sols ``from_sol``..``to_sol``) whose products
-    carried the most common nominal camera pair; the others are named in ``notes``.
+    """Observations of ``vehicle`` (sols ``from_sol``..``to_sol``) with both ring centres
+    detected and accepted (:func:`usable_detection`) whose products carried the most common
+    nominal camera pair; the others are named in ``notes``.
 
     Raises ``InputError`` when no observation can be used."""
     from camera_models.io import model_from_mapping
 
     records = [o for o in history.observations(vehicle, from_sol, to_sol)
-               if o.status == "accepted" and o.left_px is not None and o.right_px is not None]
+               if usable_detection(o) and o.left_px is not None and o.right_px is not None]
     notes = []
     untracked = [o for o in records if not (o.left_camera_sha256 and o.right_camera_sha256)]
     if untracked:
@@ -88,4 +104,5 @@ def data_sha256(data: CalibrationData) -> str:
                            ("joints_rad", "gravity", "pixels_px", "sigma_px")}})
 
 
-__all__ = ["HistoryData", "calibration_data", "data_sha256"]
+__all__ = ["MODEL_SIDE_CHECKS", "HistoryData", "calibration_data", "data_sha256",
+           "usable_detection"]

@@ -59,13 +59,15 @@ def _plot_residuals(doc: dict, path: Path) -> None:
         ax_px.bar(x + 0.2, [row["rms_px"] for row in per_sol], 0.4,
                   label="calibrated, held out", color="#2f7fbf")
         ax_px.set_xticks(x, [str(s) for s in sols], rotation=90 if len(sols) > 12 else 0)
-        ax_px.set_yscale("log")
+        if any(row["nominal_rms_px"] > 0 for row in per_sol):
+            ax_px.set_yscale("log")
         ax_mm.bar(x - 0.2, [1e3 * (row["nominal_error_m"] or np.nan) for row in per_sol], 0.4,
                   label="nominal models", color="#c9553d")
         ax_mm.bar(x + 0.2, [1e3 * (row["error_m"] or np.nan) for row in per_sol], 0.4,
                   label="calibrated, held out", color="#2f7fbf")
         ax_mm.set_xticks(x, [str(s) for s in sols], rotation=90 if len(sols) > 12 else 0)
-        ax_mm.set_yscale("log")
+        if any((row["nominal_error_m"] or 0) > 0 for row in per_sol):
+            ax_mm.set_yscale("log")
     fit_px = doc["residuals"]["fit_rms_px"]
     ax_px.axhline(fit_px, color="#2f9e55", lw=1.2, ls="--", label=f"fit {fit_px:.3f} px")
     ax_px.set_title("ring centre residual per sol (RMS, px)")

@@ -80,3 +80,21 @@ def test_bad_usage_is_exit_2(histories, tmp_path):
                  "--from-sol", "9", "--to-sol", "3")
     assert window.exit_code == 2
     assert run("--history", good, "--out", tmp_path).exit_code == 2   # --vehicle required
+
+
+def test_detections_rejected_only_by_model_side_checks_are_used():
+    from types import SimpleNamespace
+
+    from epec_ground.calibration.history_data import usable_detection
+
+    def rec(status, *reasons):
+        return SimpleNamespace(status=status, reasons=reasons)
+
+    assert usable_detection(rec("accepted"))
+    assert usable_detection(rec("rejected", "correction_magnitude 34.71 mm (limit 30 mm)"))
+    assert usable_detection(rec("rejected", "correction_magnitude 31 mm (limit 30 mm)",
+                                "vicinity 7.4 mm (limit 4 mm): median of 3"))
+    assert not usable_detection(rec("rejected", "ray_gap 31.2 mm (limit 25 mm)"))
+    assert not usable_detection(rec("rejected", "correction_magnitude 31 mm (limit 30 mm)",
+                                    "score_left 0.52 (limit 0.77)"))
+    assert not usable_detection(rec("rejected"))

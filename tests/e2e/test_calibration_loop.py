@@ -1,0 +1,164 @@
+"""The in-situ calibration loop on the synthetic rover, end to end through the commands:
+one hardware over several sols (``--hardware-seed``), ``epec-correct`` on each sol, then
+``epec-calibrate`` on the history, then a new sol commanded with and without the
+calibration, executed on the true arm, and the calibrated uplinks reviewed."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from epec_ground.cli.calibrate import main as calibrate_main
+from epec_ground.cli.correct import main as correct_main
+from epec_ground.cli.review import main as review_main
+from epec_ground.cli.simulate import main as simulate_main
+from epec_ground.sim.rover import SyntheticRover
+from tests.e2e.conftest import SIM_CONFIG
+
+pytestmark = pytest.mark.slow
+
+HARDWARE_SEED = 21
+HISTORY_SOLS = (101, 102, 103, 104, 105)
+NEW_SOL = 106
+TARGETS = 6
+
+
+def invoke(main, *args):
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    assert "Traceback" not in result.output, result.output
+    return result
+
+
+@dataclass(frozen=True)
+class CalibrationLoop:
+    folder: Path
+    config_path: Path
+    history: Path
+    calibration: Path
+    calibrate_summary: dict
+    plain_out: Path
+    calibrated_out: Path
+    calibrated_history: Path
+    plain_mm: np.ndarray
+    calibrated_mm: np.ndarray
+    uncorrected_mm: np.ndarray
+
+
+@pytest.fixture(scope="module")
+def loop(tmp_path_factory) -> CalibrationLoop:
+    folder = tmp_path_factory.mktemp("calibration-loop")
+    config_path = folder / "sim-config.yaml"
+    config_path.write_text(yaml.safe_dump(SIM_CONFIG), encoding="utf-8")
+    history = folder / "history.sqlite"
+    from epec_ground.history import History
+
+    History.open(history).close()   # the mission's history exists before its first sol
+    for sol in (*HISTORY_SOLS, NEW_SOL):
+        downlink = folder / "downlink" / f"sol{sol:04d}"
+        made = invoke(simulate_main, "sol", "--out", downlink, "--hardware-seed",
+                      HARDWARE_SEED, "--sol", sol, "--targets", TARGETS, "--json")
+        assert made.exit_code == 0, made.output
+        if sol == NEW_SOL:
+            continue
+        done = invoke(correct_main, downlink, "--out", folder / "out" / f"sol{sol:04d}",
+                      "--history", history, "--config", config_path)
+        assert done.exit_code in (0, 1), done.output
+    cal = invoke(calibrate_main, "--history", history, "--vehicle", "MER1", "--out",
+                 folder / "calibration", "--json", "--config", config_path)
+    assert cal.exit_code == 0, cal.output
+    summary = json.loads(cal.output)
+    new = folder / "downlink" / f"sol{NEW_SOL:04d}"
+    calibrated_history = folder / "calibrated-history.sqlite"
+    shutil.copy(history, calibrated_history)
+    plain_out, calibrated_out = folder / "out" / "plain", folder / "out" / "calibrated"
+    plain = invoke(correct_main, new, "--out", plain_out, "--history", history,
+                   "--config", config_path)
+    calibrated = invoke(correct_main, new, "--out", calibrated_out, "--history",
+                        calibrated_history, "--config", config_path,
+                        "--calibration", summary["calibration_path"])
+    assert plain.exit_code in (0, 1) and calibrated.exit_code in (0, 1), calibrated.output
+    rover = SyntheticRover.from_truth(folder / "downlink" / f"truth_{NEW_SOL}.yaml")
+    truth = folder / "downlink" / f"truth_{NEW_SOL}.yaml"
+    runs = {}
+    for name, out in (("plain", plain_out), ("calibrated", calibrated_out)):
+        runs[name] = rover.execute(sorted((out / "uplink").glob("*.yaml")), truth)
+    return CalibrationLoop(
+        folder, config_path, history, Path(summary["calibration_path"]), summary, plain_out,
+        calibrated_out, calibrated_history,
+        np.array([p.final_error_m for p in runs["plain"].placements]) * 1e3,
+        np.array([p.final_error_m for p in runs["calibrated"].placements]) * 1e3,
+        np.array([p.uncorrected_error_m for p in runs["calibrated"].placements]) * 1e3)
+
+
+def test_the_history_calibrates(loop):
+    s = loop.calibrate_summary
+    assert s["usable"] is True and s["sols"] == list(HISTORY_SOLS)
+    assert s["observations"] >= 20
+    assert s["heldout_rms_px"] < 0.5 and s["heldout_error_mm"] < 2.0
+
+
+def test_calibrated_commands_beat_single_shot_epec(loop):
+    assert len(loop.calibrated_mm) >= TARGETS - 1
+    assert loop.calibrated_mm.mean() < 0.6 * loop.plain_mm.mean()
+    assert loop.calibrated_mm.mean() < 0.1 * loop.uncorrected_mm.mean()
+
+
+def test_calibrated_uplinks_name_the_calibration_and_its_checks(loop):
+    summary = json.loads((loop.calibrated_out / "summary.json").read_text())
+    assert all(t["source"] == "fresh" for t in summary["targets"] if t["status"] == "uplink")
+    uplink = sorted((loop.calibrated_out / "uplink").glob("*.yaml"))[0]
+    doc = yaml.safe_load(uplink.read_text())
+    assert doc["calibration"]["path"] == str(loop.calibration.resolve())
+    assert len(doc["calibration"]["sha256"]) == 64
+    names = [c["name"] for c in doc["checks"]]
+    assert "calibration_consistency" in names
+
+
+def test_review_rederives_with_the_calibration_and_fails_an_edited_one(loop, tmp_path):
+    uplink = sorted((loop.calibrated_out / "uplink").glob("*.yaml"))[0]
+    ok = invoke(review_main, uplink, "--history", loop.calibrated_history, "--config",
+                loop.config_path, "--json")
+    assert ok.exit_code == 0, ok.output
+    checks = {c["name"]: c for c in json.loads(ok.output)["checks"]}
+    assert checks["calibration"]["passed"] is True
+    saved = loop.calibration.read_bytes()
+    try:
+        loop.calibration.write_bytes(saved.replace(b"usable: true", b"usable: fals"))
+        edited = invoke(review_main, uplink, "--history", loop.calibrated_history,
+                        "--config", loop.config_path)
+        assert edited.exit_code == 1 and "DO NOT UPLINK" in edited.output
+        assert "calibration" in edited.output
+        loop.calibration.unlink()
+        missing = invoke(review_main, uplink, "--history", loop.calibrated_history,
+                         "--config", loop.config_path)
+        assert missing.exit_code == 1 and "missing" in missing.output
+    finally:
+        loop.calibration.write_bytes(saved)
+
+
+def test_a_wrong_vehicles_calibration_is_exit_2(loop, tmp_path):
+    from epec_ground.calibration.run import calibrate
+    from epec_ground.config import EpecConfig
+    from tests.calibration.helpers import data_from, error_model, poses
+
+    rover = SyntheticRover("MER2", "combined1", seed=3)
+    em = error_model(rover)
+    sols, joints, gravity = poses(rover, range(1, 5), 6)
+    data = data_from(em, em.zeros(), sols, joints, gravity, 0.05)
+    data = type(data)("MER2", data.sols, data.joints_rad, data.gravity, data.pixels_px,
+                      data.sigma_px, data.product_ids)
+    other = calibrate(data, rover.nominal_arm, rover.nominal_cameras.left,
+                      rover.nominal_cameras.right, EpecConfig(), tmp_path / "mer2").path
+    before = loop.calibrated_history.read_bytes()
+    result = invoke(correct_main, loop.folder / "downlink" / f"sol{NEW_SOL:04d}", "--out",
+                    tmp_path / "out", "--history", loop.calibrated_history, "--config",
+                    loop.config_path, "--calibration", other, "--vehicle", "MER1")
+    assert result.exit_code == 2 and "calibration is for MER2, not MER1" in result.output
+    assert loop.calibrated_history.read_bytes() == before
