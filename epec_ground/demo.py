@@ -6,6 +6,10 @@
 4. ``epec-simulate execute``  the rover executes the approved commands; the next sol's downlink
 5. ``epec-correct``           the verification sol: the final error as the cameras see it
 6. ``epec-trend``             the mission history: trend, vector field, drift flags
+7. in-situ calibration       a few more sols of the same hardware, ``epec-calibrate`` on the
+                             history, then one new sol commanded three ways (single-shot EPEC,
+                             calibrated EPEC, the calibration alone) and executed, true errors
+                             side by side with the uncorrected ones
 
 Every step runs the installed command in a subprocess, exactly as a person would type it, and
 the demo stops with that command's own message if a step fails.
@@ -23,7 +27,8 @@ from pathlib import Path
 BIN = Path(sys.executable).parent
 #: What a demo folder holds; only such a folder is emptied before a new run.
 DEMO_ENTRIES = frozenset({"downlink", "truth", "epec-out", "trend", "epec-history.sqlite",
-                          "epec-history.sqlite-wal", "epec-history.sqlite-shm"})
+                          "epec-history.sqlite-wal", "epec-history.sqlite-shm", "calibration",
+                          "what-if"})
 
 
 def _clear_workdir(work: Path) -> None:
@@ -66,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--targets", type=int, default=6)
     parser.add_argument("--sol", type=int, default=698)
+    parser.add_argument("--calibration-sols", type=int, default=4,
+                        help="sols of history rendered for the in-situ calibration (0: skip)")
     args = parser.parse_args(argv)
 
     work = args.workdir
@@ -109,7 +116,111 @@ def main(argv: list[str] | None = None) -> int:
     _print_before_after(json.loads(execute.stdout), verify_out / "summary.json")
     print(f"\nReports: {out / 'report.html'} and {verify_out / 'report.html'}")
     print(f"Trend:   {work / 'trend'}")
+    if args.calibration_sols > 0:
+        return _calibration_loop(work, history, args, first_sol=verify_sol + 1)
     return 0
+
+
+def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
+    """Step 7: more sols of the same hardware (``--hardware-seed`` = the rover's seed), the
+    calibration, and one new sol commanded three ways (README "In-situ calibration")."""
+    print("\nIn-situ calibration: the same rover over more sols, then epec-calibrate")
+    sols = list(range(first_sol, first_sol + args.calibration_sols))
+    for sol in sols:
+        downlink = work / "downlink" / f"sol{sol:04d}"
+        _run("render sol", ["epec-simulate", "sol", "--out", str(downlink), "--truth",
+                            str(work / "truth" / f"truth_sol{sol:04d}.yaml"),
+                            "--hardware-seed", str(args.seed), "--targets", str(args.targets),
+                            "--sol", str(sol), "--set", "combined1"], echo=False)
+        _run("correct", ["epec-correct", str(downlink), "--out",
+                         str(work / "epec-out" / f"sol{sol:04d}"), "--history", str(history)],
+             ok_codes=(0, 1), echo=False)
+    calibration = work / "calibration"
+    result = _run("calibrate", ["epec-calibrate", "--history", str(history), "--vehicle",
+                                "MER1", "--out", str(calibration), "--json"], ok_codes=(0, 1))
+    cal = json.loads(result.stdout)
+    if not cal["usable"]:
+        print("demo: the calibration is not usable; see its calibration.html", file=sys.stderr)
+        return 1
+    new_sol = sols[-1] + 1
+    downlink = work / "downlink" / f"sol{new_sol:04d}"
+    truth = work / "truth" / f"truth_sol{new_sol:04d}.yaml"
+    _run("render sol", ["epec-simulate", "sol", "--out", str(downlink), "--truth", str(truth),
+                        "--hardware-seed", str(args.seed), "--targets", str(args.targets),
+                        "--sol", str(new_sol), "--set", "combined1"], echo=False)
+    what_if = work / "what-if"
+    what_if.mkdir()
+    # calibration alone: the same targets, designated from an earlier pair (no fresh image)
+    targets = json.loads(json.dumps(_read_yaml(downlink / "targets.yaml")))
+    for t in targets["targets"]:
+        t["observations"] = ["EARLIER_PAIR_L", "EARLIER_PAIR_R"]
+    alone_targets = what_if / "targets-designated-earlier.yaml"
+    alone_config = what_if / "calibration-fallback.yaml"
+    _write_yaml(alone_targets, targets)
+    _write_yaml(alone_config, {"schema": "epec-config/1",
+                               "correction": {"allow_calibration_fallback": True}})
+    ways = {"single-shot EPEC": [],
+            "calibrated EPEC": ["--calibration", cal["calibration_path"]],
+            "calibration alone": ["--calibration", cal["calibration_path"], "--targets",
+                                  str(alone_targets), "--config", str(alone_config)]}
+    errors: dict[str, dict[str, float]] = {}
+    uncorrected: dict[str, float] = {}
+    for index, (name, extra) in enumerate(ways.items()):
+        way_history = what_if / f"history-{index}.sqlite"
+        shutil.copy(history, way_history)
+        out = what_if / f"out-{index}"
+        _run(name, ["epec-correct", str(downlink), "--out", str(out), "--history",
+                    str(way_history), *extra], ok_codes=(0, 1), echo=False)
+        uplinks = sorted(str(p) for p in (out / "uplink").glob("*.yaml"))
+        if not uplinks:
+            errors[name] = {}
+            continue
+        run = _run("execute", ["epec-simulate", "execute", *uplinks, "--truth", str(truth),
+                               "--json"], echo=False)
+        rows = json.loads(run.stdout)
+        rows = rows["targets"] if isinstance(rows, dict) else rows
+        errors[name] = {r["target_id"]: r["final_error_m"] for r in rows}
+        uncorrected.update({r["target_id"]: r["uncorrected_error_m"] for r in rows})
+    _print_three_ways(uncorrected, errors, cal)
+    print(f"\nCalibration: {cal['calibration_path']} and {calibration / 'calibration.html'}")
+    return 0
+
+
+def _read_yaml(path: Path):
+    from epec_ground.yamlio import read_yaml_file
+
+    return read_yaml_file(path, what="targets file")
+
+
+def _write_yaml(path: Path, data) -> None:
+    import yaml
+
+    from epec_ground.fileio import atomic_write_text
+
+    atomic_write_text(path, yaml.safe_dump(data, sort_keys=False))
+
+
+def _print_three_ways(uncorrected: dict, errors: dict, cal: dict) -> None:
+    """True placement errors of the new sol's targets, four ways side by side."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"One new sol, true placement error (mm): calibration over "
+                        f"{cal['observations']} observations of sols "
+                        f"{cal['sols'][0]}-{cal['sols'][-1]}, held out "
+                        f"{cal['heldout_error_mm']:.2f} mm")
+    names = list(errors)
+    for column in ("target", "uncorrected", *names):
+        table.add_column(column, justify="right")
+    for target in sorted(uncorrected):
+        table.add_row(target, f"{uncorrected[target] * 1e3:.2f}",
+                      *("-" if target not in errors[n] else f"{errors[n][target] * 1e3:.2f}"
+                        for n in names))
+    means = [("-" if not errors[n] else f"{sum(errors[n].values()) / len(errors[n]) * 1e3:.2f}")
+             for n in names]
+    table.add_row("mean", f"{sum(uncorrected.values()) / max(len(uncorrected), 1) * 1e3:.2f}",
+                  *means)
+    Console().print(table)
 
 
 def _print_before_after(execution: dict | list, verify_summary: Path) -> None:

@@ -80,16 +80,21 @@ def render(console, result, outputs, filters: str) -> None:
               help="Folder for trend.png, field.png and trend.csv.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help="Configuration YAML (trend section: drift method and thresholds).")
+@click.option("--calibration", "calibration_path", type=click.Path(path_type=Path),
+              help="An epec-calibration/1 file: also plot its prediction residual per sol "
+                   "(calibration.png) and flag the sols that drift away from it.")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
-def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json):
+def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, calibration_path,
+         as_json):
     """The correction vectors over the mission: trend, vector field, drift flags."""
     if from_sol is not None and to_sol is not None and from_sol > to_sol:
         raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     run_guarded(NAME, lambda: _run(history_path, vehicle, from_sol, to_sol, out_dir,
-                                   config_path, as_json))
+                                   config_path, as_json, calibration_path))
 
 
-def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json) -> int:
+def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
+         calibration_path=None) -> int:
     from epec_ground.config import load_config
     from epec_ground.history import History
     from epec_ground.trend import compute_trend, write_outputs
@@ -100,6 +105,10 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
         verifications = history.verifications(vehicle, from_sol, to_sol)
     result = compute_trend(arrays, verifications, config.trend)
     outputs = write_outputs(result, arrays, verifications, out_dir)
+    residuals = None
+    if calibration_path is not None:
+        residuals, outputs["calibration_png"] = _calibration_trend(history_path,
+                                                                   calibration_path, out_dir)
     filters = "".join([f" of {vehicle}" if vehicle else "",
                        f" from sol {from_sol}" if from_sol is not None else "",
                        f" to sol {to_sol}" if to_sol is not None else "",
@@ -110,7 +119,25 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json)
         out["filters"] = {"vehicle": vehicle, "from_sol": from_sol, "to_sol": to_sol}
         out["config"] = config.trend.model_dump(mode="json")
         out["outputs"] = {k: str(v) for k, v in outputs.items()}
+        if residuals is not None:
+            out["calibration_residuals"] = [dict(r.__dict__) for r in residuals]
         click.echo(to_json(out))
     else:
         render(make_console(), result, outputs, filters)
+        for r in residuals or ():
+            if r.recalibrate:
+                make_console().print(f"recalibration due: sol {r.sol} residual "
+                                     f"{r.rms_px:.3f} px against the calibration")
     return 0
+
+
+def _calibration_trend(history_path, calibration_path, out_dir):
+    from epec_ground.arm import load_arm
+    from epec_ground.calibration.drift import calibration_residuals, plot_calibration_residuals
+    from epec_ground.calibration.file import read_calibration
+    from epec_ground.history import History
+
+    doc = read_calibration(calibration_path)
+    with History.open(history_path, create=False) as history:
+        rows = calibration_residuals(history, doc, load_arm(doc.vehicle))
+    return rows, plot_calibration_residuals(rows, doc, Path(out_dir) / "calibration.png")
