@@ -37,8 +37,8 @@ def _read(path: str, mtime_ns: int, size: int) -> CalibrationFile:
 
 def calibration_file(config: EpecConfig, vehicle: str | None = None) -> CalibrationFile | None:
     """The calibration the configuration names (``calibration.path``; ``epec-correct
-    --calibration`` sets it), verified; None without one. ``vehicle``: InputError when the
-    file is another vehicle's."""
+    --calibration`` sets it), verified; None without one. InputError when the file is
+    another vehicle's (``vehicle``) or not usable."""
     path = config.calibration.path
     if not path:
         return None
@@ -51,6 +51,8 @@ def calibration_file(config: EpecConfig, vehicle: str | None = None) -> Calibrat
     doc = _read(str(p), stat.st_mtime_ns, stat.st_size)
     if vehicle is not None and doc.vehicle != vehicle:
         raise InputError(f"calibration is for {doc.vehicle}, not {vehicle}", path=p)
+    if not doc.usable:   # a calibration that does not beat the nominal models: never used
+        raise InputError(f"calibration is not usable ({'; '.join(doc.reasons)})", path=p)
     return doc
 
 
