@@ -253,6 +253,76 @@ def timing(config: CalibrationConfig) -> dict:
             "ours_ok": ours.success, "generic_ok": generic.success}
 
 
+def pipeline_run(seeds: list[int]) -> dict[str, np.ndarray]:
+    """The same loop through the commands, on rendered images with the real detector: for
+    each hardware seed, five sols of ``epec-simulate sol --hardware-seed`` and
+    ``epec-correct``, ``epec-calibrate``, then a new sol commanded three ways and executed
+    on the true arm (combined 1: the synthetic rover perturbs one eye)."""
+    import json
+    import shutil
+    import tempfile
+
+    import yaml
+    from click.testing import CliRunner
+
+    from epec_ground.cli.calibrate import main as calibrate_main
+    from epec_ground.cli.correct import main as correct_main
+    from epec_ground.history import History
+
+    def invoke(main, *args):
+        return CliRunner().invoke(main, [str(a) for a in args])
+
+    out = {k: [] for k in ("uncorrected", "single_shot", "calibrated_epec", "calibration_only")}
+    with tempfile.TemporaryDirectory(prefix="epec-calibration-bench-") as tmp:
+        for seed in seeds:
+            folder = Path(tmp) / f"seed{seed}"
+            config = folder / "config.yaml"
+            folder.mkdir()
+            config.write_text(yaml.safe_dump({"schema": "epec-config/1",
+                                              "checks": {"max_ray_gap_m": 0.025}}))
+            alone_config = folder / "alone.yaml"
+            alone_config.write_text(yaml.safe_dump({
+                "schema": "epec-config/1", "checks": {"max_ray_gap_m": 0.025},
+                "correction": {"allow_calibration_fallback": True}}))
+            history = folder / "history.sqlite"
+            History.open(history).close()
+            rover = SyntheticRover("MER1", "combined1", seed=seed, hardware_seed=seed)
+            for sol in range(1, HISTORY_SOLS + 2):
+                downlink = folder / f"sol{sol}"
+                rover.render_sol(downlink, sol, targets=TARGETS_PER_SOL,
+                                 truth_path=folder / f"truth_{sol}.yaml")
+                if sol <= HISTORY_SOLS:
+                    invoke(correct_main, downlink, "--out", folder / f"out{sol}", "--history",
+                           history, "--config", config)
+            cal = invoke(calibrate_main, "--history", history, "--vehicle", "MER1", "--out",
+                         folder / "cal", "--json")
+            path = json.loads(cal.output)["calibration_path"]
+            new = folder / f"sol{HISTORY_SOLS + 1}"
+            targets = yaml.safe_load((new / "targets.yaml").read_text())
+            for t in targets["targets"]:
+                t["observations"] = ["EARLIER_L", "EARLIER_R"]
+            (folder / "alone-targets.yaml").write_text(yaml.safe_dump(targets))
+            ways = {"single_shot": ["--config", config],
+                    "calibrated_epec": ["--config", config, "--calibration", path],
+                    "calibration_only": ["--config", alone_config, "--calibration", path,
+                                         "--targets", folder / "alone-targets.yaml"]}
+            truth = folder / f"truth_{HISTORY_SOLS + 1}.yaml"
+            for name, extra in ways.items():
+                way_history = folder / f"{name}.sqlite"
+                shutil.copy(history, way_history)
+                invoke(correct_main, new, "--out", folder / name, "--history", way_history,
+                       *extra)
+                uplinks = sorted((folder / name / "uplink").glob("*.yaml"))
+                placements = SyntheticRover.from_truth(truth).execute(uplinks, truth).placements
+                out[name].extend(p.final_error_m for p in placements)
+                if name == "single_shot":
+                    out["uncorrected"].extend(p.uncorrected_error_m for p in placements)
+            print(f"pipeline seed {seed}: " + ", ".join(
+                f"{k} {np.mean(v) * 1e3:.3f} mm ({len(v)})" for k, v in out.items() if v),
+                flush=True)
+    return {k: np.array(v) * 1e3 for k, v in out.items()}
+
+
 def _mm(values: np.ndarray) -> str:
     return f"{values.mean():.3f} / {values.max():.2f}" if values.size else "-"
 
@@ -262,11 +332,15 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=4, help="hardware seeds per error set")
     parser.add_argument("--write", action="store_true", help="write docs/benchmarks.md")
     parser.add_argument("--no-timing", action="store_true", help="skip the 1,000-observation run")
+    parser.add_argument("--pipeline-seeds", type=int, default=2,
+                        help="hardware seeds of the rendered, end-to-end run (0: skip)")
+    parser.add_argument("--no-geometry", action="store_true",
+                        help="skip the geometry-level tables")
     args = parser.parse_args(argv)
     config = CalibrationConfig()
     seeds = list(range(1, args.seeds + 1))
     rows, checks = [], []
-    for set_name in ("combined1", "merlike"):
+    for set_name in (() if args.no_geometry else ("combined1", "merlike")):
         res = run_set(set_name, seeds, config)
         e = res["errors"]
         single = e["single_shot"].mean()
@@ -319,6 +393,24 @@ def main(argv=None) -> int:
                        [[c[0], *("met" if ok else "NOT met" for ok in c[1:])]
                         for c in checks]),
     ]
+    if args.pipeline_seeds > 0:
+        e = pipeline_run(list(range(31, 31 + args.pipeline_seeds)))
+        single = e["single_shot"].mean() if e["single_shot"].size else float("nan")
+        body += [
+            "",
+            f"End to end on rendered images ({args.pipeline_seeds} hardware seeds, combined 1, "
+            "the real detector, every step through the commands: `epec-simulate sol "
+            "--hardware-seed`, `epec-correct`, `epec-calibrate`, `epec-correct --calibration`, "
+            "`epec-simulate execute`; `max_ray_gap_m` 25 mm as the simulated hardware needs; "
+            "calibration alone: the same targets designated without a fresh pair, "
+            "`correction.allow_calibration_fallback`). Only targets that got an uplink count; "
+            "the nominal run rejects those whose nominal correction exceeds 30 mm.",
+            "",
+            markdown_table(["way", "uplinks", "true error mm (mean / max)", "/ single-shot"],
+                           [[k.replace("_", " "), len(v), _mm(v),
+                             "-" if not v.size else f"{v.mean() / single:.2f}"]
+                            for k, v in e.items()]),
+        ]
     if not args.no_timing:
         t = timing(config)
         body += [

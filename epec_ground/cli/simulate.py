@@ -223,8 +223,8 @@ def sol_command(out_dir, scenario_path, seed, hardware_seed, n_targets, set_name
                 type=click.Path(path_type=Path))
 @click.option("--truth", "truth_path", type=click.Path(path_type=Path), required=True,
               help="The truth file of the sol the uplinks answer.")
-@click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True,
-              help="Verification downlink folder to write.")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path),
+              help="Verification downlink folder to write (without it: the placements only).")
 @click.option("--sol", type=click.IntRange(min=0), help="Verification sol (default: the "
                                                          "uplinks' sol + 1).")
 @click.option("--verification-truth", "verification_truth", type=click.Path(path_type=Path),
