@@ -300,7 +300,7 @@ def pipeline_run(seeds: list[int]) -> dict[str, np.ndarray]:
             new = folder / f"sol{HISTORY_SOLS + 1}"
             targets = yaml.safe_load((new / "targets.yaml").read_text())
             for t in targets["targets"]:
-                t["observations"] = ["EARLIER_L", "EARLIER_R"]
+                t["observations"] = [f"EARLIER_{t['id']}_L", f"EARLIER_{t['id']}_R"]
             (folder / "alone-targets.yaml").write_text(yaml.safe_dump(targets))
             ways = {"single_shot": ["--config", config],
                     "calibrated_epec": ["--config", config, "--calibration", path],

@@ -153,7 +153,7 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
     # calibration alone: the same targets, designated from an earlier pair (no fresh image)
     targets = json.loads(json.dumps(_read_yaml(downlink / "targets.yaml")))
     for t in targets["targets"]:
-        t["observations"] = ["EARLIER_PAIR_L", "EARLIER_PAIR_R"]
+        t["observations"] = [f"EARLIER_{t['id']}_L", f"EARLIER_{t['id']}_R"]
     alone_targets = what_if / "targets-designated-earlier.yaml"
     alone_config = what_if / "calibration-fallback.yaml"
     _write_yaml(alone_targets, targets)
