@@ -205,8 +205,13 @@ def calibration_only_correction(cal, target, nominal_arm, config: EpecConfig, le
         correction = _effective(cal, target, nominal_arm, config, carried, seed, gravity)
     except (UnreachableError, EpecError) as exc:
         return None, [Check("calibration_command", False, None, None, exc.reason)]
-    return correction, [Check("calibration_fallback", True, None, None,
-                              f"commanded from calibration {cal_id(cal)} alone")]
+    # no measurement: the correction through the calibrated models is zero by construction
+    magnitude = check_correction_magnitude(np.zeros(3), config.checks)
+    return correction, [
+        Check("calibration_fallback", True, None, None,
+              f"commanded from calibration {cal_id(cal)} alone"),
+        dataclasses.replace(magnitude, detail=f"through calibration {cal_id(cal)}, no fresh "
+                            f"observation; nominal {np.linalg.norm(correction) * 1e3:.2f} mm")]
 
 
 def cal_id(cal) -> str:

@@ -105,7 +105,7 @@ def test_the_history_calibrates(loop):
 
 
 def test_calibrated_commands_beat_single_shot_epec(loop):
-    assert len(loop.calibrated_mm) >= TARGETS - 1
+    assert len(loop.calibrated_mm) >= TARGETS - 1 >= len(loop.plain_mm)
     assert loop.calibrated_mm.mean() < 0.6 * loop.plain_mm.mean()
     assert loop.calibrated_mm.mean() < 0.1 * loop.uncorrected_mm.mean()
 
@@ -162,3 +162,37 @@ def test_a_wrong_vehicles_calibration_is_exit_2(loop, tmp_path):
                     loop.config_path, "--calibration", other, "--vehicle", "MER1")
     assert result.exit_code == 2 and "calibration is for MER2, not MER1" in result.output
     assert loop.calibrated_history.read_bytes() == before
+
+
+def test_calibration_fallback_commands_targets_without_a_fresh_pair(loop, tmp_path):
+    new = loop.folder / "downlink" / f"sol{NEW_SOL:04d}"
+    targets = yaml.safe_load((new / "targets.yaml").read_text())
+    for t in targets["targets"]:   # designated from earlier pairs: no fresh observation
+        t["observations"] = [f"EARLIER_{t['id']}_L", f"EARLIER_{t['id']}_R"]
+    targets_path = tmp_path / "targets.yaml"
+    targets_path.write_text(yaml.safe_dump(targets))
+    config = yaml.safe_load(loop.config_path.read_text())
+    config["correction"] = {"allow_calibration_fallback": True}
+    config_path = tmp_path / "fallback.yaml"
+    config_path.write_text(yaml.safe_dump(config))
+    history = tmp_path / "history.sqlite"
+    shutil.copy(loop.history, history)
+    out = tmp_path / "out"
+    result = invoke(correct_main, new, "--out", out, "--history", history, "--config",
+                    config_path, "--targets", targets_path, "--calibration", loop.calibration)
+    assert result.exit_code in (0, 1), result.output
+    uplinks = sorted((out / "uplink").glob("*.yaml"))
+    assert len(uplinks) >= TARGETS - 1
+    doc = yaml.safe_load(uplinks[0].read_text())
+    assert doc["correction"]["source"] == "calibration"
+    assert doc["correction"]["observations"] == []
+    truth = loop.folder / "downlink" / f"truth_{NEW_SOL}.yaml"
+    placed = SyntheticRover.from_truth(truth).execute(uplinks, truth).placements
+    alone_mm = np.array([p.final_error_m for p in placed]) * 1e3
+    # the nominal corrections of this hardware are about 30 mm (single-shot EPEC commands
+    # only the targets below the 30 mm limit); from the calibration alone: a few tenths
+    assert alone_mm.mean() < 0.03 * loop.uncorrected_mm.mean() and alone_mm.max() < 1.5
+    review = invoke(review_main, uplinks[0], "--history", history, "--config", config_path,
+                    "--json")
+    checks = {c["name"]: c for c in json.loads(review.output)["checks"]}
+    assert checks["calibration"]["passed"] is True, checks["calibration"]
