@@ -11,7 +11,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 SCRIPTS = ["camera_models.py", "arm.py", "render.py", "sim_at_target.py", "detector.py",
-           "pipeline.py", "trend.py"]
+           "pipeline.py", "trend.py", "calibration.py"]
 
 
 def main() -> int:
