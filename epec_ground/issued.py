@@ -8,7 +8,8 @@ proves only that the bytes are whole, not that the command is the one computed.
 ``observation``
     The correction is the one of the recorded observation it names (the stereo pair of that
     sol, accepted, both detections present, ray gap within ``checks.max_ray_gap_m``,
-    |correction| within ``checks.max_correction_m``), to 1 nm.
+    |correction| within ``checks.max_correction_m``), to 1 nm; a calibrated command's
+    correction is re-derived from that observation by ``calibration.command``.
 ``designated_point``
     The designated point and approach are the target's in the targets file whose SHA-256 the
     uplink's provenance records, read again from the recorded downlink folder.
@@ -125,14 +126,19 @@ def check_observation(doc: Any, observation: Any, config: EpecConfig) -> Check:
     correction = observation.correction_m
     if correction is None:
         problems.append("no correction recorded")
-    else:
+    elif doc.calibration is None:
         if float(np.linalg.norm(correction)) > cfg.max_correction_m:
             problems.append(f"|correction| over {cfg.max_correction_m:g} m")
         off = _gap(correction, doc.correction.correction_m)
         if off > SAME_M:
             problems.append(f"the file's correction is {off * 1000:.3f} mm off the recorded one")
+    # With a calibration the file's correction is the calibrated one, not the observation's
+    # nominal one: ``check_calibration`` re-derives it from this observation (issue 15).
+    calibrated = "" if doc.calibration is None else (
+        "; its correction re-derived through the calibration (calibration check)")
     return Check("observation", not problems, gap, cfg.max_ray_gap_m,
-                 "; ".join(problems) or "correction, ray gap and detections as recorded")
+                 "; ".join(problems) or "correction, ray gap and detections as recorded"
+                 + calibrated)
 
 
 def provenance_files(doc: Any, observation: Any, predicate) -> list[tuple[Path, str]]:

@@ -249,7 +249,8 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                                            doc.command.approach, doc.tool,
                                            doc.command.gravity, config.checks))
     checks.append(check_joint_limits(arm, doc.command.joints_rad))
-    checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
+    if doc.calibration is None:   # else the calibrated correction's (check_calibration)
+        checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
     checks.extend(issued_checks(doc, history, arm, config))
     # Only the recorded observation the correction came from is left out, at the sol the
     # history records: the file cannot switch its own vicinity check off (issue 13).
@@ -267,6 +268,10 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                          "no history given")
     checks.append(vicinity)
     checks.append(check_history_chain(doc, history, neighbours))
+    if doc.calibration is not None:
+        from epec_ground.calibration.command import check_calibration
+
+        checks.extend(check_calibration(doc, arm, config, history))
     if doc.uncertainty is not None:
         checks.append(rederive_uncertainty(doc, arm, config, history))
     return checks

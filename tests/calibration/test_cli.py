@@ -67,6 +67,15 @@ def test_not_usable_is_exit_1_with_reasons(histories, tmp_path):
     assert result.exit_code == 1, result.output
     assert "NOT USABLE" in result.output and "not better than the nominal models" in result.output
     assert read_calibration(tmp_path / "MER1_calibration_sol0404.yaml").usable is False
+    # epec-correct never uses it (exit 2 before anything is read or written)
+    from epec_ground.calibration.command import calibration_file
+    from epec_ground.config import EpecConfig
+    from epec_ground.errors import InputError
+
+    config = EpecConfig().model_copy(update={"calibration": EpecConfig().calibration.model_copy(
+        update={"path": str(tmp_path / "MER1_calibration_sol0404.yaml")})})
+    with pytest.raises(InputError, match="calibration is not usable"):
+        calibration_file(config, "MER1")
 
 
 def test_bad_usage_is_exit_2(histories, tmp_path):
@@ -80,3 +89,21 @@ def test_bad_usage_is_exit_2(histories, tmp_path):
                  "--from-sol", "9", "--to-sol", "3")
     assert window.exit_code == 2
     assert run("--history", good, "--out", tmp_path).exit_code == 2   # --vehicle required
+
+
+def test_detections_rejected_only_by_model_side_checks_are_used():
+    from types import SimpleNamespace
+
+    from epec_ground.calibration.history_data import usable_detection
+
+    def rec(status, *reasons):
+        return SimpleNamespace(status=status, reasons=reasons)
+
+    assert usable_detection(rec("accepted"))
+    assert usable_detection(rec("rejected", "correction_magnitude 34.71 mm (limit 30 mm)"))
+    assert usable_detection(rec("rejected", "correction_magnitude 31 mm (limit 30 mm)",
+                                "vicinity 7.4 mm (limit 4 mm): median of 3"))
+    assert not usable_detection(rec("rejected", "ray_gap 31.2 mm (limit 25 mm)"))
+    assert not usable_detection(rec("rejected", "correction_magnitude 31 mm (limit 30 mm)",
+                                    "score_left 0.52 (limit 0.77)"))
+    assert not usable_detection(rec("rejected"))
