@@ -47,6 +47,7 @@ from detector_baselines import (  # noqa: E402
     match_template_alone,
     ncc_centre,
 )
+from detector_previous import previous_centre  # noqa: E402
 
 from camera_models import load_model  # noqa: E402
 from epec_ground.cli.tune import (  # noqa: E402
@@ -71,7 +72,7 @@ from epec_ground.fiducial.tune import (  # noqa: E402
 from epec_ground.sim.conditions import Conditions  # noqa: E402
 from epec_ground.sim.render import crop_camera_model, render_eye  # noqa: E402
 
-NEGATIVES = SYNTHETIC_NEGATIVES
+NEGATIVES = (*SYNTHETIC_NEGATIVES, "clutter_out_of_view")
 
 REPO = Path(__file__).resolve().parents[1]
 PRODUCT = REPO.parent / "shared" / "data" / "mer" / "1F483288473EFFCMUFP1214L0M1.IMG"
@@ -147,6 +148,11 @@ def run_positives(camera, per_condition: int, crb_per_condition: int, rng) -> li
             row["error_epec"] = float(np.linalg.norm(det.center_px - truth))
             row["dx_epec"], row["dy_epec"] = (float(v) for v in det.center_px - truth)
             row["zx"], row["zy"] = (float(v) for v in (det.center_px - truth) / det.sigma_px)
+            wall, cpu = time.perf_counter(), time.process_time()
+            previous = previous_centre(frame, camera, predicted, CONFIG)
+            row["cpu_previous_s"] = time.process_time() - cpu
+            row["wall_previous_s"] = time.perf_counter() - wall
+            row["error_previous"] = float(np.linalg.norm(previous - truth))
             args = (frame, camera, predicted, CONFIG.fiducial, CONFIG.detector.search_window_px)
             match_template_alone(*args)                  # renders and caches the template
             wall, cpu = time.perf_counter(), time.process_time()
@@ -176,7 +182,12 @@ def run_negatives(camera, count: int, rng) -> list[dict]:
     per_kind = int(np.ceil(count / len(NEGATIVES)))
     for kind in NEGATIVES:
         for index in range(per_kind):
-            true_pose, predicted_pose, conditions = negative_scene(camera, kind, rng)
+            if kind == "clutter_out_of_view":
+                # the window holds only ground strewn with ring-sized pebbles
+                true_pose, predicted_pose, _ = negative_scene(camera, "out_of_view", rng)
+                conditions = Conditions.preset("clutter")
+            else:
+                true_pose, predicted_pose, conditions = negative_scene(camera, kind, rng)
             predicted_centre, _ = camera.project(predicted_pose[:3, 3])
             frame, _, _ = render_scene(camera, true_pose, conditions, CONFIG.fiducial, rng,
                                        predicted_centre)
@@ -285,15 +296,17 @@ def stats(errors: np.ndarray) -> tuple[str, str, str]:
 
 
 def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
-    header = ["condition", "n", "EPEC ok %", "EPEC RMS px", "EPEC p95 px"]
+    header = ["condition", "n", "EPEC ok %", "EPEC RMS px", "EPEC p95 px", "previous RMS px"]
     for label in BASELINES:
         header += [f"{label} ok %", f"{label} RMS px", f"{label} p95 px"]
     header += ["CRB px", "RMS/CRB", "bias px", "sigma z RMS", "EPEC ms cpu (wall)",
-               "matchTemplate alone ms cpu (wall)", "NCC ms cpu (wall)"]
+               "previous ms cpu (wall)", "matchTemplate alone ms cpu (wall)",
+               "NCC ms cpu (wall)"]
     table = []
     for name in CONDITIONS:
         rows = [r for r in positives if r["kind"] == name]
-        line = [name, len(rows), *stats(np.array([r["error_epec"] for r in rows]))]
+        line = [name, len(rows), *stats(np.array([r["error_epec"] for r in rows])),
+                stats(np.array([r["error_previous"] for r in rows]))[1]]
         for label in BASELINES:
             line += list(stats(np.array([r[f"error_{label}"] for r in rows])))
         crb = np.sqrt(np.nanmean([r["crb_px"] ** 2 for r in rows]))
@@ -310,6 +323,7 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
         z = np.array([[r["zx"], r["zy"]] for r, g in zip(rows, ok) if g])
         line += [f"{crb:.4f}", ratio, f"{bias:.4f}", f"{np.sqrt(np.mean(z ** 2)):.2f}",
                  f"{ms('cpu_epec_s'):.2f} ({ms('wall_epec_s'):.2f})",
+                 f"{ms('cpu_previous_s'):.2f} ({ms('wall_previous_s'):.2f})",
                  f"{ms('cpu_matchTemplate_s'):.2f} ({ms('wall_matchTemplate_s'):.2f})",
                  f"{ms('cpu_NCC_s'):.1f} ({ms('wall_NCC_s'):.1f})"]
         table.append(line)

@@ -42,7 +42,9 @@ class Conditions:
         circle) / face; ``bezel_dn`` the dark surround between the face and the body edge;
         ``body_dn`` the turret body; ``dust_dn``, ``cable_dn``, ``arm_dn`` occluders;
         ``terrain_mean_dn`` and ``terrain_contrast`` (relative amplitude of the procedural
-        texture); ``sky_dn``; ``ring_present`` (False: face without ring, a negative).
+        texture); ``terrain_clutter`` (0-1: density of ring-sized rounded pebbles, the
+        false rings of real terrain); ``sky_dn``; ``ring_present`` (False: face without
+        ring, a negative).
     Exposure
         ``exposure_gain`` multiplies every radiance; the sensor saturates at 4095 DN.
     Noise (paper §3.2 detector validation; SNR = ring-edge step / sigma)
@@ -79,6 +81,7 @@ class Conditions:
     arm_dn: float = 560.0
     terrain_mean_dn: float = 1100.0
     terrain_contrast: float = 0.35
+    terrain_clutter: float = 0.0
     sky_dn: float = 1700.0
     ring_present: bool = True
     exposure_gain: float = 1.0
@@ -116,6 +119,7 @@ class Conditions:
         check(self.ring_to_face_ratio > 0, "ring_to_face_ratio must be > 0")
         check(self.window_to_face_ratio > 0, "window_to_face_ratio must be > 0")
         check(0 <= self.terrain_contrast < 1, "terrain_contrast must be in [0, 1)")
+        check(0 <= self.terrain_clutter <= 1, "terrain_clutter must be in [0, 1]")
         check(self.exposure_gain > 0, "exposure_gain must be > 0")
         check(0 <= self.shadow_factor <= 1, "shadow_factor must be in [0, 1]")
         check(self.glare_width_rad > 0, "glare_width_rad must be > 0")
@@ -203,6 +207,7 @@ PRESETS: dict[str, dict] = {
     "oblique": {"tilt_rad": math.radians(60.0)},
     "reversed_polarity": {"ring_to_face_ratio": 0.40, "window_to_face_ratio": 1.3},
     "no_ring": {"ring_present": False},
+    "clutter": {"terrain_clutter": 0.7, "terrain_contrast": 0.6},
     "occluded_majority": {"occlusion_fraction": 0.70},
 }
 

@@ -693,7 +693,8 @@ def render_eye(camera_model, rover_T_tool, fiducial_config: FiducialConfig,
                     fiducial=fiducial_config, conditions=conditions, draw=scene,
                     sun_tool=SUN_DIRECTION_ROVER @ pose[:3, :3], terrain_seed=terrain_seed)
 
-    terrain = terrain_image(camera_model, image_shape, terrain_seed, conditions.ground_z_m)
+    terrain = terrain_image(camera_model, image_shape, terrain_seed, conditions.ground_z_m,
+                            conditions.terrain_clutter)
     radiance = conditions.terrain_mean_dn * (1 + conditions.terrain_contrast * terrain.texture)
     radiance[terrain.sky] = conditions.sky_dn
     box = _box(camera_model, tracer, image_shape, supersamples)

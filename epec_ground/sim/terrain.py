@@ -29,6 +29,10 @@ OCTAVE_AMPLITUDES = (0.45, 0.35, 0.30, 0.25, 0.20, 0.15, 0.10)
 FADE_START, FADE_END = 2.0, 4.0
 #: Pebble and rock layers: (cell size m, probability a cell holds one, amplitude).
 PEBBLE_LAYERS = ((0.16, 0.30, 0.9), (0.05, 0.35, 0.7), (0.018, 0.40, 0.5))
+#: The clutter layer (``Conditions.terrain_clutter``): rounded pebbles of the ring's size
+#: (radius 10-30 mm in cells of 8 cm, the probability a cell holds one being the clutter),
+#: strongly shaded, the false rings of real terrain (issue 14).
+CLUTTER_LAYER = (0.08, 0.0, 1.0)
 #: Horizontal direction towards the sun in the ground plane (rover x, y), for rock shading.
 SUN_HORIZONTAL = np.array([0.45, -0.25]) / np.hypot(0.45, -0.25)
 #: Ground beyond this range (m) counts as sky (the horizon of a flat plane).
@@ -93,11 +97,13 @@ def _octave_keep(wavelength_m: float | np.ndarray, footprint_m: np.ndarray) -> n
 
 
 def pebbles(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray, seed: int,
-            layer: int) -> np.ndarray:
+            layer: int, clutter: float = 0.0) -> np.ndarray:
     """Rocks and pebbles of one size class: at most one per lattice cell, a disc of random
     radius and albedo, shaded as a dome lit from SUN_HORIZONTAL, with an edge softened to
     the pixel footprint; faded out where the pebble is smaller than a few footprints."""
-    cell, probability, _ = PEBBLE_LAYERS[layer]
+    cell, probability, _ = PEBBLE_LAYERS[layer] if layer >= 0 else CLUTTER_LAYER
+    if layer < 0:
+        probability = clutter
     ix = np.floor(x_m / cell).astype(np.int64)
     iy = np.floor(y_m / cell).astype(np.int64)
     with np.errstate(over="ignore"):
@@ -111,7 +117,7 @@ def pebbles(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray, seed: int
     if not present.any():
         return out
     h = cell_hash[present]
-    radius = cell * (0.12 + 0.25 * draw(h, 1))
+    radius = cell * ((0.12 + 0.25 * draw(h, 1)) if layer >= 0 else (0.125 + 0.25 * draw(h, 1)))
     cx = (ix[present] + 0.5) * cell + (draw(h, 2) - 0.5) * (cell - 2 * radius)
     cy = (iy[present] + 0.5) * cell + (draw(h, 3) - 0.5) * (cell - 2 * radius)
     albedo = 2.0 * draw(h, 4) - 1.0
@@ -127,7 +133,7 @@ def pebbles(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray, seed: int
 
 
 def ground_texture(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray,
-                   seed: int) -> np.ndarray:
+                   seed: int, clutter: float = 0.0) -> np.ndarray:
     """Zero-mean texture at ground points, band-limited to the pixel ``footprint_m``.
 
     Returns values roughly in [-1, 1] (the octave sum normalised by its amplitude sum); the
@@ -149,6 +155,11 @@ def ground_texture(x_m: np.ndarray, y_m: np.ndarray, footprint_m: np.ndarray,
         if where.any():
             total[where] += amplitude * pebbles(x_m[where], y_m[where], footprint_m[where],
                                                 seed, layer)
+    if clutter > 0:
+        where = _octave_keep(0.25 * CLUTTER_LAYER[0], footprint_m) > 0
+        if where.any():
+            total[where] += CLUTTER_LAYER[2] * pebbles(x_m[where], y_m[where],
+                                                       footprint_m[where], seed, -1, clutter)
     return np.clip(total, -1.0, 1.0)
 
 
@@ -210,10 +221,11 @@ def footprint_from_points(points_m: np.ndarray) -> np.ndarray:
 
 
 def terrain_image(camera_model, image_shape: tuple[int, int], terrain_seed: int,
-                  ground_z_m: float) -> TerrainImage:
-    """The ground texture seen through every pixel of ``camera_model`` (cached)."""
+                  ground_z_m: float, clutter: float = 0.0) -> TerrainImage:
+    """The ground texture seen through every pixel of ``camera_model`` (cached);
+    ``clutter`` the density of ring-sized pebbles (``CLUTTER_LAYER``)."""
     key = json.dumps([model_key(camera_model), list(image_shape), int(terrain_seed),
-                      float(ground_z_m)])
+                      float(ground_z_m), float(clutter)])
     cached = _CACHE.get(key)
     if cached is not None:
         _CACHE.move_to_end(key)
@@ -228,7 +240,7 @@ def terrain_image(camera_model, image_shape: tuple[int, int], terrain_seed: int,
     texture = np.zeros((lines, samples), dtype=np.float64)
     ground = ~sky
     texture[ground] = ground_texture(points[ground, 0], points[ground, 1], footprint[ground],
-                                     terrain_seed)
+                                     terrain_seed, clutter)
     for arr in (texture, sky):
         arr.setflags(write=False)
     image = TerrainImage(texture=texture, sky=sky)

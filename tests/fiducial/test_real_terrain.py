@@ -30,3 +30,23 @@ def test_no_ring_is_accepted_on_real_terrain(name):
         scores.append(det.score)
     assert len(scores) > 0.9 * len(poses)          # searched, not refused
     assert max(scores) > 0.2                       # the terrain did score something
+
+
+def test_no_ring_is_accepted_among_rendered_ring_sized_pebbles():
+    import numpy as np
+
+    from epec_ground.cli.tune import negative_scene, render_scene
+    from epec_ground.sim.conditions import Conditions
+    from tests.fiducial.helpers import HAZCAM_LEFT
+
+    rng = np.random.default_rng(4)
+    scores = []
+    for _ in range(8):
+        true_pose, predicted, _ = negative_scene(HAZCAM_LEFT, "out_of_view", rng)
+        centre, _ = HAZCAM_LEFT.project(predicted[:3, 3])
+        frame, _, _ = render_scene(HAZCAM_LEFT, true_pose, Conditions.preset("clutter"),
+                                   CONFIG.fiducial, rng, centre)
+        det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+        assert not det.found, (det.score, det.contrast)
+        scores.append(det.score)
+    assert max(scores) > 0.2                       # the pebbles did score something
