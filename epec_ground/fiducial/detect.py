@@ -16,7 +16,12 @@ not rise to the threshold by moving less than a pixel.
 Sub-pixel stage (``edges.fit_edges``): every edge point is located along its normal and
 one robust weighted fit gives the shift, the range along the camera ray and the aspect
 together, so an uneven illumination (shadow, glare) weighs points but does not pull the
-centre. A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
+centre. On an evenly lit ring eq. 3 is then maximized once more over the fitted template
+and its inlier points (the quadratic stencils of ``search.refine_offset``): it uses every
+sample rather than one parabola vertex per point (clean 0.0057 -> 0.0039 px per axis,
+noise 0.0096 -> 0.0077, occlusion 0.038 -> 0.021), while under a glare lobe the
+tangential brightness gradient pulls eq. 3 along the ring (0.017 -> 0.058), so there the
+fit's centre is kept. A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
 range is a rejection: a ring-sized pebble rarely matches at the kinematic size.
 Orientation is kept from the kinematics (a degree of approach error changes the projected
 aspect by well under the aspect tolerance, and the fit's stretch absorbs it).
@@ -37,7 +42,8 @@ from epec_ground.fiducial.metrics import (
     peak_curvature,
     ring_contrast,
 )
-from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, search_offset
+from epec_ground.fiducial.score import edge_sample_points
+from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, refine_offset, search_offset
 from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
 
 
@@ -108,6 +114,13 @@ def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray
     return pose
 
 
+#: Uneven illumination: more than MAX_BRIGHTER of the fitted points step ILLUMINATION_GAIN
+#: times their circle's median or more (a glare lobe), or more than MAX_DARKER that much
+#: less (a shadowed side); then the fit's centre is kept, else eq. 3 is maximized over the
+#: fitted template (``detect_ring`` module doc).
+ILLUMINATION_GAIN = 1.5
+MAX_BRIGHTER = 0.03
+MAX_DARKER = 0.30
 #: A pixel-level match scoring below this fraction of ``min_score`` is not refined.
 EARLY_REJECT = 0.75
 
@@ -190,6 +203,18 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         range_error = abs(placed.range_m / predicted.range_m - 1.0)
         score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
         cov = fit.cov_px2
+        above, below = fit.gain_spread(ILLUMINATION_GAIN)
+        if above <= MAX_BRIGHTER and below <= MAX_DARKER:
+            # an evenly lit ring: eq. 3 itself, on the fit's inliers and shape, is the
+            # better estimate of the centre (it uses every sample, not one vertex per point)
+            outer, inner = edge_sample_points(placed.edge_px, placed.inward,
+                                              det_cfg.edge_offset_px)
+            keep = fit.weights > 0
+            offset, _, _ = refine_offset(roi.image, outer[keep] - roi.origin_px,
+                                         inner[keep] - roi.origin_px, np.zeros(2),
+                                         det_cfg.subpixel_step_px, spacings_px=())
+            placed = placed.shifted(offset)
+            centre = placed.center_px
     scale = predicted.range_m / placed.range_m
     contrast = ring_contrast(image, placed, fid_cfg)
     edges = placed.edge_px

@@ -66,10 +66,10 @@ JACKKNIFE_SECTORS = 16
 #: Calibration of the two estimates of the covariance (rendered scenes of every preset,
 #: benchmarks/detector.py "sigma z"): the arcs' scatter and the white-noise propagation
 #: (which ignores the correlation of neighbouring points sharing pixels).
-SCATTER_GAIN = 2.5
+SCATTER_GAIN = 3.0
 NOISE_GAIN = 4.5
 #: Per-axis floor (px) added in quadrature: model/interpolation error on clean renders.
-FLOOR_PX = 0.003
+FLOOR_PX = 0.0025
 #: Stop when the shift of a round is below this (px), after at most MAX_ROUNDS.
 TOLERANCE_PX = 0.005
 MAX_ROUNDS = 4
@@ -105,6 +105,19 @@ class EdgeFit:
     cov_px2: np.ndarray
     rounds: int
     peak_dn: np.ndarray
+
+    def gain_spread(self, factor: float) -> tuple[float, float]:
+        """Fractions of the inlier points whose step is ``factor`` times their circle's
+        median or more, and ``factor`` times less (the illumination's unevenness)."""
+        above = below = count = 0
+        for peak, inlier in zip(self.peak_dn.reshape(2, -1), self.weights.reshape(2, -1) > 0):
+            steps = np.abs(peak[inlier])
+            if steps.size:
+                median = max(float(np.median(steps)), 1e-9)
+                above += int(np.sum(steps >= factor * median))
+                below += int(np.sum(steps * factor <= median))
+                count += steps.size
+        return (above / count, below / count) if count else (1.0, 1.0)
 
 
 def _profiles(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,

@@ -55,9 +55,13 @@ def edge_steps(image: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
 
 
 def ring_scores(image: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
-                shifts_px: np.ndarray) -> np.ndarray:
-    """Eq. 3 at every shift (S, 2): the sum of squared edge steps, (S,). Exact bilinear."""
+                shifts_px: np.ndarray, gain: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 3 at every shift (S, 2): the sum of squared edge steps, (S,). Exact bilinear.
+
+    ``gain`` (N,): each point's step is multiplied by it (a per-point illumination gain)."""
     steps = edge_steps(image, outer_px, inner_px, shifts_px)
+    if gain is not None:
+        steps = steps * gain
     return np.einsum("sn,sn->s", steps, steps)
 
 

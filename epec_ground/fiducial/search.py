@@ -122,6 +122,7 @@ def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 def refine_offset(
     roi_image: np.ndarray, outer: np.ndarray, inner: np.ndarray, start_px: np.ndarray,
     subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5,), polish: bool = True,
+    gain: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Continuous sub-pixel refinement of the shift (crop coordinates), see module doc.
 
@@ -140,7 +141,7 @@ def refine_offset(
                                       offset[1] + spacing * _STENCIL, noise_floor_dn=None)
         else:
             shifts = offset + spacing * np.stack([_SX3.ravel(), _SY3.ravel()], axis=1)
-            scores = ring_scores(roi_image, outer, inner, shifts).reshape(3, 3)
+            scores = ring_scores(roi_image, outer, inner, shifts, gain).reshape(3, 3)
         vertex, hessian_units, peak = _quadratic_peak(scores)
         offset = offset + spacing * vertex
         hessian = hessian_units / spacing**2
