@@ -1,5 +1,5 @@
 """The ring detector as it was before issue 14 (commit 1673077), kept for the side-by-side
-comparison in ``benchmarks/detector.py`` (accuracy and time per eye), not in the package.
+comparison in ``benchmarks/bench_detector.py`` (accuracy and time per eye), not in the package.
 
 Coarse-to-fine search of eq. 3, the template re-projected at the detected centre through
 the camera model, a 1-D range search (five ranges, a parabola), and the sub-pixel
