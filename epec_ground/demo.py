@@ -137,8 +137,8 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
                             "--hardware-seed", str(args.seed), "--targets", str(args.targets),
                             "--sol", str(sol), "--set", "combined1"], echo=False)
         _run("correct", ["epec-correct", str(downlink), "--out",
-                         str(work / "epec-out" / f"sol{sol:04d}"), "--history", str(history)],
-             ok_codes=(0, 1), echo=False)
+                         str(work / "epec-out" / f"sol{sol:04d}"), "--history", str(history),
+                         "--operator", OPERATOR], ok_codes=(0, 1), echo=False)
     calibration = work / "calibration"
     result = _run("calibrate", ["epec-calibrate", "--history", str(history), "--vehicle",
                                 "MER1", "--out", str(calibration), "--json"], ok_codes=(0, 1))
@@ -174,8 +174,14 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
         shutil.copy(history, way_history)
         out = what_if / f"out-{index}"
         _run(name, ["epec-correct", str(downlink), "--out", str(out), "--history",
-                    str(way_history), *extra], ok_codes=(0, 1), echo=False)
-        uplinks = sorted(str(p) for p in (out / "uplink").glob("*.yaml"))
+                    str(way_history), "--operator", OPERATOR, *extra], ok_codes=(0, 1),
+             echo=False)
+        config = extra[extra.index("--config"):][:2] if "--config" in extra else []
+        uplinks = [str(p) for p in sorted((out / "uplink").glob("*.yaml"))
+                   if not p.name.endswith(".approval.yaml")
+                   and _run("review", ["epec-review", str(p), "--history", str(way_history),
+                                       *config, "--approve", "--reviewer", REVIEWER],
+                            ok_codes=(0, 1), echo=False).returncode == 0]
         if not uplinks:
             errors[name] = {}
             continue

@@ -126,7 +126,8 @@ def test_review_rederives_with_the_calibration_and_fails_an_edited_one(loop, tmp
     ok = invoke(review_main, uplink, "--history", loop.calibrated_history, "--config",
                 loop.config_path, "--json")
     assert ok.exit_code == 0, ok.output
-    checks = {c["name"]: c for c in json.loads(ok.output)["checks"]}
+    (reviewed,) = json.loads(ok.output)          # a list, one item per UPLINK
+    checks = {c["name"]: c for c in reviewed["checks"]}
     assert checks["calibration"]["passed"] is True
     saved = loop.calibration.read_bytes()
     try:
@@ -194,5 +195,6 @@ def test_calibration_fallback_commands_targets_without_a_fresh_pair(loop, tmp_pa
     assert alone_mm.mean() < 0.03 * loop.uncorrected_mm.mean() and alone_mm.max() < 1.5
     review = invoke(review_main, uplinks[0], "--history", history, "--config", config_path,
                     "--json")
-    checks = {c["name"]: c for c in json.loads(review.output)["checks"]}
+    (reviewed,) = json.loads(review.output)      # a list, one item per UPLINK
+    checks = {c["name"]: c for c in reviewed["checks"]}
     assert checks["calibration"]["passed"] is True, checks["calibration"]

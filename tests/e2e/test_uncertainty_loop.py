@@ -49,7 +49,7 @@ def test_every_uplink_states_its_uncertainty_and_review_re_derives_it(mission_lo
     result = runner.invoke(review_main, [str(paths[0]), "--history",
                                          str(mission_loop.history_path), "--config",
                                          str(mission_loop.config_path), "--json"])
-    review = json.loads(result.output)
+    (review,) = json.loads(result.output)        # a list, one item per UPLINK
     mine = next(c for c in review["checks"] if c["name"] == "placement_uncertainty")
     assert mine["passed"] and mine["value"] == read_uplink(paths[0]).uncertainty.placement_p95_m
     assert "largest term" in mine.get("detail", "")
@@ -63,7 +63,7 @@ def test_the_placement_check_stops_a_command_that_is_too_uncertain(mission_loop,
     out = tmp_path / "out"
     result = CliRunner().invoke(correct_main, [
         str(mission_loop.folder / "downlink" / "sol0698"), "--out", str(out), "--history",
-        str(tmp_path / "h.sqlite"), "--config", str(strict)])
+        str(tmp_path / "h.sqlite"), "--new-history", "--config", str(strict)])
     summary = json.loads((out / "summary.json").read_text())
     stated = {t["id"]: t["placement_p95_m"] for t in summary["targets"]}
     too_uncertain = {t for t, r in stated.items() if r is not None and r > 0.0005}
