@@ -143,7 +143,7 @@ class ChecksConfig(_Section):
     vicinity_tolerance_m: Length(1e-5, 0.1) = 0.004
     vicinity_min_neighbours: int = Field(3, ge=1)
     vicinity_max_neighbours: int = Field(64, ge=1)
-    max_joint_step_rad: Angle(1e-3, 2 * math.pi) = 0.8
+    max_joint_step_rad: Angle(1e-3, 4 * math.pi) = 0.8
     ik_consistency_m: Length(1e-9, 0.01) = 1e-4
     ik_consistency_rad: Angle(1e-9, 0.1) = 1e-3
 

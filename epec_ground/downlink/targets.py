@@ -172,10 +172,11 @@ def associate_pairs(pairs: Sequence[tuple[Sequence[str], np.ndarray]],
     gets no other pair. The remaining pairs and the targets without ``observations`` are
     assigned one to one (``scipy.optimize.linear_sum_assignment``) minimising the sum of
     kinematic distances (pair's kinematic fiducial position to the designated point), each
-    within ``association_radius_m``; a pair left over (more pairs than targets nearby) has
-    no target. For each assigned pair the best assignment without that edge is found too:
-    when it costs at most ``association_margin_m`` more, the distances cannot tell the two
-    apart, and every target whose pair differs between them is ``ambiguous``."""
+    within ``association_radius_m``; a pair left over (more pairs than targets nearby) then
+    joins its nearest target when no other is within the margin. For each assigned pair
+    the best assignment without that edge is found too: when it costs at most
+    ``association_margin_m`` more, the distances cannot tell the two apart, and every
+    target whose pair differs between them is ``ambiguous``."""
     from scipy.optimize import linear_sum_assignment
 
     ids: list[str | None] = [None] * len(pairs)
@@ -231,4 +232,13 @@ def associate_pairs(pairs: Sequence[tuple[Sequence[str], np.ndarray]],
             ambiguous.setdefault(target_id, reason)
     for row, col in best.items():
         ids[free[row]] = open_targets[col].id
+    # A pair left over (more pairs than targets: a target imaged twice) joins its nearest
+    # target as one more observation, when no other target is within the margin of it;
+    # every target keeps the pair the assignment gave it.
+    for row in set(range(n_pairs)) - set(best):
+        near = np.argsort(distance_m[row])
+        first = distance_m[row, near[0]]
+        second = distance_m[row, near[1]] if n_targets > 1 else np.inf
+        if first <= association_radius_m and second - first > association_margin_m:
+            ids[free[row]] = open_targets[near[0]].id
     return Association(tuple(ids), ambiguous)

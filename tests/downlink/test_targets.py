@@ -132,7 +132,11 @@ def test_an_ambiguous_association_names_both_targets():
     assert associate_pairs([_pair("A", 0.005)], targets, 0.15, 0.005).ambiguous == {}
     # two pairs of one target are no doubt about which target they imaged
     two = associate_pairs([_pair("A", 0.001), _pair("B", 0.002)], _row(0.0), 0.15, 0.005)
-    assert two.target_ids == ("T1", None) and two.ambiguous == {}
+    assert two.target_ids == ("T1", "T1") and two.ambiguous == {}
+    # a pair left over between two targets joins neither
+    three = associate_pairs([_pair("A", 0.0), _pair("B", 0.03), _pair("C", 0.016)],
+                            _row(0.0, 0.03), 0.15, 0.005)
+    assert three.target_ids == ("T1", "T2", None) and three.ambiguous == {}
 
 
 def test_explicit_observations_always_win():

@@ -444,7 +444,8 @@ def edited(uplink: Path, change) -> Path:
 def review_failed(uplink, history, *extra) -> dict:
     result = run_review(uplink, "--history", history, "--json", *extra)
     assert result.exit_code == 1, result.output
-    return json.loads(result.output)
+    (review,) = json.loads(result.output)       # one item per UPLINK
+    return review
 
 
 def test_review_enforces_the_digest(reviewed):
