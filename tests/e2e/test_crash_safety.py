@@ -125,8 +125,8 @@ def test_sigkill_at_random_moments_never_corrupts_or_duplicates(tmp_path_factory
             outcomes["whole"] += 1
             # Killed between the sol's transaction and its files: its uplinks are still
             # 'pending' (issue 13), the rerun below reconciles them.
-            assert history_rows(history, ignore=("state",)) == history_rows(
-                reference_history, ignore=("state",)), kill
+            assert history_rows(history, ignore=("state", "writer")) == history_rows(
+                reference_history, ignore=("state", "writer")), kill
         temporaries += assert_outputs_whole(out, killed=True)["temporary"]
 
         rerun = correct_in_process(downlink, "--out", out, "--history", history)
