@@ -74,6 +74,15 @@ STAGES = ("stand-off", "at target")
 GEOMETRY = ("single-shot, no calibration", "calibrated EPEC", "calibrated EPEC, fused",
             "calibration alone")
 PRIORS = ("configured prior", "rover prior")
+READING = (
+    'Reading: with a calibration the statement is honest and sharp (the reliability '
+    "curves follow the diagonal). Without one the radius is the prior's, dominated by the"
+    " perturbed eye's horizontal image-centre error (Table II: 5 px), which a single pair"
+    ' cannot observe (it runs along the epipolar line) and which scales the difference '
+    'between the designated and the imaged point; each hardware draws one value of it, so'
+    ' the true errors spread over the whole prior: coverage holds but the body of the '
+    'distribution is over-covered and sharpness stays above 3. The rendered runs count '
+    'accepted commands only (ray gap, correction magnitude), few hardwares.')
 
 
 @dataclass(frozen=True)
@@ -333,7 +342,7 @@ def main() -> int:
             "stand-off), beside single-shot EPEC on the same hardware:\n\n"
             + geo_text + "\n\n"
             "Reliability (stated probability → observed fraction inside): "
-            "![reliability](uncertainty_reliability.png)"
+            "![reliability](uncertainty_reliability.png)\n\n" + READING
         )
         write_section("uncertainty", "Placement uncertainty: coverage and sharpness",
                       "python benchmarks/uncertainty.py --write", body)
