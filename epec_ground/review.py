@@ -236,7 +236,8 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                                            doc.command.approach, doc.tool,
                                            doc.command.gravity, config.checks))
     checks.append(check_joint_limits(arm, doc.command.joints_rad))
-    checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
+    if doc.calibration is None:   # else the calibrated correction's (check_calibration)
+        checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
     neighbours = earlier_corrections_near(
         history, doc.vehicle, vicinity_point_m(doc, history), before_sol=doc.sol,
         exclude_product_ids=doc.correction.observations, cfg=config.checks)
@@ -247,6 +248,10 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
     checks.append(vicinity)
     if doc.uncertainty is not None:
         checks.append(rederive_uncertainty(doc, arm, config, history))
+    if doc.calibration is not None:
+        from epec_ground.calibration.command import check_calibration
+
+        checks.extend(check_calibration(doc, arm, config, history))
     return checks
 
 
