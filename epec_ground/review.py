@@ -268,12 +268,12 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                          "no history given")
     checks.append(vicinity)
     checks.append(check_history_chain(doc, history, neighbours))
+    if doc.uncertainty is not None:
+        checks.append(rederive_uncertainty(doc, arm, config, history))
     if doc.calibration is not None:
         from epec_ground.calibration.command import check_calibration
 
         checks.extend(check_calibration(doc, arm, config, history))
-    if doc.uncertainty is not None:
-        checks.append(rederive_uncertainty(doc, arm, config, history))
     return checks
 
 

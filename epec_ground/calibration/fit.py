@@ -223,7 +223,7 @@ def fit(em: ErrorModel, data: CalibrationData, config: CalibrationConfig | None 
         x0: np.ndarray | None = None, generic: bool = False) -> FitResult:
     """Fit the error model to ``data`` (module docstring).
 
-    ``generic=True`` is the baseline of ``benchmarks/calibration.py``: the same problem
+    ``generic=True`` is the baseline of ``benchmarks/bench_calibration.py``: the same problem
     with no subspace restriction and ``least_squares``' own finite-difference Jacobian.
     """
     config = config or em.priors
