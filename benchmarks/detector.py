@@ -12,21 +12,29 @@ rotation), so the search does real work. Every detector searches the same window
 (``detector.search_window_px`` = 64 px).
 
 Reported per condition: success rate (centre within 1 px of truth), RMS and 95th
-percentile of the centre error of EPEC's detector and of three OpenCV baselines (see
-``detector_baselines``); the Cramér-Rao lower bound of the centre, sqrt(trace(F⁻¹)) with
-the Fisher information ``F = Σ ∂μ/∂c ∂μ/∂cᵀ / σ²`` from noise-free renders of the same
-scene with the ring centre moved ±0.2 px, over the ring's neighbourhood (σ² the render's
-per-pixel noise variance plus 1/12 DN² of quantization), and the ratio of EPEC's RMS to
-it; median time per eye of EPEC's detector and of the NCC baseline including the
-rendering of its template.
+percentile of the centre error of EPEC's detector, of the previous detector
+(``detector_previous``, before issue 14) and of two OpenCV baselines (see
+``detector_baselines``; HoughCircles was dropped); the Cramér-Rao lower bound of the centre,
+sqrt(trace(F⁻¹)) with the Fisher information ``F = Σ ∂μ/∂c ∂μ/∂cᵀ / σ²`` from noise-free
+renders of the same scene with the ring centre moved ±0.2 px, over the ring's
+neighbourhood (σ² the render's per-pixel noise variance plus 1/12 DN² of quantization), and
+the ratio of EPEC's RMS to it; the bias (length of the mean error) and the RMS of the
+per-axis z-scores ``error / sigma_px``; median time per eye of EPEC's detector, the
+previous one, ``cv2.matchTemplate`` alone on the same window and the NCC baseline
+including the rendering of its template, each measured on the same image in one run.
 
-False positives: negatives of four kinds (ring absent from the face, ring more than half
+Real terrain: ring predictions on a grid over the real FHAZ frames (no ring in them) with
+the default thresholds, and composites: the rendered turret pasted into the real frames.
+
+False positives: negatives of five kinds (ring absent from the face, ring more than half
 occluded, arm far from its predicted pose so the ring is outside the window, arm out of
-the picture so the window holds only ground). The thresholds are tuned with
-``epec_ground.fiducial.tune`` on the even-numbered scenes of every kind and condition and
-evaluated on the odd-numbered ones.
+the picture so the window holds only ground, the same among ring-sized pebbles). The
+thresholds are tuned with ``epec_ground.fiducial.tune`` on the even-numbered scenes of
+every kind and condition and evaluated on the odd-numbered ones.
 
-Run: ``.venv/bin/python benchmarks/detector.py [--per-condition 200] [--negatives 1000]``
+Run: ``.venv/bin/python benchmarks/detector.py [--per-condition 200] [--negatives 1000]
+[--terrain-spacing 20] [--composites 50] [--write]`` (``--write`` rewrites the section of
+docs/benchmarks.md; otherwise the report is only printed).
 """
 
 from __future__ import annotations
