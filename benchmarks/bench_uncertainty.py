@@ -345,7 +345,7 @@ def main() -> int:
             "![reliability](uncertainty_reliability.png)\n\n" + READING
         )
         write_section("uncertainty", "Placement uncertainty: coverage and sharpness",
-                      "python benchmarks/bench_uncertainty.py --write", body)
+                      ".venv/bin/python benchmarks/bench_uncertainty.py --write", body)
     return 0
 
 
