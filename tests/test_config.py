@@ -43,9 +43,18 @@ _LENGTHS = [("fiducial", "inner_radius_m"), ("fiducial", "outer_radius_m"),
             ("checks", "vicinity_radius_m"), ("checks", "vicinity_tolerance_m"),
             ("checks", "ik_consistency_m"), ("correction", "history_fallback_radius_m"),
             ("trend", "region_size_m"), ("trend", "drift_threshold_m"),
-            ("trend", "min_noise_m")]
+            ("trend", "min_noise_m"), ("checks", "max_placement_p95_m"),
+            ("calibration", "link_length_sigma_m"), ("calibration", "base_position_sigma_m"),
+            ("calibration", "camera_position_sigma_m"),
+            ("calibration", "max_heldout_error_m")]
 _ANGLES = [("checks", "max_joint_step_rad"), ("checks", "ik_consistency_rad"),
-           ("correction", "verification_joint_tolerance_rad")]
+           ("correction", "verification_joint_tolerance_rad"),
+           ("calibration", "joint_offset_sigma_rad"), ("calibration", "link_twist_sigma_rad"),
+           ("calibration", "base_rotation_sigma_rad"),
+           ("calibration", "camera_rotation_sigma_rad"),
+           ("calibration", "min_joint_spread_rad")]
+#: settings for which 0 is a valid value
+_ZERO_ALLOWED = {"association_margin_m", "min_joint_spread_rad"}
 
 
 def test_every_length_and_angle_setting_is_bounded():
@@ -56,7 +65,7 @@ def test_every_length_and_angle_setting_is_bounded():
             for key in values if key.endswith(("_m", "_rad"))}
     assert keys == set(_LENGTHS) | set(_ANGLES)
     for section, key in _LENGTHS + _ANGLES:
-        zero = () if key == "association_margin_m" else (0.0,)   # a margin of 0 is valid
+        zero = () if key in _ZERO_ALLOWED else (0.0,)   # e.g. a margin of 0 is valid
         for bad in (1000.0 if key.endswith("_m") else 100.0, -1e-3, *zero):
             with pytest.raises(ValueError, match="outside the physical range"):
                 EpecConfig.model_validate({section: {key: bad}})

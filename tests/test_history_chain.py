@@ -9,6 +9,7 @@ outcomes. Each edit here is made with plain SQL, as a person with the file would
 from __future__ import annotations
 
 import json
+import shutil
 import sqlite3
 
 import pytest
@@ -148,3 +149,37 @@ def test_migration_3_adopts_the_sols_already_recorded(tmp_path):
     with History.open(path_v2) as history:
         problems, summary = history.verify_chain()
     assert problems == [] and summary["entries"] == 1
+
+
+def test_the_migration_5_tables_are_covered(tmp_path):
+    """The camera models an observation names (content-addressed, no sol of their own) and
+    the calibrations recorded (first_sol..last_sol) are rows of the chain too: the camera
+    model a calibration would be fitted with, edited, is named at every sol that uses it."""
+    import dataclasses
+
+    from epec_ground.history import CalibrationRecord
+
+    path = tmp_path / "h.sqlite"
+    with History.open(path) as history:
+        for sol in SOLS:
+            observations = [dataclasses.replace(
+                make_observation("MER1", sol, i, (0.9 + 0.01 * i, 0.1, 0.2), (0.002, 0, 0)),
+                left_camera_sha256="1" * 64, right_camera_sha256="2" * 64) for i in range(2)]
+            history.record_sol("MER1", sol, observations,
+                               camera_models={"1" * 64: {"c": [0.0, 0.0, 0.0]},
+                                              "2" * 64: {"c": [0.1, 0.0, 0.0]}})
+        history.record_calibration(CalibrationRecord(
+            calibration_id="cal-1", vehicle="MER1", first_sol=10, last_sol=12,
+            observations=6, usable=1, path="/cal/MER1.yaml", sha256="c" * 64,
+            fit_rms_px=0.05, heldout_rms_px=0.06, heldout_error_m=3e-4, condition_number=9.0))
+    assert verify(path)[0] == 0
+    shutil.copy(path, tmp_path / "g.sqlite")
+    edit(path, "UPDATE camera_models SET model_json = '{\"c\": [0.0, 0.0, 0.01]}' "
+               "WHERE sha256 = '" + "1" * 64 + "'")
+    code, out = verify(path)
+    assert code == 1
+    assert {p.split(":")[0] for p in out["problems"]} == {f"MER1 sol {s}" for s in SOLS}
+    edit(tmp_path / "g.sqlite", "UPDATE calibrations SET usable = 0")
+    code, out = verify(tmp_path / "g.sqlite")
+    assert code == 1 and out["problems"] == [
+        "MER1 sol 12: rows changed, deleted or inserted since they were recorded"]

@@ -35,8 +35,8 @@ def test_no_ring_is_accepted_on_real_terrain(name):
 def test_no_ring_is_accepted_among_rendered_ring_sized_pebbles():
     import numpy as np
 
-    from epec_ground.cli.tune import negative_scene, render_scene
     from epec_ground.sim.conditions import Conditions
+    from epec_ground.sim.scenes import negative_scene, render_scene
     from tests.fiducial.helpers import HAZCAM_LEFT
 
     rng = np.random.default_rng(4)
