@@ -154,26 +154,28 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
                         "--sol", str(new_sol), "--set", "combined1"], echo=False)
     what_if = work / "what-if"
     what_if.mkdir()
-    # calibration alone: the same targets, designated from an earlier pair (no fresh image)
+    # calibration alone: the same targets, designated from an earlier pair (no fresh image),
+    # in a copy of the downlink (review finds a command's targets file in its sol's folder)
     targets = json.loads(json.dumps(_read_yaml(downlink / "targets.yaml")))
     for t in targets["targets"]:
         t["observations"] = [f"EARLIER_{t['id']}_L", f"EARLIER_{t['id']}_R"]
-    alone_targets = what_if / "targets-designated-earlier.yaml"
+    alone_downlink = what_if / "designated-earlier" / downlink.name
+    shutil.copytree(downlink, alone_downlink)
     alone_config = what_if / "calibration-fallback.yaml"
-    _write_yaml(alone_targets, targets)
+    _write_yaml(alone_downlink / "targets.yaml", targets)
     _write_yaml(alone_config, {"schema": "epec-config/1",
                                "correction": {"allow_calibration_fallback": True}})
-    ways = {"single-shot EPEC": [],
-            "calibrated EPEC": ["--calibration", cal["calibration_path"]],
-            "calibration alone": ["--calibration", cal["calibration_path"], "--targets",
-                                  str(alone_targets), "--config", str(alone_config)]}
+    ways = {"single-shot EPEC": (downlink, []),
+            "calibrated EPEC": (downlink, ["--calibration", cal["calibration_path"]]),
+            "calibration alone": (alone_downlink, ["--calibration", cal["calibration_path"],
+                                                   "--config", str(alone_config)])}
     errors: dict[str, dict[str, float]] = {}
     uncorrected: dict[str, float] = {}
-    for index, (name, extra) in enumerate(ways.items()):
+    for index, (name, (way_downlink, extra)) in enumerate(ways.items()):
         way_history = what_if / f"history-{index}.sqlite"
         shutil.copy(history, way_history)
         out = what_if / f"out-{index}"
-        _run(name, ["epec-correct", str(downlink), "--out", str(out), "--history",
+        _run(name, ["epec-correct", str(way_downlink), "--out", str(out), "--history",
                     str(way_history), "--operator", OPERATOR, *extra], ok_codes=(0, 1),
              echo=False)
         config = extra[extra.index("--config"):][:2] if "--config" in extra else []

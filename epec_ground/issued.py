@@ -265,10 +265,22 @@ def check_history_chain(doc: Any, history: Any, neighbours: Sequence[Any]) -> Ch
                  f"{len(sols)} sol(s) as recorded, {summary['entries']} links{signed}")
 
 
+def sol_observation(doc: Any, history: Any) -> Any:
+    """Any observation the history records for the uplink's vehicle and sol (its
+    ``source_dir`` is the sol's downlink folder), or None."""
+    if history is None:
+        return None
+    return next(iter(history.observations(doc.vehicle, from_sol=doc.sol, to_sol=doc.sol)),
+                None)
+
+
 def issued_checks(doc: Any, history: Any, arm: Any, config: EpecConfig) -> list[Check]:
-    """Every re-derivation above, in order."""
+    """Every re-derivation above, in order. A command from the history or a calibration
+    has no observation of its own: its targets file is looked for in the sol's downlink
+    folder (that of any observation recorded for the sol)."""
     _record, issued = recorded_uplink(doc, history)
     observation = recorded_observation(doc, history)
+    in_folder = observation if observation is not None else sol_observation(doc, history)
     return [issued, check_observation(doc, observation, config),
-            check_designated_point(doc, observation), check_gravity(doc, observation, config),
+            check_designated_point(doc, in_folder), check_gravity(doc, observation, config),
             check_joint_branch(doc, observation, arm)]

@@ -26,7 +26,8 @@ file itself, the arm model and the mission history, and never from what the file
     The stated 95 % radius re-derived (:func:`rederive_uncertainty`): the ring detected
     again in the observation's own products (found through the history, their sha256 as in
     the file), propagated with this configuration's priors; it must match the file and be
-    within ``checks.max_placement_p95_m``.
+    within ``checks.max_placement_p95_m``. A command from the calibration alone is
+    re-derived from the calibration file it names.
 
 It also compares the command with a baseline (``--against`` another file, or the last
 approved command for the same target in the history): joint deltas, Cartesian and
@@ -319,6 +320,8 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
 
     stated = float(doc.uncertainty.placement_p95_m)
     limit = config.checks.max_placement_p95_m
+    if doc.correction.source == "calibration" and doc.calibration is not None:
+        return _rederive_calibration_uncertainty(doc, arm, config, stated, limit)
     if doc.correction.source != "fresh":
         return Check("placement_uncertainty", False, stated, limit,
                      f"a {doc.correction.source} command cannot be re-derived here")
@@ -365,6 +368,42 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
         return Check(check.name, False, u.p95_m, limit,
                      f"re-derived {u.p95_m * 1e3:.4g} mm, the file states {stated * 1e3:.4g} mm")
     detail = check.detail or f"largest term: {u.largest_term}"
+    return Check(check.name, check.passed, check.value, check.limit, detail)
+
+
+def _rederive_calibration_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
+                                      stated: float, limit: float) -> Check:
+    """The 95 % radius of a command from the calibration alone, re-derived from the
+    calibration file the uplink names (its fitted covariance through its own nominal
+    cameras, as ``epec-correct`` stated it: no observation, no locality term)."""
+    from types import SimpleNamespace
+
+    from camera_models import CameraModelError
+    from epec_ground.calibration.command import calibrated_models
+    from epec_ground.calibration.file import read_calibration
+    from epec_ground.checks import check_placement_uncertainty
+    from epec_ground.uncertainty import command_uncertainty
+
+    command = SimpleNamespace(
+        target_id=doc.target_id, tool=doc.tool, source=doc.correction.source,
+        joints_rad=np.asarray(doc.command.joints_rad, dtype=float),
+        designated_position_m=np.asarray(doc.designated_position_m, dtype=float),
+        gravity=None if doc.command.gravity is None else np.asarray(doc.command.gravity))
+    try:
+        cal_file = read_calibration(doc.calibration.path, doc.vehicle)
+        if cal_file.sha256 != doc.calibration.sha256:
+            raise InputError("the calibration file is not the one the uplink names",
+                             path=doc.calibration.path)
+        calibrated = calibrated_models(cal_file, arm, *cal_file.nominal_cameras())
+        u = command_uncertainty(command, arm=arm, left_model=None, right_model=None,
+                                priors=config.calibration, calibrated=calibrated)
+    except (EpecError, CameraModelError) as exc:
+        return Check("placement_uncertainty", False, stated, limit, f"not re-derived: {exc}")
+    check = check_placement_uncertainty(u.p95_m, config.checks, u.largest_term)
+    if not math.isclose(u.p95_m, stated, rel_tol=1e-6, abs_tol=1e-9):
+        return Check(check.name, False, u.p95_m, limit,
+                     f"re-derived {u.p95_m * 1e3:.4g} mm, the file states {stated * 1e3:.4g} mm")
+    detail = check.detail or f"largest term: {u.largest_term}, from the calibration alone"
     return Check(check.name, check.passed, check.value, check.limit, detail)
 
 
