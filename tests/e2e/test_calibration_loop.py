@@ -198,3 +198,33 @@ def test_calibration_fallback_commands_targets_without_a_fresh_pair(loop, tmp_pa
     (reviewed,) = json.loads(review.output)      # a list, one item per UPLINK
     checks = {c["name"]: c for c in reviewed["checks"]}
     assert checks["calibration"]["passed"] is True, checks["calibration"]
+
+
+def test_a_command_from_the_calibration_alone_passes_review(loop, tmp_path):
+    """Review re-derives it all: the targets file in the sol's downlink folder (no
+    observation of its own names the folder), the stated radius from the calibration file."""
+    new = tmp_path / f"sol{NEW_SOL:04d}"
+    shutil.copytree(loop.folder / "downlink" / f"sol{NEW_SOL:04d}", new)
+    targets = yaml.safe_load((new / "targets.yaml").read_text())
+    for t in targets["targets"]:   # designated from earlier pairs: no fresh observation
+        t["observations"] = [f"EARLIER_{t['id']}_L", f"EARLIER_{t['id']}_R"]
+    (new / "targets.yaml").write_text(yaml.safe_dump(targets))
+    config = yaml.safe_load(loop.config_path.read_text())
+    config["correction"] = {"allow_calibration_fallback": True}
+    config_path = tmp_path / "fallback.yaml"
+    config_path.write_text(yaml.safe_dump(config))
+    history = tmp_path / "history.sqlite"
+    shutil.copy(loop.history, history)
+    out = tmp_path / "out"
+    result = invoke(correct_main, new, "--out", out, "--history", history, "--config",
+                    config_path, "--calibration", loop.calibration, "--operator", "ops")
+    assert result.exit_code in (0, 1), result.output
+    uplink = sorted((out / "uplink").glob("*.yaml"))[0]
+    review = invoke(review_main, uplink, "--history", history, "--config", config_path,
+                    "--json", "--approve", "--reviewer", "other")
+    (reviewed,) = json.loads(review.output)
+    checks = {c["name"]: c for c in reviewed["checks"]}
+    assert checks["designated_point"]["passed"], checks["designated_point"]
+    assert checks["placement_uncertainty"]["passed"], checks["placement_uncertainty"]
+    assert "from the calibration alone" in checks["placement_uncertainty"]["detail"]
+    assert review.exit_code == 0, review.output
