@@ -290,7 +290,9 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
     """The ``placement_uncertainty`` check re-derived from the observation's products
     (``epec_ground.uncertainty.command_uncertainty``, with this configuration's priors):
     fails when it cannot be re-derived, differs from what the file states, or exceeds
-    ``checks.max_placement_p95_m``. Only fresh commands carry an observation of their own."""
+    ``checks.max_placement_p95_m``. Only fresh commands carry an observation of their own;
+    for the others (and without a history) the radius is checked against the file's own
+    covariance."""
     from types import SimpleNamespace
 
     from camera_models import CameraModelError
@@ -300,17 +302,17 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
 
     stated = float(doc.uncertainty.placement_p95_m)
     limit = config.checks.max_placement_p95_m
-    if doc.correction.source != "fresh":
-        return Check("placement_uncertainty", False, stated, limit,
-                     f"a {doc.correction.source} command cannot be re-derived here")
-    if history is None:     # nothing to re-derive from: the file's covariance must agree
+    if history is None or doc.correction.source != "fresh":
+        # nothing to re-derive from here: the file's covariance must agree with its radius
         from epec_ground.uncertainty import radial_quantile
 
+        why = ("no history given to re-derive it" if history is None else
+               f"a {doc.correction.source} command has no observation of its own")
         radius = radial_quantile(doc.uncertainty.placement_cov_m2)
         agrees = math.isclose(radius, stated, rel_tol=1e-6, abs_tol=1e-9)
         check = check_placement_uncertainty(radius, config.checks)
         return Check(check.name, check.passed and agrees, radius, limit,
-                     "from the file's covariance (no history given to re-derive it)" if agrees
+                     f"from the file's covariance ({why})" if agrees
                      else f"the file states {stated * 1e3:.4g} mm, its covariance gives "
                           f"{radius * 1e3:.4g} mm")
     pair, reason = _observation_products(doc, history)

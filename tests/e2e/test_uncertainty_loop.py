@@ -87,3 +87,25 @@ def test_trend_sets_the_stated_radius_beside_the_verified_error(mission_loop, tm
     assert all(r["sol"] == 699 and r["uplink_sol"] == 698 for r in rows)
     assert all(r["stated_p95_m"] > 0 and r["final_error_m"] >= 0 for r in rows)
     assert (out / "uncertainty.png").stat().st_size > 1000
+
+
+def test_review_re_derivation_catches_an_understated_radius(mission_loop, tmp_path):
+    """An uplink whose uncertainty was rewritten smaller (digest recomputed, so the digest
+    check passes) fails review: the radius re-derived from the products differs."""
+    from epec_ground.config import load_config
+    from epec_ground.history import History
+    from epec_ground.review import review_uplink
+    from epec_ground.uplink import write_uplink
+
+    source = _uplinks(mission_loop.out_698)[0]
+    doc = read_uplink(source).to_dict()
+    doc.pop("digest")
+    doc["uncertainty"]["placement_cov_m2"] = [[v / 4 for v in row]
+                                              for row in doc["uncertainty"]["placement_cov_m2"]]
+    doc["uncertainty"]["placement_p95_m"] /= 2
+    edited = write_uplink(tmp_path / source.name, doc)
+    with History.open(mission_loop.history_path, create=False) as history:
+        result = review_uplink(edited, history=history,
+                               config=load_config(mission_loop.config_path))
+    check = next(c for c in result.checks if c.name == "placement_uncertainty")
+    assert not check.passed and "re-derived" in check.detail and "the file states" in check.detail
