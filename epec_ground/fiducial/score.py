@@ -12,6 +12,8 @@ exactly the same.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -99,16 +101,29 @@ def normalized_scores(values: np.ndarray, points_per_circle: int,
     that differs around the ring: a shadow line, a glare lobe) plus a noise floor that
     keeps flat, noise-only places from scoring like a step. 2 for a clean two-level step
     on every edge point, near 0 for noise or texture; gain- and offset-invariant."""
-    sectors = sector_count(points_per_circle)
-    per_sector = points_per_circle // sectors
-    half = values.shape[1] // 2
-    steps = values[:, :half] - values[:, half:]
-    per_circle = steps.reshape(-1, 2, points_per_circle).sum(axis=2)
-    numerator = (per_circle * per_circle).sum(axis=1) / points_per_circle
-    # columns are ordered (side, circle, point in sector, sector)
-    sums = values.reshape(-1, 4 * per_sector, sectors).sum(axis=1)           # (S, sectors)
-    spread = np.einsum("sn,sn->s", values, values) - (sums * sums).sum(axis=1) / (4 * per_sector)
+    values = np.asarray(values, dtype=np.float64)       # float32 samples: exact sums anyway
+    sums = values @ _reduction_matrix(points_per_circle)                  # (S, 2 + sectors)
+    numerator = (sums[:, :2] * sums[:, :2]).sum(axis=1) / points_per_circle
+    sectors = sums.shape[1] - 2
+    spread = np.einsum("sn,sn->s", values, values) - \
+        (sums[:, 2:] * sums[:, 2:]).sum(axis=1) / (values.shape[1] // sectors)
     return numerator / (spread + values.shape[1] * max(noise_floor_dn, 1e-6) ** 2)
+
+
+@lru_cache(maxsize=16)
+def _reduction_matrix(points_per_circle: int) -> np.ndarray:
+    """(4K, 2 + sectors): the columns of ``normalized_scores``' one matrix product, each
+    circle's summed step (outer side minus inner side) and each sector's sum of samples,
+    for the column order (side, circle, point in sector, sector)."""
+    sectors = sector_count(points_per_circle)
+    side, circle, _, sector = np.unravel_index(
+        np.arange(4 * points_per_circle), (2, 2, points_per_circle // sectors, sectors))
+    matrix = np.zeros((4 * points_per_circle, 2 + sectors), dtype=np.float64)
+    rows = np.arange(4 * points_per_circle)
+    matrix[rows, circle] = np.where(side == 0, 1.0, -1.0)
+    matrix[rows, 2 + sector] = 1.0
+    matrix.flags.writeable = False
+    return matrix
 
 
 def ring_scores_grid(image32: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
@@ -124,15 +139,19 @@ def ring_scores_grid(image32: np.ndarray, outer_px: np.ndarray, inner_px: np.nda
     uneven.
     ``outer_px``/``inner_px`` (2K, 2) from ``edge_sample_points``; ``image32`` float32;
     returns (len(shifts_y), len(shifts_x))."""
-    sy, sx = np.meshgrid(np.asarray(shifts_y, np.float32), np.asarray(shifts_x, np.float32),
-                         indexing="ij")
+    sx = np.asarray(shifts_x, np.float32)
+    sy = np.asarray(shifts_y, np.float32)
+    shape = (sy.size, sx.size)
     points_per_circle = len(outer_px) // 2
     if noise_floor_dn is not None:
         outer_px = sector_major(outer_px, points_per_circle)
         inner_px = sector_major(inner_px, points_per_circle)
     points = np.concatenate([outer_px, inner_px]).astype(np.float32)       # (4K, 2)
-    map_x = sx.reshape(-1, 1) + points[None, :, 0]
-    map_y = sy.reshape(-1, 1) + points[None, :, 1]
+    count = len(points)
+    map_x = np.broadcast_to(sx[None, :, None] + points[None, None, :, 0],
+                            shape + (count,)).reshape(-1, count)
+    map_y = (sy[:, None, None] + np.broadcast_to(points[None, None, :, 1],
+                                                 (1,) + shape[1:] + (count,))).reshape(-1, count)
     values = cv2.remap(image32, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     if noise_floor_dn is not None:
         scores = normalized_scores(values, points_per_circle, noise_floor_dn)
@@ -140,7 +159,7 @@ def ring_scores_grid(image32: np.ndarray, outer_px: np.ndarray, inner_px: np.nda
         half = len(outer_px)
         steps = values[:, :half] - values[:, half:]
         scores = np.einsum("sn,sn->s", steps, steps)
-    return scores.astype(np.float64).reshape(sy.shape)
+    return scores.astype(np.float64).reshape(shape)
 
 
 _NOISE_KERNEL = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]], np.float32)

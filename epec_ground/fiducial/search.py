@@ -229,8 +229,8 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     xs, ys, grid = grid_around(top, np.zeros(2), window_px / 2.0 / 2.0**top)
     # keep the best few local maxima of the coarsest level: a strong unrelated edge can
     # outscore the ring there by a hair and lose clearly at full resolution
-    peaks = (grid >= cv2.dilate(grid.astype(np.float32), np.ones((3, 3), np.uint8))) & \
-        (grid > 0)
+    grid32 = grid.astype(np.float32)           # compared in the dilation's own precision
+    peaks = (grid32 >= cv2.dilate(grid32, np.ones((3, 3), np.uint8))) & (grid > 0)
     rows, cols = np.nonzero(peaks)
     if rows.size == 0:                                   # a flat grid: take its maximum
         rows, cols = (np.atleast_1d(i) for i in np.unravel_index(np.argmax(grid), grid.shape))
