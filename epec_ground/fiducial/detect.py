@@ -21,7 +21,9 @@ and its inlier points (the quadratic stencils of ``search.refine_offset``): it u
 sample rather than one parabola vertex per point (clean 0.0057 -> 0.0039 px per axis,
 noise 0.0096 -> 0.0077, occlusion 0.038 -> 0.021), while under a glare lobe the
 tangential brightness gradient pulls eq. 3 along the ring (0.017 -> 0.058), so there the
-fit's centre is kept. A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
+fit's centre is kept. That maximization runs on the template's own shape at the fitted range,
+not on the fit's stretched edges (a partly hidden ring's misfit goes into the stretch).
+A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
 range is a rejection: a ring-sized pebble rarely matches at the kinematic size.
 Orientation is kept from the kinematics (a degree of approach error changes the projected
 aspect by well under the aspect tolerance, and the fit's stretch absorbs it).
@@ -207,14 +209,17 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         if above <= MAX_BRIGHTER and below <= MAX_DARKER:
             # an evenly lit ring: eq. 3 itself, on the fit's inliers and shape, is the
             # better estimate of the centre (it uses every sample, not one vertex per point)
-            outer, inner = edge_sample_points(placed.edge_px, placed.inward,
+            # on the template's own shape at the fitted range and centre: the fit's stretch
+            # is where a partly hidden ring's misfit goes (occlusion 0.077 -> 0.055 px)
+            shape = template.moved_along_ray(fit.range_delta_m).shifted(start + fit.shift_px)
+            outer, inner = edge_sample_points(shape.edge_px, shape.inward,
                                               det_cfg.edge_offset_px)
             keep = fit.weights > 0
             offset, _, _ = refine_offset(roi.image, outer[keep] - roi.origin_px,
                                          inner[keep] - roi.origin_px, np.zeros(2),
                                          det_cfg.subpixel_step_px, spacings_px=())
             placed = placed.shifted(offset)
-            centre = placed.center_px
+            centre = shape.center_px + offset
     scale = predicted.range_m / placed.range_m
     contrast = ring_contrast(image, placed, fid_cfg)
     edges = placed.edge_px

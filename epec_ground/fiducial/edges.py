@@ -61,6 +61,11 @@ TUKEY_C = 4.685
 #: smear, the template's small shape errors), so that they neither pull the centre nor
 #: count as its uncertainty.
 HARMONICS: tuple[int, ...] = ()
+#: 1-sigma prior of each zero-trace stretch about the template's shape (dimensionless): a
+#: degree of approach error changes the aspect by at most sin(view angle) x 0.017, half of
+#: it per stretch; without it a partly hidden ring (30 % occluded, tilted 60 deg) trades
+#: shape for centre (0.071 -> 0.042 px RMS on 60 scenes).
+STRETCH_PRIOR = 0.01
 #: Sectors of the delete-a-sector jackknife of the covariance.
 JACKKNIFE_SECTORS = 16
 #: Calibration of the two estimates of the covariance (rendered scenes of every preset,
@@ -192,13 +197,30 @@ def _offset_noise_gain(edge_offset_px: float, presmooth_sigma_px: float) -> floa
     return total / n
 
 
-def _solve(design: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
+def _solve(design: np.ndarray, target: np.ndarray, weights: np.ndarray,
+           prior: np.ndarray | None = None, prior_mean: np.ndarray | None = None) -> np.ndarray:
+    """Weighted least squares, with an optional Gaussian prior: precision ``prior`` (P, P)
+    on the parameters, centred on ``prior_mean``."""
     weighted = design.T * weights
     normal = weighted @ design
+    rhs = weighted @ target
+    if prior is not None:
+        normal = normal + prior
+        rhs = rhs + prior @ prior_mean
     try:
-        return np.linalg.solve(normal, weighted @ target)
+        return np.linalg.solve(normal, rhs)
     except np.linalg.LinAlgError:
-        return np.linalg.lstsq(normal, weighted @ target, rcond=None)[0]
+        return np.linalg.lstsq(normal, rhs, rcond=None)[0]
+
+
+def _stretch_prior(design: np.ndarray, residual: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Precision (P, P) of the stretch prior (``STRETCH_PRIOR``) in the fit's weight units:
+    a point of weight w has residual variance s² / w, s² the inliers' mean of w r²."""
+    inlier = weights > 0
+    s2 = float(np.mean(weights[inlier] * residual[inlier] ** 2)) if inlier.any() else 0.0
+    prior = np.zeros((design.shape[1], design.shape[1]))
+    prior[3, 3] = prior[4, 4] = s2 / STRETCH_PRIOR**2
+    return prior
 
 
 def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
@@ -238,13 +260,17 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
         if base.sum() <= 0 or valid.sum() < 12:
             break
         robust = base.copy()
+        prior = None
+        prior_mean = np.zeros(design.shape[1])
+        prior_mean[3:5] = -stretch                # the total stretch is pulled to zero
         for _ in range(2):                       # iteratively re-weighted (Tukey)
-            params = _solve(design, offset, robust)
+            params = _solve(design, offset, robust, prior, prior_mean)
             residual = offset - design @ params
             normalized = residual * np.sqrt(base / np.mean(base[valid]))
             scale = 1.4826 * np.median(np.abs(normalized[valid])) + 1e-6
             u = normalized / (TUKEY_C * scale)
             robust = base * np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+            prior = _stretch_prior(design, offset - design @ params, robust)
         weights = robust
         move = params[0] * np.eye(2)[0] + params[1] * np.eye(2)[1]
         stretch_matrix = np.array([[params[3], params[4]], [params[4], -params[3]]])

@@ -72,3 +72,16 @@ def test_range_search_recovers_a_range_error_along_the_line_of_sight():
     assert det.found, det.reasons
     assert det.scale == pytest.approx(expected, abs=0.006)
     assert np.linalg.norm(det.center_px - truth) < 0.1
+
+
+def test_a_partly_hidden_tilted_ring_does_not_trade_its_shape_for_its_centre():
+    # 30 % of a ~60 deg tilted ring behind the arm, a cable across it: the hidden sector's
+    # misfit went into the fit's free stretch and moved the centre 0.44 and 0.17 px
+    # (edges.STRETCH_PRIOR, and eq. 3 on the template's own shape)
+    errors = []
+    for seed in (101, 153):
+        frame, truth, predicted, _ = rendered_scene("occlusion", seed)
+        det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+        assert det.found, det.reasons
+        errors.append(np.linalg.norm(det.center_px - truth))
+    assert np.sqrt(np.mean(np.square(errors))) < 0.25
