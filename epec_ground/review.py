@@ -311,9 +311,9 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
     (``epec_ground.uncertainty.command_uncertainty``, with this configuration's priors):
     fails when it cannot be re-derived, differs from what the file states, or exceeds
     ``checks.max_placement_p95_m``. Only fresh commands carry an observation of their own;
-    a command from the calibration alone is re-derived from the calibration file it names;
-    for the others (and without a history) the radius is checked against the file's own
-    covariance."""
+    a command from the calibration alone is re-derived from the calibration file it names
+    (its fitted covariance through its own nominal cameras); for the others (and without a
+    history) the radius is checked against the file's own covariance."""
     from types import SimpleNamespace
 
     from camera_models import CameraModelError
@@ -323,9 +323,8 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
 
     stated = float(doc.uncertainty.placement_p95_m)
     limit = config.checks.max_placement_p95_m
-    if doc.correction.source == "calibration" and doc.calibration is not None:
-        return _rederive_calibration_uncertainty(doc, arm, config, stated, limit)
-    if history is None or doc.correction.source != "fresh":
+    alone = doc.correction.source == "calibration" and doc.calibration is not None
+    if not alone and (history is None or doc.correction.source != "fresh"):
         # nothing to re-derive from here: the file's covariance must agree with its radius
         from epec_ground.uncertainty import radial_quantile
 
@@ -338,10 +337,12 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
                      f"from the file's covariance ({why})" if agrees
                      else f"the file states {stated * 1e3:.4g} mm, its covariance gives "
                           f"{radius * 1e3:.4g} mm")
-    pair, reason = _observation_products(doc, history)
-    if pair is None:
-        return Check("placement_uncertainty", False, stated, limit,
-                     f"not re-derived: {reason}")
+    pair = None
+    if not alone:
+        pair, reason = _observation_products(doc, history)
+        if pair is None:
+            return Check("placement_uncertainty", False, stated, limit,
+                         f"not re-derived: {reason}")
     command = SimpleNamespace(
         target_id=doc.target_id, tool=doc.tool, source=doc.correction.source,
         joints_rad=np.asarray(doc.command.joints_rad, dtype=float),
@@ -357,56 +358,27 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
             if cal_file.sha256 != doc.calibration.sha256:
                 raise InputError("the calibration file is not the one the uplink names",
                                  path=doc.calibration.path)
-            calibrated = calibrated_models(cal_file, arm, pair.left.camera_model,
-                                           pair.right.camera_model)
-            measurement = measure_calibrated(cal_file, pair, arm, config)
-        u = command_uncertainty(command, arm=arm, left_model=pair.left.camera_model,
-                                right_model=pair.right.camera_model,
-                                measurement=measurement or measure(pair, arm, config),
-                                priors=config.calibration, calibrated=calibrated)
+            cameras = (cal_file.nominal_cameras() if alone
+                       else (pair.left.camera_model, pair.right.camera_model))
+            calibrated = calibrated_models(cal_file, arm, *cameras)
+            if not alone:
+                measurement = measure_calibrated(cal_file, pair, arm, config)
+        if alone:
+            u = command_uncertainty(command, arm=arm, left_model=None, right_model=None,
+                                    priors=config.calibration, calibrated=calibrated)
+        else:
+            u = command_uncertainty(command, arm=arm, left_model=pair.left.camera_model,
+                                    right_model=pair.right.camera_model,
+                                    measurement=measurement or measure(pair, arm, config),
+                                    priors=config.calibration, calibrated=calibrated)
     except (EpecError, CameraModelError) as exc:
         return Check("placement_uncertainty", False, stated, limit, f"not re-derived: {exc}")
     check = check_placement_uncertainty(u.p95_m, config.checks, u.largest_term)
     if not math.isclose(u.p95_m, stated, rel_tol=1e-6, abs_tol=1e-9):
         return Check(check.name, False, u.p95_m, limit,
                      f"re-derived {u.p95_m * 1e3:.4g} mm, the file states {stated * 1e3:.4g} mm")
-    detail = check.detail or f"largest term: {u.largest_term}"
-    return Check(check.name, check.passed, check.value, check.limit, detail)
-
-
-def _rederive_calibration_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
-                                      stated: float, limit: float) -> Check:
-    """The 95 % radius of a command from the calibration alone, re-derived from the
-    calibration file the uplink names (its fitted covariance through its own nominal
-    cameras, as ``epec-correct`` stated it: no observation, no locality term)."""
-    from types import SimpleNamespace
-
-    from camera_models import CameraModelError
-    from epec_ground.calibration.command import calibrated_models
-    from epec_ground.calibration.file import read_calibration
-    from epec_ground.checks import check_placement_uncertainty
-    from epec_ground.uncertainty import command_uncertainty
-
-    command = SimpleNamespace(
-        target_id=doc.target_id, tool=doc.tool, source=doc.correction.source,
-        joints_rad=np.asarray(doc.command.joints_rad, dtype=float),
-        designated_position_m=np.asarray(doc.designated_position_m, dtype=float),
-        gravity=None if doc.command.gravity is None else np.asarray(doc.command.gravity))
-    try:
-        cal_file = read_calibration(doc.calibration.path, doc.vehicle)
-        if cal_file.sha256 != doc.calibration.sha256:
-            raise InputError("the calibration file is not the one the uplink names",
-                             path=doc.calibration.path)
-        calibrated = calibrated_models(cal_file, arm, *cal_file.nominal_cameras())
-        u = command_uncertainty(command, arm=arm, left_model=None, right_model=None,
-                                priors=config.calibration, calibrated=calibrated)
-    except (EpecError, CameraModelError) as exc:
-        return Check("placement_uncertainty", False, stated, limit, f"not re-derived: {exc}")
-    check = check_placement_uncertainty(u.p95_m, config.checks, u.largest_term)
-    if not math.isclose(u.p95_m, stated, rel_tol=1e-6, abs_tol=1e-9):
-        return Check(check.name, False, u.p95_m, limit,
-                     f"re-derived {u.p95_m * 1e3:.4g} mm, the file states {stated * 1e3:.4g} mm")
-    detail = check.detail or f"largest term: {u.largest_term}, from the calibration alone"
+    detail = check.detail or f"largest term: {u.largest_term}" + (
+        ", from the calibration alone" if alone else "")
     return Check(check.name, check.passed, check.value, check.limit, detail)
 
 

@@ -165,17 +165,28 @@ def test_a_wrong_vehicles_calibration_is_exit_2(loop, tmp_path):
     assert loop.calibrated_history.read_bytes() == before
 
 
-def test_calibration_fallback_commands_targets_without_a_fresh_pair(loop, tmp_path):
-    new = loop.folder / "downlink" / f"sol{NEW_SOL:04d}"
-    targets = yaml.safe_load((new / "targets.yaml").read_text())
-    for t in targets["targets"]:   # designated from earlier pairs: no fresh observation
+def designated_earlier(source: Path, path: Path) -> Path:
+    """``source``'s targets designated from earlier pairs (no fresh observation), at ``path``."""
+    targets = yaml.safe_load(source.read_text())
+    for t in targets["targets"]:
         t["observations"] = [f"EARLIER_{t['id']}_L", f"EARLIER_{t['id']}_R"]
-    targets_path = tmp_path / "targets.yaml"
-    targets_path.write_text(yaml.safe_dump(targets))
+    path.write_text(yaml.safe_dump(targets))
+    return path
+
+
+def fallback_config(loop, tmp_path) -> Path:
+    """The loop's configuration with ``correction.allow_calibration_fallback``."""
     config = yaml.safe_load(loop.config_path.read_text())
     config["correction"] = {"allow_calibration_fallback": True}
-    config_path = tmp_path / "fallback.yaml"
-    config_path.write_text(yaml.safe_dump(config))
+    path = tmp_path / "fallback.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def test_calibration_fallback_commands_targets_without_a_fresh_pair(loop, tmp_path):
+    new = loop.folder / "downlink" / f"sol{NEW_SOL:04d}"
+    targets_path = designated_earlier(new / "targets.yaml", tmp_path / "targets.yaml")
+    config_path = fallback_config(loop, tmp_path)
     history = tmp_path / "history.sqlite"
     shutil.copy(loop.history, history)
     out = tmp_path / "out"
@@ -205,14 +216,8 @@ def test_a_command_from_the_calibration_alone_passes_review(loop, tmp_path):
     observation of its own names the folder), the stated radius from the calibration file."""
     new = tmp_path / f"sol{NEW_SOL:04d}"
     shutil.copytree(loop.folder / "downlink" / f"sol{NEW_SOL:04d}", new)
-    targets = yaml.safe_load((new / "targets.yaml").read_text())
-    for t in targets["targets"]:   # designated from earlier pairs: no fresh observation
-        t["observations"] = [f"EARLIER_{t['id']}_L", f"EARLIER_{t['id']}_R"]
-    (new / "targets.yaml").write_text(yaml.safe_dump(targets))
-    config = yaml.safe_load(loop.config_path.read_text())
-    config["correction"] = {"allow_calibration_fallback": True}
-    config_path = tmp_path / "fallback.yaml"
-    config_path.write_text(yaml.safe_dump(config))
+    designated_earlier(new / "targets.yaml", new / "targets.yaml")
+    config_path = fallback_config(loop, tmp_path)
     history = tmp_path / "history.sqlite"
     shutil.copy(loop.history, history)
     out = tmp_path / "out"
