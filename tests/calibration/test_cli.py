@@ -107,3 +107,21 @@ def test_detections_rejected_only_by_model_side_checks_are_used():
     assert not usable_detection(rec("rejected", "correction_magnitude 31 mm (limit 30 mm)",
                                     "score_left 0.52 (limit 0.77)"))
     assert not usable_detection(rec("rejected"))
+
+
+def test_a_history_that_fails_its_hash_chain_is_not_fitted(histories, tmp_path):
+    """A detection shifted with plain SQL would bend the fitted models: epec-calibrate
+    verifies the chain of the sols it fits (issue 13) and writes nothing (exit 2)."""
+    import shutil
+    import sqlite3
+
+    good, _exact = histories
+    tampered = shutil.copy(good, tmp_path / "tampered.sqlite")
+    conn = sqlite3.connect(tampered)
+    conn.execute("UPDATE observations SET left_px_json = '[600.0, 400.0]' WHERE sol = 402")
+    conn.commit()
+    conn.close()
+    result = run("--history", tampered, "--vehicle", "MER1", "--out", tmp_path / "cal")
+    assert result.exit_code == 2
+    assert "fails its hash chain" in result.output and "MER1 sol 402" in result.output
+    assert not (tmp_path / "cal").exists() or not any((tmp_path / "cal").iterdir())
