@@ -30,10 +30,12 @@ class Check:
 
     ``value`` and ``limit`` are in SI units (metres, radians) or are unitless scores;
     either is ``None`` when the check is a yes/no outcome (e.g. IK reachability).
+    ``passed`` is None when the check could not be judged (``n/a``, e.g. too few earlier
+    corrections nearby): never a pass, and not a failure either.
     """
 
     name: str
-    passed: bool
+    passed: bool | None
     value: float | None
     limit: float | None
     detail: str = ""
@@ -42,7 +44,7 @@ class Check:
         """``{"name", "passed", "value", "limit"}`` plus ``"detail"`` when it is not empty."""
         out: dict[str, Any] = {
             "name": self.name,
-            "passed": bool(self.passed),
+            "passed": None if self.passed is None else bool(self.passed),
             "value": _finite_or_none(self.value),
             "limit": _finite_or_none(self.limit),
         }
@@ -77,7 +79,21 @@ _DEG = ("deg", 180.0 / math.pi)
 DISPLAY_UNITS: dict[str, tuple[str, float]] = {
     "ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM, "ik_consistency": _MM,
     "command_point": _MM, "history_fallback": _MM, "joint_limits": _DEG, "joint_step": _DEG,
+    "placement_uncertainty": _MM,
+    "calibration_consistency": _MM, "calibration": _MM,
 }
+_SI_OF_DISPLAY = {"mm": "m", "deg": "rad"}
+
+
+def check_unit(name: str) -> str:
+    """The SI unit of a check's ``value`` and ``limit`` in machine files (``"m"``,
+    ``"rad"``; ``"count"`` for ``recorded_checks``; ``"1"`` for a dimensionless metric)."""
+    if name == "recorded_checks":
+        return "count"
+    display = DISPLAY_UNITS.get(name)
+    return "1" if display is None else _SI_OF_DISPLAY[display[0]]
+
+
 #: Checks that pass when the value is at least the limit (all others: at most the limit).
 _AT_LEAST_PREFIXES = ("score_", "contrast_", "joint_limits")
 
@@ -134,6 +150,19 @@ def check_correction_magnitude(correction_m: Sequence[float] | np.ndarray | None
     return Check("correction_magnitude", passed, value, cfg.max_correction_m, detail)
 
 
+def check_placement_uncertainty(p95_m: float | None, cfg: ChecksConfig,
+                                largest_term: str = "") -> Check:
+    """The stated 95 % radius of the true final position (``epec_ground.uncertainty``)
+    within ``max_placement_p95_m``; a radius that could not be stated fails."""
+    value = float("nan") if p95_m is None else float(p95_m)
+    passed = math.isfinite(value) and value <= cfg.max_placement_p95_m
+    if not math.isfinite(value):
+        detail = "uncertainty could not be stated"
+    else:
+        detail = f"largest term: {largest_term}" if largest_term and not passed else ""
+    return Check("placement_uncertainty", passed, value, cfg.max_placement_p95_m, detail)
+
+
 def earlier_corrections_near(history: Any, vehicle: str, position_m: Sequence[float], *,
                              before_sol: int, exclude_product_ids: Sequence[str],
                              cfg: ChecksConfig) -> list[Any]:
@@ -149,7 +178,8 @@ def earlier_corrections_near(history: Any, vehicle: str, position_m: Sequence[fl
 
 
 def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
-                   neighbours: Sequence[Any], cfg: ChecksConfig) -> Check:
+                   neighbours: Sequence[Any], cfg: ChecksConfig, *,
+                   too_few_is_na: bool = False) -> Check:
     """Consistency with earlier corrections in the same workspace vicinity (paper §6).
 
     ``neighbours`` are ``history.CorrectionNeighbour`` records (``correction_m``,
@@ -158,9 +188,16 @@ def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
     correction cannot move it; the value is the distance of this correction from that median
     and the limit is ``cfg.vicinity_tolerance_m``. With fewer than
     ``cfg.vicinity_min_neighbours`` neighbours there is nothing to compare with and the check
-    passes with detail "no history nearby".
+    passes with detail "no history nearby" (``epec-correct``), or, with ``too_few_is_na``
+    (``epec-review``, SPEC §5), is ``n/a`` (``passed`` None) with that reason.
     """
     near = [n for n in neighbours if float(n.distance_m) <= cfg.vicinity_radius_m]
+    if len(near) < cfg.vicinity_min_neighbours and too_few_is_na:
+        first = "; the first sol here" if not near else ""
+        return Check("vicinity", None, None, cfg.vicinity_tolerance_m,
+                     f"n/a: too few neighbours ({len(near)} earlier correction"
+                     f"{'' if len(near) == 1 else 's'} within {cfg.vicinity_radius_m:g} m, "
+                     f"{cfg.vicinity_min_neighbours} needed{first}): not compared")
     if len(near) < cfg.vicinity_min_neighbours:
         detail = "no history nearby" if not near else (
             f"no history nearby ({len(near)} earlier corrections within "

@@ -2,20 +2,72 @@
 
 Each section belongs to one part of the tool (named in its docstring). A YAML file gives
 only what it changes; unknown keys are an error, so a misspelt threshold is never ignored.
-``config_sha256`` is the digest recorded in every uplink's provenance.
+Every length and angle is bounded to a physical range (``Length``, ``Angle``, ``Pixels``):
+``max_correction_m: 30`` (meant as mm) is refused with "did you mean millimetres?", an angle
+given in degrees with "did you mean degrees?". ``config_sha256`` is the digest recorded in
+every uplink's provenance.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
+import os
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from epec_ground.errors import ConfigError
+
+
+def _range_text(low: float, high: float, unit: str) -> str:
+    return f"{low:g} {unit} to {high:g} {unit}"
+
+
+def _bounded(low: float, high: float, unit: str, hint):
+    """``AfterValidator`` refusing a value outside ``[low, high]`` (``unit`` for the
+    message); ``hint(value)`` says what the value probably meant, or None."""
+
+    def check(value: float) -> float:
+        if not (math.isfinite(value) and low <= value <= high):
+            hinted = hint(value) if math.isfinite(value) else None
+            raise ValueError(f"{value:g} {unit} is outside the physical range "
+                             f"{_range_text(low, high, unit)}" + (f"; {hinted}" if hinted else ""))
+        return value
+
+    return AfterValidator(check)
+
+
+def Length(low_m: float, high_m: float) -> Any:  # noqa: N802 (a type)
+    """A length in metres within ``[low_m, high_m]``; a value 1000x too large (millimetres
+    written as metres) is named as such."""
+
+    def hint(value: float) -> str | None:
+        if low_m <= value / 1000.0 <= high_m:
+            return f"did you mean millimetres ({value:g} mm = {value / 1000.0:g} m)?"
+        return None
+
+    return Annotated[float, _bounded(low_m, high_m, "m", hint)]
+
+
+def Angle(low_rad: float, high_rad: float) -> Any:  # noqa: N802 (a type)
+    """An angle in radians within ``[low_rad, high_rad]``; a value that fits once read as
+    degrees is named as such."""
+
+    def hint(value: float) -> str | None:
+        if low_rad <= math.radians(value) <= high_rad:
+            return f"did you mean degrees ({value:g} deg = {math.radians(value):.6g} rad)?"
+        return None
+
+    return Annotated[float, _bounded(low_rad, high_rad, "rad", hint)]
+
+
+def Pixels(low_px: float, high_px: float, kind: type = float) -> Any:  # noqa: N802 (a type)
+    """A length in pixels within ``[low_px, high_px]``."""
+    return Annotated[kind, _bounded(low_px, high_px, "px", lambda _value: None)]
 
 
 class _Section(BaseModel):
@@ -25,10 +77,18 @@ class _Section(BaseModel):
 class FiducialConfig(_Section):
     """The MB contact ring (SPEC §1, paper §3.2): two concentric circles on the MB face."""
 
-    inner_radius_m: float = Field(0.0125, gt=0)
-    outer_radius_m: float = Field(0.0200, gt=0)
-    face_radius_m: float = Field(0.0400, gt=0)
+    inner_radius_m: Length(0.001, 0.2) = 0.0125
+    outer_radius_m: Length(0.001, 0.2) = 0.0200
+    face_radius_m: Length(0.002, 0.3) = 0.0400
     tool: str = "MB"
+
+    @model_validator(mode="after")
+    def _nested(self) -> FiducialConfig:
+        if not self.inner_radius_m < self.outer_radius_m <= self.face_radius_m:
+            raise ValueError(f"the ring must satisfy inner_radius_m < outer_radius_m <= "
+                             f"face_radius_m (given {self.inner_radius_m:g}, "
+                             f"{self.outer_radius_m:g}, {self.face_radius_m:g} m)")
+        return self
 
 
 class DetectorConfig(_Section):
@@ -38,16 +98,16 @@ class DetectorConfig(_Section):
     from the expected arm and camera model error. The ``min_*``/``max_*`` thresholds are
     what ``epec-tune`` writes (paper Table I); every metric is dimensionless (see
     ``epec_ground.fiducial.metrics``). ``min_score`` and ``min_contrast`` are the values
-    tuned on the 3,200 rendered images of ``benchmarks/detector.py`` (docs/benchmarks.md);
+    tuned on the 3,200 rendered images of ``benchmarks/bench_detector.py`` (docs/benchmarks.md);
     ``max_aspect_error`` is a sanity limit no correct detection there came near (0.06)."""
 
     points_per_circle: int = Field(96, ge=8)
-    edge_offset_px: float = Field(0.75, gt=0)
-    search_window_px: int = Field(64, ge=4)
-    subpixel_step_px: float = Field(0.25, gt=0)
+    edge_offset_px: Pixels(0.05, 20.0) = 0.75
+    search_window_px: Pixels(4, 4096, int) = 64
+    subpixel_step_px: Pixels(0.001, 8.0) = 0.25
     pyramid_levels: int = Field(2, ge=1)
     coarse_points_per_circle: int = Field(16, ge=8)
-    presmooth_sigma_px: float = Field(0.7, ge=0)
+    presmooth_sigma_px: Pixels(0.0, 20.0) = 0.7
     reproject_iterations: int = Field(1, ge=0)
     scale_search_fraction: float = Field(0.04, ge=0, lt=0.5)
     min_score: float = 0.77
@@ -60,7 +120,11 @@ class PairingConfig(_Section):
     """Stereo pairing and target association (SPEC §3), ``epec_ground.downlink``."""
 
     max_clock_difference_s: float = Field(1.0, ge=0)
-    association_radius_m: float = Field(0.15, gt=0)
+    association_radius_m: Length(0.005, 1.0) = 0.15
+    #: Pairs and targets are associated one to one (least total kinematic distance); when
+    #: another assignment is at most this much longer the association is ambiguous, and
+    #: neither target is commanded from it unless targets.yaml lists its observations.
+    association_margin_m: Length(0.0, 0.1) = 0.005
 
 
 class ChecksConfig(_Section):
@@ -72,17 +136,20 @@ class ChecksConfig(_Section):
     (paper Table I), and the simulated combined-1 hardware of Table II needs about 25 mm.
     ``max_joint_step_rad`` bounds the joint motion from the imaged configuration to the
     command: a stand-off of a few centimetres along the approach moves a nearly straight
-    elbow by up to about 0.6 rad, a jump to another IK branch by much more."""
+    elbow by up to about 0.6 rad, a jump to another IK branch by much more.
+    ``max_placement_p95_m`` bounds the stated 95 % radius of the true final position
+    (``epec_ground.uncertainty``): a command more uncertain than that is not uplinked."""
 
-    max_ray_gap_m: float = Field(0.003, gt=0)
-    max_correction_m: float = Field(0.030, gt=0)
-    vicinity_radius_m: float = Field(0.10, gt=0)
-    vicinity_tolerance_m: float = Field(0.004, gt=0)
+    max_ray_gap_m: Length(1e-5, 0.2) = 0.003
+    max_correction_m: Length(1e-4, 0.5) = 0.030
+    vicinity_radius_m: Length(0.005, 2.0) = 0.10
+    vicinity_tolerance_m: Length(1e-5, 0.1) = 0.004
     vicinity_min_neighbours: int = Field(3, ge=1)
     vicinity_max_neighbours: int = Field(64, ge=1)
-    max_joint_step_rad: float = Field(0.8, gt=0)
-    ik_consistency_m: float = Field(1e-4, gt=0)
-    ik_consistency_rad: float = Field(1e-3, gt=0)
+    max_joint_step_rad: Angle(1e-3, 4 * math.pi) = 0.8
+    ik_consistency_m: Length(1e-9, 0.01) = 1e-4
+    ik_consistency_rad: Angle(1e-9, 0.1) = 1e-3
+    max_placement_p95_m: Length(1e-6, 1.0) = 0.001
 
 
 class CorrectionConfig(_Section):
@@ -90,10 +157,21 @@ class CorrectionConfig(_Section):
 
     use_gravity_sag: bool = True
     allow_history_fallback: bool = False
-    history_fallback_radius_m: float = Field(0.05, gt=0)
+    #: With a calibration (``calibration.path`` / ``--calibration``): a target without an
+    #: accepted observation is commanded from the calibrated models alone.
+    allow_calibration_fallback: bool = False
+    history_fallback_radius_m: Length(0.001, 1.0) = 0.05
     #: A later pair images an uplinked command (Table IV verification) when its encoder
     #: angles match the uplinked joints within this tolerance, joint by joint.
-    verification_joint_tolerance_rad: float = Field(0.005, gt=0)
+    verification_joint_tolerance_rad: Angle(1e-6, 0.1) = 0.005
+
+
+class VerificationConfig(_Section):
+    """Verification sols (paper Table IV), ``epec_ground.pipeline``: a pair imaged at an
+    uplinked command measures its final error; a new (re-correction) uplink for that
+    target is written only when the final error exceeds ``recorrect_threshold_m``."""
+
+    recorrect_threshold_m: Length(1e-5, 0.1) = 0.002
 
 
 class TrendConfig(_Section):
@@ -109,12 +187,71 @@ class TrendConfig(_Section):
     ``decision_sigmas``. A region is tested once ``min_sols`` sols follow its baseline."""
 
     method: Literal["cusum"] = "cusum"
-    region_size_m: float = Field(0.15, gt=0)
-    drift_threshold_m: float = Field(0.003, gt=0)
+    region_size_m: Length(0.01, 2.0) = 0.15
+    drift_threshold_m: Length(1e-5, 0.1) = 0.003
     baseline_sols: int = Field(12, ge=3)
     min_sols: int = Field(5, ge=1)
     decision_sigmas: float = Field(5.0, gt=0)
-    min_noise_m: float = Field(0.0005, gt=0)
+    min_noise_m: Length(1e-7, 0.01) = 0.0005
+
+
+_DEG = 0.017453292519943295
+
+
+class CalibrationConfig(_Section):
+    """In-situ calibration (SPEC §8), ``epec_ground.calibration``.
+
+    Priors (1-sigma per parameter family) default to the nominal calibration's stated
+    accuracy, the surveyed arm and cameras of paper §4.2.1 (Table II "Combined 1": 1 mm
+    links and camera positions, 0.5 deg joint offsets, 0.05 deg camera rotation, 1 px focal
+    length, 5 px image centre); link twists 0.1 deg, base pose as the camera pose, the sag
+    compliance 20 % (``sag_model``: one ``scale`` for all joints or ``per_joint``).
+    ``gauge`` names what is held fixed against the unobservable rigid motion of arm and
+    cameras together (``epec_ground.calibration.model``).
+
+    The fit weights each detection by its sigma (``default_sigma_px`` when none was
+    recorded), with a robust ``loss`` whose scale ``loss_scale_sigmas`` is in detection
+    sigmas (``cauchy``, redescending, refines the ``soft_l1`` solution: a wrong match
+    2-10 px off then pulls almost nothing). A direction whose singular value (data only,
+    in prior units) is below ``min_singular_value`` is not excited by the data and stays at
+    its prior; a parameter whose fitted sigma exceeds ``undetermined_ratio`` of its prior
+    is listed as undetermined.
+
+    ``usable`` needs at least ``min_observations`` accepted observations over ``min_sols``
+    sols, each of the five joints moved over at least ``min_joint_spread_rad``, a condition
+    number (excited directions) up to ``max_condition_number``, and held-out
+    (leave-one-sol-out) errors below the nominal models', below ``max_heldout_rms_px`` and
+    ``max_heldout_error_m``. ``path``: the calibration file ``epec-correct`` uses when
+    ``--calibration`` is not given; with one, the ring is searched for in a window of
+    ``search_window_px`` around the calibrated prediction (``detector.search_window_px``
+    when that is smaller)."""
+
+    path: str | None = None
+    search_window_px: Pixels(4, 4096, int) = 24
+    joint_offset_sigma_rad: Angle(1e-7, 0.1) = 0.5 * _DEG
+    link_length_sigma_m: Length(1e-7, 0.05) = 0.001
+    link_twist_sigma_rad: Angle(1e-7, 0.1) = 0.1 * _DEG
+    base_position_sigma_m: Length(1e-7, 0.05) = 0.001
+    base_rotation_sigma_rad: Angle(1e-7, 0.1) = 0.05 * _DEG
+    sag_model: Literal["scale", "per_joint"] = "scale"
+    sag_compliance_sigma: float = Field(0.2, gt=0, le=1.0)
+    camera_position_sigma_m: Length(1e-7, 0.05) = 0.001
+    camera_rotation_sigma_rad: Angle(1e-7, 0.1) = 0.05 * _DEG
+    focal_length_sigma_px: Pixels(1e-4, 100.0) = 1.0
+    image_center_sigma_px: Pixels(1e-4, 200.0) = 5.0
+    gauge: Literal["left_camera", "arm_base"] = "left_camera"
+    loss: Literal["cauchy", "soft_l1", "huber", "linear"] = "cauchy"
+    loss_scale_sigmas: float = Field(3.0, gt=0, le=100.0)
+    default_sigma_px: Pixels(1e-4, 10.0) = 0.3
+    max_iterations: int = Field(50, ge=1, le=1000)
+    min_observations: int = Field(16, ge=4)
+    min_sols: int = Field(3, ge=2)
+    min_joint_spread_rad: Angle(0.0, 3.0) = 0.05
+    max_condition_number: float = Field(1e4, gt=1)
+    min_singular_value: float = Field(1.0, gt=0)
+    undetermined_ratio: float = Field(0.7, gt=0, le=1.0)
+    max_heldout_rms_px: Pixels(1e-4, 100.0) = 1.0
+    max_heldout_error_m: Length(1e-6, 0.5) = 0.002
 
 
 class EpecConfig(_Section):
@@ -126,15 +263,24 @@ class EpecConfig(_Section):
     pairing: PairingConfig = PairingConfig()
     checks: ChecksConfig = ChecksConfig()
     correction: CorrectionConfig = CorrectionConfig()
+    verification: VerificationConfig = VerificationConfig()
     trend: TrendConfig = TrendConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
 
+#: Environment variable naming the configuration used when none is given.
+CONFIG_ENV = "EPEC_CONFIG"
+
+
 def load_config(path: str | Path | None = None) -> EpecConfig:
-    """Read a YAML configuration (defaults when ``path`` is None).
+    """Read a YAML configuration; when ``path`` is None, the file named by ``EPEC_CONFIG``
+    (the site's configuration), else the defaults.
 
     Raises ``ConfigError`` naming the file and the first invalid key."""
+    if path is None:
+        path = os.environ.get(CONFIG_ENV) or None
     if path is None:
         return EpecConfig()
     from epec_ground.yamlio import first_validation_problem, read_yaml_file

@@ -35,7 +35,7 @@ from epec_ground.checks import (
 )
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError, InputError, UnreachableError
-from epec_ground.fiducial import Detection, detect_ring
+from epec_ground.fiducial import Detection, detect_ring, predicted_center_px
 
 
 def _frozen(array, shape=None) -> np.ndarray | None:
@@ -120,10 +120,18 @@ class Command:
     source: str
     observations: tuple[str, ...]
     checks: tuple[Check, ...]
+    #: ``epec_ground.uncertainty.PlacementUncertainty`` once stated (the pipeline adds it
+    #: with its ``placement_uncertainty`` check, :meth:`with_uncertainty`).
+    uncertainty: object | None = None
 
     @property
     def accepted(self) -> bool:
         return self.joints_rad is not None and all(c.passed for c in self.checks)
+
+    def with_uncertainty(self, uncertainty, check: Check) -> Command:
+        """A copy that states its uncertainty, with the check on it appended."""
+        return dataclasses.replace(self, uncertainty=uncertainty,
+                                   checks=self.checks + (check,))
 
     @property
     def reasons(self) -> tuple[str, ...]:
@@ -163,11 +171,13 @@ def kinematic_pose(arm, joints_rad: np.ndarray, gravity: np.ndarray | None, conf
                        gravity=sag), sag
 
 
-def _detect(product, rover_T_tool, config: EpecConfig, eye: str):
-    """``detect_ring`` in one eye; a ring that cannot be searched for becomes a failed
-    check instead of an exception (it is a rejected observation, not a bad file)."""
+def _detect(product, rover_T_tool, config: EpecConfig, eye: str, model=None):
+    """``detect_ring`` in one eye (through ``model``, default the product's); a ring that
+    cannot be searched for becomes a failed check instead of an exception (it is a
+    rejected observation, not a bad file)."""
     try:
-        det = detect_ring(product.image_dn, product.camera_model, rover_T_tool, config)
+        det = detect_ring(product.image_dn, model if model is not None else
+                          product.camera_model, rover_T_tool, config)
     except DetectionError as exc:
         return None, [Check(f"detected_{eye}", False, None, None, exc.reason)]
     except CameraModelError as exc:
@@ -183,7 +193,7 @@ def _centre(det: Detection | None) -> np.ndarray | None:
     return _frozen(c) if np.all(np.isfinite(c)) else None
 
 
-def measure(pair, arm, config: EpecConfig) -> Measurement:
+def measure(pair, arm, config: EpecConfig, calibrated=None) -> Measurement:
     """Measure the fiducial in one stereo pair (paper §3.2-§3.3, SPEC §1).
 
     Parameters
@@ -195,7 +205,9 @@ def measure(pair, arm, config: EpecConfig) -> Measurement:
     Returns a :class:`Measurement` with the detection checks of both eyes, the ray gap check
     and the correction magnitude check. A ring that is not found is a rejected measurement,
     not an exception. Raises ``InputError`` when the labels carry no IDD joint angles (the
-    pair is not an arm observation).
+    pair is not an arm observation). ``calibrated`` (``calibration.use.Calibrated``): the
+    ring is searched for where the calibrated arm and cameras predict it; the measurement
+    itself (kinematic, vision, correction) stays in the nominal models.
     """
     joints = pair.joints_rad
     if joints is None:
@@ -205,8 +217,13 @@ def measure(pair, arm, config: EpecConfig) -> Measurement:
     pose, sag = kinematic_pose(arm, joints, pair.gravity, config)
     rover_T_tool = np.asarray(pose.rover_T_tool, dtype=float)
 
-    det_left, checks_left = _detect(pair.left, rover_T_tool, config, "left")
-    det_right, checks_right = _detect(pair.right, rover_T_tool, config, "right")
+    search_T, left_model, right_model = rover_T_tool, None, None
+    if calibrated is not None:
+        search_T = np.asarray(kinematic_pose(calibrated.arm, joints, pair.gravity,
+                                             config)[0].rover_T_tool, dtype=float)
+        left_model, right_model = calibrated.left, calibrated.right
+    det_left, checks_left = _detect(pair.left, search_T, config, "left", left_model)
+    det_right, checks_right = _detect(pair.right, search_T, config, "right", right_model)
     checks: list[Check] = checks_left + checks_right
 
     left_px, right_px = _centre(det_left), _centre(det_right)
@@ -230,10 +247,12 @@ def measure(pair, arm, config: EpecConfig) -> Measurement:
         magnitude = dataclasses.replace(magnitude, detail="no vision position")
     checks.append(magnitude)
 
-    def predicted(det):
-        if det is None or det.predicted_center_px is None:
-            return None
-        return _frozen(det.predicted_center_px, (2,))
+    def predicted(det, product):
+        """The kinematic prediction of the centre whenever it exists (SPEC §4): also when
+        the ring faces away or lies outside the image and nothing was searched."""
+        centre = det.predicted_center_px if det is not None else \
+            predicted_center_px(product.camera_model, rover_T_tool)
+        return None if centre is None else _frozen(centre, (2,))
 
     return Measurement(
         vehicle=pair.vehicle, sol=pair.sol, sclk_s=pair.sclk_s, camera=pair.camera,
@@ -243,7 +262,8 @@ def measure(pair, arm, config: EpecConfig) -> Measurement:
         rover_T_tool=_frozen(rover_T_tool), kinematic_position_m=_frozen(pose.position, (3,)),
         kinematic_approach=_frozen(pose.approach, (3,)),
         detection_left=det_left, detection_right=det_right, left_px=left_px, right_px=right_px,
-        predicted_left_px=predicted(det_left), predicted_right_px=predicted(det_right),
+        predicted_left_px=predicted(det_left, pair.left),
+        predicted_right_px=predicted(det_right, pair.right),
         vision_position_m=vision_m, ray_gap_m=ray_gap_m, correction_m=correction_m,
         checks=tuple(checks))
 

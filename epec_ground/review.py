@@ -22,6 +22,12 @@ file itself, the arm model and the mission history, and never from what the file
 ``vicinity``
     The correction agrees with earlier corrections in the same workspace vicinity (paper
     §6), from the history, leaving out the uplink's own observations and later sols.
+``placement_uncertainty``
+    The stated 95 % radius re-derived (:func:`rederive_uncertainty`): the ring detected
+    again in the observation's own products (found through the history, their sha256 as in
+    the file), propagated with this configuration's priors; it must match the file and be
+    within ``checks.max_placement_p95_m``. A command from the calibration alone is
+    re-derived from the calibration file it names.
 
 It also compares the command with a baseline (``--against`` another file, or the last
 approved command for the same target in the history): joint deltas, Cartesian and
@@ -31,6 +37,7 @@ correction changes, and the checks whose outcome changed.
 from __future__ import annotations
 
 import math
+import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -48,12 +55,15 @@ from epec_ground.checks import (
     check_vicinity,
     earlier_corrections_near,
 )
-from epec_ground.config import EpecConfig, config_sha256
+from epec_ground.config import EpecConfig, config_sha256, load_config
 from epec_ground.errors import EpecError, InputError, TamperError
+from epec_ground.fileio import atomic_write_bytes, read_bounded
 from epec_ground.history import History, UplinkRecord
+from epec_ground.issued import check_history_chain, issued_checks, recorded_observation
 from epec_ground.uplink import (
     UplinkDocument,
     approval_path_for,
+    read_approval,
     read_uplink,
     write_approval,
 )
@@ -88,6 +98,7 @@ class CommandDiff:
     same_target: bool
     joints_before_rad: tuple[float, ...]
     joints_after_rad: tuple[float, ...]
+    designated_delta_m: tuple[float, float, float]   # designated point, after minus before
     position_delta_m: tuple[float, float, float]
     approach_change_rad: float
     correction_before_m: tuple[float, float, float]
@@ -118,6 +129,8 @@ class CommandDiff:
             "joints_before_rad": list(self.joints_before_rad),
             "joints_after_rad": list(self.joints_after_rad),
             "joint_delta_rad": list(self.joint_delta_rad),
+            "designated_delta_m": list(self.designated_delta_m),
+            "designated_delta_norm_m": float(np.linalg.norm(self.designated_delta_m)),
             "position_delta_m": list(self.position_delta_m),
             "position_delta_norm_m": self.position_delta_norm_m,
             "approach_change_rad": self.approach_change_rad,
@@ -143,11 +156,17 @@ class ReviewResult:
 
     @property
     def passed(self) -> bool:
-        return self.digest_intact and all(c.passed for c in self.checks)
+        """Every check passed or could not be judged (``n/a`` is never a pass, and does not
+        by itself stop a GO: SPEC §5)."""
+        return self.digest_intact and all(c.passed is not False for c in self.checks)
 
     @property
     def failed(self) -> list[Check]:
-        return [c for c in self.checks if not c.passed]
+        return [c for c in self.checks if c.passed is False]
+
+    @property
+    def not_applicable(self) -> list[Check]:
+        return [c for c in self.checks if c.passed is None]
 
     def to_dict(self) -> dict[str, Any]:
         doc = self.document
@@ -231,16 +250,136 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                                            doc.command.approach, doc.tool,
                                            doc.command.gravity, config.checks))
     checks.append(check_joint_limits(arm, doc.command.joints_rad))
-    checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
+    if doc.calibration is None:   # else the calibrated correction's (check_calibration)
+        checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
+    checks.extend(issued_checks(doc, history, arm, config))
+    # Only the recorded observation the correction came from is left out, at the sol the
+    # history records: the file cannot switch its own vicinity check off (issue 13).
+    record = history.uplink(doc.digest) if history is not None else None
+    observation = recorded_observation(doc, history)
     neighbours = earlier_corrections_near(
-        history, doc.vehicle, vicinity_point_m(doc, history), before_sol=doc.sol,
-        exclude_product_ids=doc.correction.observations, cfg=config.checks)
-    vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)
+        history, doc.vehicle, vicinity_point_m(doc, history),
+        before_sol=doc.sol if record is None else record.sol,
+        exclude_product_ids=() if observation is None else (
+            observation.left_product_id, observation.right_product_id), cfg=config.checks)
+    vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks,
+                              too_few_is_na=history is not None)
     if history is None:
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
                          "no history given")
     checks.append(vicinity)
+    checks.append(check_history_chain(doc, history, neighbours))
+    if doc.uncertainty is not None:
+        checks.append(rederive_uncertainty(doc, arm, config, history))
+    if doc.calibration is not None:
+        from epec_ground.calibration.command import check_calibration
+
+        checks.extend(check_calibration(doc, arm, config, history))
     return checks
+
+
+def _observation_products(doc: UplinkDocument, history: History | None):
+    """The uplink's observation re-read from its products (the history's ``source_dir``,
+    the file names and sha256 of ``provenance.inputs``): a ``StereoPair``, or a reason."""
+    from epec_ground.downlink.pairing import StereoPair
+    from epec_ground.downlink.scan import read_product
+    from epec_ground.issued import provenance_files
+
+    if history is None:
+        return None, "no history given to find the observation's products"
+    record = recorded_observation(doc, history)
+    if record is None:
+        return None, "the history does not hold the uplink's observation"
+    products = []
+    for path, sha256 in provenance_files(doc, record, lambda p: p.upper().endswith(".IMG")):
+        try:
+            product = read_product(path)
+        except EpecError as exc:
+            return None, f"product {path} unreadable ({exc.reason})"
+        if product.sha256 != sha256:
+            return None, f"product {path} is not the one the uplink was made from (sha256)"
+        products.append(product)
+    if len(products) != 2:
+        return None, "the uplink names no stereo pair among its inputs"
+    left, right = sorted(products, key=lambda p: p.eye != "LEFT")
+    return StereoPair(left, right), ""
+
+
+def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
+                         history: History | None) -> Check:
+    """The ``placement_uncertainty`` check re-derived from the observation's products
+    (``epec_ground.uncertainty.command_uncertainty``, with this configuration's priors):
+    fails when it cannot be re-derived, differs from what the file states, or exceeds
+    ``checks.max_placement_p95_m``. Only fresh commands carry an observation of their own;
+    a command from the calibration alone is re-derived from the calibration file it names
+    (its fitted covariance through its own nominal cameras); for the others (and without a
+    history) the radius is checked against the file's own covariance."""
+    from types import SimpleNamespace
+
+    from camera_models import CameraModelError
+    from epec_ground.checks import check_placement_uncertainty
+    from epec_ground.epec import measure
+    from epec_ground.uncertainty import command_uncertainty
+
+    stated = float(doc.uncertainty.placement_p95_m)
+    limit = config.checks.max_placement_p95_m
+    alone = doc.correction.source == "calibration" and doc.calibration is not None
+    if not alone and (history is None or doc.correction.source != "fresh"):
+        # nothing to re-derive from here: the file's covariance must agree with its radius
+        from epec_ground.uncertainty import radial_quantile
+
+        why = ("no history given to re-derive it" if history is None else
+               f"a {doc.correction.source} command has no observation of its own")
+        radius = radial_quantile(doc.uncertainty.placement_cov_m2)
+        agrees = math.isclose(radius, stated, rel_tol=1e-6, abs_tol=1e-9)
+        check = check_placement_uncertainty(radius, config.checks)
+        return Check(check.name, check.passed and agrees, radius, limit,
+                     f"from the file's covariance ({why})" if agrees
+                     else f"the file states {stated * 1e3:.4g} mm, its covariance gives "
+                          f"{radius * 1e3:.4g} mm")
+    pair = None
+    if not alone:
+        pair, reason = _observation_products(doc, history)
+        if pair is None:
+            return Check("placement_uncertainty", False, stated, limit,
+                         f"not re-derived: {reason}")
+    command = SimpleNamespace(
+        target_id=doc.target_id, tool=doc.tool, source=doc.correction.source,
+        joints_rad=np.asarray(doc.command.joints_rad, dtype=float),
+        designated_position_m=np.asarray(doc.designated_position_m, dtype=float),
+        gravity=None if doc.command.gravity is None else np.asarray(doc.command.gravity))
+    try:
+        calibrated, measurement = None, None
+        if doc.calibration is not None:     # the file it names, as epec-correct used it
+            from epec_ground.calibration.command import calibrated_models, measure_calibrated
+            from epec_ground.calibration.file import read_calibration
+
+            cal_file = read_calibration(doc.calibration.path, doc.vehicle)
+            if cal_file.sha256 != doc.calibration.sha256:
+                raise InputError("the calibration file is not the one the uplink names",
+                                 path=doc.calibration.path)
+            cameras = (cal_file.nominal_cameras() if alone
+                       else (pair.left.camera_model, pair.right.camera_model))
+            calibrated = calibrated_models(cal_file, arm, *cameras)
+            if not alone:
+                measurement = measure_calibrated(cal_file, pair, arm, config)
+        if alone:
+            u = command_uncertainty(command, arm=arm, left_model=None, right_model=None,
+                                    priors=config.calibration, calibrated=calibrated)
+        else:
+            u = command_uncertainty(command, arm=arm, left_model=pair.left.camera_model,
+                                    right_model=pair.right.camera_model,
+                                    measurement=measurement or measure(pair, arm, config),
+                                    priors=config.calibration, calibrated=calibrated)
+    except (EpecError, CameraModelError) as exc:
+        return Check("placement_uncertainty", False, stated, limit, f"not re-derived: {exc}")
+    check = check_placement_uncertainty(u.p95_m, config.checks, u.largest_term)
+    if not math.isclose(u.p95_m, stated, rel_tol=1e-6, abs_tol=1e-9):
+        return Check(check.name, False, u.p95_m, limit,
+                     f"re-derived {u.p95_m * 1e3:.4g} mm, the file states {stated * 1e3:.4g} mm")
+    detail = check.detail or f"largest term: {u.largest_term}" + (
+        ", from the calibration alone" if alone else "")
+    return Check(check.name, check.passed, check.value, check.limit, detail)
 
 
 # --- the diff --------------------------------------------------------------------------------
@@ -278,12 +417,14 @@ def diff_commands(doc: UplinkDocument, baseline: UplinkDocument | UplinkRecord, 
         joints_b, position_b = baseline.joints_rad, baseline.position_m
         approach_b, correction_b = baseline.approach, baseline.correction_m
     position_delta = _vec(doc.command.position_m) - _vec(position_b)
+    designated_delta = _vec(doc.designated_position_m) - _vec(baseline.designated_position_m)
     return CommandDiff(
         baseline=label, baseline_path=baseline_path, baseline_digest=baseline.digest,
         baseline_sol=int(baseline.sol),
         same_target=(baseline.vehicle, baseline.target_id) == (doc.vehicle, doc.target_id),
         joints_before_rad=tuple(float(j) for j in joints_b),
         joints_after_rad=tuple(float(j) for j in doc.command.joints_rad),
+        designated_delta_m=tuple(float(c) for c in designated_delta),
         position_delta_m=tuple(float(c) for c in position_delta),
         approach_change_rad=_angle_between_rad(approach_b, doc.command.approach),
         correction_before_m=tuple(float(c) for c in correction_b),
@@ -292,23 +433,49 @@ def diff_commands(doc: UplinkDocument, baseline: UplinkDocument | UplinkRecord, 
         else check_changes(baseline_checks, doc.checks))
 
 
-def _history_baseline(doc: UplinkDocument, history: History
+def _history_baseline(doc: UplinkDocument, history: History, radius_m: float
                       ) -> tuple[CommandDiff | None, str | None]:
-    record = history.last_approved(doc.vehicle, doc.target_id, exclude_digest=doc.digest)
-    if record is None:
-        return None, (f"no earlier approved command for {doc.vehicle} {doc.target_id} "
-                      "in the history")
-    label = f"last approved for {doc.target_id} (sol {record.sol})"
-    checks, note = None, None
-    try:
-        earlier = read_uplink(record.path)
+    """The default baseline (SPEC §5): the latest approved command of an earlier sol whose
+    designated point is within ``radius_m`` (the vicinity radius) of this one's, never a
+    later sol and never another place that merely shares the target id."""
+    here = _vec(doc.designated_position_m)
+    near = [r for r in history.approved_before(doc.vehicle, before_sol=doc.sol)
+            if r.digest != doc.digest
+            and float(np.linalg.norm(_vec(r.designated_position_m) - here)) <= radius_m]
+    if not near:
+        return None, (f"no baseline: no approved command of an earlier sol designated within "
+                      f"{radius_m:g} m (checks.vicinity_radius_m) of this one")
+    record = near[0]
+    label = f"latest earlier approved near this point: {record.target_id} of sol {record.sol}"
+    earlier, note = _approved_file(record, history)
+    return diff_commands(doc, record, label, None if earlier is None else str(earlier[0]),
+                         None if earlier is None else earlier[1].checks), note
+
+
+def _approved_file(record: UplinkRecord, history: History
+                   ) -> tuple[tuple[Path, UplinkDocument] | None, str | None]:
+    """The uplink file of an approved history record, found by its digest: at the path
+    recorded (absolute), beside the history for an older relative one, or beside each
+    approval file recorded for that digest; the note when none holds it."""
+    candidates = [Path(record.path)]
+    if not candidates[0].is_absolute():
+        candidates.append(Path(history.path).parent / record.path)
+    for approval in history.approvals(record.digest):
+        candidates.append(Path(approval.approval_path).with_name(Path(record.path).name))
+        try:
+            candidates.append(Path(approval.approval_path).with_name(
+                read_approval(approval.approval_path).uplink))
+        except EpecError:
+            pass
+    for candidate in candidates:
+        try:
+            earlier = read_uplink(candidate)
+        except EpecError:
+            continue
         if earlier.digest == record.digest:
-            checks = earlier.checks
-        else:
-            note = f"{record.path} no longer holds the approved command: checks not compared"
-    except EpecError as exc:
-        note = f"approved file unavailable ({exc.reason}): checks not compared"
-    return diff_commands(doc, record, label, record.path, checks), note
+            return (candidate, earlier), None
+    return None, (f"approved file {record.path} not found (no file holds digest "
+                  f"{record.digest[:19]}…): checks not compared")
 
 
 # --- the review ------------------------------------------------------------------------------
@@ -326,7 +493,7 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
     from epec_ground.arm import load_arm
 
     path = Path(path)
-    config = config or EpecConfig()
+    config = config or load_config(None)
     notes: list[str] = []
     try:
         doc: UplinkDocument | None = read_uplink(path)
@@ -351,6 +518,9 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
     misnamed = check_file_name(path, doc)
     if misnamed is not None:
         checks.append(misnamed)
+    stale = stale_approval_note(path, doc) if digest_check.passed else None
+    if stale:
+        notes.append(stale)
     if history is not None and digest_check.passed:
         for earlier in history.approvals(doc.digest):
             notes.append(f"already approved by {earlier.reviewer} at {earlier.approved_utc}")
@@ -363,12 +533,37 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
         diff = diff_commands(doc, other, f"--against {Path(against).name}", str(against),
                              other.checks)
     elif history is not None:
-        diff, note = _history_baseline(doc, history)
+        diff, note = _history_baseline(doc, history, config.checks.vicinity_radius_m)
         if note:
             notes.append(note)
     if diff is not None and not diff.same_target:
         notes.append("the baseline is for a different vehicle or target")
     return ReviewResult(path, doc, digest_check.passed, tuple(checks), diff, tuple(notes))
+
+
+def _valid_approval_bytes(path: Path) -> bytes | None:
+    """The bytes of the approval file at ``path`` when it is a whole, valid approval."""
+    try:
+        read_approval(path)
+        return read_bounded(path, max_bytes=1 << 20)
+    except EpecError:
+        return None
+
+
+def stale_approval_note(path: Path, doc: UplinkDocument) -> str | None:
+    """A note when the approval beside the uplink approves other bytes than the uplink now
+    holds (the uplink was rewritten after its approval)."""
+    approval = approval_path_for(path)
+    if not approval.exists():
+        return None
+    try:
+        approved = read_approval(approval)
+    except EpecError as exc:
+        return f"approval {approval.name} is not valid ({exc.reason})"
+    if approved.uplink_digest != doc.digest:
+        return (f"approval {approval.name} is STALE: it approved {approved.uplink_digest[:19]}…"
+                f", the uplink is now {doc.digest[:19]}… (rewritten after approval)")
+    return None
 
 
 @dataclass(frozen=True)
@@ -386,30 +581,60 @@ def utc_now() -> str:
     return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
+def approval_refusal(result: ReviewResult, reviewer: str) -> str | None:
+    """Why ``reviewer`` may not approve the reviewed uplink, or None: a check failed, or
+    the reviewer is the person who prepared it (``prepared_by``; two people for every
+    command, SPEC §5), or the file does not say who prepared it."""
+    if not result.passed or result.document is None:
+        return "checks failed: " + (", ".join(c.name for c in result.failed) or "digest")
+    prepared_by = result.document.prepared_by
+    if prepared_by is None:
+        return ("the uplink does not say who prepared it (no prepared_by): two people per "
+                "command cannot be checked")
+    if prepared_by.strip().casefold() == reviewer.strip().casefold():
+        return (f"{reviewer.strip()} prepared this command (prepared_by); another person "
+                "must approve it (two people per command)")
+    return None
+
+
 def approve(result: ReviewResult, reviewer: str, history: History,
             approved_utc: str | None = None) -> Approval:
     """Write ``<uplink>.approval.yaml`` and record the approval (and the uplink) in the
-    history. Only for a review that passed: raises ``InputError`` otherwise.
+    history. Only for a review that passed, by another person than the one who prepared
+    the command: raises ``InputError`` otherwise (:func:`approval_refusal`).
 
     The file is written first (atomically); when the history cannot record it the file is
     removed again, so an approval exists in both places or in neither."""
     reviewer = reviewer.strip()
     if not reviewer or "\n" in reviewer:
         raise InputError("reviewer name must be one non-empty line")
-    if not result.passed or result.document is None:
-        failed = ", ".join(c.name for c in result.failed) or "digest"
-        raise InputError(f"approval refused: checks failed ({failed})", path=result.path)
+    refusal = approval_refusal(result, reviewer)
+    if refusal is not None:
+        raise InputError(f"approval refused: {refusal}", path=result.path)
     doc = result.document
     approved_utc = approved_utc or utc_now()
+    previous = _valid_approval_bytes(approval_path_for(result.path))
+    if previous is not None:                    # only a newer valid approval replaces one
+        earlier = read_approval(approval_path_for(result.path))
+        if earlier.uplink_digest == doc.digest and earlier.approved_utc > approved_utc:
+            raise InputError(f"approval refused: {earlier.reviewer}'s approval of "
+                             f"{earlier.approved_utc} is newer than {approved_utc}",
+                             path=approval_path_for(result.path))
     approval_path = write_approval(result.path, doc, reviewer, approved_utc)
     try:
-        history.record_approval(doc.digest, reviewer, approved_utc, approval_path,
-                                uplink=UplinkRecord.from_document(doc, result.path.resolve()))
+        # Approval never inserts an uplink: only one epec-correct recorded can pass review.
+        history.record_approval(doc.digest, reviewer, approved_utc,
+                                os.path.abspath(approval_path))
     except BaseException:
-        approval_path.unlink(missing_ok=True)
+        # A failed approval never costs the valid one it was replacing (issue 13).
+        if previous is None:
+            approval_path.unlink(missing_ok=True)
+        else:
+            atomic_write_bytes(approval_path, previous)
         raise
     return Approval(approval_path, doc.digest, reviewer, approved_utc, history.path)
 
 
 __all__ = ["Approval", "CheckChange", "CommandDiff", "ReviewResult", "approval_path_for",
-           "approve", "check_changes", "command_checks", "diff_commands", "review_uplink"]
+           "approval_refusal", "approve", "check_changes", "command_checks", "diff_commands",
+           "review_uplink"]

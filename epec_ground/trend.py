@@ -9,8 +9,10 @@ history's accepted corrections into:
 - drift flags: a sustained change of the correction within one workspace region, found by
   a two-sided CUSUM per rover-frame component (:func:`detect_drift`, ``TrendConfig``);
 - ``trend.png`` (Figure 16 style), ``field.png`` (Figure 11 style: vectors anchored at the
-  vision position, pointing to the kinematic one, i.e. towards the commanded target) and
-  ``trend.csv``.
+  vision position, pointing to the kinematic one, i.e. towards the commanded target), both
+  drawn by :mod:`epec_ground.report.plots`, and ``trend.csv``;
+- ``uncertainty.png``: the 95 % radius each verified uplink stated beside its measured
+  final error (:func:`stated_placements`, ``epec_ground.uncertainty``).
 
 Everything is vectorized over records; the only Python loops run over sols, regions and
 vehicles, never over records.
@@ -27,14 +29,12 @@ from typing import Any
 import numpy as np
 
 from epec_ground.config import TrendConfig
-from epec_ground.fileio import atomic_write_bytes, atomic_write_text
+from epec_ground.fileio import atomic_write_text
 from epec_ground.history import CorrectionArrays, VerificationRecord
+from epec_ground.report.plots import AXES, plot_field, plot_trend, plot_uncertainty
 
-AXES = ("x", "y", "z")
 MAD_TO_SIGMA = 1.4826
 MIN_ALLOWANCE_SIGMAS = 1.0
-FIELD_MAX_ARROWS = 1500
-FIELD_CELL_M = 0.05
 
 
 # --- results ---------------------------------------------------------------------------------
@@ -84,7 +84,7 @@ class DriftFlag:
                 "records": self.records, "baseline_m": self.baseline_m,
                 "noise_m": self.noise_m, "change_sol": self.change_sol,
                 "alarm_sol": self.alarm_sol, "shift_m": self.shift_m,
-                "statistic": self.statistic, "threshold": self.threshold}
+                "statistic_sigmas": self.statistic, "threshold_sigmas": self.threshold}
 
 
 @dataclass(frozen=True)
@@ -341,187 +341,59 @@ def trend_csv(result: TrendResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _figure_bytes(fig) -> bytes:
-    import io
+@dataclass(frozen=True)
+class StatedPlacement:
+    """A verified command beside the uncertainty its uplink stated (``epec_ground.
+    uncertainty``): the 95 % radius and the final error the verification pair measured."""
 
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, metadata={"Software": None},
-                pil_kwargs={"compress_level": 3})
-    return buffer.getvalue()
+    vehicle: str
+    sol: int                 # the verification's sol
+    uplink_sol: int
+    target_id: str
+    stated_p95_m: float
+    final_error_m: float
 
-
-def plot_trend(result: TrendResult, arrays: CorrectionArrays,
-               verifications: Sequence[VerificationRecord], path: str | Path) -> Path:
-    """``trend.png`` (paper Figure 16): per vehicle, |correction| of every record with the
-    per-sol mean and 95th percentile and the verification errors, above the per-sol mean
-    x/y/z components; drift alarms as vertical lines."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
-
-    vehicles = [v.vehicle for v in result.vehicles] or ["(none)"]
-    fig, axes = plt.subplots(2 * len(vehicles), 1, figsize=(11, 3.1 * 2 * len(vehicles)),
-                             squeeze=False, sharex=False)
-    for row, vehicle in enumerate(vehicles):
-        ax_norm, ax_comp = axes[2 * row, 0], axes[2 * row + 1, 0]
-        mine = arrays.vehicle == vehicle
-        stats = [s for s in result.per_sol if s.vehicle == vehicle and s.records]
-        ax_norm.set_title(f"{vehicle}: correction vector per sol "
-                          "(kinematic − vision fiducial position)", fontsize=11)
-        if not stats:
-            ax_norm.text(0.5, 0.5, "no accepted corrections", ha="center", va="center",
-                         transform=ax_norm.transAxes)
-        else:
-            ax_norm.plot(arrays.sol[mine], np.linalg.norm(arrays.correction_m[mine], axis=1)
-                         * 1e3, ".", ms=2.5, color="0.55", alpha=0.6, rasterized=True,
-                         label="each observation")
-            sol_axis = np.array([s.sol for s in stats])
-            ax_norm.plot(sol_axis, [s.mean_norm_m * 1e3 for s in stats], "-", color="C0",
-                         lw=1.4, label="mean per sol")
-            ax_norm.plot(sol_axis, [s.p95_norm_m * 1e3 for s in stats], "--", color="C1",
-                         lw=1.0, label="95th percentile per sol")
-            for axis, color in zip(range(3), ("C3", "C2", "C4")):
-                ax_comp.plot(sol_axis, [s.mean_correction_m[axis] * 1e3 for s in stats], "-",
-                             color=color, lw=1.2, label=f"{AXES[axis]} (mean per sol)")
-            ax_comp.axhline(0.0, color="0.3", lw=0.6)
-        errs = [v for v in verifications if v.vehicle == vehicle]
-        if errs:
-            ax_norm.plot([v.sol for v in errs], [v.final_error_norm_m * 1e3 for v in errs],
-                         "x", color="C3", ms=6, mew=1.5, label="verified final error")
-        alarms = sorted({d.alarm_sol for d in result.drift if d.vehicle == vehicle})
-        for i, sol in enumerate(alarms):
-            for ax in (ax_norm, ax_comp):
-                ax.axvline(sol, color="red", ls=":", lw=1.0,
-                           label="drift flag" if (i == 0 and ax is ax_comp) else None)
-        ax_norm.set_ylabel("|correction| (mm)")
-        ax_comp.set_ylabel("component (mm)")
-        ax_comp.set_xlabel("sol")
-        ax_comp.set_title(f"{vehicle}: mean correction components, rover frame "
-                          "(+x forward, +y right, +z down)", fontsize=10)
-        for ax in (ax_norm, ax_comp):
-            ax.grid(True, alpha=0.3)
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))   # sols, not 698.5
-            if ax.get_legend_handles_labels()[0]:
-                low, high = ax.get_ylim()
-                ax.set_ylim(low, high + 0.3 * (high - low))   # room for the legend
-                ax.legend(loc="upper right", fontsize=8, ncol=5, framealpha=0.9)
-    # Fixed margins: tight_layout would cost more than the drawing itself at 100k records.
-    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.35 / fig.get_figheight(),
-                        bottom=0.55 / fig.get_figheight(), hspace=0.42)
-    path = Path(path)
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
-    return path
+    def to_dict(self) -> dict:
+        return {"vehicle": self.vehicle, "sol": self.sol, "uplink_sol": self.uplink_sol,
+                "target_id": self.target_id, "stated_p95_m": self.stated_p95_m,
+                "final_error_m": self.final_error_m}
 
 
-def field_vectors(arrays: CorrectionArrays, vehicle: str, plane: tuple[int, int],
-                  max_arrows: int = FIELD_MAX_ARROWS) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Anchors (vision positions, (N, 3)) and vectors (corrections, (N, 3)) of one vehicle's
-    field as seen in ``plane`` (two axis indices). Above ``max_arrows`` records, the mean
-    per ``FIELD_CELL_M`` square of the plane instead (third value True), so each view shows
-    one arrow per cell rather than a stack of them."""
-    mine = arrays.vehicle == vehicle
-    anchors, vectors = arrays.vision_position_m[mine], arrays.correction_m[mine]
-    if anchors.shape[0] <= max_arrows:
-        return anchors, vectors, False
-    cells = np.floor(anchors[:, list(plane)] / FIELD_CELL_M).astype(np.int64)
-    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    mean_anchor = np.stack([np.bincount(inverse, anchors[:, i]) for i in range(3)], 1)
-    mean_vector = np.stack([np.bincount(inverse, vectors[:, i]) for i in range(3)], 1)
-    return mean_anchor / counts[:, None], mean_vector / counts[:, None], True
+def stated_placements(verifications: Sequence[VerificationRecord], history
+                      ) -> list[StatedPlacement]:
+    """Each verification with the 95 % radius its uplink stated (the uplink found by its
+    digest in the history, read and verified); uplinks that cannot be read or state no
+    uncertainty are left out."""
+    from epec_ground.errors import EpecError
+    from epec_ground.uplink import read_uplink
 
-
-def _nice(value: float) -> float:
-    """The number of the form 1, 2 or 5 x 10^k nearest to ``value`` (in ratio)."""
-    if value <= 0 or not math.isfinite(value):
-        return 1.0
-    exponent = math.floor(math.log10(value))
-    candidates = [m * 10.0 ** e for e in (exponent, exponent + 1) for m in (1.0, 2.0, 5.0)]
-    return min(candidates, key=lambda c: abs(math.log(c / value)))
-
-
-def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Path) -> Path:
-    """``field.png`` (paper Figure 11): the correction vectors over the workspace, anchored
-    at the vision position and pointing to the kinematic one (towards the commanded target),
-    in a top view (x-y) and a side view (x-z, +z down drawn downwards); arrows magnified by
-    a stated factor, coloured by |correction|, with a scale key."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    vehicles = list(vehicles) or ["(none)"]
-    fig, axes = plt.subplots(len(vehicles), 2, figsize=(12, 5.2 * len(vehicles)),
-                             squeeze=False)
-    # One magnification for every panel, so arrows compare across views and vehicles.
-    typical_m = (float(np.percentile(np.linalg.norm(arrays.correction_m, axis=1), 90))
-                 if len(arrays) else 1e-3) or 1e-3
-    key_mm = _nice(typical_m * 1e3)
-    colour_top_mm = (float(np.percentile(np.linalg.norm(arrays.correction_m, axis=1), 99))
-                     * 1e3 if len(arrays) else 1.0)
-    magnify: float | None = None     # set by the first panel with arrows
-    for row, vehicle in enumerate(vehicles):
-        n_records = int(np.sum(arrays.vehicle == vehicle))
-        for col, (i, j, name) in enumerate(((0, 1, "top view (x–y)"),
-                                            (0, 2, "side view (x–z)"))):
-            ax = axes[row, col]
-            anchors, vectors, aggregated = field_vectors(arrays, vehicle, (i, j))
-            label = f"{vehicle}: correction vector field, {name}"
-            label += (f"\nmean per {FIELD_CELL_M * 100:.0f} cm square of {n_records} records"
-                      if aggregated else f"\n{n_records} records")
-            ax.set_title(label, fontsize=10)
-            if anchors.shape[0] == 0:
-                ax.text(0.5, 0.5, "no accepted corrections", ha="center", va="center",
-                        transform=ax.transAxes)
-                continue
-            extent = max(float(np.ptp(anchors[:, i])), float(np.ptp(anchors[:, j])), 0.05)
-            if magnify is None:
-                spacing_m = (FIELD_CELL_M if aggregated
-                             else extent / math.sqrt(anchors.shape[0]))
-                magnify = _nice(0.9 * spacing_m / typical_m)
-            norms_mm = np.linalg.norm(vectors, axis=1) * 1e3
-            quiver = ax.quiver(anchors[:, i], anchors[:, j], vectors[:, i] * magnify,
-                               vectors[:, j] * magnify, norms_mm, angles="xy",
-                               scale_units="xy", scale=1.0, cmap="viridis", width=0.0045,
-                               headwidth=3.5, headlength=4.0)
-            quiver.set_clim(0.0, colour_top_mm)   # one colour scale for every panel
-            # quiver leaves the arrow heads out of the data limits: add them, so no arrow
-            # is cut at the edge of the panel
-            heads = anchors[:, [i, j]] + vectors[:, [i, j]] * magnify
-            ax.update_datalim(np.concatenate([anchors[:, [i, j]], heads]))
-            ax.autoscale_view()
-            ax.quiverkey(quiver, 0.70, -0.13, key_mm * 1e-3 * magnify,
-                         f"{key_mm:g} mm (arrows ×{magnify:g})", labelpos="E",
-                         coordinates="axes", fontproperties={"size": 8})
-            ax.set_xlabel("x forward (m)", loc="left")
-            ax.set_ylabel("y right (m)" if j == 1 else "z down (m)")
-            if j == 2:
-                ax.invert_yaxis()
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.margins(0.08)
-            ax.grid(True, alpha=0.3)
-            fig.colorbar(quiver, ax=ax, shrink=0.8, label="|correction| (mm)")
-    fig.suptitle("Arrows start at the vision position and point to the kinematic position "
-                 "(towards the commanded target)", fontsize=9, y=0.995)
-    fig.subplots_adjust(left=0.07, right=0.97, top=1 - 0.75 / fig.get_figheight(),
-                        bottom=0.75 / fig.get_figheight(), hspace=0.42, wspace=0.18)
-    path = Path(path)
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
-    return path
+    out = []
+    for v in verifications:
+        record = history.uplink(v.uplink_digest) if v.uplink_digest else None
+        if record is None:
+            continue
+        try:
+            doc = read_uplink(record.path)
+        except EpecError:
+            continue
+        if doc.uncertainty is None or doc.digest != v.uplink_digest:
+            continue
+        out.append(StatedPlacement(v.vehicle, int(v.sol), int(record.sol), v.target_id,
+                                   float(doc.uncertainty.placement_p95_m),
+                                   float(v.final_error_norm_m)))
+    return out
 
 
 def write_outputs(result: TrendResult, arrays: CorrectionArrays,
-                  verifications: Sequence[VerificationRecord], out_dir: str | Path
-                  ) -> dict[str, Path]:
-    """``trend.png``, ``field.png`` and ``trend.csv`` into ``out_dir`` (atomic writes)."""
+                  verifications: Sequence[VerificationRecord], out_dir: str | Path,
+                  stated: Sequence[StatedPlacement] = ()) -> dict[str, Path]:
+    """``trend.png``, ``field.png``, ``uncertainty.png`` and ``trend.csv`` into ``out_dir``
+    (atomic writes)."""
     out_dir = Path(out_dir)
     csv_path = out_dir / "trend.csv"
     atomic_write_text(csv_path, trend_csv(result))
     vehicles = [v.vehicle for v in result.vehicles]
     return {"trend_png": plot_trend(result, arrays, verifications, out_dir / "trend.png"),
             "field_png": plot_field(arrays, vehicles, out_dir / "field.png"),
+            "uncertainty_png": plot_uncertainty(stated, out_dir / "uncertainty.png"),
             "trend_csv": csv_path}

@@ -58,7 +58,7 @@ from pydantic import (
 )
 
 from epec_ground.errors import InputError, TamperError
-from epec_ground.fileio import atomic_write_bytes
+from epec_ground.fileio import atomic_write_bytes, read_bounded
 from epec_ground.yamlio import first_validation_problem, yaml_error_tail
 
 UPLINK_SCHEMA = "epec-uplink/1"
@@ -121,12 +121,48 @@ class UplinkCommand(_Strict):
         return None if v is None else _unit(v, "gravity")
 
 
+class Recorrection(_Strict):
+    """What a re-correction answers: the earlier uplink its verification pair imaged, and
+    the final error measured there (above ``verification.recorrect_threshold_m``)."""
+
+    of_sol: StrictInt = Field(ge=0)
+    of_uplink_digest: str | None = Field(None, pattern=r"^sha256:[0-9a-f]{64}$")
+    final_error_m: Real
+
+
 class UplinkCorrection(_Strict):
-    """The correction vector used (SPEC §1: kinematic − vision) and where it came from."""
+    """The correction vector used (SPEC §1: kinematic − vision) and where it came from;
+    ``recorrection`` labels a re-correction of an executed command (paper Table IV)."""
 
     correction_m: Vector3
-    source: Literal["fresh", "history", "table"]
+    source: Literal["fresh", "history", "table", "calibration"]
     observations: tuple[str, ...] = ()
+    recorrection: Recorrection | None = None
+
+
+class UplinkCalibration(_Strict):
+    """The ``epec-calibration/1`` file a command was made with (SPEC §4, §8)."""
+
+    id: str = Field(min_length=1)
+    path: str = Field(min_length=1)
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+class UplinkTerms(_Strict):
+    """The 95 % radius of each source of uncertainty alone (``epec_ground.uncertainty``)."""
+
+    detection: Real = Field(ge=0)
+    locality: Real = Field(ge=0)
+    calibration: Real = Field(ge=0)
+
+
+class UplinkUncertainty(_Strict):
+    """Uncertainty of the instrument's true final position (SPEC §4): the 3x3 covariance in
+    the rover frame, the radius holding it with 95 % probability and each term's radius."""
+
+    placement_cov_m2: tuple[Vector3, Vector3, Vector3]
+    placement_p95_m: Real = Field(ge=0)
+    terms_p95_m: UplinkTerms
 
 
 class UplinkCheck(_Strict):
@@ -164,8 +200,13 @@ class UplinkDocument(BaseModel):
     command: UplinkCommand
     designated_position_m: Vector3
     correction: UplinkCorrection
+    uncertainty: UplinkUncertainty | None = None
+    calibration: UplinkCalibration | None = None
     checks: tuple[UplinkCheck, ...]
     provenance: Provenance
+    #: Who prepared the command (``epec-correct --operator``, SPEC §4); None only in files
+    #: written before it was recorded. Its approval needs another person (SPEC §5).
+    prepared_by: str | None = Field(None, min_length=1, pattern=r"^[^\n]+$")
     digest: str | None = Field(None, pattern=r"^sha256:[0-9a-f]{64}$")
 
     def to_dict(self) -> dict[str, Any]:
@@ -232,6 +273,12 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
             "source": raw["correction"]["source"],
             "observations": list(raw["correction"]["observations"]),
         },
+        **({} if raw["uncertainty"] is None else {"uncertainty": {
+            "placement_cov_m2": [list(row) for row in raw["uncertainty"]["placement_cov_m2"]],
+            "placement_p95_m": raw["uncertainty"]["placement_p95_m"],
+            "terms_p95_m": dict(raw["uncertainty"]["terms_p95_m"]),
+        }}),
+        **({} if raw["calibration"] is None else {"calibration": dict(raw["calibration"])}),
         "checks": checks,
         "provenance": {
             "software_version": raw["provenance"]["software_version"],
@@ -240,6 +287,12 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
                        for i in raw["provenance"]["inputs"]],
         },
     }
+    if raw["correction"]["recorrection"] is not None:
+        again = raw["correction"]["recorrection"]
+        out["correction"]["recorrection"] = {k: again[k] for k in (
+            "of_sol", "of_uplink_digest", "final_error_m") if again[k] is not None}
+    if raw["prepared_by"] is not None:
+        out["prepared_by"] = raw["prepared_by"]
     if with_digest and raw["digest"] is not None:
         out["digest"] = raw["digest"]
     return out
@@ -315,7 +368,11 @@ def _content_bytes(model: UplinkDocument) -> bytes:
     mapping = _canonical_mapping(model, with_digest=False)
     text = emit_yaml(mapping)
     # The emitter checks itself: YAML must read back exactly the values it wrote.
-    if yaml.safe_load(text) != mapping:
+    try:
+        same = yaml.safe_load(text) == mapping
+    except yaml.YAMLError:
+        same = False
+    if not same:
         raise InputError("uplink content cannot be written losslessly as YAML "
                          "(a string with characters YAML does not allow?)")
     return text.encode("utf-8")
@@ -330,12 +387,21 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                  correction_m: Sequence[float], source: str, observations: Iterable[str],
                  checks: Iterable[Any], software_version: str, config_sha256: str,
                  inputs: Iterable[Mapping[str, str]],
-                 gravity: Sequence[float] | None = None) -> dict[str, Any]:
+                 gravity: Sequence[float] | None = None,
+                 prepared_by: str | None = None,
+                 recorrection: Mapping[str, Any] | None = None,
+                 calibration: Mapping[str, str] | None = None,
+                 uncertainty: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The SPEC §4 document without ``digest``, validated and in canonical key order.
 
     ``checks`` are ``epec_ground.checks.Check`` objects or their dicts; ``inputs`` are
     ``{"path", "sha256"}`` mappings; ``gravity`` (unit vector, rover frame) is given when
-    the joints were solved with gravity sag, so that review re-derives the same pose.
+    the joints were solved with gravity sag, so that review re-derives the same pose;
+    ``prepared_by`` (default: the login name) is who prepared the command;
+    ``recorrection`` (``of_sol``, ``of_uplink_digest``, ``final_error_m``) labels a
+    re-correction of an executed command; ``calibration`` (``id``, ``path``, ``sha256``)
+    names the calibration file used; ``uncertainty`` the SPEC §4 block
+    (``PlacementUncertainty.to_dict()``).
     Raises ``InputError`` when a value does not fit the schema."""
     doc = {
         "schema": UPLINK_SCHEMA,
@@ -347,12 +413,29 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
                     "gravity": gravity},
         "designated_position_m": designated_position_m,
         "correction": {"correction_m": correction_m, "source": source,
-                       "observations": list(observations)},
+                       "observations": list(observations), "recorrection": recorrection},
+        "uncertainty": uncertainty,
+        "calibration": None if calibration is None else dict(calibration),
         "checks": list(checks),
         "provenance": {"software_version": software_version, "config_sha256": config_sha256,
                        "inputs": list(inputs)},
+        "prepared_by": login_name() if prepared_by is None else prepared_by,
     }
     return _canonical_mapping(_validate(doc), with_digest=False)
+
+
+def login_name() -> str:
+    """The login name of the person running the tool (the default ``--operator``).
+    Raises ``InputError`` when the system cannot tell it."""
+    import getpass
+
+    try:
+        name = getpass.getuser().strip()
+    except (OSError, KeyError, ImportError) as exc:
+        raise InputError("cannot tell the login name: give --operator NAME") from exc
+    if not name:
+        raise InputError("cannot tell the login name: give --operator NAME")
+    return name
 
 
 def canonical_bytes(doc: Mapping[str, Any] | UplinkDocument) -> bytes:
@@ -396,16 +479,10 @@ def uplink_filename(vehicle: str, sol: int, target_id: str) -> str:
     return f"{vehicle}_sol{int(sol):04d}_{target_id}.yaml"
 
 
-def _read_bytes(path: Path) -> bytes:
-    if path.exists() and not path.is_file():   # a folder, pipe or device: never opened
-        raise InputError("not a regular file", path=path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise InputError(f"too large for an uplink file ({size} bytes)", path=path)
-        return path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from exc
+def _read_bytes(path: Path, limit: int = MAX_FILE_BYTES, what: str = "an uplink file") -> bytes:
+    """The file's bytes through ``fileio.read_bounded`` (a pipe, device or kernel file is
+    refused unopened)."""
+    return read_bounded(path, max_bytes=limit, too_large=f"too large for {what} ({{size}} bytes)")
 
 
 def split_trailer(data: bytes, path: str | Path | None = None,
@@ -514,11 +591,7 @@ def approval_bytes(*, uplink_path: str | Path, uplink: UplinkDocument, reviewer:
         "uplink_digest": uplink.digest, "vehicle": uplink.vehicle, "sol": uplink.sol,
         "target_id": uplink.target_id, "reviewer": reviewer, "approved_utc": approved_utc})
     mapping = model.model_dump(mode="python", exclude={"digest"})
-    text = emit_yaml(mapping)
-    if yaml.safe_load(text) != mapping:
-        raise InputError(f"reviewer name {reviewer!r} cannot be written losslessly as YAML")
-    content = text.encode("utf-8")
-    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
+    return digested_bytes(mapping, what=f"reviewer name {reviewer!r}")
 
 
 def write_approval(uplink_path: str | Path, uplink: UplinkDocument, reviewer: str,
@@ -546,3 +619,31 @@ def read_approval(path: str | Path) -> ApprovalDocument:
     if model.digest != digest:
         raise TamperError("digest mismatch: file was edited", path=path)
     return model
+
+
+# --- other digested files (approvals, calibrations): one emitter, one trailer ---------------
+
+
+def digested_bytes(mapping: Mapping[str, Any], what: str = "content") -> bytes:
+    """A plain mapping's canonical bytes (:func:`emit_yaml`, checked to read back exactly)
+    followed by its ``digest: "sha256:<hex>"`` trailer line, as in uplink files."""
+    text = emit_yaml(mapping)
+    if yaml.safe_load(text) != mapping:
+        raise InputError(f"{what} cannot be written losslessly as YAML")
+    content = text.encode("utf-8")
+    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
+
+
+def read_digested(path: str | Path, schema: str, limit: int = MAX_FILE_BYTES
+                  ) -> tuple[dict[str, Any], bytes, str]:
+    """``(mapping, content_bytes, digest)`` of a digested ``schema`` file: the digest checked
+    on the raw bytes before parsing (``TamperError`` on any edit), then safe YAML; raises
+    ``InputError`` when it is not such a file."""
+    path = Path(path)
+    data = _read_bytes(path, limit, f"an {schema} file")
+    content, digest = split_trailer(data, path, schema=schema)
+    raw = parse_yaml(data, path)
+    if not isinstance(raw, dict) or raw.get("schema") != schema:
+        raise InputError(f"not an {schema} file", path=path)
+    raw.pop("digest", None)
+    return raw, content, digest

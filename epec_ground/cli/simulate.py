@@ -19,14 +19,27 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded, to_json
+from epec_ground import __version__
+from epec_ground.cli._common import (
+    HELP_SETTINGS,
+    command,
+    exit_status_help,
+    make_console,
+    run_guarded,
+    to_json,
+)
 from epec_ground.sim.perturb import ERROR_KINDS
 
 _SET_NAMES = ["arm1", "arm2", "arm3", "camera1", "camera2", "camera3", "combined1",
               "combined2", "combined3"]
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+EXIT_STATUSES = exit_status_help("0  done", "2  bad usage or input that cannot be read")
+
+
+@click.group(context_settings=HELP_SETTINGS, epilog=EXIT_STATUSES)
+@click.version_option(__version__, "--version", prog_name="epec-simulate",
+                      message="%(prog)s %(version)s")
 def main():
     """The paper's simulation environment (§4.2) and a synthetic rover."""
 
@@ -42,7 +55,7 @@ def _sets_with_omissions(names, omit):
     return [without(TABLE_II[name], omit) for name in names]
 
 
-@main.command("at-target")
+@command("epec-simulate at-target", EXIT_STATUSES, group=main, cmd_name="at-target")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the draws.")
 @click.option("--members", type=click.IntRange(min=1), default=100, show_default=True,
               help="Members per error set (paper: 100).")
@@ -84,7 +97,8 @@ def at_target_command(seed, members, set_names, omit, vehicle, as_json):
         make_console().print(table)
         return 0
 
-    run_guarded("epec-simulate at-target", run)
+    run_guarded("epec-simulate at-target", run,
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -92,7 +106,7 @@ def at_target_command(seed, members, set_names, omit, vehicle, as_json):
 # ---------------------------------------------------------------------------------------------
 
 
-@main.command("locality")
+@command("epec-simulate locality", EXIT_STATUSES, group=main, cmd_name="locality")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("."),
               show_default=True, help="Folder for locality.png and locality.csv.")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -144,7 +158,8 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
         console.print(f"wrote {png} and {table}")
         return 0
 
-    run_guarded("epec-simulate locality", run)
+    run_guarded("epec-simulate locality", run,
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -152,7 +167,7 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
 # ---------------------------------------------------------------------------------------------
 
 
-@main.command("sol")
+@command("epec-simulate sol", EXIT_STATUSES, group=main, cmd_name="sol")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True,
               help="Downlink folder to write (PDS3 products and targets.yaml).")
 @click.option("--scenario", "scenario_path", type=click.Path(path_type=Path),
@@ -160,6 +175,9 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
                    "on the command line override it.")
 @click.option("--seed", type=int, help="Seed of the rover (errors, tilt, targets, noise); "
                                        "required without --scenario.")
+@click.option("--hardware-seed", "hardware_seed", type=int,
+              help="Seed of the hardware alone (arm and camera errors): the same rover over "
+                   "many sols, parked with a fresh tilt each sol (default: --seed).")
 @click.option("--targets", "n_targets", type=click.IntRange(min=0),
               help="Designated targets (0: a monitoring sol).  [default: 3]")
 @click.option("--set", "set_name", type=click.Choice(_SET_NAMES),
@@ -174,25 +192,28 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
 @click.option("--omit", multiple=True, type=click.Choice(list(ERROR_KINDS)),
               help="Leave a kind of error out of the rover's set (repeatable).")
 @click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
-def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle, conditions,
-                truth_path, omit, as_json):
+def sol_command(out_dir, scenario_path, seed, hardware_seed, n_targets, set_name, sol, vehicle,
+                conditions, truth_path, omit, as_json):
     """Render one sol's downlink from a synthetic rover with perturbed arm and cameras."""
 
     def run():
         from epec_ground.sim.rover import SyntheticRover
         from epec_ground.sim.scenario import Scenario, load_scenario
 
-        if scenario_path is None and seed is None:
+        rover_seed = hardware_seed if seed is None else seed
+        if scenario_path is None and rover_seed is None:
             raise click.UsageError("give --seed (or a --scenario that sets it)")
         base = load_scenario(scenario_path) if scenario_path is not None else Scenario()
-        given = {"seed": seed, "targets": n_targets, "error_set": set_name, "sol": sol,
+        given = {"seed": rover_seed, "targets": n_targets, "error_set": set_name, "sol": sol,
                  "vehicle": vehicle, "conditions": conditions, "omit": tuple(omit) or None}
         sc = base.model_copy(update={k: v for k, v in given.items() if v is not None})
-        rover = SyntheticRover(sc.vehicle, sc.error_set, sc.seed, sc.conditions, omit=sc.omit)
+        rover = SyntheticRover(sc.vehicle, sc.error_set, sc.seed, sc.conditions, omit=sc.omit,
+                               hardware_seed=hardware_seed)
         result = rover.render_sol(out_dir, sc.sol, targets=sc.targets, truth_path=truth_path)
         summary = {
             "sol": result.sol, "out": str(result.out_dir), "truth": str(result.truth_path),
             "vehicle": sc.vehicle, "error_set": sc.error_set, "seed": sc.seed,
+            "hardware_seed": hardware_seed,
             "targets": [t.id for t in result.targets],
             "pairs": [[o.left_product_id, o.right_product_id] for o in result.observations],
         }
@@ -204,7 +225,8 @@ def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle,
                        f"{result.truth_path}")
         return 0
 
-    run_guarded("epec-simulate sol", run)
+    run_guarded("epec-simulate sol", run,
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -212,26 +234,34 @@ def sol_command(out_dir, scenario_path, seed, n_targets, set_name, sol, vehicle,
 # ---------------------------------------------------------------------------------------------
 
 
-@main.command("execute")
+@command("epec-simulate execute", EXIT_STATUSES, group=main, cmd_name="execute")
 @click.argument("uplinks", metavar="UPLINK...", nargs=-1, required=True,
                 type=click.Path(path_type=Path))
 @click.option("--truth", "truth_path", type=click.Path(path_type=Path), required=True,
               help="The truth file of the sol the uplinks answer.")
-@click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True,
-              help="Verification downlink folder to write.")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path),
+              help="Verification downlink folder to write (without it: the placements only).")
 @click.option("--sol", type=click.IntRange(min=0), help="Verification sol (default: the "
                                                          "uplinks' sol + 1).")
 @click.option("--verification-truth", "verification_truth", type=click.Path(path_type=Path),
               help="Truth of the verification sol (default OUT/../truth_<sol>.yaml).")
+@click.option("--unapproved", is_flag=True,
+              help="Execute uplinks that no one approved (tests only; an uplink goes out "
+                   "only after epec-review --approve).")
 @click.option("--json", "as_json", is_flag=True, help="Print the placements as JSON.")
-def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_json):
+def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, unapproved, as_json):
     """Move the TRUE arm to uplinked joints, report the true final placement errors and
-    render the verification downlink (paper Table IV)."""
+    render the verification downlink (paper Table IV). Each uplink must be approved
+    (``epec-review --approve``) unless --unapproved, and answer the truth file (vehicle,
+    sol, target)."""
 
     def run():
         from epec_ground.sim.rover import SyntheticRover
 
         rover = SyntheticRover.from_truth(truth_path)
+        if not unapproved:
+            for uplink in uplinks:
+                _require_approval(uplink)
         result = rover.execute(uplinks, truth_path, out_dir, sol=sol,
                                verification_truth_path=verification_truth)
         rows = [p.to_dict() for p in result.placements]
@@ -260,4 +290,25 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, as_js
                           f"{result.verification.truth_path}")
         return 0
 
-    run_guarded("epec-simulate execute", run)
+    run_guarded("epec-simulate execute", run,
+                json_error=(lambda message: {"error": message}) if as_json else None)
+
+
+def _require_approval(uplink: Path) -> None:
+    """Refuse (``InputError`` naming the file) an uplink without an intact approval of its
+    own digest beside it: the rover executes only approved commands (SPEC §5)."""
+    from epec_ground.errors import EpecError, InputError
+    from epec_ground.uplink import approval_path_for, read_approval, read_uplink
+
+    doc = read_uplink(uplink)
+    approval_path = approval_path_for(uplink)
+    if not approval_path.exists():
+        raise InputError(f"not approved (no {approval_path.name}): run epec-review --approve "
+                         "first, or give --unapproved", path=uplink)
+    try:
+        approval = read_approval(approval_path)
+    except EpecError as exc:
+        raise InputError(f"approval unusable ({exc.reason}): not executed", path=uplink) from exc
+    if approval.uplink_digest != doc.digest:
+        raise InputError(f"{approval_path.name} approves another version of the file (digest "
+                         f"{approval.uplink_digest[:19]}…): not executed", path=uplink)

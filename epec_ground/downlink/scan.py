@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES, read_lab
 from epec_ground.downlink.pds3 import is_pds3_path, read_pds3
 from epec_ground.downlink.product import Problem, Product
 from epec_ground.errors import EpecError, InputError
+from epec_ground.fileio import name_as_text
 
 
 def product_paths(directory: str | Path) -> list[Path]:
@@ -39,14 +41,22 @@ def not_regular_products(directory: str | Path) -> list[Problem]:
 
 
 def read_product(path: str | Path) -> Product:
-    """Read one product by its suffix: ``.IMG`` as PDS3, PNG/TIFF as a lab product."""
+    """Read one product by its suffix: ``.IMG`` as PDS3, PNG/TIFF as a lab product. A file
+    name that is not printable UTF-8 is refused (no uplink could record it)."""
+    if name_as_text(Path(path).name) is None:
+        raise InputError("file name is not printable UTF-8 text (a control character or a "
+                         "byte that is not UTF-8); rename it", path=path)
     return read_pds3(path) if is_pds3_path(path) else read_lab(path)
 
 
-def scan_downlink(directory: str | Path) -> tuple[list[Product], list[Problem]]:
+def scan_downlink(directory: str | Path, *, images: bool = True
+                  ) -> tuple[list[Product], list[Problem]]:
     """Read every product in ``directory``; a bad one becomes a Problem and the rest go on.
 
-    Duplicate product ids keep the first file (by name) and name the others.
+    Duplicate product ids keep the first file (by name) and name the others. With
+    ``images=False`` each product's pixels are dropped once it is read (``image_dn`` None):
+    a sol of any size is then held as labels only, and ``with_image`` reads each image again
+    when its pair is measured (peak memory does not grow with the number of pairs).
     """
     products: list[Product] = []
     paths = product_paths(directory)
@@ -68,5 +78,17 @@ def scan_downlink(directory: str | Path) -> tuple[list[Product], list[Problem]]:
             ))
             continue
         seen[product.product_id] = str(path)
-        products.append(product)
+        products.append(product if images else dataclasses.replace(product, image_dn=None))
     return products, problems
+
+
+def with_image(product: Product) -> Product:
+    """The product with its pixels read again from its file, which must still hold the
+    bytes first read (SHA-256): raises ``InputError`` naming it otherwise."""
+    if product.image_dn is not None:
+        return product
+    again = read_product(product.path)
+    if again.sha256 != product.sha256:
+        raise InputError("changed while the sol was being processed (SHA-256 differs from "
+                         "the first read)", path=product.path)
+    return again

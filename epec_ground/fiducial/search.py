@@ -122,6 +122,7 @@ def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 def refine_offset(
     roi_image: np.ndarray, outer: np.ndarray, inner: np.ndarray, start_px: np.ndarray,
     subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5,), polish: bool = True,
+    gain: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Continuous sub-pixel refinement of the shift (crop coordinates), see module doc.
 
@@ -140,7 +141,7 @@ def refine_offset(
                                       offset[1] + spacing * _STENCIL, noise_floor_dn=None)
         else:
             shifts = offset + spacing * np.stack([_SX3.ravel(), _SY3.ravel()], axis=1)
-            scores = ring_scores(roi_image, outer, inner, shifts).reshape(3, 3)
+            scores = ring_scores(roi_image, outer, inner, shifts, gain).reshape(3, 3)
         vertex, hessian_units, peak = _quadratic_peak(scores)
         offset = offset + spacing * vertex
         hessian = hessian_units / spacing**2
@@ -228,8 +229,8 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     xs, ys, grid = grid_around(top, np.zeros(2), window_px / 2.0 / 2.0**top)
     # keep the best few local maxima of the coarsest level: a strong unrelated edge can
     # outscore the ring there by a hair and lose clearly at full resolution
-    peaks = (grid >= cv2.dilate(grid.astype(np.float32), np.ones((3, 3), np.uint8))) & \
-        (grid > 0)
+    grid32 = grid.astype(np.float32)           # compared in the dilation's own precision
+    peaks = (grid32 >= cv2.dilate(grid32, np.ones((3, 3), np.uint8))) & (grid > 0)
     rows, cols = np.nonzero(peaks)
     if rows.size == 0:                                   # a flat grid: take its maximum
         rows, cols = (np.atleast_1d(i) for i in np.unravel_index(np.argmax(grid), grid.shape))

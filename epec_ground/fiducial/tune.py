@@ -28,6 +28,8 @@ import yaml
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import InputError
+from epec_ground.fileio import read_bounded
+from epec_ground.yamlio import MAX_YAML_BYTES
 
 #: metric name -> (direction, config section, config field). "min": value >= threshold.
 METRICS: dict[str, tuple[str, str, str]] = {
@@ -265,10 +267,11 @@ def load_labelled(path: str | Path) -> LabelledSet:
     """Read a hand-tagged set: CSV with a header, or YAML (a list of mappings, or a mapping
     with a ``detections`` list). Columns: ``correct`` plus any of the metric names."""
     path = Path(path)
+    raw = read_bounded(path, max_bytes=MAX_YAML_BYTES, what="labelled set")
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read labelled set: {exc.strerror or exc}", path=path) from exc
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError("labelled set is not UTF-8 text", path=path) from exc
     if path.suffix.lower() == ".csv":
         rows = list(csv.DictReader(text.splitlines()))
     elif path.suffix.lower() in (".yaml", ".yml"):
@@ -283,3 +286,29 @@ def load_labelled(path: str | Path) -> LabelledSet:
     else:
         raise InputError("labelled set must be .csv, .yaml or .yml", path=path)
     return labelled_from_rows(rows, str(path))
+
+
+#: The tilted view of the real-terrain grids (issue 14).
+TILT_34_RAD = float(np.radians(34.0))
+
+
+def terrain_grid_poses(camera_model, image_shape: tuple[int, int], spacing_px: float,
+                       ranges_m=(0.6, 0.9), tilts_rad=(0.0, TILT_34_RAD),
+                       margin_px: float = 80.0, seed: int = 0) -> list[np.ndarray]:
+    """Predicted ring poses on a grid over an image with no ring in it (real negatives,
+    issue 14): every ``spacing_px`` inside ``margin_px`` of the border, at each range,
+    face-on and tilted (about a random axis of the face, random roll)."""
+    from epec_ground.sim.render import face_on_pose, tilted_pose
+
+    rng = np.random.default_rng(seed)
+    lines, samples = image_shape
+    poses = []
+    for y in np.arange(margin_px, lines - margin_px + 1e-9, spacing_px):
+        for x in np.arange(margin_px, samples - margin_px + 1e-9, spacing_px):
+            for range_m in ranges_m:
+                for tilt in tilts_rad:
+                    pose = face_on_pose(camera_model, (x, y), range_m,
+                                        roll_rad=rng.uniform(-np.pi, np.pi))
+                    axis = rng.uniform(-np.pi, np.pi)
+                    poses.append(tilted_pose(pose, tilt, (np.cos(axis), np.sin(axis), 0.0)))
+    return poses

@@ -14,8 +14,13 @@ Storage rules
 from __future__ import annotations
 
 import functools
+import json
 import math
+import os
+import socket
 import sqlite3
+import time
+import urllib.parse
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,9 +28,11 @@ from typing import Any
 import numpy as np
 
 from epec_ground.errors import HistoryError
-from epec_ground.history import schema, vicinity
+from epec_ground.fileio import regular_file_stat
+from epec_ground.history import chain, schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
+    CalibrationRecord,
     CorrectionArrays,
     CorrectionNeighbour,
     ObservationRecord,
@@ -41,11 +48,34 @@ from epec_ground.plain import plain
 DEFAULT_TIMEOUT_S = 5.0
 
 
-def _describe(exc: sqlite3.Error, timeout_s: float) -> str:
+def _retry_while_busy(action: Callable[[], Any], timeout_s: float) -> Any:
+    """``action()``, retried while SQLite says the database is busy or locked, for up to
+    ``timeout_s`` in all. Some steps (``PRAGMA journal_mode = WAL`` while another process
+    creates the same database) fail at once without calling SQLite's busy handler."""
+    deadline = time.monotonic() + timeout_s
+    delay_s = 0.002
+    while True:
+        try:
+            return action()
+        except sqlite3.OperationalError as exc:
+            lowered = str(exc).lower()
+            if ("locked" not in lowered and "busy" not in lowered) \
+                    or time.monotonic() + delay_s > deadline:
+                raise
+        time.sleep(delay_s)
+        delay_s = min(2 * delay_s, 0.05)
+
+
+def _describe(exc: sqlite3.Error, timeout_s: float, step: str | None = None) -> str:
     text = str(exc)
     lowered = text.lower()
+    at = f" while {step}" if step else ""
     if "locked" in lowered or "busy" in lowered:
-        return f"database is locked by another process (waited {timeout_s:g} s)"
+        return f"database is locked by another process{at} (waited {timeout_s:g} s)"
+    if "disk is full" in lowered or "disk full" in lowered:
+        return f"no space left on the device{at} (the history was not changed)"
+    if "readonly" in lowered or "read-only" in lowered or "unable to open" in lowered:
+        return f"cannot write the history{at}: {text}"
     if "not a database" in lowered or "malformed" in lowered or "corrupt" in lowered:
         return f"corrupt or not an SQLite database ({text})"
     if "no such module" in lowered:
@@ -95,6 +125,10 @@ _VERIFICATION_UPSERT = _upsert_sql(
     ("vehicle", "sol", "target_id"))
 _APPROVAL_UPSERT = _upsert_sql("approvals", column_names(ApprovalRecord),
                                ("digest", "reviewer"))
+_CAMERA_INSERT = _upsert_sql("camera_models", ("sha256", "model_json"), ("sha256",),
+                             replace=False)
+_CALIBRATION_UPSERT = _upsert_sql(
+    "calibrations", (*column_names(CalibrationRecord), "recorded_utc"), ("sha256",))
 
 
 def _sol_filter(vehicle: str | None, from_sol: int | None,
@@ -122,39 +156,99 @@ class History:
         self.path = path
         self.timeout_s = timeout_s
         self.spatial_index = spatial_index
+        #: The HMAC key of the hash chain (``EPEC_KEY_FILE``), or None.
+        self.key = chain.load_key()
 
     # -- opening and migrating
 
     @classmethod
-    def open(cls, path: str | Path, *, create: bool = True,
+    def open(cls, path: str | Path, *, create: bool = True, read_only: bool = False,
              timeout_s: float = DEFAULT_TIMEOUT_S, spatial_index: str = "grid") -> History:
         """Open (and create or migrate) the history at ``path``.
 
-        ``create=False`` refuses a missing file instead of creating it; ``spatial_index``
-        ("grid" or "rtree") only matters when migration 2 runs on this database.
-        Raises ``HistoryError`` (one line, naming the file) for a corrupt file, a database
-        locked past ``timeout_s``, or a schema newer than this software."""
+        ``create=False`` refuses a missing file instead of creating it; ``read_only=True``
+        (``epec-review`` without ``--approve``, ``epec-trend``) opens an existing history
+        with SQLite's ``mode=ro`` and never writes, so a history in a read-only folder can be
+        read; ``spatial_index`` ("grid" or "rtree") only matters when migration 2 runs.
+        Raises ``HistoryError`` (one line, naming the file and the step that failed) for a
+        corrupt file, a database locked past ``timeout_s``, or a schema newer than this
+        software."""
         path = Path(path)
-        if not create and not path.exists():
+        if (not create or read_only) and not path.exists():
             raise HistoryError("no such history database", path=path)
         if path.exists() and path.is_dir():
             raise HistoryError("is a directory, not a history database", path=path)
+        if path.exists():
+            regular_file_stat(path, what="history database", error=HistoryError)
+        if read_only:
+            return cls._open_read_only(path, timeout_s)
+        step = "opening the database"
         try:
             conn = sqlite3.connect(str(path), timeout=timeout_s, isolation_level=None)
         except sqlite3.Error as exc:
-            raise HistoryError(_describe(exc, timeout_s), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
         try:
             conn.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
-            conn.execute("PRAGMA journal_mode = WAL")
+            step = "switching to the WAL journal"
+            _retry_while_busy(lambda: conn.execute("PRAGMA journal_mode = WAL").fetchone(),
+                              timeout_s)
+            step = "setting synchronous = NORMAL"
             conn.execute("PRAGMA synchronous = NORMAL")
+            step = "checking the schema version"
             cls._migrate(conn, path, spatial_index)
+            step = "reading the spatial index setting"
             row = conn.execute(
                 "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
         except sqlite3.Error as exc:
             conn.close()
-            raise HistoryError(_describe(exc, timeout_s), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
         except HistoryError:
             conn.close()
+            raise
+        return cls(conn, path, timeout_s, row[0])
+
+    @classmethod
+    def _open_read_only(cls, path: Path, timeout_s: float) -> History:
+        """``mode=ro``; in a folder where SQLite cannot create the ``-shm`` index that WAL
+        readers share, and with no ``-wal`` file holding unmerged transactions, the file is
+        read as ``immutable`` (no writer can be using it: it could not make its -shm either)."""
+        uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
+        wal = Path(f"{path}-wal")
+        step = "opening the database read-only"
+        conn = None
+        try:
+            try:
+                conn = sqlite3.connect(uri, uri=True, timeout=timeout_s, isolation_level=None)
+                conn.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
+                version = cls.schema_version(conn)
+            except sqlite3.OperationalError:
+                if conn is not None:
+                    conn.close()
+                    conn = None
+                if os.access(path.parent, os.W_OK) or (wal.exists() and wal.stat().st_size):
+                    raise
+                step = "opening the database read-only (immutable: read-only folder)"
+                conn = sqlite3.connect(uri + "&immutable=1", uri=True, timeout=timeout_s,
+                                       isolation_level=None)
+                version = cls.schema_version(conn)
+            latest = MIGRATIONS[-1].version
+            if version != latest:
+                newer = version > latest
+                raise HistoryError(
+                    f"schema version {version} is {'newer' if newer else 'older'} than this "
+                    f"software knows ({latest}); "
+                    + ("upgrade epec-ground" if newer else "run epec-correct on it once to "
+                       "migrate it (it is opened read-only here)"), path=path)
+            step = "reading the spatial index setting"
+            row = conn.execute(
+                "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
+        except sqlite3.Error as exc:
+            if conn is not None:
+                conn.close()
+            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
+        except HistoryError:
+            if conn is not None:
+                conn.close()
             raise
         return cls(conn, path, timeout_s, row[0])
 
@@ -192,12 +286,20 @@ class History:
     @_guarded
     def record_sol(self, vehicle: str, sol: int, observations: Iterable[ObservationRecord],
                    uplinks: Iterable[UplinkRecord] = (),
-                   verifications: Iterable[VerificationRecord] = ()) -> None:
+                   verifications: Iterable[VerificationRecord] = (),
+                   camera_models: Mapping[str, Mapping[str, Any]] | None = None, *,
+                   pending: bool = False) -> None:
         """Record one sol's observations, uplinks and verifications in ONE transaction.
 
         A rerun replaces the rows it wrote before (same product ids, digests, or
-        vehicle/sol/target), never duplicates them. Raises ``HistoryError`` when a record
-        belongs to another vehicle or sol."""
+        vehicle/sol/target), never duplicates them. With ``pending`` the uplinks are
+        recorded as not yet written (``mark_written`` once their files exist). Raises
+        ``HistoryError`` when a record belongs to another vehicle or sol. ``camera_models``
+        (sha256 -> model mapping) are the nominal models the observations'
+        ``*_camera_sha256`` name, kept once each (the chain covers them through the
+        observations that name them)."""
+        camera_rows = [{"sha256": k, "model_json": json.dumps(dict(v), sort_keys=True)}
+                       for k, v in (camera_models or {}).items()]
         obs_rows = [self._observation_row(o, vehicle, int(sol)) for o in observations]
         uplink_rows = [self._uplink_row(u, vehicle) for u in uplinks]
         verification_rows = [self._verification_row(v, vehicle) for v in verifications]
@@ -208,10 +310,16 @@ class History:
             if self.spatial_index == "rtree":
                 self._update_rtree(obs_rows)
             conn.executemany(_UPLINK_UPSERT, uplink_rows)
+            writer = f"{socket.gethostname()}:{os.getpid()}" if pending else None
+            conn.executemany("UPDATE uplinks SET state = ?, writer = ? WHERE digest = ?",
+                             [("pending" if pending else "written", writer, row["digest"])
+                              for row in uplink_rows])
             conn.executemany(_VERIFICATION_UPSERT, verification_rows)
+            conn.executemany(_CAMERA_INSERT, camera_rows)
+            chain.append(conn, vehicle, int(sol), self.key, now_utc())
             conn.execute("COMMIT")
         except BaseException:
-            conn.execute("ROLLBACK")
+            schema.rollback(conn)
             raise
 
     def _observation_row(self, o: ObservationRecord, vehicle: str, sol: int) -> dict:
@@ -271,10 +379,108 @@ class History:
                 conn.execute(_UPLINK_INSERT_NEW, self._uplink_row(uplink, uplink.vehicle))
             conn.execute(_APPROVAL_UPSERT, to_row(ApprovalRecord(
                 digest, reviewer, approved_utc, str(approval_path))))
+            owner = conn.execute("SELECT vehicle, sol FROM uplinks WHERE digest = ?",
+                                 (digest,)).fetchone()
+            if owner is None:
+                raise HistoryError(f"no recorded uplink {digest} to approve", path=self.path)
+            chain.append(conn, owner[0], int(owner[1]), self.key, now_utc())
             conn.execute("COMMIT")
         except BaseException:
-            conn.execute("ROLLBACK")
+            schema.rollback(conn)
             raise
+
+    @_guarded
+    def mark_written(self, vehicle: str, sol: int, digests: Iterable[str]) -> None:
+        """The files of these pending uplinks now exist: 'written', in one transaction."""
+        digests = list(digests)
+        if not digests:
+            return
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.executemany("UPDATE uplinks SET state = 'written', writer = NULL "
+                             "WHERE digest = ?", [(d,) for d in digests])
+            chain.append(conn, vehicle, int(sol), self.key, now_utc())
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
+
+    @_guarded
+    def reconcile_pending(self, vehicle: str | None = None) -> dict[str, str]:
+        """Settle the uplinks an interrupted run left 'pending' (a full disk, a read-only
+        ``uplink/``, a kill between the transaction and the files): 'written' when the file
+        is on disk with that digest; removed (the command was never issued) when not and
+        the run that recorded it no longer runs on this host; left pending while that run
+        may still be writing it (another process, another host). Returns ``{digest:
+        "written" | "removed"}`` for the rows settled."""
+        from epec_ground.errors import EpecError
+        from epec_ground.fileio import process_alive
+        from epec_ground.uplink import read_uplink
+
+        where, params = ("WHERE state = 'pending'", []) if vehicle is None else (
+            "WHERE state = 'pending' AND vehicle = ?", [vehicle])
+        rows = self._conn.execute(
+            f"SELECT digest, vehicle, sol, path, writer FROM uplinks {where}", params).fetchall()
+        outcome: dict[str, str] = {}
+        pending = []
+        for digest, row_vehicle, sol, path, writer in rows:
+            try:
+                whole = read_uplink(os.fsdecode(path.encode("utf-8"))).digest == digest
+            except EpecError:
+                whole = False
+            host, _, pid = (writer or "").rpartition(":")
+            # This process's own pending rows are from an earlier sol that failed (a sol's
+            # emit marks its rows written before it returns).
+            gone = host == socket.gethostname() and pid.isdigit() and (
+                int(pid) == os.getpid() or not process_alive(int(pid)))
+            if whole or gone:
+                outcome[digest] = "written" if whole else "removed"
+                pending.append((digest, row_vehicle, sol, path))
+        if not pending:
+            return {}
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            for digest, _vehicle, _sol, _path in pending:
+                if outcome[digest] == "written":
+                    conn.execute("UPDATE uplinks SET state = 'written', writer = NULL WHERE "
+                                 "digest = ? AND state = 'pending'", (digest,))
+                else:
+                    conn.execute("DELETE FROM uplinks WHERE digest = ? AND state = 'pending'",
+                                 (digest,))
+            for sol_vehicle, sol in sorted({(v, int(s)) for _d, v, s, _p in pending}):
+                chain.append(conn, sol_vehicle, sol, self.key, now_utc())
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
+        return outcome
+
+    @_guarded
+    def uplink_state(self, digest: str) -> str | None:
+        """'pending' or 'written' for a recorded uplink, None when not recorded."""
+        row = self._conn.execute("SELECT state FROM uplinks WHERE digest = ?",
+                                 (digest,)).fetchone()
+        return None if row is None else row[0]
+
+    # -- tamper evidence
+
+    @_guarded
+    def verify_chain(self, sols: Iterable[tuple[str, int]] | None = None
+                     ) -> tuple[list[str], dict]:
+        """``chain.verify``: problems (empty when intact) and a summary; the rows of
+        ``sols`` (every sol when None) are recomputed, every link and HMAC checked."""
+        return chain.verify(self._conn, self.key, sols)
+
+    def require_intact(self, sols: Iterable[tuple[str, int]] | None = None) -> None:
+        """Raise ``HistoryError`` naming the first problem when the chain does not verify
+        for ``sols`` (what a command is about to rely on)."""
+        problems, _summary = self.verify_chain(sols)
+        if problems:
+            more = f" (and {len(problems) - 1} more; run epec-history verify)" \
+                if len(problems) > 1 else ""
+            raise HistoryError(f"fails its hash chain: {problems[0]}{more}", path=self.path)
 
     # -- reading
 
@@ -357,6 +563,17 @@ class History:
         return from_row(UplinkRecord, rows[0]) if rows else None
 
     @_guarded
+    def approved_before(self, vehicle: str, *, before_sol: int) -> list[UplinkRecord]:
+        """The approved uplinks of sols before ``before_sol``, latest sol first (then the
+        latest approval): the candidates for a review's baseline (SPEC §5)."""
+        rows = self._rows(
+            _select(UplinkRecord, "uplinks", "u") + " JOIN (SELECT digest, max(id) AS last "
+            "FROM approvals GROUP BY digest) a ON a.digest = u.digest "
+            "WHERE u.vehicle = ? AND u.sol < ? ORDER BY u.sol DESC, a.last DESC",
+            (vehicle, int(before_sol)))
+        return [from_row(UplinkRecord, r) for r in rows]
+
+    @_guarded
     def approvals(self, digest: str) -> list[ApprovalRecord]:
         """The approvals recorded for one uplink digest, oldest first."""
         rows = self._rows(_select(ApprovalRecord, "approvals")
@@ -409,6 +626,36 @@ class History:
                       to_sol: int | None = None) -> list[VerificationRecord]:
         """Verifications (final errors at the commanded targets), by vehicle and sol."""
         return self._by_sol(VerificationRecord, "verifications", vehicle, from_sol, to_sol)
+
+    @_guarded
+    def camera_model(self, sha256: str) -> dict[str, Any] | None:
+        """The camera model mapping recorded under ``sha256`` (None when unknown)."""
+        row = self._conn.execute("SELECT model_json FROM camera_models WHERE sha256 = ?",
+                                 (sha256,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    @_guarded
+    def record_calibration(self, record: CalibrationRecord) -> None:
+        """Record a calibration file (a rerun that wrote the same bytes replaces its row)."""
+        row = {**to_row(record), "recorded_utc": now_utc()}
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.execute(_CALIBRATION_UPSERT, row)
+            # the chain covers a calibration as a row of its last sol (history/chain.py)
+            chain.append(conn, record.vehicle, int(record.last_sol), self.key, now_utc())
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
+
+    @_guarded
+    def calibrations(self, vehicle: str | None = None) -> list[CalibrationRecord]:
+        """Recorded calibrations, by vehicle and latest sol."""
+        where, params = _sol_filter(vehicle, None, None)
+        rows = self._rows(_select(CalibrationRecord, "calibrations") + where
+                          + " ORDER BY vehicle, last_sol, id", params)
+        return [from_row(CalibrationRecord, r) for r in rows]
 
     @_guarded
     def counts(self) -> Mapping[str, int]:

@@ -31,6 +31,7 @@ from epec_ground.pipeline.measure import (
     default_out_dir,
     measure_sol,
     resolve_arm,
+    targets_file,
 )
 from epec_ground.pipeline.results import (
     Observation,
@@ -45,5 +46,5 @@ __all__ = [
     "SolJob", "SolMeasurements", "SolResult", "TargetDecision", "TargetOutcome",
     "UnreadableSolError", "build_summary", "decide", "default_out_dir", "emit", "finish_sol",
     "gather_context", "measure_sol", "observation_summary", "process_sol", "process_sols",
-    "resolve_arm",
+    "resolve_arm", "targets_file",
 ]

@@ -14,11 +14,24 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import epec_ground
+from epec_ground.calibration.command import calibration_reference
 from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.epec import Verification
-from epec_ground.fileio import atomic_write_bytes, atomic_write_text
+from epec_ground.fileio import (
+    atomic_write_bytes,
+    atomic_write_text,
+    folder_lock,
+    name_as_text,
+    path_text,
+    read_manifest,
+    refuse_symlinked_folders,
+    remove_own_files,
+    sha256_file,
+    write_manifest,
+)
 from epec_ground.history import History, UplinkRecord
 from epec_ground.pipeline.decide import SolDecision, TargetDecision
+from epec_ground.pipeline.measure import OUTPUT_SUBFOLDERS
 from epec_ground.pipeline.results import (
     Observation,
     SolMeasurements,
@@ -48,8 +61,8 @@ def input_path(downlink_dir: str, path: str) -> str:
     try:
         rel = p.resolve().relative_to(d.resolve())
     except ValueError:
-        return p.name
-    return f"{d.resolve().name}/{rel.as_posix()}"
+        return name_as_text(p.name) or p.name
+    return f"{name_as_text(d.resolve().name)}/{name_as_text(rel.as_posix()) or rel.as_posix()}"
 
 
 def _inputs(sm: SolMeasurements, obs: Observation | None) -> list[dict[str, str]]:
@@ -65,7 +78,8 @@ def _inputs(sm: SolMeasurements, obs: Observation | None) -> list[dict[str, str]
     return inputs
 
 
-def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path) -> _Uplink | None:
+def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path,
+            config: EpecConfig, prepared_by: str | None = None) -> _Uplink | None:
     """The uplink file of an accepted command, encoded (bytes and digest) once."""
     command = d.command
     if command is None or not command.accepted:
@@ -78,21 +92,27 @@ def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path) -> 
         correction_m=plain(command.correction_m), source=command.source,
         observations=command.observations, checks=[c.to_dict() for c in command.checks],
         software_version=epec_ground.__version__, config_sha256=cfg_sha,
-        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity))
+        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity), prepared_by=prepared_by,
+        recorrection=d.recorrection, calibration=calibration_reference(config, sm.vehicle),
+        uncertainty=None if command.uncertainty is None else command.uncertainty.to_dict())
     path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
     data, digest = encode_uplink(doc)
     return _Uplink(path, data, UplinkRecord.from_document({**doc, "digest": digest}, path))
 
 
 def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
-         history: History | None, *, report: bool = True) -> SolResult:
-    """Record the sol in the history, then write its uplinks, summary and report."""
+         history: History | None, *, report: bool = True,
+         prepared_by: str | None = None) -> SolResult:
+    """Record the sol in the history, then write its uplinks, summary and report, holding
+    the output folder's lock (``fileio.folder_lock``: one run at a time finishes a sol in a
+    folder); never through a symbolic link."""
     out = Path(sm.out_dir)
     cfg_sha = config_sha256(config)
-    uplinks = [_uplink(sm, d, cfg_sha, out) for d in decision.targets]
+    uplinks = [_uplink(sm, d, cfg_sha, out, config, prepared_by) for d in decision.targets]
     outcomes = tuple(
         TargetOutcome(d.target, d.command, None if u is None else str(u.path),
-                      None if u is None else u.record.digest, d.observations, d.reasons)
+                      None if u is None else u.record.digest, d.observations, d.reasons,
+                      d.verified_final_error_m, d.recorrection is not None)
         for d, u in zip(decision.targets, uplinks, strict=True))
     files = [u for u in uplinks if u is not None]
     observations = decision.observations
@@ -104,38 +124,59 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
         report_path=(out / "report.html") if report else None,
         uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring")
     result = dataclasses.replace(result, summary=build_summary(result, sm))
-    if history is not None:
-        source_dir = str(Path(sm.downlink_dir).resolve())
-        history.record_sol(result.vehicle, result.sol,
-                           [o.record(source_dir) for o in observations],
-                           [u.record for u in files],
-                           [verification_record(v) for v in result.verifications])
-    for u in files:
-        atomic_write_bytes(u.path, u.data)
-    _remove_stale_uplinks(out / "uplink", sm.vehicle, sm.sol, result.uplink_paths)
-    atomic_write_text(result.summary_path,
-                      json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
-    if report:
-        write_report(result.report_path, result, config)
+    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
+    with folder_lock(out):
+        if history is not None:
+            # Uplinks are recorded 'pending' with the sol, and 'written' once their files
+            # exist: a row never claims a file a full disk kept from being written.
+            history.reconcile_pending(result.vehicle)
+            source_dir = path_text(Path(sm.downlink_dir).resolve())
+            history.record_sol(result.vehicle, result.sol,
+                               [o.record(source_dir) for o in observations],
+                               [u.record for u in files],
+                               [verification_record(v) for v in result.verifications],
+                               {k: v for o in observations
+                                for k, v in o.camera_models().items()},
+                               pending=True)
+        for u in files:
+            atomic_write_bytes(u.path, u.data)
+        if history is not None:
+            history.mark_written(result.vehicle, result.sol, [u.record.digest for u in files])
+        _remove_stale_uplinks(out, sm.vehicle, sm.sol, result.uplink_paths)
+        atomic_write_text(result.summary_path,
+                          json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
+        if report:
+            write_report(result.report_path, result, config)
     return result
 
 
-def _remove_stale_uplinks(folder: Path, vehicle: str, sol: int, keep: Iterable[Path]) -> None:
-    """Delete this sol's uplink files left by an earlier run that this run did not write
-    (a target now rejected must not keep an old command beside the new report)."""
-    if not folder.is_dir():
-        return
-    keep_names = {Path(p).name for p in keep}
-    for old in folder.glob(f"{vehicle}_sol{int(sol):04d}_*.yaml"):
-        if old.name not in keep_names and not old.name.endswith(".approval.yaml"):
-            try:
-                old.unlink()
-            except OSError:
-                pass
+def _remove_stale_uplinks(out: Path, vehicle: str, sol: int, keep: Iterable[Path]) -> None:
+    """Delete this sol's uplink files an earlier run wrote that this run did not (a target
+    now rejected must not keep an old command beside the new report), and record the ones
+    written now in the folder's manifest. Only files the manifest lists, still holding the
+    bytes the tool wrote, are deleted: a file someone else put in ``uplink/`` stays."""
+    keep_names = {f"uplink/{Path(p).name}" for p in keep}
+    manifest = read_manifest(out)
+    prefix = f"uplink/{vehicle}_sol{int(sol):04d}_"
+    stale = [name for name in manifest if name.startswith(prefix) and name not in keep_names
+             and not name.endswith(".approval.yaml")]
+    removed = set(remove_own_files(out, stale))
+    files = {name: digest for name, digest in manifest.items()
+             if name not in removed and (out / name).is_file()}
+    files.update({name: sha256_file(out / name) for name in keep_names})
+    if files != manifest:
+        write_manifest(out, files)
 
 
 def _vec(values) -> list[float | None] | None:
     return plain(values, nonfinite_none=True)
+
+
+def _sigma(detection, centre_px) -> list[float | None] | None:
+    """The 1-sigma (x, y) of a detected centre (SPEC §4), None without one."""
+    if centre_px is None or detection is None:
+        return None
+    return _vec(detection_value(detection, "sigma_px"))
 
 
 def observation_summary(o: Observation) -> dict:
@@ -157,6 +198,8 @@ def observation_summary(o: Observation) -> dict:
             "score_right": plain(detection_value(m.detection_right, "score")),
             "contrast_left": plain(detection_value(m.detection_left, "contrast")),
             "contrast_right": plain(detection_value(m.detection_right, "contrast")),
+            "left_sigma_px": _sigma(m.detection_left, m.left_px),
+            "right_sigma_px": _sigma(m.detection_right, m.right_px),
             "ray_gap_m": plain(m.ray_gap_m),
             "vision_position_m": _vec(m.vision_position_m),
             "kinematic_position_m": _vec(m.kinematic_position_m),
@@ -201,8 +244,12 @@ def build_summary(result: SolResult, sm: SolMeasurements) -> dict:
             "correction_m": None if cmd is None else _vec(cmd.correction_m),
             "command_position_m": None if cmd is None else _vec(cmd.position_m),
             "joints_rad": None if cmd is None else _vec(cmd.joints_rad),
+            "placement_p95_m": None if cmd is None or cmd.uncertainty is None
+            else cmd.uncertainty.p95_m,
             "observations": list(t.observations),
             "reasons": list(t.reasons),
+            "verified_final_error_m": t.verified_final_error_m,
+            "recorrection": t.recorrection,
         })
     return {
         "vehicle": result.vehicle,

@@ -1,5 +1,5 @@
 """A small reader of the IDD state in a MER EDR label, for the arm tests and
-``benchmarks/arm.py`` (the product reader proper is ``epec_ground.downlink``): pvl on the
+``benchmarks/bench_arm.py`` (the product reader proper is ``epec_ground.downlink``): pvl on the
 label bytes alone."""
 
 from __future__ import annotations

@@ -119,14 +119,15 @@ def correct_in_process(*args) -> Run:
     would fail the test instead of being turned into an exit code by the runner)."""
     from epec_ground.cli.correct import main
 
-    result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+    result = CliRunner().invoke(main, [str(a) for a in args] + ["--new-history"],
+                                catch_exceptions=False)
     return Run(result.exit_code, result.stdout, result.stderr)
 
 
 def correct_subprocess(*args, cwd: Path, timeout_s: float = 120.0) -> Run:
     """The installed console script in a real process (what an operator runs)."""
-    proc = subprocess.run([str(EPEC_CORRECT), *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout_s, env=quiet_env())
+    proc = subprocess.run([str(EPEC_CORRECT), *map(str, args), "--new-history"], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout_s, env=quiet_env())
     return Run(proc.returncode, proc.stdout, proc.stderr)
 
 
@@ -193,16 +194,19 @@ def assert_outputs_whole(out_dir: Path, *, killed: bool = False) -> dict[str, in
 _VOLATILE_COLUMNS = {"id", "recorded_utc"}
 
 
-def history_rows(path: Path, *, relative_paths: bool = True) -> dict[str, list[tuple]]:
+def history_rows(path: Path, *, relative_paths: bool = True,
+                 ignore: tuple[str, ...] = ()) -> dict[str, list[tuple]]:
     """Every row of the history's tables, without row ids and recording times (and with
-    uplink paths reduced to the file name when ``relative_paths``), sorted."""
+    uplink paths reduced to the file name when ``relative_paths``, and without the
+    ``ignore`` columns), sorted."""
     conn = sqlite3.connect(path)
     try:
         rows = {}
         for table in ("observations", "uplinks", "approvals", "verifications"):
             cursor = conn.execute(f"SELECT * FROM {table}")
             names = [d[0] for d in cursor.description]
-            keep = [i for i, n in enumerate(names) if n not in _VOLATILE_COLUMNS]
+            keep = [i for i, n in enumerate(names)
+                    if n not in _VOLATILE_COLUMNS and n not in ignore]
             out = []
             for row in cursor.fetchall():
                 values = {names[i]: row[i] for i in keep}
@@ -288,7 +292,7 @@ def test_corpus_cases_through_the_console_script(mission, tmp_path):
         work = tmp_path / name
         downlink, expect = _case_downlink(mission, name, work / "downlink")
         args = [str(EPEC_CORRECT), str(downlink), "--out", str(work / "out"),
-                "--history", str(work / "history.sqlite")]
+                "--history", str(work / "history.sqlite"), "--new-history"]
         procs[name] = (subprocess.Popen(args, cwd=work, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, text=True, env=quiet_env()),
                        expect, downlink, work)
@@ -348,7 +352,7 @@ def test_output_folder_that_cannot_be_created(mission, tmp_path):
     assert run.code == 2, run.stderr
     assert_no_traceback(run)
     assert_named(run, str(blocker / "out"), "cannot write")
-    assert sols_in_history(history) == {}      # nothing recorded for outputs not written
+    assert not history.exists()        # a run that exits 2 creates no history (SPEC §4)
     assert blocker.read_text() == "x\n"
 
 
@@ -486,7 +490,7 @@ def test_pipes_and_devices_given_as_files_never_hang(mission, tmp_path):
     for name, argv in commands.items():
         argv = [*map(str, argv), "--history", str(tmp_path / f"{name}.sqlite")]
         if argv[0] == str(EPEC_CORRECT):
-            argv += ["--out", str(tmp_path / f"out-{name}")]
+            argv += ["--out", str(tmp_path / f"out-{name}"), "--new-history"]
         procs[name] = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE,
                                        stderr=subprocess.PIPE, text=True, env=quiet_env())
     for name, proc in procs.items():

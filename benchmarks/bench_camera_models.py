@@ -5,7 +5,7 @@ points), and a plain per-point Python loop of the same cmod maths; every side be
 ``--repeats``. With ``--write`` (``make bench``) it rewrites the section "camera_models" of
 docs/benchmarks.md.
 
-Run: ``.venv/bin/python benchmarks/camera_models.py [--n 1000000] [--loop-n 3000] [--write]``
+Run: ``.venv/bin/python benchmarks/bench_camera_models.py [--n 1000000] [--loop-n 3000] [--write]``
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import importlib.util  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -25,13 +24,10 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-# this file's name is the package's: keep its folder off the import path, the repo on it
 HERE = Path(__file__).resolve().parent
-sys.path[:] = [str(HERE.parent)] + [p for p in sys.path if Path(p or ".").resolve() != HERE]
-_spec = importlib.util.spec_from_file_location("_report", HERE / "_report.py")
-_report = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_report)
-markdown_table, write_section = _report.markdown_table, _report.write_section
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+from _report import markdown_table, write_section  # noqa: E402
 
 from camera_models import load_model  # noqa: E402
 
@@ -336,7 +332,7 @@ def main() -> None:
     print(body)
     write_section(
         "camera_models", "camera_models: projection and unprojection throughput",
-        ".venv/bin/python benchmarks/camera_models.py --write", body,
+        ".venv/bin/python benchmarks/bench_camera_models.py --write", body,
     )
 
 

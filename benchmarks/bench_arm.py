@@ -2,7 +2,7 @@
 beside scipy.optimize.least_squares on the same poses from a nearby seed, in the same run;
 plus the sag check against the flight software's estimate in every real MER label.
 
-Run: ``.venv/bin/python benchmarks/arm.py [--write]`` (``--write``: the "arm" section of
+Run: ``.venv/bin/python benchmarks/bench_arm.py [--write]`` (``--write``: the "arm" section of
 docs/benchmarks.md).
 """
 
@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-# The repository root first: benchmarks/camera_models.py must not shadow the package.
+# The repository root first (no script here is named like a package module: bench_*.py).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import markdown_table, write_section  # noqa: E402
 
@@ -140,7 +140,7 @@ def main():
                          label_rows)
     )
     write_section("arm", "Arm inverse kinematics (IDD)",
-                  ".venv/bin/python benchmarks/arm.py --write", body)
+                  ".venv/bin/python benchmarks/bench_arm.py --write", body)
     print(body)
 
 

@@ -1,0 +1,303 @@
+"""A command through a calibration (``epec-correct --calibration``, SPEC §4; issue 15 item 5).
+
+The uplink stays in the nominal frame, as every uplink: ``designated_position_m`` is the
+target as designated, the joints are what the calibrated models command, and
+``command.position_m`` / ``correction_m`` are where those joints put the tool according to
+the NOMINAL arm (``position = designated + correction``). So review's forward kinematics,
+correction magnitude and vicinity checks read a calibrated command as any other, and the
+calibration is named by ``{id, path, sha256}`` for the re-derivation.
+
+Through the calibrated models (:class:`~epec_ground.calibration.use.Calibrated`):
+the target is carried into the calibrated geometry through its stereo pixels, the fresh
+correction is combined with the calibrated prediction by their covariances
+(``calibration_consistency`` fails when they disagree beyond the chi-square limit: the
+hardware changed), and the calibrated inverse kinematics give the joints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from epec_ground.calibration.digests import arm_sha256, camera_sha256
+from epec_ground.calibration.file import CalibrationFile, read_calibration
+from epec_ground.checks import Check, check_correction_magnitude
+from epec_ground.config import EpecConfig
+from epec_ground.errors import EpecError, InputError, UnreachableError
+
+
+@functools.lru_cache(maxsize=8)
+def _read(path: str, mtime_ns: int, size: int) -> CalibrationFile:
+    return read_calibration(path)
+
+
+def calibration_file(config: EpecConfig, vehicle: str | None = None) -> CalibrationFile | None:
+    """The calibration the configuration names (``calibration.path``; ``epec-correct
+    --calibration`` sets it), verified; None without one. InputError when the file is
+    another vehicle's (``vehicle``) or not usable."""
+    path = config.calibration.path
+    if not path:
+        return None
+    p = Path(path)
+    try:
+        stat = p.stat()
+    except OSError as exc:
+        raise InputError(f"calibration file cannot be read: {exc.strerror or exc}",
+                         path=p) from exc
+    doc = _read(str(p), stat.st_mtime_ns, stat.st_size)
+    if vehicle is not None and doc.vehicle != vehicle:
+        raise InputError(f"calibration is for {doc.vehicle}, not {vehicle}", path=p)
+    if not doc.usable:   # a calibration that does not beat the nominal models: never used
+        raise InputError(f"calibration is not usable ({'; '.join(doc.reasons)})", path=p)
+    return doc
+
+
+def calibration_reference(config: EpecConfig, vehicle: str) -> dict[str, str] | None:
+    """The uplink's ``calibration: {id, path, sha256}`` (None without a calibration)."""
+    doc = calibration_file(config, vehicle)
+    return None if doc is None else doc.reference()
+
+
+_CALIBRATED: dict[tuple, Any] = {}
+
+
+def calibrated_models(doc: CalibrationFile, arm: Any, left: Any, right: Any):
+    """``doc.calibrated(arm, left, right)``, built once per file and nominal models
+    (InputError when they are not the file's nominal models)."""
+    key = (doc.sha256, arm_sha256(arm), camera_sha256(left), camera_sha256(right))
+    if key not in _CALIBRATED:
+        if len(_CALIBRATED) > 16:
+            _CALIBRATED.clear()
+        cal = doc.calibrated(arm, left, right)
+        cal.calibration_id = doc.id
+        _CALIBRATED[key] = cal
+    return _CALIBRATED[key]
+
+
+def measure_calibrated(doc: CalibrationFile, pair, arm, config: EpecConfig):
+    """``epec.measure`` with the ring searched for where the calibration predicts it, in a
+    window of ``calibration.search_window_px`` (the prediction is good to a fraction of a
+    pixel); InputError (the pair is named) when the pair's camera models are not the
+    calibration's nominal ones."""
+    from epec_ground.epec import measure
+
+    cal = calibrated_models(doc, arm, pair.left.camera_model, pair.right.camera_model)
+    window = min(config.detector.search_window_px, config.calibration.search_window_px)
+    detect_config = config.model_copy(update={"detector": config.detector.model_copy(
+        update={"search_window_px": window})})
+    m = measure(pair, arm, detect_config, calibrated=cal)
+    return dataclasses.replace(m, checks=tuple(
+        calibrated_magnitude(cal, m, config) if c.name == "correction_magnitude" else c
+        for c in m.checks))
+
+
+def calibrated_magnitude(cal, m, config: EpecConfig) -> Check:
+    """``correction_magnitude`` of the correction through the calibrated models (what is
+    left of the model error: the nominal correction of a calibrated hardware may well be
+    above ``checks.max_correction_m``, its calibrated one must not)."""
+    nominal = m.correction_m
+    correction = None
+    if m.left_px is not None and m.right_px is not None:
+        c = cal.correction_m(m.joints_rad, _sag(config, m.gravity),
+                             np.array([m.left_px, m.right_px], dtype=float))
+        correction = c if np.all(np.isfinite(c)) else None
+    check = check_correction_magnitude(correction, config.checks)
+    nominal_text = ("" if nominal is None else
+                    f"; nominal {np.linalg.norm(nominal) * 1e3:.2f} mm")
+    return dataclasses.replace(check, detail=(check.detail + "; " if check.detail else "")
+                               + f"through calibration {cal_id(cal)}{nominal_text}")
+
+
+def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_arm,
+                             config: EpecConfig) -> tuple[np.ndarray | None, list[Check]]:
+    """:func:`calibrated_correction` for the observation of ``pair_result`` (a pipeline
+    ``PairResult``: its measurement, detections and nominal camera models)."""
+    m = pair_result.measurement
+    try:
+        cal = calibrated_models(doc, nominal_arm, pair_result.left_model,
+                                pair_result.right_model)
+    except InputError as exc:
+        return None, [Check("calibration_command", False, None, None, exc.reason)]
+    sigma = np.array([getattr(d, "sigma_px", None) if d is not None else None
+                      for d in (m.detection_left, m.detection_right)], dtype=object)
+    sigma_px = None
+    if all(v is not None for v in sigma):
+        sigma_px = np.array([np.asarray(v, dtype=float).reshape(2) for v in sigma])
+    return calibrated_correction(cal, target, m, nominal_arm, config, pair_result.left_model,
+                                 pair_result.right_model, sigma_px)
+
+
+def fallback_command_correction(doc: CalibrationFile, target, nominal_arm,
+                                config: EpecConfig, *, seed=None, gravity=None
+                                ) -> tuple[np.ndarray | None, list[Check]]:
+    """:func:`calibration_only_correction` through the file's own nominal cameras."""
+    left, right = doc.nominal_cameras()
+    try:
+        cal = calibrated_models(doc, nominal_arm, left, right)
+    except InputError as exc:
+        return None, [Check("calibration_command", False, None, None, exc.reason)]
+    return calibration_only_correction(cal, target, nominal_arm, config, left, right,
+                                       seed=seed, gravity=gravity)
+
+
+def _sag(config: EpecConfig, gravity):
+    return gravity if (config.correction.use_gravity_sag and gravity is not None) else None
+
+
+def _target_pixels(target) -> np.ndarray | None:
+    left, right = getattr(target, "left_px", None), getattr(target, "right_px", None)
+    if left is None or right is None:
+        return None
+    return np.array([left, right], dtype=float)
+
+
+def _effective(cal, target, nominal_arm, config, point_m, seed, gravity):
+    """Calibrated IK to ``point_m``; the correction that lands there in the nominal frame."""
+    approach = np.asarray(target.approach, dtype=float)
+    approach = approach / np.linalg.norm(approach)
+    sag = _sag(config, gravity)
+    q = cal.arm.inverse(point_m, approach, tool=target.tool, seed=seed, gravity=sag)
+    nominal = nominal_arm.forward(q, tool=target.tool, gravity=sag).position
+    return np.asarray(nominal, dtype=float) - np.asarray(target.position_m, dtype=float)
+
+
+def calibrated_correction(cal, target, measurement, nominal_arm, config: EpecConfig,
+                          left_model: Any, right_model: Any, sigma_px=None
+                          ) -> tuple[np.ndarray | None, list[Check]]:
+    """The nominal-frame correction of a fresh observation through the calibration, and
+    the ``calibration_consistency`` check (value: |calibrated correction|, limit: the size
+    the combined covariances allow along it; the pixels in the detail). None and a failed
+    ``calibration_command`` check when it cannot be computed."""
+    m = measurement
+    px = np.array([m.left_px, m.right_px], dtype=float)
+    if sigma_px is None or not np.all(np.isfinite(sigma_px)):
+        sigma_px = np.full((2, 2), config.calibration.default_sigma_px)
+    try:
+        carried = cal.carry_target(target.position_m, left_model, right_model,
+                                   _target_pixels(target))
+        fused = cal.fuse(m.joints_rad, _sag(config, m.gravity), px, sigma_px)
+        predicted = cal.predicted_pixels(m.joints_rad, _sag(config, m.gravity))
+        correction = _effective(cal, target, nominal_arm, config, carried + fused.used_m,
+                                m.joints_rad, m.gravity)
+    except (UnreachableError, EpecError) as exc:
+        return None, [Check("calibration_command", False, None, None, exc.reason)]
+    residual_px = np.linalg.norm(predicted - px, axis=1)
+    detail = (f"calibrated prediction vs detection {residual_px[0]:.2f} / "
+              f"{residual_px[1]:.2f} px (left / right); Mahalanobis^2 "
+              f"{fused.mahalanobis2:.1f} of {fused.limit2:.1f}; calibration {cal_id(cal)}")
+    check = Check("calibration_consistency", fused.consistent,
+                  float(np.linalg.norm(fused.measured_m)), fused.expected_m, detail)
+    return correction, [check]
+
+
+def calibration_only_correction(cal, target, nominal_arm, config: EpecConfig, left_model,
+                                right_model, *, seed=None, gravity=None
+                                ) -> tuple[np.ndarray | None, list[Check]]:
+    """The nominal-frame correction of a target commanded from the calibration alone
+    (``correction.allow_calibration_fallback``, ``source: calibration``)."""
+    try:
+        carried = cal.carry_target(target.position_m, left_model, right_model,
+                                   _target_pixels(target))
+        correction = _effective(cal, target, nominal_arm, config, carried, seed, gravity)
+    except (UnreachableError, EpecError) as exc:
+        return None, [Check("calibration_command", False, None, None, exc.reason)]
+    # no measurement: the correction through the calibrated models is zero by construction
+    magnitude = check_correction_magnitude(np.zeros(3), config.checks)
+    return correction, [
+        Check("calibration_fallback", True, None, None,
+              f"commanded from calibration {cal_id(cal)} alone"),
+        dataclasses.replace(magnitude, detail=f"through calibration {cal_id(cal)}, no fresh "
+                            f"observation; nominal {np.linalg.norm(correction) * 1e3:.2f} mm")]
+
+
+def cal_id(cal) -> str:
+    return getattr(cal, "calibration_id", "") or "?"
+
+
+def _rederived_correction(doc_uplink, calibration: CalibrationFile, arm, config: EpecConfig,
+                          history) -> np.ndarray:
+    """The correction ``epec-correct`` computed for an uplink, computed again from the
+    calibration file and (for a fresh one) the observation the history recorded."""
+    from types import SimpleNamespace
+
+    from camera_models.io import model_from_mapping
+
+    target = SimpleNamespace(id=doc_uplink.target_id, position_m=doc_uplink.designated_position_m,
+                             approach=doc_uplink.command.approach, tool=doc_uplink.tool)
+    gravity = doc_uplink.command.gravity
+    if doc_uplink.correction.source == "calibration":
+        correction, checks = fallback_command_correction(
+            calibration, target, arm, config, seed=np.asarray(doc_uplink.command.joints_rad),
+            gravity=gravity)
+    else:
+        ids = tuple(doc_uplink.correction.observations)
+        record = None
+        if history is not None and len(ids) == 2:
+            record = next((o for o in history.observations(doc_uplink.vehicle, doc_uplink.sol,
+                                                           doc_uplink.sol)
+                           if (o.left_product_id, o.right_product_id) == ids), None)
+        if record is None or record.left_px is None or not record.left_camera_sha256:
+            raise InputError("the observation it was measured from is not in the history")
+        models = []
+        for sha in (record.left_camera_sha256, record.right_camera_sha256):
+            mapping = history.camera_model(sha)
+            if mapping is None:
+                raise InputError(f"camera model {sha[:12]} is not in the history")
+            models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+        cal = calibrated_models(calibration, arm, *models)
+        m = SimpleNamespace(left_px=record.left_px, right_px=record.right_px,
+                            joints_rad=np.asarray(record.joints_rad, dtype=float),
+                            gravity=None if record.gravity is None else np.asarray(record.gravity))
+        sigma = None
+        if record.left_sigma_px is not None and record.right_sigma_px is not None:
+            sigma = np.array([record.left_sigma_px, record.right_sigma_px], dtype=float)
+        correction, checks = calibrated_correction(cal, target, m, arm, config, *models, sigma)
+    if correction is None:
+        raise InputError("; ".join(c.detail for c in checks if not c.passed))
+    consistency = next((c for c in checks if c.name == "calibration_consistency"), None)
+    return correction, None if consistency is None else consistency.value
+
+
+def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Check]:
+    """Review of an uplink made with a calibration (SPEC §5): the file it names must exist
+    with the recorded sha256 (missing or edited: DO NOT UPLINK), and the correction must
+    come out again from it (within ``checks.ik_consistency_m``). Also the
+    ``correction_magnitude`` of the calibrated correction (the review's own one would judge
+    the nominal-frame correction, which carries the whole nominal model error)."""
+    from epec_ground.fileio import sha256_file
+
+    ref = doc_uplink.calibration
+    limit = config.checks.ik_consistency_m
+    path = Path(ref.path)
+    if not path.is_file():
+        return [Check("calibration", False, None, limit, f"calibration file {path} is missing")]
+    if sha256_file(path) != ref.sha256:
+        return [Check("calibration", False, None, limit,
+                      f"calibration file {path} is not the one the command was made with "
+                      "(sha256 differs: edited or replaced)")]
+    try:
+        calibration = read_calibration(path, vehicle=doc_uplink.vehicle)
+        if calibration.id != ref.id:
+            return [Check("calibration", False, None, limit,
+                          f"calibration {calibration.id} is not {ref.id}")]
+        again, calibrated_norm = _rederived_correction(doc_uplink, calibration, arm, config,
+                                                       history)
+    except EpecError as exc:
+        return [Check("calibration", False, None, limit, f"cannot re-derive: {exc.reason}")]
+    error_m = float(np.linalg.norm(again - np.asarray(doc_uplink.correction.correction_m)))
+    checks = [Check("calibration", error_m <= limit, error_m, limit,
+                    f"re-derived with calibration {ref.id}")]
+    if calibrated_norm is not None:
+        magnitude = check_correction_magnitude(np.array([calibrated_norm, 0.0, 0.0]),
+                                               config.checks)
+        checks.append(dataclasses.replace(magnitude, detail=f"through calibration {ref.id}"))
+    return checks
+
+
+__all__ = ["calibrated_correction", "check_calibration", "calibrated_models", "calibration_file",
+           "calibration_only_correction", "calibration_reference",
+           "fallback_command_correction", "fresh_command_correction", "measure_calibrated"]

@@ -1,0 +1,110 @@
+"""The fit's input from the mission history: every accepted ring detection in both eyes
+(observations rejected only by the model-side checks included), as arrays
+(:class:`~epec_ground.calibration.fit.CalibrationData`), and the nominal camera pair they
+were measured with (SPEC §8)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from epec_ground.calibration.fit import CalibrationData
+from epec_ground.errors import InputError
+
+
+@dataclass(frozen=True)
+class HistoryData:
+    """What :func:`calibration_data` found: the data, the nominal cameras, and notes on
+    what was left out (one line each)."""
+
+    data: CalibrationData
+    left_model: Any
+    right_model: Any
+    notes: tuple[str, ...]
+
+
+#: Checks that judge the MODELS, not the detection: an observation rejected only by them is
+#: still a good ring detection, and exactly what a calibration learns from (a large
+#: correction is the nominal models' error).
+MODEL_SIDE_CHECKS = ("correction_magnitude", "vicinity")
+
+
+def usable_detection(record) -> bool:
+    """Accepted, or rejected only by :data:`MODEL_SIDE_CHECKS`."""
+    if record.status == "accepted":
+        return True
+    return bool(record.reasons) and all(r.split(" ", 1)[0] in MODEL_SIDE_CHECKS
+                                        for r in record.reasons)
+
+
+def calibration_data(history, vehicle: str, from_sol: int | None = None,
+                     to_sol: int | None = None) -> HistoryData:
+    """Observations of ``vehicle`` (sols ``from_sol``..``to_sol``) with both ring centres
+    detected and accepted (:func:`usable_detection`) whose products carried the most common
+    nominal camera pair; the others are named in ``notes``.
+
+    Raises ``InputError`` when no observation can be used."""
+    from camera_models.io import model_from_mapping
+
+    records = [o for o in history.observations(vehicle, from_sol, to_sol)
+               if usable_detection(o) and o.left_px is not None and o.right_px is not None]
+    notes = []
+    untracked = [o for o in records if not (o.left_camera_sha256 and o.right_camera_sha256)]
+    if untracked:
+        notes.append(f"{len(untracked)} accepted observations recorded before this software "
+                     "kept their camera models (migration 5) were left out")
+    records = [o for o in records if o.left_camera_sha256 and o.right_camera_sha256]
+    where = f"{vehicle}" + (f" from sol {from_sol}" if from_sol is not None else "") + (
+        f" to sol {to_sol}" if to_sol is not None else "")
+    if not records:
+        raise InputError(f"no accepted observation with both detected centres and recorded "
+                         f"camera models for {where} in the history", path=history.path)
+    pairs = Counter((o.left_camera_sha256, o.right_camera_sha256) for o in records)
+    (left_sha, right_sha), count = pairs.most_common(1)[0]
+    if len(pairs) > 1:
+        notes.append(f"{len(records) - count} observations made with other nominal camera "
+                     f"models were left out ({len(pairs) - 1} other pairs)")
+    records = [o for o in records
+               if (o.left_camera_sha256, o.right_camera_sha256) == (left_sha, right_sha)]
+    # what the fit relies on (rows and camera models) must pass the hash chain (issue 13)
+    history.require_intact({(vehicle, int(o.sol)) for o in records})
+    models = []
+    for sha in (left_sha, right_sha):
+        mapping = history.camera_model(sha)
+        if mapping is None:
+            raise InputError(f"camera model {sha[:12]} named by an observation is not in the "
+                             "history", path=history.path)
+        models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+
+    def pair(values, width):
+        return np.array([np.nan] * width if values is None else values, dtype=float)
+
+    data = CalibrationData(
+        vehicle=vehicle,
+        sols=np.array([o.sol for o in records], dtype=int),
+        joints_rad=np.array([o.joints_rad for o in records], dtype=float),
+        gravity=np.array([pair(o.gravity, 3) for o in records]),
+        pixels_px=np.array([[o.left_px, o.right_px] for o in records], dtype=float),
+        sigma_px=np.array([[pair(o.left_sigma_px, 2), pair(o.right_sigma_px, 2)]
+                           for o in records]),
+        product_ids=tuple((o.left_product_id, o.right_product_id) for o in records))
+    return HistoryData(data, models[0], models[1], tuple(notes))
+
+
+def data_sha256(data: CalibrationData) -> str:
+    """SHA-256 of the observations a calibration used (the history file itself changes
+    with every record, so the provenance names what was read from it)."""
+    from epec_ground.calibration.digests import sha256_json
+    from epec_ground.plain import plain
+
+    return sha256_json({"vehicle": data.vehicle, "sols": data.sols.tolist(),
+                        "product_ids": [list(p) for p in data.product_ids],
+                        **{k: plain(getattr(data, k), nonfinite_none=True) for k in
+                           ("joints_rad", "gravity", "pixels_px", "sigma_px")}})
+
+
+__all__ = ["MODEL_SIDE_CHECKS", "HistoryData", "calibration_data", "data_sha256",
+           "usable_detection"]
