@@ -17,7 +17,6 @@ import numpy as np
 from epec_ground.calibration.command import calibrated_models
 from epec_ground.calibration.file import CalibrationFile
 from epec_ground.calibration.history_data import calibration_data
-from epec_ground.fileio import atomic_write_bytes
 
 RECALIBRATION_FACTOR = 3.0
 MIN_RESIDUAL_PX = 0.2
@@ -62,7 +61,7 @@ def plot_calibration_residuals(rows: list[SolResidual], doc: CalibrationFile,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from epec_ground.report.plots import _figure_bytes
+    from epec_ground.report.plots import save_figure
 
     fig, ax = plt.subplots(figsize=(9, 3.6))
     sols = [r.sol for r in rows]
@@ -85,10 +84,7 @@ def plot_calibration_residuals(rows: list[SolResidual], doc: CalibrationFile,
     ax.set_title(f"{doc.vehicle}: fresh detections against the calibrated prediction")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 __all__ = ["SolResidual", "calibration_residuals", "plot_calibration_residuals"]

@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.fileio import atomic_write_bytes, atomic_write_text
+from epec_ground.fileio import atomic_write_text
 from epec_ground.report.html import _CSS
-from epec_ground.report.plots import _figure_bytes
+from epec_ground.report.plots import save_figure
 
 
 def _e(text) -> str:
@@ -77,8 +77,7 @@ def _plot_residuals(doc: dict, path: Path) -> None:
     ax_mm.set_xlabel("sol")
     ax_mm.legend(fontsize=8)
     fig.tight_layout()
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _plot_parameters(doc: dict, path: Path) -> None:
@@ -103,8 +102,7 @@ def _plot_parameters(doc: dict, path: Path) -> None:
     ax.set_xlabel("fitted delta ± 1-sigma, in prior sigmas (grey: not determined by the data)")
     ax.set_title("calibration parameters")
     fig.tight_layout()
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def render_calibration_page(doc: dict, file_name: str, pictures: dict[str, str]) -> str:

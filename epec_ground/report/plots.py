@@ -40,6 +40,16 @@ def _figure_bytes(fig) -> bytes:
     return buffer.getvalue()
 
 
+def save_figure(fig, path: str | Path) -> Path:
+    """Write ``fig`` as a reproducible PNG at ``path`` (atomic) and close it; returns the path."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    atomic_write_bytes(path, _figure_bytes(fig))
+    plt.close(fig)
+    return path
+
+
 def gap_broken(sols: Sequence[int], values: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     """``sols`` and ``values`` with a NaN between two sols that are not consecutive, so a
     plotted line stops at a sol without data instead of drawing across it."""
@@ -111,10 +121,7 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
     # Fixed margins: tight_layout would cost more than the drawing itself at 100k records.
     fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.35 / fig.get_figheight(),
                         bottom=0.55 / fig.get_figheight(), hspace=0.42)
-    path = Path(path)
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def field_vectors(arrays: CorrectionArrays, vehicle: str, plane: tuple[int, int],
@@ -216,10 +223,7 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
                  "(towards the commanded target)", fontsize=9, y=0.995)
     fig.subplots_adjust(left=0.07, right=0.97, top=1 - 0.75 / fig.get_figheight(),
                         bottom=0.75 / fig.get_figheight(), hspace=0.42, wspace=0.18)
-    path = Path(path)
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Path:
@@ -259,10 +263,7 @@ def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Pat
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.4 / fig.get_figheight(),
                         bottom=0.55 / fig.get_figheight(), hspace=0.45)
-    path = Path(path)
-    atomic_write_bytes(path, _figure_bytes(fig))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 __all__ = ["field_vectors", "gap_broken", "plot_field", "plot_trend", "plot_uncertainty"]
