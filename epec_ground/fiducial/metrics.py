@@ -33,6 +33,10 @@ from epec_ground.fiducial.score import (
 from epec_ground.fiducial.template import RingTemplate
 
 
+#: Angular sectors of ``ring_contrast``'s illumination model (a divisor of K is used).
+CONTRAST_SECTORS = 16
+
+
 @dataclass(frozen=True)
 class RingContrast:
     """Median intensities of the three zones (DN) and the normalized contrast."""
@@ -68,13 +72,25 @@ def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
 
 def ring_contrast(image: np.ndarray, template: RingTemplate,
                   fiducial: FiducialConfig) -> RingContrast:
-    """Annulus against face and window, polarity-free (paper §3.2 "inner/outer ring").
+    """Annulus against face and window, polarity-free, per angular sector (paper §3.2
+    "inner/outer ring").
 
     Sampled on circles at 0.3, 0.5, 0.7 of the window radius, across the ring, and
     15-35 % of the way from the ring to the face's edge, placed along the lines from the
     template's centre through its inner and outer edge points (exact on the two edges, a
     sub-pixel approximation of the perspective between them: plenty for medians over
-    zones a few pixels wide, and no further projection through the camera model)."""
+    zones a few pixels wide, and no further projection through the camera model).
+
+    The illumination is modelled as a gain and offset per angular sector
+    (``CONTRAST_SECTORS``): in every sector the ring's median against the face's and the
+    window's, the smaller of the two, divided by the spread of the sector's samples; the
+    contrast is the median over the sectors. A shadow line or a glare lobe across the ring
+    changes the gain between sectors, which cancels, and corrupts only the few sectors it
+    crosses (with one gain for the whole ring, a hard shadow over half of it made the
+    spread the shadow's step and the contrast 0.22 instead of 1.4-1.8). The differences
+    are signed by their median over the sectors (ring brighter or darker than the face,
+    and than the window, all the way round), so texture, whose sectors differ at random,
+    stays near 0."""
     r_in, r_out, r_face = fiducial.inner_radius_m, fiducial.outer_radius_m, fiducial.face_radius_m
     fractions = np.array([0.3, 0.5, 0.7])[:, None, None]
     centre = template.center_px
@@ -84,11 +100,23 @@ def ring_contrast(image: np.ndarray, template: RingTemplate,
     beyond = (r_face - r_out) / (r_out - r_in) * (0.15 + 0.1 * np.arange(3))[:, None, None]
     face = outer + beyond * (outer - inner)
     pixels = np.stack([window, ring, face])                          # (3, 3, K, 2)
-    values = bilinear(image, pixels[..., 0], pixels[..., 1]).reshape(3, -1)
-    window_dn, ring_dn, face_dn = np.median(values, axis=1)
-    contrast_dn = float(min(abs(ring_dn - face_dn), abs(ring_dn - window_dn)))
-    spread = float(np.std(values))
-    contrast = contrast_dn / spread if spread > 0 else 0.0
+    values = bilinear(image, pixels[..., 0], pixels[..., 1])         # (zone, fraction, K)
+    window_dn, ring_dn, face_dn = np.median(values.reshape(3, -1), axis=1)
+    count = values.shape[2]
+    sectors = max(d for d in range(1, CONTRAST_SECTORS + 1) if count % d == 0)
+    # (zone, sector, samples of the zone in the sector)
+    grouped = values.reshape(3, 3, sectors, count // sectors).transpose(0, 2, 1, 3) \
+        .reshape(3, sectors, -1)
+    window_s, ring_s, face_s = np.median(grouped, axis=2)
+    spread = grouped.transpose(1, 0, 2).reshape(sectors, -1).std(axis=1)
+    to_face, to_window = ring_s - face_s, ring_s - window_s
+    to_face = to_face * (1.0 if np.median(to_face) >= 0 else -1.0)
+    to_window = to_window * (1.0 if np.median(to_window) >= 0 else -1.0)
+    step = np.minimum(to_face, to_window)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        per_sector = np.where(spread > 0, step / spread, 0.0)
+    contrast = float(np.median(per_sector))
+    contrast_dn = float(np.median(step))
     return RingContrast(float(window_dn), float(ring_dn), float(face_dn), contrast, contrast_dn)
 
 
