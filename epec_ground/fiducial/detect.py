@@ -123,6 +123,11 @@ def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray
 ILLUMINATION_GAIN = 1.5
 MAX_BRIGHTER = 0.03
 MAX_DARKER = 0.30
+#: Eq. 3's stencil (``edge_offset_px`` 0.75 px) is matched to an edge in focus: the
+#: steps' half-width (``EdgeFit.width_px``) is 1.0-1.15 px there; a blurred ring (1.6-2.1
+#: px under 1.5 px of defocus and 4 px of motion) is left to the fit, whose profiles span
+#: ±2 px (blur 0.025 -> 0.011 px RMS on 60 scenes).
+MAX_SHARP_WIDTH_PX = 1.4
 #: A pixel-level match scoring below this fraction of ``min_score`` is not refined.
 EARLY_REJECT = 0.75
 
@@ -206,7 +211,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
         cov = fit.cov_px2
         above, below = fit.gain_spread(ILLUMINATION_GAIN)
-        if above <= MAX_BRIGHTER and below <= MAX_DARKER:
+        if above <= MAX_BRIGHTER and below <= MAX_DARKER and fit.width_px <= MAX_SHARP_WIDTH_PX:
             # an evenly lit ring: eq. 3 itself, on the fit's inliers and shape, is the
             # better estimate of the centre (it uses every sample, not one vertex per point)
             # on the template's own shape at the fitted range and centre: the fit's stretch

@@ -45,7 +45,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from epec_ground.fiducial.score import bilinear
+from epec_ground.fiducial.score import bilinear, sector_count
 
 #: Stencil of the step profile along each edge normal (px) and its spacing.
 STENCIL_PX = np.arange(-2.0, 2.01, 0.5)
@@ -66,6 +66,15 @@ HARMONICS: tuple[int, ...] = ()
 #: it per stretch; without it a partly hidden ring (30 % occluded, tilted 60 deg) trades
 #: shape for centre (0.071 -> 0.042 px RMS on 60 scenes).
 STRETCH_PRIOR = 0.01
+#: 1-sigma model error of one point's vertex offset (px) on a noise-free edge: the
+#: parabola through 0.5 px samples of a bilinearly sampled, pre-smoothed step (the offsets'
+#: scatter about the true edges of clean renders, 0.03-0.04 px per circle).
+MODEL_PX = 0.03
+#: Angular sectors (at most; a divisor of K) of the per-point illumination gain
+#: (``_point_weights``).
+GAIN_SECTORS = 16
+#: Noise floor (DN) of the weights: the quantization of an integer image, 1/sqrt(12).
+QUANTIZATION_DN = 0.29
 #: Sectors of the delete-a-sector jackknife of the covariance.
 JACKKNIFE_SECTORS = 16
 #: Calibration of the two estimates of the covariance (rendered scenes of every preset,
@@ -96,6 +105,10 @@ class EdgeFit:
     step_dn : (2,) median step amplitude of each circle's supported points (DN of the crop).
     cov_px2 : (2, 2) covariance of the centre.
     rounds : rounds of sampling run.
+    peak_dn : (2K,) each point's peak step (DN, signed by its circle's polarity).
+    width_px : median half-width of the inliers' step peaks, ``h sqrt(peak / |C|)`` (px):
+        1.0-1.15 px for an edge in focus after the pre-smoothing, 1.6-2.1 px under the
+        ``blur`` preset (1.5 px defocus and 4 px of motion).
     """
 
     shift_px: np.ndarray
@@ -110,6 +123,7 @@ class EdgeFit:
     cov_px2: np.ndarray
     rounds: int
     peak_dn: np.ndarray
+    width_px: float
 
     def gain_spread(self, factor: float) -> tuple[float, float]:
         """Fractions of the inlier points whose step is ``factor`` times their circle's
@@ -223,6 +237,41 @@ def _stretch_prior(design: np.ndarray, residual: np.ndarray, weights: np.ndarray
     return prior
 
 
+def _nuisance_columns(points_per_circle: int) -> np.ndarray:
+    """(2K, P - 5) nuisance columns of the design: the ring's width (the inner and outer
+    edges moving apart along their normals: +1 on the inner circle, -1 on the outer) and
+    the ``HARMONICS``."""
+    columns = [np.repeat([1.0, -1.0], points_per_circle)]
+    angle = np.tile(np.arange(points_per_circle) * (2 * np.pi / points_per_circle), 2)
+    for harmonic in HARMONICS:
+        columns += [np.cos(harmonic * angle), np.sin(harmonic * angle)]
+    return np.stack(columns, axis=1)
+
+
+def _point_weights(curvature: np.ndarray, valid: np.ndarray, noise_var_px2: float,
+                   points_per_circle: int) -> np.ndarray:
+    """Inverse variance of each point's offset ``t_i`` (1/px², 0 where not valid).
+
+    ``Var(t_i) = noise_var_px2 / C_i² + MODEL_PX² · max(G_i² / C_i², 1)``: the white noise
+    propagated through the parabola vertex (``noise_var_px2`` the noise variance of the
+    vertex of a unit-curvature peak), plus the vertex's model error, in px, relative to the
+    illumination of the point's sector: ``G_i`` the median curvature of the point's circle
+    in its angular sector (``GAIN_SECTORS``). An illumination gain scales a whole sector's
+    curvatures and leaves the model error alone, while a point whose step is weaker than
+    its sector's (half hidden by dust, a cable, an arm's edge) is less trustworthy."""
+    sectors = sector_count(points_per_circle, GAIN_SECTORS)
+    magnitude = np.where(valid, np.abs(curvature), np.nan).reshape(2, sectors, -1)
+    # median of the valid points per (circle, sector): NaN sorts last
+    ordered = np.sort(magnitude, axis=2)
+    count = np.sum(valid.reshape(2, sectors, -1), axis=2)
+    middle = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2, axis=2)
+    sector_gain = np.nan_to_num(middle[..., 0], nan=0.0)
+    gain2 = np.repeat(sector_gain.reshape(-1), points_per_circle // sectors) ** 2
+    c2 = np.where(valid, curvature, 1.0) ** 2
+    variance = noise_var_px2 / c2 + MODEL_PX**2 * np.maximum(gain2 / c2, 1.0)
+    return np.where(valid, 1.0 / variance, 0.0)
+
+
 def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
               edge_per_range_px: np.ndarray, center_px: np.ndarray, *, edge_offset_px: float,
               noise_dn: float, presmooth_sigma_px: float) -> EdgeFit:
@@ -240,11 +289,12 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
     shift, range_delta, stretch = np.zeros(2), 0.0, np.zeros(2)
     weights = np.zeros(len(edges))
     residual = np.zeros(len(edges))
-    design = np.zeros((len(edges), 5 + 2 * len(HARMONICS)))
-    angle = np.tile(np.arange(points_per_circle) * (2 * np.pi / points_per_circle), 2)
-    for column, harmonic in enumerate(HARMONICS):
-        design[:, 5 + 2 * column] = np.cos(harmonic * angle)
-        design[:, 6 + 2 * column] = np.sin(harmonic * angle)
+    nuisance = _nuisance_columns(points_per_circle)
+    noise_var_px2 = _H**2 * _offset_noise_gain(round(float(edge_offset_px), 4),
+                                               round(float(presmooth_sigma_px), 4)) \
+        * max(noise_dn, QUANTIZATION_DN) ** 2
+    design = np.zeros((len(edges), 5 + nuisance.shape[1]))
+    design[:, 5:] = nuisance
     rounds = 0
     while rounds < MAX_ROUNDS:
         rounds += 1
@@ -256,7 +306,7 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
         design[:, 4] = relative[:, 1] * normals[:, 0] + relative[:, 0] * normals[:, 1]
         profiles, outside, inside = _profiles(image, edges, normals, edge_offset_px)
         offset, curvature, peak, valid, polarity = _peaks(profiles, points_per_circle)
-        base = np.where(valid, curvature * curvature, 0.0)
+        base = _point_weights(curvature, valid, noise_var_px2, points_per_circle)
         if base.sum() <= 0 or valid.sum() < 12:
             break
         robust = base.copy()
@@ -291,7 +341,14 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
     return EdgeFit(shift_px=shift, range_delta_m=range_delta, stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,
-                   rounds=rounds, peak_dn=peak)
+                   rounds=rounds, peak_dn=peak, width_px=_peak_width_px(peak, curvature, inlier))
+
+
+def _peak_width_px(peak: np.ndarray, curvature: np.ndarray, inlier: np.ndarray) -> float:
+    """Median half-width ``h sqrt(peak / |C|)`` of the inliers' step peaks (px)."""
+    if not inlier.any():
+        return float("inf")
+    return float(_H * np.median(np.sqrt(peak[inlier] / np.abs(curvature[inlier]))))
 
 
 def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,

@@ -27,7 +27,7 @@ from epec_ground.fiducial.score import (
     bilinear,
     edge_sample_points,
     noise_sigma_dn,
-    normalized_scores,
+    sector_count,
     sector_major,
 )
 from epec_ground.fiducial.template import RingTemplate
@@ -50,12 +50,35 @@ class RingContrast:
 
 def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
                      noise_floor_dn: float) -> float:
-    """Eq. 3 at the template's position, normalized by ``score.normalized_scores``."""
+    """Eq. 3 at the template's position, normalized as ``score.normalized_scores`` but with
+    the illumination modelled as a gain per angular sector (``score.sector_count``).
+
+    Every sample is divided by its sector's gain ``g_s``, the RMS deviation of the sector's
+    samples about their mean with the noise floor in quadrature
+    (``g_s² = Σ_sector (I - mean)² / n + σ_f²``), so the denominator of
+    ``normalized_scores`` becomes the sample count and::
+
+        Σ_circles (Σ_p d_p / g_s(p))² / K  /  4K
+
+    Under an even illumination every ``g_s`` is the same and this is exactly
+    ``normalized_scores``; under a shadow over half the ring the shadowed steps count as
+    much as the lit ones (with one gain, a hard shadow of 0.12 over half the ring cut the
+    score to 0.6 of the lit ring's, under the threshold). Steps of alternating sign (a
+    straight unrelated edge) still cancel in the circle's sum, and noise or texture, whose
+    steps have no common sign, stays near 0."""
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
     count = template.edge_px.shape[1]
     points = np.concatenate([sector_major(outer, count), sector_major(inner, count)])
-    values = bilinear(image, points[:, 0], points[:, 1])[None]
-    return float(normalized_scores(values, template.edge_px.shape[1], noise_floor_dn)[0])
+    sectors = sector_count(count)
+    # (side, circle, point in sector, sector): the layout of sector_major
+    values = bilinear(image, points[:, 0], points[:, 1]).reshape(2, 2, -1, sectors)
+    per_sector = values[..., 0].size
+    deviation = values - values.mean(axis=(0, 1, 2))
+    gain2 = (deviation * deviation).sum(axis=(0, 1, 2)) / per_sector + \
+        max(noise_floor_dn, 1e-6) ** 2
+    steps = (values[0] - values[1]) / np.sqrt(gain2)                  # (circle, point, sector)
+    coherent = steps.sum(axis=(1, 2))
+    return float((coherent * coherent).sum() / count / (4 * count))
 
 
 def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
