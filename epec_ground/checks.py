@@ -140,6 +140,27 @@ def check_ray_gap(ray_gap_m: float | None, cfg: ChecksConfig) -> Check:
     return Check("ray_gap", passed, value, cfg.max_ray_gap_m, detail)
 
 
+def check_polarity(left: Any, right: Any) -> Check:
+    """The same polarity pattern in both eyes (issue 14): the sign of the step across the
+    ring's inner and outer edge (``Detection.polarity``) agrees between the two eyes.
+
+    The ring may be brighter or darker than the face (SPEC §1), but it is one object seen
+    twice a few degrees apart: a bright ring seen dark in the other eye is something else
+    (a pebble, a shadow's edge) in one of them, which the ray gap cannot tell when it lies
+    at a consistent depth. The value is the number of edges whose sign differs (limit 0);
+    a pattern that is unknown in either eye fails."""
+    a = np.asarray(getattr(left, "polarity", (np.nan, np.nan)), dtype=float).reshape(-1)
+    b = np.asarray(getattr(right, "polarity", (np.nan, np.nan)), dtype=float).reshape(-1)
+    if a.shape != b.shape or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return Check("polarity", False, float("nan"), 0.0,
+                     "edge polarity unknown in one eye")
+    differing = int(np.sum(np.sign(a) != np.sign(b)))
+    names = ("inner", "outer")
+    detail = "" if not differing else "step sign differs between the eyes at the " + \
+        " and ".join(n for n, x, y in zip(names, a, b) if np.sign(x) != np.sign(y)) + " edge"
+    return Check("polarity", differing == 0, float(differing), 0.0, detail)
+
+
 def check_correction_magnitude(correction_m: Sequence[float] | np.ndarray | None,
                                cfg: ChecksConfig) -> Check:
     """|correction| within ``max_correction_m`` (paper §6): a wrong detection must never

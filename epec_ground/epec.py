@@ -30,6 +30,7 @@ from epec_ground.checks import (
     check_ik_consistency,
     check_joint_limits,
     check_joint_step,
+    check_polarity,
     check_ray_gap,
     check_reachability,
 )
@@ -202,7 +203,8 @@ def measure(pair, arm, config: EpecConfig, calibrated=None) -> Measurement:
     arm : ``epec_ground.arm.Arm`` of the pair's vehicle.
     config : the whole ``EpecConfig``.
 
-    Returns a :class:`Measurement` with the detection checks of both eyes, the ray gap check
+    Returns a :class:`Measurement` with the detection checks of both eyes, the polarity check
+    (when the ring is found in both: ``checks.check_polarity``), the ray gap check
     and the correction magnitude check. A ring that is not found is a rejected measurement,
     not an exception. Raises ``InputError`` when the labels carry no IDD joint angles (the
     pair is not an arm observation). ``calibrated`` (``calibration.use.Calibrated``): the
@@ -227,6 +229,8 @@ def measure(pair, arm, config: EpecConfig, calibrated=None) -> Measurement:
     checks: list[Check] = checks_left + checks_right
 
     left_px, right_px = _centre(det_left), _centre(det_right)
+    if left_px is not None and right_px is not None:
+        checks.append(check_polarity(det_left, det_right))
     vision_m = ray_gap_m = correction_m = None
     if left_px is not None and right_px is not None:
         o_l, d_l = pair.left.camera_model.unproject(left_px)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from epec_ground.checks import (
     check_ik_consistency,
     check_joint_limits,
     check_joint_step,
+    check_polarity,
     check_ray_gap,
     check_reachability,
     check_vicinity,
@@ -98,6 +100,20 @@ def test_detection_checks_name_the_eye_and_use_contrast_magnitude():
     assert [c.name for c in failed(bad)] == ["detected_right", "score_right",
                                              "contrast_right", "aspect_right"]
     assert bad[0].detail == "no peak"
+
+
+def test_polarity_must_agree_between_the_eyes_edge_by_edge():
+    eye = lambda *signs: SimpleNamespace(polarity=np.array(signs, float))  # noqa: E731
+    same = check_polarity(eye(1, -1), eye(1, -1))
+    assert same.passed and same.name == "polarity" and same.value == 0 and same.limit == 0
+    assert check_polarity(eye(-1, -1), eye(-1, -1)).passed      # a dark ring: fine
+    outer = check_polarity(eye(1, -1), eye(1, 1))
+    assert not outer.passed and outer.value == 1 and "outer edge" in outer.detail
+    both = check_polarity(eye(1, -1), eye(-1, 1))
+    assert not both.passed and both.value == 2 and "inner and outer edge" in both.detail
+    unknown = check_polarity(eye(1, -1), eye(np.nan, np.nan))
+    assert not unknown.passed and "unknown" in unknown.detail
+    assert not check_polarity(eye(1, -1), SimpleNamespace()).passed
 
 
 def test_reachability_records_the_error_message():

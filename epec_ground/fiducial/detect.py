@@ -68,6 +68,10 @@ class Detection:
         peak curvature and the image's own noise and misfit); sigma_px (2,) its per-axis
         1-sigma (x = sample, y = line). Finite whenever ``found``.
     noise_dn : robust sensor-noise sigma of the image around the ring (DN).
+    polarity : (2,) sign of the step across the inner and the outer edge (+1: brighter
+        outside the edge, ``edges.EdgeFit.polarity``); NaN when the sub-pixel stage did not
+        run. Free here (SPEC §1), but the same ring has the same pattern in both eyes of a
+        pair (``checks.check_polarity``).
     """
 
     found: bool
@@ -87,6 +91,7 @@ class Detection:
     detected_edges_px: np.ndarray
     cov_px2: np.ndarray
     noise_dn: float
+    polarity: np.ndarray
 
     @property
     def sigma_px(self) -> np.ndarray:
@@ -197,7 +202,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     noise_floor_dn = NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5)
     placed = template.shifted(start)
     score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
-    range_error, cov = 0.0, np.full((2, 2), np.inf)
+    range_error, cov, polarity = 0.0, np.full((2, 2), np.inf), np.full(2, np.nan)
     refined = score >= EARLY_REJECT * det_cfg.min_score
     if refined:
         fit = fit_edges(roi.image, template.edge_px + start - roi.origin_px, template.inward,
@@ -209,7 +214,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                          edge_px=fit.edge_px + roi.origin_px)
         range_error = abs(placed.range_m / predicted.range_m - 1.0)
         score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
-        cov = fit.cov_px2
+        cov, polarity = fit.cov_px2, np.asarray(fit.polarity, float)
         above, below = fit.gain_spread(ILLUMINATION_GAIN)
         if above <= MAX_BRIGHTER and below <= MAX_DARKER and fit.width_px <= MAX_SHARP_WIDTH_PX:
             # an evenly lit ring: eq. 3 itself, on the fit's inliers and shape, is the
@@ -255,5 +260,5 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=scale,
         at_window_edge=at_window_edge,
         reasons=tuple(reasons), predicted_edges_px=predicted.edge_px, detected_edges_px=edges,
-        cov_px2=cov, noise_dn=noise_dn,
+        cov_px2=cov, noise_dn=noise_dn, polarity=polarity,
     )

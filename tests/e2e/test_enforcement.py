@@ -14,6 +14,7 @@ Changes, one per check:
   across, the check's limit put half-way between the two eyes' values (only that eye
   fails); ``detected_<eye>``: that eye's image made flat;
 - ``ray_gap``: the left eye's camera model moved 2 cm up in its label (the pixels stay);
+- ``polarity``: the right eye's image inverted (the ring found in both, dark in one);
 - ``vicinity``: an earlier sol whose three corrections are 9 mm away (its labels carry
   joint 1 moved by 20 mrad: same pixels, another kinematic prediction);
 - ``correction_magnitude``, ``joint_step``: the limit below the measured value;
@@ -190,6 +191,22 @@ def test_a_ring_not_found_in_one_eye_is_enforced(good, eye, tmp_path):
     assert checks[f"detected_{eye}"]["passed"] is False
     assert checks[f"detected_{other}"]["passed"] is True
     assert checks["ray_gap"]["passed"] is False            # nothing to triangulate
+
+
+def test_a_ring_of_the_other_polarity_in_one_eye_is_enforced(good, tmp_path):
+    """The right eye's image inverted: the ring is found in both eyes, at the same place
+    (every metric is polarity-free, the ray gap is unchanged), but it is bright in one eye
+    and dark in the other, which one object seen twice is not (issue 14)."""
+    sol = copy_sol(good, tmp_path)
+    for path in eye_products(sol, "right"):
+        rewrite_product(path, image=lambda im: 4095.0 - im)
+    out = tmp_path / "out"
+    result = run_correct(sol, "--out", out, "--history", new_history(tmp_path / "h.sqlite"))
+    checks = checks_of(assert_refused(result, out, "polarity"))
+    assert [name for name, c in checks.items() if not c["passed"]] == ["polarity"]
+    assert checks["polarity"]["value"] == 2
+    assert "inner and outer edge" in checks["polarity"]["detail"]
+    assert checks_of(good["summary"])["polarity"]["passed"] is True
 
 
 def test_one_rejected_observation_makes_the_sol_exit_1(good, tmp_path):

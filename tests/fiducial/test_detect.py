@@ -37,6 +37,10 @@ def test_inverted_image_gives_the_same_centre(noisy_scenes):
     np.testing.assert_allclose(inverted.center_px, det.center_px, atol=1e-6)
     assert inverted.score == pytest.approx(det.score, rel=1e-6)
     assert inverted.contrast == pytest.approx(det.contrast, rel=1e-6)
+    # the rendered ring is brighter than the face and the window: brighter outside its
+    # inner edge (the ring round the window), darker outside its outer edge (the face)
+    np.testing.assert_array_equal(det.polarity, [1.0, -1.0])
+    np.testing.assert_array_equal(inverted.polarity, -det.polarity)
 
 
 @pytest.mark.parametrize("preset", ["reversed_polarity", "oblique", "shadow"])
