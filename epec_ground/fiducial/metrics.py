@@ -32,7 +32,6 @@ from epec_ground.fiducial.score import (
 )
 from epec_ground.fiducial.template import RingTemplate
 
-
 #: Angular sectors of ``ring_contrast``'s illumination model (a divisor of K is used).
 CONTRAST_SECTORS = 16
 
