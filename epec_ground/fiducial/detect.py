@@ -14,15 +14,22 @@ rejected without the sub-pixel stage (on real terrain nearly every try): its sco
 not rise to the threshold by moving less than a pixel.
 
 Sub-pixel stage (``edges.fit_edges``): every edge point is located along its normal and
-one robust weighted fit gives the shift, the range along the camera ray and the aspect
-together, so an uneven illumination (shadow, glare) weighs points but does not pull the
-centre. On an evenly lit ring eq. 3 is then maximized once more over the fitted template
-and its inlier points (the quadratic stencils of ``search.refine_offset``): it uses every
-sample rather than one parabola vertex per point (clean 0.0057 -> 0.0039 px per axis,
-noise 0.0096 -> 0.0077, occlusion 0.038 -> 0.021), while under a glare lobe the
-tangential brightness gradient pulls eq. 3 along the ring (0.017 -> 0.058), so there the
-fit's centre is kept. That maximization runs on the template's own shape at the fitted range,
-not on the fit's stretched edges (a partly hidden ring's misfit goes into the stretch).
+one robust weighted fit gives the shift, the range along the camera ray, the aspect and the
+ring's width together, with the illumination modelled as a gain per sector, so an uneven
+illumination (shadow, glare) weighs points but does not pull the centre. On an evenly lit
+ring whose edges are in focus and not clipped, eq. 3 is then maximized once more over the
+fitted template and its inlier points (the quadratic stencils of ``search.refine_offset``):
+it uses every sample rather than one parabola vertex per point (on 60 scenes, seed 300:
+clean 0.0091 -> 0.0073 px RMS, noise 0.0125 -> 0.0112, occlusion 0.064 -> 0.046), while
+under a glare lobe the tangential brightness gradient pulls eq. 3 along the ring, under a
+blur (``MAX_SHARP_WIDTH_PX``) its 0.75 px stencil sees a weak gradient (0.011 -> 0.025),
+and on a clipped ring (``SATURATION_DN``) the flat-topped steps are not the template's
+(0.025 -> 0.031); there the fit's centre is kept. That maximization runs on the template's
+own shape at the fitted range, not on the fit's stretched edges (a partly hidden ring's
+misfit goes into the stretch), and where it moves the centre further from the fit's than
+the fit's own sigma, the excess is added to the covariance (``_with_disagreement``).
+The rejection metrics (``metrics``) model the illumination per sector too: a shadow over
+half the ring no longer lowers the score or the contrast under their thresholds.
 A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
 range is a rejection: a ring-sized pebble rarely matches at the kinematic size.
 Orientation is kept from the kinematics (a degree of approach error changes the projected
@@ -133,6 +140,12 @@ MAX_DARKER = 0.30
 #: px under 1.5 px of defocus and 4 px of motion) is left to the fit, whose profiles span
 #: ±2 px (blur 0.025 -> 0.011 px RMS on 60 scenes).
 MAX_SHARP_WIDTH_PX = 1.4
+#: The images' saturation (12-bit MER data, ``downlink.pds3``) and how many pixels of the
+#: ring's box at it make the ring clipped: a flat-topped step is not the template's two
+#: levels, and eq. 3 on the template's shape moves the centre (exposure_high 0.025 ->
+#: 0.031 px RMS on 60 scenes) where the fit's ring-width nuisance absorbs the clipping.
+SATURATION_DN = 4095
+CLIPPED_PIXELS = 4
 #: A pixel-level match scoring below this fraction of ``min_score`` is not refined.
 EARLY_REJECT = 0.75
 
@@ -143,6 +156,34 @@ def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
     sight."""
     jac = template.center_jacobian
     return jac.T @ np.linalg.solve(jac @ jac.T, np.asarray(pixel, float) - template.center_px)
+
+
+def _with_disagreement(cov_px2: np.ndarray, moved_px: np.ndarray) -> np.ndarray:
+    """The fit's covariance with the part of eq. 3's move from the fit's centre beyond the
+    fit's own 1-sigma added as model error: ``cov + (1 - 1/m²) d dᵀ`` for a Mahalanobis
+    distance ``m > 1`` of the move ``d``. Two estimators of one centre under different
+    models of the edges disagree by about their noise where the image is the template's
+    (clean, noise: m ≈ 0.4-0.5 median) and by more where it is not (a partly hidden ring,
+    m ≈ 1.5 median), which the fit's jackknife does not see in eq. 3's centre (occlusion:
+    per-eye z 1.4 -> 0.9 on 60 scenes)."""
+    try:
+        m2 = float(moved_px @ np.linalg.solve(cov_px2, moved_px))
+    except np.linalg.LinAlgError:
+        return cov_px2
+    if not np.isfinite(m2) or m2 <= 1.0:
+        return cov_px2
+    return cov_px2 + (1.0 - 1.0 / m2) * np.outer(moved_px, moved_px)
+
+
+def _clipped(image: np.ndarray, template: RingTemplate) -> bool:
+    """At least ``CLIPPED_PIXELS`` pixels of the box round the template's edges are at the
+    saturation level."""
+    height, width = image.shape
+    lo = np.clip(np.floor(template.edge_px.reshape(-1, 2).min(axis=0)), 0, None).astype(int)
+    hi = np.minimum(np.ceil(template.edge_px.reshape(-1, 2).max(axis=0)),
+                    [width - 1, height - 1]).astype(int)
+    box = image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+    return int(np.count_nonzero(box >= SATURATION_DN)) >= CLIPPED_PIXELS
 
 
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
@@ -216,7 +257,8 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
         cov, polarity = fit.cov_px2, np.asarray(fit.polarity, float)
         above, below = fit.gain_spread(ILLUMINATION_GAIN)
-        if above <= MAX_BRIGHTER and below <= MAX_DARKER and fit.width_px <= MAX_SHARP_WIDTH_PX:
+        if above <= MAX_BRIGHTER and below <= MAX_DARKER and \
+                fit.width_px <= MAX_SHARP_WIDTH_PX and not _clipped(image, placed):
             # an evenly lit ring: eq. 3 itself, on the fit's inliers and shape, is the
             # better estimate of the centre (it uses every sample, not one vertex per point)
             # on the template's own shape at the fitted range and centre: the fit's stretch
@@ -229,7 +271,8 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                                          inner[keep] - roi.origin_px, np.zeros(2),
                                          det_cfg.subpixel_step_px, spacings_px=())
             placed = placed.shifted(offset)
-            centre = shape.center_px + offset
+            fitted, centre = centre, shape.center_px + offset
+            cov = _with_disagreement(cov, centre - fitted)
     scale = predicted.range_m / placed.range_m
     contrast = ring_contrast(image, placed, fid_cfg)
     edges = placed.edge_px

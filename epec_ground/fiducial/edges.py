@@ -10,19 +10,31 @@ towards the lit side (0.05-0.08 px under a shadow). Here instead:
    sampled on a 9-point stencil ``t ∈ {-2, -1.5, ..., 2}`` px along its normal ``u``
    (twelve bilinear samples per point), signed by its circle's polarity (the median sign:
    nothing depends on the ring being brighter), and the edge's offset ``t_i`` is the vertex
-   of the parabola fitted to the largest sample and two neighbours either side. ``t_i`` does not
-   depend on the illumination's gain at the point: the local illumination model is a
-   gain per point, which cancels in ``t_i`` and enters only its weight.
-2. The offsets are fitted by weighted least squares with five parameters: the image shift
+   of the parabola fitted to the largest sample and two neighbours either side. ``t_i`` does
+   not depend on the illumination's gain at the point, which cancels in ``t_i`` and enters
+   only its weight.
+2. The offsets are fitted by weighted least squares with six parameters: the image shift
    of the ring (2), a move along the camera ray (the perspective change of size,
-   ``RingTemplate.edge_per_range_px``) and two zero-trace stretches about the centre (a
+   ``RingTemplate.edge_per_range_px``), two zero-trace stretches about the centre (a
    change of aspect and of its direction: a degree of approach error, the tilt's
-   foreshortening). The weight of a point is the inverse variance of its ``t_i`` under
-   white noise, ``∝ C²`` with ``C`` the parabola's second difference (the local contrast
-   squared: the illumination gain per point). Shape misfits therefore no longer pull the
-   centre, whatever the weights. Points whose residual is an outlier (where a shadow
-   line, a cable or a glare boundary crosses the edge) are down-weighted by Tukey's
-   biweight (iteratively re-weighted).
+   foreshortening) and the ring's width (the two edges moving apart along their normals).
+   The width is a nuisance: the vertex of a step across a ring 3-7 px wide, pre-smoothed,
+   sits 0.02-0.07 px off the true edge, by a different amount on the two circles; round a
+   whole ring that cancels, but where only part of the ring carries weight (a shadow over
+   half of it) it pulled the centre by up to 0.1 px.
+   The weight of a point is the inverse variance of its ``t_i`` (``_point_weights``):
+   white noise propagated through the vertex, ``∝ 1/C²`` with ``C`` the parabola's second
+   difference (the local contrast), plus the vertex's model error ``MODEL_PX`` relative to
+   the illumination of the point's sector. That is the illumination model: a gain per
+   sector, which scales every step of the sector and cancels in ``t_i``, so a shadowed
+   sector's edges count about as much as the lit ones wherever the noise allows (with
+   weights ``∝ C²`` alone a hard shadow over half the ring weighed 0.014 of the lit half,
+   and the lit half's small vertex errors no longer cancelled: 0.076 -> 0.014 px RMS
+   under ``hard_shadow``, 0.027 -> 0.011 under ``shadow``, 60 scenes each), while a point
+   weaker than its sector (dust, an arm's edge) keeps a small weight. Shape misfits no
+   longer pull the centre, whatever the weights. Points whose residual is an outlier
+   (where a shadow line, a cable or a glare boundary crosses the edge) are down-weighted
+   by Tukey's biweight (iteratively re-weighted).
 3. The template is moved by the fit and the points re-sampled, until the shift is below
    0.001 px (2-4 rounds).
 
@@ -34,7 +46,12 @@ score surface), and a delete-a-group jackknife of the fit, a group being two opp
 sectors of the ring: a local misfit (a shadow line, a glare lobe, a cable) moves the centre
 when its group is left out, while a misfit symmetric about the centre (a blur's smear),
 which does not pull the centre, leaves with its opposite half. The two gains are
-calibrated on rendered scenes of every preset (benchmarks/bench_detector.py, "sigma z").
+calibrated on rendered scenes of every preset (benchmarks/bench_detector.py, "sigma z"):
+the white-noise propagation treats the points as independent, while neighbouring points,
+0.3-0.6 px apart on the smaller circle, share pixels of the pre-smoothed image (a factor
+4-5 in variance where noise dominates); the jackknife's groups are few (8) and a misfit
+spread over neighbouring groups (a hidden arc's ends, a glare lobe) moves the centre more
+than any one group's removal shows (a factor 1.5-5 across the presets).
 """
 
 from __future__ import annotations
@@ -80,7 +97,7 @@ JACKKNIFE_SECTORS = 16
 #: Calibration of the two estimates of the covariance (rendered scenes of every preset,
 #: benchmarks/bench_detector.py "sigma z"): the arcs' scatter and the white-noise propagation
 #: (which ignores the correlation of neighbouring points sharing pixels).
-SCATTER_GAIN = 3.0
+SCATTER_GAIN = 2.7
 NOISE_GAIN = 4.5
 #: Per-axis floor (px) added in quadrature: model/interpolation error on clean renders.
 FLOOR_PX = 0.0025
