@@ -1,16 +1,20 @@
 """Metrics that reject false matches (paper §3.2): score, ring contrast, aspect ratio, peak.
 
 Every metric is dimensionless and invariant to image gain, offset and polarity, so the
-thresholds ``epec-tune`` finds on one set of images transfer to others:
+thresholds ``epec-tune`` finds on one set of images transfer to others. The score and the
+contrast are also invariant to a gain that differs between angular sectors of the ring
+(the illumination model: a shadow line or a glare lobe across the ring):
 
-- ``normalized_score``: eq. 3 divided by the spread of the sampled intensities per angular
-  sector plus a noise floor (``score.normalized_scores``): 2 for a clean step on every edge
-  point, under 1 for noise or texture; a face without its ring still scores about 1.2 from
-  the sensor window's edge alone, which the contrast tells apart.
-- ``ring_contrast``: ``min(|ring − face|, |ring − window|)`` of the median intensities of
-  the annulus, the face just outside it and the sensor window inside it, divided by the
-  standard deviation of all those samples (1.2-1.9 for rendered rings, near 0 for a face
-  without its ring or for texture).
+- ``normalized_score``: eq. 3 made coherent over each circle, every sample divided by its
+  sector's spread plus a noise floor (``score.normalized_scores`` with a gain per sector):
+  2 for a clean step on every edge point, under 1 for noise or texture (real terrain: at
+  most 0.50 on 1,800 grid predictions); a face without its ring still scores about 1.2
+  from the sensor window's edge alone, which the contrast tells apart.
+- ``ring_contrast``: per angular sector, ``min(ring − face, ring − window)`` of the median
+  intensities of the annulus, the face just outside it and the sensor window inside it
+  (each difference signed by its median over the sectors), divided by the standard
+  deviation of the sector's samples; the median over the sectors (1.4-1.8 for rendered
+  rings, lit or half in a hard shadow; near 0 for a face without its ring).
 - ``edge_aspect_ratio`` of the detected edge points against the predicted template's.
 - ``peak_curvature``: the sharpest curvature of the score peak relative to its height
   (1/px²), flat for blank or repetitive regions.
