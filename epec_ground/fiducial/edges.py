@@ -45,6 +45,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from epec_ground.fiducial.kernels import normal_profiles
 from epec_ground.fiducial.score import bilinear
 
 #: Stencil of the step profile along each edge normal (px) and its spacing.
@@ -127,15 +128,11 @@ class EdgeFit:
 
 def _profiles(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
               edge_offset_px: float) -> np.ndarray:
-    """Steps at the stencil offsets: (2K, 5). Eight distinct samples per point."""
+    """Steps at the stencil offsets (2K, 9), and the outermost and innermost samples
+    (2K,): twelve distinct exact bilinear samples per point."""
     positions = np.unique(np.concatenate([STENCIL_PX - edge_offset_px,
                                           STENCIL_PX + edge_offset_px]))
-    points = edge_px[:, None, :] + positions[None, :, None] * normal[:, None, :]
-    # cv2.remap: bilinear with 1/32-px weights, random round the ring (measured: the same
-    # accuracy as exact bilinear sampling, a fraction of its time)
-    points = points.astype(np.float32)
-    values = cv2.remap(image, points[..., 0], points[..., 1], cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE).astype(np.float64)   # (2K, P)
+    values = normal_profiles(image, edge_px, normal, positions)                # (2K, P)
     lo = np.searchsorted(positions, STENCIL_PX - edge_offset_px)
     hi = np.searchsorted(positions, STENCIL_PX + edge_offset_px)
     return values[:, lo] - values[:, hi], values[:, 0], values[:, -1]

@@ -17,6 +17,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from epec_ground.fiducial.kernels import bilinear, score_grid
+
 
 def edge_sample_points(edge_px: np.ndarray, inward: np.ndarray,
                        edge_offset_px: float) -> tuple[np.ndarray, np.ndarray]:
@@ -27,44 +29,6 @@ def edge_sample_points(edge_px: np.ndarray, inward: np.ndarray,
     points = np.asarray(edge_px, dtype=float).reshape(-1, 2)
     step = edge_offset_px * np.asarray(inward, dtype=float).reshape(-1, 2)
     return points - step, points + step
-
-
-def bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Exact bilinear interpolation of ``image[line, sample]`` at float ``(x, y)``.
-
-    Pixel centres are at integer coordinates; points are clamped to the image."""
-    height, width = image.shape
-    x = np.clip(x, 0.0, width - 1.000001)
-    y = np.clip(y, 0.0, height - 1.000001)
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = x - x0
-    fy = y - y0
-    index = y0.astype(np.intp) * width + x0.astype(np.intp)
-    flat = image.ravel()
-    top = flat[index] * (1.0 - fx) + flat[index + 1] * fx
-    bottom = flat[index + width] * (1.0 - fx) + flat[index + width + 1] * fx
-    return top * (1.0 - fy) + bottom * fy
-
-
-def edge_steps(image: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
-               shifts_px: np.ndarray) -> np.ndarray:
-    """Intensity steps across every edge point at every shift: (S, N), exact bilinear."""
-    shifts = np.asarray(shifts_px, dtype=float).reshape(-1, 1, 2)
-    a = outer_px[None] + shifts
-    b = inner_px[None] + shifts
-    return bilinear(image, a[..., 0], a[..., 1]) - bilinear(image, b[..., 0], b[..., 1])
-
-
-def ring_scores(image: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
-                shifts_px: np.ndarray, gain: np.ndarray | None = None) -> np.ndarray:
-    """Eq. 3 at every shift (S, 2): the sum of squared edge steps, (S,). Exact bilinear.
-
-    ``gain`` (N,): each point's step is multiplied by it (a per-point illumination gain)."""
-    steps = edge_steps(image, outer_px, inner_px, shifts_px)
-    if gain is not None:
-        steps = steps * gain
-    return np.einsum("sn,sn->s", steps, steps)
 
 
 def sector_count(points_per_circle: int, most: int = 8) -> int:
@@ -126,40 +90,25 @@ def _reduction_matrix(points_per_circle: int) -> np.ndarray:
     return matrix
 
 
-def ring_scores_grid(image32: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
+def ring_scores_grid(image: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarray,
                      shifts_x: np.ndarray, shifts_y: np.ndarray,
                      noise_floor_dn: float | None = 1.0) -> np.ndarray:
-    """Eq. 3 over a whole grid of shifts, sampled by ``cv2.remap`` (fast; 1/32 px weights).
+    """Eq. 3 over a whole grid of shifts (exact bilinear, ``kernels.score_grid``).
 
-    Used for the pixel-step stages of the search, where 1/32-px weight quantization is
-    irrelevant. Unless ``noise_floor_dn`` is None the score is ``normalized_scores``: the
-    pixel-level maximum is then where *all* edge points see a consistent step, not where a
-    few points straddle one very strong unrelated edge (bezel, shadow line, terrain), which
-    dominates the raw sum of eq. 3 when the ring's contrast is low or its illumination
-    uneven.
-    ``outer_px``/``inner_px`` (2K, 2) from ``edge_sample_points``; ``image32`` float32;
-    returns (len(shifts_y), len(shifts_x))."""
-    sx = np.asarray(shifts_x, np.float32)
-    sy = np.asarray(shifts_y, np.float32)
-    shape = (sy.size, sx.size)
+    Unless ``noise_floor_dn`` is None the score is ``normalized_scores``: the pixel-level
+    maximum is then where *all* edge points see a consistent step, not where a few points
+    straddle one very strong unrelated edge (bezel, shadow line, terrain), which dominates
+    the raw sum of eq. 3 when the ring's contrast is low or its illumination uneven.
+    ``outer_px``/``inner_px`` (2K, 2) from ``edge_sample_points``, inner circle then outer,
+    each in angle order; returns (len(shifts_y), len(shifts_x))."""
     points_per_circle = len(outer_px) // 2
-    if noise_floor_dn is not None:
-        outer_px = sector_major(outer_px, points_per_circle)
-        inner_px = sector_major(inner_px, points_per_circle)
-    points = np.concatenate([outer_px, inner_px]).astype(np.float32)       # (4K, 2)
-    count = len(points)
-    map_x = np.broadcast_to(sx[None, :, None] + points[None, None, :, 0],
-                            shape + (count,)).reshape(-1, count)
-    map_y = (sy[:, None, None] + np.broadcast_to(points[None, None, :, 1],
-                                                 (1,) + shape[1:] + (count,))).reshape(-1, count)
-    values = cv2.remap(image32, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    if noise_floor_dn is not None:
-        scores = normalized_scores(values, points_per_circle, noise_floor_dn)
-    else:
-        half = len(outer_px)
-        steps = values[:, :half] - values[:, half:]
-        scores = np.einsum("sn,sn->s", steps, steps)
-    return scores.astype(np.float64).reshape(shape)
+    return score_grid(image, np.ascontiguousarray(outer_px, dtype=np.float64),
+                      np.ascontiguousarray(inner_px, dtype=np.float64),
+                      np.asarray(shifts_x, dtype=np.float64),
+                      np.asarray(shifts_y, dtype=np.float64), points_per_circle,
+                      sector_count(points_per_circle),
+                      1.0 if noise_floor_dn is None else float(noise_floor_dn),
+                      noise_floor_dn is not None)
 
 
 _NOISE_KERNEL = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]], np.float32)
@@ -171,7 +120,7 @@ def noise_sigma_dn(image32: np.ndarray) -> float:
     The median absolute response to the Laplacian-difference kernel of Immerkær (1996),
     whose noise gain is 6, scaled to a Gaussian sigma (×1.4826), on every other line and
     sample: insensitive to the edges and smooth texture of the scene."""
-    response = np.abs(cv2.filter2D(image32, cv2.CV_32F, _NOISE_KERNEL)[1:-1:2, 1:-1:2])
+    response = np.abs(cv2.filter2D(image32, -1, _NOISE_KERNEL)[1:-1:2, 1:-1:2])
     if response.size == 0:
         return 0.0
     middle = response.size // 2

@@ -24,12 +24,7 @@ import cv2
 import numpy as np
 
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.score import (
-    edge_sample_points,
-    noise_sigma_dn,
-    ring_scores,
-    ring_scores_grid,
-)
+from epec_ground.fiducial.score import edge_sample_points, noise_sigma_dn, ring_scores_grid
 from epec_ground.fiducial.template import RingTemplate
 
 #: Noise floor of the normalized pixel-level score, in robust noise sigmas.
@@ -122,26 +117,21 @@ def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 def refine_offset(
     roi_image: np.ndarray, outer: np.ndarray, inner: np.ndarray, start_px: np.ndarray,
     subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5,), polish: bool = True,
-    gain: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Continuous sub-pixel refinement of the shift (crop coordinates), see module doc.
 
-    The coarse spacings (``spacings_px``) are sampled with ``cv2.remap``, the final ones
-    (``subpixel_step_px``) with exact bilinear interpolation. Returns the shift, the score
-    there and the score's Hessian (per px²). Without ``polish`` only the coarse spacings
-    are run (the caller refines again after re-projecting the template)."""
+    Each stage samples eq. 3 on a stencil (5x5 at each of ``spacings_px``, then 3x3 at
+    ``subpixel_step_px``) and moves to the vertex of the fitted quadratic. Returns the
+    shift, the score there and the score's Hessian (per px²). Without ``polish`` only the
+    coarse spacings are run (the caller refines again after re-projecting the template)."""
     offset = np.asarray(start_px, dtype=float)
     schedule = [*spacings_px] + ([subpixel_step_px] * 4 if polish else [])
     hessian = np.zeros((2, 2))
     peak = 0.0
-    roi32 = roi_image.astype(np.float32) if spacings_px else None
     for index, spacing in enumerate(schedule):
-        if index < len(spacings_px):
-            scores = ring_scores_grid(roi32, outer, inner, offset[0] + spacing * _STENCIL,
-                                      offset[1] + spacing * _STENCIL, noise_floor_dn=None)
-        else:
-            shifts = offset + spacing * np.stack([_SX3.ravel(), _SY3.ravel()], axis=1)
-            scores = ring_scores(roi_image, outer, inner, shifts, gain).reshape(3, 3)
+        stencil = _STENCIL if index < len(spacings_px) else _STENCIL3
+        scores = ring_scores_grid(roi_image, outer, inner, offset[0] + spacing * stencil,
+                                  offset[1] + spacing * stencil, noise_floor_dn=None)
         vertex, hessian_units, peak = _quadratic_peak(scores)
         offset = offset + spacing * vertex
         hessian = hessian_units / spacing**2
@@ -191,7 +181,7 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     if np.any(hi0 < lo0):
         raise DetectionError("the predicted ring is too close to the image border to search")
 
-    pyramid = [roi.image.astype(np.float32)]
+    pyramid = [roi.image]
     for _ in range(1, pyramid_levels):
         if min(pyramid[-1].shape) < 16:
             break
