@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from epec_ground.fiducial.score import bilinear, edge_sample_points
+from epec_ground.fiducial.kernels import bilinear
+from epec_ground.fiducial.score import edge_sample_points
 from epec_ground.fiducial.search import Roi, search_offset
 from epec_ground.fiducial.template import RingTemplate, ring_template
 

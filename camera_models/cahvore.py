@@ -18,10 +18,12 @@ cmod's model types map to linearity as cmod does (``MODEL_COMPONENT_8`` = MTYPE,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from ._base import EPSILON, CameraModel, CameraModelError, invalidate, rowdot
 from .cahvor import radial_fold_limit
@@ -66,15 +68,6 @@ def mtype_from_linearity(linearity: float) -> tuple[int, float]:
     if linearity == 0.0:
         return TYPE_FISHEYE, 0.0
     return TYPE_GENERAL, float(linearity)
-
-
-def _chi_of_theta(theta: np.ndarray, linearity: float) -> np.ndarray:
-    lin_theta = linearity * theta
-    if linearity < -EPSILON:
-        return np.sin(lin_theta) / linearity
-    if linearity > EPSILON:
-        return np.tan(lin_theta) / linearity
-    return theta.copy()
 
 
 def _theta_of_chi(chi: np.ndarray, linearity: float) -> np.ndarray:
@@ -162,100 +155,11 @@ class CAHVORE(CameraModel):
 
     # --- 3D -> 2D ----------------------------------------------------------------------
 
-    def _solve_theta(self, zeta: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Field angle theta by cmod's Newton iteration; returns (theta, failed)."""
-        e = self.e
-        theta = np.arctan2(lam, zeta)
-        failed = ~np.isfinite(theta)
-        active = np.flatnonzero(~failed)
-        # cmod stops when the last step was below the tolerance, after at most
-        # MAX_NEWTON - 1 steps.
-        for _ in range(MAX_NEWTON - 1):
-            if active.size == 0:
-                break
-            th, z, lm = theta[active], zeta[active], lam[active]
-            costh, sinth = np.cos(th), np.sin(th)
-            th2 = th * th
-            poly_e = e[0] + e[1] * th2 + e[2] * th2 * th2
-            upsilon = (
-                z * costh + lm * sinth
-                - (1.0 - costh) * poly_e
-                - (th - sinth) * (2.0 * e[1] * th + 4.0 * e[2] * th2 * th)
-            )
-            vanished = ~(np.abs(upsilon) > EPSILON)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                dtheta = (z * sinth - lm * costh - (th - sinth) * poly_e) / upsilon
-            dtheta[vanished] = 0.0
-            theta[active] = th - dtheta
-            failed[active[vanished]] = True
-            active = active[~vanished & ~(np.abs(dtheta) < NEWTON_TOLERANCE)]
-        failed[active] = True
-        return theta, failed
-
     def _project_kernel(self, points: np.ndarray, jacobian: bool) -> tuple:
-        a, h, v, o, r, e = self.a, self.h, self.v, self.o, self.r, self.e
-        lin = self.linearity
-        p_c = points - self.c
-        zeta = p_c @ o
-        lambda3 = p_c - zeta[:, None] * o
-        lam = np.sqrt(rowdot(lambda3, lambda3))
-
-        theta, failed = self._solve_theta(zeta, lam)
-        failed |= theta * abs(lin) >= np.pi / 2 - EPSILON  # cmod: "theta out of bounds"
-        small = theta < SMALL_ANGLE
-
-        with np.errstate(divide="ignore", invalid="ignore"):
-            chi = _chi_of_theta(theta, lin)
-            failed |= ~(chi < self.fold_limit) & ~small
-            chi2 = chi * chi
-            zetap = lam / chi
-            mu = r[0] + r[1] * chi2 + r[2] * chi2 * chi2
-            # small field angle (cmod): rp = p_c, i.e. zetap = zeta and no radial scaling
-            zetap = np.where(small, zeta, zetap)
-            scale_l = np.where(small, 1.0, 1.0 + mu)
-            rp = zetap[:, None] * o + scale_l[:, None] * lambda3
-
-            alpha = rp @ a
-            beta = rp @ h
-            gamma = rp @ v
-            inv_alpha = 1.0 / alpha
-            pixels = np.empty((points.shape[0], 2))
-            pixels[:, 0] = beta * inv_alpha
-            pixels[:, 1] = gamma * inv_alpha
-
-            d_pixel = None
-            if jacobian:
-                costh, sinth = np.cos(theta), np.sin(theta)
-                th2 = theta * theta
-                upsilon = (
-                    zeta * costh + lam * sinth
-                    - (1.0 - costh) * (e[0] + e[1] * th2 + e[2] * th2 * th2)
-                    - (theta - sinth) * (2.0 * e[1] * theta + 4.0 * e[2] * th2 * theta)
-                )
-                psi = _psi(theta, lin)
-                nu = 2.0 * r[1] * chi + 4.0 * r[2] * chi2 * chi
-                # d(rp)/d(p) = (1+mu) I + k_oo O O^T - k_lo l3 O^T + k_ol O l3^T + k_ll l3 l3^T
-                one_mu = np.where(small, 1.0 + r[0], 1.0 + mu)
-                k_oo = np.where(small, -r[0], zetap * psi * sinth / (chi * upsilon) - (1.0 + mu))
-                k_lo = np.where(small, 0.0, nu * psi * sinth / upsilon)
-                k_ol = np.where(
-                    small, 0.0, 1.0 / (chi * lam) - psi * costh / (chi2 * upsilon)
-                )
-                k_ll = np.where(small, 0.0, nu * psi * costh / (lam * upsilon))
-                d_pixel = np.empty((points.shape[0], 2, 3))
-                for row, axis_vec, coord in ((0, h, pixels[:, 0]), (1, v, pixels[:, 1])):
-                    d = (axis_vec - coord[:, None] * a) * inv_alpha[:, None]  # d(pixel)/d(rp)
-                    d_o = d @ o
-                    d_l = rowdot(d, lambda3)
-                    d_pixel[:, row, :] = (
-                        one_mu[:, None] * d
-                        + (k_oo * d_o - k_lo * d_l)[:, None] * o
-                        + (k_ol * d_o + k_ll * d_l)[:, None] * lambda3
-                    )
-
-        failed |= ~(alpha > 0)
-        invalidate(failed, pixels, d_pixel)
-        return pixels, alpha, d_pixel
+        pixels, alpha, d_pixel = _project_points(
+            np.ascontiguousarray(points, dtype=np.float64), self.c, self.a, self.h, self.v,
+            self.o, self.r, self.e, float(self.linearity), float(self.fold_limit), jacobian)
+        return pixels, alpha, (d_pixel if jacobian else None)
 
     # --- 2D -> 3D ----------------------------------------------------------------------
 
@@ -361,3 +265,110 @@ class CAHVORE(CameraModel):
 
         invalidate(failed, origins, directions, d_origin, d_dir)
         return origins, directions, d_origin, d_dir
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _project_points(points, c, a, h, v, o, r, e, lin, fold_limit, jacobian):
+    """cmod_cahvore ``3d_to_2d`` of every point (N, 3), compiled (one point at a time: the
+    Newton iteration of the field angle converges in a few steps, and a loop wastes no
+    work on converged points). Returns pixels (N, 2), cmod's range alpha (N,) and, with
+    ``jacobian``, d(pixel)/d(point) (N, 2, 3) (else an empty array); NaN where the point
+    cannot be imaged (see the class docstring)."""
+    n = points.shape[0]
+    pixels = np.empty((n, 2))
+    alphas = np.empty(n)
+    d_pixel = np.empty((n if jacobian else 0, 2, 3))
+    lambda3 = np.empty(3)
+    rp = np.empty(3)
+    for i in range(n):
+        zeta = 0.0
+        for k in range(3):
+            zeta += (points[i, k] - c[k]) * o[k]
+        lam2 = 0.0
+        for k in range(3):
+            lambda3[k] = points[i, k] - c[k] - zeta * o[k]
+            lam2 += lambda3[k] * lambda3[k]
+        lam = math.sqrt(lam2)
+        # field angle theta by cmod's Newton iteration: at most MAX_NEWTON - 1 steps,
+        # until the last step is below the tolerance
+        theta = math.atan2(lam, zeta)
+        failed = not math.isfinite(theta)
+        if not failed:
+            converged = False
+            for _ in range(MAX_NEWTON - 1):
+                costh, sinth = math.cos(theta), math.sin(theta)
+                th2 = theta * theta
+                poly_e = e[0] + e[1] * th2 + e[2] * th2 * th2
+                upsilon = (zeta * costh + lam * sinth - (1.0 - costh) * poly_e
+                           - (theta - sinth) * (2.0 * e[1] * theta + 4.0 * e[2] * th2 * theta))
+                if not abs(upsilon) > EPSILON:
+                    failed = True
+                    break
+                dtheta = (zeta * sinth - lam * costh - (theta - sinth) * poly_e) / upsilon
+                theta = theta - dtheta
+                if abs(dtheta) < NEWTON_TOLERANCE:
+                    converged = True
+                    break
+            failed = failed or not converged
+        if theta * abs(lin) >= math.pi / 2 - EPSILON:          # cmod: "theta out of bounds"
+            failed = True
+        small = theta < SMALL_ANGLE
+        lin_theta = lin * theta
+        if lin < -EPSILON:
+            chi, psi = math.sin(lin_theta) / lin, math.cos(lin_theta)
+        elif lin > EPSILON:
+            chi, psi = math.tan(lin_theta) / lin, 1.0 / math.cos(lin_theta) ** 2
+        else:
+            chi, psi = theta, 1.0
+        if not (chi < fold_limit) and not small:
+            failed = True
+        chi2 = chi * chi
+        mu = r[0] + r[1] * chi2 + r[2] * chi2 * chi2
+        if small:          # small field angle (cmod): rp = p_c, no radial scaling
+            zetap, scale_l = zeta, 1.0
+        else:
+            zetap, scale_l = lam / chi, 1.0 + mu
+        alpha = beta = gamma = 0.0
+        for k in range(3):
+            rp[k] = zetap * o[k] + scale_l * lambda3[k]
+            alpha += rp[k] * a[k]
+            beta += rp[k] * h[k]
+            gamma += rp[k] * v[k]
+        alphas[i] = alpha
+        pixels[i, 0] = beta / alpha
+        pixels[i, 1] = gamma / alpha
+        failed = failed or not (alpha > 0)
+        if jacobian:
+            # d(rp)/d(p) = (1+mu) I + k_oo O O^T - k_lo l3 O^T + k_ol O l3^T + k_ll l3 l3^T
+            if small:
+                one_mu, k_oo, k_lo, k_ol, k_ll = 1.0 + r[0], -r[0], 0.0, 0.0, 0.0
+            else:
+                costh, sinth = math.cos(theta), math.sin(theta)
+                th2 = theta * theta
+                upsilon = (zeta * costh + lam * sinth
+                           - (1.0 - costh) * (e[0] + e[1] * th2 + e[2] * th2 * th2)
+                           - (theta - sinth) * (2.0 * e[1] * theta + 4.0 * e[2] * th2 * theta))
+                nu = 2.0 * r[1] * chi + 4.0 * r[2] * chi2 * chi
+                one_mu = 1.0 + mu
+                k_oo = zetap * psi * sinth / (chi * upsilon) - (1.0 + mu)
+                k_lo = nu * psi * sinth / upsilon
+                k_ol = 1.0 / (chi * lam) - psi * costh / (chi2 * upsilon)
+                k_ll = nu * psi * costh / (lam * upsilon)
+            for row in range(2):
+                coord = pixels[i, row]
+                d_o = d_l = 0.0
+                for k in range(3):
+                    axis_k = h[k] if row == 0 else v[k]
+                    d_k = (axis_k - coord * a[k]) / alpha        # d(pixel)/d(rp)
+                    d_o += d_k * o[k]
+                    d_l += d_k * lambda3[k]
+                for k in range(3):
+                    axis_k = h[k] if row == 0 else v[k]
+                    d_k = (axis_k - coord * a[k]) / alpha
+                    d_pixel[i, row, k] = (one_mu * d_k + (k_oo * d_o - k_lo * d_l) * o[k]
+                                          + (k_ol * d_o + k_ll * d_l) * lambda3[k])
+        if failed:
+            pixels[i, 0] = pixels[i, 1] = np.nan
+            if jacobian:
+                d_pixel[i, :, :] = np.nan
+    return pixels, alphas, d_pixel

@@ -45,8 +45,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from epec_ground.fiducial.kernels import normal_profiles
-from epec_ground.fiducial.score import bilinear
+from epec_ground.fiducial.kernels import bilinear, normal_profiles
 
 #: Stencil of the step profile along each edge normal (px) and its spacing.
 STENCIL_PX = np.arange(-2.0, 2.01, 0.5)

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from epec_ground.config import FiducialConfig
+from epec_ground.fiducial.kernels import bilinear
 from epec_ground.fiducial.score import (
-    bilinear,
     edge_sample_points,
     noise_sigma_dn,
     normalized_scores,

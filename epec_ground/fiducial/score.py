@@ -17,7 +17,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from epec_ground.fiducial.kernels import bilinear, score_grid
+from epec_ground.fiducial.kernels import score_grid
 
 
 def edge_sample_points(edge_px: np.ndarray, inward: np.ndarray,
