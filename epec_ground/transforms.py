@@ -48,9 +48,15 @@ def check_transform(transform, name: str = "rover_T_tool",
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise error(f"{name} must be a finite 4x4 transform, got shape {pose.shape}")
     rot = pose[:3, :3]
-    if not np.allclose(rot @ rot.T, np.eye(3), atol=ORTHONORMAL_ATOL) or np.linalg.det(rot) < 0:
+    # np.allclose(R Rᵀ, I, atol) and det R >= 0, written out (this runs once per detection)
+    orthonormal = bool(np.all(np.abs(rot @ rot.T - _EYE3) <= ORTHONORMAL_ATOL + 1e-5 * _EYE3))
+    (a, b, c), (d, e, f), (g, h, i) = rot.tolist()
+    if not orthonormal or a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
         raise error(f"{name}: rotation part is not a proper rotation")
     return pose
+
+
+_EYE3 = np.eye(3)
 
 
 __all__ = ["ORTHONORMAL_ATOL", "axis_angle_matrix", "check_transform", "rotation_from_vector",

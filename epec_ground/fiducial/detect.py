@@ -38,6 +38,7 @@ import numpy as np
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial.edges import fit_edges
+from epec_ground.fiducial.kernels import edge_aspect_ratio
 from epec_ground.fiducial.metrics import (
     local_noise_sigma_dn,
     normalized_score,
@@ -46,7 +47,7 @@ from epec_ground.fiducial.metrics import (
 )
 from epec_ground.fiducial.score import edge_sample_points
 from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, refine_offset, search_offset
-from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
+from epec_ground.fiducial.template import RingTemplate, ring_template
 
 
 @dataclass(frozen=True)

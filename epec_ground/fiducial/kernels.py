@@ -122,3 +122,61 @@ def normal_profiles(image, edge_px, normal, positions):
             out[i, j] = _sample(image, edge_px[i, 0] + positions[j] * normal[i, 0],
                                 edge_px[i, 1] + positions[j] * normal[i, 1])
     return out
+
+
+@njit(**_JIT)
+def edge_normals(d_pixel_d_point, tangent_m, radial_m):
+    """Unit image edge normals (R, K, 2) of projected circles (``template`` module doc):
+    perpendicular to the projected tangent ``J t``, signed towards the projected inward
+    radial direction ``-J r``. ``d_pixel_d_point`` (R, K, 2, 3), ``tangent_m`` and
+    ``radial_m`` (K, 3) rover-frame unit vectors."""
+    circles, points = d_pixel_d_point.shape[0], d_pixel_d_point.shape[1]
+    out = np.empty((circles, points, 2))
+    for r in range(circles):
+        for k in range(points):
+            tx = ty = ix = iy = 0.0
+            for j in range(3):
+                tx += d_pixel_d_point[r, k, 0, j] * tangent_m[k, j]
+                ty += d_pixel_d_point[r, k, 1, j] * tangent_m[k, j]
+                ix -= d_pixel_d_point[r, k, 0, j] * radial_m[k, j]
+                iy -= d_pixel_d_point[r, k, 1, j] * radial_m[k, j]
+            nx, ny = -ty, tx
+            if nx * ix + ny * iy < 0:
+                nx, ny = -nx, -ny
+            norm = math.sqrt(nx * nx + ny * ny)
+            out[r, k, 0] = nx / norm
+            out[r, k, 1] = ny / norm
+    return out
+
+
+@njit(**_JIT)
+def edge_aspect_ratio(edge_px):
+    """Minor/major axis ratio of projected circle edges (R, K, 2), from second moments.
+
+    Each circle is centred on its own mean and scaled by its RMS radius before pooling, so
+    the inner and outer edges weigh the same. Equal for predicted and detected edges when
+    they have the same shape (the aspect-ratio metric of paper §3.2)."""
+    circles, points = edge_px.shape[0], edge_px.shape[1]
+    sxx = sxy = syy = 0.0
+    for r in range(circles):
+        mx = my = 0.0
+        for k in range(points):
+            mx += edge_px[r, k, 0]
+            my += edge_px[r, k, 1]
+        mx /= points
+        my /= points
+        cxx = cxy = cyy = 0.0
+        for k in range(points):
+            dx, dy = edge_px[r, k, 0] - mx, edge_px[r, k, 1] - my
+            cxx += dx * dx
+            cxy += dx * dy
+            cyy += dy * dy
+        scale2 = max((cxx + cyy) / points, 1e-24)
+        sxx += cxx / scale2
+        sxy += cxy / scale2
+        syy += cyy / scale2
+    total = circles * points
+    a, b, c = sxx / total, sxy / total, syy / total
+    half_gap = math.hypot(0.5 * (a - c), b)
+    major, minor = 0.5 * (a + c) + half_gap, 0.5 * (a + c) - half_gap
+    return math.sqrt(max(minor, 0.0) / max(major, 1e-24))

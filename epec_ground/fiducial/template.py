@@ -27,6 +27,7 @@ import numpy as np
 
 from epec_ground.config import FiducialConfig
 from epec_ground.errors import DetectionError
+from epec_ground.fiducial.kernels import edge_aspect_ratio, edge_normals
 from epec_ground.transforms import check_transform
 
 
@@ -109,21 +110,6 @@ def project_circles_px(camera_model, rover_T_tool: np.ndarray, radii_m: np.ndarr
     return np.asarray(pixels, dtype=float).reshape(points.shape[:-1] + (2,))
 
 
-def edge_aspect_ratio(edge_px: np.ndarray) -> float:
-    """Minor/major axis ratio of projected circle edges (2, K, 2), from second moments.
-
-    Each circle is centred on its own mean and scaled by its RMS radius before pooling, so
-    the inner and outer edges weigh the same. Equal for predicted and detected edges when
-    they have the same shape (the aspect-ratio metric of paper §3.2)."""
-    centred = edge_px - edge_px.mean(axis=1, keepdims=True)
-    scale = np.sqrt((centred**2).sum(axis=2).mean(axis=1))[:, None, None]
-    pooled = (centred / np.maximum(scale, 1e-12)).reshape(-1, 2)
-    (a, b), (_, c) = pooled.T @ pooled / len(pooled)
-    half_gap = np.hypot(0.5 * (a - c), b)
-    major, minor = 0.5 * (a + c) + half_gap, 0.5 * (a + c) - half_gap
-    return float(np.sqrt(max(minor, 0.0) / max(major, 1e-24)))
-
-
 def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: FiducialConfig,
                   points_per_circle: int = 96) -> RingTemplate:
     """Project the ring's edges and centre into an image (paper eq. 1-2).
@@ -159,12 +145,7 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
         )
     d_pixel_d_point = np.asarray(d_pixel_d_point, dtype=float)
     jac = d_pixel_d_point[1:].reshape(2, -1, 2, 3)
-    tangent_px = np.einsum("rkij,kj->rki", jac, tangent_m)
-    inward_px = -np.einsum("rkij,kj->rki", jac, radial_m)
-    normal = np.stack([-tangent_px[..., 1], tangent_px[..., 0]], axis=-1)
-    normal *= np.sign((normal * inward_px).sum(-1, keepdims=True))
-    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
-
+    normal = edge_normals(jac, tangent_m, radial_m)
     view = centre_m - _camera_centre(camera_model, pixels[0])
     distance_m = float(np.sqrt(view @ view))
     cos_view = float(-(view @ rotation[:, 2]) / distance_m)
@@ -176,7 +157,7 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
     edge_px = pixels[1:].reshape(2, -1, 2)
     return RingTemplate(
         center_px=pixels[0], edge_px=edge_px, inward=normal, theta_rad=theta, radii_m=radii,
-        range_m=distance_m, aspect_ratio=edge_aspect_ratio(edge_px), rover_T_tool=pose,
+        range_m=distance_m, aspect_ratio=float(edge_aspect_ratio(edge_px)), rover_T_tool=pose,
         edge_per_range_px=jac @ (view / distance_m), center_jacobian=d_pixel_d_point[0],
         view_direction=view / distance_m, edge_jacobian=jac,
     )
