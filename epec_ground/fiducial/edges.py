@@ -39,13 +39,15 @@ calibrated on rendered scenes of every preset (benchmarks/bench_detector.py, "si
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
 import numpy as np
+from numba import njit
 
-from epec_ground.fiducial.kernels import bilinear, normal_profiles
+from epec_ground.fiducial.kernels import bilinear, sample_bilinear
 
 #: Stencil of the step profile along each edge normal (px) and its spacing.
 STENCIL_PX = np.arange(-2.0, 2.01, 0.5)
@@ -57,10 +59,6 @@ _FIT_MATRIX = np.linalg.pinv(np.stack([np.ones(_FIT_OFFSETS.size), _FIT_OFFSETS,
                                        _FIT_OFFSETS.astype(float) ** 2], axis=1))
 #: Tukey biweight constant, in robust sigmas of the normalized residuals.
 TUKEY_C = 4.685
-#: Higher harmonics of the edges' normal displacement fitted as nuisance shape (a blur's
-#: smear, the template's small shape errors), so that they neither pull the centre nor
-#: count as its uncertainty.
-HARMONICS: tuple[int, ...] = ()
 #: 1-sigma prior of each zero-trace stretch about the template's shape (dimensionless): a
 #: degree of approach error changes the aspect by at most sin(view angle) x 0.017, half of
 #: it per stretch; without it a partly hidden ring (30 % occluded, tilted 60 deg) trades
@@ -125,42 +123,6 @@ class EdgeFit:
         return (above / count, below / count) if count else (1.0, 1.0)
 
 
-def _profiles(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
-              edge_offset_px: float) -> np.ndarray:
-    """Steps at the stencil offsets (2K, 9), and the outermost and innermost samples
-    (2K,): twelve distinct exact bilinear samples per point."""
-    positions = np.unique(np.concatenate([STENCIL_PX - edge_offset_px,
-                                          STENCIL_PX + edge_offset_px]))
-    values = normal_profiles(image, edge_px, normal, positions)                # (2K, P)
-    lo = np.searchsorted(positions, STENCIL_PX - edge_offset_px)
-    hi = np.searchsorted(positions, STENCIL_PX + edge_offset_px)
-    return values[:, lo] - values[:, hi], values[:, 0], values[:, -1]
-
-
-def _peaks(profiles: np.ndarray, points_per_circle: int):
-    """Per point: vertex offset t (px), curvature C (<0, per stencil step²), peak value,
-    valid; and each circle's polarity. The parabola is fitted by least squares to the
-    ``2 * FIT_HALF + 1`` samples around the largest (the wider, the less noise on a
-    blurred edge)."""
-    count = profiles.shape[0]
-    centre = profiles[:, len(STENCIL_PX) // 2].reshape(2, points_per_circle)
-    polarity = np.where(np.median(centre, axis=1) >= 0, 1.0, -1.0)
-    signed = profiles * np.repeat(polarity, points_per_circle)[:, None]
-    best = np.argmax(signed, axis=1)
-    valid = (best >= FIT_HALF) & (best < len(STENCIL_PX) - FIT_HALF)
-    index = np.clip(best, FIT_HALF, len(STENCIL_PX) - 1 - FIT_HALF)
-    rows = np.arange(count)[:, None]
-    window = signed[rows, index[:, None] + _FIT_OFFSETS[None]]          # (N, 2F+1)
-    c0, c1, c2 = _FIT_MATRIX @ window.T                                  # y = c0 + c1 u + c2 u²
-    curvature = 2.0 * c2
-    valid &= (curvature < 0) & (c0 > 0)
-    safe = np.where(valid, curvature, -1.0)
-    vertex = np.clip(-c1 / safe, -1.0, 1.0)
-    offset = STENCIL_PX[index] + vertex * _H
-    peak = c0 + c1 * vertex + c2 * vertex * vertex
-    return offset, np.where(valid, curvature, 0.0), peak, valid, polarity
-
-
 @lru_cache(maxsize=8)
 def _offset_noise_gain(edge_offset_px: float, presmooth_sigma_px: float) -> float:
     """Var(c1) / σ² of the parabola's slope coefficient ``c1`` (``_FIT_MATRIX`` row 1 over
@@ -193,30 +155,136 @@ def _offset_noise_gain(edge_offset_px: float, presmooth_sigma_px: float) -> floa
     return total / n
 
 
-def _solve(design: np.ndarray, target: np.ndarray, weights: np.ndarray,
-           prior: np.ndarray | None = None, prior_mean: np.ndarray | None = None) -> np.ndarray:
-    """Weighted least squares, with an optional Gaussian prior: precision ``prior`` (P, P)
-    on the parameters, centred on ``prior_mean``."""
-    weighted = design.T * weights
-    normal = weighted @ design
-    rhs = weighted @ target
-    if prior is not None:
-        normal = normal + prior
-        rhs = rhs + prior @ prior_mean
+@njit(cache=True, nogil=True, error_model="numpy")
+def _edge_offsets(image, edges, normals, positions, lo, hi, points_per_circle, fit_matrix):
+    """Step 1 of the module doc for every edge point (N, 2): the step profile along the
+    normal at the stencil offsets, signed by its circle's polarity (the median sign of the
+    centre samples), and the least-squares parabola round its largest sample.
+
+    Returns the vertex offset t (px), the parabola's curvature C (< 0, per stencil step²;
+    0 where invalid), its peak value, validity (a maximum inside the stencil, C < 0 and a
+    positive step) and each circle's polarity."""
+    count, taps = edges.shape[0], lo.size
+    values = np.empty(positions.size)
+    profiles = np.empty((count, taps))
+    for i in range(count):
+        for j in range(positions.size):
+            values[j] = sample_bilinear(image, edges[i, 0] + positions[j] * normals[i, 0],
+                                edges[i, 1] + positions[j] * normals[i, 1])
+        for j in range(taps):
+            profiles[i, j] = values[lo[j]] - values[hi[j]]
+    polarity = np.empty(2)
+    for circle in range(2):
+        middle = profiles[circle * points_per_circle:(circle + 1) * points_per_circle, taps // 2]
+        polarity[circle] = 1.0 if np.median(middle) >= 0 else -1.0
+    half = fit_matrix.shape[1] // 2
+    offset = np.zeros(count)
+    curvature = np.zeros(count)
+    peak = np.zeros(count)
+    valid = np.zeros(count, dtype=np.bool_)
+    for i in range(count):
+        sign = polarity[i // points_per_circle]
+        best = 0
+        for j in range(1, taps):
+            if sign * profiles[i, j] > sign * profiles[i, best]:
+                best = j
+        index = min(max(best, half), taps - 1 - half)
+        c0 = c1 = c2 = 0.0
+        for k in range(fit_matrix.shape[1]):
+            value = sign * profiles[i, index - half + k]
+            c0 += fit_matrix[0, k] * value
+            c1 += fit_matrix[1, k] * value
+            c2 += fit_matrix[2, k] * value
+        ok = half <= best < taps - half and 2.0 * c2 < 0 and c0 > 0
+        vertex = min(max(-c1 / (2.0 * c2), -1.0), 1.0) if ok else min(max(c1, -1.0), 1.0)
+        offset[i] = STENCIL_PX[index] + vertex * _H
+        peak[i] = c0 + c1 * vertex + c2 * vertex * vertex
+        curvature[i] = 2.0 * c2 if ok else 0.0
+        valid[i] = ok
+    return offset, curvature, peak, valid, polarity
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve(design, target, weights, prior, prior_mean):
+    """Weighted least squares with a Gaussian prior (precision ``prior`` (P, P) centred on
+    ``prior_mean``; zeros for none)."""
+    normal = design.T @ (design * weights[:, None]) + prior
+    rhs = design.T @ (weights * target) + prior @ prior_mean
     try:
         return np.linalg.solve(normal, rhs)
-    except np.linalg.LinAlgError:
-        return np.linalg.lstsq(normal, rhs, rcond=None)[0]
+    except Exception:        # noqa: BLE001 - singular normal matrix
+        return np.linalg.lstsq(normal, rhs)[0]
 
 
-def _stretch_prior(design: np.ndarray, residual: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Precision (P, P) of the stretch prior (``STRETCH_PRIOR``) in the fit's weight units:
-    a point of weight w has residual variance s² / w, s² the inliers' mean of w r²."""
-    inlier = weights > 0
-    s2 = float(np.mean(weights[inlier] * residual[inlier] ** 2)) if inlier.any() else 0.0
-    prior = np.zeros((design.shape[1], design.shape[1]))
-    prior[3, 3] = prior[4, 4] = s2 / STRETCH_PRIOR**2
-    return prior
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
+                points_per_circle, fit_matrix, tukey_c, stretch_prior, tolerance_px,
+                max_rounds):
+    """Steps 1-3 of the module doc (compiled: a few microseconds a round). Returns shift
+    (2,), range delta (m), stretch (2,), the moved edges (N, 2), the design matrix of the
+    last round, residuals, weights, curvatures, peaks, polarities and the rounds run."""
+    count = edges.shape[0]
+    edges = edges.copy()
+    shift = np.zeros(2)
+    stretch = np.zeros(2)
+    range_delta = 0.0
+    design = np.zeros((count, 5))
+    weights = np.zeros(count)
+    residual = np.zeros(count)
+    curvature = np.zeros(count)
+    peak = np.zeros(count)
+    polarity = np.ones(2)
+    rounds = 0
+    while rounds < max_rounds:
+        rounds += 1
+        for i in range(count):
+            rx = edges[i, 0] - centre[0] - shift[0]
+            ry = edges[i, 1] - centre[1] - shift[1]
+            nx, ny = normals[i, 0], normals[i, 1]
+            design[i, 0] = nx
+            design[i, 1] = ny
+            design[i, 2] = (per_range[i, 0] * nx + per_range[i, 1] * ny) * 1e-3   # per mm
+            design[i, 3] = rx * nx - ry * ny
+            design[i, 4] = ry * nx + rx * ny
+        offset, curvature, peak, valid, polarity = _edge_offsets(
+            image, edges, normals, positions, lo, hi, points_per_circle, fit_matrix)
+        base = curvature * curvature
+        if base.sum() <= 0 or valid.sum() < 12:
+            break
+        mean_base = base[valid].mean()
+        robust = base.copy()
+        prior = np.zeros((5, 5))
+        prior_mean = np.zeros(5)
+        prior_mean[3] = -stretch[0]                # the total stretch is pulled to zero
+        prior_mean[4] = -stretch[1]
+        params = np.zeros(5)
+        for _ in range(2):                         # iteratively re-weighted (Tukey)
+            params = _solve(design, offset, robust, prior, prior_mean)
+            residual = offset - design @ params
+            normalized = residual * np.sqrt(base / mean_base)
+            scale = 1.4826 * np.median(np.abs(normalized[valid])) + 1e-6
+            u = normalized / (tukey_c * scale)
+            robust = base * np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+            inlier = robust > 0
+            s2 = np.mean(robust[inlier] * residual[inlier] ** 2) if inlier.any() else 0.0
+            prior[3, 3] = prior[4, 4] = s2 / stretch_prior**2
+        weights = robust
+        for i in range(count):
+            rx = edges[i, 0] - centre[0] - shift[0]
+            ry = edges[i, 1] - centre[1] - shift[1]
+            edges[i, 0] += params[0] + params[2] * 1e-3 * per_range[i, 0] + \
+                params[3] * rx + params[4] * ry
+            edges[i, 1] += params[1] + params[2] * 1e-3 * per_range[i, 1] + \
+                params[4] * rx - params[3] * ry
+        shift[0] += params[0]
+        shift[1] += params[1]
+        range_delta += params[2] * 1e-3
+        stretch[0] += params[3]
+        stretch[1] += params[4]
+        if math.hypot(params[0], params[1]) < tolerance_px:
+            break
+    return (shift, range_delta, stretch, edges, design, residual, weights, curvature, peak,
+            polarity, rounds)
 
 
 def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
@@ -229,65 +297,38 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
     metre along the ray; ``center_px`` (2,) the ring centre's projection; ``noise_dn`` the
     robust noise sigma of the raw image around the ring."""
     points_per_circle = edge_px.shape[1]
-    edges = np.asarray(edge_px, float).reshape(-1, 2).copy()
-    normals = np.asarray(normal, float).reshape(-1, 2)
-    per_range = np.asarray(edge_per_range_px, float).reshape(-1, 2)
-    centre = np.asarray(center_px, float)
-    shift, range_delta, stretch = np.zeros(2), 0.0, np.zeros(2)
-    weights = np.zeros(len(edges))
-    residual = np.zeros(len(edges))
-    design = np.zeros((len(edges), 5 + 2 * len(HARMONICS)))
-    angle = np.tile(np.arange(points_per_circle) * (2 * np.pi / points_per_circle), 2)
-    for column, harmonic in enumerate(HARMONICS):
-        design[:, 5 + 2 * column] = np.cos(harmonic * angle)
-        design[:, 6 + 2 * column] = np.sin(harmonic * angle)
-    rounds = 0
-    while rounds < MAX_ROUNDS:
-        rounds += 1
-        relative = edges - (centre + shift)
-        design[:, 0] = normals[:, 0]
-        design[:, 1] = normals[:, 1]
-        design[:, 2] = (per_range * normals).sum(axis=1) * 1e-3   # per mm along the ray
-        design[:, 3] = relative[:, 0] * normals[:, 0] - relative[:, 1] * normals[:, 1]
-        design[:, 4] = relative[:, 1] * normals[:, 0] + relative[:, 0] * normals[:, 1]
-        profiles, outside, inside = _profiles(image, edges, normals, edge_offset_px)
-        offset, curvature, peak, valid, polarity = _peaks(profiles, points_per_circle)
-        base = np.where(valid, curvature * curvature, 0.0)
-        if base.sum() <= 0 or valid.sum() < 12:
-            break
-        robust = base.copy()
-        prior = None
-        prior_mean = np.zeros(design.shape[1])
-        prior_mean[3:5] = -stretch                # the total stretch is pulled to zero
-        for _ in range(2):                       # iteratively re-weighted (Tukey)
-            params = _solve(design, offset, robust, prior, prior_mean)
-            residual = offset - design @ params
-            normalized = residual * np.sqrt(base / np.mean(base[valid]))
-            scale = 1.4826 * np.median(np.abs(normalized[valid])) + 1e-6
-            u = normalized / (TUKEY_C * scale)
-            robust = base * np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-            prior = _stretch_prior(design, offset - design @ params, robust)
-        weights = robust
-        move = params[0] * np.eye(2)[0] + params[1] * np.eye(2)[1]
-        stretch_matrix = np.array([[params[3], params[4]], [params[4], -params[3]]])
-        edges = edges + move + params[2] * 1e-3 * per_range + relative @ stretch_matrix.T + \
-            (design[:, 5:] @ params[5:])[:, None] * normals
-        shift = shift + move
-        range_delta += params[2] * 1e-3
-        stretch = stretch + params[3:5]
-        if np.hypot(*move) < TOLERANCE_PX:
-            break
-
+    positions, lo, hi = _stencil_samples(round(float(edge_offset_px), 6))
+    (shift, range_delta, stretch, edges, design, residual, weights, curvature, peak,
+     polarity, rounds) = _fit_rounds(
+        image, np.ascontiguousarray(edge_px, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(normal, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(edge_per_range_px, dtype=np.float64).reshape(-1, 2),
+        np.asarray(center_px, dtype=np.float64), positions, lo, hi, points_per_circle,
+        _FIT_MATRIX, TUKEY_C, STRETCH_PRIOR, TOLERANCE_PX, MAX_ROUNDS)
     cov = _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
                       presmooth_sigma_px)
-    inlier = weights > 0
-    support = inlier.reshape(2, -1).mean(axis=1)
-    step = np.array([float(np.median(p[i])) if i.any() else 0.0
-                     for p, i in zip(peak.reshape(2, -1), inlier.reshape(2, -1))])
-    return EdgeFit(shift_px=shift, range_delta_m=range_delta, stretch=stretch,
+    inlier = (weights > 0).reshape(2, -1)
+    peaks = peak.reshape(2, -1)
+    support = inlier.mean(axis=1)
+    step = np.array([float(np.median(p[i])) if i.any() else 0.0 for p, i in zip(peaks, inlier)])
+    return EdgeFit(shift_px=shift, range_delta_m=float(range_delta), stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,
-                   rounds=rounds, peak_dn=peak)
+                   rounds=int(rounds), peak_dn=peak)
+
+
+@lru_cache(maxsize=8)
+def _stencil_samples(edge_offset_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct sample offsets along a normal (P,) and, for each stencil offset, the
+    indices of its outer (``t - δ``) and inner (``t + δ``) samples: the step
+    ``I(p + (t-δ)u) - I(p + (t+δ)u)`` of the module doc."""
+    positions = np.unique(np.concatenate([STENCIL_PX - edge_offset_px,
+                                          STENCIL_PX + edge_offset_px]))
+    lo = np.searchsorted(positions, STENCIL_PX - edge_offset_px)
+    hi = np.searchsorted(positions, STENCIL_PX + edge_offset_px)
+    for array in (positions, lo, hi):
+        array.flags.writeable = False
+    return positions, lo, hi
 
 
 def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,

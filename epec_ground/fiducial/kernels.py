@@ -27,7 +27,7 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(**_JIT)
-def _sample(image, x, y):
+def sample_bilinear(image, x, y):
     """Exact bilinear sample of ``image[line, sample]`` at (x, y), clamped into the image."""
     height, width = image.shape
     x = min(max(x, 0.0), width - 1.000001)
@@ -46,7 +46,7 @@ def bilinear_flat(image, x, y):
     """``_sample`` at every (x[i], y[i]) of two 1-D arrays: (N,)."""
     out = np.empty(x.size)
     for i in range(x.size):
-        out[i] = _sample(image, x[i], y[i])
+        out[i] = sample_bilinear(image, x[i], y[i])
     return out
 
 
@@ -85,8 +85,8 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
             if not normalized:
                 total = 0.0
                 for j in range(count):
-                    step = _sample(image, outer[j, 0] + dx, outer[j, 1] + dy) - \
-                        _sample(image, inner[j, 0] + dx, inner[j, 1] + dy)
+                    step = sample_bilinear(image, outer[j, 0] + dx, outer[j, 1] + dy) - \
+                        sample_bilinear(image, inner[j, 0] + dx, inner[j, 1] + dy)
                     total += step * step
                 out[row, col] = total
                 continue
@@ -95,8 +95,8 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
             circle_a = 0.0
             circle_b = 0.0
             for j in range(count):
-                a = _sample(image, outer[j, 0] + dx, outer[j, 1] + dy)
-                b = _sample(image, inner[j, 0] + dx, inner[j, 1] + dy)
+                a = sample_bilinear(image, outer[j, 0] + dx, outer[j, 1] + dy)
+                b = sample_bilinear(image, inner[j, 0] + dx, inner[j, 1] + dy)
                 if j < points_per_circle:
                     circle_a += a - b
                 else:
@@ -109,18 +109,6 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
             spread = squares - between / samples_per_sector
             out[row, col] = (circle_a * circle_a + circle_b * circle_b) / points_per_circle \
                 / (spread + floor_term)
-    return out
-
-
-@njit(**_JIT)
-def normal_profiles(image, edge_px, normal, positions):
-    """Samples at ``edge + t * normal`` for every edge point (N, 2) and every offset ``t``
-    of ``positions`` (P,): (N, P)."""
-    out = np.empty((edge_px.shape[0], positions.size))
-    for i in range(edge_px.shape[0]):
-        for j in range(positions.size):
-            out[i, j] = _sample(image, edge_px[i, 0] + positions[j] * normal[i, 0],
-                                edge_px[i, 1] + positions[j] * normal[i, 1])
     return out
 
 
