@@ -18,13 +18,20 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.score import edge_sample_points, noise_sigma_dn, ring_scores_grid
+from epec_ground.fiducial.kernels import score_grid
+from epec_ground.fiducial.score import (
+    edge_sample_points,
+    noise_sigma_dn,
+    ring_scores_grid,
+    sector_count,
+)
 from epec_ground.fiducial.template import RingTemplate
 
 #: Noise floor of the normalized pixel-level score, in robust noise sigmas.
@@ -84,17 +91,6 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     return Roi(crop, lo.astype(float))
 
 
-def _shift_limits(points: np.ndarray, shape: tuple[int, int], half_px: float,
-                  centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Integer shift range around ``centre`` that keeps every sample inside the crop."""
-    height, width = shape
-    lo_valid = -points.min(axis=0)
-    hi_valid = np.array([width - 1, height - 1]) - points.max(axis=0)
-    lo = np.ceil(np.maximum(centre - half_px, lo_valid)).astype(int)
-    hi = np.floor(np.minimum(centre + half_px, hi_valid)).astype(int)
-    return lo, hi
-
-
 def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Vertex (in stencil units), Hessian and peak value of a quadratic fitted to 5x5 or
     3x3 scores."""
@@ -140,6 +136,49 @@ def refine_offset(
     return offset, peak, hessian
 
 
+@dataclass(frozen=True)
+class _LevelSamples:
+    """The template's sampling points at one pyramid level and the whole shifts that keep
+    them all inside the level's crop (``shift_lo``/``shift_hi`` per axis, level px)."""
+
+    outer: np.ndarray
+    inner: np.ndarray
+    points_per_circle: int
+    shift_lo: tuple[int, int]
+    shift_hi: tuple[int, int]
+    floor_dn: float
+
+
+def _level_samples(outer_roi, inner_roi, level, shape, points_per_circle,
+                   coarse_points_per_circle, edge_offset_px, floor_dn) -> _LevelSamples:
+    """Sampling points at pyramid ``level``: at full resolution the template's own; at
+    coarse levels one level pixel either side of the edge and only about
+    ``coarse_points_per_circle`` points per circle (a divisor of K)."""
+    factor = 2.0**level
+    if level > 0:
+        stride = max(points_per_circle // max(coarse_points_per_circle, 1), 1)
+        while points_per_circle % stride:
+            stride -= 1
+        outer_roi = outer_roi.reshape(2, points_per_circle, 2)[:, ::stride].reshape(-1, 2)
+        inner_roi = inner_roi.reshape(2, points_per_circle, 2)[:, ::stride].reshape(-1, 2)
+        mid = 0.5 * (outer_roi + inner_roi) / factor
+        across = 0.5 * (inner_roi - outer_roi) / edge_offset_px
+        outer_roi, inner_roi = mid - across, mid + across
+        points_per_circle //= stride
+    else:
+        outer_roi, inner_roi = outer_roi.copy(), inner_roi.copy()
+    both = np.concatenate([outer_roi, inner_roi])
+    (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
+    height, width = shape
+    return _LevelSamples(outer_roi, inner_roi, points_per_circle,
+                         (math.ceil(-x_min), math.ceil(-y_min)),
+                         (math.floor(width - 1 - x_max), math.floor(height - 1 - y_max)),
+                         floor_dn)
+
+
+_DILATE = np.ones((3, 3), np.uint8)
+
+
 def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
                   edge_offset_px: float, pyramid_levels: int, subpixel_step_px: float,
                   start_px: np.ndarray | None = None,
@@ -176,51 +215,48 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
                                               subpixel_step_px, spacings_px=())
         return SearchResult(offset, peak, hessian, False, roi)
 
-    samples = np.concatenate([outer_roi, inner_roi])
-    lo0, hi0 = _shift_limits(samples, roi.image.shape, window_px / 2.0, np.zeros(2))
-    if np.any(hi0 < lo0):
-        raise DetectionError("the predicted ring is too close to the image border to search")
-
     pyramid = [roi.image]
     for _ in range(1, pyramid_levels):
         if min(pyramid[-1].shape) < 16:
             break
         pyramid.append(cv2.pyrDown(pyramid[-1]))
-
     floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
-    floors = [floor_sigmas * max(noise_sigma_dn(level_image), 0.5) for level_image in pyramid]
+    levels = [_level_samples(outer_roi, inner_roi, level, level_image.shape,
+                             template.edge_px.shape[1], coarse_points_per_circle,
+                             edge_offset_px, floor_sigmas * max(noise_sigma_dn(level_image), 0.5))
+              for level, level_image in enumerate(pyramid)]
+    # the full-resolution shifts allowed: within the window and every sample in the crop
+    half = window_px / 2.0
+    window_lo = [max(math.ceil(-half), lo) for lo in levels[0].shift_lo]
+    window_hi = [min(math.floor(half), hi) for hi in levels[0].shift_hi]
+    if window_hi[0] < window_lo[0] or window_hi[1] < window_lo[1]:
+        raise DetectionError("the predicted ring is too close to the image border to search")
 
-    def grid_around(level: int, centre: np.ndarray, half: float):
-        """Normalized scores of every integer shift within ±half of ``centre`` (level px)."""
+    def grid_around(level: int, centre: tuple[float, float], reach: float):
+        """Normalized scores of every integer shift within ±reach of ``centre`` (level px)."""
         factor = 2.0**level
-        level_outer, level_inner = outer_roi / factor, inner_roi / factor
-        if level > 0:
-            # coarse levels: one level pixel either side of the edge, and only about
-            # ``coarse_points_per_circle`` points per circle (a divisor of K)
-            points = template.edge_px.shape[1]
-            stride = max(points // max(coarse_points_per_circle, 1), 1)
-            while points % stride:
-                stride -= 1
-            keep = (np.arange(2 * points) % points) % stride == 0
-            mid = 0.5 * (outer_roi[keep] + inner_roi[keep]) / factor
-            across = 0.5 * (inner_roi[keep] - outer_roi[keep]) / edge_offset_px
-            level_outer, level_inner = mid - across, mid + across
-        level_samples = np.concatenate([level_outer, level_inner])
-        lo, hi = _shift_limits(level_samples, pyramid[level].shape, half, centre)
-        lo = np.maximum(lo, np.ceil(lo0 / factor)).astype(int)
-        hi = np.minimum(hi, np.floor(hi0 / factor)).astype(int)
-        if np.any(hi < lo):
-            lo = hi = np.clip(np.round(centre), lo, hi).astype(int)
-        xs, ys = np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1)
-        return xs, ys, ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys,
-                                        floors[level])
+        samples = levels[level]
+        bounds = []
+        for axis in range(2):
+            lo = max(math.ceil(centre[axis] - reach), samples.shift_lo[axis],
+                     math.ceil(window_lo[axis] / factor))
+            hi = min(math.floor(centre[axis] + reach), samples.shift_hi[axis],
+                     math.floor(window_hi[axis] / factor))
+            if hi < lo:
+                lo = hi = min(max(round(centre[axis]), lo), hi)
+            bounds.append(np.arange(lo, hi + 1, dtype=np.float64))
+        xs, ys = bounds
+        return xs, ys, score_grid(pyramid[level], samples.outer, samples.inner, xs, ys,
+                                  samples.points_per_circle,
+                                  sector_count(samples.points_per_circle), samples.floor_dn,
+                                  True)
 
     top = len(pyramid) - 1
-    xs, ys, grid = grid_around(top, np.zeros(2), window_px / 2.0 / 2.0**top)
+    xs, ys, grid = grid_around(top, (0.0, 0.0), half / 2.0**top)
     # keep the best few local maxima of the coarsest level: a strong unrelated edge can
     # outscore the ring there by a hair and lose clearly at full resolution
     grid32 = grid.astype(np.float32)           # compared in the dilation's own precision
-    peaks = (grid32 >= cv2.dilate(grid32, np.ones((3, 3), np.uint8))) & (grid > 0)
+    peaks = (grid32 >= cv2.dilate(grid32, _DILATE)) & (grid > 0)
     rows, cols = np.nonzero(peaks)
     if rows.size == 0:                                   # a flat grid: take its maximum
         rows, cols = (np.atleast_1d(i) for i in np.unravel_index(np.argmax(grid), grid.shape))
@@ -228,16 +264,16 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     order = np.argsort(heights)[::-1][: (coarse_candidates if top > 0 else 1)]
     order = order[heights[order] >= CANDIDATE_FRACTION * heights[order[0]]]
     best, best_score, at_edge = None, -np.inf, False
-    for row, col in zip(rows[order], cols[order]):
-        candidate = np.array([xs[col], ys[row]], dtype=float)
-        score = grid[row, col]
+    for row, col in zip(rows[order].tolist(), cols[order].tolist()):
+        candidate, score = (float(xs[col]), float(ys[row])), grid[row, col]
         for level in range(top - 1, -1, -1):
-            fine_x, fine_y, fine = grid_around(level, 2.0 * candidate, 2.0)
-            r, c = np.unravel_index(np.argmax(fine), fine.shape)
-            candidate, score = np.array([fine_x[c], fine_y[r]], dtype=float), fine[r, c]
+            fine_x, fine_y, fine = grid_around(level, (2.0 * candidate[0], 2.0 * candidate[1]),
+                                               2.0)
+            r, c = divmod(int(np.argmax(fine)), fine.shape[1])
+            candidate, score = (float(fine_x[c]), float(fine_y[r])), fine[r, c]
         if score > best_score:
-            best, best_score = candidate, score
-            at_edge = bool(col in (0, len(xs) - 1) or row in (0, len(ys) - 1))
+            best, best_score = np.array(candidate), score
+            at_edge = col in (0, len(xs) - 1) or row in (0, len(ys) - 1)
 
     offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,
                                           subpixel_step_px, polish=polish)
