@@ -73,73 +73,64 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
     ``s * K/sectors ... (s+1) * K/sectors - 1`` of both circles and both sides), else the
     plain sum of squared steps.
 
-    Whole-pixel steps between the shifts (the pixel-level search) keep every sample's
-    bilinear weights from shift to shift: they are computed once per point, and a sample
-    is four loads (measured: 1.8x faster than sampling afresh)."""
+    The sums are accumulated point by point over the whole grid. When the shifts are
+    consecutive whole pixels (the pixel-level search) a point's sample keeps its bilinear
+    weights from shift to shift and a grid row reads four image rows in order."""
     count = outer.shape[0]
     height, width = image.shape
+    rows, cols = shifts_y.size, shifts_x.size
     per_sector = points_per_circle // sectors
-    sector_of = np.empty(count, dtype=np.int64)
-    for j in range(count):
-        sector_of[j] = (j % points_per_circle) // per_sector
-    whole = True
+    consecutive = True
     for shifts in (shifts_x, shifts_y):
         for i in range(shifts.size):
-            step = shifts[i] - shifts[0]
-            whole = whole and step == math.floor(step)
-    # each sample at the first shift: its base pixel and weights (outer side, inner side)
-    base = np.empty((2, count, 2), dtype=np.int64)
-    weight = np.empty((2, count, 2))
+            consecutive = consecutive and shifts[i] - shifts[0] == i
+    circle = np.zeros((2, rows, cols))         # summed steps per circle (or squared steps)
+    sector_sums = np.zeros((sectors, rows, cols))
+    squares = np.zeros((rows, cols))
+    values = np.empty((2, rows, cols))
     for j in range(count):
         for side in range(2):
             x = (outer[j, 0] if side == 0 else inner[j, 0]) + shifts_x[0]
             y = (outer[j, 1] if side == 0 else inner[j, 1]) + shifts_y[0]
-            x0, y0 = math.floor(x), math.floor(y)
-            base[side, j, 0], base[side, j, 1] = int(x0), int(y0)
-            weight[side, j, 0], weight[side, j, 1] = x - x0, y - y0
+            x0, y0 = int(math.floor(x)), int(math.floor(y))
+            fx, fy = x - x0, y - y0
+            inside = consecutive and x0 >= 0 and y0 >= 0 and x0 + cols < width and \
+                y0 + rows < height
+            for row in range(rows):
+                if inside:
+                    top, bottom = image[y0 + row], image[y0 + row + 1]
+                    for col in range(cols):
+                        values[side, row, col] = \
+                            (top[x0 + col] * (1.0 - fx) + top[x0 + col + 1] * fx) * (1.0 - fy) \
+                            + (bottom[x0 + col] * (1.0 - fx) + bottom[x0 + col + 1] * fx) * fy
+                else:
+                    for col in range(cols):
+                        values[side, row, col] = sample_bilinear(
+                            image, x - shifts_x[0] + shifts_x[col], y - shifts_y[0] + shifts_y[row])
+        c = 0 if j < points_per_circle else 1
+        s = (j % points_per_circle) // per_sector
+        for row in range(rows):
+            for col in range(cols):
+                a, b = values[0, row, col], values[1, row, col]
+                if normalized:
+                    circle[c, row, col] += a - b
+                    sector_sums[s, row, col] += a + b
+                    squares[row, col] += a * a + b * b
+                else:
+                    circle[0, row, col] += (a - b) * (a - b)
+    if not normalized:
+        return circle[0].copy()
     samples_per_sector = 4.0 * per_sector
     floor_term = 2.0 * count * max(noise_floor_dn, 1e-6) ** 2
-    out = np.empty((shifts_y.size, shifts_x.size))
-    sector_sums = np.zeros(sectors)
-    pair = np.empty(2)
-    for row in range(shifts_y.size):
-        dy = shifts_y[row] - shifts_y[0]
-        for col in range(shifts_x.size):
-            dx = shifts_x[col] - shifts_x[0]
-            sector_sums[:] = 0.0
-            squares = circle_a = circle_b = total = 0.0
-            for j in range(count):
-                for side in range(2):
-                    x = base[side, j, 0] + int(dx)
-                    y = base[side, j, 1] + int(dy)
-                    if whole and 0 <= x < width - 1 and 0 <= y < height - 1:
-                        fx, fy = weight[side, j, 0], weight[side, j, 1]
-                        pair[side] = (image[y, x] * (1.0 - fx) + image[y, x + 1] * fx) * \
-                            (1.0 - fy) + (image[y + 1, x] * (1.0 - fx)
-                                          + image[y + 1, x + 1] * fx) * fy
-                    else:
-                        point = outer[j] if side == 0 else inner[j]
-                        pair[side] = sample_bilinear(image, point[0] + shifts_x[col],
-                                                     point[1] + shifts_y[row])
-                a, b = pair[0], pair[1]
-                if not normalized:
-                    total += (a - b) * (a - b)
-                    continue
-                if j < points_per_circle:
-                    circle_a += a - b
-                else:
-                    circle_b += a - b
-                sector_sums[sector_of[j]] += a + b
-                squares += a * a + b * b
-            if not normalized:
-                out[row, col] = total
-                continue
+    out = np.empty((rows, cols))
+    for row in range(rows):
+        for col in range(cols):
             between = 0.0
             for s in range(sectors):
-                between += sector_sums[s] * sector_sums[s]
-            spread = squares - between / samples_per_sector
-            out[row, col] = (circle_a * circle_a + circle_b * circle_b) / points_per_circle \
-                / (spread + floor_term)
+                between += sector_sums[s, row, col] * sector_sums[s, row, col]
+            spread = squares[row, col] - between / samples_per_sector
+            out[row, col] = (circle[0, row, col] ** 2 + circle[1, row, col] ** 2) \
+                / points_per_circle / (spread + floor_term)
     return out
 
 
@@ -199,3 +190,30 @@ def edge_aspect_ratio(edge_px):
     half_gap = math.hypot(0.5 * (a - c), b)
     major, minor = 0.5 * (a + c) + half_gap, 0.5 * (a + c) - half_gap
     return math.sqrt(max(minor, 0.0) / max(major, 1e-24))
+
+
+@njit(**_JIT)
+def noise_sigma_dn(image):
+    """Robust estimate of the white-noise sigma of an image (DN).
+
+    The median absolute response to the Laplacian-difference kernel of Immerkær (1996),
+    ``[[1, -2, 1], [-2, 4, -2], [1, -2, 1]]``, whose noise gain is 6, scaled to a Gaussian
+    sigma (×1.4826), on every other line and sample: insensitive to the edges and smooth
+    texture of the scene."""
+    height, width = image.shape
+    rows, cols = (height - 1) // 2, (width - 1) // 2
+    if rows < 1 or cols < 1:
+        return 0.0
+    response = np.empty(rows * cols)
+    n = 0
+    for y in range(1, height - 1, 2):
+        for x in range(1, width - 1, 2):
+            value = (image[y - 1, x - 1] + image[y - 1, x + 1] + image[y + 1, x - 1]
+                     + image[y + 1, x + 1]
+                     - 2.0 * (image[y - 1, x] + image[y + 1, x] + image[y, x - 1]
+                              + image[y, x + 1])
+                     + 4.0 * image[y, x])
+            response[n] = abs(value)
+            n += 1
+    middle = n // 2
+    return 1.4826 * np.partition(response[:n], middle)[middle] / 6.0

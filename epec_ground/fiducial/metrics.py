@@ -18,18 +18,14 @@ thresholds ``epec-tune`` finds on one set of images transfer to others:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from epec_ground.config import FiducialConfig
 from epec_ground.fiducial.kernels import bilinear
-from epec_ground.fiducial.score import (
-    edge_sample_points,
-    noise_sigma_dn,
-    normalized_scores,
-    sector_major,
-)
+from epec_ground.fiducial.score import edge_sample_points, noise_sigma_dn, ring_scores_grid
 from epec_ground.fiducial.template import RingTemplate
 
 
@@ -48,22 +44,23 @@ def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: 
                      noise_floor_dn: float) -> float:
     """Eq. 3 at the template's position, normalized by ``score.normalized_scores``."""
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
-    count = template.edge_px.shape[1]
-    points = np.concatenate([sector_major(outer, count), sector_major(inner, count)])
-    values = bilinear(image, points[:, 0], points[:, 1])[None]
-    return float(normalized_scores(values, template.edge_px.shape[1], noise_floor_dn)[0])
+    return float(ring_scores_grid(image, outer, inner, _ZERO, _ZERO, noise_floor_dn)[0, 0])
+
+
+_ZERO = np.zeros(1)
 
 
 def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
                          margin_px: float = 6.0) -> float:
     """Robust noise sigma (``score.noise_sigma_dn``) of the box around the template."""
     height, width = image.shape
-    lo = np.maximum(np.floor(template.edge_px.reshape(-1, 2).min(axis=0) - margin_px), 0)
-    hi = np.minimum(np.ceil(template.edge_px.reshape(-1, 2).max(axis=0) + margin_px),
-                    [width - 1, height - 1])
-    lo, hi = lo.astype(int), hi.astype(int)
-    crop = np.asarray(image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1], dtype=np.float32)
-    return noise_sigma_dn(crop) if min(crop.shape) >= 3 else 0.0
+    edges = template.edge_px.reshape(-1, 2)
+    (x_min, y_min), (x_max, y_max) = edges.min(axis=0).tolist(), edges.max(axis=0).tolist()
+    x0, y0 = max(math.floor(x_min - margin_px), 0), max(math.floor(y_min - margin_px), 0)
+    x1 = min(math.ceil(x_max + margin_px), width - 1)
+    y1 = min(math.ceil(y_max + margin_px), height - 1)
+    crop = np.asarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
+    return float(noise_sigma_dn(crop)) if min(crop.shape) >= 3 else 0.0
 
 
 def ring_contrast(image: np.ndarray, template: RingTemplate,

@@ -14,10 +14,9 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-import cv2
 import numpy as np
 
-from epec_ground.fiducial.kernels import score_grid
+from epec_ground.fiducial.kernels import noise_sigma_dn, score_grid
 
 
 def edge_sample_points(edge_px: np.ndarray, inward: np.ndarray,
@@ -111,17 +110,5 @@ def ring_scores_grid(image: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarr
                       noise_floor_dn is not None)
 
 
-_NOISE_KERNEL = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]], np.float32)
-
-
-def noise_sigma_dn(image32: np.ndarray) -> float:
-    """Robust estimate of the white-noise sigma of an image (DN).
-
-    The median absolute response to the Laplacian-difference kernel of Immerkær (1996),
-    whose noise gain is 6, scaled to a Gaussian sigma (×1.4826), on every other line and
-    sample: insensitive to the edges and smooth texture of the scene."""
-    response = np.abs(cv2.filter2D(image32, -1, _NOISE_KERNEL)[1:-1:2, 1:-1:2])
-    if response.size == 0:
-        return 0.0
-    middle = response.size // 2
-    return float(1.4826 * np.partition(response.ravel(), middle)[middle] / 6.0)
+__all__ = ["edge_sample_points", "noise_sigma_dn", "normalized_scores", "ring_scores_grid",
+           "sector_count", "sector_major"]

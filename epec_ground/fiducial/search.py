@@ -79,16 +79,17 @@ class Roi:
 
 
 def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float) -> Roi:
-    points = np.concatenate([outer, inner])
+    both = np.concatenate([outer, inner])
+    (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
     height, width = image.shape
-    lo = np.floor(points.min(axis=0) - reach_px - 2).astype(int)
-    hi = np.ceil(points.max(axis=0) + reach_px + 2).astype(int)
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, [width - 1, height - 1])
-    if np.any(hi - lo < 4):
+    x0 = max(math.floor(x_min - reach_px - 2), 0)
+    y0 = max(math.floor(y_min - reach_px - 2), 0)
+    x1 = min(math.ceil(x_max + reach_px + 2), width - 1)
+    y1 = min(math.ceil(y_max + reach_px + 2), height - 1)
+    if x1 - x0 < 4 or y1 - y0 < 4:
         raise DetectionError("the search window around the predicted ring is outside the image")
-    crop = np.asarray(image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1], dtype=np.float64)
-    return Roi(crop, lo.astype(float))
+    crop = np.asarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
+    return Roi(crop, np.array([x0, y0], dtype=float))
 
 
 def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
