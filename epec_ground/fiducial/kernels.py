@@ -217,3 +217,34 @@ def noise_sigma_dn(image):
             n += 1
     middle = n // 2
     return 1.4826 * np.partition(response[:n], middle)[middle] / 6.0
+
+
+@njit(**_JIT)
+def grid_maxima(grid, most, fraction):
+    """Rows and columns of the ``most`` highest local maxima of ``grid`` (a point at least
+    as high as its eight neighbours, and positive) that reach ``fraction`` of the highest;
+    the grid's maximum alone when it has none."""
+    rows, cols = grid.shape
+    found_rows, found_cols, heights = [], [], []
+    for r in range(rows):
+        for c in range(cols):
+            value = grid[r, c]
+            if not value > 0:
+                continue
+            peak = True
+            for dr in range(-1, 2):
+                for dc in range(-1, 2):
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < rows and 0 <= cc < cols and grid[rr, cc] > value:
+                        peak = False
+            if peak:
+                found_rows.append(r)
+                found_cols.append(c)
+                heights.append(value)
+    if len(heights) == 0:
+        best = np.argmax(grid)
+        return np.array([best // cols]), np.array([best % cols])
+    order = np.argsort(-np.array(heights))[:most]
+    top = heights[order[0]]
+    keep = [i for i in order if heights[i] >= fraction * top]
+    return (np.array([found_rows[i] for i in keep]), np.array([found_cols[i] for i in keep]))

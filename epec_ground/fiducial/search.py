@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.kernels import score_grid
+from epec_ground.fiducial.kernels import grid_maxima, score_grid
 from epec_ground.fiducial.score import (
     edge_sample_points,
     noise_sigma_dn,
@@ -96,19 +96,18 @@ def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Vertex (in stencil units), Hessian and peak value of a quadratic fitted to 5x5 or
     3x3 scores."""
     small = scores.shape[0] == 3
-    stencil = _STENCIL3 if small else _STENCIL
-    c0, cx, cy, cxx, cxy, cyy = (_FIT3 if small else _FIT) @ scores.ravel()
-    hessian = np.array([[2 * cxx, cxy], [cxy, 2 * cyy]])
-    gradient = np.array([cx, cy])
+    reach = 1.0 if small else 2.0
+    c0, cx, cy, cxx, cxy, cyy = ((_FIT3 if small else _FIT) @ scores.ravel()).tolist()
     determinant = 4 * cxx * cyy - cxy * cxy
     if cxx < 0 and determinant > 0:                     # negative definite: a true maximum
-        vertex = np.array([cxy * cy - 2 * cyy * cx, cxy * cx - 2 * cxx * cy]) / determinant
+        vx = (cxy * cy - 2 * cyy * cx) / determinant
+        vy = (cxy * cx - 2 * cxx * cy) / determinant
     else:
-        best = np.unravel_index(np.argmax(scores), scores.shape)
-        vertex = np.array([stencil[best[1]], stencil[best[0]]])
-    vertex = np.clip(vertex, stencil[0], stencil[-1])
-    peak = c0 + gradient @ vertex + 0.5 * vertex @ hessian @ vertex
-    return vertex, hessian, float(peak)
+        best_row, best_col = divmod(int(np.argmax(scores)), scores.shape[1])
+        vx, vy = best_col - reach, best_row - reach
+    vx, vy = min(max(vx, -reach), reach), min(max(vy, -reach), reach)
+    peak = c0 + cx * vx + cy * vy + cxx * vx * vx + cxy * vx * vy + cyy * vy * vy
+    return np.array([vx, vy]), np.array([[2 * cxx, cxy], [cxy, 2 * cyy]]), peak
 
 
 def refine_offset(
@@ -132,7 +131,7 @@ def refine_offset(
         vertex, hessian_units, peak = _quadratic_peak(scores)
         offset = offset + spacing * vertex
         hessian = hessian_units / spacing**2
-        if index >= len(spacings_px) and np.hypot(*vertex) * spacing < 0.01:
+        if index >= len(spacings_px) and math.hypot(*vertex.tolist()) * spacing < 0.01:
             break
     return offset, peak, hessian
 
@@ -175,9 +174,6 @@ def _level_samples(outer_roi, inner_roi, level, shape, points_per_circle,
                          (math.ceil(-x_min), math.ceil(-y_min)),
                          (math.floor(width - 1 - x_max), math.floor(height - 1 - y_max)),
                          floor_dn)
-
-
-_DILATE = np.ones((3, 3), np.uint8)
 
 
 def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
@@ -256,16 +252,9 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     xs, ys, grid = grid_around(top, (0.0, 0.0), half / 2.0**top)
     # keep the best few local maxima of the coarsest level: a strong unrelated edge can
     # outscore the ring there by a hair and lose clearly at full resolution
-    grid32 = grid.astype(np.float32)           # compared in the dilation's own precision
-    peaks = (grid32 >= cv2.dilate(grid32, _DILATE)) & (grid > 0)
-    rows, cols = np.nonzero(peaks)
-    if rows.size == 0:                                   # a flat grid: take its maximum
-        rows, cols = (np.atleast_1d(i) for i in np.unravel_index(np.argmax(grid), grid.shape))
-    heights = grid[rows, cols]
-    order = np.argsort(heights)[::-1][: (coarse_candidates if top > 0 else 1)]
-    order = order[heights[order] >= CANDIDATE_FRACTION * heights[order[0]]]
+    rows, cols = grid_maxima(grid, coarse_candidates if top > 0 else 1, CANDIDATE_FRACTION)
     best, best_score, at_edge = None, -np.inf, False
-    for row, col in zip(rows[order].tolist(), cols[order].tolist()):
+    for row, col in zip(rows.tolist(), cols.tolist()):
         candidate, score = (float(xs[col]), float(ys[row])), grid[row, col]
         for level in range(top - 1, -1, -1):
             fine_x, fine_y, fine = grid_around(level, (2.0 * candidate[0], 2.0 * candidate[1]),
