@@ -133,7 +133,10 @@ def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
     first order: the pseudo-inverse of the centre's camera Jacobian, across the line of
     sight."""
     jac = template.center_jacobian
-    return jac.T @ np.linalg.solve(jac @ jac.T, np.asarray(pixel, float) - template.center_px)
+    (a, b), (_, d) = (jac @ jac.T).tolist()
+    (ex, ey) = (np.asarray(pixel, float) - template.center_px).tolist()
+    determinant = a * d - b * b                           # J Jᵀ (2x2) solved in closed form
+    return jac.T @ np.array([d * ex - b * ey, a * ey - b * ex]) / determinant
 
 
 def _check_image(image_dn: np.ndarray) -> np.ndarray:

@@ -47,7 +47,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from epec_ground.fiducial.kernels import bilinear, sample_bilinear
+from epec_ground.fiducial.kernels import bilinear, median, sample_bilinear
 
 #: Stencil of the step profile along each edge normal (px) and its spacing.
 STENCIL_PX = np.arange(-2.0, 2.01, 0.5)
@@ -116,9 +116,9 @@ class EdgeFit:
         for peak, inlier in zip(self.peak_dn.reshape(2, -1), self.weights.reshape(2, -1) > 0):
             steps = np.abs(peak[inlier])
             if steps.size:
-                median = max(float(np.median(steps)), 1e-9)
-                above += int(np.sum(steps >= factor * median))
-                below += int(np.sum(steps * factor <= median))
+                median_step = max(float(median(steps)), 1e-9)
+                above += int(np.sum(steps >= factor * median_step))
+                below += int(np.sum(steps * factor <= median_step))
                 count += steps.size
         return (above / count, below / count) if count else (1.0, 1.0)
 
@@ -310,7 +310,7 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
     inlier = (weights > 0).reshape(2, -1)
     peaks = peak.reshape(2, -1)
     support = inlier.mean(axis=1)
-    step = np.array([float(np.median(p[i])) if i.any() else 0.0 for p, i in zip(peaks, inlier)])
+    step = np.array([float(median(p[i])) if i.any() else 0.0 for p, i in zip(peaks, inlier)])
     return EdgeFit(shift_px=shift, range_delta_m=float(range_delta), stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,

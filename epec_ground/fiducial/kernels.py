@@ -248,3 +248,9 @@ def grid_maxima(grid, most, fraction):
     top = heights[order[0]]
     keep = [i for i in order if heights[i] >= fraction * top]
     return (np.array([found_rows[i] for i in keep]), np.array([found_cols[i] for i in keep]))
+
+
+@njit(**_JIT)
+def median(values):
+    """The median of a 1-D array (np.median, compiled: a tenth of numpy's call cost)."""
+    return np.median(values)

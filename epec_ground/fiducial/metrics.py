@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from epec_ground.config import FiducialConfig
-from epec_ground.fiducial.kernels import bilinear
+from epec_ground.fiducial.kernels import bilinear, median
 from epec_ground.fiducial.score import edge_sample_points, noise_sigma_dn, ring_scores_grid
 from epec_ground.fiducial.template import RingTemplate
 
@@ -82,7 +82,7 @@ def ring_contrast(image: np.ndarray, template: RingTemplate,
     face = outer + beyond * (outer - inner)
     pixels = np.stack([window, ring, face])                          # (3, 3, K, 2)
     values = bilinear(image, pixels[..., 0], pixels[..., 1]).reshape(3, -1)
-    window_dn, ring_dn, face_dn = np.median(values, axis=1)
+    window_dn, ring_dn, face_dn = (float(median(zone)) for zone in values)
     contrast_dn = float(min(abs(ring_dn - face_dn), abs(ring_dn - window_dn)))
     spread = float(np.std(values))
     contrast = contrast_dn / spread if spread > 0 else 0.0
@@ -118,4 +118,6 @@ def peak_curvature(hessian: np.ndarray, score: float) -> float:
     """The smallest downward curvature of the score peak relative to its height (1/px²)."""
     if score <= 0:
         return 0.0
-    return float(max(-np.linalg.eigvalsh(hessian)[-1], 0.0) / score)
+    (a, b), (_, c) = np.asarray(hessian, dtype=float).tolist()
+    largest = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)      # its larger eigenvalue
+    return max(-largest, 0.0) / score
