@@ -51,6 +51,8 @@ def write_section(name: str, title: str, command: str, body_markdown: str) -> No
     if not WRITE:
         print(f"(section {name!r} of {DOC} not written: pass {WRITE_FLAG} or run make bench)")
         return
+    if WRITE_FLAG not in command.split() and not command.startswith("make "):
+        command = f"{command} {WRITE_FLAG}"         # the command that regenerates the docs
     begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
     section = (
         f"{begin}\n## {title}\n\nRegenerate: `{command}`  \nMeasured on: {machine_line()}\n\n"
