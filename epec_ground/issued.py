@@ -143,7 +143,9 @@ def check_observation(doc: Any, observation: Any, config: EpecConfig) -> Check:
 
 def provenance_files(doc: Any, observation: Any, predicate) -> list[tuple[Path, str]]:
     """(path on disk, recorded sha256) of the provenance inputs ``predicate`` selects, found
-    again in the recorded downlink folder."""
+    again in the recorded downlink folder, or, for a file recorded by its absolute path
+    (outside the downlink folder, ``epec-correct --targets``), there when it still holds
+    the recorded bytes."""
     if observation is None:
         return []
     # The history holds text; under LC_ALL=C the file system wants Python's escaped bytes.
@@ -151,7 +153,11 @@ def provenance_files(doc: Any, observation: Any, predicate) -> list[tuple[Path, 
     found = []
     for item in doc.provenance.inputs:
         if predicate(item.path):
-            found.append((folder / Path(item.path).name, item.sha256))
+            recorded = Path(os.fsdecode(item.path.encode("utf-8")))
+            in_folder = folder / recorded.name
+            if recorded.is_absolute() and not _same_file(in_folder, item.sha256):
+                in_folder = recorded
+            found.append((in_folder, item.sha256))
     return found
 
 

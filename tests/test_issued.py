@@ -212,3 +212,34 @@ def test_an_approval_is_only_replaced_by_a_newer_one(corrected, tmp_path):
         assert approval_path_for(uplink).read_bytes() == first
         approve(result, "C. Newer", history, approved_utc="2026-12-12T13:00:00Z")
     assert approval_path_for(uplink).read_bytes() != first
+
+
+def test_a_targets_file_outside_the_downlink_folder_is_found_again(tmp_path_factory):
+    """``epec-correct --targets`` elsewhere records the file by its absolute path, and
+    review re-derives the designated point from it (before: "no longer the one recorded",
+    so every such command failed review); the file changed afterwards is still caught."""
+    import shutil
+
+    from tests.e2e.test_hardening import correct_in_process, render_mission
+
+    mission = render_mission(tmp_path_factory.getbasetemp())
+    work = tmp_path_factory.mktemp("outside-targets")
+    downlink = mission.copy(100, work / "downlink")
+    elsewhere = work / "planning" / "sol100-targets.yaml"
+    elsewhere.parent.mkdir()
+    shutil.move(downlink / "targets.yaml", elsewhere)
+    out, history = work / "out", work / "history.sqlite"
+    run = correct_in_process(downlink, "--targets", elsewhere, "--out", out, "--history", history)
+    assert run.code == 0, run.stderr
+    uplinks = sorted((out / "uplink").glob("*.yaml"))
+    assert uplinks
+    with History.open(history, read_only=True) as opened:
+        for path in uplinks:
+            recorded = [i.path for i in read_uplink(path).provenance.inputs]
+            assert str(elsewhere.resolve()) in recorded, recorded
+            result = review_uplink(path, history=opened)
+            assert result.passed, [(c.name, c.reason) for c in result.failed]
+        elsewhere.write_text(elsewhere.read_text(encoding="utf-8") + "\n# edited\n",
+                             encoding="utf-8")
+        failed = {c.name for c in review_uplink(uplinks[0], history=opened).failed}
+        assert "designated_point" in failed, failed

@@ -56,12 +56,14 @@ class _Uplink:
 
 def input_path(downlink_dir: str, path: str) -> str:
     """A product path as recorded in provenance: ``<downlink dir name>/<file>``, the same
-    wherever the downlink was copied to."""
+    wherever the downlink was copied to; a file outside the downlink folder (``--targets``
+    elsewhere) by its absolute path, where ``epec-review`` finds it again."""
     p, d = Path(path), Path(downlink_dir)
     try:
         rel = p.resolve().relative_to(d.resolve())
     except ValueError:
-        return name_as_text(p.name) or p.name
+        absolute = p.resolve().as_posix()
+        return name_as_text(absolute) or absolute
     return f"{name_as_text(d.resolve().name)}/{name_as_text(rel.as_posix()) or rel.as_posix()}"
 
 
