@@ -176,7 +176,7 @@ def _edge_offsets(image, edges, normals, positions, lo, hi, points_per_circle, f
     polarity = np.empty(2)
     for circle in range(2):
         middle = profiles[circle * points_per_circle:(circle + 1) * points_per_circle, taps // 2]
-        polarity[circle] = 1.0 if np.median(middle) >= 0 else -1.0
+        polarity[circle] = 1.0 if median(middle) >= 0 else -1.0
     half = fit_matrix.shape[1] // 2
     offset = np.zeros(count)
     curvature = np.zeros(count)
@@ -207,13 +207,45 @@ def _edge_offsets(image, edges, normals, positions, lo, hi, points_per_circle, f
 @njit(cache=True, nogil=True, error_model="numpy")
 def _solve(design, target, weights, prior, prior_mean):
     """Weighted least squares with a Gaussian prior (precision ``prior`` (P, P) centred on
-    ``prior_mean``; zeros for none)."""
-    normal = design.T @ (design * weights[:, None]) + prior
-    rhs = design.T @ (weights * target) + prior @ prior_mean
-    try:
-        return np.linalg.solve(normal, rhs)
-    except Exception:        # noqa: BLE001 - singular normal matrix
-        return np.linalg.lstsq(normal, rhs)[0]
+    ``prior_mean``; zeros for none): the normal equations by Gaussian elimination with
+    partial pivoting (a pivot below 1e-300 leaves its parameter at zero)."""
+    size = design.shape[1]
+    system = np.zeros((size, size + 1))
+    for i in range(design.shape[0]):
+        w = weights[i]
+        if w == 0.0:
+            continue
+        for a in range(size):
+            wa = w * design[i, a]
+            for b in range(size):
+                system[a, b] += wa * design[i, b]
+            system[a, size] += wa * target[i]
+    for a in range(size):
+        for b in range(size):
+            system[a, b] += prior[a, b]
+            system[a, size] += prior[a, b] * prior_mean[b]
+    for col in range(size):
+        pivot = col
+        for row in range(col + 1, size):
+            if abs(system[row, col]) > abs(system[pivot, col]):
+                pivot = row
+        for k in range(size + 1):
+            system[col, k], system[pivot, k] = system[pivot, k], system[col, k]
+        if abs(system[col, col]) < 1e-300:
+            continue
+        for row in range(col + 1, size):
+            factor = system[row, col] / system[col, col]
+            for k in range(col, size + 1):
+                system[row, k] -= factor * system[col, k]
+    solution = np.zeros(size)
+    for col in range(size - 1, -1, -1):
+        if abs(system[col, col]) < 1e-300:
+            continue
+        total = system[col, size]
+        for k in range(col + 1, size):
+            total -= system[col, k] * solution[k]
+        solution[col] = total / system[col, col]
+    return solution
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -249,24 +281,43 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
         offset, curvature, peak, valid, polarity = _edge_offsets(
             image, edges, normals, positions, lo, hi, points_per_circle, fit_matrix)
         base = curvature * curvature
-        if base.sum() <= 0 or valid.sum() < 12:
+        n_valid = 0
+        base_total = 0.0
+        for i in range(count):
+            if valid[i]:
+                n_valid += 1
+                base_total += base[i]
+        if base_total <= 0 or n_valid < 12:
             break
-        mean_base = base[valid].mean()
+        mean_base = base_total / n_valid
         robust = base.copy()
         prior = np.zeros((5, 5))
         prior_mean = np.zeros(5)
         prior_mean[3] = -stretch[0]                # the total stretch is pulled to zero
         prior_mean[4] = -stretch[1]
         params = np.zeros(5)
+        normalized = np.empty(n_valid)
         for _ in range(2):                         # iteratively re-weighted (Tukey)
             params = _solve(design, offset, robust, prior, prior_mean)
-            residual = offset - design @ params
-            normalized = residual * np.sqrt(base / mean_base)
-            scale = 1.4826 * np.median(np.abs(normalized[valid])) + 1e-6
-            u = normalized / (tukey_c * scale)
-            robust = base * np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-            inlier = robust > 0
-            s2 = np.mean(robust[inlier] * residual[inlier] ** 2) if inlier.any() else 0.0
+            n = 0
+            for i in range(count):
+                fitted = 0.0
+                for k in range(5):
+                    fitted += design[i, k] * params[k]
+                residual[i] = offset[i] - fitted
+                if valid[i]:
+                    normalized[n] = abs(residual[i]) * math.sqrt(base[i] / mean_base)
+                    n += 1
+            scale = 1.4826 * median(normalized) + 1e-6
+            inliers = 0
+            spread = 0.0
+            for i in range(count):
+                u = residual[i] * math.sqrt(base[i] / mean_base) / (tukey_c * scale)
+                robust[i] = base[i] * (1 - u * u) ** 2 if abs(u) < 1 else 0.0
+                if robust[i] > 0:
+                    inliers += 1
+                    spread += robust[i] * residual[i] ** 2
+            s2 = spread / inliers if inliers else 0.0
             prior[3, 3] = prior[4, 4] = s2 / stretch_prior**2
         weights = robust
         for i in range(count):

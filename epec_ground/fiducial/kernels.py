@@ -215,8 +215,7 @@ def noise_sigma_dn(image):
                      + 4.0 * image[y, x])
             response[n] = abs(value)
             n += 1
-    middle = n // 2
-    return 1.4826 * np.partition(response[:n], middle)[middle] / 6.0
+    return 1.4826 * _select(response[:n], n // 2) / 6.0
 
 
 @njit(**_JIT)
@@ -225,11 +224,13 @@ def grid_maxima(grid, most, fraction):
     as high as its eight neighbours, and positive) that reach ``fraction`` of the highest;
     the grid's maximum alone when it has none."""
     rows, cols = grid.shape
-    found_rows, found_cols, heights = [], [], []
+    best_rows = np.full(most, -1)
+    best_cols = np.full(most, -1)
+    heights = np.full(most, -np.inf)
     for r in range(rows):
         for c in range(cols):
             value = grid[r, c]
-            if not value > 0:
+            if not value > 0 or value <= heights[most - 1]:
                 continue
             peak = True
             for dr in range(-1, 2):
@@ -237,20 +238,61 @@ def grid_maxima(grid, most, fraction):
                     rr, cc = r + dr, c + dc
                     if 0 <= rr < rows and 0 <= cc < cols and grid[rr, cc] > value:
                         peak = False
-            if peak:
-                found_rows.append(r)
-                found_cols.append(c)
-                heights.append(value)
-    if len(heights) == 0:
+            if peak:                                 # insert, keeping the list sorted
+                i = most - 1
+                while i > 0 and heights[i - 1] < value:
+                    heights[i], best_rows[i], best_cols[i] = heights[i - 1], best_rows[i - 1], \
+                        best_cols[i - 1]
+                    i -= 1
+                heights[i], best_rows[i], best_cols[i] = value, r, c
+    if best_rows[0] < 0:
         best = np.argmax(grid)
         return np.array([best // cols]), np.array([best % cols])
-    order = np.argsort(-np.array(heights))[:most]
-    top = heights[order[0]]
-    keep = [i for i in order if heights[i] >= fraction * top]
-    return (np.array([found_rows[i] for i in keep]), np.array([found_cols[i] for i in keep]))
+    keep = 0
+    while keep < most and best_rows[keep] >= 0 and heights[keep] >= fraction * heights[0]:
+        keep += 1
+    return best_rows[:keep].copy(), best_cols[:keep].copy()
+
+
+@njit(**_JIT)
+def _select(work, k):
+    """The k-th smallest of ``work`` (1-D, reordered in place): Hoare's quickselect with the
+    middle element as pivot (written out: numba's np.partition and np.median take tens of
+    seconds to compile, this a fraction of one)."""
+    lo, hi = 0, work.size - 1
+    while lo < hi:
+        pivot = work[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while work[i] < pivot:
+                i += 1
+            while work[j] > pivot:
+                j -= 1
+            if i <= j:
+                work[i], work[j] = work[j], work[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return work[k]
 
 
 @njit(**_JIT)
 def median(values):
-    """The median of a 1-D array (np.median, compiled: a tenth of numpy's call cost)."""
-    return np.median(values)
+    """The median of a 1-D array, as np.median (the mean of the two middle values of an even
+    count; NaN for none)."""
+    n = values.size
+    if n == 0:
+        return np.nan
+    work = values.astype(np.float64)
+    upper = _select(work, n // 2)
+    if n % 2:
+        return upper
+    lower = work[0]
+    for i in range(n // 2):            # after the selection every value below n//2 is <= it
+        lower = max(lower, work[i])
+    return 0.5 * (lower + upper)
