@@ -10,6 +10,8 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@echo "compiling the ring detector's kernels (numba, once per install)"
+	$(BIN)/python -c "from epec_ground.fiducial.kernels import warm_up; warm_up()"
 	touch $(STAMP)
 
 ## make test: ruff check, then the whole pytest suite

@@ -57,8 +57,29 @@ def bilinear(image: np.ndarray, x, y) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     x, y = np.broadcast_arrays(x, y)
-    # any numeric dtype as it is (a copy of a whole frame would cost more than the samples)
-    return bilinear_flat(np.asarray(image), x.ravel(), y.ravel()).reshape(x.shape)
+    x, y = x.ravel(), y.ravel()
+    window, (x0, y0) = float_window(image, x, y)
+    return bilinear_flat(window, x - x0, y - y0).reshape(x.shape)
+
+
+def float_window(image: np.ndarray, x: np.ndarray, y: np.ndarray,
+                 margin_px: int = 2) -> tuple[np.ndarray, tuple[int, int]]:
+    """The part of ``image`` that samples at (x, y) read, as a C-contiguous float64 array,
+    and its top-left pixel: what every compiled kernel takes (one compiled version each,
+    whatever the frame's type; a copy of a whole frame would cost more than the samples).
+    Clamping at the window's border is clamping at the image's: the window reaches the
+    image border wherever a point lies beyond it."""
+    image = np.asarray(image)
+    height, width = image.shape
+    if image.dtype == np.float64 and image.flags.c_contiguous and image.size <= 1 << 16:
+        return image, (0, 0)
+    if x.size == 0:
+        return np.zeros((2, 2)), (0, 0)
+    x0 = min(max(math.floor(float(x.min())) - margin_px, 0), max(width - 2, 0))
+    y0 = min(max(math.floor(float(y.min())) - margin_px, 0), max(height - 2, 0))
+    x1 = max(min(math.ceil(float(x.max())) + margin_px, width - 1), x0 + 1)
+    y1 = max(min(math.ceil(float(y.max())) + margin_px, height - 1), y0 + 1)
+    return np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64), (x0, y0)
 
 
 @njit(**_JIT)
@@ -296,3 +317,28 @@ def median(values):
     for i in range(n // 2):            # after the selection every value below n//2 is <= it
         lower = max(lower, work[i])
     return 0.5 * (lower + upper)
+
+
+def warm_up() -> None:
+    """Compile every kernel of the detector (or load it from numba's cache) with the types a
+    detection passes: ``make`` runs this once after installing, so that the first
+    ``epec-correct`` does not spend its first half-minute compiling."""
+    from camera_models.cahvore import _project_points
+    from epec_ground.fiducial import edges
+
+    image = np.zeros((24, 24))
+    points = np.full((4, 2), 10.0)
+    grid = np.arange(2.0)
+    bilinear_flat(image, grid, grid)
+    score_grid(image, points, points, grid, grid, 2, 2, 1.0, True)
+    grid_maxima(image, 4, 0.8)
+    noise_sigma_dn(image)
+    median(grid)
+    edge_aspect_ratio(np.zeros((2, 4, 2)))
+    edge_normals(np.zeros((2, 4, 2, 3)), np.zeros((4, 3)), np.zeros((4, 3)))
+    positions, lo, hi = edges._stencil_samples(0.75)
+    edges._fit_rounds(image, points, points, points, grid, positions, lo, hi, 2,
+                      edges._FIT_MATRIX, 4.685, 0.01, 0.005, 1)
+    vector = np.ones(3)
+    _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,
+                    1.0, 1.0, True)

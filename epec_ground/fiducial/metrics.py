@@ -59,7 +59,7 @@ def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
     x0, y0 = max(math.floor(x_min - margin_px), 0), max(math.floor(y_min - margin_px), 0)
     x1 = min(math.ceil(x_max + margin_px), width - 1)
     y1 = min(math.ceil(y_max + margin_px), height - 1)
-    crop = np.asarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
+    crop = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
     return float(noise_sigma_dn(crop)) if min(crop.shape) >= 3 else 0.0
 
 

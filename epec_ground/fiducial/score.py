@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from epec_ground.fiducial.kernels import noise_sigma_dn, score_grid
+from epec_ground.fiducial.kernels import float_window, noise_sigma_dn, score_grid
 
 
 def edge_sample_points(edge_px: np.ndarray, inward: np.ndarray,
@@ -101,10 +101,15 @@ def ring_scores_grid(image: np.ndarray, outer_px: np.ndarray, inner_px: np.ndarr
     ``outer_px``/``inner_px`` (2K, 2) from ``edge_sample_points``, inner circle then outer,
     each in angle order; returns (len(shifts_y), len(shifts_x))."""
     points_per_circle = len(outer_px) // 2
-    return score_grid(image, np.ascontiguousarray(outer_px, dtype=np.float64),
-                      np.ascontiguousarray(inner_px, dtype=np.float64),
-                      np.asarray(shifts_x, dtype=np.float64),
-                      np.asarray(shifts_y, dtype=np.float64), points_per_circle,
+    shifts_x = np.asarray(shifts_x, dtype=np.float64)
+    shifts_y = np.asarray(shifts_y, dtype=np.float64)
+    both = np.concatenate([outer_px, inner_px])
+    window, origin = float_window(image, both[:, 0] + [[shifts_x.min()], [shifts_x.max()]],
+                                  both[:, 1] + [[shifts_y.min()], [shifts_y.max()]])
+    shift = np.asarray(origin, dtype=np.float64)
+    return score_grid(window, np.ascontiguousarray(outer_px - shift, dtype=np.float64),
+                      np.ascontiguousarray(inner_px - shift, dtype=np.float64),
+                      shifts_x, shifts_y, points_per_circle,
                       sector_count(points_per_circle),
                       1.0 if noise_floor_dn is None else float(noise_floor_dn),
                       noise_floor_dn is not None)

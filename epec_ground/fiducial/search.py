@@ -88,7 +88,7 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     y1 = min(math.ceil(y_max + reach_px + 2), height - 1)
     if x1 - x0 < 4 or y1 - y0 < 4:
         raise DetectionError("the search window around the predicted ring is outside the image")
-    crop = np.asarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
+    crop = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
     return Roi(crop, np.array([x0, y0], dtype=float))
 
 
