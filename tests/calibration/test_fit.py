@@ -66,7 +66,12 @@ def test_exact_degeneracy_is_listed_as_a_weak_direction(rover, history):
     em = error_model(rover)
     result = fit(em, data_from(em, em.zeros(), sols, joints, gravity, 0.05))
     weakest = result.identifiability.weak_directions[-1]
-    assert weakest["singular_value"] < 1e-6
+    # zero to the rounding of the normal matrix's eigenvalues (eps x the largest, under the
+    # square root): 0.0 or about 1e-5 depending on the sign the rounding takes
+    largest = result.identifiability.singular_values[0]
+    assert weakest["singular_value"] < 10 * np.sqrt(np.finfo(float).eps) * largest
+    assert weakest["singular_value"] < 1e-2 * result.identifiability.weak_directions[-2][
+        "singular_value"]
     assert set(weakest["parameters"]) == {"arm.d_m[1]", "arm.d_m[2]", "arm.d_m[3]"}
     # the direction leaves d2 + d3 + d4 unchanged; each one alone stays near its prior
     assert abs(sum(weakest["parameters"].values())) < 1e-3
