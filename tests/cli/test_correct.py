@@ -464,7 +464,9 @@ def test_a_verification_sol_recorrects_only_above_the_threshold(sol, tmp_path):
     t1 = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
     later = tmp_path / "sol0701"
     later.mkdir()
-    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
+    # the arm's error drifted 0.3 mm since sol 698: a real, small final error
+    drifted = tuple(np.add(OFFSET_M, (0.0003, 0.0, 0.0)))
+    write_pair(later, PairSpec(tuple(t1.command.joints_rad), drifted), index=0, sol=701)
     original = yaml.safe_load((sol / "targets.yaml").read_text())
     write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
     within = run(later, "--out", tmp_path / "out701", "--history", history)
@@ -475,8 +477,10 @@ def test_a_verification_sol_recorrects_only_above_the_threshold(sol, tmp_path):
     report = (tmp_path / "out701" / "report.html").read_text()
     assert report.index("Verification of earlier commands") < report.index("Targets and")
 
+    measured = json.loads((tmp_path / "out701" / "summary.json").read_text())
+    final_m = measured["verifications"][0]["final_error_norm_m"]
     strict = tmp_path / "strict.yaml"      # a threshold below the measured final error
-    strict.write_text(yaml.safe_dump({"verification": {"recorrect_threshold_m": 1e-5}}))
+    strict.write_text(yaml.safe_dump({"verification": {"recorrect_threshold_m": 0.5 * final_m}}))
     again = run(later, "--out", tmp_path / "out701b", "--history", history, "--config", strict)
     assert again.exit_code == 0, again.stderr
     assert "0 within the re-correction threshold, 1 re-correction uplink" in again.stdout
