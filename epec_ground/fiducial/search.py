@@ -29,7 +29,6 @@ from epec_ground.fiducial.kernels import grid_maxima, score_grid
 from epec_ground.fiducial.score import (
     edge_sample_points,
     noise_sigma_dn,
-    ring_scores_grid,
     sector_count,
 )
 from epec_ground.fiducial.template import RingTemplate
@@ -78,7 +77,11 @@ class Roi:
     origin_px: np.ndarray
 
 
-def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float) -> Roi:
+def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float,
+          presmooth_sigma_px: float = 0.0) -> Roi:
+    """The crop that a search reads (samples within ``reach_px``, plus 2 px), smoothed by a
+    Gaussian of ``presmooth_sigma_px`` when positive (in float32, OpenCV's vectorized path:
+    its rounding, 1e-4 DN at 4,095, is far below any sensor's noise), as float64."""
     both = np.concatenate([outer, inner])
     (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
     height, width = image.shape
@@ -88,8 +91,10 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     y1 = min(math.ceil(y_max + reach_px + 2), height - 1)
     if x1 - x0 < 4 or y1 - y0 < 4:
         raise DetectionError("the search window around the predicted ring is outside the image")
-    crop = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
-    return Roi(crop, np.array([x0, y0], dtype=float))
+    crop = image[y0:y1 + 1, x0:x1 + 1]
+    if presmooth_sigma_px > 0:
+        crop = cv2.GaussianBlur(crop.astype(np.float32), (0, 0), presmooth_sigma_px)
+    return Roi(np.ascontiguousarray(crop, dtype=np.float64), np.array([x0, y0], dtype=float))
 
 
 def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -121,13 +126,16 @@ def refine_offset(
     shift, the score there and the score's Hessian (per px²). Without ``polish`` only the
     coarse spacings are run (the caller refines again after re-projecting the template)."""
     offset = np.asarray(start_px, dtype=float)
+    points_per_circle = len(outer) // 2
+    outer = np.ascontiguousarray(outer, dtype=np.float64)
+    inner = np.ascontiguousarray(inner, dtype=np.float64)
     schedule = [*spacings_px] + ([subpixel_step_px] * 4 if polish else [])
     hessian = np.zeros((2, 2))
     peak = 0.0
     for index, spacing in enumerate(schedule):
         stencil = _STENCIL if index < len(spacings_px) else _STENCIL3
-        scores = ring_scores_grid(roi_image, outer, inner, offset[0] + spacing * stencil,
-                                  offset[1] + spacing * stencil, noise_floor_dn=None)
+        scores = score_grid(roi_image, outer, inner, offset[0] + spacing * stencil,
+                            offset[1] + spacing * stencil, points_per_circle, 1, 1.0, False)
         vertex, hessian_units, peak = _quadratic_peak(scores)
         offset = offset + spacing * vertex
         hessian = hessian_units / spacing**2
@@ -202,9 +210,7 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
     if roi is None:
         reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
-        roi = _crop(image, outer, inner, reach)
-        if presmooth_sigma_px > 0:
-            roi = Roi(cv2.GaussianBlur(roi.image, (0, 0), presmooth_sigma_px), roi.origin_px)
+        roi = _crop(image, outer, inner, reach, presmooth_sigma_px)
     outer_roi = outer - roi.origin_px
     inner_roi = inner - roi.origin_px
     if start_px is not None:
@@ -216,7 +222,7 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     for _ in range(1, pyramid_levels):
         if min(pyramid[-1].shape) < 16:
             break
-        pyramid.append(cv2.pyrDown(pyramid[-1]))
+        pyramid.append(cv2.pyrDown(pyramid[-1].astype(np.float32)).astype(np.float64))
     floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
     levels = [_level_samples(outer_roi, inner_roi, level, level_image.shape,
                              template.edge_px.shape[1], coarse_points_per_circle,
