@@ -45,6 +45,7 @@ import numpy as np
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial.edges import fit_edges
+from epec_ground.fiducial.kernels import edge_aspect_ratio
 from epec_ground.fiducial.metrics import (
     local_noise_sigma_dn,
     normalized_score,
@@ -53,7 +54,7 @@ from epec_ground.fiducial.metrics import (
 )
 from epec_ground.fiducial.score import edge_sample_points
 from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, refine_offset, search_offset
-from epec_ground.fiducial.template import RingTemplate, edge_aspect_ratio, ring_template
+from epec_ground.fiducial.template import RingTemplate, ring_template
 
 
 @dataclass(frozen=True)
@@ -155,7 +156,10 @@ def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
     first order: the pseudo-inverse of the centre's camera Jacobian, across the line of
     sight."""
     jac = template.center_jacobian
-    return jac.T @ np.linalg.solve(jac @ jac.T, np.asarray(pixel, float) - template.center_px)
+    (a, b), (_, d) = (jac @ jac.T).tolist()
+    (ex, ey) = (np.asarray(pixel, float) - template.center_px).tolist()
+    determinant = a * d - b * b                           # J Jᵀ (2x2) solved in closed form
+    return jac.T @ np.array([d * ex - b * ey, a * ey - b * ex]) / determinant
 
 
 def _with_disagreement(cov_px2: np.ndarray, moved_px: np.ndarray) -> np.ndarray:

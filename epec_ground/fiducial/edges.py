@@ -56,13 +56,16 @@ than any one group's removal shows (a factor 1.5-5 across the presets).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
 import numpy as np
+from numba import njit
 
-from epec_ground.fiducial.score import bilinear, sector_count
+from epec_ground.fiducial.kernels import bilinear, median, sample_bilinear, select_kth
+from epec_ground.fiducial.score import sector_count
 
 #: Stencil of the step profile along each edge normal (px) and its spacing.
 STENCIL_PX = np.arange(-2.0, 2.01, 0.5)
@@ -74,10 +77,6 @@ _FIT_MATRIX = np.linalg.pinv(np.stack([np.ones(_FIT_OFFSETS.size), _FIT_OFFSETS,
                                        _FIT_OFFSETS.astype(float) ** 2], axis=1))
 #: Tukey biweight constant, in robust sigmas of the normalized residuals.
 TUKEY_C = 4.685
-#: Higher harmonics of the edges' normal displacement fitted as nuisance shape (a blur's
-#: smear, the template's small shape errors), so that they neither pull the centre nor
-#: count as its uncertainty.
-HARMONICS: tuple[int, ...] = ()
 #: 1-sigma prior of each zero-trace stretch about the template's shape (dimensionless): a
 #: degree of approach error changes the aspect by at most sin(view angle) x 0.017, half of
 #: it per stretch; without it a partly hidden ring (30 % occluded, tilted 60 deg) trades
@@ -149,51 +148,11 @@ class EdgeFit:
         for peak, inlier in zip(self.peak_dn.reshape(2, -1), self.weights.reshape(2, -1) > 0):
             steps = np.abs(peak[inlier])
             if steps.size:
-                median = max(float(np.median(steps)), 1e-9)
-                above += int(np.sum(steps >= factor * median))
-                below += int(np.sum(steps * factor <= median))
+                median_step = max(float(median(steps)), 1e-9)
+                above += int(np.sum(steps >= factor * median_step))
+                below += int(np.sum(steps * factor <= median_step))
                 count += steps.size
         return (above / count, below / count) if count else (1.0, 1.0)
-
-
-def _profiles(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
-              edge_offset_px: float) -> np.ndarray:
-    """Steps at the stencil offsets: (2K, 5). Eight distinct samples per point."""
-    positions = np.unique(np.concatenate([STENCIL_PX - edge_offset_px,
-                                          STENCIL_PX + edge_offset_px]))
-    points = edge_px[:, None, :] + positions[None, :, None] * normal[:, None, :]
-    # cv2.remap: bilinear with 1/32-px weights, random round the ring (measured: the same
-    # accuracy as exact bilinear sampling, a fraction of its time)
-    points = points.astype(np.float32)
-    values = cv2.remap(image, points[..., 0], points[..., 1], cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE).astype(np.float64)   # (2K, P)
-    lo = np.searchsorted(positions, STENCIL_PX - edge_offset_px)
-    hi = np.searchsorted(positions, STENCIL_PX + edge_offset_px)
-    return values[:, lo] - values[:, hi], values[:, 0], values[:, -1]
-
-
-def _peaks(profiles: np.ndarray, points_per_circle: int):
-    """Per point: vertex offset t (px), curvature C (<0, per stencil step²), peak value,
-    valid; and each circle's polarity. The parabola is fitted by least squares to the
-    ``2 * FIT_HALF + 1`` samples around the largest (the wider, the less noise on a
-    blurred edge)."""
-    count = profiles.shape[0]
-    centre = profiles[:, len(STENCIL_PX) // 2].reshape(2, points_per_circle)
-    polarity = np.where(np.median(centre, axis=1) >= 0, 1.0, -1.0)
-    signed = profiles * np.repeat(polarity, points_per_circle)[:, None]
-    best = np.argmax(signed, axis=1)
-    valid = (best >= FIT_HALF) & (best < len(STENCIL_PX) - FIT_HALF)
-    index = np.clip(best, FIT_HALF, len(STENCIL_PX) - 1 - FIT_HALF)
-    rows = np.arange(count)[:, None]
-    window = signed[rows, index[:, None] + _FIT_OFFSETS[None]]          # (N, 2F+1)
-    c0, c1, c2 = _FIT_MATRIX @ window.T                                  # y = c0 + c1 u + c2 u²
-    curvature = 2.0 * c2
-    valid &= (curvature < 0) & (c0 > 0)
-    safe = np.where(valid, curvature, -1.0)
-    vertex = np.clip(-c1 / safe, -1.0, 1.0)
-    offset = STENCIL_PX[index] + vertex * _H
-    peak = c0 + c1 * vertex + c2 * vertex * vertex
-    return offset, np.where(valid, curvature, 0.0), peak, valid, polarity
 
 
 @lru_cache(maxsize=8)
@@ -228,65 +187,231 @@ def _offset_noise_gain(edge_offset_px: float, presmooth_sigma_px: float) -> floa
     return total / n
 
 
-def _solve(design: np.ndarray, target: np.ndarray, weights: np.ndarray,
-           prior: np.ndarray | None = None, prior_mean: np.ndarray | None = None) -> np.ndarray:
-    """Weighted least squares, with an optional Gaussian prior: precision ``prior`` (P, P)
-    on the parameters, centred on ``prior_mean``."""
-    weighted = design.T * weights
-    normal = weighted @ design
-    rhs = weighted @ target
-    if prior is not None:
-        normal = normal + prior
-        rhs = rhs + prior @ prior_mean
-    try:
-        return np.linalg.solve(normal, rhs)
-    except np.linalg.LinAlgError:
-        return np.linalg.lstsq(normal, rhs, rcond=None)[0]
+@njit(cache=True, nogil=True, error_model="numpy")
+def _edge_offsets(image, edges, normals, positions, lo, hi, points_per_circle, fit_matrix):
+    """Step 1 of the module doc for every edge point (N, 2): the step profile along the
+    normal at the stencil offsets, signed by its circle's polarity (the median sign of the
+    centre samples), and the least-squares parabola round its largest sample.
+
+    Returns the vertex offset t (px), the parabola's curvature C (< 0, per stencil step²;
+    0 where invalid), its peak value, validity (a maximum inside the stencil, C < 0 and a
+    positive step) and each circle's polarity."""
+    count, taps = edges.shape[0], lo.size
+    values = np.empty(positions.size)
+    profiles = np.empty((count, taps))
+    for i in range(count):
+        for j in range(positions.size):
+            values[j] = sample_bilinear(image, edges[i, 0] + positions[j] * normals[i, 0],
+                                edges[i, 1] + positions[j] * normals[i, 1])
+        for j in range(taps):
+            profiles[i, j] = values[lo[j]] - values[hi[j]]
+    polarity = np.empty(2)
+    for circle in range(2):
+        middle = profiles[circle * points_per_circle:(circle + 1) * points_per_circle, taps // 2]
+        polarity[circle] = 1.0 if median(middle) >= 0 else -1.0
+    half = fit_matrix.shape[1] // 2
+    offset = np.zeros(count)
+    curvature = np.zeros(count)
+    peak = np.zeros(count)
+    valid = np.zeros(count, dtype=np.bool_)
+    for i in range(count):
+        sign = polarity[i // points_per_circle]
+        best = 0
+        for j in range(1, taps):
+            if sign * profiles[i, j] > sign * profiles[i, best]:
+                best = j
+        index = min(max(best, half), taps - 1 - half)
+        c0 = c1 = c2 = 0.0
+        for k in range(fit_matrix.shape[1]):
+            value = sign * profiles[i, index - half + k]
+            c0 += fit_matrix[0, k] * value
+            c1 += fit_matrix[1, k] * value
+            c2 += fit_matrix[2, k] * value
+        ok = half <= best < taps - half and 2.0 * c2 < 0 and c0 > 0
+        vertex = min(max(-c1 / (2.0 * c2), -1.0), 1.0) if ok else min(max(c1, -1.0), 1.0)
+        offset[i] = STENCIL_PX[index] + vertex * _H
+        peak[i] = c0 + c1 * vertex + c2 * vertex * vertex
+        curvature[i] = 2.0 * c2 if ok else 0.0
+        valid[i] = ok
+    return offset, curvature, peak, valid, polarity
 
 
-def _stretch_prior(design: np.ndarray, residual: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Precision (P, P) of the stretch prior (``STRETCH_PRIOR``) in the fit's weight units:
-    a point of weight w has residual variance s² / w, s² the inliers' mean of w r²."""
-    inlier = weights > 0
-    s2 = float(np.mean(weights[inlier] * residual[inlier] ** 2)) if inlier.any() else 0.0
-    prior = np.zeros((design.shape[1], design.shape[1]))
-    prior[3, 3] = prior[4, 4] = s2 / STRETCH_PRIOR**2
-    return prior
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve(design, target, weights, prior, prior_mean):
+    """Weighted least squares with a Gaussian prior (precision ``prior`` (P, P) centred on
+    ``prior_mean``; zeros for none): the normal equations by Gaussian elimination with
+    partial pivoting (a pivot below 1e-300 leaves its parameter at zero)."""
+    size = design.shape[1]
+    system = np.zeros((size, size + 1))
+    for i in range(design.shape[0]):
+        w = weights[i]
+        if w == 0.0:
+            continue
+        for a in range(size):
+            wa = w * design[i, a]
+            for b in range(size):
+                system[a, b] += wa * design[i, b]
+            system[a, size] += wa * target[i]
+    for a in range(size):
+        for b in range(size):
+            system[a, b] += prior[a, b]
+            system[a, size] += prior[a, b] * prior_mean[b]
+    for col in range(size):
+        pivot = col
+        for row in range(col + 1, size):
+            if abs(system[row, col]) > abs(system[pivot, col]):
+                pivot = row
+        for k in range(size + 1):
+            system[col, k], system[pivot, k] = system[pivot, k], system[col, k]
+        if abs(system[col, col]) < 1e-300:
+            continue
+        for row in range(col + 1, size):
+            factor = system[row, col] / system[col, col]
+            for k in range(col, size + 1):
+                system[row, k] -= factor * system[col, k]
+    solution = np.zeros(size)
+    for col in range(size - 1, -1, -1):
+        if abs(system[col, col]) < 1e-300:
+            continue
+        total = system[col, size]
+        for k in range(col + 1, size):
+            total -= system[col, k] * solution[k]
+        solution[col] = total / system[col, col]
+    return solution
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
+                points_per_circle, fit_matrix, nuisance, noise_var_px2, gain_sectors,
+                model_px, tukey_c, stretch_prior, tolerance_px, max_rounds):
+    """Steps 1-3 of the module doc (compiled: a few microseconds a round). Returns shift
+    (2,), range delta (m), stretch (2,), the moved edges (N, 2), the design matrix of the
+    last round, residuals, weights, curvatures, peaks, polarities and the rounds run."""
+    count = edges.shape[0]
+    edges = edges.copy()
+    shift = np.zeros(2)
+    stretch = np.zeros(2)
+    range_delta = 0.0
+    size = 5 + nuisance.shape[1]
+    design = np.zeros((count, size))
+    design[:, 5:] = nuisance
+    weights = np.zeros(count)
+    residual = np.zeros(count)
+    curvature = np.zeros(count)
+    peak = np.zeros(count)
+    polarity = np.ones(2)
+    rounds = 0
+    while rounds < max_rounds:
+        rounds += 1
+        for i in range(count):
+            rx = edges[i, 0] - centre[0] - shift[0]
+            ry = edges[i, 1] - centre[1] - shift[1]
+            nx, ny = normals[i, 0], normals[i, 1]
+            design[i, 0] = nx
+            design[i, 1] = ny
+            design[i, 2] = (per_range[i, 0] * nx + per_range[i, 1] * ny) * 1e-3   # per mm
+            design[i, 3] = rx * nx - ry * ny
+            design[i, 4] = ry * nx + rx * ny
+        offset, curvature, peak, valid, polarity = _edge_offsets(
+            image, edges, normals, positions, lo, hi, points_per_circle, fit_matrix)
+        base = _point_weights(curvature, valid, noise_var_px2, points_per_circle,
+                              gain_sectors, model_px)
+        n_valid = 0
+        base_total = 0.0
+        for i in range(count):
+            if valid[i]:
+                n_valid += 1
+                base_total += base[i]
+        if base_total <= 0 or n_valid < 12:
+            break
+        mean_base = base_total / n_valid
+        robust = base.copy()
+        prior = np.zeros((size, size))
+        prior_mean = np.zeros(size)
+        prior_mean[3] = -stretch[0]                # the total stretch is pulled to zero
+        prior_mean[4] = -stretch[1]
+        params = np.zeros(size)
+        normalized = np.empty(n_valid)
+        for _ in range(2):                         # iteratively re-weighted (Tukey)
+            params = _solve(design, offset, robust, prior, prior_mean)
+            n = 0
+            for i in range(count):
+                fitted = 0.0
+                for k in range(size):
+                    fitted += design[i, k] * params[k]
+                residual[i] = offset[i] - fitted
+                if valid[i]:
+                    normalized[n] = abs(residual[i]) * math.sqrt(base[i] / mean_base)
+                    n += 1
+            scale = 1.4826 * median(normalized) + 1e-6
+            inliers = 0
+            spread = 0.0
+            for i in range(count):
+                u = residual[i] * math.sqrt(base[i] / mean_base) / (tukey_c * scale)
+                robust[i] = base[i] * (1 - u * u) ** 2 if abs(u) < 1 else 0.0
+                if robust[i] > 0:
+                    inliers += 1
+                    spread += robust[i] * residual[i] ** 2
+            s2 = spread / inliers if inliers else 0.0
+            prior[3, 3] = prior[4, 4] = s2 / stretch_prior**2
+        weights = robust
+        for i in range(count):
+            rx = edges[i, 0] - centre[0] - shift[0]
+            ry = edges[i, 1] - centre[1] - shift[1]
+            along = 0.0                           # the nuisance's move along the normal
+            for k in range(5, size):
+                along += design[i, k] * params[k]
+            edges[i, 0] += params[0] + params[2] * 1e-3 * per_range[i, 0] + \
+                params[3] * rx + params[4] * ry + along * normals[i, 0]
+            edges[i, 1] += params[1] + params[2] * 1e-3 * per_range[i, 1] + \
+                params[4] * rx - params[3] * ry + along * normals[i, 1]
+        shift[0] += params[0]
+        shift[1] += params[1]
+        range_delta += params[2] * 1e-3
+        stretch[0] += params[3]
+        stretch[1] += params[4]
+        if math.hypot(params[0], params[1]) < tolerance_px:
+            break
+    return (shift, range_delta, stretch, edges, design, residual, weights, curvature, peak,
+            polarity, rounds)
 
 
 def _nuisance_columns(points_per_circle: int) -> np.ndarray:
-    """(2K, P - 5) nuisance columns of the design: the ring's width (the inner and outer
-    edges moving apart along their normals: +1 on the inner circle, -1 on the outer) and
-    the ``HARMONICS``."""
-    columns = [np.repeat([1.0, -1.0], points_per_circle)]
-    angle = np.tile(np.arange(points_per_circle) * (2 * np.pi / points_per_circle), 2)
-    for harmonic in HARMONICS:
-        columns += [np.cos(harmonic * angle), np.sin(harmonic * angle)]
-    return np.stack(columns, axis=1)
+    """(2K, 1) nuisance column of the design: the ring's width (the inner and outer edges
+    moving apart along their normals: +1 on the inner circle, -1 on the outer)."""
+    return np.repeat([1.0, -1.0], points_per_circle)[:, None]
 
 
-def _point_weights(curvature: np.ndarray, valid: np.ndarray, noise_var_px2: float,
-                   points_per_circle: int) -> np.ndarray:
+@njit(cache=True, nogil=True, error_model="numpy")
+def _point_weights(curvature, valid, noise_var_px2, points_per_circle, sectors, model_px):
     """Inverse variance of each point's offset ``t_i`` (1/px², 0 where not valid).
 
     ``Var(t_i) = noise_var_px2 / C_i² + MODEL_PX² · max(G_i² / C_i², 1)``: the white noise
     propagated through the parabola vertex (``noise_var_px2`` the noise variance of the
     vertex of a unit-curvature peak), plus the vertex's model error, in px, relative to the
-    illumination of the point's sector: ``G_i`` the median curvature of the point's circle
-    in its angular sector (``GAIN_SECTORS``). An illumination gain scales a whole sector's
-    curvatures and leaves the model error alone, while a point whose step is weaker than
-    its sector's (half hidden by dust, a cable, an arm's edge) is less trustworthy."""
-    sectors = sector_count(points_per_circle, GAIN_SECTORS)
-    magnitude = np.where(valid, np.abs(curvature), np.nan).reshape(2, sectors, -1)
-    # median of the valid points per (circle, sector): NaN sorts last
-    ordered = np.sort(magnitude, axis=2)
-    count = np.sum(valid.reshape(2, sectors, -1), axis=2)
-    middle = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2, axis=2)
-    sector_gain = np.nan_to_num(middle[..., 0], nan=0.0)
-    gain2 = np.repeat(sector_gain.reshape(-1), points_per_circle // sectors) ** 2
-    c2 = np.where(valid, curvature, 1.0) ** 2
-    variance = noise_var_px2 / c2 + MODEL_PX**2 * np.maximum(gain2 / c2, 1.0)
-    return np.where(valid, 1.0 / variance, 0.0)
+    illumination of the point's sector: ``G_i`` the (lower) median curvature of the point's
+    circle in its angular sector (``GAIN_SECTORS`` at most). An illumination gain scales a
+    whole sector's curvatures and leaves the model error alone, while a point whose step is
+    weaker than its sector's (half hidden by dust, a cable, an arm's edge) is less
+    trustworthy."""
+    per_sector = points_per_circle // sectors
+    weights = np.zeros(curvature.size)
+    magnitudes = np.empty(per_sector)
+    for circle in range(2):
+        for sector in range(sectors):
+            start = circle * points_per_circle + sector * per_sector
+            count = 0
+            for i in range(start, start + per_sector):
+                if valid[i]:
+                    magnitudes[count] = abs(curvature[i])
+                    count += 1
+            gain = select_kth(magnitudes[:count].copy(), (count - 1) // 2) if count else 0.0
+            for i in range(start, start + per_sector):
+                if valid[i]:
+                    c2 = curvature[i] * curvature[i]
+                    variance = noise_var_px2 / c2 + model_px**2 * max(gain * gain / c2, 1.0)
+                    weights[i] = 1.0 / variance
+    return weights
 
 
 def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
@@ -299,73 +424,51 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
     metre along the ray; ``center_px`` (2,) the ring centre's projection; ``noise_dn`` the
     robust noise sigma of the raw image around the ring."""
     points_per_circle = edge_px.shape[1]
-    edges = np.asarray(edge_px, float).reshape(-1, 2).copy()
-    normals = np.asarray(normal, float).reshape(-1, 2)
-    per_range = np.asarray(edge_per_range_px, float).reshape(-1, 2)
-    centre = np.asarray(center_px, float)
-    shift, range_delta, stretch = np.zeros(2), 0.0, np.zeros(2)
-    weights = np.zeros(len(edges))
-    residual = np.zeros(len(edges))
-    nuisance = _nuisance_columns(points_per_circle)
+    positions, lo, hi = _stencil_samples(round(float(edge_offset_px), 6))
     noise_var_px2 = _H**2 * _offset_noise_gain(round(float(edge_offset_px), 4),
                                                round(float(presmooth_sigma_px), 4)) \
         * max(noise_dn, QUANTIZATION_DN) ** 2
-    design = np.zeros((len(edges), 5 + nuisance.shape[1]))
-    design[:, 5:] = nuisance
-    rounds = 0
-    while rounds < MAX_ROUNDS:
-        rounds += 1
-        relative = edges - (centre + shift)
-        design[:, 0] = normals[:, 0]
-        design[:, 1] = normals[:, 1]
-        design[:, 2] = (per_range * normals).sum(axis=1) * 1e-3   # per mm along the ray
-        design[:, 3] = relative[:, 0] * normals[:, 0] - relative[:, 1] * normals[:, 1]
-        design[:, 4] = relative[:, 1] * normals[:, 0] + relative[:, 0] * normals[:, 1]
-        profiles, outside, inside = _profiles(image, edges, normals, edge_offset_px)
-        offset, curvature, peak, valid, polarity = _peaks(profiles, points_per_circle)
-        base = _point_weights(curvature, valid, noise_var_px2, points_per_circle)
-        if base.sum() <= 0 or valid.sum() < 12:
-            break
-        robust = base.copy()
-        prior = None
-        prior_mean = np.zeros(design.shape[1])
-        prior_mean[3:5] = -stretch                # the total stretch is pulled to zero
-        for _ in range(2):                       # iteratively re-weighted (Tukey)
-            params = _solve(design, offset, robust, prior, prior_mean)
-            residual = offset - design @ params
-            normalized = residual * np.sqrt(base / np.mean(base[valid]))
-            scale = 1.4826 * np.median(np.abs(normalized[valid])) + 1e-6
-            u = normalized / (TUKEY_C * scale)
-            robust = base * np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-            prior = _stretch_prior(design, offset - design @ params, robust)
-        weights = robust
-        move = params[0] * np.eye(2)[0] + params[1] * np.eye(2)[1]
-        stretch_matrix = np.array([[params[3], params[4]], [params[4], -params[3]]])
-        edges = edges + move + params[2] * 1e-3 * per_range + relative @ stretch_matrix.T + \
-            (design[:, 5:] @ params[5:])[:, None] * normals
-        shift = shift + move
-        range_delta += params[2] * 1e-3
-        stretch = stretch + params[3:5]
-        if np.hypot(*move) < TOLERANCE_PX:
-            break
-
+    (shift, range_delta, stretch, edges, design, residual, weights, curvature, peak,
+     polarity, rounds) = _fit_rounds(
+        image, np.ascontiguousarray(edge_px, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(normal, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(edge_per_range_px, dtype=np.float64).reshape(-1, 2),
+        np.asarray(center_px, dtype=np.float64), positions, lo, hi, points_per_circle,
+        _FIT_MATRIX, _nuisance_columns(points_per_circle), noise_var_px2,
+        sector_count(points_per_circle, GAIN_SECTORS), MODEL_PX, TUKEY_C, STRETCH_PRIOR,
+        TOLERANCE_PX, MAX_ROUNDS)
     cov = _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
                       presmooth_sigma_px)
-    inlier = weights > 0
-    support = inlier.reshape(2, -1).mean(axis=1)
-    step = np.array([float(np.median(p[i])) if i.any() else 0.0
-                     for p, i in zip(peak.reshape(2, -1), inlier.reshape(2, -1))])
-    return EdgeFit(shift_px=shift, range_delta_m=range_delta, stretch=stretch,
+    inlier = (weights > 0).reshape(2, -1)
+    peaks = peak.reshape(2, -1)
+    support = inlier.mean(axis=1)
+    step = np.array([float(median(p[i])) if i.any() else 0.0 for p, i in zip(peaks, inlier)])
+    return EdgeFit(shift_px=shift, range_delta_m=float(range_delta), stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,
-                   rounds=rounds, peak_dn=peak, width_px=_peak_width_px(peak, curvature, inlier))
+                   rounds=int(rounds), peak_dn=peak,
+                   width_px=_peak_width_px(peak, curvature, weights > 0))
 
 
 def _peak_width_px(peak: np.ndarray, curvature: np.ndarray, inlier: np.ndarray) -> float:
     """Median half-width ``h sqrt(peak / |C|)`` of the inliers' step peaks (px)."""
     if not inlier.any():
         return float("inf")
-    return float(_H * np.median(np.sqrt(peak[inlier] / np.abs(curvature[inlier]))))
+    return float(_H * median(np.sqrt(peak[inlier] / np.abs(curvature[inlier]))))
+
+
+@lru_cache(maxsize=8)
+def _stencil_samples(edge_offset_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct sample offsets along a normal (P,) and, for each stencil offset, the
+    indices of its outer (``t - δ``) and inner (``t + δ``) samples: the step
+    ``I(p + (t-δ)u) - I(p + (t+δ)u)`` of the module doc."""
+    positions = np.unique(np.concatenate([STENCIL_PX - edge_offset_px,
+                                          STENCIL_PX + edge_offset_px]))
+    lo = np.searchsorted(positions, STENCIL_PX - edge_offset_px)
+    hi = np.searchsorted(positions, STENCIL_PX + edge_offset_px)
+    for array in (positions, lo, hi):
+        array.flags.writeable = False
+    return positions, lo, hi
 
 
 def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,

@@ -22,13 +22,14 @@ contrast are also invariant to a gain that differs between angular sectors of th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from epec_ground.config import FiducialConfig
+from epec_ground.fiducial.kernels import bilinear
 from epec_ground.fiducial.score import (
-    bilinear,
     edge_sample_points,
     noise_sigma_dn,
     sector_count,
@@ -88,12 +89,13 @@ def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
                          margin_px: float = 6.0) -> float:
     """Robust noise sigma (``score.noise_sigma_dn``) of the box around the template."""
     height, width = image.shape
-    lo = np.maximum(np.floor(template.edge_px.reshape(-1, 2).min(axis=0) - margin_px), 0)
-    hi = np.minimum(np.ceil(template.edge_px.reshape(-1, 2).max(axis=0) + margin_px),
-                    [width - 1, height - 1])
-    lo, hi = lo.astype(int), hi.astype(int)
-    crop = np.asarray(image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1], dtype=np.float32)
-    return noise_sigma_dn(crop) if min(crop.shape) >= 3 else 0.0
+    edges = template.edge_px.reshape(-1, 2)
+    (x_min, y_min), (x_max, y_max) = edges.min(axis=0).tolist(), edges.max(axis=0).tolist()
+    x0, y0 = max(math.floor(x_min - margin_px), 0), max(math.floor(y_min - margin_px), 0)
+    x1 = min(math.ceil(x_max + margin_px), width - 1)
+    y1 = min(math.ceil(y_max + margin_px), height - 1)
+    crop = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
+    return float(noise_sigma_dn(crop)) if min(crop.shape) >= 3 else 0.0
 
 
 def ring_contrast(image: np.ndarray, template: RingTemplate,
@@ -175,4 +177,6 @@ def peak_curvature(hessian: np.ndarray, score: float) -> float:
     """The smallest downward curvature of the score peak relative to its height (1/px²)."""
     if score <= 0:
         return 0.0
-    return float(max(-np.linalg.eigvalsh(hessian)[-1], 0.0) / score)
+    (a, b), (_, c) = np.asarray(hessian, dtype=float).tolist()
+    largest = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)      # its larger eigenvalue
+    return max(-largest, 0.0) / score

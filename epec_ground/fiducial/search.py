@@ -18,17 +18,18 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from epec_ground.errors import DetectionError
+from epec_ground.fiducial.kernels import grid_maxima, score_grid
 from epec_ground.fiducial.score import (
     edge_sample_points,
     noise_sigma_dn,
-    ring_scores,
-    ring_scores_grid,
+    sector_count,
 )
 from epec_ground.fiducial.template import RingTemplate
 
@@ -76,78 +77,111 @@ class Roi:
     origin_px: np.ndarray
 
 
-def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float) -> Roi:
-    points = np.concatenate([outer, inner])
+def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float,
+          presmooth_sigma_px: float = 0.0) -> Roi:
+    """The crop that a search reads (samples within ``reach_px``, plus 2 px), smoothed by a
+    Gaussian of ``presmooth_sigma_px`` when positive (in float32, OpenCV's vectorized path:
+    its rounding, 1e-4 DN at 4,095, is far below any sensor's noise), as float64."""
+    both = np.concatenate([outer, inner])
+    (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
     height, width = image.shape
-    lo = np.floor(points.min(axis=0) - reach_px - 2).astype(int)
-    hi = np.ceil(points.max(axis=0) + reach_px + 2).astype(int)
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, [width - 1, height - 1])
-    if np.any(hi - lo < 4):
+    x0 = max(math.floor(x_min - reach_px - 2), 0)
+    y0 = max(math.floor(y_min - reach_px - 2), 0)
+    x1 = min(math.ceil(x_max + reach_px + 2), width - 1)
+    y1 = min(math.ceil(y_max + reach_px + 2), height - 1)
+    if x1 - x0 < 4 or y1 - y0 < 4:
         raise DetectionError("the search window around the predicted ring is outside the image")
-    crop = np.asarray(image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1], dtype=np.float64)
-    return Roi(crop, lo.astype(float))
-
-
-def _shift_limits(points: np.ndarray, shape: tuple[int, int], half_px: float,
-                  centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Integer shift range around ``centre`` that keeps every sample inside the crop."""
-    height, width = shape
-    lo_valid = -points.min(axis=0)
-    hi_valid = np.array([width - 1, height - 1]) - points.max(axis=0)
-    lo = np.ceil(np.maximum(centre - half_px, lo_valid)).astype(int)
-    hi = np.floor(np.minimum(centre + half_px, hi_valid)).astype(int)
-    return lo, hi
+    crop = image[y0:y1 + 1, x0:x1 + 1]
+    if presmooth_sigma_px > 0:
+        crop = cv2.GaussianBlur(crop.astype(np.float32), (0, 0), presmooth_sigma_px)
+    return Roi(np.ascontiguousarray(crop, dtype=np.float64), np.array([x0, y0], dtype=float))
 
 
 def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Vertex (in stencil units), Hessian and peak value of a quadratic fitted to 5x5 or
     3x3 scores."""
     small = scores.shape[0] == 3
-    stencil = _STENCIL3 if small else _STENCIL
-    c0, cx, cy, cxx, cxy, cyy = (_FIT3 if small else _FIT) @ scores.ravel()
-    hessian = np.array([[2 * cxx, cxy], [cxy, 2 * cyy]])
-    gradient = np.array([cx, cy])
+    reach = 1.0 if small else 2.0
+    c0, cx, cy, cxx, cxy, cyy = ((_FIT3 if small else _FIT) @ scores.ravel()).tolist()
     determinant = 4 * cxx * cyy - cxy * cxy
     if cxx < 0 and determinant > 0:                     # negative definite: a true maximum
-        vertex = np.array([cxy * cy - 2 * cyy * cx, cxy * cx - 2 * cxx * cy]) / determinant
+        vx = (cxy * cy - 2 * cyy * cx) / determinant
+        vy = (cxy * cx - 2 * cxx * cy) / determinant
     else:
-        best = np.unravel_index(np.argmax(scores), scores.shape)
-        vertex = np.array([stencil[best[1]], stencil[best[0]]])
-    vertex = np.clip(vertex, stencil[0], stencil[-1])
-    peak = c0 + gradient @ vertex + 0.5 * vertex @ hessian @ vertex
-    return vertex, hessian, float(peak)
+        best_row, best_col = divmod(int(np.argmax(scores)), scores.shape[1])
+        vx, vy = best_col - reach, best_row - reach
+    vx, vy = min(max(vx, -reach), reach), min(max(vy, -reach), reach)
+    peak = c0 + cx * vx + cy * vy + cxx * vx * vx + cxy * vx * vy + cyy * vy * vy
+    return np.array([vx, vy]), np.array([[2 * cxx, cxy], [cxy, 2 * cyy]]), peak
 
 
 def refine_offset(
     roi_image: np.ndarray, outer: np.ndarray, inner: np.ndarray, start_px: np.ndarray,
     subpixel_step_px: float, spacings_px: tuple[float, ...] = (0.5,), polish: bool = True,
-    gain: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Continuous sub-pixel refinement of the shift (crop coordinates), see module doc.
 
-    The coarse spacings (``spacings_px``) are sampled with ``cv2.remap``, the final ones
-    (``subpixel_step_px``) with exact bilinear interpolation. Returns the shift, the score
-    there and the score's Hessian (per px²). Without ``polish`` only the coarse spacings
-    are run (the caller refines again after re-projecting the template)."""
+    Each stage samples eq. 3 on a stencil (5x5 at each of ``spacings_px``, then 3x3 at
+    ``subpixel_step_px``) and moves to the vertex of the fitted quadratic. Returns the
+    shift, the score there and the score's Hessian (per px²). Without ``polish`` only the
+    coarse spacings are run (the caller refines again after re-projecting the template)."""
     offset = np.asarray(start_px, dtype=float)
+    points_per_circle = len(outer) // 2
+    outer = np.ascontiguousarray(outer, dtype=np.float64)
+    inner = np.ascontiguousarray(inner, dtype=np.float64)
     schedule = [*spacings_px] + ([subpixel_step_px] * 4 if polish else [])
     hessian = np.zeros((2, 2))
     peak = 0.0
-    roi32 = roi_image.astype(np.float32) if spacings_px else None
     for index, spacing in enumerate(schedule):
-        if index < len(spacings_px):
-            scores = ring_scores_grid(roi32, outer, inner, offset[0] + spacing * _STENCIL,
-                                      offset[1] + spacing * _STENCIL, noise_floor_dn=None)
-        else:
-            shifts = offset + spacing * np.stack([_SX3.ravel(), _SY3.ravel()], axis=1)
-            scores = ring_scores(roi_image, outer, inner, shifts, gain).reshape(3, 3)
+        stencil = _STENCIL if index < len(spacings_px) else _STENCIL3
+        scores = score_grid(roi_image, outer, inner, offset[0] + spacing * stencil,
+                            offset[1] + spacing * stencil, points_per_circle, 1, 1.0, False)
         vertex, hessian_units, peak = _quadratic_peak(scores)
         offset = offset + spacing * vertex
         hessian = hessian_units / spacing**2
-        if index >= len(spacings_px) and np.hypot(*vertex) * spacing < 0.01:
+        if index >= len(spacings_px) and math.hypot(*vertex.tolist()) * spacing < 0.01:
             break
     return offset, peak, hessian
+
+
+@dataclass(frozen=True)
+class _LevelSamples:
+    """The template's sampling points at one pyramid level and the whole shifts that keep
+    them all inside the level's crop (``shift_lo``/``shift_hi`` per axis, level px)."""
+
+    outer: np.ndarray
+    inner: np.ndarray
+    points_per_circle: int
+    shift_lo: tuple[int, int]
+    shift_hi: tuple[int, int]
+    floor_dn: float
+
+
+def _level_samples(outer_roi, inner_roi, level, shape, points_per_circle,
+                   coarse_points_per_circle, edge_offset_px, floor_dn) -> _LevelSamples:
+    """Sampling points at pyramid ``level``: at full resolution the template's own; at
+    coarse levels one level pixel either side of the edge and only about
+    ``coarse_points_per_circle`` points per circle (a divisor of K)."""
+    factor = 2.0**level
+    if level > 0:
+        stride = max(points_per_circle // max(coarse_points_per_circle, 1), 1)
+        while points_per_circle % stride:
+            stride -= 1
+        outer_roi = outer_roi.reshape(2, points_per_circle, 2)[:, ::stride].reshape(-1, 2)
+        inner_roi = inner_roi.reshape(2, points_per_circle, 2)[:, ::stride].reshape(-1, 2)
+        mid = 0.5 * (outer_roi + inner_roi) / factor
+        across = 0.5 * (inner_roi - outer_roi) / edge_offset_px
+        outer_roi, inner_roi = mid - across, mid + across
+        points_per_circle //= stride
+    else:
+        outer_roi, inner_roi = outer_roi.copy(), inner_roi.copy()
+    both = np.concatenate([outer_roi, inner_roi])
+    (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
+    height, width = shape
+    return _LevelSamples(outer_roi, inner_roi, points_per_circle,
+                         (math.ceil(-x_min), math.ceil(-y_min)),
+                         (math.floor(width - 1 - x_max), math.floor(height - 1 - y_max)),
+                         floor_dn)
 
 
 def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
@@ -176,9 +210,7 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
     if roi is None:
         reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
-        roi = _crop(image, outer, inner, reach)
-        if presmooth_sigma_px > 0:
-            roi = Roi(cv2.GaussianBlur(roi.image, (0, 0), presmooth_sigma_px), roi.origin_px)
+        roi = _crop(image, outer, inner, reach, presmooth_sigma_px)
     outer_roi = outer - roi.origin_px
     inner_roi = inner - roi.origin_px
     if start_px is not None:
@@ -186,68 +218,58 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
                                               subpixel_step_px, spacings_px=())
         return SearchResult(offset, peak, hessian, False, roi)
 
-    samples = np.concatenate([outer_roi, inner_roi])
-    lo0, hi0 = _shift_limits(samples, roi.image.shape, window_px / 2.0, np.zeros(2))
-    if np.any(hi0 < lo0):
-        raise DetectionError("the predicted ring is too close to the image border to search")
-
-    pyramid = [roi.image.astype(np.float32)]
+    pyramid = [roi.image]
     for _ in range(1, pyramid_levels):
         if min(pyramid[-1].shape) < 16:
             break
-        pyramid.append(cv2.pyrDown(pyramid[-1]))
-
+        pyramid.append(cv2.pyrDown(pyramid[-1].astype(np.float32)).astype(np.float64))
     floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
-    floors = [floor_sigmas * max(noise_sigma_dn(level_image), 0.5) for level_image in pyramid]
+    levels = [_level_samples(outer_roi, inner_roi, level, level_image.shape,
+                             template.edge_px.shape[1], coarse_points_per_circle,
+                             edge_offset_px, floor_sigmas * max(noise_sigma_dn(level_image), 0.5))
+              for level, level_image in enumerate(pyramid)]
+    # the full-resolution shifts allowed: within the window and every sample in the crop
+    half = window_px / 2.0
+    window_lo = [max(math.ceil(-half), lo) for lo in levels[0].shift_lo]
+    window_hi = [min(math.floor(half), hi) for hi in levels[0].shift_hi]
+    if window_hi[0] < window_lo[0] or window_hi[1] < window_lo[1]:
+        raise DetectionError("the predicted ring is too close to the image border to search")
 
-    def grid_around(level: int, centre: np.ndarray, half: float):
-        """Normalized scores of every integer shift within ±half of ``centre`` (level px)."""
+    def grid_around(level: int, centre: tuple[float, float], reach: float):
+        """Normalized scores of every integer shift within ±reach of ``centre`` (level px)."""
         factor = 2.0**level
-        level_outer, level_inner = outer_roi / factor, inner_roi / factor
-        if level > 0:
-            # coarse levels: one level pixel either side of the edge, and only about
-            # ``coarse_points_per_circle`` points per circle (a divisor of K)
-            points = template.edge_px.shape[1]
-            stride = max(points // max(coarse_points_per_circle, 1), 1)
-            while points % stride:
-                stride -= 1
-            keep = (np.arange(2 * points) % points) % stride == 0
-            mid = 0.5 * (outer_roi[keep] + inner_roi[keep]) / factor
-            across = 0.5 * (inner_roi[keep] - outer_roi[keep]) / edge_offset_px
-            level_outer, level_inner = mid - across, mid + across
-        level_samples = np.concatenate([level_outer, level_inner])
-        lo, hi = _shift_limits(level_samples, pyramid[level].shape, half, centre)
-        lo = np.maximum(lo, np.ceil(lo0 / factor)).astype(int)
-        hi = np.minimum(hi, np.floor(hi0 / factor)).astype(int)
-        if np.any(hi < lo):
-            lo = hi = np.clip(np.round(centre), lo, hi).astype(int)
-        xs, ys = np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1)
-        return xs, ys, ring_scores_grid(pyramid[level], level_outer, level_inner, xs, ys,
-                                        floors[level])
+        samples = levels[level]
+        bounds = []
+        for axis in range(2):
+            lo = max(math.ceil(centre[axis] - reach), samples.shift_lo[axis],
+                     math.ceil(window_lo[axis] / factor))
+            hi = min(math.floor(centre[axis] + reach), samples.shift_hi[axis],
+                     math.floor(window_hi[axis] / factor))
+            if hi < lo:
+                lo = hi = min(max(round(centre[axis]), lo), hi)
+            bounds.append(np.arange(lo, hi + 1, dtype=np.float64))
+        xs, ys = bounds
+        return xs, ys, score_grid(pyramid[level], samples.outer, samples.inner, xs, ys,
+                                  samples.points_per_circle,
+                                  sector_count(samples.points_per_circle), samples.floor_dn,
+                                  True)
 
     top = len(pyramid) - 1
-    xs, ys, grid = grid_around(top, np.zeros(2), window_px / 2.0 / 2.0**top)
+    xs, ys, grid = grid_around(top, (0.0, 0.0), half / 2.0**top)
     # keep the best few local maxima of the coarsest level: a strong unrelated edge can
     # outscore the ring there by a hair and lose clearly at full resolution
-    grid32 = grid.astype(np.float32)           # compared in the dilation's own precision
-    peaks = (grid32 >= cv2.dilate(grid32, np.ones((3, 3), np.uint8))) & (grid > 0)
-    rows, cols = np.nonzero(peaks)
-    if rows.size == 0:                                   # a flat grid: take its maximum
-        rows, cols = (np.atleast_1d(i) for i in np.unravel_index(np.argmax(grid), grid.shape))
-    heights = grid[rows, cols]
-    order = np.argsort(heights)[::-1][: (coarse_candidates if top > 0 else 1)]
-    order = order[heights[order] >= CANDIDATE_FRACTION * heights[order[0]]]
+    rows, cols = grid_maxima(grid, coarse_candidates if top > 0 else 1, CANDIDATE_FRACTION)
     best, best_score, at_edge = None, -np.inf, False
-    for row, col in zip(rows[order], cols[order]):
-        candidate = np.array([xs[col], ys[row]], dtype=float)
-        score = grid[row, col]
+    for row, col in zip(rows.tolist(), cols.tolist()):
+        candidate, score = (float(xs[col]), float(ys[row])), grid[row, col]
         for level in range(top - 1, -1, -1):
-            fine_x, fine_y, fine = grid_around(level, 2.0 * candidate, 2.0)
-            r, c = np.unravel_index(np.argmax(fine), fine.shape)
-            candidate, score = np.array([fine_x[c], fine_y[r]], dtype=float), fine[r, c]
+            fine_x, fine_y, fine = grid_around(level, (2.0 * candidate[0], 2.0 * candidate[1]),
+                                               2.0)
+            r, c = divmod(int(np.argmax(fine)), fine.shape[1])
+            candidate, score = (float(fine_x[c]), float(fine_y[r])), fine[r, c]
         if score > best_score:
-            best, best_score = candidate, score
-            at_edge = bool(col in (0, len(xs) - 1) or row in (0, len(ys) - 1))
+            best, best_score = np.array(candidate), score
+            at_edge = col in (0, len(xs) - 1) or row in (0, len(ys) - 1)
 
     offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,
                                           subpixel_step_px, polish=polish)

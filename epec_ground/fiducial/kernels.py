@@ -1,0 +1,346 @@
+"""Compiled inner loops of the ring detector (numba): sampling and eq. 3 over shift grids.
+
+Why compiled. A detection touches a few tens of thousands of image samples (the coarse
+search's shifts times the template's points, then a few hundred per edge-fit round): a few
+microseconds of arithmetic. Written as numpy array expressions it cost about 2,000 numpy
+calls per detection, each with microseconds of overhead, which is what made the detector
+10x slower than ``cv2.matchTemplate`` on the same window. The loops below do the same
+arithmetic in one call each (``benchmarks/bench_detector.py``, "time per eye").
+
+Every function here is the one implementation of its formula: ``score``, ``edges`` and
+``metrics`` call them (``score.bilinear`` is ``bilinear``).
+
+Sampling is exact bilinear interpolation with pixel centres at integer coordinates and the
+points clamped into the image (``bilinear``), the convention of the whole detector.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: Compiled functions are cached on disk beside this file (numba's ``cache``): the first
+#: run of a fresh install compiles them (seconds), every later process loads them.
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+
+@njit(**_JIT)
+def sample_bilinear(image, x, y):
+    """Exact bilinear sample of ``image[line, sample]`` at (x, y), clamped into the image."""
+    height, width = image.shape
+    x = min(max(x, 0.0), width - 1.000001)
+    y = min(max(y, 0.0), height - 1.000001)
+    x0 = int(math.floor(x))
+    y0 = int(math.floor(y))
+    fx = x - x0
+    fy = y - y0
+    top = image[y0, x0] * (1.0 - fx) + image[y0, x0 + 1] * fx
+    bottom = image[y0 + 1, x0] * (1.0 - fx) + image[y0 + 1, x0 + 1] * fx
+    return top * (1.0 - fy) + bottom * fy
+
+
+@njit(**_JIT)
+def bilinear_flat(image, x, y):
+    """``_sample`` at every (x[i], y[i]) of two 1-D arrays: (N,)."""
+    out = np.empty(x.size)
+    for i in range(x.size):
+        out[i] = sample_bilinear(image, x[i], y[i])
+    return out
+
+
+def bilinear(image: np.ndarray, x, y) -> np.ndarray:
+    """Exact bilinear interpolation of ``image[line, sample]`` at float ``(x, y)`` (any
+    matching shapes; the result has their shape). Pixel centres are at integer
+    coordinates; points are clamped to the image."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    x, y = np.broadcast_arrays(x, y)
+    shape = x.shape
+    x, y = x.ravel(), y.ravel()
+    window, (x0, y0) = float_window(image, x, y)
+    return bilinear_flat(window, x - x0, y - y0).reshape(shape)
+
+
+def float_window(image: np.ndarray, x: np.ndarray, y: np.ndarray,
+                 margin_px: int = 2) -> tuple[np.ndarray, tuple[int, int]]:
+    """The part of ``image`` that samples at (x, y) read, as a C-contiguous float64 array,
+    and its top-left pixel: what every compiled kernel takes (one compiled version each,
+    whatever the frame's type; a copy of a whole frame would cost more than the samples).
+    Clamping at the window's border is clamping at the image's: the window reaches the
+    image border wherever a point lies beyond it."""
+    image = np.asarray(image)
+    height, width = image.shape
+    if image.dtype == np.float64 and image.flags.c_contiguous and image.size <= 1 << 16:
+        return image, (0, 0)
+    if x.size == 0:
+        return np.zeros((2, 2)), (0, 0)
+    x0 = min(max(math.floor(float(x.min())) - margin_px, 0), max(width - 2, 0))
+    y0 = min(max(math.floor(float(y.min())) - margin_px, 0), max(height - 2, 0))
+    x1 = max(min(math.ceil(float(x.max())) + margin_px, width - 1), x0 + 1)
+    y1 = max(min(math.ceil(float(y.max())) + margin_px, height - 1), y0 + 1)
+    return np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64), (x0, y0)
+
+
+@njit(**_JIT)
+def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors,
+               noise_floor_dn, normalized):
+    """Eq. 3 at every shift of a grid: (len(shifts_y), len(shifts_x)).
+
+    ``outer``/``inner`` (2K, 2): the sampling points either side of the edge points, inner
+    circle then outer, each in angle order (``score.edge_sample_points``). With
+    ``normalized`` the score is ``score.normalized_scores`` (the coherent, sector-normalized
+    eq. 3 with the noise floor ``noise_floor_dn``; sector ``s`` holds the points
+    ``s * K/sectors ... (s+1) * K/sectors - 1`` of both circles and both sides), else the
+    plain sum of squared steps.
+
+    The sums are accumulated point by point over the whole grid. When the shifts are
+    consecutive whole pixels (the pixel-level search) a point's sample keeps its bilinear
+    weights from shift to shift and a grid row reads four image rows in order."""
+    count = outer.shape[0]
+    height, width = image.shape
+    rows, cols = shifts_y.size, shifts_x.size
+    per_sector = points_per_circle // sectors
+    consecutive = True
+    for shifts in (shifts_x, shifts_y):
+        for i in range(shifts.size):
+            consecutive = consecutive and shifts[i] - shifts[0] == i
+    circle = np.zeros((2, rows, cols))         # summed steps per circle (or squared steps)
+    sector_sums = np.zeros((sectors, rows, cols))
+    squares = np.zeros((rows, cols))
+    values = np.empty((2, rows, cols))
+    for j in range(count):
+        for side in range(2):
+            x = (outer[j, 0] if side == 0 else inner[j, 0]) + shifts_x[0]
+            y = (outer[j, 1] if side == 0 else inner[j, 1]) + shifts_y[0]
+            x0, y0 = int(math.floor(x)), int(math.floor(y))
+            fx, fy = x - x0, y - y0
+            inside = consecutive and x0 >= 0 and y0 >= 0 and x0 + cols < width and \
+                y0 + rows < height
+            for row in range(rows):
+                if inside:
+                    top, bottom = image[y0 + row], image[y0 + row + 1]
+                    for col in range(cols):
+                        values[side, row, col] = \
+                            (top[x0 + col] * (1.0 - fx) + top[x0 + col + 1] * fx) * (1.0 - fy) \
+                            + (bottom[x0 + col] * (1.0 - fx) + bottom[x0 + col + 1] * fx) * fy
+                else:
+                    for col in range(cols):
+                        values[side, row, col] = sample_bilinear(
+                            image, x - shifts_x[0] + shifts_x[col], y - shifts_y[0] + shifts_y[row])
+        c = 0 if j < points_per_circle else 1
+        s = (j % points_per_circle) // per_sector
+        for row in range(rows):
+            for col in range(cols):
+                a, b = values[0, row, col], values[1, row, col]
+                if normalized:
+                    circle[c, row, col] += a - b
+                    sector_sums[s, row, col] += a + b
+                    squares[row, col] += a * a + b * b
+                else:
+                    circle[0, row, col] += (a - b) * (a - b)
+    if not normalized:
+        return circle[0].copy()
+    samples_per_sector = 4.0 * per_sector
+    floor_term = 2.0 * count * max(noise_floor_dn, 1e-6) ** 2
+    out = np.empty((rows, cols))
+    for row in range(rows):
+        for col in range(cols):
+            between = 0.0
+            for s in range(sectors):
+                between += sector_sums[s, row, col] * sector_sums[s, row, col]
+            spread = squares[row, col] - between / samples_per_sector
+            out[row, col] = (circle[0, row, col] ** 2 + circle[1, row, col] ** 2) \
+                / points_per_circle / (spread + floor_term)
+    return out
+
+
+@njit(**_JIT)
+def edge_normals(d_pixel_d_point, tangent_m, radial_m):
+    """Unit image edge normals (R, K, 2) of projected circles (``template`` module doc):
+    perpendicular to the projected tangent ``J t``, signed towards the projected inward
+    radial direction ``-J r``. ``d_pixel_d_point`` (R, K, 2, 3), ``tangent_m`` and
+    ``radial_m`` (K, 3) rover-frame unit vectors."""
+    circles, points = d_pixel_d_point.shape[0], d_pixel_d_point.shape[1]
+    out = np.empty((circles, points, 2))
+    for r in range(circles):
+        for k in range(points):
+            tx = ty = ix = iy = 0.0
+            for j in range(3):
+                tx += d_pixel_d_point[r, k, 0, j] * tangent_m[k, j]
+                ty += d_pixel_d_point[r, k, 1, j] * tangent_m[k, j]
+                ix -= d_pixel_d_point[r, k, 0, j] * radial_m[k, j]
+                iy -= d_pixel_d_point[r, k, 1, j] * radial_m[k, j]
+            nx, ny = -ty, tx
+            if nx * ix + ny * iy < 0:
+                nx, ny = -nx, -ny
+            norm = math.sqrt(nx * nx + ny * ny)
+            out[r, k, 0] = nx / norm
+            out[r, k, 1] = ny / norm
+    return out
+
+
+@njit(**_JIT)
+def edge_aspect_ratio(edge_px):
+    """Minor/major axis ratio of projected circle edges (R, K, 2), from second moments.
+
+    Each circle is centred on its own mean and scaled by its RMS radius before pooling, so
+    the inner and outer edges weigh the same. Equal for predicted and detected edges when
+    they have the same shape (the aspect-ratio metric of paper §3.2)."""
+    circles, points = edge_px.shape[0], edge_px.shape[1]
+    sxx = sxy = syy = 0.0
+    for r in range(circles):
+        mx = my = 0.0
+        for k in range(points):
+            mx += edge_px[r, k, 0]
+            my += edge_px[r, k, 1]
+        mx /= points
+        my /= points
+        cxx = cxy = cyy = 0.0
+        for k in range(points):
+            dx, dy = edge_px[r, k, 0] - mx, edge_px[r, k, 1] - my
+            cxx += dx * dx
+            cxy += dx * dy
+            cyy += dy * dy
+        scale2 = max((cxx + cyy) / points, 1e-24)
+        sxx += cxx / scale2
+        sxy += cxy / scale2
+        syy += cyy / scale2
+    total = circles * points
+    a, b, c = sxx / total, sxy / total, syy / total
+    half_gap = math.hypot(0.5 * (a - c), b)
+    major, minor = 0.5 * (a + c) + half_gap, 0.5 * (a + c) - half_gap
+    return math.sqrt(max(minor, 0.0) / max(major, 1e-24))
+
+
+@njit(**_JIT)
+def noise_sigma_dn(image):
+    """Robust estimate of the white-noise sigma of an image (DN).
+
+    The median absolute response to the Laplacian-difference kernel of Immerkær (1996),
+    ``[[1, -2, 1], [-2, 4, -2], [1, -2, 1]]``, whose noise gain is 6, scaled to a Gaussian
+    sigma (×1.4826), on every other line and sample: insensitive to the edges and smooth
+    texture of the scene."""
+    height, width = image.shape
+    rows, cols = (height - 1) // 2, (width - 1) // 2
+    if rows < 1 or cols < 1:
+        return 0.0
+    response = np.empty(rows * cols)
+    n = 0
+    for y in range(1, height - 1, 2):
+        for x in range(1, width - 1, 2):
+            value = (image[y - 1, x - 1] + image[y - 1, x + 1] + image[y + 1, x - 1]
+                     + image[y + 1, x + 1]
+                     - 2.0 * (image[y - 1, x] + image[y + 1, x] + image[y, x - 1]
+                              + image[y, x + 1])
+                     + 4.0 * image[y, x])
+            response[n] = abs(value)
+            n += 1
+    return 1.4826 * select_kth(response[:n], n // 2) / 6.0
+
+
+@njit(**_JIT)
+def grid_maxima(grid, most, fraction):
+    """Rows and columns of the ``most`` highest local maxima of ``grid`` (a point at least
+    as high as its eight neighbours, and positive) that reach ``fraction`` of the highest;
+    the grid's maximum alone when it has none."""
+    rows, cols = grid.shape
+    best_rows = np.full(most, -1)
+    best_cols = np.full(most, -1)
+    heights = np.full(most, -np.inf)
+    for r in range(rows):
+        for c in range(cols):
+            value = grid[r, c]
+            if not value > 0 or value <= heights[most - 1]:
+                continue
+            peak = True
+            for dr in range(-1, 2):
+                for dc in range(-1, 2):
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < rows and 0 <= cc < cols and grid[rr, cc] > value:
+                        peak = False
+            if peak:                                 # insert, keeping the list sorted
+                i = most - 1
+                while i > 0 and heights[i - 1] < value:
+                    heights[i], best_rows[i], best_cols[i] = heights[i - 1], best_rows[i - 1], \
+                        best_cols[i - 1]
+                    i -= 1
+                heights[i], best_rows[i], best_cols[i] = value, r, c
+    if best_rows[0] < 0:
+        best = np.argmax(grid)
+        return np.array([best // cols]), np.array([best % cols])
+    keep = 0
+    while keep < most and best_rows[keep] >= 0 and heights[keep] >= fraction * heights[0]:
+        keep += 1
+    return best_rows[:keep].copy(), best_cols[:keep].copy()
+
+
+@njit(**_JIT)
+def select_kth(work, k):
+    """The k-th smallest of ``work`` (1-D, reordered in place): Hoare's quickselect with the
+    middle element as pivot (written out: numba's np.partition and np.median take tens of
+    seconds to compile, this a fraction of one)."""
+    lo, hi = 0, work.size - 1
+    while lo < hi:
+        pivot = work[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while work[i] < pivot:
+                i += 1
+            while work[j] > pivot:
+                j -= 1
+            if i <= j:
+                work[i], work[j] = work[j], work[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return work[k]
+
+
+@njit(**_JIT)
+def median(values):
+    """The median of a 1-D array, as np.median (the mean of the two middle values of an even
+    count; NaN for none)."""
+    n = values.size
+    if n == 0:
+        return np.nan
+    work = values.astype(np.float64)
+    upper = select_kth(work, n // 2)
+    if n % 2:
+        return upper
+    lower = work[0]
+    for i in range(n // 2):            # after the selection every value below n//2 is <= it
+        lower = max(lower, work[i])
+    return 0.5 * (lower + upper)
+
+
+def warm_up() -> None:
+    """Compile every kernel of the detector (or load it from numba's cache) with the types a
+    detection passes: ``make`` runs this once after installing, so that the first
+    ``epec-correct`` does not spend its first half-minute compiling."""
+    from camera_models.cahvore import _project_points
+    from epec_ground.fiducial import edges
+
+    image = np.zeros((24, 24))
+    points = np.full((4, 2), 10.0)
+    grid = np.arange(2.0)
+    bilinear_flat(image, grid, grid)
+    score_grid(image, points, points, grid, grid, 2, 2, 1.0, True)
+    grid_maxima(image, 4, 0.8)
+    noise_sigma_dn(image)
+    median(grid)
+    edge_aspect_ratio(np.zeros((2, 4, 2)))
+    edge_normals(np.zeros((2, 4, 2, 3)), np.zeros((4, 3)), np.zeros((4, 3)))
+    positions, lo, hi = edges._stencil_samples(0.75)
+    edges._fit_rounds(image, points, points, points, grid, positions, lo, hi, 2,
+                      edges._FIT_MATRIX, edges._nuisance_columns(2), 1.0, 1, 0.03, 4.685,
+                      0.01, 0.005, 1)
+    vector = np.ones(3)
+    _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,
+                    1.0, 1.0, True)
