@@ -320,6 +320,81 @@ def median(values):
     return 0.5 * (lower + upper)
 
 
+@njit(**_JIT)
+def sector_gain_score(outer_values, inner_values, points_per_circle, sectors, noise_floor_dn):
+    """``metrics.normalized_score`` of the samples either side of every edge point (2K,
+    inner circle then outer, each in angle order; sector ``s`` holds the points
+    ``s * K/sectors ... (s+1) * K/sectors - 1`` of both circles): every step divided by its
+    sector's gain ``g_s`` (the RMS deviation of the sector's samples about their mean, the
+    noise floor in quadrature), ``Σ_circles (Σ_p d_p / g_s(p))² / K / 4K``."""
+    per_sector = points_per_circle // sectors
+    gain = np.empty(sectors)
+    for s in range(sectors):
+        total = 0.0
+        for circle in range(2):
+            for k in range(s * per_sector, (s + 1) * per_sector):
+                j = circle * points_per_circle + k
+                total += outer_values[j] + inner_values[j]
+        mean = total / (4 * per_sector)
+        squares = 0.0
+        for circle in range(2):
+            for k in range(s * per_sector, (s + 1) * per_sector):
+                j = circle * points_per_circle + k
+                squares += (outer_values[j] - mean) ** 2 + (inner_values[j] - mean) ** 2
+        gain[s] = math.sqrt(squares / (4 * per_sector) + max(noise_floor_dn, 1e-6) ** 2)
+    score = 0.0
+    for circle in range(2):
+        coherent = 0.0
+        for k in range(points_per_circle):
+            j = circle * points_per_circle + k
+            coherent += (outer_values[j] - inner_values[j]) / gain[k // per_sector]
+        score += coherent * coherent
+    return score / points_per_circle / (4 * points_per_circle)
+
+
+@njit(**_JIT)
+def sector_contrast(values, sectors):
+    """``metrics.ring_contrast`` of the zone samples ``values`` (3 zones: window, ring,
+    face; 3 fractions; K points in angle order): the zones' medians, and per angular sector
+    the ring's median against the face's and the window's, signed by their median over the
+    sectors, the smaller of the two divided by the spread (standard deviation) of the
+    sector's samples; returns the window, ring and face medians, the median of the
+    sectors' ratios (the contrast) and of their steps (DN)."""
+    zones, fractions, points = values.shape
+    per_sector = points // sectors
+    medians = np.empty(zones)
+    for z in range(zones):
+        medians[z] = median(values[z].ravel())
+    sector_medians = np.empty((zones, sectors))
+    spread = np.empty(sectors)
+    samples = np.empty(fractions * per_sector)
+    every = np.empty(zones * fractions * per_sector)
+    for s in range(sectors):
+        n = 0
+        for z in range(zones):
+            m = 0
+            for f in range(fractions):
+                for k in range(s * per_sector, (s + 1) * per_sector):
+                    samples[m] = values[z, f, k]
+                    every[n] = values[z, f, k]
+                    m += 1
+                    n += 1
+            sector_medians[z, s] = median(samples)
+        spread[s] = np.std(every)
+    to_face = sector_medians[1] - sector_medians[2]
+    to_window = sector_medians[1] - sector_medians[0]
+    if median(to_face) < 0:
+        to_face = -to_face
+    if median(to_window) < 0:
+        to_window = -to_window
+    step = np.minimum(to_face, to_window)
+    ratio = np.zeros(sectors)
+    for s in range(sectors):
+        if spread[s] > 0:
+            ratio[s] = step[s] / spread[s]
+    return medians[0], medians[1], medians[2], median(ratio), median(step)
+
+
 def warm_up() -> None:
     """Compile every kernel of the detector (or load it from numba's cache) with the types a
     detection passes: ``make`` runs this once after installing, so that the first
@@ -335,6 +410,8 @@ def warm_up() -> None:
     grid_maxima(image, 4, 0.8)
     noise_sigma_dn(image)
     median(grid)
+    sector_gain_score(np.ones(4), np.zeros(4), 2, 1, 1.0)
+    sector_contrast(np.ones((3, 3, 4)), 2)
     edge_aspect_ratio(np.zeros((2, 4, 2)))
     edge_normals(np.zeros((2, 4, 2, 3)), np.zeros((4, 3)), np.zeros((4, 3)))
     positions, lo, hi = edges._stencil_samples(0.75)

@@ -28,12 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from epec_ground.config import FiducialConfig
-from epec_ground.fiducial.kernels import bilinear
+from epec_ground.fiducial.kernels import bilinear, sector_contrast, sector_gain_score
 from epec_ground.fiducial.score import (
     edge_sample_points,
     noise_sigma_dn,
     sector_count,
-    sector_major,
 )
 from epec_ground.fiducial.template import RingTemplate
 
@@ -72,17 +71,10 @@ def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: 
     steps have no common sign, stays near 0."""
     outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
     count = template.edge_px.shape[1]
-    points = np.concatenate([sector_major(outer, count), sector_major(inner, count)])
-    sectors = sector_count(count)
-    # (side, circle, point in sector, sector): the layout of sector_major
-    values = bilinear(image, points[:, 0], points[:, 1]).reshape(2, 2, -1, sectors)
-    per_sector = values[..., 0].size
-    deviation = values - values.mean(axis=(0, 1, 2))
-    gain2 = (deviation * deviation).sum(axis=(0, 1, 2)) / per_sector + \
-        max(noise_floor_dn, 1e-6) ** 2
-    steps = (values[0] - values[1]) / np.sqrt(gain2)                  # (circle, point, sector)
-    coherent = steps.sum(axis=(1, 2))
-    return float((coherent * coherent).sum() / count / (4 * count))
+    both = np.concatenate([outer, inner])
+    values = bilinear(image, both[:, 0], both[:, 1])
+    return float(sector_gain_score(values[:2 * count], values[2 * count:], count,
+                                   sector_count(count), noise_floor_dn))
 
 
 def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
@@ -129,23 +121,11 @@ def ring_contrast(image: np.ndarray, template: RingTemplate,
     face = outer + beyond * (outer - inner)
     pixels = np.stack([window, ring, face])                          # (3, 3, K, 2)
     values = bilinear(image, pixels[..., 0], pixels[..., 1])         # (zone, fraction, K)
-    window_dn, ring_dn, face_dn = np.median(values.reshape(3, -1), axis=1)
     count = values.shape[2]
     sectors = max(d for d in range(1, CONTRAST_SECTORS + 1) if count % d == 0)
-    # (zone, sector, samples of the zone in the sector)
-    grouped = values.reshape(3, 3, sectors, count // sectors).transpose(0, 2, 1, 3) \
-        .reshape(3, sectors, -1)
-    window_s, ring_s, face_s = np.median(grouped, axis=2)
-    spread = grouped.transpose(1, 0, 2).reshape(sectors, -1).std(axis=1)
-    to_face, to_window = ring_s - face_s, ring_s - window_s
-    to_face = to_face * (1.0 if np.median(to_face) >= 0 else -1.0)
-    to_window = to_window * (1.0 if np.median(to_window) >= 0 else -1.0)
-    step = np.minimum(to_face, to_window)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        per_sector = np.where(spread > 0, step / spread, 0.0)
-    contrast = float(np.median(per_sector))
-    contrast_dn = float(np.median(step))
-    return RingContrast(float(window_dn), float(ring_dn), float(face_dn), contrast, contrast_dn)
+    window_dn, ring_dn, face_dn, contrast, contrast_dn = sector_contrast(values, sectors)
+    return RingContrast(float(window_dn), float(ring_dn), float(face_dn), float(contrast),
+                        float(contrast_dn))
 
 
 def detected_edges_px(image: np.ndarray, template: RingTemplate, edge_offset_px: float,
