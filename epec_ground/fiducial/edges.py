@@ -36,7 +36,7 @@ towards the lit side (0.05-0.08 px under a shadow). Here instead:
    (where a shadow line, a cable or a glare boundary crosses the edge) are down-weighted
    by Tukey's biweight (iteratively re-weighted).
 3. The template is moved by the fit and the points re-sampled, until the shift is below
-   0.001 px (2-4 rounds).
+   ``TOLERANCE_PX`` (0.005 px; 2-4 rounds).
 
 The covariance of the centre (``_covariance``) is the larger of two estimates from the
 image itself, plus a floor (``FLOOR_PX``, what the detector achieves on noise-free

@@ -464,7 +464,11 @@ def test_a_verification_sol_recorrects_only_above_the_threshold(sol, tmp_path):
     t1 = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
     later = tmp_path / "sol0701"
     later.mkdir()
-    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
+    # the hardware 0.3 mm further off than on sol 698: a final error well above the
+    # smallest threshold allowed (10 um) whatever the detector's accuracy (without the
+    # drift it measured 0.01 mm once the detector modelled the illumination per sector)
+    drifted = tuple(np.asarray(OFFSET_M) + (0.0003, 0.0, 0.0))
+    write_pair(later, PairSpec(tuple(t1.command.joints_rad), drifted), index=0, sol=701)
     original = yaml.safe_load((sol / "targets.yaml").read_text())
     write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
     within = run(later, "--out", tmp_path / "out701", "--history", history)
