@@ -57,9 +57,10 @@ def bilinear(image: np.ndarray, x, y) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     x, y = np.broadcast_arrays(x, y)
+    shape = x.shape
     x, y = x.ravel(), y.ravel()
     window, (x0, y0) = float_window(image, x, y)
-    return bilinear_flat(window, x - x0, y - y0).reshape(x.shape)
+    return bilinear_flat(window, x - x0, y - y0).reshape(shape)
 
 
 def float_window(image: np.ndarray, x: np.ndarray, y: np.ndarray,
