@@ -262,8 +262,14 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
         before_sol=doc.sol if record is None else record.sol,
         exclude_product_ids=() if observation is None else (
             observation.left_product_id, observation.right_product_id), cfg=config.checks)
-    vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks,
-                              too_few_is_na=history is not None)
+    if (doc.calibration is not None and history is not None
+            and doc.correction.source != "history"):   # as epec-correct judged it
+        from epec_ground.calibration.command import review_vicinity
+
+        vicinity = review_vicinity(doc, arm, config, history, neighbours)
+    else:   # a history fallback's correction is an earlier nominal one: compared as such
+        vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks,
+                                  too_few_is_na=history is not None)
     if history is None:
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
                          "no history given")

@@ -95,17 +95,23 @@ def measure_calibrated(doc: CalibrationFile, pair, arm, config: EpecConfig):
         for c in m.checks))
 
 
+def measurement_residual_m(cal, m, config: EpecConfig) -> np.ndarray | None:
+    """``kinematic - vision`` of a measurement (its joints, gravity and detected centres)
+    through the calibrated models: what the calibration leaves unexplained (3,); None
+    without both centres or when it is not finite."""
+    if m.left_px is None or m.right_px is None:
+        return None
+    c = cal.correction_m(np.asarray(m.joints_rad, dtype=float), _sag(config, m.gravity),
+                         np.array([m.left_px, m.right_px], dtype=float))
+    return c if np.all(np.isfinite(c)) else None
+
+
 def calibrated_magnitude(cal, m, config: EpecConfig) -> Check:
     """``correction_magnitude`` of the correction through the calibrated models (what is
     left of the model error: the nominal correction of a calibrated hardware may well be
     above ``checks.max_correction_m``, its calibrated one must not)."""
     nominal = m.correction_m
-    correction = None
-    if m.left_px is not None and m.right_px is not None:
-        c = cal.correction_m(m.joints_rad, _sag(config, m.gravity),
-                             np.array([m.left_px, m.right_px], dtype=float))
-        correction = c if np.all(np.isfinite(c)) else None
-    check = check_correction_magnitude(correction, config.checks)
+    check = check_correction_magnitude(measurement_residual_m(cal, m, config), config.checks)
     nominal_text = ("" if nominal is None else
                     f"; nominal {np.linalg.norm(nominal) * 1e3:.2f} mm")
     return dataclasses.replace(check, detail=(check.detail + "; " if check.detail else "")
@@ -214,6 +220,64 @@ def calibration_only_correction(cal, target, nominal_arm, config: EpecConfig, le
                             f"observation; nominal {np.linalg.norm(correction) * 1e3:.2f} mm")]
 
 
+def calibrated_neighbours(cal, neighbours, records, config: EpecConfig):
+    """The vicinity ``neighbours`` (``history.CorrectionNeighbour``) with each correction
+    replaced by its residual through the calibration: ``cal.correction_m`` of the recorded
+    observation (its joints, gravity and pixels), i.e. what the calibrated models leave
+    unexplained there. ``records`` maps ``(left_product_id, right_product_id)`` to the
+    history's ``ObservationRecord``. A neighbour is left out when its record lacks pixels,
+    was measured with other nominal cameras than the calibration's, or lacks the gravity
+    the sag needs: returns ``(neighbours, left_out)``."""
+    from epec_ground.calibration.digests import camera_sha256
+
+    shas = (camera_sha256(cal.em.cameras["left"]), camera_sha256(cal.em.cameras["right"]))
+    sag = config.correction.use_gravity_sag
+    out, left_out = [], 0
+    for n in neighbours:
+        o = records.get((n.left_product_id, n.right_product_id))
+        if (o is None or o.left_px is None or o.right_px is None
+                or (o.left_camera_sha256, o.right_camera_sha256) != shas
+                or (sag and o.gravity is None)):
+            left_out += 1
+            continue
+        residual = measurement_residual_m(cal, o, config)
+        if residual is None:
+            left_out += 1
+            continue
+        out.append(dataclasses.replace(n, correction_m=tuple(float(v) for v in residual)))
+    return out, left_out
+
+
+def neighbour_records(history, vehicle: str, neighbours) -> dict:
+    """The recorded observations (``ObservationRecord``) of groups of vicinity neighbours,
+    by ``(left_product_id, right_product_id)``: one history read per sol they come from."""
+    sols = sorted({int(n.sol) for group in neighbours for n in group})
+    return {(o.left_product_id, o.right_product_id): o for sol in sols
+            for o in history.observations(vehicle, sol, sol)}
+
+
+def check_vicinity_calibrated(cal, residual_m, neighbours, records, config: EpecConfig, *,
+                              too_few_is_na: bool = False) -> Check:
+    """The vicinity check (paper §6) of a command made through a calibration, like with
+    like: this observation's residual through the calibrated models (``residual_m``,
+    ``cal.correction_m``; zero for a command from the calibration alone) against the
+    median residual of the earlier observations nearby through the same calibration
+    (:func:`calibrated_neighbours`). The nominal corrections carry the whole nominal model
+    error, whose change over the vicinity radius is what the calibration explains; the
+    residuals are what it does not (a drift of the hardware here, or a bad detection)."""
+    from epec_ground.checks import check_vicinity
+
+    mapped, left_out = calibrated_neighbours(cal, neighbours, records, config)
+    check = check_vicinity(None if residual_m is None else np.asarray(residual_m, float),
+                           mapped, config.checks, too_few_is_na=too_few_is_na)
+    note = f"through calibration {cal_id(cal)}: residuals against the calibrated prediction"
+    if left_out:
+        note += (f"; {left_out} earlier correction{'' if left_out == 1 else 's'} without "
+                 "recorded pixels, gravity or the calibration's cameras left out")
+    return dataclasses.replace(check, detail=f"{check.detail} ({note})" if check.detail
+                               else note)
+
+
 def cal_id(cal) -> str:
     return getattr(cal, "calibration_id", "") or "?"
 
@@ -262,6 +326,54 @@ def _rederived_correction(doc_uplink, calibration: CalibrationFile, arm, config:
     return correction, None if consistency is None else consistency.value
 
 
+def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) -> Check:
+    """``epec-review``'s vicinity check of an uplink made with a calibration: as
+    ``epec-correct`` judged it (:func:`check_vicinity_calibrated`), from the calibration file
+    it names and the observation the history recorded (a command from the calibration
+    alone has residual zero). A failed check naming the reason when that cannot be done
+    (the file itself is judged by :func:`check_calibration`)."""
+    from camera_models.io import model_from_mapping
+    from epec_ground.fileio import sha256_file
+    from epec_ground.issued import recorded_observation
+
+    ref = doc_uplink.calibration
+    limit = config.checks.vicinity_tolerance_m
+
+    def failed(reason: str) -> Check:
+        return Check("vicinity", False, None, limit,
+                     f"cannot compare through calibration {ref.id}: {reason}")
+
+    path = Path(ref.path)
+    if not path.is_file() or sha256_file(path) != ref.sha256:
+        return failed(f"calibration file {path} is missing or not the one named")
+    source = doc_uplink.correction.source
+    try:
+        calibration = read_calibration(path, vehicle=doc_uplink.vehicle)
+        if source == "calibration":
+            cal, residual = calibrated_models(calibration, arm,
+                                              *calibration.nominal_cameras()), np.zeros(3)
+        elif source == "fresh":
+            record = recorded_observation(doc_uplink, history)
+            if record is None or not record.left_camera_sha256:
+                return failed("the observation it was measured from is not in the history")
+            models = []
+            for sha in (record.left_camera_sha256, record.right_camera_sha256):
+                mapping = history.camera_model(sha)
+                if mapping is None:
+                    return failed(f"camera model {sha[:12]} is not in the history")
+                models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+            cal = calibrated_models(calibration, arm, *models)
+            residual = measurement_residual_m(cal, record, config)
+        else:
+            return failed(f"a correction from the {source} is not made through it")
+    except EpecError as exc:
+        return failed(exc.reason)
+    return check_vicinity_calibrated(cal, residual, neighbours,
+                                     neighbour_records(history, doc_uplink.vehicle,
+                                                       [neighbours]),
+                                     config, too_few_is_na=True)
+
+
 def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Check]:
     """Review of an uplink made with a calibration (SPEC §5): the file it names must exist
     with the recorded sha256 (missing or edited: DO NOT UPLINK), and the correction must
@@ -298,6 +410,8 @@ def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Chec
     return checks
 
 
-__all__ = ["calibrated_correction", "check_calibration", "calibrated_models", "calibration_file",
+__all__ = ["calibrated_correction", "calibrated_neighbours", "check_calibration",
+           "check_vicinity_calibrated", "calibrated_models", "calibration_file",
+           "measurement_residual_m", "neighbour_records", "review_vicinity",
            "calibration_only_correction", "calibration_reference",
            "fallback_command_correction", "fresh_command_correction", "measure_calibrated"]

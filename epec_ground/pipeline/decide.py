@@ -9,23 +9,26 @@ its command (paper §3.4), without touching the history or the disk.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from epec_ground.calibration.command import (
     calibrated_models,
     calibration_file,
+    check_vicinity_calibrated,
     fallback_command_correction,
     fresh_command_correction,
+    measurement_residual_m,
+    neighbour_records,
 )
 from epec_ground.checks import Check, check_vicinity, earlier_corrections_near
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
 from epec_ground.errors import EpecError
-from epec_ground.history import CorrectionNeighbour, History, UplinkRecord
+from epec_ground.history import CorrectionNeighbour, History, ObservationRecord, UplinkRecord
 from epec_ground.pipeline.results import Observation, PairResult, SolMeasurements
 from epec_ground.uncertainty import state_uncertainty
 
@@ -39,12 +42,16 @@ class SolContext:
     ``history`` is False without a history; ``neighbours[i]`` are the vicinity neighbours
     of pair ``i``; ``uplinks`` the earlier uplinks of the candidate targets (the sol's and
     those of earlier observations); ``fallback[j]`` the earlier corrections within
-    ``correction.history_fallback_radius_m`` of target ``j`` (None: no fallback allowed)."""
+    ``correction.history_fallback_radius_m`` of target ``j`` (None: no fallback allowed);
+    ``records`` the recorded observations of the vicinity neighbours by product ids, read
+    when a calibration is configured (its vicinity check compares their residuals through
+    the calibration, :func:`~epec_ground.calibration.command.check_vicinity_calibrated`)."""
 
     history: bool
     neighbours: tuple[tuple[CorrectionNeighbour, ...], ...]
     uplinks: tuple[UplinkRecord, ...]
     fallback: tuple[tuple[CorrectionNeighbour, ...], ...] | None
+    records: Mapping[tuple[str, str], ObservationRecord] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,7 +101,11 @@ def gather_context(history: History | None, sm: SolMeasurements,
     relied = {(sm.vehicle, n.sol) for group in (*neighbours, *(fallback or ())) for n in group}
     relied |= {(u.vehicle, u.sol) for u in uplinks}
     history.require_intact(relied)
-    return SolContext(True, neighbours, uplinks, fallback)
+    records = {}
+    if config.calibration.path:
+        records = neighbour_records(history, sm.vehicle, neighbours)
+    return SolContext(True, neighbours, uplinks, fallback, records)
+
 
 
 def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig):
@@ -106,11 +117,23 @@ def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig):
     return min(found, key=lambda row: row[:4])[-1] if found else None
 
 
+def _vicinity(pr: PairResult, neighbours, context: SolContext, arm, config,
+              calibration=None) -> Check:
+    """The vicinity check of a pair (paper §6): its nominal correction against the earlier
+    nominal ones; through the calibration when one is used (what is commanded then),
+    like with like (:func:`~epec_ground.calibration.command.check_vicinity_calibrated`)."""
+    cal = _calibrated(calibration, arm, pr)
+    if cal is None:
+        return check_vicinity(pr.measurement.correction_m, neighbours, config.checks)
+    return check_vicinity_calibrated(cal, measurement_residual_m(cal, pr.measurement, config),
+                                     neighbours, context.records, config)
+
+
 def _observation(pr: PairResult, neighbours, context: SolContext, target_id: str | None,
-                 config):
+                 config, arm=None, calibration=None):
     """One pair's final status: the vicinity check, its target and its verification."""
-    m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, neighbours,
-                                                  config.checks))
+    m = pr.measurement.with_checks(_vicinity(pr, neighbours, context, arm, config,
+                                             calibration))
     verification = problem = None
     uplink = _earlier_uplink(m, context.uplinks, config)
     if uplink is not None:
@@ -131,13 +154,13 @@ def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) ->
     association = associate_pairs(
         [(pr.measurement.product_ids, pr.measurement.kinematic_position_m) for pr in sm.pairs],
         targets, config.pairing.association_radius_m, config.pairing.association_margin_m)
-    observations = tuple(_observation(pr, near, context, target_id, config)
+    calibration = calibration_file(config, sm.vehicle)
+    observations = tuple(_observation(pr, near, context, target_id, config, arm, calibration)
                          for pr, near, target_id in zip(sm.pairs, context.neighbours,
                                                         association.target_ids, strict=True))
     gravity = next((o.measurement.gravity for o in observations
                     if o.measurement.gravity is not None), None)
     fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
-    calibration = calibration_file(config, sm.vehicle)
     return SolDecision(observations, tuple(
         decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
                       association=association, calibration=calibration)

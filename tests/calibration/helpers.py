@@ -43,15 +43,18 @@ def data_from(em: ErrorModel, truth_delta, sols, joints, gravity, sigma_px: floa
 
 
 def write_history(path, em: ErrorModel, data: CalibrationData, *, cameras=None,
-                  rejected_every: int = 0):
+                  rejected_every: int = 0, measured: bool = False):
     """A history holding ``data`` as accepted observations (their nominal cameras recorded
-    by digest), as epec-correct would have left it."""
+    by digest), as epec-correct would have left it. ``measured``: the vision positions and
+    corrections are the nominal triangulation of the pixels (else zero corrections)."""
     from epec_ground.calibration.digests import camera_sha256
+    from epec_ground.calibration.use import vision_positions
     from epec_ground.history import History, ObservationRecord
 
     left, right = cameras or (em.cameras["left"], em.cameras["right"])
     shas = (camera_sha256(left), camera_sha256(right))
     kin = em.ring_positions(em.zeros(), data.joints_rad, data.gravity)
+    vision = vision_positions(left, right, data.pixels_px) if measured else kin
     with History.open(path) as history:
         for sol in data.sol_list:
             rows = []
@@ -64,7 +67,8 @@ def write_history(path, em: ErrorModel, data: CalibrationData, *, cameras=None,
                     target_id=None, status=status,
                     reasons=("ray_gap 31.2 mm (limit 25 mm)",) if status == "rejected" else (),
                     joints_rad=tuple(data.joints_rad[i]), kinematic_position_m=tuple(kin[i]),
-                    vision_position_m=tuple(kin[i]), correction_m=(0.0, 0.0, 0.0),
+                    vision_position_m=tuple(vision[i]),
+                    correction_m=tuple(kin[i] - vision[i]),
                     ray_gap_m=0.0, left_px=tuple(data.pixels_px[i, 0]),
                     right_px=tuple(data.pixels_px[i, 1]), score_left=None, score_right=None,
                     contrast_left=None, contrast_right=None, source_dir="/d",
