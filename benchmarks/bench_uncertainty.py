@@ -30,9 +30,15 @@ same hardware without a calibration (single-shot EPEC, rover prior), many more s
 the rendered runs.
 
 Coverage: fraction of commands whose true error is inside the stated 95 % radius (target
-90-99 %). Sharpness: median radius / median true error (target <= 3), and the median of the
-per-command ratio. Reliability: for stated probabilities p, the fraction of commands whose
-true error is inside the radius of probability p.
+90-99 %), with its 95 % interval given n (Jeffreys: Beta(k + 1/2, n - k + 1/2)); commands of
+one hardware share its draw, so the hardware seeds count too. Sharpness: median radius /
+median true error (target <= 3), and the median of the per-command ratio. Beside it, the
+sharpness an honest statement implies for the same commands: the same ratio with each
+command's error drawn from its own stated covariance (200 redraws, median); radii that vary
+from command to command push it above the single-command value (1.8 for an isotropic
+Gaussian, 2.9 for a one-axis one). Whitened errors: the mean of ``e^T C^-1 e`` (3 for an
+honest 3-D statement). Reliability: for stated probabilities p, the fraction of commands
+whose true error is inside the radius of probability p.
 
 Run: ``.venv/bin/python benchmarks/bench_uncertainty.py [--seeds 12] [--targets 4] [--write]``
 """
@@ -48,6 +54,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -68,21 +75,37 @@ PLOT = ROOT / "docs" / "uncertainty_reliability.png"
 #: The simulated combined-1 stereo pair opens the ray gap to about a centimetre (the e2e
 #: tests' limit); no placement limit, so that every command's statement is measured.
 CONFIG = {"schema": "epec-config/1",
-          "checks": {"max_ray_gap_m": 0.025, "max_placement_p95_m": 1.0}}
+          "checks": {"max_ray_gap_m": 0.025, "max_placement_p95_m": 1.0},
+          "verification": {"recorrect_threshold_m": 1e-5}}
 PROBABILITIES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 STAGES = ("stand-off", "at target")
-GEOMETRY = ("single-shot, no calibration", "calibrated EPEC", "calibrated EPEC, fused",
-            "calibration alone")
+GEOMETRY = ("single-shot, no calibration", "single-shot at the target, no calibration",
+            "calibrated EPEC", "calibrated EPEC, fused", "calibration alone")
+#: The perturbed eye's horizontal image-centre error: the parameter that dominates the
+#: single-shot stand-off statement (Table II "pixel centre error", along the epipolar line).
+DOMINANT = "pixel centre (horizontal) of the perturbed eye"
 PRIORS = ("configured prior", "rover prior")
 READING = (
-    'Reading: with a calibration the statement is honest and sharp (the reliability '
-    "curves follow the diagonal). Without one the radius is the prior's, dominated by the"
-    " perturbed eye's horizontal image-centre error (Table II: 5 px), which a single pair"
-    ' cannot observe (it runs along the epipolar line) and which scales the difference '
-    'between the designated and the imaged point; each hardware draws one value of it, so'
-    ' the true errors spread over the whole prior: coverage holds but the body of the '
-    'distribution is over-covered and sharpness stays above 3. The rendered runs count '
-    'accepted commands only (ray gap, correction magnitude), few hardwares.')
+    "Reading: the whitened errors (mean e^T C^-1 e near 3) and the coverage within its "
+    "interval say whether a statement is honest; the sharpness an honest statement implies "
+    "says how sharp it can be on these commands. Without a calibration the stand-off "
+    "radius is the prior's, dominated by the perturbed eye's horizontal image-centre error "
+    "(Table II: 5 px): it runs along the epipolar line, so a single pair does not see it "
+    "(no ray gap), and it scales the difference between the designated and the imaged "
+    "point. One hardware draws one value of it for all its commands, so the number of "
+    "hardware seeds, not of commands, decides how well a sample represents the prior (the "
+    "line above: the median |z| of the seeds used). The radii vary from command to command "
+    "by more than ten times (the target's range, the stand-off's direction), so even an "
+    "honest statement's pooled sharpness is above the single-command 1.8-2.9: from the "
+    "stand-off without a calibration, sharpness <= 3 is out of reach of an honest "
+    "statement on this hardware; per command (median radius/error) it is met. At the "
+    "target the move is the first command's final error, locality nearly cancels and the "
+    "statement is sharp. With a calibration the fitted covariance replaces the prior: "
+    "honest and sharp. \"configured prior\" states the configuration's priors (both eyes, "
+    "twists, base pose, sag), wider than what this rover draws (one eye, paper §4.2.2): "
+    "it over-covers because the simulation is narrower than the configuration, not because "
+    "of the maths. The rendered runs count accepted commands only (ray gap, correction "
+    "magnitude).")
 
 
 @dataclass(frozen=True)
@@ -91,6 +114,7 @@ class Row:
     stage: str
     target_id: str
     error_m: float
+    error_vec: np.ndarray  # reached - true target (3,), metres
     cov: dict            # prior -> (3, 3)
     p95_m: dict          # prior -> float
     largest: dict        # prior -> term name
@@ -123,6 +147,7 @@ def _rows(seed, stage, rover, result, executed) -> list[Row]:
         observation = by_left[doc.correction.observations[0]]
         cov_r, p95_r, largest_r = _rover_statement(rover, model, prior, doc, observation)
         rows.append(Row(seed, stage, doc.target_id, placement.final_error_m,
+                        np.asarray(placement.true_position_m - placement.true_target_m),
                         {PRIORS[0]: np.asarray(stated["placement_cov_m2"]), PRIORS[1]: cov_r},
                         {PRIORS[0]: stated["placement_p95_m"], PRIORS[1]: p95_r},
                         {PRIORS[0]: max(terms, key=terms.get), PRIORS[1]: largest_r}))
@@ -177,9 +202,10 @@ def geometry_seed(seed: int) -> list[Row]:
     rows = []
 
     def row(kind, q, target, u):
-        error = float(np.linalg.norm(hw.true_arm.forward(q, "MB", gravity=gravity).position
-                                     - target.true_position_m))
-        rows.append(Row(seed, kind, target.id, error, {PRIORS[1]: u.cov_m2},
+        error = (hw.true_arm.forward(q, "MB", gravity=gravity).position
+                 - target.true_position_m)
+        rows.append(Row(seed, kind, target.id, float(np.linalg.norm(error)), error,
+                        {PRIORS[1]: u.cov_m2},
                         {PRIORS[1]: u.p95_m}, {PRIORS[1]: u.largest_term}))
 
     for t, q_img in targets:
@@ -194,24 +220,65 @@ def geometry_seed(seed: int) -> list[Row]:
             row(GEOMETRY[0], q, t, placement_uncertainty(
                 left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
                 designated_m=t.designated_position_m, joints_cmd_rad=q, **common))
+            # again at the target: the arm imaged where the stand-off command put it
+            px_at = cb.observe(hw, q, gravity, rng)
+            kinematic_at = rover.nominal_arm.forward(q, "MB", gravity=gravity).position
+            q_at = rover.nominal_arm.inverse(
+                t.designated_position_m + kinematic_at - cb.vision(nl, nr, px_at), t.approach,
+                seed=q, gravity=gravity)
+            row(GEOMETRY[1], q_at, t, placement_uncertainty(
+                left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
+                designated_m=t.designated_position_m, joints_cmd_rad=q_at,
+                **{**common, "left_px": px_at[0], "right_px": px_at[1], "joints_img_rad": q}))
             carried = cal.carry_target(t.designated_position_m, nl, nr)
             fused = cal.fuse(q_img, gravity, px, np.full((2, 2), cb.NOISE_PX))
             calibrated = dict(left_model=cal.left, right_model=cal.right, error_model=cal.em,
                               calibration_cov=cal.covariance, calibration_delta=cal.delta,
                               designated_m=carried)
-            for kind, used, is_fused in ((GEOMETRY[1], fused.measured_m, False),
-                                         (GEOMETRY[2], fused.used_m, True)):
+            for kind, used, is_fused in ((GEOMETRY[2], fused.measured_m, False),
+                                         (GEOMETRY[3], fused.used_m, True)):
                 q = cal.arm.inverse(carried + used, t.approach, seed=q_img, gravity=gravity)
                 row(kind, q, t, placement_uncertainty(joints_cmd_rad=q, fused=is_fused,
                                                       **calibrated, **common))
             q = cal.arm.inverse(carried, t.approach, seed=q_img, gravity=gravity)
-            row(GEOMETRY[3], q, t, placement_uncertainty(
+            row(GEOMETRY[4], q, t, placement_uncertainty(
                 error_model=cal.em, calibration_cov=cal.covariance,
                 calibration_delta=cal.delta, designated_m=carried, joints_cmd_rad=q,
                 tool="MB", gravity=gravity))
         except UnreachableError:
             continue
     return rows
+
+
+def coverage_interval(inside: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """The ``level`` interval of a coverage fraction given ``inside`` of ``n`` (Jeffreys)."""
+    tail = (1.0 - level) / 2.0
+    lo = 0.0 if inside == 0 else float(stats.beta.ppf(tail, inside + 0.5, n - inside + 0.5))
+    hi = 1.0 if inside == n else float(stats.beta.ppf(1 - tail, inside + 0.5,
+                                                       n - inside + 0.5))
+    return lo, hi
+
+
+def implied_sharpness(covs, p95, draws: int = 200, seed: int = 0) -> float:
+    """Median over ``draws`` of median(radius) / median(|e|), each ``e`` drawn from its own
+    command's stated covariance: the sharpness an honest statement has on these commands."""
+    rng = np.random.default_rng(seed)
+    roots = [np.linalg.cholesky(np.asarray(c) + np.eye(3) * 1e-24) for c in covs]
+    z = rng.normal(size=(draws, len(roots), 3))
+    err = np.linalg.norm(np.einsum("kij,dkj->dki", np.array(roots), z), axis=-1)
+    return float(np.median(np.median(p95) / np.median(err, axis=1)))
+
+
+def dominant_draws(seeds) -> np.ndarray:
+    """|z| of :data:`DOMINANT` (its draw over its Table II sigma) for each hardware seed:
+    every command of one hardware shares it, so few seeds can sit far from the prior's
+    median |z| of 0.674."""
+    out = []
+    for seed in seeds:
+        rover = SyntheticRover("MER1", "combined1", seed=seed)
+        out.append(abs(float(rover.camera_errors.d_hc_px))
+                   / rover.error_set.pixel_center_sigma_px)
+    return np.array(out)
 
 
 def summarize(rows: list[Row], stage: str, prior: str) -> dict:
@@ -221,10 +288,18 @@ def summarize(rows: list[Row], stage: str, prior: str) -> dict:
     if not len(sel):
         return {"n": 0}
     largest = [r.largest[prior] for r in sel]
+    inside = int(np.sum(err <= p95))
+    covs = [r.cov[prior] for r in sel]
     return {
         "n": len(sel),
-        "coverage": float(np.mean(err <= p95)),
+        "hardware": len({r.seed for r in sel}),
+        "coverage": inside / len(sel),
+        "coverage_interval": coverage_interval(inside, len(sel)),
         "sharpness": float(np.median(p95) / np.median(err)),
+        "implied_sharpness": implied_sharpness(covs, p95),
+        "whitened_z2": float(np.mean([r.error_vec @ np.linalg.solve(c + np.eye(3) * 1e-24,
+                                                                    r.error_vec)
+                                      for r, c in zip(sel, covs)])),
         "per_command_ratio": float(np.median(p95 / err)),
         "median_p95_mm": float(np.median(p95) * 1e3),
         "median_error_mm": float(np.median(err) * 1e3),
@@ -252,7 +327,7 @@ def plot(stats: dict, geo_stats: dict, path: Path) -> None:
         color, marker, ls = styles[(stage, prior)]
         ax.plot(PROBABILITIES, s["reliability"], color=color, marker=marker, ls=ls, ms=4,
                 label=f"{stage}, {prior} (n={s['n']})")
-    for kind, color in zip(GEOMETRY, ("C2", "C4", "C5", "C6")):
+    for kind, color in zip(GEOMETRY, ("C2", "C3", "C4", "C5", "C6")):
         s = geo_stats.get(kind, {})
         if s.get("n"):
             ax.plot(PROBABILITIES, s["reliability"], color=color, marker="^", ls="-.", ms=4,
@@ -301,28 +376,36 @@ def main() -> int:
     if args.json:
         print(json.dumps({**{f"{k[0]} / {k[1]}": v for k, v in stats.items()},
                           **{k: v for k, v in geo_stats.items()}}, indent=1))
+    def cells(s):
+        lo, hi = s["coverage_interval"]
+        return [s["n"], s["hardware"], f"{s['coverage']:.1%} ({lo:.1%}-{hi:.1%})",
+                f"{s['sharpness']:.2f}", f"{s['implied_sharpness']:.2f}",
+                f"{s['per_command_ratio']:.2f}", f"{s['whitened_z2']:.2f}",
+                f"{s['median_p95_mm']:.2f}", f"{s['median_error_mm']:.2f}",
+                f"{s['max_error_mm']:.2f}", s["largest_term"]]
+
     table = []
     for (stage, prior), s in stats.items():
-        if not s.get("n"):
-            table.append([stage, prior, 0] + ["—"] * 7)
-            continue
-        table.append([stage, prior, s["n"], f"{s['coverage']:.1%}", f"{s['sharpness']:.2f}",
-                      f"{s['per_command_ratio']:.2f}", f"{s['median_p95_mm']:.2f}",
-                      f"{s['median_error_mm']:.2f}", f"{s['max_error_mm']:.2f}",
-                      s["largest_term"]])
-    header = ["commands from", "statement", "n", "coverage (95 % radius)",
-              "sharpness (median radius / median error)", "median per-command radius/error",
-              "median radius mm", "median true error mm", "max true error mm",
-              "largest term (most often)"]
+        table.append([stage, prior] + (cells(s) if s.get("n") else [0] + ["—"] * 10))
+    header = ["commands from", "statement", "n", "hardware seeds",
+              "coverage (95 % radius; its 95 % interval given n)",
+              "sharpness (median radius / median error)",
+              "sharpness an honest statement implies", "median per-command radius/error",
+              "mean whitened error e^T C^-1 e (3)", "median radius mm", "median true error mm",
+              "max true error mm", "largest term (most often)"]
     text = markdown_table(header, table)
     print(text)
-    geo_table = [[kind, PRIORS[1] if kind == GEOMETRY[0] else "fitted covariance", s["n"],
-                  f"{s['coverage']:.1%}", f"{s['sharpness']:.2f}",
-                  f"{s['per_command_ratio']:.2f}", f"{s['median_p95_mm']:.2f}",
-                  f"{s['median_error_mm']:.2f}", f"{s['max_error_mm']:.2f}", s["largest_term"]]
+    geo_table = [[kind, PRIORS[1] if kind in GEOMETRY[:2] else "fitted covariance"] + cells(s)
                  for kind, s in geo_stats.items() if s.get("n")]
     geo_text = markdown_table(["commands", "statement"] + header[2:], geo_table)
     print(geo_text)
+    rendered_z = dominant_draws(sorted({r.seed for r in rows}))
+    geometry_z = dominant_draws(sorted({r.seed for r in geo_rows}))
+    draws = (f"The {DOMINANT}, |z| = |draw| / sigma, median over the hardware seeds: "
+             f"{np.median(rendered_z):.2f} for the rendered runs' {len(rendered_z)}, "
+             f"{np.median(geometry_z):.2f} for the geometry runs' {len(geometry_z)} "
+             "(0.674 for draws from the prior).")
+    print(draws)
     if args.write:
         plot(stats, geo_stats, PLOT)
         body = (
@@ -342,7 +425,7 @@ def main() -> int:
             "stand-off), beside single-shot EPEC on the same hardware:\n\n"
             + geo_text + "\n\n"
             "Reliability (stated probability → observed fraction inside): "
-            "![reliability](uncertainty_reliability.png)\n\n" + READING
+            "![reliability](uncertainty_reliability.png)\n\n" + draws + "\n\n" + READING
         )
         write_section("uncertainty", "Placement uncertainty: coverage and sharpness",
                       ".venv/bin/python benchmarks/bench_uncertainty.py --write", body)
