@@ -543,8 +543,9 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
 
     Fresh commands give the pixels and covariances of both eyes and ``joints_img_rad``;
     a command from the calibration alone gives neither (detection term zero). A correction
-    measured elsewhere without its pixels (``history``) gives ``joints_img_rad`` and
-    ``vision_m`` (its detection term is not recorded and left out). Without an
+    measured elsewhere without its pixels (``history``, recorded before migration 5)
+    gives ``joints_img_rad`` and ``vision_m`` (its detection term is not known and left
+    out); one whose record has them is stated as a fresh one from there. Without an
     ``error_model`` the locality term cannot be computed and is zero — callers that have one
     must pass it. ``prior_cov`` (P, P) replaces the error model's own prior (e.g. the
     synthetic rover's exact one); ``calibration_cov`` / ``calibration_delta``: the fitted
@@ -609,8 +610,30 @@ def _vision_point(left_model, right_model, left_px, right_px):
     return o_l, o_r, tri.point_m[0]
 
 
+def recorded_detection(record, left_model, right_model):
+    """``(left_px, right_px, left_cov_px2, right_cov_px2, joints_rad)`` of a recorded
+    observation (``history.ObservationRecord``, migration 5: detection sigmas and the
+    nominal cameras by digest), or None when it lacks them or was measured with other
+    camera models than ``left_model``/``right_model`` (its pixels would not triangulate to
+    the recorded vision position through them)."""
+    from epec_ground.calibration.digests import camera_sha256
+
+    needed = ("left_px", "right_px", "left_sigma_px", "right_sigma_px")
+    if record is None or any(getattr(record, k, None) is None for k in needed):
+        return None
+    if left_model is None or right_model is None or (
+            record.left_camera_sha256, record.right_camera_sha256) != (
+            camera_sha256(left_model), camera_sha256(right_model)):
+        return None
+    cov = [np.diag(np.square(np.asarray(v, dtype=float).reshape(2)))
+           for v in (record.left_sigma_px, record.right_sigma_px)]
+    return (np.asarray(record.left_px, dtype=float), np.asarray(record.right_px, dtype=float),
+            cov[0], cov[1], np.asarray(record.joints_rad, dtype=float))
+
+
 def command_uncertainty(command, *, arm, left_model, right_model, measurement=None,
-                        imaged_at=None, priors=None, parameter_cov=None, calibrated=None,
+                        imaged_at=None, imaged_record=None, priors=None, parameter_cov=None,
+                        calibrated=None,
                         probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
     """The uncertainty of an ``epec.Command`` (SPEC §4 ``uncertainty``).
 
@@ -626,7 +649,10 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
     A ``fresh`` command gives its ``measurement`` (pixels, detections' covariances, imaged
     joints): detection + locality. A ``history`` command gives ``imaged_at``, the earlier
     correction's ``(kinematic_position_m, correction_m)``: locality from that point (its
-    joints re-solved with the command's approach, seeded by the command's joints). Without
+    joints re-solved with the command's approach, seeded by the command's joints); with
+    ``imaged_record``, the history's record of that earlier observation, its detection
+    noise too (:func:`recorded_detection`: its pixels, sigmas and joints; the correction
+    carries that detection's noise unchanged). Without
     either (``calibration``), the command is stated from the models alone: nothing cancels,
     the whole model error at the command pose counts.
     Raises :class:`UncertaintyError` when the command has no joints or a detection has no
@@ -662,6 +688,12 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
                       left_cov_px2=detection_cov_px2(measurement.detection_left),
                       right_cov_px2=detection_cov_px2(measurement.detection_right),
                       joints_img_rad=measurement.joints_rad)
+    elif imaged_at is not None and (
+            earlier := recorded_detection(imaged_record, left_model, right_model)) is not None:
+        px_l, px_r, cov_l, cov_r, joints_img = earlier
+        kwargs.update(left_model=left_model, right_model=right_model, left_px=px_l,
+                      right_px=px_r, left_cov_px2=cov_l, right_cov_px2=cov_r,
+                      joints_img_rad=joints_img)
     elif imaged_at is not None:
         kinematic, correction = (np.asarray(v, dtype=float).reshape(3) for v in imaged_at)
         approach = arm.forward(command.joints_rad, tool=command.tool,
@@ -673,7 +705,7 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
 
 
 def state_uncertainty(command, *, arm, config, left_model=None, right_model=None,
-                      measurement=None, imaged_at=None, calibrated=None):
+                      measurement=None, imaged_at=None, imaged_record=None, calibrated=None):
     """``command`` with its uncertainty stated and the ``placement_uncertainty`` check
     (limit ``checks.max_placement_p95_m``) appended; a statement that cannot be made is a
     failed check (no uplink without one). A command without joints is returned unchanged
@@ -690,7 +722,8 @@ def state_uncertainty(command, *, arm, config, left_model=None, right_model=None
     try:
         u = command_uncertainty(command, arm=arm, left_model=left_model,
                                 right_model=right_model, measurement=measurement,
-                                imaged_at=imaged_at, priors=config.calibration,
+                                imaged_at=imaged_at, imaged_record=imaged_record,
+                                priors=config.calibration,
                                 calibrated=calibrated)
     except (EpecError, CameraModelError) as exc:
         reason = getattr(exc, "reason", str(exc))

@@ -321,3 +321,44 @@ def test_exact_camera_columns_agree_with_differences_of_the_whole_error(rover):
         gap_scale = np.abs(slow.d_gap * sigma).max() + 1e-12
         np.testing.assert_allclose(fast.d_gap * sigma, slow.d_gap * sigma,
                                    atol=0.01 * gap_scale)
+
+
+def test_a_history_command_states_the_earlier_detection_from_its_record(rover):
+    """A command from an earlier sol's correction carries that detection's noise: with the
+    history's record (migration 5: pixels, sigmas, camera digests) its detection term is
+    the earlier pair's vision covariance; without one (or with other cameras) it is not
+    known and left out, as before."""
+    from types import SimpleNamespace
+
+    from epec_ground.calibration.digests import camera_sha256
+    from epec_ground.uncertainty import command_uncertainty
+
+    left, right = rover.nominal_cameras.left, rover.nominal_cameras.right
+    pose = _standoff_case(rover)
+    vision = pose["vision_m"] + np.array([0.004, -0.002, 0.003])   # the earlier correction
+    px_l, px_r = left.project(vision)[0], right.project(vision)[0]
+    kinematic = pose["vision_m"]
+    command = SimpleNamespace(target_id="T1", tool="MB", source="history",
+                              joints_rad=pose["joints_cmd_rad"], gravity=pose["gravity"],
+                              designated_position_m=pose["designated_m"])
+    record = SimpleNamespace(left_px=px_l, right_px=px_r, left_sigma_px=(0.2, 0.2),
+                             right_sigma_px=(0.2, 0.3), joints_rad=pose["joints_img_rad"],
+                             left_camera_sha256=camera_sha256(left),
+                             right_camera_sha256=camera_sha256(right))
+    common = dict(arm=rover.nominal_arm, left_model=left, right_model=right,
+                  imaged_at=(kinematic, kinematic - vision))
+    unknown = command_uncertainty(command, **common)
+    assert unknown.terms_p95_m["detection"] == 0.0
+    stated = command_uncertainty(command, **common, imaged_record=record)
+    expected = vision_covariance(left, right, px_l, px_r, np.diag([0.2, 0.2]) ** 2,
+                                 np.diag([0.2, 0.3]) ** 2).cov_px_m2
+    assert stated.terms_p95_m["detection"] == pytest.approx(radial_quantile(expected),
+                                                            rel=1e-6)
+    assert stated.terms_p95_m["detection"] > 0.1 * stated.terms_p95_m["locality"]
+    # locality from the same earlier pose either way (recorded joints or re-solved ones)
+    assert stated.terms_p95_m["locality"] == pytest.approx(unknown.terms_p95_m["locality"],
+                                                           rel=0.05)
+    assert stated.p95_m > unknown.p95_m
+    other = SimpleNamespace(**{**vars(record), "left_camera_sha256": "0" * 64})
+    assert command_uncertainty(command, **common,
+                               imaged_record=other).terms_p95_m["detection"] == 0.0

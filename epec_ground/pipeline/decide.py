@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -43,15 +44,19 @@ class SolContext:
     of pair ``i``; ``uplinks`` the earlier uplinks of the candidate targets (the sol's and
     those of earlier observations); ``fallback[j]`` the earlier corrections within
     ``correction.history_fallback_radius_m`` of target ``j`` (None: no fallback allowed);
-    ``records`` the recorded observations of the vicinity neighbours by product ids, read
-    when a calibration is configured (its vicinity check compares their residuals through
-    the calibration, :func:`~epec_ground.calibration.command.check_vicinity_calibrated`)."""
+    ``records`` recorded observations by product ids: of each target's nearest earlier
+    correction (a history fallback states its detection noise from it) and, when a
+    calibration is configured, of the vicinity neighbours (its vicinity check compares
+    their residuals through the calibration,
+    :func:`~epec_ground.calibration.command.check_vicinity_calibrated`); ``cameras`` the
+    nominal camera models (by digest) the fallbacks' records name."""
 
     history: bool
     neighbours: tuple[tuple[CorrectionNeighbour, ...], ...]
     uplinks: tuple[UplinkRecord, ...]
     fallback: tuple[tuple[CorrectionNeighbour, ...], ...] | None
     records: Mapping[tuple[str, str], ObservationRecord] = field(default_factory=dict)
+    cameras: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,10 +106,27 @@ def gather_context(history: History | None, sm: SolMeasurements,
     relied = {(sm.vehicle, n.sol) for group in (*neighbours, *(fallback or ())) for n in group}
     relied |= {(u.vehicle, u.sol) for u in uplinks}
     history.require_intact(relied)
-    records = {}
+    groups = [group[:1] for group in fallback or ()]    # the fallback's earlier correction
     if config.calibration.path:
-        records = neighbour_records(history, sm.vehicle, neighbours)
-    return SolContext(True, neighbours, uplinks, fallback, records)
+        groups += list(neighbours)
+    records = neighbour_records(history, sm.vehicle, groups) if groups else {}
+    cameras = _recorded_cameras(history, [records.get((g[0].left_product_id,
+                                                       g[0].right_product_id))
+                                          for g in fallback or () if g])
+    return SolContext(True, neighbours, uplinks, fallback, records, cameras)
+
+
+def _recorded_cameras(history: History, records) -> dict[str, Any]:
+    """The camera models the records name (``*_camera_sha256``), by digest."""
+    from camera_models.io import model_from_mapping
+
+    out = {}
+    for sha in {s for r in records if r is not None
+                for s in (r.left_camera_sha256, r.right_camera_sha256) if s}:
+        mapping = history.camera_model(sha)
+        if mapping is not None:
+            out[sha] = model_from_mapping(mapping, f"history camera model {sha[:12]}")
+    return out
 
 
 
@@ -163,7 +185,8 @@ def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) ->
     fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
     return SolDecision(observations, tuple(
         decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
-                      association=association, calibration=calibration)
+                      association=association, calibration=calibration,
+                      records=context.records, cameras=context.cameras)
         for t, near in zip(targets, fallback, strict=True)))
 
 
@@ -176,14 +199,16 @@ def decide_target(target: Target, observations: Sequence[Observation],
                   fallback: Sequence[CorrectionNeighbour] | None, has_history: bool, arm,
                   config: EpecConfig, *, sol_gravity=None,
                   association: Association | None = None,
-                  calibration=None) -> TargetDecision:
+                  calibration=None, records=None, cameras=None) -> TargetDecision:
     """The command for one target: from its nearest accepted observation of the sol, else
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
     correction vector can be used locally"; None: no fallback), else none, with reasons.
     A target whose association is ambiguous (``association.ambiguous``) gets none. With a
     ``calibration`` (``epec_ground.calibration.command``) the fresh correction goes through
     the calibrated models, and ``correction.allow_calibration_fallback`` commands a target
-    without a fresh observation from the calibration alone."""
+    without a fresh observation from the calibration alone. ``records``, ``cameras``:
+    recorded observations by product ids and camera models by digest
+    (:class:`SolContext`)."""
     radius_m = config.pairing.association_radius_m
     mine = [o for o in observations if o.target_id == target.id]
     ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
@@ -224,11 +249,22 @@ def decide_target(target: Target, observations: Sequence[Observation],
                                        sol_gravity=sol_gravity)
             if command is not None:   # locality from where the earlier one was measured
                 pair = (mine or observations or [None])[0]
+                models = (None, None) if pair is None else (pair.pair.left_model,
+                                                            pair.pair.right_model)
+                earlier = fallback[0]
+                record = (records or {}).get((earlier.left_product_id,
+                                              earlier.right_product_id))
+                if record is not None and all(
+                        s in (cameras or {}) for s in (record.left_camera_sha256,
+                                                       record.right_camera_sha256)):
+                    # the cameras the earlier correction was measured with
+                    models = (cameras[record.left_camera_sha256],
+                              cameras[record.right_camera_sha256])
                 command = state_uncertainty(
-                    command, arm=arm, config=config,
-                    left_model=None if pair is None else pair.pair.left_model,
-                    right_model=None if pair is None else pair.pair.right_model,
-                    imaged_at=(fallback[0].kinematic_position_m, fallback[0].correction_m))
+                    command, arm=arm, config=config, left_model=models[0],
+                    right_model=models[1],
+                    imaged_at=(earlier.kinematic_position_m, earlier.correction_m),
+                    imaged_record=record)
             if command is None:
                 reasons.append(f"no earlier correction within "
                                f"{config.correction.history_fallback_radius_m:g} m")

@@ -202,6 +202,9 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
     assert verification["final_error_norm_m"] < 5e-4
     t2 = read_uplink(tmp_path / "out701" / "uplink" / "MER1_sol0701_T2.yaml")
     assert t2.correction.source == "history"
+    # stated with the earlier detection's noise, which the history recorded (migration 5)
+    terms = t2.to_dict()["uncertainty"]["terms_p95_m"]
+    assert terms["detection"] > 0 and terms["locality"] > 0
     assert f"MER1 sol 701: final error T1 {verification['final_error_norm_m'] * 1e3:.2f} mm; " \
         in result.stdout
     by_id = {t["id"]: t for t in summary["targets"]}
