@@ -3,9 +3,12 @@
 The uplink stays in the nominal frame, as every uplink: ``designated_position_m`` is the
 target as designated, the joints are what the calibrated models command, and
 ``command.position_m`` / ``correction_m`` are where those joints put the tool according to
-the NOMINAL arm (``position = designated + correction``). So review's forward kinematics,
-correction magnitude and vicinity checks read a calibrated command as any other, and the
-calibration is named by ``{id, path, sha256}`` for the re-derivation.
+the NOMINAL arm (``position = designated + correction``). So review's forward kinematics
+read a calibrated command as any other, and the calibration is named by ``{id, path,
+sha256}`` for the re-derivation. The correction magnitude and the vicinity check judge
+what the calibration leaves unexplained, like with like: the residual through the
+calibrated models (:func:`calibrated_magnitude`), against the earlier observations'
+residuals nearby (:func:`check_vicinity_calibrated`).
 
 Through the calibrated models (:class:`~epec_ground.calibration.use.Calibrated`):
 the target is carried into the calibrated geometry through its stereo pixels, the fresh
