@@ -58,7 +58,7 @@ from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from _report import markdown_table, write_section  # noqa: E402
+from _report import WRITE, markdown_table, write_section  # noqa: E402
 
 from epec_ground.calibration.model import ErrorModel  # noqa: E402
 from epec_ground.config import EpecConfig  # noqa: E402
@@ -406,7 +406,7 @@ def main() -> int:
              f"{np.median(geometry_z):.2f} for the geometry runs' {len(geometry_z)} "
              "(0.674 for draws from the prior).")
     print(draws)
-    if args.write:
+    if args.write or WRITE:   # _report takes --write off the command line (or EPEC_BENCH_WRITE)
         plot(stats, geo_stats, PLOT)
         body = (
             f"`SyntheticRover` MER1, Table II `{args.set}` hardware, seeds "
