@@ -43,7 +43,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from _report import markdown_table, write_section  # noqa: E402
+from _report import WRITE, markdown_table, write_section  # noqa: E402
 
 from camera_models import triangulate  # noqa: E402
 from epec_ground.calibration.fit import (  # noqa: E402
@@ -431,7 +431,7 @@ def main(argv=None) -> int:
         print(f"timing: ours {t['ours_s']:.2f} s, generic {t['generic_s']:.2f} s", flush=True)
     text = "\n".join(body)
     print(text)
-    if args.write:
+    if args.write or WRITE:   # _report takes --write off the command line (or EPEC_BENCH_WRITE)
         command = ".venv/bin/python benchmarks/bench_calibration.py" + (
             f" --seeds {args.seeds}" if args.seeds != 4 else "") + " --write"
         write_section("calibration", "In-situ calibration (epec-calibrate, issue 15)",

@@ -49,7 +49,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from _report import markdown_table, write_section  # noqa: E402
+from _report import WRITE, markdown_table, write_section  # noqa: E402
 from detector_baselines import (  # noqa: E402
     ellipse_fit_centre,
     match_template_alone,
@@ -437,7 +437,7 @@ def main() -> None:
     body = report(positives, negatives, min(args.crb_per_condition, args.per_condition)) + \
         terrain_report(grid, composites, args.terrain_spacing)
     print(body)
-    if args.write:
+    if args.write or WRITE:   # _report takes --write off the command line (or EPEC_BENCH_WRITE)
         write_section("detector", "Ring detector (paper §3.2)", command, body)
 
 

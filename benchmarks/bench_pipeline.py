@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._report import markdown_table, write_section  # noqa: E402
+from benchmarks._report import WRITE, markdown_table, write_section  # noqa: E402
 
 
 def _render(rover, folder: Path, sol: int, targets: int) -> Path:
@@ -332,7 +332,7 @@ def scale(args) -> int:
         f"and the hash chain of the sols relied on). Load average {load} on "
         f"{os.cpu_count()} cores.")
     print(body)
-    if args.write:
+    if args.write or WRITE:   # _report takes --write off the command line (or EPEC_BENCH_WRITE)
         write_section("pipeline-scale", "Pipeline at scale: memory and a large history",
                       ".venv/bin/python benchmarks/bench_pipeline.py --scale --write", body)
     return 0
