@@ -285,13 +285,26 @@ def cal_id(cal) -> str:
     return getattr(cal, "calibration_id", "") or "?"
 
 
+def recorded_cameras(history, record) -> list:
+    """The left and right camera models an observation was measured with, from the
+    history by their digests (InputError naming a missing one)."""
+    from camera_models.io import model_from_mapping
+
+    models = []
+    for sha in (record.left_camera_sha256, record.right_camera_sha256):
+        mapping = history.camera_model(sha)
+        if mapping is None:
+            raise InputError(f"camera model {sha[:12]} is not in the history")
+        models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+    return models
+
+
 def _rederived_correction(doc_uplink, calibration: CalibrationFile, arm, config: EpecConfig,
                           history) -> np.ndarray:
     """The correction ``epec-correct`` computed for an uplink, computed again from the
     calibration file and (for a fresh one) the observation the history recorded."""
     from types import SimpleNamespace
 
-    from camera_models.io import model_from_mapping
 
     target = SimpleNamespace(id=doc_uplink.target_id, position_m=doc_uplink.designated_position_m,
                              approach=doc_uplink.command.approach, tool=doc_uplink.tool)
@@ -309,12 +322,7 @@ def _rederived_correction(doc_uplink, calibration: CalibrationFile, arm, config:
                            if (o.left_product_id, o.right_product_id) == ids), None)
         if record is None or record.left_px is None or not record.left_camera_sha256:
             raise InputError("the observation it was measured from is not in the history")
-        models = []
-        for sha in (record.left_camera_sha256, record.right_camera_sha256):
-            mapping = history.camera_model(sha)
-            if mapping is None:
-                raise InputError(f"camera model {sha[:12]} is not in the history")
-            models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+        models = recorded_cameras(history, record)
         cal = calibrated_models(calibration, arm, *models)
         m = SimpleNamespace(left_px=record.left_px, right_px=record.right_px,
                             joints_rad=np.asarray(record.joints_rad, dtype=float),
@@ -335,7 +343,6 @@ def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) ->
     it names and the observation the history recorded (a command from the calibration
     alone has residual zero). A failed check naming the reason when that cannot be done
     (the file itself is judged by :func:`check_calibration`)."""
-    from camera_models.io import model_from_mapping
     from epec_ground.fileio import sha256_file
     from epec_ground.issued import recorded_observation
 
@@ -359,13 +366,7 @@ def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) ->
             record = recorded_observation(doc_uplink, history)
             if record is None or not record.left_camera_sha256:
                 return failed("the observation it was measured from is not in the history")
-            models = []
-            for sha in (record.left_camera_sha256, record.right_camera_sha256):
-                mapping = history.camera_model(sha)
-                if mapping is None:
-                    return failed(f"camera model {sha[:12]} is not in the history")
-                models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
-            cal = calibrated_models(calibration, arm, *models)
+            cal = calibrated_models(calibration, arm, *recorded_cameras(history, record))
             residual = measurement_residual_m(cal, record, config)
         else:
             return failed(f"a correction from the {source} is not made through it")
