@@ -8,7 +8,7 @@ calls per detection, each with microseconds of overhead, which is what made the 
 arithmetic in one call each (``benchmarks/bench_detector.py``, "time per eye").
 
 Every function here is the one implementation of its formula: ``score``, ``edges`` and
-``metrics`` call them (``score.bilinear`` is ``bilinear``).
+``metrics`` call them (``bilinear`` is the detector's one sampling function).
 
 Sampling is exact bilinear interpolation with pixel centres at integer coordinates and the
 points clamped into the image (``bilinear``), the convention of the whole detector.
