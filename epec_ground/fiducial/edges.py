@@ -312,9 +312,9 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
             design[i, 2] = (per_range[i, 0] * nx + per_range[i, 1] * ny) * 1e-3   # per mm
             design[i, 3] = rx * nx - ry * ny
             design[i, 4] = ry * nx + rx * ny
-        offset, curvature, peak, valid, polarity = _edge_offsets(
+        offset, round_curvature, round_peak, valid, round_polarity = _edge_offsets(
             image, edges, normals, positions, lo, hi, points_per_circle, fit_matrix)
-        base = _point_weights(curvature, valid, noise_var_px2, points_per_circle,
+        base = _point_weights(round_curvature, valid, noise_var_px2, points_per_circle,
                               gain_sectors, model_px)
         n_valid = 0
         base_total = 0.0
@@ -323,7 +323,8 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
                 n_valid += 1
                 base_total += base[i]
         if base_total <= 0 or n_valid < 12:
-            break
+            break                  # the last good round's weights, residuals and peaks stand
+        curvature, peak, polarity = round_curvature, round_peak, round_polarity
         mean_base = base_total / n_valid
         robust = base.copy()
         prior = np.zeros((size, size))

@@ -7,8 +7,10 @@ calls per detection, each with microseconds of overhead, which is what made the 
 10x slower than ``cv2.matchTemplate`` on the same window. The loops below do the same
 arithmetic in one call each (``benchmarks/bench_detector.py``, "time per eye").
 
-Every function here is the one implementation of its formula: ``score``, ``edges`` and
-``metrics`` call them (``bilinear`` is the detector's one sampling function).
+Every function here is the one implementation of its formula that the detector runs:
+``score``, ``edges`` and ``metrics`` call them (``bilinear`` is the detector's one sampling
+function); ``score.normalized_scores`` stays as the numpy definition the tests check
+``score_grid`` against.
 
 Sampling is exact bilinear interpolation with pixel centres at integer coordinates and the
 points clamped into the image (``bilinear``), the convention of the whole detector.
@@ -43,7 +45,7 @@ def sample_bilinear(image, x, y):
 
 @njit(**_JIT)
 def bilinear_flat(image, x, y):
-    """``_sample`` at every (x[i], y[i]) of two 1-D arrays: (N,)."""
+    """``sample_bilinear`` at every (x[i], y[i]) of two 1-D arrays: (N,)."""
     out = np.empty(x.size)
     for i in range(x.size):
         out[i] = sample_bilinear(image, x[i], y[i])
@@ -246,6 +248,7 @@ def grid_maxima(grid, most, fraction):
     as high as its eight neighbours, and positive) that reach ``fraction`` of the highest;
     the grid's maximum alone when it has none."""
     rows, cols = grid.shape
+    most = max(most, 1)
     best_rows = np.full(most, -1)
     best_cols = np.full(most, -1)
     heights = np.full(most, -np.inf)
@@ -419,5 +422,6 @@ def warm_up() -> None:
                       edges._FIT_MATRIX, edges._nuisance_columns(2), 1.0, 1, 0.03, 4.685,
                       0.01, 0.005, 1)
     vector = np.ones(3)
+    vector.setflags(write=False)                  # camera model vectors are read-only
     _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,
                     1.0, 1.0, True)

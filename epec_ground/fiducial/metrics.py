@@ -122,7 +122,7 @@ def ring_contrast(image: np.ndarray, template: RingTemplate,
     pixels = np.stack([window, ring, face])                          # (3, 3, K, 2)
     values = bilinear(image, pixels[..., 0], pixels[..., 1])         # (zone, fraction, K)
     count = values.shape[2]
-    sectors = max(d for d in range(1, CONTRAST_SECTORS + 1) if count % d == 0)
+    sectors = sector_count(count, CONTRAST_SECTORS)
     window_dn, ring_dn, face_dn, contrast, contrast_dn = sector_contrast(values, sectors)
     return RingContrast(float(window_dn), float(ring_dn), float(face_dn), float(contrast),
                         float(contrast_dn))

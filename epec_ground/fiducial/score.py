@@ -1,4 +1,4 @@
-"""The edge correlation score of paper eq. 3, vectorized over all shifts at once.
+"""The edge correlation score of paper eq. 3 over a grid of shifts (``kernels.score_grid``).
 
 For template edge points ``p`` with unit directions ``u`` across the edge (towards the ring
 centre) and a shift ``Δp``::

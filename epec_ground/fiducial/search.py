@@ -9,9 +9,9 @@
 3. At full resolution the peak of eq. 3 is refined continuously: a 2-D quadratic is fitted
    to the score on a stencil around the current estimate, the estimate moves to its
    vertex (5x5 at 0.5 px, then 3x3 at ``subpixel_step_px``, repeated until the move is
-   below 0.01 px). The answer is the vertex, a continuous estimate, not a lattice point;
-   the final stages sample with exact bilinear interpolation (no 1/32-px weight
-   quantization). A stencil spacing of 0.25-0.3 px measured better than 0.1 px: the
+   below 0.01 px). The answer is the vertex, a continuous estimate, not a lattice point.
+   Every stage samples with exact bilinear interpolation (``kernels.score_grid``,
+   compiled). A stencil spacing of 0.25-0.3 px measured better than 0.1 px: the
    bilinear score has slope kinks wherever a sample crosses a pixel boundary, and the
    wider stencil averages over them.
 """
