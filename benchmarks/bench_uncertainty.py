@@ -212,28 +212,31 @@ def geometry_seed(seed: int) -> list[Row]:
                         {PRIORS[1]: u.cov_m2},
                         {PRIORS[1]: u.p95_m}, {PRIORS[1]: u.largest_term}))
 
+    def measurement(q_imaged, pixels) -> dict:
+        """The statement's inputs from a pair imaged with the arm at ``q_imaged``."""
+        return dict(left_px=pixels[0], right_px=pixels[1], left_cov_px2=cov_px,
+                    right_cov_px2=cov_px, tool="MB", gravity=gravity, joints_img_rad=q_imaged)
+
+    def single_shot(kind, target, q_imaged, pixels):
+        """Single-shot EPEC from the arm imaged at ``q_imaged``: the command's joints, its
+        row recorded with the nominal statement."""
+        kinematic = rover.nominal_arm.forward(q_imaged, "MB", gravity=gravity).position
+        q_cmd = rover.nominal_arm.inverse(
+            target.designated_position_m + kinematic - cb.vision(nl, nr, pixels),
+            target.approach, seed=q_imaged, gravity=gravity)
+        row(kind, q_cmd, target, placement_uncertainty(
+            left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
+            designated_m=target.designated_position_m, joints_cmd_rad=q_cmd,
+            **measurement(q_imaged, pixels)))
+        return q_cmd
+
     for t, q_img in targets:
         px = cb.observe(hw, q_img, gravity, rng)
-        common = dict(left_px=px[0], right_px=px[1], left_cov_px2=cov_px, right_cov_px2=cov_px,
-                      tool="MB", gravity=gravity, joints_img_rad=q_img)
+        common = measurement(q_img, px)
         try:
-            kinematic = rover.nominal_arm.forward(q_img, "MB", gravity=gravity).position
-            q = rover.nominal_arm.inverse(
-                t.designated_position_m + kinematic - cb.vision(nl, nr, px), t.approach,
-                seed=q_img, gravity=gravity)
-            row(GEOMETRY[0], q, t, placement_uncertainty(
-                left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
-                designated_m=t.designated_position_m, joints_cmd_rad=q, **common))
+            q = single_shot(GEOMETRY[0], t, q_img, px)
             # again at the target: the arm imaged where the stand-off command put it
-            px_at = cb.observe(hw, q, gravity, rng)
-            kinematic_at = rover.nominal_arm.forward(q, "MB", gravity=gravity).position
-            q_at = rover.nominal_arm.inverse(
-                t.designated_position_m + kinematic_at - cb.vision(nl, nr, px_at), t.approach,
-                seed=q, gravity=gravity)
-            row(GEOMETRY[1], q_at, t, placement_uncertainty(
-                left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
-                designated_m=t.designated_position_m, joints_cmd_rad=q_at,
-                **{**common, "left_px": px_at[0], "right_px": px_at[1], "joints_img_rad": q}))
+            single_shot(GEOMETRY[1], t, q, cb.observe(hw, q, gravity, rng))
             carried = cal.carry_target(t.designated_position_m, nl, nr)
             fused = cal.fuse(q_img, gravity, px, np.full((2, 2), cb.NOISE_PX))
             calibrated = dict(left_model=cal.left, right_model=cal.right, error_model=cal.em,
