@@ -80,36 +80,35 @@ CONFIG = {"schema": "epec-config/1",
 PROBABILITIES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 STAGES = ("stand-off", "at target")
 GEOMETRY = ("single-shot, no calibration", "single-shot at the target, no calibration",
-            "calibrated EPEC", "calibrated EPEC, fused", "calibration alone")
+            "calibrated EPEC", "calibrated EPEC, fused", "calibration alone",
+            "single-shot, no calibration, prior alone (not given the correction)")
 #: The perturbed eye's horizontal image-centre error: the parameter that dominates the
 #: single-shot stand-off statement (Table II "pixel centre error", along the epipolar line).
 DOMINANT = "pixel centre (horizontal) of the perturbed eye"
-PRIORS = ("configured prior", "rover prior")
+PRIORS = ("configured prior", "rover prior", "rover prior alone (not given the correction)")
 READING = (
-    "Reading: the whitened errors (mean e^T C^-1 e near 3) and the coverage within its "
-    "interval say whether a statement is honest; the sharpness an honest statement implies "
-    "says how sharp it can be on these commands. Without a calibration the stand-off "
-    "radius is the prior's, dominated by the perturbed eye's horizontal image-centre error "
-    "(Table II: 5 px): it runs along the epipolar line, so a single pair does not see it "
-    "(no ray gap), and it scales the difference between the designated and the imaged "
-    "point. One hardware draws one value of it for all its commands, so the number of "
-    "hardware seeds, not of commands, decides how well a sample represents the prior (the "
-    "line above: the median |z| of the seeds used). The radii vary from command to command "
-    "by more than ten times (the target's range, the stand-off's direction), so even an "
-    "honest statement's pooled sharpness is above the single-command 1.8-2.9: from the "
-    "stand-off without a calibration, sharpness <= 3 is out of reach of this prior-only "
-    "statement; per command (median radius/error) it is met. The statement does not yet "
-    "use the measured correction itself as evidence about the hardware (as it uses the ray "
-    "gap); conditioned on it, a geometry-level check gave 98 % coverage at sharpness 2.4 "
-    "(not built yet). The rendered hardwares that pass the ray-gap and magnitude checks "
-    "are the small-error ones, hence their over-coverage. At the "
-    "target the move is the first command's final error, locality nearly cancels and the "
-    "statement is sharp. With a calibration the fitted covariance replaces the prior: "
-    "honest and sharp. \"configured prior\" states the configuration's priors (both eyes, "
-    "twists, base pose, sag), wider than what this rover draws (one eye, paper §4.2.2): "
-    "it over-covers because the simulation is narrower than the configuration, not because "
-    "of the maths. The rendered runs count accepted commands only (ray gap, correction "
-    "magnitude).")
+    "Reading: the coverage within its interval says whether a statement is honest; the "
+    "sharpness an honest statement implies says how sharp it can be on these commands. "
+    "Without a calibration the stand-off locality is dominated by the perturbed eye's "
+    "horizontal image-centre error (Table II: 5 px): it runs along the epipolar line, so "
+    "the ray gap does not see it, and it scales the difference between the designated and "
+    "the imaged point. The correction the pair measures does see it, through the same "
+    "parameters: the statement is made given that correction (``given_correction``: the "
+    "part of the locality error the correction predicts is a mean, the rest a spread; the "
+    "total is the second moment about the target, so the radius is conservative when the "
+    "mean dominates). The rows \"prior alone\" are the prior-predictive statement of the "
+    "earlier round on the same commands: honest too, but one wide radius for every "
+    "hardware. One hardware draws one value of the dominant parameter for all its "
+    "commands, so the number of hardware seeds, not of commands, decides how well a sample "
+    "represents the prior (the line above: the median |z| of the seeds used). Whitened "
+    "errors above 3 with full coverage: given the correction, some directions keep very "
+    "little spread, where the nonlinear remainder shows in the whitened error but not in "
+    "the radius. At the target the move is the first command's final error, locality "
+    "nearly cancels and the statement is the detection's. With a calibration the fitted "
+    "covariance replaces the prior. \"configured prior\" states the configuration's "
+    "priors (both eyes, twists, base pose, sag), wider than what this rover draws (one "
+    "eye, paper §4.2.2). The rendered runs count accepted commands only (ray gap, "
+    "correction magnitude): those hardwares are the small-error ones.")
 
 
 @dataclass(frozen=True)
@@ -124,10 +123,12 @@ class Row:
     largest: dict        # prior -> term name
 
 
-def _rover_statement(rover, model, prior, doc, observation) -> tuple[np.ndarray, float, str]:
-    """The statement with the rover's exact prior, from the uplink and its observation."""
+def _rover_statement(rover, model, prior, doc, observation,
+                     conditioned: bool = True) -> tuple[np.ndarray, float, str]:
+    """The statement with the rover's exact prior, from the uplink and its observation
+    (given its measured correction, or from the prior alone)."""
     cmd = doc.command
-    u = placement_uncertainty(
+    u = placement_uncertainty(conditioned=conditioned,
         left_model=rover.nominal_cameras.left, right_model=rover.nominal_cameras.right,
         left_px=observation["fiducial"]["left_px"], right_px=observation["fiducial"]["right_px"],
         left_cov_px2=np.diag(np.square(observation["fiducial"]["left_sigma_px"])),
@@ -149,12 +150,16 @@ def _rows(seed, stage, rover, result, executed) -> list[Row]:
         stated = doc.to_dict()["uncertainty"]
         terms = stated["terms_p95_m"]
         observation = by_left[doc.correction.observations[0]]
-        cov_r, p95_r, largest_r = _rover_statement(rover, model, prior, doc, observation)
+        rover_prior = [_rover_statement(rover, model, prior, doc, observation, given)
+                       for given in (True, False)]
         rows.append(Row(seed, stage, doc.target_id, placement.final_error_m,
                         np.asarray(placement.true_position_m - placement.true_target_m),
-                        {PRIORS[0]: np.asarray(stated["placement_cov_m2"]), PRIORS[1]: cov_r},
-                        {PRIORS[0]: stated["placement_p95_m"], PRIORS[1]: p95_r},
-                        {PRIORS[0]: max(terms, key=terms.get), PRIORS[1]: largest_r}))
+                        {PRIORS[0]: np.asarray(stated["placement_cov_m2"]),
+                         **{k: r[0] for k, r in zip(PRIORS[1:], rover_prior)}},
+                        {PRIORS[0]: stated["placement_p95_m"],
+                         **{k: r[1] for k, r in zip(PRIORS[1:], rover_prior)}},
+                        {PRIORS[0]: max(terms, key=terms.get),
+                         **{k: r[2] for k, r in zip(PRIORS[1:], rover_prior)}}))
     return rows
 
 
@@ -217,26 +222,28 @@ def geometry_seed(seed: int) -> list[Row]:
         return dict(left_px=pixels[0], right_px=pixels[1], left_cov_px2=cov_px,
                     right_cov_px2=cov_px, tool="MB", gravity=gravity, joints_img_rad=q_imaged)
 
-    def single_shot(kind, target, q_imaged, pixels):
+    def single_shot(kinds, target, q_imaged, pixels):
         """Single-shot EPEC from the arm imaged at ``q_imaged``: the command's joints, its
-        row recorded with the nominal statement."""
+        row recorded with the nominal statement given the measured correction
+        (``kinds[0]``) and, with a second kind, from the prior alone."""
         kinematic = rover.nominal_arm.forward(q_imaged, "MB", gravity=gravity).position
         q_cmd = rover.nominal_arm.inverse(
             target.designated_position_m + kinematic - cb.vision(nl, nr, pixels),
             target.approach, seed=q_imaged, gravity=gravity)
-        row(kind, q_cmd, target, placement_uncertainty(
-            left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
-            designated_m=target.designated_position_m, joints_cmd_rad=q_cmd,
-            **measurement(q_imaged, pixels)))
+        for kind, conditioned in zip(kinds, (True, False)):
+            row(kind, q_cmd, target, placement_uncertainty(
+                left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
+                designated_m=target.designated_position_m, joints_cmd_rad=q_cmd,
+                conditioned=conditioned, **measurement(q_imaged, pixels)))
         return q_cmd
 
     for t, q_img in targets:
         px = cb.observe(hw, q_img, gravity, rng)
         common = measurement(q_img, px)
         try:
-            q = single_shot(GEOMETRY[0], t, q_img, px)
+            q = single_shot((GEOMETRY[0], GEOMETRY[5]), t, q_img, px)
             # again at the target: the arm imaged where the stand-off command put it
-            single_shot(GEOMETRY[1], t, q, cb.observe(hw, q, gravity, rng))
+            single_shot((GEOMETRY[1],), t, q, cb.observe(hw, q, gravity, rng))
             carried = cal.carry_target(t.designated_position_m, nl, nr)
             fused = cal.fuse(q_img, gravity, px, np.full((2, 2), cb.NOISE_PX))
             calibrated = dict(left_model=cal.left, right_model=cal.right, error_model=cal.em,
@@ -326,15 +333,16 @@ def plot(stats: dict, geo_stats: dict, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(5.2, 5.0), dpi=110)
     ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="honest")
-    styles = {(STAGES[0], PRIORS[0]): ("C0", "o", "-"), (STAGES[0], PRIORS[1]): ("C0", "s", ":"),
-              (STAGES[1], PRIORS[0]): ("C1", "o", "-"), (STAGES[1], PRIORS[1]): ("C1", "s", ":")}
+    styles = {(stage, prior): (color, marker, ls)
+              for stage, color in zip(STAGES, ("C0", "C1"))
+              for prior, marker, ls in zip(PRIORS, ("o", "s", "x"), ("-", ":", "--"))}
     for (stage, prior), s in stats.items():
         if not s.get("n"):
             continue
         color, marker, ls = styles[(stage, prior)]
         ax.plot(PROBABILITIES, s["reliability"], color=color, marker=marker, ls=ls, ms=4,
                 label=f"{stage}, {prior} (n={s['n']})")
-    for kind, color in zip(GEOMETRY, ("C2", "C3", "C4", "C5", "C6")):
+    for kind, color in zip(GEOMETRY, ("C2", "C3", "C4", "C5", "C6", "C7")):
         s = geo_stats.get(kind, {})
         if s.get("n"):
             ax.plot(PROBABILITIES, s["reliability"], color=color, marker="^", ls="-.", ms=4,
@@ -402,7 +410,7 @@ def main() -> int:
               "max true error mm", "largest term (most often)"]
     text = markdown_table(header, table)
     print(text)
-    geo_table = [[kind, PRIORS[1] if kind in GEOMETRY[:2] else "fitted covariance"] + cells(s)
+    geo_table = [[kind, "fitted covariance" if kind in GEOMETRY[2:5] else PRIORS[1]] + cells(s)
                  for kind, s in geo_stats.items() if s.get("n")]
     geo_text = markdown_table(["commands", "statement"] + header[2:], geo_table)
     print(geo_text)

@@ -29,6 +29,14 @@ calibration
     propagation is then reported as the ``calibration`` term (and ``locality`` is zero: the
     models no longer carry the prior's error, only the fit's).
 
+given the measured correction
+    The correction a single-shot command measured is itself evidence about the hardware:
+    the part of the locality error that it predicts is a mean, not a spread
+    (:func:`given_correction`). Without a calibration the total is the final error's second
+    moment about the target given that correction (its covariance plus its predicted
+    mean's outer product), and ``terms_p95_m`` stay each source alone before it; a
+    correction that the prior does not explain is not used.
+
 The 95 % radius (:func:`radial_quantile`) is the exact radial quantile of the 3-D Gaussian:
 the radius ``r`` with ``P(|x| <= r) = 0.95`` for ``x ~ N(0, cov)`` (:func:`radial_cdf`), not
 the chi-square-3 ellipsoid's largest semi-axis (which over-states an elongated covariance by
@@ -53,6 +61,9 @@ TERMS = ("detection", "locality", "calibration")
 #: The ray gap inflates the detection covariance when it exceeds this quantile of what the
 #: stated covariances predict (chi-square with 1 degree of freedom at 95 %).
 GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 1))
+#: A measured correction whose whitened square exceeds this (chi-square-3 at 99.9 %) is not
+#: explained by the statement's prior and is not used as evidence (:func:`given_correction`).
+CORRECTION_CHI2_LIMIT = float(stats.chi2.ppf(0.999, 3))
 
 
 class UncertaintyError(EpecError):
@@ -520,16 +531,29 @@ class PlacementUncertainty:
 
 
 def combine(terms_cov_m2: Mapping[str, np.ndarray], *, detection_inflation: float = 1.0,
-            probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
-    """Sum independent terms (missing ones are zero) and state the 95 % radii."""
+            probability: float = PLACEMENT_PROBABILITY,
+            given: GivenCorrection | None = None) -> PlacementUncertainty:
+    """Sum independent terms (missing ones are zero) and state the 95 % radii.
+
+    With ``given`` (:func:`given_correction`, used), the total is the final error's second
+    moment about the target given the measured correction, not the terms' sum; the terms
+    stay what each source alone contributes before that evidence (SPEC §4 ``terms_p95_m``),
+    so the total can be below one of them."""
     covs = {t: _sym(np.asarray(terms_cov_m2.get(t, np.zeros((3, 3))), dtype=float))
             for t in TERMS}
     total = sum(covs.values())
+    extra: dict[str, float] = {}
+    if given is not None:
+        extra = {"correction_mahalanobis2": given.mahalanobis2,
+                 "conditioned": float(given.used),
+                 "predicted_error_m": float(np.linalg.norm(given.mean_m))}
+        if given.used:
+            total = given.second_moment_m2
     return PlacementUncertainty(
         cov_m2=total, p95_m=radial_quantile(total, probability),
         terms_cov_m2=covs, terms_p95_m={t: radial_quantile(c, probability)
                                         for t, c in covs.items()},
-        detection_inflation=float(detection_inflation))
+        detection_inflation=float(detection_inflation), extra=extra)
 
 
 def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, right_px=None,
@@ -538,6 +562,7 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
                           tool: str = "MB",
                           gravity=None, designated_m=None, joints_cmd_rad=None,
                           joints_img_rad=None, vision_m=None, fused: bool = False,
+                          conditioned: bool = True,
                           probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
     """The uncertainty of one command (module docstring).
 
@@ -552,7 +577,9 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
     covariance and deltas of the calibration in use (its models are
     ``error_model.apply(delta)``), reported as the ``calibration`` term. ``fused``: the
     command's correction is the fresh one fused with the calibration's prediction
-    (:func:`_fused_terms`).
+    (:func:`_fused_terms`). ``conditioned`` (default): a command with pixels and no
+    calibration is stated given the correction it measured (:func:`given_correction`);
+    False gives the prior-predictive sum of the terms (for comparison).
     """
     terms: dict[str, np.ndarray] = {}
     fresh = joints_img_rad is not None and left_px is not None and right_px is not None
@@ -575,16 +602,107 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
     else:
         gap_var_model = 0.0
     inflation = 1.0
+    given = None
     if fresh:
         vis = vision_covariance(left_model, right_model, left_px, right_px, left_cov_px2,
                                 right_cov_px2, gap_var_model_m2=gap_var_model)
         terms["detection"] = vis.cov_m2
         inflation = vis.inflation
+        pose = dict(tool=tool, gravity=gravity, designated_m=designated_m,
+                    joints_cmd_rad=joints_cmd_rad)
         if fused and error_model is not None:
             terms.update(_fused_terms(error_model, delta0, cov_delta, sens, vis.cov_m2,
-                                      tool=tool, gravity=gravity, designated_m=designated_m,
-                                      joints_cmd_rad=joints_cmd_rad))
-    return combine(terms, detection_inflation=inflation, probability=probability)
+                                      **pose))
+        elif conditioned and error_model is not None and calibration_cov is None:
+            given = given_correction(error_model, delta0, cov_delta, sens, vis.cov_m2,
+                                     vision_m=vis.point_m, joints_img_rad=joints_img_rad,
+                                     **pose)
+    return combine(terms, detection_inflation=inflation, probability=probability,
+                   given=given)
+
+
+@dataclass(frozen=True)
+class GivenCorrection:
+    """The final error of an EPEC command given the correction it measured (see
+    :func:`given_correction`): its conditional mean ``mean_m`` (3,) and covariance
+    ``cov_m2`` (3, 3), and how probable the measured correction was under the statement's
+    prior (``mahalanobis2``, its whitened square; ``used`` False when it was improbable, and
+    the statement is then the prior's)."""
+
+    mean_m: np.ndarray
+    cov_m2: np.ndarray
+    mahalanobis2: float
+    used: bool
+
+    @property
+    def second_moment_m2(self) -> np.ndarray:
+        """``E[e e^T | correction]`` about the target: covariance plus the mean's outer
+        product."""
+        return _sym(self.cov_m2 + np.outer(self.mean_m, self.mean_m))
+
+
+def given_correction(error_model, delta0, cov_delta, sens_epec, vision_cov, *, vision_m,
+                     joints_img_rad, tool, gravity, designated_m, joints_cmd_rad,
+                     limit: float = CORRECTION_CHI2_LIMIT) -> GivenCorrection:
+    """The final error of a single-shot EPEC command conditioned on the correction it
+    measured (the measured correction is evidence about the hardware, as the ray gap is).
+
+    With hardware ``delta ~ N(0, P)`` about ``delta0`` and the vision noise ``n ~ N(0, R)``,
+    the pair sees ``y = vision - kinematic = J delta + n`` (``J = d(e_arm(q_img) +
+    e_tri(vision)) / d delta``: the error the correction cancels, :func:`_fused_terms`'s
+    ``J_img``) and the command lands ``e = L delta - n`` from the target (``L`` the
+    locality Jacobian, :func:`placement_error_function`). Jointly Gaussian, so given ``y``:
+
+        E[e | y]   = (L P J^T - R) S^-1 y,           S = J P J^T + R
+        Cov[e | y] = L P L^T + R - (L P J^T - R) S^-1 (L P J^T - R)^T.
+
+    The part of the locality error that the measured correction predicts becomes a mean,
+    the rest stays spread; at the target (``L ~ 0``) it is the detection noise, as before.
+    A correction the prior does not explain (``y^T S^-1 y`` above ``limit``, chi-square-3 at
+    99.9 %) is not used: the model error is then not the prior's, and the statement falls
+    back to the prior-predictive sum of the terms.
+    """
+    _, j_img = _imaged_jacobian(error_model, delta0, cov_delta, sens_epec, tool=tool,
+                                gravity=gravity, designated_m=designated_m,
+                                joints_cmd_rad=joints_cmd_rad)
+    arm0 = error_model.apply(np.asarray(delta0, dtype=float))[0]
+    kinematic = np.asarray(arm0.forward(np.asarray(joints_img_rad, dtype=float), tool=tool,
+                                        gravity=gravity).position, dtype=float)
+    return condition_on_correction(np.asarray(vision_m, dtype=float).reshape(3) - kinematic,
+                                   sens_epec.d_error, j_img, cov_delta, vision_cov, limit)
+
+
+def condition_on_correction(y_m, locality, imaged, cov_delta, vision_cov,
+                            limit: float = CORRECTION_CHI2_LIMIT) -> GivenCorrection:
+    """The linear-Gaussian conditioning of :func:`given_correction`: ``e = L d - n`` given
+    ``y = J d + n``, ``d ~ N(0, cov_delta)``, ``n ~ N(0, vision_cov)``; ``locality`` is
+    ``L`` (3, P), ``imaged`` is ``J`` (3, P), ``y_m`` the measured ``vision - kinematic``."""
+    y = np.asarray(y_m, dtype=float).reshape(3)
+    p = np.asarray(cov_delta, dtype=float)
+    r = _sym(np.asarray(vision_cov, dtype=float))
+    s = _sym(imaged @ p @ imaged.T + r)
+    cross = locality @ p @ imaged.T - r                    # Cov[e, y]
+    try:
+        s_inv_y = np.linalg.solve(s, y)
+        gain = np.linalg.solve(s, cross.T).T               # Cov[e, y] S^-1
+    except np.linalg.LinAlgError as exc:
+        raise UncertaintyError("the measured correction's covariance is singular") from exc
+    prior_cov = _sym(locality @ p @ locality.T + r)
+    mahalanobis2 = float(y @ s_inv_y)
+    if not np.isfinite(mahalanobis2) or mahalanobis2 > limit:
+        return GivenCorrection(np.zeros(3), prior_cov, mahalanobis2, used=False)
+    cov = _sym(prior_cov - gain @ cross.T)
+    lam, vec = np.linalg.eigh(cov)
+    cov = _sym((vec * np.clip(lam, 0.0, None)) @ vec.T)    # rounding below zero
+    return GivenCorrection(gain @ y, cov, mahalanobis2, used=True)
+
+
+def _imaged_jacobian(error_model, delta0, cov_delta, sens_epec, **pose):
+    """``(J_alone, J_img)``: the error of the command from the models alone (nothing
+    cancels) and the error a fresh correction measures, ``J_img = J_alone - J_epec``."""
+    alone = locality_sensitivity(error_model, delta0,
+                                 np.sqrt(np.clip(np.diag(cov_delta), 0, None)), **pose)
+    return alone, alone.d_error - sens_epec.d_error
 
 
 def _fused_terms(error_model, delta0, cov_delta, sens_epec, vision_cov, **pose) -> dict:
@@ -594,9 +712,7 @@ def _fused_terms(error_model, delta0, cov_delta, sens_epec, vision_cov, **pose) 
     covariance. With ``J_alone`` the error of the command from the calibration alone and
     ``J_img = J_alone - J_epec`` the error the fresh correction measures, the final error is
     ``(J_alone - K J_img) delta - K noise``."""
-    alone = locality_sensitivity(error_model, delta0,
-                                 np.sqrt(np.clip(np.diag(cov_delta), 0, None)), **pose)
-    j_img = alone.d_error - sens_epec.d_error
+    alone, j_img = _imaged_jacobian(error_model, delta0, cov_delta, sens_epec, **pose)
     p = j_img @ cov_delta @ j_img.T
     gain = p @ np.linalg.inv(p + vision_cov + np.eye(3) * 1e-18)
     g = alone.d_error - gain @ j_img

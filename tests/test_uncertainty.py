@@ -206,7 +206,8 @@ def test_terms_fresh_command_and_calibration(rover, cameras):
     kwargs = dict(left_model=left, right_model=right, left_px=px_l, right_px=px_r,
                   left_cov_px2=cov_px, right_cov_px2=cov_px, error_model=model, prior_cov=prior,
                   tool=pose["tool"], gravity=pose["gravity"], designated_m=pose["designated_m"],
-                  joints_cmd_rad=pose["joints_cmd_rad"], joints_img_rad=pose["joints_img_rad"])
+                  joints_cmd_rad=pose["joints_cmd_rad"], joints_img_rad=pose["joints_img_rad"],
+                  conditioned=False)
     fresh = placement_uncertainty(**kwargs)
     assert fresh.terms_p95_m["detection"] > 0 and fresh.terms_p95_m["locality"] > 0
     assert fresh.terms_p95_m["calibration"] == 0.0
@@ -358,7 +359,107 @@ def test_a_history_command_states_the_earlier_detection_from_its_record(rover):
     # locality from the same earlier pose either way (recorded joints or re-solved ones)
     assert stated.terms_p95_m["locality"] == pytest.approx(unknown.terms_p95_m["locality"],
                                                            rel=0.05)
-    assert stated.p95_m > unknown.p95_m
+    # with its pixels the earlier correction is evidence too; without them it is not used
+    assert stated.extra["conditioned"] == 1.0 and "conditioned" not in unknown.extra
     other = SimpleNamespace(**{**vars(record), "left_camera_sha256": "0" * 64})
     assert command_uncertainty(command, **common,
                                imaged_record=other).terms_p95_m["detection"] == 0.0
+
+
+def _linear_case(rng, size=9):
+    """A random linear error model: locality ``L``, imaged ``J`` (3, P), prior and noise."""
+    imaged = rng.normal(size=(3, size)) * 1e-3
+    locality = 0.3 * imaged @ rng.normal(size=(size, size)) * 0.4 + rng.normal(
+        size=(3, size)) * 1e-4
+    cov_delta = np.diag(rng.uniform(0.5, 2.0, size) ** 2)
+    vision_cov = np.diag([4e-8, 1e-8, 9e-8])
+    return locality, imaged, cov_delta, vision_cov
+
+
+def test_conditioning_on_the_correction_matches_monte_carlo():
+    """e = L d - n given y = J d + n: 1e4 joint draws; the residual about the stated mean
+    has the stated covariance (5 %), is uncorrelated with y, and the stated radius holds
+    95 % of the errors (the second moment about the target is the statement)."""
+    from epec_ground.uncertainty import condition_on_correction
+
+    rng = np.random.default_rng(21)
+    locality, imaged, cov_delta, vision_cov = _linear_case(rng)
+    n = 10_000
+    d = rng.normal(size=(n, len(cov_delta))) * np.sqrt(np.diag(cov_delta))
+    noise = rng.multivariate_normal(np.zeros(3), vision_cov, n)
+    y = d @ imaged.T + noise
+    e = d @ locality.T - noise
+    basis = [condition_on_correction(v, locality, imaged, cov_delta, vision_cov,
+                                     limit=np.inf) for v in np.eye(3)]
+    gain = np.stack([b.mean_m for b in basis], axis=1)    # the mean is linear in y
+    residual = e - y @ gain.T
+    assert _rel_cov_error(np.cov(residual.T), basis[0].cov_m2) < 0.05
+    whiten = np.linalg.cholesky(np.linalg.inv(np.cov(y.T)))
+    corr = (residual / residual.std(axis=0)).T @ (y @ whiten) / n
+    assert np.abs(corr).max() < 0.05
+    inside = [np.linalg.norm(e[k]) <= radial_quantile(condition_on_correction(
+        y[k], locality, imaged, cov_delta, vision_cov, limit=np.inf).second_moment_m2)
+        for k in range(1500)]
+    assert 0.94 <= np.mean(inside) <= 0.99
+    # and it is sharper than the prior-predictive statement
+    prior = radial_quantile(locality @ cov_delta @ locality.T + vision_cov)
+    assert radial_quantile(basis[0].cov_m2) < 0.8 * prior
+
+
+def test_a_correction_the_prior_does_not_explain_is_not_used():
+    from epec_ground.uncertainty import CORRECTION_CHI2_LIMIT, condition_on_correction
+
+    locality, imaged, cov_delta, vision_cov = _linear_case(np.random.default_rng(22))
+    s = imaged @ cov_delta @ imaged.T + vision_cov
+    direction = np.linalg.cholesky(s) @ np.array([1.0, 0.0, 0.0])   # whitened length 1
+    ok = condition_on_correction(3 * direction, locality, imaged, cov_delta, vision_cov)
+    assert ok.used and ok.mahalanobis2 == pytest.approx(9.0)
+    far = condition_on_correction(np.sqrt(CORRECTION_CHI2_LIMIT) * 1.01 * direction,
+                                  locality, imaged, cov_delta, vision_cov)
+    assert not far.used
+    np.testing.assert_allclose(far.second_moment_m2,
+                               locality @ cov_delta @ locality.T + vision_cov)
+
+
+def test_the_conditioned_statement_covers_the_exact_error_from_the_standoff(rover):
+    """Hardware drawn from the rover's prior (half its sigmas) through the exact,
+    nonlinear errors: the correction the pair measures (``vision - kinematic``, the
+    hardware's pixels through the nominal cameras) and the final error of the command; the
+    statement given each measured correction holds 92-99.5 % of them and is sharper than
+    the prior-predictive one."""
+    from epec_ground.uncertainty import (
+        _imaged_jacobian,
+        _triangulated,
+        condition_on_correction,
+    )
+
+    model, prior = _model(rover)
+    cov_delta = prior * 0.25
+    sigma = np.sqrt(np.diag(cov_delta))
+    pose = _standoff_case(rover)
+    alone_pose = {k: v for k, v in pose.items() if k not in ("joints_img_rad", "vision_m")}
+    vision_cov = np.diag([4e-8, 1e-8, 9e-8])
+    epec = locality_sensitivity(model, model.zeros(), sigma, **pose)
+    _, imaged = _imaged_jacobian(model, model.zeros(), cov_delta, epec, **alone_pose)
+    arm0, left0, right0 = model.apply(model.zeros())
+    q_img = pose["joints_img_rad"]
+    kinematic = arm0.forward(q_img, tool="MB", gravity=pose["gravity"]).position
+    error = placement_error_function(model, model.zeros(), **pose)
+    rng = np.random.default_rng(23)
+    inside, radii, errs = [], [], []
+    for d in rng.normal(size=(300, model.size)) * sigma:
+        arm, left, right = model.apply(d)
+        true = arm.forward(q_img, tool="MB", gravity=pose["gravity"]).position
+        noise = rng.multivariate_normal(np.zeros(3), vision_cov)
+        y = _triangulated(left, right, left0, right0, true)[0] - kinematic + noise
+        e = error(d)[0] - noise
+        given = condition_on_correction(y, epec.d_error, imaged, cov_delta, vision_cov)
+        radii.append(radial_quantile(given.second_moment_m2))
+        inside.append(np.linalg.norm(e) <= radii[-1])
+        errs.append(np.linalg.norm(e))
+    errs = np.array(errs)
+    assert 0.92 <= np.mean(inside) <= 0.995          # measured: 0.993 (prior: 0.953)
+    prior_radius = radial_quantile(epec.d_error @ cov_delta @ epec.d_error.T + vision_cov)
+    # sharpness, median radius / median error: measured 2.07 given the correction, 2.91
+    # from the prior alone (one radius for every draw)
+    assert np.median(radii) / np.median(errs) < 0.8 * prior_radius / np.median(errs)

@@ -176,7 +176,7 @@ def _targets_section(result: SolResult) -> str:
         "(mm)</span></th><th>command</th>"
         "<th>error before correction (mm)</th><th>correction vector x, y, z (mm)</th>"
         "<th>|correction| (mm)</th><th>95 % radius (mm)<br><span class=muted>largest "
-        "term</span></th><th>observation</th><th>commanded joints (deg)</th></tr>"
+        "term, alone</span></th><th>observation</th><th>commanded joints (deg)</th></tr>"
         + "".join(rows) + "</table></div>")
 
 
@@ -186,8 +186,10 @@ def _uncertainty_cell(cmd) -> str:
     if u is None:
         return "—"
     term = u.largest_term
+    given = ("<br><span class=muted>given the measured correction</span>"
+             if getattr(u, "extra", {}).get("conditioned") else "")
     return (f"{_mm(u.p95_m)}<br><span class=muted>{_e(term)} "
-            f"{_mm(u.terms_p95_m[term])}</span>")
+            f"{_mm(u.terms_p95_m[term])}</span>{given}")
 
 
 def _verifications_section(result: SolResult) -> str:
