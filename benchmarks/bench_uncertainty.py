@@ -103,7 +103,13 @@ READING = (
     "represents the prior (the line above: the median |z| of the seeds used). Whitened "
     "errors above 3 with full coverage: given the correction, some directions keep very "
     "little spread, where the nonlinear remainder shows in the whitened error but not in "
-    "the radius. At the target the move is the first command's final error, locality "
+    "the radius. "
+    "The reliability curves of the stand-off given the correction"
+    " lie under the diagonal below p = 0.7: the radius is that of"
+    " a zero-mean Gaussian with the second moment (SPEC §4 states"
+    " a covariance), and an error with a predicted mean is rarely"
+    " near zero; at 0.9-0.99, where the check reads it, they hold. "
+    "At the target the move is the first command's final error, locality "
     "nearly cancels and the statement is the detection's. With a calibration the fitted "
     "covariance replaces the prior. \"configured prior\" states the configuration's "
     "priors (both eyes, twists, base pose, sag), wider than what this rover draws (one "
@@ -331,7 +337,7 @@ def plot(stats: dict, geo_stats: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.2, 5.0), dpi=110)
+    fig, ax = plt.subplots(figsize=(6.4, 8.2), dpi=110)
     ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="honest")
     styles = {(stage, prior): (color, marker, ls)
               for stage, color in zip(STAGES, ("C0", "C1"))
@@ -352,7 +358,7 @@ def plot(stats: dict, geo_stats: dict, path: Path) -> None:
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=1)
     ax.set_title("Reliability of the placement uncertainty", fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
@@ -443,7 +449,9 @@ def main() -> int:
             "![reliability](uncertainty_reliability.png)\n\n" + draws + "\n\n" + READING
         )
         write_section("uncertainty", "Placement uncertainty: coverage and sharpness",
-                      ".venv/bin/python benchmarks/bench_uncertainty.py --write", body)
+                      f".venv/bin/python benchmarks/bench_uncertainty.py --seeds {args.seeds} "
+                      f"--first-seed {args.first_seed} --targets {args.targets} "
+                      f"--geometry-seeds {args.geometry_seeds} --write", body)
     return 0
 
 
