@@ -159,6 +159,74 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
 
 
 @njit(**_JIT)
+def sector_gain_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors,
+                     noise_floor_dn):
+    """``sector_gain_score`` (``metrics.normalized_score``'s illumination model, a gain per
+    angular sector) at every shift of a grid: (len(shifts_y), len(shifts_x)).
+
+    ``outer``/``inner`` (2K, 2) as ``score_grid``; sector ``s`` holds the points
+    ``s * K/sectors ... (s+1) * K/sectors - 1`` of both circles. Per shift, every sector's
+    gain ``g_s² = Σ_sector I² / n - (Σ_sector I / n)² + σ_f²`` (its ``n = 4 K/sectors``
+    samples' variance, the noise floor in quadrature) and the score
+    ``Σ_circles (Σ_s D_cs / g_s)² / K / 4K``, ``D_cs`` the summed steps
+    ``I(p - δu) - I(p + δu)`` of circle ``c``'s points in sector ``s``."""
+    count = outer.shape[0]
+    height, width = image.shape
+    rows, cols = shifts_y.size, shifts_x.size
+    per_sector = points_per_circle // sectors
+    consecutive = True
+    for shifts in (shifts_x, shifts_y):
+        for i in range(shifts.size):
+            consecutive = consecutive and shifts[i] - shifts[0] == i
+    steps = np.zeros((2, sectors, rows, cols))
+    sums = np.zeros((sectors, rows, cols))
+    squares = np.zeros((sectors, rows, cols))
+    values = np.empty((2, rows, cols))
+    for j in range(count):
+        for side in range(2):           # the samples of point j at every shift (score_grid)
+            x = (outer[j, 0] if side == 0 else inner[j, 0]) + shifts_x[0]
+            y = (outer[j, 1] if side == 0 else inner[j, 1]) + shifts_y[0]
+            x0, y0 = int(math.floor(x)), int(math.floor(y))
+            fx, fy = x - x0, y - y0
+            inside = consecutive and x0 >= 0 and y0 >= 0 and x0 + cols < width and \
+                y0 + rows < height
+            for row in range(rows):
+                if inside:
+                    top, bottom = image[y0 + row], image[y0 + row + 1]
+                    for col in range(cols):
+                        values[side, row, col] = \
+                            (top[x0 + col] * (1.0 - fx) + top[x0 + col + 1] * fx) * (1.0 - fy) \
+                            + (bottom[x0 + col] * (1.0 - fx) + bottom[x0 + col + 1] * fx) * fy
+                else:
+                    for col in range(cols):
+                        values[side, row, col] = sample_bilinear(
+                            image, x - shifts_x[0] + shifts_x[col], y - shifts_y[0] + shifts_y[row])
+        c = 0 if j < points_per_circle else 1
+        s = (j % points_per_circle) // per_sector
+        step, total, square = steps[c, s], sums[s], squares[s]
+        for row in range(rows):
+            for col in range(cols):
+                a, b = values[0, row, col], values[1, row, col]
+                step[row, col] += a - b
+                total[row, col] += a + b
+                square[row, col] += a * a + b * b
+    n = 4.0 * per_sector
+    floor2 = max(noise_floor_dn, 1e-6) ** 2
+    out = np.empty((rows, cols))
+    for row in range(rows):
+        for col in range(cols):
+            inner_sum = outer_sum = 0.0
+            for s in range(sectors):
+                mean = sums[s, row, col] / n
+                scale = 1.0 / math.sqrt(max(squares[s, row, col] / n - mean * mean, 0.0) + floor2)
+                inner_sum += steps[0, s, row, col] * scale
+                outer_sum += steps[1, s, row, col] * scale
+            out[row, col] = (inner_sum * inner_sum + outer_sum * outer_sum) \
+                / points_per_circle / (4 * points_per_circle)
+    return out
+
+
+@njit(**_JIT)
 def edge_normals(d_pixel_d_point, tangent_m, radial_m):
     """Unit image edge normals (R, K, 2) of projected circles (``template`` module doc):
     perpendicular to the projected tangent ``J t``, signed towards the projected inward
@@ -410,6 +478,7 @@ def warm_up() -> None:
     grid = np.arange(2.0)
     bilinear_flat(image, grid, grid)
     score_grid(image, points, points, grid, grid, 2, 2, 1.0, True)
+    sector_gain_grid(image, points, points, grid, grid, 2, 2, 1.0)
     grid_maxima(image, 4, 0.8)
     noise_sigma_dn(image)
     median(grid)

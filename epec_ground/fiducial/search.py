@@ -3,9 +3,11 @@
 1. The image is cropped to the template's bounding box grown by half the window ``w``
    (only that region is ever converted or filtered) and a Gaussian pyramid is built on it.
 2. At the coarsest level every integer shift in ``[-w/2, w/2]`` (scaled to that level) is
-   scored at once (the normalized score of ``score.normalized_scores``); its best few
-   local maxima are followed down the pyramid, each finer level re-searching ±2 pixels
-   around twice the previous position, and the best at full resolution wins.
+   scored at once with the illumination model of the rejection metric, a gain per angular
+   sector (``kernels.sector_gain_grid``, ``metrics.normalized_score``); its best few local
+   maxima are followed down the pyramid, each finer level re-searching ±2 pixels around
+   twice the previous position (``score.normalized_scores``), and the best at full
+   resolution by the same per-sector score wins (``_coarse_to_fine``).
 3. At full resolution the peak of eq. 3 is refined continuously: a 2-D quadratic is fitted
    to the score on a stencil around the current estimate, the estimate moves to its
    vertex (5x5 at 0.5 px, then 3x3 at ``subpixel_step_px``, repeated until the move is
@@ -25,7 +27,13 @@ import cv2
 import numpy as np
 
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.kernels import grid_maxima, score_grid
+from epec_ground.fiducial.kernels import (
+    bilinear_flat,
+    grid_maxima,
+    score_grid,
+    sector_gain_grid,
+    sector_gain_score,
+)
 from epec_ground.fiducial.score import (
     edge_sample_points,
     noise_sigma_dn,
@@ -35,8 +43,9 @@ from epec_ground.fiducial.template import RingTemplate
 
 #: Noise floor of the normalized pixel-level score, in robust noise sigmas.
 NOISE_FLOOR_SIGMAS = 1.5
-#: Coarse-level maxima followed to full resolution: those within this fraction of the best.
-CANDIDATE_FRACTION = 0.8
+#: Coarse-level maxima followed to full resolution: those within this fraction of the best
+#: (at most ``search_offset``'s ``coarse_candidates``).
+CANDIDATE_FRACTION = 0.6
 
 _STENCIL = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
 _SY, _SX = np.meshgrid(_STENCIL, _STENCIL, indexing="ij")
@@ -189,7 +198,7 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
                   start_px: np.ndarray | None = None,
                   noise_floor_sigmas: float | None = None,
                   presmooth_sigma_px: float = 0.0,
-                  coarse_candidates: int = 4,
+                  coarse_candidates: int = 6,
                   coarse_points_per_circle: int = 48, polish: bool = True,
                   roi: Roi | None = None) -> SearchResult:
     """Find the template shift maximizing eq. 3 within ``±window_px/2`` (paper §3.2).
@@ -235,8 +244,9 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     if window_hi[0] < window_lo[0] or window_hi[1] < window_lo[1]:
         raise DetectionError("the predicted ring is too close to the image border to search")
 
-    def grid_around(level: int, centre: tuple[float, float], reach: float):
-        """Normalized scores of every integer shift within ±reach of ``centre`` (level px)."""
+    def grid_around(level: int, centre: tuple[float, float], reach: float, scores: bool = True):
+        """Normalized scores of every integer shift within ±reach of ``centre`` (level px)
+        (with ``scores`` False only the shifts, and None)."""
         factor = 2.0**level
         samples = levels[level]
         bounds = []
@@ -249,28 +259,60 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
                 lo = hi = min(max(round(centre[axis]), lo), hi)
             bounds.append(np.arange(lo, hi + 1, dtype=np.float64))
         xs, ys = bounds
+        if not scores:
+            return xs, ys, None
         return xs, ys, score_grid(pyramid[level], samples.outer, samples.inner, xs, ys,
                                   samples.points_per_circle,
                                   sector_count(samples.points_per_circle), samples.floor_dn,
                                   True)
 
+    best, at_edge = _coarse_to_fine(pyramid, levels, grid_around, half, coarse_candidates)
+    offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,
+                                          subpixel_step_px, polish=polish)
+    return SearchResult(offset, peak, hessian, at_edge, roi)
+
+
+def _sector_score(image: np.ndarray, samples: _LevelSamples, shift: tuple[float, float]) -> float:
+    """``kernels.sector_gain_score`` of the level's samples at a whole shift (level px)."""
+    outer, inner = samples.outer, samples.inner
+    return float(sector_gain_score(
+        bilinear_flat(image, outer[:, 0] + shift[0], outer[:, 1] + shift[1]),
+        bilinear_flat(image, inner[:, 0] + shift[0], inner[:, 1] + shift[1]),
+        samples.points_per_circle, sector_count(samples.points_per_circle), samples.floor_dn))
+
+
+def _coarse_to_fine(pyramid, levels, grid_around, half: float,
+                    coarse_candidates: int) -> tuple[np.ndarray, bool]:
+    """Step 2 of the module doc: the whole shift (full-resolution px) of the best candidate
+    and whether its coarse maximum lay on the border of the window.
+
+    Candidates are judged with the illumination modelled as a gain per angular sector (the
+    rejection metric's model, ``metrics.normalized_score``): a hard shadow edge across the
+    ring (12 % light on one side) cuts the single-gain score of the true position to about
+    the lit half's, while the straight shadow line, bright against the shadow, makes a
+    coherent step wherever it runs along part of a circle; at the coarse level (16 points
+    per circle, half resolution) such places outscored the ring, which then lost the
+    4-candidate cut (2 of 30 ``hard_shadow`` scenes, seed 2007; 9 of 300, seed 1, 7-39 px
+    off). Per sector, the shadowed sectors' steps count as much as the lit ones and the
+    shadow line's matches, coherent in a few sectors only, score 0.2-0.6 at full resolution
+    against 1.2-1.4 for the ring."""
     top = len(pyramid) - 1
-    xs, ys, grid = grid_around(top, (0.0, 0.0), half / 2.0**top)
-    # keep the best few local maxima of the coarsest level: a strong unrelated edge can
-    # outscore the ring there by a hair and lose clearly at full resolution
+    samples = levels[top]
+    xs, ys, _ = grid_around(top, (0.0, 0.0), half / 2.0**top, scores=False)
+    grid = sector_gain_grid(pyramid[top], samples.outer, samples.inner, xs, ys,
+                            samples.points_per_circle, sector_count(samples.points_per_circle),
+                            samples.floor_dn)
     rows, cols = grid_maxima(grid, coarse_candidates if top > 0 else 1, CANDIDATE_FRACTION)
     best, best_score, at_edge = None, -np.inf, False
     for row, col in zip(rows.tolist(), cols.tolist()):
-        candidate, score = (float(xs[col]), float(ys[row])), grid[row, col]
+        candidate = (float(xs[col]), float(ys[row]))
         for level in range(top - 1, -1, -1):
             fine_x, fine_y, fine = grid_around(level, (2.0 * candidate[0], 2.0 * candidate[1]),
                                                2.0)
             r, c = divmod(int(np.argmax(fine)), fine.shape[1])
-            candidate, score = (float(fine_x[c]), float(fine_y[r])), fine[r, c]
+            candidate = (float(fine_x[c]), float(fine_y[r]))
+        score = _sector_score(pyramid[0], levels[0], candidate) if top > 0 else grid[row, col]
         if score > best_score:
             best, best_score = np.array(candidate), score
             at_edge = col in (0, len(xs) - 1) or row in (0, len(ys) - 1)
-
-    offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,
-                                          subpixel_step_px, polish=polish)
-    return SearchResult(offset, peak, hessian, at_edge, roi)
+    return best, at_edge

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from epec_ground.config import FiducialConfig
-from epec_ground.fiducial.kernels import bilinear
+from epec_ground.fiducial.kernels import bilinear, sector_gain_grid
 from epec_ground.fiducial.metrics import CONTRAST_SECTORS, normalized_score, ring_contrast
 from epec_ground.fiducial.score import edge_sample_points, sector_count, sector_major
 from epec_ground.fiducial.template import RingTemplate
@@ -82,3 +82,23 @@ def test_compiled_metrics_match_their_definitions(points_per_circle):
         expected = _contrast_by_definition(image.astype(np.uint16), template, fiducial)
         assert [got.window_dn, got.ring_dn, got.face_dn, got.contrast, got.contrast_dn] == \
             pytest.approx(list(expected), rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("points_per_circle", [16, 96])
+def test_the_coarse_search_grid_is_the_per_sector_score_at_every_shift(points_per_circle):
+    """``kernels.sector_gain_grid`` (the coarse search's score, ``search._coarse_to_fine``)
+    is ``normalized_score``'s definition at every whole shift of the grid, inside the image
+    and where samples are clamped at its border."""
+    rng = np.random.default_rng(7 + points_per_circle)
+    image, template = _ring(rng, points_per_circle)
+    outer, inner = edge_sample_points(template.edge_px, template.inward, 0.75)
+    shifts_x, shifts_y = np.arange(-4.0, 5.0), np.arange(-30.0, -21.0)  # reaching the top edge
+    for floor in (0.5, 3.0):
+        grid = sector_gain_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle,
+                                sector_count(points_per_circle), floor)
+        for row, dy in enumerate(shifts_y):
+            for col, dx in enumerate(shifts_x):
+                moved = RingTemplate(**{**template.__dict__,
+                                        "edge_px": template.edge_px + [dx, dy]})
+                assert grid[row, col] == pytest.approx(
+                    _score_by_definition(image, moved, 0.75, floor), rel=1e-9, abs=1e-12)
