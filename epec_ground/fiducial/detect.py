@@ -149,6 +149,9 @@ SATURATION_DN = 4095
 CLIPPED_PIXELS = 4
 #: A pixel-level match scoring below this fraction of ``min_score`` is not refined.
 EARLY_REJECT = 0.75
+#: Squared Mahalanobis distance of eq. 3's move from the fit's centre that the fit's noise
+#: explains (``_with_disagreement``).
+DISAGREEMENT_CHI2 = 2.0
 
 
 def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
@@ -163,20 +166,26 @@ def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
 
 
 def _with_disagreement(cov_px2: np.ndarray, moved_px: np.ndarray) -> np.ndarray:
-    """The fit's covariance with the part of eq. 3's move from the fit's centre beyond the
-    fit's own 1-sigma added as model error: ``cov + (1 - 1/m²) d dᵀ`` for a Mahalanobis
-    distance ``m > 1`` of the move ``d``. Two estimators of one centre under different
-    models of the edges disagree by about their noise where the image is the template's
-    (clean, noise: m ≈ 0.4-0.5 median) and by more where it is not (a partly hidden ring,
-    m ≈ 1.5 median), which the fit's jackknife does not see in eq. 3's centre (occlusion:
-    per-eye z 1.4 -> 0.9 on 60 scenes)."""
+    """Eq. 3's covariance with the part of its move ``d`` from the fit's centre that the
+    fit's own noise does not explain added as model error: ``cov + (1 - k/m²) d dᵀ`` for a
+    squared Mahalanobis distance ``m² > k`` of the move, ``k = DISAGREEMENT_CHI2`` (2, the
+    mean of m² for a move that is the fit's own noise: a χ² with two degrees of freedom).
+    Two estimators of one centre under different models of the edges disagree by about
+    their noise where the image is the template's (clean, noise: m ≈ 0.4-0.5 median), by
+    more where the fit's vertices are worse (a foreshortened ring, whose compressed sides
+    the fit's parabolas read with the ring's other edge: m ≈ 1.0 at 60 degrees of tilt,
+    the fit's own z-score 0.95 there) and by more again where the image is not the
+    template's (a partly hidden ring, m ≈ 1.5 median), which the fit's jackknife does not
+    see in eq. 3's centre (occlusion: per-eye z 1.4 -> 0.9 on 60 scenes). With ``k = 1``
+    (the 1-sigma ellipse, which holds only 39 % of such noise in two dimensions) the
+    oblique ring's own fit noise was charged to eq. 3 (per-eye z 0.61, seed 2007)."""
     try:
         m2 = float(moved_px @ np.linalg.solve(cov_px2, moved_px))
     except np.linalg.LinAlgError:
         return cov_px2
-    if not np.isfinite(m2) or m2 <= 1.0:
+    if not np.isfinite(m2) or m2 <= DISAGREEMENT_CHI2:
         return cov_px2
-    return cov_px2 + (1.0 - 1.0 / m2) * np.outer(moved_px, moved_px)
+    return cov_px2 + (1.0 - DISAGREEMENT_CHI2 / m2) * np.outer(moved_px, moved_px)
 
 
 def _clipped(image: np.ndarray, template: RingTemplate) -> bool:
@@ -276,7 +285,9 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                                          det_cfg.subpixel_step_px, spacings_px=())
             placed = placed.shifted(offset)
             fitted, centre = centre, shape.center_px + offset
-            cov = _with_disagreement(cov, centre - fitted)
+            # eq. 3's centre carries less of the vertices' model error than the fit's
+            # (``edges.TEMPLATE_SCATTER_GAIN``), plus what their disagreement shows
+            cov = _with_disagreement(fit.template_cov_px2, centre - fitted)
     scale = predicted.range_m / placed.range_m
     contrast = ring_contrast(image, placed, fid_cfg)
     edges = placed.edge_px

@@ -98,6 +98,15 @@ JACKKNIFE_SECTORS = 16
 #: (which ignores the correlation of neighbouring points sharing pixels).
 SCATTER_GAIN = 2.7
 NOISE_GAIN = 4.5
+#: The arcs' scatter in the covariance of eq. 3's centre on the fitted template
+#: (``EdgeFit.template_cov_px2``, ``detect_ring``): eq. 3 reads every sample of the steps,
+#: not each point's parabola vertex, whose model error is what the jackknife measures, and
+#: its centre carries less of it; most where the fit's vertices are worst, on the sides a
+#: foreshortened ring compresses (its width halved at 60 degrees of tilt, where the ±1 px
+#: parabola sees the ring's other edge). Per axis, eq. 3 against the fit on 90 scenes
+#: (seeds 2007, 500, 100): clean 0.0047 / 0.0062 px, oblique 0.0061 / 0.0070, exposure_low
+#: 0.0082 / 0.0093, a variance ratio of 0.57-0.78: SCATTER_GAIN x 0.74.
+TEMPLATE_SCATTER_GAIN = 2.0
 #: Per-axis floor (px) added in quadrature: model/interpolation error on clean renders.
 FLOOR_PX = 0.0025
 #: Stop when the shift of a round is below this (px), after at most MAX_ROUNDS.
@@ -120,6 +129,9 @@ class EdgeFit:
     polarity : (2,) sign of each circle's step (+1 brighter outside).
     step_dn : (2,) median step amplitude of each circle's supported points (DN of the crop).
     cov_px2 : (2, 2) covariance of the centre.
+    template_cov_px2 : (2, 2) the same with the arcs' scatter scaled by
+        ``TEMPLATE_SCATTER_GAIN`` instead of ``SCATTER_GAIN``: the covariance of eq. 3's
+        centre on the fitted template, before its disagreement with the fit's centre.
     rounds : rounds of sampling run.
     peak_dn : (2K,) each point's peak step (DN, signed by its circle's polarity).
     width_px : median half-width of the inliers' step peaks, ``h sqrt(peak / |C|)`` (px):
@@ -137,6 +149,7 @@ class EdgeFit:
     polarity: np.ndarray
     step_dn: np.ndarray
     cov_px2: np.ndarray
+    template_cov_px2: np.ndarray
     rounds: int
     peak_dn: np.ndarray
     width_px: float
@@ -438,8 +451,8 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
         _FIT_MATRIX, _nuisance_columns(points_per_circle), noise_var_px2,
         sector_count(points_per_circle, GAIN_SECTORS), MODEL_PX, TUKEY_C, STRETCH_PRIOR,
         TOLERANCE_PX, MAX_ROUNDS)
-    cov = _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
-                      presmooth_sigma_px)
+    cov, template_cov = _covariance(design, residual, weights, curvature, noise_dn,
+                                    edge_offset_px, presmooth_sigma_px)
     inlier = (weights > 0).reshape(2, -1)
     peaks = peak.reshape(2, -1)
     support = inlier.mean(axis=1)
@@ -447,6 +460,7 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
     return EdgeFit(shift_px=shift, range_delta_m=float(range_delta), stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,
+                   template_cov_px2=template_cov,
                    rounds=int(rounds), peak_dn=peak,
                    width_px=_peak_width_px(peak, curvature, weights > 0))
 
@@ -474,14 +488,16 @@ def _stencil_samples(edge_offset_px: float) -> tuple[np.ndarray, np.ndarray, np.
 
 def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
                 presmooth_sigma_px) -> np.ndarray:
-    """Covariance of the shift (see module doc), px²."""
+    """Covariance of the shift (see module doc), px², with the arcs' scatter scaled by
+    ``SCATTER_GAIN`` (the fit's centre) and by ``TEMPLATE_SCATTER_GAIN`` (eq. 3's)."""
+    unknown = np.full((2, 2), np.inf)
     if weights.sum() <= 0:
-        return np.full((2, 2), np.inf)
+        return unknown, unknown
     hessian = design.T @ (design * weights[:, None])
     try:
         inverse = np.linalg.inv(hessian)
     except np.linalg.LinAlgError:
-        return np.full((2, 2), np.inf)
+        return unknown, unknown
     # delete-a-group jackknife, a group being two opposite sectors of the ring (both
     # circles): a local misfit (a shadow line, a glare lobe, a cable) moves the centre
     # when its group is left out; a misfit symmetric about the centre (a blur's smear),
@@ -498,14 +514,18 @@ def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
     try:
         shifts = -np.linalg.solve(hessian[None] - hessians, scores[..., None])[:, :2, 0]
     except np.linalg.LinAlgError:
-        return np.full((2, 2), np.inf)
+        return unknown, unknown
     centred = shifts - shifts.mean(axis=0)
-    jackknife = SCATTER_GAIN * (half - 1) / half * centred.T @ centred
+    scatter = (half - 1) / half * centred.T @ centred
     # white noise alone: t = -h c1 / C, Var(t_i) = h² Var(c1) / C²
     gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
     with np.errstate(divide="ignore", invalid="ignore"):
         var_t = np.where(weights > 0, _H**2 * gain * noise_dn**2 / curvature**2, 0.0)
     scores_noise = design * (weights * np.sqrt(var_t))[:, None]
     noise = (inverse @ (scores_noise.T @ scores_noise) @ inverse)[:2, :2] * NOISE_GAIN
-    cov = jackknife if np.trace(jackknife) >= np.trace(noise) else noise
-    return 0.5 * (cov + cov.T) + FLOOR_PX**2 * np.eye(2)
+    out = []
+    for gain in (SCATTER_GAIN, TEMPLATE_SCATTER_GAIN):
+        jackknife = gain * scatter
+        cov = jackknife if np.trace(jackknife) >= np.trace(noise) else noise
+        out.append(0.5 * (cov + cov.T) + FLOOR_PX**2 * np.eye(2))
+    return out[0], out[1]
