@@ -32,6 +32,18 @@ def test_a_hard_shadow_neither_rejects_the_ring_nor_pulls_its_centre():
     assert 0.6 < float(np.sqrt(np.mean(np.square(z)))) < 1.8
 
 
+def test_a_hard_shadow_line_does_not_lead_the_coarse_search_astray():
+    # the shadow line, bright against the shadow, makes coherent steps wherever it runs
+    # along part of a circle; judged with one gain for the ring, the coarse search's
+    # candidates there outscored the ring and these four were lost 8-35 px off (5 of
+    # seeds 0-119); with a gain per sector (``search._coarse_to_fine``) none of the 120
+    for seed in (5, 9, 12, 15):
+        frame, truth, predicted, _ = rendered_scene("hard_shadow", seed)
+        det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+        assert det.found, (seed, det.reasons)
+        assert np.linalg.norm(det.center_px - truth) < 0.1, seed
+
+
 @pytest.mark.parametrize("seed", [40, 41, 45])
 def test_the_metrics_of_a_ring_half_in_shadow_are_those_of_the_lit_ring(seed):
     """The same scene rendered without noise, lit and under a hard shadow (factor 0.12),
