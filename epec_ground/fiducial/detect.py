@@ -26,8 +26,10 @@ blur (``MAX_SHARP_WIDTH_PX``) its 0.75 px stencil sees a weak gradient (0.011 ->
 and on a clipped ring (``SATURATION_DN``) the flat-topped steps are not the template's
 (0.025 -> 0.031); there the fit's centre is kept. That maximization runs on the template's
 own shape at the fitted range, not on the fit's stretched edges (a partly hidden ring's
-misfit goes into the stretch), and where it moves the centre further from the fit's than
-the fit's own sigma, the excess is added to the covariance (``_with_disagreement``).
+misfit goes into the stretch). Its centre's covariance is the fit's with the arcs' scatter
+at ``edges.TEMPLATE_SCATTER_GAIN`` (eq. 3 carries less of the vertices' model error), and
+where it moves the centre further from the fit's than the fit's own noise explains, the
+excess is added (``_with_disagreement``).
 The rejection metrics (``metrics``) model the illumination per sector too: a shadow over
 half the ring no longer lowers the score or the contrast under their thresholds.
 A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
