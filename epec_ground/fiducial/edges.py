@@ -474,38 +474,84 @@ def _stencil_samples(edge_offset_px: float) -> tuple[np.ndarray, np.ndarray, np.
 
 def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
                 presmooth_sigma_px) -> np.ndarray:
-    """Covariance of the shift (see module doc), px²."""
+    """Covariance of the shift (see module doc), px².
+
+    The sums over the points (the fit's normal matrix, the jackknife's groups, the noise
+    propagation) are ``_covariance_terms`` (compiled); the calibration and the choice of the
+    two estimates are here."""
     if weights.sum() <= 0:
         return np.full((2, 2), np.inf)
-    hessian = design.T @ (design * weights[:, None])
-    try:
-        inverse = np.linalg.inv(hessian)
-    except np.linalg.LinAlgError:
-        return np.full((2, 2), np.inf)
-    # delete-a-group jackknife, a group being two opposite sectors of the ring (both
-    # circles): a local misfit (a shadow line, a glare lobe, a cable) moves the centre
-    # when its group is left out; a misfit symmetric about the centre (a blur's smear),
-    # which does not pull the centre, leaves with its opposite half and does not count
+    # white noise alone: t = -h c1 / C, Var(t_i) = h² Var(c1) / C²
+    gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
     points = len(residual) // 2
     sectors = JACKKNIFE_SECTORS if points % JACKKNIFE_SECTORS == 0 else 2
     half = sectors // 2
-    columns = design.shape[1]
-    # (circle, opposite side, group, point in sector, column): sectors are contiguous
-    layout = (2, 2, half, points // sectors, columns)
-    scores = (design * (weights * residual)[:, None]).reshape(layout).sum(axis=(0, 1, 3))
-    weighted = (design * weights[:, None]).reshape(layout)
-    hessians = np.einsum("abgpi,abgpj->gij", design.reshape(layout), weighted)
     try:
-        shifts = -np.linalg.solve(hessian[None] - hessians, scores[..., None])[:, :2, 0]
+        scatter, noise = _covariance_terms(design, residual, weights, curvature,
+                                           _H**2 * gain * noise_dn**2, sectors)
     except np.linalg.LinAlgError:
         return np.full((2, 2), np.inf)
-    centred = shifts - shifts.mean(axis=0)
-    jackknife = SCATTER_GAIN * (half - 1) / half * centred.T @ centred
-    # white noise alone: t = -h c1 / C, Var(t_i) = h² Var(c1) / C²
-    gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        var_t = np.where(weights > 0, _H**2 * gain * noise_dn**2 / curvature**2, 0.0)
-    scores_noise = design * (weights * np.sqrt(var_t))[:, None]
-    noise = (inverse @ (scores_noise.T @ scores_noise) @ inverse)[:2, :2] * NOISE_GAIN
+    jackknife = SCATTER_GAIN * (half - 1) / half * scatter
+    noise = noise * NOISE_GAIN
     cov = jackknife if np.trace(jackknife) >= np.trace(noise) else noise
     return 0.5 * (cov + cov.T) + FLOOR_PX**2 * np.eye(2)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _covariance_terms(design, residual, weights, curvature, noise_var_px2, sectors):
+    """The two uncalibrated estimates of ``_covariance`` (2, 2 each): the scatter
+    ``Σ_g (s_g - s̄)(s_g - s̄)ᵀ`` of the shifts of a delete-a-group jackknife of the fit, a
+    group being two opposite sectors of the ring (both circles; ``sectors`` contiguous
+    sectors per circle, group ``g`` the sectors ``g`` and ``g + sectors/2``), each by one
+    Newton step from the fit ``-(H - H_g)⁻¹ b_g``; and white noise propagated through the
+    fit, ``(H⁻¹ BᵀB H⁻¹)[:2, :2]`` with ``B_i = w_i sqrt(Var t_i) a_i``,
+    ``Var(t_i) = noise_var_px2 / C_i²``. ``H = AᵀWA`` the fit's normal matrix. Raises
+    ``LinAlgError`` where ``H`` or a group's ``H - H_g`` is singular.
+
+    A local misfit (a shadow line, a glare lobe, a cable) moves the centre when its group
+    is left out; a misfit symmetric about the centre (a blur's smear), which does not pull
+    the centre, leaves with its opposite half and does not count."""
+    count, size = design.shape
+    points = count // 2
+    per_sector = points // sectors
+    half = sectors // 2
+    hessian = np.zeros((size, size))
+    noise_outer = np.zeros((size, size))
+    group_hessian = np.zeros((half, size, size))
+    group_score = np.zeros((half, size))
+    for i in range(count):
+        w = weights[i]
+        if w == 0.0:
+            continue
+        g = ((i % points) // per_sector) % half
+        wr = w * residual[i]
+        b2 = w * w * noise_var_px2 / (curvature[i] * curvature[i]) if w > 0 else 0.0
+        for a in range(size):
+            wa = w * design[i, a]
+            group_score[g, a] += wr * design[i, a]
+            for b in range(size):
+                term = wa * design[i, b]
+                hessian[a, b] += term
+                group_hessian[g, a, b] += term
+                noise_outer[a, b] += b2 * design[i, a] * design[i, b]
+    inverse = np.linalg.inv(hessian)
+    shifts = np.zeros((half, 2))
+    for g in range(half):
+        solution = np.linalg.solve(hessian - group_hessian[g], group_score[g])
+        shifts[g, 0] = -solution[0]
+        shifts[g, 1] = -solution[1]
+    mean_x = mean_y = 0.0
+    for g in range(half):
+        mean_x += shifts[g, 0]
+        mean_y += shifts[g, 1]
+    mean_x /= half
+    mean_y /= half
+    scatter = np.zeros((2, 2))
+    for g in range(half):
+        dx, dy = shifts[g, 0] - mean_x, shifts[g, 1] - mean_y
+        scatter[0, 0] += dx * dx
+        scatter[0, 1] += dx * dy
+        scatter[1, 0] += dy * dx
+        scatter[1, 1] += dy * dy
+    sandwich = inverse @ noise_outer @ inverse
+    return scatter, sandwich[:2, :2].copy()

@@ -403,7 +403,7 @@ def warm_up() -> None:
     detection passes: ``make`` runs this once after installing, so that the first
     ``epec-correct`` does not spend its first half-minute compiling."""
     from camera_models.cahvore import _project_points
-    from epec_ground.fiducial import edges
+    from epec_ground.fiducial import edges, search
 
     image = np.zeros((24, 24))
     points = np.full((4, 2), 10.0)
@@ -421,6 +421,10 @@ def warm_up() -> None:
     edges._fit_rounds(image, points, points, points, grid, positions, lo, hi, 2,
                       edges._FIT_MATRIX, edges._nuisance_columns(2), 1.0, 1, 0.03, 4.685,
                       0.01, 0.005, 1)
+    design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
+    edges._covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
+    search._refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, search._FIT,
+                   search._FIT3)
     vector = np.ones(3)
     vector.setflags(write=False)                  # camera model vectors are read-only
     _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,

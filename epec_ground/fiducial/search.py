@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial.kernels import grid_maxima, score_grid
@@ -97,22 +98,78 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     return Roi(np.ascontiguousarray(crop, dtype=np.float64), np.array([x0, y0], dtype=float))
 
 
-def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Vertex (in stencil units), Hessian and peak value of a quadratic fitted to 5x5 or
-    3x3 scores."""
-    small = scores.shape[0] == 3
-    reach = 1.0 if small else 2.0
-    c0, cx, cy, cxx, cxy, cyy = ((_FIT3 if small else _FIT) @ scores.ravel()).tolist()
+@njit(cache=True, nogil=True, error_model="numpy")
+def _quadratic_vertex(scores, fit):
+    """The quadratic ``c0 + cx x + cy y + cxx x² + cxy xy + cyy y²`` fitted (``fit``, the
+    design's pseudo-inverse) to the scores of a square stencil (3x3 or 5x5, stencil units),
+    and its vertex: where the quadratic is negative definite its maximum, else the best
+    sample; clamped into the stencil. Returns the vertex (x, y), the Hessian's
+    ``2 cxx, cxy, 2 cyy`` and the quadratic's value at the vertex."""
+    side = scores.shape[0]
+    reach = (side - 1) // 2
+    c = np.zeros(6)
+    for k in range(6):
+        total = 0.0
+        for row in range(side):
+            for col in range(side):
+                total += fit[k, row * side + col] * scores[row, col]
+        c[k] = total
+    c0, cx, cy, cxx, cxy, cyy = c[0], c[1], c[2], c[3], c[4], c[5]
     determinant = 4 * cxx * cyy - cxy * cxy
     if cxx < 0 and determinant > 0:                     # negative definite: a true maximum
         vx = (cxy * cy - 2 * cyy * cx) / determinant
         vy = (cxy * cx - 2 * cxx * cy) / determinant
     else:
-        best_row, best_col = divmod(int(np.argmax(scores)), scores.shape[1])
-        vx, vy = best_col - reach, best_row - reach
+        best = 0
+        for k in range(1, side * side):
+            if scores[k // side, k % side] > scores[best // side, best % side]:
+                best = k
+        vx, vy = float(best % side - reach), float(best // side - reach)
     vx, vy = min(max(vx, -reach), reach), min(max(vy, -reach), reach)
     peak = c0 + cx * vx + cy * vy + cxx * vx * vx + cxy * vx * vy + cyy * vy * vy
-    return np.array([vx, vy]), np.array([[2 * cxx, cxy], [cxy, 2 * cyy]]), peak
+    return vx, vy, 2 * cxx, cxy, 2 * cyy, peak
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _refine(roi_image, outer, inner, start_x, start_y, spacings, polish_spacing, polish_rounds,
+            fit5, fit3):
+    """``refine_offset``'s stages in one call: a 5x5 stencil at each of ``spacings`` then up
+    to ``polish_rounds`` 3x3 stencils at ``polish_spacing``, each moving to the vertex of
+    its quadratic (``_quadratic_vertex``), the polish stopping once the move is below
+    0.01 px. Returns the shift (x, y), the peak score and the Hessian (per px²)."""
+    points_per_circle = outer.shape[0] // 2
+    x, y = start_x, start_y
+    hxx = hxy = hyy = 0.0
+    peak = 0.0
+    stages = spacings.size + polish_rounds
+    xs5 = np.empty(5)
+    ys5 = np.empty(5)
+    xs3 = np.empty(3)
+    ys3 = np.empty(3)
+    for index in range(stages):
+        coarse = index < spacings.size
+        spacing = spacings[index] if coarse else polish_spacing
+        if coarse:
+            for k in range(5):
+                xs5[k] = x + spacing * (k - 2.0)
+                ys5[k] = y + spacing * (k - 2.0)
+            scores = score_grid(roi_image, outer, inner, xs5, ys5, points_per_circle, 1, 1.0,
+                                False)
+            vx, vy, uxx, uxy, uyy, peak = _quadratic_vertex(scores, fit5)
+        else:
+            for k in range(3):
+                xs3[k] = x + spacing * (k - 1.0)
+                ys3[k] = y + spacing * (k - 1.0)
+            scores = score_grid(roi_image, outer, inner, xs3, ys3, points_per_circle, 1, 1.0,
+                                False)
+            vx, vy, uxx, uxy, uyy, peak = _quadratic_vertex(scores, fit3)
+        x = x + spacing * vx
+        y = y + spacing * vy
+        scale = spacing * spacing
+        hxx, hxy, hyy = uxx / scale, uxy / scale, uyy / scale
+        if not coarse and math.hypot(vx, vy) * spacing < 0.01:
+            break
+    return x, y, peak, hxx, hxy, hyy
 
 
 def refine_offset(
@@ -125,23 +182,13 @@ def refine_offset(
     ``subpixel_step_px``) and moves to the vertex of the fitted quadratic. Returns the
     shift, the score there and the score's Hessian (per px²). Without ``polish`` only the
     coarse spacings are run (the caller refines again after re-projecting the template)."""
-    offset = np.asarray(start_px, dtype=float)
-    points_per_circle = len(outer) // 2
-    outer = np.ascontiguousarray(outer, dtype=np.float64)
-    inner = np.ascontiguousarray(inner, dtype=np.float64)
-    schedule = [*spacings_px] + ([subpixel_step_px] * 4 if polish else [])
-    hessian = np.zeros((2, 2))
-    peak = 0.0
-    for index, spacing in enumerate(schedule):
-        stencil = _STENCIL if index < len(spacings_px) else _STENCIL3
-        scores = score_grid(roi_image, outer, inner, offset[0] + spacing * stencil,
-                            offset[1] + spacing * stencil, points_per_circle, 1, 1.0, False)
-        vertex, hessian_units, peak = _quadratic_peak(scores)
-        offset = offset + spacing * vertex
-        hessian = hessian_units / spacing**2
-        if index >= len(spacings_px) and math.hypot(*vertex.tolist()) * spacing < 0.01:
-            break
-    return offset, peak, hessian
+    (start_x, start_y) = np.asarray(start_px, dtype=float).tolist()
+    x, y, peak, hxx, hxy, hyy = _refine(
+        roi_image, np.ascontiguousarray(outer, dtype=np.float64),
+        np.ascontiguousarray(inner, dtype=np.float64), start_x, start_y,
+        np.asarray(spacings_px, dtype=np.float64).reshape(-1), float(subpixel_step_px),
+        4 if polish else 0, _FIT, _FIT3)
+    return np.array([x, y]), peak, np.array([[hxx, hxy], [hxy, hyy]])
 
 
 @dataclass(frozen=True)
