@@ -38,14 +38,15 @@ aspect by well under the aspect tolerance, and the fit's stretch absorbs it).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial.edges import fit_edges
-from epec_ground.fiducial.kernels import edge_aspect_ratio
+from epec_ground.fiducial.kernels import box_count_at_least, edge_aspect_ratio
 from epec_ground.fiducial.metrics import (
     local_noise_sigma_dn,
     normalized_score,
@@ -181,13 +182,33 @@ def _with_disagreement(cov_px2: np.ndarray, moved_px: np.ndarray) -> np.ndarray:
 
 def _clipped(image: np.ndarray, template: RingTemplate) -> bool:
     """At least ``CLIPPED_PIXELS`` pixels of the box round the template's edges are at the
-    saturation level."""
+    saturation level (``image`` the detection's float64 window)."""
+    return box_count_at_least(image, template.edge_px.reshape(-1, 2),
+                              float(SATURATION_DN)) >= CLIPPED_PIXELS
+
+
+#: The detection's window reaches this far beyond the search's (the predicted sampling
+#: points ± half the search window): what the metrics sample beyond a ring found anywhere
+#: in the window (the face's zone of ``ring_contrast``, 0.9 ring widths outside the outer
+#: edge; the noise box, 6 px) and the edge fit's moves, with room to spare.
+WINDOW_MARGIN_PX = 32
+
+
+def _detection_window(image: np.ndarray, template: RingTemplate, window_px: float,
+                      edge_offset_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The part of ``image`` a detection reads, as a C-contiguous float64 array, and its
+    top-left pixel (x, y): the template's edges ± half the window, the edge offset and
+    ``WINDOW_MARGIN_PX``, clipped into the image. Sampling it is sampling the image: its
+    border is the image's wherever a sample could reach it."""
     height, width = image.shape
-    lo = np.clip(np.floor(template.edge_px.reshape(-1, 2).min(axis=0)), 0, None).astype(int)
-    hi = np.minimum(np.ceil(template.edge_px.reshape(-1, 2).max(axis=0)),
-                    [width - 1, height - 1]).astype(int)
-    box = image[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
-    return int(np.count_nonzero(box >= SATURATION_DN)) >= CLIPPED_PIXELS
+    edges = template.edge_px.reshape(-1, 2)
+    (x_min, y_min), (x_max, y_max) = edges.min(axis=0).tolist(), edges.max(axis=0).tolist()
+    reach = window_px / 2.0 + edge_offset_px + WINDOW_MARGIN_PX
+    x0, y0 = max(math.floor(x_min - reach), 0), max(math.floor(y_min - reach), 0)
+    x1 = min(math.ceil(x_max + reach), width - 1)
+    y1 = min(math.ceil(y_max + reach), height - 1)
+    window = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
+    return window, np.array([x0, y0], dtype=float)
 
 
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
@@ -233,7 +254,11 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                   window_px=float(det_cfg.search_window_px),
                   presmooth_sigma_px=det_cfg.presmooth_sigma_px,
                   coarse_points_per_circle=det_cfg.coarse_points_per_circle)
-    result = search_offset(image, predicted, polish=False, **search)
+    # every stage reads one float64 window of the frame, in the window's coordinates
+    window, origin = _detection_window(image, predicted, float(det_cfg.search_window_px),
+                                       det_cfg.edge_offset_px)
+    frame_predicted, predicted = predicted, predicted.shifted(-origin)
+    result = search_offset(window, predicted, polish=False, **search)
     at_window_edge = result.at_window_edge
     roi = result.roi
     centre = predicted.center_px + result.offset_px
@@ -243,10 +268,10 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         # follows to first order through its points' camera Jacobians
         template = template.translated(_move_to_pixel(template, centre))
     start = centre - template.center_px
-    noise_dn = local_noise_sigma_dn(image, template.shifted(start))
+    noise_dn = local_noise_sigma_dn(window, template.shifted(start))
     noise_floor_dn = NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5)
     placed = template.shifted(start)
-    score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
+    score = normalized_score(window, placed, det_cfg.edge_offset_px, noise_floor_dn)
     range_error, cov, polarity = 0.0, np.full((2, 2), np.inf), np.full(2, np.nan)
     refined = score >= EARLY_REJECT * det_cfg.min_score
     if refined:
@@ -255,14 +280,14 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                         edge_offset_px=det_cfg.edge_offset_px, noise_dn=noise_dn,
                         presmooth_sigma_px=det_cfg.presmooth_sigma_px)
         centre = template.center_px + start + fit.shift_px
-        placed = replace(template.moved_along_ray(fit.range_delta_m), center_px=centre,
-                         edge_px=fit.edge_px + roi.origin_px)
+        placed = template.moved_along_ray(fit.range_delta_m)._with(
+            center_px=centre, edge_px=fit.edge_px + roi.origin_px)
         range_error = abs(placed.range_m / predicted.range_m - 1.0)
-        score = normalized_score(image, placed, det_cfg.edge_offset_px, noise_floor_dn)
+        score = normalized_score(window, placed, det_cfg.edge_offset_px, noise_floor_dn)
         cov, polarity = fit.cov_px2, np.asarray(fit.polarity, float)
         above, below = fit.gain_spread(ILLUMINATION_GAIN)
         if above <= MAX_BRIGHTER and below <= MAX_DARKER and \
-                fit.width_px <= MAX_SHARP_WIDTH_PX and not _clipped(image, placed):
+                fit.width_px <= MAX_SHARP_WIDTH_PX and not _clipped(window, placed):
             # an evenly lit ring: eq. 3 itself, on the fit's inliers and shape, is the
             # better estimate of the centre (it uses every sample, not one vertex per point)
             # on the template's own shape at the fitted range and centre: the fit's stretch
@@ -278,8 +303,8 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
             fitted, centre = centre, shape.center_px + offset
             cov = _with_disagreement(cov, centre - fitted)
     scale = predicted.range_m / placed.range_m
-    contrast = ring_contrast(image, placed, fid_cfg)
-    edges = placed.edge_px
+    contrast = ring_contrast(window, placed, fid_cfg)
+    edges = placed.edge_px + origin
     aspect = edge_aspect_ratio(edges)
     curvature = peak_curvature(result.hessian, result.score)
     aspect_error = abs(aspect / predicted.aspect_ratio - 1.0)
@@ -301,11 +326,11 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     if refined and not np.all(np.isfinite(cov)):
         reasons.append("the score has no peak (its curvature is not negative definite)")
     return Detection(
-        found=not reasons, center_px=centre, predicted_center_px=predicted.center_px,
-        offset_px=centre - predicted.center_px, score=score, contrast=contrast.contrast,
+        found=not reasons, center_px=centre + origin,
+        predicted_center_px=frame_predicted.center_px, offset_px=centre - predicted.center_px, score=score, contrast=contrast.contrast,
         contrast_dn=contrast.contrast_dn, aspect_ratio=aspect,
         predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=scale,
         at_window_edge=at_window_edge,
-        reasons=tuple(reasons), predicted_edges_px=predicted.edge_px, detected_edges_px=edges,
+        reasons=tuple(reasons), predicted_edges_px=frame_predicted.edge_px, detected_edges_px=edges,
         cov_px2=cov, noise_dn=noise_dn, polarity=polarity,
     )

@@ -398,6 +398,90 @@ def sector_contrast(values, sectors):
     return medians[0], medians[1], medians[2], median(ratio), median(step)
 
 
+def direct_window(image: np.ndarray) -> bool:
+    """``image`` is what the compiled kernels read as it is (``float_window`` would return
+    it unchanged): C-contiguous float64 of at most 65,536 pixels, e.g. the detection's
+    window of the frame (``detect.detect_ring``)."""
+    return image.dtype == np.float64 and image.flags.c_contiguous and image.size <= 1 << 16
+
+
+@njit(**_JIT)
+def edge_score(image, edge_px, inward, edge_offset_px, points_per_circle, sectors,
+               noise_floor_dn):
+    """``sector_gain_score`` of the samples ``p ∓ δu`` either side of every edge point
+    ``p`` (``edge_px``, ``inward`` (2K, 2), ``score.edge_sample_points``), sampled with
+    ``sample_bilinear``: ``metrics.normalized_score`` in one call."""
+    count = edge_px.shape[0]
+    outer = np.empty(count)
+    inner = np.empty(count)
+    for i in range(count):
+        sx, sy = edge_offset_px * inward[i, 0], edge_offset_px * inward[i, 1]
+        outer[i] = sample_bilinear(image, edge_px[i, 0] - sx, edge_px[i, 1] - sy)
+        inner[i] = sample_bilinear(image, edge_px[i, 0] + sx, edge_px[i, 1] + sy)
+    return sector_gain_score(outer, inner, points_per_circle, sectors, noise_floor_dn)
+
+
+@njit(**_JIT)
+def contrast_samples(image, centre, edge_px, fractions, beyond):
+    """The zone samples of ``metrics.ring_contrast`` (3 zones, 3 fractions, K points): the
+    window ``c + f (p_in - c)``, the ring ``p_in + f (p_out - p_in)`` and the face
+    ``p_out + b (p_out - p_in)``, with ``sample_bilinear``."""
+    points = edge_px.shape[1]
+    values = np.empty((3, fractions.size, points))
+    for f in range(fractions.size):
+        for k in range(points):
+            ix, iy = edge_px[0, k, 0], edge_px[0, k, 1]
+            ox, oy = edge_px[1, k, 0], edge_px[1, k, 1]
+            values[0, f, k] = sample_bilinear(image, centre[0] + fractions[f] * (ix - centre[0]),
+                                              centre[1] + fractions[f] * (iy - centre[1]))
+            values[1, f, k] = sample_bilinear(image, ix + fractions[f] * (ox - ix),
+                                              iy + fractions[f] * (oy - iy))
+            values[2, f, k] = sample_bilinear(image, ox + beyond[f] * (ox - ix),
+                                              oy + beyond[f] * (oy - iy))
+    return values
+
+
+@njit(**_JIT)
+def box_bounds(image, edge_px, margin_px):
+    """The box ``floor(min - margin) .. ceil(max + margin)`` of the points (N, 2), clipped
+    into the image: x0, y0, x1, y1 (inclusive)."""
+    height, width = image.shape
+    x_min, y_min = edge_px[0, 0], edge_px[0, 1]
+    x_max, y_max = x_min, y_min
+    for i in range(1, edge_px.shape[0]):
+        x_min, x_max = min(x_min, edge_px[i, 0]), max(x_max, edge_px[i, 0])
+        y_min, y_max = min(y_min, edge_px[i, 1]), max(y_max, edge_px[i, 1])
+    x0 = max(int(math.floor(x_min - margin_px)), 0)
+    y0 = max(int(math.floor(y_min - margin_px)), 0)
+    x1 = min(int(math.ceil(x_max + margin_px)), width - 1)
+    y1 = min(int(math.ceil(y_max + margin_px)), height - 1)
+    return x0, y0, x1, y1
+
+
+@njit(**_JIT)
+def box_noise_sigma_dn(image, edge_px, margin_px):
+    """``noise_sigma_dn`` of the box of the points (N, 2) grown by ``margin_px``
+    (``box_bounds``): ``metrics.local_noise_sigma_dn`` in one call (0 for a box under 3
+    pixels a side)."""
+    x0, y0, x1, y1 = box_bounds(image, edge_px, margin_px)
+    if y1 - y0 + 1 < 3 or x1 - x0 + 1 < 3:
+        return 0.0
+    return noise_sigma_dn(image[y0:y1 + 1, x0:x1 + 1])
+
+
+@njit(**_JIT)
+def box_count_at_least(image, edge_px, level):
+    """Pixels at ``level`` or above in the box ``floor(min) .. ceil(max)`` of the points
+    (N, 2), clipped into the image."""
+    x0, y0, x1, y1 = box_bounds(image, edge_px, 0.0)
+    count = 0
+    for y in range(y0, y1 + 1):
+        for x in range(x0, x1 + 1):
+            if image[y, x] >= level:
+                count += 1
+    return count
+
+
 def warm_up() -> None:
     """Compile every kernel of the detector (or load it from numba's cache) with the types a
     detection passes: ``make`` runs this once after installing, so that the first
@@ -415,6 +499,10 @@ def warm_up() -> None:
     median(grid)
     sector_gain_score(np.ones(4), np.zeros(4), 2, 1, 1.0)
     sector_contrast(np.ones((3, 3, 4)), 2)
+    edge_score(image, points, points, 0.75, 2, 1, 1.0)
+    contrast_samples(image, grid, np.full((2, 4, 2), 10.0), np.ones(3), np.ones(3))
+    box_noise_sigma_dn(image, points, 6.0)
+    box_count_at_least(image, points, 4095.0)
     edge_aspect_ratio(np.zeros((2, 4, 2)))
     edge_normals(np.zeros((2, 4, 2, 3)), np.zeros((4, 3)), np.zeros((4, 3)))
     positions, lo, hi = edges._stencil_samples(0.75)

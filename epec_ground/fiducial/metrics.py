@@ -28,7 +28,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from epec_ground.config import FiducialConfig
-from epec_ground.fiducial.kernels import bilinear, sector_contrast, sector_gain_score
+from epec_ground.fiducial.kernels import (
+    bilinear,
+    box_noise_sigma_dn,
+    contrast_samples,
+    direct_window,
+    edge_score,
+    sector_contrast,
+    sector_gain_score,
+)
 from epec_ground.fiducial.score import (
     edge_sample_points,
     noise_sigma_dn,
@@ -38,6 +46,8 @@ from epec_ground.fiducial.template import RingTemplate
 
 #: Angular sectors of ``ring_contrast``'s illumination model (a divisor of K is used).
 CONTRAST_SECTORS = 16
+#: ``ring_contrast``'s circles, as fractions of the way across each zone.
+_FRACTIONS = np.array([0.3, 0.5, 0.7])
 
 
 @dataclass(frozen=True)
@@ -69,8 +79,12 @@ def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: 
     score to 0.6 of the lit ring's, under the threshold). Steps of alternating sign (a
     straight unrelated edge) still cancel in the circle's sum, and noise or texture, whose
     steps have no common sign, stays near 0."""
-    outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
     count = template.edge_px.shape[1]
+    if direct_window(image):                    # the detection's window: one compiled call
+        return float(edge_score(image, template.edge_px.reshape(-1, 2),
+                                template.inward.reshape(-1, 2), float(edge_offset_px), count,
+                                sector_count(count), float(noise_floor_dn)))
+    outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
     both = np.concatenate([outer, inner])
     values = bilinear(image, both[:, 0], both[:, 1])
     return float(sector_gain_score(values[:2 * count], values[2 * count:], count,
@@ -80,6 +94,8 @@ def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: 
 def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
                          margin_px: float = 6.0) -> float:
     """Robust noise sigma (``score.noise_sigma_dn``) of the box around the template."""
+    if direct_window(image):
+        return float(box_noise_sigma_dn(image, template.edge_px.reshape(-1, 2), margin_px))
     height, width = image.shape
     edges = template.edge_px.reshape(-1, 2)
     (x_min, y_min), (x_max, y_max) = edges.min(axis=0).tolist(), edges.max(axis=0).tolist()
@@ -112,6 +128,13 @@ def ring_contrast(image: np.ndarray, template: RingTemplate,
     and than the window, all the way round), so texture, whose sectors differ at random,
     stays near 0."""
     r_in, r_out, r_face = fiducial.inner_radius_m, fiducial.outer_radius_m, fiducial.face_radius_m
+    if direct_window(image):
+        count = template.edge_px.shape[1]
+        ratio = (r_face - r_out) / (r_out - r_in)
+        values = contrast_samples(image, template.center_px, template.edge_px, _FRACTIONS,
+                                  np.array([ratio * (0.15 + 0.1 * k) for k in range(3)]))
+        return RingContrast(*(float(v) for v in sector_contrast(
+            values, sector_count(count, CONTRAST_SECTORS))))
     fractions = np.array([0.3, 0.5, 0.7])[:, None, None]
     centre = template.center_px
     inner, outer = template.edge_px[0], template.edge_px[1]

@@ -30,6 +30,7 @@ def edge_sample_points(edge_px: np.ndarray, inward: np.ndarray,
     return points - step, points + step
 
 
+@lru_cache(maxsize=64)
 def sector_count(points_per_circle: int, most: int = 8) -> int:
     """Number of angular sectors used by ``normalized_scores`` (a divisor of K, <= most)."""
     return max(d for d in range(1, most + 1) if points_per_circle % d == 0)

@@ -20,7 +20,7 @@ information is largest along it). For a fronto-parallel ring all three coincide.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -69,8 +69,7 @@ class RingTemplate:
     def shifted(self, offset_px: np.ndarray) -> RingTemplate:
         """The same template translated in the image by ``offset_px`` (2,)."""
         offset_px = np.asarray(offset_px, dtype=float)
-        return replace(self, center_px=self.center_px + offset_px,
-                       edge_px=self.edge_px + offset_px)
+        return self._with(center_px=self.center_px + offset_px, edge_px=self.edge_px + offset_px)
 
     def translated(self, move_m: np.ndarray) -> RingTemplate:
         """The template of the ring translated by ``move_m`` (3,) in the rover frame, to
@@ -80,14 +79,22 @@ class RingTemplate:
         move = np.asarray(move_m, dtype=float)
         pose = self.rover_T_tool.copy()
         pose[:3, 3] += move
-        return replace(self, center_px=self.center_px + self.center_jacobian @ move,
-                       edge_px=self.edge_px + self.edge_jacobian @ move, rover_T_tool=pose)
+        return self._with(center_px=self.center_px + self.center_jacobian @ move,
+                          edge_px=self.edge_px + self.edge_jacobian @ move, rover_T_tool=pose)
 
     def moved_along_ray(self, delta_m: float) -> RingTemplate:
         """The template of the ring moved ``delta_m`` further along the camera ray through
         its centre (first order in ``delta_m``: exact shape change, not an image scaling)."""
-        return replace(self, edge_px=self.edge_px + delta_m * self.edge_per_range_px,
-                       range_m=self.range_m + delta_m)
+        return self._with(edge_px=self.edge_px + delta_m * self.edge_per_range_px,
+                          range_m=self.range_m + delta_m)
+
+    def _with(self, **changes) -> RingTemplate:
+        """``dataclasses.replace`` without its per-field introspection (a template is
+        derived several times per detection; the fields are plain values)."""
+        copy = object.__new__(RingTemplate)
+        copy.__dict__.update(self.__dict__)
+        copy.__dict__.update(changes)
+        return copy
 
 
 def circle_points_m(rover_T_tool: np.ndarray, radius_m: float | np.ndarray,
