@@ -327,10 +327,12 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         reasons.append("the score has no peak (its curvature is not negative definite)")
     return Detection(
         found=not reasons, center_px=centre + origin,
-        predicted_center_px=frame_predicted.center_px, offset_px=centre - predicted.center_px, score=score, contrast=contrast.contrast,
-        contrast_dn=contrast.contrast_dn, aspect_ratio=aspect,
+        predicted_center_px=frame_predicted.center_px, offset_px=centre - predicted.center_px,
+        score=score, contrast=contrast.contrast, contrast_dn=contrast.contrast_dn,
+        aspect_ratio=aspect,
         predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=scale,
         at_window_edge=at_window_edge,
-        reasons=tuple(reasons), predicted_edges_px=frame_predicted.edge_px, detected_edges_px=edges,
+        reasons=tuple(reasons), predicted_edges_px=frame_predicted.edge_px,
+        detected_edges_px=edges,
         cov_px2=cov, noise_dn=noise_dn, polarity=polarity,
     )
