@@ -144,15 +144,33 @@ class EdgeFit:
     def gain_spread(self, factor: float) -> tuple[float, float]:
         """Fractions of the inlier points whose step is ``factor`` times their circle's
         median or more, and ``factor`` times less (the illumination's unevenness)."""
-        above = below = count = 0
-        for peak, inlier in zip(self.peak_dn.reshape(2, -1), self.weights.reshape(2, -1) > 0):
-            steps = np.abs(peak[inlier])
-            if steps.size:
-                median_step = max(float(median(steps)), 1e-9)
-                above += int(np.sum(steps >= factor * median_step))
-                below += int(np.sum(steps * factor <= median_step))
-                count += steps.size
-        return (above / count, below / count) if count else (1.0, 1.0)
+        return _gain_spread(self.peak_dn, self.weights, self.peak_dn.size // 2, float(factor))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _gain_spread(peak, weights, points_per_circle, factor):
+    """``EdgeFit.gain_spread`` of the peaks (2K,) and weights (2K,): per circle, the
+    inliers' |peak| against their median (at least 1e-9); (1, 1) without inliers."""
+    above = below = count = 0
+    steps = np.empty(points_per_circle)
+    for circle in range(2):
+        n = 0
+        for k in range(points_per_circle):
+            j = circle * points_per_circle + k
+            if weights[j] > 0:
+                steps[n] = abs(peak[j])
+                n += 1
+        if n:
+            median_step = max(median(steps[:n]), 1e-9)
+            for i in range(n):
+                if steps[i] >= factor * median_step:
+                    above += 1
+                if steps[i] * factor <= median_step:
+                    below += 1
+            count += n
+    if count == 0:
+        return 1.0, 1.0
+    return above / count, below / count
 
 
 @lru_cache(maxsize=8)
@@ -377,10 +395,13 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
             polarity, rounds)
 
 
+@lru_cache(maxsize=8)
 def _nuisance_columns(points_per_circle: int) -> np.ndarray:
     """(2K, 1) nuisance column of the design: the ring's width (the inner and outer edges
-    moving apart along their normals: +1 on the inner circle, -1 on the outer)."""
-    return np.repeat([1.0, -1.0], points_per_circle)[:, None]
+    moving apart along their normals: +1 on the inner circle, -1 on the outer); read-only."""
+    columns = np.repeat([1.0, -1.0], points_per_circle)[:, None]
+    columns.flags.writeable = False
+    return columns
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -440,22 +461,36 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
         TOLERANCE_PX, MAX_ROUNDS)
     cov = _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
                       presmooth_sigma_px)
-    inlier = (weights > 0).reshape(2, -1)
-    peaks = peak.reshape(2, -1)
-    support = inlier.mean(axis=1)
-    step = np.array([float(median(p[i])) if i.any() else 0.0 for p, i in zip(peaks, inlier)])
+    support, step, width = _fit_summary(peak, curvature, weights, points_per_circle)
     return EdgeFit(shift_px=shift, range_delta_m=float(range_delta), stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,
-                   rounds=int(rounds), peak_dn=peak,
-                   width_px=_peak_width_px(peak, curvature, weights > 0))
+                   rounds=int(rounds), peak_dn=peak, width_px=float(width))
 
 
-def _peak_width_px(peak: np.ndarray, curvature: np.ndarray, inlier: np.ndarray) -> float:
-    """Median half-width ``h sqrt(peak / |C|)`` of the inliers' step peaks (px)."""
-    if not inlier.any():
-        return float("inf")
-    return float(_H * median(np.sqrt(peak[inlier] / np.abs(curvature[inlier]))))
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_summary(peak, curvature, weights, points_per_circle):
+    """``EdgeFit``'s ``support`` (each circle's fraction of inliers, weight > 0),
+    ``step_dn`` (each circle's median inlier peak, 0 without inliers) and ``width_px`` (the
+    median half-width ``h sqrt(peak / |C|)`` of all the inliers' peaks, inf without)."""
+    support = np.zeros(2)
+    step = np.zeros(2)
+    values = np.empty(points_per_circle)
+    widths = np.empty(2 * points_per_circle)
+    m = 0
+    for circle in range(2):
+        n = 0
+        for k in range(points_per_circle):
+            j = circle * points_per_circle + k
+            if weights[j] > 0:
+                values[n] = peak[j]
+                widths[m] = math.sqrt(peak[j] / abs(curvature[j]))
+                n += 1
+                m += 1
+        support[circle] = n / points_per_circle
+        step[circle] = median(values[:n]) if n else 0.0
+    width = _H * median(widths[:m]) if m else np.inf
+    return support, step, width
 
 
 @lru_cache(maxsize=8)

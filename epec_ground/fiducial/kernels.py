@@ -513,6 +513,11 @@ def warm_up() -> None:
     edges._covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
     search._refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, search._FIT,
                    search._FIT3)
+    edges._gain_spread(np.ones(4), np.ones(4), 2, 1.5)
+    edges._fit_summary(np.ones(4), -np.ones(4), np.ones(4), 2)
+    search._level_points(points, points, 2, 1, 2.0, 0.75, True)
+    search._sample_points(points, points, 0.75, 0.0, 0.0)
+    search._grid_scores(image, points, points, 0, 1, 0, 1, 2, 2, 1.0)
     vector = np.ones(3)
     vector.setflags(write=False)                  # camera model vectors are read-only
     _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,

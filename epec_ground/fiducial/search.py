@@ -27,11 +27,7 @@ from numba import njit
 
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial.kernels import grid_maxima, score_grid
-from epec_ground.fiducial.score import (
-    edge_sample_points,
-    noise_sigma_dn,
-    sector_count,
-)
+from epec_ground.fiducial.score import noise_sigma_dn, sector_count
 from epec_ground.fiducial.template import RingTemplate
 
 #: Noise floor of the normalized pixel-level score, in robust noise sigmas.
@@ -83,8 +79,7 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     """The crop that a search reads (samples within ``reach_px``, plus 2 px), smoothed by a
     Gaussian of ``presmooth_sigma_px`` when positive (in float32, OpenCV's vectorized path:
     its rounding, 1e-4 DN at 4,095, is far below any sensor's noise), as float64."""
-    both = np.concatenate([outer, inner])
-    (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
+    x_min, y_min, x_max, y_max = _pair_bounds(outer, inner)
     height, width = image.shape
     x0 = max(math.floor(x_min - reach_px - 2), 0)
     y0 = max(math.floor(y_min - reach_px - 2), 0)
@@ -209,26 +204,82 @@ def _level_samples(outer_roi, inner_roi, level, shape, points_per_circle,
     """Sampling points at pyramid ``level``: at full resolution the template's own; at
     coarse levels one level pixel either side of the edge and only about
     ``coarse_points_per_circle`` points per circle (a divisor of K)."""
-    factor = 2.0**level
+    stride = 1
     if level > 0:
         stride = max(points_per_circle // max(coarse_points_per_circle, 1), 1)
         while points_per_circle % stride:
             stride -= 1
-        outer_roi = outer_roi.reshape(2, points_per_circle, 2)[:, ::stride].reshape(-1, 2)
-        inner_roi = inner_roi.reshape(2, points_per_circle, 2)[:, ::stride].reshape(-1, 2)
-        mid = 0.5 * (outer_roi + inner_roi) / factor
-        across = 0.5 * (inner_roi - outer_roi) / edge_offset_px
-        outer_roi, inner_roi = mid - across, mid + across
-        points_per_circle //= stride
-    else:
-        outer_roi, inner_roi = outer_roi.copy(), inner_roi.copy()
-    both = np.concatenate([outer_roi, inner_roi])
-    (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
+    outer_roi, inner_roi, x_min, y_min, x_max, y_max = _level_points(
+        outer_roi, inner_roi, points_per_circle, stride, 2.0**level, float(edge_offset_px),
+        level > 0)
     height, width = shape
-    return _LevelSamples(outer_roi, inner_roi, points_per_circle,
+    return _LevelSamples(outer_roi, inner_roi, points_per_circle // stride,
                          (math.ceil(-x_min), math.ceil(-y_min)),
                          (math.floor(width - 1 - x_max), math.floor(height - 1 - y_max)),
                          floor_dn)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _level_points(outer, inner, points_per_circle, stride, factor, edge_offset_px, coarse):
+    """``_level_samples``' points (every ``stride``-th point of each circle; with ``coarse``
+    the mid-point of each pair scaled by ``1/factor`` ± half its pair's step divided by
+    ``edge_offset_px``) and their bounds (x_min, y_min, x_max, y_max)."""
+    count = 2 * (points_per_circle // stride)
+    new_outer = np.empty((count, 2))
+    new_inner = np.empty((count, 2))
+    n = 0
+    for circle in range(2):
+        for k in range(0, points_per_circle, stride):
+            j = circle * points_per_circle + k
+            for axis in range(2):
+                a, b = outer[j, axis], inner[j, axis]
+                if coarse:
+                    mid = 0.5 * (a + b) / factor
+                    across = 0.5 * (b - a) / edge_offset_px
+                    a, b = mid - across, mid + across
+                new_outer[n, axis] = a
+                new_inner[n, axis] = b
+            n += 1
+    x_min, y_min, x_max, y_max = _pair_bounds(new_outer, new_inner)
+    return new_outer, new_inner, x_min, y_min, x_max, y_max
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _grid_scores(image, outer, inner, lo_x, hi_x, lo_y, hi_y, points_per_circle, sectors,
+                 floor_dn):
+    """The whole shifts ``lo..hi`` per axis and ``kernels.score_grid``'s normalized scores
+    there."""
+    xs = np.arange(lo_x, hi_x + 1).astype(np.float64)
+    ys = np.arange(lo_y, hi_y + 1).astype(np.float64)
+    return xs, ys, score_grid(image, outer, inner, xs, ys, points_per_circle, sectors,
+                              floor_dn, True)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pair_bounds(outer, inner):
+    """x_min, y_min, x_max, y_max of two point sets (N, 2)."""
+    x_min = x_max = outer[0, 0]
+    y_min = y_max = outer[0, 1]
+    for points in (outer, inner):
+        for i in range(points.shape[0]):
+            x_min, x_max = min(x_min, points[i, 0]), max(x_max, points[i, 0])
+            y_min, y_max = min(y_min, points[i, 1]), max(y_max, points[i, 1])
+    return x_min, y_min, x_max, y_max
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _sample_points(edge_px, inward, edge_offset_px, origin_x, origin_y):
+    """``score.edge_sample_points`` (``edge_px``, ``inward`` (N, 2)) less ``origin``."""
+    count = edge_px.shape[0]
+    outer = np.empty((count, 2))
+    inner = np.empty((count, 2))
+    for i in range(count):
+        for axis in range(2):
+            step = edge_offset_px * inward[i, axis]
+            origin = origin_x if axis == 0 else origin_y
+            outer[i, axis] = (edge_px[i, axis] - step) - origin
+            inner[i, axis] = (edge_px[i, axis] + step) - origin
+    return outer, inner
 
 
 def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
@@ -254,12 +305,15 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     DetectionError
         When no shift of the window keeps the template inside the image.
     """
-    outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
+    edges = template.edge_px.reshape(-1, 2)
+    inward = template.inward.reshape(-1, 2)
     if roi is None:
+        outer, inner = _sample_points(edges, inward, float(edge_offset_px), 0.0, 0.0)
         reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
         roi = _crop(image, outer, inner, reach, presmooth_sigma_px)
-    outer_roi = outer - roi.origin_px
-    inner_roi = inner - roi.origin_px
+    (origin_x, origin_y) = roi.origin_px.tolist()
+    outer_roi, inner_roi = _sample_points(edges, inward, float(edge_offset_px), origin_x,
+                                          origin_y)
     if start_px is not None:
         offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, start_px,
                                               subpixel_step_px, spacings_px=())
@@ -294,12 +348,10 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
                      math.floor(window_hi[axis] / factor))
             if hi < lo:
                 lo = hi = min(max(round(centre[axis]), lo), hi)
-            bounds.append(np.arange(lo, hi + 1, dtype=np.float64))
-        xs, ys = bounds
-        return xs, ys, score_grid(pyramid[level], samples.outer, samples.inner, xs, ys,
-                                  samples.points_per_circle,
-                                  sector_count(samples.points_per_circle), samples.floor_dn,
-                                  True)
+            bounds += [lo, hi]
+        return _grid_scores(pyramid[level], samples.outer, samples.inner, *bounds,
+                            samples.points_per_circle, sector_count(samples.points_per_circle),
+                            samples.floor_dn)
 
     top = len(pyramid) - 1
     xs, ys, grid = grid_around(top, (0.0, 0.0), half / 2.0**top)
