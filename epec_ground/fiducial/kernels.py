@@ -487,7 +487,7 @@ def warm_up() -> None:
     detection passes: ``make`` runs this once after installing, so that the first
     ``epec-correct`` does not spend its first half-minute compiling."""
     from camera_models.cahvore import _project_points
-    from epec_ground.fiducial import edges, search
+    from epec_ground.fiducial import edges, search, template
 
     image = np.zeros((24, 24))
     points = np.full((4, 2), 10.0)
@@ -513,6 +513,10 @@ def warm_up() -> None:
     edges._covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
     search._refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, search._FIT,
                    search._FIT3)
+    points_m, radial_m, tangent_m = template.ring_points_m(np.eye(4), np.ones(2),
+                                                           template._unit_circle(4)[1])
+    template.projected_ring(np.ones((9, 2)), np.ones((9, 2, 3)), tangent_m, radial_m,
+                            np.ones(3))
     edges._gain_spread(np.ones(4), np.ones(4), 2, 1.5)
     edges._fit_summary(np.ones(4), -np.ones(4), np.ones(4), 2)
     search._level_points(points, points, 2, 1, 2.0, 0.75, True)

@@ -20,10 +20,12 @@ information is largest along it). For a fronto-parallel ring all three coincide.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from epec_ground.config import FiducialConfig
 from epec_ground.errors import DetectionError
@@ -136,13 +138,8 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
     pose = check_transform(rover_T_tool, error=DetectionError)
     theta, cos_sin = _unit_circle(points_per_circle)
     radii = np.array([fiducial_config.inner_radius_m, fiducial_config.outer_radius_m])
-    rotation = pose[:3, :3]
     centre_m = pose[:3, 3]
-
-    radial_m = cos_sin @ rotation[:, :2].T                            # (K, 3) outward, rover
-    tangent_m = cos_sin[:, ::-1] * np.array([-1.0, 1.0]) @ rotation[:, :2].T
-    edge_m = centre_m + radii[:, None, None] * radial_m                # (2, K, 3)
-    points = np.concatenate([centre_m[None], edge_m.reshape(-1, 3)])
+    points, radial_m, tangent_m = ring_points_m(np.array(pose, order="C"), radii, cos_sin)
     pixels, range_m, d_pixel_d_point = camera_model.project(points, jacobian=True)
     pixels = np.asarray(pixels, dtype=float)
     if not np.all(np.isfinite(pixels)) or not np.all(np.asarray(range_m) > 0):
@@ -150,24 +147,67 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
             "the contact ring is behind the camera (its projection is undefined); "
             "check rover_T_tool and the camera model"
         )
-    d_pixel_d_point = np.asarray(d_pixel_d_point, dtype=float)
-    jac = d_pixel_d_point[1:].reshape(2, -1, 2, 3)
-    normal = edge_normals(jac, tangent_m, radial_m)
     view = centre_m - _camera_centre(camera_model, pixels[0])
-    distance_m = float(np.sqrt(view @ view))
-    cos_view = float(-(view @ rotation[:, 2]) / distance_m)
+    (vx, vy, vz), (nx, ny, nz) = view.tolist(), pose[:3, 2].tolist()
+    distance_m = math.sqrt(vx * vx + vy * vy + vz * vz)
+    cos_view = -(vx * nx + vy * ny + vz * nz) / distance_m
     if cos_view <= 0.05:
         raise DetectionError(
             f"the contact ring faces away from the camera (view angle "
-            f"{np.degrees(np.arccos(np.clip(cos_view, -1, 1))):.0f} deg from its normal)"
+            f"{math.degrees(math.acos(min(max(cos_view, -1.0), 1.0))):.0f} deg from its "
+            f"normal)"
         )
-    edge_px = pixels[1:].reshape(2, -1, 2)
+    d_pixel_d_point = np.ascontiguousarray(d_pixel_d_point, dtype=float)
+    edge_px, jac, normal, edge_per_range_px, aspect = projected_ring(
+        np.ascontiguousarray(pixels), d_pixel_d_point, tangent_m, radial_m, view / distance_m)
     return RingTemplate(
         center_px=pixels[0], edge_px=edge_px, inward=normal, theta_rad=theta, radii_m=radii,
-        range_m=distance_m, aspect_ratio=float(edge_aspect_ratio(edge_px)), rover_T_tool=pose,
-        edge_per_range_px=jac @ (view / distance_m), center_jacobian=d_pixel_d_point[0],
+        range_m=distance_m, aspect_ratio=aspect, rover_T_tool=pose,
+        edge_per_range_px=edge_per_range_px, center_jacobian=d_pixel_d_point[0],
         view_direction=view / distance_m, edge_jacobian=jac,
     )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def ring_points_m(pose, radii, cos_sin):
+    """The rover-frame points that ``ring_template`` projects (eq. 1): the ring centre, then
+    the circles of ``radii`` (R,) at the angles' (cos, sin) (K, 2) in the tool x-y plane
+    ((1 + R K, 3)), and each angle's outward radial and tangent unit vectors (K, 3)."""
+    points_per_circle = cos_sin.shape[0]
+    radial = np.empty((points_per_circle, 3))
+    tangent = np.empty((points_per_circle, 3))
+    points = np.empty((1 + radii.size * points_per_circle, 3))
+    for j in range(3):
+        points[0, j] = pose[j, 3]
+    for k in range(points_per_circle):
+        c, s = cos_sin[k, 0], cos_sin[k, 1]
+        for j in range(3):
+            radial[k, j] = c * pose[j, 0] + s * pose[j, 1]
+            tangent[k, j] = -s * pose[j, 0] + c * pose[j, 1]
+    for r in range(radii.size):
+        for k in range(points_per_circle):
+            for j in range(3):
+                points[1 + r * points_per_circle + k, j] = pose[j, 3] + radii[r] * radial[k, j]
+    return points, radial, tangent
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def projected_ring(pixels, d_pixel_d_point, tangent_m, radial_m, view_direction):
+    """``ring_template``'s image quantities from the projection of ``ring_points_m``
+    (pixels (1 + 2K, 2), their Jacobians (1 + 2K, 2, 3)): the edges (2, K, 2), their
+    Jacobians (2, K, 2, 3), unit edge normals (``kernels.edge_normals``), motion per metre
+    along ``view_direction`` (2, K, 2) and the aspect ratio (``kernels.edge_aspect_ratio``)."""
+    points = (pixels.shape[0] - 1) // 2
+    edge_px = pixels[1:].copy().reshape(2, points, 2)
+    jac = d_pixel_d_point[1:].copy().reshape(2, points, 2, 3)
+    per_range = np.empty((2, points, 2))
+    for r in range(2):
+        for k in range(points):
+            for i in range(2):
+                per_range[r, k, i] = jac[r, k, i, 0] * view_direction[0] + \
+                    jac[r, k, i, 1] * view_direction[1] + jac[r, k, i, 2] * view_direction[2]
+    normal = edge_normals(jac, tangent_m, radial_m)
+    return edge_px, jac, normal, per_range, edge_aspect_ratio(edge_px)
 
 
 @lru_cache(maxsize=8)
