@@ -571,7 +571,7 @@ def _covariance_terms(design, residual, weights, curvature, noise_var_px2, secto
                 noise_outer[a, b] += b2 * design[i, a] * design[i, b]
     inverse = np.linalg.inv(hessian)
     shifts = np.zeros((half, 2))
-    for g in range(half):
+    for g in range(half if half > 1 else 0):      # one group: no scatter (H - H_g = 0)
         solution = np.linalg.solve(hessian - group_hessian[g], group_score[g])
         shifts[g, 0] = -solution[0]
         shifts[g, 1] = -solution[1]
