@@ -398,6 +398,72 @@ def sector_contrast(values, sectors):
     return medians[0], medians[1], medians[2], median(ratio), median(step)
 
 
+@njit(**_JIT)
+def _reflect_101(index, size):
+    """OpenCV's BORDER_REFLECT_101 (``gfedcb|abcdefgh|gfedcba``) of an index."""
+    if size == 1:
+        return 0
+    while index < 0 or index >= size:
+        index = -index if index < 0 else 2 * size - 2 - index
+    return index
+
+
+@njit(**_JIT)
+def _padded(image, reach):
+    """``image`` padded by ``reach`` pixels on every side, BORDER_REFLECT_101."""
+    height, width = image.shape
+    out = np.empty((height + 2 * reach, width + 2 * reach))
+    for y in range(height + 2 * reach):
+        source_y = _reflect_101(y - reach, height)
+        for x in range(width + 2 * reach):
+            out[y, x] = image[source_y, _reflect_101(x - reach, width)]
+    return out
+
+
+@njit(**_JIT)
+def gaussian_blur(image, taps):
+    """``cv2.sepFilter2D(image, -1, taps, taps)`` in float64 (``cv2.GaussianBlur`` with the
+    taps of ``cv2.getGaussianKernel``, BORDER_REFLECT_101): the rows filtered, then the
+    columns. Compiled because OpenCV's thread pool costs more than the arithmetic on the
+    detector's crops (10,000 pixels)."""
+    height, width = image.shape
+    reach = taps.size // 2
+    padded = _padded(image, reach)
+    rows = np.zeros((height + 2 * reach, width))
+    for y in range(height + 2 * reach):
+        for k in range(taps.size):
+            tap = taps[k]
+            for x in range(width):
+                rows[y, x] += tap * padded[y, x + k]
+    out = np.zeros((height, width))
+    for y in range(height):
+        for k in range(taps.size):
+            tap = taps[k]
+            for x in range(width):
+                out[y, x] += tap * rows[y + k, x]
+    return out
+
+
+@njit(**_JIT)
+def pyr_down(image):
+    """``cv2.pyrDown`` in float64: the 5-tap binomial ``[1, 4, 6, 4, 1] / 16`` along the
+    rows and the columns (BORDER_REFLECT_101), every other pixel, ``(size + 1) // 2``."""
+    height, width = image.shape
+    out_h, out_w = (height + 1) // 2, (width + 1) // 2
+    padded = _padded(image, 2)
+    rows = np.empty((height + 4, out_w))
+    for y in range(height + 4):
+        for x in range(out_w):
+            rows[y, x] = padded[y, 2 * x] + 4.0 * padded[y, 2 * x + 1] + \
+                6.0 * padded[y, 2 * x + 2] + 4.0 * padded[y, 2 * x + 3] + padded[y, 2 * x + 4]
+    out = np.empty((out_h, out_w))
+    for y in range(out_h):
+        for x in range(out_w):
+            out[y, x] = (rows[2 * y, x] + 4.0 * rows[2 * y + 1, x] + 6.0 * rows[2 * y + 2, x]
+                         + 4.0 * rows[2 * y + 3, x] + rows[2 * y + 4, x]) / 256.0
+    return out
+
+
 def direct_window(image: np.ndarray) -> bool:
     """``image`` is what the compiled kernels read as it is (``float_window`` would return
     it unchanged): C-contiguous float64 of at most 65,536 pixels, e.g. the detection's
@@ -519,6 +585,8 @@ def warm_up() -> None:
                             np.ones(3))
     edges._gain_spread(np.ones(4), np.ones(4), 2, 1.5)
     edges._fit_summary(np.ones(4), -np.ones(4), np.ones(4), 2)
+    gaussian_blur(image, search._gaussian_taps(0.7))
+    pyr_down(image)
     search._level_points(points, points, 2, 1, 2.0, 0.75, True)
     search._sample_points(points, points, 0.75, 0.0, 0.0)
     search._grid_scores(image, points, points, 0, 1, 0, 1, 2, 2, 1.0)

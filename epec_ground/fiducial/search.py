@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
 from numba import njit
 
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.kernels import grid_maxima, score_grid
+from epec_ground.fiducial.kernels import gaussian_blur, grid_maxima, pyr_down, score_grid
 from epec_ground.fiducial.score import noise_sigma_dn, sector_count
 from epec_ground.fiducial.template import RingTemplate
 
@@ -77,8 +78,10 @@ class Roi:
 def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float,
           presmooth_sigma_px: float = 0.0) -> Roi:
     """The crop that a search reads (samples within ``reach_px``, plus 2 px), smoothed by a
-    Gaussian of ``presmooth_sigma_px`` when positive (in float32, OpenCV's vectorized path:
-    its rounding, 1e-4 DN at 4,095, is far below any sensor's noise), as float64."""
+    Gaussian of ``presmooth_sigma_px`` when positive (``kernels.gaussian_blur``: OpenCV's
+    taps and border in float64, compiled: OpenCV's own call woke its thread pool for a
+    10,000-pixel crop, which on a loaded machine cost milliseconds of wall time), as
+    float64."""
     x_min, y_min, x_max, y_max = _pair_bounds(outer, inner)
     height, width = image.shape
     x0 = max(math.floor(x_min - reach_px - 2), 0)
@@ -87,10 +90,19 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     y1 = min(math.ceil(y_max + reach_px + 2), height - 1)
     if x1 - x0 < 4 or y1 - y0 < 4:
         raise DetectionError("the search window around the predicted ring is outside the image")
-    crop = image[y0:y1 + 1, x0:x1 + 1]
+    crop = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
     if presmooth_sigma_px > 0:
-        crop = cv2.GaussianBlur(crop.astype(np.float32), (0, 0), presmooth_sigma_px)
-    return Roi(np.ascontiguousarray(crop, dtype=np.float64), np.array([x0, y0], dtype=float))
+        crop = gaussian_blur(crop, _gaussian_taps(float(presmooth_sigma_px)))
+    return Roi(crop, np.array([x0, y0], dtype=float))
+
+
+@lru_cache(maxsize=8)
+def _gaussian_taps(sigma_px: float) -> np.ndarray:
+    """``cv2.GaussianBlur``'s taps for ``sigma_px`` on a floating-point image (its size
+    ``round(8 sigma + 1) | 1``), read-only."""
+    taps = cv2.getGaussianKernel(int(round(sigma_px * 8 + 1)) | 1, sigma_px, cv2.CV_64F).ravel()
+    taps.flags.writeable = False
+    return taps
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -323,7 +335,7 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     for _ in range(1, pyramid_levels):
         if min(pyramid[-1].shape) < 16:
             break
-        pyramid.append(cv2.pyrDown(pyramid[-1].astype(np.float32)).astype(np.float64))
+        pyramid.append(pyr_down(pyramid[-1]))
     floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
     levels = [_level_samples(outer_roi, inner_roi, level, level_image.shape,
                              template.edge_px.shape[1], coarse_points_per_circle,

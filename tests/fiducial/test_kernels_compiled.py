@@ -221,3 +221,18 @@ def test_the_detection_window_samples_as_the_frame():
     in_window = ring_contrast(window, template.shifted(-origin), FiducialConfig())
     assert in_window.contrast == pytest.approx(contrast.contrast, rel=1e-12)
     assert found.found and median(np.abs(found.center_px - template.center_px)) < 40
+
+
+@pytest.mark.parametrize("shape", [(97, 103), (20, 17), (5, 6)])
+def test_compiled_smoothing_and_pyramid_match_opencv(shape):
+    """The crop's Gaussian and the pyramid's reduction are OpenCV's filters (taps, borders,
+    sizes) in float64: ``cv2.GaussianBlur`` and ``cv2.pyrDown`` of a float64 image."""
+    import cv2
+
+    from epec_ground.fiducial.kernels import gaussian_blur, pyr_down
+
+    image = np.random.default_rng(shape[0]).uniform(0.0, 4095.0, shape)
+    for sigma in (0.7, 1.3):
+        np.testing.assert_allclose(gaussian_blur(image, search._gaussian_taps(sigma)),
+                                   cv2.GaussianBlur(image, (0, 0), sigma), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pyr_down(image), cv2.pyrDown(image), rtol=0, atol=1e-9)
