@@ -157,15 +157,33 @@ class EdgeFit:
     def gain_spread(self, factor: float) -> tuple[float, float]:
         """Fractions of the inlier points whose step is ``factor`` times their circle's
         median or more, and ``factor`` times less (the illumination's unevenness)."""
-        above = below = count = 0
-        for peak, inlier in zip(self.peak_dn.reshape(2, -1), self.weights.reshape(2, -1) > 0):
-            steps = np.abs(peak[inlier])
-            if steps.size:
-                median_step = max(float(median(steps)), 1e-9)
-                above += int(np.sum(steps >= factor * median_step))
-                below += int(np.sum(steps * factor <= median_step))
-                count += steps.size
-        return (above / count, below / count) if count else (1.0, 1.0)
+        return _gain_spread(self.peak_dn, self.weights, self.peak_dn.size // 2, float(factor))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _gain_spread(peak, weights, points_per_circle, factor):
+    """``EdgeFit.gain_spread`` of the peaks (2K,) and weights (2K,): per circle, the
+    inliers' |peak| against their median (at least 1e-9); (1, 1) without inliers."""
+    above = below = count = 0
+    steps = np.empty(points_per_circle)
+    for circle in range(2):
+        n = 0
+        for k in range(points_per_circle):
+            j = circle * points_per_circle + k
+            if weights[j] > 0:
+                steps[n] = abs(peak[j])
+                n += 1
+        if n:
+            median_step = max(median(steps[:n]), 1e-9)
+            for i in range(n):
+                if steps[i] >= factor * median_step:
+                    above += 1
+                if steps[i] * factor <= median_step:
+                    below += 1
+            count += n
+    if count == 0:
+        return 1.0, 1.0
+    return above / count, below / count
 
 
 @lru_cache(maxsize=8)
@@ -390,10 +408,13 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
             polarity, rounds)
 
 
+@lru_cache(maxsize=8)
 def _nuisance_columns(points_per_circle: int) -> np.ndarray:
     """(2K, 1) nuisance column of the design: the ring's width (the inner and outer edges
-    moving apart along their normals: +1 on the inner circle, -1 on the outer)."""
-    return np.repeat([1.0, -1.0], points_per_circle)[:, None]
+    moving apart along their normals: +1 on the inner circle, -1 on the outer); read-only."""
+    columns = np.repeat([1.0, -1.0], points_per_circle)[:, None]
+    columns.flags.writeable = False
+    return columns
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -453,23 +474,37 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
         TOLERANCE_PX, MAX_ROUNDS)
     cov, template_cov = _covariance(design, residual, weights, curvature, noise_dn,
                                     edge_offset_px, presmooth_sigma_px)
-    inlier = (weights > 0).reshape(2, -1)
-    peaks = peak.reshape(2, -1)
-    support = inlier.mean(axis=1)
-    step = np.array([float(median(p[i])) if i.any() else 0.0 for p, i in zip(peaks, inlier)])
+    support, step, width = _fit_summary(peak, curvature, weights, points_per_circle)
     return EdgeFit(shift_px=shift, range_delta_m=float(range_delta), stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,
-                   template_cov_px2=template_cov,
-                   rounds=int(rounds), peak_dn=peak,
-                   width_px=_peak_width_px(peak, curvature, weights > 0))
+                   template_cov_px2=template_cov, rounds=int(rounds), peak_dn=peak,
+                   width_px=float(width))
 
 
-def _peak_width_px(peak: np.ndarray, curvature: np.ndarray, inlier: np.ndarray) -> float:
-    """Median half-width ``h sqrt(peak / |C|)`` of the inliers' step peaks (px)."""
-    if not inlier.any():
-        return float("inf")
-    return float(_H * median(np.sqrt(peak[inlier] / np.abs(curvature[inlier]))))
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_summary(peak, curvature, weights, points_per_circle):
+    """``EdgeFit``'s ``support`` (each circle's fraction of inliers, weight > 0),
+    ``step_dn`` (each circle's median inlier peak, 0 without inliers) and ``width_px`` (the
+    median half-width ``h sqrt(peak / |C|)`` of all the inliers' peaks, inf without)."""
+    support = np.zeros(2)
+    step = np.zeros(2)
+    values = np.empty(points_per_circle)
+    widths = np.empty(2 * points_per_circle)
+    m = 0
+    for circle in range(2):
+        n = 0
+        for k in range(points_per_circle):
+            j = circle * points_per_circle + k
+            if weights[j] > 0:
+                values[n] = peak[j]
+                widths[m] = math.sqrt(peak[j] / abs(curvature[j]))
+                n += 1
+                m += 1
+        support[circle] = n / points_per_circle
+        step[circle] = median(values[:n]) if n else 0.0
+    width = _H * median(widths[:m]) if m else np.inf
+    return support, step, width
 
 
 @lru_cache(maxsize=8)
@@ -487,45 +522,92 @@ def _stencil_samples(edge_offset_px: float) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
-                presmooth_sigma_px) -> np.ndarray:
+                presmooth_sigma_px) -> tuple[np.ndarray, np.ndarray]:
     """Covariance of the shift (see module doc), px², with the arcs' scatter scaled by
-    ``SCATTER_GAIN`` (the fit's centre) and by ``TEMPLATE_SCATTER_GAIN`` (eq. 3's)."""
+    ``SCATTER_GAIN`` (the fit's centre) and by ``TEMPLATE_SCATTER_GAIN`` (eq. 3's):
+    ``(cov_fit, cov_template)``.
+
+    The sums over the points (the fit's normal matrix, the jackknife's groups, the noise
+    propagation) are ``_covariance_terms`` (compiled); the calibration and the choice of the
+    two estimates are here."""
     unknown = np.full((2, 2), np.inf)
     if weights.sum() <= 0:
         return unknown, unknown
-    hessian = design.T @ (design * weights[:, None])
-    try:
-        inverse = np.linalg.inv(hessian)
-    except np.linalg.LinAlgError:
-        return unknown, unknown
-    # delete-a-group jackknife, a group being two opposite sectors of the ring (both
-    # circles): a local misfit (a shadow line, a glare lobe, a cable) moves the centre
-    # when its group is left out; a misfit symmetric about the centre (a blur's smear),
-    # which does not pull the centre, leaves with its opposite half and does not count
+    # white noise alone: t = -h c1 / C, Var(t_i) = h² Var(c1) / C²
+    gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
     points = len(residual) // 2
     sectors = JACKKNIFE_SECTORS if points % JACKKNIFE_SECTORS == 0 else 2
     half = sectors // 2
-    columns = design.shape[1]
-    # (circle, opposite side, group, point in sector, column): sectors are contiguous
-    layout = (2, 2, half, points // sectors, columns)
-    scores = (design * (weights * residual)[:, None]).reshape(layout).sum(axis=(0, 1, 3))
-    weighted = (design * weights[:, None]).reshape(layout)
-    hessians = np.einsum("abgpi,abgpj->gij", design.reshape(layout), weighted)
     try:
-        shifts = -np.linalg.solve(hessian[None] - hessians, scores[..., None])[:, :2, 0]
+        scatter, noise = _covariance_terms(design, residual, weights, curvature,
+                                           _H**2 * gain * noise_dn**2, sectors)
     except np.linalg.LinAlgError:
         return unknown, unknown
-    centred = shifts - shifts.mean(axis=0)
-    scatter = (half - 1) / half * centred.T @ centred
-    # white noise alone: t = -h c1 / C, Var(t_i) = h² Var(c1) / C²
-    gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        var_t = np.where(weights > 0, _H**2 * gain * noise_dn**2 / curvature**2, 0.0)
-    scores_noise = design * (weights * np.sqrt(var_t))[:, None]
-    noise = (inverse @ (scores_noise.T @ scores_noise) @ inverse)[:2, :2] * NOISE_GAIN
+    scatter = (half - 1) / half * scatter
+    noise = noise * NOISE_GAIN
     out = []
-    for gain in (SCATTER_GAIN, TEMPLATE_SCATTER_GAIN):
-        jackknife = gain * scatter
+    for scatter_gain in (SCATTER_GAIN, TEMPLATE_SCATTER_GAIN):
+        jackknife = scatter_gain * scatter
         cov = jackknife if np.trace(jackknife) >= np.trace(noise) else noise
         out.append(0.5 * (cov + cov.T) + FLOOR_PX**2 * np.eye(2))
     return out[0], out[1]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _covariance_terms(design, residual, weights, curvature, noise_var_px2, sectors):
+    """The two uncalibrated estimates of ``_covariance`` (2, 2 each): the scatter
+    ``Σ_g (s_g - s̄)(s_g - s̄)ᵀ`` of the shifts of a delete-a-group jackknife of the fit, a
+    group being two opposite sectors of the ring (both circles; ``sectors`` contiguous
+    sectors per circle, group ``g`` the sectors ``g`` and ``g + sectors/2``), each by one
+    Newton step from the fit ``-(H - H_g)⁻¹ b_g``; and white noise propagated through the
+    fit, ``(H⁻¹ BᵀB H⁻¹)[:2, :2]`` with ``B_i = w_i sqrt(Var t_i) a_i``,
+    ``Var(t_i) = noise_var_px2 / C_i²``. ``H = AᵀWA`` the fit's normal matrix. Raises
+    ``LinAlgError`` where ``H`` or a group's ``H - H_g`` is singular.
+
+    A local misfit (a shadow line, a glare lobe, a cable) moves the centre when its group
+    is left out; a misfit symmetric about the centre (a blur's smear), which does not pull
+    the centre, leaves with its opposite half and does not count."""
+    count, size = design.shape
+    points = count // 2
+    per_sector = points // sectors
+    half = sectors // 2
+    hessian = np.zeros((size, size))
+    noise_outer = np.zeros((size, size))
+    group_hessian = np.zeros((half, size, size))
+    group_score = np.zeros((half, size))
+    for i in range(count):
+        w = weights[i]
+        if w == 0.0:
+            continue
+        g = ((i % points) // per_sector) % half
+        wr = w * residual[i]
+        b2 = w * w * noise_var_px2 / (curvature[i] * curvature[i]) if w > 0 else 0.0
+        for a in range(size):
+            wa = w * design[i, a]
+            group_score[g, a] += wr * design[i, a]
+            for b in range(size):
+                term = wa * design[i, b]
+                hessian[a, b] += term
+                group_hessian[g, a, b] += term
+                noise_outer[a, b] += b2 * design[i, a] * design[i, b]
+    inverse = np.linalg.inv(hessian)
+    shifts = np.zeros((half, 2))
+    for g in range(half if half > 1 else 0):      # one group: no scatter (H - H_g = 0)
+        solution = np.linalg.solve(hessian - group_hessian[g], group_score[g])
+        shifts[g, 0] = -solution[0]
+        shifts[g, 1] = -solution[1]
+    mean_x = mean_y = 0.0
+    for g in range(half):
+        mean_x += shifts[g, 0]
+        mean_y += shifts[g, 1]
+    mean_x /= half
+    mean_y /= half
+    scatter = np.zeros((2, 2))
+    for g in range(half):
+        dx, dy = shifts[g, 0] - mean_x, shifts[g, 1] - mean_y
+        scatter[0, 0] += dx * dx
+        scatter[0, 1] += dx * dy
+        scatter[1, 0] += dy * dx
+        scatter[1, 1] += dy * dy
+    sandwich = inverse @ noise_outer @ inverse
+    return scatter, sandwich[:2, :2].copy()

@@ -466,12 +466,162 @@ def sector_contrast(values, sectors):
     return medians[0], medians[1], medians[2], median(ratio), median(step)
 
 
+@njit(**_JIT)
+def _reflect_101(index, size):
+    """OpenCV's BORDER_REFLECT_101 (``gfedcb|abcdefgh|gfedcba``) of an index."""
+    if size == 1:
+        return 0
+    while index < 0 or index >= size:
+        index = -index if index < 0 else 2 * size - 2 - index
+    return index
+
+
+@njit(**_JIT)
+def _padded(image, reach):
+    """``image`` padded by ``reach`` pixels on every side, BORDER_REFLECT_101."""
+    height, width = image.shape
+    out = np.empty((height + 2 * reach, width + 2 * reach))
+    for y in range(height + 2 * reach):
+        source_y = _reflect_101(y - reach, height)
+        for x in range(width + 2 * reach):
+            out[y, x] = image[source_y, _reflect_101(x - reach, width)]
+    return out
+
+
+@njit(**_JIT)
+def gaussian_blur(image, taps):
+    """``cv2.sepFilter2D(image, -1, taps, taps)`` in float64 (``cv2.GaussianBlur`` with the
+    taps of ``cv2.getGaussianKernel``, BORDER_REFLECT_101): the rows filtered, then the
+    columns. Compiled because OpenCV's thread pool costs more than the arithmetic on the
+    detector's crops (10,000 pixels)."""
+    height, width = image.shape
+    reach = taps.size // 2
+    padded = _padded(image, reach)
+    rows = np.zeros((height + 2 * reach, width))
+    for y in range(height + 2 * reach):
+        for k in range(taps.size):
+            tap = taps[k]
+            for x in range(width):
+                rows[y, x] += tap * padded[y, x + k]
+    out = np.zeros((height, width))
+    for y in range(height):
+        for k in range(taps.size):
+            tap = taps[k]
+            for x in range(width):
+                out[y, x] += tap * rows[y + k, x]
+    return out
+
+
+@njit(**_JIT)
+def pyr_down(image):
+    """``cv2.pyrDown`` in float64: the 5-tap binomial ``[1, 4, 6, 4, 1] / 16`` along the
+    rows and the columns (BORDER_REFLECT_101), every other pixel, ``(size + 1) // 2``."""
+    height, width = image.shape
+    out_h, out_w = (height + 1) // 2, (width + 1) // 2
+    padded = _padded(image, 2)
+    rows = np.empty((height + 4, out_w))
+    for y in range(height + 4):
+        for x in range(out_w):
+            rows[y, x] = padded[y, 2 * x] + 4.0 * padded[y, 2 * x + 1] + \
+                6.0 * padded[y, 2 * x + 2] + 4.0 * padded[y, 2 * x + 3] + padded[y, 2 * x + 4]
+    out = np.empty((out_h, out_w))
+    for y in range(out_h):
+        for x in range(out_w):
+            out[y, x] = (rows[2 * y, x] + 4.0 * rows[2 * y + 1, x] + 6.0 * rows[2 * y + 2, x]
+                         + 4.0 * rows[2 * y + 3, x] + rows[2 * y + 4, x]) / 256.0
+    return out
+
+
+def direct_window(image: np.ndarray) -> bool:
+    """``image`` is what the compiled kernels read as it is (``float_window`` would return
+    it unchanged): C-contiguous float64 of at most 65,536 pixels, e.g. the detection's
+    window of the frame (``detect.detect_ring``)."""
+    return image.dtype == np.float64 and image.flags.c_contiguous and image.size <= 1 << 16
+
+
+@njit(**_JIT)
+def edge_score(image, edge_px, inward, edge_offset_px, points_per_circle, sectors,
+               noise_floor_dn):
+    """``sector_gain_score`` of the samples ``p ∓ δu`` either side of every edge point
+    ``p`` (``edge_px``, ``inward`` (2K, 2), ``score.edge_sample_points``), sampled with
+    ``sample_bilinear``: ``metrics.normalized_score`` in one call."""
+    count = edge_px.shape[0]
+    outer = np.empty(count)
+    inner = np.empty(count)
+    for i in range(count):
+        sx, sy = edge_offset_px * inward[i, 0], edge_offset_px * inward[i, 1]
+        outer[i] = sample_bilinear(image, edge_px[i, 0] - sx, edge_px[i, 1] - sy)
+        inner[i] = sample_bilinear(image, edge_px[i, 0] + sx, edge_px[i, 1] + sy)
+    return sector_gain_score(outer, inner, points_per_circle, sectors, noise_floor_dn)
+
+
+@njit(**_JIT)
+def contrast_samples(image, centre, edge_px, fractions, beyond):
+    """The zone samples of ``metrics.ring_contrast`` (3 zones, 3 fractions, K points): the
+    window ``c + f (p_in - c)``, the ring ``p_in + f (p_out - p_in)`` and the face
+    ``p_out + b (p_out - p_in)``, with ``sample_bilinear``."""
+    points = edge_px.shape[1]
+    values = np.empty((3, fractions.size, points))
+    for f in range(fractions.size):
+        for k in range(points):
+            ix, iy = edge_px[0, k, 0], edge_px[0, k, 1]
+            ox, oy = edge_px[1, k, 0], edge_px[1, k, 1]
+            values[0, f, k] = sample_bilinear(image, centre[0] + fractions[f] * (ix - centre[0]),
+                                              centre[1] + fractions[f] * (iy - centre[1]))
+            values[1, f, k] = sample_bilinear(image, ix + fractions[f] * (ox - ix),
+                                              iy + fractions[f] * (oy - iy))
+            values[2, f, k] = sample_bilinear(image, ox + beyond[f] * (ox - ix),
+                                              oy + beyond[f] * (oy - iy))
+    return values
+
+
+@njit(**_JIT)
+def box_bounds(image, edge_px, margin_px):
+    """The box ``floor(min - margin) .. ceil(max + margin)`` of the points (N, 2), clipped
+    into the image: x0, y0, x1, y1 (inclusive)."""
+    height, width = image.shape
+    x_min, y_min = edge_px[0, 0], edge_px[0, 1]
+    x_max, y_max = x_min, y_min
+    for i in range(1, edge_px.shape[0]):
+        x_min, x_max = min(x_min, edge_px[i, 0]), max(x_max, edge_px[i, 0])
+        y_min, y_max = min(y_min, edge_px[i, 1]), max(y_max, edge_px[i, 1])
+    x0 = max(int(math.floor(x_min - margin_px)), 0)
+    y0 = max(int(math.floor(y_min - margin_px)), 0)
+    x1 = min(int(math.ceil(x_max + margin_px)), width - 1)
+    y1 = min(int(math.ceil(y_max + margin_px)), height - 1)
+    return x0, y0, x1, y1
+
+
+@njit(**_JIT)
+def box_noise_sigma_dn(image, edge_px, margin_px):
+    """``noise_sigma_dn`` of the box of the points (N, 2) grown by ``margin_px``
+    (``box_bounds``): ``metrics.local_noise_sigma_dn`` in one call (0 for a box under 3
+    pixels a side)."""
+    x0, y0, x1, y1 = box_bounds(image, edge_px, margin_px)
+    if y1 - y0 + 1 < 3 or x1 - x0 + 1 < 3:
+        return 0.0
+    return noise_sigma_dn(image[y0:y1 + 1, x0:x1 + 1])
+
+
+@njit(**_JIT)
+def box_count_at_least(image, edge_px, level):
+    """Pixels at ``level`` or above in the box ``floor(min) .. ceil(max)`` of the points
+    (N, 2), clipped into the image."""
+    x0, y0, x1, y1 = box_bounds(image, edge_px, 0.0)
+    count = 0
+    for y in range(y0, y1 + 1):
+        for x in range(x0, x1 + 1):
+            if image[y, x] >= level:
+                count += 1
+    return count
+
+
 def warm_up() -> None:
     """Compile every kernel of the detector (or load it from numba's cache) with the types a
     detection passes: ``make`` runs this once after installing, so that the first
     ``epec-correct`` does not spend its first half-minute compiling."""
     from camera_models.cahvore import _project_points
-    from epec_ground.fiducial import edges
+    from epec_ground.fiducial import edges, search, template
 
     image = np.zeros((24, 24))
     points = np.full((4, 2), 10.0)
@@ -484,12 +634,31 @@ def warm_up() -> None:
     median(grid)
     sector_gain_score(np.ones(4), np.zeros(4), 2, 1, 1.0)
     sector_contrast(np.ones((3, 3, 4)), 2)
+    edge_score(image, points, points, 0.75, 2, 1, 1.0)
+    contrast_samples(image, grid, np.full((2, 4, 2), 10.0), np.ones(3), np.ones(3))
+    box_noise_sigma_dn(image, points, 6.0)
+    box_count_at_least(image, points, 4095.0)
     edge_aspect_ratio(np.zeros((2, 4, 2)))
     edge_normals(np.zeros((2, 4, 2, 3)), np.zeros((4, 3)), np.zeros((4, 3)))
     positions, lo, hi = edges._stencil_samples(0.75)
     edges._fit_rounds(image, points, points, points, grid, positions, lo, hi, 2,
                       edges._FIT_MATRIX, edges._nuisance_columns(2), 1.0, 1, 0.03, 4.685,
                       0.01, 0.005, 1)
+    design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
+    edges._covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
+    search._refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, search._FIT,
+                   search._FIT3)
+    points_m, radial_m, tangent_m = template.ring_points_m(np.eye(4), np.ones(2),
+                                                           template._unit_circle(4)[1])
+    template.projected_ring(np.ones((9, 2)), np.ones((9, 2, 3)), tangent_m, radial_m,
+                            np.ones(3))
+    edges._gain_spread(np.ones(4), np.ones(4), 2, 1.5)
+    edges._fit_summary(np.ones(4), -np.ones(4), np.ones(4), 2)
+    gaussian_blur(image, search._gaussian_taps(0.7))
+    pyr_down(image)
+    search._level_points(points, points, 2, 1, 2.0, 0.75, True)
+    search._sample_points(points, points, 0.75, 0.0, 0.0)
+    search._grid_scores(image, points, points, 0, 1, 0, 1, 2, 2, 1.0)
     vector = np.ones(3)
     vector.setflags(write=False)                  # camera model vectors are read-only
     _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,

@@ -22,23 +22,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
+from numba import njit
 
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial.kernels import (
     bilinear_flat,
+    gaussian_blur,
     grid_maxima,
+    pyr_down,
     score_grid,
     sector_gain_grid,
     sector_gain_score,
 )
-from epec_ground.fiducial.score import (
-    edge_sample_points,
-    noise_sigma_dn,
-    sector_count,
-)
+from epec_ground.fiducial.score import noise_sigma_dn, sector_count
 from epec_ground.fiducial.template import RingTemplate
 
 #: Noise floor of the normalized pixel-level score, in robust noise sigmas.
@@ -89,10 +89,11 @@ class Roi:
 def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: float,
           presmooth_sigma_px: float = 0.0) -> Roi:
     """The crop that a search reads (samples within ``reach_px``, plus 2 px), smoothed by a
-    Gaussian of ``presmooth_sigma_px`` when positive (in float32, OpenCV's vectorized path:
-    its rounding, 1e-4 DN at 4,095, is far below any sensor's noise), as float64."""
-    both = np.concatenate([outer, inner])
-    (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
+    Gaussian of ``presmooth_sigma_px`` when positive (``kernels.gaussian_blur``: OpenCV's
+    taps and border in float64, compiled: OpenCV's own call woke its thread pool for a
+    10,000-pixel crop, which on a loaded machine cost milliseconds of wall time), as
+    float64."""
+    x_min, y_min, x_max, y_max = _pair_bounds(outer, inner)
     height, width = image.shape
     x0 = max(math.floor(x_min - reach_px - 2), 0)
     y0 = max(math.floor(y_min - reach_px - 2), 0)
@@ -100,28 +101,93 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     y1 = min(math.ceil(y_max + reach_px + 2), height - 1)
     if x1 - x0 < 4 or y1 - y0 < 4:
         raise DetectionError("the search window around the predicted ring is outside the image")
-    crop = image[y0:y1 + 1, x0:x1 + 1]
+    crop = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
     if presmooth_sigma_px > 0:
-        crop = cv2.GaussianBlur(crop.astype(np.float32), (0, 0), presmooth_sigma_px)
-    return Roi(np.ascontiguousarray(crop, dtype=np.float64), np.array([x0, y0], dtype=float))
+        crop = gaussian_blur(crop, _gaussian_taps(float(presmooth_sigma_px)))
+    return Roi(crop, np.array([x0, y0], dtype=float))
 
 
-def _quadratic_peak(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Vertex (in stencil units), Hessian and peak value of a quadratic fitted to 5x5 or
-    3x3 scores."""
-    small = scores.shape[0] == 3
-    reach = 1.0 if small else 2.0
-    c0, cx, cy, cxx, cxy, cyy = ((_FIT3 if small else _FIT) @ scores.ravel()).tolist()
+@lru_cache(maxsize=8)
+def _gaussian_taps(sigma_px: float) -> np.ndarray:
+    """``cv2.GaussianBlur``'s taps for ``sigma_px`` on a floating-point image (its size
+    ``round(8 sigma + 1) | 1``), read-only."""
+    taps = cv2.getGaussianKernel(int(round(sigma_px * 8 + 1)) | 1, sigma_px, cv2.CV_64F).ravel()
+    taps.flags.writeable = False
+    return taps
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _quadratic_vertex(scores, fit):
+    """The quadratic ``c0 + cx x + cy y + cxx x² + cxy xy + cyy y²`` fitted (``fit``, the
+    design's pseudo-inverse) to the scores of a square stencil (3x3 or 5x5, stencil units),
+    and its vertex: where the quadratic is negative definite its maximum, else the best
+    sample; clamped into the stencil. Returns the vertex (x, y), the Hessian's
+    ``2 cxx, cxy, 2 cyy`` and the quadratic's value at the vertex."""
+    side = scores.shape[0]
+    reach = (side - 1) // 2
+    c = np.zeros(6)
+    for k in range(6):
+        total = 0.0
+        for row in range(side):
+            for col in range(side):
+                total += fit[k, row * side + col] * scores[row, col]
+        c[k] = total
+    c0, cx, cy, cxx, cxy, cyy = c[0], c[1], c[2], c[3], c[4], c[5]
     determinant = 4 * cxx * cyy - cxy * cxy
     if cxx < 0 and determinant > 0:                     # negative definite: a true maximum
         vx = (cxy * cy - 2 * cyy * cx) / determinant
         vy = (cxy * cx - 2 * cxx * cy) / determinant
     else:
-        best_row, best_col = divmod(int(np.argmax(scores)), scores.shape[1])
-        vx, vy = best_col - reach, best_row - reach
+        best = 0
+        for k in range(1, side * side):
+            if scores[k // side, k % side] > scores[best // side, best % side]:
+                best = k
+        vx, vy = float(best % side - reach), float(best // side - reach)
     vx, vy = min(max(vx, -reach), reach), min(max(vy, -reach), reach)
     peak = c0 + cx * vx + cy * vy + cxx * vx * vx + cxy * vx * vy + cyy * vy * vy
-    return np.array([vx, vy]), np.array([[2 * cxx, cxy], [cxy, 2 * cyy]]), peak
+    return vx, vy, 2 * cxx, cxy, 2 * cyy, peak
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _refine(roi_image, outer, inner, start_x, start_y, spacings, polish_spacing, polish_rounds,
+            fit5, fit3):
+    """``refine_offset``'s stages in one call: a 5x5 stencil at each of ``spacings`` then up
+    to ``polish_rounds`` 3x3 stencils at ``polish_spacing``, each moving to the vertex of
+    its quadratic (``_quadratic_vertex``), the polish stopping once the move is below
+    0.01 px. Returns the shift (x, y), the peak score and the Hessian (per px²)."""
+    points_per_circle = outer.shape[0] // 2
+    x, y = start_x, start_y
+    hxx = hxy = hyy = 0.0
+    peak = 0.0
+    stages = spacings.size + polish_rounds
+    xs5 = np.empty(5)
+    ys5 = np.empty(5)
+    xs3 = np.empty(3)
+    ys3 = np.empty(3)
+    for index in range(stages):
+        coarse = index < spacings.size
+        spacing = spacings[index] if coarse else polish_spacing
+        if coarse:
+            for k in range(5):
+                xs5[k] = x + spacing * (k - 2.0)
+                ys5[k] = y + spacing * (k - 2.0)
+            scores = score_grid(roi_image, outer, inner, xs5, ys5, points_per_circle, 1, 1.0,
+                                False)
+            vx, vy, uxx, uxy, uyy, peak = _quadratic_vertex(scores, fit5)
+        else:
+            for k in range(3):
+                xs3[k] = x + spacing * (k - 1.0)
+                ys3[k] = y + spacing * (k - 1.0)
+            scores = score_grid(roi_image, outer, inner, xs3, ys3, points_per_circle, 1, 1.0,
+                                False)
+            vx, vy, uxx, uxy, uyy, peak = _quadratic_vertex(scores, fit3)
+        x = x + spacing * vx
+        y = y + spacing * vy
+        scale = spacing * spacing
+        hxx, hxy, hyy = uxx / scale, uxy / scale, uyy / scale
+        if not coarse and math.hypot(vx, vy) * spacing < 0.01:
+            break
+    return x, y, peak, hxx, hxy, hyy
 
 
 def refine_offset(
@@ -134,23 +200,13 @@ def refine_offset(
     ``subpixel_step_px``) and moves to the vertex of the fitted quadratic. Returns the
     shift, the score there and the score's Hessian (per px²). Without ``polish`` only the
     coarse spacings are run (the caller refines again after re-projecting the template)."""
-    offset = np.asarray(start_px, dtype=float)
-    points_per_circle = len(outer) // 2
-    outer = np.ascontiguousarray(outer, dtype=np.float64)
-    inner = np.ascontiguousarray(inner, dtype=np.float64)
-    schedule = [*spacings_px] + ([subpixel_step_px] * 4 if polish else [])
-    hessian = np.zeros((2, 2))
-    peak = 0.0
-    for index, spacing in enumerate(schedule):
-        stencil = _STENCIL if index < len(spacings_px) else _STENCIL3
-        scores = score_grid(roi_image, outer, inner, offset[0] + spacing * stencil,
-                            offset[1] + spacing * stencil, points_per_circle, 1, 1.0, False)
-        vertex, hessian_units, peak = _quadratic_peak(scores)
-        offset = offset + spacing * vertex
-        hessian = hessian_units / spacing**2
-        if index >= len(spacings_px) and math.hypot(*vertex.tolist()) * spacing < 0.01:
-            break
-    return offset, peak, hessian
+    (start_x, start_y) = np.asarray(start_px, dtype=float).tolist()
+    x, y, peak, hxx, hxy, hyy = _refine(
+        roi_image, np.ascontiguousarray(outer, dtype=np.float64),
+        np.ascontiguousarray(inner, dtype=np.float64), start_x, start_y,
+        np.asarray(spacings_px, dtype=np.float64).reshape(-1), float(subpixel_step_px),
+        4 if polish else 0, _FIT, _FIT3)
+    return np.array([x, y]), peak, np.array([[hxx, hxy], [hxy, hyy]])
 
 
 @dataclass(frozen=True)
@@ -171,26 +227,82 @@ def _level_samples(outer_roi, inner_roi, level, shape, points_per_circle,
     """Sampling points at pyramid ``level``: at full resolution the template's own; at
     coarse levels one level pixel either side of the edge and only about
     ``coarse_points_per_circle`` points per circle (a divisor of K)."""
-    factor = 2.0**level
+    stride = 1
     if level > 0:
         stride = max(points_per_circle // max(coarse_points_per_circle, 1), 1)
         while points_per_circle % stride:
             stride -= 1
-        outer_roi = outer_roi.reshape(2, points_per_circle, 2)[:, ::stride].reshape(-1, 2)
-        inner_roi = inner_roi.reshape(2, points_per_circle, 2)[:, ::stride].reshape(-1, 2)
-        mid = 0.5 * (outer_roi + inner_roi) / factor
-        across = 0.5 * (inner_roi - outer_roi) / edge_offset_px
-        outer_roi, inner_roi = mid - across, mid + across
-        points_per_circle //= stride
-    else:
-        outer_roi, inner_roi = outer_roi.copy(), inner_roi.copy()
-    both = np.concatenate([outer_roi, inner_roi])
-    (x_min, y_min), (x_max, y_max) = both.min(axis=0).tolist(), both.max(axis=0).tolist()
+    outer_roi, inner_roi, x_min, y_min, x_max, y_max = _level_points(
+        outer_roi, inner_roi, points_per_circle, stride, 2.0**level, float(edge_offset_px),
+        level > 0)
     height, width = shape
-    return _LevelSamples(outer_roi, inner_roi, points_per_circle,
+    return _LevelSamples(outer_roi, inner_roi, points_per_circle // stride,
                          (math.ceil(-x_min), math.ceil(-y_min)),
                          (math.floor(width - 1 - x_max), math.floor(height - 1 - y_max)),
                          floor_dn)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _level_points(outer, inner, points_per_circle, stride, factor, edge_offset_px, coarse):
+    """``_level_samples``' points (every ``stride``-th point of each circle; with ``coarse``
+    the mid-point of each pair scaled by ``1/factor`` ± half its pair's step divided by
+    ``edge_offset_px``) and their bounds (x_min, y_min, x_max, y_max)."""
+    count = 2 * (points_per_circle // stride)
+    new_outer = np.empty((count, 2))
+    new_inner = np.empty((count, 2))
+    n = 0
+    for circle in range(2):
+        for k in range(0, points_per_circle, stride):
+            j = circle * points_per_circle + k
+            for axis in range(2):
+                a, b = outer[j, axis], inner[j, axis]
+                if coarse:
+                    mid = 0.5 * (a + b) / factor
+                    across = 0.5 * (b - a) / edge_offset_px
+                    a, b = mid - across, mid + across
+                new_outer[n, axis] = a
+                new_inner[n, axis] = b
+            n += 1
+    x_min, y_min, x_max, y_max = _pair_bounds(new_outer, new_inner)
+    return new_outer, new_inner, x_min, y_min, x_max, y_max
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _grid_scores(image, outer, inner, lo_x, hi_x, lo_y, hi_y, points_per_circle, sectors,
+                 floor_dn):
+    """The whole shifts ``lo..hi`` per axis and ``kernels.score_grid``'s normalized scores
+    there."""
+    xs = np.arange(lo_x, hi_x + 1).astype(np.float64)
+    ys = np.arange(lo_y, hi_y + 1).astype(np.float64)
+    return xs, ys, score_grid(image, outer, inner, xs, ys, points_per_circle, sectors,
+                              floor_dn, True)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pair_bounds(outer, inner):
+    """x_min, y_min, x_max, y_max of two point sets (N, 2)."""
+    x_min = x_max = outer[0, 0]
+    y_min = y_max = outer[0, 1]
+    for points in (outer, inner):
+        for i in range(points.shape[0]):
+            x_min, x_max = min(x_min, points[i, 0]), max(x_max, points[i, 0])
+            y_min, y_max = min(y_min, points[i, 1]), max(y_max, points[i, 1])
+    return x_min, y_min, x_max, y_max
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _sample_points(edge_px, inward, edge_offset_px, origin_x, origin_y):
+    """``score.edge_sample_points`` (``edge_px``, ``inward`` (N, 2)) less ``origin``."""
+    count = edge_px.shape[0]
+    outer = np.empty((count, 2))
+    inner = np.empty((count, 2))
+    for i in range(count):
+        for axis in range(2):
+            step = edge_offset_px * inward[i, axis]
+            origin = origin_x if axis == 0 else origin_y
+            outer[i, axis] = (edge_px[i, axis] - step) - origin
+            inner[i, axis] = (edge_px[i, axis] + step) - origin
+    return outer, inner
 
 
 def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
@@ -216,12 +328,15 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     DetectionError
         When no shift of the window keeps the template inside the image.
     """
-    outer, inner = edge_sample_points(template.edge_px, template.inward, edge_offset_px)
+    edges = template.edge_px.reshape(-1, 2)
+    inward = template.inward.reshape(-1, 2)
     if roi is None:
+        outer, inner = _sample_points(edges, inward, float(edge_offset_px), 0.0, 0.0)
         reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
         roi = _crop(image, outer, inner, reach, presmooth_sigma_px)
-    outer_roi = outer - roi.origin_px
-    inner_roi = inner - roi.origin_px
+    (origin_x, origin_y) = roi.origin_px.tolist()
+    outer_roi, inner_roi = _sample_points(edges, inward, float(edge_offset_px), origin_x,
+                                          origin_y)
     if start_px is not None:
         offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, start_px,
                                               subpixel_step_px, spacings_px=())
@@ -231,7 +346,7 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     for _ in range(1, pyramid_levels):
         if min(pyramid[-1].shape) < 16:
             break
-        pyramid.append(cv2.pyrDown(pyramid[-1].astype(np.float32)).astype(np.float64))
+        pyramid.append(pyr_down(pyramid[-1]))
     floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
     levels = [_level_samples(outer_roi, inner_roi, level, level_image.shape,
                              template.edge_px.shape[1], coarse_points_per_circle,
@@ -257,14 +372,13 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
                      math.floor(window_hi[axis] / factor))
             if hi < lo:
                 lo = hi = min(max(round(centre[axis]), lo), hi)
-            bounds.append(np.arange(lo, hi + 1, dtype=np.float64))
-        xs, ys = bounds
+            bounds += [lo, hi]
         if not scores:
-            return xs, ys, None
-        return xs, ys, score_grid(pyramid[level], samples.outer, samples.inner, xs, ys,
-                                  samples.points_per_circle,
-                                  sector_count(samples.points_per_circle), samples.floor_dn,
-                                  True)
+            return (np.arange(bounds[0], bounds[1] + 1).astype(np.float64),
+                    np.arange(bounds[2], bounds[3] + 1).astype(np.float64), None)
+        return _grid_scores(pyramid[level], samples.outer, samples.inner, *bounds,
+                            samples.points_per_circle, sector_count(samples.points_per_circle),
+                            samples.floor_dn)
 
     best, at_edge = _coarse_to_fine(pyramid, levels, grid_around, half, coarse_candidates)
     offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,
