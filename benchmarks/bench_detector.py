@@ -374,6 +374,10 @@ offset. "ok %": centre within {CORRECT_PX:g} px of truth; RMS over those, p95 ov
 eye on a 1024 x 1024 frame with a 64 px window, CPU time of the process and (wall time):
 a shared 2-core machine with other jobs running, so compare the columns rather than the
 absolute values. NCC's time includes the rendering of its template at the predicted pose.
+"previous" is the detector before issue 14 (`benchmarks/detector_previous.py`): it shares
+the package's coarse-to-fine search, compiled since, and has no sub-pixel edge fit,
+covariance or per-sector metrics, so its time is not the 4 ms it took when the issue was
+filed; it is the cost of the search alone, as its accuracy under shadow and glare shows.
 CRB: RMS over the first {crb_n} images of each condition of the per-image bound
 sqrt(trace(F^-1)); RMS/CRB in parentheses where noise does not dominate (quantization
 only: the bound is not a useful reference there).

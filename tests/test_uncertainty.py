@@ -157,6 +157,20 @@ def _standoff_case(rover, standoff_m=STANDOFF_M):
                 joints_cmd_rad=q_cmd, joints_img_rad=q_img, vision_m=vision)
 
 
+def _linearized_standoff(rover, prior_scale):
+    """The stand-off case with the rover's prior scaled by ``prior_scale`` (variances): the
+    error model, its covariance and sigmas, the poses with and without the imaging pose, a
+    vision covariance and the EPEC command's locality sensitivity."""
+    model, prior = _model(rover)
+    cov_delta = prior * prior_scale
+    sigma = np.sqrt(np.diag(cov_delta))
+    pose = _standoff_case(rover)
+    alone_pose = {k: v for k, v in pose.items() if k not in ("joints_img_rad", "vision_m")}
+    vision_cov = np.diag([4e-8, 1e-8, 9e-8])
+    epec = locality_sensitivity(model, model.zeros(), sigma, **pose)
+    return model, cov_delta, sigma, pose, alone_pose, vision_cov, epec
+
+
 def test_locality_covariance_matches_monte_carlo(rover):
     """Hardware drawn from the prior through the exact (nonlinear) placement error: its
     sample covariance agrees with the Jacobian propagation to 5 % (a prior at half the
@@ -275,13 +289,8 @@ def test_fused_statement_matches_monte_carlo(rover):
     terms to 5 %."""
     from epec_ground.uncertainty import _fused_terms, combine
 
-    model, prior = _model(rover)
-    cov_delta = prior * 0.0625
-    sigma = np.sqrt(np.diag(cov_delta))
-    pose = _standoff_case(rover)
-    alone_pose = {k: v for k, v in pose.items() if k not in ("joints_img_rad", "vision_m")}
-    vision_cov = np.diag([4e-8, 1e-8, 9e-8])
-    epec = locality_sensitivity(model, model.zeros(), sigma, **pose)
+    model, cov_delta, sigma, pose, alone_pose, vision_cov, epec = _linearized_standoff(
+        rover, 0.0625)
     terms = _fused_terms(model, model.zeros(), cov_delta, epec, vision_cov, **alone_pose)
     predicted = combine(terms).cov_m2
     alone = locality_sensitivity(model, model.zeros(), sigma, **alone_pose)
@@ -433,13 +442,8 @@ def test_the_conditioned_statement_covers_the_exact_error_from_the_standoff(rove
         condition_on_correction,
     )
 
-    model, prior = _model(rover)
-    cov_delta = prior * 0.25
-    sigma = np.sqrt(np.diag(cov_delta))
-    pose = _standoff_case(rover)
-    alone_pose = {k: v for k, v in pose.items() if k not in ("joints_img_rad", "vision_m")}
-    vision_cov = np.diag([4e-8, 1e-8, 9e-8])
-    epec = locality_sensitivity(model, model.zeros(), sigma, **pose)
+    model, cov_delta, sigma, pose, alone_pose, vision_cov, epec = _linearized_standoff(
+        rover, 0.25)
     _, imaged = _imaged_jacobian(model, model.zeros(), cov_delta, epec, **alone_pose)
     arm0, left0, right0 = model.apply(model.zeros())
     q_img = pose["joints_img_rad"]

@@ -86,6 +86,43 @@ def float_window(image: np.ndarray, x: np.ndarray, y: np.ndarray,
 
 
 @njit(**_JIT)
+def _consecutive(shifts_x, shifts_y):
+    """Whether both axes' shifts are consecutive whole pixels (the pixel-level search)."""
+    consecutive = True
+    for shifts in (shifts_x, shifts_y):
+        for i in range(shifts.size):
+            consecutive = consecutive and shifts[i] - shifts[0] == i
+    return consecutive
+
+
+@njit(**_JIT)
+def _point_samples(image, outer, inner, j, shifts_x, shifts_y, consecutive, values):
+    """Fill ``values`` (2, rows, cols) with point ``j``'s outer and inner samples at every
+    shift of the grid. With ``consecutive`` shifts a sample keeps its bilinear weights from
+    shift to shift and a grid row reads two image rows in order (when inside the image)."""
+    height, width = image.shape
+    rows, cols = shifts_y.size, shifts_x.size
+    for side in range(2):
+        x = (outer[j, 0] if side == 0 else inner[j, 0]) + shifts_x[0]
+        y = (outer[j, 1] if side == 0 else inner[j, 1]) + shifts_y[0]
+        x0, y0 = int(math.floor(x)), int(math.floor(y))
+        fx, fy = x - x0, y - y0
+        inside = consecutive and x0 >= 0 and y0 >= 0 and x0 + cols < width and \
+            y0 + rows < height
+        for row in range(rows):
+            if inside:
+                top, bottom = image[y0 + row], image[y0 + row + 1]
+                for col in range(cols):
+                    values[side, row, col] = \
+                        (top[x0 + col] * (1.0 - fx) + top[x0 + col + 1] * fx) * (1.0 - fy) \
+                        + (bottom[x0 + col] * (1.0 - fx) + bottom[x0 + col + 1] * fx) * fy
+            else:
+                for col in range(cols):
+                    values[side, row, col] = sample_bilinear(
+                        image, x - shifts_x[0] + shifts_x[col], y - shifts_y[0] + shifts_y[row])
+
+
+@njit(**_JIT)
 def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors,
                noise_floor_dn, normalized):
     """Eq. 3 at every shift of a grid: (len(shifts_y), len(shifts_x)).
@@ -101,36 +138,15 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
     consecutive whole pixels (the pixel-level search) a point's sample keeps its bilinear
     weights from shift to shift and a grid row reads four image rows in order."""
     count = outer.shape[0]
-    height, width = image.shape
     rows, cols = shifts_y.size, shifts_x.size
     per_sector = points_per_circle // sectors
-    consecutive = True
-    for shifts in (shifts_x, shifts_y):
-        for i in range(shifts.size):
-            consecutive = consecutive and shifts[i] - shifts[0] == i
+    consecutive = _consecutive(shifts_x, shifts_y)
     circle = np.zeros((2, rows, cols))         # summed steps per circle (or squared steps)
     sector_sums = np.zeros((sectors, rows, cols))
     squares = np.zeros((rows, cols))
     values = np.empty((2, rows, cols))
     for j in range(count):
-        for side in range(2):
-            x = (outer[j, 0] if side == 0 else inner[j, 0]) + shifts_x[0]
-            y = (outer[j, 1] if side == 0 else inner[j, 1]) + shifts_y[0]
-            x0, y0 = int(math.floor(x)), int(math.floor(y))
-            fx, fy = x - x0, y - y0
-            inside = consecutive and x0 >= 0 and y0 >= 0 and x0 + cols < width and \
-                y0 + rows < height
-            for row in range(rows):
-                if inside:
-                    top, bottom = image[y0 + row], image[y0 + row + 1]
-                    for col in range(cols):
-                        values[side, row, col] = \
-                            (top[x0 + col] * (1.0 - fx) + top[x0 + col + 1] * fx) * (1.0 - fy) \
-                            + (bottom[x0 + col] * (1.0 - fx) + bottom[x0 + col + 1] * fx) * fy
-                else:
-                    for col in range(cols):
-                        values[side, row, col] = sample_bilinear(
-                            image, x - shifts_x[0] + shifts_x[col], y - shifts_y[0] + shifts_y[row])
+        _point_samples(image, outer, inner, j, shifts_x, shifts_y, consecutive, values)
         c = 0 if j < points_per_circle else 1
         s = (j % points_per_circle) // per_sector
         for row in range(rows):
@@ -171,36 +187,15 @@ def sector_gain_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle,
     ``Σ_circles (Σ_s D_cs / g_s)² / K / 4K``, ``D_cs`` the summed steps
     ``I(p - δu) - I(p + δu)`` of circle ``c``'s points in sector ``s``."""
     count = outer.shape[0]
-    height, width = image.shape
     rows, cols = shifts_y.size, shifts_x.size
     per_sector = points_per_circle // sectors
-    consecutive = True
-    for shifts in (shifts_x, shifts_y):
-        for i in range(shifts.size):
-            consecutive = consecutive and shifts[i] - shifts[0] == i
+    consecutive = _consecutive(shifts_x, shifts_y)
     steps = np.zeros((2, sectors, rows, cols))
     sums = np.zeros((sectors, rows, cols))
     squares = np.zeros((sectors, rows, cols))
     values = np.empty((2, rows, cols))
     for j in range(count):
-        for side in range(2):           # the samples of point j at every shift (score_grid)
-            x = (outer[j, 0] if side == 0 else inner[j, 0]) + shifts_x[0]
-            y = (outer[j, 1] if side == 0 else inner[j, 1]) + shifts_y[0]
-            x0, y0 = int(math.floor(x)), int(math.floor(y))
-            fx, fy = x - x0, y - y0
-            inside = consecutive and x0 >= 0 and y0 >= 0 and x0 + cols < width and \
-                y0 + rows < height
-            for row in range(rows):
-                if inside:
-                    top, bottom = image[y0 + row], image[y0 + row + 1]
-                    for col in range(cols):
-                        values[side, row, col] = \
-                            (top[x0 + col] * (1.0 - fx) + top[x0 + col + 1] * fx) * (1.0 - fy) \
-                            + (bottom[x0 + col] * (1.0 - fx) + bottom[x0 + col + 1] * fx) * fy
-                else:
-                    for col in range(cols):
-                        values[side, row, col] = sample_bilinear(
-                            image, x - shifts_x[0] + shifts_x[col], y - shifts_y[0] + shifts_y[row])
+        _point_samples(image, outer, inner, j, shifts_x, shifts_y, consecutive, values)
         c = 0 if j < points_per_circle else 1
         s = (j % points_per_circle) // per_sector
         step, total, square = steps[c, s], sums[s], squares[s]
