@@ -28,7 +28,7 @@ and on a clipped ring (``SATURATION_DN``) the flat-topped steps are not the temp
 own shape at the fitted range, not on the fit's stretched edges (a partly hidden ring's
 misfit goes into the stretch). Its centre's covariance is the fit's with the arcs' scatter
 at ``edges.TEMPLATE_SCATTER_GAIN`` (eq. 3 carries less of the vertices' model error), and
-where it moves the centre further from the fit's than the fit's own noise explains, the
+where it moves the centre further from the fit's than that covariance explains, the
 excess is added (``_with_disagreement``).
 The rejection metrics (``metrics``) model the illumination per sector too: a shadow over
 half the ring no longer lowers the score or the contrast under their thresholds.
@@ -152,8 +152,8 @@ SATURATION_DN = 4095
 CLIPPED_PIXELS = 4
 #: A pixel-level match scoring below this fraction of ``min_score`` is not refined.
 EARLY_REJECT = 0.75
-#: Squared Mahalanobis distance of eq. 3's move from the fit's centre that the fit's noise
-#: explains (``_with_disagreement``).
+#: Squared Mahalanobis distance (in eq. 3's covariance) of eq. 3's move from the fit's
+#: centre that the two estimators' noise explains (``_with_disagreement``).
 DISAGREEMENT_CHI2 = 2.0
 
 
@@ -169,10 +169,13 @@ def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
 
 
 def _with_disagreement(cov_px2: np.ndarray, moved_px: np.ndarray) -> np.ndarray:
-    """Eq. 3's covariance with the part of its move ``d`` from the fit's centre that the
-    fit's own noise does not explain added as model error: ``cov + (1 - k/m²) d dᵀ`` for a
-    squared Mahalanobis distance ``m² > k`` of the move, ``k = DISAGREEMENT_CHI2`` (2, the
-    mean of m² for a move that is the fit's own noise: a χ² with two degrees of freedom).
+    """Eq. 3's covariance ``cov`` (the fit's with the arcs' scatter at
+    ``edges.TEMPLATE_SCATTER_GAIN``) with the part of its move ``d`` from the fit's centre
+    that this noise does not explain added as model error: ``cov + (1 - k/m²) d dᵀ`` for a
+    squared Mahalanobis distance ``m² = dᵀ cov⁻¹ d > k``, ``k = DISAGREEMENT_CHI2`` (2, the
+    mean of m² for a move that is noise of this covariance: a χ² with two degrees of
+    freedom; measured against the fit's own covariance, gain 2.7 rather than 2.0, m² would
+    be about 0.74x this).
     Two estimators of one centre under different models of the edges disagree by about
     their noise where the image is the template's (clean, noise: m ≈ 0.4-0.5 median), by
     more where the fit's vertices are worse (a foreshortened ring, whose compressed sides

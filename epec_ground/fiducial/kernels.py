@@ -8,9 +8,9 @@ calls per detection, each with microseconds of overhead, which is what made the 
 arithmetic in one call each (``benchmarks/bench_detector.py``, "time per eye").
 
 Every function here is the one implementation of its formula that the detector runs:
-``score``, ``edges`` and ``metrics`` call them (``bilinear`` is the detector's one sampling
-function); ``score.normalized_scores`` stays as the numpy definition the tests check
-``score_grid`` against.
+``score``, ``search``, ``edges``, ``metrics``, ``template`` and ``detect`` call them
+(``bilinear`` is the detector's one sampling function); ``score.normalized_scores`` stays
+as the numpy definition the tests check ``score_grid`` against.
 
 Sampling is exact bilinear interpolation with pixel centres at integer coordinates and the
 points clamped into the image (``bilinear``), the convention of the whole detector.
@@ -654,6 +654,7 @@ def warm_up() -> None:
     search._level_points(points, points, 2, 1, 2.0, 0.75, True)
     search._sample_points(points, points, 0.75, 0.0, 0.0)
     search._grid_scores(image, points, points, 0, 1, 0, 1, 2, 2, 1.0)
+    search._pair_bounds(points, points)       # called from Python too (search._crop)
     vector = np.ones(3)
     vector.setflags(write=False)                  # camera model vectors are read-only
     _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,
