@@ -167,20 +167,13 @@ def _refine(roi_image, outer, inner, start_x, start_y, spacings, polish_spacing,
     for index in range(stages):
         coarse = index < spacings.size
         spacing = spacings[index] if coarse else polish_spacing
-        if coarse:
-            for k in range(5):
-                xs5[k] = x + spacing * (k - 2.0)
-                ys5[k] = y + spacing * (k - 2.0)
-            scores = score_grid(roi_image, outer, inner, xs5, ys5, points_per_circle, 1, 1.0,
-                                False)
-            vx, vy, uxx, uxy, uyy, peak = _quadratic_vertex(scores, fit5)
-        else:
-            for k in range(3):
-                xs3[k] = x + spacing * (k - 1.0)
-                ys3[k] = y + spacing * (k - 1.0)
-            scores = score_grid(roi_image, outer, inner, xs3, ys3, points_per_circle, 1, 1.0,
-                                False)
-            vx, vy, uxx, uxy, uyy, peak = _quadratic_vertex(scores, fit3)
+        xs, ys, fit = (xs5, ys5, fit5) if coarse else (xs3, ys3, fit3)
+        centre = (xs.size - 1) / 2.0
+        for k in range(xs.size):
+            xs[k] = x + spacing * (k - centre)
+            ys[k] = y + spacing * (k - centre)
+        scores = score_grid(roi_image, outer, inner, xs, ys, points_per_circle, 1, 1.0, False)
+        vx, vy, uxx, uxy, uyy, peak = _quadratic_vertex(scores, fit)
         x = x + spacing * vx
         y = y + spacing * vy
         scale = spacing * spacing
