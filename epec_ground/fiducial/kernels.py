@@ -96,30 +96,95 @@ def _consecutive(shifts_x, shifts_y):
 
 
 @njit(**_JIT)
-def _point_samples(image, outer, inner, j, shifts_x, shifts_y, consecutive, values):
-    """Fill ``values`` (2, rows, cols) with point ``j``'s outer and inner samples at every
-    shift of the grid. With ``consecutive`` shifts a sample keeps its bilinear weights from
-    shift to shift and a grid row reads two image rows in order (when inside the image)."""
+def _all_inside(image, points, shifts_x, shifts_y):
+    """Whether every point's bilinear footprint stays inside ``image`` at every shift of a
+    consecutive grid (then no sample needs clamping)."""
     height, width = image.shape
+    for j in range(points.shape[0]):
+        x0 = int(math.floor(points[j, 0] + shifts_x[0]))
+        y0 = int(math.floor(points[j, 1] + shifts_y[0]))
+        if x0 < 0 or y0 < 0 or x0 + shifts_x.size >= width or y0 + shifts_y.size >= height:
+            return False
+    return True
+
+
+@njit(**_JIT)
+def _axis_weights(coordinate, shifts, size, index, fraction):
+    """One axis of ``sample_bilinear`` at ``coordinate + shifts[k]`` for every k: the
+    clamped coordinate's whole pixel (``index``) and fraction (a grid of shifts is a
+    product of its axes, so a point's samples over the grid need these only per axis)."""
+    for k in range(shifts.size):
+        value = min(max(coordinate + shifts[k], 0.0), size - 1.000001)
+        index[k] = int(math.floor(value))
+        fraction[k] = value - index[k]
+
+
+@njit(**_JIT)
+def _weights(x, y):
+    """Top-left pixel and the four bilinear weights of a sample at (x, y)."""
+    x0, y0 = int(math.floor(x)), int(math.floor(y))
+    fx, fy = x - x0, y - y0
+    return x0, y0, (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
+def _consecutive_sums(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors,
+                      sums):
+    """``grid_sums`` on a consecutive grid whose samples all lie inside the image: a point's
+    bilinear weights are the same at every shift and a grid row reads four image rows in
+    order (vectorized)."""
     rows, cols = shifts_y.size, shifts_x.size
-    for side in range(2):
-        x = (outer[j, 0] if side == 0 else inner[j, 0]) + shifts_x[0]
-        y = (outer[j, 1] if side == 0 else inner[j, 1]) + shifts_y[0]
-        x0, y0 = int(math.floor(x)), int(math.floor(y))
-        fx, fy = x - x0, y - y0
-        inside = consecutive and x0 >= 0 and y0 >= 0 and x0 + cols < width and \
-            y0 + rows < height
+    per_sector = points_per_circle // sectors
+    for j in range(outer.shape[0]):
+        circle = 0 if j < points_per_circle else 1
+        s = (j % points_per_circle) // per_sector
+        xa, ya, a00, a01, a10, a11 = _weights(outer[j, 0] + shifts_x[0], outer[j, 1] + shifts_y[0])
+        xb, yb, b00, b01, b10, b11 = _weights(inner[j, 0] + shifts_x[0], inner[j, 1] + shifts_y[0])
+        step, total, square = sums[s, circle], sums[s, 2], sums[s, 3]
         for row in range(rows):
-            if inside:
-                top, bottom = image[y0 + row], image[y0 + row + 1]
-                for col in range(cols):
-                    values[side, row, col] = \
-                        (top[x0 + col] * (1.0 - fx) + top[x0 + col + 1] * fx) * (1.0 - fy) \
-                        + (bottom[x0 + col] * (1.0 - fx) + bottom[x0 + col + 1] * fx) * fy
-            else:
-                for col in range(cols):
-                    values[side, row, col] = sample_bilinear(
-                        image, x - shifts_x[0] + shifts_x[col], y - shifts_y[0] + shifts_y[row])
+            ta, ba = image[ya + row, xa:xa + cols + 1], image[ya + row + 1, xa:xa + cols + 1]
+            tb, bb = image[yb + row, xb:xb + cols + 1], image[yb + row + 1, xb:xb + cols + 1]
+            base = row * cols
+            for col in range(cols):
+                a = a00 * ta[col] + a01 * ta[col + 1] + a10 * ba[col] + a11 * ba[col + 1]
+                b = b00 * tb[col] + b01 * tb[col + 1] + b10 * bb[col] + b11 * bb[col + 1]
+                step[base + col] += a - b
+                total[base + col] += a + b
+                square[base + col] += a * a + b * b
+
+
+@njit(**_JIT)
+def grid_sums(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors):
+    """The sums that eq. 3's normalized scores are made of, at every shift of a grid:
+    (sectors, 4, rows * cols), per sector the summed steps ``I(p - δu) - I(p + δu)`` of the
+    inner circle's points and of the outer's, the sum of the samples and of their squares
+    (sector ``s`` holds the points ``s * K/sectors ... (s+1) * K/sectors - 1`` of both
+    circles and both sides; cells in row-major order of (shifts_y, shifts_x)).
+
+    When the shifts are consecutive whole pixels (the pixel-level search) and no sample is
+    clamped, ``_consecutive_sums``; else every sample is ``sample_bilinear``'s."""
+    rows, cols = shifts_y.size, shifts_x.size
+    per_sector = points_per_circle // sectors
+    sums = np.zeros((sectors, 4, rows * cols))
+    if _consecutive(shifts_x, shifts_y) and _all_inside(image, outer, shifts_x, shifts_y) \
+            and _all_inside(image, inner, shifts_x, shifts_y):
+        _consecutive_sums(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors,
+                          sums)
+        return sums
+    for j in range(outer.shape[0]):
+        circle = 0 if j < points_per_circle else 1
+        s = (j % points_per_circle) // per_sector
+        for row in range(rows):
+            for col in range(cols):
+                a = sample_bilinear(image, outer[j, 0] + shifts_x[col],
+                                    outer[j, 1] + shifts_y[row])
+                b = sample_bilinear(image, inner[j, 0] + shifts_x[col],
+                                    inner[j, 1] + shifts_y[row])
+                cell = row * cols + col
+                sums[s, circle, cell] += a - b
+                sums[s, 2, cell] += a + b
+                sums[s, 3, cell] += a * a + b * b
+    return sums
 
 
 @njit(**_JIT)
@@ -130,47 +195,45 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
     ``outer``/``inner`` (2K, 2): the sampling points either side of the edge points, inner
     circle then outer, each in angle order (``score.edge_sample_points``). With
     ``normalized`` the score is ``score.normalized_scores`` (the coherent, sector-normalized
-    eq. 3 with the noise floor ``noise_floor_dn``; sector ``s`` holds the points
-    ``s * K/sectors ... (s+1) * K/sectors - 1`` of both circles and both sides), else the
-    plain sum of squared steps.
-
-    The sums are accumulated point by point over the whole grid. When the shifts are
-    consecutive whole pixels (the pixel-level search) a point's sample keeps its bilinear
-    weights from shift to shift and a grid row reads four image rows in order."""
+    eq. 3 with the noise floor ``noise_floor_dn``, from ``grid_sums``), else the plain sum
+    of squared steps."""
     count = outer.shape[0]
     rows, cols = shifts_y.size, shifts_x.size
-    per_sector = points_per_circle // sectors
-    consecutive = _consecutive(shifts_x, shifts_y)
-    circle = np.zeros((2, rows, cols))         # summed steps per circle (or squared steps)
-    sector_sums = np.zeros((sectors, rows, cols))
-    squares = np.zeros((rows, cols))
-    values = np.empty((2, rows, cols))
-    for j in range(count):
-        _point_samples(image, outer, inner, j, shifts_x, shifts_y, consecutive, values)
-        c = 0 if j < points_per_circle else 1
-        s = (j % points_per_circle) // per_sector
-        for row in range(rows):
-            for col in range(cols):
-                a, b = values[0, row, col], values[1, row, col]
-                if normalized:
-                    circle[c, row, col] += a - b
-                    sector_sums[s, row, col] += a + b
-                    squares[row, col] += a * a + b * b
-                else:
-                    circle[0, row, col] += (a - b) * (a - b)
+    out = np.zeros((rows, cols))
     if not normalized:
-        return circle[0].copy()
-    samples_per_sector = 4.0 * per_sector
+        height, width = image.shape
+        xi, fx = np.empty(cols, np.int64), np.empty(cols)
+        yi, fy = np.empty(rows, np.int64), np.empty(rows)
+        steps = np.empty((rows, cols))
+        for j in range(count):
+            for side in range(2):
+                points = outer if side == 0 else inner
+                _axis_weights(points[j, 0], shifts_x, width, xi, fx)
+                _axis_weights(points[j, 1], shifts_y, height, yi, fy)
+                for row in range(rows):
+                    top, bottom, wy = image[yi[row]], image[yi[row] + 1], fy[row]
+                    for col in range(cols):
+                        x0, wx = xi[col], fx[col]
+                        value = (top[x0] * (1.0 - wx) + top[x0 + 1] * wx) * (1.0 - wy) \
+                            + (bottom[x0] * (1.0 - wx) + bottom[x0 + 1] * wx) * wy
+                        steps[row, col] = value if side == 0 else steps[row, col] - value
+            for row in range(rows):
+                for col in range(cols):
+                    out[row, col] += steps[row, col] * steps[row, col]
+        return out
+    sums = grid_sums(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors)
+    samples_per_sector = 4.0 * (points_per_circle // sectors)
     floor_term = 2.0 * count * max(noise_floor_dn, 1e-6) ** 2
-    out = np.empty((rows, cols))
-    for row in range(rows):
-        for col in range(cols):
-            between = 0.0
-            for s in range(sectors):
-                between += sector_sums[s, row, col] * sector_sums[s, row, col]
-            spread = squares[row, col] - between / samples_per_sector
-            out[row, col] = (circle[0, row, col] ** 2 + circle[1, row, col] ** 2) \
-                / points_per_circle / (spread + floor_term)
+    for cell in range(rows * cols):
+        inner_sum = outer_sum = between = squares = 0.0
+        for s in range(sectors):
+            inner_sum += sums[s, 0, cell]
+            outer_sum += sums[s, 1, cell]
+            between += sums[s, 2, cell] * sums[s, 2, cell]
+            squares += sums[s, 3, cell]
+        spread = squares - between / samples_per_sector
+        out[cell // cols, cell % cols] = (inner_sum ** 2 + outer_sum ** 2) \
+            / points_per_circle / (spread + floor_term)
     return out
 
 
@@ -185,39 +248,23 @@ def sector_gain_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle,
     gain ``g_s² = Σ_sector I² / n - (Σ_sector I / n)² + σ_f²`` (its ``n = 4 K/sectors``
     samples' variance, the noise floor in quadrature) and the score
     ``Σ_circles (Σ_s D_cs / g_s)² / K / 4K``, ``D_cs`` the summed steps
-    ``I(p - δu) - I(p + δu)`` of circle ``c``'s points in sector ``s``."""
-    count = outer.shape[0]
+    ``I(p - δu) - I(p + δu)`` of circle ``c``'s points in sector ``s`` (``grid_sums``)."""
     rows, cols = shifts_y.size, shifts_x.size
-    per_sector = points_per_circle // sectors
-    consecutive = _consecutive(shifts_x, shifts_y)
-    steps = np.zeros((2, sectors, rows, cols))
-    sums = np.zeros((sectors, rows, cols))
-    squares = np.zeros((sectors, rows, cols))
-    values = np.empty((2, rows, cols))
-    for j in range(count):
-        _point_samples(image, outer, inner, j, shifts_x, shifts_y, consecutive, values)
-        c = 0 if j < points_per_circle else 1
-        s = (j % points_per_circle) // per_sector
-        step, total, square = steps[c, s], sums[s], squares[s]
-        for row in range(rows):
-            for col in range(cols):
-                a, b = values[0, row, col], values[1, row, col]
-                step[row, col] += a - b
-                total[row, col] += a + b
-                square[row, col] += a * a + b * b
-    n = 4.0 * per_sector
+    sums = grid_sums(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors)
+    n = 4.0 * (points_per_circle // sectors)
     floor2 = max(noise_floor_dn, 1e-6) ** 2
+    inner_sum = np.zeros(rows * cols)
+    outer_sum = np.zeros(rows * cols)
+    for s in range(sectors):
+        for cell in range(rows * cols):
+            mean = sums[s, 2, cell] / n
+            scale = 1.0 / math.sqrt(max(sums[s, 3, cell] / n - mean * mean, 0.0) + floor2)
+            inner_sum[cell] += sums[s, 0, cell] * scale
+            outer_sum[cell] += sums[s, 1, cell] * scale
     out = np.empty((rows, cols))
-    for row in range(rows):
-        for col in range(cols):
-            inner_sum = outer_sum = 0.0
-            for s in range(sectors):
-                mean = sums[s, row, col] / n
-                scale = 1.0 / math.sqrt(max(squares[s, row, col] / n - mean * mean, 0.0) + floor2)
-                inner_sum += steps[0, s, row, col] * scale
-                outer_sum += steps[1, s, row, col] * scale
-            out[row, col] = (inner_sum * inner_sum + outer_sum * outer_sum) \
-                / points_per_circle / (4 * points_per_circle)
+    for cell in range(rows * cols):
+        out[cell // cols, cell % cols] = (inner_sum[cell] ** 2 + outer_sum[cell] ** 2) \
+            / points_per_circle / (4 * points_per_circle)
     return out
 
 
