@@ -700,7 +700,9 @@ def warm_up() -> None:
     pyr_down(image)
     search._level_points(points, points, 2, 1, 2.0, 0.75, True)
     search._sample_points(points, points, 0.75, 0.0, 0.0)
-    search._grid_scores(image, points, points, 0, 1, 0, 1, 2, 2, 1.0)
+    search._full_search(np.zeros((40, 40)), np.full((4, 2), 20.0), np.ones((4, 2)), 2, 0.75,
+                        8.0, 2, search._gaussian_taps(0.7), 2, 4, 1.5, search._HALF_PX_STAGE,
+                        0.25, 0, search._FIT, search._FIT3)
     search._pair_bounds(points, points)       # called from Python too (search._crop)
     vector = np.ones(3)
     vector.setflags(write=False)                  # camera model vectors are read-only

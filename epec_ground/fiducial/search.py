@@ -7,7 +7,7 @@
    sector (``kernels.sector_gain_grid``, ``metrics.normalized_score``); its best few local
    maxima are followed down the pyramid, each finer level re-searching ±2 pixels around
    twice the previous position (``score.normalized_scores``), and the best at full
-   resolution by the same per-sector score wins (``_coarse_to_fine``).
+   resolution by the same per-sector score wins (``_full_search``).
 3. At full resolution the peak of eq. 3 is refined continuously: a 2-D quadratic is fitted
    to the score on a stencil around the current estimate, the estimate moves to its
    vertex (5x5 at 0.5 px, then 3x3 at ``subpixel_step_px``, repeated until the move is
@@ -33,12 +33,12 @@ from epec_ground.fiducial.kernels import (
     bilinear_flat,
     gaussian_blur,
     grid_maxima,
+    noise_sigma_dn,
     pyr_down,
     score_grid,
     sector_gain_grid,
     sector_gain_score,
 )
-from epec_ground.fiducial.score import noise_sigma_dn, sector_count
 from epec_ground.fiducial.template import RingTemplate
 
 #: Noise floor of the normalized pixel-level score, in robust noise sigmas.
@@ -54,6 +54,12 @@ _DESIGN = np.stack([np.ones(25), _SX.ravel(), _SY.ravel(), _SX.ravel() ** 2,
 _FIT = np.linalg.pinv(_DESIGN)                 # (6, 25): quadratic coefficients from scores
 _STENCIL3 = np.array([-1.0, 0.0, 1.0])
 _SY3, _SX3 = np.meshgrid(_STENCIL3, _STENCIL3, indexing="ij")
+#: ``search_offset``'s stages after the pixel-level search: one 5x5 stencil at 0.5 px.
+_HALF_PX_STAGE = np.array([0.5])
+_HALF_PX_STAGE.flags.writeable = False
+#: No pre-smoothing.
+_NO_TAPS = np.zeros(0)
+_NO_TAPS.flags.writeable = False
 _FIT3 = np.linalg.pinv(np.stack([np.ones(9), _SX3.ravel(), _SY3.ravel(), _SX3.ravel() ** 2,
                                  _SX3.ravel() * _SY3.ravel(), _SY3.ravel() ** 2], axis=1))
 
@@ -202,37 +208,24 @@ def refine_offset(
     return np.array([x, y]), peak, np.array([[hxx, hxy], [hxy, hyy]])
 
 
-@dataclass(frozen=True)
-class _LevelSamples:
-    """The template's sampling points at one pyramid level and the whole shifts that keep
-    them all inside the level's crop (``shift_lo``/``shift_hi`` per axis, level px)."""
-
-    outer: np.ndarray
-    inner: np.ndarray
-    points_per_circle: int
-    shift_lo: tuple[int, int]
-    shift_hi: tuple[int, int]
-    floor_dn: float
-
-
-def _level_samples(outer_roi, inner_roi, level, shape, points_per_circle,
-                   coarse_points_per_circle, edge_offset_px, floor_dn) -> _LevelSamples:
-    """Sampling points at pyramid ``level``: at full resolution the template's own; at
-    coarse levels one level pixel either side of the edge and only about
-    ``coarse_points_per_circle`` points per circle (a divisor of K)."""
+@njit(cache=True, nogil=True, error_model="numpy")
+def _level_samples(outer_roi, inner_roi, level, height, width, points_per_circle,
+                   coarse_points_per_circle, edge_offset_px):
+    """Sampling points at pyramid ``level`` of a (height, width) level crop: at full
+    resolution the template's own; at coarse levels one level pixel either side of the
+    edge and only about ``coarse_points_per_circle`` points per circle (a divisor of K).
+    Returns the points (outer, inner), the points per circle and the whole shifts that keep
+    them all inside the crop (lo, hi: (x, y) each, level px)."""
     stride = 1
     if level > 0:
         stride = max(points_per_circle // max(coarse_points_per_circle, 1), 1)
         while points_per_circle % stride:
             stride -= 1
-    outer_roi, inner_roi, x_min, y_min, x_max, y_max = _level_points(
-        outer_roi, inner_roi, points_per_circle, stride, 2.0**level, float(edge_offset_px),
-        level > 0)
-    height, width = shape
-    return _LevelSamples(outer_roi, inner_roi, points_per_circle // stride,
-                         (math.ceil(-x_min), math.ceil(-y_min)),
-                         (math.floor(width - 1 - x_max), math.floor(height - 1 - y_max)),
-                         floor_dn)
+    outer, inner, x_min, y_min, x_max, y_max = _level_points(
+        outer_roi, inner_roi, points_per_circle, stride, 2.0**level, edge_offset_px, level > 0)
+    lo = np.array([math.ceil(-x_min), math.ceil(-y_min)])
+    hi = np.array([math.floor(width - 1 - x_max), math.floor(height - 1 - y_max)])
+    return outer, inner, points_per_circle // stride, lo, hi
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -258,17 +251,6 @@ def _level_points(outer, inner, points_per_circle, stride, factor, edge_offset_p
             n += 1
     x_min, y_min, x_max, y_max = _pair_bounds(new_outer, new_inner)
     return new_outer, new_inner, x_min, y_min, x_max, y_max
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _grid_scores(image, outer, inner, lo_x, hi_x, lo_y, hi_y, points_per_circle, sectors,
-                 floor_dn):
-    """The whole shifts ``lo..hi`` per axis and ``kernels.score_grid``'s normalized scores
-    there."""
-    xs = np.arange(lo_x, hi_x + 1).astype(np.float64)
-    ys = np.arange(lo_y, hi_y + 1).astype(np.float64)
-    return xs, ys, score_grid(image, outer, inner, xs, ys, points_per_circle, sectors,
-                              floor_dn, True)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -310,8 +292,9 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
 
     With ``start_px`` given, only the sub-pixel refinement is run from there (the template
     was already re-projected at a detection); without ``polish`` the full search stops
-    after the 0.5 px stage (a re-projection and refinement follow); ``roi`` reuses the
-    (already smoothed) crop of an earlier search of the same image. ``presmooth_sigma_px``
+    after the 0.5 px stage (a re-projection and refinement follow). The full search is one
+    compiled call (``_full_search``); ``roi`` reuses the (already smoothed) crop of an
+    earlier search of the same image for a refinement from ``start_px``. ``presmooth_sigma_px``
     smooths the crop with a Gaussian first: the ring's edges are concentric, so a symmetric
     blur moves them all alike (a range change, absorbed by the range search) and leaves the
     centre in place, while it averages the noise of many more pixels into every sample.
@@ -323,103 +306,167 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     """
     edges = template.edge_px.reshape(-1, 2)
     inward = template.inward.reshape(-1, 2)
+    if start_px is None:
+        taps = _gaussian_taps(float(presmooth_sigma_px)) if presmooth_sigma_px > 0 else _NO_TAPS
+        floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
+        (status, crop, origin_x, origin_y, x, y, peak, hxx, hxy, hyy, at_edge) = _full_search(
+            np.asarray(image), np.ascontiguousarray(edges, dtype=np.float64),
+            np.ascontiguousarray(inward, dtype=np.float64), template.edge_px.shape[1],
+            float(edge_offset_px), float(window_px), int(pyramid_levels), taps,
+            int(coarse_points_per_circle), int(coarse_candidates), float(floor_sigmas),
+            _HALF_PX_STAGE, float(subpixel_step_px), 4 if polish else 0, _FIT, _FIT3)
+        if status == OUTSIDE_IMAGE:
+            raise DetectionError("the search window around the predicted ring is outside the "
+                                 "image")
+        if status == AT_IMAGE_BORDER:
+            raise DetectionError("the predicted ring is too close to the image border to "
+                                 "search")
+        return SearchResult(np.array([x, y]), peak, np.array([[hxx, hxy], [hxy, hyy]]),
+                            bool(at_edge), Roi(crop, np.array([origin_x, origin_y])))
     if roi is None:
         outer, inner = _sample_points(edges, inward, float(edge_offset_px), 0.0, 0.0)
-        reach = window_px / 2.0 if start_px is None else 3.0 + float(np.abs(start_px).max())
-        roi = _crop(image, outer, inner, reach, presmooth_sigma_px)
+        roi = _crop(image, outer, inner, 3.0 + float(np.abs(start_px).max()),
+                    presmooth_sigma_px)
     (origin_x, origin_y) = roi.origin_px.tolist()
     outer_roi, inner_roi = _sample_points(edges, inward, float(edge_offset_px), origin_x,
                                           origin_y)
-    if start_px is not None:
-        offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, start_px,
-                                              subpixel_step_px, spacings_px=())
-        return SearchResult(offset, peak, hessian, False, roi)
+    offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, start_px,
+                                          subpixel_step_px, spacings_px=())
+    return SearchResult(offset, peak, hessian, False, roi)
 
-    pyramid = [roi.image]
+
+#: ``_full_search``'s status: searched, or why not (``search_offset`` raises on the others).
+SEARCHED, OUTSIDE_IMAGE, AT_IMAGE_BORDER = 0, 1, 2
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _sectors(points_per_circle):
+    """``score.sector_count`` (at most 8 sectors, a divisor of K), compiled."""
+    for d in range(8, 0, -1):
+        if points_per_circle % d == 0:
+            return d
+    return 1
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _grid_bounds(centre_x, centre_y, reach, factor, shift_lo, shift_hi, window_lo, window_hi):
+    """The whole shifts (level px) within ±reach of the centre, inside the level's crop
+    (``shift_lo``/``shift_hi``) and the window (``window_lo``/``window_hi``, full-resolution
+    px): lo_x, hi_x, lo_y, hi_y; one shift per axis where none is left."""
+    bounds = np.empty(4, np.int64)
+    for axis in range(2):
+        centre = centre_x if axis == 0 else centre_y
+        lo = max(math.ceil(centre - reach), shift_lo[axis], math.ceil(window_lo[axis] / factor))
+        hi = min(math.floor(centre + reach), shift_hi[axis], math.floor(window_hi[axis] / factor))
+        if hi < lo:
+            lo = hi = min(max(round(centre), lo), hi)
+        bounds[2 * axis], bounds[2 * axis + 1] = lo, hi
+    return bounds
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _full_search(image, edges, inward, points_per_circle, edge_offset_px, window_px,
+                 pyramid_levels, taps, coarse_points_per_circle, coarse_candidates,
+                 floor_sigmas, spacings, subpixel_step_px, polish_rounds, fit5, fit3):
+    """``search_offset``'s whole search (module doc, steps 1-3) in one call.
+
+    ``edges``/``inward`` (2K, 2) in ``image``'s coordinates, ``taps`` the pre-smoothing's
+    (none: no smoothing). Returns the status (``SEARCHED``, ``OUTSIDE_IMAGE``,
+    ``AT_IMAGE_BORDER``), the smoothed crop and its origin (x, y), the shift (x, y), the
+    peak score, the Hessian's xx, xy, yy and whether the coarse maximum lay on the border
+    of the window.
+
+    Step 2, the candidates. They are judged with the illumination modelled as a gain per
+    angular sector (the rejection metric's model, ``metrics.normalized_score``): a hard
+    shadow edge across the ring (12 % light on one side) cuts the single-gain score of the
+    true position to about the lit half's, while the straight shadow line, bright against
+    the shadow, makes a coherent step wherever it runs along part of a circle; at the
+    coarse level (16 points per circle, half resolution) such places outscored the ring,
+    which then lost the 4-candidate cut (2 of 30 ``hard_shadow`` scenes, seed 2007; 9 of
+    300, seed 1, 7-39 px off). Per sector, the shadowed sectors' steps count as much as the
+    lit ones and the shadow line's matches, coherent in a few sectors only, score 0.2-0.6
+    at full resolution against 1.2-1.4 for the ring."""
+    empty = np.zeros((1, 1))
+    outer, inner = _sample_points(edges, inward, edge_offset_px, 0.0, 0.0)
+    # 1. the crop the search reads (samples within half the window, plus 2 px), smoothed
+    x_min, y_min, x_max, y_max = _pair_bounds(outer, inner)
+    height, width = image.shape
+    reach = window_px / 2.0
+    x0 = max(math.floor(x_min - reach - 2), 0)
+    y0 = max(math.floor(y_min - reach - 2), 0)
+    x1 = min(math.ceil(x_max + reach + 2), width - 1)
+    y1 = min(math.ceil(y_max + reach + 2), height - 1)
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        return OUTSIDE_IMAGE, empty, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
+    crop = image[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
+    if taps.size > 0:
+        crop = gaussian_blur(crop, taps)
+    outer_roi, inner_roi = _sample_points(edges, inward, edge_offset_px, float(x0), float(y0))
+    pyramid = [crop]
     for _ in range(1, pyramid_levels):
-        if min(pyramid[-1].shape) < 16:
+        last = pyramid[-1]
+        if min(last.shape[0], last.shape[1]) < 16:
             break
-        pyramid.append(pyr_down(pyramid[-1]))
-    floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
-    levels = [_level_samples(outer_roi, inner_roi, level, level_image.shape,
-                             template.edge_px.shape[1], coarse_points_per_circle,
-                             edge_offset_px, floor_sigmas * max(noise_sigma_dn(level_image), 0.5))
-              for level, level_image in enumerate(pyramid)]
-    # the full-resolution shifts allowed: within the window and every sample in the crop
-    half = window_px / 2.0
-    window_lo = [max(math.ceil(-half), lo) for lo in levels[0].shift_lo]
-    window_hi = [min(math.floor(half), hi) for hi in levels[0].shift_hi]
-    if window_hi[0] < window_lo[0] or window_hi[1] < window_lo[1]:
-        raise DetectionError("the predicted ring is too close to the image border to search")
-
-    def grid_around(level: int, centre: tuple[float, float], reach: float, scores: bool = True):
-        """Normalized scores of every integer shift within ±reach of ``centre`` (level px)
-        (with ``scores`` False only the shifts, and None)."""
-        factor = 2.0**level
-        samples = levels[level]
-        bounds = []
-        for axis in range(2):
-            lo = max(math.ceil(centre[axis] - reach), samples.shift_lo[axis],
-                     math.ceil(window_lo[axis] / factor))
-            hi = min(math.floor(centre[axis] + reach), samples.shift_hi[axis],
-                     math.floor(window_hi[axis] / factor))
-            if hi < lo:
-                lo = hi = min(max(round(centre[axis]), lo), hi)
-            bounds += [lo, hi]
-        if not scores:
-            return (np.arange(bounds[0], bounds[1] + 1).astype(np.float64),
-                    np.arange(bounds[2], bounds[3] + 1).astype(np.float64), None)
-        return _grid_scores(pyramid[level], samples.outer, samples.inner, *bounds,
-                            samples.points_per_circle, sector_count(samples.points_per_circle),
-                            samples.floor_dn)
-
-    best, at_edge = _coarse_to_fine(pyramid, levels, grid_around, half, coarse_candidates)
-    offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, best,
-                                          subpixel_step_px, polish=polish)
-    return SearchResult(offset, peak, hessian, at_edge, roi)
-
-
-def _sector_score(image: np.ndarray, samples: _LevelSamples, shift: tuple[float, float]) -> float:
-    """``kernels.sector_gain_score`` of the level's samples at a whole shift (level px)."""
-    outer, inner = samples.outer, samples.inner
-    return float(sector_gain_score(
-        bilinear_flat(image, outer[:, 0] + shift[0], outer[:, 1] + shift[1]),
-        bilinear_flat(image, inner[:, 0] + shift[0], inner[:, 1] + shift[1]),
-        samples.points_per_circle, sector_count(samples.points_per_circle), samples.floor_dn))
-
-
-def _coarse_to_fine(pyramid, levels, grid_around, half: float,
-                    coarse_candidates: int) -> tuple[np.ndarray, bool]:
-    """Step 2 of the module doc: the whole shift (full-resolution px) of the best candidate
-    and whether its coarse maximum lay on the border of the window.
-
-    Candidates are judged with the illumination modelled as a gain per angular sector (the
-    rejection metric's model, ``metrics.normalized_score``): a hard shadow edge across the
-    ring (12 % light on one side) cuts the single-gain score of the true position to about
-    the lit half's, while the straight shadow line, bright against the shadow, makes a
-    coherent step wherever it runs along part of a circle; at the coarse level (16 points
-    per circle, half resolution) such places outscored the ring, which then lost the
-    4-candidate cut (2 of 30 ``hard_shadow`` scenes, seed 2007; 9 of 300, seed 1, 7-39 px
-    off). Per sector, the shadowed sectors' steps count as much as the lit ones and the
-    shadow line's matches, coherent in a few sectors only, score 0.2-0.6 at full resolution
-    against 1.2-1.4 for the ring."""
+        pyramid.append(pyr_down(last))
     top = len(pyramid) - 1
-    samples = levels[top]
-    xs, ys, _ = grid_around(top, (0.0, 0.0), half / 2.0**top, scores=False)
-    grid = sector_gain_grid(pyramid[top], samples.outer, samples.inner, xs, ys,
-                            samples.points_per_circle, sector_count(samples.points_per_circle),
-                            samples.floor_dn)
+    # every level's samples, the whole shifts that keep them in its crop, its noise floor
+    level_outer, level_inner = [outer_roi], [inner_roi]
+    level_points = np.empty(top + 1, np.int64)
+    shift_lo = np.empty((top + 1, 2), np.int64)
+    shift_hi = np.empty((top + 1, 2), np.int64)
+    floor_dn = np.empty(top + 1)
+    for level in range(top + 1):
+        o, i, level_points[level], shift_lo[level], shift_hi[level] = _level_samples(
+            outer_roi, inner_roi, level, pyramid[level].shape[0], pyramid[level].shape[1],
+            points_per_circle, coarse_points_per_circle, edge_offset_px)
+        if level > 0:
+            level_outer.append(o)
+            level_inner.append(i)
+        floor_dn[level] = floor_sigmas * max(noise_sigma_dn(pyramid[level]), 0.5)
+    # the full-resolution shifts allowed: within the window and every sample in the crop
+    window_lo = np.empty(2, np.int64)
+    window_hi = np.empty(2, np.int64)
+    for axis in range(2):
+        window_lo[axis] = max(math.ceil(-reach), shift_lo[0, axis])
+        window_hi[axis] = min(math.floor(reach), shift_hi[0, axis])
+    if window_hi[0] < window_lo[0] or window_hi[1] < window_lo[1]:
+        return AT_IMAGE_BORDER, empty, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
+    # 2. every shift of the coarsest level by the per-sector score, its best maxima down
+    factor = 2.0**top
+    b = _grid_bounds(0.0, 0.0, reach / factor, factor, shift_lo[top], shift_hi[top],
+                     window_lo, window_hi)
+    xs = np.arange(b[0], b[1] + 1).astype(np.float64)
+    ys = np.arange(b[2], b[3] + 1).astype(np.float64)
+    grid = sector_gain_grid(pyramid[top], level_outer[top], level_inner[top], xs, ys,
+                            level_points[top], _sectors(level_points[top]), floor_dn[top])
     rows, cols = grid_maxima(grid, coarse_candidates if top > 0 else 1, CANDIDATE_FRACTION)
-    best, best_score, at_edge = None, -np.inf, False
-    for row, col in zip(rows.tolist(), cols.tolist()):
-        candidate = (float(xs[col]), float(ys[row]))
+    best_x = best_y = 0.0
+    best_score = -np.inf
+    at_edge = False
+    for index in range(rows.size):
+        row, col = rows[index], cols[index]
+        cx, cy = xs[col], ys[row]
         for level in range(top - 1, -1, -1):
-            fine_x, fine_y, fine = grid_around(level, (2.0 * candidate[0], 2.0 * candidate[1]),
-                                               2.0)
-            r, c = divmod(int(np.argmax(fine)), fine.shape[1])
-            candidate = (float(fine_x[c]), float(fine_y[r]))
-        score = _sector_score(pyramid[0], levels[0], candidate) if top > 0 else grid[row, col]
+            lb = _grid_bounds(2.0 * cx, 2.0 * cy, 2.0, 2.0**level, shift_lo[level],
+                              shift_hi[level], window_lo, window_hi)
+            fine_x = np.arange(lb[0], lb[1] + 1).astype(np.float64)
+            fine_y = np.arange(lb[2], lb[3] + 1).astype(np.float64)
+            fine = score_grid(pyramid[level], level_outer[level], level_inner[level], fine_x,
+                              fine_y, level_points[level], _sectors(level_points[level]),
+                              floor_dn[level], True)
+            k = np.argmax(fine)
+            cx, cy = fine_x[k % fine.shape[1]], fine_y[k // fine.shape[1]]
+        if top > 0:
+            score = sector_gain_score(
+                bilinear_flat(crop, outer_roi[:, 0] + cx, outer_roi[:, 1] + cy),
+                bilinear_flat(crop, inner_roi[:, 0] + cx, inner_roi[:, 1] + cy),
+                points_per_circle, _sectors(points_per_circle), floor_dn[0])
+        else:
+            score = grid[row, col]
         if score > best_score:
-            best, best_score = np.array(candidate), score
-            at_edge = col in (0, len(xs) - 1) or row in (0, len(ys) - 1)
-    return best, at_edge
+            best_x, best_y, best_score = cx, cy, score
+            at_edge = col == 0 or col == xs.size - 1 or row == 0 or row == ys.size - 1
+    # 3. the continuous refinement of eq. 3
+    x, y, peak, hxx, hxy, hyy = _refine(crop, outer_roi, inner_roi, best_x, best_y, spacings,
+                                        subpixel_step_px, polish_rounds, fit5, fit3)
+    return SEARCHED, crop, float(x0), float(y0), x, y, peak, hxx, hxy, hyy, at_edge

@@ -36,7 +36,7 @@ def test_a_hard_shadow_line_does_not_lead_the_coarse_search_astray():
     # the shadow line, bright against the shadow, makes coherent steps wherever it runs
     # along part of a circle; judged with one gain for the ring, the coarse search's
     # candidates there outscored the ring and these four were lost 8-35 px off (5 of
-    # seeds 0-119); with a gain per sector (``search._coarse_to_fine``) none of the 120
+    # seeds 0-119); with a gain per sector (``search._full_search``) none of the 120
     for seed in (5, 9, 12, 15):
         frame, truth, predicted, _ = rendered_scene("hard_shadow", seed)
         det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)

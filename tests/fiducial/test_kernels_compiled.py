@@ -122,17 +122,17 @@ def test_compiled_level_points_match_their_definition():
                                                  template.inward.reshape(-1, 2), 0.75, 3.0, 5.0)
     np.testing.assert_array_equal(got_outer, outer - [3.0, 5.0])
     np.testing.assert_array_equal(got_inner, inner - [3.0, 5.0])
-    samples = search._level_samples(outer, inner, 1, (60, 50), 96, 16, 0.75, 2.0)
+    level_outer, level_inner, points, lo, hi = search._level_samples(outer, inner, 1, 60, 50,
+                                                                     96, 16, 0.75)
     o, i = outer.reshape(2, 96, 2)[:, ::6].reshape(-1, 2), inner.reshape(2, 96, 2)[:, ::6] \
         .reshape(-1, 2)
     mid, across = 0.5 * (o + i) / 2.0, 0.5 * (i - o) / 0.75
-    np.testing.assert_allclose(samples.outer, mid - across, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(samples.inner, mid + across, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(level_outer, mid - across, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(level_inner, mid + across, rtol=0, atol=1e-12)
     both = np.concatenate([mid - across, mid + across])
-    assert samples.points_per_circle == 16
-    assert samples.shift_lo == tuple(math.ceil(-v) for v in both.min(axis=0))
-    assert samples.shift_hi == (math.floor(49 - both[:, 0].max()),
-                                math.floor(59 - both[:, 1].max()))
+    assert points == 16
+    assert tuple(lo) == tuple(math.ceil(-v) for v in both.min(axis=0))
+    assert tuple(hi) == (math.floor(49 - both[:, 0].max()), math.floor(59 - both[:, 1].max()))
 
 
 def test_compiled_fit_summary_matches_its_definition():

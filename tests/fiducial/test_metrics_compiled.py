@@ -86,7 +86,7 @@ def test_compiled_metrics_match_their_definitions(points_per_circle):
 
 @pytest.mark.parametrize("points_per_circle", [16, 96])
 def test_the_coarse_search_grid_is_the_per_sector_score_at_every_shift(points_per_circle):
-    """``kernels.sector_gain_grid`` (the coarse search's score, ``search._coarse_to_fine``)
+    """``kernels.sector_gain_grid`` (the coarse search's score, ``search._full_search``)
     is ``normalized_score``'s definition at every whole shift of the grid, inside the image
     and where samples are clamped at its border."""
     rng = np.random.default_rng(7 + points_per_circle)
