@@ -459,27 +459,58 @@ def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
     metre along the ray; ``center_px`` (2,) the ring centre's projection; ``noise_dn`` the
     robust noise sigma of the raw image around the ring."""
     points_per_circle = edge_px.shape[1]
-    positions, lo, hi = _stencil_samples(round(float(edge_offset_px), 6))
-    noise_var_px2 = _H**2 * _offset_noise_gain(round(float(edge_offset_px), 4),
-                                               round(float(presmooth_sigma_px), 4)) \
-        * max(noise_dn, QUANTIZATION_DN) ** 2
-    (shift, range_delta, stretch, edges, design, residual, weights, curvature, peak,
-     polarity, rounds) = _fit_rounds(
+    (shift, range_delta, stretch, edges, residual, weights, peak, polarity, rounds, cov,
+     template_cov, support, step, width) = _fit_core(
         image, np.ascontiguousarray(edge_px, dtype=np.float64).reshape(-1, 2),
         np.ascontiguousarray(normal, dtype=np.float64).reshape(-1, 2),
         np.ascontiguousarray(edge_per_range_px, dtype=np.float64).reshape(-1, 2),
-        np.asarray(center_px, dtype=np.float64), positions, lo, hi, points_per_circle,
-        _FIT_MATRIX, _nuisance_columns(points_per_circle), noise_var_px2,
-        sector_count(points_per_circle, GAIN_SECTORS), MODEL_PX, TUKEY_C, STRETCH_PRIOR,
-        TOLERANCE_PX, MAX_ROUNDS)
-    cov, template_cov = _covariance(design, residual, weights, curvature, noise_dn,
-                                    edge_offset_px, presmooth_sigma_px)
-    support, step, width = _fit_summary(peak, curvature, weights, points_per_circle)
+        np.asarray(center_px, dtype=np.float64), points_per_circle, float(noise_dn),
+        *fit_constants(edge_offset_px, presmooth_sigma_px, points_per_circle))
     return EdgeFit(shift_px=shift, range_delta_m=float(range_delta), stretch=stretch,
                    edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
                    support=support, polarity=polarity, step_dn=step, cov_px2=cov,
                    template_cov_px2=template_cov, rounds=int(rounds), peak_dn=peak,
                    width_px=float(width))
+
+
+@lru_cache(maxsize=16)
+def fit_constants(edge_offset_px: float, presmooth_sigma_px: float,
+                  points_per_circle: int) -> tuple:
+    """What ``_fit_core`` takes besides the image, the template and the noise, for a
+    detector configuration: the stencil's sample positions and step indices
+    (``_stencil_samples``), the parabola's fit matrix, the nuisance columns, the
+    offsets' white-noise gain (``_offset_noise_gain``), the gain sectors and the
+    jackknife's sectors."""
+    positions, lo, hi = _stencil_samples(round(float(edge_offset_px), 6))
+    gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
+    return (positions, lo, hi, _FIT_MATRIX, _nuisance_columns(points_per_circle), gain,
+            sector_count(points_per_circle, GAIN_SECTORS), _jackknife_sectors(points_per_circle))
+
+
+def _jackknife_sectors(points_per_circle: int) -> int:
+    """Sectors per circle of the covariance's jackknife: ``JACKKNIFE_SECTORS``, or 2 where
+    they do not divide the circle."""
+    return JACKKNIFE_SECTORS if points_per_circle % JACKKNIFE_SECTORS == 0 else 2
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_core(image, edges, normals, per_range, centre, points_per_circle, noise_dn, positions,
+              lo, hi, fit_matrix, nuisance, offset_gain, gain_sectors, jackknife_sectors):
+    """``fit_edges`` in one call: the fit's rounds (``_fit_rounds``), its two covariances
+    (``_calibrated_covariance``) and summary (``_fit_summary``). ``offset_gain`` is
+    ``_offset_noise_gain``'s: a unit-curvature vertex's noise variance ``h² gain σ²``."""
+    noise_var_px2 = _H**2 * offset_gain * max(noise_dn, QUANTIZATION_DN) ** 2
+    (shift, range_delta, stretch, moved, design, residual, weights, curvature, peak, polarity,
+     rounds) = _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
+                           points_per_circle, fit_matrix, nuisance, noise_var_px2,
+                           gain_sectors, MODEL_PX, TUKEY_C, STRETCH_PRIOR, TOLERANCE_PX,
+                           MAX_ROUNDS)
+    cov, template_cov = _calibrated_covariance(design, residual, weights, curvature,
+                                               _H**2 * offset_gain * noise_dn**2,
+                                               jackknife_sectors)
+    support, step, width = _fit_summary(peak, curvature, weights, points_per_circle)
+    return (shift, range_delta, stretch, moved, residual, weights, peak, polarity, rounds, cov,
+            template_cov, support, step, width)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -525,32 +556,39 @@ def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
                 presmooth_sigma_px) -> tuple[np.ndarray, np.ndarray]:
     """Covariance of the shift (see module doc), px², with the arcs' scatter scaled by
     ``SCATTER_GAIN`` (the fit's centre) and by ``TEMPLATE_SCATTER_GAIN`` (eq. 3's):
-    ``(cov_fit, cov_template)``.
-
-    The sums over the points (the fit's normal matrix, the jackknife's groups, the noise
-    propagation) are ``_covariance_terms`` (compiled); the calibration and the choice of the
-    two estimates are here."""
-    unknown = np.full((2, 2), np.inf)
-    if weights.sum() <= 0:
-        return unknown, unknown
-    # white noise alone: t = -h c1 / C, Var(t_i) = h² Var(c1) / C²
+    ``(cov_fit, cov_template)``: the sums over the points (the fit's normal matrix, the
+    jackknife's groups, the noise propagation) are ``_covariance_terms``, the calibration
+    and the choice of the two estimates ``_calibrated_covariance`` (both compiled)."""
     gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
-    points = len(residual) // 2
-    sectors = JACKKNIFE_SECTORS if points % JACKKNIFE_SECTORS == 0 else 2
-    half = sectors // 2
+    return _calibrated_covariance(design, residual, weights, curvature,
+                                  _H**2 * gain * float(noise_dn) ** 2,
+                                  _jackknife_sectors(len(residual) // 2))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _calibrated_covariance(design, residual, weights, curvature, noise_var_px2, sectors):
+    """``_covariance`` given a unit-curvature vertex's white-noise variance
+    (``noise_var_px2``) and the jackknife's sectors per circle: ``(cov_fit,
+    cov_template)``, infinite where the fit has no weight or a singular normal matrix."""
+    if weights.sum() <= 0:
+        return np.full((2, 2), np.inf), np.full((2, 2), np.inf)
     try:
-        scatter, noise = _covariance_terms(design, residual, weights, curvature,
-                                           _H**2 * gain * noise_dn**2, sectors)
-    except np.linalg.LinAlgError:
-        return unknown, unknown
+        scatter, noise = _covariance_terms(design, residual, weights, curvature, noise_var_px2,
+                                           sectors)
+    except Exception:                      # noqa: BLE001 - a singular H or H - H_g
+        return np.full((2, 2), np.inf), np.full((2, 2), np.inf)
+    half = sectors // 2
     scatter = (half - 1) / half * scatter
     noise = noise * NOISE_GAIN
-    out = []
-    for scatter_gain in (SCATTER_GAIN, TEMPLATE_SCATTER_GAIN):
-        jackknife = scatter_gain * scatter
-        cov = jackknife if np.trace(jackknife) >= np.trace(noise) else noise
-        out.append(0.5 * (cov + cov.T) + FLOOR_PX**2 * np.eye(2))
-    return out[0], out[1]
+    return (_larger_estimate(SCATTER_GAIN * scatter, noise),
+            _larger_estimate(TEMPLATE_SCATTER_GAIN * scatter, noise))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _larger_estimate(jackknife, noise):
+    """The estimate of larger trace, symmetrized, with the floor ``FLOOR_PX`` per axis."""
+    cov = jackknife if np.trace(jackknife) >= np.trace(noise) else noise
+    return 0.5 * (cov + cov.T) + FLOOR_PX**2 * np.eye(2)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
