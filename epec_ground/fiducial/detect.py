@@ -36,6 +36,11 @@ A fitted range further than ``scale_search_fraction`` (4 %) from the kinematic
 range is a rejection: a ring-sized pebble rarely matches at the kinematic size.
 Orientation is kept from the kinematics (a degree of approach error changes the projected
 aspect by well under the aspect tolerance, and the fit's stretch absorbs it).
+
+Speed (issue 14). After the template's projection a detection is three compiled calls: the
+search (``search._full_search``), everything after it (``_measure``: re-projection, noise,
+score, edge fit, eq. 3 on the fitted template, the contrast's samples) and the aspect
+ratio; the Python around them only unpacks their results and writes the reasons.
 """
 
 from __future__ import annotations
@@ -44,19 +49,35 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.edges import fit_edges
-from epec_ground.fiducial.kernels import box_count_at_least, edge_aspect_ratio
-from epec_ground.fiducial.metrics import (
-    local_noise_sigma_dn,
-    normalized_score,
-    peak_curvature,
-    ring_contrast,
+from epec_ground.fiducial.edges import _fit_core, _gain_spread, fit_constants
+from epec_ground.fiducial.kernels import (
+    box_count_at_least,
+    box_noise_sigma_dn,
+    contrast_samples,
+    edge_aspect_ratio,
+    edge_score,
+    sector_contrast,
+    sector_divisor,
 )
-from epec_ground.fiducial.score import edge_sample_points
-from epec_ground.fiducial.search import NOISE_FLOOR_SIGMAS, refine_offset, search_offset
+from epec_ground.fiducial.metrics import (
+    CONTRAST_FRACTIONS,
+    CONTRAST_SECTORS,
+    NOISE_MARGIN_PX,
+    contrast_beyond,
+    peak_curvature,
+)
+from epec_ground.fiducial.search import (
+    _FIT,
+    _FIT3,
+    NOISE_FLOOR_SIGMAS,
+    POLISH_ROUNDS,
+    _refine,
+    search_offset,
+)
 from epec_ground.fiducial.template import RingTemplate, ring_template
 
 
@@ -157,50 +178,6 @@ EARLY_REJECT = 0.75
 DISAGREEMENT_CHI2 = 2.0
 
 
-def _move_to_pixel(template: RingTemplate, pixel: np.ndarray) -> np.ndarray:
-    """The smallest move (m, rover frame) that shifts the centre's image to ``pixel`` to
-    first order: the pseudo-inverse of the centre's camera Jacobian, across the line of
-    sight."""
-    jac = template.center_jacobian
-    (a, b), (_, d) = (jac @ jac.T).tolist()
-    (ex, ey) = (np.asarray(pixel, float) - template.center_px).tolist()
-    determinant = a * d - b * b                           # J Jᵀ (2x2) solved in closed form
-    return jac.T @ np.array([d * ex - b * ey, a * ey - b * ex]) / determinant
-
-
-def _with_disagreement(cov_px2: np.ndarray, moved_px: np.ndarray) -> np.ndarray:
-    """Eq. 3's covariance ``cov`` (the fit's with the arcs' scatter at
-    ``edges.TEMPLATE_SCATTER_GAIN``) with the part of its move ``d`` from the fit's centre
-    that this noise does not explain added as model error: ``cov + (1 - k/m²) d dᵀ`` for a
-    squared Mahalanobis distance ``m² = dᵀ cov⁻¹ d > k``, ``k = DISAGREEMENT_CHI2`` (2, the
-    mean of m² for a move that is noise of this covariance: a χ² with two degrees of
-    freedom; measured against the fit's own covariance, gain 2.7 rather than 2.0, m² would
-    be about 0.74x this).
-    Two estimators of one centre under different models of the edges disagree by about
-    their noise where the image is the template's (clean, noise: m ≈ 0.4-0.5 median), by
-    more where the fit's vertices are worse (a foreshortened ring, whose compressed sides
-    the fit's parabolas read with the ring's other edge: m ≈ 1.0 at 60 degrees of tilt,
-    the fit's own z-score 0.95 there) and by more again where the image is not the
-    template's (a partly hidden ring, m ≈ 1.5 median), which the fit's jackknife does not
-    see in eq. 3's centre (occlusion: per-eye z 1.4 -> 0.9 on 60 scenes). With ``k = 1``
-    (the 1-sigma ellipse, which holds only 39 % of such noise in two dimensions) the
-    oblique ring's own fit noise was charged to eq. 3 (per-eye z 0.61, seed 2007)."""
-    try:
-        m2 = float(moved_px @ np.linalg.solve(cov_px2, moved_px))
-    except np.linalg.LinAlgError:
-        return cov_px2
-    if not np.isfinite(m2) or m2 <= DISAGREEMENT_CHI2:
-        return cov_px2
-    return cov_px2 + (1.0 - DISAGREEMENT_CHI2 / m2) * np.outer(moved_px, moved_px)
-
-
-def _clipped(image: np.ndarray, template: RingTemplate) -> bool:
-    """At least ``CLIPPED_PIXELS`` pixels of the box round the template's edges are at the
-    saturation level (``image`` the detection's float64 window)."""
-    return box_count_at_least(image, template.edge_px.reshape(-1, 2),
-                              float(SATURATION_DN)) >= CLIPPED_PIXELS
-
-
 #: The detection's window reaches this far beyond the search's (the predicted sampling
 #: points ± half the search window): what the metrics sample beyond a ring found anywhere
 #: in the window (the face's zone of ``ring_contrast``, 0.9 ring widths outside the outer
@@ -273,54 +250,25 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                                        det_cfg.edge_offset_px)
     frame_predicted, predicted = predicted, predicted.shifted(-origin)
     result = search_offset(window, predicted, polish=False, **search)
-    at_window_edge = result.at_window_edge
     roi = result.roi
-    centre = predicted.center_px + result.offset_px
-    template = predicted
-    for _ in range(det_cfg.reproject_iterations):
-        # the ring moved across the line of sight onto the detected centre: the template
-        # follows to first order through its points' camera Jacobians
-        template = template.translated(_move_to_pixel(template, centre))
-    start = centre - template.center_px
-    noise_dn = local_noise_sigma_dn(window, template.shifted(start))
-    noise_floor_dn = NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5)
-    placed = template.shifted(start)
-    score = normalized_score(window, placed, det_cfg.edge_offset_px, noise_floor_dn)
-    range_error, cov, polarity = 0.0, np.full((2, 2), np.inf), np.full(2, np.nan)
-    refined = score >= EARLY_REJECT * det_cfg.min_score
-    if refined:
-        fit = fit_edges(roi.image, template.edge_px + start - roi.origin_px, template.inward,
-                        template.edge_per_range_px, template.center_px + start - roi.origin_px,
-                        edge_offset_px=det_cfg.edge_offset_px, noise_dn=noise_dn,
-                        presmooth_sigma_px=det_cfg.presmooth_sigma_px)
-        centre = template.center_px + start + fit.shift_px
-        placed = template.moved_along_ray(fit.range_delta_m)._with(
-            center_px=centre, edge_px=fit.edge_px + roi.origin_px)
-        range_error = abs(placed.range_m / predicted.range_m - 1.0)
-        score = normalized_score(window, placed, det_cfg.edge_offset_px, noise_floor_dn)
-        cov, polarity = fit.cov_px2, np.asarray(fit.polarity, float)
-        above, below = fit.gain_spread(ILLUMINATION_GAIN)
-        if above <= MAX_BRIGHTER and below <= MAX_DARKER and \
-                fit.width_px <= MAX_SHARP_WIDTH_PX and not _clipped(window, placed):
-            # an evenly lit ring: eq. 3 itself, on the fit's inliers and shape, is the
-            # better estimate of the centre (it uses every sample, not one vertex per point)
-            # on the template's own shape at the fitted range and centre: the fit's stretch
-            # is where a partly hidden ring's misfit goes (occlusion 0.077 -> 0.055 px)
-            shape = template.moved_along_ray(fit.range_delta_m).shifted(start + fit.shift_px)
-            outer, inner = edge_sample_points(shape.edge_px, shape.inward,
-                                              det_cfg.edge_offset_px)
-            keep = fit.weights > 0
-            offset, _, _ = refine_offset(roi.image, outer[keep] - roi.origin_px,
-                                         inner[keep] - roi.origin_px, np.zeros(2),
-                                         det_cfg.subpixel_step_px, spacings_px=())
-            placed = placed.shifted(offset)
-            fitted, centre = centre, shape.center_px + offset
-            # eq. 3's centre carries less of the vertices' model error than the fit's
-            # (``edges.TEMPLATE_SCATTER_GAIN``), plus what their disagreement shows
-            cov = _with_disagreement(fit.template_cov_px2, centre - fitted)
-    scale = predicted.range_m / placed.range_m
-    contrast = ring_contrast(window, placed, fid_cfg)
-    edges = placed.edge_px + origin
+    (centre, score, contrast, placed_edges, range_delta_m, cov, polarity, noise_dn,
+     refined) = _measure(
+        window, roi.image, float(roi.origin_px[0]), float(roi.origin_px[1]),
+        float(result.offset_px[0]), float(result.offset_px[1]), predicted.center_px,
+        predicted.edge_px.reshape(-1, 2), predicted.inward.reshape(-1, 2),
+        predicted.edge_per_range_px.reshape(-1, 2), predicted.center_jacobian,
+        predicted.edge_jacobian.reshape(-1, 2, 3), int(det_cfg.reproject_iterations),
+        float(det_cfg.edge_offset_px), float(det_cfg.min_score),
+        float(det_cfg.subpixel_step_px),
+        fit_constants(det_cfg.edge_offset_px, det_cfg.presmooth_sigma_px,
+                      predicted.edge_px.shape[1]),
+        contrast_beyond(fid_cfg), _FIT, _FIT3)
+    _, _, _, contrast_value, contrast_dn = contrast
+    at_window_edge = result.at_window_edge
+    placed_range_m = predicted.range_m + range_delta_m
+    range_error = abs(placed_range_m / predicted.range_m - 1.0)
+    scale = predicted.range_m / placed_range_m
+    edges = placed_edges.reshape(predicted.edge_px.shape) + origin
     aspect = edge_aspect_ratio(edges)
     curvature = peak_curvature(result.hessian, result.score)
     aspect_error = abs(aspect / predicted.aspect_ratio - 1.0)
@@ -328,8 +276,8 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     reasons = []
     if score < det_cfg.min_score:
         reasons.append(f"score {score:.3f} < {det_cfg.min_score:.3f}")
-    if contrast.contrast < det_cfg.min_contrast:
-        reasons.append(f"contrast {contrast.contrast:.3f} < {det_cfg.min_contrast:.3f}")
+    if contrast_value < det_cfg.min_contrast:
+        reasons.append(f"contrast {contrast_value:.3f} < {det_cfg.min_contrast:.3f}")
     if aspect_error > det_cfg.max_aspect_error:
         reasons.append(f"aspect error {aspect_error:.3f} > {det_cfg.max_aspect_error:.3f}")
     if curvature < det_cfg.min_peak_curvature:
@@ -344,7 +292,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     return Detection(
         found=not reasons, center_px=centre + origin,
         predicted_center_px=frame_predicted.center_px, offset_px=centre - predicted.center_px,
-        score=score, contrast=contrast.contrast, contrast_dn=contrast.contrast_dn,
+        score=score, contrast=contrast_value, contrast_dn=contrast_dn,
         aspect_ratio=aspect,
         predicted_aspect_ratio=predicted.aspect_ratio, peak_curvature=curvature, scale=scale,
         at_window_edge=at_window_edge,
@@ -352,3 +300,164 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         detected_edges_px=edges,
         cov_px2=cov, noise_dn=noise_dn, polarity=polarity,
     )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _move_to_pixel(center_jacobian, center_px, pixel_x, pixel_y):
+    """The smallest move (m, rover frame) that shifts the centre's image to the pixel to
+    first order: the pseudo-inverse of the centre's camera Jacobian ``J`` (2, 3), across
+    the line of sight (``J J^T``, 2x2, solved in closed form)."""
+    jac = center_jacobian
+    a = b = d = 0.0
+    for k in range(3):
+        a += jac[0, k] * jac[0, k]
+        b += jac[0, k] * jac[1, k]
+        d += jac[1, k] * jac[1, k]
+    ex, ey = pixel_x - center_px[0], pixel_y - center_px[1]
+    determinant = a * d - b * b
+    u, v = d * ex - b * ey, a * ey - b * ex
+    move = np.empty(3)
+    for k in range(3):
+        move[k] = (jac[0, k] * u + jac[1, k] * v) / determinant
+    return move
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _with_disagreement(cov_px2, moved_x, moved_y):
+    """Eq. 3's covariance ``cov`` (the fit's with the arcs' scatter at
+    ``edges.TEMPLATE_SCATTER_GAIN``) with the part of its move ``d`` from the fit's centre
+    that this noise does not explain added as model error: ``cov + (1 - k/m²) d dᵀ`` for a
+    squared Mahalanobis distance ``m² = dᵀ cov⁻¹ d > k``, ``k = DISAGREEMENT_CHI2`` (2, the
+    mean of m² for a move that is noise of this covariance: a χ² with two degrees of
+    freedom; measured against the fit's own covariance, gain 2.7 rather than 2.0, m² would
+    be about 0.74x this).
+    Two estimators of one centre under different models of the edges disagree by about
+    their noise where the image is the template's (clean, noise: m ≈ 0.4-0.5 median), by
+    more where the fit's vertices are worse (a foreshortened ring, whose compressed sides
+    the fit's parabolas read with the ring's other edge: m ≈ 1.0 at 60 degrees of tilt,
+    the fit's own z-score 0.95 there) and by more again where the image is not the
+    template's (a partly hidden ring, m ≈ 1.5 median), which the fit's jackknife does not
+    see in eq. 3's centre (occlusion: per-eye z 1.4 -> 0.9 on 60 scenes). With ``k = 1``
+    (the 1-sigma ellipse, which holds only 39 % of such noise in two dimensions) the
+    oblique ring's own fit noise was charged to eq. 3 (per-eye z 0.61, seed 2007). A
+    singular ``cov`` is returned as it is."""
+    (a, b), (c, d) = (cov_px2[0, 0], cov_px2[0, 1]), (cov_px2[1, 0], cov_px2[1, 1])
+    determinant = a * d - b * c
+    if determinant == 0.0 or not np.isfinite(determinant):
+        return cov_px2.copy()
+    m2 = (moved_x * (d * moved_x - b * moved_y) + moved_y * (a * moved_y - c * moved_x)) \
+        / determinant
+    if not np.isfinite(m2) or m2 <= DISAGREEMENT_CHI2:
+        return cov_px2.copy()
+    excess = 1.0 - DISAGREEMENT_CHI2 / m2
+    out = cov_px2.copy()
+    out[0, 0] += excess * moved_x * moved_x
+    out[0, 1] += excess * moved_x * moved_y
+    out[1, 0] += excess * moved_y * moved_x
+    out[1, 1] += excess * moved_y * moved_y
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, center_px, edge_px, inward,
+             edge_per_range_px, center_jacobian, edge_jacobian, reproject_iterations,
+             edge_offset_px, min_score, subpixel_step_px, fit_constants, contrast_beyond,
+             fit5, fit3):
+    """``detect_ring`` after the search, in one call (module doc): the re-projection onto
+    the detected centre, the noise, eq. 3's score, the sub-pixel fit and eq. 3 on the
+    fitted template, and the metrics' samples. Every position is in the window's
+    coordinates (``roi_x``, ``roi_y`` the search crop's origin in them); the template's
+    arrays are ``RingTemplate``'s, flattened to (2K, ...).
+
+    Returns the centre (2,), eq. 3's normalized score, the contrast's five values
+    (``kernels.sector_contrast``), the placed edges (2K, 2), the move along the ray (m),
+    the centre's covariance (2, 2, infinite when not refined), the polarity (2, NaN when
+    not refined), the noise sigma (DN) and whether the sub-pixel stage ran."""
+    count = edge_px.shape[0]
+    points_per_circle = count // 2
+    centre_x, centre_y = center_px[0] + offset_x, center_px[1] + offset_y
+    # the ring moved across the line of sight onto the detected centre: the template
+    # follows to first order through its points' camera Jacobians
+    t_center = center_px.copy()
+    t_edges = edge_px.copy()
+    for _ in range(reproject_iterations):
+        move = _move_to_pixel(center_jacobian, t_center, centre_x, centre_y)
+        for axis in range(2):
+            t_center[axis] += center_jacobian[axis] @ move
+        for i in range(count):
+            for axis in range(2):
+                t_edges[i, axis] += edge_jacobian[i, axis] @ move
+    start_x, start_y = centre_x - t_center[0], centre_y - t_center[1]
+    placed = t_edges.copy()
+    for i in range(count):
+        placed[i, 0] += start_x
+        placed[i, 1] += start_y
+    noise_dn = box_noise_sigma_dn(window, placed, NOISE_MARGIN_PX)
+    noise_floor_dn = NOISE_FLOOR_SIGMAS * max(noise_dn, 0.5)
+    sectors = sector_divisor(points_per_circle, 8)
+    score = edge_score(window, placed, inward, edge_offset_px, points_per_circle, sectors,
+                       noise_floor_dn)
+    range_delta = 0.0
+    cov = np.full((2, 2), np.inf)
+    polarity = np.full(2, np.nan)
+    refined = score >= EARLY_REJECT * min_score
+    if refined:
+        (positions, lo, hi, fit_matrix, nuisance, offset_gain, gain_sectors,
+         jackknife_sectors) = fit_constants
+        roi_edges = placed.copy()
+        for i in range(count):
+            roi_edges[i, 0] -= roi_x
+            roi_edges[i, 1] -= roi_y
+        fit_x, fit_y = t_center[0] + start_x, t_center[1] + start_y
+        roi_centre = np.array([fit_x - roi_x, fit_y - roi_y])
+        (shift, range_delta, _, moved, _, weights, peak, polarity, _, cov, template_cov, _, _,
+         width) = _fit_core(roi_image, roi_edges, inward, edge_per_range_px, roi_centre,
+                            points_per_circle, noise_dn, positions, lo, hi, fit_matrix,
+                            nuisance, offset_gain, gain_sectors, jackknife_sectors)
+        centre_x, centre_y = fit_x + shift[0], fit_y + shift[1]
+        for i in range(count):
+            placed[i, 0] = moved[i, 0] + roi_x
+            placed[i, 1] = moved[i, 1] + roi_y
+        score = edge_score(window, placed, inward, edge_offset_px, points_per_circle, sectors,
+                           noise_floor_dn)
+        above, below = _gain_spread(peak, weights, points_per_circle, ILLUMINATION_GAIN)
+        if above <= MAX_BRIGHTER and below <= MAX_DARKER and width <= MAX_SHARP_WIDTH_PX and \
+                box_count_at_least(window, placed, SATURATION_DN) < CLIPPED_PIXELS:
+            # an evenly lit ring: eq. 3 itself, on the fit's inliers, is the better estimate
+            # of the centre (it uses every sample, not one vertex per point), on the
+            # template's own shape at the fitted range and centre: the fit's stretch is
+            # where a partly hidden ring's misfit goes (occlusion 0.077 -> 0.055 px)
+            off_x, off_y = start_x + shift[0], start_y + shift[1]
+            kept = 0
+            for i in range(count):
+                kept += weights[i] > 0
+            outer = np.empty((kept, 2))
+            inner = np.empty((kept, 2))
+            n = 0
+            for i in range(count):
+                if weights[i] > 0:
+                    for axis in range(2):
+                        shape = (t_edges[i, axis] + range_delta * edge_per_range_px[i, axis]) \
+                            + (off_x if axis == 0 else off_y)
+                        step = edge_offset_px * inward[i, axis]
+                        origin = roi_x if axis == 0 else roi_y
+                        outer[n, axis] = (shape - step) - origin
+                        inner[n, axis] = (shape + step) - origin
+                    n += 1
+            dx, dy, _, _, _, _ = _refine(roi_image, outer, inner, 0.0, 0.0, np.zeros(0),
+                                         subpixel_step_px, POLISH_ROUNDS, fit5, fit3)
+            for i in range(count):
+                placed[i, 0] += dx
+                placed[i, 1] += dy
+            fitted_x, fitted_y = centre_x, centre_y
+            centre_x, centre_y = (t_center[0] + off_x) + dx, (t_center[1] + off_y) + dy
+            # eq. 3's centre carries less of the vertices' model error than the fit's
+            # (``edges.TEMPLATE_SCATTER_GAIN``), plus what their disagreement shows
+            cov = _with_disagreement(template_cov, centre_x - fitted_x, centre_y - fitted_y)
+    centre = np.array([centre_x, centre_y])
+    values = contrast_samples(window, centre, placed.reshape(2, points_per_circle, 2),
+                              CONTRAST_FRACTIONS, contrast_beyond)
+    contrast = sector_contrast(values, sector_divisor(points_per_circle, CONTRAST_SECTORS))
+    return (centre, score, contrast, placed, range_delta, cov, polarity, noise_dn,
+            refined)
+

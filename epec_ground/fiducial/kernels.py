@@ -269,6 +269,15 @@ def sector_gain_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle,
 
 
 @njit(**_JIT)
+def sector_divisor(points_per_circle, most):
+    """The largest divisor of K that is at most ``most``: ``score.sector_count``, compiled."""
+    for d in range(most, 0, -1):
+        if points_per_circle % d == 0:
+            return d
+    return 1
+
+
+@njit(**_JIT)
 def edge_normals(d_pixel_d_point, tangent_m, radial_m):
     """Unit image edge normals (R, K, 2) of projected circles (``template`` module doc):
     perpendicular to the projected tangent ``J t``, signed towards the projected inward
@@ -663,7 +672,8 @@ def warm_up() -> None:
     detection passes: ``make`` runs this once after installing, so that the first
     ``epec-correct`` does not spend its first half-minute compiling."""
     from camera_models.cahvore import _project_points
-    from epec_ground.fiducial import edges, search, template
+    from epec_ground.config import FiducialConfig
+    from epec_ground.fiducial import detect, edges, metrics, search, template
 
     image = np.zeros((24, 24))
     points = np.full((4, 2), 10.0)
@@ -686,6 +696,17 @@ def warm_up() -> None:
     edges._fit_rounds(image, points, points, points, grid, positions, lo, hi, 2,
                       edges._FIT_MATRIX, edges._nuisance_columns(2), 1.0, 1, 0.03, 4.685,
                       0.01, 0.005, 1)
+    # a detection after its search (``detect._measure``), on a ring of 8 points a circle
+    theta = np.arange(8) * (np.pi / 4)
+    circle = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    ring = np.concatenate([20.0 + 4.0 * circle, 20.0 + 7.0 * circle])
+    constants = edges.fit_constants(0.75, 0.7, 8)
+    window = np.random.default_rng(0).normal(100.0, 5.0, (40, 40))
+    detect._measure(window, window.copy(), 0.0, 0.0, 0.5, 0.5, np.full(2, 20.0), ring,
+                    -np.concatenate([circle, circle]), np.ones((16, 2)), np.ones((2, 3)),
+                    np.ones((16, 2, 3)), 1, 0.75, 0.0, 0.25, constants,
+                    metrics.contrast_beyond(FiducialConfig()), search._FIT, search._FIT3)
+    edges._fit_core(window, ring, ring, ring, np.full(2, 20.0), 8, 1.0, *constants)
     design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
     edges._covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
     search._refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, search._FIT,

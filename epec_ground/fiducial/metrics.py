@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -47,7 +48,21 @@ from epec_ground.fiducial.template import RingTemplate
 #: Angular sectors of ``ring_contrast``'s illumination model (a divisor of K is used).
 CONTRAST_SECTORS = 16
 #: ``ring_contrast``'s circles, as fractions of the way across each zone.
-_FRACTIONS = np.array([0.3, 0.5, 0.7])
+CONTRAST_FRACTIONS = np.array([0.3, 0.5, 0.7])
+CONTRAST_FRACTIONS.flags.writeable = False
+#: ``local_noise_sigma_dn``'s box: the template's edges grown by this (px).
+NOISE_MARGIN_PX = 6.0
+
+
+@lru_cache(maxsize=8)
+def contrast_beyond(fiducial: FiducialConfig) -> np.ndarray:
+    """``ring_contrast``'s face circles beyond the outer edge, in ring widths: 15, 25 and
+    35 % of the way from the ring to the face's edge (read-only)."""
+    ratio = (fiducial.face_radius_m - fiducial.outer_radius_m) / \
+        (fiducial.outer_radius_m - fiducial.inner_radius_m)
+    beyond = ratio * (0.15 + 0.1 * np.arange(3))
+    beyond.flags.writeable = False
+    return beyond
 
 
 @dataclass(frozen=True)
@@ -92,7 +107,7 @@ def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: 
 
 
 def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
-                         margin_px: float = 6.0) -> float:
+                         margin_px: float = NOISE_MARGIN_PX) -> float:
     """Robust noise sigma (``score.noise_sigma_dn``) of the box around the template."""
     if direct_window(image):
         return float(box_noise_sigma_dn(image, template.edge_px.reshape(-1, 2), margin_px))
@@ -127,20 +142,18 @@ def ring_contrast(image: np.ndarray, template: RingTemplate,
     are signed by their median over the sectors (ring brighter or darker than the face,
     and than the window, all the way round), so texture, whose sectors differ at random,
     stays near 0."""
-    r_in, r_out, r_face = fiducial.inner_radius_m, fiducial.outer_radius_m, fiducial.face_radius_m
     if direct_window(image):
         count = template.edge_px.shape[1]
-        ratio = (r_face - r_out) / (r_out - r_in)
-        values = contrast_samples(image, template.center_px, template.edge_px, _FRACTIONS,
-                                  np.array([ratio * (0.15 + 0.1 * k) for k in range(3)]))
+        values = contrast_samples(image, template.center_px, template.edge_px,
+                                  CONTRAST_FRACTIONS, contrast_beyond(fiducial))
         return RingContrast(*(float(v) for v in sector_contrast(
             values, sector_count(count, CONTRAST_SECTORS))))
-    fractions = np.array([0.3, 0.5, 0.7])[:, None, None]
+    fractions = CONTRAST_FRACTIONS[:, None, None]
     centre = template.center_px
     inner, outer = template.edge_px[0], template.edge_px[1]
     window = centre + fractions * (inner - centre)
     ring = inner + fractions * (outer - inner)
-    beyond = (r_face - r_out) / (r_out - r_in) * (0.15 + 0.1 * np.arange(3))[:, None, None]
+    beyond = contrast_beyond(fiducial)[:, None, None]
     face = outer + beyond * (outer - inner)
     pixels = np.stack([window, ring, face])                          # (3, 3, K, 2)
     values = bilinear(image, pixels[..., 0], pixels[..., 1])         # (zone, fraction, K)

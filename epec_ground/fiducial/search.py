@@ -36,6 +36,7 @@ from epec_ground.fiducial.kernels import (
     noise_sigma_dn,
     pyr_down,
     score_grid,
+    sector_divisor,
     sector_gain_grid,
     sector_gain_score,
 )
@@ -54,6 +55,8 @@ _DESIGN = np.stack([np.ones(25), _SX.ravel(), _SY.ravel(), _SX.ravel() ** 2,
 _FIT = np.linalg.pinv(_DESIGN)                 # (6, 25): quadratic coefficients from scores
 _STENCIL3 = np.array([-1.0, 0.0, 1.0])
 _SY3, _SX3 = np.meshgrid(_STENCIL3, _STENCIL3, indexing="ij")
+#: Most 3x3 stencils of the sub-pixel polish (``refine_offset``).
+POLISH_ROUNDS = 4
 #: ``search_offset``'s stages after the pixel-level search: one 5x5 stencil at 0.5 px.
 _HALF_PX_STAGE = np.array([0.5])
 _HALF_PX_STAGE.flags.writeable = False
@@ -204,7 +207,7 @@ def refine_offset(
         roi_image, np.ascontiguousarray(outer, dtype=np.float64),
         np.ascontiguousarray(inner, dtype=np.float64), start_x, start_y,
         np.asarray(spacings_px, dtype=np.float64).reshape(-1), float(subpixel_step_px),
-        4 if polish else 0, _FIT, _FIT3)
+        POLISH_ROUNDS if polish else 0, _FIT, _FIT3)
     return np.array([x, y]), peak, np.array([[hxx, hxy], [hxy, hyy]])
 
 
@@ -314,7 +317,8 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
             np.ascontiguousarray(inward, dtype=np.float64), template.edge_px.shape[1],
             float(edge_offset_px), float(window_px), int(pyramid_levels), taps,
             int(coarse_points_per_circle), int(coarse_candidates), float(floor_sigmas),
-            _HALF_PX_STAGE, float(subpixel_step_px), 4 if polish else 0, _FIT, _FIT3)
+            _HALF_PX_STAGE, float(subpixel_step_px), POLISH_ROUNDS if polish else 0, _FIT,
+            _FIT3)
         if status == OUTSIDE_IMAGE:
             raise DetectionError("the search window around the predicted ring is outside the "
                                  "image")
@@ -337,15 +341,6 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
 
 #: ``_full_search``'s status: searched, or why not (``search_offset`` raises on the others).
 SEARCHED, OUTSIDE_IMAGE, AT_IMAGE_BORDER = 0, 1, 2
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _sectors(points_per_circle):
-    """``score.sector_count`` (at most 8 sectors, a divisor of K), compiled."""
-    for d in range(8, 0, -1):
-        if points_per_circle % d == 0:
-            return d
-    return 1
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -438,7 +433,7 @@ def _full_search(image, edges, inward, points_per_circle, edge_offset_px, window
     xs = np.arange(b[0], b[1] + 1).astype(np.float64)
     ys = np.arange(b[2], b[3] + 1).astype(np.float64)
     grid = sector_gain_grid(pyramid[top], level_outer[top], level_inner[top], xs, ys,
-                            level_points[top], _sectors(level_points[top]), floor_dn[top])
+                            level_points[top], sector_divisor(level_points[top], 8), floor_dn[top])
     rows, cols = grid_maxima(grid, coarse_candidates if top > 0 else 1, CANDIDATE_FRACTION)
     best_x = best_y = 0.0
     best_score = -np.inf
@@ -452,7 +447,7 @@ def _full_search(image, edges, inward, points_per_circle, edge_offset_px, window
             fine_x = np.arange(lb[0], lb[1] + 1).astype(np.float64)
             fine_y = np.arange(lb[2], lb[3] + 1).astype(np.float64)
             fine = score_grid(pyramid[level], level_outer[level], level_inner[level], fine_x,
-                              fine_y, level_points[level], _sectors(level_points[level]),
+                              fine_y, level_points[level], sector_divisor(level_points[level], 8),
                               floor_dn[level], True)
             k = np.argmax(fine)
             cx, cy = fine_x[k % fine.shape[1]], fine_y[k // fine.shape[1]]
@@ -460,7 +455,7 @@ def _full_search(image, edges, inward, points_per_circle, edge_offset_px, window
             score = sector_gain_score(
                 bilinear_flat(crop, outer_roi[:, 0] + cx, outer_roi[:, 1] + cy),
                 bilinear_flat(crop, inner_roi[:, 0] + cx, inner_roi[:, 1] + cy),
-                points_per_circle, _sectors(points_per_circle), floor_dn[0])
+                points_per_circle, sector_divisor(points_per_circle, 8), floor_dn[0])
         else:
             score = grid[row, col]
         if score > best_score:

@@ -238,3 +238,29 @@ def test_compiled_smoothing_and_pyramid_match_opencv(shape):
         np.testing.assert_allclose(gaussian_blur(image, search._gaussian_taps(sigma)),
                                    cv2.GaussianBlur(image, (0, 0), sigma), rtol=0, atol=1e-9)
     np.testing.assert_allclose(pyr_down(image), cv2.pyrDown(image), rtol=0, atol=1e-9)
+
+
+def test_compiled_reprojection_move_and_disagreement_match_their_definitions():
+    """``detect._move_to_pixel`` is the pseudo-inverse of the centre's Jacobian (the
+    smallest move putting the centre's image on the pixel, to first order);
+    ``detect._with_disagreement`` adds ``(1 - k/m²) d dᵀ`` beyond ``m² = dᵀ C⁻¹ d > k``."""
+    from epec_ground.fiducial import detect
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        jacobian = rng.normal(size=(2, 3)) * 900.0
+        centre = rng.uniform(100, 900, 2)
+        pixel = centre + rng.normal(size=2) * 5.0
+        move = detect._move_to_pixel(jacobian, centre, pixel[0], pixel[1])
+        np.testing.assert_allclose(move, np.linalg.pinv(jacobian) @ (pixel - centre),
+                                   rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(centre + jacobian @ move, pixel, rtol=0, atol=1e-9)
+        root = rng.normal(size=(2, 2)) * 0.01
+        cov = root @ root.T + 1e-6 * np.eye(2)
+        moved = rng.normal(size=2) * 0.02
+        m2 = moved @ np.linalg.solve(cov, moved)
+        expected = cov + max(1.0 - detect.DISAGREEMENT_CHI2 / m2, 0.0) * np.outer(moved, moved)
+        np.testing.assert_allclose(detect._with_disagreement(cov, moved[0], moved[1]),
+                                   expected, rtol=1e-9, atol=0)
+    singular = np.zeros((2, 2))
+    np.testing.assert_array_equal(detect._with_disagreement(singular, 0.1, 0.1), singular)
