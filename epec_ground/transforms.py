@@ -8,7 +8,10 @@ Camera geometry (a camera moved, cropped, projected) lives in :mod:`camera_model
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from epec_ground.errors import EpecError, InputError
@@ -45,18 +48,39 @@ def check_transform(transform, name: str = "rover_T_tool",
     (the caller's family: InputError for an input, DetectionError in the detector) naming
     ``name``."""
     pose = np.asarray(transform, dtype=np.float64)
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+    status = _rigid_status(pose) if pose.shape == (4, 4) else _NOT_FINITE
+    if status == _NOT_FINITE:
         raise error(f"{name} must be a finite 4x4 transform, got shape {pose.shape}")
-    rot = pose[:3, :3]
-    # np.allclose(R Rᵀ, I, atol) and det R >= 0, written out (this runs once per detection)
-    orthonormal = bool(np.all(np.abs(rot @ rot.T - _EYE3) <= ORTHONORMAL_ATOL + 1e-5 * _EYE3))
-    (a, b, c), (d, e, f), (g, h, i) = rot.tolist()
-    if not orthonormal or a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
+    if status == _NOT_ROTATION:
         raise error(f"{name}: rotation part is not a proper rotation")
     return pose
 
 
-_EYE3 = np.eye(3)
+_RIGID, _NOT_FINITE, _NOT_ROTATION = 0, 1, 2
+
+
+@njit(cache=True, nogil=True)
+def _rigid_status(pose):
+    """``check_transform``'s test of a (4, 4) array, written out (it runs once per
+    detection): ``_NOT_FINITE``, ``_NOT_ROTATION`` (``R R^T = I`` within
+    ``ORTHONORMAL_ATOL`` elementwise, as ``np.allclose`` with rtol 1e-5, or ``det R < 0``)
+    or ``_RIGID``."""
+    for i in range(4):
+        for j in range(4):
+            if not math.isfinite(pose[i, j]):
+                return _NOT_FINITE
+    for i in range(3):
+        for j in range(3):
+            product = pose[i, 0] * pose[j, 0] + pose[i, 1] * pose[j, 1] + pose[i, 2] * pose[j, 2]
+            identity = 1.0 if i == j else 0.0
+            if abs(product - identity) > ORTHONORMAL_ATOL + 1e-5 * identity:
+                return _NOT_ROTATION
+    determinant = pose[0, 0] * (pose[1, 1] * pose[2, 2] - pose[1, 2] * pose[2, 1]) \
+        - pose[0, 1] * (pose[1, 0] * pose[2, 2] - pose[1, 2] * pose[2, 0]) \
+        + pose[0, 2] * (pose[1, 0] * pose[2, 1] - pose[1, 1] * pose[2, 0])
+    return _NOT_ROTATION if determinant < 0 else _RIGID
+
+
 
 
 __all__ = ["ORTHONORMAL_ATOL", "axis_angle_matrix", "check_transform", "rotation_from_vector",

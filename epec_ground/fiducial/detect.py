@@ -75,6 +75,7 @@ from epec_ground.fiducial.search import (
     _FIT3,
     NOISE_FLOOR_SIGMAS,
     POLISH_ROUNDS,
+    _pair_bounds,
     _refine,
     search_offset,
 )
@@ -193,7 +194,7 @@ def _detection_window(image: np.ndarray, template: RingTemplate, window_px: floa
     border is the image's wherever a sample could reach it."""
     height, width = image.shape
     edges = template.edge_px.reshape(-1, 2)
-    (x_min, y_min), (x_max, y_max) = edges.min(axis=0).tolist(), edges.max(axis=0).tolist()
+    x_min, y_min, x_max, y_max = _pair_bounds(edges, edges)
     reach = window_px / 2.0 + edge_offset_px + WINDOW_MARGIN_PX
     x0, y0 = max(math.floor(x_min - reach), 0), max(math.floor(y_min - reach), 0)
     x1 = min(math.ceil(x_max + reach), width - 1)

@@ -674,6 +674,7 @@ def warm_up() -> None:
     from camera_models.cahvore import _project_points
     from epec_ground.config import FiducialConfig
     from epec_ground.fiducial import detect, edges, metrics, search, template
+    from epec_ground.transforms import check_transform
 
     image = np.zeros((24, 24))
     points = np.full((4, 2), 10.0)
@@ -696,6 +697,8 @@ def warm_up() -> None:
     edges._fit_rounds(image, points, points, points, grid, positions, lo, hi, 2,
                       edges._FIT_MATRIX, edges._nuisance_columns(2), 1.0, 1, 0.03, 4.685,
                       0.01, 0.005, 1)
+    check_transform(np.eye(4))
+    template._all_imaged(np.ones((2, 2)), np.ones(2))
     # a detection after its search (``detect._measure``), on a ring of 8 points a circle
     theta = np.arange(8) * (np.pi / 4)
     circle = np.stack([np.cos(theta), np.sin(theta)], axis=1)

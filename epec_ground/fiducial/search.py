@@ -312,8 +312,11 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     if start_px is None:
         taps = _gaussian_taps(float(presmooth_sigma_px)) if presmooth_sigma_px > 0 else _NO_TAPS
         floor_sigmas = NOISE_FLOOR_SIGMAS if noise_floor_sigmas is None else noise_floor_sigmas
+        image = np.asarray(image)
+        if not (image.dtype.isnative and image.dtype.kind in "uif"):
+            image = image.astype(np.float64)     # what the compiled search cannot read as is
         (status, crop, origin_x, origin_y, x, y, peak, hxx, hxy, hyy, at_edge) = _full_search(
-            np.asarray(image), np.ascontiguousarray(edges, dtype=np.float64),
+            image, np.ascontiguousarray(edges, dtype=np.float64),
             np.ascontiguousarray(inward, dtype=np.float64), template.edge_px.shape[1],
             float(edge_offset_px), float(window_px), int(pyramid_levels), taps,
             int(coarse_points_per_circle), int(coarse_candidates), float(floor_sigmas),

@@ -142,7 +142,7 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
     points, radial_m, tangent_m = ring_points_m(np.array(pose, order="C"), radii, cos_sin)
     pixels, range_m, d_pixel_d_point = camera_model.project(points, jacobian=True)
     pixels = np.asarray(pixels, dtype=float)
-    if not np.all(np.isfinite(pixels)) or not np.all(np.asarray(range_m) > 0):
+    if not _all_imaged(pixels, np.asarray(range_m, dtype=float)):
         raise DetectionError(
             "the contact ring is behind the camera (its projection is undefined); "
             "check rover_T_tool and the camera model"
@@ -166,6 +166,15 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
         edge_per_range_px=edge_per_range_px, center_jacobian=d_pixel_d_point[0],
         view_direction=view / distance_m, edge_jacobian=jac,
     )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _all_imaged(pixels, range_m):
+    """Every point has finite pixels (N, 2) and lies in front of the camera (range > 0)."""
+    for i in range(pixels.shape[0]):
+        if not (math.isfinite(pixels[i, 0]) and math.isfinite(pixels[i, 1]) and range_m[i] > 0):
+            return False
+    return True
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
