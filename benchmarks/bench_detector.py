@@ -131,6 +131,29 @@ def cramer_rao_px(camera, eye, origin) -> float:
     return float(np.sqrt(np.trace(np.linalg.inv(fisher))))
 
 
+#: Every method's time on an image is the best of this many calls, side by side in one run
+#: (the first call's is kept too): a shared machine's other jobs and the baselines' own
+#: OpenCV thread pool, still spinning after their calls, only ever add time.
+TIMING_REPEATS = 3
+
+
+def timed(row: dict, label: str, method, *args):
+    """``method(*args)``, called ``TIMING_REPEATS`` times: the first call's result; its wall
+    time, the best wall time and the best CPU time of this thread are written into ``row``
+    (``first_<label>_s``, ``wall_<label>_s``, ``cpu_<label>_s``)."""
+    walls, cpus = [], []
+    for repeat in range(TIMING_REPEATS):
+        wall, cpu = time.perf_counter(), time.thread_time()
+        result = method(*args)
+        cpus.append(time.thread_time() - cpu)
+        walls.append(time.perf_counter() - wall)
+        if repeat == 0:
+            first = result
+    row[f"first_{label}_s"], row[f"wall_{label}_s"], row[f"cpu_{label}_s"] = \
+        walls[0], min(walls), min(cpus)
+    return first
+
+
 def metric_row(det) -> dict:
     return {"score": det.score, "contrast": det.contrast, "aspect_error": det.aspect_error,
             "peak_curvature": det.peak_curvature}
@@ -149,32 +172,19 @@ def run_positives(camera, per_condition: int, crb_per_condition: int, rng) -> li
             truth = eye.ring_center_px + origin
             predicted = kinematic_error(eye.rover_T_tool, rng)
             row = {"kind": name, "index": index, "positive": True}
-            wall, cpu = time.perf_counter(), time.process_time()
-            det = detect_ring(frame, camera, predicted, CONFIG)
-            row["cpu_epec_s"] = time.process_time() - cpu
-            row["wall_epec_s"] = time.perf_counter() - wall
+            det = timed(row, "epec", detect_ring, frame, camera, predicted, CONFIG)
             row["error_epec"] = float(np.linalg.norm(det.center_px - truth))
             row["dx_epec"], row["dy_epec"] = (float(v) for v in det.center_px - truth)
             row["zx"], row["zy"] = (float(v) for v in (det.center_px - truth) / det.sigma_px)
-            wall, cpu = time.perf_counter(), time.process_time()
-            previous = previous_centre(frame, camera, predicted, CONFIG)
-            row["cpu_previous_s"] = time.process_time() - cpu
-            row["wall_previous_s"] = time.perf_counter() - wall
+            previous = timed(row, "previous", previous_centre, frame, camera, predicted, CONFIG)
             row["error_previous"] = float(np.linalg.norm(previous - truth))
             args = (frame, camera, predicted, CONFIG.fiducial, CONFIG.detector.search_window_px)
             match_template_alone(*args)                  # renders and caches the template
-            wall, cpu = time.perf_counter(), time.process_time()
-            match_template_alone(*args)
-            row["cpu_matchTemplate_s"] = time.process_time() - cpu
-            row["wall_matchTemplate_s"] = time.perf_counter() - wall
+            timed(row, "matchTemplate", match_template_alone, *args)
             row["edge"] = det.at_window_edge
             row.update(metric_row(det))
             for label, method in BASELINES.items():
-                wall, cpu = time.perf_counter(), time.process_time()
-                found = method(frame, camera, predicted, CONFIG.fiducial,
-                               CONFIG.detector.search_window_px)
-                row[f"cpu_{label}_s"] = time.process_time() - cpu
-                row[f"wall_{label}_s"] = time.perf_counter() - wall
+                found = timed(row, label, method, *args)
                 row[f"error_{label}"] = np.inf if found is None else \
                     float(np.linalg.norm(found - truth))
             row["crb_px"] = cramer_rao_px(camera, eye, origin) if index < crb_per_condition \
@@ -307,9 +317,9 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
     header = ["condition", "n", "EPEC ok %", "EPEC RMS px", "EPEC p95 px", "previous RMS px"]
     for label in BASELINES:
         header += [f"{label} ok %", f"{label} RMS px", f"{label} p95 px"]
-    header += ["CRB px", "RMS/CRB", "bias px", "sigma z RMS", "EPEC ms cpu (wall)",
-               "previous ms cpu (wall)", "matchTemplate alone ms cpu (wall)",
-               "NCC ms cpu (wall)"]
+    header += ["CRB px", "RMS/CRB", "bias px", "sigma z RMS", "EPEC ms (first call)",
+               "previous ms (first call)", "matchTemplate alone ms (first call)",
+               "NCC ms (first call)"]
     table = []
     for name in CONDITIONS:
         rows = [r for r in positives if r["kind"] == name]
@@ -330,10 +340,10 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
                         np.mean([r["dy_epec"] for r, g in zip(rows, ok) if g]))
         z = np.array([[r["zx"], r["zy"]] for r, g in zip(rows, ok) if g])
         line += [f"{crb:.4f}", ratio, f"{bias:.4f}", f"{np.sqrt(np.mean(z ** 2)):.2f}",
-                 f"{ms('cpu_epec_s'):.2f} ({ms('wall_epec_s'):.2f})",
-                 f"{ms('cpu_previous_s'):.2f} ({ms('wall_previous_s'):.2f})",
-                 f"{ms('cpu_matchTemplate_s'):.2f} ({ms('wall_matchTemplate_s'):.2f})",
-                 f"{ms('cpu_NCC_s'):.1f} ({ms('wall_NCC_s'):.1f})"]
+                 f"{ms('wall_epec_s'):.2f} ({ms('first_epec_s'):.2f})",
+                 f"{ms('wall_previous_s'):.2f} ({ms('first_previous_s'):.2f})",
+                 f"{ms('wall_matchTemplate_s'):.2f} ({ms('first_matchTemplate_s'):.2f})",
+                 f"{ms('wall_NCC_s'):.1f} ({ms('first_NCC_s'):.1f})"]
         table.append(line)
 
     # two-fold cross-validation: thresholds tuned on the even-numbered scenes judge the
@@ -365,19 +375,32 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
                          for k, v in result.thresholds.items())
 
     offsets = np.array([r["offset_px"] for r in positives])
+    speed = {key.replace("wall_", ""): 1e3 * np.median([r[f"{key}_s"] for r in positives])
+             for key in ("wall_epec", "first_epec", "cpu_epec", "wall_matchTemplate",
+                         "first_matchTemplate")}
     return f"""
 {len(positives)} positive images ({len(positives) // len(CONDITIONS)} per condition) and
 {len(negatives)} negatives, one run. Kinematic error of the predicted pose: median
 {np.median(offsets):.1f} px, 95th percentile {np.percentile(offsets, 95):.1f} px of image
 offset. "ok %": centre within {CORRECT_PX:g} px of truth; RMS over those, p95 over all
 (`none`: the method returned nothing on more than 5 % of the images). Times are medians per
-eye on a 1024 x 1024 frame with a 64 px window, CPU time of the process and (wall time):
-a shared 2-core machine with other jobs running, so compare the columns rather than the
-absolute values. NCC's time includes the rendering of its template at the predicted pose.
-"previous" is the detector before issue 14 (`benchmarks/detector_previous.py`): it shares
-the package's coarse-to-fine search, compiled since, and has no sub-pixel edge fit,
+eye on a 1024 x 1024 frame with a 64 px window, wall time, each method called
+{TIMING_REPEATS} times on every image side by side in one run: the best of the calls, and
+(in parentheses) the first, whose caches are cold after the rendering and the other
+methods (a shared 2-core machine with other jobs running: compare the columns rather than
+the absolute values). NCC's time includes the rendering of its template at the predicted
+pose. "previous" is the detector before issue 14 (`benchmarks/detector_previous.py`): it
+shares the package's coarse-to-fine search, compiled since, and has no sub-pixel edge fit,
 covariance or per-sector metrics, so its time is not the 4 ms it took when the issue was
 filed; it is the cost of the search alone, as its accuracy under shadow and glare shows.
+
+**Speed, all {len(positives)} images:** EPEC's detector {speed['epec']:.2f} ms per eye
+(first call {speed['first_epec']:.2f} ms; {speed['cpu_epec']:.2f} ms of this thread's CPU),
+`cv2.matchTemplate` alone on the same window {speed['matchTemplate']:.2f} ms (first call
+{speed['first_matchTemplate']:.2f} ms): {speed['epec'] / speed['matchTemplate']:.1f}x
+matchTemplate's time, for the search, the sub-pixel edge fit, eq. 3 on the fitted template,
+the covariance and the four rejection metrics.
+
 CRB: RMS over the first {crb_n} images of each condition of the per-image bound
 sqrt(trace(F^-1)); RMS/CRB in parentheses where noise does not dominate (quantization
 only: the bound is not a useful reference there).
