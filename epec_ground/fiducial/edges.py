@@ -270,8 +270,9 @@ def _edge_offsets(image, edges, normals, positions, lo, hi, points_per_circle, f
 @njit(cache=True, nogil=True, error_model="numpy")
 def _solve(design, target, weights, prior, prior_mean):
     """Weighted least squares with a Gaussian prior (precision ``prior`` (P, P) centred on
-    ``prior_mean``; zeros for none): the normal equations by Gaussian elimination with
-    partial pivoting (a pivot below 1e-300 leaves its parameter at zero)."""
+    ``prior_mean``; zeros for none): the normal equations (their upper triangle summed, the
+    lower mirrored) by Gaussian elimination with partial pivoting (a pivot below 1e-300
+    leaves its parameter at zero)."""
     size = design.shape[1]
     system = np.zeros((size, size + 1))
     for i in range(design.shape[0]):
@@ -280,9 +281,12 @@ def _solve(design, target, weights, prior, prior_mean):
             continue
         for a in range(size):
             wa = w * design[i, a]
-            for b in range(size):
+            for b in range(a, size):
                 system[a, b] += wa * design[i, b]
             system[a, size] += wa * target[i]
+    for a in range(size):
+        for b in range(a):
+            system[a, b] = system[b, a]
     for a in range(size):
         for b in range(size):
             system[a, b] += prior[a, b]
@@ -309,6 +313,42 @@ def _solve(design, target, weights, prior, prior_mean):
             total -= system[col, k] * solution[k]
         solution[col] = total / system[col, col]
     return solution
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _linear_solve(matrix, rhs):
+    """``matrix @ x = rhs`` ((n, n), (n, m)) by Gaussian elimination with partial pivoting,
+    as LAPACK's ``gesv`` (``np.linalg.solve``) up to rounding, without its call overhead on
+    a 6x6 system: ``(x, True)``, or ``(rhs, False)`` on an exactly zero pivot (a singular
+    matrix, where ``gesv`` fails)."""
+    n, m = matrix.shape[0], rhs.shape[1]
+    a = matrix.copy()
+    b = rhs.copy()
+    for col in range(n):
+        pivot = col
+        for row in range(col + 1, n):
+            if abs(a[row, col]) > abs(a[pivot, col]):
+                pivot = row
+        if a[pivot, col] == 0.0:
+            return rhs, False
+        if pivot != col:
+            for k in range(n):
+                a[col, k], a[pivot, k] = a[pivot, k], a[col, k]
+            for k in range(m):
+                b[col, k], b[pivot, k] = b[pivot, k], b[col, k]
+        for row in range(col + 1, n):
+            factor = a[row, col] / a[col, col]
+            for k in range(col, n):
+                a[row, k] -= factor * a[col, k]
+            for k in range(m):
+                b[row, k] -= factor * b[col, k]
+    for col in range(n - 1, -1, -1):
+        for k in range(m):
+            total = b[col, k]
+            for j in range(col + 1, n):
+                total -= a[col, j] * b[j, k]
+            b[col, k] = total / a[col, col]
+    return b, True
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -628,12 +668,17 @@ def _covariance_terms(design, residual, weights, curvature, noise_var_px2, secto
                 hessian[a, b] += term
                 group_hessian[g, a, b] += term
                 noise_outer[a, b] += b2 * design[i, a] * design[i, b]
-    inverse = np.linalg.inv(hessian)
+    inverse, regular = _linear_solve(hessian, np.eye(size))
+    if not regular:
+        raise np.linalg.LinAlgError("singular normal matrix")
     shifts = np.zeros((half, 2))
     for g in range(half if half > 1 else 0):      # one group: no scatter (H - H_g = 0)
-        solution = np.linalg.solve(hessian - group_hessian[g], group_score[g])
-        shifts[g, 0] = -solution[0]
-        shifts[g, 1] = -solution[1]
+        solution, regular = _linear_solve(hessian - group_hessian[g],
+                                          group_score[g].copy().reshape(size, 1))
+        if not regular:
+            raise np.linalg.LinAlgError("singular normal matrix without a group")
+        shifts[g, 0] = -solution[0, 0]
+        shifts[g, 1] = -solution[1, 0]
     mean_x = mean_y = 0.0
     for g in range(half):
         mean_x += shifts[g, 0]
