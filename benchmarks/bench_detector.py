@@ -62,7 +62,9 @@ from epec_ground.config import EpecConfig  # noqa: E402
 from epec_ground.downlink.pds3 import read_pds3  # noqa: E402
 from epec_ground.errors import DetectionError  # noqa: E402
 from epec_ground.fiducial import detect_ring, pose_through_pixel  # noqa: E402
-from epec_ground.fiducial.template import project_circles_px  # noqa: E402
+from epec_ground.fiducial.detect import _detection_window, search_arguments  # noqa: E402
+from epec_ground.fiducial.search import search_offset  # noqa: E402
+from epec_ground.fiducial.template import project_circles_px, ring_template  # noqa: E402
 from epec_ground.fiducial.tune import (  # noqa: E402
     LabelledSet,
     passes,
@@ -154,6 +156,23 @@ def timed(row: dict, label: str, method, *args):
     return first
 
 
+def search_inputs(frame, camera, predicted) -> tuple:
+    """What ``detect_ring`` gives its pixel-level search: the detection's float64 window of
+    the frame and the kinematic template in it (prepared outside ``search_alone``'s time, as
+    matchTemplate's window and template are)."""
+    template = ring_template(camera, predicted, CONFIG.fiducial, CONFIG.detector.points_per_circle)
+    window, origin = _detection_window(frame, template, float(CONFIG.detector.search_window_px),
+                                       CONFIG.detector.edge_offset_px)
+    return window, template.shifted(-origin)
+
+
+def search_alone(window, template):
+    """EPEC's pixel-level search alone, as ``detect_ring`` runs it (smoothing, pyramid,
+    per-sector coarse grid over the same window, candidates, the 0.5 px stage): the part of
+    the detector that ``cv2.matchTemplate`` alone stands for."""
+    return search_offset(window, template, polish=False, **search_arguments(CONFIG.detector))
+
+
 def metric_row(det) -> dict:
     return {"score": det.score, "contrast": det.contrast, "aspect_error": det.aspect_error,
             "peak_curvature": det.peak_curvature}
@@ -181,6 +200,7 @@ def run_positives(camera, per_condition: int, crb_per_condition: int, rng) -> li
             args = (frame, camera, predicted, CONFIG.fiducial, CONFIG.detector.search_window_px)
             match_template_alone(*args)                  # renders and caches the template
             timed(row, "matchTemplate", match_template_alone, *args)
+            timed(row, "search", search_alone, *search_inputs(frame, camera, predicted))
             row["edge"] = det.at_window_edge
             row.update(metric_row(det))
             for label, method in BASELINES.items():
@@ -377,7 +397,7 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
     offsets = np.array([r["offset_px"] for r in positives])
     speed = {key.replace("wall_", ""): 1e3 * np.median([r[f"{key}_s"] for r in positives])
              for key in ("wall_epec", "first_epec", "cpu_epec", "wall_matchTemplate",
-                         "first_matchTemplate")}
+                         "first_matchTemplate", "wall_search")}
     return f"""
 {len(positives)} positive images ({len(positives) // len(CONDITIONS)} per condition) and
 {len(negatives)} negatives, one run. Kinematic error of the predicted pose: median
@@ -398,8 +418,11 @@ filed; it is the cost of the search alone, as its accuracy under shadow and glar
 (first call {speed['first_epec']:.2f} ms; {speed['cpu_epec']:.2f} ms of this thread's CPU),
 `cv2.matchTemplate` alone on the same window {speed['matchTemplate']:.2f} ms (first call
 {speed['first_matchTemplate']:.2f} ms): {speed['epec'] / speed['matchTemplate']:.1f}x
-matchTemplate's time, for the search, the sub-pixel edge fit, eq. 3 on the fitted template,
-the covariance and the four rejection metrics.
+matchTemplate's time, for the template's projection through the camera model, the search,
+the sub-pixel edge fit, eq. 3 on the fitted template, the covariance and the four rejection
+metrics. EPEC's pixel-level search alone, the counterpart of matchTemplate alone
+(smoothing, pyramid, per-sector coarse grid over the same window, its candidates and the
+0.5 px stage): {speed['search']:.2f} ms.
 
 CRB: RMS over the first {crb_n} images of each condition of the per-image bound
 sqrt(trace(F^-1)); RMS/CRB in parentheses where noise does not dominate (quantization

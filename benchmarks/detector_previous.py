@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from epec_ground.fiducial.detect import search_arguments
 from epec_ground.fiducial.kernels import bilinear
 from epec_ground.fiducial.score import edge_sample_points
 from epec_ground.fiducial.search import Roi, search_offset
@@ -51,11 +52,7 @@ def previous_centre(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     det_cfg, fid_cfg = config.detector, config.fiducial
     image = np.asarray(image)
     predicted = ring_template(camera_model, rover_T_tool, fid_cfg, det_cfg.points_per_circle)
-    search = dict(edge_offset_px=det_cfg.edge_offset_px, pyramid_levels=det_cfg.pyramid_levels,
-                  subpixel_step_px=det_cfg.subpixel_step_px,
-                  window_px=float(det_cfg.search_window_px),
-                  presmooth_sigma_px=det_cfg.presmooth_sigma_px,
-                  coarse_points_per_circle=det_cfg.coarse_points_per_circle)
+    search = search_arguments(det_cfg)
     result = search_offset(image, predicted, **search)
     template = predicted
     centre = predicted.center_px + result.offset_px

@@ -203,6 +203,17 @@ def _detection_window(image: np.ndarray, template: RingTemplate, window_px: floa
     return window, np.array([x0, y0], dtype=float)
 
 
+def search_arguments(detector_config) -> dict:
+    """``search_offset``'s keyword arguments from a ``DetectorConfig`` (window, edge offset,
+    pyramid, sub-pixel step, pre-smoothing, coarse points)."""
+    return dict(edge_offset_px=detector_config.edge_offset_px,
+                pyramid_levels=detector_config.pyramid_levels,
+                subpixel_step_px=detector_config.subpixel_step_px,
+                window_px=float(detector_config.search_window_px),
+                presmooth_sigma_px=detector_config.presmooth_sigma_px,
+                coarse_points_per_circle=detector_config.coarse_points_per_circle)
+
+
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
     image = np.asarray(image_dn)
     if image.ndim != 2 or min(image.shape) < 8:
@@ -241,16 +252,11 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
             f"the contact ring is predicted at pixel ({cx:.1f}, {cy:.1f}), outside the "
             f"{width}x{height} image"
         )
-    search = dict(edge_offset_px=det_cfg.edge_offset_px, pyramid_levels=det_cfg.pyramid_levels,
-                  subpixel_step_px=det_cfg.subpixel_step_px,
-                  window_px=float(det_cfg.search_window_px),
-                  presmooth_sigma_px=det_cfg.presmooth_sigma_px,
-                  coarse_points_per_circle=det_cfg.coarse_points_per_circle)
     # every stage reads one float64 window of the frame, in the window's coordinates
     window, origin = _detection_window(image, predicted, float(det_cfg.search_window_px),
                                        det_cfg.edge_offset_px)
     frame_predicted, predicted = predicted, predicted.shifted(-origin)
-    result = search_offset(window, predicted, polish=False, **search)
+    result = search_offset(window, predicted, polish=False, **search_arguments(det_cfg))
     roi = result.roi
     (centre, score, contrast, placed_edges, range_delta_m, cov, polarity, noise_dn,
      refined) = _measure(
