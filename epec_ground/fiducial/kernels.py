@@ -5,7 +5,9 @@ search's shifts times the template's points, then a few hundred per edge-fit rou
 microseconds of arithmetic. Written as numpy array expressions it cost about 2,000 numpy
 calls per detection, each with microseconds of overhead, which is what made the detector
 10x slower than ``cv2.matchTemplate`` on the same window. The loops below do the same
-arithmetic in one call each (``benchmarks/bench_detector.py``, "time per eye").
+arithmetic in one call each, and the stages compose them into whole compiled stages
+(``search._full_search``, ``edges._fit_core``, ``detect._measure``): after the template's
+projection a detection is three calls (``benchmarks/bench_detector.py``, "Speed").
 
 Every function here is the one implementation of its formula that the detector runs:
 ``score``, ``search``, ``edges``, ``metrics``, ``template`` and ``detect`` call them

@@ -16,6 +16,9 @@
    compiled). A stencil spacing of 0.25-0.3 px measured better than 0.1 px: the
    bilinear score has slope kinks wherever a sample crosses a pixel boundary, and the
    wider stencil averages over them.
+
+A full search (steps 1-3) is one compiled call, ``_full_search``; a refinement from a
+given start (``search_offset``'s ``start_px``) is ``refine_offset``.
 """
 
 from __future__ import annotations
