@@ -48,7 +48,7 @@ def check_transform(transform, name: str = "rover_T_tool",
     (the caller's family: InputError for an input, DetectionError in the detector) naming
     ``name``."""
     pose = np.asarray(transform, dtype=np.float64)
-    status = _rigid_status(pose) if pose.shape == (4, 4) else _NOT_FINITE
+    status = _rigid_status(np.array(pose)) if pose.shape == (4, 4) else _NOT_FINITE
     if status == _NOT_FINITE:
         raise error(f"{name} must be a finite 4x4 transform, got shape {pose.shape}")
     if status == _NOT_ROTATION:

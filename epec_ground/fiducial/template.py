@@ -142,7 +142,7 @@ def ring_template(camera_model, rover_T_tool: np.ndarray, fiducial_config: Fiduc
     points, radial_m, tangent_m = ring_points_m(np.array(pose, order="C"), radii, cos_sin)
     pixels, range_m, d_pixel_d_point = camera_model.project(points, jacobian=True)
     pixels = np.asarray(pixels, dtype=float)
-    if not _all_imaged(pixels, np.asarray(range_m, dtype=float)):
+    if not _all_imaged(np.ascontiguousarray(pixels), np.ascontiguousarray(range_m, dtype=float)):
         raise DetectionError(
             "the contact ring is behind the camera (its projection is undefined); "
             "check rover_T_tool and the camera model"
