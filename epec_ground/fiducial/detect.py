@@ -53,7 +53,7 @@ from numba import njit
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.edges import _fit_core, _gain_spread, fit_constants
+from epec_ground.fiducial.edges import _gain_spread, fit_constants, fit_edges
 from epec_ground.fiducial.kernels import (
     box_count_at_least,
     box_noise_sigma_dn,
@@ -102,7 +102,7 @@ class Detection:
         1-sigma (x = sample, y = line). Finite whenever ``found``.
     noise_dn : robust sensor-noise sigma of the image around the ring (DN).
     polarity : (2,) sign of the step across the inner and the outer edge (+1: brighter
-        outside the edge, ``edges.EdgeFit.polarity``); NaN when the sub-pixel stage did not
+        outside the edge, ``edges.fit_edges``' polarity); NaN when the sub-pixel stage did not
         run. Free here (SPEC §1), but the same ring has the same pattern in both eyes of a
         pair (``checks.check_polarity``).
     """
@@ -162,7 +162,7 @@ ILLUMINATION_GAIN = 1.5
 MAX_BRIGHTER = 0.03
 MAX_DARKER = 0.30
 #: Eq. 3's stencil (``edge_offset_px`` 0.75 px) is matched to an edge in focus: the
-#: steps' half-width (``EdgeFit.width_px``) is 1.0-1.15 px there; a blurred ring (1.6-2.1
+#: steps' half-width (``edges.fit_edges``' width) is 1.0-1.15 px there; a blurred ring (1.6-2.1
 #: px under 1.5 px of defocus and 4 px of motion) is left to the fit, whose profiles span
 #: ±2 px (blur 0.025 -> 0.011 px RMS on 60 scenes).
 MAX_SHARP_WIDTH_PX = 1.4
@@ -418,7 +418,7 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, center_px, edg
         fit_x, fit_y = t_center[0] + start_x, t_center[1] + start_y
         roi_centre = np.array([fit_x - roi_x, fit_y - roi_y])
         (shift, range_delta, _, moved, _, weights, peak, polarity, _, cov, template_cov, _, _,
-         width) = _fit_core(roi_image, roi_edges, inward, edge_per_range_px, roi_centre,
+         width) = fit_edges(roi_image, roi_edges, inward, edge_per_range_px, roi_centre,
                             points_per_circle, noise_dn, positions, lo, hi, fit_matrix,
                             nuisance, offset_gain, gain_sectors, jackknife_sectors)
         centre_x, centre_y = fit_x + shift[0], fit_y + shift[1]

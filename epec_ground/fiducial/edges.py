@@ -57,7 +57,6 @@ than any one group's removal shows (a factor 1.5-5 across the presets).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
@@ -99,7 +98,7 @@ JACKKNIFE_SECTORS = 16
 SCATTER_GAIN = 2.7
 NOISE_GAIN = 4.5
 #: The arcs' scatter in the covariance of eq. 3's centre on the fitted template
-#: (``EdgeFit.template_cov_px2``, ``detect_ring``): eq. 3 reads every sample of the steps,
+#: (``fit_edges``' template covariance, ``detect_ring``): eq. 3 reads every sample of the steps,
 #: not each point's parabola vertex, whose model error is what the jackknife measures, and
 #: its centre carries less of it; most where the fit's vertices are worst, on the sides a
 #: foreshortened ring compresses (its width halved at 60 degrees of tilt, where the ±1 px
@@ -114,56 +113,12 @@ TOLERANCE_PX = 0.005
 MAX_ROUNDS = 4
 
 
-@dataclass(frozen=True)
-class EdgeFit:
-    """Result of ``fit_edges``.
-
-    shift_px : (2,) total image shift of the template's centre.
-    range_delta_m : total move along the camera ray.
-    stretch : (2,) zero-trace stretch parameters (dimensionless).
-    edge_px : (2, K, 2) the fitted edge positions (the moved template).
-    offsets_px : (2K,) each point's measured edge offset from the fitted edge (residual).
-    weights : (2K,) final weights (0 for points without a peak or rejected as outliers).
-    support : (2,) fraction of each circle's points with a clear edge of the circle's
-        polarity within the stencil and a residual inside the biweight.
-    polarity : (2,) sign of each circle's step (+1 brighter outside).
-    step_dn : (2,) median step amplitude of each circle's supported points (DN of the crop).
-    cov_px2 : (2, 2) covariance of the centre.
-    template_cov_px2 : (2, 2) the same with the arcs' scatter scaled by
-        ``TEMPLATE_SCATTER_GAIN`` instead of ``SCATTER_GAIN``: the covariance of eq. 3's
-        centre on the fitted template, before its disagreement with the fit's centre.
-    rounds : rounds of sampling run.
-    peak_dn : (2K,) each point's peak step (DN, signed by its circle's polarity).
-    width_px : median half-width of the inliers' step peaks, ``h sqrt(peak / |C|)`` (px):
-        1.0-1.15 px for an edge in focus after the pre-smoothing, 1.6-2.1 px under the
-        ``blur`` preset (1.5 px defocus and 4 px of motion).
-    """
-
-    shift_px: np.ndarray
-    range_delta_m: float
-    stretch: np.ndarray
-    edge_px: np.ndarray
-    offsets_px: np.ndarray
-    weights: np.ndarray
-    support: np.ndarray
-    polarity: np.ndarray
-    step_dn: np.ndarray
-    cov_px2: np.ndarray
-    template_cov_px2: np.ndarray
-    rounds: int
-    peak_dn: np.ndarray
-    width_px: float
-
-    def gain_spread(self, factor: float) -> tuple[float, float]:
-        """Fractions of the inlier points whose step is ``factor`` times their circle's
-        median or more, and ``factor`` times less (the illumination's unevenness)."""
-        return _gain_spread(self.peak_dn, self.weights, self.peak_dn.size // 2, float(factor))
-
-
 @njit(cache=True, nogil=True, error_model="numpy")
 def _gain_spread(peak, weights, points_per_circle, factor):
-    """``EdgeFit.gain_spread`` of the peaks (2K,) and weights (2K,): per circle, the
-    inliers' |peak| against their median (at least 1e-9); (1, 1) without inliers."""
+    """Fractions of the inlier points whose step is ``factor`` times their circle's median
+    or more, and ``factor`` times less (the illumination's unevenness), from the peaks (2K,)
+    and weights (2K,) of ``fit_edges``: per circle, the inliers' |peak| against their
+    median (at least 1e-9); (1, 1) without inliers."""
     above = below = count = 0
     steps = np.empty(points_per_circle)
     for circle in range(2):
@@ -489,34 +444,10 @@ def _point_weights(curvature, valid, noise_var_px2, points_per_circle, sectors, 
     return weights
 
 
-def fit_edges(image: np.ndarray, edge_px: np.ndarray, normal: np.ndarray,
-              edge_per_range_px: np.ndarray, center_px: np.ndarray, *, edge_offset_px: float,
-              noise_dn: float, presmooth_sigma_px: float) -> EdgeFit:
-    """Fit the template's edges (2, K, 2) to ``image`` (see module doc).
-
-    ``image`` the (pre-smoothed) crop, every position in its coordinates; ``normal`` (2, K, 2)
-    unit edge normals towards the centre; ``edge_per_range_px`` (2, K, 2) edge motion per
-    metre along the ray; ``center_px`` (2,) the ring centre's projection; ``noise_dn`` the
-    robust noise sigma of the raw image around the ring."""
-    points_per_circle = edge_px.shape[1]
-    (shift, range_delta, stretch, edges, residual, weights, peak, polarity, rounds, cov,
-     template_cov, support, step, width) = _fit_core(
-        image, np.ascontiguousarray(edge_px, dtype=np.float64).reshape(-1, 2),
-        np.ascontiguousarray(normal, dtype=np.float64).reshape(-1, 2),
-        np.ascontiguousarray(edge_per_range_px, dtype=np.float64).reshape(-1, 2),
-        np.asarray(center_px, dtype=np.float64), points_per_circle, float(noise_dn),
-        *fit_constants(edge_offset_px, presmooth_sigma_px, points_per_circle))
-    return EdgeFit(shift_px=shift, range_delta_m=float(range_delta), stretch=stretch,
-                   edge_px=edges.reshape(edge_px.shape), offsets_px=residual, weights=weights,
-                   support=support, polarity=polarity, step_dn=step, cov_px2=cov,
-                   template_cov_px2=template_cov, rounds=int(rounds), peak_dn=peak,
-                   width_px=float(width))
-
-
 @lru_cache(maxsize=16)
 def fit_constants(edge_offset_px: float, presmooth_sigma_px: float,
                   points_per_circle: int) -> tuple:
-    """What ``_fit_core`` takes besides the image, the template and the noise, for a
+    """What ``fit_edges`` takes besides the image, the template and the noise, for a
     detector configuration: the stencil's sample positions and step indices
     (``_stencil_samples``), the parabola's fit matrix, the nuisance columns, the
     offsets' white-noise gain (``_offset_noise_gain``), the gain sectors and the
@@ -534,11 +465,38 @@ def _jackknife_sectors(points_per_circle: int) -> int:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _fit_core(image, edges, normals, per_range, centre, points_per_circle, noise_dn, positions,
+def fit_edges(image, edges, normals, per_range, centre, points_per_circle, noise_dn, positions,
               lo, hi, fit_matrix, nuisance, offset_gain, gain_sectors, jackknife_sectors):
-    """``fit_edges`` in one call: the fit's rounds (``_fit_rounds``), its two covariances
-    (``_calibrated_covariance``) and summary (``_fit_summary``). ``offset_gain`` is
-    ``_offset_noise_gain``'s: a unit-curvature vertex's noise variance ``h² gain σ²``."""
+    """Fit the template's edges to ``image`` (module doc) in one compiled call: the fit's
+    rounds (``_fit_rounds``), its two covariances (``_calibrated_covariance``) and its
+    summary (``_fit_summary``).
+
+    ``image`` the (pre-smoothed) crop, every position in its coordinates; ``edges`` (2K, 2)
+    the template's edge points, inner circle then outer; ``normals`` (2K, 2) their unit
+    edge normals towards the centre; ``per_range`` (2K, 2) their motion per metre along the
+    ray; ``centre`` (2,) the ring centre's projection; ``noise_dn`` the robust noise sigma
+    of the raw image around the ring; the rest is ``fit_constants(...)``.
+
+    Returns, in order:
+    shift (2,) : total image shift of the template's centre (px).
+    range delta : total move along the camera ray (m).
+    stretch (2,) : zero-trace stretch parameters (dimensionless).
+    edges (2K, 2) : the fitted edge positions (the moved template).
+    residuals (2K,) : each point's measured edge offset from the fitted edge (px).
+    weights (2K,) : final weights (0 for points without a peak or rejected as outliers).
+    peaks (2K,) : each point's peak step (DN, signed by its circle's polarity).
+    polarity (2,) : sign of each circle's step (+1 brighter outside).
+    rounds : rounds of sampling run.
+    cov (2, 2) : covariance of the centre (px²).
+    template cov (2, 2) : the same with the arcs' scatter scaled by
+        ``TEMPLATE_SCATTER_GAIN`` instead of ``SCATTER_GAIN``: the covariance of eq. 3's
+        centre on the fitted template, before its disagreement with the fit's centre.
+    support (2,) : fraction of each circle's points with a clear edge of the circle's
+        polarity within the stencil and a residual inside the biweight.
+    step (2,) : median step amplitude of each circle's supported points (DN of the crop).
+    width : median half-width of the inliers' step peaks, ``h sqrt(peak / |C|)`` (px):
+        1.0-1.15 px for an edge in focus after the pre-smoothing, 1.6-2.1 px under the
+        ``blur`` preset (1.5 px defocus and 4 px of motion)."""
     noise_var_px2 = _H**2 * offset_gain * max(noise_dn, QUANTIZATION_DN) ** 2
     (shift, range_delta, stretch, moved, design, residual, weights, curvature, peak, polarity,
      rounds) = _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
@@ -555,7 +513,7 @@ def _fit_core(image, edges, normals, per_range, centre, points_per_circle, noise
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fit_summary(peak, curvature, weights, points_per_circle):
-    """``EdgeFit``'s ``support`` (each circle's fraction of inliers, weight > 0),
+    """``fit_edges``' ``support`` (each circle's fraction of inliers, weight > 0),
     ``step_dn`` (each circle's median inlier peak, 0 without inliers) and ``width_px`` (the
     median half-width ``h sqrt(peak / |C|)`` of all the inliers' peaks, inf without)."""
     support = np.zeros(2)

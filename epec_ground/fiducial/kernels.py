@@ -6,7 +6,7 @@ microseconds of arithmetic. Written as numpy array expressions it cost about 2,0
 calls per detection, each with microseconds of overhead, which is what made the detector
 10x slower than ``cv2.matchTemplate`` on the same window. The loops below do the same
 arithmetic in one call each, and the stages compose them into whole compiled stages
-(``search._full_search``, ``edges._fit_core``, ``detect._measure``): after the template's
+(``search._full_search``, ``edges.fit_edges``, ``detect._measure``): after the template's
 projection a detection is three calls (``benchmarks/bench_detector.py``, "Speed").
 
 Every function here is the one implementation of its formula that the detector runs:
@@ -648,7 +648,7 @@ def box_bounds(image, edge_px, margin_px):
 @njit(**_JIT)
 def box_noise_sigma_dn(image, edge_px, margin_px):
     """``noise_sigma_dn`` of the box of the points (N, 2) grown by ``margin_px``
-    (``box_bounds``): ``metrics.local_noise_sigma_dn`` in one call (0 for a box under 3
+    (``box_bounds``): the noise of a detection's ring (0 for a box under 3
     pixels a side)."""
     x0, y0, x1, y1 = box_bounds(image, edge_px, margin_px)
     if y1 - y0 + 1 < 3 or x1 - x0 + 1 < 3:
@@ -711,7 +711,7 @@ def warm_up() -> None:
                     -np.concatenate([circle, circle]), np.ones((16, 2)), np.ones((2, 3)),
                     np.ones((16, 2, 3)), 1, 0.75, 0.0, 0.25, constants,
                     metrics.contrast_beyond(FiducialConfig()), search._FIT, search._FIT3)
-    edges._fit_core(window, ring, ring, ring, np.full(2, 20.0), 8, 1.0, *constants)
+    edges.fit_edges(window, ring, ring, ring, np.full(2, 20.0), 8, 1.0, *constants)
     design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
     edges._covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
     search._refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, search._FIT,

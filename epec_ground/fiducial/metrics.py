@@ -31,7 +31,6 @@ import numpy as np
 from epec_ground.config import FiducialConfig
 from epec_ground.fiducial.kernels import (
     bilinear,
-    box_noise_sigma_dn,
     contrast_samples,
     direct_window,
     edge_score,
@@ -40,7 +39,6 @@ from epec_ground.fiducial.kernels import (
 )
 from epec_ground.fiducial.score import (
     edge_sample_points,
-    noise_sigma_dn,
     sector_count,
 )
 from epec_ground.fiducial.template import RingTemplate
@@ -50,7 +48,8 @@ CONTRAST_SECTORS = 16
 #: ``ring_contrast``'s circles, as fractions of the way across each zone.
 CONTRAST_FRACTIONS = np.array([0.3, 0.5, 0.7])
 CONTRAST_FRACTIONS.flags.writeable = False
-#: ``local_noise_sigma_dn``'s box: the template's edges grown by this (px).
+#: The box whose robust noise sigma a detection takes (``kernels.box_noise_sigma_dn``, in
+#: ``detect._measure``): the template's edges grown by this (px).
 NOISE_MARGIN_PX = 6.0
 
 
@@ -104,21 +103,6 @@ def normalized_score(image: np.ndarray, template: RingTemplate, edge_offset_px: 
     values = bilinear(image, both[:, 0], both[:, 1])
     return float(sector_gain_score(values[:2 * count], values[2 * count:], count,
                                    sector_count(count), noise_floor_dn))
-
-
-def local_noise_sigma_dn(image: np.ndarray, template: RingTemplate,
-                         margin_px: float = NOISE_MARGIN_PX) -> float:
-    """Robust noise sigma (``score.noise_sigma_dn``) of the box around the template."""
-    if direct_window(image):
-        return float(box_noise_sigma_dn(image, template.edge_px.reshape(-1, 2), margin_px))
-    height, width = image.shape
-    edges = template.edge_px.reshape(-1, 2)
-    (x_min, y_min), (x_max, y_max) = edges.min(axis=0).tolist(), edges.max(axis=0).tolist()
-    x0, y0 = max(math.floor(x_min - margin_px), 0), max(math.floor(y_min - margin_px), 0)
-    x1 = min(math.ceil(x_max + margin_px), width - 1)
-    y1 = min(math.ceil(y_max + margin_px), height - 1)
-    crop = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
-    return float(noise_sigma_dn(crop)) if min(crop.shape) >= 3 else 0.0
 
 
 def ring_contrast(image: np.ndarray, template: RingTemplate,
