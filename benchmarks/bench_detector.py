@@ -412,7 +412,8 @@ the absolute values). NCC's time includes the rendering of its template at the p
 pose. "previous" is the detector before issue 14 (`benchmarks/detector_previous.py`): it
 shares the package's coarse-to-fine search, compiled since, and has no sub-pixel edge fit,
 covariance or per-sector metrics, so its time is not the 4 ms it took when the issue was
-filed; it is the cost of the search alone, as its accuracy under shadow and glare shows.
+filed: it is the search, a second projection of the template and a range search, without
+the fit (as its accuracy under shadow and glare shows).
 
 **Speed, all {len(positives)} images:** EPEC's detector {speed['epec']:.2f} ms per eye
 (first call {speed['first_epec']:.2f} ms; {speed['cpu_epec']:.2f} ms of this thread's CPU),
