@@ -467,7 +467,14 @@ def main() -> None:
     parser.add_argument("--rows", type=Path, help="JSON file of per-image results: written "
                         "after a run; with --report-only, read instead of rendering")
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--points-per-circle", type=int,
+                        help="template points per circle (detector.points_per_circle; default "
+                        "the configuration's): the trade of accuracy for time, not written")
     args = parser.parse_args()
+    if args.points_per_circle is not None:
+        global CONFIG
+        detector = CONFIG.detector.model_copy(update={"points_per_circle": args.points_per_circle})
+        CONFIG = CONFIG.model_copy(update={"detector": detector})
     if args.report_only:
         positives, negatives, grid, composites = json.loads(args.rows.read_text(encoding="utf-8"))
     else:
@@ -488,7 +495,9 @@ def main() -> None:
     body = report(positives, negatives, min(args.crb_per_condition, args.per_condition)) + \
         terrain_report(grid, composites, args.terrain_spacing)
     print(body)
-    if args.write or WRITE:   # _report takes --write off the command line (or EPEC_BENCH_WRITE)
+    # _report takes --write off the command line (or EPEC_BENCH_WRITE); another configuration
+    # than the default is printed only
+    if (args.write or WRITE) and args.points_per_circle is None:
         write_section("detector", "Ring detector (paper §3.2)", command, body)
 
 
