@@ -45,7 +45,6 @@ ratio; the Python around them only unpacks their results and writes the reasons.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,8 +74,9 @@ from epec_ground.fiducial.search import (
     _FIT3,
     NOISE_FLOOR_SIGMAS,
     POLISH_ROUNDS,
-    _pair_bounds,
     _refine,
+    _sample_points,
+    crop_box,
     search_offset,
 )
 from epec_ground.fiducial.template import RingTemplate, ring_template
@@ -192,13 +192,9 @@ def _detection_window(image: np.ndarray, template: RingTemplate, window_px: floa
     top-left pixel (x, y): the template's edges ± half the window, the edge offset and
     ``WINDOW_MARGIN_PX``, clipped into the image. Sampling it is sampling the image: its
     border is the image's wherever a sample could reach it."""
-    height, width = image.shape
     edges = template.edge_px.reshape(-1, 2)
-    x_min, y_min, x_max, y_max = _pair_bounds(edges, edges)
     reach = window_px / 2.0 + edge_offset_px + WINDOW_MARGIN_PX
-    x0, y0 = max(math.floor(x_min - reach), 0), max(math.floor(y_min - reach), 0)
-    x1 = min(math.ceil(x_max + reach), width - 1)
-    y1 = min(math.ceil(y_max + reach), height - 1)
+    x0, y0, x1, y1 = crop_box(edges, edges, reach, 0.0, *image.shape)
     window = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
     return window, np.array([x0, y0], dtype=float)
 
@@ -435,22 +431,11 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, center_px, edg
             # template's own shape at the fitted range and centre: the fit's stretch is
             # where a partly hidden ring's misfit goes (occlusion 0.077 -> 0.055 px)
             off_x, off_y = start_x + shift[0], start_y + shift[1]
-            kept = 0
-            for i in range(count):
-                kept += weights[i] > 0
-            outer = np.empty((kept, 2))
-            inner = np.empty((kept, 2))
-            n = 0
-            for i in range(count):
-                if weights[i] > 0:
-                    for axis in range(2):
-                        shape = (t_edges[i, axis] + range_delta * edge_per_range_px[i, axis]) \
-                            + (off_x if axis == 0 else off_y)
-                        step = edge_offset_px * inward[i, axis]
-                        origin = roi_x if axis == 0 else roi_y
-                        outer[n, axis] = (shape - step) - origin
-                        inner[n, axis] = (shape + step) - origin
-                    n += 1
+            keep = weights > 0
+            shape = t_edges[keep] + range_delta * edge_per_range_px[keep]
+            shape[:, 0] += off_x
+            shape[:, 1] += off_y
+            outer, inner = _sample_points(shape, inward[keep], edge_offset_px, roi_x, roi_y)
             dx, dy, _, _, _, _ = _refine(roi_image, outer, inner, 0.0, 0.0, np.zeros(0),
                                          subpixel_step_px, POLISH_ROUNDS, fit5, fit3)
             for i in range(count):

@@ -226,10 +226,10 @@ def _edge_offsets(image, edges, normals, positions, lo, hi, points_per_circle, f
 def _solve(design, target, weights, prior, prior_mean):
     """Weighted least squares with a Gaussian prior (precision ``prior`` (P, P) centred on
     ``prior_mean``; zeros for none): the normal equations (their upper triangle summed, the
-    lower mirrored) by Gaussian elimination with partial pivoting (a pivot below 1e-300
-    leaves its parameter at zero)."""
+    lower mirrored) by ``_eliminate`` (a pivot below 1e-300 leaves its parameter at zero)."""
     size = design.shape[1]
-    system = np.zeros((size, size + 1))
+    normal = np.zeros((size, size))
+    rhs = np.zeros((size, 1))
     for i in range(design.shape[0]):
         w = weights[i]
         if w == 0.0:
@@ -237,73 +237,62 @@ def _solve(design, target, weights, prior, prior_mean):
         for a in range(size):
             wa = w * design[i, a]
             for b in range(a, size):
-                system[a, b] += wa * design[i, b]
-            system[a, size] += wa * target[i]
+                normal[a, b] += wa * design[i, b]
+            rhs[a, 0] += wa * target[i]
     for a in range(size):
         for b in range(a):
-            system[a, b] = system[b, a]
+            normal[a, b] = normal[b, a]
     for a in range(size):
         for b in range(size):
-            system[a, b] += prior[a, b]
-            system[a, size] += prior[a, b] * prior_mean[b]
-    for col in range(size):
-        pivot = col
-        for row in range(col + 1, size):
-            if abs(system[row, col]) > abs(system[pivot, col]):
-                pivot = row
-        for k in range(size + 1):
-            system[col, k], system[pivot, k] = system[pivot, k], system[col, k]
-        if abs(system[col, col]) < 1e-300:
-            continue
-        for row in range(col + 1, size):
-            factor = system[row, col] / system[col, col]
-            for k in range(col, size + 1):
-                system[row, k] -= factor * system[col, k]
-    solution = np.zeros(size)
-    for col in range(size - 1, -1, -1):
-        if abs(system[col, col]) < 1e-300:
-            continue
-        total = system[col, size]
-        for k in range(col + 1, size):
-            total -= system[col, k] * solution[k]
-        solution[col] = total / system[col, col]
-    return solution
+            normal[a, b] += prior[a, b]
+            rhs[a, 0] += prior[a, b] * prior_mean[b]
+    solution, _ = _eliminate(normal, rhs, 1e-300)
+    return solution[:, 0].copy()
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _linear_solve(matrix, rhs):
-    """``matrix @ x = rhs`` ((n, n), (n, m)) by Gaussian elimination with partial pivoting,
-    as LAPACK's ``gesv`` (``np.linalg.solve``) up to rounding, without its call overhead on
-    a 6x6 system: ``(x, True)``, or ``(rhs, False)`` on an exactly zero pivot (a singular
-    matrix, where ``gesv`` fails)."""
-    n, m = matrix.shape[0], rhs.shape[1]
-    a = matrix.copy()
-    b = rhs.copy()
+def _eliminate(a, b, tiny):
+    """``a @ x = b`` ((n, n), (n, m); both overwritten) by Gaussian elimination with partial
+    pivoting: ``(x, regular)``. A pivot of magnitude below ``tiny`` leaves its rows of ``x``
+    at zero and makes ``regular`` False."""
+    n, m = a.shape[0], b.shape[1]
+    regular = True
     for col in range(n):
         pivot = col
         for row in range(col + 1, n):
             if abs(a[row, col]) > abs(a[pivot, col]):
                 pivot = row
-        if a[pivot, col] == 0.0:
-            return rhs, False
-        if pivot != col:
-            for k in range(n):
-                a[col, k], a[pivot, k] = a[pivot, k], a[col, k]
-            for k in range(m):
-                b[col, k], b[pivot, k] = b[pivot, k], b[col, k]
+        for k in range(n):
+            a[col, k], a[pivot, k] = a[pivot, k], a[col, k]
+        for k in range(m):
+            b[col, k], b[pivot, k] = b[pivot, k], b[col, k]
+        if abs(a[col, col]) < tiny:
+            regular = False
+            continue
         for row in range(col + 1, n):
             factor = a[row, col] / a[col, col]
             for k in range(col, n):
                 a[row, k] -= factor * a[col, k]
             for k in range(m):
                 b[row, k] -= factor * b[col, k]
+    x = np.zeros((n, m))
     for col in range(n - 1, -1, -1):
+        if abs(a[col, col]) < tiny:
+            continue
         for k in range(m):
             total = b[col, k]
             for j in range(col + 1, n):
-                total -= a[col, j] * b[j, k]
-            b[col, k] = total / a[col, col]
-    return b, True
+                total -= a[col, j] * x[j, k]
+            x[col, k] = total / a[col, col]
+    return x, regular
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _linear_solve(matrix, rhs):
+    """``matrix @ x = rhs`` ((n, n), (n, m)) as LAPACK's ``gesv`` (``np.linalg.solve``) up to
+    rounding, without its call overhead on a 6x6 system (``_eliminate``): ``(x, True)``, or
+    ``(x, False)`` on an exactly zero pivot (a singular matrix, where ``gesv`` fails)."""
+    return _eliminate(matrix.copy(), rhs.astype(np.float64), 5e-324)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

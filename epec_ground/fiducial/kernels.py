@@ -729,7 +729,7 @@ def warm_up() -> None:
     search._full_search(np.zeros((40, 40)), np.full((4, 2), 20.0), np.ones((4, 2)), 2, 0.75,
                         8.0, 2, search._gaussian_taps(0.7), 2, 4, 1.5, search._HALF_PX_STAGE,
                         0.25, 0, search._FIT, search._FIT3)
-    search._pair_bounds(points, points)       # called from Python too (search._crop)
+    search.crop_box(points, points, 1.0, 2.0, 24, 24)   # called from Python (the crops)
     vector = np.ones(3)
     vector.setflags(write=False)                  # camera model vectors are read-only
     _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,

@@ -105,12 +105,7 @@ def _crop(image: np.ndarray, outer: np.ndarray, inner: np.ndarray, reach_px: flo
     taps and border in float64, compiled: OpenCV's own call woke its thread pool for a
     10,000-pixel crop, which on a loaded machine cost milliseconds of wall time), as
     float64."""
-    x_min, y_min, x_max, y_max = _pair_bounds(outer, inner)
-    height, width = image.shape
-    x0 = max(math.floor(x_min - reach_px - 2), 0)
-    y0 = max(math.floor(y_min - reach_px - 2), 0)
-    x1 = min(math.ceil(x_max + reach_px + 2), width - 1)
-    y1 = min(math.ceil(y_max + reach_px + 2), height - 1)
+    x0, y0, x1, y1 = crop_box(outer, inner, float(reach_px), 2.0, *image.shape)
     if x1 - x0 < 4 or y1 - y0 < 4:
         raise DetectionError("the search window around the predicted ring is outside the image")
     crop = np.ascontiguousarray(image[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
@@ -272,6 +267,18 @@ def _pair_bounds(outer, inner):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def crop_box(outer, inner, reach_px, extra_px, height, width):
+    """The whole-pixel box ``floor(min - reach - extra) .. ceil(max + reach + extra)`` of two
+    point sets (N, 2), clipped into a (height, width) image: x0, y0, x1, y1 (inclusive)."""
+    x_min, y_min, x_max, y_max = _pair_bounds(outer, inner)
+    x0 = max(math.floor(x_min - reach_px - extra_px), 0)
+    y0 = max(math.floor(y_min - reach_px - extra_px), 0)
+    x1 = min(math.ceil(x_max + reach_px + extra_px), width - 1)
+    y1 = min(math.ceil(y_max + reach_px + extra_px), height - 1)
+    return x0, y0, x1, y1
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _sample_points(edge_px, inward, edge_offset_px, origin_x, origin_y):
     """``score.edge_sample_points`` (``edge_px``, ``inward`` (N, 2)) less ``origin``."""
     count = edge_px.shape[0]
@@ -390,13 +397,8 @@ def _full_search(image, edges, inward, points_per_circle, edge_offset_px, window
     empty = np.zeros((1, 1))
     outer, inner = _sample_points(edges, inward, edge_offset_px, 0.0, 0.0)
     # 1. the crop the search reads (samples within half the window, plus 2 px), smoothed
-    x_min, y_min, x_max, y_max = _pair_bounds(outer, inner)
-    height, width = image.shape
     reach = window_px / 2.0
-    x0 = max(math.floor(x_min - reach - 2), 0)
-    y0 = max(math.floor(y_min - reach - 2), 0)
-    x1 = min(math.ceil(x_max + reach + 2), width - 1)
-    y1 = min(math.ceil(y_max + reach + 2), height - 1)
+    x0, y0, x1, y1 = crop_box(outer, inner, reach, 2.0, image.shape[0], image.shape[1])
     if x1 - x0 < 4 or y1 - y0 < 4:
         return OUTSIDE_IMAGE, empty, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
     crop = image[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
