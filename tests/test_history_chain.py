@@ -183,3 +183,29 @@ def test_the_migration_5_tables_are_covered(tmp_path):
     code, out = verify(tmp_path / "g.sqlite")
     assert code == 1 and out["problems"] == [
         "MER1 sol 12: rows changed, deleted or inserted since they were recorded"]
+
+
+def test_a_record_committed_during_a_verify_does_not_look_like_an_edit(tmp_path, monkeypatch):
+    """``chain.verify`` reads one snapshot: another process recording a sol between its read
+    of the chain and its read of that sol's rows (two epec-correct on one history) is not
+    taken for tampering (it was, about one CI run in ten, in the concurrency test)."""
+    path = filled_history(tmp_path / "h.sqlite")
+    original = chain_module.rows_sha256
+    writes = []
+
+    def rows_then_a_writer(conn, vehicle, sol, tables=None):
+        if not writes:                  # the other process commits sol 11 again, mid-verify
+            writes.append(sol)          # (its own chain entry calls this function too)
+            with History.open(path) as other:
+                other.record_sol("MER1", 11, [make_observation(
+                    "MER1", 11, 7, (0.95, 0.1, 0.2), (0.001, 0.0, 0.001))],
+                    [make_uplink(11, digest_char="d")])
+        return original(conn, vehicle, sol, tables)
+
+    monkeypatch.setattr(chain_module, "rows_sha256", rows_then_a_writer)
+    with History.open(path) as history:
+        problems, summary = history.verify_chain()
+    assert writes and problems == [] and summary["entries"] == len(SOLS)
+    monkeypatch.setattr(chain_module, "rows_sha256", original)
+    code, out = verify(path)                  # the new record is in the chain afterwards
+    assert code == 0 and out["entries"] == len(SOLS) + 1

@@ -181,7 +181,23 @@ def verify(conn: sqlite3.Connection, key: bytes | None,
     """Problems found (empty: intact) and a summary (entries, sols checked, head hash).
 
     Every link and, with ``key``, every HMAC is checked; the rows are recomputed for
-    ``sols`` (every sol with rows or entries when None)."""
+    ``sols`` (every sol with rows or entries when None). Everything is read in one
+    transaction (one snapshot of the WAL database): read statement by statement, another
+    process's record committed between the chain and a sol's rows made an intact history
+    look edited."""
+    if conn.in_transaction:
+        return _verify(conn, key, sols)
+    conn.execute("BEGIN")
+    try:
+        return _verify(conn, key, sols)
+    finally:
+        if conn.in_transaction:
+            conn.execute("COMMIT")                     # read only: nothing to keep or undo
+
+
+def _verify(conn: sqlite3.Connection, key: bytes | None,
+            sols: Iterable[tuple[str, int]] | None) -> tuple[list[str], dict]:
+    """``verify`` inside the caller's transaction."""
     problems: list[str] = []
     previous = GENESIS
     latest: dict[tuple[str, int], str] = {}
