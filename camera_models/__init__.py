@@ -5,12 +5,19 @@ See ``docs/internals.md`` for the contract. Pixels are (x = sample, y = line), 0
 rover frame in EPEC Ground).
 """
 
+from pathlib import Path as _Path
+
 from ._base import CameraModel, CameraModelError, crop_camera_model
 from .cahv import CAHV
 from .cahvor import CAHVOR
 from .cahvore import CAHVORE
 from .io import load_model, model_from_pds_group, model_to_pds_group, save_model
+from .numba_cache import clear_stale_caches
 from .stereo import triangulate
+
+# numba loads a compiled function's cache at its first call: this runs before any is
+# loaded (``numba_cache``: a change in another file of the package leaves stale code)
+clear_stale_caches(_Path(__file__).parent)
 
 __all__ = [
     "CAHV",

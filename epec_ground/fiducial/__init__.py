@@ -5,8 +5,15 @@
 rejects false matches with the metrics of ``metrics``; ``tune`` finds their thresholds.
 """
 
+from pathlib import Path as _Path
+
+from camera_models.numba_cache import clear_stale_caches
 from epec_ground.fiducial.detect import Detection, detect_ring, pose_through_pixel
 from epec_ground.fiducial.template import RingTemplate, predicted_center_px, ring_template
+
+# numba loads a compiled function's cache at its first call: this runs before any is
+# loaded (``numba_cache``: a change in another file of the package leaves stale code)
+clear_stale_caches(_Path(__file__).parent)
 
 __all__ = ["Detection", "RingTemplate", "detect_ring", "pose_through_pixel",
            "predicted_center_px", "ring_template"]

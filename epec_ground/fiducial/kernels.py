@@ -31,18 +31,27 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(**_JIT)
+def _lerp2(image, x0, y0, fx, fy):
+    """The bilinear interpolation of ``image`` at pixel (x0, y0) + (fx, fy), the pixel given
+    as unsigned integers (``sample_bilinear``, ``score_grid``'s plain stencils): numba tests
+    every signed index for a negative one, which cost the plain stencils about 40 % of
+    their time (a 3x3 stencil of 96 points per circle 21 -> 11 us, a 5x5 32 -> 21 us,
+    bit-identical)."""
+    one = np.uint64(1)
+    top = image[y0, x0] * (1.0 - fx) + image[y0, x0 + one] * fx
+    bottom = image[y0 + one, x0] * (1.0 - fx) + image[y0 + one, x0 + one] * fx
+    return top * (1.0 - fy) + bottom * fy
+
+
+@njit(**_JIT)
 def sample_bilinear(image, x, y):
     """Exact bilinear sample of ``image[line, sample]`` at (x, y), clamped into the image."""
     height, width = image.shape
     x = min(max(x, 0.0), width - 1.000001)
     y = min(max(y, 0.0), height - 1.000001)
-    x0 = int(math.floor(x))
-    y0 = int(math.floor(y))
-    fx = x - x0
-    fy = y - y0
-    top = image[y0, x0] * (1.0 - fx) + image[y0, x0 + 1] * fx
-    bottom = image[y0 + 1, x0] * (1.0 - fx) + image[y0 + 1, x0 + 1] * fx
-    return top * (1.0 - fy) + bottom * fy
+    x0 = math.floor(x)
+    y0 = math.floor(y)
+    return _lerp2(image, np.uint64(x0), np.uint64(y0), x - x0, y - y0)
 
 
 @njit(**_JIT)
@@ -108,17 +117,6 @@ def _all_inside(image, points, shifts_x, shifts_y):
         if x0 < 0 or y0 < 0 or x0 + shifts_x.size >= width or y0 + shifts_y.size >= height:
             return False
     return True
-
-
-@njit(**_JIT)
-def _axis_weights(coordinate, shifts, size, index, fraction):
-    """One axis of ``sample_bilinear`` at ``coordinate + shifts[k]`` for every k: the
-    clamped coordinate's whole pixel (``index``) and fraction (a grid of shifts is a
-    product of its axes, so a point's samples over the grid need these only per axis)."""
-    for k in range(shifts.size):
-        value = min(max(coordinate + shifts[k], 0.0), size - 1.000001)
-        index[k] = int(math.floor(value))
-        fraction[k] = value - index[k]
 
 
 @njit(**_JIT)
@@ -204,24 +202,27 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
     out = np.zeros((rows, cols))
     if not normalized:
         height, width = image.shape
-        xi, fx = np.empty(cols, np.int64), np.empty(cols)
-        yi, fy = np.empty(rows, np.int64), np.empty(rows)
-        steps = np.empty((rows, cols))
+        xi, fx = np.empty((2, cols), np.uint64), np.empty((2, cols))
+        yi, fy = np.empty((2, rows), np.uint64), np.empty((2, rows))
         for j in range(count):
+            # a grid of shifts is a product of its axes: each sample's clamped whole pixel
+            # and fraction (``sample_bilinear``'s) are needed only per axis
             for side in range(2):
                 points = outer if side == 0 else inner
-                _axis_weights(points[j, 0], shifts_x, width, xi, fx)
-                _axis_weights(points[j, 1], shifts_y, height, yi, fy)
-                for row in range(rows):
-                    top, bottom, wy = image[yi[row]], image[yi[row] + 1], fy[row]
-                    for col in range(cols):
-                        x0, wx = xi[col], fx[col]
-                        value = (top[x0] * (1.0 - wx) + top[x0 + 1] * wx) * (1.0 - wy) \
-                            + (bottom[x0] * (1.0 - wx) + bottom[x0 + 1] * wx) * wy
-                        steps[row, col] = value if side == 0 else steps[row, col] - value
+                for k in range(cols):
+                    value = min(max(points[j, 0] + shifts_x[k], 0.0), width - 1.000001)
+                    whole = math.floor(value)
+                    xi[side, k], fx[side, k] = whole, value - whole
+                for k in range(rows):
+                    value = min(max(points[j, 1] + shifts_y[k], 0.0), height - 1.000001)
+                    whole = math.floor(value)
+                    yi[side, k], fy[side, k] = whole, value - whole
             for row in range(rows):
+                ya, yb, wa, wb = yi[0, row], yi[1, row], fy[0, row], fy[1, row]
                 for col in range(cols):
-                    out[row, col] += steps[row, col] * steps[row, col]
+                    xa, xb, ua, ub = xi[0, col], xi[1, col], fx[0, col], fx[1, col]
+                    step = _lerp2(image, xa, ya, ua, wa) - _lerp2(image, xb, yb, ub, wb)
+                    out[row, col] += step * step
         return out
     sums = grid_sums(image, outer, inner, shifts_x, shifts_y, points_per_circle, sectors)
     samples_per_sector = 4.0 * (points_per_circle // sectors)
