@@ -66,6 +66,7 @@ from epec_ground.fiducial.detect import _detection_window, search_arguments  # n
 from epec_ground.fiducial.search import search_offset  # noqa: E402
 from epec_ground.fiducial.template import project_circles_px, ring_template  # noqa: E402
 from epec_ground.fiducial.tune import (  # noqa: E402
+    METRICS,
     LabelledSet,
     passes,
     terrain_grid_poses,
@@ -87,7 +88,8 @@ NEGATIVES = (*SYNTHETIC_NEGATIVES, "clutter_out_of_view")
 REPO = Path(__file__).resolve().parents[1]
 PRODUCT = REPO.parent / "shared" / "data" / "mer" / "1F483288473EFFCMUFP1214L0M1.IMG"
 CONDITIONS = ("clean", "noise", "heavy_noise", "blur", "glare", "shadow", "hard_shadow",
-              "occlusion", "low_contrast", "exposure_low", "exposure_high", "oblique")
+              "occlusion", "low_contrast", "exposure_low", "exposure_high", "oblique",
+              "reversed_polarity", "dark_ring")
 FHAZ = ("1F483288473EFFCMUFP1214L0M1.IMG", "1F490747543EFFCNY9P1214L0M1.IMG")
 NOISE_DOMINATED = ("noise", "heavy_noise", "low_contrast", "exposure_low")
 TARGET_RMS_PX = {"glare": 0.1, "shadow": 0.1, "occlusion": 0.1}
@@ -387,8 +389,13 @@ def report(positives: list[dict], negatives: list[dict], crb_n: int) -> str:
                 int(sum(a for a, r in zip(neg_ok, negatives) if r["kind"] == kind))]
                for kind in NEGATIVES]
     kinds = np.array([r["kind"] for r in positives])
-    det_rows = [[name, f"{100 * np.mean((pos_ok & pos_correct)[kinds == name]):.1f}"]
-                for name in CONDITIONS]
+    # what an operator runs: the configuration's own thresholds
+    defaults = {name: getattr(getattr(EpecConfig(), section), key)
+                for name, (_, section, key) in METRICS.items() if section == "detector"}
+    default_neg = accepted(negatives, defaults)
+    default_pos = accepted(positives, defaults) & pos_correct
+    det_rows = [[name, f"{100 * np.mean((pos_ok & pos_correct)[kinds == name]):.1f}",
+                 f"{100 * np.mean(default_pos[kinds == name]):.1f}"] for name in CONDITIONS]
 
     def listed(result):
         return ", ".join(f"`{k}` {'off' if v is None else f'{v:.4g}'}"
@@ -442,11 +449,16 @@ best match on the border of the window is always rejected. Negatives accepted:
 of the {len(positives)} positives. Tuned on all of them ({overall.positives} correct,
 {overall.negatives} incorrect detections: {overall.true_positives} kept,
 {overall.false_positives} let through): {listed(overall)}; rounded (0.77, 0.29), these
-are the configuration defaults.
+are the configuration defaults. At the configuration's own thresholds
+({", ".join(f"`{k}` {v:g}" for k, v in defaults.items())}), what `epec-correct` applies:
+negatives accepted {int(default_neg.sum())} of {len(negatives)}, correct detections kept
+{100 * np.mean(default_pos):.2f} %.
 
-{markdown_table(["negative kind", "n", "accepted"], fp_rows)}
+{markdown_table(["negative kind", "n", "accepted", "accepted at the defaults"],
+                [row + [int(sum(a for a, r in zip(default_neg, negatives) if r["kind"] == row[0]))]
+                 for row in fp_rows])}
 
-{markdown_table(["condition", "correct detections kept %"], det_rows)}
+{markdown_table(["condition", "correct detections kept %", "kept at the defaults %"], det_rows)}
 """
 
 

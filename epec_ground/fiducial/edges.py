@@ -108,6 +108,26 @@ NOISE_GAIN = 4.5
 TEMPLATE_SCATTER_GAIN = 2.0
 #: Per-axis floor (px) added in quadrature: model/interpolation error on clean renders.
 FLOOR_PX = 0.0025
+#: A circle whose step is much weaker than the other's. SPEC §1: the ring's polarity is
+#: free, and a dark ring a little darker than the sensor window inside it (ring 0.25-0.35
+#: of the face, window 0.45: an inner step of 40-160 DN against the outer circle's
+#: 450-600) leaves the inner circle a weak edge. On the compressed sides of an oblique ring
+#: the other circle's strong step, of the opposite sign, is within the stencil's reach and
+#: pulls the weak circle's vertices, all radially; the width nuisance took that up, and the
+#: range with it (with the width free, each circle's radial offset enters the range alike,
+#: however weak its edge): the range came out 2-4 % off and 5-12 of 30 rings tilted 60
+#: degrees failed the range check. So (``_weak_circle``), with ``q`` the weaker circle's
+#: median step over ``WEAK_CIRCLE_RATIO`` times the stronger's, below 1 the weak circle's
+#: weights are scaled by ``q²`` and the width is held to zero by a prior of
+#: ``WIDTH_PRIOR_PX · q / (1 - q)`` px: the range comes from the strong circle. Measured
+#: (30 scenes each, ``noise`` preset, default thresholds), kept at 60 degrees of tilt:
+#: ring 0.25 24 -> 30, 0.30 25 -> 30, 0.35 18 -> 24 (the rest below the contrast
+#: threshold, which asks for both edges); face-on 30 of 30 before and after, RMS within
+#: 5 %. Weights scaled by q⁴ with a 0.03 px prior kept fewer (24, 29, 25) and lost 15 %
+#: of the face-on RMS. For ``q >= 1`` nothing changes (every preset of the benchmark but
+#: ``dark_ring``: the default ring's ratio is 0.73, low_contrast's 0.57).
+WEAK_CIRCLE_RATIO = 0.5
+WIDTH_PRIOR_PX = 0.003
 #: Stop when the shift of a round is below this (px), after at most MAX_ROUNDS.
 TOLERANCE_PX = 0.005
 MAX_ROUNDS = 4
@@ -340,6 +360,19 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
         if base_total <= 0 or n_valid < 12:
             break                  # the last good round's weights, residuals and peaks stand
         curvature, peak, polarity = round_curvature, round_peak, round_polarity
+        # a circle much weaker than the other (``WEAK_CIRCLE_RATIO``): its weights by q²,
+        # the width held by a prior of WIDTH_PRIOR_PX q / (1 - q)
+        weak, q = _weak_circle(peak, valid, points_per_circle)
+        width_precision = 0.0
+        if weak >= 0:
+            for i in range(weak * points_per_circle, (weak + 1) * points_per_circle):
+                base[i] *= q * q
+            width_precision = 1e12 if q <= 1e-6 else \
+                min(((1.0 - q) / (q * WIDTH_PRIOR_PX)) ** 2, 1e12)
+            base_total = 0.0
+            for i in range(count):
+                if valid[i]:
+                    base_total += base[i]
         mean_base = base_total / n_valid
         robust = base.copy()
         prior = np.zeros((size, size))
@@ -370,6 +403,8 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
                     spread += robust[i] * residual[i] ** 2
             s2 = spread / inliers if inliers else 0.0
             prior[3, 3] = prior[4, 4] = s2 / stretch_prior**2
+            if size > 5:
+                prior[5, 5] = s2 * width_precision        # the width: the first nuisance
         weights = robust
         for i in range(count):
             rx = edges[i, 0] - centre[0] - shift[0]
@@ -390,6 +425,28 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
             break
     return (shift, range_delta, stretch, edges, design, residual, weights, curvature, peak,
             polarity, rounds)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _weak_circle(peak, valid, points_per_circle):
+    """The circle whose median step is below ``WEAK_CIRCLE_RATIO`` of the other's (0 inner,
+    1 outer; -1 for none) and ``q``, its median step over ``WEAK_CIRCLE_RATIO`` times the
+    other's (0 for a circle without a valid point; 1 for none)."""
+    steps = np.zeros(2)
+    values = np.empty(points_per_circle)
+    for circle in range(2):
+        n = 0
+        for k in range(points_per_circle):
+            j = circle * points_per_circle + k
+            if valid[j]:
+                values[n] = peak[j]
+                n += 1
+        steps[circle] = max(median(values[:n]), 0.0) if n else 0.0
+    weak = 0 if steps[0] < steps[1] else 1
+    strong_step = steps[1 - weak]
+    if strong_step <= 0.0 or steps[weak] >= WEAK_CIRCLE_RATIO * strong_step:
+        return -1, 1.0
+    return weak, steps[weak] / (WEAK_CIRCLE_RATIO * strong_step)
 
 
 @lru_cache(maxsize=8)

@@ -206,6 +206,9 @@ PRESETS: dict[str, dict] = {
     "exposure_high": {"exposure_gain": 3.0},
     "oblique": {"tilt_rad": math.radians(60.0)},
     "reversed_polarity": {"ring_to_face_ratio": 0.40, "window_to_face_ratio": 1.3},
+    # a dark ring a little darker than the sensor window inside it: a weak inner edge
+    # (120 DN against the outer circle's 560; edges.WEAK_CIRCLE_RATIO)
+    "dark_ring": {"ring_to_face_ratio": 0.30},
     "no_ring": {"ring_present": False},
     "clutter": {"terrain_clutter": 0.7, "terrain_contrast": 0.6},
     "occluded_majority": {"occlusion_fraction": 0.70},

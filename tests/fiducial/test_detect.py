@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from epec_ground.fiducial import detect_ring
-from epec_ground.sim.scenes import negative_scene, render_scene
+from epec_ground.sim.conditions import Conditions
+from epec_ground.sim.scenes import (
+    kinematic_error,
+    negative_scene,
+    random_true_pose,
+    render_scene,
+)
 from tests.fiducial.helpers import CONFIG, HAZCAM_LEFT, rendered_scene
 
 
@@ -49,6 +55,36 @@ def test_hard_conditions_still_locate_the_ring(preset):
     det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
     assert det.found, det.reasons
     assert np.linalg.norm(det.center_px - truth) < 0.25
+
+
+def _oblique_range_error(preset: str, seed: int):
+    """Detection and its range's relative error against the truth on a ring tilted 60
+    degrees (the ``preset``'s photometry)."""
+    rng = np.random.default_rng(seed)
+    true_pose = random_true_pose(HAZCAM_LEFT, rng, 0.0)
+    centre, _ = HAZCAM_LEFT.project(true_pose[:3, 3])
+    frame, eye, origin = render_scene(HAZCAM_LEFT, true_pose,
+                                      Conditions.preset(preset, tilt_rad=np.radians(60)),
+                                      CONFIG.fiducial, rng, centre)
+    predicted = kinematic_error(eye.rover_T_tool, rng)
+    det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+    placed_range = np.linalg.norm(predicted[:3, 3] - HAZCAM_LEFT.c) / det.scale
+    truth_range = np.linalg.norm(eye.rover_T_tool[:3, 3] - HAZCAM_LEFT.c)
+    return det, placed_range / truth_range - 1.0, eye.ring_center_px + origin
+
+
+def test_a_dark_rings_weak_inner_edge_does_not_move_its_range():
+    # SPEC §1: the polarity is free. A ring a little darker than its window has a weak
+    # inner edge, and on the compressed sides of an oblique ring the outer circle's
+    # opposite step pulls its vertices; with the width free that went into the range
+    # (edges.WEAK_CIRCLE_RATIO): 5 of these 8 rings were rejected, range 4-7 % off
+    for seed in range(400, 408):
+        bright, bright_error, _ = _oblique_range_error("nominal", seed)
+        dark, dark_error, truth = _oblique_range_error("dark_ring", seed)
+        assert bright.found and dark.found, (seed, dark.reasons)
+        assert tuple(dark.polarity) == (-1.0, 1.0)        # darker than both neighbours
+        assert abs(dark_error - bright_error) < 0.005, seed
+        assert np.linalg.norm(dark.center_px - truth) < 0.03
 
 
 @pytest.mark.parametrize("kind", ["no_ring", "out_of_view", "far_from_prediction"])
