@@ -15,8 +15,10 @@ def _package(root: Path, guarded: bool) -> Path:
     """A package whose cached ``outer`` (a.py) calls a cached ``inner`` (b.py)."""
     package = root / "pkg"
     package.mkdir()
+    # as in camera_models and epec_ground.fiducial: the modules, then the guard
     guard = ("from pathlib import Path\nfrom camera_models.numba_cache import "
-             "clear_stale_caches\nclear_stale_caches(Path(__file__).parent)\n") if guarded else ""
+             "clear_stale_caches\nfrom pkg import a, b  # noqa\n"
+             "clear_stale_caches(Path(__file__).parent)\n") if guarded else ""
     (package / "__init__.py").write_text(guard)
     (package / "a.py").write_text(textwrap.dedent("""
         from numba import njit
@@ -41,10 +43,14 @@ def _set_inner(package: Path, inner_value: int) -> None:
     """))
 
 
-def _outer(root: Path) -> str:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root), str(REPO)]))
+def _env(root: Path, **extra) -> dict:
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(root), str(REPO)]), **extra)
+
+
+def _outer(root: Path, **extra) -> str:
     return subprocess.run([sys.executable, "-c", "from pkg.a import outer; print(outer())"],
-                          env=env, capture_output=True, text=True, check=True).stdout.strip()
+                          env=_env(root, **extra), capture_output=True, text=True,
+                          check=True).stdout.strip()
 
 
 def test_a_change_in_a_called_functions_file_reaches_the_caller(tmp_path):
@@ -55,6 +61,36 @@ def test_a_change_in_a_called_functions_file_reaches_the_caller(tmp_path):
     assert any(p.suffix == ".nbc" for p in (package / "__pycache__").iterdir())
     _set_inner(package, 2)
     assert _outer(tmp_path) == "12"
+    assert _outer(tmp_path) == "12"
+
+
+def test_caches_elsewhere_than_pycache_are_cleared_too(tmp_path):
+    # NUMBA_CACHE_DIR (or, for a read-only install, the user's cache directory): the
+    # guard asks numba's own locator where the package's caches are
+    package = _package(tmp_path, guarded=True)
+    cache = tmp_path / "numba-cache"
+    assert _outer(tmp_path, NUMBA_CACHE_DIR=str(cache)) == "11"
+    assert any(p.suffix == ".nbc" for p in cache.rglob("*"))
+    _set_inner(package, 2)
+    assert _outer(tmp_path, NUMBA_CACHE_DIR=str(cache)) == "12"
+
+
+def test_a_process_running_across_an_update_leaves_no_stale_cache(tmp_path):
+    # it imported the old sources and compiles them after another process's guard wrote
+    # the new digest: at its exit its saved entries go
+    package = _package(tmp_path, guarded=True)
+    running = subprocess.Popen(
+        [sys.executable, "-c", "import sys\nfrom pkg.a import outer\nprint('imported', "
+         "flush=True)\nsys.stdin.readline()\nprint(outer())"], env=_env(tmp_path),
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert running.stdout.readline().strip() == "imported"
+        _set_inner(package, 2)
+        subprocess.run([sys.executable, "-c", "import pkg"], env=_env(tmp_path), check=True)
+        out, _ = running.communicate("go\n", timeout=120)
+    finally:
+        running.kill()
+    assert out.strip() == "11"                  # its own old code, as numba compiled it
     assert _outer(tmp_path) == "12"
 
 

@@ -118,7 +118,8 @@ FLOOR_PX = 0.0025
 #: however weak its edge): the range came out 2-4 % off and 5-12 of 30 rings tilted 60
 #: degrees failed the range check. So (``_weak_circle``), with ``q`` the weaker circle's
 #: median step over ``WEAK_CIRCLE_RATIO`` times the stronger's, below 1 the weak circle's
-#: weights are scaled by ``q²`` and the width is held to zero by a prior of
+#: weights in the solve are scaled by ``q²`` (its outlier test is its own) and the total
+#: width (the sum of the rounds' increments) is pulled to zero by a prior of
 #: ``WIDTH_PRIOR_PX · q / (1 - q)`` px: the range comes from the strong circle. Measured
 #: (30 scenes each, ``noise`` preset, default thresholds), kept at 60 degrees of tilt:
 #: ring 0.25 24 -> 30, 0.30 25 -> 30, 0.35 18 -> 24 (the rest below the contrast
@@ -326,6 +327,7 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
     edges = edges.copy()
     shift = np.zeros(2)
     stretch = np.zeros(2)
+    width = 0.0
     range_delta = 0.0
     size = 5 + nuisance.shape[1]
     design = np.zeros((count, size))
@@ -360,25 +362,24 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
         if base_total <= 0 or n_valid < 12:
             break                  # the last good round's weights, residuals and peaks stand
         curvature, peak, polarity = round_curvature, round_peak, round_polarity
-        # a circle much weaker than the other (``WEAK_CIRCLE_RATIO``): its weights by q²,
-        # the width held by a prior of WIDTH_PRIOR_PX q / (1 - q)
+        # a circle much weaker than the other (``WEAK_CIRCLE_RATIO``): its weights in the
+        # solve by q² (not in the outlier test, which judges each point by its own
+        # variance), the total width held by a prior of WIDTH_PRIOR_PX q / (1 - q)
         weak, q = _weak_circle(peak, valid, points_per_circle)
+        trust = np.ones(count)
         width_precision = 0.0
         if weak >= 0:
-            for i in range(weak * points_per_circle, (weak + 1) * points_per_circle):
-                base[i] *= q * q
+            trust[weak * points_per_circle:(weak + 1) * points_per_circle] = q * q
             width_precision = 1e12 if q <= 1e-6 else \
                 min(((1.0 - q) / (q * WIDTH_PRIOR_PX)) ** 2, 1e12)
-            base_total = 0.0
-            for i in range(count):
-                if valid[i]:
-                    base_total += base[i]
         mean_base = base_total / n_valid
-        robust = base.copy()
+        robust = base * trust
         prior = np.zeros((size, size))
         prior_mean = np.zeros(size)
         prior_mean[3] = -stretch[0]                # the total stretch is pulled to zero
         prior_mean[4] = -stretch[1]
+        if size > 5:
+            prior_mean[5] = -width                 # and so is the total width
         params = np.zeros(size)
         normalized = np.empty(n_valid)
         for _ in range(2):                         # iteratively re-weighted (Tukey)
@@ -397,10 +398,11 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
             spread = 0.0
             for i in range(count):
                 u = residual[i] * math.sqrt(base[i] / mean_base) / (tukey_c * scale)
-                robust[i] = base[i] * (1 - u * u) ** 2 if abs(u) < 1 else 0.0
-                if robust[i] > 0:
+                tukey = base[i] * (1 - u * u) ** 2 if abs(u) < 1 else 0.0
+                robust[i] = tukey * trust[i]
+                if tukey > 0:
                     inliers += 1
-                    spread += robust[i] * residual[i] ** 2
+                    spread += tukey * residual[i] ** 2
             s2 = spread / inliers if inliers else 0.0
             prior[3, 3] = prior[4, 4] = s2 / stretch_prior**2
             if size > 5:
@@ -418,6 +420,8 @@ def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
                 params[4] * rx - params[3] * ry + along * normals[i, 1]
         shift[0] += params[0]
         shift[1] += params[1]
+        if size > 5:
+            width += params[5]
         range_delta += params[2] * 1e-3
         stretch[0] += params[3]
         stretch[1] += params[4]

@@ -45,7 +45,10 @@ def _lerp2(image, x0, y0, fx, fy):
 
 @njit(**_JIT)
 def sample_bilinear(image, x, y):
-    """Exact bilinear sample of ``image[line, sample]`` at (x, y), clamped into the image."""
+    """Exact bilinear sample of ``image[line, sample]`` (at least 2x2) at (x, y), clamped
+    into the image; NaN at a NaN coordinate."""
+    if not (x == x and y == y):
+        return np.nan
     height, width = image.shape
     x = min(max(x, 0.0), width - 1.000001)
     y = min(max(y, 0.0), height - 1.000001)
@@ -66,7 +69,10 @@ def bilinear_flat(image, x, y):
 def bilinear(image: np.ndarray, x, y) -> np.ndarray:
     """Exact bilinear interpolation of ``image[line, sample]`` at float ``(x, y)`` (any
     matching shapes; the result has their shape). Pixel centres are at integer
-    coordinates; points are clamped to the image."""
+    coordinates; points are clamped to the image (of at least 2x2 pixels)."""
+    if min(np.shape(image)[:2]) < 2:
+        raise ValueError(f"bilinear interpolation needs an image of at least 2x2 pixels, "
+                         f"got {np.shape(image)}")
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     x, y = np.broadcast_arrays(x, y)
@@ -209,12 +215,14 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
             # and fraction (``sample_bilinear``'s) are needed only per axis
             for side in range(2):
                 points = outer if side == 0 else inner
-                for k in range(cols):
+                for k in range(cols):                # (a NaN point reads pixel 0)
                     value = min(max(points[j, 0] + shifts_x[k], 0.0), width - 1.000001)
+                    value = value if value == value else 0.0
                     whole = math.floor(value)
                     xi[side, k], fx[side, k] = whole, value - whole
                 for k in range(rows):
                     value = min(max(points[j, 1] + shifts_y[k], 0.0), height - 1.000001)
+                    value = value if value == value else 0.0
                     whole = math.floor(value)
                     yi[side, k], fy[side, k] = whole, value - whole
             for row in range(rows):
