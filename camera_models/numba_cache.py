@@ -48,11 +48,14 @@ def cache_dirs(package_dir: Path) -> list[Path]:
     beside the sources, and every other directory numba's own locator chose for a function
     of the package's imported modules (``NUMBA_CACHE_DIR``, or the user's cache directory
     when the package's is not writable)."""
+    given = str(package_dir)
     package_dir = Path(package_dir).resolve()
     found = {package_dir / "__pycache__"}
+    folders = (given, str(package_dir))          # a cheap test before resolving the path
     for module in list(sys.modules.values()):
         source = getattr(module, "__file__", None)
-        if not source or Path(source).resolve().parent != package_dir:
+        if not isinstance(source, str) or not source.startswith(folders) or \
+                Path(source).resolve().parent != package_dir:
             continue
         for value in list(vars(module).values()):
             path = getattr(getattr(value, "_cache", None), "_cache_path", None)
