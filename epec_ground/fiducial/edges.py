@@ -115,7 +115,7 @@ FLOOR_PX = 0.0025
 #: the other circle's strong step, of the opposite sign, is within the stencil's reach and
 #: pulls the weak circle's vertices, all radially; the width nuisance took that up, and the
 #: range with it (with the width free, each circle's radial offset enters the range alike,
-#: however weak its edge): the range came out 2-4 % off and 5-12 of 30 rings tilted 60
+#: however weak its edge): the range came out 2-7 % off and 5-12 of 30 rings tilted 60
 #: degrees failed the range check. So (``_weak_circle``), with ``q`` the weaker circle's
 #: median step over ``WEAK_CIRCLE_RATIO`` times the stronger's, below 1 the weak circle's
 #: weights in the solve are scaled by ``q²`` (its outlier test is its own) and the total
