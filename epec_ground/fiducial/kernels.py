@@ -44,17 +44,26 @@ def _lerp2(image, x0, y0, fx, fy):
 
 
 @njit(**_JIT)
+def _pixel_split(coordinate, size):
+    """A coordinate clamped into an axis of ``size`` pixels (a NaN to pixel 0): its whole
+    pixel, unsigned (``_lerp2``), and its fraction."""
+    value = min(max(coordinate, 0.0), size - 1.000001)
+    if value != value:
+        value = 0.0
+    whole = math.floor(value)
+    return np.uint64(whole), value - whole
+
+
+@njit(**_JIT)
 def sample_bilinear(image, x, y):
     """Exact bilinear sample of ``image[line, sample]`` (at least 2x2) at (x, y), clamped
     into the image; NaN at a NaN coordinate."""
     if not (x == x and y == y):
         return np.nan
     height, width = image.shape
-    x = min(max(x, 0.0), width - 1.000001)
-    y = min(max(y, 0.0), height - 1.000001)
-    x0 = math.floor(x)
-    y0 = math.floor(y)
-    return _lerp2(image, np.uint64(x0), np.uint64(y0), x - x0, y - y0)
+    x0, fx = _pixel_split(x, width)
+    y0, fy = _pixel_split(y, height)
+    return _lerp2(image, x0, y0, fx, fy)
 
 
 @njit(**_JIT)
@@ -216,15 +225,9 @@ def score_grid(image, outer, inner, shifts_x, shifts_y, points_per_circle, secto
             for side in range(2):
                 points = outer if side == 0 else inner
                 for k in range(cols):                # (a NaN point reads pixel 0)
-                    value = min(max(points[j, 0] + shifts_x[k], 0.0), width - 1.000001)
-                    value = value if value == value else 0.0
-                    whole = math.floor(value)
-                    xi[side, k], fx[side, k] = whole, value - whole
+                    xi[side, k], fx[side, k] = _pixel_split(points[j, 0] + shifts_x[k], width)
                 for k in range(rows):
-                    value = min(max(points[j, 1] + shifts_y[k], 0.0), height - 1.000001)
-                    value = value if value == value else 0.0
-                    whole = math.floor(value)
-                    yi[side, k], fy[side, k] = whole, value - whole
+                    yi[side, k], fy[side, k] = _pixel_split(points[j, 1] + shifts_y[k], height)
             for row in range(rows):
                 ya, yb, wa, wb = yi[0, row], yi[1, row], fy[0, row], fy[1, row]
                 for col in range(cols):
