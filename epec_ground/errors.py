@@ -16,6 +16,10 @@ def display_path(path: str | Path) -> str:
     and bytes that are not text in this locale (``surrogateescape``) escaped, and an overlong
     path shortened in the middle with its length in bytes."""
     text = str(path)
+    if text.lower().startswith(("postgresql://", "postgres://")):
+        from epec_ground.history.location import redact  # never show a password
+
+        text = redact(text)
     if not text.isprintable():
         text = "".join(c if c.isprintable() else
                        (f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF

@@ -464,7 +464,7 @@ def _approved_file(record: UplinkRecord, history: History
     recorded (absolute), beside the history for an older relative one, or beside each
     approval file recorded for that digest; the note when none holds it."""
     candidates = [Path(record.path)]
-    if not candidates[0].is_absolute():
+    if not candidates[0].is_absolute() and getattr(history, "backend", "sqlite") == "sqlite":
         candidates.append(Path(history.path).parent / record.path)
     for approval in history.approvals(record.digest):
         candidates.append(Path(approval.approval_path).with_name(Path(record.path).name))

@@ -56,3 +56,42 @@ def sim_placement_config(tmp_path_factory):
         os.environ.pop("EPEC_CONFIG", None)
     else:
         os.environ["EPEC_CONFIG"] = previous
+
+
+# -- the history's two backends (issue 25): tests/historydb.py
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def history_backend(request) -> str:
+    """Each history test runs on SQLite and on PostgreSQL (skipped, saying why, without
+    ``EPEC_TEST_POSTGRES``; a failure on CI)."""
+    if request.param == "postgresql":
+        from tests.historydb import admin_uri
+
+        admin_uri()
+    return request.param
+
+
+@pytest.fixture
+def new_history(history_backend, tmp_path):
+    """``new_history(name)``: a fresh history location on this test's backend (an SQLite
+    path in tmp_path, or a new empty PostgreSQL database, dropped after the test)."""
+    from tests.historydb import drop_postgres_history
+    from tests.historydb import new_history as make
+
+    made: list = []
+
+    def factory(name: str = "history.sqlite"):
+        location = make(history_backend, tmp_path, name)
+        made.append(location)
+        return location
+
+    yield factory
+    for location in made:
+        if isinstance(location, str):
+            drop_postgres_history(location)
+
+
+@pytest.fixture
+def history_uri(new_history):
+    """One fresh history location (``new_history()``)."""
+    return new_history()

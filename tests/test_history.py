@@ -1,4 +1,5 @@
-"""Mission history (SQLite): idempotency, vicinity queries, migrations, error reporting."""
+"""Mission history (SQLite and PostgreSQL, issue 25): idempotency, vicinity queries,
+migrations, error reporting."""
 
 from __future__ import annotations
 
@@ -18,6 +19,13 @@ from epec_ground.history import (
     ObservationRecord,
     UplinkRecord,
     VerificationRecord,
+)
+from tests.historydb import (
+    admin_uri,
+    backend_of,
+    drop_postgres_history,
+    new_postgres_history,
+    raw_connection,
 )
 
 LOW_M, HIGH_M = np.array([0.5, -0.5, 0.0]), np.array([1.1, 0.5, 0.6])
@@ -59,32 +67,51 @@ def fill(history, rng, vehicles=("MER1", "MER2"), sols=8, per_sol=25):
 
 
 @pytest.fixture(scope="module")
-def filled(tmp_path_factory):
-    """One R*Tree and one grid-indexed history with the same seeded content."""
-    out = {}
-    for index in ("rtree", "grid"):
-        path = tmp_path_factory.mktemp(index) / "history.sqlite"
-        history = History.open(path, spatial_index=index)
-        fill(history, np.random.default_rng(7))
-        out[index] = history
-    yield out
+def filled_histories(tmp_path_factory):
+    """``get(kind)``: an SQLite history with the R*Tree ("rtree") or the grid index ("grid"),
+    or a PostgreSQL one ("postgresql"), each with the same seeded content (made once)."""
+    out, databases = {}, []
+
+    def get(kind):
+        if kind not in out:
+            if kind == "postgresql":
+                location = new_postgres_history("filled")
+                databases.append(location)
+                history = History.open(location)
+            else:
+                location = tmp_path_factory.mktemp(kind) / "history.sqlite"
+                history = History.open(location, spatial_index=kind)
+            fill(history, np.random.default_rng(7))
+            out[kind] = history
+        return out[kind]
+
+    yield get
     for history in out.values():
         history.close()
+    for location in databases:
+        drop_postgres_history(location)
 
 
-def test_observation_round_trip(tmp_path):
+@pytest.fixture(scope="module", params=["rtree", "grid", "postgresql"])
+def filled(request, filled_histories):
+    if request.param == "postgresql":
+        admin_uri()          # skipped, saying why, without a server
+    return filled_histories(request.param)
+
+
+def test_observation_round_trip(history_uri):
     record = make_observation("MER1", 698, 0, (0.9, -0.1, 0.25), (0.002, -0.001, 0.0005))
-    with History.open(tmp_path / "h.sqlite") as history:
+    with History.open(history_uri) as history:
         history.record_sol("MER1", 698, [record])
         assert history.observations() == [record]
         assert history.version == LATEST_VERSION
 
 
-def test_record_sol_is_idempotent_and_replaces(tmp_path):
+def test_record_sol_is_idempotent_and_replaces(history_uri):
     rng = np.random.default_rng(3)
     kin = rng.uniform(LOW_M, HIGH_M, size=(10, 3))
     batch = [make_observation("MER1", 5, i, kin[i], (0.001, 0.0, 0.0)) for i in range(10)]
-    with History.open(tmp_path / "h.sqlite") as history:
+    with History.open(history_uri) as history:
         for _ in range(3):
             history.record_sol("MER1", 5, batch, uplinks=[make_uplink(5)], verifications=[
                 VerificationRecord("MER1", 5, "T1", None, (0.9, 0.0, 0.2), (0.9, 0.0, 0.2005),
@@ -100,10 +127,10 @@ def test_record_sol_is_idempotent_and_replaces(tmp_path):
         assert [n.left_product_id for n in near] == []
 
 
-def test_record_sol_is_one_transaction(tmp_path):
+def test_record_sol_is_one_transaction(history_uri):
     good = make_observation("MER1", 5, 0, (0.9, 0.0, 0.2), (0.001, 0.0, 0.0))
     wrong_sol = make_observation("MER1", 6, 1, (0.9, 0.0, 0.2), (0.001, 0.0, 0.0))
-    with History.open(tmp_path / "h.sqlite") as history:
+    with History.open(history_uri) as history:
         with pytest.raises(HistoryError, match="not MER1 sol 5"):
             history.record_sol("MER1", 5, [good, wrong_sol])
         with pytest.raises(HistoryError):
@@ -133,8 +160,8 @@ def brute_force(history, vehicle, point, radius, before_sol, exclude):
        vehicle=st.sampled_from(["MER1", "MER2"]), n_exclude=st.integers(0, 3))
 def test_vicinity_matches_brute_force(filled, point, radius, before_sol, vehicle, n_exclude):
     exclude = {f"L{s:04d}_{i}" for s, i in zip(range(n_exclude), range(0, 9, 3))}
-    expected = brute_force(filled["rtree"], vehicle, point, radius, before_sol, exclude)
-    for history in filled.values():
+    expected = brute_force(filled, vehicle, point, radius, before_sol, exclude)
+    for history in (filled,):
         got = history.corrections_near(vehicle, point, radius, before_sol=before_sol,
                                        exclude_product_ids=exclude)
         assert [n.left_product_id for n in got] == [e[1] for e in expected]
@@ -147,7 +174,7 @@ def test_vicinity_matches_brute_force(filled, point, radius, before_sol, vehicle
 
 
 def test_filters_and_arrays(filled):
-    history = filled["rtree"]
+    history = filled
     observations = history.observations(vehicle="MER2", from_sol=2, to_sol=4)
     assert {o.sol for o in observations} == {2, 3, 4} and {o.vehicle for o in observations} == {
         "MER2"}
@@ -159,8 +186,8 @@ def test_filters_and_arrays(filled):
                                   [o.vision_position_m for o in accepted])
 
 
-def test_uplinks_and_approvals(tmp_path):
-    with History.open(tmp_path / "h.sqlite") as history:
+def test_uplinks_and_approvals(history_uri):
+    with History.open(history_uri) as history:
         first, second = make_uplink(10, digest_char="a"), make_uplink(12, digest_char="b")
         history.record_sol("MER1", 10, [], uplinks=[first])
         history.record_sol("MER1", 12, [], uplinks=[second])
@@ -178,13 +205,13 @@ def test_uplinks_and_approvals(tmp_path):
 
 def apply_migrations(path, upto):
     """A database as an older release left it: migrations 1..upto only."""
-    conn = sqlite3.connect(str(path), isolation_level=None)
+    conn = raw_connection(path)
     History._migrate(conn, path, "grid", migrations=MIGRATIONS[:upto])
     return conn
 
 
-def test_migrates_a_version_1_database(tmp_path):
-    path = tmp_path / "v1.sqlite"
+def test_migrates_a_version_1_database(new_history):
+    path = new_history("v1.sqlite")
     conn = apply_migrations(path, 1)
     assert History.schema_version(conn) == 1
     conn.execute(
@@ -199,27 +226,30 @@ def test_migrates_a_version_1_database(tmp_path):
         assert [(n.left_product_id, n.correction_m) for n in near] == [("L", (0.002, 0.0, 0.0))]
         old = history.observations("MER1")[0]   # a row from before migration 5
         assert (old.gravity, old.left_sigma_px, old.left_camera_sha256) == (None, None, None)
-    conn = sqlite3.connect(str(path))
+    conn = raw_connection(path)
     versions = [r[0] for r in conn.execute("SELECT version FROM schema_version ORDER BY 1")]
     conn.close()
     assert versions == [1, 2, 3, 5]
 
 
-def test_creates_from_version_0(tmp_path):
-    path = tmp_path / "empty.sqlite"
-    sqlite3.connect(str(path)).close()
+def test_creates_from_version_0(new_history):
+    path = new_history("empty.sqlite")
+    raw_connection(path).close()
+    absent = new_history("absent.sqlite")
     with History.open(path) as history:
         assert history.version == LATEST_VERSION
-    with pytest.raises(HistoryError, match="no such history"):
-        History.open(tmp_path / "absent.sqlite", create=False)
+    with pytest.raises(HistoryError, match="no such history|no EPEC history") as err:
+        History.open(absent, create=False)
+    if backend_of(absent) == "postgresql":
+        assert "--new-history" in str(err.value)
+        assert History.exists(absent) is False and History.exists(path) is True
 
 
-def test_newer_schema_is_refused(tmp_path):
-    path = tmp_path / "new.sqlite"
+def test_newer_schema_is_refused(history_uri):
+    path = history_uri
     History.open(path).close()
-    conn = sqlite3.connect(str(path))
+    conn = raw_connection(path)
     conn.execute("INSERT INTO schema_version VALUES (99, 'future', 'later')")
-    conn.commit()
     conn.close()
     with pytest.raises(HistoryError, match="schema version 99 is newer") as err:
         History.open(path)
@@ -227,6 +257,7 @@ def test_newer_schema_is_refused(tmp_path):
 
 
 def test_corrupt_and_foreign_files(tmp_path):
+    """SQLite's: a file that is not a database (PostgreSQL: test_foreign_database)."""
     corrupt = tmp_path / "corrupt.sqlite"
     corrupt.write_bytes(b"this is not sqlite at all\n" * 100)
     with pytest.raises(HistoryError, match="corrupt or not an SQLite database") as err:
@@ -241,14 +272,26 @@ def test_corrupt_and_foreign_files(tmp_path):
         History.open(foreign)
 
 
-def test_locked_database_reports_after_timeout(tmp_path):
-    path = tmp_path / "locked.sqlite"
+def test_foreign_database(new_history):
+    """A database that holds other tables is not a history, and --new-history will not make
+    it one (on both backends)."""
+    path = new_history("foreign.sqlite")
+    conn = raw_connection(path)
+    conn.execute("CREATE TABLE recipes (name TEXT)")
+    conn.close()
+    with pytest.raises(HistoryError, match="not an EPEC history") as err:
+        History.open(path)
+    assert "\n" not in str(err.value)
+
+
+def test_locked_database_reports_after_timeout(history_uri):
+    path = history_uri
     History.open(path).close()
-    holder = sqlite3.connect(str(path), isolation_level=None)
-    holder.execute("BEGIN EXCLUSIVE")
+    holder = raw_connection(path)
+    holder.execute("BEGIN EXCLUSIVE" if backend_of(path) == "sqlite" else "BEGIN IMMEDIATE")
     try:
         with History.open(path, timeout_s=0.05) as history:
-            with pytest.raises(HistoryError, match="locked by another process"):
+            with pytest.raises(HistoryError, match="locked by another"):
                 history.record_sol("MER1", 1, [make_observation("MER1", 1, 0, (0.9, 0, 0.2),
                                                                 (0.001, 0, 0))])
     finally:

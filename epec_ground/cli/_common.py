@@ -32,6 +32,40 @@ EXIT_INTERRUPTED = 130
 DEFAULT_HISTORY = "epec-history.sqlite"
 HISTORY_ENV = "EPEC_HISTORY"
 
+class HistoryParam(click.ParamType):
+    """A ``--history`` value: an SQLite file path (a ``Path``) or a PostgreSQL URI (the
+    string as given: ``click.Path`` would collapse its ``//``), SPEC §4."""
+
+    name = "history"
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> Any:
+        from epec_ground.history.location import history_location
+
+        if not isinstance(value, str | os.PathLike):
+            return value
+        if not os.fspath(value):
+            self.fail("empty history name", param, ctx)
+        return history_location(value)
+
+
+def history_option(help_text: str = "Mission history: an SQLite file or a PostgreSQL URI "
+                   "(postgresql://[user@][host][:port]/dbname, ?host=/socket/dir).",
+                   *, envvar: bool = True):
+    """The ``--history H`` option every command that reads or writes a history shares
+    (default ``epec-history.sqlite``, or ``EPEC_HISTORY``)."""
+    return click.option("--history", "history_path", type=HistoryParam(), metavar="H",
+                        default=DEFAULT_HISTORY, show_default=True,
+                        envvar=HISTORY_ENV if envvar else None, show_envvar=envvar,
+                        help=help_text)
+
+
+def history_name(history: Any) -> str:
+    """The history as a message shows it (a URI's password hidden)."""
+    from epec_ground.history.location import display_history
+
+    return display_history(history)
+
+
 #: Width of the tables when stdout is not a terminal (piped, captured): one line per row.
 PIPED_WIDTH_CHARS = 120
 

@@ -17,15 +17,21 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded, to_json, vehicle_name
+from epec_ground.cli._common import (
+    history_name,
+    history_option,
+    make_console,
+    run_guarded,
+    to_json,
+    vehicle_name,
+)
 
 NAME = "epec-calibrate"
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path("epec-history.sqlite"), show_default=True,
-              help="Mission history database (never created here).")
+@history_option("Mission history (never created here): an SQLite file or a PostgreSQL "
+                "URI.")
 @click.option("--vehicle", callback=vehicle_name, required=True, help="MER1 or MER2.")
 @click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol used.")
 @click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol used.")
@@ -63,7 +69,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     with History.open(history_path, create=False) as history:
         found = calibration_data(history, vehicle, from_sol, to_sol)
         outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
-                            out_dir, inputs=[{"path": str(history_path),
+                            out_dir, inputs=[{"path": history_name(history_path),
                                               "sha256": data_sha256(found.data)}])
         doc = outcome.document
         res = doc["residuals"]

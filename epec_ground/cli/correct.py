@@ -22,10 +22,10 @@ from pathlib import Path
 import click
 
 from epec_ground.cli._common import (
-    DEFAULT_HISTORY,
     HISTORY_ENV,
     command,
     exit_status_help,
+    history_option,
     operator_name,
     run_guarded,
     to_json,
@@ -89,11 +89,9 @@ EXIT_STATUSES = exit_status_help(
 @click.option("--out", "out_dir", type=click.Path(path_type=Path),
               help="Output folder (default ./epec-out/<vehicle>/sol<NNNN>/; with several "
                    "downlink directories, OUT/<vehicle>/sol<NNNN>/).")
-@click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=DEFAULT_HISTORY, show_default=True, envvar=HISTORY_ENV,
-              show_envvar=True,
-              help="Mission history database (SQLite), updated once per sol; it must exist "
-                   "unless --new-history.")
+@history_option("Mission history, updated once per sol: an SQLite file or a PostgreSQL "
+                "URI (postgresql://[user@][host][:port]/dbname, ?host=/socket/dir); it "
+                "must exist unless --new-history.")
 @click.option("--new-history", "new_history", is_flag=True,
               help="Create the history when it does not exist (the first sol of a mission; "
                    "harmless when it exists).")
@@ -126,7 +124,7 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
          operator, vehicle, arm_path, as_json, workers, calibration_path=None) -> int:
     from epec_ground.calibration.command import calibration_file
     from epec_ground.config import load_config
-    from epec_ground.errors import HistoryError, InputError
+    from epec_ground.errors import InputError
     from epec_ground.pipeline import SolFailure, SolJob, process_sols, targets_file
 
     config = load_config(config_path)
@@ -139,16 +137,7 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
     for downlink in downlink_dirs:          # bad usage: stop before any work
         if Path(downlink).is_dir():
             targets_file(downlink, targets_path, monitor)
-    history_existed = os.path.lexists(history_path)
-    if Path(history_path).is_dir():
-        raise HistoryError("is a directory, not a history database", path=history_path)
-    if not history_existed and not new_history:
-        raise HistoryError("no such history database (the first sol of a mission needs "
-                           f"--new-history; {HISTORY_ENV} or --history names the mission's "
-                           "history)", path=history_path)
-    if not history_existed and not Path(history_path).parent.is_dir():
-        raise HistoryError(f"cannot create it: {Path(history_path).parent} is not a folder",
-                           path=history_path)
+    history_existed = _history_exists(history_path, new_history)
     if vehicle is not None and vehicle not in ("MER1", "MER2") and arm_path is None:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
     arm_source = str(arm_path) if arm_path is not None else vehicle
@@ -218,12 +207,39 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                for r in results)
 
 
+def _history_exists(history_path, new_history: bool) -> bool:
+    """Whether the history exists; bad usage (``HistoryError``, exit 2, nothing written) when
+    it does not and ``--new-history`` was not given, or it cannot be created. A PostgreSQL
+    database must exist and be reachable; its schema is what ``--new-history`` creates."""
+    from epec_ground.errors import HistoryError
+    from epec_ground.history import History
+    from epec_ground.history.location import is_postgres
+
+    if is_postgres(history_path):
+        existed = History.exists(history_path)
+    else:
+        existed = os.path.lexists(history_path)
+        if Path(history_path).is_dir():
+            raise HistoryError("is a directory, not a history database", path=history_path)
+    if not existed and not new_history:
+        raise HistoryError("no such history database (the first sol of a mission needs "
+                           f"--new-history; {HISTORY_ENV} or --history names the mission's "
+                           "history)", path=history_path)
+    if not existed and not is_postgres(history_path) \
+            and not Path(history_path).parent.is_dir():
+        raise HistoryError(f"cannot create it: {Path(history_path).parent} is not a folder",
+                           path=history_path)
+    return existed
+
+
 class HistoryOnFirstUse:
     """The mission history, opened (and created or migrated) at the first call on it, that
     is when the first sol is finished: a run that stops before (exit 2) leaves no trace."""
 
-    def __init__(self, path: Path):
-        self.path = Path(path)
+    def __init__(self, path: Path | str):
+        from epec_ground.history.location import history_location
+
+        self.path = history_location(path)
         self._history = None
 
     def __getattr__(self, name: str):
@@ -234,7 +250,15 @@ class HistoryOnFirstUse:
         return getattr(self._history, name)
 
     def remove_if_created(self) -> None:
-        """Remove the history this run created when nothing was recorded in it."""
+        """Remove the history this run created when nothing was recorded in it (for
+        PostgreSQL: the schema it created, leaving the database empty as it was)."""
+        from epec_ground.history.location import is_postgres
+
+        if is_postgres(self.path):
+            if self._history is not None:
+                self._history.drop_schema_if_unused()
+            self.close()
+            return
         self.close()
         for suffix in ("", "-wal", "-shm", "-journal"):
             try:

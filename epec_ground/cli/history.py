@@ -16,11 +16,11 @@ import click
 
 from epec_ground import __version__
 from epec_ground.cli._common import (
-    DEFAULT_HISTORY,
     HELP_SETTINGS,
-    HISTORY_ENV,
     command,
     exit_status_help,
+    history_name,
+    history_option,
     make_console,
     run_guarded,
     to_json,
@@ -38,9 +38,7 @@ def main():
 
 
 @command(f"{NAME} verify", EXIT_STATUSES, group=main, cmd_name="verify")
-@click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
-              show_envvar=True, help="Mission history database.")
+@history_option()
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def verify(history_path, as_json):
     """Verify the history's hash chain and every sol's rows."""
@@ -54,19 +52,19 @@ def _verify(history_path: Path, as_json: bool) -> int:
     with History.open(history_path, create=False, read_only=True) as history:
         problems, summary = history.verify_chain()
     if as_json:
-        click.echo(to_json({"history": str(history_path), "intact": not problems,
+        click.echo(to_json({"history": history_name(history_path), "intact": not problems,
                             "problems": problems, **summary}))
     else:
         console = make_console()
         signed = "HMAC checked" if summary["signed"] else "no key (EPEC_KEY_FILE): HMAC not checked"
         if problems:
-            console.print(f"[red]{history_path}: {len(problems)} problem(s)[/red] "
+            console.print(f"[red]{history_name(history_path)}: {len(problems)} problem(s)[/red] "
                           f"({summary['entries']} chain entries, {summary['sols_checked']} "
                           f"sols, {signed})")
             for problem in problems:
                 console.print(f"  ✗ {problem}")
         else:
-            console.print(f"[green]{history_path}: intact[/green] — {summary['entries']} chain "
-                          f"entries, {summary['sols_checked']} sols, {signed}; head "
+            console.print(f"[green]{history_name(history_path)}: intact[/green] — "
+                          f"{summary['entries']} chain entries, {summary['sols_checked']} sols, {signed}; head "
                           f"{summary['head']}")
     return 1 if problems else 0

@@ -24,10 +24,10 @@ import click
 
 from epec_ground.checks import check_unit, format_check_limit, format_check_quantity
 from epec_ground.cli._common import (
-    DEFAULT_HISTORY,
-    HISTORY_ENV,
     command,
     exit_status_help,
+    history_name,
+    history_option,
     make_console,
     run_guarded,
     to_json,
@@ -153,9 +153,7 @@ EXIT_STATUSES = exit_status_help(
 @click.option("--against", "against", type=click.Path(path_type=Path),
               help="Another uplink file to diff against (default: the last approved command "
                    "for the same target in the history).")
-@click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
-              show_envvar=True, help="Mission history database.")
+@history_option()
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help="Configuration YAML (check limits).")
 @click.option("--arm", "arm_source", help="Arm model: MER1, MER2 or a YAML file "
@@ -183,7 +181,7 @@ def _run(uplinks, against, history_path, config_path, arm_source, approve, revie
         raise click.UsageError("--reviewer is only used with --approve")
     config = load_config(config_path)
     history = None
-    if history_path.exists():
+    if History.exists(history_path):
         history = History.open(history_path, create=False, read_only=not approve)
         if approve:                     # settle uplinks an interrupted run left pending
             history.reconcile_pending()
@@ -245,12 +243,13 @@ def _without_history(result, history_path: Path):
 
     from epec_ground.checks import Check
 
+    name = history_name(history_path)
     checks = tuple(
-        Check(c.name, False, None, c.limit, f"history {history_path} not found: earlier "
+        Check(c.name, False, None, c.limit, f"history {name} not found: earlier "
                                              "corrections not compared")
         if c.name == "vicinity" else c for c in result.checks)
     result = dataclasses.replace(result, checks=checks)
-    return _with_note(result, f"history {history_path} not found: no vicinity comparison and "
+    return _with_note(result, f"history {name} not found: no vicinity comparison and "
                               "no last-approved baseline (epec-correct writes the history; "
                               "pass --history)")
 

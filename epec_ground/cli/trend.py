@@ -20,10 +20,10 @@ from pathlib import Path
 import click
 
 from epec_ground.cli._common import (
-    DEFAULT_HISTORY,
-    HISTORY_ENV,
     command,
     exit_status_help,
+    history_name,
+    history_option,
     make_console,
     run_guarded,
     to_json,
@@ -88,9 +88,7 @@ EXIT_STATUSES = exit_status_help(
 
 
 @command(NAME, EXIT_STATUSES)
-@click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
-              show_envvar=True, help="Mission history database.")
+@history_option()
 @click.option("--vehicle", callback=vehicle_name, help="Only this vehicle (e.g. MER1).")
 @click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol.")
 @click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol.")
@@ -137,10 +135,10 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
     filters = "".join([f" of {vehicle}" if vehicle else "",
                        f" from sol {from_sol}" if from_sol is not None else "",
                        f" to sol {to_sol}" if to_sol is not None else "",
-                       f" in {history_path}"])
+                       f" in {history_name(history_path)}"])
     if as_json:
         out = result.to_dict()
-        out["history"] = str(history_path)
+        out["history"] = history_name(history_path)
         out["filters"] = {"vehicle": vehicle, "from_sol": from_sol, "to_sol": to_sol}
         out["config"] = config.trend.model_dump(mode="json")
         out["outputs"] = {k: str(v) for k, v in outputs.items()}

@@ -32,6 +32,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from epec_ground.errors import HistoryError
+from epec_ground.history import dialect
 
 CHAIN_TABLE = "sol_chain"
 GENESIS = "0" * 64
@@ -75,11 +76,9 @@ def _tables(conn: sqlite3.Connection) -> tuple[list[tuple[str, list[str], str]],
     """(tables with vehicle and a sol column, and that column; tables with a digest column
     and no sol; the content-addressed tables of :data:`REFERENCED` present)."""
     by_sol, by_digest, referenced = [], [], []
-    for (name,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
-                                "ORDER BY name"):
+    for name, columns in dialect.table_columns(conn).items():
         if name in _NOT_RECORDS or name.startswith(("sqlite_", "observations_rtree")):
             continue
-        columns = [row[1] for row in conn.execute(f'PRAGMA table_info("{name}")')]
         sol_column = next((c for c in _SOL_COLUMNS if c in columns), None)
         if name in REFERENCED:
             referenced.append((name, columns))
@@ -128,8 +127,8 @@ def rows_sha256(conn: sqlite3.Connection, vehicle: str, sol: int, tables=None) -
         queries.append((name, columns, f'WHERE "{key}" IN ({named})',
                         (vehicle, sol) * len(naming)))
     for name, columns, where, params in queries:
-        rows = sorted(row[0] for row in conn.execute(
-            f'SELECT {_row_text_sql(columns)} FROM "{name}" {where}', params))
+        rows = sorted(dialect.row_texts(conn, name, columns, _row_text_sql(columns), where,
+                                        params))
         if rows:
             digest.update(f"{name}\n{len(rows)}\n".encode())
             for row in rows:                 # length-prefixed: no row can pose as two

@@ -15,6 +15,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from epec_ground.errors import HistoryError
+from epec_ground.history import dialect
 from epec_ground.history.vicinity import cell_key
 
 
@@ -113,7 +114,9 @@ _RTREE_DDL = ("CREATE VIRTUAL TABLE observations_rtree USING rtree("
 
 
 def rtree_available(conn: sqlite3.Connection) -> bool:
-    """Whether this sqlite3 build has the R*Tree module."""
+    """Whether this sqlite3 build has the R*Tree module (never on PostgreSQL)."""
+    if dialect.is_postgres(conn):
+        return False
     try:
         conn.execute("CREATE VIRTUAL TABLE temp._probe_rtree USING rtree(id, a, b)")
         conn.execute("DROP TABLE temp._probe_rtree")
@@ -143,7 +146,8 @@ def _migration_2_spatial_index(conn: sqlite3.Connection, spatial_index: str) -> 
     conn.execute("CREATE INDEX observations_by_right ON observations (right_product_id)")
     conn.execute("CREATE INDEX observations_by_left ON observations (left_product_id)")
     conn.execute("CREATE TABLE history_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
-    use_rtree = spatial_index == "rtree"
+    # R*Tree is SQLite's: a PostgreSQL history always uses the grid-cell index.
+    use_rtree = spatial_index == "rtree" and not dialect.is_postgres(conn)
     if use_rtree:
         if not rtree_available(conn):
             raise HistoryError("this sqlite3 build has no R*Tree module; "
@@ -221,10 +225,7 @@ _OUR_TABLES = {"schema_version", "observations", "uplinks", "approvals", "verifi
 
 def schema_version(conn: sqlite3.Connection) -> int:
     """The highest applied migration (0 for a new, empty database)."""
-    has_table = conn.execute(
-        "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
-    ).fetchone()
-    if not has_table:
+    if not dialect.has_table(conn, "schema_version"):
         return 0
     row = conn.execute("SELECT max(version) FROM schema_version").fetchone()
     return int(row[0] or 0)
@@ -244,12 +245,13 @@ def migrate(conn: sqlite3.Connection, path: Path, spatial_index: str,
     try:
         version = schema_version(conn)   # another process may have migrated meanwhile
         if version == 0:
-            foreign = {r[0] for r in conn.execute(
-                "SELECT name FROM sqlite_master WHERE type IN ('table', 'view')")}
-            foreign -= _OUR_TABLES
+            foreign = dialect.table_names(conn, views=True) - _OUR_TABLES
             if foreign:
-                raise HistoryError("an SQLite database but not an EPEC history (tables: "
-                                   f"{', '.join(sorted(foreign))})", path=path)
+                kind = "a PostgreSQL" if dialect.is_postgres(conn) else "an SQLite"
+                empty = ("; --new-history needs an empty database"
+                         if dialect.is_postgres(conn) else "")
+                raise HistoryError(f"{kind} database but not an EPEC history (tables: "
+                                   f"{', '.join(sorted(foreign))}){empty}", path=path)
             conn.execute("CREATE TABLE schema_version (version INTEGER PRIMARY KEY, "
                          "description TEXT NOT NULL, applied_utc TEXT NOT NULL)")
         for migration in migrations:
@@ -265,7 +267,5 @@ def migrate(conn: sqlite3.Connection, path: Path, spatial_index: str,
 
 
 def rollback(conn: sqlite3.Connection) -> None:
-    """Roll back the open transaction, if SQLite has not already (it does by itself on a
-    full disk; a second ROLLBACK would then hide the real error behind "no transaction")."""
-    if conn.in_transaction:
-        conn.execute("ROLLBACK")
+    """Roll back the open transaction, if any (``dialect.rollback``)."""
+    dialect.rollback(conn)

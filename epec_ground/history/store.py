@@ -29,7 +29,7 @@ import numpy as np
 
 from epec_ground.errors import HistoryError
 from epec_ground.fileio import regular_file_stat
-from epec_ground.history import chain, schema, vicinity
+from epec_ground.history import chain, dialect, location, schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
     CalibrationRecord,
@@ -150,10 +150,13 @@ def _sol_filter(vehicle: str | None, from_sol: int | None,
 class History:
     """The mission history database. Open with :meth:`open` (a context manager)."""
 
-    def __init__(self, conn: sqlite3.Connection, path: Path, timeout_s: float,
+    def __init__(self, conn: sqlite3.Connection, path: Path | str, timeout_s: float,
                  spatial_index: str):
         self._conn = conn
+        #: The file, or for PostgreSQL the URI with its password hidden (``location``).
         self.path = path
+        #: "sqlite" or "postgresql".
+        self.backend = "postgresql" if dialect.is_postgres(conn) else "sqlite"
         self.timeout_s = timeout_s
         self.spatial_index = spatial_index
         #: The HMAC key of the hash chain (``EPEC_KEY_FILE``), or None.
@@ -172,7 +175,14 @@ class History:
         read; ``spatial_index`` ("grid" or "rtree") only matters when migration 2 runs.
         Raises ``HistoryError`` (one line, naming the file and the step that failed) for a
         corrupt file, a database locked past ``timeout_s``, or a schema newer than this
-        software."""
+        software.
+
+        ``path`` may name a PostgreSQL database instead (a ``postgresql://`` URI, SPEC §4):
+        ``create`` then creates the schema in an existing, empty database; ``read_only``
+        reads in read-only transactions; ``spatial_index`` is always "grid"."""
+        if location.is_postgres(path):
+            return cls._open_postgres(str(path), create=create, read_only=read_only,
+                                      timeout_s=timeout_s)
         path = Path(path)
         if (not create or read_only) and not path.exists():
             raise HistoryError("no such history database", path=path)
@@ -206,6 +216,85 @@ class History:
             conn.close()
             raise
         return cls(conn, path, timeout_s, row[0])
+
+    @classmethod
+    def exists(cls, path: str | Path, *, timeout_s: float = DEFAULT_TIMEOUT_S) -> bool:
+        """Whether a history exists at ``path``: the file, or for PostgreSQL a database with
+        the history's schema. A PostgreSQL database that cannot be reached, or that holds
+        other tables and no history, is a ``HistoryError`` (``--new-history`` would refuse
+        it too)."""
+        if not location.is_postgres(path):
+            return Path(path).exists()
+        from epec_ground.history.postgres import PgConnection
+
+        conn = PgConnection.connect(str(path), timeout_s=timeout_s, read_only=True)
+        try:
+            if cls.schema_version(conn) > 0:
+                return True
+            foreign = dialect.table_names(conn, views=True) - schema._OUR_TABLES
+            if foreign:
+                raise HistoryError("a PostgreSQL database but not an EPEC history (tables: "
+                                   f"{', '.join(sorted(foreign)[:5])}); --new-history needs "
+                                   "an empty database", path=location.redact(str(path)))
+            return False
+        finally:
+            conn.close()
+
+    @_guarded
+    def drop_schema_if_unused(self) -> bool:
+        """PostgreSQL: drop the history's tables when no sol was ever recorded (a first run
+        that stopped before recording: the database is left empty, as it was)."""
+        if self.backend != "postgresql":
+            return False
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            if conn.execute(f"SELECT count(*) FROM {chain.CHAIN_TABLE}").fetchone()[0]:
+                conn.execute("ROLLBACK")
+                return False
+            # the database held no table before this run (``exists``, ``schema.migrate``)
+            for table in sorted(dialect.table_names(conn)):
+                conn.execute(f'DROP TABLE IF EXISTS "{table}" CASCADE')
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
+        return True
+
+    @classmethod
+    def _open_postgres(cls, uri: str, *, create: bool, read_only: bool,
+                       timeout_s: float) -> History:
+        """Connect, then check (``read_only``, ``create=False``) or bring up to date the
+        schema; the history's ``path`` is the URI with its password hidden."""
+        from epec_ground.history.postgres import PgConnection
+
+        name = location.redact(uri)
+        conn = PgConnection.connect(uri, timeout_s=timeout_s, read_only=read_only)
+        try:
+            version = cls.schema_version(conn)
+            latest = MIGRATIONS[-1].version
+            if version == 0 and (read_only or not create):
+                tables = dialect.table_names(conn)
+                raise HistoryError(
+                    "no EPEC history in this PostgreSQL database "
+                    + (f"(it holds other tables: {', '.join(sorted(tables)[:5])})"
+                       if tables else "(empty: the first sol of a mission needs "
+                       "--new-history)"), path=name)
+            if read_only and version != latest:
+                newer = version > latest
+                raise HistoryError(
+                    f"schema version {version} is {'newer' if newer else 'older'} than this "
+                    f"software knows ({latest}); "
+                    + ("upgrade epec-ground" if newer else "run epec-correct on it once to "
+                       "migrate it (it is opened read-only here)"), path=name)
+            if not read_only:
+                cls._migrate(conn, name, "grid")
+            row = conn.execute(
+                "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
+        except BaseException:
+            conn.close()
+            raise
+        return cls(conn, name, timeout_s, row[0])
 
     @classmethod
     def _open_read_only(cls, path: Path, timeout_s: float) -> History:
@@ -277,9 +366,7 @@ class History:
         return self.schema_version(self._conn)
 
     def _rows(self, sql: str, params: Sequence[Any] | Mapping[str, Any] = ()) -> list:
-        cursor = self._conn.execute(sql, params)
-        cursor.row_factory = sqlite3.Row
-        return cursor.fetchall()
+        return dialect.named_rows(self._conn, sql, params)
 
     # -- writing
 

@@ -13,6 +13,8 @@ import sqlite3
 from collections.abc import Sequence
 from typing import Any
 
+from epec_ground.history import dialect
+
 GRID_CELL_M = 0.05
 
 _CELL_BITS = 21
@@ -54,6 +56,14 @@ _GRID_SQL = (f"SELECT id, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z, {_D2
              "{filters} AND d2 <= :r2 ORDER BY d2 LIMIT :limit")
 
 
+# PostgreSQL (no R*Tree; a select alias cannot be used in WHERE): one statement per box,
+# the (x, y) columns of cells as two arrays of range bounds (one round trip, not one each).
+_GRID_SQL_PG = (f"SELECT o.id, kin_x, kin_y, kin_z, sol, corr_x, corr_y, corr_z, {_D2} AS d2 "
+                "FROM unnest(CAST(:cell0 AS BIGINT[]), CAST(:cell1 AS BIGINT[])) AS r(c0, c1) "
+                "JOIN observations o ON o.vehicle = :vehicle AND o.cell BETWEEN r.c0 AND r.c1"
+                " WHERE TRUE{filters} AND " + _D2 + " <= :r2 ORDER BY d2{limit}")
+
+
 def _filters(id_column: str, sol_column: str, before_sol: int | None,
              excluded: Sequence[int]) -> str:
     text = "" if before_sol is None else f" AND {sol_column} < :before_sol"
@@ -72,6 +82,18 @@ def box_query(conn: sqlite3.Connection, spatial_index: str, vehicle: str,
                               "vehicle": vehicle, "limit": -1 if limit is None else limit}
     if before_sol is not None:
         params["before_sol"] = int(before_sol)
+    if dialect.is_postgres(conn):
+        low = grid_cell((qx - half_m, qy - half_m, qz - half_m))
+        high = grid_cell((qx + half_m, qy + half_m, qz + half_m))
+        columns = [(gx, gy) for gx in range(low[0], high[0] + 1)
+                   for gy in range(low[1], high[1] + 1)]
+        params["cell0"] = [pack_cell(gx, gy, low[2]) for gx, gy in columns]
+        params["cell1"] = [pack_cell(gx, gy, high[2]) for gx, gy in columns]
+        if limit is None:
+            del params["limit"]
+        sql = _GRID_SQL_PG.format(filters=_filters("o.id", "sol", before_sol, excluded),
+                                  limit="" if limit is None else " LIMIT :limit")
+        return conn.execute(sql, params).fetchall()
     if spatial_index == "rtree":
         params.update(x0=qx - half_m, x1=qx + half_m, y0=qy - half_m, y1=qy + half_m,
                       z0=qz - half_m, z1=qz + half_m)
