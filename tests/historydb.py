@@ -84,3 +84,22 @@ def raw_connection(history: Path | str):
 
 def backend_of(history: Path | str) -> str:
     return "postgresql" if is_postgres(history) else "sqlite"
+
+
+def database_name(uri: str) -> str:
+    return uri.partition("://")[2].partition("/")[2].partition("?")[0]
+
+
+def copy_history(source: Path | str, dest: Path | str | None = None) -> Path | str:
+    """A copy of a (closed) history a test may write: SQLite's backup (safe with WAL) into
+    ``dest``, or a new PostgreSQL database made from ``source`` as its template (dropped
+    with the others at the end of the session's server)."""
+    if not is_postgres(source):
+        src, dst = sqlite3.connect(source), sqlite3.connect(dest)
+        src.backup(dst)
+        src.close()
+        dst.close()
+        return dest
+    name = f"{database_name(source)[:40]}_c{next(_counter)}"
+    _admin_execute(f'CREATE DATABASE "{name}" TEMPLATE "{database_name(source)}"')
+    return with_database(str(source), name)

@@ -3,14 +3,13 @@ when a key file is configured.
 
 Before issue 13, shifting a stored correction by 10 mm, deleting earlier sols or inserting
 an approvals row went unnoticed (``PRAGMA integrity_check`` stayed "ok") and flipped review
-outcomes. Each edit here is made with plain SQL, as a person with the file would.
+outcomes. Each edit here is made with plain SQL, as a person with the file would (or with
+the database's login, on PostgreSQL: every test runs on both backends, issue 25).
 """
 
 from __future__ import annotations
 
 import json
-import shutil
-import sqlite3
 
 import pytest
 from click.testing import CliRunner
@@ -19,6 +18,7 @@ from epec_ground.cli.history import main as history_main
 from epec_ground.errors import HistoryError
 from epec_ground.history import MIGRATIONS, History
 from epec_ground.history import chain as chain_module
+from tests.historydb import backend_of, copy_history, raw_connection
 from tests.test_history import apply_migrations, make_observation, make_uplink
 
 SOLS = (10, 11, 12)
@@ -39,19 +39,22 @@ def verify(path) -> tuple[int, dict]:
 
 
 def edit(path, *statements):
-    conn = sqlite3.connect(path)
+    """Plain SQL on the database, in one transaction, behind epec's back."""
+    conn = raw_connection(path)
+    conn.execute("BEGIN")
     for statement in statements:
         conn.execute(statement)
-    conn.commit()
+    conn.execute("COMMIT")
     conn.close()
 
 
-def test_an_untouched_history_verifies(tmp_path):
-    code, out = verify(filled_history(tmp_path / "h.sqlite"))
+def test_an_untouched_history_verifies(history_uri):
+    code, out = verify(filled_history(history_uri))
     assert code == 0 and out["intact"] and out["problems"] == []
     assert out["entries"] == len(SOLS) and out["sols_checked"] == len(SOLS)
-    conn = sqlite3.connect(tmp_path / "h.sqlite")
-    assert conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+    if backend_of(history_uri) == "sqlite":
+        conn = raw_connection(history_uri)
+        assert conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
 
 
 @pytest.mark.parametrize("attack, named", [
@@ -62,18 +65,18 @@ def test_an_untouched_history_verifies(tmp_path):
      "'Mallory', '2026-12-12T00:00:00Z', '/x' FROM uplinks WHERE sol = 12",
      "MER1 sol 12: rows changed"),
     ("INSERT INTO approvals (digest, reviewer, approved_utc, approval_path) VALUES "
-     "('sha256:' || hex(randomblob(32)), 'Mallory', 'now', '/x')", "for no recorded uplink"),
+     "('sha256:' || 'feedface', 'Mallory', 'now', '/x')", "for no recorded uplink"),
 ])
-def test_each_edit_is_named(tmp_path, attack, named):
-    path = filled_history(tmp_path / "h.sqlite")
+def test_each_edit_is_named(history_uri, attack, named):
+    path = filled_history(history_uri)
     edit(path, attack)
     code, out = verify(path)
     assert code == 1 and not out["intact"]
     assert any(named in p for p in out["problems"]), out["problems"]
 
 
-def test_deleting_an_earlier_sol_with_its_chain_entry_breaks_the_links(tmp_path):
-    path = filled_history(tmp_path / "h.sqlite")
+def test_deleting_an_earlier_sol_with_its_chain_entry_breaks_the_links(history_uri):
+    path = filled_history(history_uri)
     edit(path, "DELETE FROM observations WHERE sol = 10", "DELETE FROM uplinks WHERE sol = 10",
          "DELETE FROM sol_chain WHERE sol = 10")
     code, out = verify(path)
@@ -81,9 +84,9 @@ def test_deleting_an_earlier_sol_with_its_chain_entry_breaks_the_links(tmp_path)
     assert any("does not follow the entry before it" in p for p in out["problems"])
 
 
-def test_a_column_another_migration_adds_is_covered(tmp_path):
+def test_a_column_another_migration_adds_is_covered(history_uri):
     """Every column of a sol's rows is hashed, known or not."""
-    path = filled_history(tmp_path / "h.sqlite")
+    path = filled_history(history_uri)
     edit(path, "ALTER TABLE observations ADD COLUMN sigma_px REAL")
     with History.open(path) as history:
         history.record_sol("MER1", 13, [make_observation("MER1", 13, 0, (0.9, 0.1, 0.2),
@@ -94,20 +97,22 @@ def test_a_column_another_migration_adds_is_covered(tmp_path):
     assert code == 1 and any("MER1 sol 13" in p for p in out["problems"])
 
 
-def test_a_recomputed_chain_is_caught_by_the_hmac(tmp_path, monkeypatch):
+def test_a_recomputed_chain_is_caught_by_the_hmac(new_history, tmp_path, monkeypatch):
     """With EPEC_KEY_FILE, every entry carries an HMAC: an edit followed by a chain
     recomputed with the tool's own code (no key) is caught; so is the wrong key."""
     key = tmp_path / "key"
     key.write_bytes(b"0123456789abcdef-mission-key")
     monkeypatch.setenv("EPEC_KEY_FILE", str(key))
-    path = filled_history(tmp_path / "h.sqlite")
+    path = filled_history(new_history("h.sqlite"))
     code, out = verify(path)
     assert code == 0 and out["signed"]
     edit(path, "UPDATE observations SET corr_x = corr_x + 0.010 WHERE sol = 10")
-    conn = sqlite3.connect(path, isolation_level=None)
+    conn = raw_connection(path)
+    conn.execute("BEGIN")
     conn.execute("DELETE FROM sol_chain")
     for sol in SOLS:                             # the attacker re-chains, without the key
         chain_module.append(conn, "MER1", sol, None, "now")
+    conn.execute("COMMIT")
     conn.close()
     monkeypatch.delenv("EPEC_KEY_FILE")
     assert verify(path)[0] == 0                  # without the key: self-consistent ...
@@ -116,14 +121,14 @@ def test_a_recomputed_chain_is_caught_by_the_hmac(tmp_path, monkeypatch):
     assert code == 1 and sum("not signed" in p for p in out["problems"]) == len(SOLS)
     other = tmp_path / "other-key"
     other.write_bytes(b"another-key-of-16-bytes-or-more")
-    path2 = filled_history(tmp_path / "h2.sqlite")
+    path2 = filled_history(new_history("h2.sqlite"))
     monkeypatch.setenv("EPEC_KEY_FILE", str(other))
     code, out = verify(path2)
     assert code == 1 and any("HMAC does not match" in p for p in out["problems"])
 
 
-def test_commands_refuse_a_history_that_fails_for_what_they_rely_on(tmp_path):
-    path = filled_history(tmp_path / "h.sqlite")
+def test_commands_refuse_a_history_that_fails_for_what_they_rely_on(history_uri):
+    path = filled_history(history_uri)
     edit(path, "UPDATE observations SET corr_z = corr_z + 0.010 WHERE sol = 11")
     with History.open(path) as history:
         history.require_intact([("MER1", 10), ("MER1", 12)])      # not relied on: fine
@@ -131,14 +136,14 @@ def test_commands_refuse_a_history_that_fails_for_what_they_rely_on(tmp_path):
             history.require_intact([("MER1", 11)])
 
 
-def test_migration_3_adopts_the_sols_already_recorded(tmp_path):
-    path = tmp_path / "v2.sqlite"
+def test_migration_3_adopts_the_sols_already_recorded(new_history):
+    path = new_history("v2.sqlite")
     conn = apply_migrations(path, 2)
     conn.close()
     with History.open(path) as history:                          # still version 3 now
         history.record_sol("MER1", 5, [make_observation("MER1", 5, 0, (0.9, 0.1, 0.2),
                                                         (0.002, 0.0, 0.0))])
-    path_v2 = tmp_path / "v2b.sqlite"
+    path_v2 = new_history("v2b.sqlite")
     conn = apply_migrations(path_v2, 2)
     conn.execute(
         "INSERT INTO observations (vehicle, sol, left_product_id, right_product_id, status, "
@@ -151,7 +156,7 @@ def test_migration_3_adopts_the_sols_already_recorded(tmp_path):
     assert problems == [] and summary["entries"] == 1
 
 
-def test_the_migration_5_tables_are_covered(tmp_path):
+def test_the_migration_5_tables_are_covered(history_uri, tmp_path):
     """The camera models an observation names (content-addressed, no sol of their own) and
     the calibrations recorded (first_sol..last_sol) are rows of the chain too: the camera
     model a calibration would be fitted with, edited, is named at every sol that uses it."""
@@ -159,7 +164,7 @@ def test_the_migration_5_tables_are_covered(tmp_path):
 
     from epec_ground.history import CalibrationRecord
 
-    path = tmp_path / "h.sqlite"
+    path = history_uri
     with History.open(path) as history:
         for sol in SOLS:
             observations = [dataclasses.replace(
@@ -173,23 +178,24 @@ def test_the_migration_5_tables_are_covered(tmp_path):
             observations=6, usable=1, path="/cal/MER1.yaml", sha256="c" * 64,
             fit_rms_px=0.05, heldout_rms_px=0.06, heldout_error_m=3e-4, condition_number=9.0))
     assert verify(path)[0] == 0
-    shutil.copy(path, tmp_path / "g.sqlite")
+    other = copy_history(path, tmp_path / "g.sqlite")
     edit(path, "UPDATE camera_models SET model_json = '{\"c\": [0.0, 0.0, 0.01]}' "
                "WHERE sha256 = '" + "1" * 64 + "'")
     code, out = verify(path)
     assert code == 1
     assert {p.split(":")[0] for p in out["problems"]} == {f"MER1 sol {s}" for s in SOLS}
-    edit(tmp_path / "g.sqlite", "UPDATE calibrations SET usable = 0")
-    code, out = verify(tmp_path / "g.sqlite")
+    edit(other, "UPDATE calibrations SET usable = 0")
+    code, out = verify(other)
     assert code == 1 and out["problems"] == [
         "MER1 sol 12: rows changed, deleted or inserted since they were recorded"]
 
 
-def test_a_record_committed_during_a_verify_does_not_look_like_an_edit(tmp_path, monkeypatch):
+def test_a_record_committed_during_a_verify_does_not_look_like_an_edit(history_uri,
+                                                                      monkeypatch):
     """``chain.verify`` reads one snapshot: another process recording a sol between its read
     of the chain and its read of that sol's rows (two epec-correct on one history) is not
     taken for tampering (it was, about one CI run in ten, in the concurrency test)."""
-    path = filled_history(tmp_path / "h.sqlite")
+    path = filled_history(history_uri)
     original = chain_module.rows_sha256
     writes = []
 
@@ -209,3 +215,52 @@ def test_a_record_committed_during_a_verify_does_not_look_like_an_edit(tmp_path,
     monkeypatch.setattr(chain_module, "rows_sha256", original)
     code, out = verify(path)                  # the new record is in the chain afterwards
     assert code == 0 and out["entries"] == len(SOLS) + 1
+
+
+def test_the_same_rows_hash_the_same_on_both_backends(tmp_path, monkeypatch):
+    """Issue 25: the chain's per-row text is SQLite's expression on both backends (on
+    PostgreSQL it is evaluated over the values the server returns), so one mission recorded
+    in each gives the same rows digests and chain hashes, entry for entry: an SQLite history
+    and its PostgreSQL twin verify each other's head hash."""
+    import dataclasses
+
+    from epec_ground.history import CalibrationRecord, schema, store
+    from tests.historydb import drop_postgres_history, new_postgres_history
+
+    monkeypatch.setattr(store, "now_utc", lambda: "2026-12-24T00:00:00Z")
+    monkeypatch.setattr(schema, "now_utc", lambda: "2026-12-24T00:00:00Z")
+    uri = new_postgres_history("twin")
+    heads = {}
+    try:
+        for location in (tmp_path / "twin.sqlite", uri):
+            with History.open(location) as history:
+                for sol in SOLS:
+                    observations = [dataclasses.replace(
+                        make_observation("MER1", sol, i, (0.9 + 0.01 * i, 0.1 / 3, 0.2),
+                                         (0.002, -1e-17, 1 / 3), "accepted" if i else "rejected",
+                                         target_id="T'1"),
+                        left_camera_sha256="1" * 64, sclk_s=1.5e8 + 0.1 * i) for i in range(4)]
+                    history.record_sol("MER1", sol, observations,
+                                       [make_uplink(sol, digest_char="abc"[sol - 10])],
+                                       camera_models={"1" * 64: {"c": [0.1, 2.5e-300, 0]}})
+                history.record_approval(make_uplink(11, digest_char="b").digest, "ops",
+                                        "2026-12-24T01:00:00Z", "/a.approval.yaml")
+                history.record_calibration(CalibrationRecord(
+                    calibration_id="cal-1", vehicle="MER1", first_sol=10, last_sol=12,
+                    observations=6, usable=True, path="/cal/é.yaml", sha256="c" * 64,
+                    fit_rms_px=0.05, heldout_rms_px=None, heldout_error_m=3e-4,
+                    condition_number=1e12))
+                heads[history.backend] = raw_chain(location)
+                assert history.verify_chain()[0] == []
+    finally:
+        drop_postgres_history(uri)
+    assert heads["sqlite"] == heads["postgresql"] and len(heads["sqlite"]) == len(SOLS) + 2
+
+
+def raw_chain(location):
+    conn = raw_connection(location)
+    try:
+        return conn.execute("SELECT vehicle, sol, rows_sha256, chain_sha256 FROM sol_chain "
+                            "ORDER BY seq").fetchall()
+    finally:
+        conn.close()
