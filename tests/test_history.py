@@ -173,6 +173,26 @@ def test_vicinity_matches_brute_force(filled, point, radius, before_sol, vehicle
         assert [n.left_product_id for n in limited] == [e[1] for e in expected[:3]]
 
 
+@settings(max_examples=25, deadline=None)
+@given(points=st.lists(st.tuples(st.floats(0.4, 1.2), st.floats(-0.6, 0.6),
+                                 st.floats(-0.1, 0.7)), min_size=0, max_size=12),
+       radius=st.floats(0.0, 0.35), before_sol=st.one_of(st.none(), st.integers(0, 9)),
+       limit=st.sampled_from([None, 1, 3, 64]))
+def test_batched_vicinity_is_the_same_as_one_query_per_point(filled, points, radius,
+                                                             before_sol, limit):
+    """Issue 25: a sol's vicinity reads in a handful of statements give what one query per
+    pair gives (the same neighbours, distances, order)."""
+    queries = [(p, {f"L{i % 8:04d}_{i % 25}", f"R{(i + 1) % 8:04d}_{i % 5}"})
+               for i, p in enumerate(points)]
+    batched = filled.corrections_near_many("MER1", queries, radius, before_sol=before_sol,
+                                           limit=limit)
+    assert len(batched) == len(points)
+    for (point, exclude), got in zip(queries, batched):
+        one = filled.corrections_near("MER1", point, radius, before_sol=before_sol,
+                                      exclude_product_ids=exclude, limit=limit)
+        assert got == one
+
+
 def test_filters_and_arrays(filled):
     history = filled
     observations = history.observations(vehicle="MER2", from_sol=2, to_sol=4)

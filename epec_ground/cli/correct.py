@@ -222,7 +222,9 @@ def _history_exists(history_path, new_history: bool) -> bool:
         if Path(history_path).is_dir():
             raise HistoryError("is a directory, not a history database", path=history_path)
     if not existed and not new_history:
-        raise HistoryError("no such history database (the first sol of a mission needs "
+        what = ("no EPEC history in this PostgreSQL database" if is_postgres(history_path)
+                else "no such history database")
+        raise HistoryError(f"{what} (the first sol of a mission needs "
                            f"--new-history; {HISTORY_ENV} or --history names the mission's "
                            "history)", path=history_path)
     if not existed and not is_postgres(history_path) \

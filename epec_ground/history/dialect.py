@@ -58,8 +58,13 @@ def table_names(conn: Any, *, views: bool = False) -> set[str]:
 
 def has_table(conn: Any, name: str) -> bool:
     if is_postgres(conn):
-        return conn.execute("SELECT to_regclass(?) IS NOT NULL",
-                            (f'"{name}"',)).fetchone()[0]
+        # the catalogue read with the statement's snapshot (``to_regclass`` reads the
+        # backend's catalogue cache, which may not yet see a table another writer just
+        # committed while this one waited for the writer lock)
+        return conn.execute(
+            "SELECT count(*) FROM pg_catalog.pg_class c JOIN pg_catalog.pg_namespace n "
+            "ON n.oid = c.relnamespace WHERE n.nspname = current_schema() AND c.relname = ?",
+            (name,)).fetchone()[0] > 0
     return conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?",
                         (name,)).fetchone() is not None
 

@@ -106,6 +106,8 @@ def describe(exc: Exception, timeout_s: float) -> str:
         return f"the server is out of resources: {text}"
     if sqlstate == "25006" or "read-only transaction" in lowered:
         return "cannot write the history: it is opened read-only here"
+    if "role" in lowered and "does not exist" in lowered:
+        return f"the PostgreSQL server refused the login: {_server_reason(text)}"
     if sqlstate == "3D000" or ("database" in lowered and "does not exist" in lowered):
         return ("no such PostgreSQL database (create it with createdb, then run "
                 "epec-correct --new-history once)")
@@ -124,7 +126,7 @@ def describe(exc: Exception, timeout_s: float) -> str:
 
 def _server_reason(text: str) -> str:
     """The useful tail of libpq's "connection to server at ... failed: REASON"."""
-    reason = text.rsplit(" failed: ", 1)[-1]
+    reason = text.rsplit(" failed: ", 1)[-1].removeprefix("FATAL: ")
     return reason.replace("Is the server running locally and accepting connections on "
                           "that socket?", "is the server running?").strip()
 
@@ -148,6 +150,10 @@ class _Cursor:
     @property
     def rowcount(self) -> int:
         return self._cursor.rowcount
+
+    @property
+    def description(self) -> Any:
+        return self._cursor.description
 
 
 class PgConnection:

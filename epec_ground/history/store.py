@@ -46,6 +46,8 @@ from epec_ground.history.schema import MIGRATIONS, Migration, now_utc
 from epec_ground.plain import plain
 
 DEFAULT_TIMEOUT_S = 5.0
+#: Values per ``IN (...)`` list (SQLite's default limit on parameters is 32766).
+_IN_CHUNK = 2000
 
 
 def _retry_while_busy(action: Callable[[], Any], timeout_s: float) -> Any:
@@ -593,6 +595,46 @@ class History:
                                     math.sqrt(d2))
                 for obs_id, x, y, z, sol, cx, cy, cz, d2 in rows]
 
+    @_guarded
+    def corrections_near_many(self, vehicle: str,
+                              queries: Sequence[tuple[Sequence[float], Iterable[str]]],
+                              radius_m: float, *, before_sol: int | None = None,
+                              limit: int | None = None) -> list[list[CorrectionNeighbour]]:
+        """:meth:`corrections_near` for many points at once: ``queries`` are ``(position_m,
+        exclude_product_ids)``, one list of neighbours each, the same as one call per point
+        gives. A sol's pairs (or targets) are answered in a handful of statements, not one
+        (a network round trip on PostgreSQL) per pair (issue 25)."""
+        radius_m = float(radius_m)
+        if not math.isfinite(radius_m) or radius_m < 0:
+            raise HistoryError(f"vicinity radius {radius_m!r} must be a finite number >= 0")
+        points = [tuple(plain(p, 3, what="position_m", error=HistoryError))
+                  for p, _names in queries]
+        names = [set(n) for _p, n in queries]
+        ids_by_name = self._ids_by_name(set().union(*names)) if names else {}
+        excluded = [{i for n in wanted for i in ids_by_name.get(n, ())} for wanted in names]
+        groups = vicinity.nearest_many(self._conn, vehicle, points, radius_m, before_sol,
+                                       excluded, limit)
+        products = self._product_ids(sorted({r[0] for g in groups for r in g}))
+        return [[CorrectionNeighbour(sol, *products[obs_id], (x, y, z), (cx, cy, cz),
+                                     math.sqrt(d2))
+                 for obs_id, x, y, z, sol, cx, cy, cz, d2 in group] for group in groups]
+
+    def _ids_by_name(self, product_ids: Iterable[str]) -> dict[str, set[int]]:
+        """The observation ids naming each product id (as left or right product)."""
+        out: dict[str, set[int]] = {}
+        names = sorted(set(product_ids))
+        for start in range(0, len(names), _IN_CHUNK):
+            chunk = names[start:start + _IN_CHUNK]
+            marks = ", ".join("?" * len(chunk))
+            for obs_id, left, right in self._conn.execute(
+                    f"SELECT id, left_product_id, right_product_id FROM observations WHERE "
+                    f"left_product_id IN ({marks}) UNION SELECT id, left_product_id, "
+                    f"right_product_id FROM observations WHERE right_product_id IN ({marks})",
+                    chunk + chunk).fetchall():
+                out.setdefault(left, set()).add(obs_id)
+                out.setdefault(right, set()).add(obs_id)
+        return out
+
     def _ids_of(self, product_ids: Iterable[str]) -> tuple[int, ...]:
         names = sorted(set(product_ids))
         if not names:
@@ -605,12 +647,15 @@ class History:
         return tuple(r[0] for r in rows)
 
     def _product_ids(self, ids: Sequence[int]) -> dict[int, tuple[str, str]]:
-        if not ids:
-            return {}
-        rows = self._conn.execute(
-            "SELECT id, left_product_id, right_product_id FROM observations "
-            f"WHERE id IN ({', '.join('?' * len(ids))})", list(ids)).fetchall()
-        return {r[0]: (r[1], r[2]) for r in rows}
+        out: dict[int, tuple[str, str]] = {}
+        ids = list(ids)
+        for start in range(0, len(ids), _IN_CHUNK):
+            chunk = ids[start:start + _IN_CHUNK]
+            rows = self._conn.execute(
+                "SELECT id, left_product_id, right_product_id FROM observations "
+                f"WHERE id IN ({', '.join('?' * len(chunk))})", chunk).fetchall()
+            out.update({r[0]: (r[1], r[2]) for r in rows})
+        return out
 
     @_guarded
     def uplinks_for_target(self, vehicle: str, target_id: str) -> list[UplinkRecord]:
@@ -630,6 +675,37 @@ class History:
                + " ORDER BY sol, id")
         params = [vehicle, *ids] + ([] if before_sol is None else [int(before_sol)])
         return [from_row(UplinkRecord, r) for r in self._rows(sql, params)]
+
+    @_guarded
+    def uplink_joints_for_targets(self, vehicle: str, target_ids: Iterable[str], *,
+                                  before_sol: int | None = None
+                                  ) -> list[tuple[str, int, tuple[float, ...]]]:
+        """``(digest, sol, joints_rad)`` of every recorded uplink for any of the targets (of
+        sols before ``before_sol``), oldest first: what a sol matches its pairs' joints
+        against to find the commands they image, without reading whole records."""
+        ids = sorted(set(target_ids))
+        out = []
+        for start in range(0, len(ids), _IN_CHUNK):
+            chunk = ids[start:start + _IN_CHUNK]
+            sql = ("SELECT digest, sol, joints_json FROM uplinks WHERE vehicle = ? AND "
+                   f"target_id IN ({', '.join('?' * len(chunk))})"
+                   + ("" if before_sol is None else " AND sol < ?") + " ORDER BY sol, id")
+            params = [vehicle, *chunk] + ([] if before_sol is None else [int(before_sol)])
+            out += [(d, int(sol), tuple(json.loads(j)))
+                    for d, sol, j in self._conn.execute(sql, params).fetchall()]
+        return sorted(out, key=lambda row: row[1])            # stable: id order within a sol
+
+    @_guarded
+    def uplinks_by_digests(self, digests: Iterable[str]) -> list[UplinkRecord]:
+        """The recorded uplinks with these digests, oldest first (by sol, then id)."""
+        wanted = sorted(set(digests))
+        records = []
+        for start in range(0, len(wanted), _IN_CHUNK):
+            chunk = wanted[start:start + _IN_CHUNK]
+            records += [from_row(UplinkRecord, r) for r in self._rows(
+                _select(UplinkRecord, "uplinks") + f" WHERE digest IN "
+                f"({', '.join('?' * len(chunk))}) ORDER BY sol, id", chunk)]
+        return sorted(records, key=lambda u: u.sol)          # stable: id order within a sol
 
     @_guarded
     def uplink(self, digest: str) -> UplinkRecord | None:

@@ -130,3 +130,79 @@ def nearest(conn: sqlite3.Connection, spatial_index: str, vehicle: str,
         # Grow to where the local density says ``limit`` neighbours should be.
         growth = 2.0 if not rows else 1.15 * (limit / len(rows)) ** (1.0 / 3.0)
         half_m = min(min(max(growth, 1.25), 4.0) * half_m, radius_m)
+
+
+#: Cell ranges per statement of :func:`nearest_many` (3 parameters each).
+RANGES_PER_STATEMENT = 400
+
+
+def _range_rows(conn, vehicle: str, ranges: Sequence[tuple[int, int]],
+                before_sol: int | None) -> list[list[tuple]]:
+    """The accepted corrections of ``vehicle`` in each packed-cell range (``cell`` between
+    its bounds), as ``(id, x, y, z, sol, cx, cy, cz)``: a few statements for any number of
+    ranges (one round trip each on PostgreSQL), the ranges joined as a VALUES list."""
+    out: list[list[tuple]] = [[] for _ in ranges]
+    sol_filter = "" if before_sol is None else " AND +o.sol < ?"
+    for start in range(0, len(ranges), RANGES_PER_STATEMENT):
+        chunk = ranges[start:start + RANGES_PER_STATEMENT]
+        values = ", ".join("(?, ?, ?)" for _ in chunk)
+        params: list[Any] = [v for i, (c0, c1) in enumerate(chunk, start) for v in (i, c0, c1)]
+        params.append(vehicle)
+        if before_sol is not None:
+            params.append(int(before_sol))
+        rows = conn.execute(
+            f"WITH r(i, c0, c1) AS (VALUES {values}) SELECT r.i, o.id, o.kin_x, o.kin_y, "
+            "o.kin_z, o.sol, o.corr_x, o.corr_y, o.corr_z FROM r JOIN observations o "
+            f"ON o.vehicle = ? AND o.cell BETWEEN r.c0 AND r.c1{sol_filter}",
+            params).fetchall()
+        for row in rows:
+            out[row[0]].append(tuple(row[1:]))
+    return out
+
+
+def nearest_many(conn, vehicle: str, queries_m: Sequence[Sequence[float]], radius_m: float,
+                 before_sol: int | None, excluded: Sequence[set[int]],
+                 limit: int | None) -> list[list[tuple]]:
+    """:func:`nearest` for many query points at once (a sol's pairs, issue 25): the same rows
+    ``(id, x, y, z, sol, cx, cy, cz, d2)`` per point, nearest first (ties by id), read
+    through the grid cells in a handful of statements per growth step of the boxes (all
+    points together), never one per point. ``excluded[i]`` are the ids left out for point
+    ``i``. The distances are computed here as the SQL does (the same IEEE operations)."""
+    half = [radius_m if limit is None else min(radius_m, GRID_CELL_M / 2)] * len(queries_m)
+    results: list[list[tuple]] = [[] for _ in queries_m]
+    pending = list(range(len(queries_m)))
+    while pending:
+        ranges: dict[tuple[int, int], int] = {}
+        wanted: dict[int, list[int]] = {}
+        for q in pending:
+            qx, qy, qz = queries_m[q]
+            h = half[q]
+            low = grid_cell((qx - h, qy - h, qz - h))
+            high = grid_cell((qx + h, qy + h, qz + h))
+            wanted[q] = [ranges.setdefault((pack_cell(gx, gy, low[2]),
+                                            pack_cell(gx, gy, high[2])), len(ranges))
+                         for gx in range(low[0], high[0] + 1)
+                         for gy in range(low[1], high[1] + 1)]
+        by_range = _range_rows(conn, vehicle, list(ranges), before_sol)
+        still = []
+        for q in pending:
+            qx, qy, qz = queries_m[q]
+            r2 = half[q] * half[q]
+            skip = excluded[q] if q < len(excluded) else set()
+            rows = []
+            for index in wanted[q]:
+                for (obs_id, x, y, z, sol, cx, cy, cz) in by_range[index]:
+                    d2 = (x - qx) * (x - qx) + (y - qy) * (y - qy) + (z - qz) * (z - qz)
+                    if d2 <= r2 and obs_id not in skip:
+                        rows.append((obs_id, x, y, z, sol, cx, cy, cz, d2))
+            rows.sort(key=lambda row: (row[8], row[0]))
+            if limit is not None:
+                rows = rows[:limit]
+            if half[q] >= radius_m or (limit is not None and len(rows) >= limit):
+                results[q] = rows
+                continue
+            growth = 2.0 if not rows else 1.15 * (limit / len(rows)) ** (1.0 / 3.0)
+            half[q] = min(min(max(growth, 1.25), 4.0) * half[q], radius_m)
+            still.append(q)
+        pending = still
+    return results

@@ -24,7 +24,7 @@ from epec_ground.calibration.command import (
     measurement_residual_m,
     neighbour_records,
 )
-from epec_ground.checks import Check, check_vicinity, earlier_corrections_near
+from epec_ground.checks import Check, check_vicinity
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
@@ -87,21 +87,20 @@ def _targets(sm: SolMeasurements) -> tuple[Target, ...]:
 
 def gather_context(history: History | None, sm: SolMeasurements,
                    config: EpecConfig) -> SolContext:
-    """Every history read of the sol, in one place (before anything of the sol is written)."""
-    neighbours = tuple(tuple(earlier_corrections_near(
-        history, pr.measurement.vehicle, pr.measurement.kinematic_position_m,
-        before_sol=pr.measurement.sol, exclude_product_ids=pr.measurement.product_ids,
-        cfg=config.checks)) for pr in sm.pairs)
+    """Every history read of the sol, in one place (before anything of the sol is written):
+    a handful of queries for the whole sol, never one per pair (a network round trip each
+    on PostgreSQL, issue 25)."""
     if history is None:
-        return SolContext(False, neighbours, (), None)
+        return SolContext(False, tuple(() for _ in sm.pairs), (), None)
+    neighbours = earlier_corrections_near_pairs(history, sm, config)
     candidate_ids = {t.id for t in _targets(sm)} | history.target_ids(sm.vehicle,
                                                                         before_sol=sm.sol)
-    uplinks = tuple(history.uplinks_for_targets(sm.vehicle, candidate_ids, before_sol=sm.sol))
+    uplinks = _imaged_uplinks(history, sm, candidate_ids, config)
     fallback = None
     if config.correction.allow_history_fallback:
-        fallback = tuple(tuple(history.corrections_near(
-            sm.vehicle, tuple(t.position), config.correction.history_fallback_radius_m,
-            before_sol=sm.sol)) for t in _targets(sm))
+        fallback = tuple(tuple(group) for group in history.corrections_near_many(
+            sm.vehicle, [(tuple(t.position), ()) for t in _targets(sm)],
+            config.correction.history_fallback_radius_m, before_sol=sm.sol))
     # The hash chain, for every earlier sol a decision of this sol relies on (issue 13).
     relied = {(sm.vehicle, n.sol) for group in (*neighbours, *(fallback or ())) for n in group}
     relied |= {(u.vehicle, u.sol) for u in uplinks}
@@ -114,6 +113,46 @@ def gather_context(history: History | None, sm: SolMeasurements,
                                                        g[0].right_product_id))
                                           for g in fallback or () if g])
     return SolContext(True, neighbours, uplinks, fallback, records, cameras)
+
+
+def _imaged_uplinks(history: History, sm: SolMeasurements, candidate_ids: set[str],
+                    config: EpecConfig) -> tuple[UplinkRecord, ...]:
+    """The earlier uplinks of the candidate targets whose joints some pair of the sol was
+    imaged at (``epec.joints_match``; what ``_earlier_uplink`` chooses from), oldest first:
+    the joints of every candidate are read (one query), the whole records of the matching
+    ones only; the sols of the others are neither read nor relied on."""
+    light = history.uplink_joints_for_targets(sm.vehicle, candidate_ids, before_sol=sm.sol)
+    joints = [np.asarray(pr.measurement.joints_rad, dtype=float).reshape(5)
+              for pr in sm.pairs if pr.measurement.joints_rad is not None]
+    if not light or not joints:
+        return ()
+    tol = config.correction.verification_joint_tolerance_rad
+    recorded = np.array([j for _d, _s, j in light], dtype=float).reshape(len(light), 5)
+    matched = np.zeros(len(light), dtype=bool)
+    for pair_joints in joints:
+        matched |= np.all(np.abs(recorded - pair_joints) <= tol, axis=1)
+    return tuple(history.uplinks_by_digests(light[i][0] for i in np.flatnonzero(matched)))
+
+
+def earlier_corrections_near_pairs(history: History, sm: SolMeasurements,
+                                   config: EpecConfig) -> tuple[tuple, ...]:
+    """``checks.earlier_corrections_near`` of every pair of the sol, batched: the accepted
+    corrections of earlier sols within ``checks.vicinity_radius_m`` of each pair's kinematic
+    position (its own products left out), nearest first, at most
+    ``checks.vicinity_max_neighbours``; pairs grouped by (vehicle, sol), one batch each."""
+    cfg = config.checks
+    out: list[tuple] = [()] * len(sm.pairs)
+    groups: dict[tuple[str, int], list[int]] = {}
+    for index, pr in enumerate(sm.pairs):
+        groups.setdefault((pr.measurement.vehicle, int(pr.measurement.sol)), []).append(index)
+    for (vehicle, sol), indices in groups.items():
+        found = history.corrections_near_many(
+            vehicle, [(tuple(float(v) for v in sm.pairs[i].measurement.kinematic_position_m),
+                       tuple(sm.pairs[i].measurement.product_ids)) for i in indices],
+            cfg.vicinity_radius_m, before_sol=sol, limit=cfg.vicinity_max_neighbours)
+        for index, group in zip(indices, found):
+            out[index] = tuple(group)
+    return tuple(out)
 
 
 def _recorded_cameras(history: History, records) -> dict[str, Any]:

@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import sqlite3
 import subprocess
 
 import pytest
@@ -29,6 +28,7 @@ from tests.e2e.test_hardening import (
     render_mission,
     sols_in_history,
 )
+from tests.historydb import copy_history, raw_connection
 
 ROUNDS = 3
 CONCURRENT_SOLS = (101, 102)
@@ -39,7 +39,7 @@ def _uplink_digests(out_dir) -> set[str]:
 
 
 def _recorded_digests(history) -> set[str]:
-    conn = sqlite3.connect(history)
+    conn = raw_connection(history)
     try:
         return {row[0] for row in conn.execute("SELECT digest FROM uplinks")}
     finally:
@@ -47,21 +47,20 @@ def _recorded_digests(history) -> set[str]:
 
 
 @pytest.mark.slow
-def test_two_processes_on_one_history_lose_no_record(tmp_path_factory):
+def test_two_processes_on_one_history_lose_no_record(tmp_path_factory, new_history):
+    """On both backends: SQLite's file locks, PostgreSQL's writer lock (issue 25)."""
     mission = render_mission(tmp_path_factory.getbasetemp())
     work = tmp_path_factory.mktemp("concurrent")
     downlinks = {sol: mission.copy(sol, work / f"sol{sol}") for sol in (100, *CONCURRENT_SOLS)}
-    seeded = work / "seeded.sqlite"
+    seeded = new_history(str(work / "seeded.sqlite"))
     assert correct_in_process(downlinks[100], "--out", work / "out100",
                               "--history", seeded).code == 0
 
     for round_index in range(ROUNDS):
-        history = work / f"history{round_index}.sqlite"
-        if round_index > 0:                      # round 0: both create the database
-            source, target = sqlite3.connect(seeded), sqlite3.connect(history)
-            source.backup(target)
-            source.close()
-            target.close()
+        if round_index > 0:                      # round 0: both create the history
+            history = copy_history(seeded, work / f"history{round_index}.sqlite")
+        else:
+            history = new_history(str(work / f"history{round_index}.sqlite"))
         procs = {}
         for sol in CONCURRENT_SOLS:
             out = work / f"round{round_index}" / f"sol{sol}"

@@ -198,8 +198,10 @@ def history_rows(path: Path, *, relative_paths: bool = True,
                  ignore: tuple[str, ...] = ()) -> dict[str, list[tuple]]:
     """Every row of the history's tables, without row ids and recording times (and with
     uplink paths reduced to the file name when ``relative_paths``, and without the
-    ``ignore`` columns), sorted."""
-    conn = sqlite3.connect(path)
+    ``ignore`` columns), sorted. SQLite or PostgreSQL."""
+    from tests.historydb import raw_connection
+
+    conn = raw_connection(path)
     try:
         rows = {}
         for table in ("observations", "uplinks", "approvals", "verifications"):
@@ -221,7 +223,9 @@ def history_rows(path: Path, *, relative_paths: bool = True,
 
 def sols_in_history(path: Path) -> dict[int, int]:
     """Observation rows per sol."""
-    conn = sqlite3.connect(path)
+    from tests.historydb import raw_connection
+
+    conn = raw_connection(path)
     try:
         return dict(conn.execute("SELECT sol, count(*) FROM observations GROUP BY sol"))
     finally:

@@ -39,6 +39,7 @@ from tests.e2e.test_hardening import (
     quiet_env,
     render_mission,
 )
+from tests.historydb import raw_connection
 from tests.test_history import make_observation
 
 BIN = Path(sys.executable).parent
@@ -390,14 +391,14 @@ def test_an_immediate_busy_at_wal_is_waited_for(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_processes_creating_one_history_at_once_all_succeed(tmp_path):
+def test_processes_creating_one_history_at_once_all_succeed(new_history):
     """8 processes open (create and migrate) one new history at the same instant, 10 rounds:
     none fails (before: about 1 in 80 failed at once at ``journal_mode = WAL``)."""
     child = ("import sys, time\nfrom epec_ground.history import History\n"
              "while time.time() < float(sys.argv[2]):\n    pass\n"
              "History.open(sys.argv[1]).close()\n")
     for round_index in range(10):
-        path = tmp_path / f"h{round_index}.sqlite"
+        path = new_history(f"h{round_index}.sqlite")
         start = time.time() + 1.0
         procs = [subprocess.Popen([sys.executable, "-c", child, str(path), str(start)],
                                   stderr=subprocess.PIPE, text=True) for _ in range(8)]
@@ -440,8 +441,8 @@ def test_a_history_in_a_read_only_folder_is_read(mission, tmp_path):
 # --- a history row never claims a file that does not exist -----------------------------------
 
 
-def _uplink_states(history: Path) -> dict[tuple[int, str], str]:
-    conn = sqlite3.connect(history)
+def _uplink_states(history: Path | str) -> dict[tuple[int, str], str]:
+    conn = raw_connection(history)
     try:
         return {(sol, t): state for sol, t, state in
                 conn.execute("SELECT sol, target_id, state FROM uplinks")}
@@ -449,11 +450,12 @@ def _uplink_states(history: Path) -> dict[tuple[int, str], str]:
         conn.close()
 
 
-def test_uplinks_not_written_are_pending_then_reconciled(mission, tmp_path, monkeypatch):
+def test_uplinks_not_written_are_pending_then_reconciled(mission, tmp_path, monkeypatch,
+                                                          new_history):
     """A full disk while writing the uplink files: the sol's uplinks are in the history as
     'pending', never as written; the next run writes them and marks them 'written'; a
     pending uplink whose file never appeared is removed by the next run."""
-    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    out, history = tmp_path / "out", new_history("h.sqlite")
     downlinks = {sol: mission.copy(sol, tmp_path / f"sol{sol:04d}") for sol in (100, 101, 102)}
     assert correct_in_process(downlinks[101], "--out", out / "101", "--history",
                               history).code == 0
@@ -489,7 +491,7 @@ def test_uplinks_not_written_are_pending_then_reconciled(mission, tmp_path, monk
         assert h.verify_chain()[0] == []
 
 
-def test_a_pending_uplink_of_a_running_process_is_left_alone(tmp_path):
+def test_a_pending_uplink_of_a_running_process_is_left_alone(history_uri):
     """Two runs on one history: the second's reconciliation never removes the first's
     pending uplink while the first still runs (it is writing the file); once that process is
     gone, the row is removed."""
@@ -499,16 +501,16 @@ def test_a_pending_uplink_of_a_running_process_is_left_alone(tmp_path):
 
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        with History.open(tmp_path / "h.sqlite") as history:
+        with History.open(history_uri) as history:
             history.record_sol("MER1", 5, [], [make_uplink(5)], pending=True)
             history._conn.execute("UPDATE uplinks SET writer = ?",
                                   (f"{socket.gethostname()}:{sleeper.pid}",))
             assert history.reconcile_pending() == {}
-            assert _uplink_states(tmp_path / "h.sqlite") == {(5, "T1"): "pending"}
+            assert _uplink_states(history_uri) == {(5, "T1"): "pending"}
             sleeper.kill()
             sleeper.wait()
             assert list(history.reconcile_pending().values()) == ["removed"]
-            assert _uplink_states(tmp_path / "h.sqlite") == {}
+            assert _uplink_states(history_uri) == {}
             assert history.verify_chain()[0] == []
     finally:
         if sleeper.poll() is None:
