@@ -13,6 +13,8 @@ import json
 
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from epec_ground.cli.history import main as history_main
 from epec_ground.errors import HistoryError
@@ -196,25 +198,60 @@ def test_a_record_committed_during_a_verify_does_not_look_like_an_edit(history_u
     of the chain and its read of that sol's rows (two epec-correct on one history) is not
     taken for tampering (it was, about one CI run in ten, in the concurrency test)."""
     path = filled_history(history_uri)
-    original = chain_module.rows_sha256
+    original = chain_module.rows_sha256_many
     writes = []
 
-    def rows_then_a_writer(conn, vehicle, sol, tables=None):
+    def rows_then_a_writer(conn, sols, tables=None):
+        sols = list(sols)
         if not writes:                  # the other process commits sol 11 again, mid-verify
-            writes.append(sol)          # (its own chain entry calls this function too)
+            writes.append(sols)         # (its own chain entry calls this function too)
             with History.open(path) as other:
                 other.record_sol("MER1", 11, [make_observation(
                     "MER1", 11, 7, (0.95, 0.1, 0.2), (0.001, 0.0, 0.001))],
                     [make_uplink(11, digest_char="d")])
-        return original(conn, vehicle, sol, tables)
+        return original(conn, sols, tables)
 
-    monkeypatch.setattr(chain_module, "rows_sha256", rows_then_a_writer)
+    monkeypatch.setattr(chain_module, "rows_sha256_many", rows_then_a_writer)
     with History.open(path) as history:
         problems, summary = history.verify_chain()
     assert writes and problems == [] and summary["entries"] == len(SOLS)
-    monkeypatch.setattr(chain_module, "rows_sha256", original)
+    monkeypatch.setattr(chain_module, "rows_sha256_many", original)
     code, out = verify(path)                  # the new record is in the chain afterwards
     assert code == 0 and out["entries"] == len(SOLS) + 1
+
+
+def test_many_sols_hash_as_each_sol_alone(history_uri):
+    """``rows_sha256_many`` (one statement per table for many sols, issue 25) gives every
+    sol's ``rows_sha256``, with every kind of table: by sol, by digest (approvals), by
+    reference (camera models), by last sol (calibrations), and sols without rows."""
+    import dataclasses
+
+    from epec_ground.history import CalibrationRecord
+
+    with History.open(history_uri) as history:
+        for sol in (*SOLS, 13):
+            observations = [dataclasses.replace(
+                make_observation("MER1" if sol != 13 else "MER2", sol, i,
+                                 (0.9 + 0.01 * i, 0.1, 0.2), (0.002, 0, 0)),
+                left_camera_sha256="1" * 64 if i else None,
+                right_camera_sha256="2" * 64) for i in range(2)]
+            history.record_sol("MER1" if sol != 13 else "MER2", sol, observations,
+                               [make_uplink(sol, digest_char="abcd"[sol - 10])]
+                               if sol != 13 else [],
+                               camera_models={"1" * 64: {"c": [0.0, 0.0, 0.0]},
+                                              "2" * 64: {"c": [0.1, 0.0, 0.0]}})
+        history.record_approval(make_uplink(11, digest_char="b").digest, "ops",
+                                "2026-12-12T10:00:00Z", "/a.approval.yaml")
+        history.record_calibration(CalibrationRecord(
+            calibration_id="cal-1", vehicle="MER1", first_sol=10, last_sol=12,
+            observations=6, usable=1, path="/cal/MER1.yaml", sha256="c" * 64,
+            fit_rms_px=0.05, heldout_rms_px=0.06, heldout_error_m=3e-4, condition_number=9.0))
+        conn = history._conn
+        sols = [("MER1", s) for s in (*SOLS, 99)] + [("MER2", 13), ("MER2", 10)]
+        many = chain_module.rows_sha256_many(conn, sols)
+        assert many == {key: chain_module.rows_sha256(conn, *key) for key in sols}
+        assert len(set(many.values())) == len(sols) - 1           # the two empty sols agree
+        assert many[("MER1", 99)] == chain_module.EMPTY_ROWS_SHA256
 
 
 def test_the_same_rows_hash_the_same_on_both_backends(tmp_path, monkeypatch):
@@ -264,3 +301,29 @@ def raw_chain(location):
                             "ORDER BY seq").fetchall()
     finally:
         conn.close()
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows=st.lists(st.tuples(
+    st.one_of(st.none(), st.floats(allow_nan=False, width=64), st.integers(-2**40, 2**40)),
+    st.one_of(st.none(), st.integers(-2**62, 2**62)),
+    st.one_of(st.none(), st.text(st.characters(blacklist_characters="\x00",
+                                               blacklist_categories=("Cs",)), max_size=12)),
+    st.one_of(st.none(), st.binary(max_size=6))), min_size=1, max_size=20))
+def test_rows_render_in_python_as_sqlite_renders_them(rows):
+    """What PostgreSQL returns (REAL as floats, INTEGER as ints, TEXT as str, BYTEA as
+    bytes) rendered by ``dialect.render_rows`` is the text SQLite's expression gives for the
+    same values stored in SQLite (its affinities: an integer in a REAL column is a real).
+    Text holds no NUL: PostgreSQL text cannot."""
+    import sqlite3
+
+    from epec_ground.history import dialect
+
+    columns = ["a_m", "b", "c", "d"]
+    conn = sqlite3.connect(":memory:")
+    conn.execute("CREATE TABLE t (a_m REAL, b INTEGER, c TEXT, d BLOB)")
+    conn.executemany("INSERT INTO t VALUES (?, ?, ?, ?)", rows)
+    expected = [r[0] for r in conn.execute(
+        f"SELECT {chain_module._row_text_sql(columns)} FROM t ORDER BY rowid")]
+    stored = conn.execute("SELECT a_m, b, c, d FROM t ORDER BY rowid").fetchall()
+    assert dialect.render_rows(columns, stored) == expected

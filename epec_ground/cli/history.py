@@ -65,6 +65,6 @@ def _verify(history_path: Path, as_json: bool) -> int:
                 console.print(f"  ✗ {problem}")
         else:
             console.print(f"[green]{history_name(history_path)}: intact[/green] — "
-                          f"{summary['entries']} chain entries, {summary['sols_checked']} sols, {signed}; head "
-                          f"{summary['head']}")
+                          f"{summary['entries']} chain entries, {summary['sols_checked']} "
+                          f"sols, {signed}; head {summary['head']}")
     return 1 if problems else 0

@@ -137,6 +137,62 @@ def rows_sha256(conn: sqlite3.Connection, vehicle: str, sol: int, tables=None) -
     return digest.hexdigest()
 
 
+#: Sols per statement of :func:`rows_sha256_many`.
+_SOLS_PER_STATEMENT = 500
+
+
+def rows_sha256_many(conn: sqlite3.Connection, sols: Iterable[tuple[str, int]],
+                     tables=None) -> dict[tuple[str, int], str]:
+    """:func:`rows_sha256` of many sols at once, by ``(vehicle, sol)``: one statement per
+    table for up to :data:`_SOLS_PER_STATEMENT` sols of a vehicle, not one per table and
+    sol (a network round trip each on PostgreSQL, issue 25); the same digests."""
+    by_sol, by_digest, referenced = tables or _tables(conn)
+    wanted = sorted({(v, int(s)) for v, s in sols})
+    texts: dict[tuple[str, int], list[tuple[str, list[str]]]] = {k: [] for k in wanted}
+    by_vehicle: dict[str, list[int]] = {}
+    for vehicle, sol in wanted:
+        by_vehicle.setdefault(vehicle, []).append(sol)
+    for vehicle, numbers in by_vehicle.items():
+        for start in range(0, len(numbers), _SOLS_PER_STATEMENT):
+            chunk = numbers[start:start + _SOLS_PER_STATEMENT]
+            marks = ", ".join("?" * len(chunk))
+            queries = [(name, columns, sol_column, None, f'WHERE vehicle = ? AND '
+                        f'"{sol_column}" IN ({marks})', (vehicle, *chunk))
+                       for name, columns, sol_column in by_sol]
+            queries += [(name, columns, "__sol", f'(SELECT t.*, u.sol AS "__sol" FROM "{name}" '
+                         "t JOIN uplinks u ON u.digest = t.digest WHERE u.vehicle = ? AND "
+                         f"u.sol IN ({marks})) AS x", "", (vehicle, *chunk))
+                        for name, columns in by_digest]
+            for name, columns in referenced:
+                key, naming = REFERENCED[name]
+                named = " UNION ".join(
+                    f'SELECT sol AS "__sol", "{c}" AS "__key" FROM observations WHERE '
+                    f"vehicle = ? AND sol IN ({marks})" for c in naming)
+                queries.append((name, columns, "__sol", f'(SELECT t.*, o."__sol" FROM "{name}" '
+                                f't JOIN ({named}) AS o ON t."{key}" = o."__key") AS x', "",
+                                (vehicle, *chunk) * len(naming)))
+            for name, columns, sol_column, source, where, params in queries:
+                grouped: dict[int, list[str]] = {}
+                for sol, text in dialect.row_texts(conn, name, columns, _row_text_sql(columns),
+                                                   where, params, keys=(sol_column,),
+                                                   source=source):
+                    grouped.setdefault(int(sol), []).append(text)
+                for sol in chunk:
+                    texts[(vehicle, sol)].append((name, grouped.get(sol, [])))
+    out = {}
+    for key, tables_texts in texts.items():
+        digest = hashlib.sha256()
+        for name, rows in tables_texts:
+            if rows:
+                rows = sorted(rows)
+                digest.update(f"{name}\n{len(rows)}\n".encode())
+                for row in rows:             # length-prefixed: no row can pose as two
+                    data = row.encode("utf-8", "surrogatepass")
+                    digest.update(f"{len(data)}:".encode() + data)
+        out[key] = digest.hexdigest()
+    return out
+
+
 def _link(previous: str, vehicle: str, sol: int, rows: str) -> str:
     return hashlib.sha256(f"{previous}\n{vehicle}\n{int(sol)}\n{rows}".encode()).hexdigest()
 
@@ -224,9 +280,10 @@ def _verify(conn: sqlite3.Connection, key: bytes | None,
                 problems.append(f"{orphans} {name} row(s) for no recorded uplink (inserted)")
     else:
         wanted = {(v, int(s)) for v, s in sols}
+    current = rows_sha256_many(conn, wanted, tables)
     for vehicle, sol in sorted(wanted):
         recorded = latest.get((vehicle, sol))
-        now = rows_sha256(conn, vehicle, sol, tables)
+        now = current[(vehicle, sol)]
         if recorded is None:
             if now != EMPTY_ROWS_SHA256:
                 problems.append(f"{vehicle} sol {sol}: rows not in the chain (written outside "

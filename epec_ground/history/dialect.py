@@ -13,9 +13,8 @@ import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-#: The same row text on both backends: the hash chain's expression (``chain._row_text_sql``)
-#: is evaluated by SQLite itself, over the values PostgreSQL returned, in an in-memory
-#: database private to the thread.
+#: An in-memory SQLite database per thread, for SQLite's own rendering of reals
+#: (:func:`render_rows`).
 _scratch = threading.local()
 
 
@@ -79,38 +78,73 @@ def named_rows(conn: Any, sql: str, params: Sequence[Any] | Mapping[str, Any] = 
 
 
 def row_texts(conn: Any, table: str, columns: list[str], text_sql: str, where: str,
-              params: Sequence[Any]) -> list[str]:
-    """``text_sql`` (an SQLite expression over ``columns``) for each row of ``table`` matching
-    ``where``. On PostgreSQL the rows' values are read and the same expression is evaluated by
-    SQLite over them, so a set of rows gives the same texts, hence the same chain hashes, on
-    both backends (REAL columns come back as floats, INTEGER as ints, TEXT as str)."""
-    quoted = ", ".join(f'"{c}"' for c in columns)
+              params: Sequence[Any], *, keys: Sequence[str] = (),
+              source: str | None = None) -> list:
+    """``text_sql`` (the hash chain's SQLite expression over ``columns``,
+    ``chain._row_text_sql``) for each row of ``table`` (or of the SQL ``source``, a derived
+    table) matching ``where``; with ``keys`` (columns of the source) each item is ``(*keys,
+    text)``. On PostgreSQL the rows' values are read and rendered by :func:`render_rows`, so
+    a set of rows gives the same texts, hence the same chain hashes, on both backends."""
+    source = source or f'"{table}"'
+    key_sql = "".join(f'"{k}", ' for k in keys)
     if not is_postgres(conn):
-        return [r[0] for r in conn.execute(f'SELECT {text_sql} FROM "{table}" {where}', params)]
-    rows = conn.execute(f'SELECT {quoted} FROM "{table}" {where}', params).fetchall()
-    if not rows:
+        rows = conn.execute(f"SELECT {key_sql}{text_sql} FROM {source} {where}", params)
+        return [tuple(r) for r in rows] if keys else [r[0] for r in rows]
+    quoted = ", ".join(f'"{c}"' for c in columns)
+    rows = conn.execute(f"SELECT {key_sql}{quoted} FROM {source} {where}", params).fetchall()
+    n = len(keys)
+    texts = render_rows(columns, [row[n:] for row in rows])
+    return [(*row[:n], text) for row, text in zip(rows, texts)] if keys else texts
+
+
+def render_rows(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
+    """Each row as ``chain._row_text_sql`` renders it in SQLite, from Python values (what
+    PostgreSQL returns: REAL columns as floats, INTEGER as ints, TEXT as str, BYTEA as
+    bytes): NULL (and NaN, which SQLite stores as NULL) nothing, a real ``name=r`` and
+    SQLite's own ``printf('%!.17g')`` (not correctly rounded at large exponents, so it is
+    asked of SQLite, every distinct value once), a blob ``name=b`` and upper-case hex,
+    integers as digits and text quoted as ``quote()`` does."""
+    reals = list(dict.fromkeys(v for row in rows for v in row
+                               if type(v) is float and v == v))
+    printed = dict(zip(reals, _sqlite_printf(reals)))
+    out = []
+    for row in rows:
+        parts = []
+        for name, value in zip(columns, row):
+            if value is None:
+                continue
+            if isinstance(value, float):
+                if value == value:
+                    parts.append(f"{name}=r{printed[value]};")
+            elif isinstance(value, bool):
+                parts.append(f"{name}={int(value)};")
+            elif isinstance(value, int):
+                parts.append(f"{name}={value};")
+            elif isinstance(value, bytes | bytearray | memoryview):
+                parts.append(f"{name}=b{bytes(value).hex().upper()};")
+            else:
+                text = str(value).replace("'", "''")
+                parts.append(f"{name}='{text}';")
+        out.append("".join(parts))
+    return out
+
+
+def _sqlite_printf(values: Sequence[float]) -> list[str]:
+    """SQLite's ``printf('%!.17g', x)`` of each value, in order (an in-memory database
+    private to the thread)."""
+    if not values:
         return []
     scratch = getattr(_scratch, "conn", None)
     if scratch is None:
         scratch = _scratch.conn = sqlite3.connect(":memory:", isolation_level=None)
-    scratch.execute("DROP TABLE IF EXISTS temp.scratch_rows")
-    scratch.execute(f"CREATE TEMP TABLE scratch_rows ({quoted})")    # no affinity
-    try:
-        scratch.executemany(f"INSERT INTO temp.scratch_rows VALUES "
-                            f"({', '.join('?' * len(columns))})",
-                            [tuple(_sqlite_value(v) for v in row) for row in rows])
-        return [r[0] for r in scratch.execute(f"SELECT {text_sql} FROM temp.scratch_rows")]
-    finally:
-        scratch.execute("DROP TABLE temp.scratch_rows")
-
-
-def _sqlite_value(value: Any) -> Any:
-    """A PostgreSQL value as SQLite would have stored it (bytea as a blob, bool as 0/1)."""
-    if isinstance(value, memoryview):
-        return bytes(value)
-    if isinstance(value, bool):
-        return int(value)
-    return value
+        scratch.execute("CREATE TEMP TABLE scratch_reals (x)")      # no affinity
+    scratch.execute("DELETE FROM temp.scratch_reals")
+    scratch.executemany("INSERT INTO temp.scratch_reals (rowid, x) VALUES (?, ?)",
+                        enumerate(values))
+    texts = [r[0] for r in scratch.execute(
+        "SELECT printf('%!.17g', x) FROM temp.scratch_reals ORDER BY rowid")]
+    scratch.execute("DELETE FROM temp.scratch_reals")
+    return texts
 
 
 def rollback(conn: Any) -> None:
