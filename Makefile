@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-random lint bench mutants clean
+.PHONY: demo test test-pg test-random lint bench mutants clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,11 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
+
+## make test-pg: the suite with a throw-away PostgreSQL server (scripts/pg-test-server), so
+## the history tests run on both backends (as .ci/run does)
+test-pg: $(STAMP)
+	scripts/pg-test-server run $(MAKE) test
 
 ## make test-random: the suite with fresh hypothesis examples (local bug hunting, not CI)
 test-random: $(STAMP)

@@ -95,3 +95,19 @@ def new_history(history_backend, tmp_path):
 def history_uri(new_history):
     """One fresh history location (``new_history()``)."""
     return new_history()
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Say, in one line, that the PostgreSQL half of the history tests was skipped and why
+    (``make test`` without a server), or that it ran."""
+    from tests.historydb import NO_SERVER
+
+    skipped = [r for r in terminalreporter.stats.get("skipped", [])
+               if NO_SERVER in str(getattr(r, "longrepr", ""))]
+    if skipped:
+        terminalreporter.write_line(
+            f"PostgreSQL half of the history tests: {len(skipped)} skipped ({NO_SERVER}; "
+            "`make test-pg` starts a throw-away server)", yellow=True)
+    elif os.environ.get("EPEC_TEST_POSTGRES"):
+        terminalreporter.write_line("history tests ran on SQLite and on PostgreSQL "
+                                    "(EPEC_TEST_POSTGRES)")

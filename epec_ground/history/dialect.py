@@ -138,13 +138,14 @@ def _sqlite_printf(values: Sequence[float]) -> list[str]:
     if scratch is None:
         scratch = _scratch.conn = sqlite3.connect(":memory:", isolation_level=None)
         scratch.execute("CREATE TEMP TABLE scratch_reals (x)")      # no affinity
-    scratch.execute("DELETE FROM temp.scratch_reals")
-    scratch.executemany("INSERT INTO temp.scratch_reals (rowid, x) VALUES (?, ?)",
-                        enumerate(values))
-    texts = [r[0] for r in scratch.execute(
-        "SELECT printf('%!.17g', x) FROM temp.scratch_reals ORDER BY rowid")]
-    scratch.execute("DELETE FROM temp.scratch_reals")
-    return texts
+    scratch.execute("BEGIN")                       # one transaction, not one per row
+    try:
+        scratch.executemany("INSERT INTO temp.scratch_reals (rowid, x) VALUES (?, ?)",
+                            enumerate(values))
+        return [r[0] for r in scratch.execute(
+            "SELECT printf('%!.17g', x) FROM temp.scratch_reals ORDER BY rowid")]
+    finally:
+        scratch.execute("ROLLBACK")
 
 
 def rollback(conn: Any) -> None:
