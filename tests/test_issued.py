@@ -11,7 +11,6 @@ one, and an uplink rewritten after approval did not say its approval was stale.
 from __future__ import annotations
 
 import json
-import sqlite3
 
 import numpy as np
 import pytest
@@ -21,6 +20,7 @@ from epec_ground.errors import HistoryError, InputError
 from epec_ground.history import History, UplinkRecord
 from epec_ground.review import approve, review_uplink
 from epec_ground.uplink import approval_path_for, read_uplink, write_uplink
+from tests.historydb import raw_connection
 from tests.test_tampering import copy_history, sol_uplinks  # noqa: F401 (fixture)
 
 
@@ -111,8 +111,9 @@ def test_forged_uplinks_with_valid_digests_are_never_go(corrected, tmp_path):
             assert not {"digest", "command_point"} & failed, (name, failed)
             with pytest.raises(InputError, match="approval refused"):
                 approve(result, "J. Smith", history)
-    assert sqlite3.connect(history_path).execute("SELECT count(*) FROM uplinks").fetchone() \
-        == (uplinks_before,)
+    conn = raw_connection(history_path)
+    assert tuple(conn.execute("SELECT count(*) FROM uplinks").fetchone()) == (uplinks_before,)
+    conn.close()
 
 
 def test_review_re_derives_even_a_forgery_the_history_records(corrected, tmp_path):

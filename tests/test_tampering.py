@@ -41,35 +41,37 @@ from tests.e2e.test_hardening import (
     quiet_env,
     render_mission,
 )
+from tests.historydb import (
+    admin_uri,
+    copy_history,
+    drop_postgres_history,
+    new_postgres_history,
+)
 
 MUTATION_SEED = 20261212
 MUTATIONS_PER_KIND = 100
 KINDS = ("key", "value", "digest", "whitespace", "newline")
 
 
-@pytest.fixture(scope="module")
-def sol_uplinks(tmp_path_factory):
-    """Sol 100 corrected once: (uplink paths by target, history path, out dir)."""
+@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+def sol_uplinks(request, tmp_path_factory):
+    """Sol 100 corrected once, on each backend (issue 25): (uplink paths by target, history
+    location, out dir)."""
     mission = render_mission(tmp_path_factory.getbasetemp())
     work = tmp_path_factory.mktemp("tampering")
-    out, history = work / "out", work / "history.sqlite"
+    out = work / "out"
+    if request.param == "postgresql":
+        admin_uri()                     # skipped, saying why, without a server
+        history = new_postgres_history("tampering")
+        request.addfinalizer(lambda: drop_postgres_history(history))
+    else:
+        history = work / "history.sqlite"
     run = correct_in_process(mission.copy(100, work / "downlink"), "--out", out,
                              "--history", history)
     assert run.code == 0, run.stderr
     paths = {read_uplink(p).target_id: p for p in sorted((out / "uplink").glob("*.yaml"))}
     assert sorted(paths) == ["T1", "T2"]
     return paths, history, out
-
-
-def copy_history(source: Path, dest: Path) -> Path:
-    """A copy of a history (SQLite's backup: safe with WAL) that a test may write."""
-    import sqlite3
-
-    src, dst = sqlite3.connect(source), sqlite3.connect(dest)
-    src.backup(dst)
-    src.close()
-    dst.close()
-    return dest
 
 
 _KEY_RE = re.compile(rb"[A-Za-z_][A-Za-z0-9_]*(?=: )")
