@@ -91,3 +91,32 @@ def mission_loop(tmp_path_factory) -> MissionLoop:
         summary_699=json.loads((out_699 / "summary.json").read_text()),
         exit_698=exit_698, exit_699=exit_699, stderr_699=stderr_699, first=first,
         second=second)
+
+
+@dataclass(frozen=True)
+class PostgresLoop:
+    history: str
+    out_698: Path
+    out_699: Path
+    exit_698: int
+    exit_699: int
+    stderr: str
+
+
+@pytest.fixture(scope="session")
+def mission_loop_postgresql(mission_loop) -> PostgresLoop:
+    """The same two sols corrected against a PostgreSQL history (issue 25), from the
+    downlinks the SQLite loop rendered (sol 699 images the SQLite loop's sol-698 commands,
+    which the PostgreSQL run must reproduce byte for byte)."""
+    from tests.historydb import admin_uri, drop_postgres_history, new_postgres_history
+
+    admin_uri()                       # skipped, saying why, without a server
+    history = new_postgres_history("loop")
+    folder = mission_loop.folder
+    out_698, out_699 = folder / "out-pg" / "sol0698", folder / "out-pg" / "sol0699"
+    exit_698, stderr_698 = _correct(folder / "downlink" / "sol0698", "--out", out_698,
+                                    "--history", history, "--config", mission_loop.config_path)
+    exit_699, stderr_699 = _correct(folder / "downlink" / "sol0699", "--out", out_699,
+                                    "--history", history, "--config", mission_loop.config_path)
+    yield PostgresLoop(history, out_698, out_699, exit_698, exit_699, stderr_698 + stderr_699)
+    drop_postgres_history(history)
