@@ -252,6 +252,11 @@ class PgConnection:
         except psycopg.Error:
             pass
 
+    def commit(self) -> None:
+        """Commit the open transaction, if any (``sqlite3.Connection.commit``)."""
+        if self.in_transaction:
+            self.execute("COMMIT")
+
     def named_rows(self, sql: str, params: Sequence[Any] | Mapping[str, Any] = ()) -> list:
         """Rows read by column name (``row["digest"]``), as ``sqlite3.Row`` gives them."""
         from psycopg.rows import dict_row
