@@ -303,18 +303,18 @@ def raw_chain(location):
         conn.close()
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(rows=st.lists(st.tuples(
     st.one_of(st.none(), st.floats(allow_nan=False, width=64), st.integers(-2**40, 2**40)),
     st.one_of(st.none(), st.integers(-2**62, 2**62)),
-    st.one_of(st.none(), st.text(st.characters(blacklist_characters="\x00",
-                                               blacklist_categories=("Cs",)), max_size=12)),
+    st.one_of(st.none(), st.text(st.characters(blacklist_categories=("Cs",)), max_size=12)),
     st.one_of(st.none(), st.binary(max_size=6))), min_size=1, max_size=20))
 def test_rows_render_in_python_as_sqlite_renders_them(rows):
     """What PostgreSQL returns (REAL as floats, INTEGER as ints, TEXT as str, BYTEA as
     bytes) rendered by ``dialect.render_rows`` is the text SQLite's expression gives for the
-    same values stored in SQLite (its affinities: an integer in a REAL column is a real).
-    Text holds no NUL: PostgreSQL text cannot."""
+    same values stored in SQLite (its affinities: an integer in a REAL column is a real);
+    the chain renders SQLite's rows this way too (``dialect.row_texts``), so this is what
+    keeps an existing SQLite history's hashes."""
     import sqlite3
 
     from epec_ground.history import dialect
@@ -325,5 +325,32 @@ def test_rows_render_in_python_as_sqlite_renders_them(rows):
     conn.executemany("INSERT INTO t VALUES (?, ?, ?, ?)", rows)
     expected = [r[0] for r in conn.execute(
         f"SELECT {chain_module._row_text_sql(columns)} FROM t ORDER BY rowid")]
+    assert dialect.row_texts(conn, "t", columns, chain_module._row_text_sql(columns),
+                             "ORDER BY rowid", ()) == expected
     stored = conn.execute("SELECT a_m, b, c, d FROM t ORDER BY rowid").fetchall()
     assert dialect.render_rows(columns, stored) == expected
+
+
+#: The head hash of :func:`test_the_chain_of_a_fixed_history_is_unchanged`'s history as the
+#: software before issue 25 computed it (SQLite evaluating the row-text expression itself).
+GOLDEN_HEAD = "f2d7ed6dee429f235321917f8ca563aface652891fd8935ea5be805df3deee61"
+
+
+def test_the_chain_of_a_fixed_history_is_unchanged(history_uri, monkeypatch):
+    """Byte-identical hashes (issue 25): a fixed history, recorded now on either backend,
+    has the head hash the SQLite-only software gave it, so every existing SQLite history
+    verifies as it did and a PostgreSQL twin chains the same."""
+    import numpy as np
+
+    from epec_ground.history import schema, store
+    from tests.test_history import fill
+
+    monkeypatch.setattr(store, "now_utc", lambda: "2026-12-24T00:00:00Z")
+    monkeypatch.setattr(schema, "now_utc", lambda: "2026-12-24T00:00:00Z")
+    with History.open(history_uri) as history:
+        fill(history, np.random.default_rng(5), vehicles=("MER1",), sols=3, per_sol=6)
+        history.record_sol("MER1", 2, [], [make_uplink(2)])
+        history.record_approval(make_uplink(2).digest, "o'brien", "2026-12-12T10:00:00Z",
+                                "/a.yaml")
+        problems, summary = history.verify_chain()
+    assert problems == [] and summary["head"] == GOLDEN_HEAD

@@ -83,13 +83,12 @@ def row_texts(conn: Any, table: str, columns: list[str], text_sql: str, where: s
     """``text_sql`` (the hash chain's SQLite expression over ``columns``,
     ``chain._row_text_sql``) for each row of ``table`` (or of the SQL ``source``, a derived
     table) matching ``where``; with ``keys`` (columns of the source) each item is ``(*keys,
-    text)``. On PostgreSQL the rows' values are read and rendered by :func:`render_rows`, so
-    a set of rows gives the same texts, hence the same chain hashes, on both backends."""
+    text)``. The rows' values are read and rendered by :func:`render_rows`, on both
+    backends: the texts SQLite's expression gives (so an existing SQLite history's hashes are
+    unchanged), the same on PostgreSQL for the same rows, and about twice as fast as the
+    expression evaluated row by row (each distinct real is printed once)."""
     source = source or f'"{table}"'
     key_sql = "".join(f'"{k}", ' for k in keys)
-    if not is_postgres(conn):
-        rows = conn.execute(f"SELECT {key_sql}{text_sql} FROM {source} {where}", params)
-        return [tuple(r) for r in rows] if keys else [r[0] for r in rows]
     quoted = ", ".join(f'"{c}"' for c in columns)
     rows = conn.execute(f"SELECT {key_sql}{quoted} FROM {source} {where}", params).fetchall()
     n = len(keys)
@@ -99,8 +98,9 @@ def row_texts(conn: Any, table: str, columns: list[str], text_sql: str, where: s
 
 def render_rows(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
     """Each row as ``chain._row_text_sql`` renders it in SQLite, from Python values (what
-    PostgreSQL returns: REAL columns as floats, INTEGER as ints, TEXT as str, BYTEA as
-    bytes): NULL (and NaN, which SQLite stores as NULL) nothing, a real ``name=r`` and
+    sqlite3 returns for each storage class, and PostgreSQL for REAL, INTEGER, TEXT and BYTEA
+    columns: float, int, str, bytes; ``typeof`` is the Python type): NULL (and NaN, which
+    SQLite stores as NULL) nothing, a real ``name=r`` and
     SQLite's own ``printf('%!.17g')`` (not correctly rounded at large exponents, so it is
     asked of SQLite, every distinct value once), a blob ``name=b`` and upper-case hex,
     integers as digits and text quoted as ``quote()`` does."""
@@ -122,6 +122,8 @@ def render_rows(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[s
                 parts.append(f"{name}={value};")
             elif isinstance(value, bytes | bytearray | memoryview):
                 parts.append(f"{name}=b{bytes(value).hex().upper()};")
+            elif "\x00" in str(value):          # SQLite's quote() stops at a NUL
+                parts.append(f"{name}={_sqlite_quote(str(value))};")
             else:
                 text = str(value).replace("'", "''")
                 parts.append(f"{name}='{text}';")
@@ -129,15 +131,24 @@ def render_rows(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[s
     return out
 
 
+def _sqlite_quote(text: str) -> str:
+    return _scratch_conn().execute("SELECT quote(?)", (text,)).fetchone()[0]
+
+
+def _scratch_conn() -> sqlite3.Connection:
+    scratch = getattr(_scratch, "conn", None)
+    if scratch is None:
+        scratch = _scratch.conn = sqlite3.connect(":memory:", isolation_level=None)
+        scratch.execute("CREATE TEMP TABLE scratch_reals (x)")      # no affinity
+    return scratch
+
+
 def _sqlite_printf(values: Sequence[float]) -> list[str]:
     """SQLite's ``printf('%!.17g', x)`` of each value, in order (an in-memory database
     private to the thread)."""
     if not values:
         return []
-    scratch = getattr(_scratch, "conn", None)
-    if scratch is None:
-        scratch = _scratch.conn = sqlite3.connect(":memory:", isolation_level=None)
-        scratch.execute("CREATE TEMP TABLE scratch_reals (x)")      # no affinity
+    scratch = _scratch_conn()
     scratch.execute("BEGIN")                       # one transaction, not one per row
     try:
         scratch.executemany("INSERT INTO temp.scratch_reals (rowid, x) VALUES (?, ?)",
