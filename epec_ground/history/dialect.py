@@ -101,34 +101,44 @@ def render_rows(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[s
     sqlite3 returns for each storage class, and PostgreSQL for REAL, INTEGER, TEXT and BYTEA
     columns: float, int, str, bytes; ``typeof`` is the Python type): NULL (and NaN, which
     SQLite stores as NULL) nothing, a real ``name=r`` and
-    SQLite's own ``printf('%!.17g')`` (not correctly rounded at large exponents, so it is
+    SQLite's own ``printf('%!.17g')`` (not always correctly rounded, so it is
     asked of SQLite, every distinct value once), a blob ``name=b`` and upper-case hex,
     integers as digits and text quoted as ``quote()`` does."""
-    reals = list(dict.fromkeys(v for row in rows for v in row
-                               if type(v) is float and v == v))
+    reals = list({v: None for row in rows for v in row if type(v) is float and v == v})
     printed = dict(zip(reals, _sqlite_printf(reals)))
+    real_at = [f"{name}=r" for name in columns]
+    text_at = [f"{name}='" for name in columns]
+    other_at = [f"{name}=" for name in columns]
     out = []
     for row in rows:
         parts = []
-        for name, value in zip(columns, row):
-            if value is None:
-                continue
-            if isinstance(value, float):
+        for i, value in enumerate(row):
+            kind = type(value)
+            if kind is float:
                 if value == value:
-                    parts.append(f"{name}=r{printed[value]};")
-            elif isinstance(value, bool):
-                parts.append(f"{name}={int(value)};")
-            elif isinstance(value, int):
-                parts.append(f"{name}={value};")
-            elif isinstance(value, bytes | bytearray | memoryview):
-                parts.append(f"{name}=b{bytes(value).hex().upper()};")
-            elif "\x00" in str(value):          # SQLite's quote() stops at a NUL
-                parts.append(f"{name}={_sqlite_quote(str(value))};")
+                    parts.append(real_at[i] + printed[value] + ";")
+            elif kind is str and "\x00" not in value:
+                parts.append(text_at[i] + value.replace("'", "''") + "';")
+            elif value is None:
+                continue
+            elif kind is int:
+                parts.append(other_at[i] + str(value) + ";")
             else:
-                text = str(value).replace("'", "''")
-                parts.append(f"{name}='{text}';")
+                parts.append(other_at[i] + _other_text(value) + ";")
         out.append("".join(parts))
     return out
+
+
+def _other_text(value: Any) -> str:
+    """The rare kinds: a bool (an integer), a blob (``b`` and upper-case hex), a text with a
+    NUL (SQLite's ``quote()`` stops there), anything else as text."""
+    if isinstance(value, bool | int):
+        return str(int(value))
+    if isinstance(value, bytes | bytearray | memoryview):
+        return "b" + bytes(value).hex().upper()
+    if isinstance(value, float):          # a float subclass (numpy)
+        return "r" + _sqlite_printf([float(value)])[0]
+    return _sqlite_quote(str(value))
 
 
 def _sqlite_quote(text: str) -> str:
