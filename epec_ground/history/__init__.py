@@ -1,4 +1,5 @@
-"""The mission history: every observation, uplink, approval and verification (SQLite).
+"""The mission history: every observation, uplink, approval and verification, in an SQLite
+file (the embedded default) or a PostgreSQL database (a team's shared history, issue 25).
 
 ``epec-correct`` records one sol at a time (:meth:`History.record_sol`, one transaction);
 ``epec-review`` asks for earlier corrections in the same workspace vicinity (paper §6) and
@@ -20,7 +21,15 @@ Storage rules
   columns with a B-tree index (migration 2 chooses, and records the choice; ``vicinity.py``).
 
 The package: ``records`` (the record types, each declaring its columns), ``schema``
-(migrations), ``vicinity`` (the grid index and its queries), ``store`` (:class:`History`).
+(migrations), ``vicinity`` (the grid index and its queries), ``store`` (:class:`History`),
+``location`` (what ``--history`` names: a path or a ``postgresql://`` URI), ``postgres``
+(the psycopg connection speaking the same SQL) and ``dialect`` (what differs: the
+catalogue, rows by name, the hash chain's row text).
+
+Backends: one interface. :meth:`History.open` takes a path or a URI; on PostgreSQL a
+writer's transaction takes one advisory lock (the chain stays linear across workstations),
+a reader's snapshot is REPEATABLE READ, read-only opens read in read-only transactions, and
+the vicinity index is the grid (no R*Tree).
 """
 
 from epec_ground.history.records import (
