@@ -99,7 +99,16 @@ class DetectorConfig(_Section):
     what ``epec-tune`` writes (paper Table I); every metric is dimensionless (see
     ``epec_ground.fiducial.metrics``). ``min_score`` and ``min_contrast`` are the values
     tuned on the 3,200 rendered images of ``benchmarks/bench_detector.py`` (docs/benchmarks.md);
-    ``max_aspect_error`` is a sanity limit no correct detection there came near (0.06)."""
+    ``max_aspect_error`` is a sanity limit no correct detection there came near (0.06).
+
+    The centre's covariance (``Detection.cov_px2``) is what the image itself shows (its
+    noise, the fit's misfit) plus, per axis in quadrature, ``model_floor_px``: the template's
+    own error on a ring it did not render (another optical model, pixel response, the
+    ring's real edges), which no image noise reveals; and for a product its label says was
+    compressed lossily (``INST_CMPRS_*``), ``compression_sigma_px`` at 1 bit per pixel,
+    falling as ``rate^-compression_rate_exponent`` with the rate
+    (``fiducial.detect.compression_sigma_px``). Measured on two renderers and a wavelet
+    codec: benchmarks/bench_sigma.py (docs/benchmarks.md, "Detection sigma")."""
 
     points_per_circle: int = Field(96, ge=8)
     edge_offset_px: Pixels(0.05, 20.0) = 0.75
@@ -114,6 +123,9 @@ class DetectorConfig(_Section):
     min_contrast: float = 0.29
     max_aspect_error: float = Field(0.15, ge=0)
     min_peak_curvature: float = Field(0.0, ge=0)
+    model_floor_px: Pixels(0.0, 1.0) = 0.012
+    compression_sigma_px: Pixels(0.0, 10.0) = 0.05
+    compression_rate_exponent: float = Field(1.0, ge=0.0, le=4.0)
 
 
 class PairingConfig(_Section):

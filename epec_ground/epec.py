@@ -173,12 +173,14 @@ def kinematic_pose(arm, joints_rad: np.ndarray, gravity: np.ndarray | None, conf
 
 
 def _detect(product, rover_T_tool, config: EpecConfig, eye: str, model=None):
-    """``detect_ring`` in one eye (through ``model``, default the product's); a ring that
+    """``detect_ring`` in one eye (through ``model``, default the product's; with the
+    product's label compression, ``Product.compression``); a ring that
     cannot be searched for becomes a failed check instead of an exception (it is a
     rejected observation, not a bad file)."""
     try:
         det = detect_ring(product.image_dn, model if model is not None else
-                          product.camera_model, rover_T_tool, config)
+                          product.camera_model, rover_T_tool, config,
+                          compression=getattr(product, "compression", None))
     except DetectionError as exc:
         return None, [Check(f"detected_{eye}", False, None, None, exc.reason)]
     except CameraModelError as exc:

@@ -11,6 +11,11 @@ The sidecar carries the same fields as a PDS3 label under readable keys::
     camera_model: {model_type: CAHVOR, c: [...], ...}   # or a path relative to the sidecar
     joints_rad: [q1, q2, q3, q4, q5]
     gravity: [gx, gy, gz]             # optional, rover frame
+    compression:                      # optional: the on-board compression, as a PDS label's
+      name: ICER                      #   INST_CMPRS_NAME (LOCO / lossless: not lossy)
+      rate_bpp: 2.0                   #   INST_CMPRS_RATE, bits per pixel
+      mode: 2                         #   INST_CMPRS_MODE (optional)
+      lossy: true                     #   optional: says it outright
 
 The sidecar is ``<image>.yaml`` (``frame.png.yaml``) or, failing that, the image's stem with
 ``.yaml`` (``frame.yaml``). YAML is read with ``safe_load``: tags never execute.
@@ -28,7 +33,9 @@ from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 from camera_models import CameraModelError, load_model
 from epec_ground.downlink.product import (
     MAX_IMAGE_PIXELS,
+    Compression,
     Product,
+    compression_from_values,
     split_instrument,
     validate_gravity,
     validate_joints,
@@ -42,6 +49,17 @@ from epec_ground.yamlio import MAX_YAML_BYTES, first_validation_problem, read_ya
 MAX_LAB_IMAGE_BYTES = 2 * MAX_IMAGE_PIXELS + (1 << 20)
 
 LAB_IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
+
+
+class LabCompression(BaseModel):
+    """The sidecar's ``compression``: a PDS label's ``INST_CMPRS_*`` under readable keys."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str | None = None
+    rate_bpp: float | None = None
+    mode: int | None = None
+    lossy: bool | None = None
 
 
 class LabSidecar(BaseModel):
@@ -61,6 +79,7 @@ class LabSidecar(BaseModel):
     camera_model: dict | str
     joints_rad: list[float] | None = None
     gravity: list[float] | None = None
+    compression: LabCompression | None = None
 
     @field_validator("vehicle")
     @classmethod
@@ -186,6 +205,15 @@ def read_lab(image_path: str | Path) -> Product:
     raw = read_bounded(image_path, max_bytes=MAX_LAB_IMAGE_BYTES)
     image = _read_image(image_path, raw)
     digest = hashlib.sha256(raw + read_bounded(side, max_bytes=MAX_YAML_BYTES)).hexdigest()
+    compression = None
+    if meta.compression is not None:
+        given = meta.compression
+        compression = compression_from_values(given.mode, given.rate_bpp, given.name, None,
+                                              side)
+        if given.lossy is not None:            # stated outright: it wins over the name
+            compression = Compression(
+                lossy=given.lossy, rate_bpp=compression.rate_bpp if compression else None,
+                mode=given.mode, name=given.name)
     product_id = meta.product_id or image_path.stem
     if (any(c in product_id for c in "/\\\0") or product_id.startswith(".")
             or not product_id.isprintable()):
@@ -195,4 +223,5 @@ def read_lab(image_path: str | Path) -> Product:
         instrument=f"{camera}_{eye}", camera=camera, eye=eye, sol=meta.sol,
         sclk_s=float(meta.sclk), motion_counter=tuple(meta.motion_counter), camera_model=model,
         joints_rad=joints, gravity=gravity, image_dn=image, kind="lab",
+        compression=compression,
     )

@@ -23,7 +23,9 @@ from camera_models import CameraModelError
 from camera_models.io import model_from_pds_group, model_to_pds_group
 from epec_ground.downlink.product import (
     MAX_IMAGE_PIXELS,
+    Compression,
     Product,
+    compression_from_values,
     split_instrument,
     validate_gravity,
     validate_joints,
@@ -271,6 +273,33 @@ def _idd_state(label: Mapping, path):
     return joints, gravity
 
 
+#: The label group holding what the camera did (MER EDRs); the ``*_REQUEST_PARMS`` groups
+#: hold what was asked for (INST_CMPRS_MODE 1, RATE 4.0 where the result is ICER at 4.02).
+COMPRESSION_GROUP = "COMPRESSION_PARMS"
+
+
+def _compression(label: Mapping, path) -> Compression | None:
+    """The product's on-board compression: ``INST_CMPRS_MODE``, ``INST_CMPRS_RATE``
+    (bits per pixel), ``INST_CMPRS_NAME``/``_DESC`` of the ``COMPRESSION_PARMS`` group (as
+    in the MER EDRs: ``ICER ADAPTIVE VARIABLE-LENGTH CODING``, mode 2, 3.03-4.02 bpp in
+    ../shared/data/mer), else the same keywords at the top level; None without any."""
+    group = _group(label, COMPRESSION_GROUP, path, required=False)
+    source = group if group is not None else label
+
+    def value(key, kind):
+        return _get(source, key, path, kind) if key in source else None
+
+    def text(key):
+        if key not in source:
+            return None
+        raw = source[key]
+        return None if isinstance(raw, (Mapping, list, tuple)) else str(raw)
+
+    return compression_from_values(value("INST_CMPRS_MODE", int),
+                                   value("INST_CMPRS_RATE", float),
+                                   text("INST_CMPRS_NAME"), text("INST_CMPRS_DESC"), path)
+
+
 def read_pds3(path: str | Path) -> Product:
     """Read one PDS3 image product with an attached label (SPEC §3 keywords).
 
@@ -300,7 +329,7 @@ def read_pds3(path: str | Path) -> Product:
         path=str(path), sha256=digest, product_id=product_id, vehicle=vehicle,
         instrument=instrument, camera=camera, eye=eye, sol=sol, sclk_s=sclk,
         motion_counter=counter, camera_model=model, joints_rad=joints, gravity=gravity,
-        image_dn=image, kind="pds3",
+        image_dn=image, kind="pds3", compression=_compression(label, path),
     )
 
 

@@ -27,6 +27,58 @@ class Problem:
         return f"{self.path}: {self.reason}"
 
 
+@dataclass(frozen=True)
+class Compression:
+    """How the camera compressed a product before downlink (MER EDR ``COMPRESSION_PARMS``:
+    ``INST_CMPRS_MODE``, ``INST_CMPRS_NAME``, ``INST_CMPRS_RATE``).
+
+    ``lossy`` : the decoded image is not the image the camera took (ICER at a rate below
+    lossless); ``rate_bpp`` : bits per pixel of the downlinked product (``INST_CMPRS_RATE``;
+    None when the label does not say); ``mode``, ``name`` : the label's values, for the
+    record. ``detect_ring(..., compression=...)`` widens the ring centre's covariance of a
+    lossy product (``fiducial.detect.compression_sigma_px``)."""
+
+    lossy: bool
+    rate_bpp: float | None = None
+    mode: int | None = None
+    name: str | None = None
+
+
+#: Words in INST_CMPRS_NAME / INST_CMPRS_DESC naming a lossless coder (MER's LOCO).
+LOSSLESS_WORDS = ("LOSSLESS", "LOCO")
+#: INST_CMPRS_MODE values meaning "not compressed" or lossless, when no name says which
+#: (MER EDRs name their coder; the stored ICER products carry mode 2).
+UNCOMPRESSED_MODES = (0,)
+
+
+def compression_from_values(mode, rate_bpp, name, desc, path) -> Compression | None:
+    """The ``Compression`` a label's ``INST_CMPRS_*`` values describe (None: no
+    compression keywords at all). Lossless when the name or description names a lossless
+    coder or the mode is 0; lossy otherwise (ICER). A rate that is not a positive finite
+    number of bits per pixel is an ``InputError``."""
+    if mode is None and rate_bpp is None and name is None:
+        return None
+    if rate_bpp is not None:
+        try:
+            rate = float(rate_bpp)
+        except (TypeError, ValueError):
+            rate = math.nan
+        if not (math.isfinite(rate) and 0.0 < rate <= 64.0):
+            raise InputError(f"INST_CMPRS_RATE {rate_bpp!r} is not a rate in bits per pixel "
+                             "(0-64)", path=path)
+        rate_bpp = rate
+    if mode is not None:
+        try:
+            mode = int(mode)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"INST_CMPRS_MODE {mode!r} is not an integer", path=path) from exc
+    text = " ".join(str(v) for v in (name, desc) if v is not None).upper()
+    lossless = any(word in text for word in LOSSLESS_WORDS) or \
+        (not text and mode in UNCOMPRESSED_MODES)
+    return Compression(lossy=not lossless, rate_bpp=rate_bpp, mode=mode,
+                       name=None if name is None else " ".join(str(name).split()))
+
+
 @dataclass(frozen=True, eq=False)
 class Product:
     """A single-eye image product with the telemetry EPEC needs.
@@ -34,7 +86,8 @@ class Product:
     ``camera`` is the camera without the eye (``FRONT_HAZCAM``); ``eye`` is ``LEFT`` or
     ``RIGHT``. ``joints_rad`` are the first five IDD encoder angles (None when the label has
     no IDD state); ``gravity`` is the unit gravity vector in the rover frame (None when
-    absent). ``image_dn`` is indexed ``[line, sample]``.
+    absent). ``image_dn`` is indexed ``[line, sample]``. ``compression``: the on-board
+    compression the label states (``Compression``), None when it states none.
     """
 
     path: str
@@ -52,6 +105,7 @@ class Product:
     gravity: np.ndarray | None
     image_dn: np.ndarray = field(repr=False)
     kind: str = "pds3"
+    compression: Compression | None = None
 
     @property
     def idd_motion_counter(self) -> tuple[int, ...]:

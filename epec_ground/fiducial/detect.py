@@ -97,9 +97,10 @@ class Detection:
         (always a rejection: the ring may be outside the window).
     reasons : one string per failed metric (empty when found).
     predicted_edges_px, detected_edges_px : (2, K, 2) inner/outer edges, for overlays.
-    cov_px2 : (2, 2) covariance of ``center_px`` (px², ``sigma.centre_covariance``: score
-        peak curvature and the image's own noise and misfit); sigma_px (2,) its per-axis
-        1-sigma (x = sample, y = line). Finite whenever ``found``.
+    cov_px2 : (2, 2) covariance of ``center_px`` (px²: the image's own noise and misfit,
+        ``edges.fit_edges``, plus ``model_covariance_px2``: the template's model floor and a
+        lossy downlink's term); sigma_px (2,) its per-axis 1-sigma (x = sample, y = line).
+        Finite whenever ``found``.
     noise_dn : robust sensor-noise sigma of the image around the ring (DN).
     polarity : (2,) sign of the step across the inner and the outer edge (+1: brighter
         outside the edge, ``edges.fit_edges``' polarity); NaN when the sub-pixel stage did not
@@ -210,6 +211,35 @@ def search_arguments(detector_config) -> dict:
                 coarse_points_per_circle=detector_config.coarse_points_per_circle)
 
 
+#: The rate (bits per pixel) assumed for a product its label calls lossy without a rate.
+UNSTATED_LOSSY_RATE_BPP = 1.0
+
+
+def compression_sigma_px(detector_config, compression) -> float:
+    """Per-axis 1-sigma (px) of the centre error a lossy downlink adds (MER's ICER, a
+    wavelet coder): ``compression_sigma_px * rate^-compression_rate_exponent`` for a rate
+    in bits per pixel (``compression.rate_bpp``; ``UNSTATED_LOSSY_RATE_BPP`` when the label
+    states none); 0 for None or a lossless product. ``compression`` is a
+    ``downlink.product.Compression`` (anything with ``lossy`` and ``rate_bpp``). The
+    coder's error is a smoothing and a ringing of the edges the image's own noise estimate
+    does not see (it removes noise where the image is flat)."""
+    if compression is None or not compression.lossy:
+        return 0.0
+    rate = compression.rate_bpp if compression.rate_bpp is not None else \
+        UNSTATED_LOSSY_RATE_BPP
+    return float(detector_config.compression_sigma_px *
+                 rate ** -detector_config.compression_rate_exponent)
+
+
+def model_covariance_px2(detector_config, compression=None) -> np.ndarray:
+    """(2, 2) the part of the centre's covariance the image does not show, added to
+    ``cov_px2`` in quadrature: the template's model floor (``model_floor_px``) and the
+    lossy downlink's term (``compression_sigma_px``), per axis."""
+    variance = detector_config.model_floor_px ** 2 + \
+        compression_sigma_px(detector_config, compression) ** 2
+    return variance * np.eye(2)
+
+
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
     image = np.asarray(image_dn)
     if image.ndim != 2 or min(image.shape) < 8:
@@ -218,7 +248,7 @@ def _check_image(image_dn: np.ndarray) -> np.ndarray:
 
 
 def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
-                config: EpecConfig) -> Detection:
+                config: EpecConfig, *, compression=None) -> Detection:
     """Detect the MB contact ring near its kinematic prediction (paper §3.2).
 
     Parameters
@@ -227,6 +257,9 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     camera_model : the image's ``camera_models`` model.
     rover_T_tool : (4, 4) kinematic MB tool pose in the rover frame.
     config : ``EpecConfig``; uses ``fiducial`` and ``detector``.
+    compression : the product's on-board compression (``downlink.product.Compression``,
+        ``Product.compression``) or None; a lossy one widens ``cov_px2``
+        (``model_covariance_px2``). The centre does not depend on it.
 
     Returns
     -------
@@ -266,6 +299,8 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
         fit_constants(det_cfg.edge_offset_px, det_cfg.presmooth_sigma_px,
                       predicted.edge_px.shape[1]),
         contrast_beyond(fid_cfg), _FIT, _FIT3)
+    # what the image cannot show: the template's own error, a lossy downlink's
+    cov = cov + model_covariance_px2(det_cfg, compression)
     _, _, _, contrast_value, contrast_dn = contrast
     at_window_edge = result.at_window_edge
     placed_range_m = predicted.range_m + range_delta_m

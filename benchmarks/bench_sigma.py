@@ -1,0 +1,239 @@
+"""Is the ring detector's stated sigma honest on images it was not developed on? (issue 29
+item 6). Writes the section "sigma" of docs/benchmarks.md.
+
+Two renderers draw the MB face 0.5-1.0 m from the left front hazcam of Opportunity product
+1F483288473EFFCMUFP1214L0M1.IMG (its CAHVORE model), anywhere in the image, facing the
+camera within 60 degrees of tilt, the predicted pose about 1 cm and 0.5 degree off
+(``sim.scenes``' scene draws, as ``bench_detector``):
+
+* ``render2`` (``epec_ground.sim.render2``): the second renderer, another optical model
+  (exact rays for every sub-pixel sample, Airy diffraction plus aberration, an 80 % fill
+  factor and crosstalk, electrons with shot noise, read noise, PRNU and a bias, painted
+  ring edges, a specular glare spot, a penumbra ramp). The detector and its sigma were
+  never tuned on it.
+* ``render`` (``epec_ground.sim.render``): the renderer the detector was developed on.
+
+Conditions: clean (quantization only), nominal, noise, glare, blur, shadow, oblique, and the
+nominal image's ICER-segment-sized crop (160 x 160) through a wavelet codec (JPEG 2000,
+``render2.compress_wavelet``) at 1, 2 and 4 bits per pixel, the detection told so
+(``compression=Compression(lossy=True, rate_bpp=...)`` as ``Product.compression`` from an
+EDR label). Per condition: the RMS of ``error / sigma_px`` per axis (x = sample, y = line)
+over detections within 1 px of the truth, "before" (``detector.model_floor_px`` 0 and no
+compression term: the image's own noise and misfit only) and "after" (the defaults). The
+centres of the two runs are compared bit for bit (the sigma changes, not the centre).
+
+``--estimate`` prints what the image-only sigma leaves unexplained per condition,
+``sqrt(max(mean(e² - σ²), 0))`` per axis: the numbers the defaults were read from.
+
+Run: ``.venv/bin/python benchmarks/bench_sigma.py [--per-condition 30] [--seed 29]
+[--renderers render2,render] [--estimate] [--write]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from _report import WRITE, markdown_table, write_section  # noqa: E402
+
+from camera_models import load_model  # noqa: E402
+from epec_ground.config import EpecConfig  # noqa: E402
+from epec_ground.downlink.product import Compression  # noqa: E402
+from epec_ground.fiducial import detect_ring  # noqa: E402
+from epec_ground.fiducial.detect import compression_sigma_px  # noqa: E402
+from epec_ground.sim import render2  # noqa: E402
+from epec_ground.sim.conditions import Conditions  # noqa: E402
+from epec_ground.sim.scenes import (  # noqa: E402
+    CROP_PX,
+    kinematic_error,
+    random_true_pose,
+    render_scene,
+    thresholds_off,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+PRODUCT = REPO.parent / "shared" / "data" / "mer" / "1F483288473EFFCMUFP1214L0M1.IMG"
+CONDITIONS = ("clean", "nominal", "noise", "glare", "blur", "shadow", "oblique",
+              "wavelet_1bpp", "wavelet_2bpp", "wavelet_4bpp")
+RATES_BPP = {"wavelet_1bpp": 1.0, "wavelet_2bpp": 2.0, "wavelet_4bpp": 4.0}
+#: ``sim.render``'s preset for each condition (its own ``oblique`` tilts 60 degrees,
+#: ``render2``'s 55; its ``noise`` is SNR 20, ``render2``'s about 25).
+PACKAGE_PRESET = {"clean": "clean", "nominal": "nominal", "noise": "noise", "glare": "glare",
+                  "blur": "blur", "shadow": "shadow", "oblique": "oblique"}
+CORRECT_PX = 1.0
+GOAL = (0.8, 1.25)
+
+AFTER = thresholds_off(EpecConfig())
+BEFORE = AFTER.model_copy(update={"detector": AFTER.detector.model_copy(
+    update={"model_floor_px": 0.0})})
+
+
+def _segment(frame, origin):
+    x0, y0 = (int(v) for v in origin)
+    return slice(y0, y0 + CROP_PX), slice(x0, x0 + CROP_PX)
+
+
+def render(renderer: str, camera, condition: str, rng):
+    """(frame, true centre (2,), predicted pose, rate reached or None) of one scene."""
+    base = "nominal" if condition in RATES_BPP else condition
+    tilt_max = 0.0 if base == "oblique" else np.radians(60)
+    true_pose = random_true_pose(camera, rng, tilt_max)
+    guess, _ = camera.project(true_pose[:3, 3])
+    if renderer == "render2":
+        frame, crop, origin = render2.render_frame(camera, true_pose, AFTER.fiducial,
+                                                   render2.Optics.preset(base), rng, guess,
+                                                   size_px=CROP_PX)
+    else:
+        frame, crop, origin = render_scene(camera, true_pose,
+                                           Conditions.preset(PACKAGE_PRESET[base]),
+                                           AFTER.fiducial, rng, guess)
+    rate = None
+    if condition in RATES_BPP:
+        box = _segment(frame, origin)
+        frame = frame.copy()
+        frame[box], rate = render2.compress_wavelet(frame[box], RATES_BPP[condition])
+    truth = crop.ring_center_px + origin
+    return frame, truth, kinematic_error(crop.rover_T_tool, rng), rate
+
+
+def run(renderers, per_condition: int, seed: int) -> list[dict]:
+    camera = load_model(PRODUCT)
+    rows = []
+    for r_index, renderer in enumerate(renderers):
+        for c_index, condition in enumerate(CONDITIONS):
+            start = time.perf_counter()
+            for index in range(per_condition):
+                rng = np.random.default_rng([seed, r_index, c_index, index])
+                frame, truth, predicted, rate = render(renderer, camera, condition, rng)
+                compression = None if rate is None else Compression(lossy=True,
+                                                                    rate_bpp=rate)
+                before = detect_ring(frame, camera, predicted, BEFORE)
+                after = detect_ring(frame, camera, predicted, AFTER, compression=compression)
+                error = after.center_px - truth
+                rows.append({
+                    "renderer": renderer, "condition": condition, "index": index,
+                    "rate_bpp": rate, "same_centre": bool(np.array_equal(
+                        before.center_px, after.center_px)),
+                    "ex": float(error[0]), "ey": float(error[1]),
+                    "sx_before": float(before.sigma_px[0]),
+                    "sy_before": float(before.sigma_px[1]),
+                    "sx_after": float(after.sigma_px[0]), "sy_after": float(after.sigma_px[1]),
+                })
+            print(f"  {renderer} {condition}: {time.perf_counter() - start:.0f} s",
+                  file=sys.stderr, flush=True)
+    return rows
+
+
+def _ok(rows):
+    return [r for r in rows if np.hypot(r["ex"], r["ey"]) < CORRECT_PX]
+
+
+def _rms(values) -> float:
+    return float(np.sqrt(np.mean(np.square(values)))) if len(values) else float("nan")
+
+
+def _z(rows, axis, when):
+    return _rms([r[f"e{axis}"] / r[f"s{axis}_{when}"] for r in rows])
+
+
+def table(rows, renderers) -> tuple[list[str], list[list]]:
+    header = ["renderer", "condition", "n ok", "rate bpp", "error RMS x / y px",
+              "median sigma before px", "median sigma after px", "z RMS x before",
+              "z RMS y before", "z RMS x after", "z RMS y after"]
+    body = []
+    for renderer in renderers:
+        for condition in CONDITIONS:
+            group = [r for r in rows if r["renderer"] == renderer and r["condition"] == condition]
+            ok = _ok(group)
+            if not group:
+                continue
+            rates = [r["rate_bpp"] for r in group if r["rate_bpp"] is not None]
+            body.append([
+                renderer, condition, f"{len(ok)}/{len(group)}",
+                f"{np.mean(rates):.2f}" if rates else "-",
+                f"{_rms([r['ex'] for r in ok]):.4f} / {_rms([r['ey'] for r in ok]):.4f}",
+                f"{np.median([r['sx_before'] for r in ok] + [r['sy_before'] for r in ok]):.4f}",
+                f"{np.median([r['sx_after'] for r in ok] + [r['sy_after'] for r in ok]):.4f}",
+                f"{_z(ok, 'x', 'before'):.2f}", f"{_z(ok, 'y', 'before'):.2f}",
+                f"{_z(ok, 'x', 'after'):.2f}", f"{_z(ok, 'y', 'after'):.2f}"])
+    return header, body
+
+
+def estimate(rows, renderers) -> str:
+    """What the image-only sigma leaves unexplained, per renderer, condition and axis."""
+    lines = ["unexplained sqrt(max(mean(e^2 - sigma_before^2), 0)) px, x / y:"]
+    for renderer in renderers:
+        for condition in CONDITIONS:
+            ok = _ok([r for r in rows if r["renderer"] == renderer and
+                      r["condition"] == condition])
+            if not ok:
+                continue
+            parts = []
+            for axis in "xy":
+                excess = np.mean([r[f"e{axis}"] ** 2 - r[f"s{axis}_before"] ** 2 for r in ok])
+                parts.append(f"{np.sqrt(max(excess, 0.0)):.4f}")
+            lines.append(f"  {renderer:8s} {condition:14s} {' / '.join(parts)}")
+    return "\n".join(lines)
+
+
+def report(rows, renderers, per_condition) -> str:
+    header, body = table(rows, renderers)
+    same = all(r["same_centre"] for r in rows)
+    cfg = AFTER.detector
+    terms = ", ".join(f"{rate:g} bpp {compression_sigma_px(cfg, Compression(True, rate)):.4f} px"
+                      for rate in (1.0, 2.0, 3.0, 4.0))
+    judged = [line for line in body if line[0] == "render2"]
+    z_after = [float(v) for line in judged for v in line[9:11]]
+    z_before = [float(v) for line in judged for v in line[7:9]]
+    return f"""
+{per_condition} scenes per renderer and condition (seeded), the detector's thresholds off
+(as `bench_detector`), z = error / sigma_px per axis over the detections within
+{CORRECT_PX:g} px. "before": the image's own noise and misfit only (`model_floor_px` 0, no
+compression term); "after": the defaults, `detector.model_floor_px` {cfg.model_floor_px:g}
+px in quadrature, and for the wavelet-compressed images `detector.compression_sigma_px`
+{cfg.compression_sigma_px:g} px x rate^-{cfg.compression_rate_exponent:g} ({terms}).
+Centres bit-identical before and after on every image: **{"yes" if same else "NO"}**.
+
+On `render2`, the renderer nothing was tuned on: z RMS per axis
+{min(z_before):.2f}-{max(z_before):.2f} before, **{min(z_after):.2f}-{max(z_after):.2f}
+after** (goal {GOAL[0]}-{GOAL[1]}).
+
+{markdown_table(header, body)}
+"""
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--per-condition", type=int, default=30)
+    parser.add_argument("--seed", type=int, default=29)
+    parser.add_argument("--renderers", default="render2,render")
+    parser.add_argument("--estimate", action="store_true",
+                        help="print the unexplained part of the image-only sigma too")
+    parser.add_argument("--write", action="store_true")
+    args = parser.parse_args()
+    renderers = [r.strip() for r in args.renderers.split(",") if r.strip()]
+    unknown = set(renderers) - {"render2", "render"}
+    if unknown:
+        parser.error(f"unknown renderer(s) {', '.join(sorted(unknown))}")
+    rows = run(renderers, args.per_condition, args.seed)
+    body = report(rows, renderers, args.per_condition)
+    print(body)
+    if args.estimate:
+        print(estimate(rows, renderers))
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
+                            capture_output=True, text=True).stdout.strip()
+    command = (f".venv/bin/python benchmarks/bench_sigma.py --per-condition "
+               f"{args.per_condition} --seed {args.seed} --renderers {','.join(renderers)}")
+    if args.write or WRITE:
+        write_section("sigma", "Detection sigma on a second renderer (issue 29 item 6)",
+                      command, f"Commit: `{commit}`.\n" + body)
+
+
+if __name__ == "__main__":
+    main()
