@@ -123,8 +123,8 @@ class DetectorConfig(_Section):
     min_contrast: float = 0.29
     max_aspect_error: float = Field(0.15, ge=0)
     min_peak_curvature: float = Field(0.0, ge=0)
-    model_floor_px: Pixels(0.0, 1.0) = 0.012
-    compression_sigma_px: Pixels(0.0, 10.0) = 0.05
+    model_floor_px: Pixels(0.0, 1.0) = 0.008
+    compression_sigma_px: Pixels(0.0, 10.0) = 0.010
     compression_rate_exponent: float = Field(1.0, ge=0.0, le=4.0)
 
 
