@@ -26,12 +26,13 @@ centres of the two runs are compared bit for bit (the sigma changes, not the cen
 ``sqrt(max(mean(e² - σ²), 0))`` per axis: the numbers the defaults were read from.
 
 Run: ``.venv/bin/python benchmarks/bench_sigma.py [--per-condition 30] [--seed 29]
-[--renderers render2,render] [--estimate] [--write]``.
+[--renderers render2,render] [--estimate] [--rows FILE [--report-only]] [--write]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import time
@@ -216,12 +217,20 @@ def main() -> None:
     parser.add_argument("--estimate", action="store_true",
                         help="print the unexplained part of the image-only sigma too")
     parser.add_argument("--write", action="store_true")
+    parser.add_argument("--rows", type=Path, help="JSON file of per-image results: written "
+                        "after a run; with --report-only, read instead of rendering")
+    parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     renderers = [r.strip() for r in args.renderers.split(",") if r.strip()]
     unknown = set(renderers) - {"render2", "render"}
     if unknown:
         parser.error(f"unknown renderer(s) {', '.join(sorted(unknown))}")
-    rows = run(renderers, args.per_condition, args.seed)
+    if args.report_only:
+        rows = json.loads(args.rows.read_text(encoding="utf-8"))
+    else:
+        rows = run(renderers, args.per_condition, args.seed)
+        if args.rows is not None:
+            args.rows.write_text(json.dumps(rows), encoding="utf-8")
     body = report(rows, renderers, args.per_condition)
     print(body)
     if args.estimate:

@@ -231,13 +231,19 @@ def compression_sigma_px(detector_config, compression) -> float:
                  rate ** -detector_config.compression_rate_exponent)
 
 
+def model_variance_px2(detector_config, compression=None) -> float:
+    """Per-axis variance (px²) of the part of the centre's error the image does not show,
+    added to ``cov_px2``'s diagonal: the template's model floor (``model_floor_px``) and
+    the lossy downlink's term (``compression_sigma_px``), in quadrature."""
+    floor = detector_config.model_floor_px
+    if compression is None or not compression.lossy:
+        return floor * floor
+    return floor * floor + compression_sigma_px(detector_config, compression) ** 2
+
+
 def model_covariance_px2(detector_config, compression=None) -> np.ndarray:
-    """(2, 2) the part of the centre's covariance the image does not show, added to
-    ``cov_px2`` in quadrature: the template's model floor (``model_floor_px``) and the
-    lossy downlink's term (``compression_sigma_px``), per axis."""
-    variance = detector_config.model_floor_px ** 2 + \
-        compression_sigma_px(detector_config, compression) ** 2
-    return variance * np.eye(2)
+    """(2, 2) ``model_variance_px2`` on the diagonal."""
+    return model_variance_px2(detector_config, compression) * np.eye(2)
 
 
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
@@ -300,7 +306,9 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                       predicted.edge_px.shape[1]),
         contrast_beyond(fid_cfg), _FIT, _FIT3)
     # what the image cannot show: the template's own error, a lossy downlink's
-    cov = cov + model_covariance_px2(det_cfg, compression)
+    model_px2 = model_variance_px2(det_cfg, compression)
+    cov[0, 0] += model_px2
+    cov[1, 1] += model_px2
     _, _, _, contrast_value, contrast_dn = contrast
     at_window_edge = result.at_window_edge
     placed_range_m = predicted.range_m + range_delta_m
