@@ -209,6 +209,65 @@ after** (goal {GOAL[0]}-{GOAL[1]}).
 """
 
 
+#: How the defaults were read and what the documented run leaves (static text: the
+#: estimation run is another seed, and the documented command gives the same figures).
+NOTES = """
+Commit measured: the run above was on `7cb7bd3` with the defaults of `2570d14` (whose
+in-place sum gives the same numbers).
+
+**How the defaults were read (not from the table above).** An estimation run with other
+seeds (`--per-condition 12 --seed 290 --estimate`) gave what the image-only sigma leaves
+unexplained, `sqrt(max(mean(e² − σ²), 0))` per axis: on `render2`'s sharp images (clean,
+nominal) 0.004-0.007 px (pooled 0.0055); on `render` almost none (0 on every condition
+but glare, and 0.002 under blur: the detector's template is that renderer's ring). The
+issue's independent renderer had a clean-image error of ~0.012 px at z 1.69, i.e. ~0.0097
+px unexplained. `model_floor_px` 0.008 px is the pool of the two renderers nothing was
+tuned on (sqrt((0.0055² + 0.0097²) / 2)). The wavelet images' unexplained part beyond the
+uncompressed nominal's was 0.0097 px at 1 bpp, 0.0047 at 2, ~0 at 4 (`render`: 0 at every
+rate): 0.010 px x rate⁻¹. A first `render2` with a field-independent, symmetric PSF
+(Airy, aberration Gaussian) left only 0.004-0.005 px of clean-image error; the
+field-dependent, skewed aberration was added before any default was read, so that the
+second renderer is not kinder than a real lens.
+
+**What is left** (figures of the documented run). On `render2` the shipped sigma is
+within 0.8-1.25 per axis on clean (y 0.72), nominal, oblique, the three wavelet rates
+(1 bpp x 0.70: on the safe side) and noise x; outside it: **glare** (1.77 / 2.30: a
+saturating specular spot pulls the centre 0.08-0.11 px, three times what the fit's
+jackknife states, a misfit no floor covers; the jackknife's gain `edges.SCATTER_GAIN` was
+set on `render`'s azimuthal glare lobe), noise y 1.35 (one scene), and blur and shadow on
+the low side (0.54-0.82: their image-derived sigma already held the model error, the
+floor adds to it). On `render`, the renderer the detector was developed on, the floor
+makes the sigma conservative (0.32-0.87, glare 1.10 / 0.97). Speed: the centre is
+untouched; `cov_px2` gains one scalar on its diagonal (a few µs of a ~0.7 ms detection).
+
+Estimation run's output (seed 290, 12 per condition; the evaluation above is seed 29):
+
+```
+unexplained sqrt(max(mean(e^2 - sigma_before^2), 0)) px, x / y:
+  render2  clean          0.0058 / 0.0050
+  render2  nominal        0.0042 / 0.0068
+  render2  noise          0.0128 / 0.0000
+  render2  glare          0.0886 / 0.0519
+  render2  blur           0.0000 / 0.0017
+  render2  shadow         0.0000 / 0.0000
+  render2  oblique        0.0042 / 0.0024
+  render2  wavelet_1bpp   0.0136 / 0.0083
+  render2  wavelet_2bpp   0.0078 / 0.0042
+  render2  wavelet_4bpp   0.0041 / 0.0054
+  render   clean          0.0000 / 0.0000
+  render   nominal        0.0000 / 0.0000
+  render   noise          0.0000 / 0.0000
+  render   glare          0.0124 / 0.0139
+  render   blur           0.0017 / 0.0000
+  render   shadow         0.0000 / 0.0000
+  render   oblique        0.0000 / 0.0000
+  render   wavelet_1bpp   0.0000 / 0.0000
+  render   wavelet_2bpp   0.0000 / 0.0000
+  render   wavelet_4bpp   0.0000 / 0.0000
+```
+"""
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--per-condition", type=int, default=30)
@@ -241,7 +300,7 @@ def main() -> None:
                f"{args.per_condition} --seed {args.seed} --renderers {','.join(renderers)}")
     if args.write or WRITE:
         write_section("sigma", "Detection sigma on a second renderer (issue 29 item 6)",
-                      command, f"Commit: `{commit}`.\n" + body)
+                      command, f"Commit: `{commit}`.\n" + body + NOTES)
 
 
 if __name__ == "__main__":
