@@ -13,8 +13,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 SCRIPTS = ["bench_camera_models.py", "bench_arm.py", "bench_render.py",
            "bench_sim_at_target.py", "bench_detector.py", "bench_sigma.py", "bench_pipeline.py",
-           "bench_trend.py",
-           "bench_calibration.py", "bench_uncertainty.py"]
+           "bench_trend.py", "bench_calibration.py", "bench_uncertainty.py"]
 
 
 def main() -> int:
