@@ -229,15 +229,15 @@ rate): 0.010 px x rate⁻¹. A first `render2` with a field-independent, symmetr
 field-dependent, skewed aberration was added before any default was read, so that the
 second renderer is not kinder than a real lens.
 
-**What is left** (figures of the documented run). On `render2` the shipped sigma is
-within 0.8-1.25 per axis on clean (y 0.72), nominal, oblique, the three wavelet rates
-(1 bpp x 0.70: on the safe side) and noise x; outside it: **glare** (1.77 / 2.30: a
-saturating specular spot pulls the centre 0.08-0.11 px, three times what the fit's
-jackknife states, a misfit no floor covers; the jackknife's gain `edges.SCATTER_GAIN` was
-set on `render`'s azimuthal glare lobe), noise y 1.35 (one scene), and blur and shadow on
-the low side (0.54-0.82: their image-derived sigma already held the model error, the
-floor adds to it). On `render`, the renderer the detector was developed on, the floor
-makes the sigma conservative (0.32-0.87, glare 1.10 / 0.97). Speed: the centre is
+**What is left** (figures of the documented run). On `render2` the shipped sigma is within
+0.8-1.25 per axis on clean (y 0.72), nominal, oblique, the three wavelet rates (1 bpp x
+0.70: on the safe side) and noise x; outside it: **glare** (1.77 / 2.30: a saturating
+specular spot pulls the centre 0.08-0.11 px, three times what the fit's jackknife states, a
+misfit no floor covers; the jackknife's gain `edges.SCATTER_GAIN` was set on `render`'s
+azimuthal glare lobe), noise y 1.35 (x 0.89: a few large y errors, not looked into), and
+blur and shadow on the low side (0.54-0.82: their image-derived sigma already held the model
+error, the floor adds to it). On `render`, the renderer the detector was developed on, the
+floor makes the sigma conservative (0.32-0.87, glare 1.10 / 0.97). Speed: the centre is
 untouched; `cov_px2` gains one scalar on its diagonal (a few µs of a ~0.7 ms detection).
 
 Estimation run's output (seed 290, 12 per condition; the evaluation above is seed 29):
