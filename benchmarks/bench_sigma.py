@@ -230,15 +230,17 @@ field-dependent, skewed aberration was added before any default was read, so tha
 second renderer is not kinder than a real lens.
 
 **What is left** (figures of the documented run). On `render2` the shipped sigma is within
-0.8-1.25 per axis on clean (y 0.72), nominal, oblique, the three wavelet rates (1 bpp x
-0.70: on the safe side) and noise x; outside it: **glare** (1.77 / 2.30: a saturating
-specular spot pulls the centre 0.08-0.11 px, three times what the fit's jackknife states, a
-misfit no floor covers; the jackknife's gain `edges.SCATTER_GAIN` was set on `render`'s
-azimuthal glare lobe), noise y 1.35 (x 0.89: a few large y errors, not looked into), and
-blur and shadow on the low side (0.54-0.82: their image-derived sigma already held the model
-error, the floor adds to it). On `render`, the renderer the detector was developed on, the
-floor makes the sigma conservative (0.32-0.87, glare 1.10 / 0.97). Speed: the centre is
-untouched; `cov_px2` gains one scalar on its diagonal (a few µs of a ~0.7 ms detection).
+0.8-1.25 on both axes for nominal and the 2 and 4 bpp wavelet images, on one axis for clean
+(x 0.84), oblique (y 0.91), noise (x 0.89), shadow (y 0.82) and 1 bpp (y 0.80). Above it
+(over-confident): **glare** (1.77 / 2.30: a saturating specular spot pulls the centre
+0.08-0.11 px, three times what the fit's jackknife states, a misfit no floor covers; the
+jackknife's gain `edges.SCATTER_GAIN` was set on `render`'s azimuthal glare lobe) and noise
+y 1.35 (a few large y errors, not looked into). Below it (conservative): clean y 0.72,
+oblique x 0.79, 1 bpp x 0.70, blur 0.61 / 0.54 and shadow x 0.62 (their image-derived sigma
+already held the model error; the floor adds to it). On `render`, the renderer the detector
+was developed on, the floor makes the sigma conservative (0.32-0.87, glare 1.10 / 0.97).
+Speed: the centre is untouched; `cov_px2` gains one scalar on its diagonal (a few µs of a
+~0.7 ms detection).
 
 Estimation run's output (seed 290, 12 per condition; the evaluation above is seed 29):
 
