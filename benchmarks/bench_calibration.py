@@ -21,8 +21,15 @@ history's detections replaced by wrong matches (2-10 px off); and a calibration 
 observations on one core beside a generic ``least_squares`` with finite differences (same
 problem, same run).
 
-Run: ``.venv/bin/python benchmarks/bench_calibration.py [--seeds 4] [--write]`` (``--write``
-replaces the "calibration" section of docs/benchmarks.md).
+Plus (issue 29): the same rover with errors outside every model (cyclic encoder error,
+sol-to-sol thermal expansion, backlash from the last move; several magnitudes of each):
+commanded fraction, true error and coverage of the stated 95 % radius for calibrated EPEC and
+the calibration alone, consistency false alarms on unchanged hardware, and detection of real
+changes (a 2 mm link, a 0.2 deg camera bump, a camera swapped).
+
+Run: ``.venv/bin/python benchmarks/bench_calibration.py [--seeds 4] [--seed 1]
+[--honesty-seeds 2] [--write]`` (``--write`` replaces the "calibration" section of
+docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -323,6 +330,299 @@ def pipeline_run(seeds: list[int]) -> dict[str, np.ndarray]:
     return {k: np.array(v) * 1e3 for k, v in out.items()}
 
 
+# ------------------------------------------------------------------------------------------
+# Honesty (issue 29): errors outside the model, stated radii, consistency false alarms
+# ------------------------------------------------------------------------------------------
+
+#: Magnitudes (m) of the errors outside the model: each kind alone at several sizes, then
+#: all three together (tool displacement: ripple amplitude, sol-to-sol 1-sigma, half band).
+UNMODELLED_CASES = (
+    ("encoder 0.03 mm", dict(encoder_m=3e-5, thermal_m=0.0, backlash_m=0.0)),
+    ("encoder 0.08 mm", dict(encoder_m=8e-5, thermal_m=0.0, backlash_m=0.0)),
+    ("thermal 0.03 mm", dict(encoder_m=0.0, thermal_m=3e-5, backlash_m=0.0)),
+    ("thermal 0.08 mm", dict(encoder_m=0.0, thermal_m=8e-5, backlash_m=0.0)),
+    ("backlash 0.03 mm", dict(encoder_m=0.0, thermal_m=0.0, backlash_m=3e-5)),
+    ("backlash 0.08 mm", dict(encoder_m=0.0, thermal_m=0.0, backlash_m=8e-5)),
+    ("all three 0.04 mm", dict(encoder_m=4e-5, thermal_m=4e-5, backlash_m=4e-5)),
+    ("all three 0.07 mm", dict(encoder_m=7e-5, thermal_m=7e-5, backlash_m=7e-5)),
+)
+#: New sols on unchanged hardware after the history (false alarms, coverage).
+NEW_SOLS = 1
+#: The vehicle's placement requirement the commands are judged under (MER, paper §1).
+PLACEMENT_LIMIT_M = 0.01
+
+
+def _changed(hw: Hardware, kind: str, seed: int) -> Hardware:
+    """The same rover after a real change of its hardware."""
+    from epec_ground.calibration.camera import CameraErrors
+
+    rover = hw.rover
+    if kind == "2 mm link":
+        arm = hw.true_arm.replace(a_m=np.asarray(hw.true_arm.a_m) + [0, 2e-3, 0, 0, 0])
+        return Hardware(rover, arm, hw.true_cameras, hw.label)
+    if kind == "0.2 deg camera bump":
+        axis = np.random.default_rng([seed, 41]).normal(size=3)
+        bump = CameraErrors(np.radians(0.2) * axis / np.linalg.norm(axis), np.zeros(3),
+                            np.asarray(0.0), np.asarray(0.0), np.asarray(0.0), np.asarray(0.0))
+        right = bump.apply(hw.true_cameras.right)
+        return Hardware(rover, hw.true_arm, StereoPairModels(hw.true_cameras.left, right),
+                        hw.label)
+    # camera model swapped: the right hazcam replaced by another unit of the same design
+    right = draw_camera_errors(MER_LIKE, np.random.default_rng([seed, 42])).apply(
+        rover.nominal_cameras.right)
+    return Hardware(rover, hw.true_arm, StereoPairModels(hw.true_cameras.left, right),
+                    hw.label)
+
+
+CHANGES = ("2 mm link", "0.2 deg camera bump", "camera model swapped")
+
+
+def _observe_sol(hw: Hardware, unmodelled, sol: int):
+    """A sol's targets imaged from their stand-off poses, in order (the arm comes to each
+    stand-off from the previous target: backlash), with the sol's thermal state."""
+    gravity, targets, rng = sol_targets(hw, sol)
+    out, previous = [], None
+    for t, q in targets:
+        ring = unmodelled.forward(hw.true_arm, q, tool="MB", gravity=gravity, sol=sol,
+                                  previous_rad=previous).position
+        px = np.stack([hw.true_cameras.left.project(ring)[0],
+                       hw.true_cameras.right.project(ring)[0]])
+        out.append((t, q, px + rng.normal(0.0, NOISE_PX, (2, 2))))
+        previous = q
+    return gravity, out
+
+
+def _history_with(hw: Hardware, unmodelled, sols) -> CalibrationData:
+    rows = {"sols": [], "q": [], "g": [], "px": []}
+    for sol in sols:
+        gravity, seen = _observe_sol(hw, unmodelled, sol)
+        for _t, q, px in seen:
+            rows["sols"].append(sol)
+            rows["q"].append(q)
+            rows["g"].append(gravity)
+            rows["px"].append(px)
+    n = len(rows["sols"])
+    return CalibrationData("MER1", np.array(rows["sols"]), np.array(rows["q"]),
+                           np.array(rows["g"]), np.array(rows["px"]),
+                           np.full((n, 2, 2), NOISE_PX))
+
+
+def _commands(hw: Hardware, cal: Calibrated, unmodelled, sol: int, false_alarm_p: float,
+              plain: Calibrated | None = None, stated: bool = True):
+    """Each target of a sol commanded by calibrated EPEC and by the calibration alone:
+    rows of (way, consistent, true error m, stated p95 m, Mahalanobis^2); with ``plain``
+    (the same calibration without its model inadequacy) also its rows, way prefixed
+    ``plain ``; ``stated=False``: the consistency only (no commands)."""
+    from types import SimpleNamespace
+
+    from epec_ground.uncertainty import command_uncertainty
+
+    rover = hw.rover
+    nl, nr = rover.nominal_cameras.left, rover.nominal_cameras.right
+    gravity, seen = _observe_sol(hw, unmodelled, sol)
+    rows = []
+    cov_px2 = np.eye(2) * NOISE_PX ** 2
+    for t, q_standoff, px in seen:
+        try:
+            carried = cal.carry_target(t.designated_position_m, nl, nr)
+            fused = cal.fuse(q_standoff, gravity, px, np.full((2, 2), NOISE_PX),
+                             command_m=carried, false_alarm_p=false_alarm_p)
+            if not stated:
+                rows.append(("calibrated EPEC", fused.consistent, np.nan, np.nan,
+                             fused.mahalanobis2))
+                continue
+            ways = {"calibrated EPEC": (cal, carried + fused.used_m, fused.consistent),
+                    "calibration alone": (cal, carried, True)}
+            if plain is not None:   # P + R only (issue 15): the same fit, no inadequacy
+                p = fused.prediction_cov_m2 - fused.inadequacy_cov_m2
+                total = p + fused.measurement_cov_m2
+                c = fused.measured_m
+                ways["plain calibrated EPEC"] = (
+                    plain, carried + p @ np.linalg.solve(total, c),
+                    bool(c @ np.linalg.solve(total, c) <= fused.limit2))
+                ways["plain calibration alone"] = (plain, carried, True)
+            for way, (stating, point, consistent) in ways.items():
+                q = cal.arm.inverse(point, t.approach, seed=q_standoff, gravity=gravity)
+                reached = unmodelled.forward(hw.true_arm, q, tool="MB", gravity=gravity,
+                                             sol=sol, previous_rad=q_standoff).position
+                fresh = way.endswith("calibrated EPEC")
+                command = SimpleNamespace(
+                    target_id=t.id, tool="MB", source="fresh" if fresh else "calibration",
+                    joints_rad=q, designated_position_m=t.designated_position_m,
+                    gravity=gravity)
+                det = SimpleNamespace(cov_px2=cov_px2)
+                measurement = SimpleNamespace(left_px=px[0], right_px=px[1],
+                                              detection_left=det, detection_right=det,
+                                              joints_rad=q_standoff, gravity=gravity)
+                u = command_uncertainty(command, arm=rover.nominal_arm, left_model=nl,
+                                        right_model=nr,
+                                        measurement=measurement if fresh else None,
+                                        calibrated=stating)
+                rows.append((way, consistent,
+                             float(np.linalg.norm(reached - t.true_position_m)),
+                             float(u.p95_m), fused.mahalanobis2))
+        except UnreachableError:
+            continue
+    return rows
+
+
+def honesty_run(seeds: list[int], config: CalibrationConfig, false_alarm_p: float) -> dict:
+    """Per case: the stated model inadequacy, the commands of the new sols on unchanged
+    hardware (with the inadequacy, and without it: the issue-15 statement), and the first
+    sol after each change."""
+    sols = list(range(1, HISTORY_SOLS + 1))
+    from epec_ground.sim.perturb import draw_unmodelled_errors
+
+    out = {}
+    for label, sizes in UNMODELLED_CASES:
+        case = {"with": [], "without": [], "q_p95_mm": [], "chi2_before": [], "chi2_after": [],
+                "changes": {k: [] for k in CHANGES}}
+        for seed in seeds:
+            hw = hardware("merlike", seed)
+            unmodelled = draw_unmodelled_errors(seed, **sizes)
+            data = _history_with(hw, unmodelled, sols)
+            em = ErrorModel(hw.rover.nominal_arm, hw.rover.nominal_cameras.left,
+                            hw.rover.nominal_cameras.right, config)
+            result = fit(em, data, config)
+            held = leave_one_sol_out(em, data, result, config)
+            q = held.inadequacy
+            case["q_p95_mm"].append(q.p95_m * 1e3)
+            case["chi2_before"].append(q.chi2_per_dof_without)
+            case["chi2_after"].append(q.chi2_per_dof)
+            honest = Calibrated.from_fit(em, result, held)
+            plain = Calibrated.from_fit(em, result)
+            for sol in range(HISTORY_SOLS + 1, HISTORY_SOLS + 1 + NEW_SOLS):
+                rows = _commands(hw, honest, unmodelled, sol, false_alarm_p, plain)
+                case["with"].extend(r for r in rows if not r[0].startswith("plain "))
+                case["without"].extend((r[0][6:], *r[1:]) for r in rows
+                                       if r[0].startswith("plain "))
+            first = HISTORY_SOLS + NEW_SOLS + 1
+            for kind in CHANGES:
+                rows = _commands(_changed(hw, kind, seed), honest, unmodelled, first,
+                                 false_alarm_p, stated=False)
+                fresh = [r for r in rows if r[0] == "calibrated EPEC"]
+                case["changes"][kind].append((sum(not r[1] for r in fresh), len(fresh)))
+        out[label] = case
+        print(f"honesty {label}: " + _honesty_text(case), flush=True)
+    return out
+
+
+def _way(rows, way):
+    return [r for r in rows if r[0] == way]
+
+
+def _coverage(rows):
+    """(commanded, total, mean true error mm, coverage, sharpness) of one way's rows;
+    coverage and sharpness over commanded rows (sharpness: mean stated p95 / mean true)."""
+    done = [r for r in rows if r[1] and r[3] <= PLACEMENT_LIMIT_M]
+    if not done:
+        return 0, len(rows), float("nan"), float("nan"), float("nan")
+    err = np.array([r[2] for r in done])
+    p95 = np.array([r[3] for r in done])
+    return (len(done), len(rows), err.mean() * 1e3, float(np.mean(err <= p95)),
+            float(p95.mean() / err.mean()))
+
+
+def _honesty_text(case) -> str:
+    a = _coverage(_way(case["with"], "calibrated EPEC"))
+    b = _coverage(_way(case["with"], "calibration alone"))
+    return (f"cal. EPEC {a[0]}/{a[1]} {a[2]:.3f} mm cover {a[3]:.2f}; alone {b[2]:.3f} mm "
+            f"cover {b[3]:.2f}")
+
+
+def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float) -> list[str]:
+    rows, alarms, changes = [], [], []
+    all_with = {"calibrated EPEC": [], "calibration alone": []}
+    goals = []
+    for label, case in res.items():
+        cells = [label, f"{np.mean(case['q_p95_mm']):.3f}",
+                 f"{np.mean(case['chi2_before']):.2f} -> {np.mean(case['chi2_after']):.2f}"]
+        for way in ("calibrated EPEC", "calibration alone"):
+            mine = _way(case["with"], way)
+            all_with[way].extend(mine)
+            n, total, err, cover, sharp = _coverage(mine)
+            old = _coverage(_way(case["without"], way))
+            cells += [f"{n}/{total}", f"{err:.3f}", f"{cover * 100:.0f} % ({old[3] * 100:.0f} %)",
+                      f"{sharp:.2f}"]
+        rows.append(cells)
+        fresh = _way(case["with"], "calibrated EPEC")
+        fresh_old = _way(case["without"], "calibrated EPEC")
+        alarms.append([label, f"{sum(not r[1] for r in fresh)}/{len(fresh)}",
+                       f"{sum(not r[1] for r in fresh_old)}/{len(fresh_old)}"])
+        changes.append([label] + [
+            f"{sum(f > 0 for f, _n in v)}/{len(v)} sols ({sum(f for f, _n in v)}/"
+            f"{sum(n for _f, n in v)} pairs)" for v in case["changes"].values()])
+    fresh = all_with["calibrated EPEC"]
+    alone = all_with["calibration alone"]
+    a, b = _coverage(fresh), _coverage(alone)
+    per_rover = [_coverage(_way(c["with"], "calibrated EPEC")) for c in res.values()]
+    false = sum(not r[1] for c in res.values() for r in _way(c["with"], "calibrated EPEC"))
+    pairs = sum(len(_way(c["with"], "calibrated EPEC")) for c in res.values())
+    detected = all(f > 0 for c in res.values() for v in c["changes"].values() for f, _n in v)
+    goals = [
+        ["targets commanded by calibrated EPEC (each rover, per sol of 8)",
+         f"min {min(p[0] / p[1] for p in per_rover) * 8:.1f} of 8", ">= 7 of 8",
+         "met" if min(p[0] / p[1] for p in per_rover) * 8 >= 7 else "NOT met"],
+        ["calibrated EPEC true error mean", f"{a[2]:.3f} mm", "<= 0.2 mm",
+         "met" if a[2] <= 0.2 else "NOT met"],
+        ["calibration alone true error mean", f"{b[2]:.3f} mm", "<= 0.3 mm",
+         "met" if b[2] <= 0.3 else "NOT met"],
+        ["coverage of the stated 95 % radius: calibrated EPEC / alone",
+         f"{a[3] * 100:.1f} % / {b[3] * 100:.1f} %", "90-99 %",
+         "met" if all(0.90 <= c <= 0.99 for c in (a[3], b[3])) else "NOT met"],
+        ["sharpness (mean stated p95 / mean true error): calibrated EPEC / alone",
+         f"{a[4]:.2f} / {b[4]:.2f}", "<= 3", "met" if max(a[4], b[4]) <= 3 else "NOT met"],
+        ["consistency false alarms on unchanged hardware", f"{false}/{pairs} "
+         f"({false / max(pairs, 1) * 100:.1f} %)", "<= 1 %",
+         "met" if false <= 0.01 * pairs else "NOT met"],
+        ["each injected change flagged on the first sol that images it",
+         "all" if detected else "not all", "all", "met" if detected else "NOT met"],
+    ]
+    return [
+        "",
+        "### Errors outside the model (issue 29)",
+        "",
+        f"MER-like hardware (seeds {seeds[0]}-{seeds[-1]}) plus errors no calibration model "
+        "holds (`epec_ground.sim.perturb.UnmodelledErrors`): a cyclic encoder error (4-12 "
+        "cycles per radian), thermal expansion of every link that differs from sol to sol, "
+        "and backlash that depends on the joint's last move (the arm comes to each stand-off "
+        "from the previous target, and to the target from its stand-off); the sizes are the "
+        "tool displacement each causes. The same history (5 sols x 8 targets, 3 cm "
+        f"stand-off, {NOISE_PX} px detection noise), then {NEW_SOLS} new sols of 8 targets "
+        "on unchanged hardware, each commanded by calibrated EPEC and by the calibration "
+        "alone and executed on the true arm (with the same errors). Model inadequacy: the "
+        "file's `model_inadequacy` (95 % radius of its covariance) and the held-out "
+        "corrections' whitened square per degree of freedom without and with it "
+        "(`epec_ground.calibration.fit.estimate_inadequacy`). Commanded: the "
+        f"`calibration_consistency` check passed (p = {false_alarm_p:g}) and the stated "
+        f"radius within the vehicle's {PLACEMENT_LIMIT_M * 1e3:.0f} mm. Coverage: the "
+        "fraction of commanded targets whose true error is inside the stated 95 % radius "
+        "(in parentheses: the same commands stated without the model inadequacy, as "
+        "before issue 29); sharpness: mean stated radius over mean true error.",
+        "",
+        markdown_table(["errors outside the model", "inadequacy p95 mm",
+                        "held-out chi2/dof", "cal. EPEC commanded", "cal. EPEC mm",
+                        "coverage (before)", "sharpness", "alone commanded", "alone mm",
+                        "coverage (before)", "sharpness"], rows),
+        "",
+        "Consistency check on unchanged hardware (good pairs rejected), with the model "
+        "inadequacy and without it (before):",
+        "",
+        markdown_table(["errors outside the model", "rejected", "rejected before"], alarms),
+        "",
+        f"Real changes, on the first sol after them ({TARGETS_PER_SOL} pairs; a sol counts as "
+        "flagged when at least one pair fails `calibration_consistency`, which prints "
+        "\"hardware may have changed since calibration <id>\"); the camera swap puts another "
+        "unit of the same design (MER-like errors drawn anew) in the right eye:",
+        "",
+        markdown_table(["errors outside the model", *CHANGES], changes),
+        "",
+        "Goals (issue 29):",
+        "",
+        markdown_table(["goal", "measured", "target", ""], goals),
+    ]
+
+
 def _mm(values: np.ndarray) -> str:
     return f"{values.mean():.3f} / {values.max():.2f}" if values.size else "-"
 
@@ -336,9 +636,13 @@ def main(argv=None) -> int:
                         help="hardware seeds of the rendered, end-to-end run (0: skip)")
     parser.add_argument("--no-geometry", action="store_true",
                         help="skip the geometry-level tables")
+    parser.add_argument("--seed", type=int, default=1,
+                        help="first hardware seed (seeds --seed .. --seed + N - 1)")
+    parser.add_argument("--honesty-seeds", type=int, default=2,
+                        help="hardware seeds per case of errors outside the model (0: skip)")
     args = parser.parse_args(argv)
     config = CalibrationConfig()
-    seeds = list(range(1, args.seeds + 1))
+    seeds = list(range(args.seed, args.seed + args.seeds))
     rows, checks = [], []
     for set_name in (() if args.no_geometry else ("combined1", "merlike")):
         res = run_set(set_name, seeds, config)
@@ -393,8 +697,14 @@ def main(argv=None) -> int:
                        [[c[0], *("met" if ok else "NOT met" for ok in c[1:])]
                         for c in checks]),
     ]
+    if args.honesty_seeds > 0:
+        from epec_ground.config import ChecksConfig
+
+        p = ChecksConfig().calibration_consistency_p
+        honesty_seeds = list(range(args.seed, args.seed + args.honesty_seeds))
+        body += honesty_tables(honesty_run(honesty_seeds, config, p), honesty_seeds, p)
     if args.pipeline_seeds > 0:
-        e = pipeline_run(list(range(31, 31 + args.pipeline_seeds)))
+        e = pipeline_run(list(range(30 + args.seed, 30 + args.seed + args.pipeline_seeds)))
         single = e["single_shot"].mean() if e["single_shot"].size else float("nan")
         body += [
             "",
@@ -433,7 +743,10 @@ def main(argv=None) -> int:
     print(text)
     if args.write or WRITE:   # _report takes --write off the command line (or EPEC_BENCH_WRITE)
         command = ".venv/bin/python benchmarks/bench_calibration.py" + (
-            f" --seeds {args.seeds}" if args.seeds != 4 else "") + " --write"
+            f" --seeds {args.seeds}" if args.seeds != 4 else "") + (
+            f" --seed {args.seed}" if args.seed != 1 else "") + (
+            f" --honesty-seeds {args.honesty_seeds}" if args.honesty_seeds != 2 else "") + (
+            " --write")
         write_section("calibration", "In-situ calibration (epec-calibrate, issue 15)",
                       command, text)
     return 0

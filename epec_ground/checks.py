@@ -58,6 +58,12 @@ class Check:
         if (self.value is None or self.limit is None or not math.isfinite(self.value)
                 or not math.isfinite(self.limit)):
             text = self.name
+        elif self.name in STATISTICS:   # the statistic and its limit first
+            side = "<=" if self.passed else ">"
+            text = (f"{self.name} {STATISTICS[self.name]} {self.value:.1f} {side} "
+                    f"{self.limit:.1f}")
+            if self.detail.startswith("("):
+                return f"{text} {self.detail}"
         else:
             text = (f"{self.name} {format_check_quantity(self.name, self.value)} "
                     f"(limit {format_check_quantity(self.name, self.limit)})")
@@ -79,9 +85,10 @@ _DEG = ("deg", 180.0 / math.pi)
 DISPLAY_UNITS: dict[str, tuple[str, float]] = {
     "ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM, "ik_consistency": _MM,
     "command_point": _MM, "history_fallback": _MM, "joint_limits": _DEG, "joint_step": _DEG,
-    "placement_uncertainty": _MM,
-    "calibration_consistency": _MM, "calibration": _MM,
+    "placement_uncertainty": _MM, "calibration": _MM,
 }
+#: Checks whose value and limit are a test statistic, read as "<name> <statistic> v > l".
+STATISTICS: dict[str, str] = {"calibration_consistency": "Mahalanobis²"}
 _SI_OF_DISPLAY = {"mm": "m", "deg": "rad"}
 
 
@@ -171,17 +178,46 @@ def check_correction_magnitude(correction_m: Sequence[float] | np.ndarray | None
     return Check("correction_magnitude", passed, value, cfg.max_correction_m, detail)
 
 
+def placement_limit_m(cfg: ChecksConfig, arm: Any = None) -> float | None:
+    """The limit of the stated 95 % placement radius: ``cfg.max_placement_p95_m`` when the
+    mission set it, else the vehicle's placement requirement (``arm.placement_requirement_m``,
+    MER1/MER2 0.01 m, paper §1); None when neither states one."""
+    if cfg.max_placement_p95_m is not None:
+        return float(cfg.max_placement_p95_m)
+    req = getattr(arm, "placement_requirement_m", None)
+    return None if req is None else float(req)
+
+
+def placement_limit_source(cfg: ChecksConfig, arm: Any = None) -> str:
+    """Where :func:`placement_limit_m` comes from, for a person: ``"mission limit
+    (checks.max_placement_p95_m)"`` or ``"<vehicle> placement requirement"``."""
+    if cfg.max_placement_p95_m is not None:
+        return "mission limit (checks.max_placement_p95_m)"
+    if getattr(arm, "placement_requirement_m", None) is not None:
+        return f"{getattr(arm, 'vehicle', 'vehicle')} placement requirement"
+    return "no limit stated"
+
+
 def check_placement_uncertainty(p95_m: float | None, cfg: ChecksConfig,
-                                largest_term: str = "") -> Check:
+                                largest_term: str = "", arm: Any = None) -> Check:
     """The stated 95 % radius of the true final position (``epec_ground.uncertainty``)
-    within ``max_placement_p95_m``; a radius that could not be stated fails."""
+    within :func:`placement_limit_m` (the mission's ``max_placement_p95_m``, else the
+    vehicle's requirement); a radius that could not be stated fails, and so does one with
+    no limit to be judged under. The detail names the limit's source."""
     value = float("nan") if p95_m is None else float(p95_m)
-    passed = math.isfinite(value) and value <= cfg.max_placement_p95_m
+    limit = placement_limit_m(cfg, arm)
+    passed = limit is not None and math.isfinite(value) and value <= limit
+    source = placement_limit_source(cfg, arm)
     if not math.isfinite(value):
         detail = "uncertainty could not be stated"
+    elif limit is None:
+        detail = ("no placement limit: set checks.max_placement_p95_m or the arm's "
+                  "placement_requirement_m")
     else:
-        detail = f"largest term: {largest_term}" if largest_term and not passed else ""
-    return Check("placement_uncertainty", passed, value, cfg.max_placement_p95_m, detail)
+        detail = f"limit: {source}"
+        if largest_term and not passed:
+            detail += f"; largest term: {largest_term}"
+    return Check("placement_uncertainty", passed, value, limit, detail)
 
 
 def earlier_corrections_near(history: Any, vehicle: str, position_m: Sequence[float], *,

@@ -138,7 +138,12 @@ class ChecksConfig(_Section):
     command: a stand-off of a few centimetres along the approach moves a nearly straight
     elbow by up to about 0.6 rad, a jump to another IK branch by much more.
     ``max_placement_p95_m`` bounds the stated 95 % radius of the true final position
-    (``epec_ground.uncertainty``): a command more uncertain than that is not uplinked."""
+    (``epec_ground.uncertainty``): a command more uncertain than that is not uplinked.
+    None (the default) is the vehicle's placement requirement (``Arm.placement_requirement_m``,
+    MER1/MER2 0.01 m, paper §1); a mission configuration may tighten it.
+    ``calibration_consistency_p`` is the false-alarm probability of the check of a fresh
+    detection against the calibrated prediction (``calibration.use``): its limit is the
+    chi-square(3) quantile at ``1 - p`` of the squared Mahalanobis distance."""
 
     max_ray_gap_m: Length(1e-5, 0.2) = 0.003
     max_correction_m: Length(1e-4, 0.5) = 0.030
@@ -149,7 +154,8 @@ class ChecksConfig(_Section):
     max_joint_step_rad: Angle(1e-3, 4 * math.pi) = 0.8
     ik_consistency_m: Length(1e-9, 0.01) = 1e-4
     ik_consistency_rad: Angle(1e-9, 0.1) = 1e-3
-    max_placement_p95_m: Length(1e-6, 1.0) = 0.001
+    max_placement_p95_m: Length(1e-6, 1.0) | None = None
+    calibration_consistency_p: float = Field(1e-3, gt=0.0, lt=0.5)
 
 
 class CorrectionConfig(_Section):
@@ -252,6 +258,11 @@ class CalibrationConfig(_Section):
     undetermined_ratio: float = Field(0.7, gt=0, le=1.0)
     max_heldout_rms_px: Pixels(1e-4, 100.0) = 1.0
     max_heldout_error_m: Length(1e-6, 0.5) = 0.002
+    #: The model inadequacy (what the fitted parameters cannot explain, SPEC §8) is shared
+    #: by two poses ``d`` apart in the fraction ``exp(-d^2 / (2 L^2))``, ``L`` this length:
+    #: a fresh image 3 cm from the command pose measures most of it there, not all
+    #: (backlash that flips with the last move, encoder ripple of a few cycles per radian).
+    inadequacy_correlation_length_m: Length(1e-4, 2.0) = 0.03
 
 
 class EpecConfig(_Section):

@@ -250,8 +250,8 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
                                            doc.command.approach, doc.tool,
                                            doc.command.gravity, config.checks))
     checks.append(check_joint_limits(arm, doc.command.joints_rad))
-    if doc.calibration is None:   # else the calibrated correction's (check_calibration)
-        checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
+    # of the uplinked correction, with a calibration too (issue 29: one correction everywhere)
+    checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))
     checks.extend(issued_checks(doc, history, arm, config))
     # Only the recorded observation the correction came from is left out, at the sol the
     # history records: the file cannot switch its own vicinity check off (issue 13).
@@ -316,19 +316,28 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
     """The ``placement_uncertainty`` check re-derived from the observation's products
     (``epec_ground.uncertainty.command_uncertainty``, with this configuration's priors):
     fails when it cannot be re-derived, differs from what the file states, or exceeds
-    ``checks.max_placement_p95_m``. Only fresh commands carry an observation of their own;
+    ``checks.max_placement_p95_m`` (default: the vehicle's placement requirement); the
+    detail shows the stated radius beside the limit and where that limit comes from. Only
+    fresh commands carry an observation of their own;
     a command from the calibration alone is re-derived from the calibration file it names
     (its fitted covariance through its own nominal cameras); for the others (and without a
     history) the radius is checked against the file's own covariance."""
     from types import SimpleNamespace
 
     from camera_models import CameraModelError
-    from epec_ground.checks import check_placement_uncertainty
+    from epec_ground.checks import (
+        check_placement_uncertainty,
+        placement_limit_m,
+        placement_limit_source,
+    )
     from epec_ground.epec import measure
     from epec_ground.uncertainty import command_uncertainty
 
     stated = float(doc.uncertainty.placement_p95_m)
-    limit = config.checks.max_placement_p95_m
+    limit = placement_limit_m(config.checks, arm)
+    judged = (f"stated {stated * 1e3:.4g} mm against "
+              f"{'no limit' if limit is None else f'{limit * 1e3:.4g} mm'}, the "
+              f"{placement_limit_source(config.checks, arm)}")
     alone = doc.correction.source == "calibration" and doc.calibration is not None
     if not alone and (history is None or doc.correction.source != "fresh"):
         # nothing to re-derive from here: the file's covariance must agree with its radius
@@ -338,9 +347,9 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
                f"a {doc.correction.source} command has no observation of its own")
         radius = radial_quantile(doc.uncertainty.placement_cov_m2)
         agrees = math.isclose(radius, stated, rel_tol=1e-6, abs_tol=1e-9)
-        check = check_placement_uncertainty(radius, config.checks)
+        check = check_placement_uncertainty(radius, config.checks, arm=arm)
         return Check(check.name, check.passed and agrees, radius, limit,
-                     f"from the file's covariance ({why})" if agrees
+                     f"{judged}; from the file's covariance ({why})" if agrees
                      else f"the file states {stated * 1e3:.4g} mm, its covariance gives "
                           f"{radius * 1e3:.4g} mm")
     pair = None
@@ -379,11 +388,11 @@ def rederive_uncertainty(doc: UplinkDocument, arm: Any, config: EpecConfig,
                                     priors=config.calibration, calibrated=calibrated)
     except (EpecError, CameraModelError) as exc:
         return Check("placement_uncertainty", False, stated, limit, f"not re-derived: {exc}")
-    check = check_placement_uncertainty(u.p95_m, config.checks, u.largest_term)
+    check = check_placement_uncertainty(u.p95_m, config.checks, u.largest_term, arm=arm)
     if not math.isclose(u.p95_m, stated, rel_tol=1e-6, abs_tol=1e-9):
         return Check(check.name, False, u.p95_m, limit,
                      f"re-derived {u.p95_m * 1e3:.4g} mm, the file states {stated * 1e3:.4g} mm")
-    detail = check.detail or f"largest term: {u.largest_term}" + (
+    detail = f"{judged}; largest term: {u.largest_term}" + (
         ", from the calibration alone" if alone else "")
     return Check(check.name, check.passed, check.value, check.limit, detail)
 

@@ -27,7 +27,10 @@ locality (paper §4.2.3, Figure 9)
 calibration
     When a calibration is used, its fitted parameter covariance replaces the prior: the same
     propagation is then reported as the ``calibration`` term (and ``locality`` is zero: the
-    models no longer carry the prior's error, only the fit's).
+    models no longer carry the prior's error, only the fit's). The term includes the
+    calibration's model inadequacy ``Q`` (what its parameters cannot explain, SPEC §8): whole
+    for a command from the calibration alone, and for a fused one the part a fresh image
+    ``d`` from the command pose does not measure (:func:`_fused_terms`).
 
 given the measured correction
     The correction a single-shot command measured is itself evidence about the hardware:
@@ -562,7 +565,8 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
                           tool: str = "MB",
                           gravity=None, designated_m=None, joints_cmd_rad=None,
                           joints_img_rad=None, vision_m=None, fused: bool = False,
-                          conditioned: bool = True,
+                          conditioned: bool = True, inadequacy_cov_m2=None,
+                          inadequacy_length_m: float | None = None,
                           probability: float = PLACEMENT_PROBABILITY) -> PlacementUncertainty:
     """The uncertainty of one command (module docstring).
 
@@ -580,7 +584,11 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
     (:func:`_fused_terms`). ``conditioned`` (default): a command with pixels and no
     calibration is stated given the correction it measured (:func:`given_correction`);
     False gives the prior-predictive sum of the terms (for comparison).
+    ``inadequacy_cov_m2`` (3, 3): the calibration's model inadequacy, shared between the
+    imaging and the command point ``d`` apart in the fraction ``exp(-d^2 / 2 L^2)``
+    (``inadequacy_length_m`` ``L``), added to the ``calibration`` term.
     """
+    q = None if inadequacy_cov_m2 is None else _sym(np.asarray(inadequacy_cov_m2, float))
     terms: dict[str, np.ndarray] = {}
     fresh = joints_img_rad is not None and left_px is not None and right_px is not None
     if error_model is not None:
@@ -598,6 +606,8 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
             joints_img_rad=joints_img_rad, vision_m=vision0)
         term = "calibration" if calibration_cov is not None else "locality"
         terms[term] = sens.d_error @ cov_delta @ sens.d_error.T
+        if q is not None and calibration_cov is not None and not (fused and fresh):
+            terms[term] = terms[term] + q    # nothing measured it: the whole inadequacy
         gap_var_model = float(sens.d_gap @ cov_delta @ sens.d_gap)
     else:
         gap_var_model = 0.0
@@ -611,8 +621,16 @@ def placement_uncertainty(*, left_model=None, right_model=None, left_px=None, ri
         pose = dict(tool=tool, gravity=gravity, designated_m=designated_m,
                     joints_cmd_rad=joints_cmd_rad)
         if fused and error_model is not None:
+            rho = 1.0
+            if q is not None and inadequacy_length_m:   # imaging to command pose
+                arm0 = error_model.apply(delta0)[0]
+                d = float(np.linalg.norm(
+                    np.asarray(arm0.forward(joints_cmd_rad, tool=tool, gravity=gravity).position)
+                    - np.asarray(arm0.forward(joints_img_rad, tool=tool,
+                                              gravity=gravity).position)))
+                rho = float(np.exp(-0.5 * (d / inadequacy_length_m) ** 2))
             terms.update(_fused_terms(error_model, delta0, cov_delta, sens, vis.cov_m2,
-                                      **pose))
+                                      inadequacy_cov_m2=q, correlation=rho, **pose))
         elif conditioned and error_model is not None and calibration_cov is None:
             given = given_correction(error_model, delta0, cov_delta, sens, vis.cov_m2,
                                      vision_m=vis.point_m, joints_img_rad=joints_img_rad,
@@ -705,18 +723,26 @@ def _imaged_jacobian(error_model, delta0, cov_delta, sens_epec, **pose):
     return alone, alone.d_error - sens_epec.d_error
 
 
-def _fused_terms(error_model, delta0, cov_delta, sens_epec, vision_cov, **pose) -> dict:
+def _fused_terms(error_model, delta0, cov_delta, sens_epec, vision_cov, *,
+                 inadequacy_cov_m2=None, correlation: float = 1.0, **pose) -> dict:
     """Terms of a command whose correction is the fresh one combined with the calibrated
     prediction (``calibration.use.Calibrated.fuse``): ``used = K c`` with
-    ``K = P (P + R)^-1``, ``P = J_img S J_img^T`` the prediction's and ``R`` the vision
-    covariance. With ``J_alone`` the error of the command from the calibration alone and
-    ``J_img = J_alone - J_epec`` the error the fresh correction measures, the final error is
-    ``(J_alone - K J_img) delta - K noise``."""
+    ``K = (P + rho Q) (P + Q + R)^-1``, ``P = J_img S J_img^T`` the prediction's, ``Q`` the
+    model inadequacy (``rho`` of it shared by the imaging and the command pose) and ``R`` the
+    vision covariance. With ``J_alone`` the error of the command from the calibration alone
+    and ``J_img = J_alone - J_epec`` the error the fresh correction measures, the final error
+    is ``(J_alone - K J_img) delta + (u_cmd - K u_img) - K noise``, the inadequacy part of
+    covariance ``(rho I - K) Q (rho I - K)^T + (1 - rho^2) Q``."""
     alone, j_img = _imaged_jacobian(error_model, delta0, cov_delta, sens_epec, **pose)
+    q = np.zeros((3, 3)) if inadequacy_cov_m2 is None else np.asarray(inadequacy_cov_m2, float)
+    rho = float(correlation)
     p = j_img @ cov_delta @ j_img.T
-    gain = p @ np.linalg.inv(p + vision_cov + np.eye(3) * 1e-18)
+    gain = (p + rho * q) @ np.linalg.inv(p + q + vision_cov + np.eye(3) * 1e-18)
     g = alone.d_error - gain @ j_img
-    return {"calibration": g @ cov_delta @ g.T, "detection": gain @ vision_cov @ gain.T}
+    shared = rho * np.eye(3) - gain
+    inadequacy = shared @ q @ shared.T + (1.0 - rho ** 2) * q
+    return {"calibration": _sym(g @ cov_delta @ g.T + inadequacy),
+            "detection": gain @ vision_cov @ gain.T}
 
 
 def _vision_point(left_model, right_model, left_px, right_px):
@@ -792,7 +818,9 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
                   joints_cmd_rad=command.joints_rad, probability=probability)
     if calibrated is not None:
         kwargs.update(calibration_cov=calibrated.covariance,
-                      calibration_delta=calibrated.delta, fused=True)
+                      calibration_delta=calibrated.delta, fused=True,
+                      inadequacy_cov_m2=getattr(calibrated, "inadequacy_cov_m2", None),
+                      inadequacy_length_m=getattr(calibrated, "correlation_length_m", None))
     else:
         kwargs["prior_cov"] = parameter_cov
     if fresh:
@@ -823,14 +851,15 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
 def state_uncertainty(command, *, arm, config, left_model=None, right_model=None,
                       measurement=None, imaged_at=None, imaged_record=None, calibrated=None):
     """``command`` with its uncertainty stated and the ``placement_uncertainty`` check
-    (limit ``checks.max_placement_p95_m``) appended; a statement that cannot be made is a
+    (limit ``checks.max_placement_p95_m``, else the vehicle's requirement) appended; a
+    statement that cannot be made is a
     failed check (no uplink without one). A command without joints is returned unchanged
     (it failed already)."""
-    from epec_ground.checks import Check, check_placement_uncertainty
+    from epec_ground.checks import Check, check_placement_uncertainty, placement_limit_m
 
     if command.joints_rad is None:
         return command
-    limit = config.checks.max_placement_p95_m
+    limit = placement_limit_m(config.checks, arm)
     if calibrated is None and (left_model is None or right_model is None):
         return command.with_uncertainty(None, Check(
             "placement_uncertainty", False, None, limit,
@@ -847,4 +876,4 @@ def state_uncertainty(command, *, arm, config, left_model=None, right_model=None
             "placement_uncertainty", False, None, limit,
             f"uncertainty could not be stated: {reason}"))
     return command.with_uncertainty(
-        u, check_placement_uncertainty(u.p95_m, config.checks, u.largest_term))
+        u, check_placement_uncertainty(u.p95_m, config.checks, u.largest_term, arm=arm))

@@ -125,6 +125,9 @@ class Arm:
     joint_stiffness_nm_per_rad : (5,) torsional stiffness of each joint (sag model,
         :mod:`epec_ground.arm.sag`).
     gravity_mps2 : gravity magnitude (Mars: 3.71 m/s^2).
+    placement_requirement_m : the vehicle's instrument placement requirement (MER: 0.01 m,
+        paper §1), the default limit of the stated 95 % placement radius
+        (``checks.max_placement_p95_m``); None when the arm's definition states none.
 
     Use :meth:`replace` (or :meth:`perturbed`) to derive a changed arm; every array is
     read-only.
@@ -145,6 +148,7 @@ class Arm:
         default_factory=lambda: np.full(N_JOINTS, np.inf)
     )
     gravity_mps2: float = MARS_GRAVITY_MPS2
+    placement_requirement_m: float | None = None
 
     def __post_init__(self):
         n = N_JOINTS
@@ -171,6 +175,10 @@ class Arm:
             raise ConfigError(f"arm {self.name}: link_mass_kg must be >= 0")
         if not np.isfinite(self.gravity_mps2) or self.gravity_mps2 < 0:
             raise ConfigError(f"arm {self.name}: gravity_mps2 must be >= 0")
+        req = self.placement_requirement_m
+        if req is not None and not (np.isfinite(req) and 0 < req <= 1.0):
+            raise ConfigError(f"arm {self.name}: placement_requirement_m must be in (0, 1] m, "
+                              f"got {req}")
         lo, hi = self.joint_limits_rad[:, 0], self.joint_limits_rad[:, 1]
         if np.any(lo >= hi):
             raise ConfigError(

@@ -45,6 +45,10 @@ MER_TOOLS = {
     "TURRET": Tool(0.0, 0.0),
 }
 
+#: The MER instrument placement requirement (paper §1: "the 1 cm requirement imposed on
+#: MER"): the default limit of the stated 95 % placement radius on MER1 and MER2.
+MER_PLACEMENT_REQUIREMENT_M = 0.01
+
 MER_JOINT_LIMITS_RAD = np.array(
     [[-1.75, 1.75], [-2.0, 1.6], [-2.9, 2.9], [-3.1, 3.1], [-3.4, 3.4]]
 )
@@ -95,6 +99,7 @@ def mer_arm(vehicle: str) -> Arm:
         link_com_m=com,
         joint_stiffness_nm_per_rad=MER_JOINT_STIFFNESS_NM_PER_RAD,
         gravity_mps2=MARS_GRAVITY_MPS2,
+        placement_requirement_m=MER_PLACEMENT_REQUIREMENT_M,
     )
 
 
@@ -164,6 +169,8 @@ class _ArmFile(_Model):
         Field(min_length=N_JOINTS, max_length=N_JOINTS),
     ]
     sag: _Sag = _Sag()
+    #: the vehicle's placement requirement (default limit of the stated 95 % radius)
+    placement_requirement_m: float | None = Field(None, gt=0.0, le=1.0)
 
 
 def arm_from_mapping(data: Mapping, source: str = "<mapping>") -> Arm:
@@ -194,6 +201,7 @@ def arm_from_mapping(data: Mapping, source: str = "<mapping>") -> Arm:
             link_com_m=spec.sag.link_com_m,
             joint_stiffness_nm_per_rad=spec.sag.joint_stiffness_nm_per_rad,
             gravity_mps2=spec.sag.gravity_mps2,
+            placement_requirement_m=spec.placement_requirement_m,
         )
     except ConfigError as err:
         raise ConfigError(f"arm file: {err.reason}", path=source) from None

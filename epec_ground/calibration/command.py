@@ -5,16 +5,19 @@ target as designated, the joints are what the calibrated models command, and
 ``command.position_m`` / ``correction_m`` are where those joints put the tool according to
 the NOMINAL arm (``position = designated + correction``). So review's forward kinematics
 read a calibrated command as any other, and the calibration is named by ``{id, path,
-sha256}`` for the re-derivation. The correction magnitude and the vicinity check judge
-what the calibration leaves unexplained, like with like: the residual through the
-calibrated models (:func:`calibrated_magnitude`), against the earlier observations'
-residuals nearby (:func:`check_vicinity_calibrated`).
+sha256}`` for the re-derivation. One correction everywhere (issue 29): the correction
+magnitude check judges that uplinked ``correction_m``, as the summary and review show it;
+the vicinity check judges the part of it the calibration did not predict (``correction_m``
+minus the calibration-alone correction of the same target, :func:`unexplained_m`) against
+the earlier corrections nearby minus the calibration's prediction of each (their residuals
+through the calibrated models, :func:`check_vicinity_calibrated`): like with like.
 
 Through the calibrated models (:class:`~epec_ground.calibration.use.Calibrated`):
 the target is carried into the calibrated geometry through its stereo pixels, the fresh
 correction is combined with the calibrated prediction by their covariances
-(``calibration_consistency`` fails when they disagree beyond the chi-square limit: the
-hardware changed), and the calibrated inverse kinematics give the joints.
+(``calibration_consistency`` fails when they disagree beyond the chi-square(3) quantile of
+``checks.calibration_consistency_p``: the hardware may have changed), and the calibrated
+inverse kinematics give the joints.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 
 from epec_ground.calibration.digests import arm_sha256, camera_sha256
 from epec_ground.calibration.file import CalibrationFile, read_calibration
-from epec_ground.checks import Check, check_correction_magnitude
+from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
 from epec_ground.errors import EpecError, InputError, UnreachableError
 
@@ -85,17 +88,15 @@ def measure_calibrated(doc: CalibrationFile, pair, arm, config: EpecConfig):
     """``epec.measure`` with the ring searched for where the calibration predicts it, in a
     window of ``calibration.search_window_px`` (the prediction is good to a fraction of a
     pixel); InputError (the pair is named) when the pair's camera models are not the
-    calibration's nominal ones."""
+    calibration's nominal ones. Its ``correction_magnitude`` judges the observation's
+    correction as the summary records it (the nominal one)."""
     from epec_ground.epec import measure
 
     cal = calibrated_models(doc, arm, pair.left.camera_model, pair.right.camera_model)
     window = min(config.detector.search_window_px, config.calibration.search_window_px)
     detect_config = config.model_copy(update={"detector": config.detector.model_copy(
         update={"search_window_px": window})})
-    m = measure(pair, arm, detect_config, calibrated=cal)
-    return dataclasses.replace(m, checks=tuple(
-        calibrated_magnitude(cal, m, config) if c.name == "correction_magnitude" else c
-        for c in m.checks))
+    return measure(pair, arm, detect_config, calibrated=cal)
 
 
 def measurement_residual_m(cal, m, config: EpecConfig) -> np.ndarray | None:
@@ -109,22 +110,13 @@ def measurement_residual_m(cal, m, config: EpecConfig) -> np.ndarray | None:
     return c if np.all(np.isfinite(c)) else None
 
 
-def calibrated_magnitude(cal, m, config: EpecConfig) -> Check:
-    """``correction_magnitude`` of the correction through the calibrated models (what is
-    left of the model error: the nominal correction of a calibrated hardware may well be
-    above ``checks.max_correction_m``, its calibrated one must not)."""
-    nominal = m.correction_m
-    check = check_correction_magnitude(measurement_residual_m(cal, m, config), config.checks)
-    nominal_text = ("" if nominal is None else
-                    f"; nominal {np.linalg.norm(nominal) * 1e3:.2f} mm")
-    return dataclasses.replace(check, detail=(check.detail + "; " if check.detail else "")
-                               + f"through calibration {cal_id(cal)}{nominal_text}")
-
-
 def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_arm,
-                             config: EpecConfig) -> tuple[np.ndarray | None, list[Check]]:
+                             config: EpecConfig, *, neighbours=None, records=None
+                             ) -> tuple[np.ndarray | None, list[Check]]:
     """:func:`calibrated_correction` for the observation of ``pair_result`` (a pipeline
-    ``PairResult``: its measurement, detections and nominal camera models)."""
+    ``PairResult``: its measurement, detections and nominal camera models); with the
+    pair's vicinity ``neighbours`` and their ``records``, also the command's vicinity check
+    (:func:`check_vicinity_calibrated` of :func:`unexplained_m`)."""
     m = pair_result.measurement
     try:
         cal = calibrated_models(doc, nominal_arm, pair_result.left_model,
@@ -136,8 +128,16 @@ def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_
     sigma_px = None
     if all(v is not None for v in sigma):
         sigma_px = np.array([np.asarray(v, dtype=float).reshape(2) for v in sigma])
-    return calibrated_correction(cal, target, m, nominal_arm, config, pair_result.left_model,
-                                 pair_result.right_model, sigma_px)
+    correction, checks = calibrated_correction(cal, target, m, nominal_arm, config,
+                                               pair_result.left_model,
+                                               pair_result.right_model, sigma_px)
+    if correction is not None and neighbours is not None:
+        unexplained = unexplained_m(cal, target, nominal_arm, config, pair_result.left_model,
+                                    pair_result.right_model, correction, seed=m.joints_rad,
+                                    gravity=m.gravity)
+        checks.append(check_vicinity_calibrated(cal, unexplained, neighbours, records or {},
+                                                config))
+    return correction, checks
 
 
 def fallback_command_correction(doc: CalibrationFile, target, nominal_arm,
@@ -178,9 +178,10 @@ def calibrated_correction(cal, target, measurement, nominal_arm, config: EpecCon
                           left_model: Any, right_model: Any, sigma_px=None
                           ) -> tuple[np.ndarray | None, list[Check]]:
     """The nominal-frame correction of a fresh observation through the calibration, and
-    the ``calibration_consistency`` check (value: |calibrated correction|, limit: the size
-    the combined covariances allow along it; the pixels in the detail). None and a failed
-    ``calibration_command`` check when it cannot be computed."""
+    the ``calibration_consistency`` check (value: the squared Mahalanobis distance of the
+    fresh correction from the calibrated prediction, limit: its chi-square(3) quantile at
+    ``1 - checks.calibration_consistency_p``; the disagreement and pixels in the detail).
+    None and a failed ``calibration_command`` check when it cannot be computed."""
     m = measurement
     px = np.array([m.left_px, m.right_px], dtype=float)
     if sigma_px is None or not np.all(np.isfinite(sigma_px)):
@@ -188,18 +189,22 @@ def calibrated_correction(cal, target, measurement, nominal_arm, config: EpecCon
     try:
         carried = cal.carry_target(target.position_m, left_model, right_model,
                                    _target_pixels(target))
-        fused = cal.fuse(m.joints_rad, _sag(config, m.gravity), px, sigma_px)
+        fused = cal.fuse(m.joints_rad, _sag(config, m.gravity), px, sigma_px,
+                         command_m=carried,
+                         false_alarm_p=config.checks.calibration_consistency_p)
         predicted = cal.predicted_pixels(m.joints_rad, _sag(config, m.gravity))
         correction = _effective(cal, target, nominal_arm, config, carried + fused.used_m,
                                 m.joints_rad, m.gravity)
     except (UnreachableError, EpecError) as exc:
         return None, [Check("calibration_command", False, None, None, exc.reason)]
     residual_px = np.linalg.norm(predicted - px, axis=1)
-    detail = (f"calibrated prediction vs detection {residual_px[0]:.2f} / "
-              f"{residual_px[1]:.2f} px (left / right); Mahalanobis^2 "
-              f"{fused.mahalanobis2:.1f} of {fused.limit2:.1f}; calibration {cal_id(cal)}")
-    check = Check("calibration_consistency", fused.consistent,
-                  float(np.linalg.norm(fused.measured_m)), fused.expected_m, detail)
+    detail = (f"(p = {fused.false_alarm_p:g}; disagreement "
+              f"{np.linalg.norm(fused.measured_m) * 1e3:.2f} mm, "
+              f"{fused.expected_m * 1e3:.2f} mm allowed along it); calibrated prediction vs "
+              f"detection {residual_px[0]:.2f} / {residual_px[1]:.2f} px (left / right); "
+              f"calibration {cal_id(cal)}")
+    check = Check("calibration_consistency", fused.consistent, fused.mahalanobis2,
+                  fused.limit2, detail)
     return correction, [check]
 
 
@@ -214,13 +219,22 @@ def calibration_only_correction(cal, target, nominal_arm, config: EpecConfig, le
         correction = _effective(cal, target, nominal_arm, config, carried, seed, gravity)
     except (UnreachableError, EpecError) as exc:
         return None, [Check("calibration_command", False, None, None, exc.reason)]
-    # no measurement: the correction through the calibrated models is zero by construction
-    magnitude = check_correction_magnitude(np.zeros(3), config.checks)
-    return correction, [
-        Check("calibration_fallback", True, None, None,
-              f"commanded from calibration {cal_id(cal)} alone"),
-        dataclasses.replace(magnitude, detail=f"through calibration {cal_id(cal)}, no fresh "
-                            f"observation; nominal {np.linalg.norm(correction) * 1e3:.2f} mm")]
+    # correction_magnitude judges this (uplinked) correction: epec.correct adds it
+    return correction, [Check("calibration_fallback", True, None, None,
+                              f"commanded from calibration {cal_id(cal)} alone")]
+
+
+def unexplained_m(cal, target, nominal_arm, config: EpecConfig, left_model, right_model,
+                  correction_m, *, seed=None, gravity=None) -> np.ndarray | None:
+    """The part of a command's (uplinked, nominal-frame) ``correction_m`` the calibration
+    did not predict: minus the correction of the same target from the calibration alone
+    (:func:`calibration_only_correction`; zero for such a command); None when that cannot
+    be computed."""
+    alone, _checks = calibration_only_correction(cal, target, nominal_arm, config, left_model,
+                                                 right_model, seed=seed, gravity=gravity)
+    if alone is None or correction_m is None:
+        return None
+    return np.asarray(correction_m, dtype=float) - alone
 
 
 def calibrated_neighbours(cal, neighbours, records, config: EpecConfig):
@@ -259,21 +273,22 @@ def neighbour_records(history, vehicle: str, neighbours) -> dict:
             for o in history.observations(vehicle, sol, sol)}
 
 
-def check_vicinity_calibrated(cal, residual_m, neighbours, records, config: EpecConfig, *,
+def check_vicinity_calibrated(cal, unexplained, neighbours, records, config: EpecConfig, *,
                               too_few_is_na: bool = False) -> Check:
     """The vicinity check (paper §6) of a command made through a calibration, like with
-    like: this observation's residual through the calibrated models (``residual_m``,
-    ``cal.correction_m``; zero for a command from the calibration alone) against the
-    median residual of the earlier observations nearby through the same calibration
-    (:func:`calibrated_neighbours`). The nominal corrections carry the whole nominal model
-    error, whose change over the vicinity radius is what the calibration explains; the
-    residuals are what it does not (a drift of the hardware here, or a bad detection)."""
+    like: the part of its ``correction_m`` the calibration did not predict
+    (``unexplained``, :func:`unexplained_m`) against the median of the earlier observations'
+    corrections nearby minus the calibration's prediction of each, i.e. their residuals
+    through the calibrated models (:func:`calibrated_neighbours`). The nominal corrections
+    carry the whole nominal model error, whose change over the vicinity radius is what the
+    calibration explains; the rest is a drift of the hardware here, or a bad detection."""
     from epec_ground.checks import check_vicinity
 
     mapped, left_out = calibrated_neighbours(cal, neighbours, records, config)
-    check = check_vicinity(None if residual_m is None else np.asarray(residual_m, float),
+    check = check_vicinity(None if unexplained is None else np.asarray(unexplained, float),
                            mapped, config.checks, too_few_is_na=too_few_is_na)
-    note = f"through calibration {cal_id(cal)}: residuals against the calibrated prediction"
+    note = (f"through calibration {cal_id(cal)}: correction_m minus the calibration's "
+            "prediction, against the earlier corrections' residuals")
     if left_out:
         note += (f"; {left_out} earlier correction{'' if left_out == 1 else 's'} without "
                  "recorded pixels, gravity or the calibration's cameras left out")
@@ -333,16 +348,19 @@ def _rederived_correction(doc_uplink, calibration: CalibrationFile, arm, config:
         correction, checks = calibrated_correction(cal, target, m, arm, config, *models, sigma)
     if correction is None:
         raise InputError("; ".join(c.detail for c in checks if not c.passed))
-    consistency = next((c for c in checks if c.name == "calibration_consistency"), None)
-    return correction, None if consistency is None else consistency.value
+    return correction
 
 
 def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) -> Check:
     """``epec-review``'s vicinity check of an uplink made with a calibration: as
-    ``epec-correct`` judged it (:func:`check_vicinity_calibrated`), from the calibration file
-    it names and the observation the history recorded (a command from the calibration
-    alone has residual zero). A failed check naming the reason when that cannot be done
-    (the file itself is judged by :func:`check_calibration`)."""
+    ``epec-correct`` judged it (:func:`check_vicinity_calibrated` of the uplink's
+    ``correction_m`` minus the calibration-alone correction, :func:`unexplained_m`), from
+    the calibration file it names and the cameras of the observation the history recorded
+    (a command from the calibration alone: its own nominal cameras). A failed check naming
+    the reason when that cannot be done (the file itself is judged by
+    :func:`check_calibration`)."""
+    from types import SimpleNamespace
+
     from epec_ground.fileio import sha256_file
     from epec_ground.issued import recorded_observation
 
@@ -359,20 +377,28 @@ def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) ->
     source = doc_uplink.correction.source
     try:
         calibration = read_calibration(path, vehicle=doc_uplink.vehicle)
+        seed, gravity = np.asarray(doc_uplink.command.joints_rad), doc_uplink.command.gravity
         if source == "calibration":
-            cal, residual = calibrated_models(calibration, arm,
-                                              *calibration.nominal_cameras()), np.zeros(3)
+            models = calibration.nominal_cameras()
         elif source == "fresh":
             record = recorded_observation(doc_uplink, history)
             if record is None or not record.left_camera_sha256:
                 return failed("the observation it was measured from is not in the history")
-            cal = calibrated_models(calibration, arm, *recorded_cameras(history, record))
-            residual = measurement_residual_m(cal, record, config)
+            models = recorded_cameras(history, record)
+            seed = np.asarray(record.joints_rad, dtype=float)
+            gravity = None if record.gravity is None else np.asarray(record.gravity)
         else:
             return failed(f"a correction from the {source} is not made through it")
+        cal = calibrated_models(calibration, arm, *models)
+        target = SimpleNamespace(id=doc_uplink.target_id,
+                                 position_m=doc_uplink.designated_position_m,
+                                 approach=doc_uplink.command.approach, tool=doc_uplink.tool)
+        unexplained = unexplained_m(cal, target, arm, config, *models,
+                                    doc_uplink.correction.correction_m, seed=seed,
+                                    gravity=gravity)
     except EpecError as exc:
         return failed(exc.reason)
-    return check_vicinity_calibrated(cal, residual, neighbours,
+    return check_vicinity_calibrated(cal, unexplained, neighbours,
                                      neighbour_records(history, doc_uplink.vehicle,
                                                        [neighbours]),
                                      config, too_few_is_na=True)
@@ -381,9 +407,8 @@ def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) ->
 def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Check]:
     """Review of an uplink made with a calibration (SPEC §5): the file it names must exist
     with the recorded sha256 (missing or edited: DO NOT UPLINK), and the correction must
-    come out again from it (within ``checks.ik_consistency_m``). Also the
-    ``correction_magnitude`` of the calibrated correction (the review's own one would judge
-    the nominal-frame correction, which carries the whole nominal model error)."""
+    come out again from it (within ``checks.ik_consistency_m``). The
+    ``correction_magnitude`` is the review's own, of the uplinked ``correction_m``."""
     from epec_ground.fileio import sha256_file
 
     ref = doc_uplink.calibration
@@ -400,22 +425,17 @@ def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Chec
         if calibration.id != ref.id:
             return [Check("calibration", False, None, limit,
                           f"calibration {calibration.id} is not {ref.id}")]
-        again, calibrated_norm = _rederived_correction(doc_uplink, calibration, arm, config,
-                                                       history)
+        again = _rederived_correction(doc_uplink, calibration, arm, config, history)
     except EpecError as exc:
         return [Check("calibration", False, None, limit, f"cannot re-derive: {exc.reason}")]
     error_m = float(np.linalg.norm(again - np.asarray(doc_uplink.correction.correction_m)))
-    checks = [Check("calibration", error_m <= limit, error_m, limit,
-                    f"re-derived with calibration {ref.id}")]
-    if calibrated_norm is not None:
-        magnitude = check_correction_magnitude(np.array([calibrated_norm, 0.0, 0.0]),
-                                               config.checks)
-        checks.append(dataclasses.replace(magnitude, detail=f"through calibration {ref.id}"))
-    return checks
+    return [Check("calibration", error_m <= limit, error_m, limit,
+                  f"re-derived with calibration {ref.id}")]
 
 
 __all__ = ["calibrated_correction", "calibrated_neighbours", "check_calibration",
            "check_vicinity_calibrated", "calibrated_models", "calibration_file",
            "measurement_residual_m", "neighbour_records", "review_vicinity",
            "calibration_only_correction", "calibration_reference",
-           "fallback_command_correction", "fresh_command_correction", "measure_calibrated"]
+           "fallback_command_correction", "fresh_command_correction", "measure_calibrated",
+           "unexplained_m"]

@@ -8,7 +8,9 @@ models it started from with their digests (a calibration applies only to those m
 parameter's delta, 1-sigma and prior, the covariance of the free parameters (whole, and the
 part the data determined), the undetermined parameters and weak directions, the fit and
 held-out residuals in px and mm, the condition number, the sols and observations,
-``usable`` with its reasons, and provenance.
+``usable`` with its reasons, the model inadequacy (``model_inadequacy``: the covariance,
+m², of what the fitted parameters cannot explain, from leave-one-sol-out, constant over the
+workspace, with the correlation length over which two poses share it), and provenance.
 """
 
 from __future__ import annotations
@@ -46,6 +48,25 @@ def calibration_filename(vehicle: str, last_sol: int) -> str:
 
 def _finite_or_none(value) -> float | None:
     return float(value) if value is not None and np.isfinite(value) else None
+
+
+def inadequacy_mapping(heldout: HeldOut | None, correlation_length_m: float
+                       ) -> dict[str, Any] | None:
+    """The file's ``model_inadequacy`` entry (None without a held-out validation)."""
+    if heldout is None or heldout.inadequacy is None:
+        return None
+    q = heldout.inadequacy
+    return {
+        "cov_m2": [[float(v) for v in row] for row in q.cov_m2],
+        "p95_m": float(q.p95_m),
+        "workspace_scaling": "constant",
+        "correlation_length_m": float(correlation_length_m),
+        "estimated_from": "leave-one-sol-out",
+        "heldout_observations": int(q.observations),
+        "used_observations": int(q.used),
+        "heldout_chi2_per_dof_without": _finite_or_none(q.chi2_per_dof_without),
+        "heldout_chi2_per_dof": _finite_or_none(q.chi2_per_dof),
+    }
 
 
 def build_calibration(*, em: ErrorModel, data: CalibrationData, result: FitResult,
@@ -117,6 +138,8 @@ def build_calibration(*, em: ErrorModel, data: CalibrationData, result: FitResul
         },
         "fit": {"iterations": result.iterations, "converged": result.success,
                 "inlier_fraction": result.inlier_fraction},
+        "model_inadequacy": inadequacy_mapping(
+            heldout, em.priors.inadequacy_correlation_length_m),
         "covariance": [{"name": n, "row": [float(v) for v in row]} for n, row in zip(names, cov)],
         "determined_covariance": [{"name": n, "row": [float(v) for v in row]}
                                   for n, row in zip(names, det)],
@@ -157,6 +180,19 @@ class _Row(_Strict):
     row: tuple[float, ...]
 
 
+class _Inadequacy(_Strict):
+    cov_m2: tuple[tuple[float, float, float], tuple[float, float, float],
+                  tuple[float, float, float]]
+    p95_m: float = Field(ge=0)
+    workspace_scaling: str
+    correlation_length_m: float = Field(gt=0)
+    estimated_from: str
+    heldout_observations: StrictInt
+    used_observations: StrictInt
+    heldout_chi2_per_dof_without: float | None = None
+    heldout_chi2_per_dof: float | None = None
+
+
 class _NominalCamera(_Strict):
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     model: dict[str, Any]
@@ -191,6 +227,7 @@ class CalibrationFile(BaseModel):
     parameters: tuple[_Parameter, ...]
     identifiability: dict[str, Any]
     residuals: dict[str, Any]
+    model_inadequacy: _Inadequacy | None = None
     covariance: tuple[_Row, ...]
     determined_covariance: tuple[_Row, ...]
     provenance: dict[str, Any]
@@ -239,7 +276,10 @@ class CalibrationFile(BaseModel):
         from epec_ground.calibration.use import Calibrated
 
         em = self.error_model(arm, left, right)
-        return Calibrated(em, self.delta(em), self._matrix(self.determined_covariance, em))
+        q = self.model_inadequacy
+        return Calibrated(em, self.delta(em), self._matrix(self.determined_covariance, em),
+                          inadequacy_cov_m2=None if q is None else np.array(q.cov_m2),
+                          correlation_length_m=None if q is None else q.correlation_length_m)
 
     def nominal_cameras(self):
         """The nominal (left, right) camera models the file records."""

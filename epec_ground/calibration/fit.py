@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.stats import chi2
 
 from epec_ground.calibration.model import ErrorModel
 from epec_ground.config import CalibrationConfig
@@ -40,6 +41,14 @@ from epec_ground.errors import InputError
 
 #: Largest number of leave-one-sol-out folds; more sols are grouped (consecutive sols).
 MAX_FOLDS = 12
+#: Step (fraction of each parameter's prior sigma) of the finite differences of ``c``.
+CORRECTION_STEP_FRACTION = 1e-3
+#: A held-out correction whose whitened square exceeds this quantile of chi-square(3) is
+#: not used to estimate the model inadequacy (a wrong match, not the model).
+INADEQUACY_TRIM_P = 1e-4
+#: EM iterations of :func:`estimate_inadequacy` (and the relative change that stops them).
+INADEQUACY_ITERATIONS = 200
+INADEQUACY_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -325,9 +334,129 @@ def position_errors_m(em: ErrorModel, delta: np.ndarray, data: CalibrationData) 
     return np.linalg.norm(kinematic - vision, axis=1)
 
 
+def correction_jacobians(em: ErrorModel, delta: np.ndarray, data: CalibrationData,
+                         columns=None):
+    """``c = kinematic - vision`` (N, 3) of every observation through the models of
+    ``delta``, its Jacobian over the parameters ``columns`` (N, 3, K; central differences,
+    step :data:`CORRECTION_STEP_FRACTION` of each prior sigma; default: the free ones) and
+    over the four detected pixel coordinates (N, 3, 4; left x, y, right x, y)."""
+    delta = np.asarray(delta, dtype=float)
+    columns = np.flatnonzero(em.free) if columns is None else np.asarray(columns, dtype=int)
+
+    def corrections(d, px):
+        _arm, left, right = em.apply(d)
+        return em.ring_positions(d, data.joints_rad, data.gravity) - vision_positions(
+            left, right, px)
+
+    c = corrections(delta, data.pixels_px)
+    d_delta = np.zeros((len(data), 3, columns.size))
+    for col, k in enumerate(columns):
+        h = CORRECTION_STEP_FRACTION * em.prior_sigma[k]
+        plus, minus = delta.copy(), delta.copy()
+        plus[k] += h
+        minus[k] -= h
+        d_delta[:, :, col] = (corrections(plus, data.pixels_px)
+                              - corrections(minus, data.pixels_px)) / (2 * h)
+    _arm, left, right = em.apply(delta)
+    d_px = np.zeros((len(data), 3, 4))
+    for i in range(4):
+        step = np.zeros((2, 2))
+        step.reshape(4)[i] = 1e-3
+        d_px[:, :, i] = -(vision_positions(left, right, data.pixels_px + step)
+                          - vision_positions(left, right, data.pixels_px - step)) / 2e-3
+    return c, d_delta, d_px
+
+
+def correction_covariances(em: ErrorModel, delta: np.ndarray, covariance: np.ndarray,
+                           data: CalibrationData, default_sigma_px: float):
+    """``(c, A)``: the corrections (N, 3) through the models of ``delta`` and their
+    covariance (N, 3, 3) if the model held: the parameter ``covariance`` (P, P) and the
+    detections' sigmas (``default_sigma_px`` where none was recorded) pushed through ``c``."""
+    columns = np.flatnonzero(np.diag(covariance) > 0)
+    c, d_delta, d_px = correction_jacobians(em, delta, data, columns)
+    sub = covariance[np.ix_(columns, columns)]
+    a = np.einsum("nik,kl,njl->nij", d_delta, sub, d_delta)
+    var_px = data.sigmas(default_sigma_px).reshape(len(data), 4) ** 2
+    a += np.einsum("nik,nk,njk->nij", d_px, var_px, d_px)
+    return c, 0.5 * (a + a.transpose(0, 2, 1))
+
+
+@dataclass(frozen=True)
+class Inadequacy:
+    """What the fitted parameters cannot explain (module docstring): ``cov_m2`` (3, 3),
+    rover frame, added to every covariance derived from the calibration; the held-out
+    corrections it came from (``used`` of ``observations``) and their mean whitened square
+    per degree of freedom before (``chi2_per_dof_without``) and after it (about 1)."""
+
+    cov_m2: np.ndarray
+    observations: int
+    used: int
+    chi2_per_dof_without: float
+    chi2_per_dof: float
+
+    @property
+    def p95_m(self) -> float:
+        from epec_ground.uncertainty import radial_quantile
+
+        return radial_quantile(self.cov_m2)
+
+
+def _whitened2(c: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    return np.einsum("ni,ni->n", c, np.linalg.solve(cov, c[..., None])[..., 0])
+
+
+def estimate_inadequacy(c_m: np.ndarray, a_m2: np.ndarray,
+                        trim_p: float = INADEQUACY_TRIM_P) -> Inadequacy:
+    """Maximum-likelihood ``Q`` with ``c_i ~ N(0, A_i + Q)`` (``c_m`` (N, 3), ``a_m2``
+    (N, 3, 3)): the EM iteration of a random effect ``u_i ~ N(0, Q)``, ``c_i = u_i + e_i``,
+
+        Q <- mean_i [Q - Q S_i^-1 Q + (Q S_i^-1 c_i)(Q S_i^-1 c_i)^T],   S_i = A_i + Q,
+
+    over the corrections whose whitened square ``c_i^T S_i^-1 c_i`` stays within the
+    ``1 - trim_p`` quantile of chi-square(3) (re-chosen every iteration, from a robust
+    start). Non-finite rows are left out."""
+    c = np.asarray(c_m, dtype=float).reshape(-1, 3)
+    a = np.asarray(a_m2, dtype=float).reshape(-1, 3, 3)
+    ok = np.all(np.isfinite(c), axis=1) & np.all(np.isfinite(a), axis=(1, 2))
+    c, a = c[ok], a[ok]
+    n = len(c)
+    if n == 0:
+        return Inadequacy(np.zeros((3, 3)), int(ok.size), 0, float("nan"), float("nan"))
+    floor = 1e-6 * np.mean(np.trace(a, axis1=1, axis2=2)) / 3.0 + 1e-18
+    without = float(np.mean(_whitened2(c, a + floor * np.eye(3))) / 3.0)
+    limit = float(chi2.ppf(1.0 - trim_p, 3))
+    # start from above (Q = 0 is a fixed point of EM): the median squared correction per
+    # axis (chi-square(1) median 0.455), at least the mean covariance if the model held
+    a_diag = np.mean(a[:, [0, 1, 2], [0, 1, 2]], axis=0)
+    q = np.diag(np.maximum(np.median(c ** 2, axis=0) / 0.455, a_diag))
+    keep = np.ones(n, dtype=bool)
+    for _ in range(INADEQUACY_ITERATIONS):
+        s = a + q
+        keep = _whitened2(c, s) <= limit
+        if keep.sum() < 4:
+            keep = np.ones(n, dtype=bool)
+        s_k, c_k = s[keep], c[keep]
+        s_inv = np.linalg.inv(s_k)
+        qs = q @ s_inv                                   # (K, 3, 3) Q S^-1
+        mean_u = np.einsum("kij,kj->ki", qs, c_k)
+        new = np.mean(q - qs @ q + mean_u[:, :, None] * mean_u[:, None, :], axis=0)
+        new = 0.5 * (new + new.T)
+        lam, vec = np.linalg.eigh(new)
+        new = (vec * np.clip(lam, floor, None)) @ vec.T
+        change = np.max(np.abs(new - q)) / max(np.max(np.abs(new)), 1e-30)
+        q = new
+        if change < INADEQUACY_TOLERANCE:
+            break
+    after = float(np.mean(_whitened2(c[keep], (a + q)[keep])) / 3.0)
+    return Inadequacy(q, int(ok.size), int(keep.sum()), without, after)
+
+
 @dataclass(frozen=True)
 class HeldOut:
-    """Leave-one-sol-out figures: calibrated and nominal, in px and metres."""
+    """Leave-one-sol-out figures: calibrated and nominal, in px and metres; the held-out
+    corrections through each fold's calibration with their covariance if the model held
+    (``corrections_m`` (N, 3), ``correction_cov_m2`` (N, 3, 3)) and the model inadequacy
+    they show (:func:`estimate_inadequacy`)."""
 
     folds: tuple[tuple[int, ...], ...]
     rms_px: float
@@ -336,6 +465,9 @@ class HeldOut:
     nominal_error_m: float
     per_sol: tuple[dict, ...]     # {"sol", "rms_px", "nominal_rms_px", "error_m", ...}
     residuals_px: np.ndarray = field(repr=False)   # (N, 2, 2) held-out predictions - detected
+    corrections_m: np.ndarray | None = field(default=None, repr=False)
+    correction_cov_m2: np.ndarray | None = field(default=None, repr=False)
+    inadequacy: Inadequacy | None = None
 
 
 def _folds(sols: list[int], max_folds: int) -> list[tuple[int, ...]]:
@@ -355,6 +487,8 @@ def leave_one_sol_out(em: ErrorModel, data: CalibrationData, full: FitResult | N
         raise InputError("leave-one-sol-out needs observations from at least two sols")
     residuals = np.full(data.pixels_px.shape, np.nan)
     errors = np.full(len(data), np.nan)
+    corrections = np.full((len(data), 3), np.nan)
+    covariances = np.full((len(data), 3, 3), np.nan)
     folds = _folds(sols, max_folds)
     for fold in folds:
         held = np.isin(data.sols, fold)
@@ -363,7 +497,9 @@ def leave_one_sol_out(em: ErrorModel, data: CalibrationData, full: FitResult | N
         test = data.subset(held)
         residuals[held] = em.ring_pixels(part.delta, test.joints_rad,
                                          test.gravity) - test.pixels_px
-        errors[held] = position_errors_m(em, part.delta, test)
+        corrections[held], covariances[held] = correction_covariances(
+            em, part.delta, part.determined_covariance, test, config.default_sigma_px)
+        errors[held] = np.linalg.norm(corrections[held], axis=1)
     nominal_res = em.ring_pixels(em.zeros(), data.joints_rad, data.gravity) - data.pixels_px
     nominal_err = position_errors_m(em, em.zeros(), data)
     per_sol = []
@@ -378,7 +514,8 @@ def leave_one_sol_out(em: ErrorModel, data: CalibrationData, full: FitResult | N
         })
     return HeldOut(tuple(folds), float(np.sqrt(np.mean(residuals ** 2))),
                    float(np.sqrt(np.mean(nominal_res ** 2))), float(np.nanmean(errors)),
-                   float(np.nanmean(nominal_err)), tuple(per_sol), residuals)
+                   float(np.nanmean(nominal_err)), tuple(per_sol), residuals,
+                   corrections, covariances, estimate_inadequacy(corrections, covariances))
 
 
 def joint_spread_rad(data: CalibrationData) -> np.ndarray:
@@ -426,6 +563,7 @@ def usability(data: CalibrationData, result: FitResult, heldout: HeldOut | None,
     return reasons
 
 
-__all__ = ["CalibrationData", "FitResult", "HeldOut", "Identifiability", "fit",
+__all__ = ["CalibrationData", "FitResult", "HeldOut", "Identifiability", "Inadequacy",
+           "correction_covariances", "correction_jacobians", "estimate_inadequacy", "fit",
            "joint_spread_rad", "leave_one_sol_out", "position_errors_m", "usability",
            "vision_positions"]

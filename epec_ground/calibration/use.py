@@ -7,17 +7,23 @@ put ``position_m``; the calibrated cameras triangulate the same pixels
 (:meth:`Calibrated.carry_target`).
 
 A fresh observation gives the correction ``c = kinematic - vision`` through the calibrated
-models (SPEC §1). The calibration predicts ``c = 0`` with covariance ``P`` (its fitted
-parameter covariance, determined directions only, pushed through ``c``); the measurement
-has covariance ``R`` (the detections' sigmas pushed through the triangulation, paper eq. 4).
-The command uses their combination (a Kalman update of the prediction by the
-measurement)::
+models (SPEC §1). The calibration predicts ``c = 0`` with covariance ``P + Q``: ``P`` its
+fitted parameter covariance (determined directions only) pushed through ``c``, ``Q`` its
+model inadequacy (``model_inadequacy`` of the file: what the parameters cannot explain,
+:func:`~epec_ground.calibration.fit.estimate_inadequacy`); the measurement has covariance
+``R`` (the detections' sigmas pushed through the triangulation, paper eq. 4). The command
+point is ``d`` from the imaging pose and shares the fraction ``rho = exp(-d^2 / 2 L^2)`` of
+the inadequacy (``L`` the file's ``correlation_length_m``). The command uses the best
+linear estimate of the correction at the command pose (a Kalman update of the
+prediction by the measurement)::
 
-    c_used = P (P + R)^-1 c,        cov = P - P (P + R)^-1 P
+    c_used = (P + rho Q) (P + Q + R)^-1 c = K c,   cov = P + Q - K (P + rho Q)
 
 so a noisy image cannot override a good model, nor a stale model a sharp image. The
-squared Mahalanobis distance ``c^T (P + R)^-1 c`` tests that they agree (the
-``calibration_consistency`` check: beyond its chi-square limit the hardware has changed).
+squared Mahalanobis distance ``c^T (P + Q + R)^-1 c`` tests that they agree (the
+``calibration_consistency`` check: beyond the chi-square(3) quantile of
+``checks.calibration_consistency_p``, its false-alarm probability, the hardware has
+changed).
 """
 
 from __future__ import annotations
@@ -34,8 +40,6 @@ from epec_ground.errors import InputError
 
 #: Step (fraction of each parameter's sigma) of the finite differences of ``c``.
 COV_STEP_FRACTION = 1e-3
-#: Probability of a consistent pair failing the consistency check (its chi-square limit).
-CONSISTENCY_FALSE_ALARM = 1e-3
 #: Newton iterations and finite-difference step of :meth:`Calibrated.designation_pixels`.
 DESIGNATION_ITERATIONS = 8
 DESIGNATION_STEP_PX = 1e-4
@@ -48,10 +52,13 @@ class Fused:
     measured_m: np.ndarray      # c through the calibrated models (3,)
     used_m: np.ndarray          # P (P + R)^-1 c (3,)
     covariance_m2: np.ndarray   # of used_m (3, 3)
-    prediction_cov_m2: np.ndarray   # P
+    prediction_cov_m2: np.ndarray   # P + Q (the calibrated prediction's)
     measurement_cov_m2: np.ndarray  # R
-    mahalanobis2: float         # c^T (P + R)^-1 c
-    limit2: float               # chi-square(3) quantile at 1 - CONSISTENCY_FALSE_ALARM
+    mahalanobis2: float         # c^T (P + Q + R)^-1 c
+    limit2: float               # chi-square(3) quantile at 1 - false_alarm_p
+    false_alarm_p: float = 1e-3
+    inadequacy_cov_m2: np.ndarray | None = None     # Q (inside prediction_cov_m2)
+    correlation: float = 1.0    # rho: the share of Q the command pose has with the image
 
     @property
     def consistent(self) -> bool:
@@ -68,24 +75,49 @@ class Fused:
         sigma = float(np.sqrt(u @ (self.prediction_cov_m2 + self.measurement_cov_m2) @ u))
         return float(np.sqrt(self.limit2)) * sigma
 
+    def reason(self) -> str:
+        """``"Mahalanobis² 55.2 > 16.3 (p = 0.001; disagreement 0.10 mm)"``: the statistic
+        and its limit first."""
+        sign = ">" if not self.consistent else "<="
+        return (f"Mahalanobis² {self.mahalanobis2:.1f} {sign} {self.limit2:.1f} "
+                f"(p = {self.false_alarm_p:g}; disagreement "
+                f"{np.linalg.norm(self.measured_m) * 1e3:.2f} mm)")
+
 
 class Calibrated:
     """The calibrated models of one calibration, and what a command needs from them.
 
     ``covariance`` is the fitted parameter covariance of the directions the data
     determined (P x P): the directions held at their prior move arm and cameras together
-    and leave a command unchanged, so they do not enter ``P``.
+    and leave a command unchanged, so they do not enter ``P``. ``inadequacy_cov_m2`` (3, 3)
+    is the model inadequacy ``Q`` (zero when None), ``correlation_length_m`` its ``L``.
     """
 
-    def __init__(self, em: ErrorModel, delta: np.ndarray, covariance: np.ndarray):
+    def __init__(self, em: ErrorModel, delta: np.ndarray, covariance: np.ndarray, *,
+                 inadequacy_cov_m2=None, correlation_length_m: float | None = None):
         self.em = em
         self.delta = np.asarray(delta, dtype=float)
         self.covariance = np.asarray(covariance, dtype=float)
+        self.inadequacy_cov_m2 = (np.zeros((3, 3)) if inadequacy_cov_m2 is None
+                                  else np.asarray(inadequacy_cov_m2, dtype=float).reshape(3, 3))
+        self.correlation_length_m = (float(correlation_length_m) if correlation_length_m
+                                     else float(em.priors.inadequacy_correlation_length_m))
         self.arm, self.left, self.right = em.apply(self.delta)
 
     @classmethod
-    def from_fit(cls, em: ErrorModel, result: FitResult) -> Calibrated:
-        return cls(em, result.delta, result.determined_covariance)
+    def from_fit(cls, em: ErrorModel, result: FitResult, heldout=None) -> Calibrated:
+        """The calibrated models of a fit; with its ``heldout`` validation
+        (:class:`~epec_ground.calibration.fit.HeldOut`), its model inadequacy too."""
+        q = None if heldout is None or heldout.inadequacy is None else heldout.inadequacy.cov_m2
+        return cls(em, result.delta, result.determined_covariance, inadequacy_cov_m2=q)
+
+    def correlation(self, imaged_m, command_m) -> float:
+        """``rho = exp(-d^2 / 2 L^2)``: the share of the model inadequacy two points ``d``
+        apart have in common (1 when either is unknown)."""
+        if imaged_m is None or command_m is None:
+            return 1.0
+        d = float(np.linalg.norm(np.asarray(imaged_m, float) - np.asarray(command_m, float)))
+        return float(np.exp(-0.5 * (d / self.correlation_length_m) ** 2))
 
     # ------------------------------------------------------------------ geometry
     def designation_pixels(self, position_m, nominal_left: Any = None,
@@ -163,8 +195,12 @@ class Calibrated:
 
     # ------------------------------------------------------------------ uncertainty
     def prediction_cov_m2(self, joints_rad, gravity, pixels_px) -> np.ndarray:
-        """``P``: the parameter covariance through ``c`` (central differences, free and
-        determined parameters only), (3, 3)."""
+        """``P + Q``: the parameter covariance through ``c`` (central differences, free and
+        determined parameters only) plus the model inadequacy, (3, 3)."""
+        return self.parameter_cov_m2(joints_rad, gravity, pixels_px) + self.inadequacy_cov_m2
+
+    def parameter_cov_m2(self, joints_rad, gravity, pixels_px) -> np.ndarray:
+        """``P``: the fitted parameter covariance through ``c`` alone, (3, 3)."""
         free = np.flatnonzero(np.diag(self.covariance) > 0)
         jac = np.zeros((3, free.size))
         for col, k in enumerate(free):
@@ -187,18 +223,30 @@ class Calibrated:
         jac = ((points[:4] - points[4:]) / 2e-3).T  # (3, 4)
         return (jac * sigma**2) @ jac.T
 
-    def fuse(self, joints_rad, gravity, pixels_px, sigma_px) -> Fused:
-        """The fresh correction combined with the calibrated prediction (module docstring)."""
+    def fuse(self, joints_rad, gravity, pixels_px, sigma_px, *, command_m=None,
+             false_alarm_p: float | None = None) -> Fused:
+        """The fresh correction combined with the calibrated prediction (module docstring):
+        ``command_m`` the command point (None: the imaging pose itself, ``rho = 1``),
+        ``false_alarm_p`` the consistency check's (default
+        ``checks.calibration_consistency_p``'s default)."""
+        if false_alarm_p is None:
+            from epec_ground.config import ChecksConfig
+
+            false_alarm_p = ChecksConfig().calibration_consistency_p
         c = self.correction_m(joints_rad, gravity, pixels_px)
-        p = self.prediction_cov_m2(joints_rad, gravity, pixels_px)
+        p = self.parameter_cov_m2(joints_rad, gravity, pixels_px)
+        q = self.inadequacy_cov_m2
         r = self.measurement_cov_m2(pixels_px, sigma_px)
-        total = p + r + np.eye(3) * 1e-18
-        gain = p @ np.linalg.inv(total)
+        rho = self.correlation(self.kinematic_m(joints_rad, gravity), command_m)
+        total = p + q + r + np.eye(3) * 1e-18
+        cross = p + rho * q                       # Cov[c at the command pose, measured c]
+        gain = cross @ np.linalg.inv(total)
         used = gain @ c
-        cov = p - gain @ p
+        cov = p + q - gain @ cross.T
         cov = 0.5 * (cov + cov.T)
         m2 = float(c @ np.linalg.solve(total, c))
-        return Fused(c, used, cov, p, r, m2, float(chi2.ppf(1 - CONSISTENCY_FALSE_ALARM, 3)))
+        return Fused(c, used, cov, p + q, r, m2, float(chi2.ppf(1 - false_alarm_p, 3)),
+                     float(false_alarm_p), q, rho)
 
 
-__all__ = ["CONSISTENCY_FALSE_ALARM", "Calibrated", "Fused"]
+__all__ = ["Calibrated", "Fused"]

@@ -167,7 +167,7 @@ def _observation(pr: PairResult, neighbours, context: SolContext, target_id: str
                        f"{uplink.sol}) not possible: fiducial not reliably detected")
         if target_id is None:
             target_id = uplink.target_id
-    return Observation(pr, m, target_id, verification, problem)
+    return Observation(pr, m, target_id, verification, problem, tuple(neighbours))
 
 
 def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) -> SolDecision:
@@ -221,7 +221,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
     verifying = [o for o in fresh if o.verification is not None
                  and o.verification.target_id == target.id]
     if verifying:     # the arm was imaged at the executed command: a verification sol
-        return _verified_target(target, verifying, ids, arm, config, calibration)
+        return _verified_target(target, verifying, ids, arm, config, calibration, records)
     reasons = [f"observation {o.measurement.left_product_id}/"
                f"{o.measurement.right_product_id} listed under it was imaged "
                f"{_imaged_from_m(o, target):.3f} m away (more than "
@@ -231,7 +231,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
         seed = min(fresh, key=lambda o: (
             float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),
             -o.measurement.sclk_s))
-        command = _fresh_command(target, seed, arm, config, calibration)
+        command = _fresh_command(target, seed, arm, config, calibration, records)
     else:
         if not mine:
             reasons.append("no observation of this target in the sol")
@@ -277,15 +277,19 @@ def decide_target(target: Target, observations: Sequence[Observation],
 
 
 def _fresh_command(target: Target, seed: Observation, arm, config: EpecConfig,
-                   calibration=None) -> Command:
+                   calibration=None, records=None) -> Command:
     """The command from the correction ``seed`` measured (paper eq. 5), through the
     calibrated models when there is a ``calibration``, with its uncertainty stated."""
     m = seed.measurement
     correction, checks = m.correction_m, tuple(m.checks)
     if calibration is not None:
         calibrated, more = fresh_command_correction(calibration, target, seed.pair, arm,
-                                                    config)
-        correction = correction if calibrated is None else calibrated
+                                                    config, neighbours=seed.neighbours,
+                                                    records=records)
+        if calibrated is not None:   # the command's own magnitude and vicinity (issue 29)
+            correction = calibrated
+            checks = tuple(c for c in checks
+                           if c.name not in ("correction_magnitude", "vicinity"))
         checks += tuple(more)
     command = correct(target, correction, arm, config, seed_joints=m.joints_rad,
                       gravity=m.gravity, source="fresh", observations=m.product_ids,
@@ -297,7 +301,8 @@ def _fresh_command(target: Target, seed: Observation, arm, config: EpecConfig,
 
 
 def _verified_target(target: Target, verifying: Sequence[Observation], ids: tuple[str, ...],
-                     arm, config: EpecConfig, calibration=None) -> TargetDecision:
+                     arm, config: EpecConfig, calibration=None, records=None
+                     ) -> TargetDecision:
     """A target whose executed command a pair imaged (paper Table IV): the decision leads
     with the final error; a new (re-correction) command, from the correction measured at
     the target, only when that error exceeds ``verification.recorrect_threshold_m``."""
@@ -310,7 +315,7 @@ def _verified_target(target: Target, verifying: Sequence[Observation], ids: tupl
             f"verified: final error {final_m * 1e3:.2f} mm (command of sol {v.uplink_sol}) "
             f"within verification.recorrect_threshold_m {threshold_m * 1e3:g} mm: no "
             "re-correction",), verified_final_error_m=final_m)
-    command = _fresh_command(target, seed, arm, config, calibration)
+    command = _fresh_command(target, seed, arm, config, calibration, records)
     reasons = [f"re-correction: final error {final_m * 1e3:.2f} mm (command of sol "
                f"{v.uplink_sol}) above verification.recorrect_threshold_m "
                f"{threshold_m * 1e3:g} mm"]

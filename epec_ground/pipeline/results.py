@@ -61,6 +61,9 @@ class Observation:
     target_id: str | None
     verification: Verification | None
     verification_problem: str | None
+    #: the earlier corrections its vicinity check compared it with (a command made through
+    #: a calibration compares its own correction with them again)
+    neighbours: tuple = ()
 
     @property
     def accepted(self) -> bool:
@@ -171,4 +174,18 @@ class SolResult:
             elif t.recorrection:
                 lines.append(f"{self.vehicle} sol {self.sol} target {t.target.id}: "
                              f"{t.reasons[0]}: re-correction uplink {t.uplink_path}")
+        lines.extend(self.hardware_change_lines())
         return lines
+
+    def hardware_change_lines(self) -> list[str]:
+        """One sol-level line per calibration a fresh detection disagreed with
+        (``calibration_consistency`` failed): the hardware may have changed since it."""
+        failed: dict[str, list[str]] = {}
+        for t in self.targets:
+            for c in () if t.command is None else t.command.checks:
+                if c.name == "calibration_consistency" and c.passed is False:
+                    cal = c.detail.rsplit("calibration ", 1)[-1] if c.detail else "?"
+                    failed.setdefault(cal, []).append(f"{t.target.id} ({c.reason()})")
+        return [f"{self.vehicle} sol {self.sol}: hardware may have changed since calibration "
+                f"{cal}: a fresh detection disagrees with its prediction for "
+                + "; ".join(targets) for cal, targets in failed.items()]

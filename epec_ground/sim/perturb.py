@@ -315,3 +315,105 @@ def hazcam_pair(label_path: str | Path | None = None,
     left = load_model(path)
     right = left.transformed(np.eye(3), baseline_m * image_x_axis(left))
     return StereoPairModels(left, right)
+
+
+# ---------------------------------------------------------------------------------------------
+# Errors outside every parametric model (issue 29): what a real arm adds to Table II
+# ---------------------------------------------------------------------------------------------
+
+#: Lever arm (m) that turns a joint-angle error into a tool displacement for the magnitudes
+#: below: the MB ring sits about 0.7 m from the shoulder at the stand-off poses.
+UNMODELLED_LEVER_M = 0.7
+#: The encoder error's cycles per radian of joint motion (drawn per joint in this range):
+#: the ripple of a harmonic-drive/encoder pair, a few cycles per turn of the output.
+ENCODER_CYCLES_PER_RAD = (4.0, 12.0)
+
+
+@dataclass(frozen=True)
+class UnmodelledErrors:
+    """Arm errors no parametric model of the calibration holds (issue 29), each seeded:
+
+    - cyclic encoder error: joint ``j`` reads ``q`` while it stands at
+      ``q + encoder_amplitude_rad[j] * sin(encoder_cycles_per_rad[j] * q + phase)``;
+    - thermal expansion that differs from sol to sol: every link length (``a``, ``d``)
+      scaled by ``1 + s_sol``, ``s_sol ~ N(0, thermal_strain_sigma)`` drawn from ``seed``
+      and the sol;
+    - backlash that depends on the last move: a joint that last moved in the positive
+      direction stands ``backlash_rad[j]`` short of the commanded angle, one that last moved
+      negatively ``backlash_rad[j]`` beyond it (no last move: centred).
+
+    :func:`draw_unmodelled_errors` sizes each kind by the tool displacement it causes.
+    """
+
+    encoder_amplitude_rad: np.ndarray
+    encoder_cycles_per_rad: np.ndarray
+    encoder_phase_rad: np.ndarray
+    thermal_strain_sigma: float
+    backlash_rad: np.ndarray
+    seed: int
+
+    def joint_error_rad(self, joints_rad, previous_rad=None) -> np.ndarray:
+        """True minus read angle (5,) or (N, 5): encoder ripple plus backlash, the last
+        move being from ``previous_rad`` to ``joints_rad``."""
+        q = np.asarray(joints_rad, dtype=float)
+        err = self.encoder_amplitude_rad * np.sin(self.encoder_cycles_per_rad * q
+                                                  + self.encoder_phase_rad)
+        if previous_rad is not None:
+            err = err - self.backlash_rad * np.sign(q - np.asarray(previous_rad, dtype=float))
+        return err
+
+    def thermal_strain(self, sol: int | None) -> float:
+        """This sol's relative link expansion ``s_sol`` (0 without a sol)."""
+        if sol is None or self.thermal_strain_sigma == 0.0:
+            return 0.0
+        return float(np.random.default_rng([self.seed, 29, int(sol)]).normal(
+            0.0, self.thermal_strain_sigma))
+
+    def arm_on_sol(self, arm: Any, sol: int | None) -> Any:
+        """The arm with this sol's thermal expansion of its link lengths."""
+        s = self.thermal_strain(sol)
+        if s == 0.0:
+            return arm
+        a_m, d_m, _ = _arm_dh(arm)
+        return arm.replace(a_m=a_m * (1.0 + s), d_m=d_m * (1.0 + s))
+
+    def forward(self, arm: Any, joints_rad, *, tool: str, gravity=None, sol: int | None = None,
+                previous_rad=None):
+        """The hardware's forward kinematics with these errors (``Arm.forward``'s pose)."""
+        q = np.asarray(joints_rad, dtype=float)
+        return self.arm_on_sol(arm, sol).forward(q + self.joint_error_rad(q, previous_rad),
+                                                 tool=tool, gravity=gravity)
+
+    def to_dict(self) -> dict:
+        return {"encoder_amplitude_rad": np.asarray(self.encoder_amplitude_rad).tolist(),
+                "encoder_cycles_per_rad": np.asarray(self.encoder_cycles_per_rad).tolist(),
+                "encoder_phase_rad": np.asarray(self.encoder_phase_rad).tolist(),
+                "thermal_strain_sigma": float(self.thermal_strain_sigma),
+                "backlash_rad": np.asarray(self.backlash_rad).tolist(), "seed": int(self.seed)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> UnmodelledErrors:
+        return cls(*(np.asarray(data[k], dtype=float) for k in (
+            "encoder_amplitude_rad", "encoder_cycles_per_rad", "encoder_phase_rad")),
+            float(data["thermal_strain_sigma"]), np.asarray(data["backlash_rad"], float),
+            int(data["seed"]))
+
+
+def draw_unmodelled_errors(seed: int, *, encoder_m: float = 5e-5, thermal_m: float = 5e-5,
+                           backlash_m: float = 5e-5) -> UnmodelledErrors:
+    """Draw :class:`UnmodelledErrors` whose tool displacements are about ``encoder_m``
+    (ripple amplitude), ``thermal_m`` (1-sigma sol to sol) and ``backlash_m`` (half the
+    dead band), each through :data:`UNMODELLED_LEVER_M`; per-joint sizes vary by a factor
+    drawn in [0.5, 1.5]. A fraction of a tenth of a millimetre each by default."""
+    rng = np.random.default_rng([int(seed), 29])
+    lever = UNMODELLED_LEVER_M
+
+    def sizes(total_m):
+        return rng.uniform(0.5, 1.5, 5) * total_m / lever
+
+    return UnmodelledErrors(
+        encoder_amplitude_rad=sizes(encoder_m),
+        encoder_cycles_per_rad=rng.uniform(*ENCODER_CYCLES_PER_RAD, 5),
+        encoder_phase_rad=rng.uniform(0.0, 2 * np.pi, 5),
+        thermal_strain_sigma=float(thermal_m / lever),
+        backlash_rad=sizes(backlash_m), seed=int(seed))

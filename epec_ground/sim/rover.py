@@ -44,6 +44,7 @@ from epec_ground.sim.perturb import (
     ArmErrors,
     CameraErrors,
     StereoPairModels,
+    UnmodelledErrors,
     draw_arm_errors,
     draw_camera_errors,
     error_set,
@@ -257,12 +258,16 @@ class SyntheticRover:
     hardware_seed : when given, the hardware's errors come from it (not from ``seed``) and
         the rover parks with a fresh tilt every sol (drawn from it and the sol): one
         hardware over many sols, as the in-situ calibration needs (``--hardware-seed``).
+    unmodelled : optional :class:`~epec_ground.sim.perturb.UnmodelledErrors` (cyclic
+        encoder error, sol-to-sol thermal expansion, backlash from the last move: errors no
+        calibration model holds, issue 29), applied in :meth:`true_pose`; recorded in the
+        truth file.
     """
 
     def __init__(self, vehicle: str = "MER1", error_set_name: str = "combined1", seed: int = 0,
                  conditions: str = "clean", label_path=None, perturbed_eye: str = "RIGHT",
                  fiducial: FiducialConfig | None = None, *, omit: Sequence[str] = (),
-                 hardware_seed: int | None = None, _errors=None):
+                 hardware_seed: int | None = None, unmodelled=None, _errors=None):
         from epec_ground.arm import load_arm
 
         self.vehicle = vehicle
@@ -295,6 +300,9 @@ class SyntheticRover:
         self.tilt_rad = (float(roll), float(pitch))
         self.gravity = gravity_from_tilt(float(roll), float(pitch))
         self.true_arm = arm_errors.apply(self.nominal_arm)
+        self.unmodelled = unmodelled
+        #: the sol being rendered or executed (the thermal state of the unmodelled errors)
+        self.sol: int | None = None
         left, right = self.nominal_cameras.left, self.nominal_cameras.right
         if self.perturbed_eye == "RIGHT":
             self.true_cameras = StereoPairModels(left, camera_errors.apply(right))
@@ -304,6 +312,7 @@ class SyntheticRover:
     # ------------------------------------------------------------------ truth round trip
     def models_truth(self) -> dict:
         """The rover's hardware truth (what the truth file records about the models)."""
+        extra = {} if self.unmodelled is None else {"unmodelled": self.unmodelled.to_dict()}
         return {
             "vehicle": self.vehicle,
             "error_set": self.error_set.name,
@@ -323,6 +332,7 @@ class SyntheticRover:
                              "right": self.true_cameras.right.to_dict()},
             "nominal_cameras": {"left": self.nominal_cameras.left.to_dict(),
                                 "right": self.nominal_cameras.right.to_dict()},
+            **extra,
         }
 
     @classmethod
@@ -343,7 +353,8 @@ class SyntheticRover:
             rover = cls(rover_part.vehicle, rover_part.error_set, rover_part.seed,
                         rover_part.conditions, label_path, rover_part.perturbed_eye,
                         omit=rover_part.omitted_errors, hardware_seed=rover_part.hardware_seed,
-                        _errors=errors)
+                        unmodelled=None if rover_part.unmodelled is None else
+                        UnmodelledErrors.from_dict(rover_part.unmodelled), _errors=errors)
             recorded = np.asarray(rover_part.true_cameras[rover.perturbed_eye.lower()]["c"])
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"truth file is missing or has a bad rover entry ({exc})",
@@ -376,10 +387,16 @@ class SyntheticRover:
                                                    np.asarray(approach, float), tool=self.tool,
                                                    seed=seed_rad, gravity=self.gravity))
 
-    def true_pose(self, joints_rad) -> np.ndarray:
-        """The true tool pose (4, 4): perturbed arm, sagging under the rover's gravity."""
-        return self.true_arm.forward(np.asarray(joints_rad, float), tool=self.tool,
-                                     gravity=self.gravity).rover_T_tool
+    def true_pose(self, joints_rad, previous_rad=None) -> np.ndarray:
+        """The true tool pose (4, 4): perturbed arm, sagging under the rover's gravity; with
+        :attr:`unmodelled` errors, at this sol's temperature (:attr:`sol`) and with the
+        backlash of the move from ``previous_rad``."""
+        q = np.asarray(joints_rad, float)
+        if self.unmodelled is not None:
+            return self.unmodelled.forward(self.true_arm, q, tool=self.tool,
+                                           gravity=self.gravity, sol=self.sol,
+                                           previous_rad=previous_rad).rover_T_tool
+        return self.true_arm.forward(q, tool=self.tool, gravity=self.gravity).rover_T_tool
 
     def draw_targets(self, count: int, rng: np.random.Generator, first_index: int = 1,
                      max_tries: int = 2000) -> list[SimTarget]:
@@ -414,13 +431,16 @@ class SyntheticRover:
 
     # ------------------------------------------------------------------ imaging
     def _image_pair(self, out_dir: Path, sol: int, index: int, joints_rad: np.ndarray,
-                    target_id: str | None, rng: np.random.Generator) -> SimObservation:
-        """Render and write one stereo pair at the given encoder angles."""
+                    target_id: str | None, rng: np.random.Generator,
+                    previous_rad=None) -> SimObservation:
+        """Render and write one stereo pair at the given encoder angles (reached from
+        ``previous_rad``: the backlash of :attr:`unmodelled`)."""
         from epec_ground.downlink.pds3 import write_pds3
         from epec_ground.sim.render import render_pair
 
         conditions = self._conditions_for(rng)
-        pose = self.true_pose(joints_rad)
+        self.sol = int(sol)
+        pose = self.true_pose(joints_rad, previous_rad)
         render = render_pair(self.true_cameras.left, self.true_cameras.right, pose,
                              self.fiducial, conditions, rng, image_shape=IMAGE_SHAPE,
                              terrain_seed=self.seed)
@@ -498,10 +518,13 @@ class SyntheticRover:
         rng = np.random.default_rng([self.seed, 1, int(sol)])
         sim_targets = self.draw_targets(targets, rng)
         observations = []
+        previous = None   # the arm leaves its stowed pose first: no backlash yet
         for index, target in enumerate(sim_targets):
             standoff = target.designated_position_m - STANDOFF_M * target.approach
             joints = self.command_joints(standoff, target.approach)
-            observations.append(self._image_pair(out_dir, sol, index, joints, target.id, rng))
+            observations.append(self._image_pair(out_dir, sol, index, joints, target.id, rng,
+                                                 previous))
+            previous = joints
         if targets == 0:
             poses = self.draw_targets(monitoring_pairs or 2, rng)
             for index, pose in enumerate(poses):
@@ -539,10 +562,15 @@ class SyntheticRover:
             _check_uplink_matches_truth(path, doc, truth, target, truth_path)
             joints = np.asarray(doc.command.joints_rad, float)
             true_target = np.asarray(target.true_position_m, float)
-            reached = self.true_pose(joints)[:3, 3]
+            self.sol = int(doc.sol)
+            # the arm moves in from the stand-off pose it was imaged at (backlash)
+            standoff = self.command_joints(np.asarray(target.designated_position_m, float)
+                                           - STANDOFF_M * np.asarray(target.approach, float),
+                                           target.approach, seed_rad=joints)
+            reached = self.true_pose(joints, standoff)[:3, 3]
             uncorrected_joints = self.command_joints(target.designated_position_m,
                                                      target.approach, seed_rad=joints)
-            uncorrected = self.true_pose(uncorrected_joints)[:3, 3]
+            uncorrected = self.true_pose(uncorrected_joints, standoff)[:3, 3]
             placements.append(Placement(
                 doc.target_id, Path(path), joints, reached, true_target,
                 float(np.linalg.norm(reached - true_target)),

@@ -52,6 +52,7 @@ class RoverTruth(_Record):
     true_arm: dict[str, Vector]
     true_cameras: dict[str, dict[str, Any]]      # left/right: camera_models to_dict()
     nominal_cameras: dict[str, dict[str, Any]]
+    unmodelled: dict[str, Any] | None = None   # perturb.UnmodelledErrors.to_dict()
 
 
 class TargetTruth(_Record):
