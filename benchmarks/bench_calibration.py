@@ -623,6 +623,41 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float) -> list[st
     ]
 
 
+def _commit() -> str:
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, check=True, cwd=Path(__file__).resolve().parents[1])
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True,
+                               cwd=Path(__file__).resolve().parents[1]).stdout.strip()
+        return out.stdout.strip() + (" (with uncommitted changes)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _only_honesty(args, config: CalibrationConfig) -> int:
+    """``--only-honesty``: the issue-29 tables alone, section ``calibration-honesty``."""
+    from epec_ground.config import ChecksConfig
+
+    p = ChecksConfig().calibration_consistency_p
+    seeds = list(range(args.seed, args.seed + max(args.honesty_seeds, 1)))
+    start = time.perf_counter()
+    body = honesty_tables(honesty_run(seeds, config, p), seeds, p)[2:]
+    body += ["", f"Commit {_commit()}; {time.perf_counter() - start:.0f} s wall-clock."]
+    text = "\n".join(body)
+    print(text)
+    if args.write or WRITE:
+        command = (".venv/bin/python benchmarks/bench_calibration.py --only-honesty"
+                   + (f" --seed {args.seed}" if args.seed != 1 else "")
+                   + (f" --honesty-seeds {args.honesty_seeds}" if args.honesty_seeds != 2
+                      else "") + " --write")
+        write_section("calibration-honesty", "In-situ calibration with errors outside the "
+                      "model (issue 29)", command, text)
+    return 0
+
+
 def _mm(values: np.ndarray) -> str:
     return f"{values.mean():.3f} / {values.max():.2f}" if values.size else "-"
 
@@ -640,8 +675,12 @@ def main(argv=None) -> int:
                         help="first hardware seed (seeds --seed .. --seed + N - 1)")
     parser.add_argument("--honesty-seeds", type=int, default=2,
                         help="hardware seeds per case of errors outside the model (0: skip)")
+    parser.add_argument("--only-honesty", action="store_true",
+                        help="only the errors-outside-the-model part (its own section)")
     args = parser.parse_args(argv)
     config = CalibrationConfig()
+    if args.only_honesty:
+        return _only_honesty(args, config)
     seeds = list(range(args.seed, args.seed + args.seeds))
     rows, checks = [], []
     for set_name in (() if args.no_geometry else ("combined1", "merlike")):

@@ -35,24 +35,3 @@ def oracle_dir(shared_dir) -> Path:
 @pytest.fixture(scope="session")
 def mer_data_dir(shared_dir) -> Path:
     return shared_dir / "data" / "mer"
-
-
-#: The synthetic rover's hardware carries the Table II combined-1 errors, whose 5 px image
-#: centres make a correction measured at the 3 cm stand-off honestly uncertain by a few mm
-#: (epec_ground.uncertainty): far above the 1 mm default of checks.max_placement_p95_m.
-#: Every epec-* run in the tests (in process or not) therefore gets this configuration
-#: through EPEC_CONFIG unless it passes --config itself; tests of the limit pass their own.
-SIM_PLACEMENT_CONFIG = "schema: epec-config/1\nchecks:\n  max_placement_p95_m: 0.05\n"
-
-
-@pytest.fixture(scope="session", autouse=True)
-def sim_placement_config(tmp_path_factory):
-    path = tmp_path_factory.mktemp("epec-config") / "sim-placement.yaml"
-    path.write_text(SIM_PLACEMENT_CONFIG, encoding="utf-8")
-    previous = os.environ.get("EPEC_CONFIG")
-    os.environ["EPEC_CONFIG"] = str(path)
-    yield path
-    if previous is None:
-        os.environ.pop("EPEC_CONFIG", None)
-    else:
-        os.environ["EPEC_CONFIG"] = previous

@@ -46,7 +46,8 @@ _LENGTHS = [("fiducial", "inner_radius_m"), ("fiducial", "outer_radius_m"),
             ("trend", "min_noise_m"), ("checks", "max_placement_p95_m"),
             ("calibration", "link_length_sigma_m"), ("calibration", "base_position_sigma_m"),
             ("calibration", "camera_position_sigma_m"),
-            ("calibration", "max_heldout_error_m")]
+            ("calibration", "max_heldout_error_m"),
+            ("calibration", "inadequacy_correlation_length_m")]
 _ANGLES = [("checks", "max_joint_step_rad"), ("checks", "ik_consistency_rad"),
            ("correction", "verification_joint_tolerance_rad"),
            ("calibration", "joint_offset_sigma_rad"), ("calibration", "link_twist_sigma_rad"),

@@ -248,16 +248,43 @@ def test_placement_uncertainty_check_fails_a_command_above_the_limit():
     from epec_ground.checks import check_placement_uncertainty
     from epec_ground.config import ChecksConfig
 
-    cfg = ChecksConfig()
-    assert cfg.max_placement_p95_m == 0.001
+    cfg = ChecksConfig(max_placement_p95_m=0.001)        # a mission's limit
     ok = check_placement_uncertainty(0.0008, cfg, "locality")
     assert ok.passed and ok.value == 0.0008 and ok.limit == 0.001
     too = check_placement_uncertainty(0.0012, cfg, "locality")
     assert not too.passed
-    assert too.reason() == ("placement_uncertainty 1.2 mm (limit 1 mm): largest term: "
-                            "locality")
+    assert too.reason() == ("placement_uncertainty 1.2 mm (limit 1 mm): limit: mission "
+                            "limit (checks.max_placement_p95_m); largest term: locality")
     assert not check_placement_uncertainty(None, cfg).passed
     assert not check_placement_uncertainty(float("nan"), cfg).passed
+
+
+def test_the_default_placement_limit_is_the_vehicles_requirement():
+    """No mission limit: the vehicle's (MER: 1 cm, paper §1); a mission tightens it; an
+    arm that states no requirement and no mission limit is not judged a pass."""
+    from types import SimpleNamespace
+
+    from epec_ground.arm import load_arm
+    from epec_ground.checks import check_placement_uncertainty, placement_limit_m
+    from epec_ground.config import ChecksConfig
+
+    cfg = ChecksConfig()
+    assert cfg.max_placement_p95_m is None
+    for vehicle in ("MER1", "MER2"):
+        arm = load_arm(vehicle)
+        assert arm.placement_requirement_m == 0.01
+        assert placement_limit_m(cfg, arm) == 0.01
+        check = check_placement_uncertainty(0.004, cfg, arm=arm)
+        assert check.passed and check.limit == 0.01
+        assert f"{vehicle} placement requirement" in check.detail
+        assert not check_placement_uncertainty(0.012, cfg, arm=arm).passed
+    mission = ChecksConfig(max_placement_p95_m=0.002)
+    assert placement_limit_m(mission, load_arm("MER1")) == 0.002
+    assert not check_placement_uncertainty(0.004, mission, arm=load_arm("MER1")).passed
+    none = check_placement_uncertainty(0.0001, cfg, arm=SimpleNamespace(
+        vehicle="LAB", placement_requirement_m=None))
+    assert none.passed is False and none.limit is None
+    assert "no placement limit" in none.detail
 
 
 def test_uncertainty_block_survives_the_digest(tmp_path):

@@ -191,8 +191,7 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
     assert "history fallback disabled" in strict.stderr
 
     config = tmp_path / "fallback.yaml"
-    config.write_text(yaml.safe_dump({"correction": {"allow_history_fallback": True},
-                                      "checks": {"max_placement_p95_m": 0.05}}))
+    config.write_text(yaml.safe_dump({"correction": {"allow_history_fallback": True}}))
     result = run(later, "--out", tmp_path / "out701", "--history", history, "--config", config)
     assert result.exit_code == 0, result.stderr
     summary = json.loads((tmp_path / "out701" / "summary.json").read_text())

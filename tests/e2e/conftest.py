@@ -32,9 +32,9 @@ SEED = 11
 #: Sol 699 re-corrects every target however small its final error, to measure the
 #: correction computed at the target itself (paper Table III).
 #: Its image-centre errors (5 px) make a correction measured 3 cm away honestly uncertain
-#: by a few mm (epec_ground.uncertainty): the placement limit is raised to match.
+#: by a few mm (epec_ground.uncertainty): inside the vehicle's 1 cm requirement, the default.
 SIM_CONFIG = {"schema": "epec-config/1",
-              "checks": {"max_ray_gap_m": 0.025, "max_placement_p95_m": 0.03},
+              "checks": {"max_ray_gap_m": 0.025},
               "verification": {"recorrect_threshold_m": 1e-5}}
 
 

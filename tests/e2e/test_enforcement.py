@@ -81,12 +81,8 @@ def new_history(path: Path) -> Path:
 
 
 def write_config(path: Path, section: str, **values) -> Path:
-    """A configuration with one section changed, on top of the tests' simulated-hardware
-    placement limit (tests/conftest.py: the synthetic rover's commands state a few mm)."""
-    from tests.conftest import SIM_PLACEMENT_CONFIG
-
-    config = yaml.safe_load(SIM_PLACEMENT_CONFIG)
-    config[section] = {**config.get(section, {}), **values}
+    """A configuration with one section changed (the shipped defaults otherwise)."""
+    config = {"schema": "epec-config/1", section: dict(values)}
     path.write_text(yaml.safe_dump(config), encoding="utf-8")
     return path
 
