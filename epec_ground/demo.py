@@ -32,7 +32,10 @@ REVIEWER = "demo-reviewer"
 #: What a demo folder holds; only such a folder is emptied before a new run.
 DEMO_ENTRIES = frozenset({"downlink", "truth", "epec-out", "trend", "epec-history.sqlite",
                           "epec-history.sqlite-wal", "epec-history.sqlite-shm", "calibration",
-                          "what-if"})
+                          "what-if", "mission.yaml"})
+#: The demo mission's own placement limit (``checks.max_placement_p95_m``): tighter than
+#: the vehicle's requirement (MER: 1 cm, paper §1), the default without a mission limit.
+MISSION_PLACEMENT_LIMIT_M = 0.008
 
 
 def _clear_workdir(work: Path) -> None:
@@ -90,11 +93,17 @@ def main(argv: list[str] | None = None) -> int:
     verify_out = work / "epec-out" / f"sol{verify_sol:04d}"
 
     print("EPEC Ground demo: a synthetic Opportunity with combined-1 model errors (paper Table II)")
+    mission = work / "mission.yaml"
+    _write_yaml(mission, _mission_config())
+    print(f"Mission configuration {mission}: placement limit (95 % radius) "
+          f"{MISSION_PLACEMENT_LIMIT_M * 1e3:g} mm, tighter than the vehicle's 10 mm requirement")
+    args.mission = mission
     _run("render sol", ["epec-simulate", "sol", "--out", str(downlink), "--truth", str(truth),
                         "--seed", str(args.seed), "--targets", str(args.targets),
                         "--sol", str(sol), "--set", "combined1"])
     _run("correct", ["epec-correct", str(downlink), "--out", str(out), "--history", str(history),
-                     "--new-history", "--operator", OPERATOR], ok_codes=(0, 1))
+                     "--new-history", "--operator", OPERATOR, "--config", str(mission)],
+         ok_codes=(0, 1))
     uplinks = sorted(p for p in (out / "uplink").glob("*.yaml")
                      if not p.name.endswith(".approval.yaml"))
     if not uplinks:
@@ -103,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     approved = []
     for uplink in uplinks:
         result = _run("review", ["epec-review", str(uplink), "--history", str(history),
-                                 "--approve", "--reviewer", REVIEWER], ok_codes=(0, 1))
+                                 "--config", str(mission), "--approve", "--reviewer",
+                                 REVIEWER], ok_codes=(0, 1))
         if result.returncode == 0:
             approved.append(uplink)
     if not approved:
@@ -114,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
                                str(verify_sol), "--json"], echo=False)
     print(f"executed {len(approved)} approved uplinks; verification downlink {verify_downlink}")
     _run("verify", ["epec-correct", str(verify_downlink), "--out", str(verify_out),
-                    "--history", str(history), "--operator", OPERATOR], ok_codes=(0, 1))
+                    "--history", str(history), "--operator", OPERATOR, "--config",
+                    str(mission)], ok_codes=(0, 1))
     _run("trend", ["epec-trend", "--history", str(history), "--out", str(work / "trend")])
 
     _print_before_after(json.loads(execute.stdout), verify_out / "summary.json")
@@ -138,7 +149,8 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
                             "--sol", str(sol), "--set", "combined1"], echo=False)
         _run("correct", ["epec-correct", str(downlink), "--out",
                          str(work / "epec-out" / f"sol{sol:04d}"), "--history", str(history),
-                         "--operator", OPERATOR], ok_codes=(0, 1), echo=False)
+                         "--operator", OPERATOR, "--config", str(args.mission)],
+             ok_codes=(0, 1), echo=False)
     calibration = work / "calibration"
     result = _run("calibrate", ["epec-calibrate", "--history", str(history), "--vehicle",
                                 "MER1", "--out", str(calibration), "--json"], ok_codes=(0, 1))
@@ -163,10 +175,11 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
     shutil.copytree(downlink, alone_downlink)
     alone_config = what_if / "calibration-fallback.yaml"
     _write_yaml(alone_downlink / "targets.yaml", targets)
-    _write_yaml(alone_config, {"schema": "epec-config/1",
+    _write_yaml(alone_config, {**_mission_config(),
                                "correction": {"allow_calibration_fallback": True}})
-    ways = {"single-shot EPEC": (downlink, []),
-            "calibrated EPEC": (downlink, ["--calibration", cal["calibration_path"]]),
+    mission = ["--config", str(args.mission)]
+    ways = {"single-shot EPEC": (downlink, mission),
+            "calibrated EPEC": (downlink, ["--calibration", cal["calibration_path"], *mission]),
             "calibration alone": (alone_downlink, ["--calibration", cal["calibration_path"],
                                                    "--config", str(alone_config)])}
     errors: dict[str, dict[str, float]] = {}
@@ -196,6 +209,12 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
     _print_three_ways(uncorrected, errors, cal)
     print(f"\nCalibration: {cal['calibration_path']} and {calibration / 'calibration.html'}")
     return 0
+
+
+def _mission_config() -> dict:
+    """The demo mission's configuration: its own placement limit, the rest the defaults."""
+    return {"schema": "epec-config/1",
+            "checks": {"max_placement_p95_m": MISSION_PLACEMENT_LIMIT_M}}
 
 
 def _read_yaml(path: Path):
