@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@echo "compiling the ring detector's kernels (numba, once per install)"
-	$(BIN)/python -c "from epec_ground.fiducial.kernels import warm_up; warm_up()"
+	$(BIN)/python -c "from epec_ground.fiducial import warm_up; warm_up()"
 	touch $(STAMP)
 
 ## make test: ruff check, then the whole pytest suite

@@ -69,7 +69,6 @@ from epec_ground.fiducial.tune import (  # noqa: E402
     METRICS,
     LabelledSet,
     passes,
-    terrain_grid_poses,
     tune_thresholds,
 )
 from epec_ground.sim.conditions import Conditions  # noqa: E402
@@ -80,6 +79,7 @@ from epec_ground.sim.scenes import (  # noqa: E402
     negative_scene,
     random_true_pose,
     render_scene,
+    terrain_grid_poses,
     thresholds_off,
 )
 

@@ -13,7 +13,7 @@ from .cahvor import CAHVOR
 from .cahvore import CAHVORE
 from .io import load_model, model_from_pds_group, model_to_pds_group, save_model
 from .numba_cache import clear_stale_caches
-from .stereo import triangulate
+from .stereo import triangulate, triangulate_pixels
 
 # numba loads a compiled function's cache at its first call: this runs before any is
 # loaded (``numba_cache``: a change in another file of the package leaves stale code)
@@ -31,4 +31,5 @@ __all__ = [
     "model_to_pds_group",
     "save_model",
     "triangulate",
+    "triangulate_pixels",
 ]

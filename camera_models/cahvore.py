@@ -372,3 +372,12 @@ def _project_points(points, c, a, h, v, o, r, e, lin, fold_limit, jacobian):
             if jacobian:
                 d_pixel[i, :, :] = np.nan
     return pixels, alphas, d_pixel
+
+
+def warm_up() -> None:
+    """Compile the projection kernel (or load it from numba's cache) with the types
+    ``CAHVORE.project`` passes: read-only model vectors, as every model holds them."""
+    vector = np.ones(3)
+    vector.setflags(write=False)
+    _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,
+                    1.0, 1.0, True)

@@ -89,3 +89,13 @@ def triangulate(
     if return_valid:
         return points_m, gap_m, ~(parallel | behind)
     return points_m, gap_m
+
+
+def triangulate_pixels(left_model, right_model, left_px, right_px, **options):
+    """The point seen at ``left_px`` by ``left_model`` and at ``right_px`` by
+    ``right_model`` (paper §3.3): both pixels unprojected (any model with ``unproject``),
+    their rays triangulated by eq. 4. ``options`` and the returns are ``triangulate``'s:
+    points (..., 3) and ray gaps (...), metres."""
+    origin_l, dir_l = left_model.unproject(left_px)
+    origin_r, dir_r = right_model.unproject(right_px)
+    return triangulate(origin_l, dir_l, origin_r, dir_r, **options)

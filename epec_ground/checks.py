@@ -259,7 +259,10 @@ def check_detection(detection: Any, eye: str, cfg: DetectorConfig) -> list[Check
     aspect = _as_float(getattr(detection, "aspect_ratio", None))
     predicted = _as_float(getattr(detection, "predicted_aspect_ratio", None))
     if math.isfinite(aspect) and math.isfinite(predicted) and predicted > 0:
-        aspect_error = abs(aspect / predicted - 1.0)
+        # lazy: fiducial loads numba, and the CLI imports checks for its --help
+        from epec_ground.fiducial.metrics import aspect_error as relative_aspect_error
+
+        aspect_error = relative_aspect_error(aspect, predicted)
     else:
         aspect_error = float("nan")
     checks.append(Check(f"aspect_{eye}",

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from camera_models import CameraModelError, triangulate
+from camera_models import CameraModelError, triangulate_pixels
 from epec_ground.checks import (
     Check,
     check_correction_magnitude,
@@ -233,9 +233,8 @@ def measure(pair, arm, config: EpecConfig, calibrated=None) -> Measurement:
         checks.append(check_polarity(det_left, det_right))
     vision_m = ray_gap_m = correction_m = None
     if left_px is not None and right_px is not None:
-        o_l, d_l = pair.left.camera_model.unproject(left_px)
-        o_r, d_r = pair.right.camera_model.unproject(right_px)
-        points_m, gap_m = triangulate(o_l, d_l, o_r, d_r)
+        points_m, gap_m = triangulate_pixels(pair.left.camera_model, pair.right.camera_model,
+                                             left_px, right_px)
         ray_gap_m = float(np.asarray(gap_m).reshape(-1)[0])
         point = np.asarray(points_m, dtype=float).reshape(3)
         if np.all(np.isfinite(point)):

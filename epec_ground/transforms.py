@@ -9,9 +9,9 @@ Camera geometry (a camera moved, cropped, projected) lives in :mod:`camera_model
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
-from numba import njit
 from scipy.spatial.transform import Rotation
 
 from epec_ground.errors import EpecError, InputError
@@ -21,9 +21,14 @@ ORTHONORMAL_ATOL = 1e-6
 
 
 def skew(vector) -> np.ndarray:
-    """The cross-product matrix ``[v]x`` of a 3-vector: ``skew(v) @ w == cross(v, w)``."""
+    """The cross-product matrix ``[v]x`` of a 3-vector, ``skew(v) @ w == cross(v, w)``:
+    (3,) -> (3, 3), or of a batch (..., 3) -> (..., 3, 3)."""
     v = np.asarray(vector, dtype=np.float64)
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
 
 
 def rotation_from_vector(rotation_vector_rad) -> np.ndarray:
@@ -48,7 +53,7 @@ def check_transform(transform, name: str = "rover_T_tool",
     (the caller's family: InputError for an input, DetectionError in the detector) naming
     ``name``."""
     pose = np.asarray(transform, dtype=np.float64)
-    status = _rigid_status(np.array(pose)) if pose.shape == (4, 4) else _NOT_FINITE
+    status = _compiled_rigid_status()(np.array(pose)) if pose.shape == (4, 4) else _NOT_FINITE
     if status == _NOT_FINITE:
         raise error(f"{name} must be a finite 4x4 transform, got shape {pose.shape}")
     if status == _NOT_ROTATION:
@@ -59,7 +64,15 @@ def check_transform(transform, name: str = "rover_T_tool",
 _RIGID, _NOT_FINITE, _NOT_ROTATION = 0, 1, 2
 
 
-@njit(cache=True, nogil=True)
+@cache
+def _compiled_rigid_status():
+    """``_rigid_status`` compiled (numba), at the first check: numba is imported with it, so
+    that importing this base module (``epec-* --help``) does not load numba."""
+    from numba import njit
+
+    return njit(cache=True, nogil=True)(_rigid_status)
+
+
 def _rigid_status(pose):
     """``check_transform``'s test of a (4, 4) array, written out (it runs once per
     detection): ``_NOT_FINITE``, ``_NOT_ROTATION`` (``R R^T = I`` within

@@ -12,10 +12,11 @@ from epec_ground.arm.dh import (
     approach_azimuth_elevation,
     approach_from_azimuth_elevation,
 )
-from epec_ground.arm.vehicles import load_arm, mer_arm
+from epec_ground.arm.vehicles import MER_VEHICLES, load_arm, mer_arm
 
 __all__ = [
     "MARS_GRAVITY_MPS2",
+    "MER_VEHICLES",
     "Arm",
     "Pose",
     "Tool",

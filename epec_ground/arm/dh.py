@@ -22,10 +22,12 @@ from types import MappingProxyType
 
 import numpy as np
 
+from epec_ground.arm import inverse as _inverse
+from epec_ground.arm import sag as _sag
+from epec_ground.arm.joints import N_JOINTS, as_joints
 from epec_ground.errors import ConfigError, InputError
 from epec_ground.transforms import rotation_from_vector
 
-N_JOINTS = 5
 MARS_GRAVITY_MPS2 = 3.71
 
 
@@ -243,7 +245,7 @@ class Arm:
 
     def within_limits(self, joints_rad, tolerance_rad: float = 0.0):
         """True where every joint is inside its limits: bool for (5,), (N,) bool for (N, 5)."""
-        q = _as_joints(joints_rad)
+        q = as_joints(joints_rad)
         lo = self.joint_limits_rad[:, 0] - tolerance_rad
         hi = self.joint_limits_rad[:, 1] + tolerance_rad
         inside = np.all((q >= lo) & (q <= hi), axis=-1)
@@ -252,7 +254,7 @@ class Arm:
     # ------------------------------------------------------------------ kinematics
     def link_frames(self, joints_rad) -> np.ndarray:
         """``rover_T_frame_i`` for i = 0..5 (0 = base): (6, 4, 4) or (N, 6, 4, 4)."""
-        q = _as_joints(joints_rad)
+        q = as_joints(joints_rad)
         single = q.ndim == 1
         q2 = np.atleast_2d(q)
         theta = q2 + self.theta_offset_rad
@@ -283,11 +285,9 @@ class Arm:
             ((3,) or (N, 3), label ``ARTICULATION_DEV_VECTOR`` named GRAVITY): the pose of
             the sagged arm, ``forward(q + deflection(q))`` (:mod:`epec_ground.arm.sag`).
         """
-        q = _as_joints(joints_rad)
+        q = as_joints(joints_rad)
         if gravity is not None:
-            from epec_ground.arm.sag import sag_deflection_rad
-
-            q = q + sag_deflection_rad(self, q, gravity)
+            q = q + _sag.sag_deflection_rad(self, q, gravity)
         frame5_T_tool = self.tool(tool).frame5_T_tool()
         frames = self.link_frames(q)
         return Pose(frames[..., N_JOINTS, :, :] @ frame5_T_tool)
@@ -313,30 +313,18 @@ class Arm:
 
         See :func:`epec_ground.arm.inverse.inverse`.
         """
-        from epec_ground.arm.inverse import inverse
-
-        return inverse(self, position_m, approach, tool=tool, seed=seed, gravity=gravity)
+        return _inverse.inverse(self, position_m, approach, tool=tool, seed=seed,
+                                gravity=gravity)
 
     def inverse_all(self, position_m, approach, tool: str = "MB", seed=None, gravity=None):
         """Every in-limit solution branch, nearest ``seed`` first: (K, 5).
 
         See :func:`epec_ground.arm.inverse.inverse_all`.
         """
-        from epec_ground.arm.inverse import inverse_all
-
-        return inverse_all(self, position_m, approach, tool=tool, seed=seed, gravity=gravity)
+        return _inverse.inverse_all(self, position_m, approach, tool=tool, seed=seed,
+                                    gravity=gravity)
 
     def sag_deflection_rad(self, joints_rad, gravity) -> np.ndarray:
         """Joint deflection under gravity (see :mod:`epec_ground.arm.sag`)."""
-        from epec_ground.arm.sag import sag_deflection_rad
+        return _sag.sag_deflection_rad(self, joints_rad, gravity)
 
-        return sag_deflection_rad(self, joints_rad, gravity)
-
-
-def _as_joints(joints_rad) -> np.ndarray:
-    q = np.asarray(joints_rad, dtype=float)
-    if q.ndim not in (1, 2) or q.shape[-1] != N_JOINTS:
-        raise InputError(f"joint angles must have shape (5,) or (N, 5), got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise InputError("joint angles contain non-finite values")
-    return q

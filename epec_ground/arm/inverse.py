@@ -27,11 +27,16 @@ whose sagged pose (:mod:`epec_ground.arm.sag`) lands on the target.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from epec_ground.arm.dh import N_JOINTS, Arm
+from epec_ground.arm.joints import N_JOINTS
 from epec_ground.arm.sag import commanded_for_sagged
 from epec_ground.errors import ConfigError, InputError, UnreachableError
+
+if TYPE_CHECKING:   # dh imports this module for Arm.inverse and Arm.inverse_all
+    from epec_ground.arm.dh import Arm
 
 N_BRANCHES = 8
 NEWTON_TOLERANCE = 1e-12  # metres in position, unit-vector components in approach

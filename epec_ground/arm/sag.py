@@ -15,10 +15,15 @@ angles: it is a few milliradians, and its change over that distance is of second
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from epec_ground.arm.dh import N_JOINTS, Arm, _as_joints
+from epec_ground.arm.joints import N_JOINTS, as_joints
 from epec_ground.errors import InputError
+
+if TYPE_CHECKING:   # dh imports this module for Arm.forward(gravity=) and sag_deflection_rad
+    from epec_ground.arm.dh import Arm
 
 
 def _as_gravity(gravity, leading: tuple[int, ...]) -> np.ndarray:
@@ -37,7 +42,7 @@ def _as_gravity(gravity, leading: tuple[int, ...]) -> np.ndarray:
 
 def gravity_torques_nm(arm: Arm, joints_rad, gravity) -> np.ndarray:
     """Gravity generalized force at each joint, N m: (5,) or (N, 5)."""
-    q = _as_joints(joints_rad)
+    q = as_joints(joints_rad)
     frames = arm.link_frames(np.atleast_2d(q))  # (N, 6, 4, 4)
     g = _as_gravity(gravity, (frames.shape[0],)) * arm.gravity_mps2
     masses = arm.link_mass_kg  # (5,)
@@ -67,7 +72,7 @@ def commanded_for_sagged(arm: Arm, sagged_joints_rad, gravity, tolerance_rad: fl
     (about 1e-2 for MER), so a handful of iterations reach 1e-14 rad. ``gravity`` (3,) or
     one row per joint set.
     """
-    target = _as_joints(sagged_joints_rad)
+    target = as_joints(sagged_joints_rad)
     single = target.ndim == 1
     target = np.atleast_2d(target)
     grav = _as_gravity(gravity, (target.shape[0],))

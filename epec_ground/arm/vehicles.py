@@ -65,6 +65,8 @@ _MER_CALIBRATION = {
     ),
 }
 _MER_NAMES = {"MER1": "Opportunity IDD", "MER2": "Spirit IDD"}
+#: The vehicles with a flight arm built in (``load_arm(name)``); any other needs a YAML arm.
+MER_VEHICLES = tuple(_MER_CALIBRATION)
 _ALIASES = {"MER1": "MER1", "MER-B": "MER1", "OPPORTUNITY": "MER1", "MER2": "MER2",
             "MER-A": "MER2", "SPIRIT": "MER2"}
 

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.transforms import rotation_from_vector
+from epec_ground.transforms import rotation_from_vector, skew
 
 
 def _model_vector(model: Any, name: str) -> np.ndarray:
@@ -77,16 +77,6 @@ class ChangedProjection:
     d_point: np.ndarray | None = None
     d_rotation: np.ndarray | None = None
     d_intrinsics: np.ndarray | None = None
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[v]x`` of (..., 3) vectors: (..., 3, 3)."""
-    v = np.asarray(v, dtype=float)
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
 
 
 def so3_jacobians(rotation_vector_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

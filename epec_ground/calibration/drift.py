@@ -56,12 +56,10 @@ def calibration_residuals(history, doc: CalibrationFile, arm) -> list[SolResidua
 def plot_calibration_residuals(rows: list[SolResidual], doc: CalibrationFile,
                                path: str | Path) -> Path:
     """``calibration.png``: the per-sol residuals, fitted sols shaded, flags marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    from epec_ground.report.mpl import agg_pyplot
     from epec_ground.report.plots import save_figure
+
+    plt = agg_pyplot()
 
     fig, ax = plt.subplots(figsize=(9, 3.6))
     sols = [r.sol for r in rows]

@@ -38,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.arm.dh import N_JOINTS, Arm, _as_joints
+from epec_ground.arm.dh import N_JOINTS, Arm
+from epec_ground.arm.joints import as_joints as _as_joints
 from epec_ground.calibration.camera import CameraErrors, project_changed, skew, so3_jacobians
 from epec_ground.config import CalibrationConfig
 from epec_ground.errors import InputError

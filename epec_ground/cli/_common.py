@@ -21,7 +21,6 @@ from typing import Any, NoReturn
 
 import click
 
-from camera_models import CameraModelError
 from epec_ground.errors import EpecError, display_path
 from epec_ground.fileio import os_reason
 
@@ -145,6 +144,8 @@ def run_guarded(name: str, run: Callable[[], int | None],
     ``"<name>: <reason>"``, never a traceback. With ``json_error`` (``--json``), the error
     is also printed on stdout as ``to_json(json_error(reason))`` (``{"error": ...}``), so a
     script reading stdout always gets JSON."""
+    from camera_models import CameraModelError   # lazy: camera_models loads numba
+
     message = None
     tolerant_streams()
     use_writable_matplotlib_config()

@@ -46,7 +46,7 @@ def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
 
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path,
          as_json) -> int:
-    from epec_ground.arm import load_arm
+    from epec_ground.arm import MER_VEHICLES, load_arm
     from epec_ground.calibration.history_data import calibration_data, data_sha256
     from epec_ground.calibration.run import calibrate
     from epec_ground.config import load_config
@@ -55,7 +55,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     from epec_ground.history import CalibrationRecord, History
 
     config = load_config(config_path)
-    if arm_path is None and vehicle not in ("MER1", "MER2"):
+    if arm_path is None and vehicle not in MER_VEHICLES:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
     arm = load_arm(str(arm_path) if arm_path is not None else vehicle)
     if arm.vehicle != vehicle:

@@ -149,7 +149,9 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
     if not history_existed and not Path(history_path).parent.is_dir():
         raise HistoryError(f"cannot create it: {Path(history_path).parent} is not a folder",
                            path=history_path)
-    if vehicle is not None and vehicle not in ("MER1", "MER2") and arm_path is None:
+    from epec_ground.arm import MER_VEHICLES
+
+    if vehicle is not None and vehicle not in MER_VEHICLES and arm_path is None:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
     arm_source = str(arm_path) if arm_path is not None else vehicle
     if arm_source is not None:

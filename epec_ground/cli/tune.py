@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import numpy as np
@@ -22,13 +23,9 @@ import numpy as np
 from epec_ground.cli._common import command, exit_status_help, run_guarded
 from epec_ground.config import load_config, save_config
 from epec_ground.errors import InputError
-from epec_ground.fiducial.tune import (
-    LabelledSet,
-    apply_thresholds,
-    labelled_from_rows,
-    load_labelled,
-    tune_thresholds,
-)
+
+if TYPE_CHECKING:   # the detector loads numba: --help answers without it
+    from epec_ground.fiducial.tune import LabelledSet
 
 EXIT_STATUSES = exit_status_help(
     "0  thresholds written",
@@ -66,6 +63,13 @@ def main(labels, per_kind, camera_model, right_camera_model, seed, config_path, 
 
 def _run(labels, per_kind, camera_model, right_camera_model, seed, config_path, out_path,
          max_false_positive_rate, save_labels, as_json) -> int:
+    from epec_ground.fiducial.tune import (
+        apply_thresholds,
+        labelled_from_rows,
+        load_labelled,
+        tune_thresholds,
+    )
+
     config = load_config(config_path)
     if (labels is None) == (per_kind is None):
         raise click.UsageError("give either LABELS or --synthetic N")

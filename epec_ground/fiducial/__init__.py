@@ -15,5 +15,19 @@ from epec_ground.fiducial.template import RingTemplate, predicted_center_px, rin
 # loaded (``numba_cache``: a change in another file of the package leaves stale code)
 clear_stale_caches(_Path(__file__).parent)
 
+
+
+def warm_up() -> None:
+    """Compile every compiled function of the detector (or load it from numba's cache) with
+    the types a detection passes, each module's beside its functions: ``make`` runs this
+    once after installing, so that the first ``epec-correct`` does not spend its first
+    half-minute compiling."""
+    from camera_models import cahvore
+    from epec_ground.fiducial import detect, edges, kernels, search, template
+
+    for module in (kernels, edges, template, search, detect, cahvore):
+        module.warm_up()
+
+
 __all__ = ["Detection", "RingTemplate", "detect_ring", "pose_through_pixel",
-           "predicted_center_px", "ring_template"]
+           "predicted_center_px", "ring_template", "warm_up"]

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from epec_ground.config import EpecConfig
+from epec_ground.config import EpecConfig, FiducialConfig
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial.edges import _gain_spread, fit_constants, fit_edges
 from epec_ground.fiducial.kernels import (
@@ -66,6 +66,7 @@ from epec_ground.fiducial.metrics import (
     CONTRAST_FRACTIONS,
     CONTRAST_SECTORS,
     NOISE_MARGIN_PX,
+    aspect_error,
     contrast_beyond,
     peak_curvature,
 )
@@ -134,7 +135,7 @@ class Detection:
     @property
     def aspect_error(self) -> float:
         """Relative difference of the detected aspect ratio from the predicted one."""
-        return abs(self.aspect_ratio / self.predicted_aspect_ratio - 1.0)
+        return aspect_error(self.aspect_ratio, self.predicted_aspect_ratio)
 
 
 def pose_through_pixel(camera_model, rover_T_tool: np.ndarray, pixel: np.ndarray,
@@ -274,15 +275,15 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     edges = placed_edges.reshape(predicted.edge_px.shape) + origin
     aspect = edge_aspect_ratio(edges)
     curvature = peak_curvature(result.hessian, result.score)
-    aspect_error = abs(aspect / predicted.aspect_ratio - 1.0)
+    aspect_mismatch = aspect_error(aspect, predicted.aspect_ratio)
 
     reasons = []
     if score < det_cfg.min_score:
         reasons.append(f"score {score:.3f} < {det_cfg.min_score:.3f}")
     if contrast_value < det_cfg.min_contrast:
         reasons.append(f"contrast {contrast_value:.3f} < {det_cfg.min_contrast:.3f}")
-    if aspect_error > det_cfg.max_aspect_error:
-        reasons.append(f"aspect error {aspect_error:.3f} > {det_cfg.max_aspect_error:.3f}")
+    if aspect_mismatch > det_cfg.max_aspect_error:
+        reasons.append(f"aspect error {aspect_mismatch:.3f} > {det_cfg.max_aspect_error:.3f}")
     if curvature < det_cfg.min_peak_curvature:
         reasons.append(f"peak curvature {curvature:.3f} < {det_cfg.min_peak_curvature:.3f}")
     if at_window_edge:
@@ -453,3 +454,16 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, center_px, edg
     return (centre, score, contrast, placed, range_delta, cov, polarity, noise_dn,
             refined)
 
+
+def warm_up() -> None:
+    """Compile ``_measure`` (a detection after its search) with the types a detection
+    passes, on a ring of 8 points a circle (see ``kernels.warm_up``)."""
+    theta = np.arange(8) * (np.pi / 4)
+    circle = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    ring = np.concatenate([20.0 + 4.0 * circle, 20.0 + 7.0 * circle])
+    constants = fit_constants(0.75, 0.7, 8)
+    window = np.random.default_rng(0).normal(100.0, 5.0, (40, 40))
+    _measure(window, window.copy(), 0.0, 0.0, 0.5, 0.5, np.full(2, 20.0), ring,
+             -np.concatenate([circle, circle]), np.ones((16, 2)), np.ones((2, 3)),
+             np.ones((16, 2, 3)), 1, 0.75, 0.0, 0.25, constants,
+             contrast_beyond(FiducialConfig()), _FIT, _FIT3)

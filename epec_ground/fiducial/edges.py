@@ -702,3 +702,24 @@ def _covariance_terms(design, residual, weights, curvature, noise_var_px2, secto
         scatter[1, 1] += dy * dy
     sandwich = inverse @ noise_outer @ inverse
     return scatter, sandwich[:2, :2].copy()
+
+
+def warm_up() -> None:
+    """Compile the edge fit's functions with the types a detection passes (see
+    ``kernels.warm_up``)."""
+    image = np.zeros((24, 24))
+    points = np.full((4, 2), 10.0)
+    grid = np.arange(2.0)
+    positions, lo, hi = _stencil_samples(0.75)
+    _fit_rounds(image, points, points, points, grid, positions, lo, hi, 2, _FIT_MATRIX,
+                _nuisance_columns(2), 1.0, 1, 0.03, 4.685, 0.01, 0.005, 1)
+    theta = np.arange(8) * (np.pi / 4)
+    circle = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    ring = np.concatenate([20.0 + 4.0 * circle, 20.0 + 7.0 * circle])
+    constants = fit_constants(0.75, 0.7, 8)
+    window = np.random.default_rng(0).normal(100.0, 5.0, (40, 40))
+    fit_edges(window, ring, ring, ring, np.full(2, 20.0), 8, 1.0, *constants)
+    design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
+    _covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
+    _gain_spread(np.ones(4), np.ones(4), 2, 1.5)
+    _fit_summary(np.ones(4), -np.ones(4), np.ones(4), 2)

@@ -682,14 +682,10 @@ def box_count_at_least(image, edge_px, level):
 
 
 def warm_up() -> None:
-    """Compile every kernel of the detector (or load it from numba's cache) with the types a
-    detection passes: ``make`` runs this once after installing, so that the first
-    ``epec-correct`` does not spend its first half-minute compiling."""
-    from camera_models.cahvore import _project_points
-    from epec_ground.config import FiducialConfig
-    from epec_ground.fiducial import detect, edges, metrics, search, template
-    from epec_ground.transforms import check_transform
-
+    """Compile this module's kernels (or load them from numba's cache) with the types a
+    detection passes. Each stage's module warms its own compiled functions beside them;
+    ``epec_ground.fiducial.warm_up`` runs them all (``make`` once after installing, so that
+    the first ``epec-correct`` does not spend its first half-minute compiling)."""
     image = np.zeros((24, 24))
     points = np.full((4, 2), 10.0)
     grid = np.arange(2.0)
@@ -707,42 +703,7 @@ def warm_up() -> None:
     box_count_at_least(image, points, 4095.0)
     edge_aspect_ratio(np.zeros((2, 4, 2)))
     edge_normals(np.zeros((2, 4, 2, 3)), np.zeros((4, 3)), np.zeros((4, 3)))
-    positions, lo, hi = edges._stencil_samples(0.75)
-    edges._fit_rounds(image, points, points, points, grid, positions, lo, hi, 2,
-                      edges._FIT_MATRIX, edges._nuisance_columns(2), 1.0, 1, 0.03, 4.685,
-                      0.01, 0.005, 1)
-    check_transform(np.eye(4))
-    template._all_imaged(np.ones((2, 2)), np.ones(2))
-    # a detection after its search (``detect._measure``), on a ring of 8 points a circle
-    theta = np.arange(8) * (np.pi / 4)
-    circle = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-    ring = np.concatenate([20.0 + 4.0 * circle, 20.0 + 7.0 * circle])
-    constants = edges.fit_constants(0.75, 0.7, 8)
-    window = np.random.default_rng(0).normal(100.0, 5.0, (40, 40))
-    detect._measure(window, window.copy(), 0.0, 0.0, 0.5, 0.5, np.full(2, 20.0), ring,
-                    -np.concatenate([circle, circle]), np.ones((16, 2)), np.ones((2, 3)),
-                    np.ones((16, 2, 3)), 1, 0.75, 0.0, 0.25, constants,
-                    metrics.contrast_beyond(FiducialConfig()), search._FIT, search._FIT3)
-    edges.fit_edges(window, ring, ring, ring, np.full(2, 20.0), 8, 1.0, *constants)
-    design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
-    edges._covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
-    search._refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, search._FIT,
-                   search._FIT3)
-    points_m, radial_m, tangent_m = template.ring_points_m(np.eye(4), np.ones(2),
-                                                           template._unit_circle(4)[1])
-    template.projected_ring(np.ones((9, 2)), np.ones((9, 2, 3)), tangent_m, radial_m,
-                            np.ones(3))
-    edges._gain_spread(np.ones(4), np.ones(4), 2, 1.5)
-    edges._fit_summary(np.ones(4), -np.ones(4), np.ones(4), 2)
-    gaussian_blur(image, search._gaussian_taps(0.7))
+    taps = np.ones(3) / 3.0
+    taps.flags.writeable = False          # as search._gaussian_taps gives them
+    gaussian_blur(image, taps)
     pyr_down(image)
-    search._level_points(points, points, 2, 1, 2.0, 0.75, True)
-    search._sample_points(points, points, 0.75, 0.0, 0.0)
-    search._full_search(np.zeros((40, 40)), np.full((4, 2), 20.0), np.ones((4, 2)), 2, 0.75,
-                        8.0, 2, search._gaussian_taps(0.7), 2, 4, 1.5, search._HALF_PX_STAGE,
-                        0.25, 0, search._FIT, search._FIT3)
-    search.crop_box(points, points, 1.0, 2.0, 24, 24)   # called from Python (the crops)
-    vector = np.ones(3)
-    vector.setflags(write=False)                  # camera model vectors are read-only
-    _project_points(np.ones((1, 3)), vector, vector, vector, vector, vector, vector, vector,
-                    1.0, 1.0, True)

@@ -53,6 +53,14 @@ CONTRAST_FRACTIONS.flags.writeable = False
 NOISE_MARGIN_PX = 6.0
 
 
+def aspect_error(aspect_ratio, predicted_aspect_ratio):
+    """The aspect metric: ``|aspect / predicted - 1|``, the relative difference of the
+    detected edges' aspect ratio (``kernels.edge_aspect_ratio``) from the predicted
+    template's (dimensionless, 0 for the predicted shape). The one formula of the detector,
+    the sanity check and the tuning."""
+    return abs(aspect_ratio / predicted_aspect_ratio - 1.0)
+
+
 @lru_cache(maxsize=8)
 def contrast_beyond(fiducial: FiducialConfig) -> np.ndarray:
     """``ring_contrast``'s face circles beyond the outer edge, in ring widths: 15, 25 and

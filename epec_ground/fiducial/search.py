@@ -473,3 +473,16 @@ def _full_search(image, edges, inward, points_per_circle, edge_offset_px, window
     x, y, peak, hxx, hxy, hyy = _refine(crop, outer_roi, inner_roi, best_x, best_y, spacings,
                                         subpixel_step_px, polish_rounds, fit5, fit3)
     return SEARCHED, crop, float(x0), float(y0), x, y, peak, hxx, hxy, hyy, at_edge
+
+
+def warm_up() -> None:
+    """Compile the search's functions with the types a detection passes (see
+    ``kernels.warm_up``)."""
+    image = np.zeros((24, 24))
+    points = np.full((4, 2), 10.0)
+    _refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, _FIT, _FIT3)
+    _level_points(points, points, 2, 1, 2.0, 0.75, True)
+    _sample_points(points, points, 0.75, 0.0, 0.0)
+    _full_search(np.zeros((40, 40)), np.full((4, 2), 20.0), np.ones((4, 2)), 2, 0.75, 8.0, 2,
+                 _gaussian_taps(0.7), 2, 4, 1.5, _HALF_PX_STAGE, 0.25, 0, _FIT, _FIT3)
+    crop_box(points, points, 1.0, 2.0, 24, 24)   # called from Python (the crops)

@@ -250,3 +250,12 @@ def predicted_center_px(camera_model, rover_T_tool: np.ndarray) -> np.ndarray | 
     if not (np.all(np.isfinite(pixel)) and float(np.asarray(range_m).reshape(-1)[0]) > 0):
         return None
     return pixel
+
+
+def warm_up() -> None:
+    """Compile the template's functions with the types a detection passes (see
+    ``kernels.warm_up``)."""
+    check_transform(np.eye(4))
+    _all_imaged(np.ones((2, 2)), np.ones(2))
+    points_m, radial_m, tangent_m = ring_points_m(np.eye(4), np.ones(2), _unit_circle(4)[1])
+    projected_ring(np.ones((9, 2)), np.ones((9, 2, 3)), tangent_m, radial_m, np.ones(3))

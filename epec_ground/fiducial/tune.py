@@ -28,6 +28,7 @@ import yaml
 
 from epec_ground.config import EpecConfig
 from epec_ground.errors import InputError
+from epec_ground.fiducial.metrics import aspect_error
 from epec_ground.fileio import read_bounded
 from epec_ground.yamlio import MAX_YAML_BYTES
 
@@ -253,9 +254,9 @@ def labelled_from_rows(rows: list[dict], source: str) -> LabelledSet:
         labels.append(_label(row[key], where))
         values = {n: _number(row.get(n), where) for n in METRICS if n in row}
         if "aspect_error" not in row and "aspect_ratio" in row:
-            values["aspect_error"] = abs(_number(row["aspect_ratio"], where)
-                                         / _number(row.get("predicted_aspect_ratio"), where)
-                                         - 1.0)
+            values["aspect_error"] = aspect_error(
+                _number(row["aspect_ratio"], where),
+                _number(row.get("predicted_aspect_ratio"), where))
         for name in set(columns) | set(values):
             columns.setdefault(name, [float("nan")] * (number - 1)).append(
                 values.get(name, float("nan")))
@@ -286,29 +287,3 @@ def load_labelled(path: str | Path) -> LabelledSet:
     else:
         raise InputError("labelled set must be .csv, .yaml or .yml", path=path)
     return labelled_from_rows(rows, str(path))
-
-
-#: The tilted view of the real-terrain grids (issue 14).
-TILT_34_RAD = float(np.radians(34.0))
-
-
-def terrain_grid_poses(camera_model, image_shape: tuple[int, int], spacing_px: float,
-                       ranges_m=(0.6, 0.9), tilts_rad=(0.0, TILT_34_RAD),
-                       margin_px: float = 80.0, seed: int = 0) -> list[np.ndarray]:
-    """Predicted ring poses on a grid over an image with no ring in it (real negatives,
-    issue 14): every ``spacing_px`` inside ``margin_px`` of the border, at each range,
-    face-on and tilted (about a random axis of the face, random roll)."""
-    from epec_ground.sim.render import face_on_pose, tilted_pose
-
-    rng = np.random.default_rng(seed)
-    lines, samples = image_shape
-    poses = []
-    for y in np.arange(margin_px, lines - margin_px + 1e-9, spacing_px):
-        for x in np.arange(margin_px, samples - margin_px + 1e-9, spacing_px):
-            for range_m in ranges_m:
-                for tilt in tilts_rad:
-                    pose = face_on_pose(camera_model, (x, y), range_m,
-                                        roll_rad=rng.uniform(-np.pi, np.pi))
-                    axis = rng.uniform(-np.pi, np.pi)
-                    poses.append(tilted_pose(pose, tilt, (np.cos(axis), np.sin(axis), 0.0)))
-    return poses

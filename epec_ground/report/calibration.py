@@ -17,6 +17,7 @@ import numpy as np
 
 from epec_ground.fileio import atomic_write_text
 from epec_ground.report.html import _CSS
+from epec_ground.report.mpl import agg_pyplot
 from epec_ground.report.plots import save_figure
 
 
@@ -44,10 +45,7 @@ def _fmt(value, scale: float = 1.0, digits: int = 3) -> str:
 
 
 def _plot_residuals(doc: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = agg_pyplot()
 
     per_sol = doc["residuals"]["per_sol"]
     fig, (ax_px, ax_mm) = plt.subplots(1, 2, figsize=(11, 3.8))
@@ -81,10 +79,7 @@ def _plot_residuals(doc: dict, path: Path) -> None:
 
 
 def _plot_parameters(doc: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = agg_pyplot()
 
     params = [p for p in doc["parameters"] if p["free"]]
     y = np.arange(len(params))[::-1]

@@ -19,6 +19,7 @@ import numpy as np
 
 from epec_ground.fileio import atomic_write_bytes
 from epec_ground.history import CorrectionArrays, VerificationRecord
+from epec_ground.report.mpl import agg_pyplot
 
 if TYPE_CHECKING:
     from epec_ground.trend import StatedPlacement, TrendResult
@@ -65,10 +66,7 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
     per-sol mean and 95th percentile and the verification errors, above the per-sol mean
     x/y/z components; drift alarms as vertical lines. The per-sol lines are broken at sols
     without data (``gap_broken``), with a marker on each sol that has some."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = agg_pyplot()
     from matplotlib.ticker import MaxNLocator
 
     vehicles = [v.vehicle for v in result.vehicles] or ["(none)"]
@@ -160,10 +158,7 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
     in a top view (x-y) and a side view (x-z, +z down drawn downwards); arrows magnified by
     a stated factor, coloured by sol (one colour scale for every panel: a change of the
     field over the mission shows as a change of colour), with a scale key."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = agg_pyplot()
     from matplotlib.ticker import MaxNLocator
 
     vehicles = list(vehicles) or ["(none)"]
@@ -229,10 +224,7 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
 def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Path:
     """``uncertainty.png``: per vehicle and sol, the 95 % radius each verified command
     stated beside the final error its verification measured, and the fraction inside."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = agg_pyplot()
     from matplotlib.ticker import MaxNLocator
 
     vehicles = sorted({s.vehicle for s in stated}) or ["(none)"]

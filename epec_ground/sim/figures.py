@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from epec_ground.fileio import atomic_write_bytes, atomic_write_text
+from epec_ground.report.mpl import agg_pyplot
 from epec_ground.sim.experiments import LocalityCurve, Workspace
 
 _GROUPS = (("arm", "(a) arm errors only: linear fit"),
@@ -53,10 +54,7 @@ def locality_figure(workspace: Workspace, curves: Sequence[LocalityCurve]) -> by
     """Paper Figure 9: mean final error against distance from the correction point, one
     panel per group of sets, a marker per correction point, a colour per level, the fitted
     trend per set. Returns PNG bytes."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
+    plt = agg_pyplot()
 
     fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), constrained_layout=True)
     max_distance = float(max(np.nanmax(c.distance_m) for c in curves)) if curves else 0.5

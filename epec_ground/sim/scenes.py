@@ -162,3 +162,27 @@ def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Gen
         if progress is not None:
             progress(kind)
     return rows
+
+
+#: The tilted view of the real-terrain grids (issue 14).
+TILT_34_RAD = float(np.radians(34.0))
+
+
+def terrain_grid_poses(camera_model, image_shape: tuple[int, int], spacing_px: float,
+                       ranges_m=(0.6, 0.9), tilts_rad=(0.0, TILT_34_RAD),
+                       margin_px: float = 80.0, seed: int = 0) -> list[np.ndarray]:
+    """Predicted ring poses on a grid over an image with no ring in it (real negatives,
+    issue 14): every ``spacing_px`` inside ``margin_px`` of the border, at each range,
+    face-on and tilted (about a random axis of the face, random roll)."""
+    rng = np.random.default_rng(seed)
+    lines, samples = image_shape
+    poses = []
+    for y in np.arange(margin_px, lines - margin_px + 1e-9, spacing_px):
+        for x in np.arange(margin_px, samples - margin_px + 1e-9, spacing_px):
+            for range_m in ranges_m:
+                for tilt in tilts_rad:
+                    pose = face_on_pose(camera_model, (x, y), range_m,
+                                        roll_rad=rng.uniform(-np.pi, np.pi))
+                    axis = rng.uniform(-np.pi, np.pi)
+                    poses.append(tilted_pose(pose, tilt, (np.cos(axis), np.sin(axis), 0.0)))
+    return poses

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from camera_models import triangulate
+from camera_models import stereo
 from epec_ground.sim.perturb import CameraErrors, StereoPairModels, hazcam_pair
 
 #: Image size of the MER hazcams, (lines, samples).
@@ -49,9 +49,7 @@ def triangulate_pixels(cameras: StereoPairModels, left_px: np.ndarray, right_px:
                        ) -> tuple[np.ndarray, np.ndarray]:
     """Positions (K, 3) and ray gaps (K,) of the pixels (K, 2) of each eye, unprojected
     through ``cameras`` and triangulated (paper eq. 4)."""
-    origin_l, dir_l = cameras.left.unproject(left_px)
-    origin_r, dir_r = cameras.right.unproject(right_px)
-    position, gap = triangulate(origin_l, dir_l, origin_r, dir_r)
+    position, gap = stereo.triangulate_pixels(cameras.left, cameras.right, left_px, right_px)
     return np.asarray(position), np.asarray(gap)
 
 

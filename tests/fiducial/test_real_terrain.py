@@ -8,7 +8,7 @@ import pytest
 from epec_ground.downlink.pds3 import read_pds3
 from epec_ground.errors import DetectionError
 from epec_ground.fiducial import detect_ring
-from epec_ground.fiducial.tune import terrain_grid_poses
+from epec_ground.sim.scenes import terrain_grid_poses
 from tests.conftest import MER_DATA
 from tests.fiducial.helpers import CONFIG
 
