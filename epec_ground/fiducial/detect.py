@@ -46,13 +46,14 @@ ratio; the Python around them only unpacks their results and writes the reasons.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from epec_ground.config import EpecConfig, FiducialConfig
 from epec_ground.errors import DetectionError
-from epec_ground.fiducial.edges import _gain_spread, fit_constants, fit_edges
+from epec_ground.fiducial.edges import RingEdges, _gain_spread, fit_constants, fit_edges
 from epec_ground.fiducial.kernels import (
     box_count_at_least,
     box_noise_sigma_dn,
@@ -258,12 +259,12 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     (centre, score, contrast, placed_edges, range_delta_m, cov, polarity, noise_dn,
      refined) = _measure(
         window, roi.image, float(roi.origin_px[0]), float(roi.origin_px[1]),
-        float(result.offset_px[0]), float(result.offset_px[1]), predicted.center_px,
-        predicted.edge_px.reshape(-1, 2), predicted.inward.reshape(-1, 2),
-        predicted.edge_per_range_px.reshape(-1, 2), predicted.center_jacobian,
-        predicted.edge_jacobian.reshape(-1, 2, 3), int(det_cfg.reproject_iterations),
-        float(det_cfg.edge_offset_px), float(det_cfg.min_score),
-        float(det_cfg.subpixel_step_px),
+        float(result.offset_px[0]), float(result.offset_px[1]),
+        FlatTemplate(predicted.center_px, predicted.edge_px.reshape(-1, 2),
+                     predicted.inward.reshape(-1, 2), predicted.edge_per_range_px.reshape(-1, 2),
+                     predicted.center_jacobian, predicted.edge_jacobian.reshape(-1, 2, 3)),
+        MeasureSettings(int(det_cfg.reproject_iterations), float(det_cfg.edge_offset_px),
+                        float(det_cfg.min_score), float(det_cfg.subpixel_step_px)),
         fit_constants(det_cfg.edge_offset_px, det_cfg.presmooth_sigma_px,
                       predicted.edge_px.shape[1]),
         contrast_beyond(fid_cfg), _FIT, _FIT3)
@@ -362,21 +363,42 @@ def _with_disagreement(cov_px2, moved_x, moved_y):
     return out
 
 
+class FlatTemplate(NamedTuple):
+    """A ``RingTemplate``'s arrays for ``_measure``, its points flattened to (2K, ...)."""
+
+    center_px: np.ndarray         # (2,)
+    edge_px: np.ndarray           # (2K, 2)
+    inward: np.ndarray            # (2K, 2) unit edge normals towards the centre
+    edge_per_range_px: np.ndarray  # (2K, 2) motion per metre along the ray
+    center_jacobian: np.ndarray   # (2, 3) d centre / d ring position
+    edge_jacobian: np.ndarray     # (2K, 2, 3) d edge point / d ring position
+
+
+class MeasureSettings(NamedTuple):
+    """The detector configuration's numbers ``_measure`` uses."""
+
+    reproject_iterations: int
+    edge_offset_px: float
+    min_score: float
+    subpixel_step_px: float
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, center_px, edge_px, inward,
-             edge_per_range_px, center_jacobian, edge_jacobian, reproject_iterations,
-             edge_offset_px, min_score, subpixel_step_px, fit_constants, contrast_beyond,
-             fit5, fit3):
+def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, template, settings,
+             fit_constants, contrast_beyond, fit5, fit3):
     """``detect_ring`` after the search, in one call (module doc): the re-projection onto
     the detected centre, the noise, eq. 3's score, the sub-pixel fit and eq. 3 on the
     fitted template, and the metrics' samples. Every position is in the window's
     coordinates (``roi_x``, ``roi_y`` the search crop's origin in them); the template's
-    arrays are ``RingTemplate``'s, flattened to (2K, ...).
+    arrays are ``RingTemplate``'s, flattened to (2K, ...) (``FlatTemplate``), ``settings``
+    the detector's (``MeasureSettings``), ``fit_constants`` the fit's (``FitConstants``).
 
     Returns the centre (2,), eq. 3's normalized score, the contrast's five values
     (``kernels.sector_contrast``), the placed edges (2K, 2), the move along the ray (m),
     the centre's covariance (2, 2, infinite when not refined), the polarity (2, NaN when
     not refined), the noise sigma (DN) and whether the sub-pixel stage ran."""
+    center_px, edge_px, inward, edge_per_range_px, center_jacobian, edge_jacobian = template
+    reproject_iterations, edge_offset_px, min_score, subpixel_step_px = settings
     count = edge_px.shape[0]
     points_per_circle = count // 2
     centre_x, centre_y = center_px[0] + offset_x, center_px[1] + offset_y
@@ -406,8 +428,6 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, center_px, edg
     polarity = np.full(2, np.nan)
     refined = score >= EARLY_REJECT * min_score
     if refined:
-        (positions, lo, hi, fit_matrix, nuisance, offset_gain, gain_sectors,
-         jackknife_sectors) = fit_constants
         roi_edges = placed.copy()
         for i in range(count):
             roi_edges[i, 0] -= roi_x
@@ -415,9 +435,9 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, center_px, edg
         fit_x, fit_y = t_center[0] + start_x, t_center[1] + start_y
         roi_centre = np.array([fit_x - roi_x, fit_y - roi_y])
         (shift, range_delta, _, moved, _, weights, peak, polarity, _, cov, template_cov, _, _,
-         width) = fit_edges(roi_image, roi_edges, inward, edge_per_range_px, roi_centre,
-                            points_per_circle, noise_dn, positions, lo, hi, fit_matrix,
-                            nuisance, offset_gain, gain_sectors, jackknife_sectors)
+         width) = fit_edges(roi_image, RingEdges(roi_edges, inward, edge_per_range_px,
+                                                 roi_centre),
+                            points_per_circle, noise_dn, fit_constants)
         centre_x, centre_y = fit_x + shift[0], fit_y + shift[1]
         for i in range(count):
             placed[i, 0] = moved[i, 0] + roi_x
@@ -463,7 +483,8 @@ def warm_up() -> None:
     ring = np.concatenate([20.0 + 4.0 * circle, 20.0 + 7.0 * circle])
     constants = fit_constants(0.75, 0.7, 8)
     window = np.random.default_rng(0).normal(100.0, 5.0, (40, 40))
-    _measure(window, window.copy(), 0.0, 0.0, 0.5, 0.5, np.full(2, 20.0), ring,
-             -np.concatenate([circle, circle]), np.ones((16, 2)), np.ones((2, 3)),
-             np.ones((16, 2, 3)), 1, 0.75, 0.0, 0.25, constants,
+    _measure(window, window.copy(), 0.0, 0.0, 0.5, 0.5,
+             FlatTemplate(np.full(2, 20.0), ring, -np.concatenate([circle, circle]),
+                          np.ones((16, 2)), np.ones((2, 3)), np.ones((16, 2, 3))),
+             MeasureSettings(1, 0.75, 0.0, 0.25), constants,
              contrast_beyond(FiducialConfig()), _FIT, _FIT3)

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -317,12 +318,14 @@ def _linear_solve(matrix, rhs):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
-                points_per_circle, fit_matrix, nuisance, noise_var_px2, gain_sectors,
-                model_px, tukey_c, stretch_prior, tolerance_px, max_rounds):
-    """Steps 1-3 of the module doc (compiled: a few microseconds a round). Returns shift
-    (2,), range delta (m), stretch (2,), the moved edges (N, 2), the design matrix of the
-    last round, residuals, weights, curvatures, peaks, polarities and the rounds run."""
+def _fit_rounds(image, ring, constants, points_per_circle, noise_var_px2, tuning):
+    """Steps 1-3 of the module doc (compiled: a few microseconds a round) on a template's
+    ``RingEdges``, with ``FitConstants`` and the ``FitTuning``. Returns shift (2,), range
+    delta (m), stretch (2,), the moved edges (N, 2), the design matrix of the last round,
+    residuals, weights, curvatures, peaks, polarities and the rounds run."""
+    edges, normals, per_range, centre = ring
+    positions, lo, hi, fit_matrix, nuisance, _, gain_sectors, _ = constants
+    model_px, tukey_c, stretch_prior, tolerance_px, max_rounds = tuning
     count = edges.shape[0]
     edges = edges.copy()
     shift = np.zeros(2)
@@ -494,9 +497,43 @@ def _point_weights(curvature, valid, noise_var_px2, points_per_circle, sectors, 
     return weights
 
 
+class FitConstants(NamedTuple):
+    """What ``fit_edges`` takes besides the image, the template and the noise, for a
+    detector configuration (``fit_constants``): one record across the compiled boundary."""
+
+    positions: np.ndarray        # (P,) the stencil's distinct sample offsets along a normal
+    lo: np.ndarray               # each stencil offset's outer sample index
+    hi: np.ndarray               # and its inner one
+    fit_matrix: np.ndarray       # the parabola's fit matrix
+    nuisance: np.ndarray         # (2K, n) the nuisance columns
+    offset_gain: float           # the offsets' white-noise gain
+    gain_sectors: int            # sectors of the illumination gain per circle
+    jackknife_sectors: int       # sectors of the covariance's jackknife per circle
+
+
+class RingEdges(NamedTuple):
+    """A template's edges for the fit, every position in the crop's coordinates."""
+
+    edges: np.ndarray            # (2K, 2) edge points, inner circle then outer
+    normals: np.ndarray          # (2K, 2) unit edge normals towards the centre
+    per_range: np.ndarray        # (2K, 2) motion per metre along the ray
+    centre: np.ndarray           # (2,) the ring centre's projection
+
+
+class FitTuning(NamedTuple):
+    """The fit's fixed constants (``MODEL_PX``, ``TUKEY_C``, ``STRETCH_PRIOR``,
+    ``TOLERANCE_PX``, ``MAX_ROUNDS``), grouped for ``_fit_rounds``."""
+
+    model_px: float
+    tukey_c: float
+    stretch_prior: float
+    tolerance_px: float
+    max_rounds: int
+
+
 @lru_cache(maxsize=16)
 def fit_constants(edge_offset_px: float, presmooth_sigma_px: float,
-                  points_per_circle: int) -> tuple:
+                  points_per_circle: int) -> FitConstants:
     """What ``fit_edges`` takes besides the image, the template and the noise, for a
     detector configuration: the stencil's sample positions and step indices
     (``_stencil_samples``), the parabola's fit matrix, the nuisance columns, the
@@ -504,8 +541,9 @@ def fit_constants(edge_offset_px: float, presmooth_sigma_px: float,
     jackknife's sectors."""
     positions, lo, hi = _stencil_samples(round(float(edge_offset_px), 6))
     gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
-    return (positions, lo, hi, _FIT_MATRIX, _nuisance_columns(points_per_circle), gain,
-            sector_count(points_per_circle, GAIN_SECTORS), _jackknife_sectors(points_per_circle))
+    return FitConstants(positions, lo, hi, _FIT_MATRIX, _nuisance_columns(points_per_circle),
+                        gain, sector_count(points_per_circle, GAIN_SECTORS),
+                        _jackknife_sectors(points_per_circle))
 
 
 def _jackknife_sectors(points_per_circle: int) -> int:
@@ -515,17 +553,14 @@ def _jackknife_sectors(points_per_circle: int) -> int:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def fit_edges(image, edges, normals, per_range, centre, points_per_circle, noise_dn, positions,
-              lo, hi, fit_matrix, nuisance, offset_gain, gain_sectors, jackknife_sectors):
+def fit_edges(image, ring, points_per_circle, noise_dn, constants):
     """Fit the template's edges to ``image`` (module doc) in one compiled call: the fit's
     rounds (``_fit_rounds``), its two covariances (``_calibrated_covariance``) and its
     summary (``_fit_summary``).
 
-    ``image`` the (pre-smoothed) crop, every position in its coordinates; ``edges`` (2K, 2)
-    the template's edge points, inner circle then outer; ``normals`` (2K, 2) their unit
-    edge normals towards the centre; ``per_range`` (2K, 2) their motion per metre along the
-    ray; ``centre`` (2,) the ring centre's projection; ``noise_dn`` the robust noise sigma
-    of the raw image around the ring; the rest is ``fit_constants(...)``.
+    ``image`` the (pre-smoothed) crop, every position in its coordinates; ``ring`` the
+    template's ``RingEdges`` there; ``noise_dn`` the robust noise sigma of the raw image
+    around the ring; ``constants`` is ``fit_constants(...)`` (``FitConstants``).
 
     Returns, in order:
     shift (2,) : total image shift of the template's centre (px).
@@ -547,12 +582,12 @@ def fit_edges(image, edges, normals, per_range, centre, points_per_circle, noise
     width : median half-width of the inliers' step peaks, ``h sqrt(peak / |C|)`` (px):
         1.0-1.15 px for an edge in focus after the pre-smoothing, 1.6-2.1 px under the
         ``blur`` preset (1.5 px defocus and 4 px of motion)."""
+    offset_gain, jackknife_sectors = constants.offset_gain, constants.jackknife_sectors
     noise_var_px2 = _H**2 * offset_gain * max(noise_dn, QUANTIZATION_DN) ** 2
     (shift, range_delta, stretch, moved, design, residual, weights, curvature, peak, polarity,
-     rounds) = _fit_rounds(image, edges, normals, per_range, centre, positions, lo, hi,
-                           points_per_circle, fit_matrix, nuisance, noise_var_px2,
-                           gain_sectors, MODEL_PX, TUKEY_C, STRETCH_PRIOR, TOLERANCE_PX,
-                           MAX_ROUNDS)
+     rounds) = _fit_rounds(image, ring, constants, points_per_circle, noise_var_px2,
+                           FitTuning(MODEL_PX, TUKEY_C, STRETCH_PRIOR, TOLERANCE_PX,
+                                     MAX_ROUNDS))
     cov, template_cov = _calibrated_covariance(design, residual, weights, curvature,
                                                _H**2 * offset_gain * noise_dn**2,
                                                jackknife_sectors)
@@ -711,14 +746,15 @@ def warm_up() -> None:
     points = np.full((4, 2), 10.0)
     grid = np.arange(2.0)
     positions, lo, hi = _stencil_samples(0.75)
-    _fit_rounds(image, points, points, points, grid, positions, lo, hi, 2, _FIT_MATRIX,
-                _nuisance_columns(2), 1.0, 1, 0.03, 4.685, 0.01, 0.005, 1)
+    _fit_rounds(image, RingEdges(points, points, points, grid),
+                FitConstants(positions, lo, hi, _FIT_MATRIX, _nuisance_columns(2), 1.0, 1, 2),
+                2, 1.0, FitTuning(0.03, 4.685, 0.01, 0.005, 1))
     theta = np.arange(8) * (np.pi / 4)
     circle = np.stack([np.cos(theta), np.sin(theta)], axis=1)
     ring = np.concatenate([20.0 + 4.0 * circle, 20.0 + 7.0 * circle])
     constants = fit_constants(0.75, 0.7, 8)
     window = np.random.default_rng(0).normal(100.0, 5.0, (40, 40))
-    fit_edges(window, ring, ring, ring, np.full(2, 20.0), 8, 1.0, *constants)
+    fit_edges(window, RingEdges(ring, ring, ring, np.full(2, 20.0)), 8, 1.0, constants)
     design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
     _covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
     _gain_spread(np.ones(4), np.ones(4), 2, 1.5)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -328,10 +329,11 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
         (status, crop, origin_x, origin_y, x, y, peak, hxx, hxy, hyy, at_edge) = _full_search(
             image, np.ascontiguousarray(edges, dtype=np.float64),
             np.ascontiguousarray(inward, dtype=np.float64), template.edge_px.shape[1],
-            float(edge_offset_px), float(window_px), int(pyramid_levels), taps,
-            int(coarse_points_per_circle), int(coarse_candidates), float(floor_sigmas),
-            _HALF_PX_STAGE, float(subpixel_step_px), POLISH_ROUNDS if polish else 0, _FIT,
-            _FIT3)
+            SearchSettings(float(edge_offset_px), float(window_px), int(pyramid_levels), taps,
+                           int(coarse_points_per_circle), int(coarse_candidates),
+                           float(floor_sigmas), _HALF_PX_STAGE, float(subpixel_step_px),
+                           POLISH_ROUNDS if polish else 0),
+            _FIT, _FIT3)
         if status == OUTSIDE_IMAGE:
             raise DetectionError("the search window around the predicted ring is outside the "
                                  "image")
@@ -350,6 +352,22 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     offset, peak, hessian = refine_offset(roi.image, outer_roi, inner_roi, start_px,
                                           subpixel_step_px, spacings_px=())
     return SearchResult(offset, peak, hessian, False, roi)
+
+
+class SearchSettings(NamedTuple):
+    """``search_offset``'s numbers for ``_full_search``, one record across the compiled
+    boundary."""
+
+    edge_offset_px: float
+    window_px: float
+    pyramid_levels: int
+    taps: np.ndarray                 # the pre-smoothing's Gaussian taps (none: no smoothing)
+    coarse_points_per_circle: int
+    coarse_candidates: int
+    floor_sigmas: float              # the score's noise floor, in noise sigmas
+    spacings: np.ndarray             # the refinement's grid spacings (px)
+    subpixel_step_px: float
+    polish_rounds: int
 
 
 #: ``_full_search``'s status: searched, or why not (``search_offset`` raises on the others).
@@ -373,16 +391,14 @@ def _grid_bounds(centre_x, centre_y, reach, factor, shift_lo, shift_hi, window_l
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _full_search(image, edges, inward, points_per_circle, edge_offset_px, window_px,
-                 pyramid_levels, taps, coarse_points_per_circle, coarse_candidates,
-                 floor_sigmas, spacings, subpixel_step_px, polish_rounds, fit5, fit3):
+def _full_search(image, edges, inward, points_per_circle, settings, fit5, fit3):
     """``search_offset``'s whole search (module doc, steps 1-3) in one call.
 
-    ``edges``/``inward`` (2K, 2) in ``image``'s coordinates, ``taps`` the pre-smoothing's
-    (none: no smoothing). Returns the status (``SEARCHED``, ``OUTSIDE_IMAGE``,
-    ``AT_IMAGE_BORDER``), the smoothed crop and its origin (x, y), the shift (x, y), the
-    peak score, the Hessian's xx, xy, yy and whether the coarse maximum lay on the border
-    of the window.
+    ``edges``/``inward`` (2K, 2) in ``image``'s coordinates, ``settings`` a
+    ``SearchSettings`` (its ``taps`` the pre-smoothing's; none: no smoothing). Returns the
+    status (``SEARCHED``, ``OUTSIDE_IMAGE``, ``AT_IMAGE_BORDER``), the smoothed crop and
+    its origin (x, y), the shift (x, y), the peak score, the Hessian's xx, xy, yy and
+    whether the coarse maximum lay on the border of the window.
 
     Step 2, the candidates. They are judged with the illumination modelled as a gain per
     angular sector (the rejection metric's model, ``metrics.normalized_score``): a hard
@@ -394,6 +410,8 @@ def _full_search(image, edges, inward, points_per_circle, edge_offset_px, window
     300, seed 1, 7-39 px off). Per sector, the shadowed sectors' steps count as much as the
     lit ones and the shadow line's matches, coherent in a few sectors only, score 0.2-0.6
     at full resolution against 1.2-1.4 for the ring."""
+    (edge_offset_px, window_px, pyramid_levels, taps, coarse_points_per_circle,
+     coarse_candidates, floor_sigmas, spacings, subpixel_step_px, polish_rounds) = settings
     empty = np.zeros((1, 1))
     outer, inner = _sample_points(edges, inward, edge_offset_px, 0.0, 0.0)
     # 1. the crop the search reads (samples within half the window, plus 2 px), smoothed
@@ -483,6 +501,7 @@ def warm_up() -> None:
     _refine(image, points, points, 0.0, 0.0, np.ones(1), 0.25, 4, _FIT, _FIT3)
     _level_points(points, points, 2, 1, 2.0, 0.75, True)
     _sample_points(points, points, 0.75, 0.0, 0.0)
-    _full_search(np.zeros((40, 40)), np.full((4, 2), 20.0), np.ones((4, 2)), 2, 0.75, 8.0, 2,
-                 _gaussian_taps(0.7), 2, 4, 1.5, _HALF_PX_STAGE, 0.25, 0, _FIT, _FIT3)
+    _full_search(np.zeros((40, 40)), np.full((4, 2), 20.0), np.ones((4, 2)), 2,
+                 SearchSettings(0.75, 8.0, 2, _gaussian_taps(0.7), 2, 4, 1.5, _HALF_PX_STAGE,
+                                0.25, 0), _FIT, _FIT3)
     crop_box(points, points, 1.0, 2.0, 24, 24)   # called from Python (the crops)
