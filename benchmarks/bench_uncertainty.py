@@ -65,6 +65,7 @@ from epec_ground.config import EpecConfig  # noqa: E402
 from epec_ground.errors import UnreachableError  # noqa: E402
 from epec_ground.history import History  # noqa: E402
 from epec_ground.pipeline import process_sol  # noqa: E402
+from epec_ground.report.mpl import agg_pyplot  # noqa: E402
 from epec_ground.sim.priors import rover_prior_cov  # noqa: E402
 from epec_ground.sim.rover import SyntheticRover  # noqa: E402
 from epec_ground.uncertainty import placement_uncertainty, radial_quantile  # noqa: E402
@@ -332,10 +333,7 @@ def summarize(rows: list[Row], stage: str, prior: str) -> dict:
 
 
 def plot(stats: dict, geo_stats: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = agg_pyplot()
 
     fig, ax = plt.subplots(figsize=(6.4, 8.2), dpi=110)
     ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="honest")
