@@ -178,7 +178,7 @@ def run_guarded(name: str, run: Callable[[], int | None],
     ``"<name>: <reason>"``, never a traceback. With ``json_error`` (``--json``), the error
     is also printed on stdout as ``to_json(json_error(reason))`` (``{"error": ...}``), so a
     script reading stdout always gets JSON."""
-    from camera_models import CameraModelError   # lazy: camera_models loads numba
+    from camera_models import CameraModelError  # lazy: camera_models loads numba
 
     message = None
     tolerant_streams()
