@@ -81,6 +81,9 @@ DISPLAY_UNITS: dict[str, tuple[str, float]] = {
     "command_point": _MM, "history_fallback": _MM, "joint_limits": _DEG, "joint_step": _DEG,
     "placement_uncertainty": _MM,
     "calibration_consistency": _MM, "calibration": _MM,
+    # epec-review's re-derivations (epec_ground/issued.py): the ray gap of the recorded
+    # observation, the designated point's offset, the joint step of the branch
+    "observation": _MM, "designated_point": _MM, "joint_branch": _DEG,
 }
 _SI_OF_DISPLAY = {"mm": "m", "deg": "rad"}
 
@@ -123,8 +126,8 @@ def _norm(vector: Sequence[float] | np.ndarray) -> float:
 
 
 def failed(checks: Sequence[Check]) -> list[Check]:
-    """The checks that did not pass, in order."""
-    return [c for c in checks if not c.passed]
+    """The checks that failed, in order (an ``n/a`` one, ``passed`` None, is not failed)."""
+    return [c for c in checks if c.passed is False]
 
 
 # --- measurement-side checks (paper §3.2, §3.3) ---------------------------------------------
@@ -200,7 +203,7 @@ def earlier_corrections_near(history: Any, vehicle: str, position_m: Sequence[fl
 
 def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
                    neighbours: Sequence[Any], cfg: ChecksConfig, *,
-                   too_few_is_na: bool = False) -> Check:
+                   too_few_is_na: bool = True) -> Check:
     """Consistency with earlier corrections in the same workspace vicinity (paper §6).
 
     ``neighbours`` are ``history.CorrectionNeighbour`` records (``correction_m``,
@@ -208,9 +211,10 @@ def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
     is the component-wise median of the neighbours' corrections, so one bad earlier
     correction cannot move it; the value is the distance of this correction from that median
     and the limit is ``cfg.vicinity_tolerance_m``. With fewer than
-    ``cfg.vicinity_min_neighbours`` neighbours there is nothing to compare with and the check
-    passes with detail "no history nearby" (``epec-correct``), or, with ``too_few_is_na``
-    (``epec-review``, SPEC §5), is ``n/a`` (``passed`` None) with that reason.
+    ``cfg.vicinity_min_neighbours`` neighbours there is nothing to compare with: the check
+    is ``n/a`` (``passed`` None) with that reason, in ``epec-correct`` as in ``epec-review``
+    (SPEC §5: the first sol of a mission included, never a pass; it does not by itself
+    reject). ``too_few_is_na=False`` is the old pass with detail "no history nearby".
     """
     near = [n for n in neighbours if float(n.distance_m) <= cfg.vicinity_radius_m]
     if len(near) < cfg.vicinity_min_neighbours and too_few_is_na:
@@ -231,7 +235,8 @@ def check_vicinity(correction_m: Sequence[float] | np.ndarray | None,
     deviation_m = _norm(np.asarray(correction_m, dtype=float) - median_m)
     passed = math.isfinite(deviation_m) and deviation_m <= cfg.vicinity_tolerance_m
     detail = (f"median of {len(near)} earlier corrections within {cfg.vicinity_radius_m:g} m: "
-              f"[{median_m[0]:.5f}, {median_m[1]:.5f}, {median_m[2]:.5f}] m")
+              f"[{median_m[0] * 1e3:+.2f}, {median_m[1] * 1e3:+.2f}, "
+              f"{median_m[2] * 1e3:+.2f}] mm")
     return Check("vicinity", passed, deviation_m, cfg.vicinity_tolerance_m, detail)
 
 
@@ -305,18 +310,45 @@ def check_joint_limits(arm: Any, joints_rad: Sequence[float] | np.ndarray) -> Ch
 
 def check_joint_step(joints_cmd_rad: Sequence[float] | np.ndarray,
                      joints_imaged_rad: Sequence[float] | np.ndarray,
-                     cfg: ChecksConfig) -> Check:
+                     cfg: ChecksConfig, *,
+                     limits_rad: Sequence[Sequence[float]] | np.ndarray | None = None) -> Check:
     """Largest joint motion from the imaged configuration to the command.
 
     A correction of a few millimetres moves each joint a little; a large step means IK
-    jumped to another branch, which EPEC's locality (paper §4.2.4) does not cover."""
-    step = np.abs(np.asarray(joints_cmd_rad, dtype=float).reshape(-1)
-                  - np.asarray(joints_imaged_rad, dtype=float).reshape(-1))
+    jumped to another branch, which EPEC's locality (paper §4.2.4) does not cover. With
+    the arm model's ``limits_rad`` (5, 2), a failed step whose cause is an imaged joint
+    outside those limits (IK keeps the command inside them, so it jumps) says so: which
+    joint, its imaged value and the limit."""
+    cmd = np.asarray(joints_cmd_rad, dtype=float).reshape(-1)
+    imaged = np.asarray(joints_imaged_rad, dtype=float).reshape(-1)
+    step = np.abs(cmd - imaged)
     worst = int(np.argmax(step))
     value = float(step[worst])
     passed = math.isfinite(value) and value <= cfg.max_joint_step_rad
-    detail = "" if passed else f"joint {worst + 1} moves {value:.4f} rad"
+    detail = "" if passed else (f"joint {worst + 1} moves {math.degrees(value):.1f}° "
+                                f"({value:.4f} rad) from the imaged "
+                                f"{imaged[worst]:+.4f} rad to {cmd[worst]:+.4f} rad")
+    if not passed and limits_rad is not None:
+        detail += "".join(f"; {cause}" for cause in imaged_outside_limits(imaged, limits_rad))
     return Check("joint_step", passed, value, cfg.max_joint_step_rad, detail)
+
+
+def imaged_outside_limits(joints_rad: Sequence[float] | np.ndarray,
+                          limits_rad: Sequence[Sequence[float]] | np.ndarray) -> list[str]:
+    """One phrase per joint of an imaged configuration outside the arm model's own limits
+    (the arm was there, so the model's limits, not the arm, are the question)."""
+    q = np.asarray(joints_rad, dtype=float).reshape(-1)
+    limits = np.asarray(limits_rad, dtype=float).reshape(-1, 2)
+    out = []
+    for i, (value, (lo, hi)) in enumerate(zip(q, limits, strict=False)):
+        if value < lo or value > hi:
+            bound = lo if value < lo else hi
+            out.append(f"the imaged joint {i + 1} is at {value:+.4f} rad "
+                       f"({math.degrees(value):+.1f}°), outside the arm model's limit "
+                       f"{bound:+.4f} rad ([{lo:+.4f}, {hi:+.4f}] rad), so IK commands a "
+                       "configuration inside the limits far from the imaged one (check the "
+                       "arm model's joint_limits_rad)")
+    return out
 
 
 def check_ik_consistency(arm: Any, joints_rad: Sequence[float] | np.ndarray,

@@ -88,12 +88,12 @@ class Measurement:
 
     @property
     def accepted(self) -> bool:
-        return self.correction_m is not None and all(c.passed for c in self.checks)
+        return self.correction_m is not None and all(c.passed is not False for c in self.checks)
 
     @property
     def reasons(self) -> tuple[str, ...]:
         """One line per failed check."""
-        return tuple(c.reason() for c in self.checks if not c.passed)
+        return tuple(c.reason() for c in self.checks if c.passed is False)
 
     def with_checks(self, *extra: Check) -> Measurement:
         """A copy with more checks appended (e.g. the history vicinity check)."""
@@ -127,7 +127,7 @@ class Command:
 
     @property
     def accepted(self) -> bool:
-        return self.joints_rad is not None and all(c.passed for c in self.checks)
+        return self.joints_rad is not None and all(c.passed is not False for c in self.checks)
 
     def with_uncertainty(self, uncertainty, check: Check) -> Command:
         """A copy that states its uncertainty, with the check on it appended."""
@@ -136,7 +136,7 @@ class Command:
 
     @property
     def reasons(self) -> tuple[str, ...]:
-        return tuple(c.reason() for c in self.checks if not c.passed)
+        return tuple(c.reason() for c in self.checks if c.passed is False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -311,7 +311,8 @@ def correct(target, correction_m, arm, config: EpecConfig, *,
     if joints is not None:
         checks.append(check_joint_limits(arm, joints))
         if seed is not None:
-            checks.append(check_joint_step(joints, seed, config.checks))
+            checks.append(check_joint_step(joints, seed, config.checks,
+                                          limits_rad=arm.joint_limits_rad))
         checks.append(check_ik_consistency(arm, joints, position, approach, tool, sag,
                                            config.checks))
     return Command(target_id=target.id, tool=tool, designated_position_m=designated,

@@ -36,6 +36,7 @@ import numpy as np
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
 from epec_ground.errors import EpecError
+from epec_ground.units import mm
 
 #: Recorded and re-derived values agree to this (they are the same doubles when honest).
 SAME_M = 1e-9
@@ -122,13 +123,14 @@ def check_observation(doc: Any, observation: Any, config: EpecConfig) -> Check:
         problems.append("a detection is missing")
     gap = observation.ray_gap_m
     if gap is None or not gap <= cfg.max_ray_gap_m:
-        problems.append(f"ray gap {gap} m over {cfg.max_ray_gap_m:g} m")
+        problems.append(f"ray gap {mm(gap, 3)} over {mm(cfg.max_ray_gap_m, None)}")
     correction = observation.correction_m
     if correction is None:
         problems.append("no correction recorded")
     elif doc.calibration is None:
         if float(np.linalg.norm(correction)) > cfg.max_correction_m:
-            problems.append(f"|correction| over {cfg.max_correction_m:g} m")
+            problems.append(f"|correction| {mm(float(np.linalg.norm(correction)))} over "
+                            f"{mm(cfg.max_correction_m, None)}")
         off = _gap(correction, doc.correction.correction_m)
         if off > SAME_M:
             problems.append(f"the file's correction is {off * 1000:.3f} mm off the recorded one")

@@ -195,7 +195,7 @@ def _vec(values: Sequence[float]) -> np.ndarray:
 def check_recorded(doc: UplinkDocument) -> Check:
     """Every check recorded in the file passed (``epec-correct`` never writes an uplink
     from a rejected observation, so a failed one here means the file is not what it says)."""
-    bad = [c for c in doc.checks if not c.passed]
+    bad = [c for c in doc.checks if c.passed is False]
     detail = "" if not bad else "failed in the file: " + ", ".join(c.name for c in bad)
     return Check("recorded_checks", not bad, float(len(bad)), 0.0, detail)
 

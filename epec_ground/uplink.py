@@ -169,7 +169,9 @@ class UplinkCheck(_Strict):
     """One check as recorded in the file (``epec_ground.checks.Check.to_dict``)."""
 
     name: str = Field(min_length=1)
-    passed: bool
+    #: None: ``n/a``, the check could not be judged (too few earlier corrections nearby,
+    #: SPEC §5): never a pass, not a failure either.
+    passed: bool | None
     value: Real | None
     limit: Real | None
     detail: str = ""
@@ -215,7 +217,7 @@ class UplinkDocument(BaseModel):
 
     @property
     def all_checks_passed(self) -> bool:
-        return all(c.passed for c in self.checks)
+        return all(c.passed is not False for c in self.checks)
 
 
 # --- canonical mapping and emitter -----------------------------------------------------------

@@ -63,12 +63,29 @@ def first_validation_problem(exc: ValidationError, top_level: str = "(top level)
     errors = exc.errors()
     # A misspelt key is also a missing one: name the misspelling, it is what to fix.
     first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
-    where = ".".join(str(p) for p in first["loc"]) or top_level
-    if first["type"] != "extra_forbidden":
-        return where, first["msg"].removeprefix("Value error, ")
+    return _problem(first, top_level, model)
+
+
+def validation_problems(exc: ValidationError, top_level: str = "(top level)",
+                        model: type[BaseModel] | None = None) -> list[tuple[str, str]]:
+    """Every error of a pydantic ``ValidationError`` as (where, what), the unknown keys
+    first (see :func:`first_validation_problem`), each place once."""
+    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+    out: list[tuple[str, str]] = []
+    for error in errors:
+        problem = _problem(error, top_level, model)
+        if problem not in out:
+            out.append(problem)
+    return out
+
+
+def _problem(error: dict, top_level: str, model: type[BaseModel] | None) -> tuple[str, str]:
+    where = ".".join(str(p) for p in error["loc"]) or top_level
+    if error["type"] != "extra_forbidden":
+        return where, error["msg"].removeprefix("Value error, ")
     message = "unknown key"
-    known = _keys_at(model, first["loc"][:-1]) if model is not None else []
-    close = difflib.get_close_matches(str(first["loc"][-1]), known, n=1, cutoff=0.6)
+    known = _keys_at(model, error["loc"][:-1]) if model is not None else []
+    close = difflib.get_close_matches(str(error["loc"][-1]), known, n=1, cutoff=0.6)
     return where, message + (f" (did you mean {close[0]!r}?)" if close else "")
 
 
@@ -102,11 +119,19 @@ M = typing.TypeVar("M", bound=BaseModel)
 
 
 def validate_model(model: type[M], data: Any, *, what: str, path: str | Path,
-                   top_level: str = "(top level)", error: type[EpecError] = InputError) -> M:
+                   top_level: str = "(top level)", error: type[EpecError] = InputError,
+                   every: bool = False) -> M:
     """``model.model_validate(data)``, or one ``error`` line naming the file and the first
-    problem: ``<path>: invalid <what> at <where>: <reason>``."""
+    problem: ``<path>: invalid <what> at <where>: <reason>``; with ``every``, all of them
+    at once (``... at <where>: <reason>; at <where>: <reason>``), so a file is fixed in
+    one edit."""
     try:
         return model.model_validate(data)
     except ValidationError as exc:
+        found = validation_problems(exc, top_level=top_level, model=model)
+        if every and len(found) > 1:
+            raise error(f"invalid {what}: {len(found)} problems: "
+                        + "; ".join(f"at {where}: {msg}" for where, msg in found),
+                        path=path) from exc
         where, msg = first_validation_problem(exc, top_level=top_level, model=model)
         raise error(f"invalid {what} at {where}: {msg}", path=path) from exc

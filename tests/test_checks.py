@@ -60,9 +60,29 @@ def test_correction_magnitude_blocks_a_large_motion():
     assert big.value == pytest.approx(math.sqrt(3) * 0.02)
 
 
-def test_vicinity_passes_without_enough_history():
+def test_vicinity_without_enough_history_is_na_never_a_pass():
+    """SPEC §5, issue 27 item 10: too few neighbours (the first sol of a mission included)
+    is ``n/a`` with its reason in epec-correct as in epec-review, never a pass."""
     c = check_vicinity([0.02, 0, 0], [Neighbour((0.0, 0.0, 0.0), 0.01)], CFG)
-    assert c.passed and c.value is None and "no history nearby" in c.detail
+    assert c.passed is None and c.value is None
+    assert "n/a: too few neighbours (1 earlier correction within" in c.detail
+    first = check_vicinity([0.02, 0, 0], [], CFG)
+    assert first.passed is None and "the first sol here" in first.detail
+    assert failed([c, first]) == []        # n/a is not a failure either
+
+
+def test_joint_step_names_an_imaged_joint_outside_the_arm_models_limits():
+    """Issue 27 item 3: the imaged joint 4 at -3.179 rad, outside the model's ±3.1 rad,
+    made IK jump on joint 3; the detail said only "joint 3 moves 2.1237 rad"."""
+    limits = [(-3.1, 3.1)] * 5
+    imaged = [0.1, 0.2, 0.3, -3.179, 0.5]
+    jump = check_joint_step([0.1, 0.2, 2.4237, 3.0, 0.5], imaged, CFG, limits_rad=limits)
+    assert not jump.passed and "joint 3 moves" in jump.detail
+    assert "the imaged joint 4 is at -3.1790 rad" in jump.detail
+    assert "outside the arm model's limit -3.1000 rad" in jump.detail
+    inside = check_joint_step([0.1, 0.2, 2.4, 0.4, 0.5], [0.1, 0.2, 0.3, 0.4, 0.5], CFG,
+                              limits_rad=limits)
+    assert not inside.passed and "imaged joint" not in inside.detail
 
 
 def test_vicinity_is_robust_to_one_bad_neighbour_and_catches_an_outlier():
@@ -76,7 +96,7 @@ def test_vicinity_is_robust_to_one_bad_neighbour_and_catches_an_outlier():
 
 def test_vicinity_ignores_neighbours_beyond_the_radius():
     far = [Neighbour((0.03, 0.0, 0.0), CFG.vicinity_radius_m * 2)] * 5
-    assert check_vicinity([0.0, 0.0, 0.0], far, CFG).passed
+    assert check_vicinity([0.0, 0.0, 0.0], far, CFG).passed is None     # none near: n/a
 
 
 @dataclass(frozen=True)

@@ -260,7 +260,7 @@ def neighbour_records(history, vehicle: str, neighbours) -> dict:
 
 
 def check_vicinity_calibrated(cal, residual_m, neighbours, records, config: EpecConfig, *,
-                              too_few_is_na: bool = False) -> Check:
+                              too_few_is_na: bool = True) -> Check:
     """The vicinity check (paper §6) of a command made through a calibration, like with
     like: this observation's residual through the calibrated models (``residual_m``,
     ``cal.correction_m``; zero for a command from the calibration alone) against the

@@ -67,10 +67,22 @@ def command(name: str, exit_statuses: str, *, group: Any = None, **kwargs: Any):
         function = click.version_option(__version__, "--version", prog_name=name,
                                         message="%(prog)s %(version)s")(function)
         factory = click.command if group is None else group.command
-        return factory(kwargs.pop("cmd_name", None), context_settings=HELP_SETTINGS,
+        made = factory(kwargs.pop("cmd_name", None), context_settings=HELP_SETTINGS,
                        epilog=exit_statuses, **kwargs)(function)
+        _config_from_environment(made)
+        return made
 
     return decorate
+
+
+def _config_from_environment(cmd: click.Command) -> None:
+    """A ``--config`` option reads ``EPEC_CONFIG`` when not given (as ``load_config``
+    does), and ``--help`` says so (``[env var: EPEC_CONFIG]``)."""
+    from epec_ground.config import CONFIG_ENV
+
+    for param in cmd.params:
+        if isinstance(param, click.Option) and "--config" in param.opts and not param.envvar:
+            param.envvar, param.show_envvar = CONFIG_ENV, True
 
 
 def use_writable_matplotlib_config() -> None:

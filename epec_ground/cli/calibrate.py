@@ -8,7 +8,8 @@ validates it sol by sol (leave-one-sol-out), writes ``DIR/<V>_calibration_sol<NN
 (``epec-calibration/1``) and ``DIR/calibration.html``, and records it in the history.
 
 Exit status: 0 usable; 1 written but not usable (the reasons are printed); 2 bad usage, a
-missing or unreadable history, or no usable observation at all.
+missing or unreadable history, or no usable observation at all (with ``--json``, also
+``{"error": ...}`` on stdout). The history is ``--history``, else ``EPEC_HISTORY``.
 """
 
 from __future__ import annotations
@@ -17,15 +18,29 @@ from pathlib import Path
 
 import click
 
-from epec_ground.cli._common import make_console, run_guarded, to_json, vehicle_name
+from epec_ground.cli._common import (
+    DEFAULT_HISTORY,
+    HISTORY_ENV,
+    command,
+    exit_status_help,
+    make_console,
+    run_guarded,
+    to_json,
+    vehicle_name,
+)
 
 NAME = "epec-calibrate"
 
+EXIT_STATUSES = exit_status_help(
+    "0  the calibration is usable (written and recorded in the history)",
+    "1  written and recorded, but not usable (the reasons are printed)",
+    "2  bad usage, a missing or unreadable history, or no usable observation at all")
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+
+@command(NAME, EXIT_STATUSES)
 @click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path("epec-history.sqlite"), show_default=True,
-              help="Mission history database (never created here).")
+              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
+              show_envvar=True, help="Mission history database (never created here).")
 @click.option("--vehicle", callback=vehicle_name, required=True, help="MER1 or MER2.")
 @click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol used.")
 @click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol used.")
@@ -38,10 +53,9 @@ NAME = "epec-calibrate"
 @click.option("--json", "as_json", is_flag=True, help="Print the SPEC §8 summary as JSON.")
 def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path, as_json):
     """Fit the arm and stereo cameras to the history's ring detections."""
-    if from_sol is not None and to_sol is not None and from_sol > to_sol:
-        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     run_guarded(NAME, lambda: _run(history_path, vehicle, from_sol, to_sol, out_dir,
-                                   config_path, arm_path, as_json))
+                                   config_path, arm_path, as_json),
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path,
@@ -54,6 +68,8 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     from epec_ground.fileio import sha256_file
     from epec_ground.history import CalibrationRecord, History
 
+    if from_sol is not None and to_sol is not None and from_sol > to_sol:
+        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     config = load_config(config_path)
     if arm_path is None and vehicle not in ("MER1", "MER2"):
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")

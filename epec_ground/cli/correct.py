@@ -1,11 +1,13 @@
 """``epec-correct DOWNLINK_DIR...``: a sol's downlink in, reviewed-ready uplink commands out.
 
-Results go to stdout (one line per sol, or the summary with ``--json``); progress (a rich
-bar, only when stderr is a terminal; ``NO_COLOR`` respected) and every problem (one line:
-the file and the reason) go to stderr. Exit status (SPEC §4): 0 every observation accepted
-and every target has an uplink file; 1 something rejected or left without a command (the
-rest is written), or, of several downlink directories, one that could not be read; 2 bad
-usage or input that cannot be read at all.
+Results go to stdout (one line per sol, printed and flushed as each sol finishes, also
+through a pipe; or the summary with ``--json`` at the end); progress (a rich bar, only
+when stderr is a terminal; ``NO_COLOR`` respected) and every problem (one line: the file
+and the reason) go to stderr, each sol's before its result line. Exit status (SPEC §4):
+0 every observation accepted and every target has an uplink file; 1 something rejected or
+left without a command (the rest is written), a final error above the re-correction
+threshold with nothing re-commanded, or, of several downlink directories, one that could
+not be read; 2 bad usage or input that cannot be read at all.
 
 The mission history (``--history``, or ``EPEC_HISTORY``) must exist unless
 ``--new-history`` starts a mission; it is opened only when the first sol is recorded, so a
@@ -42,6 +44,7 @@ def _result_line(result) -> str:
     Table IV), then says what was (re-)commanded."""
     pairs = len(result.observations)
     accepted = sum(1 for o in result.observations if o.accepted)
+    verification_only = sum(1 for o in result.observations if result.verification_only(o))
     with_uplink = sum(1 for t in result.targets if t.uplink_path)
     recorrections = sum(1 for t in result.targets if t.recorrection and t.uplink_path)
     verified_ok = sum(1 for t in result.targets if t.verified)
@@ -57,21 +60,28 @@ def _result_line(result) -> str:
         targets = f"{with_uplink}/{len(result.targets)} targets with an uplink"
     head = f"{result.vehicle} sol {result.sol}: "
     if result.verifications:
-        errors_mm = ", ".join(f"{v.target_id} {v.final_error_norm_m * 1000:.2f} mm"
-                              for v in result.verifications)
+        threshold_m = result.recorrect_threshold_m
+        errors_mm = ", ".join(
+            f"{v.target_id} {v.final_error_norm_m * 1000:.2f} mm"
+            + (f" (above the {threshold_m * 1e3:g} mm re-correction threshold)"
+               if threshold_m is not None and v.final_error_norm_m > threshold_m else "")
+            for v in result.verifications)
         head += f"final error {errors_mm}; "
     n_problems = len(result.problems)
     problems = (f", {n_problems} product problem{'' if n_problems == 1 else 's'}"
                 if n_problems else "")
-    return (f"{head}{pairs} pair{'' if pairs == 1 else 's'}, {accepted} accepted{problems}; "
+    only = f", {verification_only} for verification only" if verification_only else ""
+    return (f"{head}{pairs} pair{'' if pairs == 1 else 's'}, {accepted} accepted{only}"
+            f"{problems}; "
             f"{targets} -> {result.out_dir} (exit {result.exit_code})")
 
 
 EXIT_STATUSES = exit_status_help(
     "0  every observation accepted and every target has an uplink file (or was verified",
     "   within verification.recorrect_threshold_m)",
-    "1  something rejected or left without a command (the rest is written); of several",
-    "   downlink directories, one that cannot be read",
+    "1  something rejected or left without a command (the rest is written); a final error",
+    "   above verification.recorrect_threshold_m with nothing re-commanded (--monitor); of",
+    "   several downlink directories, one that cannot be read",
     "2  bad usage, or input that cannot be read at all (nothing written, history unchanged)")
 
 
@@ -170,7 +180,9 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
     console = Console(stderr=True)
     progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                         MofNCompleteColumn(), console=console, transient=True,
-                        disable=not sys.stderr.isatty())
+                        disable=not sys.stderr.isatty(),
+                        # stdout piped (``| tee``): result lines go there, not above the bar
+                        redirect_stdout=sys.stdout.isatty())
     results = []
     history = HistoryOnFirstUse(history_path)
     with history, progress:
@@ -187,7 +199,8 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                 progress.console.print(line, markup=False, highlight=False, soft_wrap=True)
 
         def finished(item):
-            progress.advance(finishing)
+            if progress.tasks[finishing].completed < len(jobs):   # a sol finished again
+                progress.advance(finishing)
             if isinstance(item, SolFailure):
                 for problem in item.problems:
                     emit(str(problem))
@@ -195,6 +208,10 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                 return
             for line in item.messages():
                 emit(line)
+            if not as_json:     # the sol's line as it finishes, also through a pipe
+                sys.stderr.flush()
+                click.echo(_result_line(item))
+                sys.stdout.flush()
 
         results = process_sols(jobs, arm_source, config, history, workers=workers,
                                on_measured=measured, on_finished=finished,
@@ -207,9 +224,6 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
         click.echo(to_json([r.summary if not isinstance(r, SolFailure)
                             else {"downlink_dir": r.downlink_dir, "error": r.message}
                             for r in results]))
-    else:
-        for r in done:
-            click.echo(_result_line(r))
     if not done:
         return 2
     # of several sols, one that could not be read is "left without a command" (exit 1):

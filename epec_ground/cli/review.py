@@ -40,6 +40,23 @@ def _hazard_lines(result) -> list[str]:
     return [f"✗ {check.reason()}" for check in result.failed]
 
 
+def _provenance_lines(doc) -> list[str]:
+    """Who prepared the command (SPEC §4 ``prepared_by``: its approval needs someone else)
+    and, for a re-correction, the executed command it corrects and the final error the
+    cameras measured there (paper Table IV)."""
+    if doc is None:
+        return []
+    from epec_ground.units import mm
+
+    lines = [f"prepared by {doc.prepared_by or '— (not recorded in this file)'}"]
+    again = doc.correction.recorrection
+    if again is not None:
+        digest = f" (digest {again.of_uplink_digest[:19]}…)" if again.of_uplink_digest else ""
+        lines.append(f"re-correction of the command of sol {again.of_sol}{digest}: final "
+                     f"error measured there {mm(again.final_error_m)}")
+    return lines
+
+
 def render(console, result, approval=None, approval_refused: str | None = None) -> None:
     """The review as people read it: command, checks, diff, verdict."""
     from rich.panel import Panel
@@ -52,6 +69,8 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
         title += (f" — {doc.vehicle} sol {doc.sol} target {doc.target_id} "
                   f"(tool {doc.tool}, correction from {doc.correction.source})")
     console.print(Text(title, style="bold"))
+    for line in _provenance_lines(doc):
+        console.print(Text(line))
     if doc is not None:
         cmd = Table(title="Command", title_justify="left", show_edge=False)
         cmd.add_column("")
@@ -123,8 +142,9 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
 
     if not result.passed:
         body = Text("\n".join(_hazard_lines(result)) or "the file cannot be trusted")
+        # wrapped, never cut, also at the fixed width of a pipe (soft_wrap would crop it)
         console.print(Panel(body, title="WARNING — DO NOT UPLINK", title_align="left",
-                            border_style="bold red", style="red"))
+                            border_style="bold red", style="red"), soft_wrap=False)
     else:
         digest = result.document.digest
         na = result.not_applicable

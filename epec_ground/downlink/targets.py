@@ -119,15 +119,18 @@ class TargetSet(BaseModel):
     def _unique_ids(self) -> TargetSet:
         seen: set[str] = set()
         claimed: dict[str, str] = {}
+        problems: list[str] = []        # all of them at once
         for t in self.targets:
             if t.id in seen:
-                raise ValueError(f"target id {t.id} appears twice")
+                problems.append(f"target id {t.id} appears twice")
             seen.add(t.id)
             for pid in t.observations:
                 if pid in claimed and claimed[pid] != t.id:
-                    raise ValueError(f"product {pid} is listed under targets {claimed[pid]} "
-                                     f"and {t.id}")
+                    problems.append(f"product {pid} is listed under targets {claimed[pid]} "
+                                    f"and {t.id}")
                 claimed[pid] = t.id
+        if problems:
+            raise ValueError("; ".join(dict.fromkeys(problems)))
         return self
 
     def by_id(self, target_id: str) -> Target:
@@ -140,13 +143,13 @@ class TargetSet(BaseModel):
 def load_targets(path: str | Path) -> TargetSet:
     """Read and validate a ``targets.yaml`` (``yaml.safe_load`` only).
 
-    Raises ``InputError`` naming the file and the first problem."""
+    Raises ``InputError`` naming the file and every problem found."""
     path = Path(path)
     raw = read_yaml_file(path, what="targets file", max_bytes=MAX_TARGETS_BYTES)
     if not isinstance(raw, dict):
         raise InputError("targets file must be a mapping with schema, vehicle, targets",
                          path=path)
-    return validate_model(TargetSet, raw, what="targets", path=path)
+    return validate_model(TargetSet, raw, what="targets", path=path, every=True)
 
 
 def targets_yaml(target_set: TargetSet) -> str:

@@ -1,8 +1,9 @@
 """Several sols: the jobs, the process pool, and the two stages of one sol.
 
-Stage 1 (:func:`~epec_ground.pipeline.measure.measure_sol`) needs no history and runs in
+Stage 1 (:func:`~epec_ground.pipeline.measure.measure_sol`) needs no history and may run in
 worker processes; stage 2 (:func:`finish_sol`: gather the sol context, decide, emit) runs in
-the parent, one sol after another in (vehicle, sol) order. Every history query of a sol
+the parent, each sol as soon as it is measured (earlier sols finished again when a sol
+arrives out of (vehicle, sol) order). Every history query of a sol
 looks only at earlier sols (``before_sol``), so a rerun on the same inputs sees the same
 history and writes byte-identical uplink files.
 """
@@ -89,48 +90,56 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
                  prepared_by: str | None = None) -> list:
     """Process several downlink directories (mission-history reprocessing).
 
-    Stage 1 (``measure_sol``) runs in ``workers`` processes (spawn-safe); stage 2
-    (``finish_sol``) runs here and writes the history one sol transaction at a time. A
-    serial run finishes the sols in (vehicle, sol) order, so that each sol's history checks
-    see every earlier sol. With workers, stage 2 overlaps stage 1: each sol is finished as
-    soon as it is measured, and when a sol arrives that sorts before sols already finished,
-    those are finished again after it, in order (``finish_sol`` is idempotent: the history
-    rows are replaced and the files rewritten). Every sol's last finish therefore saw exactly
-    the sols before it, as in the serial run, and the outputs are byte-identical to it; in
-    the usual case (folders given in sol order) nothing is finished twice. ``on_finished`` is
-    called once per sol, in the serial order, after all are done. ``arm_source`` must be
-    picklable for ``workers > 1`` (None, a vehicle name or a YAML path). Returns one
-    ``SolResult`` or ``SolFailure`` per job, in job order."""
+    Stage 1 (``measure_sol``) runs here one job after another, or in ``workers`` processes
+    (spawn-safe); stage 2 (``finish_sol``) runs here and writes the history one sol
+    transaction at a time, each sol as soon as it is measured, so its result is out while
+    the next is measured. Each sol's history checks must see every earlier sol: when a sol
+    arrives that sorts (vehicle, sol) before sols already finished, those are finished
+    again after it, in order (``finish_sol`` is idempotent: the history rows are replaced
+    and the files rewritten). Every sol's last finish therefore saw exactly the sols before
+    it, and the outputs are byte-identical to finishing them in sol order; in the usual
+    case (folders given in sol order) nothing is finished twice. ``on_finished`` is called
+    with each sol's result as soon as it is finished (again for a sol finished again: the
+    last call is its result). ``arm_source`` must be picklable for ``workers > 1`` (None, a
+    vehicle name or a YAML path). Returns one ``SolResult`` or ``SolFailure`` per job, in
+    job order."""
     config_dict = config_to_dict(config)
     measured: list[Any] = [None] * len(jobs)
     results: list[Any] = [None] * len(jobs)
+    finished: dict[int, tuple] = {}          # job index -> its serial-order key
 
     def finish(index: int) -> None:
         item = measured[index]
         if isinstance(item, SolFailure):
             results[index] = item
-            return
-        try:
-            results[index] = finish_sol(item, arm_source, config, history, report=report,
-                                        prepared_by=prepared_by)
-        except (EpecError, CameraModelError) as exc:
-            results[index] = SolFailure(jobs[index].downlink_dir, str(exc))
+        else:
+            try:
+                results[index] = finish_sol(item, arm_source, config, history, report=report,
+                                            prepared_by=prepared_by)
+            except (EpecError, CameraModelError) as exc:
+                results[index] = SolFailure(jobs[index].downlink_dir, str(exc))
+        if on_finished:
+            on_finished(results[index])
+
+    def arrived(index: int) -> None:
+        if on_measured:
+            on_measured(jobs[index], measured[index])
+        key = _sol_order_key(measured[index], jobs[index])
+        later = sorted((k, i) for i, k in finished.items() if k > key)
+        finish(index)
+        finished[index] = key
+        for _, i in later:
+            finish(i)
 
     if workers <= 1 or len(jobs) <= 1:
         for index, job in enumerate(jobs):
             measured[index] = _measure_job(job, arm_source, config_dict)
-            if on_measured:
-                on_measured(job, measured[index])
-        for index in sorted(range(len(jobs)), key=lambda i: _sol_order_key(measured[i], jobs[i])):
-            finish(index)
-            if on_finished:
-                on_finished(results[index])
+            arrived(index)
         return results
 
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")
-    finished: dict[int, tuple] = {}          # job index -> its serial-order key
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
         futures = [pool.submit(_measure_job, job, arm_source, config_dict) for job in jobs]
         for index, future in enumerate(futures):
@@ -140,17 +149,7 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
                 measured[index] = SolFailure(jobs[index].downlink_dir,
                                              f"{jobs[index].downlink_dir}: worker process "
                                              f"died ({exc})")
-            if on_measured:
-                on_measured(jobs[index], measured[index])
-            key = _sol_order_key(measured[index], jobs[index])
-            later = sorted((k, i) for i, k in finished.items() if k > key)
-            finish(index)
-            finished[index] = key
-            for _, i in later:
-                finish(i)
-    if on_finished:
-        for index in sorted(range(len(jobs)), key=lambda i: _sol_order_key(measured[i], jobs[i])):
-            on_finished(results[index])
+            arrived(index)
     return results
 
 

@@ -218,7 +218,9 @@ def decide_target(target: Target, observations: Sequence[Observation],
     # radius is not local to it (paper §4.2.4): never a command from it.
     far = [o for o in mine if _imaged_from_m(o, target) > radius_m]
     fresh = [o for o in mine if o.accepted and o not in far]
-    verifying = [o for o in fresh if o.verification is not None
+    # A pair imaging the executed command measures its final error even when its own
+    # correction fails a command-side check (``Observation.verifies``).
+    verifying = [o for o in mine if o not in far and o.verifies
                  and o.verification.target_id == target.id]
     if verifying:     # the arm was imaged at the executed command: a verification sol
         return _verified_target(target, verifying, ids, arm, config, calibration)
@@ -234,7 +236,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
         command = _fresh_command(target, seed, arm, config, calibration)
     else:
         if not mine:
-            reasons.append("no observation of this target in the sol")
+            reasons.append(_no_observation_reason(target, observations, radius_m))
         elif len(far) < len(mine):
             reasons.append("no accepted observation ("
                            + "; ".join(f"{o.measurement.left_product_id}: "
@@ -309,7 +311,7 @@ def _verified_target(target: Target, verifying: Sequence[Observation], ids: tupl
         return TargetDecision(target, None, seed, ids, (
             f"verified: final error {final_m * 1e3:.2f} mm (command of sol {v.uplink_sol}) "
             f"within verification.recorrect_threshold_m {threshold_m * 1e3:g} mm: no "
-            "re-correction",), verified_final_error_m=final_m)
+            "re-correction",) + _verification_only_note(seed), verified_final_error_m=final_m)
     command = _fresh_command(target, seed, arm, config, calibration)
     reasons = [f"re-correction: final error {final_m * 1e3:.2f} mm (command of sol "
                f"{v.uplink_sol}) above verification.recorrect_threshold_m "
@@ -321,6 +323,38 @@ def _verified_target(target: Target, verifying: Sequence[Observation], ids: tupl
                           recorrection={"of_sol": int(v.uplink_sol),
                                         "of_uplink_digest": v.uplink_digest,
                                         "final_error_m": final_m})
+
+
+def _no_observation_reason(target: Target, observations: Sequence[Observation],
+                           radius_m: float) -> str:
+    """Why no pair is this target's: none in the sol, or the nearest one's distance and the
+    target it went to (a mistyped ``position_m`` reads as a pair far away)."""
+    if not observations:
+        return "no observation of this target in the sol (no stereo pair)"
+    nearest = min(observations, key=lambda o: _imaged_from_m(o, target))
+    m, distance_m = nearest.measurement, _imaged_from_m(nearest, target)
+    pair = f"{m.left_product_id}/{m.right_product_id}"
+    went = (f" and went to target {nearest.target_id}" if nearest.target_id
+            and nearest.target_id != target.id else "")
+    if distance_m > radius_m:
+        return (f"no observation within pairing.association_radius_m {radius_m:g} m of it: "
+                f"the nearest pair {pair} was imaged {distance_m:.3f} m away{went}"
+                + (" (is its position_m mistyped?)" if distance_m > 10 * radius_m else ""))
+    return (f"no observation of this target: the pair {pair}, imaged "
+            f"{distance_m * 1e3:.1f} mm from it{went or ', is not associated with it'}")
+
+
+def _verification_only_note(o: Observation) -> tuple[str, ...]:
+    """Why a rejected pair still verified its target: its correction failed only checks
+    that judge it as a command, and nothing is commanded from it."""
+    if o.accepted:
+        return ()
+    failed = [c for c in o.measurement.checks if c.passed is False]
+    hint = ("; a command made with a calibration is judged by its nominal correction "
+            "without --calibration" if any(c.name == "correction_magnitude" for c in failed)
+            else "")
+    return (f"its pair {o.measurement.left_product_id}/{o.measurement.right_product_id} is "
+            f"used for verification only ({'; '.join(c.reason() for c in failed)}){hint}",)
 
 
 def _history_command(target: Target, near: Sequence[CorrectionNeighbour],

@@ -124,7 +124,8 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
         verifications=tuple(o.verification for o in observations if o.verification is not None),
         summary={}, summary_path=out / "summary.json",
         report_path=(out / "report.html") if report else None,
-        uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring")
+        uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring",
+        recorrect_threshold_m=config.verification.recorrect_threshold_m)
     result = dataclasses.replace(result, summary=build_summary(result, sm))
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
     with folder_lock(out):

@@ -84,6 +84,8 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     # Labels only: each pair's images are read when it is measured, then released.
     products, problems = scan_downlink(downlink, images=False)
     problems = list(problems)
+    unreadable = list(problems)
+    others = [p.vehicle for p in products if vehicle is not None and p.vehicle != vehicle]
     if vehicle is not None:
         keep = [p for p in products if p.vehicle == vehicle]
         problems += [Problem(p.path, f"product of {p.vehicle}, not {vehicle} (--vehicle)")
@@ -92,9 +94,14 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     targets = None
     if targets_path is not None:
         targets = load_targets(targets_path)
+    if not products and others:     # --vehicle names the other rover
+        raise UnreadableSolError(
+            f"the products are {' and '.join(sorted(set(others)))}, not {vehicle} "
+            f"(--vehicle {vehicle}): {len(others)} product{'' if len(others) == 1 else 's'}, "
+            f"none of {vehicle}", path=downlink, problems=unreadable)
     if not products:
         raise UnreadableSolError("no readable image product in the downlink directory"
-                                 + (f" ({len(problems)} unreadable)" if problems else ""),
+                                 + (f" ({len(unreadable)} unreadable)" if unreadable else ""),
                                  path=downlink, problems=problems)
     sol_vehicle, sol = _dominant_vehicle_sol(products)
     foreign = [p for p in products if (p.vehicle, int(p.sol)) != (sol_vehicle, sol)]

@@ -52,6 +52,11 @@ def detection_value(detection: Any, name: str) -> Any:
     return None if detection is None else getattr(detection, name, None)
 
 
+#: Checks that judge a correction as a command (paper §6), not the detection: a pair that
+#: fails only these still measures the final error of the command it imaged (Table IV).
+COMMAND_SIDE_CHECKS = frozenset({"correction_magnitude", "vicinity", "calibration_consistency"})
+
+
 @dataclass(frozen=True, eq=False)
 class Observation:
     """A measurement with its final status: target, every check, verification."""
@@ -69,6 +74,17 @@ class Observation:
     @property
     def status(self) -> str:
         return "accepted" if self.accepted else "rejected"
+
+    @property
+    def verifies(self) -> bool:
+        """It measured the final error of an earlier command (paper Table IV): accepted, or
+        rejected only by checks that judge its correction as a command
+        (:data:`COMMAND_SIDE_CHECKS`, e.g. a calibrated command verified without
+        ``--calibration``, whose nominal correction exceeds the magnitude limit)."""
+        return self.verification is not None and (self.accepted or (
+            self.measurement.correction_m is not None
+            and {c.name for c in self.measurement.checks if c.passed is False}
+            <= COMMAND_SIDE_CHECKS))
 
     def record(self, source_dir: str) -> ObservationRecord:
         """The history row: every field named like a ``Measurement`` attribute comes from
@@ -145,25 +161,63 @@ class SolResult:
     report_path: Path | None
     uplink_paths: tuple[Path, ...]
     mode: str
+    #: ``verification.recorrect_threshold_m`` the sol was judged with (None: not judged).
+    recorrect_threshold_m: float | None = None
 
     @property
     def exit_code(self) -> int:
-        """0 when every observation was accepted and every target got an uplink (SPEC §4)."""
-        ok = (not self.problems and all(o.accepted for o in self.observations)
-              and all(t.uplink_path is not None or t.verified for t in self.targets))
+        """0 when every observation was accepted and every target got an uplink (SPEC §4);
+        a pair that only verified a target within the threshold counts as accepted
+        (:meth:`verification_only`), a final error above it never gives 0."""
+        ok = (not self.problems
+              and all(o.accepted or self.verification_only(o) for o in self.observations)
+              and all(t.uplink_path is not None or t.verified for t in self.targets)
+              and not self.above_threshold())
         return 0 if ok else 1
+
+    def verification_only(self, o: Observation) -> bool:
+        """A rejected pair used only to verify a target it found within the threshold:
+        nothing is commanded from it, so its command-side checks do not matter."""
+        return (not o.accepted and o.verifies
+                and any(t.verified and t.target.id == o.verification.target_id
+                        for t in self.targets))
+
+    def above_threshold(self) -> list[Verification]:
+        """Verifications whose final error exceeds ``verification.recorrect_threshold_m``
+        (``recorrect_threshold_m``) of targets this sol does not designate (``--monitor``,
+        or a target not in its targets file): nothing re-corrects them."""
+        if self.recorrect_threshold_m is None:
+            return []
+        judged = {t.target.id for t in self.targets}    # their own status says it
+        return [v for v in self.verifications
+                if v.final_error_norm_m > self.recorrect_threshold_m
+                and v.target_id not in judged]
 
     def messages(self) -> list[str]:
         """One line per thing a person must look at: unreadable or unpaired products,
         rejected observations, targets left without a command."""
+        from epec_ground.units import mm
+
         lines = [str(p) for p in self.problems]
         for o in self.observations:
-            if not o.accepted:
-                m = o.measurement
+            m = o.measurement
+            if self.verification_only(o):
+                lines.append(f"{o.pair.left_path}: observation {m.left_product_id}/"
+                             f"{m.right_product_id} used for verification only (final error "
+                             f"{mm(o.verification.final_error_norm_m)}); not a command from "
+                             f"it: {'; '.join(m.reasons)}")
+            elif not o.accepted:
                 lines.append(f"{o.pair.left_path}: observation {m.left_product_id}/"
                              f"{m.right_product_id} rejected: {'; '.join(m.reasons)}")
             if o.verification_problem:
                 lines.append(f"{o.pair.left_path}: {o.verification_problem}")
+        for v in self.above_threshold():
+            lines.append(f"{self.vehicle} sol {self.sol} target {v.target_id}: final error "
+                         f"{mm(v.final_error_norm_m)} (command of sol {v.uplink_sol}) is above "
+                         f"verification.recorrect_threshold_m "
+                         f"{mm(self.recorrect_threshold_m, digits=None)}: it needs a "
+                         "re-correction" + (" (--monitor makes no command: rerun without it)"
+                                            if self.mode == "monitoring" else ""))
         for t in self.targets:
             if t.uplink_path is None and not t.verified:
                 lines.append(f"{self.vehicle} sol {self.sol} target {t.target.id}: no uplink: "

@@ -107,10 +107,12 @@ def _deg(joints_rad) -> str:
 def _checks_table(checks) -> str:
     rows = []
     for c in checks:
-        mark = '<span class="badge ok">pass</span>' if c.passed else \
-            '<span class="badge bad">FAIL</span>'
+        mark = ('<span class="badge warn">n/a</span>' if c.passed is None
+                else '<span class="badge ok">pass</span>' if c.passed
+                else '<span class="badge bad">FAIL</span>')
         rows.append(
-            f'<tr class="{"" if c.passed else "fail"}"><td><code>{_e(c.name)}</code></td>'
+            f'<tr class="{"fail" if c.passed is False else ""}"><td><code>{_e(c.name)}</code>'
+            '</td>'
             f'<td class="num">{_e(format_check_quantity(c.name, c.value))}</td>'
             f'<td class="num">{_e(format_check_limit(c.name, c.limit))}</td><td>{mark}</td>'
             f'<td class="muted">{_e(c.detail)}</td></tr>')
@@ -133,12 +135,12 @@ def _targets_section(result: SolResult) -> str:
     rows = []
     for t in result.targets:
         cmd = t.command
-        before = "—"
+        imaged_at = "—"
         if cmd is not None and cmd.source == "fresh":
             o = _observation_by_ids(result, cmd.observations)
-            if o is not None and o.measurement.vision_position_m is not None:
-                before = _mm(np.linalg.norm(o.measurement.vision_position_m
-                                            - t.target.position))
+            if o is not None:     # the pre-placement stand-off the pair was imaged at
+                imaged_at = _mm(np.linalg.norm(o.measurement.kinematic_position_m
+                                               - t.target.position), 1)
         if t.verified:
             status = (f'<span class="badge ok">verified {_mm(t.verified_final_error_m)} mm'
                       '</span><br><span class="muted">' + "<br>".join(_e(r) for r in t.reasons)
@@ -159,23 +161,27 @@ def _targets_section(result: SolResult) -> str:
             f'<b>{_e(t.target.id)}</b>'
             f'<br><span class="muted small">{_vec_mm(t.target.position_m, 1)}</span></td>'
             f'<td class="why">{status}</td>'
-            f'<td class="num">{before}</td>'
-            f'<td class="num">{_vec_mm(None if cmd is None else cmd.correction_m)}</td>'
             f'<td class="num">{_mm(None if cmd is None else np.linalg.norm(cmd.correction_m))}'
             '</td>'
+            f'<td class="num">{_vec_mm(None if cmd is None else cmd.correction_m)}</td>'
+            f'<td class="num">{imaged_at}</td>'
             f'<td class="num">{_uncertainty_cell(cmd)}</td>'
             f'<td class="ids">{"<br>".join(_e(i) for i in cmd.observations) if cmd else "—"}'
             f'{source}</td>'
             f'<td class="joints">{_e(_deg(None if cmd is None else cmd.joints_rad))}</td></tr>')
     return (
         "<h2>Targets and commands</h2>"
-        "<p class=sub>As paper Table IV: the error before correction is the distance between "
-        "the designated target and the fiducial as the cameras saw it; the command point is "
-        "the target plus the correction vector (kinematic − vision).</p>"
+        "<p class=sub>As paper Table IV: the error before correction is where the arm "
+        "model puts the fiducial minus where the cameras saw it (kinematic − vision), that "
+        "is the correction vector; the command point is the target plus it. The pair is "
+        "imaged at a stand-off behind the target along the approach (the last column but "
+        "three), which is not part of the error.</p>"
         "<div class=scroll><table><tr><th>target<br><span class=muted>designated x, y, z "
         "(mm)</span></th><th>command</th>"
-        "<th>error before correction (mm)</th><th>correction vector x, y, z (mm)</th>"
-        "<th>|correction| (mm)</th><th>95 % radius (mm)<br><span class=muted>largest "
+        "<th>error before correction = |correction| (mm)</th>"
+        "<th>correction vector x, y, z (mm)</th>"
+        "<th>imaged at stand-off (mm from target)</th>"
+        "<th>95 % radius (mm)<br><span class=muted>largest "
         "term, alone</span></th><th>observation</th><th>commanded joints (deg)</th></tr>"
         + "".join(rows) + "</table></div>")
 
@@ -199,25 +205,78 @@ def _verifications_section(result: SolResult) -> str:
     for v in result.verifications:
         rows.append(
             f"<tr><td><b>{_e(v.target_id)}</b></td><td class=num>{v.uplink_sol}</td>"
-            f"<td>{_e(v.left_product_id)}</td>"
+            f'<td class="ids">{_e(v.left_product_id)}<br>{_e(v.right_product_id)}</td>'
             f"<td class=num>{_vec_mm(v.correction_m)}</td>"
             f"<td class=num>{_vec_mm(v.final_error_m)}</td>"
             f"<td class=num><b>{_mm(v.final_error_norm_m)}</b></td>"
-            f"<td class=num>{v.final_error_left_px:.2f} / {v.final_error_right_px:.2f}</td></tr>")
+            f"<td class=num>{_verdict(v.final_error_norm_m, result.recorrect_threshold_m)}"
+            "</td></tr>")
     for o in result.observations:
         if o.verification_problem:
             rows.append(f'<tr class="fail"><td><b>{_e(o.target_id)}</b></td><td>—</td>'
-                        f"<td>{_e(o.measurement.left_product_id)}</td>"
+                        f'<td class="ids">{_e(o.measurement.left_product_id)}<br>'
+                        f"{_e(o.measurement.right_product_id)}</td>"
                         f'<td colspan="4">{_e(o.verification_problem)}</td></tr>')
     return (
         "<h2>Verification of earlier commands</h2>"
         "<p class=sub>Pairs that image the arm at a command uplinked on an earlier sol: the "
         "final error is the detected fiducial (vision) minus the designated target, in 3-D "
-        "and in each image (paper §5.2, Table IV).</p>"
+        "(paper §5.2, Table IV); above the re-correction threshold "
+        f"({_mm(result.recorrect_threshold_m, 1)} mm, verification.recorrect_threshold_m) "
+        "the target needs a new command.</p>"
         "<table><tr><th>target</th><th>uplinked on sol</th><th>observation</th>"
         "<th>correction vector now (mm)</th><th>final error x, y, z (mm)</th>"
-        "<th>error after correction (mm)</th><th>image error L / R (px)</th></tr>"
+        "<th>error after correction (mm)</th><th>re-correction threshold</th></tr>"
         + "".join(rows) + "</table>")
+
+
+def _verdict(final_m, threshold_m) -> str:
+    """Within or above ``verification.recorrect_threshold_m``, as a badge."""
+    if threshold_m is None or final_m is None or not math.isfinite(float(final_m)):
+        return "—"
+    if float(final_m) <= threshold_m:
+        return '<span class="badge ok">within</span>'
+    return '<span class="badge bad">above: re-correct</span>'
+
+
+_STATUS_BADGES = {"uplink": "ok", "verified": "ok", "recorrection": "warn",
+                  "rejected": "bad", "no_command": "bad"}
+
+
+def _headline_section(result: SolResult) -> str:
+    """The sol at a glance (first on the page): one row per target, or per verification
+    of a monitoring sol: status, correction, stated 95 % radius, final error."""
+    rows = []
+    for t in result.targets:
+        cmd = t.command
+        u = None if cmd is None else cmd.uncertainty
+        status = t.status.replace("_", " ")
+        why = "" if t.uplink_path or t.verified else (
+            f'<br><span class="muted small">{_e(t.reasons[0] if t.reasons else "")}</span>')
+        final = "—" if t.verified_final_error_m is None else (
+            f"{_mm(t.verified_final_error_m)} "
+            f"{_verdict(t.verified_final_error_m, result.recorrect_threshold_m)}")
+        rows.append(
+            f'<tr class="{"" if (t.uplink_path or t.verified) else "fail"}">'
+            f"<td><b>{_e(t.target.id)}</b></td>"
+            f'<td><span class="badge {_STATUS_BADGES.get(t.status, "warn")}">{_e(status)}'
+            f"</span>{why}</td>"
+            f'<td class="num">{_mm(None if cmd is None else np.linalg.norm(cmd.correction_m))}'
+            f'</td><td class="num">{_mm(None if u is None else u.p95_m)}</td>'
+            f'<td class="num">{final}</td></tr>')
+    if not result.targets:
+        for v in result.verifications:
+            rows.append(
+                f"<tr><td><b>{_e(v.target_id)}</b></td><td>verification of the command of "
+                f'sol {v.uplink_sol}</td><td class="num">—</td><td class="num">—</td>'
+                f'<td class="num">{_mm(v.final_error_norm_m)} '
+                f"{_verdict(v.final_error_norm_m, result.recorrect_threshold_m)}</td></tr>")
+    if not rows:
+        return ""
+    return ("<h2>At a glance</h2><table class=glance><tr><th>target</th><th>status</th>"
+            "<th>correction (mm)</th><th>stated 95 % radius (mm)</th>"
+            "<th>final error (mm)<br><span class=muted>measured on verification</span></th>"
+            "</tr>" + "".join(rows) + "</table>")
 
 
 def _pair_card(o: Observation) -> str:
@@ -290,7 +349,8 @@ def render_report(result: SolResult, config: EpecConfig) -> str:
         f"{limits.vicinity_tolerance_m * 1000:g} mm within "
         f"{limits.vicinity_radius_m * 100:g} cm. Files: <a href=summary.json>summary.json</a>"
         "</p>"
-        # a verification sol leads with the final errors it measured (paper Table IV)
+        # the headline first, then a verification sol's final errors (paper Table IV)
+        + _headline_section(result)
         + _verifications_section(result) + _targets_section(result) + problems
         + "<h2>Stereo pairs</h2>" + cards + "</main>")
     return (

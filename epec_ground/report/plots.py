@@ -69,7 +69,6 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
 
     vehicles = [v.vehicle for v in result.vehicles] or ["(none)"]
     fig, axes = plt.subplots(2 * len(vehicles), 1, figsize=(11, 3.1 * 2 * len(vehicles)),
@@ -87,13 +86,13 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
             ax_norm.plot(arrays.sol[mine], np.linalg.norm(arrays.correction_m[mine], axis=1)
                          * 1e3, ".", ms=2.5, color="0.55", alpha=0.6, rasterized=True,
                          label="each observation")
-            sol_axis = [s.sol for s in stats]
-            ax_norm.plot(*gap_broken(sol_axis, [s.mean_norm_m * 1e3 for s in stats]), "-",
+            per_sol = [s.sol for s in stats]
+            ax_norm.plot(*gap_broken(per_sol, [s.mean_norm_m * 1e3 for s in stats]), "-",
                          marker=".", ms=3, color="C0", lw=1.4, label="mean per sol")
-            ax_norm.plot(*gap_broken(sol_axis, [s.p95_norm_m * 1e3 for s in stats]), "--",
+            ax_norm.plot(*gap_broken(per_sol, [s.p95_norm_m * 1e3 for s in stats]), "--",
                          color="C1", lw=1.0, label="95th percentile per sol")
             for axis, color in zip(range(3), ("C3", "C2", "C4")):
-                ax_comp.plot(*gap_broken(sol_axis, [s.mean_correction_m[axis] * 1e3
+                ax_comp.plot(*gap_broken(per_sol, [s.mean_correction_m[axis] * 1e3
                                                     for s in stats]), "-", marker=".", ms=3,
                              color=color, lw=1.2, label=f"{AXES[axis]} (mean per sol)")
             ax_comp.axhline(0.0, color="0.3", lw=0.6)
@@ -113,7 +112,8 @@ def plot_trend(result: TrendResult, arrays: CorrectionArrays,
                           "(+x forward, +y right, +z down)", fontsize=10)
         for ax in (ax_norm, ax_comp):
             ax.grid(True, alpha=0.3)
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))   # sols, not 698.5
+            sol_axis(ax, [*np.unique(arrays.sol[mine]).tolist(), *(v.sol for v in errs),
+                          *alarms], max_labelled=12)   # sols, not 698.5
             if ax.get_legend_handles_labels()[0]:
                 low, high = ax.get_ylim()
                 ax.set_ylim(low, high + 0.3 * (high - low))   # room for the legend
@@ -226,6 +226,23 @@ def plot_field(arrays: CorrectionArrays, vehicles: Sequence[str], path: str | Pa
     return save_figure(fig, path)
 
 
+def sol_axis(ax, sols: Sequence[int], max_labelled: int = 15) -> None:
+    """An x axis of sols with whole-sol ticks only: each sol when there are few (one sol
+    included, where matplotlib's integer locator falls back to fractions), else integer
+    ticks; half a sol of room either side."""
+    from matplotlib.ticker import MaxNLocator
+
+    unique = sorted({int(s) for s in sols})
+    if not unique:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        return
+    ax.set_xlim(unique[0] - 0.5, unique[-1] + 0.5)
+    if len(unique) <= max_labelled:
+        ax.set_xticks(unique, [str(s) for s in unique])
+    else:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+
+
 def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Path:
     """``uncertainty.png``: per vehicle and sol, the 95 % radius each verified command
     stated beside the final error its verification measured, and the fraction inside."""
@@ -233,7 +250,6 @@ def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Pat
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
 
     vehicles = sorted({s.vehicle for s in stated}) or ["(none)"]
     fig, axes = plt.subplots(len(vehicles), 1, figsize=(11, 3.4 * len(vehicles)),
@@ -260,10 +276,11 @@ def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Pat
         ax.set_xlabel("sol of the verification")
         ax.set_ylabel("mm")
         ax.grid(True, alpha=0.3, which="both")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        sol_axis(ax, [s.sol for s in mine])
     fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.4 / fig.get_figheight(),
                         bottom=0.55 / fig.get_figheight(), hspace=0.45)
     return save_figure(fig, path)
 
 
-__all__ = ["field_vectors", "gap_broken", "plot_field", "plot_trend", "plot_uncertainty"]
+__all__ = ["field_vectors", "gap_broken", "plot_field", "plot_trend", "plot_uncertainty",
+           "sol_axis"]

@@ -203,7 +203,7 @@ def test_a_ring_of_the_other_polarity_in_one_eye_is_enforced(good, tmp_path):
     out = tmp_path / "out"
     result = run_correct(sol, "--out", out, "--history", new_history(tmp_path / "h.sqlite"))
     checks = checks_of(assert_refused(result, out, "polarity"))
-    assert [name for name, c in checks.items() if not c["passed"]] == ["polarity"]
+    assert [name for name, c in checks.items() if c["passed"] is False] == ["polarity"]
     assert checks["polarity"]["value"] == 2
     assert "inner and outer edge" in checks["polarity"]["detail"]
     assert checks_of(good["summary"])["polarity"]["passed"] is True
@@ -247,7 +247,7 @@ def test_a_camera_model_moved_in_its_label_fails_the_ray_gap(good, tmp_path):
     out = tmp_path / "out"
     result = run_correct(sol, "--out", out, "--history", new_history(tmp_path / "h.sqlite"))
     checks = checks_of(assert_refused(result, out, "ray_gap"))
-    assert [name for name, c in checks.items() if not c["passed"]] == ["ray_gap"]
+    assert [name for name, c in checks.items() if c["passed"] is False] == ["ray_gap"]
     assert checks["ray_gap"]["value"] > 0.01               # ~2 cm across the two rays
     assert checks_of(good["summary"])["ray_gap"]["value"] < 1e-4
 
@@ -258,7 +258,7 @@ def test_a_correction_above_its_limit_is_enforced(good, tmp_path):
     result = run_correct(good["sol"], "--out", out, "--history",
                          new_history(tmp_path / "h.sqlite"), "--config", config)
     checks = checks_of(assert_refused(result, out, "correction_magnitude"))
-    assert [name for name, c in checks.items() if not c["passed"]] == ["correction_magnitude"]
+    assert [name for name, c in checks.items() if c["passed"] is False] == ["correction_magnitude"]
     assert checks["correction_magnitude"]["value"] == pytest.approx(
         np.linalg.norm(OFFSET_M), abs=5e-4)
 
@@ -307,7 +307,7 @@ def test_a_correction_unlike_its_neighbours_is_enforced(good, tmp_path):
     out = tmp_path / "out"
     result = run_correct(good["sol"], "--out", out, "--history", history)
     checks = checks_of(assert_refused(result, out, "vicinity"))
-    assert [name for name, c in checks.items() if not c["passed"]] == ["vicinity"]
+    assert [name for name, c in checks.items() if c["passed"] is False] == ["vicinity"]
     assert 0.008 < checks["vicinity"]["value"] < 0.011
     assert "median of 3 earlier corrections" in checks["vicinity"]["detail"]
 
