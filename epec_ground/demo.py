@@ -29,10 +29,12 @@ BIN = Path(sys.executable).parent
 #: Two people per command (SPEC §4-§5): who prepares the uplinks, and who approves them.
 OPERATOR = "demo-operator"
 REVIEWER = "demo-reviewer"
+#: The demo's tables as the README shows them (``--readme README.md`` copies them in).
+TABLES_FILE = "readme-tables.md"
 #: What a demo folder holds; only such a folder is emptied before a new run.
 DEMO_ENTRIES = frozenset({"downlink", "truth", "epec-out", "trend", "epec-history.sqlite",
                           "epec-history.sqlite-wal", "epec-history.sqlite-shm", "calibration",
-                          "what-if"})
+                          "what-if", TABLES_FILE})
 
 
 def _clear_workdir(work: Path) -> None:
@@ -77,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sol", type=int, default=698)
     parser.add_argument("--calibration-sols", type=int, default=4,
                         help="sols of history rendered for the in-situ calibration (0: skip)")
+    parser.add_argument("--readme", type=Path,
+                        help="also write the tables into this README's demo blocks "
+                             "(between <!-- demo:NAME --> and <!-- /demo:NAME -->)")
     args = parser.parse_args(argv)
 
     work = args.workdir
@@ -117,15 +122,55 @@ def main(argv: list[str] | None = None) -> int:
                     "--history", str(history), "--operator", OPERATOR], ok_codes=(0, 1))
     _run("trend", ["epec-trend", "--history", str(history), "--out", str(work / "trend")])
 
-    _print_before_after(json.loads(execute.stdout), verify_out / "summary.json")
+    blocks = {"before-after": _print_before_after(json.loads(execute.stdout),
+                                                  verify_out / "summary.json")}
     print(f"\nReports: {out / 'report.html'} and {verify_out / 'report.html'}")
     print(f"Trend:   {work / 'trend'}")
+    code = 0
     if args.calibration_sols > 0:
-        return _calibration_loop(work, history, args, first_sol=verify_sol + 1)
-    return 0
+        code = _calibration_loop(work, history, args, first_sol=verify_sol + 1, blocks=blocks)
+    _write_tables(work / TABLES_FILE, blocks, args.readme)
+    return code
 
 
-def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
+def _write_tables(path: Path, blocks: dict[str, str], readme: Path | None) -> None:
+    """The demo's tables as the README shows them, in ``path`` and, with ``readme``, in
+    that file's ``<!-- demo:NAME -->`` blocks: the README shows what the code does."""
+    from epec_ground.fileio import atomic_write_text
+
+    atomic_write_text(path, "".join(f"<!-- demo:{name} -->\n{text}<!-- /demo:{name} -->\n\n"
+                                    for name, text in blocks.items()))
+    if readme is None:
+        return
+    text = readme.read_text(encoding="utf-8")
+    for name, block in blocks.items():
+        text = replace_block(text, name, block)
+    atomic_write_text(readme, text)
+    print(f"README tables updated: {readme}")
+
+
+def replace_block(text: str, name: str, block: str) -> str:
+    """``text`` with what is between ``<!-- demo:NAME -->`` and ``<!-- /demo:NAME -->``
+    replaced by ``block``; ValueError when the markers are not there once each."""
+    start, end = f"<!-- demo:{name} -->\n", f"<!-- /demo:{name} -->"
+    if text.count(start) != 1 or text.count(end) != 1 or text.index(start) > text.index(end):
+        raise ValueError(f"the README has no single demo block {name!r}")
+    head, rest = text.split(start)
+    return head + start + block + end + rest.split(end, 1)[1]
+
+
+def plain_table(columns: list[str], rows: list[list[str]]) -> str:
+    """A table as the README shows the demo's (rich's box characters, right-justified,
+    in a fenced code block)."""
+    widths = [max(len(c), *(len(r[i]) for r in rows)) if rows else len(c)
+              for i, c in enumerate(columns)]
+    head = "┃ " + " ┃ ".join(c.rjust(w) for c, w in zip(columns, widths)) + " ┃"
+    body = ["│ " + " │ ".join(v.rjust(w) for v, w in zip(r, widths)) + " │" for r in rows]
+    return "```\n" + "\n".join([head, *body]) + "\n```\n"
+
+
+def _calibration_loop(work: Path, history: Path, args, first_sol: int,
+                      blocks: dict[str, str]) -> int:
     """Step 7: more sols of the same hardware (``--hardware-seed`` = the rover's seed), the
     calibration, and one new sol commanded three ways (README "In-situ calibration")."""
     print("\nIn-situ calibration: the same rover over more sols, then epec-calibrate")
@@ -170,6 +215,7 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
             "calibration alone": (alone_downlink, ["--calibration", cal["calibration_path"],
                                                    "--config", str(alone_config)])}
     errors: dict[str, dict[str, float]] = {}
+    missing: dict[str, dict[str, str]] = {}
     uncorrected: dict[str, float] = {}
     for index, (name, (way_downlink, extra)) in enumerate(ways.items()):
         way_history = what_if / f"history-{index}.sqlite"
@@ -184,6 +230,7 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
                    and _run("review", ["epec-review", str(p), "--history", str(way_history),
                                        *config, "--approve", "--reviewer", REVIEWER],
                             ok_codes=(0, 1), echo=False).returncode == 0]
+        missing[name] = _no_uplink_reasons(out / "summary.json", reviewed=uplinks)
         if not uplinks:
             errors[name] = {}
             continue
@@ -193,7 +240,7 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int) -> int:
         rows = rows["targets"] if isinstance(rows, dict) else rows
         errors[name] = {r["target_id"]: r["final_error_m"] for r in rows}
         uncorrected.update({r["target_id"]: r["uncorrected_error_m"] for r in rows})
-    _print_three_ways(uncorrected, errors, cal)
+    blocks["calibration"] = _print_three_ways(uncorrected, errors, cal, missing)
     print(f"\nCalibration: {cal['calibration_path']} and {calibration / 'calibration.html'}")
     return 0
 
@@ -212,8 +259,24 @@ def _write_yaml(path: Path, data) -> None:
     atomic_write_text(path, yaml.safe_dump(data, sort_keys=False))
 
 
-def _print_three_ways(uncorrected: dict, errors: dict, cal: dict) -> None:
-    """True placement errors of the new sol's targets, four ways side by side."""
+def _no_uplink_reasons(summary: Path, reviewed: list[str]) -> dict[str, str]:
+    """Why each target of a way got no executed command: its first reason in
+    ``summary.json``, or the review that refused its uplink."""
+    doc = json.loads(summary.read_text()) if summary.exists() else {"targets": []}
+    names = {Path(p).name for p in reviewed}
+    out = {}
+    for t in doc["targets"]:
+        if t["uplink"] is None:
+            out[t["id"]] = (t["reasons"] or [t["status"]])[0]
+        elif Path(t["uplink"]).name not in names:
+            out[t["id"]] = "its uplink failed epec-review"
+    return out
+
+
+def _print_three_ways(uncorrected: dict, errors: dict, cal: dict,
+                      missing: dict[str, dict[str, str]]) -> str:
+    """True placement errors of the new sol's targets, four ways side by side; returns
+    the table as the README shows it, with why each "-" has no command."""
     from rich.console import Console
     from rich.table import Table
 
@@ -233,10 +296,25 @@ def _print_three_ways(uncorrected: dict, errors: dict, cal: dict) -> None:
     table.add_row("mean", f"{sum(uncorrected.values()) / max(len(uncorrected), 1) * 1e3:.2f}",
                   *means)
     Console().print(table)
+    rows = [[target, f"{uncorrected[target] * 1e3:.2f}",
+             *("-" if target not in errors[n] else f"{errors[n][target] * 1e3:.2f}"
+               for n in names)] for target in sorted(uncorrected)]
+    rows.append(["mean", f"{sum(uncorrected.values()) / max(len(uncorrected), 1) * 1e3:.2f}",
+                 *means])
+    notes = [f"- {name}, {target}: {reason}" for name in names
+             for target, reason in sorted(missing.get(name, {}).items())]
+    text = (f"One new sol, true placement error (mm): calibration over {cal['observations']} "
+            f"observations of sols {cal['sols'][0]}-{cal['sols'][-1]}, held out "
+            f"{cal['heldout_error_mm']:.2f} mm\n\n"
+            + plain_table(["target", "uncorrected", *names], rows))
+    if notes:
+        text += "\n\"-\": no executed command:\n\n" + "\n".join(notes) + "\n"
+    return text
 
 
-def _print_before_after(execution: dict | list, verify_summary: Path) -> None:
-    """The before/after table: true placement error without and with EPEC (paper Table IV)."""
+def _print_before_after(execution: dict | list, verify_summary: Path) -> str:
+    """The before/after table: true placement error without and with EPEC (paper Table IV);
+    returns it as the README shows it."""
     from rich.console import Console
     from rich.table import Table
 
@@ -249,12 +327,16 @@ def _print_before_after(execution: dict | list, verify_summary: Path) -> None:
     table = Table(title="Placement error, true (simulation truth) and as measured by the cameras")
     for column in ("target", "uncorrected (mm)", "with EPEC (mm)", "measured on verification (mm)"):
         table.add_column(column, justify="right")
+    plain = []
     for row in rows:
         seen = measured.get(row["target_id"])
-        table.add_row(row["target_id"], f"{row['uncorrected_error_m'] * 1e3:.2f}",
+        plain.append([row["target_id"], f"{row['uncorrected_error_m'] * 1e3:.2f}",
                       f"{row['final_error_m'] * 1e3:.2f}",
-                      "-" if seen is None else f"{seen * 1e3:.2f}")
+                      "-" if seen is None else f"{seen * 1e3:.2f}"])
+        table.add_row(*plain[-1])
     Console().print(table)
+    return plain_table(["target", "uncorrected (mm)", "with EPEC (mm)",
+                        "measured on verification (mm)"], plain)
 
 
 if __name__ == "__main__":

@@ -76,7 +76,7 @@ def test_joint_step_names_an_imaged_joint_outside_the_arm_models_limits():
     made IK jump on joint 3; the detail said only "joint 3 moves 2.1237 rad"."""
     limits = [(-3.1, 3.1)] * 5
     imaged = [0.1, 0.2, 0.3, -3.179, 0.5]
-    jump = check_joint_step([0.1, 0.2, 2.4237, 3.0, 0.5], imaged, CFG, limits_rad=limits)
+    jump = check_joint_step([0.1, 0.2, 2.4237, -3.05, 0.5], imaged, CFG, limits_rad=limits)
     assert not jump.passed and "joint 3 moves" in jump.detail
     assert "the imaged joint 4 is at -3.1790 rad" in jump.detail
     assert "outside the arm model's limit -3.1000 rad" in jump.detail

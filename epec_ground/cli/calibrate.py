@@ -78,9 +78,10 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
         raise InputError(f"--arm is for {arm.vehicle}, not {vehicle}", path=arm_path)
     with History.open(history_path, create=False) as history:
         found = calibration_data(history, vehicle, from_sol, to_sol)
-        outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
-                            out_dir, inputs=[{"path": str(history_path),
-                                              "sha256": data_sha256(found.data)}])
+        with _working(f"{NAME}: fitting and validating sol by sol"):
+            outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
+                                out_dir, inputs=[{"path": str(history_path),
+                                                  "sha256": data_sha256(found.data)}])
         doc = outcome.document
         res = doc["residuals"]
         history.record_calibration(CalibrationRecord(
@@ -95,6 +96,23 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     else:
         _render(make_console(), outcome, found.notes)
     return 0 if outcome.usable else 1
+
+
+def _working(what: str):
+    """A rich spinner with the elapsed time on stderr while a long fit runs, only when
+    stderr is a terminal (a pipe or a log gets nothing: the result says it all)."""
+    import contextlib
+    import sys
+
+    if not sys.stderr.isatty():
+        return contextlib.nullcontext()
+    from rich.console import Console
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    progress = Progress(SpinnerColumn(), TextColumn(what), TimeElapsedColumn(),
+                        console=Console(stderr=True, highlight=False), transient=True)
+    progress.add_task(what, total=None)
+    return progress
 
 
 def _render(console, outcome, notes) -> None:

@@ -63,7 +63,8 @@ code { font-family: ui-monospace, Menlo, Consolas, monospace; font-size: 13px; }
 .facts td { border: none; padding: 2px 12px 2px 0; }
 .scroll { overflow-x: auto; }
 td.ids { white-space: nowrap; font-size: 13px; }
-td.why { max-width: 280px; font-size: 13px; }
+td.why { max-width: 300px; font-size: 13px; }
+table.glance td.num { font-size: 16px; }
 td.joints { max-width: 150px; font-size: 13px; font-variant-numeric: tabular-nums; }
 th { vertical-align: bottom; }
 .muted { color: #6b7480; }
@@ -153,9 +154,13 @@ def _targets_section(result: SolResult) -> str:
                       + (f'<br><span class="muted">{_e(t.reasons[0])}</span>'
                          if t.recorrection else ""))
         else:
-            status = ('<span class="badge bad">no command</span><br><span class="muted">'
+            words = "command rejected" if cmd is not None else "no command"
+            status = (f'<span class="badge bad">{words}</span><br><span class="muted">'
                       + "<br>".join(_e(r) for r in t.reasons) + "</span>")
         source = f"<br><span class=muted>source: {_e(cmd.source)}</span>" if cmd else ""
+        if cmd is not None and cmd.joints_rad is not None:
+            status += (f'<br><span class="muted small">joints (deg): '
+                       f"{_e(_deg(cmd.joints_rad))}</span>")
         rows.append(
             f'<tr class="{"" if (t.uplink_path or t.verified) else "fail"}"><td>'
             f'<b>{_e(t.target.id)}</b>'
@@ -167,22 +172,21 @@ def _targets_section(result: SolResult) -> str:
             f'<td class="num">{imaged_at}</td>'
             f'<td class="num">{_uncertainty_cell(cmd)}</td>'
             f'<td class="ids">{"<br>".join(_e(i) for i in cmd.observations) if cmd else "—"}'
-            f'{source}</td>'
-            f'<td class="joints">{_e(_deg(None if cmd is None else cmd.joints_rad))}</td></tr>')
+            f'{source}</td></tr>')
     return (
         "<h2>Targets and commands</h2>"
         "<p class=sub>As paper Table IV: the error before correction is where the arm "
         "model puts the fiducial minus where the cameras saw it (kinematic − vision), that "
         "is the correction vector; the command point is the target plus it. The pair is "
-        "imaged at a stand-off behind the target along the approach (the last column but "
-        "three), which is not part of the error.</p>"
+        "imaged at a stand-off behind the target along the approach; that distance is "
+        "not part of the error.</p>"
         "<div class=scroll><table><tr><th>target<br><span class=muted>designated x, y, z "
         "(mm)</span></th><th>command</th>"
-        "<th>error before correction = |correction| (mm)</th>"
+        "<th>error before correction (mm)<br><span class=muted>= |correction|</span></th>"
         "<th>correction vector x, y, z (mm)</th>"
-        "<th>imaged at stand-off (mm from target)</th>"
+        "<th>imaged at stand-off<br><span class=muted>mm from target</span></th>"
         "<th>95 % radius (mm)<br><span class=muted>largest "
-        "term, alone</span></th><th>observation</th><th>commanded joints (deg)</th></tr>"
+        "term, alone</span></th><th>observation (left, right)</th></tr>"
         + "".join(rows) + "</table></div>")
 
 
@@ -239,8 +243,10 @@ def _verdict(final_m, threshold_m) -> str:
     return '<span class="badge bad">above: re-correct</span>'
 
 
-_STATUS_BADGES = {"uplink": "ok", "verified": "ok", "recorrection": "warn",
-                  "rejected": "bad", "no_command": "bad"}
+#: Badge class and words of each target status (``TargetOutcome.status``).
+_STATUS_BADGES = {"uplink": ("ok", "uplink"), "verified": ("ok", "verified"),
+                  "recorrection": ("warn", "re-correction uplink"),
+                  "rejected": ("bad", "command rejected"), "no_command": ("bad", "no command")}
 
 
 def _headline_section(result: SolResult) -> str:
@@ -250,7 +256,7 @@ def _headline_section(result: SolResult) -> str:
     for t in result.targets:
         cmd = t.command
         u = None if cmd is None else cmd.uncertainty
-        status = t.status.replace("_", " ")
+        badge, status = _STATUS_BADGES.get(t.status, ("warn", t.status))
         why = "" if t.uplink_path or t.verified else (
             f'<br><span class="muted small">{_e(t.reasons[0] if t.reasons else "")}</span>')
         final = "—" if t.verified_final_error_m is None else (
@@ -259,7 +265,7 @@ def _headline_section(result: SolResult) -> str:
         rows.append(
             f'<tr class="{"" if (t.uplink_path or t.verified) else "fail"}">'
             f"<td><b>{_e(t.target.id)}</b></td>"
-            f'<td><span class="badge {_STATUS_BADGES.get(t.status, "warn")}">{_e(status)}'
+            f'<td><span class="badge {badge}">{_e(status)}'
             f"</span>{why}</td>"
             f'<td class="num">{_mm(None if cmd is None else np.linalg.norm(cmd.correction_m))}'
             f'</td><td class="num">{_mm(None if u is None else u.p95_m)}</td>'

@@ -171,8 +171,9 @@ def test_explicit_observations_and_targets_without_observations(sol, tmp_path):
     by_id = {t["id"]: t for t in summary["targets"]}
     assert by_id["T1"]["observations"][0] == lefts[2]
     assert by_id["T3"]["status"] == "no_command"       # its pair went to T1
-    assert by_id["T9"]["reasons"][0] == "no observation of this target in the sol"
-    assert "target T9: no uplink: no observation of this target in the sol" in result.stderr
+    assert by_id["T9"]["reasons"][0].startswith(
+        "no observation within pairing.association_radius_m 0.1 m of it: the nearest pair ")
+    assert "target T9: no uplink: no observation within" in result.stderr
 
 
 def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
@@ -279,7 +280,7 @@ def test_vehicle_and_arm_options(sol, tmp_path):
     other = run(sol, "--vehicle", "MER2", "--history", tmp_path / "h.sqlite",
                 "--out", tmp_path / "o")
     assert other.exit_code == 2
-    assert "product of MER1, not MER2 (--vehicle)" in other.stderr
+    assert "the products are MER1, not MER2 (--vehicle MER2)" in other.stderr
     bad_arm = tmp_path / "arm.yaml"
     bad_arm.write_text("schema: epec-arm/1\nname: broken\n")
     broken = run(sol, "--arm", bad_arm, "--history", tmp_path / "h.sqlite")

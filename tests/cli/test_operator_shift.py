@@ -117,7 +117,7 @@ def test_the_report_leads_with_the_headline_and_shows_full_product_ids(
     for item in summary["verifications"]:
         assert item["left_product_id"] in report and item["right_product_id"] in report
     first = (tmp_path / "out698" / "report.html").read_text()
-    assert "error before correction = |correction|" in first
+    assert "error before correction (mm)<br><span class=muted>= |correction|" in first
     assert "imaged at stand-off" in first
 
 
@@ -156,3 +156,43 @@ def test_the_targets_validator_reports_every_problem_at_once(tmp_path, errors):
     assert "targets.0.approach" in message and "targets.1.position_m" in message
     if errors == 3:
         assert "targets.2.tooll: unknown key (did you mean 'tool'?)" in message
+
+
+def test_review_shows_who_prepared_it_units_and_never_cuts_a_reason(tmp_path):
+    import re
+
+    from click.testing import CliRunner
+
+    from epec_ground.cli.review import main as review_main
+    from tests.cli.test_review import make_uplink
+
+    folder = tmp_path / ("a-folder-with-a-long-name-" * 4)
+    folder.mkdir()
+    uplink = make_uplink(folder / "MER1_sol0698_T1.yaml", prepared_by="alice")
+    history = folder / "history-that-is-not-there.sqlite"
+    piped = CliRunner().invoke(review_main, [str(uplink), "--history", str(history)])
+    assert piped.exit_code == 1
+    assert "prepared by alice" in piped.stdout
+    assert "WARNING — DO NOT UPLINK" in piped.stdout
+    box = piped.stdout[piped.stdout.index("WARNING — DO NOT UPLINK"):]
+    squashed = re.sub(r"[\s│]", "", box)
+    assert re.sub(r"\s", "", f"history {history} not found: earlier corrections not compared") \
+        in squashed                                   # wrapped in the box, not cut
+    (out,) = json.loads(CliRunner().invoke(review_main, [str(uplink), "--json"]).stdout)
+    units = {c["name"]: c["unit"] for c in out["checks"]}
+    assert units["observation"] == "m" and units["joint_branch"] == "rad"
+    assert units["designated_point"] == "m"
+
+
+def test_review_names_the_recorrected_command_and_its_measured_final_error():
+    from types import SimpleNamespace
+
+    from epec_ground.cli.review import _provenance_lines
+
+    again = SimpleNamespace(of_sol=698, of_uplink_digest="sha256:" + "a" * 64,
+                            final_error_m=0.0040512)
+    doc = SimpleNamespace(prepared_by="bob", correction=SimpleNamespace(recorrection=again))
+    lines = _provenance_lines(doc)
+    assert lines[0] == "prepared by bob"
+    assert lines[1].startswith("re-correction of the command of sol 698 (digest sha256:aaaa")
+    assert lines[1].endswith("final error measured there 4.05 mm")
