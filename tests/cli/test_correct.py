@@ -172,7 +172,8 @@ def test_explicit_observations_and_targets_without_observations(sol, tmp_path):
     assert by_id["T1"]["observations"][0] == lefts[2]
     assert by_id["T3"]["status"] == "no_command"       # its pair went to T1
     assert by_id["T9"]["reasons"][0].startswith(
-        "no observation within pairing.association_radius_m 0.1 m of it: the nearest pair ")
+        "no observation within pairing.association_radius_m ")
+    assert "m away and went to target T1" in by_id["T9"]["reasons"][0]
     assert "target T9: no uplink: no observation within" in result.stderr
 
 
