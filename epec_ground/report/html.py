@@ -63,12 +63,16 @@ code { font-family: ui-monospace, Menlo, Consolas, monospace; font-size: 13px; }
 .facts td { border: none; padding: 2px 12px 2px 0; }
 .scroll { overflow-x: auto; }
 td.ids { white-space: nowrap; font-size: 13px; }
-td.why { max-width: 300px; font-size: 13px; }
+td.why { max-width: 260px; font-size: 13px; }
 table.glance td.num { font-size: 16px; }
 td.joints { max-width: 150px; font-size: 13px; font-variant-numeric: tabular-nums; }
 th { vertical-align: bottom; }
 .muted { color: #6b7480; }
 .small { font-size: 12px; white-space: nowrap; }
+.reason { font-size: 12px; display: inline-block; max-width: 560px; }
+td.ids { font-size: 12px; }
+table.glance { min-width: 760px; }
+th { white-space: normal; }
 """
 
 
@@ -159,7 +163,7 @@ def _targets_section(result: SolResult) -> str:
                       + "<br>".join(_e(r) for r in t.reasons) + "</span>")
         source = f"<br><span class=muted>source: {_e(cmd.source)}</span>" if cmd else ""
         if cmd is not None and cmd.joints_rad is not None:
-            status += (f'<br><span class="muted small">joints (deg): '
+            status += (f'<br><span class="muted reason">joints (deg): '
                        f"{_e(_deg(cmd.joints_rad))}</span>")
         rows.append(
             f'<tr class="{"" if (t.uplink_path or t.verified) else "fail"}"><td>'
@@ -196,7 +200,7 @@ def _uncertainty_cell(cmd) -> str:
     if u is None:
         return "—"
     term = u.largest_term
-    given = ("<br><span class=muted>given the measured correction</span>"
+    given = ("<br><span class=\"muted reason\">given the measured correction</span>"
              if getattr(u, "extra", {}).get("conditioned") else "")
     return (f"{_mm(u.p95_m)}<br><span class=muted>{_e(term)} "
             f"{_mm(u.terms_p95_m[term])}</span>{given}")
@@ -258,7 +262,7 @@ def _headline_section(result: SolResult) -> str:
         u = None if cmd is None else cmd.uncertainty
         badge, status = _STATUS_BADGES.get(t.status, ("warn", t.status))
         why = "" if t.uplink_path or t.verified else (
-            f'<br><span class="muted small">{_e(t.reasons[0] if t.reasons else "")}</span>')
+            f'<br><span class="muted reason">{_e(t.reasons[0] if t.reasons else "")}</span>')
         final = "—" if t.verified_final_error_m is None else (
             f"{_mm(t.verified_final_error_m)} "
             f"{_verdict(t.verified_final_error_m, result.recorrect_threshold_m)}")
