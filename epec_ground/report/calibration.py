@@ -72,10 +72,14 @@ def _plot_residuals(doc: dict, path: Path) -> None:
     ax_px.axhline(fit_px, color="#2f9e55", lw=1.2, ls="--", label=f"fit {fit_px:.3f} px")
     ax_px.set_title("ring centre residual per sol (RMS, px)")
     ax_px.set_xlabel("sol")
-    ax_px.legend(fontsize=8)
     ax_mm.set_title("|kinematic - vision| per sol (mean, mm)")
     ax_mm.set_xlabel("sol")
-    ax_mm.legend(fontsize=8)
+    for ax in (ax_px, ax_mm):
+        if not per_sol:      # one sol: nothing held out (a legend of nothing warns)
+            ax.text(0.5, 0.5, "no held-out validation (fewer than two sols)", ha="center",
+                    va="center", transform=ax.transAxes, color="0.4")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
 

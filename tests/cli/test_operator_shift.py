@@ -196,3 +196,23 @@ def test_review_names_the_recorrected_command_and_its_measured_final_error():
     assert lines[0] == "prepared by bob"
     assert lines[1].startswith("re-correction of the command of sol 698 (digest sha256:aaaa")
     assert lines[1].endswith("final error measured there 4.05 mm")
+
+
+def test_epec_calibrate_on_a_one_sol_history_prints_no_matplotlib_warning(
+        sol, tmp_path):  # noqa: F811
+    import warnings
+
+    from click.testing import CliRunner
+
+    from epec_ground.cli.calibrate import main as calibrate_main
+
+    history = tmp_path / "h.sqlite"
+    assert run(sol, "--out", tmp_path / "out", "--history", history).exit_code == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")          # a UserWarning would end the run
+        result = CliRunner().invoke(calibrate_main, ["--history", str(history), "--vehicle",
+                                                     "MER1", "--out", str(tmp_path / "cal"),
+                                                     "--json"])
+    assert result.exit_code == 1, result.output      # written, not usable: one sol
+    assert "Warning" not in result.stderr and "internal error" not in result.stderr
+    assert json.loads(result.stdout)["usable"] is False
