@@ -105,12 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     if not uplinks:
         print("demo: epec-correct accepted no observation; nothing to uplink", file=sys.stderr)
         return 1
-    approved = []
-    for uplink in uplinks:
-        result = _run("review", ["epec-review", str(uplink), "--history", str(history),
-                                 "--approve", "--reviewer", REVIEWER], ok_codes=(0, 1))
-        if result.returncode == 0:
-            approved.append(uplink)
+    approved = _review(uplinks, history)
     if not approved:
         print("demo: no uplink passed review", file=sys.stderr)
         return 1
@@ -175,15 +170,16 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int,
     calibration, and one new sol commanded three ways (README "In-situ calibration")."""
     print("\nIn-situ calibration: the same rover over more sols, then epec-calibrate")
     sols = list(range(first_sol, first_sol + args.calibration_sols))
-    for sol in sols:
-        downlink = work / "downlink" / f"sol{sol:04d}"
+    downlinks = [work / "downlink" / f"sol{sol:04d}" for sol in sols]
+    for sol, downlink in zip(sols, downlinks):
         _run("render sol", ["epec-simulate", "sol", "--out", str(downlink), "--truth",
                             str(work / "truth" / f"truth_sol{sol:04d}.yaml"),
                             "--hardware-seed", str(args.seed), "--targets", str(args.targets),
                             "--sol", str(sol), "--set", "combined1"], echo=False)
-        _run("correct", ["epec-correct", str(downlink), "--out",
-                         str(work / "epec-out" / f"sol{sol:04d}"), "--history", str(history),
-                         "--operator", OPERATOR], ok_codes=(0, 1), echo=False)
+    # one run for the sols (mission reprocessing): epec-out/MER1/sol<NNNN>/ each
+    _run("correct", ["epec-correct", *map(str, downlinks), "--out", str(work / "epec-out"),
+                     "--history", str(history), "--operator", OPERATOR], ok_codes=(0, 1),
+         echo=False)
     calibration = work / "calibration"
     result = _run("calibrate", ["epec-calibrate", "--history", str(history), "--vehicle",
                                 "MER1", "--out", str(calibration), "--json"], ok_codes=(0, 1))
@@ -225,11 +221,9 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int,
                     str(way_history), "--operator", OPERATOR, *extra], ok_codes=(0, 1),
              echo=False)
         config = extra[extra.index("--config"):][:2] if "--config" in extra else []
-        uplinks = [str(p) for p in sorted((out / "uplink").glob("*.yaml"))
-                   if not p.name.endswith(".approval.yaml")
-                   and _run("review", ["epec-review", str(p), "--history", str(way_history),
-                                       *config, "--approve", "--reviewer", REVIEWER],
-                            ok_codes=(0, 1), echo=False).returncode == 0]
+        uplinks = [str(p) for p in _review(sorted(
+            p for p in (out / "uplink").glob("*.yaml")
+            if not p.name.endswith(".approval.yaml")), way_history, config, echo=False)]
         missing[name] = _no_uplink_reasons(out / "summary.json", reviewed=uplinks)
         if not uplinks:
             errors[name] = {}
@@ -243,6 +237,17 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int,
     blocks["calibration"] = _print_three_ways(uncorrected, errors, cal, missing)
     print(f"\nCalibration: {cal['calibration_path']} and {calibration / 'calibration.html'}")
     return 0
+
+
+def _review(uplinks: list[Path], history: Path, config: list[str] = (), *,
+            echo: bool = True) -> list[Path]:
+    """One ``epec-review --approve`` of all the uplinks (one process: the imports cost more
+    than a review); the approved ones are those with an approval file beside them."""
+    if not uplinks:
+        return []
+    _run("review", ["epec-review", *map(str, uplinks), "--history", str(history), *config,
+                    "--approve", "--reviewer", REVIEWER], ok_codes=(0, 1), echo=echo)
+    return [u for u in uplinks if Path(f"{u}.approval.yaml").is_file()]
 
 
 def _read_yaml(path: Path):

@@ -27,3 +27,29 @@ def test_a_folder_with_other_files_is_never_wiped(tmp_path, capsys):
     assert "not an earlier demo folder (it holds thesis.tex)" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         _clear_workdir(tmp_path / "thesis.tex")
+
+
+def test_the_readme_shows_the_tables_the_demo_writes(tmp_path):
+    """Issue 27 item 9: the README's tables are the demo's (``python -m epec_ground.demo
+    --readme README.md`` writes them between the markers), not hand-edited figures."""
+    from pathlib import Path
+
+    from epec_ground.demo import TABLES_FILE, plain_table, replace_block
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    for name in ("calibration", "before-after"):
+        start, end = f"<!-- demo:{name} -->\n", f"<!-- /demo:{name} -->"
+        assert readme.count(start) == 1 and readme.count(end) == 1
+        block = readme.split(start)[1].split(end)[0]
+        assert block.count("```") == 2 and "┃ target ┃" in block
+        rows = [[cell.strip() for cell in line.strip("│").split("│")]
+                for line in block.splitlines() if line.startswith("│")]
+        head = [c.strip() for c in block.split("┃ target ┃")[1].split("\n")[0].split("┃")
+                if c.strip()]
+        assert plain_table(["target", *head], rows) in block     # as plain_table lays out
+    table = plain_table(["target", "a"], [["T1", "1.00"], ["mean", "1.00"]])
+    text = replace_block("x\n<!-- demo:t -->\nold\n<!-- /demo:t -->\ny\n", "t", table)
+    assert text == f"x\n<!-- demo:t -->\n{table}<!-- /demo:t -->\ny\n"
+    with pytest.raises(ValueError):
+        replace_block("no markers", "t", table)
+    assert TABLES_FILE.endswith(".md")

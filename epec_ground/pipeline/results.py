@@ -177,10 +177,16 @@ class SolResult:
 
     def verification_only(self, o: Observation) -> bool:
         """A rejected pair used only to verify a target it found within the threshold:
-        nothing is commanded from it, so its command-side checks do not matter."""
-        return (not o.accepted and o.verifies
-                and any(t.verified and t.target.id == o.verification.target_id
-                        for t in self.targets))
+        nothing is commanded from it, so its command-side checks do not matter (a target
+        of the sol by its status, any other, e.g. with ``--monitor``, by the threshold)."""
+        if o.accepted or not o.verifies:
+            return False
+        v = o.verification
+        mine = [t for t in self.targets if t.target.id == v.target_id]
+        if mine:
+            return any(t.verified for t in mine)
+        return (self.recorrect_threshold_m is not None
+                and v.final_error_norm_m <= self.recorrect_threshold_m)
 
     def above_threshold(self) -> list[Verification]:
         """Verifications whose final error exceeds ``verification.recorrect_threshold_m``

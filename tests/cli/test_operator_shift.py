@@ -49,6 +49,10 @@ def test_a_verification_judged_by_its_nominal_correction_is_still_a_verification
     (target,) = summary["targets"]
     assert target["status"] == "verified" and target["verified_final_error_m"] is not None
     assert any("--calibration" in r for r in target["reasons"])
+    monitored = run(later, "--monitor", "--out", tmp_path / "m701", "--history", history,
+                    "--config", small)
+    assert monitored.exit_code == 0, monitored.stderr
+    assert "1 pair, 0 accepted, 1 for verification only" in monitored.stdout
 
 
 def test_monitoring_a_final_error_above_the_threshold_says_so_and_exits_1(
