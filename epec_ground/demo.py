@@ -313,7 +313,7 @@ def _print_three_ways(uncorrected: dict, errors: dict, cal: dict,
             f"{cal['heldout_error_mm']:.2f} mm\n\n"
             + plain_table(["target", "uncorrected", *names], rows))
     if notes:
-        text += "\n\"-\": no executed command:\n\n" + "\n".join(notes) + "\n"
+        text += "\n\"-\", or no row: no executed command:\n\n" + "\n".join(notes) + "\n"
     return text
 
 
