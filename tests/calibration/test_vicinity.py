@@ -125,5 +125,5 @@ def test_neighbours_without_what_the_calibration_needs_are_left_out(world):
     near, context = _context(world, pair)
     stripped = SolContext(True, (near,), (), None, {})       # no recorded observations
     check = _vicinity(pair, near, stripped, world.rover.nominal_arm, world.config, world.doc)
-    assert check.passed is True and check.value is None      # too few left to compare
+    assert check.passed is None and check.value is None      # too few left to compare: n/a
     assert "without recorded pixels, gravity or the calibration's cameras left out" in check.detail
