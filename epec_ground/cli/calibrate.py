@@ -19,10 +19,10 @@ from pathlib import Path
 import click
 
 from epec_ground.cli._common import (
-    DEFAULT_HISTORY,
-    HISTORY_ENV,
     command,
     exit_status_help,
+    history_name,
+    history_option,
     make_console,
     run_guarded,
     to_json,
@@ -38,9 +38,8 @@ EXIT_STATUSES = exit_status_help(
 
 
 @command(NAME, EXIT_STATUSES)
-@click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
-              show_envvar=True, help="Mission history database (never created here).")
+@history_option("Mission history (never created here): an SQLite file or a PostgreSQL "
+                "URI.")
 @click.option("--vehicle", callback=vehicle_name, required=True, help="MER1 or MER2.")
 @click.option("--from-sol", "from_sol", type=click.IntRange(min=0), help="First sol used.")
 @click.option("--to-sol", "to_sol", type=click.IntRange(min=0), help="Last sol used.")
@@ -80,7 +79,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
         found = calibration_data(history, vehicle, from_sol, to_sol)
         with _working(f"{NAME}: fitting and validating sol by sol"):
             outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
-                                out_dir, inputs=[{"path": str(history_path),
+                                out_dir, inputs=[{"path": history_name(history_path),
                                                   "sha256": data_sha256(found.data)}])
         doc = outcome.document
         res = doc["residuals"]
