@@ -125,7 +125,9 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
         if on_measured:
             on_measured(jobs[index], measured[index])
         key = _sol_order_key(measured[index], jobs[index])
-        later = sorted((k, i) for i, k in finished.items() if k > key)
+        # a directory that could not be read depends on no other sol: never finished again
+        later = sorted((k, i) for i, k in finished.items()
+                       if k > key and not isinstance(measured[i], SolFailure))
         finish(index)
         finished[index] = key
         for _, i in later:
