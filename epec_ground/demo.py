@@ -34,7 +34,10 @@ TABLES_FILE = "readme-tables.md"
 #: What a demo folder holds; only such a folder is emptied before a new run.
 DEMO_ENTRIES = frozenset({"downlink", "truth", "epec-out", "trend", "epec-history.sqlite",
                           "epec-history.sqlite-wal", "epec-history.sqlite-shm", "calibration",
-                          "what-if", TABLES_FILE})
+                          "what-if", "mission.yaml", TABLES_FILE})
+#: The demo mission's own placement limit (``checks.max_placement_p95_m``): tighter than
+#: the vehicle's requirement (MER: 1 cm, paper §1), the default without a mission limit.
+MISSION_PLACEMENT_LIMIT_M = 0.008
 
 
 def _clear_workdir(work: Path) -> None:
@@ -95,17 +98,23 @@ def main(argv: list[str] | None = None) -> int:
     verify_out = work / "epec-out" / f"sol{verify_sol:04d}"
 
     print("EPEC Ground demo: a synthetic Opportunity with combined-1 model errors (paper Table II)")
+    mission = work / "mission.yaml"
+    _write_yaml(mission, _mission_config())
+    print(f"Mission configuration {mission}: placement limit (95 % radius) "
+          f"{MISSION_PLACEMENT_LIMIT_M * 1e3:g} mm, tighter than the vehicle's 10 mm requirement")
+    args.mission = mission
     _run("render sol", ["epec-simulate", "sol", "--out", str(downlink), "--truth", str(truth),
                         "--seed", str(args.seed), "--targets", str(args.targets),
                         "--sol", str(sol), "--set", "combined1"])
     _run("correct", ["epec-correct", str(downlink), "--out", str(out), "--history", str(history),
-                     "--new-history", "--operator", OPERATOR], ok_codes=(0, 1))
+                     "--new-history", "--operator", OPERATOR, "--config", str(mission)],
+         ok_codes=(0, 1))
     uplinks = sorted(p for p in (out / "uplink").glob("*.yaml")
                      if not p.name.endswith(".approval.yaml"))
     if not uplinks:
         print("demo: epec-correct accepted no observation; nothing to uplink", file=sys.stderr)
         return 1
-    approved = _review(uplinks, history)
+    approved = _review(uplinks, history, ["--config", str(mission)])
     if not approved:
         print("demo: no uplink passed review", file=sys.stderr)
         return 1
@@ -114,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
                                str(verify_sol), "--json"], echo=False)
     print(f"executed {len(approved)} approved uplinks; verification downlink {verify_downlink}")
     _run("verify", ["epec-correct", str(verify_downlink), "--out", str(verify_out),
-                    "--history", str(history), "--operator", OPERATOR], ok_codes=(0, 1))
+                    "--history", str(history), "--operator", OPERATOR, "--config",
+                    str(mission)], ok_codes=(0, 1))
     _run("trend", ["epec-trend", "--history", str(history), "--out", str(work / "trend")])
 
     blocks = {"before-after": _print_before_after(json.loads(execute.stdout),
@@ -178,8 +188,8 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int,
                             "--sol", str(sol), "--set", "combined1"], echo=False)
     # one run for the sols (mission reprocessing): epec-out/MER1/sol<NNNN>/ each
     _run("correct", ["epec-correct", *map(str, downlinks), "--out", str(work / "epec-out"),
-                     "--history", str(history), "--operator", OPERATOR], ok_codes=(0, 1),
-         echo=False)
+                     "--history", str(history), "--operator", OPERATOR, "--config",
+                     str(args.mission)], ok_codes=(0, 1), echo=False)
     calibration = work / "calibration"
     result = _run("calibrate", ["epec-calibrate", "--history", str(history), "--vehicle",
                                 "MER1", "--out", str(calibration), "--json"], ok_codes=(0, 1))
@@ -204,10 +214,11 @@ def _calibration_loop(work: Path, history: Path, args, first_sol: int,
     shutil.copytree(downlink, alone_downlink)
     alone_config = what_if / "calibration-fallback.yaml"
     _write_yaml(alone_downlink / "targets.yaml", targets)
-    _write_yaml(alone_config, {"schema": "epec-config/1",
+    _write_yaml(alone_config, {**_mission_config(),
                                "correction": {"allow_calibration_fallback": True}})
-    ways = {"single-shot EPEC": (downlink, []),
-            "calibrated EPEC": (downlink, ["--calibration", cal["calibration_path"]]),
+    mission = ["--config", str(args.mission)]
+    ways = {"single-shot EPEC": (downlink, mission),
+            "calibrated EPEC": (downlink, ["--calibration", cal["calibration_path"], *mission]),
             "calibration alone": (alone_downlink, ["--calibration", cal["calibration_path"],
                                                    "--config", str(alone_config)])}
     errors: dict[str, dict[str, float]] = {}
@@ -248,6 +259,12 @@ def _review(uplinks: list[Path], history: Path, config: list[str] = (), *,
     _run("review", ["epec-review", *map(str, uplinks), "--history", str(history), *config,
                     "--approve", "--reviewer", REVIEWER], ok_codes=(0, 1), echo=echo)
     return [u for u in uplinks if Path(f"{u}.approval.yaml").is_file()]
+
+
+def _mission_config() -> dict:
+    """The demo mission's configuration: its own placement limit, the rest the defaults."""
+    return {"schema": "epec-config/1",
+            "checks": {"max_placement_p95_m": MISSION_PLACEMENT_LIMIT_M}}
 
 
 def _read_yaml(path: Path):

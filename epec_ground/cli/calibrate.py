@@ -59,7 +59,7 @@ def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
 
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path,
          as_json) -> int:
-    from epec_ground.arm import load_arm
+    from epec_ground.arm import MER_VEHICLES, load_arm
     from epec_ground.calibration.history_data import calibration_data, data_sha256
     from epec_ground.calibration.run import calibrate
     from epec_ground.config import load_config
@@ -70,7 +70,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     if from_sol is not None and to_sol is not None and from_sol > to_sol:
         raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     config = load_config(config_path)
-    if arm_path is None and vehicle not in ("MER1", "MER2"):
+    if arm_path is None and vehicle not in MER_VEHICLES:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
     arm = load_arm(str(arm_path) if arm_path is not None else vehicle)
     if arm.vehicle != vehicle:
