@@ -274,7 +274,7 @@ def neighbour_records(history, vehicle: str, neighbours) -> dict:
 
 
 def check_vicinity_calibrated(cal, unexplained, neighbours, records, config: EpecConfig, *,
-                              too_few_is_na: bool = False) -> Check:
+                              too_few_is_na: bool = True) -> Check:
     """The vicinity check (paper §6) of a command made through a calibration, like with
     like: the part of its ``correction_m`` the calibration did not predict
     (``unexplained``, :func:`unexplained_m`) against the median of the earlier observations'

@@ -8,7 +8,8 @@ validates it sol by sol (leave-one-sol-out), writes ``DIR/<V>_calibration_sol<NN
 (``epec-calibration/1``) and ``DIR/calibration.html``, and records it in the history.
 
 Exit status: 0 usable; 1 written but not usable (the reasons are printed); 2 bad usage, a
-missing or unreadable history, or no usable observation at all.
+missing or unreadable history, or no usable observation at all (with ``--json``, also
+``{"error": ...}`` on stdout). The history is ``--history``, else ``EPEC_HISTORY``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from pathlib import Path
 import click
 
 from epec_ground.cli._common import (
+    command,
+    exit_status_help,
     history_name,
     history_option,
     make_console,
@@ -28,8 +31,13 @@ from epec_ground.cli._common import (
 
 NAME = "epec-calibrate"
 
+EXIT_STATUSES = exit_status_help(
+    "0  the calibration is usable (written and recorded in the history)",
+    "1  written and recorded, but not usable (the reasons are printed)",
+    "2  bad usage, a missing or unreadable history, or no usable observation at all")
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+
+@command(NAME, EXIT_STATUSES)
 @history_option("Mission history (never created here): an SQLite file or a PostgreSQL "
                 "URI.")
 @click.option("--vehicle", callback=vehicle_name, required=True, help="MER1 or MER2.")
@@ -44,10 +52,9 @@ NAME = "epec-calibrate"
 @click.option("--json", "as_json", is_flag=True, help="Print the SPEC §8 summary as JSON.")
 def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path, as_json):
     """Fit the arm and stereo cameras to the history's ring detections."""
-    if from_sol is not None and to_sol is not None and from_sol > to_sol:
-        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     run_guarded(NAME, lambda: _run(history_path, vehicle, from_sol, to_sol, out_dir,
-                                   config_path, arm_path, as_json))
+                                   config_path, arm_path, as_json),
+                json_error=(lambda message: {"error": message}) if as_json else None)
 
 
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path,
@@ -60,6 +67,8 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     from epec_ground.fileio import sha256_file
     from epec_ground.history import CalibrationRecord, History
 
+    if from_sol is not None and to_sol is not None and from_sol > to_sol:
+        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
     config = load_config(config_path)
     if arm_path is None and vehicle not in MER_VEHICLES:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
@@ -68,9 +77,10 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
         raise InputError(f"--arm is for {arm.vehicle}, not {vehicle}", path=arm_path)
     with History.open(history_path, create=False) as history:
         found = calibration_data(history, vehicle, from_sol, to_sol)
-        outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
-                            out_dir, inputs=[{"path": history_name(history_path),
-                                              "sha256": data_sha256(found.data)}])
+        with _working(f"{NAME}: fitting and validating sol by sol"):
+            outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
+                                out_dir, inputs=[{"path": history_name(history_path),
+                                                  "sha256": data_sha256(found.data)}])
         doc = outcome.document
         res = doc["residuals"]
         history.record_calibration(CalibrationRecord(
@@ -85,6 +95,23 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     else:
         _render(make_console(), outcome, found.notes)
     return 0 if outcome.usable else 1
+
+
+def _working(what: str):
+    """A rich spinner with the elapsed time on stderr while a long fit runs, only when
+    stderr is a terminal (a pipe or a log gets nothing: the result says it all)."""
+    import contextlib
+    import sys
+
+    if not sys.stderr.isatty():
+        return contextlib.nullcontext()
+    from rich.console import Console
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    progress = Progress(SpinnerColumn(), TextColumn(what), TimeElapsedColumn(),
+                        console=Console(stderr=True, highlight=False), transient=True)
+    progress.add_task(what, total=None)
+    return progress
 
 
 def _render(console, outcome, notes) -> None:
