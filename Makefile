@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-random lint bench mutants clean
+.PHONY: demo test test-stress test-random lint bench bench-stale mutants clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,11 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
+
+## make test-stress: the repetitions left out of make test (races run many rounds, Monte Carlo
+## at full size: tests marked stress)
+test-stress: $(STAMP)
+	$(BIN)/python -m pytest -m stress
 
 ## make test-random: the suite with fresh hypothesis examples (local bug hunting, not CI)
 test-random: $(STAMP)
@@ -33,6 +38,11 @@ demo: $(STAMP)
 ## make bench: regenerate docs/benchmarks.md (each script alone only prints, unless --write)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --write
+
+## make bench-stale: the docs/benchmarks.md sections whose measured code changed since the
+## commit each records (git log of the files its benchmark measures); needs git, not .venv
+bench-stale:
+	$(PYTHON) benchmarks/stale.py
 
 ## make mutants: hand-written mutants of the checks and the command arithmetic against the
 ## tests that should kill them (not part of make test; writes its docs/benchmarks.md section)

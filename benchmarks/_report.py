@@ -45,9 +45,34 @@ def machine_line() -> str:
     )
 
 
+def measured_record(name: str) -> str:
+    """The line a section records its measured code by (``make bench-stale`` reads it): the
+    commit checked out, ``+uncommitted`` when the measured paths have changes not
+    committed, and the paths (``benchmarks/measures.py``)."""
+    import subprocess
+
+    try:
+        from measures import measured_paths
+    except ImportError:                       # imported as benchmarks._report
+        from benchmarks.measures import measured_paths
+
+    paths = measured_paths(name)
+    root = DOC.parents[1]
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    commit = git("rev-parse", "HEAD")
+    dirty = "+uncommitted" if git("status", "--porcelain", "--", *paths) else ""
+    return (f"Measured at commit: `{commit[:12]}`{dirty and ' (with uncommitted changes)'}"
+            f"\n<!-- measured commit={commit}{dirty} paths={','.join(paths)} -->")
+
+
 def write_section(name: str, title: str, command: str, body_markdown: str) -> None:
     """Replace (or append) the section ``name`` of docs/benchmarks.md, under ``--write``
-    only (otherwise say that nothing was written)."""
+    only (otherwise say that nothing was written). The section records the commit it
+    measured (:func:`measured_record`)."""
     if not WRITE:
         print(f"(section {name!r} of {DOC} not written: pass {WRITE_FLAG} or run make bench)")
         return
@@ -55,8 +80,8 @@ def write_section(name: str, title: str, command: str, body_markdown: str) -> No
         command = f"{command} {WRITE_FLAG}"         # the command that regenerates the docs
     begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
     section = (
-        f"{begin}\n## {title}\n\nRegenerate: `{command}`  \nMeasured on: {machine_line()}\n\n"
-        f"{body_markdown.strip()}\n{end}"
+        f"{begin}\n## {title}\n\nRegenerate: `{command}`  \nMeasured on: {machine_line()}  \n"
+        f"{measured_record(name)}\n\n{body_markdown.strip()}\n{end}"
     )
     text = DOC.read_text(encoding="utf-8") if DOC.exists() else "# Benchmarks\n"
     pattern = re.compile(re.escape(begin) + ".*?" + re.escape(end), re.S)

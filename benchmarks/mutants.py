@@ -45,6 +45,11 @@ FILES = {
     "detect": "epec_ground/fiducial/detect.py",
     "search": "epec_ground/fiducial/search.py",
     "trend": "epec_ground/trend.py",
+    "chain": "epec_ground/history/chain.py",
+    "cal_use": "epec_ground/calibration/use.py",
+    "cal_fit": "epec_ground/calibration/fit.py",
+    "cal_data": "epec_ground/calibration/history_data.py",
+    "uncertainty": "epec_ground/uncertainty.py",
 }
 
 ENFORCEMENT = "tests/e2e/test_enforcement.py"
@@ -62,6 +67,11 @@ TESTS = {
     "detect": ("tests/fiducial", "tests/test_epec.py", ENFORCEMENT),
     "search": ("tests/fiducial", "tests/test_epec.py"),
     "trend": ("tests/test_trend.py",),
+    "chain": ("tests/test_history_chain.py",),
+    "cal_use": ("tests/calibration/test_use.py",),
+    "cal_fit": ("tests/calibration/test_fit.py",),
+    "cal_data": ("tests/calibration/test_cli.py",),
+    "uncertainty": ("tests/test_uncertainty.py",),
 }
 
 
@@ -153,11 +163,11 @@ MUTANTS = [
       "before_sol=before_sol, exclude", "before_sol=before_sol + 1, exclude"),
     # --- the pipeline -------------------------------------------------------------------
     M("P1", "decide", "checks", "epec-correct passes no history neighbours to vicinity",
-      "m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, neighbours,",
-      "m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, [],"),
+      "        return check_vicinity(pr.measurement.correction_m, neighbours, config.checks)",
+      "        return check_vicinity(pr.measurement.correction_m, [], config.checks)"),
     M("P2", "decide", "checks", "vicinity never added to the observation",
-      "    m = pr.measurement.with_checks(check_vicinity(pr.measurement.correction_m, neighbours,\n"
-      "                                                  config.checks))",
+      "    m = pr.measurement.with_checks(_vicinity(pr, neighbours, context, arm, config,\n"
+      "                                             calibration))",
       "    m = pr.measurement"),
     M("P3", "emit", "checks", "uplink written from a rejected command",
       "    if command is None or not command.accepted:\n        return None",
@@ -171,8 +181,8 @@ MUTANTS = [
       "ok = (not self.problems and all(o.accepted for o in self.observations)",
       "ok = (not self.problems"),
     M("P7", "decide", "command", "fresh command not seeded by the imaged joints",
-      "correct(target, m.correction_m, arm, config, seed_joints=m.joints_rad,",
-      "correct(target, m.correction_m, arm, config, seed_joints=None,"),
+      "command = correct(target, correction, arm, config, seed_joints=m.joints_rad,",
+      "command = correct(target, correction, arm, config, seed_joints=None,"),
     M("P8", "decide", "command", "fresh command without the pair's gravity",
       "gravity=m.gravity, source=\"fresh\"", "gravity=None, source=\"fresh\""),
     M("P9", "decide", "command", "the farthest observation commands the target",
@@ -199,8 +209,8 @@ MUTANTS = [
       "    checks.append(check_correction_magnitude(doc.correction.correction_m, config.checks))",
       "    pass"),
     M("R7", "review", "checks", "review passes no neighbours to vicinity",
-      "vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks)",
-      "vicinity = check_vicinity(doc.correction.correction_m, [], config.checks)"),
+      "vicinity = check_vicinity(doc.correction.correction_m, neighbours, config.checks,",
+      "vicinity = check_vicinity(doc.correction.correction_m, [], config.checks,"),
     M("R8", "review", "checks", "an edited file passes the digest",
       'digest_check = Check("digest", False, None, None, exc.reason)',
       'digest_check = Check("digest", True, None, None, exc.reason)'),
@@ -212,6 +222,18 @@ MUTANTS = [
     M("R11", "cli_review", "checks", "no history: vicinity passes",
       'Check(c.name, False, None, c.limit, f"history {history_path} not found',
       'Check(c.name, True, None, c.limit, f"history {history_path} not found'),
+    M("R12", "review", "checks", "approval allowed when the file names no preparer",
+      "    if prepared_by is None:\n        return (\"the uplink does not say who prepared it",
+      "    if prepared_by is None:\n        return None\n"
+      "        return (\"the uplink does not say who prepared it"),
+    M("R13", "review", "checks", "no history: a radius its covariance does not give passes",
+      "return Check(check.name, check.passed and agrees, radius, limit,",
+      "return Check(check.name, check.passed, radius, limit,"),
+    M("R14", "review", "checks", "re-derivation from products of another sha256",
+      "        if product.sha256 != sha256:", "        if False:"),
+    # --- the history's hash chain -------------------------------------------------------
+    M("H1", "chain", "checks", "rows of a sol with no chain entry not flagged",
+      "            if now != EMPTY_ROWS_SHA256:", "            if False:"),
     # --- uplink files -------------------------------------------------------------------
     M("U1", "uplink", "checks", "digest mismatch not raised",
       "    if actual != recorded:\n        raise TamperError",
@@ -223,12 +245,33 @@ MUTANTS = [
       "    if at_window_edge:\n        reasons.append", "    if False:\n        reasons.append"),
     M("F2", "detect", "detector", "detector ignores its score threshold",
       "    if score < det_cfg.min_score:", "    if score < 0:"),
-    M("F3", "detect", "detector", "range search parabola sign",
-      "step = 0.5 * (left - right) / curvature", "step = -0.5 * (left - right) / curvature"),
+    # (F3, the sign of the range search's parabola, went with that search: the range is
+    # fitted with the edges now, fiducial/edges.py)
     M("F4", "detect", "detector", "no re-projection at the detected position",
-      "    for _ in range(det_cfg.reproject_iterations):", "    for _ in range(0):"),
+      "    for _ in range(reproject_iterations):", "    for _ in range(0):"),
     M("F5", "search", "detector", "sub-pixel vertex sign",
-      "cxy * cx - 2 * cxx * cy]) / determinant", "cxy * cx - 2 * cxx * cy]) / -determinant"),
+      "vy = (cxy * cx - 2 * cxx * cy) / determinant",
+      "vy = (cxy * cx - 2 * cxx * cy) / -determinant"),
+    # --- the calibration (SPEC §8) -------------------------------------------------------
+    M("K1", "cal_use", "checks", "consistency limit with 1 degree of freedom instead of 3",
+      "chi2.ppf(1 - CONSISTENCY_FALSE_ALARM, 3)", "chi2.ppf(1 - CONSISTENCY_FALSE_ALARM, 1)"),
+    M("K2", "cal_fit", "calibration", "covariance never inflated by the residual variance",
+      "    s2 = max(1.0, float(np.sum(w * r * r)) / dof)", "    s2 = 1.0"),
+    M("K3", "cal_fit", "calibration", "prior rows dropped from the covariance",
+      "normal = jb.T @ (w[:, None] * jb) + np.eye(basis.shape[1])",
+      "normal = jb.T @ (w[:, None] * jb)"),
+    M("K4", "cal_fit", "calibration", "max_heldout_rms_px ignored",
+      "    if heldout.rms_px > config.max_heldout_rms_px:", "    if False:"),
+    M("K5", "cal_data", "calibration", "--to-sol excluded (off by one)",
+      "history.observations(vehicle, from_sol, to_sol)",
+      "history.observations(vehicle, from_sol, None if to_sol is None else to_sol - 1)"),
+    # --- the stated uncertainty -----------------------------------------------------------
+    M("S1", "uncertainty", "uncertainty", "ray-gap inflation limit with 3 degrees of freedom",
+      "GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 1))",
+      "GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 3))"),
+    M("S2", "uncertainty", "uncertainty", "correction-evidence limit at 99 % instead of 99.9 %",
+      "CORRECTION_CHI2_LIMIT = float(stats.chi2.ppf(0.999, 3))",
+      "CORRECTION_CHI2_LIMIT = float(stats.chi2.ppf(0.99, 3))"),
     # --- drift ----------------------------------------------------------------------------
     M("T1", "trend", "trend", "CUSUM decision interval doubled",
       "    h = config.decision_sigmas", "    h = 2 * config.decision_sigmas"),
@@ -249,6 +292,25 @@ FIRST_SURVIVORS = {
     "R9": "test_review_enforces_the_recorded_checks",
     "F1": "test_a_ring_on_the_border_of_the_search_window_is_refused",
     "F2": "test_each_eyes_detection_metric_is_enforced (the detector's verdict)",
+}
+
+#: Issue 28: hand-made mutants of the newer code that survived every test of their concept,
+#: and the behaviour test written to kill each.
+SECOND_SURVIVORS = {
+    "H1": "tests/test_history_chain.py::test_rows_of_a_sol_without_a_chain_entry_are_named",
+    "R12": "tests/cli/test_review.py::test_an_uplink_that_names_no_preparer_cannot_be_approved",
+    "R13": "tests/cli/test_review.py::"
+           "test_without_a_history_the_stated_radius_must_match_the_files_covariance",
+    "R14": "tests/cli/test_review.py::"
+           "test_the_radius_is_re_derived_only_from_the_products_the_uplink_names",
+    "K1": "tests/calibration/test_use.py::test_the_consistency_limit_has_three_degrees_of_freedom",
+    "K2": "tests/calibration/test_fit.py::"
+          "test_residuals_larger_than_the_stated_sigmas_inflate_the_covariance",
+    "K3": "tests/calibration/test_fit.py::test_the_covariance_combines_the_data_with_the_prior",
+    "K4": "tests/calibration/test_fit.py::test_a_held_out_rms_above_the_limit_is_not_usable",
+    "K5": "tests/calibration/test_cli.py::test_the_sol_window_includes_both_ends",
+    "S1": "tests/test_uncertainty.py::test_gap_inflation_rule",
+    "S2": "tests/test_uncertainty.py::test_a_correction_the_prior_does_not_explain_is_not_used",
 }
 
 IGNORE = shutil.ignore_patterns(".venv", ".git", "__pycache__", ".pytest_cache", "demo-out",
@@ -285,6 +347,9 @@ def main() -> int:
     parser.add_argument("--only", nargs="+", metavar="ID", help="run only these mutants")
     parser.add_argument("--list", action="store_true", help="list the mutants and stop")
     parser.add_argument("--timeout", type=float, default=900.0, help="seconds per mutant")
+    parser.add_argument("--killers", action="store_true",
+                        help="run only the test recorded as killing each mutant (the "
+                             "survivor tables), not all the tests of its file")
     args = parser.parse_args()
     mutants = [m for m in MUTANTS if not args.only or m.id in args.only]
     _check_table(mutants)
@@ -302,7 +367,12 @@ def main() -> int:
             text=True, check=True).stdout.strip()
         if not probe.startswith(str(tree)):
             raise SystemExit(f"the copy does not import its own epec_ground ({probe})")
-        needed = sorted({t for m in mutants for t in TESTS[m.file]})
+        def tests_of(m):
+            if args.killers and m.id in SECOND_SURVIVORS:
+                return (SECOND_SURVIVORS[m.id],)
+            return TESTS[m.file]
+
+        needed = sorted({t for m in mutants for t in tests_of(m)})
         code, seconds = _pytest(tree, needed, args.timeout * 4)
         if code != 0:
             raise SystemExit(f"the unmutated tree fails its tests (exit {code}): {needed}")
@@ -314,7 +384,7 @@ def main() -> int:
             original = path.read_text(encoding="utf-8")
             path.write_text(original.replace(m.old, m.new, 1), encoding="utf-8")
             try:
-                code, seconds = _pytest(tree, TESTS[m.file], args.timeout)
+                code, seconds = _pytest(tree, tests_of(m), args.timeout)
             finally:
                 path.write_text(original, encoding="utf-8")
             killed = code != 0
@@ -331,7 +401,7 @@ def main() -> int:
                + (f"; {len(goal)} in the checks or the command arithmetic" if goal else
                   "; none in the checks or the command arithmetic"))
     print(summary)
-    if not args.only:
+    if not args.only and not args.killers:
         body = (
             "Hand-written mutants (one deliberate bug each: `benchmarks/mutants.py` lists the "
             "file, the old and the new snippet) applied one at a time to a copy of the tree; "
@@ -340,7 +410,11 @@ def main() -> int:
             + markdown_table(["id", "file", "area", "mutant", "outcome"], rows)
             + f"\n\n{summary}.\n\nThe first run left {len(FIRST_SURVIVORS)} survivors; the "
             "test that now kills each: "
-            + "; ".join(f"{k}: {v}" for k, v in FIRST_SURVIVORS.items()) + "."
+            + "; ".join(f"{k}: {v}" for k, v in FIRST_SURVIVORS.items()) + ".\n\n"
+            f"Issue 28 added {len(SECOND_SURVIVORS)} mutants of the newer code (the history "
+            "chain, review, calibration, uncertainty) that survived every test of their "
+            "concept; the test that now kills each: "
+            + "; ".join(f"{k}: `{v}`" for k, v in SECOND_SURVIVORS.items()) + "."
         )
         write_section("mutants", "Mutation testing (make mutants)",
                       "make mutants", body)

@@ -468,11 +468,13 @@ def radial_cdf(cov_m2, radius_m) -> np.ndarray | float:
     With ``x = Q diag(sqrt(lambda)) z`` and ``z = t u`` (``t ~ chi_3``, ``u`` uniform on the
     sphere, independent), ``|x| <= r`` iff ``t <= r / sqrt(sum lambda_j u_j^2)``: the
     probability is the chi-3 CDF averaged over directions, a smooth integral over one
-    octant (Gauss-Legendre, 48 x 48 nodes).
+    octant (Gauss-Legendre, 48 x 48 nodes). A stack of covariances (..., 3, 3) gives the
+    probability of each with its radius (broadcast): one call for many statements.
     """
-    lam = np.clip(np.linalg.eigvalsh(_sym(np.asarray(cov_m2, dtype=float))), 0.0, None)
+    cov = np.asarray(cov_m2, dtype=float)
+    lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, -1, -2))), 0.0, None)
     radius = np.asarray(radius_m, dtype=float)
-    scale = np.sqrt(_NODES[0] @ lam)                       # (K,)
+    scale = np.sqrt(lam @ _NODES[0].T)                     # (..., K)
     with np.errstate(divide="ignore"):
         t = radius[..., None] / scale
     cdf = stats.chi.cdf(np.where(np.isfinite(t), t, np.inf), 3) @ _NODES[1]

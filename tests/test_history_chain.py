@@ -209,3 +209,23 @@ def test_a_record_committed_during_a_verify_does_not_look_like_an_edit(tmp_path,
     monkeypatch.setattr(chain_module, "rows_sha256", original)
     code, out = verify(path)                  # the new record is in the chain afterwards
     assert code == 0 and out["entries"] == len(SOLS) + 1
+
+
+def test_rows_of_a_sol_without_a_chain_entry_are_named(tmp_path):
+    """A sol written with plain SQL and no chain entry (issue 26 item 3): ``verify`` and
+    ``require_intact`` name it, an untouched neighbour sol still passes, and a sol that has
+    neither rows nor an entry is no problem."""
+    path = filled_history(tmp_path / "h.sqlite")
+    columns = [row[1] for row in sqlite3.connect(path).execute(
+        "PRAGMA table_info(observations)") if row[1] != "id"]
+    copied = ", ".join("13" if c == "sol" else f"'F{c}'" if c == "left_product_id" else c
+                       for c in columns)
+    edit(path, f"INSERT INTO observations ({', '.join(columns)}) SELECT {copied} "
+               "FROM observations WHERE sol = 12 LIMIT 1")
+    code, out = verify(path)
+    assert code == 1 and out["problems"] == [
+        "MER1 sol 13: rows not in the chain (written outside epec)"]
+    with History.open(path) as history:
+        history.require_intact([("MER1", 12), ("MER1", 14)])     # intact, and empty
+        with pytest.raises(HistoryError, match="MER1 sol 13: rows not in the chain"):
+            history.require_intact([("MER1", 13)])

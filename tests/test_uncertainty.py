@@ -13,7 +13,6 @@ from epec_ground.sim.perturb import hazcam_pair
 from epec_ground.sim.priors import rover_prior_cov
 from epec_ground.sim.rover import STANDOFF_M, SyntheticRover
 from epec_ground.uncertainty import (
-    GAP_CHI2_LIMIT,
     UncertaintyError,
     detection_cov_px2,
     gap_inflation,
@@ -123,12 +122,20 @@ def test_radial_quantile_matches_monte_carlo_and_closed_forms():
 
 
 def test_gap_inflation_rule():
+    """The ray gap is one number (one degree of freedom): a gap beyond 1.96 sigma (a 5 %
+    two-sided normal event) inflates, one below does not, and the inflated variance makes
+    the observed gap exactly a 5 % event (values from the normal distribution, not from the
+    module's constant)."""
     assert gap_inflation(0.0, 1e-8) == 1.0
-    # a gap at 1.5 sigma is ordinary: no inflation
+    # a gap at 1.5 or 1.9 sigma is ordinary: no inflation
     assert gap_inflation(1.5e-4, 1e-8) == 1.0
-    # a gap at 10 sigma: the inflated variance puts it exactly on the 95 % limit
-    k = gap_inflation(1e-3, 1e-8)
-    assert k > 1 and 1e-6 == pytest.approx(GAP_CHI2_LIMIT * k * 1e-8)
+    assert gap_inflation(1.9e-4, 1e-8) == 1.0
+    # a gap at 2.5 sigma (a 1.2 % event; not surprising for 3 degrees of freedom) inflates
+    for gap_m in (2.5e-4, 1e-3):                # and one at 10 sigma
+        k = gap_inflation(gap_m, 1e-8)
+        assert k > 1
+        assert 2 * stats.norm.sf(gap_m / np.sqrt(k * 1e-8)) == pytest.approx(0.05, rel=1e-9)
+    assert gap_inflation(2.5e-4, 1e-8) == pytest.approx((2.5 / 1.959963984540054) ** 2)
     # the camera model's share of the gap is not laid on the detections
     assert gap_inflation(1e-3, 1e-8, gap_var_model_m2=1e-6) == 1.0
 
@@ -171,10 +178,20 @@ def _linearized_standoff(rover, prior_scale):
     return model, cov_delta, sigma, pose, alone_pose, vision_cov, epec
 
 
-def test_locality_covariance_matches_monte_carlo(rover):
+def _paired_cov_error(samples, linear, predicted) -> float:
+    """The sample covariance of the exact errors against the propagation, with the same
+    draws through the linearization as a control variate: ``cov(exact) - cov(linear)`` is
+    the nonlinearity (and any Jacobian error) alone, free of most of the sampling noise,
+    so a few hundred draws judge what thousands judge unpaired."""
+    return _rel_cov_error(np.cov(samples.T) - np.cov(linear.T) + predicted, predicted)
+
+
+@pytest.mark.parametrize("n", [300, pytest.param(2500, marks=pytest.mark.stress)])
+def test_locality_covariance_matches_monte_carlo(rover, n):
     """Hardware drawn from the prior through the exact (nonlinear) placement error: its
     sample covariance agrees with the Jacobian propagation to 5 % (a prior at half the
-    Table II combined-1 sigmas keeps the error in its linear range)."""
+    Table II combined-1 sigmas keeps the error in its linear range). ``make test``: 300
+    draws paired with their linearization; ``make test-stress``: 2500 unpaired too."""
     model, prior = _model(rover)
     cov_delta = prior * 0.25
     sigma = np.sqrt(np.diag(cov_delta))
@@ -183,12 +200,13 @@ def test_locality_covariance_matches_monte_carlo(rover):
     predicted = sens.d_error @ cov_delta @ sens.d_error.T
     error = placement_error_function(model, model.zeros(), **pose)
     rng = np.random.default_rng(15)
-    n = 2500     # 2.3 ms a draw; the standard error of each sigma is 1.4 %
-    draws = rng.normal(size=(n, model.size)) * sigma
+    draws = rng.normal(size=(n, model.size)) * sigma    # 2.3 ms a draw
     samples = np.array([error(d)[0] for d in draws])
-    assert _rel_cov_error(np.cov(samples.T), predicted) < 0.05 * 2  # variance: 2x the sigma
-    assert np.sqrt(np.diag(np.cov(samples.T))) == pytest.approx(
-        np.sqrt(np.diag(predicted)), rel=0.05)
+    assert _paired_cov_error(samples, draws @ sens.d_error.T, predicted) < 0.05
+    if n >= 2500:    # unpaired: the standard error of each sigma is 1.4 %
+        assert _rel_cov_error(np.cov(samples.T), predicted) < 0.05 * 2  # variance: 2x
+        assert np.sqrt(np.diag(np.cov(samples.T))) == pytest.approx(
+            np.sqrt(np.diag(predicted)), rel=0.05)
 
 
 def test_locality_grows_with_the_standoff_and_vanishes_at_the_imaging_pose(rover):
@@ -282,11 +300,13 @@ def test_uncertainty_block_survives_the_digest(tmp_path):
         read_uplink(path)
 
 
-def test_fused_statement_matches_monte_carlo(rover):
+@pytest.mark.parametrize("n", [300, pytest.param(1500, marks=pytest.mark.stress)])
+def test_fused_statement_matches_monte_carlo(rover, n):
     """A calibrated command fuses the fresh correction with the calibration's prediction
     (``used = K c``): hardware drawn from the (here: a quarter of the rover's) covariance
     and detection noise through the exact errors of both commands agree with the fused
-    terms to 5 %."""
+    terms to 5 % (``make test``: 300 draws paired with their linearization;
+    ``make test-stress``: 1500 unpaired too)."""
     from epec_ground.uncertainty import _fused_terms, combine
 
     model, cov_delta, sigma, pose, alone_pose, vision_cov, epec = _linearized_standoff(
@@ -300,15 +320,18 @@ def test_fused_statement_matches_monte_carlo(rover):
     f_epec = placement_error_function(model, model.zeros(), **pose)
     f_alone = placement_error_function(model, model.zeros(), **alone_pose)
     rng = np.random.default_rng(17)
-    n = 1500
+    draws = rng.normal(size=(n, model.size)) * sigma
+    noises = rng.multivariate_normal(np.zeros(3), vision_cov, n)
     samples = []
-    for d, noise in zip(rng.normal(size=(n, model.size)) * sigma,
-                        rng.multivariate_normal(np.zeros(3), vision_cov, n)):
+    for d, noise in zip(draws, noises):
         e_alone, e_epec = f_alone(d)[0], f_epec(d)[0]
         samples.append(e_alone - gain @ (e_alone - e_epec + noise))
-    sample_cov = np.cov(np.array(samples).T)
-    assert np.sqrt(np.diag(sample_cov)) == pytest.approx(np.sqrt(np.diag(predicted)),
-                                                         rel=0.05)
+    samples = np.array(samples)
+    linear = draws @ (alone.d_error - gain @ j_img).T - noises @ gain.T
+    assert _paired_cov_error(samples, linear, predicted) < 0.05
+    if n >= 1500:
+        assert np.sqrt(np.diag(np.cov(samples.T))) == pytest.approx(
+            np.sqrt(np.diag(predicted)), rel=0.05)
     # fusing is never worse than either the fresh EPEC difference or the model alone
     fresh = combine({"calibration": epec.d_error @ cov_delta @ epec.d_error.T,
                      "detection": vision_cov})
@@ -406,9 +429,19 @@ def test_conditioning_on_the_correction_matches_monte_carlo():
     whiten = np.linalg.cholesky(np.linalg.inv(np.cov(y.T)))
     corr = (residual / residual.std(axis=0)).T @ (y @ whiten) / n
     assert np.abs(corr).max() < 0.05
-    inside = [np.linalg.norm(e[k]) <= radial_quantile(condition_on_correction(
-        y[k], locality, imaged, cov_delta, vision_cov, limit=np.inf).second_moment_m2)
-        for k in range(1500)]
+    # |e| within the stated radius r(M) <=> radial_cdf(M, |e|) <= 95 % (the radius is the
+    # cdf's inverse): one batched cdf over the statements of 2000 draws instead of a root
+    # solve each; the statement (mean and second moment) and its radius checked on 25
+    cover = 2000                      # the standard error of the fraction: 0.5 %
+    means = y[:cover] @ gain.T
+    seconds = basis[0].cov_m2 + means[:, :, None] * means[:, None, :]
+    inside = radial_cdf(seconds, np.linalg.norm(e[:cover], axis=1)) <= 0.95
+    for k in range(25):
+        given = condition_on_correction(y[k], locality, imaged, cov_delta, vision_cov,
+                                        limit=np.inf)
+        np.testing.assert_allclose(given.second_moment_m2, seconds[k], rtol=1e-9,
+                                   atol=1e-12 * np.abs(seconds[k]).max())
+        assert inside[k] == (np.linalg.norm(e[k]) <= radial_quantile(given.second_moment_m2))
     assert 0.94 <= np.mean(inside) <= 0.99
     # and it is sharper than the prior-predictive statement
     prior = radial_quantile(locality @ cov_delta @ locality.T + vision_cov)
@@ -416,14 +449,20 @@ def test_conditioning_on_the_correction_matches_monte_carlo():
 
 
 def test_a_correction_the_prior_does_not_explain_is_not_used():
-    from epec_ground.uncertainty import CORRECTION_CHI2_LIMIT, condition_on_correction
+    from epec_ground.uncertainty import condition_on_correction
 
     locality, imaged, cov_delta, vision_cov = _linear_case(np.random.default_rng(22))
     s = imaged @ cov_delta @ imaged.T + vision_cov
     direction = np.linalg.cholesky(s) @ np.array([1.0, 0.0, 0.0])   # whitened length 1
     ok = condition_on_correction(3 * direction, locality, imaged, cov_delta, vision_cov)
     assert ok.used and ok.mahalanobis2 == pytest.approx(9.0)
-    far = condition_on_correction(np.sqrt(CORRECTION_CHI2_LIMIT) * 1.01 * direction,
+    # the limit is the 99.9 % quantile of chi-square with 3 degrees of freedom (the
+    # correction is a 3-vector): a 1-in-300 correction is still evidence, a 1-in-2000 one
+    # is not (quantiles from scipy, not from the module)
+    rare = condition_on_correction(np.sqrt(stats.chi2.isf(1 / 300, 3)) * direction,
+                                   locality, imaged, cov_delta, vision_cov)
+    assert rare.used and rare.mahalanobis2 == pytest.approx(stats.chi2.isf(1 / 300, 3))
+    far = condition_on_correction(np.sqrt(stats.chi2.isf(1 / 2000, 3)) * direction,
                                   locality, imaged, cov_delta, vision_cov)
     assert not far.used
     np.testing.assert_allclose(far.second_moment_m2,
@@ -450,7 +489,7 @@ def test_the_conditioned_statement_covers_the_exact_error_from_the_standoff(rove
     kinematic = arm0.forward(q_img, tool="MB", gravity=pose["gravity"]).position
     error = placement_error_function(model, model.zeros(), **pose)
     rng = np.random.default_rng(23)
-    inside, radii, errs = [], [], []
+    seconds, errs = [], []
     for d in rng.normal(size=(300, model.size)) * sigma:
         arm, left, right = model.apply(d)
         true = arm.forward(q_img, tool="MB", gravity=pose["gravity"]).position
@@ -458,12 +497,16 @@ def test_the_conditioned_statement_covers_the_exact_error_from_the_standoff(rove
         y = _triangulated(left, right, left0, right0, true)[0] - kinematic + noise
         e = error(d)[0] - noise
         given = condition_on_correction(y, epec.d_error, imaged, cov_delta, vision_cov)
-        radii.append(radial_quantile(given.second_moment_m2))
-        inside.append(np.linalg.norm(e) <= radii[-1])
+        seconds.append(given.second_moment_m2)
         errs.append(np.linalg.norm(e))
-    errs = np.array(errs)
+    seconds, errs = np.array(seconds), np.array(errs)
+    # within the stated radius <=> the statement's radial cdf at the error <= 95 % (one
+    # batched cdf, not a root solve a draw; the radius itself on the first 10)
+    inside = radial_cdf(seconds, errs) <= 0.95
+    assert [errs[k] <= radial_quantile(seconds[k]) for k in range(10)] == list(inside[:10])
     assert 0.92 <= np.mean(inside) <= 0.995          # measured: 0.993 (prior: 0.953)
     prior_radius = radial_quantile(epec.d_error @ cov_delta @ epec.d_error.T + vision_cov)
-    # sharpness, median radius / median error: measured 2.07 given the correction, 2.91
-    # from the prior alone (one radius for every draw)
-    assert np.median(radii) / np.median(errs) < 0.8 * prior_radius / np.median(errs)
+    # sharpness: the median radius below 0.8 x the prior's (one radius for every draw;
+    # measured 2.07 / 2.91 of the median error), i.e. more than half the statements hold
+    # 95 % within 0.8 x the prior's radius
+    assert np.mean(radial_cdf(seconds, np.full(len(seconds), 0.8 * prior_radius)) > 0.95) > 0.5

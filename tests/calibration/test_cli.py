@@ -125,3 +125,16 @@ def test_a_history_that_fails_its_hash_chain_is_not_fitted(histories, tmp_path):
     assert result.exit_code == 2
     assert "fails its hash chain" in result.output and "MER1 sol 402" in result.output
     assert not (tmp_path / "cal").exists() or not any((tmp_path / "cal").iterdir())
+
+
+def test_the_sol_window_includes_both_ends(histories):
+    """``--from-sol``/``--to-sol`` are inclusive: 401..403 fits sols 401, 402 and 403, and
+    a one-sol window its sol."""
+    from epec_ground.calibration.history_data import calibration_data
+
+    good, _exact = histories
+    with History.open(good, create=False) as history:
+        assert calibration_data(history, "MER1", 401, 403).data.sol_list == [401, 402, 403]
+        assert calibration_data(history, "MER1", 402, 402).data.sol_list == [402]
+        assert calibration_data(history, "MER1", None, 401).data.sol_list == [400, 401]
+        assert calibration_data(history, "MER1", 403, None).data.sol_list == [403, 404]

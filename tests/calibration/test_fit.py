@@ -120,3 +120,71 @@ def test_heldout_decides_usable(rover, history):
     few = usability(two, fit(em, two), None, CalibrationConfig(min_observations=20))
     assert any(r.startswith("too few observations") for r in few)
     assert any(r.startswith("too few sols") for r in few)
+
+
+def _determined_cov_in_prior_units(em, result):
+    """The stated covariance of the free parameters, in units of their prior sigmas."""
+    free = np.flatnonzero(em.free)
+    scale = em.prior_sigma[free]
+    return result.covariance[np.ix_(free, free)] / np.outer(scale, scale)
+
+
+def test_the_covariance_combines_the_data_with_the_prior(rover, history):
+    """Linear-Gaussian posterior (noise-free data, plain least squares): along each excited
+    direction ``v`` of the data's Jacobian in prior units (singular value ``s``), the
+    variance is ``1 / (s^2 + 1)``: the data's information plus the prior's, never the data's
+    alone (``1 / s^2``); the directions the data do not excite stay at the prior."""
+    config = CalibrationConfig(loss="linear")
+    em = error_model(rover, config)
+    sols, joints, gravity = history
+    result = fit(em, data_from(em, em.zeros(), sols, joints, gravity, 0.05), config)
+    ident = result.identifiability
+    cov_x = _determined_cov_in_prior_units(em, result)
+    basis = ident.basis
+    s = ident.singular_values[:ident.excited]
+    along = np.einsum("ik,ij,jk->k", basis, cov_x, basis)
+    assert s.min() < 10                            # some direction is weakly determined
+    np.testing.assert_allclose(along * (s ** 2 + 1.0), 1.0, rtol=1e-6)
+    rest = np.eye(len(cov_x)) - basis @ basis.T
+    np.testing.assert_allclose(rest @ cov_x @ rest, rest, atol=1e-9)
+
+
+def test_residuals_larger_than_the_stated_sigmas_inflate_the_covariance(rover, history):
+    """Detections 4x noisier than their stated sigmas: the covariance is scaled by the
+    residual variance, so it states what a fit told the true sigmas states (to 25 %), not
+    16x less."""
+    config = CalibrationConfig(loss="linear")
+    em = error_model(rover, config)
+    sols, joints, gravity = history
+    truth = np.random.default_rng(4).normal(size=em.size) * em.prior_sigma * em.free
+    noisy = data_from(em, truth, sols, joints, gravity, 0.2, noise_px=0.2, seed=9)
+    understated = type(noisy)(noisy.vehicle, noisy.sols, noisy.joints_rad, noisy.gravity,
+                              noisy.pixels_px, np.full_like(noisy.sigma_px, 0.05),
+                              noisy.product_ids)
+    told_true = fit(em, noisy, config)
+    told_less = fit(em, understated, config)
+    # the well-determined directions (data >> prior): the prior does not blur the ratio
+    basis = told_true.identifiability.basis[:, told_true.identifiability.singular_values[
+        :told_true.identifiability.excited] > 20]
+    assert basis.shape[1] >= 5
+    ratio = (np.einsum("ik,ij,jk->k", basis, _determined_cov_in_prior_units(em, told_less),
+                       basis)
+             / np.einsum("ik,ij,jk->k", basis, _determined_cov_in_prior_units(em, told_true),
+                         basis))
+    assert np.all((ratio > 0.75) & (ratio < 1.25)), ratio
+
+
+def test_a_held_out_rms_above_the_limit_is_not_usable(rover, history):
+    """``max_heldout_rms_px``: a calibration that predicts held-out sols' pixels worse than
+    the limit is refused by name; the same fit under a limit above its rms is usable."""
+    sols, joints, gravity = history
+    em = error_model(rover)
+    truth = np.random.default_rng(11).normal(size=em.size) * em.prior_sigma * em.free
+    data = data_from(em, truth, sols, joints, gravity, 0.05, noise_px=0.05, seed=3)
+    result = fit(em, data)
+    heldout = leave_one_sol_out(em, data, result)
+    above = CalibrationConfig(max_heldout_rms_px=2.0 * heldout.rms_px)
+    below = CalibrationConfig(max_heldout_rms_px=0.5 * heldout.rms_px)
+    assert usability(data, result, heldout, above) == []
+    reasons = usability(data, result, heldout, below)
+    assert len(reasons) == 1 and reasons[0].startswith("held-out rms"), reasons

@@ -68,3 +68,43 @@ def test_consistency_flags_changed_hardware(setup):
     assert fused.mahalanobis2 > fused.limit2 and np.linalg.norm(fused.measured_m) > 1e-3
     good = cal.fuse(q, g, true_cal.predicted_pixels(q, g), np.full((2, 2), 0.05))
     assert good.consistent and good.expected_m > 0
+
+
+def _consistency_p() -> float:
+    """The configured false-alarm probability of the consistency check (SPEC §8
+    ``checks.calibration_consistency_p``; the module's constant where not configurable)."""
+    from epec_ground.config import EpecConfig
+
+    p = getattr(EpecConfig().checks, "calibration_consistency_p", None)
+    if p is None:
+        from epec_ground.calibration.use import CONSISTENCY_FALSE_ALARM as p
+    return float(p)
+
+
+def test_the_consistency_limit_has_three_degrees_of_freedom(setup):
+    """The disagreement is a 3-vector: a pair whose Mahalanobis square lies between the
+    1- and the 3-degree-of-freedom quantiles at the configured false-alarm probability is
+    consistent, one beyond the 3-degree quantile is not (quantiles from scipy). The
+    square is set through the stated detection sigma (R grows with sigma squared)."""
+    from scipy import optimize
+    from scipy.stats import chi2
+
+    _rover, em, truth, cal, _true_cal, (joints, gravity) = setup
+    q, g = joints[3], gravity[3]
+    changed = truth.copy()
+    changed[em.index("arm.theta_offset_rad[1]")] += np.radians(0.3)   # a bumped shoulder
+    px = Calibrated(em, changed, np.zeros((em.size, em.size))).predicted_pixels(q, g)
+    probe = cal.fuse(q, g, px, np.full((2, 2), 0.05))
+    c, p, r = probe.measured_m, probe.prediction_cov_m2, probe.measurement_cov_m2
+
+    def m2(sigma_px):
+        return float(c @ np.linalg.solve(p + (sigma_px / 0.05) ** 2 * r, c))
+
+    alarm = _consistency_p()
+    one, three = chi2.isf(alarm, 1), chi2.isf(alarm, 3)
+    assert m2(0.05) > 1.2 * three                   # the bumped shoulder is seen at 0.05 px
+    for wanted, consistent in ((0.5 * (one + three), True), (1.1 * three, False)):
+        sigma = optimize.brentq(lambda s, w=wanted: m2(s) - w, 0.05, 1e3, rtol=1e-12)
+        fused = cal.fuse(q, g, px, np.full((2, 2), sigma))
+        assert fused.mahalanobis2 == pytest.approx(wanted, rel=1e-6)
+        assert fused.consistent is consistent, (wanted, fused.limit2)

@@ -325,17 +325,26 @@ def test_a_run_that_exits_2_creates_no_history(tmp_path, monkeypatch):
 def test_an_unreadable_sol_leaves_an_existing_history_unchanged(sol, tmp_path):
     history = tmp_path / "h.sqlite"
     assert run(sol, "--out", tmp_path / "out", "--history", history).exit_code == 0
-    before = history.read_bytes() if history.exists() else None
-    with History.open(history) as h:
-        counts = dict(h.counts())
+    before = history_content(history)
+    assert any("INSERT INTO \"observations\"" in line for line in before)
     broken = tmp_path / "sol0699"
     broken.mkdir()
     (broken / "A_L.IMG").write_bytes(b"not a product")
     write_targets(broken, [])
     assert run_plain(broken, "--history", history, "--out", tmp_path / "o2").exit_code == 2
-    with History.open(history) as h:
-        assert dict(h.counts()) == counts
-    assert before is not None
+    assert history_content(history) == before       # every row of every table, as it was
+
+
+def history_content(path) -> list[str]:
+    """Every table and row of a history as SQL text (SQLite's dump: the content, not the
+    bytes of the file, which a checkpoint may rewrite)."""
+    import sqlite3
+
+    conn = sqlite3.connect(path)
+    try:
+        return list(conn.iterdump())
+    finally:
+        conn.close()
 
 
 def test_a_new_history_needs_new_history(sol, tmp_path):

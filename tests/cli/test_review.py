@@ -6,9 +6,11 @@ import dataclasses
 import hashlib
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from click.testing import CliRunner
 
 from epec_ground.arm import load_arm
@@ -53,14 +55,58 @@ def make_uplink(path, *, correction_m=(0.0021, -0.0012, 0.0034), sol=698, target
     return write_uplink(path, doc)
 
 
-@pytest.fixture()
-def file_checks_only(monkeypatch):
-    """Review hand-made uplinks on the checks that read the file, the arm and the history's
-    corrections, leaving out the re-derivation from what epec-correct recorded (it needs a
-    real downlink: ``tests/test_issued.py`` tests it; here a hand-made file fails it)."""
-    import epec_ground.review as review
+@pytest.fixture(scope="module")
+def issued(tmp_path_factory):
+    """Sol 100 of the shared rendered mission through ``epec-correct --operator alice``: real
+    uplinks (T1, T2) and the history every re-derivation of the review reads. Tests copy
+    the uplinks and the history they write (:func:`issued_copy`)."""
+    return _correct_sol_100(tmp_path_factory, "issued", "--operator", "alice")
 
-    monkeypatch.setattr(review, "issued_checks", lambda *args: [])
+
+@pytest.fixture(scope="module")
+def issued_bare(tmp_path_factory):
+    """T1 of sol 100 through ``epec-correct`` as a version before ``prepared_by`` wrote it
+    (no ``--operator``, no login name): the uplink names no preparer."""
+    import epec_ground.uplink
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(epec_ground.uplink, "login_name", lambda: None)
+        return _correct_sol_100(tmp_path_factory, "bare", target_ids=("T1",))
+
+
+def _correct_sol_100(tmp_path_factory, name, *args, target_ids=None):
+    from tests.e2e.test_hardening import correct_in_process, render_mission
+
+    mission = render_mission(tmp_path_factory.getbasetemp())
+    work = tmp_path_factory.mktemp(f"review-{name}")
+    out, history = work / "out", work / "history.sqlite"
+    done = correct_in_process(mission.copy(100, work / "downlink", target_ids=target_ids),
+                              "--out", out, "--history", history, *args)
+    assert done.code == 0, done.stderr
+    uplinks = {read_uplink(p).target_id: p for p in sorted((out / "uplink").glob("*.yaml"))}
+    return uplinks, history, work / "downlink"
+
+
+def issued_copy(issued, tmp_path, folder="uplink"):
+    """The issued uplinks copied into ``tmp_path/folder`` (approvals are written beside
+    them) and a copy of the history: (paths by target, history path)."""
+    import shutil
+
+    from tests.test_tampering import copy_history
+
+    uplinks, history, _downlink = issued
+    (tmp_path / folder).mkdir(parents=True, exist_ok=True)
+    paths = {t: shutil.copy(p, tmp_path / folder / p.name) for t, p in uplinks.items()}
+    return paths, copy_history(history, tmp_path / "history.sqlite")
+
+
+def rewritten(path, dest, change):
+    """The uplink at ``path`` with ``change(doc_dict)`` applied, written (digest recomputed)
+    to ``dest``: what a later command, or an insider with the tool's writer, would give."""
+    doc = json.loads(json.dumps(read_uplink(path).to_dict()))
+    doc.pop("digest", None)
+    change(doc)
+    return write_uplink(dest, doc)
 
 
 def issue(history_path, uplink_path):
@@ -90,12 +136,20 @@ def empty_history(path):
     return path
 
 
-def test_consistent_uplink_is_go(uplink, tmp_path, file_checks_only):
-    result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
+def test_an_issued_uplink_is_go(issued, tmp_path):
+    """What epec-correct issued passes every re-derivation (from its products, labels,
+    targets file and the history); the first sol of a mission: the vicinity check is n/a,
+    never a pass (SPEC §5)."""
+    paths, history = issued_copy(issued, tmp_path)
+    result = run(paths["T1"], "--history", history)
     assert result.exit_code == 0, result.output
-    # the first sol of a mission: the vicinity check is n/a, never a pass (SPEC §5)
-    assert "GO — 7 checks passed, 1 n/a (vicinity)" in result.output
-    assert "DO NOT UPLINK" not in result.output
+    assert "1 n/a (vicinity)" in result.output and "DO NOT UPLINK" not in result.output
+    (out,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
+    passed = {c["name"] for c in out["checks"] if c["passed"] is True}
+    assert {"digest", "issued", "observation", "designated_point", "gravity", "joint_branch",
+            "history_chain", "placement_uncertainty", "ik_consistency"} <= passed
+    assert f"GO — {len(passed)} checks passed, 1 n/a (vicinity)" in result.output
+    assert out["passed"] is True and out["failed"] == []
 
 
 def test_a_consistent_hand_made_uplink_is_not_go(uplink, tmp_path):
@@ -188,32 +242,43 @@ def test_vicinity_against_history_excludes_own_observations(tmp_path):
     assert "median of 4 earlier corrections" in vicinity["detail"]
 
 
-def test_approve_then_diff_against_last_approved(tmp_path, file_checks_only):
-    history = empty_history(tmp_path / "h.sqlite")
-    first = issue(history, make_uplink(tmp_path / "MER1_sol0698_T1.yaml"))
+def later_sol(doc, *, sol=101, correction_change_m=(0.001, 0.0, -0.001)):
+    """``doc`` as a later sol's command for the same target: its correction moved by
+    ``correction_change_m`` and the joints re-solved with the arm's own IK."""
+    from tests.test_issued import _resolve
+
+    doc["sol"] = sol
+    doc["correction"]["correction_m"] = list(np.add(doc["correction"]["correction_m"],
+                                                    correction_change_m))
+    _resolve(doc)
+
+
+def test_approve_then_diff_against_last_approved(issued, tmp_path):
+    paths, history = issued_copy(issued, tmp_path)
+    first = paths["T1"]
     result = run(first, "--history", history, "--approve", "--reviewer", "A. Reviewer")
     assert result.exit_code == 0, result.output
     assert "APPROVED by A. Reviewer" in result.output
     approval = read_approval(approval_path_for(first))
     assert approval.reviewer == "A. Reviewer"
-    assert approval.uplink_digest.startswith("sha256:")
+    assert approval.uplink_digest == read_uplink(first).digest
     assert approval.approved_utc.endswith("Z")
     with History.open(history) as h:
         assert h.last_approved("MER1", "T1").digest == approval.uplink_digest
     again = run(first, "--history", history)
     assert again.exit_code == 0 and "already approved by A. Reviewer" in again.output
 
-    second = make_uplink(tmp_path / "MER1_sol0700_T1.yaml", sol=700,
-                         correction_m=(0.0031, -0.0012, 0.0024), observations=("L700", "R700"))
+    second = rewritten(first, tmp_path / "MER1_sol0101_T1.yaml", later_sol)
     (out,) = json.loads(run(second, "--json", "--history", history).output)
+    assert out["passed"] is False and "issued" in out["failed"]     # never issued
     diff = out["diff"]
-    assert diff["baseline_sol"] == 698 and diff["baseline_digest"] == approval.uplink_digest
+    assert diff["baseline_sol"] == 100 and diff["baseline_digest"] == approval.uplink_digest
     np.testing.assert_allclose(diff["correction_change_m"], [0.001, 0.0, -0.001], atol=1e-12)
     np.testing.assert_allclose(diff["position_delta_m"], [0.001, 0.0, -0.001], atol=1e-12)
     assert diff["check_changes"] == []
     assert any(abs(d) > 1e-5 for d in diff["joint_delta_rad"])
     table = run(second, "--history", history).output
-    assert "Diff against latest earlier approved near this point: T1 of sol 698" in table
+    assert "Diff against latest earlier approved near this point: T1 of sol 100" in table
     assert diff["designated_delta_norm_m"] == 0.0
     assert "|Δ| 1.414" in table
 
@@ -263,20 +328,25 @@ def test_python_tag_is_a_schema_error(tmp_path, uplink):
     assert result.exit_code == 2 and "YAML tag refused" in result.output
 
 
-def test_a_review_under_another_configuration_says_so(tmp_path, monkeypatch,
-                                                       file_checks_only):
+def test_a_review_under_another_configuration_says_so(issued, tmp_path):
     """A review without the --config epec-correct used checked other limits, unwarned."""
-    import epec_ground.review as review
-    from epec_ground.config import EpecConfig, config_sha256
+    from epec_ground.config import config_sha256, config_to_dict, load_config
 
-    monkeypatch.delenv("EPEC_CONFIG", raising=False)       # the defaults, no --config
-    uplink = make_uplink(tmp_path / "MER1_sol0698_T1.yaml")   # made with config "c" * 64
-    result = run(uplink, "--history", empty_history(tmp_path / "h.sqlite"))
-    assert result.exit_code == 0 and "made with another configuration" in result.output
-    assert "cccccccccccc…" in result.output
-    assert config_sha256(EpecConfig())[:12] in result.output
-    monkeypatch.setattr(review, "config_sha256", lambda config: "c" * 64)
-    assert not any("another configuration" in n for n in review.review_uplink(uplink).notes)
+    paths, history = issued_copy(issued, tmp_path)
+    used = load_config(None)                 # what epec-correct ran with (EPEC_CONFIG)
+    assert read_uplink(paths["T1"]).provenance.config_sha256 == config_sha256(used)
+    same, other = tmp_path / "same.yaml", tmp_path / "other.yaml"
+    settings = config_to_dict(used)
+    same.write_text(yaml.safe_dump(settings))
+    settings["trend"]["drift_threshold_m"] *= 2      # a setting the review does not use
+    other.write_text(yaml.safe_dump(settings))
+    result = run(paths["T1"], "--history", history, "--config", other)
+    assert result.exit_code == 0, result.output
+    assert "made with another configuration" in result.output
+    assert config_sha256(used)[:12] + "…" in result.output
+    assert config_sha256(load_config(other))[:12] + "…" in result.output
+    plain = run(paths["T1"], "--history", history, "--config", same)
+    assert plain.exit_code == 0 and "another configuration" not in plain.output
 
 
 def test_vicinity_is_judged_where_epec_correct_judged_it(tmp_path):
@@ -296,14 +366,17 @@ def test_vicinity_is_judged_where_epec_correct_judged_it(tmp_path):
 
 
 def _approved(history, path, **kwargs):
-    """A hand-made uplink, recorded as issued and approved by another person."""
+    """A hand-made uplink, recorded in the history as issued and approved by another person
+    (the rows ``epec-review --approve`` leaves: the baseline is chosen from them)."""
     issue(history, make_uplink(path, **kwargs))
-    result = run(path, "--history", history, "--approve", "--reviewer", "B. Approver")
-    assert result.exit_code == 0, result.output
-    return read_uplink(path)
+    doc = read_uplink(path)
+    with History.open(history) as h:
+        h.record_approval(doc.digest, "B. Approver", "2026-12-20T00:00:00Z",
+                          approval_path_for(path))
+    return doc
 
 
-def test_the_baseline_is_the_latest_earlier_sol_near_the_same_point(tmp_path, file_checks_only):
+def test_the_baseline_is_the_latest_earlier_sol_near_the_same_point(tmp_path):
     """Reviewing a sol-100 T1 diffed it against sol 698's T1 (another place 19 cm away, a
     later sol) and said "checks that changed: none" (issue 12 item 2)."""
     history = empty_history(tmp_path / "h.sqlite")
@@ -333,40 +406,42 @@ def test_the_baseline_is_the_latest_earlier_sol_near_the_same_point(tmp_path, fi
     assert near_100.digest != at_100.digest
 
 
-def test_approvals_are_found_by_digest_from_another_folder(tmp_path, monkeypatch,
-                                                           file_checks_only):
+def test_approvals_are_found_by_digest_from_another_folder(issued, tmp_path, monkeypatch):
     """Reviewing from another folder printed "approved file unavailable" (item 3)."""
     work = tmp_path / "ops"
-    work.mkdir()
+    paths, history = issued_copy(issued, work, folder=".")
     monkeypatch.chdir(work)
-    history = empty_history(tmp_path / "h.sqlite")
-    first = make_uplink(work / "MER1_sol0698_T1.yaml")
-    issue(history, first)
+    first = paths["T1"]
     relative = first.relative_to(work)
-    assert run(relative, "--history", history, "--approve", "--reviewer", "B. Approver"
-               ).exit_code == 0
+    approved = run(relative, "--history", history, "--approve", "--reviewer", "B. Approver")
+    assert approved.exit_code == 0, approved.output
+    digest = read_uplink(first).digest
     with History.open(history) as h:
-        (approval,) = h.approvals(read_uplink(first).digest)
+        (approval,) = h.approvals(digest)
         assert approval.approval_path == str(work / f"{relative}.approval.yaml")
-        assert h.uplink(read_uplink(first).digest).path == str(first)
+        assert h.uplink(digest).path == str(issued[0]["T1"])     # where epec-correct wrote it
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
-    second = make_uplink(tmp_path / "MER1_sol0700_T1.yaml", sol=700, observations=("L7", "R7"))
+    second = rewritten(first, tmp_path / "MER1_sol0101_T1.yaml", later_sol)
     (out,) = json.loads(run(second, "--json", "--history", history).output)
+    assert out["diff"]["baseline_digest"] == digest
     assert out["diff"]["check_changes"] == []
     assert not any("not found" in n or "unavailable" in n for n in out["notes"])
 
 
-def test_the_person_who_prepared_a_command_cannot_approve_it(tmp_path, file_checks_only):
+def test_the_person_who_prepared_a_command_cannot_approve_it(issued, tmp_path):
     """Two people per command (item 6): prepared_by may not be the reviewer."""
-    history = empty_history(tmp_path / "h.sqlite")
-    path = issue(history, make_uplink(tmp_path / "MER1_sol0698_T1.yaml", prepared_by="alice"))
+    paths, history = issued_copy(issued, tmp_path)
+    path = paths["T1"]
+    assert read_uplink(path).prepared_by == "alice"
     refused = run(path, "--history", history, "--approve", "--reviewer", " Alice ")
     assert refused.exit_code == 1
     assert ("APPROVAL REFUSED: Alice prepared this command (prepared_by); another person must "
             "approve it") in refused.output
     assert not approval_path_for(path).exists()
+    with History.open(history) as h:
+        assert h.approvals(read_uplink(path).digest) == []
     approved = run(path, "--history", history, "--approve", "--reviewer", "bob")
     assert approved.exit_code == 0, approved.output
     approval = read_approval(approval_path_for(path))
@@ -374,16 +449,77 @@ def test_the_person_who_prepared_a_command_cannot_approve_it(tmp_path, file_chec
     assert approval.approved_utc.endswith("Z")
 
 
-def test_too_few_neighbours_is_na_never_a_pass(tmp_path, file_checks_only):
+def test_an_uplink_that_names_no_preparer_cannot_be_approved(issued_bare, tmp_path):
+    """Without ``prepared_by`` nobody can tell a second person from the first (issue 26
+    item 4): the review is GO, the approval refused, nothing written or recorded."""
+    paths, history = issued_copy(issued_bare, tmp_path)
+    path = paths["T1"]
+    assert read_uplink(path).prepared_by is None
+    refused = run(path, "--history", history, "--approve", "--reviewer", "bob")
+    assert refused.exit_code == 1, refused.output
+    assert "GO — " in refused.output
+    assert ("APPROVAL REFUSED: the uplink does not say who prepared it (no prepared_by)"
+            in refused.output)
+    assert not approval_path_for(path).exists()
+    with History.open(history) as h:
+        assert h.approvals(read_uplink(path).digest) == []
+
+
+def test_too_few_neighbours_is_na_never_a_pass(issued, tmp_path):
     """The first sol of a mission: vicinity n/a (JSON passed null), and still GO."""
-    history = empty_history(tmp_path / "h.sqlite")
-    path = issue(history, make_uplink(tmp_path / "MER1_sol0698_T1.yaml"))
-    result = run(path, "--history", history, "--json")
+    paths, history = issued_copy(issued, tmp_path)
+    result = run(paths["T1"], "--history", history, "--json")
     assert result.exit_code == 0
     (out,) = json.loads(result.output)
     (vicinity,) = [c for c in out["checks"] if c["name"] == "vicinity"]
     assert vicinity["passed"] is None and out["passed"] is True
     assert vicinity["detail"].startswith("n/a: too few neighbours (0 earlier corrections")
     assert "first sol" in vicinity["detail"] and "vicinity" not in out["failed"]
-    table = run(path, "--history", history).output
+    table = run(paths["T1"], "--history", history).output
     assert "n/a" in table and "PASS" in table
+
+
+def test_without_a_history_the_stated_radius_must_match_the_files_covariance(issued,
+                                                                             tmp_path):
+    """Nothing to re-derive the radius from: the file's covariance must give the radius it
+    states. A radius rewritten to half (digest recomputed) fails; the issued one passes."""
+    from epec_ground.review import review_uplink
+
+    paths, _history = issued_copy(issued, tmp_path)
+
+    def placement(path):
+        (check,) = [c for c in review_uplink(path, history=None).checks
+                    if c.name == "placement_uncertainty"]
+        return check
+
+    honest = placement(paths["T1"])
+    assert honest.passed and "from the file's covariance" in honest.detail
+
+    def halved(doc):
+        doc["uncertainty"]["placement_p95_m"] *= 0.5
+
+    edited = placement(rewritten(paths["T1"], tmp_path / "edited" / paths["T1"].name, halved))
+    assert edited.passed is False
+    assert "its covariance gives" in edited.detail
+    assert edited.value == pytest.approx(honest.value, rel=1e-9)
+
+
+def test_the_radius_is_re_derived_only_from_the_products_the_uplink_names(issued_bare,
+                                                                          tmp_path):
+    """A product replaced after the command was made (one byte of its image) is not the one
+    the uplink names by sha256: the placement radius is not re-derived from it."""
+    paths, history = issued_copy(issued_bare, tmp_path)
+    _uplinks, _history, downlink = issued_bare
+    named = {Path(i.path).name for i in read_uplink(paths["T1"]).provenance.inputs}
+    product = next(p for p in sorted(downlink.glob("*.IMG")) if p.name in named)
+    original = product.read_bytes()
+    try:
+        product.write_bytes(original[:-1] + bytes([original[-1] ^ 0x01]))
+        (out,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
+    finally:
+        product.write_bytes(original)
+    (check,) = [c for c in out["checks"] if c["name"] == "placement_uncertainty"]
+    assert check["passed"] is False
+    assert "is not the one the uplink was made from (sha256)" in check["detail"]
+    (again,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
+    assert again["passed"] is True

@@ -281,14 +281,20 @@ def test_corpus_case_in_a_batch(name, mission, tmp_path, monkeypatch):
 
 
 #: Cases run through the installed console script in real processes: stderr must be the
-#: one-line messages alone (no traceback, no library noise).
+#: one-line messages alone (no traceback, no library noise). Every case runs in process
+#: (test_corpus_case_in_a_batch); ``make test`` runs a product-stage one (libpng could print
+#: on stderr from C) and a targets-stage one as real processes, ``make test-stress`` all.
 SUBPROCESS_CASES = ("random_bytes", "memory_bomb", "pvl_syntax_error", "lab_corrupt_png",
                     "lab_sidecar_python_tag", "pair_without_idd_state", "targets_python_tag")
+SUBPROCESS_CASES_QUICK = ("lab_corrupt_png", "targets_python_tag")   # C-level noise, exit 2
 
 
-def test_corpus_cases_through_the_console_script(mission, tmp_path):
+@pytest.mark.parametrize("cases", [SUBPROCESS_CASES_QUICK,
+                                   pytest.param(SUBPROCESS_CASES, marks=pytest.mark.stress)],
+                         ids=["two", "all"])
+def test_corpus_cases_through_the_console_script(cases, mission, tmp_path):
     procs = {}
-    for name in SUBPROCESS_CASES:
+    for name in cases:
         work = tmp_path / name
         downlink, expect = _case_downlink(mission, name, work / "downlink")
         args = [str(EPEC_CORRECT), str(downlink), "--out", str(work / "out"),

@@ -19,7 +19,6 @@ import shutil
 import sqlite3
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -117,14 +116,22 @@ def test_links_to_proc_kmsg_never_hang(mission, tmp_path):
         "config": ([EPEC_CORRECT, product, "--config", config], 2),
         "review": ([EPEC_REVIEW, review], 2),
     }
-    for name, (argv, code) in commands.items():
+    procs = {}
+    for name, (argv, _code) in commands.items():      # all at once: nothing waits in turn
         argv = [*argv, "--history", tmp_path / f"{name}.sqlite"]
         if argv[0] == EPEC_CORRECT:
             argv += ["--out", tmp_path / f"out-{name}", "--new-history"]
+        procs[name] = subprocess.Popen(list(map(str, argv)), cwd=tmp_path, text=True,
+                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                       env=quiet_env())
+    for name, (_argv, code) in commands.items():
         try:
-            result = run(argv, cwd=tmp_path, timeout_s=60)
+            stdout, stderr = procs[name].communicate(timeout=60)
         except subprocess.TimeoutExpired:
+            for proc in procs.values():
+                proc.kill()
             pytest.fail(f"{name}: blocked reading /proc/kmsg")
+        result = Run(procs[name].returncode, stdout, stderr)
         assert_no_traceback(result)
         assert result.code == code, (name, result.stderr)
         lines = [line for line in error_lines(result) if "kernel or device file" in line]
@@ -263,12 +270,13 @@ def test_a_second_run_on_one_output_folder_waits_then_names_the_holder(
 
 
 @pytest.mark.slow
-def test_two_runs_on_one_sol_and_output_folder_both_succeed(mission, tmp_path):
-    """Two ``epec-correct`` processes on the same sol and ``--out`` at once, 6 rounds: both
-    exit 0 every time (one waits for the other's lock; neither removes the other's
-    temporary file) and the uplinks verify."""
+@pytest.mark.parametrize("rounds", [1, pytest.param(6, marks=pytest.mark.stress)])
+def test_two_runs_on_one_sol_and_output_folder_both_succeed(rounds, mission, tmp_path):
+    """Two ``epec-correct`` processes on the same sol and ``--out`` at once: both exit 0
+    every time (one waits for the other's lock; neither removes the other's temporary
+    file) and the uplinks verify. One round in ``make test``, 6 in ``make test-stress``."""
     downlink = mission.copy(100, tmp_path / "sol0100")
-    for round_index in range(6):
+    for round_index in range(rounds):
         out = tmp_path / f"out{round_index}"
         procs = [subprocess.Popen([str(EPEC_CORRECT), str(downlink), "--out", str(out),
                                    "--history", str(tmp_path / f"h{round_index}.sqlite"),
@@ -390,17 +398,26 @@ def test_an_immediate_busy_at_wal_is_waited_for(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_processes_creating_one_history_at_once_all_succeed(tmp_path):
-    """8 processes open (create and migrate) one new history at the same instant, 10 rounds:
-    none fails (before: about 1 in 80 failed at once at ``journal_mode = WAL``)."""
-    child = ("import sys, time\nfrom epec_ground.history import History\n"
-             "while time.time() < float(sys.argv[2]):\n    pass\n"
+@pytest.mark.parametrize("rounds", [3, pytest.param(10, marks=pytest.mark.stress)])
+def test_processes_creating_one_history_at_once_all_succeed(rounds, tmp_path):
+    """8 processes open (create and migrate) one new history at the same instant: none
+    fails (before: about 1 in 80 failed at once at ``journal_mode = WAL``). Each child
+    imports, says it is ready and blocks on its stdin (no busy-waiting on 2 cores); the
+    parent releases all of them at once. 3 rounds in ``make test``, 10 in ``make
+    test-stress``."""
+    child = ("import sys\nfrom epec_ground.history import History\n"
+             "print('ready', flush=True)\nsys.stdin.readline()\n"
              "History.open(sys.argv[1]).close()\n")
-    for round_index in range(10):
+    for round_index in range(rounds):
         path = tmp_path / f"h{round_index}.sqlite"
-        start = time.time() + 1.0
-        procs = [subprocess.Popen([sys.executable, "-c", child, str(path), str(start)],
+        procs = [subprocess.Popen([sys.executable, "-c", child, str(path)],
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True) for _ in range(8)]
+        for proc in procs:
+            assert proc.stdout.readline() == "ready\n", proc.stderr.read()
+        for proc in procs:                          # go: one line each, back to back
+            proc.stdin.write("go\n")
+            proc.stdin.flush()
         for proc in procs:
             _, stderr = proc.communicate(timeout=120)
             assert proc.returncode == 0, (round_index, stderr)
