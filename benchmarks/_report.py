@@ -34,6 +34,21 @@ def _take_write_flag() -> bool:
 WRITE = _take_write_flag()
 
 
+def seed_from_argv(default: int) -> int:
+    """``--seed N`` of a script without an argument parser (taken off ``sys.argv``), else
+    ``default``: every benchmark's random draws come from a seed given on its command line."""
+    args = sys.argv[1:]
+    if "--seed" not in args:
+        return default
+    i = args.index("--seed")
+    try:
+        seed = int(args[i + 1])
+    except (IndexError, ValueError):
+        raise SystemExit("--seed needs an integer") from None
+    sys.argv[1:] = args[:i] + args[i + 2:]
+    return seed
+
+
 def machine_line() -> str:
     """One line naming the machine and library versions the figures come from."""
     import os

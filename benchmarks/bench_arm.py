@@ -18,7 +18,7 @@ from scipy.optimize import least_squares
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 # The repository root first (no script here is named like a package module: bench_*.py).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from _report import markdown_table, write_section  # noqa: E402
+from _report import markdown_table, seed_from_argv, write_section  # noqa: E402
 
 from epec_ground.arm import load_arm  # noqa: E402
 from tests.arm.mer_labels import STIFFNESS_FIT_LABEL, compare_sag, mer_labels  # noqa: E402
@@ -112,7 +112,8 @@ def bench_labels():
 
 
 def main():
-    rng = np.random.default_rng(20070501)
+    seed = seed_from_argv(20070501)
+    rng = np.random.default_rng(seed)
     inverse_rows = bench_inverse(rng)
     label_rows = bench_labels()
     body = (

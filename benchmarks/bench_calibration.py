@@ -21,8 +21,8 @@ history's detections replaced by wrong matches (2-10 px off); and a calibration 
 observations on one core beside a generic ``least_squares`` with finite differences (same
 problem, same run).
 
-Run: ``.venv/bin/python benchmarks/bench_calibration.py [--seeds 4] [--write]`` (``--write``
-replaces the "calibration" section of docs/benchmarks.md).
+Run: ``.venv/bin/python benchmarks/bench_calibration.py [--seeds 4] [--seed 1] [--write]``
+(``--write`` replaces the "calibration" section of docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -330,6 +330,9 @@ def _mm(values: np.ndarray) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=4, help="hardware seeds per error set")
+    parser.add_argument("--seed", type=int, default=1,
+                        help="first hardware seed (seeds SEED..SEED+SEEDS-1; the rendered "
+                             "run's: SEED+30..)")
     parser.add_argument("--write", action="store_true", help="write docs/benchmarks.md")
     parser.add_argument("--no-timing", action="store_true", help="skip the 1,000-observation run")
     parser.add_argument("--pipeline-seeds", type=int, default=2,
@@ -338,7 +341,7 @@ def main(argv=None) -> int:
                         help="skip the geometry-level tables")
     args = parser.parse_args(argv)
     config = CalibrationConfig()
-    seeds = list(range(1, args.seeds + 1))
+    seeds = list(range(args.seed, args.seed + args.seeds))
     rows, checks = [], []
     for set_name in (() if args.no_geometry else ("combined1", "merlike")):
         res = run_set(set_name, seeds, config)
@@ -368,7 +371,8 @@ def main(argv=None) -> int:
               "held-out / fit (max)", "held-out mm (nominal)", "usable",
               "5 % wrong matches: cal. EPEC mm"]
     body = [
-        f"{args.seeds} hardware seeds per error set; history {HISTORY_SOLS} sols x "
+        f"{args.seeds} hardware seeds per error set (seeds {seeds[0]}-{seeds[-1]}); history "
+        f"{HISTORY_SOLS} sols x "
         f"{TARGETS_PER_SOL} targets from a {STANDOFF_M * 100:.0f} cm stand-off, detection "
         f"noise {NOISE_PX} px (1-sigma per axis, recorded as each detection's sigma); a new "
         f"sol of {TARGETS_PER_SOL} targets from the same stand-off. Errors are the true final "
@@ -394,7 +398,7 @@ def main(argv=None) -> int:
                         for c in checks]),
     ]
     if args.pipeline_seeds > 0:
-        e = pipeline_run(list(range(31, 31 + args.pipeline_seeds)))
+        e = pipeline_run(list(range(args.seed + 30, args.seed + 30 + args.pipeline_seeds)))
         single = e["single_shot"].mean() if e["single_shot"].size else float("nan")
         body += [
             "",

@@ -239,10 +239,11 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=1_000_000, help="points per vectorized call")
     parser.add_argument("--loop-n", type=int, default=3000, help="points for the Python loop")
     parser.add_argument("--repeats", type=int, default=3, help="best of this many, each side")
+    parser.add_argument("--seed", type=int, default=20070501, help="of the random points")
     args = parser.parse_args()
     cv2.setNumThreads(1)
 
-    rng = np.random.default_rng(20070501)
+    rng = np.random.default_rng(args.seed)
     rows = []
     cahvore_project_rate = None
     for kind, product in PRODUCTS.items():

@@ -247,13 +247,14 @@ def _scale_run(downlink: Path, out: Path, history: Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def big_history(path: Path, records: int, sol_count: int, target_ids: int) -> float:
+def big_history(path: Path, records: int, sol_count: int, target_ids: int,
+                seed: int = 13) -> float:
     """A history of ``records`` accepted corrections over ``sol_count`` earlier sols (and
     one uplink per target id T1..T``target_ids`` per sol, as a long mission reusing target
     ids): the seconds it took to record."""
     from epec_ground.history import History, ObservationRecord, UplinkRecord
 
-    rng = np.random.default_rng(13)
+    rng = np.random.default_rng(seed)
     per_sol = records // sol_count
     t0 = time.perf_counter()
     with History.open(path) as history:
@@ -286,7 +287,7 @@ def scale(args) -> int:
 
     work = Path(tempfile.mkdtemp(prefix="epec-bench-scale-"))
     try:
-        rover = SyntheticRover("MER1", "combined1", seed=5)
+        rover = SyntheticRover("MER1", "combined1", seed=5 if args.seed is None else args.seed)
         t0 = time.perf_counter()
         sols = {n: _render_pairs(rover, work / f"pairs{n}", 700 + n, n)
                 for n in args.scale_pairs}
@@ -344,6 +345,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sols", type=int, default=6)
     parser.add_argument("--pairs-per-sol", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=None,
+                        help="the synthetic rover's seed (default 21; 5 with --scale)")
     parser.add_argument("--no-write", action="store_true", help="print, do not update docs")
     parser.add_argument("--scale", action="store_true",
                         help="only the scale section: peak memory per pair count, and a "
@@ -361,7 +364,7 @@ def main(argv=None) -> int:
 
     work = Path(tempfile.mkdtemp(prefix="epec-bench-pipeline-"))
     try:
-        rover = SyntheticRover("MER1", "combined1", seed=21)
+        rover = SyntheticRover("MER1", "combined1", seed=21 if args.seed is None else args.seed)
         t0 = time.perf_counter()
         big = _render(rover, work / "big", 698, args.pairs)
         render_s = time.perf_counter() - t0

@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from _report import markdown_table, write_section  # noqa: E402
+from _report import markdown_table, seed_from_argv, write_section  # noqa: E402
 
 from camera_models import load_model  # noqa: E402
 from epec_ground.config import FiducialConfig  # noqa: E402
@@ -38,12 +38,16 @@ def _models():
     return left, left.transformed(np.eye(3), 0.10 * h_unit / np.linalg.norm(h_unit))
 
 
+#: Of the noise drawn into each pair (``--seed N``).
+SEED = seed_from_argv(0)
+
+
 def _timed_pair(left, right, pose, conditions, adaptive, cold=False):
     if cold:
         terrain.clear_cache()
     start, start_cpu = time.perf_counter(), time.process_time()
     pair = render_pair(left, right, pose, FiducialConfig(), conditions,
-                       np.random.default_rng(0), adaptive=adaptive)
+                       np.random.default_rng(SEED), adaptive=adaptive)
     return pair, time.perf_counter() - start, time.process_time() - start_cpu
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._report import markdown_table, write_section  # noqa: E402
+from benchmarks._report import markdown_table, seed_from_argv, write_section  # noqa: E402
 from camera_models import triangulate  # noqa: E402
 from epec_ground.sim.experiments import (  # noqa: E402
     AT_TARGET_POSITION_M,
@@ -60,19 +60,20 @@ def baseline_member_errors(models, errors: SetErrors, target, approach):
 
 
 def main() -> None:
+    seed = seed_from_argv(0)
     models = mer_models("MER1")
     target = np.array(AT_TARGET_POSITION_M)
     approach = facing_cameras(models, target)[0]
-    table_iii(models, seed=0, members=5)  # warm-up (imports, caches)
+    table_iii(models, seed=seed, members=5)  # warm-up (imports, caches)
 
     start = time.perf_counter()
-    rows = table_iii(models, seed=0, members=100)
+    rows = table_iii(models, seed=seed, members=100)
     vectorized_s = time.perf_counter() - start
 
     start = time.perf_counter()
     worst_mm = 0.0
     for row in rows:
-        errors = draw_set_errors(TABLE_II[row.set], 100, set_generator(0, row.set))
+        errors = draw_set_errors(TABLE_II[row.set], 100, set_generator(seed, row.set))
         unc, cor = baseline_member_errors(models, errors, target, approach)
         ok = np.isfinite(unc) & np.isfinite(cor)
         worst_mm = max(worst_mm, abs(np.mean(cor[ok]) * 1e3 - row.corrected_mean_mm),
@@ -94,7 +95,7 @@ def main() -> None:
     body = (
         f"{table}\n\nBoth give the same figures: the largest difference of a set's mean error "
         f"between them is {worst_mm:.1e} mm (members the nominal arm cannot reach are left "
-        f"out of both). Figures (seed 0):\n\n{results}\n"
+        f"out of both). Figures (seed {seed}):\n\n{results}\n"
     )
     write_section("sim-at-target", "Simulation: Table III at target (epec-simulate at-target)",
                   ".venv/bin/python benchmarks/bench_sim_at_target.py", body)

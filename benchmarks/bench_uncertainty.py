@@ -368,7 +368,7 @@ def plot(stats: dict, geo_stats: dict, path: Path) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=12)
-    parser.add_argument("--first-seed", type=int, default=100)
+    parser.add_argument("--first-seed", "--seed", dest="first_seed", type=int, default=100)
     parser.add_argument("--targets", type=int, default=4)
     parser.add_argument("--set", default="combined1")
     parser.add_argument("--conditions", default="mixed")

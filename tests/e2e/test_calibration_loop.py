@@ -36,6 +36,31 @@ def invoke(main, *args):
     return result
 
 
+#: The checks that judge the nominal models, not the detection (``MODEL_SIDE_CHECKS``): this
+#: hardware's nominal corrections are about 30 mm, at the limit of correction_magnitude.
+MODEL_SIDE = ("correction_magnitude", "vicinity")
+
+
+def corrected(result, out: Path) -> dict:
+    """The summary of an ``epec-correct`` run, its exit code checked against it (SPEC §4):
+    0 when every observation was accepted and every target commanded (or verified), else
+    1; never 2 here. Returns the summary."""
+    summary = json.loads((out / "summary.json").read_text())
+    rejected = {o["left_product_id"]: o["reasons"] for o in summary["observations"]
+                if o["status"] != "accepted"}
+    uncommanded = {t["id"]: t["reasons"] for t in summary["targets"]
+                   if t["uplink"] is None and t["verified_final_error_m"] is None}
+    expected = 1 if rejected or uncommanded or summary.get("problems") else 0
+    assert result.exit_code == expected, (result.output, rejected, uncommanded)
+    return summary
+
+
+def model_side_only(summary: dict) -> bool:
+    """Every rejection of the run is by a model-side check (the detections were good)."""
+    return all(r.split(" ", 1)[0] in MODEL_SIDE for o in summary["observations"]
+               for r in o["reasons"] if o["status"] != "accepted")
+
+
 @dataclass(frozen=True)
 class CalibrationLoop:
     folder: Path
@@ -67,9 +92,10 @@ def loop(tmp_path_factory) -> CalibrationLoop:
         assert made.exit_code == 0, made.output
         if sol == NEW_SOL:
             continue
-        done = invoke(correct_main, downlink, "--out", folder / "out" / f"sol{sol:04d}",
-                      "--history", history, "--config", config_path)
-        assert done.exit_code in (0, 1), done.output
+        out = folder / "out" / f"sol{sol:04d}"
+        done = invoke(correct_main, downlink, "--out", out, "--history", history, "--config",
+                      config_path)
+        assert model_side_only(corrected(done, out)), done.output
     cal = invoke(calibrate_main, "--history", history, "--vehicle", "MER1", "--out",
                  folder / "calibration", "--json", "--config", config_path)
     assert cal.exit_code == 0, cal.output
@@ -83,7 +109,9 @@ def loop(tmp_path_factory) -> CalibrationLoop:
     calibrated = invoke(correct_main, new, "--out", calibrated_out, "--history",
                         calibrated_history, "--config", config_path,
                         "--calibration", summary["calibration_path"])
-    assert plain.exit_code in (0, 1) and calibrated.exit_code in (0, 1), calibrated.output
+    assert model_side_only(corrected(plain, plain_out)), plain.output
+    calibrated_summary = corrected(calibrated, calibrated_out)
+    assert calibrated.exit_code == 0, calibrated_summary["targets"]   # every target commanded
     rover = SyntheticRover.from_truth(folder / "downlink" / f"truth_{NEW_SOL}.yaml")
     truth = folder / "downlink" / f"truth_{NEW_SOL}.yaml"
     runs = {}
@@ -192,9 +220,9 @@ def test_calibration_fallback_commands_targets_without_a_fresh_pair(loop, tmp_pa
     out = tmp_path / "out"
     result = invoke(correct_main, new, "--out", out, "--history", history, "--config",
                     config_path, "--targets", targets_path, "--calibration", loop.calibration)
-    assert result.exit_code in (0, 1), result.output
+    summary = corrected(result, out)
     uplinks = sorted((out / "uplink").glob("*.yaml"))
-    assert len(uplinks) >= TARGETS - 1
+    assert len(uplinks) == len([t for t in summary["targets"] if t["uplink"]]) >= TARGETS - 1
     doc = yaml.safe_load(uplinks[0].read_text())
     assert doc["correction"]["source"] == "calibration"
     assert doc["correction"]["observations"] == []
@@ -223,7 +251,8 @@ def test_a_command_from_the_calibration_alone_passes_review(loop, tmp_path):
     out = tmp_path / "out"
     result = invoke(correct_main, new, "--out", out, "--history", history, "--config",
                     config_path, "--calibration", loop.calibration, "--operator", "ops")
-    assert result.exit_code in (0, 1), result.output
+    summary = corrected(result, out)
+    assert all(t["source"] == "calibration" for t in summary["targets"] if t["uplink"])
     uplink = sorted((out / "uplink").glob("*.yaml"))[0]
     review = invoke(review_main, uplink, "--history", history, "--config", config_path,
                     "--json", "--approve", "--reviewer", "other")

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import yaml
 from click.testing import CliRunner
 
 from epec_ground.cli.correct import main as correct_main
 from epec_ground.cli.review import main as review_main
 from epec_ground.cli.trend import main as trend_main
+from epec_ground.uncertainty import radial_quantile
 from epec_ground.uplink import read_uplink
 
 
@@ -29,10 +31,14 @@ def test_every_uplink_states_its_uncertainty_and_review_re_derives_it(mission_lo
         u = doc.to_dict()["uncertainty"]
         assert set(u) == {"placement_cov_m2", "placement_p95_m", "terms_p95_m"}
         assert set(u["terms_p95_m"]) == {"detection", "locality", "calibration"}
+        # the stated radius is the 95 % radius of the stated covariance (recomputed here)
+        assert u["placement_p95_m"] == pytest.approx(radial_quantile(u["placement_cov_m2"]),
+                                                     rel=1e-6)
         # given the measured correction the total can be below the prior's locality
-        # alone, never above the prior-predictive sum of the terms
-        assert 0 < u["placement_p95_m"] <= 1.5 * sum(v ** 2 for v in
-                                                     u["terms_p95_m"].values()) ** 0.5
+        # alone; on this seeded mission it never exceeds the prior-predictive combination
+        # of the terms (a measured outcome, not a theorem: a surprising correction could)
+        prior_m = sum(v ** 2 for v in u["terms_p95_m"].values()) ** 0.5
+        assert 0 < u["placement_p95_m"] <= prior_m * (1 + 1e-9), (path.name, prior_m)
         check = next(c for c in doc.checks if c.name == "placement_uncertainty")
         assert check.passed and check.value == u["placement_p95_m"]
         if doc.sol == 698:
@@ -88,7 +94,14 @@ def test_trend_sets_the_stated_radius_beside_the_verified_error(mission_loop, tm
     verified = {v.target_id for v in mission_loop.first.placements}
     assert {r["target_id"] for r in rows} == verified
     assert all(r["sol"] == 699 and r["uplink_sol"] == 698 for r in rows)
-    assert all(r["stated_p95_m"] > 0 and r["final_error_m"] >= 0 for r in rows)
+    # each row: the radius the sol-698 uplink states and the error sol 699 verified
+    stated = {read_uplink(p).target_id: read_uplink(p).uncertainty.placement_p95_m
+              for p in _uplinks(mission_loop.out_698)}
+    verified_m = {v["target_id"]: v["final_error_norm_m"]
+                  for v in mission_loop.summary_699["verifications"]}
+    for r in rows:
+        assert r["stated_p95_m"] == pytest.approx(stated[r["target_id"]], rel=1e-12)
+        assert r["final_error_m"] == pytest.approx(verified_m[r["target_id"]], rel=1e-12)
     assert (out / "uncertainty.png").stat().st_size > 1000
 
 
