@@ -56,3 +56,23 @@ def sim_placement_config(tmp_path_factory):
         os.environ.pop("EPEC_CONFIG", None)
     else:
         os.environ["EPEC_CONFIG"] = previous
+
+
+@pytest.fixture(scope="session")
+def sol_100_corrected(tmp_path_factory):
+    """Sol 100 of the shared rendered mission (``tests/e2e/test_hardening.render_mission``)
+    through ``epec-correct --operator alice`` once per session: (uplink paths by target id,
+    history path, output folder, downlink folder). Shared by the review, tampering and
+    re-derivation tests; a test that writes copies the files first."""
+    from epec_ground.uplink import read_uplink
+    from tests.e2e.test_hardening import correct_in_process, render_mission
+
+    mission = render_mission(tmp_path_factory.getbasetemp())
+    work = tmp_path_factory.mktemp("sol-100-corrected")
+    out, history = work / "out", work / "history.sqlite"
+    done = correct_in_process(mission.copy(100, work / "downlink"), "--out", out,
+                              "--history", history, "--operator", "alice")
+    assert done.code == 0, done.stderr
+    paths = {read_uplink(p).target_id: p for p in sorted((out / "uplink").glob("*.yaml"))}
+    assert sorted(paths) == ["T1", "T2"]
+    return paths, history, out, work / "downlink"

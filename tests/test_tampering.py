@@ -37,9 +37,7 @@ from tests.e2e.test_hardening import (
     EPEC_REVIEW,
     Run,
     assert_no_traceback,
-    correct_in_process,
     quiet_env,
-    render_mission,
 )
 
 MUTATION_SEED = 20261212
@@ -48,16 +46,10 @@ KINDS = ("key", "value", "digest", "whitespace", "newline")
 
 
 @pytest.fixture(scope="module")
-def sol_uplinks(tmp_path_factory):
-    """Sol 100 corrected once: (uplink paths by target, history path, out dir)."""
-    mission = render_mission(tmp_path_factory.getbasetemp())
-    work = tmp_path_factory.mktemp("tampering")
-    out, history = work / "out", work / "history.sqlite"
-    run = correct_in_process(mission.copy(100, work / "downlink"), "--out", out,
-                             "--history", history)
-    assert run.code == 0, run.stderr
-    paths = {read_uplink(p).target_id: p for p in sorted((out / "uplink").glob("*.yaml"))}
-    assert sorted(paths) == ["T1", "T2"]
+def sol_uplinks(sol_100_corrected):
+    """Sol 100 corrected once (the session's, tests/conftest.py): (uplink paths by target,
+    history path, out dir)."""
+    paths, history, out, _downlink = sol_100_corrected
     return paths, history, out
 
 

@@ -56,11 +56,12 @@ def make_uplink(path, *, correction_m=(0.0021, -0.0012, 0.0034), sol=698, target
 
 
 @pytest.fixture(scope="module")
-def issued(tmp_path_factory):
-    """Sol 100 of the shared rendered mission through ``epec-correct --operator alice``: real
-    uplinks (T1, T2) and the history every re-derivation of the review reads. Tests copy
-    the uplinks and the history they write (:func:`issued_copy`)."""
-    return _correct_sol_100(tmp_path_factory, "issued", "--operator", "alice")
+def issued(sol_100_corrected):
+    """Sol 100 of the shared rendered mission through ``epec-correct --operator alice``
+    (once a session, tests/conftest.py): real uplinks (T1, T2) and the history every
+    re-derivation of the review reads. Tests copy what they write (:func:`issued_copy`)."""
+    paths, history, _out, downlink = sol_100_corrected
+    return paths, history, downlink
 
 
 @pytest.fixture(scope="module")

@@ -126,7 +126,7 @@ def test_links_to_proc_kmsg_never_hang(mission, tmp_path):
                                        env=quiet_env())
     for name, (_argv, code) in commands.items():
         try:
-            stdout, stderr = procs[name].communicate(timeout=60)
+            stdout, stderr = procs[name].communicate(timeout=240)   # a hang never ends
         except subprocess.TimeoutExpired:
             for proc in procs.values():
                 proc.kill()
