@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-stress test-random lint bench bench-stale mutants clean
+.PHONY: demo test test-stress test-pg test-random lint bench bench-stale mutants clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,11 @@ test: $(STAMP)
 ## at full size: tests marked stress)
 test-stress: $(STAMP)
 	$(BIN)/python -m pytest -m stress
+
+## make test-pg: the suite with a throw-away PostgreSQL server (scripts/pg-test-server), so
+## the history tests run on both backends (as .ci/run does)
+test-pg: $(STAMP)
+	scripts/pg-test-server run $(MAKE) test
 
 ## make test-random: the suite with fresh hypothesis examples (local bug hunting, not CI)
 test-random: $(STAMP)

@@ -191,7 +191,8 @@ MUTANTS = [
       "-float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),\n"
       "            -o.measurement.sclk_s))"),
     M("P10", "decide", "checks", "vicinity neighbours from the same sol too",
-      "before_sol=pr.measurement.sol, exclude", "before_sol=pr.measurement.sol + 1, exclude"),
+      "cfg.vicinity_radius_m, before_sol=sol, limit=cfg.vicinity_max_neighbours)",
+      "cfg.vicinity_radius_m, before_sol=sol + 1, limit=cfg.vicinity_max_neighbours)"),
     # --- epec-review --------------------------------------------------------------------
     M("R1", "review", "checks", "command point tolerance x1e4",
       "error_m <= COMMAND_POINT_TOLERANCE_M", "error_m <= 1e4 * COMMAND_POINT_TOLERANCE_M"),
@@ -220,8 +221,8 @@ MUTANTS = [
       "                return tuple(record.kinematic_position_m)",
       "                return tuple(doc.command.position_m)"),
     M("R11", "cli_review", "checks", "no history: vicinity passes",
-      'Check(c.name, False, None, c.limit, f"history {history_path} not found',
-      'Check(c.name, True, None, c.limit, f"history {history_path} not found'),
+      'Check(c.name, False, None, c.limit, f"history {name} not found',
+      'Check(c.name, True, None, c.limit, f"history {name} not found'),
     M("R12", "review", "checks", "approval allowed when the file names no preparer",
       "    if prepared_by is None:\n        return (\"the uplink does not say who prepared it",
       "    if prepared_by is None:\n        return None\n"

@@ -93,7 +93,7 @@ def issued_copy(issued, tmp_path, folder="uplink"):
     them) and a copy of the history: (paths by target, history path)."""
     import shutil
 
-    from tests.test_tampering import copy_history
+    from tests.historydb import copy_history
 
     uplinks, history, _downlink = issued
     (tmp_path / folder).mkdir(parents=True, exist_ok=True)
