@@ -22,6 +22,7 @@ MEASURES: dict[str, tuple[str, ...]] = {
                  "benchmarks/detector_baselines.py", "benchmarks/detector_previous.py"),
     "calibration": ("epec_ground/", "camera_models/", "benchmarks/bench_calibration.py"),
     "uncertainty": ("epec_ground/", "camera_models/", "benchmarks/bench_uncertainty.py"),
+    "history-backends": ("epec_ground/history/", "benchmarks/bench_history.py"),
     "mutants": ("epec_ground/", "camera_models/", "tests/", "benchmarks/mutants.py"),
 }
 
