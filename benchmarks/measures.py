@@ -23,6 +23,8 @@ MEASURES: dict[str, tuple[str, ...]] = {
     "calibration": ("epec_ground/", "camera_models/", "benchmarks/bench_calibration.py"),
     "uncertainty": ("epec_ground/", "camera_models/", "benchmarks/bench_uncertainty.py"),
     "history-backends": ("epec_ground/history/", "benchmarks/bench_history.py"),
+    "sigma": ("epec_ground/fiducial/", "epec_ground/sim/", "epec_ground/downlink/",
+              "epec_ground/config.py", "camera_models/", "benchmarks/bench_sigma.py"),
     "mutants": ("epec_ground/", "camera_models/", "tests/", "benchmarks/mutants.py"),
 }
 
