@@ -21,6 +21,7 @@ MEASURES: dict[str, tuple[str, ...]] = {
                  "camera_models/", "benchmarks/bench_detector.py",
                  "benchmarks/detector_baselines.py", "benchmarks/detector_previous.py"),
     "calibration": ("epec_ground/", "camera_models/", "benchmarks/bench_calibration.py"),
+    "calibration-honesty": ("epec_ground/", "camera_models/", "benchmarks/bench_calibration.py"),
     "uncertainty": ("epec_ground/", "camera_models/", "benchmarks/bench_uncertainty.py"),
     "history-backends": ("epec_ground/history/", "benchmarks/bench_history.py"),
     "sigma": ("epec_ground/fiducial/", "epec_ground/sim/", "epec_ground/downlink/",
