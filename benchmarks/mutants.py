@@ -255,7 +255,7 @@ MUTANTS = [
       "vy = (cxy * cx - 2 * cxx * cy) / -determinant"),
     # --- the calibration (SPEC §8) -------------------------------------------------------
     M("K1", "cal_use", "checks", "consistency limit with 1 degree of freedom instead of 3",
-      "chi2.ppf(1 - CONSISTENCY_FALSE_ALARM, 3)", "chi2.ppf(1 - CONSISTENCY_FALSE_ALARM, 1)"),
+      "chi2.ppf(1 - false_alarm_p, 3)", "chi2.ppf(1 - false_alarm_p, 1)"),
     M("K2", "cal_fit", "calibration", "covariance never inflated by the residual variance",
       "    s2 = max(1.0, float(np.sum(w * r * r)) / dof)", "    s2 = 1.0"),
     M("K3", "cal_fit", "calibration", "prior rows dropped from the covariance",
