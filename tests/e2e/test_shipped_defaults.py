@@ -4,7 +4,8 @@ Every other end-to-end test states its own configuration (or gets the placement 
 simulated hardware needs); a default that refuses every command went unnoticed there. Here
 sol 100 of the shared rendered mission goes through ``epec-correct``, ``epec-review
 --approve`` and the rover with ``EpecConfig()`` alone: each target is commanded exactly when
-its stated 95 % radius is within the default ``checks.max_placement_p95_m``, the uplinks
+its stated 95 % radius is within the default placement limit (``checks.max_placement_p95_m``
+unset: the vehicle's placement requirement), the uplinks
 pass review and approval, and the executed commands land within their stated radius and
 far closer than the uncorrected arm.
 """
@@ -15,6 +16,8 @@ import json
 
 from click.testing import CliRunner
 
+from epec_ground.arm import load_arm
+from epec_ground.checks import placement_limit_m
 from epec_ground.cli.review import main as review_main
 from epec_ground.config import EpecConfig, config_sha256, load_config
 from epec_ground.sim.rover import SyntheticRover
@@ -26,7 +29,9 @@ def test_the_loop_under_the_shipped_defaults(mission, tmp_path, monkeypatch):  #
     monkeypatch.delenv("EPEC_CONFIG", raising=False)
     defaults = EpecConfig()
     assert config_sha256(load_config(None)) == config_sha256(defaults)
-    limit_m = defaults.checks.max_placement_p95_m
+    # the default: the vehicle's placement requirement (MER1: 10 mm), unless a mission sets it
+    limit_m = placement_limit_m(defaults.checks, load_arm("MER1"))
+    assert limit_m is not None and limit_m > 0
     out, history = tmp_path / "out", tmp_path / "history.sqlite"
     run = correct_in_process(mission.copy(100, tmp_path / "sol0100"), "--out", out,
                              "--history", history, "--operator", "alice")
