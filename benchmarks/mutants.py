@@ -115,8 +115,8 @@ MUTANTS = [
       "error_m = _frozen(measurement.vision_position_m - designated)",
       "error_m = _frozen(designated - measurement.vision_position_m)"),
     M("E11", "epec", "command", "right ray through the left camera model",
-      "o_r, d_r = pair.right.camera_model.unproject(right_px)",
-      "o_r, d_r = pair.left.camera_model.unproject(right_px)"),
+      "triangulate_pixels(pair.left.camera_model, pair.right.camera_model,",
+      "triangulate_pixels(pair.left.camera_model, pair.left.camera_model,"),
     # --- the checks (checks.py) ---------------------------------------------------------
     M("C1", "checks", "checks", "ray gap limit x10",
       "value <= cfg.max_ray_gap_m", "value <= 10 * cfg.max_ray_gap_m"),
