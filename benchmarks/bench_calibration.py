@@ -711,7 +711,8 @@ def main(argv=None) -> int:
               "held-out / fit (max)", "held-out mm (nominal)", "usable",
               "5 % wrong matches: cal. EPEC mm"]
     body = [
-        f"{args.seeds} hardware seeds per error set; history {HISTORY_SOLS} sols x "
+        f"{args.seeds} hardware seeds per error set (seeds {seeds[0]}-{seeds[-1]}); history "
+        f"{HISTORY_SOLS} sols x "
         f"{TARGETS_PER_SOL} targets from a {STANDOFF_M * 100:.0f} cm stand-off, detection "
         f"noise {NOISE_PX} px (1-sigma per axis, recorded as each detection's sigma); a new "
         f"sol of {TARGETS_PER_SOL} targets from the same stand-off. Errors are the true final "

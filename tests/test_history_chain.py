@@ -354,3 +354,18 @@ def test_the_chain_of_a_fixed_history_is_unchanged(history_uri, monkeypatch):
                                 "/a.yaml")
         problems, summary = history.verify_chain()
     assert problems == [] and summary["head"] == GOLDEN_HEAD
+
+
+def test_rows_of_a_sol_without_a_chain_entry_are_named(history_uri):
+    """A sol whose rows have no chain entry (issue 26 item 3: written behind epec's back;
+    here the newest entry deleted, its rows kept): ``verify`` and ``require_intact`` name
+    it, the sols before still pass, and a sol with neither rows nor an entry is none."""
+    path = filled_history(history_uri)
+    edit(path, "DELETE FROM sol_chain WHERE sol = 12")
+    code, out = verify(path)
+    assert code == 1 and out["problems"] == [
+        "MER1 sol 12: rows not in the chain (written outside epec)"]
+    with History.open(path) as history:
+        history.require_intact([("MER1", 11), ("MER1", 14)])     # intact, and empty
+        with pytest.raises(HistoryError, match="MER1 sol 12: rows not in the chain"):
+            history.require_intact([("MER1", 12)])

@@ -56,16 +56,17 @@ KINDS = ("key", "value", "digest", "whitespace", "newline")
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
 def sol_uplinks(request, tmp_path_factory):
     """Sol 100 corrected once, on each backend (issue 25): (uplink paths by target, history
-    location, out dir)."""
+    location, out dir). On SQLite the session's (tests/conftest.py ``sol_100_corrected``,
+    shared with the review tests)."""
+    if request.param == "sqlite":
+        paths, history, out, _downlink = request.getfixturevalue("sol_100_corrected")
+        return paths, history, out
     mission = render_mission(tmp_path_factory.getbasetemp())
     work = tmp_path_factory.mktemp("tampering")
     out = work / "out"
-    if request.param == "postgresql":
-        admin_uri()                     # skipped, saying why, without a server
-        history = new_postgres_history("tampering")
-        request.addfinalizer(lambda: drop_postgres_history(history))
-    else:
-        history = work / "history.sqlite"
+    admin_uri()                         # skipped, saying why, without a server
+    history = new_postgres_history("tampering")
+    request.addfinalizer(lambda: drop_postgres_history(history))
     run = correct_in_process(mission.copy(100, work / "downlink"), "--out", out,
                              "--history", history)
     assert run.code == 0, run.stderr
