@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -303,8 +304,7 @@ def config_to_dict(config: EpecConfig) -> dict:
 
 def config_sha256(config: EpecConfig) -> str:
     """SHA-256 of the canonical JSON form of the configuration (uplink provenance)."""
-    blob = json.dumps(config_to_dict(config), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode("utf-8")).hexdigest()
+    return hashlib.sha256(config_json(config).encode("utf-8")).hexdigest()
 
 
 def save_config(config: EpecConfig, path: str | Path) -> None:
@@ -312,3 +312,104 @@ def save_config(config: EpecConfig, path: str | Path) -> None:
     from epec_ground.fileio import atomic_write_text
 
     atomic_write_text(Path(path), yaml.safe_dump(config_to_dict(config), sort_keys=False))
+
+
+# --- the mission's limits (SPEC §5, issue 25) ------------------------------------------------
+
+#: Every threshold a mission's configuration fixes, with the direction in which a change
+#: LOOSENS it (lets more through): ``"higher"`` (a ``max_*`` bound, a tolerance),
+#: ``"lower"`` (a ``min_*`` bound). ``checks.vicinity_min_neighbours`` loosens upwards: with
+#: more neighbours required, the vicinity check is ``n/a`` (never a stop) more often.
+#: ``checks.vicinity_radius_m`` is absent on purpose: a larger radius compares with
+#: farther corrections, a smaller one with fewer, neither is plainly looser; nor are the
+#: priors of ``calibration.*`` (uncertainties, not limits) or feature switches.
+LIMITS: dict[str, str] = {
+    "checks.max_ray_gap_m": "higher",
+    "checks.max_correction_m": "higher",
+    "checks.vicinity_tolerance_m": "higher",
+    "checks.vicinity_min_neighbours": "higher",
+    "checks.max_joint_step_rad": "higher",
+    "checks.ik_consistency_m": "higher",
+    "checks.ik_consistency_rad": "higher",
+    "checks.max_placement_p95_m": "higher",
+    "detector.min_score": "lower",
+    "detector.min_contrast": "lower",
+    "detector.max_aspect_error": "higher",
+    "detector.min_peak_curvature": "lower",
+    "correction.history_fallback_radius_m": "higher",
+    "correction.verification_joint_tolerance_rad": "higher",
+    "verification.recorrect_threshold_m": "higher",
+    "calibration.max_heldout_rms_px": "higher",
+    "calibration.max_heldout_error_m": "higher",
+    "calibration.max_condition_number": "higher",
+    "calibration.min_observations": "lower",
+    "calibration.min_sols": "lower",
+    "calibration.min_joint_spread_rad": "lower",
+}
+#: A probability of false alarm (``p``) loosens downwards: a smaller one alarms less often.
+#: Keys another release adds are judged by this rule when they end in ``_p``.
+_PROBABILITY_SUFFIX = "_p"
+
+
+def limit_value(config: EpecConfig, key: str) -> Any:
+    """The value of a dotted key (``checks.max_ray_gap_m``), or None when absent."""
+    section, _, name = key.partition(".")
+    return getattr(getattr(config, section, None), name, None)
+
+
+def limit_keys(config: EpecConfig) -> dict[str, str]:
+    """:data:`LIMITS` plus every ``checks.*_p`` probability this configuration has."""
+    keys = {k: v for k, v in LIMITS.items() if limit_value(config, k) is not None}
+    for name in type(config.checks).model_fields:
+        if name.endswith(_PROBABILITY_SUFFIX):
+            keys.setdefault(f"checks.{name}", "lower")
+    return keys
+
+
+@dataclass(frozen=True)
+class LimitChange:
+    """One limit that differs from the mission's: ``looser`` or ``tighter``."""
+
+    key: str
+    mission: float
+    given: float
+    change: str
+
+    def describe(self) -> str:
+        return f"{self.key} (mission {self.mission:g}, given {self.given:g})"
+
+
+def compare_limits(mission: EpecConfig, given: EpecConfig) -> list[LimitChange]:
+    """Every limit of ``given`` that differs from ``mission``'s, in :data:`LIMITS` order."""
+    changes = []
+    for key, looser in limit_keys(mission).items():
+        before, after = limit_value(mission, key), limit_value(given, key)
+        if after is None or after == before:
+            continue
+        loosened = after > before if looser == "higher" else after < before
+        changes.append(LimitChange(key, before, after, "looser" if loosened else "tighter"))
+    return changes
+
+
+def with_limits_of(config: EpecConfig, mission: EpecConfig, keys: list[str]) -> EpecConfig:
+    """``config`` with the mission's value of each of ``keys`` (a loosened limit put back)."""
+    updates: dict[str, dict[str, Any]] = {}
+    for key in keys:
+        section, _, name = key.partition(".")
+        updates.setdefault(section, {})[name] = limit_value(mission, key)
+    return config.model_copy(update={
+        section: getattr(config, section).model_copy(update=values)
+        for section, values in updates.items()})
+
+
+def config_from_json(text: str, *, what: str = "recorded configuration") -> EpecConfig:
+    """A configuration from its canonical JSON (as the history records it)."""
+    try:
+        return EpecConfig.model_validate(json.loads(text))
+    except (ValueError, ValidationError) as exc:
+        raise ConfigError(f"{what} is not a valid configuration ({exc})") from exc
+
+
+def config_json(config: EpecConfig) -> str:
+    """The canonical JSON text :func:`config_sha256` hashes."""
+    return json.dumps(config_to_dict(config), sort_keys=True, separators=(",", ":"))

@@ -202,6 +202,23 @@ def _migration_5_calibration(conn: sqlite3.Connection, spatial_index: str) -> No
     """)
 
 
+def _migration_6_ledger(conn: sqlite3.Connection, spatial_index: str) -> None:
+    """The command ledger (SPEC §5, §9; ``history/ledger.py``): each uplink's state,
+    successor and events, the configurations runs and approvals were judged under, and the
+    mission's configuration; every uplink already recorded becomes a command (the latest of
+    its vehicle, sol and target current, the others superseded by it), then each sol with
+    commands is chained again (its rows changed)."""
+    from epec_ground.history import chain, ledger
+
+    ledger.create_tables(conn)
+    conn.execute("ALTER TABLE approvals ADD COLUMN config_sha256 TEXT")
+    ledger.adopt_existing(conn, now_utc())
+    key = chain.load_key()
+    for vehicle, sol in conn.execute("SELECT DISTINCT vehicle, sol FROM uplinks "
+                                     "ORDER BY vehicle, sol").fetchall():
+        chain.append(conn, vehicle, int(sol), key, now_utc())
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "observations, uplinks, approvals, verifications", _migration_1_tables),
     Migration(2, "3-D vicinity index (grid cells; optional R*Tree)",
@@ -211,12 +228,14 @@ MIGRATIONS: tuple[Migration, ...] = (
               _migration_3_hash_chain),
     Migration(5, "in-situ calibration: gravity, detection sigmas and camera models per "
                  "observation; calibrations", _migration_5_calibration),
+    Migration(6, "command ledger: states, successors, events; mission and run "
+                 "configurations; the configuration of each approval", _migration_6_ledger),
 )
 LATEST_VERSION = MIGRATIONS[-1].version
 _OUR_TABLES = {"schema_version", "observations", "uplinks", "approvals", "verifications",
                "history_meta", "sol_chain", "observations_rtree", "observations_rtree_node",
                "observations_rtree_parent", "observations_rtree_rowid",
-               "camera_models", "calibrations"}
+               "camera_models", "calibrations", "commands", "command_events", "configs"}
 
 
 def schema_version(conn: sqlite3.Connection) -> int:

@@ -29,7 +29,7 @@ import numpy as np
 
 from epec_ground.errors import HistoryError
 from epec_ground.fileio import regular_file_stat
-from epec_ground.history import chain, schema, vicinity
+from epec_ground.history import chain, ledger, schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
     CalibrationRecord,
@@ -123,7 +123,7 @@ _UPLINK_INSERT_NEW = _upsert_sql("uplinks", (*column_names(UplinkRecord), "recor
 _VERIFICATION_UPSERT = _upsert_sql(
     "verifications", (*column_names(VerificationRecord), "recorded_utc"),
     ("vehicle", "sol", "target_id"))
-_APPROVAL_UPSERT = _upsert_sql("approvals", column_names(ApprovalRecord),
+_APPROVAL_UPSERT = _upsert_sql("approvals", (*column_names(ApprovalRecord), "config_sha256"),
                                ("digest", "reviewer"))
 _CAMERA_INSERT = _upsert_sql("camera_models", ("sha256", "model_json"), ("sha256",),
                              replace=False)
@@ -288,7 +288,8 @@ class History:
                    uplinks: Iterable[UplinkRecord] = (),
                    verifications: Iterable[VerificationRecord] = (),
                    camera_models: Mapping[str, Mapping[str, Any]] | None = None, *,
-                   pending: bool = False) -> None:
+                   pending: bool = False, prepared_by: str | None = None,
+                   config: tuple[str, str] | None = None) -> ledger.SolLedger:
         """Record one sol's observations, uplinks and verifications in ONE transaction.
 
         A rerun replaces the rows it wrote before (same product ids, digests, or
@@ -297,7 +298,13 @@ class History:
         ``HistoryError`` when a record belongs to another vehicle or sol. ``camera_models``
         (sha256 -> model mapping) are the nominal models the observations'
         ``*_camera_sha256`` name, kept once each (the chain covers them through the
-        observations that name them)."""
+        observations that name them).
+
+        The command ledger (``ledger.py``) moves in the same transaction: each uplink a
+        command ``prepared_by`` its operator, the current command of its target superseded
+        by it, each verification's command executed and verified; ``config`` (sha256,
+        canonical JSON) is the configuration the run was judged under (the mission's when
+        the history has none yet). Returns what the ledger did (``SolLedger.lines``)."""
         camera_rows = [{"sha256": k, "model_json": json.dumps(dict(v), sort_keys=True)}
                        for k, v in (camera_models or {}).items()]
         obs_rows = [self._observation_row(o, vehicle, int(sol)) for o in observations]
@@ -316,11 +323,21 @@ class History:
                               for row in uplink_rows])
             conn.executemany(_VERIFICATION_UPSERT, verification_rows)
             conn.executemany(_CAMERA_INSERT, camera_rows)
-            chain.append(conn, vehicle, int(sol), self.key, now_utc())
+            utc = now_utc()
+            if config is not None:
+                ledger.record_config(conn, vehicle, int(sol), config[0], config[1], utc,
+                                     by=prepared_by)
+            moved = ledger.record_issued(conn, vehicle, int(sol), uplink_rows, prepared_by,
+                                         None if config is None else config[0], utc)
+            ledger.record_verifications(conn, vehicle, int(sol), verification_rows, utc, moved)
+            chain.append(conn, vehicle, int(sol), self.key, utc)
+            for touched_vehicle, touched_sol in sorted(moved.touched_sols):
+                chain.append(conn, touched_vehicle, touched_sol, self.key, utc)
             conn.execute("COMMIT")
         except BaseException:
             schema.rollback(conn)
             raise
+        return moved
 
     def _observation_row(self, o: ObservationRecord, vehicle: str, sol: int) -> dict:
         if o.vehicle != vehicle or int(o.sol) != sol:
@@ -364,11 +381,14 @@ class History:
 
     @_guarded
     def record_approval(self, digest: str, reviewer: str, approved_utc: str,
-                        approval_path: str | Path, *, uplink: UplinkRecord | None = None
-                        ) -> None:
+                        approval_path: str | Path, *, uplink: UplinkRecord | None = None,
+                        config_sha256: str | None = None) -> None:
         """Record a reviewer's approval of the uplink with ``digest`` (idempotent on
         ``(digest, reviewer)``); ``uplink`` is recorded too, in the same transaction, when
-        the history does not hold it yet (a file reviewed against another history)."""
+        the history does not hold it yet (a file reviewed against another history).
+        ``config_sha256``: the configuration the review judged under. Raises
+        ``ledger.LedgerRefusal`` when the command's state does not allow an approval
+        (superseded, revoked, already uplinked: SPEC §5)."""
         conn = self._conn
         conn.execute("BEGIN IMMEDIATE")
         try:
@@ -377,12 +397,20 @@ class History:
                     raise HistoryError(f"uplink {uplink.digest} is not {digest}",
                                        path=self.path)
                 conn.execute(_UPLINK_INSERT_NEW, self._uplink_row(uplink, uplink.vehicle))
-            conn.execute(_APPROVAL_UPSERT, to_row(ApprovalRecord(
-                digest, reviewer, approved_utc, str(approval_path))))
             owner = conn.execute("SELECT vehicle, sol FROM uplinks WHERE digest = ?",
                                  (digest,)).fetchone()
             if owner is None:
                 raise HistoryError(f"no recorded uplink {digest} to approve", path=self.path)
+            ledger.ensure_command(conn, digest, now_utc())
+            again = conn.execute("SELECT 1 FROM approvals WHERE digest = ? AND reviewer = ?",
+                                 (digest, reviewer)).fetchone() is not None
+            ledger.transition(conn, digest, "approved", reviewer,
+                              "" if config_sha256 is None
+                              else f"judged under configuration {config_sha256}", now_utc(),
+                              event=not again)
+            conn.execute(_APPROVAL_UPSERT, {**to_row(ApprovalRecord(
+                digest, reviewer, approved_utc, str(approval_path))),
+                "config_sha256": config_sha256})
             chain.append(conn, owner[0], int(owner[1]), self.key, now_utc())
             conn.execute("COMMIT")
         except BaseException:
@@ -449,6 +477,7 @@ class History:
                 else:
                     conn.execute("DELETE FROM uplinks WHERE digest = ? AND state = 'pending'",
                                  (digest,))
+                    ledger.forget_unwritten(conn, digest, now_utc())
             for sol_vehicle, sol in sorted({(v, int(s)) for _d, v, s, _p in pending}):
                 chain.append(conn, sol_vehicle, sol, self.key, now_utc())
             conn.execute("COMMIT")
@@ -656,6 +685,77 @@ class History:
         rows = self._rows(_select(CalibrationRecord, "calibrations") + where
                           + " ORDER BY vehicle, last_sol, id", params)
         return [from_row(CalibrationRecord, r) for r in rows]
+
+    # -- the command ledger (SPEC §5, §9; ledger.py)
+
+    @_guarded
+    def commands(self, vehicle: str | None = None, from_sol: int | None = None,
+                 to_sol: int | None = None, state: str | None = None,
+                 digests: Sequence[str] | None = None) -> list[ledger.CommandEntry]:
+        """The commands (``epec-history log``), newest first; two queries in all."""
+        return ledger.entries(self._conn, vehicle=vehicle, from_sol=from_sol, to_sol=to_sol,
+                              state=state, digests=digests)
+
+    @_guarded
+    def command(self, digest: str) -> ledger.CommandEntry | None:
+        """One command by its uplink digest, None when the history records none."""
+        found = ledger.entries(self._conn, digests=[digest])
+        return found[0] if found else None
+
+    @_guarded
+    def command_events(self, digest: str) -> list[ledger.CommandEvent]:
+        """The events of one command, oldest first."""
+        return ledger.events(self._conn, digest)
+
+    @_guarded
+    def command_state(self, digest: str) -> tuple[str, str | None] | None:
+        """(state, successor digest) of a command, None when not recorded."""
+        return ledger.state_of(self._conn, digest)
+
+    @_guarded
+    def move_command(self, digest: str, wanted: str, by: str, detail: str = "") -> None:
+        """``revoked`` or ``uplinked`` (``epec-history revoke | mark-uplinked``), in one
+        transaction with its chain entry; ``ledger.LedgerRefusal`` when its state does not
+        allow it, ``HistoryError`` when the history records no such command."""
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            ledger.ensure_command(conn, digest, now_utc())
+            try:
+                vehicle, sol = ledger.transition(conn, digest, wanted, by, detail, now_utc())
+            except LookupError:
+                raise HistoryError(f"no recorded command {digest}", path=self.path) from None
+            chain.append(conn, vehicle, sol, self.key, now_utc())
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
+
+    @_guarded
+    def mission_config(self) -> tuple[str, str, str, str] | None:
+        """(sha256, canonical JSON, recorded_utc, recorded_by) of the mission's
+        configuration, None when none is recorded yet."""
+        return ledger.mission_config(self._conn)
+
+    @_guarded
+    def recorded_config(self, config_sha256: str) -> str | None:
+        """The canonical JSON of a configuration a run or the mission recorded."""
+        return ledger.config_by_sha256(self._conn, config_sha256)
+
+    @_guarded
+    def set_mission_config(self, config_sha256: str, config_json: str,
+                           by: str | None = None) -> None:
+        """``epec-history config --set``: the mission's configuration from now on."""
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            vehicle, sol = ledger.set_mission_config(conn, config_sha256, config_json, by,
+                                                     now_utc())
+            chain.append(conn, vehicle, sol, self.key, now_utc())
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
 
     @_guarded
     def counts(self) -> Mapping[str, int]:

@@ -1,0 +1,507 @@
+"""The command ledger (SPEC §5, §9; migration 6): the life of every uplink ``epec-correct``
+writes, kept in the history.
+
+A command is one uplink digest. Its state::
+
+    prepared -> approved -> uplinked -> executed -> verified
+         \\________\\___________\\-> revoked        (a person withdrew it)
+    any current state -> superseded                 (a later run of the same vehicle, sol
+                                                     and target issued another command)
+
+``commands`` holds one row per digest (vehicle, sol, target, state, successor, who prepared
+it, the configuration it was made under, the verified final error); ``command_events`` one
+row per change (UTC, event, by whom, detail). ``configs`` holds the configurations runs were
+judged under (``used``) and the mission's (``mission``: the first sol's run, or
+``epec-history config --set``; the latest one holds). Every table carries ``vehicle`` and
+``sol`` or a ``digest``, so the hash chain (``chain.py``) covers it; each function here runs
+inside the caller's transaction, and the caller appends the chain entry of every sol it
+returns or names.
+
+Rules: only a prepared command can be approved (a further reviewer may add an approval to
+an approved one); only an approved one can be marked uplinked; a revoked, superseded,
+executed or verified one can do neither (``LedgerRefusal``, naming its state and
+successor). The supersession is done inside the sol's one transaction (``record_sol``), so
+two runs of one sol serialize and exactly one command per (vehicle, sol, target) is
+current; a partial unique index makes a second current one impossible even so. A rerun that
+issues the same digest changes nothing (idempotent).
+
+The SQL is portable (SQLite 3.40, PostgreSQL 15): ``?`` placeholders, no SQLite-only
+functions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from epec_ground.errors import EpecError
+
+STATES = ("prepared", "approved", "uplinked", "executed", "verified", "superseded", "revoked")
+#: A command in one of these is the current one of its vehicle, sol and target.
+CURRENT = STATES[:5]
+_CURRENT_SQL = "(" + ", ".join(f"'{s}'" for s in CURRENT) + ")"
+#: Who may move a command where (``epec-review --approve``, ``epec-history``).
+ALLOWED_FROM = {
+    "approved": ("prepared", "approved"),
+    "uplinked": ("approved",),
+    "revoked": ("prepared", "approved", "uplinked"),
+}
+#: ``configs.vehicle`` of a mission configuration set by ``epec-history config --set``
+#: (not one vehicle's sol: the chain covers it as its own "sol" 0).
+MISSION_VEHICLE = "*"
+
+
+class LedgerRefusal(EpecError):
+    """The command's state does not allow what was asked (exit 1, SPEC §9)."""
+
+
+def create_tables(conn: Any) -> None:
+    """Migration 6's tables and indexes."""
+    for statement in (
+        f"""CREATE TABLE commands (
+            id INTEGER PRIMARY KEY,
+            digest TEXT NOT NULL UNIQUE,
+            vehicle TEXT NOT NULL,
+            sol INTEGER NOT NULL,
+            target_id TEXT NOT NULL,
+            state TEXT NOT NULL CHECK (state IN ({", ".join(f"'{s}'" for s in STATES)})),
+            superseded_by TEXT,
+            state_before TEXT,
+            prepared_by TEXT,
+            config_sha256 TEXT,
+            verified_error_m REAL,
+            verified_sol INTEGER,
+            updated_utc TEXT NOT NULL
+        )""",
+        "CREATE INDEX commands_by_sol ON commands (vehicle, sol, target_id)",
+        "CREATE INDEX commands_by_state ON commands (state, vehicle, sol)",
+        # at most one current command per vehicle, sol and target, whatever runs at once
+        f"CREATE UNIQUE INDEX commands_one_current ON commands (vehicle, sol, target_id) "
+        f"WHERE state IN {_CURRENT_SQL}",
+        """CREATE TABLE command_events (
+            id INTEGER PRIMARY KEY,
+            digest TEXT NOT NULL,
+            utc TEXT NOT NULL,
+            event TEXT NOT NULL,
+            by_name TEXT,
+            detail TEXT
+        )""",
+        "CREATE INDEX command_events_by_digest ON command_events (digest, id)",
+        """CREATE TABLE configs (
+            id INTEGER PRIMARY KEY,
+            vehicle TEXT NOT NULL,
+            sol INTEGER NOT NULL,
+            role TEXT NOT NULL CHECK (role IN ('mission', 'used')),
+            config_sha256 TEXT NOT NULL,
+            config_json TEXT NOT NULL,
+            recorded_by TEXT,
+            recorded_utc TEXT NOT NULL
+        )""",
+        "CREATE INDEX configs_by_sha256 ON configs (config_sha256)",
+        "CREATE INDEX configs_by_role ON configs (role, id)",
+    ):
+        conn.execute(statement)
+
+
+def _event(conn: Any, digest: str, utc: str, event: str, by: str | None,
+           detail: str) -> None:
+    conn.execute("INSERT INTO command_events (digest, utc, event, by_name, detail) "
+                 "VALUES (?, ?, ?, ?, ?)", (digest, utc, event, by, detail))
+
+
+def short(digest: str | None) -> str:
+    """A digest as people read it (``sha256:1a2b3c4d5e6f…``)."""
+    return "—" if not digest else f"{digest[:19]}…"
+
+
+def adopt_existing(conn: Any, utc: str) -> None:
+    """Migration 6: a command for every uplink already recorded (the latest of each vehicle,
+    sol and target current; approved when approvals exist, verified when a verification
+    names it)."""
+    rows = conn.execute("SELECT id, digest, vehicle, sol, target_id, recorded_utc FROM uplinks "
+                        "ORDER BY vehicle, sol, target_id, id").fetchall()
+    approvals: dict[str, list[tuple[str, str]]] = {}
+    for digest, reviewer, when in conn.execute(
+            "SELECT digest, reviewer, approved_utc FROM approvals "
+            "ORDER BY approved_utc, id").fetchall():
+        approvals.setdefault(digest, []).append((reviewer, when))
+    verified = {d: (e, s) for d, e, s in conn.execute(
+        "SELECT uplink_digest, error_norm_m, sol FROM verifications "
+        "WHERE uplink_digest IS NOT NULL ORDER BY sol").fetchall()}
+    latest: dict[tuple[str, int, str], str] = {}
+    for _id, digest, vehicle, sol, target, _when in rows:
+        latest[(vehicle, int(sol), target)] = digest
+    for _id, digest, vehicle, sol, target, when in rows:
+        successor = latest[(vehicle, int(sol), target)]
+        state = "approved" if digest in approvals else "prepared"
+        error, verified_sol = verified.get(digest, (None, None))
+        if error is not None:
+            state = "verified"
+        if successor != digest:
+            state_before, state = state, "superseded"
+        else:
+            state_before, successor = None, None
+        conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, state, "
+                     "superseded_by, state_before, prepared_by, config_sha256, "
+                     "verified_error_m, verified_sol, updated_utc) "
+                     "VALUES (?, ?, ?, ?, ?, ?, ?, NULL, NULL, ?, ?, ?)",
+                     (digest, vehicle, int(sol), target, state, successor, state_before,
+                      error, verified_sol, utc))
+        _event(conn, digest, when, "prepared", None, "recorded before the command ledger")
+        for reviewer, approved in approvals.get(digest, ()):
+            _event(conn, digest, approved, "approved", reviewer, "")
+        if error is not None:
+            _event(conn, digest, utc, "verified", None,
+                   f"final error {error * 1e3:.3f} mm in sol {verified_sol}")
+        if successor is not None:
+            _event(conn, digest, utc, "superseded", None, f"by {successor}")
+
+
+# --- one sol's run ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Superseded:
+    """A command a run replaced: its target, digest, successor and the approvals voided."""
+
+    target_id: str
+    digest: str
+    successor: str
+    state_before: str
+    voided: tuple[tuple[str, str], ...]     # (reviewer, approval_path)
+
+
+@dataclass
+class SolLedger:
+    """What one sol's transaction did to the ledger (printed by ``epec-correct``)."""
+
+    vehicle: str
+    sol: int
+    superseded: list[Superseded] = field(default_factory=list)
+    reissued: list[tuple[str, str]] = field(default_factory=list)      # (target, digest)
+    revoked_again: list[tuple[str, str]] = field(default_factory=list)  # (target, digest)
+    #: Earlier sols whose commands a verification moved (their chain entries are due too).
+    touched_sols: set[tuple[str, int]] = field(default_factory=set)
+
+    def lines(self) -> list[str]:
+        """One line per command superseded (and the approvals that voided), per command
+        issued again, per revoked command issued again."""
+        head = f"{self.vehicle} sol {self.sol}"
+        out = []
+        for s in self.superseded:
+            line = (f"{head} target {s.target_id}: command {short(s.digest)} ({s.state_before}) "
+                    f"superseded by {short(s.successor)}")
+            if s.voided:
+                line += "; approval voided: " + ", ".join(
+                    f"{reviewer} ({path})" for reviewer, path in s.voided)
+            out.append(line)
+        for target, digest in self.reissued:
+            out.append(f"{head} target {target}: command {short(digest)} issued again "
+                       "(current again; it needs a new approval)")
+        for target, digest in self.revoked_again:
+            out.append(f"{head} target {target}: command {short(digest)} was revoked and is "
+                       "issued again unchanged: it stays revoked (no current command)")
+        return out
+
+
+def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[str, Any]],
+                  prepared_by: str | None, config_sha256: str | None, utc: str) -> SolLedger:
+    """The commands of a sol's run (``uplinks``: rows with ``digest`` and ``target_id``):
+    each becomes current, the current command it replaces superseded by it."""
+    outcome = SolLedger(vehicle, int(sol))
+    if not uplinks:
+        return outcome
+    digests = [row["digest"] for row in uplinks]
+    known = _states(conn, digests)
+    current = {target: (digest, state) for digest, target, state in conn.execute(
+        "SELECT digest, target_id, state FROM commands WHERE vehicle = ? AND sol = ? "
+        f"AND state IN {_CURRENT_SQL}", (vehicle, int(sol))).fetchall()}
+    for row in uplinks:
+        digest, target = row["digest"], row["target_id"]
+        mine = known.get(digest)
+        if mine is not None and mine[0] in CURRENT:
+            continue                                   # the same command again: idempotent
+        if mine is not None and mine[0] == "revoked":
+            outcome.revoked_again.append((target, digest))
+            continue
+        earlier = current.get(target)
+        if earlier is not None and earlier[0] != digest:
+            old, state = earlier
+            voided = tuple(conn.execute(
+                "SELECT reviewer, approval_path FROM approvals WHERE digest = ? "
+                "ORDER BY approved_utc, id", (old,)).fetchall()) if state == "approved" else ()
+            conn.execute("UPDATE commands SET state = 'superseded', superseded_by = ?, "
+                         "state_before = ?, updated_utc = ? WHERE digest = ?",
+                         (digest, state, utc, old))
+            _event(conn, old, utc, "superseded", prepared_by,
+                   f"by {digest} (a later run of sol {sol})"
+                   + (f"; approvals voided: {', '.join(r for r, _p in voided)}"
+                      if voided else ""))
+            outcome.superseded.append(Superseded(target, old, digest, state,
+                                                 tuple((r, p) for r, p in voided)))
+        if mine is None:
+            conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, state, "
+                         "superseded_by, state_before, prepared_by, config_sha256, "
+                         "verified_error_m, verified_sol, updated_utc) "
+                         "VALUES (?, ?, ?, ?, 'prepared', NULL, NULL, ?, ?, NULL, NULL, ?)",
+                         (digest, vehicle, int(sol), target, prepared_by, config_sha256, utc))
+            _event(conn, digest, utc, "prepared", prepared_by,
+                   "issued by epec-correct" + (f" under configuration {config_sha256[:12]}…"
+                                               if config_sha256 else ""))
+        else:                                          # superseded earlier, issued again
+            conn.execute("UPDATE commands SET state = 'prepared', superseded_by = NULL, "
+                         "state_before = NULL, updated_utc = ? WHERE digest = ?", (utc, digest))
+            _event(conn, digest, utc, "prepared", prepared_by,
+                   "issued again by a later run (its earlier approvals stay void)")
+            outcome.reissued.append((target, digest))
+        current[target] = (digest, "prepared")
+    return outcome
+
+
+def record_verifications(conn: Any, vehicle: str, sol: int,
+                         verifications: Iterable[Mapping[str, Any]], utc: str,
+                         outcome: SolLedger) -> None:
+    """A later sol's downlink imaged the arm at a command (paper Table IV): the command was
+    ``executed``, and its measured final error makes it ``verified``. A superseded or
+    revoked command keeps its state (the events say it was executed all the same)."""
+    for row in verifications:
+        digest = row.get("uplink_digest")
+        if not digest:
+            continue
+        found = conn.execute("SELECT vehicle, sol, state, verified_error_m, verified_sol "
+                             "FROM commands WHERE digest = ?", (digest,)).fetchone()
+        if found is None:
+            continue
+        owner_vehicle, owner_sol, state, error, verified_sol = found
+        new_error = float(row["error_norm_m"])
+        if error is not None and verified_sol is not None and int(verified_sol) == int(sol) \
+                and abs(float(error) - new_error) == 0.0:
+            continue                                   # the same verification again
+        detail = f"imaged at the command's joints in {vehicle} sol {sol}"
+        if state in CURRENT:
+            conn.execute("UPDATE commands SET state = 'verified', verified_error_m = ?, "
+                         "verified_sol = ?, updated_utc = ? WHERE digest = ?",
+                         (new_error, int(sol), utc, digest))
+        else:
+            conn.execute("UPDATE commands SET verified_error_m = ?, verified_sol = ?, "
+                         "updated_utc = ? WHERE digest = ?", (new_error, int(sol), utc, digest))
+            detail += f" (while {state})"
+        if state not in ("executed", "verified"):
+            _event(conn, digest, utc, "executed", None, detail)
+        _event(conn, digest, utc, "verified", None,
+               f"final error {new_error * 1e3:.3f} mm measured in sol {sol}")
+        if (owner_vehicle, int(owner_sol)) != (vehicle, int(sol)):
+            outcome.touched_sols.add((owner_vehicle, int(owner_sol)))
+
+
+def forget_unwritten(conn: Any, digest: str, utc: str) -> None:
+    """A pending command whose file was never written (the run died): removed, and the
+    command it superseded restored to the state it had."""
+    conn.execute("DELETE FROM command_events WHERE digest = ?", (digest,))
+    conn.execute("DELETE FROM commands WHERE digest = ?", (digest,))
+    for (earlier,) in conn.execute("SELECT digest FROM commands WHERE superseded_by = ?",
+                                   (digest,)).fetchall():
+        conn.execute("UPDATE commands SET state = state_before, superseded_by = NULL, "
+                     "state_before = NULL, updated_utc = ? WHERE digest = ? "
+                     "AND state_before IS NOT NULL", (utc, earlier))
+        _event(conn, earlier, utc, "restored", None,
+               f"its successor {digest} was never written (an interrupted run)")
+
+
+# --- transitions asked by people -------------------------------------------------------------
+
+
+def _states(conn: Any, digests: Sequence[str]) -> dict[str, tuple[str, str | None]]:
+    if not digests:
+        return {}
+    marks = ", ".join("?" * len(digests))
+    return {d: (s, n) for d, s, n in conn.execute(
+        f"SELECT digest, state, superseded_by FROM commands WHERE digest IN ({marks})",
+        list(digests)).fetchall()}
+
+
+def refusal(digest: str, state: str, successor: str | None, wanted: str) -> str:
+    """Why a command in ``state`` cannot become ``wanted``: its state and successor."""
+    allowed = " or ".join(ALLOWED_FROM[wanted])
+    succ = f" (its successor: {successor})" if successor else ""
+    verb = {"approved": "approved", "uplinked": "marked uplinked", "revoked": "revoked"}[wanted]
+    return (f"command {digest} is {state}{succ}: only a {allowed} command can be {verb}")
+
+
+def transition(conn: Any, digest: str, wanted: str, by: str, detail: str, utc: str, *,
+               event: bool = True) -> tuple[str, int]:
+    """Move the command to ``wanted`` (``approved``, ``uplinked``, ``revoked``) when its
+    state allows it; its (vehicle, sol). Raises ``LedgerRefusal`` naming the state and
+    successor otherwise, ``LookupError`` when the history records no such command."""
+    row = conn.execute("SELECT vehicle, sol, state, superseded_by FROM commands "
+                       "WHERE digest = ?", (digest,)).fetchone()
+    if row is None:
+        raise LookupError(digest)
+    vehicle, sol, state, successor = row
+    if state not in ALLOWED_FROM[wanted]:
+        raise LedgerRefusal(refusal(digest, state, successor, wanted))
+    if state != wanted or event:
+        conn.execute("UPDATE commands SET state = ?, updated_utc = ? WHERE digest = ?",
+                     (wanted, utc, digest))
+    if event:
+        _event(conn, digest, utc, wanted, by, detail)
+    return vehicle, int(sol)
+
+
+def ensure_command(conn: Any, digest: str, utc: str) -> None:
+    """A command row for a recorded uplink that has none (one recorded by
+    ``record_approval(uplink=...)``): prepared, or superseded when its target already has a
+    current command."""
+    if conn.execute("SELECT 1 FROM commands WHERE digest = ?", (digest,)).fetchone():
+        return
+    row = conn.execute("SELECT vehicle, sol, target_id FROM uplinks WHERE digest = ?",
+                       (digest,)).fetchone()
+    if row is None:
+        return
+    vehicle, sol, target = row
+    current = conn.execute("SELECT digest FROM commands WHERE vehicle = ? AND sol = ? AND "
+                           f"target_id = ? AND state IN {_CURRENT_SQL}",
+                           (vehicle, int(sol), target)).fetchone()
+    conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, state, superseded_by,"
+                 " state_before, prepared_by, config_sha256, verified_error_m, verified_sol, "
+                 "updated_utc) VALUES (?, ?, ?, ?, ?, ?, ?, NULL, NULL, NULL, NULL, ?)",
+                 (digest, vehicle, int(sol), target,
+                  "prepared" if current is None else "superseded",
+                  None if current is None else current[0],
+                  None if current is None else "prepared", utc))
+    _event(conn, digest, utc, "prepared", None, "recorded with its first approval")
+
+
+# --- configurations --------------------------------------------------------------------------
+
+
+def record_config(conn: Any, vehicle: str, sol: int, config_sha256: str, config_json: str,
+                  utc: str, *, by: str | None = None) -> bool:
+    """Record the configuration a run of ``vehicle`` sol ``sol`` was judged under; when the
+    history has no mission configuration yet, it becomes the mission's (the first sol's
+    run, SPEC §5). Returns whether it became the mission's."""
+    if not conn.execute("SELECT 1 FROM configs WHERE vehicle = ? AND sol = ? AND role = "
+                        "'used' AND config_sha256 = ?",
+                        (vehicle, int(sol), config_sha256)).fetchone():
+        conn.execute("INSERT INTO configs (vehicle, sol, role, config_sha256, config_json, "
+                     "recorded_by, recorded_utc) VALUES (?, ?, 'used', ?, ?, ?, ?)",
+                     (vehicle, int(sol), config_sha256, config_json, by, utc))
+    if mission_config(conn) is not None:
+        return False
+    conn.execute("INSERT INTO configs (vehicle, sol, role, config_sha256, config_json, "
+                 "recorded_by, recorded_utc) VALUES (?, ?, 'mission', ?, ?, ?, ?)",
+                 (vehicle, int(sol), config_sha256, config_json, by, utc))
+    return True
+
+
+def set_mission_config(conn: Any, config_sha256: str, config_json: str, by: str | None,
+                       utc: str) -> tuple[str, int]:
+    """``epec-history config --set``: the mission's configuration from now on; the (vehicle,
+    sol) its row belongs to for the chain."""
+    conn.execute("INSERT INTO configs (vehicle, sol, role, config_sha256, config_json, "
+                 "recorded_by, recorded_utc) VALUES (?, 0, 'mission', ?, ?, ?, ?)",
+                 (MISSION_VEHICLE, config_sha256, config_json, by, utc))
+    return MISSION_VEHICLE, 0
+
+
+def mission_config(conn: Any) -> tuple[str, str, str, str] | None:
+    """(sha256, canonical JSON, recorded_utc, recorded_by) of the mission's configuration."""
+    row = conn.execute("SELECT config_sha256, config_json, recorded_utc, recorded_by "
+                       "FROM configs WHERE role = 'mission' ORDER BY id DESC LIMIT 1").fetchone()
+    return None if row is None else (row[0], row[1], row[2], row[3] or "")
+
+
+def config_by_sha256(conn: Any, config_sha256: str) -> str | None:
+    """The canonical JSON of a configuration the history recorded, by its digest."""
+    row = conn.execute("SELECT config_json FROM configs WHERE config_sha256 = ? "
+                       "ORDER BY id LIMIT 1", (config_sha256,)).fetchone()
+    return None if row is None else row[0]
+
+
+# --- reading ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CommandEntry:
+    """One command as ``epec-history log`` shows it (SPEC §9)."""
+
+    vehicle: str
+    sol: int
+    target_id: str
+    digest: str
+    uplink_path: str
+    state: str
+    prepared_by: str | None
+    approved_by: tuple[str, ...]
+    superseded_by: str | None
+    verified_error_m: float | None
+    config_sha256: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"vehicle": self.vehicle, "sol": self.sol, "target_id": self.target_id,
+                "digest": self.digest, "uplink_path": self.uplink_path, "state": self.state,
+                "prepared_by": self.prepared_by, "approved_by": list(self.approved_by),
+                "superseded_by": self.superseded_by,
+                "verified_error_m": self.verified_error_m}
+
+
+@dataclass(frozen=True)
+class CommandEvent:
+    utc: str
+    event: str
+    by: str | None
+    detail: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"utc": self.utc, "event": self.event, "by": self.by, "detail": self.detail}
+
+
+_ENTRY_SQL = ("SELECT c.vehicle, c.sol, c.target_id, c.digest, u.path, c.state, "
+              "c.prepared_by, c.superseded_by, c.verified_error_m, c.config_sha256 "
+              "FROM commands c JOIN uplinks u ON u.digest = c.digest")
+
+
+def entries(conn: Any, *, vehicle: str | None = None, from_sol: int | None = None,
+            to_sol: int | None = None, state: str | None = None,
+            digests: Sequence[str] | None = None) -> list[CommandEntry]:
+    """Commands, newest first (latest sol, then latest issued): two queries whatever the
+    count (the commands, then the approvals of the current ones)."""
+    clauses, params = [], []
+    for clause, value in (("c.vehicle = ?", vehicle), ("c.sol >= ?", from_sol),
+                          ("c.sol <= ?", to_sol), ("c.state = ?", state)):
+        if value is not None:
+            clauses.append(clause)
+            params.append(value)
+    if digests is not None:
+        if not digests:
+            return []
+        clauses.append(f"c.digest IN ({', '.join('?' * len(digests))})")
+        params += list(digests)
+    where = (" WHERE " + " AND ".join(clauses)) if clauses else ""
+    rows = conn.execute(_ENTRY_SQL + where + " ORDER BY c.sol DESC, c.id DESC",
+                        params).fetchall()
+    approvers: dict[str, list[str]] = {}
+    # approvals of a superseded command were voided: not "approved_by"
+    approval_sql = ("SELECT a.digest, a.reviewer FROM approvals a JOIN commands c ON "
+                    "c.digest = a.digest" + where + " AND c.state <> 'superseded'"
+                    if where else "SELECT a.digest, a.reviewer FROM approvals a JOIN "
+                    "commands c ON c.digest = a.digest WHERE c.state <> 'superseded'")
+    for digest, reviewer in conn.execute(approval_sql + " ORDER BY a.approved_utc, a.id",
+                                         params).fetchall():
+        approvers.setdefault(digest, []).append(reviewer)
+    return [CommandEntry(v, int(s), t, d, p, st, pb, tuple(approvers.get(d, ())), sb,
+                         None if e is None else float(e), cfg)
+            for v, s, t, d, p, st, pb, sb, e, cfg in rows]
+
+
+def events(conn: Any, digest: str) -> list[CommandEvent]:
+    """The events of one command, oldest first."""
+    return [CommandEvent(u, e, b, d or "") for u, e, b, d in conn.execute(
+        "SELECT utc, event, by_name, detail FROM command_events WHERE digest = ? "
+        "ORDER BY id", (digest,)).fetchall()]
+
+
+def state_of(conn: Any, digest: str) -> tuple[str, str | None] | None:
+    """(state, successor) of a command, None when the history records none."""
+    return _states(conn, [digest]).get(digest)
