@@ -143,22 +143,46 @@ def check_observation(doc: Any, observation: Any, config: EpecConfig) -> Check:
 
 def provenance_files(doc: Any, observation: Any, predicate) -> list[tuple[Path, str]]:
     """(path on disk, recorded sha256) of the provenance inputs ``predicate`` selects, found
-    again in the recorded downlink folder, or, for a file recorded by its absolute path
-    (outside the downlink folder, ``epec-correct --targets``), there when it still holds
-    the recorded bytes."""
+    by content (``archive.py``): by sha256 under the archive roots (``--downlink-root``,
+    ``EPEC_ARCHIVE``), then in the recorded downlink folder, or, for a file recorded by its
+    absolute path (outside the downlink folder, ``epec-correct --targets``), there. An
+    input found nowhere is given at the last place looked (``missing_reason`` says where
+    it was looked for)."""
+    from epec_ground.archive import active
+
     if observation is None:
         return []
-    # The history holds text; under LC_ALL=C the file system wants Python's escaped bytes.
-    folder = Path(os.fsdecode(observation.source_dir.encode("utf-8")))
+    archive = active()
     found = []
     for item in doc.provenance.inputs:
         if predicate(item.path):
-            recorded = Path(os.fsdecode(item.path.encode("utf-8")))
-            in_folder = folder / recorded.name
-            if recorded.is_absolute() and not _same_file(in_folder, item.sha256):
-                in_folder = recorded
-            found.append((in_folder, item.sha256))
+            recorded, candidates = _candidates(observation, item.path)
+            path = archive.find(recorded.name, item.sha256, candidates)
+            found.append((candidates[-1] if path is None else path, item.sha256))
     return found
+
+
+def _candidates(observation: Any, recorded_text: str) -> tuple[Path, list[Path]]:
+    """The recorded path, and where an input is looked for outside the archive roots."""
+    # The history holds text; under LC_ALL=C the file system wants Python's escaped bytes.
+    folder = Path(os.fsdecode(observation.source_dir.encode("utf-8")))
+    recorded = Path(os.fsdecode(recorded_text.encode("utf-8")))
+    candidates = [folder / recorded.name]
+    if recorded.is_absolute():
+        candidates.append(recorded)
+    return recorded, candidates
+
+
+def missing_reason(what: str, doc: Any, observation: Any, path: Path, sha256: str) -> str:
+    """Why the input ``path`` (as :func:`provenance_files` gave it) is unusable: found
+    nowhere (naming where it was looked for), or not the recorded bytes."""
+    from epec_ground.archive import active
+
+    item = next((i for i in doc.provenance.inputs if i.sha256 == sha256), None)
+    if item is None or observation is None:
+        return f"{what} {path} is gone or no longer the one recorded (sha256)"
+    recorded, candidates = _candidates(observation, item.path)
+    return active().not_found(what, recorded.name, sha256, candidates)
 
 
 def _same_file(path: Path, sha256: str) -> bool:
@@ -182,7 +206,7 @@ def check_designated_point(doc: Any, observation: Any) -> Check:
     path, sha = targets[0]
     if not _same_file(path, sha):
         return Check("designated_point", False, None, None,
-                     f"targets file {path} is gone or no longer the one recorded (sha256)")
+                     missing_reason("targets file", doc, observation, path, sha))
     try:
         target = next((t for t in load_targets(path).targets if t.id == doc.target_id), None)
     except EpecError as exc:
@@ -214,7 +238,7 @@ def check_gravity(doc: Any, observation: Any, config: EpecConfig) -> Check:
     path, sha = products[0]
     if not _same_file(path, sha):
         return Check("gravity", False, None, None,
-                     f"product {path} is gone or no longer the one recorded (sha256)")
+                     missing_reason("product", doc, observation, path, sha))
     try:
         labelled = read_product(path).gravity
     except EpecError as exc:

@@ -287,9 +287,10 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
 def _observation_products(doc: UplinkDocument, history: History | None):
     """The uplink's observation re-read from its products (the history's ``source_dir``,
     the file names and sha256 of ``provenance.inputs``): a ``StereoPair``, or a reason."""
+    from epec_ground.archive import active
     from epec_ground.downlink.pairing import StereoPair
     from epec_ground.downlink.scan import read_product
-    from epec_ground.issued import provenance_files
+    from epec_ground.issued import missing_reason, provenance_files
 
     if history is None:
         return None, "no history given to find the observation's products"
@@ -298,6 +299,8 @@ def _observation_products(doc: UplinkDocument, history: History | None):
         return None, "the history does not hold the uplink's observation"
     products = []
     for path, sha256 in provenance_files(doc, record, lambda p: p.upper().endswith(".IMG")):
+        if active().sha256(path) != sha256:        # hashed once per review run
+            return None, missing_reason("product", doc, record, path, sha256)
         try:
             product = read_product(path)
         except EpecError as exc:

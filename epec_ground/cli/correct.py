@@ -125,11 +125,15 @@ def main(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
 def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_path, new_history,
          operator, vehicle, arm_path, as_json, workers, calibration_path=None) -> int:
     from epec_ground.calibration.command import calibration_file
-    from epec_ground.config import load_config
     from epec_ground.errors import HistoryError, InputError
+    from epec_ground.mission import given_config, judge, read_mission
     from epec_ground.pipeline import SolFailure, SolJob, process_sols, targets_file
 
-    config = load_config(config_path)
+    # judged under the mission's limits (SPEC §5): a loosened one is put back, and said so
+    judged = judge(given_config(config_path), read_mission(history_path))
+    for note in judged.notes:
+        _err(f"epec-correct: {note}")
+    config = judged.config
     if calibration_path is not None:
         config = config.model_copy(update={"calibration": config.calibration.model_copy(
             update={"path": str(Path(calibration_path).resolve())})})

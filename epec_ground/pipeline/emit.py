@@ -15,7 +15,7 @@ from pathlib import Path
 
 import epec_ground
 from epec_ground.calibration.command import calibration_reference
-from epec_ground.config import EpecConfig, config_sha256
+from epec_ground.config import EpecConfig, config_json, config_sha256
 from epec_ground.epec import Verification
 from epec_ground.fileio import (
     atomic_write_bytes,
@@ -127,29 +127,55 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
         uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring")
     result = dataclasses.replace(result, summary=build_summary(result, sm))
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
+    moved = None
     with folder_lock(out):
         if history is not None:
             # Uplinks are recorded 'pending' with the sol, and 'written' once their files
             # exist: a row never claims a file a full disk kept from being written.
             history.reconcile_pending(result.vehicle)
             source_dir = path_text(Path(sm.downlink_dir).resolve())
-            history.record_sol(result.vehicle, result.sol,
+            moved = history.record_sol(result.vehicle, result.sol,
                                [o.record(source_dir) for o in observations],
                                [u.record for u in files],
                                [verification_record(v) for v in result.verifications],
                                {k: v for o in observations
                                 for k, v in o.camera_models().items()},
-                               pending=True)
+                               pending=True, prepared_by=prepared_by,
+                               config=(cfg_sha, config_json(config)))
         for u in files:
             atomic_write_bytes(u.path, u.data)
         if history is not None:
             history.mark_written(result.vehicle, result.sol, [u.record.digest for u in files])
         _remove_stale_uplinks(out, sm.vehicle, sm.sol, result.uplink_paths)
+        if moved is not None:
+            result = dataclasses.replace(result, ledger_lines=tuple(
+                moved.lines() + _remove_voided_approvals(moved)))
         atomic_write_text(result.summary_path,
                           json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
         if report:
             write_report(result.report_path, result, config)
     return result
+
+
+def _remove_voided_approvals(moved) -> list[str]:
+    """Remove the ``.approval.yaml`` exports of the commands this run superseded (the history
+    keeps the approvals, void): an export still approving the old digest would sit beside
+    the new command's file. One line per file removed."""
+    from epec_ground.errors import EpecError
+    from epec_ground.uplink import read_approval
+
+    lines = []
+    for s in moved.superseded:
+        for reviewer, path in s.voided:
+            try:
+                if read_approval(path).uplink_digest != s.digest:
+                    continue
+                Path(path).unlink()
+            except (EpecError, OSError):
+                continue
+            lines.append(f"{moved.vehicle} sol {moved.sol} target {s.target_id}: removed "
+                         f"{path} ({reviewer}'s approval of the superseded command)")
+    return lines
 
 
 def _remove_stale_uplinks(out: Path, vehicle: str, sol: int, keep: Iterable[Path]) -> None:

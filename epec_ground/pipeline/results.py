@@ -145,6 +145,8 @@ class SolResult:
     report_path: Path | None
     uplink_paths: tuple[Path, ...]
     mode: str
+    #: What the command ledger did (commands superseded, approvals voided: SPEC §5).
+    ledger_lines: tuple[str, ...] = ()
 
     @property
     def exit_code(self) -> int:
@@ -171,4 +173,4 @@ class SolResult:
             elif t.recorrection:
                 lines.append(f"{self.vehicle} sol {self.sol} target {t.target.id}: "
                              f"{t.reasons[0]}: re-correction uplink {t.uplink_path}")
-        return lines
+        return lines + list(self.ledger_lines)
