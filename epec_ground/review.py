@@ -607,10 +607,12 @@ def approval_refusal(result: ReviewResult, reviewer: str) -> str | None:
 
 
 def approve(result: ReviewResult, reviewer: str, history: History,
-            approved_utc: str | None = None) -> Approval:
+            approved_utc: str | None = None, *, config_sha256: str | None = None) -> Approval:
     """Write ``<uplink>.approval.yaml`` and record the approval (and the uplink) in the
     history. Only for a review that passed, by another person than the one who prepared
-    the command: raises ``InputError`` otherwise (:func:`approval_refusal`).
+    the command: raises ``InputError`` otherwise (:func:`approval_refusal`), and
+    ``LedgerRefusal`` when the command's state does not allow it (SPEC §5).
+    ``config_sha256``: the configuration the review judged under (recorded with it).
 
     The file is written first (atomically); when the history cannot record it the file is
     removed again, so an approval exists in both places or in neither."""
@@ -633,7 +635,7 @@ def approve(result: ReviewResult, reviewer: str, history: History,
     try:
         # Approval never inserts an uplink: only one epec-correct recorded can pass review.
         history.record_approval(doc.digest, reviewer, approved_utc,
-                                os.path.abspath(approval_path))
+                                os.path.abspath(approval_path), config_sha256=config_sha256)
     except BaseException:
         # A failed approval never costs the valid one it was replacing (issue 13).
         if previous is None:

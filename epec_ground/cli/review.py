@@ -1,13 +1,20 @@
 """``epec-review UPLINK``: check one uplink file before it goes out (SPEC §5).
 
     epec-review UPLINK... [--against OTHER] [--history PATH] [--config FILE] [--arm ARM]
-                [--approve --reviewer NAME] [--json]
+                [--downlink-root DIR]... [--approve --reviewer NAME] [--json]
 
 Prints the command, every check with its value and limit, a diff against ``--against`` (or
 the last approved command for the same target), and a verdict: a red
 "WARNING — DO NOT UPLINK" block naming each failed check, or a green "GO" line.
 ``--approve --reviewer NAME`` (only when everything passes) writes
 ``<uplink>.approval.yaml`` and records the approval in the history.
+
+Several files (``uplink/*.yaml``; ``*.approval.yaml`` are skipped) end with one summary table
+(``batch.py``). The products and targets file an uplink was made from are found by sha256
+under ``--downlink-root`` and ``EPEC_ARCHIVE``, then where the history recorded them
+(``epec_ground/archive.py``). Each command is judged under the mission's configuration
+(``epec_ground/mission.py``): a ``--config`` loosening one of its limits is refused with
+``--approve`` (exit 2). A superseded or revoked command (the command ledger) is never GO.
 
 Exit status: 0 all checks pass (and the approval, when asked, is written); 1 a check fails
 or the approval is refused; 2 bad usage, or a file or history that cannot be read; of several
@@ -160,72 +167,116 @@ EXIT_STATUSES = exit_status_help(
               help="Configuration YAML (check limits).")
 @click.option("--arm", "arm_source", help="Arm model: MER1, MER2 or a YAML file "
               "(default: the vehicle named in the uplink).")
+@click.option("--downlink-root", "downlink_roots", multiple=True,
+              type=click.Path(path_type=Path, file_okay=False),
+              help="An archive folder to find the uplinks' products and targets files in, "
+                   "by sha256 (repeatable; also EPEC_ARCHIVE, ':'-separated).")
 @click.option("--approve", is_flag=True, help="Approve each command whose checks all pass.")
 @click.option("--reviewer", help="Who approves (required with --approve).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the reviews as JSON: a list, one item per UPLINK.")
-def main(uplinks, against, history_path, config_path, arm_source, approve, reviewer, as_json):
+def main(uplinks, against, history_path, config_path, arm_source, downlink_roots, approve,
+         reviewer, as_json):
     """Check uplink files before they go out; optionally approve them."""
     run_guarded(NAME, lambda: _run(uplinks, against, history_path, config_path, arm_source,
-                                   approve, reviewer, as_json),
+                                   approve, reviewer, as_json, downlink_roots),
                 json_error=(lambda message: [{"error": message}]) if as_json else None)
 
 
 def _run(uplinks, against, history_path, config_path, arm_source, approve, reviewer,
-         as_json) -> int:
-    from epec_ground.config import load_config
+         as_json, downlink_roots=()) -> int:
+    from epec_ground.archive import Archive, use
+    from epec_ground.cli.batch import skip_approval_files, summary_row, summary_table
     from epec_ground.errors import EpecError
     from epec_ground.history import History
+    from epec_ground.mission import given_config, judge, mission_config
 
     if approve and not (reviewer and reviewer.strip()):
         raise click.UsageError("--approve needs --reviewer NAME")
     if reviewer and not approve:
         raise click.UsageError("--reviewer is only used with --approve")
-    config = load_config(config_path)
+    uplinks = skip_approval_files(uplinks)
+    given = given_config(config_path)
     history = None
     if history_path.exists():
         history = History.open(history_path, create=False, read_only=not approve)
-        if approve:                     # settle uplinks an interrupted run left pending
-            history.reconcile_pending()
     console = None if as_json else make_console()
-    outputs, codes = [], []
+    outputs, codes, rows = [], [], []
     try:
-        for uplink in uplinks:
-            try:
-                out, code = _review_one(uplink, against, history, history_path, config,
-                                        arm_source, approve, reviewer, console)
-            except EpecError as exc:
-                if len(uplinks) == 1:
-                    raise
-                click.echo(f"{NAME}: {exc}", err=True)
-                out, code = {"uplink": str(uplink), "error": f"{NAME}: {exc}"}, 2
-            outputs.append(out)
-            codes.append(code)
+        mission = mission_config(history)
+        if approve:
+            judge(given, mission, approve=True)   # a loosened limit: exit 2 before anything
+            if history is not None:     # settle uplinks an interrupted run left pending
+                history.reconcile_pending()
+        with use(Archive(downlink_roots)):
+            for uplink in uplinks:
+                try:
+                    out, code = _review_one(uplink, against, history, history_path, given,
+                                            mission, arm_source, approve, reviewer, console)
+                except EpecError as exc:
+                    if len(uplinks) == 1:
+                        raise
+                    click.echo(f"{NAME}: {exc}", err=True)
+                    out, code = {"uplink": str(uplink), "error": f"{NAME}: {exc}"}, 2
+                outputs.append(out)
+                codes.append(code)
+                rows.append(summary_row(uplink, out))
     finally:
         if history is not None:
             history.close()
     if as_json:
         click.echo(to_json(outputs))
+    elif len(uplinks) > 1:
+        console.print(summary_table(rows))
     return max(codes)
 
 
-def _review_one(uplink, against, history, history_path, config, arm_source, approve, reviewer,
-                console) -> tuple[dict, int]:
+def _review_one(uplink, against, history, history_path, given, mission, arm_source, approve,
+                reviewer, console) -> tuple[dict, int]:
     """Review (and approve) one file: its JSON item and exit status; ``console`` None for
     ``--json``."""
+    from epec_ground.config import config_sha256
+    from epec_ground.history.ledger import ALLOWED_FROM, CURRENT, LedgerRefusal, refusal
+    from epec_ground.mission import judge
     from epec_ground.review import approval_refusal, review_uplink
     from epec_ground.review import approve as approve_review
+    from epec_ground.uplink import read_uplink
 
-    result = review_uplink(uplink, config=config, arm=arm_source, history=history,
+    try:
+        made_with = read_uplink(uplink, verify=False).provenance.config_sha256
+    except Exception:       # review_uplink says what is wrong with the file
+        made_with = None
+    judged = judge(given, mission, approve=approve, made_with=made_with, history=history)
+    result = review_uplink(uplink, config=judged.config, arm=arm_source, history=history,
                            against=against)
+    for note in reversed(judged.notes):
+        result = _with_note(result, note)
     if history is None:
         result = _without_history(result, history_path)
+    doc = result.document
+    state = None if history is None or doc is None else history.command_state(doc.digest)
+    stale = None
+    if state is not None and state[0] not in CURRENT:
+        stale = refusal(doc.digest, state[0], state[1], "approved")
+        result = _with_note(result, f"NOT CURRENT: the command ledger records it as "
+                                    f"{state[0]}" + (f", superseded by {state[1]}"
+                                                     if state[1] else "") + ": do not uplink")
     approval, refused = None, None
     if approve:
         refused = approval_refusal(result, reviewer)
+        if refused is None and state is not None and state[0] not in ALLOWED_FROM["approved"]:
+            refused = refusal(doc.digest, state[0], state[1], "approved")
         if refused is None:
-            approval = approve_review(result, reviewer, history)
+            try:
+                approval = approve_review(result, reviewer, history,
+                                          config_sha256=config_sha256(judged.config))
+            except LedgerRefusal as exc:     # another process moved it meanwhile
+                refused = str(exc)
     out = result.to_dict()
+    out["state"] = None if state is None else state[0]
+    out["superseded_by"] = None if state is None else state[1]
+    out["config_sha256"] = config_sha256(judged.config)
+    out["mission_config_sha256"] = judged.mission_sha256
     for check in out["checks"]:        # the unit of each value and limit (SPEC §1)
         check["unit"] = check_unit(check["name"])
     out["approval"] = None if approval is None else {
@@ -235,7 +286,7 @@ def _review_one(uplink, against, history, history_path, config, arm_source, appr
     out["approval_refused"] = refused
     if console is not None:
         render(console, result, approval, refused)
-    return out, 0 if result.passed and not refused else 1
+    return out, 0 if result.passed and not refused and stale is None else 1
 
 
 def _without_history(result, history_path: Path):
