@@ -1,6 +1,17 @@
-"""``epec-history``: the mission history itself (issue 13).
+"""``epec-history``: the mission history itself (issue 13) and its command ledger (SPEC §9).
 
-    epec-history verify [--history PATH] [--json]
+    epec-history verify        [--history H] [--json]
+    epec-history log           [--history H] [--vehicle V] [--from-sol N] [--to-sol M]
+                               [--state S] [--json]
+    epec-history show          UPLINK_FILE | --digest sha256:...   [--history H] [--json]
+    epec-history revoke        UPLINK_FILE --reason TEXT --by NAME [--history H]
+    epec-history mark-uplinked UPLINK_FILE --by NAME               [--history H]
+    epec-history config        --set FILE | --show                 [--history H]
+
+``log``/``show``/``config --show`` open the history read-only; ``revoke``, ``mark-uplinked``
+and ``config --set`` change it in one transaction with its chain entry. Exit status of the
+ledger commands: 0 done; 1 refused (the command's state does not allow it, naming its state
+and successor) or not recorded; 2 bad usage or a history that cannot be read.
 
 ``verify`` checks the whole hash chain (``epec_ground/history/chain.py``): every link, every
 HMAC when ``EPEC_KEY_FILE`` names the key, and the rows of every sol recomputed. It opens
@@ -24,7 +35,9 @@ from epec_ground.cli._common import (
     make_console,
     run_guarded,
     to_json,
+    vehicle_name,
 )
+from epec_ground.history.ledger import STATES
 
 NAME = "epec-history"
 EXIT_STATUSES = exit_status_help("0  intact", "1  a problem found (each named on stdout)",
@@ -70,3 +83,218 @@ def _verify(history_path: Path, as_json: bool) -> int:
                           f"entries, {summary['sols_checked']} sols, {signed}; head "
                           f"{summary['head']}")
     return 1 if problems else 0
+
+
+# --- the command ledger (SPEC §9) -------------------------------------------------------------
+
+LEDGER_STATUSES = exit_status_help(
+    "0  done", "1  refused (the command's state does not allow it) or not recorded",
+    "2  bad usage or a history that cannot be read")
+
+
+def _history_option(function):
+    return click.option("--history", "history_path", type=click.Path(path_type=Path),
+                        default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
+                        show_envvar=True, help="Mission history database.")(function)
+
+
+def _one_line(_ctx, _param, value):
+    if value is None:
+        return None
+    value = value.strip()
+    if not value or "\n" in value:
+        raise click.BadParameter("must be one non-empty line")
+    return value
+
+
+def _mm(value_m) -> str:
+    return "—" if value_m is None else f"{value_m * 1e3:.3f}"
+
+
+def _short(digest) -> str:
+    from epec_ground.history.ledger import short
+
+    return short(digest)
+
+
+@command(f"{NAME} log", LEDGER_STATUSES, group=main, cmd_name="log")
+@_history_option
+@click.option("--vehicle", callback=vehicle_name, help="Only this vehicle's commands.")
+@click.option("--from-sol", type=int, help="From this sol on.")
+@click.option("--to-sol", type=int, help="Up to this sol.")
+@click.option("--state", type=click.Choice(STATES), help="Only commands in this state.")
+@click.option("--json", "as_json", is_flag=True, help="Print a list, newest first, as JSON.")
+def log(history_path, vehicle, from_sol, to_sol, state, as_json):
+    """Every command the history records, newest first: its state, who prepared and
+    approved it, its successor, its verified final error."""
+    run_guarded(f"{NAME} log", lambda: _log(history_path, vehicle, from_sol, to_sol, state,
+                                            as_json),
+                json_error=(lambda message: {"error": message}) if as_json else None)
+
+
+def _log(history_path, vehicle, from_sol, to_sol, state, as_json) -> int:
+    from epec_ground.history import History
+
+    with History.open(history_path, create=False, read_only=True) as history:
+        commands = history.commands(vehicle, from_sol, to_sol, state)
+    if as_json:
+        click.echo(to_json([c.to_dict() for c in commands]))
+        return 0
+    from rich.table import Table
+
+    table = Table(title=f"{len(commands)} command(s) in {history_path}", title_justify="left",
+                  show_edge=False)
+    for column, justify in (("vehicle", "left"), ("sol", "right"), ("target", "left"),
+                            ("state", "left"), ("digest", "left"), ("prepared by", "left"),
+                            ("approved by", "left"), ("superseded by", "left"),
+                            ("final error (mm)", "right")):
+        table.add_column(column, justify=justify, overflow="fold")
+    for c in commands:
+        table.add_row(c.vehicle, str(c.sol), c.target_id, c.state, _short(c.digest),
+                      c.prepared_by or "—", ", ".join(c.approved_by) or "—",
+                      _short(c.superseded_by) if c.superseded_by else "—",
+                      _mm(c.verified_error_m))
+    make_console().print(table)
+    return 0
+
+
+def _digest_of(uplink_file: Path | None, digest: str | None) -> str:
+    """The digest an UPLINK_FILE states (``--digest`` otherwise); exactly one is needed."""
+    if (uplink_file is None) == (digest is None):
+        raise click.UsageError("give UPLINK_FILE or --digest sha256:..., one of them")
+    if digest is not None:
+        if not digest.startswith("sha256:") or len(digest) != 71:
+            raise click.UsageError(f"--digest {digest!r} is not sha256: and 64 hex digits")
+        return digest
+    from epec_ground.uplink import read_uplink
+
+    return read_uplink(uplink_file, verify=False).digest
+
+
+@command(f"{NAME} show", LEDGER_STATUSES, group=main, cmd_name="show")
+@click.argument("uplink_file", required=False, type=click.Path(path_type=Path))
+@click.option("--digest", help="The command's digest (sha256:...) instead of its file.")
+@_history_option
+@click.option("--json", "as_json", is_flag=True, help="Print the command as JSON.")
+def show(uplink_file, digest, history_path, as_json):
+    """One command: its state, approvals, successor and every event."""
+    run_guarded(f"{NAME} show", lambda: _show(uplink_file, digest, history_path, as_json),
+                json_error=(lambda message: {"error": message}) if as_json else None)
+
+
+def _show(uplink_file, digest, history_path, as_json) -> int:
+    from epec_ground.history import History
+
+    digest = _digest_of(uplink_file, digest)
+    with History.open(history_path, create=False, read_only=True) as history:
+        entry = history.command(digest)
+        events = history.command_events(digest) if entry is not None else []
+    if entry is None:
+        message = f"{NAME} show: {digest} is not a command {history_path} records"
+        click.echo(message, err=True)
+        if as_json:
+            click.echo(to_json({"error": message}))
+        return 1
+    if as_json:
+        click.echo(to_json({**entry.to_dict(), "events": [e.to_dict() for e in events]}))
+        return 0
+    console = make_console()
+    console.print(f"{entry.vehicle} sol {entry.sol} target {entry.target_id}: {entry.state}"
+                  + (f", superseded by {entry.superseded_by}" if entry.superseded_by else ""))
+    console.print(f"  digest       {entry.digest}")
+    console.print(f"  uplink       {entry.uplink_path}")
+    console.print(f"  prepared by  {entry.prepared_by or '—'}")
+    console.print(f"  approved by  {', '.join(entry.approved_by) or '—'}")
+    console.print(f"  final error  {_mm(entry.verified_error_m)} mm")
+    for e in events:
+        console.print(f"  {e.utc}  {e.event:<10} {e.by or '—':<16} {e.detail}")
+    return 0
+
+
+def _move(uplink_file, wanted, by, detail, history_path) -> int:
+    from epec_ground.history import History
+    from epec_ground.history.ledger import LedgerRefusal
+
+    digest = _digest_of(uplink_file, None)
+    with History.open(history_path, create=False) as history:
+        try:
+            history.move_command(digest, wanted, by, detail)
+        except LedgerRefusal as exc:
+            click.echo(f"{NAME}: refused: {exc}", err=True)
+            return 1
+        entry = history.command(digest)
+    click.echo(f"{entry.vehicle} sol {entry.sol} target {entry.target_id}: {digest} "
+               f"{wanted} by {by}")
+    return 0
+
+
+@command(f"{NAME} revoke", LEDGER_STATUSES, group=main, cmd_name="revoke")
+@click.argument("uplink_file", type=click.Path(path_type=Path))
+@click.option("--reason", required=True, callback=_one_line, help="Why it is withdrawn.")
+@click.option("--by", "by", required=True, callback=_one_line, metavar="NAME",
+              help="Who withdraws it.")
+@_history_option
+def revoke(uplink_file, reason, by, history_path):
+    """Withdraw a command (prepared, approved or uplinked, not yet executed)."""
+    run_guarded(f"{NAME} revoke",
+                lambda: _move(uplink_file, "revoked", by, reason, history_path))
+
+
+@command(f"{NAME} mark-uplinked", LEDGER_STATUSES, group=main, cmd_name="mark-uplinked")
+@click.argument("uplink_file", type=click.Path(path_type=Path))
+@click.option("--by", "by", required=True, callback=_one_line, metavar="NAME",
+              help="Who sent it to the rover.")
+@_history_option
+def mark_uplinked(uplink_file, by, history_path):
+    """Record that an approved command was sent to the rover."""
+    run_guarded(f"{NAME} mark-uplinked",
+                lambda: _move(uplink_file, "uplinked", by, "sent to the rover", history_path))
+
+
+@command(f"{NAME} config", LEDGER_STATUSES, group=main, cmd_name="config")
+@click.option("--set", "set_path", type=click.Path(path_type=Path),
+              help="Make this configuration file the mission's.")
+@click.option("--show", "show_it", is_flag=True, help="Print the mission's configuration.")
+@click.option("--by", "by", callback=_one_line, metavar="NAME",
+              help="Who sets it (default: the login name).")
+@_history_option
+def config(set_path, show_it, by, history_path):
+    """The mission's configuration: what epec-correct and epec-review judge under."""
+    run_guarded(f"{NAME} config", lambda: _config(set_path, show_it, by, history_path))
+
+
+def _config(set_path, show_it, by, history_path) -> int:
+    import yaml
+
+    from epec_ground.config import compare_limits, config_json, config_sha256, load_config
+    from epec_ground.history import History
+    from epec_ground.mission import mission_config
+
+    if (set_path is None) == (not show_it):
+        raise click.UsageError("give --set FILE or --show, one of them")
+    if show_it:
+        with History.open(history_path, create=False, read_only=True) as history:
+            recorded = history.mission_config()
+        if recorded is None:
+            click.echo(f"{NAME} config: {history_path} records no mission configuration yet "
+                       "(the first sol's run records its own, or use --set FILE)", err=True)
+            return 1
+        sha, text, utc, who = recorded
+        import json
+
+        click.echo(f"# mission configuration {sha} (recorded {utc}"
+                   + (f" by {who}" if who else "") + ")")
+        click.echo(yaml.safe_dump(json.loads(text), sort_keys=False).rstrip())
+        return 0
+    new = load_config(set_path)
+    from epec_ground.uplink import login_name
+
+    with History.open(history_path, create=False) as history:
+        before = mission_config(history)
+        history.set_mission_config(config_sha256(new), config_json(new), by or login_name())
+    changes = [] if before is None else compare_limits(before, new)
+    click.echo(f"mission configuration of {history_path}: {config_sha256(new)} "
+               f"(from {set_path})")
+    for change in changes:
+        click.echo(f"  {change.change}: {change.describe()}")
+    return 0

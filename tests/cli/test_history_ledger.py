@@ -1,0 +1,284 @@
+"""The command ledger end to end (SPEC §5, §9; issue 25 items 2-6): ``epec-correct`` issues
+commands, reruns supersede them, ``epec-review`` approves under the mission's limits and
+finds inputs by content, ``epec-history`` lists, shows and moves them."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from epec_ground.cli.correct import main as correct_main
+from epec_ground.cli.history import main as history_main
+from epec_ground.cli.review import main as review_main
+from epec_ground.history import History
+from epec_ground.uplink import approval_path_for, read_uplink
+from tests.e2e.synthetic import PairSpec, nearby_targets, write_pair, write_targets
+
+OFFSET_M = (0.004, -0.003, 0.002)
+
+
+@pytest.fixture(scope="module")
+def sol_template(tmp_path_factory):
+    """A sol of two pairs, each imaging the arm at one of two targets."""
+    folder = tmp_path_factory.mktemp("ledger") / "sol0698"
+    folder.mkdir()
+    targets = []
+    for k, (position, approach, joints) in enumerate(nearby_targets(2)):
+        write_pair(folder, PairSpec(tuple(joints), OFFSET_M), index=k)
+        targets.append((f"T{k + 1}", position, approach))
+    write_targets(folder, targets)
+    return folder
+
+
+@pytest.fixture()
+def sol(tmp_path, sol_template):
+    folder = tmp_path / "downlink" / "sol0698"
+    shutil.copytree(sol_template, folder)
+    return folder
+
+
+def invoke(main, *args, env=None):
+    result = CliRunner().invoke(main, [str(a) for a in args], env=env)
+    assert "Traceback" not in result.output + (result.stderr or ""), result.output
+    return result
+
+
+def correct(sol, out, history, operator, *extra):
+    result = invoke(correct_main, sol, "--out", out, "--history", history, "--new-history",
+                    "--operator", operator, *extra)
+    assert result.exit_code == 0, result.stderr
+    return result
+
+
+def log(history, *extra) -> list[dict]:
+    result = invoke(history_main, "log", "--history", history, "--json", *extra)
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+def current_per_target(commands) -> dict[tuple, list[str]]:
+    current: dict[tuple, list[str]] = {}
+    for c in commands:
+        if c["state"] not in ("superseded", "revoked"):
+            current.setdefault((c["vehicle"], c["sol"], c["target_id"]), []).append(c["digest"])
+    return current
+
+
+def test_a_rerun_supersedes_the_commands_and_voids_their_approvals(sol, tmp_path):
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    first = read_uplink(t1).digest
+    approved = invoke(review_main, t1, "--history", history, "--approve", "--reviewer", "bob")
+    assert approved.exit_code == 0, approved.output
+    assert approval_path_for(t1).exists()
+    (entry,) = [c for c in log(history) if c["digest"] == first]
+    assert entry["state"] == "approved" and entry["approved_by"] == ["bob"]
+    assert entry["prepared_by"] == "alice" and entry["uplink_path"] == str(t1.resolve())
+
+    rerun = correct(sol, out, history, "carol")            # a second operator: new digests
+    second = read_uplink(t1).digest
+    assert second != first
+    assert (f"MER1 sol 698 target T1: command {first[:19]}… (approved) superseded by "
+            f"{second[:19]}…; approval voided: bob") in rerun.stderr
+    assert "target T2: command" in rerun.stderr and "superseded by" in rerun.stderr
+    assert not approval_path_for(t1).exists()              # no orphan export beside it
+    commands = log(history)
+    assert len(commands) == 4
+    old = next(c for c in commands if c["digest"] == first)
+    assert old["state"] == "superseded" and old["superseded_by"] == second
+    assert old["approved_by"] == []                        # voided
+    assert all(len(v) == 1 for v in current_per_target(commands).values())
+    assert len(current_per_target(commands)) == 2
+
+    again = correct(sol, out, history, "carol")            # identical inputs: idempotent
+    assert "superseded" not in again.stderr
+    assert read_uplink(t1).digest == second and len(log(history)) == 4
+    verify = invoke(history_main, "verify", "--history", history)
+    assert verify.exit_code == 0, verify.output
+
+    shown = invoke(history_main, "show", "--digest", first, "--history", history, "--json")
+    assert shown.exit_code == 0
+    events = json.loads(shown.stdout)["events"]
+    assert [e["event"] for e in events] == ["prepared", "approved", "superseded"]
+    assert events[1]["by"] == "bob" and second in events[2]["detail"]
+    assert set(events[0]) == {"utc", "event", "by", "detail"}
+
+
+def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path):
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
+    digest = read_uplink(t1).digest
+
+    early = invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history", history)
+    assert early.exit_code == 1
+    assert f"command {digest} is prepared" in early.stderr
+    assert "only a approved command can be marked uplinked" in early.stderr
+    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
+                  "bob").exit_code == 0
+    sent = invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history", history)
+    assert sent.exit_code == 0, sent.output
+    late = invoke(review_main, t1, "--history", history, "--approve", "--reviewer", "dave")
+    assert late.exit_code == 1 and "is uplinked" in late.output
+    assert invoke(history_main, "revoke", t1, "--reason", "arm fault", "--by", "ops",
+                  "--history", history).exit_code == 0
+    twice = invoke(history_main, "revoke", t1, "--reason", "again", "--by", "ops",
+                   "--history", history)
+    assert twice.exit_code == 1 and "is revoked" in twice.stderr
+    (entry,) = log(history, "--state", "revoked")
+    assert entry["digest"] == digest
+
+    kept = tmp_path / "old_T2.yaml"
+    shutil.copy(t2, kept)                                   # the file of the superseded one
+    correct(sol, out, history, "carol")
+    successor = read_uplink(t2).digest
+    refused = invoke(history_main, "mark-uplinked", kept, "--by", "ops", "--history", history)
+    assert refused.exit_code == 1
+    assert "is superseded" in refused.stderr and successor in refused.stderr
+    review = invoke(review_main, kept, "--history", history, "--approve", "--reviewer", "bob")
+    assert review.exit_code == 1
+    assert "superseded" in review.output and "APPROVAL REFUSED" in review.output
+    # T1 was revoked, T2 superseded: the rerun issued a current command for each
+    assert all(len(v) == 1 for v in current_per_target(log(history)).values())
+    missing = invoke(history_main, "show", "--digest", "sha256:" + "0" * 64,
+                     "--history", history)
+    assert missing.exit_code == 1
+    assert invoke(history_main, "show", "--history", history).exit_code == 2
+    assert invoke(history_main, "log", "--history", history, "--state", "lost").exit_code == 2
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0
+
+
+def test_review_from_another_folder_with_the_archive_moved(sol, tmp_path, monkeypatch):
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    correct(sol, out, history, "alice")
+    archive = tmp_path / "mounted" / "archive"
+    archive.parent.mkdir()
+    shutil.move(str(sol.parent), str(archive))             # the downlink is elsewhere now
+    elsewhere = tmp_path / "reviewer"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    monkeypatch.delenv("EPEC_ARCHIVE", raising=False)
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+
+    lost = invoke(review_main, t1, "--history", history, "--json")
+    assert lost.exit_code == 1
+    (item,) = json.loads(lost.stdout)
+    reasons = {c["name"]: c["detail"] for c in item["checks"] if c["passed"] is False}
+    assert "not found: looked" in reasons["designated_point"]
+    assert "targets.yaml" in reasons["designated_point"]
+    assert str(sol) in reasons["designated_point"]          # where it was looked for
+
+    found = invoke(review_main, t1, "--history", history, "--downlink-root", archive, "--json")
+    assert found.exit_code == 0, found.stdout
+    monkeypatch.setenv("EPEC_ARCHIVE", f"{tmp_path / 'nothing'}:{archive}")
+    assert invoke(review_main, t1, "--history", history).exit_code == 0
+
+
+def test_a_loosened_config_is_refused_for_approve_and_a_tightened_one_recorded(sol, tmp_path):
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    correct(sol, out, history, "alice")                    # records the mission's config
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    loose = tmp_path / "loose.yaml"
+    loose.write_text(yaml.safe_dump({"checks": {"max_ray_gap_m": 0.02}}))
+    refused = invoke(review_main, t1, "--history", history, "--config", loose,
+                     "--approve", "--reviewer", "bob")
+    assert refused.exit_code == 2
+    assert "loosens the mission's limit checks.max_ray_gap_m" in refused.stderr
+    assert not approval_path_for(t1).exists()
+    looked = invoke(review_main, t1, "--history", history, "--config", loose)
+    assert "judged under the mission's value" in looked.output
+
+    tight = tmp_path / "tight.yaml"
+    tight.write_text(yaml.safe_dump({"checks": {"max_correction_m": 0.02}}))
+    ok = invoke(review_main, t1, "--history", history, "--config", tight, "--approve",
+                "--reviewer", "bob", "--json")
+    assert ok.exit_code == 0, ok.stdout
+    (item,) = json.loads(ok.stdout)
+    assert item["config_sha256"] != item["mission_config_sha256"]
+    shown = json.loads(invoke(history_main, "show", t1, "--history", history,
+                              "--json").stdout)
+    approved = next(e for e in shown["events"] if e["event"] == "approved")
+    assert item["config_sha256"] in approved["detail"]
+
+    # epec-correct under a loosening --config: judged under the mission's value, said so
+    rerun = invoke(correct_main, sol, "--out", out, "--history", history, "--config", loose,
+                   "--operator", "alice")
+    assert "loosens checks.max_ray_gap_m (mission 0.003, given 0.02)" in rerun.stderr
+    made_with = read_uplink(t1).provenance.config_sha256
+    with History.open(history) as h:
+        used = json.loads(h.recorded_config(made_with))
+    assert used["checks"]["max_ray_gap_m"] == 0.003        # the mission's, not the loose one
+    # the mission's limits can be changed on purpose
+    assert invoke(history_main, "config", "--set", loose, "--by", "lead",
+                  "--history", history).exit_code == 0
+    shown = invoke(history_main, "config", "--show", "--history", history)
+    assert "max_ray_gap_m: 0.02" in shown.stdout and "by lead" in shown.stdout
+    assert invoke(review_main, t1, "--history", history, "--config", loose, "--approve",
+                  "--reviewer", "dave").exit_code == 0
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0
+
+
+def test_batch_review_skips_approval_files_and_ends_with_one_table(sol, tmp_path):
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    correct(sol, out, history, "alice")
+    folder = out / "uplink"
+    assert invoke(review_main, folder / "MER1_sol0698_T1.yaml", "--history", history,
+                  "--approve", "--reviewer", "bob").exit_code == 0
+    t2 = folder / "MER1_sol0698_T2.yaml"
+    t2.write_text(t2.read_text().replace("tool: MB", "tool: MB "))   # one edited byte... or so
+    files = sorted(folder.glob("*.yaml"))
+    assert any(f.name.endswith(".approval.yaml") for f in files)
+    result = invoke(review_main, *files, "--history", history)
+    assert result.exit_code == 1                            # the worst of them
+    table = result.output[result.output.index("Review of 2 uplink files"):]
+    lines = [line for line in table.splitlines() if "MER1 sol 698" in line]
+    assert len(lines) == 2
+    t1_line = next(line for line in lines if " T1 " in line)
+    t2_line = next(line for line in lines if " T2 " in line)
+    assert "approved" in t1_line and "GO" in t1_line
+    assert "DO NOT UPLINK" in t2_line and "digest" in t2_line
+    assert "1 GO, 1 not" in table
+    only = invoke(review_main, approval_path_for(folder / "MER1_sol0698_T1.yaml"),
+                  "--history", history)
+    assert only.exit_code == 2 and "only approval files given" in only.output
+
+
+def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_path):
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    correct(sol, out, history, "alice")
+    t1 = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
+    later = tmp_path / "downlink" / "sol0701"
+    later.mkdir()
+    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
+    original = yaml.safe_load((sol / "targets.yaml").read_text())
+    write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
+    result = invoke(correct_main, later, "--out", tmp_path / "out701", "--history", history,
+                    "--operator", "alice")
+    assert result.exit_code == 0, result.stderr
+    (entry,) = [c for c in log(history, "--to-sol", 698) if c["digest"] == t1.digest]
+    assert entry["state"] == "verified"
+    assert 0 < entry["verified_error_m"] < 5e-4
+    events = json.loads(invoke(history_main, "show", "--digest", t1.digest, "--history",
+                               history, "--json").stdout)["events"]
+    assert [e["event"] for e in events][-2:] == ["executed", "verified"]
+    assert "sol 701" in events[-1]["detail"]
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0
+    text = invoke(history_main, "log", "--history", history, "--vehicle", "mer1")
+    assert text.exit_code == 0 and "verified" in text.stdout
+
+
+def test_log_filters_and_an_empty_history(tmp_path):
+    History.open(tmp_path / "h.sqlite").close()
+    assert log(tmp_path / "h.sqlite") == []
+    assert invoke(history_main, "log", "--history", tmp_path / "none.sqlite").exit_code == 2
+    missing = invoke(history_main, "config", "--show", "--history", tmp_path / "h.sqlite")
+    assert missing.exit_code == 1
+    assert invoke(history_main, "config", "--history", tmp_path / "h.sqlite").exit_code == 2
+    assert os.path.exists(tmp_path / "h.sqlite")
