@@ -140,21 +140,22 @@ def _log(history_path, vehicle, from_sol, to_sol, state, as_json) -> int:
     if as_json:
         click.echo(to_json([c.to_dict() for c in commands]))
         return 0
-    from rich.table import Table
+    # plain aligned text (a rich table of 10^5 rows takes minutes; benchmarks/)
+    header = ("vehicle", "sol", "target", "state", "digest", "prepared by", "approved by",
+              "superseded by", "final error (mm)")
+    rows = [(c.vehicle, str(c.sol), c.target_id, c.state, _short(c.digest),
+             c.prepared_by or "—", ", ".join(c.approved_by) or "—",
+             _short(c.superseded_by) if c.superseded_by else "—", _mm(c.verified_error_m))
+            for c in commands]
+    widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(header)]
+    right = {1, 8}
 
-    table = Table(title=f"{len(commands)} command(s) in {history_path}", title_justify="left",
-                  show_edge=False)
-    for column, justify in (("vehicle", "left"), ("sol", "right"), ("target", "left"),
-                            ("state", "left"), ("digest", "left"), ("prepared by", "left"),
-                            ("approved by", "left"), ("superseded by", "left"),
-                            ("final error (mm)", "right")):
-        table.add_column(column, justify=justify, overflow="fold")
-    for c in commands:
-        table.add_row(c.vehicle, str(c.sol), c.target_id, c.state, _short(c.digest),
-                      c.prepared_by or "—", ", ".join(c.approved_by) or "—",
-                      _short(c.superseded_by) if c.superseded_by else "—",
-                      _mm(c.verified_error_m))
-    make_console().print(table)
+    def line(cells) -> str:
+        return "  ".join(c.rjust(w) if i in right else c.ljust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+
+    click.echo(f"{len(commands)} command(s) in {history_path}, newest first")
+    click.echo("\n".join([line(header)] + [line(r) for r in rows]))
     return 0
 
 
