@@ -168,7 +168,8 @@ def main() -> None:
     ]
     body = (f"{backend} history built seeded ({SEED}): {len(VEHICLES)} vehicles x "
             f"{args.sols} sols x {args.per_sol} commands, 10 % of each sol rerun by a second "
-            f"operator, {APPROVED_PER_SOL} approved per sol: {counts['commands']:,} commands, {counts['superseded']:,} superseded, "
+            f"operator, {APPROVED_PER_SOL} approved per sol: {counts['commands']:,} commands, "
+            f"{counts['superseded']:,} superseded, "
             f"{counts['approved']:,} approved, {counts['verified']:,} verified"
             + (f"; {size_mb:.0f} MB on disk" if size_mb else "") + ". Times are the best of "
             f"{args.repeat}, in seconds.\n\n"

@@ -594,11 +594,14 @@ class History:
     @_guarded
     def approved_before(self, vehicle: str, *, before_sol: int) -> list[UplinkRecord]:
         """The approved uplinks of sols before ``before_sol``, latest sol first (then the
-        latest approval): the candidates for a review's baseline (SPEC §5)."""
+        latest approval): the candidates for a review's baseline (SPEC §5); a superseded or
+        revoked command's approvals are void (the command ledger)."""
         rows = self._rows(
             _select(UplinkRecord, "uplinks", "u") + " JOIN (SELECT digest, max(id) AS last "
             "FROM approvals GROUP BY digest) a ON a.digest = u.digest "
-            "WHERE u.vehicle = ? AND u.sol < ? ORDER BY u.sol DESC, a.last DESC",
+            "WHERE u.vehicle = ? AND u.sol < ? AND u.digest NOT IN (SELECT digest FROM "
+            "commands WHERE state IN ('superseded', 'revoked')) "   # approvals voided
+            "ORDER BY u.sol DESC, a.last DESC",
             (vehicle, int(before_sol)))
         return [from_row(UplinkRecord, r) for r in rows]
 

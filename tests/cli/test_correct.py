@@ -193,6 +193,11 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
     config = tmp_path / "fallback.yaml"
     config.write_text(yaml.safe_dump({"correction": {"allow_history_fallback": True},
                                       "checks": {"max_placement_p95_m": 0.05}}))
+    # a limit looser than the first sol's is the mission's only once set as such (SPEC §5)
+    from epec_ground.cli.history import main as history_main
+
+    assert CliRunner().invoke(history_main, ["config", "--set", str(config), "--history",
+                                             str(history)]).exit_code == 0
     result = run(later, "--out", tmp_path / "out701", "--history", history, "--config", config)
     assert result.exit_code == 0, result.stderr
     summary = json.loads((tmp_path / "out701" / "summary.json").read_text())
