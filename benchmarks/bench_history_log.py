@@ -174,6 +174,9 @@ def main() -> None:
             + (f"; {size_mb:.0f} MB on disk" if size_mb else "") + ". Times are the best of "
             f"{args.repeat}, in seconds.\n\n"
             + markdown_table(["step", "commands", "seconds"], rows)
+            + f"\n\nLoad average at the end of the run: {os.getloadavg()[0]:.1f} on "
+              f"{os.cpu_count()} cores shared with other work: the figures are inflated "
+              "accordingly."
             + "\n\n`log` reads the commands in one query and the approvals of those commands "
               "in a second one, whatever their number; the per-command baseline is a round "
               "trip per command (on a server, each one a network round trip).")

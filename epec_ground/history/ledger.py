@@ -65,6 +65,7 @@ def create_tables(conn: Any) -> None:
             vehicle TEXT NOT NULL,
             sol INTEGER NOT NULL,
             target_id TEXT NOT NULL,
+            uplink_path TEXT NOT NULL,
             state TEXT NOT NULL CHECK (state IN ({", ".join(f"'{s}'" for s in STATES)})),
             superseded_by TEXT,
             state_before TEXT,
@@ -75,6 +76,7 @@ def create_tables(conn: Any) -> None:
             updated_utc TEXT NOT NULL
         )""",
         "CREATE INDEX commands_by_sol ON commands (vehicle, sol, target_id)",
+        "CREATE INDEX commands_newest ON commands (sol, id)",      # log: newest first
         "CREATE INDEX commands_by_state ON commands (state, vehicle, sol)",
         # at most one current command per vehicle, sol and target, whatever runs at once
         f"CREATE UNIQUE INDEX commands_one_current ON commands (vehicle, sol, target_id) "
@@ -119,8 +121,8 @@ def adopt_existing(conn: Any, utc: str) -> None:
     """Migration 6: a command for every uplink already recorded (the latest of each vehicle,
     sol and target current; approved when approvals exist, verified when a verification
     names it)."""
-    rows = conn.execute("SELECT id, digest, vehicle, sol, target_id, recorded_utc FROM uplinks "
-                        "ORDER BY vehicle, sol, target_id, id").fetchall()
+    rows = conn.execute("SELECT id, digest, vehicle, sol, target_id, recorded_utc, path "
+                        "FROM uplinks ORDER BY vehicle, sol, target_id, id").fetchall()
     approvals: dict[str, list[tuple[str, str]]] = {}
     for digest, reviewer, when in conn.execute(
             "SELECT digest, reviewer, approved_utc FROM approvals "
@@ -130,9 +132,9 @@ def adopt_existing(conn: Any, utc: str) -> None:
         "SELECT uplink_digest, error_norm_m, sol FROM verifications "
         "WHERE uplink_digest IS NOT NULL ORDER BY sol").fetchall()}
     latest: dict[tuple[str, int, str], str] = {}
-    for _id, digest, vehicle, sol, target, _when in rows:
+    for _id, digest, vehicle, sol, target, _when, _path in rows:
         latest[(vehicle, int(sol), target)] = digest
-    for _id, digest, vehicle, sol, target, when in rows:
+    for _id, digest, vehicle, sol, target, when, path in rows:
         successor = latest[(vehicle, int(sol), target)]
         state = "approved" if digest in approvals else "prepared"
         error, verified_sol = verified.get(digest, (None, None))
@@ -142,11 +144,11 @@ def adopt_existing(conn: Any, utc: str) -> None:
             state_before, state = state, "superseded"
         else:
             state_before, successor = None, None
-        conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, state, "
-                     "superseded_by, state_before, prepared_by, config_sha256, "
+        conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, uplink_path, "
+                     "state, superseded_by, state_before, prepared_by, config_sha256, "
                      "verified_error_m, verified_sol, updated_utc) "
-                     "VALUES (?, ?, ?, ?, ?, ?, ?, NULL, NULL, ?, ?, ?)",
-                     (digest, vehicle, int(sol), target, state, successor, state_before,
+                     "VALUES (?, ?, ?, ?, ?, ?, ?, ?, NULL, NULL, ?, ?, ?)",
+                     (digest, vehicle, int(sol), target, path, state, successor, state_before,
                       error, verified_sol, utc))
         _event(conn, digest, when, "prepared", None, "recorded before the command ledger")
         for reviewer, approved in approvals.get(digest, ()):
@@ -241,17 +243,19 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
             outcome.superseded.append(Superseded(target, old, digest, state,
                                                  tuple((r, p) for r, p in voided)))
         if mine is None:
-            conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, state, "
-                         "superseded_by, state_before, prepared_by, config_sha256, "
-                         "verified_error_m, verified_sol, updated_utc) "
-                         "VALUES (?, ?, ?, ?, 'prepared', NULL, NULL, ?, ?, NULL, NULL, ?)",
-                         (digest, vehicle, int(sol), target, prepared_by, config_sha256, utc))
+            conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, uplink_path, "
+                         "state, superseded_by, state_before, prepared_by, config_sha256, "
+                         "verified_error_m, verified_sol, updated_utc) VALUES "
+                         "(?, ?, ?, ?, ?, 'prepared', NULL, NULL, ?, ?, NULL, NULL, ?)",
+                         (digest, vehicle, int(sol), target, row["path"], prepared_by,
+                          config_sha256, utc))
             _event(conn, digest, utc, "prepared", prepared_by,
                    "issued by epec-correct" + (f" under configuration {config_sha256[:12]}…"
                                                if config_sha256 else ""))
         else:                                          # superseded earlier, issued again
             conn.execute("UPDATE commands SET state = 'prepared', superseded_by = NULL, "
-                         "state_before = NULL, updated_utc = ? WHERE digest = ?", (utc, digest))
+                         "state_before = NULL, uplink_path = ?, updated_utc = ? "
+                         "WHERE digest = ?", (row["path"], utc, digest))
             _event(conn, digest, utc, "prepared", prepared_by,
                    "issued again by a later run (its earlier approvals stay void)")
             outcome.reissued.append((target, digest))
@@ -324,9 +328,10 @@ def _states(conn: Any, digests: Sequence[str]) -> dict[str, tuple[str, str | Non
 def refusal(digest: str, state: str, successor: str | None, wanted: str) -> str:
     """Why a command in ``state`` cannot become ``wanted``: its state and successor."""
     allowed = " or ".join(ALLOWED_FROM[wanted])
+    article = "an" if allowed[0] in "aeiou" else "a"
     succ = f" (its successor: {successor})" if successor else ""
     verb = {"approved": "approved", "uplinked": "marked uplinked", "revoked": "revoked"}[wanted]
-    return (f"command {digest} is {state}{succ}: only a {allowed} command can be {verb}")
+    return f"command {digest} is {state}{succ}: only {article} {allowed} command can be {verb}"
 
 
 def transition(conn: Any, digest: str, wanted: str, by: str, detail: str, utc: str, *,
@@ -355,18 +360,19 @@ def ensure_command(conn: Any, digest: str, utc: str) -> None:
     current command."""
     if conn.execute("SELECT 1 FROM commands WHERE digest = ?", (digest,)).fetchone():
         return
-    row = conn.execute("SELECT vehicle, sol, target_id FROM uplinks WHERE digest = ?",
+    row = conn.execute("SELECT vehicle, sol, target_id, path FROM uplinks WHERE digest = ?",
                        (digest,)).fetchone()
     if row is None:
         return
-    vehicle, sol, target = row
+    vehicle, sol, target, path = row
     current = conn.execute("SELECT digest FROM commands WHERE vehicle = ? AND sol = ? AND "
                            f"target_id = ? AND state IN {_CURRENT_SQL}",
                            (vehicle, int(sol), target)).fetchone()
-    conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, state, superseded_by,"
-                 " state_before, prepared_by, config_sha256, verified_error_m, verified_sol, "
-                 "updated_utc) VALUES (?, ?, ?, ?, ?, ?, ?, NULL, NULL, NULL, NULL, ?)",
-                 (digest, vehicle, int(sol), target,
+    conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, uplink_path, state, "
+                 "superseded_by, state_before, prepared_by, config_sha256, verified_error_m, "
+                 "verified_sol, updated_utc) VALUES (?, ?, ?, ?, ?, ?, ?, ?, NULL, NULL, NULL, "
+                 "NULL, ?)",
+                 (digest, vehicle, int(sol), target, path,
                   "prepared" if current is None else "superseded",
                   None if current is None else current[0],
                   None if current is None else "prepared", utc))
@@ -422,7 +428,7 @@ def config_by_sha256(conn: Any, config_sha256: str) -> str | None:
 # --- reading ---------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class CommandEntry:
     """One command as ``epec-history log`` shows it (SPEC §9)."""
 
@@ -457,9 +463,9 @@ class CommandEvent:
         return {"utc": self.utc, "event": self.event, "by": self.by, "detail": self.detail}
 
 
-_ENTRY_SQL = ("SELECT c.vehicle, c.sol, c.target_id, c.digest, u.path, c.state, "
+_ENTRY_SQL = ("SELECT c.vehicle, c.sol, c.target_id, c.digest, c.uplink_path, c.state, "
               "c.prepared_by, c.superseded_by, c.verified_error_m, c.config_sha256 "
-              "FROM commands c JOIN uplinks u ON u.digest = c.digest")
+              "FROM commands c")
 
 
 def entries(conn: Any, *, vehicle: str | None = None, from_sol: int | None = None,

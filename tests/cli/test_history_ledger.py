@@ -120,7 +120,7 @@ def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path):
     early = invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history", history)
     assert early.exit_code == 1
     assert f"command {digest} is prepared" in early.stderr
-    assert "only a approved command can be marked uplinked" in early.stderr
+    assert "only an approved command can be marked uplinked" in early.stderr
     assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
                   "bob").exit_code == 0
     sent = invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history", history)

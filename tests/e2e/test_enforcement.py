@@ -551,12 +551,19 @@ def test_review_enforces_the_vicinity(good, tmp_path):
     history = new_history(tmp_path / "h.sqlite")
     earlier_sol(good, tmp_path, history)
     lax = write_config(tmp_path / "lax.yaml", "checks", vicinity_tolerance_m=0.05)
+    # a limit looser than the mission's first sol ran under is the mission's only once set
+    # as such (SPEC §5): epec-correct judges under the mission's limits
+    from epec_ground.cli.history import main as history_main
+
+    assert CliRunner().invoke(history_main, ["config", "--set", str(lax), "--history",
+                                             str(history)]).exit_code == 0
     out = tmp_path / "out"
     assert run_correct(good["sol"], "--out", out, "--history", history,
                        "--config", lax).exit_code == 0
     uplink = out / "uplink" / UPLINK
     assert run_review(uplink, "--history", history, "--config", lax).exit_code == 0
-    review = review_failed(uplink, history)
+    strict = write_config(tmp_path / "strict.yaml", "checks", vicinity_tolerance_m=0.004)
+    review = review_failed(uplink, history, "--config", strict)
     assert "vicinity" in review["failed"]
     vicinity = next(c for c in review["checks"] if c["name"] == "vicinity")
     assert 0.008 < vicinity["value"] < 0.011

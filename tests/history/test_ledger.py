@@ -57,7 +57,7 @@ def test_transitions_and_their_refusals(tmp_path):
     a = "sha256:" + "a" * 64
     with History.open(tmp_path / "h.sqlite") as history:
         history.record_sol("MER1", 10, [], [uplink(char="a")], prepared_by="alice")
-        with pytest.raises(LedgerRefusal, match="is prepared: only a approved command"):
+        with pytest.raises(LedgerRefusal, match="is prepared: only an approved command"):
             history.move_command(a, "uplinked", "ops")
         history.record_approval(a, "bob", "2026-12-24T08:00:00Z", "/a", config_sha256="f" * 64)
         history.record_approval(a, "bob", "2026-12-24T08:00:00Z", "/a")     # idempotent
