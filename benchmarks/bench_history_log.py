@@ -15,7 +15,8 @@ measures, best of ``--repeat``:
 ``--history URI`` runs the same on another backend (a PostgreSQL URI once the history
 takes one); the default is a fresh SQLite file in a temporary folder.
 
-Run: ``.venv/bin/python benchmarks/bench_history_log.py [--sols 1000] [--per-sol 50]``
+Run: ``.venv/bin/python benchmarks/bench_history_log.py [--sols 1000] [--per-sol 46]``
+(the defaults: 10^5 commands)
 """
 
 from __future__ import annotations
@@ -119,7 +120,7 @@ def cli(args: list[str]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sols", type=int, default=1000, help="sols per vehicle")
-    parser.add_argument("--per-sol", type=int, default=50, help="commands per sol (before "
+    parser.add_argument("--per-sol", type=int, default=46, help="commands per sol (before "
                         "reruns)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--history", help="history to build in (default: a new SQLite file)")
