@@ -137,8 +137,11 @@ def _log(history_path, vehicle, from_sol, to_sol, state, as_json) -> int:
 
     with History.open(history_path, create=False, read_only=True) as history:
         commands = history.commands(vehicle, from_sol, to_sol, state)
-    if as_json:
-        click.echo(to_json([c.to_dict() for c in commands]))
+    if as_json:      # one object a line: the C encoder (indent= is pure Python, 5x slower)
+        import json
+
+        click.echo("[" + ",".join("\n  " + json.dumps(c.to_dict(), allow_nan=False)
+                                  for c in commands) + ("\n]" if commands else "]"))
         return 0
     # plain aligned text (a rich table of 10^5 rows takes minutes; benchmarks/)
     header = ("vehicle", "sol", "target", "state", "digest", "prepared by", "approved by",

@@ -31,6 +31,7 @@ functions.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -449,7 +450,9 @@ class CommandEntry:
                 "digest": self.digest, "uplink_path": self.uplink_path, "state": self.state,
                 "prepared_by": self.prepared_by, "approved_by": list(self.approved_by),
                 "superseded_by": self.superseded_by,
-                "verified_error_m": self.verified_error_m}
+                "verified_error_m": self.verified_error_m
+                if self.verified_error_m is not None and math.isfinite(self.verified_error_m)
+                else None}
 
 
 @dataclass(frozen=True)
