@@ -99,7 +99,7 @@ def read_mission(history_path: str | Path) -> EpecConfig | None:
     history does not exist yet or predates the ledger: the first run records it)."""
     from epec_ground.history import History
 
-    if "://" not in str(history_path) and not Path(history_path).exists():
+    if not History.exists(history_path):
         return None
     try:
         with History.open(history_path, create=False, read_only=True) as history:

@@ -27,11 +27,11 @@ import click
 
 from epec_ground import __version__
 from epec_ground.cli._common import (
-    DEFAULT_HISTORY,
     HELP_SETTINGS,
-    HISTORY_ENV,
     command,
     exit_status_help,
+    history_name,
+    history_option,
     make_console,
     run_guarded,
     to_json,
@@ -51,9 +51,7 @@ def main():
 
 
 @command(f"{NAME} verify", EXIT_STATUSES, group=main, cmd_name="verify")
-@click.option("--history", "history_path", type=click.Path(path_type=Path),
-              default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
-              show_envvar=True, help="Mission history database.")
+@history_option()
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def verify(history_path, as_json):
     """Verify the history's hash chain and every sol's rows."""
@@ -67,21 +65,21 @@ def _verify(history_path: Path, as_json: bool) -> int:
     with History.open(history_path, create=False, read_only=True) as history:
         problems, summary = history.verify_chain()
     if as_json:
-        click.echo(to_json({"history": str(history_path), "intact": not problems,
+        click.echo(to_json({"history": history_name(history_path), "intact": not problems,
                             "problems": problems, **summary}))
     else:
         console = make_console()
         signed = "HMAC checked" if summary["signed"] else "no key (EPEC_KEY_FILE): HMAC not checked"
         if problems:
-            console.print(f"[red]{history_path}: {len(problems)} problem(s)[/red] "
+            console.print(f"[red]{history_name(history_path)}: {len(problems)} problem(s)[/red] "
                           f"({summary['entries']} chain entries, {summary['sols_checked']} "
                           f"sols, {signed})")
             for problem in problems:
                 console.print(f"  ✗ {problem}")
         else:
-            console.print(f"[green]{history_path}: intact[/green] — {summary['entries']} chain "
-                          f"entries, {summary['sols_checked']} sols, {signed}; head "
-                          f"{summary['head']}")
+            console.print(f"[green]{history_name(history_path)}: intact[/green] — "
+                          f"{summary['entries']} chain entries, {summary['sols_checked']} "
+                          f"sols, {signed}; head {summary['head']}")
     return 1 if problems else 0
 
 
@@ -90,12 +88,6 @@ def _verify(history_path: Path, as_json: bool) -> int:
 LEDGER_STATUSES = exit_status_help(
     "0  done", "1  refused (the command's state does not allow it) or not recorded",
     "2  bad usage or a history that cannot be read")
-
-
-def _history_option(function):
-    return click.option("--history", "history_path", type=click.Path(path_type=Path),
-                        default=Path(DEFAULT_HISTORY), show_default=True, envvar=HISTORY_ENV,
-                        show_envvar=True, help="Mission history database.")(function)
 
 
 def _one_line(_ctx, _param, value):
@@ -118,7 +110,7 @@ def _short(digest) -> str:
 
 
 @command(f"{NAME} log", LEDGER_STATUSES, group=main, cmd_name="log")
-@_history_option
+@history_option()
 @click.option("--vehicle", callback=vehicle_name, help="Only this vehicle's commands.")
 @click.option("--from-sol", type=int, help="From this sol on.")
 @click.option("--to-sol", type=int, help="Up to this sol.")
@@ -157,7 +149,7 @@ def _log(history_path, vehicle, from_sol, to_sol, state, as_json) -> int:
         return "  ".join(c.rjust(w) if i in right else c.ljust(w)
                          for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
 
-    click.echo(f"{len(commands)} command(s) in {history_path}, newest first")
+    click.echo(f"{len(commands)} command(s) in {history_name(history_path)}, newest first")
     click.echo("\n".join([line(header)] + [line(r) for r in rows]))
     return 0
 
@@ -178,7 +170,7 @@ def _digest_of(uplink_file: Path | None, digest: str | None) -> str:
 @command(f"{NAME} show", LEDGER_STATUSES, group=main, cmd_name="show")
 @click.argument("uplink_file", required=False, type=click.Path(path_type=Path))
 @click.option("--digest", help="The command's digest (sha256:...) instead of its file.")
-@_history_option
+@history_option()
 @click.option("--json", "as_json", is_flag=True, help="Print the command as JSON.")
 def show(uplink_file, digest, history_path, as_json):
     """One command: its state, approvals, successor and every event."""
@@ -194,7 +186,7 @@ def _show(uplink_file, digest, history_path, as_json) -> int:
         entry = history.command(digest)
         events = history.command_events(digest) if entry is not None else []
     if entry is None:
-        message = f"{NAME} show: {digest} is not a command {history_path} records"
+        message = f"{NAME} show: {digest} is not a command {history_name(history_path)} records"
         click.echo(message, err=True)
         if as_json:
             click.echo(to_json({"error": message}))
@@ -237,7 +229,7 @@ def _move(uplink_file, wanted, by, detail, history_path) -> int:
 @click.option("--reason", required=True, callback=_one_line, help="Why it is withdrawn.")
 @click.option("--by", "by", required=True, callback=_one_line, metavar="NAME",
               help="Who withdraws it.")
-@_history_option
+@history_option()
 def revoke(uplink_file, reason, by, history_path):
     """Withdraw a command (prepared, approved or uplinked, not yet executed)."""
     run_guarded(f"{NAME} revoke",
@@ -248,7 +240,7 @@ def revoke(uplink_file, reason, by, history_path):
 @click.argument("uplink_file", type=click.Path(path_type=Path))
 @click.option("--by", "by", required=True, callback=_one_line, metavar="NAME",
               help="Who sent it to the rover.")
-@_history_option
+@history_option()
 def mark_uplinked(uplink_file, by, history_path):
     """Record that an approved command was sent to the rover."""
     run_guarded(f"{NAME} mark-uplinked",
@@ -261,7 +253,7 @@ def mark_uplinked(uplink_file, by, history_path):
 @click.option("--show", "show_it", is_flag=True, help="Print the mission's configuration.")
 @click.option("--by", "by", callback=_one_line, metavar="NAME",
               help="Who sets it (default: the login name).")
-@_history_option
+@history_option()
 def config(set_path, show_it, by, history_path):
     """The mission's configuration: what epec-correct and epec-review judge under."""
     run_guarded(f"{NAME} config", lambda: _config(set_path, show_it, by, history_path))
@@ -280,7 +272,8 @@ def _config(set_path, show_it, by, history_path) -> int:
         with History.open(history_path, create=False, read_only=True) as history:
             recorded = history.mission_config()
         if recorded is None:
-            click.echo(f"{NAME} config: {history_path} records no mission configuration yet "
+            click.echo(f"{NAME} config: {history_name(history_path)} records no mission "
+                       "configuration yet "
                        "(the first sol's run records its own, or use --set FILE)", err=True)
             return 1
         sha, text, utc, who = recorded
@@ -297,7 +290,7 @@ def _config(set_path, show_it, by, history_path) -> int:
         before = mission_config(history)
         history.set_mission_config(config_sha256(new), config_json(new), by or login_name())
     changes = [] if before is None else compare_limits(before, new)
-    click.echo(f"mission configuration of {history_path}: {config_sha256(new)} "
+    click.echo(f"mission configuration of {history_name(history_path)}: {config_sha256(new)} "
                f"(from {set_path})")
     for change in changes:
         click.echo(f"  {change.change}: {change.describe()}")

@@ -29,7 +29,7 @@ import numpy as np
 
 from epec_ground.errors import HistoryError
 from epec_ground.fileio import regular_file_stat
-from epec_ground.history import chain, ledger, schema, vicinity
+from epec_ground.history import chain, dialect, ledger, location, schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
     CalibrationRecord,
@@ -46,6 +46,8 @@ from epec_ground.history.schema import MIGRATIONS, Migration, now_utc
 from epec_ground.plain import plain
 
 DEFAULT_TIMEOUT_S = 5.0
+#: Values per ``IN (...)`` list (SQLite's default limit on parameters is 32766).
+_IN_CHUNK = 2000
 
 
 def _retry_while_busy(action: Callable[[], Any], timeout_s: float) -> Any:
@@ -150,10 +152,13 @@ def _sol_filter(vehicle: str | None, from_sol: int | None,
 class History:
     """The mission history database. Open with :meth:`open` (a context manager)."""
 
-    def __init__(self, conn: sqlite3.Connection, path: Path, timeout_s: float,
+    def __init__(self, conn: sqlite3.Connection, path: Path | str, timeout_s: float,
                  spatial_index: str):
         self._conn = conn
+        #: The file, or for PostgreSQL the URI with its password hidden (``location``).
         self.path = path
+        #: "sqlite" or "postgresql".
+        self.backend = "postgresql" if dialect.is_postgres(conn) else "sqlite"
         self.timeout_s = timeout_s
         self.spatial_index = spatial_index
         #: The HMAC key of the hash chain (``EPEC_KEY_FILE``), or None.
@@ -172,7 +177,14 @@ class History:
         read; ``spatial_index`` ("grid" or "rtree") only matters when migration 2 runs.
         Raises ``HistoryError`` (one line, naming the file and the step that failed) for a
         corrupt file, a database locked past ``timeout_s``, or a schema newer than this
-        software."""
+        software.
+
+        ``path`` may name a PostgreSQL database instead (a ``postgresql://`` URI, SPEC §4):
+        ``create`` then creates the schema in an existing, empty database; ``read_only``
+        reads in read-only transactions; ``spatial_index`` is always "grid"."""
+        if location.is_postgres(path):
+            return cls._open_postgres(str(path), create=create, read_only=read_only,
+                                      timeout_s=timeout_s)
         path = Path(path)
         if (not create or read_only) and not path.exists():
             raise HistoryError("no such history database", path=path)
@@ -206,6 +218,85 @@ class History:
             conn.close()
             raise
         return cls(conn, path, timeout_s, row[0])
+
+    @classmethod
+    def exists(cls, path: str | Path, *, timeout_s: float = DEFAULT_TIMEOUT_S) -> bool:
+        """Whether a history exists at ``path``: the file, or for PostgreSQL a database with
+        the history's schema. A PostgreSQL database that cannot be reached, or that holds
+        other tables and no history, is a ``HistoryError`` (``--new-history`` would refuse
+        it too)."""
+        if not location.is_postgres(path):
+            return Path(path).exists()
+        from epec_ground.history.postgres import PgConnection
+
+        conn = PgConnection.connect(str(path), timeout_s=timeout_s, read_only=True)
+        try:
+            if cls.schema_version(conn) > 0:
+                return True
+            foreign = dialect.table_names(conn, views=True) - schema._OUR_TABLES
+            if foreign:
+                raise HistoryError("a PostgreSQL database but not an EPEC history (tables: "
+                                   f"{', '.join(sorted(foreign)[:5])}); --new-history needs "
+                                   "an empty database", path=location.redact(str(path)))
+            return False
+        finally:
+            conn.close()
+
+    @_guarded
+    def drop_schema_if_unused(self) -> bool:
+        """PostgreSQL: drop the history's tables when no sol was ever recorded (a first run
+        that stopped before recording: the database is left empty, as it was)."""
+        if self.backend != "postgresql":
+            return False
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            if conn.execute(f"SELECT count(*) FROM {chain.CHAIN_TABLE}").fetchone()[0]:
+                conn.execute("ROLLBACK")
+                return False
+            # the database held no table before this run (``exists``, ``schema.migrate``)
+            for table in sorted(dialect.table_names(conn)):
+                conn.execute(f'DROP TABLE IF EXISTS "{table}" CASCADE')
+            conn.execute("COMMIT")
+        except BaseException:
+            schema.rollback(conn)
+            raise
+        return True
+
+    @classmethod
+    def _open_postgres(cls, uri: str, *, create: bool, read_only: bool,
+                       timeout_s: float) -> History:
+        """Connect, then check (``read_only``, ``create=False``) or bring up to date the
+        schema; the history's ``path`` is the URI with its password hidden."""
+        from epec_ground.history.postgres import PgConnection
+
+        name = location.redact(uri)
+        conn = PgConnection.connect(uri, timeout_s=timeout_s, read_only=read_only)
+        try:
+            version = cls.schema_version(conn)
+            latest = MIGRATIONS[-1].version
+            if version == 0 and (read_only or not create):
+                tables = dialect.table_names(conn)
+                raise HistoryError(
+                    "no EPEC history in this PostgreSQL database "
+                    + (f"(it holds other tables: {', '.join(sorted(tables)[:5])})"
+                       if tables else "(empty: the first sol of a mission needs "
+                       "--new-history)"), path=name)
+            if read_only and version != latest:
+                newer = version > latest
+                raise HistoryError(
+                    f"schema version {version} is {'newer' if newer else 'older'} than this "
+                    f"software knows ({latest}); "
+                    + ("upgrade epec-ground" if newer else "run epec-correct on it once to "
+                       "migrate it (it is opened read-only here)"), path=name)
+            if not read_only:
+                cls._migrate(conn, name, "grid")
+            row = conn.execute(
+                "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
+        except BaseException:
+            conn.close()
+            raise
+        return cls(conn, name, timeout_s, row[0])
 
     @classmethod
     def _open_read_only(cls, path: Path, timeout_s: float) -> History:
@@ -277,9 +368,7 @@ class History:
         return self.schema_version(self._conn)
 
     def _rows(self, sql: str, params: Sequence[Any] | Mapping[str, Any] = ()) -> list:
-        cursor = self._conn.execute(sql, params)
-        cursor.row_factory = sqlite3.Row
-        return cursor.fetchall()
+        return dialect.named_rows(self._conn, sql, params)
 
     # -- writing
 
@@ -535,6 +624,46 @@ class History:
                                     math.sqrt(d2))
                 for obs_id, x, y, z, sol, cx, cy, cz, d2 in rows]
 
+    @_guarded
+    def corrections_near_many(self, vehicle: str,
+                              queries: Sequence[tuple[Sequence[float], Iterable[str]]],
+                              radius_m: float, *, before_sol: int | None = None,
+                              limit: int | None = None) -> list[list[CorrectionNeighbour]]:
+        """:meth:`corrections_near` for many points at once: ``queries`` are ``(position_m,
+        exclude_product_ids)``, one list of neighbours each, the same as one call per point
+        gives. A sol's pairs (or targets) are answered in a handful of statements, not one
+        (a network round trip on PostgreSQL) per pair (issue 25)."""
+        radius_m = float(radius_m)
+        if not math.isfinite(radius_m) or radius_m < 0:
+            raise HistoryError(f"vicinity radius {radius_m!r} must be a finite number >= 0")
+        points = [tuple(plain(p, 3, what="position_m", error=HistoryError))
+                  for p, _names in queries]
+        names = [set(n) for _p, n in queries]
+        ids_by_name = self._ids_by_name(set().union(*names)) if names else {}
+        excluded = [{i for n in wanted for i in ids_by_name.get(n, ())} for wanted in names]
+        groups = vicinity.nearest_many(self._conn, vehicle, points, radius_m, before_sol,
+                                       excluded, limit)
+        products = self._product_ids(sorted({r[0] for g in groups for r in g}))
+        return [[CorrectionNeighbour(sol, *products[obs_id], (x, y, z), (cx, cy, cz),
+                                     math.sqrt(d2))
+                 for obs_id, x, y, z, sol, cx, cy, cz, d2 in group] for group in groups]
+
+    def _ids_by_name(self, product_ids: Iterable[str]) -> dict[str, set[int]]:
+        """The observation ids naming each product id (as left or right product)."""
+        out: dict[str, set[int]] = {}
+        names = sorted(set(product_ids))
+        for start in range(0, len(names), _IN_CHUNK):
+            chunk = names[start:start + _IN_CHUNK]
+            marks = ", ".join("?" * len(chunk))
+            for obs_id, left, right in self._conn.execute(
+                    f"SELECT id, left_product_id, right_product_id FROM observations WHERE "
+                    f"left_product_id IN ({marks}) UNION SELECT id, left_product_id, "
+                    f"right_product_id FROM observations WHERE right_product_id IN ({marks})",
+                    chunk + chunk).fetchall():
+                out.setdefault(left, set()).add(obs_id)
+                out.setdefault(right, set()).add(obs_id)
+        return out
+
     def _ids_of(self, product_ids: Iterable[str]) -> tuple[int, ...]:
         names = sorted(set(product_ids))
         if not names:
@@ -547,12 +676,15 @@ class History:
         return tuple(r[0] for r in rows)
 
     def _product_ids(self, ids: Sequence[int]) -> dict[int, tuple[str, str]]:
-        if not ids:
-            return {}
-        rows = self._conn.execute(
-            "SELECT id, left_product_id, right_product_id FROM observations "
-            f"WHERE id IN ({', '.join('?' * len(ids))})", list(ids)).fetchall()
-        return {r[0]: (r[1], r[2]) for r in rows}
+        out: dict[int, tuple[str, str]] = {}
+        ids = list(ids)
+        for start in range(0, len(ids), _IN_CHUNK):
+            chunk = ids[start:start + _IN_CHUNK]
+            rows = self._conn.execute(
+                "SELECT id, left_product_id, right_product_id FROM observations "
+                f"WHERE id IN ({', '.join('?' * len(chunk))})", chunk).fetchall()
+            out.update({r[0]: (r[1], r[2]) for r in rows})
+        return out
 
     @_guarded
     def uplinks_for_target(self, vehicle: str, target_id: str) -> list[UplinkRecord]:
@@ -572,6 +704,37 @@ class History:
                + " ORDER BY sol, id")
         params = [vehicle, *ids] + ([] if before_sol is None else [int(before_sol)])
         return [from_row(UplinkRecord, r) for r in self._rows(sql, params)]
+
+    @_guarded
+    def uplink_joints_for_targets(self, vehicle: str, target_ids: Iterable[str], *,
+                                  before_sol: int | None = None
+                                  ) -> list[tuple[str, int, tuple[float, ...]]]:
+        """``(digest, sol, joints_rad)`` of every recorded uplink for any of the targets (of
+        sols before ``before_sol``), oldest first: what a sol matches its pairs' joints
+        against to find the commands they image, without reading whole records."""
+        ids = sorted(set(target_ids))
+        out = []
+        for start in range(0, len(ids), _IN_CHUNK):
+            chunk = ids[start:start + _IN_CHUNK]
+            sql = ("SELECT digest, sol, joints_json FROM uplinks WHERE vehicle = ? AND "
+                   f"target_id IN ({', '.join('?' * len(chunk))})"
+                   + ("" if before_sol is None else " AND sol < ?") + " ORDER BY sol, id")
+            params = [vehicle, *chunk] + ([] if before_sol is None else [int(before_sol)])
+            out += [(d, int(sol), tuple(json.loads(j)))
+                    for d, sol, j in self._conn.execute(sql, params).fetchall()]
+        return sorted(out, key=lambda row: row[1])            # stable: id order within a sol
+
+    @_guarded
+    def uplinks_by_digests(self, digests: Iterable[str]) -> list[UplinkRecord]:
+        """The recorded uplinks with these digests, oldest first (by sol, then id)."""
+        wanted = sorted(set(digests))
+        records = []
+        for start in range(0, len(wanted), _IN_CHUNK):
+            chunk = wanted[start:start + _IN_CHUNK]
+            records += [from_row(UplinkRecord, r) for r in self._rows(
+                _select(UplinkRecord, "uplinks") + f" WHERE digest IN "
+                f"({', '.join('?' * len(chunk))}) ORDER BY sol, id", chunk)]
+        return sorted(records, key=lambda u: u.sol)          # stable: id order within a sol
 
     @_guarded
     def uplink(self, digest: str) -> UplinkRecord | None:
