@@ -27,8 +27,8 @@ def states(history) -> dict[str, tuple[str, str | None]]:
             for c in history.commands()}
 
 
-def test_a_later_run_supersedes_and_a_rerun_of_the_same_command_is_idempotent(tmp_path):
-    with History.open(tmp_path / "h.sqlite") as history:
+def test_a_later_run_supersedes_and_a_rerun_of_the_same_command_is_idempotent(history_uri):
+    with History.open(history_uri) as history:
         history.record_sol("MER1", 10, [], [uplink(char="a"), uplink(target="T2", char="b")],
                            prepared_by="alice")
         history.record_approval("sha256:" + "a" * 64, "bob", "2026-12-24T08:00:00Z", "/a")
@@ -53,9 +53,9 @@ def test_a_later_run_supersedes_and_a_rerun_of_the_same_command_is_idempotent(tm
         assert history.verify_chain()[0] == []
 
 
-def test_transitions_and_their_refusals(tmp_path):
+def test_transitions_and_their_refusals(history_uri):
     a = "sha256:" + "a" * 64
-    with History.open(tmp_path / "h.sqlite") as history:
+    with History.open(history_uri) as history:
         history.record_sol("MER1", 10, [], [uplink(char="a")], prepared_by="alice")
         with pytest.raises(LedgerRefusal, match="is prepared: only an approved command"):
             history.move_command(a, "uplinked", "ops")
@@ -83,9 +83,9 @@ def test_transitions_and_their_refusals(tmp_path):
         assert history.verify_chain()[0] == []
 
 
-def test_a_verification_executes_and_verifies_the_command_of_an_earlier_sol(tmp_path):
+def test_a_verification_executes_and_verifies_the_command_of_an_earlier_sol(history_uri):
     a = "sha256:" + "a" * 64
-    with History.open(tmp_path / "h.sqlite") as history:
+    with History.open(history_uri) as history:
         history.record_sol("MER1", 10, [], [uplink(char="a")])
         verification = VerificationRecord("MER1", 12, "T1", a, (0.9, 0.0, 0.2),
                                           (0.9, 0.0, 0.2003), (0.0, 0.0, 3e-4), 3e-4)
@@ -99,14 +99,15 @@ def test_a_verification_executes_and_verifies_the_command_of_an_earlier_sol(tmp_
         assert history.verify_chain()[0] == []
 
 
-def test_a_command_never_written_is_forgotten_and_its_predecessor_restored(tmp_path):
-    with History.open(tmp_path / "h.sqlite") as history:
+def test_a_command_never_written_is_forgotten_and_its_predecessor_restored(history_uri):
+    with History.open(history_uri) as history:
         history.record_sol("MER1", 10, [], [uplink(char="a")])
         history.record_approval("sha256:" + "a" * 64, "bob", "2026-12-24T08:00:00Z", "/a")
         history.record_sol("MER1", 10, [], [uplink(char="b")], pending=True)
-        conn = history._conn
-        conn.execute("UPDATE uplinks SET writer = ? WHERE state = 'pending'",
-                     (f"{__import__('socket').gethostname()}:999999999",))
+        history._conn.execute("BEGIN")           # the run that wrote it is gone
+        history._conn.execute("UPDATE uplinks SET writer = ? WHERE state = 'pending'",
+                              (f"{__import__('socket').gethostname()}:999999999",))
+        history._conn.execute("COMMIT")
         assert history.reconcile_pending() == {"sha256:" + "b" * 64: "removed"}
         assert states(history) == {"a": ("approved", None)}
         assert history.command_events("sha256:" + "a" * 64)[-1].event == "restored"
@@ -138,8 +139,8 @@ def _one_run(path, char, barrier):
                            prepared_by=char)
 
 
-def test_concurrent_runs_of_one_sol_leave_exactly_one_current_command(tmp_path):
-    path = tmp_path / "h.sqlite"
+def test_concurrent_runs_of_one_sol_leave_exactly_one_current_command(history_uri):
+    path = history_uri
     History.open(path).close()
     runs = "abcd"
     context = multiprocessing.get_context("fork")
