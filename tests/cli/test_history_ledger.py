@@ -5,7 +5,6 @@ finds inputs by content, ``epec-history`` lists, shows and moves them."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 
 import pytest
@@ -69,8 +68,8 @@ def current_per_target(commands) -> dict[tuple, list[str]]:
     return current
 
 
-def test_a_rerun_supersedes_the_commands_and_voids_their_approvals(sol, tmp_path):
-    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+def test_a_rerun_supersedes_the_commands_and_voids_their_approvals(sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
     first = read_uplink(t1).digest
@@ -110,8 +109,8 @@ def test_a_rerun_supersedes_the_commands_and_voids_their_approvals(sol, tmp_path
     assert set(events[0]) == {"utc", "event", "by", "detail"}
 
 
-def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path):
-    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
     t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
@@ -155,8 +154,8 @@ def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path):
     assert invoke(history_main, "verify", "--history", history).exit_code == 0
 
 
-def test_review_from_another_folder_with_the_archive_moved(sol, tmp_path, monkeypatch):
-    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+def test_review_from_another_folder_with_the_archive_moved(sol, tmp_path, monkeypatch, history_uri):
+    out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     archive = tmp_path / "mounted" / "archive"
     archive.parent.mkdir()
@@ -181,8 +180,9 @@ def test_review_from_another_folder_with_the_archive_moved(sol, tmp_path, monkey
     assert invoke(review_main, t1, "--history", history).exit_code == 0
 
 
-def test_a_loosened_config_is_refused_for_approve_and_a_tightened_one_recorded(sol, tmp_path):
-    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+def test_a_loosened_config_is_refused_for_approve_and_a_tightened_one_recorded(
+        sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")                    # records the mission's config
     t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
     loose = tmp_path / "loose.yaml"
@@ -225,8 +225,8 @@ def test_a_loosened_config_is_refused_for_approve_and_a_tightened_one_recorded(s
     assert invoke(history_main, "verify", "--history", history).exit_code == 0
 
 
-def test_batch_review_skips_approval_files_and_ends_with_one_table(sol, tmp_path):
-    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+def test_batch_review_skips_approval_files_and_ends_with_one_table(sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     folder = out / "uplink"
     assert invoke(review_main, folder / "MER1_sol0698_T1.yaml", "--history", history,
@@ -250,8 +250,8 @@ def test_batch_review_skips_approval_files_and_ends_with_one_table(sol, tmp_path
     assert only.exit_code == 2 and "only approval files given" in only.output
 
 
-def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_path):
-    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     t1 = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
     later = tmp_path / "downlink" / "sol0701"
@@ -274,11 +274,10 @@ def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_pat
     assert text.exit_code == 0 and "verified" in text.stdout
 
 
-def test_log_filters_and_an_empty_history(tmp_path):
-    History.open(tmp_path / "h.sqlite").close()
-    assert log(tmp_path / "h.sqlite") == []
+def test_log_filters_and_an_empty_history(tmp_path, history_uri):
+    History.open(history_uri).close()
+    assert log(history_uri) == []
     assert invoke(history_main, "log", "--history", tmp_path / "none.sqlite").exit_code == 2
-    missing = invoke(history_main, "config", "--show", "--history", tmp_path / "h.sqlite")
+    missing = invoke(history_main, "config", "--show", "--history", history_uri)
     assert missing.exit_code == 1
-    assert invoke(history_main, "config", "--history", tmp_path / "h.sqlite").exit_code == 2
-    assert os.path.exists(tmp_path / "h.sqlite")
+    assert invoke(history_main, "config", "--history", history_uri).exit_code == 2
