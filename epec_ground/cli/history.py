@@ -44,7 +44,10 @@ EXIT_STATUSES = exit_status_help("0  intact", "1  a problem found (each named on
                                  "2  bad usage or a history that cannot be read")
 
 
-@click.group(context_settings=HELP_SETTINGS, epilog=EXIT_STATUSES)
+@click.group(context_settings=HELP_SETTINGS, epilog=exit_status_help(
+    "0  done (verify: intact)",
+    "1  refused (the command's state does not allow it), not recorded, or (verify) a",
+    "   problem found", "2  bad usage or a history that cannot be read"))
 @click.version_option(__version__, "--version", prog_name=NAME, message="%(prog)s %(version)s")
 def main():
     """The mission history database."""
