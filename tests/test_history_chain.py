@@ -332,8 +332,11 @@ def test_rows_render_in_python_as_sqlite_renders_them(rows):
 
 
 #: The head hash of :func:`test_the_chain_of_a_fixed_history_is_unchanged`'s history as the
-#: software before issue 25 computed it (SQLite evaluating the row-text expression itself).
-GOLDEN_HEAD = "f2d7ed6dee429f235321917f8ca563aface652891fd8935ea5be805df3deee61"
+#: software before issue 25 computed it (SQLite evaluating the row-text expression itself):
+#: f2d7ed6d...; since the command ledger (migration 6) the same history also holds its
+#: commands, their events and the approval's configuration, all chained: this head, the
+#: same on both backends.
+GOLDEN_HEAD = "7197a00dd93a339dc6b7dae057a6cc9798f76fc131048d4fcd76553ca3917dfb"
 
 
 def test_the_chain_of_a_fixed_history_is_unchanged(history_uri, monkeypatch):
