@@ -287,9 +287,10 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
 def _observation_products(doc: UplinkDocument, history: History | None):
     """The uplink's observation re-read from its products (the history's ``source_dir``,
     the file names and sha256 of ``provenance.inputs``): a ``StereoPair``, or a reason."""
+    from epec_ground.archive import active
     from epec_ground.downlink.pairing import StereoPair
     from epec_ground.downlink.scan import read_product
-    from epec_ground.issued import provenance_files
+    from epec_ground.issued import missing_reason, provenance_files
 
     if history is None:
         return None, "no history given to find the observation's products"
@@ -298,6 +299,8 @@ def _observation_products(doc: UplinkDocument, history: History | None):
         return None, "the history does not hold the uplink's observation"
     products = []
     for path, sha256 in provenance_files(doc, record, lambda p: p.upper().endswith(".IMG")):
+        if active().sha256(path) != sha256:        # hashed once per review run
+            return None, missing_reason("product", doc, record, path, sha256)
         try:
             product = read_product(path)
         except EpecError as exc:
@@ -613,10 +616,12 @@ def approval_refusal(result: ReviewResult, reviewer: str) -> str | None:
 
 
 def approve(result: ReviewResult, reviewer: str, history: History,
-            approved_utc: str | None = None) -> Approval:
+            approved_utc: str | None = None, *, config_sha256: str | None = None) -> Approval:
     """Write ``<uplink>.approval.yaml`` and record the approval (and the uplink) in the
     history. Only for a review that passed, by another person than the one who prepared
-    the command: raises ``InputError`` otherwise (:func:`approval_refusal`).
+    the command: raises ``InputError`` otherwise (:func:`approval_refusal`), and
+    ``LedgerRefusal`` when the command's state does not allow it (SPEC §5).
+    ``config_sha256``: the configuration the review judged under (recorded with it).
 
     The file is written first (atomically); when the history cannot record it the file is
     removed again, so an approval exists in both places or in neither."""
@@ -639,7 +644,7 @@ def approve(result: ReviewResult, reviewer: str, history: History,
     try:
         # Approval never inserts an uplink: only one epec-correct recorded can pass review.
         history.record_approval(doc.digest, reviewer, approved_utc,
-                                os.path.abspath(approval_path))
+                                os.path.abspath(approval_path), config_sha256=config_sha256)
     except BaseException:
         # A failed approval never costs the valid one it was replacing (issue 13).
         if previous is None:

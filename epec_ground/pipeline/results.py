@@ -166,6 +166,8 @@ class SolResult:
     mode: str
     #: ``verification.recorrect_threshold_m`` the sol was judged with (None: not judged).
     recorrect_threshold_m: float | None = None
+    #: What the command ledger did (commands superseded, approvals voided: SPEC §5).
+    ledger_lines: tuple[str, ...] = ()
 
     @property
     def exit_code(self) -> int:
@@ -235,7 +237,7 @@ class SolResult:
                 lines.append(f"{self.vehicle} sol {self.sol} target {t.target.id}: "
                              f"{t.reasons[0]}: re-correction uplink {t.uplink_path}")
         lines.extend(self.hardware_change_lines())
-        return lines
+        return lines + list(self.ledger_lines)
 
     def hardware_change_lines(self) -> list[str]:
         """One sol-level line per calibration a fresh detection disagreed with
