@@ -11,15 +11,24 @@ from pathlib import Path
 MAX_SHOWN_PATH_CHARS = 240
 
 
+def shown_text(text: str) -> str:
+    """``text`` as one line of a message, a report or a UTF-8 file can show it: control
+    characters (newline, DEL...) escaped as ``\\n``, ``\\x7f``, and bytes that are not text in
+    this locale (``surrogateescape``) as ``\\xNN``; printable text unchanged (so applying it
+    twice changes nothing)."""
+    text = str(text)
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else
+                   (f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF
+                    else c.encode("unicode_escape").decode("ascii")) for c in text)
+
+
 def display_path(path: str | Path) -> str:
     """A path as one line of a message can show it: control characters (DEL, newline...)
     and bytes that are not text in this locale (``surrogateescape``) escaped, and an overlong
     path shortened in the middle with its length in bytes."""
-    text = str(path)
-    if not text.isprintable():
-        text = "".join(c if c.isprintable() else
-                       (f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF
-                        else c.encode("unicode_escape").decode("ascii")) for c in text)
+    text = shown_text(str(path))
     if len(text) > MAX_SHOWN_PATH_CHARS:
         size = len(os.fsencode(str(path))) if isinstance(path, str | Path) else len(text)
         half = MAX_SHOWN_PATH_CHARS // 2
@@ -36,7 +45,8 @@ class EpecError(Exception):
     def __init__(self, message: str, *, path: str | Path | None = None):
         self.path = str(path) if path is not None else None
         self.reason = message
-        super().__init__(f"{display_path(self.path)}: {message}" if self.path else message)
+        shown = shown_text(message)      # one line, whatever names it quotes
+        super().__init__(f"{display_path(self.path)}: {shown}" if self.path else shown)
 
 
 class InputError(EpecError):

@@ -59,6 +59,7 @@ from epec_ground.config import EpecConfig, config_sha256, load_config
 from epec_ground.errors import EpecError, InputError, TamperError
 from epec_ground.fileio import atomic_write_bytes, read_bounded
 from epec_ground.history import History, UplinkRecord
+from epec_ground.identity import identity_name, same_person
 from epec_ground.issued import check_history_chain, issued_checks, recorded_observation
 from epec_ground.uplink import (
     UplinkDocument,
@@ -597,9 +598,9 @@ def approval_refusal(result: ReviewResult, reviewer: str) -> str | None:
     if prepared_by is None:
         return ("the uplink does not say who prepared it (no prepared_by): two people per "
                 "command cannot be checked")
-    if prepared_by.strip().casefold() == reviewer.strip().casefold():
-        return (f"{reviewer.strip()} prepared this command (prepared_by); another person "
-                "must approve it (two people per command)")
+    if same_person(prepared_by, reviewer):   # look-alikes too (epec_ground.identity)
+        return (f"{identity_name(reviewer)} prepared this command (prepared_by "
+                f"{prepared_by!r}); another person must approve it (two people per command)")
     return None
 
 
@@ -611,9 +612,7 @@ def approve(result: ReviewResult, reviewer: str, history: History,
 
     The file is written first (atomically); when the history cannot record it the file is
     removed again, so an approval exists in both places or in neither."""
-    reviewer = reviewer.strip()
-    if not reviewer or "\n" in reviewer:
-        raise InputError("reviewer name must be one non-empty line")
+    reviewer = identity_name(reviewer, what="reviewer name")   # recorded as compared
     refusal = approval_refusal(result, reviewer)
     if refusal is not None:
         raise InputError(f"approval refused: {refusal}", path=result.path)

@@ -59,6 +59,7 @@ from pydantic import (
 
 from epec_ground.errors import InputError, TamperError
 from epec_ground.fileio import atomic_write_bytes, read_bounded
+from epec_ground.identity import identity_name
 from epec_ground.yamlio import first_validation_problem, yaml_error_tail
 
 UPLINK_SCHEMA = "epec-uplink/1"
@@ -419,7 +420,8 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
         "checks": list(checks),
         "provenance": {"software_version": software_version, "config_sha256": config_sha256,
                        "inputs": list(inputs)},
-        "prepared_by": login_name() if prepared_by is None else prepared_by,
+        "prepared_by": login_name() if prepared_by is None
+        else identity_name(prepared_by, what="prepared_by"),
     }
     return _canonical_mapping(_validate(doc), with_digest=False)
 
@@ -435,7 +437,7 @@ def login_name() -> str:
         raise InputError("cannot tell the login name: give --operator NAME") from exc
     if not name:
         raise InputError("cannot tell the login name: give --operator NAME")
-    return name
+    return identity_name(name, what="login name")
 
 
 def canonical_bytes(doc: Mapping[str, Any] | UplinkDocument) -> bytes:

@@ -129,14 +129,16 @@ def tolerant_streams() -> None:
 def operator_name(_ctx: Any, _param: Any, value: str | None) -> str:
     """Click callback of ``--operator``: the name given, else the login name (SPEC §4:
     recorded as ``prepared_by``)."""
+    from epec_ground.errors import InputError
+    from epec_ground.identity import identity_name
     from epec_ground.uplink import login_name
 
     if value is None:
         return login_name()
-    value = value.strip()
-    if not value or "\n" in value:
-        raise click.BadParameter("must be one non-empty line")
-    return value
+    try:   # recorded as compared (zero-width and full-width look-alikes: issue 26)
+        return identity_name(value)
+    except InputError as exc:
+        raise click.BadParameter(exc.reason) from exc
 
 
 def run_guarded(name: str, run: Callable[[], int | None],

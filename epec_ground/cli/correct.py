@@ -31,10 +31,11 @@ from epec_ground.cli._common import (
     to_json,
     vehicle_name,
 )
+from epec_ground.errors import shown_text
 
 
 def _err(line: str) -> None:
-    click.echo(line, err=True)
+    click.echo(shown_text(line), err=True)
 
 
 def _result_line(result) -> str:
@@ -181,6 +182,7 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
             progress.advance(measuring)
 
         def emit(line: str) -> None:
+            line = shown_text(line)      # names escaped: one problem, one line
             if progress.disable:
                 _err(line)
             else:  # above the live bar
@@ -209,7 +211,7 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                             for r in results]))
     else:
         for r in done:
-            click.echo(_result_line(r))
+            click.echo(shown_text(_result_line(r)))
     if not done:
         return 2
     # of several sols, one that could not be read is "left without a command" (exit 1):

@@ -181,6 +181,10 @@ def _run(uplinks, against, history_path, config_path, arm_source, approve, revie
         raise click.UsageError("--approve needs --reviewer NAME")
     if reviewer and not approve:
         raise click.UsageError("--reviewer is only used with --approve")
+    if reviewer:    # recorded as compared: look-alike names are one person (issue 26)
+        from epec_ground.identity import identity_name
+
+        reviewer = identity_name(reviewer, what="--reviewer")
     config = load_config(config_path)
     history = None
     if history_path.exists():

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from epec_ground.errors import InputError
+from epec_ground.errors import InputError, display_path, shown_text
 
 #: Joint angles beyond this magnitude are not encoder readings of a revolute IDD joint.
 MAX_ABS_JOINT_RAD = 4.0 * math.pi
@@ -24,7 +24,7 @@ class Problem:
     reason: str
 
     def __str__(self) -> str:
-        return f"{self.path}: {self.reason}"
+        return f"{display_path(self.path)}: {shown_text(self.reason)}"
 
 
 @dataclass(frozen=True, eq=False)

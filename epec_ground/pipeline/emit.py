@@ -17,6 +17,7 @@ import epec_ground
 from epec_ground.calibration.command import calibration_reference
 from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.epec import Verification
+from epec_ground.errors import shown_text
 from epec_ground.fileio import (
     atomic_write_bytes,
     atomic_write_text,
@@ -260,7 +261,8 @@ def build_summary(result: SolResult, sm: SolMeasurements) -> dict:
         "targets": targets,
         "mode": result.mode,
         "downlink_dir": Path(sm.downlink_dir).name,
-        "problems": [{"path": p.path, "reason": p.reason} for p in result.problems],
+        "problems": [{"path": shown_text(p.path), "reason": shown_text(p.reason)}
+                     for p in result.problems],
         "verifications": [verification_summary(v) for v in result.verifications],
         "exit_status": result.exit_code,
     }

@@ -14,6 +14,7 @@ from epec_ground.calibration.digests import camera_sha256
 from epec_ground.downlink.product import Problem
 from epec_ground.downlink.targets import Target, TargetSet
 from epec_ground.epec import Command, Measurement, Verification
+from epec_ground.errors import shown_text
 from epec_ground.history.records import ObservationRecord, VerificationRecord, record_of
 
 
@@ -171,4 +172,4 @@ class SolResult:
             elif t.recorrection:
                 lines.append(f"{self.vehicle} sol {self.sol} target {t.target.id}: "
                              f"{t.reasons[0]}: re-correction uplink {t.uplink_path}")
-        return lines
+        return [shown_text(line) for line in lines]   # a name never splits a line

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from epec_ground.checks import format_check_limit, format_check_quantity
+from epec_ground.errors import shown_text
 from epec_ground.fileio import atomic_write_text
 from epec_ground.report.overlays import shows_rejected_detection
 
@@ -72,7 +73,9 @@ th { vertical-align: bottom; }
 
 
 def _e(text) -> str:
-    return html.escape(str(text), quote=True)
+    """HTML-escaped, with names that are not text (control characters, bytes that are not
+    UTF-8) shown escaped: the page is always valid UTF-8 (issue 26)."""
+    return html.escape(shown_text(str(text)), quote=True)
 
 
 def _mm(value_m, digits: int = 2) -> str:
