@@ -54,6 +54,20 @@ def os_reason(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
+#: Free space below which a write error is a full disk (SQLite needs a page or a -shm block).
+FULL_DISK_BYTES = 64 << 10
+
+
+def no_space_left(folder: str | Path) -> bool:
+    """Whether the file system holding ``folder`` is full (less than ``FULL_DISK_BYTES``
+    free for this user): what an I/O error that names no reason most likely means."""
+    try:
+        st = os.statvfs(folder)
+    except (OSError, AttributeError):
+        return False
+    return st.f_bavail * st.f_frsize < FULL_DISK_BYTES
+
+
 def file_kind(mode: int) -> str:
     """What a ``stat`` mode is, as a message says it ("a folder", "a named pipe"...)."""
     if stat.S_ISDIR(mode):
@@ -277,12 +291,23 @@ LOCK_FILE = ".epec-lock"
 MANIFEST_FILE = ".epec-written.json"
 
 
-def refuse_symlinked_folders(folder: str | Path, subfolders: Iterable[str] = ()) -> None:
+def refuse_symlinked_folders(folder: str | Path, subfolders: Iterable[str] = (), *,
+                             root: str | Path | None = None) -> None:
     """Raise ``OutputError`` when ``folder`` or one of its ``subfolders`` is a symbolic
-    link: the tool writes (and deletes) only in folders that are what they are named, never
-    in the folder a link points to."""
+    link, or, with ``root`` (the ``--out`` folder or ``./epec-out`` that ``folder`` lies
+    under), any folder from ``root`` down to ``folder``: the tool writes (and deletes) only
+    in folders that are what they are named, never in the folder a link points to (the
+    folders above ``root`` are the operator's own)."""
     folder = Path(folder)
-    for path in (folder, *(folder / name for name in subfolders)):
+    levels = [folder]
+    if root is not None:
+        root = Path(root)
+        try:
+            parts = folder.relative_to(root).parts
+        except ValueError:
+            parts = ()
+        levels = [root, *(root.joinpath(*parts[:k]) for k in range(1, len(parts) + 1))]
+    for path in (*levels, *(folder / name for name in subfolders)):
         if path.is_symlink():
             raise OutputError("output folder is a symbolic link; EPEC never writes through "
                               f"one (to {display_path(os.readlink(path))}): give the real "

@@ -203,7 +203,8 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                                prepared_by=operator)
 
     done = [r for r in results if not isinstance(r, SolFailure)]
-    if not done and not history_existed:
+    recorded = bool(done) or any(r.recorded for r in results if isinstance(r, SolFailure))
+    if not recorded and not history_existed:
         history.remove_if_created()
     if as_json:   # one shape: a list with one item per downlink directory
         click.echo(to_json([r.summary if not isinstance(r, SolFailure)
@@ -212,7 +213,7 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
     else:
         for r in done:
             click.echo(shown_text(_result_line(r)))
-    if not done:
+    if not recorded:
         return 2
     # of several sols, one that could not be read is "left without a command" (exit 1):
     # exit 2 would say that the run changed nothing, and the others are in the history

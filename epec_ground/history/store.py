@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from epec_ground.errors import HistoryError
-from epec_ground.fileio import regular_file_stat
+from epec_ground.fileio import no_space_left, regular_file_stat
 from epec_ground.history import chain, schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
@@ -66,13 +66,18 @@ def _retry_while_busy(action: Callable[[], Any], timeout_s: float) -> Any:
         delay_s = min(2 * delay_s, 0.05)
 
 
-def _describe(exc: sqlite3.Error, timeout_s: float, step: str | None = None) -> str:
+def _describe(exc: sqlite3.Error, timeout_s: float, step: str | None = None,
+              path: str | Path | None = None) -> str:
     text = str(exc)
     lowered = text.lower()
     at = f" while {step}" if step else ""
     if "locked" in lowered or "busy" in lowered:
         return f"database is locked by another process{at} (waited {timeout_s:g} s)"
-    if "disk is full" in lowered or "disk full" in lowered:
+    # A full disk is SQLITE_FULL when a page cannot be added, but SQLITE_IOERR ("disk I/O
+    # error") when the -wal or -shm file cannot grow: ask the file system (issue 26).
+    if "disk is full" in lowered or "disk full" in lowered or (
+            getattr(exc, "sqlite_errorname", "").startswith("SQLITE_IOERR")
+            and path is not None and no_space_left(Path(path).parent)):
         return f"no space left on the device{at} (the history was not changed)"
     if "readonly" in lowered or "read-only" in lowered or "unable to open" in lowered:
         return f"cannot write the history{at}: {text}"
@@ -91,7 +96,8 @@ def _guarded(method: Callable) -> Callable:
         try:
             return method(self, *args, **kwargs)
         except sqlite3.Error as exc:
-            raise HistoryError(_describe(exc, self.timeout_s), path=self.path) from exc
+            raise HistoryError(_describe(exc, self.timeout_s, path=self.path),
+                               path=self.path) from exc
 
     return wrapper
 
@@ -186,7 +192,7 @@ class History:
         try:
             conn = sqlite3.connect(str(path), timeout=timeout_s, isolation_level=None)
         except sqlite3.Error as exc:
-            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step, path), path=path) from exc
         try:
             conn.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
             step = "switching to the WAL journal"
@@ -201,7 +207,7 @@ class History:
                 "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
         except sqlite3.Error as exc:
             conn.close()
-            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step, path), path=path) from exc
         except HistoryError:
             conn.close()
             raise
@@ -245,7 +251,7 @@ class History:
         except sqlite3.Error as exc:
             if conn is not None:
                 conn.close()
-            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step, path), path=path) from exc
         except HistoryError:
             if conn is not None:
                 conn.close()

@@ -9,6 +9,7 @@ history and writes byte-identical uplink files.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -23,7 +24,12 @@ from epec_ground.errors import EpecError
 from epec_ground.history import History
 from epec_ground.pipeline.decide import decide, gather_context
 from epec_ground.pipeline.emit import emit
-from epec_ground.pipeline.measure import UnreadableSolError, measure_sol, resolve_arm
+from epec_ground.pipeline.measure import (
+    UnreadableSolError,
+    measure_sol,
+    planned_outputs,
+    resolve_arm,
+)
 from epec_ground.pipeline.results import SolMeasurements, SolResult
 
 
@@ -50,16 +56,21 @@ class SolJob:
     vehicle: str | None = None
     out_base: str = "epec-out"
     monitor: bool = False
+    #: The directory's ``measure.sol_products``, when the batch scanned it first.
+    scanned: tuple | None = None
 
 
 @dataclass
 class SolFailure:
-    """A downlink directory that could not be read at all (exit status 2)."""
+    """A downlink directory that could not be read at all (exit status 2), or a sol
+    recorded in the history whose outputs could not all be written (``recorded``, exit
+    status 1: a rerun completes them)."""
 
     downlink_dir: str
     message: str
     exit_code: int = 2
     problems: list = field(default_factory=list)
+    recorded: bool = False
 
 
 def _measure_job(job: SolJob, arm_source, config_dict: dict) -> SolMeasurements | SolFailure:
@@ -68,7 +79,7 @@ def _measure_job(job: SolJob, arm_source, config_dict: dict) -> SolMeasurements 
     try:
         return measure_sol(job.downlink_dir, arm_source, config, out_dir=job.out_dir,
                            out_base=job.out_base, targets_path=job.targets_path,
-                           vehicle=job.vehicle, monitor=job.monitor)
+                           vehicle=job.vehicle, monitor=job.monitor, scanned=job.scanned)
     except UnreadableSolError as exc:
         return SolFailure(job.downlink_dir, str(exc), problems=list(exc.problems))
     except (EpecError, CameraModelError) as exc:
@@ -101,6 +112,9 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
     called once per sol, in the serial order, after all are done. ``arm_source`` must be
     picklable for ``workers > 1`` (None, a vehicle name or a YAML path). Returns one
     ``SolResult`` or ``SolFailure`` per job, in job order."""
+    if len(jobs) > 1:   # two copies of one sol, a symlinked output level: before any work
+        jobs = [dataclasses.replace(job, scanned=found)
+                for job, found in zip(jobs, planned_outputs(jobs), strict=True)]
     config_dict = config_to_dict(config)
     measured: list[Any] = [None] * len(jobs)
     results: list[Any] = [None] * len(jobs)
@@ -114,7 +128,9 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
             results[index] = finish_sol(item, arm_source, config, history, report=report,
                                         prepared_by=prepared_by)
         except (EpecError, CameraModelError) as exc:
-            results[index] = SolFailure(jobs[index].downlink_dir, str(exc))
+            recorded = bool(getattr(exc, "recorded", False))   # emit.OutputsIncomplete
+            results[index] = SolFailure(jobs[index].downlink_dir, str(exc),
+                                        exit_code=1 if recorded else 2, recorded=recorded)
 
     if workers <= 1 or len(jobs) <= 1:
         for index, job in enumerate(jobs):

@@ -17,7 +17,7 @@ import epec_ground
 from epec_ground.calibration.command import calibration_reference
 from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.epec import Verification
-from epec_ground.errors import shown_text
+from epec_ground.errors import EpecError, OutputError, display_path, shown_text
 from epec_ground.fileio import (
     atomic_write_bytes,
     atomic_write_text,
@@ -127,7 +127,7 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
         report_path=(out / "report.html") if report else None,
         uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring")
     result = dataclasses.replace(result, summary=build_summary(result, sm))
-    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
+    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=sm.out_root)
     with folder_lock(out):
         if history is not None:
             # Uplinks are recorded 'pending' with the sol, and 'written' once their files
@@ -141,16 +141,44 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
                                {k: v for o in observations
                                 for k, v in o.camera_models().items()},
                                pending=True)
-        for u in files:
-            atomic_write_bytes(u.path, u.data)
-        if history is not None:
-            history.mark_written(result.vehicle, result.sol, [u.record.digest for u in files])
-        _remove_stale_uplinks(out, sm.vehicle, sm.sol, result.uplink_paths)
-        atomic_write_text(result.summary_path,
-                          json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
-        if report:
-            write_report(result.report_path, result, config)
+        try:
+            _write_outputs(result, files, history, config, report)
+        except Exception as exc:
+            if history is None:
+                raise
+            # SPEC §4: exit 2 never changes a history; this sol's is recorded (issue 26)
+            raise OutputsIncomplete(result.vehicle, result.sol, out, exc) from exc
     return result
+
+
+class OutputsIncomplete(OutputError):
+    """The sol is in the history but an output could not be written after it (a full
+    disk...): exit status 1, and a rerun on the same inputs completes the outputs (the
+    uplinks stay 'pending' until their files exist)."""
+
+    recorded = True
+
+    def __init__(self, vehicle: str, sol: int, out: Path, exc: Exception):
+        reason = (str(exc) if isinstance(exc, EpecError)
+                  else f"{type(exc).__name__}: {exc}")
+        super().__init__(f"{vehicle} sol {sol} is recorded in the history but its outputs "
+                         f"in {display_path(out)} are incomplete ({reason}); rerun "
+                         "epec-correct on the sol to complete them")
+
+
+def _write_outputs(result: SolResult, files: list[_Uplink], history: History | None,
+                   config: EpecConfig, report: bool) -> None:
+    """The files of a sol recorded in the history: uplinks (then marked written), the stale
+    ones removed, ``summary.json`` and ``report.html``."""
+    for u in files:
+        atomic_write_bytes(u.path, u.data)
+    if history is not None:
+        history.mark_written(result.vehicle, result.sol, [u.record.digest for u in files])
+    _remove_stale_uplinks(result.out_dir, result.vehicle, result.sol, result.uplink_paths)
+    atomic_write_text(result.summary_path,
+                      json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
+    if report:
+        write_report(result.report_path, result, config)
 
 
 def _remove_stale_uplinks(out: Path, vehicle: str, sol: int, keep: Iterable[Path]) -> None:

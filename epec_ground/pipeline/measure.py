@@ -52,7 +52,8 @@ def _dominant_vehicle_sol(products) -> tuple[str, int]:
 def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *,
                 out_dir: str | Path | None = None, out_base: str | Path = "epec-out",
                 targets_path: str | Path | None = None, vehicle: str | None = None,
-                pictures: bool = True, monitor: bool = False) -> SolMeasurements:
+                pictures: bool = True, monitor: bool = False,
+                scanned: tuple | None = None) -> SolMeasurements:
     """Stage 1: read, pair and measure one sol's downlink (no history needed).
 
     Parameters
@@ -65,6 +66,8 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     targets_path : ``--targets FILE`` (default ``downlink_dir/targets.yaml`` when present).
     vehicle : only this vehicle's products are used (``--vehicle``); the others are named.
     monitor : measure only (``--monitor``, paper §5.2): no targets are read, no command made.
+    scanned : what :func:`sol_products` returned for this directory (a batch scans its
+        folders first, :func:`planned_outputs`), not read again.
 
     Raises ``InputError`` when the directory cannot be read at all (missing, no readable
     product, no targets file without ``monitor``, unreadable targets file, targets for
@@ -81,26 +84,17 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
             raise InputError(f"{kind} name is not printable UTF-8 text (a control character "
                              "or a byte that is not UTF-8); an uplink could not record it: "
                              "rename it", path=named)
-    # Labels only: each pair's images are read when it is measured, then released.
-    products, problems = scan_downlink(downlink, images=False)
+    products, problems, vehicle_sol = scanned if scanned is not None else sol_products(
+        downlink, vehicle)
     problems = list(problems)
-    if vehicle is not None:
-        keep = [p for p in products if p.vehicle == vehicle]
-        problems += [Problem(p.path, f"product of {p.vehicle}, not {vehicle} (--vehicle)")
-                     for p in products if p.vehicle != vehicle]
-        products = keep
     targets = None
     if targets_path is not None:
         targets = load_targets(targets_path)
-    if not products:
+    if vehicle_sol is None:
         raise UnreadableSolError("no readable image product in the downlink directory"
                                  + (f" ({len(problems)} unreadable)" if problems else ""),
                                  path=downlink, problems=problems)
-    sol_vehicle, sol = _dominant_vehicle_sol(products)
-    foreign = [p for p in products if (p.vehicle, int(p.sol)) != (sol_vehicle, sol)]
-    problems += [Problem(p.path, f"product of {p.vehicle} sol {p.sol} in the directory of "
-                         f"{sol_vehicle} sol {sol}; not used") for p in foreign]
-    products = [p for p in products if (p.vehicle, int(p.sol)) == (sol_vehicle, sol)]
+    sol_vehicle, sol = vehicle_sol
 
     targets_sha = None
     if targets is not None:
@@ -112,7 +106,8 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     arm = resolve_arm(arm_source, sol_vehicle)
     calibration = calibration_file(config, sol_vehicle)   # wrong vehicle: the sol fails
     out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
-    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS)
+    out_root = Path(out_dir) if out_dir is not None else Path(out_base)
+    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=out_root)
     pairs, pairing_problems = pair_products(products, config.pairing)
     problems += pairing_problems
 
@@ -142,7 +137,64 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
         downlink_dir=str(downlink), vehicle=sol_vehicle, sol=sol, pairs=tuple(results),
         problems=tuple(sorted(problems, key=lambda q: (q.path, q.reason))), targets=targets,
         targets_path=None if targets_path is None else str(targets_path),
-        targets_sha256=targets_sha, out_dir=str(out), product_count=len(products))
+        targets_sha256=targets_sha, out_dir=str(out), product_count=len(products),
+        out_root=str(out_root))
+
+
+def sol_products(downlink: str | Path, vehicle: str | None = None
+                 ) -> tuple[list, list[Problem], tuple[str, int] | None]:
+    """The products of a downlink directory's sol (labels only: each pair's images are read
+    when it is measured), the problems (unreadable files, another vehicle's under
+    ``vehicle``, another sol's), and that (vehicle, sol): the one most products belong to;
+    None when no product is readable."""
+    products, problems = scan_downlink(downlink, images=False)
+    problems = list(problems)
+    if vehicle is not None:
+        keep = [p for p in products if p.vehicle == vehicle]
+        problems += [Problem(p.path, f"product of {p.vehicle}, not {vehicle} (--vehicle)")
+                     for p in products if p.vehicle != vehicle]
+        products = keep
+    if not products:
+        return [], problems, None
+    sol_vehicle, sol = _dominant_vehicle_sol(products)
+    foreign = [p for p in products if (p.vehicle, int(p.sol)) != (sol_vehicle, sol)]
+    problems += [Problem(p.path, f"product of {p.vehicle} sol {p.sol} in the directory of "
+                         f"{sol_vehicle} sol {sol}; not used") for p in foreign]
+    products = [p for p in products if (p.vehicle, int(p.sol)) == (sol_vehicle, sol)]
+    return products, problems, (sol_vehicle, sol)
+
+
+def planned_outputs(jobs) -> list[tuple | None]:
+    """Before a batch of several downlink directories (``SolJob``) does any work: each
+    one's :func:`sol_products` (None when it is not a readable directory: it fails on its
+    own), after checking that no two of them would write one output folder (two copies of
+    one sol: the second would overwrite the first) and that no folder from the output root
+    down is a symbolic link. Raises ``InputError`` naming both folders, or
+    ``OutputError`` naming the link: nothing is written, the history is not opened."""
+    scanned: list[tuple | None] = []
+    owner: dict[Path, str] = {}
+    for job in jobs:
+        found = None
+        if Path(job.downlink_dir).is_dir():
+            try:
+                found = sol_products(job.downlink_dir, job.vehicle)
+            except EpecError:
+                found = None
+        scanned.append(found)
+        if found is None or found[2] is None:
+            continue
+        sol_vehicle, sol = found[2]
+        out = (Path(job.out_dir) if job.out_dir is not None
+               else default_out_dir(sol_vehicle, sol, job.out_base))
+        refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=job.out_dir or job.out_base)
+        key = Path(os.path.abspath(out))
+        if key in owner:
+            raise InputError(f"{owner[key]} and {job.downlink_dir} both hold {sol_vehicle} sol "
+                             f"{sol} and would write one output folder {out} (the second "
+                             "overwriting the first); give one of them, or run them "
+                             "separately with --out")
+        owner[key] = job.downlink_dir
+    return scanned
 
 
 def targets_file(downlink_dir: str | Path, targets_path: str | Path | None,

@@ -46,6 +46,9 @@ class SolMeasurements:
     targets_sha256: str | None
     out_dir: str
     product_count: int
+    #: The ``--out`` folder (or ``./epec-out``) ``out_dir`` lies under: no folder from it
+    #: down to ``out_dir`` may be a symbolic link.
+    out_root: str | None = None
 
 
 def detection_value(detection: Any, name: str) -> Any:
