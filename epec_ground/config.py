@@ -224,9 +224,13 @@ class CalibrationConfig(_Section):
     ``max_heldout_error_m``. ``path``: the calibration file ``epec-correct`` uses when
     ``--calibration`` is not given; with one, the ring is searched for in a window of
     ``search_window_px`` around the calibrated prediction (``detector.search_window_px``
-    when that is smaller)."""
+    when that is smaller). ``max_age_sols``: a calibration whose last sol is more than this
+    many sols before the sol corrected gets a warning line (the hardware drifts; about two
+    months of operations by default); one that has seen the sol, or a later one, is refused
+    (SPEC §8)."""
 
     path: str | None = None
+    max_age_sols: int = Field(60, ge=1, le=100000)
     search_window_px: Pixels(4, 4096, int) = 24
     joint_offset_sigma_rad: Angle(1e-7, 0.1) = 0.5 * _DEG
     link_length_sigma_m: Length(1e-7, 0.05) = 0.001

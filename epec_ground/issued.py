@@ -256,12 +256,17 @@ def check_joint_branch(doc: Any, observation: Any, arm: Any) -> Check:
                  f"{np.degrees(off):.1f}°)")
 
 
-def check_history_chain(doc: Any, history: Any, neighbours: Sequence[Any]) -> Check:
+def check_history_chain(doc: Any, history: Any, neighbours: Sequence[Any],
+                        before_sol: int | None = None) -> Check:
     """The hash chain (``history/chain.py``) for what this review relies on: the uplink's
-    own sol and the sols of the earlier corrections the vicinity check compared."""
+    own sol and every sol the vicinity query read (each earlier sol of the vehicle, before
+    ``before_sol``, default the uplink's), not only those of the neighbours that came back:
+    a neighbour deleted from the history is a sol whose rows changed (issue 26)."""
     if history is None:
         return Check("history_chain", False, None, None, "no history to verify")
+    before = int(doc.sol if before_sol is None else before_sol)
     sols = {(doc.vehicle, int(doc.sol))} | {(doc.vehicle, int(n.sol)) for n in neighbours}
+    sols |= history.sols_between(doc.vehicle, to_sol=before - 1)
     problems, summary = history.verify_chain(sols)
     if problems:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""

@@ -258,9 +258,9 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
     # history records: the file cannot switch its own vicinity check off (issue 13).
     record = history.uplink(doc.digest) if history is not None else None
     observation = recorded_observation(doc, history)
+    before_sol = doc.sol if record is None else record.sol
     neighbours = earlier_corrections_near(
-        history, doc.vehicle, vicinity_point_m(doc, history),
-        before_sol=doc.sol if record is None else record.sol,
+        history, doc.vehicle, vicinity_point_m(doc, history), before_sol=before_sol,
         exclude_product_ids=() if observation is None else (
             observation.left_product_id, observation.right_product_id), cfg=config.checks)
     if (doc.calibration is not None and history is not None
@@ -275,7 +275,7 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
         vicinity = Check(vicinity.name, vicinity.passed, vicinity.value, vicinity.limit,
                          "no history given")
     checks.append(vicinity)
-    checks.append(check_history_chain(doc, history, neighbours))
+    checks.append(check_history_chain(doc, history, neighbours, before_sol))
     if doc.uncertainty is not None:
         checks.append(rederive_uncertainty(doc, arm, config, history))
     if doc.calibration is not None:

@@ -30,7 +30,7 @@ from epec_ground.calibration.digests import arm_sha256, camera_sha256
 from epec_ground.calibration.file import CalibrationFile, read_calibration
 from epec_ground.checks import Check, check_correction_magnitude
 from epec_ground.config import EpecConfig
-from epec_ground.errors import EpecError, InputError, UnreachableError
+from epec_ground.errors import EpecError, InputError, UnreachableError, display_path
 
 
 @functools.lru_cache(maxsize=8)
@@ -57,6 +57,62 @@ def calibration_file(config: EpecConfig, vehicle: str | None = None) -> Calibrat
     if not doc.usable:   # a calibration that does not beat the nominal models: never used
         raise InputError(f"calibration is not usable ({'; '.join(doc.reasons)})", path=p)
     return doc
+
+
+def refuse_calibration_after(doc: CalibrationFile, sol: int) -> None:
+    """SPEC §8: a calibration fitted on sols that include or follow the sol being corrected
+    is refused (``InputError``): it has seen the observations it would judge."""
+    if doc.sols and max(doc.sols) >= int(sol):
+        raise InputError(f"calibration {doc.id} was fitted on sols {min(doc.sols)}-"
+                         f"{max(doc.sols)}, which include or follow sol {int(sol)}: a "
+                         "calibration must be made from earlier sols only", path=doc.path)
+
+
+def recorded_calibration(doc: CalibrationFile, history) -> list:
+    """The history's records of ``doc``'s id (``CalibrationRecord``), after checking the
+    file is one of them: ``InputError`` when the history does not record that id, or
+    records other bytes under it (a file rewritten with the tool's own writer has a valid
+    digest, not the recorded sha256: edited or forged); the hash chain must hold for the
+    sols those records belong to."""
+    records = [r for r in history.calibrations(doc.vehicle) if r.calibration_id == doc.id]
+    if not records:
+        raise InputError(f"calibration {doc.id} is not recorded in the history "
+                         f"{display_path(history.path)} (epec-calibrate records every file it "
+                         "writes): not used", path=doc.path)
+    if doc.sha256 not in {r.sha256 for r in records}:
+        raise InputError(f"calibration {doc.id} is not the file the history recorded under "
+                         f"that id (sha256 {doc.sha256[:12]}…, recorded "
+                         f"{records[-1].sha256[:12]}…): edited or forged; not used",
+                         path=doc.path)
+    history.require_intact({(r.vehicle, int(r.last_sol)) for r in records})
+    return records
+
+
+def calibration_warnings(doc: CalibrationFile, history, sol: int,
+                         config: EpecConfig) -> list[str]:
+    """One line each (SPEC §8): the calibration is older than ``calibration.max_age_sols``
+    at ``sol``; the history holds usable observations newer than its last sol (a new
+    ``epec-calibrate`` would use them)."""
+    from epec_ground.calibration.history_data import usable_detection
+
+    last = max(doc.sols)
+    lines = []
+    age = int(sol) - last
+    if age > config.calibration.max_age_sols:
+        lines.append(f"calibration {doc.id} is {age} sols old at sol {int(sol)} (its last "
+                     f"sol is {last}; calibration.max_age_sols {config.calibration.max_age_sols}"
+                     "): the hardware may have drifted since; run epec-calibrate again")
+    if history is not None and int(sol) - 1 > last:
+        newer = sorted({int(o.sol) for o in history.observations(doc.vehicle, last + 1,
+                                                                 int(sol) - 1)
+                        if usable_detection(o) and o.left_px is not None
+                        and o.right_px is not None})
+        if newer:
+            lines.append(f"calibration {doc.id} (last sol {last}) is missing the observations "
+                         f"of {len(newer)} newer sol{'' if len(newer) == 1 else 's'} the "
+                         f"history holds ({newer[0]}-{newer[-1]}): epec-calibrate would use "
+                         "them")
+    return lines
 
 
 def calibration_reference(config: EpecConfig, vehicle: str) -> dict[str, str] | None:
@@ -380,7 +436,8 @@ def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) ->
 
 def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Check]:
     """Review of an uplink made with a calibration (SPEC §5): the file it names must exist
-    with the recorded sha256 (missing or edited: DO NOT UPLINK), and the correction must
+    with the sha256 the uplink names and the history records for its id (missing, edited
+    or forged: DO NOT UPLINK), and the correction must
     come out again from it (within ``checks.ik_consistency_m``). Also the
     ``correction_magnitude`` of the calibrated correction (the review's own one would judge
     the nominal-frame correction, which carries the whole nominal model error)."""
@@ -395,11 +452,18 @@ def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Chec
         return [Check("calibration", False, None, limit,
                       f"calibration file {path} is not the one the command was made with "
                       "(sha256 differs: edited or replaced)")]
+    if history is None:
+        return [Check("calibration", False, None, limit,
+                      "no history: cannot confirm the calibration file is the one recorded")]
     try:
         calibration = read_calibration(path, vehicle=doc_uplink.vehicle)
         if calibration.id != ref.id:
             return [Check("calibration", False, None, limit,
                           f"calibration {calibration.id} is not {ref.id}")]
+        recorded_calibration(calibration, history)   # the history's sha256 of that id
+    except EpecError as exc:
+        return [Check("calibration", False, None, limit, exc.reason)]
+    try:
         again, calibrated_norm = _rederived_correction(doc_uplink, calibration, arm, config,
                                                        history)
     except EpecError as exc:
@@ -414,7 +478,8 @@ def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Chec
     return checks
 
 
-__all__ = ["calibrated_correction", "calibrated_neighbours", "check_calibration",
+__all__ = ["calibration_warnings", "recorded_calibration", "refuse_calibration_after",
+           "calibrated_correction", "calibrated_neighbours", "check_calibration",
            "check_vicinity_calibrated", "calibrated_models", "calibration_file",
            "measurement_residual_m", "neighbour_records", "review_vicinity",
            "calibration_only_correction", "calibration_reference",

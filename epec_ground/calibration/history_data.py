@@ -69,8 +69,10 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
                      f"models were left out ({len(pairs) - 1} other pairs)")
     records = [o for o in records
                if (o.left_camera_sha256, o.right_camera_sha256) == (left_sha, right_sha)]
-    # what the fit relies on (rows and camera models) must pass the hash chain (issue 13)
-    history.require_intact({(vehicle, int(o.sol)) for o in records})
+    # what the fit relies on (rows and camera models) must pass the hash chain (issue 13):
+    # every sol the query read, rows deleted or written outside epec included (issue 26)
+    history.require_intact(history.sols_between(vehicle, from_sol, to_sol)
+                           | {(vehicle, int(o.sol)) for o in records})
     models = []
     for sha in (left_sha, right_sha):
         mapping = history.camera_model(sha)

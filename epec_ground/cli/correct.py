@@ -134,7 +134,7 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
     if calibration_path is not None:
         config = config.model_copy(update={"calibration": config.calibration.model_copy(
             update={"path": str(Path(calibration_path).resolve())})})
-    calibration_file(config, vehicle)  # unreadable, edited or another vehicle's: exit 2
+    calibration = calibration_file(config, vehicle)  # unreadable, edited, another's: exit 2
     if targets_path is not None and len(downlink_dirs) > 1:
         raise InputError("--targets names the targets of one sol; give one DOWNLINK_DIR")
     for downlink in downlink_dirs:          # bad usage: stop before any work
@@ -150,6 +150,21 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
     if not history_existed and not Path(history_path).parent.is_dir():
         raise HistoryError(f"cannot create it: {Path(history_path).parent} is not a folder",
                            path=history_path)
+    if calibration is not None:   # the file the history recorded (SPEC §8): before any work
+        from epec_ground.calibration.command import recorded_calibration
+        from epec_ground.history import History
+
+        if not history_existed:
+            raise InputError(f"calibration {calibration.id} is not recorded in the history "
+                             f"(it does not exist yet: {history_path})",
+                             path=calibration.path)
+        try:
+            recorded = History.open(history_path, create=False, read_only=True)
+        except HistoryError:
+            recorded = None   # one to migrate first: each sol checks it (gather_context)
+        if recorded is not None:
+            with recorded:
+                recorded_calibration(calibration, recorded)
     if vehicle is not None and vehicle not in ("MER1", "MER2") and arm_path is None:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
     arm_source = str(arm_path) if arm_path is not None else vehicle

@@ -99,6 +99,23 @@ def _recorded_sols(conn: sqlite3.Connection, by_sol) -> set[tuple[str, int]]:
     return sols
 
 
+def sols_between(conn: sqlite3.Connection, vehicle: str, from_sol: int | None = None,
+                 to_sol: int | None = None) -> set[tuple[str, int]]:
+    """Every sol of ``vehicle`` from ``from_sol`` to ``to_sol`` (inclusive, open when None)
+    that has rows or chain entries: what a query over that range reads, or would read had
+    its rows not been deleted (issue 26: the rows that came back are not enough)."""
+    lo = -1 if from_sol is None else int(from_sol)
+    hi = 1 << 62 if to_sol is None else int(to_sol)
+    sols = {(v, int(sol)) for v, sol in conn.execute(
+        f"SELECT DISTINCT vehicle, sol FROM {CHAIN_TABLE} WHERE vehicle = ? AND sol BETWEEN "
+        "? AND ?", (vehicle, lo, hi))}
+    for name, _columns, sol_column in _tables(conn)[0]:
+        sols |= {(v, int(sol)) for v, sol in conn.execute(
+            f'SELECT DISTINCT vehicle, "{sol_column}" FROM "{name}" WHERE vehicle = ? AND '
+            f'"{sol_column}" BETWEEN ? AND ?', (vehicle, lo, hi))}
+    return sols
+
+
 def _row_text_sql(columns: list[str]) -> str:
     """An SQL expression giving one row as hashed, computed by SQLite: its non-NULL columns
     as ``name=value;`` in column order (a column a migration adds, NULL in the rows already

@@ -479,6 +479,20 @@ class History:
         ``sols`` (every sol when None) are recomputed, every link and HMAC checked."""
         return chain.verify(self._conn, self.key, sols)
 
+    @_guarded
+    def sols_between(self, vehicle: str, from_sol: int | None = None,
+                     to_sol: int | None = None) -> set[tuple[str, int]]:
+        """``(vehicle, sol)`` of every sol from ``from_sol`` to ``to_sol`` (inclusive) with
+        rows or chain entries (``chain.sols_between``): what ``require_intact`` must cover
+        before a query over that range is relied on."""
+        return chain.sols_between(self._conn, vehicle, from_sol, to_sol)
+
+    @_guarded
+    def latest_sol(self, vehicle: str) -> int | None:
+        """The newest sol the history records for ``vehicle`` (None: none)."""
+        found = self.sols_between(vehicle)
+        return max(sol for _v, sol in found) if found else None
+
     def require_intact(self, sols: Iterable[tuple[str, int]] | None = None) -> None:
         """Raise ``HistoryError`` naming the first problem when the chain does not verify
         for ``sols`` (what a command is about to rely on)."""

@@ -35,13 +35,15 @@ from epec_ground.pipeline.results import SolMeasurements, SolResult
 
 def finish_sol(sm: SolMeasurements, arm_source: Any, config: EpecConfig,
                history: History | None = None, *, report: bool = True,
-               prepared_by: str | None = None) -> SolResult:
+               prepared_by: str | None = None, newest_sol: int | None | bool = False
+               ) -> SolResult:
     """Stage 2: history checks, association, commands, verification and every output.
 
     ``history`` is an open ``History`` (or None for no history: no vicinity test, no
     verification, no history fallback, nothing recorded); ``prepared_by`` is recorded in
-    each uplink (default: the login name)."""
-    context = gather_context(history, sm, config)
+    each uplink (default: the login name); ``newest_sol`` the vehicle's newest sol in the
+    history before the batch (``gather_context``; False: read now)."""
+    context = gather_context(history, sm, config, newest_sol=newest_sol)
     decision = decide(sm, context, resolve_arm(arm_source, sm.vehicle), config)
     return emit(sm, decision, config, history, report=report, prepared_by=prepared_by)
 
@@ -118,6 +120,9 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
     config_dict = config_to_dict(config)
     measured: list[Any] = [None] * len(jobs)
     results: list[Any] = [None] * len(jobs)
+    #: Each vehicle's newest sol in the history before this batch recorded any of its sols
+    #: (a reprocessing run is one of older sols than that, however the batch is ordered).
+    newest: dict[str, int | None] = {}
 
     def finish(index: int) -> None:
         item = measured[index]
@@ -125,8 +130,11 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
             results[index] = item
             return
         try:
+            if history is not None and item.vehicle not in newest:
+                newest[item.vehicle] = history.latest_sol(item.vehicle)
             results[index] = finish_sol(item, arm_source, config, history, report=report,
-                                        prepared_by=prepared_by)
+                                        prepared_by=prepared_by,
+                                        newest_sol=newest.get(item.vehicle, False))
         except (EpecError, CameraModelError) as exc:
             recorded = bool(getattr(exc, "recorded", False))   # emit.OutputsIncomplete
             results[index] = SolFailure(jobs[index].downlink_dir, str(exc),

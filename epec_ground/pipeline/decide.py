@@ -18,11 +18,13 @@ import numpy as np
 from epec_ground.calibration.command import (
     calibrated_models,
     calibration_file,
+    calibration_warnings,
     check_vicinity_calibrated,
     fallback_command_correction,
     fresh_command_correction,
     measurement_residual_m,
     neighbour_records,
+    recorded_calibration,
 )
 from epec_ground.checks import Check, check_vicinity, earlier_corrections_near
 from epec_ground.config import EpecConfig
@@ -57,6 +59,9 @@ class SolContext:
     fallback: tuple[tuple[CorrectionNeighbour, ...], ...] | None
     records: Mapping[tuple[str, str], ObservationRecord] = field(default_factory=dict)
     cameras: Mapping[str, Any] = field(default_factory=dict)
+    #: Lines a person should read about the sol: a reprocessing run (an older sol than
+    #: the history's newest), a calibration that is old or misses newer observations.
+    notes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,6 +84,7 @@ class TargetDecision:
 class SolDecision:
     observations: tuple[Observation, ...]
     targets: tuple[TargetDecision, ...]
+    notes: tuple[str, ...] = ()
 
 
 def _targets(sm: SolMeasurements) -> tuple[Target, ...]:
@@ -86,8 +92,15 @@ def _targets(sm: SolMeasurements) -> tuple[Target, ...]:
 
 
 def gather_context(history: History | None, sm: SolMeasurements,
-                   config: EpecConfig) -> SolContext:
-    """Every history read of the sol, in one place (before anything of the sol is written)."""
+                   config: EpecConfig, *, newest_sol: int | None | bool = False) -> SolContext:
+    """Every history read of the sol, in one place (before anything of the sol is written).
+
+    The hash chain must hold for every earlier sol of the vehicle (the range the vicinity,
+    fallback and uplink queries read, rows deleted from it included: issue 26), and a
+    calibration must be the file the history recorded under its id (``InputError``
+    otherwise). ``newest_sol``: the vehicle's newest sol in the history before this run
+    (``process_sols`` reads it once per vehicle; False: read it here); an older sol is a
+    reprocessing run, said in ``notes``."""
     neighbours = tuple(tuple(earlier_corrections_near(
         history, pr.measurement.vehicle, pr.measurement.kinematic_position_m,
         before_sol=pr.measurement.sol, exclude_product_ids=pr.measurement.product_ids,
@@ -102,10 +115,23 @@ def gather_context(history: History | None, sm: SolMeasurements,
         fallback = tuple(tuple(history.corrections_near(
             sm.vehicle, tuple(t.position), config.correction.history_fallback_radius_m,
             before_sol=sm.sol)) for t in _targets(sm))
-    # The hash chain, for every earlier sol a decision of this sol relies on (issue 13).
-    relied = {(sm.vehicle, n.sol) for group in (*neighbours, *(fallback or ())) for n in group}
+    # The hash chain, for every earlier sol the queries above read (issues 13 and 26): all
+    # of them, not only the sols of the rows that came back (a deleted neighbour is none).
+    relied = history.sols_between(sm.vehicle, to_sol=sm.sol - 1)
+    relied |= {(sm.vehicle, n.sol) for group in (*neighbours, *(fallback or ())) for n in group}
     relied |= {(u.vehicle, u.sol) for u in uplinks}
     history.require_intact(relied)
+    notes = []
+    newest = history.latest_sol(sm.vehicle) if newest_sol is False else newest_sol
+    if newest is not None and newest > sm.sol:
+        notes.append(f"{sm.vehicle} sol {sm.sol}: a reprocessing run (the history's newest "
+                     f"{sm.vehicle} sol is {newest}): its checks compare with sols before "
+                     f"{sm.sol} only")
+    doc = calibration_file(config, sm.vehicle)
+    if doc is not None:   # SPEC §8: the file the history recorded, and how current it is
+        recorded_calibration(doc, history)
+        notes += [f"{sm.vehicle} sol {sm.sol}: warning: {line}"
+                  for line in calibration_warnings(doc, history, sm.sol, config)]
     groups = [group[:1] for group in fallback or ()]    # the fallback's earlier correction
     if config.calibration.path:
         groups += list(neighbours)
@@ -113,7 +139,7 @@ def gather_context(history: History | None, sm: SolMeasurements,
     cameras = _recorded_cameras(history, [records.get((g[0].left_product_id,
                                                        g[0].right_product_id))
                                           for g in fallback or () if g])
-    return SolContext(True, neighbours, uplinks, fallback, records, cameras)
+    return SolContext(True, neighbours, uplinks, fallback, records, cameras, tuple(notes))
 
 
 def _recorded_cameras(history: History, records) -> dict[str, Any]:
@@ -187,7 +213,7 @@ def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) ->
         decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
                       association=association, calibration=calibration,
                       records=context.records, cameras=context.cameras)
-        for t, near in zip(targets, fallback, strict=True)))
+        for t, near in zip(targets, fallback, strict=True)), context.notes)
 
 
 def _imaged_from_m(o: Observation, target: Target) -> float:

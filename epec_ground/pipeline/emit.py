@@ -125,7 +125,8 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
         verifications=tuple(o.verification for o in observations if o.verification is not None),
         summary={}, summary_path=out / "summary.json",
         report_path=(out / "report.html") if report else None,
-        uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring")
+        uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring",
+        notes=decision.notes)
     result = dataclasses.replace(result, summary=build_summary(result, sm))
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=sm.out_root)
     with folder_lock(out):
@@ -291,6 +292,7 @@ def build_summary(result: SolResult, sm: SolMeasurements) -> dict:
         "downlink_dir": Path(sm.downlink_dir).name,
         "problems": [{"path": shown_text(p.path), "reason": shown_text(p.reason)}
                      for p in result.problems],
+        "notes": [shown_text(n) for n in result.notes],
         "verifications": [verification_summary(v) for v in result.verifications],
         "exit_status": result.exit_code,
     }

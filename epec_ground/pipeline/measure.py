@@ -14,7 +14,11 @@ from typing import Any
 
 from camera_models import CameraModelError
 from epec_ground.arm import load_arm
-from epec_ground.calibration.command import calibration_file, measure_calibrated
+from epec_ground.calibration.command import (
+    calibration_file,
+    measure_calibrated,
+    refuse_calibration_after,
+)
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.pairing import StereoPair, pair_products
 from epec_ground.downlink.product import Problem
@@ -105,6 +109,8 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
 
     arm = resolve_arm(arm_source, sol_vehicle)
     calibration = calibration_file(config, sol_vehicle)   # wrong vehicle: the sol fails
+    if calibration is not None:       # one that has seen this sol or a later one too
+        refuse_calibration_after(calibration, sol)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
     out_root = Path(out_dir) if out_dir is not None else Path(out_base)
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=out_root)

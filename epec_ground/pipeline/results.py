@@ -149,6 +149,7 @@ class SolResult:
     report_path: Path | None
     uplink_paths: tuple[Path, ...]
     mode: str
+    notes: tuple[str, ...] = ()      # SolContext.notes: reprocessing, calibration warnings
 
     @property
     def exit_code(self) -> int:
@@ -160,7 +161,7 @@ class SolResult:
     def messages(self) -> list[str]:
         """One line per thing a person must look at: unreadable or unpaired products,
         rejected observations, targets left without a command."""
-        lines = [str(p) for p in self.problems]
+        lines = [*self.notes, *(str(p) for p in self.problems)]
         for o in self.observations:
             if not o.accepted:
                 m = o.measurement
