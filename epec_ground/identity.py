@@ -28,11 +28,14 @@ def _normalised(name: str) -> str:
 def identity_name(name: str, *, what: str = "name") -> str:
     """The name as recorded: :func:`_normalised`. Raises ``InputError`` when nothing is left
     or a control character (a newline...) remains: a name is one line of visible text."""
+    if any(unicodedata.category(ch) == "Cc" for ch in str(name)):
+        raise InputError(f"{what} {str(name)!r} holds a control character (a newline, a "
+                         "tab...); give one line of text")
     text = _normalised(name)
     if not text:
         raise InputError(f"{what} is empty (only spaces or invisible characters)")
     if not text.isprintable():
-        raise InputError(f"{what} {text!r} holds a control character; give one line of text")
+        raise InputError(f"{what} {text!r} holds a character that cannot be shown")
     return text
 
 

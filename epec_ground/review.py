@@ -599,8 +599,8 @@ def approval_refusal(result: ReviewResult, reviewer: str) -> str | None:
         return ("the uplink does not say who prepared it (no prepared_by): two people per "
                 "command cannot be checked")
     if same_person(prepared_by, reviewer):   # look-alikes too (epec_ground.identity)
-        return (f"{identity_name(reviewer)} prepared this command (prepared_by "
-                f"{prepared_by!r}); another person must approve it (two people per command)")
+        return (f"{identity_name(reviewer)} prepared this command (prepared_by); another "
+                "person must approve it (two people per command)")
     return None
 
 

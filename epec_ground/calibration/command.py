@@ -108,10 +108,11 @@ def calibration_warnings(doc: CalibrationFile, history, sol: int,
                         if usable_detection(o) and o.left_px is not None
                         and o.right_px is not None})
         if newer:
-            lines.append(f"calibration {doc.id} (last sol {last}) is missing the observations "
-                         f"of {len(newer)} newer sol{'' if len(newer) == 1 else 's'} the "
-                         f"history holds ({newer[0]}-{newer[-1]}): epec-calibrate would use "
-                         "them")
+            which = (f"sol {newer[0]}" if len(newer) == 1
+                     else f"{len(newer)} sols, {newer[0]}-{newer[-1]}")
+            lines.append(f"calibration {doc.id} (last sol {last}) is missing the newer "
+                         f"observations the history holds ({which}): epec-calibrate would "
+                         "use them")
     return lines
 
 

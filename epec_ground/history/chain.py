@@ -194,26 +194,30 @@ def rechain(conn: sqlite3.Connection, recorded_utc: str) -> None:
 
 
 def verify(conn: sqlite3.Connection, key: bytes | None,
-           sols: Iterable[tuple[str, int]] | None = None) -> tuple[list[str], dict]:
+           sols: Iterable[tuple[str, int]] | None = None,
+           verified: dict[tuple[str, int], str] | None = None) -> tuple[list[str], dict]:
     """Problems found (empty: intact) and a summary (entries, sols checked, head hash).
 
     Every link and, with ``key``, every HMAC is checked; the rows are recomputed for
     ``sols`` (every sol with rows or entries when None). Everything is read in one
     transaction (one snapshot of the WAL database): read statement by statement, another
     process's record committed between the chain and a sol's rows made an intact history
-    look edited."""
+    look edited. ``verified`` (``{(vehicle, sol): rows_sha256}``, updated): sols whose rows
+    were recomputed and found as recorded; one whose newest entry still says that is not
+    recomputed (the caller keeps it only while no other connection wrote the database)."""
     if conn.in_transaction:
-        return _verify(conn, key, sols)
+        return _verify(conn, key, sols, verified)
     conn.execute("BEGIN")
     try:
-        return _verify(conn, key, sols)
+        return _verify(conn, key, sols, verified)
     finally:
         if conn.in_transaction:
             conn.execute("COMMIT")                     # read only: nothing to keep or undo
 
 
 def _verify(conn: sqlite3.Connection, key: bytes | None,
-            sols: Iterable[tuple[str, int]] | None) -> tuple[list[str], dict]:
+            sols: Iterable[tuple[str, int]] | None,
+            verified: dict[tuple[str, int], str] | None = None) -> tuple[list[str], dict]:
     """``verify`` inside the caller's transaction."""
     problems: list[str] = []
     previous = GENESIS
@@ -244,6 +248,9 @@ def _verify(conn: sqlite3.Connection, key: bytes | None,
         wanted = {(v, int(s)) for v, s in sols}
     for vehicle, sol in sorted(wanted):
         recorded = latest.get((vehicle, sol))
+        if recorded is not None and verified is not None \
+                and verified.get((vehicle, sol)) == recorded:
+            continue                       # recomputed before, and no entry since
         now = rows_sha256(conn, vehicle, sol, tables)
         if recorded is None:
             if now != EMPTY_ROWS_SHA256:
@@ -252,6 +259,8 @@ def _verify(conn: sqlite3.Connection, key: bytes | None,
         elif recorded != now:
             problems.append(f"{vehicle} sol {sol}: rows changed, deleted or inserted since "
                             "they were recorded")
+        elif verified is not None:
+            verified[(vehicle, sol)] = now
     return problems, {"entries": len(entries), "sols_checked": len(wanted), "head": previous,
                       "signed": key is not None}
 

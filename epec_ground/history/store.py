@@ -162,6 +162,9 @@ class History:
         self.path = path
         self.timeout_s = timeout_s
         self.spatial_index = spatial_index
+        #: Sols this connection verified (``verify_chain``), valid at ``_verified_version``.
+        self._verified: dict[tuple[str, int], str] = {}
+        self._verified_version: int | None = None
         #: The HMAC key of the hash chain (``EPEC_KEY_FILE``), or None.
         self.key = chain.load_key()
 
@@ -476,8 +479,24 @@ class History:
     def verify_chain(self, sols: Iterable[tuple[str, int]] | None = None
                      ) -> tuple[list[str], dict]:
         """``chain.verify``: problems (empty when intact) and a summary; the rows of
-        ``sols`` (every sol when None) are recomputed, every link and HMAC checked."""
-        return chain.verify(self._conn, self.key, sols)
+        ``sols`` (every sol when None) are recomputed, every link and HMAC checked.
+
+        A sol this connection found intact is not recomputed again while no other
+        connection has written the database (SQLite's ``data_version``, read in the same
+        snapshot) and its newest chain entry is the one verified: a batch relies on every
+        earlier sol for each sol (issue 26) without hashing them all again each time."""
+        conn = self._conn
+        if sols is None or conn.in_transaction:
+            return chain.verify(conn, self.key, sols)
+        conn.execute("BEGIN")
+        try:
+            version = conn.execute("PRAGMA data_version").fetchone()[0]
+            if version != self._verified_version:
+                self._verified, self._verified_version = {}, version
+            return chain.verify(conn, self.key, sols, self._verified)
+        finally:
+            if conn.in_transaction:
+                conn.execute("COMMIT")               # read only: nothing to keep or undo
 
     @_guarded
     def sols_between(self, vehicle: str, from_sol: int | None = None,

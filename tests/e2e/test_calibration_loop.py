@@ -233,3 +233,127 @@ def test_a_command_from_the_calibration_alone_passes_review(loop, tmp_path):
     assert checks["placement_uncertainty"]["passed"], checks["placement_uncertainty"]
     assert "from the calibration alone" in checks["placement_uncertainty"]["detail"]
     assert review.exit_code == 0, review.output
+
+
+# --- issue 26 items 1 and 10: the calibration's provenance and age (SPEC §8) -----------------
+
+
+def _rewritten(source: Path, dest: Path, edit) -> Path:
+    """A forger's calibration: ``source`` edited, then written with the tool's own writer
+    (digest recomputed, canonical form, same id)."""
+    from epec_ground.calibration.file import (
+        CALIBRATION_SCHEMA,
+        MAX_CALIBRATION_BYTES,
+        write_calibration,
+    )
+    from epec_ground.uplink import read_digested
+
+    raw, _content, _digest = read_digested(source, CALIBRATION_SCHEMA, MAX_CALIBRATION_BYTES)
+    edit(raw)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    write_calibration(dest, raw)
+    return dest
+
+
+def _calibrate(history: Path, out: Path, *args) -> tuple[int, Path]:
+    result = invoke(calibrate_main, "--history", history, "--vehicle", "MER1", "--out", out,
+                    "--json", *args)
+    assert result.exit_code in (0, 1), result.output
+    return result.exit_code, Path(json.loads(result.output)["calibration_path"])
+
+
+def _move_2mm(raw: dict) -> None:
+    moved = next(p for p in raw["parameters"] if p["free"] and "_m[" in p["name"])
+    moved["delta"] += 0.002
+
+
+def _made_usable(raw: dict) -> None:
+    raw["usable"], raw["reasons"] = True, []
+
+
+def test_a_forged_calibration_is_refused_and_never_go(loop, tmp_path, monkeypatch):
+    """Item 1. Before: an unusable calibration rewritten with the tool's own writer as
+    ``usable: true``, or one with a parameter moved 2 mm (digest recomputed), was accepted
+    by ``epec-correct --calibration``, and ``epec-review`` of an uplink made with a forged
+    file said "GO": the history records the genuine file's sha256 for that id, and neither
+    command compared. Now correct refuses (exit 2, the history unchanged) and review says
+    DO NOT UPLINK."""
+    import epec_ground.calibration.command as command
+    import epec_ground.pipeline.decide as decide
+    from epec_ground.calibration.file import read_calibration
+
+    history = tmp_path / "history.sqlite"
+    shutil.copy(loop.calibrated_history, history)
+    code, unusable = _calibrate(history, tmp_path / "short", "--to-sol", HISTORY_SOLS[1])
+    assert code == 1
+    forged = {
+        "usable": _rewritten(unusable, tmp_path / "f1" / unusable.name, _made_usable),
+        "moved": _rewritten(loop.calibration, tmp_path / "f2" / loop.calibration.name,
+                            _move_2mm),
+        "reworded": _rewritten(loop.calibration, tmp_path / "f3" / loop.calibration.name,
+                               lambda raw: raw["provenance"].update(software_version="9.9")),
+    }
+    new = loop.folder / "downlink" / f"sol{NEW_SOL:04d}"
+    before = history.read_bytes()
+    for name, path in forged.items():
+        assert read_calibration(path).usable, name        # a valid digest, usable
+        refused = invoke(correct_main, new, "--out", tmp_path / f"out-{name}", "--history",
+                         history, "--config", loop.config_path, "--calibration", path)
+        assert refused.exit_code == 2, (name, refused.output)
+        assert "is not the file the history recorded under that id" in refused.output, name
+        assert "edited or forged" in refused.output
+        assert history.read_bytes() == before
+        assert not (tmp_path / f"out-{name}").exists()
+    # the forger's own copy of the code (no provenance check) issues a command anyway
+    monkeypatch.setattr(command, "recorded_calibration", lambda doc, history: [])
+    monkeypatch.setattr(decide, "recorded_calibration", lambda doc, history: [])
+    out = tmp_path / "out"
+    made = invoke(correct_main, new, "--out", out, "--history", history, "--config",
+                  loop.config_path, "--calibration", forged["reworded"])
+    monkeypatch.undo()
+    assert made.exit_code in (0, 1), made.output
+    uplink = sorted((out / "uplink").glob("*.yaml"))[0]
+    reviewed = invoke(review_main, uplink, "--history", history, "--config",
+                      loop.config_path, "--json")
+    assert reviewed.exit_code == 1, reviewed.output
+    (item,) = json.loads(reviewed.output)
+    assert item["failed"] == ["calibration"], item["failed"]
+    check = next(c for c in item["checks"] if c["name"] == "calibration")
+    assert "is not the file the history recorded under that id" in check["detail"]
+
+
+def test_a_calibration_that_saw_the_sol_is_refused_and_an_old_one_warned(loop, tmp_path):
+    """Item 10 (issue 29 item 4). Before: a calibration fitted on sols 101-105 corrected sol
+    105 (and 103) silently, and one fitted to sol 104 corrected sol 106 without a word on
+    its age or on sol 105's observations it never saw."""
+    history = tmp_path / "history.sqlite"
+    shutil.copy(loop.calibrated_history, history)
+    before = history.read_bytes()
+    for sol in (HISTORY_SOLS[-1], HISTORY_SOLS[2]):
+        seen = loop.folder / "downlink" / f"sol{sol:04d}"
+        refused = invoke(correct_main, seen, "--out", tmp_path / f"out{sol}", "--history",
+                         history, "--config", loop.config_path, "--calibration",
+                         loop.calibration)
+        assert refused.exit_code == 2, refused.output
+        assert (f"was fitted on sols {HISTORY_SOLS[0]}-{HISTORY_SOLS[-1]}, which include or "
+                f"follow sol {sol}") in refused.output
+        assert history.read_bytes() == before
+    code, older = _calibrate(history, tmp_path / "older", "--to-sol", HISTORY_SOLS[-2])
+    assert code == 0
+    config = yaml.safe_load(loop.config_path.read_text())
+    config["calibration"] = {"max_age_sols": 1}
+    config_path = tmp_path / "config.yaml"
+    config_path.write_text(yaml.safe_dump(config))
+    new = loop.folder / "downlink" / f"sol{NEW_SOL:04d}"
+    warned = invoke(correct_main, new, "--out", tmp_path / "out", "--history", history,
+                    "--config", config_path, "--calibration", older)
+    assert warned.exit_code in (0, 1), warned.output
+    warnings = [line for line in warned.output.splitlines() if "warning:" in line]
+    cal_id = yaml.safe_load(older.read_text())["id"]
+    assert warnings == [
+        f"MER1 sol {NEW_SOL}: warning: calibration {cal_id} is 2 sols old at sol {NEW_SOL} "
+        f"(its last sol is {HISTORY_SOLS[-2]}; calibration.max_age_sols 1): the hardware may "
+        "have drifted since; run epec-calibrate again",
+        f"MER1 sol {NEW_SOL}: warning: calibration {cal_id} (last sol {HISTORY_SOLS[-2]}) is "
+        f"missing the newer observations the history holds (sol {HISTORY_SOLS[-1]}): "
+        "epec-calibrate would use them"], warned.output

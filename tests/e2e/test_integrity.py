@@ -333,8 +333,9 @@ def test_only_files_the_tool_wrote_are_deleted(mission, tmp_path):
 
 
 def test_a_full_disk_says_no_space_left(mission, tmp_path, monkeypatch):
-    """ENOSPC while writing an output: exit 2, one line naming the file and "no space left on
-    the device"; a history that cannot grow says the same."""
+    """ENOSPC while writing an output (after the sol is recorded: exit 1, issue 26), one line
+    naming the file and "no space left on the device"; a history that cannot grow says the
+    same."""
     downlink = mission.copy(100, tmp_path / "sol0100", target_ids=(GOOD_TARGET,))
 
     def full(_fd):
@@ -344,7 +345,7 @@ def test_a_full_disk_says_no_space_left(mission, tmp_path, monkeypatch):
     result = correct_in_process(downlink, "--out", tmp_path / "out", "--history",
                                 tmp_path / "h.sqlite")
     monkeypatch.undo()
-    assert result.code == 2, result.stderr
+    assert result.code == 1, result.stderr
     lines = error_lines(result)
     assert any("no space left on the device" in line for line in lines), result.stderr
     with History.open(tmp_path / "full.sqlite") as history:
@@ -467,7 +468,9 @@ def test_uplinks_not_written_are_pending_then_reconciled(mission, tmp_path, monk
 
     monkeypatch.setattr(emit, "atomic_write_bytes", full_disk_for_uplinks)
     result = correct_in_process(downlinks[100], "--out", out / "100", "--history", history)
-    assert result.code == 2 and "no space left on the device" in result.stderr
+    # the sol is recorded: exit 1, never 2 (SPEC §4; issue 26), and a rerun completes it
+    assert result.code == 1 and "no space left on the device" in result.stderr
+    assert "rerun epec-correct on the sol" in result.stderr
     assert not list((out / "100").rglob("MER1_sol0100_*.yaml"))
     assert _uplink_states(history) == {(101, "T1"): "written", (100, "T1"): "pending",
                                        (100, "T2"): "pending"}
@@ -478,7 +481,7 @@ def test_uplinks_not_written_are_pending_then_reconciled(mission, tmp_path, monk
 
     monkeypatch.setattr(emit, "atomic_write_bytes", full_disk_for_uplinks)
     assert correct_in_process(downlinks[102], "--out", out / "102", "--history",
-                              history).code == 2
+                              history).code == 1
     assert _uplink_states(history)[(102, "T1")] == "pending"
     monkeypatch.undo()
     assert correct_in_process(downlinks[101], "--out", out / "101", "--history",
