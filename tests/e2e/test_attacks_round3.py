@@ -150,6 +150,48 @@ def test_rows_of_a_sol_without_a_chain_entry_are_named(mission, tmp_path, config
     assert history.read_bytes() == before
 
 
+def test_a_verified_sol_is_trusted_only_until_another_connection_writes(tmp_path):
+    """Items 2-3: every sol relies on every earlier sol, so one connection does not hash a
+    sol it found intact again while nobody else wrote the database; a row edited by another
+    connection is still caught at the next check, and one this connection records again is
+    recomputed."""
+    from epec_ground.history import chain
+    from tests.test_history import make_observation
+
+    path = tmp_path / "h.sqlite"
+    calls = []
+    with History.open(path) as h:
+        for sol in range(1, 6):
+            h.record_sol("MER1", sol, [make_observation("MER1", sol, i, (0.5 + 0.01 * i, 0.1,
+                                                                          0.2), (0.002, 0, 0))
+                                       for i in range(3)])
+        real = chain.rows_sha256
+
+        def counted(conn, vehicle, sol, tables=None):
+            calls.append(sol)
+            return real(conn, vehicle, sol, tables)
+
+        chain.rows_sha256 = counted
+        try:
+            sols = h.sols_between("MER1", to_sol=5)
+            h.require_intact(sols)
+            h.require_intact(sols)
+            assert sorted(calls) == [1, 2, 3, 4, 5]
+            h.record_sol("MER1", 3, [make_observation("MER1", 3, 0, (0.5, 0.1, 0.2),
+                                                      (0.003, 0, 0))])
+            calls.clear()
+            h.require_intact(sols)
+            assert calls == [3]
+            conn = sqlite3.connect(path)
+            with conn:
+                conn.execute("UPDATE observations SET corr_x = corr_x + 0.01 WHERE sol = 4")
+            conn.close()
+            with pytest.raises(HistoryError, match="MER1 sol 4: rows changed"):
+                h.require_intact(sols)
+        finally:
+            chain.rows_sha256 = real
+
+
 # --- 4, 5: two people per command, whatever the names look like ------------------------------
 
 
