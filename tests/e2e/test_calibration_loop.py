@@ -278,9 +278,12 @@ def test_a_forged_calibration_is_refused_and_never_go(loop, tmp_path, monkeypatc
     file said "GO": the history records the genuine file's sha256 for that id, and neither
     command compared. Now correct refuses (exit 2, the history unchanged) and review says
     DO NOT UPLINK."""
-    import epec_ground.calibration.command as command
-    import epec_ground.pipeline.decide as decide
+    import importlib
+
     from epec_ground.calibration.file import read_calibration
+
+    command = importlib.import_module("epec_ground.calibration.command")
+    decide = importlib.import_module("epec_ground.pipeline.decide")
 
     history = tmp_path / "history.sqlite"
     shutil.copy(loop.calibrated_history, history)
