@@ -28,7 +28,12 @@ def display_path(path: str | Path) -> str:
     """A path as one line of a message can show it: control characters (DEL, newline...)
     and bytes that are not text in this locale (``surrogateescape``) escaped, and an overlong
     path shortened in the middle with its length in bytes."""
-    text = shown_text(str(path))
+    text = str(path)
+    if text.lower().startswith(("postgresql://", "postgres://")):
+        from epec_ground.history.location import redact  # never show a password
+
+        text = redact(text)
+    text = shown_text(text)
     if len(text) > MAX_SHOWN_PATH_CHARS:
         size = len(os.fsencode(str(path))) if isinstance(path, str | Path) else len(text)
         half = MAX_SHOWN_PATH_CHARS // 2

@@ -165,13 +165,14 @@ def test_a_verified_sol_is_trusted_only_until_another_connection_writes(tmp_path
             h.record_sol("MER1", sol, [make_observation("MER1", sol, i, (0.5 + 0.01 * i, 0.1,
                                                                           0.2), (0.002, 0, 0))
                                        for i in range(3)])
-        real = chain.rows_sha256
+        real = chain.rows_sha256_many
 
-        def counted(conn, vehicle, sol, tables=None):
-            calls.append(sol)
-            return real(conn, vehicle, sol, tables)
+        def counted(conn, sols, tables=None):
+            sols = set(sols)
+            calls.extend(sol for _v, sol in sols)
+            return real(conn, sols, tables)
 
-        chain.rows_sha256 = counted
+        chain.rows_sha256_many = counted
         try:
             sols = h.sols_between("MER1", to_sol=5)
             h.require_intact(sols)
@@ -189,7 +190,7 @@ def test_a_verified_sol_is_trusted_only_until_another_connection_writes(tmp_path
             with pytest.raises(HistoryError, match="MER1 sol 4: rows changed"):
                 h.require_intact(sols)
         finally:
-            chain.rows_sha256 = real
+            chain.rows_sha256_many = real
 
 
 # --- 4, 5: two people per command, whatever the names look like ------------------------------
