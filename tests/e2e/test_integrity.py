@@ -334,9 +334,8 @@ def test_only_files_the_tool_wrote_are_deleted(mission, tmp_path):
 
 
 def test_a_full_disk_says_no_space_left(mission, tmp_path, monkeypatch):
-    """ENOSPC while writing an output (after the sol is recorded: exit 1, issue 26), one line
-    naming the file and "no space left on the device"; a history that cannot grow says the
-    same."""
+    """ENOSPC while writing an output: exit 2, one line naming the file and "no space left on
+    the device"; a history that cannot grow says the same."""
     downlink = mission.copy(100, tmp_path / "sol0100", target_ids=(GOOD_TARGET,))
 
     def full(_fd):
@@ -346,7 +345,7 @@ def test_a_full_disk_says_no_space_left(mission, tmp_path, monkeypatch):
     result = correct_in_process(downlink, "--out", tmp_path / "out", "--history",
                                 tmp_path / "h.sqlite")
     monkeypatch.undo()
-    assert result.code == 1, result.stderr
+    assert result.code == 2, result.stderr     # the first picture, before the history
     lines = error_lines(result)
     assert any("no space left on the device" in line for line in lines), result.stderr
     with History.open(tmp_path / "full.sqlite") as history:
