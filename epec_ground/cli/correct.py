@@ -33,10 +33,11 @@ from epec_ground.cli._common import (
     to_json,
     vehicle_name,
 )
+from epec_ground.errors import shown_text
 
 
 def _err(line: str) -> None:
-    click.echo(line, err=True)
+    click.echo(shown_text(line), err=True)
 
 
 def _result_line(result) -> str:
@@ -133,7 +134,7 @@ def main(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
 def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_path, new_history,
          operator, vehicle, arm_path, as_json, workers, calibration_path=None) -> int:
     from epec_ground.calibration.command import calibration_file
-    from epec_ground.errors import InputError
+    from epec_ground.errors import HistoryError, InputError, display_path
     from epec_ground.mission import given_config, judge, read_mission
     from epec_ground.pipeline import SolFailure, SolJob, process_sols, targets_file
 
@@ -145,13 +146,28 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
     if calibration_path is not None:
         config = config.model_copy(update={"calibration": config.calibration.model_copy(
             update={"path": str(Path(calibration_path).resolve())})})
-    calibration_file(config, vehicle)  # unreadable, edited or another vehicle's: exit 2
+    calibration = calibration_file(config, vehicle)  # unreadable, edited, another's: exit 2
     if targets_path is not None and len(downlink_dirs) > 1:
         raise InputError("--targets names the targets of one sol; give one DOWNLINK_DIR")
     for downlink in downlink_dirs:          # bad usage: stop before any work
         if Path(downlink).is_dir():
             targets_file(downlink, targets_path, monitor)
     history_existed = _history_exists(history_path, new_history)
+    if calibration is not None:   # the file the history recorded (SPEC §8): before any work
+        from epec_ground.calibration.command import recorded_calibration
+        from epec_ground.history import History
+
+        if not history_existed:
+            raise InputError(f"calibration {calibration.id} is not recorded in the history "
+                             f"(it does not exist yet: {display_path(history_path)})",
+                             path=calibration.path)
+        try:
+            recorded = History.open(history_path, create=False, read_only=True)
+        except HistoryError:
+            recorded = None   # one to migrate first: each sol checks it (gather_context)
+        if recorded is not None:
+            with recorded:
+                recorded_calibration(calibration, recorded)
     from epec_ground.arm import MER_VEHICLES
 
     if vehicle is not None and vehicle not in MER_VEHICLES and arm_path is None:
@@ -188,6 +204,7 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
             progress.advance(measuring)
 
         def emit(line: str) -> None:
+            line = shown_text(line)      # names escaped: one problem, one line
             if progress.disable:
                 _err(line)
             else:  # above the live bar
@@ -205,7 +222,7 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                 emit(line)
             if not as_json:     # the sol's line as it finishes, also through a pipe
                 sys.stderr.flush()
-                click.echo(_result_line(item))
+                click.echo(shown_text(_result_line(item)))
                 sys.stdout.flush()
 
         results = process_sols(jobs, arm_source, config, history, workers=workers,
@@ -213,13 +230,14 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                                prepared_by=operator)
 
     done = [r for r in results if not isinstance(r, SolFailure)]
-    if not done and not history_existed:
+    recorded = bool(done) or any(r.recorded for r in results if isinstance(r, SolFailure))
+    if not recorded and not history_existed:
         history.remove_if_created()
     if as_json:   # one shape: a list with one item per downlink directory
         click.echo(to_json([r.summary if not isinstance(r, SolFailure)
                             else {"downlink_dir": r.downlink_dir, "error": r.message}
                             for r in results]))
-    if not done:
+    if not recorded:
         return 2
     # of several sols, one that could not be read is "left without a command" (exit 1):
     # exit 2 would say that the run changed nothing, and the others are in the history

@@ -214,6 +214,10 @@ def _run(uplinks, against, history_path, config_path, arm_source, approve, revie
     if reviewer and not approve:
         raise click.UsageError("--reviewer is only used with --approve")
     uplinks = skip_approval_files(uplinks)
+    if reviewer:    # recorded as compared: look-alike names are one person (issue 26)
+        from epec_ground.identity import identity_name
+
+        reviewer = identity_name(reviewer, what="--reviewer")
     given = given_config(config_path)
     history = None
     if History.exists(history_path):

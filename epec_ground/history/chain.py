@@ -98,6 +98,23 @@ def _recorded_sols(conn: sqlite3.Connection, by_sol) -> set[tuple[str, int]]:
     return sols
 
 
+def sols_between(conn: sqlite3.Connection, vehicle: str, from_sol: int | None = None,
+                 to_sol: int | None = None) -> set[tuple[str, int]]:
+    """Every sol of ``vehicle`` from ``from_sol`` to ``to_sol`` (inclusive, open when None)
+    that has rows or chain entries: what a query over that range reads, or would read had
+    its rows not been deleted (issue 26: the rows that came back are not enough)."""
+    lo = -1 if from_sol is None else int(from_sol)
+    hi = 1 << 62 if to_sol is None else int(to_sol)
+    sols = {(v, int(sol)) for v, sol in conn.execute(
+        f"SELECT DISTINCT vehicle, sol FROM {CHAIN_TABLE} WHERE vehicle = ? AND sol BETWEEN "
+        "? AND ?", (vehicle, lo, hi))}
+    for name, _columns, sol_column in _tables(conn)[0]:
+        sols |= {(v, int(sol)) for v, sol in conn.execute(
+            f'SELECT DISTINCT vehicle, "{sol_column}" FROM "{name}" WHERE vehicle = ? AND '
+            f'"{sol_column}" BETWEEN ? AND ?', (vehicle, lo, hi))}
+    return sols
+
+
 def _row_text_sql(columns: list[str]) -> str:
     """An SQL expression giving one row as hashed, computed by SQLite: its non-NULL columns
     as ``name=value;`` in column order (a column a migration adds, NULL in the rows already
@@ -232,26 +249,30 @@ def rechain(conn: sqlite3.Connection, recorded_utc: str) -> None:
 
 
 def verify(conn: sqlite3.Connection, key: bytes | None,
-           sols: Iterable[tuple[str, int]] | None = None) -> tuple[list[str], dict]:
+           sols: Iterable[tuple[str, int]] | None = None,
+           verified: dict[tuple[str, int], str] | None = None) -> tuple[list[str], dict]:
     """Problems found (empty: intact) and a summary (entries, sols checked, head hash).
 
     Every link and, with ``key``, every HMAC is checked; the rows are recomputed for
     ``sols`` (every sol with rows or entries when None). Everything is read in one
     transaction (one snapshot of the WAL database): read statement by statement, another
     process's record committed between the chain and a sol's rows made an intact history
-    look edited."""
+    look edited. ``verified`` (``{(vehicle, sol): rows_sha256}``, updated): sols whose rows
+    were recomputed and found as recorded; one whose newest entry still says that is not
+    recomputed (the caller keeps it only while no other connection wrote the database)."""
     if conn.in_transaction:
-        return _verify(conn, key, sols)
+        return _verify(conn, key, sols, verified)
     conn.execute("BEGIN")
     try:
-        return _verify(conn, key, sols)
+        return _verify(conn, key, sols, verified)
     finally:
         if conn.in_transaction:
             conn.execute("COMMIT")                     # read only: nothing to keep or undo
 
 
 def _verify(conn: sqlite3.Connection, key: bytes | None,
-            sols: Iterable[tuple[str, int]] | None) -> tuple[list[str], dict]:
+            sols: Iterable[tuple[str, int]] | None,
+            verified: dict[tuple[str, int], str] | None = None) -> tuple[list[str], dict]:
     """``verify`` inside the caller's transaction."""
     problems: list[str] = []
     previous = GENESIS
@@ -280,8 +301,11 @@ def _verify(conn: sqlite3.Connection, key: bytes | None,
                 problems.append(f"{orphans} {name} row(s) for no recorded uplink (inserted)")
     else:
         wanted = {(v, int(s)) for v, s in sols}
-    current = rows_sha256_many(conn, wanted, tables)
-    for vehicle, sol in sorted(wanted):
+    # recomputed before by this connection, and no entry since: not hashed again
+    trusted = set() if verified is None else {
+        k for k in wanted if k in latest and verified.get(k) == latest[k]}
+    current = rows_sha256_many(conn, wanted - trusted, tables)
+    for vehicle, sol in sorted(wanted - trusted):
         recorded = latest.get((vehicle, sol))
         now = current[(vehicle, sol)]
         if recorded is None:
@@ -291,6 +315,8 @@ def _verify(conn: sqlite3.Connection, key: bytes | None,
         elif recorded != now:
             problems.append(f"{vehicle} sol {sol}: rows changed, deleted or inserted since "
                             "they were recorded")
+        elif verified is not None:
+            verified[(vehicle, sol)] = now
     return problems, {"entries": len(entries), "sols_checked": len(wanted), "head": previous,
                       "signed": key is not None}
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from epec_ground.errors import HistoryError
-from epec_ground.fileio import regular_file_stat
+from epec_ground.fileio import no_space_left, regular_file_stat
 from epec_ground.history import chain, dialect, ledger, location, schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
@@ -68,13 +68,18 @@ def _retry_while_busy(action: Callable[[], Any], timeout_s: float) -> Any:
         delay_s = min(2 * delay_s, 0.05)
 
 
-def _describe(exc: sqlite3.Error, timeout_s: float, step: str | None = None) -> str:
+def _describe(exc: sqlite3.Error, timeout_s: float, step: str | None = None,
+              path: str | Path | None = None) -> str:
     text = str(exc)
     lowered = text.lower()
     at = f" while {step}" if step else ""
     if "locked" in lowered or "busy" in lowered:
         return f"database is locked by another process{at} (waited {timeout_s:g} s)"
-    if "disk is full" in lowered or "disk full" in lowered:
+    # A full disk is SQLITE_FULL when a page cannot be added, but SQLITE_IOERR ("disk I/O
+    # error") when the -wal or -shm file cannot grow: ask the file system (issue 26).
+    if "disk is full" in lowered or "disk full" in lowered or (
+            getattr(exc, "sqlite_errorname", "").startswith("SQLITE_IOERR")
+            and path is not None and no_space_left(Path(path).parent)):
         return f"no space left on the device{at} (the history was not changed)"
     if "readonly" in lowered or "read-only" in lowered or "unable to open" in lowered:
         return f"cannot write the history{at}: {text}"
@@ -93,7 +98,8 @@ def _guarded(method: Callable) -> Callable:
         try:
             return method(self, *args, **kwargs)
         except sqlite3.Error as exc:
-            raise HistoryError(_describe(exc, self.timeout_s), path=self.path) from exc
+            raise HistoryError(_describe(exc, self.timeout_s, path=self.path),
+                               path=self.path) from exc
 
     return wrapper
 
@@ -161,6 +167,9 @@ class History:
         self.backend = "postgresql" if dialect.is_postgres(conn) else "sqlite"
         self.timeout_s = timeout_s
         self.spatial_index = spatial_index
+        #: Sols this connection verified (``verify_chain``), valid at ``_verified_version``.
+        self._verified: dict[tuple[str, int], str] = {}
+        self._verified_version: int | None = None
         #: The HMAC key of the hash chain (``EPEC_KEY_FILE``), or None.
         self.key = chain.load_key()
 
@@ -198,7 +207,7 @@ class History:
         try:
             conn = sqlite3.connect(str(path), timeout=timeout_s, isolation_level=None)
         except sqlite3.Error as exc:
-            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step, path), path=path) from exc
         try:
             conn.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
             step = "switching to the WAL journal"
@@ -213,7 +222,7 @@ class History:
                 "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()
         except sqlite3.Error as exc:
             conn.close()
-            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step, path), path=path) from exc
         except HistoryError:
             conn.close()
             raise
@@ -336,7 +345,7 @@ class History:
         except sqlite3.Error as exc:
             if conn is not None:
                 conn.close()
-            raise HistoryError(_describe(exc, timeout_s, step), path=path) from exc
+            raise HistoryError(_describe(exc, timeout_s, step, path), path=path) from exc
         except HistoryError:
             if conn is not None:
                 conn.close()
@@ -588,8 +597,38 @@ class History:
     def verify_chain(self, sols: Iterable[tuple[str, int]] | None = None
                      ) -> tuple[list[str], dict]:
         """``chain.verify``: problems (empty when intact) and a summary; the rows of
-        ``sols`` (every sol when None) are recomputed, every link and HMAC checked."""
-        return chain.verify(self._conn, self.key, sols)
+        ``sols`` (every sol when None) are recomputed, every link and HMAC checked.
+
+        On SQLite, a sol this connection found intact is not recomputed again while no
+        other connection has written the database (``data_version``, read in the same
+        snapshot) and its newest chain entry is the one verified: a batch relies on every
+        earlier sol for each sol (issue 26) without hashing them all again each time."""
+        conn = self._conn
+        if sols is None or conn.in_transaction or self.backend != "sqlite":
+            return chain.verify(conn, self.key, sols)
+        conn.execute("BEGIN")
+        try:
+            version = conn.execute("PRAGMA data_version").fetchone()[0]
+            if version != self._verified_version:
+                self._verified, self._verified_version = {}, version
+            return chain.verify(conn, self.key, sols, self._verified)
+        finally:
+            if conn.in_transaction:
+                conn.execute("COMMIT")               # read only: nothing to keep or undo
+
+    @_guarded
+    def sols_between(self, vehicle: str, from_sol: int | None = None,
+                     to_sol: int | None = None) -> set[tuple[str, int]]:
+        """``(vehicle, sol)`` of every sol from ``from_sol`` to ``to_sol`` (inclusive) with
+        rows or chain entries (``chain.sols_between``): what ``require_intact`` must cover
+        before a query over that range is relied on."""
+        return chain.sols_between(self._conn, vehicle, from_sol, to_sol)
+
+    @_guarded
+    def latest_sol(self, vehicle: str) -> int | None:
+        """The newest sol the history records for ``vehicle`` (None: none)."""
+        found = self.sols_between(vehicle)
+        return max(sol for _v, sol in found) if found else None
 
     def require_intact(self, sols: Iterable[tuple[str, int]] | None = None) -> None:
         """Raise ``HistoryError`` naming the first problem when the chain does not verify

@@ -14,6 +14,7 @@ from epec_ground.calibration.digests import camera_sha256
 from epec_ground.downlink.product import Problem
 from epec_ground.downlink.targets import Target, TargetSet
 from epec_ground.epec import Command, Measurement, Verification
+from epec_ground.errors import shown_text
 from epec_ground.history.records import ObservationRecord, VerificationRecord, record_of
 
 
@@ -45,6 +46,9 @@ class SolMeasurements:
     targets_sha256: str | None
     out_dir: str
     product_count: int
+    #: The ``--out`` folder (or ``./epec-out``) ``out_dir`` lies under: no folder from it
+    #: down to ``out_dir`` may be a symbolic link.
+    out_root: str | None = None
 
 
 def detection_value(detection: Any, name: str) -> Any:
@@ -168,6 +172,7 @@ class SolResult:
     recorrect_threshold_m: float | None = None
     #: What the command ledger did (commands superseded, approvals voided: SPEC §5).
     ledger_lines: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()      # SolContext.notes: reprocessing, calibration warnings
 
     @property
     def exit_code(self) -> int:
@@ -209,7 +214,7 @@ class SolResult:
         rejected observations, targets left without a command."""
         from epec_ground.units import mm
 
-        lines = [str(p) for p in self.problems]
+        lines = [*self.notes, *(str(p) for p in self.problems)]
         for o in self.observations:
             m = o.measurement
             if self.verification_only(o):
@@ -237,7 +242,7 @@ class SolResult:
                 lines.append(f"{self.vehicle} sol {self.sol} target {t.target.id}: "
                              f"{t.reasons[0]}: re-correction uplink {t.uplink_path}")
         lines.extend(self.hardware_change_lines())
-        return lines + list(self.ledger_lines)
+        return [shown_text(line) for line in lines + list(self.ledger_lines)]
 
     def hardware_change_lines(self) -> list[str]:
         """One sol-level line per calibration a fresh detection disagreed with
