@@ -76,7 +76,9 @@ class Archive:
             places.append(f"under {ARCHIVE_ENV} " + ", ".join(str(r) for r in self.from_env))
         if not self.roots:
             places.append(f"in no archive root (give --downlink-root DIR or {ARCHIVE_ENV})")
-        places += [f"at {c}" for c in candidates]
+        places += [f"at {c}" + ("" if self.sha256(c) is None else
+                                " (a file there is not the one the uplink was made from: "
+                                "its sha256 differs)") for c in candidates]
         return (f"{what} {name} (sha256 {sha256[:12]}…) not found: looked "
                 + "; ".join(places))
 

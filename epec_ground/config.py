@@ -386,7 +386,8 @@ def limit_value(config: EpecConfig, key: str) -> Any:
 
 def limit_keys(config: EpecConfig) -> dict[str, str]:
     """:data:`LIMITS` plus every ``checks.*_p`` probability this configuration has."""
-    keys = {k: v for k, v in LIMITS.items() if limit_value(config, k) is not None}
+    keys = {k: v for k, v in LIMITS.items() if hasattr(getattr(config, k.partition(".")[0],
+                                                               None), k.partition(".")[2])}
     for name in type(config.checks).model_fields:
         if name.endswith(_PROBABILITY_SUFFIX):
             keys.setdefault(f"checks.{name}", "lower")
@@ -398,12 +399,15 @@ class LimitChange:
     """One limit that differs from the mission's: ``looser`` or ``tighter``."""
 
     key: str
-    mission: float
-    given: float
+    mission: float | None      # None: unset (the vehicle's placement requirement)
+    given: float | None
     change: str
 
     def describe(self) -> str:
-        return f"{self.key} (mission {self.mission:g}, given {self.given:g})"
+        def shown(value: float | None) -> str:
+            return "unset" if value is None else f"{value:g}"
+
+        return f"{self.key} (mission {shown(self.mission)}, given {shown(self.given)})"
 
 
 def compare_limits(mission: EpecConfig, given: EpecConfig) -> list[LimitChange]:
@@ -411,9 +415,13 @@ def compare_limits(mission: EpecConfig, given: EpecConfig) -> list[LimitChange]:
     changes = []
     for key, looser in limit_keys(mission).items():
         before, after = limit_value(mission, key), limit_value(given, key)
-        if after is None or after == before:
+        if after == before:
             continue
-        loosened = after > before if looser == "higher" else after < before
+        # an unset limit (None: ``max_placement_p95_m``, the vehicle's requirement) sets no
+        # bound of its own: the loosest value there is
+        unset = math.inf if looser == "higher" else -math.inf
+        b, a = (unset if before is None else before), (unset if after is None else after)
+        loosened = a > b if looser == "higher" else a < b
         changes.append(LimitChange(key, before, after, "looser" if loosened else "tighter"))
     return changes
 

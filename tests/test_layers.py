@@ -44,7 +44,8 @@ RANKS: tuple[tuple[str, ...], ...] = (
     ("epec_ground.epec", "epec_ground.checks"),
     ("epec_ground.downlink", "epec_ground.uplink", "epec_ground.report",
      "epec_ground.history", "epec_ground.calibration", "epec_ground.uncertainty"),
-    ("epec_ground.pipeline", "epec_ground.review", "epec_ground.issued", "epec_ground.trend"),
+    ("epec_ground.pipeline", "epec_ground.review", "epec_ground.issued", "epec_ground.trend",
+     "epec_ground.mission"),
     ("epec_ground.sim",),
     ("epec_ground.cli", "epec_ground.demo"),
 )

@@ -294,6 +294,8 @@ def _review_one(uplink, against, history, history_path, given, mission, arm_sour
                                           config_sha256=config_sha256(judged.config))
             except LedgerRefusal as exc:     # another process moved it meanwhile
                 refused = str(exc)
+        if approval is not None and history is not None:    # the state it is left in
+            state = history.command_state(doc.digest) or state
     out = result.to_dict()
     out["state"] = None if state is None else state[0]
     out["superseded_by"] = None if state is None else state[1]

@@ -134,7 +134,8 @@ def test_each_sol_is_finished_and_reported_before_the_next_is_measured(
     second = tmp_path / "sol0699"
     shutil.copytree(sol, second)
     events = []
-    jobs = [SolJob(str(d), out_dir=None, out_base=str(tmp_path / "out")) for d in (sol, second)]
+    # one sol twice, each into its own folder (two copies into one folder are refused)
+    jobs = [SolJob(str(d), out_dir=str(tmp_path / "out" / d.name)) for d in (sol, second)]
     with History.open(tmp_path / "h.sqlite", create=True) as history:
         process_sols(jobs, "MER1", load_config(None), history,
                      on_measured=lambda job, item: events.append(("measured", job.downlink_dir)),

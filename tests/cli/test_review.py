@@ -521,6 +521,6 @@ def test_the_radius_is_re_derived_only_from_the_products_the_uplink_names(issued
         product.write_bytes(original)
     (check,) = [c for c in out["checks"] if c["name"] == "placement_uncertainty"]
     assert check["passed"] is False
-    assert "is not the one the uplink was made from (sha256)" in check["detail"]
+    assert "is not the one the uplink was made from: its sha256 differs" in check["detail"]
     (again,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
     assert again["passed"] is True

@@ -195,10 +195,13 @@ def test_migration_6_adopts_the_uplinks_already_recorded(tmp_path):
 def test_the_limits_table_names_real_keys_and_directions():
     config = EpecConfig()
     for key, looser in LIMITS.items():
-        assert limit_value(config, key) is not None, key
         assert looser in ("higher", "lower")
         section, _, name = key.partition(".")
+        assert name in type(getattr(config, section)).model_fields, key
         value = limit_value(config, key)
+        if value is None:      # unset by default (the vehicle's placement requirement)
+            assert key == "checks.max_placement_p95_m"
+            continue
         step = (1 if isinstance(value, int) else value * 0.5 or 0.1)
         moved = value + step if looser == "higher" else value - step
         given = config.model_copy(update={section: getattr(config, section).model_copy(
@@ -211,3 +214,10 @@ def test_the_limits_table_names_real_keys_and_directions():
     assert [(c.key, c.change) for c in compare_limits(config, tighter)] == [
         ("checks.max_ray_gap_m", "tighter"), ("checks.vicinity_min_neighbours", "tighter")]
     assert dataclasses.is_dataclass(compare_limits(config, tighter)[0])
+    # an unset placement limit is the loosest: setting one tightens, unsetting one loosens
+    mission = config.model_copy(update={"checks": config.checks.model_copy(
+        update={"max_placement_p95_m": 0.008})})
+    assert [(c.key, c.change) for c in compare_limits(config, mission)] == [
+        ("checks.max_placement_p95_m", "tighter")]
+    assert [(c.key, c.change) for c in compare_limits(mission, config)] == [
+        ("checks.max_placement_p95_m", "looser")]
