@@ -14,7 +14,13 @@ from click.testing import CliRunner
 from epec_ground.cli.correct import main
 from epec_ground.history import History
 from epec_ground.uplink import read_uplink
-from tests.e2e.synthetic import PairSpec, nearby_targets, write_pair, write_targets
+from tests.e2e.synthetic import (
+    PairSpec,
+    nearby_targets,
+    write_pair,
+    write_sol_of_targets,
+    write_targets,
+)
 
 OFFSET_M = (0.004, -0.003, 0.002)
 SPEC_OBSERVATION_KEYS = {"left_product_id", "right_product_id", "target_id", "status",
@@ -28,14 +34,7 @@ SPEC_FIDUCIAL_KEYS = {"left_px", "right_px", "predicted_left_px", "predicted_rig
 @pytest.fixture(scope="module")
 def sol_template(tmp_path_factory):
     """A sol of three pairs, each imaging the arm at one of three targets."""
-    folder = tmp_path_factory.mktemp("template") / "sol0698"
-    folder.mkdir()
-    targets = []
-    for k, (position, approach, joints) in enumerate(nearby_targets(3)):
-        write_pair(folder, PairSpec(tuple(joints), OFFSET_M), index=k)
-        targets.append((f"T{k + 1}", position, approach))
-    write_targets(folder, targets)
-    return folder
+    return write_sol_of_targets(tmp_path_factory.mktemp("template") / "sol0698", 3, OFFSET_M)
 
 
 @pytest.fixture()

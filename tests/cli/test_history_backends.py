@@ -16,7 +16,9 @@ from epec_ground.cli.review import main as review_main
 from epec_ground.cli.trend import main as trend_main
 from epec_ground.history import dialect
 from epec_ground.history.location import history_location, redact
-from tests.e2e.synthetic import PairSpec, nearby_targets, write_pair, write_targets
+from tests.e2e.synthetic import (
+    write_sol_of_targets,
+)
 from tests.historydb import (
     admin_uri,
     drop_postgres_history,
@@ -30,14 +32,7 @@ OFFSET_M = (0.004, -0.003, 0.002)
 
 @pytest.fixture(scope="module")
 def sol_template(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("backends") / "sol0698"
-    folder.mkdir()
-    targets = []
-    for k, (position, approach, joints) in enumerate(nearby_targets(2)):
-        write_pair(folder, PairSpec(tuple(joints), OFFSET_M), index=k)
-        targets.append((f"T{k + 1}", position, approach))
-    write_targets(folder, targets)
-    return folder
+    return write_sol_of_targets(tmp_path_factory.mktemp("backends") / "sol0698", 2, OFFSET_M)
 
 
 @pytest.fixture()

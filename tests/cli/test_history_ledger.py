@@ -16,7 +16,12 @@ from epec_ground.cli.history import main as history_main
 from epec_ground.cli.review import main as review_main
 from epec_ground.history import History
 from epec_ground.uplink import approval_path_for, read_uplink
-from tests.e2e.synthetic import PairSpec, nearby_targets, write_pair, write_targets
+from tests.e2e.synthetic import (
+    PairSpec,
+    write_pair,
+    write_sol_of_targets,
+    write_targets,
+)
 
 OFFSET_M = (0.004, -0.003, 0.002)
 
@@ -24,14 +29,7 @@ OFFSET_M = (0.004, -0.003, 0.002)
 @pytest.fixture(scope="module")
 def sol_template(tmp_path_factory):
     """A sol of two pairs, each imaging the arm at one of two targets."""
-    folder = tmp_path_factory.mktemp("ledger") / "sol0698"
-    folder.mkdir()
-    targets = []
-    for k, (position, approach, joints) in enumerate(nearby_targets(2)):
-        write_pair(folder, PairSpec(tuple(joints), OFFSET_M), index=k)
-        targets.append((f"T{k + 1}", position, approach))
-    write_targets(folder, targets)
-    return folder
+    return write_sol_of_targets(tmp_path_factory.mktemp("ledger") / "sol0698", 2, OFFSET_M)
 
 
 @pytest.fixture()

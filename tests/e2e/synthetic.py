@@ -156,3 +156,15 @@ def nearby_targets(count: int, spacing_m: float = 0.03):
         joints, approach = at_target_pose(position)
         out.append((position, approach, joints))
     return out
+
+
+def write_sol_of_targets(folder: Path, count: int, offset_m) -> Path:
+    """A sol of ``count`` pairs in ``folder`` (made), each imaging the arm at one of
+    ``count`` nearby targets (T1...), the fiducial ``offset_m`` off its kinematic position."""
+    folder.mkdir(parents=True)
+    targets = []
+    for k, (position, approach, joints) in enumerate(nearby_targets(count)):
+        write_pair(folder, PairSpec(tuple(joints), offset_m), index=k)
+        targets.append((f"T{k + 1}", position, approach))
+    write_targets(folder, targets)
+    return folder
