@@ -13,6 +13,7 @@ Storage rules
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
@@ -153,6 +154,17 @@ def _sol_filter(vehicle: str | None, from_sol: int | None,
         params.append(int(to_sol))
     clauses += extra
     return (" WHERE " + " AND ".join(clauses)) if clauses else "", params
+
+
+@contextlib.contextmanager
+def _write_transaction(conn):
+    conn.execute("BEGIN IMMEDIATE")
+    try:
+        yield conn
+        conn.execute("COMMIT")
+    except BaseException:
+        schema.rollback(conn)
+        raise
 
 
 class History:
@@ -362,6 +374,11 @@ class History:
                  migrations: Sequence[Migration] = MIGRATIONS) -> None:
         schema.migrate(conn, path, spatial_index, migrations)
 
+    def _write_transaction(self):
+        """One write transaction (``BEGIN IMMEDIATE``: on PostgreSQL the writers' advisory
+        lock): committed when the block ends, rolled back on any exception."""
+        return _write_transaction(self._conn)
+
     def close(self) -> None:
         self._conn.close()
 
@@ -409,8 +426,7 @@ class History:
         uplink_rows = [self._uplink_row(u, vehicle) for u in uplinks]
         verification_rows = [self._verification_row(v, vehicle) for v in verifications]
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._write_transaction():
             conn.executemany(_OBS_UPSERT, obs_rows)
             if self.spatial_index == "rtree":
                 self._update_rtree(obs_rows)
@@ -431,10 +447,6 @@ class History:
             chain.append(conn, vehicle, int(sol), self.key, utc)
             for touched_vehicle, touched_sol in sorted(moved.touched_sols):
                 chain.append(conn, touched_vehicle, touched_sol, self.key, utc)
-            conn.execute("COMMIT")
-        except BaseException:
-            schema.rollback(conn)
-            raise
         return moved
 
     def _observation_row(self, o: ObservationRecord, vehicle: str, sol: int) -> dict:
@@ -488,8 +500,7 @@ class History:
         ``ledger.LedgerRefusal`` when the command's state does not allow an approval
         (superseded, revoked, already uplinked: SPEC §5)."""
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._write_transaction():
             if uplink is not None:
                 if uplink.digest != digest:
                     raise HistoryError(f"uplink {uplink.digest} is not {digest}",
@@ -510,10 +521,6 @@ class History:
                 digest, reviewer, approved_utc, str(approval_path))),
                 "config_sha256": config_sha256})
             chain.append(conn, owner[0], int(owner[1]), self.key, now_utc())
-            conn.execute("COMMIT")
-        except BaseException:
-            schema.rollback(conn)
-            raise
 
     @_guarded
     def mark_written(self, vehicle: str, sol: int, digests: Iterable[str]) -> None:
@@ -522,15 +529,10 @@ class History:
         if not digests:
             return
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._write_transaction():
             conn.executemany("UPDATE uplinks SET state = 'written', writer = NULL "
                              "WHERE digest = ?", [(d,) for d in digests])
             chain.append(conn, vehicle, int(sol), self.key, now_utc())
-            conn.execute("COMMIT")
-        except BaseException:
-            schema.rollback(conn)
-            raise
 
     @_guarded
     def reconcile_pending(self, vehicle: str | None = None) -> dict[str, str]:
@@ -566,8 +568,7 @@ class History:
         if not pending:
             return {}
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._write_transaction():
             for digest, _vehicle, _sol, _path in pending:
                 if outcome[digest] == "written":
                     conn.execute("UPDATE uplinks SET state = 'written', writer = NULL WHERE "
@@ -578,10 +579,6 @@ class History:
                     ledger.forget_unwritten(conn, digest, now_utc())
             for sol_vehicle, sol in sorted({(v, int(s)) for _d, v, s, _p in pending}):
                 chain.append(conn, sol_vehicle, sol, self.key, now_utc())
-            conn.execute("COMMIT")
-        except BaseException:
-            schema.rollback(conn)
-            raise
         return outcome
 
     @_guarded
@@ -873,15 +870,10 @@ class History:
         """Record a calibration file (a rerun that wrote the same bytes replaces its row)."""
         row = {**to_row(record), "recorded_utc": now_utc()}
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._write_transaction():
             conn.execute(_CALIBRATION_UPSERT, row)
             # the chain covers a calibration as a row of its last sol (history/chain.py)
             chain.append(conn, record.vehicle, int(record.last_sol), self.key, now_utc())
-            conn.execute("COMMIT")
-        except BaseException:
-            schema.rollback(conn)
-            raise
 
     @_guarded
     def calibrations(self, vehicle: str | None = None) -> list[CalibrationRecord]:
@@ -923,18 +915,13 @@ class History:
         transaction with its chain entry; ``ledger.LedgerRefusal`` when its state does not
         allow it, ``HistoryError`` when the history records no such command."""
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._write_transaction():
             ledger.ensure_command(conn, digest, now_utc())
             try:
                 vehicle, sol = ledger.transition(conn, digest, wanted, by, detail, now_utc())
             except LookupError:
                 raise HistoryError(f"no recorded command {digest}", path=self.path) from None
             chain.append(conn, vehicle, sol, self.key, now_utc())
-            conn.execute("COMMIT")
-        except BaseException:
-            schema.rollback(conn)
-            raise
 
     @_guarded
     def mission_config(self) -> tuple[str, str, str, str] | None:
@@ -952,15 +939,10 @@ class History:
                            by: str | None = None) -> None:
         """``epec-history config --set``: the mission's configuration from now on."""
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._write_transaction():
             vehicle, sol = ledger.set_mission_config(conn, config_sha256, config_json, by,
                                                      now_utc())
             chain.append(conn, vehicle, sol, self.key, now_utc())
-            conn.execute("COMMIT")
-        except BaseException:
-            schema.rollback(conn)
-            raise
 
     @_guarded
     def counts(self) -> Mapping[str, int]:
