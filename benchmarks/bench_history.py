@@ -132,7 +132,9 @@ def drop_database(admin: str, uri: str) -> None:
 
 
 def measure(backend: str, args, folder: Path, admin: str | None) -> dict:
-    """Best-of-``repeats`` seconds of the sol against an empty and a large history."""
+    """Best-of-``repeats`` seconds of the sol against an empty and a large history, each
+    repeat on a new connection, as each ``epec-correct`` run opens one (nothing verified
+    by an earlier repeat is trusted: the chain of every earlier sol is recomputed)."""
     out = {"backend": backend}
     for case, commands in (("empty", 0), ("large", args.commands)):
         location = (folder / f"{case}.sqlite" if backend == "sqlite"
@@ -141,14 +143,17 @@ def measure(backend: str, args, folder: Path, admin: str | None) -> dict:
             with History.open(location) as history:
                 out[f"{case}_build_s"] = fill(history, commands, args.targets,
                                               np.random.default_rng(args.seed))
-                base_sol = commands // args.targets + 1
-                runs = [one_sol(history, base_sol + r, args.pairs, args.targets,
-                                args.seed + 1000) for r in range(args.repeats)]
-                best = min(runs, key=lambda run: run["total_s"])
-                out[f"{case}_s"] = best["total_s"]
-                out[f"{case}_read_s"] = best["read_s"]
-                out[f"{case}_neighbours"] = best["neighbours"]
-                out[f"{case}_imaged"] = best["imaged"]
+            base_sol = commands // args.targets + 1
+            runs = []
+            for r in range(args.repeats):
+                with History.open(location, create=False) as history:
+                    runs.append(one_sol(history, base_sol + r, args.pairs, args.targets,
+                                        args.seed + 1000))
+            best = min(runs, key=lambda run: run["total_s"])
+            out[f"{case}_s"] = best["total_s"]
+            out[f"{case}_read_s"] = best["read_s"]
+            out[f"{case}_neighbours"] = best["neighbours"]
+            out[f"{case}_imaged"] = best["imaged"]
         finally:
             if backend == "postgresql":
                 drop_database(admin, str(location))

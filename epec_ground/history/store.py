@@ -596,16 +596,21 @@ class History:
         """``chain.verify``: problems (empty when intact) and a summary; the rows of
         ``sols`` (every sol when None) are recomputed, every link and HMAC checked.
 
-        On SQLite, a sol this connection found intact is not recomputed again while no
-        other connection has written the database (``data_version``, read in the same
-        snapshot) and its newest chain entry is the one verified: a batch relies on every
-        earlier sol for each sol (issue 26) without hashing them all again each time."""
+        A sol this connection found intact is not recomputed again while nobody has
+        written the database since (read in the same snapshot as the rows) and its newest
+        chain entry is the one verified: a batch relies on every earlier sol for each sol
+        (issue 26) without hashing them all again each time. "Nobody wrote": on SQLite
+        ``PRAGMA data_version`` (unchanged by this connection's own commits); on PostgreSQL
+        the transaction snapshot (``pg_current_snapshot()``: the next transaction id and
+        those in progress), which any commit changes, this connection's own included."""
         conn = self._conn
-        if sols is None or conn.in_transaction or self.backend != "sqlite":
+        if sols is None or conn.in_transaction:
             return chain.verify(conn, self.key, sols)
         conn.execute("BEGIN")
         try:
-            version = conn.execute("PRAGMA data_version").fetchone()[0]
+            version = conn.execute(
+                "SELECT pg_current_snapshot()::text" if self.backend == "postgresql"
+                else "PRAGMA data_version").fetchone()[0]
             if version != self._verified_version:
                 self._verified, self._verified_version = {}, version
             return chain.verify(conn, self.key, sols, self._verified)
@@ -756,8 +761,12 @@ class History:
                    f"target_id IN ({', '.join('?' * len(chunk))})"
                    + ("" if before_sol is None else " AND sol < ?") + " ORDER BY sol, id")
             params = [vehicle, *chunk] + ([] if before_sol is None else [int(before_sol)])
-            out += [(d, int(sol), tuple(json.loads(j)))
-                    for d, sol, j in self._conn.execute(sql, params).fetchall()]
+            rows = self._conn.execute(sql, params).fetchall()
+            # one JSON document for the chunk: a C parse, not one call per uplink
+            joints = json.loads("[" + ",".join(j for _d, _s, j in rows) + "]")
+            if len(joints) != len(rows):         # a text that is not one array each
+                joints = [json.loads(j) for _d, _s, j in rows]
+            out += [(d, int(sol), tuple(j)) for (d, sol, _j), j in zip(rows, joints)]
         return sorted(out, key=lambda row: row[1])            # stable: id order within a sol
 
     @_guarded

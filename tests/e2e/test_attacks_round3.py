@@ -150,17 +150,18 @@ def test_rows_of_a_sol_without_a_chain_entry_are_named(mission, tmp_path, config
     assert history.read_bytes() == before
 
 
-def test_a_verified_sol_is_trusted_only_until_another_connection_writes(tmp_path):
+def test_a_verified_sol_is_trusted_only_until_another_connection_writes(history_uri):
     """Items 2-3: every sol relies on every earlier sol, so one connection does not hash a
     sol it found intact again while nobody else wrote the database; a row edited by another
-    connection is still caught at the next check, and one this connection records again is
-    recomputed."""
+    connection is still caught at the next check (its transaction begun before the check
+    and committed after it included), and one this connection records again is recomputed
+    (on PostgreSQL this connection's own commit also drops what it trusted)."""
     from epec_ground.history import chain
+    from tests.historydb import backend_of, raw_connection
     from tests.test_history import make_observation
 
-    path = tmp_path / "h.sqlite"
     calls = []
-    with History.open(path) as h:
+    with History.open(history_uri) as h:
         for sol in range(1, 6):
             h.record_sol("MER1", sol, [make_observation("MER1", sol, i, (0.5 + 0.01 * i, 0.1,
                                                                           0.2), (0.002, 0, 0))
@@ -182,13 +183,22 @@ def test_a_verified_sol_is_trusted_only_until_another_connection_writes(tmp_path
                                                       (0.003, 0, 0))])
             calls.clear()
             h.require_intact(sols)
-            assert calls == [3]
-            conn = sqlite3.connect(path)
-            with conn:
-                conn.execute("UPDATE observations SET corr_x = corr_x + 0.01 WHERE sol = 4")
-            conn.close()
+            assert sorted(calls) == ([3] if backend_of(history_uri) == "sqlite"
+                                     else [1, 2, 3, 4, 5])
+            conn = raw_connection(history_uri)
+            conn.execute("UPDATE observations SET corr_x = corr_x + 0.01 WHERE sol = 4")
             with pytest.raises(HistoryError, match="MER1 sol 4: rows changed"):
                 h.require_intact(sols)
+            conn.execute("UPDATE observations SET corr_x = corr_x - 0.01 WHERE sol = 4")
+            h.require_intact(sols)                           # as recorded again
+            # an edit in a transaction that is open while the check runs, committed after
+            conn.execute("BEGIN")
+            conn.execute("UPDATE observations SET corr_y = corr_y + 0.01 WHERE sol = 2")
+            h.require_intact(sols)                           # not committed: not seen
+            conn.execute("COMMIT")
+            with pytest.raises(HistoryError, match="MER1 sol 2: rows changed"):
+                h.require_intact(sols)
+            conn.close()
         finally:
             chain.rows_sha256_many = real
 
