@@ -17,8 +17,9 @@ judged under (``used``) and the mission's (``mission``: the first sol's run, or
 inside the caller's transaction, and the caller appends the chain entry of every sol it
 returns or names.
 
-Rules: only a prepared command can be approved (a further reviewer may add an approval to
-an approved one); only an approved one can be marked uplinked; a revoked, superseded,
+Rules: only a prepared command can be approved (SPEC §5: one approval, by someone other
+than who prepared it; asking again of an approved command is refused, naming its state); only an
+approved one can be marked uplinked; a revoked, superseded,
 executed or verified one can do neither (``LedgerRefusal``, naming its state and
 successor). The supersession is done inside the sol's one transaction (``record_sol``), so
 two runs of one sol serialize and exactly one command per (vehicle, sol, target) is
@@ -44,7 +45,7 @@ CURRENT = STATES[:5]
 _CURRENT_SQL = "(" + ", ".join(f"'{s}'" for s in CURRENT) + ")"
 #: Who may move a command where (``epec-review --approve``, ``epec-history``).
 ALLOWED_FROM = {
-    "approved": ("prepared", "approved"),
+    "approved": ("prepared",),
     "uplinked": ("approved",),
     "revoked": ("prepared", "approved", "uplinked"),
 }

@@ -218,8 +218,13 @@ def test_a_loosened_config_is_refused_for_approve_and_a_tightened_one_recorded(
                   "--history", history).exit_code == 0
     shown = invoke(history_main, "config", "--show", "--history", history)
     assert "max_ray_gap_m: 0.02" in shown.stdout and "by lead" in shown.stdout
-    assert invoke(review_main, t1, "--history", history, "--config", loose, "--approve",
-                  "--reviewer", "dave").exit_code == 0
+    # the loose configuration is the mission's now: not refused as loosening it; the command
+    # is approved already (bob), and only a prepared command can be approved (SPEC §5)
+    again = invoke(review_main, t1, "--history", history, "--config", loose, "--approve",
+                   "--reviewer", "dave")
+    assert again.exit_code == 1 and "loosens" not in again.stderr + again.output
+    assert "is approved: only a prepared command can be approved" in again.output
+    assert invoke(review_main, t1, "--history", history, "--config", loose).exit_code == 0
     assert invoke(history_main, "verify", "--history", history).exit_code == 0
 
 
