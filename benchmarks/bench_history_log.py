@@ -124,8 +124,9 @@ def main() -> None:
                         "reruns)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--history", help="history to build in (default: a new SQLite file)")
+    parser.add_argument("--seed", type=int, default=SEED)
     args = parser.parse_args()
-    rng = np.random.default_rng(SEED)
+    rng = np.random.default_rng(args.seed)
     with tempfile.TemporaryDirectory() as tmp:
         target = args.history or os.path.join(tmp, "bench-history.sqlite")
         start = time.perf_counter()
@@ -167,7 +168,7 @@ def main() -> None:
         ["baseline: one approvals query per command (extrapolated from 2,000)", len(entries),
          f"{naive_full_s:.2f}"],
     ]
-    body = (f"{backend} history built seeded ({SEED}): {len(VEHICLES)} vehicles x "
+    body = (f"{backend} history built seeded ({args.seed}): {len(VEHICLES)} vehicles x "
             f"{args.sols} sols x {args.per_sol} commands, 10 % of each sol rerun by a second "
             f"operator, {APPROVED_PER_SOL} approved per sol: {counts['commands']:,} commands, "
             f"{counts['superseded']:,} superseded, "
@@ -183,8 +184,16 @@ def main() -> None:
               "trip per command (on a server, each one a network round trip).")
     print(body)
     assert len(json_list := __import__("json").loads(text)) == len(entries) and json_list
-    write_section("history_log", "epec-history log over 10^5 commands",
-                  ".venv/bin/python benchmarks/bench_history_log.py", body)
+    if backend == "SQLite":
+        write_section("history_log", "epec-history log over 10^5 commands (SQLite)",
+                      f".venv/bin/python benchmarks/bench_history_log.py --seed {args.seed}",
+                      body)
+    else:
+        write_section("history_log-postgresql",
+                      "epec-history log over 10^5 commands (PostgreSQL)",
+                      "scripts/pg-test-server run sh -c '.venv/bin/python "
+                      "benchmarks/bench_history_log.py --history \"$EPEC_TEST_POSTGRES\" "
+                      f"--seed {args.seed}'", body)
 
 
 if __name__ == "__main__":
