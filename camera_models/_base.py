@@ -236,6 +236,19 @@ class CameraModel:
         range_m : (N,) or ()
             cmod's range: the distance along A from C of the (distortion-moved) point.
         d_pixel_d_point : (N, 2, 3) or (2, 3), only if ``jacobian``; NaN where pixels are.
+
+        References
+        ----------
+        Bajracharya et al. 2007, §3.2-3.3: the ring template is projected through the
+        camera model, and the fiducial predicted in each eye; Gennery 2006 (CAHVORE).
+
+        Examples
+        --------
+        >>> from camera_models import CAHV
+        >>> m = CAHV(c=[0, 0, 0], a=[1, 0, 0], h=[512, 1000, 0], v=[512, 0, 1000])
+        >>> pixels, range_m = m.project([2.0, 0.1, -0.2])
+        >>> pixels.round(3).tolist(), float(range_m)
+        ([562.0, 412.0], 2.0)
         """
         rows, lead = as_rows("points", points, 3)
         out = in_chunks(self._project_kernel, rows.shape[0], (rows,), jacobian=jacobian)
@@ -264,6 +277,18 @@ class CameraModel:
             Ray directions, unit length (for CAHVORE to the precision of |O| = 1, as cmod).
             NaN where the pixel has no ray (see the class docstring).
         d_origin_d_pixel, d_direction_d_pixel : (N, 3, 2) or (3, 2), only if ``jacobian``.
+
+        References
+        ----------
+        Bajracharya et al. 2007, §3.3: the detected centres' rays, triangulated by eq. 4.
+
+        Examples
+        --------
+        >>> from camera_models import CAHV
+        >>> m = CAHV(c=[0, 0, 0], a=[1, 0, 0], h=[512, 1000, 0], v=[512, 0, 1000])
+        >>> origin, direction = m.unproject([562.0, 412.0])
+        >>> (direction * 2.0 / direction[0]).round(6).tolist()    # back to the point above
+        [2.0, 0.1, -0.2]
         """
         rows, lead = as_rows("pixels", pixels, 2)
         out = in_chunks(self._unproject_kernel, rows.shape[0], (rows,), jacobian=jacobian)

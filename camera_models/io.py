@@ -407,10 +407,28 @@ def load_model(source: Any) -> CameraModel:
         - a mapping with the keys of ``to_dict()``, or a PDS3 GEOMETRIC_CAMERA_MODEL group;
         - a model, returned as is.
 
+    Returns
+    -------
+    CameraModel
+        A :class:`CAHV`, :class:`CAHVOR` or :class:`CAHVORE`.
+
     Raises
     ------
     CameraModelError
         Naming the file (or input) and the reason.
+
+    References
+    ----------
+    Bajracharya et al. 2007, §3.2-3.3: the hazcams' models, as each EDR's label carries
+    them (GEOMETRIC_CAMERA_MODEL); Gennery 2006 for CAHVORE.
+
+    Examples
+    --------
+    >>> from camera_models import load_model
+    >>> m = load_model({"model_type": "CAHV", "c": [0, 0, 0], "a": [1, 0, 0],
+    ...                 "h": [512, 1000, 0], "v": [512, 0, 1000]})
+    >>> type(m).__name__, m.project([2.0, 0.1, -0.2])[0].round(3).tolist()
+    ('CAHV', [562.0, 412.0])
     """
     if isinstance(source, CameraModel):
         return source

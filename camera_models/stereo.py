@@ -56,6 +56,20 @@ def triangulate(
     - rays whose closest approach lies behind either origin (negative distance along a
       ray: the rays diverge): NaN point, the gap as computed (it is still the true
       distance between the rays).
+
+    References
+    ----------
+    Bajracharya et al. 2007, §3.3, eq. 4 (the midpoint of the closest points) and the ray
+    gap check of §3.3.
+
+    Examples
+    --------
+    Two eyes 0.2 m apart, both looking at the point (2, 0.1, 0) m:
+
+    >>> from camera_models import triangulate
+    >>> points_m, gap_m = triangulate([0, 0, 0], [1, 0.05, 0], [0, 0.2, 0], [1, -0.05, 0])
+    >>> points_m.round(6).tolist(), bool(gap_m < 1e-12)
+    ([2.0, 0.1, 0.0], True)
     """
     try:
         o_a, r_a, o_b, r_b = np.broadcast_arrays(

@@ -306,7 +306,34 @@ def load_config(path: str | Path | None = None) -> EpecConfig:
     """Read a YAML configuration; when ``path`` is None, the file named by ``EPEC_CONFIG``
     (the site's configuration), else the defaults.
 
-    Raises ``ConfigError`` naming the file and the first invalid key."""
+    Parameters
+    ----------
+    path : str, path or None
+        An ``epec-config/1`` YAML file; keys it leaves out keep their defaults.
+
+    Returns
+    -------
+    EpecConfig
+        Every section (``fiducial``, ``detector``, ``checks``, ``correction``,
+        ``calibration``, ...), validated.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the first invalid key.
+
+    References
+    ----------
+    Bajracharya et al. 2007, §3.2-3.4 and §5: the ring's dimensions, the detector's
+    thresholds and the checks' limits the paper's algorithm is run with.
+
+    Examples
+    --------
+    >>> from epec_ground.config import load_config
+    >>> config = load_config(None)                # no file, no EPEC_CONFIG: the defaults
+    >>> config.checks.max_correction_m, config.checks.vicinity_radius_m
+    (0.03, 0.1)
+    """
     if path is None:
         path = os.environ.get(CONFIG_ENV) or None
     if path is None:

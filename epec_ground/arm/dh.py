@@ -287,11 +287,35 @@ class Arm:
 
         Parameters
         ----------
-        joints_rad : (5,) or (N, 5) commanded (encoder) joint angles, radians.
-        tool : tool frame name (``MI``, ``RAT``, ``MB``, ``APXS``, ``TURRET`` on MER).
-        gravity : None for the rigid arm, or a unit gravity vector in the rover frame
-            ((3,) or (N, 3), label ``ARTICULATION_DEV_VECTOR`` named GRAVITY): the pose of
-            the sagged arm, ``forward(q + deflection(q))`` (:mod:`epec_ground.arm.sag`).
+        joints_rad : (5,) or (N, 5) array_like
+            Commanded (encoder) joint angles, radians.
+        tool : str
+            Tool frame name (``MI``, ``RAT``, ``MB``, ``APXS``, ``TURRET`` on MER).
+        gravity : None or (3,) or (N, 3) array_like
+            None for the rigid arm, or a unit gravity vector in the rover frame (label
+            ``ARTICULATION_DEV_VECTOR`` named GRAVITY): the pose of the sagged arm,
+            ``forward(q + deflection(q))`` (:mod:`epec_ground.arm.sag`).
+
+        Returns
+        -------
+        Pose
+            ``.position`` (3,) or (N, 3) metres, ``.rotation`` (3, 3) or (N, 3, 3),
+            ``.approach`` (the tool z axis), rover frame.
+
+        References
+        ----------
+        Bajracharya et al. 2007, §3 and §3.4: the kinematic position of the fiducial, whose
+        difference from the stereo position is the correction vector.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from epec_ground.arm import load_arm
+        >>> pose = load_arm("MER1").forward(np.radians([0, -60, 120, -60, 0]), tool="MB")
+        >>> pose.position.round(4).tolist()
+        [0.9443, 0.0671, -0.2353]
+        >>> (pose.approach.round(4) + 0.0).tolist()
+        [-0.1736, 0.9848, 0.0]
         """
         q = as_joints(joints_rad)
         if gravity is not None:
@@ -319,7 +343,45 @@ class Arm:
     def inverse(self, position_m, approach, tool: str = "MB", seed=None, gravity=None):
         """Joint angles placing ``tool`` at ``position_m`` with tool z along ``approach``.
 
-        See :func:`epec_ground.arm.inverse.inverse`.
+        Parameters
+        ----------
+        position_m : (3,) or (N, 3) array_like
+            Target tool position, rover frame, metres.
+        approach : (3,) or (N, 3) array_like
+            Target tool z axis (normalized here).
+        tool : str
+            Tool frame name.
+        seed : None or (5,) or (N, 5) array_like
+            Current joints: the in-limit branch nearest it in joint space is returned
+            (default: the middle of the joint limits).
+        gravity : None or (3,) array_like
+            Unit gravity vector, rover frame: the joints whose *sagged* pose lands there.
+
+        Returns
+        -------
+        (5,) or (N, 5) ndarray
+            Commanded joint angles, radians (:func:`epec_ground.arm.inverse.inverse`).
+
+        Raises
+        ------
+        UnreachableError
+            Naming the target and the failing constraint (reach, approach, joint limit).
+
+        References
+        ----------
+        Bajracharya et al. 2007, §3.4: the corrected target is commanded through the arm's
+        inverse kinematics.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from epec_ground.arm import load_arm
+        >>> arm = load_arm("MER1")
+        >>> joints = np.radians([0, -60, 120, -60, 0])
+        >>> pose = arm.forward(joints, tool="MB")
+        >>> found = arm.inverse(pose.position, pose.approach, tool="MB", seed=joints)
+        >>> bool(np.allclose(found, joints, atol=1e-9))
+        True
         """
         return _inverse.inverse(self, position_m, approach, tool=tool, seed=seed,
                                 gravity=gravity)

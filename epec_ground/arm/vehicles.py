@@ -210,7 +210,36 @@ def arm_from_mapping(data: Mapping, source: str = "<mapping>") -> Arm:
 
 
 def load_arm(source) -> Arm:
-    """An arm by vehicle name (``MER1``/Opportunity, ``MER2``/Spirit), YAML path or mapping."""
+    """An arm by vehicle name (``MER1``/Opportunity, ``MER2``/Spirit), YAML path or mapping.
+
+    Parameters
+    ----------
+    source : str, path, mapping or Arm
+        A vehicle name (case-insensitive; the flight calibration of its IDD), an
+        ``epec-arm/1`` YAML file, the same mapping, or an :class:`Arm` (returned as is).
+
+    Returns
+    -------
+    Arm
+        The 5-DOF arm with its D-H parameters, joint limits and tool frames.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the reason (unknown vehicle, unreadable or invalid YAML).
+
+    References
+    ----------
+    Bajracharya et al. 2007, §1 and §3: the MER Instrument Deployment Device, whose
+    kinematic model gives the fiducial's kinematic position.
+
+    Examples
+    --------
+    >>> from epec_ground.arm import load_arm
+    >>> arm = load_arm("MER1")
+    >>> arm.vehicle, arm.name, arm.tool_names
+    ('MER1', 'Opportunity IDD', ('MI', 'RAT', 'MB', 'APXS', 'TURRET'))
+    """
     if isinstance(source, Arm):
         return source
     if isinstance(source, Mapping):

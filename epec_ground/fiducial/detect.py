@@ -278,6 +278,32 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     ------
     DetectionError
         The ring projects behind the camera, faces away from it, or outside the image.
+
+    References
+    ----------
+    Bajracharya et al. 2007, §3.2 (the template projected through the camera model,
+    the search over offsets, the sub-pixel fit) and Figures 13-15.
+
+    Examples
+    --------
+    A ring rendered 0.6 m in front of a pinhole camera, found from a kinematic pose about a
+    centimetre off:
+
+    >>> import numpy as np
+    >>> from camera_models import CAHV
+    >>> from epec_ground.config import load_config
+    >>> from epec_ground.fiducial import detect_ring
+    >>> from epec_ground.sim.conditions import Conditions
+    >>> from epec_ground.sim.render import face_on_pose
+    >>> from epec_ground.sim.scenes import kinematic_error, render_scene
+    >>> camera = CAHV(c=[0, 0, 0], a=[1, 0, 0], h=[512, 1000, 0], v=[512, 0, 1000])
+    >>> config, rng = load_config(None), np.random.default_rng(1)
+    >>> true_pose = face_on_pose(camera, np.array([512.0, 512.0]), 0.6)
+    >>> image_dn, eye, origin = render_scene(camera, true_pose, Conditions.preset("clean"),
+    ...                                      config.fiducial, rng, np.array([512.0, 512.0]))
+    >>> det = detect_ring(image_dn, camera, kinematic_error(eye.rover_T_tool, rng), config)
+    >>> det.found, bool(np.all(np.abs(det.center_px - (eye.ring_center_px + origin)) < 0.05))
+    (True, True)
     """
     image = _check_image(image_dn)
     det_cfg, fid_cfg = config.detector, config.fiducial
