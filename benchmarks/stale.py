@@ -11,6 +11,7 @@ Run: ``python3 benchmarks/stale.py [--strict]`` (``--strict``: exit 1 when one i
 from __future__ import annotations
 
 import argparse
+import ast
 import re
 import subprocess
 import sys
@@ -52,6 +53,47 @@ def changes_since(commit: str, paths: tuple[str, ...]) -> list[str] | None:
     except subprocess.CalledProcessError:
         return None
     return git("log", "--format=%h %s", f"{commit}..HEAD", "--", *paths).splitlines()
+
+
+def _code_of(source: str | None) -> str | None:
+    """The module's code without its docstrings and comments (``ast.dump``), or None when
+    it is missing or does not parse: what can move a measured figure."""
+    if source is None:
+        return None
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return None
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)
+                and body and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree)
+
+
+def _show(commit: str, path: str) -> str | None:
+    try:
+        return git("show", f"{commit}:{path}")
+    except subprocess.CalledProcessError:
+        return None
+
+
+def code_changed(commit: str, paths: tuple[str, ...]) -> list[str]:
+    """The files under ``paths`` whose code differs between ``commit`` and HEAD, docstrings
+    and comments aside (a ``.py`` file changed only in those does not move a figure; any
+    other file changed counts)."""
+    changed = git("diff", "--name-only", commit, "HEAD", "--", *paths).split()
+    out = []
+    for name in changed:
+        if name.endswith(".py"):
+            before, after = _code_of(_show(commit, name)), _code_of(_show("HEAD", name))
+            if before is not None and before == after:
+                continue
+        out.append(name)
+    return out
 
 
 def backfill(text: str) -> str:
@@ -110,10 +152,15 @@ def main() -> int:
         if logs is None:
             stale += 1
             print(f"{name:16} STALE  commit {commit[:12]} is not in this history{note}")
+        elif logs and not code_changed(commit, paths):
+            print(f"{name:16} fresh  measured at {commit[:12]}{note}; {len(logs)} commit(s) "
+                  "since changed docstrings or comments only")
         elif logs:
             stale += 1
-            print(f"{name:16} STALE  {len(logs)} commit(s) since {commit[:12]} touch "
-                  f"{', '.join(paths)}{note}; newest: {logs[0][:90]}")
+            files = code_changed(commit, paths)
+            print(f"{name:16} STALE  {len(logs)} commit(s) since {commit[:12]} change the code "
+                  f"of {len(files)} file(s) under {', '.join(paths)}{note}; e.g. "
+                  f"{', '.join(files[:3])}; newest commit: {logs[0][:70]}")
         else:
             print(f"{name:16} fresh  measured at {commit[:12]}{note}")
     print(f"{stale} stale section(s): rerun their Regenerate command" if stale
