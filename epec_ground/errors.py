@@ -4,6 +4,7 @@ into an exit code (DESIGN.md, conventions)."""
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 #: A path longer than this is shown with its middle elided ("a/b/.../y/z"): one line stays
@@ -24,15 +25,33 @@ def shown_text(text: str) -> str:
                     else c.encode("unicode_escape").decode("ascii")) for c in text)
 
 
+#: The schemes of a PostgreSQL history URI (SPEC §4).
+POSTGRES_SCHEMES = ("postgresql://", "postgres://")
+_PASSWORD_PARAM = re.compile(r"([?&]password=)[^&#]*")
+
+
+def redact(uri: str) -> str:
+    """``uri`` with any password (in the authority or a ``password=`` parameter) shown as
+    ``***``; the rest exactly as given (every message naming a history goes through it)."""
+    scheme, sep, rest = uri.partition("://")
+    if not sep:
+        return uri
+    authority, slash, tail = rest.partition("/")
+    if "@" in authority:
+        user, _, host = authority.rpartition("@")
+        if ":" in user:
+            authority = f"{user.split(':', 1)[0]}:***@{host}"
+    tail = _PASSWORD_PARAM.sub(r"\1***", tail)
+    return f"{scheme}{sep}{authority}{slash}{tail}"
+
+
 def display_path(path: str | Path) -> str:
     """A path as one line of a message can show it: control characters (DEL, newline...)
     and bytes that are not text in this locale (``surrogateescape``) escaped, and an overlong
     path shortened in the middle with its length in bytes."""
     text = str(path)
-    if text.lower().startswith(("postgresql://", "postgres://")):
-        from epec_ground.history.location import redact  # never show a password
-
-        text = redact(text)
+    if text.lower().startswith(POSTGRES_SCHEMES):
+        text = redact(text)                                 # never show a password
     text = shown_text(text)
     if len(text) > MAX_SHOWN_PATH_CHARS:
         size = len(os.fsencode(str(path))) if isinstance(path, str | Path) else len(text)

@@ -58,10 +58,6 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     # call issued's (a review module); issue 24 item 2 moves them into a review/ package
     ("upward", "epec_ground.calibration.command", "epec_ground.issued"):
         "review's calibration checks, moving to review/ (issue 24 item 2)",
-    # errors.display_path hides a PostgreSQL URI's password with the history backend's
-    # redact (new with that backend, being edited): the redaction belongs in the base
-    ("upward", "epec_ground.errors", "epec_ground.history.location"):
-        "display_path's URI redaction lives in history/location.py (PostgreSQL backend)",
 }
 
 

@@ -10,10 +10,9 @@ the name an error message shows (the password, if any, replaced by ``***``).
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 
-POSTGRES_SCHEMES = ("postgresql://", "postgres://")
+from epec_ground.errors import POSTGRES_SCHEMES, redact
 
 
 def is_postgres(history: str | os.PathLike | None) -> bool:
@@ -26,24 +25,6 @@ def history_location(value: str | os.PathLike) -> str | Path:
     if is_postgres(value):
         return str(value).strip()
     return Path(value)
-
-
-def redact(uri: str) -> str:
-    """``uri`` with any password (in the authority or a ``password=`` parameter) shown as
-    ``***``; the rest exactly as given."""
-    scheme, sep, rest = uri.partition("://")
-    if not sep:
-        return uri
-    authority, slash, tail = rest.partition("/")
-    if "@" in authority:
-        user, _, host = authority.rpartition("@")
-        if ":" in user:
-            authority = f"{user.split(':', 1)[0]}:***@{host}"
-    tail = _PASSWORD_PARAM.sub(r"\1***", tail)
-    return f"{scheme}{sep}{authority}{slash}{tail}"
-
-
-_PASSWORD_PARAM = re.compile(r"([?&]password=)[^&#]*")
 
 
 def display_history(history: str | os.PathLike) -> str:

@@ -20,8 +20,7 @@ import re
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
-from epec_ground.errors import HistoryError
-from epec_ground.history.location import redact
+from epec_ground.errors import HistoryError, redact
 
 #: The advisory lock every writer holds for its transaction ("EPEC" in ASCII).
 WRITER_LOCK_KEY = 0x45504543

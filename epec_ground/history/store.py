@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.errors import HistoryError
+from epec_ground.errors import HistoryError, redact
 from epec_ground.fileio import no_space_left, regular_file_stat
 from epec_ground.history import chain, dialect, ledger, location, schema, vicinity
 from epec_ground.history.records import (
@@ -258,7 +258,7 @@ class History:
             if foreign:
                 raise HistoryError("a PostgreSQL database but not an EPEC history (tables: "
                                    f"{', '.join(sorted(foreign)[:5])}); --new-history needs "
-                                   "an empty database", path=location.redact(str(path)))
+                                   "an empty database", path=redact(str(path)))
             return False
         finally:
             conn.close()
@@ -291,7 +291,7 @@ class History:
         schema; the history's ``path`` is the URI with its password hidden."""
         from epec_ground.history.postgres import PgConnection
 
-        name = location.redact(uri)
+        name = redact(uri)
         conn = PgConnection.connect(uri, timeout_s=timeout_s, read_only=read_only)
         try:
             version = cls.schema_version(conn)
