@@ -36,6 +36,7 @@ SHARED = Path(os.environ.get("EPEC_SHARED", REPO.parent / "shared")).resolve()
 FILES = {
     "epec": "epec_ground/epec.py",
     "checks": "epec_ground/checks.py",
+    "config": "epec_ground/config.py",
     "decide": "epec_ground/pipeline/decide.py",
     "emit": "epec_ground/pipeline/emit.py",
     "results": "epec_ground/pipeline/results.py",
@@ -58,6 +59,8 @@ TESTS = {
     "epec": ("tests/test_epec.py", ENFORCEMENT, "tests/cli/test_correct.py"),
     "checks": ("tests/test_checks.py", ENFORCEMENT, "tests/test_epec.py",
                "tests/cli/test_correct.py"),
+    "config": ("tests/test_checks.py", "tests/fiducial/test_detect.py", ENFORCEMENT,
+               "tests/test_epec.py"),
     "decide": (ENFORCEMENT, "tests/cli/test_correct.py", "tests/e2e/test_hardening.py"),
     "emit": (ENFORCEMENT, "tests/cli/test_correct.py", "tests/e2e/test_hardening.py"),
     "results": (ENFORCEMENT, "tests/cli/test_correct.py", "tests/e2e/test_hardening.py"),
@@ -135,15 +138,19 @@ MUTANTS = [
       "median_m = np.median(earlier_m, axis=0)", "median_m = np.mean(earlier_m, axis=0)"),
     M("C7", "checks", "checks", "vicinity tolerance x3",
       "deviation_m <= cfg.vicinity_tolerance_m", "deviation_m <= 3 * cfg.vicinity_tolerance_m"),
-    M("C8", "checks", "checks", "score threshold ignored",
-      "math.isfinite(score) and score >= cfg.min_score,", "math.isfinite(score),"),
-    M("C9", "checks", "checks", "contrast threshold ignored",
-      "math.isfinite(contrast) and contrast >= cfg.min_contrast,", "math.isfinite(contrast),"),
-    M("C10", "checks", "checks", "aspect threshold ignored",
-      "math.isfinite(aspect_error) and aspect_error <= cfg.max_aspect_error,",
-      "math.isfinite(aspect_error),"),
+    # the detection thresholds, judged once for detect_ring and check_detection
+    M("C8", "config", "checks", "score threshold ignored",
+      'MetricJudgement("score", _at_least(score, self.min_score)',
+      'MetricJudgement("score", math.isfinite(score)'),
+    M("C9", "config", "checks", "contrast threshold ignored",
+      'MetricJudgement("contrast", _at_least(contrast, self.min_contrast)',
+      'MetricJudgement("contrast", math.isfinite(contrast)'),
+    M("C10", "config", "checks", "aspect threshold ignored",
+      'MetricJudgement("aspect", _at_least(-aspect_error, -self.max_aspect_error)',
+      'MetricJudgement("aspect", math.isfinite(aspect_error)'),
     M("C11", "checks", "checks", "both eyes' score named score_left",
-      'checks.append(Check(f"score_{eye}",', 'checks.append(Check("score_left",'),
+      'checks += [Check(f"{j.name}_{eye}",',
+      'checks += [Check("score_left" if j.name == "score" else f"{j.name}_{eye}",'),
     M("C12", "checks", "checks", "detected always passes",
       'checks = [Check(f"detected_{eye}", found,', 'checks = [Check(f"detected_{eye}", True,'),
     M("C13", "checks", "checks", "joint limits: only finiteness",
@@ -178,8 +185,8 @@ MUTANTS = [
     M("P5", "decide", "checks", "a pair imaged far from its target commands it",
       "far = [o for o in mine if _imaged_from_m(o, target) > radius_m]", "far = []"),
     M("P6", "results", "checks", "exit 0 with a rejected observation",
-      "ok = (not self.problems and all(o.accepted for o in self.observations)",
-      "ok = (not self.problems"),
+      "and all(o.accepted or self.verification_only(o) for o in self.observations)",
+      "and True"),
     M("P7", "decide", "command", "fresh command not seeded by the imaged joints",
       "command = correct(target, correction, arm, config, seed_joints=m.joints_rad,",
       "command = correct(target, correction, arm, config, seed_joints=None,"),
@@ -216,7 +223,7 @@ MUTANTS = [
       'digest_check = Check("digest", False, None, None, exc.reason)',
       'digest_check = Check("digest", True, None, None, exc.reason)'),
     M("R9", "review", "checks", "failed recorded checks ignored",
-      "bad = [c for c in doc.checks if not c.passed]", "bad = []"),
+      "bad = [c for c in doc.checks if c.passed is False]", "bad = []"),
     M("R10", "review", "checks", "vicinity judged at the command point",
       "                return tuple(record.kinematic_position_m)",
       "                return tuple(doc.command.position_m)"),
@@ -244,8 +251,8 @@ MUTANTS = [
     # --- the detector -------------------------------------------------------------------
     M("F1", "detect", "detector", "best match on the window border accepted",
       "    if at_window_edge:\n        reasons.append", "    if False:\n        reasons.append"),
-    M("F2", "detect", "detector", "detector ignores its score threshold",
-      "    if score < det_cfg.min_score:", "    if score < 0:"),
+    # (F2, the detector ignoring its score threshold, is C8 now: detect_ring's reasons come
+    # from the same DetectorConfig.judge_metrics as check_detection's checks)
     # (F3, the sign of the range search's parabola, went with that search: the range is
     # fitted with the edges now, fiducial/edges.py)
     M("F4", "detect", "detector", "no re-projection at the detected position",
@@ -292,7 +299,6 @@ FIRST_SURVIVORS = {
     "P9": "test_the_nearest_observation_commands_its_target",
     "R9": "test_review_enforces_the_recorded_checks",
     "F1": "test_a_ring_on_the_border_of_the_search_window_is_refused",
-    "F2": "test_each_eyes_detection_metric_is_enforced (the detector's verdict)",
 }
 
 #: Issue 28: hand-made mutants of the newer code that survived every test of their concept,

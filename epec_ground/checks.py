@@ -281,9 +281,10 @@ def check_detection(detection: Any, eye: str, cfg: DetectorConfig) -> list[Check
     and aspect ratio against the predicted one.
 
     ``detection`` is an ``epec_ground.fiducial.Detection``; ``eye`` is ``"left"`` or
-    ``"right"`` and names the checks (``score_left``...). Contrast is compared by magnitude:
-    the ring may be brighter or darker than the face (SPEC §1). The aspect error is the
-    relative difference ``|aspect / predicted_aspect - 1|``.
+    ``"right"`` and names the checks (``score_left``...). The thresholds are judged by
+    ``DetectorConfig.judge_metrics``, the one judgement ``detect_ring`` gives its reasons by
+    (the contrast is polarity-free already: the ring may be brighter or darker than the face,
+    SPEC §1). The aspect error is the relative difference ``|aspect / predicted_aspect - 1|``.
     """
     eye = eye.lower()
     found = bool(getattr(detection, "found", False))
@@ -291,12 +292,7 @@ def check_detection(detection: Any, eye: str, cfg: DetectorConfig) -> list[Check
     checks = [Check(f"detected_{eye}", found, None, None,
                     "" if found else "; ".join(reasons) or "fiducial not found")]
     score = _as_float(getattr(detection, "score", None))
-    checks.append(Check(f"score_{eye}", math.isfinite(score) and score >= cfg.min_score,
-                        score, cfg.min_score))
-    contrast = abs(_as_float(getattr(detection, "contrast", None)))
-    checks.append(Check(f"contrast_{eye}",
-                        math.isfinite(contrast) and contrast >= cfg.min_contrast,
-                        contrast, cfg.min_contrast))
+    contrast = _as_float(getattr(detection, "contrast", None))
     aspect = _as_float(getattr(detection, "aspect_ratio", None))
     predicted = _as_float(getattr(detection, "predicted_aspect_ratio", None))
     if math.isfinite(aspect) and math.isfinite(predicted) and predicted > 0:
@@ -306,9 +302,8 @@ def check_detection(detection: Any, eye: str, cfg: DetectorConfig) -> list[Check
         aspect_error = relative_aspect_error(aspect, predicted)
     else:
         aspect_error = float("nan")
-    checks.append(Check(f"aspect_{eye}",
-                        math.isfinite(aspect_error) and aspect_error <= cfg.max_aspect_error,
-                        aspect_error, cfg.max_aspect_error))
+    checks += [Check(f"{j.name}_{eye}", j.passed, j.value, j.limit)
+               for j in cfg.judge_metrics(score, contrast, aspect_error)]
     return checks
 
 

@@ -128,6 +128,42 @@ class DetectorConfig(_Section):
     compression_sigma_px: Pixels(0.0, 10.0) = 0.010
     compression_rate_exponent: float = Field(1.0, ge=0.0, le=4.0)
 
+    def judge_metrics(self, score: float, contrast: float, aspect_error: float
+                      ) -> tuple[MetricJudgement, ...]:
+        """The detection thresholds (paper §3.2, Table I) judged once, for ``detect_ring``'s
+        reasons and ``checks.check_detection`` alike: score and contrast at least their
+        minimum, the relative aspect error at most its maximum; a value that is not a finite
+        number fails. The contrast is the kernel's, already independent of the ring's
+        polarity (``kernels.sector_contrast``): a negative one is a ring whose sectors
+        disagree, and fails."""
+        contrast = float(contrast)
+        return (
+            MetricJudgement("score", _at_least(score, self.min_score), float(score),
+                            self.min_score, f"score {score:.3f} < {self.min_score:.3f}"),
+            MetricJudgement("contrast", _at_least(contrast, self.min_contrast), contrast,
+                            self.min_contrast,
+                            f"contrast {contrast:.3f} < {self.min_contrast:.3f}"),
+            MetricJudgement("aspect", _at_least(-aspect_error, -self.max_aspect_error),
+                            float(aspect_error), self.max_aspect_error,
+                            f"aspect error {aspect_error:.3f} > {self.max_aspect_error:.3f}"),
+        )
+
+
+@dataclass(frozen=True)
+class MetricJudgement:
+    """One detection metric against its threshold (``DetectorConfig.judge_metrics``):
+    ``reason`` is the one-line explanation when it failed."""
+
+    name: str
+    passed: bool
+    value: float
+    limit: float
+    reason: str
+
+
+def _at_least(value: float, limit: float) -> bool:
+    return math.isfinite(value) and value >= limit
+
 
 class PairingConfig(_Section):
     """Stereo pairing and target association (SPEC §3), ``epec_ground.downlink``."""

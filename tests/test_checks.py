@@ -109,12 +109,21 @@ class FakeDetection:
     reasons: tuple[str, ...] = ()
 
 
-def test_detection_checks_name_the_eye_and_use_contrast_magnitude():
+def test_detection_checks_name_the_eye_and_judge_as_the_detector_does():
     det_cfg = DetectorConfig(min_score=0.5, min_contrast=20.0, max_aspect_error=0.1)
-    checks = check_detection(FakeDetection(True, 0.8, -35.0, 0.62, 0.60), "left", det_cfg)
+    checks = check_detection(FakeDetection(True, 0.8, 35.0, 0.62, 0.60), "left", det_cfg)
     assert [c.name for c in checks] == ["detected_left", "score_left", "contrast_left",
                                         "aspect_left"]
     assert not failed(checks)
+    # the kernel's contrast is polarity-free already: a negative one (sectors that disagree)
+    # fails here as it does in detect_ring, and so does a metric that is not a number
+    judged = det_cfg.judge_metrics(0.8, -35.0, 0.02)
+    assert [(j.name, j.passed) for j in judged] == [("score", True), ("contrast", False),
+                                                    ("aspect", True)]
+    assert judged[1].reason == "contrast -35.000 < 20.000"
+    checks = check_detection(FakeDetection(True, float("nan"), -35.0, 0.62, 0.60), "left",
+                             det_cfg)
+    assert [c.name for c in failed(checks)] == ["score_left", "contrast_left"]
     bad = check_detection(FakeDetection(False, 0.2, 5.0, 0.9, 0.6, ("no peak",)), "right",
                           det_cfg)
     assert [c.name for c in failed(bad)] == ["detected_right", "score_right",

@@ -347,13 +347,8 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     curvature = peak_curvature(result.hessian, result.score)
     aspect_mismatch = aspect_error(aspect, predicted.aspect_ratio)
 
-    reasons = []
-    if score < det_cfg.min_score:
-        reasons.append(f"score {score:.3f} < {det_cfg.min_score:.3f}")
-    if contrast_value < det_cfg.min_contrast:
-        reasons.append(f"contrast {contrast_value:.3f} < {det_cfg.min_contrast:.3f}")
-    if aspect_mismatch > det_cfg.max_aspect_error:
-        reasons.append(f"aspect error {aspect_mismatch:.3f} > {det_cfg.max_aspect_error:.3f}")
+    reasons = [j.reason for j in det_cfg.judge_metrics(score, contrast_value, aspect_mismatch)
+               if not j.passed]
     if curvature < det_cfg.min_peak_curvature:
         reasons.append(f"peak curvature {curvature:.3f} < {det_cfg.min_peak_curvature:.3f}")
     if at_window_edge:
