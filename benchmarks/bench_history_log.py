@@ -193,7 +193,7 @@ def main() -> None:
                       "epec-history log over 10^5 commands (PostgreSQL)",
                       "scripts/pg-test-server run sh -c '.venv/bin/python "
                       "benchmarks/bench_history_log.py --history \"$EPEC_TEST_POSTGRES\" "
-                      f"--seed {args.seed}'", body)
+                      f"--seed {args.seed} --repeat {args.repeat} --write'", body)
 
 
 if __name__ == "__main__":
