@@ -86,7 +86,7 @@ DISPLAY_UNITS: dict[str, tuple[str, float]] = {
     "ray_gap": _MM, "correction_magnitude": _MM, "vicinity": _MM, "ik_consistency": _MM,
     "command_point": _MM, "history_fallback": _MM, "joint_limits": _DEG, "joint_step": _DEG,
     "placement_uncertainty": _MM, "calibration": _MM,
-    # epec-review's re-derivations (epec_ground/issued.py): the ray gap of the recorded
+    # epec-review's re-derivations (epec_ground/review/history.py): the ray gap of the recorded
     # observation, the designated point's offset, the joint step of the branch
     "observation": _MM, "designated_point": _MM, "joint_branch": _DEG,
 }

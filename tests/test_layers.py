@@ -6,7 +6,7 @@ Three rules, each over every module of ``camera_models`` and ``epec_ground``:
    base (``errors``, ``fileio``, ``yamlio``, ``plain``, ``transforms``, ``config``) →
    ``camera_models`` → ``fiducial``, ``arm`` → ``epec`` (with ``checks``) → ``downlink``,
    ``uplink``, ``report``, ``history``, ``calibration``, ``uncertainty`` → ``pipeline``,
-   ``review`` (with ``issued``), ``trend`` → ``sim`` (the synthetic rover, which may use
+   ``review``, ``trend`` → ``sim`` (the synthetic rover, which may use
    everything below it) → ``cli``, ``demo``. ``camera_models`` imports nothing from
    ``epec_ground`` at all (it is a library of its own). Function-level imports count (a lazy
    import is still a dependency); imports under ``if TYPE_CHECKING:`` do not (they never run
@@ -44,8 +44,7 @@ RANKS: tuple[tuple[str, ...], ...] = (
     ("epec_ground.epec", "epec_ground.checks"),
     ("epec_ground.downlink", "epec_ground.uplink", "epec_ground.report",
      "epec_ground.history", "epec_ground.calibration", "epec_ground.uncertainty"),
-    ("epec_ground.pipeline", "epec_ground.review", "epec_ground.issued", "epec_ground.trend",
-     "epec_ground.mission"),
+    ("epec_ground.pipeline", "epec_ground.review", "epec_ground.trend", "epec_ground.mission"),
     ("epec_ground.sim",),
     ("epec_ground.cli", "epec_ground.demo"),
 )
@@ -54,10 +53,11 @@ RANKS: tuple[tuple[str, ...], ...] = (
 #: Every one is in a file another engineer was editing when this test was written (issue 24,
 #: the house round): the fix belongs to that file's rework, not to a drive-by edit.
 ALLOWED: dict[tuple[str, str, str], str] = {
-    # review's checks of a calibrated command live in calibration/command.py (:340-421) and
-    # call issued's (a review module); issue 24 item 2 moves them into a review/ package
-    ("upward", "epec_ground.calibration.command", "epec_ground.issued"):
-        "review's calibration checks, moving to review/ (issue 24 item 2)",
+    # review's checks of a calibrated command (review_vicinity, check_calibration) still
+    # live in calibration/command.py, which was being reworked when review/ became a
+    # package: they find the uplink's observation with review.history.recorded_observation
+    ("upward", "epec_ground.calibration.command", "epec_ground.review.history"):
+        "review's calibration checks, still in calibration/command.py (to move to review/)",
     # errors.display_path hides a PostgreSQL URI's password with the history backend's
     # redact (new with that backend, being edited): the redaction belongs in the base
     ("upward", "epec_ground.errors", "epec_ground.history.location"):

@@ -419,7 +419,7 @@ def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) ->
     from types import SimpleNamespace
 
     from epec_ground.fileio import sha256_file
-    from epec_ground.issued import recorded_observation
+    from epec_ground.review.history import recorded_observation
 
     ref = doc_uplink.calibration
     limit = config.checks.vicinity_tolerance_m

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import click
 
-from epec_ground.checks import check_unit, format_check_limit, format_check_quantity
+from epec_ground.checks import format_check_limit, format_check_quantity
 from epec_ground.cli._common import (
     command,
     exit_status_help,
@@ -64,38 +64,32 @@ def _provenance_lines(doc) -> list[str]:
     return lines
 
 
-def render(console, result, approval=None, approval_refused: str | None = None) -> None:
-    """The review as people read it: command, checks, diff, verdict."""
-    from rich.panel import Panel
+def _command_tables(doc):
+    """The joints, and the command, designated and correction vectors."""
+    from rich.table import Table
+
+    cmd = Table(title="Command", title_justify="left", show_edge=False)
+    cmd.add_column("")
+    for i in range(5):
+        cmd.add_column(f"j{i + 1}", justify="right")
+    cmd.add_row("joints (deg)", *[f"{math.degrees(j):.4f}" for j in doc.command.joints_rad])
+    pos = Table(show_edge=False, show_header=True)
+    pos.add_column("")
+    for axis in ("x", "y", "z"):
+        pos.add_column(axis, justify="right")
+    pos.add_row("command (m)", *[f"{v:.5f}" for v in doc.command.position_m])
+    pos.add_row("designated (m)", *[f"{v:.5f}" for v in doc.designated_position_m])
+    pos.add_row("correction (mm)", *[f"{v * 1e3:+.3f}" for v in doc.correction.correction_m])
+    pos.add_row("approach", *[f"{v:+.5f}" for v in doc.command.approach])
+    if doc.command.gravity is not None:
+        pos.add_row("gravity", *[f"{v:+.5f}" for v in doc.command.gravity])
+    return cmd, pos
+
+
+def _checks_table(result):
+    """Every check: PASS, FAIL or n/a, its value and limit in their units, its detail."""
     from rich.table import Table
     from rich.text import Text
-
-    doc = result.document
-    title = f"epec-review {result.path.name}"
-    if doc is not None:
-        title += (f" — {doc.vehicle} sol {doc.sol} target {doc.target_id} "
-                  f"(tool {doc.tool}, correction from {doc.correction.source})")
-    console.print(Text(title, style="bold"))
-    for line in _provenance_lines(doc):
-        console.print(Text(line))
-    if doc is not None:
-        cmd = Table(title="Command", title_justify="left", show_edge=False)
-        cmd.add_column("")
-        for i in range(5):
-            cmd.add_column(f"j{i + 1}", justify="right")
-        cmd.add_row("joints (deg)", *[f"{math.degrees(j):.4f}" for j in doc.command.joints_rad])
-        console.print(cmd)
-        pos = Table(show_edge=False, show_header=True)
-        pos.add_column("")
-        for axis in ("x", "y", "z"):
-            pos.add_column(axis, justify="right")
-        pos.add_row("command (m)", *[f"{v:.5f}" for v in doc.command.position_m])
-        pos.add_row("designated (m)", *[f"{v:.5f}" for v in doc.designated_position_m])
-        pos.add_row("correction (mm)", *[f"{v * 1e3:+.3f}" for v in doc.correction.correction_m])
-        pos.add_row("approach", *[f"{v:+.5f}" for v in doc.command.approach])
-        if doc.command.gravity is not None:
-            pos.add_row("gravity", *[f"{v:+.5f}" for v in doc.command.gravity])
-        console.print(pos)
 
     checks = Table(title="Checks", title_justify="left", show_edge=False)
     for column, justify in (("check", "left"), ("", "left"), ("value", "right"),
@@ -107,45 +101,58 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
                   else Text("FAIL", style="bold red"))
         checks.add_row(check.name, status, format_check_quantity(check.name, check.value),
                        format_check_limit(check.name, check.limit), check.detail)
-    console.print(checks)
+    return checks
 
-    diff = result.diff
-    if diff is not None:
-        table = Table(title=f"Diff against {diff.baseline}", title_justify="left",
-                      show_edge=False)
-        table.add_column("")
-        table.add_column("before", justify="right")
-        table.add_column("after", justify="right")
-        table.add_column("change", justify="right")
-        for i, (b, a) in enumerate(zip(diff.joints_before_rad, diff.joints_after_rad)):
-            table.add_row(f"j{i + 1} (deg)", f"{math.degrees(b):.4f}", f"{math.degrees(a):.4f}",
-                          f"{math.degrees(a - b):+.4f}")
-        gx, gy, gz = (c * 1e3 for c in diff.designated_delta_m)
-        table.add_row("designated point (mm)", "", "",
-                      f"[{gx:+.3f}, {gy:+.3f}, {gz:+.3f}] "
-                      f"|{math.hypot(gx, gy, gz):.3f}|")
-        dx, dy, dz = (c * 1e3 for c in diff.position_delta_m)
-        table.add_row("command point (mm)", "", "",
-                      f"[{dx:+.3f}, {dy:+.3f}, {dz:+.3f}] |{diff.position_delta_norm_m * 1e3:.3f}|")
-        table.add_row("approach (deg)", "", "", f"{math.degrees(diff.approach_change_rad):.4f}")
-        cb = ", ".join(f"{c * 1e3:+.3f}" for c in diff.correction_before_m)
-        ca = ", ".join(f"{c * 1e3:+.3f}" for c in diff.correction_after_m)
-        table.add_row("correction (mm)", f"[{cb}]", f"[{ca}]",
-                      f"|Δ| {diff.correction_change_norm_m * 1e3:.3f}")
-        console.print(table)
-        if diff.check_changes is None:
-            console.print("checks of the baseline: not available")
-        elif not diff.check_changes:
-            console.print("checks that changed: none")
-        else:
-            for change in diff.check_changes:
-                before = "—" if change.before_passed is None else (
-                    "pass" if change.before_passed else "FAIL")
-                after = "—" if change.after_passed is None else (
-                    "pass" if change.after_passed else "FAIL")
-                console.print(f"check changed: {change.name}: {before} → {after}")
-    for note in result.notes:
-        console.print(Text(f"note: {note}", style="yellow"))
+
+def _diff_table(diff):
+    """The command against its baseline: joints, points, approach and correction."""
+    from rich.table import Table
+
+    table = Table(title=f"Diff against {diff.baseline}", title_justify="left",
+                  show_edge=False)
+    table.add_column("")
+    table.add_column("before", justify="right")
+    table.add_column("after", justify="right")
+    table.add_column("change", justify="right")
+    for i, (b, a) in enumerate(zip(diff.joints_before_rad, diff.joints_after_rad)):
+        table.add_row(f"j{i + 1} (deg)", f"{math.degrees(b):.4f}", f"{math.degrees(a):.4f}",
+                      f"{math.degrees(a - b):+.4f}")
+    gx, gy, gz = (c * 1e3 for c in diff.designated_delta_m)
+    table.add_row("designated point (mm)", "", "",
+                  f"[{gx:+.3f}, {gy:+.3f}, {gz:+.3f}] "
+                  f"|{math.hypot(gx, gy, gz):.3f}|")
+    dx, dy, dz = (c * 1e3 for c in diff.position_delta_m)
+    table.add_row("command point (mm)", "", "",
+                  f"[{dx:+.3f}, {dy:+.3f}, {dz:+.3f}] |{diff.position_delta_norm_m * 1e3:.3f}|")
+    table.add_row("approach (deg)", "", "", f"{math.degrees(diff.approach_change_rad):.4f}")
+    cb = ", ".join(f"{c * 1e3:+.3f}" for c in diff.correction_before_m)
+    ca = ", ".join(f"{c * 1e3:+.3f}" for c in diff.correction_after_m)
+    table.add_row("correction (mm)", f"[{cb}]", f"[{ca}]",
+                  f"|Δ| {diff.correction_change_norm_m * 1e3:.3f}")
+    return table
+
+
+def _check_change_lines(diff) -> list[str]:
+    """Which checks changed outcome against the baseline."""
+    if diff.check_changes is None:
+        return ["checks of the baseline: not available"]
+    if not diff.check_changes:
+        return ["checks that changed: none"]
+    lines = []
+    for change in diff.check_changes:
+        before = "—" if change.before_passed is None else (
+            "pass" if change.before_passed else "FAIL")
+        after = "—" if change.after_passed is None else (
+            "pass" if change.after_passed else "FAIL")
+        lines.append(f"check changed: {change.name}: {before} → {after}")
+    return lines
+
+
+def _print_verdict(console, result) -> None:
+    """The red WARNING block naming each failed check, or the green GO line; then the
+    approval written or refused."""
+    from rich.panel import Panel
+    from rich.text import Text
 
     if not result.passed:
         body = Text("\n".join(_hazard_lines(result)) or "the file cannot be trusted")
@@ -159,12 +166,38 @@ def render(console, result, approval=None, approval_refused: str | None = None) 
         counted = (f"all {passed} checks passed" if not na else
                    f"{passed} checks passed, {len(na)} n/a ({', '.join(c.name for c in na)})")
         console.print(Text(f"GO — {counted} (digest {digest[:19]}…)", style="bold green"))
+    approval = result.approval
     if approval is not None:
         console.print(Text(f"APPROVED by {approval.reviewer} at {approval.approved_utc} → "
                            f"{approval.path} (recorded in {approval.history_path})",
                            style="bold green"))
-    if approval_refused:
-        console.print(Text(f"APPROVAL REFUSED: {approval_refused}", style="bold red"))
+    if result.approval_refused:
+        console.print(Text(f"APPROVAL REFUSED: {result.approval_refused}", style="bold red"))
+
+
+def render(console, result) -> None:
+    """The review as people read it: command, checks, diff, verdict."""
+    from rich.text import Text
+
+    doc = result.document
+    title = f"epec-review {result.path.name}"
+    if doc is not None:
+        title += (f" — {doc.vehicle} sol {doc.sol} target {doc.target_id} "
+                  f"(tool {doc.tool}, correction from {doc.correction.source})")
+    console.print(Text(title, style="bold"))
+    for line in _provenance_lines(doc):
+        console.print(Text(line))
+    if doc is not None:
+        for table in _command_tables(doc):
+            console.print(table)
+    console.print(_checks_table(result))
+    if result.diff is not None:
+        console.print(_diff_table(result.diff))
+        for line in _check_change_lines(result.diff):
+            console.print(line)
+    for note in result.notes:
+        console.print(Text(f"note: {note}", style="yellow"))
+    _print_verdict(console, result)
 
 
 EXIT_STATUSES = exit_status_help(
@@ -257,81 +290,11 @@ def _review_one(uplink, against, history, history_path, given, mission, arm_sour
                 reviewer, console) -> tuple[dict, int]:
     """Review (and approve) one file: its JSON item and exit status; ``console`` None for
     ``--json``."""
-    from epec_ground.config import config_sha256
-    from epec_ground.history.ledger import ALLOWED_FROM, CURRENT, LedgerRefusal, refusal
-    from epec_ground.mission import judge
-    from epec_ground.review import approval_refusal, review_uplink
-    from epec_ground.review import approve as approve_review
-    from epec_ground.uplink import read_uplink
+    from epec_ground.review import review_command
 
-    try:
-        made_with = read_uplink(uplink, verify=False).provenance.config_sha256
-    except Exception:       # review_uplink says what is wrong with the file
-        made_with = None
-    judged = judge(given, mission, approve=approve, made_with=made_with, history=history)
-    result = review_uplink(uplink, config=judged.config, arm=arm_source, history=history,
-                           against=against)
-    for note in reversed(judged.notes):
-        result = _with_note(result, note)
-    if history is None:
-        result = _without_history(result, history_path)
-    doc = result.document
-    state = None if history is None or doc is None else history.command_state(doc.digest)
-    stale = None
-    if state is not None and state[0] not in CURRENT:
-        stale = refusal(doc.digest, state[0], state[1], "approved")
-        result = _with_note(result, f"NOT CURRENT: the command ledger records it as "
-                                    f"{state[0]}" + (f", superseded by {state[1]}"
-                                                     if state[1] else "") + ": do not uplink")
-    approval, refused = None, None
-    if approve:
-        refused = approval_refusal(result, reviewer)
-        if refused is None and state is not None and state[0] not in ALLOWED_FROM["approved"]:
-            refused = refusal(doc.digest, state[0], state[1], "approved")
-        if refused is None:
-            try:
-                approval = approve_review(result, reviewer, history,
-                                          config_sha256=config_sha256(judged.config))
-            except LedgerRefusal as exc:     # another process moved it meanwhile
-                refused = str(exc)
-        if approval is not None and history is not None:    # the state it is left in
-            state = history.command_state(doc.digest) or state
-    out = result.to_dict()
-    out["state"] = None if state is None else state[0]
-    out["superseded_by"] = None if state is None else state[1]
-    out["config_sha256"] = config_sha256(judged.config)
-    out["mission_config_sha256"] = judged.mission_sha256
-    for check in out["checks"]:        # the unit of each value and limit (SPEC §1)
-        check["unit"] = check_unit(check["name"])
-    out["approval"] = None if approval is None else {
-        "path": str(approval.path), "digest": approval.digest,
-        "reviewer": approval.reviewer, "approved_utc": approval.approved_utc,
-        "history": str(approval.history_path)}
-    out["approval_refused"] = refused
+    result = review_command(uplink, history=history, history_label=history_name(history_path),
+                            given=given, mission=mission, against=against, arm=arm_source,
+                            approve=approve, reviewer=reviewer)
     if console is not None:
-        render(console, result, approval, refused)
-    return out, 0 if result.passed and not refused and stale is None else 1
-
-
-def _without_history(result, history_path: Path):
-    """A command is not GO on the strength of a check that could not run: without the
-    mission history the vicinity check (paper §6) fails, and the note says why."""
-    import dataclasses
-
-    from epec_ground.checks import Check
-
-    name = history_name(history_path)
-    checks = tuple(
-        Check(c.name, False, None, c.limit, f"history {name} not found: earlier "
-                                             "corrections not compared")
-        if c.name == "vicinity" else c for c in result.checks)
-    result = dataclasses.replace(result, checks=checks)
-    return _with_note(result, f"history {name} not found: no vicinity comparison and "
-                              "no last-approved baseline (epec-correct writes the history; "
-                              "pass --history)")
-
-
-def _with_note(result, note: str):
-    import dataclasses
-
-    return dataclasses.replace(result, notes=(note, *result.notes))
+        render(console, result)
+    return result.to_dict(), result.exit_code

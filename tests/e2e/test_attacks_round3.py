@@ -198,7 +198,7 @@ def test_a_verified_sol_is_trusted_only_until_another_connection_writes(tmp_path
 
 @pytest.fixture()
 def file_checks_only(monkeypatch):
-    import epec_ground.review as review_module
+    import epec_ground.review.run as review_module
 
     monkeypatch.setattr(review_module, "issued_checks", lambda *args: [])
 

@@ -1,6 +1,7 @@
-"""Review re-derives an uplink from what ``epec-correct`` recorded, never from the file alone
-(issue 13): a file rewritten with the tool's own writer has a valid digest, so the digest
-proves only that the bytes are whole, not that the command is the one computed.
+"""Review's checks from the mission history: an uplink re-derived from what ``epec-correct``
+recorded, never from the file alone (issue 13): a file rewritten with the tool's own writer
+has a valid digest, so the digest proves only that the bytes are whole, not that the command
+is the one computed.
 
 ``issued``
     The history records this digest as an uplink ``epec-correct`` wrote, for the file's
@@ -19,6 +20,9 @@ proves only that the bytes are whole, not that the command is the one computed.
 ``joint_branch``
     The joints are the inverse-kinematics branch nearest the joints the arm was imaged at
     (the seed ``epec-correct`` used, paper §3.1), not another branch reaching the same pose.
+
+``history_chain``
+    The tamper-evident chain of every sol the review read (:func:`check_history_chain`).
 
 Each is a ``checks.Check``; a check that cannot run (no history, the downlink gone) fails:
 a command is never GO on what could not be re-derived.
