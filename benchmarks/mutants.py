@@ -45,7 +45,8 @@ FILES = {
     "review_run": "epec_ground/review/run.py",
     "review_result": "epec_ground/review/result.py",
     "review_approval": "epec_ground/review/approval.py",
-    "uplink": "epec_ground/uplink.py",
+    "uplink_digest": "epec_ground/uplink/digest.py",
+    "uplink_schema": "epec_ground/uplink/schema.py",
     "detect": "epec_ground/fiducial/detect.py",
     "search": "epec_ground/fiducial/search.py",
     "trend": "epec_ground/trend.py",
@@ -68,7 +69,8 @@ TESTS = {
     **{key: ("tests/cli/test_review.py", ENFORCEMENT) for key in (
         "review_file", "review_vicinity", "review_placement", "review_run", "review_result",
         "review_approval")},
-    "uplink": ("tests/test_uplink.py", "tests/test_tampering.py", "tests/cli/test_review.py"),
+    **{key: ("tests/test_uplink.py", "tests/test_tampering.py", "tests/cli/test_review.py")
+       for key in ("uplink_digest", "uplink_schema")},
     "detect": ("tests/fiducial", "tests/test_epec.py", ENFORCEMENT),
     "search": ("tests/fiducial", "tests/test_epec.py"),
     "trend": ("tests/test_trend.py",),
@@ -243,10 +245,10 @@ MUTANTS = [
     M("H1", "chain", "checks", "rows of a sol with no chain entry not flagged",
       "            if now != EMPTY_ROWS_SHA256:", "            if False:"),
     # --- uplink files -------------------------------------------------------------------
-    M("U1", "uplink", "checks", "digest mismatch not raised",
-      "    if actual != recorded:\n        raise TamperError",
+    M("U1", "uplink_digest", "checks", "digest mismatch not raised",
+      "    if trailer_line(content)[1] != recorded:\n        raise TamperError",
       "    if False:\n        raise TamperError"),
-    M("U2", "uplink", "checks", "non-canonical file accepted",
+    M("U2", "uplink_schema", "checks", "non-canonical file accepted",
       "        if _content_bytes(model) != content:", "        if False:"),
     # --- the detector -------------------------------------------------------------------
     M("F1", "detect", "detector", "best match on the window border accepted",

@@ -33,23 +33,43 @@ def yaml_error_tail(exc: yaml.YAMLError) -> str:
     return f" at line {mark.line + 1}: {problem}" if mark is not None else f": {problem}"
 
 
+def parse_yaml(data: bytes, path: str | Path | None, *, what: str | None = None,
+               error: type[EpecError] = InputError, tags_are_schema_errors: bool = False
+               ) -> Any:
+    """``yaml.safe_load`` of the UTF-8 bytes ``data`` read from ``path``: the one YAML reader.
+
+    Every failure is one ``error`` naming the file: ``"<what> is not UTF-8 text (byte N)"``,
+    ``"<what> is not valid YAML at line N: <problem>"`` (without ``what``: the same, from
+    "not"). A Python object tag never executes; with ``tags_are_schema_errors`` (the
+    digested files of ``epec_ground.uplink``, whose content is plain values only) it is
+    named ``"schema error: YAML tag refused (...)"`` instead of a syntax error."""
+    subject = "" if what is None else f"{what} is "
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{subject}not UTF-8 text (byte {exc.start})", path=path) from exc
+    try:
+        return yaml.safe_load(text)
+    except yaml.constructor.ConstructorError as exc:
+        if not tags_are_schema_errors:
+            raise error(f"{subject}not valid YAML{yaml_error_tail(exc)}", path=path) from exc
+        tag = getattr(exc, "problem", "") or ""
+        raise error(f"schema error: YAML tag refused ({tag.strip()}); "
+                    "only plain YAML values are accepted", path=path) from exc
+    except yaml.YAMLError as exc:
+        raise error(f"{subject}not valid YAML{yaml_error_tail(exc)}", path=path) from exc
+
+
 def read_yaml_file(path: str | Path, *, what: str, error: type[EpecError] = InputError,
                    max_bytes: int | None = None) -> Any:
-    """``yaml.safe_load`` of the regular UTF-8 file at ``path``.
+    """:func:`parse_yaml` of the regular file at ``path``.
 
     ``what`` names the file in messages ("targets file", "configuration"); ``error`` is the
     ``EpecError`` class raised; a file larger than ``max_bytes`` is refused unread."""
     path = Path(path)
     data = read_bounded(path, what=what, error=error,
                         max_bytes=MAX_YAML_BYTES if max_bytes is None else max_bytes)
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise error(f"{what} is not UTF-8 text", path=path) from exc
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise error(f"{what} is not valid YAML{yaml_error_tail(exc)}", path=path) from exc
+    return parse_yaml(data, path, what=what, error=error)
 
 
 def first_validation_problem(exc: ValidationError, top_level: str = "(top level)",

@@ -69,9 +69,11 @@ def issued_bare(tmp_path_factory):
     """T1 of sol 100 through ``epec-correct`` as a version before ``prepared_by`` wrote it
     (no ``--operator``, no login name): the uplink names no preparer."""
     import epec_ground.uplink
+    import epec_ground.uplink.schema
 
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(epec_ground.uplink, "login_name", lambda: None)
+    with pytest.MonkeyPatch.context() as patch:     # --operator's default and build_uplink's
+        for module in (epec_ground.uplink, epec_ground.uplink.schema):
+            patch.setattr(module, "login_name", lambda: None)
         return _correct_sol_100(tmp_path_factory, "bare", target_ids=("T1",))
 
 

@@ -1,28 +1,16 @@
-"""Uplink command files (SPEC §4): canonical form, digest, atomic write, strict read.
+"""The uplink schema (SPEC §4): the document, its canonical form, atomic write, strict read.
 
 One file holds one arm command for one target. A person reviews it (``epec-review``) and
 approves it before it goes out, so the file must say exactly what will be uplinked and any
 change to it after ``epec-correct`` wrote it must be caught.
 
-Canonical form and digest
--------------------------
-The writer is a small deterministic YAML emitter, not ``yaml.dump``: keys in the SPEC §4
-order, vectors as flow lists, every float written with ``repr`` (the shortest text that reads
-back as the same IEEE double; ``.0`` is added to an exponent form such as ``1e-05`` because
-YAML 1.1 needs the dot), strings plain when YAML reads them back unchanged and JSON-quoted
-otherwise, LF newlines, UTF-8. :func:`canonical_bytes` is that text for everything but the
-digest; the file is those bytes followed by exactly one trailer line::
+The file is the canonical bytes of the document (``uplink/digest.py``: the deterministic
+emitter, keys in the SPEC §4 order) followed by its digest trailer line. Two rules together
+make every single-byte edit detectable and named as tampering:
 
-    digest: "sha256:<64 lowercase hex>"
-
-and the digest is the SHA-256 of the canonical bytes, i.e. of every byte of the file before
-the trailer. Two rules together make every single-byte edit detectable and named as
-tampering:
-
-1. The digest is checked on the raw bytes *before* anything is parsed, so an edit anywhere
-   above the trailer (a value, a space, a comment, a newline) changes the hash, and an edit
-   in the trailer either changes the hex or breaks the trailer's fixed pattern. Both raise
-   :class:`~epec_ground.errors.TamperError` naming the file.
+1. The digest is checked on the raw bytes *before* anything is parsed
+   (``digest.split_trailer``): any edit raises :class:`~epec_ground.errors.TamperError`
+   naming the file.
 2. After the digest matches, the file must also be its own canonical re-serialization (the
    parsed values written again give the same bytes). So the digest is a function of the
    command's values alone (``compute_digest(doc)`` equals the digest in the file), a file
@@ -36,8 +24,6 @@ vector lengths, a non-unit approach, an unknown schema).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -45,7 +31,6 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import yaml
 from pydantic import (
     AllowInfNan,
     BaseModel,
@@ -58,18 +43,20 @@ from pydantic import (
 )
 
 from epec_ground.errors import InputError, TamperError
-from epec_ground.fileio import atomic_write_bytes, read_bounded
+from epec_ground.fileio import atomic_write_bytes
 from epec_ground.identity import identity_name
-from epec_ground.yamlio import first_validation_problem, yaml_error_tail
+from epec_ground.uplink.approvals import APPROVAL_SCHEMA
+from epec_ground.uplink.digest import (
+    lossless_yaml_bytes,
+    read_bytes,
+    split_trailer,
+    trailer_line,
+)
+from epec_ground.yamlio import first_validation_problem, parse_yaml
 
 UPLINK_SCHEMA = "epec-uplink/1"
-APPROVAL_SCHEMA = "epec-approval/1"
-DIGEST_PREFIX = "sha256:"
-MAX_FILE_BYTES = 1 << 20
 UNIT_TOLERANCE = 1e-6
 
-_TRAILER_RE = re.compile(rb'digest: "sha256:([0-9a-f]{64})"\n\Z')
-_PLAIN_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-/]*\Z")
 _FILENAME_PART_RE = re.compile(r"[A-Za-z0-9_.\-]+\Z")
 
 
@@ -221,7 +208,7 @@ class UplinkDocument(BaseModel):
         return all(c.passed is not False for c in self.checks)
 
 
-# --- canonical mapping and emitter -----------------------------------------------------------
+# --- canonical mapping ---------------------------------------------------------------------
 
 
 def _plain(value: Any) -> Any:
@@ -301,84 +288,11 @@ def _canonical_mapping(model: UplinkDocument, *, with_digest: bool = True) -> di
     return out
 
 
-def format_float(value: float) -> str:
-    """Lossless YAML text of a finite float: ``repr`` with a ``.0`` added before a bare
-    exponent (``1e-05`` -> ``1.0e-05``) so YAML 1.1 reads it as a float."""
-    value = float(value)
-    if not math.isfinite(value):
-        raise InputError(f"cannot write a non-finite number ({value!r})")
-    text = repr(value)
-    if "e" in text and "." not in text:
-        mantissa, exponent = text.split("e")
-        text = f"{mantissa}.0e{exponent}"
-    return text
-
-
-def _format_string(value: str) -> str:
-    if _PLAIN_RE.match(value):
-        try:
-            if yaml.safe_load(value) == value:
-                return value
-        except yaml.YAMLError:
-            pass
-    return json.dumps(value, ensure_ascii=False)
-
-
-def _format_scalar(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return format_float(value)
-    if isinstance(value, str):
-        return _format_string(value)
-    raise InputError(f"cannot write a value of type {type(value).__name__}")
-
-
-def _flow_mapping(mapping: Mapping[str, Any]) -> str:
-    return "{" + ", ".join(f"{k}: {_format_value_inline(v)}" for k, v in mapping.items()) + "}"
-
-
-def _format_value_inline(value: Any) -> str:
-    if isinstance(value, list):
-        return "[" + ", ".join(_format_value_inline(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return _flow_mapping(value)
-    return _format_scalar(value)
-
-
-def emit_yaml(mapping: Mapping[str, Any], indent: int = 0) -> str:
-    """Deterministic block YAML of a plain mapping: nested mappings as blocks, lists of
-    mappings as ``- {flow}`` items, other lists as flow lists, two-space indents, LF."""
-    pad = " " * indent
-    lines: list[str] = []
-    for key, value in mapping.items():
-        if isinstance(value, dict):
-            lines.append(f"{pad}{key}:")
-            lines.append(emit_yaml(value, indent + 2).rstrip("\n"))
-        elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-            lines.append(f"{pad}{key}:")
-            lines.extend(f"{pad}  - {_flow_mapping(v)}" for v in value)
-        else:
-            lines.append(f"{pad}{key}: {_format_value_inline(value)}")
-    return "\n".join(lines) + "\n"
-
-
 def _content_bytes(model: UplinkDocument) -> bytes:
-    mapping = _canonical_mapping(model, with_digest=False)
-    text = emit_yaml(mapping)
     # The emitter checks itself: YAML must read back exactly the values it wrote.
-    try:
-        same = yaml.safe_load(text) == mapping
-    except yaml.YAMLError:
-        same = False
-    if not same:
-        raise InputError("uplink content cannot be written losslessly as YAML "
-                         "(a string with characters YAML does not allow?)")
-    return text.encode("utf-8")
+    return lossless_yaml_bytes(_canonical_mapping(model, with_digest=False),
+                               "uplink content cannot be written losslessly as YAML "
+                               "(a string with characters YAML does not allow?)")
 
 
 # --- public API ------------------------------------------------------------------------------
@@ -450,15 +364,15 @@ def canonical_bytes(doc: Mapping[str, Any] | UplinkDocument) -> bytes:
 
 def compute_digest(doc: Mapping[str, Any] | UplinkDocument) -> str:
     """``"sha256:<hex>"`` of :func:`canonical_bytes`."""
-    return DIGEST_PREFIX + hashlib.sha256(canonical_bytes(doc)).hexdigest()
+    return trailer_line(canonical_bytes(doc))[1]
 
 
 def encode_uplink(doc: Mapping[str, Any] | UplinkDocument) -> tuple[bytes, str]:
     """The whole file (canonical content, then the digest trailer line) and its digest,
     from one validation and one hash."""
     content = canonical_bytes(doc)
-    digest = DIGEST_PREFIX + hashlib.sha256(content).hexdigest()
-    return content + f'digest: "{digest}"\n'.encode("ascii"), digest
+    line, digest = trailer_line(content)
+    return content + line, digest
 
 
 def uplink_bytes(doc: Mapping[str, Any] | UplinkDocument) -> bytes:
@@ -483,52 +397,11 @@ def uplink_filename(vehicle: str, sol: int, target_id: str) -> str:
     return f"{vehicle}_sol{int(sol):04d}_{target_id}.yaml"
 
 
-def _read_bytes(path: Path, limit: int = MAX_FILE_BYTES, what: str = "an uplink file") -> bytes:
-    """The file's bytes through ``fileio.read_bounded`` (a pipe, device or kernel file is
-    refused unopened)."""
-    return read_bounded(path, max_bytes=limit, too_large=f"too large for {what} ({{size}} bytes)")
-
-
-def split_trailer(data: bytes, path: str | Path | None = None,
-                  schema: str = UPLINK_SCHEMA) -> tuple[bytes, str]:
-    """``(content_bytes, digest)`` of a digested file, checking the digest.
-
-    Raises ``TamperError`` when the trailer is edited or the content does not hash to it,
-    ``InputError`` when the file is not a digested ``schema`` file at all."""
-    match = _TRAILER_RE.search(data)
-    if match is None or (match.start() > 0 and data[match.start() - 1:match.start()] != b"\n"):
-        if data.startswith(f"schema: {schema}".encode()):
-            raise TamperError("digest line missing or edited: file was edited", path=path)
-        raise InputError(f"not an {schema} file (no digest line)", path=path)
-    content = data[:match.start()]
-    recorded = DIGEST_PREFIX + match.group(1).decode("ascii")
-    actual = DIGEST_PREFIX + hashlib.sha256(content).hexdigest()
-    if actual != recorded:
-        raise TamperError("digest mismatch: file was edited", path=path)
-    return content, recorded
-
-
 def verify_digest(path: str | Path) -> str:
     """Check the digest of the file at ``path`` against its bytes; return the digest."""
     path = Path(path)
-    _content, digest = split_trailer(_read_bytes(path), path)
+    _content, digest = split_trailer(read_bytes(path), path, UPLINK_SCHEMA)
     return digest
-
-
-def parse_yaml(data: bytes, path: str | Path | None) -> Any:
-    """``yaml.safe_load`` with every failure as a one-line ``InputError``."""
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"not UTF-8 text (byte {exc.start})", path=path) from exc
-    try:
-        return yaml.safe_load(text)
-    except yaml.constructor.ConstructorError as exc:
-        tag = getattr(exc, "problem", "") or ""
-        raise InputError(f"schema error: YAML tag refused ({tag.strip()}); "
-                         "only plain YAML values are accepted", path=path) from exc
-    except yaml.YAMLError as exc:
-        raise InputError(f"not valid YAML{yaml_error_tail(exc)}", path=path) from exc
 
 
 def read_uplink(path: str | Path, verify: bool = True) -> UplinkDocument:
@@ -538,10 +411,10 @@ def read_uplink(path: str | Path, verify: bool = True) -> UplinkDocument:
     (``TamperError`` naming the file on any edit) and the file must be in canonical form.
     Raises ``InputError`` for unreadable files, YAML errors, refused tags and schema errors."""
     path = Path(path)
-    data = _read_bytes(path)
+    data = read_bytes(path)
     if verify:
-        content, digest = split_trailer(data, path)
-    raw = parse_yaml(data, path)
+        content, digest = split_trailer(data, path, UPLINK_SCHEMA)
+    raw = parse_yaml(data, path, tags_are_schema_errors=True)
     if not isinstance(raw, dict):
         raise InputError("schema error: an uplink file is a YAML mapping", path=path)
     if raw.get("schema") == APPROVAL_SCHEMA:
@@ -559,95 +432,8 @@ def read_uplink(path: str | Path, verify: bool = True) -> UplinkDocument:
     return model
 
 
-# --- approvals -------------------------------------------------------------------------------
-
-
-class ApprovalDocument(BaseModel):
-    """``<uplink>.approval.yaml``: who approved which exact uplink content, and when."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_by_name=True,
-                              validate_by_alias=True, serialize_by_alias=True)
-
-    schema_: Literal["epec-approval/1"] = Field(alias="schema")
-    uplink: str
-    uplink_digest: str = Field(pattern=r"^sha256:[0-9a-f]{64}$")
-    vehicle: str
-    sol: StrictInt = Field(ge=0)
-    target_id: str
-    reviewer: str = Field(min_length=1)
-    approved_utc: str = Field(pattern=r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}(\.\d+)?Z$")
-    digest: str | None = Field(None, pattern=r"^sha256:[0-9a-f]{64}$")
-
-
-def approval_path_for(uplink_path: str | Path) -> Path:
-    """``<uplink>.approval.yaml``: the uplink's own path with ``.approval.yaml`` appended."""
-    uplink_path = Path(uplink_path)
-    return uplink_path.with_name(uplink_path.name + ".approval.yaml")
-
-
-def approval_bytes(*, uplink_path: str | Path, uplink: UplinkDocument, reviewer: str,
-                   approved_utc: str) -> bytes:
-    """The approval file's bytes (same canonical emitter and digest trailer as an uplink)."""
-    if uplink.digest is None:
-        raise InputError("cannot approve an uplink without a digest")
-    model = ApprovalDocument.model_validate({
-        "schema": APPROVAL_SCHEMA, "uplink": Path(uplink_path).name,
-        "uplink_digest": uplink.digest, "vehicle": uplink.vehicle, "sol": uplink.sol,
-        "target_id": uplink.target_id, "reviewer": reviewer, "approved_utc": approved_utc})
-    mapping = model.model_dump(mode="python", exclude={"digest"})
-    return digested_bytes(mapping, what=f"reviewer name {reviewer!r}")
-
-
-def write_approval(uplink_path: str | Path, uplink: UplinkDocument, reviewer: str,
-                   approved_utc: str) -> Path:
-    """Write ``<uplink>.approval.yaml`` atomically; return its path."""
-    path = approval_path_for(uplink_path)
-    atomic_write_bytes(path, approval_bytes(uplink_path=uplink_path, uplink=uplink,
-                                            reviewer=reviewer, approved_utc=approved_utc))
-    return path
-
-
-def read_approval(path: str | Path) -> ApprovalDocument:
-    """Read an approval file, checking its own digest (``TamperError`` on any edit)."""
-    path = Path(path)
-    data = _read_bytes(path)
-    _content, digest = split_trailer(data, path, schema=APPROVAL_SCHEMA)
-    raw = parse_yaml(data, path)
-    if not isinstance(raw, dict):
-        raise InputError("schema error: an approval file is a YAML mapping", path=path)
-    try:
-        model = ApprovalDocument.model_validate(raw)
-    except ValidationError as exc:
-        loc, msg = first_validation_problem(exc, top_level="document")
-        raise InputError(f"schema error at {loc}: {msg}", path=path) from exc
-    if model.digest != digest:
-        raise TamperError("digest mismatch: file was edited", path=path)
-    return model
-
-
-# --- other digested files (approvals, calibrations): one emitter, one trailer ---------------
-
-
-def digested_bytes(mapping: Mapping[str, Any], what: str = "content") -> bytes:
-    """A plain mapping's canonical bytes (:func:`emit_yaml`, checked to read back exactly)
-    followed by its ``digest: "sha256:<hex>"`` trailer line, as in uplink files."""
-    text = emit_yaml(mapping)
-    if yaml.safe_load(text) != mapping:
-        raise InputError(f"{what} cannot be written losslessly as YAML")
-    content = text.encode("utf-8")
-    return content + f'digest: "{DIGEST_PREFIX}{hashlib.sha256(content).hexdigest()}"\n'.encode()
-
-
-def read_digested(path: str | Path, schema: str, limit: int = MAX_FILE_BYTES
-                  ) -> tuple[dict[str, Any], bytes, str]:
-    """``(mapping, content_bytes, digest)`` of a digested ``schema`` file: the digest checked
-    on the raw bytes before parsing (``TamperError`` on any edit), then safe YAML; raises
-    ``InputError`` when it is not such a file."""
-    path = Path(path)
-    data = _read_bytes(path, limit, f"an {schema} file")
-    content, digest = split_trailer(data, path, schema=schema)
-    raw = parse_yaml(data, path)
-    if not isinstance(raw, dict) or raw.get("schema") != schema:
-        raise InputError(f"not an {schema} file", path=path)
-    raw.pop("digest", None)
-    return raw, content, digest
+__all__ = ["InputDigest", "Provenance", "Recorrection", "UNIT_TOLERANCE", "UPLINK_SCHEMA",
+           "UplinkCalibration", "UplinkCheck", "UplinkCommand", "UplinkCorrection",
+           "UplinkDocument", "UplinkTerms", "UplinkUncertainty", "build_uplink",
+           "canonical_bytes", "compute_digest", "encode_uplink", "login_name", "read_uplink",
+           "uplink_bytes", "uplink_filename", "verify_digest", "write_uplink"]
