@@ -133,19 +133,12 @@ def main(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
 
 def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_path, new_history,
          operator, vehicle, arm_path, as_json, workers, calibration_path=None) -> int:
+    """Every check of the usage before any work, then the sols, then the exit status."""
     from epec_ground.calibration.command import calibration_file
-    from epec_ground.errors import HistoryError, InputError, display_path
-    from epec_ground.mission import given_config, judge, read_mission
-    from epec_ground.pipeline import SolFailure, SolJob, process_sols, targets_file
+    from epec_ground.errors import InputError
+    from epec_ground.pipeline import targets_file
 
-    # judged under the mission's limits (SPEC §5): a loosened one is put back, and said so
-    judged = judge(given_config(config_path), read_mission(history_path))
-    for note in judged.notes:
-        _err(f"epec-correct: {note}")
-    config = judged.config
-    if calibration_path is not None:
-        config = config.model_copy(update={"calibration": config.calibration.model_copy(
-            update={"path": str(Path(calibration_path).resolve())})})
+    config = _judged_config(config_path, history_path, calibration_path)
     calibration = calibration_file(config, vehicle)  # unreadable, edited, another's: exit 2
     if targets_path is not None and len(downlink_dirs) > 1:
         raise InputError("--targets names the targets of one sol; give one DOWNLINK_DIR")
@@ -154,21 +147,53 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
             targets_file(downlink, targets_path, monitor)
     history_existed = _history_exists(history_path, new_history)
     if calibration is not None:   # the file the history recorded (SPEC §8): before any work
-        from epec_ground.calibration.command import recorded_calibration
-        from epec_ground.history import History
+        _check_recorded_calibration(calibration, history_path, history_existed)
+    arm_source = _arm_source(vehicle, arm_path)
+    jobs = _jobs(downlink_dirs, out_dir, targets_path, vehicle, monitor)
+    history = HistoryOnFirstUse(history_path)
+    results = _process(jobs, arm_source, config, history, workers, operator, as_json)
+    return _exit_status(results, history, history_existed, as_json)
 
-        if not history_existed:
-            raise InputError(f"calibration {calibration.id} is not recorded in the history "
-                             f"(it does not exist yet: {display_path(history_path)})",
-                             path=calibration.path)
-        try:
-            recorded = History.open(history_path, create=False, read_only=True)
-        except HistoryError:
-            recorded = None   # one to migrate first: each sol checks it (gather_context)
-        if recorded is not None:
-            with recorded:
-                recorded_calibration(calibration, recorded)
+
+def _judged_config(config_path, history_path, calibration_path):
+    """The configuration judged under the mission's limits (SPEC §5: a loosened one is put
+    back, and said so), with ``--calibration`` as its ``calibration.path``."""
+    from epec_ground.mission import given_config, judge, read_mission
+
+    judged = judge(given_config(config_path), read_mission(history_path))
+    for note in judged.notes:
+        _err(f"epec-correct: {note}")
+    config = judged.config
+    if calibration_path is not None:
+        config = config.model_copy(update={"calibration": config.calibration.model_copy(
+            update={"path": str(Path(calibration_path).resolve())})})
+    return config
+
+
+def _check_recorded_calibration(calibration, history_path, history_existed: bool) -> None:
+    """``InputError`` unless the history records this calibration file (SPEC §8)."""
+    from epec_ground.calibration.command import recorded_calibration
+    from epec_ground.errors import HistoryError, InputError, display_path
+    from epec_ground.history import History
+
+    if not history_existed:
+        raise InputError(f"calibration {calibration.id} is not recorded in the history "
+                         f"(it does not exist yet: {display_path(history_path)})",
+                         path=calibration.path)
+    try:
+        recorded = History.open(history_path, create=False, read_only=True)
+    except HistoryError:
+        recorded = None   # one to migrate first: each sol checks it (gather_context)
+    if recorded is not None:
+        with recorded:
+            recorded_calibration(calibration, recorded)
+
+
+def _arm_source(vehicle, arm_path):
+    """``--arm`` or the vehicle's flight arm (None: each sol's vehicle), loaded once: a bad
+    arm file is bad usage, before any work."""
     from epec_ground.arm import MER_VEHICLES
+    from epec_ground.errors import InputError
 
     if vehicle is not None and vehicle not in MER_VEHICLES and arm_path is None:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
@@ -177,16 +202,30 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
         from epec_ground.arm import load_arm
 
         load_arm(arm_source)  # a bad arm file is bad usage: stop before any work
+    return arm_source
+
+
+def _jobs(downlink_dirs, out_dir, targets_path, vehicle, monitor) -> list:
+    """One ``SolJob`` per downlink directory (``--out`` is the sol's folder for one, the
+    base of ``<vehicle>/sol<NNNN>/`` for several)."""
+    from epec_ground.pipeline import SolJob
+
     single = len(downlink_dirs) == 1
-    jobs = [SolJob(downlink_dir=str(d),
+    return [SolJob(downlink_dir=str(d),
                    out_dir=str(out_dir) if (single and out_dir is not None) else None,
                    targets_path=None if targets_path is None else str(targets_path),
                    vehicle=vehicle, monitor=monitor,
                    out_base=str(out_dir) if (out_dir is not None and not single) else "epec-out")
             for d in downlink_dirs]
 
+
+def _process(jobs, arm_source, config, history, workers, operator, as_json) -> list:
+    """``pipeline.process_sols`` under a progress bar on stderr (a terminal only): each
+    sol's messages as it finishes, and its result line on stdout unless ``--json``."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from epec_ground.pipeline import SolFailure, process_sols
 
     console = Console(stderr=True)
     progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
@@ -194,8 +233,6 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                         disable=not sys.stderr.isatty(),
                         # stdout piped (``| tee``): result lines go there, not above the bar
                         redirect_stdout=sys.stdout.isatty())
-    results = []
-    history = HistoryOnFirstUse(history_path)
     with history, progress:
         measuring = progress.add_task("measuring sols", total=len(jobs))
         finishing = progress.add_task("writing sols", total=len(jobs))
@@ -225,9 +262,14 @@ def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                 click.echo(shown_text(_result_line(item)))
                 sys.stdout.flush()
 
-        results = process_sols(jobs, arm_source, config, history, workers=workers,
-                               on_measured=measured, on_finished=finished,
-                               prepared_by=operator)
+        return process_sols(jobs, arm_source, config, history, workers=workers,
+                            on_measured=measured, on_finished=finished, prepared_by=operator)
+
+
+def _exit_status(results, history, history_existed: bool, as_json: bool) -> int:
+    """The JSON list (``--json``), a history created for nothing removed again, and the
+    exit status (SPEC §4): 2 when nothing was recorded, else the worst sol's."""
+    from epec_ground.pipeline import SolFailure
 
     done = [r for r in results if not isinstance(r, SolFailure)]
     recorded = bool(done) or any(r.recorded for r in results if isinstance(r, SolFailure))

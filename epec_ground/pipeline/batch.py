@@ -120,49 +120,74 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
         jobs = [dataclasses.replace(job, scanned=found)
                 for job, found in zip(jobs, planned_outputs(jobs), strict=True)]
     config_dict = config_to_dict(config)
-    measured: list[Any] = [None] * len(jobs)
-    results: list[Any] = [None] * len(jobs)
-    finished: dict[int, tuple] = {}          # job index -> its serial-order key
-    #: Each vehicle's newest sol in the history before this batch recorded any of its sols
-    #: (a reprocessing run is one of older sols than that, however the batch is ordered).
-    newest: dict[str, int | None] = {}
-
-    def finish(index: int) -> None:
-        item = measured[index]
-        if isinstance(item, SolFailure):
-            results[index] = item
-        else:
-            try:
-                if history is not None and item.vehicle not in newest:
-                    newest[item.vehicle] = history.latest_sol(item.vehicle)
-                results[index] = finish_sol(item, arm_source, config, history, report=report,
-                                            prepared_by=prepared_by,
-                                            newest_sol=newest.get(item.vehicle, False))
-            except (EpecError, CameraModelError) as exc:
-                recorded = bool(getattr(exc, "recorded", False))   # emit.OutputsIncomplete
-                results[index] = SolFailure(jobs[index].downlink_dir, str(exc),
-                                            exit_code=1 if recorded else 2, recorded=recorded)
-        if on_finished:
-            on_finished(results[index])
-
-    def arrived(index: int) -> None:
-        if on_measured:
-            on_measured(jobs[index], measured[index])
-        key = _sol_order_key(measured[index], jobs[index])
-        # a directory that could not be read depends on no other sol: never finished again
-        later = sorted((k, i) for i, k in finished.items()
-                       if k > key and not isinstance(measured[i], SolFailure))
-        finish(index)
-        finished[index] = key
-        for _, i in later:
-            finish(i)
-
+    order = _SolOrder(jobs, arm_source, config, history, report=report,
+                      prepared_by=prepared_by, on_measured=on_measured,
+                      on_finished=on_finished)
     if workers <= 1 or len(jobs) <= 1:
         for index, job in enumerate(jobs):
-            measured[index] = _measure_job(job, arm_source, config_dict)
-            arrived(index)
-        return results
+            order.arrived(index, _measure_job(job, arm_source, config_dict))
+    else:
+        _measure_in_workers(jobs, arm_source, config_dict, workers, order.arrived)
+    return order.results
 
+
+class _SolOrder:
+    """Stage 2 of :func:`process_sols`: each measured sol finished as it arrives, and the
+    sols already finished that sort after it finished again, in order."""
+
+    def __init__(self, jobs: Sequence[SolJob], arm_source, config: EpecConfig, history, *,
+                 report: bool, prepared_by: str | None,
+                 on_measured: Callable[[SolJob, Any], None] | None,
+                 on_finished: Callable[[Any], None] | None):
+        self.jobs, self.arm_source, self.config, self.history = jobs, arm_source, config, history
+        self.report, self.prepared_by = report, prepared_by
+        self.on_measured, self.on_finished = on_measured, on_finished
+        self.measured: list[Any] = [None] * len(jobs)
+        self.results: list[Any] = [None] * len(jobs)
+        self.finished: dict[int, tuple] = {}          # job index -> its serial-order key
+        #: Each vehicle's newest sol in the history before this batch recorded any of its
+        #: sols (a reprocessing run is one of older sols than that, however it is ordered).
+        self.newest: dict[str, int | None] = {}
+
+    def finish(self, index: int) -> None:
+        item = self.measured[index]
+        if isinstance(item, SolFailure):
+            self.results[index] = item
+        else:
+            history = self.history
+            try:
+                if history is not None and item.vehicle not in self.newest:
+                    self.newest[item.vehicle] = history.latest_sol(item.vehicle)
+                self.results[index] = finish_sol(
+                    item, self.arm_source, self.config, history, report=self.report,
+                    prepared_by=self.prepared_by,
+                    newest_sol=self.newest.get(item.vehicle, False))
+            except (EpecError, CameraModelError) as exc:
+                recorded = bool(getattr(exc, "recorded", False))   # emit.OutputsIncomplete
+                self.results[index] = SolFailure(self.jobs[index].downlink_dir, str(exc),
+                                                 exit_code=1 if recorded else 2,
+                                                 recorded=recorded)
+        if self.on_finished:
+            self.on_finished(self.results[index])
+
+    def arrived(self, index: int, item: Any) -> None:
+        self.measured[index] = item
+        if self.on_measured:
+            self.on_measured(self.jobs[index], item)
+        key = _sol_order_key(item, self.jobs[index])
+        # a directory that could not be read depends on no other sol: never finished again
+        later = sorted((k, i) for i, k in self.finished.items()
+                       if k > key and not isinstance(self.measured[i], SolFailure))
+        self.finish(index)
+        self.finished[index] = key
+        for _, i in later:
+            self.finish(i)
+
+
+def _measure_in_workers(jobs: Sequence[SolJob], arm_source, config_dict: dict, workers: int,
+                        arrived: Callable[[int, Any], None]) -> None:
+    """Stage 1 in ``workers`` spawned processes; ``arrived(index, item)`` for each job in
+    job order, as soon as it is measured (a worker that died: a ``SolFailure``)."""
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")
@@ -170,13 +195,12 @@ def process_sols(jobs: Sequence[SolJob], arm_source, config: EpecConfig, history
         futures = [pool.submit(_measure_job, job, arm_source, config_dict) for job in jobs]
         for index, future in enumerate(futures):
             try:
-                measured[index] = future.result()
+                item = future.result()
             except BrokenProcessPool as exc:
-                measured[index] = SolFailure(jobs[index].downlink_dir,
-                                             f"{jobs[index].downlink_dir}: worker process "
-                                             f"died ({exc})")
-            arrived(index)
-    return results
+                item = SolFailure(jobs[index].downlink_dir,
+                                  f"{jobs[index].downlink_dir}: worker process "
+                                  f"died ({exc})")
+            arrived(index, item)
 
 
 def process_sol(downlink_dir: str | Path, arm=None, config: EpecConfig | None = None,

@@ -260,6 +260,41 @@ def _imaged_from_m(o: Observation, target: Target) -> float:
     return float(np.linalg.norm(o.measurement.kinematic_position_m - target.position))
 
 
+def _fallback_command(target: Target, fallback, mine, observations, has_history: bool, arm,
+                      config: EpecConfig, *, sol_gravity, calibration, records, cameras):
+    """A target without a fresh observation: its command from the calibration alone
+    (``correction.allow_calibration_fallback``), else from the nearest earlier correction
+    in ``fallback``, else none; ``(command or None, reasons)``."""
+    if calibration is not None and config.correction.allow_calibration_fallback:
+        return _calibration_command(target, calibration, mine, arm, config,
+                                    sol_gravity=sol_gravity), []
+    if fallback is None:
+        return None, ["history fallback disabled (correction.allow_history_fallback)"
+                      if has_history else "no history"]
+    command = _history_command(target, fallback, mine, arm, config, sol_gravity=sol_gravity)
+    if command is None:
+        return None, [f"no earlier correction within "
+                      f"{config.correction.history_fallback_radius_m:g} m"]
+    # locality from where the earlier one was measured
+    pair = (mine or observations or [None])[0]
+    models = (None, None) if pair is None else (pair.pair.left_model,
+                                                pair.pair.right_model)
+    earlier = fallback[0]
+    record = (records or {}).get((earlier.left_product_id,
+                                  earlier.right_product_id))
+    if record is not None and all(
+            s in (cameras or {}) for s in (record.left_camera_sha256,
+                                           record.right_camera_sha256)):
+        # the cameras the earlier correction was measured with
+        models = (cameras[record.left_camera_sha256],
+                  cameras[record.right_camera_sha256])
+    return state_uncertainty(
+        command, arm=arm, config=config, left_model=models[0],
+        right_model=models[1],
+        imaged_at=(earlier.kinematic_position_m, earlier.correction_m),
+        imaged_record=record), []
+
+
 def decide_target(target: Target, observations: Sequence[Observation],
                   fallback: Sequence[CorrectionNeighbour] | None, has_history: bool, arm,
                   config: EpecConfig, *, sol_gravity=None,
@@ -308,36 +343,11 @@ def decide_target(target: Target, observations: Sequence[Observation],
                                        f"{', '.join(o.measurement.reasons)}" for o in mine
                                        if o not in far)
                            + ")")
-        if calibration is not None and config.correction.allow_calibration_fallback:
-            command = _calibration_command(target, calibration, mine, arm, config,
-                                           sol_gravity=sol_gravity)
-        elif fallback is not None:
-            command = _history_command(target, fallback, mine, arm, config,
-                                       sol_gravity=sol_gravity)
-            if command is not None:   # locality from where the earlier one was measured
-                pair = (mine or observations or [None])[0]
-                models = (None, None) if pair is None else (pair.pair.left_model,
-                                                            pair.pair.right_model)
-                earlier = fallback[0]
-                record = (records or {}).get((earlier.left_product_id,
-                                              earlier.right_product_id))
-                if record is not None and all(
-                        s in (cameras or {}) for s in (record.left_camera_sha256,
-                                                       record.right_camera_sha256)):
-                    # the cameras the earlier correction was measured with
-                    models = (cameras[record.left_camera_sha256],
-                              cameras[record.right_camera_sha256])
-                command = state_uncertainty(
-                    command, arm=arm, config=config, left_model=models[0],
-                    right_model=models[1],
-                    imaged_at=(earlier.kinematic_position_m, earlier.correction_m),
-                    imaged_record=record)
-            if command is None:
-                reasons.append(f"no earlier correction within "
-                               f"{config.correction.history_fallback_radius_m:g} m")
-        else:
-            reasons.append("history fallback disabled (correction.allow_history_fallback)"
-                           if has_history else "no history")
+        command, why = _fallback_command(target, fallback, mine, observations, has_history,
+                                         arm, config, sol_gravity=sol_gravity,
+                                         calibration=calibration, records=records,
+                                         cameras=cameras)
+        reasons.extend(why)
     if command is not None and not command.accepted:
         reasons.extend(command.reasons)
     return TargetDecision(target, command, seed, ids, tuple(reasons))

@@ -78,6 +78,41 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     another vehicle, a folder or targets name that is not printable UTF-8 text).
     """
     downlink = Path(downlink_dir)
+    targets_path = _sol_inputs(downlink, targets_path, monitor)
+    products, problems, vehicle_sol = scanned if scanned is not None else sol_products(
+        downlink, vehicle)
+    problems = list(problems)
+    targets = None if targets_path is None else load_targets(targets_path)
+    if vehicle_sol is None:
+        raise UnreadableSolError("no readable image product in the downlink directory"
+                                 + (f" ({len(problems)} unreadable)" if problems else ""),
+                                 path=downlink, problems=problems)
+    sol_vehicle, sol = vehicle_sol
+    targets_sha = None if targets is None else _targets_sha256(targets, targets_path,
+                                                               sol_vehicle)
+    arm = resolve_arm(arm_source, sol_vehicle)
+    calibration = calibration_file(config, sol_vehicle)   # wrong vehicle: the sol fails
+    if calibration is not None:       # one that has seen this sol or a later one too
+        refuse_calibration_after(calibration, sol)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
+    out_root = Path(out_dir) if out_dir is not None else Path(out_base)
+    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=out_root)
+    pairs, pairing_problems = pair_products(products, config.pairing)
+    problems += pairing_problems
+    results = _measure_pairs(pairs, arm, config, calibration, out if pictures else None,
+                             problems)
+    return SolMeasurements(
+        downlink_dir=str(downlink), vehicle=sol_vehicle, sol=sol, pairs=tuple(results),
+        problems=tuple(sorted(problems, key=lambda q: (q.path, q.reason))), targets=targets,
+        targets_path=None if targets_path is None else str(targets_path),
+        targets_sha256=targets_sha, out_dir=str(out), product_count=len(products),
+        out_root=str(out_root))
+
+
+def _sol_inputs(downlink: Path, targets_path: str | Path | None, monitor: bool
+                ) -> Path | None:
+    """The targets file of a sol (:func:`targets_file`) after checking that the downlink
+    directory is one and that both names can be recorded (printable UTF-8 text)."""
     if not downlink.is_dir():
         what = ("is a broken link" if downlink.is_symlink() and not downlink.exists()
                 else "is not a directory" if downlink.exists() else "does not exist")
@@ -88,35 +123,23 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
             raise InputError(f"{kind} name is not printable UTF-8 text (a control character "
                              "or a byte that is not UTF-8); an uplink could not record it: "
                              "rename it", path=named)
-    products, problems, vehicle_sol = scanned if scanned is not None else sol_products(
-        downlink, vehicle)
-    problems = list(problems)
-    targets = None
-    if targets_path is not None:
-        targets = load_targets(targets_path)
-    if vehicle_sol is None:
-        raise UnreadableSolError("no readable image product in the downlink directory"
-                                 + (f" ({len(problems)} unreadable)" if problems else ""),
-                                 path=downlink, problems=problems)
-    sol_vehicle, sol = vehicle_sol
+    return targets_path
 
-    targets_sha = None
-    if targets is not None:
-        targets_sha = sha256_file(targets_path)
-        if targets.vehicle != sol_vehicle:
-            raise InputError(f"targets are for {targets.vehicle} but the products are "
-                             f"{sol_vehicle}'s", path=targets_path)
 
-    arm = resolve_arm(arm_source, sol_vehicle)
-    calibration = calibration_file(config, sol_vehicle)   # wrong vehicle: the sol fails
-    if calibration is not None:       # one that has seen this sol or a later one too
-        refuse_calibration_after(calibration, sol)
-    out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
-    out_root = Path(out_dir) if out_dir is not None else Path(out_base)
-    refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=out_root)
-    pairs, pairing_problems = pair_products(products, config.pairing)
-    problems += pairing_problems
+def _targets_sha256(targets, targets_path: Path, sol_vehicle: str) -> str:
+    """The targets file's sha256, after checking that its targets are the sol vehicle's."""
+    targets_sha = sha256_file(targets_path)
+    if targets.vehicle != sol_vehicle:
+        raise InputError(f"targets are for {targets.vehicle} but the products are "
+                         f"{sol_vehicle}'s", path=targets_path)
+    return targets_sha
 
+
+def _measure_pairs(pairs, arm, config: EpecConfig, calibration, pictures_out: Path | None,
+                   problems: list[Problem]) -> list[PairResult]:
+    """Each pair's images read and measured (through ``calibration`` when one is used),
+    its picture drawn into ``pictures_out`` (None: none drawn); a pair that cannot be
+    measured is a problem appended to ``problems``, naming it."""
     results: list[PairResult] = []
     for pair in pairs:
         try:
@@ -134,17 +157,12 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
                                     f"{exc}"))
             continue
         picture = None
-        if pictures:
-            picture = _draw_picture(pair, m, out)
+        if pictures_out is not None:
+            picture = _draw_picture(pair, m, pictures_out)
         results.append(PairResult(m, pair.left.path, pair.right.path, pair.left.sha256,
                                   pair.right.sha256, pair.left.camera_model,
                                   pair.right.camera_model, picture))
-    return SolMeasurements(
-        downlink_dir=str(downlink), vehicle=sol_vehicle, sol=sol, pairs=tuple(results),
-        problems=tuple(sorted(problems, key=lambda q: (q.path, q.reason))), targets=targets,
-        targets_path=None if targets_path is None else str(targets_path),
-        targets_sha256=targets_sha, out_dir=str(out), product_count=len(products),
-        out_root=str(out_root))
+    return results
 
 
 def sol_products(downlink: str | Path, vehicle: str | None = None
