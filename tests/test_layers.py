@@ -22,6 +22,7 @@ Three rules, each over every module of ``camera_models`` and ``epec_ground``:
 
 What is still in the way is in ``ALLOWED``, each with its reason: the test fails on any new
 violation *and* on an allowance that no longer matches anything, so the list only shrinks.
+It also keeps every function of ``pipeline``, ``review`` and ``cli`` within 60 lines.
 Run ``python tests/test_layers.py`` to print the whole report.
 """
 
@@ -256,11 +257,38 @@ def strongly_connected(edges: dict[str, set[str]]) -> list[set[str]]:
     return components
 
 
+#: The orchestration packages, and the most lines a function there may take (DESIGN.md:
+#: a step that does not fit is a named step of its own).
+ORCHESTRATION = ("epec_ground.pipeline", "epec_ground.review", "epec_ground.cli")
+MAX_FUNCTION_LINES = 60
+
+
+def long_functions(max_lines: int = MAX_FUNCTION_LINES) -> list[tuple[int, str]]:
+    """``(lines, "module:line name")`` of each function in :data:`ORCHESTRATION` longer
+    than ``max_lines`` (from its ``def`` to its last line, docstring included), longest
+    first."""
+    found = []
+    for module, path in module_files().items():
+        if not module.startswith(ORCHESTRATION):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > max_lines:
+                    found.append((lines, f"{module}:{node.lineno} {node.name}"))
+    return sorted(found, reverse=True)
+
+
 def report() -> str:
     lines = []
     for key, at in violations():
         mark = "allowed" if key in ALLOWED else "VIOLATION"
         lines.append(f"{mark:9s} {key[0]:7s} {key[1]} -> {key[2]}  ({at})")
+    lines += [f"too long  {n} lines  {where}" for n, where in long_functions()]
+    longest = long_functions(0)[:1]
+    if longest:
+        lines.append(f"longest orchestration function: {longest[0][1]} ({longest[0][0]} "
+                     "lines)")
     return "\n".join(lines) or "no violation"
 
 
@@ -282,6 +310,12 @@ def test_every_allowance_still_needed():
     keys = {k for k, _ in violations()}
     stale = [k for k in ALLOWED if k not in keys]
     assert not stale, f"fixed: remove from ALLOWED in tests/test_layers.py: {stale}"
+
+
+def test_no_orchestration_function_over_60_lines():
+    """pipeline/, review/ and cli/ read as named steps (issue 24 item 8)."""
+    assert not long_functions(), f"over {MAX_FUNCTION_LINES} lines: {long_functions()}"
+    assert long_functions(0), "the walker found no function at all"
 
 
 def test_the_walker_sees_each_kind_of_violation(tmp_path, monkeypatch):
