@@ -69,15 +69,15 @@ TESTS = {
     **{key: ("tests/cli/test_review.py", ENFORCEMENT) for key in (
         "review_file", "review_vicinity", "review_placement", "review_run", "review_result",
         "review_approval")},
-    **{key: ("tests/test_uplink.py", "tests/test_tampering.py", "tests/cli/test_review.py")
-       for key in ("uplink_digest", "uplink_schema")},
+    **{key: ("tests/uplink/test_uplink.py", "tests/review/test_tampering.py",
+             "tests/cli/test_review.py") for key in ("uplink_digest", "uplink_schema")},
     "detect": ("tests/fiducial", "tests/test_epec.py", ENFORCEMENT),
     "search": ("tests/fiducial", "tests/test_epec.py"),
     "trend": ("tests/test_trend.py",),
-    "chain": ("tests/test_history_chain.py",),
+    "chain": ("tests/history/test_chain.py",),
     "cal_use": ("tests/calibration/test_use.py",),
     "cal_fit": ("tests/calibration/test_fit.py",),
-    "cal_data": ("tests/calibration/test_cli.py",),
+    "cal_data": ("tests/cli/test_calibrate.py",),
     "uncertainty": ("tests/test_uncertainty.py",),
 }
 
@@ -307,7 +307,7 @@ FIRST_SURVIVORS = {
 #: Issue 28: hand-made mutants of the newer code that survived every test of their concept,
 #: and the behaviour test written to kill each.
 SECOND_SURVIVORS = {
-    "H1": "tests/test_history_chain.py::test_rows_of_a_sol_without_a_chain_entry_are_named",
+    "H1": "tests/history/test_chain.py::test_rows_of_a_sol_without_a_chain_entry_are_named",
     "R12": "tests/cli/test_review.py::test_an_uplink_that_names_no_preparer_cannot_be_approved",
     "R13": "tests/cli/test_review.py::"
            "test_without_a_history_the_stated_radius_must_match_the_files_covariance",
@@ -318,7 +318,7 @@ SECOND_SURVIVORS = {
           "test_residuals_larger_than_the_stated_sigmas_inflate_the_covariance",
     "K3": "tests/calibration/test_fit.py::test_the_covariance_combines_the_data_with_the_prior",
     "K4": "tests/calibration/test_fit.py::test_a_held_out_rms_above_the_limit_is_not_usable",
-    "K5": "tests/calibration/test_cli.py::test_the_sol_window_includes_both_ends",
+    "K5": "tests/cli/test_calibrate.py::test_the_sol_window_includes_both_ends",
     "S1": "tests/test_uncertainty.py::test_gap_inflation_rule",
     "S2": "tests/test_uncertainty.py::test_a_correction_the_prior_does_not_explain_is_not_used",
 }

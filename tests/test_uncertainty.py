@@ -311,7 +311,7 @@ def test_uncertainty_block_survives_the_digest(tmp_path):
     from epec_ground.errors import TamperError
     from epec_ground.uncertainty import combine
     from epec_ground.uplink import read_uplink, write_uplink
-    from tests.test_uplink import sample_doc
+    from tests.uplink.test_uplink import sample_doc
 
     u = combine({"detection": np.diag([1e-8, 2e-8, 4e-8]),
                  "locality": np.full((3, 3), 1e-8) + np.eye(3) * 1e-8})

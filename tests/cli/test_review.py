@@ -248,7 +248,7 @@ def test_vicinity_against_history_excludes_own_observations(tmp_path):
 def later_sol(doc, *, sol=101, correction_change_m=(0.001, 0.0, -0.001)):
     """``doc`` as a later sol's command for the same target: its correction moved by
     ``correction_change_m`` and the joints re-solved with the arm's own IK."""
-    from tests.test_issued import _resolve
+    from tests.review.test_issued import _resolve
 
     doc["sol"] = sol
     doc["correction"]["correction_m"] = list(np.add(doc["correction"]["correction_m"],

@@ -156,7 +156,7 @@ def test_a_verified_sol_is_trusted_only_until_another_connection_writes(tmp_path
     connection is still caught at the next check, and one this connection records again is
     recomputed."""
     from epec_ground.history import chain
-    from tests.test_history import make_observation
+    from tests.history.test_store import make_observation
 
     path = tmp_path / "h.sqlite"
     calls = []
@@ -410,7 +410,7 @@ def _can_mount_tmpfs(where: Path) -> bool:
 def test_a_full_disk_under_the_history_says_no_space_left(tmp_path):
     """Item 8. Before: a history on a full file system, opened again, said "sqlite error:
     disk I/O error" (SQLite's SQLITE_IOERR_SHMSIZE: its -shm index could not grow)."""
-    from tests.test_history import make_observation
+    from tests.history.test_store import make_observation
 
     disk = tmp_path / "small"
     if not _can_mount_tmpfs(disk):
@@ -473,7 +473,7 @@ def test_an_older_sol_is_a_reprocessing_run_judged_on_earlier_sols(mission, tmp_
     median would be theirs and the observation rejected)."""
     from epec_ground.config import load_config
     from epec_ground.pipeline import gather_context, measure_sol
-    from tests.test_history import make_observation
+    from tests.history.test_store import make_observation
 
     cfg = load_config(config)
     sm = measure_sol(mission.downlink(101), None, cfg, out_dir=tmp_path / "probe",

@@ -11,7 +11,8 @@ an output folder that cannot be created, observations listed under the wrong tar
 YAML object tags that would run code.
 
 The helpers at the top (one rendered synthetic mission of three sols, copied per test) are
-shared with ``test_crash_safety.py``, ``test_concurrency.py`` and ``tests/test_tampering.py``.
+shared with ``test_crash_safety.py``, ``test_concurrency.py`` and
+``tests/review/test_tampering.py``.
 """
 
 from __future__ import annotations

@@ -38,8 +38,8 @@ from tests.e2e.test_hardening import (
     quiet_env,
     render_mission,
 )
+from tests.history.test_store import make_observation
 from tests.historydb import raw_connection
-from tests.test_history import make_observation
 
 BIN = Path(sys.executable).parent
 EPEC_TREND = BIN / "epec-trend"
@@ -516,7 +516,7 @@ def test_a_pending_uplink_of_a_running_process_is_left_alone(history_uri):
     gone, the row is removed."""
     import socket
 
-    from tests.test_history import make_uplink
+    from tests.history.test_store import make_uplink
 
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:

@@ -12,8 +12,7 @@ from epec_ground.calibration.file import read_calibration
 from epec_ground.cli.calibrate import main
 from epec_ground.history import History
 from epec_ground.sim.rover import SyntheticRover
-
-from .helpers import data_from, error_model, poses, write_history
+from tests.calibration.helpers import data_from, error_model, poses, write_history
 
 
 @pytest.fixture(scope="module")

@@ -20,8 +20,8 @@ from epec_ground.cli.history import main as history_main
 from epec_ground.errors import HistoryError
 from epec_ground.history import MIGRATIONS, History
 from epec_ground.history import chain as chain_module
+from tests.history.test_store import apply_migrations, make_observation, make_uplink
 from tests.historydb import backend_of, copy_history, raw_connection
-from tests.test_history import apply_migrations, make_observation, make_uplink
 
 SOLS = (10, 11, 12)
 
@@ -346,7 +346,7 @@ def test_the_chain_of_a_fixed_history_is_unchanged(history_uri, monkeypatch):
     import numpy as np
 
     from epec_ground.history import schema, store
-    from tests.test_history import fill
+    from tests.history.test_store import fill
 
     monkeypatch.setattr(store, "now_utc", lambda: "2026-12-24T00:00:00Z")
     monkeypatch.setattr(schema, "now_utc", lambda: "2026-12-24T00:00:00Z")

@@ -21,7 +21,7 @@ from epec_ground.history import History, UplinkRecord
 from epec_ground.review import approve, review_uplink
 from epec_ground.uplink import approval_path_for, read_uplink, write_uplink
 from tests.historydb import raw_connection
-from tests.test_tampering import copy_history, sol_uplinks  # noqa: F401 (fixture)
+from tests.review.test_tampering import copy_history, sol_uplinks  # noqa: F401 (fixture)
 
 
 @pytest.fixture()
