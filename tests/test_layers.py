@@ -59,10 +59,6 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     # package: they find the uplink's observation with review.history.recorded_observation
     ("upward", "epec_ground.calibration.command", "epec_ground.review.history"):
         "review's calibration checks, still in calibration/command.py (to move to review/)",
-    # errors.display_path hides a PostgreSQL URI's password with the history backend's
-    # redact (new with that backend, being edited): the redaction belongs in the base
-    ("upward", "epec_ground.errors", "epec_ground.history.location"):
-        "display_path's URI redaction lives in history/location.py (PostgreSQL backend)",
 }
 
 
