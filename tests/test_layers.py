@@ -6,7 +6,7 @@ Three rules, each over every module of ``camera_models`` and ``epec_ground``:
    base (``errors``, ``fileio``, ``yamlio``, ``plain``, ``transforms``, ``config``) →
    ``camera_models`` → ``fiducial``, ``arm`` → ``epec`` (with ``checks``) → ``downlink``,
    ``uplink``, ``report``, ``history``, ``calibration``, ``uncertainty`` → ``pipeline``,
-   ``review`` (with ``issued``), ``trend`` → ``sim`` (the synthetic rover, which may use
+   ``review``, ``trend`` → ``sim`` (the synthetic rover, which may use
    everything below it) → ``cli``, ``demo``. ``camera_models`` imports nothing from
    ``epec_ground`` at all (it is a library of its own). Function-level imports count (a lazy
    import is still a dependency); imports under ``if TYPE_CHECKING:`` do not (they never run
@@ -22,6 +22,7 @@ Three rules, each over every module of ``camera_models`` and ``epec_ground``:
 
 What is still in the way is in ``ALLOWED``, each with its reason: the test fails on any new
 violation *and* on an allowance that no longer matches anything, so the list only shrinks.
+It also keeps every function of ``pipeline``, ``review`` and ``cli`` within 60 lines.
 Run ``python tests/test_layers.py`` to print the whole report.
 """
 
@@ -44,8 +45,7 @@ RANKS: tuple[tuple[str, ...], ...] = (
     ("epec_ground.epec", "epec_ground.checks"),
     ("epec_ground.downlink", "epec_ground.uplink", "epec_ground.report",
      "epec_ground.history", "epec_ground.calibration", "epec_ground.uncertainty"),
-    ("epec_ground.pipeline", "epec_ground.review", "epec_ground.issued", "epec_ground.trend",
-     "epec_ground.mission"),
+    ("epec_ground.pipeline", "epec_ground.review", "epec_ground.trend", "epec_ground.mission"),
     ("epec_ground.sim",),
     ("epec_ground.cli", "epec_ground.demo"),
 )
@@ -54,10 +54,11 @@ RANKS: tuple[tuple[str, ...], ...] = (
 #: Every one is in a file another engineer was editing when this test was written (issue 24,
 #: the house round): the fix belongs to that file's rework, not to a drive-by edit.
 ALLOWED: dict[tuple[str, str, str], str] = {
-    # review's checks of a calibrated command live in calibration/command.py (:340-421) and
-    # call issued's (a review module); issue 24 item 2 moves them into a review/ package
-    ("upward", "epec_ground.calibration.command", "epec_ground.issued"):
-        "review's calibration checks, moving to review/ (issue 24 item 2)",
+    # review's checks of a calibrated command (review_vicinity, check_calibration) still
+    # live in calibration/command.py, which was being reworked when review/ became a
+    # package: they find the uplink's observation with review.history.recorded_observation
+    ("upward", "epec_ground.calibration.command", "epec_ground.review.history"):
+        "review's calibration checks, still in calibration/command.py (to move to review/)",
 }
 
 
@@ -252,11 +253,38 @@ def strongly_connected(edges: dict[str, set[str]]) -> list[set[str]]:
     return components
 
 
+#: The orchestration packages, and the most lines a function there may take (DESIGN.md:
+#: a step that does not fit is a named step of its own).
+ORCHESTRATION = ("epec_ground.pipeline", "epec_ground.review", "epec_ground.cli")
+MAX_FUNCTION_LINES = 60
+
+
+def long_functions(max_lines: int = MAX_FUNCTION_LINES) -> list[tuple[int, str]]:
+    """``(lines, "module:line name")`` of each function in :data:`ORCHESTRATION` longer
+    than ``max_lines`` (from its ``def`` to its last line, docstring included), longest
+    first."""
+    found = []
+    for module, path in module_files().items():
+        if not module.startswith(ORCHESTRATION):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > max_lines:
+                    found.append((lines, f"{module}:{node.lineno} {node.name}"))
+    return sorted(found, reverse=True)
+
+
 def report() -> str:
     lines = []
     for key, at in violations():
         mark = "allowed" if key in ALLOWED else "VIOLATION"
         lines.append(f"{mark:9s} {key[0]:7s} {key[1]} -> {key[2]}  ({at})")
+    lines += [f"too long  {n} lines  {where}" for n, where in long_functions()]
+    longest = long_functions(0)[:1]
+    if longest:
+        lines.append(f"longest orchestration function: {longest[0][1]} ({longest[0][0]} "
+                     "lines)")
     return "\n".join(lines) or "no violation"
 
 
@@ -278,6 +306,12 @@ def test_every_allowance_still_needed():
     keys = {k for k, _ in violations()}
     stale = [k for k in ALLOWED if k not in keys]
     assert not stale, f"fixed: remove from ALLOWED in tests/test_layers.py: {stale}"
+
+
+def test_no_orchestration_function_over_60_lines():
+    """pipeline/, review/ and cli/ read as named steps (issue 24 item 8)."""
+    assert not long_functions(), f"over {MAX_FUNCTION_LINES} lines: {long_functions()}"
+    assert long_functions(0), "the walker found no function at all"
 
 
 def test_the_walker_sees_each_kind_of_violation(tmp_path, monkeypatch):
