@@ -494,8 +494,9 @@ class History:
                         approval_path: str | Path, *, uplink: UplinkRecord | None = None,
                         config_sha256: str | None = None) -> None:
         """Record a reviewer's approval of the uplink with ``digest`` (idempotent on
-        ``(digest, reviewer)``); ``uplink`` is recorded too, in the same transaction, when
-        the history does not hold it yet (a file reviewed against another history).
+        ``(digest, reviewer)``; only a prepared command can be approved, SPEC §5);
+        ``uplink`` is recorded too, in the same transaction, when the history does not hold
+        it yet (a file reviewed against another history).
         ``config_sha256``: the configuration the review judged under. Raises
         ``ledger.LedgerRefusal`` when the command's state does not allow an approval
         (superseded, revoked, already uplinked: SPEC §5)."""
@@ -513,10 +514,13 @@ class History:
             ledger.ensure_command(conn, digest, now_utc())
             again = conn.execute("SELECT 1 FROM approvals WHERE digest = ? AND reviewer = ?",
                                  (digest, reviewer)).fetchone() is not None
-            ledger.transition(conn, digest, "approved", reviewer,
-                              "" if config_sha256 is None
-                              else f"judged under configuration {config_sha256}", now_utc(),
-                              event=not again)
+            state = conn.execute("SELECT state FROM commands WHERE digest = ?",
+                                 (digest,)).fetchone()[0]
+            if not (again and state == "approved"):    # the same approval again: a no-op
+                ledger.transition(conn, digest, "approved", reviewer,
+                                  "" if config_sha256 is None
+                                  else f"judged under configuration {config_sha256}",
+                                  now_utc(), event=not again)
             conn.execute(_APPROVAL_UPSERT, {**to_row(ApprovalRecord(
                 digest, reviewer, approved_utc, str(approval_path))),
                 "config_sha256": config_sha256})

@@ -61,18 +61,18 @@ def test_transitions_and_their_refusals(history_uri):
             history.move_command(a, "uplinked", "ops")
         history.record_approval(a, "bob", "2026-12-24T08:00:00Z", "/a", config_sha256="f" * 64)
         history.record_approval(a, "bob", "2026-12-24T08:00:00Z", "/a")     # idempotent
-        history.record_approval(a, "dave", "2026-12-24T08:01:00Z", "/a")    # a second one
-        assert history.command(a).approved_by == ("bob", "dave")
+        with pytest.raises(LedgerRefusal, match="is approved: only a prepared command"):
+            history.record_approval(a, "dave", "2026-12-24T08:01:00Z", "/a")  # SPEC §5
+        assert history.command(a).approved_by == ("bob",)
         history.move_command(a, "uplinked", "ops")
         with pytest.raises(LedgerRefusal, match="is uplinked"):
             history.record_approval(a, "erin", "2026-12-24T08:02:00Z", "/a")
-        assert [a.reviewer for a in history.approvals(a)] == ["bob", "dave"]   # rolled back
+        assert [a.reviewer for a in history.approvals(a)] == ["bob"]   # both rolled back
         history.move_command(a, "revoked", "ops", "arm fault")
         with pytest.raises(LedgerRefusal, match="is revoked"):
             history.move_command(a, "uplinked", "ops")
         events = history.command_events(a)
-        assert [e.event for e in events] == ["prepared", "approved", "approved", "uplinked",
-                                             "revoked"]
+        assert [e.event for e in events] == ["prepared", "approved", "uplinked", "revoked"]
         assert "f" * 64 in events[1].detail and events[-1].detail == "arm fault"
         # a revoked command issued again unchanged stays revoked
         again = history.record_sol("MER1", 10, [], [uplink(char="a")])

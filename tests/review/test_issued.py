@@ -18,6 +18,7 @@ import pytest
 from epec_ground.arm import load_arm
 from epec_ground.errors import HistoryError, InputError
 from epec_ground.history import History, UplinkRecord
+from epec_ground.history.ledger import LedgerRefusal
 from epec_ground.review import approve, review_uplink
 from epec_ground.uplink import approval_path_for, read_uplink, write_uplink
 from tests.historydb import raw_connection
@@ -200,7 +201,7 @@ def test_an_uplink_rewritten_after_approval_shows_its_approval_stale(corrected, 
     assert not result.passed
 
 
-def test_an_approval_is_only_replaced_by_a_newer_one(corrected, tmp_path):
+def test_an_approval_is_never_replaced(corrected, tmp_path):
     paths, history_path = corrected
     uplink = tmp_path / paths["T1"].name
     uplink.write_bytes(paths["T1"].read_bytes())
@@ -211,8 +212,11 @@ def test_an_approval_is_only_replaced_by_a_newer_one(corrected, tmp_path):
         with pytest.raises(InputError, match="is newer than"):
             approve(result, "B. Older", history, approved_utc="2026-12-12T11:00:00Z")
         assert approval_path_for(uplink).read_bytes() == first
-        approve(result, "C. Newer", history, approved_utc="2026-12-12T13:00:00Z")
-    assert approval_path_for(uplink).read_bytes() != first
+        # a newer approval of an approved command is refused too: only a prepared command
+        # can be approved (SPEC §5), so the first approval and its export stand
+        with pytest.raises(LedgerRefusal, match="is approved: only a prepared command"):
+            approve(result, "C. Newer", history, approved_utc="2026-12-12T13:00:00Z")
+    assert approval_path_for(uplink).read_bytes() == first
 
 
 def test_a_targets_file_outside_the_downlink_folder_is_found_again(tmp_path_factory):
