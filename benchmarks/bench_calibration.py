@@ -407,6 +407,25 @@ def _history_with(hw: Hardware, unmodelled, sols) -> CalibrationData:
                            np.full((n, 2, 2), NOISE_PX))
 
 
+#: Standard normal draws (fixed) for the mean error norm a stated covariance implies.
+_NORMAL = np.random.default_rng(2029).normal(size=(20000, 3))
+
+
+def _stated_mean_norm_m(cov_m2) -> float:
+    """E|e| for e ~ N(0, cov): with the stated p95, the sharpness an honest statement of
+    this covariance has (1.75 isotropic, up to 2.45 along one axis)."""
+    lam, vec = np.linalg.eigh(0.5 * (cov_m2 + np.transpose(cov_m2)))
+    return float(np.linalg.norm((_NORMAL * np.sqrt(np.clip(lam, 0, None))) @ vec.T,
+                                axis=1).mean())
+
+
+def _case_seeds(seeds: list[int], index: int) -> list[int]:
+    """The hardware seeds of the ``index``-th case of :data:`UNMODELLED_CASES`: each case
+    its own rovers (``seeds`` shifted by ``index * len(seeds)``), so the pooled coverage is
+    over independent calibrations, not the same few seen eight times."""
+    return [s + index * len(seeds) for s in seeds]
+
+
 def _commands(hw: Hardware, cal: Calibrated, unmodelled, sol: int, false_alarm_p: float,
               plain: Calibrated | None = None, stated: bool = True):
     """Each target of a sol commanded by calibrated EPEC and by the calibration alone:
@@ -458,26 +477,32 @@ def _commands(hw: Hardware, cal: Calibrated, unmodelled, sol: int, false_alarm_p
                                         right_model=nr,
                                         measurement=measurement if fresh else None,
                                         calibrated=stating)
-                rows.append((way, consistent,
-                             float(np.linalg.norm(reached - t.true_position_m)),
-                             float(u.p95_m), fused.mahalanobis2))
+                miss = reached - t.true_position_m
+                rows.append((way, consistent, float(np.linalg.norm(miss)),
+                             float(u.p95_m), fused.mahalanobis2,
+                             float(miss @ np.linalg.pinv(u.cov_m2) @ miss),
+                             _stated_mean_norm_m(u.cov_m2)))
         except UnreachableError:
             continue
     return rows
 
 
-def honesty_run(seeds: list[int], config: CalibrationConfig, false_alarm_p: float) -> dict:
+def honesty_run(seeds: list[int], config: CalibrationConfig, false_alarm_p: float, *,
+                cases=UNMODELLED_CASES, new_sols: int | None = None,
+                changes: bool = True) -> dict:
     """Per case: the stated model inadequacy, the commands of the new sols on unchanged
     hardware (with the inadequacy, and without it: the issue-15 statement), and the first
-    sol after each change."""
+    sol after each change (``changes=False``: not run, for a reduced run)."""
     sols = list(range(1, HISTORY_SOLS + 1))
     from epec_ground.sim.perturb import draw_unmodelled_errors
 
+    new_sols = NEW_SOLS if new_sols is None else new_sols
     out = {}
-    for label, sizes in UNMODELLED_CASES:
+    for label, sizes in cases:
         case = {"with": [], "without": [], "q_p95_mm": [], "chi2_before": [], "chi2_after": [],
-                "changes": {k: [] for k in CHANGES}}
-        for seed in seeds:
+                "changes": {k: [] for k in CHANGES},
+                "seeds": _case_seeds(seeds, [c[0] for c in UNMODELLED_CASES].index(label))}
+        for seed in case["seeds"]:
             hw = hardware("merlike", seed)
             unmodelled = draw_unmodelled_errors(seed, **sizes)
             data = _history_with(hw, unmodelled, sols)
@@ -491,13 +516,13 @@ def honesty_run(seeds: list[int], config: CalibrationConfig, false_alarm_p: floa
             case["chi2_after"].append(q.chi2_per_dof)
             honest = Calibrated.from_fit(em, result, held)
             plain = Calibrated.from_fit(em, result)
-            for sol in range(HISTORY_SOLS + 1, HISTORY_SOLS + 1 + NEW_SOLS):
+            for sol in range(HISTORY_SOLS + 1, HISTORY_SOLS + 1 + new_sols):
                 rows = _commands(hw, honest, unmodelled, sol, false_alarm_p, plain)
                 case["with"].extend(r for r in rows if not r[0].startswith("plain "))
                 case["without"].extend((r[0][6:], *r[1:]) for r in rows
                                        if r[0].startswith("plain "))
-            first = HISTORY_SOLS + NEW_SOLS + 1
-            for kind in CHANGES:
+            first = HISTORY_SOLS + new_sols + 1
+            for kind in CHANGES if changes else ():
                 rows = _commands(_changed(hw, kind, seed), honest, unmodelled, first,
                                  false_alarm_p, stated=False)
                 fresh = [r for r in rows if r[0] == "calibrated EPEC"]
@@ -526,11 +551,34 @@ def _coverage(rows):
 def _honesty_text(case) -> str:
     a = _coverage(_way(case["with"], "calibrated EPEC"))
     b = _coverage(_way(case["with"], "calibration alone"))
-    return (f"cal. EPEC {a[0]}/{a[1]} {a[2]:.3f} mm cover {a[3]:.2f}; alone {b[2]:.3f} mm "
-            f"cover {b[3]:.2f}")
+    return (f"cal. EPEC {a[0]}/{a[1]} {a[2]:.3f} mm cover {a[3]:.2f} sharp {a[4]:.2f} "
+            f"whitened2 {_whitened(_way(case['with'], 'calibrated EPEC')):.2f}; alone "
+            f"{b[2]:.3f} mm cover {b[3]:.2f} sharp {b[4]:.2f} whitened2 "
+            f"{_whitened(_way(case['with'], 'calibration alone')):.2f}")
 
 
-def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float) -> list[str]:
+def _honest_sharpness(rows) -> float:
+    """Mean stated p95 over the mean error norm the stated covariances imply (commanded
+    rows): the sharpness of an honest statement of the same covariances."""
+    done = [r for r in rows if r[1] and r[3] <= PLACEMENT_LIMIT_M]
+    if not done:
+        return float("nan")
+    return float(np.mean([r[3] for r in done]) / np.mean([r[6] for r in done]))
+
+
+def _whitened(rows) -> float:
+    """Mean whitened square of the commanded rows' true errors through their stated
+    covariance (3 if the statement is honest)."""
+    done = [r[5] for r in rows if r[1] and r[3] <= PLACEMENT_LIMIT_M]
+    return float(np.mean(done)) if done else float("nan")
+
+
+def _seed_span(seeds: list[int]) -> str:
+    return f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else f"{seeds[0]}"
+
+
+def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float,
+                   new_sols: int = NEW_SOLS) -> list[str]:
     rows, alarms, changes = [], [], []
     all_with = {"calibrated EPEC": [], "calibration alone": []}
     goals = []
@@ -543,7 +591,7 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float) -> list[st
             n, total, err, cover, sharp = _coverage(mine)
             old = _coverage(_way(case["without"], way))
             cells += [f"{n}/{total}", f"{err:.3f}", f"{cover * 100:.0f} % ({old[3] * 100:.0f} %)",
-                      f"{sharp:.2f}"]
+                      f"{sharp:.2f} ({_honest_sharpness(mine):.2f})", f"{_whitened(mine):.2f}"]
         rows.append(cells)
         fresh = _way(case["with"], "calibrated EPEC")
         fresh_old = _way(case["without"], "calibrated EPEC")
@@ -558,7 +606,9 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float) -> list[st
     per_rover = [_coverage(_way(c["with"], "calibrated EPEC")) for c in res.values()]
     false = sum(not r[1] for c in res.values() for r in _way(c["with"], "calibrated EPEC"))
     pairs = sum(len(_way(c["with"], "calibrated EPEC")) for c in res.values())
-    detected = all(f > 0 for c in res.values() for v in c["changes"].values() for f, _n in v)
+    ran = any(v for c in res.values() for v in c["changes"].values())
+    detected = ran and all(f > 0 for c in res.values() for v in c["changes"].values()
+                           for f, _n in v)
     goals = [
         ["targets commanded by calibrated EPEC (each rover, per sol of 8)",
          f"min {min(p[0] / p[1] for p in per_rover) * 8:.1f} of 8", ">= 7 of 8",
@@ -572,23 +622,30 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float) -> list[st
          "met" if all(0.90 <= c <= 0.99 for c in (a[3], b[3])) else "NOT met"],
         ["sharpness (mean stated p95 / mean true error): calibrated EPEC / alone",
          f"{a[4]:.2f} / {b[4]:.2f}", "<= 3", "met" if max(a[4], b[4]) <= 3 else "NOT met"],
+        ["(for reference) sharpness an honest statement of the same covariances has",
+         f"{_honest_sharpness(fresh):.2f} / {_honest_sharpness(alone):.2f}", "", ""],
+        ["(for reference) mean whitened square of the true error: calibrated EPEC / alone",
+         f"{_whitened(fresh):.2f} / {_whitened(alone):.2f}", "3 if honest", ""],
         ["consistency false alarms on unchanged hardware", f"{false}/{pairs} "
          f"({false / max(pairs, 1) * 100:.1f} %)", "<= 1 %",
          "met" if false <= 0.01 * pairs else "NOT met"],
         ["each injected change flagged on the first sol that images it",
-         "all" if detected else "not all", "all", "met" if detected else "NOT met"],
+         ("all" if detected else "not all") if ran else "not run", "all",
+         "met" if detected else "NOT met"],
     ]
     return [
         "",
         "### Errors outside the model (issue 29)",
         "",
-        f"MER-like hardware (seeds {seeds[0]}-{seeds[-1]}) plus errors no calibration model "
+        f"MER-like hardware ({len(seeds)} rovers per case, each case its own: hardware seeds "
+        f"{', '.join(_seed_span(c['seeds']) for c in res.values())}) plus errors no "
+        "calibration model "
         "holds (`epec_ground.sim.perturb.UnmodelledErrors`): a cyclic encoder error (4-12 "
         "cycles per radian), thermal expansion of every link that differs from sol to sol, "
         "and backlash that depends on the joint's last move (the arm comes to each stand-off "
         "from the previous target, and to the target from its stand-off); the sizes are the "
         "tool displacement each causes. The same history (5 sols x 8 targets, 3 cm "
-        f"stand-off, {NOISE_PX} px detection noise), then {NEW_SOLS} new sols of 8 targets "
+        f"stand-off, {NOISE_PX} px detection noise), then {new_sols} new sols of 8 targets "
         "on unchanged hardware, each commanded by calibrated EPEC and by the calibration "
         "alone and executed on the true arm (with the same errors). Model inadequacy: the "
         "file's `model_inadequacy` (95 % radius of its covariance) and the held-out "
@@ -598,12 +655,18 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float) -> list[st
         f"radius within the vehicle's {PLACEMENT_LIMIT_M * 1e3:.0f} mm. Coverage: the "
         "fraction of commanded targets whose true error is inside the stated 95 % radius "
         "(in parentheses: the same commands stated without the model inadequacy, as "
-        "before issue 29); sharpness: mean stated radius over mean true error.",
+        "before issue 29); sharpness: mean stated radius over mean true error (in "
+        "parentheses: the sharpness an honest statement of the same covariances has, the "
+        "mean stated radius over the mean error norm each stated covariance implies; 1.75 for "
+        "a round covariance, up to 2.45 for one elongated along the stereo depth); "
+        "whitened square: the mean of e^T C^-1 e of the true error e through the stated "
+        "covariance C (3 if honest).",
         "",
         markdown_table(["errors outside the model", "inadequacy p95 mm",
                         "held-out chi2/dof", "cal. EPEC commanded", "cal. EPEC mm",
-                        "coverage (before)", "sharpness", "alone commanded", "alone mm",
-                        "coverage (before)", "sharpness"], rows),
+                        "coverage (before)", "sharpness (honest)", "whitened square",
+                        "alone commanded", "alone mm", "coverage (before)",
+                        "sharpness (honest)", "whitened square"], rows),
         "",
         "Consistency check on unchanged hardware (good pairs rejected), with the model "
         "inadequacy and without it (before):",
@@ -643,8 +706,23 @@ def _only_honesty(args, config: CalibrationConfig) -> int:
 
     p = ChecksConfig().calibration_consistency_p
     seeds = list(range(args.seed, args.seed + max(args.honesty_seeds, 1)))
+    cases = UNMODELLED_CASES
+    if args.cases:
+        wanted = [w.strip() for w in args.cases.split(",") if w.strip()]
+        cases = tuple(c for c in UNMODELLED_CASES if any(w in c[0] for w in wanted))
+        if not cases:
+            print(f"bench_calibration: --cases {args.cases!r} names none of "
+                  f"{', '.join(c[0] for c in UNMODELLED_CASES)}", file=sys.stderr)
+            return 2
+    reduced = bool(args.cases) or args.no_changes or args.new_sols != NEW_SOLS
+    if reduced and (args.write or WRITE):
+        print("bench_calibration: a reduced run (--cases, --no-changes, --new-sols) is not "
+              "written to docs/benchmarks.md", file=sys.stderr)
+        return 2
     start = time.perf_counter()
-    body = honesty_tables(honesty_run(seeds, config, p), seeds, p)[2:]
+    body = honesty_tables(honesty_run(seeds, config, p, cases=cases, new_sols=args.new_sols,
+                                      changes=not args.no_changes),
+                          seeds, p, new_sols=args.new_sols)[2:]
     body += ["", f"Commit {_commit()}; {time.perf_counter() - start:.0f} s wall-clock."]
     text = "\n".join(body)
     print(text)
@@ -677,6 +755,13 @@ def main(argv=None) -> int:
                         help="hardware seeds per case of errors outside the model (0: skip)")
     parser.add_argument("--only-honesty", action="store_true",
                         help="only the errors-outside-the-model part (its own section)")
+    parser.add_argument("--cases", default="",
+                        help="--only-honesty, reduced run: the cases whose label contains one "
+                             "of these comma-separated words (e.g. 'encoder 0.03,all three')")
+    parser.add_argument("--new-sols", type=int, default=NEW_SOLS,
+                        help="--only-honesty: new sols on unchanged hardware per rover")
+    parser.add_argument("--no-changes", action="store_true",
+                        help="--only-honesty, reduced run: skip the real-change sols")
     args = parser.parse_args(argv)
     config = CalibrationConfig()
     if args.only_honesty:
