@@ -28,8 +28,10 @@ the calibration alone, consistency false alarms on unchanged hardware, and detec
 changes (a 2 mm link, a 0.2 deg camera bump, a camera swapped).
 
 Run: ``.venv/bin/python benchmarks/bench_calibration.py [--seeds 4] [--seed 1]
-[--honesty-seeds 2] [--write]`` (``--write`` replaces the "calibration" section of
-docs/benchmarks.md).
+[--honesty-seeds 3] [--write]`` (``--write`` replaces the "calibration" section of
+docs/benchmarks.md); ``--only-honesty [--seed 1] [--honesty-seeds 3] [--write]``: the
+issue-29 part alone (section "calibration-honesty"); a reduced run of it for instrumenting
+(``--cases 'encoder 0.03,all three' --new-sols 2 --no-changes``) prints and is not written.
 """
 
 from __future__ import annotations
@@ -729,7 +731,7 @@ def _only_honesty(args, config: CalibrationConfig) -> int:
     if args.write or WRITE:
         command = (".venv/bin/python benchmarks/bench_calibration.py --only-honesty"
                    + (f" --seed {args.seed}" if args.seed != 1 else "")
-                   + (f" --honesty-seeds {args.honesty_seeds}" if args.honesty_seeds != 2
+                   + (f" --honesty-seeds {args.honesty_seeds}" if args.honesty_seeds != 3
                       else "") + " --write")
         write_section("calibration-honesty", "In-situ calibration with errors outside the "
                       "model (issue 29)", command, text)
@@ -751,7 +753,7 @@ def main(argv=None) -> int:
                         help="skip the geometry-level tables")
     parser.add_argument("--seed", type=int, default=1,
                         help="first hardware seed (seeds --seed .. --seed + N - 1)")
-    parser.add_argument("--honesty-seeds", type=int, default=2,
+    parser.add_argument("--honesty-seeds", type=int, default=3,
                         help="hardware seeds per case of errors outside the model (0: skip)")
     parser.add_argument("--only-honesty", action="store_true",
                         help="only the errors-outside-the-model part (its own section)")
@@ -870,7 +872,7 @@ def main(argv=None) -> int:
         command = ".venv/bin/python benchmarks/bench_calibration.py" + (
             f" --seeds {args.seeds}" if args.seeds != 4 else "") + (
             f" --seed {args.seed}" if args.seed != 1 else "") + (
-            f" --honesty-seeds {args.honesty_seeds}" if args.honesty_seeds != 2 else "") + (
+            f" --honesty-seeds {args.honesty_seeds}" if args.honesty_seeds != 3 else "") + (
             " --write")
         write_section("calibration", "In-situ calibration (epec-calibrate, issue 15)",
                       command, text)
