@@ -144,11 +144,17 @@ def measure(backend: str, args, folder: Path, admin: str | None) -> dict:
                 out[f"{case}_build_s"] = fill(history, commands, args.targets,
                                               np.random.default_rng(args.seed))
             base_sol = commands // args.targets + 1
-            runs = []
+            runs, warm = [], []
             for r in range(args.repeats):
                 with History.open(location, create=False) as history:
-                    runs.append(one_sol(history, base_sol + r, args.pairs, args.targets,
+                    runs.append(one_sol(history, base_sol + 2 * r, args.pairs, args.targets,
                                         args.seed + 1000))
+                    # the next sol of a batch, on the same connection: the sols it verified
+                    # are trusted while nobody else wrote (its own commit drops them on
+                    # PostgreSQL, not on SQLite)
+                    warm.append(one_sol(history, base_sol + 2 * r + 1, args.pairs,
+                                        args.targets, args.seed + 1000))
+            out[f"{case}_warm_s"] = min(run["total_s"] for run in warm)
             best = min(runs, key=lambda run: run["total_s"])
             out[f"{case}_s"] = best["total_s"]
             out[f"{case}_read_s"] = best["read_s"]
@@ -192,9 +198,11 @@ def main(argv=None) -> int:
                          f"{result['large_s'] * 1e3:.1f}",
                          f"{result['large_read_s'] * 1e3:.1f}",
                          f"{result['large_neighbours']:,}", f"{result['ratio']:.2f}x",
+                         f"{result['large_warm_s'] * 1e3:.1f}",
                          f"{result['large_build_s']:.0f}"])
     table = markdown_table(["backend", "sol vs empty history, ms", "sol vs large history, ms",
                             "of which reads, ms", "neighbours found", "ratio",
+                            "next sol, same connection, ms",
                             "building the large history, s"], rows)
     command = (f".venv/bin/python benchmarks/bench_history.py --commands {args.commands} "
                f"--pairs {args.pairs} --targets {args.targets} --repeats {args.repeats} "
@@ -204,10 +212,16 @@ def main(argv=None) -> int:
             "`corrections_near_many`), the earlier uplinks of its targets, the hash chain of "
             "every earlier sol it relies on, its transaction and `mark_written`; against an "
             f"empty history and one of {args.commands:,} earlier commands (one accepted "
-            f"observation and one uplink each), best of {args.repeats}. PostgreSQL: the "
-            "throw-away server of `scripts/pg-test-server` (Unix socket, same machine).\n\n"
+            f"observation and one uplink each), best of {args.repeats}, each on a new "
+            "connection as each `epec-correct` run opens one: the chain of every earlier sol "
+            "is recomputed (issue 26). *Next sol, same connection*: the following sol of a "
+            "batch on that connection, whose verified sols are trusted while nobody else "
+            "wrote the database. PostgreSQL: the throw-away server of `scripts/pg-test-server`"
+            " (Unix socket, same machine).\n\n"
             + table + "\n\nGoal (issue 25): the large history costs at most 1.2x the empty "
-            "one, on each backend.")
+            "one, on each backend: not met. The cold cost is the chain's recomputation of "
+            "every earlier sol a decision relies on (issue 26: all of them, so that a deleted "
+            "or moved neighbour is caught), linear in the history's rows.")
     print(table)
     write_section("history-backends", "The history on SQLite and PostgreSQL: one sol against "
                   "a large history", command, body)

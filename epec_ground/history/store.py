@@ -157,14 +157,35 @@ def _sol_filter(vehicle: str | None, from_sol: int | None,
 
 
 @contextlib.contextmanager
-def _write_transaction(conn):
+def _write_transaction(conn, own_xids: list[int] | None = None):
+    """``BEGIN IMMEDIATE`` ... ``COMMIT`` (rolled back on any exception); on PostgreSQL the
+    transaction's id is appended to ``own_xids`` once it committed."""
     conn.execute("BEGIN IMMEDIATE")
     try:
         yield conn
+        xid = None
+        if own_xids is not None:
+            xid = int(conn.execute("SELECT pg_current_xact_id()::text").fetchone()[0])
         conn.execute("COMMIT")
     except BaseException:
         schema.rollback(conn)
         raise
+    if xid is not None:
+        own_xids.append(xid)
+
+
+def _only_own_commits(before: str, after: str, own_xids: Sequence[int]) -> bool:
+    """Whether PostgreSQL snapshot ``after`` differs from ``before`` (``xmin:xmax:xip``
+    texts of ``pg_current_snapshot()``) by this connection's own commits only: nothing in
+    progress at either, and the transaction ids assigned in between are exactly
+    ``own_xids`` (consecutive, from ``before``'s first unassigned id to ``after``'s)."""
+    try:
+        (_lo0, next0, open0), (_lo1, next1, open1) = (s.split(":") for s in (before, after))
+        first, nxt = int(next0), int(next1)
+    except ValueError:
+        return False
+    return (not open0 and not open1 and bool(own_xids)
+            and list(own_xids) == list(range(first, nxt)))
 
 
 class History:
@@ -181,7 +202,10 @@ class History:
         self.spatial_index = spatial_index
         #: Sols this connection verified (``verify_chain``), valid at ``_verified_version``.
         self._verified: dict[tuple[str, int], str] = {}
-        self._verified_version: int | None = None
+        self._verified_version: int | str | None = None
+        #: PostgreSQL: the ids of this connection's write transactions committed since
+        #: ``_verified_version`` (a snapshot changed by them alone keeps what was verified).
+        self._own_xids: list[int] = []
         #: The HMAC key of the hash chain (``EPEC_KEY_FILE``), or None.
         self.key = chain.load_key()
 
@@ -377,7 +401,8 @@ class History:
     def _write_transaction(self):
         """One write transaction (``BEGIN IMMEDIATE``: on PostgreSQL the writers' advisory
         lock): committed when the block ends, rolled back on any exception."""
-        return _write_transaction(self._conn)
+        return _write_transaction(self._conn,
+                                  self._own_xids if self.backend == "postgresql" else None)
 
     def close(self) -> None:
         self._conn.close()
@@ -606,7 +631,10 @@ class History:
         (issue 26) without hashing them all again each time. "Nobody wrote": on SQLite
         ``PRAGMA data_version`` (unchanged by this connection's own commits); on PostgreSQL
         the transaction snapshot (``pg_current_snapshot()``: the next transaction id and
-        those in progress), which any commit changes, this connection's own included."""
+        those in progress), which any commit changes: one changed by this connection's own
+        write transactions alone (their ids, nothing else assigned or in progress) keeps
+        what was verified, as on SQLite. The sols those writes touched have new chain
+        entries and are recomputed either way."""
         conn = self._conn
         if sols is None or conn.in_transaction:
             return chain.verify(conn, self.key, sols)
@@ -616,7 +644,13 @@ class History:
                 "SELECT pg_current_snapshot()::text" if self.backend == "postgresql"
                 else "PRAGMA data_version").fetchone()[0]
             if version != self._verified_version:
-                self._verified, self._verified_version = {}, version
+                own = (self.backend == "postgresql" and self._verified_version is not None
+                       and _only_own_commits(self._verified_version, version,
+                                             self._own_xids))
+                if not own:
+                    self._verified = {}
+                self._verified_version = version
+            self._own_xids.clear()
             return chain.verify(conn, self.key, sols, self._verified)
         finally:
             if conn.in_transaction:

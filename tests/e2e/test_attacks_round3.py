@@ -154,11 +154,12 @@ def test_a_verified_sol_is_trusted_only_until_another_connection_writes(history_
     """Items 2-3: every sol relies on every earlier sol, so one connection does not hash a
     sol it found intact again while nobody else wrote the database; a row edited by another
     connection is still caught at the next check (its transaction begun before the check
-    and committed after it included), and one this connection records again is recomputed
-    (on PostgreSQL this connection's own commit also drops what it trusted)."""
+    and committed after it included), and one this connection records again is recomputed;
+    its own commits keep what it verified (on PostgreSQL: the snapshot changed by its own
+    transactions alone)."""
     from epec_ground.history import chain
     from tests.history.test_store import make_observation
-    from tests.historydb import backend_of, raw_connection
+    from tests.historydb import raw_connection
 
     calls = []
     with History.open(history_uri) as h:
@@ -183,12 +184,13 @@ def test_a_verified_sol_is_trusted_only_until_another_connection_writes(history_
                                                       (0.003, 0, 0))])
             calls.clear()
             h.require_intact(sols)
-            assert sorted(calls) == ([3] if backend_of(history_uri) == "sqlite"
-                                     else [1, 2, 3, 4, 5])
+            assert calls == [3]          # this connection's own write keeps the others
+            calls.clear()
             conn = raw_connection(history_uri)
             conn.execute("UPDATE observations SET corr_x = corr_x + 0.01 WHERE sol = 4")
             with pytest.raises(HistoryError, match="MER1 sol 4: rows changed"):
                 h.require_intact(sols)
+            assert 4 in calls and len(calls) == 5   # another connection wrote: all again
             conn.execute("UPDATE observations SET corr_x = corr_x - 0.01 WHERE sol = 4")
             h.require_intact(sols)                           # as recorded again
             # an edit in a transaction that is open while the check runs, committed after
