@@ -160,9 +160,24 @@ def test_kinds_cover_the_whole_file(sol_uplinks):
     assert all(len(kinds[k]) >= 20 for k in KINDS), {k: len(v) for k, v in kinds.items()}
 
 
-@pytest.mark.slow
-def test_every_single_byte_edit_of_an_uplink_is_caught(sol_uplinks, tmp_path):
+def test_the_unedited_uplinks_pass_their_review(sol_uplinks):
+    """On each backend: what the byte edits below start from is GO against its history."""
     paths, history_path, _ = sol_uplinks
+    with History.open(history_path, read_only=True) as history:
+        for target_id, path in sorted(paths.items()):
+            assert review_uplink(path, history=history).passed, target_id
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("targets", [("T1",), pytest.param(("T1", "T2"), marks=pytest.mark.stress)],
+                         ids=["T1", "T1+T2"])
+def test_every_single_byte_edit_of_an_uplink_is_caught(targets, sol_100_corrected, tmp_path):
+    """The edited file is reviewed without a history (:func:`review_outcome`: the digest
+    check reads the file alone), so the edits run once, on the SQLite run's uplinks; that
+    they pass unedited on each backend is the test above. ``make test`` edits T1's file
+    (500 edits); ``make test-stress`` T2's as well, with the same seed."""
+    paths, history_path, _, _ = sol_100_corrected
+    paths = {t: paths[t] for t in targets}
     with History.open(history_path, read_only=True) as history:
         assert review_uplink(paths["T1"], history=history).passed   # the unedited file passes
     rng = np.random.default_rng(MUTATION_SEED)
@@ -179,17 +194,19 @@ def test_every_single_byte_edit_of_an_uplink_is_caught(sol_uplinks, tmp_path):
                 escaped.append((target_id, kind, pos, data[pos:pos + 1], edited[pos:pos + 1]))
     assert not escaped, escaped
     total = sum(outcomes.values())
-    assert total == 2 * len(KINDS) * MUTATIONS_PER_KIND >= 500
+    assert total == len(targets) * len(KINDS) * MUTATIONS_PER_KIND >= 500
     # Single-byte edits of an uplink are named as tampering, not as unreadable files.
     assert all(outcome == "tampering" for (_, outcome) in outcomes), outcomes
 
 
 def test_single_byte_edits_through_the_console_script(sol_uplinks, tmp_path):
+    """One edit of each kind, the five files given to one ``epec-review`` process (one
+    review per UPLINK in its JSON list, the exit status the worst of them)."""
     paths, history, _ = sol_uplinks
     data = paths["T1"].read_bytes()
     rng = np.random.default_rng(MUTATION_SEED + 1)
     kinds = byte_kinds(data)
-    procs = []
+    candidates = []
     for kind in KINDS:
         pos = int(rng.choice(kinds[kind]))
         edited = bytearray(data)
@@ -197,15 +214,17 @@ def test_single_byte_edits_through_the_console_script(sol_uplinks, tmp_path):
         candidate = tmp_path / kind / paths["T1"].name
         candidate.parent.mkdir()
         candidate.write_bytes(bytes(edited))
-        procs.append((kind, subprocess.Popen(
-            [str(EPEC_REVIEW), str(candidate), "--history", str(history), "--json"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=quiet_env())))
-    for kind, proc in procs:
-        stdout, stderr = proc.communicate(timeout=120)
-        run = Run(proc.returncode, stdout, stderr)
-        assert_no_traceback(run)
-        assert run.code == 1, (kind, run.stderr)
-        (review,) = json.loads(stdout)
+        candidates.append(candidate)
+    proc = subprocess.run([str(EPEC_REVIEW), *map(str, candidates), "--history", str(history),
+                           "--json"], capture_output=True, text=True, env=quiet_env(),
+                          timeout=120)
+    run = Run(proc.returncode, proc.stdout, proc.stderr)
+    assert_no_traceback(run)
+    assert run.code == 1, run.stderr
+    reviews = json.loads(run.stdout)
+    assert len(reviews) == len(KINDS)
+    for kind, candidate, review in zip(KINDS, candidates, reviews):
+        assert review["uplink"] == str(candidate), (kind, review["uplink"])
         assert review["digest_intact"] is False and "digest" in review["failed"], kind
 
 
