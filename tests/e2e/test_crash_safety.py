@@ -2,10 +2,16 @@
 history transaction per sol; issue 8).
 
 The history already holds sol 100; sol 101 is corrected in a real process that is killed
-after a seeded random delay. The delays are spread over the duration of an unkilled
+after a seeded random delay: a fork of the test process, which has already run
+``epec-correct`` once in process, so the child runs ``epec-correct``'s ``main`` at once,
+without the seconds of imports and kernel loading a fresh console script spends before it
+touches a file (the console script itself is run by ``test_integrity``,
+``test_concurrency`` and ``test_hardening``). The delays are spread over the duration of an unkilled
 reference run measured first in the same session: half of them anywhere from start-up to
 the end, half from the moment its first output appeared to the end (where the writes and
-the history transaction are). After every kill:
+the history transaction are), each half stratified (one delay drawn in each of equal
+slices of its span, so a few kills already cover it evenly). ``make test`` kills 12 runs,
+``make test-stress`` 24. After every kill:
 
 - the history passes ``PRAGMA integrity_check`` and holds the whole of sol 101 or none of it
   (sol 100 untouched);
@@ -18,25 +24,22 @@ the history transaction are). After every kill:
 
 from __future__ import annotations
 
+import os
 import signal
 import sqlite3
-import subprocess
 import time
 
 import numpy as np
 import pytest
 
 from tests.e2e.test_hardening import (
-    EPEC_CORRECT,
     assert_outputs_whole,
     correct_in_process,
     history_rows,
-    quiet_env,
     render_mission,
     sols_in_history,
 )
 
-KILLS = 24
 KILL_SEED = 8
 
 
@@ -48,12 +51,64 @@ def _integrity(path) -> str:
         conn.close()
 
 
+def forked_correct(*args, cwd, stderr_path=os.devnull) -> int:
+    """The pid of a child process, forked from this one, running ``epec-correct ARGS`` as
+    its console script would (``main``, exit status from ``run_guarded``), in ``cwd``, its
+    stdout to /dev/null and its stderr to ``stderr_path``; it ends with ``os._exit`` (never
+    running the test process's exit handlers)."""
+    pid = os.fork()
+    if pid:
+        return pid
+    code = 70
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+        os.dup2(os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), 2)
+        os.chdir(cwd)
+        os.environ.pop("EPEC_DEBUG", None)
+        os.environ["NO_COLOR"] = "1"
+        from epec_ground.cli.correct import main
+
+        main.main(args=[str(a) for a in args], prog_name="epec-correct")
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        os._exit(code)
+
+
+def wait_status(pid: int) -> int:
+    """Wait for the child ``pid``: its exit status, or minus the signal that ended it."""
+    _pid, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status)
+
+
 def _uplink_bytes(out_dir) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted((out_dir / "uplink").glob("*.yaml"))}
 
 
+def kill_delays_s(kills: int, duration_s: float, first_output_s: float,
+                  rng: np.random.Generator) -> np.ndarray:
+    """``kills // 2`` delays over the whole run and the rest from the first output to just
+    after the end, one uniform draw in each equal slice of its span, sorted."""
+    def stratified(lo_s: float, hi_s: float, count: int) -> np.ndarray:
+        edges = np.linspace(lo_s, hi_s, count + 1)
+        return edges[:-1] + rng.uniform(size=count) * np.diff(edges)
+
+    return np.sort(np.concatenate([stratified(0.0, duration_s, kills // 2),
+                                   stratified(first_output_s, 1.02 * duration_s,
+                                              kills - kills // 2)]))
+
+
+def test_kill_delays_cover_each_half_evenly():
+    delays = kill_delays_s(8, 4.0, 2.0, np.random.default_rng(KILL_SEED))
+    assert len(delays) == 8 and np.all(np.diff(delays) >= 0)
+    assert np.all((delays >= 0.0) & (delays <= 1.02 * 4.0))
+    anywhere = kill_delays_s(8, 4.0, 4.0, np.random.default_rng(1))[:4]
+    assert [int(d) for d in anywhere] == [0, 1, 2, 3]      # one kill in each second
+
+
 @pytest.mark.slow
-def test_sigkill_at_random_moments_never_corrupts_or_duplicates(tmp_path_factory):
+@pytest.mark.parametrize("kills", [12, pytest.param(24, marks=pytest.mark.stress)])
+def test_sigkill_at_random_moments_never_corrupts_or_duplicates(kills, tmp_path_factory):
     mission = render_mission(tmp_path_factory.getbasetemp())
     work = tmp_path_factory.mktemp("crash")
     downlink = mission.copy(101, work / "downlink")
@@ -79,17 +134,15 @@ def test_sigkill_at_random_moments_never_corrupts_or_duplicates(tmp_path_factory
     # spread of the kill delays.
     reference_history = fresh_history("reference")
     start = time.monotonic()
-    reference = subprocess.Popen([str(EPEC_CORRECT), str(downlink), "--out", str(work / "ref"),
-                                  "--history", str(reference_history)], cwd=work,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                 env=quiet_env())
+    reference = forked_correct(downlink, "--out", work / "ref", "--history", reference_history,
+                               cwd=work, stderr_path=work / "ref.stderr")
     first_output_s = None
-    while reference.poll() is None:
+    while (ended := os.waitpid(reference, os.WNOHANG))[0] == 0:
         if first_output_s is None and (work / "ref").exists():
             first_output_s = time.monotonic() - start
         time.sleep(0.002)
     duration_s = time.monotonic() - start
-    assert reference.returncode == 0, reference.stderr.read()
+    assert os.waitstatus_to_exitcode(ended[1]) == 0, (work / "ref.stderr").read_text()
     first_output_s = duration_s if first_output_s is None else first_output_s
     reference_uplinks = _uplink_bytes(work / "ref")
     assert len(reference_uplinks) == 1
@@ -98,22 +151,17 @@ def test_sigkill_at_random_moments_never_corrupts_or_duplicates(tmp_path_factory
 
     # Half the kills anywhere in the run (start-up, reading, measuring), half from the first
     # output on (pictures, uplinks, summary, report, the history transaction).
-    rng = np.random.default_rng(KILL_SEED)
-    delays_s = np.sort(np.concatenate([
-        rng.uniform(0.0, duration_s, size=KILLS // 2),
-        rng.uniform(first_output_s, 1.02 * duration_s, size=KILLS - KILLS // 2)]))
+    delays_s = kill_delays_s(kills, duration_s, first_output_s,
+                             np.random.default_rng(KILL_SEED))
     outcomes = {"none": 0, "whole": 0}
     temporaries = 0
     for kill, delay_s in enumerate(delays_s):
         history = fresh_history(f"kill{kill:02d}")
         out = work / f"out{kill:02d}"
-        proc = subprocess.Popen([str(EPEC_CORRECT), str(downlink), "--out", str(out),
-                                 "--history", str(history)], cwd=work,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                env=quiet_env())
+        pid = forked_correct(downlink, "--out", out, "--history", history, cwd=work)
         time.sleep(float(delay_s))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=60)
+        os.kill(pid, signal.SIGKILL)
+        assert wait_status(pid) in (0, -signal.SIGKILL), kill
 
         assert _integrity(history) == "ok", kill
         sols = sols_in_history(history)
@@ -135,7 +183,7 @@ def test_sigkill_at_random_moments_never_corrupts_or_duplicates(tmp_path_factory
         assert history_rows(history) == reference_rows, kill
         assert _integrity(history) == "ok", kill
         assert assert_outputs_whole(out)["temporary"] == 0, kill   # debris cleaned up
-    assert sum(outcomes.values()) == KILLS
-    print(f"{KILLS} kills over {duration_s:.2f} s (first output at {first_output_s:.2f} s): "
+    assert sum(outcomes.values()) == kills
+    print(f"{kills} kills over {duration_s:.2f} s (first output at {first_output_s:.2f} s): "
           f"sol absent {outcomes['none']}, whole "
           f"{outcomes['whole']}; hidden temporaries left by a kill {temporaries}")
