@@ -219,32 +219,46 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
         assert stored.sol == 701 and stored.final_error_norm_m < 5e-4
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("given_order", ["sol order", "reversed"])
-def test_several_sols_with_workers_match_a_serial_run(sol_template, tmp_path, given_order):
-    """Workers finish each sol as it is measured; a sol that arrives before an earlier one
-    is finished again after it, so the outputs equal a serial run's either way."""
-    dirs = [tmp_path / "in" / "sol0698"]
+def _outputs(out: Path) -> dict[str, bytes]:
+    """Every YAML file a run wrote under ``out`` and its summaries (one JSON text)."""
+    outputs = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*.yaml")}
+    summary = {p.relative_to(out).as_posix(): json.loads(p.read_text())
+               for p in out.rglob("summary.json")}
+    outputs["summaries"] = json.dumps(summary, sort_keys=True).encode()
+    return outputs
+
+
+@pytest.fixture(scope="module")
+def two_sols_serial(sol_template, tmp_path_factory):
+    """Sols 698 (three targets) and 699 (monitoring: a targets file with no targets) and
+    their serial run, once for the module: (the two downlink folders, its outputs)."""
+    work = tmp_path_factory.mktemp("two-sols")
+    dirs = [work / "in" / "sol0698", work / "in" / "sol0699"]
     shutil.copytree(sol_template, dirs[0])
-    dirs.append(tmp_path / "in" / "sol0699")
     dirs[1].mkdir()
     for k, (_, _, joints) in enumerate(nearby_targets(3)):
         write_pair(dirs[1], PairSpec(tuple(joints), OFFSET_M), index=k, sol=699, seed=5)
-    write_targets(dirs[1], [])          # sol 699: monitoring (a targets file with no targets)
-    outputs = {}
-    for workers in (1, 2):
-        out = tmp_path / f"out{workers}"
-        given = dirs if (workers == 1 or given_order == "sol order") else dirs[::-1]
-        result = run(*given, "--out", out, "--history", tmp_path / f"h{workers}.sqlite",
-                     "--workers", workers)
-        assert result.exit_code == 0, result.stderr
-        outputs[workers] = {p.relative_to(out).as_posix(): p.read_bytes()
-                            for p in out.rglob("*.yaml")}
-        summary = {p.relative_to(out).as_posix(): json.loads(p.read_text())
-                   for p in out.rglob("summary.json")}
-        outputs[workers]["summaries"] = json.dumps(summary, sort_keys=True).encode()
-    assert outputs[1] == outputs[2]
-    assert len([k for k in outputs[1] if k.endswith(".yaml")]) == 3  # sol 699: monitoring
+    write_targets(dirs[1], [])
+    result = run(*dirs, "--out", work / "out1", "--history", work / "h1.sqlite")
+    assert result.exit_code == 0, result.stderr
+    return dirs, _outputs(work / "out1")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("given_order", [pytest.param("sol order", marks=pytest.mark.stress),
+                                         "reversed"])
+def test_several_sols_with_workers_match_a_serial_run(two_sols_serial, tmp_path, given_order):
+    """Workers finish each sol as it is measured; a sol that arrives before an earlier one
+    is finished again after it, so the outputs equal a serial run's either way. Sols given
+    in order with workers are also ``tests/e2e/test_concurrency.py``'s console-script run
+    (``test_workers_give_the_serial_results``): here in ``make test-stress`` only."""
+    dirs, serial = two_sols_serial
+    given = dirs if given_order == "sol order" else dirs[::-1]
+    out = tmp_path / "out2"
+    result = run(*given, "--out", out, "--history", tmp_path / "h2.sqlite", "--workers", 2)
+    assert result.exit_code == 0, result.stderr
+    assert _outputs(out) == serial
+    assert len([k for k in serial if k.endswith(".yaml")]) == 3  # sol 699: monitoring
     with History.open(tmp_path / "h2.sqlite") as h:
         assert sorted({o.sol for o in h.observations("MER1")}) == [698, 699]
 
