@@ -3,7 +3,8 @@
 - Two real processes correcting different sols against the same history at the same moment
   (several rounds, the first on a history that does not exist yet, so both also race to
   create and migrate it) lose no record: each sol is recorded whole, with the uplinks each
-  process wrote.
+  process wrote. They are forks of the warm test process (``forked_correct``: both reach
+  the history within milliseconds of each other, not after seconds of imports).
 - ``--workers 2`` over three sols gives what a serial run gives: byte-identical
   ``summary.json`` and uplink files and the same history rows (the measuring runs in worker
   processes; the history stage runs in sol order in the parent).
@@ -23,6 +24,8 @@ from tests.e2e.test_hardening import (
     assert_no_traceback,
     assert_outputs_whole,
     correct_in_process,
+    forked_correct,
+    forked_run,
     history_rows,
     quiet_env,
     render_mission,
@@ -64,14 +67,13 @@ def test_two_processes_on_one_history_lose_no_record(tmp_path_factory, new_histo
         procs = {}
         for sol in CONCURRENT_SOLS:
             out = work / f"round{round_index}" / f"sol{sol}"
-            procs[sol] = (out, subprocess.Popen(
-                [str(EPEC_CORRECT), str(downlinks[sol]), "--out", str(out),
-                 "--history", str(history), "--new-history"], cwd=work, stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE, text=True, env=quiet_env()))
+            streams = work / f"round{round_index}-sol{sol}"
+            procs[sol] = (out, streams, forked_correct(
+                downlinks[sol], "--out", out, "--history", history, "--new-history", cwd=work,
+                streams=streams))
         written = set()
-        for sol, (out, proc) in procs.items():
-            stdout, stderr = proc.communicate(timeout=300)
-            run = Run(proc.returncode, stdout, stderr)
+        for sol, (out, streams, pid) in procs.items():
+            run = forked_run(pid, streams)
             assert_no_traceback(run)
             assert run.code == 0, (round_index, sol, run.stderr)
             assert_outputs_whole(out)

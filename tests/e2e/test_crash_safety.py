@@ -3,15 +3,15 @@ history transaction per sol; issue 8).
 
 The history already holds sol 100; sol 101 is corrected in a real process that is killed
 after a seeded random delay: a fork of the test process, which has already run
-``epec-correct`` once in process, so the child runs ``epec-correct``'s ``main`` at once,
-without the seconds of imports and kernel loading a fresh console script spends before it
-touches a file (the console script itself is run by ``test_integrity``,
-``test_concurrency`` and ``test_hardening``). The delays are spread over the duration of an unkilled
-reference run measured first in the same session: half of them anywhere from start-up to
-the end, half from the moment its first output appeared to the end (where the writes and
-the history transaction are), each half stratified (one delay drawn in each of equal
-slices of its span, so a few kills already cover it evenly). ``make test`` kills 12 runs,
-``make test-stress`` 24. After every kill:
+``epec-correct`` once in process (``test_hardening.forked_correct``), so the child runs
+``epec-correct``'s ``main`` at once, without the seconds of imports and kernel loading a
+fresh console script spends before it touches a file (the console script itself runs in
+``test_integrity``, ``test_hardening`` and ``test_concurrency``). The delays are spread
+over the duration of an unkilled reference run measured first in the same session: half
+of them anywhere from start-up to the end, half from the moment its first output appeared
+to the end (where the writes and the history transaction are), each half stratified (one
+delay drawn in each of equal slices of its span, so a few kills already cover it evenly).
+``make test`` kills 12 runs, ``make test-stress`` 24. After every kill:
 
 - the history passes ``PRAGMA integrity_check`` and holds the whole of sol 101 or none of it
   (sol 100 untouched);
@@ -35,6 +35,8 @@ import pytest
 from tests.e2e.test_hardening import (
     assert_outputs_whole,
     correct_in_process,
+    forked_correct,
+    forked_run,
     history_rows,
     render_mission,
     sols_in_history,
@@ -49,36 +51,6 @@ def _integrity(path) -> str:
         return conn.execute("PRAGMA integrity_check").fetchone()[0]
     finally:
         conn.close()
-
-
-def forked_correct(*args, cwd, stderr_path=os.devnull) -> int:
-    """The pid of a child process, forked from this one, running ``epec-correct ARGS`` as
-    its console script would (``main``, exit status from ``run_guarded``), in ``cwd``, its
-    stdout to /dev/null and its stderr to ``stderr_path``; it ends with ``os._exit`` (never
-    running the test process's exit handlers)."""
-    pid = os.fork()
-    if pid:
-        return pid
-    code = 70
-    try:
-        os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
-        os.dup2(os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), 2)
-        os.chdir(cwd)
-        os.environ.pop("EPEC_DEBUG", None)
-        os.environ["NO_COLOR"] = "1"
-        from epec_ground.cli.correct import main
-
-        main.main(args=[str(a) for a in args], prog_name="epec-correct")
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        os._exit(code)
-
-
-def wait_status(pid: int) -> int:
-    """Wait for the child ``pid``: its exit status, or minus the signal that ended it."""
-    _pid, status = os.waitpid(pid, 0)
-    return os.waitstatus_to_exitcode(status)
 
 
 def _uplink_bytes(out_dir) -> dict[str, bytes]:
@@ -135,7 +107,7 @@ def test_sigkill_at_random_moments_never_corrupts_or_duplicates(kills, tmp_path_
     reference_history = fresh_history("reference")
     start = time.monotonic()
     reference = forked_correct(downlink, "--out", work / "ref", "--history", reference_history,
-                               cwd=work, stderr_path=work / "ref.stderr")
+                               cwd=work, streams=work / "ref")
     first_output_s = None
     while (ended := os.waitpid(reference, os.WNOHANG))[0] == 0:
         if first_output_s is None and (work / "ref").exists():
@@ -161,7 +133,7 @@ def test_sigkill_at_random_moments_never_corrupts_or_duplicates(kills, tmp_path_
         pid = forked_correct(downlink, "--out", out, "--history", history, cwd=work)
         time.sleep(float(delay_s))
         os.kill(pid, signal.SIGKILL)
-        assert wait_status(pid) in (0, -signal.SIGKILL), kill
+        assert forked_run(pid).code in (0, -signal.SIGKILL), kill
 
         assert _integrity(history) == "ok", kill
         sols = sols_in_history(history)

@@ -10,7 +10,8 @@ that are not directories, products that are not regular files, a corrupt or lock
 an output folder that cannot be created, observations listed under the wrong target, and
 YAML object tags that would run code.
 
-The helpers at the top (one rendered synthetic mission of three sols, copied per test) are
+The helpers at the top (one rendered synthetic mission of three sols, copied per test;
+running the command in process, as a forked process, or as the console script) are
 shared with ``test_crash_safety.py``, ``test_concurrency.py`` and ``tests/test_tampering.py``.
 """
 
@@ -19,10 +20,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import sqlite3
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -129,6 +132,56 @@ def correct_subprocess(*args, cwd: Path, timeout_s: float = 120.0) -> Run:
     proc = subprocess.run([str(EPEC_CORRECT), *map(str, args), "--new-history"], cwd=cwd,
                           capture_output=True, text=True, timeout=timeout_s, env=quiet_env())
     return Run(proc.returncode, proc.stdout, proc.stderr)
+
+
+def forked_correct(*args, cwd: Path, streams: Path | None = None) -> int:
+    """The pid of a child process forked from this (warm) test process, running
+    ``epec-correct ARGS`` as its console script does (``main``; the status ``run_guarded``
+    exits with) in ``cwd`` under :func:`quiet_env`: a real process, without the seconds of
+    imports and kernel loading a fresh console script spends before it touches a file. Its
+    stdout and stderr go to ``streams`` + ``.stdout``/``.stderr`` (default /dev/null); it
+    ends with ``os._exit``, never running the test process's exit handlers. Read the
+    outcome with :func:`forked_run`."""
+    pid = os.fork()
+    if pid:
+        return pid
+    code = 70
+    try:
+        for fd, suffix in ((1, ".stdout"), (2, ".stderr")):
+            target = os.devnull if streams is None else f"{streams}{suffix}"
+            os.dup2(os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
+        sys.stdout, sys.stderr = (open(fd, "w", closefd=False) for fd in (1, 2))
+        os.chdir(cwd)
+        os.environ.pop("EPEC_DEBUG", None)
+        os.environ["NO_COLOR"] = "1"
+        from epec_ground.cli.correct import main
+
+        main.main(args=[str(a) for a in args], prog_name="epec-correct")
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def forked_run(pid: int, streams: Path | None = None, timeout_s: float = 300.0) -> Run:
+    """Wait for the child ``pid`` of :func:`forked_correct`: its exit status (minus the
+    signal that ended it) and what it printed. A child still running after ``timeout_s``
+    is killed and fails the test."""
+    deadline = time.monotonic() + timeout_s
+    while (ended := os.waitpid(pid, os.WNOHANG))[0] == 0:
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            pytest.fail(f"epec-correct (pid {pid}) still running after {timeout_s:.0f} s")
+        time.sleep(0.01)
+    status = ended[1]
+    text = ("", "") if streams is None else tuple(
+        Path(f"{streams}{suffix}").read_text() for suffix in (".stdout", ".stderr"))
+    return Run(os.waitstatus_to_exitcode(status), *text)
 
 
 def quiet_env() -> dict[str, str]:
