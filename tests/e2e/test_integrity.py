@@ -19,6 +19,7 @@ import shutil
 import sqlite3
 import subprocess
 import sys
+import traceback
 from pathlib import Path
 
 import pytest
@@ -398,30 +399,62 @@ def test_an_immediate_busy_at_wal_is_waited_for(tmp_path, monkeypatch):
     assert 10 ** 9 - _BusyAtWal.failures > 2       # retried, not failed at the first busy
 
 
+def _open_at_once(location, errors: Path, count: int = 8) -> list[tuple[int, str]]:
+    """``count`` processes (forks of this one, which has imported the history code) open,
+    creating and migrating it, the history at ``location`` at the same instant: each says
+    it is ready and blocks reading one byte of a pipe; the parent writes ``count`` bytes at
+    once. Returns each child's (exit status, traceback or "")."""
+    go_r, go_w = os.pipe()
+    ready_r, ready_w = os.pipe()
+    children = []
+    for k in range(count):
+        error = errors / f"child{k}.txt"
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                os.close(go_w)
+                os.close(ready_r)
+                os.write(ready_w, b"r")
+                os.read(go_r, 1)
+                History.open(location).close()
+                code = 0
+            except BaseException:
+                error.write_text(traceback.format_exc())
+            finally:
+                os._exit(code)
+        children.append((pid, error))
+    os.close(ready_w)
+    os.close(go_r)
+    ready = b""
+    while len(ready) < count and (chunk := os.read(ready_r, count)):
+        ready += chunk
+    os.write(go_w, b"g" * count)            # go: all at once
+    os.close(go_w)
+    os.close(ready_r)
+    outcomes = []
+    for pid, error in children:
+        _pid, status = os.waitpid(pid, 0)
+        outcomes.append((os.waitstatus_to_exitcode(status),
+                         error.read_text() if error.exists() else ""))
+    assert len(ready) == count, outcomes
+    return outcomes
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("rounds", [3, pytest.param(10, marks=pytest.mark.stress)])
-def test_processes_creating_one_history_at_once_all_succeed(rounds, new_history):
+@pytest.mark.parametrize("rounds", [5, pytest.param(40, marks=pytest.mark.stress)])
+def test_processes_creating_one_history_at_once_all_succeed(rounds, new_history, tmp_path):
     """8 processes open (create and migrate) one new history at the same instant: none
-    fails (before: about 1 in 80 failed at once at ``journal_mode = WAL``). Each child
-    imports, says it is ready and blocks on its stdin (no busy-waiting on 2 cores); the
-    parent releases all of them at once. 3 rounds in ``make test``, 10 in ``make
+    fails (before: about 1 in 80 failed at once at ``journal_mode = WAL``). The processes
+    are forks of the test process (:func:`_open_at_once`: no import before the race, no
+    busy-waiting on 2 cores). 5 rounds in ``make test`` (3 before the forks), 40 in ``make
     test-stress``."""
-    child = ("import sys\nfrom epec_ground.history import History\n"
-             "print('ready', flush=True)\nsys.stdin.readline()\n"
-             "History.open(sys.argv[1]).close()\n")
     for round_index in range(rounds):
         path = new_history(f"h{round_index}.sqlite")
-        procs = [subprocess.Popen([sys.executable, "-c", child, str(path)],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True) for _ in range(8)]
-        for proc in procs:
-            assert proc.stdout.readline() == "ready\n", proc.stderr.read()
-        for proc in procs:                          # go: one line each, back to back
-            proc.stdin.write("go\n")
-            proc.stdin.flush()
-        for proc in procs:
-            _, stderr = proc.communicate(timeout=120)
-            assert proc.returncode == 0, (round_index, stderr)
+        errors = tmp_path / f"round{round_index}"
+        errors.mkdir()
+        outcomes = _open_at_once(path, errors)
+        assert all(code == 0 for code, _ in outcomes), (round_index, outcomes)
         assert History.open(path, read_only=True).version >= 2
 
 
