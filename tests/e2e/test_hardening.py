@@ -134,14 +134,19 @@ def correct_subprocess(*args, cwd: Path, timeout_s: float = 120.0) -> Run:
     return Run(proc.returncode, proc.stdout, proc.stderr)
 
 
-def forked_correct(*args, cwd: Path, streams: Path | None = None) -> int:
-    """The pid of a child process forked from this (warm) test process, running
-    ``epec-correct ARGS`` as its console script does (``main``; the status ``run_guarded``
-    exits with) in ``cwd`` under :func:`quiet_env`: a real process, without the seconds of
-    imports and kernel loading a fresh console script spends before it touches a file. Its
-    stdout and stderr go to ``streams`` + ``.stdout``/``.stderr`` (default /dev/null); it
-    ends with ``os._exit``, never running the test process's exit handlers. Read the
-    outcome with :func:`forked_run`."""
+def forked_command(script: str, *args, cwd: Path, streams: Path | None = None) -> int:
+    """The pid of a child process forked from this (warm) test process, running the console
+    script ``script`` (``epec-correct``, ``epec-review``: its installed entry point, whose
+    ``run_guarded`` gives the exit status) with ``args`` in ``cwd`` under
+    :func:`quiet_env`: a real process, without the seconds of imports and kernel loading a
+    fresh console script spends before it touches a file. Its stdout and stderr go to
+    ``streams`` + ``.stdout``/``.stderr`` (default /dev/null); it ends with ``os._exit``,
+    never running the test process's exit handlers. Read the outcome with
+    :func:`forked_run`."""
+    from importlib.metadata import entry_points
+
+    (entry,) = entry_points(group="console_scripts", name=script)
+    main = entry.load()
     pid = os.fork()
     if pid:
         return pid
@@ -154,9 +159,7 @@ def forked_correct(*args, cwd: Path, streams: Path | None = None) -> int:
         os.chdir(cwd)
         os.environ.pop("EPEC_DEBUG", None)
         os.environ["NO_COLOR"] = "1"
-        from epec_ground.cli.correct import main
-
-        main.main(args=[str(a) for a in args], prog_name="epec-correct")
+        main.main(args=[str(a) for a in args], prog_name=script)
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     finally:
@@ -165,6 +168,11 @@ def forked_correct(*args, cwd: Path, streams: Path | None = None) -> int:
             sys.stderr.flush()
         finally:
             os._exit(code)
+
+
+def forked_correct(*args, cwd: Path, streams: Path | None = None) -> int:
+    """:func:`forked_command` of ``epec-correct``."""
+    return forked_command("epec-correct", *args, cwd=cwd, streams=streams)
 
 
 def forked_run(pid: int, streams: Path | None = None, timeout_s: float = 300.0) -> Run:

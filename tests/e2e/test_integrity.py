@@ -16,6 +16,7 @@ import importlib
 import json
 import os
 import shutil
+import signal
 import sqlite3
 import subprocess
 import sys
@@ -36,6 +37,8 @@ from tests.e2e.test_hardening import (
     assert_no_traceback,
     correct_in_process,
     error_lines,
+    forked_command,
+    forked_run,
     quiet_env,
     render_mission,
 )
@@ -102,7 +105,9 @@ def test_read_bounded_refuses_what_is_not_an_ordinary_file(tmp_path):
 def test_links_to_proc_kmsg_never_hang(mission, tmp_path):
     """A product, ``targets.yaml``, ``--config`` and the ``epec-review`` argument that are
     symbolic links to ``/proc/kmsg`` (reading it blocks until the kernel logs): each is one
-    line naming the file, nothing blocks, the good pair still gives its uplink."""
+    line naming the file, nothing blocks, the good pair still gives its uplink. The four
+    commands run at once, as forks of the test process (``forked_command``), each killed
+    and failed after 240 s."""
     product = mission.copy(100, tmp_path / "product", target_ids=(GOOD_TARGET,))
     (product / "1F999999999EFFSM99P1100L0M1.IMG").symlink_to(KMSG)
     targets = mission.copy(100, tmp_path / "targets", target_ids=(GOOD_TARGET,))
@@ -118,22 +123,23 @@ def test_links_to_proc_kmsg_never_hang(mission, tmp_path):
         "config": ([EPEC_CORRECT, product, "--config", config], 2),
         "review": ([EPEC_REVIEW, review], 2),
     }
-    procs = {}
-    for name, (argv, _code) in commands.items():      # all at once: nothing waits in turn
-        argv = [*argv, "--history", tmp_path / f"{name}.sqlite"]
-        if argv[0] == EPEC_CORRECT:
-            argv += ["--out", tmp_path / f"out-{name}", "--new-history"]
-        procs[name] = subprocess.Popen(list(map(str, argv)), cwd=tmp_path, text=True,
-                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                       env=quiet_env())
+    pids = {}
+    try:
+        for name, (argv, _code) in commands.items():  # all at once: nothing waits in turn
+            argv = [*argv, "--history", tmp_path / f"{name}.sqlite"]
+            if argv[0] == EPEC_CORRECT:
+                argv += ["--out", tmp_path / f"out-{name}", "--new-history"]
+            pids[name] = forked_command(Path(argv[0]).name, *argv[1:], cwd=tmp_path,
+                                        streams=tmp_path / name)
+        results = {}
+        for name in commands:       # forked_run reaps its child, or kills it on a hang
+            results[name] = forked_run(pids.pop(name), tmp_path / name, timeout_s=240)
+    finally:
+        for pid in pids.values():   # none left running when one hung
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
     for name, (_argv, code) in commands.items():
-        try:
-            stdout, stderr = procs[name].communicate(timeout=240)   # a hang never ends
-        except subprocess.TimeoutExpired:
-            for proc in procs.values():
-                proc.kill()
-            pytest.fail(f"{name}: blocked reading /proc/kmsg")
-        result = Run(procs[name].returncode, stdout, stderr)
+        result = results[name]
         assert_no_traceback(result)
         assert result.code == code, (name, result.stderr)
         lines = [line for line in error_lines(result) if "kernel or device file" in line]
