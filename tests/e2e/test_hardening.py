@@ -127,13 +127,6 @@ def correct_in_process(*args) -> Run:
     return Run(result.exit_code, result.stdout, result.stderr)
 
 
-def correct_subprocess(*args, cwd: Path, timeout_s: float = 120.0) -> Run:
-    """The installed console script in a real process (what an operator runs)."""
-    proc = subprocess.run([str(EPEC_CORRECT), *map(str, args), "--new-history"], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout_s, env=quiet_env())
-    return Run(proc.returncode, proc.stdout, proc.stderr)
-
-
 def forked_command(script: str, *args, cwd: Path, streams: Path | None = None) -> int:
     """The pid of a child process forked from this (warm) test process, running the console
     script ``script`` (``epec-correct``, ``epec-review``: its installed entry point, whose
@@ -190,6 +183,28 @@ def forked_run(pid: int, streams: Path | None = None, timeout_s: float = 300.0) 
     text = ("", "") if streams is None else tuple(
         Path(f"{streams}{suffix}").read_text() for suffix in (".stdout", ".stderr"))
     return Run(os.waitstatus_to_exitcode(status), *text)
+
+
+def forked_at_once(commands: dict[str, list], *, cwd: Path, timeout_s: float = 240.0
+                   ) -> dict[str, Run]:
+    """Each ``name: [console script path or name, *args]`` of ``commands`` as a fork
+    (:func:`forked_command`), all started at once (nothing waits in turn): the
+    :class:`Run` of each. One still running after ``timeout_s`` fails the test (a hang);
+    none is left running."""
+    pids = {}
+    try:
+        for name, (script, *args) in commands.items():
+            pids[name] = forked_command(Path(script).name, *args, cwd=cwd,
+                                        streams=cwd / f"forked-{name}")
+        runs = {}
+        for name in commands:       # forked_run reaps its child, or kills it on a hang
+            runs[name] = forked_run(pids.pop(name), cwd / f"forked-{name}",
+                                    timeout_s=timeout_s)
+        return runs
+    finally:
+        for pid in pids.values():
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
 
 
 def quiet_env() -> dict[str, str]:
@@ -519,8 +534,9 @@ def test_yaml_object_tags_never_execute(mission, tmp_path):
     config = tmp_path / "config.yaml"
     config.write_text(f"!!python/object/apply:os.system ['touch {marker}']\n")
     for extra in ((), ("--config", config)):
-        run = correct_subprocess(downlink, "--out", tmp_path / "out", "--history",
-                                 tmp_path / "h.sqlite", *extra, cwd=tmp_path)
+        run = forked_at_once({"correct": [EPEC_CORRECT, downlink, "--out", tmp_path / "out",
+                                          "--history", tmp_path / "h.sqlite", *extra,
+                                          "--new-history"]}, cwd=tmp_path)["correct"]
         assert run.code == 2, run.stderr
         assert_no_traceback(run)
         assert len(error_lines(run)) == 1, run.stderr
@@ -546,7 +562,8 @@ def test_targets_file_that_is_not_a_file_is_named_not_ignored(kind, mission, tmp
 
 def test_pipes_and_devices_given_as_files_never_hang(mission, tmp_path):
     """``--config``, ``--targets`` and ``epec-review UPLINK`` naming a pipe or a device are
-    refused in one line (exit 2) without being opened: reading one would block forever."""
+    refused in one line (exit 2) without being opened: reading one would block forever.
+    The five commands run at once as forks (``forked_at_once``)."""
     downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
     fifo = tmp_path / "fifo.yaml"
     os.mkfifo(fifo)
@@ -557,24 +574,16 @@ def test_pipes_and_devices_given_as_files_never_hang(mission, tmp_path):
         "review-fifo": [EPEC_REVIEW, fifo],
         "review-device": [EPEC_REVIEW, "/dev/zero"],
     }
-    procs = {}
     for name, argv in commands.items():
-        argv = [*map(str, argv), "--history", str(tmp_path / f"{name}.sqlite")]
-        if argv[0] == str(EPEC_CORRECT):
-            argv += ["--out", str(tmp_path / f"out-{name}"), "--new-history"]
-        procs[name] = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE,
-                                       stderr=subprocess.PIPE, text=True, env=quiet_env())
-    for name, proc in procs.items():
-        try:
-            stdout, stderr = proc.communicate(timeout=120)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
-            pytest.fail(f"{name}: blocked on a pipe or device")
-        run = Run(proc.returncode, stdout, stderr)
+        argv += ["--history", tmp_path / f"{name}.sqlite"]
+        if argv[0] == EPEC_CORRECT:
+            argv += ["--out", tmp_path / f"out-{name}", "--new-history"]
+    runs = forked_at_once(commands, cwd=tmp_path, timeout_s=120)   # a hang fails the test
+    for name, run in runs.items():
         assert_no_traceback(run)
         assert run.code == 2, (name, run.stderr)
-        assert len(error_lines(run)) == 1 and "not a regular file" in run.stderr, (name, stderr)
+        assert len(error_lines(run)) == 1 and "not a regular file" in run.stderr, (name,
+                                                                                   run.stderr)
         assert not (tmp_path / f"out-{name}" / "uplink").exists(), name
 
 

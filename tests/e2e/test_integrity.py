@@ -16,7 +16,6 @@ import importlib
 import json
 import os
 import shutil
-import signal
 import sqlite3
 import subprocess
 import sys
@@ -37,8 +36,7 @@ from tests.e2e.test_hardening import (
     assert_no_traceback,
     correct_in_process,
     error_lines,
-    forked_command,
-    forked_run,
+    forked_at_once,
     quiet_env,
     render_mission,
 )
@@ -106,7 +104,7 @@ def test_links_to_proc_kmsg_never_hang(mission, tmp_path):
     """A product, ``targets.yaml``, ``--config`` and the ``epec-review`` argument that are
     symbolic links to ``/proc/kmsg`` (reading it blocks until the kernel logs): each is one
     line naming the file, nothing blocks, the good pair still gives its uplink. The four
-    commands run at once, as forks of the test process (``forked_command``), each killed
+    commands run at once, as forks of the test process (``forked_at_once``), each killed
     and failed after 240 s."""
     product = mission.copy(100, tmp_path / "product", target_ids=(GOOD_TARGET,))
     (product / "1F999999999EFFSM99P1100L0M1.IMG").symlink_to(KMSG)
@@ -123,21 +121,12 @@ def test_links_to_proc_kmsg_never_hang(mission, tmp_path):
         "config": ([EPEC_CORRECT, product, "--config", config], 2),
         "review": ([EPEC_REVIEW, review], 2),
     }
-    pids = {}
-    try:
-        for name, (argv, _code) in commands.items():  # all at once: nothing waits in turn
-            argv = [*argv, "--history", tmp_path / f"{name}.sqlite"]
-            if argv[0] == EPEC_CORRECT:
-                argv += ["--out", tmp_path / f"out-{name}", "--new-history"]
-            pids[name] = forked_command(Path(argv[0]).name, *argv[1:], cwd=tmp_path,
-                                        streams=tmp_path / name)
-        results = {}
-        for name in commands:       # forked_run reaps its child, or kills it on a hang
-            results[name] = forked_run(pids.pop(name), tmp_path / name, timeout_s=240)
-    finally:
-        for pid in pids.values():   # none left running when one hung
-            os.kill(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
+    for name, (argv, _code) in commands.items():
+        argv += ["--history", tmp_path / f"{name}.sqlite"]
+        if argv[0] == EPEC_CORRECT:
+            argv += ["--out", tmp_path / f"out-{name}", "--new-history"]
+    results = forked_at_once({name: argv for name, (argv, _code) in commands.items()},
+                             cwd=tmp_path, timeout_s=240)     # a hang fails the test
     for name, (_argv, code) in commands.items():
         result = results[name]
         assert_no_traceback(result)
@@ -154,8 +143,9 @@ def test_a_folder_name_that_is_not_text_is_one_sols_error(name, mission, tmp_pat
     of two: one line names it (escaped), a non-zero exit, and the other sol is processed."""
     bad = mission.copy(100, tmp_path / name)
     good = mission.copy(101, tmp_path / "sol0101")
-    result = run([EPEC_CORRECT, bad, good, "--out", tmp_path / "out",
-                  "--history", tmp_path / "h.sqlite", "--new-history"], cwd=tmp_path)
+    result = forked_at_once({"correct": [EPEC_CORRECT, bad, good, "--out", tmp_path / "out",
+                                         "--history", tmp_path / "h.sqlite", "--new-history"]},
+                            cwd=tmp_path)["correct"]
     assert_no_traceback(result)
     assert result.code in (1, 2), result.stderr
     lines = error_lines(result)
@@ -186,10 +176,10 @@ def test_an_overlong_path_is_one_clear_line(tmp_path):
     """Paths over the system's 4096-byte limit, as the downlink and as the uplink to review:
     exit 2, one line saying the path is too long (shortened), no ``internal error``."""
     long_dir = "a/" * 2100
-    for argv in ([EPEC_CORRECT, long_dir, "--out", tmp_path / "out", "--history",
-                  tmp_path / "h.sqlite"], [EPEC_REVIEW, "b" * 5000]):
-        result = run(argv + (["--new-history"] if argv[0] == EPEC_CORRECT else []),
-                     cwd=tmp_path)
+    runs = forked_at_once({"correct": [EPEC_CORRECT, long_dir, "--out", tmp_path / "out",
+                                       "--history", tmp_path / "h.sqlite", "--new-history"],
+                           "review": [EPEC_REVIEW, "b" * 5000]}, cwd=tmp_path)
+    for result in runs.values():
         assert_no_traceback(result)
         assert result.code == 2, result.stderr
         lines = error_lines(result)
