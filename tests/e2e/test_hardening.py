@@ -12,7 +12,8 @@ YAML object tags that would run code.
 
 The helpers at the top (one rendered synthetic mission of three sols, copied per test;
 running the command in process, as a forked process, or as the console script) are
-shared with ``test_crash_safety.py``, ``test_concurrency.py`` and ``tests/test_tampering.py``.
+shared with ``test_crash_safety.py``, ``test_concurrency.py`` and
+``tests/review/test_tampering.py``.
 """
 
 from __future__ import annotations
