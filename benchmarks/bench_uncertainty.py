@@ -68,7 +68,16 @@ from epec_ground.pipeline import process_sol  # noqa: E402
 from epec_ground.report.mpl import agg_pyplot  # noqa: E402
 from epec_ground.sim.priors import rover_prior_cov  # noqa: E402
 from epec_ground.sim.rover import SyntheticRover  # noqa: E402
-from epec_ground.uncertainty import placement_uncertainty, radial_quantile  # noqa: E402
+from epec_ground.uncertainty import combine, radial_quantile  # noqa: E402
+from epec_ground.uncertainty.sources import (  # noqa: E402
+    CommandPose,
+    HardwareBelief,
+    StereoObservation,
+    calibration_alone_uncertainty,
+    fresh_terms,
+    fresh_uncertainty,
+    fused_uncertainty,
+)
 from epec_ground.uplink import read_uplink  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -130,19 +139,26 @@ class Row:
     largest: dict        # prior -> term name
 
 
+def _prior_predictive(belief, pose, pair):
+    """The statement of a command from ``pair`` before the evidence of its measured
+    correction: the terms summed."""
+    fresh = fresh_terms(belief, pose, pair)
+    return combine(fresh.terms, detection_inflation=fresh.vision.inflation)
+
+
 def _rover_statement(rover, model, prior, doc, observation,
                      conditioned: bool = True) -> tuple[np.ndarray, float, str]:
     """The statement with the rover's exact prior, from the uplink and its observation
     (given its measured correction, or from the prior alone)."""
     cmd = doc.command
-    u = placement_uncertainty(conditioned=conditioned,
-        left_model=rover.nominal_cameras.left, right_model=rover.nominal_cameras.right,
-        left_px=observation["fiducial"]["left_px"], right_px=observation["fiducial"]["right_px"],
-        left_cov_px2=np.diag(np.square(observation["fiducial"]["left_sigma_px"])),
-        right_cov_px2=np.diag(np.square(observation["fiducial"]["right_sigma_px"])),
-        error_model=model, prior_cov=prior, tool=doc.tool, gravity=cmd.gravity,
-        designated_m=doc.designated_position_m, joints_cmd_rad=cmd.joints_rad,
-        joints_img_rad=observation["joints_rad"])
+    fiducial = observation["fiducial"]
+    pair = StereoObservation(
+        rover.nominal_cameras.left, rover.nominal_cameras.right, fiducial["left_px"],
+        fiducial["right_px"], np.diag(np.square(fiducial["left_sigma_px"])),
+        np.diag(np.square(fiducial["right_sigma_px"])), observation["joints_rad"])
+    pose = CommandPose(doc.tool, cmd.gravity, doc.designated_position_m, cmd.joints_rad)
+    state = fresh_uncertainty if conditioned else _prior_predictive
+    u = state(HardwareBelief.prior(model, prior), pose, pair)
     return u.cov_m2, u.p95_m, u.largest_term
 
 
@@ -224,10 +240,16 @@ def geometry_seed(seed: int) -> list[Row]:
                         {PRIORS[1]: u.cov_m2},
                         {PRIORS[1]: u.p95_m}, {PRIORS[1]: u.largest_term}))
 
-    def measurement(q_imaged, pixels) -> dict:
-        """The statement's inputs from a pair imaged with the arm at ``q_imaged``."""
-        return dict(left_px=pixels[0], right_px=pixels[1], left_cov_px2=cov_px,
-                    right_cov_px2=cov_px, tool="MB", gravity=gravity, joints_img_rad=q_imaged)
+    def measurement(left, right, q_imaged, pixels) -> StereoObservation:
+        """The statement's pair: imaged with the arm at ``q_imaged``, seen through
+        ``left``/``right``."""
+        return StereoObservation(left, right, pixels[0], pixels[1], cov_px, cov_px, q_imaged)
+
+    def pose(designated_m, q_cmd) -> CommandPose:
+        return CommandPose("MB", gravity, designated_m, q_cmd)
+
+    nominal_belief = HardwareBelief.prior(nominal, prior)
+    calibrated_belief = HardwareBelief.fitted(cal.em, cal.delta, cal.covariance)
 
     def single_shot(kinds, target, q_imaged, pixels):
         """Single-shot EPEC from the arm imaged at ``q_imaged``: the command's joints, its
@@ -237,35 +259,28 @@ def geometry_seed(seed: int) -> list[Row]:
         q_cmd = rover.nominal_arm.inverse(
             target.designated_position_m + kinematic - cb.vision(nl, nr, pixels),
             target.approach, seed=q_imaged, gravity=gravity)
-        for kind, conditioned in zip(kinds, (True, False)):
-            row(kind, q_cmd, target, placement_uncertainty(
-                left_model=nl, right_model=nr, error_model=nominal, prior_cov=prior,
-                designated_m=target.designated_position_m, joints_cmd_rad=q_cmd,
-                conditioned=conditioned, **measurement(q_imaged, pixels)))
+        for kind, state in zip(kinds, (fresh_uncertainty, _prior_predictive)):
+            row(kind, q_cmd, target, state(nominal_belief,
+                                           pose(target.designated_position_m, q_cmd),
+                                           measurement(nl, nr, q_imaged, pixels)))
         return q_cmd
 
     for t, q_img in targets:
         px = cb.observe(hw, q_img, gravity, rng)
-        common = measurement(q_img, px)
+        calibrated_pair = measurement(cal.left, cal.right, q_img, px)
         try:
             q = single_shot((GEOMETRY[0], GEOMETRY[5]), t, q_img, px)
             # again at the target: the arm imaged where the stand-off command put it
             single_shot((GEOMETRY[1],), t, q, cb.observe(hw, q, gravity, rng))
             carried = cal.carry_target(t.designated_position_m, nl, nr)
             fused = cal.fuse(q_img, gravity, px, np.full((2, 2), cb.NOISE_PX))
-            calibrated = dict(left_model=cal.left, right_model=cal.right, error_model=cal.em,
-                              calibration_cov=cal.covariance, calibration_delta=cal.delta,
-                              designated_m=carried)
-            for kind, used, is_fused in ((GEOMETRY[2], fused.measured_m, False),
-                                         (GEOMETRY[3], fused.used_m, True)):
+            for kind, used, state in ((GEOMETRY[2], fused.measured_m, _prior_predictive),
+                                      (GEOMETRY[3], fused.used_m, fused_uncertainty)):
                 q = cal.arm.inverse(carried + used, t.approach, seed=q_img, gravity=gravity)
-                row(kind, q, t, placement_uncertainty(joints_cmd_rad=q, fused=is_fused,
-                                                      **calibrated, **common))
+                row(kind, q, t, state(calibrated_belief, pose(carried, q), calibrated_pair))
             q = cal.arm.inverse(carried, t.approach, seed=q_img, gravity=gravity)
-            row(GEOMETRY[4], q, t, placement_uncertainty(
-                error_model=cal.em, calibration_cov=cal.covariance,
-                calibration_delta=cal.delta, designated_m=carried, joints_cmd_rad=q,
-                tool="MB", gravity=gravity))
+            row(GEOMETRY[4], q, t, calibration_alone_uncertainty(calibrated_belief,
+                                                                 pose(carried, q)))
         except UnreachableError:
             continue
     return rows

@@ -55,7 +55,8 @@ FILES = {
     "cal_use": "epec_ground/calibration/use.py",
     "cal_fit": "epec_ground/calibration/fit.py",
     "cal_data": "epec_ground/calibration/history_data.py",
-    "uncertainty": "epec_ground/uncertainty.py",
+    "unc_detection": "epec_ground/uncertainty/detection.py",
+    "unc_evidence": "epec_ground/uncertainty/evidence.py",
 }
 
 ENFORCEMENT = "tests/e2e/test_enforcement.py"
@@ -81,7 +82,7 @@ TESTS = {
     "cal_use": ("tests/calibration/test_use.py",),
     "cal_fit": ("tests/calibration/test_fit.py",),
     "cal_data": ("tests/cli/test_calibrate.py",),
-    "uncertainty": ("tests/test_uncertainty.py",),
+    **{key: ("tests/test_uncertainty.py",) for key in ("unc_detection", "unc_evidence")},
 }
 
 
@@ -283,10 +284,10 @@ MUTANTS = [
       "history.observations(vehicle, from_sol, to_sol)",
       "history.observations(vehicle, from_sol, None if to_sol is None else to_sol - 1)"),
     # --- the stated uncertainty -----------------------------------------------------------
-    M("S1", "uncertainty", "uncertainty", "ray-gap inflation limit with 3 degrees of freedom",
+    M("S1", "unc_detection", "uncertainty", "ray-gap inflation limit with 3 degrees of freedom",
       "GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 1))",
       "GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 3))"),
-    M("S2", "uncertainty", "uncertainty", "correction-evidence limit at 99 % instead of 99.9 %",
+    M("S2", "unc_evidence", "uncertainty", "correction-evidence limit at 99 % instead of 99.9 %",
       "CORRECTION_CHI2_LIMIT = float(stats.chi2.ppf(0.999, 3))",
       "CORRECTION_CHI2_LIMIT = float(stats.chi2.ppf(0.99, 3))"),
     # --- drift ----------------------------------------------------------------------------

@@ -19,12 +19,28 @@ from epec_ground.uncertainty import (
     locality_sensitivity,
     parameter_covariance,
     placement_error_function,
-    placement_uncertainty,
     radial_cdf,
     radial_quantile,
     triangulation_jacobian,
     vision_covariance,
 )
+from epec_ground.uncertainty.locality import differenced_sensitivity
+from epec_ground.uncertainty.sources import (
+    CommandPose,
+    HardwareBelief,
+    StereoObservation,
+    calibration_alone_uncertainty,
+    fresh_terms,
+)
+
+
+def _prior_predictive(belief, pose, pair):
+    """The terms of a command from ``pair`` summed, not given the correction it measured
+    (the statement before that evidence, for comparison)."""
+    from epec_ground.uncertainty import combine
+
+    fresh = fresh_terms(belief, pose, pair)
+    return combine(fresh.terms, detection_inflation=fresh.vision.inflation)
 
 
 def _rel_cov_error(estimate: np.ndarray, reference: np.ndarray) -> float:
@@ -223,8 +239,9 @@ def test_locality_grows_with_the_standoff_and_vanishes_at_the_imaging_pose(rover
     assert radii[0] < radii[1] < radii[2]
     # from the model alone (no fresh image) nothing cancels: the whole uncorrected error
     pose.pop("vision_m")
-    pose["joints_img_rad"] = None
-    alone = placement_uncertainty(error_model=model, prior_cov=cov_delta, **pose)
+    pose.pop("joints_img_rad")
+    alone = calibration_alone_uncertainty(HardwareBelief.prior(model, cov_delta),
+                                          CommandPose(**pose))
     assert alone.terms_p95_m["detection"] == 0.0
     assert alone.terms_p95_m["locality"] > 3 * radii[2]
 
@@ -235,12 +252,10 @@ def test_terms_fresh_command_and_calibration(rover, cameras):
     pose = _standoff_case(rover)
     px_l, px_r = left.project(pose["vision_m"])[0], right.project(pose["vision_m"])[0]
     cov_px = np.diag([0.05, 0.05]) ** 2
-    kwargs = dict(left_model=left, right_model=right, left_px=px_l, right_px=px_r,
-                  left_cov_px2=cov_px, right_cov_px2=cov_px, error_model=model, prior_cov=prior,
-                  tool=pose["tool"], gravity=pose["gravity"], designated_m=pose["designated_m"],
-                  joints_cmd_rad=pose["joints_cmd_rad"], joints_img_rad=pose["joints_img_rad"],
-                  conditioned=False)
-    fresh = placement_uncertainty(**kwargs)
+    pair = StereoObservation(left, right, px_l, px_r, cov_px, cov_px, pose["joints_img_rad"])
+    command = CommandPose(pose["tool"], pose["gravity"], pose["designated_m"],
+                          pose["joints_cmd_rad"])
+    fresh = _prior_predictive(HardwareBelief.prior(model, prior), command, pair)
     assert fresh.terms_p95_m["detection"] > 0 and fresh.terms_p95_m["locality"] > 0
     assert fresh.terms_p95_m["calibration"] == 0.0
     assert fresh.p95_m >= max(fresh.terms_p95_m.values())
@@ -249,15 +264,15 @@ def test_terms_fresh_command_and_calibration(rover, cameras):
     assert set(doc) == {"placement_cov_m2", "placement_p95_m", "terms_p95_m"}
     assert set(doc["terms_p95_m"]) == {"detection", "locality", "calibration"}
     # a calibration's (here: 10x tighter) covariance replaces the prior, as its own term
-    calibrated = placement_uncertainty(**kwargs,
-                                       calibration_cov=prior / 100)
+    calibrated = _prior_predictive(HardwareBelief.fitted(model, model.zeros(), prior / 100),
+                                   command, pair)
     assert calibrated.terms_p95_m["locality"] == 0.0
     assert calibrated.terms_p95_m["calibration"] == pytest.approx(
         fresh.terms_p95_m["locality"] / 10, rel=0.02)
     assert calibrated.largest_term in ("detection", "calibration")
     # the configuration's prior (every free parameter of both eyes and the arm) is wider
     # than the rover's (one eye, no twist, base or sag errors)
-    default = placement_uncertainty(**{**kwargs, "prior_cov": None})
+    default = _prior_predictive(HardwareBelief.prior(model), command, pair)
     assert default.terms_p95_m["locality"] > fresh.terms_p95_m["locality"]
     np.testing.assert_allclose(np.diag(parameter_covariance(model))[~model.free], 0.0)
 
@@ -334,11 +349,12 @@ def test_fused_statement_matches_monte_carlo(rover, n):
     and detection noise through the exact errors of both commands agree with the fused
     terms to 5 % (``make test``: 300 draws paired with their linearization;
     ``make test-stress``: 1500 unpaired too)."""
-    from epec_ground.uncertainty import _fused_terms, combine
+    from epec_ground.uncertainty import combine
+    from epec_ground.uncertainty.evidence import fused_terms
 
     model, cov_delta, sigma, pose, alone_pose, vision_cov, epec = _linearized_standoff(
         rover, 0.0625)
-    terms = _fused_terms(model, model.zeros(), cov_delta, epec, vision_cov, **alone_pose)
+    terms = fused_terms(model, model.zeros(), cov_delta, epec, vision_cov, **alone_pose)
     predicted = combine(terms).cov_m2
     alone = locality_sensitivity(model, model.zeros(), sigma, **alone_pose)
     j_img = alone.d_error - epec.d_error
@@ -374,7 +390,7 @@ def test_exact_camera_columns_agree_with_differences_of_the_whole_error(rover):
     for pose in (_standoff_case(rover), {**_standoff_case(rover), "joints_img_rad": None,
                                          "vision_m": None}):
         fast = locality_sensitivity(model, model.zeros(), sigma, **pose)
-        slow = locality_sensitivity(model, model.zeros(), sigma, differences=True, **pose)
+        slow = differenced_sensitivity(model, model.zeros(), sigma, **pose)
         scale = np.abs(slow.d_error * sigma).max()
         np.testing.assert_allclose(fast.d_error * sigma, slow.d_error * sigma,
                                    atol=0.01 * scale)
@@ -502,11 +518,9 @@ def test_the_conditioned_statement_covers_the_exact_error_from_the_standoff(rove
     hardware's pixels through the nominal cameras) and the final error of the command; the
     statement given each measured correction holds 92-99.5 % of them and is sharper than
     the prior-predictive one."""
-    from epec_ground.uncertainty import (
-        _imaged_jacobian,
-        _triangulated,
-        condition_on_correction,
-    )
+    from epec_ground.uncertainty import condition_on_correction
+    from epec_ground.uncertainty.evidence import _imaged_jacobian
+    from epec_ground.uncertainty.locality import _triangulated
 
     model, cov_delta, sigma, pose, alone_pose, vision_cov, epec = _linearized_standoff(
         rover, 0.25)
