@@ -13,7 +13,13 @@ from .cahvor import CAHVOR
 from .cahvore import CAHVORE
 from .io import load_model, model_from_pds_group, model_to_pds_group, save_model
 from .numba_cache import clear_stale_caches
-from .stereo import triangulate, triangulate_pixels
+from .stereo import (
+    PixelTriangulation,
+    Triangulation,
+    triangulate,
+    triangulate_pixels,
+    triangulation_jacobian,
+)
 
 # numba loads a compiled function's cache at its first call: this runs before any is
 # loaded (``numba_cache``: a change in another file of the package leaves stale code)
@@ -32,4 +38,7 @@ __all__ = [
     "save_model",
     "triangulate",
     "triangulate_pixels",
+    "triangulation_jacobian",
+    "PixelTriangulation",
+    "Triangulation",
 ]

@@ -316,12 +316,12 @@ def fit(em: ErrorModel, data: CalibrationData, config: CalibrationConfig | None 
 
 
 def vision_positions(left_model, right_model, pixels_px: np.ndarray) -> np.ndarray:
-    """Triangulated ring centres (paper eq. 4) of (N, 2, 2) stereo pixels: (N, 3)."""
-    from camera_models import triangulate
+    """Triangulated ring centres (paper eq. 4, ``camera_models.triangulate_pixels``) of
+    (N, 2, 2) stereo pixels: (N, 3)."""
+    from camera_models import triangulate_pixels
 
-    ol, dl = left_model.unproject(pixels_px[:, 0])
-    orr, dr = right_model.unproject(pixels_px[:, 1])
-    points, _gap = triangulate(ol, dl, orr, dr)
+    points, _gap = triangulate_pixels(left_model, right_model, pixels_px[:, 0],
+                                      pixels_px[:, 1])
     return np.asarray(points, dtype=float)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from camera_models import crop_camera_model, triangulate
+from camera_models import crop_camera_model, triangulate_pixels
 from epec_ground.config import EpecConfig
 from epec_ground.errors import EpecError, InputError
 from epec_ground.fiducial import detect_ring, pose_through_pixel
@@ -155,8 +155,8 @@ def synthetic_rows(camera, per_kind: int, config: EpecConfig, rng: np.random.Gen
                    "aspect_error": max(d.aspect_error for d in detections),
                    "peak_curvature": min(d.peak_curvature for d in detections)}
             if right_camera is not None:
-                rays = [c.unproject(d.center_px[None]) for c, d in zip(cameras, detections)]
-                _, gap = triangulate(rays[0][0], rays[0][1], rays[1][0], rays[1][1])
+                _, gap = triangulate_pixels(*cameras, detections[0].center_px[None],
+                                            detections[1].center_px[None])
                 row["ray_gap_m"] = float(np.asarray(gap).reshape(-1)[0])
             rows.append(row)
         if progress is not None:

@@ -13,7 +13,9 @@ Map of the package, lowest first (each module imports only those above it):
     :func:`radial_quantile`).
 ``detection`` (paper §3.2-§3.3, eq. 4)
     The detected centres' pixel covariances through the triangulation's exact Jacobian
-    into the vision position's covariance (:func:`vision_covariance`), inflated when the
+    (``camera_models.triangulate_pixels(..., jacobian=True)``, the one home of "stereo
+    pixels -> point", re-exported here: ``triangulation_jacobian``) into the vision
+    position's covariance (:func:`vision_covariance`), inflated when the
     ray gap calls for it (:func:`gap_inflation`).
 ``locality`` (paper §4.2.3, Figure 9)
     The placement error as a function of the hardware parameters
@@ -35,11 +37,11 @@ Map of the package, lowest first (each module imports only those above it):
 This ``__init__`` re-exports the names other modules and the tests import.
 """
 
+from camera_models import triangulation_jacobian
 from epec_ground.uncertainty.command import command_uncertainty, state_uncertainty
 from epec_ground.uncertainty.detection import (
     detection_cov_px2,
     gap_inflation,
-    triangulation_jacobian,
     vision_covariance,
 )
 from epec_ground.uncertainty.evidence import condition_on_correction

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from epec_ground.errors import EpecError
-from epec_ground.uncertainty.detection import triangulation_jacobian
+from epec_ground.uncertainty.detection import triangulated_pixels
 from epec_ground.uncertainty.statement import UncertaintyError, _sym
 
 
@@ -39,9 +39,7 @@ def _triangulated(left, right, ground_left, ground_right, point_m):
     ``left``/``right`` see ``point_m``."""
     px_l, _ = left.project(np.reshape(point_m, (1, 3)))
     px_r, _ = right.project(np.reshape(point_m, (1, 3)))
-    o_l, d_l = ground_left.unproject(px_l)
-    o_r, d_r = ground_right.unproject(px_r)
-    tri = triangulation_jacobian(o_l, d_l, o_r, d_r)
+    tri = triangulated_pixels(ground_left, ground_right, px_l, px_r)
     return tri.point_m[0], float(tri.gap_signed_m[0])
 
 
@@ -104,8 +102,8 @@ def _camera_columns(error_model, delta0, eye: str) -> tuple[np.ndarray, np.ndarr
 def _triangulation_columns(error_model, delta0, ground, points_m):
     """d (point, signed gap) / d delta of triangulating fixed ``points_m`` with the ground
     cameras from the pixels of the cameras at ``delta`` (exact camera Jacobians,
-    ``calibration.camera.project_changed``, chained through :func:`triangulation_jacobian`
-    and ``unproject``'s Jacobians). Returns [(d_point (3, P), d_gap (P,)) per point] or None
+    ``calibration.camera.project_changed``, through
+    ``detection.triangulated_pixels``). Returns [(d_point (3, P), d_gap (P,)) per point] or None
     when the error model has no per-eye camera parameters."""
     from epec_ground.calibration.camera import project_changed
 
@@ -127,15 +125,11 @@ def _triangulation_columns(error_model, delta0, ground, points_m):
             jac[:, rot] = proj.d_rotation[0, 0]
             jac[:, intr] = proj.d_intrinsics[0, 0]
             d_px[eye], px[eye] = jac, proj.pixels[0, 0]
-        o_l, d_l, do_l, dd_l = ground[0].unproject(px["left"][None], jacobian=True)
-        o_r, d_r, do_r, dd_r = ground[1].unproject(px["right"][None], jacobian=True)
-        tri = triangulation_jacobian(o_l, d_l, o_r, d_r)
-        ray_l = np.concatenate([do_l[0], dd_l[0]], axis=0)
-        ray_r = np.concatenate([do_r[0], dd_r[0]], axis=0)
-        d_point = (tri.d_point[0][:, :6] @ ray_l @ d_px["left"]
-                   + tri.d_point[0][:, 6:] @ ray_r @ d_px["right"])
-        d_gap = (tri.d_gap[0][:6] @ ray_l @ d_px["left"]
-                 + tri.d_gap[0][6:] @ ray_r @ d_px["right"])
+        tri = triangulated_pixels(ground[0], ground[1], px["left"], px["right"])
+        d_point = (tri.d_point_d_left_px[0] @ d_px["left"]
+                   + tri.d_point_d_right_px[0] @ d_px["right"])
+        d_gap = (tri.d_gap_d_left_px[0] @ d_px["left"]
+                 + tri.d_gap_d_right_px[0] @ d_px["right"])
         out.append((d_point, d_gap))
     return out
 

@@ -27,11 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.uncertainty.detection import (
-    VisionUncertainty,
-    triangulation_jacobian,
-    vision_covariance,
-)
+from camera_models import triangulate_pixels
+from epec_ground.uncertainty.detection import VisionUncertainty, vision_covariance
 from epec_ground.uncertainty.evidence import fused_terms, given_correction
 from epec_ground.uncertainty.locality import (
     LocalitySensitivity,
@@ -41,6 +38,7 @@ from epec_ground.uncertainty.locality import (
 from epec_ground.uncertainty.statement import (
     PLACEMENT_PROBABILITY,
     PlacementUncertainty,
+    UncertaintyError,
     _sym,
     combine,
 )
@@ -133,9 +131,12 @@ def _model_term(belief: HardwareBelief, sens: LocalitySensitivity) -> np.ndarray
 
 
 def _vision_point(pair: StereoObservation) -> np.ndarray:
-    o_l, d_l = pair.left_model.unproject(np.reshape(pair.left_px, (1, 2)))
-    o_r, d_r = pair.right_model.unproject(np.reshape(pair.right_px, (1, 2)))
-    return triangulation_jacobian(o_l, d_l, o_r, d_r).point_m[0]
+    points, _gap, valid = triangulate_pixels(
+        pair.left_model, pair.right_model, np.reshape(pair.left_px, (1, 2)),
+        np.reshape(pair.right_px, (1, 2)), return_valid=True)
+    if not np.all(valid):
+        raise UncertaintyError("rays do not intersect in front of both cameras")
+    return points[0]
 
 
 def fresh_terms(belief: HardwareBelief, pose: CommandPose,

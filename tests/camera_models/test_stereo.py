@@ -75,3 +75,47 @@ def test_bad_shapes_raise():
         triangulate(np.zeros((4, 3)), np.ones((5, 3)), np.zeros(3), np.ones(3))
     with pytest.raises(CameraModelError, match=r"\(\.\.\., 3\)"):
         triangulate(np.zeros(2), np.ones(2), np.zeros(2), np.ones(2))
+
+
+def _hazcams():
+    from epec_ground.sim.perturb import hazcam_pair
+
+    pair = hazcam_pair()
+    return pair.left, pair.right
+
+
+def test_pixel_jacobian_matches_central_differences_and_the_plain_call():
+    """``triangulate_pixels(..., jacobian=True)``: the same points as the plain call, the
+    signed gap's magnitude is the ray gap, and both derivatives per eye agree with central
+    differences of the pixels; a pair whose rays diverge is flagged, its row NaN."""
+    from camera_models import triangulate_pixels
+
+    left, right = _hazcams()
+    points = np.array([[0.8, 0.05, 0.3], [0.9, -0.1, 0.25]])
+    px_l, px_r = left.project(points)[0], right.project(points)[0] + [[0.3, -0.2], [0.0, 0.4]]
+    tri = triangulate_pixels(left, right, px_l, px_r, jacobian=True)
+    plain, gap = triangulate_pixels(left, right, px_l, px_r)
+    np.testing.assert_array_equal(tri.point_m, plain)
+    np.testing.assert_allclose(np.abs(tri.gap_signed_m), gap, rtol=1e-9)
+    h = 1e-4
+    for eye, (d_point, d_gap) in enumerate(((tri.d_point_d_left_px, tri.d_gap_d_left_px),
+                                            (tri.d_point_d_right_px, tri.d_gap_d_right_px))):
+        for axis in range(2):
+            step = np.zeros((2, 2))
+            step[:, axis] = h
+            shifted = [triangulate_pixels(left, right, px_l + s * step * (eye == 0),
+                                          px_r + s * step * (eye == 1), jacobian=True)
+                       for s in (1, -1)]
+            np.testing.assert_allclose(
+                (shifted[0].point_m - shifted[1].point_m) / (2 * h), d_point[:, :, axis],
+                rtol=1e-5, atol=1e-10)
+            np.testing.assert_allclose(
+                (shifted[0].gap_signed_m - shifted[1].gap_signed_m) / (2 * h),
+                d_gap[:, axis], rtol=1e-5, atol=1e-10)
+    behind = triangulate_pixels(left, right, px_l, np.array([px_r[0], [1.0e4, 1.0e4]]),
+                                jacobian=True)
+    assert behind.valid.tolist() == [True, False]
+    assert np.all(np.isnan(behind.d_point_d_left_px[1]))
+    np.testing.assert_array_equal(behind.d_point_d_left_px[0], tri.d_point_d_left_px[0])
+    with pytest.raises(CameraModelError, match="no options"):
+        triangulate_pixels(left, right, px_l, px_r, jacobian=True, min_angle_rad=0.1)
