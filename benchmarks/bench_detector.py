@@ -172,7 +172,7 @@ def search_alone(window, template):
     """EPEC's pixel-level search alone, as ``detect_ring`` runs it (smoothing, pyramid,
     per-sector coarse grid over the same window, candidates, the 0.5 px stage): the part of
     the detector that ``cv2.matchTemplate`` alone stands for."""
-    return search_offset(window, template, polish=False, **search_arguments(CONFIG.detector))
+    return search_offset(window, template, search_arguments(CONFIG.detector), polish=False)
 
 
 def metric_row(det) -> dict:

@@ -53,7 +53,7 @@ def previous_centre(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     image = np.asarray(image)
     predicted = ring_template(camera_model, rover_T_tool, fid_cfg, det_cfg.points_per_circle)
     search = search_arguments(det_cfg)
-    result = search_offset(image, predicted, **search)
+    result = search_offset(image, predicted, search)
     template = predicted
     centre = predicted.center_px + result.offset_px
     pose = predicted.rover_T_tool
@@ -67,6 +67,6 @@ def previous_centre(image: np.ndarray, camera_model, rover_T_tool: np.ndarray,
             range_delta_m = _range_search(result.roi, template.shifted(start),
                                           det_cfg.edge_offset_px, det_cfg.scale_search_fraction)
             template = template.moved_along_ray(range_delta_m)
-        result = search_offset(image, template, start_px=start, roi=result.roi, **search)
+        result = search_offset(image, template, search, start_px=start, roi=result.roi)
         centre = template.center_px + result.offset_px
     return centre

@@ -22,7 +22,8 @@ Three rules, each over every module of ``camera_models`` and ``epec_ground``:
 
 What is still in the way is in ``ALLOWED``, each with its reason: the test fails on any new
 violation *and* on an allowance that no longer matches anything, so the list only shrinks.
-It also keeps every function of ``pipeline``, ``review`` and ``cli`` within 60 lines.
+It also keeps every function of ``pipeline``, ``review`` and ``cli`` within 60 lines, and
+every signature outside ``cli`` within 12 parameters (grouped inputs are small records).
 Run ``python tests/test_layers.py`` to print the whole report.
 """
 
@@ -275,16 +276,45 @@ def long_functions(max_lines: int = MAX_FUNCTION_LINES) -> list[tuple[int, str]]
     return sorted(found, reverse=True)
 
 
+#: The most parameters a signature outside ``cli`` may take (issue 24 item 6: inputs that
+#: travel together are a small record named for what it holds, not a long list).
+MAX_PARAMETERS = 12
+
+
+def wide_signatures(max_parameters: int = MAX_PARAMETERS) -> list[tuple[int, str]]:
+    """``(parameters, "module:line name")`` of each function outside ``cli`` with more
+    than ``max_parameters`` positional and keyword parameters (``self``/``cls`` of a
+    method, ``*args`` and ``**kwargs`` not counted), widest first."""
+    found = []
+    for module, path in module_files().items():
+        if module.startswith("epec_ground.cli"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                a = node.args
+                names = [p.arg for p in a.posonlyargs + a.args + a.kwonlyargs]
+                if names[:1] in (["self"], ["cls"]):
+                    names = names[1:]
+                if len(names) > max_parameters:
+                    found.append((len(names), f"{module}:{node.lineno} {node.name}"))
+    return sorted(found, reverse=True)
+
+
 def report() -> str:
     lines = []
     for key, at in violations():
         mark = "allowed" if key in ALLOWED else "VIOLATION"
         lines.append(f"{mark:9s} {key[0]:7s} {key[1]} -> {key[2]}  ({at})")
     lines += [f"too long  {n} lines  {where}" for n, where in long_functions()]
+    lines += [f"too wide  {n} parameters  {where}" for n, where in wide_signatures()]
     longest = long_functions(0)[:1]
     if longest:
         lines.append(f"longest orchestration function: {longest[0][1]} ({longest[0][0]} "
                      "lines)")
+    widest = wide_signatures(0)[:1]
+    if widest:
+        lines.append(f"widest signature outside cli: {widest[0][1]} ({widest[0][0]} "
+                     "parameters)")
     return "\n".join(lines) or "no violation"
 
 
@@ -312,6 +342,22 @@ def test_no_orchestration_function_over_60_lines():
     """pipeline/, review/ and cli/ read as named steps (issue 24 item 8)."""
     assert not long_functions(), f"over {MAX_FUNCTION_LINES} lines: {long_functions()}"
     assert long_functions(0), "the walker found no function at all"
+
+
+def test_no_signature_over_12_parameters_outside_cli(tmp_path, monkeypatch):
+    """Long positional lists become small records (issue 24 item 6); the counter counts
+    positional and keyword parameters, not ``self``, and skips ``cli/`` (click options)."""
+    assert not wide_signatures(), f"over {MAX_PARAMETERS} parameters: {wide_signatures()}"
+    assert wide_signatures(0), "the walker found no function at all"
+    pkg = tmp_path / "epec_ground"
+    (pkg / "cli").mkdir(parents=True)
+    (tmp_path / "camera_models").mkdir()
+    many = ", ".join(f"p{i}" for i in range(12))
+    (pkg / "wide.py").write_text(f"def f({many}, *, extra=1):\n    pass\n"
+                                 f"class C:\n    def m(self, {many}):\n        pass\n")
+    (pkg / "cli" / "main.py").write_text(f"def main({many}, *, extra=1):\n    pass\n")
+    monkeypatch.setattr(sys.modules[__name__], "REPO", tmp_path)
+    assert wide_signatures() == [(13, "epec_ground.wide:1 f")]
 
 
 def test_the_walker_sees_each_kind_of_violation(tmp_path, monkeypatch):

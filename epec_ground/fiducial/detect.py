@@ -76,6 +76,7 @@ from epec_ground.fiducial.search import (
     _FIT3,
     NOISE_FLOOR_SIGMAS,
     POLISH_ROUNDS,
+    SearchOptions,
     _refine,
     _sample_points,
     crop_box,
@@ -202,15 +203,15 @@ def _detection_window(image: np.ndarray, template: RingTemplate, window_px: floa
     return window, np.array([x0, y0], dtype=float)
 
 
-def search_arguments(detector_config) -> dict:
-    """``search_offset``'s keyword arguments from a ``DetectorConfig`` (window, edge offset,
+def search_arguments(detector_config) -> SearchOptions:
+    """``search_offset``'s options from a ``DetectorConfig`` (window, edge offset,
     pyramid, sub-pixel step, pre-smoothing, coarse points)."""
-    return dict(edge_offset_px=detector_config.edge_offset_px,
-                pyramid_levels=detector_config.pyramid_levels,
-                subpixel_step_px=detector_config.subpixel_step_px,
-                window_px=float(detector_config.search_window_px),
-                presmooth_sigma_px=detector_config.presmooth_sigma_px,
-                coarse_points_per_circle=detector_config.coarse_points_per_circle)
+    return SearchOptions(window_px=float(detector_config.search_window_px),
+                         edge_offset_px=detector_config.edge_offset_px,
+                         pyramid_levels=detector_config.pyramid_levels,
+                         subpixel_step_px=detector_config.subpixel_step_px,
+                         presmooth_sigma_px=detector_config.presmooth_sigma_px,
+                         coarse_points_per_circle=detector_config.coarse_points_per_circle)
 
 
 #: The rate (bits per pixel) assumed for a product its label calls lossy without a rate.
@@ -319,7 +320,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     window, origin = _detection_window(image, predicted, float(det_cfg.search_window_px),
                                        det_cfg.edge_offset_px)
     frame_predicted, predicted = predicted, predicted.shifted(-origin)
-    result = search_offset(window, predicted, polish=False, **search_arguments(det_cfg))
+    result = search_offset(window, predicted, search_arguments(det_cfg), polish=False)
     roi = result.roi
     (centre, score, contrast, placed_edges, range_delta_m, cov, polarity, noise_dn,
      refined) = _measure(

@@ -294,15 +294,28 @@ def _sample_points(edge_px, inward, edge_offset_px, origin_x, origin_y):
     return outer, inner
 
 
-def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float,
-                  edge_offset_px: float, pyramid_levels: int, subpixel_step_px: float,
-                  start_px: np.ndarray | None = None,
-                  noise_floor_sigmas: float | None = None,
-                  presmooth_sigma_px: float = 0.0,
-                  coarse_candidates: int = 6,
-                  coarse_points_per_circle: int = 48, polish: bool = True,
+class SearchOptions(NamedTuple):
+    """How :func:`search_offset` searches (``detect.search_arguments`` reads them from a
+    ``DetectorConfig``): the window (px), the edge offset of the sample points (px), the
+    pyramid's levels, the sub-pixel step (px), the pre-smoothing sigma (px), the coarse
+    stage's points per circle and candidates, and the score's noise floor (sigmas; None:
+    ``NOISE_FLOOR_SIGMAS``)."""
+
+    window_px: float
+    edge_offset_px: float
+    pyramid_levels: int
+    subpixel_step_px: float
+    presmooth_sigma_px: float = 0.0
+    coarse_points_per_circle: int = 48
+    coarse_candidates: int = 6
+    noise_floor_sigmas: float | None = None
+
+
+def search_offset(image: np.ndarray, template: RingTemplate, options: SearchOptions, *,
+                  start_px: np.ndarray | None = None, polish: bool = True,
                   roi: Roi | None = None) -> SearchResult:
-    """Find the template shift maximizing eq. 3 within ``±window_px/2`` (paper §3.2).
+    """Find the template shift maximizing eq. 3 within ``±window_px/2`` (paper §3.2),
+    searched as ``options`` say.
 
     With ``start_px`` given, only the sub-pixel refinement is run from there (the template
     was already re-projected at a detection); without ``polish`` the full search stops
@@ -318,6 +331,8 @@ def search_offset(image: np.ndarray, template: RingTemplate, *, window_px: float
     DetectionError
         When no shift of the window keeps the template inside the image.
     """
+    (window_px, edge_offset_px, pyramid_levels, subpixel_step_px, presmooth_sigma_px,
+     coarse_points_per_circle, coarse_candidates, noise_floor_sigmas) = options
     edges = template.edge_px.reshape(-1, 2)
     inward = template.inward.reshape(-1, 2)
     if start_px is None:

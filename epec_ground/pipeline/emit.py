@@ -43,7 +43,14 @@ from epec_ground.pipeline.results import (
 )
 from epec_ground.plain import plain
 from epec_ground.report.html import write_report
-from epec_ground.uplink import build_uplink, encode_uplink, uplink_filename
+from epec_ground.uplink import (
+    CommandValues,
+    CorrectionValues,
+    ProvenanceValues,
+    build_uplink,
+    encode_uplink,
+    uplink_filename,
+)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -89,14 +96,14 @@ def _uplink(sm: SolMeasurements, d: TargetDecision, cfg_sha: str, out: Path,
         return None
     doc = build_uplink(
         vehicle=sm.vehicle, sol=sm.sol, target_id=d.target.id, tool=command.tool,
-        joints_rad=plain(command.joints_rad), position_m=plain(command.position_m),
-        approach=plain(command.approach),
+        command=CommandValues(plain(command.joints_rad), plain(command.position_m),
+                              plain(command.approach), plain(command.gravity)),
         designated_position_m=plain(command.designated_position_m),
-        correction_m=plain(command.correction_m), source=command.source,
-        observations=command.observations, checks=[c.to_dict() for c in command.checks],
-        software_version=epec_ground.__version__, config_sha256=cfg_sha,
-        inputs=_inputs(sm, d.seed), gravity=plain(command.gravity), prepared_by=prepared_by,
-        recorrection=d.recorrection, calibration=calibration_reference(config, sm.vehicle),
+        correction=CorrectionValues(plain(command.correction_m), command.source,
+                                    command.observations, d.recorrection),
+        checks=[c.to_dict() for c in command.checks],
+        provenance=ProvenanceValues(epec_ground.__version__, cfg_sha, _inputs(sm, d.seed)),
+        prepared_by=prepared_by, calibration=calibration_reference(config, sm.vehicle),
         uncertainty=None if command.uncertainty is None else command.uncertainty.to_dict())
     path = out / "uplink" / uplink_filename(sm.vehicle, sm.sol, d.target.id)
     data, digest = encode_uplink(doc)

@@ -38,8 +38,11 @@ from epec_ground.uplink.digest import (
 from epec_ground.uplink.schema import (
     UNIT_TOLERANCE,
     UPLINK_SCHEMA,
+    CommandValues,
+    CorrectionValues,
     InputDigest,
     Provenance,
+    ProvenanceValues,
     Recorrection,
     UplinkCalibration,
     UplinkCheck,
@@ -64,7 +67,8 @@ __all__ = ["APPROVAL_SCHEMA", "DIGEST_PREFIX", "MAX_FILE_BYTES", "UNIT_TOLERANCE
            "UPLINK_SCHEMA", "ApprovalDocument", "InputDigest", "Provenance", "Recorrection",
            "UplinkCalibration", "UplinkCheck", "UplinkCommand", "UplinkCorrection",
            "UplinkDocument", "UplinkTerms", "UplinkUncertainty", "approval_bytes",
-           "approval_path_for", "build_uplink", "canonical_bytes", "compute_digest",
+           "approval_path_for", "build_uplink", "CommandValues",
+           "CorrectionValues", "ProvenanceValues", "canonical_bytes", "compute_digest",
            "digested_bytes", "emit_yaml", "encode_uplink", "format_float", "login_name",
            "read_approval", "read_digested", "read_uplink", "split_trailer", "uplink_bytes",
            "uplink_filename", "verify_digest", "write_approval", "write_uplink"]

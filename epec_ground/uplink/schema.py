@@ -28,7 +28,7 @@ import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import (
@@ -298,26 +298,51 @@ def _content_bytes(model: UplinkDocument) -> bytes:
 # --- public API ------------------------------------------------------------------------------
 
 
+class CommandValues(NamedTuple):
+    """The ``command`` section's values: joints, tool position and approach (rover frame)
+    and the gravity (unit vector) the joints were solved with sag under, if any."""
+
+    joints_rad: Sequence[float]
+    position_m: Sequence[float]
+    approach: Sequence[float]
+    gravity: Sequence[float] | None = None
+
+
+class CorrectionValues(NamedTuple):
+    """The ``correction`` section's values: the vector, its source, the observations it
+    was measured from and, for a re-correction, its ``recorrection`` label."""
+
+    correction_m: Sequence[float]
+    source: str
+    observations: Iterable[str]
+    recorrection: Mapping[str, Any] | None = None
+
+
+class ProvenanceValues(NamedTuple):
+    """The ``provenance`` section's values: software version, configuration digest and the
+    ``{"path", "sha256"}`` inputs."""
+
+    software_version: str
+    config_sha256: str
+    inputs: Iterable[Mapping[str, str]]
+
+
 def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
-                 joints_rad: Sequence[float], position_m: Sequence[float],
-                 approach: Sequence[float], designated_position_m: Sequence[float],
-                 correction_m: Sequence[float], source: str, observations: Iterable[str],
-                 checks: Iterable[Any], software_version: str, config_sha256: str,
-                 inputs: Iterable[Mapping[str, str]],
-                 gravity: Sequence[float] | None = None,
-                 prepared_by: str | None = None,
-                 recorrection: Mapping[str, Any] | None = None,
+                 command: CommandValues, designated_position_m: Sequence[float],
+                 correction: CorrectionValues, checks: Iterable[Any],
+                 provenance: ProvenanceValues, prepared_by: str | None = None,
                  calibration: Mapping[str, str] | None = None,
                  uncertainty: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The SPEC §4 document without ``digest``, validated and in canonical key order.
 
-    ``checks`` are ``epec_ground.checks.Check`` objects or their dicts; ``inputs`` are
-    ``{"path", "sha256"}`` mappings; ``gravity`` (unit vector, rover frame) is given when
-    the joints were solved with gravity sag, so that review re-derives the same pose;
-    ``prepared_by`` (default: the login name) is who prepared the command;
+    ``command``, ``correction``, ``provenance``: the values of those sections
+    (:class:`CommandValues`: ``gravity`` is given when the joints were solved with gravity
+    sag, so that review re-derives the same pose; :class:`CorrectionValues`:
     ``recorrection`` (``of_sol``, ``of_uplink_digest``, ``final_error_m``) labels a
-    re-correction of an executed command; ``calibration`` (``id``, ``path``, ``sha256``)
-    names the calibration file used; ``uncertainty`` the SPEC §4 block
+    re-correction of an executed command; :class:`ProvenanceValues`). ``checks`` are
+    ``epec_ground.checks.Check`` objects or their dicts; ``prepared_by`` (default: the
+    login name) is who prepared the command; ``calibration`` (``id``, ``path``,
+    ``sha256``) names the calibration file used; ``uncertainty`` the SPEC §4 block
     (``PlacementUncertainty.to_dict()``).
     Raises ``InputError`` when a value does not fit the schema."""
     doc = {
@@ -326,16 +351,18 @@ def build_uplink(*, vehicle: str, sol: int, target_id: str, tool: str,
         "sol": int(sol),
         "target_id": target_id,
         "tool": tool,
-        "command": {"joints_rad": joints_rad, "position_m": position_m, "approach": approach,
-                    "gravity": gravity},
+        "command": {"joints_rad": command.joints_rad, "position_m": command.position_m,
+                    "approach": command.approach, "gravity": command.gravity},
         "designated_position_m": designated_position_m,
-        "correction": {"correction_m": correction_m, "source": source,
-                       "observations": list(observations), "recorrection": recorrection},
+        "correction": {"correction_m": correction.correction_m, "source": correction.source,
+                       "observations": list(correction.observations),
+                       "recorrection": correction.recorrection},
         "uncertainty": uncertainty,
         "calibration": None if calibration is None else dict(calibration),
         "checks": list(checks),
-        "provenance": {"software_version": software_version, "config_sha256": config_sha256,
-                       "inputs": list(inputs)},
+        "provenance": {"software_version": provenance.software_version,
+                       "config_sha256": provenance.config_sha256,
+                       "inputs": list(provenance.inputs)},
         "prepared_by": login_name() if prepared_by is None
         else identity_name(prepared_by, what="prepared_by"),
     }

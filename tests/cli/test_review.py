@@ -18,6 +18,9 @@ from epec_ground.checks import Check
 from epec_ground.cli.review import main
 from epec_ground.history import History, ObservationRecord
 from epec_ground.uplink import (
+    CommandValues,
+    CorrectionValues,
+    ProvenanceValues,
     approval_path_for,
     build_uplink,
     canonical_bytes,
@@ -46,11 +49,13 @@ def make_uplink(path, *, correction_m=(0.0021, -0.0012, 0.0034), sol=698, target
         joints_rad = ARM.inverse(position, pose.approach, tool="MB", seed=JOINTS_IMAGED_RAD,
                                  gravity=GRAVITY) + np.asarray(joints_offset_rad)
     doc = build_uplink(
-        vehicle="MER1", sol=sol, target_id=target_id, tool="MB", joints_rad=joints_rad,
-        position_m=position, approach=pose.approach, designated_position_m=designated,
-        correction_m=correction, source="fresh", observations=list(observations),
-        checks=list(recorded), software_version="0.1.0", config_sha256="c" * 64,
-        inputs=[{"path": "sol0698/L698.IMG", "sha256": "d" * 64}], gravity=GRAVITY,
+        vehicle="MER1", sol=sol, target_id=target_id, tool="MB",
+        command=CommandValues(joints_rad, position, pose.approach, GRAVITY),
+        designated_position_m=designated,
+        correction=CorrectionValues(correction, "fresh", list(observations)),
+        checks=list(recorded),
+        provenance=ProvenanceValues("0.1.0", "c" * 64,
+                                    [{"path": "sol0698/L698.IMG", "sha256": "d" * 64}]),
         prepared_by=prepared_by)
     return write_uplink(path, doc)
 

@@ -10,7 +10,13 @@ from click.testing import CliRunner
 
 from epec_ground.cli.simulate import main
 from epec_ground.sim.rover import SyntheticRover
-from epec_ground.uplink import build_uplink, write_uplink
+from epec_ground.uplink import (
+    CommandValues,
+    CorrectionValues,
+    ProvenanceValues,
+    build_uplink,
+    write_uplink,
+)
 
 
 def _run(args):
@@ -68,11 +74,12 @@ def test_sol_and_execute_round_trip(tmp_path):
     truth_targets = yaml.safe_load(open(summary["truth"]))["targets"]
     t = truth_targets[0]
     joints = rover.command_joints(t["designated_position_m"], t["approach"])
-    doc = build_uplink(vehicle="MER1", sol=50, target_id="T1", tool="MB", joints_rad=joints,
-                       position_m=t["designated_position_m"], approach=t["approach"],
+    doc = build_uplink(vehicle="MER1", sol=50, target_id="T1", tool="MB",
+                       command=CommandValues(joints, t["designated_position_m"],
+                                             t["approach"]),
                        designated_position_m=t["designated_position_m"],
-                       correction_m=[0, 0, 0], source="fresh", observations=[], checks=[],
-                       software_version="test", config_sha256="0" * 64, inputs=[])
+                       correction=CorrectionValues([0, 0, 0], "fresh", []), checks=[],
+                       provenance=ProvenanceValues("test", "0" * 64, []))
     uplink = write_uplink(tmp_path / "MER1_sol0050_T1.yaml", doc)
     out = tmp_path / "sol0051"
     result = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(out),
@@ -156,11 +163,11 @@ def _sol_and_uplink(tmp_path, sol=50, designated_offset_m=0.0):
     designated = [t["designated_position_m"][0] - designated_offset_m,
                   *t["designated_position_m"][1:]]
     joints = rover.command_joints(designated, t["approach"])
-    doc = build_uplink(vehicle="MER1", sol=sol, target_id="T1", tool="MB", joints_rad=joints,
-                       position_m=designated, approach=t["approach"],
+    doc = build_uplink(vehicle="MER1", sol=sol, target_id="T1", tool="MB",
+                       command=CommandValues(joints, designated, t["approach"]),
                        designated_position_m=designated,
-                       correction_m=[0, 0, 0], source="fresh", observations=[], checks=[],
-                       software_version="test", config_sha256="0" * 64, inputs=[],
+                       correction=CorrectionValues([0, 0, 0], "fresh", []), checks=[],
+                       provenance=ProvenanceValues("test", "0" * 64, []),
                        prepared_by="alice")
     return write_uplink(tmp_path / f"MER1_sol{sol:04d}_T1.yaml", doc), truth
 

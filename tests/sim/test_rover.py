@@ -20,7 +20,13 @@ from epec_ground.sim.rover import (
     load_truth,
     product_id,
 )
-from epec_ground.uplink import build_uplink, write_uplink
+from epec_ground.uplink import (
+    CommandValues,
+    CorrectionValues,
+    ProvenanceValues,
+    build_uplink,
+    write_uplink,
+)
 
 SOL = 120
 
@@ -119,11 +125,12 @@ def test_a_seeded_sol_is_reproducible_byte_for_byte(tmp_path):
 
 def _uplink(path, rover, target, joints, sol=SOL):
     doc = build_uplink(
-        vehicle=rover.vehicle, sol=sol, target_id=target.id, tool="MB", joints_rad=joints,
-        position_m=target.designated_position_m, approach=target.approach,
-        designated_position_m=target.designated_position_m, correction_m=[0.0, 0.0, 0.0],
-        source="fresh", observations=[], checks=[], software_version="test",
-        config_sha256="0" * 64, inputs=[], gravity=rover.gravity)
+        vehicle=rover.vehicle, sol=sol, target_id=target.id, tool="MB",
+        command=CommandValues(joints, target.designated_position_m, target.approach,
+                              rover.gravity),
+        designated_position_m=target.designated_position_m,
+        correction=CorrectionValues([0.0, 0.0, 0.0], "fresh", []), checks=[],
+        provenance=ProvenanceValues("test", "0" * 64, []))
     return write_uplink(path, doc)
 
 

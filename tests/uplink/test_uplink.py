@@ -15,6 +15,9 @@ from hypothesis import strategies as st
 from epec_ground.checks import Check
 from epec_ground.errors import InputError, TamperError
 from epec_ground.uplink import (
+    CommandValues,
+    CorrectionValues,
+    ProvenanceValues,
     approval_path_for,
     build_uplink,
     canonical_bytes,
@@ -46,6 +49,13 @@ def sample_doc(**overrides):
         prepared_by="alice",
     )
     fields.update(overrides)
+    sections = {"command": (CommandValues, ("joints_rad", "position_m", "approach", "gravity")),
+                "correction": (CorrectionValues, ("correction_m", "source", "observations",
+                                                  "recorrection")),
+                "provenance": (ProvenanceValues, ("software_version", "config_sha256",
+                                                  "inputs"))}
+    for section, (record, names) in sections.items():
+        fields[section] = record(**{n: fields.pop(n) for n in names if n in fields})
     return build_uplink(**fields)
 
 
