@@ -51,16 +51,9 @@ RANKS: tuple[tuple[str, ...], ...] = (
     ("epec_ground.cli", "epec_ground.demo"),
 )
 
-#: Violations still in place, each ``(rule, importer, imported)`` with the reason it stays.
-#: Every one is in a file another engineer was editing when this test was written (issue 24,
-#: the house round): the fix belongs to that file's rework, not to a drive-by edit.
-ALLOWED: dict[tuple[str, str, str], str] = {
-    # review's checks of a calibrated command (review_vicinity, check_calibration) still
-    # live in calibration/command.py, which was being reworked when review/ became a
-    # package: they find the uplink's observation with review.history.recorded_observation
-    ("upward", "epec_ground.calibration.command", "epec_ground.review.history"):
-        "review's calibration checks, still in calibration/command.py (to move to review/)",
-}
+#: Violations still in place, each ``(rule, importer, imported)`` with the reason it stays
+#: (none left since review's calibration checks moved to ``review/calibration.py``, issue 24).
+ALLOWED: dict[tuple[str, str, str], str] = {}
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,10 @@ A map of the package, in the order a review runs:
     ``<uplink>.approval.yaml`` written and recorded, two people per command.
 ``result.py``
     :class:`ReviewResult`: the verdict, the no-history policy and the JSON.
-
-The checks of a command made with a calibration (its file, its vicinity through the
-calibration) are ``calibration.command.check_calibration`` and ``review_vicinity``.
+``calibration.py``
+    The checks of a command made with a calibration: its file (``check_calibration``:
+    the one named and recorded, the correction re-derived from it) and its vicinity through
+    the calibration (``review_vicinity``), as ``epec-correct`` judged it.
 """
 
 from epec_ground.review.approval import Approval, approval_path_for, approval_refusal, approve

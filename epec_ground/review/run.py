@@ -6,7 +6,7 @@ file itself, the arm model and the mission history, and never from what the file
 fails), then the checks from the file (``review/file.py``), from the history
 (``review/history.py``, ``review/vicinity.py``), of the stated uncertainty
 (``review/placement.py``) and of the calibration the command was made with
-(``calibration.command.check_calibration``), in that order (:func:`command_checks`).
+(``review.calibration.check_calibration``), in that order (:func:`command_checks`).
 
 It also compares the command with a baseline (``review/diff.py``: ``--against`` another
 file, or the last approved command for the same target in the history).
@@ -43,7 +43,7 @@ def command_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
     if doc.uncertainty is not None:
         checks.append(rederive_uncertainty(doc, arm, config, history))
     if doc.calibration is not None:
-        from epec_ground.calibration.command import check_calibration
+        from epec_ground.review.calibration import check_calibration
 
         checks.extend(check_calibration(doc, arm, config, history))
     return checks

@@ -4,7 +4,7 @@
     The correction agrees with earlier corrections in the same workspace vicinity, from the
     history, leaving out the uplink's own observation and later sols; a command made through
     a calibration is compared like with like, as ``epec-correct`` judged it
-    (``calibration.command.review_vicinity``).
+    (``review.calibration.review_vicinity``).
 ``history_chain``
     The hash chain of every sol that comparison read (:func:`~.history.check_history_chain`).
 """
@@ -44,7 +44,7 @@ def vicinity_checks(doc: UplinkDocument, arm: Any, config: EpecConfig,
             observation.left_product_id, observation.right_product_id), cfg=config.checks)
     if (doc.calibration is not None and history is not None
             and doc.correction.source != "history"):   # as epec-correct judged it
-        from epec_ground.calibration.command import review_vicinity
+        from epec_ground.review.calibration import review_vicinity
 
         vicinity = review_vicinity(doc, arm, config, history, neighbours)
     else:   # a history fallback's correction is an earlier nominal one: compared as such
