@@ -14,10 +14,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -c "from epec_ground.fiducial import warm_up; warm_up()"
 	touch $(STAMP)
 
-## make test: ruff check, then the whole pytest suite
+## make test: ruff check, then the whole pytest suite, one worker per core (pytest-xdist;
+## a test file stays on one worker, so its module and session fixtures are built once there;
+## the detector's kernels were compiled by the install step, so workers do not race to)
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadfile
 
 ## make test-stress: the repetitions left out of make test (races run many rounds, Monte Carlo
 ## at full size: tests marked stress)
