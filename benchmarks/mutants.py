@@ -303,7 +303,8 @@ FIRST_SURVIVORS = {
     "E4": "test_the_command_stays_on_the_imaged_branch",
     "E5": "test_the_command_carries_the_gravity_sag_of_its_pair",
     "E7": "test_a_correction_from_history_is_held_to_the_magnitude_limit",
-    "C19": "tests/cli/test_correct.py (rerun byte-identical) added to the checks' tests",
+    "C19": "tests/test_checks.py::test_earlier_corrections_near_are_of_earlier_sols_only "
+           "(the pipeline's batched query no longer goes through checks.py; review's does)",
     "P6": "test_one_rejected_observation_makes_the_sol_exit_1",
     "P8": "test_the_command_carries_the_gravity_sag_of_its_pair",
     "P9": "test_the_nearest_observation_commands_its_target",

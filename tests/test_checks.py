@@ -20,6 +20,7 @@ from epec_ground.checks import (
     check_ray_gap,
     check_reachability,
     check_vicinity,
+    earlier_corrections_near,
     failed,
 )
 from epec_ground.config import ChecksConfig, DetectorConfig
@@ -212,3 +213,22 @@ def test_values_and_limits_read_in_mm_and_deg_with_the_side_of_the_limit():
     assert format_check_limit("digest", None) == "—"
     big = check_correction_magnitude([0.02, 0.02, 0.02], CFG)
     assert big.reason() == "correction_magnitude 34.64 mm (limit 30 mm)"
+
+
+def test_earlier_corrections_near_are_of_earlier_sols_only(tmp_path):
+    """The vicinity of a sol's correction is earlier sols' corrections (paper §6): the
+    sol's own, and later ones, never count, whatever their distance."""
+    from epec_ground.history import History
+    from tests.history.test_store import make_observation
+
+    cfg = ChecksConfig()
+    with History.open(tmp_path / "h.sqlite") as history:
+        for sol in (9, 10, 11):
+            history.record_sol("MER1", sol, [make_observation(
+                "MER1", sol, i, (0.8 + 0.001 * i, 0.0, 0.1), (0.002, 0.0, 0.0))
+                for i in range(2)])
+        found = earlier_corrections_near(history, "MER1", (0.8, 0.0, 0.1), before_sol=10,
+                                         exclude_product_ids=(), cfg=cfg)
+        assert sorted({n.sol for n in found}) == [9] and len(found) == 2
+        assert earlier_corrections_near(None, "MER1", (0.8, 0.0, 0.1), before_sol=10,
+                                        exclude_product_ids=(), cfg=cfg) == []
