@@ -163,6 +163,100 @@ def _gain_spread(peak, weights, points_per_circle, factor):
     return above / count, below / count
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _added_light_covariance(design, weights, curvature, peak, points_per_circle, sectors):
+    """Covariance (2, 2, px²) of the centre from light added to part of the ring (a
+    specular spot), which tilts the illumination across the edges it lies on.
+
+    A blurred step of half-width ``s`` (the profile's, ``h sqrt(peak / |C|)``) under an
+    illumination ``L`` varying across the edge as ``1 + g u`` has its step profile's
+    peak moved by ``s² g`` (a Gaussian times a line is the Gaussian shifted), a move
+    the sector gains cancel nowhere and the jackknife sees only in part (the spot spans
+    neighbouring groups, and the fit's shift absorbs what is common to them). The gain
+    across the edge is not measured, the gain along it is: ``g`` of a sector is the
+    tangential gradient of the log of its circle's sector gains (the median |peak| of a
+    sector's inliers), ``|ln G_{s+1} - ln G_{s-1}| / (2 arc)``, taken as the same
+    magnitude across (a round patch of light), of unknown sign, coherent within a sector
+    (both circles, one patch) and independent between sectors:
+    ``H⁻¹ Σ_s b_s b_sᵀ H⁻¹`` with ``b_s = Σ_{i ∈ s} w_i s_i² g_s a_i``. Only light above
+    the circle's median gain counts (the log gains are clipped there from below): a
+    shadow's line lowers a part of the ring, and where it crosses an edge its gradient
+    runs along that edge, not across it. Zero on an evenly lit ring; sectors without
+    inliers and their neighbours add nothing."""
+    count, size = design.shape
+    per_sector = points_per_circle // sectors
+    out = np.zeros((2, 2))
+    if sectors < 3 or per_sector < 1:
+        return out
+    hessian = np.zeros((size, size))
+    for i in range(count):
+        w = weights[i]
+        if w <= 0.0:
+            continue
+        for a in range(size):
+            for b in range(size):
+                hessian[a, b] += w * design[i, a] * design[i, b]
+    log_gain = np.zeros((2, sectors))
+    has = np.zeros((2, sectors), dtype=np.bool_)
+    arc = np.zeros(2)
+    steps = np.empty(points_per_circle)
+    for circle in range(2):
+        radius = 0.0
+        n = 0
+        for k in range(points_per_circle):
+            j = circle * points_per_circle + k
+            radius += math.hypot(design[j, 3], design[j, 4])   # |r| (``_fit_rounds``)
+            if weights[j] > 0:
+                steps[n] = abs(peak[j])
+                n += 1
+        if n == 0:
+            continue
+        floor = math.log(max(median(steps[:n]), 1e-9))
+        arc[circle] = 2.0 * math.pi * radius / points_per_circle / sectors
+        for sector in range(sectors):
+            m = 0
+            for k in range(sector * per_sector, (sector + 1) * per_sector):
+                j = circle * points_per_circle + k
+                if weights[j] > 0:
+                    steps[m] = abs(peak[j])
+                    m += 1
+            if m:
+                has[circle, sector] = True
+                log_gain[circle, sector] = max(math.log(max(median(steps[:m]), 1e-9)), floor)
+    scores = np.zeros((sectors, size))
+    for circle in range(2):
+        if arc[circle] <= 0.0:
+            continue
+        for sector in range(sectors):
+            before, after = (sector - 1) % sectors, (sector + 1) % sectors
+            if not (has[circle, before] and has[circle, after]):
+                continue
+            gradient = abs(log_gain[circle, after] - log_gain[circle, before]) / \
+                (2.0 * arc[circle])
+            if gradient == 0.0:
+                continue
+            for k in range(sector * per_sector, (sector + 1) * per_sector):
+                j = circle * points_per_circle + k
+                if weights[j] > 0 and curvature[j] < 0:
+                    bias = _H * _H * abs(peak[j]) / abs(curvature[j]) * gradient
+                    for a in range(size):
+                        scores[sector, a] += weights[j] * bias * design[j, a]
+    outer = np.zeros((size, size))
+    for sector in range(sectors):
+        for a in range(size):
+            for b in range(size):
+                outer[a, b] += scores[sector, a] * scores[sector, b]
+    if outer[0, 0] == 0.0 and outer[1, 1] == 0.0:
+        return out
+    inverse, regular = _linear_solve(hessian, np.eye(size))
+    if not regular:
+        return np.full((2, 2), np.inf)
+    sandwich = inverse @ outer @ inverse
+    out[0, 0], out[0, 1] = sandwich[0, 0], 0.5 * (sandwich[0, 1] + sandwich[1, 0])
+    out[1, 0], out[1, 1] = out[0, 1], sandwich[1, 1]
+    return out
+
+
 @lru_cache(maxsize=8)
 def _offset_noise_gain(edge_offset_px: float, presmooth_sigma_px: float) -> float:
     """Var(c1) / σ² of the parabola's slope coefficient ``c1`` (``_FIT_MATRIX`` row 1 over
@@ -591,6 +685,10 @@ def fit_edges(image, ring, points_per_circle, noise_dn, constants):
     cov, template_cov = _calibrated_covariance(design, residual, weights, curvature,
                                                _H**2 * offset_gain * noise_dn**2,
                                                jackknife_sectors)
+    light = _added_light_covariance(design, weights, curvature, peak, points_per_circle,
+                                    constants.gain_sectors)
+    cov = cov + light
+    template_cov = template_cov + light
     support, step, width = _fit_summary(peak, curvature, weights, points_per_circle)
     return (shift, range_delta, stretch, moved, residual, weights, peak, polarity, rounds, cov,
             template_cov, support, step, width)
@@ -758,4 +856,5 @@ def warm_up() -> None:
     design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
     _covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
     _gain_spread(np.ones(4), np.ones(4), 2, 1.5)
+    _added_light_covariance(design, np.ones(24), -np.ones(24), np.ones(24), 12, 4)
     _fit_summary(np.ones(4), -np.ones(4), np.ones(4), 2)
