@@ -125,3 +125,86 @@ def _product(frame, compression):
                    instrument="FRONT_HAZCAM_LEFT", camera="FRONT_HAZCAM", eye="LEFT", sol=1,
                    sclk_s=0.0, motion_counter=(0, 0, 0), camera_model=HAZCAM_LEFT,
                    joints_rad=None, gravity=None, image_dn=frame, compression=compression)
+
+
+# --- light added to part of the ring (issue 29 item 6: glare on a second renderer) --------
+
+from epec_ground.fiducial.edges import _added_light_covariance  # noqa: E402
+
+_K = 96
+
+
+def _ring_fit(peaks, width_px=1.0):
+    """A fit's design (``_fit_rounds``' columns: shift, range, two stretches, width) for
+    circles of 10 and 16 px round the origin, unit weights, and the given per-point peaks
+    (2K,) with curvatures for a step profile of half-width ``width_px``."""
+    theta = 2 * np.pi * np.arange(_K) / _K
+    rows = []
+    for circle, radius in enumerate((10.0, 16.0)):
+        for t in theta:
+            rx, ry = radius * np.cos(t), radius * np.sin(t)
+            nx, ny = -np.cos(t), -np.sin(t)
+            rows.append([nx, ny, 0.05 * radius, rx * nx - ry * ny, ry * nx + rx * ny,
+                         1.0 if circle == 0 else -1.0])
+    design = np.array(rows)
+    peaks = np.asarray(peaks, dtype=float)
+    curvature = -peaks * 0.5 ** 2 / width_px ** 2          # width = h sqrt(peak / |C|)
+    return design, np.ones(2 * _K), curvature, peaks
+
+
+def _spot(amplitude, centre_rad=0.7, spread_rad=0.25):
+    theta = 2 * np.pi * np.arange(_K) / _K
+    angle = np.angle(np.exp(1j * (theta - centre_rad)))
+    bump = 1.0 + amplitude * np.exp(-0.5 * (angle / spread_rad) ** 2)
+    return 500.0 * np.concatenate([bump, bump])
+
+
+def _light_sigma_px(peaks, width_px=1.0):
+    cov = _added_light_covariance(*_ring_fit(peaks, width_px), _K, 16)
+    assert np.all(np.isfinite(cov))
+    np.testing.assert_allclose(cov, cov.T)
+    return np.sqrt(np.diag(cov))
+
+
+def test_an_evenly_lit_ring_gets_no_added_light_term():
+    assert np.all(_light_sigma_px(np.full(2 * _K, 500.0)) == 0.0)
+    # a gain that differs between the circles but not round them is no added light
+    assert np.all(_light_sigma_px(np.r_[np.full(_K, 200.0), np.full(_K, 700.0)]) == 0.0)
+
+
+def test_a_spot_of_added_light_widens_the_sigma_with_its_strength_and_the_blur():
+    weak, strong = _light_sigma_px(_spot(0.5)), _light_sigma_px(_spot(2.0))
+    assert np.all(weak > 0.003) and np.all(strong > 1.5 * weak)
+    # the step profile's half-width enters squared (the peak's move s² g)
+    np.testing.assert_allclose(_light_sigma_px(_spot(2.0), width_px=1.5), 2.25 * strong,
+                               rtol=1e-9)
+    # the same spot elsewhere on the ring: the same size of term
+    moved = _light_sigma_px(_spot(2.0, centre_rad=0.7 + 2 * np.pi / 16))
+    np.testing.assert_allclose(np.hypot(*moved), np.hypot(*strong), rtol=0.2)
+
+
+def test_a_shadow_over_part_of_the_ring_adds_no_light_term():
+    theta = 2 * np.pi * np.arange(_K) / _K
+    gain = np.where((theta > 1.0) & (theta < 3.0), 0.3, 1.0)     # a third in shadow
+    assert np.all(_light_sigma_px(500.0 * np.r_[gain, gain]) == 0.0)
+
+
+def test_a_spot_of_light_on_a_rendered_ring_widens_its_sigma():
+    """A round spot of light (a specular glare) painted on a ring's band: its steps rise
+    unevenly round the ring and the sigma widens (without the added-light term 1.1x,
+    with it 1.35x); an even change of the lighting (a gain over the whole image) does not
+    change the sigma."""
+    frame, _, predicted, _ = rendered_scene("clean", 21, tilt_max_rad=0.0)
+    det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+    assert det.found, det.reasons
+    edges = det.detected_edges_px.reshape(2, -1, 2)
+    middle = 0.5 * (np.linalg.norm(edges[0] - det.center_px, axis=1).mean()
+                    + np.linalg.norm(edges[1] - det.center_px, axis=1).mean())
+    spot = det.center_px + middle * np.array([np.cos(0.6), np.sin(0.6)])
+    ys, xs = np.mgrid[:frame.shape[0], :frame.shape[1]]
+    light = 2000.0 * np.exp(-0.5 * ((xs - spot[0]) ** 2 + (ys - spot[1]) ** 2) / 2.5 ** 2)
+    lit = detect_ring(np.clip(frame + light, 0, 4095), HAZCAM_LEFT, predicted, CONFIG)
+    even = detect_ring(frame * 1.5, HAZCAM_LEFT, predicted, CONFIG)
+    assert lit.found and even.found
+    assert np.hypot(*lit.sigma_px) > 1.25 * np.hypot(*det.sigma_px)
+    np.testing.assert_allclose(even.sigma_px, det.sigma_px, rtol=0.05)
