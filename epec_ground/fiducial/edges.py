@@ -130,6 +130,14 @@ FLOOR_PX = 0.0025
 #: ``dark_ring``: the default ring's ratio is 0.73, low_contrast's 0.57).
 WEAK_CIRCLE_RATIO = 0.5
 WIDTH_PRIOR_PX = 0.003
+#: Quantile of a circle's sector gains taken as its lit level in the added-light term
+#: (``_added_light_covariance``): only light above it counts, a spot on less than 15 % of
+#: the ring, what a delete-a-group jackknife misses; a shadow over up to 85 % of the ring
+#: leaves the level lit, and a broad lobe of light (an uneven illumination over much of
+#: the ring) is in the sector gains and the jackknife (``SCATTER_GAIN`` was calibrated on
+#: such a lobe). Read on render2's glare at 0.75 and 0.85 (dev seeds 501-503, 504): 0.75
+#: also charged ``sim.render``'s broad glare lobe, which the jackknife already held.
+ADDED_LIGHT_QUANTILE = 0.85
 #: Stop when the shift of a round is below this (px), after at most MAX_ROUNDS.
 TOLERANCE_PX = 0.005
 MAX_ROUNDS = 4
@@ -174,56 +182,56 @@ def _added_light_covariance(design, weights, curvature, peak, points_per_circle,
     the sector gains cancel nowhere and the jackknife sees only in part (the spot spans
     neighbouring groups, and the fit's shift absorbs what is common to them). The gain
     across the edge is not measured, the gain along it is: ``g`` of a sector is the
-    tangential gradient of the log of its circle's sector gains (the median |peak| of a
-    sector's inliers), ``|ln G_{s+1} - ln G_{s-1}| / (2 arc)``, taken as the same
-    magnitude across (a round patch of light), of unknown sign, coherent within a sector
-    (both circles, one patch) and independent between sectors:
-    ``H⁻¹ Σ_s b_s b_sᵀ H⁻¹`` with ``b_s = Σ_{i ∈ s} w_i s_i² g_s a_i``. Only light above
-    the circle's median gain counts (the log gains are clipped there from below): a
-    shadow's line lowers a part of the ring, and where it crosses an edge its gradient
-    runs along that edge, not across it. Zero on an evenly lit ring; sectors without
-    inliers and their neighbours add nothing."""
+    tangential gradient of the log of its circle's sector gains,
+    ``|ln G_{s+1} - ln G_{s-1}| / (2 arc)``, taken as the same magnitude across (a round
+    patch of light), of unknown sign, coherent within a sector (both circles, one patch)
+    and independent between sectors: ``H⁻¹ Σ_s b_s b_sᵀ H⁻¹`` with
+    ``b_s = Σ_{i ∈ s} w_i s_i² g_s a_i``, ``H = AᵀWA``.
+    A sector's gain ``G`` is the median over its inliers of the edge's contrast,
+    ``|peak| s`` (a blur lowers the peak and widens the step alike, so a motion blur's
+    direction-dependent smear is no change of light), and only light above the circle's
+    lit level counts: the log gains are clipped from below at their ``ADDED_LIGHT_QUANTILE``
+    (a shadow over part of the ring leaves that level lit; where its line crosses an
+    edge, its gradient runs along the edge, not across it).
+    Zero on an evenly lit ring; a sector without inliers gives its neighbours nothing."""
     count, size = design.shape
     per_sector = points_per_circle // sectors
     out = np.zeros((2, 2))
     if sectors < 3 or per_sector < 1:
         return out
-    hessian = np.zeros((size, size))
-    for i in range(count):
-        w = weights[i]
-        if w <= 0.0:
-            continue
-        for a in range(size):
-            for b in range(size):
-                hessian[a, b] += w * design[i, a] * design[i, b]
     log_gain = np.zeros((2, sectors))
     has = np.zeros((2, sectors), dtype=np.bool_)
     arc = np.zeros(2)
-    steps = np.empty(points_per_circle)
+    values = np.empty(per_sector)
     for circle in range(2):
         radius = 0.0
-        n = 0
         for k in range(points_per_circle):
             j = circle * points_per_circle + k
             radius += math.hypot(design[j, 3], design[j, 4])   # |r| (``_fit_rounds``)
-            if weights[j] > 0:
-                steps[n] = abs(peak[j])
-                n += 1
-        if n == 0:
-            continue
-        floor = math.log(max(median(steps[:n]), 1e-9))
         arc[circle] = 2.0 * math.pi * radius / points_per_circle / sectors
+        n = 0
         for sector in range(sectors):
             m = 0
             for k in range(sector * per_sector, (sector + 1) * per_sector):
                 j = circle * points_per_circle + k
-                if weights[j] > 0:
-                    steps[m] = abs(peak[j])
+                if weights[j] > 0 and curvature[j] < 0:
+                    values[m] = abs(peak[j]) * math.sqrt(abs(peak[j] / curvature[j]))
                     m += 1
             if m:
                 has[circle, sector] = True
-                log_gain[circle, sector] = max(math.log(max(median(steps[:m]), 1e-9)), floor)
+                log_gain[circle, sector] = math.log(max(median(values[:m]), 1e-300))
+                n += 1
+        if n == 0:
+            continue
+        lit = np.sort(log_gain[circle][has[circle]])
+        position = ADDED_LIGHT_QUANTILE * (n - 1)
+        low = int(position)
+        high = min(low + 1, n - 1)
+        level = lit[low] + (position - low) * (lit[high] - lit[low])
+        for sector in range(sectors):
+            log_gain[circle, sector] = max(log_gain[circle, sector], level)
     scores = np.zeros((sectors, size))
+    any_light = False
     for circle in range(2):
         if arc[circle] <= 0.0:
             continue
@@ -238,22 +246,31 @@ def _added_light_covariance(design, weights, curvature, peak, points_per_circle,
             for k in range(sector * per_sector, (sector + 1) * per_sector):
                 j = circle * points_per_circle + k
                 if weights[j] > 0 and curvature[j] < 0:
-                    bias = _H * _H * abs(peak[j]) / abs(curvature[j]) * gradient
+                    move = _H * _H * abs(peak[j] / curvature[j]) * gradient    # s² g, px
+                    any_light = True
                     for a in range(size):
-                        scores[sector, a] += weights[j] * bias * design[j, a]
+                        scores[sector, a] += weights[j] * move * design[j, a]
+    if not any_light:
+        return out
+    hessian = np.zeros((size, size))
+    for i in range(count):
+        w = weights[i]
+        if w <= 0.0:
+            continue
+        for a in range(size):
+            for b in range(size):
+                hessian[a, b] += w * design[i, a] * design[i, b]
+    inverse, regular = _linear_solve(hessian, np.eye(size))
+    if not regular:
+        return np.full((2, 2), np.inf)
     outer = np.zeros((size, size))
     for sector in range(sectors):
         for a in range(size):
             for b in range(size):
                 outer[a, b] += scores[sector, a] * scores[sector, b]
-    if outer[0, 0] == 0.0 and outer[1, 1] == 0.0:
-        return out
-    inverse, regular = _linear_solve(hessian, np.eye(size))
-    if not regular:
-        return np.full((2, 2), np.inf)
     sandwich = inverse @ outer @ inverse
-    out[0, 0], out[0, 1] = sandwich[0, 0], 0.5 * (sandwich[0, 1] + sandwich[1, 0])
-    out[1, 0], out[1, 1] = out[0, 1], sandwich[1, 1]
+    out[0, 0], out[1, 1] = sandwich[0, 0], sandwich[1, 1]
+    out[0, 1] = out[1, 0] = 0.5 * (sandwich[0, 1] + sandwich[1, 0])
     return out
 
 
