@@ -52,6 +52,16 @@ the white-noise propagation treats the points as independent, while neighbouring
 4-5 in variance where noise dominates); the jackknife's groups are few (8) and a misfit
 spread over neighbouring groups (a hidden arc's ends, a glare lobe) moves the centre more
 than any one group's removal shows (a factor 1.5-5 across the presets).
+
+To both is added the centre's error from light added to part of the ring
+(``_added_light_covariance``, issue 29 item 6): a spot of light (a specular glare) tilts
+the illumination across the edges it lies on, which moves each step's peak by ``s² g``
+(``s`` the step's half-width, ``g`` the log-gradient of the light across the edge), a
+bias the sector gains do not cancel and a delete-a-group jackknife under-shows (on a
+second renderer's glare the centre was off by 3-4 stated sigmas). The gradient across
+is read from the one along the edge, the sector gains' (the edges' contrast) tangential
+log-gradient above the circle's lit level; zero on an evenly lit ring. The centre is
+untouched.
 """
 
 from __future__ import annotations
