@@ -10,7 +10,8 @@ that are not directories, products that are not regular files, a corrupt or lock
 an output folder that cannot be created, observations listed under the wrong target, and
 YAML object tags that would run code.
 
-The helpers at the top (one rendered synthetic mission of three sols, copied per test) are
+The helpers at the top (one rendered synthetic mission of three sols, copied per test;
+running the command in process, as a forked process, or as the console script) are
 shared with ``test_crash_safety.py``, ``test_concurrency.py`` and
 ``tests/review/test_tampering.py``.
 """
@@ -20,10 +21,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import sqlite3
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -125,11 +128,84 @@ def correct_in_process(*args) -> Run:
     return Run(result.exit_code, result.stdout, result.stderr)
 
 
-def correct_subprocess(*args, cwd: Path, timeout_s: float = 120.0) -> Run:
-    """The installed console script in a real process (what an operator runs)."""
-    proc = subprocess.run([str(EPEC_CORRECT), *map(str, args), "--new-history"], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout_s, env=quiet_env())
-    return Run(proc.returncode, proc.stdout, proc.stderr)
+def forked_command(script: str, *args, cwd: Path, streams: Path | None = None) -> int:
+    """The pid of a child process forked from this (warm) test process, running the console
+    script ``script`` (``epec-correct``, ``epec-review``: its installed entry point, whose
+    ``run_guarded`` gives the exit status) with ``args`` in ``cwd`` under
+    :func:`quiet_env`: a real process, without the seconds of imports and kernel loading a
+    fresh console script spends before it touches a file. Its stdout and stderr go to
+    ``streams`` + ``.stdout``/``.stderr`` (default /dev/null); it ends with ``os._exit``,
+    never running the test process's exit handlers. Read the outcome with
+    :func:`forked_run`."""
+    from importlib.metadata import entry_points
+
+    (entry,) = entry_points(group="console_scripts", name=script)
+    main = entry.load()
+    pid = os.fork()
+    if pid:
+        return pid
+    code = 70
+    try:
+        for fd, suffix in ((1, ".stdout"), (2, ".stderr")):
+            target = os.devnull if streams is None else f"{streams}{suffix}"
+            os.dup2(os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
+        sys.stdout, sys.stderr = (open(fd, "w", closefd=False) for fd in (1, 2))
+        os.chdir(cwd)
+        os.environ.pop("EPEC_DEBUG", None)
+        os.environ["NO_COLOR"] = "1"
+        main.main(args=[str(a) for a in args], prog_name=script)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def forked_correct(*args, cwd: Path, streams: Path | None = None) -> int:
+    """:func:`forked_command` of ``epec-correct``."""
+    return forked_command("epec-correct", *args, cwd=cwd, streams=streams)
+
+
+def forked_run(pid: int, streams: Path | None = None, timeout_s: float = 300.0) -> Run:
+    """Wait for the child ``pid`` of :func:`forked_correct`: its exit status (minus the
+    signal that ended it) and what it printed. A child still running after ``timeout_s``
+    is killed and fails the test."""
+    deadline = time.monotonic() + timeout_s
+    while (ended := os.waitpid(pid, os.WNOHANG))[0] == 0:
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            pytest.fail(f"epec-correct (pid {pid}) still running after {timeout_s:.0f} s")
+        time.sleep(0.01)
+    status = ended[1]
+    text = ("", "") if streams is None else tuple(
+        Path(f"{streams}{suffix}").read_text() for suffix in (".stdout", ".stderr"))
+    return Run(os.waitstatus_to_exitcode(status), *text)
+
+
+def forked_at_once(commands: dict[str, list], *, cwd: Path, timeout_s: float = 240.0
+                   ) -> dict[str, Run]:
+    """Each ``name: [console script path or name, *args]`` of ``commands`` as a fork
+    (:func:`forked_command`), all started at once (nothing waits in turn): the
+    :class:`Run` of each. One still running after ``timeout_s`` fails the test (a hang);
+    none is left running."""
+    pids = {}
+    try:
+        for name, (script, *args) in commands.items():
+            pids[name] = forked_command(Path(script).name, *args, cwd=cwd,
+                                        streams=cwd / f"forked-{name}")
+        runs = {}
+        for name in commands:       # forked_run reaps its child, or kills it on a hang
+            runs[name] = forked_run(pids.pop(name), cwd / f"forked-{name}",
+                                    timeout_s=timeout_s)
+        return runs
+    finally:
+        for pid in pids.values():
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
 
 
 def quiet_env() -> dict[str, str]:
@@ -459,8 +535,9 @@ def test_yaml_object_tags_never_execute(mission, tmp_path):
     config = tmp_path / "config.yaml"
     config.write_text(f"!!python/object/apply:os.system ['touch {marker}']\n")
     for extra in ((), ("--config", config)):
-        run = correct_subprocess(downlink, "--out", tmp_path / "out", "--history",
-                                 tmp_path / "h.sqlite", *extra, cwd=tmp_path)
+        run = forked_at_once({"correct": [EPEC_CORRECT, downlink, "--out", tmp_path / "out",
+                                          "--history", tmp_path / "h.sqlite", *extra,
+                                          "--new-history"]}, cwd=tmp_path)["correct"]
         assert run.code == 2, run.stderr
         assert_no_traceback(run)
         assert len(error_lines(run)) == 1, run.stderr
@@ -486,7 +563,8 @@ def test_targets_file_that_is_not_a_file_is_named_not_ignored(kind, mission, tmp
 
 def test_pipes_and_devices_given_as_files_never_hang(mission, tmp_path):
     """``--config``, ``--targets`` and ``epec-review UPLINK`` naming a pipe or a device are
-    refused in one line (exit 2) without being opened: reading one would block forever."""
+    refused in one line (exit 2) without being opened: reading one would block forever.
+    The five commands run at once as forks (``forked_at_once``)."""
     downlink = mission.copy(100, tmp_path / "downlink", target_ids=(GOOD_TARGET,))
     fifo = tmp_path / "fifo.yaml"
     os.mkfifo(fifo)
@@ -497,24 +575,16 @@ def test_pipes_and_devices_given_as_files_never_hang(mission, tmp_path):
         "review-fifo": [EPEC_REVIEW, fifo],
         "review-device": [EPEC_REVIEW, "/dev/zero"],
     }
-    procs = {}
     for name, argv in commands.items():
-        argv = [*map(str, argv), "--history", str(tmp_path / f"{name}.sqlite")]
-        if argv[0] == str(EPEC_CORRECT):
-            argv += ["--out", str(tmp_path / f"out-{name}"), "--new-history"]
-        procs[name] = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE,
-                                       stderr=subprocess.PIPE, text=True, env=quiet_env())
-    for name, proc in procs.items():
-        try:
-            stdout, stderr = proc.communicate(timeout=120)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
-            pytest.fail(f"{name}: blocked on a pipe or device")
-        run = Run(proc.returncode, stdout, stderr)
+        argv += ["--history", tmp_path / f"{name}.sqlite"]
+        if argv[0] == EPEC_CORRECT:
+            argv += ["--out", tmp_path / f"out-{name}", "--new-history"]
+    runs = forked_at_once(commands, cwd=tmp_path, timeout_s=120)   # a hang fails the test
+    for name, run in runs.items():
         assert_no_traceback(run)
         assert run.code == 2, (name, run.stderr)
-        assert len(error_lines(run)) == 1 and "not a regular file" in run.stderr, (name, stderr)
+        assert len(error_lines(run)) == 1 and "not a regular file" in run.stderr, (name,
+                                                                                   run.stderr)
         assert not (tmp_path / f"out-{name}" / "uplink").exists(), name
 
 

@@ -19,6 +19,7 @@ import shutil
 import sqlite3
 import subprocess
 import sys
+import traceback
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,7 @@ from tests.e2e.test_hardening import (
     assert_no_traceback,
     correct_in_process,
     error_lines,
+    forked_at_once,
     quiet_env,
     render_mission,
 )
@@ -101,7 +103,9 @@ def test_read_bounded_refuses_what_is_not_an_ordinary_file(tmp_path):
 def test_links_to_proc_kmsg_never_hang(mission, tmp_path):
     """A product, ``targets.yaml``, ``--config`` and the ``epec-review`` argument that are
     symbolic links to ``/proc/kmsg`` (reading it blocks until the kernel logs): each is one
-    line naming the file, nothing blocks, the good pair still gives its uplink."""
+    line naming the file, nothing blocks, the good pair still gives its uplink. The four
+    commands run at once, as forks of the test process (``forked_at_once``), each killed
+    and failed after 240 s."""
     product = mission.copy(100, tmp_path / "product", target_ids=(GOOD_TARGET,))
     (product / "1F999999999EFFSM99P1100L0M1.IMG").symlink_to(KMSG)
     targets = mission.copy(100, tmp_path / "targets", target_ids=(GOOD_TARGET,))
@@ -117,22 +121,14 @@ def test_links_to_proc_kmsg_never_hang(mission, tmp_path):
         "config": ([EPEC_CORRECT, product, "--config", config], 2),
         "review": ([EPEC_REVIEW, review], 2),
     }
-    procs = {}
-    for name, (argv, _code) in commands.items():      # all at once: nothing waits in turn
-        argv = [*argv, "--history", tmp_path / f"{name}.sqlite"]
+    for name, (argv, _code) in commands.items():
+        argv += ["--history", tmp_path / f"{name}.sqlite"]
         if argv[0] == EPEC_CORRECT:
             argv += ["--out", tmp_path / f"out-{name}", "--new-history"]
-        procs[name] = subprocess.Popen(list(map(str, argv)), cwd=tmp_path, text=True,
-                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                       env=quiet_env())
+    results = forked_at_once({name: argv for name, (argv, _code) in commands.items()},
+                             cwd=tmp_path, timeout_s=240)     # a hang fails the test
     for name, (_argv, code) in commands.items():
-        try:
-            stdout, stderr = procs[name].communicate(timeout=240)   # a hang never ends
-        except subprocess.TimeoutExpired:
-            for proc in procs.values():
-                proc.kill()
-            pytest.fail(f"{name}: blocked reading /proc/kmsg")
-        result = Run(procs[name].returncode, stdout, stderr)
+        result = results[name]
         assert_no_traceback(result)
         assert result.code == code, (name, result.stderr)
         lines = [line for line in error_lines(result) if "kernel or device file" in line]
@@ -147,8 +143,9 @@ def test_a_folder_name_that_is_not_text_is_one_sols_error(name, mission, tmp_pat
     of two: one line names it (escaped), a non-zero exit, and the other sol is processed."""
     bad = mission.copy(100, tmp_path / name)
     good = mission.copy(101, tmp_path / "sol0101")
-    result = run([EPEC_CORRECT, bad, good, "--out", tmp_path / "out",
-                  "--history", tmp_path / "h.sqlite", "--new-history"], cwd=tmp_path)
+    result = forked_at_once({"correct": [EPEC_CORRECT, bad, good, "--out", tmp_path / "out",
+                                         "--history", tmp_path / "h.sqlite", "--new-history"]},
+                            cwd=tmp_path)["correct"]
     assert_no_traceback(result)
     assert result.code in (1, 2), result.stderr
     lines = error_lines(result)
@@ -179,10 +176,10 @@ def test_an_overlong_path_is_one_clear_line(tmp_path):
     """Paths over the system's 4096-byte limit, as the downlink and as the uplink to review:
     exit 2, one line saying the path is too long (shortened), no ``internal error``."""
     long_dir = "a/" * 2100
-    for argv in ([EPEC_CORRECT, long_dir, "--out", tmp_path / "out", "--history",
-                  tmp_path / "h.sqlite"], [EPEC_REVIEW, "b" * 5000]):
-        result = run(argv + (["--new-history"] if argv[0] == EPEC_CORRECT else []),
-                     cwd=tmp_path)
+    runs = forked_at_once({"correct": [EPEC_CORRECT, long_dir, "--out", tmp_path / "out",
+                                       "--history", tmp_path / "h.sqlite", "--new-history"],
+                           "review": [EPEC_REVIEW, "b" * 5000]}, cwd=tmp_path)
+    for result in runs.values():
         assert_no_traceback(result)
         assert result.code == 2, result.stderr
         lines = error_lines(result)
@@ -398,30 +395,62 @@ def test_an_immediate_busy_at_wal_is_waited_for(tmp_path, monkeypatch):
     assert 10 ** 9 - _BusyAtWal.failures > 2       # retried, not failed at the first busy
 
 
+def _open_at_once(location, errors: Path, count: int = 8) -> list[tuple[int, str]]:
+    """``count`` processes (forks of this one, which has imported the history code) open,
+    creating and migrating it, the history at ``location`` at the same instant: each says
+    it is ready and blocks reading one byte of a pipe; the parent writes ``count`` bytes at
+    once. Returns each child's (exit status, traceback or "")."""
+    go_r, go_w = os.pipe()
+    ready_r, ready_w = os.pipe()
+    children = []
+    for k in range(count):
+        error = errors / f"child{k}.txt"
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                os.close(go_w)
+                os.close(ready_r)
+                os.write(ready_w, b"r")
+                os.read(go_r, 1)
+                History.open(location).close()
+                code = 0
+            except BaseException:
+                error.write_text(traceback.format_exc())
+            finally:
+                os._exit(code)
+        children.append((pid, error))
+    os.close(ready_w)
+    os.close(go_r)
+    ready = b""
+    while len(ready) < count and (chunk := os.read(ready_r, count)):
+        ready += chunk
+    os.write(go_w, b"g" * count)            # go: all at once
+    os.close(go_w)
+    os.close(ready_r)
+    outcomes = []
+    for pid, error in children:
+        _pid, status = os.waitpid(pid, 0)
+        outcomes.append((os.waitstatus_to_exitcode(status),
+                         error.read_text() if error.exists() else ""))
+    assert len(ready) == count, outcomes
+    return outcomes
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("rounds", [3, pytest.param(10, marks=pytest.mark.stress)])
-def test_processes_creating_one_history_at_once_all_succeed(rounds, new_history):
+@pytest.mark.parametrize("rounds", [5, pytest.param(40, marks=pytest.mark.stress)])
+def test_processes_creating_one_history_at_once_all_succeed(rounds, new_history, tmp_path):
     """8 processes open (create and migrate) one new history at the same instant: none
-    fails (before: about 1 in 80 failed at once at ``journal_mode = WAL``). Each child
-    imports, says it is ready and blocks on its stdin (no busy-waiting on 2 cores); the
-    parent releases all of them at once. 3 rounds in ``make test``, 10 in ``make
+    fails (before: about 1 in 80 failed at once at ``journal_mode = WAL``). The processes
+    are forks of the test process (:func:`_open_at_once`: no import before the race, no
+    busy-waiting on 2 cores). 5 rounds in ``make test`` (3 before the forks), 40 in ``make
     test-stress``."""
-    child = ("import sys\nfrom epec_ground.history import History\n"
-             "print('ready', flush=True)\nsys.stdin.readline()\n"
-             "History.open(sys.argv[1]).close()\n")
     for round_index in range(rounds):
         path = new_history(f"h{round_index}.sqlite")
-        procs = [subprocess.Popen([sys.executable, "-c", child, str(path)],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True) for _ in range(8)]
-        for proc in procs:
-            assert proc.stdout.readline() == "ready\n", proc.stderr.read()
-        for proc in procs:                          # go: one line each, back to back
-            proc.stdin.write("go\n")
-            proc.stdin.flush()
-        for proc in procs:
-            _, stderr = proc.communicate(timeout=120)
-            assert proc.returncode == 0, (round_index, stderr)
+        errors = tmp_path / f"round{round_index}"
+        errors.mkdir()
+        outcomes = _open_at_once(path, errors)
+        assert all(code == 0 for code, _ in outcomes), (round_index, outcomes)
         assert History.open(path, read_only=True).version >= 2
 
 
