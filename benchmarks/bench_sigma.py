@@ -196,7 +196,8 @@ def report(rows, renderers, per_condition) -> str:
 {per_condition} scenes per renderer and condition (seeded), the detector's thresholds off
 (as `bench_detector`), z = error / sigma_px per axis over the detections within
 {CORRECT_PX:g} px. "before": the image's own noise and misfit only (`model_floor_px` 0, no
-compression term); "after": the defaults, `detector.model_floor_px` {cfg.model_floor_px:g}
+compression term; the fit's covariance, with its added-light term); "after": the
+defaults, `detector.model_floor_px` {cfg.model_floor_px:g}
 px in quadrature, and for the wavelet-compressed images `detector.compression_sigma_px`
 {cfg.compression_sigma_px:g} px x rate^-{cfg.compression_rate_exponent:g} ({terms}).
 Centres bit-identical before and after on every image: **{"yes" if same else "NO"}**.
@@ -212,8 +213,28 @@ after** (goal {GOAL[0]}-{GOAL[1]}).
 #: How the defaults were read and what the documented run leaves (static text: the
 #: estimation run is another seed, and the documented command gives the same figures).
 NOTES = """
-Commit measured: the run above was on `7cb7bd3` with the defaults of `2570d14` (whose
-in-place sum gives the same numbers).
+Commit measured: the run above is at the commit named (the added-light term of
+`edges._added_light_covariance`, issue 29 item 6, round 2); the floor and the compression
+term are as on `7cb7bd3`.
+
+**The added-light term (round 2).** A spot of light on part of the ring (render2's glare:
+a specular spot 2.5 mm wide, 4x the ring's radiance) tilts the illumination across the
+edges it lies on and moves each step's peak by `s² g` (`s` the step's half-width, `g` the
+light's log-gradient across the edge), a bias the sector gains do not cancel and the
+delete-a-group jackknife under-shows. The fit's covariance now adds it, `g` read from the
+sector gains' (the edges' contrast, `|peak| s`) log-gradient along the circle, above the
+circle's 0.85 quantile of sector gains, coherent within a sector: no free gain (the
+physics gives the factor 1). Built on dev seeds 501-504 (`render2` and `render`, 8-20
+scenes a condition); a first version (gains = peaks, clipped at the median) was checked on
+seed 4711 (`render2` glare 1.32 / 1.26) and dropped because it made `render`'s blur and
+shadow sigma too conservative (tests/fiducial/test_illumination.py). The final version
+was judged on seed 8123, never looked at before (20 a condition, the same on `main` for
+the before): `render2` glare 1.71 / 1.64 -> 1.26 / 1.32, every other condition of both
+renderers within 0.01 of `main` but `render` glare (0.62 / 0.66 -> 0.53 / 0.55); centres
+bit-identical on all 400 images. On this seed-29 run: `render2` glare 1.77 / 2.30 ->
+1.24 / 1.46 (on `main`, the previous version of this section), `render` glare 1.10 / 0.97
+-> 0.92 / 0.85, the other conditions unchanged. The glare's y axis is still above 1.25: a
+few scenes are off by 0.3 px, more than the spot's gradient accounts for.
 
 **How the defaults were read (not from the table above).** An estimation run with other
 seeds (`--per-condition 12 --seed 290 --estimate`) gave what the image-only sigma leaves
@@ -231,11 +252,9 @@ second renderer is not kinder than a real lens.
 
 **What is left** (figures of the documented run). On `render2` the shipped sigma is within
 0.8-1.25 on both axes for nominal and the 2 and 4 bpp wavelet images, on one axis for clean
-(x 0.84), oblique (y 0.91), noise (x 0.89), shadow (y 0.82) and 1 bpp (y 0.80). Above it
-(over-confident): **glare** (1.77 / 2.30: a saturating specular spot pulls the centre
-0.08-0.11 px, three times what the fit's jackknife states, a misfit no floor covers; the
-jackknife's gain `edges.SCATTER_GAIN` was set on `render`'s azimuthal glare lobe) and noise
-y 1.35 (a few large y errors, not looked into). Below it (conservative): clean y 0.72,
+(x 0.84), oblique (y 0.91), noise (x 0.89), shadow (y 0.82), 1 bpp (y 0.80) and glare
+(x 1.24). Above it (over-confident): **glare y** (1.46; 2.30 before the added-light term)
+and noise y 1.35 (a few large y errors, not looked into). Below it (conservative): clean y 0.72,
 oblique x 0.79, 1 bpp x 0.70, blur 0.61 / 0.54 and shadow x 0.62 (their image-derived sigma
 already held the model error; the floor adds to it). On `render`, the renderer the detector
 was developed on, the floor makes the sigma conservative (0.32-0.87, glare 1.10 / 0.97).
