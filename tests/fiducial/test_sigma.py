@@ -192,7 +192,7 @@ def test_a_shadow_over_part_of_the_ring_adds_no_light_term():
 def test_a_spot_of_light_on_a_rendered_ring_widens_its_sigma():
     """A round spot of light (a specular glare) painted on a ring's band: its steps rise
     unevenly round the ring and the sigma widens (without the added-light term 1.1x,
-    with it 1.35x); an even change of the lighting (a gain over the whole image) does not
+    with it 1.5x); an even change of the lighting (a gain over the whole image) does not
     change the sigma."""
     frame, _, predicted, _ = rendered_scene("clean", 21, tilt_max_rad=0.0)
     det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
