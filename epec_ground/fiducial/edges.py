@@ -52,6 +52,16 @@ the white-noise propagation treats the points as independent, while neighbouring
 4-5 in variance where noise dominates); the jackknife's groups are few (8) and a misfit
 spread over neighbouring groups (a hidden arc's ends, a glare lobe) moves the centre more
 than any one group's removal shows (a factor 1.5-5 across the presets).
+
+To both is added the centre's error from light added to part of the ring
+(``_added_light_covariance``, issue 29 item 6): a spot of light (a specular glare) tilts
+the illumination across the edges it lies on, which moves each step's peak by ``s² g``
+(``s`` the step's half-width, ``g`` the log-gradient of the light across the edge), a
+bias the sector gains do not cancel and a delete-a-group jackknife under-shows (on a
+second renderer's glare the centre was off by 3-4 stated sigmas). The gradient across
+is read from the one along the edge, the sector gains' (the edges' contrast) tangential
+log-gradient above the circle's lit level; zero on an evenly lit ring. The centre is
+untouched.
 """
 
 from __future__ import annotations
@@ -130,6 +140,14 @@ FLOOR_PX = 0.0025
 #: ``dark_ring``: the default ring's ratio is 0.73, low_contrast's 0.57).
 WEAK_CIRCLE_RATIO = 0.5
 WIDTH_PRIOR_PX = 0.003
+#: Quantile of a circle's sector gains taken as its lit level in the added-light term
+#: (``_added_light_covariance``): only light above it counts, a spot on less than 15 % of
+#: the ring, what a delete-a-group jackknife misses; a shadow over up to 85 % of the ring
+#: leaves the level lit, and a broad lobe of light (an uneven illumination over much of
+#: the ring) is in the sector gains and the jackknife (``SCATTER_GAIN`` was calibrated on
+#: such a lobe). Read on render2's glare at 0.75 and 0.85 (dev seeds 501-503, 504): 0.75
+#: also charged ``sim.render``'s broad glare lobe, which the jackknife already held.
+ADDED_LIGHT_QUANTILE = 0.85
 #: Stop when the shift of a round is below this (px), after at most MAX_ROUNDS.
 TOLERANCE_PX = 0.005
 MAX_ROUNDS = 4
@@ -161,6 +179,109 @@ def _gain_spread(peak, weights, points_per_circle, factor):
     if count == 0:
         return 1.0, 1.0
     return above / count, below / count
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _added_light_covariance(design, weights, curvature, peak, points_per_circle, sectors):
+    """Covariance (2, 2, px²) of the centre from light added to part of the ring (a
+    specular spot), which tilts the illumination across the edges it lies on.
+
+    A blurred step of half-width ``s`` (the profile's, ``h sqrt(peak / |C|)``) under an
+    illumination ``L`` varying across the edge as ``1 + g u`` has its step profile's
+    peak moved by ``s² g`` (a Gaussian times a line is the Gaussian shifted), a move
+    the sector gains cancel nowhere and the jackknife sees only in part (the spot spans
+    neighbouring groups, and the fit's shift absorbs what is common to them). The gain
+    across the edge is not measured, the gain along it is: ``g`` of a sector is the
+    tangential gradient of the log of its circle's sector gains,
+    ``|ln G_{s+1} - ln G_{s-1}| / (2 arc)``, taken as the same magnitude across (a round
+    patch of light), of unknown sign, coherent within a sector (both circles, one patch)
+    and independent between sectors: ``H⁻¹ Σ_s b_s b_sᵀ H⁻¹`` with
+    ``b_s = Σ_{i ∈ s} w_i s_i² g_s a_i``, ``H = AᵀWA``.
+    A sector's gain ``G`` is the median over its inliers of the edge's contrast,
+    ``|peak| s`` (a blur lowers the peak and widens the step alike, so a motion blur's
+    direction-dependent smear is no change of light), and only light above the circle's
+    lit level counts: the log gains are clipped from below at their ``ADDED_LIGHT_QUANTILE``
+    (a shadow over part of the ring leaves that level lit; where its line crosses an
+    edge, its gradient runs along the edge, not across it).
+    Zero on an evenly lit ring; a sector without inliers gives its neighbours nothing."""
+    count, size = design.shape
+    per_sector = points_per_circle // sectors
+    out = np.zeros((2, 2))
+    if sectors < 3 or per_sector < 1:
+        return out
+    log_gain = np.zeros((2, sectors))
+    has = np.zeros((2, sectors), dtype=np.bool_)
+    arc = np.zeros(2)
+    values = np.empty(per_sector)
+    for circle in range(2):
+        radius = 0.0
+        for k in range(points_per_circle):
+            j = circle * points_per_circle + k
+            radius += math.hypot(design[j, 3], design[j, 4])   # |r| (``_fit_rounds``)
+        arc[circle] = 2.0 * math.pi * radius / points_per_circle / sectors
+        n = 0
+        for sector in range(sectors):
+            m = 0
+            for k in range(sector * per_sector, (sector + 1) * per_sector):
+                j = circle * points_per_circle + k
+                if weights[j] > 0 and curvature[j] < 0:
+                    values[m] = abs(peak[j]) * math.sqrt(abs(peak[j] / curvature[j]))
+                    m += 1
+            if m:
+                has[circle, sector] = True
+                log_gain[circle, sector] = math.log(max(median(values[:m]), 1e-300))
+                n += 1
+        if n == 0:
+            continue
+        lit = np.sort(log_gain[circle][has[circle]])
+        position = ADDED_LIGHT_QUANTILE * (n - 1)
+        low = int(position)
+        high = min(low + 1, n - 1)
+        level = lit[low] + (position - low) * (lit[high] - lit[low])
+        for sector in range(sectors):
+            log_gain[circle, sector] = max(log_gain[circle, sector], level)
+    scores = np.zeros((sectors, size))
+    any_light = False
+    for circle in range(2):
+        if arc[circle] <= 0.0:
+            continue
+        for sector in range(sectors):
+            before, after = (sector - 1) % sectors, (sector + 1) % sectors
+            if not (has[circle, before] and has[circle, after]):
+                continue
+            gradient = abs(log_gain[circle, after] - log_gain[circle, before]) / \
+                (2.0 * arc[circle])
+            if gradient == 0.0:
+                continue
+            for k in range(sector * per_sector, (sector + 1) * per_sector):
+                j = circle * points_per_circle + k
+                if weights[j] > 0 and curvature[j] < 0:
+                    move = _H * _H * abs(peak[j] / curvature[j]) * gradient    # s² g, px
+                    any_light = True
+                    for a in range(size):
+                        scores[sector, a] += weights[j] * move * design[j, a]
+    if not any_light:
+        return out
+    hessian = np.zeros((size, size))
+    for i in range(count):
+        w = weights[i]
+        if w <= 0.0:
+            continue
+        for a in range(size):
+            for b in range(size):
+                hessian[a, b] += w * design[i, a] * design[i, b]
+    inverse, regular = _linear_solve(hessian, np.eye(size))
+    if not regular:
+        return np.full((2, 2), np.inf)
+    outer = np.zeros((size, size))
+    for sector in range(sectors):
+        for a in range(size):
+            for b in range(size):
+                outer[a, b] += scores[sector, a] * scores[sector, b]
+    sandwich = inverse @ outer @ inverse
+    out[0, 0], out[1, 1] = sandwich[0, 0], sandwich[1, 1]
+    out[0, 1] = out[1, 0] = 0.5 * (sandwich[0, 1] + sandwich[1, 0])
+    return out
 
 
 @lru_cache(maxsize=8)
@@ -591,6 +712,10 @@ def fit_edges(image, ring, points_per_circle, noise_dn, constants):
     cov, template_cov = _calibrated_covariance(design, residual, weights, curvature,
                                                _H**2 * offset_gain * noise_dn**2,
                                                jackknife_sectors)
+    light = _added_light_covariance(design, weights, curvature, peak, points_per_circle,
+                                    constants.gain_sectors)
+    cov = cov + light
+    template_cov = template_cov + light
     support, step, width = _fit_summary(peak, curvature, weights, points_per_circle)
     return (shift, range_delta, stretch, moved, residual, weights, peak, polarity, rounds, cov,
             template_cov, support, step, width)
@@ -758,4 +883,5 @@ def warm_up() -> None:
     design = np.random.default_rng(0).normal(size=(24, 6))    # full rank, as is every group
     _covariance_terms(design, np.ones(24), np.ones(24), np.ones(24), 1.0, 4)
     _gain_spread(np.ones(4), np.ones(4), 2, 1.5)
+    _added_light_covariance(design, np.ones(24), -np.ones(24), np.ones(24), 12, 4)
     _fit_summary(np.ones(4), -np.ones(4), np.ones(4), 2)
