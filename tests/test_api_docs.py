@@ -15,6 +15,7 @@ from epec_ground.arm import load_arm
 from epec_ground.arm.dh import Arm
 from epec_ground.config import load_config
 from epec_ground.fiducial import detect_ring
+from epec_ground.uplink import read_uplink, write_uplink
 
 #: SPEC §2, in its order.
 API = {
@@ -27,6 +28,8 @@ API = {
     "Arm.inverse": Arm.inverse,
     "load_config": load_config,
     "detect_ring": detect_ring,
+    "read_uplink": read_uplink,
+    "write_uplink": write_uplink,
 }
 SECTIONS = ("Parameters", "Returns", "References", "Examples")
 
@@ -52,7 +55,7 @@ def test_each_example_runs_as_written(name):
     finder = doctest.DocTestFinder(recurse=False)
     (test,) = finder.find(API[name], name, globs={})
     assert test.examples, f"{name}: its Examples section has no example"
-    runner = doctest.DocTestRunner(optionflags=doctest.NORMALIZE_WHITESPACE)
+    runner = doctest.DocTestRunner(optionflags=doctest.NORMALIZE_WHITESPACE | doctest.ELLIPSIS)
     output: list[str] = []
     result = runner.run(test, out=output.append)
     assert result.failed == 0, "".join(output)

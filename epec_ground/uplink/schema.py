@@ -410,7 +410,39 @@ def uplink_bytes(doc: Mapping[str, Any] | UplinkDocument) -> bytes:
 def write_uplink(path: str | Path, doc: Mapping[str, Any] | UplinkDocument) -> Path:
     """Write ``doc`` with its digest, atomically; identical inputs give identical bytes.
 
-    A ``digest`` already in ``doc`` is ignored (it is always recomputed)."""
+    Parameters
+    ----------
+    path : str or path
+        The file to write (``uplink_filename`` gives SPEC §4's name).
+    doc : mapping or UplinkDocument
+        The SPEC §4 document (``build_uplink``); a ``digest`` already in it is ignored
+        (it is always recomputed).
+
+    Returns
+    -------
+    Path
+        ``path``, written whole or not at all.
+
+    References
+    ----------
+    Bajracharya et al. 2007, §3.4: the corrected command a person reviews before uplink.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> from epec_ground.uplink import (CommandValues, CorrectionValues, ProvenanceValues,
+    ...                                 build_uplink, read_uplink, write_uplink)
+    >>> doc = build_uplink(
+    ...     vehicle="MER1", sol=698, target_id="T1", tool="MB",
+    ...     command=CommandValues([0.1, -1.2, 2.5, 0.0, -3.0], [0.95, -0.02, 0.18], [0, 0, 1]),
+    ...     designated_position_m=[0.948, -0.0213, 0.1795],
+    ...     correction=CorrectionValues([0.002, 0.0013, 0.0005], "fresh", ["L0", "R0"]),
+    ...     checks=[], provenance=ProvenanceValues("0.1.0", "ab" * 32, []),
+    ...     prepared_by="alice")
+    >>> path = write_uplink(pathlib.Path(tempfile.mkdtemp()) / "MER1_sol0698_T1.yaml", doc)
+    >>> read_uplink(path).command.joints_rad
+    (0.1, -1.2, 2.5, 0.0, -3.0)
+    """
     path = Path(path)
     atomic_write_bytes(path, uplink_bytes(doc))
     return path
@@ -434,9 +466,51 @@ def verify_digest(path: str | Path) -> str:
 def read_uplink(path: str | Path, verify: bool = True) -> UplinkDocument:
     """Read and validate an uplink file.
 
-    With ``verify`` (the default) the digest is checked on the raw bytes first
-    (``TamperError`` naming the file on any edit) and the file must be in canonical form.
-    Raises ``InputError`` for unreadable files, YAML errors, refused tags and schema errors."""
+    Parameters
+    ----------
+    path : str or path
+        An ``epec-uplink/1`` file.
+    verify : bool
+        Check the digest on the raw bytes first and require the canonical form (default).
+
+    Returns
+    -------
+    UplinkDocument
+        ``doc.to_dict()``, ``doc.command.joints_rad`` and the other SPEC §4 fields.
+
+    Raises
+    ------
+    TamperError
+        Naming the file, on any edited byte.
+    InputError
+        For unreadable files, YAML errors, refused tags and schema errors.
+
+    References
+    ----------
+    Bajracharya et al. 2007, §3.4: the command as reviewed is the command uplinked.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> from epec_ground.uplink import (CommandValues, CorrectionValues, ProvenanceValues,
+    ...                                 build_uplink, read_uplink, write_uplink)
+    >>> doc = build_uplink(
+    ...     vehicle="MER1", sol=698, target_id="T1", tool="MB",
+    ...     command=CommandValues([0.1, -1.2, 2.5, 0.0, -3.0], [0.95, -0.02, 0.18], [0, 0, 1]),
+    ...     designated_position_m=[0.948, -0.0213, 0.1795],
+    ...     correction=CorrectionValues([0.002, 0.0013, 0.0005], "fresh", ["L0", "R0"]),
+    ...     checks=[], provenance=ProvenanceValues("0.1.0", "ab" * 32, []),
+    ...     prepared_by="alice")
+    >>> path = write_uplink(pathlib.Path(tempfile.mkdtemp()) / "MER1_sol0698_T1.yaml", doc)
+    >>> read_uplink(path).command.joints_rad
+    (0.1, -1.2, 2.5, 0.0, -3.0)
+    >>> path.write_bytes(path.read_bytes().replace(b"0.95", b"0.96")) > 0
+    True
+    >>> read_uplink(path)
+    Traceback (most recent call last):
+    ...
+    epec_ground.errors.TamperError: ...: digest mismatch: file was edited
+    """
     path = Path(path)
     data = read_bytes(path)
     if verify:
