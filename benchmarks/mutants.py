@@ -320,7 +320,8 @@ SECOND_SURVIVORS = {
     "R13": "tests/cli/test_review.py::"
            "test_without_a_history_the_stated_radius_must_match_the_files_covariance",
     "R14": "tests/cli/test_review.py::"
-           "test_the_radius_is_re_derived_only_from_the_products_the_uplink_names",
+           "test_a_product_replaced_after_it_was_hashed_is_not_re_derived_from (the "
+           "archive's lookup by sha256 now refuses a product replaced before the review)",
     "K1": "tests/calibration/test_use.py::test_the_consistency_limit_has_three_degrees_of_freedom",
     "K2": "tests/calibration/test_fit.py::"
           "test_residuals_larger_than_the_stated_sigmas_inflate_the_covariance",

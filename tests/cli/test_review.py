@@ -178,6 +178,11 @@ def test_no_history_is_not_go(uplink, tmp_path):
     assert "DO NOT UPLINK" in result.output and "vicinity" in result.output
     assert "not found" in result.output and "APPROVAL REFUSED" in result.output
     assert not missing.exists() and not approval_path_for(uplink).exists()
+    # the vicinity check itself fails (not n/a, not a pass), with its reason
+    (out,) = json.loads(run(uplink, "--history", missing, "--json").output)
+    (vicinity,) = [c for c in out["checks"] if c["name"] == "vicinity"]
+    assert vicinity["passed"] is False and "vicinity" in out["failed"]
+    assert "earlier corrections not compared" in vicinity["detail"]
 
 
 def test_edited_byte_is_do_not_uplink(uplink, tmp_path):
@@ -531,3 +536,26 @@ def test_the_radius_is_re_derived_only_from_the_products_the_uplink_names(issued
     assert "is not the one the uplink was made from: its sha256 differs" in check["detail"]
     (again,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
     assert again["passed"] is True
+
+
+def test_a_product_replaced_after_it_was_hashed_is_not_re_derived_from(issued_bare, tmp_path,
+                                                                       monkeypatch):
+    """The product as read is compared with the sha256 the uplink names, not only the hash
+    the archive took when it looked the file up (once per run): a file replaced between
+    the two (here: the archive's hash stands for the bytes it saw before) is refused."""
+    from epec_ground.archive import Archive
+
+    paths, history = issued_copy(issued_bare, tmp_path)
+    _uplinks, _history, downlink = issued_bare
+    named = {Path(i.path).name: i.sha256 for i in read_uplink(paths["T1"]).provenance.inputs}
+    monkeypatch.setattr(Archive, "sha256", lambda self, path: named.get(Path(path).name))
+    product = next(p for p in sorted(downlink.glob("*.IMG")) if p.name in named)
+    original = product.read_bytes()
+    try:
+        product.write_bytes(original[:-1] + bytes([original[-1] ^ 0x01]))
+        (out,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
+    finally:
+        product.write_bytes(original)
+    (check,) = [c for c in out["checks"] if c["name"] == "placement_uncertainty"]
+    assert check["passed"] is False
+    assert "is not the one the uplink was made from (sha256)" in check["detail"]
