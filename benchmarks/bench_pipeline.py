@@ -293,6 +293,8 @@ def scale(args) -> int:
                 for n in args.scale_pairs}
         render_s = time.perf_counter() - t0
         largest = max(args.scale_pairs)
+        if args.postgres:
+            return _scale_postgres(args, sols[largest], work, largest)
         memory = {}
         for n, downlink in sols.items():
             memory[n] = _scale_run(downlink, work / f"out{n}", work / f"empty{n}.sqlite")
@@ -339,6 +341,57 @@ def scale(args) -> int:
     return 0
 
 
+def _scale_postgres(args, downlink: Path, work: Path, pairs: int) -> int:
+    """The large-history timing of :func:`scale` on a PostgreSQL server (``--postgres``: a
+    URI where this may CREATE DATABASE): the large history is built once and copied for each
+    run (``CREATE DATABASE ... TEMPLATE``), each run into a database of its own."""
+    import psycopg
+    from bench_history import drop_database, postgres_database
+
+    big = postgres_database(args.postgres)
+    made = [big]
+    try:
+        t0 = time.perf_counter()
+        big_history(big, args.history_records, args.history_sols, args.history_targets)
+        build_s = time.perf_counter() - t0
+        big_name = big.partition("://")[2].partition("/")[2].partition("?")[0]
+        timing = {"empty": [], "big": []}
+        for rep in range(args.repeats):        # alternated, so the load drifts into both
+            for case in ("empty", "big"):
+                uri = postgres_database(args.postgres)
+                made.append(uri)
+                if case == "big":
+                    name = uri.partition("://")[2].partition("/")[2].partition("?")[0]
+                    with psycopg.connect(args.postgres, autocommit=True) as conn:
+                        conn.execute(f'DROP DATABASE "{name}"')
+                        conn.execute(f'CREATE DATABASE "{name}" TEMPLATE "{big_name}"')
+                timing[case].append(_scale_run(downlink, work / f"t-{case}-{rep}",
+                                               uri)["seconds"])
+    finally:
+        for uri in made:
+            drop_database(args.postgres, uri)
+    empty_s, big_s = min(timing["empty"]), min(timing["big"])
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    body = (
+        f"PostgreSQL (the throw-away server of `scripts/pg-test-server`, Unix socket, same "
+        f"machine): the {pairs}-pair sol of the SQLite section against an empty history and "
+        f"against one of {args.history_records:,} accepted corrections over "
+        f"{args.history_sols} earlier sols with uplinks for T1..T{args.history_targets} every "
+        f"sol (built in {build_s:.0f} s), each run in a fresh process and database, "
+        f"alternated, best of {args.repeats}: empty {empty_s:.2f} s, large {big_s:.2f} s, "
+        f"ratio **{big_s / empty_s:.2f}x** (goal: within 1.2x). Load average {load} on "
+        f"{os.cpu_count()} cores.")
+    print(body)
+    if args.write or WRITE:
+        write_section("pipeline-scale-postgresql", "Pipeline at scale on PostgreSQL",
+                      "scripts/pg-test-server run sh -c '.venv/bin/python "
+                      "benchmarks/bench_pipeline.py --scale --scale-pairs "
+                      f"{pairs} --history-records {args.history_records} --history-sols "
+                      f"{args.history_sols} --postgres \"$EPEC_TEST_POSTGRES\" --write'",
+                      body)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=20)
@@ -356,6 +409,9 @@ def main(argv=None) -> int:
     parser.add_argument("--history-records", type=int, default=100_000)
     parser.add_argument("--history-sols", type=int, default=500)
     parser.add_argument("--history-targets", type=int, default=40)
+    parser.add_argument("--postgres", default=None,
+                        help="--scale: time the large history on this PostgreSQL server "
+                             "instead (a URI where the benchmark may CREATE DATABASE)")
     args = parser.parse_args(argv)
     if args.scale:
         return scale(args)

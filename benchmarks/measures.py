@@ -17,6 +17,8 @@ MEASURES: dict[str, tuple[str, ...]] = {
               "benchmarks/bench_trend.py"),
     "pipeline": ("epec_ground/", "camera_models/", "benchmarks/bench_pipeline.py"),
     "pipeline-scale": ("epec_ground/", "camera_models/", "benchmarks/bench_pipeline.py"),
+    "pipeline-scale-postgresql": ("epec_ground/", "camera_models/",
+                                  "benchmarks/bench_pipeline.py", "benchmarks/bench_history.py"),
     "detector": ("epec_ground/fiducial/", "epec_ground/sim/", "epec_ground/config.py",
                  "camera_models/", "benchmarks/bench_detector.py",
                  "benchmarks/detector_baselines.py", "benchmarks/detector_previous.py"),
