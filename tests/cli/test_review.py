@@ -517,21 +517,28 @@ def test_without_a_history_the_stated_radius_must_match_the_files_covariance(iss
     assert edited.value == pytest.approx(honest.value, rel=1e-9)
 
 
+def placement_with_a_product_edited(issued_bare, uplink, history) -> dict:
+    """The ``placement_uncertainty`` check of reviewing ``uplink`` while one byte of a
+    product it names is flipped (restored afterwards)."""
+    _uplinks, _history, downlink = issued_bare
+    named = {Path(i.path).name for i in read_uplink(uplink).provenance.inputs}
+    product = next(p for p in sorted(downlink.glob("*.IMG")) if p.name in named)
+    original = product.read_bytes()
+    try:
+        product.write_bytes(original[:-1] + bytes([original[-1] ^ 0x01]))
+        (out,) = json.loads(run(uplink, "--history", history, "--json").output)
+    finally:
+        product.write_bytes(original)
+    (check,) = [c for c in out["checks"] if c["name"] == "placement_uncertainty"]
+    return check
+
+
 def test_the_radius_is_re_derived_only_from_the_products_the_uplink_names(issued_bare,
                                                                           tmp_path):
     """A product replaced after the command was made (one byte of its image) is not the one
     the uplink names by sha256: the placement radius is not re-derived from it."""
     paths, history = issued_copy(issued_bare, tmp_path)
-    _uplinks, _history, downlink = issued_bare
-    named = {Path(i.path).name for i in read_uplink(paths["T1"]).provenance.inputs}
-    product = next(p for p in sorted(downlink.glob("*.IMG")) if p.name in named)
-    original = product.read_bytes()
-    try:
-        product.write_bytes(original[:-1] + bytes([original[-1] ^ 0x01]))
-        (out,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
-    finally:
-        product.write_bytes(original)
-    (check,) = [c for c in out["checks"] if c["name"] == "placement_uncertainty"]
+    check = placement_with_a_product_edited(issued_bare, paths["T1"], history)
     assert check["passed"] is False
     assert "is not the one the uplink was made from: its sha256 differs" in check["detail"]
     (again,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
@@ -546,16 +553,8 @@ def test_a_product_replaced_after_it_was_hashed_is_not_re_derived_from(issued_ba
     from epec_ground.archive import Archive
 
     paths, history = issued_copy(issued_bare, tmp_path)
-    _uplinks, _history, downlink = issued_bare
     named = {Path(i.path).name: i.sha256 for i in read_uplink(paths["T1"]).provenance.inputs}
     monkeypatch.setattr(Archive, "sha256", lambda self, path: named.get(Path(path).name))
-    product = next(p for p in sorted(downlink.glob("*.IMG")) if p.name in named)
-    original = product.read_bytes()
-    try:
-        product.write_bytes(original[:-1] + bytes([original[-1] ^ 0x01]))
-        (out,) = json.loads(run(paths["T1"], "--history", history, "--json").output)
-    finally:
-        product.write_bytes(original)
-    (check,) = [c for c in out["checks"] if c["name"] == "placement_uncertainty"]
+    check = placement_with_a_product_edited(issued_bare, paths["T1"], history)
     assert check["passed"] is False
     assert "is not the one the uplink was made from (sha256)" in check["detail"]
