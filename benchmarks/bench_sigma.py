@@ -19,7 +19,8 @@ nominal image's ICER-segment-sized crop (160 x 160) through a wavelet codec (JPE
 (``compression=Compression(lossy=True, rate_bpp=...)`` as ``Product.compression`` from an
 EDR label). Per condition: the RMS of ``error / sigma_px`` per axis (x = sample, y = line)
 over detections within 1 px of the truth, "before" (``detector.model_floor_px`` 0 and no
-compression term: the image's own noise and misfit only) and "after" (the defaults). The
+compression term: the image's own noise and misfit only) and "after" (the defaults:
+``detect.with_model_error``). The
 centres of the two runs are compared bit for bit (the sigma changes, not the centre).
 
 ``--estimate`` prints what the image-only sigma leaves unexplained per condition,
@@ -198,8 +199,11 @@ def report(rows, renderers, per_condition) -> str:
 {CORRECT_PX:g} px. "before": the image's own noise and misfit only (`model_floor_px` 0, no
 compression term; the fit's covariance, with its added-light term); "after": the
 defaults, `detector.model_floor_px` {cfg.model_floor_px:g}
-px in quadrature, and for the wavelet-compressed images `detector.compression_sigma_px`
-{cfg.compression_sigma_px:g} px x rate^-{cfg.compression_rate_exponent:g} ({terms}).
+px in quadrature with the image's noise and as a floor under the misfit it shows
+(`detect.with_model_error`: per axis noise + max(misfit, floor²)), and for the
+wavelet-compressed images `detector.compression_sigma_px`
+{cfg.compression_sigma_px:g} px x rate^-{cfg.compression_rate_exponent:g} ({terms}) in
+quadrature.
 Centres bit-identical before and after on every image: **{"yes" if same else "NO"}**.
 
 On `render2`, the renderer nothing was tuned on: z RMS per axis

@@ -101,7 +101,7 @@ class Detection:
     reasons : one string per failed metric (empty when found).
     predicted_edges_px, detected_edges_px : (2, K, 2) inner/outer edges, for overlays.
     cov_px2 : (2, 2) covariance of ``center_px`` (px²: the image's own noise and misfit,
-        ``edges.fit_edges``, plus ``model_covariance_px2``: the template's model floor and a
+        ``edges.fit_edges``, with ``with_model_error``: the template's model floor and a
         lossy downlink's term); sigma_px (2,) its per-axis 1-sigma (x = sample, y = line).
         Finite whenever ``found``.
     noise_dn : robust sensor-noise sigma of the image around the ring (DN).
@@ -249,6 +249,37 @@ def model_covariance_px2(detector_config, compression=None) -> np.ndarray:
     return model_variance_px2(detector_config, compression) * np.eye(2)
 
 
+def with_model_error(cov_px2, noise_cov_px2, detector_config, compression=None) -> np.ndarray:
+    """The centre's covariance with the model's own error (issue 29 item 6): per axis,
+    ``noise + max(cov - noise, model_floor_px²) + compression_sigma_px²``, where ``cov_px2``
+    is the image's covariance (``edges.fit_edges``: the larger of the jackknife's misfit and
+    the white noise's propagation, its floor, the added light, eq. 3's disagreement) and
+    ``noise_cov_px2`` its white-noise part alone; off-diagonal terms are kept.
+
+    The floor is the template's mismatch with a ring it did not render (PSF, pixel response,
+    the ring's paint): on a sharp, clean image the centre is off by ~``model_floor_px`` while
+    the image shows almost nothing. The sensor's noise is independent of that mismatch and
+    adds to it in quadrature. The rest of the image's covariance is its own measure of the
+    misfit, and a misfit the image shows (a blur's smear, a shadow's edge, a glare spot) is
+    that same model error seen, not a second one: the floor bounds it from below instead of
+    adding to it (in quadrature the two counted the same error twice: a second renderer's
+    blurred and shadowed rings came out at z RMS 0.53-0.62). A lossy downlink's error is
+    the coder's, which the image's noise estimate does not see (``compression_sigma_px``),
+    and adds in quadrature. Where either covariance is not finite (no sub-pixel fit) the
+    model's variance is added to ``cov_px2``'s diagonal as it is."""
+    cov = np.array(cov_px2, dtype=float)
+    floor2 = float(detector_config.model_floor_px) ** 2
+    lossy2 = compression_sigma_px(detector_config, compression) ** 2
+    noise = np.asarray(noise_cov_px2, dtype=float)
+    for axis in range(2):
+        if np.isfinite(cov[axis, axis]) and np.isfinite(noise[axis, axis]):
+            white = noise[axis, axis]
+            cov[axis, axis] = white + max(cov[axis, axis] - white, floor2) + lossy2
+        else:
+            cov[axis, axis] += floor2 + lossy2
+    return cov
+
+
 def _check_image(image_dn: np.ndarray) -> np.ndarray:
     image = np.asarray(image_dn)
     if image.ndim != 2 or min(image.shape) < 8:
@@ -268,7 +299,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     config : ``EpecConfig``; uses ``fiducial`` and ``detector``.
     compression : the product's on-board compression (``downlink.product.Compression``,
         ``Product.compression``) or None; a lossy one widens ``cov_px2``
-        (``model_covariance_px2``). The centre does not depend on it.
+        (``with_model_error``). The centre does not depend on it.
 
     Returns
     -------
@@ -322,7 +353,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     frame_predicted, predicted = predicted, predicted.shifted(-origin)
     result = search_offset(window, predicted, search_arguments(det_cfg), polish=False)
     roi = result.roi
-    (centre, score, contrast, placed_edges, range_delta_m, cov, polarity, noise_dn,
+    (centre, score, contrast, placed_edges, range_delta_m, cov, noise_cov, polarity, noise_dn,
      refined) = _measure(
         window, roi.image, float(roi.origin_px[0]), float(roi.origin_px[1]),
         float(result.offset_px[0]), float(result.offset_px[1]),
@@ -335,9 +366,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                       predicted.edge_px.shape[1]),
         contrast_beyond(fid_cfg), _FIT, _FIT3)
     # what the image cannot show: the template's own error, a lossy downlink's
-    model_px2 = model_variance_px2(det_cfg, compression)
-    cov[0, 0] += model_px2
-    cov[1, 1] += model_px2
+    cov = with_model_error(cov, noise_cov, det_cfg, compression)
     _, _, _, contrast_value, contrast_dn = contrast
     at_window_edge = result.at_window_edge
     placed_range_m = predicted.range_m + range_delta_m
@@ -490,6 +519,7 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, template, sett
                        noise_floor_dn)
     range_delta = 0.0
     cov = np.full((2, 2), np.inf)
+    noise_cov = np.full((2, 2), np.inf)
     polarity = np.full(2, np.nan)
     refined = score >= EARLY_REJECT * min_score
     if refined:
@@ -500,7 +530,7 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, template, sett
         fit_x, fit_y = t_center[0] + start_x, t_center[1] + start_y
         roi_centre = np.array([fit_x - roi_x, fit_y - roi_y])
         (shift, range_delta, _, moved, _, weights, peak, polarity, _, cov, template_cov, _, _,
-         width) = fit_edges(roi_image, RingEdges(roi_edges, inward, edge_per_range_px,
+         width, noise_cov) = fit_edges(roi_image, RingEdges(roi_edges, inward, edge_per_range_px,
                                                  roi_centre),
                             points_per_circle, noise_dn, fit_constants)
         centre_x, centre_y = fit_x + shift[0], fit_y + shift[1]
@@ -536,7 +566,7 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, template, sett
     values = contrast_samples(window, centre, placed.reshape(2, points_per_circle, 2),
                               CONTRAST_FRACTIONS, contrast_beyond)
     contrast = sector_contrast(values, sector_divisor(points_per_circle, CONTRAST_SECTORS))
-    return (centre, score, contrast, placed, range_delta, cov, polarity, noise_dn,
+    return (centre, score, contrast, placed, range_delta, cov, noise_cov, polarity, noise_dn,
             refined)
 
 

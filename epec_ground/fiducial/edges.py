@@ -702,23 +702,27 @@ def fit_edges(image, ring, points_per_circle, noise_dn, constants):
     step (2,) : median step amplitude of each circle's supported points (DN of the crop).
     width : median half-width of the inliers' step peaks, ``h sqrt(peak / |C|)`` (px):
         1.0-1.15 px for an edge in focus after the pre-smoothing, 1.6-2.1 px under the
-        ``blur`` preset (1.5 px defocus and 4 px of motion)."""
+        ``blur`` preset (1.5 px defocus and 4 px of motion).
+    noise cov (2, 2) : the part of both covariances that is the white noise's propagation
+        (calibrated, no floor); the rest is the misfit the image shows.
+        ``detect.with_model_error`` adds the model floor to the noise in quadrature and
+        bounds the misfit from below with it."""
     offset_gain, jackknife_sectors = constants.offset_gain, constants.jackknife_sectors
     noise_var_px2 = _H**2 * offset_gain * max(noise_dn, QUANTIZATION_DN) ** 2
     (shift, range_delta, stretch, moved, design, residual, weights, curvature, peak, polarity,
      rounds) = _fit_rounds(image, ring, constants, points_per_circle, noise_var_px2,
                            FitTuning(MODEL_PX, TUKEY_C, STRETCH_PRIOR, TOLERANCE_PX,
                                      MAX_ROUNDS))
-    cov, template_cov = _calibrated_covariance(design, residual, weights, curvature,
-                                               _H**2 * offset_gain * noise_dn**2,
-                                               jackknife_sectors)
+    cov, template_cov, noise_cov = _calibrated_covariance(design, residual, weights, curvature,
+                                                          _H**2 * offset_gain * noise_dn**2,
+                                                          jackknife_sectors)
     light = _added_light_covariance(design, weights, curvature, peak, points_per_circle,
                                     constants.gain_sectors)
     cov = cov + light
     template_cov = template_cov + light
     support, step, width = _fit_summary(peak, curvature, weights, points_per_circle)
     return (shift, range_delta, stretch, moved, residual, weights, peak, polarity, rounds, cov,
-            template_cov, support, step, width)
+            template_cov, support, step, width, noise_cov)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -768,28 +772,33 @@ def _covariance(design, residual, weights, curvature, noise_dn, edge_offset_px,
     jackknife's groups, the noise propagation) are ``_covariance_terms``, the calibration
     and the choice of the two estimates ``_calibrated_covariance`` (both compiled)."""
     gain = _offset_noise_gain(round(float(edge_offset_px), 4), round(float(presmooth_sigma_px), 4))
-    return _calibrated_covariance(design, residual, weights, curvature,
-                                  _H**2 * gain * float(noise_dn) ** 2,
-                                  _jackknife_sectors(len(residual) // 2))
+    cov, template_cov, _ = _calibrated_covariance(design, residual, weights, curvature,
+                                                  _H**2 * gain * float(noise_dn) ** 2,
+                                                  _jackknife_sectors(len(residual) // 2))
+    return cov, template_cov
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _calibrated_covariance(design, residual, weights, curvature, noise_var_px2, sectors):
     """``_covariance`` given a unit-curvature vertex's white-noise variance
     (``noise_var_px2``) and the jackknife's sectors per circle: ``(cov_fit,
-    cov_template)``, infinite where the fit has no weight or a singular normal matrix."""
+    cov_template, cov_noise)``, the last the white-noise propagation alone (calibrated by
+    ``NOISE_GAIN``, symmetrized, no floor: the part of the image's covariance that is the
+    sensor's noise, not a misfit); infinite where the fit has no weight or a singular
+    normal matrix."""
     if weights.sum() <= 0:
-        return np.full((2, 2), np.inf), np.full((2, 2), np.inf)
+        return np.full((2, 2), np.inf), np.full((2, 2), np.inf), np.full((2, 2), np.inf)
     try:
         scatter, noise = _covariance_terms(design, residual, weights, curvature, noise_var_px2,
                                            sectors)
     except Exception:                      # noqa: BLE001 - a singular H or H - H_g
-        return np.full((2, 2), np.inf), np.full((2, 2), np.inf)
+        return np.full((2, 2), np.inf), np.full((2, 2), np.inf), np.full((2, 2), np.inf)
     half = sectors // 2
     scatter = (half - 1) / half * scatter
     noise = noise * NOISE_GAIN
     return (_larger_estimate(SCATTER_GAIN * scatter, noise),
-            _larger_estimate(TEMPLATE_SCATTER_GAIN * scatter, noise))
+            _larger_estimate(TEMPLATE_SCATTER_GAIN * scatter, noise),
+            0.5 * (noise + noise.T))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

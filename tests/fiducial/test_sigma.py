@@ -41,7 +41,12 @@ def test_sigma_grows_with_the_image_noise_not_with_the_renderer():
 # --- the model floor and the compression term (issue 29 item 6) ---------------------------
 
 from epec_ground.downlink.product import Compression  # noqa: E402
-from epec_ground.fiducial.detect import compression_sigma_px, model_covariance_px2  # noqa: E402
+from epec_ground.fiducial.detect import (  # noqa: E402
+    compression_sigma_px,
+    model_covariance_px2,
+    with_model_error,
+)
+from epec_ground.fiducial.edges import FLOOR_PX as FIT_FLOOR_PX  # noqa: E402
 
 
 def _with_detector(**changes):
@@ -54,17 +59,59 @@ def scene():
     return frame, truth, predicted
 
 
-def test_model_floor_is_added_in_quadrature_and_leaves_the_centre(scene):
+def test_model_floor_adds_to_the_noise_and_leaves_the_centre(scene):
+    """A noisy ring: its covariance is the noise's, plus the fit's own small floor; the
+    model floor adds to the noise in quadrature and takes the fit's floor (model error the
+    image already states) in, instead of adding to it (issue 29 item 6)."""
     frame, _, predicted = scene
     floor = CONFIG.detector.model_floor_px
-    assert floor > 0                                # the shipped default states a floor
+    assert floor > FIT_FLOOR_PX                   # the shipped default states a floor
     bare = detect_ring(frame, HAZCAM_LEFT, predicted, _with_detector(model_floor_px=0.0))
     det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
     assert np.array_equal(det.center_px, bare.center_px)      # bit-identical centre
-    np.testing.assert_allclose(det.cov_px2 - bare.cov_px2, floor ** 2 * np.eye(2),
-                               rtol=1e-9, atol=1e-15)
+    added = np.diag(det.cov_px2) - np.diag(bare.cov_px2)
+    assert np.all(added > 0.5 * floor ** 2)
+    assert np.all(added <= floor ** 2 - FIT_FLOOR_PX ** 2 + 1e-15)   # not counted twice
+    np.testing.assert_allclose(det.cov_px2[0, 1], bare.cov_px2[0, 1], rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(det.sigma_px, np.sqrt(np.diag(det.cov_px2)))
     assert np.all(det.sigma_px >= floor)
+
+
+def test_a_misfit_the_image_shows_is_not_given_the_model_floor_again():
+    """A ring 30 % hidden by a cable and dust: its misfit (0.015 px a side, from the fit's
+    jackknife) already exceeds the template's floor, so the floor adds nothing; in quadrature
+    it counted the same model error twice."""
+    frame, _, predicted, _ = rendered_scene("occlusion", 11)
+    bare = detect_ring(frame, HAZCAM_LEFT, predicted, _with_detector(model_floor_px=0.0))
+    det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+    assert det.found and np.array_equal(det.center_px, bare.center_px)
+    assert np.all(bare.sigma_px > 1.5 * CONFIG.detector.model_floor_px)
+    np.testing.assert_array_equal(det.cov_px2, bare.cov_px2)
+    icer = Compression(lossy=True, rate_bpp=1.0)     # the coder's error still adds
+    lossy = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG, compression=icer)
+    np.testing.assert_allclose(np.diag(lossy.cov_px2) - np.diag(det.cov_px2),
+                               compression_sigma_px(CONFIG.detector, icer) ** 2, rtol=1e-9)
+
+
+def test_with_model_error_bounds_the_misfit_and_adds_noise_and_compression():
+    cfg = _with_detector(model_floor_px=0.008, compression_sigma_px=0.01,
+                         compression_rate_exponent=1.0).detector
+    noise = np.diag([0.002 ** 2, 0.002 ** 2])
+    cov = np.array([[0.010 ** 2, 1e-6], [1e-6, 0.003 ** 2]])
+    out = with_model_error(cov, noise, cfg)
+    # x: misfit 0.0098 px > floor, kept; y: misfit 0.0022 px < floor, raised to it
+    np.testing.assert_allclose(np.diag(out), [0.010 ** 2, 0.002 ** 2 + 0.008 ** 2])
+    assert out[0, 1] == out[1, 0] == 1e-6
+    lossy = with_model_error(cov, noise, cfg, Compression(True, 2.0))
+    np.testing.assert_allclose(np.diag(lossy) - np.diag(out), 0.005 ** 2)
+    # where the noise is all the image shows, the floor adds to it in quadrature
+    np.testing.assert_allclose(np.diag(with_model_error(noise, noise, cfg)),
+                               0.002 ** 2 + 0.008 ** 2)
+    # no sub-pixel fit: infinite stays infinite
+    inf = np.full((2, 2), np.inf)
+    assert np.all(np.isinf(np.diag(with_model_error(inf, inf, cfg))))
+    np.testing.assert_array_equal(with_model_error(cov, noise, cfg), out)   # pure
+    assert cov[1, 1] == 0.003 ** 2
 
 
 def test_compression_term_follows_the_label(scene):
