@@ -103,9 +103,11 @@ class DetectorConfig(_Section):
     ``max_aspect_error`` is a sanity limit no correct detection there came near (0.06).
 
     The centre's covariance (``Detection.cov_px2``) is what the image itself shows (its
-    noise, the fit's misfit) plus, per axis in quadrature, ``model_floor_px``: the template's
-    own error on a ring it did not render (another optical model, pixel response, the
-    ring's real edges), which no image noise reveals; and for a product its label says was
+    noise, the fit's misfit) with ``model_floor_px``: the template's own error on a ring it
+    did not render (another optical model, pixel response, the ring's real edges), which no
+    image noise reveals; per axis it adds to the noise in quadrature and is a floor under the
+    misfit the image shows, not a second term on top of it
+    (``fiducial.detect.with_model_error``); and, in quadrature, for a product its label says was
     compressed lossily (``INST_CMPRS_*``), ``compression_sigma_px`` at 1 bit per pixel,
     falling as ``rate^-compression_rate_exponent`` with the rate
     (``fiducial.detect.compression_sigma_px``). Measured on two renderers and a wavelet
