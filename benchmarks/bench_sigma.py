@@ -217,9 +217,31 @@ after** (goal {GOAL[0]}-{GOAL[1]}).
 #: How the defaults were read and what the documented run leaves (static text: the
 #: estimation run is another seed, and the documented command gives the same figures).
 NOTES = """
-Commit measured: the run above is at the commit named (the added-light term of
-`edges._added_light_covariance`, issue 29 item 6, round 2); the floor and the compression
-term are as on `7cb7bd3`.
+Commit measured: the run above is at the commit named (round 3: the floor's combination,
+`detect.with_model_error`; round 2: the added-light term of
+`edges._added_light_covariance`); the floor's and the compression term's values are as on
+`7cb7bd3`.
+
+**The floor's combination (round 3).** In quadrature with the whole image-derived
+covariance the floor counted twice the model error that covariance already shows where the
+fit's misfit is large (a blur's smear, a shadow's edge: `render2` blur 0.59 / 0.53 and
+shadow x 0.62 on this seed). Now, per axis, the floor adds in quadrature only to the white
+noise's propagation (`fit_edges`' noise part: the sensor's error is independent of the
+template's) and bounds the rest, the misfit the image shows, from below:
+`noise + max(cov - noise, floor²)`; the compression term still adds in quadrature. Chosen on
+dev seeds 290 and 501-503 (`render2` axes within 0.8-1.25: 10 of 20 in quadrature, 16 with
+the new combination, seeds 290 and 503 at 16 scenes a condition). Under it the floor states
+a sharp clean image's whole model error: `render2`'s clean and nominal error on those seeds
+is 0.0083 px per axis (112 scenes), so `model_floor_px` stays 0.008. Judged, with nothing
+chosen on them, on seed 8123 (20 a condition; before = this section's previous code):
+`render2` axes within the goal 8 -> 11 of 20, conditions on both axes 4 -> 4 (clean,
+oblique, 2 bpp, and nominal 0.71 / 0.72 -> 0.86 / 0.85 in place of noise 1.19 / 1.18 ->
+1.26 / 1.19), mean |ln z| 0.30 -> 0.21; on this seed 3 -> 4 conditions, 12 -> 12 axes,
+mean |ln z| 0.24 -> 0.18. Every z rises (the sigma falls 0-15 %): the conservative
+conditions gain, the over-confident ones (glare, noise, nominal x here) lose a little.
+`render` stays at or below 1.10 on both seeds (1.47 / 1.22 on glare at dev seed 290's 16
+scenes: its image sigma alone is low on a few glare scenes, which the floor in
+quadrature had hidden). Centres bit-identical.
 
 **The added-light term (round 2).** A spot of light on part of the ring (render2's glare:
 a specular spot 2.5 mm wide, 4x the ring's radiance) tilts the illumination across the
@@ -255,41 +277,16 @@ field-dependent, skewed aberration was added before any default was read, so tha
 second renderer is not kinder than a real lens.
 
 **What is left** (figures of the documented run). On `render2` the shipped sigma is within
-0.8-1.25 on both axes for nominal and the 2 and 4 bpp wavelet images, on one axis for clean
-(x 0.84), oblique (y 0.91), noise (x 0.89), shadow (y 0.82), 1 bpp (y 0.80) and glare
-(x 1.24). Above it (over-confident): **glare y** (1.46; 2.30 before the added-light term)
-and noise y 1.35 (a few large y errors, not looked into). Below it (conservative): clean y 0.72,
-oblique x 0.79, 1 bpp x 0.70, blur 0.61 / 0.54 and shadow x 0.62 (their image-derived sigma
-already held the model error; the floor adds to it). On `render`, the renderer the detector
-was developed on, the floor makes the sigma conservative (0.32-0.87, glare 1.10 / 0.97).
-Speed: the centre is untouched; `cov_px2` gains one scalar on its diagonal (a few µs of a
-~0.7 ms detection).
-
-Estimation run's output (seed 290, 12 per condition; the evaluation above is seed 29):
-
-```
-unexplained sqrt(max(mean(e^2 - sigma_before^2), 0)) px, x / y:
-  render2  clean          0.0058 / 0.0050
-  render2  nominal        0.0042 / 0.0068
-  render2  noise          0.0128 / 0.0000
-  render2  glare          0.0886 / 0.0519
-  render2  blur           0.0000 / 0.0017
-  render2  shadow         0.0000 / 0.0000
-  render2  oblique        0.0042 / 0.0024
-  render2  wavelet_1bpp   0.0136 / 0.0083
-  render2  wavelet_2bpp   0.0078 / 0.0042
-  render2  wavelet_4bpp   0.0041 / 0.0054
-  render   clean          0.0000 / 0.0000
-  render   nominal        0.0000 / 0.0000
-  render   noise          0.0000 / 0.0000
-  render   glare          0.0124 / 0.0139
-  render   blur           0.0017 / 0.0000
-  render   shadow         0.0000 / 0.0000
-  render   oblique        0.0000 / 0.0000
-  render   wavelet_1bpp   0.0000 / 0.0000
-  render   wavelet_2bpp   0.0000 / 0.0000
-  render   wavelet_4bpp   0.0000 / 0.0000
-```
+0.8-1.25 on both axes for clean, oblique and the 2 and 4 bpp wavelet images, on one axis
+for nominal (y 1.21), noise (x 0.93), shadow (y 1.04) and 1 bpp (y 0.87). Above it
+(over-confident): **glare** (1.26 / 1.47; 2.30 in y before the added-light term), noise y
+1.32 (a few large y errors, not looked into) and nominal x 1.32. Below it (conservative):
+blur 0.69 / 0.64 (its image-derived sigma alone is conservative: 0.92 / 0.73 before),
+shadow x 0.75, 1 bpp x 0.78. On `render`, the renderer the detector was developed on, the
+sigma is conservative (0.36-1.10; the wavelet images 0.36-0.53: the compression term is
+`render2`'s).
+Speed: the centre is untouched; `cov_px2` gains a few scalar operations on its diagonal (a
+few µs of a ~0.7 ms detection).
 """
 
 
