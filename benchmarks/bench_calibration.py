@@ -14,7 +14,7 @@ ways, each scored by the true final error of the MB ring against the true target
 * calibration alone: the target carried into the calibrated geometry through its stereo
   pixels, calibrated inverse kinematics, no fresh image;
 * calibrated EPEC: the fresh correction through the calibrated models, combined with the
-  calibrated prediction by their covariances (``epec_ground.calibration.use``).
+  calibrated prediction by their covariances (``epec_ground.calibration.calibrated``).
 
 Plus: held-out (leave-one-sol-out) pixel residual against the fit residual; 5 % of the
 history's detections replaced by wrong matches (2-10 px off); and a calibration over 1,000
@@ -55,13 +55,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import WRITE, markdown_table, write_section  # noqa: E402
 
 from camera_models import triangulate  # noqa: E402
+from epec_ground.calibration.calibrated import Calibrated  # noqa: E402
+from epec_ground.calibration.error_model import ErrorModel  # noqa: E402
 from epec_ground.calibration.fit import (  # noqa: E402
     CalibrationData,
     fit,
     leave_one_sol_out,
 )
-from epec_ground.calibration.model import ErrorModel  # noqa: E402
-from epec_ground.calibration.use import Calibrated  # noqa: E402
 from epec_ground.config import CalibrationConfig  # noqa: E402
 from epec_ground.errors import UnreachableError  # noqa: E402
 from epec_ground.sim.perturb import (  # noqa: E402
@@ -356,7 +356,7 @@ PLACEMENT_LIMIT_M = 0.01
 
 def _changed(hw: Hardware, kind: str, seed: int) -> Hardware:
     """The same rover after a real change of its hardware."""
-    from epec_ground.calibration.camera import CameraErrors
+    from epec_ground.calibration.camera_change import CameraErrors
 
     rover = hw.rover
     if kind == "2 mm link":

@@ -60,7 +60,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import WRITE, markdown_table, write_section  # noqa: E402
 
-from epec_ground.calibration.model import ErrorModel  # noqa: E402
+from epec_ground.calibration.error_model import ErrorModel  # noqa: E402
 from epec_ground.config import EpecConfig  # noqa: E402
 from epec_ground.errors import UnreachableError  # noqa: E402
 from epec_ground.history import History  # noqa: E402
@@ -217,8 +217,8 @@ def geometry_seed(seed: int) -> list[Row]:
     """Calibrated commands and their statements for one hardware (module docstring)."""
     import bench_calibration as cb  # benchmarks/bench_calibration.py: its hardware and history
 
+    from epec_ground.calibration.calibrated import Calibrated
     from epec_ground.calibration.fit import fit
-    from epec_ground.calibration.use import Calibrated
     from epec_ground.config import CalibrationConfig
 
     hw = cb.hardware("combined1", seed)

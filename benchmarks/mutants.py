@@ -52,9 +52,9 @@ FILES = {
     "search": "epec_ground/fiducial/search.py",
     "trend": "epec_ground/trend.py",
     "chain": "epec_ground/history/chain.py",
-    "cal_use": "epec_ground/calibration/use.py",
+    "cal_calibrated": "epec_ground/calibration/calibrated.py",
     "cal_fit": "epec_ground/calibration/fit.py",
-    "cal_data": "epec_ground/calibration/history_data.py",
+    "cal_data": "epec_ground/calibration/observations.py",
     "unc_detection": "epec_ground/uncertainty/detection.py",
     "unc_evidence": "epec_ground/uncertainty/evidence.py",
 }
@@ -79,7 +79,7 @@ TESTS = {
     "search": ("tests/fiducial", "tests/test_epec.py"),
     "trend": ("tests/test_trend.py",),
     "chain": ("tests/history/test_chain.py",),
-    "cal_use": ("tests/calibration/test_use.py",),
+    "cal_calibrated": ("tests/calibration/test_calibrated.py",),
     "cal_fit": ("tests/calibration/test_fit.py",),
     "cal_data": ("tests/cli/test_calibrate.py",),
     **{key: ("tests/test_uncertainty.py",) for key in ("unc_detection", "unc_evidence")},
@@ -271,7 +271,7 @@ MUTANTS = [
       "vy = (cxy * cx - 2 * cxx * cy) / determinant",
       "vy = (cxy * cx - 2 * cxx * cy) / -determinant"),
     # --- the calibration (SPEC §8) -------------------------------------------------------
-    M("K1", "cal_use", "checks", "consistency limit with 1 degree of freedom instead of 3",
+    M("K1", "cal_calibrated", "checks", "consistency limit with 1 degree of freedom instead of 3",
       "chi2.ppf(1 - false_alarm_p, 3)", "chi2.ppf(1 - false_alarm_p, 1)"),
     M("K2", "cal_fit", "calibration", "covariance never inflated by the residual variance",
       "    s2 = max(1.0, float(np.sum(w * r * r)) / dof)", "    s2 = 1.0"),
@@ -322,7 +322,8 @@ SECOND_SURVIVORS = {
     "R14": "tests/cli/test_review.py::"
            "test_a_product_replaced_after_it_was_hashed_is_not_re_derived_from (the "
            "archive's lookup by sha256 now refuses a product replaced before the review)",
-    "K1": "tests/calibration/test_use.py::test_the_consistency_limit_has_three_degrees_of_freedom",
+    "K1": "tests/calibration/test_calibrated.py::"
+          "test_the_consistency_limit_has_three_degrees_of_freedom",
     "K2": "tests/calibration/test_fit.py::"
           "test_residuals_larger_than_the_stated_sigmas_inflate_the_covariance",
     "K3": "tests/calibration/test_fit.py::test_the_covariance_combines_the_data_with_the_prior",

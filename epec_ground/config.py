@@ -191,7 +191,7 @@ class ChecksConfig(_Section):
     None (the default) is the vehicle's placement requirement (``Arm.placement_requirement_m``,
     MER1/MER2 0.01 m, paper §1); a mission configuration may tighten it.
     ``calibration_consistency_p`` is the false-alarm probability of the check of a fresh
-    detection against the calibrated prediction (``calibration.use``): its limit is the
+    detection against the calibrated prediction (``calibration.calibrated``): its limit is the
     chi-square(3) quantile at ``1 - p`` of the squared Mahalanobis distance."""
 
     max_ray_gap_m: Length(1e-5, 0.2) = 0.003
@@ -262,7 +262,7 @@ class CalibrationConfig(_Section):
     length, 5 px image centre); link twists 0.1 deg, base pose as the camera pose, the sag
     compliance 20 % (``sag_model``: one ``scale`` for all joints or ``per_joint``).
     ``gauge`` names what is held fixed against the unobservable rigid motion of arm and
-    cameras together (``epec_ground.calibration.model``).
+    cameras together (``epec_ground.calibration.error_model``).
 
     The fit weights each detection by its sigma (``default_sigma_px`` when none was
     recorded), with a robust ``loss`` whose scale ``loss_scale_sigmas`` is in detection

@@ -209,7 +209,7 @@ def measure(pair, arm, config: EpecConfig, calibrated=None) -> Measurement:
     (when the ring is found in both: ``checks.check_polarity``), the ray gap check
     and the correction magnitude check. A ring that is not found is a rejected measurement,
     not an exception. Raises ``InputError`` when the labels carry no IDD joint angles (the
-    pair is not an arm observation). ``calibrated`` (``calibration.use.Calibrated``): the
+    pair is not an arm observation). ``calibrated`` (``calibration.calibrated.Calibrated``): the
     ring is searched for where the calibrated arm and cameras predict it; the measurement
     itself (kinematic, vision, correction) stays in the nominal models.
     """

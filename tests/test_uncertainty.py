@@ -8,7 +8,7 @@ import pytest
 from scipy import stats
 
 from camera_models import triangulate
-from epec_ground.calibration.model import ErrorModel
+from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.sim.perturb import hazcam_pair
 from epec_ground.sim.priors import rover_prior_cov
 from epec_ground.sim.rover import STANDOFF_M, SyntheticRover
@@ -406,7 +406,7 @@ def test_a_history_command_states_the_earlier_detection_from_its_record(rover):
     known and left out, as before."""
     from types import SimpleNamespace
 
-    from epec_ground.calibration.digests import camera_sha256
+    from epec_ground.calibration.nominal_digests import camera_sha256
     from epec_ground.uncertainty import command_uncertainty
 
     left, right = rover.nominal_cameras.left, rover.nominal_cameras.right

@@ -1,6 +1,7 @@
 """The calibration's prediction residual over the mission (``epec-trend --calibration``;
 issue 15 item 5): per sol, how far the fresh ring detections lie from where the calibrated
 arm and cameras predict them, and a flag when they drift away from it (recalibration due).
+Its picture, ``calibration.png``, is drawn in :mod:`epec_ground.report.plots`.
 
 A sol after the calibration's last sol is flagged when its RMS pixel residual exceeds
 ``RECALIBRATION_FACTOR`` times the calibration's own held-out RMS (the size a sol the fit
@@ -10,13 +11,12 @@ did not see is expected to have) and at least ``MIN_RESIDUAL_PX``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from epec_ground.calibration.command import calibrated_models
-from epec_ground.calibration.file import CalibrationFile
-from epec_ground.calibration.history_data import calibration_data
+from epec_ground.calibration.correction import calibrated_models
+from epec_ground.calibration.file_format import CalibrationFile
+from epec_ground.calibration.observations import calibration_data
 
 RECALIBRATION_FACTOR = 3.0
 MIN_RESIDUAL_PX = 0.2
@@ -53,36 +53,4 @@ def calibration_residuals(history, doc: CalibrationFile, arm) -> list[SolResidua
     return out
 
 
-def plot_calibration_residuals(rows: list[SolResidual], doc: CalibrationFile,
-                               path: str | Path) -> Path:
-    """``calibration.png``: the per-sol residuals, fitted sols shaded, flags marked."""
-    from epec_ground.report.mpl import agg_pyplot
-    from epec_ground.report.plots import save_figure
-
-    plt = agg_pyplot()
-
-    fig, ax = plt.subplots(figsize=(9, 3.6))
-    sols = [r.sol for r in rows]
-    ax.plot(sols, [r.nominal_rms_px for r in rows], "o-", color="#c9553d", ms=3,
-            label="nominal models")
-    ax.plot(sols, [r.rms_px for r in rows], "o-", color="#2f7fbf", ms=3,
-            label=f"calibration {doc.id}")
-    if doc.sols:
-        ax.axvspan(min(doc.sols) - 0.5, max(doc.sols) + 0.5, color="#eef1f4",
-                   label="sols fitted")
-    for r in rows:
-        if r.recalibrate:
-            ax.axvline(r.sol, color="#8a1414", lw=1, ls="--")
-    if any(r.recalibrate for r in rows):
-        ax.plot([], [], color="#8a1414", ls="--", label="recalibration due")
-    if rows and min(r.rms_px for r in rows) > 0:
-        ax.set_yscale("log")
-    ax.set_xlabel("sol")
-    ax.set_ylabel("ring centre RMS residual (px)")
-    ax.set_title(f"{doc.vehicle}: fresh detections against the calibrated prediction")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
-__all__ = ["SolResidual", "calibration_residuals", "plot_calibration_residuals"]
+__all__ = ["SolResidual", "calibration_residuals"]

@@ -6,7 +6,7 @@ tool origin) at known encoder angles and gravity. The residual of eye ``e`` is
 
     r = (pixel_model(delta; q, g) - pixel_detected) / sigma_detected       (per axis)
 
-through :class:`~epec_ground.calibration.model.ErrorModel`, plus one prior row
+through :class:`~epec_ground.calibration.error_model.ErrorModel`, plus one prior row
 ``delta_j / prior_sigma_j`` per free parameter (the nominal calibration's accuracy as a
 regularization). ``scipy.optimize.least_squares`` minimizes the sum of a robust loss
 (``soft_l1``, ``huber``, or the redescending ``cauchy`` started from the ``soft_l1``
@@ -35,7 +35,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
-from epec_ground.calibration.model import ErrorModel
+from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.config import CalibrationConfig
 from epec_ground.errors import InputError
 

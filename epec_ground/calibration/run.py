@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.calibration.file import (
+from epec_ground.calibration.error_model import ErrorModel
+from epec_ground.calibration.file_format import (
     build_calibration,
     calibration_filename,
     write_calibration,
@@ -23,7 +24,6 @@ from epec_ground.calibration.fit import (
     position_errors_m,
     usability,
 )
-from epec_ground.calibration.model import ErrorModel
 from epec_ground.config import EpecConfig, config_sha256
 from epec_ground.errors import InputError
 

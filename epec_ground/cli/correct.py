@@ -134,7 +134,7 @@ def main(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
 def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_path, new_history,
          operator, vehicle, arm_path, as_json, workers, calibration_path=None) -> int:
     """Every check of the usage before any work, then the sols, then the exit status."""
-    from epec_ground.calibration.command import calibration_file
+    from epec_ground.calibration.selection import calibration_file
     from epec_ground.errors import InputError
     from epec_ground.pipeline import targets_file
 
@@ -172,7 +172,7 @@ def _judged_config(config_path, history_path, calibration_path):
 
 def _check_recorded_calibration(calibration, history_path, history_existed: bool) -> None:
     """``InputError`` unless the history records this calibration file (SPEC §8)."""
-    from epec_ground.calibration.command import recorded_calibration
+    from epec_ground.calibration.selection import recorded_calibration
     from epec_ground.errors import HistoryError, InputError, display_path
     from epec_ground.history import History
 

@@ -157,9 +157,10 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
 
 def _calibration_trend(history_path, calibration_path, out_dir):
     from epec_ground.arm import load_arm
-    from epec_ground.calibration.drift import calibration_residuals, plot_calibration_residuals
-    from epec_ground.calibration.file import read_calibration
+    from epec_ground.calibration.drift import calibration_residuals
+    from epec_ground.calibration.file_format import read_calibration
     from epec_ground.history import History
+    from epec_ground.report.plots import plot_calibration_residuals
 
     doc = read_calibration(calibration_path)
     with History.open(history_path, create=False, read_only=True) as history:

@@ -15,15 +15,17 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.calibration.command import (
+from epec_ground.calibration.correction import (
     calibrated_models,
-    calibration_file,
-    calibration_warnings,
     check_vicinity_calibrated,
     fallback_command_correction,
     fresh_command_correction,
     measurement_residual_m,
     neighbour_records,
+)
+from epec_ground.calibration.selection import (
+    calibration_file,
+    calibration_warnings,
     recorded_calibration,
 )
 from epec_ground.checks import Check, check_vicinity
@@ -50,7 +52,7 @@ class SolContext:
     correction (a history fallback states its detection noise from it) and, when a
     calibration is configured, of the vicinity neighbours (its vicinity check compares
     their residuals through the calibration,
-    :func:`~epec_ground.calibration.command.check_vicinity_calibrated`); ``cameras`` the
+    :func:`~epec_ground.calibration.correction.check_vicinity_calibrated`); ``cameras`` the
     nominal camera models (by digest) the fallbacks' records name."""
 
     history: bool
@@ -208,7 +210,7 @@ def _vicinity(pr: PairResult, neighbours, context: SolContext, arm, config,
               calibration=None) -> Check:
     """The vicinity check of a pair (paper §6): its nominal correction against the earlier
     nominal ones; through the calibration when one is used (what is commanded then),
-    like with like (:func:`~epec_ground.calibration.command.check_vicinity_calibrated`)."""
+    like with like (:func:`~epec_ground.calibration.correction.check_vicinity_calibrated`)."""
     cal = _calibrated(calibration, arm, pr)
     if cal is None:
         return check_vicinity(pr.measurement.correction_m, neighbours, config.checks)
@@ -304,7 +306,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
     correction vector can be used locally"; None: no fallback), else none, with reasons.
     A target whose association is ambiguous (``association.ambiguous``) gets none. With a
-    ``calibration`` (``epec_ground.calibration.command``) the fresh correction goes through
+    ``calibration`` (``epec_ground.calibration.correction``) the fresh correction goes through
     the calibrated models, and ``correction.allow_calibration_fallback`` commands a target
     without a fresh observation from the calibration alone. ``records``, ``cameras``:
     recorded observations by product ids and camera models by digest

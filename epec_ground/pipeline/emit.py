@@ -14,7 +14,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import epec_ground
-from epec_ground.calibration.command import calibration_reference
+from epec_ground.calibration.selection import calibration_reference
 from epec_ground.config import EpecConfig, config_json, config_sha256
 from epec_ground.epec import Verification
 from epec_ground.errors import EpecError, OutputError, display_path, shown_text

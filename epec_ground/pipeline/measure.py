@@ -14,11 +14,8 @@ from typing import Any
 
 from camera_models import CameraModelError
 from epec_ground.arm import load_arm
-from epec_ground.calibration.command import (
-    calibration_file,
-    measure_calibrated,
-    refuse_calibration_after,
-)
+from epec_ground.calibration.correction import measure_calibrated
+from epec_ground.calibration.selection import calibration_file, refuse_calibration_after
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.pairing import StereoPair, pair_products
 from epec_ground.downlink.product import Problem

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from epec_ground.calibration.digests import camera_sha256
+from epec_ground.calibration.nominal_digests import camera_sha256
 from epec_ground.downlink.product import Problem
 from epec_ground.downlink.targets import Target, TargetSet
 from epec_ground.epec import Command, Measurement, Verification

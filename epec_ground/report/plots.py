@@ -1,7 +1,9 @@
 """The mission-trend pictures (paper §5.2): ``trend.png`` (Figure 16 style: the correction
 per sol and its components, verification errors, drift flags) and ``field.png`` (Figure 11
 style: the correction vectors over the workspace, coloured by sol) and ``uncertainty.png``
-(the stated 95 % radius of each verified uplink against its measured final error).
+(the stated 95 % radius of each verified uplink against its measured final error), and
+``calibration.png`` of ``epec-trend --calibration`` (the fresh detections' residual against a
+calibration's prediction, per sol: :mod:`epec_ground.calibration.drift` computes it).
 
 :mod:`epec_ground.trend` computes what is drawn (``TrendResult``) and writes the outputs;
 this module only draws. matplotlib is imported inside the functions (heavy, and the ``Agg``
@@ -22,6 +24,8 @@ from epec_ground.history import CorrectionArrays, VerificationRecord
 from epec_ground.report.mpl import agg_pyplot
 
 if TYPE_CHECKING:
+    from epec_ground.calibration.drift import SolResidual
+    from epec_ground.calibration.file_format import CalibrationFile
     from epec_ground.trend import StatedPlacement, TrendResult
 
 #: Component names of the rover frame, in the legends.
@@ -274,5 +278,34 @@ def plot_uncertainty(stated: Sequence[StatedPlacement], path: str | Path) -> Pat
     return save_figure(fig, path)
 
 
-__all__ = ["field_vectors", "gap_broken", "plot_field", "plot_trend", "plot_uncertainty",
-           "sol_axis"]
+def plot_calibration_residuals(rows: list[SolResidual], doc: CalibrationFile,
+                               path: str | Path) -> Path:
+    """``calibration.png``: the per-sol residuals, fitted sols shaded, flags marked."""
+    plt = agg_pyplot()
+
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    sols = [r.sol for r in rows]
+    ax.plot(sols, [r.nominal_rms_px for r in rows], "o-", color="#c9553d", ms=3,
+            label="nominal models")
+    ax.plot(sols, [r.rms_px for r in rows], "o-", color="#2f7fbf", ms=3,
+            label=f"calibration {doc.id}")
+    if doc.sols:
+        ax.axvspan(min(doc.sols) - 0.5, max(doc.sols) + 0.5, color="#eef1f4",
+                   label="sols fitted")
+    for r in rows:
+        if r.recalibrate:
+            ax.axvline(r.sol, color="#8a1414", lw=1, ls="--")
+    if any(r.recalibrate for r in rows):
+        ax.plot([], [], color="#8a1414", ls="--", label="recalibration due")
+    if rows and min(r.rms_px for r in rows) > 0:
+        ax.set_yscale("log")
+    ax.set_xlabel("sol")
+    ax.set_ylabel("ring centre RMS residual (px)")
+    ax.set_title(f"{doc.vehicle}: fresh detections against the calibrated prediction")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+__all__ = ["field_vectors", "gap_broken", "plot_calibration_residuals", "plot_field",
+           "plot_trend", "plot_uncertainty", "sol_axis"]

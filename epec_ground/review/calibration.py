@@ -2,7 +2,7 @@
 names (:func:`check_calibration`: present, the one named and recorded, and the correction
 comes out again from it) and its vicinity as ``epec-correct`` judged it, through the
 calibration (:func:`review_vicinity`). The calibrated arithmetic itself is
-``calibration.command``'s, called here exactly as ``epec-correct`` calls it.
+``calibration.correction``'s, called here exactly as ``epec-correct`` calls it.
 """
 
 from __future__ import annotations
@@ -11,16 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
-from epec_ground.calibration.command import (
+from epec_ground.calibration.correction import (
     calibrated_correction,
     calibrated_models,
     check_vicinity_calibrated,
     fallback_command_correction,
     neighbour_records,
-    recorded_calibration,
     unexplained_m,
 )
-from epec_ground.calibration.file import CalibrationFile, read_calibration
+from epec_ground.calibration.file_format import CalibrationFile, read_calibration
+from epec_ground.calibration.selection import recorded_calibration
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
 from epec_ground.errors import EpecError, InputError

@@ -10,7 +10,7 @@ is the one computed.
     The correction is the one of the recorded observation it names (the stereo pair of that
     sol, accepted, both detections present, ray gap within ``checks.max_ray_gap_m``,
     |correction| within ``checks.max_correction_m``), to 1 nm; a calibrated command's
-    correction is re-derived from that observation by ``calibration.command``.
+    correction is re-derived from that observation by ``calibration.correction``.
 ``designated_point``
     The designated point and approach are the target's in the targets file whose SHA-256 the
     uplink's provenance records, read again from the recorded downlink folder.

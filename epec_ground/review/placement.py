@@ -88,8 +88,8 @@ def _rederived(doc: UplinkDocument, arm: Any, config: EpecConfig, pair: Any, alo
         gravity=None if doc.command.gravity is None else np.asarray(doc.command.gravity))
     calibrated, measurement = None, None
     if doc.calibration is not None:     # the file it names, as epec-correct used it
-        from epec_ground.calibration.command import calibrated_models, measure_calibrated
-        from epec_ground.calibration.file import read_calibration
+        from epec_ground.calibration.correction import calibrated_models, measure_calibrated
+        from epec_ground.calibration.file_format import read_calibration
 
         cal_file = read_calibration(doc.calibration.path, doc.vehicle)
         if cal_file.sha256 != doc.calibration.sha256:

@@ -18,7 +18,7 @@ What is perturbed, per member of a set (Gaussian, zero mean, the table's sigma):
   error").
 
 How the camera errors change a CAHV-family model (exactly, and through one vectorized
-projection) is :mod:`epec_ground.calibration.camera`, shared with the in-situ calibration.
+projection) is :mod:`epec_ground.calibration.camera_change`, shared with the in-situ calibration.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.calibration.camera import (  # noqa: F401  (re-exported for sim users)
+from epec_ground.calibration.camera_change import (  # noqa: F401  (re-exported for sim users)
     CameraErrors,
     cahv_intrinsics,
     image_x_axis,
@@ -245,7 +245,7 @@ def perturb_arm(arm: Any, error_set: ErrorSet, rng: np.random.Generator) -> tupl
 # ---------------------------------------------------------------------------------------------
 
 
-# the camera-change maths lives in epec_ground.calibration.camera (shared with the fit)
+# the camera-change maths lives in epec_ground.calibration.camera_change (shared with the fit)
 
 
 def draw_camera_errors(error_set: ErrorSet, rng: np.random.Generator,

@@ -4,7 +4,7 @@ The rover (:mod:`epec_ground.sim.rover`) draws its hardware from one Table II er
 (:mod:`epec_ground.sim.perturb`): DH ``a``, ``d`` and joint offsets of the arm, and the
 perturbed eye's pose, focal lengths and image centre; twists, base pose, sag compliance and
 the other eye are exact. :func:`rover_prior_sigma` states exactly that prior on the
-parameters of :class:`epec_ground.calibration.model.ErrorModel` (zero for what the rover
+parameters of :class:`epec_ground.calibration.error_model.ErrorModel` (zero for what the rover
 does not perturb), so that the benchmark's uncertainty statement rests on the rover's true
 prior rather than on the configuration's default.
 """

@@ -31,7 +31,7 @@ def recorded_detection(record, left_model, right_model) -> StereoObservation | N
     nominal cameras by digest), or None when it lacks them or was measured with other
     camera models than ``left_model``/``right_model`` (its pixels would not triangulate to
     the recorded vision position through them)."""
-    from epec_ground.calibration.digests import camera_sha256
+    from epec_ground.calibration.nominal_digests import camera_sha256
 
     needed = ("left_px", "right_px", "left_sigma_px", "right_sigma_px")
     if record is None or any(getattr(record, k, None) is None for k in needed):
@@ -54,10 +54,10 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
     """The uncertainty of an ``epec.Command`` (SPEC §4 ``uncertainty``).
 
     ``arm``, ``left_model``, ``right_model``: the nominal models the command was computed
-    with; the error model (:class:`epec_ground.calibration.model.ErrorModel`) is built on
+    with; the error model (:class:`epec_ground.calibration.error_model.ErrorModel`) is built on
     them with ``priors`` (the ``calibration:`` configuration section); ``parameter_cov``
     replaces the priors' covariance. ``calibrated``: the calibration in use
-    (``calibration.use.Calibrated``: its error model, fitted deltas and covariance): the
+    (``calibration.calibrated.Calibrated``: its error model, fitted deltas and covariance): the
     ground models are then the calibrated ones and the fitted covariance is propagated as
     the ``calibration`` term, for the fused correction ``epec-correct --calibration``
     commands.
@@ -74,7 +74,7 @@ def command_uncertainty(command, *, arm, left_model, right_model, measurement=No
     Raises :class:`UncertaintyError` when the command has no joints or a detection has no
     covariance.
     """
-    from epec_ground.calibration.model import ErrorModel
+    from epec_ground.calibration.error_model import ErrorModel
 
     if command.joints_rad is None:
         raise UncertaintyError(f"target {command.target_id}: no joints, no uncertainty")

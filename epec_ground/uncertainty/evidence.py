@@ -106,7 +106,7 @@ def _imaged_jacobian(error_model, delta0, cov_delta, sens_epec, **pose):
 def fused_terms(error_model, delta0, cov_delta, sens_epec, vision_cov, *,
                  inadequacy_cov_m2=None, correlation: float = 1.0, **pose) -> dict:
     """Terms of a command whose correction is the fresh one combined with the calibrated
-    prediction (``calibration.use.Calibrated.fuse``): ``used = K c`` with
+    prediction (``calibration.calibrated.Calibrated.fuse``): ``used = K c`` with
     ``K = (P + rho Q) (P + Q + R)^-1``, ``P = J_img S J_img^T`` the prediction's, ``Q`` the
     model inadequacy (``rho`` of it shared by the imaging and the command pose) and ``R`` the
     vision covariance. With ``J_alone`` the error of the command from the calibration alone

@@ -102,10 +102,10 @@ def _camera_columns(error_model, delta0, eye: str) -> tuple[np.ndarray, np.ndarr
 def _triangulation_columns(error_model, delta0, ground, points_m):
     """d (point, signed gap) / d delta of triangulating fixed ``points_m`` with the ground
     cameras from the pixels of the cameras at ``delta`` (exact camera Jacobians,
-    ``calibration.camera.project_changed``, through
+    ``calibration.camera_change.project_changed``, through
     ``detection.triangulated_pixels``). Returns [(d_point (3, P), d_gap (P,)) per point] or None
     when the error model has no per-eye camera parameters."""
-    from epec_ground.calibration.camera import project_changed
+    from epec_ground.calibration.camera_change import project_changed
 
     columns = {eye: _camera_columns(error_model, delta0, eye) for eye in ("left", "right")}
     if any(c is None for c in columns.values()) or not hasattr(error_model, "camera_errors"):

@@ -12,7 +12,7 @@ from small records of what it knows:
   nothing cancels, the whole model error at the command pose counts, with the whole model
   inadequacy of a calibration.
 - :func:`fused_uncertainty`: a calibrated command whose correction is the fresh one fused
-  with the calibration's prediction (``calibration.use.Calibrated.fuse``;
+  with the calibration's prediction (``calibration.calibrated.Calibrated.fuse``;
   ``evidence.fused_terms``).
 
 What is believed about the hardware is a :class:`HardwareBelief`: the prior (its term is
@@ -76,7 +76,7 @@ class StereoObservation:
 
 @dataclass(frozen=True)
 class HardwareBelief:
-    """The error model (``calibration.model.ErrorModel``), its parameters' mean ``delta0``
+    """The error model (``calibration.error_model.ErrorModel``), its parameters' mean ``delta0``
     (P,) and covariance ``cov_delta`` (P, P), the term they are reported as, and a
     calibration's model inadequacy (3, 3) with its correlation length (metres)."""
 

@@ -8,7 +8,7 @@ A map of the package:
     digest first, then the canonical form), ``verify_digest``, ``uplink_filename``.
 ``digest.py``
     The digested-file format shared by uplinks, approvals and calibrations
-    (``calibration.file``): the deterministic YAML emitter (``emit_yaml``,
+    (``calibration.file_format``): the deterministic YAML emitter (``emit_yaml``,
     ``format_float``), the ``digest: "sha256:<hex>"`` trailer (``digested_bytes``,
     ``split_trailer``, ``read_digested``).
 ``approvals.py``

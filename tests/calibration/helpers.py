@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.calibration.fit import CalibrationData
-from epec_ground.calibration.model import ErrorModel
 from epec_ground.config import CalibrationConfig
 from epec_ground.sim.rover import STANDOFF_M, TILT_SIGMA_RAD, SyntheticRover, gravity_from_tilt
 
@@ -47,8 +47,8 @@ def write_history(path, em: ErrorModel, data: CalibrationData, *, cameras=None,
     """A history holding ``data`` as accepted observations (their nominal cameras recorded
     by digest), as epec-correct would have left it. ``measured``: the vision positions and
     corrections are the nominal triangulation of the pixels (else zero corrections)."""
-    from epec_ground.calibration.digests import camera_sha256
-    from epec_ground.calibration.use import vision_positions
+    from epec_ground.calibration.calibrated import vision_positions
+    from epec_ground.calibration.nominal_digests import camera_sha256
     from epec_ground.history import History, ObservationRecord
 
     left, right = cameras or (em.cameras["left"], em.cameras["right"])

@@ -6,7 +6,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from epec_ground.calibration.drift import calibration_residuals
-from epec_ground.calibration.file import read_calibration
+from epec_ground.calibration.file_format import read_calibration
 from epec_ground.calibration.run import calibrate
 from epec_ground.cli.trend import main as trend_main
 from epec_ground.config import EpecConfig

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from epec_ground.calibration.file import read_calibration
+from epec_ground.calibration.calibrated import Calibrated
+from epec_ground.calibration.file_format import read_calibration
 from epec_ground.calibration.fit import (
     CalibrationData,
     correction_covariances,
     estimate_inadequacy,
 )
 from epec_ground.calibration.run import calibrate
-from epec_ground.calibration.use import Calibrated
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
 from epec_ground.sim.perturb import draw_unmodelled_errors
@@ -200,7 +200,7 @@ def test_every_calibrated_statement_includes_the_inadequacy(world):
 
 
 def test_the_consistency_message_leads_with_the_statistic_and_its_limit(world):
-    from epec_ground.calibration.command import calibrated_correction
+    from epec_ground.calibration.correction import calibrated_correction
 
     cal, m, rover = world.cal, world.new, world.rover
     cal.calibration_id = "MER1_calibration_sol0005_abc"

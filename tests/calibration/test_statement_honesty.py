@@ -11,8 +11,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from epec_ground.calibration.calibrated import Calibrated, vision_positions
 from epec_ground.calibration.fit import CalibrationData, fit
-from epec_ground.calibration.use import Calibrated, vision_positions
 from epec_ground.sim.rover import TILT_SIGMA_RAD, SyntheticRover, gravity_from_tilt
 from epec_ground.uncertainty import command_uncertainty
 

@@ -11,11 +11,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from epec_ground.calibration.command import neighbour_records
-from epec_ground.calibration.file import read_calibration
+from epec_ground.calibration.calibrated import vision_positions
+from epec_ground.calibration.correction import neighbour_records
+from epec_ground.calibration.file_format import read_calibration
 from epec_ground.calibration.fit import CalibrationData
 from epec_ground.calibration.run import calibrate
-from epec_ground.calibration.use import vision_positions
 from epec_ground.checks import check_vicinity, earlier_corrections_near
 from epec_ground.config import EpecConfig
 from epec_ground.history import History

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from epec_ground.calibration.file import read_calibration
+from epec_ground.calibration.file_format import read_calibration
 from epec_ground.cli.calibrate import main
 from epec_ground.history import History
 from epec_ground.sim.rover import SyntheticRover
@@ -67,7 +67,7 @@ def test_not_usable_is_exit_1_with_reasons(histories, tmp_path):
     assert "NOT USABLE" in result.output and "not better than the nominal models" in result.output
     assert read_calibration(tmp_path / "MER1_calibration_sol0404.yaml").usable is False
     # epec-correct never uses it (exit 2 before anything is read or written)
-    from epec_ground.calibration.command import calibration_file
+    from epec_ground.calibration.selection import calibration_file
     from epec_ground.config import EpecConfig
     from epec_ground.errors import InputError
 
@@ -93,7 +93,7 @@ def test_bad_usage_is_exit_2(histories, tmp_path):
 def test_detections_rejected_only_by_model_side_checks_are_used():
     from types import SimpleNamespace
 
-    from epec_ground.calibration.history_data import usable_detection
+    from epec_ground.calibration.observations import usable_detection
 
     def rec(status, *reasons):
         return SimpleNamespace(status=status, reasons=reasons)
@@ -129,7 +129,7 @@ def test_a_history_that_fails_its_hash_chain_is_not_fitted(histories, tmp_path):
 def test_the_sol_window_includes_both_ends(histories):
     """``--from-sol``/``--to-sol`` are inclusive: 401..403 fits sols 401, 402 and 403, and
     a one-sol window its sol."""
-    from epec_ground.calibration.history_data import calibration_data
+    from epec_ground.calibration.observations import calibration_data
 
     good, _exact = histories
     with History.open(good, create=False) as history:

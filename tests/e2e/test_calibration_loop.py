@@ -276,7 +276,7 @@ def test_a_command_from_the_calibration_alone_passes_review(loop, tmp_path):
 def _rewritten(source: Path, dest: Path, edit) -> Path:
     """A forger's calibration: ``source`` edited, then written with the tool's own writer
     (digest recomputed, canonical form, same id)."""
-    from epec_ground.calibration.file import (
+    from epec_ground.calibration.file_format import (
         CALIBRATION_SCHEMA,
         MAX_CALIBRATION_BYTES,
         write_calibration,
@@ -315,9 +315,9 @@ def test_a_forged_calibration_is_refused_and_never_go(loop, tmp_path, monkeypatc
     DO NOT UPLINK."""
     import importlib
 
-    from epec_ground.calibration.file import read_calibration
+    from epec_ground.calibration.file_format import read_calibration
 
-    command = importlib.import_module("epec_ground.calibration.command")
+    selection = importlib.import_module("epec_ground.calibration.selection")
     decide = importlib.import_module("epec_ground.pipeline.decide")
 
     history = tmp_path / "history.sqlite"
@@ -343,7 +343,7 @@ def test_a_forged_calibration_is_refused_and_never_go(loop, tmp_path, monkeypatc
         assert history.read_bytes() == before
         assert not (tmp_path / f"out-{name}").exists()
     # the forger's own copy of the code (no provenance check) issues a command anyway
-    monkeypatch.setattr(command, "recorded_calibration", lambda doc, history: [])
+    monkeypatch.setattr(selection, "recorded_calibration", lambda doc, history: [])
     monkeypatch.setattr(decide, "recorded_calibration", lambda doc, history: [])
     out = tmp_path / "out"
     made = invoke(correct_main, new, "--out", out, "--history", history, "--config",

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
+from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.calibration.fit import FitResult, vision_positions
-from epec_ground.calibration.model import ErrorModel
 from epec_ground.errors import InputError
 
 #: Step (fraction of each parameter's sigma) of the finite differences of ``c``.

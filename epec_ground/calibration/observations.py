@@ -99,7 +99,7 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
 def data_sha256(data: CalibrationData) -> str:
     """SHA-256 of the observations a calibration used (the history file itself changes
     with every record, so the provenance names what was read from it)."""
-    from epec_ground.calibration.digests import sha256_json
+    from epec_ground.calibration.nominal_digests import sha256_json
     from epec_ground.plain import plain
 
     return sha256_json({"vehicle": data.vehicle, "sols": data.sols.tolist(),

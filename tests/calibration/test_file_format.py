@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from epec_ground.calibration.file import read_calibration
+from epec_ground.calibration.file_format import read_calibration
 from epec_ground.calibration.run import calibrate
 from epec_ground.config import EpecConfig
 from epec_ground.errors import InputError, TamperError

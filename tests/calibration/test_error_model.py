@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from epec_ground.arm import load_arm
-from epec_ground.calibration.model import ErrorModel
+from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.config import CalibrationConfig
 from epec_ground.errors import InputError
 from epec_ground.sim.perturb import hazcam_pair

@@ -2,7 +2,7 @@
 (paper §4.2.2 and Table II camera errors; the in-situ calibration's camera parameters).
 
 One implementation serves the simulator (the perturbed "hardware" cameras of
-:mod:`epec_ground.sim.perturb`) and the calibration (:mod:`epec_ground.calibration.model`,
+:mod:`epec_ground.sim.perturb`) and the calibration (:mod:`epec_ground.calibration.error_model`,
 which fits the same parameters).
 
 For a CAHV-family model (CAHV, CAHVOR, CAHVORE) the intrinsic errors are applied to the CAHV

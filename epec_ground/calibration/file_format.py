@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
 
-from epec_ground.calibration.digests import arm_sha256, camera_sha256, sha256_json
+from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.calibration.fit import CalibrationData, FitResult, HeldOut
-from epec_ground.calibration.model import ErrorModel
+from epec_ground.calibration.nominal_digests import arm_sha256, camera_sha256, sha256_json
 from epec_ground.config import CalibrationConfig
 from epec_ground.errors import InputError
 from epec_ground.fileio import atomic_write_bytes
@@ -272,8 +272,8 @@ class CalibrationFile(BaseModel):
         return em.from_dict({p.name: p.delta for p in self.parameters if p.free})
 
     def calibrated(self, arm: Any, left: Any, right: Any):
-        """The :class:`~epec_ground.calibration.use.Calibrated` models of this file."""
-        from epec_ground.calibration.use import Calibrated
+        """The :class:`~epec_ground.calibration.calibrated.Calibrated` models of this file."""
+        from epec_ground.calibration.calibrated import Calibrated
 
         em = self.error_model(arm, left, right)
         q = self.model_inadequacy

@@ -12,7 +12,7 @@ Parameters (``ErrorModel.names``, each a delta from the nominal model, in its ow
 * per eye (``left``, ``right``): ``<eye>.position_m[i]`` (the camera centre moves, rover
   frame), ``<eye>.rotation_rad[i]`` (the camera turns about its centre),
   ``<eye>.d_hs_px``, ``<eye>.d_hc_px``, ``<eye>.d_vs_px``, ``<eye>.d_vc_px`` (focal
-  lengths and image centre, :mod:`epec_ground.calibration.camera`).
+  lengths and image centre, :mod:`epec_ground.calibration.camera_change`).
 
 The gauge. Pixels do not change when arm and both cameras move together rigidly, so six
 combinations of the parameters are unobservable. ``gauge: left_camera`` (the default) holds
@@ -40,7 +40,7 @@ import numpy as np
 
 from epec_ground.arm.dh import N_JOINTS, Arm
 from epec_ground.arm.joints import as_joints as _as_joints
-from epec_ground.calibration.camera import CameraErrors, project_changed, skew, so3_jacobians
+from epec_ground.calibration.camera_change import CameraErrors, project_changed, skew, so3_jacobians
 from epec_ground.config import CalibrationConfig
 from epec_ground.errors import InputError
 

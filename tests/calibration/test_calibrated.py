@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from epec_ground.calibration.calibrated import Calibrated
 from epec_ground.calibration.fit import fit
-from epec_ground.calibration.use import Calibrated
 from epec_ground.sim.rover import SyntheticRover
 
 from .helpers import data_from, error_model, poses
@@ -77,7 +77,7 @@ def _consistency_p() -> float:
 
     p = getattr(EpecConfig().checks, "calibration_consistency_p", None)
     if p is None:
-        from epec_ground.calibration.use import CONSISTENCY_FALSE_ALARM as p
+        from epec_ground.calibration.calibrated import CONSISTENCY_FALSE_ALARM as p
     return float(p)
 
 
