@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-stress test-pg test-random lint bench bench-stale mutants clean
+.PHONY: demo test test-stress test-pg test-random lint bench bench-refresh bench-stale mutants clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -42,9 +42,14 @@ lint: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python -m epec_ground.demo --workdir demo-out
 
-## make bench: regenerate docs/benchmarks.md (each script alone only prints, unless --write)
+## make bench: regenerate every section of docs/benchmarks.md, each by its own "Regenerate:"
+## command (each script alone only prints, unless --write); make bench-refresh: only the
+## sections make bench-stale lists
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run_all.py --write
+	$(BIN)/python benchmarks/run_all.py
+
+bench-refresh: $(STAMP)
+	$(BIN)/python benchmarks/run_all.py --stale
 
 ## make bench-stale: the docs/benchmarks.md sections whose measured code changed since the
 ## commit each records (git log of the files its benchmark measures); needs git, not .venv

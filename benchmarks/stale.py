@@ -128,6 +128,35 @@ def backfill(text: str) -> str:
     return "".join(pieces)
 
 
+def status(name: str, body: str) -> tuple[bool, str]:
+    """Whether the section ``name`` (its text ``body``) is stale, and the line that says why."""
+    rec = record(body)
+    if rec is None:
+        return True, f"{name:16} STALE  no measured commit recorded"
+    commit, dirty, paths = rec
+    if name in MEASURES and set(paths) != set(measured_paths(name)):
+        paths = tuple(sorted(set(paths) | set(measured_paths(name))))
+    logs = changes_since(commit, paths)
+    note = " (measured with uncommitted changes)" if dirty else ""
+    if logs is None:
+        return True, f"{name:16} STALE  commit {commit[:12]} is not in this history{note}"
+    if not logs:
+        return False, f"{name:16} fresh  measured at {commit[:12]}{note}"
+    files = code_changed(commit, paths)
+    if not files:
+        return False, (f"{name:16} fresh  measured at {commit[:12]}{note}; {len(logs)} "
+                       "commit(s) since changed docstrings or comments only")
+    return True, (f"{name:16} STALE  {len(logs)} commit(s) since {commit[:12]} change the code "
+                  f"of {len(files)} file(s) under {', '.join(paths)}{note}; e.g. "
+                  f"{', '.join(files[:3])}; newest commit: {logs[0][:70]}")
+
+
+def stale_sections() -> list[str]:
+    """The names of the stale sections of docs/benchmarks.md, in the page's order."""
+    return [name for name, body in sections(DOC.read_text(encoding="utf-8"))
+            if status(name, body)[0]]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--strict", action="store_true", help="exit 1 when a section is stale")
@@ -139,31 +168,10 @@ def main() -> int:
         DOC.write_text(backfill(DOC.read_text(encoding="utf-8")), encoding="utf-8")
     stale = 0
     for name, body in sections(DOC.read_text(encoding="utf-8")):
-        rec = record(body)
-        if rec is None:
-            stale += 1
-            print(f"{name:16} STALE  no measured commit recorded")
-            continue
-        commit, dirty, paths = rec
-        if name in MEASURES and set(paths) != set(measured_paths(name)):
-            paths = tuple(sorted(set(paths) | set(measured_paths(name))))
-        logs = changes_since(commit, paths)
-        note = " (measured with uncommitted changes)" if dirty else ""
-        if logs is None:
-            stale += 1
-            print(f"{name:16} STALE  commit {commit[:12]} is not in this history{note}")
-        elif logs and not code_changed(commit, paths):
-            print(f"{name:16} fresh  measured at {commit[:12]}{note}; {len(logs)} commit(s) "
-                  "since changed docstrings or comments only")
-        elif logs:
-            stale += 1
-            files = code_changed(commit, paths)
-            print(f"{name:16} STALE  {len(logs)} commit(s) since {commit[:12]} change the code "
-                  f"of {len(files)} file(s) under {', '.join(paths)}{note}; e.g. "
-                  f"{', '.join(files[:3])}; newest commit: {logs[0][:70]}")
-        else:
-            print(f"{name:16} fresh  measured at {commit[:12]}{note}")
-    print(f"{stale} stale section(s): rerun their Regenerate command" if stale
+        is_stale, line = status(name, body)
+        stale += is_stale
+        print(line)
+    print(f"{stale} stale section(s): rerun them with `make bench-refresh`" if stale
           else "every section measured the current code")
     return 1 if stale and args.strict else 0
 
