@@ -55,6 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import WRITE, markdown_table, write_section  # noqa: E402
 
 from camera_models import triangulate  # noqa: E402
+from epec_ground.base.errors import UnreachableError  # noqa: E402
 from epec_ground.calibration.calibrated import Calibrated  # noqa: E402
 from epec_ground.calibration.error_model import ErrorModel  # noqa: E402
 from epec_ground.calibration.fit import (  # noqa: E402
@@ -63,7 +64,6 @@ from epec_ground.calibration.fit import (  # noqa: E402
     leave_one_sol_out,
 )
 from epec_ground.config import CalibrationConfig  # noqa: E402
-from epec_ground.errors import UnreachableError  # noqa: E402
 from epec_ground.sim.perturb import (  # noqa: E402
     ErrorSet,
     StereoPairModels,

@@ -58,9 +58,9 @@ from detector_baselines import (  # noqa: E402
 from detector_previous import previous_centre  # noqa: E402
 
 from camera_models import crop_camera_model, load_model  # noqa: E402
+from epec_ground.base.errors import DetectionError  # noqa: E402
 from epec_ground.config import EpecConfig  # noqa: E402
 from epec_ground.downlink.pds3 import read_pds3  # noqa: E402
-from epec_ground.errors import DetectionError  # noqa: E402
 from epec_ground.fiducial import detect_ring, pose_through_pixel  # noqa: E402
 from epec_ground.fiducial.detect import _detection_window, search_arguments  # noqa: E402
 from epec_ground.fiducial.search import search_offset  # noqa: E402

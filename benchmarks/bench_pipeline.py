@@ -203,7 +203,7 @@ def _render_pairs(rover, folder: Path, sol: int, pairs: int, targets: int = 20) 
     """A sol of ``pairs`` stereo pairs: ``targets`` designated targets (the hazcam view
     holds about 30 at 8 cm apart), each imaged ``pairs / targets`` times from stand-off
     poses jittered by up to 2 cm (every pair its own clock, product ids and images)."""
-    from epec_ground.errors import UnreachableError
+    from epec_ground.base.errors import UnreachableError
     from epec_ground.sim.rover import STANDOFF_M
 
     downlink = folder / f"sol{sol:04d}"

@@ -60,9 +60,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import WRITE, markdown_table, write_section  # noqa: E402
 
+from epec_ground.base.errors import UnreachableError  # noqa: E402
 from epec_ground.calibration.error_model import ErrorModel  # noqa: E402
 from epec_ground.config import EpecConfig  # noqa: E402
-from epec_ground.errors import UnreachableError  # noqa: E402
 from epec_ground.history import History  # noqa: E402
 from epec_ground.pipeline import process_sol  # noqa: E402
 from epec_ground.report.mpl import agg_pyplot  # noqa: E402

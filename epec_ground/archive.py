@@ -49,8 +49,8 @@ class Archive:
     def sha256(self, path: Path) -> str | None:
         """The file's sha256 (once per run), None when it is not a readable regular file."""
         if path not in self._sha256:
-            from epec_ground.errors import EpecError
-            from epec_ground.fileio import sha256_file
+            from epec_ground.base.errors import EpecError
+            from epec_ground.base.fileio import sha256_file
 
             try:
                 self._sha256[path] = sha256_file(path) if path.is_file() else None

@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from epec_ground.errors import ConfigError
+from epec_ground.base.errors import ConfigError
 
 
 def _range_text(low: float, high: float, unit: str) -> str:
@@ -374,7 +374,7 @@ def load_config(path: str | Path | None = None) -> EpecConfig:
         path = os.environ.get(CONFIG_ENV) or None
     if path is None:
         return EpecConfig()
-    from epec_ground.yamlio import first_validation_problem, read_yaml_file
+    from epec_ground.base.yamlio import first_validation_problem, read_yaml_file
 
     path = Path(path)
     raw = read_yaml_file(path, what="configuration", error=ConfigError) or {}
@@ -399,7 +399,7 @@ def config_sha256(config: EpecConfig) -> str:
 
 def save_config(config: EpecConfig, path: str | Path) -> None:
     """Write a configuration as YAML, atomically."""
-    from epec_ground.fileio import atomic_write_text
+    from epec_ground.base.fileio import atomic_write_text
 
     atomic_write_text(Path(path), yaml.safe_dump(config_to_dict(config), sort_keys=False))
 

@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
 def _write_tables(path: Path, blocks: dict[str, str], readme: Path | None) -> None:
     """The demo's tables as the README shows them, in ``path`` and, with ``readme``, in
     that file's ``<!-- demo:NAME -->`` blocks: the README shows what the code does."""
-    from epec_ground.fileio import atomic_write_text
+    from epec_ground.base.fileio import atomic_write_text
 
     atomic_write_text(path, "".join(f"<!-- demo:{name} -->\n{text}<!-- /demo:{name} -->\n\n"
                                     for name, text in blocks.items()))
@@ -268,7 +268,7 @@ def _mission_config() -> dict:
 
 
 def _read_yaml(path: Path):
-    from epec_ground.yamlio import read_yaml_file
+    from epec_ground.base.yamlio import read_yaml_file
 
     return read_yaml_file(path, what="targets file")
 
@@ -276,7 +276,7 @@ def _read_yaml(path: Path):
 def _write_yaml(path: Path, data) -> None:
     import yaml
 
-    from epec_ground.fileio import atomic_write_text
+    from epec_ground.base.fileio import atomic_write_text
 
     atomic_write_text(path, yaml.safe_dump(data, sort_keys=False))
 

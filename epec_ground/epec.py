@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from camera_models import CameraModelError, triangulate_pixels
+from epec_ground.base.errors import DetectionError, InputError, UnreachableError
 from epec_ground.checks import (
     Check,
     check_correction_magnitude,
@@ -35,7 +36,6 @@ from epec_ground.checks import (
     check_reachability,
 )
 from epec_ground.config import EpecConfig
-from epec_ground.errors import DetectionError, InputError, UnreachableError
 from epec_ground.fiducial import Detection, detect_ring, predicted_center_px
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from epec_ground.base.errors import ConfigError, HistoryError
 from epec_ground.config import (
     EpecConfig,
     compare_limits,
@@ -26,7 +27,6 @@ from epec_ground.config import (
     load_config,
     with_limits_of,
 )
-from epec_ground.errors import ConfigError, HistoryError
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from epec_ground.base.fileio import atomic_write_text
 from epec_ground.config import TrendConfig
-from epec_ground.fileio import atomic_write_text
 from epec_ground.history import CorrectionArrays, VerificationRecord
 from epec_ground.report.plots import AXES, plot_field, plot_trend, plot_uncertainty
 
@@ -364,7 +364,7 @@ def stated_placements(verifications: Sequence[VerificationRecord], history
     """Each verification with the 95 % radius its uplink stated (the uplink found by its
     digest in the history, read and verified); uplinks that cannot be read or state no
     uncertainty are left out."""
-    from epec_ground.errors import EpecError
+    from epec_ground.base.errors import EpecError
     from epec_ground.uplink import read_uplink
 
     out = []

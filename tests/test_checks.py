@@ -9,6 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from epec_ground.base.errors import UnreachableError
 from epec_ground.checks import (
     Check,
     check_correction_magnitude,
@@ -24,7 +25,6 @@ from epec_ground.checks import (
     failed,
 )
 from epec_ground.config import ChecksConfig, DetectorConfig
-from epec_ground.errors import UnreachableError
 
 CFG = ChecksConfig()
 

@@ -8,8 +8,8 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
+from epec_ground.base.errors import ConfigError
 from epec_ground.config import EpecConfig, load_config
-from epec_ground.errors import ConfigError
 
 
 def _write(tmp_path, mapping):

@@ -7,12 +7,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from epec_ground.base.errors import InputError
 from epec_ground.config import CorrectionConfig, EpecConfig
 from epec_ground.downlink.pairing import pair_products
 from epec_ground.downlink.pds3 import read_pds3
 from epec_ground.downlink.targets import Target
 from epec_ground.epec import correct, measure, verify
-from epec_ground.errors import InputError
 from tests.e2e.synthetic import PairSpec, at_target_pose, models, write_pair
 
 CFG = EpecConfig()

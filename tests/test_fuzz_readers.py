@@ -17,10 +17,10 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from epec_ground.base.errors import InputError
 from epec_ground.downlink.lab import read_lab
 from epec_ground.downlink.pds3 import read_pds3, write_pds3
 from epec_ground.downlink.targets import load_targets
-from epec_ground.errors import InputError
 
 FUZZ = settings(max_examples=60, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,

@@ -3,10 +3,11 @@
 Three rules, each over every module of ``camera_models`` and ``epec_ground``:
 
 1. **No upward import.** Ranks, lowest first (an import may go to its own rank or below):
-   base (``errors``, ``fileio``, ``yamlio``, ``plain``, ``transforms``, ``config``) →
-   ``camera_models`` → ``fiducial``, ``arm`` → ``epec`` (with ``checks``) → ``downlink``,
-   ``uplink``, ``report``, ``history``, ``calibration``, ``uncertainty`` → ``pipeline``,
-   ``review``, ``trend`` → ``sim`` (the synthetic rover, which may use
+   ``epec_ground.base`` (``errors``, ``fileio``, ``yamlio``, ``plain``, ``transforms``,
+   ``units``, ``identity``) → ``config`` (the base layer's configuration, under the name SPEC
+   §2 gives it) → ``camera_models`` → ``fiducial``, ``arm`` → ``epec`` (with ``checks``) →
+   ``downlink``, ``uplink``, ``report``, ``history``, ``calibration``, ``uncertainty`` →
+   ``pipeline``, ``review``, ``trend`` → ``sim`` (the synthetic rover, which may use
    everything below it) → ``cli``, ``demo``. ``camera_models`` imports nothing from
    ``epec_ground`` at all (it is a library of its own). Function-level imports count (a lazy
    import is still a dependency); imports under ``if TYPE_CHECKING:`` do not (they never run
@@ -39,8 +40,8 @@ ROOTS = ("camera_models", "epec_ground")
 
 #: Ranks of ../shared/DESIGN.md, lowest first; a module takes the rank of its longest prefix.
 RANKS: tuple[tuple[str, ...], ...] = (
-    ("epec_ground", "epec_ground.errors", "epec_ground.fileio", "epec_ground.yamlio",
-     "epec_ground.plain", "epec_ground.transforms", "epec_ground.config"),
+    ("epec_ground", "epec_ground.base"),
+    ("epec_ground.config",),
     ("camera_models",),
     ("epec_ground.fiducial", "epec_ground.arm"),
     ("epec_ground.epec", "epec_ground.checks"),

@@ -323,7 +323,7 @@ def test_the_default_placement_limit_is_the_vehicles_requirement():
 def test_uncertainty_block_survives_the_digest(tmp_path):
     """The uplink's uncertainty block is written in SPEC §4 order, read back exactly, and
     covered by the digest (an edited radius is caught)."""
-    from epec_ground.errors import TamperError
+    from epec_ground.base.errors import TamperError
     from epec_ground.uncertainty import combine
     from epec_ground.uplink import read_uplink, write_uplink
     from tests.uplink.test_uplink import sample_doc

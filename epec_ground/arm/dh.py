@@ -25,8 +25,8 @@ import numpy as np
 from epec_ground.arm import inverse as _inverse
 from epec_ground.arm import sag as _sag
 from epec_ground.arm.joints import N_JOINTS, as_joints
-from epec_ground.errors import ConfigError, InputError
-from epec_ground.transforms import rotation_from_vector
+from epec_ground.base.errors import ConfigError, InputError
+from epec_ground.base.transforms import rotation_from_vector
 
 MARS_GRAVITY_MPS2 = 3.71
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from epec_ground.arm.joints import N_JOINTS
 from epec_ground.arm.sag import commanded_for_sagged
-from epec_ground.errors import ConfigError, InputError, UnreachableError
+from epec_ground.base.errors import ConfigError, InputError, UnreachableError
 
 if TYPE_CHECKING:   # dh imports this module for Arm.inverse and Arm.inverse_all
     from epec_ground.arm.dh import Arm

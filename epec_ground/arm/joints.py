@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from epec_ground.errors import InputError
+from epec_ground.base.errors import InputError
 
 N_JOINTS = 5
 

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from epec_ground.arm.joints import N_JOINTS, as_joints
-from epec_ground.errors import InputError
+from epec_ground.base.errors import InputError
 
 if TYPE_CHECKING:   # dh imports this module for Arm.forward(gravity=) and sag_deflection_rad
     from epec_ground.arm.dh import Arm

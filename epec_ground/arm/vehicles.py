@@ -31,9 +31,9 @@ import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from epec_ground.arm.dh import MARS_GRAVITY_MPS2, N_JOINTS, Arm, Tool
-from epec_ground.errors import ConfigError
-from epec_ground.fileio import read_bounded
-from epec_ground.yamlio import MAX_YAML_BYTES, first_validation_problem
+from epec_ground.base.errors import ConfigError
+from epec_ground.base.fileio import read_bounded
+from epec_ground.base.yamlio import MAX_YAML_BYTES, first_validation_problem
 
 HALF_PI = np.pi / 2.0
 

@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 
-from epec_ground.errors import EpecError, InputError, OutputError, display_path
+from epec_ground.base.errors import EpecError, InputError, OutputError, display_path
 
 #: Folders whose files are kernel or device interfaces even when ``stat`` calls them regular
 #: (``/proc/kmsg`` says 0 bytes and a read blocks until the kernel logs): never an input.

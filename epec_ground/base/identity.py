@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import unicodedata
 
-from epec_ground.errors import InputError
+from epec_ground.base.errors import InputError
 
 
 def _normalised(name: str) -> str:

@@ -14,7 +14,7 @@ from functools import cache
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from epec_ground.errors import EpecError, InputError
+from epec_ground.base.errors import EpecError, InputError
 
 #: A rotation matrix ``R`` is accepted when ``R R^T`` is within this of the identity.
 ORTHONORMAL_ATOL = 1e-6

@@ -18,8 +18,8 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from epec_ground.errors import EpecError, InputError
-from epec_ground.fileio import read_bounded
+from epec_ground.base.errors import EpecError, InputError
+from epec_ground.base.fileio import read_bounded
 
 #: A YAML input larger than this is refused unread when its reader names no smaller bound.
 MAX_YAML_BYTES = 16 * 1024 * 1024

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.transforms import rotation_from_vector, skew
+from epec_ground.base.transforms import rotation_from_vector, skew
 
 
 def _model_vector(model: Any, name: str) -> np.ndarray:

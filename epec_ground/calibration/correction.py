@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
+from epec_ground.base.errors import EpecError, InputError, UnreachableError
 from epec_ground.calibration.file_format import CalibrationFile
 from epec_ground.calibration.nominal_digests import arm_sha256, camera_sha256
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
-from epec_ground.errors import EpecError, InputError, UnreachableError
 
 _CALIBRATED: dict[tuple, Any] = {}
 

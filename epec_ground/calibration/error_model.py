@@ -40,9 +40,9 @@ import numpy as np
 
 from epec_ground.arm.dh import N_JOINTS, Arm
 from epec_ground.arm.joints import as_joints as _as_joints
+from epec_ground.base.errors import InputError
 from epec_ground.calibration.camera_change import CameraErrors, project_changed, skew, so3_jacobians
 from epec_ground.config import CalibrationConfig
-from epec_ground.errors import InputError
 
 EYES = ("left", "right")
 #: Smallest compliance factor ``1 + s`` the model accepts (a negative compliance is not a

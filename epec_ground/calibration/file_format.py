@@ -22,14 +22,14 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
 
+from epec_ground.base.errors import InputError
+from epec_ground.base.fileio import atomic_write_bytes
+from epec_ground.base.yamlio import first_validation_problem
 from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.calibration.fit import CalibrationData, FitResult, HeldOut
 from epec_ground.calibration.nominal_digests import arm_sha256, camera_sha256, sha256_json
 from epec_ground.config import CalibrationConfig
-from epec_ground.errors import InputError
-from epec_ground.fileio import atomic_write_bytes
 from epec_ground.uplink import digested_bytes, emit_yaml, read_digested
-from epec_ground.yamlio import first_validation_problem
 
 CALIBRATION_SCHEMA = "epec-calibration/1"
 #: A calibration file holds a covariance: larger than an uplink, still bounded.

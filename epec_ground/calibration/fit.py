@@ -35,9 +35,9 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
+from epec_ground.base.errors import InputError
 from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.config import CalibrationConfig
-from epec_ground.errors import InputError
 
 #: Largest number of leave-one-sol-out folds; more sols are grouped (consecutive sols).
 MAX_FOLDS = 12

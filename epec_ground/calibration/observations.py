@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from epec_ground.base.errors import InputError
 from epec_ground.calibration.fit import CalibrationData
-from epec_ground.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,6 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
     nominal camera pair; the others are named in ``notes``.
 
     Raises ``InputError`` when no observation can be used."""
-    from camera_models.io import model_from_mapping
 
     records = [o for o in history.observations(vehicle, from_sol, to_sol)
                if usable_detection(o) and o.left_px is not None and o.right_px is not None]
@@ -75,11 +74,11 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
                            | {(vehicle, int(o.sol)) for o in records})
     models = []
     for sha in (left_sha, right_sha):
-        mapping = history.camera_model(sha)
-        if mapping is None:
+        model = history.camera(sha)
+        if model is None:
             raise InputError(f"camera model {sha[:12]} named by an observation is not in the "
                              "history", path=history.path)
-        models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+        models.append(model)
 
     def pair(values, width):
         return np.array([np.nan] * width if values is None else values, dtype=float)
@@ -99,8 +98,8 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
 def data_sha256(data: CalibrationData) -> str:
     """SHA-256 of the observations a calibration used (the history file itself changes
     with every record, so the provenance names what was read from it)."""
+    from epec_ground.base.plain import plain
     from epec_ground.calibration.nominal_digests import sha256_json
-    from epec_ground.plain import plain
 
     return sha256_json({"vehicle": data.vehicle, "sols": data.sols.tolist(),
                         "product_ids": [list(p) for p in data.product_ids],

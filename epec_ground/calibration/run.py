@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from epec_ground.base.errors import InputError
 from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.calibration.file_format import (
     build_calibration,
@@ -25,7 +26,6 @@ from epec_ground.calibration.fit import (
     usability,
 )
 from epec_ground.config import EpecConfig, config_sha256
-from epec_ground.errors import InputError
 
 
 @dataclass(frozen=True)

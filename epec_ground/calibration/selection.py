@@ -10,9 +10,9 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+from epec_ground.base.errors import InputError, display_path
 from epec_ground.calibration.file_format import CalibrationFile, read_calibration
 from epec_ground.config import EpecConfig
-from epec_ground.errors import InputError, display_path
 
 
 @functools.lru_cache(maxsize=8)

@@ -21,8 +21,8 @@ from typing import Any, NoReturn
 
 import click
 
-from epec_ground.errors import EpecError, display_path
-from epec_ground.fileio import os_reason
+from epec_ground.base.errors import EpecError, display_path
+from epec_ground.base.fileio import os_reason
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -174,8 +174,8 @@ def tolerant_streams() -> None:
 def operator_name(_ctx: Any, _param: Any, value: str | None) -> str:
     """Click callback of ``--operator``: the name given, else the login name (SPEC §4:
     recorded as ``prepared_by``)."""
-    from epec_ground.errors import InputError
-    from epec_ground.identity import identity_name
+    from epec_ground.base.errors import InputError
+    from epec_ground.base.identity import identity_name
     from epec_ground.uplink import login_name
 
     if value is None:

@@ -30,7 +30,7 @@ def skip_approval_files(paths: Iterable[Path]) -> list[Path]:
 
 def _stated(path: Path) -> tuple[float | None, float | None]:
     """(stated p95 radius, |correction|) in metres of the file, as it says now."""
-    from epec_ground.errors import EpecError
+    from epec_ground.base.errors import EpecError
     from epec_ground.uplink import read_uplink
 
     try:

@@ -60,11 +60,11 @@ def main(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
 def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path,
          as_json) -> int:
     from epec_ground.arm import MER_VEHICLES, load_arm
+    from epec_ground.base.errors import InputError
+    from epec_ground.base.fileio import sha256_file
     from epec_ground.calibration.observations import calibration_data, data_sha256
     from epec_ground.calibration.run import calibrate
     from epec_ground.config import load_config
-    from epec_ground.errors import InputError
-    from epec_ground.fileio import sha256_file
     from epec_ground.history import CalibrationRecord, History
 
     if from_sol is not None and to_sol is not None and from_sol > to_sol:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import click
 
+from epec_ground.base.errors import shown_text
 from epec_ground.cli._common import (
     HISTORY_ENV,
     command,
@@ -33,7 +34,6 @@ from epec_ground.cli._common import (
     to_json,
     vehicle_name,
 )
-from epec_ground.errors import shown_text
 
 
 def _err(line: str) -> None:
@@ -134,8 +134,8 @@ def main(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
 def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_path, new_history,
          operator, vehicle, arm_path, as_json, workers, calibration_path=None) -> int:
     """Every check of the usage before any work, then the sols, then the exit status."""
+    from epec_ground.base.errors import InputError
     from epec_ground.calibration.selection import calibration_file
-    from epec_ground.errors import InputError
     from epec_ground.pipeline import targets_file
 
     config = _judged_config(config_path, history_path, calibration_path)
@@ -172,8 +172,8 @@ def _judged_config(config_path, history_path, calibration_path):
 
 def _check_recorded_calibration(calibration, history_path, history_existed: bool) -> None:
     """``InputError`` unless the history records this calibration file (SPEC §8)."""
+    from epec_ground.base.errors import HistoryError, InputError, display_path
     from epec_ground.calibration.selection import recorded_calibration
-    from epec_ground.errors import HistoryError, InputError, display_path
     from epec_ground.history import History
 
     if not history_existed:
@@ -193,7 +193,7 @@ def _arm_source(vehicle, arm_path):
     """``--arm`` or the vehicle's flight arm (None: each sol's vehicle), loaded once: a bad
     arm file is bad usage, before any work."""
     from epec_ground.arm import MER_VEHICLES
-    from epec_ground.errors import InputError
+    from epec_ground.base.errors import InputError
 
     if vehicle is not None and vehicle not in MER_VEHICLES and arm_path is None:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")
@@ -291,7 +291,7 @@ def _history_exists(history_path, new_history: bool) -> bool:
     """Whether the history exists; bad usage (``HistoryError``, exit 2, nothing written) when
     it does not and ``--new-history`` was not given, or it cannot be created. A PostgreSQL
     database must exist and be reachable; its schema is what ``--new-history`` creates."""
-    from epec_ground.errors import HistoryError
+    from epec_ground.base.errors import HistoryError
     from epec_ground.history import History
     from epec_ground.history.location import is_postgres
 

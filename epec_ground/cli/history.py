@@ -211,9 +211,9 @@ def _show(uplink_file, digest, history_path, as_json) -> int:
 
 
 def _move(uplink_file, wanted, by, detail, history_path) -> int:
+    from epec_ground.base.identity import identity_name
     from epec_ground.history import History
     from epec_ground.history.ledger import LedgerRefusal
-    from epec_ground.identity import identity_name
 
     by = identity_name(by, what="--by")     # recorded as compared (issue 26)
     digest = _digest_of(uplink_file, None)
@@ -289,7 +289,7 @@ def _config(set_path, show_it, by, history_path) -> int:
         click.echo(yaml.safe_dump(json.loads(text), sort_keys=False).rstrip())
         return 0
     new = load_config(set_path)
-    from epec_ground.identity import identity_name
+    from epec_ground.base.identity import identity_name
     from epec_ground.uplink import login_name
 
     with History.open(history_path, create=False) as history:

@@ -53,7 +53,7 @@ def _provenance_lines(doc) -> list[str]:
     cameras measured there (paper Table IV)."""
     if doc is None:
         return []
-    from epec_ground.units import mm
+    from epec_ground.base.units import mm
 
     lines = [f"prepared by {doc.prepared_by or '— (not recorded in this file)'}"]
     again = doc.correction.recorrection
@@ -237,8 +237,8 @@ def main(uplinks, against, history_path, config_path, arm_source, downlink_roots
 def _run(uplinks, against, history_path, config_path, arm_source, approve, reviewer,
          as_json, downlink_roots=()) -> int:
     from epec_ground.archive import Archive, use
+    from epec_ground.base.errors import EpecError
     from epec_ground.cli.batch import skip_approval_files, summary_row, summary_table
-    from epec_ground.errors import EpecError
     from epec_ground.history import History
     from epec_ground.mission import given_config, judge, mission_config
 
@@ -248,7 +248,7 @@ def _run(uplinks, against, history_path, config_path, arm_source, approve, revie
         raise click.UsageError("--reviewer is only used with --approve")
     uplinks = skip_approval_files(uplinks)
     if reviewer:    # recorded as compared: look-alike names are one person (issue 26)
-        from epec_ground.identity import identity_name
+        from epec_ground.base.identity import identity_name
 
         reviewer = identity_name(reviewer, what="--reviewer")
     given = given_config(config_path)

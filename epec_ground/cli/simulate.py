@@ -20,6 +20,7 @@ from pathlib import Path
 import click
 
 from epec_ground import __version__
+from epec_ground.arm.vehicles import MER_VEHICLES
 from epec_ground.cli._common import (
     HELP_SETTINGS,
     command,
@@ -183,7 +184,7 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
 @click.option("--set", "set_name", type=click.Choice(_SET_NAMES),
               help="Table II error set of the rover's hardware.  [default: combined1]")
 @click.option("--sol", type=click.IntRange(min=0), help="Sol number.  [default: 100]")
-@click.option("--vehicle", type=click.Choice(["MER1", "MER2"]),
+@click.option("--vehicle", type=click.Choice(MER_VEHICLES),
               help="Vehicle and flight arm.  [default: MER1]")
 @click.option("--conditions", help="clean, mixed, or a Conditions preset name.  "
                                    "[default: clean]")
@@ -297,7 +298,7 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, unapp
 def _require_approval(uplink: Path) -> None:
     """Refuse (``InputError`` naming the file) an uplink without an intact approval of its
     own digest beside it: the rover executes only approved commands (SPEC §5)."""
-    from epec_ground.errors import EpecError, InputError
+    from epec_ground.base.errors import EpecError, InputError
     from epec_ground.uplink import approval_path_for, read_approval, read_uplink
 
     doc = read_uplink(uplink)

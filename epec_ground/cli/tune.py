@@ -20,9 +20,9 @@ from typing import TYPE_CHECKING
 import click
 import numpy as np
 
+from epec_ground.base.errors import InputError
 from epec_ground.cli._common import command, exit_status_help, run_guarded
 from epec_ground.config import load_config, save_config
-from epec_ground.errors import InputError
 
 if TYPE_CHECKING:   # the detector loads numba: --help answers without it
     from epec_ground.fiducial.tune import LabelledSet
@@ -101,7 +101,7 @@ def _run(labels, per_kind, camera_model, right_camera_model, seed, config_path, 
 
 
 def _write_csv(rows: list[dict], path: Path) -> None:
-    from epec_ground.fileio import atomic_write_text
+    from epec_ground.base.fileio import atomic_write_text
 
     header = ["kind", "correct", "score", "contrast", "aspect_error", "peak_curvature"]
     if rows and "ray_gap_m" in rows[0]:

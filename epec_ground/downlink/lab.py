@@ -31,6 +31,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from camera_models import CameraModelError, load_model
+from epec_ground.base.errors import InputError
+from epec_ground.base.fileio import read_bounded, regular_file_stat
+from epec_ground.base.yamlio import MAX_YAML_BYTES, first_validation_problem, read_yaml_file
 from epec_ground.downlink.product import (
     MAX_IMAGE_PIXELS,
     Compression,
@@ -40,9 +43,6 @@ from epec_ground.downlink.product import (
     validate_gravity,
     validate_joints,
 )
-from epec_ground.errors import InputError
-from epec_ground.fileio import read_bounded, regular_file_stat
-from epec_ground.yamlio import MAX_YAML_BYTES, first_validation_problem, read_yaml_file
 
 #: A lab image file larger than this is refused unread (an uncompressed 16-bit TIFF at the
 #: pixel limit, plus room for its header).

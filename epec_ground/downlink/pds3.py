@@ -21,6 +21,8 @@ import pvl
 
 from camera_models import CameraModelError
 from camera_models.io import model_from_pds_group, model_to_pds_group
+from epec_ground.base.errors import InputError
+from epec_ground.base.fileio import atomic_write_bytes, read_bounded
 from epec_ground.downlink.product import (
     MAX_IMAGE_PIXELS,
     Compression,
@@ -30,8 +32,6 @@ from epec_ground.downlink.product import (
     validate_gravity,
     validate_joints,
 )
-from epec_ground.errors import InputError
-from epec_ground.fileio import atomic_write_bytes, read_bounded
 
 #: Attached labels larger than this are not labels (the real MER EDR labels are ~24 KiB).
 MAX_LABEL_BYTES = 1 << 20

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from epec_ground.errors import InputError, display_path, shown_text
+from epec_ground.base.errors import InputError, display_path, shown_text
 
 #: Joint angles beyond this magnitude are not encoder readings of a revolute IDD joint.
 MAX_ABS_JOINT_RAD = 4.0 * math.pi

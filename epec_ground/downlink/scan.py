@@ -5,11 +5,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from epec_ground.base.errors import EpecError, InputError
+from epec_ground.base.fileio import name_as_text
 from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES, read_lab
 from epec_ground.downlink.pds3 import is_pds3_path, read_pds3
 from epec_ground.downlink.product import Problem, Product
-from epec_ground.errors import EpecError, InputError
-from epec_ground.fileio import name_as_text
 
 
 def product_paths(directory: str | Path) -> list[Path]:

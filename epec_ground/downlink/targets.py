@@ -19,9 +19,9 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from epec_ground.errors import InputError
-from epec_ground.fileio import atomic_write_text
-from epec_ground.yamlio import read_yaml_file, validate_model
+from epec_ground.base.errors import InputError
+from epec_ground.base.fileio import atomic_write_text
+from epec_ground.base.yamlio import read_yaml_file, validate_model
 
 #: Product ids and target ids are plain names: they end up in file names and SQL rows.
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")

@@ -51,8 +51,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from epec_ground.base.errors import DetectionError
 from epec_ground.config import EpecConfig, FiducialConfig
-from epec_ground.errors import DetectionError
 from epec_ground.fiducial.edges import RingEdges, _gain_spread, fit_constants, fit_edges
 from epec_ground.fiducial.kernels import (
     box_count_at_least,

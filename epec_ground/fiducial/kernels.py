@@ -2,9 +2,9 @@
 
 Why compiled. A detection touches a few tens of thousands of image samples (the coarse
 search's shifts times the template's points, then a few hundred per edge-fit round): a few
-microseconds of arithmetic. Written as numpy array expressions it cost about 2,000 numpy
-calls per detection, each with microseconds of overhead, which is what made the detector
-10x slower than ``cv2.matchTemplate`` on the same window. The loops below do the same
+microseconds of arithmetic. As numpy array expressions the same arithmetic is about 2,000
+numpy calls per detection, each with microseconds of overhead, more than the arithmetic
+itself (the CHANGELOG keeps the measurements). The loops below do the same
 arithmetic in one call each, and the stages compose them into whole compiled stages
 (``search._full_search``, ``edges.fit_edges``, ``detect._measure``): after the template's
 projection a detection is three calls (``benchmarks/bench_detector.py``, "Speed").

@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from epec_ground.errors import DetectionError
+from epec_ground.base.errors import DetectionError
 from epec_ground.fiducial.kernels import (
     bilinear_flat,
     gaussian_blur,

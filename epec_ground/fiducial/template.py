@@ -27,10 +27,10 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
+from epec_ground.base.errors import DetectionError
+from epec_ground.base.transforms import check_transform
 from epec_ground.config import FiducialConfig
-from epec_ground.errors import DetectionError
 from epec_ground.fiducial.kernels import edge_aspect_ratio, edge_normals
-from epec_ground.transforms import check_transform
 
 
 @dataclass(frozen=True)

@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from epec_ground.base.errors import InputError
+from epec_ground.base.fileio import read_bounded
+from epec_ground.base.yamlio import MAX_YAML_BYTES
 from epec_ground.config import EpecConfig
-from epec_ground.errors import InputError
 from epec_ground.fiducial.metrics import aspect_error
-from epec_ground.fileio import read_bounded
-from epec_ground.yamlio import MAX_YAML_BYTES
 
 #: metric name -> (direction, config section, config field). "min": value >= threshold.
 METRICS: dict[str, tuple[str, str, str]] = {

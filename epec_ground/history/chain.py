@@ -31,7 +31,7 @@ import sqlite3
 from collections.abc import Iterable
 from pathlib import Path
 
-from epec_ground.errors import HistoryError
+from epec_ground.base.errors import HistoryError
 from epec_ground.history import dialect
 
 CHAIN_TABLE = "sol_chain"
@@ -50,7 +50,7 @@ REFERENCED = {"camera_models": ("sha256", ("left_camera_sha256", "right_camera_s
 
 def load_key() -> bytes | None:
     """The HMAC key from the file ``EPEC_KEY_FILE`` names (None when unset)."""
-    from epec_ground.fileio import read_bounded
+    from epec_ground.base.fileio import read_bounded
 
     name = os.environ.get(KEY_FILE_ENV)
     if not name:

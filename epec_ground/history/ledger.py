@@ -37,7 +37,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from epec_ground.errors import EpecError
+from epec_ground.base.errors import EpecError
 
 STATES = ("prepared", "approved", "uplinked", "executed", "verified", "superseded", "revoked")
 #: A command in one of these is the current one of its vehicle, sol and target.

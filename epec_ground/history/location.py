@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from epec_ground.errors import POSTGRES_SCHEMES, redact
+from epec_ground.base.errors import POSTGRES_SCHEMES, redact
 
 
 def is_postgres(history: str | os.PathLike | None) -> bool:

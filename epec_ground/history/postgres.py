@@ -20,7 +20,7 @@ import re
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
-from epec_ground.errors import HistoryError, redact
+from epec_ground.base.errors import HistoryError, redact
 
 #: The advisory lock every writer holds for its transaction ("EPEC" in ASCII).
 WRITER_LOCK_KEY = 0x45504543

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.errors import HistoryError
-from epec_ground.fileio import path_text
-from epec_ground.plain import plain
+from epec_ground.base.errors import HistoryError
+from epec_ground.base.fileio import path_text
+from epec_ground.base.plain import plain
 
 Vec3 = tuple[float, float, float]
 

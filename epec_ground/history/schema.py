@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from epec_ground.errors import HistoryError
+from epec_ground.base.errors import HistoryError
 from epec_ground.history import dialect
 from epec_ground.history.vicinity import cell_key
 

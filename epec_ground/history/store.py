@@ -28,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.errors import HistoryError, redact
-from epec_ground.fileio import no_space_left, regular_file_stat
+from epec_ground.base.errors import HistoryError, redact
+from epec_ground.base.fileio import no_space_left, regular_file_stat
+from epec_ground.base.plain import plain
 from epec_ground.history import chain, dialect, ledger, location, schema, vicinity
 from epec_ground.history.records import (
     ApprovalRecord,
@@ -44,7 +45,6 @@ from epec_ground.history.records import (
     to_row,
 )
 from epec_ground.history.schema import MIGRATIONS, Migration, now_utc
-from epec_ground.plain import plain
 
 DEFAULT_TIMEOUT_S = 5.0
 #: Values per ``IN (...)`` list (SQLite's default limit on parameters is 32766).
@@ -571,8 +571,8 @@ class History:
         the run that recorded it no longer runs on this host; left pending while that run
         may still be writing it (another process, another host). Returns ``{digest:
         "written" | "removed"}`` for the rows settled."""
-        from epec_ground.errors import EpecError
-        from epec_ground.fileio import process_alive
+        from epec_ground.base.errors import EpecError
+        from epec_ground.base.fileio import process_alive
         from epec_ground.uplink import read_uplink
 
         where, params = ("WHERE state = 'pending'", []) if vehicle is None else (
@@ -911,6 +911,15 @@ class History:
         row = self._conn.execute("SELECT model_json FROM camera_models WHERE sha256 = ?",
                                  (sha256,)).fetchone()
         return None if row is None else json.loads(row[0])
+
+    def camera(self, sha256: str):
+        """The camera model recorded under ``sha256`` as a ``camera_models`` object, the one
+        way every reader of the history builds one (None when unknown)."""
+        from camera_models.io import model_from_mapping
+
+        mapping = self.camera_model(sha256)
+        return (None if mapping is None
+                else model_from_mapping(mapping, f"history camera model {sha256[:12]}"))
 
     @_guarded
     def record_calibration(self, record: CalibrationRecord) -> None:

@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from camera_models import CameraModelError
+from epec_ground.base.errors import EpecError
 from epec_ground.config import EpecConfig, config_to_dict, load_config
-from epec_ground.errors import EpecError
 from epec_ground.history import History
 from epec_ground.pipeline.decide import decide, gather_context
 from epec_ground.pipeline.emit import emit

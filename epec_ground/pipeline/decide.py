@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from epec_ground.base.errors import EpecError
 from epec_ground.calibration.correction import (
     calibrated_models,
     check_vicinity_calibrated,
@@ -32,7 +33,6 @@ from epec_ground.checks import Check, check_vicinity
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
-from epec_ground.errors import EpecError
 from epec_ground.history import CorrectionNeighbour, History, ObservationRecord, UplinkRecord
 from epec_ground.pipeline.results import Observation, PairResult, SolMeasurements
 from epec_ground.uncertainty import state_uncertainty
@@ -185,16 +185,9 @@ def earlier_corrections_near_pairs(history: History, sm: SolMeasurements,
 
 def _recorded_cameras(history: History, records) -> dict[str, Any]:
     """The camera models the records name (``*_camera_sha256``), by digest."""
-    from camera_models.io import model_from_mapping
-
-    out = {}
-    for sha in {s for r in records if r is not None
-                for s in (r.left_camera_sha256, r.right_camera_sha256) if s}:
-        mapping = history.camera_model(sha)
-        if mapping is not None:
-            out[sha] = model_from_mapping(mapping, f"history camera model {sha[:12]}")
-    return out
-
+    shas = {s for r in records if r is not None
+            for s in (r.left_camera_sha256, r.right_camera_sha256) if s}
+    return {sha: model for sha in shas if (model := history.camera(sha)) is not None}
 
 
 def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig):

@@ -14,11 +14,8 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import epec_ground
-from epec_ground.calibration.selection import calibration_reference
-from epec_ground.config import EpecConfig, config_json, config_sha256
-from epec_ground.epec import Verification
-from epec_ground.errors import EpecError, OutputError, display_path, shown_text
-from epec_ground.fileio import (
+from epec_ground.base.errors import EpecError, OutputError, display_path, shown_text
+from epec_ground.base.fileio import (
     atomic_write_bytes,
     atomic_write_text,
     folder_lock,
@@ -30,6 +27,10 @@ from epec_ground.fileio import (
     sha256_file,
     write_manifest,
 )
+from epec_ground.base.plain import plain
+from epec_ground.calibration.selection import calibration_reference
+from epec_ground.config import EpecConfig, config_json, config_sha256
+from epec_ground.epec import Verification
 from epec_ground.history import History, UplinkRecord
 from epec_ground.pipeline.decide import SolDecision, TargetDecision
 from epec_ground.pipeline.measure import OUTPUT_SUBFOLDERS
@@ -41,7 +42,6 @@ from epec_ground.pipeline.results import (
     detection_value,
     verification_record,
 )
-from epec_ground.plain import plain
 from epec_ground.report.html import write_report
 from epec_ground.uplink import (
     CommandValues,
@@ -169,7 +169,7 @@ def _remove_voided_approvals(moved) -> list[str]:
     """Remove the ``.approval.yaml`` exports of the commands this run superseded (the history
     keeps the approvals, void): an export still approving the old digest would sit beside
     the new command's file. One line per file removed."""
-    from epec_ground.errors import EpecError
+    from epec_ground.base.errors import EpecError
     from epec_ground.uplink import read_approval
 
     lines = []

@@ -14,6 +14,8 @@ from typing import Any
 
 from camera_models import CameraModelError
 from epec_ground.arm import load_arm
+from epec_ground.base.errors import EpecError, InputError
+from epec_ground.base.fileio import name_as_text, refuse_symlinked_folders, sha256_file
 from epec_ground.calibration.correction import measure_calibrated
 from epec_ground.calibration.selection import calibration_file, refuse_calibration_after
 from epec_ground.config import EpecConfig
@@ -22,8 +24,6 @@ from epec_ground.downlink.product import Problem
 from epec_ground.downlink.scan import scan_downlink, with_image
 from epec_ground.downlink.targets import load_targets
 from epec_ground.epec import Measurement, measure
-from epec_ground.errors import EpecError, InputError
-from epec_ground.fileio import name_as_text, refuse_symlinked_folders, sha256_file
 from epec_ground.pipeline.results import PairResult, SolMeasurements
 from epec_ground.report.overlays import write_pair_overlay
 

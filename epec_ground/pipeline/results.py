@@ -10,11 +10,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from epec_ground.base.errors import shown_text
 from epec_ground.calibration.nominal_digests import camera_sha256
 from epec_ground.downlink.product import Problem
 from epec_ground.downlink.targets import Target, TargetSet
 from epec_ground.epec import Command, Measurement, Verification
-from epec_ground.errors import shown_text
 from epec_ground.history.records import ObservationRecord, VerificationRecord, record_of
 
 
@@ -212,7 +212,7 @@ class SolResult:
     def messages(self) -> list[str]:
         """One line per thing a person must look at: unreadable or unpaired products,
         rejected observations, targets left without a command."""
-        from epec_ground.units import mm
+        from epec_ground.base.units import mm
 
         lines = [*self.notes, *(str(p) for p in self.problems)]
         for o in self.observations:

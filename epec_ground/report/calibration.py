@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.fileio import atomic_write_text
+from epec_ground.base.fileio import atomic_write_text
 from epec_ground.report.html import _CSS
 from epec_ground.report.mpl import agg_pyplot
 from epec_ground.report.plots import save_figure

@@ -18,9 +18,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from epec_ground.base.errors import shown_text
+from epec_ground.base.fileio import atomic_write_text
 from epec_ground.checks import format_check_limit, format_check_quantity
-from epec_ground.errors import shown_text
-from epec_ground.fileio import atomic_write_text
 from epec_ground.report.overlays import shows_rejected_detection
 
 if TYPE_CHECKING:   # the pipeline imports this module to write its report

@@ -14,8 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from epec_ground.errors import OutputError
-from epec_ground.fileio import atomic_write_bytes
+from epec_ground.base.errors import OutputError
+from epec_ground.base.fileio import atomic_write_bytes
 
 #: Colours (BGR): predicted = commanded, blue circles; detected = green (paper Fig. 13).
 PREDICTED_BGR = (255, 140, 30)

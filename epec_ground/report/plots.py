@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from epec_ground.fileio import atomic_write_bytes
+from epec_ground.base.fileio import atomic_write_bytes
 from epec_ground.history import CorrectionArrays, VerificationRecord
 from epec_ground.report.mpl import agg_pyplot
 

@@ -11,10 +11,10 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from epec_ground.errors import EpecError, InputError
-from epec_ground.fileio import atomic_write_bytes, read_bounded
+from epec_ground.base.errors import EpecError, InputError
+from epec_ground.base.fileio import atomic_write_bytes, read_bounded
+from epec_ground.base.identity import identity_name, same_person
 from epec_ground.history import History
-from epec_ground.identity import identity_name, same_person
 from epec_ground.uplink import UplinkDocument, approval_path_for, read_approval, write_approval
 
 if TYPE_CHECKING:
@@ -71,7 +71,7 @@ def approval_refusal(result: ReviewResult, reviewer: str) -> str | None:
     if prepared_by is None:
         return ("the uplink does not say who prepared it (no prepared_by): two people per "
                 "command cannot be checked")
-    if same_person(prepared_by, reviewer):   # look-alikes too (epec_ground.identity)
+    if same_person(prepared_by, reviewer):   # look-alikes too (epec_ground.base.identity)
         return (f"{identity_name(reviewer)} prepared this command (prepared_by); another "
                 "person must approve it (two people per command)")
     return None

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from epec_ground.base.errors import EpecError, InputError
 from epec_ground.calibration.correction import (
     calibrated_correction,
     calibrated_models,
@@ -23,21 +24,18 @@ from epec_ground.calibration.file_format import CalibrationFile, read_calibratio
 from epec_ground.calibration.selection import recorded_calibration
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
-from epec_ground.errors import EpecError, InputError
 from epec_ground.review.history import recorded_observation
 
 
 def recorded_cameras(history, record) -> list:
     """The left and right camera models an observation was measured with, from the
     history by their digests (InputError naming a missing one)."""
-    from camera_models.io import model_from_mapping
-
     models = []
     for sha in (record.left_camera_sha256, record.right_camera_sha256):
-        mapping = history.camera_model(sha)
-        if mapping is None:
+        model = history.camera(sha)
+        if model is None:
             raise InputError(f"camera model {sha[:12]} is not in the history")
-        models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+        models.append(model)
     return models
 
 
@@ -87,7 +85,7 @@ def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) ->
     :func:`check_calibration`)."""
     from types import SimpleNamespace
 
-    from epec_ground.fileio import sha256_file
+    from epec_ground.base.fileio import sha256_file
 
     ref = doc_uplink.calibration
     limit = config.checks.vicinity_tolerance_m
@@ -135,7 +133,7 @@ def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Chec
     or forged: DO NOT UPLINK), and the correction must come out again from it (within
     ``checks.ik_consistency_m``). The ``correction_magnitude`` is the review's own, of the
     uplinked ``correction_m``."""
-    from epec_ground.fileio import sha256_file
+    from epec_ground.base.fileio import sha256_file
 
     ref = doc_uplink.calibration
     limit = config.checks.ik_consistency_m

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.errors import EpecError
+from epec_ground.base.errors import EpecError
 from epec_ground.history import History, UplinkRecord
 from epec_ground.review.file import vec
 from epec_ground.uplink import UplinkDocument, read_approval, read_uplink

@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
+from epec_ground.base.errors import EpecError
+from epec_ground.base.units import mm
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
-from epec_ground.errors import EpecError
-from epec_ground.units import mm
 
 #: Recorded and re-derived values agree to this (they are the same doubles when honest).
 SAME_M = 1e-9
@@ -192,7 +192,7 @@ def missing_reason(what: str, doc: Any, observation: Any, path: Path, sha256: st
 
 
 def _same_file(path: Path, sha256: str) -> bool:
-    from epec_ground.fileio import sha256_file
+    from epec_ground.base.fileio import sha256_file
 
     try:
         return path.is_file() and sha256_file(path) == sha256
@@ -261,7 +261,7 @@ def check_gravity(doc: Any, observation: Any, config: EpecConfig) -> Check:
 
 def check_joint_branch(doc: Any, observation: Any, arm: Any) -> Check:
     """The joints are the IK branch nearest the imaged joints."""
-    from epec_ground.errors import UnreachableError
+    from epec_ground.base.errors import UnreachableError
 
     if doc.correction.source != "fresh":
         return Check("joint_branch", True, None, None, "not from one observation")

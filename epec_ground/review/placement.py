@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from epec_ground.base.errors import EpecError, InputError
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
-from epec_ground.errors import EpecError, InputError
 from epec_ground.history import History
 from epec_ground.review.history import recorded_observation
 from epec_ground.uplink import UplinkDocument

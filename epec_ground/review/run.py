@@ -20,9 +20,9 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from epec_ground.base.errors import EpecError, InputError, TamperError
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig, config_sha256, load_config
-from epec_ground.errors import EpecError, InputError, TamperError
 from epec_ground.history import History
 from epec_ground.review.approval import approval_refusal, approve, stale_approval_note
 from epec_ground.review.diff import CommandDiff, diff_commands, history_baseline

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from epec_ground.base.errors import ConfigError
 from epec_ground.config import FiducialConfig
-from epec_ground.errors import ConfigError
 
 #: Largest value of a 12-bit MER image sample.
 MAX_DN = 4095

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from epec_ground.errors import UnreachableError
+from epec_ground.base.errors import UnreachableError
 from epec_ground.sim.perturb import (
     PAPER_TABLE_III_MM,
     TABLE_II,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from epec_ground.fileio import atomic_write_bytes, atomic_write_text
+from epec_ground.base.fileio import atomic_write_bytes, atomic_write_text
 from epec_ground.report.mpl import agg_pyplot
 from epec_ground.sim.experiments import LocalityCurve, Workspace
 

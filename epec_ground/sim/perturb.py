@@ -29,13 +29,13 @@ from typing import Any
 
 import numpy as np
 
+from epec_ground.base.errors import InputError
 from epec_ground.calibration.camera_change import (  # noqa: F401  (re-exported for sim users)
     CameraErrors,
     cahv_intrinsics,
     image_x_axis,
     perturb_intrinsics,
 )
-from epec_ground.errors import InputError
 
 # ---------------------------------------------------------------------------------------------
 # Paper Table II (standard deviations) and Table III (the paper's figures, for comparison)

@@ -32,8 +32,9 @@ import cv2
 import numpy as np
 
 from camera_models import crop_camera_model  # noqa: F401  (sim users import it here)
+from epec_ground.base.errors import InputError
+from epec_ground.base.transforms import axis_angle_matrix, check_transform
 from epec_ground.config import FiducialConfig
-from epec_ground.errors import InputError
 from epec_ground.sim.conditions import (
     ARM_HEIGHT_M,
     CABLE_CLEARANCE_M,
@@ -44,7 +45,6 @@ from epec_ground.sim.conditions import (
     ring_mid_radius_m,
 )
 from epec_ground.sim.terrain import intersect_ground, terrain_image
-from epec_ground.transforms import axis_angle_matrix, check_transform
 
 #: Radial width of the dark bezel between the face edge and the turret body edge.
 BEZEL_WIDTH_M = 0.008

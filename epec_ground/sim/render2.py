@@ -36,8 +36,8 @@ import cv2
 import numpy as np
 
 from camera_models import crop_camera_model
+from epec_ground.base.errors import InputError
 from epec_ground.config import FiducialConfig
-from epec_ground.errors import InputError
 from epec_ground.sim.render import tilted_pose
 
 #: Largest value of a 12-bit sample.

@@ -36,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
+from epec_ground.base.errors import InputError, UnreachableError
+from epec_ground.base.plain import plain_tree
 from epec_ground.config import FiducialConfig
 from epec_ground.downlink.targets import Target, TargetSet, write_targets
-from epec_ground.errors import InputError, UnreachableError
-from epec_ground.plain import plain_tree
 from epec_ground.sim.perturb import (
     ArmErrors,
     CameraErrors,

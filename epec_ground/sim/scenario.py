@@ -9,9 +9,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from epec_ground.errors import InputError
+from epec_ground.arm.vehicles import MER_VEHICLES
+from epec_ground.base.errors import InputError
+from epec_ground.base.yamlio import read_yaml_file, validate_model
 from epec_ground.sim.perturb import ERROR_KINDS, TABLE_II
-from epec_ground.yamlio import read_yaml_file, validate_model
 
 
 class Scenario(BaseModel):
@@ -22,7 +23,7 @@ class Scenario(BaseModel):
 
     schema_: Literal["epec-scenario/1"] = Field("epec-scenario/1", alias="schema")
     description: str = ""
-    vehicle: Literal["MER1", "MER2"] = "MER1"
+    vehicle: Literal[MER_VEHICLES] = "MER1"
     error_set: str = "combined1"
     seed: int = 0
     sol: int = Field(100, ge=0)

@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from camera_models import crop_camera_model, triangulate_pixels
+from epec_ground.base.errors import EpecError, InputError
+from epec_ground.base.transforms import axis_angle_matrix
 from epec_ground.config import EpecConfig
-from epec_ground.errors import EpecError, InputError
 from epec_ground.fiducial import detect_ring, pose_through_pixel
 from epec_ground.sim.conditions import Conditions, draw_scene
 from epec_ground.sim.render import face_on_pose, render_eye, tilted_pose
-from epec_ground.transforms import axis_angle_matrix
 
 #: Imaging conditions of the synthetic positives, and the kinds of synthetic negatives.
 SYNTHETIC_CONDITIONS = ("nominal", "heavy_noise", "blur", "glare", "shadow", "occlusion",

@@ -15,10 +15,10 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from epec_ground.errors import InputError
-from epec_ground.fileio import atomic_write_text
-from epec_ground.plain import plain_tree
-from epec_ground.yamlio import read_yaml_file, validate_model
+from epec_ground.base.errors import InputError
+from epec_ground.base.fileio import atomic_write_text
+from epec_ground.base.plain import plain_tree
+from epec_ground.base.yamlio import read_yaml_file, validate_model
 
 TRUTH_SCHEMA = "epec-sim-truth/1"
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from camera_models import CameraModelError
-from epec_ground.errors import EpecError
+from epec_ground.base.errors import EpecError
 from epec_ground.uncertainty.detection import detection_cov_px2
 from epec_ground.uncertainty.sources import (
     CommandPose,

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from epec_ground.errors import EpecError
+from epec_ground.base.errors import EpecError
 from epec_ground.uncertainty.detection import triangulated_pixels
 from epec_ground.uncertainty.statement import UncertaintyError, _sym
 

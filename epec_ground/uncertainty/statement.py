@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import optimize, stats
 
-from epec_ground.errors import EpecError
+from epec_ground.base.errors import EpecError
 
 if TYPE_CHECKING:
     from epec_ground.uncertainty.evidence import GivenCorrection

@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
 
-from epec_ground.errors import InputError, TamperError
-from epec_ground.fileio import atomic_write_bytes
+from epec_ground.base.errors import InputError, TamperError
+from epec_ground.base.fileio import atomic_write_bytes
+from epec_ground.base.yamlio import first_validation_problem, parse_yaml
 from epec_ground.uplink.digest import digested_bytes, read_bytes, split_trailer
-from epec_ground.yamlio import first_validation_problem, parse_yaml
 
 if TYPE_CHECKING:
     from epec_ground.uplink.schema import UplinkDocument

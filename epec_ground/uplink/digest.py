@@ -15,7 +15,7 @@ and the digest is the SHA-256 of every byte of the file before the trailer. It i
 on the raw bytes *before* anything is parsed (:func:`split_trailer`), so an edit anywhere
 above the trailer (a value, a space, a comment, a newline) changes the hash, and an edit in
 the trailer either changes the hex or breaks the trailer's fixed pattern: both raise
-:class:`~epec_ground.errors.TamperError` naming the file. Reading uses
+:class:`~epec_ground.base.errors.TamperError` naming the file. Reading uses
 ``yamlio.parse_yaml`` (``yaml.safe_load``; a tag is a schema error).
 """
 
@@ -31,9 +31,9 @@ from typing import Any
 
 import yaml
 
-from epec_ground.errors import InputError, TamperError
-from epec_ground.fileio import read_bounded
-from epec_ground.yamlio import parse_yaml
+from epec_ground.base.errors import InputError, TamperError
+from epec_ground.base.fileio import read_bounded
+from epec_ground.base.yamlio import parse_yaml
 
 DIGEST_PREFIX = "sha256:"
 MAX_FILE_BYTES = 1 << 20

@@ -9,7 +9,7 @@ emitter, keys in the SPEC §4 order) followed by its digest trailer line. Two ru
 make every single-byte edit detectable and named as tampering:
 
 1. The digest is checked on the raw bytes *before* anything is parsed
-   (``digest.split_trailer``): any edit raises :class:`~epec_ground.errors.TamperError`
+   (``digest.split_trailer``): any edit raises :class:`~epec_ground.base.errors.TamperError`
    naming the file.
 2. After the digest matches, the file must also be its own canonical re-serialization (the
    parsed values written again give the same bytes). So the digest is a function of the
@@ -42,9 +42,10 @@ from pydantic import (
     field_validator,
 )
 
-from epec_ground.errors import InputError, TamperError
-from epec_ground.fileio import atomic_write_bytes
-from epec_ground.identity import identity_name
+from epec_ground.base.errors import InputError, TamperError
+from epec_ground.base.fileio import atomic_write_bytes
+from epec_ground.base.identity import identity_name
+from epec_ground.base.yamlio import first_validation_problem, parse_yaml
 from epec_ground.uplink.approvals import APPROVAL_SCHEMA
 from epec_ground.uplink.digest import (
     lossless_yaml_bytes,
@@ -52,7 +53,6 @@ from epec_ground.uplink.digest import (
     split_trailer,
     trailer_line,
 )
-from epec_ground.yamlio import first_validation_problem, parse_yaml
 
 UPLINK_SCHEMA = "epec-uplink/1"
 UNIT_TOLERANCE = 1e-6
@@ -509,7 +509,7 @@ def read_uplink(path: str | Path, verify: bool = True) -> UplinkDocument:
     >>> read_uplink(path)
     Traceback (most recent call last):
     ...
-    epec_ground.errors.TamperError: ...: digest mismatch: file was edited
+    epec_ground.base.errors.TamperError: ...: digest mismatch: file was edited
     """
     path = Path(path)
     data = read_bytes(path)

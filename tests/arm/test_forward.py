@@ -13,7 +13,7 @@ from epec_ground.arm import (
     approach_from_azimuth_elevation,
     load_arm,
 )
-from epec_ground.errors import ConfigError, InputError
+from epec_ground.base.errors import ConfigError, InputError
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from epec_ground.arm import load_arm
 from epec_ground.arm.inverse import closed_form_branches
-from epec_ground.errors import InputError, UnreachableError
+from epec_ground.base.errors import InputError, UnreachableError
 
 
 def _random_joints(arm, n, rng):

@@ -8,7 +8,7 @@ import pytest
 
 from epec_ground.arm import load_arm
 from epec_ground.arm.sag import gravity_torques_nm, sag_deflection_rad
-from epec_ground.errors import InputError
+from epec_ground.base.errors import InputError
 from tests.arm.mer_labels import STIFFNESS_FIT_LABEL, compare_sag, mer_labels
 from tests.conftest import MER_DATA
 

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from epec_ground.arm import load_arm
-from epec_ground.errors import ConfigError
+from epec_ground.base.errors import ConfigError
 
 LAB_ARM = Path(__file__).resolve().parents[2] / "fixtures" / "arms" / "lab_mockup.yaml"
 

@@ -1,4 +1,4 @@
-"""``epec_ground.fileio``: atomic writes that honour the umask (issue 12 item 9)."""
+"""``epec_ground.base.fileio``: atomic writes that honour the umask (issue 12 item 9)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import stat
 
 import pytest
 
-from epec_ground.fileio import atomic_write_bytes, atomic_write_text, current_umask
+from epec_ground.base.fileio import atomic_write_bytes, atomic_write_text, current_umask
 
 
 @pytest.fixture()

@@ -1,10 +1,15 @@
-"""epec_ground.transforms: the one home of rotations and of rigid-transform validation."""
+"""epec_ground.base.transforms: the one home of rotations and of rigid-transform validation."""
 
 import numpy as np
 import pytest
 
-from epec_ground.errors import DetectionError, InputError
-from epec_ground.transforms import axis_angle_matrix, check_transform, rotation_from_vector, skew
+from epec_ground.base.errors import DetectionError, InputError
+from epec_ground.base.transforms import (
+    axis_angle_matrix,
+    check_transform,
+    rotation_from_vector,
+    skew,
+)
 
 
 def _textbook_rodrigues(vector):

@@ -6,11 +6,11 @@ import os
 
 import pytest
 
+from epec_ground.base.errors import ConfigError, InputError
+from epec_ground.base.yamlio import read_yaml_file
 from epec_ground.config import load_config
-from epec_ground.errors import ConfigError, InputError
 from epec_ground.sim.rover import load_truth
 from epec_ground.sim.scenario import load_scenario
-from epec_ground.yamlio import read_yaml_file
 
 LOADERS = [(load_truth, InputError, "truth file"), (load_scenario, InputError, "scenario"),
            (load_config, ConfigError, "configuration")]

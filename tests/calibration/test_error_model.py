@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from epec_ground.arm import load_arm
+from epec_ground.base.errors import InputError
 from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.config import CalibrationConfig
-from epec_ground.errors import InputError
 from epec_ground.sim.perturb import hazcam_pair
 
 JOINTS = np.array([[0.1, -0.6, 2.0, -1.2, 0.3], [0.0, -0.5, 1.8, -1.0, -0.2],

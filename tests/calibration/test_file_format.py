@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from epec_ground.base.errors import InputError, TamperError
 from epec_ground.calibration.file_format import read_calibration
 from epec_ground.calibration.run import calibrate
 from epec_ground.config import EpecConfig
-from epec_ground.errors import InputError, TamperError
 from epec_ground.sim.rover import SyntheticRover
 
 from .helpers import data_from, error_model, poses

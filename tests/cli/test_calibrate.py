@@ -67,9 +67,9 @@ def test_not_usable_is_exit_1_with_reasons(histories, tmp_path):
     assert "NOT USABLE" in result.output and "not better than the nominal models" in result.output
     assert read_calibration(tmp_path / "MER1_calibration_sol0404.yaml").usable is False
     # epec-correct never uses it (exit 2 before anything is read or written)
+    from epec_ground.base.errors import InputError
     from epec_ground.calibration.selection import calibration_file
     from epec_ground.config import EpecConfig
-    from epec_ground.errors import InputError
 
     config = EpecConfig().model_copy(update={"calibration": EpecConfig().calibration.model_copy(
         update={"path": str(tmp_path / "MER1_calibration_sol0404.yaml")})})

@@ -6,9 +6,9 @@ import pytest
 from click.testing import CliRunner
 
 from camera_models import CameraModelError
+from epec_ground.base.errors import InputError
 from epec_ground.cli import correct, review, simulate, trend
 from epec_ground.cli._common import run_guarded
-from epec_ground.errors import InputError
 
 
 def _boom():

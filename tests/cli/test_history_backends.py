@@ -10,11 +10,11 @@ import shutil
 import pytest
 from click.testing import CliRunner
 
+from epec_ground.base.errors import redact
 from epec_ground.cli.correct import main as correct_main
 from epec_ground.cli.history import main as history_main
 from epec_ground.cli.review import main as review_main
 from epec_ground.cli.trend import main as trend_main
-from epec_ground.errors import redact
 from epec_ground.history import dialect
 from epec_ground.history.location import history_location
 from tests.e2e.synthetic import (

@@ -145,8 +145,8 @@ def test_each_sol_is_finished_and_reported_before_the_next_is_measured(
 
 @pytest.mark.parametrize("errors", [2, 3])
 def test_the_targets_validator_reports_every_problem_at_once(tmp_path, errors):
+    from epec_ground.base.errors import InputError
     from epec_ground.downlink.targets import load_targets
-    from epec_ground.errors import InputError
 
     targets = [{"id": "T1", "position_m": [1, 0, 0], "approach": [0, 0, 2]},
                {"id": "T2", "position_m": [1, 0], "tool": "MB"},

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
+from epec_ground.base.errors import InputError
 from epec_ground.downlink.lab import read_lab
 from epec_ground.downlink.pds3 import read_pds3, write_pds3
-from epec_ground.errors import InputError
 
 #: INST_CMPRS_RATE of the COMPRESSION_PARMS group of each stored EDR (the result; the
 #: IMAGE_REQUEST_PARMS group asked for 4.0 / 3.0 with INST_CMPRS_MODE 1).

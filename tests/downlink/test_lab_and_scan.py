@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import yaml
 
+from epec_ground.base.errors import InputError
 from epec_ground.downlink.lab import read_lab
 from epec_ground.downlink.pds3 import read_pds3, write_pds3
 from epec_ground.downlink.scan import scan_downlink
-from epec_ground.errors import InputError
 
 
 @pytest.fixture(scope="module")

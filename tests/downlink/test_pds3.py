@@ -89,7 +89,7 @@ def test_fast_label_decoder_gives_pvls_own_result(mer_data_dir, name):
 
 
 def test_odl_version_label_is_named_an_unsupported_dialect(tmp_path, mer_data_dir):
-    from epec_ground.errors import InputError
+    from epec_ground.base.errors import InputError
 
     real = (mer_data_dir / "1F483288473EFFCMUFP1214L0M1.IMG").read_bytes()
     odl = tmp_path / "1F483288473EFFCMUFP1214L0M1.IMG"

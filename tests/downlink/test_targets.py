@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import yaml
 
+from epec_ground.base.errors import InputError
 from epec_ground.downlink.targets import load_targets
-from epec_ground.errors import InputError
 
 GOOD = {
     "schema": "epec-targets/1",

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from epec_ground import fileio
-from epec_ground.errors import HistoryError, InputError
+from epec_ground.base import fileio
+from epec_ground.base.errors import HistoryError, InputError
 from epec_ground.history import History
 from epec_ground.uplink import read_uplink
 from tests.e2e.test_hardening import GOOD_TARGET, Run, assert_no_traceback, render_mission
@@ -270,7 +270,7 @@ def test_names_are_recorded_as_compared(tmp_path, file_checks_only, mission, con
     """Item 5: ``--operator`` and ``--reviewer`` are recorded in their normalised form (the
     invisible and full-width characters gone), so the history and the files hold one
     spelling per person."""
-    from epec_ground.identity import identity_key, identity_name, same_person
+    from epec_ground.base.identity import identity_key, identity_name, same_person
 
     assert identity_name("Ｃａｒｏｌ\u200b  Smith\u00a0") == "Carol Smith"
     assert identity_key("Carol Smith") == identity_key("carolsmith") == "carolsmith"

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import pytest
 
-from epec_ground import fileio
-from epec_ground.errors import HistoryError, InputError, OutputError
+from epec_ground.base import fileio
+from epec_ground.base.errors import HistoryError, InputError, OutputError
 from epec_ground.history import History
 from epec_ground.uplink import read_uplink
 from tests.e2e.test_hardening import (
@@ -232,7 +232,7 @@ def test_temporaries_are_unique_per_process_and_a_live_one_is_kept(tmp_path):
 
 def _hold_lock(folder: Path, seconds: float) -> subprocess.Popen:
     """A process holding the output folder's lock for ``seconds`` (prints once it has)."""
-    code = ("import sys, time\nfrom epec_ground.fileio import folder_lock\n"
+    code = ("import sys, time\nfrom epec_ground.base.fileio import folder_lock\n"
             "with folder_lock(sys.argv[1]):\n    print('held', flush=True)\n"
             "    time.sleep(float(sys.argv[2]))\n")
     proc = subprocess.Popen([sys.executable, "-c", code, str(folder), str(seconds)],

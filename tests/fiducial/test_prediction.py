@@ -9,8 +9,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from epec_ground.base.errors import DetectionError
 from epec_ground.checks import Check
-from epec_ground.errors import DetectionError
 from epec_ground.fiducial import detect_ring, predicted_center_px
 from epec_ground.report.overlays import _not_searched, pair_overlay
 from epec_ground.sim.render import face_on_pose, tilted_pose

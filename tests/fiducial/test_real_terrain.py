@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
+from epec_ground.base.errors import DetectionError
 from epec_ground.downlink.pds3 import read_pds3
-from epec_ground.errors import DetectionError
 from epec_ground.fiducial import detect_ring
 from epec_ground.sim.scenes import terrain_grid_poses
 from tests.conftest import MER_DATA

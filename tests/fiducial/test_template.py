@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from epec_ground.errors import DetectionError
+from epec_ground.base.errors import DetectionError
 from epec_ground.fiducial import detect_ring, ring_template
 from tests.fiducial.helpers import CONFIG, HAZCAM_LEFT, facing_pose
 

@@ -7,9 +7,9 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
+from epec_ground.base.errors import InputError
 from epec_ground.cli.tune import main
 from epec_ground.config import EpecConfig, load_config
-from epec_ground.errors import InputError
 from epec_ground.fiducial.tune import (
     LabelledSet,
     apply_thresholds,

@@ -16,8 +16,8 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from epec_ground.base.errors import HistoryError
 from epec_ground.cli.history import main as history_main
-from epec_ground.errors import HistoryError
 from epec_ground.history import MIGRATIONS, History
 from epec_ground.history import chain as chain_module
 from tests.history.test_store import apply_migrations, make_observation, make_uplink

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from epec_ground.errors import HistoryError
+from epec_ground.base.errors import HistoryError
 from epec_ground.history import (
     LATEST_VERSION,
     MIGRATIONS,

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from epec_ground.arm import load_arm
-from epec_ground.errors import HistoryError, InputError
+from epec_ground.base.errors import HistoryError, InputError
 from epec_ground.history import History, UplinkRecord
 from epec_ground.history.ledger import LedgerRefusal
 from epec_ground.review import approve, review_uplink

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import yaml
 
-from epec_ground.errors import EpecError, InputError, TamperError
+from epec_ground.base.errors import EpecError, InputError, TamperError
 from epec_ground.history import History
 from epec_ground.review import approve, review_uplink
 from epec_ground.uplink import (

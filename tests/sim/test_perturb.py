@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from epec_ground.errors import InputError
+from epec_ground.base.errors import InputError
 from epec_ground.sim.perturb import (
     TABLE_II,
     cahv_intrinsics,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from camera_models import load_model
+from epec_ground.base.errors import ConfigError, InputError
 from epec_ground.config import FiducialConfig
-from epec_ground.errors import ConfigError, InputError
 from epec_ground.sim.conditions import MAX_DN, NEGATIVE_PRESETS, PRESETS, Conditions
 from epec_ground.sim.render import (
     crop_camera_model,

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from camera_models import load_model
+from epec_ground.base.errors import InputError
 from epec_ground.config import EpecConfig
-from epec_ground.errors import InputError
 from epec_ground.fiducial import detect_ring
 from epec_ground.sim import render2
 from epec_ground.sim.render import face_on_pose

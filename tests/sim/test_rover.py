@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import yaml
 
+from epec_ground.base.errors import InputError
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.pairing import pair_products
 from epec_ground.downlink.pds3 import read_pds3
 from epec_ground.downlink.targets import load_targets
-from epec_ground.errors import InputError
 from epec_ground.sim.rover import (
     STANDOFF_M,
     SyntheticRover,

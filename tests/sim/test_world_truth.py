@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
+from epec_ground.base.errors import InputError
 from epec_ground.downlink.targets import Target, TargetSet, load_targets, write_targets
-from epec_ground.errors import InputError
 from epec_ground.sim.perturb import CameraErrors
 from epec_ground.sim.rover import SyntheticRover
 from epec_ground.sim.truth import SimTruth, load_truth

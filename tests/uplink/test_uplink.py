@@ -12,8 +12,8 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from epec_ground.base.errors import InputError, TamperError
 from epec_ground.checks import Check
-from epec_ground.errors import InputError, TamperError
 from epec_ground.uplink import (
     CommandValues,
     CorrectionValues,
