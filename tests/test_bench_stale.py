@@ -29,3 +29,19 @@ def test_a_changed_statement_does():
     # a docstring turned into code is a change, and a file that does not parse is one
     assert stale._code_of("x = 1\n") != stale._code_of('"""x = 1"""\n')
     assert stale._code_of("def (:\n") is None
+
+
+def test_every_section_names_the_command_that_regenerates_it():
+    """``make bench`` and ``make bench-refresh`` run each section's own "Regenerate:" line:
+    a section without one, or one whose command names no script of ``benchmarks/`` (nor
+    ``make``), could not be regenerated."""
+    import run_all
+
+    commands = run_all.regenerate_commands()
+    names = [name for name, _ in stale.sections(stale.DOC.read_text(encoding="utf-8"))]
+    assert list(commands) == names and len(names) >= 10
+    for name, command in commands.items():
+        scripts = [w for w in command.replace("'", " ").split() if w.startswith("benchmarks/")]
+        assert scripts or command.startswith("make "), (name, command)
+        for script in scripts:
+            assert (stale.REPO / script).is_file(), (name, script)
