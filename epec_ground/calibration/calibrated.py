@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
-from camera_models import triangulate_pixels
 from epec_ground.base.errors import InputError
 from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.calibration.fit import FitResult, vision_positions
@@ -139,8 +138,11 @@ class Calibrated:
         def residual(xs):  # (K, 4) pixel sets -> (K, 4)
             px = xs.reshape(-1, 2, 2)
             mid = vision_positions(left, right, px)
-            gap = triangulate_pixels(self.left, self.right, px[:, 0], px[:, 1],
-                                     jacobian=True).gap_signed_m
+            ol, dl = self.left.unproject(px[:, 0])
+            orr, dr = self.right.unproject(px[:, 1])
+            normal = np.cross(dl, dr)
+            normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+            gap = np.einsum("ki,ki->k", orr - ol, normal)
             return np.column_stack([mid - p, gap])
 
         for _ in range(DESIGNATION_ITERATIONS):
