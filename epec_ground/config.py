@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from epec_ground.errors import ConfigError
+from epec_ground.base.errors import ConfigError
 
 
 def _range_text(low: float, high: float, unit: str) -> str:
@@ -193,7 +193,7 @@ class ChecksConfig(_Section):
     None (the default) is the vehicle's placement requirement (``Arm.placement_requirement_m``,
     MER1/MER2 0.01 m, paper §1); a mission configuration may tighten it.
     ``calibration_consistency_p`` is the false-alarm probability of the check of a fresh
-    detection against the calibrated prediction (``calibration.use``): its limit is the
+    detection against the calibrated prediction (``calibration.calibrated``): its limit is the
     chi-square(3) quantile at ``1 - p`` of the squared Mahalanobis distance."""
 
     max_ray_gap_m: Length(1e-5, 0.2) = 0.003
@@ -264,7 +264,7 @@ class CalibrationConfig(_Section):
     length, 5 px image centre); link twists 0.1 deg, base pose as the camera pose, the sag
     compliance 20 % (``sag_model``: one ``scale`` for all joints or ``per_joint``).
     ``gauge`` names what is held fixed against the unobservable rigid motion of arm and
-    cameras together (``epec_ground.calibration.model``).
+    cameras together (``epec_ground.calibration.error_model``).
 
     The fit weights each detection by its sigma (``default_sigma_px`` when none was
     recorded), with a robust ``loss`` whose scale ``loss_scale_sigmas`` is in detection
@@ -376,7 +376,7 @@ def load_config(path: str | Path | None = None) -> EpecConfig:
         path = os.environ.get(CONFIG_ENV) or None
     if path is None:
         return EpecConfig()
-    from epec_ground.yamlio import first_validation_problem, read_yaml_file
+    from epec_ground.base.yamlio import first_validation_problem, read_yaml_file
 
     path = Path(path)
     raw = read_yaml_file(path, what="configuration", error=ConfigError) or {}
@@ -401,7 +401,7 @@ def config_sha256(config: EpecConfig) -> str:
 
 def save_config(config: EpecConfig, path: str | Path) -> None:
     """Write a configuration as YAML, atomically."""
-    from epec_ground.fileio import atomic_write_text
+    from epec_ground.base.fileio import atomic_write_text
 
     atomic_write_text(Path(path), yaml.safe_dump(config_to_dict(config), sort_keys=False))
 

@@ -8,7 +8,7 @@ import pytest
 from scipy import stats
 
 from camera_models import triangulate
-from epec_ground.calibration.model import ErrorModel
+from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.sim.perturb import hazcam_pair
 from epec_ground.sim.priors import rover_prior_cov
 from epec_ground.sim.rover import STANDOFF_M, SyntheticRover
@@ -323,7 +323,7 @@ def test_the_default_placement_limit_is_the_vehicles_requirement():
 def test_uncertainty_block_survives_the_digest(tmp_path):
     """The uplink's uncertainty block is written in SPEC §4 order, read back exactly, and
     covered by the digest (an edited radius is caught)."""
-    from epec_ground.errors import TamperError
+    from epec_ground.base.errors import TamperError
     from epec_ground.uncertainty import combine
     from epec_ground.uplink import read_uplink, write_uplink
     from tests.uplink.test_uplink import sample_doc
@@ -406,7 +406,7 @@ def test_a_history_command_states_the_earlier_detection_from_its_record(rover):
     known and left out, as before."""
     from types import SimpleNamespace
 
-    from epec_ground.calibration.digests import camera_sha256
+    from epec_ground.calibration.nominal_digests import camera_sha256
     from epec_ground.uncertainty import command_uncertainty
 
     left, right = rover.nominal_cameras.left, rover.nominal_cameras.right

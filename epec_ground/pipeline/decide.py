@@ -15,22 +15,24 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.calibration.command import (
+from epec_ground.base.errors import EpecError
+from epec_ground.calibration.correction import (
     calibrated_models,
-    calibration_file,
-    calibration_warnings,
     check_vicinity_calibrated,
     fallback_command_correction,
     fresh_command_correction,
     measurement_residual_m,
     neighbour_records,
+)
+from epec_ground.calibration.selection import (
+    calibration_file,
+    calibration_warnings,
     recorded_calibration,
 )
 from epec_ground.checks import Check, check_vicinity
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
-from epec_ground.errors import EpecError
 from epec_ground.history import CorrectionNeighbour, History, ObservationRecord, UplinkRecord
 from epec_ground.pipeline.results import Observation, PairResult, SolMeasurements
 from epec_ground.uncertainty import state_uncertainty
@@ -50,7 +52,7 @@ class SolContext:
     correction (a history fallback states its detection noise from it) and, when a
     calibration is configured, of the vicinity neighbours (its vicinity check compares
     their residuals through the calibration,
-    :func:`~epec_ground.calibration.command.check_vicinity_calibrated`); ``cameras`` the
+    :func:`~epec_ground.calibration.correction.check_vicinity_calibrated`); ``cameras`` the
     nominal camera models (by digest) the fallbacks' records name."""
 
     history: bool
@@ -183,16 +185,9 @@ def earlier_corrections_near_pairs(history: History, sm: SolMeasurements,
 
 def _recorded_cameras(history: History, records) -> dict[str, Any]:
     """The camera models the records name (``*_camera_sha256``), by digest."""
-    from camera_models.io import model_from_mapping
-
-    out = {}
-    for sha in {s for r in records if r is not None
-                for s in (r.left_camera_sha256, r.right_camera_sha256) if s}:
-        mapping = history.camera_model(sha)
-        if mapping is not None:
-            out[sha] = model_from_mapping(mapping, f"history camera model {sha[:12]}")
-    return out
-
+    shas = {s for r in records if r is not None
+            for s in (r.left_camera_sha256, r.right_camera_sha256) if s}
+    return {sha: model for sha in shas if (model := history.camera(sha)) is not None}
 
 
 def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig):
@@ -208,7 +203,7 @@ def _vicinity(pr: PairResult, neighbours, context: SolContext, arm, config,
               calibration=None) -> Check:
     """The vicinity check of a pair (paper §6): its nominal correction against the earlier
     nominal ones; through the calibration when one is used (what is commanded then),
-    like with like (:func:`~epec_ground.calibration.command.check_vicinity_calibrated`)."""
+    like with like (:func:`~epec_ground.calibration.correction.check_vicinity_calibrated`)."""
     cal = _calibrated(calibration, arm, pr)
     if cal is None:
         return check_vicinity(pr.measurement.correction_m, neighbours, config.checks)
@@ -304,7 +299,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
     correction vector can be used locally"; None: no fallback), else none, with reasons.
     A target whose association is ambiguous (``association.ambiguous``) gets none. With a
-    ``calibration`` (``epec_ground.calibration.command``) the fresh correction goes through
+    ``calibration`` (``epec_ground.calibration.correction``) the fresh correction goes through
     the calibrated models, and ``correction.allow_calibration_fallback`` commands a target
     without a fresh observation from the calibration alone. ``records``, ``cameras``:
     recorded observations by product ids and camera models by digest

@@ -2,7 +2,7 @@
 names (:func:`check_calibration`: present, the one named and recorded, and the correction
 comes out again from it) and its vicinity as ``epec-correct`` judged it, through the
 calibration (:func:`review_vicinity`). The calibrated arithmetic itself is
-``calibration.command``'s, called here exactly as ``epec-correct`` calls it.
+``calibration.correction``'s, called here exactly as ``epec-correct`` calls it.
 """
 
 from __future__ import annotations
@@ -11,33 +11,31 @@ from pathlib import Path
 
 import numpy as np
 
-from epec_ground.calibration.command import (
+from epec_ground.base.errors import EpecError, InputError
+from epec_ground.calibration.correction import (
     calibrated_correction,
     calibrated_models,
     check_vicinity_calibrated,
     fallback_command_correction,
     neighbour_records,
-    recorded_calibration,
     unexplained_m,
 )
-from epec_ground.calibration.file import CalibrationFile, read_calibration
+from epec_ground.calibration.file_format import CalibrationFile, read_calibration
+from epec_ground.calibration.selection import recorded_calibration
 from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
-from epec_ground.errors import EpecError, InputError
 from epec_ground.review.history import recorded_observation
 
 
 def recorded_cameras(history, record) -> list:
     """The left and right camera models an observation was measured with, from the
     history by their digests (InputError naming a missing one)."""
-    from camera_models.io import model_from_mapping
-
     models = []
     for sha in (record.left_camera_sha256, record.right_camera_sha256):
-        mapping = history.camera_model(sha)
-        if mapping is None:
+        model = history.camera(sha)
+        if model is None:
             raise InputError(f"camera model {sha[:12]} is not in the history")
-        models.append(model_from_mapping(mapping, f"history camera model {sha[:12]}"))
+        models.append(model)
     return models
 
 
@@ -87,7 +85,7 @@ def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) ->
     :func:`check_calibration`)."""
     from types import SimpleNamespace
 
-    from epec_ground.fileio import sha256_file
+    from epec_ground.base.fileio import sha256_file
 
     ref = doc_uplink.calibration
     limit = config.checks.vicinity_tolerance_m
@@ -135,7 +133,7 @@ def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Chec
     or forged: DO NOT UPLINK), and the correction must come out again from it (within
     ``checks.ik_consistency_m``). The ``correction_magnitude`` is the review's own, of the
     uplinked ``correction_m``."""
-    from epec_ground.fileio import sha256_file
+    from epec_ground.base.fileio import sha256_file
 
     ref = doc_uplink.calibration
     limit = config.checks.ik_consistency_m

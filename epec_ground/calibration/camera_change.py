@@ -2,7 +2,7 @@
 (paper §4.2.2 and Table II camera errors; the in-situ calibration's camera parameters).
 
 One implementation serves the simulator (the perturbed "hardware" cameras of
-:mod:`epec_ground.sim.perturb`) and the calibration (:mod:`epec_ground.calibration.model`,
+:mod:`epec_ground.sim.perturb`) and the calibration (:mod:`epec_ground.calibration.error_model`,
 which fits the same parameters).
 
 For a CAHV-family model (CAHV, CAHVOR, CAHVORE) the intrinsic errors are applied to the CAHV
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from epec_ground.transforms import rotation_from_vector, skew
+from epec_ground.base.transforms import rotation_from_vector, skew
 
 
 def _model_vector(model: Any, name: str) -> np.ndarray:
