@@ -489,8 +489,9 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, template, sett
 
     Returns the centre (2,), eq. 3's normalized score, the contrast's five values
     (``kernels.sector_contrast``), the placed edges (2K, 2), the move along the ray (m),
-    the centre's covariance (2, 2, infinite when not refined), the polarity (2, NaN when
-    not refined), the noise sigma (DN) and whether the sub-pixel stage ran."""
+    the centre's covariance and its white-noise part (2, 2 each, infinite when not
+    refined), the polarity (2, NaN when not refined), the noise sigma (DN) and whether the
+    sub-pixel stage ran."""
     center_px, edge_px, inward, edge_per_range_px, center_jacobian, edge_jacobian = template
     reproject_iterations, edge_offset_px, min_score, subpixel_step_px = settings
     count = edge_px.shape[0]
@@ -530,9 +531,10 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, template, sett
         fit_x, fit_y = t_center[0] + start_x, t_center[1] + start_y
         roi_centre = np.array([fit_x - roi_x, fit_y - roi_y])
         (shift, range_delta, _, moved, _, weights, peak, polarity, _, cov, template_cov, _, _,
-         width, noise_cov) = fit_edges(roi_image, RingEdges(roi_edges, inward, edge_per_range_px,
+         width, noise_cov) = fit_edges(roi_image,
+                                       RingEdges(roi_edges, inward, edge_per_range_px,
                                                  roi_centre),
-                            points_per_circle, noise_dn, fit_constants)
+                                       points_per_circle, noise_dn, fit_constants)
         centre_x, centre_y = fit_x + shift[0], fit_y + shift[1]
         for i in range(count):
             placed[i, 0] = moved[i, 0] + roi_x
