@@ -91,7 +91,7 @@ def write_section(name: str, title: str, command: str, body_markdown: str) -> No
     if not WRITE:
         print(f"(section {name!r} of {DOC} not written: pass {WRITE_FLAG} or run make bench)")
         return
-    if WRITE_FLAG not in command.split() and not command.startswith("make "):
+    if not re.search(rf"(^|\s){WRITE_FLAG}\b", command) and not command.startswith("make "):
         command = f"{command} {WRITE_FLAG}"         # the command that regenerates the docs
     begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
     section = (

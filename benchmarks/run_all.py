@@ -45,8 +45,9 @@ def main() -> int:
     unknown = sorted(set(args.only or ()) - set(commands))
     if unknown:
         parser.error(f"no such section: {', '.join(unknown)} (sections: {', '.join(commands)})")
+    stale = set(stale_sections()) if args.stale else None
     chosen = [n for n in commands if (not args.only or n in args.only)
-              and (not args.stale or n in set(stale_sections()))]
+              and (stale is None or n in stale)]
     failed = []
     for name in chosen:
         print(f"== {name}: {commands[name]}", flush=True)

@@ -6,9 +6,9 @@ Three rules, each over every module of ``camera_models`` and ``epec_ground``:
    ``epec_ground.base`` (``errors``, ``fileio``, ``yamlio``, ``plain``, ``transforms``,
    ``units``, ``identity``) → ``config`` (the base layer's configuration, under the name SPEC
    §2 gives it) → ``camera_models`` → ``fiducial``, ``arm`` → ``epec`` (with ``checks``) →
-   ``downlink``, ``uplink``, ``report``, ``history``, ``calibration``, ``uncertainty`` →
-   ``pipeline``, ``review``, ``trend`` → ``sim`` (the synthetic rover, which may use
-   everything below it) → ``cli``, ``demo``. ``camera_models`` imports nothing from
+   ``downlink``, ``uplink``, ``report``, ``history``, ``calibration``, ``uncertainty``,
+   ``archive`` → ``pipeline``, ``review``, ``trend``, ``mission`` → ``sim`` (the synthetic
+   rover, which may use everything below it) → ``cli``, ``demo``. ``camera_models`` imports nothing from
    ``epec_ground`` at all (it is a library of its own). Function-level imports count (a lazy
    import is still a dependency); imports under ``if TYPE_CHECKING:`` do not (they never run
    and name types for annotations only).
@@ -46,7 +46,8 @@ RANKS: tuple[tuple[str, ...], ...] = (
     ("epec_ground.fiducial", "epec_ground.arm"),
     ("epec_ground.epec", "epec_ground.checks"),
     ("epec_ground.downlink", "epec_ground.uplink", "epec_ground.report",
-     "epec_ground.history", "epec_ground.calibration", "epec_ground.uncertainty"),
+     "epec_ground.history", "epec_ground.calibration", "epec_ground.uncertainty",
+     "epec_ground.archive"),
     ("epec_ground.pipeline", "epec_ground.review", "epec_ground.trend", "epec_ground.mission"),
     ("epec_ground.sim",),
     ("epec_ground.cli", "epec_ground.demo"),

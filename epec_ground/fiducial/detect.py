@@ -235,18 +235,15 @@ def compression_sigma_px(detector_config, compression) -> float:
 
 
 def model_variance_px2(detector_config, compression=None) -> float:
-    """Per-axis variance (px²) of the part of the centre's error the image does not show,
-    added to ``cov_px2``'s diagonal: the template's model floor (``model_floor_px``) and
-    the lossy downlink's term (``compression_sigma_px``), in quadrature."""
+    """Per-axis variance (px²) of the part of the centre's error the image does not show at
+    all: the template's model floor (``model_floor_px``) and the lossy downlink's term
+    (``compression_sigma_px``), in quadrature. :func:`with_model_error` adds it whole to a
+    covariance without a sub-pixel fit; where the image shows a misfit the floor only bounds
+    it."""
     floor = detector_config.model_floor_px
     if compression is None or not compression.lossy:
         return floor * floor
     return floor * floor + compression_sigma_px(detector_config, compression) ** 2
-
-
-def model_covariance_px2(detector_config, compression=None) -> np.ndarray:
-    """(2, 2) ``model_variance_px2`` on the diagonal."""
-    return model_variance_px2(detector_config, compression) * np.eye(2)
 
 
 def with_model_error(cov_px2, noise_cov_px2, detector_config, compression=None) -> np.ndarray:
@@ -266,7 +263,8 @@ def with_model_error(cov_px2, noise_cov_px2, detector_config, compression=None) 
     blurred and shadowed rings came out at z RMS 0.53-0.62). A lossy downlink's error is
     the coder's, which the image's noise estimate does not see (``compression_sigma_px``),
     and adds in quadrature. Where either covariance is not finite (no sub-pixel fit) the
-    model's variance is added to ``cov_px2``'s diagonal as it is."""
+    model's variance is added to ``cov_px2``'s diagonal as it is (:func:`model_variance_px2`).
+    The floor is applied per pixel axis (line, sample), the axes the detector fits in."""
     cov = np.array(cov_px2, dtype=float)
     floor2 = float(detector_config.model_floor_px) ** 2
     lossy2 = compression_sigma_px(detector_config, compression) ** 2
@@ -276,7 +274,7 @@ def with_model_error(cov_px2, noise_cov_px2, detector_config, compression=None) 
             white = noise[axis, axis]
             cov[axis, axis] = white + max(cov[axis, axis] - white, floor2) + lossy2
         else:
-            cov[axis, axis] += floor2 + lossy2
+            cov[axis, axis] += model_variance_px2(detector_config, compression)
     return cov
 
 

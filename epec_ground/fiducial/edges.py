@@ -676,7 +676,8 @@ def _jackknife_sectors(points_per_circle: int) -> int:
 @njit(cache=True, nogil=True, error_model="numpy")
 def fit_edges(image, ring, points_per_circle, noise_dn, constants):
     """Fit the template's edges to ``image`` (module doc) in one compiled call: the fit's
-    rounds (``_fit_rounds``), its two covariances (``_calibrated_covariance``) and its
+    rounds (``_fit_rounds``), its covariances and their white-noise part
+    (``_calibrated_covariance``) and its
     summary (``_fit_summary``).
 
     ``image`` the (pre-smoothed) crop, every position in its coordinates; ``ring`` the
@@ -703,8 +704,8 @@ def fit_edges(image, ring, points_per_circle, noise_dn, constants):
     width : median half-width of the inliers' step peaks, ``h sqrt(peak / |C|)`` (px):
         1.0-1.15 px for an edge in focus after the pre-smoothing, 1.6-2.1 px under the
         ``blur`` preset (1.5 px defocus and 4 px of motion).
-    noise cov (2, 2) : the part of both covariances that is the white noise's propagation
-        (calibrated, no floor); the rest is the misfit the image shows.
+    noise cov (2, 2) : the white noise's propagation alone (calibrated, no floor);
+        ``with_model_error`` takes ``cov - noise_cov`` as the misfit the image shows.
         ``detect.with_model_error`` adds the model floor to the noise in quadrature and
         bounds the misfit from below with it."""
     offset_gain, jackknife_sectors = constants.offset_gain, constants.jackknife_sectors

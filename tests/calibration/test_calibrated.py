@@ -72,13 +72,10 @@ def test_consistency_flags_changed_hardware(setup):
 
 def _consistency_p() -> float:
     """The configured false-alarm probability of the consistency check (SPEC §8
-    ``checks.calibration_consistency_p``; the module's constant where not configurable)."""
+    ``checks.calibration_consistency_p``)."""
     from epec_ground.config import EpecConfig
 
-    p = getattr(EpecConfig().checks, "calibration_consistency_p", None)
-    if p is None:
-        from epec_ground.calibration.calibrated import CONSISTENCY_FALSE_ALARM as p
-    return float(p)
+    return float(EpecConfig().checks.calibration_consistency_p)
 
 
 def test_the_consistency_limit_has_three_degrees_of_freedom(setup):

@@ -43,7 +43,7 @@ def test_sigma_grows_with_the_image_noise_not_with_the_renderer():
 from epec_ground.downlink.product import Compression  # noqa: E402
 from epec_ground.fiducial.detect import (  # noqa: E402
     compression_sigma_px,
-    model_covariance_px2,
+    model_variance_px2,
     with_model_error,
 )
 from epec_ground.fiducial.edges import FLOOR_PX as FIT_FLOOR_PX  # noqa: E402
@@ -142,12 +142,19 @@ def test_compression_term_grows_as_the_rate_falls(scene):
     assert compression_sigma_px(CONFIG.detector, None) == 0.0
 
 
-def test_model_covariance_is_configurable():
+def test_model_variance_is_configurable():
+    """The floor and the compression term come from the configuration, and a centre without
+    a sub-pixel fit (no finite covariance) gets the whole model variance."""
     cfg = _with_detector(model_floor_px=0.02, compression_sigma_px=0.1,
                          compression_rate_exponent=1.0)
-    np.testing.assert_allclose(model_covariance_px2(cfg.detector, Compression(True, 2.0)),
-                               (0.02 ** 2 + 0.05 ** 2) * np.eye(2))
-    np.testing.assert_allclose(model_covariance_px2(cfg.detector), 0.02 ** 2 * np.eye(2))
+    assert model_variance_px2(cfg.detector, Compression(True, 2.0)) == pytest.approx(
+        0.02 ** 2 + 0.05 ** 2)
+    assert model_variance_px2(cfg.detector) == pytest.approx(0.02 ** 2)
+    unfitted = np.diag([np.inf, 1e-6])
+    out = with_model_error(unfitted, np.full((2, 2), np.nan), cfg.detector,
+                           Compression(True, 2.0))
+    assert out[0, 0] == np.inf
+    assert out[1, 1] == pytest.approx(1e-6 + 0.02 ** 2 + 0.05 ** 2)
 
 
 def test_the_pipeline_passes_the_products_compression():
