@@ -8,8 +8,8 @@ Three rules, each over every module of ``camera_models`` and ``epec_ground``:
    §2 gives it) → ``camera_models`` → ``fiducial``, ``arm`` → ``epec`` (with ``checks``) →
    ``downlink``, ``uplink``, ``report``, ``history``, ``calibration``, ``uncertainty``,
    ``archive`` → ``pipeline``, ``review``, ``trend``, ``mission`` → ``sim`` (the synthetic
-   rover, which may use everything below it) → ``cli``, ``demo``. ``camera_models`` imports nothing from
-   ``epec_ground`` at all (it is a library of its own). Function-level imports count (a lazy
+   rover, which may use everything below it) → ``cli``, ``demo``. ``camera_models`` imports
+   nothing from ``epec_ground`` at all (it is a library of its own). Function-level imports count (a lazy
    import is still a dependency); imports under ``if TYPE_CHECKING:`` do not (they never run
    and name types for annotations only).
 2. **No import circle** between modules: the graph of every import that runs, module-level
