@@ -9,9 +9,9 @@ Three rules, each over every module of ``camera_models`` and ``epec_ground``:
    ``downlink``, ``uplink``, ``report``, ``history``, ``calibration``, ``uncertainty``,
    ``archive`` → ``pipeline``, ``review``, ``trend``, ``mission`` → ``sim`` (the synthetic
    rover, which may use everything below it) → ``cli``, ``demo``. ``camera_models`` imports
-   nothing from ``epec_ground`` at all (it is a library of its own). Function-level imports count (a lazy
-   import is still a dependency); imports under ``if TYPE_CHECKING:`` do not (they never run
-   and name types for annotations only).
+   nothing from ``epec_ground`` at all (it is a library of its own). Function-level imports
+   count (a lazy import is still a dependency); imports under ``if TYPE_CHECKING:`` do not
+   (they never run and name types for annotations only).
 2. **No import circle** between modules: the graph of every import that runs, module-level
    *and* function-level (a lazy import that closes a loop only hides it), has no strongly
    connected component of more than one module. Package ``__init__`` files count as modules
