@@ -55,7 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _report import WRITE, markdown_table, write_section  # noqa: E402
 
 from camera_models import triangulate  # noqa: E402
-from epec_ground.calibration.calibrated import Calibrated  # noqa: E402
+from epec_ground.calibration.calibrated import Calibrated, sol_consistency  # noqa: E402
 from epec_ground.calibration.error_model import ErrorModel  # noqa: E402
 from epec_ground.calibration.fit import (  # noqa: E402
     CalibrationData,
@@ -433,7 +433,8 @@ def _commands(hw: Hardware, cal: Calibrated, unmodelled, sol: int, false_alarm_p
     """Each target of a sol commanded by calibrated EPEC and by the calibration alone:
     rows of (way, consistent, true error m, stated p95 m, Mahalanobis^2); with ``plain``
     (the same calibration without its model inadequacy) also its rows, way prefixed
-    ``plain ``; ``stated=False``: the consistency only (no commands)."""
+    ``plain ``; ``stated=False``: the consistency only (no commands). Returns ``(rows,
+    sol)``: ``sol`` the sol-level test of all the sol's pairs (``sol_consistency``)."""
     from types import SimpleNamespace
 
     from epec_ground.uncertainty import command_uncertainty
@@ -441,6 +442,9 @@ def _commands(hw: Hardware, cal: Calibrated, unmodelled, sol: int, false_alarm_p
     rover = hw.rover
     nl, nr = rover.nominal_cameras.left, rover.nominal_cameras.right
     gravity, seen = _observe_sol(hw, unmodelled, sol)
+    sigma_px = np.full((2, 2), NOISE_PX)
+    sol_test = sol_consistency([(cal, q, gravity, px, sigma_px) for _t, q, px in seen],
+                               false_alarm_p)
     rows = []
     cov_px2 = np.eye(2) * NOISE_PX ** 2
     for t, q_standoff, px in seen:
@@ -486,7 +490,7 @@ def _commands(hw: Hardware, cal: Calibrated, unmodelled, sol: int, false_alarm_p
                              _stated_mean_norm_m(u.cov_m2)))
         except UnreachableError:
             continue
-    return rows
+    return rows, sol_test
 
 
 def honesty_run(seeds: list[int], config: CalibrationConfig, false_alarm_p: float, *,
@@ -502,7 +506,7 @@ def honesty_run(seeds: list[int], config: CalibrationConfig, false_alarm_p: floa
     out = {}
     for label, sizes in cases:
         case = {"with": [], "without": [], "q_p95_mm": [], "chi2_before": [], "chi2_after": [],
-                "changes": {k: [] for k in CHANGES},
+                "changes": {k: [] for k in CHANGES}, "sols": [],
                 "seeds": _case_seeds(seeds, [c[0] for c in UNMODELLED_CASES].index(label))}
         for seed in case["seeds"]:
             hw = hardware("merlike", seed)
@@ -519,16 +523,19 @@ def honesty_run(seeds: list[int], config: CalibrationConfig, false_alarm_p: floa
             honest = Calibrated.from_fit(em, result, held)
             plain = Calibrated.from_fit(em, result)
             for sol in range(HISTORY_SOLS + 1, HISTORY_SOLS + 1 + new_sols):
-                rows = _commands(hw, honest, unmodelled, sol, false_alarm_p, plain)
+                rows, sol_test = _commands(hw, honest, unmodelled, sol, false_alarm_p, plain)
+                fresh = [r for r in rows if r[0] == "calibrated EPEC"]
+                case["sols"].append((any(not r[1] for r in fresh), not sol_test.consistent))
                 case["with"].extend(r for r in rows if not r[0].startswith("plain "))
                 case["without"].extend((r[0][6:], *r[1:]) for r in rows
                                        if r[0].startswith("plain "))
             first = HISTORY_SOLS + new_sols + 1
             for kind in CHANGES if changes else ():
-                rows = _commands(_changed(hw, kind, seed), honest, unmodelled, first,
-                                 false_alarm_p, stated=False)
+                rows, sol_test = _commands(_changed(hw, kind, seed), honest, unmodelled,
+                                           first, false_alarm_p, stated=False)
                 fresh = [r for r in rows if r[0] == "calibrated EPEC"]
-                case["changes"][kind].append((sum(not r[1] for r in fresh), len(fresh)))
+                case["changes"][kind].append((sum(not r[1] for r in fresh), len(fresh),
+                                              not sol_test.consistent))
         out[label] = case
         print(f"honesty {label}: " + _honesty_text(case), flush=True)
     return out
@@ -553,7 +560,13 @@ def _coverage(rows):
 def _honesty_text(case) -> str:
     a = _coverage(_way(case["with"], "calibrated EPEC"))
     b = _coverage(_way(case["with"], "calibration alone"))
-    return (f"cal. EPEC {a[0]}/{a[1]} {a[2]:.3f} mm cover {a[3]:.2f} sharp {a[4]:.2f} "
+    sols = case["sols"]
+    return (f"sols flagged on unchanged hardware: by a pair {sum(s[0] for s in sols)}/"
+            f"{len(sols)}, sol-level {sum(s[1] for s in sols)}/{len(sols)}; changes "
+            + ", ".join(f"{k} {sum(f > 0 for f, _n, _s in v)}/{len(v)} by a pair, "
+                        f"{sum(s for _f, _n, s in v)}/{len(v)} sol-level"
+                        for k, v in case["changes"].items()) + "; "
+            f"cal. EPEC {a[0]}/{a[1]} {a[2]:.3f} mm cover {a[3]:.2f} sharp {a[4]:.2f} "
             f"whitened2 {_whitened(_way(case['with'], 'calibrated EPEC')):.2f}; alone "
             f"{b[2]:.3f} mm cover {b[3]:.2f} sharp {b[4]:.2f} whitened2 "
             f"{_whitened(_way(case['with'], 'calibration alone')):.2f}")
@@ -597,20 +610,26 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float,
         rows.append(cells)
         fresh = _way(case["with"], "calibrated EPEC")
         fresh_old = _way(case["without"], "calibrated EPEC")
+        sols = case["sols"]
         alarms.append([label, f"{sum(not r[1] for r in fresh)}/{len(fresh)}",
-                       f"{sum(not r[1] for r in fresh_old)}/{len(fresh_old)}"])
+                       f"{sum(not r[1] for r in fresh_old)}/{len(fresh_old)}",
+                       f"{sum(s[1] for s in sols)}/{len(sols)}",
+                       f"{sum(s[0] or s[1] for s in sols)}/{len(sols)}"])
         changes.append([label] + [
-            f"{sum(f > 0 for f, _n in v)}/{len(v)} sols ({sum(f for f, _n in v)}/"
-            f"{sum(n for _f, n in v)} pairs)" for v in case["changes"].values()])
+            f"{sum(f > 0 or s for f, _n, s in v)}/{len(v)} sols ({sum(f for f, _n, _s in v)}/"
+            f"{sum(n for _f, n, _s in v)} pairs; sol-level {sum(s for _f, _n, s in v)}/"
+            f"{len(v)})" for v in case["changes"].values()])
     fresh = all_with["calibrated EPEC"]
     alone = all_with["calibration alone"]
     a, b = _coverage(fresh), _coverage(alone)
     per_rover = [_coverage(_way(c["with"], "calibrated EPEC")) for c in res.values()]
     false = sum(not r[1] for c in res.values() for r in _way(c["with"], "calibrated EPEC"))
     pairs = sum(len(_way(c["with"], "calibrated EPEC")) for c in res.values())
+    sol_false = sum(s[1] for c in res.values() for s in c["sols"])
+    sols_run = sum(len(c["sols"]) for c in res.values())
     ran = any(v for c in res.values() for v in c["changes"].values())
-    detected = ran and all(f > 0 for c in res.values() for v in c["changes"].values()
-                           for f, _n in v)
+    detected = ran and all(f > 0 or s for c in res.values() for v in c["changes"].values()
+                           for f, _n, s in v)
     goals = [
         ["targets commanded by calibrated EPEC (each rover, per sol of 8)",
          f"min {min(p[0] / p[1] for p in per_rover) * 8:.1f} of 8", ">= 7 of 8",
@@ -631,6 +650,9 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float,
         ["consistency false alarms on unchanged hardware", f"{false}/{pairs} "
          f"({false / max(pairs, 1) * 100:.1f} %)", "<= 1 %",
          "met" if false <= 0.01 * pairs else "NOT met"],
+        ["sol-level consistency false alarms on unchanged hardware",
+         f"{sol_false}/{sols_run} sols ({sol_false / max(sols_run, 1) * 100:.1f} %)",
+         "<= 1 %", "met" if sol_false <= 0.01 * sols_run else "NOT met"],
         ["each injected change flagged on the first sol that images it",
          ("all" if detected else "not all") if ran else "not run", "all",
          "met" if detected else "NOT met"],
@@ -671,13 +693,20 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float,
                         "sharpness (honest)", "whitened square"], rows),
         "",
         "Consistency check on unchanged hardware (good pairs rejected), with the model "
-        "inadequacy and without it (before):",
+        "inadequacy and without it (before); and the sols the sol-level test "
+        "(`epec_ground.calibration.calibrated.sol_consistency`: the stacked corrections of "
+        "the sol's pairs against their joint covariance, chi-square with 3 n dof) flagged, "
+        "and the sols flagged by either test (every calibrated command of such a sol is "
+        "rejected):",
         "",
-        markdown_table(["errors outside the model", "rejected", "rejected before"], alarms),
+        markdown_table(["errors outside the model", "pairs rejected", "rejected before",
+                        "sols flagged sol-level", "sols flagged (either test)"], alarms),
         "",
         f"Real changes, on the first sol after them ({TARGETS_PER_SOL} pairs; a sol counts as "
-        "flagged when at least one pair fails `calibration_consistency`, which prints "
-        "\"hardware may have changed since calibration <id>\"); the camera swap puts another "
+        "flagged when at least one pair fails `calibration_consistency` or the sol-level "
+        "test fails, either printing \"hardware may have changed since calibration <id>\"; "
+        "in parentheses the pairs that fail their own test and the sols the sol-level test "
+        "flags); the camera swap puts another "
         "unit of the same design (MER-like errors drawn anew) in the right eye:",
         "",
         markdown_table(["errors outside the model", *CHANGES], changes),

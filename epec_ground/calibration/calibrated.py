@@ -201,6 +201,12 @@ class Calibrated:
 
     def parameter_cov_m2(self, joints_rad, gravity, pixels_px) -> np.ndarray:
         """``P``: the fitted parameter covariance through ``c`` alone, (3, 3)."""
+        free, jac = self.parameter_jacobian(joints_rad, gravity, pixels_px)
+        return jac @ self.covariance[np.ix_(free, free)] @ jac.T
+
+    def parameter_jacobian(self, joints_rad, gravity, pixels_px):
+        """``(free, J)``: the indices of the fitted (free and determined) parameters and
+        ``dc/d delta`` over them, (3, free.size), by central differences."""
         free = np.flatnonzero(np.diag(self.covariance) > 0)
         jac = np.zeros((3, free.size))
         for col, k in enumerate(free):
@@ -210,7 +216,7 @@ class Calibrated:
             minus[k] -= h
             jac[:, col] = (self.correction_m(joints_rad, gravity, pixels_px, plus)
                            - self.correction_m(joints_rad, gravity, pixels_px, minus)) / (2 * h)
-        return jac @ self.covariance[np.ix_(free, free)] @ jac.T
+        return free, jac
 
     def measurement_cov_m2(self, pixels_px, sigma_px) -> np.ndarray:
         """``R``: the detections' (2, 2) sigmas (per eye and axis) through the calibrated
@@ -249,4 +255,78 @@ class Calibrated:
                      float(false_alarm_p), q, rho)
 
 
-__all__ = ["Calibrated", "Fused"]
+@dataclass(frozen=True)
+class SolConsistency:
+    """The sol-level consistency test of one calibration (:func:`sol_consistency`)."""
+
+    mahalanobis2: float     # r^T C^-1 r of the stacked corrections of the sol's pairs
+    limit2: float           # chi-square(3 n) quantile at 1 - false_alarm_p
+    pairs: int              # n
+    false_alarm_p: float
+
+    @property
+    def dof(self) -> int:
+        return 3 * self.pairs
+
+    @property
+    def consistent(self) -> bool:
+        return self.mahalanobis2 <= self.limit2
+
+    def reason(self) -> str:
+        """``"sol-level Mahalanobis² 61.2 > 51.2 (chi-square 24 dof, p 0.001) over 8
+        pairs"``: the statistic and its limit first."""
+        sign = "<=" if self.consistent else ">"
+        return (f"sol-level Mahalanobis² {self.mahalanobis2:.1f} {sign} {self.limit2:.1f} "
+                f"(chi-square {self.dof} dof, p {self.false_alarm_p:g}) over {self.pairs} "
+                "pairs")
+
+
+def sol_consistency(pairs, false_alarm_p: float | None = None) -> SolConsistency | None:
+    """The consistency test of a whole sol against one calibration (issue 29 item 2): the
+    fresh corrections ``c_i`` of its pairs, stacked (3 n), against their JOINT covariance
+    ``C_ij = J_i P J_j^T + rho_ij Q + [i = j] R_i``: the pairs share the calibration's
+    fitted parameters (``P``, through each pair's Jacobian ``J_i``) and its model
+    inadequacy (``Q`` with the share ``rho_ij = exp(-d_ij^2 / 2 L^2)`` of two imaging poses
+    ``d_ij`` apart, :meth:`Calibrated.correlation`); chi-square with ``3 n`` degrees of
+    freedom at ``false_alarm_p`` (default ``checks.calibration_consistency_p``'s). A
+    systematic change (another camera, a bent link) adds coherent residuals to every pair
+    that a pair's own test misses one at a time.
+
+    ``pairs``: ``(cal, joints_rad, gravity, pixels_px (2, 2), sigma_px (2, 2))`` of one
+    calibration (each pair's :class:`Calibrated`, for its nominal cameras); None for fewer
+    than two (a pair's own test is the whole test then)."""
+    pairs = list(pairs)
+    if len(pairs) < 2:
+        return None
+    if false_alarm_p is None:
+        from epec_ground.config import ChecksConfig
+
+        false_alarm_p = ChecksConfig().calibration_consistency_p
+    n = len(pairs)
+    cal0 = pairs[0][0]
+    free = np.flatnonzero(np.diag(cal0.covariance) > 0)
+    p_params = cal0.covariance[np.ix_(free, free)]
+    c = np.zeros(3 * n)
+    jac = np.zeros((3 * n, free.size))
+    cov = np.zeros((3 * n, 3 * n))
+    where = np.zeros((n, 3))
+    for i, (cal, joints, gravity, px, sigma) in enumerate(pairs):
+        rows = slice(3 * i, 3 * i + 3)
+        c[rows] = cal.correction_m(joints, gravity, px)
+        mine, jac_i = cal.parameter_jacobian(joints, gravity, px)
+        if not np.array_equal(mine, free):
+            raise InputError("the sol's pairs are not of one calibration (its fitted "
+                             "parameters differ)")
+        jac[rows] = jac_i
+        cov[rows, rows] += cal.measurement_cov_m2(px, sigma)
+        where[i] = cal.kinematic_m(joints, gravity)
+    q = cal0.inadequacy_cov_m2
+    d2 = np.sum((where[:, None, :] - where[None, :, :]) ** 2, axis=2)
+    rho = np.exp(-0.5 * d2 / cal0.correlation_length_m ** 2)
+    cov += jac @ p_params @ jac.T + np.kron(rho, q) + np.eye(3 * n) * 1e-18
+    m2 = float(c @ np.linalg.solve(0.5 * (cov + cov.T), c))
+    return SolConsistency(m2, float(chi2.ppf(1 - false_alarm_p, 3 * n)), n,
+                          float(false_alarm_p))
+
+
+__all__ = ["Calibrated", "Fused", "SolConsistency", "sol_consistency"]

@@ -75,27 +75,60 @@ def measurement_residual_m(cal, m, config: EpecConfig) -> np.ndarray | None:
     return c if np.all(np.isfinite(c)) else None
 
 
+def _detection_sigma_px(m) -> np.ndarray | None:
+    """The (2, 2) ``sigma_px`` of a measurement's two detections; None without both."""
+    sigma = [getattr(d, "sigma_px", None) if d is not None else None
+             for d in (m.detection_left, m.detection_right)]
+    if any(v is None for v in sigma):
+        return None
+    return np.array([np.asarray(v, dtype=float).reshape(2) for v in sigma])
+
+
+def sol_consistency_of(doc: CalibrationFile, pair_results, nominal_arm, config: EpecConfig):
+    """The sol-level consistency test (:func:`~epec_ground.calibration.calibrated.
+    sol_consistency`) of the pipeline ``PairResult``s of a sol against the calibration
+    ``doc``: every pair with both ring centres measured with the calibration's nominal
+    cameras (the others are not its observations); None for fewer than two."""
+    from epec_ground.calibration.calibrated import sol_consistency
+
+    pooled = []
+    for pr in pair_results:
+        m = pr.measurement
+        if m.left_px is None or m.right_px is None or m.joints_rad is None:
+            continue
+        try:
+            cal = calibrated_models(doc, nominal_arm, pr.left_model, pr.right_model)
+        except InputError:
+            continue
+        sigma_px = _detection_sigma_px(m)
+        if sigma_px is None or not np.all(np.isfinite(sigma_px)):
+            sigma_px = np.full((2, 2), config.calibration.default_sigma_px)
+        pooled.append((cal, np.asarray(m.joints_rad, dtype=float), _sag(config, m.gravity),
+                       np.array([m.left_px, m.right_px], dtype=float), sigma_px))
+    try:
+        return sol_consistency(pooled, config.checks.calibration_consistency_p)
+    except (EpecError, np.linalg.LinAlgError):
+        return None
+
+
 def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_arm,
-                             config: EpecConfig, *, neighbours=None, records=None
+                             config: EpecConfig, *, neighbours=None, records=None, sol=None
                              ) -> tuple[np.ndarray | None, list[Check]]:
     """:func:`calibrated_correction` for the observation of ``pair_result`` (a pipeline
     ``PairResult``: its measurement, detections and nominal camera models); with the
     pair's vicinity ``neighbours`` and their ``records``, also the command's vicinity check
-    (:func:`check_vicinity_calibrated` of :func:`unexplained_m`)."""
+    (:func:`check_vicinity_calibrated` of :func:`unexplained_m`); ``sol`` the sol-level
+    test (:func:`sol_consistency_of`) its consistency check states too."""
     m = pair_result.measurement
     try:
         cal = calibrated_models(doc, nominal_arm, pair_result.left_model,
                                 pair_result.right_model)
     except InputError as exc:
         return None, [Check("calibration_command", False, None, None, exc.reason)]
-    sigma = np.array([getattr(d, "sigma_px", None) if d is not None else None
-                      for d in (m.detection_left, m.detection_right)], dtype=object)
-    sigma_px = None
-    if all(v is not None for v in sigma):
-        sigma_px = np.array([np.asarray(v, dtype=float).reshape(2) for v in sigma])
     correction, checks = calibrated_correction(cal, target, m, nominal_arm, config,
                                                pair_result.left_model,
-                                               pair_result.right_model, sigma_px)
+                                               pair_result.right_model,
+                                               _detection_sigma_px(m), sol=sol)
     if correction is not None and neighbours is not None:
         unexplained = unexplained_m(cal, target, nominal_arm, config, pair_result.left_model,
                                     pair_result.right_model, correction, seed=m.joints_rad,
@@ -106,16 +139,29 @@ def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_
 
 
 def fallback_command_correction(doc: CalibrationFile, target, nominal_arm,
-                                config: EpecConfig, *, seed=None, gravity=None
+                                config: EpecConfig, *, seed=None, gravity=None, sol=None
                                 ) -> tuple[np.ndarray | None, list[Check]]:
-    """:func:`calibration_only_correction` through the file's own nominal cameras."""
+    """:func:`calibration_only_correction` through the file's own nominal cameras; a
+    failed ``calibration_consistency`` naming the sol-level test ``sol`` when it failed
+    (the sol says the calibration is stale)."""
     left, right = doc.nominal_cameras()
     try:
         cal = calibrated_models(doc, nominal_arm, left, right)
     except InputError as exc:
         return None, [Check("calibration_command", False, None, None, exc.reason)]
-    return calibration_only_correction(cal, target, nominal_arm, config, left, right,
-                                       seed=seed, gravity=gravity)
+    correction, checks = calibration_only_correction(cal, target, nominal_arm, config, left,
+                                                     right, seed=seed, gravity=gravity)
+    if sol is not None and not sol.consistent:
+        checks.append(Check("calibration_consistency", False, sol.mahalanobis2, sol.limit2,
+                            f"({_sol_words(sol)}; commanded from the calibration alone); "
+                            f"calibration {cal_id(cal)}"))
+    return correction, checks
+
+
+def _sol_words(sol) -> str:
+    """``"sol-level test: chi-square 24 dof, p = 0.001, over 8 pairs"``."""
+    return (f"sol-level test: chi-square {sol.dof} dof, p = {sol.false_alarm_p:g}, over "
+            f"{sol.pairs} pairs")
 
 
 def _sag(config: EpecConfig, gravity):
@@ -140,13 +186,16 @@ def _effective(cal, target, nominal_arm, config, point_m, seed, gravity):
 
 
 def calibrated_correction(cal, target, measurement, nominal_arm, config: EpecConfig,
-                          left_model: Any, right_model: Any, sigma_px=None
+                          left_model: Any, right_model: Any, sigma_px=None, *, sol=None
                           ) -> tuple[np.ndarray | None, list[Check]]:
     """The nominal-frame correction of a fresh observation through the calibration, and
     the ``calibration_consistency`` check (value: the squared Mahalanobis distance of the
     fresh correction from the calibrated prediction, limit: its chi-square(3) quantile at
     ``1 - checks.calibration_consistency_p``; the disagreement and pixels in the detail).
-    None and a failed ``calibration_command`` check when it cannot be computed."""
+    With the sol-level test ``sol`` (:func:`sol_consistency_of`; the correction does not
+    depend on it) the check states it too, and fails when it failed, leading with its
+    statistic and limit when the pair's own test passed. None and a failed
+    ``calibration_command`` check when it cannot be computed."""
     m = measurement
     px = np.array([m.left_px, m.right_px], dtype=float)
     if sigma_px is None or not np.all(np.isfinite(sigma_px)):
@@ -163,13 +212,23 @@ def calibrated_correction(cal, target, measurement, nominal_arm, config: EpecCon
     except (UnreachableError, EpecError) as exc:
         return None, [Check("calibration_command", False, None, None, exc.reason)]
     residual_px = np.linalg.norm(predicted - px, axis=1)
-    detail = (f"(p = {fused.false_alarm_p:g}; disagreement "
-              f"{np.linalg.norm(fused.measured_m) * 1e3:.2f} mm, "
-              f"{fused.expected_m * 1e3:.2f} mm allowed along it); calibrated prediction vs "
-              f"detection {residual_px[0]:.2f} / {residual_px[1]:.2f} px (left / right); "
+    disagreement = (f"disagreement {np.linalg.norm(fused.measured_m) * 1e3:.2f} mm, "
+                    f"{fused.expected_m * 1e3:.2f} mm allowed along it")
+    pixels = (f"calibrated prediction vs detection {residual_px[0]:.2f} / "
+              f"{residual_px[1]:.2f} px (left / right)")
+    if sol is not None and not sol.consistent and fused.consistent:
+        # the sol says the calibration is stale: its statistic leads
+        check = Check("calibration_consistency", False, sol.mahalanobis2, sol.limit2,
+                      f"({_sol_words(sol)}; this pair Mahalanobis² {fused.mahalanobis2:.1f} "
+                      f"<= {fused.limit2:.1f}, {disagreement}); {pixels}; "
+                      f"calibration {cal_id(cal)}")
+        return correction, [check]
+    sol_note = "" if sol is None else f"{sol.reason()}; "
+    detail = (f"(p = {fused.false_alarm_p:g}; {disagreement}); {pixels}; {sol_note}"
               f"calibration {cal_id(cal)}")
-    check = Check("calibration_consistency", fused.consistent, fused.mahalanobis2,
-                  fused.limit2, detail)
+    check = Check("calibration_consistency", fused.consistent and (sol is None
+                                                                   or sol.consistent),
+                  fused.mahalanobis2, fused.limit2, detail)
     return correction, [check]
 
 
@@ -268,6 +327,6 @@ def cal_id(cal) -> str:
 __all__ = ["calibrated_correction", "calibrated_neighbours",
            "check_vicinity_calibrated", "calibrated_models",
            "measurement_residual_m", "neighbour_records",
-           "calibration_only_correction",
+           "calibration_only_correction", "sol_consistency_of",
            "fallback_command_correction", "fresh_command_correction", "measure_calibrated",
            "unexplained_m"]

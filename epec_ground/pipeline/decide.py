@@ -22,6 +22,7 @@ from epec_ground.calibration.correction import (
     fresh_command_correction,
     measurement_residual_m,
     neighbour_records,
+    sol_consistency_of,
 )
 from epec_ground.calibration.selection import (
     calibration_file,
@@ -34,7 +35,12 @@ from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
 from epec_ground.errors import EpecError
 from epec_ground.history import CorrectionNeighbour, History, ObservationRecord, UplinkRecord
-from epec_ground.pipeline.results import Observation, PairResult, SolMeasurements
+from epec_ground.pipeline.results import (
+    COMMAND_SIDE_CHECKS,
+    Observation,
+    PairResult,
+    SolMeasurements,
+)
 from epec_ground.uncertainty import state_uncertainty
 
 _TRUSTED_FOR_VERIFICATION = ("detected_left", "detected_right", "ray_gap")
@@ -87,6 +93,9 @@ class SolDecision:
     observations: tuple[Observation, ...]
     targets: tuple[TargetDecision, ...]
     notes: tuple[str, ...] = ()
+    #: ``(calibration id, SolConsistency)``: the sol-level consistency test of the sol's
+    #: pairs against the calibration (:func:`sol_consistency_test`), when one ran.
+    calibration_tests: tuple[tuple[str, Any], ...] = ()
 
 
 def _targets(sm: SolMeasurements) -> tuple[Target, ...]:
@@ -250,11 +259,27 @@ def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) ->
     gravity = next((o.measurement.gravity for o in observations
                     if o.measurement.gravity is not None), None)
     fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
+    sol_test = sol_consistency_test(observations, calibration, arm, config)
     return SolDecision(observations, tuple(
         decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
                       association=association, calibration=calibration,
-                      records=context.records, cameras=context.cameras)
-        for t, near in zip(targets, fallback, strict=True)), context.notes)
+                      records=context.records, cameras=context.cameras, sol_test=sol_test)
+        for t, near in zip(targets, fallback, strict=True)), context.notes,
+        () if sol_test is None else ((calibration.id, sol_test),))
+
+
+def sol_consistency_test(observations: Sequence[Observation], calibration, arm,
+                         config: EpecConfig):
+    """The sol-level consistency test of the calibration (issue 29 item 2,
+    :func:`~epec_ground.calibration.correction.sol_consistency_of`) over the sol's pairs
+    whose detections are trusted (only command-side checks failed: a bad detection is no
+    evidence about the hardware); None without a calibration or two such pairs."""
+    if calibration is None:
+        return None
+    pooled = [o.pair for o in observations if o.measurement.correction_m is not None
+              and {c.name for c in o.measurement.checks if c.passed is False}
+              <= COMMAND_SIDE_CHECKS]
+    return sol_consistency_of(calibration, pooled, arm, config)
 
 
 def _imaged_from_m(o: Observation, target: Target) -> float:
@@ -263,13 +288,14 @@ def _imaged_from_m(o: Observation, target: Target) -> float:
 
 
 def _fallback_command(target: Target, fallback, mine, observations, has_history: bool, arm,
-                      config: EpecConfig, *, sol_gravity, calibration, records, cameras):
+                      config: EpecConfig, *, sol_gravity, calibration, records, cameras,
+                      sol_test=None):
     """A target without a fresh observation: its command from the calibration alone
     (``correction.allow_calibration_fallback``), else from the nearest earlier correction
     in ``fallback``, else none; ``(command or None, reasons)``."""
     if calibration is not None and config.correction.allow_calibration_fallback:
         return _calibration_command(target, calibration, mine, arm, config,
-                                    sol_gravity=sol_gravity), []
+                                    sol_gravity=sol_gravity, sol_test=sol_test), []
     if fallback is None:
         return None, ["history fallback disabled (correction.allow_history_fallback)"
                       if has_history else "no history"]
@@ -301,7 +327,8 @@ def decide_target(target: Target, observations: Sequence[Observation],
                   fallback: Sequence[CorrectionNeighbour] | None, has_history: bool, arm,
                   config: EpecConfig, *, sol_gravity=None,
                   association: Association | None = None,
-                  calibration=None, records=None, cameras=None) -> TargetDecision:
+                  calibration=None, records=None, cameras=None,
+                  sol_test=None) -> TargetDecision:
     """The command for one target: from its nearest accepted observation of the sol, else
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
     correction vector can be used locally"; None: no fallback), else none, with reasons.
@@ -310,7 +337,9 @@ def decide_target(target: Target, observations: Sequence[Observation],
     the calibrated models, and ``correction.allow_calibration_fallback`` commands a target
     without a fresh observation from the calibration alone. ``records``, ``cameras``:
     recorded observations by product ids and camera models by digest
-    (:class:`SolContext`)."""
+    (:class:`SolContext`); ``sol_test`` the sol-level consistency test
+    (:func:`sol_consistency_test`): when it failed, no command through the calibration is
+    accepted."""
     radius_m = config.pairing.association_radius_m
     mine = [o for o in observations if o.target_id == target.id]
     ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
@@ -325,7 +354,8 @@ def decide_target(target: Target, observations: Sequence[Observation],
     verifying = [o for o in mine if o not in far and o.verifies
                  and o.verification.target_id == target.id]
     if verifying:     # the arm was imaged at the executed command: a verification sol
-        return _verified_target(target, verifying, ids, arm, config, calibration, records)
+        return _verified_target(target, verifying, ids, arm, config, calibration, records,
+                                sol_test)
     reasons = [f"observation {o.measurement.left_product_id}/"
                f"{o.measurement.right_product_id} listed under it was imaged "
                f"{_imaged_from_m(o, target):.3f} m away (more than "
@@ -335,7 +365,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
         seed = min(fresh, key=lambda o: (
             float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),
             -o.measurement.sclk_s))
-        command = _fresh_command(target, seed, arm, config, calibration, records)
+        command = _fresh_command(target, seed, arm, config, calibration, records, sol_test)
     else:
         if not mine:
             reasons.append(_no_observation_reason(target, observations, radius_m))
@@ -348,7 +378,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
         command, why = _fallback_command(target, fallback, mine, observations, has_history,
                                          arm, config, sol_gravity=sol_gravity,
                                          calibration=calibration, records=records,
-                                         cameras=cameras)
+                                         cameras=cameras, sol_test=sol_test)
         reasons.extend(why)
     if command is not None and not command.accepted:
         reasons.extend(command.reasons)
@@ -356,7 +386,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
 
 
 def _fresh_command(target: Target, seed: Observation, arm, config: EpecConfig,
-                   calibration=None, records=None) -> Command:
+                   calibration=None, records=None, sol_test=None) -> Command:
     """The command from the correction ``seed`` measured (paper eq. 5), through the
     calibrated models when there is a ``calibration``, with its uncertainty stated."""
     m = seed.measurement
@@ -364,7 +394,7 @@ def _fresh_command(target: Target, seed: Observation, arm, config: EpecConfig,
     if calibration is not None:
         calibrated, more = fresh_command_correction(calibration, target, seed.pair, arm,
                                                     config, neighbours=seed.neighbours,
-                                                    records=records)
+                                                    records=records, sol=sol_test)
         if calibrated is not None:   # the command's own magnitude and vicinity (issue 29)
             correction = calibrated
             checks = tuple(c for c in checks
@@ -380,7 +410,7 @@ def _fresh_command(target: Target, seed: Observation, arm, config: EpecConfig,
 
 
 def _verified_target(target: Target, verifying: Sequence[Observation], ids: tuple[str, ...],
-                     arm, config: EpecConfig, calibration=None, records=None
+                     arm, config: EpecConfig, calibration=None, records=None, sol_test=None
                      ) -> TargetDecision:
     """A target whose executed command a pair imaged (paper Table IV): the decision leads
     with the final error; a new (re-correction) command, from the correction measured at
@@ -394,7 +424,7 @@ def _verified_target(target: Target, verifying: Sequence[Observation], ids: tupl
             f"verified: final error {final_m * 1e3:.2f} mm (command of sol {v.uplink_sol}) "
             f"within verification.recorrect_threshold_m {threshold_m * 1e3:g} mm: no "
             "re-correction",) + _verification_only_note(seed), verified_final_error_m=final_m)
-    command = _fresh_command(target, seed, arm, config, calibration, records)
+    command = _fresh_command(target, seed, arm, config, calibration, records, sol_test)
     reasons = [f"re-correction: final error {final_m * 1e3:.2f} mm (command of sol "
                f"{v.uplink_sol}) above verification.recorrect_threshold_m "
                f"{threshold_m * 1e3:g} mm"]
@@ -458,13 +488,13 @@ def _history_command(target: Target, near: Sequence[CorrectionNeighbour],
 
 
 def _calibration_command(target: Target, calibration, mine: list[Observation], arm,
-                         config: EpecConfig, *, sol_gravity=None) -> Command:
+                         config: EpecConfig, *, sol_gravity=None, sol_test=None) -> Command:
     """A command from the calibration alone (``source: calibration``), seeded and sagged as
     :func:`_history_command`."""
     seed = mine[0].measurement.joints_rad if mine else None
     gravity = mine[0].measurement.gravity if mine else sol_gravity
     correction, checks = fallback_command_correction(calibration, target, arm, config,
-                                                     seed=seed, gravity=gravity)
+                                                     seed=seed, gravity=gravity, sol=sol_test)
     if correction is None:
         correction = np.zeros(3)
     command = correct(target, correction, arm, config, seed_joints=seed, gravity=gravity,

@@ -134,7 +134,7 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
         report_path=(out / "report.html") if report else None,
         uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring",
         recorrect_threshold_m=config.verification.recorrect_threshold_m,
-        notes=decision.notes)
+        notes=decision.notes, calibration_tests=decision.calibration_tests)
     result = dataclasses.replace(result, summary=build_summary(result, sm))
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=sm.out_root)
     moved = None

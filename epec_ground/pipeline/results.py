@@ -173,6 +173,9 @@ class SolResult:
     #: What the command ledger did (commands superseded, approvals voided: SPEC §5).
     ledger_lines: tuple[str, ...] = ()
     notes: tuple[str, ...] = ()      # SolContext.notes: reprocessing, calibration warnings
+    #: ``(calibration id, SolConsistency)``: the sol-level consistency tests that ran
+    #: (``SolDecision.calibration_tests``).
+    calibration_tests: tuple = ()
 
     @property
     def exit_code(self) -> int:
@@ -245,14 +248,27 @@ class SolResult:
         return [shown_text(line) for line in lines + list(self.ledger_lines)]
 
     def hardware_change_lines(self) -> list[str]:
-        """One sol-level line per calibration a fresh detection disagreed with
-        (``calibration_consistency`` failed): the hardware may have changed since it."""
+        """One sol-level line per calibration the sol disagreed with: the hardware may have
+        changed since it. It leads with the failed sol-level test (the sol's pairs pooled,
+        ``SolConsistency.reason``), then names the fresh detections that disagree with the
+        prediction on their own (their ``calibration_consistency`` failed)."""
         failed: dict[str, list[str]] = {}
         for t in self.targets:
             for c in () if t.command is None else t.command.checks:
-                if c.name == "calibration_consistency" and c.passed is False:
+                if (c.name == "calibration_consistency" and c.passed is False
+                        and not (c.detail or "").startswith("(sol-level")):
                     cal = c.detail.rsplit("calibration ", 1)[-1] if c.detail else "?"
                     failed.setdefault(cal, []).append(f"{t.target.id} ({c.reason()})")
-        return [f"{self.vehicle} sol {self.sol}: hardware may have changed since calibration "
-                f"{cal}: a fresh detection disagrees with its prediction for "
-                + "; ".join(targets) for cal, targets in failed.items()]
+        sol_level = {cal: test for cal, test in self.calibration_tests if not test.consistent}
+        lines = []
+        for cal in dict.fromkeys([*sol_level, *failed]):
+            parts = []
+            if cal in sol_level:
+                parts.append(f"{sol_level[cal].reason()}: its calibrated commands of the sol "
+                             "are not uplinked")
+            if cal in failed:
+                parts.append("a fresh detection disagrees with its prediction for "
+                             + "; ".join(failed[cal]))
+            lines.append(f"{self.vehicle} sol {self.sol}: hardware may have changed since "
+                         f"calibration {cal}: " + "; ".join(parts))
+        return lines
