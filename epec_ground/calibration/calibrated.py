@@ -23,7 +23,9 @@ so a noisy image cannot override a good model, nor a stale model a sharp image. 
 squared Mahalanobis distance ``c^T (P + Q + R)^-1 c`` tests that they agree (the
 ``calibration_consistency`` check: beyond the chi-square(3) quantile of
 ``checks.calibration_consistency_p``, its false-alarm probability, the hardware has
-changed).
+changed). A sol is judged as a whole too (:func:`sol_consistency`): its pairs' corrections
+stacked against their joint covariance, the pairs sharing ``P`` (the same fitted
+parameters) and ``Q`` (by ``rho`` of their imaging poses), chi-square(3 n).
 """
 
 from __future__ import annotations

@@ -16,8 +16,9 @@ Through the calibrated models (:class:`~epec_ground.calibration.calibrated.Calib
 the target is carried into the calibrated geometry through its stereo pixels, the fresh
 correction is combined with the calibrated prediction by their covariances
 (``calibration_consistency`` fails when they disagree beyond the chi-square(3) quantile of
-``checks.calibration_consistency_p``: the hardware may have changed), and the calibrated
-inverse kinematics give the joints.
+``checks.calibration_consistency_p``: the hardware may have changed; it fails too when the
+sol-level test of all the sol's pairs, :func:`sol_consistency_of`, fails), and the
+calibrated inverse kinematics give the joints.
 """
 
 from __future__ import annotations

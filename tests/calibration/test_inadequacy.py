@@ -230,10 +230,21 @@ def test_the_consistency_message_leads_with_the_statistic_and_its_limit(world):
     from epec_ground.pipeline.results import SolResult
 
     sol = SimpleNamespace(vehicle="MER1", sol=6, targets=[SimpleNamespace(
-        target=SimpleNamespace(id="T1"), command=SimpleNamespace(checks=(check,)))])
+        target=SimpleNamespace(id="T1"), command=SimpleNamespace(checks=(check,)))],
+        calibration_tests=())
     (line,) = SolResult.hardware_change_lines(sol)
     assert line.startswith("MER1 sol 6: hardware may have changed since calibration "
                            "MER1_calibration_sol0005_abc: ")
+    assert "T1 (calibration_consistency Mahalanobis²" in line
+    # a failed sol-level test leads the line, with its statistic and limit
+    from epec_ground.calibration.calibrated import SolConsistency
+
+    stale = SolConsistency(61.2, float(chi2.ppf(1 - 1e-3, 24)), 8, 1e-3)
+    sol.calibration_tests = (("MER1_calibration_sol0005_abc", stale),)
+    (line,) = SolResult.hardware_change_lines(sol)
+    assert line.startswith("MER1 sol 6: hardware may have changed since calibration "
+                           "MER1_calibration_sol0005_abc: sol-level Mahalanobis² 61.2 > 51.2 "
+                           "(chi-square 24 dof, p 0.001) over 8 pairs: ")
     assert "T1 (calibration_consistency Mahalanobis²" in line
 
 
@@ -242,3 +253,59 @@ def test_a_passing_check_reads_with_its_side():
     assert ok.reason() == ("calibration_consistency Mahalanobis² 2.5 <= 16.3 (p = 0.001; "
                            "disagreement 0.01 mm)")
     assert ok.to_dict()["value"] == 2.5 and ok.to_dict()["limit"] == 16.3
+
+
+def test_the_sol_level_test_passes_unchanged_hardware_and_flags_a_change(world):
+    """With errors outside the model (its stated inadequacy and correlation length): each
+    new sol of unchanged hardware passes the pooled test; the first sol after a 2 mm link
+    fails it."""
+    from epec_ground.calibration.calibrated import sol_consistency
+
+    cal, m = world.cal, world.new
+    p = EpecConfig().checks.calibration_consistency_p
+    sigma = np.full((2, 2), NOISE_PX)
+    for sol in np.unique(m.sols):
+        at = m.sols == sol
+        test = sol_consistency([(cal, q, g, px, sigma) for q, g, px in
+                                zip(m.joints_rad[at], m.gravity[at], m.pixels_px[at])], p)
+        assert test.consistent and test.pairs == int(at.sum()), test.reason()
+    hw_arm, left, right = world.hw
+    longer = hw_arm.replace(a_m=np.asarray(hw_arm.a_m) + [0, 2e-3, 0, 0, 0])
+    first = m.sols == m.sols.min()
+    px = _observe(longer, (left, right), world.unmodelled, m.sols[first], m.joints_rad[first],
+                  m.gravity[first], seed=6)
+    test = sol_consistency([(cal, q, g, x, sigma) for q, g, x in
+                            zip(m.joints_rad[first], m.gravity[first], px)], p)
+    assert not test.consistent and test.limit2 == pytest.approx(chi2.ppf(1 - p, test.dof))
+
+
+def test_a_failed_sol_level_test_rejects_a_consistent_pair_and_names_it(world):
+    """A pair that passes its own test still fails ``calibration_consistency`` when the sol
+    says the calibration is stale, the sol-level statistic leading; the correction is the
+    same (review re-derives it without the sol)."""
+    from epec_ground.calibration.calibrated import SolConsistency
+    from epec_ground.calibration.correction import calibrated_correction
+
+    cal, m, rover = world.cal, world.new, world.rover
+    cal.calibration_id = "MER1_calibration_sol0005_abc"
+    q, g = m.joints_rad[0], m.gravity[0]
+    nominal = rover.nominal_arm.forward(q, tool="MB", gravity=g)
+    target = SimpleNamespace(id="T1", position_m=nominal.position + 0.03 * np.asarray(
+        nominal.approach), approach=nominal.approach, tool="MB", left_px=None, right_px=None)
+    measurement = SimpleNamespace(left_px=m.pixels_px[0][0], right_px=m.pixels_px[0][1],
+                                  joints_rad=q, gravity=g)
+    args = (cal, target, measurement, rover.nominal_arm, EpecConfig(),
+            world.em.cameras["left"], world.em.cameras["right"], np.full((2, 2), NOISE_PX))
+    alone, (own,) = calibrated_correction(*args)
+    good = SolConsistency(20.0, float(chi2.ppf(1 - 1e-3, 24)), 8, 1e-3)
+    stale = SolConsistency(61.2, float(chi2.ppf(1 - 1e-3, 24)), 8, 1e-3)
+    _c, (passed,) = calibrated_correction(*args, sol=good)
+    correction, (check,) = calibrated_correction(*args, sol=stale)
+    assert own.passed and passed.passed and "sol-level Mahalanobis² 20.0 <= 51.2" in passed.detail
+    np.testing.assert_allclose(correction, alone)
+    assert check.name == "calibration_consistency" and check.passed is False
+    assert (check.value, check.limit) == (61.2, stale.limit2)
+    assert check.reason().startswith("calibration_consistency Mahalanobis² 61.2 > 51.2 "
+                                     "(sol-level test: chi-square 24 dof, p = 0.001, over 8 "
+                                     f"pairs; this pair Mahalanobis² {own.value:.1f} <= ")
+    assert check.reason().endswith("calibration MER1_calibration_sol0005_abc")
