@@ -82,7 +82,8 @@ TESTS = {
     "cal_calibrated": ("tests/calibration/test_calibrated.py",),
     "cal_fit": ("tests/calibration/test_fit.py",),
     "cal_data": ("tests/cli/test_calibrate.py",),
-    **{key: ("tests/test_uncertainty.py",) for key in ("unc_detection", "unc_evidence")},
+    **{key: ("tests/uncertainty/test_uncertainty.py",)
+       for key in ("unc_detection", "unc_evidence")},
 }
 
 
@@ -329,8 +330,9 @@ SECOND_SURVIVORS = {
     "K3": "tests/calibration/test_fit.py::test_the_covariance_combines_the_data_with_the_prior",
     "K4": "tests/calibration/test_fit.py::test_a_held_out_rms_above_the_limit_is_not_usable",
     "K5": "tests/cli/test_calibrate.py::test_the_sol_window_includes_both_ends",
-    "S1": "tests/test_uncertainty.py::test_gap_inflation_rule",
-    "S2": "tests/test_uncertainty.py::test_a_correction_the_prior_does_not_explain_is_not_used",
+    "S1": "tests/uncertainty/test_uncertainty.py::test_gap_inflation_rule",
+    "S2": "tests/uncertainty/test_uncertainty.py::"
+          "test_a_correction_the_prior_does_not_explain_is_not_used",
 }
 
 IGNORE = shutil.ignore_patterns(".venv", ".git", "__pycache__", ".pytest_cache", "demo-out",
