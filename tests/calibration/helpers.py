@@ -42,6 +42,21 @@ def data_from(em: ErrorModel, truth_delta, sols, joints, gravity, sigma_px: floa
                            tuple((f"L{i}", f"R{i}") for i in range(n)))
 
 
+def fitted_calibration(sigma_px: float = 0.05):
+    """A calibration fitted to five sols of eight noisy ring detections of one rover
+    (``SyntheticRover("MER1", "combined1", seed=5)``, sols 300-304), with the truth it was
+    fitted to: ``(rover, em, truth, calibrated, (joints, gravity) of the history)``."""
+    from epec_ground.calibration.calibrated import Calibrated
+    from epec_ground.calibration.fit import fit
+
+    rover = SyntheticRover("MER1", "combined1", seed=5)
+    em = error_model(rover)
+    sols, joints, gravity = poses(rover, range(300, 305), 8)
+    truth = np.random.default_rng(8).normal(size=em.size) * em.prior_sigma * em.free
+    data = data_from(em, truth, sols, joints, gravity, sigma_px, noise_px=sigma_px)
+    return rover, em, truth, Calibrated.from_fit(em, fit(em, data)), (joints, gravity)
+
+
 def write_history(path, em: ErrorModel, data: CalibrationData, *, cameras=None,
                   rejected_every: int = 0, measured: bool = False):
     """A history holding ``data`` as accepted observations (their nominal cameras recorded

@@ -6,22 +6,15 @@ import numpy as np
 import pytest
 
 from epec_ground.calibration.calibrated import Calibrated
-from epec_ground.calibration.fit import fit
-from epec_ground.sim.rover import SyntheticRover
 
-from .helpers import data_from, error_model, poses
+from .helpers import fitted_calibration
 
 
 @pytest.fixture(scope="module")
 def setup():
-    rover = SyntheticRover("MER1", "combined1", seed=5)
-    em = error_model(rover)
-    sols, joints, gravity = poses(rover, range(300, 305), 8)
-    truth = np.random.default_rng(8).normal(size=em.size) * em.prior_sigma * em.free
-    data = data_from(em, truth, sols, joints, gravity, 0.05, noise_px=0.05)
-    cal = Calibrated.from_fit(em, fit(em, data))
+    rover, em, truth, cal, history_poses = fitted_calibration(0.05)
     true_cal = Calibrated(em, truth, np.zeros((em.size, em.size)))
-    return rover, em, truth, cal, true_cal, (joints, gravity)
+    return rover, em, truth, cal, true_cal, history_poses
 
 
 def test_designation_pixels_undo_the_nominal_ray_gap(setup):

@@ -8,22 +8,15 @@ import pytest
 from scipy.stats import chi2
 
 from epec_ground.calibration.calibrated import Calibrated, sol_consistency
-from epec_ground.calibration.fit import fit
-from epec_ground.sim.rover import SyntheticRover
 
-from .helpers import data_from, error_model, poses
+from .helpers import fitted_calibration, poses
 
 SIGMA_PX = 0.05
 
 
 @pytest.fixture(scope="module")
 def setup():
-    rover = SyntheticRover("MER1", "combined1", seed=5)
-    em = error_model(rover)
-    sols, joints, gravity = poses(rover, range(300, 305), 8)
-    truth = np.random.default_rng(8).normal(size=em.size) * em.prior_sigma * em.free
-    data = data_from(em, truth, sols, joints, gravity, SIGMA_PX, noise_px=SIGMA_PX)
-    cal = Calibrated.from_fit(em, fit(em, data))
+    rover, em, truth, cal, _history = fitted_calibration(SIGMA_PX)
     _s, new_joints, new_gravity = poses(rover, [305, 306], 8)   # a sol of 16 pairs
     return em, truth, cal, new_joints, new_gravity
 
