@@ -45,6 +45,8 @@ COV_STEP_FRACTION = 1e-3
 #: Newton iterations and finite-difference step of :meth:`Calibrated.designation_pixels`.
 DESIGNATION_ITERATIONS = 8
 DESIGNATION_STEP_PX = 1e-4
+#: Parameter Jacobians a ``Calibrated`` keeps (one per pair of a sol; a sol has tens).
+JACOBIAN_CACHE_SIZE = 256
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,7 @@ class Calibrated:
         self.correlation_length_m = (float(correlation_length_m) if correlation_length_m
                                      else float(em.priors.inadequacy_correlation_length_m))
         self.arm, self.left, self.right = em.apply(self.delta)
+        self._jacobians: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     @classmethod
     def from_fit(cls, em: ErrorModel, result: FitResult, heldout=None) -> Calibrated:
@@ -208,7 +211,20 @@ class Calibrated:
 
     def parameter_jacobian(self, joints_rad, gravity, pixels_px):
         """``(free, J)``: the indices of the fitted (free and determined) parameters and
-        ``dc/d delta`` over them, (3, free.size), by central differences."""
+        ``dc/d delta`` over them, (3, free.size), by central differences. Kept per pose and
+        pixels: the pair's own check (:meth:`fuse`) and the sol-level test
+        (:func:`sol_consistency`) ask for the same one, at 2 x free-count corrections."""
+        key = b"|".join(np.asarray(v, dtype=float).tobytes() for v in
+                        (joints_rad, np.nan if gravity is None else gravity, pixels_px))
+        if key not in self._jacobians:
+            if len(self._jacobians) >= JACOBIAN_CACHE_SIZE:
+                self._jacobians.clear()
+            free, jac = self._parameter_jacobian(joints_rad, gravity, pixels_px)
+            free.flags.writeable = jac.flags.writeable = False    # shared by every caller
+            self._jacobians[key] = free, jac
+        return self._jacobians[key]
+
+    def _parameter_jacobian(self, joints_rad, gravity, pixels_px):
         free = np.flatnonzero(np.diag(self.covariance) > 0)
         jac = np.zeros((3, free.size))
         for col, k in enumerate(free):
