@@ -225,15 +225,30 @@ class Calibrated:
         return self._jacobians[key]
 
     def _parameter_jacobian(self, joints_rad, gravity, pixels_px):
+        """Central differences of ``c = kinematic - vision``. A parameter moves either the
+        arm or one eye's camera (:meth:`ErrorModel.eye_of`), so the half of ``c`` it leaves
+        alone is computed once, not twice per parameter: the same bits as recomputing it."""
         free = np.flatnonzero(np.diag(self.covariance) > 0)
         jac = np.zeros((3, free.size))
+        pixels = np.asarray(pixels_px, dtype=float).reshape(1, 2, 2)
+        kinematic0 = self.kinematic_m(joints_rad, gravity)
+        vision0 = vision_positions(self.left, self.right, pixels)[0]
+        nominal = {"left": self.left, "right": self.right}
+
+        def correction(delta, eye):
+            if eye is None:     # an arm parameter: the cameras are the calibrated ones
+                return self.kinematic_m(joints_rad, gravity, delta) - vision0
+            models = {**nominal, eye: self.em.camera_errors(delta, eye).apply(
+                self.em.cameras[eye])}
+            return kinematic0 - vision_positions(models["left"], models["right"], pixels)[0]
+
         for col, k in enumerate(free):
             h = COV_STEP_FRACTION * self.em.prior_sigma[k]
             plus, minus = self.delta.copy(), self.delta.copy()
             plus[k] += h
             minus[k] -= h
-            jac[:, col] = (self.correction_m(joints_rad, gravity, pixels_px, plus)
-                           - self.correction_m(joints_rad, gravity, pixels_px, minus)) / (2 * h)
+            eye = self.em.eye_of(k)
+            jac[:, col] = (correction(plus, eye) - correction(minus, eye)) / (2 * h)
         return free, jac
 
     def measurement_cov_m2(self, pixels_px, sigma_px) -> np.ndarray:

@@ -179,6 +179,14 @@ class ErrorModel:
         return CameraErrors(delta[rot].copy(), delta[pos].copy(), np.asarray(d_hs),
                             np.asarray(d_hc), np.asarray(d_vs), np.asarray(d_vc))
 
+    def eye_of(self, k: int) -> str | None:
+        """The eye (``left``/``right``) whose camera parameter ``k`` changes; None for a
+        parameter of the arm (DH, base, sag), which no camera reads."""
+        for eye, slices in self._layout.camera.items():
+            if any(sl.start <= k < sl.stop for sl in slices):
+                return eye
+        return None
+
     # ------------------------------------------------------------------ the models
     def apply_arm(self, delta) -> Arm:
         """The calibrated arm: DH deltas, base moved (base-frame axes), compliance scaled."""

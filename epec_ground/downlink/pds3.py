@@ -9,6 +9,7 @@ EDRs in ``../shared/data/mer/`` have (fixed-length records, label, then the imag
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -97,7 +98,8 @@ def parse_label(data: bytes, path: str | Path) -> pvl.PVLModule:
     """Parse the PDS3 label at the start of ``data`` (an attached or a detached label).
 
     Raises InputError for content that does not start with a PDS3 label, a label without an
-    END statement, binary or non-ASCII bytes in the label, or text pvl rejects.
+    END statement, binary or non-ASCII bytes in the label, or text pvl rejects. The result is
+    shared by every read of the same label text (``LABEL_CACHE_SIZE``): never change it.
     """
     head = data[:MAX_LABEL_BYTES]
     if head.lstrip().startswith(b"ODL_VERSION_ID"):
@@ -120,10 +122,23 @@ def parse_label(data: bytes, path: str | Path) -> pvl.PVLModule:
             path=path,
         ) from exc
     try:
-        return pvl.loads(text, decoder=_LabelDecoder(grammar=pvl.grammar.OmniGrammar()))
+        return _parsed_label_text(text)
     except Exception as exc:  # pvl raises several exception types for malformed text
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"PDS3 label cannot be parsed: {first[:160]}", path=path) from exc
+
+
+#: Labels whose parse is kept (by their text): pvl takes 50-300 ms a label, and a sol's
+#: products are read twice (the scan, then ``with_image`` for the pixels). A real EDR's
+#: parsed label holds about 110 KiB, so the cache stays under 15 MB.
+LABEL_CACHE_SIZE = 128
+
+
+@functools.lru_cache(maxsize=LABEL_CACHE_SIZE)
+def _parsed_label_text(text: str) -> pvl.PVLModule:
+    """The pvl parse of a label's text, one object per text: read it, never change it
+    (pvl's collections do not deep-copy faithfully, so the cache cannot hand out copies)."""
+    return pvl.loads(text, decoder=_LabelDecoder(grammar=pvl.grammar.OmniGrammar()))
 
 
 def _get(label: Mapping, key: str, path, kind=str):
