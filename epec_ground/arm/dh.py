@@ -100,10 +100,20 @@ def _frozen(values, shape: tuple[int, ...], name: str) -> np.ndarray:
     arr = np.array(values, dtype=float)
     if arr.shape != shape:
         raise ConfigError(f"arm parameter {name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ConfigError(f"arm parameter {name} has non-finite values: {arr.tolist()}")
     arr.setflags(write=False)
     return arr
+
+
+_EYE3 = np.eye(3)
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def _all_close(a: np.ndarray, b: np.ndarray, atol: float) -> bool:
+    """``np.allclose(a, b, atol=atol)`` (rtol 1e-5) for finite arrays, without its
+    overhead: a derived arm (every calibration step builds thousands) is checked again."""
+    return bool((np.abs(a - b) <= atol + 1e-5 * np.abs(b)).all())
 
 
 def _default_link_com() -> np.ndarray:
@@ -166,14 +176,14 @@ class Arm:
         ):
             object.__setattr__(self, attr, _frozen(getattr(self, attr), shape, attr))
         stiffness = np.array(self.joint_stiffness_nm_per_rad, dtype=float)
-        if stiffness.shape != (n,) or np.any(np.isnan(stiffness)) or np.any(stiffness <= 0):
+        if stiffness.shape != (n,) or np.isnan(stiffness).any() or (stiffness <= 0).any():
             raise ConfigError(
                 f"arm {self.name}: joint_stiffness_nm_per_rad must be 5 positive values "
                 f"(inf = rigid), got {stiffness.tolist()}"
             )
         stiffness.setflags(write=False)
         object.__setattr__(self, "joint_stiffness_nm_per_rad", stiffness)
-        if np.any(self.link_mass_kg < 0):
+        if (self.link_mass_kg < 0).any():
             raise ConfigError(f"arm {self.name}: link_mass_kg must be >= 0")
         if not np.isfinite(self.gravity_mps2) or self.gravity_mps2 < 0:
             raise ConfigError(f"arm {self.name}: gravity_mps2 must be >= 0")
@@ -182,14 +192,14 @@ class Arm:
             raise ConfigError(f"arm {self.name}: placement_requirement_m must be in (0, 1] m, "
                               f"got {req}")
         lo, hi = self.joint_limits_rad[:, 0], self.joint_limits_rad[:, 1]
-        if np.any(lo >= hi):
+        if (lo >= hi).any():
             raise ConfigError(
                 f"arm {self.name}: each joint limit needs lower < upper, got "
                 f"{self.joint_limits_rad.tolist()}"
             )
         rot = self.rover_T_base[:3, :3]
-        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-9) or not np.allclose(
-            self.rover_T_base[3], [0, 0, 0, 1]
+        if not _all_close(rot @ rot.T, _EYE3, 1e-9) or not _all_close(
+            self.rover_T_base[3], _LAST_ROW, 1e-8
         ):
             raise ConfigError(f"arm {self.name}: rover_T_base is not a rigid transform")
         tools = {}
@@ -267,18 +277,18 @@ class Arm:
         q2 = np.atleast_2d(q)
         theta = q2 + self.theta_offset_rad
         ct, st = np.cos(theta), np.sin(theta)
-        ca, sa = np.cos(self.alpha_rad), np.sin(self.alpha_rad)
+        ca, sa = np.cos(self.alpha_rad)[:, None], np.sin(self.alpha_rad)[:, None]
         n = q2.shape[0]
+        c, s = ct.T, st.T   # (5, N): all five links' matrices filled at once
+        links = np.zeros((N_JOINTS, n, 4, 4))
+        links[:, :, 0, 0], links[:, :, 0, 1], links[:, :, 0, 2] = c, -s * ca, s * sa
+        links[:, :, 1, 0], links[:, :, 1, 1], links[:, :, 1, 2] = s, c * ca, -c * sa
+        links[:, :, 0, 3], links[:, :, 1, 3] = self.a_m[:, None] * c, self.a_m[:, None] * s
+        links[:, :, 2, 1], links[:, :, 2, 2], links[:, :, 2, 3] = sa, ca, self.d_m[:, None]
+        links[:, :, 3, 3] = 1.0
         frames = [np.broadcast_to(self.rover_T_base, (n, 4, 4))]
         for i in range(N_JOINTS):  # one contiguous (N, 4, 4) block per link: fast matmul
-            link = np.zeros((n, 4, 4))
-            c, s = ct[:, i], st[:, i]
-            link[:, 0, 0], link[:, 0, 1], link[:, 0, 2] = c, -s * ca[i], s * sa[i]
-            link[:, 1, 0], link[:, 1, 1], link[:, 1, 2] = s, c * ca[i], -c * sa[i]
-            link[:, 0, 3], link[:, 1, 3] = self.a_m[i] * c, self.a_m[i] * s
-            link[:, 2, 1], link[:, 2, 2], link[:, 2, 3] = sa[i], ca[i], self.d_m[i]
-            link[:, 3, 3] = 1.0
-            frames.append(frames[-1] @ link)
+            frames.append(frames[-1] @ links[i])
         frames = np.stack(frames, axis=1)
         return frames[0] if single else frames
 

@@ -33,7 +33,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from epec_ground.arm.dh import MARS_GRAVITY_MPS2, N_JOINTS, Arm, Tool
 from epec_ground.base.errors import ConfigError
 from epec_ground.base.fileio import read_bounded
-from epec_ground.base.yamlio import MAX_YAML_BYTES, first_validation_problem
+from epec_ground.base.yamlio import MAX_YAML_BYTES, first_validation_problem, load_yaml
 
 HALF_PI = np.pi / 2.0
 
@@ -254,7 +254,7 @@ def load_arm(source) -> Arm:
         )
     raw = read_bounded(path, max_bytes=MAX_YAML_BYTES, what="arm file", error=ConfigError)
     try:
-        data = yaml.safe_load(raw.decode("utf-8"))
+        data = load_yaml(raw.decode("utf-8"))
     except (UnicodeDecodeError, yaml.YAMLError) as err:
         reason = str(err).splitlines()[0]
         raise ConfigError(f"arm file cannot be read: {reason}", path=path) from None

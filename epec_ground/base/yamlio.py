@@ -24,6 +24,17 @@ from epec_ground.base.fileio import read_bounded
 #: A YAML input larger than this is refused unread when its reader names no smaller bound.
 MAX_YAML_BYTES = 16 * 1024 * 1024
 
+#: PyYAML's libyaml parser when the installed PyYAML has it (about nine times faster on an
+#: uplink), else its pure-Python one; either way with the safe constructor: plain values
+#: only, a tag never executes (what ``yaml.safe_load`` does).
+SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load`` through :data:`SAFE_LOADER`: the one YAML parse of the tool
+    (readers and the uplink digest's round-trip check use the same one)."""
+    return yaml.load(text, Loader=SAFE_LOADER)
+
 
 def yaml_error_tail(exc: yaml.YAMLError) -> str:
     """What follows "not valid YAML" in a message: ``" at line N: <problem>"``, or
@@ -49,7 +60,7 @@ def parse_yaml(data: bytes, path: str | Path | None, *, what: str | None = None,
     except UnicodeDecodeError as exc:
         raise error(f"{subject}not UTF-8 text (byte {exc.start})", path=path) from exc
     try:
-        return yaml.safe_load(text)
+        return load_yaml(text)
     except yaml.constructor.ConstructorError as exc:
         if not tags_are_schema_errors:
             raise error(f"{subject}not valid YAML{yaml_error_tail(exc)}", path=path) from exc

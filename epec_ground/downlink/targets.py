@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from epec_ground.base.errors import InputError
 from epec_ground.base.fileio import atomic_write_text
-from epec_ground.base.yamlio import read_yaml_file, validate_model
+from epec_ground.base.yamlio import load_yaml, read_yaml_file, validate_model
 
 #: Product ids and target ids are plain names: they end up in file names and SQL rows.
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
@@ -163,7 +163,7 @@ def write_targets(path: str | Path, target_set: TargetSet) -> Path:
     reads back as a valid :class:`TargetSet` (``InputError`` naming the file otherwise)."""
     path = Path(path)
     text = targets_yaml(target_set)
-    validate_model(TargetSet, yaml.safe_load(text), what="targets (not written)", path=path)
+    validate_model(TargetSet, load_yaml(text), what="targets (not written)", path=path)
     atomic_write_text(path, text)
     return path
 

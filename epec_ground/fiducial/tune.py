@@ -28,7 +28,7 @@ import yaml
 
 from epec_ground.base.errors import InputError
 from epec_ground.base.fileio import read_bounded
-from epec_ground.base.yamlio import MAX_YAML_BYTES
+from epec_ground.base.yamlio import MAX_YAML_BYTES, load_yaml
 from epec_ground.config import EpecConfig
 from epec_ground.fiducial.metrics import aspect_error
 
@@ -277,7 +277,7 @@ def load_labelled(path: str | Path) -> LabelledSet:
         rows = list(csv.DictReader(text.splitlines()))
     elif path.suffix.lower() in (".yaml", ".yml"):
         try:
-            data = yaml.safe_load(text)
+            data = load_yaml(text)
         except yaml.YAMLError as exc:
             raise InputError(f"not valid YAML: {str(exc).splitlines()[0]}", path=path) from exc
         rows = data.get("detections") if isinstance(data, dict) else data

@@ -33,7 +33,7 @@ import yaml
 
 from epec_ground.base.errors import InputError, TamperError
 from epec_ground.base.fileio import read_bounded
-from epec_ground.base.yamlio import parse_yaml
+from epec_ground.base.yamlio import load_yaml, parse_yaml
 
 DIGEST_PREFIX = "sha256:"
 MAX_FILE_BYTES = 1 << 20
@@ -58,7 +58,7 @@ def format_float(value: float) -> str:
 def _format_string(value: str) -> str:
     if _PLAIN_RE.match(value):
         try:
-            if yaml.safe_load(value) == value:
+            if load_yaml(value) == value:
                 return value
         except yaml.YAMLError:
             pass
@@ -113,7 +113,7 @@ def lossless_yaml_bytes(mapping: Mapping[str, Any], problem: str) -> bytes:
     wrote (``InputError`` saying ``problem`` when it does not)."""
     text = emit_yaml(mapping)
     try:
-        same = yaml.safe_load(text) == mapping
+        same = load_yaml(text) == mapping
     except yaml.YAMLError:
         same = False
     if not same:
