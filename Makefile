@@ -15,11 +15,12 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 ## make test: ruff check, then the whole pytest suite, one worker per core (pytest-xdist;
-## a test file stays on one worker, so its module and session fixtures are built once there;
+## a test file stays on one worker, so its module fixtures are built once there, and the tests
+## of a shared session fixture (tests/conftest.py SHARED_SESSION_FIXTURES) share a worker;
 ## the detector's kernels were compiled by the install step, so workers do not race to)
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n auto --dist loadfile
+	$(BIN)/python -m pytest -n auto --dist loadgroup
 
 ## make test-stress: the repetitions left out of make test (races run many rounds, Monte Carlo
 ## at full size: tests marked stress)

@@ -144,10 +144,46 @@ def _z(rows, axis, when):
     return _rms([r[f"e{axis}"] / r[f"s{axis}_{when}"] for r in rows])
 
 
+#: Bootstrap resamples for the sampling interval of a z RMS (seeded: the page reproduces).
+BOOTSTRAP = 4000
+
+
+def _z_interval(rows, axis, when="after") -> tuple[float, float]:
+    """The 95 % bootstrap interval of the z RMS of ``rows`` (with 30 scenes a z RMS is
+    known to about +-25 %, as wide as the 0.8-1.25 goal)."""
+    z = np.array([r[f"e{axis}"] / r[f"s{axis}_{when}"] for r in rows])
+    if z.size < 2:
+        return float("nan"), float("nan")
+    picks = np.random.default_rng(2029).integers(0, z.size, (BOOTSTRAP, z.size))
+    rms = np.sqrt(np.mean(z[picks] ** 2, axis=1))
+    return float(np.quantile(rms, 0.025)), float(np.quantile(rms, 0.975))
+
+
+def _with_interval(rows, axis) -> str:
+    lo, hi = _z_interval(rows, axis)
+    return f"{_z(rows, axis, 'after'):.2f} ({lo:.2f}-{hi:.2f})"
+
+
+def judged_axes(rows, renderer="render2") -> dict[str, int]:
+    """Of ``renderer``'s condition axes: how many z RMS (after) are within the goal, and
+    how many are outside it beyond their sampling (the 95 % interval misses the goal)."""
+    counts = {"axes": 0, "within": 0, "outside beyond sampling": 0}
+    for condition in CONDITIONS:
+        ok = _ok([r for r in rows if r["renderer"] == renderer and r["condition"] == condition])
+        for axis in "xy" if ok else ():
+            z = _z(ok, axis, "after")
+            lo, hi = _z_interval(ok, axis)
+            counts["axes"] += 1
+            counts["within"] += GOAL[0] <= z <= GOAL[1]
+            counts["outside beyond sampling"] += hi < GOAL[0] or lo > GOAL[1]
+    return counts
+
+
 def table(rows, renderers) -> tuple[list[str], list[list]]:
     header = ["renderer", "condition", "n ok", "rate bpp", "error RMS x / y px",
               "median sigma before px", "median sigma after px", "z RMS x before",
-              "z RMS y before", "z RMS x after", "z RMS y after"]
+              "z RMS y before", "z RMS x after (95 % interval)",
+              "z RMS y after (95 % interval)"]
     body = []
     for renderer in renderers:
         for condition in CONDITIONS:
@@ -163,7 +199,7 @@ def table(rows, renderers) -> tuple[list[str], list[list]]:
                 f"{np.median([r['sx_before'] for r in ok] + [r['sy_before'] for r in ok]):.4f}",
                 f"{np.median([r['sx_after'] for r in ok] + [r['sy_after'] for r in ok]):.4f}",
                 f"{_z(ok, 'x', 'before'):.2f}", f"{_z(ok, 'y', 'before'):.2f}",
-                f"{_z(ok, 'x', 'after'):.2f}", f"{_z(ok, 'y', 'after'):.2f}"])
+                _with_interval(ok, "x"), _with_interval(ok, "y")])
     return header, body
 
 
@@ -191,7 +227,8 @@ def report(rows, renderers, per_condition) -> str:
     terms = ", ".join(f"{rate:g} bpp {compression_sigma_px(cfg, Compression(True, rate)):.4f} px"
                       for rate in (1.0, 2.0, 3.0, 4.0))
     judged = [line for line in body if line[0] == "render2"]
-    z_after = [float(v) for line in judged for v in line[9:11]]
+    z_after = [float(v.split()[0]) for line in judged for v in line[9:11]]
+    counts = judged_axes(rows)
     z_before = [float(v) for line in judged for v in line[7:9]]
     return f"""
 {per_condition} scenes per renderer and condition (seeded), the detector's thresholds off
@@ -208,7 +245,12 @@ Centres bit-identical before and after on every image: **{"yes" if same else "NO
 
 On `render2`, the renderer nothing was tuned on: z RMS per axis
 {min(z_before):.2f}-{max(z_before):.2f} before, **{min(z_after):.2f}-{max(z_after):.2f}
-after** (goal {GOAL[0]}-{GOAL[1]}).
+after** (goal {GOAL[0]}-{GOAL[1]}): {counts["within"]} of {counts["axes"]} axes within it;
+{counts["outside beyond sampling"]} outside it beyond their sampling (the 95 % bootstrap
+interval of the z RMS over the scenes, in parentheses, misses the goal). With
+{per_condition} scenes a z RMS is known to ±{196 / np.sqrt(2 * per_condition):.0f} % at
+95 % for normal errors (more for heavier tails): even an exact sigma puts an axis outside
+0.8-1.25 that often by chance.
 
 {markdown_table(header, body)}
 """

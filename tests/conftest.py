@@ -21,6 +21,24 @@ ORACLE = SHARED / "oracle"
 MER_DATA = SHARED / "data" / "mer"
 
 
+#: Session fixtures that take tens of seconds and are shared by several test files: every
+#: test that uses one runs on one xdist worker (``make test`` runs ``--dist loadgroup``), so
+#: the fixture is built once, not once per worker that happens to get one of the files.
+SHARED_SESSION_FIXTURES = ("mission_loop",)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Group the tests for ``--dist loadgroup``: by the shared session fixture they use
+    (:data:`SHARED_SESSION_FIXTURES`), else by file (what ``--dist loadfile`` did: a file's
+    module fixtures are built once)."""
+    for item in items:
+        if any(item.iter_markers("xdist_group")):
+            continue
+        shared = [f for f in SHARED_SESSION_FIXTURES if f in item.fixturenames]
+        item.add_marker(pytest.mark.xdist_group(shared[0] if shared else str(item.path)))
+
+
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
     assert SHARED.is_dir(), f"../shared not found at {SHARED} (set EPEC_SHARED)"

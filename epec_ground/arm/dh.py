@@ -242,11 +242,13 @@ class Arm:
         base_translation_m=(0.0, 0.0, 0.0),
         base_rotation_rad=(0.0, 0.0, 0.0),
         name: str | None = None,
+        **changes,
     ) -> Arm:
         """A copy with DH deltas added and the base moved (paper §4.2, Table II errors).
 
         ``base_rotation_rad`` is a small rotation vector (axis * angle) applied to the base
-        orientation in the rover frame; ``base_translation_m`` is added to its origin.
+        orientation in the rover frame; ``base_translation_m`` is added to its origin;
+        ``changes`` other fields to replace in the same copy (as :meth:`replace`).
         """
         rot_vec = np.asarray(base_rotation_rad, dtype=float)
         base = np.array(self.rover_T_base)
@@ -259,6 +261,7 @@ class Arm:
             alpha_rad=self.alpha_rad + delta_alpha_rad,
             theta_offset_rad=self.theta_offset_rad + delta_theta_offset_rad,
             rover_T_base=base,
+            **changes,
         )
 
     def within_limits(self, joints_rad, tolerance_rad: float = 0.0):

@@ -199,8 +199,7 @@ class ErrorModel:
             delta_theta_offset_rad=delta[lay.theta],
             base_translation_m=base_rot @ delta[lay.base_position],
             base_rotation_rad=base_rot @ delta[lay.base_rotation],
-            name=f"{self.arm.name} (calibrated)",
-        ).replace(joint_stiffness_nm_per_rad=stiffness)
+            name=f"{self.arm.name} (calibrated)", joint_stiffness_nm_per_rad=stiffness)
 
     def apply(self, delta) -> tuple[Arm, Any, Any]:
         """``(arm, left, right)``: the models with the errors in ``delta`` applied."""

@@ -157,10 +157,11 @@ def _analytic_sensitivity(error_model, delta0, step, *, tool, gravity, designate
 
     def arm_error(delta):
         arm = error_model.apply_arm(delta)
-        e = np.asarray(arm.forward(q_cmd, tool=tool, gravity=gravity).position, dtype=float)
-        if fresh:
-            e = e - np.asarray(arm.forward(q_img, tool=tool, gravity=gravity).position)
-        return e
+        if not fresh:
+            return np.asarray(arm.forward(q_cmd, tool=tool, gravity=gravity).position,
+                              dtype=float)
+        both = arm.forward(np.stack([q_cmd, q_img]), tool=tool, gravity=gravity).position
+        return both[0] - both[1]    # one forward of the two poses (row by row the same)
 
     for i, name in enumerate(names):
         if not (name.startswith("arm.") and step[i] > 0):

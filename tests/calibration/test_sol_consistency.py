@@ -51,12 +51,13 @@ def test_a_coherent_small_change_is_flagged_at_sol_level_though_no_pair_fails(se
                                     "16 pairs")
 
 
-def test_unchanged_hardware_is_not_flagged(setup):
+@pytest.mark.parametrize("sols", [4, pytest.param(10, marks=pytest.mark.stress)])
+def test_unchanged_hardware_is_not_flagged(setup, sols):
     em, truth, cal, joints, gravity = setup
     same = Calibrated(em, truth, np.zeros((em.size, em.size)))
     flagged = [not sol_consistency(_sol(cal, same, joints, gravity,
                                         np.random.default_rng(seed))[0], 1e-3).consistent
-               for seed in range(10)]
+               for seed in range(sols)]
     assert sum(flagged) == 0
 
 

@@ -18,6 +18,7 @@ shared with ``test_crash_safety.py``, ``test_concurrency.py`` and
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -87,19 +88,24 @@ class RenderedMission:
 
 def render_mission(base: Path) -> RenderedMission:
     """Render the mission once per session (a marker file says it is complete), so every
-    test module that asks for it shares the same images."""
+    test module that asks for it shares the same images; under xdist once for all the
+    workers (in the session's folder above each worker's own, under a lock: the first
+    renders, the others wait and read)."""
     from epec_ground.sim.rover import SyntheticRover
 
-    root = base / "epec-hardening-mission"
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    root = shared / "epec-hardening-mission"
     done = root / "complete"
-    if not done.exists():
-        if root.exists():
-            shutil.rmtree(root)
-        rover = SyntheticRover(VEHICLE, "combined1", seed=ROVER_SEED)
-        for sol, count in SOL_TARGETS.items():
-            rover.render_sol(root / "downlink" / f"sol{sol:04d}", sol, targets=count,
-                             truth_path=root / "truth" / f"truth_{sol}.yaml")
-        done.write_text("ok\n")
+    with open(shared / "epec-hardening-mission.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            if root.exists():
+                shutil.rmtree(root)
+            rover = SyntheticRover(VEHICLE, "combined1", seed=ROVER_SEED)
+            for sol, count in SOL_TARGETS.items():
+                rover.render_sol(root / "downlink" / f"sol{sol:04d}", sol, targets=count,
+                                 truth_path=root / "truth" / f"truth_{sol}.yaml")
+            done.write_text("ok\n")
     return RenderedMission(root)
 
 
