@@ -723,7 +723,10 @@ def _commit() -> str:
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                              text=True, check=True, cwd=Path(__file__).resolve().parents[1])
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        # docs/benchmarks.md is the page this writes into (an earlier section's rerun may
+        # leave it changed): only a change to anything else makes the run uncommitted code
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":(exclude)docs/benchmarks.md"],
                                capture_output=True, text=True,
                                cwd=Path(__file__).resolve().parents[1]).stdout.strip()
         return out.stdout.strip() + (" (with uncommitted changes)" if dirty else "")

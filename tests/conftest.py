@@ -31,7 +31,10 @@ SHARED_SESSION_FIXTURES = ("mission_loop",)
 def pytest_collection_modifyitems(config, items):
     """Group the tests for ``--dist loadgroup``: by the shared session fixture they use
     (:data:`SHARED_SESSION_FIXTURES`), else by file (what ``--dist loadfile`` did: a file's
-    module fixtures are built once)."""
+    module fixtures are built once). Tests marked ``slow`` go first (stably): xdist hands out
+    the groups in this order, and the longest first leaves the short ones to even out the
+    workers' ends."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
     for item in items:
         if any(item.iter_markers("xdist_group")):
             continue
