@@ -34,8 +34,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
 
+from epec_ground.base.chisquare import chi2_quantile
 from epec_ground.base.errors import InputError
 from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.calibration.fit import FitResult, vision_positions
@@ -284,7 +284,7 @@ class Calibrated:
         cov = p + q - gain @ cross.T
         cov = 0.5 * (cov + cov.T)
         m2 = float(c @ np.linalg.solve(total, c))
-        return Fused(c, used, cov, p + q, r, m2, float(chi2.ppf(1 - false_alarm_p, 3)),
+        return Fused(c, used, cov, p + q, r, m2, chi2_quantile(1 - false_alarm_p, 3),
                      float(false_alarm_p), q, rho)
 
 
@@ -358,7 +358,7 @@ def sol_consistency(pairs, false_alarm_p: float | None = None) -> SolConsistency
     rho = np.exp(-0.5 * d2 / cal0.correlation_length_m ** 2)
     cov += jac @ p_params @ jac.T + np.kron(rho, q) + np.eye(3 * n) * 1e-18
     m2 = float(c @ np.linalg.solve(0.5 * (cov + cov.T), c))
-    return SolConsistency(m2, float(chi2.ppf(1 - false_alarm_p, 3 * n)), n,
+    return SolConsistency(m2, chi2_quantile(1 - false_alarm_p, 3 * n), n,
                           float(false_alarm_p))
 
 

@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import chi2
 
+from epec_ground.base.chisquare import chi2_quantile
 from epec_ground.base.errors import InputError
 from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.config import CalibrationConfig
@@ -424,7 +424,7 @@ def estimate_inadequacy(c_m: np.ndarray, a_m2: np.ndarray,
         return Inadequacy(np.zeros((3, 3)), int(ok.size), 0, float("nan"), float("nan"))
     floor = 1e-6 * np.mean(np.trace(a, axis1=1, axis2=2)) / 3.0 + 1e-18
     without = float(np.mean(_whitened2(c, a + floor * np.eye(3))) / 3.0)
-    limit = float(chi2.ppf(1.0 - trim_p, 3))
+    limit = chi2_quantile(1.0 - trim_p, 3)
     # start from above (Q = 0 is a fixed point of EM): the median squared correction per
     # axis (chi-square(1) median 0.455), at least the mean covariance if the model held
     a_diag = np.mean(a[:, [0, 1, 2], [0, 1, 2]], axis=0)

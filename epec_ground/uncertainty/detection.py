@@ -11,14 +11,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from camera_models import PixelTriangulation, triangulate_pixels
+from epec_ground.base.chisquare import chi2_quantile
 from epec_ground.uncertainty.statement import UncertaintyError, _sym
 
 #: The ray gap inflates the detection covariance when it exceeds this quantile of what the
 #: stated covariances predict (chi-square with 1 degree of freedom at 95 %).
-GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 1))
+GAP_CHI2_LIMIT = chi2_quantile(0.95, 1)
 
 
 def _as_cov2(cov_px2, sigma_px=None) -> np.ndarray:

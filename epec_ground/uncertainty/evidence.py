@@ -9,14 +9,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
+from epec_ground.base.chisquare import chi2_quantile
 from epec_ground.uncertainty.locality import locality_sensitivity
 from epec_ground.uncertainty.statement import UncertaintyError, _sym
 
 #: A measured correction whose whitened square exceeds this (chi-square-3 at 99.9 %) is not
 #: explained by the statement's prior and is not used as evidence (:func:`given_correction`).
-CORRECTION_CHI2_LIMIT = float(stats.chi2.ppf(0.999, 3))
+CORRECTION_CHI2_LIMIT = chi2_quantile(0.999, 3)
 
 
 @dataclass(frozen=True)

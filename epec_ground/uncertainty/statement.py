@@ -13,8 +13,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import optimize
 
+from epec_ground.base.chisquare import chi2_quantile, chi_cdf
 from epec_ground.base.errors import EpecError
 
 if TYPE_CHECKING:
@@ -68,7 +69,7 @@ def radial_cdf(cov_m2, radius_m) -> np.ndarray | float:
     scale = np.sqrt(lam @ _NODES[0].T)                     # (..., K)
     with np.errstate(divide="ignore"):
         t = radius[..., None] / scale
-    cdf = stats.chi.cdf(np.where(np.isfinite(t), t, np.inf), 3) @ _NODES[1]
+    cdf = chi_cdf(np.where(np.isfinite(t), t, np.inf), 3) @ _NODES[1]
     return float(cdf) if cdf.ndim == 0 else cdf
 
 
@@ -82,8 +83,8 @@ def radial_quantile(cov_m2, probability: float = PLACEMENT_PROBABILITY) -> float
     lam = np.clip(np.linalg.eigvalsh(cov), 0.0, None)
     if lam.max(initial=0.0) <= 0:
         return 0.0
-    q_hi = np.sqrt(lam.max() * stats.chi2.ppf(probability, 3))
-    q_lo = np.sqrt(lam.max() * stats.chi2.ppf(probability, 1))   # one axis alone
+    q_hi = np.sqrt(lam.max() * chi2_quantile(probability, 3))
+    q_lo = np.sqrt(lam.max() * chi2_quantile(probability, 1))   # one axis alone
     def excess(r):
         return radial_cdf(cov, r) - probability
 
