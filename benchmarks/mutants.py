@@ -273,7 +273,7 @@ MUTANTS = [
       "vy = (cxy * cx - 2 * cxx * cy) / -determinant"),
     # --- the calibration (SPEC §8) -------------------------------------------------------
     M("K1", "cal_calibrated", "checks", "consistency limit with 1 degree of freedom instead of 3",
-      "chi2.ppf(1 - false_alarm_p, 3)", "chi2.ppf(1 - false_alarm_p, 1)"),
+      "chi2_quantile(1 - false_alarm_p, 3)", "chi2_quantile(1 - false_alarm_p, 1)"),
     M("K2", "cal_fit", "calibration", "covariance never inflated by the residual variance",
       "    s2 = max(1.0, float(np.sum(w * r * r)) / dof)", "    s2 = 1.0"),
     M("K3", "cal_fit", "calibration", "prior rows dropped from the covariance",
@@ -286,11 +286,10 @@ MUTANTS = [
       "history.observations(vehicle, from_sol, None if to_sol is None else to_sol - 1)"),
     # --- the stated uncertainty -----------------------------------------------------------
     M("S1", "unc_detection", "uncertainty", "ray-gap inflation limit with 3 degrees of freedom",
-      "GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 1))",
-      "GAP_CHI2_LIMIT = float(stats.chi2.ppf(0.95, 3))"),
+      "GAP_CHI2_LIMIT = chi2_quantile(0.95, 1)", "GAP_CHI2_LIMIT = chi2_quantile(0.95, 3)"),
     M("S2", "unc_evidence", "uncertainty", "correction-evidence limit at 99 % instead of 99.9 %",
-      "CORRECTION_CHI2_LIMIT = float(stats.chi2.ppf(0.999, 3))",
-      "CORRECTION_CHI2_LIMIT = float(stats.chi2.ppf(0.99, 3))"),
+      "CORRECTION_CHI2_LIMIT = chi2_quantile(0.999, 3)",
+      "CORRECTION_CHI2_LIMIT = chi2_quantile(0.99, 3)"),
     # --- drift ----------------------------------------------------------------------------
     M("T1", "trend", "trend", "CUSUM decision interval doubled",
       "    h = config.decision_sigmas", "    h = 2 * config.decision_sigmas"),
