@@ -184,15 +184,11 @@ class Calibrated:
         delta = self.delta if delta is None else delta
         return self.em.ring_positions(delta, np.atleast_2d(joints_rad), gravity)[0]
 
-    def correction_m(self, joints_rad, gravity, pixels_px, delta=None) -> np.ndarray:
+    def correction_m(self, joints_rad, gravity, pixels_px) -> np.ndarray:
         """``kinematic - vision`` through the calibrated models (SPEC §1): (3,)."""
-        delta = self.delta if delta is None else delta
-        if delta is self.delta:
-            left, right = self.left, self.right
-        else:
-            _arm, left, right = self.em.apply(delta)
-        vision = vision_positions(left, right, np.asarray(pixels_px, float).reshape(1, 2, 2))
-        return self.kinematic_m(joints_rad, gravity, delta) - vision[0]
+        pixels = np.asarray(pixels_px, float).reshape(1, 2, 2)
+        vision = vision_positions(self.left, self.right, pixels)
+        return self.kinematic_m(joints_rad, gravity) - vision[0]
 
     def predicted_pixels(self, joints_rad, gravity=None) -> np.ndarray:
         """The ring centre's pixels through the calibrated models: (2, 2) left/right."""
@@ -233,12 +229,12 @@ class Calibrated:
         pixels = np.asarray(pixels_px, dtype=float).reshape(1, 2, 2)
         kinematic0 = self.kinematic_m(joints_rad, gravity)
         vision0 = vision_positions(self.left, self.right, pixels)[0]
-        nominal = {"left": self.left, "right": self.right}
+        calibrated_cameras = {"left": self.left, "right": self.right}
 
         def correction(delta, eye):
             if eye is None:     # an arm parameter: the cameras are the calibrated ones
                 return self.kinematic_m(joints_rad, gravity, delta) - vision0
-            models = {**nominal, eye: self.em.camera_errors(delta, eye).apply(
+            models = {**calibrated_cameras, eye: self.em.camera_errors(delta, eye).apply(
                 self.em.cameras[eye])}
             return kinematic0 - vision_positions(models["left"], models["right"], pixels)[0]
 
