@@ -107,8 +107,11 @@ class DetectorConfig(_Section):
     did not render (another optical model, pixel response, the ring's real edges), which no
     image noise reveals; per axis it adds to the noise in quadrature and is a floor under the
     misfit the image shows, not a second term on top of it
-    (``fiducial.detect.with_model_error``); and, in quadrature, for a product its label says was
-    compressed lossily (``INST_CMPRS_*``), ``compression_sigma_px`` at 1 bit per pixel,
+    (``fiducial.detect.with_model_error``), whole for an edge in focus (the steps'
+    half-width up to ``model_floor_width_px``) and falling as 1 / width² for a blurred one
+    (``fiducial.detect.model_floor_for_width_px``); and, in quadrature, for a product its
+    label says was compressed lossily (``INST_CMPRS_*``), ``compression_sigma_px`` at 1 bit
+    per pixel,
     falling as ``rate^-compression_rate_exponent`` with the rate
     (``fiducial.detect.compression_sigma_px``). Measured on two renderers and a wavelet
     codec: benchmarks/bench_sigma.py (docs/benchmarks.md, "Detection sigma")."""
@@ -127,6 +130,7 @@ class DetectorConfig(_Section):
     max_aspect_error: float = Field(0.15, ge=0)
     min_peak_curvature: float = Field(0.0, ge=0)
     model_floor_px: Pixels(0.0, 1.0) = 0.008
+    model_floor_width_px: Pixels(0.1, 20.0) = 1.3
     compression_sigma_px: Pixels(0.0, 10.0) = 0.010
     compression_rate_exponent: float = Field(1.0, ge=0.0, le=4.0)
 

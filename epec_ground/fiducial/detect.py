@@ -246,12 +246,36 @@ def model_variance_px2(detector_config, compression=None) -> float:
     return floor * floor + compression_sigma_px(detector_config, compression) ** 2
 
 
-def with_model_error(cov_px2, noise_cov_px2, detector_config, compression=None) -> np.ndarray:
+def model_floor_for_width_px(detector_config, edge_width_px=None) -> float:
+    """The template's model floor (px, per axis) for edges of half-width ``edge_width_px``
+    (``edges.fit_edges``' width): ``model_floor_px`` whole up to ``model_floor_width_px``,
+    and ``model_floor_px x (model_floor_width_px / width)²`` beyond.
+
+    The template's mismatch with a ring it did not render lives in the edge's sharp part
+    (the PSF's core, the pixel response and fill factor, the sub-pixel sampling, the
+    bilinear interpolation of a steep step): what a blur washes out of the ring and the
+    template alike, faster than the step widens (the pixel-scale part of a blurred step's
+    spectrum falls faster than linearly). Edges in focus are 1.07-1.25 px on both renderers
+    and get the whole floor; blurred ones (1.6-1.9 px) were stated at z RMS 0.72 / 0.62 and
+    0.77 / 0.71 with it, 0.97 / 0.83 and 1.00 / 0.90 with this (``benchmarks/bench_sigma.py``,
+    dev seeds 501-503, 60 scenes a condition). Without a width (no sub-pixel fit, or none
+    told), the whole floor."""
+    floor = float(detector_config.model_floor_px)
+    focus = float(detector_config.model_floor_width_px)
+    if edge_width_px is None or not np.isfinite(edge_width_px) or edge_width_px <= focus:
+        return floor
+    return floor * (focus / float(edge_width_px)) ** 2
+
+
+def with_model_error(cov_px2, noise_cov_px2, detector_config, compression=None,
+                     edge_width_px=None) -> np.ndarray:
     """The centre's covariance with the model's own error (issue 29 item 6): per axis,
-    ``noise + max(cov - noise, model_floor_px²) + compression_sigma_px²``, where ``cov_px2``
+    ``noise + max(cov - noise, floor²) + compression_sigma_px²``, where ``cov_px2``
     is the image's covariance (``edges.fit_edges``: the larger of the jackknife's misfit and
-    the white noise's propagation, its floor, the added light, eq. 3's disagreement) and
-    ``noise_cov_px2`` its white-noise part alone; off-diagonal terms are kept.
+    the white noise's propagation, its floor, the added light, eq. 3's disagreement),
+    ``noise_cov_px2`` its white-noise part alone, and ``floor``
+    :func:`model_floor_for_width_px` at the edges' half-width ``edge_width_px``;
+    off-diagonal terms are kept.
 
     The floor is the template's mismatch with a ring it did not render (PSF, pixel response,
     the ring's paint): on a sharp, clean image the centre is off by ~``model_floor_px`` while
@@ -266,7 +290,7 @@ def with_model_error(cov_px2, noise_cov_px2, detector_config, compression=None) 
     model's variance is added to ``cov_px2``'s diagonal as it is (:func:`model_variance_px2`).
     The floor is applied per pixel axis (line, sample), the axes the detector fits in."""
     cov = np.array(cov_px2, dtype=float)
-    floor2 = float(detector_config.model_floor_px) ** 2
+    floor2 = model_floor_for_width_px(detector_config, edge_width_px) ** 2
     lossy2 = compression_sigma_px(detector_config, compression) ** 2
     noise = np.asarray(noise_cov_px2, dtype=float)
     for axis in range(2):
@@ -352,7 +376,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
     result = search_offset(window, predicted, search_arguments(det_cfg), polish=False)
     roi = result.roi
     (centre, score, contrast, placed_edges, range_delta_m, cov, noise_cov, polarity, noise_dn,
-     refined) = _measure(
+     refined, edge_width_px) = _measure(
         window, roi.image, float(roi.origin_px[0]), float(roi.origin_px[1]),
         float(result.offset_px[0]), float(result.offset_px[1]),
         FlatTemplate(predicted.center_px, predicted.edge_px.reshape(-1, 2),
@@ -364,7 +388,7 @@ def detect_ring(image_dn: np.ndarray, camera_model, rover_T_tool: np.ndarray,
                       predicted.edge_px.shape[1]),
         contrast_beyond(fid_cfg), _FIT, _FIT3)
     # what the image cannot show: the template's own error, a lossy downlink's
-    cov = with_model_error(cov, noise_cov, det_cfg, compression)
+    cov = with_model_error(cov, noise_cov, det_cfg, compression, edge_width_px)
     _, _, _, contrast_value, contrast_dn = contrast
     at_window_edge = result.at_window_edge
     placed_range_m = predicted.range_m + range_delta_m
@@ -520,6 +544,7 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, template, sett
     cov = np.full((2, 2), np.inf)
     noise_cov = np.full((2, 2), np.inf)
     polarity = np.full(2, np.nan)
+    width = np.inf
     refined = score >= EARLY_REJECT * min_score
     if refined:
         roi_edges = placed.copy()
@@ -567,7 +592,7 @@ def _measure(window, roi_image, roi_x, roi_y, offset_x, offset_y, template, sett
                               CONTRAST_FRACTIONS, contrast_beyond)
     contrast = sector_contrast(values, sector_divisor(points_per_circle, CONTRAST_SECTORS))
     return (centre, score, contrast, placed, range_delta, cov, noise_cov, polarity, noise_dn,
-            refined)
+            refined, width)
 
 
 def warm_up() -> None:

@@ -43,6 +43,7 @@ def test_sigma_grows_with_the_image_noise_not_with_the_renderer():
 from epec_ground.downlink.product import Compression  # noqa: E402
 from epec_ground.fiducial.detect import (  # noqa: E402
     compression_sigma_px,
+    model_floor_for_width_px,
     model_variance_px2,
     with_model_error,
 )
@@ -112,6 +113,42 @@ def test_with_model_error_bounds_the_misfit_and_adds_noise_and_compression():
     assert np.all(np.isinf(np.diag(with_model_error(inf, inf, cfg))))
     np.testing.assert_array_equal(with_model_error(cov, noise, cfg), out)   # pure
     assert cov[1, 1] == 0.003 ** 2
+
+
+def test_model_floor_falls_with_the_blur_of_the_edges():
+    """The floor is whole for edges in focus (half-width up to ``model_floor_width_px``) and
+    falls as the square of the width beyond: a blur washes out the sharp part of the step
+    where the template's mismatch lives (issue 29 item 6)."""
+    cfg = _with_detector(model_floor_px=0.008, model_floor_width_px=1.3).detector
+    for width in (None, np.inf, np.nan, 0.9, 1.1, 1.3):
+        assert model_floor_for_width_px(cfg, width) == 0.008
+    assert model_floor_for_width_px(cfg, 2.6) == pytest.approx(0.002)
+    widths = [1.3, 1.5, 1.8, 2.2, 3.0]
+    floors = [model_floor_for_width_px(cfg, w) for w in widths]
+    assert all(a > b > 0 for a, b in zip(floors, floors[1:]))
+    noise = np.diag([0.002 ** 2, 0.002 ** 2])
+    blurred = with_model_error(noise, noise, cfg, edge_width_px=2.6)
+    np.testing.assert_allclose(np.diag(blurred), 0.002 ** 2 + 0.002 ** 2)
+    np.testing.assert_array_equal(with_model_error(noise, noise, cfg, edge_width_px=1.2),
+                                  with_model_error(noise, noise, cfg))
+    # a misfit the image shows is kept however wide the edges
+    cov = np.diag([0.010 ** 2, 0.003 ** 2])
+    np.testing.assert_allclose(np.diag(with_model_error(cov, noise, cfg, edge_width_px=2.6)),
+                               [0.010 ** 2, 0.003 ** 2])
+
+
+def test_a_blurred_rings_floor_is_the_one_its_edges_width_gives():
+    """On a rendered blurred ring (1.5 px defocus, 4 px motion: edges 1.6-2.1 px) the sigma
+    is below the whole floor's and the centre is the same; on a ring in focus nothing moves."""
+    whole = _with_detector(model_floor_width_px=20.0)
+    frame, _, predicted, _ = rendered_scene("blur", 11)
+    det = detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG)
+    kept = detect_ring(frame, HAZCAM_LEFT, predicted, whole)
+    assert det.found and np.array_equal(det.center_px, kept.center_px)
+    assert np.all(det.sigma_px < kept.sigma_px)
+    frame, _, predicted, _ = rendered_scene("clean", 11)
+    np.testing.assert_array_equal(detect_ring(frame, HAZCAM_LEFT, predicted, CONFIG).cov_px2,
+                                  detect_ring(frame, HAZCAM_LEFT, predicted, whole).cov_px2)
 
 
 def test_compression_term_follows_the_label(scene):
