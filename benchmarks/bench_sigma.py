@@ -237,7 +237,9 @@ def report(rows, renderers, per_condition) -> str:
 compression term; the fit's covariance, with its added-light term); "after": the
 defaults, `detector.model_floor_px` {cfg.model_floor_px:g}
 px in quadrature with the image's noise and as a floor under the misfit it shows
-(`detect.with_model_error`: per axis noise + max(misfit, floor²)), and for the
+(`detect.with_model_error`: per axis noise + max(misfit, floor²)), whole for edges in
+focus (half-width up to `detector.model_floor_width_px` {cfg.model_floor_width_px:g} px) and
+times (that / width)² for blurred ones (`detect.model_floor_for_width_px`), and for the
 wavelet-compressed images `detector.compression_sigma_px`
 {cfg.compression_sigma_px:g} px x rate^-{cfg.compression_rate_exponent:g} ({terms}) in
 quadrature.
