@@ -261,10 +261,28 @@ interval of the z RMS over the scenes, in parentheses, misses the goal). With
 #: How the defaults were read and what the documented run leaves (static text: the
 #: estimation run is another seed, and the documented command gives the same figures).
 NOTES = """
-Commit measured: the run above is at the commit named (round 3: the floor's combination,
+Commit measured: the run above is at the commit named (round 4: the floor's width rule,
+`detect.model_floor_for_width_px`; round 3: the floor's combination,
 `detect.with_model_error`; round 2: the added-light term of
 `edges._added_light_covariance`); the floor's and the compression term's values are as on
 `7cb7bd3`.
+
+**The floor falls with the blur (round 4).** The whole floor stated both renderers' blurred
+rings conservatively (this seed: `render2` blur 0.69 / 0.64, the one axis outside the goal
+beyond its sampling; `render` 0.68 / 0.75): the template's mismatch with a ring it did not
+render lives in the edge's sharp part (the PSF's core, the pixel response, the sampling, the
+interpolation of a steep step), which a blur washes out of the ring and the template alike.
+The fit measures the steps' half-width (`fit_edges`' width: 1.07-1.25 px in focus on both
+renderers, 1.6-1.9 px blurred); the floor is now whole up to `model_floor_width_px` 1.3 px
+and times (1.3 / width)² beyond, so a ring in focus keeps exactly its sigma. Chosen on dev
+seeds 501-503 (60 scenes a condition, the figures post hoc on the same detections): blur
+`render2` 0.77 / 0.71 -> 1.00 / 0.90, `render` 0.72 / 0.62 -> 0.97 / 0.83, `render2` axes
+within 17 -> 19 of 20; 1 / width in place of its square gave 0.91 / 0.81 and 0.88 / 0.76, a
+reference width of 1.2 px moved the rings in focus too. Judged, nothing chosen on them, on
+seed 8123 (20 a condition): blur `render2` 0.65 / 0.77 -> 0.81 / 1.08, `render` 0.61 / 0.89
+-> 0.81 / 1.18, `render2` axes within 11 -> 13 of 20; and on this seed 12 -> 13 of 20, and
+none outside beyond its sampling (was 1): blur 0.69 / 0.64 -> 0.82 / 0.72. Centres
+unchanged.
 
 **The floor's combination (round 3).** In quadrature with the whole image-derived
 covariance the floor counted twice the model error that covariance already shows where the
