@@ -26,7 +26,7 @@ centres of the two runs are compared bit for bit (the sigma changes, not the cen
 ``--estimate`` prints what the image-only sigma leaves unexplained per condition,
 ``sqrt(max(mean(e² - σ²), 0))`` per axis: the numbers the defaults were read from.
 
-Run: ``.venv/bin/python benchmarks/bench_sigma.py [--per-condition 30] [--seed 29]
+Run: ``.venv/bin/python benchmarks/bench_sigma.py [--per-condition 60] [--seed 29]
 [--renderers render2,render] [--estimate] [--rows FILE [--report-only]] [--write]``.
 """
 
@@ -268,42 +268,44 @@ Commit measured: the run above is at the commit named (round 4: the floor's widt
 `7cb7bd3`.
 
 **The floor falls with the blur (round 4).** The whole floor stated both renderers' blurred
-rings conservatively (this seed: `render2` blur 0.69 / 0.64, the one axis outside the goal
-beyond its sampling; `render` 0.68 / 0.75): the template's mismatch with a ring it did not
-render lives in the edge's sharp part (the PSF's core, the pixel response, the sampling, the
-interpolation of a steep step), which a blur washes out of the ring and the template alike.
-The fit measures the steps' half-width (`fit_edges`' width: 1.07-1.25 px in focus on both
-renderers, 1.6-1.9 px blurred); the floor is now whole up to `model_floor_width_px` 1.3 px
-and times (1.3 / width)² beyond, so a ring in focus keeps exactly its sigma. Chosen on dev
-seeds 501-503 (60 scenes a condition, the figures post hoc on the same detections): blur
-`render2` 0.77 / 0.71 -> 1.00 / 0.90, `render` 0.72 / 0.62 -> 0.97 / 0.83, `render2` axes
-within 17 -> 19 of 20; 1 / width in place of its square gave 0.91 / 0.81 and 0.88 / 0.76, a
-reference width of 1.2 px moved the rings in focus too. Judged, nothing chosen on them, on
-seed 8123 (20 a condition): blur `render2` 0.65 / 0.77 -> 0.81 / 1.08, `render` 0.61 / 0.89
--> 0.81 / 1.18, `render2` axes within 11 -> 13 of 20; and on this seed 12 -> 13 of 20, and
-none outside beyond its sampling (was 1): blur 0.69 / 0.64 -> 0.82 / 0.72. Centres
-unchanged.
+rings conservatively (seed 29 at 30 scenes: `render2` blur 0.69 / 0.64, the one axis
+outside the goal beyond its sampling; `render` 0.68 / 0.75): the template's mismatch with a
+ring it did not render lives in the edge's sharp part (the PSF's core, the pixel response,
+the sampling, the interpolation of a steep step), which a blur washes out of the ring and
+the template alike. The fit measures the steps' half-width (`fit_edges`' width: 1.07-1.25
+px in focus on both renderers, 1.6-1.9 px blurred); the floor is now whole up to
+`model_floor_width_px` 1.3 px and times (1.3 / width)² beyond, so a ring in focus keeps
+exactly its sigma. Chosen on dev seeds 501-503 (60 scenes a condition, the figures post hoc
+on the same detections): blur `render2` 0.77 / 0.71 -> 1.00 / 0.90, `render` 0.72 / 0.62 ->
+0.97 / 0.83, `render2` axes within 17 -> 19 of 20; 1 / width in place of its square gave
+0.91 / 0.81 and 0.88 / 0.76, a reference width of 1.2 px moved the rings in focus too.
+Judged, nothing chosen on them, on seed 8123 (20 a condition): blur `render2` 0.65 / 0.77
+-> 0.81 / 1.08, `render` 0.61 / 0.89 -> 0.81 / 1.18, `render2` axes within 11 -> 13 of 20;
+and on seed 29 at 30 scenes 12 -> 13 of 20, and none outside beyond its sampling (was 1):
+blur 0.69 / 0.64 -> 0.82 / 0.72. Centres unchanged. The section now runs 60 scenes a
+condition (the first 30 are those scenes): 30 know a z RMS only to about ±25 %, as wide as
+the goal.
 
 **The floor's combination (round 3).** In quadrature with the whole image-derived
 covariance the floor counted twice the model error that covariance already shows where the
 fit's misfit is large (a blur's smear, a shadow's edge: `render2` blur 0.59 / 0.53 and
-shadow x 0.62 on this seed). Now, per axis, the floor adds in quadrature only to the white
-noise's propagation (`fit_edges`' noise part: the sensor's error is independent of the
-template's) and bounds the rest, the misfit the image shows, from below:
-`noise + max(cov - noise, floor²)`; the compression term still adds in quadrature. Chosen on
-dev seeds 290 and 501-503 (`render2` axes within 0.8-1.25: 10 of 20 in quadrature, 16 with
-the new combination, seeds 290 and 503 at 16 scenes a condition). Under it the floor states
-a sharp clean image's whole model error: `render2`'s clean and nominal error on those seeds
+shadow x 0.62 on seed 29 at 30 scenes). Now, per axis, the floor adds in quadrature only to
+the white noise's propagation (`fit_edges`' noise part: the sensor's error is independent
+of the template's) and bounds the rest, the misfit the image shows, from below: `noise +
+max(cov - noise, floor²)`; the compression term still adds in quadrature. Chosen on dev
+seeds 290 and 501-503 (`render2` axes within 0.8-1.25: 10 of 20 in quadrature, 16 with the
+new combination, seeds 290 and 503 at 16 scenes a condition). Under it the floor states a
+sharp clean image's whole model error: `render2`'s clean and nominal error on those seeds
 is 0.0083 px per axis (112 scenes), so `model_floor_px` stays 0.008. Judged, with nothing
 chosen on them, on seed 8123 (20 a condition; before = this section's previous code):
 `render2` axes within the goal 8 -> 11 of 20, conditions on both axes 4 -> 4 (clean,
 oblique, 2 bpp, and nominal 0.71 / 0.72 -> 0.86 / 0.85 in place of noise 1.19 / 1.18 ->
-1.26 / 1.19), mean |ln z| 0.30 -> 0.21; on this seed 3 -> 4 conditions, 12 -> 12 axes,
-mean |ln z| 0.24 -> 0.18. Every z rises (the sigma falls 0-15 %): the conservative
+1.26 / 1.19), mean |ln z| 0.30 -> 0.21; on seed 29 (30 scenes) 3 -> 4 conditions, 12 -> 12
+axes, mean |ln z| 0.24 -> 0.18. Every z rises (the sigma falls 0-15 %): the conservative
 conditions gain, the over-confident ones (glare, noise, nominal x here) lose a little.
 `render` stays at or below 1.10 on both seeds (1.47 / 1.22 on glare at dev seed 290's 16
-scenes: its image sigma alone is low on a few glare scenes, which the floor in
-quadrature had hidden). Centres bit-identical.
+scenes: its image sigma alone is low on a few glare scenes, which the floor in quadrature
+had hidden). Centres bit-identical.
 
 **The added-light term (round 2).** A spot of light on part of the ring (render2's glare:
 a specular spot 2.5 mm wide, 4x the ring's radiance) tilts the illumination across the
@@ -319,7 +321,7 @@ shadow sigma too conservative (tests/fiducial/test_illumination.py). The final v
 was judged on seed 8123, never looked at before (20 a condition, the same on `main` for
 the before): `render2` glare 1.71 / 1.64 -> 1.26 / 1.32, every other condition of both
 renderers within 0.01 of `main` but `render` glare (0.62 / 0.66 -> 0.53 / 0.55); centres
-bit-identical on all 400 images. On this seed-29 run: `render2` glare 1.77 / 2.30 ->
+bit-identical on all 400 images. On seed 29 at 30 scenes: `render2` glare 1.77 / 2.30 ->
 1.24 / 1.46 (on `main`, the previous version of this section), `render` glare 1.10 / 0.97
 -> 0.92 / 0.85, the other conditions unchanged. The glare's y axis is still above 1.25: a
 few scenes are off by 0.3 px, more than the spot's gradient accounts for.
@@ -354,7 +356,7 @@ few µs of a ~0.7 ms detection).
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--per-condition", type=int, default=30)
+    parser.add_argument("--per-condition", type=int, default=60)
     parser.add_argument("--seed", type=int, default=29)
     parser.add_argument("--renderers", default="render2,render")
     parser.add_argument("--estimate", action="store_true",
