@@ -157,17 +157,34 @@ def _log(history_path, vehicle, from_sol, to_sol, state, as_json) -> int:
     return 0
 
 
-def _digest_of(uplink_file: Path | None, digest: str | None) -> str:
-    """The digest an UPLINK_FILE states (``--digest`` otherwise); exactly one is needed."""
+class EditedUplink(Exception):
+    """An UPLINK_FILE whose bytes are not the ones its digest seals (exit 1: a check
+    failed, SPEC §9)."""
+
+
+def _digest_of(uplink_file: Path | None, digest: str | None, *, intact: bool = True) -> str:
+    """The digest an UPLINK_FILE states (``--digest`` otherwise); exactly one is needed.
+    The file's digest is checked on its bytes (``read_uplink``): an edited file raises
+    :class:`EditedUplink`, naming it; with ``intact=False`` it only warns (a withdrawal
+    of the command its trailer names is still safe)."""
+    from epec_ground.base.errors import TamperError
+    from epec_ground.uplink import read_uplink
+
     if (uplink_file is None) == (digest is None):
         raise click.UsageError("give UPLINK_FILE or --digest sha256:..., one of them")
     if digest is not None:
         if not digest.startswith("sha256:") or len(digest) != 71:
             raise click.UsageError(f"--digest {digest!r} is not sha256: and 64 hex digits")
         return digest
-    from epec_ground.uplink import read_uplink
-
-    return read_uplink(uplink_file, verify=False).digest
+    try:
+        return read_uplink(uplink_file).digest
+    except TamperError as exc:
+        if intact:
+            raise EditedUplink(str(exc)) from None
+        stated = read_uplink(uplink_file, verify=False).digest
+        click.echo(f"{NAME}: warning: {exc}; acting on the command its digest names, "
+                   f"{stated}", err=True)
+        return stated
 
 
 @command(f"{NAME} show", LEDGER_STATUSES, group=main, cmd_name="show")
@@ -184,7 +201,14 @@ def show(uplink_file, digest, history_path, as_json):
 def _show(uplink_file, digest, history_path, as_json) -> int:
     from epec_ground.history import History
 
-    digest = _digest_of(uplink_file, digest)
+    try:
+        digest = _digest_of(uplink_file, digest)
+    except EditedUplink as exc:
+        message = f"{NAME} show: {exc} (its recorded command: --digest)"
+        click.echo(message, err=True)
+        if as_json:
+            click.echo(to_json({"error": message}))
+        return 1
     with History.open(history_path, create=False, read_only=True) as history:
         entry = history.command(digest)
         events = history.command_events(digest) if entry is not None else []
@@ -216,7 +240,11 @@ def _move(uplink_file, wanted, by, detail, history_path) -> int:
     from epec_ground.history.ledger import LedgerRefusal
 
     by = identity_name(by, what="--by")     # recorded as compared (issue 26)
-    digest = _digest_of(uplink_file, None)
+    try:
+        digest = _digest_of(uplink_file, None, intact=wanted != "revoked")
+    except EditedUplink as exc:
+        click.echo(f"{NAME}: refused: {exc}", err=True)
+        return 1
     with History.open(history_path, create=False) as history:
         try:
             history.move_command(digest, wanted, by, detail)
@@ -292,10 +320,16 @@ def _config(set_path, show_it, by, history_path) -> int:
     from epec_ground.base.identity import identity_name
     from epec_ground.uplink import login_name
 
+    from epec_ground.history.ledger import LedgerRefusal
+
     with History.open(history_path, create=False) as history:
         before = mission_config(history)
-        history.set_mission_config(config_sha256(new), config_json(new),
-                                   identity_name(by or login_name(), what="--by"))
+        try:
+            history.set_mission_config(config_sha256(new), config_json(new),
+                                       identity_name(by or login_name(), what="--by"))
+        except LedgerRefusal as exc:
+            click.echo(f"{NAME} config: refused: {exc}", err=True)
+            return 1
     changes = [] if before is None else compare_limits(before, new)
     click.echo(f"mission configuration of {history_name(history_path)}: {config_sha256(new)} "
                f"(from {set_path})")

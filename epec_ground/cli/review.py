@@ -43,8 +43,14 @@ from epec_ground.cli._common import (
 NAME = "epec-review"
 
 def _hazard_lines(result) -> list[str]:
-    """One line per failed check, as in every reason line (``Check.reason``)."""
-    return [f"✗ {check.reason()}" for check in result.failed]
+    """One line per failed check, as in every reason line (``Check.reason``), and the
+    command's state when the ledger no longer holds it current (superseded or revoked)."""
+    lines = [f"✗ {check.reason()}" for check in result.failed]
+    if not result.current:
+        lines.append(f"✗ not current: the command ledger records it as {result.state}"
+                     + (f", superseded by {result.superseded_by}" if result.superseded_by
+                        else ""))
+    return lines
 
 
 def _provenance_lines(doc) -> list[str]:
@@ -154,7 +160,7 @@ def _print_verdict(console, result) -> None:
     from rich.panel import Panel
     from rich.text import Text
 
-    if not result.passed:
+    if not (result.passed and result.current):
         body = Text("\n".join(_hazard_lines(result)) or "the file cannot be trusted")
         # wrapped, never cut, also at the fixed width of a pipe (soft_wrap would crop it)
         console.print(Panel(body, title="WARNING — DO NOT UPLINK", title_align="left",

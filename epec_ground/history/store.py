@@ -969,9 +969,14 @@ class History:
     def move_command(self, digest: str, wanted: str, by: str, detail: str = "") -> None:
         """``revoked`` or ``uplinked`` (``epec-history revoke | mark-uplinked``), in one
         transaction with its chain entry; ``ledger.LedgerRefusal`` when its state does not
-        allow it, ``HistoryError`` when the history records no such command."""
+        allow it or its sol fails the hash chain (a new entry would seal the tampered rows),
+        ``HistoryError`` when the history records no such command."""
         conn = self._conn
         with self._write_transaction():
+            self._refuse_unless_intact(conn.execute(
+                "SELECT vehicle, sol FROM uplinks WHERE digest = ? UNION "
+                "SELECT vehicle, sol FROM commands WHERE digest = ?",
+                (digest, digest)).fetchall())
             ledger.ensure_command(conn, digest, now_utc())
             try:
                 vehicle, sol = ledger.transition(conn, digest, wanted, by, detail, now_utc())
@@ -996,9 +1001,22 @@ class History:
         """``epec-history config --set``: the mission's configuration from now on."""
         conn = self._conn
         with self._write_transaction():
+            self._refuse_unless_intact(None)
             vehicle, sol = ledger.set_mission_config(conn, config_sha256, config_json, by,
                                                      now_utc())
             chain.append(conn, vehicle, sol, self.key, now_utc())
+
+    def _refuse_unless_intact(self, sols) -> None:
+        """``ledger.LedgerRefusal`` naming the first problem when the chain of ``sols``
+        (every sol when None) does not verify: inside a ledger change's transaction, before
+        its chain entry would seal whatever was changed behind the chain's back."""
+        problems, _summary = chain.verify(self._conn, self.key,
+                                          None if sols is None else
+                                          [(str(v), int(n)) for v, n in sols])
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise ledger.LedgerRefusal(f"{self.path}: fails its hash chain: {problems[0]}"
+                                       f"{more}; run epec-history verify")
 
     @_guarded
     def counts(self) -> Mapping[str, int]:

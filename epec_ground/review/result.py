@@ -93,7 +93,9 @@ class ReviewResult:
 
     def to_dict(self) -> dict[str, Any]:
         """The review as ``epec-review --json`` prints it: each check with its unit (SPEC
-        §1), the ledger state, the configurations and the approval."""
+        §1), the ledger state, the configurations and the approval. ``passed``: every check
+        passed and the command is current (a superseded or revoked command never passes);
+        ``go``: that, and no approval asked for was refused (the exit status)."""
         doc = self.document
         approval = self.approval
         return {
@@ -103,7 +105,8 @@ class ReviewResult:
             "vehicle": None if doc is None else doc.vehicle,
             "sol": None if doc is None else doc.sol,
             "target_id": None if doc is None else doc.target_id,
-            "passed": self.passed,
+            "passed": self.passed and self.current,
+            "go": self.go,
             "checks": [{**c.to_dict(), "unit": check_unit(c.name)} for c in self.checks],
             "failed": [c.name for c in self.failed],
             "diff": None if self.diff is None else self.diff.to_dict(),

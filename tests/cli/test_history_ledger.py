@@ -284,3 +284,79 @@ def test_log_filters_and_an_empty_history(tmp_path, history_uri):
     missing = invoke(history_main, "config", "--show", "--history", history_uri)
     assert missing.exit_code == 1
     assert invoke(history_main, "config", "--history", history_uri).exit_code == 2
+
+
+def test_ledger_changes_refuse_a_history_that_fails_its_chain(sol, tmp_path):
+    """A command approved behind the chain's back (its row edited) is not marked uplinked,
+    revoked or given a new mission configuration: the change's chain entry would seal the
+    forged row, and ``verify`` would call the history intact (SPEC §9: a check failed)."""
+    import sqlite3
+
+    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    correct(sol, out, history, "alice")
+    t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
+    with sqlite3.connect(history) as conn:
+        conn.execute("UPDATE commands SET state = 'approved' WHERE target_id = 'T2'")
+    assert invoke(history_main, "verify", "--history", history).exit_code == 1
+    sent = invoke(history_main, "mark-uplinked", t2, "--by", "ops", "--history", history)
+    assert sent.exit_code == 1 and "fails its hash chain" in sent.stderr, sent.output
+    revoked = invoke(history_main, "revoke", t2, "--reason", "x", "--by", "ops",
+                     "--history", history)
+    assert revoked.exit_code == 1 and "fails its hash chain" in revoked.stderr
+    mission = tmp_path / "mission.yaml"
+    mission.write_text("checks:\n  max_correction_m: 0.02\n")
+    configured = invoke(history_main, "config", "--set", mission, "--by", "lead",
+                        "--history", history)
+    assert configured.exit_code == 1 and "fails its hash chain" in configured.stderr
+    assert invoke(history_main, "verify", "--history", history).exit_code == 1   # not sealed
+    (entry,) = [c for c in log(history) if c["target_id"] == "T2"]
+    assert entry["state"] == "approved" and entry["approved_by"] == []
+
+
+def test_an_edited_uplink_file_is_not_marked_uplinked_or_shown(sol, tmp_path, history_uri):
+    """The file that goes out is the one the digest seals: an edited copy (a joint changed,
+    the trailer kept) is refused by ``mark-uplinked`` and ``show`` (exit 1, naming it);
+    ``revoke`` still withdraws the command its trailer names, with a warning."""
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    digest = read_uplink(t1).digest
+    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
+                  "bob").exit_code == 0
+    edited = tmp_path / "MER1_sol0698_T1.yaml"
+    text = t1.read_text()
+    joints = next(line for line in text.splitlines() if "joints_rad" in line)
+    first = joints.split("[")[1].split(",")[0].strip()
+    edited.write_text(text.replace(joints, joints.replace(first, f"{float(first) + 0.5!r}", 1)))
+    sent = invoke(history_main, "mark-uplinked", edited, "--by", "ops", "--history", history)
+    assert sent.exit_code == 1 and str(edited) in sent.stderr and "refused" in sent.stderr
+    shown = invoke(history_main, "show", edited, "--history", history, "--json")
+    assert shown.exit_code == 1 and "error" in json.loads(shown.stdout)
+    (entry,) = [c for c in log(history) if c["digest"] == digest]
+    assert entry["state"] == "approved"                     # nothing was marked
+    revoked = invoke(history_main, "revoke", edited, "--reason", "tampered copy found",
+                     "--by", "ops", "--history", history)
+    assert revoked.exit_code == 0 and "warning" in revoked.stderr
+    (entry,) = [c for c in log(history) if c["digest"] == digest]
+    assert entry["state"] == "revoked"
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0
+
+
+def test_a_superseded_command_is_never_go_in_a_review(sol, tmp_path, history_uri):
+    """Its checks may all pass, but the ledger holds it superseded: the verdict is DO NOT
+    UPLINK, not GO, and ``--json`` says it did not pass (README: never GO)."""
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    kept = tmp_path / "old_T1.yaml"
+    shutil.copy(t1, kept)
+    correct(sol, out, history, "carol")
+    review = invoke(review_main, kept, "--history", history)
+    assert review.exit_code == 1
+    assert "GO —" not in review.output and "DO NOT UPLINK" in review.output
+    assert "not current" in review.output and "superseded" in review.output
+    (out_json,) = json.loads(invoke(review_main, kept, "--history", history, "--json").stdout)
+    assert out_json["state"] == "superseded"
+    assert out_json["passed"] is False and out_json["go"] is False
+    (current,) = json.loads(invoke(review_main, t1, "--history", history, "--json").stdout)
+    assert current["passed"] is True and current["go"] is True
