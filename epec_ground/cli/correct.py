@@ -298,9 +298,15 @@ def _history_exists(history_path, new_history: bool) -> bool:
     if is_postgres(history_path):
         existed = History.exists(history_path)
     else:
+        from epec_ground.history.store import EMPTY_FILE_REASON, is_empty_file
+
         existed = os.path.lexists(history_path)
         if Path(history_path).is_dir():
             raise HistoryError("is a directory, not a history database", path=history_path)
+        if existed and is_empty_file(history_path):
+            if not new_history:
+                raise HistoryError(EMPTY_FILE_REASON, path=history_path)
+            existed = False             # --new-history: the new mission's file
     if not existed and not new_history:
         what = ("no EPEC history in this PostgreSQL database" if is_postgres(history_path)
                 else "no such history database")

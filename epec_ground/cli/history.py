@@ -318,9 +318,8 @@ def _config(set_path, show_it, by, history_path) -> int:
         return 0
     new = load_config(set_path)
     from epec_ground.base.identity import identity_name
-    from epec_ground.uplink import login_name
-
     from epec_ground.history.ledger import LedgerRefusal
+    from epec_ground.uplink import login_name
 
     with History.open(history_path, create=False) as history:
         before = mission_config(history)

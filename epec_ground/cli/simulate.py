@@ -57,7 +57,8 @@ def _sets_with_omissions(names, omit):
 
 
 @command("epec-simulate at-target", EXIT_STATUSES, group=main, cmd_name="at-target")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the draws.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the draws.")
 @click.option("--members", type=click.IntRange(min=1), default=100, show_default=True,
               help="Members per error set (paper: 100).")
 @click.option("--set", "set_names", multiple=True, type=click.Choice(_SET_NAMES),
@@ -110,7 +111,7 @@ def at_target_command(seed, members, set_names, omit, vehicle, as_json):
 @command("epec-simulate locality", EXIT_STATUSES, group=main, cmd_name="locality")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("."),
               show_default=True, help="Folder for locality.png and locality.csv.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--members", type=click.IntRange(min=1), default=100, show_default=True)
 @click.option("--spacing", "spacing_m", type=click.FloatRange(min=0.02), default=0.10,
               show_default=True, help="Target grid spacing in metres.")
@@ -174,9 +175,10 @@ def locality_command(out_dir, seed, members, spacing_m, set_names, omit, vehicle
 @click.option("--scenario", "scenario_path", type=click.Path(path_type=Path),
               help="Scenario YAML (epec-scenario/1, fixtures/scenarios/); options given "
                    "on the command line override it.")
-@click.option("--seed", type=int, help="Seed of the rover (errors, tilt, targets, noise); "
-                                       "required without --scenario.")
-@click.option("--hardware-seed", "hardware_seed", type=int,
+@click.option("--seed", type=click.IntRange(min=0),
+              help="Seed of the rover (errors, tilt, targets, noise); "
+                   "required without --scenario.")
+@click.option("--hardware-seed", "hardware_seed", type=click.IntRange(min=0),
               help="Seed of the hardware alone (arm and camera errors): the same rover over "
                    "many sols, parked with a fresh tilt each sol (default: --seed).")
 @click.option("--targets", "n_targets", type=click.IntRange(min=0),

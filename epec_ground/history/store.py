@@ -188,6 +188,20 @@ def _only_own_commits(before: str, after: str, own_xids: Sequence[int]) -> bool:
             and list(own_xids) == list(range(first, nxt)))
 
 
+#: Why a zero-byte file is not taken for a history (a copy or a disk that truncated it):
+#: opening it would start a new, empty mission in its place (SPEC §4: only --new-history).
+EMPTY_FILE_REASON = ("is an empty file (0 bytes), not a history database: a truncated copy? "
+                     "(the first sol of a new mission: --new-history)")
+
+
+def is_empty_file(path: str | Path) -> bool:
+    """Whether ``path`` is a regular file of zero bytes (:data:`EMPTY_FILE_REASON`)."""
+    try:
+        return Path(path).is_file() and Path(path).stat().st_size == 0
+    except OSError:
+        return False
+
+
 class History:
     """The mission history database. Open with :meth:`open` (a context manager)."""
 
@@ -237,6 +251,8 @@ class History:
             raise HistoryError("is a directory, not a history database", path=path)
         if path.exists():
             regular_file_stat(path, what="history database", error=HistoryError)
+            if (not create or read_only) and is_empty_file(path):
+                raise HistoryError(EMPTY_FILE_REASON, path=path)
         if read_only:
             return cls._open_read_only(path, timeout_s)
         step = "opening the database"
@@ -266,12 +282,12 @@ class History:
 
     @classmethod
     def exists(cls, path: str | Path, *, timeout_s: float = DEFAULT_TIMEOUT_S) -> bool:
-        """Whether a history exists at ``path``: the file, or for PostgreSQL a database with
-        the history's schema. A PostgreSQL database that cannot be reached, or that holds
-        other tables and no history, is a ``HistoryError`` (``--new-history`` would refuse
-        it too)."""
+        """Whether a history exists at ``path``: the file (not an empty one,
+        :data:`EMPTY_FILE_REASON`), or for PostgreSQL a database with the history's schema.
+        A PostgreSQL database that cannot be reached, or that holds other tables and no
+        history, is a ``HistoryError`` (``--new-history`` would refuse it too)."""
         if not location.is_postgres(path):
-            return Path(path).exists()
+            return Path(path).exists() and not is_empty_file(path)
         from epec_ground.history.postgres import PgConnection
 
         conn = PgConnection.connect(str(path), timeout_s=timeout_s, read_only=True)

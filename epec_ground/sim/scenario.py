@@ -25,7 +25,7 @@ class Scenario(BaseModel):
     description: str = ""
     vehicle: Literal[MER_VEHICLES] = "MER1"
     error_set: str = "combined1"
-    seed: int = 0
+    seed: int = Field(0, ge=0)
     sol: int = Field(100, ge=0)
     targets: int = Field(3, ge=0)
     conditions: str = "clean"

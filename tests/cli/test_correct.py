@@ -341,6 +341,25 @@ def test_a_run_that_exits_2_creates_no_history(tmp_path, monkeypatch):
         assert not (tmp_path / "epec-history.sqlite").exists(), given
 
 
+def test_an_empty_history_file_is_not_taken_for_a_mission(sol, tmp_path):
+    """A zero-byte history (a truncated copy, a full disk) is refused, not silently made a
+    new, empty mission; ``--new-history`` starts one in it (SPEC §4)."""
+    from epec_ground.cli.calibrate import main as calibrate_main
+    from epec_ground.cli.history import main as history_main
+
+    history = tmp_path / "h.sqlite"
+    history.write_bytes(b"")
+    result = run_plain(sol, "--out", tmp_path / "out", "--history", history)
+    assert result.exit_code == 2 and "empty file (0 bytes)" in result.stderr
+    for main_, args in ((history_main, ["verify"]),
+                        (calibrate_main, ["--vehicle", "MER1", "--out", tmp_path / "cal"])):
+        other = CliRunner().invoke(main_, [str(a) for a in args] + ["--history", str(history)])
+        assert other.exit_code == 2 and "empty file (0 bytes)" in other.stderr, args
+    assert history.stat().st_size == 0 and not (tmp_path / "out").exists()
+    assert run(sol, "--out", tmp_path / "out", "--history", history).exit_code == 0
+    assert history.stat().st_size > 0
+
+
 def test_an_unreadable_sol_leaves_an_existing_history_unchanged(sol, tmp_path):
     history = tmp_path / "h.sqlite"
     assert run(sol, "--out", tmp_path / "out", "--history", history).exit_code == 0

@@ -133,6 +133,19 @@ def test_sol_needs_a_seed_and_names_a_bad_scenario(tmp_path):
     assert "bad.yaml" in result.output and "arm9" in result.output
 
 
+def test_a_negative_seed_is_bad_usage_not_an_internal_error(tmp_path):
+    for args in (["sol", "--seed", "-1"], ["sol", "--seed", "1", "--hardware-seed", "-2"],
+                 ["at-target", "--seed", "-3"]):
+        result = _run([*args, "--out", str(tmp_path / "dl")] if args[0] == "sol" else args)
+        assert result.exit_code == 2, args
+        assert "internal error" not in result.output and "x>=0" in result.output, args
+    bad = tmp_path / "negative.yaml"
+    bad.write_text("schema: epec-scenario/1\nseed: -1\n")
+    result = _run(["sol", "--out", str(tmp_path / "dl"), "--scenario", str(bad)])
+    assert result.exit_code == 2 and "negative.yaml" in result.output
+    assert "internal error" not in result.output
+
+
 def test_every_committed_scenario_loads():
     from pathlib import Path
 
