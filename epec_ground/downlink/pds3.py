@@ -176,10 +176,26 @@ def _group(label: Mapping, name: str, path, *, required: bool = True):
     return group
 
 
-def _values(seq, path, key: str) -> list:
+#: Unit tags a joint angle may carry (SPEC §3: radians); any other is refused, not read as
+#: radians (``0.123 <deg>`` taken as 0.123 rad would command 7 degrees off).
+RADIAN_UNITS = frozenset({"RAD", "RADIAN", "RADIANS"})
+
+
+def _values(seq, path, key: str, units: frozenset[str] | None = None) -> list:
+    """The values of a label list, unit tags dropped; with ``units``, a value tagged with
+    any other unit is an ``InputError`` naming the keyword and the unit."""
     if isinstance(seq, (str, bytes)) or not isinstance(seq, Sequence):
         raise InputError(f"label keyword {key} must be a list of values", path=path)
-    return [v.value if isinstance(v, pvl.collections.Quantity) else v for v in seq]
+    out = []
+    for v in seq:
+        if isinstance(v, pvl.collections.Quantity):
+            if units is not None and str(v.units).strip().upper() not in units:
+                raise InputError(f"label keyword {key}: value {v.value} <{v.units}> is not in "
+                                 f"{'/'.join(sorted(u.lower() for u in units))} (SPEC §3)",
+                                 path=path)
+            v = v.value
+        out.append(v)
+    return out
 
 
 def _image_offset(label: Mapping, path) -> int:
@@ -277,7 +293,7 @@ def _idd_state(label: Mapping, path):
     if group is None:
         return None, None
     angles = _values(group.get("ARTICULATION_DEVICE_ANGLE", []), path,
-                     "ARTICULATION_DEVICE_ANGLE")
+                     "ARTICULATION_DEVICE_ANGLE", units=RADIAN_UNITS)
     joints = validate_joints(angles, path, source="IDD ARTICULATION_DEVICE_ANGLE")
     gravity = None
     names = group.get("ARTICULATION_DEV_VECTOR_NAME")

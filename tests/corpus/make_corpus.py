@@ -133,6 +133,8 @@ _LABEL_LIES = [
     ("joints_not_numbers", "ARTICULATION_DEVICE_ANGLE", "(ZERO,-0.6,1.2,1.0,0.0)",
      "not numbers"),
     ("joints_four", "ARTICULATION_DEVICE_ANGLE", "(0.0,-0.6,1.2,1.0)", "expected 5"),
+    ("joints_in_degrees", "ARTICULATION_DEVICE_ANGLE",
+     "(0.0,-34<deg>,1.2,1.0,0.0)", "not in rad"),
     ("gravity_zero", "ARTICULATION_DEV_VECTOR", "(0.0,0.0,0.0)", "gravity"),
     ("product_id_path_traversal", "PRODUCT_ID", '"../../etc/passwd"', "not a product identifier"),
     ("sol_not_a_number", "PLANET_DAY_NUMBER", "SOON", "PLANET_DAY_NUMBER"),

@@ -1,0 +1,4 @@
+case: joints_in_degrees
+stage: read
+file: BAD_L.IMG
+reason: not in rad
