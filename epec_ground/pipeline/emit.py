@@ -161,28 +161,37 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
             raise OutputsIncomplete(result.vehicle, result.sol, out, exc) from exc
         if moved is not None:
             result = dataclasses.replace(result, ledger_lines=tuple(
-                moved.lines() + _remove_voided_approvals(moved)))
+                moved.lines() + _remove_voided_approvals(moved, out)))
     return result
 
 
-def _remove_voided_approvals(moved) -> list[str]:
+def _remove_voided_approvals(moved, out: Path) -> list[str]:
     """Remove the ``.approval.yaml`` exports of the commands this run superseded (the history
-    keeps the approvals, void): an export still approving the old digest would sit beside
-    the new command's file. One line per file removed."""
+    keeps the approvals, void) that lie in this run's output folder ``out``: an export still
+    approving the old digest would sit beside the new command's file. One elsewhere (another
+    run's folder, named by a copy of its history: a what-if) is not this run's to delete;
+    the history voids it either way. One line per file removed or left."""
     from epec_ground.base.errors import EpecError
     from epec_ground.uplink import read_approval
 
     lines = []
+    here = Path(out).resolve()
     for s in moved.superseded:
         for reviewer, path in s.voided:
+            what = f"{moved.vehicle} sol {moved.sol} target {s.target_id}"
             try:
                 if read_approval(path).uplink_digest != s.digest:
+                    continue
+                if not Path(path).resolve().is_relative_to(here):
+                    lines.append(f"{what}: left {path} ({reviewer}'s approval of the "
+                                 f"superseded command, void in this history): outside "
+                                 f"{display_path(out)}")
                     continue
                 Path(path).unlink()
             except (EpecError, OSError):
                 continue
-            lines.append(f"{moved.vehicle} sol {moved.sol} target {s.target_id}: removed "
-                         f"{path} ({reviewer}'s approval of the superseded command)")
+            lines.append(f"{what}: removed {path} ({reviewer}'s approval of the superseded "
+                         "command)")
     return lines
 
 

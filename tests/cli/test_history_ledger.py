@@ -360,3 +360,23 @@ def test_a_superseded_command_is_never_go_in_a_review(sol, tmp_path, history_uri
     assert out_json["passed"] is False and out_json["go"] is False
     (current,) = json.loads(invoke(review_main, t1, "--history", history, "--json").stdout)
     assert current["passed"] is True and current["go"] is True
+
+
+def test_a_what_if_rerun_leaves_another_folders_approval_export(sol, tmp_path):
+    """A rerun on a copy of the mission's history (a what-if, into its own --out) supersedes
+    the copy's commands, but the real run's approval export is not its to delete: left, and
+    named; a rerun into the same folder still removes its own (SPEC §5)."""
+    out, history = tmp_path / "real", tmp_path / "real.sqlite"
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
+                  "bob").exit_code == 0
+    whatif = tmp_path / "whatif.sqlite"
+    shutil.copy(history, whatif)
+    rerun = correct(sol, tmp_path / "whatif-out", whatif, "carol")
+    assert approval_path_for(t1).exists()
+    assert f"left {approval_path_for(t1)}" in rerun.stderr and "outside" in rerun.stderr
+    (entry,) = [c for c in log(history) if c["target_id"] == "T1"]
+    assert entry["state"] == "approved"                      # the real mission: untouched
+    correct(sol, out, history, "carol")
+    assert not approval_path_for(t1).exists()
