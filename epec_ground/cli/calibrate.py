@@ -61,7 +61,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
          as_json) -> int:
     from epec_ground.arm import MER_VEHICLES, load_arm
     from epec_ground.base.errors import InputError
-    from epec_ground.base.fileio import sha256_file
+    from epec_ground.base.fileio import path_text, sha256_file
     from epec_ground.calibration.observations import calibration_data, data_sha256
     from epec_ground.calibration.run import calibrate
     from epec_ground.config import load_config
@@ -79,14 +79,14 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
         found = calibration_data(history, vehicle, from_sol, to_sol)
         with _working(f"{NAME}: fitting and validating sol by sol"):
             outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
-                                out_dir, inputs=[{"path": history_name(history_path),
+                                out_dir, inputs=[{"path": path_text(history_name(history_path)),
                                                   "sha256": data_sha256(found.data)}])
         doc = outcome.document
         res = doc["residuals"]
         history.record_calibration(CalibrationRecord(
             calibration_id=doc["id"], vehicle=vehicle, first_sol=doc["sols"][0],
             last_sol=doc["sols"][-1], observations=doc["observations"],
-            usable=int(outcome.usable), path=str(outcome.path.resolve()),
+            usable=int(outcome.usable), path=path_text(outcome.path.resolve()),
             sha256=sha256_file(outcome.path), fit_rms_px=res["fit_rms_px"],
             heldout_rms_px=res["heldout_rms_px"], heldout_error_m=res["heldout_error_m"],
             condition_number=doc["identifiability"]["condition_number"]))

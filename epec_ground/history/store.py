@@ -364,7 +364,7 @@ class History:
         """``mode=ro``; in a folder where SQLite cannot create the ``-shm`` index that WAL
         readers share, and with no ``-wal`` file holding unmerged transactions, the file is
         read as ``immutable`` (no writer can be using it: it could not make its -shm either)."""
-        uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
+        uri = f"file:{urllib.parse.quote(os.fsencode(path.resolve()))}?mode=ro"
         wal = Path(f"{path}-wal")
         step = "opening the database read-only"
         conn = None

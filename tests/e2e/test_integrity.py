@@ -45,6 +45,7 @@ from tests.historydb import raw_connection
 
 BIN = Path(sys.executable).parent
 EPEC_TREND = BIN / "epec-trend"
+EPEC_HISTORY = BIN / "epec-history"
 KMSG = Path("/proc/kmsg")
 
 
@@ -190,20 +191,26 @@ def test_an_overlong_path_is_one_clear_line(tmp_path):
 def test_c_locale_without_utf8_mode(mission, tmp_path):
     """``LC_ALL=C PYTHONUTF8=0`` (Python sees every non-ASCII name as escaped bytes): a
     downlink folder named ``sol_é`` is processed, its provenance records ``sol_é``, and the
-    review of its uplink prints its verdict."""
+    review of its uplink prints its verdict; a history named ``h_é.sqlite`` is read by the
+    commands that open it read-only (its ``file:`` URI was built from the escaped name)."""
     downlink = mission.copy(100, tmp_path / "sol_é")
+    history = tmp_path / "h_é.sqlite"
     env = {**quiet_env(), "LC_ALL": "C", "PYTHONUTF8": "0"}
     env.pop("LANG", None)
     result = run([EPEC_CORRECT, downlink, "--out", tmp_path / "out", "--history",
-                  tmp_path / "h.sqlite", "--new-history"], cwd=tmp_path, env=env)
+                  history, "--new-history"], cwd=tmp_path, env=env)
     assert_no_traceback(result)
     assert result.code == 0, result.stderr
     uplink = tmp_path / "out" / "uplink" / "MER1_sol0100_T1.yaml"
     assert any(i.path.startswith("sol_é/") for i in read_uplink(uplink).provenance.inputs)
-    review = run([EPEC_REVIEW, uplink, "--history", tmp_path / "h.sqlite"], cwd=tmp_path,
-                 env=env)
+    review = run([EPEC_REVIEW, uplink, "--history", history], cwd=tmp_path, env=env)
     assert_no_traceback(review)
     assert review.code == 0 and "GO" in review.stdout, review.stderr
+    for tool, args in ((EPEC_HISTORY, ["verify"]), (EPEC_HISTORY, ["log"]),
+                       (EPEC_TREND, ["--out", tmp_path / "trend"])):
+        read = run([tool, *args, "--history", history], cwd=tmp_path, env=env)
+        assert_no_traceback(read)
+        assert read.code == 0 and "internal error" not in read.stderr, (args, read.stderr)
 
 
 # --- output folders: temporaries, lock, links, own files, full disk --------------------------
