@@ -27,12 +27,41 @@ MAX_YAML_BYTES = 16 * 1024 * 1024
 #: PyYAML's libyaml parser when the installed PyYAML has it (about nine times faster on an
 #: uplink), else its pure-Python one; either way with the safe constructor: plain values
 #: only, a tag never executes (what ``yaml.safe_load`` does).
-SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_SAFE_BASE = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class DuplicateKeyError(yaml.constructor.ConstructorError):
+    """A mapping names the same key twice (YAML forbids it; PyYAML keeps the last)."""
+
+
+class UniqueKeySafeLoader(_SAFE_BASE):
+    """The safe loader that refuses a key given twice in one mapping: a configuration with
+    ``checks:`` twice would otherwise run silently under the second."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            first: dict = {}
+            for key_node, _value in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or \
+                        key_node.tag == "tag:yaml.org,2002:merge":
+                    continue                    # a merge's keys may be overridden here
+                earlier = first.setdefault((key_node.tag, key_node.value), key_node)
+                if earlier is not key_node:
+                    raise DuplicateKeyError(
+                        "while constructing a mapping", node.start_mark,
+                        f"found duplicate key {key_node.value!r} (first at line "
+                        f"{earlier.start_mark.line + 1})", key_node.start_mark)
+        return super().construct_mapping(node, deep=deep)
+
+
+#: The loader of every YAML parse (:func:`load_yaml`).
+SAFE_LOADER = UniqueKeySafeLoader
 
 
 def load_yaml(text: str) -> Any:
-    """``yaml.safe_load`` through :data:`SAFE_LOADER`: the one YAML parse of the tool
-    (readers and the uplink digest's round-trip check use the same one)."""
+    """``yaml.safe_load`` through :data:`SAFE_LOADER` (a key given twice in one mapping
+    refused): the one YAML parse of the tool (readers and the uplink digest's round-trip
+    check use the same one)."""
     return yaml.load(text, Loader=SAFE_LOADER)
 
 
@@ -61,6 +90,8 @@ def parse_yaml(data: bytes, path: str | Path | None, *, what: str | None = None,
         raise error(f"{subject}not UTF-8 text (byte {exc.start})", path=path) from exc
     try:
         return load_yaml(text)
+    except DuplicateKeyError as exc:
+        raise error(f"{subject}not valid YAML{yaml_error_tail(exc)}", path=path) from exc
     except yaml.constructor.ConstructorError as exc:
         if not tags_are_schema_errors:
             raise error(f"{subject}not valid YAML{yaml_error_tail(exc)}", path=path) from exc

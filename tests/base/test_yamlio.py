@@ -43,6 +43,23 @@ def test_yaml_syntax_errors_give_the_line(tmp_path):
         load_config(path)
 
 
+def test_a_key_given_twice_is_refused_naming_both_lines(tmp_path):
+    """``checks:`` twice ran silently under the second (PyYAML keeps the last); a merge's
+    keys may still be overridden, as YAML allows."""
+    path = tmp_path / "c.yaml"
+    path.write_text("checks:\n  max_ray_gap_m: 0.003\nreport: {}\nchecks:\n"
+                    "  max_correction_m: 0.02\n")
+    with pytest.raises(ConfigError, match=r"configuration is not valid YAML at line 4: "
+                       r"found duplicate key 'checks' \(first at line 1\)"):
+        load_config(path)
+    path.write_text("checks: {max_correction_m: 0.02, max_correction_m: 0.5}\n")
+    with pytest.raises(ConfigError, match="duplicate key 'max_correction_m'"):
+        load_config(path)
+    from epec_ground.base.yamlio import load_yaml
+
+    assert load_yaml("a: &a {x: 1, y: 2}\nb:\n  <<: *a\n  x: 5\n")["b"] == {"x": 5, "y": 2}
+
+
 def test_size_limit_and_missing_file(tmp_path):
     path = tmp_path / "big.yaml"
     path.write_text("a: 1\n" * 100)
