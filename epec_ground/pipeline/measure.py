@@ -88,6 +88,8 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     targets_sha = None if targets is None else _targets_sha256(targets, targets_path,
                                                                sol_vehicle)
     arm = resolve_arm(arm_source, sol_vehicle)
+    if targets is not None:
+        _check_target_tools(targets, targets_path, arm)
     calibration = calibration_file(config, sol_vehicle)   # wrong vehicle: the sol fails
     if calibration is not None:       # one that has seen this sol or a later one too
         refuse_calibration_after(calibration, sol)
@@ -104,6 +106,16 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
         targets_path=None if targets_path is None else str(targets_path),
         targets_sha256=targets_sha, out_dir=str(out), product_count=len(products),
         out_root=str(out_root))
+
+
+def _check_target_tools(targets, targets_path, arm) -> None:
+    """``InputError`` naming the targets file and the target whose ``tool`` the sol's arm
+    does not have (before any pair is measured: SPEC §4, one line naming file and reason)."""
+    for index, target in enumerate(targets.targets):
+        if target.tool.upper() not in (name.upper() for name in arm.tool_names):
+            raise InputError(f"invalid targets at targets.{index}.tool: target {target.id}: "
+                             f"{target.tool!r} is not a tool of arm {arm.name} (known: "
+                             f"{', '.join(arm.tool_names)})", path=targets_path)
 
 
 def _sol_inputs(downlink: Path, targets_path: str | Path | None, monitor: bool

@@ -341,6 +341,18 @@ def test_a_run_that_exits_2_creates_no_history(tmp_path, monkeypatch):
         assert not (tmp_path / "epec-history.sqlite").exists(), given
 
 
+def test_a_target_naming_a_tool_the_arm_lacks_names_the_file_and_target(sol, tmp_path):
+    targets = sol / "targets.yaml"
+    targets.write_text(targets.read_text().replace("tool: MB", "tool: XYZ", 1))
+    result = run_plain(sol, "--out", tmp_path / "out", "--history", tmp_path / "h.sqlite",
+                       "--new-history")
+    assert result.exit_code == 2
+    (line,) = result.stderr.strip().splitlines()
+    assert str(targets) in line or "targets.yaml" in line
+    assert "targets.0.tool" in line and "target T1" in line and "'XYZ'" in line
+    assert not (tmp_path / "h.sqlite").exists() and not (tmp_path / "out").exists()
+
+
 def test_an_empty_history_file_is_not_taken_for_a_mission(sol, tmp_path):
     """A zero-byte history (a truncated copy, a full disk) is refused, not silently made a
     new, empty mission; ``--new-history`` starts one in it (SPEC §4)."""
