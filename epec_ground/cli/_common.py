@@ -58,6 +58,13 @@ def history_option(help_text: str = "Mission history: an SQLite file or a Postgr
                         help=help_text)
 
 
+def check_sol_range(from_sol: int | None, to_sol: int | None) -> None:
+    """Bad usage (exit 2) when ``--from-sol`` is after ``--to-sol``: the range is empty by
+    mistake, not a query whose answer is nothing."""
+    if from_sol is not None and to_sol is not None and from_sol > to_sol:
+        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
+
+
 def history_name(history: Any) -> str:
     """The history as a message shows it (a URI's password hidden)."""
     from epec_ground.history.location import display_history

@@ -19,6 +19,7 @@ from pathlib import Path
 import click
 
 from epec_ground.cli._common import (
+    check_sol_range,
     command,
     exit_status_help,
     history_name,
@@ -67,8 +68,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     from epec_ground.config import load_config
     from epec_ground.history import CalibrationRecord, History
 
-    if from_sol is not None and to_sol is not None and from_sol > to_sol:
-        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
+    check_sol_range(from_sol, to_sol)
     config = load_config(config_path)
     if arm_path is None and vehicle not in MER_VEHICLES:
         raise InputError(f"--vehicle {vehicle}: no flight arm for it; give --arm FILE")

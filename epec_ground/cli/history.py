@@ -28,6 +28,7 @@ import click
 from epec_ground import __version__
 from epec_ground.cli._common import (
     HELP_SETTINGS,
+    check_sol_range,
     command,
     exit_status_help,
     history_name,
@@ -130,6 +131,7 @@ def log(history_path, vehicle, from_sol, to_sol, state, as_json):
 def _log(history_path, vehicle, from_sol, to_sol, state, as_json) -> int:
     from epec_ground.history import History
 
+    check_sol_range(from_sol, to_sol)
     with History.open(history_path, create=False, read_only=True) as history:
         commands = history.commands(vehicle, from_sol, to_sol, state)
     if as_json:      # one object a line: the C encoder (indent= is pure Python, 5x slower)

@@ -20,6 +20,7 @@ from pathlib import Path
 import click
 
 from epec_ground.cli._common import (
+    check_sol_range,
     command,
     exit_status_help,
     history_name,
@@ -115,8 +116,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
     from epec_ground.history import History
     from epec_ground.trend import compute_trend, stated_placements, write_outputs
 
-    if from_sol is not None and to_sol is not None and from_sol > to_sol:
-        raise click.UsageError(f"--from-sol {from_sol} is after --to-sol {to_sol}")
+    check_sol_range(from_sol, to_sol)
     config = load_config(config_path)
     with History.open(history_path, create=False, read_only=True) as history:
         arrays = history.correction_arrays(vehicle, from_sol, to_sol)

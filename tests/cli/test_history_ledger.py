@@ -284,6 +284,10 @@ def test_log_filters_and_an_empty_history(tmp_path, history_uri):
     missing = invoke(history_main, "config", "--show", "--history", history_uri)
     assert missing.exit_code == 1
     assert invoke(history_main, "config", "--history", history_uri).exit_code == 2
+    backwards = invoke(history_main, "log", "--history", history_uri, "--from-sol", "800",
+                       "--to-sol", "700")
+    assert backwards.exit_code == 2 and "--from-sol 800 is after --to-sol 700" in \
+        backwards.output       # as epec-trend and epec-calibrate: not an empty list
 
 
 def test_ledger_changes_refuse_a_history_that_fails_its_chain(sol, tmp_path):
