@@ -317,7 +317,25 @@ def _history_exists(history_path, new_history: bool) -> bool:
             and not Path(history_path).parent.is_dir():
         raise HistoryError(f"cannot create it: {Path(history_path).parent} is not a folder",
                            path=history_path)
+    if existed and not is_postgres(history_path):
+        _refuse_unwritable_history(Path(history_path))
     return existed
+
+
+def _refuse_unwritable_history(path: Path) -> None:
+    """``HistoryError`` (exit 2, before any pair is measured or any picture written) when
+    every sol of this run could only fail to be recorded: the SQLite file, or the folder
+    its write-ahead log needs (``-wal``, ``-shm``, unless both exist and are writable), is
+    read-only (permissions, or a read-only mount)."""
+    from epec_ground.base.errors import HistoryError
+
+    logs = [Path(f"{path}{suffix}") for suffix in ("-wal", "-shm")]
+    folder_ok = os.access(path.parent, os.W_OK | os.X_OK) or all(
+        log.exists() and os.access(log, os.W_OK) for log in logs)
+    if not os.access(path, os.W_OK) or not folder_ok:
+        where = "the file" if not os.access(path, os.W_OK) else f"its folder {path.parent}"
+        raise HistoryError(f"cannot write the history: {where} is read-only (every sol is "
+                           "recorded in it)", path=path)
 
 
 class HistoryOnFirstUse:

@@ -443,6 +443,26 @@ def test_a_full_disk_under_the_history_says_no_space_left(tmp_path):
         subprocess.run(["umount", str(disk)], capture_output=True)
 
 
+def test_a_history_on_a_read_only_mount_stops_the_run_before_any_output(mission, tmp_path,
+                                                                       config):
+    """A history every sol would fail to be recorded in (a read-only mount) is bad usage,
+    found before any pair is measured: exit 2, no output folder (before: pictures were
+    written, then "unable to open database file")."""
+    disk = tmp_path / "ro"
+    if not _can_mount_tmpfs(disk):
+        pytest.skip("needs root to mount a small tmpfs")
+    try:
+        History.open(disk / "h.sqlite").close()
+        assert subprocess.run(["mount", "-o", "remount,ro", str(disk)]).returncode == 0
+        result = correct(mission.copy(100, tmp_path / "sol"), "--out", tmp_path / "out",
+                         "--history", disk / "h.sqlite", "--config", config)
+        assert_no_traceback(result)
+        assert result.code == 2 and "cannot write the history" in result.stderr, result.stderr
+        assert not (tmp_path / "out").exists()
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)
+
+
 def test_an_io_error_on_a_full_disk_is_named_as_such(monkeypatch):
     """Item 8, without root: SQLITE_IOERR on a file system with no space left."""
     from epec_ground.history import store
