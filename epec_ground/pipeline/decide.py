@@ -432,8 +432,21 @@ def _verified_target(target: Target, verifying: Sequence[Observation], ids: tupl
 
 def _no_observation_reason(target: Target, observations: Sequence[Observation],
                            radius_m: float) -> str:
-    """Why no pair is this target's: none in the sol, or the nearest one's distance and the
-    target it went to (a mistyped ``position_m`` reads as a pair far away)."""
+    """Why no pair is this target's: the products it lists that formed no pair, then none
+    in the sol, or the nearest one's distance and the target it went to (a mistyped
+    ``position_m`` reads as a pair far away)."""
+    paired = {pid for o in observations
+              for pid in (o.measurement.left_product_id, o.measurement.right_product_id)}
+    missing = [pid for pid in target.observations if pid not in paired]
+    listed = (f"its listed observation{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
+              "formed no stereo pair in the sol (unreadable, unpaired or absent: see the "
+              "products' own lines); " if missing else "")
+    return listed + _nearest_pair_reason(target, observations, radius_m)
+
+
+def _nearest_pair_reason(target: Target, observations: Sequence[Observation],
+                         radius_m: float) -> str:
+    """:func:`_no_observation_reason` after the target's own listed products."""
     if not observations:
         return "no observation of this target in the sol (no stereo pair)"
     nearest = min(observations, key=lambda o: _imaged_from_m(o, target))

@@ -353,6 +353,28 @@ def test_a_target_naming_a_tool_the_arm_lacks_names_the_file_and_target(sol, tmp
     assert not (tmp_path / "h.sqlite").exists() and not (tmp_path / "out").exists()
 
 
+def test_a_target_whose_listed_pair_is_unreadable_says_so(sol, tmp_path):
+    """The target names its pair's products; one is truncated: the reason names the listed
+    products that formed no pair, not only the nearest other pair and where it went."""
+    import yaml
+
+    targets = sol / "targets.yaml"
+    doc = yaml.safe_load(targets.read_text())
+    lefts = sorted(p.name for p in sol.glob("*L*.IMG"))
+    rights = sorted(p.name for p in sol.glob("*R*.IMG"))
+    pair = [lefts[0].rsplit(".", 1)[0], rights[0].rsplit(".", 1)[0]]
+    doc["targets"][0]["observations"] = pair
+    targets.write_text(yaml.safe_dump(doc, sort_keys=False))
+    left = sol / lefts[0]
+    left.write_bytes(left.read_bytes()[:2000])
+    result = run_plain(sol, "--out", tmp_path / "out", "--history", tmp_path / "h.sqlite",
+                       "--new-history")
+    assert result.exit_code == 1, result.stderr
+    target = doc["targets"][0]["id"]
+    (line,) = [x for x in result.stderr.splitlines() if f"target {target}: no uplink" in x]
+    assert f"its listed observations {pair[0]}, {pair[1]} formed no stereo pair" in line
+
+
 def test_an_empty_history_file_is_not_taken_for_a_mission(sol, tmp_path):
     """A zero-byte history (a truncated copy, a full disk) is refused, not silently made a
     new, empty mission; ``--new-history`` starts one in it (SPEC §4)."""
