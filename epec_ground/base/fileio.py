@@ -51,7 +51,23 @@ def os_reason(exc: OSError) -> str:
         return "path too long for this system (more than 4096 bytes, or a name over 255)"
     if exc.errno in (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)):
         return "no space left on the device (disk full or quota exceeded)"
+    if exc.errno in (errno.EEXIST, errno.ENOTDIR) and exc.filename is not None:
+        blocker = _file_in_the_way(Path(os.fsdecode(exc.filename)))
+        if blocker is not None:            # ``--out afile``: "File exists" said nothing
+            return f"{display_path(blocker)} is a file, not a folder"
     return exc.strerror or str(exc)
+
+
+def _file_in_the_way(path: Path) -> Path | None:
+    """The nearest of ``path`` and its parents that exists and is not a folder (where a
+    folder had to be made or entered), None when there is none."""
+    for candidate in (path, *path.parents):
+        try:
+            if candidate.exists():
+                return None if candidate.is_dir() else candidate
+        except OSError:
+            return None
+    return None
 
 
 #: Free space below which a write error is a full disk (SQLite needs a page or a -shm block).

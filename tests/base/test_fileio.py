@@ -42,3 +42,29 @@ def test_reading_the_umask_leaves_it_unchanged(umask):
     umask(0o037)
     assert current_umask() == 0o037
     assert current_umask() == 0o037
+
+
+def test_a_file_where_a_folder_is_needed_is_named_as_such(tmp_path):
+    """``--out afile`` said "File exists" (mkdir) or "Not a directory" (a file under it)."""
+    import errno
+
+    from epec_ground.base.fileio import os_reason
+
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    for target, code in ((afile, errno.EEXIST), (afile / "trend.csv", errno.ENOTDIR)):
+        try:
+            if code == errno.EEXIST:
+                afile.mkdir()
+            else:
+                target.write_text("x")
+        except OSError as exc:
+            assert exc.errno == code
+            assert os_reason(exc).endswith("afile is a file, not a folder"), os_reason(exc)
+        else:
+            raise AssertionError("no OSError")
+    try:
+        (tmp_path / "d").mkdir()
+        (tmp_path / "d").mkdir()
+    except OSError as exc:                      # a folder that exists: the plain reason
+        assert os_reason(exc) == "File exists"
