@@ -432,6 +432,10 @@ LIMITS: dict[str, str] = {
     "detector.min_contrast": "lower",
     "detector.max_aspect_error": "higher",
     "detector.min_peak_curvature": "lower",
+    # a smaller model floor or compression term states a smaller sigma, so a smaller p95
+    "detector.model_floor_px": "lower",
+    "detector.model_floor_width_px": "lower",
+    "detector.compression_sigma_px": "lower",
     "correction.history_fallback_radius_m": "higher",
     "correction.verification_joint_tolerance_rad": "higher",
     "verification.recorrect_threshold_m": "higher",

@@ -51,7 +51,8 @@ def os_reason(exc: OSError) -> str:
         return "path too long for this system (more than 4096 bytes, or a name over 255)"
     if exc.errno in (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)):
         return "no space left on the device (disk full or quota exceeded)"
-    if exc.errno in (errno.EEXIST, errno.ENOTDIR) and exc.filename is not None:
+    if exc.errno in (errno.EEXIST, errno.ENOTDIR) and isinstance(exc.filename,
+                                                                 (str, bytes, os.PathLike)):
         blocker = _file_in_the_way(Path(os.fsdecode(exc.filename)))
         if blocker is not None:            # ``--out afile``: "File exists" said nothing
             return f"{display_path(blocker)} is a file, not a folder"

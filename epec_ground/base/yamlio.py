@@ -38,20 +38,33 @@ class UniqueKeySafeLoader(_SAFE_BASE):
     """The safe loader that refuses a key given twice in one mapping: a configuration with
     ``checks:`` twice would otherwise run silently under the second."""
 
+    def flatten_mapping(self, node):
+        self._refuse_duplicates(node)       # before a merge rewrites the node's pairs
+        super().flatten_mapping(node)
+
     def construct_mapping(self, node, deep=False):
         if isinstance(node, yaml.MappingNode):
-            first: dict = {}
-            for key_node, _value in node.value:
-                if not isinstance(key_node, yaml.ScalarNode) or \
-                        key_node.tag == "tag:yaml.org,2002:merge":
-                    continue                    # a merge's keys may be overridden here
-                earlier = first.setdefault((key_node.tag, key_node.value), key_node)
-                if earlier is not key_node:
-                    raise DuplicateKeyError(
-                        "while constructing a mapping", node.start_mark,
-                        f"found duplicate key {key_node.value!r} (first at line "
-                        f"{earlier.start_mark.line + 1})", key_node.start_mark)
+            self._refuse_duplicates(node)
         return super().construct_mapping(node, deep=deep)
+
+    def _refuse_duplicates(self, node) -> None:
+        """``DuplicateKeyError`` when ``node`` (as written, once per node: a merge into
+        another mapping flattens it in place) gives a plain key twice."""
+        checked = self.__dict__.setdefault("_checked_nodes", set())
+        if id(node) in checked:
+            return
+        checked.add(id(node))
+        first: dict = {}
+        for key_node, _value in node.value:
+            if not isinstance(key_node, yaml.ScalarNode) or \
+                    key_node.tag == "tag:yaml.org,2002:merge":
+                continue                        # a merge's keys may be overridden here
+            earlier = first.setdefault((key_node.tag, key_node.value), key_node)
+            if earlier is not key_node:
+                raise DuplicateKeyError(
+                    "while constructing a mapping", node.start_mark,
+                    f"found duplicate key {key_node.value!r} (first at line "
+                    f"{earlier.start_mark.line + 1})", key_node.start_mark)
 
 
 #: The loader of every YAML parse (:func:`load_yaml`).

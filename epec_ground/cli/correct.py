@@ -329,11 +329,17 @@ def _refuse_unwritable_history(path: Path) -> None:
     read-only (permissions, or a read-only mount)."""
     from epec_ground.base.errors import HistoryError
 
-    logs = [Path(f"{path}{suffix}") for suffix in ("-wal", "-shm")]
-    folder_ok = os.access(path.parent, os.W_OK | os.X_OK) or all(
-        log.exists() and os.access(log, os.W_OK) for log in logs)
-    if not os.access(path, os.W_OK) or not folder_ok:
-        where = "the file" if not os.access(path, os.W_OK) else f"its folder {path.parent}"
+    real = path.resolve()                   # SQLite keeps its logs beside a link's target
+    logs = [Path(f"{real}{suffix}") for suffix in ("-wal", "-shm")]
+    where = None
+    if not os.access(real, os.W_OK):
+        where = "the file"
+    elif any(log.exists() and not os.access(log, os.W_OK) for log in logs):
+        where = "its write-ahead log (-wal, -shm)"
+    elif not os.access(real.parent, os.W_OK | os.X_OK) and not all(
+            log.exists() for log in logs):
+        where = f"its folder {real.parent}"
+    if where is not None:
         raise HistoryError(f"cannot write the history: {where} is read-only (every sol is "
                            "recorded in it)", path=path)
 

@@ -116,8 +116,8 @@ def _short(digest) -> str:
 @command(f"{NAME} log", LEDGER_STATUSES, group=main, cmd_name="log")
 @history_option()
 @click.option("--vehicle", callback=vehicle_name, help="Only this vehicle's commands.")
-@click.option("--from-sol", type=int, help="From this sol on.")
-@click.option("--to-sol", type=int, help="Up to this sol.")
+@click.option("--from-sol", type=click.IntRange(min=0), help="From this sol on.")
+@click.option("--to-sol", type=click.IntRange(min=0), help="Up to this sol.")
 @click.option("--state", type=click.Choice(STATES), help="Only commands in this state.")
 @click.option("--json", "as_json", is_flag=True, help="Print a list, newest first, as JSON.")
 def log(history_path, vehicle, from_sol, to_sol, state, as_json):
@@ -164,11 +164,11 @@ class EditedUplink(Exception):
     failed, SPEC §9)."""
 
 
-def _digest_of(uplink_file: Path | None, digest: str | None, *, intact: bool = True) -> str:
+def _digest_of(uplink_file: Path | None, digest: str | None) -> str:
     """The digest an UPLINK_FILE states (``--digest`` otherwise); exactly one is needed.
     The file's digest is checked on its bytes (``read_uplink``): an edited file raises
-    :class:`EditedUplink`, naming it; with ``intact=False`` it only warns (a withdrawal
-    of the command its trailer names is still safe)."""
+    :class:`EditedUplink`, naming it (its trailer may name another command: acting on it
+    would mark, show or withdraw a command the operator did not mean)."""
     from epec_ground.base.errors import TamperError
     from epec_ground.uplink import read_uplink
 
@@ -181,12 +181,7 @@ def _digest_of(uplink_file: Path | None, digest: str | None, *, intact: bool = T
     try:
         return read_uplink(uplink_file).digest
     except TamperError as exc:
-        if intact:
-            raise EditedUplink(str(exc)) from None
-        stated = read_uplink(uplink_file, verify=False).digest
-        click.echo(f"{NAME}: warning: {exc}; acting on the command its digest names, "
-                   f"{stated}", err=True)
-        return stated
+        raise EditedUplink(str(exc)) from None
 
 
 @command(f"{NAME} show", LEDGER_STATUSES, group=main, cmd_name="show")
@@ -243,7 +238,7 @@ def _move(uplink_file, wanted, by, detail, history_path) -> int:
 
     by = identity_name(by, what="--by")     # recorded as compared (issue 26)
     try:
-        digest = _digest_of(uplink_file, None, intact=wanted != "revoked")
+        digest = _digest_of(uplink_file, None)
     except EditedUplink as exc:
         click.echo(f"{NAME}: refused: {exc}", err=True)
         return 1

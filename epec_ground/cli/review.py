@@ -246,6 +246,7 @@ def _run(uplinks, against, history_path, config_path, arm_source, approve, revie
     from epec_ground.base.errors import EpecError
     from epec_ground.cli.batch import skip_approval_files, summary_row, summary_table
     from epec_ground.history import History
+    from epec_ground.history.store import is_empty_file
     from epec_ground.mission import given_config, judge, mission_config
 
     if approve and not (reviewer and reviewer.strip()):
@@ -259,7 +260,7 @@ def _run(uplinks, against, history_path, config_path, arm_source, approve, revie
         reviewer = identity_name(reviewer, what="--reviewer")
     given = given_config(config_path)
     history = None
-    if History.exists(history_path):
+    if History.exists(history_path) or is_empty_file(history_path):   # empty: refused
         history = History.open(history_path, create=False, read_only=not approve)
     console = None if as_json else make_console()
     outputs, codes, rows = [], [], []

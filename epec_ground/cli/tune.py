@@ -42,7 +42,8 @@ EXIT_STATUSES = exit_status_help(
 @click.option("--right-camera-model",
               type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Right eye: synthetic stereo pairs, adding the ray gap to the search.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of --synthetic.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of --synthetic.")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Base configuration (defaults when omitted).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),

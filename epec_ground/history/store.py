@@ -202,6 +202,12 @@ def is_empty_file(path: str | Path) -> bool:
         return False
 
 
+
+def _chain_refusal(path, problems: list[str]) -> str:
+    """The one line a ledger change refused on a broken chain says."""
+    more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+    return f"{path}: fails its hash chain: {problems[0]}{more}; run epec-history verify"
+
 class History:
     """The mission history database. Open with :meth:`open` (a context manager)."""
 
@@ -1016,23 +1022,24 @@ class History:
                            by: str | None = None) -> None:
         """``epec-history config --set``: the mission's configuration from now on."""
         conn = self._conn
+        # every sol, before the writer's lock is taken (a large history's rows take
+        # seconds to recompute, and concurrent runs would time out on the lock)
+        problems, _summary = self.verify_chain()
+        if problems:
+            raise ledger.LedgerRefusal(_chain_refusal(self.path, problems))
         with self._write_transaction():
-            self._refuse_unless_intact(None)
             vehicle, sol = ledger.set_mission_config(conn, config_sha256, config_json, by,
                                                      now_utc())
             chain.append(conn, vehicle, sol, self.key, now_utc())
 
     def _refuse_unless_intact(self, sols) -> None:
         """``ledger.LedgerRefusal`` naming the first problem when the chain of ``sols``
-        (every sol when None) does not verify: inside a ledger change's transaction, before
-        its chain entry would seal whatever was changed behind the chain's back."""
+        does not verify: inside a ledger change's transaction, before its chain entry would
+        seal whatever was changed behind the chain's back."""
         problems, _summary = chain.verify(self._conn, self.key,
-                                          None if sols is None else
                                           [(str(v), int(n)) for v, n in sols])
         if problems:
-            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-            raise ledger.LedgerRefusal(f"{self.path}: fails its hash chain: {problems[0]}"
-                                       f"{more}; run epec-history verify")
+            raise ledger.LedgerRefusal(_chain_refusal(self.path, problems))
 
     @_guarded
     def counts(self) -> Mapping[str, int]:

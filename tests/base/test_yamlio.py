@@ -58,6 +58,9 @@ def test_a_key_given_twice_is_refused_naming_both_lines(tmp_path):
     from epec_ground.base.yamlio import load_yaml
 
     assert load_yaml("a: &a {x: 1, y: 2}\nb:\n  <<: *a\n  x: 5\n")["b"] == {"x": 5, "y": 2}
+    # a mapping that merges and overrides, itself merged later: flattened in place first
+    nested = "a:\n  inner: &mid\n    <<: {x: 1}\n    x: 2\nb:\n  <<: *mid\n"
+    assert load_yaml(nested) == {"a": {"inner": {"x": 2}}, "b": {"x": 2}}
 
 
 def test_size_limit_and_missing_file(tmp_path):

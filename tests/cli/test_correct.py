@@ -392,6 +392,13 @@ def test_an_empty_history_file_is_not_taken_for_a_mission(sol, tmp_path):
     assert history.stat().st_size == 0 and not (tmp_path / "out").exists()
     assert run(sol, "--out", tmp_path / "out", "--history", history).exit_code == 0
     assert history.stat().st_size > 0
+    from epec_ground.cli.review import main as review_main
+
+    empty = tmp_path / "empty.sqlite"
+    empty.write_bytes(b"")
+    uplink = next((tmp_path / "out" / "uplink").glob("*.yaml"))
+    review = CliRunner().invoke(review_main, [str(uplink), "--history", str(empty)])
+    assert review.exit_code == 2 and "empty file (0 bytes)" in review.stderr   # not "not found"
 
 
 def test_an_unreadable_sol_leaves_an_existing_history_unchanged(sol, tmp_path):

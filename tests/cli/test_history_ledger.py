@@ -319,8 +319,8 @@ def test_ledger_changes_refuse_a_history_that_fails_its_chain(sol, tmp_path):
 
 def test_an_edited_uplink_file_is_not_marked_uplinked_or_shown(sol, tmp_path, history_uri):
     """The file that goes out is the one the digest seals: an edited copy (a joint changed,
-    the trailer kept) is refused by ``mark-uplinked`` and ``show`` (exit 1, naming it);
-    ``revoke`` still withdraws the command its trailer names, with a warning."""
+    the trailer kept) is refused by ``mark-uplinked``, ``show`` and ``revoke`` (exit 1,
+    naming it: its trailer may name another command than the one meant)."""
     out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
@@ -338,9 +338,13 @@ def test_an_edited_uplink_file_is_not_marked_uplinked_or_shown(sol, tmp_path, hi
     assert shown.exit_code == 1 and "error" in json.loads(shown.stdout)
     (entry,) = [c for c in log(history) if c["digest"] == digest]
     assert entry["state"] == "approved"                     # nothing was marked
-    revoked = invoke(history_main, "revoke", edited, "--reason", "tampered copy found",
+    refused = invoke(history_main, "revoke", edited, "--reason", "tampered copy found",
                      "--by", "ops", "--history", history)
-    assert revoked.exit_code == 0 and "warning" in revoked.stderr
+    assert refused.exit_code == 1 and str(edited) in refused.stderr
+    (entry,) = [c for c in log(history) if c["digest"] == digest]
+    assert entry["state"] == "approved"
+    assert invoke(history_main, "revoke", t1, "--reason", "tampered copy found", "--by", "ops",
+                  "--history", history).exit_code == 0      # from the intact file
     (entry,) = [c for c in log(history) if c["digest"] == digest]
     assert entry["state"] == "revoked"
     assert invoke(history_main, "verify", "--history", history).exit_code == 0

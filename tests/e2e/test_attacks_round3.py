@@ -453,12 +453,22 @@ def test_a_history_on_a_read_only_mount_stops_the_run_before_any_output(mission,
         pytest.skip("needs root to mount a small tmpfs")
     try:
         History.open(disk / "h.sqlite").close()
+        writable = tmp_path / "real" / "h.sqlite"        # reached by a link on the mount
+        writable.parent.mkdir()
+        History.open(writable).close()
+        (disk / "link.sqlite").symlink_to(writable)
         assert subprocess.run(["mount", "-o", "remount,ro", str(disk)]).returncode == 0
-        result = correct(mission.copy(100, tmp_path / "sol"), "--out", tmp_path / "out",
-                         "--history", disk / "h.sqlite", "--config", config)
+        sol = mission.copy(100, tmp_path / "sol")
+        result = correct(sol, "--out", tmp_path / "out", "--history", disk / "h.sqlite",
+                         "--config", config)
         assert_no_traceback(result)
         assert result.code == 2 and "cannot write the history" in result.stderr, result.stderr
         assert not (tmp_path / "out").exists()
+        linked = correct(sol, "--out", tmp_path / "out2", "--history", disk / "link.sqlite",
+                         "--config", config, "--new-history")
+        assert linked.code in (0, 1), linked.stderr    # SQLite logs beside the link's target
+        with History.open(writable, read_only=True) as recorded:
+            assert recorded.counts()["observations"] > 0
     finally:
         subprocess.run(["umount", str(disk)], capture_output=True)
 

@@ -105,3 +105,5 @@ def test_epec_tune_writes_a_loadable_configuration(tmp_path):
     assert missing.exit_code == 2 and "nope.csv" in missing.output
     neither = CliRunner().invoke(main, ["--out", str(out)])
     assert neither.exit_code == 2
+    negative = CliRunner().invoke(main, ["--synthetic", "1", "--seed", "-1", "--out", str(out)])
+    assert negative.exit_code == 2 and "x>=0" in negative.output      # not an internal error
