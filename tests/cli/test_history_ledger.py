@@ -290,17 +290,20 @@ def test_log_filters_and_an_empty_history(tmp_path, history_uri):
         backwards.output       # as epec-trend and epec-calibrate: not an empty list
 
 
-def test_ledger_changes_refuse_a_history_that_fails_its_chain(sol, tmp_path):
+def test_ledger_changes_refuse_a_history_that_fails_its_chain(sol, tmp_path, history_uri):
     """A command approved behind the chain's back (its row edited) is not marked uplinked,
     revoked or given a new mission configuration: the change's chain entry would seal the
     forged row, and ``verify`` would call the history intact (SPEC §9: a check failed)."""
-    import sqlite3
+    from tests.historydb import raw_connection
 
-    out, history = tmp_path / "out", tmp_path / "h.sqlite"
+    out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
-    with sqlite3.connect(history) as conn:
+    conn = raw_connection(history)
+    try:
         conn.execute("UPDATE commands SET state = 'approved' WHERE target_id = 'T2'")
+    finally:
+        conn.close()
     assert invoke(history_main, "verify", "--history", history).exit_code == 1
     sent = invoke(history_main, "mark-uplinked", t2, "--by", "ops", "--history", history)
     assert sent.exit_code == 1 and "fails its hash chain" in sent.stderr, sent.output
