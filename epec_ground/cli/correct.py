@@ -319,7 +319,26 @@ def _history_exists(history_path, new_history: bool) -> bool:
                            path=history_path)
     if existed and not is_postgres(history_path):
         _refuse_unwritable_history(Path(history_path))
+    if existed:
+        _refuse_unsigned_writes(history_path)
     return existed
+
+
+def _refuse_unsigned_writes(history_path) -> None:
+    """A signed chain and no key: exit 2 before any pair is measured
+    (``History.refuse_unsigned_writes``; ``chain.append`` refuses it in any case). A history
+    of an older schema is migrated by the run, so it is checked when written."""
+    from epec_ground.base.errors import HistoryError
+    from epec_ground.history import History
+
+    try:
+        history = History.open(history_path, create=False, read_only=True)
+    except HistoryError as exc:
+        if "older than this software" in str(exc):
+            return
+        raise
+    with history:
+        history.refuse_unsigned_writes()
 
 
 def _refuse_unwritable_history(path: Path) -> None:

@@ -220,9 +220,16 @@ def _mac(key: bytes, chain: str) -> str:
 
 def append(conn: sqlite3.Connection, vehicle: str, sol: int, key: bytes | None,
            recorded_utc: str) -> str:
-    """Append the entry of ``vehicle`` sol ``sol`` (inside the caller's transaction)."""
-    row = conn.execute(f"SELECT chain_sha256 FROM {CHAIN_TABLE} ORDER BY seq DESC "
+    """Append the entry of ``vehicle`` sol ``sol`` (inside the caller's transaction).
+
+    Without ``key`` on a chain whose newest entry is signed: ``HistoryError`` (an unsigned
+    entry there would make every keyed reader find the history forged, while readers
+    without the key go on calling it intact: the mission would split by who holds it)."""
+    row = conn.execute(f"SELECT chain_sha256, hmac FROM {CHAIN_TABLE} ORDER BY seq DESC "
                        "LIMIT 1").fetchone()
+    if row is not None and row[1] is not None and key is None:
+        raise HistoryError("its hash chain is signed (HMAC) and no key is given: set "
+                           f"{KEY_FILE_ENV} to the mission's key file to write it")
     previous = row[0] if row else GENESIS
     rows = rows_sha256(conn, vehicle, sol)
     chain = _link(previous, vehicle, sol, rows)
@@ -231,6 +238,13 @@ def append(conn: sqlite3.Connection, vehicle: str, sol: int, key: bytes | None,
                  (vehicle, int(sol), rows, previous, chain,
                   None if key is None else _mac(key, chain), recorded_utc))
     return chain
+
+
+def head_is_signed(conn) -> bool:
+    """Whether the chain's newest entry carries an HMAC (what :func:`append` needs the key
+    for)."""
+    row = conn.execute(f"SELECT hmac FROM {CHAIN_TABLE} ORDER BY seq DESC LIMIT 1").fetchone()
+    return row is not None and row[0] is not None
 
 
 def adopt_existing(conn: sqlite3.Connection, recorded_utc: str) -> None:

@@ -129,6 +129,26 @@ def test_a_recomputed_chain_is_caught_by_the_hmac(new_history, tmp_path, monkeyp
     assert code == 1 and any("HMAC does not match" in p for p in out["problems"])
 
 
+def test_a_signed_chain_is_not_extended_without_the_key(new_history, tmp_path, monkeypatch):
+    """A run without EPEC_KEY_FILE appended unsigned entries to a signed history: every
+    keyed reader then found it forged while keyless ones called it intact. Refused, and
+    the history stays as it was."""
+    key = tmp_path / "key"
+    key.write_bytes(b"0123456789abcdef-mission-key")
+    monkeypatch.setenv("EPEC_KEY_FILE", str(key))
+    path = filled_history(new_history("h.sqlite"))
+    monkeypatch.delenv("EPEC_KEY_FILE")
+    with History.open(path) as history:
+        with pytest.raises(HistoryError, match="signed .*EPEC_KEY_FILE"):
+            history.refuse_unsigned_writes()
+        with pytest.raises(HistoryError, match="signed"):
+            history.record_sol("MER1", 20, [make_observation("MER1", 20, 0, (0.9, 0.1, 0.2),
+                                                             (0.002, 0.0, 0.001))])
+    monkeypatch.setenv("EPEC_KEY_FILE", str(key))
+    code, out = verify(path)
+    assert code == 0 and out["signed"], out
+
+
 def test_commands_refuse_a_history_that_fails_for_what_they_rely_on(history_uri):
     path = filled_history(history_uri)
     edit(path, "UPDATE observations SET corr_z = corr_z + 0.010 WHERE sol = 11")
