@@ -580,6 +580,15 @@ class SyntheticRover:
         verification = None
         if out_dir is not None and placements:
             verify_sol = (max(sols) + 1) if sol is None else int(sol)
+            if verify_sol <= max(sols):
+                raise InputError(f"--sol {verify_sol}: the verification sol must follow the "
+                                 f"commands' sol {max(sols)}")
+            written = default_truth_path(Path(out_dir), verify_sol) \
+                if verification_truth_path is None else Path(verification_truth_path)
+            if written.exists() and written.resolve() == Path(truth_path).resolve():
+                raise InputError("the verification sol's truth would overwrite the truth file "
+                                 "executed from (give another --sol or --verification-truth)",
+                                 path=written)
             verification = self._render_verification(Path(out_dir), verify_sol, placements,
                                                      targets, verification_truth_path)
         return ExecuteResult(tuple(placements), verification)

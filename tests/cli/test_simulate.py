@@ -98,6 +98,18 @@ def test_sol_and_execute_round_trip(tmp_path):
     table = _run(["execute", str(uplink), "--truth", summary["truth"], "--out", str(other),
                   "--unapproved"])
     assert "True placement error" in table.output and "T1" in table.output
+    before = (tmp_path / "truth_50.yaml").read_bytes()
+    for sol, reason in (("50", "must follow the commands' sol 50"),
+                        ("49", "must follow the commands' sol 50")):
+        refused = _run(["execute", str(uplink), "--truth", summary["truth"], "--out",
+                        str(tmp_path / f"v{sol}"), "--sol", sol, "--unapproved"])
+        assert refused.exit_code == 2 and reason in refused.output, refused.output
+    over = _run(["execute", str(uplink), "--truth", summary["truth"], "--out",
+                 str(tmp_path / "v52"), "--sol", "52", "--verification-truth",
+                 summary["truth"], "--unapproved"])
+    assert over.exit_code == 2 and "would overwrite the truth file" in over.output
+    assert (tmp_path / "truth_50.yaml").read_bytes() == before      # never overwritten
+    assert not (tmp_path / "v52").exists()
 
 
 def test_execute_names_a_missing_truth_file(tmp_path):
