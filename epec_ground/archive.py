@@ -47,13 +47,21 @@ class Archive:
         return self._by_name
 
     def sha256(self, path: Path) -> str | None:
-        """The file's sha256 (once per run), None when it is not a readable regular file."""
+        """The file's sha256 (once per run), None when it is not a readable regular file.
+        A lab image's is its product's digest, image and sidecar together
+        (``downlink.lab.product_sha256``: what provenance records for it)."""
         if path not in self._sha256:
             from epec_ground.base.errors import EpecError
             from epec_ground.base.fileio import sha256_file
+            from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES, lab_file_sha256
 
             try:
-                self._sha256[path] = sha256_file(path) if path.is_file() else None
+                if not path.is_file():
+                    self._sha256[path] = None
+                elif path.suffix.lower() in LAB_IMAGE_SUFFIXES:
+                    self._sha256[path] = lab_file_sha256(path)
+                else:
+                    self._sha256[path] = sha256_file(path)
             except (EpecError, OSError):
                 self._sha256[path] = None
         return self._sha256[path]

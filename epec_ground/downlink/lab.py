@@ -31,7 +31,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from camera_models import CameraModelError, load_model
-from epec_ground.base.errors import InputError
+from epec_ground.base.errors import EpecError, InputError
 from epec_ground.base.fileio import read_bounded, regular_file_stat
 from epec_ground.base.yamlio import MAX_YAML_BYTES, first_validation_problem, read_yaml_file
 from epec_ground.downlink.product import (
@@ -95,6 +95,30 @@ def sidecar_path(image_path: str | Path) -> Path | None:
         if candidate.is_file():
             return candidate
     return None
+
+
+#: The image files a lab product may be (SPEC §3).
+LAB_IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
+
+
+def product_sha256(image_bytes: bytes, sidecar_bytes: bytes) -> str:
+    """A lab product's digest: its image's bytes, then its sidecar's (the labels a PDS3
+    product's digest covers live in the sidecar), what provenance records."""
+    return hashlib.sha256(image_bytes + sidecar_bytes).hexdigest()
+
+
+def lab_file_sha256(image_path: str | Path) -> str | None:
+    """:func:`product_sha256` of the lab image at ``image_path`` and its sidecar, as found
+    on disk (how a review finds the product an uplink names by content); None without a
+    sidecar or when either cannot be read."""
+    side = sidecar_path(image_path)
+    if side is None:
+        return None
+    try:
+        return product_sha256(read_bounded(image_path, max_bytes=MAX_LAB_IMAGE_BYTES),
+                              read_bounded(side, max_bytes=MAX_YAML_BYTES))
+    except (EpecError, OSError):
+        return None
 
 
 def _read_sidecar(path: Path) -> LabSidecar:
@@ -204,7 +228,7 @@ def read_lab(image_path: str | Path) -> Product:
         raise InputError("sclk is not finite", path=side)
     raw = read_bounded(image_path, max_bytes=MAX_LAB_IMAGE_BYTES)
     image = _read_image(image_path, raw)
-    digest = hashlib.sha256(raw + read_bounded(side, max_bytes=MAX_YAML_BYTES)).hexdigest()
+    digest = product_sha256(raw, read_bounded(side, max_bytes=MAX_YAML_BYTES))
     compression = None
     if meta.compression is not None:
         given = meta.compression

@@ -147,6 +147,13 @@ def check_observation(doc: Any, observation: Any, config: EpecConfig) -> Check:
                  + calibrated)
 
 
+def is_product_input(path_text: str) -> bool:
+    """Whether a provenance input names an image product: a PDS3 EDR or a lab image."""
+    from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES
+
+    return path_text.upper().endswith(".IMG") or path_text.lower().endswith(LAB_IMAGE_SUFFIXES)
+
+
 def provenance_files(doc: Any, observation: Any, predicate) -> list[tuple[Path, str]]:
     """(path on disk, recorded sha256) of the provenance inputs ``predicate`` selects, found
     by content (``archive.py``): by sha256 under the archive roots (``--downlink-root``,
@@ -192,12 +199,11 @@ def missing_reason(what: str, doc: Any, observation: Any, path: Path, sha256: st
 
 
 def _same_file(path: Path, sha256: str) -> bool:
-    from epec_ground.base.fileio import sha256_file
+    """Whether ``path`` holds the input of digest ``sha256`` (a lab image: with its sidecar,
+    ``archive.Archive.sha256``)."""
+    from epec_ground.archive import active
 
-    try:
-        return path.is_file() and sha256_file(path) == sha256
-    except EpecError:
-        return False
+    return active().sha256(path) == sha256
 
 
 def check_designated_point(doc: Any, observation: Any) -> Check:
@@ -234,8 +240,7 @@ def check_gravity(doc: Any, observation: Any, config: EpecConfig) -> Check:
     """``command.gravity`` against the recorded products' GRAVITY labels."""
     from epec_ground.downlink.scan import read_product
 
-    products = provenance_files(doc, observation, lambda p: p.upper().endswith(".IMG")
-                           or p.lower().endswith((".png", ".tif", ".tiff")))
+    products = provenance_files(doc, observation, is_product_input)
     if doc.correction.source != "fresh":
         return Check("gravity", True, None, None, "not from one observation")
     if not products:

@@ -29,7 +29,7 @@ def observation_products(doc: UplinkDocument, history: History | None):
     from epec_ground.archive import active
     from epec_ground.downlink.pairing import StereoPair
     from epec_ground.downlink.scan import read_product
-    from epec_ground.review.history import missing_reason, provenance_files
+    from epec_ground.review.history import is_product_input, missing_reason, provenance_files
 
     if history is None:
         return None, "no history given to find the observation's products"
@@ -37,7 +37,7 @@ def observation_products(doc: UplinkDocument, history: History | None):
     if record is None:
         return None, "the history does not hold the uplink's observation"
     products = []
-    for path, sha256 in provenance_files(doc, record, lambda p: p.upper().endswith(".IMG")):
+    for path, sha256 in provenance_files(doc, record, is_product_input):
         if active().sha256(path) != sha256:        # hashed once per review run
             return None, missing_reason("product", doc, record, path, sha256)
         try:

@@ -391,3 +391,48 @@ def test_a_what_if_rerun_leaves_another_folders_approval_export(sol, tmp_path):
     assert entry["state"] == "approved"                      # the real mission: untouched
     correct(sol, out, history, "carol")
     assert not approval_path_for(t1).exists()
+
+
+def _as_lab_products(sol, folder):
+    """The sol's PDS3 products as 16-bit PNGs with YAML sidecars (SPEC §3 lab products)."""
+    import cv2
+    import numpy as np
+
+    from epec_ground.downlink.pds3 import read_pds3
+
+    folder.mkdir(parents=True)
+    for image in sorted(sol.glob("*.IMG")):
+        p = read_pds3(image)
+        name = f"{p.product_id}.png"
+        assert cv2.imwrite(str(folder / name), p.image_dn.astype(np.uint16))
+        side = {"vehicle": p.vehicle, "instrument": p.instrument, "product_id": p.product_id,
+                "sol": p.sol, "sclk": float(p.sclk_s),
+                "motion_counter": [int(x) for x in p.motion_counter],
+                "camera_model": p.camera_model.to_dict(),
+                "joints_rad": [float(x) for x in p.joints_rad]}
+        if p.gravity is not None:
+            side["gravity"] = [float(x) for x in p.gravity]
+        (folder / f"{name}.yaml").write_text(yaml.safe_dump(side, sort_keys=False))
+    shutil.copy(sol / "targets.yaml", folder / "targets.yaml")
+    return folder
+
+
+def test_an_uplink_made_from_lab_products_is_found_and_reviewed(sol, tmp_path, history_uri):
+    """A lab product's recorded digest is its image's and sidecar's bytes together: the
+    review found no file with it (and re-derived only from .IMG inputs), so no uplink of lab
+    products could pass; now found in place and, moved, under --downlink-root."""
+    lab = _as_lab_products(sol, tmp_path / "lab" / "sol0698")
+    out, history = tmp_path / "out", history_uri
+    correct(lab, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    assert any(i.path.endswith(".png") for i in read_uplink(t1).provenance.inputs)
+    review = invoke(review_main, t1, "--history", history)
+    assert review.exit_code == 0 and "GO" in review.output, review.output
+    moved = tmp_path / "archive"
+    shutil.move(tmp_path / "lab", moved)
+    again = invoke(review_main, t1, "--history", history, "--downlink-root", moved)
+    assert again.exit_code == 0, again.output
+    side = next((moved / "sol0698").glob("*.png.yaml"))
+    side.write_text(side.read_text().replace("sol: 698", "sol: 698\n# edited"))
+    edited = invoke(review_main, t1, "--history", history, "--downlink-root", moved)
+    assert edited.exit_code == 1 and "DO NOT UPLINK" in edited.output   # the sidecar counts
