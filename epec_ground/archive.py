@@ -22,6 +22,24 @@ from pathlib import Path
 ARCHIVE_ENV = "EPEC_ARCHIVE"
 
 
+
+def content_sha256(path: Path) -> str | None:
+    """The digest provenance records for the input at ``path``, read now: the file's
+    sha256, or for a lab image its product's (image and sidecar together,
+    ``downlink.lab.product_sha256``); None when it is not a readable regular file."""
+    from epec_ground.base.errors import EpecError
+    from epec_ground.base.fileio import sha256_file
+    from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES, lab_file_sha256
+
+    try:
+        if not path.is_file():
+            return None
+        if path.suffix.lower() in LAB_IMAGE_SUFFIXES:
+            return lab_file_sha256(path)
+        return sha256_file(path)
+    except (EpecError, OSError):
+        return None
+
 class Archive:
     """The archive roots of one review run, indexed on first use."""
 
@@ -51,19 +69,7 @@ class Archive:
         A lab image's is its product's digest, image and sidecar together
         (``downlink.lab.product_sha256``: what provenance records for it)."""
         if path not in self._sha256:
-            from epec_ground.base.errors import EpecError
-            from epec_ground.base.fileio import sha256_file
-            from epec_ground.downlink.lab import LAB_IMAGE_SUFFIXES, lab_file_sha256
-
-            try:
-                if not path.is_file():
-                    self._sha256[path] = None
-                elif path.suffix.lower() in LAB_IMAGE_SUFFIXES:
-                    self._sha256[path] = lab_file_sha256(path)
-                else:
-                    self._sha256[path] = sha256_file(path)
-            except (EpecError, OSError):
-                self._sha256[path] = None
+            self._sha256[path] = content_sha256(path)
         return self._sha256[path]
 
     def find(self, name: str, sha256: str, candidates: Sequence[Path] = ()) -> Path | None:

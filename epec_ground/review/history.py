@@ -199,11 +199,11 @@ def missing_reason(what: str, doc: Any, observation: Any, path: Path, sha256: st
 
 
 def _same_file(path: Path, sha256: str) -> bool:
-    """Whether ``path`` holds the input of digest ``sha256`` (a lab image: with its sidecar,
-    ``archive.Archive.sha256``)."""
-    from epec_ground.archive import active
+    """Whether ``path`` holds the input of digest ``sha256`` now (a lab image: with its
+    sidecar, ``archive.content_sha256``)."""
+    from epec_ground.archive import content_sha256
 
-    return active().sha256(path) == sha256
+    return content_sha256(path) == sha256
 
 
 def check_designated_point(doc: Any, observation: Any) -> Check:
