@@ -340,14 +340,14 @@ rate): 0.010 px x rate⁻¹. A first `render2` with a field-independent, symmetr
 field-dependent, skewed aberration was added before any default was read, so that the
 second renderer is not kinder than a real lens.
 
-**What is left** (figures of the documented run). On `render2` the shipped sigma is within
-0.8-1.25 on both axes for clean, oblique and the 2 and 4 bpp wavelet images, on one axis
-for nominal (y 1.21), noise (x 0.93), shadow (y 1.04) and 1 bpp (y 0.87). Above it
-(over-confident): **glare** (1.26 / 1.47; 2.30 in y before the added-light term), noise y
-1.32 (a few large y errors, not looked into) and nominal x 1.32. Below it (conservative):
-blur 0.69 / 0.64 (its image-derived sigma alone is conservative: 0.92 / 0.73 before),
-shadow x 0.75, 1 bpp x 0.78. On `render`, the renderer the detector was developed on, the
-sigma is conservative (0.36-1.10; the wavelet images 0.36-0.53: the compression term is
+**What is left** (figures of the documented run, 60 scenes a condition). On `render2` the
+shipped sigma is within 0.8-1.25 on both axes for clean, noise, oblique and the 1, 2 and
+4 bpp wavelet images, on one axis for nominal (y 1.13), blur (x 0.83) and shadow (y 0.98).
+Above it (over-confident): **glare** 1.27 / 1.26 (2.30 in y before the added-light term, at
+30 scenes) and nominal x 1.32 (1.03-1.60). Below it (conservative): blur y 0.76 (0.61-0.90)
+and shadow x 0.79 (0.61-0.98). Every interval reaches the goal: none is outside it beyond
+the sampling of 60 scenes. On `render`, the renderer the detector was developed on, the
+sigma is conservative (0.38-1.04; the wavelet images 0.38-0.50: the compression term is
 `render2`'s).
 Speed: the centre is untouched; `cov_px2` gains a few scalar operations on its diagonal (a
 few µs of a ~0.7 ms detection).
