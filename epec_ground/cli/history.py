@@ -201,20 +201,13 @@ def _show(uplink_file, digest, history_path, as_json) -> int:
     try:
         digest = _digest_of(uplink_file, digest)
     except EditedUplink as exc:
-        message = f"{NAME} show: {exc} (its recorded command: --digest)"
-        click.echo(message, err=True)
-        if as_json:
-            click.echo(to_json({"error": message}))
-        return 1
+        return _show_refused(f"{exc} (its recorded command: --digest)", as_json)
     with History.open(history_path, create=False, read_only=True) as history:
         entry = history.command(digest)
         events = history.command_events(digest) if entry is not None else []
     if entry is None:
-        message = f"{NAME} show: {digest} is not a command {history_name(history_path)} records"
-        click.echo(message, err=True)
-        if as_json:
-            click.echo(to_json({"error": message}))
-        return 1
+        return _show_refused(f"{digest} is not a command {history_name(history_path)} "
+                             "records", as_json)
     if as_json:
         click.echo(to_json({**entry.to_dict(), "events": [e.to_dict() for e in events]}))
         return 0
@@ -229,6 +222,15 @@ def _show(uplink_file, digest, history_path, as_json) -> int:
     for e in events:
         console.print(f"  {e.utc}  {e.event:<10} {e.by or '—':<16} {e.detail}")
     return 0
+
+
+def _show_refused(reason: str, as_json: bool) -> int:
+    """``show``'s exit 1: the reason on stderr and, with ``--json``, as ``{"error"}``."""
+    message = f"{NAME} show: {reason}"
+    click.echo(message, err=True)
+    if as_json:
+        click.echo(to_json({"error": message}))
+    return 1
 
 
 def _move(uplink_file, wanted, by, detail, history_path) -> int:

@@ -47,9 +47,7 @@ def _hazard_lines(result) -> list[str]:
     command's state when the ledger no longer holds it current (superseded or revoked)."""
     lines = [f"✗ {check.reason()}" for check in result.failed]
     if not result.current:
-        lines.append(f"✗ not current: the command ledger records it as {result.state}"
-                     + (f", superseded by {result.superseded_by}" if result.superseded_by
-                        else ""))
+        lines.append(f"✗ not current: {result.ledger_state}")
     return lines
 
 

@@ -228,8 +228,7 @@ def append(conn: sqlite3.Connection, vehicle: str, sol: int, key: bytes | None,
     row = conn.execute(f"SELECT chain_sha256, hmac FROM {CHAIN_TABLE} ORDER BY seq DESC "
                        "LIMIT 1").fetchone()
     if row is not None and row[1] is not None and key is None:
-        raise HistoryError("its hash chain is signed (HMAC) and no key is given: set "
-                           f"{KEY_FILE_ENV} to the mission's key file to write it")
+        raise HistoryError(UNSIGNED_WRITE_REASON)
     previous = row[0] if row else GENESIS
     rows = rows_sha256(conn, vehicle, sol)
     chain = _link(previous, vehicle, sol, rows)
@@ -238,6 +237,11 @@ def append(conn: sqlite3.Connection, vehicle: str, sol: int, key: bytes | None,
                  (vehicle, int(sol), rows, previous, chain,
                   None if key is None else _mac(key, chain), recorded_utc))
     return chain
+
+
+#: Why nothing is appended to a signed chain without the key (:func:`append`).
+UNSIGNED_WRITE_REASON = ("its hash chain is signed (HMAC) and no key is given: set "
+                         f"{KEY_FILE_ENV} to the mission's key file to write it")
 
 
 def head_is_signed(conn) -> bool:

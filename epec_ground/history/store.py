@@ -697,9 +697,7 @@ class History:
         """``HistoryError`` when the chain is signed and this process has no key: what it
         would append could not be signed (``chain.append``); said before any work."""
         if self.key is None and chain.head_is_signed(self._conn):
-            raise HistoryError("its hash chain is signed (HMAC) and no key is given: set "
-                               f"{chain.KEY_FILE_ENV} to the mission's key file to write it",
-                               path=self.path)
+            raise HistoryError(chain.UNSIGNED_WRITE_REASON, path=self.path)
 
     def require_intact(self, sols: Iterable[tuple[str, int]] | None = None) -> None:
         """Raise ``HistoryError`` naming the first problem when the chain does not verify

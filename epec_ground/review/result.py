@@ -64,6 +64,13 @@ class ReviewResult:
         return self.state is None or self.state in CURRENT
 
     @property
+    def ledger_state(self) -> str:
+        """What the command ledger records of the command, as a note and the verdict say
+        it: ``"the command ledger records it as <state>[, superseded by <digest>]"``."""
+        return (f"the command ledger records it as {self.state}"
+                + (f", superseded by {self.superseded_by}" if self.superseded_by else ""))
+
+    @property
     def go(self) -> bool:
         """The verdict: every check passed, the command is current, and an approval asked
         for was not refused."""

@@ -133,9 +133,7 @@ def _in_ledger(result: ReviewResult, history: History | None) -> ReviewResult:
     result = dataclasses.replace(result, state=state[0], superseded_by=state[1])
     if result.current:
         return result
-    return result.with_note(f"NOT CURRENT: the command ledger records it as {state[0]}"
-                            + (f", superseded by {state[1]}" if state[1] else "")
-                            + ": do not uplink")
+    return result.with_note(f"NOT CURRENT: {result.ledger_state}: do not uplink")
 
 
 def _approved(result: ReviewResult, reviewer: str, history: History | None) -> ReviewResult:
