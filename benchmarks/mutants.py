@@ -52,6 +52,7 @@ FILES = {
     "search": "epec_ground/fiducial/search.py",
     "trend": "epec_ground/trend.py",
     "chain": "epec_ground/history/chain.py",
+    "ledger": "epec_ground/history/ledger.py",
     "cal_calibrated": "epec_ground/calibration/calibrated.py",
     "cal_fit": "epec_ground/calibration/fit.py",
     "cal_data": "epec_ground/calibration/observations.py",
@@ -79,6 +80,7 @@ TESTS = {
     "search": ("tests/fiducial", "tests/test_epec.py"),
     "trend": ("tests/test_trend.py",),
     "chain": ("tests/history/test_chain.py",),
+    "ledger": ("tests/history/test_ledger.py", "tests/cli/test_history_ledger.py"),
     "cal_calibrated": ("tests/calibration/test_calibrated.py",),
     "cal_fit": ("tests/calibration/test_fit.py",),
     "cal_data": ("tests/cli/test_calibrate.py",),
@@ -253,6 +255,15 @@ MUTANTS = [
     # --- the history's hash chain -------------------------------------------------------
     M("H1", "chain", "checks", "rows of a sol with no chain entry not flagged",
       "            if now != EMPTY_ROWS_SHA256:", "            if False:"),
+    # --- the command ledger -------------------------------------------------------------
+    M("L1", "ledger", "checks", "a rerun that rejects a target leaves its command current",
+      "\"AND state IN ('prepared', 'approved') ORDER BY target_id\"",
+      "\"AND state IN ('none') ORDER BY target_id\""),
+    M("L2", "ledger", "checks", "a rerun replaces a command that left the ground",
+      "        if held is None or held[0] == row[\"digest\"]:", "        if True:"),
+    M("L3", "ledger", "checks", "a rerun supersedes no approved command",
+      "        if earlier is not None and earlier[0] != digest:",
+      "        if earlier is not None and earlier[0] != digest and earlier[1] != 'approved':"),
     # --- uplink files -------------------------------------------------------------------
     M("U1", "uplink_digest", "checks", "digest mismatch not raised",
       "    if trailer_line(content)[1] != recorded:\n        raise TamperError",

@@ -43,6 +43,9 @@ STATES = ("prepared", "approved", "uplinked", "executed", "verified", "supersede
 #: A command in one of these is the current one of its vehicle, sol and target.
 CURRENT = STATES[:5]
 _CURRENT_SQL = "(" + ", ".join(f"'{s}'" for s in CURRENT) + ")"
+#: A command in one of these has left the ground: a rerun of its sol neither supersedes nor
+#: withdraws it (its target gets no new command; ``epec-history revoke`` an uplinked one first).
+ON_BOARD = ("uplinked", "executed", "verified")
 #: Who may move a command where (``epec-review --approve``, ``epec-history``).
 ALLOWED_FROM = {
     "approved": ("prepared",),
@@ -167,13 +170,36 @@ def adopt_existing(conn: Any, utc: str) -> None:
 
 @dataclass(frozen=True)
 class Superseded:
-    """A command a run replaced: its target, digest, successor and the approvals voided."""
+    """A command a run replaced (``successor``) or withdrew (``successor`` None: the run
+    judged its target and issued no command, ``reason``): its target, digest and the
+    approvals voided."""
 
     target_id: str
     digest: str
-    successor: str
+    successor: str | None
     state_before: str
     voided: tuple[tuple[str, str], ...]     # (reviewer, approval_path)
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Kept:
+    """A command that has left the ground (``ON_BOARD``) and stays current although this run
+    judged its target: ``digest`` (its ``uplink_path``), and the command this run would have
+    issued instead (``refused``; None when the run issued none, ``reason``)."""
+
+    target_id: str
+    digest: str
+    state: str
+    uplink_path: str
+    refused: str | None
+    reason: str = ""
+
+    def target_reason(self) -> str:
+        """The reason the run's target outcome carries for a command it did not issue."""
+        return (f"command {short(self.digest)} of an earlier run is already {self.state}: a "
+                "rerun does not replace a command that left the ground (re-correct in a later "
+                "sol" + (", or revoke it first" if self.state == "uplinked" else "") + ")")
 
 
 @dataclass
@@ -185,17 +211,24 @@ class SolLedger:
     superseded: list[Superseded] = field(default_factory=list)
     reissued: list[tuple[str, str]] = field(default_factory=list)      # (target, digest)
     revoked_again: list[tuple[str, str]] = field(default_factory=list)  # (target, digest)
+    #: Commands that left the ground and stay current (``Kept``): files this run keeps.
+    kept: list[Kept] = field(default_factory=list)
+    #: Commands a verification found executed although superseded or revoked:
+    #: (target, digest, state, sol of the verification).
+    executed_while: list[tuple[str, str, str, int]] = field(default_factory=list)
     #: Earlier sols whose commands a verification moved (their chain entries are due too).
     touched_sols: set[tuple[str, int]] = field(default_factory=set)
 
     def lines(self) -> list[str]:
-        """One line per command superseded (and the approvals that voided), per command
-        issued again, per revoked command issued again."""
+        """One line per command superseded or withdrawn (and the approvals that voided), per
+        command issued again, per revoked command issued again, per command kept because it
+        left the ground, per command executed although superseded or revoked."""
         head = f"{self.vehicle} sol {self.sol}"
         out = []
         for s in self.superseded:
             line = (f"{head} target {s.target_id}: command {short(s.digest)} ({s.state_before}) "
-                    f"superseded by {short(s.successor)}")
+                    + (f"superseded by {short(s.successor)}" if s.successor else
+                       f"withdrawn: this run issued no command for the target ({s.reason})"))
             if s.voided:
                 line += "; approval voided: " + ", ".join(
                     f"{reviewer} ({path})" for reviewer, path in s.voided)
@@ -206,14 +239,50 @@ class SolLedger:
         for target, digest in self.revoked_again:
             out.append(f"{head} target {target}: command {short(digest)} was revoked and is "
                        "issued again unchanged: it stays revoked (no current command)")
+        for k in self.kept:
+            instead = (f"this run's command {short(k.refused)} is not issued" if k.refused
+                       else f"this run issued no command for the target ({k.reason})")
+            out.append(f"{head} target {k.target_id}: command {short(k.digest)} is already "
+                       f"{k.state} and stays current; {instead}")
+        for target, digest, state, sol in self.executed_while:
+            out.append(f"{head}: WARNING command {short(digest)} (target {target}) was imaged "
+                       f"executed in sol {sol} although it is {state}: check what was uplinked")
         return out
 
 
+def hold_on_board(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[str, Any]],
+                  withdrawn: Mapping[str, str], outcome: SolLedger) -> list[Mapping[str, Any]]:
+    """The uplinks of a sol's run that may be issued: not one whose target's current command
+    has left the ground (``ON_BOARD``) under another digest. Those, and the targets the run
+    left without a command whose current command left the ground, go to ``outcome.kept``."""
+    on_board = {target: (digest, state, path) for digest, target, state, path in conn.execute(
+        "SELECT digest, target_id, state, uplink_path FROM commands WHERE vehicle = ? AND "
+        f"sol = ? AND state IN ({', '.join(repr(s) for s in ON_BOARD)})",
+        (vehicle, int(sol))).fetchall()}
+    issued = []
+    for row in uplinks:
+        held = on_board.get(row["target_id"])
+        if held is None or held[0] == row["digest"]:
+            issued.append(row)
+        else:
+            outcome.kept.append(Kept(row["target_id"], held[0], held[1], held[2],
+                                     row["digest"]))
+    for target, reason in withdrawn.items():
+        if target in on_board:
+            digest, state, path = on_board[target]
+            outcome.kept.append(Kept(target, digest, state, path, None, reason))
+    return issued
+
+
 def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[str, Any]],
-                  prepared_by: str | None, config_sha256: str | None, utc: str) -> SolLedger:
-    """The commands of a sol's run (``uplinks``: rows with ``digest`` and ``target_id``):
-    each becomes current, the current command it replaces superseded by it."""
-    outcome = SolLedger(vehicle, int(sol))
+                  prepared_by: str | None, config_sha256: str | None, utc: str,
+                  outcome: SolLedger, withdrawn: Mapping[str, str] | None = None) -> SolLedger:
+    """The commands of a sol's run (``uplinks``: rows with ``digest`` and ``target_id``, none
+    held by ``hold_on_board``): each becomes current, the current command it replaces
+    superseded by it. ``withdrawn`` (target -> reason): the targets the run judged and left
+    without a command; their current prepared or approved command is superseded with no
+    successor (withdrawn), its approvals void."""
+    _withdraw(conn, vehicle, int(sol), withdrawn or {}, prepared_by, utc, outcome)
     if not uplinks:
         return outcome
     digests = [row["digest"] for row in uplinks]
@@ -232,16 +301,9 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
         earlier = current.get(target)
         if earlier is not None and earlier[0] != digest:
             old, state = earlier
-            voided = tuple(conn.execute(
-                "SELECT reviewer, approval_path FROM approvals WHERE digest = ? "
-                "ORDER BY approved_utc, id", (old,)).fetchall()) if state == "approved" else ()
-            conn.execute("UPDATE commands SET state = 'superseded', superseded_by = ?, "
-                         "state_before = ?, updated_utc = ? WHERE digest = ?",
-                         (digest, state, utc, old))
-            _event(conn, old, utc, "superseded", prepared_by,
-                   f"by {digest} (a later run of sol {sol})"
-                   + (f"; approvals voided: {', '.join(r for r, _p in voided)}"
-                      if voided else ""))
+            voided = _approvals(conn, old) if state == "approved" else ()
+            _supersede(conn, old, state, digest, prepared_by, utc,
+                       f"by {digest} (a later run of sol {sol})", voided)
             outcome.superseded.append(Superseded(target, old, digest, state,
                                                  tuple((r, p) for r, p in voided)))
         if mine is None:
@@ -263,6 +325,45 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
             outcome.reissued.append((target, digest))
         current[target] = (digest, "prepared")
     return outcome
+
+
+def _approvals(conn: Any, digest: str) -> tuple[tuple[str, str], ...]:
+    """(reviewer, approval_path) of a command's approvals, oldest first."""
+    return tuple(tuple(r) for r in conn.execute(
+        "SELECT reviewer, approval_path FROM approvals WHERE digest = ? "
+        "ORDER BY approved_utc, id", (digest,)).fetchall())
+
+
+def _supersede(conn: Any, digest: str, state: str, successor: str | None, by: str | None,
+               utc: str, detail: str, voided: Sequence[tuple[str, str]]) -> None:
+    """Mark a current command superseded (by ``successor``, or withdrawn when None)."""
+    conn.execute("UPDATE commands SET state = 'superseded', superseded_by = ?, "
+                 "state_before = ?, updated_utc = ? WHERE digest = ?",
+                 (successor, state, utc, digest))
+    _event(conn, digest, utc, "superseded", by,
+           detail + (f"; approvals voided: {', '.join(r for r, _p in voided)}"
+                     if voided else ""))
+
+
+def _withdraw(conn: Any, vehicle: str, sol: int, withdrawn: Mapping[str, str],
+              by: str | None, utc: str, outcome: SolLedger) -> None:
+    """Supersede, with no successor, the prepared or approved current command of each target
+    a run judged and left without a command (SPEC §5: no command outlives the judgement
+    that made it)."""
+    if not withdrawn:
+        return
+    for digest, target, state in conn.execute(
+            "SELECT digest, target_id, state FROM commands WHERE vehicle = ? AND sol = ? "
+            "AND state IN ('prepared', 'approved') ORDER BY target_id",
+            (vehicle, sol)).fetchall():
+        if target not in withdrawn:
+            continue
+        voided = _approvals(conn, digest) if state == "approved" else ()
+        reason = withdrawn[target]
+        _supersede(conn, digest, state, None, by, utc,
+                   f"withdrawn: a later run of sol {sol} issued no command for target "
+                   f"{target} ({reason})", voided)
+        outcome.superseded.append(Superseded(target, digest, None, state, voided, reason))
 
 
 def record_verifications(conn: Any, vehicle: str, sol: int,
@@ -293,6 +394,8 @@ def record_verifications(conn: Any, vehicle: str, sol: int,
             conn.execute("UPDATE commands SET verified_error_m = ?, verified_sol = ?, "
                          "updated_utc = ? WHERE digest = ?", (new_error, int(sol), utc, digest))
             detail += f" (while {state})"
+            outcome.executed_while.append((str(row.get("target_id") or "?"), digest, state,
+                                           int(sol)))
         if state not in ("executed", "verified"):
             _event(conn, digest, utc, "executed", None, detail)
         _event(conn, digest, utc, "verified", None,

@@ -451,7 +451,8 @@ class History:
                    verifications: Iterable[VerificationRecord] = (),
                    camera_models: Mapping[str, Mapping[str, Any]] | None = None, *,
                    pending: bool = False, prepared_by: str | None = None,
-                   config: tuple[str, str] | None = None) -> ledger.SolLedger:
+                   config: tuple[str, str] | None = None,
+                   withdrawn: Mapping[str, str] | None = None) -> ledger.SolLedger:
         """Record one sol's observations, uplinks and verifications in ONE transaction.
 
         A rerun replaces the rows it wrote before (same product ids, digests, or
@@ -466,14 +467,21 @@ class History:
         command ``prepared_by`` its operator, the current command of its target superseded
         by it, each verification's command executed and verified; ``config`` (sha256,
         canonical JSON) is the configuration the run was judged under (the mission's when
-        the history has none yet). Returns what the ledger did (``SolLedger.lines``)."""
+        the history has none yet). ``withdrawn`` (target -> reason): the targets the run
+        judged and left without a command, whose earlier prepared or approved command is
+        withdrawn. An uplink whose target's command already left the ground (uplinked,
+        executed, verified) under another digest is not recorded (``SolLedger.kept``: the
+        caller must not write its file). Returns what the ledger did (``SolLedger.lines``)."""
         camera_rows = [{"sha256": k, "model_json": json.dumps(dict(v), sort_keys=True)}
                        for k, v in (camera_models or {}).items()]
         obs_rows = [self._observation_row(o, vehicle, int(sol)) for o in observations]
         uplink_rows = [self._uplink_row(u, vehicle) for u in uplinks]
         verification_rows = [self._verification_row(v, vehicle) for v in verifications]
         conn = self._conn
+        moved = ledger.SolLedger(vehicle, int(sol))
         with self._write_transaction():
+            uplink_rows = ledger.hold_on_board(conn, vehicle, int(sol), uplink_rows,
+                                               withdrawn or {}, moved)
             conn.executemany(_OBS_UPSERT, obs_rows)
             if self.spatial_index == "rtree":
                 self._update_rtree(obs_rows)
@@ -488,8 +496,8 @@ class History:
             if config is not None:
                 ledger.record_config(conn, vehicle, int(sol), config[0], config[1], utc,
                                      by=prepared_by)
-            moved = ledger.record_issued(conn, vehicle, int(sol), uplink_rows, prepared_by,
-                                         None if config is None else config[0], utc)
+            ledger.record_issued(conn, vehicle, int(sol), uplink_rows, prepared_by,
+                                 None if config is None else config[0], utc, moved, withdrawn)
             ledger.record_verifications(conn, vehicle, int(sol), verification_rows, utc, moved)
             chain.append(conn, vehicle, int(sol), self.key, utc)
             for touched_vehicle, touched_sol in sorted(moved.touched_sols):

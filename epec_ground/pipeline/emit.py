@@ -119,23 +119,7 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     out = Path(sm.out_dir)
     cfg_sha = config_sha256(config)
     uplinks = [_uplink(sm, d, cfg_sha, out, config, prepared_by) for d in decision.targets]
-    outcomes = tuple(
-        TargetOutcome(d.target, d.command, None if u is None else str(u.path),
-                      None if u is None else u.record.digest, d.observations, d.reasons,
-                      d.verified_final_error_m, d.recorrection is not None)
-        for d, u in zip(decision.targets, uplinks, strict=True))
-    files = [u for u in uplinks if u is not None]
-    observations = decision.observations
-    result = SolResult(
-        vehicle=sm.vehicle, sol=sm.sol, out_dir=out, observations=observations,
-        targets=outcomes, problems=sm.problems,
-        verifications=tuple(o.verification for o in observations if o.verification is not None),
-        summary={}, summary_path=out / "summary.json",
-        report_path=(out / "report.html") if report else None,
-        uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring",
-        recorrect_threshold_m=config.verification.recorrect_threshold_m,
-        notes=decision.notes, calibration_tests=decision.calibration_tests)
-    result = dataclasses.replace(result, summary=build_summary(result, sm))
+    result = _sol_result(sm, decision, config, uplinks, out, report)
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=sm.out_root)
     moved = None
     with folder_lock(out):
@@ -144,16 +128,25 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
             # exist: a row never claims a file a full disk kept from being written.
             history.reconcile_pending(result.vehicle)
             source_dir = path_text(Path(sm.downlink_dir).resolve())
+            observations = result.observations
             moved = history.record_sol(result.vehicle, result.sol,
                                [o.record(source_dir) for o in observations],
-                               [u.record for u in files],
+                               [u.record for u in uplinks if u is not None],
                                [verification_record(v) for v in result.verifications],
                                {k: v for o in observations
                                 for k, v in o.camera_models().items()},
                                pending=True, prepared_by=prepared_by,
-                               config=(cfg_sha, config_json(config)))
+                               config=(cfg_sha, config_json(config)),
+                               withdrawn={t.target.id: t.reasons[0] if t.reasons else "rejected"
+                                          for t in result.targets
+                                          if t.uplink_path is None and not t.verified})
+            if moved.kept:
+                uplinks, result = _keep_on_board(sm, decision, config, uplinks, out, report,
+                                                 moved)
+        files = [u for u in uplinks if u is not None]
         try:
-            _write_outputs(result, files, history, config, report)
+            _write_outputs(result, files, history, config, report,
+                           keep=[k.uplink_path for k in moved.kept] if moved else ())
         except Exception as exc:
             if history is None:
                 raise
@@ -163,6 +156,45 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
             result = dataclasses.replace(result, ledger_lines=tuple(
                 moved.lines() + _remove_voided_approvals(moved, out)))
     return result
+
+
+def _sol_result(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
+                uplinks: list[_Uplink | None], out: Path, report: bool,
+                extra_reasons: dict[str, str] | None = None) -> SolResult:
+    """The sol's result and summary for the uplinks it issues (None: a target without one;
+    ``extra_reasons``: target -> the reason it is left without one, first)."""
+    extra_reasons = extra_reasons or {}
+    outcomes = tuple(
+        TargetOutcome(d.target, d.command, None if u is None else str(u.path),
+                      None if u is None else u.record.digest, d.observations,
+                      ((extra_reasons[d.target.id],) if d.target.id in extra_reasons else ())
+                      + d.reasons, d.verified_final_error_m, d.recorrection is not None)
+        for d, u in zip(decision.targets, uplinks, strict=True))
+    observations = decision.observations
+    files = [u for u in uplinks if u is not None]
+    result = SolResult(
+        vehicle=sm.vehicle, sol=sm.sol, out_dir=out, observations=observations,
+        targets=outcomes, problems=sm.problems,
+        verifications=tuple(o.verification for o in observations if o.verification is not None),
+        summary={}, summary_path=out / "summary.json",
+        report_path=(out / "report.html") if report else None,
+        uplink_paths=tuple(u.path for u in files), mode="targets" if outcomes else "monitoring",
+        recorrect_threshold_m=config.verification.recorrect_threshold_m,
+        notes=decision.notes, calibration_tests=decision.calibration_tests)
+    return dataclasses.replace(result, summary=build_summary(result, sm))
+
+
+def _keep_on_board(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
+                   uplinks: list[_Uplink | None], out: Path, report: bool,
+                   moved) -> tuple[list[_Uplink | None], SolResult]:
+    """The uplinks and result once the history kept the commands that left the ground
+    (``SolLedger.kept``): the run's command of such a target is not written, and the
+    target says why (SPEC §5: one current command per target, and never a second beside
+    one the rover may hold)."""
+    refused = {k.refused: k for k in moved.kept if k.refused}
+    reasons = {k.target_id: k.target_reason() for k in refused.values()}
+    kept = [None if u is not None and u.record.digest in refused else u for u in uplinks]
+    return kept, _sol_result(sm, decision, config, kept, out, report, reasons)
 
 
 def _remove_voided_approvals(moved, out: Path) -> list[str]:
@@ -211,14 +243,19 @@ class OutputsIncomplete(OutputError):
 
 
 def _write_outputs(result: SolResult, files: list[_Uplink], history: History | None,
-                   config: EpecConfig, report: bool) -> None:
+                   config: EpecConfig, report: bool, keep: Iterable[str] = ()) -> None:
     """The files of a sol recorded in the history: uplinks (then marked written), the stale
-    ones removed, ``summary.json`` and ``report.html``."""
+    ones removed but those of ``keep`` (commands that left the ground), ``summary.json``
+    and ``report.html``."""
     for u in files:
         atomic_write_bytes(u.path, u.data)
     if history is not None:
         history.mark_written(result.vehicle, result.sol, [u.record.digest for u in files])
-    _remove_stale_uplinks(result.out_dir, result.vehicle, result.sol, result.uplink_paths)
+    here = result.out_dir.resolve()
+    kept = [Path(p) for p in keep if Path(p).parent.resolve() == here / "uplink"
+            and Path(p).is_file()]
+    _remove_stale_uplinks(result.out_dir, result.vehicle, result.sol,
+                          (*result.uplink_paths, *kept))
     atomic_write_text(result.summary_path,
                       json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
     if report:

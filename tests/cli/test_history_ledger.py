@@ -436,3 +436,114 @@ def test_an_uplink_made_from_lab_products_is_found_and_reviewed(sol, tmp_path, h
     side.write_text(side.read_text().replace("sol: 698", "sol: 698\n# edited"))
     edited = invoke(review_main, t1, "--history", history, "--downlink-root", moved)
     assert edited.exit_code == 1 and "DO NOT UPLINK" in edited.output   # the sidecar counts
+
+
+def _rerun(sol, out, history, operator, *extra):
+    return invoke(correct_main, sol, "--out", out, "--history", history, "--operator",
+                  operator, *extra)
+
+
+def test_a_rerun_that_rejects_a_target_withdraws_its_earlier_command(sol, tmp_path,
+                                                                     history_uri):
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    first = read_uplink(t1).digest
+    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
+                  "bob").exit_code == 0
+    tight = tmp_path / "tight.yaml"
+    tight.write_text("checks:\n  max_correction_m: 0.001\n")   # tightens: 1 mm
+    rerun = _rerun(sol, out, history, "carol", "--config", tight)
+    assert rerun.exit_code == 1, rerun.output                   # both targets rejected
+    assert (f"MER1 sol 698 target T1: command {first[:19]}… (approved) withdrawn: this run "
+            "issued no command for the target (no accepted observation (") in rerun.stderr
+    assert "correction_magnitude 5.5" in rerun.stderr
+    assert "approval voided: bob" in rerun.stderr
+    assert not t1.exists() and not approval_path_for(t1).exists()
+    commands = log(history)
+    old = next(c for c in commands if c["digest"] == first)
+    assert old["state"] == "superseded" and old["superseded_by"] is None
+    assert old["approved_by"] == []
+    assert current_per_target(commands) == {}                  # nothing left to approve
+    events = json.loads(invoke(history_main, "show", "--digest", first, "--history",
+                               history, "--json").stdout)["events"]
+    assert events[-1]["event"] == "superseded" and "withdrawn" in events[-1]["detail"]
+    assert events[-1]["by"] == "carol"
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0
+
+    again = correct(sol, out, history, "alice")                 # the first judgement again
+    assert f"command {first[:19]}… issued again" in again.stderr
+    assert read_uplink(t1).digest == first
+    assert all(len(v) == 1 for v in current_per_target(log(history)).values())
+
+
+def test_a_rerun_never_replaces_a_command_that_left_the_ground(sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
+    sent = read_uplink(t1).digest
+    sent_bytes = t1.read_bytes()
+    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
+                  "bob").exit_code == 0
+    assert invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history",
+                  history).exit_code == 0
+    before_t2 = read_uplink(t2).digest
+
+    rerun = _rerun(sol, out, history, "carol")                  # new digests for both
+    assert rerun.exit_code == 1, rerun.output                   # T1 left without a new one
+    assert (f"MER1 sol 698 target T1: command {sent[:19]}… is already uplinked and stays "
+            "current; this run's command") in rerun.stderr
+    assert t1.read_bytes() == sent_bytes                        # the file the rover holds
+    assert read_uplink(t2).digest != before_t2                  # T2 (prepared) superseded
+    commands = log(history)
+    assert [c["digest"] for c in commands if c["target_id"] == "T1"] == [sent]
+    (entry,) = [c for c in commands if c["digest"] == sent]
+    assert entry["state"] == "uplinked"
+    assert all(len(v) == 1 for v in current_per_target(commands).values())
+    summary = json.loads((out / "summary.json").read_text())
+    (target,) = [t for t in summary["targets"] if t["id"] == "T1"]
+    assert target["uplink"] is None
+    assert "already uplinked" in " ".join(target["reasons"])
+    shown = invoke(history_main, "show", t1, "--history", history)
+    assert shown.exit_code == 0, shown.output                   # the kept file still matches
+
+    rejected = tmp_path / "tight.yaml"                          # rejected now: still kept
+    rejected.write_text("checks:\n  max_correction_m: 0.001\n")
+    tight = _rerun(sol, out, history, "carol", "--config", rejected)
+    assert tight.exit_code == 1
+    assert f"command {sent[:19]}… is already uplinked and stays current; this run issued " \
+           "no command for the target" in tight.stderr
+    assert t1.read_bytes() == sent_bytes
+    assert next(c for c in log(history) if c["digest"] == sent)["state"] == "uplinked"
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0
+
+    assert approval_path_for(t1).exists()
+    revoked = invoke(history_main, "revoke", t1, "--reason", "arm fault", "--by", "ops",
+                     "--history", history)
+    assert revoked.exit_code == 0
+    assert "removed" in revoked.stdout and not approval_path_for(t1).exists()
+    after = _rerun(sol, out, history, "carol")                  # revoked: a new command
+    assert after.exit_code == 0, after.output
+    assert read_uplink(t1).digest != sent
+
+
+def test_a_revoked_command_seen_executed_is_a_warning(sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    t1_path = out / "uplink" / "MER1_sol0698_T1.yaml"
+    t1 = read_uplink(t1_path)
+    assert invoke(history_main, "revoke", t1_path, "--reason", "arm fault", "--by", "ops",
+                  "--history", history).exit_code == 0
+    later = tmp_path / "downlink" / "sol0701"
+    later.mkdir()
+    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
+    original = yaml.safe_load((sol / "targets.yaml").read_text())
+    write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
+    result = invoke(correct_main, later, "--out", tmp_path / "out701", "--history", history,
+                    "--operator", "alice")
+    assert result.exit_code == 0, result.stderr
+    assert (f"WARNING command {t1.digest[:19]}… (target T1) was imaged executed in sol 701 "
+            "although it is revoked") in result.stderr
+    (entry,) = [c for c in log(history, "--to-sol", 698) if c["digest"] == t1.digest]
+    assert entry["state"] == "revoked" and entry["verified_error_m"] is not None
