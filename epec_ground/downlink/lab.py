@@ -28,7 +28,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, StrictInt, ValidationError, field_validator
 
 from camera_models import CameraModelError, load_model
 from epec_ground.base.errors import EpecError, InputError
@@ -73,9 +73,9 @@ class LabSidecar(BaseModel):
     camera: str | None = None
     eye: str | None = None
     product_id: str | None = None
-    sol: int
+    sol: StrictInt                           # not `true`, not "12": a sol is a YAML integer
     sclk: float
-    motion_counter: list[int] = [0, 0, 0]
+    motion_counter: list[StrictInt] = [0, 0, 0]
     camera_model: dict | str
     joints_rad: list[float] | None = None
     gravity: list[float] | None = None

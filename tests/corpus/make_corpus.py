@@ -314,6 +314,12 @@ def _lab_joints(folder, model):
     return "LAB_L.png"
 
 
+@case("lab_sol_boolean", "read", "sidecar field sol")
+def _lab_sol_boolean(folder, model):
+    _lab(folder, model, sol=True)        # YAML `sol: true` is not sol 1
+    return "LAB_L.png"
+
+
 # ------------------------------------------------------------------ targets files
 
 def _targets(folder: Path, text: str) -> str:

@@ -1,0 +1,4 @@
+case: lab_sol_boolean
+stage: read
+file: LAB_L.png
+reason: sidecar field sol
