@@ -251,30 +251,39 @@ def _move(uplink_file, wanted, by, detail, history_path) -> int:
             click.echo(f"{NAME}: refused: {exc}", err=True)
             return 1
         entry = history.command(digest)
+        exports = [Path(a.approval_path) for a in history.approvals(digest)]
     click.echo(f"{entry.vehicle} sol {entry.sol} target {entry.target_id}: {digest} "
                f"{wanted} by {by}")
     if wanted == "revoked":
-        _remove_void_export(uplink_file, digest)
+        from epec_ground.uplink import approval_path_for
+
+        exports += [approval_path_for(uplink_file), approval_path_for(Path(entry.uplink_path))]
+        _remove_void_exports(exports, digest)
     return 0
 
 
-def _remove_void_export(uplink_file: Path, digest: str) -> None:
-    """A revoked command's approvals are void: remove its ``.approval.yaml`` export beside
-    the file, when it approves this digest (a tool that reads the export alone, as
-    ``epec-simulate execute`` does, must not find it approved)."""
+def _remove_void_exports(exports: list[Path], digest: str) -> None:
+    """A revoked command's approvals are void: remove each ``.approval.yaml`` export of it
+    (those the history recorded, and those beside the file given and the file recorded)
+    that approves this digest: a tool that reads the export alone, as ``epec-simulate
+    execute`` does, must not find it approved."""
     from epec_ground.base.errors import EpecError, display_path
-    from epec_ground.uplink import approval_path_for, read_approval
+    from epec_ground.uplink import read_approval
 
-    export = approval_path_for(uplink_file)
-    try:
-        if not export.is_file() or read_approval(export).uplink_digest != digest:
-            return
-        export.unlink()
-    except (EpecError, OSError) as exc:
-        click.echo(f"{NAME}: {display_path(export)}: left in place ({exc}): the history "
-                   "holds its approval void", err=True)
-        return
-    click.echo(f"removed {display_path(export)} (the revoked command's approval export)")
+    seen = set()
+    for export in exports:
+        try:
+            if export.resolve() in seen:
+                continue
+            seen.add(export.resolve())
+            if not export.is_file() or read_approval(export).uplink_digest != digest:
+                continue
+            export.unlink()
+        except (EpecError, OSError) as exc:
+            click.echo(f"{NAME}: {display_path(export)}: left in place ({exc}): the history "
+                       "holds its approval void", err=True)
+            continue
+        click.echo(f"removed {display_path(export)} (the revoked command's approval export)")
 
 
 @command(f"{NAME} revoke", LEDGER_STATUSES, group=main, cmd_name="revoke")

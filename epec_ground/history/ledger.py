@@ -46,6 +46,8 @@ _CURRENT_SQL = "(" + ", ".join(f"'{s}'" for s in CURRENT) + ")"
 #: A command in one of these has left the ground: a rerun of its sol neither supersedes nor
 #: withdraws it (its target gets no new command; ``epec-history revoke`` an uplinked one first).
 ON_BOARD = ("uplinked", "executed", "verified")
+#: The reason a run withdraws the command of a target it does not designate.
+NOT_DESIGNATED = "not designated by this run's targets"
 #: Who may move a command where (``epec-review --approve``, ``epec-history``).
 ALLOWED_FROM = {
     "approved": ("prepared",),
@@ -251,26 +253,31 @@ class SolLedger:
 
 
 def hold_on_board(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[str, Any]],
-                  withdrawn: Mapping[str, str], outcome: SolLedger) -> list[Mapping[str, Any]]:
+                  withdrawn: Mapping[str, str] | None, outcome: SolLedger
+                  ) -> list[Mapping[str, Any]]:
     """The uplinks of a sol's run that may be issued: not one whose target's current command
-    has left the ground (``ON_BOARD``) under another digest. Those, and the targets the run
-    left without a command whose current command left the ground, go to ``outcome.kept``."""
+    has left the ground (``ON_BOARD``) under another digest. Those go to ``outcome.kept``;
+    so, when the run judged the whole sol (``withdrawn`` given: target -> reason), does every
+    other command of the sol that left the ground and that the run issues nothing for (its
+    file must stay)."""
     on_board = {target: (digest, state, path) for digest, target, state, path in conn.execute(
         "SELECT digest, target_id, state, uplink_path FROM commands WHERE vehicle = ? AND "
-        f"sol = ? AND state IN ({', '.join(repr(s) for s in ON_BOARD)})",
+        f"sol = ? AND state IN ({', '.join(repr(s) for s in ON_BOARD)}) ORDER BY target_id",
         (vehicle, int(sol))).fetchall()}
-    issued = []
+    issued, targets = [], set()
     for row in uplinks:
+        targets.add(row["target_id"])
         held = on_board.get(row["target_id"])
         if held is None or held[0] == row["digest"]:
             issued.append(row)
         else:
             outcome.kept.append(Kept(row["target_id"], held[0], held[1], held[2],
                                      row["digest"]))
-    for target, reason in withdrawn.items():
-        if target in on_board:
-            digest, state, path = on_board[target]
-            outcome.kept.append(Kept(target, digest, state, path, None, reason))
+    if withdrawn is not None:
+        for target, (digest, state, path) in on_board.items():
+            if target not in targets:
+                outcome.kept.append(Kept(target, digest, state, path, None,
+                                         withdrawn.get(target, NOT_DESIGNATED)))
     return issued
 
 
@@ -279,10 +286,13 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
                   outcome: SolLedger, withdrawn: Mapping[str, str] | None = None) -> SolLedger:
     """The commands of a sol's run (``uplinks``: rows with ``digest`` and ``target_id``, none
     held by ``hold_on_board``): each becomes current, the current command it replaces
-    superseded by it. ``withdrawn`` (target -> reason): the targets the run judged and left
-    without a command; their current prepared or approved command is superseded with no
-    successor (withdrawn), its approvals void."""
-    _withdraw(conn, vehicle, int(sol), withdrawn or {}, prepared_by, utc, outcome)
+    superseded by it. ``withdrawn`` (target -> reason; None: a caller recording part of a
+    sol): the targets the run judged and left without a command. Given, the current
+    prepared or approved command of every target the run issues none for is superseded with
+    no successor (withdrawn), its approvals void."""
+    if withdrawn is not None:
+        _withdraw(conn, vehicle, int(sol), withdrawn, {row["target_id"] for row in uplinks},
+                  prepared_by, utc, outcome)
     if not uplinks:
         return outcome
     digests = [row["digest"] for row in uplinks]
@@ -346,20 +356,20 @@ def _supersede(conn: Any, digest: str, state: str, successor: str | None, by: st
 
 
 def _withdraw(conn: Any, vehicle: str, sol: int, withdrawn: Mapping[str, str],
-              by: str | None, utc: str, outcome: SolLedger) -> None:
-    """Supersede, with no successor, the prepared or approved current command of each target
-    a run judged and left without a command (SPEC §5: no command outlives the judgement
-    that made it)."""
-    if not withdrawn:
-        return
+              issued: set[str], by: str | None, utc: str, outcome: SolLedger) -> None:
+    """Supersede, with no successor, the prepared or approved current command of every
+    target of the sol the run issues no command for (``issued``: the targets it does): one
+    it judged (``withdrawn``: target -> reason) or no longer designates. SPEC §5: no
+    command outlives the judgement of the sol that made it (the run's output folder deletes
+    its file too)."""
     for digest, target, state in conn.execute(
             "SELECT digest, target_id, state FROM commands WHERE vehicle = ? AND sol = ? "
             "AND state IN ('prepared', 'approved') ORDER BY target_id",
             (vehicle, sol)).fetchall():
-        if target not in withdrawn:
+        if target in issued:
             continue
         voided = _approvals(conn, digest) if state == "approved" else ()
-        reason = withdrawn[target]
+        reason = withdrawn.get(target, NOT_DESIGNATED)
         _supersede(conn, digest, state, None, by, utc,
                    f"withdrawn: a later run of sol {sol} issued no command for target "
                    f"{target} ({reason})", voided)
@@ -405,17 +415,30 @@ def record_verifications(conn: Any, vehicle: str, sol: int,
 
 
 def forget_unwritten(conn: Any, digest: str, utc: str) -> None:
-    """A pending command whose file was never written (the run died): removed, and the
-    command it superseded restored to the state it had."""
+    """A pending command whose file was never written (the run died): removed. The command
+    it superseded gets the state it had back while the forgotten one was still current;
+    when a later run had already replaced or withdrawn it, the earlier one stays superseded,
+    by that successor (none: withdrawn)."""
+    row = conn.execute("SELECT state, superseded_by FROM commands WHERE digest = ?",
+                       (digest,)).fetchone()
     conn.execute("DELETE FROM command_events WHERE digest = ?", (digest,))
     conn.execute("DELETE FROM commands WHERE digest = ?", (digest,))
+    still_current = row is None or row[0] in CURRENT
+    successor = None if row is None else row[1]
     for (earlier,) in conn.execute("SELECT digest FROM commands WHERE superseded_by = ?",
                                    (digest,)).fetchall():
-        conn.execute("UPDATE commands SET state = state_before, superseded_by = NULL, "
-                     "state_before = NULL, updated_utc = ? WHERE digest = ? "
-                     "AND state_before IS NOT NULL", (utc, earlier))
-        _event(conn, earlier, utc, "restored", None,
-               f"its successor {digest} was never written (an interrupted run)")
+        if still_current:
+            conn.execute("UPDATE commands SET state = state_before, superseded_by = NULL, "
+                         "state_before = NULL, updated_utc = ? WHERE digest = ? "
+                         "AND state_before IS NOT NULL", (utc, earlier))
+            _event(conn, earlier, utc, "restored", None,
+                   f"its successor {digest} was never written (an interrupted run)")
+            continue
+        conn.execute("UPDATE commands SET superseded_by = ?, updated_utc = ? WHERE digest = ?",
+                     (successor, utc, earlier))
+        _event(conn, earlier, utc, "superseded", None,
+               f"its successor {digest} was never written (an interrupted run), and a later "
+               + (f"run replaced it by {successor}" if successor else "run withdrew it"))
 
 
 # --- transitions asked by people -------------------------------------------------------------

@@ -467,11 +467,13 @@ class History:
         command ``prepared_by`` its operator, the current command of its target superseded
         by it, each verification's command executed and verified; ``config`` (sha256,
         canonical JSON) is the configuration the run was judged under (the mission's when
-        the history has none yet). ``withdrawn`` (target -> reason): the targets the run
-        judged and left without a command, whose earlier prepared or approved command is
-        withdrawn. An uplink whose target's command already left the ground (uplinked,
-        executed, verified) under another digest is not recorded (``SolLedger.kept``: the
-        caller must not write its file). Returns what the ledger did (``SolLedger.lines``)."""
+        the history has none yet). ``withdrawn`` (target -> reason; a run of the whole sol,
+        as ``epec-correct``'s, gives it): the targets the run judged and left without a
+        command; the earlier prepared or approved command of every target the run issues
+        none for is withdrawn (None: a caller recording part of a sol). An uplink whose
+        target's command already left the ground (uplinked, executed, verified) under
+        another digest is not recorded (``SolLedger.kept``: the caller must not write its
+        file). Returns what the ledger did (``SolLedger.lines``)."""
         camera_rows = [{"sha256": k, "model_json": json.dumps(dict(v), sort_keys=True)}
                        for k, v in (camera_models or {}).items()]
         obs_rows = [self._observation_row(o, vehicle, int(sol)) for o in observations]
@@ -481,7 +483,7 @@ class History:
         moved = ledger.SolLedger(vehicle, int(sol))
         with self._write_transaction():
             uplink_rows = ledger.hold_on_board(conn, vehicle, int(sol), uplink_rows,
-                                               withdrawn or {}, moved)
+                                               withdrawn, moved)
             conn.executemany(_OBS_UPSERT, obs_rows)
             if self.spatial_index == "rtree":
                 self._update_rtree(obs_rows)

@@ -138,8 +138,7 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
                                pending=True, prepared_by=prepared_by,
                                config=(cfg_sha, config_json(config)),
                                withdrawn={t.target.id: t.reasons[0] if t.reasons else "rejected"
-                                          for t in result.targets
-                                          if t.uplink_path is None and not t.verified})
+                                          for t in result.targets if t.uplink_path is None})
             if moved.kept:
                 uplinks, result = _keep_on_board(sm, decision, config, uplinks, out, report,
                                                  moved)

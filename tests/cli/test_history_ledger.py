@@ -18,6 +18,7 @@ from epec_ground.history import History
 from epec_ground.uplink import approval_path_for, read_uplink
 from tests.e2e.synthetic import (
     PairSpec,
+    nearby_targets,
     write_pair,
     write_sol_of_targets,
     write_targets,
@@ -547,3 +548,131 @@ def test_a_revoked_command_seen_executed_is_a_warning(sol, tmp_path, history_uri
             "although it is revoked") in result.stderr
     (entry,) = [c for c in log(history, "--to-sol", 698) if c["digest"] == t1.digest]
     assert entry["state"] == "revoked" and entry["verified_error_m"] is not None
+
+
+def _later_sol_of_t1(sol, tmp_path, joints):
+    """A sol 701 folder designating T1 again, with a pair imaging the arm at ``joints``."""
+    original = yaml.safe_load((sol / "targets.yaml").read_text())
+    later = tmp_path / "downlink" / "sol0701"
+    later.mkdir()
+    write_pair(later, PairSpec(tuple(joints), OFFSET_M), index=0, sol=701)
+    write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
+    return later
+
+
+def test_a_target_found_verified_withdraws_the_sols_earlier_command(sol, tmp_path,
+                                                                    history_uri):
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    executed = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
+    (_pos, _approach, fresh_joints) = nearby_targets(2)[0]
+    later = _later_sol_of_t1(sol, tmp_path, fresh_joints)       # a fresh look at T1 only
+    out701 = tmp_path / "out701"
+    assert _rerun(later, out701, history, "alice").exit_code == 0
+    fresh = out701 / "uplink" / "MER1_sol0701_T1.yaml"
+    fresh_digest = read_uplink(fresh).digest
+    assert invoke(review_main, fresh, "--history", history, "--approve", "--reviewer",
+                  "bob").exit_code == 0
+    # the rest of the downlink arrives: the arm imaged at the executed sol 698 command
+    write_pair(later, PairSpec(tuple(executed.command.joints_rad), OFFSET_M), index=1, sol=701)
+    rerun = _rerun(later, out701, history, "carol")
+    assert rerun.exit_code == 0, rerun.output
+    summary = json.loads((out701 / "summary.json").read_text())
+    assert [t["status"] for t in summary["targets"]] == ["verified"]
+    entry = next(c for c in log(history) if c["digest"] == fresh_digest)
+    assert entry["state"] == "superseded" and entry["superseded_by"] is None
+    assert not fresh.exists() and not approval_path_for(fresh).exists()
+    assert f"command {fresh_digest[:19]}… (approved) withdrawn" in rerun.stderr
+
+
+def test_a_batch_out_of_sol_order_leaves_the_ledger_of_one_in_order(sol, tmp_path):
+    scratch = tmp_path / "scratch"
+    correct(sol, scratch, tmp_path / "scratch.sqlite", "alice")
+    executed = read_uplink(scratch / "uplink" / "MER1_sol0698_T1.yaml")
+    later = _later_sol_of_t1(sol, tmp_path, executed.command.joints_rad)
+    ledgers = []
+    for name, folders in (("reversed", (later, sol)), ("in_order", (sol, later))):
+        history = tmp_path / f"{name}.sqlite"
+        result = invoke(correct_main, *folders, "--out", tmp_path / name, "--history",
+                        history, "--new-history", "--operator", "alice")
+        assert result.exit_code == 0, result.output
+        ledgers.append(sorted((c["sol"], c["target_id"], c["digest"]) for c in log(history)
+                              if c["state"] not in ("superseded", "revoked")))
+    assert ledgers[0] == ledgers[1]
+    assert all(sol_number == 698 for sol_number, _t, _d in ledgers[0])
+
+
+def test_a_target_no_longer_designated_is_withdrawn_and_an_uplinked_one_kept(
+        sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
+    sent, dropped = read_uplink(t1).digest, read_uplink(t2).digest
+    for path in (t1, t2):
+        assert invoke(review_main, path, "--history", history, "--approve", "--reviewer",
+                      "bob").exit_code == 0
+    assert invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history",
+                  history).exit_code == 0
+    original = yaml.safe_load((sol / "targets.yaml").read_text())
+    write_targets(sol, [t for t in original["targets"] if t["id"] == "T1"])
+    monitor = invoke(correct_main, sol, "--out", out, "--history", history, "--operator",
+                     "alice", "--monitor")                      # no targets at all
+    assert monitor.exit_code == 0, monitor.output
+    states = {c["digest"]: c for c in log(history)}
+    assert states[dropped]["state"] == "superseded" and states[dropped]["approved_by"] == []
+    assert "not designated by this run's targets" in monitor.stderr
+    assert not approval_path_for(t2).exists()
+    assert states[sent]["state"] == "uplinked" and t1.exists()   # on board: kept
+    assert invoke(history_main, "show", t1, "--history", history).exit_code == 0
+
+
+def test_a_command_forgotten_unwritten_does_not_restore_one_a_later_run_withdrew(
+        sol, tmp_path):
+    import socket
+    import sqlite3
+    import subprocess
+
+    from epec_ground.history import History
+
+    history, a, b = tmp_path / "h.sqlite", tmp_path / "A", tmp_path / "B"
+    correct(sol, a, history, "alice")
+    first = read_uplink(a / "uplink" / "MER1_sol0698_T1.yaml").digest
+    assert _rerun(sol, b, history, "dave").exit_code == 0       # supersedes it, in B
+    interrupted = b / "uplink" / "MER1_sol0698_T1.yaml"
+    pending = read_uplink(interrupted).digest
+    writer = subprocess.Popen(["sleep", "60"])                  # B's run still writing...
+    try:
+        with sqlite3.connect(history) as conn:
+            conn.execute("UPDATE uplinks SET state = 'pending', writer = ? WHERE digest = ?",
+                         (f"{socket.gethostname()}:{writer.pid}", pending))
+        interrupted.unlink()
+        tight = tmp_path / "tight.yaml"
+        tight.write_text("checks:\n  max_correction_m: 0.001\n")
+        assert _rerun(sol, a, history, "carol", "--config", tight).exit_code == 1
+    finally:
+        writer.kill()                                           # ...and dies unwritten
+        writer.wait()
+    with History.open(history, create=False) as h:
+        h.reconcile_pending("MER1")
+    commands = {c["digest"]: c for c in log(history)}
+    assert pending not in commands
+    assert commands[first]["state"] == "superseded"             # still withdrawn
+    assert current_per_target(log(history)) == {}
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0
+
+
+def test_revoke_through_a_copy_removes_the_recorded_approval_export(sol, tmp_path,
+                                                                    history_uri):
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
+                  "bob").exit_code == 0
+    copy = tmp_path / "staging" / t1.name
+    copy.parent.mkdir()
+    shutil.copy(t1, copy)
+    revoked = invoke(history_main, "revoke", copy, "--reason", "arm fault", "--by", "ops",
+                     "--history", history)
+    assert revoked.exit_code == 0, revoked.output
+    assert not approval_path_for(t1).exists()
