@@ -53,6 +53,21 @@ def correct(sol, out, history, operator, *extra):
     return result
 
 
+def approve(uplink, history, reviewer="bob"):
+    result = invoke(review_main, uplink, "--history", history, "--approve", "--reviewer",
+                    reviewer)
+    assert result.exit_code == 0, result.output
+    return result
+
+
+def approved_t1(sol, out, history):
+    """Sol 698 corrected by alice into ``out``, its T1 approved by bob: (T1's file, digest)."""
+    correct(sol, out, history, "alice")
+    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    approve(t1, history)
+    return t1, read_uplink(t1).digest
+
+
 def log(history, *extra) -> list[dict]:
     result = invoke(history_main, "log", "--history", history, "--json", *extra)
     assert result.exit_code == 0, result.output
@@ -119,8 +134,7 @@ def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path, history_ur
     assert early.exit_code == 1
     assert f"command {digest} is prepared" in early.stderr
     assert "only an approved command can be marked uplinked" in early.stderr
-    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
-                  "bob").exit_code == 0
+    approve(t1, history)
     sent = invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history", history)
     assert sent.exit_code == 0, sent.output
     late = invoke(review_main, t1, "--history", history, "--approve", "--reviewer", "dave")
@@ -258,11 +272,7 @@ def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_pat
     out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     t1 = read_uplink(out / "uplink" / "MER1_sol0698_T1.yaml")
-    later = tmp_path / "downlink" / "sol0701"
-    later.mkdir()
-    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
-    original = yaml.safe_load((sol / "targets.yaml").read_text())
-    write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
+    later = _later_sol_of_t1(sol, tmp_path, t1.command.joints_rad)
     result = invoke(correct_main, later, "--out", tmp_path / "out701", "--history", history,
                     "--operator", "alice")
     assert result.exit_code == 0, result.stderr
@@ -326,11 +336,7 @@ def test_an_edited_uplink_file_is_not_marked_uplinked_or_shown(sol, tmp_path, hi
     the trailer kept) is refused by ``mark-uplinked``, ``show`` and ``revoke`` (exit 1,
     naming it: its trailer may name another command than the one meant)."""
     out, history = tmp_path / "out", history_uri
-    correct(sol, out, history, "alice")
-    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
-    digest = read_uplink(t1).digest
-    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
-                  "bob").exit_code == 0
+    t1, digest = approved_t1(sol, out, history)
     edited = tmp_path / "MER1_sol0698_T1.yaml"
     text = t1.read_text()
     joints = next(line for line in text.splitlines() if "joints_rad" in line)
@@ -381,8 +387,7 @@ def test_a_what_if_rerun_leaves_another_folders_approval_export(sol, tmp_path):
     out, history = tmp_path / "real", tmp_path / "real.sqlite"
     correct(sol, out, history, "alice")
     t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
-    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
-                  "bob").exit_code == 0
+    approve(t1, history)
     whatif = tmp_path / "whatif.sqlite"
     shutil.copy(history, whatif)
     rerun = correct(sol, tmp_path / "whatif-out", whatif, "carol")
@@ -447,11 +452,7 @@ def _rerun(sol, out, history, operator, *extra):
 def test_a_rerun_that_rejects_a_target_withdraws_its_earlier_command(sol, tmp_path,
                                                                      history_uri):
     out, history = tmp_path / "out", history_uri
-    correct(sol, out, history, "alice")
-    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
-    first = read_uplink(t1).digest
-    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
-                  "bob").exit_code == 0
+    t1, first = approved_t1(sol, out, history)
     tight = tmp_path / "tight.yaml"
     tight.write_text("checks:\n  max_correction_m: 0.001\n")   # tightens: 1 mm
     rerun = _rerun(sol, out, history, "carol", "--config", tight)
@@ -485,8 +486,7 @@ def test_a_rerun_never_replaces_a_command_that_left_the_ground(sol, tmp_path, hi
     t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
     sent = read_uplink(t1).digest
     sent_bytes = t1.read_bytes()
-    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
-                  "bob").exit_code == 0
+    approve(t1, history)
     assert invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history",
                   history).exit_code == 0
     before_t2 = read_uplink(t2).digest
@@ -536,11 +536,7 @@ def test_a_revoked_command_seen_executed_is_a_warning(sol, tmp_path, history_uri
     t1 = read_uplink(t1_path)
     assert invoke(history_main, "revoke", t1_path, "--reason", "arm fault", "--by", "ops",
                   "--history", history).exit_code == 0
-    later = tmp_path / "downlink" / "sol0701"
-    later.mkdir()
-    write_pair(later, PairSpec(tuple(t1.command.joints_rad), OFFSET_M), index=0, sol=701)
-    original = yaml.safe_load((sol / "targets.yaml").read_text())
-    write_targets(later, [t for t in original["targets"] if t["id"] == "T1"])
+    later = _later_sol_of_t1(sol, tmp_path, t1.command.joints_rad)
     result = invoke(correct_main, later, "--out", tmp_path / "out701", "--history", history,
                     "--operator", "alice")
     assert result.exit_code == 0, result.stderr
@@ -571,8 +567,7 @@ def test_a_target_found_verified_withdraws_the_sols_earlier_command(sol, tmp_pat
     assert _rerun(later, out701, history, "alice").exit_code == 0
     fresh = out701 / "uplink" / "MER1_sol0701_T1.yaml"
     fresh_digest = read_uplink(fresh).digest
-    assert invoke(review_main, fresh, "--history", history, "--approve", "--reviewer",
-                  "bob").exit_code == 0
+    approve(fresh, history)
     # the rest of the downlink arrives: the arm imaged at the executed sol 698 command
     write_pair(later, PairSpec(tuple(executed.command.joints_rad), OFFSET_M), index=1, sol=701)
     rerun = _rerun(later, out701, history, "carol")
@@ -610,8 +605,7 @@ def test_a_target_no_longer_designated_is_withdrawn_and_an_uplinked_one_kept(
     t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
     sent, dropped = read_uplink(t1).digest, read_uplink(t2).digest
     for path in (t1, t2):
-        assert invoke(review_main, path, "--history", history, "--approve", "--reviewer",
-                      "bob").exit_code == 0
+        approve(path, history)
     assert invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history",
                   history).exit_code == 0
     original = yaml.safe_load((sol / "targets.yaml").read_text())
@@ -667,8 +661,7 @@ def test_revoke_through_a_copy_removes_the_recorded_approval_export(sol, tmp_pat
     out, history = tmp_path / "out", history_uri
     correct(sol, out, history, "alice")
     t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
-    assert invoke(review_main, t1, "--history", history, "--approve", "--reviewer",
-                  "bob").exit_code == 0
+    approve(t1, history)
     copy = tmp_path / "staging" / t1.name
     copy.parent.mkdir()
     shutil.copy(t1, copy)
