@@ -264,6 +264,12 @@ MUTANTS = [
     M("L3", "ledger", "checks", "a rerun supersedes no approved command",
       "        if earlier is not None and earlier[0] != digest:",
       "        if earlier is not None and earlier[0] != digest and earlier[1] != 'approved':"),
+    M("L4", "ledger", "checks", "a verification credits commands by digest order alone",
+      "    return 4 if state is None else _VERIFICATION_RANK.get(state[0], 4)",
+      "    return 4"),
+    M("L5", "ledger", "checks", "a command issued again keeps its void approvals",
+      '            conn.execute("DELETE FROM approvals WHERE digest = ?", (digest,))',
+      "            pass"),
     # --- uplink files -------------------------------------------------------------------
     M("U1", "uplink_digest", "checks", "digest mismatch not raised",
       "    if trailer_line(content)[1] != recorded:\n        raise TamperError",

@@ -46,6 +46,18 @@ _CURRENT_SQL = "(" + ", ".join(f"'{s}'" for s in CURRENT) + ")"
 #: A command in one of these has left the ground: a rerun of its sol neither supersedes nor
 #: withdraws it (its target gets no new command; ``epec-history revoke`` an uplinked one first).
 ON_BOARD = ("uplinked", "executed", "verified")
+#: Which of several commands at the same joints a verification pair imaged: one that left
+#: the ground, then an approved, a prepared, a superseded or revoked one, one not recorded.
+_VERIFICATION_RANK = {**dict.fromkeys(ON_BOARD, 0), "approved": 1, "prepared": 2,
+                      "superseded": 3, "revoked": 3}
+
+
+def verification_rank(state: tuple[str, str | None] | None) -> int:
+    """The rank (lower first) of a command in ``state`` (``state_of``'s (state, successor),
+    None when not recorded) among the candidates of a verification."""
+    return 4 if state is None else _VERIFICATION_RANK.get(state[0], 4)
+
+
 #: The reason a run withdraws the command of a target it does not designate.
 NOT_DESIGNATED = "not designated by this run's targets"
 #: Who may move a command where (``epec-review --approve``, ``epec-history``).
@@ -330,8 +342,13 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
             conn.execute("UPDATE commands SET state = 'prepared', superseded_by = NULL, "
                          "state_before = NULL, uplink_path = ?, updated_utc = ? "
                          "WHERE digest = ?", (row["path"], utc, digest))
+            # its void approvals leave the approvals table (a prepared command has none:
+            # log, show and the review's baseline read that table); the events keep them
+            void = [r for r, _p in _approvals(conn, digest)]
+            conn.execute("DELETE FROM approvals WHERE digest = ?", (digest,))
             _event(conn, digest, utc, "prepared", prepared_by,
-                   "issued again by a later run (its earlier approvals stay void)")
+                   "issued again by a later run (its earlier approvals stay void"
+                   + (f": {', '.join(void)}" if void else "") + ")")
             outcome.reissued.append((target, digest))
         current[target] = (digest, "prepared")
     return outcome

@@ -35,6 +35,7 @@ from epec_ground.config import EpecConfig
 from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
 from epec_ground.history import CorrectionNeighbour, History, ObservationRecord, UplinkRecord
+from epec_ground.history.ledger import verification_rank
 from epec_ground.pipeline.results import (
     COMMAND_SIDE_CHECKS,
     Observation,
@@ -70,6 +71,10 @@ class SolContext:
     #: Lines a person should read about the sol: a reprocessing run (an older sol than
     #: the history's newest), a calibration that is old or misses newer observations.
     notes: tuple[str, ...] = ()
+    #: The ledger's preference among ``uplinks`` (digest -> ``ledger.verification_rank``):
+    #: of two commands at the same joints (a rerun's), the one that left the ground is the
+    #: one the rover executed.
+    uplink_ranks: Mapping[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,7 +154,9 @@ def gather_context(history: History | None, sm: SolMeasurements,
     cameras = _recorded_cameras(history, [records.get((g[0].left_product_id,
                                                        g[0].right_product_id))
                                           for g in fallback or () if g])
-    return SolContext(True, neighbours, uplinks, fallback, records, cameras, tuple(notes))
+    ranks = {u.digest: verification_rank(history.command_state(u.digest)) for u in uplinks}
+    return SolContext(True, neighbours, uplinks, fallback, records, cameras, tuple(notes),
+                      ranks)
 
 
 def _imaged_uplinks(history: History, sm: SolMeasurements, candidate_ids: set[str],
@@ -199,13 +206,18 @@ def _recorded_cameras(history: History, records) -> dict[str, Any]:
     return {sha: model for sha in shas if (model := history.camera(sha)) is not None}
 
 
-def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig):
-    """The earlier uplink whose joints the arm was imaged at (latest sol first)."""
+def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig,
+                    ranks: Mapping[str, int] | None = None):
+    """The earlier uplink whose joints the arm was imaged at: latest sol first, then the
+    ledger's preference (``ranks``: the command that left the ground before an approved,
+    prepared or superseded one at the same joints), then the nearest joints."""
     tol = config.correction.verification_joint_tolerance_rad
-    found = [(-int(u.sol), float(np.max(np.abs(np.asarray(u.joints_rad) - m.joints_rad))),
+    ranks = ranks or {}
+    found = [(-int(u.sol), ranks.get(u.digest, verification_rank(None)),
+              float(np.max(np.abs(np.asarray(u.joints_rad) - m.joints_rad))),
               u.target_id, u.digest, u)
              for u in uplinks if joints_match(u.joints_rad, m.joints_rad, tol)]
-    return min(found, key=lambda row: row[:4])[-1] if found else None
+    return min(found, key=lambda row: row[:5])[-1] if found else None
 
 
 def _vicinity(pr: PairResult, neighbours, context: SolContext, arm, config,
@@ -226,7 +238,7 @@ def _observation(pr: PairResult, neighbours, context: SolContext, target_id: str
     m = pr.measurement.with_checks(_vicinity(pr, neighbours, context, arm, config,
                                              calibration))
     verification = problem = None
-    uplink = _earlier_uplink(m, context.uplinks, config)
+    uplink = _earlier_uplink(m, context.uplinks, config, context.uplink_ranks)
     if uplink is not None:
         trusted = all(c.passed for c in m.checks if c.name in _TRUSTED_FOR_VERIFICATION)
         if trusted and m.vision_position_m is not None:

@@ -137,8 +137,7 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
                                 for k, v in o.camera_models().items()},
                                pending=True, prepared_by=prepared_by,
                                config=(cfg_sha, config_json(config)),
-                               withdrawn={t.target.id: t.reasons[0] if t.reasons else "rejected"
-                                          for t in result.targets if t.uplink_path is None})
+                               withdrawn=_withdrawn(result))
             if moved.kept:
                 uplinks, result = _keep_on_board(sm, decision, config, uplinks, out, report,
                                                  moved)
@@ -155,6 +154,16 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
             result = dataclasses.replace(result, ledger_lines=tuple(
                 moved.lines() + _remove_voided_approvals(moved, out)))
     return result
+
+
+def _withdrawn(result: SolResult) -> dict[str, str] | None:
+    """What the run judged of the sol's targets for the ledger (``History.record_sol``):
+    target -> the reason of each it issues no command for; None for a monitoring run, which
+    judges no target and so withdraws no command (nor deletes a file)."""
+    if result.mode == "monitoring":
+        return None
+    return {t.target.id: t.reasons[0] if t.reasons else "rejected"
+            for t in result.targets if t.uplink_path is None}
 
 
 def _sol_result(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
@@ -254,23 +263,25 @@ def _write_outputs(result: SolResult, files: list[_Uplink], history: History | N
     kept = [Path(p) for p in keep if Path(p).parent.resolve() == here / "uplink"
             and Path(p).is_file()]
     _remove_stale_uplinks(result.out_dir, result.vehicle, result.sol,
-                          (*result.uplink_paths, *kept))
+                          (*result.uplink_paths, *kept), delete=result.mode != "monitoring")
     atomic_write_text(result.summary_path,
                       json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
     if report:
         write_report(result.report_path, result, config)
 
 
-def _remove_stale_uplinks(out: Path, vehicle: str, sol: int, keep: Iterable[Path]) -> None:
+def _remove_stale_uplinks(out: Path, vehicle: str, sol: int, keep: Iterable[Path], *,
+                          delete: bool = True) -> None:
     """Delete this sol's uplink files an earlier run wrote that this run did not (a target
     now rejected must not keep an old command beside the new report), and record the ones
     written now in the folder's manifest. Only files the manifest lists, still holding the
-    bytes the tool wrote, are deleted: a file someone else put in ``uplink/`` stays."""
+    bytes the tool wrote, are deleted: a file someone else put in ``uplink/`` stays; none
+    when not ``delete`` (a monitoring run, which judged no target)."""
     keep_names = {f"uplink/{Path(p).name}" for p in keep}
     manifest = read_manifest(out)
     prefix = f"uplink/{vehicle}_sol{int(sol):04d}_"
-    stale = [name for name in manifest if name.startswith(prefix) and name not in keep_names
-             and not name.endswith(".approval.yaml")]
+    stale = [name for name in manifest if delete and name.startswith(prefix)
+             and name not in keep_names and not name.endswith(".approval.yaml")]
     removed = set(remove_own_files(out, stale))
     files = {name: digest for name, digest in manifest.items()
              if name not in removed and (out / name).is_file()}

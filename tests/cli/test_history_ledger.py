@@ -611,8 +611,13 @@ def test_a_target_no_longer_designated_is_withdrawn_and_an_uplinked_one_kept(
     original = yaml.safe_load((sol / "targets.yaml").read_text())
     write_targets(sol, [t for t in original["targets"] if t["id"] == "T1"])
     monitor = invoke(correct_main, sol, "--out", out, "--history", history, "--operator",
-                     "alice", "--monitor")                      # no targets at all
+                     "alice", "--monitor")                      # judges no target
     assert monitor.exit_code == 0, monitor.output
+    assert "withdrawn" not in monitor.stderr and t2.exists()
+    assert {c["digest"]: c["state"] for c in log(history)}[dropped] == "approved"
+    monitor = invoke(correct_main, sol, "--out", out, "--history", history, "--operator",
+                     "alice")                                   # T2 no longer designated
+    assert monitor.exit_code == 1, monitor.output     # T1's new command (new targets) held
     states = {c["digest"]: c for c in log(history)}
     assert states[dropped]["state"] == "superseded" and states[dropped]["approved_by"] == []
     assert "not designated by this run's targets" in monitor.stderr
@@ -669,3 +674,48 @@ def test_revoke_through_a_copy_removes_the_recorded_approval_export(sol, tmp_pat
                      "--history", history)
     assert revoked.exit_code == 0, revoked.output
     assert not approval_path_for(t1).exists()
+
+
+def test_a_verification_credits_the_command_that_left_the_ground(sol, tmp_path,
+                                                                 history_uri):
+    """A rerun's commands have the joints of the ones they supersede: the verification pair
+    imaged the one the ledger says left the ground, whatever the digests' order."""
+    out, history = tmp_path / "out", history_uri
+    correct(sol, out, history, "alice")
+    paths = {t: out / "uplink" / f"MER1_sol0698_{t}.yaml" for t in ("T1", "T2")}
+    first = {t: read_uplink(p).digest for t, p in paths.items()}
+    correct(sol, out, history, "carol")                        # supersedes both
+    sent = {t: read_uplink(p) for t, p in paths.items()}
+    later = _later_sol_of_t1(sol, tmp_path, sent["T1"].command.joints_rad)
+    write_pair(later, PairSpec(tuple(sent["T2"].command.joints_rad), OFFSET_M), index=1,
+               sol=701)
+    for path in paths.values():
+        approve(path, history)
+        assert invoke(history_main, "mark-uplinked", path, "--by", "ops", "--history",
+                      history).exit_code == 0
+    result = _rerun(later, tmp_path / "out701", history, "alice")
+    assert result.exit_code == 0, result.output
+    assert "WARNING" not in result.stderr
+    commands = {c["digest"]: c for c in log(history)}
+    for target in ("T1", "T2"):
+        assert commands[sent[target].digest]["state"] == "verified"
+        assert commands[first[target]]["state"] == "superseded"
+        assert commands[first[target]]["verified_error_m"] is None
+
+
+def test_a_command_issued_again_lists_no_void_approval(sol, tmp_path, history_uri):
+    out, history = tmp_path / "out", history_uri
+    t1, digest = approved_t1(sol, out, history)
+    tight = tmp_path / "tight.yaml"
+    tight.write_text("checks:\n  max_correction_m: 0.001\n")
+    assert _rerun(sol, out, history, "alice", "--config", tight).exit_code == 1  # withdrawn
+    again = _rerun(sol, out, history, "alice")                  # issued again, prepared
+    assert again.exit_code == 0 and "issued again" in again.stderr
+    (entry,) = [c for c in log(history) if c["digest"] == digest]
+    assert entry["state"] == "prepared" and entry["approved_by"] == []
+    shown = invoke(history_main, "show", t1, "--history", history)
+    assert "approved by  —" in shown.stdout
+    approve(t1, history, reviewer="dave")
+    (entry,) = [c for c in log(history) if c["digest"] == digest]
+    assert entry["state"] == "approved" and entry["approved_by"] == ["dave"]
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0

@@ -44,7 +44,8 @@ def test_a_later_run_supersedes_and_a_rerun_of_the_same_command_is_idempotent(hi
         assert back.reissued == [("T1", "sha256:" + "a" * 64)]
         assert states(history)["a"] == ("prepared", None)
         assert states(history)["c"] == ("superseded", "a")
-        assert history.command("sha256:" + "a" * 64).approved_by == ("bob",)
+        assert history.command("sha256:" + "a" * 64).approved_by == ()   # void: not listed
+        assert "void: bob" in history.command_events("sha256:" + "a" * 64)[-1].detail
         assert history.commands(state="superseded")[0].approved_by == ()
         # another sol of the same target is another command, never superseded by this one
         history.record_sol("MER1", 11, [], [uplink(sol=11, char="d")])
