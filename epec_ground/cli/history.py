@@ -268,7 +268,7 @@ def _remove_void_exports(exports: list[Path], digest: str) -> None:
     that approves this digest: a tool that reads the export alone, as ``epec-simulate
     execute`` does, must not find it approved."""
     from epec_ground.base.errors import EpecError, display_path
-    from epec_ground.uplink import read_approval
+    from epec_ground.uplink import approves
 
     seen = set()
     for export in exports:
@@ -276,7 +276,7 @@ def _remove_void_exports(exports: list[Path], digest: str) -> None:
             if export.resolve() in seen:
                 continue
             seen.add(export.resolve())
-            if not export.is_file() or read_approval(export).uplink_digest != digest:
+            if not approves(export, digest):
                 continue
             export.unlink()
         except (EpecError, OSError) as exc:

@@ -42,10 +42,19 @@ from epec_ground.base.errors import EpecError
 STATES = ("prepared", "approved", "uplinked", "executed", "verified", "superseded", "revoked")
 #: A command in one of these is the current one of its vehicle, sol and target.
 CURRENT = STATES[:5]
-_CURRENT_SQL = "(" + ", ".join(f"'{s}'" for s in CURRENT) + ")"
 #: A command in one of these has left the ground: a rerun of its sol neither supersedes nor
 #: withdraws it (its target gets no new command; ``epec-history revoke`` an uplinked one first).
 ON_BOARD = ("uplinked", "executed", "verified")
+#: Commands a rerun may withdraw: approved or prepared, not yet on board.
+_WITHDRAWABLE = ("prepared", "approved")
+
+
+def _sql_list(states: tuple[str, ...]) -> str:
+    """``states`` as an SQL list literal, ``('a', 'b')`` (constants of this module only)."""
+    return "(" + ", ".join(f"'{s}'" for s in states) + ")"
+
+
+_CURRENT_SQL = _sql_list(CURRENT)
 #: Which of several commands at the same joints a verification pair imaged: one that left
 #: the ground, then an approved, a prepared, a superseded or revoked one, one not recorded.
 _VERIFICATION_RANK = {**dict.fromkeys(ON_BOARD, 0), "approved": 1, "prepared": 2,
@@ -85,7 +94,7 @@ def create_tables(conn: Any) -> None:
             sol INTEGER NOT NULL,
             target_id TEXT NOT NULL,
             uplink_path TEXT NOT NULL,
-            state TEXT NOT NULL CHECK (state IN ({", ".join(f"'{s}'" for s in STATES)})),
+            state TEXT NOT NULL CHECK (state IN {_sql_list(STATES)}),
             superseded_by TEXT,
             state_before TEXT,
             prepared_by TEXT,
@@ -274,7 +283,7 @@ def hold_on_board(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
     file must stay)."""
     on_board = {target: (digest, state, path) for digest, target, state, path in conn.execute(
         "SELECT digest, target_id, state, uplink_path FROM commands WHERE vehicle = ? AND "
-        f"sol = ? AND state IN ({', '.join(repr(s) for s in ON_BOARD)}) ORDER BY target_id",
+        f"sol = ? AND state IN {_sql_list(ON_BOARD)} ORDER BY target_id",
         (vehicle, int(sol))).fetchall()}
     issued, targets = [], set()
     for row in uplinks:
@@ -326,8 +335,7 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
             voided = _approvals(conn, old) if state == "approved" else ()
             _supersede(conn, old, state, digest, prepared_by, utc,
                        f"by {digest} (a later run of sol {sol})", voided)
-            outcome.superseded.append(Superseded(target, old, digest, state,
-                                                 tuple((r, p) for r, p in voided)))
+            outcome.superseded.append(Superseded(target, old, digest, state, voided))
         if mine is None:
             conn.execute("INSERT INTO commands (digest, vehicle, sol, target_id, uplink_path, "
                          "state, superseded_by, state_before, prepared_by, config_sha256, "
@@ -381,7 +389,7 @@ def _withdraw(conn: Any, vehicle: str, sol: int, withdrawn: Mapping[str, str],
     its file too)."""
     for digest, target, state in conn.execute(
             "SELECT digest, target_id, state FROM commands WHERE vehicle = ? AND sol = ? "
-            "AND state IN ('prepared', 'approved') ORDER BY target_id",
+            f"AND state IN {_sql_list(_WITHDRAWABLE)} ORDER BY target_id",
             (vehicle, sol)).fetchall():
         if target in issued:
             continue

@@ -207,12 +207,11 @@ def _recorded_cameras(history: History, records) -> dict[str, Any]:
 
 
 def _earlier_uplink(m, uplinks: Sequence[UplinkRecord], config: EpecConfig,
-                    ranks: Mapping[str, int] | None = None):
+                    ranks: Mapping[str, int]):
     """The earlier uplink whose joints the arm was imaged at: latest sol first, then the
     ledger's preference (``ranks``: the command that left the ground before an approved,
     prepared or superseded one at the same joints), then the nearest joints."""
     tol = config.correction.verification_joint_tolerance_rad
-    ranks = ranks or {}
     found = [(-int(u.sol), ranks.get(u.digest, verification_rank(None)),
               float(np.max(np.abs(np.asarray(u.joints_rad) - m.joints_rad))),
               u.target_id, u.digest, u)

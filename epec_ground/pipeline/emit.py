@@ -212,7 +212,7 @@ def _remove_voided_approvals(moved, out: Path) -> list[str]:
     run's folder, named by a copy of its history: a what-if) is not this run's to delete;
     the history voids it either way. One line per file removed or left."""
     from epec_ground.base.errors import EpecError
-    from epec_ground.uplink import read_approval
+    from epec_ground.uplink import approves
 
     lines = []
     here = Path(out).resolve()
@@ -220,7 +220,7 @@ def _remove_voided_approvals(moved, out: Path) -> list[str]:
         for reviewer, path in s.voided:
             what = f"{moved.vehicle} sol {moved.sol} target {s.target_id}"
             try:
-                if read_approval(path).uplink_digest != s.digest:
+                if not approves(path, s.digest):
                     continue
                 if not Path(path).resolve().is_relative_to(here):
                     lines.append(f"{what}: left {path} ({reviewer}'s approval of the "

@@ -23,6 +23,7 @@ from epec_ground.uplink.approvals import (
     ApprovalDocument,
     approval_bytes,
     approval_path_for,
+    approves,
     read_approval,
     write_approval,
 )
@@ -67,7 +68,7 @@ __all__ = ["APPROVAL_SCHEMA", "DIGEST_PREFIX", "MAX_FILE_BYTES", "UNIT_TOLERANCE
            "UPLINK_SCHEMA", "ApprovalDocument", "InputDigest", "Provenance", "Recorrection",
            "UplinkCalibration", "UplinkCheck", "UplinkCommand", "UplinkCorrection",
            "UplinkDocument", "UplinkTerms", "UplinkUncertainty", "approval_bytes",
-           "approval_path_for", "build_uplink", "CommandValues",
+           "approval_path_for", "approves", "build_uplink", "CommandValues",
            "CorrectionValues", "ProvenanceValues", "canonical_bytes", "compute_digest",
            "digested_bytes", "emit_yaml", "encode_uplink", "format_float", "login_name",
            "read_approval", "read_digested", "read_uplink", "split_trailer", "uplink_bytes",

@@ -83,5 +83,15 @@ def read_approval(path: str | Path) -> ApprovalDocument:
     return model
 
 
+def approves(path: str | Path, digest: str) -> bool:
+    """Whether ``path`` is an approval export of the command ``digest`` (its own digest
+    checked, ``read_approval``): False for a missing file or one approving another command.
+    An unreadable or edited file raises (``EpecError``, ``OSError``): who removes a void
+    approval's export (a rerun's superseded commands, ``epec-history revoke``) asks this
+    first, so that no other file is ever deleted."""
+    path = Path(path)
+    return path.is_file() and read_approval(path).uplink_digest == digest
+
+
 __all__ = ["APPROVAL_SCHEMA", "ApprovalDocument", "approval_bytes", "approval_path_for",
-           "read_approval", "write_approval"]
+           "approves", "read_approval", "write_approval"]

@@ -60,10 +60,15 @@ def approve(uplink, history, reviewer="bob"):
     return result
 
 
+def corrected_by_alice(sol, out, history):
+    """Sol 698 corrected by alice into ``out``: the uplink files of T1 and T2."""
+    correct(sol, out, history, "alice")
+    return out / "uplink" / "MER1_sol0698_T1.yaml", out / "uplink" / "MER1_sol0698_T2.yaml"
+
+
 def approved_t1(sol, out, history):
     """Sol 698 corrected by alice into ``out``, its T1 approved by bob: (T1's file, digest)."""
-    correct(sol, out, history, "alice")
-    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
+    t1, _t2 = corrected_by_alice(sol, out, history)
     approve(t1, history)
     return t1, read_uplink(t1).digest
 
@@ -125,9 +130,7 @@ def test_a_rerun_supersedes_the_commands_and_voids_their_approvals(sol, tmp_path
 
 def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path, history_uri):
     out, history = tmp_path / "out", history_uri
-    correct(sol, out, history, "alice")
-    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
-    t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
+    t1, t2 = corrected_by_alice(sol, out, history)
     digest = read_uplink(t1).digest
 
     early = invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history", history)
@@ -481,9 +484,7 @@ def test_a_rerun_that_rejects_a_target_withdraws_its_earlier_command(sol, tmp_pa
 
 def test_a_rerun_never_replaces_a_command_that_left_the_ground(sol, tmp_path, history_uri):
     out, history = tmp_path / "out", history_uri
-    correct(sol, out, history, "alice")
-    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
-    t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
+    t1, t2 = corrected_by_alice(sol, out, history)
     sent = read_uplink(t1).digest
     sent_bytes = t1.read_bytes()
     approve(t1, history)
@@ -600,9 +601,7 @@ def test_a_batch_out_of_sol_order_leaves_the_ledger_of_one_in_order(sol, tmp_pat
 def test_a_target_no_longer_designated_is_withdrawn_and_an_uplinked_one_kept(
         sol, tmp_path, history_uri):
     out, history = tmp_path / "out", history_uri
-    correct(sol, out, history, "alice")
-    t1 = out / "uplink" / "MER1_sol0698_T1.yaml"
-    t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
+    t1, t2 = corrected_by_alice(sol, out, history)
     sent, dropped = read_uplink(t1).digest, read_uplink(t2).digest
     for path in (t1, t2):
         approve(path, history)
