@@ -7,8 +7,12 @@
     epec-history revoke        UPLINK_FILE --reason TEXT --by NAME [--history H]
     epec-history mark-uplinked UPLINK_FILE --by NAME               [--history H]
     epec-history config        --set FILE | --show                 [--history H]
+    epec-history export-approval UPLINK_FILE                       [--history H]
 
-``log``/``show``/``config --show`` open the history read-only; ``revoke``, ``mark-uplinked``
+``log``/``show``/``config --show``/``export-approval`` open the history read-only
+(``export-approval`` writes ``<uplink>.approval.yaml`` again from the approval the history
+records, byte for byte the export ``epec-review --approve`` wrote, for a workstation that has
+the uplink file but lost or never had its export); ``revoke``, ``mark-uplinked``
 and ``config --set`` change it in one transaction with its chain entry. Exit status of the
 ledger commands: 0 done; 1 refused (the command's state does not allow it, naming its state
 and successor) or not recorded; 2 bad usage or a history that cannot be read.
@@ -307,6 +311,70 @@ def mark_uplinked(uplink_file, by, history_path):
     """Record that an approved command was sent to the rover."""
     run_guarded(f"{NAME} mark-uplinked",
                 lambda: _move(uplink_file, "uplinked", by, "sent to the rover", history_path))
+
+
+#: A command in one of these holds a valid approval: it may have an export.
+_APPROVED_STATES = ("approved", "uplinked", "executed", "verified")
+
+
+@command(f"{NAME} export-approval", LEDGER_STATUSES, group=main, cmd_name="export-approval")
+@click.argument("uplink_file", type=click.Path(path_type=Path))
+@history_option()
+def export_approval(uplink_file, history_path):
+    """Write UPLINK_FILE's approval export again, from the approval the history records."""
+    run_guarded(f"{NAME} export-approval", lambda: _export_approval(uplink_file, history_path))
+
+
+def _export_approval(uplink_file: Path, history_path) -> int:
+    """``<uplink>.approval.yaml`` beside ``uplink_file`` from the history's latest approval of
+    its command (reviewer and time as recorded: the same bytes ``epec-review --approve``
+    wrote). Refused (exit 1) for an edited file, a command the history does not record, one
+    no longer approved (prepared, superseded, revoked: its approvals are void) or without a
+    recorded approval. The history is not changed."""
+    from epec_ground.base.errors import TamperError, display_path
+    from epec_ground.base.fileio import atomic_write_bytes
+    from epec_ground.history import History
+    from epec_ground.uplink import approval_bytes, approval_path_for, read_uplink
+
+    try:
+        doc = read_uplink(uplink_file)
+    except TamperError as exc:
+        click.echo(f"{NAME}: refused: {exc}", err=True)
+        return 1
+    with History.open(history_path, create=False, read_only=True) as history:
+        entry = history.command(doc.digest)
+        approvals = history.approvals(doc.digest) if entry is not None else []
+    if entry is None:
+        refusal = f"{doc.digest} is not a command {history_name(history_path)} records"
+    elif entry.state not in _APPROVED_STATES:
+        refusal = (f"command {doc.digest} is {entry.state}"
+                   + (f" (superseded by {entry.superseded_by})" if entry.superseded_by else "")
+                   + ": it holds no valid approval to export")
+    elif not approvals:
+        refusal = f"command {doc.digest} is {entry.state} but no approval of it is recorded"
+    else:
+        refusal = None
+    if refusal is not None:
+        click.echo(f"{NAME}: refused: {display_path(uplink_file)}: {refusal}", err=True)
+        return 1
+    latest = approvals[-1]
+    export = approval_path_for(uplink_file)
+    wanted = approval_bytes(uplink_path=uplink_file, uplink=doc, reviewer=latest.reviewer,
+                            approved_utc=latest.approved_utc)
+    if export.is_file() and _bytes_or_none(export) == wanted:
+        click.echo(f"{display_path(export)} is already the recorded approval's export")
+        return 0
+    atomic_write_bytes(export, wanted)
+    click.echo(f"wrote {display_path(export)} ({latest.reviewer}'s approval of "
+               f"{latest.approved_utc}, as {history_name(history_path)} records it)")
+    return 0
+
+
+def _bytes_or_none(path: Path) -> bytes | None:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None
 
 
 @command(f"{NAME} config", LEDGER_STATUSES, group=main, cmd_name="config")

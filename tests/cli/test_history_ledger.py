@@ -15,7 +15,7 @@ from epec_ground.cli.correct import main as correct_main
 from epec_ground.cli.history import main as history_main
 from epec_ground.cli.review import main as review_main
 from epec_ground.history import History
-from epec_ground.uplink import approval_path_for, read_uplink
+from epec_ground.uplink import approval_path_for, read_approval, read_uplink
 from tests.e2e.synthetic import (
     PairSpec,
     nearby_targets,
@@ -718,3 +718,48 @@ def test_a_command_issued_again_lists_no_void_approval(sol, tmp_path, history_ur
     (entry,) = [c for c in log(history) if c["digest"] == digest]
     assert entry["state"] == "approved" and entry["approved_by"] == ["dave"]
     assert invoke(history_main, "verify", "--history", history).exit_code == 0
+
+
+def test_an_approval_export_is_written_again_from_the_history(sol, tmp_path, history_uri):
+    """A workstation with the uplink file but not its ``.approval.yaml`` (lost, or copied
+    without it) gets the same bytes back from the approval the history records; a command
+    whose approval is void, or never approved, gets none."""
+    out, history = tmp_path / "out", history_uri
+    t1, digest = approved_t1(sol, out, history)
+    t2 = out / "uplink" / "MER1_sol0698_T2.yaml"
+    export = approval_path_for(t1)
+    original = export.read_bytes()
+
+    elsewhere = tmp_path / "workstation" / t1.name             # the file alone, elsewhere
+    elsewhere.parent.mkdir()
+    shutil.copy(t1, elsewhere)
+    written = invoke(history_main, "export-approval", elsewhere, "--history", history)
+    assert written.exit_code == 0, written.output
+    assert "bob's approval of" in written.stdout
+    assert approval_path_for(elsewhere).read_bytes() == original
+    export.unlink()
+    assert invoke(history_main, "export-approval", t1, "--history", history).exit_code == 0
+    assert export.read_bytes() == original
+    again = invoke(history_main, "export-approval", t1, "--history", history)
+    assert again.exit_code == 0 and "is already the recorded approval's export" in again.stdout
+    assert read_approval(export).uplink_digest == digest
+    before = log(history)
+
+    edited = tmp_path / "edited.yaml"                            # the approved T1, edited
+    text = t1.read_text()
+    assert text.count("tool: MB") == 1
+    edited.write_text(text.replace("tool: MB", "tool: MI"))
+    tampered = invoke(history_main, "export-approval", edited, "--history", history)
+    assert tampered.exit_code == 1 and "refused" in tampered.stderr
+    assert str(edited) in tampered.stderr and not approval_path_for(edited).exists()
+
+    prepared = invoke(history_main, "export-approval", t2, "--history", history)
+    assert prepared.exit_code == 1
+    assert "is prepared: it holds no valid approval to export" in prepared.stderr
+    assert not approval_path_for(t2).exists()
+    assert invoke(history_main, "revoke", t1, "--reason", "arm fault", "--by", "ops",
+                  "--history", history).exit_code == 0
+    void = invoke(history_main, "export-approval", elsewhere, "--history", history)
+    assert void.exit_code == 1 and "is revoked" in void.stderr
+    assert [c for c in log(history) if c["digest"] != digest] == [
+        c for c in before if c["digest"] != digest]             # nothing else changed
