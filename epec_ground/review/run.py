@@ -77,6 +77,9 @@ def _baseline(doc: UplinkDocument, history: History | None, against: str | Path 
             raise InputError(f"cannot compare against it: {exc.reason}", path=against) from exc
         diff = diff_commands(doc, other, f"--against {Path(against).name}", str(against),
                              other.checks)
+        if other.digest == doc.digest:
+            notes.append(f"--against {Path(against).name} is this same command (its digest): "
+                         "nothing differs by construction")
     elif history is not None:
         diff, note = history_baseline(doc, history, config.checks.vicinity_radius_m)
         if note:

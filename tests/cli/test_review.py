@@ -314,6 +314,9 @@ def test_diff_against_other_file_in_degrees_and_mm(tmp_path):
     worst = int(np.argmax(np.abs(joints_after - joints_before)))
     assert f"{math.degrees(joints_after[worst] - joints_before[worst]):+.4f}" in text
     assert "check changed: vicinity: FAIL → —" in text
+    assert "is this same command" not in text
+    itself = run(new, "--against", new, "--history", tmp_path / "none.sqlite").output
+    assert "--against new.yaml is this same command (its digest): nothing differs" in itself
 
 
 def test_bad_usage_and_unreadable_inputs_exit_2(tmp_path, uplink):
