@@ -259,13 +259,15 @@ def execute_command(uplinks, truth_path, out_dir, sol, verification_truth, unapp
     sol, target)."""
 
     def run():
+        from epec_ground.cli.batch import skip_approval_files
         from epec_ground.sim.rover import SyntheticRover
 
+        chosen = skip_approval_files(uplinks)       # uplink/*.yaml names the exports too
         rover = SyntheticRover.from_truth(truth_path)
         if not unapproved:
-            for uplink in uplinks:
+            for uplink in chosen:
                 _require_approval(uplink)
-        result = rover.execute(uplinks, truth_path, out_dir, sol=sol,
+        result = rover.execute(chosen, truth_path, out_dir, sol=sol,
                                verification_truth_path=verification_truth)
         rows = [p.to_dict() for p in result.placements]
         if as_json:

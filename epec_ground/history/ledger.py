@@ -260,8 +260,8 @@ class SolLedger:
             out.append(f"{head} target {target}: command {short(digest)} issued again "
                        "(current again; it needs a new approval)")
         for target, digest in self.revoked_again:
-            out.append(f"{head} target {target}: command {short(digest)} was revoked and is "
-                       "issued again unchanged: it stays revoked (no current command)")
+            out.append(f"{head} target {target}: command {short(digest)} was revoked and this "
+                       "run made it again unchanged: it stays revoked and is not written")
         for k in self.kept:
             instead = (f"this run's command {short(k.refused)} is not issued" if k.refused
                        else f"this run issued no command for the target ({k.reason})")
@@ -273,27 +273,40 @@ class SolLedger:
         return out
 
 
+def revoked_reason(digest: str) -> str:
+    """Why a target gets no command from a run that made its revoked command again."""
+    return (f"command {short(digest)} is revoked and this run made the same command again: "
+            "none is issued")
+
+
 def hold_on_board(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[str, Any]],
                   withdrawn: Mapping[str, str] | None, outcome: SolLedger
                   ) -> list[Mapping[str, Any]]:
     """The uplinks of a sol's run that may be issued: not one whose target's current command
-    has left the ground (``ON_BOARD``) under another digest. Those go to ``outcome.kept``;
-    so, when the run judged the whole sol (``withdrawn`` given: target -> reason), does every
-    other command of the sol that left the ground and that the run issues nothing for (its
-    file must stay)."""
+    has left the ground (``ON_BOARD``) under another digest (those go to ``outcome.kept``),
+    nor a revoked command made again unchanged (``outcome.revoked_again``: revoked means
+    not this command; its target gets none from this run). When the run judged the whole
+    sol (``withdrawn`` given: target -> reason), every other command of the sol that left
+    the ground and that the run issues nothing for goes to ``outcome.kept`` too (its file
+    must stay)."""
     on_board = {target: (digest, state, path) for digest, target, state, path in conn.execute(
         "SELECT digest, target_id, state, uplink_path FROM commands WHERE vehicle = ? AND "
         f"sol = ? AND state IN {_sql_list(ON_BOARD)} ORDER BY target_id",
         (vehicle, int(sol))).fetchall()}
+    revoked = {digest for digest, (state, _successor)
+               in _states(conn, [row["digest"] for row in uplinks]).items()
+               if state == "revoked"}
     issued, targets = [], set()
     for row in uplinks:
         targets.add(row["target_id"])
         held = on_board.get(row["target_id"])
-        if held is None or held[0] == row["digest"]:
-            issued.append(row)
-        else:
+        if held is not None and held[0] != row["digest"]:
             outcome.kept.append(Kept(row["target_id"], held[0], held[1], held[2],
                                      row["digest"]))
+        elif row["digest"] in revoked:
+            outcome.revoked_again.append((row["target_id"], row["digest"]))
+        else:
+            issued.append(row)
     if withdrawn is not None:
         for target, (digest, state, path) in on_board.items():
             if target not in targets:
@@ -312,6 +325,8 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
     prepared or approved command of every target the run issues none for is superseded with
     no successor (withdrawn), its approvals void."""
     if withdrawn is not None:
+        withdrawn = {**withdrawn, **{target: revoked_reason(digest)
+                                     for target, digest in outcome.revoked_again}}
         _withdraw(conn, vehicle, int(sol), withdrawn, {row["target_id"] for row in uplinks},
                   prepared_by, utc, outcome)
     if not uplinks:
@@ -326,9 +341,6 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
         mine = known.get(digest)
         if mine is not None and mine[0] in CURRENT:
             continue                                   # the same command again: idempotent
-        if mine is not None and mine[0] == "revoked":
-            outcome.revoked_again.append((target, digest))
-            continue
         earlier = current.get(target)
         if earlier is not None and earlier[0] != digest:
             old, state = earlier

@@ -138,9 +138,9 @@ def emit(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
                                pending=True, prepared_by=prepared_by,
                                config=(cfg_sha, config_json(config)),
                                withdrawn=_withdrawn(result))
-            if moved.kept:
-                uplinks, result = _keep_on_board(sm, decision, config, uplinks, out, report,
-                                                 moved)
+            if moved.kept or moved.revoked_again:
+                uplinks, result = _not_issued(sm, decision, config, uplinks, out, report,
+                                              moved)
         files = [u for u in uplinks if u is not None]
         try:
             _write_outputs(result, files, history, config, report,
@@ -192,17 +192,22 @@ def _sol_result(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
     return dataclasses.replace(result, summary=build_summary(result, sm))
 
 
-def _keep_on_board(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
-                   uplinks: list[_Uplink | None], out: Path, report: bool,
-                   moved) -> tuple[list[_Uplink | None], SolResult]:
-    """The uplinks and result once the history kept the commands that left the ground
-    (``SolLedger.kept``): the run's command of such a target is not written, and the
-    target says why (SPEC §5: one current command per target, and never a second beside
-    one the rover may hold)."""
-    refused = {k.refused: k for k in moved.kept if k.refused}
-    reasons = {k.target_id: k.target_reason() for k in refused.values()}
-    kept = [None if u is not None and u.record.digest in refused else u for u in uplinks]
-    return kept, _sol_result(sm, decision, config, kept, out, report, reasons)
+def _not_issued(sm: SolMeasurements, decision: SolDecision, config: EpecConfig,
+                uplinks: list[_Uplink | None], out: Path, report: bool,
+                moved) -> tuple[list[_Uplink | None], SolResult]:
+    """The uplinks and result once the history issued none for some targets: one whose
+    command left the ground (``SolLedger.kept``: never a second beside one the rover may
+    hold), one whose command is a revoked one made again (``SolLedger.revoked_again``).
+    The run's command of such a target is not written, and the target says why (SPEC §5:
+    one current command per target, and revoked means not this command)."""
+    from epec_ground.history.ledger import revoked_reason
+
+    reasons = {k.refused: (k.target_id, k.target_reason()) for k in moved.kept if k.refused}
+    reasons.update({digest: (target, revoked_reason(digest))
+                    for target, digest in moved.revoked_again})
+    kept = [None if u is not None and u.record.digest in reasons else u for u in uplinks]
+    return kept, _sol_result(sm, decision, config, kept, out, report,
+                             dict(reasons.values()))
 
 
 def _remove_voided_approvals(moved, out: Path) -> list[str]:

@@ -763,3 +763,39 @@ def test_an_approval_export_is_written_again_from_the_history(sol, tmp_path, his
     assert void.exit_code == 1 and "is revoked" in void.stderr
     assert [c for c in log(history) if c["digest"] != digest] == [
         c for c in before if c["digest"] != digest]             # nothing else changed
+
+
+def test_a_rerun_that_makes_a_revoked_command_again_issues_none(sol, tmp_path, history_uri):
+    """Revoked means not this command: a rerun whose judgement of a target is the revoked
+    command (same inputs, same operator) writes no file for it, the target is left without
+    a command (exit 1), and the current command an operator issued in between is withdrawn
+    (the latest run issued none), its file not overwritten by the revoked bytes."""
+    out, history = tmp_path / "out", history_uri
+    t1, _t2 = corrected_by_alice(sol, out, history)
+    revoked = read_uplink(t1).digest
+    assert invoke(history_main, "revoke", t1, "--reason", "arm fault", "--by", "ops",
+                  "--history", history).exit_code == 0
+
+    again = _rerun(sol, out, history, "alice")
+    assert again.exit_code == 1, again.output
+    assert (f"target T1: command {revoked[:19]}… was revoked and this run made it again "
+            "unchanged: it stays revoked and is not written") in again.stderr
+    assert not t1.exists()
+    summary = json.loads((out / "summary.json").read_text())
+    (t1_summary,) = [t for t in summary["targets"] if t["id"] == "T1"]
+    assert t1_summary["uplink"] is None
+    assert t1_summary["reasons"][0].startswith(f"command {revoked[:19]}… is revoked")
+    assert ("MER1", 698, "T1") not in current_per_target(log(history))
+
+    correct(sol, out, history, "carol")                         # another judgement: current
+    carols = read_uplink(t1).digest
+    assert carols != revoked and current_per_target(log(history))[("MER1", 698, "T1")] == [carols]
+    last = _rerun(sol, out, history, "alice")                   # the revoked one once more
+    assert last.exit_code == 1, last.output
+    assert not t1.exists()                                      # not the revoked bytes
+    assert (f"target T1: command {carols[:19]}… (prepared) withdrawn: this run issued no "
+            f"command for the target (command {revoked[:19]}… is revoked") in last.stderr
+    commands = log(history)
+    assert ("MER1", 698, "T1") not in current_per_target(commands)
+    assert {c["digest"]: c["state"] for c in commands}[carols] == "superseded"
+    assert invoke(history_main, "verify", "--history", history).exit_code == 0

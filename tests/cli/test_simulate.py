@@ -207,9 +207,15 @@ def test_execute_refuses_an_unapproved_uplink(tmp_path):
                                       f"{uplink.name}.approval.yaml): run epec-review "
                                       "--approve first, or give --unapproved")
     assert not (tmp_path / "v").exists()
-    write_approval(uplink, read_uplink(uplink), "bob", "2026-12-15T19:00:00Z")
+    approval = write_approval(uplink, read_uplink(uplink), "bob", "2026-12-15T19:00:00Z")
     approved = _run(["execute", str(uplink), "--truth", truth, "--out", str(tmp_path / "v")])
     assert approved.exit_code == 0, approved.output
+    # what uplink/*.yaml expands to: the approval export is skipped, as epec-review does
+    globbed = _run(["execute", str(uplink), str(approval), "--truth", truth, "--json"])
+    assert globbed.exit_code == 0, globbed.output
+    assert len(json.loads(globbed.output)["targets"]) == 1
+    only = _run(["execute", str(approval), "--truth", truth])
+    assert only.exit_code == 2 and "only approval files given" in only.output
 
 
 def test_execute_refuses_an_approval_of_another_version(tmp_path):
