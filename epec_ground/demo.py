@@ -4,6 +4,7 @@
 2. ``epec-correct --new-history``  the mission's first sol: detect the ring, triangulate,
                               check, write uplink files + report, start the history
 3. ``epec-review --approve``  a person's review of every uplink file before it goes out
+   ``epec-history mark-uplinked``  the ledger records each approved command sent
 4. ``epec-simulate execute``  the rover executes the approved commands; the next sol's downlink
 5. ``epec-correct``           the verification sol: the final error as the cameras see it
 6. ``epec-trend``             the mission history: trend, vector field, drift flags
@@ -29,6 +30,8 @@ BIN = Path(sys.executable).parent
 #: Two people per command (SPEC §4-§5): who prepares the uplinks, and who approves them.
 OPERATOR = "demo-operator"
 REVIEWER = "demo-reviewer"
+#: Who sends the approved commands to the rover (``epec-history mark-uplinked --by``).
+UPLINK_OPS = "demo-uplink"
 #: The demo's tables as the README shows them (``--readme README.md`` copies them in).
 TABLES_FILE = "readme-tables.md"
 #: What a demo folder holds; only such a folder is emptied before a new run.
@@ -118,6 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     if not approved:
         print("demo: no uplink passed review", file=sys.stderr)
         return 1
+    for uplink in approved:                      # sent: the ledger knows what left
+        _run("mark uplinked", ["epec-history", "mark-uplinked", str(uplink), "--by",
+                               UPLINK_OPS, "--history", str(history)], echo=False)
+    print(f"marked {len(approved)} approved uplinks uplinked (by {UPLINK_OPS})")
     execute = _run("execute", ["epec-simulate", "execute", *map(str, approved), "--truth",
                                str(truth), "--out", str(verify_downlink), "--sol",
                                str(verify_sol), "--json"], echo=False)

@@ -236,8 +236,8 @@ class SolLedger:
     revoked_again: list[tuple[str, str]] = field(default_factory=list)  # (target, digest)
     #: Commands that left the ground and stay current (``Kept``): files this run keeps.
     kept: list[Kept] = field(default_factory=list)
-    #: Commands a verification found executed although superseded or revoked:
-    #: (target, digest, state, sol of the verification).
+    #: Commands a verification found executed although superseded, revoked or never marked
+    #: uplinked: (target, digest, state, sol of the verification).
     executed_while: list[tuple[str, str, str, int]] = field(default_factory=list)
     #: Earlier sols whose commands a verification moved (their chain entries are due too).
     touched_sols: set[tuple[str, int]] = field(default_factory=set)
@@ -418,7 +418,9 @@ def record_verifications(conn: Any, vehicle: str, sol: int,
                          outcome: SolLedger) -> None:
     """A later sol's downlink imaged the arm at a command (paper Table IV): the command was
     ``executed``, and its measured final error makes it ``verified``. A superseded or
-    revoked command keeps its state (the events say it was executed all the same)."""
+    revoked command keeps its state (the events say it was executed all the same); one
+    never marked uplinked (prepared, approved) is verified, and, like those, named in a
+    WARNING line (``SolLedger.executed_while``): the ledger did not know it left."""
     for row in verifications:
         digest = row.get("uplink_digest")
         if not digest:
@@ -437,6 +439,10 @@ def record_verifications(conn: Any, vehicle: str, sol: int,
             conn.execute("UPDATE commands SET state = 'verified', verified_error_m = ?, "
                          "verified_sol = ?, updated_utc = ? WHERE digest = ?",
                          (new_error, int(sol), utc, digest))
+            if state not in ON_BOARD:               # the rover ran it: who sent it?
+                detail += f" (while {state}: never marked uplinked)"
+                outcome.executed_while.append((str(row.get("target_id") or "?"), digest,
+                                               f"{state}, never marked uplinked", int(sol)))
         else:
             conn.execute("UPDATE commands SET verified_error_m = ?, verified_sol = ?, "
                          "updated_utc = ? WHERE digest = ?", (new_error, int(sol), utc, digest))

@@ -286,6 +286,10 @@ def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_pat
                                history, "--json").stdout)["events"]
     assert [e["event"] for e in events][-2:] == ["executed", "verified"]
     assert "sol 701" in events[-1]["detail"]
+    # never approved nor marked uplinked, yet the rover ran it: the ledger says so
+    assert (f"WARNING command {t1.digest[:19]}… (target T1) was imaged executed in sol 701 "
+            "although it is prepared, never marked uplinked") in result.stderr
+    assert "never marked uplinked" in events[-2]["detail"]
     assert invoke(history_main, "verify", "--history", history).exit_code == 0
     text = invoke(history_main, "log", "--history", history, "--vehicle", "mer1")
     assert text.exit_code == 0 and "verified" in text.stdout
