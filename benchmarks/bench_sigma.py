@@ -26,7 +26,7 @@ centres of the two runs are compared bit for bit (the sigma changes, not the cen
 ``--estimate`` prints what the image-only sigma leaves unexplained per condition,
 ``sqrt(max(mean(e² - σ²), 0))`` per axis: the numbers the defaults were read from.
 
-Run: ``.venv/bin/python benchmarks/bench_sigma.py [--per-condition 60] [--seed 29]
+Run: ``.venv/bin/python benchmarks/bench_sigma.py [--per-condition 200] [--seed 29]
 [--renderers render2,render] [--estimate] [--rows FILE [--report-only]] [--write]``.
 """
 
@@ -340,15 +340,24 @@ rate): 0.010 px x rate⁻¹. A first `render2` with a field-independent, symmetr
 field-dependent, skewed aberration was added before any default was read, so that the
 second renderer is not kinder than a real lens.
 
-**What is left** (figures of the documented run, 60 scenes a condition). On `render2` the
-shipped sigma is within 0.8-1.25 on both axes for clean, noise, oblique and the 1, 2 and
-4 bpp wavelet images, on one axis for nominal (y 1.13), blur (x 0.83) and shadow (y 0.98).
-Above it (over-confident): **glare** 1.27 / 1.26 (2.30 in y before the added-light term, at
-30 scenes) and nominal x 1.32 (1.03-1.60). Below it (conservative): blur y 0.76 (0.61-0.90)
-and shadow x 0.79 (0.61-0.98). Every interval reaches the goal: none is outside it beyond
-the sampling of 60 scenes. On `render`, the renderer the detector was developed on, the
-sigma is conservative (0.38-1.04; the wavelet images 0.38-0.50: the compression term is
-`render2`'s).
+**200 scenes a condition (round 5).** At 60 scenes a condition (the section until round
+5, seed 29) 15 of 20 `render2` axes were within 0.8-1.25, none outside beyond its
+sampling: glare 1.27 / 1.26, nominal x 1.32, blur y 0.76 and shadow x 0.79 were out, each
+interval reaching the goal. Nothing in the detector changed; the section now runs 200
+scenes a condition (its first 60 are those scenes), which know a z RMS to about ±10 %:
+**19 of 20** within (table above); the over-confident axes of the 60 came back inside
+(glare 1.20 / 1.18, nominal x 1.21), and so did the conservative ones (blur 0.82 / 0.84,
+shadow x 0.85). A replicate on a seed never run before (`--per-condition 200 --seed 31
+--renderers render2`), the same code: 19 of 20 too, 0.78-1.17, glare 1.17 / 1.15,
+nominal 1.01 / 0.91, shadow 1.06 / 1.05.
+
+**What is left** (figures of the documented run, 200 scenes a condition). On `render2` the
+one axis outside the goal is on the conservative side: the 1 bpp wavelet images' y, 0.79
+(0.70-0.87; seed 31: 0.78, 0.70-0.87), its x 0.89: the compression term states 1 bpp a
+little more than its error on this renderer, and nothing was changed to fit it. The
+over-confident end is glare (1.20 / 1.18) and nominal x (1.21), within the goal. On
+`render`, the renderer the detector was developed on, the sigma is conservative (0.35-0.98;
+the wavelet images 0.35-0.52: the compression term is `render2`'s).
 Speed: the centre is untouched; `cov_px2` gains a few scalar operations on its diagonal (a
 few µs of a ~0.7 ms detection).
 """
@@ -356,7 +365,7 @@ few µs of a ~0.7 ms detection).
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--per-condition", type=int, default=60)
+    parser.add_argument("--per-condition", type=int, default=200)
     parser.add_argument("--seed", type=int, default=29)
     parser.add_argument("--renderers", default="render2,render")
     parser.add_argument("--estimate", action="store_true",
