@@ -1009,7 +1009,7 @@ class History:
         """``revoked`` or ``uplinked`` (``epec-history revoke | mark-uplinked``), in one
         transaction with its chain entry; ``ledger.LedgerRefusal`` when its state does not
         allow it or its sol fails the hash chain (a new entry would seal the tampered rows),
-        ``HistoryError`` when the history records no such command."""
+        and when the history records no such command."""
         conn = self._conn
         with self._write_transaction():
             self._refuse_unless_intact(conn.execute(
@@ -1019,8 +1019,9 @@ class History:
             ledger.ensure_command(conn, digest, now_utc())
             try:
                 vehicle, sol = ledger.transition(conn, digest, wanted, by, detail, now_utc())
-            except LookupError:
-                raise HistoryError(f"no recorded command {digest}", path=self.path) from None
+            except LookupError:             # refused, exit 1, as show's (SPEC §9)
+                raise ledger.LedgerRefusal(f"{digest} is not a command this history "
+                                           "records") from None
             chain.append(conn, vehicle, sol, self.key, now_utc())
 
     @_guarded

@@ -748,6 +748,13 @@ def test_an_approval_export_is_written_again_from_the_history(sol, tmp_path, his
     assert again.exit_code == 0 and "is already the recorded approval's export" in again.stdout
     assert read_approval(export).uplink_digest == digest
     before = log(history)
+    other = tmp_path / "other.sqlite"                       # a history without the command
+    History.open(other).close()
+    for asked in (["show"], ["export-approval"], ["mark-uplinked", "--by", "ops"],
+                  ["revoke", "--reason", "x", "--by", "ops"]):
+        unknown = invoke(history_main, asked[0], t1, *asked[1:], "--history", other)
+        assert unknown.exit_code == 1, (asked, unknown.output)   # SPEC §9: not recorded
+        assert f"{digest} is not a command" in unknown.stderr
 
     edited = tmp_path / "edited.yaml"                            # the approved T1, edited
     text = t1.read_text()
