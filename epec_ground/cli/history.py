@@ -12,8 +12,9 @@
 ``log``/``show``/``config --show``/``export-approval`` open the history read-only
 (``export-approval`` writes ``<uplink>.approval.yaml`` again from the approval the history
 records, byte for byte the export ``epec-review --approve`` wrote when the file has its own
-name, for a workstation that has the uplink file but lost or never had its export); ``revoke``, ``mark-uplinked``
-and ``config --set`` change it in one transaction with its chain entry. Exit status of the
+name, for a workstation that has the uplink file but lost or never had its export);
+``revoke``, ``mark-uplinked`` and ``config --set`` change it in one transaction with its
+chain entry. Exit status of the
 ledger commands: 0 done; 1 refused (the command's state does not allow it, naming its state
 and successor) or not recorded; 2 bad usage or a history that cannot be read.
 
@@ -328,8 +329,9 @@ def export_approval(uplink_file, history_path):
 def _export_approval(uplink_file: Path, history_path) -> int:
     """``<uplink>.approval.yaml`` beside ``uplink_file`` from the history's latest approval of
     its command (reviewer and time as recorded: the bytes ``epec-review --approve`` wrote,
-    for a file of the uplink's own name; the export names the file it lies beside). Refused (exit 1) for an edited file, a command the history does not record, one
-    no longer approved (prepared, superseded, revoked: its approvals are void) or without a
+    for a file of the uplink's own name; the export names the file it lies beside).
+    Refused (exit 1) for an edited file, a command the history does not record, one no
+    longer approved (prepared, superseded, revoked: its approvals are void) or without a
     recorded approval. The history is not changed."""
     from epec_ground.base.errors import TamperError, display_path
     from epec_ground.base.fileio import atomic_write_bytes
