@@ -270,6 +270,11 @@ MUTANTS = [
     M("L5", "ledger", "checks", "a command issued again keeps its void approvals",
       '            conn.execute("DELETE FROM approvals WHERE digest = ?", (digest,))',
       "            pass"),
+    M("L6", "ledger", "command", "a revoked command made again is issued (its file written)",
+      '        elif row["digest"] in revoked:', "        elif False:"),
+    M("L7", "ledger", "checks", "a command never marked uplinked verified without a warning",
+      "            if state not in ON_BOARD:               # the rover ran it: who sent it?",
+      "            if False:"),
     # --- uplink files -------------------------------------------------------------------
     M("U1", "uplink_digest", "checks", "digest mismatch not raised",
       "    if trailer_line(content)[1] != recorded:\n        raise TamperError",
