@@ -43,7 +43,7 @@ from epec_ground.cli._common import (
     to_json,
     vehicle_name,
 )
-from epec_ground.history.ledger import STATES
+from epec_ground.history.ledger import ON_BOARD, STATES
 
 NAME = "epec-history"
 EXIT_STATUSES = exit_status_help("0  intact", "1  a problem found (each named on stdout)",
@@ -315,7 +315,7 @@ def mark_uplinked(uplink_file, by, history_path):
 
 
 #: A command in one of these holds a valid approval: it may have an export.
-_APPROVED_STATES = ("approved", "uplinked", "executed", "verified")
+_APPROVED_STATES = ("approved", *ON_BOARD)
 
 
 @command(f"{NAME} export-approval", LEDGER_STATUSES, group=main, cmd_name="export-approval")
@@ -332,7 +332,10 @@ def _export_approval(uplink_file: Path, history_path) -> int:
     for a file of the uplink's own name; the export names the file it lies beside).
     Refused (exit 1) for an edited file, a command the history does not record, one no
     longer approved (prepared, superseded, revoked: its approvals are void) or without a
-    recorded approval. The history is not changed."""
+    recorded approval, or when the history fails its hash chain for the command's sol. The
+    history is not changed (nor told where the export went: revoking the command later
+    removes the exports it knows of and those beside the file named, not a copy
+    elsewhere)."""
     from epec_ground.base.errors import TamperError, display_path
     from epec_ground.base.fileio import atomic_write_bytes
     from epec_ground.history import History
@@ -346,8 +349,14 @@ def _export_approval(uplink_file: Path, history_path) -> int:
     with History.open(history_path, create=False, read_only=True) as history:
         entry = history.command(doc.digest)
         approvals = history.approvals(doc.digest) if entry is not None else []
+        # an export is what the rover's stand-in trusts: only from rows the chain seals
+        problems = [] if entry is None else \
+            history.verify_chain({(entry.vehicle, int(entry.sol))})[0]
     if entry is None:
         refusal = f"{doc.digest} is not a command {history_name(history_path)} records"
+    elif problems:
+        refusal = (f"{history_name(history_path)} fails its hash chain for {entry.vehicle} "
+                   f"sol {entry.sol}: {problems[0]} (epec-history verify)")
     elif entry.state not in _APPROVED_STATES:
         refusal = (f"command {doc.digest} is {entry.state}"
                    + (f" (superseded by {entry.superseded_by})" if entry.superseded_by else "")
@@ -363,7 +372,7 @@ def _export_approval(uplink_file: Path, history_path) -> int:
     export = approval_path_for(uplink_file)
     wanted = approval_bytes(uplink_path=uplink_file, uplink=doc, reviewer=latest.reviewer,
                             approved_utc=latest.approved_utc)
-    if export.is_file() and _bytes_or_none(export) == wanted:
+    if _bytes_or_none(export) == wanted:
         click.echo(f"{display_path(export)} is already the recorded approval's export")
         return 0
     atomic_write_bytes(export, wanted)

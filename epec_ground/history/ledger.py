@@ -237,15 +237,16 @@ class SolLedger:
     #: Commands that left the ground and stay current (``Kept``): files this run keeps.
     kept: list[Kept] = field(default_factory=list)
     #: Commands a verification found executed although superseded, revoked or never marked
-    #: uplinked: (target, digest, state, sol of the verification).
+    #: uplinked: (target, digest, what it is or was, sol of the verification).
     executed_while: list[tuple[str, str, str, int]] = field(default_factory=list)
     #: Earlier sols whose commands a verification moved (their chain entries are due too).
     touched_sols: set[tuple[str, int]] = field(default_factory=set)
 
     def lines(self) -> list[str]:
         """One line per command superseded or withdrawn (and the approvals that voided), per
-        command issued again, per revoked command issued again, per command kept because it
-        left the ground, per command executed although superseded or revoked."""
+        command issued again, per revoked command made again, per command kept because it
+        left the ground, per command executed although superseded, revoked or never marked
+        uplinked."""
         head = f"{self.vehicle} sol {self.sol}"
         out = []
         for s in self.superseded:
@@ -269,7 +270,7 @@ class SolLedger:
                        f"{k.state} and stays current; {instead}")
         for target, digest, state, sol in self.executed_while:
             out.append(f"{head}: WARNING command {short(digest)} (target {target}) was imaged "
-                       f"executed in sol {sol} although it is {state}: check what was uplinked")
+                       f"executed in sol {sol} although it {state}: check what was uplinked")
         return out
 
 
@@ -341,6 +342,8 @@ def record_issued(conn: Any, vehicle: str, sol: int, uplinks: Sequence[Mapping[s
         mine = known.get(digest)
         if mine is not None and mine[0] in CURRENT:
             continue                                   # the same command again: idempotent
+        if mine is not None and mine[0] == "revoked":
+            continue               # never issued again (hold_on_board set it aside already)
         earlier = current.get(target)
         if earlier is not None and earlier[0] != digest:
             old, state = earlier
@@ -440,15 +443,17 @@ def record_verifications(conn: Any, vehicle: str, sol: int,
                          "verified_sol = ?, updated_utc = ? WHERE digest = ?",
                          (new_error, int(sol), utc, digest))
             if state not in ON_BOARD:               # the rover ran it: who sent it?
-                detail += f" (while {state}: never marked uplinked)"
+                was = ("prepared, never approved nor marked uplinked" if state == "prepared"
+                       else f"{state}, never marked uplinked")
+                detail += f" (while {was})"
                 outcome.executed_while.append((str(row.get("target_id") or "?"), digest,
-                                               f"{state}, never marked uplinked", int(sol)))
+                                               f"was {was}; now verified", int(sol)))
         else:
             conn.execute("UPDATE commands SET verified_error_m = ?, verified_sol = ?, "
                          "updated_utc = ? WHERE digest = ?", (new_error, int(sol), utc, digest))
             detail += f" (while {state})"
-            outcome.executed_while.append((str(row.get("target_id") or "?"), digest, state,
-                                           int(sol)))
+            outcome.executed_while.append((str(row.get("target_id") or "?"), digest,
+                                           f"is {state}", int(sol)))
         if state not in ("executed", "verified"):
             _event(conn, digest, utc, "executed", None, detail)
         _event(conn, digest, utc, "verified", None,

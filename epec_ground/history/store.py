@@ -472,8 +472,10 @@ class History:
         command; the earlier prepared or approved command of every target the run issues
         none for is withdrawn (None: a caller recording part of a sol). An uplink whose
         target's command already left the ground (uplinked, executed, verified) under
-        another digest is not recorded (``SolLedger.kept``: the caller must not write its
-        file). Returns what the ledger did (``SolLedger.lines``)."""
+        another digest is not recorded (``SolLedger.kept``), nor is a revoked command made
+        again (``SolLedger.revoked_again``; its target's other current command is withdrawn):
+        the caller must not write their files. Returns what the ledger did
+        (``SolLedger.lines``)."""
         camera_rows = [{"sha256": k, "model_json": json.dumps(dict(v), sort_keys=True)}
                        for k, v in (camera_models or {}).items()]
         obs_rows = [self._observation_row(o, vehicle, int(sol)) for o in observations]

@@ -288,8 +288,9 @@ def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_pat
     assert "sol 701" in events[-1]["detail"]
     # never approved nor marked uplinked, yet the rover ran it: the ledger says so
     assert (f"WARNING command {t1.digest[:19]}… (target T1) was imaged executed in sol 701 "
-            "although it is prepared, never marked uplinked") in result.stderr
-    assert "never marked uplinked" in events[-2]["detail"]
+            "although it was prepared, never approved nor marked uplinked; now verified") \
+        in result.stderr
+    assert "never approved nor marked uplinked" in events[-2]["detail"]
     assert invoke(history_main, "verify", "--history", history).exit_code == 0
     text = invoke(history_main, "log", "--history", history, "--vehicle", "mer1")
     assert text.exit_code == 0 and "verified" in text.stdout
@@ -320,9 +321,15 @@ def test_ledger_changes_refuse_a_history_that_fails_its_chain(sol, tmp_path, his
     conn = raw_connection(history)
     try:
         conn.execute("UPDATE commands SET state = 'approved' WHERE target_id = 'T2'")
+        conn.execute("INSERT INTO approvals (digest, reviewer, approved_utc, approval_path) "
+                     "VALUES (?, 'mallory', '2026-12-25T01:00:00Z', '/x')",
+                     (read_uplink(t2).digest,))
     finally:
         conn.close()
     assert invoke(history_main, "verify", "--history", history).exit_code == 1
+    exported = invoke(history_main, "export-approval", t2, "--history", history)
+    assert exported.exit_code == 1 and "fails its hash chain" in exported.stderr
+    assert not approval_path_for(t2).exists()               # nothing the rover would trust
     sent = invoke(history_main, "mark-uplinked", t2, "--by", "ops", "--history", history)
     assert sent.exit_code == 1 and "fails its hash chain" in sent.stderr, sent.output
     revoked = invoke(history_main, "revoke", t2, "--reason", "x", "--by", "ops",
@@ -335,7 +342,7 @@ def test_ledger_changes_refuse_a_history_that_fails_its_chain(sol, tmp_path, his
     assert configured.exit_code == 1 and "fails its hash chain" in configured.stderr
     assert invoke(history_main, "verify", "--history", history).exit_code == 1   # not sealed
     (entry,) = [c for c in log(history) if c["target_id"] == "T2"]
-    assert entry["state"] == "approved" and entry["approved_by"] == []
+    assert entry["state"] == "approved" and entry["approved_by"] == ["mallory"]
 
 
 def test_an_edited_uplink_file_is_not_marked_uplinked_or_shown(sol, tmp_path, history_uri):
