@@ -223,7 +223,7 @@ EXIT_STATUSES = exit_status_help(
 @click.option("--arm", "arm_source", help="Arm model: MER1, MER2 or a YAML file "
               "(default: the vehicle named in the uplink).")
 @click.option("--downlink-root", "downlink_roots", multiple=True,
-              type=click.Path(path_type=Path, file_okay=False),
+              type=click.Path(path_type=Path, file_okay=False, exists=True),
               help="An archive folder to find the uplinks' products and targets files in, "
                    "by sha256 (repeatable; also EPEC_ARCHIVE, ':'-separated).")
 @click.option("--approve", is_flag=True, help="Approve each command whose checks all pass.")

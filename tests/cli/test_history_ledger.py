@@ -192,6 +192,10 @@ def test_review_from_another_folder_with_the_archive_moved(sol, tmp_path, monkey
 
     found = invoke(review_main, t1, "--history", history, "--downlink-root", archive, "--json")
     assert found.exit_code == 0, found.stdout
+    mistyped = invoke(review_main, t1, "--history", history, "--downlink-root",
+                      tmp_path / "archiv")                  # bad usage, not a silent miss
+    assert mistyped.exit_code == 2 and "archiv" in mistyped.output
+    assert "does not exist" in mistyped.output
     monkeypatch.setenv("EPEC_ARCHIVE", f"{tmp_path / 'nothing'}:{archive}")
     assert invoke(review_main, t1, "--history", history).exit_code == 0
 
