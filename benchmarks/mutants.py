@@ -257,10 +257,10 @@ MUTANTS = [
       "            if now != EMPTY_ROWS_SHA256:", "            if False:"),
     # --- the command ledger -------------------------------------------------------------
     M("L1", "ledger", "checks", "a rerun that rejects a target leaves its command current",
-      "\"AND state IN ('prepared', 'approved') ORDER BY target_id\"",
+      'f"AND state IN {_sql_list(_WITHDRAWABLE)} ORDER BY target_id"',
       "\"AND state IN ('none') ORDER BY target_id\""),
     M("L2", "ledger", "checks", "a rerun replaces a command that left the ground",
-      "        if held is None or held[0] == row[\"digest\"]:", "        if True:"),
+      "        if held is not None and held[0] != row[\"digest\"]:", "        if False:"),
     M("L3", "ledger", "checks", "a rerun supersedes no approved command",
       "        if earlier is not None and earlier[0] != digest:",
       "        if earlier is not None and earlier[0] != digest and earlier[1] != 'approved':"),
