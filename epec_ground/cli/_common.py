@@ -4,7 +4,8 @@ error becomes one line on stderr and an exit status (SPEC §4, §5).
 Exit statuses: whatever ``run()`` returns (0 or 1 by the command's own rules); 2 for bad
 usage, for input that cannot be read (``EpecError``, ``CameraModelError``) and for an
 internal error (SPEC knows only 0, 1 and 2; ``EPEC_DEBUG=1`` re-raises it to show the
-traceback); 130 when interrupted.
+traceback); 130 when interrupted; 141 (the shell's 128 + SIGPIPE), and no line, when the
+reader of stdout has gone (``epec-history log | head``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from epec_ground.base.fileio import os_reason
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141
 
 #: The mission history every command reads by default, and the variable that names it.
 DEFAULT_HISTORY = "epec-history.sqlite"
@@ -80,7 +82,14 @@ def make_console():
     """A rich console on stdout: no colour when ``NO_COLOR`` is set, no highlighting, and,
     when stdout is not a terminal, tables at a fixed width and lines of text never broken
     (a path in "APPROVED ... → PATH" stays on its line for ``grep``)."""
-    from rich.console import Console
+    from rich.console import Console as RichConsole
+
+    class Console(RichConsole):
+        def on_broken_pipe(self) -> None:
+            """Stdout's reader has gone: ``run_guarded`` ends the run as for any other
+            print (exit 141, no line), not rich's exit 1 (a command's "refused")."""
+            self.quiet = True
+            raise BrokenPipeError
 
     no_color = bool(os.environ.get("NO_COLOR"))
     console = Console(no_color=no_color, highlight=False)
@@ -206,6 +215,9 @@ def run_guarded(name: str, run: Callable[[], int | None],
     use_writable_matplotlib_config()
     try:
         code = run() or 0
+    except BrokenPipeError:
+        _quiet_stdout()
+        sys.exit(EXIT_BROKEN_PIPE)
     except (EpecError, CameraModelError) as exc:
         message, code = str(exc), EXIT_BAD_INPUT
     except OSError as exc:
@@ -227,6 +239,17 @@ def run_guarded(name: str, run: Callable[[], int | None],
         if json_error is not None:
             click.echo(to_json(json_error(f"{name}: {message}")))
     sys.exit(code)
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at the null device: its reader has gone (``| head``), and the
+    interpreter's last flush at exit must not fail on it a second time."""
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+    except (AttributeError, ValueError, OSError):
+        pass
 
 
 def to_json(value: Any) -> str:

@@ -95,3 +95,26 @@ def test_vehicle_option_is_spelt_as_the_products_spell_it(tmp_path):
     for command in (correct.main, trend.main):
         option = next(p for p in command.params if p.name == "vehicle")
         assert option.callback is vehicle_name
+
+
+@pytest.mark.parametrize("printer", ["click.echo(line)", "make_console().print(line)"])
+def test_a_reader_that_goes_away_ends_the_run_quietly(printer):
+    """``epec-history config --show | head -1`` printed "epec-history config: Broken pipe"
+    and exited 2 (bad input); through rich's console, 1 (a command's "refused")."""
+    import subprocess
+    import sys
+
+    child = ("import click\n"
+             "from epec_ground.cli._common import make_console, run_guarded\n"
+             "def run():\n"
+             "    for n in range(200000):\n"
+             "        line = f'line {n}'\n"
+             f"        {printer}\n"
+             "run_guarded('epec-x', run)\n")
+    proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    assert proc.stdout.readline() == b"line 0\n"
+    proc.stdout.close()
+    stderr = proc.stderr.read()
+    assert proc.wait(timeout=60) == 141
+    assert stderr == b""
