@@ -168,6 +168,18 @@ def vehicle_name(_ctx: Any, _param: Any, value: str | None) -> str | None:
     return None if value is None else value.strip().upper()
 
 
+def note_unknown_vehicle(name: str, history: Any, vehicle: str | None,
+                         history_path: Any) -> None:
+    """A ``--vehicle`` the history records no sol of (a typo, ``MER3``) gets one note on
+    stderr naming those it does record: an empty table alone reads as "nothing yet"."""
+    if vehicle is None:
+        return
+    known = history.vehicles()
+    if vehicle not in known:
+        click.echo(f"{name}: note: {history_name(history_path)} records no sol of {vehicle} "
+                   f"(it records {', '.join(known) or 'none'})", err=True)
+
+
 def os_error_line(exc: OSError) -> str:
     """One line for an ``OSError`` no reader turned into an ``EpecError``: the file (escaped,
     an overlong one shortened) and the reason; a path over the system's limit and a full

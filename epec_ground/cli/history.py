@@ -39,6 +39,7 @@ from epec_ground.cli._common import (
     history_name,
     history_option,
     make_console,
+    note_unknown_vehicle,
     run_guarded,
     to_json,
     vehicle_name,
@@ -139,6 +140,7 @@ def _log(history_path, vehicle, from_sol, to_sol, state, as_json) -> int:
     check_sol_range(from_sol, to_sol)
     with History.open(history_path, create=False, read_only=True) as history:
         commands = history.commands(vehicle, from_sol, to_sol, state)
+        note_unknown_vehicle(f"{NAME} log", history, vehicle, history_path)
     if as_json:      # one object a line: the C encoder (indent= is pure Python, 5x slower)
         import json
 

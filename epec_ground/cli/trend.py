@@ -26,6 +26,7 @@ from epec_ground.cli._common import (
     history_name,
     history_option,
     make_console,
+    note_unknown_vehicle,
     run_guarded,
     to_json,
     vehicle_name,
@@ -126,6 +127,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
                                                                   strict=True)}
                                | {(v.vehicle, int(v.sol)) for v in verifications})
         stated = stated_placements(verifications, history)
+        note_unknown_vehicle(NAME, history, vehicle, history_path)
     result = compute_trend(arrays, verifications, config.trend)
     outputs = write_outputs(result, arrays, verifications, out_dir, stated)
     residuals = None

@@ -699,6 +699,12 @@ class History:
         return chain.sols_between(self._conn, vehicle, from_sol, to_sol)
 
     @_guarded
+    def vehicles(self) -> list[str]:
+        """The vehicles the history records a sol of (its chain entries), sorted."""
+        return sorted(str(v) for (v,) in self._conn.execute(
+            f"SELECT DISTINCT vehicle FROM {chain.CHAIN_TABLE}").fetchall())
+
+    @_guarded
     def latest_sol(self, vehicle: str) -> int | None:
         """The newest sol the history records for ``vehicle`` (None: none)."""
         found = self.sols_between(vehicle)

@@ -298,6 +298,10 @@ def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_pat
     assert invoke(history_main, "verify", "--history", history).exit_code == 0
     text = invoke(history_main, "log", "--history", history, "--vehicle", "mer1")
     assert text.exit_code == 0 and "verified" in text.stdout
+    assert "note" not in text.stderr
+    typo = invoke(history_main, "log", "--history", history, "--vehicle", "MER3")
+    assert typo.exit_code == 0 and "0 command(s)" in typo.stdout
+    assert "records no sol of MER3 (it records MER1)" in typo.stderr
 
 
 def test_log_filters_and_an_empty_history(tmp_path, history_uri):

@@ -91,6 +91,16 @@ def test_filters(history_path, tmp_path):
     assert out["records"] == 40 and out["drift"] == []
 
 
+
+def test_a_vehicle_the_history_does_not_record_is_named(history_path, tmp_path):
+    """``--vehicle MER3`` (a typo) was an empty table, exit 0, and nothing else."""
+    result = run("--history", history_path, "--out", tmp_path, "--json", "--vehicle", "mer3")
+    assert result.exit_code == 0 and json.loads(result.stdout)["records"] == 0
+    assert "records no sol of MER3 (it records MER1, MER2)" in result.stderr
+    assert "note" not in run("--history", history_path, "--out", tmp_path,
+                             "--vehicle", "MER2").stderr
+
+
 def test_bad_usage_and_unreadable_history(history_path, tmp_path):
     assert run("--history", history_path, "--from-sol", 9, "--to-sol", 3).exit_code == 2
     missing = run("--history", tmp_path / "none.sqlite", "--out", tmp_path)
