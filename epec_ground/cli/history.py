@@ -44,7 +44,7 @@ from epec_ground.cli._common import (
     to_json,
     vehicle_name,
 )
-from epec_ground.history.ledger import ON_BOARD, STATES
+from epec_ground.history.ledger import HOLDS_APPROVAL, STATES
 
 NAME = "epec-history"
 EXIT_STATUSES = exit_status_help("0  intact", "1  a problem found (each named on stdout)",
@@ -316,8 +316,6 @@ def mark_uplinked(uplink_file, by, history_path):
                 lambda: _move(uplink_file, "uplinked", by, "sent to the rover", history_path))
 
 
-#: A command in one of these holds a valid approval: it may have an export.
-_APPROVED_STATES = ("approved", *ON_BOARD)
 
 
 @command(f"{NAME} export-approval", LEDGER_STATUSES, group=main, cmd_name="export-approval")
@@ -359,7 +357,7 @@ def _export_approval(uplink_file: Path, history_path) -> int:
     elif problems:
         refusal = (f"{history_name(history_path)} fails its hash chain for {entry.vehicle} "
                    f"sol {entry.sol}: {problems[0]} (epec-history verify)")
-    elif entry.state not in _APPROVED_STATES:
+    elif entry.state not in HOLDS_APPROVAL:
         refusal = (f"command {doc.digest} is {entry.state}"
                    + (f" (superseded by {entry.superseded_by})" if entry.superseded_by else "")
                    + ": it holds no valid approval to export")

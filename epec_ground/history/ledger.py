@@ -47,6 +47,8 @@ CURRENT = STATES[:5]
 ON_BOARD = ("uplinked", "executed", "verified")
 #: Commands a rerun may withdraw: approved or prepared, not yet on board.
 _WITHDRAWABLE = ("prepared", "approved")
+#: A command in one of these holds a valid approval (``epec-history export-approval``).
+HOLDS_APPROVAL = ("approved", *ON_BOARD)
 
 
 def _sql_list(states: tuple[str, ...]) -> str:
@@ -438,6 +440,7 @@ def record_verifications(conn: Any, vehicle: str, sol: int,
                 and abs(float(error) - new_error) == 0.0:
             continue                                   # the same verification again
         detail = f"imaged at the command's joints in {vehicle} sol {sol}"
+        target = str(row.get("target_id") or "?")
         if state in CURRENT:
             conn.execute("UPDATE commands SET state = 'verified', verified_error_m = ?, "
                          "verified_sol = ?, updated_utc = ? WHERE digest = ?",
@@ -446,14 +449,13 @@ def record_verifications(conn: Any, vehicle: str, sol: int,
                 was = ("prepared, never approved nor marked uplinked" if state == "prepared"
                        else f"{state}, never marked uplinked")
                 detail += f" (while {was})"
-                outcome.executed_while.append((str(row.get("target_id") or "?"), digest,
-                                               f"was {was}; now verified", int(sol)))
+                outcome.executed_while.append((target, digest, f"was {was}; now verified",
+                                               int(sol)))
         else:
             conn.execute("UPDATE commands SET verified_error_m = ?, verified_sol = ?, "
                          "updated_utc = ? WHERE digest = ?", (new_error, int(sol), utc, digest))
             detail += f" (while {state})"
-            outcome.executed_while.append((str(row.get("target_id") or "?"), digest,
-                                           f"is {state}", int(sol)))
+            outcome.executed_while.append((target, digest, f"is {state}", int(sol)))
         if state not in ("executed", "verified"):
             _event(conn, digest, utc, "executed", None, detail)
         _event(conn, digest, utc, "verified", None,
