@@ -131,7 +131,7 @@ class DetectorConfig(_Section):
     min_peak_curvature: float = Field(0.0, ge=0)
     model_floor_px: Pixels(0.0, 1.0) = 0.008
     model_floor_width_px: Pixels(0.1, 20.0) = 1.3
-    compression_sigma_px: Pixels(0.0, 10.0) = 0.010
+    compression_sigma_px: Pixels(0.0, 10.0) = 0.0065
     compression_rate_exponent: float = Field(1.0, ge=0.0, le=4.0)
 
     def judge_metrics(self, score: float, contrast: float, aspect_error: float
