@@ -227,9 +227,12 @@ def run_guarded(name: str, run: Callable[[], int | None],
     use_writable_matplotlib_config()
     try:
         code = run() or 0
-    except BrokenPipeError:
-        _quiet_stdout()
-        sys.exit(EXIT_BROKEN_PIPE)
+    except BrokenPipeError as exc:
+        if not _stdout_reader_gone():          # another pipe (a worker's): a real failure
+            message, code = os_error_line(exc), EXIT_BAD_INPUT
+        else:
+            _quiet_stdout()
+            sys.exit(EXIT_BROKEN_PIPE)
     except (EpecError, CameraModelError) as exc:
         message, code = str(exc), EXIT_BAD_INPUT
     except OSError as exc:
@@ -251,6 +254,20 @@ def run_guarded(name: str, run: Callable[[], int | None],
         if json_error is not None:
             click.echo(to_json(json_error(f"{name}: {message}")))
     sys.exit(code)
+
+
+def _stdout_reader_gone() -> bool:
+    """Whether stdout is a pipe whose reader has closed it (poll says POLLERR): only then
+    is a ``BrokenPipeError`` the end of the output rather than a failure to report."""
+    import select
+
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP)
+                   for _fd, events in poller.poll(0))
+    except (AttributeError, ValueError, OSError):
+        return False
 
 
 def _quiet_stdout() -> None:

@@ -118,3 +118,15 @@ def test_a_reader_that_goes_away_ends_the_run_quietly(printer):
     stderr = proc.stderr.read()
     assert proc.wait(timeout=60) == 141
     assert stderr == b""
+
+
+def test_a_broken_pipe_that_is_not_stdout_is_reported(capsys):
+    """Only a closed stdout ends the run quietly: a pipe to anything else failing is an
+    error line, exit 2."""
+    def run():
+        raise BrokenPipeError(32, "Broken pipe")
+
+    with pytest.raises(SystemExit) as stop:
+        run_guarded("epec-x", run)
+    assert stop.value.code == 2
+    assert capsys.readouterr().err == "epec-x: Broken pipe\n"
