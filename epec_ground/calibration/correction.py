@@ -24,6 +24,7 @@ calibrated inverse kinematics give the joints.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -140,11 +141,14 @@ def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_
 
 
 def fallback_command_correction(doc: CalibrationFile, target, nominal_arm,
-                                config: EpecConfig, *, seed=None, gravity=None, sol=None
+                                config: EpecConfig, *, seed=None, gravity=None, sol=None,
+                                contradicted: Sequence[str] = ()
                                 ) -> tuple[np.ndarray | None, list[Check]]:
     """:func:`calibration_only_correction` through the file's own nominal cameras; a
     failed ``calibration_consistency`` naming the sol-level test ``sol`` when it failed
-    (the sol says the calibration is stale)."""
+    (the sol says the calibration is stale), and one naming the sol's pairs that
+    ``contradicted`` it (``"<left product> <check> <value>"``: measured and rejected by a
+    geometric check, ``pipeline.decide.calibration_contradictions``)."""
     left, right = doc.nominal_cameras()
     try:
         cal = calibrated_models(doc, nominal_arm, left, right)
@@ -155,6 +159,11 @@ def fallback_command_correction(doc: CalibrationFile, target, nominal_arm,
     if sol is not None and not sol.consistent:
         checks.append(Check("calibration_consistency", False, sol.mahalanobis2, sol.limit2,
                             f"({_sol_words(sol)}; commanded from the calibration alone); "
+                            f"calibration {cal_id(cal)}"))
+    if contradicted:
+        checks.append(Check("calibration_consistency", False, None, None,
+                            f"(the sol's own pairs contradict it: {', '.join(contradicted)}; "
+                            f"none is commanded from the calibration alone); "
                             f"calibration {cal_id(cal)}"))
     return correction, checks
 

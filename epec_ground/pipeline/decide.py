@@ -30,7 +30,7 @@ from epec_ground.calibration.selection import (
     calibration_warnings,
     recorded_calibration,
 )
-from epec_ground.checks import Check, check_vicinity
+from epec_ground.checks import Check, check_vicinity, format_check_quantity
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
@@ -299,7 +299,8 @@ def _fallback_command(target: Target, fallback, mine, observations, has_history:
     in ``fallback``, else none; ``(command or None, reasons)``."""
     if calibration is not None and config.correction.allow_calibration_fallback:
         return _calibration_command(target, calibration, mine, arm, config,
-                                    sol_gravity=sol_gravity, sol_test=sol_test), []
+                                    sol_gravity=sol_gravity, sol_test=sol_test,
+                                    contradicted=calibration_contradictions(observations)), []
     if fallback is None:
         return None, ["history fallback disabled (correction.allow_history_fallback)"
                       if has_history else "no history"]
@@ -504,14 +505,44 @@ def _history_command(target: Target, near: Sequence[CorrectionNeighbour],
                    extra_checks=(used,))
 
 
+#: A pair whose ring both eyes found, failing one of these (and nothing of its detection),
+#: measured the arm where the calibration says it is not: the two rays of its centre miss
+#: each other, or its correction through the calibration differs from this place's earlier
+#: ones.
+_CONTRADICTING_CHECKS = frozenset({"ray_gap", "vicinity"})
+
+
+def calibration_contradictions(observations: Sequence[Observation]) -> tuple[str, ...]:
+    """The sol's own evidence against the calibration it is corrected through (issue 29):
+    each pair measured (both centres, a correction) and rejected by a geometric check
+    (:data:`_CONTRADICTING_CHECKS`; any other failure a command-side one), as
+    ``"<left product> <check> <value>"``. A command from the calibration alone would ignore it:
+    :func:`_calibration_command` issues none while there is any."""
+    found = []
+    for o in observations:
+        m = o.measurement
+        failed = [c for c in m.checks if c.passed is False]
+        names = {c.name for c in failed}
+        if m.correction_m is None or not names & _CONTRADICTING_CHECKS \
+                or not names <= COMMAND_SIDE_CHECKS | _CONTRADICTING_CHECKS:
+            continue
+        found.append(f"{m.left_product_id} " + ", ".join(
+            f"{c.name} {format_check_quantity(c.name, c.value)}" if c.value is not None
+            else c.name for c in failed if c.name in _CONTRADICTING_CHECKS))
+    return tuple(found)
+
+
 def _calibration_command(target: Target, calibration, mine: list[Observation], arm,
-                         config: EpecConfig, *, sol_gravity=None, sol_test=None) -> Command:
+                         config: EpecConfig, *, sol_gravity=None, sol_test=None,
+                         contradicted: Sequence[str] = ()) -> Command:
     """A command from the calibration alone (``source: calibration``), seeded and sagged as
-    :func:`_history_command`."""
+    :func:`_history_command`; failing ``calibration_consistency`` when the sol's own pairs
+    contradict the calibration (``contradicted``, :func:`calibration_contradictions`)."""
     seed = mine[0].measurement.joints_rad if mine else None
     gravity = mine[0].measurement.gravity if mine else sol_gravity
     correction, checks = fallback_command_correction(calibration, target, arm, config,
-                                                     seed=seed, gravity=gravity, sol=sol_test)
+                                                     seed=seed, gravity=gravity, sol=sol_test,
+                                                     contradicted=contradicted)
     if correction is None:
         correction = np.zeros(3)
     command = correct(target, correction, arm, config, seed_joints=seed, gravity=gravity,

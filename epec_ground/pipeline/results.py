@@ -252,13 +252,13 @@ class SolResult:
         changed since it. It leads with the failed sol-level test (the sol's pairs pooled,
         ``SolConsistency.reason``), then names the fresh detections that disagree with the
         prediction on their own (their ``calibration_consistency`` failed)."""
-        failed: dict[str, list[str]] = {}
+        failed: dict[str, dict[str, list[str]]] = {}   # calibration -> reason -> targets
         for t in self.targets:
             for c in () if t.command is None else t.command.checks:
                 if (c.name == "calibration_consistency" and c.passed is False
                         and not (c.detail or "").startswith("(sol-level")):
                     cal = c.detail.rsplit("calibration ", 1)[-1] if c.detail else "?"
-                    failed.setdefault(cal, []).append(f"{t.target.id} ({c.reason()})")
+                    failed.setdefault(cal, {}).setdefault(c.reason(), []).append(t.target.id)
         sol_level = {cal: test for cal, test in self.calibration_tests if not test.consistent}
         lines = []
         for cal in dict.fromkeys([*sol_level, *failed]):
@@ -268,7 +268,8 @@ class SolResult:
                              "are not uplinked")
             if cal in failed:
                 parts.append("a fresh detection disagrees with its prediction for "
-                             + "; ".join(failed[cal]))
+                             + "; ".join(f"{', '.join(targets)} ({reason})"
+                                         for reason, targets in failed[cal].items()))
             lines.append(f"{self.vehicle} sol {self.sol}: hardware may have changed since "
                          f"calibration {cal}: " + "; ".join(parts))
         return lines

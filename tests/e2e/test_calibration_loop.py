@@ -395,3 +395,38 @@ def test_a_calibration_that_saw_the_sol_is_refused_and_an_old_one_warned(loop, t
         f"MER1 sol {NEW_SOL}: warning: calibration {cal_id} (last sol {HISTORY_SOLS[-2]}) is "
         f"missing the newer observations the history holds (sol {HISTORY_SOLS[-1]}): "
         "epec-calibrate would use them"], warned.output
+
+
+def test_no_command_from_the_calibration_alone_when_the_sols_pairs_contradict_it(
+        loop, tmp_path):
+    """A sol imaged on other hardware (another rover's arm and cameras): its pairs fail the
+    ray gap or the vicinity through the calibration, so they are rejected and their targets
+    have no fresh observation. The calibration fallback commanded them from the calibration
+    alone anyway (0.1 mm stated, 35 mm true: the sol's own images said otherwise); now the
+    sol's pairs that contradict the calibration stop every such command of the sol."""
+    new = tmp_path / f"sol{NEW_SOL:04d}"
+    made = invoke(simulate_main, "sol", "--out", new, "--hardware-seed", HARDWARE_SEED + 1,
+                  "--sol", NEW_SOL, "--targets", 3, "--json")
+    assert made.exit_code == 0, made.output
+    config = yaml.safe_load(fallback_config(loop, tmp_path).read_text())
+    config["checks"]["max_ray_gap_m"] = 0.003        # the default: this hardware misses it
+    config_path = tmp_path / "strict.yaml"
+    config_path.write_text(yaml.safe_dump(config))
+    history = tmp_path / "history.sqlite"
+    shutil.copy(loop.history, history)
+    out = tmp_path / "out"
+    result = invoke(correct_main, new, "--out", out, "--history", history, "--config",
+                    config_path, "--calibration", loop.calibration, "--operator", "ops")
+    summary = corrected(result, out)
+    gaps = [o for o in summary["observations"] if o["status"] == "rejected"
+            and any(r.startswith("ray_gap ") for r in o["reasons"])]
+    # the sol's own evidence, and not in the sol-level test (a ray gap: not command side)
+    assert len(gaps) >= len(summary["observations"]) - 1, summary["observations"]
+    assert not any((out / "uplink").glob("*.yaml"))
+    assert all(t["uplink"] is None for t in summary["targets"]), summary["targets"]
+    why = " ".join(r for t in summary["targets"] for r in t["reasons"])
+    assert "the sol's own pairs contradict it" in why
+    assert "none is commanded from the calibration alone" in why
+    assert "hardware may have changed since calibration MER1_calibration_sol0105" in \
+        result.stderr, result.stderr
+    assert result.exit_code == 1
