@@ -242,16 +242,22 @@ class CalibrationFile(BaseModel):
         out[np.ix_(free, free)] = matrix
         return out
 
-    def error_model(self, arm: Any, left: Any, right: Any) -> ErrorModel:
-        """The error model on the given nominal models, which must be the file's own
-        (InputError naming the one that differs)."""
+    def check_arm(self, arm: Any) -> None:
+        """InputError unless ``arm`` is the nominal arm the file was fitted on (its vehicle
+        and digest): a sol's arm is checked once, before any pair is measured."""
         where = self.path or None
         if arm.vehicle != self.vehicle:
             raise InputError(f"calibration is for {self.vehicle}, the arm is {arm.vehicle}",
                              path=where)
         if arm_sha256(arm) != self.nominal.arm.sha256:
             raise InputError(f"calibration was made for another nominal arm model "
-                             f"({self.nominal.arm.name})", path=where)
+                             f"({self.nominal.arm.name}), not {arm.name}", path=where)
+
+    def error_model(self, arm: Any, left: Any, right: Any) -> ErrorModel:
+        """The error model on the given nominal models, which must be the file's own
+        (InputError naming the one that differs)."""
+        where = self.path or None
+        self.check_arm(arm)
         for eye, model in (("left", left), ("right", right)):
             if camera_sha256(model) != getattr(self.nominal, eye).sha256:
                 raise InputError(f"calibration was made for another nominal {eye} camera "

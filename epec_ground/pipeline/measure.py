@@ -93,6 +93,7 @@ def measure_sol(downlink_dir: str | Path, arm_source: Any, config: EpecConfig, *
     calibration = calibration_file(config, sol_vehicle)   # wrong vehicle: the sol fails
     if calibration is not None:       # one that has seen this sol or a later one too
         refuse_calibration_after(calibration, sol)
+        calibration.check_arm(arm)      # another nominal arm: the sol fails, not its pairs
     out = Path(out_dir) if out_dir is not None else default_out_dir(sol_vehicle, sol, out_base)
     out_root = Path(out_dir) if out_dir is not None else Path(out_base)
     refuse_symlinked_folders(out, OUTPUT_SUBFOLDERS, root=out_root)

@@ -430,3 +430,37 @@ def test_no_command_from_the_calibration_alone_when_the_sols_pairs_contradict_it
     assert "hardware may have changed since calibration MER1_calibration_sol0105" in \
         result.stderr, result.stderr
     assert result.exit_code == 1
+
+
+def test_a_calibration_of_another_nominal_arm_is_exit_2(loop, tmp_path):
+    """``--arm`` another nominal arm than the calibration's: every product got the line
+    "calibration was made for another nominal arm model", exit 1, and the sol was recorded
+    (0 pairs); it is the sol's usage (SPEC §4: one line, exit 2, the history unchanged)."""
+    from epec_ground.arm import load_arm
+
+    arm = load_arm("MER1")
+    tweaked = {
+        "schema": "epec-arm/1", "name": "MER1 tweaked", "vehicle": "MER1",
+        "dh": {"a_m": arm.a_m.tolist(), "d_m": (arm.d_m + [0.001, 0, 0, 0, 0]).tolist(),
+               "alpha_rad": arm.alpha_rad.tolist(),
+               "theta_offset_rad": arm.theta_offset_rad.tolist()},
+        "base": {"translation_m": arm.rover_T_base[:3, 3].tolist(),
+                 "rotation": arm.rover_T_base[:3, :3].tolist()},
+        "tools": {k: {"length_m": v.length_m, "angle_rad": v.angle_rad}
+                  for k, v in arm.tools.items()},
+        "placement_requirement_m": arm.placement_requirement_m,
+        "joint_limits_rad": arm.joint_limits_rad.tolist(),
+        "sag": {"gravity_mps2": arm.gravity_mps2, "link_mass_kg": arm.link_mass_kg.tolist(),
+                "link_com_m": arm.link_com_m.tolist(),
+                "joint_stiffness_nm_per_rad": arm.joint_stiffness_nm_per_rad.tolist()}}
+    arm_path = tmp_path / "arm.yaml"
+    arm_path.write_text(yaml.safe_dump(tweaked, sort_keys=False))
+    before = loop.calibrated_history.read_bytes()
+    out = tmp_path / "out"
+    result = invoke(correct_main, loop.folder / "downlink" / f"sol{NEW_SOL:04d}", "--out",
+                    out, "--history", loop.calibrated_history, "--config", loop.config_path,
+                    "--calibration", loop.calibration, "--arm", arm_path)
+    assert result.exit_code == 2, result.output
+    assert result.stderr.count("\n") == 1 and loop.calibration.name in result.stderr
+    assert "another nominal arm model (Opportunity IDD), not MER1 tweaked" in result.stderr
+    assert loop.calibrated_history.read_bytes() == before and not out.exists()
