@@ -128,12 +128,16 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
                                | {(v.vehicle, int(v.sol)) for v in verifications})
         stated = stated_placements(verifications, history)
         note_unknown_vehicle(NAME, history, vehicle, history_path)
+    # the calibration's residuals before any output: a bad file writes nothing (SPEC §4)
+    residuals, calibration = (None, None) if calibration_path is None else \
+        _calibration_residuals(history_path, calibration_path)
     result = compute_trend(arrays, verifications, config.trend)
     outputs = write_outputs(result, arrays, verifications, out_dir, stated)
-    residuals = None
-    if calibration_path is not None:
-        residuals, outputs["calibration_png"] = _calibration_trend(history_path,
-                                                                   calibration_path, out_dir)
+    if calibration is not None:
+        from epec_ground.report.plots import plot_calibration_residuals
+
+        outputs["calibration_png"] = plot_calibration_residuals(
+            residuals, calibration, Path(out_dir) / "calibration.png")
     filters = "".join([f" of {vehicle}" if vehicle else "",
                        f" from sol {from_sol}" if from_sol is not None else "",
                        f" to sol {to_sol}" if to_sol is not None else "",
@@ -157,14 +161,15 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
     return 0
 
 
-def _calibration_trend(history_path, calibration_path, out_dir):
+def _calibration_residuals(history_path, calibration_path):
+    """``(rows, doc)``: the calibration file read and verified, and its prediction
+    residual per sol of the history (``calibration.drift.calibration_residuals``)."""
     from epec_ground.arm import load_arm
     from epec_ground.calibration.drift import calibration_residuals
     from epec_ground.calibration.file_format import read_calibration
     from epec_ground.history import History
-    from epec_ground.report.plots import plot_calibration_residuals
 
     doc = read_calibration(calibration_path)
     with History.open(history_path, create=False, read_only=True) as history:
         rows = calibration_residuals(history, doc, load_arm(doc.vehicle))
-    return rows, plot_calibration_residuals(rows, doc, Path(out_dir) / "calibration.png")
+    return rows, doc

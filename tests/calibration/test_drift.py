@@ -46,3 +46,12 @@ def test_a_bumped_arm_after_the_calibration_is_flagged(tmp_path):
     assert result.exit_code == 0, result.output
     assert "recalibration due: sol 505" in result.output
     assert (tmp_path / "trend" / "calibration.png").stat().st_size > 1000
+    # a calibration file that cannot be read or verified leaves no output behind (SPEC §4)
+    edited = tmp_path / "edited.yaml"
+    edited.write_bytes(outcome.path.read_bytes().replace(b"sols:", b"sols: ", 1))
+    for bad in (tmp_path / "missing.yaml", edited):
+        out = tmp_path / f"trend-{bad.stem}"
+        refused = CliRunner().invoke(trend_main, ["--history", str(history), "--out", str(out),
+                                                  "--calibration", str(bad)])
+        assert refused.exit_code == 2 and bad.name in refused.stderr, refused.output
+        assert not out.exists()
