@@ -148,9 +148,14 @@ def build_calibration(*, em: ErrorModel, data: CalibrationData, result: FitResul
     }
 
 
+def calibration_bytes(mapping: dict[str, Any]) -> bytes:
+    """The file's bytes: canonical content and its digest trailer."""
+    return digested_bytes(mapping, what="calibration content")
+
+
 def write_calibration(path: str | Path, mapping: dict[str, Any]) -> tuple[Path, str]:
     """Write the file atomically with its digest trailer; return (path, digest)."""
-    data = digested_bytes(mapping, what="calibration content")
+    data = calibration_bytes(mapping)
     path = Path(path)
     atomic_write_bytes(path, data)
     digest = data.rsplit(b'digest: "', 1)[1].split(b'"')[0].decode("ascii")
@@ -322,4 +327,5 @@ def read_calibration(path: str | Path, vehicle: str | None = None) -> Calibratio
 
 
 __all__ = ["CALIBRATION_SCHEMA", "CalibrationFile", "arm_sha256", "build_calibration",
-           "calibration_filename", "camera_sha256", "read_calibration", "write_calibration"]
+           "calibration_bytes", "calibration_filename", "camera_sha256", "read_calibration",
+           "write_calibration"]

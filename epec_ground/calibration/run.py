@@ -13,6 +13,7 @@ from epec_ground.base.errors import InputError
 from epec_ground.calibration.error_model import ErrorModel
 from epec_ground.calibration.file_format import (
     build_calibration,
+    calibration_bytes,
     calibration_filename,
     write_calibration,
 )
@@ -60,6 +61,22 @@ class CalibrationOutcome:
         }
 
 
+def _refuse_replacing(path: Path, doc: dict) -> None:
+    """InputError when ``path`` holds another calibration than ``doc``'s bytes: the history
+    records it and commands name it by path and sha256 (SPEC §8), so a file is never
+    replaced in place (a rerun of the same fit writes the same bytes again)."""
+    try:
+        held = path.read_bytes()
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise InputError(f"cannot be read: {exc.strerror or exc}", path=path) from exc
+    if held != calibration_bytes(doc):
+        raise InputError("holds another calibration, which the history records and commands "
+                         "may name: not replaced (give another --out, or move it away)",
+                         path=path)
+
+
 def calibrate(data: CalibrationData, arm: Any, left: Any, right: Any, config: EpecConfig,
               out_dir: str | Path, *, inputs: list[dict] | None = None,
               software_version: str | None = None) -> CalibrationOutcome:
@@ -83,8 +100,9 @@ def calibrate(data: CalibrationData, arm: Any, left: Any, right: Any, config: Ep
         fit_error_m=float(np.nanmean(position_errors_m(em, result.delta, data))),
         nominal_error_m=float(np.nanmean(position_errors_m(em, em.zeros(), data))))
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     name = calibration_filename(data.vehicle, data.sol_list[-1])
+    _refuse_replacing(out_dir / name, doc)
+    out_dir.mkdir(parents=True, exist_ok=True)
     path, digest = write_calibration(out_dir / name, doc)
     from epec_ground.report.calibration import write_calibration_report
 

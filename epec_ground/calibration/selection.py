@@ -64,7 +64,8 @@ def recorded_calibration(doc: CalibrationFile, history) -> list:
     if doc.sha256 not in {r.sha256 for r in records}:
         raise InputError(f"calibration {doc.id} is not the file the history recorded under "
                          f"that id (sha256 {doc.sha256[:12]}…, recorded "
-                         f"{records[-1].sha256[:12]}…): edited or forged; not used",
+                         f"{records[-1].sha256[:12]}…): edited or forged, or written "
+                         "from another history; not used",
                          path=doc.path)
     history.require_intact({(r.vehicle, int(r.last_sol)) for r in records})
     return records

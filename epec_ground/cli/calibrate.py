@@ -79,7 +79,7 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
         found = calibration_data(history, vehicle, from_sol, to_sol)
         with _working(f"{NAME}: fitting and validating sol by sol"):
             outcome = calibrate(found.data, arm, found.left_model, found.right_model, config,
-                                out_dir, inputs=[{"path": path_text(history_name(history_path)),
+                                out_dir, inputs=[{"path": _history_input(history_path),
                                                   "sha256": data_sha256(found.data)}])
         doc = outcome.document
         res = doc["residuals"]
@@ -95,6 +95,18 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
     else:
         _render(make_console(), outcome, found.notes)
     return 0 if outcome.usable else 1
+
+
+def _history_input(history_path) -> str:
+    """The history as the calibration's provenance records it: a file's absolute path
+    (``h.sqlite``, ``./h.sqlite`` and ``$PWD/h.sqlite`` are one history: one file's
+    bytes), a PostgreSQL URI without its password."""
+    from epec_ground.base.fileio import path_text
+    from epec_ground.history.location import is_postgres
+
+    if is_postgres(history_path):
+        return history_name(history_path)
+    return path_text(Path(history_path).resolve())
 
 
 def _working(what: str):

@@ -137,3 +137,32 @@ def test_the_sol_window_includes_both_ends(histories):
         assert calibration_data(history, "MER1", 402, 402).data.sol_list == [402]
         assert calibration_data(history, "MER1", None, 401).data.sol_list == [400, 401]
         assert calibration_data(history, "MER1", 403, None).data.sol_list == [403, 404]
+
+
+def test_one_history_one_file_and_a_file_is_never_replaced(histories, tmp_path,
+                                                            monkeypatch):
+    """The provenance recorded ``--history`` as typed: ``h.sqlite`` and ``$PWD/h.sqlite``
+    gave two files of one id; and another fit of the same last sol into the same folder
+    silently replaced a file that commands name (review: "not the one the command was made
+    with")."""
+    import shutil
+
+    good, _exact = histories
+    shutil.copy(good, tmp_path / "h.sqlite")
+    monkeypatch.chdir(tmp_path)
+    first = run("--history", "h.sqlite", "--vehicle", "MER1", "--out", "cal", "--json")
+    assert first.exit_code == 0, first.output
+    path = tmp_path / "cal" / "MER1_calibration_sol0404.yaml"
+    written = path.read_bytes()
+    assert str(tmp_path / "h.sqlite").encode() in written          # the file's real path
+    again = run("--history", tmp_path / "h.sqlite", "--vehicle", "MER1", "--out", "cal")
+    assert again.exit_code == 0 and path.read_bytes() == written
+    with History.open(tmp_path / "h.sqlite", create=False) as history:
+        recorded = history.calibrations("MER1")
+    other = run("--history", "h.sqlite", "--vehicle", "MER1", "--out", "cal",
+                "--from-sol", "401")
+    assert other.exit_code == 2, other.output
+    assert "holds another calibration" in other.stderr and path.name in other.stderr
+    assert path.read_bytes() == written
+    with History.open(tmp_path / "h.sqlite", create=False) as history:
+        assert history.calibrations("MER1") == recorded              # nothing recorded
