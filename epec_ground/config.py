@@ -387,10 +387,17 @@ def load_config(path: str | Path | None = None) -> EpecConfig:
     if not isinstance(raw, dict):
         raise ConfigError("configuration must be a mapping", path=path)
     try:
-        return EpecConfig.model_validate(raw)
+        config = EpecConfig.model_validate(raw)
     except ValidationError as exc:
         where, msg = first_validation_problem(exc, model=EpecConfig)
         raise ConfigError(f"invalid configuration at {where}: {msg}", path=path) from exc
+    named = config.calibration.path
+    if named and not Path(named).is_absolute():
+        # the file's own path: from its folder, recorded absolute (as --calibration is), so
+        # that a review from another folder finds the same file
+        config = config.model_copy(update={"calibration": config.calibration.model_copy(
+            update={"path": str((path.parent / named).resolve())})})
+    return config
 
 
 def config_to_dict(config: EpecConfig) -> dict:

@@ -93,3 +93,18 @@ def test_epec_correct_refuses_the_millimetre_config_with_one_line(tmp_path):
     assert "did you mean millimetres" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "h.sqlite").exists()
+
+
+def test_a_relative_calibration_path_is_the_files_own(tmp_path, monkeypatch):
+    """``calibration.path: cal/X.yaml`` was read from the current folder and recorded
+    relative in the uplink: the review from another folder found no such file. It is
+    the configuration file's (from its folder), absolute, as ``--calibration`` records."""
+    folder = tmp_path / "mission"
+    folder.mkdir()
+    path = _write(folder, {"calibration": {"path": "cal/MER1_calibration_sol0702.yaml"}})
+    monkeypatch.chdir(tmp_path)
+    assert load_config(path).calibration.path == str(
+        folder / "cal" / "MER1_calibration_sol0702.yaml")
+    absolute = _write(folder, {"calibration": {"path": "/srv/cal/X.yaml"}})
+    assert load_config(absolute).calibration.path == "/srv/cal/X.yaml"
+    assert load_config(_write(folder, {})).calibration.path is None
