@@ -700,9 +700,11 @@ class History:
 
     @_guarded
     def vehicles(self) -> list[str]:
-        """The vehicles the history records a sol of (its chain entries), sorted."""
+        """The vehicles the history records a sol of (its chain entries), sorted; not the
+        mission's own entries (``ledger.MISSION_VEHICLE``, its configuration)."""
         return sorted(str(v) for (v,) in self._conn.execute(
-            f"SELECT DISTINCT vehicle FROM {chain.CHAIN_TABLE}").fetchall())
+            f"SELECT DISTINCT vehicle FROM {chain.CHAIN_TABLE}").fetchall()
+            if v != ledger.MISSION_VEHICLE)
 
     @_guarded
     def latest_sol(self, vehicle: str) -> int | None:

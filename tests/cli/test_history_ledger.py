@@ -299,6 +299,10 @@ def test_a_verification_sol_marks_the_command_executed_and_verified(sol, tmp_pat
     text = invoke(history_main, "log", "--history", history, "--vehicle", "mer1")
     assert text.exit_code == 0 and "verified" in text.stdout
     assert "note" not in text.stderr
+    mission = tmp_path / "mission.yaml"      # its chain entry is the mission's, no vehicle
+    mission.write_text("checks:\n  max_correction_m: 0.02\n")
+    assert invoke(history_main, "config", "--set", mission, "--by", "lead", "--history",
+                  history).exit_code == 0
     typo = invoke(history_main, "log", "--history", history, "--vehicle", "MER3")
     assert typo.exit_code == 0 and "0 command(s)" in typo.stdout
     assert "records no sol of MER3 (it records MER1)" in typo.stderr
