@@ -91,7 +91,9 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
             heldout_rms_px=res["heldout_rms_px"], heldout_error_m=res["heldout_error_m"],
             condition_number=doc["identifiability"]["condition_number"]))
     if as_json:
-        click.echo(to_json(outcome.summary()))
+        click.echo(to_json(outcome.summary()))   # SPEC §8's keys exactly: the reasons on stderr
+        for reason in outcome.reasons:
+            click.echo(f"{NAME}: not usable: {reason}", err=True)
     else:
         _render(make_console(), outcome, found.notes)
     return 0 if outcome.usable else 1

@@ -66,6 +66,9 @@ def test_not_usable_is_exit_1_with_reasons(histories, tmp_path):
     assert result.exit_code == 1, result.output
     assert "NOT USABLE" in result.output and "not better than the nominal models" in result.output
     assert read_calibration(tmp_path / "MER1_calibration_sol0404.yaml").usable is False
+    scripted = run("--history", exact, "--vehicle", "MER1", "--out", tmp_path, "--json")
+    assert scripted.exit_code == 1 and json.loads(scripted.stdout)["usable"] is False
+    assert "not usable: held-out pixels not better than the nominal" in scripted.stderr
     # epec-correct never uses it (exit 2 before anything is read or written)
     from epec_ground.base.errors import InputError
     from epec_ground.calibration.selection import calibration_file
