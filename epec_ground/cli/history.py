@@ -241,21 +241,23 @@ def _show_refused(reason: str, as_json: bool) -> int:
 
 
 def _move(uplink_file, wanted, by, detail, history_path) -> int:
+    from epec_ground.base.errors import display_path
     from epec_ground.base.identity import identity_name
     from epec_ground.history import History
     from epec_ground.history.ledger import LedgerRefusal
 
     by = identity_name(by, what="--by")     # recorded as compared (issue 26)
+    name = f"{NAME} {'revoke' if wanted == 'revoked' else 'mark-uplinked'}"
     try:
         digest = _digest_of(uplink_file, None)
     except EditedUplink as exc:
-        click.echo(f"{NAME}: refused: {exc}", err=True)
+        click.echo(f"{name}: refused: {exc}", err=True)
         return 1
     with History.open(history_path, create=False) as history:
         try:
             history.move_command(digest, wanted, by, detail)
         except LedgerRefusal as exc:
-            click.echo(f"{NAME}: refused: {exc}", err=True)
+            click.echo(f"{name}: refused: {display_path(uplink_file)}: {exc}", err=True)
             return 1
         entry = history.command(digest)
         exports = [Path(a.approval_path) for a in history.approvals(digest)]

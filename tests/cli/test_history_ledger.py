@@ -135,6 +135,7 @@ def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path, history_ur
 
     early = invoke(history_main, "mark-uplinked", t1, "--by", "ops", "--history", history)
     assert early.exit_code == 1
+    assert early.stderr.startswith(f"epec-history mark-uplinked: refused: {t1}: ")
     assert f"command {digest} is prepared" in early.stderr
     assert "only an approved command can be marked uplinked" in early.stderr
     approve(t1, history)
@@ -147,6 +148,7 @@ def test_the_state_machine_refuses_illegal_transitions(sol, tmp_path, history_ur
     twice = invoke(history_main, "revoke", t1, "--reason", "again", "--by", "ops",
                    "--history", history)
     assert twice.exit_code == 1 and "is revoked" in twice.stderr
+    assert twice.stderr.startswith(f"epec-history revoke: refused: {t1}: ")
     (entry,) = log(history, "--state", "revoked")
     assert entry["digest"] == digest
 
