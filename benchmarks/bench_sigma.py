@@ -264,8 +264,8 @@ NOTES = """
 Commit measured: the run above is at the commit named (round 4: the floor's width rule,
 `detect.model_floor_for_width_px`; round 3: the floor's combination,
 `detect.with_model_error`; round 2: the added-light term of
-`edges._added_light_covariance`); the floor's and the compression term's values are as on
-`7cb7bd3`.
+`edges._added_light_covariance`); the floor's values are as on `7cb7bd3`, the compression
+term's as on `ac37fda` (round 6).
 
 **The floor falls with the blur (round 4).** The whole floor stated both renderers' blurred
 rings conservatively (seed 29 at 30 scenes: `render2` blur 0.69 / 0.64, the one axis
@@ -335,10 +335,10 @@ issue's independent renderer had a clean-image error of ~0.012 px at z 1.69, i.e
 px unexplained. `model_floor_px` 0.008 px is the pool of the two renderers nothing was
 tuned on (sqrt((0.0055² + 0.0097²) / 2)). The wavelet images' unexplained part beyond the
 uncompressed nominal's was 0.0097 px at 1 bpp, 0.0047 at 2, ~0 at 4 (`render`: 0 at every
-rate): 0.010 px x rate⁻¹. A first `render2` with a field-independent, symmetric PSF
-(Airy, aberration Gaussian) left only 0.004-0.005 px of clean-image error; the
-field-dependent, skewed aberration was added before any default was read, so that the
-second renderer is not kinder than a real lens.
+rate): 0.010 px x rate⁻¹ (read again in round 6, below: 0.0065). A first `render2` with a
+field-independent, symmetric PSF (Airy, aberration Gaussian) left only 0.004-0.005 px of
+clean-image error; the field-dependent, skewed aberration was added before any default was
+read, so that the second renderer is not kinder than a real lens.
 
 **200 scenes a condition (round 5).** At 60 scenes a condition (the section until round
 5, seed 29) 15 of 20 `render2` axes were within 0.8-1.25, none outside beyond its
@@ -351,13 +351,28 @@ shadow x 0.85). A replicate on a seed never run before (`--per-condition 200 --s
 --renderers render2`), the same code: 19 of 20 too, 0.78-1.17, glare 1.17 / 1.15,
 nominal 1.01 / 0.91, shadow 1.06 / 1.05.
 
-**What is left** (figures of the documented run, 200 scenes a condition). On `render2` the
-one axis outside the goal is on the conservative side: the 1 bpp wavelet images' y, 0.79
-(0.70-0.87; seed 31: 0.78, 0.70-0.87), its x 0.89: the compression term states 1 bpp a
-little more than its error on this renderer, and nothing was changed to fit it. The
-over-confident end is glare (1.20 / 1.18) and nominal x (1.21), within the goal. On
-`render`, the renderer the detector was developed on, the sigma is conservative (0.35-0.98;
-the wavelet images 0.35-0.52: the compression term is `render2`'s).
+**The compression term read again (round 6).** At 0.010 px x rate^-1 (read on seed 290 at
+12 scenes a condition, above) the 1 bpp wavelet images' sigma was conservative on both
+judged seeds at 200 scenes: y 0.79 (0.70-0.87) on seed 29, 0.78 (0.70-0.87) on seed 31,
+x 0.89 and 0.85, the one `render2` axis of twenty outside the goal on each. Read again on
+dev seeds 501 (200 scenes of each wavelet condition) and 502 (100), from the detections
+themselves (the term adds in quadrature to a sigma the image gives, so it is found for z
+RMS 1 over 1, 2 and 4 bpp together, each axis): 0.0064 px at 1 bpp with the exponent 1
+(0.0066 with 1.5, 0.0067 with 2; the exponent is not determined by these rates, and stays
+1). Default now `detector.compression_sigma_px` 0.0065 px (1 bpp 0.0065, 2 bpp 0.0033, 4
+bpp 0.0016 px). Judged, nothing chosen on them, on seeds 29 (the table above) and 31
+(`--per-condition 200 --seed 31 --renderers render2`): 1 bpp x / y 0.89 / 0.79 -> 1.06 /
+0.96 and 0.85 / 0.78 -> 1.00 / 0.94, 2 bpp 0.95 / 0.97 -> 1.03 / 1.05 and 0.95 / 0.91 ->
+1.03 / 0.99, 4 bpp 1.13 / 1.09 -> 1.16 / 1.12 and 1.02 / 0.94 -> 1.05 / 0.96; **20 of 20
+`render2` axes within 0.8-1.25 on both seeds** (0.82-1.21 and 0.86-1.17). Centres unchanged;
+the uncompressed conditions are untouched (the term is 0 without a lossy label).
+
+**What is left** (figures of the documented run, 200 scenes a condition). On `render2`
+every axis is within the goal; its ends are glare (1.20 / 1.18) and nominal x (1.21) on the
+over-confident side and blur (0.82 / 0.84) on the conservative one, each interval reaching
+the goal. On `render`, the renderer the detector was developed on, the sigma is
+conservative (0.43-0.98; the wavelet images 0.43-0.53: the codec adds almost nothing to
+that renderer's error, and the compression term is `render2`'s).
 Speed: the centre is untouched; `cov_px2` gains a few scalar operations on its diagonal (a
 few µs of a ~0.7 ms detection).
 """
