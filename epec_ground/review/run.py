@@ -89,6 +89,18 @@ def _baseline(doc: UplinkDocument, history: History | None, against: str | Path 
     return diff, notes
 
 
+def _config_digests(config: EpecConfig, doc) -> set[str]:
+    """The ``config_sha256`` of ``config``, and of ``config`` with the uplink's calibration as
+    its ``calibration.path`` (``epec-correct --calibration`` sets it into the configuration
+    the command records): the same mission file is not "another configuration"."""
+    digests = {config_sha256(config)}
+    if doc.calibration is not None:
+        digests.add(config_sha256(config.model_copy(update={
+            "calibration": config.calibration.model_copy(
+                update={"path": doc.calibration.path})})))
+    return digests
+
+
 def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: Any = None,
                   history: History | None = None, against: str | Path | None = None
                   ) -> ReviewResult:
@@ -107,7 +119,7 @@ def review_uplink(path: str | Path, *, config: EpecConfig | None = None, arm: An
         return ReviewResult(path, None, False, (digest_check,), None, tuple(notes))
     arm = load_arm(doc.vehicle) if arm is None else load_arm(arm)
     made_with = doc.provenance.config_sha256
-    if made_with != config_sha256(config):
+    if made_with not in _config_digests(config, doc):
         notes.append(f"the uplink was made with another configuration (config_sha256 "
                      f"{made_with[:12]}…, this review {config_sha256(config)[:12]}…): its "
                      "limits may differ from the ones checked here (--config)")

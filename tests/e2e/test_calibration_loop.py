@@ -163,6 +163,9 @@ def test_review_rederives_with_the_calibration_and_fails_an_edited_one(loop, tmp
     (reviewed,) = json.loads(ok.output)          # a list, one item per UPLINK
     checks = {c["name"]: c for c in reviewed["checks"]}
     assert checks["calibration"]["passed"] is True
+    # the mission's file it was made with: not "another configuration" (the calibration's
+    # path is in the command's recorded configuration)
+    assert not any("another configuration" in n for n in reviewed["notes"]), reviewed["notes"]
     saved = loop.calibration.read_bytes()
     try:
         loop.calibration.write_bytes(saved.replace(b"usable: true", b"usable: fals"))
