@@ -301,13 +301,17 @@ def _fallback_command(target: Target, fallback, mine, observations, has_history:
         return _calibration_command(target, calibration, mine, arm, config,
                                     sol_gravity=sol_gravity, sol_test=sol_test,
                                     contradicted=calibration_contradictions(observations)), []
+    # the mission asked for the calibration fallback and the run has no calibration
+    unmet = ["no calibration fallback: correction.allow_calibration_fallback without a "
+             "calibration (--calibration)"] if config.correction.allow_calibration_fallback \
+        else []
     if fallback is None:
-        return None, ["history fallback disabled (correction.allow_history_fallback)"
-                      if has_history else "no history"]
+        return None, unmet + ["history fallback disabled (correction.allow_history_fallback)"
+                              if has_history else "no history"]
     command = _history_command(target, fallback, mine, arm, config, sol_gravity=sol_gravity)
     if command is None:
-        return None, [f"no earlier correction within "
-                      f"{config.correction.history_fallback_radius_m:g} m"]
+        return None, unmet + [f"no earlier correction within "
+                              f"{config.correction.history_fallback_radius_m:g} m"]
     # locality from where the earlier one was measured
     pair = (mine or observations or [None])[0]
     models = (None, None) if pair is None else (pair.pair.left_model,

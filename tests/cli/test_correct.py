@@ -190,6 +190,14 @@ def test_history_fallback_and_verification_on_a_later_sol(sol, tmp_path):
     strict = run(later, "--out", tmp_path / "out701", "--history", history)
     assert strict.exit_code == 1
     assert "history fallback disabled" in strict.stderr
+    assert "no calibration fallback" not in strict.stderr
+    asked = tmp_path / "calibration-fallback.yaml"        # asked for, and no calibration
+    asked.write_text(yaml.safe_dump({"correction": {"allow_calibration_fallback": True}}))
+    unmet = run(later, "--out", tmp_path / "out701b", "--history", history, "--config", asked)
+    assert unmet.exit_code == 1
+    (line,) = [t for t in unmet.stderr.splitlines() if "target T2: no uplink" in t]
+    assert ("no calibration fallback: correction.allow_calibration_fallback without a "
+            "calibration (--calibration)") in line
 
     config = tmp_path / "fallback.yaml"
     config.write_text(yaml.safe_dump({"correction": {"allow_history_fallback": True}}))
