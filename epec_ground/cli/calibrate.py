@@ -154,7 +154,8 @@ def _render(console, outcome, notes) -> None:
     console.print(table)
     console.print(f"condition number {num(ident['condition_number'], 1, 1)}; "
                   f"{ident['excited_directions']} of {ident['free_parameters']} parameter "
-                  f"directions determined; not determined (held at prior): "
+                  f"directions determined; {len(ident['undetermined'])} parameters not "
+                  f"determined (held at prior; a direction may mix several): "
                   f"{', '.join(ident['undetermined']) or 'none'}")
     if outcome.usable:
         console.print(Text("USABLE", style="bold green"))
