@@ -225,6 +225,7 @@ def _process(jobs, arm_source, config, history, workers, operator, as_json) -> l
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
+    from epec_ground.base.errors import display_path
     from epec_ground.pipeline import SolFailure, process_sols
 
     console = Console(stderr=True)
@@ -253,7 +254,12 @@ def _process(jobs, arm_source, config, history, workers, operator, as_json) -> l
             if isinstance(item, SolFailure):
                 for problem in item.problems:
                     emit(str(problem))
-                emit(f"epec-correct: {item.message}")
+                where = display_path(item.downlink_dir)
+                # in a batch, the line names its sol's folder (the reason may name a file
+                # all the sols share: the calibration, the configuration)
+                emit(f"epec-correct: {item.message}" + (
+                    f" (downlink {where})" if len(jobs) > 1 and where not in item.message
+                    else ""))
                 return
             for line in item.messages():
                 emit(line)

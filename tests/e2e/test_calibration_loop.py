@@ -379,6 +379,14 @@ def test_a_calibration_that_saw_the_sol_is_refused_and_an_old_one_warned(loop, t
         assert (f"was fitted on sols {HISTORY_SOLS[0]}-{HISTORY_SOLS[-1]}, which include or "
                 f"follow sol {sol}") in refused.output
         assert history.read_bytes() == before
+    # in a batch, the refused sol's line names its folder (the reason names the calibration)
+    seen = loop.folder / "downlink" / f"sol{HISTORY_SOLS[-1]:04d}"
+    batch = invoke(correct_main, seen, loop.folder / "downlink" / f"sol{HISTORY_SOLS[2]:04d}",
+                   "--out", tmp_path / "batch", "--history", history, "--config",
+                   loop.config_path, "--calibration", loop.calibration)
+    assert batch.exit_code == 2
+    (line,) = [t for t in batch.stderr.splitlines() if f"follow sol {HISTORY_SOLS[-1]}" in t]
+    assert line.endswith(f"(downlink {seen})"), line
     code, older = _calibrate(history, tmp_path / "older", "--to-sol", HISTORY_SOLS[-2])
     assert code == 0
     config = yaml.safe_load(loop.config_path.read_text())
