@@ -305,7 +305,7 @@ def pipeline_run(seeds: list[int]) -> dict[str, np.ndarray]:
                            history, "--config", config)
             cal = invoke(calibrate_main, "--history", history, "--vehicle", "MER1", "--out",
                          folder / "cal", "--json")
-            path = json.loads(cal.output)["calibration_path"]
+            path = json.loads(cal.stdout)["calibration_path"]
             new = folder / f"sol{HISTORY_SOLS + 1}"
             targets = yaml.safe_load((new / "targets.yaml").read_text())
             for t in targets["targets"]:

@@ -112,7 +112,7 @@ def recorded_observation(doc: Any, history: Any) -> Any:
 def check_observation(doc: Any, observation: Any, config: EpecConfig) -> Check:
     """The correction against the recorded observation (ray gap, detections, magnitude)."""
     if doc.correction.source != "fresh":
-        return Check("observation", True, None, None,
+        return Check("observation", None, None, None,
                      f"correction from the {doc.correction.source}, not one observation")
     if observation is None:
         return Check("observation", False, None, None,
@@ -242,7 +242,7 @@ def check_gravity(doc: Any, observation: Any, config: EpecConfig) -> Check:
 
     products = provenance_files(doc, observation, is_product_input)
     if doc.correction.source != "fresh":
-        return Check("gravity", True, None, None, "not from one observation")
+        return Check("gravity", None, None, None, "not from one observation")
     if not products:
         return Check("gravity", False, None, None,
                      "no recorded products to re-derive the gravity sag from")
@@ -269,7 +269,7 @@ def check_joint_branch(doc: Any, observation: Any, arm: Any) -> Check:
     from epec_ground.base.errors import UnreachableError
 
     if doc.correction.source != "fresh":
-        return Check("joint_branch", True, None, None, "not from one observation")
+        return Check("joint_branch", None, None, None, "not from one observation")
     if observation is None or doc.tool not in arm.tool_names:
         return Check("joint_branch", False, None, None,
                      "no recorded imaged joints to re-derive the branch from")

@@ -270,6 +270,8 @@ def test_a_command_from_the_calibration_alone_passes_review(loop, tmp_path):
     assert checks["designated_point"]["passed"], checks["designated_point"]
     assert checks["placement_uncertainty"]["passed"], checks["placement_uncertainty"]
     assert "from the calibration alone" in checks["placement_uncertainty"]["detail"]
+    # no observation of its own: not run, not "PASS"
+    assert all(checks[n]["passed"] is None for n in ("observation", "gravity", "joint_branch"))
     assert review.exit_code == 0, review.output
 
 
@@ -297,7 +299,7 @@ def _calibrate(history: Path, out: Path, *args) -> tuple[int, Path]:
     result = invoke(calibrate_main, "--history", history, "--vehicle", "MER1", "--out", out,
                     "--json", *args)
     assert result.exit_code in (0, 1), result.output
-    return result.exit_code, Path(json.loads(result.output)["calibration_path"])
+    return result.exit_code, Path(json.loads(result.stdout)["calibration_path"])
 
 
 def _move_2mm(raw: dict) -> None:
