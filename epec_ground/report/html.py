@@ -353,6 +353,11 @@ def render_report(result: SolResult, config: EpecConfig) -> str:
         problems = ("<h2>Products not used</h2><ul class=problems>"
                     + "".join(f"<li>{_e(Path(p.path).name)}: {_e(p.reason)}</li>"
                               for p in result.problems) + "</ul>")
+    # what stderr said of the sol as a whole: reprocessing, the calibration's age and
+    # provenance, the hardware that may have changed since it
+    said = [*result.notes, *result.hardware_change_lines()]
+    notes = ("<h2>Notes</h2><ul class=problems>"
+             + "".join(f"<li>{_e(line)}</li>" for line in said) + "</ul>") if said else ""
     limits = config.checks
     cards = "".join(_pair_card(o) for o in result.observations) or "<p>No stereo pair.</p>"
     body = (
@@ -363,7 +368,7 @@ def render_report(result: SolResult, config: EpecConfig) -> str:
         f"{limits.vicinity_radius_m * 100:g} cm. Files: <a href=summary.json>summary.json</a>"
         "</p>"
         # the headline first, then a verification sol's final errors (paper Table IV)
-        + _headline_section(result)
+        + _headline_section(result) + notes
         + _verifications_section(result) + _targets_section(result) + problems
         + "<h2>Stereo pairs</h2>" + cards + "</main>")
     return (

@@ -408,6 +408,9 @@ def test_a_calibration_that_saw_the_sol_is_refused_and_an_old_one_warned(loop, t
         f"MER1 sol {NEW_SOL}: warning: calibration {cal_id} (last sol {HISTORY_SOLS[-2]}) is "
         f"missing the newer observations the history holds (sol {HISTORY_SOLS[-1]}): "
         "epec-calibrate would use them"], warned.output
+    page = (tmp_path / "out" / "report.html").read_text()     # the report says so too
+    assert f"calibration {cal_id} is 2 sols old at sol {NEW_SOL}" in page
+    assert "is missing the newer observations the history holds" in page
 
 
 def test_no_command_from_the_calibration_alone_when_the_sols_pairs_contradict_it(
