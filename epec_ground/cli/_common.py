@@ -107,16 +107,40 @@ def exit_status_help(*lines: str) -> str:
     return "\b\nExit status:\n" + "\n".join(f"  {line}" for line in lines)
 
 
-def command(name: str, exit_statuses: str, *, group: Any = None, **kwargs: Any):
+class _JsonUsageCommand(click.Command):
+    """A command whose bad usage, under ``--json``, also prints ``{"error": ...}`` on stdout
+    (in a list for a command whose JSON is one item per input, ``json_error_list``): a
+    script reading stdout always gets JSON, as from ``run_guarded`` (README)."""
+
+    typed_name = ""
+    json_error_list = False
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        wants_json = "--json" in args and any(
+            "--json" in p.opts for p in self.params if isinstance(p, click.Option))
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError as exc:
+            if wants_json:
+                error = {"error": f"{self.typed_name}: {exc.format_message()}"}
+                click.echo(to_json([error] if self.json_error_list else error))
+            raise
+
+
+def command(name: str, exit_statuses: str, *, group: Any = None,
+            json_error_list: bool = False, **kwargs: Any):
     """``click.command`` (or ``group.command``) with ``-h``/``--help``, ``--version`` and the
-    exit statuses at the end of ``--help``; ``name`` is the command as typed."""
+    exit statuses at the end of ``--help``; ``name`` is the command as typed;
+    ``json_error_list``: its ``--json`` is a list, one item per input (a usage error too)."""
     from epec_ground import __version__
 
     def decorate(function: Callable) -> click.Command:
         function = click.version_option(__version__, "--version", prog_name=name,
                                         message="%(prog)s %(version)s")(function)
         factory = click.command if group is None else group.command
-        made = factory(kwargs.pop("cmd_name", None), context_settings=HELP_SETTINGS,
+        cls = type("Command", (_JsonUsageCommand,),
+                   {"typed_name": name, "json_error_list": json_error_list})
+        made = factory(kwargs.pop("cmd_name", None), cls=cls, context_settings=HELP_SETTINGS,
                        epilog=exit_statuses, **kwargs)(function)
         _config_from_environment(made)
         return made

@@ -86,7 +86,7 @@ EXIT_STATUSES = exit_status_help(
     "2  bad usage, or input that cannot be read at all (nothing written, history unchanged)")
 
 
-@command("epec-correct", EXIT_STATUSES)
+@command("epec-correct", EXIT_STATUSES, json_error_list=True)
 @click.argument("downlink_dirs", metavar="DOWNLINK_DIR...", nargs=-1, required=True,
                 type=click.Path(path_type=Path))
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path),

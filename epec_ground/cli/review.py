@@ -211,7 +211,7 @@ EXIT_STATUSES = exit_status_help(
     "(several UPLINK files: the worst of them)")
 
 
-@command(NAME, EXIT_STATUSES)
+@command(NAME, EXIT_STATUSES, json_error_list=True)
 @click.argument("uplinks", metavar="UPLINK...", nargs=-1, required=True,
                 type=click.Path(path_type=Path))
 @click.option("--against", "against", type=click.Path(path_type=Path),

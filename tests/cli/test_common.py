@@ -130,3 +130,32 @@ def test_a_broken_pipe_that_is_not_stdout_is_reported(capsys):
         run_guarded("epec-x", run)
     assert stop.value.code == 2
     assert capsys.readouterr().err == "epec-x: Broken pipe\n"
+
+
+@pytest.mark.parametrize("main, args, as_list", [
+    (correct.main, ["--json", "--bogus", "d"], True),
+    (review.main, ["--json"], True),
+    (trend.main, ["--json", "--from-sol", "x"], False),
+])
+def test_bad_usage_under_json_is_json_on_stdout(main, args, as_list):
+    """``epec-calibrate --from-sol -1 --json``: stdout was empty (click's usage text on
+    stderr only); README: with ``--json`` a command prints JSON even when it fails."""
+    import json
+
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2
+    out = json.loads(result.stdout)
+    error = out[0] if as_list else out
+    assert isinstance(out, list) is as_list and error["error"].startswith("epec-")
+    assert "Usage:" in result.stderr                       # click's text stays on stderr
+    assert CliRunner().invoke(main, [a for a in args if a != "--json"]).stdout == ""
+
+
+def test_bad_usage_of_a_subcommand_under_json_is_json():
+    import json
+
+    from epec_ground.cli.history import main as history_main
+
+    result = CliRunner().invoke(history_main, ["log", "--json", "--state", "bogus"])
+    assert result.exit_code == 2
+    assert json.loads(result.stdout)["error"].startswith("epec-history log: Invalid value")
