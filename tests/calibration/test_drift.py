@@ -45,6 +45,13 @@ def test_a_bumped_arm_after_the_calibration_is_flagged(tmp_path):
                                              str(outcome.path)])
     assert result.exit_code == 0, result.output
     assert "recalibration due: sol 505" in result.output
+    # fitted here through the API, never recorded: epec-correct would refuse it, said
+    assert f"is not recorded in {history}: epec-correct would not use it" in result.stderr
+    assert "is not usable" not in result.stderr
+    other = CliRunner().invoke(trend_main, ["--history", str(history), "--out",
+                                            str(tmp_path / "t2"), "--calibration",
+                                            str(outcome.path), "--vehicle", "MER2"])
+    assert other.exit_code == 2 and "calibration is for MER1, not MER2" in other.stderr
     assert (tmp_path / "trend" / "calibration.png").stat().st_size > 1000
     # a calibration file that cannot be read or verified leaves no output behind (SPEC §4)
     edited = tmp_path / "edited.yaml"
