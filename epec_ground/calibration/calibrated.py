@@ -310,7 +310,8 @@ class SolConsistency:
                 "pairs")
 
 
-def sol_consistency(pairs, false_alarm_p: float | None = None) -> SolConsistency | None:
+def sol_consistency(pairs, false_alarm_p: float | None = None, *, minimum_pairs: int = 2
+                    ) -> SolConsistency | None:
     """The consistency test of a whole sol against one calibration (issue 29 item 2): the
     fresh corrections ``c_i`` of its pairs, stacked (3 n), against their JOINT covariance
     ``C_ij = J_i P J_j^T + rho_ij Q + [i = j] R_i``: the pairs share the calibration's
@@ -323,9 +324,10 @@ def sol_consistency(pairs, false_alarm_p: float | None = None) -> SolConsistency
 
     ``pairs``: ``(cal, joints_rad, gravity, pixels_px (2, 2), sigma_px (2, 2))`` of one
     calibration (each pair's :class:`Calibrated`, for its nominal cameras); None for fewer
-    than two (a pair's own test is the whole test then)."""
+    than ``minimum_pairs`` (two: a pair's own test is the whole test then; one: that
+    pair's own test, ``pipeline.decide.calibration_contradictions``)."""
     pairs = list(pairs)
-    if len(pairs) < 2:
+    if len(pairs) < max(1, minimum_pairs):
         return None
     if false_alarm_p is None:
         from epec_ground.config import ChecksConfig

@@ -36,6 +36,9 @@ from epec_ground.checks import Check
 from epec_ground.config import EpecConfig
 
 _CALIBRATED: dict[tuple, Any] = {}
+#: The words of a command from the calibration alone that the sol's own pairs stopped
+#: (:func:`fallback_command_correction`; the sol's "hardware may have changed" line).
+CONTRADICTED = "the sol's own pairs contradict it"
 
 
 def calibrated_models(doc: CalibrationFile, arm: Any, left: Any, right: Any):
@@ -86,11 +89,13 @@ def _detection_sigma_px(m) -> np.ndarray | None:
     return np.array([np.asarray(v, dtype=float).reshape(2) for v in sigma])
 
 
-def sol_consistency_of(doc: CalibrationFile, pair_results, nominal_arm, config: EpecConfig):
+def sol_consistency_of(doc: CalibrationFile, pair_results, nominal_arm, config: EpecConfig,
+                       *, minimum_pairs: int = 2):
     """The sol-level consistency test (:func:`~epec_ground.calibration.calibrated.
     sol_consistency`) of the pipeline ``PairResult``s of a sol against the calibration
     ``doc``: every pair with both ring centres measured with the calibration's nominal
-    cameras (the others are not its observations); None for fewer than two."""
+    cameras (the others are not its observations); None for fewer than
+    ``minimum_pairs``."""
     from epec_ground.calibration.calibrated import sol_consistency
 
     pooled = []
@@ -108,7 +113,8 @@ def sol_consistency_of(doc: CalibrationFile, pair_results, nominal_arm, config: 
         pooled.append((cal, np.asarray(m.joints_rad, dtype=float), _sag(config, m.gravity),
                        np.array([m.left_px, m.right_px], dtype=float), sigma_px))
     try:
-        return sol_consistency(pooled, config.checks.calibration_consistency_p)
+        return sol_consistency(pooled, config.checks.calibration_consistency_p,
+                               minimum_pairs=minimum_pairs)
     except (EpecError, np.linalg.LinAlgError):
         return None
 
@@ -147,8 +153,9 @@ def fallback_command_correction(doc: CalibrationFile, target, nominal_arm,
     """:func:`calibration_only_correction` through the file's own nominal cameras; a
     failed ``calibration_consistency`` naming the sol-level test ``sol`` when it failed
     (the sol says the calibration is stale), and one naming the sol's pairs that
-    ``contradicted`` it (``"<left product> <check> <value>"``: measured and rejected by a
-    geometric check, ``pipeline.decide.calibration_contradictions``)."""
+    ``contradicted`` it (``"<left product> Mahalanobis² <value> > <limit>"``: a trusted
+    pair that fails the calibration's test of one pair,
+    ``pipeline.decide.calibration_contradictions``)."""
     left, right = doc.nominal_cameras()
     try:
         cal = calibrated_models(doc, nominal_arm, left, right)
@@ -162,7 +169,7 @@ def fallback_command_correction(doc: CalibrationFile, target, nominal_arm,
                             f"calibration {cal_id(cal)}"))
     if contradicted:
         checks.append(Check("calibration_consistency", False, None, None,
-                            f"(the sol's own pairs contradict it: {', '.join(contradicted)}; "
+                            f"({CONTRADICTED}: {', '.join(contradicted)}; "
                             f"none is commanded from the calibration alone); "
                             f"calibration {cal_id(cal)}"))
     return correction, checks

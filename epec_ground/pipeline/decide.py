@@ -30,7 +30,7 @@ from epec_ground.calibration.selection import (
     calibration_warnings,
     recorded_calibration,
 )
-from epec_ground.checks import Check, check_vicinity, format_check_quantity
+from epec_ground.checks import Check, check_vicinity
 from epec_ground.config import EpecConfig
 from epec_ground.downlink.targets import Association, Target, associate_pairs
 from epec_ground.epec import Command, correct, joints_match, verify
@@ -300,7 +300,8 @@ def _fallback_command(target: Target, fallback, mine, observations, has_history:
     if calibration is not None and config.correction.allow_calibration_fallback:
         return _calibration_command(target, calibration, mine, arm, config,
                                     sol_gravity=sol_gravity, sol_test=sol_test,
-                                    contradicted=calibration_contradictions(observations)), []
+                                    contradicted=calibration_contradictions(
+                                        observations, calibration, arm, config)), []
     # the mission asked for the calibration fallback and the run has no calibration
     unmet = ["no calibration fallback: correction.allow_calibration_fallback without a "
              "calibration (--calibration)"] if config.correction.allow_calibration_fallback \
@@ -509,30 +510,33 @@ def _history_command(target: Target, near: Sequence[CorrectionNeighbour],
                    extra_checks=(used,))
 
 
-#: A pair whose ring both eyes found, failing one of these (and nothing of its detection),
-#: measured the arm where the calibration says it is not: the two rays of its centre miss
-#: each other, or its correction through the calibration differs from this place's earlier
-#: ones.
-_CONTRADICTING_CHECKS = frozenset({"ray_gap", "vicinity"})
+#: Failed checks that leave a pair's detection trusted: a correction judged as a command,
+#: and the ray gap through the nominal cameras (a calibration may explain it).
+_TRUSTED_DETECTION_FAILURES = COMMAND_SIDE_CHECKS | {"ray_gap"}
 
 
-def calibration_contradictions(observations: Sequence[Observation]) -> tuple[str, ...]:
+def calibration_contradictions(observations: Sequence[Observation], calibration, arm,
+                               config: EpecConfig) -> tuple[str, ...]:
     """The sol's own evidence against the calibration it is corrected through (issue 29):
-    each pair measured (both centres, a correction) and rejected by a geometric check
-    (:data:`_CONTRADICTING_CHECKS`; any other failure a command-side one), as
-    ``"<left product> <check> <value>"``. A command from the calibration alone would ignore it:
-    :func:`_calibration_command` issues none while there is any."""
+    each pair measured in both eyes with the calibration's nominal cameras, its detection
+    trusted (no failed check but :data:`_TRUSTED_DETECTION_FAILURES`), whatever became of
+    its command, whose correction fails the calibration's own test of one pair (the fresh
+    correction against the calibrated prediction, chi-square 3 dof at
+    ``checks.calibration_consistency_p``: :func:`sol_consistency_of` of that pair), as
+    ``"<left product> Mahalanobis² <value> > <limit>"``. A command from the calibration
+    alone would ignore it: :func:`_calibration_command` issues none while there is any."""
+    if calibration is None:
+        return ()
     found = []
     for o in observations:
         m = o.measurement
-        failed = [c for c in m.checks if c.passed is False]
-        names = {c.name for c in failed}
-        if m.correction_m is None or not names & _CONTRADICTING_CHECKS \
-                or not names <= COMMAND_SIDE_CHECKS | _CONTRADICTING_CHECKS:
+        if m.correction_m is None or not {c.name for c in m.checks if c.passed is False} \
+                <= _TRUSTED_DETECTION_FAILURES:
             continue
-        found.append(f"{m.left_product_id} " + ", ".join(
-            f"{c.name} {format_check_quantity(c.name, c.value)}" if c.value is not None
-            else c.name for c in failed if c.name in _CONTRADICTING_CHECKS))
+        test = sol_consistency_of(calibration, [o.pair], arm, config, minimum_pairs=1)
+        if test is not None and not test.consistent:
+            found.append(f"{m.left_product_id} Mahalanobis² {test.mahalanobis2:.1f} > "
+                         f"{test.limit2:.1f}")
     return tuple(found)
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from epec_ground.base.errors import shown_text
+from epec_ground.calibration.correction import CONTRADICTED
 from epec_ground.calibration.nominal_digests import camera_sha256
 from epec_ground.downlink.product import Problem
 from epec_ground.downlink.targets import Target, TargetSet
@@ -269,7 +270,14 @@ class SolResult:
             if cal in failed:
                 parts.append("a fresh detection disagrees with its prediction for "
                              + "; ".join(f"{', '.join(targets)} ({reason})"
-                                         for reason, targets in failed[cal].items()))
+                                         for reason, targets in failed[cal].items()
+                                         if CONTRADICTED not in reason))
+                parts.append("the sol's pairs disagree with its prediction: nothing is "
+                             "commanded from it alone for "
+                             + "; ".join(f"{', '.join(targets)} ({reason})"
+                                         for reason, targets in failed[cal].items()
+                                         if CONTRADICTED in reason))
+                parts = [part for part in parts if not part.endswith(" for ")]
             lines.append(f"{self.vehicle} sol {self.sol}: hardware may have changed since "
                          f"calibration {cal}: " + "; ".join(parts))
         return lines

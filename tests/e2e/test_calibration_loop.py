@@ -416,10 +416,12 @@ def test_a_calibration_that_saw_the_sol_is_refused_and_an_old_one_warned(loop, t
 def test_no_command_from_the_calibration_alone_when_the_sols_pairs_contradict_it(
         loop, tmp_path):
     """A sol imaged on other hardware (another rover's arm and cameras): its pairs fail the
-    ray gap or the vicinity through the calibration, so they are rejected and their targets
-    have no fresh observation. The calibration fallback commanded them from the calibration
-    alone anyway (0.1 mm stated, 35 mm true: the sol's own images said otherwise); now the
-    sol's pairs that contradict the calibration stop every such command of the sol."""
+    ray gap, so they are rejected, left out of the sol-level test (a ray gap is no
+    command-side check) and their targets have no fresh observation. The calibration
+    fallback commanded them from the calibration alone anyway (0.1 mm stated, 35 mm true:
+    the sol's own images said otherwise); now a trusted pair whose correction fails the
+    calibration's test of one pair stops every such command of the sol. (The negative
+    control, healthy hardware: test_calibration_fallback_commands_targets_without_a_fresh_pair.)"""
     new = tmp_path / f"sol{NEW_SOL:04d}"
     made = invoke(simulate_main, "sol", "--out", new, "--hardware-seed", HARDWARE_SEED + 1,
                   "--sol", NEW_SOL, "--targets", 3, "--json")
@@ -442,9 +444,10 @@ def test_no_command_from_the_calibration_alone_when_the_sols_pairs_contradict_it
     assert all(t["uplink"] is None for t in summary["targets"]), summary["targets"]
     why = " ".join(r for t in summary["targets"] for r in t["reasons"])
     assert "the sol's own pairs contradict it" in why
-    assert "none is commanded from the calibration alone" in why
+    assert "none is commanded from the calibration alone" in why and "Mahalanobis²" in why
     assert "hardware may have changed since calibration MER1_calibration_sol0105" in \
         result.stderr, result.stderr
+    assert "nothing is commanded from it alone for T1, T2, T3" in result.stderr
     assert result.exit_code == 1
 
 
