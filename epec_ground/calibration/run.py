@@ -15,6 +15,7 @@ from epec_ground.calibration.file_format import (
     build_calibration,
     calibration_bytes,
     calibration_filename,
+    read_calibration,
     write_calibration,
 )
 from epec_ground.calibration.fit import (
@@ -62,19 +63,33 @@ class CalibrationOutcome:
 
 
 def _refuse_replacing(path: Path, doc: dict) -> None:
-    """InputError when ``path`` holds another calibration than ``doc``'s bytes: the history
-    records it and commands name it by path and sha256 (SPEC §8), so a file is never
-    replaced in place (a rerun of the same fit writes the same bytes again)."""
+    """InputError when ``path`` holds another usable calibration than ``doc``'s bytes:
+    commands name it by path and sha256 (SPEC §8), so such a file is never replaced in place
+    (a rerun of the same fit writes the same bytes again). A file that is not usable
+    (``epec-correct`` never uses one: fixing the configuration after NOT USABLE is the
+    normal next step) is replaced."""
+    from epec_ground.base.errors import EpecError
+
     try:
         held = path.read_bytes()
     except FileNotFoundError:
         return
     except OSError as exc:
         raise InputError(f"cannot be read: {exc.strerror or exc}", path=path) from exc
-    if held != calibration_bytes(doc):
-        raise InputError("holds another calibration, which the history records and commands "
-                         "may name: not replaced (give another --out, or move it away)",
-                         path=path)
+    if held == calibration_bytes(doc):
+        return
+    try:
+        other = read_calibration(path)
+    except EpecError:
+        other = None
+    if other is not None and not other.usable:
+        return
+    what = "a file that is not a calibration" if other is None else (
+        f"calibration {other.id}"
+        + (" (the same fit, other bytes: another software version or history path)"
+           if other.id == doc["id"] else ""))
+    raise InputError(f"holds {what}, which commands may name: not replaced (give another "
+                     "--out, or move it away)", path=path)
 
 
 def calibrate(data: CalibrationData, arm: Any, left: Any, right: Any, config: EpecConfig,

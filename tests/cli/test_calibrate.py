@@ -165,7 +165,19 @@ def test_one_history_one_file_and_a_file_is_never_replaced(histories, tmp_path,
     other = run("--history", "h.sqlite", "--vehicle", "MER1", "--out", "cal",
                 "--from-sol", "401")
     assert other.exit_code == 2, other.output
-    assert "holds another calibration" in other.stderr and path.name in other.stderr
+    assert "holds calibration MER1_calibration_sol0404_" in other.stderr
+    assert "which commands may name: not replaced" in other.stderr and path.name in other.stderr
     assert path.read_bytes() == written
     with History.open(tmp_path / "h.sqlite", create=False) as history:
         assert history.calibrations("MER1") == recorded              # nothing recorded
+
+
+def test_a_calibration_that_is_not_usable_is_replaced(histories, tmp_path):
+    """NOT USABLE, then the fit again with more data or another configuration into the
+    same folder: epec-correct never uses a file that is not usable, so it is replaced."""
+    good, exact = histories
+    assert run("--history", exact, "--vehicle", "MER1", "--out", tmp_path).exit_code == 1
+    path = tmp_path / "MER1_calibration_sol0404.yaml"
+    assert read_calibration(path).usable is False
+    assert run("--history", good, "--vehicle", "MER1", "--out", tmp_path).exit_code == 0
+    assert read_calibration(path).usable is True
