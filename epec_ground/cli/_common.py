@@ -239,11 +239,14 @@ def operator_name(_ctx: Any, _param: Any, value: str | None) -> str:
 
 
 def run_guarded(name: str, run: Callable[[], int | None],
-                json_error: Callable[[str], Any] | None = None) -> NoReturn:
+                json_error: Callable[[str], Any] | None = None,
+                stopped_early: str | None = None) -> NoReturn:
     """Run ``run()`` and exit with its status; every error is one stderr line
     ``"<name>: <reason>"``, never a traceback. With ``json_error`` (``--json``), the error
     is also printed on stdout as ``to_json(json_error(reason))`` (``{"error": ...}``), so a
-    script reading stdout always gets JSON."""
+    script reading stdout always gets JSON. A closed stdout (``| head``) ends the run with
+    exit 141 and no line, or with ``stopped_early`` said on stderr (a batch that leaves
+    work undone)."""
     from camera_models import CameraModelError  # lazy: camera_models loads numba
 
     message = None
@@ -253,9 +256,14 @@ def run_guarded(name: str, run: Callable[[], int | None],
         code = run() or 0
     except BrokenPipeError as exc:
         if not _stdout_reader_gone():          # another pipe (a worker's): a real failure
+            if os.environ.get("EPEC_DEBUG"):
+                raise
             message, code = os_error_line(exc), EXIT_BAD_INPUT
         else:
             _quiet_stdout()
+            if stopped_early:      # a batch that stops with its output says what it left
+                click.echo(f"{name}: stopped, its output's reader gone (broken pipe): "
+                           f"{stopped_early}", err=True)
             sys.exit(EXIT_BROKEN_PIPE)
     except (EpecError, CameraModelError) as exc:
         message, code = str(exc), EXIT_BAD_INPUT

@@ -128,7 +128,9 @@ def main(downlink_dirs, targets_path, monitor, config_path, out_dir, history_pat
                                              out_dir, history_path, new_history, operator,
                                              vehicle, arm_path, as_json, workers,
                                              calibration_path),
-                json_error=(lambda message: [{"error": message}]) if as_json else None)
+                json_error=(lambda message: [{"error": message}]) if as_json else None,
+                stopped_early="the sols written so far are recorded, any later one was not "
+                              "processed (rerun them)")
 
 
 def _run(downlink_dirs, targets_path, monitor, config_path, out_dir, history_path, new_history,

@@ -92,9 +92,11 @@ def _baseline(doc: UplinkDocument, history: History | None, against: str | Path 
 def _config_digests(config: EpecConfig, doc) -> set[str]:
     """The ``config_sha256`` of ``config``, and of ``config`` with the uplink's calibration as
     its ``calibration.path`` (``epec-correct --calibration`` sets it into the configuration
-    the command records): the same mission file is not "another configuration"."""
+    the command records) unless ``config`` names another calibration: the same mission file
+    is not "another configuration"."""
     digests = {config_sha256(config)}
-    if doc.calibration is not None:
+    if doc.calibration is not None and config.calibration.path in (None,
+                                                                   doc.calibration.path):
         digests.add(config_sha256(config.model_copy(update={
             "calibration": config.calibration.model_copy(
                 update={"path": doc.calibration.path})})))

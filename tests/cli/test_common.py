@@ -120,16 +120,42 @@ def test_a_reader_that_goes_away_ends_the_run_quietly(printer):
     assert stderr == b""
 
 
-def test_a_broken_pipe_that_is_not_stdout_is_reported(capsys):
-    """Only a closed stdout ends the run quietly: a pipe to anything else failing is an
-    error line, exit 2."""
-    def run():
-        raise BrokenPipeError(32, "Broken pipe")
+def test_a_broken_pipe_that_is_not_stdout_is_reported(tmp_path):
+    """Only a closed stdout ends the run quietly: a pipe to anything else failing (stdout
+    alive: a file here) is an error line, exit 2."""
+    import subprocess
+    import sys
 
-    with pytest.raises(SystemExit) as stop:
-        run_guarded("epec-x", run)
-    assert stop.value.code == 2
-    assert capsys.readouterr().err == "epec-x: Broken pipe\n"
+    child = ("from epec_ground.cli._common import run_guarded\n"
+             "def run():\n"
+             "    raise BrokenPipeError(32, 'Broken pipe')\n"
+             "run_guarded('epec-x', run)\n")
+    with (tmp_path / "out.txt").open("w") as stdout:
+        proc = subprocess.run([sys.executable, "-c", child], stdout=stdout,
+                              stderr=subprocess.PIPE, timeout=60)
+    assert proc.returncode == 2 and proc.stderr == b"epec-x: Broken pipe\n"
+
+
+def test_a_batch_that_stops_with_its_reader_says_so():
+    """``epec-correct a b c | head -1``: the batch stopped after its first result line and
+    said nothing; it says on stderr what it left."""
+    import subprocess
+    import sys
+
+    child = ("import click\n"
+             "from epec_ground.cli._common import run_guarded\n"
+             "def run():\n"
+             "    for n in range(200000):\n"
+             "        click.echo(f'line {n}')\n"
+             "run_guarded('epec-x', run, stopped_early='later sols not processed')\n")
+    proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    assert proc.stdout.readline() == b"line 0\n"
+    proc.stdout.close()
+    stderr = proc.stderr.read()
+    assert proc.wait(timeout=60) == 141
+    assert stderr == (b"epec-x: stopped, its output's reader gone (broken pipe): later sols "
+                      b"not processed\n")
 
 
 @pytest.mark.parametrize("main, args, as_list", [
