@@ -101,6 +101,12 @@ def test_vehicle_option_is_spelt_as_the_products_spell_it(tmp_path):
 def test_a_reader_that_goes_away_ends_the_run_quietly(printer):
     """``epec-history config --show | head -1`` printed "epec-history config: Broken pipe"
     and exited 2 (bad input); through rich's console, 1 (a command's "refused")."""
+    assert _printing_to_a_reader_that_goes_away(printer) == (141, b"")
+
+
+def _printing_to_a_reader_that_goes_away(printer: str, guard_args: str = "") -> tuple:
+    """A child printing 200,000 lines with ``printer`` under ``run_guarded('epec-x', run,
+    <guard_args>)``, its stdout closed after the first line: (exit status, its stderr)."""
     import subprocess
     import sys
 
@@ -110,14 +116,13 @@ def test_a_reader_that_goes_away_ends_the_run_quietly(printer):
              "    for n in range(200000):\n"
              "        line = f'line {n}'\n"
              f"        {printer}\n"
-             "run_guarded('epec-x', run)\n")
+             f"run_guarded('epec-x', run{guard_args})\n")
     proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     assert proc.stdout.readline() == b"line 0\n"
     proc.stdout.close()
     stderr = proc.stderr.read()
-    assert proc.wait(timeout=60) == 141
-    assert stderr == b""
+    return proc.wait(timeout=60), stderr
 
 
 def test_a_broken_pipe_that_is_not_stdout_is_reported(tmp_path):
@@ -139,23 +144,10 @@ def test_a_broken_pipe_that_is_not_stdout_is_reported(tmp_path):
 def test_a_batch_that_stops_with_its_reader_says_so():
     """``epec-correct a b c | head -1``: the batch stopped after its first result line and
     said nothing; it says on stderr what it left."""
-    import subprocess
-    import sys
-
-    child = ("import click\n"
-             "from epec_ground.cli._common import run_guarded\n"
-             "def run():\n"
-             "    for n in range(200000):\n"
-             "        click.echo(f'line {n}')\n"
-             "run_guarded('epec-x', run, stopped_early='later sols not processed')\n")
-    proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
-    assert proc.stdout.readline() == b"line 0\n"
-    proc.stdout.close()
-    stderr = proc.stderr.read()
-    assert proc.wait(timeout=60) == 141
-    assert stderr == (b"epec-x: stopped, its output's reader gone (broken pipe): later sols "
-                      b"not processed\n")
+    assert _printing_to_a_reader_that_goes_away(
+        "click.echo(line)", ", stopped_early='later sols not processed'") == (
+        141, b"epec-x: stopped, its output's reader gone (broken pipe): later sols not "
+             b"processed\n")
 
 
 @pytest.mark.parametrize("main, args, as_list", [

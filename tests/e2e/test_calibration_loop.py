@@ -211,6 +211,18 @@ def designated_earlier(source: Path, path: Path) -> Path:
     return path
 
 
+def correct_through_the_calibration(loop, downlink: Path, tmp_path: Path, config_path: Path,
+                                    *args):
+    """``epec-correct`` of ``downlink`` through the loop's calibration, into a copy of the
+    loop's history: ``(result, summary, out, history)``, the exit code checked."""
+    history = tmp_path / "history.sqlite"
+    shutil.copy(loop.history, history)
+    out = tmp_path / "out"
+    result = invoke(correct_main, downlink, "--out", out, "--history", history, "--config",
+                    config_path, "--calibration", loop.calibration, *args)
+    return result, corrected(result, out), out, history
+
+
 def fallback_config(loop, tmp_path) -> Path:
     """The loop's configuration with ``correction.allow_calibration_fallback``."""
     config = yaml.safe_load(loop.config_path.read_text())
@@ -224,12 +236,8 @@ def test_calibration_fallback_commands_targets_without_a_fresh_pair(loop, tmp_pa
     new = loop.folder / "downlink" / f"sol{NEW_SOL:04d}"
     targets_path = designated_earlier(new / "targets.yaml", tmp_path / "targets.yaml")
     config_path = fallback_config(loop, tmp_path)
-    history = tmp_path / "history.sqlite"
-    shutil.copy(loop.history, history)
-    out = tmp_path / "out"
-    result = invoke(correct_main, new, "--out", out, "--history", history, "--config",
-                    config_path, "--targets", targets_path, "--calibration", loop.calibration)
-    summary = corrected(result, out)
+    result, summary, out, history = correct_through_the_calibration(
+        loop, new, tmp_path, config_path, "--targets", targets_path)
     uplinks = sorted((out / "uplink").glob("*.yaml"))
     assert len(uplinks) == len([t for t in summary["targets"] if t["uplink"]]) >= TARGETS - 1
     doc = yaml.safe_load(uplinks[0].read_text())
@@ -255,12 +263,8 @@ def test_a_command_from_the_calibration_alone_passes_review(loop, tmp_path):
     shutil.copytree(loop.folder / "downlink" / f"sol{NEW_SOL:04d}", new)
     designated_earlier(new / "targets.yaml", new / "targets.yaml")
     config_path = fallback_config(loop, tmp_path)
-    history = tmp_path / "history.sqlite"
-    shutil.copy(loop.history, history)
-    out = tmp_path / "out"
-    result = invoke(correct_main, new, "--out", out, "--history", history, "--config",
-                    config_path, "--calibration", loop.calibration, "--operator", "ops")
-    summary = corrected(result, out)
+    result, summary, out, history = correct_through_the_calibration(
+        loop, new, tmp_path, config_path, "--operator", "ops")
     assert all(t["source"] == "calibration" for t in summary["targets"] if t["uplink"])
     uplink = sorted((out / "uplink").glob("*.yaml"))[0]
     review = invoke(review_main, uplink, "--history", history, "--config", config_path,
@@ -430,12 +434,8 @@ def test_no_command_from_the_calibration_alone_when_the_sols_pairs_contradict_it
     config["checks"]["max_ray_gap_m"] = 0.003        # the default: this hardware misses it
     config_path = tmp_path / "strict.yaml"
     config_path.write_text(yaml.safe_dump(config))
-    history = tmp_path / "history.sqlite"
-    shutil.copy(loop.history, history)
-    out = tmp_path / "out"
-    result = invoke(correct_main, new, "--out", out, "--history", history, "--config",
-                    config_path, "--calibration", loop.calibration, "--operator", "ops")
-    summary = corrected(result, out)
+    result, summary, out, history = correct_through_the_calibration(
+        loop, new, tmp_path, config_path, "--operator", "ops")
     gaps = [o for o in summary["observations"] if o["status"] == "rejected"
             and any(r.startswith("ray_gap ") for r in o["reasons"])]
     # the sol's own evidence, and not in the sol-level test (a ray gap: not command side)
