@@ -355,7 +355,7 @@ nominal 1.01 / 0.91, shadow 1.06 / 1.05.
 12 scenes a condition, above) the 1 bpp wavelet images' sigma was conservative on both
 judged seeds at 200 scenes: y 0.79 (0.70-0.87) on seed 29, 0.78 (0.70-0.87) on seed 31,
 x 0.89 and 0.85, the one `render2` axis of twenty outside the goal on each. Read again on
-dev seeds 501 (200 scenes of each wavelet condition) and 502 (100), from the detections
+dev seeds 501 and 502 (100 scenes of each wavelet condition each), from the detections
 themselves (the term adds in quadrature to a sigma the image gives, so it is found for z
 RMS 1 over 1, 2 and 4 bpp together, each axis): 0.0064 px at 1 bpp with the exponent 1
 (0.0066 with 1.5, 0.0067 with 2; the exponent is not determined by these rates, and stays
