@@ -318,8 +318,6 @@ def mark_uplinked(uplink_file, by, history_path):
                 lambda: _move(uplink_file, "uplinked", by, "sent to the rover", history_path))
 
 
-
-
 @command(f"{NAME} export-approval", LEDGER_STATUSES, group=main, cmd_name="export-approval")
 @click.argument("uplink_file", type=click.Path(path_type=Path))
 @history_option()

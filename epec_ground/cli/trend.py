@@ -128,9 +128,9 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
                                | {(v.vehicle, int(v.sol)) for v in verifications})
         stated = stated_placements(verifications, history)
         note_unknown_vehicle(NAME, history, vehicle, history_path)
-    # the calibration's residuals before any output: a bad file writes nothing (SPEC §4)
-    residuals, calibration = (None, None) if calibration_path is None else \
-        _calibration_residuals(history_path, calibration_path, vehicle)
+        # the calibration's residuals before any output: a bad file writes nothing (SPEC §4)
+        residuals, calibration = (None, None) if calibration_path is None else \
+            _calibration_residuals(history, history_path, calibration_path, vehicle)
     result = compute_trend(arrays, verifications, config.trend)
     outputs = write_outputs(result, arrays, verifications, out_dir, stated)
     if calibration is not None:
@@ -161,21 +161,18 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, as_json,
     return 0
 
 
-def _calibration_residuals(history_path, calibration_path, vehicle=None):
+def _calibration_residuals(history, history_path, calibration_path, vehicle=None):
     """``(rows, doc)``: the calibration file read and verified (of ``vehicle`` when one is
-    given), and its prediction residual per sol of the history
+    given), and its prediction residual per sol of the open ``history``
     (``calibration.drift.calibration_residuals``); a note on stderr when it is one that
     ``epec-correct`` would not use (not usable, not recorded in this history)."""
     from epec_ground.arm import load_arm
     from epec_ground.calibration.drift import calibration_residuals
     from epec_ground.calibration.file_format import read_calibration
-    from epec_ground.history import History
 
     doc = read_calibration(calibration_path, vehicle)
-    with History.open(history_path, create=False, read_only=True) as history:
-        rows = calibration_residuals(history, doc, load_arm(doc.vehicle))
-        recorded = {r.sha256 for r in history.calibrations(doc.vehicle)
-                    if r.calibration_id == doc.id}
+    rows = calibration_residuals(history, doc, load_arm(doc.vehicle))
+    recorded = {r.sha256 for r in history.calibrations(doc.vehicle) if r.calibration_id == doc.id}
     for unused in (["not usable"] if not doc.usable else []) + (
             [f"not recorded in {history_name(history_path)}"]
             if doc.sha256 not in recorded else []):
