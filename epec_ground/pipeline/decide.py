@@ -264,14 +264,10 @@ def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) ->
                     if o.measurement.gravity is not None), None)
     fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
     sol_test = sol_consistency_test(observations, calibration, arm, config)
-    # once a sol: what its pairs say against the calibration (the calibration fallback's)
-    contradicted = calibration_contradictions(observations, calibration, arm, config) \
-        if config.correction.allow_calibration_fallback else ()
     return SolDecision(observations, tuple(
         decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
                       association=association, calibration=calibration,
-                      records=context.records, cameras=context.cameras, sol_test=sol_test,
-                      contradicted=contradicted)
+                      records=context.records, cameras=context.cameras, sol_test=sol_test)
         for t, near in zip(targets, fallback, strict=True)), context.notes,
         () if sol_test is None else ((calibration.id, sol_test),))
 
@@ -297,14 +293,15 @@ def _imaged_from_m(o: Observation, target: Target) -> float:
 
 def _fallback_command(target: Target, fallback, mine, observations, has_history: bool, arm,
                       config: EpecConfig, *, sol_gravity, calibration, records, cameras,
-                      sol_test=None, contradicted: Sequence[str] = ()):
+                      sol_test=None):
     """A target without a fresh observation: its command from the calibration alone
     (``correction.allow_calibration_fallback``), else from the nearest earlier correction
     in ``fallback``, else none; ``(command or None, reasons)``."""
     if calibration is not None and config.correction.allow_calibration_fallback:
         return _calibration_command(target, calibration, mine, arm, config,
                                     sol_gravity=sol_gravity, sol_test=sol_test,
-                                    contradicted=contradicted), []
+                                    contradicted=calibration_contradictions(
+                                        observations, calibration, arm, config)), []
     # the mission asked for the calibration fallback and the run has no calibration
     unmet = ["no calibration fallback: correction.allow_calibration_fallback without a "
              "calibration (--calibration)"] if config.correction.allow_calibration_fallback \
@@ -341,7 +338,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
                   config: EpecConfig, *, sol_gravity=None,
                   association: Association | None = None,
                   calibration=None, records=None, cameras=None,
-                  sol_test=None, contradicted: Sequence[str] = ()) -> TargetDecision:
+                  sol_test=None) -> TargetDecision:
     """The command for one target: from its nearest accepted observation of the sol, else
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
     correction vector can be used locally"; None: no fallback), else none, with reasons.
@@ -352,7 +349,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
     recorded observations by product ids and camera models by digest
     (:class:`SolContext`); ``sol_test`` the sol-level consistency test
     (:func:`sol_consistency_test`): when it failed, no command through the calibration is
-    accepted; ``contradicted`` the sol's :func:`calibration_contradictions`."""
+    accepted."""
     radius_m = config.pairing.association_radius_m
     mine = [o for o in observations if o.target_id == target.id]
     ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
@@ -391,8 +388,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
         command, why = _fallback_command(target, fallback, mine, observations, has_history,
                                          arm, config, sol_gravity=sol_gravity,
                                          calibration=calibration, records=records,
-                                         cameras=cameras, sol_test=sol_test,
-                                         contradicted=contradicted)
+                                         cameras=cameras, sol_test=sol_test)
         reasons.extend(why)
     if command is not None and not command.accepted:
         reasons.extend(command.reasons)
