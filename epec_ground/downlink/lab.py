@@ -16,6 +16,7 @@ The sidecar carries the same fields as a PDS3 label under readable keys::
       rate_bpp: 2.0                   #   INST_CMPRS_RATE, bits per pixel
       mode: 2                         #   INST_CMPRS_MODE (optional)
       lossy: true                     #   optional: says it outright
+    serial_number: 120                # optional: the camera unit (INSTRUMENT_SERIAL_NUMBER)
 
 The sidecar is ``<image>.yaml`` (``frame.png.yaml``) or, failing that, the image's stem with
 ``.yaml`` (``frame.yaml``). YAML is read with ``safe_load``: tags never execute.
@@ -39,6 +40,7 @@ from epec_ground.downlink.product import (
     Compression,
     Product,
     compression_from_values,
+    serial_number_from,
     split_instrument,
     validate_gravity,
     validate_joints,
@@ -80,6 +82,7 @@ class LabSidecar(BaseModel):
     joints_rad: list[float] | None = None
     gravity: list[float] | None = None
     compression: LabCompression | None = None
+    serial_number: StrictInt | str | None = None
 
     @field_validator("vehicle")
     @classmethod
@@ -248,4 +251,6 @@ def read_lab(image_path: str | Path) -> Product:
         sclk_s=float(meta.sclk), motion_counter=tuple(meta.motion_counter), camera_model=model,
         joints_rad=joints, gravity=gravity, image_dn=image, kind="lab",
         compression=compression,
+        serial_number=serial_number_from(None if meta.serial_number is None
+                                         else str(meta.serial_number)),
     )

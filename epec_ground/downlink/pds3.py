@@ -29,6 +29,7 @@ from epec_ground.downlink.product import (
     Compression,
     Product,
     compression_from_values,
+    serial_number_from,
     split_instrument,
     validate_gravity,
     validate_joints,
@@ -361,6 +362,8 @@ def read_pds3(path: str | Path) -> Product:
         instrument=instrument, camera=camera, eye=eye, sol=sol, sclk_s=sclk,
         motion_counter=counter, camera_model=model, joints_rad=joints, gravity=gravity,
         image_dn=image, kind="pds3", compression=_compression(label, path),
+        serial_number=serial_number_from(_get(label, "INSTRUMENT_SERIAL_NUMBER", path)
+                                         if "INSTRUMENT_SERIAL_NUMBER" in label else None),
     )
 
 

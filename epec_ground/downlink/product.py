@@ -88,6 +88,8 @@ class Product:
     no IDD state); ``gravity`` is the unit gravity vector in the rover frame (None when
     absent). ``image_dn`` is indexed ``[line, sample]``. ``compression``: the on-board
     compression the label states (``Compression``), None when it states none.
+    ``serial_number``: the camera unit that took the image (``INSTRUMENT_SERIAL_NUMBER``;
+    None when the label does not say): a calibration is tied to its units (SPEC §8).
     """
 
     path: str
@@ -106,11 +108,24 @@ class Product:
     image_dn: np.ndarray = field(repr=False)
     kind: str = "pds3"
     compression: Compression | None = None
+    serial_number: str | None = None
 
     @property
     def idd_motion_counter(self) -> tuple[int, ...]:
         """The motion counter up to and including the IDD index (SITE, DRIVE, IDD)."""
         return tuple(self.motion_counter[:3])
+
+
+#: INSTRUMENT_SERIAL_NUMBER values PDS uses for "not known" (PDS3 Standards §17.1).
+UNKNOWN_SERIAL_NUMBERS = frozenset({"", "UNK", "N/A", "NULL"})
+
+
+def serial_number_from(value: str | None) -> str | None:
+    """A camera unit's serial number as recorded (stripped), None when not known."""
+    if value is None:
+        return None
+    text = str(value).strip()
+    return None if text.upper() in UNKNOWN_SERIAL_NUMBERS else text
 
 
 def split_instrument(instrument_id: str, frame_id: str | None, path) -> tuple[str, str]:

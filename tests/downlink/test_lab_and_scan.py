@@ -132,3 +132,9 @@ def test_a_camera_model_file_that_is_a_pipe_is_refused_unread(tmp_path, hazcam_m
     path, _ = _lab(tmp_path, hazcam_model, camera_model="model.cahvore")
     with pytest.raises(InputError, match="camera model file is not a regular file"):
         read_lab(path)
+
+
+def test_a_lab_product_names_its_camera_unit(tmp_path, hazcam_model):
+    assert read_lab(_lab(tmp_path, hazcam_model)[0]).serial_number is None
+    path, _ = _lab(tmp_path, hazcam_model, name="s_L.png", serial_number=120)
+    assert read_lab(path).serial_number == "120"

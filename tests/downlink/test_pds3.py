@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from epec_ground.base.errors import InputError
 from epec_ground.downlink.pds3 import read_pds3, write_pds3
 
 REAL = {
@@ -104,3 +105,22 @@ def test_odl_version_label_is_named_an_unsupported_dialect(tmp_path, mer_data_di
     garbage.write_bytes(b"hello world")
     with pytest.raises(InputError, match="not a PDS3 product"):
         read_pds3(garbage)
+
+
+def test_the_camera_unit_is_read_from_the_label(tmp_path, mer_data_dir):
+    """INSTRUMENT_SERIAL_NUMBER names the unit a calibration is tied to (SPEC §8); the
+    real EDRs carry it; PDS's "unknown" values and a missing keyword give None."""
+    assert read_pds3(mer_data_dir / "1F483288473EFFCMUFP1214L0M1.IMG").serial_number == "120"
+    assert read_pds3(mer_data_dir / "2n292280938effb100p0703l0m1.img").serial_number == "112"
+    assert read_pds3(_write(tmp_path, mer_data_dir)[0]).serial_number is None
+    for given, read in ((121, "121"), ("SN 7 ", "SN 7"), ("UNK", None), ("N/A", None)):
+        path, _ = _write(tmp_path, mer_data_dir,
+                         extra={"INSTRUMENT_SERIAL_NUMBER": given})
+        assert read_pds3(path).serial_number == read
+
+
+def test_a_serial_number_that_is_not_one_value_is_named(tmp_path, mer_data_dir):
+    path, _ = _write(tmp_path, mer_data_dir, extra={"INSTRUMENT_SERIAL_NUMBER": (1, 2)})
+    with pytest.raises(InputError, match="INSTRUMENT_SERIAL_NUMBER") as info:
+        read_pds3(path)
+    assert str(path) in str(info.value)
