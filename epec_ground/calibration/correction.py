@@ -137,6 +137,11 @@ def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_
                                                pair_result.left_model,
                                                pair_result.right_model,
                                                _detection_sigma_px(m), sol=sol)
+    unit_change = doc.camera_unit_change(
+        (pair_result.left_model, pair_result.right_model), pair_result.serial_numbers)
+    if unit_change is not None:
+        checks.append(Check("calibration_consistency", False, None, None,
+                            f"({unit_change}); calibration {cal_id(cal)}"))
     if correction is not None and neighbours is not None:
         unexplained = unexplained_m(cal, target, nominal_arm, config, pair_result.left_model,
                                     pair_result.right_model, correction, seed=m.joints_rad,

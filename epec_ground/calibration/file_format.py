@@ -34,6 +34,8 @@ from epec_ground.uplink import digested_bytes, emit_yaml, read_digested
 CALIBRATION_SCHEMA = "epec-calibration/1"
 #: A calibration file holds a covariance: larger than an uplink, still bounded.
 MAX_CALIBRATION_BYTES = 8 << 20
+#: The words of :meth:`CalibrationFile.camera_unit_change` (the sol's hardware line).
+UNIT_CHANGED = "another camera unit took the images"
 #: Configuration keys of the ``calibration:`` section that define the error model.
 MODEL_KEYS = ("joint_offset_sigma_rad", "link_length_sigma_m", "link_twist_sigma_rad",
               "base_position_sigma_m", "base_rotation_sigma_rad", "sag_model",
@@ -84,6 +86,8 @@ def build_calibration(*, em: ErrorModel, data: CalibrationData, result: FitResul
         **{eye: {"sha256": camera_sha256(em.cameras[eye]), "model": em.cameras[eye].to_dict()}
            for eye in ("left", "right")},
     }
+    for eye, units in data.camera_units().items():    # written only where labels said
+        nominal[eye]["serial_numbers"] = units
     identity = sha256_json({"vehicle": data.vehicle, "nominal": nominal,
                              "observations": [list(p) for p in data.product_ids],
                              "config_sha256": config_sha256})
@@ -201,6 +205,7 @@ class _Inadequacy(_Strict):
 class _NominalCamera(_Strict):
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     model: dict[str, Any]
+    serial_numbers: tuple[str, ...] = ()     # the units its sols were imaged by, if known
 
 
 class _NominalArm(_Strict):
@@ -257,6 +262,23 @@ class CalibrationFile(BaseModel):
         if arm_sha256(arm) != self.nominal.arm.sha256:
             raise InputError(f"calibration was made for another nominal arm model "
                              f"({self.nominal.arm.name}), not {arm.name}", path=where)
+
+    def camera_unit_change(self, models: tuple[Any, Any],
+                           serial_numbers: tuple[str | None, str | None]) -> str | None:
+        """Why a pair imaged with this calibration's nominal camera ``models`` (left,
+        right) was not taken by the camera units it was fitted on (``serial_numbers``, the
+        products' ``INSTRUMENT_SERIAL_NUMBER``: a unit's errors are its own, so another unit
+        in an eye is a hardware change no fit of these sols describes); None when it was,
+        when a side does not say, or for another camera's models."""
+        if any(camera_sha256(model) != getattr(self.nominal, eye).sha256
+               for eye, model in zip(("left", "right"), models)):
+            return None
+        changed = []
+        for eye, serial in zip(("left", "right"), serial_numbers):
+            known = getattr(self.nominal, eye).serial_numbers
+            if known and serial is not None and serial not in known:
+                changed.append(f"{eye} {serial}, calibrated: {', '.join(known)}")
+        return f"{UNIT_CHANGED} ({'; '.join(changed)})" if changed else None
 
     def error_model(self, arm: Any, left: Any, right: Any) -> ErrorModel:
         """The error model on the given nominal models, which must be the file's own
@@ -326,6 +348,6 @@ def read_calibration(path: str | Path, vehicle: str | None = None) -> Calibratio
     return doc
 
 
-__all__ = ["CALIBRATION_SCHEMA", "CalibrationFile", "arm_sha256", "build_calibration",
-           "calibration_bytes", "calibration_filename", "camera_sha256", "read_calibration",
-           "write_calibration"]
+__all__ = ["CALIBRATION_SCHEMA", "UNIT_CHANGED", "CalibrationFile", "arm_sha256",
+           "build_calibration", "calibration_bytes", "calibration_filename", "camera_sha256",
+           "read_calibration", "write_calibration"]

@@ -58,7 +58,9 @@ class CalibrationData:
     ``joints_rad`` (N, 5) encoder angles; ``gravity`` (N, 3) unit vectors (NaN rows:
     unknown); ``pixels_px`` (N, 2, 2) detected centres (observation, eye left/right, x/y);
     ``sigma_px`` (N, 2, 2) their 1-sigma (NaN: not recorded); ``sols`` (N,);
-    ``product_ids`` N pairs (left, right) naming each observation.
+    ``product_ids`` N pairs (left, right) naming each observation; ``serial_numbers`` the
+    camera units (left, right) that took them (``INSTRUMENT_SERIAL_NUMBER``; None where
+    the label did not say; empty: none known).
     """
 
     vehicle: str
@@ -68,6 +70,7 @@ class CalibrationData:
     pixels_px: np.ndarray
     sigma_px: np.ndarray
     product_ids: tuple[tuple[str, str], ...] = ()
+    serial_numbers: tuple[tuple[str | None, str | None], ...] = ()
 
     def __post_init__(self):
         n = len(self.sols)
@@ -83,6 +86,8 @@ class CalibrationData:
             raise InputError("calibration data: joint angles and pixels must be finite")
         if self.product_ids and len(self.product_ids) != n:
             raise InputError("calibration data: one product id pair per observation")
+        if self.serial_numbers and len(self.serial_numbers) != n:
+            raise InputError("calibration data: one camera unit pair per observation")
 
     def __len__(self) -> int:
         return len(self.sols)
@@ -91,8 +96,17 @@ class CalibrationData:
         """The observations where ``mask`` is True (or at the given indices)."""
         idx = np.arange(len(self))[mask]
         ids = tuple(self.product_ids[i] for i in idx) if self.product_ids else ()
+        units = tuple(self.serial_numbers[i] for i in idx) if self.serial_numbers else ()
         return CalibrationData(self.vehicle, self.sols[idx], self.joints_rad[idx],
-                               self.gravity[idx], self.pixels_px[idx], self.sigma_px[idx], ids)
+                               self.gravity[idx], self.pixels_px[idx], self.sigma_px[idx], ids,
+                               units)
+
+    def camera_units(self) -> dict[str, list[str]]:
+        """The camera units each eye's images were taken by, sorted (eyes with none known
+        left out): what a calibration is tied to besides the nominal models (SPEC §8)."""
+        units = {eye: sorted({pair[k] for pair in self.serial_numbers if pair[k] is not None})
+                 for k, eye in enumerate(("left", "right"))}
+        return {eye: found for eye, found in units.items() if found}
 
     def sigmas(self, default_px: float) -> np.ndarray:
         """Detection sigmas with ``default_px`` where none was recorded (N, 2, 2)."""

@@ -68,6 +68,13 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
                      f"models were left out ({len(pairs) - 1} other pairs)")
     records = [o for o in records
                if (o.left_camera_sha256, o.right_camera_sha256) == (left_sha, right_sha)]
+    # one calibration, one pair of camera units: another unit has errors of its own
+    units = Counter(_units(o) for o in records)
+    main_units, count = units.most_common(1)[0]
+    if len(units) > 1:
+        notes.append(f"{len(records) - count} observations taken by other camera units were "
+                     f"left out (kept: {_units_words(main_units)})")
+    records = [o for o in records if _units(o) == main_units]
     # what the fit relies on (rows and camera models) must pass the hash chain (issue 13):
     # every sol the query read, rows deleted or written outside epec included (issue 26)
     history.require_intact(history.sols_between(vehicle, from_sol, to_sol)
@@ -91,8 +98,19 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
         pixels_px=np.array([[o.left_px, o.right_px] for o in records], dtype=float),
         sigma_px=np.array([[pair(o.left_sigma_px, 2), pair(o.right_sigma_px, 2)]
                            for o in records]),
-        product_ids=tuple((o.left_product_id, o.right_product_id) for o in records))
+        product_ids=tuple((o.left_product_id, o.right_product_id) for o in records),
+        serial_numbers=(tuple(_units(o) for o in records) if any(main_units) else ()))
     return HistoryData(data, models[0], models[1], tuple(notes))
+
+
+def _units(record) -> tuple[str | None, str | None]:
+    return (record.left_serial_number, record.right_serial_number)
+
+
+def _units_words(units: tuple[str | None, str | None]) -> str:
+    """``"left unit 120, right unit 121"`` (``unknown`` where the labels did not say)."""
+    return ", ".join(f"{eye} unit {unit or 'unknown'}"
+                     for eye, unit in zip(("left", "right"), units))
 
 
 def data_sha256(data: CalibrationData) -> str:
@@ -104,7 +122,9 @@ def data_sha256(data: CalibrationData) -> str:
     return sha256_json({"vehicle": data.vehicle, "sols": data.sols.tolist(),
                         "product_ids": [list(p) for p in data.product_ids],
                         **{k: plain(getattr(data, k), nonfinite_none=True) for k in
-                           ("joints_rad", "gravity", "pixels_px", "sigma_px")}})
+                           ("joints_rad", "gravity", "pixels_px", "sigma_px")},
+                        **({"serial_numbers": [list(p) for p in data.serial_numbers]}
+                           if data.serial_numbers else {})})
 
 
 __all__ = ["MODEL_SIDE_CHECKS", "HistoryData", "calibration_data", "data_sha256",

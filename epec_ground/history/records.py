@@ -148,6 +148,9 @@ class ObservationRecord:
         "json", "right_sigma_px_json", 2, optional=True, default=None)
     left_camera_sha256: str | None = column("text", "left_camera_sha256", default=None)
     right_camera_sha256: str | None = column("text", "right_camera_sha256", default=None)
+    # migration 7: the camera units that took the images (INSTRUMENT_SERIAL_NUMBER)
+    left_serial_number: str | None = column("text", "left_serial_number", default=None)
+    right_serial_number: str | None = column("text", "right_serial_number", default=None)
 
 
 @dataclass(frozen=True)

@@ -223,6 +223,17 @@ def _migration_6_ledger(conn: sqlite3.Connection, spatial_index: str) -> None:
         chain.append(conn, vehicle, int(sol), key, now_utc())
 
 
+def _migration_7_camera_units(conn: sqlite3.Connection, spatial_index: str) -> None:
+    """The camera unit of each eye (the products' ``INSTRUMENT_SERIAL_NUMBER``): a
+    calibration is tied to the units its sols were imaged by (SPEC §8). NULL where the
+    label did not say, and in the rows already there (their chain digests stay as they
+    were)."""
+    _execute_script(conn, """
+        ALTER TABLE observations ADD COLUMN left_serial_number TEXT;
+        ALTER TABLE observations ADD COLUMN right_serial_number TEXT
+    """)
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "observations, uplinks, approvals, verifications", _migration_1_tables),
     Migration(2, "3-D vicinity index (grid cells; optional R*Tree)",
@@ -234,6 +245,8 @@ MIGRATIONS: tuple[Migration, ...] = (
                  "observation; calibrations", _migration_5_calibration),
     Migration(6, "command ledger: states, successors, events; mission and run "
                  "configurations; the configuration of each approval", _migration_6_ledger),
+    Migration(7, "camera units (serial numbers) of each observation's products",
+              _migration_7_camera_units),
 )
 LATEST_VERSION = MIGRATIONS[-1].version
 _OUR_TABLES = {"schema_version", "observations", "uplinks", "approvals", "verifications",

@@ -171,7 +171,8 @@ def _measure_pairs(pairs, arm, config: EpecConfig, calibration, pictures_out: Pa
             picture = _draw_picture(pair, m, pictures_out)
         results.append(PairResult(m, pair.left.path, pair.right.path, pair.left.sha256,
                                   pair.right.sha256, pair.left.camera_model,
-                                  pair.right.camera_model, picture))
+                                  pair.right.camera_model, picture,
+                                  (pair.left.serial_number, pair.right.serial_number)))
     return results
 
 

@@ -12,6 +12,7 @@ from typing import Any
 
 from epec_ground.base.errors import shown_text
 from epec_ground.calibration.correction import CONTRADICTED
+from epec_ground.calibration.file_format import UNIT_CHANGED
 from epec_ground.calibration.nominal_digests import camera_sha256
 from epec_ground.downlink.product import Problem
 from epec_ground.downlink.targets import Target, TargetSet
@@ -31,6 +32,8 @@ class PairResult:
     left_model: Any
     right_model: Any
     picture: str | None          # report picture, relative to the output directory
+    #: the camera units (left, right) that took the images (INSTRUMENT_SERIAL_NUMBER)
+    serial_numbers: tuple[str | None, str | None] = (None, None)
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,12 +111,23 @@ class Observation:
             right_sigma_px=detection_value(m.detection_right, "sigma_px"),
             left_camera_sha256=camera_sha256(self.pair.left_model),
             right_camera_sha256=camera_sha256(self.pair.right_model),
+            left_serial_number=self.pair.serial_numbers[0],
+            right_serial_number=self.pair.serial_numbers[1],
             source_dir=source_dir)
 
     def camera_models(self) -> dict[str, dict]:
         """The pair's nominal camera models by digest (kept in the history once each)."""
         return {camera_sha256(m): m.to_dict()
                 for m in (self.pair.left_model, self.pair.right_model)}
+
+
+def _hardware_kind(reason: str) -> str:
+    """What a failed ``calibration_consistency`` says of the hardware: ``alone`` (the
+    sol's pairs stopped a command from the calibration alone), ``unit`` (a fresh command's
+    pair was taken by another camera unit), ``fresh`` (its detection disagrees)."""
+    if CONTRADICTED in reason:
+        return "alone"
+    return "unit" if UNIT_CHANGED in reason else "fresh"
 
 
 def verification_record(v: Verification) -> VerificationRecord:
@@ -268,15 +282,16 @@ class SolResult:
                 parts.append(f"{sol_level[cal].reason()}: its calibrated commands of the sol "
                              "are not uplinked")
             if cal in failed:
+                def listed(kind, found=failed[cal]):
+                    return "; ".join(f"{', '.join(targets)} ({reason})"
+                                     for reason, targets in found.items()
+                                     if _hardware_kind(reason) == kind)
                 parts.append("a fresh detection disagrees with its prediction for "
-                             + "; ".join(f"{', '.join(targets)} ({reason})"
-                                         for reason, targets in failed[cal].items()
-                                         if CONTRADICTED not in reason))
+                             + listed("fresh"))
+                parts.append("the sol's products were taken by another camera unit than "
+                             "its sols: nothing is commanded through it for " + listed("unit"))
                 parts.append("the sol's pairs disagree with its prediction: nothing is "
-                             "commanded from it alone for "
-                             + "; ".join(f"{', '.join(targets)} ({reason})"
-                                         for reason, targets in failed[cal].items()
-                                         if CONTRADICTED in reason))
+                             "commanded from it alone for " + listed("alone"))
                 parts = [part for part in parts if not part.endswith(" for ")]
             lines.append(f"{self.vehicle} sol {self.sol}: hardware may have changed since "
                          f"calibration {cal}: " + "; ".join(parts))

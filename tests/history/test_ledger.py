@@ -9,7 +9,13 @@ import sqlite3
 import pytest
 
 from epec_ground.config import LIMITS, EpecConfig, compare_limits, limit_value, with_limits_of
-from epec_ground.history import MIGRATIONS, History, UplinkRecord, VerificationRecord
+from epec_ground.history import (
+    LATEST_VERSION,
+    MIGRATIONS,
+    History,
+    UplinkRecord,
+    VerificationRecord,
+)
 from epec_ground.history.ledger import LedgerRefusal
 
 
@@ -187,7 +193,7 @@ def test_migration_6_adopts_the_uplinks_already_recorded(tmp_path):
             chain.append(old._conn, "MER1", sol, None, "then")
         old._conn.execute("COMMIT")
     with History.open(path) as history:
-        assert history.version == 6
+        assert history.version == LATEST_VERSION
         assert states(history) == {"a": ("superseded", "b"), "b": ("prepared", None),
                                    "c": ("prepared", None)}
         assert history.verify_chain()[0] == []

@@ -241,15 +241,16 @@ def test_migrates_a_version_1_database(new_history):
         "'[0,0,0,0,0]', 0.9, 0.1, 0.2, 0.898, 0.1, 0.2, 0.002, 0.0, 0.0, '/d', 'then')")
     conn.close()
     with History.open(path) as history:
-        assert history.version == LATEST_VERSION == 6
+        assert history.version == LATEST_VERSION == 7
         near = history.corrections_near("MER1", (0.9, 0.1, 0.21), 0.05)
         assert [(n.left_product_id, n.correction_m) for n in near] == [("L", (0.002, 0.0, 0.0))]
         old = history.observations("MER1")[0]   # a row from before migration 5
-        assert (old.gravity, old.left_sigma_px, old.left_camera_sha256) == (None, None, None)
+        assert (old.gravity, old.left_sigma_px, old.left_camera_sha256,
+                old.right_serial_number) == (None, None, None, None)
     conn = raw_connection(path)
     versions = [r[0] for r in conn.execute("SELECT version FROM schema_version ORDER BY 1")]
     conn.close()
-    assert versions == [1, 2, 3, 5, 6]
+    assert versions == [1, 2, 3, 5, 6, 7]
 
 
 def test_creates_from_version_0(new_history):
