@@ -58,6 +58,7 @@ from camera_models import triangulate  # noqa: E402
 from epec_ground.base.errors import UnreachableError  # noqa: E402
 from epec_ground.calibration.calibrated import Calibrated, sol_consistency  # noqa: E402
 from epec_ground.calibration.error_model import ErrorModel  # noqa: E402
+from epec_ground.calibration.file_format import unit_change  # noqa: E402
 from epec_ground.calibration.fit import (  # noqa: E402
     CalibrationData,
     fit,
@@ -148,6 +149,17 @@ def history(hw: Hardware, sols) -> CalibrationData:
     return CalibrationData("MER1", np.array(rows["sols"]), np.array(rows["q"]),
                            np.array(rows["g"]), np.array(rows["px"]),
                            np.full((n, 2, 2), NOISE_PX))
+
+
+#: The camera units (left, right) of every rover's history, as their labels name them
+#: (``INSTRUMENT_SERIAL_NUMBER``); the swap's spare unit in the right eye is another.
+UNITS = ("HAZ-L", "HAZ-R")
+SPARE_UNIT = "HAZ-R-SPARE"
+
+
+def _units_after(kind: str) -> tuple[str, str]:
+    """The units a sol's labels name after a change (only the swap changes one)."""
+    return (UNITS[0], SPARE_UNIT) if kind == "camera model swapped" else UNITS
 
 
 def with_wrong_matches(data: CalibrationData, rng) -> CalibrationData:
@@ -406,7 +418,7 @@ def _history_with(hw: Hardware, unmodelled, sols) -> CalibrationData:
     n = len(rows["sols"])
     return CalibrationData("MER1", np.array(rows["sols"]), np.array(rows["q"]),
                            np.array(rows["g"]), np.array(rows["px"]),
-                           np.full((n, 2, 2), NOISE_PX))
+                           np.full((n, 2, 2), NOISE_PX), serial_numbers=(UNITS,) * n)
 
 
 #: Standard normal draws (fixed) for the mean error norm a stated covariance implies.
@@ -534,8 +546,9 @@ def honesty_run(seeds: list[int], config: CalibrationConfig, false_alarm_p: floa
                 rows, sol_test = _commands(_changed(hw, kind, seed), honest, unmodelled,
                                            first, false_alarm_p, stated=False)
                 fresh = [r for r in rows if r[0] == "calibrated EPEC"]
+                by_label = unit_change(data.camera_units(), _units_after(kind)) is not None
                 case["changes"][kind].append((sum(not r[1] for r in fresh), len(fresh),
-                                              not sol_test.consistent))
+                                              not sol_test.consistent, by_label))
         out[label] = case
         print(f"honesty {label}: " + _honesty_text(case), flush=True)
     return out
@@ -563,8 +576,9 @@ def _honesty_text(case) -> str:
     sols = case["sols"]
     return (f"sols flagged on unchanged hardware: by a pair {sum(s[0] for s in sols)}/"
             f"{len(sols)}, sol-level {sum(s[1] for s in sols)}/{len(sols)}; changes "
-            + ", ".join(f"{k} {sum(f > 0 for f, _n, _s in v)}/{len(v)} by a pair, "
-                        f"{sum(s for _f, _n, s in v)}/{len(v)} sol-level"
+            + ", ".join(f"{k} {sum(f > 0 for f, *_r in v)}/{len(v)} by a pair, "
+                        f"{sum(s for _f, _n, s, _u in v)}/{len(v)} sol-level, "
+                        f"{sum(u for *_r, u in v)}/{len(v)} by the label"
                         for k, v in case["changes"].items()) + "; "
             f"cal. EPEC {a[0]}/{a[1]} {a[2]:.3f} mm cover {a[3]:.2f} sharp {a[4]:.2f} "
             f"whitened2 {_whitened(_way(case['with'], 'calibrated EPEC')):.2f}; alone "
@@ -616,9 +630,11 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float,
                        f"{sum(s[1] for s in sols)}/{len(sols)}",
                        f"{sum(s[0] or s[1] for s in sols)}/{len(sols)}"])
         changes.append([label] + [
-            f"{sum(f > 0 or s for f, _n, s in v)}/{len(v)} sols ({sum(f for f, _n, _s in v)}/"
-            f"{sum(n for _f, n, _s in v)} pairs; sol-level {sum(s for _f, _n, s in v)}/"
-            f"{len(v)})" for v in case["changes"].values()])
+            f"{sum(f > 0 or s or u for f, _n, s, u in v)}/{len(v)} sols "
+            f"({sum(f for f, _n, _s, _u in v)}/{sum(n for _f, n, _s, _u in v)} pairs; "
+            f"sol-level {sum(s for _f, _n, s, _u in v)}/{len(v)}; images alone "
+            f"{sum(f > 0 or s for f, _n, s, _u in v)}/{len(v)}; label "
+            f"{sum(u for *_r, u in v)}/{len(v)})" for v in case["changes"].values()])
     fresh = all_with["calibrated EPEC"]
     alone = all_with["calibration alone"]
     a, b = _coverage(fresh), _coverage(alone)
@@ -628,8 +644,10 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float,
     sol_false = sum(s[1] for c in res.values() for s in c["sols"])
     sols_run = sum(len(c["sols"]) for c in res.values())
     ran = any(v for c in res.values() for v in c["changes"].values())
-    detected = ran and all(f > 0 or s for c in res.values() for v in c["changes"].values()
-                           for f, _n, s in v)
+    detected = ran and all(f > 0 or s or u for c in res.values()
+                           for v in c["changes"].values() for f, _n, s, u in v)
+    by_images = ran and all(f > 0 or s for c in res.values() for v in c["changes"].values()
+                            for f, _n, s, _u in v)
     goals = [
         ["targets commanded by calibrated EPEC (each rover, per sol of 8)",
          f"min {min(p[0] / p[1] for p in per_rover) * 8:.1f} of 8", ">= 7 of 8",
@@ -656,6 +674,8 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float,
         ["each injected change flagged on the first sol that images it",
          ("all" if detected else "not all") if ran else "not run", "all",
          "met" if detected else "NOT met"],
+        ["(for reference) the same, from the images alone (the labels silent)",
+         ("all" if by_images else "not all") if ran else "not run", "", ""],
     ]
     return [
         "",
@@ -706,8 +726,11 @@ def honesty_tables(res: dict, seeds: list[int], false_alarm_p: float,
         "flagged when at least one pair fails `calibration_consistency` or the sol-level "
         "test fails, either printing \"hardware may have changed since calibration <id>\"; "
         "in parentheses the pairs that fail their own test and the sols the sol-level test "
-        "flags); the camera swap puts another "
-        "unit of the same design (MER-like errors drawn anew) in the right eye:",
+        "flags; then the sols flagged from the images alone, and by the label: the products' "
+        "`INSTRUMENT_SERIAL_NUMBER` naming a unit the calibration was not fitted on, "
+        "`epec_ground.calibration.file_format.unit_change`); the camera swap puts another "
+        "unit of the same design (MER-like errors drawn anew, its own serial number) in the "
+        "right eye, under the same nominal camera model:",
         "",
         markdown_table(["errors outside the model", *CHANGES], changes),
         "",

@@ -43,6 +43,20 @@ MODEL_KEYS = ("joint_offset_sigma_rad", "link_length_sigma_m", "link_twist_sigma
               "focal_length_sigma_px", "image_center_sigma_px", "gauge")
 
 
+def unit_change(calibrated_units: dict[str, Any],
+                serial_numbers: tuple[str | None, str | None]) -> str | None:
+    """``"another camera unit took the images (right 130, calibrated: 121)"`` when an
+    eye's ``serial_numbers`` (left, right) is known and not among the units a calibration
+    was fitted on (``calibrated_units``: eye -> units; an eye with none known is not
+    judged); None otherwise."""
+    changed = []
+    for eye, serial in zip(("left", "right"), serial_numbers):
+        known = tuple(calibrated_units.get(eye) or ())
+        if known and serial is not None and serial not in known:
+            changed.append(f"{eye} {serial}, calibrated: {', '.join(known)}")
+    return f"{UNIT_CHANGED} ({'; '.join(changed)})" if changed else None
+
+
 def calibration_filename(vehicle: str, last_sol: int) -> str:
     """``MER1_calibration_sol0705.yaml`` (SPEC §8: NNNN the latest sol used)."""
     return f"{vehicle}_calibration_sol{int(last_sol):04d}.yaml"
@@ -273,12 +287,8 @@ class CalibrationFile(BaseModel):
         if any(camera_sha256(model) != getattr(self.nominal, eye).sha256
                for eye, model in zip(("left", "right"), models)):
             return None
-        changed = []
-        for eye, serial in zip(("left", "right"), serial_numbers):
-            known = getattr(self.nominal, eye).serial_numbers
-            if known and serial is not None and serial not in known:
-                changed.append(f"{eye} {serial}, calibrated: {', '.join(known)}")
-        return f"{UNIT_CHANGED} ({'; '.join(changed)})" if changed else None
+        return unit_change({eye: getattr(self.nominal, eye).serial_numbers
+                            for eye in ("left", "right")}, serial_numbers)
 
     def error_model(self, arm: Any, left: Any, right: Any) -> ErrorModel:
         """The error model on the given nominal models, which must be the file's own
@@ -350,4 +360,4 @@ def read_calibration(path: str | Path, vehicle: str | None = None) -> Calibratio
 
 __all__ = ["CALIBRATION_SCHEMA", "UNIT_CHANGED", "CalibrationFile", "arm_sha256",
            "build_calibration", "calibration_bytes", "calibration_filename", "camera_sha256",
-           "read_calibration", "write_calibration"]
+           "read_calibration", "unit_change", "write_calibration"]
