@@ -126,8 +126,16 @@ def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_
     ``PairResult``: its measurement, detections and nominal camera models); with the
     pair's vicinity ``neighbours`` and their ``records``, also the command's vicinity check
     (:func:`check_vicinity_calibrated` of :func:`unexplained_m`); ``sol`` the sol-level
-    test (:func:`sol_consistency_of`) its consistency check states too."""
+    test (:func:`sol_consistency_of`) its consistency check states too. A pair whose
+    labels name another camera than the calibration's (another unit in an eye, another
+    model of its camera: :meth:`CalibrationFile.camera_change`) fails
+    ``calibration_consistency`` at once: the hardware changed."""
     m = pair_result.measurement
+    changed = doc.camera_change(m.camera, (pair_result.left_model, pair_result.right_model),
+                                pair_result.serial_numbers)
+    if changed is not None:          # the labels say the hardware is not the calibrated one
+        return None, [Check("calibration_consistency", False, None, None,
+                            f"({changed}); calibration {doc.id}")]
     try:
         cal = calibrated_models(doc, nominal_arm, pair_result.left_model,
                                 pair_result.right_model)
@@ -137,11 +145,6 @@ def fresh_command_correction(doc: CalibrationFile, target, pair_result, nominal_
                                                pair_result.left_model,
                                                pair_result.right_model,
                                                _detection_sigma_px(m), sol=sol)
-    unit_change = doc.camera_unit_change(
-        (pair_result.left_model, pair_result.right_model), pair_result.serial_numbers)
-    if unit_change is not None:
-        checks.append(Check("calibration_consistency", False, None, None,
-                            f"({unit_change}); calibration {cal_id(cal)}"))
     if correction is not None and neighbours is not None:
         unexplained = unexplained_m(cal, target, nominal_arm, config, pair_result.left_model,
                                     pair_result.right_model, correction, seed=m.joints_rad,

@@ -34,8 +34,8 @@ from epec_ground.uplink import digested_bytes, emit_yaml, read_digested
 CALIBRATION_SCHEMA = "epec-calibration/1"
 #: A calibration file holds a covariance: larger than an uplink, still bounded.
 MAX_CALIBRATION_BYTES = 8 << 20
-#: The words of :meth:`CalibrationFile.camera_unit_change` (the sol's hardware line).
-UNIT_CHANGED = "another camera unit took the images"
+#: The words of :meth:`CalibrationFile.camera_change` (the sol's hardware line).
+CAMERA_CHANGED = "another camera than calibrated"
 #: Configuration keys of the ``calibration:`` section that define the error model.
 MODEL_KEYS = ("joint_offset_sigma_rad", "link_length_sigma_m", "link_twist_sigma_rad",
               "base_position_sigma_m", "base_rotation_sigma_rad", "sag_model",
@@ -45,7 +45,7 @@ MODEL_KEYS = ("joint_offset_sigma_rad", "link_length_sigma_m", "link_twist_sigma
 
 def unit_change(calibrated_units: dict[str, Any],
                 serial_numbers: tuple[str | None, str | None]) -> str | None:
-    """``"another camera unit took the images (right 130, calibrated: 121)"`` when an
+    """``"another camera than calibrated: right unit 130 (calibrated: 121)"`` when an
     eye's ``serial_numbers`` (left, right) is known and not among the units a calibration
     was fitted on (``calibrated_units``: eye -> units; an eye with none known is not
     judged); None otherwise."""
@@ -53,8 +53,8 @@ def unit_change(calibrated_units: dict[str, Any],
     for eye, serial in zip(("left", "right"), serial_numbers):
         known = tuple(calibrated_units.get(eye) or ())
         if known and serial is not None and serial not in known:
-            changed.append(f"{eye} {serial}, calibrated: {', '.join(known)}")
-    return f"{UNIT_CHANGED} ({'; '.join(changed)})" if changed else None
+            changed.append(f"{eye} unit {serial} (calibrated: {', '.join(known)})")
+    return f"{CAMERA_CHANGED}: {'; '.join(changed)}" if changed else None
 
 
 def calibration_filename(vehicle: str, last_sol: int) -> str:
@@ -100,7 +100,9 @@ def build_calibration(*, em: ErrorModel, data: CalibrationData, result: FitResul
         **{eye: {"sha256": camera_sha256(em.cameras[eye]), "model": em.cameras[eye].to_dict()}
            for eye in ("left", "right")},
     }
-    for eye, units in data.camera_units().items():    # written only where labels said
+    if data.camera:                                    # written only where recorded
+        nominal["camera"] = data.camera
+    for eye, units in data.camera_units().items():
         nominal[eye]["serial_numbers"] = units
     identity = sha256_json({"vehicle": data.vehicle, "nominal": nominal,
                              "observations": [list(p) for p in data.product_ids],
@@ -232,6 +234,7 @@ class _Nominal(_Strict):
     arm: _NominalArm
     left: _NominalCamera
     right: _NominalCamera
+    camera: str | None = None            # the camera its sols were imaged by, if recorded
 
 
 class CalibrationFile(BaseModel):
@@ -277,16 +280,31 @@ class CalibrationFile(BaseModel):
             raise InputError(f"calibration was made for another nominal arm model "
                              f"({self.nominal.arm.name}), not {arm.name}", path=where)
 
-    def camera_unit_change(self, models: tuple[Any, Any],
-                           serial_numbers: tuple[str | None, str | None]) -> str | None:
-        """Why a pair imaged with this calibration's nominal camera ``models`` (left,
-        right) was not taken by the camera units it was fitted on (``serial_numbers``, the
-        products' ``INSTRUMENT_SERIAL_NUMBER``: a unit's errors are its own, so another unit
-        in an eye is a hardware change no fit of these sols describes); None when it was,
-        when a side does not say, or for another camera's models."""
-        if any(camera_sha256(model) != getattr(self.nominal, eye).sha256
-               for eye, model in zip(("left", "right"), models)):
-            return None
+    def has_nominal_cameras(self, left: Any, right: Any) -> bool:
+        """Whether ``left`` and ``right`` are the nominal camera models it was fitted on."""
+        return (camera_sha256(left), camera_sha256(right)) == (self.nominal.left.sha256,
+                                                               self.nominal.right.sha256)
+
+    def camera_change(self, camera: str | None, models: tuple[Any, Any],
+                      serial_numbers: tuple[str | None, str | None]) -> str | None:
+        """Why a pair of ``camera`` (``FRONT_HAZCAM``) with nominal ``models`` (left, right)
+        and units ``serial_numbers`` (the products' ``INSTRUMENT_SERIAL_NUMBER``) was not
+        taken by the camera this calibration was fitted on: its labels carry another
+        nominal model of the calibration's camera, or name another unit in an eye (a unit's
+        errors are its own: no fit of these sols describes another). None when it was, when
+        the labels do not say, or for a pair of another camera (the calibration is not
+        about it; a file that does not record its camera judges by the models alone)."""
+        shas = tuple(camera_sha256(model) for model in models)
+        mine = (self.nominal.left.sha256, self.nominal.right.sha256)
+        if self.nominal.camera is not None and camera is not None:
+            if camera != self.nominal.camera:
+                return None                  # another camera: not this calibration's
+            for eye, sha, known in zip(("left", "right"), shas, mine):
+                if sha != known:             # the same camera, another model in its labels
+                    return (f"{CAMERA_CHANGED}: {camera} {eye} camera model {sha[:12]} in "
+                            f"its labels (calibrated: {known[:12]})")
+        elif shas != mine:
+            return None                      # the camera not recorded: other models, other
         return unit_change({eye: getattr(self.nominal, eye).serial_numbers
                             for eye in ("left", "right")}, serial_numbers)
 
@@ -358,6 +376,6 @@ def read_calibration(path: str | Path, vehicle: str | None = None) -> Calibratio
     return doc
 
 
-__all__ = ["CALIBRATION_SCHEMA", "UNIT_CHANGED", "CalibrationFile", "arm_sha256",
+__all__ = ["CALIBRATION_SCHEMA", "CAMERA_CHANGED", "CalibrationFile", "arm_sha256",
            "build_calibration", "calibration_bytes", "calibration_filename", "camera_sha256",
            "read_calibration", "unit_change", "write_calibration"]

@@ -60,7 +60,8 @@ class CalibrationData:
     ``sigma_px`` (N, 2, 2) their 1-sigma (NaN: not recorded); ``sols`` (N,);
     ``product_ids`` N pairs (left, right) naming each observation; ``serial_numbers`` the
     camera units (left, right) that took them (``INSTRUMENT_SERIAL_NUMBER``; None where
-    the label did not say; empty: none known).
+    the label did not say; empty: none known); ``camera`` the camera that took them all
+    (``FRONT_HAZCAM``; None: not recorded).
     """
 
     vehicle: str
@@ -71,6 +72,7 @@ class CalibrationData:
     sigma_px: np.ndarray
     product_ids: tuple[tuple[str, str], ...] = ()
     serial_numbers: tuple[tuple[str | None, str | None], ...] = ()
+    camera: str | None = None
 
     def __post_init__(self):
         n = len(self.sols)
@@ -99,7 +101,7 @@ class CalibrationData:
         units = tuple(self.serial_numbers[i] for i in idx) if self.serial_numbers else ()
         return CalibrationData(self.vehicle, self.sols[idx], self.joints_rad[idx],
                                self.gravity[idx], self.pixels_px[idx], self.sigma_px[idx], ids,
-                               units)
+                               units, self.camera)
 
     def camera_units(self) -> dict[str, list[str]]:
         """The camera units each eye's images were taken by, sorted (eyes with none known

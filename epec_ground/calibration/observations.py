@@ -68,13 +68,14 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
                      f"models were left out ({len(pairs) - 1} other pairs)")
     records = [o for o in records
                if (o.left_camera_sha256, o.right_camera_sha256) == (left_sha, right_sha)]
-    # one calibration, one pair of camera units: another unit has errors of its own
-    units = Counter(_units(o) for o in records)
-    main_units, count = units.most_common(1)[0]
+    # one calibration, one camera and one pair of units: another has errors of its own
+    units = Counter((o.camera, _units(o)) for o in records)
+    (camera, main_units), count = units.most_common(1)[0]
     if len(units) > 1:
-        notes.append(f"{len(records) - count} observations taken by other camera units were "
-                     f"left out (kept: {_units_words(main_units)})")
-    records = [o for o in records if _units(o) == main_units]
+        notes.append(f"{len(records) - count} observations taken by other cameras or camera "
+                     f"units were left out (kept: {camera or 'camera not recorded'}, "
+                     f"{_units_words(main_units)})")
+    records = [o for o in records if (o.camera, _units(o)) == (camera, main_units)]
     # what the fit relies on (rows and camera models) must pass the hash chain (issue 13):
     # every sol the query read, rows deleted or written outside epec included (issue 26)
     history.require_intact(history.sols_between(vehicle, from_sol, to_sol)
@@ -99,7 +100,8 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
         sigma_px=np.array([[pair(o.left_sigma_px, 2), pair(o.right_sigma_px, 2)]
                            for o in records]),
         product_ids=tuple((o.left_product_id, o.right_product_id) for o in records),
-        serial_numbers=(tuple(_units(o) for o in records) if any(main_units) else ()))
+        serial_numbers=(tuple(_units(o) for o in records) if any(main_units) else ()),
+        camera=camera)
     return HistoryData(data, models[0], models[1], tuple(notes))
 
 
@@ -124,7 +126,8 @@ def data_sha256(data: CalibrationData) -> str:
                         **{k: plain(getattr(data, k), nonfinite_none=True) for k in
                            ("joints_rad", "gravity", "pixels_px", "sigma_px")},
                         **({"serial_numbers": [list(p) for p in data.serial_numbers]}
-                           if data.serial_numbers else {})})
+                           if data.serial_numbers else {}),
+                        **({"camera": data.camera} if data.camera else {})})
 
 
 __all__ = ["MODEL_SIDE_CHECKS", "HistoryData", "calibration_data", "data_sha256",

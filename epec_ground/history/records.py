@@ -148,7 +148,9 @@ class ObservationRecord:
         "json", "right_sigma_px_json", 2, optional=True, default=None)
     left_camera_sha256: str | None = column("text", "left_camera_sha256", default=None)
     right_camera_sha256: str | None = column("text", "right_camera_sha256", default=None)
-    # migration 7: the camera units that took the images (INSTRUMENT_SERIAL_NUMBER)
+    # migration 7: the camera (FRONT_HAZCAM) and the units that took the images
+    # (INSTRUMENT_SERIAL_NUMBER): what a calibration is tied to besides the models
+    camera: str | None = column("text", "camera", default=None)
     left_serial_number: str | None = column("text", "left_serial_number", default=None)
     right_serial_number: str | None = column("text", "right_serial_number", default=None)
 

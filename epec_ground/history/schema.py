@@ -224,11 +224,12 @@ def _migration_6_ledger(conn: sqlite3.Connection, spatial_index: str) -> None:
 
 
 def _migration_7_camera_units(conn: sqlite3.Connection, spatial_index: str) -> None:
-    """The camera unit of each eye (the products' ``INSTRUMENT_SERIAL_NUMBER``): a
-    calibration is tied to the units its sols were imaged by (SPEC §8). NULL where the
-    label did not say, and in the rows already there (their chain digests stay as they
-    were)."""
+    """The camera of each observation (``FRONT_HAZCAM``) and the unit of each eye (the
+    products' ``INSTRUMENT_SERIAL_NUMBER``): a calibration is tied to the camera and units
+    its sols were imaged by (SPEC §8). NULL where the label did not say, and in the rows
+    already there (their chain digests stay as they were)."""
     _execute_script(conn, """
+        ALTER TABLE observations ADD COLUMN camera TEXT;
         ALTER TABLE observations ADD COLUMN left_serial_number TEXT;
         ALTER TABLE observations ADD COLUMN right_serial_number TEXT
     """)
@@ -245,7 +246,7 @@ MIGRATIONS: tuple[Migration, ...] = (
                  "observation; calibrations", _migration_5_calibration),
     Migration(6, "command ledger: states, successors, events; mission and run "
                  "configurations; the configuration of each approval", _migration_6_ledger),
-    Migration(7, "camera units (serial numbers) of each observation's products",
+    Migration(7, "the camera and camera units (serial numbers) of each observation",
               _migration_7_camera_units),
 )
 LATEST_VERSION = MIGRATIONS[-1].version

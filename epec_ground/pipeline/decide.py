@@ -530,10 +530,10 @@ def calibration_contradictions(observations: Sequence[Observation], calibration,
     found = []
     for o in observations:
         m = o.measurement
-        unit_change = calibration.camera_unit_change(
-            (o.pair.left_model, o.pair.right_model), o.pair.serial_numbers)
-        if unit_change is not None:        # the labels say so, whatever the rings showed
-            found.append(f"{m.left_product_id} {unit_change}")
+        changed = calibration.camera_change(m.camera, (o.pair.left_model, o.pair.right_model),
+                                            o.pair.serial_numbers)
+        if changed is not None:            # the labels say so, whatever the rings showed
+            found.append(f"{m.left_product_id} {changed}")
             continue
         if m.correction_m is None or not {c.name for c in m.checks if c.passed is False} \
                 <= _TRUSTED_DETECTION_FAILURES:

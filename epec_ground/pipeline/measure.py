@@ -155,8 +155,9 @@ def _measure_pairs(pairs, arm, config: EpecConfig, calibration, pictures_out: Pa
         try:
             pair = dataclasses.replace(pair, left=with_image(pair.left),
                                        right=with_image(pair.right))
-            if calibration is None:
-                m = measure(pair, arm, config)
+            if calibration is None or not calibration.has_nominal_cameras(
+                    pair.left.camera_model, pair.right.camera_model):
+                m = measure(pair, arm, config)     # its command says why not through it
             else:
                 m = measure_calibrated(calibration, pair, arm, config)
         except EpecError as exc:       # the reason names the pair

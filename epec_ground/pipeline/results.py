@@ -12,7 +12,7 @@ from typing import Any
 
 from epec_ground.base.errors import shown_text
 from epec_ground.calibration.correction import CONTRADICTED
-from epec_ground.calibration.file_format import UNIT_CHANGED
+from epec_ground.calibration.file_format import CAMERA_CHANGED
 from epec_ground.calibration.nominal_digests import camera_sha256
 from epec_ground.downlink.product import Problem
 from epec_ground.downlink.targets import Target, TargetSet
@@ -123,11 +123,12 @@ class Observation:
 
 def _hardware_kind(reason: str) -> str:
     """What a failed ``calibration_consistency`` says of the hardware: ``alone`` (the
-    sol's pairs stopped a command from the calibration alone), ``unit`` (a fresh command's
-    pair was taken by another camera unit), ``fresh`` (its detection disagrees)."""
+    sol's pairs stopped a command from the calibration alone), ``camera`` (a fresh command's
+    pair was taken by another camera unit or carries another camera model), ``fresh`` (its
+    detection disagrees)."""
     if CONTRADICTED in reason:
         return "alone"
-    return "unit" if UNIT_CHANGED in reason else "fresh"
+    return "camera" if CAMERA_CHANGED in reason else "fresh"
 
 
 def verification_record(v: Verification) -> VerificationRecord:
@@ -288,8 +289,8 @@ class SolResult:
                                      if _hardware_kind(reason) == kind)
                 parts.append("a fresh detection disagrees with its prediction for "
                              + listed("fresh"))
-                parts.append("the sol's products were taken by another camera unit than "
-                             "its sols: nothing is commanded through it for " + listed("unit"))
+                parts.append("the sol's labels name another camera than it was fitted on: "
+                             "nothing is commanded through it for " + listed("camera"))
                 parts.append("the sol's pairs disagree with its prediction: nothing is "
                              "commanded from it alone for " + listed("alone"))
                 parts = [part for part in parts if not part.endswith(" for ")]

@@ -58,10 +58,11 @@ def fitted_calibration(sigma_px: float = 0.05):
 
 
 def write_history(path, em: ErrorModel, data: CalibrationData, *, cameras=None,
-                  rejected_every: int = 0, measured: bool = False):
+                  rejected_every: int = 0, measured: bool = False, units=None):
     """A history holding ``data`` as accepted observations (their nominal cameras recorded
     by digest), as epec-correct would have left it. ``measured``: the vision positions and
-    corrections are the nominal triangulation of the pixels (else zero corrections)."""
+    corrections are the nominal triangulation of the pixels (else zero corrections);
+    ``units(sol)``: the camera and the units (left, right) the sol's labels named."""
     from epec_ground.calibration.calibrated import vision_positions
     from epec_ground.calibration.nominal_digests import camera_sha256
     from epec_ground.history import History, ObservationRecord
@@ -89,7 +90,10 @@ def write_history(path, em: ErrorModel, data: CalibrationData, *, cameras=None,
                     contrast_left=None, contrast_right=None, source_dir="/d",
                     gravity=tuple(data.gravity[i]), left_sigma_px=tuple(data.sigma_px[i, 0]),
                     right_sigma_px=tuple(data.sigma_px[i, 1]), left_camera_sha256=shas[0],
-                    right_camera_sha256=shas[1]))
+                    right_camera_sha256=shas[1],
+                    **({} if units is None else dict(zip(
+                        ("camera", "left_serial_number", "right_serial_number"),
+                        units(int(sol)), strict=True)))))
             history.record_sol(data.vehicle, int(sol), rows,
                                camera_models={shas[0]: left.to_dict(),
                                               shas[1]: right.to_dict()})

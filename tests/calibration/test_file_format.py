@@ -93,3 +93,38 @@ def test_not_a_calibration_file(tmp_path):
     path.write_text("schema: epec-uplink/1\n")
     with pytest.raises(InputError):
         read_calibration(path)
+
+
+def test_the_camera_it_was_fitted_on_is_judged_by_its_labels(outcome, tmp_path):
+    """``camera_change``: a file that records no camera and no units (fitted before the
+    history kept them) judges nothing; one that records them names another unit in an eye
+    and another model of its camera, and leaves other cameras alone."""
+    import dataclasses
+
+    from epec_ground.calibration.file_format import CAMERA_CHANGED
+
+    rover, em, result = outcome
+    left, right = rover.nominal_cameras.left, rover.nominal_cameras.right
+    moved = right.transformed(np.eye(3), [0.001, 0, 0])
+    old = read_calibration(result.path)
+    assert old.nominal.camera is None and old.nominal.right.serial_numbers == ()
+    for camera, models in (("FRONT_HAZCAM", (left, right)), ("FRONT_HAZCAM", (left, moved))):
+        assert old.camera_change(camera, models, ("1", "2")) is None
+    sols, joints, gravity = poses(rover, range(200, 204), 8)
+    data = data_from(em, np.zeros(em.size), sols, joints, gravity, 0.05, noise_px=0.05)
+    data = dataclasses.replace(data, serial_numbers=(("120", "121"),) * len(data),
+                               camera="FRONT_HAZCAM")
+    made = calibrate(data, rover.nominal_arm, left, right, EpecConfig(), tmp_path)
+    doc = read_calibration(made.path)
+    assert (doc.nominal.camera, doc.nominal.left.serial_numbers,
+            doc.nominal.right.serial_numbers) == ("FRONT_HAZCAM", ("120",), ("121",))
+    assert doc.camera_change("FRONT_HAZCAM", (left, right), ("120", "121")) is None
+    assert doc.camera_change("FRONT_HAZCAM", (left, right), ("120", None)) is None
+    assert doc.camera_change("FRONT_HAZCAM", (left, right), ("120", "130")) == (
+        f"{CAMERA_CHANGED}: right unit 130 (calibrated: 121)")
+    assert doc.camera_change("FRONT_HAZCAM", (left, moved), ("120", "121")).startswith(
+        f"{CAMERA_CHANGED}: FRONT_HAZCAM right camera model ")
+    assert doc.camera_change("NAVCAM", (left, moved), ("7", "8")) is None
+    assert doc.camera_change(None, (left, moved), ("7", "8")) is None
+    assert doc.camera_change(None, (left, right), ("7", "121")) == (
+        f"{CAMERA_CHANGED}: left unit 7 (calibrated: 120)")

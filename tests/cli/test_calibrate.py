@@ -181,3 +181,23 @@ def test_a_calibration_that_is_not_usable_is_replaced(histories, tmp_path):
     assert read_calibration(path).usable is False
     assert run("--history", good, "--vehicle", "MER1", "--out", tmp_path).exit_code == 0
     assert read_calibration(path).usable is True
+
+
+def test_one_calibration_one_camera_and_its_units(tmp_path):
+    """Sols whose labels name another unit in an eye are left out of the fit, with a note
+    (another unit has errors of its own); the file names the camera and units kept."""
+    from epec_ground.calibration.observations import calibration_data
+
+    rover = SyntheticRover("MER1", "combined1", seed=6)
+    em = error_model(rover)
+    sols, joints, gravity = poses(rover, range(400, 405), 8)
+    data = data_from(em, em.zeros(), sols, joints, gravity, 0.05, noise_px=0.05, seed=2)
+    path = write_history(tmp_path / "h.sqlite", em, data, units=lambda sol: (
+        "FRONT_HAZCAM", "120", "121" if sol < 403 else "130"))
+    with History.open(path, create=False) as history:
+        found = calibration_data(history, "MER1")
+    assert found.data.sol_list == [400, 401, 402]
+    assert found.data.camera == "FRONT_HAZCAM"
+    assert found.data.camera_units() == {"left": ["120"], "right": ["121"]}
+    assert ("16 observations taken by other cameras or camera units were left out (kept: "
+            "FRONT_HAZCAM, left unit 120, right unit 121)") in found.notes

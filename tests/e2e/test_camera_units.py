@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from epec_ground.calibration.file_format import UNIT_CHANGED, read_calibration
+from epec_ground.calibration.file_format import CAMERA_CHANGED, read_calibration
 from epec_ground.cli.calibrate import main as calibrate_main
 from epec_ground.cli.correct import main as correct_main
 from epec_ground.cli.simulate import main as simulate_main
@@ -29,14 +29,16 @@ NEW_SOL = 106
 UNITS = {"LEFT": "120", "RIGHT": "121"}
 
 
-def relabelled(folder: Path, units: dict[str, str]) -> None:
+def relabelled(folder: Path, units: dict[str, str], models: dict | None = None) -> None:
     """Every product of ``folder`` written again with its camera unit in the label (as a
-    real EDR carries it; the simulator's products do not say)."""
+    real EDR carries it; the simulator's products do not say), and the camera model of an
+    eye in ``models`` instead of its own."""
     for path in sorted(folder.glob("*.IMG")):
         p = read_pds3(path)
         write_pds3(path, p.image_dn, product_id=p.product_id, vehicle=p.vehicle,
                    instrument_id=p.instrument, sol=p.sol, sclk_s=p.sclk_s,
-                   motion_counter=p.motion_counter, camera_model=p.camera_model,
+                   motion_counter=p.motion_counter,
+                   camera_model=(models or {}).get(p.eye, p.camera_model),
                    joints_rad=p.joints_rad, gravity=p.gravity,
                    extra={"INSTRUMENT_SERIAL_NUMBER": units[p.eye]})
 
@@ -74,12 +76,12 @@ def units(tmp_path_factory) -> Units:
     return Units(folder, config_path, history, Path(json.loads(cal.stdout)["calibration_path"]))
 
 
-def _correct(units: Units, tmp_path: Path, right_unit: str, *args):
+def _correct(units: Units, tmp_path: Path, right_unit: str, *args, models=None):
     import shutil
 
     downlink = tmp_path / f"sol{NEW_SOL:04d}"
     shutil.copytree(units.folder / "downlink" / f"sol{NEW_SOL:04d}", downlink)
-    relabelled(downlink, {**UNITS, "RIGHT": right_unit})
+    relabelled(downlink, {**UNITS, "RIGHT": right_unit}, models)
     history = tmp_path / "history.sqlite"
     shutil.copy(units.history, history)
     out = tmp_path / "out"
@@ -92,12 +94,12 @@ def test_the_history_and_the_calibration_name_the_units(units):
     from epec_ground.history import History
 
     with History.open(units.history, create=False) as history:
-        seen = {(o.left_serial_number, o.right_serial_number)
+        seen = {(o.camera, o.left_serial_number, o.right_serial_number)
                 for o in history.observations("MER1")}
-    assert seen == {("120", "121")}
+    assert seen == {("FRONT_HAZCAM", "120", "121")}
     doc = read_calibration(units.calibration)
-    assert (doc.nominal.left.serial_numbers, doc.nominal.right.serial_numbers) == (
-        ("120",), ("121",))
+    assert (doc.nominal.camera, doc.nominal.left.serial_numbers,
+            doc.nominal.right.serial_numbers) == ("FRONT_HAZCAM", ("120",), ("121",))
 
 
 def test_the_same_units_are_commanded_through_the_calibration(units, tmp_path):
@@ -105,7 +107,7 @@ def test_the_same_units_are_commanded_through_the_calibration(units, tmp_path):
     assert "hardware may have changed" not in result.stderr, result.stderr
     commanded = [t for t in summary["targets"] if t["uplink"] is not None]
     assert len(commanded) >= 3, summary["targets"]
-    assert all(UNIT_CHANGED not in r for t in summary["targets"] for r in t["reasons"])
+    assert all(CAMERA_CHANGED not in r for t in summary["targets"] for r in t["reasons"])
 
 
 def test_another_unit_in_an_eye_is_flagged_on_its_first_sol(units, tmp_path):
@@ -115,12 +117,12 @@ def test_another_unit_in_an_eye_is_flagged_on_its_first_sol(units, tmp_path):
     assert not any((out / "uplink").glob("*.yaml"))
     assert all(t["uplink"] is None for t in summary["targets"]), summary["targets"]
     why = [r for t in summary["targets"] for r in t["reasons"]]
-    assert all(any(f"{UNIT_CHANGED} (right 130, calibrated: 121)" in r for r in t["reasons"])
+    assert all(any(f"{CAMERA_CHANGED}: right unit 130 (calibrated: 121)" in r for r in t["reasons"])
                for t in summary["targets"]), why
     doc = read_calibration(units.calibration)
-    assert (f"hardware may have changed since calibration {doc.id}: the sol's products were "
-            "taken by another camera unit than its sols: nothing is commanded through it "
-            "for T1, T2, T3, T4") in result.stderr, result.stderr
+    assert (f"hardware may have changed since calibration {doc.id}: the sol's labels name "
+            "another camera than it was fitted on: nothing is commanded through it for T1, "
+            "T2, T3, T4") in result.stderr, result.stderr
     assert result.exit_code == 1
     from epec_ground.history import History
 
@@ -145,5 +147,29 @@ def test_no_command_from_the_calibration_alone_from_another_unit(units, tmp_path
         "--targets", targets)
     assert all(t["uplink"] is None for t in summary["targets"]), summary["targets"]
     why = " ".join(r for t in summary["targets"] for r in t["reasons"])
-    assert "the sol's own pairs contradict it" in why and UNIT_CHANGED in why, why
+    assert "the sol's own pairs contradict it" in why and CAMERA_CHANGED in why, why
     assert "nothing is commanded from it alone for T1, T2, T3, T4" in result.stderr
+
+
+def test_another_camera_model_in_the_labels_is_flagged_on_its_first_sol(units, tmp_path):
+    """The same unit, its labels carrying another right camera model (a swapped camera
+    model file): the calibration was fitted through the old one; nothing is commanded
+    through it, and the line says which model."""
+    from epec_ground.calibration.camera_change import perturb_intrinsics
+    from epec_ground.calibration.nominal_digests import camera_sha256
+
+    right = read_pds3(next((units.folder / "downlink" / f"sol{NEW_SOL:04d}").glob(
+        "*R*.IMG"))).camera_model
+    assert right is not None
+    other = perturb_intrinsics(right, 2.0, 0.0, 2.0, 0.0)
+    result, summary, out, _ = _correct(units, tmp_path, UNITS["RIGHT"],
+                                       models={"RIGHT": other})
+    assert all(t["uplink"] is None for t in summary["targets"]), summary["targets"]
+    doc = read_calibration(units.calibration)
+    word = (f"{CAMERA_CHANGED}: FRONT_HAZCAM right camera model {camera_sha256(other)[:12]} "
+            f"in its labels (calibrated: {doc.nominal.right.sha256[:12]})")
+    measured = [t for t in summary["targets"]
+                if not any(r.startswith("no accepted observation") for r in t["reasons"])]
+    assert len(measured) >= 3, summary["targets"]
+    assert all(any(word in r for r in t["reasons"]) for t in measured), summary["targets"]
+    assert f"hardware may have changed since calibration {doc.id}" in result.stderr
