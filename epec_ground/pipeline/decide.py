@@ -263,13 +263,36 @@ def decide(sm: SolMeasurements, context: SolContext, arm, config: EpecConfig) ->
     gravity = next((o.measurement.gravity for o in observations
                     if o.measurement.gravity is not None), None)
     fallback = context.fallback if context.fallback is not None else (None,) * len(targets)
-    sol_test = sol_consistency_test(observations, calibration, arm, config)
+    evidence = sol_evidence(observations, calibration, arm, config)
     return SolDecision(observations, tuple(
         decide_target(t, observations, near, context.history, arm, config, sol_gravity=gravity,
                       association=association, calibration=calibration,
-                      records=context.records, cameras=context.cameras, sol_test=sol_test)
+                      records=context.records, cameras=context.cameras, evidence=evidence)
         for t, near in zip(targets, fallback, strict=True)), context.notes,
-        () if sol_test is None else ((calibration.id, sol_test),))
+        () if evidence.test is None else ((calibration.id, evidence.test),))
+
+
+@dataclass(frozen=True)
+class SolEvidence:
+    """What the sol's own pairs say of the calibration its commands go through, found once
+    a sol: ``test`` the sol-level consistency test (:func:`sol_consistency_test`; None
+    without a calibration or two trusted pairs); ``contradicted`` the pairs against it
+    (:func:`calibration_contradictions`, only where a command from the calibration alone
+    may be made: ``correction.allow_calibration_fallback``)."""
+
+    test: Any = None
+    contradicted: tuple[str, ...] = ()
+
+
+def sol_evidence(observations: Sequence[Observation], calibration, arm,
+                 config: EpecConfig) -> SolEvidence:
+    """The sol's :class:`SolEvidence` against ``calibration`` (empty without one)."""
+    if calibration is None:
+        return SolEvidence()
+    return SolEvidence(
+        sol_consistency_test(observations, calibration, arm, config),
+        calibration_contradictions(observations, calibration, arm, config)
+        if config.correction.allow_calibration_fallback else ())
 
 
 def sol_consistency_test(observations: Sequence[Observation], calibration, arm,
@@ -293,15 +316,13 @@ def _imaged_from_m(o: Observation, target: Target) -> float:
 
 def _fallback_command(target: Target, fallback, mine, observations, has_history: bool, arm,
                       config: EpecConfig, *, sol_gravity, calibration, records, cameras,
-                      sol_test=None):
+                      evidence: SolEvidence = SolEvidence()):
     """A target without a fresh observation: its command from the calibration alone
     (``correction.allow_calibration_fallback``), else from the nearest earlier correction
     in ``fallback``, else none; ``(command or None, reasons)``."""
     if calibration is not None and config.correction.allow_calibration_fallback:
         return _calibration_command(target, calibration, mine, arm, config,
-                                    sol_gravity=sol_gravity, sol_test=sol_test,
-                                    contradicted=calibration_contradictions(
-                                        observations, calibration, arm, config)), []
+                                    sol_gravity=sol_gravity, evidence=evidence), []
     # the mission asked for the calibration fallback and the run has no calibration
     unmet = ["no calibration fallback: correction.allow_calibration_fallback without a "
              "calibration (--calibration)"] if config.correction.allow_calibration_fallback \
@@ -338,7 +359,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
                   config: EpecConfig, *, sol_gravity=None,
                   association: Association | None = None,
                   calibration=None, records=None, cameras=None,
-                  sol_test=None) -> TargetDecision:
+                  evidence: SolEvidence = SolEvidence()) -> TargetDecision:
     """The command for one target: from its nearest accepted observation of the sol, else
     from the nearest earlier correction in ``fallback`` (paper §3: "a previously calculated
     correction vector can be used locally"; None: no fallback), else none, with reasons.
@@ -347,9 +368,8 @@ def decide_target(target: Target, observations: Sequence[Observation],
     the calibrated models, and ``correction.allow_calibration_fallback`` commands a target
     without a fresh observation from the calibration alone. ``records``, ``cameras``:
     recorded observations by product ids and camera models by digest
-    (:class:`SolContext`); ``sol_test`` the sol-level consistency test
-    (:func:`sol_consistency_test`): when it failed, no command through the calibration is
-    accepted."""
+    (:class:`SolContext`); ``evidence`` what the sol's pairs say of the calibration
+    (:class:`SolEvidence`: when it is against it, no command through it is accepted)."""
     radius_m = config.pairing.association_radius_m
     mine = [o for o in observations if o.target_id == target.id]
     ids = tuple(pid for o in mine for pid in o.measurement.product_ids)
@@ -365,7 +385,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
                  and o.verification.target_id == target.id]
     if verifying:     # the arm was imaged at the executed command: a verification sol
         return _verified_target(target, verifying, ids, arm, config, calibration, records,
-                                sol_test)
+                                evidence.test)
     reasons = [f"observation {o.measurement.left_product_id}/"
                f"{o.measurement.right_product_id} listed under it was imaged "
                f"{_imaged_from_m(o, target):.3f} m away (more than "
@@ -375,7 +395,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
         seed = min(fresh, key=lambda o: (
             float(np.linalg.norm(o.measurement.kinematic_position_m - target.position)),
             -o.measurement.sclk_s))
-        command = _fresh_command(target, seed, arm, config, calibration, records, sol_test)
+        command = _fresh_command(target, seed, arm, config, calibration, records, evidence.test)
     else:
         if not mine:
             reasons.append(_no_observation_reason(target, observations, radius_m))
@@ -388,7 +408,7 @@ def decide_target(target: Target, observations: Sequence[Observation],
         command, why = _fallback_command(target, fallback, mine, observations, has_history,
                                          arm, config, sol_gravity=sol_gravity,
                                          calibration=calibration, records=records,
-                                         cameras=cameras, sol_test=sol_test)
+                                         cameras=cameras, evidence=evidence)
         reasons.extend(why)
     if command is not None and not command.accepted:
         reasons.extend(command.reasons)
@@ -546,16 +566,17 @@ def calibration_contradictions(observations: Sequence[Observation], calibration,
 
 
 def _calibration_command(target: Target, calibration, mine: list[Observation], arm,
-                         config: EpecConfig, *, sol_gravity=None, sol_test=None,
-                         contradicted: Sequence[str] = ()) -> Command:
+                         config: EpecConfig, *, sol_gravity=None,
+                         evidence: SolEvidence = SolEvidence()) -> Command:
     """A command from the calibration alone (``source: calibration``), seeded and sagged as
     :func:`_history_command`; failing ``calibration_consistency`` when the sol's own pairs
-    contradict the calibration (``contradicted``, :func:`calibration_contradictions`)."""
+    contradict the calibration (``evidence``: its sol-level test or a pair against it)."""
     seed = mine[0].measurement.joints_rad if mine else None
     gravity = mine[0].measurement.gravity if mine else sol_gravity
     correction, checks = fallback_command_correction(calibration, target, arm, config,
-                                                     seed=seed, gravity=gravity, sol=sol_test,
-                                                     contradicted=contradicted)
+                                                     seed=seed, gravity=gravity,
+                                                     sol=evidence.test,
+                                                     contradicted=evidence.contradicted)
     if correction is None:
         correction = np.zeros(3)
     command = correct(target, correction, arm, config, seed_joints=seed, gravity=gravity,
