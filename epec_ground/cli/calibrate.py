@@ -143,6 +143,11 @@ def _render(console, outcome, notes) -> None:
                        f"({doc['sols'][0]}–{doc['sols'][-1]})", style="bold"))
     for note in notes:
         console.print(Text(f"note: {note}", style="yellow"))
+    from epec_ground.report.calibration import camera_words
+
+    if camera_words(doc["nominal"]):
+        console.print(f"fitted on {camera_words(doc['nominal'])} (commands through it need "
+                      "the same camera and units)")
     table = Table(title="Residuals", title_justify="left", show_edge=False)
     for column in ("", "nominal", "calibrated fit", "nominal held out", "calibrated held out"):
         table.add_column(column, justify="left" if not column else "right")

@@ -104,6 +104,18 @@ def _plot_parameters(doc: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
+def camera_words(nominal: dict) -> str:
+    """``"FRONT_HAZCAM: left unit 120, right unit 121"``: the camera and units a
+    calibration was fitted on (SPEC §8), as its file records them; "" when it records
+    neither."""
+    units = [f"{eye} unit {', '.join(nominal[eye]['serial_numbers'])}"
+             for eye in ("left", "right") if nominal[eye].get("serial_numbers")]
+    camera = nominal.get("camera")
+    if not units:
+        return camera or ""
+    return f"{camera}: {', '.join(units)}" if camera else ", ".join(units)
+
+
 def render_calibration_page(doc: dict, file_name: str, pictures: dict[str, str]) -> str:
     """The page's HTML for a calibration file's mapping ``doc``."""
     usable = doc["usable"]
@@ -118,6 +130,8 @@ def render_calibration_page(doc: dict, file_name: str, pictures: dict[str, str])
         ("sols", _e(f"{doc['sols'][0]}-{doc['sols'][-1]} ({len(doc['sols'])} sols)")
          if doc["sols"] else "—"),
         ("observations", _e(doc["observations"])),
+        *([("camera and units (the labels')", _e(camera_words(doc["nominal"])))]
+          if camera_words(doc["nominal"]) else []),
         ("gauge", _e(doc["priors"]["gauge"])),
         ("condition number (excited directions)", _fmt(ident["condition_number"], 1, 1)),
         ("excited / free directions",
@@ -194,4 +208,4 @@ def write_calibration_report(out_dir: str | Path, doc: dict[str, Any], file_name
     return page
 
 
-__all__ = ["render_calibration_page", "write_calibration_report"]
+__all__ = ["camera_words", "render_calibration_page", "write_calibration_report"]

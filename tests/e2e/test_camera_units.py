@@ -73,7 +73,14 @@ def units(tmp_path_factory) -> Units:
     cal = invoke(calibrate_main, "--history", history, "--vehicle", "MER1", "--out",
                  folder / "calibration", "--json", "--config", config_path)
     assert cal.exit_code == 0, cal.output
-    return Units(folder, config_path, history, Path(json.loads(cal.stdout)["calibration_path"]))
+    path = Path(json.loads(cal.stdout)["calibration_path"])
+    page = (path.parent / "calibration.html").read_text()
+    assert "FRONT_HAZCAM: left unit 120, right unit 121" in page
+    shown = invoke(calibrate_main, "--history", history, "--vehicle", "MER1", "--out",
+                   folder / "calibration", "--config", config_path)    # the same fit again
+    assert shown.exit_code == 0, shown.output
+    assert "fitted on FRONT_HAZCAM: left unit 120, right unit 121" in shown.output
+    return Units(folder, config_path, history, path)
 
 
 def _correct(units: Units, tmp_path: Path, right_unit: str, *args, models=None):
