@@ -69,13 +69,12 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
     records = [o for o in records
                if (o.left_camera_sha256, o.right_camera_sha256) == (left_sha, right_sha)]
     # one calibration, one camera and one pair of units: another has errors of its own
-    units = Counter((o.camera, _units(o)) for o in records)
-    (camera, main_units), count = units.most_common(1)[0]
-    if len(units) > 1:
-        notes.append(f"{len(records) - count} observations taken by other cameras or camera "
-                     f"units were left out (kept: {camera or 'camera not recorded'}, "
-                     f"{_units_words(main_units)})")
-    records = [o for o in records if (o.camera, _units(o)) == (camera, main_units)]
+    kept, (camera, *main_units) = _one_camera(records)
+    if len(kept) < len(records):
+        notes.append(f"{len(records) - len(kept)} observations taken by other cameras or "
+                     f"camera units were left out (kept: {camera or 'camera not recorded'}, "
+                     f"{_units_words(tuple(main_units))})")
+    records = kept
     # what the fit relies on (rows and camera models) must pass the hash chain (issue 13):
     # every sol the query read, rows deleted or written outside epec included (issue 26)
     history.require_intact(history.sols_between(vehicle, from_sol, to_sol)
@@ -100,9 +99,23 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
         sigma_px=np.array([[pair(o.left_sigma_px, 2), pair(o.right_sigma_px, 2)]
                            for o in records]),
         product_ids=tuple((o.left_product_id, o.right_product_id) for o in records),
-        serial_numbers=(tuple(_units(o) for o in records) if any(main_units) else ()),
+        serial_numbers=tuple(_units(o) for o in records) if any(main_units) else (),
         camera=camera)
     return HistoryData(data, models[0], models[1], tuple(notes))
+
+
+def _one_camera(records) -> tuple[list, tuple[str | None, str | None, str | None]]:
+    """The records of one camera and one unit in each eye, and that ``(camera, left unit,
+    right unit)``: field by field, the most common value the records name (the earliest
+    on a tie), a record that does not name one (recorded before migration 7, a label that
+    does not say) going with any."""
+    chosen = []
+    for field in ("camera", "left_serial_number", "right_serial_number"):
+        named = Counter(getattr(o, field) for o in records if getattr(o, field) is not None)
+        value = named.most_common(1)[0][0] if named else None
+        records = [o for o in records if getattr(o, field) in (None, value)]
+        chosen.append(value)
+    return records, tuple(chosen)
 
 
 def _units(record) -> tuple[str | None, str | None]:

@@ -201,3 +201,21 @@ def test_one_calibration_one_camera_and_its_units(tmp_path):
     assert found.data.camera_units() == {"left": ["120"], "right": ["121"]}
     assert ("16 observations taken by other cameras or camera units were left out (kept: "
             "FRONT_HAZCAM, left unit 120, right unit 121)") in found.notes
+
+
+def test_observations_recorded_before_the_units_were_kept_go_with_any(tmp_path):
+    """A mission that upgraded mid-way: sols recorded before migration 7 name no camera or
+    unit, the later ones do; all of them are fitted, and the file names the units."""
+    from epec_ground.calibration.observations import calibration_data
+
+    rover = SyntheticRover("MER1", "combined1", seed=6)
+    em = error_model(rover)
+    sols, joints, gravity = poses(rover, range(400, 405), 8)
+    data = data_from(em, em.zeros(), sols, joints, gravity, 0.05, noise_px=0.05, seed=2)
+    path = write_history(tmp_path / "h.sqlite", em, data, units=lambda sol: (
+        (None, None, None) if sol < 403 else ("FRONT_HAZCAM", "120", "121")))
+    with History.open(path, create=False) as history:
+        found = calibration_data(history, "MER1")
+    assert found.data.sol_list == [400, 401, 402, 403, 404] and not found.notes
+    assert found.data.camera == "FRONT_HAZCAM"
+    assert found.data.camera_units() == {"left": ["120"], "right": ["121"]}
