@@ -304,7 +304,7 @@ class CalibrationFile(BaseModel):
                     return (f"{CAMERA_CHANGED}: {camera} {eye} camera model {sha[:12]} in "
                             f"its labels (calibrated: {known[:12]})")
         elif shas != mine:
-            return None                      # the camera not recorded: other models, other
+            return None                      # no camera recorded: other models, maybe another
         return unit_change({eye: getattr(self.nominal, eye).serial_numbers
                             for eye in ("left", "right")}, serial_numbers)
 
