@@ -33,8 +33,9 @@ class SolResidual:
 
 
 def calibration_residuals(history, doc: CalibrationFile, arm) -> list[SolResidual]:
-    """Per sol of ``doc.vehicle``'s history: the calibrated and nominal RMS residual (px)."""
-    found = calibration_data(history, doc.vehicle)
+    """Per sol of ``doc.vehicle``'s history: the calibrated and nominal RMS residual (px),
+    every unit's sols included (one after a camera swap is where the residual should show)."""
+    found = calibration_data(history, doc.vehicle, one_camera=False)
     data = found.data
     cal = calibrated_models(doc, arm, found.left_model, found.right_model)
     em = cal.em

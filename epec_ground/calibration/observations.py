@@ -41,10 +41,11 @@ def usable_detection(record) -> bool:
 
 
 def calibration_data(history, vehicle: str, from_sol: int | None = None,
-                     to_sol: int | None = None) -> HistoryData:
+                     to_sol: int | None = None, *, one_camera: bool = True) -> HistoryData:
     """Observations of ``vehicle`` (sols ``from_sol``..``to_sol``) with both ring centres
     detected and accepted (:func:`usable_detection`) whose products carried the most common
-    nominal camera pair; the others are named in ``notes``.
+    nominal camera pair and (``one_camera``, what a fit needs) were taken by one camera and
+    one unit in each eye (:func:`_one_camera`); the others are named in ``notes``.
 
     Raises ``InputError`` when no observation can be used."""
 
@@ -69,7 +70,7 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
     records = [o for o in records
                if (o.left_camera_sha256, o.right_camera_sha256) == (left_sha, right_sha)]
     # one calibration, one camera and one pair of units: another has errors of its own
-    kept, (camera, *main_units) = _one_camera(records)
+    kept, (camera, *main_units) = _one_camera(records) if one_camera else (records, (None,) * 3)
     if len(kept) < len(records):
         notes.append(f"{len(records) - len(kept)} observations taken by other cameras or "
                      f"camera units were left out (kept: {camera or 'camera not recorded'}, "

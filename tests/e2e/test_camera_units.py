@@ -133,9 +133,15 @@ def test_another_unit_in_an_eye_is_flagged_on_its_first_sol(units, tmp_path):
     assert result.exit_code == 1
     from epec_ground.history import History
 
+    from epec_ground.arm import load_arm
+    from epec_ground.calibration.drift import calibration_residuals
+
     with History.open(history, create=False) as h:     # recorded as the label said
         assert {o.right_serial_number for o in h.observations("MER1", NEW_SOL, NEW_SOL)} \
             == {"130"}
+        # epec-trend --calibration's drift shows the new unit's sol beside the others
+        drift = calibration_residuals(h, doc, load_arm("MER1"))
+        assert [r.sol for r in drift] == [*HISTORY_SOLS, NEW_SOL]
 
 
 def test_no_command_from_the_calibration_alone_from_another_unit(units, tmp_path):
