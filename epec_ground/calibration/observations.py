@@ -107,13 +107,15 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
 
 def _one_camera(records) -> tuple[list, tuple[str | None, str | None, str | None]]:
     """The records of one camera and one unit in each eye, and that ``(camera, left unit,
-    right unit)``: field by field, the most common value the records name (the earliest
-    on a tie), a record that does not name one (recorded before migration 7, a label that
-    does not say) going with any."""
+    right unit)``: field by field, the value the latest record naming one names (the
+    hardware on the rover now, which the commands will go through: after a camera swap,
+    the new unit's sols), a record that does not name one (recorded before migration 7, a
+    label that does not say) going with any."""
     chosen = []
     for field in ("camera", "left_serial_number", "right_serial_number"):
-        named = Counter(getattr(o, field) for o in records if getattr(o, field) is not None)
-        value = named.most_common(1)[0][0] if named else None
+        named = [o for o in records if getattr(o, field) is not None]
+        value = getattr(max(named, key=lambda o: (o.sol, o.sclk_s or 0.0)), field) \
+            if named else None
         records = [o for o in records if getattr(o, field) in (None, value)]
         chosen.append(value)
     return records, tuple(chosen)

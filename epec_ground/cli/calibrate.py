@@ -92,6 +92,8 @@ def _run(history_path, vehicle, from_sol, to_sol, out_dir, config_path, arm_path
             condition_number=doc["identifiability"]["condition_number"]))
     if as_json:
         click.echo(to_json(outcome.summary()))   # SPEC §8's keys exactly: the reasons on stderr
+        for note in found.notes:
+            click.echo(f"{NAME}: note: {note}", err=True)
         for reason in outcome.reasons:
             click.echo(f"{NAME}: not usable: {reason}", err=True)
     else:

@@ -155,8 +155,7 @@ def _measure_pairs(pairs, arm, config: EpecConfig, calibration, pictures_out: Pa
         try:
             pair = dataclasses.replace(pair, left=with_image(pair.left),
                                        right=with_image(pair.right))
-            if calibration is None or not calibration.has_nominal_cameras(
-                    pair.left.camera_model, pair.right.camera_model):
+            if calibration is None or not _its_cameras(calibration, pair):
                 m = measure(pair, arm, config)     # its command says why not through it
             else:
                 m = measure_calibrated(calibration, pair, arm, config)
@@ -175,6 +174,14 @@ def _measure_pairs(pairs, arm, config: EpecConfig, calibration, pictures_out: Pa
                                   pair.right.camera_model, picture,
                                   (pair.left.serial_number, pair.right.serial_number)))
     return results
+
+
+def _its_cameras(calibration, pair: StereoPair) -> bool:
+    """Whether ``pair`` was taken by the cameras ``calibration`` was fitted on: their
+    nominal models, and no other camera or unit in its labels (``camera_change``)."""
+    models = (pair.left.camera_model, pair.right.camera_model)
+    return calibration.has_nominal_cameras(*models) and calibration.camera_change(
+        pair.camera, models, (pair.left.serial_number, pair.right.serial_number)) is None
 
 
 def sol_products(downlink: str | Path, vehicle: str | None = None

@@ -122,13 +122,13 @@ class Observation:
 
 
 def _hardware_kind(reason: str) -> str:
-    """What a failed ``calibration_consistency`` says of the hardware: ``alone`` (the
-    sol's pairs stopped a command from the calibration alone), ``camera`` (a fresh command's
-    pair was taken by another camera unit or carries another camera model), ``fresh`` (its
+    """What a failed ``calibration_consistency`` says of the hardware: ``camera`` (a pair
+    of the sol was taken by another camera unit or carries another camera model), ``alone``
+    (the sol's pairs stopped a command from the calibration alone), ``fresh`` (its
     detection disagrees)."""
-    if CONTRADICTED in reason:
-        return "alone"
-    return "camera" if CAMERA_CHANGED in reason else "fresh"
+    if CAMERA_CHANGED in reason:        # the labels say so: fresh or alone alike
+        return "camera"
+    return "alone" if CONTRADICTED in reason else "fresh"
 
 
 def verification_record(v: Verification) -> VerificationRecord:

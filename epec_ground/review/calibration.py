@@ -75,6 +75,26 @@ def _rederived_correction(doc_uplink, calibration: CalibrationFile, arm, config:
     return correction
 
 
+def _camera_changed(doc_uplink, calibration: CalibrationFile, history) -> str | None:
+    """Why the sol's labels say its hardware is not the calibration's (as ``epec-correct``
+    judges it, :meth:`CalibrationFile.camera_change`): for a fresh command, of the
+    observation it was measured from; for one from the calibration alone, of any pair of
+    the sol the history recorded. None when they do not."""
+    ids = tuple(doc_uplink.correction.observations)
+    for record in history.observations(doc_uplink.vehicle, doc_uplink.sol, doc_uplink.sol):
+        if doc_uplink.correction.source == "fresh" and (
+                record.left_product_id, record.right_product_id) != ids:
+            continue
+        if not (record.left_camera_sha256 and record.right_camera_sha256):
+            continue
+        changed = calibration.camera_change(
+            record.camera, tuple(recorded_cameras(history, record)),
+            (record.left_serial_number, record.right_serial_number))
+        if changed is not None:
+            return f"observation {record.left_product_id}: {changed}"
+    return None
+
+
 def review_vicinity(doc_uplink, arm, config: EpecConfig, history, neighbours) -> Check:
     """``epec-review``'s vicinity check of an uplink made with a calibration: as
     ``epec-correct`` judged it (:func:`check_vicinity_calibrated` of the uplink's
@@ -156,6 +176,9 @@ def check_calibration(doc_uplink, arm, config: EpecConfig, history) -> list[Chec
     except EpecError as exc:
         return [Check("calibration", False, None, limit, exc.reason)]
     try:
+        changed = _camera_changed(doc_uplink, calibration, history)
+        if changed is not None:
+            return [Check("calibration", False, None, limit, changed)]
         again = _rederived_correction(doc_uplink, calibration, arm, config, history)
     except EpecError as exc:
         return [Check("calibration", False, None, limit, f"cannot re-derive: {exc.reason}")]

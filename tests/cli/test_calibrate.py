@@ -184,8 +184,9 @@ def test_a_calibration_that_is_not_usable_is_replaced(histories, tmp_path):
 
 
 def test_one_calibration_one_camera_and_its_units(tmp_path):
-    """Sols whose labels name another unit in an eye are left out of the fit, with a note
-    (another unit has errors of its own); the file names the camera and units kept."""
+    """Sols whose labels name another unit in an eye than the latest sol's (the rover's
+    hardware now) are left out of the fit, with a note (another unit has errors of its
+    own); the file names the camera and units kept."""
     from epec_ground.calibration.observations import calibration_data
 
     rover = SyntheticRover("MER1", "combined1", seed=6)
@@ -196,11 +197,13 @@ def test_one_calibration_one_camera_and_its_units(tmp_path):
         "FRONT_HAZCAM", "120", "121" if sol < 403 else "130"))
     with History.open(path, create=False) as history:
         found = calibration_data(history, "MER1")
-    assert found.data.sol_list == [400, 401, 402]
+    assert found.data.sol_list == [403, 404]
     assert found.data.camera == "FRONT_HAZCAM"
-    assert found.data.camera_units() == {"left": ["120"], "right": ["121"]}
-    assert ("16 observations taken by other cameras or camera units were left out (kept: "
-            "FRONT_HAZCAM, left unit 120, right unit 121)") in found.notes
+    assert found.data.camera_units() == {"left": ["120"], "right": ["130"]}
+    assert ("24 observations taken by other cameras or camera units were left out (kept: "
+            "FRONT_HAZCAM, left unit 120, right unit 130)") in found.notes
+    result = run("--history", path, "--vehicle", "MER1", "--out", tmp_path / "c", "--json")
+    assert "note: 24 observations taken by other cameras" in result.stderr
 
 
 def test_observations_recorded_before_the_units_were_kept_go_with_any(tmp_path):

@@ -131,10 +131,9 @@ def test_another_unit_in_an_eye_is_flagged_on_its_first_sol(units, tmp_path):
             "another camera than it was fitted on: nothing is commanded through it for T1, "
             "T2, T3, T4") in result.stderr, result.stderr
     assert result.exit_code == 1
-    from epec_ground.history import History
-
     from epec_ground.arm import load_arm
     from epec_ground.calibration.drift import calibration_residuals
+    from epec_ground.history import History
 
     with History.open(history, create=False) as h:     # recorded as the label said
         assert {o.right_serial_number for o in h.observations("MER1", NEW_SOL, NEW_SOL)} \
@@ -161,7 +160,8 @@ def test_no_command_from_the_calibration_alone_from_another_unit(units, tmp_path
     assert all(t["uplink"] is None for t in summary["targets"]), summary["targets"]
     why = " ".join(r for t in summary["targets"] for r in t["reasons"])
     assert "the sol's own pairs contradict it" in why and CAMERA_CHANGED in why, why
-    assert "nothing is commanded from it alone for T1, T2, T3, T4" in result.stderr
+    assert ("the sol's labels name another camera than it was fitted on: nothing is "
+            "commanded through it for T1, T2, T3, T4") in result.stderr, result.stderr
 
 
 def test_another_camera_model_in_the_labels_is_flagged_on_its_first_sol(units, tmp_path):
@@ -186,3 +186,25 @@ def test_another_camera_model_in_the_labels_is_flagged_on_its_first_sol(units, t
     assert len(measured) >= 3, summary["targets"]
     assert all(any(word in r for r in t["reasons"]) for t in measured), summary["targets"]
     assert f"hardware may have changed since calibration {doc.id}" in result.stderr
+
+
+def test_review_refuses_a_calibrated_command_whose_pair_was_another_unit(units, tmp_path):
+    """``epec-review``'s calibration check asks the recorded observation's labels as
+    ``epec-correct`` does: a calibrated uplink of the sol (made when its pair named the
+    calibrated unit) reviewed against a history whose record of that pair names another
+    unit fails, naming it; against its own history it passes."""
+    from epec_ground.arm import load_arm
+    from epec_ground.config import load_config
+    from epec_ground.history import History
+    from epec_ground.review.calibration import check_calibration
+    from epec_ground.uplink.schema import read_uplink
+
+    _r, _s, out, same_history = _correct(units, tmp_path / "same", UNITS["RIGHT"])
+    _r, _s, _o, swapped_history = _correct(units, tmp_path / "swapped", "130")
+    uplink = read_uplink(sorted((out / "uplink").glob("*.yaml"))[0])
+    arm, config = load_arm("MER1"), load_config(units.config_path)
+    for history_path, passes in ((same_history, True), (swapped_history, False)):
+        with History.open(history_path, create=False) as history:
+            (check,) = check_calibration(uplink, arm, config, history)
+        assert check.passed is passes, check
+    assert f"{CAMERA_CHANGED}: right unit 130 (calibrated: 121)" in check.detail
