@@ -75,6 +75,11 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
         notes.append(f"{len(records) - len(kept)} observations taken by other cameras or "
                      f"camera units were left out (kept: {camera or 'camera not recorded'}, "
                      f"{_units_words(tuple(main_units))})")
+    unnamed = sum(1 for o in kept if any(main_units) and None in _units(o))
+    if unnamed:
+        notes.append(f"{unnamed} observations name no camera unit (recorded before migration "
+                     f"7, or labels that do not say): fitted as {_units_words(tuple(main_units))}"
+                     "; if the camera changed since them, --from-sol the first sol after it")
     records = kept
     # what the fit relies on (rows and camera models) must pass the hash chain (issue 13):
     # every sol the query read, rows deleted or written outside epec included (issue 26)
@@ -109,14 +114,20 @@ def _one_camera(records) -> tuple[list, tuple[str | None, str | None, str | None
     """The records of one camera and one unit in each eye, and that ``(camera, left unit,
     right unit)``: field by field, the value the latest record naming one names (the
     hardware on the rover now, which the commands will go through: after a camera swap,
-    the new unit's sols), a record that does not name one (recorded before migration 7, a
-    label that does not say) going with any."""
+    the new unit's sols); a record that does not name one (recorded before migration 7, a
+    label that does not say) goes with it unless it is older than a record naming another
+    (then it is of the hardware before the change)."""
+    def when(o):
+        return (o.sol, o.sclk_s or 0.0)
+
     chosen = []
     for field in ("camera", "left_serial_number", "right_serial_number"):
         named = [o for o in records if getattr(o, field) is not None]
-        value = getattr(max(named, key=lambda o: (o.sol, o.sclk_s or 0.0)), field) \
-            if named else None
-        records = [o for o in records if getattr(o, field) in (None, value)]
+        value = getattr(max(named, key=when), field) if named else None
+        other = [when(o) for o in named if getattr(o, field) != value]
+        since = max(other) if other else None
+        records = [o for o in records if getattr(o, field) == value or (
+            getattr(o, field) is None and (since is None or when(o) > since))]
         chosen.append(value)
     return records, tuple(chosen)
 

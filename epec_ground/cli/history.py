@@ -93,6 +93,27 @@ def _verify(history_path: Path, as_json: bool) -> int:
     return 1 if problems else 0
 
 
+@command(f"{NAME} migrate", exit_status_help(
+    "0  at the latest schema", "2  bad usage or a history that cannot be read"),
+    group=main, cmd_name="migrate")
+@history_option()
+def migrate(history_path):
+    """Apply the schema migrations the history lacks, as the first write of this software
+    would (read-only commands, such as verify, log and epec-review without --approve, do
+    not migrate)."""
+    run_guarded(NAME, lambda: _migrate(history_path))
+
+
+def _migrate(history_path: Path) -> int:
+    from epec_ground.history import History
+
+    with History.open(history_path, create=False) as history:
+        version = history.version
+    make_console().print(f"{history_name(history_path)}: schema version {version}, the "
+                         "latest this software knows")
+    return 0
+
+
 # --- the command ledger (SPEC §9) -------------------------------------------------------------
 
 LEDGER_STATUSES = exit_status_help(

@@ -208,6 +208,10 @@ def _chain_refusal(path, problems: list[str]) -> str:
     more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
     return f"{path}: fails its hash chain: {problems[0]}{more}; run epec-history verify"
 
+#: What a read-only command says of a history of an older schema.
+MIGRATE_HINT = ("migrate it once with `epec-history migrate` (any epec-correct, epec-calibrate "
+                "or approval does too; it is opened read-only here)")
+
 class History:
     """The mission history database. Open with :meth:`open` (a context manager)."""
 
@@ -354,8 +358,7 @@ class History:
                 raise HistoryError(
                     f"schema version {version} is {'newer' if newer else 'older'} than this "
                     f"software knows ({latest}); "
-                    + ("upgrade epec-ground" if newer else "run epec-correct on it once to "
-                       "migrate it (it is opened read-only here)"), path=name)
+                    + ("upgrade epec-ground" if newer else MIGRATE_HINT), path=name)
             if not read_only:
                 cls._migrate(conn, name, "grid")
             row = conn.execute(
@@ -395,8 +398,7 @@ class History:
                 raise HistoryError(
                     f"schema version {version} is {'newer' if newer else 'older'} than this "
                     f"software knows ({latest}); "
-                    + ("upgrade epec-ground" if newer else "run epec-correct on it once to "
-                       "migrate it (it is opened read-only here)"), path=path)
+                    + ("upgrade epec-ground" if newer else MIGRATE_HINT), path=path)
             step = "reading the spatial index setting"
             row = conn.execute(
                 "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()

@@ -219,6 +219,19 @@ def test_observations_recorded_before_the_units_were_kept_go_with_any(tmp_path):
         (None, None, None) if sol < 403 else ("FRONT_HAZCAM", "120", "121")))
     with History.open(path, create=False) as history:
         found = calibration_data(history, "MER1")
-    assert found.data.sol_list == [400, 401, 402, 403, 404] and not found.notes
+    assert found.data.sol_list == [400, 401, 402, 403, 404]
+    assert found.notes == ("24 observations name no camera unit (recorded before migration "
+                           "7, or labels that do not say): fitted as left unit 120, right "
+                           "unit 121; if the camera changed since them, --from-sol the "
+                           "first sol after it",)
     assert found.data.camera == "FRONT_HAZCAM"
     assert found.data.camera_units() == {"left": ["120"], "right": ["121"]}
+    # then the right unit changed (sol 404): the sols before the last one naming another
+    # unit are the old hardware's, named or not
+    path = write_history(tmp_path / "swapped.sqlite", em, data, units=lambda sol: (
+        (None, None, None) if sol < 403 else ("FRONT_HAZCAM", "120",
+                                              "121" if sol == 403 else "130")))
+    with History.open(path, create=False) as history:
+        found = calibration_data(history, "MER1")
+    assert found.data.sol_list == [404]
+    assert found.data.camera_units() == {"left": ["120"], "right": ["130"]}

@@ -318,3 +318,21 @@ def test_locked_database_reports_after_timeout(history_uri):
     finally:
         holder.execute("ROLLBACK")
         holder.close()
+
+
+def test_a_read_only_command_names_the_way_to_migrate(new_history):
+    """A history an older release left (version 6) is opened read-only by verify, log,
+    trend and review: they name ``epec-history migrate``, which applies migration 7."""
+    from click.testing import CliRunner
+
+    from epec_ground.cli.history import main as history_main
+
+    path = new_history("v6.sqlite")
+    apply_migrations(path, 5).close()          # versions 1, 2, 3, 5, 6
+    with pytest.raises(HistoryError, match="epec-history migrate"):
+        History.open(path, create=False, read_only=True)
+    result = CliRunner().invoke(history_main, ["migrate", "--history", str(path)])
+    assert result.exit_code == 0, result.output
+    assert f"schema version {LATEST_VERSION}, the latest" in result.output
+    with History.open(path, create=False, read_only=True) as history:
+        assert history.version == LATEST_VERSION == 7
