@@ -75,7 +75,7 @@ def calibration_data(history, vehicle: str, from_sol: int | None = None,
         notes.append(f"{len(records) - len(kept)} observations taken by other cameras or "
                      f"camera units were left out (kept: {camera or 'camera not recorded'}, "
                      f"{_units_words(tuple(main_units))})")
-    unnamed = sum(1 for o in kept if any(main_units) and None in _units(o))
+    unnamed = sum(None in _units(o) for o in kept) if any(main_units) else 0
     if unnamed:
         notes.append(f"{unnamed} observations name no camera unit (recorded before migration "
                      f"7, or labels that do not say): fitted as {_units_words(tuple(main_units))}"

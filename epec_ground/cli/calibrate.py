@@ -147,9 +147,10 @@ def _render(console, outcome, notes) -> None:
         console.print(Text(f"note: {note}", style="yellow"))
     from epec_ground.report.calibration import camera_words
 
-    if camera_words(doc["nominal"]):
-        console.print(f"fitted on {camera_words(doc['nominal'])} (commands through it need "
-                      "the same camera and units)")
+    fitted_on = camera_words(doc["nominal"])
+    if fitted_on:
+        console.print(f"fitted on {fitted_on} (commands through it need the same camera and "
+                      "units)")
     table = Table(title="Residuals", title_justify="left", show_edge=False)
     for column in ("", "nominal", "calibrated fit", "nominal held out", "calibrated held out"):
         table.add_column(column, justify="left" if not column else "right")

@@ -208,9 +208,19 @@ def _chain_refusal(path, problems: list[str]) -> str:
     more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
     return f"{path}: fails its hash chain: {problems[0]}{more}; run epec-history verify"
 
+
 #: What a read-only command says of a history of an older schema.
 MIGRATE_HINT = ("migrate it once with `epec-history migrate` (any epec-correct, epec-calibrate "
                 "or approval does too; it is opened read-only here)")
+
+
+def _schema_refusal(version: int, latest: int, path) -> HistoryError:
+    """The refusal of a read-only open of a history of another schema version."""
+    newer = version > latest
+    return HistoryError(f"schema version {version} is {'newer' if newer else 'older'} than "
+                        f"this software knows ({latest}); "
+                        + ("upgrade epec-ground" if newer else MIGRATE_HINT), path=path)
+
 
 class History:
     """The mission history database. Open with :meth:`open` (a context manager)."""
@@ -354,11 +364,7 @@ class History:
                        if tables else "(empty: the first sol of a mission needs "
                        "--new-history)"), path=name)
             if read_only and version != latest:
-                newer = version > latest
-                raise HistoryError(
-                    f"schema version {version} is {'newer' if newer else 'older'} than this "
-                    f"software knows ({latest}); "
-                    + ("upgrade epec-ground" if newer else MIGRATE_HINT), path=name)
+                raise _schema_refusal(version, latest, name)
             if not read_only:
                 cls._migrate(conn, name, "grid")
             row = conn.execute(
@@ -394,11 +400,7 @@ class History:
                 version = cls.schema_version(conn)
             latest = MIGRATIONS[-1].version
             if version != latest:
-                newer = version > latest
-                raise HistoryError(
-                    f"schema version {version} is {'newer' if newer else 'older'} than this "
-                    f"software knows ({latest}); "
-                    + ("upgrade epec-ground" if newer else MIGRATE_HINT), path=path)
+                raise _schema_refusal(version, latest, path)
             step = "reading the spatial index setting"
             row = conn.execute(
                 "SELECT value FROM history_meta WHERE key = 'spatial_index'").fetchone()

@@ -80,12 +80,11 @@ def _camera_changed(doc_uplink, calibration: CalibrationFile, history) -> str | 
     judges it, :meth:`CalibrationFile.camera_change`): for a fresh command, of the
     observation it was measured from; for one from the calibration alone, of any pair of
     the sol the history recorded. None when they do not."""
-    ids = tuple(doc_uplink.correction.observations)
-    for record in history.observations(doc_uplink.vehicle, doc_uplink.sol, doc_uplink.sol):
-        if doc_uplink.correction.source == "fresh" and (
-                record.left_product_id, record.right_product_id) != ids:
-            continue
-        if not (record.left_camera_sha256 and record.right_camera_sha256):
+    records = [recorded_observation(doc_uplink, history)] \
+        if doc_uplink.correction.source == "fresh" else \
+        history.observations(doc_uplink.vehicle, doc_uplink.sol, doc_uplink.sol)
+    for record in records:
+        if record is None or not (record.left_camera_sha256 and record.right_camera_sha256):
             continue
         changed = calibration.camera_change(
             record.camera, tuple(recorded_cameras(history, record)),
